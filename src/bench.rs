@@ -73,12 +73,51 @@ pub struct ModeFigures {
     pub after_first_ten: Option<Box<ModeFigures>>,
 }
 
+/// One completed feed of the accuracy benchmark (for `--feeds-csv`).
+#[derive(Debug, Clone, Serialize)]
+pub struct FeedRecord {
+    pub mode: String,
+    /// Order of the feed within its mode's run, from 0.
+    pub index: usize,
+    pub target_g: f64,
+    /// The plant's true dispensed mass.
+    pub measured_g: f64,
+    /// The plant's hopper content when the feed ended, g.
+    pub hopper_g: f64,
+    /// What the learning did since the previous feed (fill fall found or dropped, refill
+    /// seen, measurement rejected), `;`-separated.
+    pub learning: String,
+}
+
 /// The accuracy benchmark's result.
 #[derive(Debug, Clone, Serialize)]
 pub struct AccuracyBench {
     pub plant_seed: u64,
     pub feeds_per_target: usize,
     pub modes: Vec<ModeFigures>,
+    /// Every feed, in order (not in the JSON summary; `--feeds-csv` writes it).
+    #[serde(skip)]
+    pub records: Vec<FeedRecord>,
+}
+
+impl AccuracyBench {
+    /// The per-feed records as CSV (header `mode,index,target_g,measured_g,error_pct,hopper_g`).
+    pub fn records_csv(&self) -> String {
+        let mut out = String::from("mode,index,target_g,measured_g,error_pct,hopper_g,learning\n");
+        for r in &self.records {
+            out.push_str(&format!(
+                "{},{},{},{:.3},{:.4},{:.1},{}\n",
+                r.mode,
+                r.index,
+                r.target_g,
+                r.measured_g,
+                (r.measured_g - r.target_g) / r.target_g * 100.0,
+                r.hopper_g,
+                r.learning
+            ));
+        }
+        out
+    }
 }
 
 /// Mean and sample SD (0 for fewer than two values).
@@ -133,12 +172,15 @@ pub fn accuracy(
 ) -> Result<AccuracyBench, Error> {
     let targets = base.config.roster.len();
     let mut out = Vec::new();
+    let mut records = Vec::new();
     for &mode in modes {
+        let name = format!("{mode:?}").to_lowercase();
         let mut l = base.clone();
         l.config.feed.mode = mode;
         let mut s = crate::sim::Lockstep::new(&l)?;
         let mut feeds: Vec<(f64, f64)> = Vec::new();
         let mut seen = 0;
+        let mut events_seen = 0;
         let want = feeds_per_target * targets;
         // Each visit takes about 7 s of virtual time; allow three times that.
         let limit_s = want as f64 * 21.0 + 60.0;
@@ -161,6 +203,35 @@ pub fn accuracy(
                 if r.outcome == plc::events::FeedOutcome::Completed
                     && let Some(&m) = s.plant.feeds_g().last()
                 {
+                    use plc::events::EventKind as K;
+                    let learning: Vec<String> = s.events[events_seen..]
+                        .iter()
+                        .filter_map(|e| match &e.kind {
+                            K::FillFall {
+                                knee_g,
+                                slope_pct_per_kg,
+                            } => Some(format!(
+                                "fill fall from {knee_g:.0} g at {slope_pct_per_kg:.2} %/kg"
+                            )),
+                            K::FillFallDropped => Some("fill fall dropped".into()),
+                            K::RefillSeen { dispensed_g } => {
+                                Some(format!("refill after {dispensed_g:.0} g"))
+                            }
+                            K::LearnRejected { ratio, .. } => {
+                                Some(format!("rejected ratio {ratio:.4}"))
+                            }
+                            _ => None,
+                        })
+                        .collect();
+                    events_seen = s.events.len();
+                    records.push(FeedRecord {
+                        mode: name.clone(),
+                        index: feeds.len(),
+                        target_g: intent_target,
+                        measured_g: m,
+                        hopper_g: s.plant.hopper_g(),
+                        learning: learning.join(";"),
+                    });
                     feeds.push((intent_target, m));
                 }
             }
@@ -173,7 +244,6 @@ pub fn accuracy(
                 s.program.alarms()
             )));
         }
-        let name = format!("{mode:?}").to_lowercase();
         let mut fig = figures(&name, &feeds);
         let mut counts = std::collections::BTreeMap::new();
         let later: Vec<(f64, f64)> = feeds
@@ -192,5 +262,6 @@ pub fn accuracy(
         plant_seed: base.config.plant.seed,
         feeds_per_target,
         modes: out,
+        records,
     })
 }

@@ -73,6 +73,13 @@ enum BenchCmd {
         /// Station file of the plant (default: the embedded config/bench-accuracy.toml).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Also write every feed (mode, order, target, dispensed, error, hopper) to this CSV.
+        #[arg(long)]
+        feeds_csv: Option<PathBuf>,
+        /// Then repeat the run on these plant seeds and print each mode's figure after the
+        /// first ten feeds per seed and its median (how much of a result is the seed's luck).
+        #[arg(long, value_delimiter = ',')]
+        seeds: Option<Vec<u64>>,
     },
     /// Scan lateness of the station program on the simulated plant vs a bare sleep loop.
     Scan {
@@ -197,6 +204,8 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 feeds,
                 json,
                 config,
+                feeds_csv,
+                seeds,
             } => {
                 use plc::config::DosingMode as M;
                 let modes = match mode.as_deref() {
@@ -216,6 +225,10 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     .map_err(|e| anyhow::anyhow!("{e}"))?,
                 };
                 let r = feedstation::bench::accuracy(&base, &modes, feeds)?;
+                if let Some(path) = &feeds_csv {
+                    std::fs::write(path, r.records_csv())
+                        .with_context(|| format!("writing {}", path.display()))?;
+                }
                 if json {
                     println!("{}", serde_json::to_string_pretty(&r)?);
                 } else {
@@ -249,6 +262,48 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                         println!(
                             "{:12} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
                             m.mode, "all", m.feeds, "", m.sd_g, m.mean_abs_error_pct, m.bias_pct
+                        );
+                        if let Some(a) = &m.after_first_ten {
+                            println!(
+                                "{:12} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
+                                format!("{} >10", a.mode),
+                                "all",
+                                a.feeds,
+                                "",
+                                a.sd_g,
+                                a.mean_abs_error_pct,
+                                a.bias_pct
+                            );
+                        }
+                    }
+                }
+                if let Some(seeds) = &seeds {
+                    let mut per_mode: Vec<(String, Vec<f64>)> = Vec::new();
+                    for &seed in seeds {
+                        let mut b = base.clone();
+                        b.config.plant.seed = seed;
+                        let r = feedstation::bench::accuracy(&b, &modes, feeds)?;
+                        for m in &r.modes {
+                            let v = m
+                                .after_first_ten
+                                .as_ref()
+                                .map_or(f64::NAN, |a| a.mean_abs_error_pct);
+                            match per_mode.iter_mut().find(|(n, _)| *n == m.mode) {
+                                Some((_, vs)) => vs.push(v),
+                                None => per_mode.push((m.mode.clone(), vec![v])),
+                            }
+                        }
+                    }
+                    println!(
+                        "mean |err| % after each target's first ten feeds, plant seeds {seeds:?}:"
+                    );
+                    for (mode, mut vs) in per_mode {
+                        let shown: Vec<String> = vs.iter().map(|v| format!("{v:.3}")).collect();
+                        vs.sort_by(f64::total_cmp);
+                        let median = vs[vs.len() / 2];
+                        println!(
+                            "{mode:12} median {median:.3}  per seed [{}]",
+                            shown.join(", ")
                         );
                     }
                 }
