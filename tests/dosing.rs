@@ -193,3 +193,84 @@ fn a_stuck_load_cell_stops_a_gravimetric_feed_with_an_alarm() {
         hopper - g.plant.hopper_g()
     );
 }
+
+/// Runs `n` feeds; returns (true mass, hopper content before the feed) of each.
+fn feeds_with_hopper(s: &mut Lockstep, n: usize) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for _ in 0..n {
+        let before = s.plant.hopper_g();
+        let m = feeds(s, 1)[0];
+        out.push((m, before));
+    }
+    out
+}
+
+/// The plant's rate falls 5 % over the last 4 kg (the sensor reports empty at 2 kg) and the
+/// hopper holds 9 kg, so 60 feeds of 300 g span three refills.
+fn falling_bin(l: &mut Loaded) {
+    let p = &mut l.config.plant;
+    p.hopper_fill_g = 9000.0;
+    p.low_fill_g = 4000.0;
+    p.low_fill_rate_drop = 0.05;
+    p.bin_empty_below_g = 2000.0;
+    p.refill_after_s = 5.0;
+}
+
+#[test]
+fn learning_finds_the_fall_near_empty_and_keeps_the_full_bin_factor_across_refills() {
+    let mut with = station(DosingMode::Learning, falling_bin);
+    let got = feeds_with_hopper(&mut with, 60);
+    let falls: Vec<&EventKind> = with
+        .events
+        .iter()
+        .map(|e| &e.kind)
+        .filter(|k| matches!(k, EventKind::FillFall { .. }))
+        .collect();
+    assert!(!falls.is_empty(), "no fall detected");
+    let refills = with
+        .events
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::RefillSeen { .. }))
+        .count();
+    assert!(refills >= 2, "{refills} refills");
+    let mut off = station(DosingMode::Learning, |l| {
+        falling_bin(l);
+        l.config.feed.learning.fill_term = false;
+    });
+    let without = feeds_with_hopper(&mut off, 60);
+    // The first feed after each refill (hopper content jumped up): with the fill term the
+    // class factor is a full bin's, without it the factor learned on the fall overfeeds.
+    let after_refill = |v: &[(f64, f64)]| -> Vec<f64> {
+        v.windows(2)
+            .filter(|w| w[1].1 > w[0].1 + 1000.0)
+            .map(|w| err_pct(w[1].0))
+            .collect()
+    };
+    let (a_with, a_without) = (after_refill(&got), after_refill(&without));
+    assert!(!a_with.is_empty() && a_with.len() == a_without.len());
+    eprintln!("after refill: {a_with:?} with, {a_without:?} without");
+    for (w, wo) in a_with.iter().zip(&a_without) {
+        assert!(
+            *wo > 0.4 && w.abs() < 0.5 * wo,
+            "after refill: {a_with:?} with, {a_without:?} without"
+        );
+    }
+    // Feeds on the fall (hopper below 3.7 kg at the start: at least 0.4 % slower), skipping the
+    // first cycle: the learned fall of the previous cycle predicts them, so they are better
+    // than without the term.
+    let on_fall = |v: &[(f64, f64)]| -> f64 {
+        let first_refill = v.windows(2).position(|w| w[1].1 > w[0].1 + 1000.0).unwrap();
+        let e: Vec<f64> = v[first_refill + 1..]
+            .iter()
+            .filter(|(_, h)| *h < 3700.0)
+            .map(|(m, _)| err_pct(*m).abs())
+            .collect();
+        mean(&e)
+    };
+    let (f_with, f_without) = (on_fall(&got), on_fall(&without));
+    eprintln!("on the fall: {f_with:.3} % with, {f_without:.3} % without");
+    assert!(
+        f_with < 0.6 * f_without,
+        "mean |error| on the fall: {f_with:.3} % with the term, {f_without:.3} % without"
+    );
+}

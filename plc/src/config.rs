@@ -161,8 +161,18 @@ pub enum DosingMode {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LearningConfig {
-    /// Fraction of the observed log error applied per feed (0 < gain <= 1).
-    pub gain: f64,
+    /// How far the rate table may be off for a profile before anything is learned, % (1 SD):
+    /// sets the first feeds' gains (plc/src/learning.rs).
+    pub prior_sd_pct: f64,
+    /// Feed-to-feed scatter of the dispensed mass at a fixed hold, % (1 SD; the seed's trials
+    /// show about 0.3 %): how much one feed is trusted, and the scale of the fill detector.
+    pub noise_sd_pct: f64,
+    /// How much the true rate of a profile may drift per feed, % (1 SD): keeps the gain from
+    /// falling to zero so that slow changes are followed.
+    pub drift_sd_pct: f64,
+    /// Learn the fall of the rate as the bin nears empty (shared by all profiles, reset at
+    /// each refill seen by the bin level sensor).
+    pub fill_term: bool,
     /// Largest change of the rate factor per feed, %.
     pub max_step_pct: f64,
     /// A feed whose measured/predicted ratio differs from the median of the recent ones by
@@ -173,7 +183,10 @@ pub struct LearningConfig {
 impl Default for LearningConfig {
     fn default() -> Self {
         LearningConfig {
-            gain: 0.3,
+            prior_sd_pct: 5.0,
+            noise_sd_pct: 0.3,
+            drift_sd_pct: 0.02,
+            fill_term: true,
             max_step_pct: 3.0,
             outlier_pct: 10.0,
         }
@@ -188,7 +201,8 @@ pub struct GravimetricConfig {
     pub in_flight_s: f64,
     /// Initial estimate of the load cell's lag, s (seeds the preact).
     pub scale_lag_s: f64,
-    /// Fraction of each feed's overshoot added to the preact.
+    /// Fraction of each feed's overshoot added to the preact once it has settled (the first
+    /// feeds of a profile average their overshoots: gain 1/(n+1) while that is larger).
     pub preact_gain: f64,
     /// With the gate open, a reading that moves less than `stuck_band_g` for this long is a
     /// stuck load cell: alarm and close, ms.
@@ -203,7 +217,7 @@ impl Default for GravimetricConfig {
         GravimetricConfig {
             in_flight_s: 0.15,
             scale_lag_s: 0.05,
-            preact_gain: 0.5,
+            preact_gain: 0.3,
             stuck_ms: 250.0,
             stuck_band_g: 1.0,
             max_hold_factor: 2.0,
@@ -333,10 +347,12 @@ impl ProgramConfig {
             ));
         }
         let l = &f.learning;
-        if !(l.gain > 0.0 && l.gain <= 1.0) {
+        positive(&mut out, "feed.learning.prior_sd_pct", l.prior_sd_pct);
+        positive(&mut out, "feed.learning.noise_sd_pct", l.noise_sd_pct);
+        if !(l.drift_sd_pct.is_finite() && l.drift_sd_pct >= 0.0) {
             out.push(ConfigIssue::at(
-                "feed.learning.gain",
-                "must be within (0, 1]",
+                "feed.learning.drift_sd_pct",
+                format!("must be >= 0, got {}", l.drift_sd_pct),
             ));
         }
         positive(&mut out, "feed.learning.max_step_pct", l.max_step_pct);

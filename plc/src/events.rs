@@ -113,6 +113,13 @@ pub enum EventKind {
         rate_factor: f64,
         preact_g: f64,
     },
+    /// Mode `learning` found the rate falling with the mass dispensed since the refill (the
+    /// bin nearing empty), from `knee_g`, by `slope_pct_per_kg`.
+    FillFall { knee_g: f64, slope_pct_per_kg: f64 },
+    /// The fill term's fit no longer shows a fall: dropped.
+    FillFallDropped,
+    /// The bin level sensor reports feed again after empty: a refill.
+    RefillSeen { dispensed_g: f64 },
     /// A feed's measurement was rejected as an outlier and taught nothing.
     LearnRejected { key: String, ratio: f64 },
     /// The program entered a new state.

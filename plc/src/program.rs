@@ -87,6 +87,10 @@ pub struct Feed {
     pub key: String,
     pub rate_factor: f64,
     pub preact_g: f64,
+    /// Mode `learning`: the class and fill factors the plan used (their product is
+    /// `rate_factor`) and the mass dispensed since the refill when it was planned, g.
+    pub factors: (f64, f64),
+    pub dispensed_before_g: f64,
     /// Gravimetric stuck-cell tracking: last distinct reading and when it changed.
     pub cell_last: Option<(f64, f64)>,
     /// Settling ended without a stable reading: no trustworthy measurement.
@@ -98,28 +102,37 @@ pub struct Feed {
     /// Gravimetric: (time, net reading) during the steady part of the hold, the model's rate
     /// at the opening, and the flow scale applied to the preact at the close.
     pub flow_samples: Vec<(f64, f64)>,
+    /// Gravimetric: the last `CELL_WINDOW` (time, net reading) samples of the hold.
+    pub cell_window: std::collections::VecDeque<(f64, f64)>,
     pub model_rate_g_per_s: f64,
     pub preact_scale: f64,
 }
 
-/// What the program has learned, per pellet class and opening (persisted by the daemon).
-#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
-pub struct Learned {
-    /// Measured over predicted rate.
-    pub rate_factor: BTreeMap<String, f64>,
-    /// Gravimetric preact, g.
-    pub preact_g: BTreeMap<String, f64>,
-    /// The latest accepted measured/predicted ratios (outlier screening).
-    #[serde(default)]
-    pub history: BTreeMap<String, Vec<f64>>,
-}
+pub use crate::learning::{LEARN_HISTORY, Learned, RateUpdate, learn_key};
 
-/// Ratios kept per key for the outlier screen.
-const LEARN_HISTORY: usize = 9;
+/// Samples of the short straight-line fit of a gravimetric reading (20 ms at a 1 ms scan:
+/// the end value of the fit has about half the noise of one sample, and the flow's curvature
+/// over 20 ms is negligible).
+const CELL_WINDOW: usize = 20;
 
-/// The learning key of a pellet class and opening.
-pub fn learn_key(class: &str, baffle_mm: f64) -> String {
-    format!("{class}@{baffle_mm:.1}mm")
+/// The least-squares line through `samples` (time ms, value), evaluated at `t`; None with
+/// fewer than `CELL_WINDOW` samples.
+fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
+    if samples.len() < CELL_WINDOW {
+        return None;
+    }
+    let n = samples.len() as f64;
+    let (st, sm) = samples
+        .iter()
+        .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x, b + y));
+    let (mt, mm) = (st / n, sm / n);
+    let (num, den) = samples.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
+        (a + (x - mt) * (y - mm), b + (x - mt) * (x - mt))
+    });
+    if den <= 0.0 {
+        return Some(mm);
+    }
+    Some(mm + num / den * (t - mt))
 }
 
 /// Program states.
@@ -793,6 +806,7 @@ impl Program {
         }
         self.counters.estimated_g += feed.estimated_g;
         let grams = measured.unwrap_or(feed.estimated_g);
+        self.learned.dispensed(grams);
         self.rations
             .record_fed(feed.intent.tag, grams, tick.wall_ms);
         self.acq.last_fed = Some((feed.intent.tag, tick.mono_ms));
@@ -832,6 +846,13 @@ impl Program {
                 "bin level sensor reports no feed".into(),
             );
         } else if inp.get(DI::BinHasFeed) {
+            // Fed again after the sensor reported empty: a refill (the fill term restarts).
+            if self.alarms.contains(&Alarm::BinEmpty) {
+                let dispensed_g = self.learned.hopper.dispensed_g;
+                self.learned
+                    .refill_seen(self.cfg.feed.learning.noise_sd_pct);
+                self.emit(io, tick, EventKind::RefillSeen { dispensed_g });
+            }
             self.clear(io, tick, Alarm::BinEmpty);
         }
         let servo = self.cfg.servo.clone();
@@ -1003,9 +1024,17 @@ impl Program {
                         // (it is mostly mass in the air and in the closing stroke).
                         let (scale, fitted) = self.flow_scale(now, start, net, &mut feed);
                         feed.preact_scale = scale;
-                        // The straight-line fit of the steady flow is a less noisy reading
-                        // of the trough than one sample.
-                        fitted.unwrap_or(net) >= feed.intent.target_g - feed.preact_g * scale
+                        // A straight-line fit is a less noisy reading of the trough than one
+                        // sample: over the steady flow once there is one, else over the last
+                        // few samples (short feeds close before the flow is steady).
+                        feed.cell_window.push_back((now, net));
+                        if feed.cell_window.len() > CELL_WINDOW {
+                            feed.cell_window.pop_front();
+                        }
+                        let reading = fitted
+                            .or_else(|| line_at(feed.cell_window.make_contiguous(), now))
+                            .unwrap_or(net);
+                        reading >= feed.intent.target_g - feed.preact_g * scale
                             || now - start
                                 >= feed.intent.hold_ms * self.cfg.feed.gravimetric.max_hold_factor
                     }
@@ -1236,10 +1265,15 @@ impl Program {
         let limits = self.cfg.servo.limits();
         let closed = 0.0;
         let key = learn_key(&profile.pellet_class, profile.baffle_mm);
-        let rate_factor = match self.cfg.feed.mode {
-            DosingMode::Learning => self.learned.rate_factor.get(&key).copied().unwrap_or(1.0),
-            _ => 1.0,
+        let factors = match self.cfg.feed.mode {
+            DosingMode::Learning => {
+                self.learned
+                    .planning_factors(&self.cfg.feed.learning, &key, grams)
+            }
+            _ => (1.0, 1.0),
         };
+        let rate_factor = factors.0 * factors.1;
+        let dispensed_before_g = self.learned.hopper.dispensed_g;
         let curve = curve.scaled_to(
             profile.baffle_mm,
             curve.rate_g_per_s(profile.baffle_mm) * rate_factor,
@@ -1340,11 +1374,14 @@ impl Program {
                 key,
                 rate_factor,
                 preact_g,
+                factors,
+                dispensed_before_g,
                 cell_last: None,
                 unsettled: false,
                 settle_samples: Default::default(),
                 close_done_ms: None,
                 flow_samples: Vec::new(),
+                cell_window: Default::default(),
                 model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm),
                 preact_scale: 1.0,
             }),
@@ -1454,20 +1491,46 @@ impl Program {
         }
         match mode {
             DosingMode::Learning => {
-                let l = &self.cfg.feed.learning;
-                let bound = l.max_step_pct / 100.0;
-                let step = ratio.powf(l.gain).clamp(1.0 - bound, 1.0 + bound);
-                self.learned
-                    .rate_factor
-                    .insert(key.clone(), feed.rate_factor * step);
+                let update = self.learned.observe_rate(
+                    &self.cfg.feed.learning,
+                    &key,
+                    ratio,
+                    feed.factors,
+                    feed.dispensed_before_g,
+                    feed.intent.target_g,
+                );
+                match update {
+                    RateUpdate::Class { .. } => {}
+                    RateUpdate::Fill {
+                        detected,
+                        knee_g,
+                        slope_per_kg,
+                    } => {
+                        if detected {
+                            self.emit(
+                                io,
+                                tick,
+                                EventKind::FillFall {
+                                    knee_g,
+                                    slope_pct_per_kg: slope_per_kg * 100.0,
+                                },
+                            );
+                        }
+                    }
+                    RateUpdate::FillDropped => self.emit(io, tick, EventKind::FillFallDropped),
+                }
             }
             _ => {
                 let g = &self.cfg.feed.gravimetric;
                 // The preact used was preact_g * scale; normalised back to the model's flow.
                 let over = measured_g - feed.intent.target_g;
                 let scale = feed.preact_scale.max(1e-6);
-                let p =
-                    (feed.preact_g + g.preact_gain * over / scale).clamp(0.0, feed.intent.target_g);
+                // The first overshoots are averaged (gain 1/(n+1)): the initial preact is a
+                // model estimate and may be far off; then the gain settles at preact_gain.
+                let n = self.learned.preact_feeds.entry(key.clone()).or_insert(0);
+                let gain = (1.0 / (f64::from(*n) + 1.0)).max(g.preact_gain);
+                *n += 1;
+                let p = (feed.preact_g + gain * over / scale).clamp(0.0, feed.intent.target_g);
                 self.learned.preact_g.insert(key.clone(), p);
             }
         }

@@ -1,0 +1,569 @@
+//! Online flow learning for mode `learning`, as plain data the daemon persists
+//! (`state_dir/learned.json`).
+//!
+//! Two terms multiply the rate table's flow:
+//! - a **rate factor per pellet class and opening** (the learning key), estimated by a scalar
+//!   Kalman filter on the log of measured/predicted mass: the first feeds of a key move the
+//!   factor almost the whole way (the prior is wide), later ones by little (the gain falls
+//!   towards the floor set by the allowed drift), so feed-to-feed scatter is averaged instead
+//!   of followed. Every step is bounded (`max_step_pct`); a bounded step keeps the part it
+//!   could not apply as uncertainty, so the next gains stay high.
+//! - a **hopper fill term** shared by all keys: the rate of a bin falls as it nears empty,
+//!   for every pellet class at once. A one-sided CUSUM of the feeds' normalised innovations
+//!   detects a sustained common fall; the fall is then modelled as a hinge in the mass
+//!   dispensed since the last refill (knee and slope fitted by least squares to the last few
+//!   feeds' innovations). While the term is active the class factors do not learn, and the
+//!   class updates made by the feeds beyond the fitted knee are undone, so after a refill
+//!   (seen as the bin level sensor turning from empty to fed) the class factors are the ones of
+//!   a full bin. The hinge of a cycle is kept as the prior of the next one (refills are assumed
+//!   to go to the same level). A term that does not fit a significant fall is dropped.
+//!
+//! Everything is a function of the feeds' measurements and the bin sensor: no clock, no I/O.
+
+use std::collections::BTreeMap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::config::LearningConfig;
+
+/// Ratios kept per key for the outlier screen.
+pub const LEARN_HISTORY: usize = 9;
+
+/// The learning key of a pellet class and opening.
+pub fn learn_key(class: &str, baffle_mm: f64) -> String {
+    format!("{class}@{baffle_mm:.1}mm")
+}
+
+/// What the program has learned, per pellet class and opening (persisted by the daemon).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Learned {
+    /// Class factor: measured over the rate table's flow (the fill term excluded).
+    pub rate_factor: BTreeMap<String, f64>,
+    /// Gravimetric preact, g.
+    pub preact_g: BTreeMap<String, f64>,
+    /// Gravimetric feeds each preact has learned from.
+    #[serde(default)]
+    pub preact_feeds: BTreeMap<String, u32>,
+    /// The latest accepted measured/predicted ratios (outlier screen).
+    #[serde(default)]
+    pub history: BTreeMap<String, Vec<f64>>,
+    /// Variance of each class factor's log and the feeds it has learned from.
+    #[serde(default)]
+    pub uncertainty: BTreeMap<String, Uncertainty>,
+    /// The hopper fill term.
+    #[serde(default)]
+    pub hopper: HopperTerm,
+}
+
+/// How well a class factor is known.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Uncertainty {
+    /// Variance of ln(factor).
+    pub var_ln: f64,
+    /// Feeds learned from.
+    pub feeds: u32,
+}
+
+/// A fall of the rate with the mass dispensed since the refill: ln(h) = slope · (d − knee)
+/// beyond the knee, 0 before it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Hinge {
+    /// Mass dispensed since the refill where the fall begins, g.
+    pub knee_g: f64,
+    /// d ln(rate) / d(mass dispensed), per kg (negative for a fall).
+    pub slope_per_kg: f64,
+    /// The previous cycle's slope this fit is pulled towards (one point's weight at 1 kg).
+    #[serde(default)]
+    pub prior_slope_per_kg: Option<f64>,
+    /// (mass dispensed at the feed's middle g, ln residual against the class factor),
+    /// including a few feeds before the fall (they place the knee).
+    #[serde(default)]
+    pub points: Vec<(f64, f64)>,
+    /// Without a prior the knee is fitted too, no later than this (the start of the
+    /// detecting feed), g.
+    #[serde(default)]
+    pub knee_latest_g: Option<f64>,
+}
+
+impl Hinge {
+    /// ln of the fill factor at `dispensed_g`.
+    pub fn ln_factor(&self, dispensed_g: f64) -> f64 {
+        self.slope_per_kg * ((dispensed_g - self.knee_g).max(0.0) / 1000.0)
+    }
+
+    /// Sums of x·y and x² over the points, x = kg beyond the knee.
+    fn sums(&self) -> (f64, f64) {
+        self.points.iter().fold((0.0, 0.0), |(sxy, sxx), &(d, y)| {
+            let x = (d - self.knee_g).max(0.0) / 1000.0;
+            (sxy + x * y, sxx + x * x)
+        })
+    }
+
+    /// Least-squares slope through the knee, pulled towards the prior if there is one; without
+    /// a prior the knee is the one (on a 25 g grid, up to `knee_latest_g`) whose hinge leaves
+    /// the least squared residual.
+    fn refit(&mut self) {
+        if let (None, Some(latest)) = (self.prior_slope_per_kg, self.knee_latest_g) {
+            let first = self
+                .points
+                .iter()
+                .map(|p| p.0)
+                .fold(f64::INFINITY, f64::min)
+                .min(latest);
+            let mut best = (f64::INFINITY, self.knee_g);
+            let steps = ((latest - first) / 25.0).ceil().max(0.0) as usize;
+            for i in 0..=steps {
+                self.knee_g = (first + 25.0 * i as f64).min(latest);
+                let (sxy, sxx) = self.sums();
+                let b = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+                let sse: f64 = self
+                    .points
+                    .iter()
+                    .map(|&(d, y)| (y - b * (d - self.knee_g).max(0.0) / 1000.0).powi(2))
+                    .sum();
+                if sse < best.0 {
+                    best = (sse, self.knee_g);
+                }
+            }
+            self.knee_g = best.1;
+        }
+        let (mut sxy, mut sxx) = self.sums();
+        if let Some(b0) = self.prior_slope_per_kg {
+            sxy += b0;
+            sxx += 1.0;
+        }
+        if sxx > 0.0 {
+            self.slope_per_kg = sxy / sxx;
+        }
+    }
+
+    /// The points alone show a fall at two standard errors (noise `sd_ln` per feed), and the
+    /// hinge explains them: the RMS of what it leaves of the points beyond the knee is within
+    /// 2.5 noise SD (a class-specific error is not a common fall). With a prior and fewer
+    /// than `FILL_MIN_POINTS` points, the prior is trusted.
+    fn significant(&self, sd_ln: f64) -> bool {
+        if self.prior_slope_per_kg.is_some() && self.points.len() < FILL_MIN_POINTS {
+            return self.slope_per_kg < 0.0;
+        }
+        let (sxy, sxx) = self.sums();
+        if !(sxx > 0.0 && -(sxy / sxx) >= 2.0 * sd_ln / sxx.sqrt()) {
+            return false;
+        }
+        let beyond: Vec<f64> = self
+            .points
+            .iter()
+            .filter(|p| p.0 > self.knee_g)
+            .map(|&(d, y)| y - self.ln_factor(d))
+            .collect();
+        let rms = (beyond.iter().map(|r| r * r).sum::<f64>() / beyond.len().max(1) as f64).sqrt();
+        rms <= 2.5 * sd_ln
+    }
+}
+
+/// One of the latest feeds, kept so that a detection can fit the knee and undo the class
+/// updates made beyond it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunFeed {
+    pub key: String,
+    /// Mass dispensed since the refill before and at the middle of the feed, g.
+    pub before_g: f64,
+    pub mid_g: f64,
+    /// ln(measured / the rate table's prediction).
+    pub ln_total: f64,
+    /// The key's class factor and uncertainty before this feed (None: the key was new).
+    pub factor_before: Option<(f64, Uncertainty)>,
+}
+
+/// The hopper fill term's state.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct HopperTerm {
+    /// Mass dispensed since the last refill seen by the bin level sensor, g.
+    pub dispensed_g: f64,
+    /// Low-side CUSUM of the normalised innovations (≤ 0).
+    pub cusum: f64,
+    /// ln of the fill factor the last learned-from feed was planned with.
+    #[serde(default)]
+    pub last_fill_ln: f64,
+    /// The latest feeds the detector watched, at most `FILL_CONTEXT`.
+    #[serde(default)]
+    pub recent: Vec<RunFeed>,
+    /// The fall of this cycle, once detected.
+    pub active: Option<Hinge>,
+    /// The fall of the previous cycle (prior for this one).
+    pub last_cycle: Option<Hinge>,
+}
+
+/// What one measurement did to the learned state.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RateUpdate {
+    /// The class factor learned (new factor).
+    Class { factor: f64 },
+    /// The fill term learned (class factor unchanged); `detected` on the feed that found it.
+    Fill {
+        detected: bool,
+        knee_g: f64,
+        slope_per_kg: f64,
+    },
+    /// The fill term was dropped: its fit shows no fall.
+    FillDropped,
+}
+
+/// The CUSUM's allowance (in innovation standard deviations) and its detection threshold:
+/// with k = 0.5 and h = 4 a Gaussian stream without a fall raises a false alarm about once
+/// in 340 feeds (and the hinge fit of a false alarm fails its checks within a few feeds),
+/// while a fall of 3 SD per feed is found within two feeds. A lower threshold (h = 3, or
+/// k = 0.25) found the bench's fall no earlier and its false alarms cost more.
+const CUSUM_K: f64 = 0.5;
+const CUSUM_H: f64 = 4.0;
+/// High-side CUSUM of an active term's misses (in noise SD, allowance `DROP_K`) at which it
+/// is dropped: about three feeds that each fell 2.5 SD less than predicted. A young term's
+/// slope is noisy, so single misses of 2 SD must not drop a real fall.
+const DROP_K: f64 = 1.0;
+const CUSUM_DROP: f64 = 4.5;
+/// After a cycle with a fall, the detector watches from this much before its knee, g.
+const FILL_EARLY_G: f64 = 2000.0;
+/// Points before an active term without a prior must show its fall.
+const FILL_MIN_POINTS: usize = 3;
+/// Feeds a key must have learned from before its innovations count for the fill detector.
+const FILL_MIN_FEEDS: u32 = 5;
+/// Feeds the detector must have watched (since the start, a refill or a dropped term) to
+/// place a knee.
+const FILL_MIN_CONTEXT: usize = 4;
+/// The latest feeds that the knee fit sees.
+const FILL_CONTEXT: usize = 8;
+
+impl Learned {
+    /// The class factor and the fill factor to plan a feed of `key` of `grams`.
+    /// The fill factor moves by at most `max_step_pct` from the one the last feed used, as
+    /// a class factor does.
+    pub fn planning_factors(&self, cfg: &LearningConfig, key: &str, grams: f64) -> (f64, f64) {
+        let class = self.rate_factor.get(key).copied().unwrap_or(1.0);
+        let mid = self.hopper.dispensed_g + grams / 2.0;
+        let hinge = self
+            .hopper
+            .active
+            .as_ref()
+            .or(self.hopper.last_cycle.as_ref());
+        let bound = (1.0 + cfg.max_step_pct / 100.0).ln();
+        let last = self.hopper.last_fill_ln;
+        let fill = hinge.map_or(0.0, |h| h.ln_factor(mid));
+        (class, fill.clamp(last - bound, last + bound).exp())
+    }
+
+    /// Mass left the hopper (every completed feed, whatever the mode).
+    pub fn dispensed(&mut self, grams: f64) {
+        if grams.is_finite() && grams > 0.0 {
+            self.hopper.dispensed_g += grams;
+        }
+    }
+
+    /// The bin level sensor saw a refill: the fall of this cycle becomes the next one's prior.
+    pub fn refill_seen(&mut self, noise_sd_pct: f64) {
+        let h = &mut self.hopper;
+        if let Some(mut hinge) = h.active.take() {
+            // Only a fall its own points show is carried to the next cycle.
+            hinge.prior_slope_per_kg = None;
+            if hinge.points.len() >= 2 && hinge.significant(noise_sd_pct / 100.0) {
+                let (sxy, sxx) = hinge.sums();
+                hinge.slope_per_kg = sxy / sxx;
+                hinge.points.clear();
+                h.last_cycle = Some(hinge);
+            }
+        }
+        h.dispensed_g = 0.0;
+        h.last_fill_ln = 0.0;
+        h.cusum = 0.0;
+        h.recent.clear();
+    }
+
+    /// Learns from an accepted (not outlier) feed of `key`: `ratio` is measured over
+    /// predicted, the prediction having used `class_used` × `fill_used`; `grams_before` is
+    /// the mass dispensed since the refill when the feed was planned, `grams` its target.
+    pub fn observe_rate(
+        &mut self,
+        cfg: &LearningConfig,
+        key: &str,
+        ratio: f64,
+        (class_used, fill_used): (f64, f64),
+        grams_before: f64,
+        grams: f64,
+    ) -> RateUpdate {
+        let sd_v = cfg.noise_sd_pct / 100.0;
+        let ln_total = ratio.ln() + class_used.ln() + fill_used.ln();
+        let mid = grams_before + grams / 2.0;
+        let x = self.rate_factor.get(key).copied().unwrap_or(1.0).ln();
+        let h = &mut self.hopper;
+        h.last_fill_ln = fill_used.ln();
+        // A cycle that reaches the previous cycle's knee starts from that fall.
+        if h.active.is_none()
+            && cfg.fill_term
+            && let Some(prior) = &h.last_cycle
+            && mid > prior.knee_g
+        {
+            h.active = Some(Hinge {
+                knee_g: prior.knee_g,
+                slope_per_kg: prior.slope_per_kg,
+                prior_slope_per_kg: Some(prior.slope_per_kg),
+                points: Vec::new(),
+                knee_latest_g: None,
+            });
+            h.cusum = 0.0;
+        }
+        if let Some(hinge) = &mut h.active {
+            // What the hinge predicted for this feed, before it learns from it: a term that
+            // keeps predicting more fall than there is (high-side CUSUM) is dropped.
+            let miss = (ln_total - x - hinge.ln_factor(mid)) / sd_v;
+            h.cusum = (h.cusum + miss - DROP_K).max(0.0);
+            hinge.points.push((mid, ln_total - x));
+            hinge.refit();
+            let (knee_g, slope_per_kg) = (hinge.knee_g, hinge.slope_per_kg);
+            if !hinge.significant(sd_v) || h.cusum >= CUSUM_DROP {
+                h.cusum = 0.0;
+                // A fall that does not show (again): neither this cycle's nor the prior.
+                if hinge.prior_slope_per_kg.is_some() {
+                    h.last_cycle = None;
+                }
+                h.active = None;
+                return RateUpdate::FillDropped;
+            }
+            return RateUpdate::Fill {
+                detected: false,
+                knee_g,
+                slope_per_kg,
+            };
+        }
+        let before = self.uncertainty.get(key).copied();
+        let prior = before.unwrap_or(Uncertainty {
+            var_ln: (cfg.prior_sd_pct / 100.0).powi(2),
+            feeds: 0,
+        });
+        let var = prior.var_ln + (cfg.drift_sd_pct / 100.0).powi(2);
+        let s = var + sd_v * sd_v;
+        let e = ln_total - x;
+        // The CUSUM watches feeds whose factor is known to within about the feed-to-feed
+        // scatter, so that a fall is not confused with a key still being learned; after a
+        // cycle with a fall, only near where that fall began (refills go to the same level).
+        let near_last = h
+            .last_cycle
+            .as_ref()
+            .is_none_or(|last| mid >= last.knee_g - FILL_EARLY_G);
+        if cfg.fill_term
+            && near_last
+            && prior.feeds >= FILL_MIN_FEEDS
+            && prior.var_ln <= 2.0 * sd_v * sd_v
+        {
+            h.recent.push(RunFeed {
+                key: key.to_string(),
+                before_g: grams_before,
+                mid_g: mid,
+                ln_total,
+                factor_before: before.map(|u| (x.exp(), u)),
+            });
+            if h.recent.len() > FILL_CONTEXT {
+                h.recent.remove(0);
+            }
+            let c = (h.cusum + e / s.sqrt() + CUSUM_K).min(0.0);
+            h.cusum = c;
+            if c <= -CUSUM_H && h.recent.len() >= FILL_MIN_CONTEXT {
+                let update = self.detect_fill(sd_v);
+                if update != RateUpdate::FillDropped {
+                    return update;
+                }
+                // No fall fits: the feed teaches its class as any other.
+            }
+        }
+        let k = var / s;
+        let bound = (1.0 + cfg.max_step_pct / 100.0).ln();
+        let step = (k * e).clamp(-bound, bound);
+        let new = Uncertainty {
+            var_ln: (1.0 - k) * var + (k * e - step).powi(2),
+            feeds: prior.feeds + 1,
+        };
+        self.uncertainty.insert(key.to_string(), new);
+        let factor = (x + step).exp();
+        self.rate_factor.insert(key.to_string(), factor);
+        RateUpdate::Class { factor }
+    }
+
+    /// The CUSUM found a common fall: fit the hinge to the latest feeds' innovations and
+    /// undo the class updates made beyond its knee.
+    fn detect_fill(&mut self, sd_v: f64) -> RateUpdate {
+        self.hopper.cusum = 0.0;
+        let recent = self.hopper.recent.clone();
+        let latest = recent.last().map(|f| f.before_g).unwrap_or(0.0);
+        let mut hinge = Hinge {
+            knee_g: latest,
+            slope_per_kg: 0.0,
+            prior_slope_per_kg: None,
+            // The innovation of each feed against the class factor it was planned with.
+            points: recent
+                .iter()
+                .map(|f| {
+                    let x = f.factor_before.map_or(0.0, |(factor, _)| factor.ln());
+                    (f.mid_g, f.ln_total - x)
+                })
+                .collect(),
+            knee_latest_g: Some(latest),
+        };
+        hinge.refit();
+        if hinge.slope_per_kg >= 0.0 || !hinge.significant(sd_v) {
+            return RateUpdate::FillDropped;
+        }
+        let knee_g = hinge.knee_g;
+        let mut restored: BTreeMap<&str, Option<(f64, Uncertainty)>> = BTreeMap::new();
+        for f in recent.iter().filter(|f| f.mid_g > knee_g) {
+            restored.entry(&f.key).or_insert(f.factor_before);
+        }
+        for (key, before) in &restored {
+            match before {
+                Some((factor, u)) => {
+                    self.rate_factor.insert(key.to_string(), *factor);
+                    self.uncertainty.insert(key.to_string(), *u);
+                }
+                None => {
+                    self.rate_factor.remove(*key);
+                    self.uncertainty.remove(*key);
+                }
+            }
+        }
+        let slope_per_kg = hinge.slope_per_kg;
+        self.hopper.active = Some(hinge);
+        self.hopper.recent.clear();
+        self.hopper.cusum = 0.0;
+        RateUpdate::Fill {
+            detected: true,
+            knee_g,
+            slope_per_kg,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> LearningConfig {
+        LearningConfig::default()
+    }
+
+    /// Deterministic standard normal draws (Box–Muller on a fixed LCG).
+    fn normals(n: usize, seed: u64) -> Vec<f64> {
+        let mut s = seed;
+        let mut u = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        (0..n)
+            .map(|_| (-2.0 * u().ln()).sqrt() * (2.0 * std::f64::consts::PI * u()).cos())
+            .collect()
+    }
+
+    /// Feeds `key` with a true factor and 0.3 % scatter, no fill effect; returns the errors.
+    fn run_class(l: &mut Learned, key: &str, truth: f64, noise: &[f64]) -> Vec<f64> {
+        let c = cfg();
+        noise
+            .iter()
+            .map(|z| {
+                let used = l.planning_factors(&c, key, 500.0);
+                let actual = truth * (1.0 + 0.003 * z);
+                let ratio = actual / (used.0 * used.1);
+                let before = l.hopper.dispensed_g;
+                l.observe_rate(&c, key, ratio, used, before, 500.0);
+                l.dispensed(500.0);
+                ratio - 1.0
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_first_feed_moves_the_factor_by_at_most_the_bound_and_later_ones_average() {
+        let mut l = Learned::default();
+        let errs = run_class(&mut l, "A", 0.90, &normals(40, 1));
+        // -10 %: bounded steps of 3 % (ln 1.03) for the first feeds...
+        assert!((errs[0] + 0.10).abs() < 0.01, "{errs:?}");
+        assert!(
+            (errs[1] - (0.90 * 1.03 - 1.0) / 1.03).abs() < 0.01,
+            "{errs:?}"
+        );
+        // ...then the scatter is averaged: the factor ends within 0.2 % of the truth (the
+        // steady gain leaves ~0.1 % SD of estimation noise), not following the last feed.
+        let f = l.rate_factor["A"];
+        assert!((f / 0.90 - 1.0).abs() < 0.002, "{f}");
+        assert!(l.uncertainty["A"].var_ln < (0.003f64).powi(2));
+    }
+
+    #[test]
+    fn a_common_fall_is_detected_and_the_class_factors_are_those_of_a_full_bin_after_refill() {
+        let mut l = Learned::default();
+        let noise = normals(200, 7);
+        let c = cfg();
+        let truth = [("A", 1.03), ("B", 0.97), ("C", 0.92)];
+        let mut detected = 0;
+        let mut errs_fall = Vec::new();
+        for (i, z) in noise.iter().enumerate().take(60) {
+            let (key, t) = truth[i % 3];
+            let before = l.hopper.dispensed_g;
+            let mid = before + 250.0;
+            // The rate falls 1.25 %/kg after 20 kg.
+            let fall = 1.0 - 0.0125 * ((mid - 20_000.0).max(0.0) / 1000.0);
+            let used = l.planning_factors(&c, key, 500.0);
+            let actual = t * fall * (1.0 + 0.003 * z);
+            let ratio = actual / (used.0 * used.1);
+            if mid > 20_000.0 {
+                errs_fall.push(ratio - 1.0);
+            }
+            let u = l.observe_rate(&c, key, ratio, used, before, 500.0);
+            if let RateUpdate::Fill { detected: true, .. } = u {
+                detected += 1;
+            }
+            l.dispensed(500.0);
+        }
+        assert_eq!(detected, 1, "one detection");
+        let hinge = l.hopper.active.clone().expect("active fill term");
+        assert!((hinge.knee_g - 20_000.0).abs() < 1_500.0, "{hinge:?}");
+        assert!((hinge.slope_per_kg + 0.0125).abs() < 0.005, "{hinge:?}");
+        // The class factors kept the full bin's values.
+        for (key, t) in truth {
+            let f = l.rate_factor[key];
+            assert!((f / t - 1.0).abs() < 0.004, "{key}: {f} vs {t}");
+        }
+        // Once tracked, the last feeds of the fall are within 0.8 % although the fall is 5 %.
+        for e in &errs_fall[errs_fall.len() - 4..] {
+            assert!(e.abs() < 0.008, "{errs_fall:?}");
+        }
+        l.refill_seen(0.3);
+        assert_eq!(l.hopper.dispensed_g, 0.0);
+        assert!(l.hopper.active.is_none() && l.hopper.last_cycle.is_some());
+        assert_eq!(l.planning_factors(&c, "A", 500.0).1, 1.0);
+    }
+
+    #[test]
+    fn scatter_alone_raises_no_fill_term_that_survives() {
+        // 600 feeds of three keys without any fall: a false alarm may happen (about one in
+        // 900 feeds), but its fit shows no significant fall and is dropped.
+        let mut l = Learned::default();
+        let c = cfg();
+        let noise = normals(600, 3);
+        let mut active_feeds = 0;
+        for (i, z) in noise.iter().enumerate() {
+            let key = ["A", "B", "C"][i % 3];
+            let used = l.planning_factors(&c, key, 500.0);
+            let ratio = (1.0 + 0.003 * z) / (used.0 * used.1);
+            let before = l.hopper.dispensed_g;
+            l.observe_rate(&c, key, ratio, used, before, 500.0);
+            l.dispensed(500.0);
+            if l.hopper.active.is_some() {
+                active_feeds += 1;
+            }
+            if i % 50 == 49 {
+                l.refill_seen(0.3);
+            }
+        }
+        assert!(
+            active_feeds <= 12,
+            "fill term active for {active_feeds} feeds"
+        );
+    }
+}
