@@ -41,6 +41,9 @@ pub struct Learned {
     pub rate_factor: BTreeMap<String, f64>,
     /// Gravimetric preact, g.
     pub preact_g: BTreeMap<String, f64>,
+    /// Gravimetric: the load cell's usual slope at the close over the table's rate.
+    #[serde(default)]
+    pub flow_ratio: BTreeMap<String, f64>,
     /// Gravimetric feeds each preact has learned from.
     #[serde(default)]
     pub preact_feeds: BTreeMap<String, u32>,

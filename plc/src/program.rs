@@ -106,9 +106,14 @@ pub struct Feed {
     pub cell_window: std::collections::VecDeque<(f64, f64)>,
     pub model_rate_g_per_s: f64,
     pub preact_scale: f64,
+    /// Gravimetric: the latest slope of the load cell over the model's rate.
+    pub flow_ratio: Option<f64>,
 }
 
 pub use crate::learning::{LEARN_HISTORY, Learned, RateUpdate, learn_key};
+
+/// Share of each feed's load-cell slope ratio taken into its profile's typical one.
+const FLOW_RATIO_GAIN: f64 = 0.2;
 
 /// Samples of the short straight-line fit of a gravimetric reading (20 ms at a 1 ms scan:
 /// the end value of the fit has about half the noise of one sample, and the flow's curvature
@@ -1384,6 +1389,7 @@ impl Program {
                 cell_window: Default::default(),
                 model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm),
                 preact_scale: 1.0,
+                flow_ratio: None,
             }),
         })
     }
@@ -1404,9 +1410,10 @@ impl Program {
         Some(inp.scale?.grams - feed.scale_before_g?)
     }
 
-    /// This feed's flow relative to the model's, from a least-squares slope of the load cell
-    /// over the hold once the flow reaching the scale is steady (1 until there are 50 ms of
-    /// samples; bounded to ±10 % so a disturbed reading cannot swing the preact).
+    /// This feed's flow relative to the usual one of its profile, from a least-squares slope
+    /// of the load cell over the hold once the flow reaching the scale is steady (1 until
+    /// there are 50 ms of samples; bounded to ±10 % so a disturbed reading cannot swing the
+    /// preact).
     fn flow_scale(
         &self,
         now: f64,
@@ -1443,8 +1450,19 @@ impl Program {
         // (50 ms of samples count half).
         let window_ms = now - feed.flow_samples[0].0;
         let w = window_ms / (window_ms + 50.0);
-        let raw = (slope * 1000.0 / feed.model_rate_g_per_s).clamp(0.9, 1.1);
-        (1.0 + (raw - 1.0) * w, Some(mm + slope * (now - mt)))
+        let raw = slope * 1000.0 / feed.model_rate_g_per_s;
+        let fitted = Some(mm + slope * (now - mt));
+        feed.flow_ratio = Some(raw);
+        // Relative to what the load cell usually shows for this profile at this point of a
+        // feed (the table's rate may be off, and the lagging cell shows less than the flow
+        // early on); the first feed of a profile only teaches that.
+        match self.learned.flow_ratio.get(&feed.key) {
+            Some(&typical) if typical > 0.0 => {
+                let r = (raw / typical).clamp(0.9, 1.1);
+                (1.0 + (r - 1.0) * w, fitted)
+            }
+            _ => (1.0, fitted),
+        }
     }
 
     /// A reading that does not move while the gate is open, after the first feed should have
@@ -1532,6 +1550,10 @@ impl Program {
                 *n += 1;
                 let p = (feed.preact_g + gain * over / scale).clamp(0.0, feed.intent.target_g);
                 self.learned.preact_g.insert(key.clone(), p);
+                if let Some(raw) = feed.flow_ratio.filter(|r| r.is_finite() && *r > 0.0) {
+                    let typical = self.learned.flow_ratio.entry(key.clone()).or_insert(raw);
+                    *typical += FLOW_RATIO_GAIN * (raw - *typical);
+                }
             }
         }
         let rate_factor = self.learned.rate_factor.get(&key).copied().unwrap_or(1.0);
