@@ -274,3 +274,25 @@ fn learning_finds_the_fall_near_empty_and_keeps_the_full_bin_factor_across_refil
         "mean |error| on the fall: {f_with:.3} % with the term, {f_without:.3} % without"
     );
 }
+
+#[test]
+fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() {
+    // 2 % flow scatter: a 300 g feed closes with about 180 g still to come (in the air, in the
+    // cell's lag, in the closing stroke), so a preact that ignored this feed's flow would
+    // scatter by about 2 % x 180 g = 3.6 g (1.2 %, mean abs ~1 %). The slope of the last
+    // ~100 ms alone brings that to 0.40 % (measured with the matched filter disabled); the
+    // matched filter, which uses the whole hold so far, to 0.27 %. The bound sits between.
+    let mut g = station(DosingMode::Gravimetric, |l| {
+        let p = &mut l.config.plant;
+        p.load_cell_noise_g = 0.3;
+        p.load_cell_resolution_g = 0.1;
+        p.load_cell_tau_s = 0.08;
+        p.in_flight_delay_s = 0.15;
+        p.flow_sd_rel = 0.02;
+    });
+    let grav = feeds(&mut g, 30);
+    let late = &grav[10..];
+    let mae = late.iter().map(|m| err_pct(*m).abs()).sum::<f64>() / late.len() as f64;
+    eprintln!("matched filter: mean abs error {mae:.3} % after ten feeds");
+    assert!(mae < 0.33, "mean abs error {mae} %: {late:?}");
+}

@@ -44,6 +44,10 @@ pub struct Learned {
     /// Gravimetric: the load cell's usual slope at the close over the table's rate.
     #[serde(default)]
     pub flow_ratio: BTreeMap<String, f64>,
+    /// Gravimetric: each profile's mean net reading at each ms of the hold (the matched
+    /// filter's template; rebuilt by the first feed after a start, not persisted).
+    #[serde(skip)]
+    pub templates: BTreeMap<String, Vec<f64>>,
     /// Gravimetric feeds each preact has learned from.
     #[serde(default)]
     pub preact_feeds: BTreeMap<String, u32>,

@@ -108,9 +108,20 @@ pub struct Feed {
     pub preact_scale: f64,
     /// Gravimetric: the latest slope of the load cell over the model's rate.
     pub flow_ratio: Option<f64>,
+    /// Gravimetric: (ms since the hold began, net reading) of every scan of the hold.
+    pub curve: Vec<(f64, f64)>,
 }
 
 pub use crate::learning::{LEARN_HISTORY, Learned, RateUpdate, learn_key};
+
+/// Template readings below this are noise and do not count in the matched filter, g.
+const MATCH_MIN_G: f64 = 2.0;
+/// Half-width of the template's central difference, samples.
+const MATCH_DIFF: usize = 5;
+/// Longest template kept (ms of hold at a 1 ms scan).
+const MATCH_MAX_SAMPLES: usize = 5000;
+/// Share of each feed's readings taken into its profile's template.
+const TEMPLATE_GAIN: f64 = 0.2;
 
 /// Share of each feed's load-cell slope ratio taken into its profile's typical one.
 const FLOW_RATIO_GAIN: f64 = 0.2;
@@ -1027,7 +1038,9 @@ impl Program {
                         }
                         // The preact scales with the flow the load cell sees in this feed
                         // (it is mostly mass in the air and in the closing stroke).
-                        let (scale, fitted) = self.flow_scale(now, start, net, &mut feed);
+                        let (slope_scale, fitted) = self.flow_scale(now, start, net, &mut feed);
+                        feed.curve.push((now - start, net));
+                        let scale = self.matched_scale(&feed).unwrap_or(slope_scale);
                         feed.preact_scale = scale;
                         // A straight-line fit is a less noisy reading of the trough than one
                         // sample: over the steady flow once there is one, else over the last
@@ -1390,6 +1403,7 @@ impl Program {
                 model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm),
                 preact_scale: 1.0,
                 flow_ratio: None,
+                curve: Vec::new(),
             }),
         })
     }
@@ -1462,6 +1476,84 @@ impl Program {
                 (1.0 + (r - 1.0) * w, fitted)
             }
             _ => (1.0, fitted),
+        }
+    }
+
+    /// This feed's flow relative to its profile's usual one, by a matched filter: the hold's
+    /// readings so far against the profile's template (the mean reading of its earlier feeds at
+    /// the same time since the hold began). The flow scatters as a factor on the whole curve,
+    /// so the least-squares factor uses every sample, the early curved ones included, not a
+    /// short slope. The estimate is shrunk towards 1 by its standard error against the
+    /// feed-to-feed scatter and bounded to ±10 %. None without a template yet.
+    fn matched_scale(&self, feed: &Feed) -> Option<f64> {
+        let template = self.learned.templates.get(&feed.key)?;
+        // Regressors: the template and its time derivative (a shift of the curve by a scan
+        // or two, from where the hold's start fell within a scan, is not a flow change).
+        let slope_at = |i: usize| -> Option<f64> {
+            let (a, b) = (i.checked_sub(MATCH_DIFF)?, i + MATCH_DIFF);
+            Some((template.get(b)? - template.get(a)?) / (2 * MATCH_DIFF) as f64)
+        };
+        let (mut smm, mut smd, mut sdd, mut sym, mut syd) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        let mut used = Vec::new();
+        for &(t, y) in &feed.curve {
+            let i = t.round() as usize;
+            if let (Some(&m), Some(d)) = (template.get(i), slope_at(i))
+                && m > MATCH_MIN_G
+            {
+                smm += m * m;
+                smd += m * d;
+                sdd += d * d;
+                sym += y * m;
+                syd += y * d;
+                used.push((y, m, d));
+            }
+        }
+        let det = smm * sdd - smd * smd;
+        if used.len() < 10 || det <= 1e-9 * smm * sdd {
+            return None;
+        }
+        let f = (sym * sdd - syd * smd) / det;
+        let c = (syd * smm - sym * smd) / det;
+        let resid = (used
+            .iter()
+            .map(|(y, m, d)| (y - f * m - c * d).powi(2))
+            .sum::<f64>()
+            / (used.len() - 2) as f64)
+            .sqrt();
+        // Variance of f: resid² times the (1,1) element of the inverse normal matrix.
+        let se2 = resid * resid * sdd / det;
+        let prior = (self.cfg.feed.learning.noise_sd_pct / 100.0).powi(2);
+        let w = prior / (prior + se2);
+        Some((1.0 + (f - 1.0) * w).clamp(0.9, 1.1))
+    }
+
+    /// Folds a completed gravimetric feed's readings into its profile's template.
+    fn learn_template(&mut self, feed: &Feed) {
+        let template = self.learned.templates.entry(feed.key.clone()).or_default();
+        let first = template.is_empty();
+        for &(t, y) in &feed.curve {
+            let i = t.round() as usize;
+            if i >= MATCH_MAX_SAMPLES {
+                break;
+            }
+            if template.len() <= i {
+                template.resize(i + 1, f64::NAN);
+            }
+            let m = &mut template[i];
+            *m = if first || m.is_nan() {
+                y
+            } else {
+                *m + TEMPLATE_GAIN * (y - *m)
+            };
+        }
+        // Indices a scan skipped take their neighbour's value.
+        for i in 1..template.len() {
+            if template[i].is_nan() {
+                template[i] = template[i - 1];
+            }
+        }
+        if template.first().is_some_and(|m| m.is_nan()) {
+            template[0] = 0.0;
         }
     }
 
@@ -1550,6 +1642,7 @@ impl Program {
                 *n += 1;
                 let p = (feed.preact_g + gain * over / scale).clamp(0.0, feed.intent.target_g);
                 self.learned.preact_g.insert(key.clone(), p);
+                self.learn_template(feed);
                 if let Some(raw) = feed.flow_ratio.filter(|r| r.is_finite() && *r > 0.0) {
                     let typical = self.learned.flow_ratio.entry(key.clone()).or_insert(raw);
                     *typical += FLOW_RATIO_GAIN * (raw - *typical);
