@@ -82,6 +82,131 @@ impl Exec {
         out
     }
 
+    /// `[f(chunk 0), f(chunk 1), ...]` over fixed chunks of `0..n`, in order (not flattened).
+    pub fn map_chunks<R, F>(&self, n: usize, chunk: usize, f: F) -> Vec<R>
+    where
+        R: Send,
+        F: Fn(Range<usize>) -> R + Sync + Send,
+    {
+        let chunk = chunk.max(1);
+        let nc = n.div_ceil(chunk);
+        let range = |c: usize| c * chunk..((c + 1) * chunk).min(n);
+        match self {
+            Exec::Serial => (0..nc).map(|c| f(range(c))).collect(),
+            Exec::Parallel(p) => {
+                use rayon::prelude::*;
+                p.install(|| (0..nc).into_par_iter().map(|c| f(range(c))).collect())
+            }
+        }
+    }
+
+    /// Items that own contiguous runs of a second array (bodies and their spheres):
+    /// `f(items[a..b], starts[a], runs[starts[a]..starts[b]])` over fixed chunks `a..b` of
+    /// `chunk` items; `starts` has one entry per item plus the end. Results in chunk order.
+    pub fn for_runs<A, B, R, F>(
+        &self,
+        chunk: usize,
+        items: &mut [A],
+        starts: &[u32],
+        runs: &mut [B],
+        f: F,
+    ) -> Vec<R>
+    where
+        A: Send,
+        B: Send,
+        R: Send,
+        F: Fn(&mut [A], usize, &mut [B]) -> R + Sync + Send,
+    {
+        let chunk = chunk.max(1);
+        let n = items.len();
+        assert_eq!(starts.len(), n + 1, "one run start per item plus the end");
+        let mut jobs = Vec::with_capacity(n.div_ceil(chunk));
+        let (mut it, mut rs) = (items, runs);
+        let mut a = 0;
+        while a < n {
+            let b = (a + chunk).min(n);
+            let (x, rest) = std::mem::take(&mut it).split_at_mut(b - a);
+            it = rest;
+            let (y, rest) = std::mem::take(&mut rs).split_at_mut((starts[b] - starts[a]) as usize);
+            rs = rest;
+            jobs.push((x, starts[a] as usize, y));
+            a = b;
+        }
+        match self {
+            Exec::Serial => jobs.into_iter().map(|(x, s, y)| f(x, s, y)).collect(),
+            Exec::Parallel(p) => {
+                use rayon::prelude::*;
+                p.install(|| {
+                    jobs.into_par_iter()
+                        .with_max_len(1)
+                        .map(|(x, s, y)| f(x, s, y))
+                        .collect()
+                })
+            }
+        }
+    }
+
+    /// The two-phase block loop of the force sums. `blocks` = `[0, s1, ..., n]` partitions
+    /// the spheres; block b gets `acc[blocks[b]..blocks[b + 2]]` (its own and the next
+    /// block's spheres) and its own slots `p[pstart[blocks[b]]..pstart[blocks[b + 1]]]`,
+    /// `w[wstart[..]..]`. All even blocks run (in parallel: their `acc` ranges are disjoint),
+    /// then all odd blocks. `f(b, s0, s1, acc, p, w)` is called with the block's sphere range
+    /// `s0..s1`; the sum of its results is returned. The order in which any element of `acc`
+    /// is written does not depend on the thread count.
+    #[allow(clippy::too_many_arguments)]
+    pub fn two_phase<A, P, W, F>(
+        &self,
+        blocks: &[u32],
+        acc: &mut [A],
+        pstart: &[u32],
+        p: &mut [P],
+        wstart: &[u32],
+        w: &mut [W],
+        f: F,
+    ) -> u64
+    where
+        A: Send,
+        P: Send,
+        W: Send,
+        F: Fn(usize, usize, usize, &mut [A], &mut [P], &mut [W]) -> u64 + Sync + Send,
+    {
+        let m = blocks.len().saturating_sub(1);
+        let bnd = |b: usize| blocks[b.min(m)] as usize;
+        let mut total = 0;
+        for phase in 0..2 {
+            let ids: Vec<usize> = (phase..m).step_by(2).collect();
+            let accs = split_disjoint(&mut *acc, ids.iter().map(|&b| bnd(b)..bnd(b + 2)));
+            let ps = split_disjoint(
+                &mut *p,
+                ids.iter()
+                    .map(|&b| pstart[bnd(b)] as usize..pstart[bnd(b + 1)] as usize),
+            );
+            let ws = split_disjoint(
+                &mut *w,
+                ids.iter()
+                    .map(|&b| wstart[bnd(b)] as usize..wstart[bnd(b + 1)] as usize),
+            );
+            let jobs: Vec<_> = ids
+                .into_iter()
+                .zip(accs)
+                .zip(ps)
+                .zip(ws)
+                .map(|(((b, a), p), w)| (b, a, p, w))
+                .collect();
+            let run = |(b, a, p, w): (usize, &mut [A], &mut [P], &mut [W])| {
+                f(b, bnd(b), bnd(b + 1), a, p, w)
+            };
+            total += match self {
+                Exec::Serial => jobs.into_iter().map(run).sum::<u64>(),
+                Exec::Parallel(pool) => {
+                    use rayon::prelude::*;
+                    pool.install(|| jobs.into_par_iter().with_max_len(1).map(run).sum::<u64>())
+                }
+            };
+        }
+        total
+    }
+
     /// `f(i, &mut data[i])` for every element.
     pub fn for_each_mut<T, F>(&self, data: &mut [T], f: F)
     where
@@ -118,4 +243,18 @@ impl Exec {
             }
         }
     }
+}
+
+/// Disjoint sub-slices at increasing, non-overlapping `ranges` of `s`.
+fn split_disjoint<T>(mut s: &mut [T], ranges: impl Iterator<Item = Range<usize>>) -> Vec<&mut [T]> {
+    let mut out = Vec::new();
+    let mut base = 0;
+    for r in ranges {
+        let (_, rest) = std::mem::take(&mut s).split_at_mut(r.start - base);
+        let (mid, rest) = rest.split_at_mut(r.end - r.start);
+        out.push(mid);
+        s = rest;
+        base = r.end;
+    }
+    out
 }

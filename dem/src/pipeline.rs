@@ -1,47 +1,91 @@
 //! The time step as a pipeline of named stages over the plain data sets of [`World`]:
 //!
 //! 1. `integrate_positions`: half kick + drift of every body (velocity Verlet), quaternion
-//!    update from ω, periodic wrap;
+//!    update from ω, periodic wrap, and in the same pass the sphere positions and velocities
+//!    from their bodies and the largest sphere displacement since the last neighbour build;
 //! 2. `move_walls`: prescribed wall motion (the baffle lift);
-//! 3. `update_spheres`: sphere positions and velocities from their bodies;
-//! 4. `build_grid`: counting sort of spheres into cells no smaller than the largest sphere
+//! 3. `build_grid`: counting sort of spheres into cells no smaller than the largest sphere
 //!    diameter plus the JKR reach and a skin, over the live spheres' bounding box, periodic
-//!    along x; run only when a sphere has moved more than half the skin since the last build
-//!    (Verlet list);
-//! 5. `detect_pairs`: candidate pairs i < j within contact distance plus skin from the 27
-//!    neighbouring cells (same rebuild rule);
-//! 6. `pair_forces`: Hertz–Mindlin/JKR/rolling per pair, tangential history carried from
-//!    the previous step's sorted contact list;
-//! 7. `wall_forces`: sphere–triangle contacts with their own history;
-//! 8. `accumulate`: sum onto spheres (fixed order) and onto bodies, add gravity;
-//! 9. `integrate_velocities`: second half kick;
-//! 10. `remove_lost`: bodies below `kill_z` are removed; non-finite states stop the run.
+//!    along x; run only when a sphere has moved more than half the skin, or a wall more than
+//!    half the skin, since the last build (Verlet list);
+//! 4. `detect_pairs`: candidate pairs i < j within contact distance plus skin from the 27
+//!    neighbouring cells, as a list of slots per sphere (CSR) that carry the tangential
+//!    history; the histories of the previous list are carried over by a merge (same rule);
+//! 5. `detect_walls`: sphere–triangle candidates within radius plus skin, slots likewise;
+//! 6. `contact_forces`: Hertz–Mindlin/JKR/rolling per pair slot and wall slot, history
+//!    updated in place, forces summed onto the spheres;
+//! 7. `integrate_velocities`: sphere sums onto bodies plus gravity, second half kick, and
+//!    removal of bodies below `kill_z` (non-finite states stop the run).
 //!
-//! Parallel loops go through [`crate::exec::Exec`] (fixed work split, ordered gathers) and
-//! the force sums run in a fixed order, so serial and parallel runs agree bit for bit.
+//! Inside [`World::run`] stage 7 of one step and stage 1 of the next are one pass over the
+//! bodies, counted as `kick_drift`.
+//!
+//! **Determinism.** Every parallel loop goes through [`crate::exec::Exec`], whose work split
+//! depends only on the data. The force sums use a partition of the spheres into blocks chosen
+//! at each neighbour build so that the pairs of block b only reach into blocks b and b + 1;
+//! the even blocks run first (in parallel, each writing only its own two blocks), then the
+//! odd ones. Every sphere's force is therefore summed in one fixed order whatever the thread
+//! count, and serial and parallel runs agree bit for bit.
 
-use crate::contact::{ContactInput, History, RollingModel, contact_force};
-use crate::mesh::Feature;
-use crate::world::{PairContact, StageCounter, WallContact, World};
+use crate::contact::{ContactInput, History, PairParams, RollingModel, contact_force};
+use crate::mesh::{Feature, Mesh};
+use crate::world::{PairContact, SphereDyn, StageCounter, WallContact, World, Wrench};
 use crate::{DemError, V3};
 use nalgebra::UnitQuaternion;
 use std::time::Instant;
 
 /// Names of the stages, in order (the counters use them).
-pub const STAGES: [&str; 10] = [
+pub const STAGES: [&str; 8] = [
     "integrate_positions",
     "move_walls",
-    "update_spheres",
     "build_grid",
     "detect_pairs",
-    "pair_forces",
-    "wall_forces",
-    "accumulate",
+    "detect_walls",
+    "contact_forces",
     "integrate_velocities",
-    "remove_lost",
+    "kick_drift",
 ];
 
-/// Re-used buffers of the pipeline.
+/// What the body pass does with the forces of the step that ends.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Finish {
+    /// Nothing (first half of a run, or sphere states only).
+    Nothing,
+    /// Sum the sphere forces onto the bodies only (set-up).
+    Sum,
+    /// Sum, second half kick, removal below `kill_z`.
+    Kick,
+}
+
+/// Per-chunk result of the body pass.
+#[derive(Debug, Default)]
+struct PassOut {
+    max_disp2: f64,
+    removed: Vec<u32>,
+    bad: Option<usize>,
+}
+
+/// Bodies per work item of the body loops (fixed: does not depend on the thread count).
+const BODY_CHUNK: usize = 512;
+
+/// One candidate pair of the Verlet list; the first sphere i is the CSR row.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct PairSlot {
+    pub(crate) j: u32,
+    /// In contact at the end of the last step (a JKR neck may then persist at δ < 0).
+    pub(crate) touch: bool,
+    pub(crate) hist: History,
+}
+
+/// One candidate sphere–triangle contact; `tri` = mesh index << 20 | triangle index.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct WallSlot {
+    pub(crate) tri: u32,
+    pub(crate) touch: bool,
+    pub(crate) hist: History,
+}
+
+/// Re-used buffers of the pipeline: grid, Verlet lists with their histories, blocks.
 #[derive(Debug, Default)]
 pub(crate) struct Scratch {
     cell_of: Vec<u32>,
@@ -49,38 +93,314 @@ pub(crate) struct Scratch {
     cell_items: Vec<u32>,
     dims: [usize; 3],
     inv_h: V3,
-    pairs: Vec<(u32, u32)>,
-    /// Start of sphere i's run in the previous (sorted) contact list.
-    prev_start: Vec<u32>,
     reach: f64,
     /// Grid origin of the last build (the live spheres' bounding box).
     lo: V3,
+    skin: f64,
+    /// Pair slots of sphere i: `pslots[pstart[i]..pstart[i + 1]]`, partners ascending.
+    pub(crate) pstart: Vec<u32>,
+    pub(crate) pslots: Vec<PairSlot>,
+    /// Wall slots of sphere i: `wslots[wstart[i]..wstart[i + 1]]`, triangles ascending.
+    pub(crate) wstart: Vec<u32>,
+    pub(crate) wslots: Vec<WallSlot>,
+    /// Sphere blocks of the force sums (see the module notes).
+    blocks: Vec<u32>,
+    /// First sphere of each body, plus the total (bodies own contiguous sphere runs).
+    bstart: Vec<u32>,
     /// Positions at the last neighbour-list build.
     build_pos: Vec<V3>,
-    skin: f64,
+    /// First vertex of each mesh at the last build (walls move).
+    build_mesh: Vec<Option<V3>>,
+    /// Largest squared sphere displacement since the last build (from the position pass).
+    max_disp2: f64,
     pub(crate) need_rebuild: bool,
     pub(crate) builds: u64,
 }
 
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct PairResult {
-    i: u32,
-    j: u32,
-    hist: History,
-    f: V3,
-    ti: V3,
-    tj: V3,
+/// Read-only data of the contact kernel.
+struct Ctx<'a> {
+    sph: &'a [SphereDyn],
+    radius: &'a [f64],
+    smat: &'a [u8],
+    smass: &'a [f64],
+    sactive: &'a [bool],
+    pair: &'a [PairParams],
+    n_mat: usize,
+    meshes: &'a [Mesh],
+    wall_pair: &'a [Vec<PairParams>],
+    pstart: &'a [u32],
+    wstart: &'a [u32],
+    periodic: Option<f64>,
+    rolling: RollingModel,
+    dt: f64,
+    /// Store the updated tangential springs (false in the set-up force evaluation).
+    update: bool,
 }
 
-#[derive(Debug, Clone, Copy)]
-struct WallResult {
-    c: WallContact,
-    f: V3,
-    t: V3,
+#[inline(always)]
+fn min_image(periodic: Option<f64>, mut d: V3) -> V3 {
+    if let Some(l) = periodic {
+        d.x -= l * (d.x / l).round();
+    }
+    d
+}
+
+impl Ctx<'_> {
+    /// Force on i (and torques on i and j) of one pair slot; updates the slot.
+    #[inline(always)]
+    fn pair(&self, i: usize, slot: &mut PairSlot) -> Option<(V3, V3, V3)> {
+        let j = slot.j as usize;
+        let (si, sj) = (&self.sph[i], &self.sph[j]);
+        let d = min_image(self.periodic, si.pos - sj.pos);
+        let dist2 = d.norm_squared();
+        let (ri, rj) = (self.radius[i], self.radius[j]);
+        let p = &self.pair[self.smat[i] as usize * self.n_mat + self.smat[j] as usize];
+        let sum = ri + rj;
+        if !self.sactive[j] || (p.work_adhesion <= 0.0 && dist2 >= sum * sum) {
+            *slot = PairSlot {
+                j: slot.j,
+                ..Default::default()
+            };
+            return None;
+        }
+        let dist = dist2.sqrt();
+        let delta = sum - dist;
+        let r_eff = ri * rj / sum;
+        if delta <= 0.0 && (!slot.touch || p.work_adhesion <= 0.0 || delta < p.break_overlap(r_eff))
+        {
+            *slot = PairSlot {
+                j: slot.j,
+                ..Default::default()
+            };
+            return None;
+        }
+        let n = d * (1.0 / dist);
+        let (cri, crj) = (ri - 0.5 * delta, rj - 0.5 * delta);
+        let v_rel = (si.vel + si.omega.cross(&(-n * cri))) - (sj.vel + sj.omega.cross(&(n * crj)));
+        let (mi, mj) = (self.smass[i], self.smass[j]);
+        let mut hist = if slot.touch {
+            slot.hist
+        } else {
+            History::default()
+        };
+        let o = contact_force(
+            p,
+            &ContactInput {
+                n,
+                delta,
+                r_eff,
+                m_eff: mi * mj / (mi + mj),
+                v_rel,
+            },
+            &mut hist,
+            self.dt,
+        );
+        // (A slot out of contact always holds a zero spring, so skipping the store in the
+        // set-up evaluation keeps new contacts at zero.)
+        if self.update {
+            slot.hist = hist;
+        }
+        slot.touch = true;
+        let f = o.force;
+        let mut ti = (-n * cri).cross(&f);
+        let mut tj = (n * crj).cross(&(-f));
+        match self.rolling {
+            RollingModel::None => {}
+            RollingModel::Directional => {
+                let m = p.rolling_friction * o.fn_total;
+                let (wi, wj) = (si.omega.norm(), sj.omega.norm());
+                if wi > 0.0 {
+                    ti -= si.omega * (m * ri / wi);
+                }
+                if wj > 0.0 {
+                    tj -= sj.omega * (m * rj / wj);
+                }
+            }
+            RollingModel::Cdt => {
+                let mut w = si.omega - sj.omega;
+                w -= n * w.dot(&n);
+                let wm = w.norm();
+                if wm > 0.0 {
+                    let tr = w * (p.rolling_friction * o.fn_elastic.abs() * r_eff / wm);
+                    ti -= tr;
+                    tj += tr;
+                }
+            }
+        }
+        Some((f, ti, tj))
+    }
+
+    /// Wall forces and torques on sphere i from its wall slots (updated); returns contacts.
+    #[inline]
+    fn walls(
+        &self,
+        i: usize,
+        slots: &mut [WallSlot],
+        cand: &mut Vec<(usize, V3, Feature, f64)>,
+        f_out: &mut V3,
+        t_out: &mut V3,
+    ) -> u64 {
+        let s = &self.sph[i];
+        let r = self.radius[i];
+        cand.clear();
+        for (k, slot) in slots.iter().enumerate() {
+            let (mi, ti) = ((slot.tri >> 20) as usize, (slot.tri & 0xFFFFF) as usize);
+            let t = &self.meshes[mi].current[ti];
+            let h = (s.pos - t.a).dot(&t.n);
+            if h.abs() >= r {
+                continue;
+            }
+            let (q, feat) = t.closest(&s.pos);
+            let d2 = (s.pos - q).norm_squared();
+            if d2 < r * r && d2 > 0.0 {
+                cand.push((k, q, feat, d2.sqrt()));
+            }
+        }
+        let mut kept = 0;
+        let mut next = 0;
+        for k in 0..slots.len() {
+            // Candidates are in slot order; slots without a candidate lose their history.
+            let ci = (next < cand.len() && cand[next].0 == k).then(|| {
+                next += 1;
+                next - 1
+            });
+            let Some(ci) = ci else {
+                slots[k].touch = false;
+                slots[k].hist = History::default();
+                continue;
+            };
+            let (_, q, feat, dist) = cand[ci];
+            if feat != Feature::Face {
+                // An edge or vertex point that lies on the plane of a face contact of the
+                // same sphere is a seam of a flat or concave wall: the face contact already
+                // carries it.
+                let on_face = cand.iter().any(|&(kj, _, fj, _)| {
+                    fj == Feature::Face && {
+                        let tj = slots[kj].tri;
+                        let t = &self.meshes[(tj >> 20) as usize].current[(tj & 0xFFFFF) as usize];
+                        (q - t.a).dot(&t.n).abs() < 1e-9
+                    }
+                });
+                // Two triangles sharing the edge give the same point: keep the first.
+                let dup = cand[..ci]
+                    .iter()
+                    .any(|c| c.2 != Feature::Face && (c.1 - q).norm_squared() < 1e-20);
+                if on_face || dup {
+                    slots[k].touch = false;
+                    slots[k].hist = History::default();
+                    continue;
+                }
+            }
+            let mi = (slots[k].tri >> 20) as usize;
+            let n = (s.pos - q) * (1.0 / dist);
+            let delta = r - dist;
+            let p = &self.wall_pair[mi][self.smat[i] as usize];
+            let cr = r - 0.5 * delta;
+            let v_rel = s.vel + s.omega.cross(&(-n * cr)) - self.meshes[mi].velocity;
+            let mut hist = if slots[k].touch {
+                slots[k].hist
+            } else {
+                History::default()
+            };
+            let mut pw = *p;
+            pw.work_adhesion = 0.0;
+            let o = contact_force(
+                &pw,
+                &ContactInput {
+                    n,
+                    delta,
+                    r_eff: r,
+                    m_eff: self.smass[i],
+                    v_rel,
+                },
+                &mut hist,
+                self.dt,
+            );
+            if self.update {
+                slots[k].hist = hist;
+            }
+            slots[k].touch = true;
+            let mut t = (-n * cr).cross(&o.force);
+            let w = match self.rolling {
+                RollingModel::None => V3::zeros(),
+                RollingModel::Directional => s.omega,
+                RollingModel::Cdt => s.omega - n * s.omega.dot(&n),
+            };
+            let wm = w.norm();
+            if wm > 0.0 {
+                let fnm = if self.rolling == RollingModel::Cdt {
+                    o.fn_elastic.abs()
+                } else {
+                    o.fn_total
+                };
+                t -= w * (p.rolling_friction * fnm * r / wm);
+            }
+            *f_out += o.force;
+            *t_out += t;
+            kept += 1;
+        }
+        kept
+    }
+
+    /// All contacts of the spheres of block `b` = `[s0, s1)`; `acc` covers spheres
+    /// `[s0, s0 + acc.len())`, `ps`/`ws` are the block's slots. Returns contacts kept.
+    fn block(
+        &self,
+        s0: usize,
+        s1: usize,
+        first: bool,
+        acc: &mut [Wrench],
+        ps: &mut [PairSlot],
+        ws: &mut [WallSlot],
+    ) -> u64 {
+        if first {
+            acc.iter_mut().for_each(|a| *a = Wrench::default());
+        }
+        let (p0, w0) = (self.pstart[s0] as usize, self.wstart[s0] as usize);
+        let mut cand = Vec::new();
+        let mut live = 0;
+        for i in s0..s1 {
+            let pr = self.pstart[i] as usize - p0..self.pstart[i + 1] as usize - p0;
+            let wr = self.wstart[i] as usize - w0..self.wstart[i + 1] as usize - w0;
+            if !self.sactive[i] {
+                for s in &mut ps[pr] {
+                    *s = PairSlot {
+                        j: s.j,
+                        ..Default::default()
+                    };
+                }
+                for s in &mut ws[wr] {
+                    *s = WallSlot {
+                        tri: s.tri,
+                        ..Default::default()
+                    };
+                }
+                continue;
+            }
+            let (mut fi, mut ti) = (V3::zeros(), V3::zeros());
+            for slot in &mut ps[pr] {
+                if let Some((f, t_i, t_j)) = self.pair(i, slot) {
+                    fi += f;
+                    ti += t_i;
+                    let a = &mut acc[slot.j as usize - s0];
+                    a.force -= f;
+                    a.torque += t_j;
+                    live += 1;
+                }
+            }
+            if !wr.is_empty() {
+                live += self.walls(i, &mut ws[wr], &mut cand, &mut fi, &mut ti);
+            }
+            let a = &mut acc[i - s0];
+            a.force += fi;
+            a.torque += ti;
+        }
+        live
+    }
 }
 
 impl World {
-    fn timed<F: FnOnce(&mut World) -> u64>(&mut self, k: usize, f: F) {
+    fn timed<R, F: FnOnce(&mut World) -> (u64, R)>(&mut self, k: usize, f: F) -> R {
         if self.counters.len() != STAGES.len() {
             self.counters = STAGES
                 .iter()
@@ -91,11 +411,12 @@ impl World {
                 .collect();
         }
         let t0 = Instant::now();
-        let items = f(self);
+        let (items, r) = f(self);
         let c = &mut self.counters[k];
         c.calls += 1;
         c.seconds += t0.elapsed().as_secs_f64();
         c.items += items;
+        r
     }
 
     /// Resets the stage counters.
@@ -103,170 +424,257 @@ impl World {
         self.counters.clear();
     }
 
-    /// Advances `n` steps.
+    /// Advances `n` steps. Between two steps of one call the second half kick of a step and
+    /// the first half kick and drift of the next run in one pass over the bodies (the same
+    /// operations in the same order as separate steps, so results do not depend on how a run
+    /// is split into calls). After an [`DemError::Unstable`] error the state is not
+    /// meaningful.
     pub fn run(&mut self, n: u64) -> Result<(), DemError> {
-        for _ in 0..n {
-            self.step()?;
+        if n == 0 {
+            return Ok(());
+        }
+        if !self.forces_ready {
+            self.prepare()?;
+        }
+        self.timed(0, |w| {
+            w.body_pass(Finish::Nothing, true);
+            (w.bodies.len() as u64, ())
+        });
+        for k in 0..n {
+            self.time += self.cfg.dt;
+            self.timed(1, |w| {
+                let t = w.time;
+                w.meshes.iter_mut().for_each(|m| m.update(t));
+                (w.meshes.len() as u64, ())
+            });
+            self.forces(true)?;
+            let last = k + 1 == n;
+            let bad = self.timed(if last { 6 } else { 7 }, |w| {
+                (w.bodies.len() as u64, w.body_pass(Finish::Kick, !last))
+            });
+            self.steps += 1;
+            if let Some(b) = bad {
+                return Err(DemError::Unstable {
+                    step: self.steps,
+                    problem: format!(
+                        "body {b} has a non-finite position or velocity (time step too large?)"
+                    ),
+                });
+            }
         }
         Ok(())
     }
 
     /// One time step.
     pub fn step(&mut self) -> Result<(), DemError> {
-        if !self.forces_ready {
-            self.prepare()?;
-        }
-        self.timed(0, |w| w.integrate_positions());
-        self.time += self.cfg.dt;
-        self.timed(1, |w| {
-            let t = w.time;
-            w.meshes.iter_mut().for_each(|m| m.update(t));
-            w.meshes.len() as u64
-        });
-        self.timed(2, |w| w.update_spheres());
-        self.forces()?;
-        self.timed(8, |w| w.integrate_velocities());
-        let mut bad = None;
-        self.timed(9, |w| {
-            let (n, b) = w.remove_lost();
-            bad = b;
-            n
-        });
-        self.steps += 1;
-        if let Some(b) = bad {
-            return Err(DemError::Unstable {
-                step: self.steps,
-                problem: format!(
-                    "body {b} has a non-finite position or velocity (time step too large?)"
-                ),
-            });
-        }
-        Ok(())
+        self.run(1)
     }
 
-    /// Computes sphere states and forces for the current positions (before the first step).
+    /// Computes sphere states and forces for the current positions (before the first step,
+    /// and after any change to the bodies or walls). Like LIGGGHTS's set-up, this force
+    /// evaluation does not advance the tangential springs.
     pub fn prepare(&mut self) -> Result<(), DemError> {
+        let mut bstart = Vec::with_capacity(self.bodies.len() + 1);
+        let mut next = 0u32;
+        for (k, b) in self.bodies.iter().enumerate() {
+            if b.first_sphere != next {
+                return Err(DemError::Config(format!(
+                    "body {k} starts at sphere {} but its spheres must follow body {} (at {next})",
+                    b.first_sphere,
+                    k.saturating_sub(1)
+                )));
+            }
+            bstart.push(next);
+            next += b.n_spheres;
+        }
+        if next as usize != self.radius.len() {
+            return Err(DemError::Config(format!(
+                "bodies own {next} spheres, the world has {}",
+                self.radius.len()
+            )));
+        }
+        bstart.push(next);
+        self.scratch.bstart = bstart;
         self.sactive = self
             .sbody
             .iter()
             .map(|&b| self.bodies[b as usize].active)
             .collect();
+        self.wrench.resize(self.radius.len(), Wrench::default());
         let t = self.time;
         self.meshes.iter_mut().for_each(|m| m.update(t));
         for b in &mut self.bodies {
             b.omega = b.omega_from_angmom();
         }
-        self.update_spheres();
+        self.body_pass(Finish::Nothing, false);
         self.scratch.need_rebuild = true;
-        self.forces()?;
+        self.forces(false)?;
+        self.body_pass(Finish::Sum, false);
         self.forces_ready = true;
         Ok(())
     }
 
-    /// True when some sphere has moved more than half the skin since the last build.
-    fn moved_past_skin(&self) -> bool {
+    /// True when some sphere or wall has moved more than half the skin since the last build.
+    fn needs_rebuild(&self) -> bool {
         let s = &self.scratch;
         if s.need_rebuild || s.build_pos.len() != self.sph.len() {
             return true;
         }
         let lim = 0.25 * s.skin * s.skin;
-        self.sph
+        if s.max_disp2 > lim {
+            return true;
+        }
+        self.meshes
             .iter()
-            .zip(&s.build_pos)
-            .any(|(a, b)| self.min_image(a.pos - b).norm_squared() > lim)
+            .zip(&s.build_mesh)
+            .any(|(m, b)| match (m.current.first(), b) {
+                (Some(t), Some(a)) => (t.a - a).norm_squared() > lim,
+                (None, None) => false,
+                _ => true,
+            })
+            || s.build_mesh.len() != self.meshes.len()
     }
 
-    fn forces(&mut self) -> Result<(), DemError> {
-        if self.moved_past_skin() {
-            let mut err = None;
-            self.timed(3, |w| match w.build_grid() {
-                Ok(n) => n,
-                Err(e) => {
-                    err = Some(e);
-                    0
-                }
-            });
-            if let Some(e) = err {
-                return Err(e);
-            }
-            self.timed(4, |w| w.detect_pairs());
+    fn forces(&mut self, update: bool) -> Result<(), DemError> {
+        if self.needs_rebuild() {
+            self.timed(2, |w| match w.build_grid() {
+                Ok(n) => (n, Ok(())),
+                Err(e) => (0, Err(e)),
+            })?;
+            self.timed(3, |w| (w.detect_pairs(), ()));
+            self.timed(4, |w| (w.detect_walls(), ()));
+            self.make_blocks();
             let s = &mut self.scratch;
             s.build_pos.clear();
             s.build_pos.extend(self.sph.iter().map(|x| x.pos));
+            s.build_mesh = self
+                .meshes
+                .iter()
+                .map(|m| m.current.first().map(|t| t.a))
+                .collect();
+            s.max_disp2 = 0.0;
             s.need_rebuild = false;
             s.builds += 1;
         }
-        self.timed(5, |w| w.pair_forces());
-        self.timed(6, |w| w.wall_forces());
-        self.timed(7, |w| w.accumulate());
+        self.timed(5, |w| (w.contact_forces(update), ()));
         Ok(())
     }
 
-    fn integrate_positions(&mut self) -> u64 {
+    /// The pass over the bodies. First (`finish`) the sphere sums onto the bodies plus
+    /// gravity, the second half kick and the removal of bodies below `kill_z`; then (when
+    /// `start`) the next step's half kick and drift; then, unless only the sums were asked
+    /// for, the sphere states from their bodies and the largest displacement since the last
+    /// neighbour build. Returns the first body with a non-finite state.
+    fn body_pass(&mut self, finish: Finish, start: bool) -> Option<usize> {
+        let g = self.cfg.gravity;
         let dt = self.cfg.dt;
+        let kill_z = self.cfg.kill_z;
+        let time = self.time;
         let per = self.cfg.periodic_x;
-        self.exec.for_each_mut(&mut self.bodies, |_, b| {
-            if !b.active {
-                return;
+        let spheres = finish != Finish::Sum;
+        let (acc, local, build) = (&self.wrench, &self.local, &self.scratch.build_pos);
+        let check = build.len() == local.len();
+        let out = self.exec.for_runs(
+            BODY_CHUNK,
+            &mut self.bodies,
+            &self.scratch.bstart,
+            &mut self.sph,
+            |bodies, s0, sph| {
+                let mut r = PassOut::default();
+                let mut k = 0;
+                for (q, b) in bodies.iter_mut().enumerate() {
+                    let n = b.n_spheres as usize;
+                    let sp = &mut sph[k..k + n];
+                    if finish != Finish::Nothing {
+                        let mut f = b.mass * g;
+                        let mut t = V3::zeros();
+                        for (s, a) in sp.iter().zip(&acc[s0 + k..s0 + k + n]) {
+                            f += a.force;
+                            t += s.off.cross(&a.force) + a.torque;
+                        }
+                        b.force = f;
+                        b.torque = t;
+                        if finish == Finish::Kick && b.active {
+                            b.vel += b.force * (0.5 * dt / b.mass);
+                            b.angmom += b.torque * (0.5 * dt);
+                            b.omega = b.omega_from_angmom();
+                            if !(b.pos.x.is_finite()
+                                && b.pos.y.is_finite()
+                                && b.pos.z.is_finite()
+                                && b.vel.norm_squared().is_finite())
+                            {
+                                r.bad.get_or_insert(q);
+                            } else if b.pos.z < kill_z {
+                                r.removed.push(q as u32);
+                                b.active = false;
+                                b.removed_at = Some(time);
+                                b.vel = V3::zeros();
+                                b.angmom = V3::zeros();
+                                b.omega = V3::zeros();
+                            }
+                        }
+                    }
+                    if start && b.active {
+                        b.vel += b.force * (0.5 * dt / b.mass);
+                        b.angmom += b.torque * (0.5 * dt);
+                        b.omega = b.omega_from_angmom();
+                        b.pos += b.vel * dt;
+                        let w = b.omega * dt;
+                        // A single sphere's orientation never enters a force: skip it.
+                        if n > 1 && w.norm_squared() > 0.0 {
+                            b.q = UnitQuaternion::from_scaled_axis(w) * b.q;
+                            b.q.renormalize_fast();
+                        }
+                        if let Some(l) = per {
+                            b.pos.x -= l * (b.pos.x / l).floor();
+                        }
+                    }
+                    if spheres {
+                        for (m, s) in sp.iter_mut().enumerate() {
+                            let off = if n == 1 {
+                                V3::zeros()
+                            } else {
+                                b.q.transform_vector(&local[s0 + k + m])
+                            };
+                            let mut pos = b.pos + off;
+                            if let Some(l) = per {
+                                pos.x -= l * (pos.x / l).floor();
+                            }
+                            *s = SphereDyn {
+                                pos,
+                                vel: b.vel + b.omega.cross(&off),
+                                omega: b.omega,
+                                off,
+                            };
+                            if check && b.active {
+                                let d2 = min_image(per, pos - build[s0 + k + m]).norm_squared();
+                                r.max_disp2 = r.max_disp2.max(d2);
+                            }
+                        }
+                    }
+                    k += n;
+                }
+                r
+            },
+        );
+        let mut bad = None;
+        if spheres {
+            self.scratch.max_disp2 = 0.0;
+        }
+        for (c, r) in out.into_iter().enumerate() {
+            for q in r.removed {
+                let b = &self.bodies[c * BODY_CHUNK + q as usize];
+                let a = b.first_sphere as usize;
+                self.sactive[a..a + b.n_spheres as usize]
+                    .iter_mut()
+                    .for_each(|x| *x = false);
             }
-            b.vel += b.force * (0.5 * dt / b.mass);
-            b.angmom += b.torque * (0.5 * dt);
-            b.omega = b.omega_from_angmom();
-            b.pos += b.vel * dt;
-            let w = b.omega * dt;
-            // A single sphere's orientation never enters a force: skip it.
-            if b.n_spheres > 1 && w.norm_squared() > 0.0 {
-                b.q = UnitQuaternion::from_scaled_axis(w) * b.q;
-                b.q.renormalize_fast();
+            if bad.is_none() {
+                bad = r.bad.map(|q| c * BODY_CHUNK + q);
             }
-            if let Some(l) = per {
-                b.pos.x -= l * (b.pos.x / l).floor();
-            }
-        });
-        self.bodies.len() as u64
-    }
-
-    fn integrate_velocities(&mut self) -> u64 {
-        let dt = self.cfg.dt;
-        self.exec.for_each_mut(&mut self.bodies, |_, b| {
-            if !b.active {
-                return;
-            }
-            b.vel += b.force * (0.5 * dt / b.mass);
-            b.angmom += b.torque * (0.5 * dt);
-            b.omega = b.omega_from_angmom();
-        });
-        self.bodies.len() as u64
-    }
-
-    fn update_spheres(&mut self) -> u64 {
-        let bodies = &self.bodies;
-        let local = &self.local;
-        let sbody = &self.sbody;
-        let per = self.cfg.periodic_x;
-        let n = self.radius.len();
-        let old = std::mem::take(&mut self.sph);
-        let mut out = old;
-        self.exec.map_into(n, &mut out, |i| {
-            let b = &bodies[sbody[i] as usize];
-            let off = if b.n_spheres == 1 {
-                V3::zeros()
-            } else {
-                b.q.transform_vector(&local[i])
-            };
-            let mut pos = b.pos + off;
-            if let Some(l) = per {
-                pos.x -= l * (pos.x / l).floor();
-            }
-            crate::world::SphereDyn {
-                pos,
-                vel: b.vel + b.omega.cross(&off),
-                omega: b.omega,
-                off,
-            }
-        });
-        self.sph = out;
-        n as u64
+            self.scratch.max_disp2 = self.scratch.max_disp2.max(r.max_disp2);
+        }
+        bad
     }
 
     fn build_grid(&mut self) -> Result<u64, DemError> {
@@ -281,7 +689,7 @@ impl World {
         // The grid covers the live spheres' bounding box (inside the configured box).
         let (mut lo, mut hi) = (self.cfg.hi, self.cfg.lo);
         for (i, s) in self.sph.iter().enumerate() {
-            if self.bodies[self.sbody[i] as usize].active {
+            if self.sactive[i] {
                 lo = lo.inf(&s.pos);
                 hi = hi.sup(&s.pos);
             }
@@ -322,7 +730,7 @@ impl World {
         s.cell_start.clear();
         s.cell_start.resize(nc + 1, 0);
         for i in 0..n {
-            if !self.bodies[self.sbody[i] as usize].active {
+            if !self.sactive[i] {
                 s.cell_of.push(u32::MAX);
                 continue;
             }
@@ -351,363 +759,328 @@ impl World {
         Ok(n as u64)
     }
 
+    /// New pair slots from the grid, with the histories of the previous slots carried over.
     fn detect_pairs(&mut self) -> u64 {
         let s = &self.scratch;
         let (sph, radius, sbody) = (&self.sph, &self.radius, &self.sbody);
         let dims = s.dims;
         let periodic = self.cfg.periodic_x;
         let reach = s.reach;
-        let this = &*self;
-        let pairs = self
-            .exec
-            .flat_map_chunks(self.radius.len(), self.cfg.chunk, |range| {
-                let mut out = Vec::new();
-                let mut mine: Vec<u32> = Vec::new();
-                for i in range {
-                    let ci = s.cell_of[i];
-                    if ci == u32::MAX {
-                        continue;
+        let n = self.radius.len();
+        let (old_start, old) = (&s.pstart, &s.pslots);
+        let have_old = old_start.len() == n + 1;
+        let parts = self.exec.map_chunks(n, self.cfg.chunk, |range| {
+            let mut counts = Vec::with_capacity(range.len());
+            let mut out = Vec::new();
+            let mut mine: Vec<u32> = Vec::new();
+            for i in range {
+                let ci = s.cell_of[i];
+                if ci == u32::MAX {
+                    counts.push(0u32);
+                    continue;
+                }
+                let ci = ci as usize;
+                let cx = ci % dims[0];
+                let cy = (ci / dims[0]) % dims[1];
+                let cz = ci / (dims[0] * dims[1]);
+                let (pi, ri, bi) = (sph[i].pos, radius[i], sbody[i]);
+                mine.clear();
+                let xs: [usize; 3];
+                let nx: usize;
+                if periodic.is_some() {
+                    xs = [(cx + dims[0] - 1) % dims[0], cx, (cx + 1) % dims[0]];
+                    nx = 3;
+                } else {
+                    let lo = cx.saturating_sub(1);
+                    let hi = (cx + 1).min(dims[0] - 1);
+                    xs = [lo, lo + 1, lo + 2];
+                    nx = hi - lo + 1;
+                }
+                for z in cz.saturating_sub(1)..=(cz + 1).min(dims[2] - 1) {
+                    for y in cy.saturating_sub(1)..=(cy + 1).min(dims[1] - 1) {
+                        for &x in &xs[..nx] {
+                            let c = (z * dims[1] + y) * dims[0] + x;
+                            let (a, b) = (s.cell_start[c] as usize, s.cell_start[c + 1] as usize);
+                            for &j in &s.cell_items[a..b] {
+                                if j as usize <= i || sbody[j as usize] == bi {
+                                    continue;
+                                }
+                                let d = min_image(periodic, pi - sph[j as usize].pos);
+                                let cut = ri + radius[j as usize] + reach;
+                                if d.norm_squared() < cut * cut {
+                                    mine.push(j);
+                                }
+                            }
+                        }
                     }
-                    let ci = ci as usize;
-                    let cx = ci % dims[0];
-                    let cy = (ci / dims[0]) % dims[1];
-                    let cz = ci / (dims[0] * dims[1]);
-                    let (pi, ri, bi) = (sph[i].pos, radius[i], sbody[i]);
-                    mine.clear();
-                    let xs: [usize; 3];
-                    let nx: usize;
-                    if periodic.is_some() {
-                        xs = [(cx + dims[0] - 1) % dims[0], cx, (cx + 1) % dims[0]];
-                        nx = 3;
+                }
+                mine.sort_unstable();
+                // Carry the histories: both lists are sorted by partner.
+                let prev: &[PairSlot] = if have_old {
+                    &old[old_start[i] as usize..old_start[i + 1] as usize]
+                } else {
+                    &[]
+                };
+                let mut k = 0;
+                for &j in &mine {
+                    while k < prev.len() && prev[k].j < j {
+                        k += 1;
+                    }
+                    out.push(if k < prev.len() && prev[k].j == j {
+                        prev[k]
                     } else {
-                        let lo = cx.saturating_sub(1);
-                        let hi = (cx + 1).min(dims[0] - 1);
-                        xs = [lo, lo + 1, lo + 2];
-                        nx = hi - lo + 1;
-                    }
-                    for z in cz.saturating_sub(1)..=(cz + 1).min(dims[2] - 1) {
-                        for y in cy.saturating_sub(1)..=(cy + 1).min(dims[1] - 1) {
-                            for &x in &xs[..nx] {
-                                let c = (z * dims[1] + y) * dims[0] + x;
-                                let (a, b) =
-                                    (s.cell_start[c] as usize, s.cell_start[c + 1] as usize);
-                                for &j in &s.cell_items[a..b] {
-                                    if j as usize <= i || sbody[j as usize] == bi {
-                                        continue;
-                                    }
-                                    let d = this.min_image(pi - sph[j as usize].pos);
-                                    let cut = ri + radius[j as usize] + reach;
-                                    if d.norm_squared() < cut * cut {
-                                        mine.push(j);
-                                    }
-                                }
-                            }
+                        PairSlot {
+                            j,
+                            ..Default::default()
                         }
-                    }
-                    mine.sort_unstable();
-                    out.extend(mine.iter().map(|&j| (i as u32, j)));
+                    });
                 }
-                out
-            });
-        let n = pairs.len() as u64;
-        self.scratch.pairs = pairs;
-        n
+                counts.push(mine.len() as u32);
+            }
+            (counts, out)
+        });
+        let (start, slots) = concat_csr(n, parts);
+        let s = &mut self.scratch;
+        s.pstart = start;
+        s.pslots = slots;
+        s.pslots.len() as u64
     }
 
-    fn pair_forces(&mut self) -> u64 {
-        let dt = self.cfg.dt;
-        let rolling = self.cfg.rolling;
-        let pairs = std::mem::take(&mut self.scratch.pairs);
-        // Index of the previous contacts by first sphere (they are sorted by (i, j)).
-        let mut ps = std::mem::take(&mut self.scratch.prev_start);
-        ps.clear();
-        ps.resize(self.radius.len() + 1, 0);
-        for c in &self.contacts {
-            ps[c.i as usize + 1] += 1;
-        }
-        for k in 0..self.radius.len() {
-            ps[k + 1] += ps[k];
-        }
-        let this = &*self;
-        let prev = &self.contacts;
-        let ps_ref = &ps;
-        let eval = |k: usize| -> Option<PairResult> {
-            let (i, j) = pairs[k];
-            let (iu, ju) = (i as usize, j as usize);
-            if !this.sactive[iu] || !this.sactive[ju] {
-                return None;
-            }
-            let (si, sj) = (&this.sph[iu], &this.sph[ju]);
-            let d = this.min_image(si.pos - sj.pos);
-            let dist = d.norm();
-            let (ri, rj) = (this.radius[iu], this.radius[ju]);
-            let delta = ri + rj - dist;
-            let p = &this.pair[this.smat[iu] as usize * this.n_mat + this.smat[ju] as usize];
-            if delta <= 0.0 && p.work_adhesion <= 0.0 {
-                return None;
-            }
-            let r_eff = ri * rj / (ri + rj);
-            let old = prev[ps_ref[iu] as usize..ps_ref[iu + 1] as usize]
-                .iter()
-                .find(|c| c.j == j)
-                .map(|c| c.hist);
-            if delta <= 0.0
-                && (old.is_none() || p.work_adhesion <= 0.0 || delta < p.break_overlap(r_eff))
-            {
-                return None;
-            }
-            let n = d / dist;
-            let (cri, crj) = (ri - 0.5 * delta, rj - 0.5 * delta);
-            let v_rel =
-                (si.vel + si.omega.cross(&(-n * cri))) - (sj.vel + sj.omega.cross(&(n * crj)));
-            let (mi, mj) = (this.smass[iu], this.smass[ju]);
-            let mut hist = old.unwrap_or_default();
-            let o = contact_force(
-                p,
-                &ContactInput {
-                    n,
-                    delta,
-                    r_eff,
-                    m_eff: mi * mj / (mi + mj),
-                    v_rel,
-                },
-                &mut hist,
-                dt,
-            );
-            let f = o.force;
-            let mut ti = (-n * cri).cross(&f);
-            let mut tj = (n * crj).cross(&(-f));
-            match rolling {
-                RollingModel::None => {}
-                RollingModel::Directional => {
-                    let m = p.rolling_friction * o.fn_total;
-                    let (wi, wj) = (si.omega.norm(), sj.omega.norm());
-                    if wi > 0.0 {
-                        ti -= si.omega * (m * ri / wi);
-                    }
-                    if wj > 0.0 {
-                        tj -= sj.omega * (m * rj / wj);
-                    }
-                }
-                RollingModel::Cdt => {
-                    let mut w = si.omega - sj.omega;
-                    w -= n * w.dot(&n);
-                    let wm = w.norm();
-                    if wm > 0.0 {
-                        let tr = w * (p.rolling_friction * o.fn_elastic.abs() * r_eff / wm);
-                        ti -= tr;
-                        tj += tr;
-                    }
-                }
-            }
-            Some(PairResult {
-                i,
-                j,
-                hist,
-                f,
-                ti,
-                tj,
-            })
-        };
-        // Only live contacts leave the parallel loop (compact output, fixed chunks, in order).
-        let out: Vec<PairResult> = self
-            .exec
-            .flat_map_chunks(pairs.len(), 4096, |r| r.filter_map(&eval).collect());
-        self.scratch.pairs = pairs;
-        self.scratch.prev_start = ps;
-        // Keep the live contacts (sorted, since the pairs are) and sum forces in pair order.
-        self.contacts.clear();
-        for v in self.sforce.iter_mut() {
-            *v = V3::zeros();
-        }
-        for v in self.storque.iter_mut() {
-            *v = V3::zeros();
-        }
-        for r in &out {
-            self.contacts.push(PairContact {
-                i: r.i,
-                j: r.j,
-                hist: r.hist,
-            });
-            let (i, j) = (r.i as usize, r.j as usize);
-            self.sforce[i] += r.f;
-            self.sforce[j] -= r.f;
-            self.storque[i] += r.ti;
-            self.storque[j] += r.tj;
-        }
-        self.contacts.len() as u64
-    }
-
-    fn wall_forces(&mut self) -> u64 {
-        if self.meshes.iter().all(|m| m.current.is_empty()) {
-            self.wall_contacts.clear();
-            return 0;
-        }
-        let dt = self.cfg.dt;
-        let rolling = self.cfg.rolling;
-        let this = &*self;
-        let prev = &self.wall_contacts;
-        let res: Vec<WallResult> =
-            self.exec
-                .flat_map_chunks(self.radius.len(), self.cfg.chunk, |range| {
-                    let mut out = Vec::new();
-                    let mut cand: Vec<(usize, usize, V3, Feature, f64)> = Vec::new();
-                    for i in range {
-                        if !this.sactive[i] {
-                            continue;
-                        }
-                        let s = &this.sph[i];
-                        let r = this.radius[i];
-                        cand.clear();
-                        for (mi, m) in this.meshes.iter().enumerate() {
-                            for (ti, t) in m.current.iter().enumerate() {
-                                let h = (s.pos - t.a).dot(&t.n);
-                                if h.abs() >= r {
-                                    continue;
-                                }
-                                let (q, feat) = t.closest(&s.pos);
-                                let d2 = (s.pos - q).norm_squared();
-                                if d2 < r * r && d2 > 0.0 {
-                                    cand.push((mi, ti, q, feat, d2.sqrt()));
-                                }
-                            }
-                        }
-                        if cand.is_empty() {
-                            continue;
-                        }
-                        let a = prev.partition_point(|c| (c.s as usize) < i);
-                        let b = prev.partition_point(|c| (c.s as usize) <= i);
-                        let mine = &prev[a..b];
-                        for k in 0..cand.len() {
-                            let (mi, ti, q, feat, dist) = cand[k];
-                            if feat != Feature::Face {
-                                // An edge or vertex point that lies on the plane of a face contact of
-                                // the same sphere is a seam of a flat or concave wall: the face
-                                // contact already carries it.
-                                let on_face = cand.iter().any(|&(mj, tj, _, fj, _)| {
-                                    fj == Feature::Face && {
-                                        let t = &this.meshes[mj].current[tj];
-                                        (q - t.a).dot(&t.n).abs() < 1e-9
-                                    }
-                                });
-                                // Two triangles sharing the edge give the same point: keep the first.
-                                let dup = cand[..k].iter().any(|c| {
-                                    c.3 != Feature::Face && (c.2 - q).norm_squared() < 1e-20
-                                });
-                                if on_face || dup {
-                                    continue;
-                                }
+    /// New wall slots (triangles within radius plus skin), histories carried over.
+    fn detect_walls(&mut self) -> u64 {
+        let s = &self.scratch;
+        let n = self.radius.len();
+        let skin = s.skin;
+        let (old_start, old) = (&s.wstart, &s.wslots);
+        let have_old = old_start.len() == n + 1;
+        let (sph, radius, sactive, meshes) = (&self.sph, &self.radius, &self.sactive, &self.meshes);
+        let parts = self.exec.map_chunks(n, self.cfg.chunk, |range| {
+            let mut counts = Vec::with_capacity(range.len());
+            let mut out = Vec::new();
+            for i in range {
+                let before = out.len();
+                if sactive[i] {
+                    let p = sph[i].pos;
+                    let cut = radius[i] + skin;
+                    let prev: &[WallSlot] = if have_old {
+                        &old[old_start[i] as usize..old_start[i + 1] as usize]
+                    } else {
+                        &[]
+                    };
+                    let mut k = 0;
+                    for (mi, m) in meshes.iter().enumerate() {
+                        for (ti, t) in m.current.iter().enumerate() {
+                            if (p - t.a).dot(&t.n).abs() >= cut
+                                || (p - t.closest(&p).0).norm_squared() >= cut * cut
+                            {
+                                continue;
                             }
                             let tri = ((mi as u32) << 20) | ti as u32;
-                            let n = (s.pos - q) / dist;
-                            let delta = r - dist;
-                            let p = &this.wall_pair[mi][this.smat[i] as usize];
-                            let cr = r - 0.5 * delta;
-                            let v_rel =
-                                s.vel + s.omega.cross(&(-n * cr)) - this.meshes[mi].velocity;
-                            let mut hist = mine
-                                .iter()
-                                .find(|c| c.tri == tri)
-                                .map(|c| c.hist)
-                                .unwrap_or_default();
-                            let mut pw = *p;
-                            pw.work_adhesion = 0.0;
-                            let o = contact_force(
-                                &pw,
-                                &ContactInput {
-                                    n,
-                                    delta,
-                                    r_eff: r,
-                                    m_eff: this.smass[i],
-                                    v_rel,
-                                },
-                                &mut hist,
-                                dt,
-                            );
-                            let mut t = (-n * cr).cross(&o.force);
-                            let w = match rolling {
-                                RollingModel::None => V3::zeros(),
-                                RollingModel::Directional => s.omega,
-                                RollingModel::Cdt => s.omega - n * s.omega.dot(&n),
-                            };
-                            let wm = w.norm();
-                            if wm > 0.0 {
-                                let fnm = if rolling == RollingModel::Cdt {
-                                    o.fn_elastic.abs()
-                                } else {
-                                    o.fn_total
-                                };
-                                t -= w * (p.rolling_friction * fnm * r / wm);
+                            while k < prev.len() && prev[k].tri < tri {
+                                k += 1;
                             }
-                            out.push(WallResult {
-                                c: WallContact {
-                                    s: i as u32,
+                            out.push(if k < prev.len() && prev[k].tri == tri {
+                                prev[k]
+                            } else {
+                                WallSlot {
                                     tri,
-                                    hist,
-                                },
-                                f: o.force,
-                                t,
+                                    ..Default::default()
+                                }
                             });
                         }
                     }
-                    out
-                });
-        self.wall_contacts.clear();
-        for r in &res {
-            self.wall_contacts.push(r.c);
-            self.sforce[r.c.s as usize] += r.f;
-            self.storque[r.c.s as usize] += r.t;
-        }
-        // Sorted by (sphere, tri) for the next step's lookups.
-        self.wall_contacts.sort_unstable_by_key(|c| (c.s, c.tri));
-        res.len() as u64
-    }
-
-    fn accumulate(&mut self) -> u64 {
-        let g = self.cfg.gravity;
-        let (sf, st, sph) = (&self.sforce, &self.storque, &self.sph);
-        self.exec.for_each_mut(&mut self.bodies, |_, b| {
-            let mut f = b.mass * g;
-            let mut t = V3::zeros();
-            let a = b.first_sphere as usize;
-            for k in a..a + b.n_spheres as usize {
-                f += sf[k];
-                t += sph[k].off.cross(&sf[k]) + st[k];
+                }
+                counts.push((out.len() - before) as u32);
             }
-            b.force = f;
-            b.torque = t;
+            (counts, out)
         });
-        self.bodies.len() as u64
+        let (start, slots) = concat_csr(n, parts);
+        let s = &mut self.scratch;
+        s.wstart = start;
+        s.wslots = slots;
+        s.wslots.len() as u64
     }
 
-    fn remove_lost(&mut self) -> (u64, Option<usize>) {
-        let mut removed = 0;
-        let mut bad = None;
-        for (k, b) in self.bodies.iter_mut().enumerate() {
-            if !b.active {
-                continue;
+    /// Sphere blocks such that the pairs of block b reach only into blocks b and b + 1:
+    /// the next boundary lies beyond every partner of the spheres before the current one.
+    fn make_blocks(&mut self) {
+        let n = self.radius.len();
+        let s = &mut self.scratch;
+        let min_len = (n / 64).clamp(8, 256);
+        // `far`: one past the largest partner of the spheres before i.
+        let mut blocks = vec![0u32];
+        let mut far = 0usize;
+        let mut next = min_len.min(n);
+        for i in 0..n {
+            if i == next {
+                blocks.push(i as u32);
+                next = (i + min_len).max(far).min(n);
             }
-            if !(b.pos.x.is_finite()
-                && b.pos.y.is_finite()
-                && b.pos.z.is_finite()
-                && b.vel.norm_squared().is_finite())
-            {
-                bad.get_or_insert(k);
-                continue;
-            }
-            if b.pos.z < self.cfg.kill_z {
-                let a = b.first_sphere as usize;
-                self.sactive[a..a + b.n_spheres as usize]
-                    .iter_mut()
-                    .for_each(|x| *x = false);
-                b.active = false;
-                b.removed_at = Some(self.time);
-                b.vel = V3::zeros();
-                b.angmom = V3::zeros();
-                b.omega = V3::zeros();
-                removed += 1;
+            let (a, b) = (s.pstart[i] as usize, s.pstart[i + 1] as usize);
+            if b > a {
+                far = far.max(s.pslots[b - 1].j as usize + 1);
             }
         }
-        (removed, bad)
+        if n > 0 {
+            blocks.push(n as u32);
+        }
+        s.blocks = blocks;
     }
+
+    fn contact_forces(&mut self, update: bool) -> u64 {
+        let mut acc = std::mem::take(&mut self.wrench);
+        acc.resize(self.radius.len(), Wrench::default());
+        let mut ps = std::mem::take(&mut self.scratch.pslots);
+        let mut ws = std::mem::take(&mut self.scratch.wslots);
+        let s = &self.scratch;
+        let ctx = Ctx {
+            sph: &self.sph,
+            radius: &self.radius,
+            smat: &self.smat,
+            smass: &self.smass,
+            sactive: &self.sactive,
+            pair: &self.pair,
+            n_mat: self.n_mat,
+            meshes: &self.meshes,
+            wall_pair: &self.wall_pair,
+            pstart: &s.pstart,
+            wstart: &s.wstart,
+            periodic: self.cfg.periodic_x,
+            rolling: self.cfg.rolling,
+            dt: self.cfg.dt,
+            update,
+        };
+        let live = self.exec.two_phase(
+            &s.blocks,
+            &mut acc,
+            &s.pstart,
+            &mut ps,
+            &s.wstart,
+            &mut ws,
+            |b, s0, s1, acc, ps, ws| ctx.block(s0, s1, b % 2 == 0, acc, ps, ws),
+        );
+        self.wrench = acc;
+        self.scratch.pslots = ps;
+        self.scratch.wslots = ws;
+        live
+    }
+
+    /// Sphere–sphere contacts (touching slots), sorted by (i, j).
+    pub fn pair_contacts(&self) -> Vec<PairContact> {
+        let s = &self.scratch;
+        let mut out = Vec::new();
+        for i in 0..s.pstart.len().saturating_sub(1) {
+            for p in &s.pslots[s.pstart[i] as usize..s.pstart[i + 1] as usize] {
+                if p.touch {
+                    out.push(PairContact {
+                        i: i as u32,
+                        j: p.j,
+                        hist: p.hist,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Sphere–triangle contacts (touching slots), sorted by (sphere, triangle).
+    pub fn wall_contacts(&self) -> Vec<WallContact> {
+        let s = &self.scratch;
+        let mut out = Vec::new();
+        for i in 0..s.wstart.len().saturating_sub(1) {
+            for w in &s.wslots[s.wstart[i] as usize..s.wstart[i + 1] as usize] {
+                if w.touch {
+                    out.push(WallContact {
+                        s: i as u32,
+                        tri: w.tri,
+                        hist: w.hist,
+                    });
+                }
+            }
+        }
+        out
+    }
+
+    /// Number of sphere–sphere contacts.
+    pub fn n_contacts(&self) -> usize {
+        self.scratch.pslots.iter().filter(|p| p.touch).count()
+    }
+
+    /// Installs contact histories (e.g. from a snapshot); they are matched to the neighbour
+    /// lists at the next build. Contacts must name existing spheres.
+    pub fn set_contact_history(
+        &mut self,
+        pairs: &[PairContact],
+        walls: &[WallContact],
+    ) -> Result<(), DemError> {
+        let n = self.radius.len();
+        let mut p: Vec<PairContact> = pairs.to_vec();
+        p.sort_by_key(|c| (c.i, c.j));
+        let mut w: Vec<WallContact> = walls.to_vec();
+        w.sort_by_key(|c| (c.s, c.tri));
+        if let Some(c) = p
+            .iter()
+            .find(|c| c.i as usize >= n || c.j as usize >= n || c.j <= c.i)
+        {
+            return Err(DemError::Config(format!(
+                "contact ({}, {}) does not name two spheres i < j of {n}",
+                c.i, c.j
+            )));
+        }
+        if let Some(c) = w.iter().find(|c| c.s as usize >= n) {
+            return Err(DemError::Config(format!(
+                "wall contact of sphere {} beyond the {n} spheres",
+                c.s
+            )));
+        }
+        let s = &mut self.scratch;
+        s.pstart = vec![0; n + 1];
+        for c in &p {
+            s.pstart[c.i as usize + 1] += 1;
+        }
+        s.wstart = vec![0; n + 1];
+        for c in &w {
+            s.wstart[c.s as usize + 1] += 1;
+        }
+        for i in 0..n {
+            s.pstart[i + 1] += s.pstart[i];
+            s.wstart[i + 1] += s.wstart[i];
+        }
+        s.pslots = p
+            .iter()
+            .map(|c| PairSlot {
+                j: c.j,
+                touch: true,
+                hist: c.hist,
+            })
+            .collect();
+        s.wslots = w
+            .iter()
+            .map(|c| WallSlot {
+                tri: c.tri,
+                touch: true,
+                hist: c.hist,
+            })
+            .collect();
+        s.need_rebuild = true;
+        self.forces_ready = false;
+        Ok(())
+    }
+}
+
+/// Joins per-chunk (row counts, items) into a CSR start array and the items.
+fn concat_csr<T>(n: usize, parts: Vec<(Vec<u32>, Vec<T>)>) -> (Vec<u32>, Vec<T>) {
+    let total = parts.iter().map(|p| p.1.len()).sum();
+    let mut start = Vec::with_capacity(n + 1);
+    let mut items = Vec::with_capacity(total);
+    start.push(0u32);
+    let mut acc = 0u32;
+    for (counts, it) in parts {
+        for c in counts {
+            acc += c;
+            start.push(acc);
+        }
+        items.extend(it);
+    }
+    (start, items)
 }

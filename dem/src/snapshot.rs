@@ -1,7 +1,10 @@
-//! Saving and restoring body states (positions, orientations, velocities) so that a filled
-//! and settled bed can be reused between runs (the benchmark's set-up cache).
+//! Saving and restoring body states (positions, orientations, velocities) and contact
+//! histories (tangential springs), so that a filled and settled bed can be reused between
+//! runs (the benchmark's set-up cache): a restored run continues exactly as the run that
+//! wrote the snapshot would after its own `prepare`.
 
-use crate::world::World;
+use crate::contact::History;
+use crate::world::{PairContact, WallContact, World};
 use crate::{DemError, V3};
 use nalgebra::{Quaternion, UnitQuaternion};
 use serde::{Deserialize, Serialize};
@@ -12,6 +15,12 @@ pub struct Snapshot {
     pub time: f64,
     /// Per body: x y z, qw qx qy qz, vx vy vz, Lx Ly Lz, active (0/1).
     pub bodies: Vec<[f64; 14]>,
+    /// Sphere–sphere contacts: i, j, tangential spring (x, y, z). Absent in old files.
+    #[serde(default)]
+    pub pairs: Vec<(u32, u32, [f64; 3])>,
+    /// Sphere–wall contacts: sphere, mesh << 20 | triangle, spring.
+    #[serde(default)]
+    pub walls: Vec<(u32, u32, [f64; 3])>,
 }
 
 impl Snapshot {
@@ -41,6 +50,16 @@ impl Snapshot {
                     ]
                 })
                 .collect(),
+            pairs: w
+                .pair_contacts()
+                .iter()
+                .map(|c| (c.i, c.j, c.hist.shear.into()))
+                .collect(),
+            walls: w
+                .wall_contacts()
+                .iter()
+                .map(|c| (c.s, c.tri, c.hist.shear.into()))
+                .collect(),
         }
     }
 
@@ -65,8 +84,32 @@ impl Snapshot {
             .iter()
             .map(|&b| w.bodies[b as usize].active)
             .collect();
-        w.contacts.clear();
-        w.wall_contacts.clear();
+        let hist = |s: &[f64; 3]| History {
+            shear: V3::new(s[0], s[1], s[2]),
+        };
+        let pairs: Vec<PairContact> = self
+            .pairs
+            .iter()
+            .map(|(i, j, s)| PairContact {
+                i: *i,
+                j: *j,
+                hist: hist(s),
+            })
+            .collect();
+        let walls: Vec<WallContact> = self
+            .walls
+            .iter()
+            .map(|(s, tri, h)| WallContact {
+                s: *s,
+                tri: *tri,
+                hist: hist(h),
+            })
+            .collect();
+        w.set_contact_history(&pairs, &walls)
+            .map_err(|e| DemError::Snapshot {
+                path: origin.into(),
+                problem: e.to_string(),
+            })?;
         w.forces_ready = false;
         Ok(())
     }

@@ -94,6 +94,13 @@ pub struct SphereDyn {
     pub off: V3,
 }
 
+/// Force and torque summed on one sphere.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Wrench {
+    pub force: V3,
+    pub torque: V3,
+}
+
 /// A persistent sphere–sphere contact (i < j).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairContact {
@@ -138,17 +145,14 @@ pub struct World {
     pub sactive: Vec<bool>,
     // Sphere state.
     pub sph: Vec<SphereDyn>,
-    pub sforce: Vec<V3>,
-    pub storque: Vec<V3>,
+    /// Contact force and torque on each sphere (from the last force evaluation).
+    pub wrench: Vec<Wrench>,
     // Materials.
     pub n_mat: usize,
     pub pair: Vec<PairParams>,
     pub meshes: Vec<Mesh>,
     /// Wall pair constants per (sphere material, mesh).
     pub wall_pair: Vec<Vec<PairParams>>,
-    /// Contacts (sorted by (i, j) / (s, tri)).
-    pub contacts: Vec<PairContact>,
-    pub wall_contacts: Vec<WallContact>,
     pub counters: Vec<StageCounter>,
     pub(crate) scratch: crate::pipeline::Scratch,
     pub(crate) forces_ready: bool,
@@ -190,14 +194,11 @@ impl World {
             smass: Vec::new(),
             sactive: Vec::new(),
             sph: Vec::new(),
-            sforce: Vec::new(),
-            storque: Vec::new(),
+            wrench: Vec::new(),
             n_mat,
             pair: vec![default; n_mat * n_mat],
             meshes: Vec::new(),
             wall_pair: Vec::new(),
-            contacts: Vec::new(),
-            wall_contacts: Vec::new(),
             counters: Vec::new(),
             scratch: Default::default(),
             forces_ready: false,
@@ -241,8 +242,7 @@ impl World {
             self.smass.push(c.mass);
             self.sactive.push(true);
             self.sph.push(SphereDyn::default());
-            self.sforce.push(V3::zeros());
-            self.storque.push(V3::zeros());
+            self.wrench.push(Wrench::default());
         }
         self.bodies.push(Body {
             pos,
@@ -309,7 +309,7 @@ impl World {
     /// Elastic energy stored in the sphere–sphere and wall contacts (Hertz: 2/5 F δ).
     pub fn elastic_energy(&self) -> f64 {
         let mut e = 0.0;
-        for c in &self.contacts {
+        for c in &self.pair_contacts() {
             let (i, j) = (c.i as usize, c.j as usize);
             let d = self.min_image(self.sph[i].pos - self.sph[j].pos).norm();
             let delta = self.radius[i] + self.radius[j] - d;
@@ -319,7 +319,7 @@ impl World {
                 e += 0.4 * p.normal_elastic(r_eff, delta).0 * delta;
             }
         }
-        for c in &self.wall_contacts {
+        for c in &self.wall_contacts() {
             let (m, t) = ((c.tri >> 20) as usize, (c.tri & 0xFFFFF) as usize);
             let s = c.s as usize;
             let q = self.meshes[m].current[t].closest(&self.sph[s].pos).0;

@@ -76,7 +76,7 @@ fn restitution_two_spheres_matches_input() {
             V3::new(-v / 2.0, 0.0, 0.0),
         );
         w.run(3000).unwrap();
-        assert!(w.contacts.is_empty(), "still in contact");
+        assert!(w.n_contacts() == 0, "still in contact");
         let rel = w.bodies[1].vel.x - w.bodies[0].vel.x;
         let got = rel / v;
         assert!((got / e - 1.0).abs() < 0.03, "e={e} v={v}: got {got}");
@@ -167,7 +167,7 @@ fn jkr_contact_holds_two_spheres_at_negative_overlap() {
     w.add_body(&c, 0, V3::new(-R, 0.0, 0.0), q, V3::new(0.01, 0.0, 0.0));
     w.add_body(&c, 0, V3::new(R, 0.0, 0.0), q, V3::new(-0.01, 0.0, 0.0));
     w.run(4000).unwrap();
-    assert_eq!(w.contacts.len(), 1, "cohesive contact lost");
+    assert_eq!(w.n_contacts(), 1, "cohesive contact lost");
     // Pulled apart faster than the adhesion can hold (kinetic energy ≫ adhesion work),
     // they separate.
     let c2 = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.0), 0.0);
@@ -175,7 +175,7 @@ fn jkr_contact_holds_two_spheres_at_negative_overlap() {
     w2.add_body(&c, 0, V3::new(-R, 0.0, 0.0), q, V3::new(0.01, 0.0, 0.0));
     w2.add_body(&c, 0, V3::new(R, 0.0, 0.0), q, V3::new(-0.01, 0.0, 0.0));
     w2.run(4000).unwrap();
-    assert!(w2.contacts.is_empty(), "non-cohesive pair stuck");
+    assert!(w2.n_contacts() == 0, "non-cohesive pair stuck");
 }
 
 fn rolling_deceleration(model: RollingModel) -> f64 {
@@ -288,12 +288,12 @@ fn energy_is_conserved_without_damping() {
     let mut collisions = 0;
     for _ in 0..10 {
         w.run(100).unwrap();
-        collisions = collisions.max(w.contacts.len());
+        collisions = collisions.max(w.n_contacts());
         let e = w.kinetic_energy() + w.elastic_energy();
         assert!((e / e0 - 1.0).abs() < 5e-3, "energy drift {e} vs {e0}");
     }
     assert!(
-        w.counter("pair_forces").unwrap().items > 100,
+        w.counter("contact_forces").unwrap().items > 100,
         "no collisions happened"
     );
     // With damping the same gas loses energy (the check above can fail).
@@ -318,5 +318,5 @@ fn serial_and_parallel_runs_are_bit_identical() {
         assert_eq!(x.vel, y.vel);
         assert_eq!(x.angmom, y.angmom);
     }
-    assert!(a.counter("pair_forces").unwrap().items > 0);
+    assert!(a.counter("contact_forces").unwrap().items > 0);
 }

@@ -208,7 +208,28 @@ impl WedgeCase {
             Some(f) => Snapshot::load(f)?.apply(&mut w, &f.display().to_string())?,
             None => {
                 w.set_threads(threads)?;
-                w.run(self.settle_steps)?;
+                // Settle in blocks, reporting the state so that "at rest" can be judged.
+                let mut left = self.settle_steps;
+                while left > 0 {
+                    let n = left.min(2000);
+                    w.run(n)?;
+                    left -= n;
+                    let top = w
+                        .bodies
+                        .iter()
+                        .filter(|b| b.active)
+                        .map(|b| b.pos.z)
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    eprintln!(
+                        "settle: step {} t {:.4} s  KE {:.3e} J  max speed {:.3e} m/s  contacts {}  top {:.4} m",
+                        w.steps,
+                        w.time,
+                        w.kinetic_energy(),
+                        w.max_speed(),
+                        w.n_contacts(),
+                        top
+                    );
+                }
                 if let Some(f) = &file {
                     Snapshot::of(&w).save(f)?;
                 }
