@@ -1,8 +1,9 @@
 //! Fast physics checks of the engine against analytic results: restitution (sphere–sphere and
 //! sphere–wall), the sliding threshold on an incline, JKR adhesion holding a contact, rolling
 //! friction deceleration (both rolling forms), free rotation of a clump, energy conservation
-//! without damping, and bit-identical serial and parallel runs. Each runs in about a second
-//! in debug builds.
+//! without damping, bit-identical serial and parallel runs, runs that do not depend on how
+//! they are split into calls, and a snapshot that restores the contact histories. Each runs
+//! in about a second in debug builds.
 
 use dem::V3;
 use dem::clump::{Clump, Rng};
@@ -319,4 +320,59 @@ fn serial_and_parallel_runs_are_bit_identical() {
         assert_eq!(x.angmom, y.angmom);
     }
     assert!(a.counter("contact_forces").unwrap().items > 0);
+}
+
+fn same_bodies(a: &World, b: &World) -> bool {
+    a.bodies
+        .iter()
+        .zip(&b.bodies)
+        .all(|(x, y)| x.pos == y.pos && x.vel == y.vel && x.angmom == y.angmom)
+}
+
+#[test]
+fn runs_do_not_depend_on_how_they_are_split_into_calls() {
+    // `run` fuses the end of one step with the start of the next; `step` does not.
+    let mut a = gas(1, 0.36, 0.4, 3);
+    let mut b = gas(1, 0.36, 0.4, 3);
+    a.cfg.gravity = V3::new(0.0, 0.0, -9.81);
+    b.cfg.gravity = a.cfg.gravity;
+    a.run(300).unwrap();
+    for _ in 0..100 {
+        b.step().unwrap();
+    }
+    b.run(150).unwrap();
+    b.run(50).unwrap();
+    assert!(a.counter("contact_forces").unwrap().items > 0);
+    assert!(same_bodies(&a, &b));
+}
+
+#[test]
+fn snapshot_restores_contact_histories() {
+    use dem::snapshot::Snapshot;
+    let g = V3::new(0.0, 0.0, -9.81);
+    let mut a = gas(1, 0.36, 0.4, 3);
+    a.cfg.gravity = g;
+    a.run(400).unwrap();
+    let snap = Snapshot::of(&a);
+    assert!(
+        !snap.pairs.is_empty() && !snap.walls.is_empty(),
+        "no contacts to restore"
+    );
+    // The restored world and the original both re-evaluate their forces, then continue.
+    let mut b = gas(1, 0.36, 0.4, 3);
+    b.cfg.gravity = g;
+    snap.apply(&mut b, "test").unwrap();
+    let mut c = gas(1, 0.36, 0.4, 3);
+    c.cfg.gravity = g;
+    let mut bare = snap.clone();
+    bare.pairs.clear();
+    bare.walls.clear();
+    bare.apply(&mut c, "test").unwrap();
+    a.prepare().unwrap();
+    for w in [&mut a, &mut b, &mut c] {
+        w.run(200).unwrap();
+    }
+    assert!(same_bodies(&a, &b), "restored run differs");
+    // Without the histories the same restart differs (the check above can fail).
+    assert!(!same_bodies(&a, &c));
 }
