@@ -167,15 +167,47 @@ pub struct ContactOutput {
     pub fn_total: f64,
 }
 
+/// Per-pair constants of the force law that do not depend on the contact (computed once per
+/// force evaluation, not once per contact).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Derived {
+    /// `2 √(5/6) β`: damping coefficient per `√(S m*)`.
+    damp: f64,
+    /// `√(S_t / S_n) = 2 √(G*/E*)`: tangential over normal damping.
+    gt_per_gn: f64,
+}
+
+impl PairParams {
+    /// The contact-independent constants of [`contact_force_with`].
+    pub fn derived(&self) -> Derived {
+        Derived {
+            damp: 2.0 * (5.0f64 / 6.0).sqrt() * self.beta,
+            gt_per_gn: 2.0 * (self.g_star / self.e_star).sqrt(),
+        }
+    }
+}
+
 /// Hertz–Mindlin (+JKR) force on i; updates the tangential history.
 #[inline]
 pub fn contact_force(p: &PairParams, c: &ContactInput, h: &mut History, dt: f64) -> ContactOutput {
+    contact_force_with(p, &p.derived(), c, h, dt)
+}
+
+/// [`contact_force`] with the pair's [`Derived`] constants given.
+#[inline(always)]
+pub fn contact_force_with(
+    p: &PairParams,
+    d: &Derived,
+    c: &ContactInput,
+    h: &mut History,
+    dt: f64,
+) -> ContactOutput {
     let (fe, a) = p.normal_elastic(c.r_eff, c.delta);
     let sn = 2.0 * p.e_star * a;
     let st = 8.0 * p.g_star * a;
-    let k = 2.0 * (5.0f64 / 6.0).sqrt() * p.beta;
-    let gn = k * (sn * c.m_eff).sqrt();
-    let gt = k * (st * c.m_eff).sqrt();
+    // γ = 2 √(5/6) β √(S m*) for both directions; √(S_t m*) = √(S_t/S_n) √(S_n m*).
+    let gn = d.damp * (sn * c.m_eff).sqrt();
+    let gt = gn * d.gt_per_gn;
     let vn = c.v_rel.dot(&c.n);
     let fn_total = fe - gn * vn;
     let vt = c.v_rel - c.n * vn;
@@ -197,8 +229,10 @@ pub fn contact_force(p: &PairParams, c: &ContactInput, h: &mut History, dt: f64)
         fn_total.abs()
     };
     let f_coul = p.friction * limit_n;
-    let ftm = ft.norm();
-    if ftm > f_coul {
+    // Both sides are non-negative: compare squares and take the root only when sliding.
+    let ftm2 = ft.norm_squared();
+    if ftm2 > f_coul * f_coul {
+        let ftm = ftm2.sqrt();
         if ftm > 0.0 && st > 0.0 {
             let s = f_coul / ftm;
             shear = (shear + vt * (gt / st)) * s - vt * (gt / st);

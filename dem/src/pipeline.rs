@@ -27,7 +27,9 @@
 //! odd ones. Every sphere's force is therefore summed in one fixed order whatever the thread
 //! count, and serial and parallel runs agree bit for bit.
 
-use crate::contact::{ContactInput, History, PairParams, RollingModel, contact_force};
+use crate::contact::{
+    ContactInput, Derived, History, PairParams, RollingModel, contact_force_with,
+};
 use crate::mesh::{Feature, Mesh};
 use crate::world::{PairContact, SphereDyn, StageCounter, WallContact, World, Wrench};
 use crate::{DemError, V3};
@@ -125,9 +127,11 @@ struct Ctx<'a> {
     smass: &'a [f64],
     sactive: &'a [bool],
     pair: &'a [PairParams],
+    pair_d: &'a [Derived],
     n_mat: usize,
     meshes: &'a [Mesh],
-    wall_pair: &'a [Vec<PairParams>],
+    /// Wall pair constants per (mesh, sphere material), cohesion removed, and derived.
+    wall_pair: &'a [(PairParams, Derived)],
     pstart: &'a [u32],
     wstart: &'a [u32],
     periodic: Option<f64>,
@@ -154,7 +158,8 @@ impl Ctx<'_> {
         let d = min_image(self.periodic, si.pos - sj.pos);
         let dist2 = d.norm_squared();
         let (ri, rj) = (self.radius[i], self.radius[j]);
-        let p = &self.pair[self.smat[i] as usize * self.n_mat + self.smat[j] as usize];
+        let pk = self.smat[i] as usize * self.n_mat + self.smat[j] as usize;
+        let p = &self.pair[pk];
         let sum = ri + rj;
         if !self.sactive[j] || (p.work_adhesion <= 0.0 && dist2 >= sum * sum) {
             *slot = PairSlot {
@@ -183,8 +188,9 @@ impl Ctx<'_> {
         } else {
             History::default()
         };
-        let o = contact_force(
+        let o = contact_force_with(
             p,
+            &self.pair_d[pk],
             &ContactInput {
                 n,
                 delta,
@@ -294,7 +300,7 @@ impl Ctx<'_> {
             let mi = (slots[k].tri >> 20) as usize;
             let n = (s.pos - q) * (1.0 / dist);
             let delta = r - dist;
-            let p = &self.wall_pair[mi][self.smat[i] as usize];
+            let (p, pd) = &self.wall_pair[mi * self.n_mat + self.smat[i] as usize];
             let cr = r - 0.5 * delta;
             let v_rel = s.vel + s.omega.cross(&(-n * cr)) - self.meshes[mi].velocity;
             let mut hist = if slots[k].touch {
@@ -302,10 +308,9 @@ impl Ctx<'_> {
             } else {
                 History::default()
             };
-            let mut pw = *p;
-            pw.work_adhesion = 0.0;
-            let o = contact_force(
-                &pw,
+            let o = contact_force_with(
+                p,
+                pd,
                 &ContactInput {
                     n,
                     delta,
@@ -933,6 +938,18 @@ impl World {
         let mut ps = std::mem::take(&mut self.scratch.pslots);
         let mut ws = std::mem::take(&mut self.scratch.wslots);
         let s = &self.scratch;
+        let pair_d: Vec<Derived> = self.pair.iter().map(|p| p.derived()).collect();
+        // Walls carry no cohesion (no pellet–steel surface energy).
+        let wall_pair: Vec<(PairParams, Derived)> = self
+            .wall_pair
+            .iter()
+            .flat_map(|per_mat| per_mat.iter())
+            .map(|p| {
+                let mut pw = *p;
+                pw.work_adhesion = 0.0;
+                (pw, pw.derived())
+            })
+            .collect();
         let ctx = Ctx {
             sph: &self.sph,
             radius: &self.radius,
@@ -940,9 +957,10 @@ impl World {
             smass: &self.smass,
             sactive: &self.sactive,
             pair: &self.pair,
+            pair_d: &pair_d,
             n_mat: self.n_mat,
             meshes: &self.meshes,
-            wall_pair: &self.wall_pair,
+            wall_pair: &wall_pair,
             pstart: &s.pstart,
             wstart: &s.wstart,
             periodic: self.cfg.periodic_x,
