@@ -218,6 +218,12 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                     "wedge: {} spheres, {} steps, {} thread(s): {:.3e} sphere-steps/s, discharge {:.4} kg/s",
                     r.spheres, r.steps, r.threads, r.sphere_steps_per_s, r.discharge_rate_kg_s
                 );
+                let (builds, blocks) = w.neighbour_stats();
+                println!(
+                    "  neighbour builds {builds}, force blocks {blocks}, contacts {} + {} wall",
+                    w.n_contacts(),
+                    w.wall_contacts().len()
+                );
                 for c in &w.counters {
                     println!(
                         "  {:<22} {:>9.3} s  {:>12} items",

@@ -96,6 +96,18 @@ impl PairParams {
         1.5 * std::f64::consts::PI * self.work_adhesion * r_eff
     }
 
+    /// JKR force and contact radius (kept out of line: the Hertz path is the hot one).
+    #[inline(never)]
+    fn jkr_elastic(&self, r_eff: f64, delta: f64) -> (f64, f64) {
+        let a = self.jkr_radius(r_eff, delta);
+        let f = 4.0 * self.e_star * a * a * a / (3.0 * r_eff)
+            - 2.0
+                * (2.0 * std::f64::consts::PI * self.work_adhesion * self.e_star).sqrt()
+                * a
+                * a.sqrt();
+        (f, a)
+    }
+
     /// JKR contact radius on the stable branch for overlap δ (≥ break overlap).
     pub fn jkr_radius(&self, r_eff: f64, delta: f64) -> f64 {
         // Solve s⁴/R − c s − δ = 0 for s = √a by Newton from the right (g is convex there,
@@ -119,15 +131,10 @@ impl PairParams {
     }
 
     /// Elastic normal force (repulsive positive) and contact radius at overlap δ.
+    #[inline(always)]
     pub fn normal_elastic(&self, r_eff: f64, delta: f64) -> (f64, f64) {
         if self.work_adhesion > 0.0 {
-            let a = self.jkr_radius(r_eff, delta);
-            let f = 4.0 * self.e_star * a * a * a / (3.0 * r_eff)
-                - 2.0
-                    * (2.0 * std::f64::consts::PI * self.work_adhesion * self.e_star).sqrt()
-                    * a
-                    * a.sqrt();
-            (f, a)
+            self.jkr_elastic(r_eff, delta)
         } else if delta > 0.0 {
             let a = (r_eff * delta).sqrt();
             (4.0 / 3.0 * self.e_star * a * delta, a)
@@ -202,25 +209,68 @@ pub fn contact_force_with(
     h: &mut History,
     dt: f64,
 ) -> ContactOutput {
+    let r = roots(p, c, h);
+    contact_force_rooted(p, d, c, &r, h, dt)
+}
+
+/// The square roots of the force law that depend only on the overlap, the masses and the
+/// old spring. Split from [`contact_force_rooted`] so that a kernel can evaluate them for
+/// several contacts in a row (independent roots overlap in the pipeline).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Roots {
+    /// Elastic normal force.
+    fe: f64,
+    /// Contact radius.
+    a: f64,
+    /// `√(S_n m*)`.
+    snm: f64,
+    /// Length-keeping factor of the rotated spring, `|s| / |s − n (s·n)|` (1 if undefined).
+    rot: f64,
+}
+
+/// [`Roots`] of one contact.
+#[inline(always)]
+pub fn roots(p: &PairParams, c: &ContactInput, h: &History) -> Roots {
     let (fe, a) = p.normal_elastic(c.r_eff, c.delta);
     let sn = 2.0 * p.e_star * a;
+    let old = h.shear;
+    let old_mag2 = old.norm_squared();
+    let mut rot = 1.0;
+    if old_mag2 > 0.0 {
+        let m2 = (old - c.n * old.dot(&c.n)).norm_squared();
+        if m2 > 0.0 {
+            rot = (old_mag2 / m2).sqrt();
+        }
+    }
+    Roots {
+        fe,
+        a,
+        snm: (sn * c.m_eff).sqrt(),
+        rot,
+    }
+}
+
+/// The force law given its [`Roots`].
+#[inline(always)]
+pub fn contact_force_rooted(
+    p: &PairParams,
+    d: &Derived,
+    c: &ContactInput,
+    r: &Roots,
+    h: &mut History,
+    dt: f64,
+) -> ContactOutput {
+    let (fe, a) = (r.fe, r.a);
     let st = 8.0 * p.g_star * a;
     // γ = 2 √(5/6) β √(S m*) for both directions; √(S_t m*) = √(S_t/S_n) √(S_n m*).
-    let gn = d.damp * (sn * c.m_eff).sqrt();
+    let gn = d.damp * r.snm;
     let gt = gn * d.gt_per_gn;
     let vn = c.v_rel.dot(&c.n);
     let fn_total = fe - gn * vn;
     let vt = c.v_rel - c.n * vn;
     // Rotate the old spring onto the tangent plane, keeping its length.
     let old = h.shear;
-    let old_mag2 = old.norm_squared();
-    let mut shear = old - c.n * old.dot(&c.n);
-    if old_mag2 > 0.0 {
-        let m2 = shear.norm_squared();
-        if m2 > 0.0 {
-            shear *= (old_mag2 / m2).sqrt();
-        }
-    }
+    let mut shear = (old - c.n * old.dot(&c.n)) * r.rot;
     shear += vt * dt;
     let mut ft = -(shear * st) - vt * gt;
     let limit_n = if p.work_adhesion > 0.0 {

@@ -590,15 +590,22 @@ impl World {
                 for (q, b) in bodies.iter_mut().enumerate() {
                     let n = b.n_spheres as usize;
                     let sp = &mut sph[k..k + n];
+                    let ac = &acc[s0 + k..s0 + k + n];
                     if finish != Finish::Nothing {
-                        let mut f = b.mass * g;
-                        let mut t = V3::zeros();
-                        for (s, a) in sp.iter().zip(&acc[s0 + k..s0 + k + n]) {
-                            f += a.force;
-                            t += s.off.cross(&a.force) + a.torque;
+                        if n == 1 {
+                            // Offset zero: no lever arm.
+                            b.force = b.mass * g + ac[0].force;
+                            b.torque = ac[0].torque;
+                        } else {
+                            let mut f = b.mass * g;
+                            let mut t = V3::zeros();
+                            for (s, a) in sp.iter().zip(ac) {
+                                f += a.force;
+                                t += s.off.cross(&a.force) + a.torque;
+                            }
+                            b.force = f;
+                            b.torque = t;
                         }
-                        b.force = f;
-                        b.torque = t;
                         if finish == Finish::Kick && b.active {
                             b.vel += b.force * (0.5 * dt / b.mass);
                             b.angmom += b.torque * (0.5 * dt);
@@ -624,35 +631,46 @@ impl World {
                         b.angmom += b.torque * (0.5 * dt);
                         b.omega = b.omega_from_angmom();
                         b.pos += b.vel * dt;
-                        let w = b.omega * dt;
+                        if let Some(l) = per {
+                            b.pos.x -= l * (b.pos.x / l).floor();
+                        }
                         // A single sphere's orientation never enters a force: skip it.
+                        let w = b.omega * dt;
                         if n > 1 && w.norm_squared() > 0.0 {
                             b.q = UnitQuaternion::from_scaled_axis(w) * b.q;
                             b.q.renormalize_fast();
                         }
-                        if let Some(l) = per {
-                            b.pos.x -= l * (b.pos.x / l).floor();
-                        }
                     }
                     if spheres {
-                        for (m, s) in sp.iter_mut().enumerate() {
-                            let off = if n == 1 {
-                                V3::zeros()
-                            } else {
-                                b.q.transform_vector(&local[s0 + k + m])
-                            };
-                            let mut pos = b.pos + off;
+                        if n == 1 {
+                            let mut pos = b.pos;
                             if let Some(l) = per {
                                 pos.x -= l * (pos.x / l).floor();
                             }
-                            *s = SphereDyn {
+                            sp[0] = SphereDyn {
                                 pos,
-                                vel: b.vel + b.omega.cross(&off),
+                                vel: b.vel,
                                 omega: b.omega,
-                                off,
+                                off: V3::zeros(),
                             };
-                            if check && b.active {
-                                let d2 = min_image(per, pos - build[s0 + k + m]).norm_squared();
+                        } else {
+                            for (m, s) in sp.iter_mut().enumerate() {
+                                let off = b.q.transform_vector(&local[s0 + k + m]);
+                                let mut pos = b.pos + off;
+                                if let Some(l) = per {
+                                    pos.x -= l * (pos.x / l).floor();
+                                }
+                                *s = SphereDyn {
+                                    pos,
+                                    vel: b.vel + b.omega.cross(&off),
+                                    omega: b.omega,
+                                    off,
+                                };
+                            }
+                        }
+                        if check && b.active {
+                            for (m, s) in sp.iter().enumerate() {
+                                let d2 = min_image(per, s.pos - build[s0 + k + m]).norm_squared();
                                 r.max_disp2 = r.max_disp2.max(d2);
                             }
                         }
@@ -1017,6 +1035,14 @@ impl World {
             }
         }
         out
+    }
+
+    /// Neighbour-list builds so far and sphere blocks of the force sums of the last build.
+    pub fn neighbour_stats(&self) -> (u64, usize) {
+        (
+            self.scratch.builds,
+            self.scratch.blocks.len().saturating_sub(1),
+        )
     }
 
     /// Number of sphere–sphere contacts.

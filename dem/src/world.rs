@@ -67,6 +67,7 @@ pub struct Body {
 
 impl Body {
     /// ω = R I⁻¹ Rᵀ L.
+    #[inline(always)]
     pub fn omega_from_angmom(&self) -> V3 {
         let i = self.inv_inertia;
         if i.x == i.y && i.y == i.z {
