@@ -2,31 +2,57 @@
 # Runs the wedge benchmark in the dem engine and in LIGGGHTS on the same lattice and walls,
 # and prints both figures and their ratios.
 #   bench/liggghts/run.sh [STEPS] [SETTLE] [THREADS]
-# Defaults: STEPS=20000 SETTLE=5000 THREADS=1. Needs `liggghts` (Debian package) on PATH;
+# Defaults: STEPS=20000 SETTLE=60000 THREADS=1. Needs `liggghts` (Debian package) on PATH;
 # THREADS > 1 runs LIGGGHTS under mpirun with that many ranks.
+#
+# Fill and settle are set-up and are cached by both codes: dem in
+# $CARGO_TARGET_DIR/dem-cache/wedge-<hash>.json (bodies and contact histories), LIGGGHTS as a
+# restart file in $CACHE (default the same directory) keyed by the SHA-256 of its inputs.
+# SETTLE_ONLY=1 stops after both settled beds exist (nothing timed). The load average is
+# printed before and after each timed run.
 set -euo pipefail
 STEPS=${1:-20000}
-SETTLE=${2:-5000}
+SETTLE=${2:-60000}
 THREADS=${3:-1}
 HERE=$(cd "$(dirname "$0")" && pwd)
 ROOT=$(cd "$HERE/../.." && pwd)
 WORK=${WORK:-$(mktemp -d)}
 mkdir -p "$WORK"
 export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$ROOT/target}
+CACHE=${CACHE:-$CARGO_TARGET_DIR/dem-cache}
+mkdir -p "$CACHE"
 cargo build -q -p dem --release --bin dem --manifest-path "$ROOT/Cargo.toml"
 DEM="$CARGO_TARGET_DIR/release/dem"
-
-"$DEM" bench --case wedge --threads "$THREADS" --steps "$STEPS" --settle-steps "$SETTLE" --json \
-  --export-liggghts "$WORK" > "$WORK/dem.json"
-cp "$HERE/in.wedge" "$WORK/"
-EVERY=$(( STEPS / 20 > 0 ? STEPS / 20 : 1 ))
 if [ "$THREADS" -gt 1 ]; then
   LAUNCH=(mpirun --allow-run-as-root --oversubscribe -np "$THREADS" liggghts)
 else
   LAUNCH=(liggghts)
 fi
-( cd "$WORK" && "${LAUNCH[@]}" -in in.wedge -var settle "$SETTLE" -var steps "$STEPS" -var every "$EVERY" \
-    -log log.liggghts -screen screen.liggghts )
+EVERY=$(( STEPS / 20 > 0 ? STEPS / 20 : 1 ))
+
+# Settled beds (untimed). dem: a run of 0 steps settles and caches if needed.
+"$DEM" bench --case wedge --steps 0 --settle-steps "$SETTLE" --json --export-liggghts "$WORK" \
+  > /dev/null 2> "$WORK/dem-settle.txt"
+cp "$HERE/in.wedge" "$WORK/"
+KEY=$( (cat "$WORK/wedge.data" "$WORK/walls.stl" "$WORK/gate.stl" "$WORK/in.wedge"; echo "$SETTLE $THREADS") \
+  | sha256sum | cut -c1-16)
+RESTART="$CACHE/liggghts-wedge-$KEY.restart"
+if [ ! -f "$RESTART" ]; then
+  ( cd "$WORK" && "${LAUNCH[@]}" -in in.wedge -var settle "$SETTLE" -var steps 0 \
+      -var every 2000 -var rfile "$RESTART" -log log.settle -screen screen.settle )
+fi
+if [ "${SETTLE_ONLY:-0}" = 1 ]; then
+  echo "settled beds cached: dem in $CACHE, LIGGGHTS $RESTART"
+  exit 0
+fi
+
+echo "load before dem:      $(uptime)"
+"$DEM" bench --case wedge --threads "$THREADS" --steps "$STEPS" --settle-steps "$SETTLE" --json \
+  > "$WORK/dem.json"
+echo "load after dem:       $(uptime)"
+( cd "$WORK" && "${LAUNCH[@]}" -in in.wedge -var cached 1 -var rfile "$RESTART" -var settle "$SETTLE" \
+    -var steps "$STEPS" -var every "$EVERY" -log log.liggghts -screen screen.liggghts )
+echo "load after LIGGGHTS:  $(uptime)"
 
 python3 - "$WORK" "$STEPS" "$THREADS" <<'PY'
 import json, math, re, sys
