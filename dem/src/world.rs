@@ -45,22 +45,26 @@ impl Config {
 }
 
 /// One rigid body (a single sphere or a clump).
+///
+/// Laid out (`repr(C)`, 64-byte aligned) so that everything the step touches for a single
+/// sphere lies in the first three cache lines; orientation and removal time come last.
 #[derive(Debug, Clone, PartialEq)]
+#[repr(C, align(64))]
 pub struct Body {
     pub pos: V3,
-    pub q: UnitQuaternion<f64>,
     pub vel: V3,
+    pub force: V3,
+    pub torque: V3,
     /// Angular momentum, world frame.
     pub angmom: V3,
     pub omega: V3,
-    pub force: V3,
-    pub torque: V3,
-    pub mass: f64,
     /// Inverse principal inertia, body frame.
     pub inv_inertia: V3,
-    pub first_sphere: u32,
+    pub mass: f64,
     pub n_spheres: u32,
     pub active: bool,
+    pub first_sphere: u32,
+    pub q: UnitQuaternion<f64>,
     /// Time the body was removed (below `kill_z`), if it was.
     pub removed_at: Option<f64>,
 }
