@@ -146,16 +146,18 @@ impl Exec {
         }
     }
 
-    /// The two-phase block loop of the force sums. `blocks` = `[0, s1, ..., n]` partitions
-    /// the spheres; block b gets `acc[blocks[b]..blocks[b + 2]]` (its own and the next
-    /// block's spheres) and its own slots `p[pstart[blocks[b]]..pstart[blocks[b + 1]]]`,
-    /// `w[wstart[..]..]`. All even blocks run (in parallel: their `acc` ranges are disjoint),
-    /// then all odd blocks. `f(b, s0, s1, acc, p, w)` is called with the block's sphere range
-    /// `s0..s1`; the sum of its results is returned. The order in which any element of `acc`
-    /// is written does not depend on the thread count.
+    /// The phased block loop of the force sums. `blocks` = `[0, s1, ..., n]` partitions the
+    /// spheres; block b gets `acc[blocks[b]..blocks[b + phases]]` (its own and the next
+    /// `phases − 1` blocks' spheres) and its own slots `p[pstart[blocks[b]]..pstart[blocks[b +
+    /// 1]]]`, `w[wstart[..]..]`. The blocks b ≡ 0 (mod `phases`) run first (in parallel:
+    /// their `acc` ranges are disjoint), then b ≡ 1, and so on. `f(b, s0, s1, acc, p, w)` is
+    /// called with the block's sphere range `s0..s1`; the sum of its results is returned.
+    /// The order in which any element of `acc` is written does not depend on the thread
+    /// count.
     #[allow(clippy::too_many_arguments)]
-    pub fn two_phase<A, P, W, F>(
+    pub fn phased_blocks<A, P, W, F>(
         &self,
+        phases: usize,
         blocks: &[u32],
         acc: &mut [A],
         pstart: &[u32],
@@ -173,9 +175,10 @@ impl Exec {
         let m = blocks.len().saturating_sub(1);
         let bnd = |b: usize| blocks[b.min(m)] as usize;
         let mut total = 0;
-        for phase in 0..2 {
-            let ids: Vec<usize> = (phase..m).step_by(2).collect();
-            let accs = split_disjoint(&mut *acc, ids.iter().map(|&b| bnd(b)..bnd(b + 2)));
+        let phases = phases.max(1);
+        for phase in 0..phases {
+            let ids: Vec<usize> = (phase..m).step_by(phases).collect();
+            let accs = split_disjoint(&mut *acc, ids.iter().map(|&b| bnd(b)..bnd(b + phases)));
             let ps = split_disjoint(
                 &mut *p,
                 ids.iter()

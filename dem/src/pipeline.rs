@@ -22,9 +22,9 @@
 //!
 //! **Determinism.** Every parallel loop goes through [`crate::exec::Exec`], whose work split
 //! depends only on the data. The force sums use a partition of the spheres into blocks chosen
-//! at each neighbour build so that the pairs of block b only reach into blocks b and b + 1;
-//! the even blocks run first (in parallel, each writing only its own two blocks), then the
-//! odd ones. Every sphere's force is therefore summed in one fixed order whatever the thread
+//! at each neighbour build so that the pairs of block b only reach into blocks b, b + 1 and
+//! b + 2; the blocks b ≡ 0 (mod 3) run first (in parallel, each writing only its own three
+//! blocks), then b ≡ 1, then b ≡ 2. Every sphere's force is therefore summed in one fixed order whatever the thread
 //! count, and serial and parallel runs agree bit for bit.
 
 use crate::contact::{
@@ -66,6 +66,12 @@ struct PassOut {
     removed: Vec<u32>,
     bad: Option<usize>,
 }
+
+/// Phases of the block loop of the force sums: block b writes blocks b .. b + PHASES − 1, and
+/// the blocks of one phase (b mod PHASES) run in parallel. Three phases give blocks of about
+/// half the partner span (better balance than two, for one more barrier per step). Fixed:
+/// the summation order depends on it, never on the thread count.
+const PHASES: usize = 3;
 
 /// Bodies per work item of the body loops (fixed: does not depend on the thread count).
 const BODY_CHUNK: usize = 512;
@@ -924,20 +930,25 @@ impl World {
         s.wslots.len() as u64
     }
 
-    /// Sphere blocks such that the pairs of block b reach only into blocks b and b + 1:
-    /// the next boundary lies beyond every partner of the spheres before the current one.
+    /// Sphere blocks such that the pairs of block b reach only into blocks b .. b + PHASES − 1:
+    /// boundary t lies beyond every partner of the spheres before boundary t − PHASES + 1.
     fn make_blocks(&mut self) {
         let n = self.radius.len();
         let s = &mut self.scratch;
         let min_len = (n / 64).clamp(8, 256);
-        // `far`: one past the largest partner of the spheres before i.
+        // `far`: one past the largest partner of the spheres before i; `fars[t]`: its value
+        // at boundary t.
         let mut blocks = vec![0u32];
+        let mut fars = vec![0usize];
         let mut far = 0usize;
         let mut next = min_len.min(n);
         for i in 0..n {
             if i == next {
                 blocks.push(i as u32);
-                next = (i + min_len).max(far).min(n);
+                fars.push(far);
+                let t = blocks.len() - 1;
+                let need = (t + 2).checked_sub(PHASES).map_or(0, |k| fars[k]);
+                next = (i + min_len).max(need).min(n);
             }
             let (a, b) = (s.pstart[i] as usize, s.pstart[i + 1] as usize);
             if b > a {
@@ -986,14 +997,15 @@ impl World {
             dt: self.cfg.dt,
             update,
         };
-        let live = self.exec.two_phase(
+        let live = self.exec.phased_blocks(
+            PHASES,
             &s.blocks,
             &mut acc,
             &s.pstart,
             &mut ps,
             &s.wstart,
             &mut ws,
-            |b, s0, s1, acc, ps, ws| ctx.block(s0, s1, b % 2 == 0, acc, ps, ws),
+            |b, s0, s1, acc, ps, ws| ctx.block(s0, s1, b % PHASES == 0, acc, ps, ws),
         );
         self.wrench = acc;
         self.scratch.pslots = ps;
