@@ -8,8 +8,11 @@
 # Fill and settle are set-up and are cached by both codes: dem in
 # $CARGO_TARGET_DIR/dem-cache/wedge-<hash>.json (bodies and contact histories), LIGGGHTS as a
 # restart file in $CACHE (default the same directory) keyed by the SHA-256 of its inputs.
-# SETTLE_ONLY=1 stops after both settled beds exist (nothing timed). The load average is
-# printed before and after each timed run.
+# SETTLE_ONLY=1 stops after both settled beds exist (nothing timed). PART=dem or
+# PART=liggghts runs only that code's timed discharge (a later PART=liggghts run in the same
+# WORK prints the comparison with the dem.json left there). The load average is printed
+# before and after each timed run, and each timed run's CPU time (user + system, from
+# /usr/bin/time) is printed next to its wall-clock figure, since the machine may be shared.
 set -euo pipefail
 STEPS=${1:-20000}
 SETTLE=${2:-60000}
@@ -37,7 +40,8 @@ cp "$HERE/in.wedge" "$WORK/"
 KEY=$( (cat "$WORK/wedge.data" "$WORK/walls.stl" "$WORK/gate.stl" "$WORK/in.wedge"; echo "$SETTLE $THREADS") \
   | sha256sum | cut -c1-16)
 RESTART="$CACHE/liggghts-wedge-$KEY.restart"
-if [ ! -f "$RESTART" ]; then
+PART=${PART:-both}
+if [ "$PART" != dem ] && [ ! -f "$RESTART" ]; then
   ( cd "$WORK" && "${LAUNCH[@]}" -in in.wedge -var settle "$SETTLE" -var steps 0 \
       -var every 2000 -var rfile "$RESTART" -log log.settle -screen screen.settle )
 fi
@@ -46,12 +50,20 @@ if [ "${SETTLE_ONLY:-0}" = 1 ]; then
   exit 0
 fi
 
-echo "load before dem:      $(uptime)"
-"$DEM" bench --case wedge --threads "$THREADS" --steps "$STEPS" --settle-steps "$SETTLE" --json \
-  > "$WORK/dem.json"
-echo "load after dem:       $(uptime)"
-( cd "$WORK" && "${LAUNCH[@]}" -in in.wedge -var cached 1 -var rfile "$RESTART" -var settle "$SETTLE" \
-    -var steps "$STEPS" -var every "$EVERY" -log log.liggghts -screen screen.liggghts )
+if [ "$PART" != liggghts ]; then
+  echo "load before dem:      $(uptime)"
+  /usr/bin/time -f "%U %S %e" -o "$WORK/dem.time" \
+    "$DEM" bench --case wedge --threads "$THREADS" --steps "$STEPS" --settle-steps "$SETTLE" --json \
+    > "$WORK/dem.json"
+  echo "load after dem:       $(uptime)"
+fi
+if [ "$PART" = dem ]; then
+  cat "$WORK/dem.json"; echo "dem CPU user/sys/wall s: $(cat "$WORK/dem.time")"; exit 0
+fi
+echo "load before LIGGGHTS: $(uptime)"
+( cd "$WORK" && /usr/bin/time -f "%U %S %e" -o lig.time "${LAUNCH[@]}" -in in.wedge -var cached 1 \
+    -var rfile "$RESTART" -var settle "$SETTLE" -var steps "$STEPS" -var every "$EVERY" \
+    -log log.liggghts -screen screen.liggghts )
 echo "load after LIGGGHTS:  $(uptime)"
 
 python3 - "$WORK" "$STEPS" "$THREADS" <<'PY'
@@ -88,7 +100,18 @@ lig = {"spheres": dis[0][1], "steps": steps, "threads": threads,
        "sphere_steps_per_s": lig_rate_ss, "discharge_rate_kg_s": -slope}
 print("dem      :", json.dumps(dem))
 print("LIGGGHTS :", json.dumps(lig))
-print("speed ratio dem/LIGGGHTS (sphere-steps/s): %.3f" % (dem["sphere_steps_per_s"] / lig_rate_ss))
+print("speed ratio dem/LIGGGHTS (sphere-steps/s, wall clock): %.3f" % (dem["sphere_steps_per_s"] / lig_rate_ss))
+# CPU seconds of each whole timed process (includes its start-up: reading the cached bed).
+cpu = {}
+for name in ("dem", "lig"):
+    u, s_, w = (float(x) for x in open(f"{work}/{name}.time").read().split()[-3:])
+    cpu[name] = (u + s_, w)
+print("CPU s (user+sys) / wall s of the timed processes: dem %.1f / %.1f, LIGGGHTS %.1f / %.1f"
+      % (cpu["dem"][0], cpu["dem"][1], cpu["lig"][0], cpu["lig"][1]))
+dem_cpu_rate = dem["sphere_steps"] / cpu["dem"][0]
+lig_cpu_rate = ss / cpu["lig"][0]
+print("sphere-steps per CPU second: dem %.3e, LIGGGHTS %.3e, ratio %.3f"
+      % (dem_cpu_rate, lig_cpu_rate, dem_cpu_rate / lig_cpu_rate))
 if lig["discharge_rate_kg_s"] > 0:
     print("discharge rate ratio dem/LIGGGHTS: %.3f" % (dem["discharge_rate_kg_s"] / lig["discharge_rate_kg_s"]))
 PY

@@ -57,6 +57,10 @@ pub struct BenchResult {
     pub threads: usize,
     pub sphere_steps_per_s: f64,
     pub discharge_rate_kg_s: f64,
+    /// Sphere-steps timed (spheres present in each interval times its steps) and the
+    /// wall-clock seconds they took.
+    pub sphere_steps: u64,
+    pub seconds: f64,
 }
 
 impl WedgeCase {
@@ -261,6 +265,8 @@ impl WedgeCase {
                 threads: w.exec.threads(),
                 sphere_steps_per_s: sphere_steps as f64 / secs,
                 discharge_rate_kg_s: second_half_rate(&samples),
+                sphere_steps,
+                seconds: secs,
             },
             w,
         ))
