@@ -214,8 +214,9 @@ pub fn contact_force_with(
 }
 
 /// The square roots of the force law that depend only on the overlap, the masses and the
-/// old spring. Split from [`contact_force_rooted`] so that a kernel can evaluate them for
-/// several contacts in a row (independent roots overlap in the pipeline).
+/// old spring, split from [`contact_force_rooted`] so that a kernel may evaluate them for
+/// several contacts in a row. (The engine's kernel does not: a batched variant was measured
+/// 11 % slower on the wedge benchmark; `contact_force_with` chains the two.)
 #[derive(Debug, Clone, Copy, Default)]
 pub struct Roots {
     /// Elastic normal force.
