@@ -45,28 +45,33 @@ impl Config {
 }
 
 /// One rigid body (a single sphere or a clump).
+///
+/// Laid out (`repr(C)`, 64-byte aligned) so that everything the step touches for a single
+/// sphere lies in the first three cache lines; orientation and removal time come last.
 #[derive(Debug, Clone, PartialEq)]
+#[repr(C, align(64))]
 pub struct Body {
     pub pos: V3,
-    pub q: UnitQuaternion<f64>,
     pub vel: V3,
+    pub force: V3,
+    pub torque: V3,
     /// Angular momentum, world frame.
     pub angmom: V3,
     pub omega: V3,
-    pub force: V3,
-    pub torque: V3,
-    pub mass: f64,
     /// Inverse principal inertia, body frame.
     pub inv_inertia: V3,
-    pub first_sphere: u32,
+    pub mass: f64,
     pub n_spheres: u32,
     pub active: bool,
+    pub first_sphere: u32,
+    pub q: UnitQuaternion<f64>,
     /// Time the body was removed (below `kill_z`), if it was.
     pub removed_at: Option<f64>,
 }
 
 impl Body {
     /// ω = R I⁻¹ Rᵀ L.
+    #[inline(always)]
     pub fn omega_from_angmom(&self) -> V3 {
         let i = self.inv_inertia;
         if i.x == i.y && i.y == i.z {
@@ -92,6 +97,13 @@ pub struct SphereDyn {
     pub omega: V3,
     /// World-frame offset from the body centre.
     pub off: V3,
+}
+
+/// Force and torque summed on one sphere.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Wrench {
+    pub force: V3,
+    pub torque: V3,
 }
 
 /// A persistent sphere–sphere contact (i < j).
@@ -138,17 +150,14 @@ pub struct World {
     pub sactive: Vec<bool>,
     // Sphere state.
     pub sph: Vec<SphereDyn>,
-    pub sforce: Vec<V3>,
-    pub storque: Vec<V3>,
+    /// Contact force and torque on each sphere (from the last force evaluation).
+    pub wrench: Vec<Wrench>,
     // Materials.
     pub n_mat: usize,
     pub pair: Vec<PairParams>,
     pub meshes: Vec<Mesh>,
     /// Wall pair constants per (sphere material, mesh).
     pub wall_pair: Vec<Vec<PairParams>>,
-    /// Contacts (sorted by (i, j) / (s, tri)).
-    pub contacts: Vec<PairContact>,
-    pub wall_contacts: Vec<WallContact>,
     pub counters: Vec<StageCounter>,
     pub(crate) scratch: crate::pipeline::Scratch,
     pub(crate) forces_ready: bool,
@@ -190,14 +199,11 @@ impl World {
             smass: Vec::new(),
             sactive: Vec::new(),
             sph: Vec::new(),
-            sforce: Vec::new(),
-            storque: Vec::new(),
+            wrench: Vec::new(),
             n_mat,
             pair: vec![default; n_mat * n_mat],
             meshes: Vec::new(),
             wall_pair: Vec::new(),
-            contacts: Vec::new(),
-            wall_contacts: Vec::new(),
             counters: Vec::new(),
             scratch: Default::default(),
             forces_ready: false,
@@ -241,8 +247,7 @@ impl World {
             self.smass.push(c.mass);
             self.sactive.push(true);
             self.sph.push(SphereDyn::default());
-            self.sforce.push(V3::zeros());
-            self.storque.push(V3::zeros());
+            self.wrench.push(Wrench::default());
         }
         self.bodies.push(Body {
             pos,
@@ -309,7 +314,7 @@ impl World {
     /// Elastic energy stored in the sphere–sphere and wall contacts (Hertz: 2/5 F δ).
     pub fn elastic_energy(&self) -> f64 {
         let mut e = 0.0;
-        for c in &self.contacts {
+        for c in &self.pair_contacts() {
             let (i, j) = (c.i as usize, c.j as usize);
             let d = self.min_image(self.sph[i].pos - self.sph[j].pos).norm();
             let delta = self.radius[i] + self.radius[j] - d;
@@ -319,7 +324,7 @@ impl World {
                 e += 0.4 * p.normal_elastic(r_eff, delta).0 * delta;
             }
         }
-        for c in &self.wall_contacts {
+        for c in &self.wall_contacts() {
             let (m, t) = ((c.tri >> 20) as usize, (c.tri & 0xFFFFF) as usize);
             let s = c.s as usize;
             let q = self.meshes[m].current[t].closest(&self.sph[s].pos).0;

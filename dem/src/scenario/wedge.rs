@@ -57,6 +57,10 @@ pub struct BenchResult {
     pub threads: usize,
     pub sphere_steps_per_s: f64,
     pub discharge_rate_kg_s: f64,
+    /// Sphere-steps timed (spheres present in each interval times its steps) and the
+    /// wall-clock seconds they took.
+    pub sphere_steps: u64,
+    pub seconds: f64,
 }
 
 impl WedgeCase {
@@ -208,7 +212,28 @@ impl WedgeCase {
             Some(f) => Snapshot::load(f)?.apply(&mut w, &f.display().to_string())?,
             None => {
                 w.set_threads(threads)?;
-                w.run(self.settle_steps)?;
+                // Settle in blocks, reporting the state so that "at rest" can be judged.
+                let mut left = self.settle_steps;
+                while left > 0 {
+                    let n = left.min(2000);
+                    w.run(n)?;
+                    left -= n;
+                    let top = w
+                        .bodies
+                        .iter()
+                        .filter(|b| b.active)
+                        .map(|b| b.pos.z)
+                        .fold(f64::NEG_INFINITY, f64::max);
+                    eprintln!(
+                        "settle: step {} t {:.4} s  KE {:.3e} J  max speed {:.3e} m/s  contacts {}  top {:.4} m",
+                        w.steps,
+                        w.time,
+                        w.kinetic_energy(),
+                        w.max_speed(),
+                        w.n_contacts(),
+                        top
+                    );
+                }
                 if let Some(f) = &file {
                     Snapshot::of(&w).save(f)?;
                 }
@@ -240,6 +265,8 @@ impl WedgeCase {
                 threads: w.exec.threads(),
                 sphere_steps_per_s: sphere_steps as f64 / secs,
                 discharge_rate_kg_s: second_half_rate(&samples),
+                sphere_steps,
+                seconds: secs,
             },
             w,
         ))
