@@ -35,42 +35,112 @@ fn mean_rate(class: &str, baffle: f64, reps: u64) -> (f64, f64, usize) {
     (m, sd, clogged)
 }
 
-#[test]
-#[ignore = "slow: 3 x 4 hopper discharges, about 10 minutes in release on 2 cores"]
-fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
-    // Stated error of the representative case: 20 % of the rate (the replicate scatter of
-    // the thin slice is about 10 %; twice that is the acceptance band). Each variant
-    // doubles one of the reductions: bed mass and bin width, slice thickness, stiffness.
-    let base = |s: u64| HopperCase::representative("A", 63.0, 28.0, s);
-    let avg = |f: &dyn Fn(u64) -> HopperCase| {
-        (1..=3)
-            .map(|s| hopper::run(&f(s), 2).unwrap().rate_kg_s)
-            .sum::<f64>()
-            / 3.0
-    };
-    let r0 = avg(&base);
-    let deeper = avg(&|s| HopperCase {
-        fill_kg: 0.24,
-        trunc_width: 0.12,
-        ..base(s)
-    });
-    let thicker = avg(&|s| HopperCase {
-        slice: 0.08,
-        fill_kg: 0.24,
-        ..base(s)
-    });
-    let stiffer = avg(&|s| HopperCase {
-        stiffness_scale: 0.1,
-        ..base(s)
-    });
-    for (name, r) in [
-        ("deeper", deeper),
-        ("thicker", thicker),
-        ("stiffer", stiffer),
-    ] {
-        eprintln!("{name}: {r:.4} kg/s vs representative {r0:.4}");
-        assert!((r / r0 - 1.0).abs() < 0.2, "{name}: {r} vs {r0}");
+/// Mean of seeds 1..=3 of one case family, the three rates, and how many of them clogged.
+fn three_seeds(f: &dyn Fn(u64) -> HopperCase) -> (f64, Vec<f64>, usize) {
+    let runs: Vec<_> = (1..=3).map(|s| hopper::run(&f(s), 2).unwrap()).collect();
+    let rates: Vec<f64> = runs.iter().map(|d| d.rate_kg_s).collect();
+    let clogged = runs.iter().filter(|d| d.clogged).count();
+    (rates.iter().sum::<f64>() / 3.0, rates, clogged)
+}
+
+/// Stated error of the representative case: 20 % of the rate. The acceptance band is the
+/// band the rate table has to meet against the paper (10 %) plus the replicate scatter of a
+/// three-seed mean of this case (about 10 %). A clogged and a flowing entry (majority of
+/// the three seeds) are never within the error: a clog is a different outcome, not a
+/// small rate.
+fn within_stated_error(name: &str, r: (f64, usize), r0: (f64, usize)) -> Result<(), String> {
+    let (rate, clog) = r;
+    let (rate0, clog0) = r0;
+    let same_outcome = (2 * clog > 3) == (2 * clog0 > 3);
+    let close = (rate == 0.0 && rate0 == 0.0) || (rate0 > 0.0 && (rate / rate0 - 1.0).abs() < 0.2);
+    if same_outcome && close {
+        Ok(())
+    } else {
+        Err(format!(
+            "{name}: {rate:.4} kg/s ({clog}/3 clogged) vs {rate0:.4} kg/s ({clog0}/3 clogged)"
+        ))
     }
+}
+
+#[test]
+#[ignore = "slow: 12 hopper discharges, 3 of them at the unreduced stiffness, about 30 minutes in release on 2 cores"]
+fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
+    // Each variant undoes one reduction of the representative case (class A, 28 mm, 63°):
+    // bed mass and bin width, slice thickness (both doubled), and the stiffness reduction
+    // removed altogether (the paper's own shear modulus; the cohesion scaling factor is
+    // then 1, so γ is the paper's). docs/dem.md records the outcome.
+    let base = |s: u64| HopperCase::representative("A", 63.0, 28.0, s);
+    let (r0, v0, c0) = three_seeds(&base);
+    eprintln!("representative: {r0:.4} kg/s {v0:.3?}, {c0}/3 clogged");
+    let deeper = |s: u64| HopperCase {
+        fill_kg: 2.0 * base(s).fill_kg,
+        trunc_width: 0.15,
+        ..base(s)
+    };
+    let thicker = |s: u64| HopperCase {
+        slice: 2.0 * base(s).slice,
+        fill_kg: 2.0 * base(s).fill_kg,
+        ..base(s)
+    };
+    let stiff = |s: u64| HopperCase {
+        stiffness_scale: 1.0,
+        ..base(s)
+    };
+    let variants: [(&str, &dyn Fn(u64) -> HopperCase); 3] = [
+        ("deeper", &deeper),
+        ("thicker", &thicker),
+        ("paper stiffness", &stiff),
+    ];
+    let mut failures = Vec::new();
+    for (name, f) in variants {
+        let (r, v, c) = three_seeds(f);
+        eprintln!("{name}: {r:.4} kg/s {v:.3?}, {c}/3 clogged");
+        if let Err(e) = within_stated_error(name, (r, c), (r0, c0)) {
+            failures.push(e);
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+}
+
+#[test]
+#[ignore = "slow: 33 hopper discharges of the cheap case, about 50 minutes in release on 2 cores"]
+fn stiffness_ladder_converges_to_the_paper_stiffness() {
+    // The cheapest case that shows the stiffness effect (class A, 28 mm, 120 g in an 80 mm
+    // bin, 0.8 s window: the representative case of the first table). Shear moduli × s
+    // for s = 0.02, 0.1, 0.3 against s = 1 (the paper's modulus), with the surface energy
+    // scaled by s^(2/5) (Washino et al. 2018), kept (s^0: the pull-off force 3πγR* is
+    // kept), and with cohesion off. A reduced stiffness is usable when its rate is within
+    // the stated error (20 %, as above) of s = 1 with the same cohesion.
+    let cheap = |s: u64, k: f64, exponent: f64, gamma: Option<f64>| HopperCase {
+        fill_kg: 0.12,
+        trunc_width: 0.08,
+        max_flow_time: 0.8,
+        stiffness_scale: k,
+        cohesion_exponent: exponent,
+        surface_energy: gamma,
+        ..HopperCase::representative("A", 63.0, 28.0, s)
+    };
+    // At s = 1 the scaling factor is 1: one cohesive and one cohesionless reference.
+    let (rc, vc, cc) = three_seeds(&|s| cheap(s, 1.0, 0.4, None));
+    eprintln!("cohesive, s = 1: {rc:.4} kg/s {vc:.3?}, {cc}/3 clogged");
+    let (rn, vn, cn) = three_seeds(&|s| cheap(s, 1.0, 0.0, Some(0.0)));
+    eprintln!("no cohesion, s = 1: {rn:.4} kg/s {vn:.3?}, {cn}/3 clogged");
+    let mut failures = Vec::new();
+    for (label, exponent, gamma, reference) in [
+        ("gamma x s^0.4", 0.4, None, (rc, cc)),
+        ("gamma kept", 0.0, None, (rc, cc)),
+        ("no cohesion", 0.0, Some(0.0), (rn, cn)),
+    ] {
+        for k in [0.02, 0.1, 0.3] {
+            let (r, v, c) = three_seeds(&|s| cheap(s, k, exponent, gamma));
+            eprintln!("{label}, s = {k}: {r:.4} kg/s {v:.3?}, {c}/3 clogged");
+            let name = format!("{label}, s = {k}");
+            if let Err(e) = within_stated_error(&name, (r, c), reference) {
+                failures.push(e);
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
 #[test]

@@ -33,6 +33,10 @@ pub struct HopperCase {
     pub fill_kg: f64,
     /// Multiplier of both shear moduli (soft-particle choice).
     pub stiffness_scale: f64,
+    /// The pellet surface energy is multiplied by `stiffness_scale^cohesion_exponent`
+    /// (0.4: Washino's collisional scaling; 0: the pull-off force is kept; see
+    /// [`super::pellet_pairs_scaled`]).
+    pub cohesion_exponent: f64,
     /// Time step as a fraction of the Rayleigh step of the smallest sphere.
     pub dt_fraction: f64,
     /// Baffle stroke time, s.
@@ -55,6 +59,7 @@ impl HopperCase {
             trunc_width: 0.08,
             fill_kg: 0.12,
             stiffness_scale: 0.02,
+            cohesion_exponent: 0.4,
             dt_fraction: 0.2,
             lift_time: 0.05,
             max_flow_time: 0.8,
@@ -102,7 +107,13 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         * class.length_mean;
     let pellets = (case.fill_kg / m_mean).round().max(1.0) as usize;
     let gamma = case.surface_energy.unwrap_or(class.surface_energy);
-    let (pp, pw) = super::pellet_pairs(db, class, case.stiffness_scale, gamma);
+    let (pp, pw) = super::pellet_pairs_scaled(
+        db,
+        class,
+        case.stiffness_scale,
+        gamma,
+        case.cohesion_exponent,
+    );
     let d_min = class.diameter_mean - 3.0 * class.diameter_sd;
     let dt = super::time_step(
         &class.solid,

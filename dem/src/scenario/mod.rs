@@ -13,17 +13,31 @@ use crate::world::World;
 
 /// Pair constants of a pellet class against itself and against steel, with both solids'
 /// moduli scaled by `stiffness_scale` (the documented soft-particle choice) and JKR cohesion
-/// of `surface_energy` between pellets.
-///
-/// With softened particles the JKR neck reaches further (δ_c ∝ (w²R/E*²)^(1/3)) and the
-/// work to break a contact grows as E*^(-2/3); following the reduced-stiffness scaling of
-/// Washino et al. (2018) the surface energy is scaled by `stiffness_scale^(2/5)` so that
-/// softened and real pellets stick alike.
+/// of `surface_energy` between pellets, scaled by `stiffness_scale^(2/5)` (see
+/// [`pellet_pairs_scaled`]).
 pub fn pellet_pairs(
     db: &MaterialDb,
     class: &PelletClass,
     stiffness_scale: f64,
     surface_energy: f64,
+) -> (PairParams, PairParams) {
+    pellet_pairs_scaled(db, class, stiffness_scale, surface_energy, 0.4)
+}
+
+/// As [`pellet_pairs`], with the pellet surface energy multiplied by
+/// `stiffness_scale^cohesion_exponent`.
+///
+/// - exponent 2/5 (Washino et al. 2018; Hærvig et al. 2017 for JKR): keeps the collisional
+///   behaviour (critical sticking velocity ∝ w^(5/6) E*^(−1/3), cohesive work over the Hertz
+///   overlap of an impact) of softened particles;
+/// - exponent 0: keeps the JKR pull-off force `3 π γ R*` (independent of E), i.e. the
+///   quasi-static Bond number pull-off / weight that governs cohesive arching.
+pub fn pellet_pairs_scaled(
+    db: &MaterialDb,
+    class: &PelletClass,
+    stiffness_scale: f64,
+    surface_energy: f64,
+    cohesion_exponent: f64,
 ) -> (PairParams, PairParams) {
     let p = class.solid.scaled(stiffness_scale);
     let s = db.steel.scaled(stiffness_scale);
@@ -32,7 +46,7 @@ pub fn pellet_pairs(
             &p,
             &p,
             &db.pellet_pellet,
-            surface_energy * stiffness_scale.powf(0.4),
+            surface_energy * stiffness_scale.powf(cohesion_exponent),
         ),
         PairParams::new(&p, &s, &db.pellet_steel, 0.0),
     )
