@@ -46,12 +46,12 @@ pub enum DemCommand {
         /// Cases run in parallel (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
-        /// Pellet mass per case, g (case size).
-        #[arg(long = "fill-g", default_value_t = 120.0)]
-        fill_g: f64,
-        /// Periodic slice thickness, mm.
-        #[arg(long = "slice-mm", default_value_t = 40.0)]
-        slice_mm: f64,
+        /// Pellet mass per case, g (case size; default: the representative case's).
+        #[arg(long = "fill-g")]
+        fill_g: Option<f64>,
+        /// Periodic slice thickness, mm (default: the representative case's).
+        #[arg(long = "slice-mm")]
+        slice_mm: Option<f64>,
         /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or <target>/dem-cache).
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
@@ -89,14 +89,16 @@ pub enum DemCommand {
         slope_deg: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        #[arg(long = "fill-g", default_value_t = 120.0)]
-        fill_g: f64,
-        #[arg(long = "slice-mm", default_value_t = 40.0)]
-        slice_mm: f64,
-        #[arg(long = "width-mm", default_value_t = 80.0)]
-        width_mm: f64,
-        #[arg(long = "stiffness-scale", default_value_t = 0.02)]
-        stiffness_scale: f64,
+        /// Pellet mass, bin width next to the gate, slice thickness and shear-modulus scale
+        /// (defaults: the representative case's, `HopperCase::representative`).
+        #[arg(long = "fill-g")]
+        fill_g: Option<f64>,
+        #[arg(long = "slice-mm")]
+        slice_mm: Option<f64>,
+        #[arg(long = "width-mm")]
+        width_mm: Option<f64>,
+        #[arg(long = "stiffness-scale")]
+        stiffness_scale: Option<f64>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -139,6 +141,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 return Err(DemError::Config("--replicates must be at least 1".into()));
             }
             let mut template = HopperCase::representative("A", slope_deg, 28.0, seed);
+            let fill_g = fill_g.unwrap_or(template.fill_kg * 1e3);
+            let slice_mm = slice_mm.unwrap_or(template.slice * 1e3);
             template.fill_kg = fill_g * 1e-3;
             template.slice = slice_mm * 1e-3;
             let command = format!(
@@ -245,10 +249,18 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             threads,
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
-            c.fill_kg = fill_g * 1e-3;
-            c.slice = slice_mm * 1e-3;
-            c.trunc_width = width_mm * 1e-3;
-            c.stiffness_scale = stiffness_scale;
+            if let Some(g) = fill_g {
+                c.fill_kg = g * 1e-3;
+            }
+            if let Some(mm) = slice_mm {
+                c.slice = mm * 1e-3;
+            }
+            if let Some(mm) = width_mm {
+                c.trunc_width = mm * 1e-3;
+            }
+            if let Some(s) = stiffness_scale {
+                c.stiffness_scale = s;
+            }
             let d = hopper::run(&c, threads)?;
             println!("{}", to_json(&d));
             Ok(())
