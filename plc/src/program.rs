@@ -131,13 +131,10 @@ const FLOW_RATIO_GAIN: f64 = 0.2;
 /// over 20 ms is negligible).
 const CELL_WINDOW: usize = 20;
 
-/// The least-squares line through `samples` (time ms, value), evaluated at `t`; None with
-/// fewer than `CELL_WINDOW` samples.
-fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
-    if samples.len() < CELL_WINDOW {
-        return None;
-    }
-    let n = samples.len() as f64;
+/// The least-squares line through `samples` (time ms, value): (mean time, mean value,
+/// slope per ms); the slope is None when all samples share one time.
+fn fit_line(samples: &[(f64, f64)]) -> (f64, f64, Option<f64>) {
+    let n = samples.len().max(1) as f64;
     let (st, sm) = samples
         .iter()
         .fold((0.0, 0.0), |(a, b), &(x, y)| (a + x, b + y));
@@ -145,10 +142,17 @@ fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
     let (num, den) = samples.iter().fold((0.0, 0.0), |(a, b), &(x, y)| {
         (a + (x - mt) * (y - mm), b + (x - mt) * (x - mt))
     });
-    if den <= 0.0 {
-        return Some(mm);
+    (mt, mm, (den > 0.0).then(|| num / den))
+}
+
+/// The least-squares line through `samples` evaluated at `t`; None with fewer than
+/// `CELL_WINDOW` samples.
+fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
+    if samples.len() < CELL_WINDOW {
+        return None;
     }
-    Some(mm + num / den * (t - mt))
+    let (mt, mm, slope) = fit_line(samples);
+    Some(mm + slope.unwrap_or(0.0) * (t - mt))
 }
 
 /// Program states.
@@ -1445,21 +1449,10 @@ impl Program {
         if n < 2.0 || now - feed.flow_samples[0].0 < 50.0 || feed.model_rate_g_per_s <= 0.0 {
             return (1.0, None);
         }
-        let (st, sm) = feed
-            .flow_samples
-            .iter()
-            .fold((0.0, 0.0), |(a, b), &(t, m)| (a + t, b + m));
-        let (mt, mm) = (st / n, sm / n);
-        let (num, den) = feed
-            .flow_samples
-            .iter()
-            .fold((0.0, 0.0), |(a, b), &(t, m)| {
-                (a + (t - mt) * (m - mm), b + (t - mt) * (t - mt))
-            });
-        if den <= 0.0 {
+        let (mt, mm, slope) = fit_line(&feed.flow_samples);
+        let Some(slope) = slope else {
             return (1.0, None);
-        }
-        let slope = num / den;
+        };
         // A short window gives a noisy slope: shrink towards the model in proportion
         // (50 ms of samples count half).
         let window_ms = now - feed.flow_samples[0].0;
