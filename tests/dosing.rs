@@ -149,19 +149,26 @@ fn in_flight_mass_does_not_change_a_timed_feed_and_the_preact_absorbs_it() {
     assert!(err_pct(mean(&grav[10..])).abs() < 0.2, "{grav:?}");
 }
 
-#[test]
-fn gravimetric_mode_beats_flow_scatter_with_a_noisy_lagging_load_cell() {
+/// Gravimetric feeds of the lamb with a noisy lagging load cell (0.3 g noise, 0.1 g steps,
+/// 80 ms), a 0.15 s fall and `flow_sd` feed-to-feed scatter: the mean absolute error % of the
+/// feeds after the first ten, and those feeds.
+fn gravimetric_after_ten(flow_sd: f64, n: usize) -> (f64, Vec<f64>) {
     let mut g = station(DosingMode::Gravimetric, |l| {
         let p = &mut l.config.plant;
         p.load_cell_noise_g = 0.3;
         p.load_cell_resolution_g = 0.1;
         p.load_cell_tau_s = 0.08;
         p.in_flight_delay_s = 0.15;
-        p.flow_sd_rel = 0.003;
+        p.flow_sd_rel = flow_sd;
     });
-    let grav = feeds(&mut g, 25);
-    let late = &grav[10..];
+    let late = feeds(&mut g, n)[10..].to_vec();
     let mae = late.iter().map(|m| err_pct(*m).abs()).sum::<f64>() / late.len() as f64;
+    (mae, late)
+}
+
+#[test]
+fn gravimetric_mode_beats_flow_scatter_with_a_noisy_lagging_load_cell() {
+    let (mae, late) = gravimetric_after_ten(0.003, 25);
     // 0.3 % flow scatter would give 0.24 % mean absolute error on a timed feed; the closed
     // loop must do better.
     assert!(mae < 0.2, "mean abs error {mae} %: {late:?}");
@@ -282,17 +289,7 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
     // scatter by about 2 % x 180 g = 3.6 g (1.2 %, mean abs ~1 %). The slope of the last
     // ~100 ms alone brings that to 0.40 % (measured with the matched filter disabled); the
     // matched filter, which uses the whole hold so far, to 0.27 %. The bound sits between.
-    let mut g = station(DosingMode::Gravimetric, |l| {
-        let p = &mut l.config.plant;
-        p.load_cell_noise_g = 0.3;
-        p.load_cell_resolution_g = 0.1;
-        p.load_cell_tau_s = 0.08;
-        p.in_flight_delay_s = 0.15;
-        p.flow_sd_rel = 0.02;
-    });
-    let grav = feeds(&mut g, 30);
-    let late = &grav[10..];
-    let mae = late.iter().map(|m| err_pct(*m).abs()).sum::<f64>() / late.len() as f64;
+    let (mae, late) = gravimetric_after_ten(0.02, 30);
     eprintln!("matched filter: mean abs error {mae:.3} % after ten feeds");
     assert!(mae < 0.33, "mean abs error {mae} %: {late:?}");
 }
