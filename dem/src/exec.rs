@@ -33,6 +33,20 @@ impl Exec {
         }
     }
 
+    /// Runs `f` on one of the pool's threads (directly when serial), so that the parallel
+    /// loops inside it start from a worker: the calling thread does not wait on a latch for
+    /// each loop and the pool's threads are not woken from outside at every loop.
+    pub fn install<R, F>(&self, f: F) -> R
+    where
+        R: Send,
+        F: FnOnce() -> R + Send,
+    {
+        match self {
+            Exec::Serial => f(),
+            Exec::Parallel(p) => p.install(f),
+        }
+    }
+
     /// `out = [f(0), f(1), ..., f(n-1)]`, reusing `out`'s allocation.
     pub fn map_into<T, F>(&self, n: usize, out: &mut Vec<T>, f: F)
     where
@@ -135,13 +149,9 @@ impl Exec {
         match self {
             Exec::Serial => jobs.into_iter().map(|(x, s, y)| f(x, s, y)).collect(),
             Exec::Parallel(p) => {
-                use rayon::prelude::*;
-                p.install(|| {
-                    jobs.into_par_iter()
-                        .with_max_len(1)
-                        .map(|(x, s, y)| f(x, s, y))
-                        .collect()
-                })
+                let total = starts[n] as usize;
+                let jobs = jobs.into_iter().map(|j| (j.1, j)).collect();
+                by_owner(p, total, jobs, |(x, s, y)| f(x, s, y))
             }
         }
     }
@@ -202,8 +212,9 @@ impl Exec {
             total += match self {
                 Exec::Serial => jobs.into_iter().map(run).sum::<u64>(),
                 Exec::Parallel(pool) => {
-                    use rayon::prelude::*;
-                    pool.install(|| jobs.into_par_iter().with_max_len(1).map(run).sum::<u64>())
+                    let n = bnd(m);
+                    let jobs = jobs.into_iter().map(|j| (bnd(j.0), j)).collect();
+                    by_owner(pool, n, jobs, run).into_iter().sum::<u64>()
                 }
             };
         }
@@ -246,6 +257,34 @@ impl Exec {
             }
         }
     }
+}
+
+/// Runs `jobs` (in increasing `key` order, keys in `0..n`) on the pool's threads with a
+/// fixed owner per job: thread k takes the jobs whose key lies in its k-th of `0..n`, so the
+/// same thread touches the same spheres in every loop of a step and the data stay in its
+/// cache. Results in job order.
+fn by_owner<J, R, F>(pool: &rayon::ThreadPool, n: usize, jobs: Vec<(usize, J)>, f: F) -> Vec<R>
+where
+    J: Send,
+    R: Send,
+    F: Fn(J) -> R + Sync + Send,
+{
+    let t = pool.current_num_threads().max(1);
+    let mut groups: Vec<Vec<J>> = (0..t).map(|_| Vec::new()).collect();
+    for (key, j) in jobs {
+        let k = (key * t).checked_div(n).unwrap_or(0).min(t - 1);
+        groups[k].push(j);
+    }
+    let groups: Vec<std::sync::Mutex<Vec<J>>> =
+        groups.into_iter().map(std::sync::Mutex::new).collect();
+    let parts = pool.broadcast(|ctx| {
+        let mine = match groups[ctx.index()].lock() {
+            Ok(mut g) => std::mem::take(&mut *g),
+            Err(_) => Vec::new(),
+        };
+        mine.into_iter().map(&f).collect::<Vec<R>>()
+    });
+    parts.into_iter().flatten().collect()
 }
 
 /// Disjoint sub-slices at increasing, non-overlapping `ranges` of `s`.

@@ -444,6 +444,12 @@ impl World {
         if n == 0 {
             return Ok(());
         }
+        let exec = self.exec.clone();
+        exec.install(|| self.run_steps(n))
+    }
+
+    /// The step loop of [`World::run`] (`n` > 0), run on a pool thread.
+    fn run_steps(&mut self, n: u64) -> Result<(), DemError> {
         if !self.forces_ready {
             self.prepare()?;
         }
