@@ -1,7 +1,8 @@
 //! The only place that uses rayon. Every parallel loop of the engine goes through [`Exec`],
 //! whose work split depends only on the data size (fixed chunk lengths), never on the number
 //! of threads, and whose results are gathered in index order: a run gives bit-identical
-//! results with any thread count.
+//! results with any thread count. Which thread runs a job (a fixed owner per sphere range,
+//! so that a thread's spheres stay in its cache from one loop to the next) changes no result.
 
 use std::ops::Range;
 use std::sync::Arc;
@@ -163,7 +164,9 @@ impl Exec {
     /// their `acc` ranges are disjoint), then b ≡ 1, and so on. `f(b, s0, s1, acc, p, w)` is
     /// called with the block's sphere range `s0..s1`; the sum of its results is returned.
     /// The order in which any element of `acc` is written does not depend on the thread
-    /// count.
+    /// count. `times` keeps each block's measured time of the last call; on a pool, the
+    /// blocks of a phase go to the threads in contiguous runs of equal measured time (which
+    /// thread runs a block changes no result).
     #[allow(clippy::too_many_arguments)]
     pub fn phased_blocks<A, P, W, F>(
         &self,
@@ -174,6 +177,7 @@ impl Exec {
         p: &mut [P],
         wstart: &[u32],
         w: &mut [W],
+        times: &mut Vec<f64>,
         f: F,
     ) -> u64
     where
@@ -200,7 +204,8 @@ impl Exec {
                     .map(|&b| wstart[bnd(b)] as usize..wstart[bnd(b + 1)] as usize),
             );
             let jobs: Vec<_> = ids
-                .into_iter()
+                .iter()
+                .copied()
                 .zip(accs)
                 .zip(ps)
                 .zip(ws)
@@ -212,9 +217,41 @@ impl Exec {
             total += match self {
                 Exec::Serial => jobs.into_iter().map(run).sum::<u64>(),
                 Exec::Parallel(pool) => {
-                    let n = bnd(m);
-                    let jobs = jobs.into_iter().map(|j| (bnd(j.0), j)).collect();
-                    by_owner(pool, n, jobs, run).into_iter().sum::<u64>()
+                    // Owners by the blocks' measured times of the last call (equal shares of
+                    // this phase's time), by sphere range until every block has one.
+                    if times.len() != m {
+                        times.clear();
+                        times.resize(m, 0.0);
+                    }
+                    let tot: f64 = ids.iter().map(|&b| times[b]).sum();
+                    let timed = ids.iter().all(|&b| times[b] > 0.0);
+                    const SHARES: usize = 1 << 20;
+                    let mut cum = 0.0;
+                    let jobs = jobs
+                        .into_iter()
+                        .map(|j| {
+                            let key = if timed {
+                                let k = (cum / tot * SHARES as f64) as usize;
+                                cum += times[j.0];
+                                k
+                            } else {
+                                bnd(j.0)
+                            };
+                            (key, j)
+                        })
+                        .collect();
+                    let n = if timed { SHARES } else { bnd(m) };
+                    let out = by_owner(pool, n, jobs, |j| {
+                        let t0 = std::time::Instant::now();
+                        let c = run(j);
+                        (c, t0.elapsed().as_secs_f64())
+                    });
+                    let mut sum = 0;
+                    for (&b, (c, dt)) in ids.iter().zip(out) {
+                        times[b] = dt.max(1e-9);
+                        sum += c;
+                    }
+                    sum
                 }
             };
         }

@@ -113,6 +113,9 @@ pub(crate) struct Scratch {
     pub(crate) wslots: Vec<WallSlot>,
     /// Sphere blocks of the force sums (see the module notes).
     blocks: Vec<u32>,
+    /// Measured seconds of each block's last force evaluation: which thread runs a block is
+    /// chosen from them (never a result; see [`crate::exec::Exec::phased_blocks`]).
+    block_times: Vec<f64>,
     /// First sphere of each body, plus the total (bodies own contiguous sphere runs).
     bstart: Vec<u32>,
     /// Positions at the last neighbour-list build.
@@ -972,6 +975,7 @@ impl World {
         acc.resize(self.radius.len(), Wrench::default());
         let mut ps = std::mem::take(&mut self.scratch.pslots);
         let mut ws = std::mem::take(&mut self.scratch.wslots);
+        let mut bt = std::mem::take(&mut self.scratch.block_times);
         let s = &self.scratch;
         let pair_d: Vec<Derived> = self.pair.iter().map(|p| p.derived()).collect();
         // Walls carry no cohesion (no pellet–steel surface energy).
@@ -1011,11 +1015,13 @@ impl World {
             &mut ps,
             &s.wstart,
             &mut ws,
+            &mut bt,
             |b, s0, s1, acc, ps, ws| ctx.block(s0, s1, b % PHASES == 0, acc, ps, ws),
         );
         self.wrench = acc;
         self.scratch.pslots = ps;
         self.scratch.wslots = ws;
+        self.scratch.block_times = bt;
         live
     }
 
