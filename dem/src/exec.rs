@@ -1,7 +1,8 @@
 //! The only place that uses rayon. Every parallel loop of the engine goes through [`Exec`],
 //! whose work split depends only on the data size (fixed chunk lengths), never on the number
 //! of threads, and whose results are gathered in index order: a run gives bit-identical
-//! results with any thread count.
+//! results with any thread count. Which thread runs a job (a fixed owner per sphere range,
+//! so that a thread's spheres stay in its cache from one loop to the next) changes no result.
 
 use std::ops::Range;
 use std::sync::Arc;
@@ -30,6 +31,20 @@ impl Exec {
         match self {
             Exec::Serial => 1,
             Exec::Parallel(p) => p.current_num_threads(),
+        }
+    }
+
+    /// Runs `f` on one of the pool's threads (directly when serial), so that the parallel
+    /// loops inside it start from a worker: the calling thread does not wait on a latch for
+    /// each loop and the pool's threads are not woken from outside at every loop.
+    pub fn install<R, F>(&self, f: F) -> R
+    where
+        R: Send,
+        F: FnOnce() -> R + Send,
+    {
+        match self {
+            Exec::Serial => f(),
+            Exec::Parallel(p) => p.install(f),
         }
     }
 
@@ -135,13 +150,9 @@ impl Exec {
         match self {
             Exec::Serial => jobs.into_iter().map(|(x, s, y)| f(x, s, y)).collect(),
             Exec::Parallel(p) => {
-                use rayon::prelude::*;
-                p.install(|| {
-                    jobs.into_par_iter()
-                        .with_max_len(1)
-                        .map(|(x, s, y)| f(x, s, y))
-                        .collect()
-                })
+                let total = starts[n] as usize;
+                let jobs = jobs.into_iter().map(|j| (j.1, j)).collect();
+                by_owner(p, total, jobs, |(x, s, y)| f(x, s, y))
             }
         }
     }
@@ -153,7 +164,9 @@ impl Exec {
     /// their `acc` ranges are disjoint), then b ≡ 1, and so on. `f(b, s0, s1, acc, p, w)` is
     /// called with the block's sphere range `s0..s1`; the sum of its results is returned.
     /// The order in which any element of `acc` is written does not depend on the thread
-    /// count.
+    /// count. `times` keeps each block's measured time of the last call; on a pool, the
+    /// blocks of a phase go to the threads in contiguous runs of equal measured time (which
+    /// thread runs a block changes no result).
     #[allow(clippy::too_many_arguments)]
     pub fn phased_blocks<A, P, W, F>(
         &self,
@@ -164,6 +177,7 @@ impl Exec {
         p: &mut [P],
         wstart: &[u32],
         w: &mut [W],
+        times: &mut Vec<f64>,
         f: F,
     ) -> u64
     where
@@ -190,7 +204,8 @@ impl Exec {
                     .map(|&b| wstart[bnd(b)] as usize..wstart[bnd(b + 1)] as usize),
             );
             let jobs: Vec<_> = ids
-                .into_iter()
+                .iter()
+                .copied()
                 .zip(accs)
                 .zip(ps)
                 .zip(ws)
@@ -202,8 +217,41 @@ impl Exec {
             total += match self {
                 Exec::Serial => jobs.into_iter().map(run).sum::<u64>(),
                 Exec::Parallel(pool) => {
-                    use rayon::prelude::*;
-                    pool.install(|| jobs.into_par_iter().with_max_len(1).map(run).sum::<u64>())
+                    // Owners by the blocks' measured times of the last call (equal shares of
+                    // this phase's time), by sphere range until every block has one.
+                    if times.len() != m {
+                        times.clear();
+                        times.resize(m, 0.0);
+                    }
+                    let tot: f64 = ids.iter().map(|&b| times[b]).sum();
+                    let timed = ids.iter().all(|&b| times[b] > 0.0);
+                    const SHARES: usize = 1 << 20;
+                    let mut cum = 0.0;
+                    let jobs = jobs
+                        .into_iter()
+                        .map(|j| {
+                            let key = if timed {
+                                let k = (cum / tot * SHARES as f64) as usize;
+                                cum += times[j.0];
+                                k
+                            } else {
+                                bnd(j.0)
+                            };
+                            (key, j)
+                        })
+                        .collect();
+                    let n = if timed { SHARES } else { bnd(m) };
+                    let out = by_owner(pool, n, jobs, |j| {
+                        let t0 = std::time::Instant::now();
+                        let c = run(j);
+                        (c, t0.elapsed().as_secs_f64())
+                    });
+                    let mut sum = 0;
+                    for (&b, (c, dt)) in ids.iter().zip(out) {
+                        times[b] = dt.max(1e-9);
+                        sum += c;
+                    }
+                    sum
                 }
             };
         }
@@ -246,6 +294,34 @@ impl Exec {
             }
         }
     }
+}
+
+/// Runs `jobs` (in increasing `key` order, keys in `0..n`) on the pool's threads with a
+/// fixed owner per job: thread k takes the jobs whose key lies in its k-th of `0..n`, so the
+/// same thread touches the same spheres in every loop of a step and the data stay in its
+/// cache. Results in job order.
+fn by_owner<J, R, F>(pool: &rayon::ThreadPool, n: usize, jobs: Vec<(usize, J)>, f: F) -> Vec<R>
+where
+    J: Send,
+    R: Send,
+    F: Fn(J) -> R + Sync + Send,
+{
+    let t = pool.current_num_threads().max(1);
+    let mut groups: Vec<Vec<J>> = (0..t).map(|_| Vec::new()).collect();
+    for (key, j) in jobs {
+        let k = (key * t).checked_div(n).unwrap_or(0).min(t - 1);
+        groups[k].push(j);
+    }
+    let groups: Vec<std::sync::Mutex<Vec<J>>> =
+        groups.into_iter().map(std::sync::Mutex::new).collect();
+    let parts = pool.broadcast(|ctx| {
+        let mine = match groups[ctx.index()].lock() {
+            Ok(mut g) => std::mem::take(&mut *g),
+            Err(_) => Vec::new(),
+        };
+        mine.into_iter().map(&f).collect::<Vec<R>>()
+    });
+    parts.into_iter().flatten().collect()
 }
 
 /// Disjoint sub-slices at increasing, non-overlapping `ranges` of `s`.
