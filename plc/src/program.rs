@@ -110,6 +110,21 @@ pub struct Feed {
     pub flow_ratio: Option<f64>,
     /// Gravimetric: (ms since the hold began, net reading) of every scan of the hold.
     pub curve: Vec<(f64, f64)>,
+    /// Gravimetric: the matched filter's running sums over this hold.
+    pub matched: MatchSums,
+}
+
+/// Running sums of the matched filter's normal equations (y reading, m template, d its time
+/// derivative) over the samples of one hold.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct MatchSums {
+    pub n: usize,
+    pub smm: f64,
+    pub smd: f64,
+    pub sdd: f64,
+    pub sym: f64,
+    pub syd: f64,
+    pub syy: f64,
 }
 
 pub use crate::learning::{LEARN_HISTORY, Learned, RateUpdate, learn_key};
@@ -1044,7 +1059,9 @@ impl Program {
                         // (it is mostly mass in the air and in the closing stroke).
                         let (slope_scale, fitted) = self.flow_scale(now, start, net, &mut feed);
                         feed.curve.push((now - start, net));
-                        let scale = self.matched_scale(&feed).unwrap_or(slope_scale);
+                        let scale = self
+                            .matched_scale(&mut feed, now - start, net)
+                            .unwrap_or(slope_scale);
                         feed.preact_scale = scale;
                         // A straight-line fit is a less noisy reading of the trough than one
                         // sample: over the steady flow once there is one, else over the last
@@ -1408,6 +1425,7 @@ impl Program {
                 preact_scale: 1.0,
                 flow_ratio: None,
                 curve: Vec::new(),
+                matched: MatchSums::default(),
             }),
         })
     }
@@ -1478,43 +1496,43 @@ impl Program {
     /// so the least-squares factor uses every sample, the early curved ones included, not a
     /// short slope. The estimate is shrunk towards 1 by its standard error against the
     /// feed-to-feed scatter and bounded to ±10 %. None without a template yet.
-    fn matched_scale(&self, feed: &Feed) -> Option<f64> {
+    fn matched_scale(&self, feed: &mut Feed, t: f64, y: f64) -> Option<f64> {
         let template = self.learned.templates.get(&feed.key)?;
         // Regressors: the template and its time derivative (a shift of the curve by a scan
         // or two, from where the hold's start fell within a scan, is not a flow change).
-        let slope_at = |i: usize| -> Option<f64> {
-            let (a, b) = (i.checked_sub(MATCH_DIFF)?, i + MATCH_DIFF);
-            Some((template.get(b)? - template.get(a)?) / (2 * MATCH_DIFF) as f64)
-        };
-        let (mut smm, mut smd, mut sdd, mut sym, mut syd) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        let mut used = Vec::new();
-        for &(t, y) in &feed.curve {
-            let i = t.round() as usize;
-            if let (Some(&m), Some(d)) = (template.get(i), slope_at(i))
-                && m > MATCH_MIN_G
-            {
-                smm += m * m;
-                smd += m * d;
-                sdd += d * d;
-                sym += y * m;
-                syd += y * d;
-                used.push((y, m, d));
-            }
+        // The template does not change during a feed, so the normal equations are kept as
+        // running sums: one lookup per scan, not a pass over the whole hold.
+        let i = t.round() as usize;
+        let slope = i.checked_sub(MATCH_DIFF).and_then(|a| {
+            Some((template.get(i + MATCH_DIFF)? - template.get(a)?) / (2 * MATCH_DIFF) as f64)
+        });
+        let q = &mut feed.matched;
+        if let (Some(&m), Some(d)) = (template.get(i), slope)
+            && m > MATCH_MIN_G
+        {
+            q.n += 1;
+            q.smm += m * m;
+            q.smd += m * d;
+            q.sdd += d * d;
+            q.sym += y * m;
+            q.syd += y * d;
+            q.syy += y * y;
         }
-        let det = smm * sdd - smd * smd;
-        if used.len() < 10 || det <= 1e-9 * smm * sdd {
+        let q = &feed.matched;
+        let det = q.smm * q.sdd - q.smd * q.smd;
+        if q.n < 10 || det <= 1e-9 * q.smm * q.sdd {
             return None;
         }
-        let f = (sym * sdd - syd * smd) / det;
-        let c = (syd * smm - sym * smd) / det;
-        let resid = (used
-            .iter()
-            .map(|(y, m, d)| (y - f * m - c * d).powi(2))
-            .sum::<f64>()
-            / (used.len() - 2) as f64)
-            .sqrt();
+        let f = (q.sym * q.sdd - q.syd * q.smd) / det;
+        let c = (q.syd * q.smm - q.sym * q.smd) / det;
+        // Residual sum of squares from the same sums.
+        let rss = q.syy - 2.0 * f * q.sym - 2.0 * c * q.syd
+            + f * f * q.smm
+            + 2.0 * f * c * q.smd
+            + c * c * q.sdd;
+        let resid2 = rss.max(0.0) / (q.n - 2) as f64;
         // Variance of f: resid² times the (1,1) element of the inverse normal matrix.
-        let se2 = resid * resid * sdd / det;
+        let se2 = resid2 * q.sdd / det;
         let prior = (self.cfg.feed.learning.noise_sd_pct / 100.0).powi(2);
         let w = prior / (prior + se2);
         Some((1.0 + (f - 1.0) * w).clamp(0.9, 1.1))
