@@ -89,16 +89,8 @@ pub enum DemCommand {
         slope_deg: f64,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Pellet mass, bin width next to the gate, slice thickness and shear-modulus scale
-        /// (defaults: the representative case's, `HopperCase::representative`).
-        #[arg(long = "fill-g")]
-        fill_g: Option<f64>,
-        #[arg(long = "slice-mm")]
-        slice_mm: Option<f64>,
-        #[arg(long = "width-mm")]
-        width_mm: Option<f64>,
-        #[arg(long = "stiffness-scale")]
-        stiffness_scale: Option<f64>,
+        #[command(flatten)]
+        case: CaseArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -115,6 +107,102 @@ pub enum DemCommand {
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
+}
+
+/// Case choices of a single discharge; every default is the representative case's
+/// (`HopperCase::representative`).
+#[derive(Debug, Clone, Default, Args)]
+pub struct CaseArgs {
+    /// Pellet mass in the slice, g.
+    #[arg(long = "fill-g")]
+    pub fill_g: Option<f64>,
+    /// Periodic slice thickness along the trough, mm.
+    #[arg(long = "slice-mm")]
+    pub slice_mm: Option<f64>,
+    /// Width of the bin kept next to the gate, mm.
+    #[arg(long = "width-mm")]
+    pub width_mm: Option<f64>,
+    /// Multiplier of both shear moduli (1 = the paper's).
+    #[arg(long = "stiffness-scale")]
+    pub stiffness_scale: Option<f64>,
+    /// The surface energy is scaled by stiffness-scale^this (0.4 Washino, 0 keeps pull-off).
+    #[arg(long = "cohesion-exponent")]
+    pub cohesion_exponent: Option<f64>,
+    /// Pellet JKR surface energy γ, J/m² (default: pellets.csv).
+    #[arg(long = "surface-energy")]
+    pub surface_energy: Option<f64>,
+    /// Spheres per pellet rod (the seed's model: 6).
+    #[arg(long = "spheres-per-pellet")]
+    pub spheres_per_pellet: Option<usize>,
+    /// Normal force of the Coulomb limit of cohesive contacts.
+    #[arg(long = "cohesive-friction", value_enum)]
+    pub cohesive_friction: Option<CohesiveFrictionArg>,
+    /// Longest simulated flow after opening, s.
+    #[arg(long = "max-flow-s")]
+    pub max_flow_s: Option<f64>,
+}
+
+/// Command-line spelling of [`crate::contact::CohesiveFriction`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CohesiveFrictionArg {
+    ThorntonYin,
+    Repulsive,
+    Net,
+}
+
+impl CaseArgs {
+    /// Overrides the given fields of `c`; rejects values no case can run with.
+    pub fn apply(&self, c: &mut HopperCase) -> Result<(), DemError> {
+        use crate::contact::CohesiveFriction as F;
+        let positive = |name: &str, v: Option<f64>| match v {
+            Some(x) if !(x > 0.0 && x.is_finite()) => Err(DemError::Config(format!(
+                "--{name} must be a positive number, got {x}"
+            ))),
+            _ => Ok(v),
+        };
+        if let Some(g) = positive("fill-g", self.fill_g)? {
+            c.fill_kg = g * 1e-3;
+        }
+        if let Some(mm) = positive("slice-mm", self.slice_mm)? {
+            c.slice = mm * 1e-3;
+        }
+        if let Some(mm) = positive("width-mm", self.width_mm)? {
+            c.trunc_width = mm * 1e-3;
+        }
+        if let Some(s) = positive("stiffness-scale", self.stiffness_scale)? {
+            c.stiffness_scale = s;
+        }
+        if let Some(t) = positive("max-flow-s", self.max_flow_s)? {
+            c.max_flow_time = t;
+        }
+        if let Some(e) = self.cohesion_exponent {
+            c.cohesion_exponent = e;
+        }
+        if let Some(g) = self.surface_energy {
+            if !(g >= 0.0 && g.is_finite()) {
+                return Err(DemError::Config(format!(
+                    "--surface-energy must be at least 0, got {g}"
+                )));
+            }
+            c.surface_energy = Some(g);
+        }
+        if let Some(n) = self.spheres_per_pellet {
+            if n < 2 {
+                return Err(DemError::Config(format!(
+                    "--spheres-per-pellet must be at least 2, got {n}"
+                )));
+            }
+            c.spheres_per_pellet = n;
+        }
+        if let Some(f) = self.cohesive_friction {
+            c.cohesive_friction = match f {
+                CohesiveFrictionArg::ThorntonYin => F::ThorntonYin,
+                CohesiveFrictionArg::Repulsive => F::Repulsive,
+                CohesiveFrictionArg::Net => F::Net,
+            };
+        }
+        Ok(())
+    }
 }
 
 fn to_json<T: serde::Serialize>(v: &T) -> String {
@@ -242,25 +330,11 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             baffle_mm,
             slope_deg,
             seed,
-            fill_g,
-            slice_mm,
-            width_mm,
-            stiffness_scale,
+            case,
             threads,
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
-            if let Some(g) = fill_g {
-                c.fill_kg = g * 1e-3;
-            }
-            if let Some(mm) = slice_mm {
-                c.slice = mm * 1e-3;
-            }
-            if let Some(mm) = width_mm {
-                c.trunc_width = mm * 1e-3;
-            }
-            if let Some(s) = stiffness_scale {
-                c.stiffness_scale = s;
-            }
+            case.apply(&mut c)?;
             let d = hopper::run(&c, threads)?;
             println!("{}", to_json(&d));
             Ok(())

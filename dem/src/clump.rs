@@ -75,8 +75,17 @@ impl Clump {
     /// `d × len` at the particle density, so that the bulk mass flow is in real kilograms;
     /// inertia is the union layout's, scaled to that mass.
     pub fn pellet(d: f64, len: f64, density: f64) -> Self {
-        let s = (len - d).max(0.0) / 5.0;
-        let xs: Vec<f64> = (0..6).map(|k| k as f64 * s).collect();
+        Clump::rod(d, len, density, SEED_SPHERES)
+    }
+
+    /// A rod of `spheres` (≥ 2) equal spheres of diameter `d` spanning `len`, spacing
+    /// `(len − d)/(spheres − 1)`, with the mass of the measured `d × len` cylinder. More
+    /// spheres make a smoother rod: the neck between neighbours has the radius
+    /// `√(r² − (s/2)²)` (class A with six spheres: 0.79 mm against r = 1.6 mm).
+    pub fn rod(d: f64, len: f64, density: f64, spheres: usize) -> Self {
+        let n = spheres.max(2);
+        let s = (len - d).max(0.0) / (n - 1) as f64;
+        let xs: Vec<f64> = (0..n).map(|k| k as f64 * s).collect();
         let m = density * std::f64::consts::PI / 4.0 * d * d * len;
         Clump::collinear(&xs, d / 2.0, density, Some(m))
     }
@@ -119,11 +128,20 @@ impl Rng {
     }
 }
 
+/// Spheres per pellet in the seed's model.
+pub const SEED_SPHERES: usize = 6;
+
 /// Draws a pellet of a class: d and L normal, truncated at ±3 SD.
 pub fn draw_pellet(class: &PelletClass, rng: &mut Rng) -> Clump {
+    draw_rod(class, rng, SEED_SPHERES)
+}
+
+/// As [`draw_pellet`] with `spheres` spheres per rod (same draws, so the same seed gives
+/// the same pellet sizes whatever the sphere count).
+pub fn draw_rod(class: &PelletClass, rng: &mut Rng, spheres: usize) -> Clump {
     let d = class.diameter_mean + class.diameter_sd * rng.normal().clamp(-3.0, 3.0);
     let l = class.length_mean + class.length_sd * rng.normal().clamp(-3.0, 3.0);
-    Clump::pellet(d, l.max(d), class.solid.density)
+    Clump::rod(d, l.max(d), class.solid.density, spheres)
 }
 
 #[cfg(test)]
@@ -152,6 +170,49 @@ mod tests {
         );
         assert!((c.inertia.y / i_perp - 1.0).abs() < 1e-4);
         assert!(c.offsets[0].x + 5.0 * r < 1e-12);
+    }
+
+    #[test]
+    fn rods_keep_length_and_mass_and_approach_the_spherocylinder() {
+        // Any sphere count keeps the measured length and the cylinder's mass.
+        let (d, len, rho) = (3.2e-3, 17.1e-3, 1160.0);
+        let m = rho * std::f64::consts::PI / 4.0 * d * d * len;
+        for n in [2, 6, 11, 40] {
+            let c = Clump::rod(d, len, rho, n);
+            let ext = c
+                .offsets
+                .iter()
+                .map(|o| o.x)
+                .fold(f64::NEG_INFINITY, f64::max)
+                - c.offsets.iter().map(|o| o.x).fold(f64::INFINITY, f64::min)
+                + d;
+            assert!((ext - len).abs() < 1e-12, "n = {n}: {ext}");
+            assert!((c.mass / m - 1.0).abs() < 1e-12);
+            assert_eq!(c.offsets.len(), n);
+        }
+        assert_eq!(Clump::pellet(d, len, rho), Clump::rod(d, len, rho, 6));
+        // Many spheres: the union is a spherocylinder (cylinder of length len − d plus two
+        // hemispheres). Its inertia ratio I_perp / I_axis, computed in closed form here,
+        // must be met within 0.5 % (40 spheres leave ridges of height r − √(r² − (s/2)²),
+        // 0.6 % of r, and the ratio moves by less than that).
+        let (r, h) = (d / 2.0, len - d);
+        let (vc, vs) = (
+            std::f64::consts::PI * r * r * h,
+            4.0 / 3.0 * std::f64::consts::PI * r.powi(3),
+        );
+        let i_ax = vc * r * r / 2.0 + vs * 0.4 * r * r;
+        // Hemispheres: own moment 83/320 m r² about their centroid, centroid 3r/8 beyond the
+        // cylinder end.
+        let hemi = vs / 2.0;
+        let i_perp = vc * (r * r / 4.0 + h * h / 12.0)
+            + 2.0 * hemi * (83.0 / 320.0 * r * r + (h / 2.0 + 3.0 * r / 8.0).powi(2));
+        let c = Clump::rod(d, len, rho, 40);
+        let got = c.inertia.y / c.inertia.x;
+        assert!(
+            (got / (i_perp / i_ax) - 1.0).abs() < 5e-3,
+            "{got} vs {}",
+            i_perp / i_ax
+        );
     }
 
     #[test]

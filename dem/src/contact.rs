@@ -14,9 +14,11 @@
 //!   pull-off force is `F_c = 3/2 π w R* = 3 π γ R*`. (The package's manual quotes
 //!   `3/2 π γ R*`, i.e. it names `w` γ; we keep its force law and say so.) A cohesive
 //!   contact forms at δ = 0 and breaks at the displacement-controlled limit
-//!   `δ_c = δ(a_min)`, `a_min = (c R*/4)^(2/3)`, `c = √(2πw/E*)`. The Coulomb limit of a
-//!   cohesive contact uses `|F_n + 2F_c|` (Thornton–Yin). Only pellet–pellet contacts are
-//!   cohesive: the paper gives no pellet–steel surface energy.
+//!   `δ_c = δ(a_min)`, `a_min = (c R*/4)^(2/3)`, `c = √(2πw/E*)`. The normal force the
+//!   Coulomb limit of a cohesive contact sees is a choice ([`CohesiveFriction`]): `|F_n + 2F_c|`
+//!   (Thornton–Yin, the default), the repulsive Hertz part `4E*a³/(3R*)` of the JKR force, or
+//!   the net normal force `|F_n|`. Only pellet–pellet contacts are cohesive: the paper gives no
+//!   pellet–steel surface energy.
 //! - Rolling friction: [`RollingModel::Directional`] is the constant directional torque
 //!   `τ_i = −μ_r |F_n| r_i ω̂_i` on each sphere (the paper's DEM package); [`RollingModel::Cdt`]
 //!   is LIGGGHTS's `cdt`: `τ_i = −μ_r F_n,el R* ω̂_rel`, `ω_rel = ω_i − ω_j` with its normal
@@ -35,6 +37,23 @@ pub enum RollingModel {
     Cdt,
 }
 
+/// Which normal force bounds the tangential force of a cohesive (JKR) contact,
+/// `|F_t| ≤ μ N`. Without cohesion all three are the plain `|F_n|`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CohesiveFriction {
+    /// `N = |F_n + 2F_c|` (Thornton & Yin 1991): the load measured from the pull-off force,
+    /// so a contact at zero load resists sliding with `2 μ F_c`.
+    #[default]
+    ThorntonYin,
+    /// `N = 4E*a³/(3R*)`: the repulsive (Hertz) part of the JKR force only; at zero load
+    /// (a₀³ = 9πwR*²/(2E*)) that is `4 F_c`, at pull-off `F_c`, so it is never below the
+    /// Thornton–Yin load.
+    Repulsive,
+    /// `N = |F_n|`: the net normal force, cohesion gives no extra sliding resistance.
+    Net,
+}
+
 /// Pre-computed constants of one material pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairParams {
@@ -46,6 +65,8 @@ pub struct PairParams {
     pub rolling_friction: f64,
     /// Dupré work of adhesion w (J/m²); 0 for no cohesion.
     pub work_adhesion: f64,
+    /// Normal force of the Coulomb limit of a cohesive contact.
+    pub cohesive_friction: CohesiveFriction,
 }
 
 /// Damping ratio β (positive) of restitution e.
@@ -73,6 +94,7 @@ impl PairParams {
             friction: c.friction,
             rolling_friction: c.rolling_friction,
             work_adhesion: 2.0 * surface_energy,
+            cohesive_friction: CohesiveFriction::default(),
         }
     }
 
@@ -275,7 +297,11 @@ pub fn contact_force_rooted(
     shear += vt * dt;
     let mut ft = -(shear * st) - vt * gt;
     let limit_n = if p.work_adhesion > 0.0 {
-        (fn_total + 2.0 * p.pull_off_force(c.r_eff)).abs()
+        match p.cohesive_friction {
+            CohesiveFriction::ThorntonYin => (fn_total + 2.0 * p.pull_off_force(c.r_eff)).abs(),
+            CohesiveFriction::Repulsive => 4.0 * p.e_star * a * a * a / (3.0 * c.r_eff),
+            CohesiveFriction::Net => fn_total.abs(),
+        }
     } else {
         fn_total.abs()
     };
@@ -357,6 +383,63 @@ mod tests {
             f0.abs() < 1e-9 * p.pull_off_force(r) && (a / a0 - 1.0).abs() < 1e-9,
             "{f0} {a}"
         );
+    }
+
+    #[test]
+    fn cohesive_sliding_limit_follows_the_chosen_normal_force() {
+        // A contact held at the JKR zero-load overlap (F_n = 0) and sheared far beyond its
+        // elastic range slides at μN: N = 2F_c (Thornton–Yin), 4F_c (the repulsive part at
+        // a0, since 4E*a0³/(3R*) = 6πwR* = 4F_c), 0 (net force).
+        let r = 0.8e-3;
+        let mut p = pp(0.15);
+        let fc = p.pull_off_force(r);
+        let a0 = (9.0 * std::f64::consts::PI * p.work_adhesion * r * r / (2.0 * p.e_star))
+            .powf(1.0 / 3.0);
+        let d0 =
+            a0 * a0 / r - (2.0 * std::f64::consts::PI * p.work_adhesion * a0 / p.e_star).sqrt();
+        for (mode, n_expected) in [
+            (CohesiveFriction::ThorntonYin, 2.0 * fc),
+            (CohesiveFriction::Repulsive, 4.0 * fc),
+            (CohesiveFriction::Net, 0.0),
+        ] {
+            p.cohesive_friction = mode;
+            let input = ContactInput {
+                n: V3::z(),
+                delta: d0,
+                r_eff: r,
+                m_eff: 1e-4,
+                v_rel: V3::zeros(),
+            };
+            let mut h = History {
+                shear: V3::new(1e-3, 0.0, 0.0),
+            };
+            let o = contact_force(&p, &input, &mut h, 1e-6);
+            let ft = (o.force - V3::z() * o.force.z).norm();
+            let limit = p.friction * n_expected;
+            assert!(
+                (ft - limit).abs() <= 1e-9 * fc,
+                "{mode:?}: |F_t| = {ft:e}, μN = {limit:e}"
+            );
+            assert!(o.force.z.abs() < 1e-9 * fc, "zero load: {}", o.force.z);
+        }
+        // Without cohesion the modes coincide (plain Coulomb on |F_n|).
+        let mut q = pp(0.0);
+        let input = ContactInput {
+            n: V3::z(),
+            delta: 1e-5,
+            r_eff: r,
+            m_eff: 1e-4,
+            v_rel: V3::zeros(),
+        };
+        let mut out = Vec::new();
+        for mode in [CohesiveFriction::ThorntonYin, CohesiveFriction::Net] {
+            q.cohesive_friction = mode;
+            let mut h = History {
+                shear: V3::new(1e-3, 0.0, 0.0),
+            };
+            out.push(contact_force(&q, &input, &mut h, 1e-6).force);
+        }
+        assert_eq!(out[0], out[1]);
     }
 
     #[test]

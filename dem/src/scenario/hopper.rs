@@ -4,8 +4,8 @@
 //! a 5 mm zone past the gate every 0.02 s. Reports the steady rate (scaled from the slice to
 //! the 500 mm trough), the flow time, and clogging.
 
-use crate::clump::{Rng, draw_pellet};
-use crate::contact::RollingModel;
+use crate::clump::{Rng, SEED_SPHERES, draw_rod};
+use crate::contact::{CohesiveFriction, RollingModel};
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift};
 use crate::world::{Config, World};
@@ -46,6 +46,25 @@ pub struct HopperCase {
     /// JKR surface energy; `None` uses pellets.csv.
     pub surface_energy: Option<f64>,
     pub seed: u64,
+    /// Spheres per pellet rod (the seed's six by default; omitted from the serialized case,
+    /// and so from the rate cache key, when six).
+    #[serde(default = "seed_spheres", skip_serializing_if = "is_seed_spheres")]
+    pub spheres_per_pellet: usize,
+    /// Normal force of the Coulomb limit of cohesive contacts (omitted when the default).
+    #[serde(default, skip_serializing_if = "is_default_friction")]
+    pub cohesive_friction: CohesiveFriction,
+}
+
+fn seed_spheres() -> usize {
+    SEED_SPHERES
+}
+
+fn is_seed_spheres(n: &usize) -> bool {
+    *n == SEED_SPHERES
+}
+
+fn is_default_friction(f: &CohesiveFriction) -> bool {
+    *f == CohesiveFriction::default()
 }
 
 impl HopperCase {
@@ -65,6 +84,8 @@ impl HopperCase {
             max_flow_time: 1.5,
             surface_energy: None,
             seed,
+            spheres_per_pellet: SEED_SPHERES,
+            cohesive_friction: CohesiveFriction::default(),
         }
     }
 }
@@ -107,13 +128,14 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         * class.length_mean;
     let pellets = (case.fill_kg / m_mean).round().max(1.0) as usize;
     let gamma = case.surface_energy.unwrap_or(class.surface_energy);
-    let (pp, pw) = super::pellet_pairs_scaled(
+    let (mut pp, pw) = super::pellet_pairs_scaled(
         db,
         class,
         case.stiffness_scale,
         gamma,
         case.cohesion_exponent,
     );
+    pp.cohesive_friction = case.cohesive_friction;
     let d_min = class.diameter_mean - 3.0 * class.diameter_sd;
     let dt = super::time_step(
         &class.solid,
@@ -179,7 +201,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                 if z < geo.floor_z(y_lo) + d_max / 2.0 + gap {
                     continue;
                 }
-                let c = draw_pellet(class, &mut rng);
+                let c = draw_rod(class, &mut rng, case.spheres_per_pellet);
                 let yaw = if along_x {
                     0.0
                 } else {
