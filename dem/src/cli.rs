@@ -140,6 +140,16 @@ pub struct CaseArgs {
     /// Longest simulated flow after opening, s.
     #[arg(long = "max-flow-s")]
     pub max_flow_s: Option<f64>,
+    /// Pellet orientations of the lattice fill.
+    #[arg(long = "fill-orientation", value_enum)]
+    pub fill_orientation: Option<FillArg>,
+}
+
+/// Command-line spelling of [`crate::scenario::hopper::FillOrientation`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FillArg {
+    Layered,
+    RandomYaw,
 }
 
 /// Command-line spelling of [`crate::contact::CohesiveFriction`].
@@ -193,6 +203,12 @@ impl CaseArgs {
                 )));
             }
             c.spheres_per_pellet = n;
+        }
+        if let Some(f) = self.fill_orientation {
+            c.fill = match f {
+                FillArg::Layered => hopper::FillOrientation::Layered,
+                FillArg::RandomYaw => hopper::FillOrientation::RandomYaw,
+            };
         }
         if let Some(f) = self.cohesive_friction {
             c.cohesive_friction = match f {

@@ -53,6 +53,26 @@ pub struct HopperCase {
     /// Normal force of the Coulomb limit of cohesive contacts (omitted when the default).
     #[serde(default, skip_serializing_if = "is_default_friction")]
     pub cohesive_friction: CohesiveFriction,
+    /// Pellet orientations of the lattice fill (omitted when the default).
+    #[serde(default, skip_serializing_if = "is_default_fill")]
+    pub fill: FillOrientation,
+}
+
+/// How the lattice fill orients the pellets before they fall into the bin.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FillOrientation {
+    /// Layers alternate the pellet axis between x (along the trough, parallel to the gate)
+    /// and y (towards the gate), ±3° of yaw noise: dense, so the column is short.
+    #[default]
+    Layered,
+    /// Every pellet gets a uniformly random yaw in square cells of one pellet length (no
+    /// preferred direction in the horizontal plane; the column is about 4x taller).
+    RandomYaw,
+}
+
+fn is_default_fill(f: &FillOrientation) -> bool {
+    *f == FillOrientation::default()
 }
 
 fn seed_spheres() -> usize {
@@ -86,6 +106,7 @@ impl HopperCase {
             seed,
             spheres_per_pellet: SEED_SPHERES,
             cohesive_friction: CohesiveFriction::default(),
+            fill: FillOrientation::default(),
         }
     }
 }
@@ -183,7 +204,10 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
             )));
         }
         let along_x = layer.is_multiple_of(2);
-        let (cx, cy) = if along_x {
+        let random = case.fill == FillOrientation::RandomYaw;
+        let (cx, cy) = if random {
+            (cell_long, cell_long)
+        } else if along_x {
             (cell_long, cell_short)
         } else {
             (cell_short, cell_long)
@@ -202,7 +226,9 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                     continue;
                 }
                 let c = draw_rod(class, &mut rng, case.spheres_per_pellet);
-                let yaw = if along_x {
+                let yaw = if random {
+                    std::f64::consts::PI * rng.uniform()
+                } else if along_x {
                     0.0
                 } else {
                     std::f64::consts::FRAC_PI_2
@@ -317,5 +343,55 @@ pub fn steady_rate(samples: &[(f64, f64)], lift_time: f64, mass_total: f64) -> f
         let total = samples.last().map(|s| s.1).unwrap_or(0.0);
         let t_end = samples.last().map(|s| s.0).unwrap_or(1.0).max(1e-9);
         total / t_end
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fraction of pellets whose axis points within 45° of x, and the smallest surface gap
+    /// between spheres of different pellets (bodies added at their fill positions).
+    fn fill_stats(case: &HopperCase) -> (usize, f64, f64) {
+        let db = MaterialDb::paper();
+        let (w, _, _) = build(case, &db).unwrap();
+        let near_x = w
+            .bodies
+            .iter()
+            .filter(|b| (b.q * V3::x()).x.abs() > std::f64::consts::FRAC_1_SQRT_2)
+            .count();
+        let pos: Vec<V3> = (0..w.n_spheres())
+            .map(|i| {
+                let b = &w.bodies[w.sbody[i] as usize];
+                b.pos + b.q * w.local[i]
+            })
+            .collect();
+        let mut gap = f64::INFINITY;
+        for i in 0..pos.len() {
+            for j in i + 1..pos.len() {
+                if w.sbody[i] != w.sbody[j] {
+                    let mut d = pos[i] - pos[j];
+                    d.x -= case.slice * (d.x / case.slice).round();
+                    gap = gap.min(d.norm() - w.radius[i] - w.radius[j]);
+                }
+            }
+        }
+        (w.bodies.len(), near_x as f64 / w.bodies.len() as f64, gap)
+    }
+
+    #[test]
+    fn both_fills_place_every_pellet_without_overlap_and_random_yaw_has_no_preferred_axis() {
+        let mut case = HopperCase::representative("C", 63.0, 28.0, 3);
+        case.fill_kg = 0.05;
+        let (n0, fx0, gap0) = fill_stats(&case);
+        case.fill = FillOrientation::RandomYaw;
+        let (n1, fx1, gap1) = fill_stats(&case);
+        assert_eq!(n0, n1);
+        assert!(gap0 > 0.0 && gap1 > 0.0, "overlap at fill: {gap0} {gap1}");
+        // Layered: every other layer along x (about half, by layer sizes). Random yaw: a
+        // uniform yaw puts half the pellets within 45° of x; with ~80 pellets the binomial
+        // SD is 0.056, so 0.5 ± 0.2 is 3.5 SD and cannot fail by chance.
+        assert!((fx1 - 0.5).abs() < 0.2, "random yaw near x: {fx1}");
+        assert!(fx0 > 0.0 && fx0 < 1.0, "layered near x: {fx0}");
     }
 }
