@@ -4,7 +4,7 @@
 
 use crate::DemError;
 use crate::rate_run::{self, RatesRequest};
-use crate::scenario::hopper::{self, HopperCase};
+use crate::scenario::hopper::{self, BinStl, HopperCase};
 use crate::scenario::repose::{self, HeapCase};
 use crate::scenario::wedge::WedgeCase;
 use clap::{Args, Subcommand};
@@ -57,6 +57,14 @@ pub enum DemCommand {
         cache_dir: Option<PathBuf>,
         #[arg(long = "no-cache")]
         no_cache: bool,
+        /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
+        /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
+        /// floor at z = 0; see docs/dem.md).
+        #[arg(long = "bin-stl")]
+        bin_stl: Option<PathBuf>,
+        /// Metres per STL unit (default 0.001: the file is in millimetres).
+        #[arg(long = "stl-scale", default_value_t = 0.001)]
+        stl_scale: f64,
     },
     /// Time the LIGGGHTS comparison case.
     Bench {
@@ -101,6 +109,14 @@ pub enum DemCommand {
         stiffness_scale: Option<f64>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
+        /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
+        /// floor at z = 0; see docs/dem.md).
+        #[arg(long = "bin-stl")]
+        bin_stl: Option<PathBuf>,
+        /// Metres per STL unit (default 0.001: the file is in millimetres).
+        #[arg(long = "stl-scale", default_value_t = 0.001)]
+        stl_scale: f64,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.
     Repose {
@@ -136,6 +152,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             slice_mm,
             cache_dir,
             no_cache,
+            bin_stl,
+            stl_scale,
         } => {
             if replicates == 0 {
                 return Err(DemError::Config("--replicates must be at least 1".into()));
@@ -145,7 +163,10 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             let slice_mm = slice_mm.unwrap_or(template.slice * 1e3);
             template.fill_kg = fill_g * 1e-3;
             template.slice = slice_mm * 1e-3;
-            let command = format!(
+            if let Some(f) = &bin_stl {
+                template.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
+            }
+            let mut command = format!(
                 "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {} --out {}",
                 class.join(","),
                 baffle_mm
@@ -160,6 +181,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 slice_mm,
                 out.display()
             );
+            if let Some(f) = &bin_stl {
+                command += &format!(" --bin-stl {} --stl-scale {stl_scale}", f.display());
+            }
             let req = RatesRequest {
                 classes: class,
                 baffles_mm: baffle_mm,
@@ -247,6 +271,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             width_mm,
             stiffness_scale,
             threads,
+            bin_stl,
+            stl_scale,
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             if let Some(g) = fill_g {
@@ -260,6 +286,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             }
             if let Some(s) = stiffness_scale {
                 c.stiffness_scale = s;
+            }
+            if let Some(f) = &bin_stl {
+                c.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
             }
             let d = hopper::run(&c, threads)?;
             println!("{}", to_json(&d));

@@ -337,14 +337,21 @@ impl BinGeometry {
             }
         }
         m.current = m.tris.clone();
-        let baffle = Mesh::quad(
+        (m, self.baffle(x0, x1, top))
+    }
+
+    /// The baffle plate in the gate plane y = `width`, from the gate floor z = 0 up to
+    /// `top`, x ∈ [x0, x1] (in its closed position; it lifts along +z).
+    pub fn baffle(&self, x0: f64, x1: f64, top: f64) -> Mesh {
+        let p = V3::new;
+        let w = self.width;
+        Mesh::quad(
             "baffle",
             p(x0, w, 0.0),
             p(x0, w, top),
             p(x1, w, top),
             p(x1, w, 0.0),
-        );
-        (m, baffle)
+        )
     }
 }
 

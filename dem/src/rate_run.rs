@@ -203,7 +203,13 @@ pub fn compute(
                 req.replicates,
                 req.seed,
                 req.seed + req.replicates as u64 - 1
-            ),
+            ) + &match &t.bin_stl {
+                None => String::new(),
+                Some(stl) => format!(
+                    "; user bin walls from STL {} (SHA-256 {}, {} m per unit) replace the stock bin's floor and back wall",
+                    stl.path, stl.sha256, stl.scale
+                ),
+            },
         },
         entries: aggregate(req, &results),
     };

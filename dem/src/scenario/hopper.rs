@@ -3,15 +3,39 @@
 //! lattice and settle, lift the baffle with a prescribed profile, and monitor the mass through
 //! a 5 mm zone past the gate every 0.02 s. Reports the steady rate (scaled from the slice to
 //! the 500 mm trough), the flow time, and clogging.
+//!
+//! A user's own trough ([`BinStl`], `--bin-stl FILE`) replaces the parametric fixed walls
+//! (floor, apron, back wall); the baffle stays the parametric plate in the gate plane, lifted
+//! by μ, and the monitoring zone stays 5 mm past the gate. The STL must follow the stock
+//! bin's coordinates:
+//!
+//! - x along the trough: the periodic slice direction. The profile must be uniform along x
+//!   (the slice stands for every part of the trough) and the mesh must be at least
+//!   `slice + 4 l_max` long (a pad of two pellet lengths either side); a mesh that does not
+//!   already cover `[−pad, slice + pad]` is shifted along x so that the slice sits in its
+//!   middle, and triangles out of the pellets' reach along x are dropped.
+//! - y across the bin, towards the gate: the gate plane (the baffle) is y = 0.25 m; the bin
+//!   lies at y < 0.25 m (the back of its bounding box is the back of the fill), anything past
+//!   the gate (an apron) at y > 0.25 m. The STL holds no wall in the gate plane: the engine
+//!   adds the baffle there.
+//! - z up, the floor at the gate at z = 0 (within 0.5 mm): the opening is μ above z = 0.
+//!
+//! The default unit is the millimetre (`scale` 1e-3 m per file unit). The lattice fill puts a
+//! pellet only where a vertical ray from its cell's centre goes down onto a triangle of the
+//! mesh (the cell is above the floor) and the pellet's lowest point is at least the gap above
+//! the highest mesh point over the cell's footprint (so no pellet starts inside or below a
+//! wall, and none under an overhang).
 
 use crate::clump::{Rng, draw_pellet};
 use crate::contact::RollingModel;
 use crate::material::MaterialDb;
-use crate::mesh::{BinGeometry, Lift};
+use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
 use crate::world::{Config, World};
 use crate::{DemError, V3};
 use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
+use sha2::Digest;
+use std::path::Path;
 
 /// Trough length of the seed's bin (the slice rate is scaled to it).
 pub const TROUGH_LENGTH: f64 = 0.5;
@@ -46,6 +70,277 @@ pub struct HopperCase {
     /// JKR surface energy; `None` uses pellets.csv.
     pub surface_energy: Option<f64>,
     pub seed: u64,
+    /// A user's own bin walls (STL) replacing the parametric floor, apron and back wall
+    /// (`trunc_width` is then unused: the mesh sets the back of the bin). Left out of the
+    /// serialization when `None`, so cases without it keep their inputs hash.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bin_stl: Option<BinStl>,
+}
+
+/// Default STL unit: millimetres (metres per file unit).
+pub const STL_SCALE_MM: f64 = 1e-3;
+/// The mesh's bounding box must reach the gate plane (and cover the slice's pad along x)
+/// within this, m (far above the STL's round-off, far below a pellet).
+const GATE_PLANE_TOL: f64 = 1e-6;
+/// The floor under the gate must lie within this of z = 0, m (2 % of the smallest baffle
+/// opening of the table, 26 mm).
+const GATE_FLOOR_TOL: f64 = 0.5e-3;
+/// The fill's footprint test ignores walls within this of a lattice cell's edge, m (a wall on
+/// the edge of a cell is gap/2 ≈ 0.5 mm from its pellet; this is above the STL's round-off of
+/// about 1e-10 m and far below the gap).
+const FOOTPRINT_TOL: f64 = 1e-6;
+
+/// A user's own bin walls: an STL file, its unit and the SHA-256 of its bytes (so that the
+/// case, and the rate table's inputs hash, change when the file does).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BinStl {
+    /// Path of the STL file (ASCII or binary), as given.
+    pub path: String,
+    /// Metres per file unit (1e-3: the file is in millimetres).
+    pub scale: f64,
+    /// SHA-256 of the file's bytes, lower-case hex.
+    pub sha256: String,
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+impl BinStl {
+    /// Reads the file and records its hash (the file is parsed and checked when the case is
+    /// built).
+    pub fn from_file(path: &Path, scale: f64) -> Result<Self, DemError> {
+        let p = path.display().to_string();
+        if !(scale.is_finite() && scale > 0.0) {
+            return Err(DemError::Stl {
+                path: p,
+                problem: format!("scale {scale} must be a positive number of metres per unit"),
+            });
+        }
+        let bytes = std::fs::read(path).map_err(|source| DemError::Io {
+            path: p.clone(),
+            source,
+        })?;
+        Ok(BinStl {
+            path: p,
+            scale,
+            sha256: sha256_hex(&bytes),
+        })
+    }
+
+    fn error(&self, problem: String) -> DemError {
+        DemError::Stl {
+            path: self.path.clone(),
+            problem,
+        }
+    }
+
+    /// Reads and parses the file (scaled to metres), checking that it is still the file that
+    /// was hashed and that every coordinate is finite.
+    pub fn triangles(&self) -> Result<Vec<Triangle>, DemError> {
+        if !(self.scale.is_finite() && self.scale > 0.0) {
+            return Err(self.error(format!(
+                "scale {} must be a positive number of metres per unit",
+                self.scale
+            )));
+        }
+        let bytes = std::fs::read(&self.path).map_err(|source| DemError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        if bytes.is_empty() {
+            return Err(self.error("the file is empty".into()));
+        }
+        let now = sha256_hex(&bytes);
+        if now != self.sha256 {
+            return Err(self.error(format!(
+                "the file changed since the case was made (SHA-256 {} then, {now} now)",
+                self.sha256
+            )));
+        }
+        let tris = parse_stl(&bytes, self.scale).map_err(|p| self.error(p))?;
+        let finite = |v: &V3| v.iter().all(|c| c.is_finite());
+        if let Some(k) = tris
+            .iter()
+            .position(|t| !(finite(&t.a) && finite(&t.b) && finite(&t.c) && finite(&t.n)))
+        {
+            return Err(self.error(format!(
+                "facet {} (of the non-degenerate ones) has a non-finite coordinate",
+                k + 1
+            )));
+        }
+        Ok(tris)
+    }
+}
+
+/// Bounding box of triangles (`None` for none).
+fn bbox(tris: &[Triangle]) -> Option<(V3, V3)> {
+    let mut it = tris.iter().flat_map(|t| [t.a, t.b, t.c]);
+    let first = it.next()?;
+    Some(it.fold((first, first), |(lo, hi), v| (lo.inf(&v), hi.sup(&v))))
+}
+
+/// Highest point of triangle `t` over the rectangle `[x0, x1] × [y0, y1]` of the x–y plane
+/// (the triangle clipped to the rectangle's prism, Sutherland–Hodgman), `None` when it does
+/// not reach over the rectangle.
+fn max_z_over(t: &Triangle, x0: f64, x1: f64, y0: f64, y1: f64) -> Option<f64> {
+    let (lo, hi) = (t.a.inf(&t.b).inf(&t.c), t.a.sup(&t.b).sup(&t.c));
+    if hi.x < x0 || lo.x > x1 || hi.y < y0 || lo.y > y1 {
+        return None;
+    }
+    let mut poly = vec![t.a, t.b, t.c];
+    // (axis, bound, sign): keep points with sign · (p[axis] − bound) ≥ 0.
+    for (axis, bound, sign) in [(0, x0, 1.0), (0, x1, -1.0), (1, y0, 1.0), (1, y1, -1.0)] {
+        let mut out = Vec::with_capacity(poly.len() + 1);
+        for (i, p) in poly.iter().enumerate() {
+            let q = poly[(i + 1) % poly.len()];
+            let dp = sign * (p[axis] - bound);
+            let dq = sign * (q[axis] - bound);
+            if dp >= 0.0 {
+                out.push(*p);
+            }
+            if (dp >= 0.0) != (dq >= 0.0) {
+                out.push(p + (q - p) * (dp / (dp - dq)));
+            }
+        }
+        if out.is_empty() {
+            return None;
+        }
+        poly = out;
+    }
+    poly.iter().map(|p| p.z).reduce(f64::max)
+}
+
+/// Heights where the vertical line through (x, y) crosses the non-vertical triangles.
+fn vertical_hits(tris: &[Triangle], x: f64, y: f64) -> impl Iterator<Item = f64> + '_ {
+    tris.iter().filter_map(move |t| {
+        if t.n.z.abs() < 1e-9 {
+            return None;
+        }
+        // Barycentric coordinates of (x, y) in the triangle's x–y projection.
+        let (e1, e2) = (t.b - t.a, t.c - t.a);
+        let det = e1.x * e2.y - e2.x * e1.y;
+        let (px, py) = (x - t.a.x, y - t.a.y);
+        let u = (px * e2.y - e2.x * py) / det;
+        let v = (e1.x * py - px * e1.y) / det;
+        let eps = 1e-12;
+        (u >= -eps && v >= -eps && u + v <= 1.0 + eps).then(|| t.a.z + u * e1.z + v * e2.z)
+    })
+}
+
+/// Reads a user's bin, places it along x for the slice `[0, slice]` with `pad` either side,
+/// drops the triangles out of reach, and checks it against the coordinate convention of the
+/// module header.
+fn user_walls(stl: &BinStl, gate_y: f64, slice: f64, pad: f64) -> Result<Mesh, DemError> {
+    let mm = |v: f64| v * 1e3;
+    let mut tris = stl.triangles()?;
+    let (lo, hi) = bbox(&tris).ok_or_else(|| stl.error("no triangles".into()))?;
+    let (x0, x1) = (-pad, slice + pad);
+    // (Within GATE_PLANE_TOL: a mesh written from the stock walls covers the pad up to its
+    // round-off.)
+    if lo.x > x0 + GATE_PLANE_TOL || hi.x < x1 - GATE_PLANE_TOL {
+        if hi.x - lo.x < x1 - x0 - 2.0 * GATE_PLANE_TOL {
+            return Err(stl.error(format!(
+                "spans {:.1} mm along x (the trough); the {:.1} mm periodic slice needs {:.1} mm (two pellet lengths either side)",
+                mm(hi.x - lo.x),
+                mm(slice),
+                mm(x1 - x0)
+            )));
+        }
+        let dx = V3::new(slice / 2.0 - (lo.x + hi.x) / 2.0, 0.0, 0.0);
+        for t in &mut tris {
+            t.a += dx;
+            t.b += dx;
+            t.c += dx;
+        }
+    }
+    tris.retain(|t| t.a.x.max(t.b.x).max(t.c.x) >= x0 && t.a.x.min(t.b.x).min(t.c.x) <= x1);
+    if tris.len() > 0xFFFFF {
+        return Err(stl.error(format!(
+            "{} triangles within the slice's reach; at most {} per wall",
+            tris.len(),
+            0xFFFFF
+        )));
+    }
+    let (lo, hi) = bbox(&tris).ok_or_else(|| stl.error("no triangles near the slice".into()))?;
+    if hi.y < gate_y - GATE_PLANE_TOL || lo.y >= gate_y {
+        return Err(stl.error(format!(
+            "bounding box y ∈ [{:.3}, {:.3}] mm does not reach the gate plane y = {:.1} mm from the bin side (x along the trough, y across towards the gate, z up; docs/dem.md)",
+            mm(lo.y),
+            mm(hi.y),
+            mm(gate_y)
+        )));
+    }
+    let under_fill = tris.iter().any(|t| {
+        t.n.z.abs() >= 1e-9 && max_z_over(t, 0.0, slice, lo.y, gate_y - FOOTPRINT_TOL).is_some()
+    });
+    if !under_fill {
+        return Err(stl.error(format!(
+            "no triangle under the fill region x ∈ [0, {:.1}] mm, y ∈ [{:.1}, {:.1}] mm (x along the trough, y across towards the gate, z up; docs/dem.md)",
+            mm(slice),
+            mm(lo.y),
+            mm(gate_y)
+        )));
+    }
+    let y_gate_floor = gate_y - 1e-4;
+    let floor =
+        vertical_hits(&tris, slice / 2.0, y_gate_floor).min_by(|a, b| a.abs().total_cmp(&b.abs()));
+    match floor {
+        Some(z) if z.abs() <= GATE_FLOOR_TOL => {}
+        Some(z) => {
+            return Err(stl.error(format!(
+                "the floor at the gate (y = {:.1} mm) is at z = {:.2} mm; the gate floor must be at z = 0 (the baffle opens μ above it)",
+                mm(y_gate_floor),
+                mm(z)
+            )));
+        }
+        None => {
+            return Err(stl.error(format!(
+                "no floor under the gate at x = {:.1} mm, y = {:.1} mm",
+                mm(slice / 2.0),
+                mm(y_gate_floor)
+            )));
+        }
+    }
+    let name = Path::new(&stl.path)
+        .file_stem()
+        .map(|s| s.to_string_lossy().to_string())
+        .unwrap_or_else(|| "bin".into());
+    Ok(Mesh::new(&name, tris))
+}
+
+/// For every cell of a fill layer (row-major `iy · nx + ix`): the highest mesh point over the
+/// cell's footprint, or `None` when no floor lies under the cell's centre.
+fn column_tops(
+    tris: &[Triangle],
+    nx: usize,
+    ny: usize,
+    sx: f64,
+    yb: f64,
+    cy: f64,
+) -> Vec<Option<f64>> {
+    let mut out = Vec::with_capacity(nx * ny);
+    for iy in 0..ny {
+        for ix in 0..nx {
+            let y = yb + (iy as f64 + 0.5) * cy;
+            let x = (ix as f64 + 0.5) * sx;
+            if vertical_hits(tris, x, y).next().is_none() {
+                out.push(None);
+                continue;
+            }
+            let (x0, x1) = (x - sx / 2.0 + FOOTPRINT_TOL, x + sx / 2.0 - FOOTPRINT_TOL);
+            let (y0, y1) = (y - cy / 2.0 + FOOTPRINT_TOL, y + cy / 2.0 - FOOTPRINT_TOL);
+            out.push(
+                tris.iter()
+                    .filter_map(|t| max_z_over(t, x0, x1, y0, y1))
+                    .reduce(f64::max),
+            );
+        }
+    }
+    out
 }
 
 impl HopperCase {
@@ -65,6 +360,7 @@ impl HopperCase {
             max_flow_time: 1.5,
             surface_energy: None,
             seed,
+            bin_stl: None,
         }
     }
 }
@@ -94,6 +390,23 @@ pub struct Discharge {
     pub stage_seconds: Vec<(String, f64)>,
 }
 
+/// The parametric fixed walls (floor, apron, back wall) that [`build`] uses for `case`
+/// without a user's bin, in metres: a template in the coordinates a user's STL must follow.
+pub fn stock_walls(case: &HopperCase, db: &MaterialDb) -> Result<Mesh, DemError> {
+    let class = db.class(&case.class)?;
+    let (geo, pad) = stock_geometry(case, class);
+    Ok(geo.meshes(-pad, case.slice + pad).0)
+}
+
+/// The seed's bin for `case` and the wall pad along x either side of the slice (two of the
+/// longest pellets).
+fn stock_geometry(case: &HopperCase, class: &crate::material::PelletClass) -> (BinGeometry, f64) {
+    let mut geo = BinGeometry::seed(case.slope_deg);
+    geo.trunc_width = case.trunc_width.min(geo.width);
+    let l_max = class.length_mean + 3.0 * class.length_sd;
+    (geo, 2.0 * l_max)
+}
+
 /// Builds the filled (unsettled) world; returns (world, baffle mesh index, geometry).
 pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeometry), DemError> {
     let class = db.class(&case.class)?;
@@ -121,23 +434,62 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         case.stiffness_scale,
         case.dt_fraction,
     );
-    let mut geo = BinGeometry::seed(case.slope_deg);
-    geo.trunc_width = case.trunc_width.min(geo.width);
+    let (geo, pad) = stock_geometry(case, class);
     let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
     let l_max = class.length_mean + 3.0 * class.length_sd;
     let gap = 0.15 * d_max;
-    let top = geo.long_wall();
+    let (x0, x1) = (-pad, case.slice + pad);
+    // Fixed walls, baffle, and the bin's extent: back of the fill, front of the walls, top.
+    let (bin, mut baffle, user, (y_back, y_front, top, z_low)) = match &case.bin_stl {
+        None => {
+            let (bin, baffle) = geo.meshes(x0, x1);
+            let extent = (geo.back_y(), geo.width + geo.apron, geo.long_wall(), -0.06);
+            (bin, baffle, false, extent)
+        }
+        Some(stl) => {
+            let bin = user_walls(stl, geo.width, case.slice, pad)?;
+            let (lo, hi) = bbox(&bin.tris).ok_or_else(|| stl.error("no triangles".into()))?;
+            let baffle = geo.baffle(x0, x1, hi.z.max(geo.long_wall()));
+            let extent = (
+                lo.y,
+                hi.y.max(geo.width + geo.apron),
+                hi.z,
+                (lo.z - 0.01).min(-0.06),
+            );
+            (bin, baffle, true, extent)
+        }
+    };
     let mut cfg = Config::new(
         dt,
-        V3::new(0.0, geo.back_y() - 0.01, -0.06),
-        V3::new(case.slice, geo.width + geo.apron + 0.04, top + 0.4),
+        V3::new(0.0, y_back - 0.01, z_low),
+        V3::new(case.slice, y_front + 0.04, top + 0.4),
     );
     cfg.periodic_x = Some(case.slice);
     cfg.kill_z = -0.05;
     cfg.rolling = RollingModel::Directional;
     let mut w = World::new(cfg, 1, pp)?;
-    let pad = 2.0 * l_max;
-    let (bin, mut baffle) = geo.meshes(-pad, case.slice + pad);
+    // Lattice fill: layers alternate the pellet axis between x (along the trough) and y.
+    let (yb, yg) = (y_back, geo.width);
+    let cell_long = l_max + gap;
+    let cell_short = d_max + gap;
+    let layer_cells = |along_x: bool| {
+        let (cx, cy) = if along_x {
+            (cell_long, cell_short)
+        } else {
+            (cell_short, cell_long)
+        };
+        let nx = (case.slice / cx).floor().max(1.0) as usize;
+        let ny = ((yg - yb) / cy).floor() as usize;
+        (cx, cy, nx, ny)
+    };
+    // A user's bin: the highest wall point over each cell's footprint (the same for every
+    // layer of one orientation), `None` where no floor lies under the cell.
+    let tops: Option<[Vec<Option<f64>>; 2]> = user.then(|| {
+        [true, false].map(|along_x| {
+            let (_, cy, nx, ny) = layer_cells(along_x);
+            column_tops(&bin.tris, nx, ny, case.slice / nx as f64, yb, cy)
+        })
+    });
     w.add_mesh(bin, vec![pw]);
     baffle.lift = Some(Lift {
         start: f64::INFINITY,
@@ -146,28 +498,22 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         dir: V3::z(),
     });
     let bi = w.add_mesh(baffle, vec![pw]);
-    // Lattice fill: layers alternate the pellet axis between x (along the trough) and y.
     let mut rng = Rng::new(case.seed);
-    let (yb, yg) = (geo.back_y(), geo.width);
     let mut placed = 0;
     let mut layer = 0usize;
-    let cell_long = l_max + gap;
-    let cell_short = d_max + gap;
     while placed < pellets {
         let z = d_max / 2.0 + gap + layer as f64 * cell_short;
         if z > top + 0.38 {
-            return Err(DemError::Config(format!(
-                "fill of {pellets} pellets does not fit above the bin"
-            )));
+            return Err(DemError::Config(match &case.bin_stl {
+                None => format!("fill of {pellets} pellets does not fit above the bin"),
+                Some(stl) => format!(
+                    "fill of {pellets} pellets does not fit above the bin of {} (only {placed} placed)",
+                    stl.path
+                ),
+            }));
         }
         let along_x = layer.is_multiple_of(2);
-        let (cx, cy) = if along_x {
-            (cell_long, cell_short)
-        } else {
-            (cell_short, cell_long)
-        };
-        let nx = (case.slice / cx).floor().max(1.0) as usize;
-        let ny = ((yg - yb) / cy).floor() as usize;
+        let (_, cy, nx, ny) = layer_cells(along_x);
         for iy in 0..ny {
             for ix in 0..nx {
                 if placed >= pellets {
@@ -176,7 +522,11 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                 let y = yb + (iy as f64 + 0.5) * cy;
                 let x = (ix as f64 + 0.5) * (case.slice / nx as f64);
                 let y_lo = y - cy / 2.0;
-                if z < geo.floor_z(y_lo) + d_max / 2.0 + gap {
+                let blocked = match &tops {
+                    None => z < geo.floor_z(y_lo) + d_max / 2.0 + gap,
+                    Some(t) => t[layer % 2][iy * nx + ix].is_none_or(|h| z < h + d_max / 2.0 + gap),
+                };
+                if blocked {
                     continue;
                 }
                 let c = draw_pellet(class, &mut rng);
