@@ -63,7 +63,7 @@ pub enum DemCommand {
         #[arg(long = "bin-stl")]
         bin_stl: Option<PathBuf>,
         /// Metres per STL unit (default 0.001: the file is in millimetres).
-        #[arg(long = "stl-scale", default_value_t = 0.001)]
+        #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
         stl_scale: f64,
     },
     /// Time the LIGGGHTS comparison case.
@@ -103,7 +103,7 @@ pub enum DemCommand {
         fill_g: Option<f64>,
         #[arg(long = "slice-mm")]
         slice_mm: Option<f64>,
-        #[arg(long = "width-mm")]
+        #[arg(long = "width-mm", conflicts_with = "bin_stl")]
         width_mm: Option<f64>,
         #[arg(long = "stiffness-scale")]
         stiffness_scale: Option<f64>,
@@ -115,7 +115,7 @@ pub enum DemCommand {
         #[arg(long = "bin-stl")]
         bin_stl: Option<PathBuf>,
         /// Metres per STL unit (default 0.001: the file is in millimetres).
-        #[arg(long = "stl-scale", default_value_t = 0.001)]
+        #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
         stl_scale: f64,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.

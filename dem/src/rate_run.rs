@@ -130,6 +130,38 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
     out
 }
 
+/// The provenance's free-text case description: case sizes, stiffness and time-step
+/// choices, the estimator, replicates, and the user's bin STL (path, SHA-256, unit) if any.
+pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
+    let t = &req.template;
+    format!(
+        "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets (six spheres each, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; {} replicate(s) per entry, seeds {}..{}",
+        t.slice * 1e3,
+        t.slice * 1e3,
+        match &t.bin_stl {
+            None => format!(
+                "bin truncated to the {:.0} mm next to the gate",
+                t.trunc_width * 1e3
+            ),
+            Some(stl) => format!(
+                "user bin walls from STL {} (SHA-256 {}, {} m per unit) in place of the stock bin's floor and back wall",
+                stl.path, stl.sha256, stl.scale
+            ),
+        },
+        t.fill_kg * 1e3,
+        spheres,
+        t.stiffness_scale,
+        t.stiffness_scale,
+        t.cohesion_exponent,
+        t.dt_fraction,
+        t.lift_time,
+        t.max_flow_time,
+        req.replicates,
+        req.seed,
+        req.seed + req.replicates as u64 - 1
+    )
+}
+
 /// Runs (or loads from the cache) the table. `cache` = None disables caching.
 pub fn compute(
     req: &RatesRequest,
@@ -178,7 +210,6 @@ pub fn compute(
     });
     bar.finish();
     let results: Vec<Discharge> = results.into_iter().collect::<Result<_, _>>()?;
-    let t = &req.template;
     let spheres: usize = results.iter().map(|d| d.spheres).max().unwrap_or(0);
     let table = RateTable {
         provenance: Provenance {
@@ -187,29 +218,7 @@ pub fn compute(
             version: env!("CARGO_PKG_VERSION").into(),
             inputs_sha256: hash,
             seed: req.seed,
-            case: format!(
-                "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); bin truncated to the {:.0} mm next to the gate; {:.0} g of pellets (six spheres each, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; {} replicate(s) per entry, seeds {}..{}",
-                t.slice * 1e3,
-                t.slice * 1e3,
-                t.trunc_width * 1e3,
-                t.fill_kg * 1e3,
-                spheres,
-                t.stiffness_scale,
-                t.stiffness_scale,
-                t.cohesion_exponent,
-                t.dt_fraction,
-                t.lift_time,
-                t.max_flow_time,
-                req.replicates,
-                req.seed,
-                req.seed + req.replicates as u64 - 1
-            ) + &match &t.bin_stl {
-                None => String::new(),
-                Some(stl) => format!(
-                    "; user bin walls from STL {} (SHA-256 {}, {} m per unit) replace the stock bin's floor and back wall",
-                    stl.path, stl.sha256, stl.scale
-                ),
-            },
+            case: provenance_case(req, spheres),
         },
         entries: aggregate(req, &results),
     };

@@ -129,7 +129,9 @@ fn stock_bin_as_stl_discharges_like_the_parametric_bin() {
     // 1e-10 m apart and the contact dynamics may amplify that, so a pellet may cross the
     // zone one sample earlier or later: at most one pellet (the heaviest, 3 SD above the
     // mean size) on the other side at any sample. A wrong wall (a missing floor, a shifted
-    // gate, a misplaced fill) moves many pellets. (Measured: identical samples.)
+    // gate, a misplaced fill) moves many pellets. (Measured here: identical samples. A 50-
+    // pellet release run at shear moduli × 0.02 over 0.3 s, walls from an STL with 1e-9 m
+    // round-off, differed by exactly one pellet at 7 of 16 samples and not at the end.)
     let db = MaterialDb::paper();
     let c = db.class("C").unwrap();
     let d_max = c.diameter_mean + 3.0 * c.diameter_sd;
@@ -399,6 +401,22 @@ fn stl_flags_parse_for_discharge_and_rates() {
         ])
         .is_err()
     );
+    // The STL sets the back of the bin: a bin width alongside it is refused, not ignored.
+    assert!(
+        Cli::try_parse_from([
+            "x",
+            "discharge",
+            "--class",
+            "A",
+            "--baffle-mm",
+            "28",
+            "--bin-stl",
+            "b.stl",
+            "--width-mm",
+            "80"
+        ])
+        .is_err()
+    );
 }
 
 fn request(template: HopperCase) -> RatesRequest {
@@ -433,6 +451,11 @@ fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
             .contains("bin_stl")
     );
     assert_eq!(plain.inputs_hash(), shipped.provenance.inputs_sha256);
+    assert_eq!(
+        dem::rate_run::provenance_case(&plain, 6714),
+        shipped.provenance.case,
+        "provenance text of a case without STL changed"
+    );
     // With an STL the hash follows the file's bytes.
     let dir = tempfile::tempdir().unwrap();
     let f = seed_stl(dir.path(), &t);
@@ -454,6 +477,15 @@ fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
     std::fs::write(&f, bytes).unwrap();
     let h2 = request(with(1e-3)).inputs_hash();
     assert_ne!(h1, h2, "one changed byte of the STL kept the cache key");
+    // The provenance names the STL and its hash (of the file as it is now).
+    let stl_req = request(with(1e-3));
+    let text = dem::rate_run::provenance_case(&stl_req, 100);
+    let sha = &stl_req.template.bin_stl.as_ref().unwrap().sha256;
+    assert!(
+        text.contains(&f.display().to_string()) && text.contains(sha.as_str()),
+        "{text}"
+    );
+    assert!(!text.contains("truncated"), "{text}");
     // A case with an STL round-trips through its serialization (the cache's case list).
     let c = with(1e-3);
     let back: HopperCase = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();

@@ -86,8 +86,8 @@ const GATE_PLANE_TOL: f64 = 1e-6;
 /// opening of the table, 26 mm).
 const GATE_FLOOR_TOL: f64 = 0.5e-3;
 /// The fill's footprint test ignores walls within this of a lattice cell's edge, m (a wall on
-/// the edge of a cell is gap/2 ≈ 0.5 mm from its pellet; this is above the STL's round-off of
-/// about 1e-10 m and far below the gap).
+/// the edge of a cell is at least gap/2, 0.25–0.5 mm, from its pellet; this is above the
+/// STL's round-off of about 1e-10 m and far below the gap).
 const FOOTPRINT_TOL: f64 = 1e-6;
 
 /// A user's own bin walls: an STL file, its unit and the SHA-256 of its bytes (so that the
