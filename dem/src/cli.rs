@@ -52,7 +52,7 @@ pub enum DemCommand {
         /// Periodic slice thickness, mm (default: the representative case's).
         #[arg(long = "slice-mm")]
         slice_mm: Option<f64>,
-        /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or <target>/dem-cache).
+        /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or `<target>/dem-cache`).
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
         #[arg(long = "no-cache")]
