@@ -4,7 +4,7 @@
 
 use crate::DemError;
 use crate::rate_run::{self, RatesRequest};
-use crate::scenario::hopper::{self, HopperCase};
+use crate::scenario::hopper::{self, BinStl, HopperCase};
 use crate::scenario::repose::{self, HeapCase};
 use crate::scenario::wedge::WedgeCase;
 use clap::{Args, Subcommand};
@@ -52,11 +52,19 @@ pub enum DemCommand {
         /// Periodic slice thickness, mm (default: the representative case's).
         #[arg(long = "slice-mm")]
         slice_mm: Option<f64>,
-        /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or <target>/dem-cache).
+        /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or `<target>/dem-cache`).
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
         #[arg(long = "no-cache")]
         no_cache: bool,
+        /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
+        /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
+        /// floor at z = 0; see docs/dem.md).
+        #[arg(long = "bin-stl")]
+        bin_stl: Option<PathBuf>,
+        /// Metres per STL unit (default 0.001: the file is in millimetres).
+        #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
+        stl_scale: f64,
     },
     /// Time the LIGGGHTS comparison case.
     Bench {
@@ -93,6 +101,14 @@ pub enum DemCommand {
         case: CaseArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
+        /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
+        /// floor at z = 0; see docs/dem.md).
+        #[arg(long = "bin-stl")]
+        bin_stl: Option<PathBuf>,
+        /// Metres per STL unit (default 0.001: the file is in millimetres).
+        #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
+        stl_scale: f64,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.
     Repose {
@@ -240,6 +256,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             slice_mm,
             cache_dir,
             no_cache,
+            bin_stl,
+            stl_scale,
         } => {
             if replicates == 0 {
                 return Err(DemError::Config("--replicates must be at least 1".into()));
@@ -249,7 +267,10 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             let slice_mm = slice_mm.unwrap_or(template.slice * 1e3);
             template.fill_kg = fill_g * 1e-3;
             template.slice = slice_mm * 1e-3;
-            let command = format!(
+            if let Some(f) = &bin_stl {
+                template.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
+            }
+            let mut command = format!(
                 "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {} --out {}",
                 class.join(","),
                 baffle_mm
@@ -264,6 +285,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 slice_mm,
                 out.display()
             );
+            if let Some(f) = &bin_stl {
+                command += &format!(" --bin-stl {} --stl-scale {stl_scale}", f.display());
+            }
             let req = RatesRequest {
                 classes: class,
                 baffles_mm: baffle_mm,
@@ -348,9 +372,20 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             seed,
             case,
             threads,
+            bin_stl,
+            stl_scale,
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
+            if bin_stl.is_some() && case.width_mm.is_some() {
+                return Err(DemError::Config(
+                    "--width-mm cannot be used with --bin-stl: the mesh sets the back of the bin"
+                        .into(),
+                ));
+            }
             case.apply(&mut c)?;
+            if let Some(f) = &bin_stl {
+                c.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
+            }
             let d = hopper::run(&c, threads)?;
             println!("{}", to_json(&d));
             Ok(())
