@@ -131,6 +131,33 @@ impl Rng {
 /// Spheres per pellet in the seed's model.
 pub const SEED_SPHERES: usize = 6;
 
+/// Depth of the groove between neighbouring spheres of a rod of `spheres` spheres of
+/// diameter `d` spanning `len`, as a fraction of the sphere radius:
+/// `1 − √(1 − (s/2r)²)` with spacing `s = (len − d)/(spheres − 1)` (1 when the spheres do not
+/// overlap at all).
+pub fn rod_groove(d: f64, len: f64, spheres: usize) -> f64 {
+    let r = d / 2.0;
+    let s = (len - d).max(0.0) / (spheres.max(2) - 1) as f64;
+    let q = s / (2.0 * r);
+    if q >= 1.0 {
+        1.0
+    } else {
+        1.0 - (1.0 - q * q).sqrt()
+    }
+}
+
+/// The fewest spheres (at least the seed's six) whose rod has grooves no deeper than
+/// `max_groove` of the sphere radius: the resolution at which the sphere chain stands for
+/// the smooth cylindrical pellet. With 10 %: class A (3.21 × 17.14 mm) needs 11 (six leave
+/// grooves of 51 % of r), B and C keep six (grooves of 6 % and 5 %).
+pub fn rod_spheres(d: f64, len: f64, max_groove: f64) -> usize {
+    let mut n = SEED_SPHERES;
+    while rod_groove(d, len, n) > max_groove && n < 200 {
+        n += 1;
+    }
+    n
+}
+
 /// Draws a pellet of a class: d and L normal, truncated at ±3 SD.
 pub fn draw_pellet(class: &PelletClass, rng: &mut Rng) -> Clump {
     draw_rod(class, rng, SEED_SPHERES)
@@ -213,6 +240,20 @@ mod tests {
             "{got} vs {}",
             i_perp / i_ax
         );
+    }
+
+    #[test]
+    fn groove_rule_gives_eleven_spheres_for_class_a_and_six_for_b_and_c() {
+        // Groove of the seed's A rod, by hand: s = (17.14 − 3.21)/5 = 2.786 mm, r = 1.605 mm,
+        // 1 − √(1 − (1.393/1.605)²) = 0.503.
+        assert!((rod_groove(3.21e-3, 17.14e-3, 6) - 0.503).abs() < 2e-3);
+        assert_eq!(rod_spheres(3.21e-3, 17.14e-3, 0.10), 11);
+        assert_eq!(rod_spheres(5.08e-3, 13.76e-3, 0.10), 6);
+        assert_eq!(rod_spheres(6.50e-3, 16.37e-3, 0.10), 6);
+        assert!(rod_groove(3.21e-3, 17.14e-3, 11) <= 0.10);
+        assert!(rod_groove(3.21e-3, 17.14e-3, 10) > 0.10);
+        // Touching or separate spheres: the groove is the whole radius.
+        assert_eq!(rod_groove(1e-3, 10e-3, 2), 1.0);
     }
 
     #[test]
