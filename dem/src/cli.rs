@@ -46,12 +46,9 @@ pub enum DemCommand {
         /// Cases run in parallel (default: all cores).
         #[arg(long)]
         threads: Option<usize>,
-        /// Pellet mass per case, g (case size; default: the representative case's).
-        #[arg(long = "fill-g")]
-        fill_g: Option<f64>,
-        /// Periodic slice thickness, mm (default: the representative case's).
-        #[arg(long = "slice-mm")]
-        slice_mm: Option<f64>,
+        /// Case choices of every case (default: the representative case's).
+        #[command(flatten)]
+        case: CaseArgs,
         /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or `<target>/dem-cache`).
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
@@ -147,9 +144,13 @@ pub struct CaseArgs {
     /// Pellet JKR surface energy γ, J/m² (default: pellets.csv).
     #[arg(long = "surface-energy")]
     pub surface_energy: Option<f64>,
-    /// Spheres per pellet rod (the seed's model: 6).
-    #[arg(long = "spheres-per-pellet")]
+    /// Spheres per pellet rod for every class (the seed's model: 6).
+    #[arg(long = "spheres-per-pellet", conflicts_with = "max_groove")]
     pub spheres_per_pellet: Option<usize>,
+    /// Per class, the fewest spheres (at least 6) whose grooves are no deeper than this
+    /// fraction of the sphere radius (0.1: A gets 11, B and C 6).
+    #[arg(long = "max-groove")]
+    pub max_groove: Option<f64>,
     /// Normal force of the Coulomb limit of cohesive contacts.
     #[arg(long = "cohesive-friction", value_enum)]
     pub cohesive_friction: Option<CohesiveFrictionArg>,
@@ -177,6 +178,50 @@ pub enum CohesiveFrictionArg {
 }
 
 impl CaseArgs {
+    /// The given choices other than `--fill-g` and `--slice-mm`, as command-line flags
+    /// (each with a leading space), for a table's provenance.
+    pub fn other_flags(&self) -> String {
+        let mut f = String::new();
+        let mut add = |name: &str, v: Option<String>| {
+            if let Some(v) = v {
+                f += &format!(" --{name} {v}");
+            }
+        };
+        add("width-mm", self.width_mm.map(|v| v.to_string()));
+        add(
+            "stiffness-scale",
+            self.stiffness_scale.map(|v| v.to_string()),
+        );
+        add(
+            "cohesion-exponent",
+            self.cohesion_exponent.map(|v| v.to_string()),
+        );
+        add("surface-energy", self.surface_energy.map(|v| v.to_string()));
+        add(
+            "spheres-per-pellet",
+            self.spheres_per_pellet.map(|v| v.to_string()),
+        );
+        add("max-groove", self.max_groove.map(|v| v.to_string()));
+        add(
+            "cohesive-friction",
+            self.cohesive_friction.map(|v| {
+                clap::ValueEnum::to_possible_value(&v)
+                    .map(|p| p.get_name().to_string())
+                    .unwrap_or_default()
+            }),
+        );
+        add("max-flow-s", self.max_flow_s.map(|v| v.to_string()));
+        add(
+            "fill-orientation",
+            self.fill_orientation.map(|v| {
+                clap::ValueEnum::to_possible_value(&v)
+                    .map(|p| p.get_name().to_string())
+                    .unwrap_or_default()
+            }),
+        );
+        f
+    }
+
     /// Overrides the given fields of `c`; rejects values no case can run with.
     pub fn apply(&self, c: &mut HopperCase) -> Result<(), DemError> {
         use crate::contact::CohesiveFriction as F;
@@ -218,7 +263,10 @@ impl CaseArgs {
                     "--spheres-per-pellet must be at least 2, got {n}"
                 )));
             }
-            c.spheres_per_pellet = n;
+            c.rod = hopper::RodSpheres::Fixed(n);
+        }
+        if let Some(g) = positive("max-groove", self.max_groove)? {
+            c.rod = hopper::RodSpheres::MaxGroove(g);
         }
         if let Some(f) = self.fill_orientation {
             c.fill = match f {
@@ -252,8 +300,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             seed,
             out,
             threads,
-            fill_g,
-            slice_mm,
+            case,
             cache_dir,
             no_cache,
             bin_stl,
@@ -262,16 +309,20 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             if replicates == 0 {
                 return Err(DemError::Config("--replicates must be at least 1".into()));
             }
+            if bin_stl.is_some() && case.width_mm.is_some() {
+                return Err(DemError::Config(
+                    "--width-mm cannot be used with --bin-stl: the mesh sets the back of the bin"
+                        .into(),
+                ));
+            }
             let mut template = HopperCase::representative("A", slope_deg, 28.0, seed);
-            let fill_g = fill_g.unwrap_or(template.fill_kg * 1e3);
-            let slice_mm = slice_mm.unwrap_or(template.slice * 1e3);
-            template.fill_kg = fill_g * 1e-3;
-            template.slice = slice_mm * 1e-3;
+            case.apply(&mut template)?;
             if let Some(f) = &bin_stl {
                 template.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
             }
+            // Case size always explicit, then every other choice that was given.
             let mut command = format!(
-                "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {} --out {}",
+                "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {}{} --out {}",
                 class.join(","),
                 baffle_mm
                     .iter()
@@ -281,8 +332,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 slope_deg,
                 replicates,
                 seed,
-                fill_g,
-                slice_mm,
+                template.fill_kg * 1e3,
+                template.slice * 1e3,
+                case.other_flags(),
                 out.display()
             );
             if let Some(f) = &bin_stl {

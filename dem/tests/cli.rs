@@ -185,3 +185,74 @@ fn shipped_rate_table_is_engine_made_and_readable_by_the_plc_format() {
         t.curve(c, 63.0).unwrap();
     }
 }
+
+#[test]
+fn case_choices_reach_every_case_and_the_provenance() {
+    use dem::scenario::hopper::RodSpheres;
+    let c = Cli::try_parse_from([
+        "x",
+        "rates",
+        "--class",
+        "A,C",
+        "--baffle-mm",
+        "28",
+        "--out",
+        "t.toml",
+        "--stiffness-scale",
+        "1",
+        "--max-groove",
+        "0.1",
+        "--fill-g",
+        "120",
+        "--cohesive-friction",
+        "net",
+    ])
+    .unwrap();
+    let DemCommand::Rates { case, .. } = c.args.command else {
+        panic!("not rates")
+    };
+    let mut t = HopperCase::representative("A", 63.0, 28.0, 1);
+    case.apply(&mut t).unwrap();
+    assert_eq!(t.stiffness_scale, 1.0);
+    assert_eq!(t.rod, RodSpheres::MaxGroove(0.1));
+    assert!((t.fill_kg - 0.12).abs() < 1e-15);
+    let flags = case.other_flags();
+    assert_eq!(
+        flags,
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net"
+    );
+    // The groove rule resolves per class: A's rods get 11 spheres, C's keep six.
+    let db = dem::material::MaterialDb::paper();
+    assert_eq!(t.rod.for_class(db.class("A").unwrap()), 11);
+    assert_eq!(t.rod.for_class(db.class("C").unwrap()), 6);
+    // A choice changes the inputs hash; the defaults serialize as before (no new keys).
+    let req = |template: HopperCase| RatesRequest {
+        classes: vec!["A".into()],
+        baffles_mm: vec![28.0],
+        slope_deg: 63.0,
+        replicates: 1,
+        seed: 1,
+        template,
+        threads: 1,
+        command: String::new(),
+    };
+    let base = HopperCase::representative("A", 63.0, 28.0, 1);
+    assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());
+    let json = serde_json::to_string(&base).unwrap();
+    assert!(
+        !json.contains("rod") && !json.contains("cohesive_friction") && !json.contains("fill\"")
+    );
+    // Values no case can run with are refused with the flag's name.
+    let bad = Cli::try_parse_from([
+        "x",
+        "discharge",
+        "--class",
+        "A",
+        "--baffle-mm",
+        "28",
+        "--max-groove=-1",
+    ])
+    .unwrap();
+    let e = dem::cli::run(bad.args).unwrap_err().to_string();
+    assert!(e.contains("--max-groove"), "{e}");
+}

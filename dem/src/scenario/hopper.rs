@@ -26,7 +26,7 @@
 //! the highest mesh point over the cell's footprint (so no pellet starts inside or below a
 //! wall, and none under an overhang).
 
-use crate::clump::{Rng, SEED_SPHERES, draw_rod};
+use crate::clump::{Rng, SEED_SPHERES, draw_rod, rod_spheres};
 use crate::contact::{CohesiveFriction, RollingModel};
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
@@ -72,8 +72,8 @@ pub struct HopperCase {
     pub seed: u64,
     /// Spheres per pellet rod (the seed's six by default; omitted from the serialized case,
     /// and so from the rate cache key, when six).
-    #[serde(default = "seed_spheres", skip_serializing_if = "is_seed_spheres")]
-    pub spheres_per_pellet: usize,
+    #[serde(default, skip_serializing_if = "is_seed_rod")]
+    pub rod: RodSpheres,
     /// Normal force of the Coulomb limit of cohesive contacts (omitted when the default).
     #[serde(default, skip_serializing_if = "is_default_friction")]
     pub cohesive_friction: CohesiveFriction,
@@ -104,12 +104,35 @@ fn is_default_fill(f: &FillOrientation) -> bool {
     *f == FillOrientation::default()
 }
 
-fn seed_spheres() -> usize {
-    SEED_SPHERES
+/// How many spheres make a pellet rod.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RodSpheres {
+    /// This many for every class.
+    Fixed(usize),
+    /// Per class, the fewest (at least six) whose grooves are no deeper than this fraction
+    /// of the sphere radius at the class's mean size ([`crate::clump::rod_spheres`]).
+    MaxGroove(f64),
 }
 
-fn is_seed_spheres(n: &usize) -> bool {
-    *n == SEED_SPHERES
+impl Default for RodSpheres {
+    fn default() -> Self {
+        RodSpheres::Fixed(SEED_SPHERES)
+    }
+}
+
+impl RodSpheres {
+    /// Spheres per rod of `class`.
+    pub fn for_class(&self, class: &crate::material::PelletClass) -> usize {
+        match *self {
+            RodSpheres::Fixed(n) => n.max(2),
+            RodSpheres::MaxGroove(g) => rod_spheres(class.diameter_mean, class.length_mean, g),
+        }
+    }
+}
+
+fn is_seed_rod(r: &RodSpheres) -> bool {
+    *r == RodSpheres::default()
 }
 
 fn is_default_friction(f: &CohesiveFriction) -> bool {
@@ -399,7 +422,7 @@ impl HopperCase {
             max_flow_time: 1.5,
             surface_energy: None,
             seed,
-            spheres_per_pellet: SEED_SPHERES,
+            rod: RodSpheres::default(),
             cohesive_friction: CohesiveFriction::default(),
             fill: FillOrientation::default(),
             bin_stl: None,
@@ -545,6 +568,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     });
     let bi = w.add_mesh(baffle, vec![pw]);
     let mut rng = Rng::new(case.seed);
+    let spheres = case.rod.for_class(class);
     let mut placed = 0;
     let mut layer = 0usize;
     while placed < pellets {
@@ -575,7 +599,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                 if blocked {
                     continue;
                 }
-                let c = draw_rod(class, &mut rng, case.spheres_per_pellet);
+                let c = draw_rod(class, &mut rng, spheres);
                 let yaw = if random {
                     std::f64::consts::PI * rng.uniform()
                 } else if along_x {
