@@ -135,7 +135,7 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
 pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
     let t = &req.template;
     format!(
-        "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets (six spheres each, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; {} replicate(s) per entry, seeds {}..{}",
+        "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; {} replicate(s) per entry, seeds {}..{}",
         t.slice * 1e3,
         t.slice * 1e3,
         match &t.bin_stl {
@@ -149,10 +149,12 @@ pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
             ),
         },
         t.fill_kg * 1e3,
+        rod_text(req),
         spheres,
         t.stiffness_scale,
         t.stiffness_scale,
         t.cohesion_exponent,
+        model_text(t),
         t.dt_fraction,
         t.lift_time,
         t.max_flow_time,
@@ -160,6 +162,48 @@ pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
         req.seed,
         req.seed + req.replicates as u64 - 1
     )
+}
+
+/// Spheres per pellet rod, as the provenance says it.
+fn rod_text(req: &RatesRequest) -> String {
+    use crate::scenario::hopper::RodSpheres;
+    match req.template.rod {
+        RodSpheres::Fixed(6) => "six spheres each".into(),
+        RodSpheres::Fixed(n) => format!("{n} spheres each"),
+        RodSpheres::MaxGroove(g) => {
+            let db = material::MaterialDb::paper();
+            let per: Vec<String> = req
+                .classes
+                .iter()
+                .filter_map(|c| db.class(c).ok())
+                .map(|c| format!("{} {}", c.name, req.template.rod.for_class(c)))
+                .collect();
+            format!(
+                "spheres per rod {} (grooves at most {} of the sphere radius)",
+                per.join(", "),
+                g
+            )
+        }
+    }
+}
+
+/// The non-default model choices of a case, each with a leading "; ".
+fn model_text(t: &HopperCase) -> String {
+    use crate::contact::CohesiveFriction;
+    use crate::scenario::hopper::FillOrientation;
+    let mut s = String::new();
+    if let Some(g) = t.surface_energy {
+        s += &format!("; surface energy {g} J/m2 in place of pellets.csv");
+    }
+    match t.cohesive_friction {
+        CohesiveFriction::ThorntonYin => {}
+        CohesiveFriction::Repulsive => s += "; cohesive Coulomb limit on the repulsive JKR force",
+        CohesiveFriction::Net => s += "; cohesive Coulomb limit on the net normal force",
+    }
+    if t.fill == FillOrientation::RandomYaw {
+        s += "; lattice fill with random yaw";
+    }
+    s
 }
 
 /// Runs (or loads from the cache) the table. `cache` = None disables caching.

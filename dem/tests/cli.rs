@@ -238,10 +238,18 @@ fn case_choices_reach_every_case_and_the_provenance() {
     };
     let base = HopperCase::representative("A", 63.0, 28.0, 1);
     assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());
-    let json = serde_json::to_string(&base).unwrap();
+    // The seed's choices (six spheres, Thornton–Yin, layered fill) add no keys, so tables
+    // computed before these options existed keep their hash.
+    let seed_model = HopperCase {
+        rod: RodSpheres::Fixed(6),
+        ..base.clone()
+    };
+    let json = serde_json::to_string(&seed_model).unwrap();
     assert!(
-        !json.contains("rod") && !json.contains("cohesive_friction") && !json.contains("fill\"")
+        !json.contains("rod") && !json.contains("cohesive_friction") && !json.contains("fill\""),
+        "{json}"
     );
+    assert!(serde_json::to_string(&base).unwrap().contains("max-groove"));
     // Values no case can run with are refused with the flag's name.
     let bad = Cli::try_parse_from([
         "x",
@@ -255,4 +263,20 @@ fn case_choices_reach_every_case_and_the_provenance() {
     .unwrap();
     let e = dem::cli::run(bad.args).unwrap_err().to_string();
     assert!(e.contains("--max-groove"), "{e}");
+}
+
+#[test]
+fn a_clogged_case_survives_the_cache_round_trip() {
+    // A clog has no finite 12 kg flow time; JSON writes the infinity as null, and the cache
+    // must read it back (it did not: every cached table with a clog failed to load).
+    let mut c = d(0.0, true);
+    c.flow_time_12kg_s = f64::INFINITY;
+    let json = serde_json::to_string(&vec![c.clone()]).unwrap();
+    assert!(json.contains("\"flow_time_12kg_s\":null"), "{json}");
+    let back: Vec<Discharge> = serde_json::from_str(&json).unwrap();
+    assert_eq!(back[0].flow_time_12kg_s, f64::INFINITY);
+    assert_eq!(back[0].clogged, c.clogged);
+    let finite: Vec<Discharge> =
+        serde_json::from_str(&serde_json::to_string(&vec![d(0.5, false)]).unwrap()).unwrap();
+    assert_eq!(finite[0].flow_time_12kg_s, 1.0);
 }

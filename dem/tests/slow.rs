@@ -63,12 +63,14 @@ fn within_stated_error(name: &str, r: (f64, usize), r0: (f64, usize)) -> Result<
 }
 
 #[test]
-#[ignore = "slow: 12 hopper discharges, 3 of them at the unreduced stiffness, about 30 minutes in release on 2 cores"]
+#[ignore = "slow: 15 hopper discharges at the paper's stiffness, about 5 hours in release on 2 cores"]
 fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
-    // Each variant undoes one reduction of the representative case (class A, 28 mm, 63°):
-    // bed mass and bin width, slice thickness (both doubled), and the stiffness reduction
-    // removed altogether (the paper's own shear modulus; the cohesion scaling factor is
-    // then 1, so γ is the paper's). docs/dem.md records the outcome.
+    // Each variant undoes one choice of the representative case (class A, 28 mm, 63°):
+    // bed mass and bin width, slice thickness (both doubled), rod resolution (grooves of
+    // 5 % instead of 10 % of the sphere radius: 15 spheres for A instead of 11) and the time
+    // step (10 % of the Rayleigh step instead of 20 %). The stiffness is the paper's in all
+    // (the stiffness ladder below shows why). docs/dem.md records the outcome.
+    use dem::scenario::hopper::RodSpheres;
     let base = |s: u64| HopperCase::representative("A", 63.0, 28.0, s);
     let (r0, v0, c0) = three_seeds(&base);
     eprintln!("representative: {r0:.4} kg/s {v0:.3?}, {c0}/3 clogged");
@@ -82,14 +84,19 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
         fill_kg: 2.0 * base(s).fill_kg,
         ..base(s)
     };
-    let stiff = |s: u64| HopperCase {
-        stiffness_scale: 1.0,
+    let finer = |s: u64| HopperCase {
+        rod: RodSpheres::MaxGroove(0.05),
         ..base(s)
     };
-    let variants: [(&str, &dyn Fn(u64) -> HopperCase); 3] = [
+    let shorter_step = |s: u64| HopperCase {
+        dt_fraction: 0.1,
+        ..base(s)
+    };
+    let variants: [(&str, &dyn Fn(u64) -> HopperCase); 4] = [
         ("deeper", &deeper),
         ("thicker", &thicker),
-        ("paper stiffness", &stiff),
+        ("finer rods", &finer),
+        ("half time step", &shorter_step),
     ];
     let mut failures = Vec::new();
     for (name, f) in variants {
@@ -102,49 +109,79 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
-#[test]
-#[ignore = "slow: 33 hopper discharges of the cheap case, about 50 minutes in release on 2 cores"]
-fn stiffness_ladder_converges_to_the_paper_stiffness() {
-    // The cheapest case that shows the stiffness effect (class A, 28 mm, 120 g in an 80 mm
-    // bin, 0.8 s window: the representative case of the first table). Shear moduli × s
-    // for s = 0.02, 0.1, 0.3 against s = 1 (the paper's modulus), with the surface energy
-    // scaled by s^(2/5) (Washino et al. 2018), kept (s^0: the pull-off force 3πγR* is
-    // kept), and with cohesion off. A reduced stiffness is usable when its rate is within
-    // the stated error (20 %, as above) of s = 1 with the same cohesion.
-    let cheap = |s: u64, k: f64, exponent: f64, gamma: Option<f64>| HopperCase {
+/// The cheapest case that shows the stiffness and shape effects (class A, 28 mm, 120 g in
+/// an 80 mm bin, 0.8 s window: the representative case of the first table), at shear
+/// moduli × `k`, surface energy scaled by k^`exponent` (or replaced by `gamma`), with the
+/// representative case's rods unless `rod` is given.
+fn cheap(
+    s: u64,
+    k: f64,
+    exponent: f64,
+    gamma: Option<f64>,
+    rod: Option<dem::scenario::hopper::RodSpheres>,
+) -> HopperCase {
+    let base = HopperCase::representative("A", 63.0, 28.0, s);
+    HopperCase {
         fill_kg: 0.12,
         trunc_width: 0.08,
         max_flow_time: 0.8,
         stiffness_scale: k,
         cohesion_exponent: exponent,
         surface_energy: gamma,
-        ..HopperCase::representative("A", 63.0, 28.0, s)
-    };
-    // At s = 1 the scaling factor is 1: one cohesive and one cohesionless reference.
-    let (rc, vc, cc) = three_seeds(&|s| cheap(s, 1.0, 0.4, None));
+        rod: rod.unwrap_or(base.rod),
+        ..base
+    }
+}
+
+#[test]
+#[ignore = "slow: 18 hopper discharges of the cheap case, about 50 minutes in release on 2 cores"]
+fn stiffness_ladder_converges_to_the_paper_stiffness() {
+    // Shear moduli × s for s = 0.02 and 0.1 against s = 1 (the paper's modulus), rods of the
+    // representative case (A: 11 spheres), with the surface energy scaled by s^(2/5)
+    // (Washino et al. 2018), kept (s^0: the pull-off force 3πγR* is kept), and with
+    // cohesion off. A reduced stiffness is usable when its rate is within the stated error
+    // (20 %, as above) of s = 1 with the same cohesion.
+    let (rc, vc, cc) = three_seeds(&|s| cheap(s, 1.0, 0.4, None, None));
     eprintln!("cohesive, s = 1: {rc:.4} kg/s {vc:.3?}, {cc}/3 clogged");
-    let (rn, vn, cn) = three_seeds(&|s| cheap(s, 1.0, 0.0, Some(0.0)));
+    let (rn, vn, cn) = three_seeds(&|s| cheap(s, 1.0, 0.0, Some(0.0), None));
     eprintln!("no cohesion, s = 1: {rn:.4} kg/s {vn:.3?}, {cn}/3 clogged");
     let mut failures = Vec::new();
-    for (label, exponent, gamma, reference) in [
-        ("gamma x s^0.4", 0.4, None, (rc, cc)),
-        ("gamma kept", 0.0, None, (rc, cc)),
-        ("no cohesion", 0.0, Some(0.0), (rn, cn)),
+    for (label, k, exponent, gamma, reference) in [
+        ("gamma x s^0.4", 0.02, 0.4, None, (rc, cc)),
+        ("gamma x s^0.4", 0.1, 0.4, None, (rc, cc)),
+        ("gamma kept", 0.1, 0.0, None, (rc, cc)),
+        ("no cohesion", 0.1, 0.0, Some(0.0), (rn, cn)),
     ] {
-        for k in [0.02, 0.1, 0.3] {
-            let (r, v, c) = three_seeds(&|s| cheap(s, k, exponent, gamma));
-            eprintln!("{label}, s = {k}: {r:.4} kg/s {v:.3?}, {c}/3 clogged");
-            let name = format!("{label}, s = {k}");
-            if let Err(e) = within_stated_error(&name, (r, c), reference) {
-                failures.push(e);
-            }
+        let (r, v, c) = three_seeds(&|s| cheap(s, k, exponent, gamma, None));
+        eprintln!("{label}, s = {k}: {r:.4} kg/s {v:.3?}, {c}/3 clogged");
+        let name = format!("{label}, s = {k}");
+        if let Err(e) = within_stated_error(&name, (r, c), reference) {
+            failures.push(e);
         }
     }
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
 #[test]
-#[ignore = "slow: 27 hopper discharges, about 15 minutes in release on 2 cores"]
+#[ignore = "slow: 9 hopper discharges of the cheap case at the paper's stiffness, about 60 minutes in release on 2 cores"]
+fn rod_resolution_converges_at_the_paper_stiffness() {
+    // The seed's six spheres leave class A's rod grooves of half the sphere radius; the
+    // representative case's 11 (grooves of 10 %) must give the rate of 16 (4 %) within the
+    // stated error, with the same outcome. Six is run for the record: it is the reading of
+    // the seed that the paper's package flows with and ours jams with.
+    use dem::scenario::hopper::RodSpheres;
+    let run = |n: usize| three_seeds(&|s| cheap(s, 1.0, 0.0, None, Some(RodSpheres::Fixed(n))));
+    let (r16, v16, c16) = run(16);
+    eprintln!("16 spheres: {r16:.4} kg/s {v16:.3?}, {c16}/3 clogged");
+    let (r11, v11, c11) = run(11);
+    eprintln!("11 spheres: {r11:.4} kg/s {v11:.3?}, {c11}/3 clogged");
+    let (r6, v6, c6) = run(6);
+    eprintln!("6 spheres: {r6:.4} kg/s {v6:.3?}, {c6}/3 clogged");
+    within_stated_error("11 vs 16 spheres", (r11, c11), (r16, c16)).unwrap();
+}
+
+#[test]
+#[ignore = "slow: 27 hopper discharges of the representative case at the paper's stiffness, about 4 hours in release on 2 cores"]
 fn paper_63deg_rates_within_10_percent_and_clogging() {
     let mut failures = Vec::new();
     let mut by_class: std::collections::BTreeMap<&str, Vec<(f64, f64)>> = Default::default();

@@ -27,6 +27,10 @@ fn tiny(seed: u64) -> HopperCase {
         fill_kg: 0.0072,
         trunc_width: 0.05,
         stiffness_scale: 0.001,
+        // Softened this far, an unscaled surface energy makes the few pellets a sticky lump
+        // whose settling time is chaotic; the collisional scaling keeps them a granular
+        // flow (the test is about walls, not cohesion).
+        cohesion_exponent: 0.4,
         lift_time: 0.02,
         max_flow_time: 0.12,
         ..HopperCase::representative("C", 63.0, 34.0, seed)
@@ -436,15 +440,28 @@ fn request(template: HopperCase) -> RatesRequest {
 #[test]
 fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
     // Without an STL the cases serialize as before: the shipped table's recorded hash is
-    // still the hash of the request its command describes (--fill-g 180 --slice-mm 40).
+    // still the hash of the request its recorded command describes.
     let shipped = rates::RateTable::from_toml_str(
         include_str!("../../config/rates-dem.toml"),
         "config/rates-dem.toml",
     )
     .unwrap();
+    // The command recorded in the shipped table, parsed as the CLI parses it.
+    let argv: Vec<&str> = std::iter::once("x")
+        .chain(
+            shipped
+                .provenance
+                .command
+                .split_whitespace()
+                .skip_while(|w| *w != "rates"),
+        )
+        .collect();
+    let cli = Cli::try_parse_from(&argv).unwrap();
+    let DemCommand::Rates { case, .. } = cli.args.command else {
+        panic!("not a rates command: {argv:?}")
+    };
     let mut t = HopperCase::representative("A", 63.0, 28.0, 1);
-    t.fill_kg = 180.0 * 1e-3;
-    t.slice = 40.0 * 1e-3;
+    case.apply(&mut t).unwrap();
     let plain = request(t.clone());
     assert!(
         !serde_json::to_string(&plain.cases())

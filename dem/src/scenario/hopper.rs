@@ -104,6 +104,13 @@ fn is_default_fill(f: &FillOrientation) -> bool {
     *f == FillOrientation::default()
 }
 
+fn null_as_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
+}
+
+/// Groove bound of the representative case's rods (A: 11 spheres; B, C: 6).
+pub const REPRESENTATIVE_GROOVE: f64 = 0.10;
+
 /// How many spheres make a pellet rod.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
@@ -406,7 +413,11 @@ fn column_tops(
 }
 
 impl HopperCase {
-    /// The representative case of the rate table (docs/dem.md explains each choice).
+    /// The representative case of the rate table (docs/dem.md explains each choice): the
+    /// paper's stiffness (no softened particle reproduced its rate, see the stiffness
+    /// ladders in docs/dem.md) and rods smooth to 10 % of the sphere radius (six spheres
+    /// leave class A a chain of beads that jams). Softening by `stiffness_scale` keeps the
+    /// pull-off force (`cohesion_exponent` 0), the closer of the two scalings tried.
     pub fn representative(class: &str, slope_deg: f64, baffle_mm: f64, seed: u64) -> Self {
         HopperCase {
             class: class.to_string(),
@@ -415,14 +426,14 @@ impl HopperCase {
             slice: 0.04,
             trunc_width: 0.10,
             fill_kg: 0.18,
-            stiffness_scale: 0.02,
-            cohesion_exponent: 0.4,
+            stiffness_scale: 1.0,
+            cohesion_exponent: 0.0,
             dt_fraction: 0.2,
             lift_time: 0.05,
             max_flow_time: 1.5,
             surface_energy: None,
             seed,
-            rod: RodSpheres::default(),
+            rod: RodSpheres::MaxGroove(REPRESENTATIVE_GROOVE),
             cohesive_friction: CohesiveFriction::default(),
             fill: FillOrientation::default(),
             bin_stl: None,
@@ -439,7 +450,9 @@ pub struct Discharge {
     pub slice_rate_kg_s: f64,
     /// First to last pellet through the zone (this slice's bed), s.
     pub flow_time_s: f64,
-    /// Time to discharge the seed's 12 kg at the steady rate, s.
+    /// Time to discharge the seed's 12 kg at the steady rate, s (infinite when clogged; JSON
+    /// has no infinity, so it is written as null and read back as infinity).
+    #[serde(deserialize_with = "null_as_infinity")]
     pub flow_time_12kg_s: f64,
     pub clogged: bool,
     /// Mass still above the gate at the end, kg.
