@@ -148,8 +148,12 @@ fn assert_one_good_feed(f: &[serde_json::Value]) {
     assert_eq!(f[0]["tag"], 300);
     // The load cell is read over the bus: the plant flows 3.5 % above the lamb profile's
     // 604 g/s (the paper's table vs its Table 6), so about 310 g land for a 300 g ration.
+    // The simulator runs in real time, so a loaded machine delays the close command and
+    // the feed grows by 6 g per 10 ms (368 g was seen at load average 5); the bound allows
+    // 180 ms. Dosing accuracy itself is tested in virtual time (tests/dosing.rs); here a
+    // wrong register map or a lost load cell gives 0 g or an unclosed gate.
     let m = f[0]["measured_g"].as_f64().expect("a measured mass");
-    assert!((295.0..325.0).contains(&m), "measured {m} g");
+    assert!((295.0..420.0).contains(&m), "measured {m} g");
 }
 
 #[test]
