@@ -108,10 +108,19 @@ pub enum DemCommand {
         class: String,
         #[arg(long = "surface-energy", default_value_t = 0.15)]
         surface_energy: f64,
-        #[arg(long, default_value_t = 600)]
-        pellets: usize,
+        /// Pellets in the column (default: `HeapCase::standard`).
+        #[arg(long)]
+        pellets: Option<usize>,
         #[arg(long = "target-deg")]
         target_deg: Option<f64>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Shear moduli × this (1 = the paper's; default: `HeapCase::standard`).
+        #[arg(long = "stiffness-scale")]
+        stiffness_scale: Option<f64>,
+        /// γ × stiffness_scale^this (default: `HeapCase::standard`).
+        #[arg(long = "cohesion-exponent")]
+        cohesion_exponent: Option<f64>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -270,28 +279,21 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             surface_energy,
             pellets,
             target_deg,
+            seed,
+            stiffness_scale,
+            cohesion_exponent,
             threads,
         } => {
-            let base = HeapCase {
-                class,
-                surface_energy,
-                pellets,
-                slice: 0.04,
-                column_width: 0.06,
-                stiffness_scale: 0.1,
-                seed: 1,
-            };
+            let mut base = HeapCase::standard(&class, surface_energy, seed);
+            base.pellets = pellets.unwrap_or(base.pellets);
+            base.stiffness_scale = stiffness_scale.unwrap_or(base.stiffness_scale);
+            base.cohesion_exponent = cohesion_exponent.unwrap_or(base.cohesion_exponent);
             match target_deg {
-                None => {
-                    let h = repose::run(&base, threads)?;
-                    println!("{}", to_json(&h));
-                }
-                Some(t) => {
-                    let (g, a) = repose::calibrate(&base, t, 0.0, 0.5, 8, threads)?;
-                    println!(
-                        "{{\"surface_energy\": {g}, \"angle_deg\": {a}, \"target_deg\": {t}}}"
-                    );
-                }
+                None => println!("{}", to_json(&repose::run(&base, threads)?)),
+                Some(t) => println!(
+                    "{}",
+                    to_json(&repose::calibrate(&base, t, 0.0, 0.5, 6, threads)?)
+                ),
             }
             Ok(())
         }

@@ -2,6 +2,7 @@
 //! `cargo test -p dem --release --test slow -- --ignored --test-threads=1`.
 //! Figures and outcomes are recorded in docs/dem.md.
 
+use dem::DemError;
 use dem::scenario::hopper::{self, HopperCase};
 use dem::scenario::repose::{self, HeapCase};
 use dem::scenario::slot::{self, SlotCase};
@@ -205,22 +206,100 @@ fn slot_orifice_follows_beverloo_with_published_k_and_c() {
 }
 
 #[test]
-#[ignore = "slow: up to 9 heaps, about 10 minutes in release"]
+#[ignore = "slow: 6 to 11 fixed-base heaps of 1100 class-A pellets on one thread, about 3 minutes each in release"]
 fn repose_calibration_recovers_a_known_surface_energy() {
-    // Self-consistency: the angle produced at γ = 0.15 J/m² is the target; bisection from
-    // [0, 0.5] must return a γ whose heap is within 5 % of it.
-    let base = HeapCase {
-        class: "A".into(),
-        surface_energy: 0.15,
-        pellets: 600,
-        slice: 0.04,
-        column_width: 0.06,
-        stiffness_scale: 0.1,
-        seed: 1,
+    // Self-consistency (the paper prints no measured angle): the angle of the standard heap
+    // at γ = 0.15 J/m² (seed 1) is the target. The angle-vs-γ curve at γ = 0, 0.15, 0.3,
+    // 0.5 (seed 1) gives the γ band whose angles are within 5 % of the target; regula falsi
+    // from [0, 0.5] (its ends are the curve's heaps) must return a γ whose own heap is
+    // within 5 % and which lies in that band. The angle identifies γ only if the band is a
+    // strict part of the bracket (neither γ = 0 nor γ = 0.5 within 5 %) and if a second
+    // seed at γ = 0.15 stays within the 5 % too (else the 5 % is below the heap's noise).
+    let case = |g: f64, seed: u64| HeapCase::standard("A", g, seed);
+    let heap = |g: f64, seed: u64| -> Result<f64, DemError> {
+        let h = repose::run(&case(g, seed), 1)
+            .inspect_err(|e| eprintln!("γ = {g:.3} seed {seed}: {e}"))?;
+        eprintln!(
+            "γ = {g:.3} seed {seed}: {:.2}° (left {:.2}° R² {:.3}, right {:.2}° R² {:.3}; \
+             {:.1} mm high, {} pellets on the base; {:.2} s simulated, {:.0} s wall)",
+            h.angle_deg,
+            h.left.angle_deg,
+            h.left.r2,
+            h.right.angle_deg,
+            h.right.r2,
+            h.height * 1e3,
+            h.pellets_on_base,
+            h.sim_time,
+            h.wall_s
+        );
+        Ok(h.angle_deg)
     };
-    let target = repose::run(&base, 2).unwrap().angle_deg;
-    eprintln!("heap at γ = 0.15: {target:.1}°");
-    let (g, a) = repose::calibrate(&base, target, 0.0, 0.5, 8, 2).unwrap();
-    eprintln!("calibrated γ = {g:.3} J/m², angle {a:.1}°");
-    assert!((a / target - 1.0).abs() < 0.05);
+    let mut failures = Vec::new();
+    // A heap that does not form (the column stands, or a flank cannot be fitted) is a
+    // failure of the test, not a point of the curve.
+    let mut curve: Vec<(f64, f64)> = Vec::new();
+    for g in [0.0, 0.15, 0.3, 0.5] {
+        match heap(g, 1) {
+            Ok(a) => curve.push((g, a)),
+            Err(e) => failures.push(format!("no angle at γ = {g}: {e}")),
+        }
+    }
+    let Some(&(_, target)) = curve.iter().find(|p| p.0 == 0.15) else {
+        panic!("no heap at the target γ = 0.15: {}", failures.join("\n"));
+    };
+    let second = heap(0.15, 2);
+    let band = repose::band(&curve, target, repose::TOLERANCE);
+    eprintln!(
+        "target {target:.2}°; 5 % band ±{:.2}°; curve {curve:.2?}; seed 2 at 0.15: \
+         {second:.2?}; γ band of the curve: {band:.3?}",
+        repose::TOLERANCE * target,
+    );
+    let mut f = |g: f64| match curve.iter().find(|p| p.0 == g) {
+        Some(p) => Ok(p.1),
+        None => heap(g, 1),
+    };
+    let cal = repose::calibrate_with(&mut f, target, 0.0, 0.5, 6);
+    eprintln!("calibration: {cal:?}");
+    let whole = band.iter().any(|b| b.0 <= 0.0 && b.1 >= 0.5);
+    if whole || band.iter().any(|b| b.0 <= 0.0) || band.iter().any(|b| b.1 >= 0.5) {
+        failures.push(format!(
+            "γ is not identifiable from the angle: the 5 % band {band:.3?} reaches an end of \
+             [0, 0.5] (curve {curve:.2?})"
+        ));
+    }
+    if band.len() > 1 {
+        failures.push(format!(
+            "γ is not unique: the angle is within 5 % of the target on {} separate γ intervals \
+             {band:.3?} (curve {curve:.2?})",
+            band.len()
+        ));
+    }
+    match second {
+        Ok(a) if (a / target - 1.0).abs() <= repose::TOLERANCE => {}
+        Ok(a) => failures.push(format!(
+            "seed scatter at γ = 0.15 ({a:.2}° vs {target:.2}°) exceeds the 5 % band"
+        )),
+        Err(e) => failures.push(format!("no angle at γ = 0.15, seed 2: {e}")),
+    }
+    match cal {
+        Err(e) => failures.push(format!("calibration failed: {e}")),
+        Ok(c) => {
+            if (c.angle_deg / target - 1.0).abs() > repose::TOLERANCE {
+                failures.push(format!(
+                    "calibrated heap {:.2}° not within 5 %",
+                    c.angle_deg
+                ));
+            }
+            if !band
+                .iter()
+                .any(|b| b.0 <= c.surface_energy && c.surface_energy <= b.1)
+            {
+                failures.push(format!(
+                    "recovered γ = {:.3} outside the curve's 5 % band {band:.3?}",
+                    c.surface_energy
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }

@@ -1,212 +1,733 @@
-//! Angle of repose: pellets poured into a periodic slice pile against a wall that is then
-//! removed; the heap's free surface (highest pellet per horizontal bin) is fitted by a
-//! straight line whose slope gives the angle. [`calibrate`] bisects the JKR surface energy to
-//! match a measured angle within 5 % (the seed's procedure).
+//! Angle of repose: a fixed-base heap formed by lifting the two retaining walls of a central
+//! column of pellets, its free surface fitted on both flanks, and the calibration of the JKR
+//! surface energy to a target angle within 5 % (the seed's procedure, paper section 3.1).
+//!
+//! The test, in a periodic slice along x (plane-strain heap, no side-wall friction):
+//! - a steel **base plate** of finite width `2 b` (y in [−b, b]) with a **rim** of one pellet
+//!   diameter at both edges, so the first layer cannot slide off and the heap's toe is fixed
+//!   at the base edge; pellets that pass the rim fall and are removed below the plate. The
+//!   angle of a fixed-base heap depends on the base width and the material, not on how far
+//!   the toe runs out over a smooth floor (the earlier one-sided slump over a 300 mm floor
+//!   spread out to 16°, because the toe kept sliding on steel);
+//! - a **central column** of width `column_width` between two steel walls, filled by a
+//!   lattice of pellets given a random start velocity and spin (so they settle into a
+//!   random packing, not the crossed stack of the lattice, which stands like timber), holding
+//!   more than the heap the base can carry (the excess flows off, so the heap's height is
+//!   set by the angle, not by the amount poured);
+//! - the two walls are **lifted** at `lift_speed` (the cylinder-lift test in a slice; slower
+//!   than the free collapse `√(g H)` ≈ 1.2 m/s of the column so the walls meter the release),
+//!   and the heap settles until every pellet is slower than 1 cm/s;
+//! - the **free surface** is the highest sphere top per bin of one pellet diameter across
+//!   the base (each bin spans the whole 40 mm slice, so it holds several pellets); each flank is fitted by least squares over the bins whose height is between
+//!   [`FIT_LO`] and [`FIT_HI`] of the peak (the toe against the rim and the rounded crest,
+//!   about one pellet length wide, are left out); the angle is the mean of the two flanks,
+//!   and each flank's R² and RMS residual are reported.
+//!
+//! Stiffness and cohesion: `stiffness_scale` multiplies both shear moduli, and the pellet
+//! surface energy is multiplied by `stiffness_scale^cohesion_exponent` (see
+//! [`super::pellet_pairs_scaled`]). [`HeapCase::standard`] runs at ×0.1 with exponent 0 (the
+//! JKR pull-off force `3 π γ R*`, which does not depend on E, is kept): a heap at rest is a
+//! quasi-static balance of gravity, friction and pull-off forces, so the Bond number pull-off /
+//! weight is what the angle should see. The paper's stiffness is `stiffness_scale = 1` (3.2×
+//! the steps); docs/dem.md records one heap at both.
+//!
+//! [`calibrate_with`] is regula falsi (Illinois) on the measured angle − target over a
+//! bracket of γ, stopping at the first heap within 5 % of the target; [`band`] gives the γ
+//! interval whose angles on a measured curve are within 5 % of the target, which says
+//! whether the angle can identify γ at all.
 
 use crate::clump::{Rng, draw_pellet};
 use crate::contact::RollingModel;
 use crate::material::MaterialDb;
-use crate::mesh::Mesh;
+use crate::mesh::{Lift, Mesh};
 use crate::world::{Config, World};
 use crate::{DemError, V3};
 use nalgebra::UnitQuaternion;
 use serde::Serialize;
 
-/// A heap case (a slump test in a periodic slice).
+/// Lower end of the fitted height range, as a fraction of the heap's peak height.
+pub const FIT_LO: f64 = 0.15;
+/// Upper end of the fitted height range, as a fraction of the heap's peak height.
+pub const FIT_HI: f64 = 0.85;
+/// Largest component of the random start velocity of the lattice pellets, m/s (the tips of
+/// the rods move at up to twice this from the random spin).
+pub const AGITATION_SPEED: f64 = 0.2;
+/// Relative tolerance of the calibration (the seed's 5 %).
+pub const TOLERANCE: f64 = 0.05;
+
+/// A fixed-base heap case.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct HeapCase {
     pub class: String,
+    /// JKR surface energy γ between pellets, J/m² (before the stiffness scaling).
     pub surface_energy: f64,
     pub pellets: usize,
+    /// Periodic length along x.
     pub slice: f64,
-    /// Width of the column before the side wall is removed.
+    /// Half-width b of the base plate (y in [−b, b]).
+    pub base_half_width: f64,
+    /// Height of the rim at both base edges.
+    pub rim_height: f64,
+    /// Width of the central column between the two retaining walls.
     pub column_width: f64,
+    /// Speed at which both retaining walls are lifted, m/s.
+    pub lift_speed: f64,
+    /// Both shear moduli × this factor (1 = the paper's).
     pub stiffness_scale: f64,
+    /// The surface energy is multiplied by `stiffness_scale^cohesion_exponent`.
+    pub cohesion_exponent: f64,
     pub seed: u64,
+}
+
+impl HeapCase {
+    /// The documented heap of docs/dem.md: 1100 pellets, 40 mm slice, base 120 mm wide
+    /// (7 pellet lengths of class A) with a 3.2 mm rim, 40 mm column (about 170 mm high
+    /// once settled), walls lifted at 0.2 m/s, shear moduli × 0.1 with the pull-off force
+    /// kept. About 800 pellets stay on the base; the rest flows off.
+    pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Self {
+        HeapCase {
+            class: class.into(),
+            surface_energy,
+            pellets: 1100,
+            slice: 0.04,
+            base_half_width: 0.06,
+            rim_height: 3.2e-3,
+            column_width: 0.04,
+            lift_speed: 0.2,
+            stiffness_scale: 0.1,
+            cohesion_exponent: 0.0,
+            seed,
+        }
+    }
+}
+
+/// Straight-line fit of one flank.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FlankFit {
+    /// Angle of the fitted line above horizontal (positive when the flank rises to the crest).
+    pub angle_deg: f64,
+    pub r2: f64,
+    /// RMS of the height residuals, m.
+    pub rms: f64,
+    pub bins: usize,
 }
 
 /// Measured heap.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Heap {
+    /// Mean of the two flank angles.
     pub angle_deg: f64,
-    /// (y, top height) of the fitted bins.
+    pub left: FlankFit,
+    pub right: FlankFit,
+    /// Peak height above the base plate, m.
+    pub height: f64,
+    /// Pellets left on the base.
+    pub pellets_on_base: usize,
+    /// (y, top height above the base) of every bin.
     pub profile: Vec<(f64, f64)>,
+    /// Simulated time, s, and wall-clock time, s.
+    pub sim_time: f64,
+    pub wall_s: f64,
 }
 
-/// Builds the column, settles it, removes the retaining wall, lets the heap form, fits it.
+/// Least-squares line through `p`: (slope, intercept, R², RMS residual).
+pub fn line_fit(p: &[(f64, f64)]) -> (f64, f64, f64, f64) {
+    let n = p.len() as f64;
+    if p.len() < 2 {
+        return (0.0, p.first().map_or(0.0, |q| q.1), 0.0, 0.0);
+    }
+    let mx = p.iter().map(|q| q.0).sum::<f64>() / n;
+    let my = p.iter().map(|q| q.1).sum::<f64>() / n;
+    let sxy: f64 = p.iter().map(|q| (q.0 - mx) * (q.1 - my)).sum();
+    let sxx: f64 = p.iter().map(|q| (q.0 - mx).powi(2)).sum();
+    let syy: f64 = p.iter().map(|q| (q.1 - my).powi(2)).sum();
+    let k = if sxx > 0.0 { sxy / sxx } else { 0.0 };
+    let c = my - k * mx;
+    let ss_res: f64 = p.iter().map(|q| (q.1 - c - k * q.0).powi(2)).sum();
+    let r2 = if syy > 0.0 { 1.0 - ss_res / syy } else { 0.0 };
+    (k, c, r2, (ss_res / n).sqrt())
+}
+
+/// Fits both flanks of a heap profile (y, height above the base) centred on y = 0: bins with
+/// y < 0 are the left flank, y > 0 the right one, each fitted between `lo` and `hi` of the
+/// peak height. At least 4 bins per flank are required.
+pub fn fit_flanks(
+    profile: &[(f64, f64)],
+    lo: f64,
+    hi: f64,
+) -> Result<(FlankFit, FlankFit), DemError> {
+    let peak = profile.iter().map(|q| q.1).fold(0.0, f64::max);
+    let flank = |left: bool| -> Result<FlankFit, DemError> {
+        let p: Vec<(f64, f64)> = profile
+            .iter()
+            .copied()
+            .filter(|&(y, h)| (y < 0.0) == left && y != 0.0 && h >= lo * peak && h <= hi * peak)
+            .collect();
+        if p.len() < 4 {
+            return Err(DemError::Config(format!(
+                "heap {} flank has {} bins between {:.0} % and {:.0} % of the peak ({:.1} mm); \
+                 at least 4 are needed to fit a slope; profile (mm): {:.1?}",
+                if left { "left" } else { "right" },
+                p.len(),
+                lo * 100.0,
+                hi * 100.0,
+                peak * 1e3,
+                profile
+                    .iter()
+                    .map(|q| (q.0 * 1e3, q.1 * 1e3))
+                    .collect::<Vec<_>>()
+            )));
+        }
+        let (k, _, r2, rms) = line_fit(&p);
+        let rise = if left { k } else { -k };
+        Ok(FlankFit {
+            angle_deg: rise.atan().to_degrees(),
+            r2,
+            rms,
+            bins: p.len(),
+        })
+    };
+    Ok((flank(true)?, flank(false)?))
+}
+
+/// Highest sphere top (above z = 0) per bin of width `bin` over y in [−b, b] of the active
+/// bodies; bins without a sphere have height 0.
+pub fn surface_profile(w: &World, b: f64, bin: f64) -> Vec<(f64, f64)> {
+    let nb = ((2.0 * b / bin).round() as usize).max(1);
+    let bin = 2.0 * b / nb as f64;
+    let mut top = vec![0.0f64; nb];
+    for (i, s) in w.sph.iter().enumerate() {
+        if !w.bodies[w.sbody[i] as usize].active || s.pos.z < 0.0 {
+            continue;
+        }
+        let k = ((s.pos.y + b) / bin).floor();
+        if k >= 0.0 && (k as usize) < nb {
+            top[k as usize] = top[k as usize].max(s.pos.z + w.radius[i]);
+        }
+    }
+    top.iter()
+        .enumerate()
+        .map(|(k, &h)| (-b + (k as f64 + 0.5) * bin, h))
+        .collect()
+}
+
+fn check(case: &HeapCase) -> Result<(), DemError> {
+    let pos = [
+        ("slice", case.slice),
+        ("base_half_width", case.base_half_width),
+        ("column_width", case.column_width),
+        ("lift_speed", case.lift_speed),
+        ("stiffness_scale", case.stiffness_scale),
+    ];
+    for (name, v) in pos {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(DemError::Config(format!(
+                "heap case: {name} must be positive, got {v}"
+            )));
+        }
+    }
+    if !(case.surface_energy.is_finite() && case.surface_energy >= 0.0) {
+        return Err(DemError::Config(format!(
+            "heap case: surface_energy must be ≥ 0, got {}",
+            case.surface_energy
+        )));
+    }
+    if !(case.rim_height.is_finite()
+        && case.rim_height >= 0.0
+        && case.cohesion_exponent.is_finite())
+    {
+        return Err(DemError::Config(
+            "heap case: rim_height must be ≥ 0 and cohesion_exponent finite".into(),
+        ));
+    }
+    if case.column_width > 2.0 * case.base_half_width {
+        return Err(DemError::Config(format!(
+            "heap case: column ({} m) wider than the base ({} m)",
+            case.column_width,
+            2.0 * case.base_half_width
+        )));
+    }
+    Ok(())
+}
+
+/// Fills and settles the column, lifts both walls, lets the heap settle, fits it.
 pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
+    check(case)?;
+    let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
-    let (pp, pw) = super::pellet_pairs(&db, class, case.stiffness_scale, case.surface_energy);
+    let (pp, pw) = super::pellet_pairs_scaled(
+        &db,
+        class,
+        case.stiffness_scale,
+        case.surface_energy,
+        case.cohesion_exponent,
+    );
     let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
     let l_max = class.length_mean + 3.0 * class.length_sd;
+    if case.slice < 2.0 * l_max {
+        return Err(DemError::Config(format!(
+            "heap case: slice {} m shorter than two pellet lengths ({:.4} m)",
+            case.slice,
+            2.0 * l_max
+        )));
+    }
     let dt = super::time_step(
         &class.solid,
         (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0,
         case.stiffness_scale,
         0.2,
     );
-    let span = 0.3;
-    let height = 0.3;
+    let b = case.base_half_width;
+    let half = case.column_width / 2.0;
+    let gap = 0.15 * d_max;
+    let (cl, cs) = (l_max + gap, d_max + gap);
+    // Lattice: layers alternately along x and along y; count the layers first to size the box.
+    let per_layer = |layer: usize| -> (usize, usize) {
+        if layer.is_multiple_of(2) {
+            (
+                (case.slice / cl).floor().max(1.0) as usize,
+                (case.column_width / cs).floor() as usize,
+            )
+        } else {
+            (
+                (case.slice / cs).floor().max(1.0) as usize,
+                (case.column_width / cl).floor() as usize,
+            )
+        }
+    };
+    let (mut layers, mut n) = (0usize, 0usize);
+    while n < case.pellets {
+        let (nx, ny) = per_layer(layers);
+        if nx * ny == 0 {
+            return Err(DemError::Config(format!(
+                "heap case: column {} m narrower than a pellet",
+                case.column_width
+            )));
+        }
+        n += nx * ny;
+        layers += 1;
+    }
+    let col_h = gap + layers as f64 * cs + d_max;
+    let p = V3::new;
+    let margin = 0.04 + l_max;
     let mut cfg = Config::new(
         dt,
-        V3::new(0.0, -0.01, -0.01),
-        V3::new(case.slice, span, height),
+        p(0.0, -b - margin, -0.03),
+        p(case.slice, b + margin, col_h + 0.02),
     );
     cfg.periodic_x = Some(case.slice);
     cfg.rolling = RollingModel::Directional;
-    cfg.kill_z = -0.005;
+    cfg.kill_z = -0.02;
     let mut w = World::new(cfg, 1, pp)?;
     w.set_threads(threads)?;
-    let p = V3::new;
     let (x0, x1) = (-2.0 * l_max, case.slice + 2.0 * l_max);
     w.add_mesh(
         Mesh::quad(
-            "floor",
-            p(x0, 0.0, 0.0),
-            p(x1, 0.0, 0.0),
-            p(x1, span, 0.0),
-            p(x0, span, 0.0),
+            "base",
+            p(x0, -b, 0.0),
+            p(x1, -b, 0.0),
+            p(x1, b, 0.0),
+            p(x0, b, 0.0),
         ),
         vec![pw],
     );
-    w.add_mesh(
-        Mesh::quad(
-            "back",
-            p(x0, 0.0, 0.0),
-            p(x0, 0.0, height),
-            p(x1, 0.0, height),
-            p(x1, 0.0, 0.0),
-        ),
-        vec![pw],
-    );
-    let gate = w.add_mesh(
-        Mesh::quad(
-            "gate",
-            p(x0, case.column_width, 0.0),
-            p(x1, case.column_width, 0.0),
-            p(x1, case.column_width, height),
-            p(x0, case.column_width, height),
-        ),
-        vec![pw],
-    );
-    let mut rng = Rng::new(case.seed);
-    let gap = 0.15 * d_max;
-    let (cl, cs) = (l_max + gap, d_max + gap);
-    let mut placed = 0;
-    let mut layer = 0usize;
-    while placed < case.pellets {
-        let z = d_max / 2.0 + gap + layer as f64 * cs;
-        if z > height - d_max {
-            return Err(DemError::Config(format!(
-                "{} pellets do not fit in the heap column",
-                case.pellets
-            )));
-        }
-        let along_x = layer.is_multiple_of(2);
-        let (cx, cy) = if along_x { (cl, cs) } else { (cs, cl) };
-        let nx = (case.slice / cx).floor().max(1.0) as usize;
-        let ny = (case.column_width / cy).floor() as usize;
-        for iy in 0..ny {
-            for ix in 0..nx {
-                if placed < case.pellets {
-                    let c = draw_pellet(class, &mut rng);
-                    let yaw = if along_x {
-                        0.0
-                    } else {
-                        std::f64::consts::FRAC_PI_2
-                    } + 0.1 * (rng.uniform() - 0.5);
-                    let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
-                    w.add_body(
-                        &c,
-                        0,
-                        p(
-                            (ix as f64 + 0.5) * case.slice / nx as f64,
-                            (iy as f64 + 0.5) * cy,
-                            z,
-                        ),
-                        q,
-                        V3::zeros(),
-                    );
-                    placed += 1;
-                }
-            }
-        }
-        layer += 1;
-    }
-    super::settle(&mut w, 0.02, 1.0, 500)?;
-    w.disable_mesh(gate);
-    super::settle(&mut w, 0.01, 2.0, 500)?;
-    // Free surface: highest sphere top in bins of 1.5 d across the heap, fitted where the
-    // heap is between 10 % and 90 % of its peak height (excludes the crest and the toe).
-    let bin = 1.5 * class.diameter_mean;
-    let nb = (span / bin) as usize;
-    let mut top = vec![0.0f64; nb];
-    for (i, s) in w.sph.iter().enumerate() {
-        if !w.bodies[w.sbody[i] as usize].active {
-            continue;
-        }
-        let k = (s.pos.y / bin).floor();
-        if k >= 0.0 && (k as usize) < nb {
-            top[k as usize] = top[k as usize].max(s.pos.z + w.radius[i]);
+    if case.rim_height > 0.0 {
+        for (name, y) in [("rim-left", -b), ("rim-right", b)] {
+            w.add_mesh(
+                Mesh::quad(
+                    name,
+                    p(x0, y, 0.0),
+                    p(x1, y, 0.0),
+                    p(x1, y, case.rim_height),
+                    p(x0, y, case.rim_height),
+                ),
+                vec![pw],
+            );
         }
     }
-    let peak = top.iter().cloned().fold(0.0, f64::max);
-    let profile: Vec<(f64, f64)> = top
-        .iter()
-        .enumerate()
-        .map(|(k, &h)| ((k as f64 + 0.5) * bin, h))
-        .filter(|&(_, h)| h > 0.1 * peak && h < 0.9 * peak)
-        .collect();
-    if profile.len() < 3 {
-        return Err(DemError::Config(
-            "heap too small to fit a slope (fewer than 3 bins)".into(),
+    let mut walls = Vec::new();
+    for (name, y) in [("wall-left", -half), ("wall-right", half)] {
+        walls.push(w.add_mesh(
+            Mesh::quad(
+                name,
+                p(x0, y, 0.0),
+                p(x1, y, 0.0),
+                p(x1, y, col_h),
+                p(x0, y, col_h),
+            ),
+            vec![pw],
         ));
     }
-    let s = super::wedge::slope(&profile);
+    let mut rng = Rng::new(case.seed);
+    let mut placed = 0;
+    for layer in 0..layers {
+        let z = d_max / 2.0 + gap + layer as f64 * cs;
+        let along_x = layer.is_multiple_of(2);
+        let (nx, ny) = per_layer(layer);
+        let cy = case.column_width / ny as f64;
+        for iy in 0..ny {
+            for ix in 0..nx {
+                if placed == case.pellets {
+                    break;
+                }
+                let c = draw_pellet(class, &mut rng);
+                let yaw = if along_x {
+                    0.0
+                } else {
+                    std::f64::consts::FRAC_PI_2
+                } + 0.1 * (rng.uniform() - 0.5);
+                let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
+                // Random start velocity and spin: the rods collide with their lattice
+                // neighbours at once and settle into a random packing instead of the
+                // crossed stack of the lattice, which stands like timber.
+                let mut rand3 = |scale: f64| {
+                    p(
+                        scale * (2.0 * rng.uniform() - 1.0),
+                        scale * (2.0 * rng.uniform() - 1.0),
+                        scale * (2.0 * rng.uniform() - 1.0),
+                    )
+                };
+                let v = rand3(AGITATION_SPEED);
+                let omega = rand3(2.0 * AGITATION_SPEED / class.length_mean * 2.0);
+                let body = w.add_body(
+                    &c,
+                    0,
+                    p(
+                        (ix as f64 + 0.5) * case.slice / nx as f64,
+                        -half + (iy as f64 + 0.5) * cy,
+                        z,
+                    ),
+                    q,
+                    v,
+                );
+                w.set_omega(body, omega);
+                placed += 1;
+            }
+        }
+    }
+    let every = 500;
+    super::settle(&mut w, 0.02, 1.0, every)?;
+    let column_top = (0..w.sph.len())
+        .filter(|&i| w.bodies[w.sbody[i] as usize].active)
+        .map(|i| w.sph[i].pos.z + w.radius[i])
+        .fold(0.0, f64::max);
+    let lift_h = col_h + 0.01;
+    for &m in &walls {
+        w.meshes[m].lift = Some(Lift {
+            start: w.time,
+            duration: lift_h / case.lift_speed,
+            distance: lift_h,
+            dir: p(0.0, 0.0, 1.0),
+        });
+    }
+    let n_lift = ((lift_h / case.lift_speed / dt).ceil() as u64).max(1);
+    w.run(n_lift)?;
+    for &m in &walls {
+        w.disable_mesh(m);
+    }
+    super::settle(&mut w, 0.01, 2.0, every)?;
+    let profile = surface_profile(&w, b, class.diameter_mean);
+    let peak = profile.iter().map(|q| q.1).fold(0.0, f64::max);
+    if peak > 0.8 * column_top {
+        return Err(DemError::Config(format!(
+            "heap did not form: the column still stands {:.1} mm high after the walls were \
+             lifted (settled column {:.1} mm; class {}, γ = {} J/m², stiffness × {}, seed {})",
+            peak * 1e3,
+            column_top * 1e3,
+            case.class,
+            case.surface_energy,
+            case.stiffness_scale,
+            case.seed
+        )));
+    }
+    let (left, right) = fit_flanks(&profile, FIT_LO, FIT_HI)?;
+    let pellets_on_base = w
+        .bodies
+        .iter()
+        .filter(|q| q.active && q.pos.z > 0.0 && q.pos.y.abs() <= b)
+        .count();
     Ok(Heap {
-        angle_deg: (-s).atan().to_degrees().abs(),
+        angle_deg: 0.5 * (left.angle_deg + right.angle_deg),
+        height: profile.iter().map(|q| q.1).fold(0.0, f64::max),
+        left,
+        right,
+        pellets_on_base,
         profile,
+        sim_time: w.time,
+        wall_s: t_wall.elapsed().as_secs_f64(),
     })
 }
 
-/// Bisects γ in [lo, hi] until the heap angle is within 5 % of `target_deg`; returns
-/// (γ, angle) of the accepted heap, or an error naming the closest one.
+/// One evaluated point of a calibration.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct CalPoint {
+    pub surface_energy: f64,
+    pub angle_deg: f64,
+}
+
+/// Result of a calibration: the accepted γ and its angle, and every heap evaluated in order.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Calibration {
+    pub surface_energy: f64,
+    pub angle_deg: f64,
+    pub target_deg: f64,
+    pub evaluated: Vec<CalPoint>,
+}
+
+/// Regula falsi (Illinois variant) of γ in [lo, hi] on `angle(γ) − target`: evaluates both
+/// ends, then the secant root of the current bracket, halving the weight of an end that is
+/// kept twice, until a heap is within [`TOLERANCE`] of `target_deg` (an end may be that heap).
+/// Errors when the bracket's angles do not straddle the target or after `max_iter` heaps
+/// beyond the two ends, naming the closest one.
+pub fn calibrate_with(
+    angle: &mut dyn FnMut(f64) -> Result<f64, DemError>,
+    target_deg: f64,
+    lo: f64,
+    hi: f64,
+    max_iter: usize,
+) -> Result<Calibration, DemError> {
+    if !(target_deg.is_finite() && target_deg > 0.0 && lo.is_finite() && hi > lo) {
+        return Err(DemError::Config(format!(
+            "calibration: need target > 0 and lo < hi, got target {target_deg}, [{lo}, {hi}]"
+        )));
+    }
+    let mut evaluated = Vec::new();
+    let mut eval = |g: f64, ev: &mut Vec<CalPoint>| -> Result<f64, DemError> {
+        let a = angle(g)?;
+        ev.push(CalPoint {
+            surface_energy: g,
+            angle_deg: a,
+        });
+        Ok(a)
+    };
+    let within = |a: f64| (a - target_deg).abs() <= TOLERANCE * target_deg;
+    let done = |g: f64, a: f64, ev: Vec<CalPoint>| Calibration {
+        surface_energy: g,
+        angle_deg: a,
+        target_deg,
+        evaluated: ev,
+    };
+    let (mut a, mut b) = (lo, hi);
+    let fa_angle = eval(a, &mut evaluated)?;
+    let fb_angle = eval(b, &mut evaluated)?;
+    let (mut fa, mut fb) = (fa_angle - target_deg, fb_angle - target_deg);
+    // Closest end first if both are within the band.
+    for (g, ang) in [(a, fa_angle), (b, fb_angle)] {
+        if within(ang) {
+            return Ok(done(g, ang, evaluated));
+        }
+    }
+    if fa * fb > 0.0 {
+        return Err(DemError::Config(format!(
+            "calibration: the target {target_deg:.2}° is not between the angles of the bracket \
+             (γ = {lo}: {fa_angle:.2}°, γ = {hi}: {fb_angle:.2}°)"
+        )));
+    }
+    let mut side = 0i8;
+    for _ in 0..max_iter {
+        let g = (a * fb - b * fa) / (fb - fa);
+        let ang = eval(g, &mut evaluated)?;
+        if within(ang) {
+            return Ok(done(g, ang, evaluated));
+        }
+        let fg = ang - target_deg;
+        if fg * fb > 0.0 {
+            // g replaces b; a kept twice in a row has its value halved (Illinois).
+            b = g;
+            fb = fg;
+            if side == -1 {
+                fa *= 0.5;
+            }
+            side = -1;
+        } else {
+            a = g;
+            fa = fg;
+            if side == 1 {
+                fb *= 0.5;
+            }
+            side = 1;
+        }
+    }
+    let best = evaluated
+        .iter()
+        .min_by(|x, y| {
+            (x.angle_deg - target_deg)
+                .abs()
+                .total_cmp(&(y.angle_deg - target_deg).abs())
+        })
+        .copied();
+    let (bg, ba) = best.map_or((f64::NAN, f64::NAN), |p| (p.surface_energy, p.angle_deg));
+    Err(DemError::Config(format!(
+        "calibration did not reach {:.0} % in {max_iter} heaps after the ends; closest γ = \
+         {bg:.3} J/m² at {ba:.2}° ({:+.1} % from {target_deg:.2}°)",
+        TOLERANCE * 100.0,
+        (ba / target_deg - 1.0) * 100.0
+    )))
+}
+
+/// Calibrates γ of `base` in [lo, hi] by [`calibrate_with`] on heaps run with `threads`.
 pub fn calibrate(
     base: &HeapCase,
     target_deg: f64,
-    mut lo: f64,
-    mut hi: f64,
+    lo: f64,
+    hi: f64,
     max_iter: usize,
     threads: usize,
-) -> Result<(f64, f64), DemError> {
-    let mut best = (f64::NAN, f64::INFINITY);
-    for _ in 0..max_iter {
-        let g = 0.5 * (lo + hi);
-        let h = run(
+) -> Result<Calibration, DemError> {
+    let mut f = |g: f64| {
+        run(
             &HeapCase {
                 surface_energy: g,
                 ..base.clone()
             },
             threads,
-        )?;
-        let err = (h.angle_deg - target_deg).abs() / target_deg;
-        if err < best.1 {
-            best = (g, err);
+        )
+        .map(|h| h.angle_deg)
+    };
+    calibrate_with(&mut f, target_deg, lo, hi, max_iter)
+}
+
+/// The γ intervals on which the piecewise-linear curve through `curve` (γ, angle), sorted by
+/// γ, is within `tol` (relative) of `target_deg`.
+pub fn band(curve: &[(f64, f64)], target_deg: f64, tol: f64) -> Vec<(f64, f64)> {
+    let mut c = curve.to_vec();
+    c.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let (lo_a, hi_a) = (target_deg * (1.0 - tol), target_deg * (1.0 + tol));
+    let mut out: Vec<(f64, f64)> = Vec::new();
+    let mut push = |s: f64, e: f64| match out.last_mut() {
+        Some(last) if (last.1 - s).abs() <= 1e-12 => last.1 = e,
+        _ => out.push((s, e)),
+    };
+    if c.len() == 1 {
+        if (lo_a..=hi_a).contains(&c[0].1) {
+            push(c[0].0, c[0].0);
         }
-        if err < 0.05 {
-            return Ok((g, h.angle_deg));
-        }
-        // More cohesion steepens the heap.
-        if h.angle_deg < target_deg {
-            lo = g
+        return out;
+    }
+    for seg in c.windows(2) {
+        let ((g0, a0), (g1, a1)) = (seg[0], seg[1]);
+        // Parameter range t in [0, 1] where lo_a <= a0 + t (a1 - a0) <= hi_a.
+        let (t0, t1) = if (a1 - a0).abs() < 1e-15 {
+            if (lo_a..=hi_a).contains(&a0) {
+                (0.0, 1.0)
+            } else {
+                continue;
+            }
         } else {
-            hi = g
+            let u = (lo_a - a0) / (a1 - a0);
+            let v = (hi_a - a0) / (a1 - a0);
+            (u.min(v).max(0.0), u.max(v).min(1.0))
+        };
+        if t0 <= t1 {
+            push(g0 + t0 * (g1 - g0), g0 + t1 * (g1 - g0));
         }
     }
-    Err(DemError::Config(format!(
-        "calibration did not reach 5 % in {max_iter} heaps; closest γ = {:.3} J/m² at {:.1} % error",
-        best.0,
-        best.1 * 100.0
-    )))
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A synthetic symmetric heap of 30° on a 120 mm base, with a flat crest and the toe
+    /// against the rim: both flanks must fit 30° exactly (R² = 1), and the fit range must
+    /// exclude the crest and the toe.
+    #[test]
+    fn flank_fit_of_a_synthetic_heap_returns_its_angle() {
+        let t = 30f64.to_radians().tan();
+        let b = 0.06;
+        let profile: Vec<(f64, f64)> = (0..25)
+            .map(|k| {
+                let y = -b + (k as f64 + 0.5) * 0.0048;
+                // 2 mm toe plateau at the rim, cone of 30° truncated 5 mm below the apex.
+                let h = ((b - y.abs()) * t).clamp(0.002, b * t - 0.005);
+                (y, h)
+            })
+            .collect();
+        let (l, r) = fit_flanks(&profile, FIT_LO, FIT_HI).unwrap();
+        for f in [&l, &r] {
+            assert!((f.angle_deg - 30.0).abs() < 1e-9, "{f:?}");
+            assert!(f.r2 > 1.0 - 1e-12 && f.rms < 1e-12, "{f:?}");
+            assert!(f.bins >= 4);
+        }
+    }
+
+    /// A noisy profile: the fit's angle stays within the noise's effect and R² drops below 1.
+    #[test]
+    fn flank_fit_reports_quality_of_a_rough_surface() {
+        let t = 25f64.to_radians().tan();
+        let b = 0.06;
+        let profile: Vec<(f64, f64)> = (0..25)
+            .map(|k| {
+                let y = -b + (k as f64 + 0.5) * 0.0048;
+                // ±1 mm alternating roughness (a third of a pellet diameter).
+                let n = if k % 2 == 0 { 1e-3 } else { -1e-3 };
+                (y, ((b - y.abs()) * t + n).max(0.0))
+            })
+            .collect();
+        let (l, r) = fit_flanks(&profile, FIT_LO, FIT_HI).unwrap();
+        for f in [&l, &r] {
+            // Alternating ±1 mm over ≥ 4 bins of 4.8 mm moves the slope by at most
+            // ~2 mm / 15 mm lever, i.e. a few degrees; R² must show the roughness.
+            assert!((f.angle_deg - 25.0).abs() < 5.0, "{f:?}");
+            assert!(f.r2 < 1.0 && f.r2 > 0.8, "{f:?}");
+            assert!((f.rms - 1e-3).abs() < 5e-4, "{f:?}");
+        }
+    }
+
+    #[test]
+    fn flat_profile_is_rejected_with_a_clear_error() {
+        let profile: Vec<(f64, f64)> = (0..25).map(|k| (-0.06 + k as f64 * 0.005, 0.003)).collect();
+        // All bins are at the peak height, i.e. above 85 % of it: no bins to fit.
+        let e = fit_flanks(&profile, FIT_LO, FIT_HI).unwrap_err();
+        assert!(e.to_string().contains("flank"), "{e}");
+    }
+
+    /// Regula falsi on a monotone synthetic curve (angle = 20° + 40° γ^0.7) recovers a γ
+    /// whose angle is within 5 %, and the band of the curve contains it.
+    #[test]
+    fn calibration_recovers_gamma_on_a_synthetic_curve() {
+        let curve = |g: f64| 20.0 + 40.0 * g.powf(0.7);
+        let target = curve(0.15);
+        let mut f = |g: f64| Ok(curve(g));
+        let c = calibrate_with(&mut f, target, 0.0, 0.5, 8).unwrap();
+        assert!((c.angle_deg / target - 1.0).abs() <= TOLERANCE);
+        let pts: Vec<(f64, f64)> = (0..=50)
+            .map(|i| i as f64 * 0.01)
+            .map(|g| (g, curve(g)))
+            .collect();
+        let bd = band(&pts, target, TOLERANCE);
+        assert_eq!(bd.len(), 1, "{bd:?}");
+        assert!(bd[0].0 <= c.surface_energy && c.surface_energy <= bd[0].1);
+        assert!(bd[0].0 > 0.0 && bd[0].1 < 0.5, "{bd:?}");
+    }
+
+    #[test]
+    fn calibration_refuses_a_target_outside_the_bracket() {
+        let mut f = |g: f64| Ok(20.0 + 10.0 * g);
+        let e = calibrate_with(&mut f, 40.0, 0.0, 0.5, 8).unwrap_err();
+        assert!(e.to_string().contains("not between"), "{e}");
+    }
+
+    #[test]
+    fn band_of_a_linear_curve_is_the_inverse_image() {
+        // angle = 20 + 20 γ: 5 % of 23° is ±1.15°, i.e. γ in 0.15 ± 0.0575.
+        let b = band(&[(0.0, 20.0), (0.5, 30.0)], 23.0, 0.05);
+        assert_eq!(b.len(), 1);
+        assert!((b[0].0 - 0.0925).abs() < 1e-12 && (b[0].1 - 0.2075).abs() < 1e-12);
+        // A flat curve: the whole bracket is in the band.
+        let b = band(&[(0.0, 23.0), (0.25, 23.5), (0.5, 22.8)], 23.0, 0.05);
+        assert_eq!(b, vec![(0.0, 0.5)]);
+    }
+
+    #[test]
+    fn bad_case_is_rejected() {
+        let mut c = HeapCase::standard("A", 0.15, 1);
+        c.lift_speed = 0.0;
+        assert!(run(&c, 1).unwrap_err().to_string().contains("lift_speed"));
+        let mut c = HeapCase::standard("A", 0.15, 1);
+        c.column_width = 0.2;
+        assert!(run(&c, 1).unwrap_err().to_string().contains("wider"));
+    }
 }
