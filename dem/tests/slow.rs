@@ -206,62 +206,85 @@ fn slot_orifice_follows_beverloo_with_published_k_and_c() {
 }
 
 #[test]
-#[ignore = "slow: 6 to 11 fixed-base heaps of 1100 class-A pellets on one thread, about 3 minutes each in release"]
+#[ignore = "slow: 8 to 20 fixed-base heaps of 1100 class-A pellets on one thread, about 2 minutes each in release"]
 fn repose_calibration_recovers_a_known_surface_energy() {
-    // Self-consistency (the paper prints no measured angle): the angle of the standard heap
-    // at γ = 0.15 J/m² (seed 1) is the target. The angle-vs-γ curve at γ = 0, 0.15, 0.3,
-    // 0.5 (seed 1) gives the γ band whose angles are within 5 % of the target; regula falsi
-    // from [0, 0.5] (its ends are the curve's heaps) must return a γ whose own heap is
-    // within 5 % and which lies in that band. The angle identifies γ only if the band is a
-    // strict part of the bracket (neither γ = 0 nor γ = 0.5 within 5 %) and if a second
-    // seed at γ = 0.15 stays within the 5 % too (else the 5 % is below the heap's noise).
-    let case = |g: f64, seed: u64| HeapCase::standard("A", g, seed);
-    let heap = |g: f64, seed: u64| -> Result<f64, DemError> {
-        let h = repose::run(&case(g, seed), 1)
-            .inspect_err(|e| eprintln!("γ = {g:.3} seed {seed}: {e}"))?;
-        eprintln!(
-            "γ = {g:.3} seed {seed}: {:.2}° (left {:.2}° R² {:.3}, right {:.2}° R² {:.3}; \
-             {:.1} mm high, {} pellets on the base; {:.2} s simulated, {:.0} s wall)",
-            h.angle_deg,
-            h.left.angle_deg,
-            h.left.r2,
-            h.right.angle_deg,
-            h.right.r2,
-            h.height * 1e3,
-            h.pellets_on_base,
-            h.sim_time,
-            h.wall_s
-        );
-        Ok(h.angle_deg)
+    // Self-consistency (the paper prints no measured angle): "the angle" at a γ is the mean
+    // of the standard heap's angle over seeds 1 and 2, and the target is that angle at
+    // γ = 0.15 J/m². The curve at γ = 0, 0.15, 0.3, 0.5 gives the γ band whose angles are
+    // within 5 % of the target; regula falsi from [0, 0.5] (its ends are the curve's heaps)
+    // must return a γ whose angle is within 5 % and which lies in that band. The angle
+    // identifies γ only if every γ of the curve forms a heap, the two seeds agree within
+    // the 5 % band at every γ (else the 5 % is below the heap's own noise) and the band is
+    // one interval strictly inside the bracket (neither γ = 0 nor γ = 0.5 within 5 %).
+    use std::collections::BTreeMap;
+    use std::sync::Mutex;
+    let memo: Mutex<BTreeMap<(u64, u64), Result<f64, String>>> = Mutex::new(BTreeMap::new());
+    let heap = |g: f64, seed: u64| -> Result<f64, String> {
+        let key = (g.to_bits(), seed);
+        if let Some(r) = memo.lock().unwrap().get(&key) {
+            return r.clone();
+        }
+        let r = match repose::run(&HeapCase::standard("A", g, seed), 1) {
+            Ok(h) => {
+                eprintln!(
+                    "γ = {g:.3} seed {seed}: {:.2}° (left {:.2}° R² {:.3}, right {:.2}° R² \
+                     {:.3}; {:.1} mm high, {} pellets on the base; {:.2} s simulated, {:.0} s \
+                     wall)",
+                    h.angle_deg,
+                    h.left.angle_deg,
+                    h.left.r2,
+                    h.right.angle_deg,
+                    h.right.r2,
+                    h.height * 1e3,
+                    h.pellets_on_base,
+                    h.sim_time,
+                    h.wall_s
+                );
+                Ok(h.angle_deg)
+            }
+            Err(e) => {
+                eprintln!("γ = {g:.3} seed {seed}: {e}");
+                Err(format!("γ = {g} seed {seed}: {e}"))
+            }
+        };
+        memo.lock().unwrap().insert(key, r.clone());
+        r
+    };
+    let mean_angle = |g: f64| -> Result<(f64, f64), String> {
+        let (a, b) = (heap(g, 1)?, heap(g, 2)?);
+        Ok((0.5 * (a + b), (a - b).abs()))
     };
     let mut failures = Vec::new();
-    // A heap that does not form (the column stands, or a flank cannot be fitted) is a
-    // failure of the test, not a point of the curve.
     let mut curve: Vec<(f64, f64)> = Vec::new();
+    let mut spread: Vec<(f64, f64)> = Vec::new();
     for g in [0.0, 0.15, 0.3, 0.5] {
-        match heap(g, 1) {
-            Ok(a) => curve.push((g, a)),
-            Err(e) => failures.push(format!("no angle at γ = {g}: {e}")),
+        match mean_angle(g) {
+            Ok((a, d)) => {
+                curve.push((g, a));
+                spread.push((g, d));
+            }
+            // A heap that does not form (the column stands, or a flank cannot be fitted)
+            // is a failure of the test, not a point of the curve.
+            Err(e) => failures.push(format!("no angle: {e}")),
         }
     }
     let Some(&(_, target)) = curve.iter().find(|p| p.0 == 0.15) else {
-        panic!("no heap at the target γ = 0.15: {}", failures.join("\n"));
+        panic!("no angle at the target γ = 0.15: {}", failures.join("\n"));
     };
-    let second = heap(0.15, 2);
+    let tol = repose::TOLERANCE * target;
     let band = repose::band(&curve, target, repose::TOLERANCE);
     eprintln!(
-        "target {target:.2}°; 5 % band ±{:.2}°; curve {curve:.2?}; seed 2 at 0.15: \
-         {second:.2?}; γ band of the curve: {band:.3?}",
-        repose::TOLERANCE * target,
+        "target {target:.2}°, 5 % band ±{tol:.2}°; mean curve {curve:.2?}; seed spread \
+         {spread:.2?}; γ band of the curve: {band:.3?}"
     );
-    let mut f = |g: f64| match curve.iter().find(|p| p.0 == g) {
-        Some(p) => Ok(p.1),
-        None => heap(g, 1),
-    };
-    let cal = repose::calibrate_with(&mut f, target, 0.0, 0.5, 6);
-    eprintln!("calibration: {cal:?}");
-    let whole = band.iter().any(|b| b.0 <= 0.0 && b.1 >= 0.5);
-    if whole || band.iter().any(|b| b.0 <= 0.0) || band.iter().any(|b| b.1 >= 0.5) {
+    for &(g, d) in &spread {
+        if d > tol {
+            failures.push(format!(
+                "γ = {g}: the two seeds differ by {d:.2}°, more than the 5 % band (±{tol:.2}°)"
+            ));
+        }
+    }
+    if band.iter().any(|b| b.0 <= 0.0 || b.1 >= 0.5) {
         failures.push(format!(
             "γ is not identifiable from the angle: the 5 % band {band:.3?} reaches an end of \
              [0, 0.5] (curve {curve:.2?})"
@@ -274,13 +297,9 @@ fn repose_calibration_recovers_a_known_surface_energy() {
             band.len()
         ));
     }
-    match second {
-        Ok(a) if (a / target - 1.0).abs() <= repose::TOLERANCE => {}
-        Ok(a) => failures.push(format!(
-            "seed scatter at γ = 0.15 ({a:.2}° vs {target:.2}°) exceeds the 5 % band"
-        )),
-        Err(e) => failures.push(format!("no angle at γ = 0.15, seed 2: {e}")),
-    }
+    let mut f = |g: f64| mean_angle(g).map(|p| p.0).map_err(DemError::Config);
+    let cal = repose::calibrate_with(&mut f, target, 0.0, 0.5, 6);
+    eprintln!("calibration: {cal:?}");
     match cal {
         Err(e) => failures.push(format!("calibration failed: {e}")),
         Ok(c) => {
