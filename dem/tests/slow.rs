@@ -206,7 +206,7 @@ fn slot_orifice_follows_beverloo_with_published_k_and_c() {
 }
 
 #[test]
-#[ignore = "slow: 8 to 20 fixed-base heaps of 1100 class-A pellets on one thread, about 2 minutes each in release"]
+#[ignore = "slow: 8 to 20 fixed-base heaps of 1100 class-A pellets on one thread, 1.5 to 5.5 minutes each in release (23 minutes, failing, in docs/dem.md)"]
 fn repose_calibration_recovers_a_known_surface_energy() {
     // Self-consistency (the paper prints no measured angle): "the angle" at a γ is the mean
     // of the standard heap's angle over seeds 1 and 2, and the target is that angle at
