@@ -169,6 +169,17 @@ pub struct CaseArgs {
     /// Pellet orientations of the lattice fill.
     #[arg(long = "fill-orientation", value_enum)]
     pub fill_orientation: Option<FillArg>,
+    /// Rolling friction model (directional: the paper's package's constant torque).
+    #[arg(long = "rolling", value_enum)]
+    pub rolling: Option<RollingArg>,
+}
+
+/// Command-line spelling of [`crate::contact::RollingModel`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RollingArg {
+    Directional,
+    Cdt,
+    None,
 }
 
 /// Command-line spelling of [`crate::scenario::hopper::FillOrientation`].
@@ -228,6 +239,14 @@ impl CaseArgs {
                     .unwrap_or_default()
             }),
         );
+        add(
+            "rolling",
+            self.rolling.map(|v| {
+                clap::ValueEnum::to_possible_value(&v)
+                    .map(|p| p.get_name().to_string())
+                    .unwrap_or_default()
+            }),
+        );
         f
     }
 
@@ -276,6 +295,13 @@ impl CaseArgs {
         }
         if let Some(g) = positive("max-groove", self.max_groove)? {
             c.rod = hopper::RodSpheres::MaxGroove(g);
+        }
+        if let Some(r) = self.rolling {
+            c.rolling = match r {
+                RollingArg::Directional => crate::contact::RollingModel::Directional,
+                RollingArg::Cdt => crate::contact::RollingModel::Cdt,
+                RollingArg::None => crate::contact::RollingModel::None,
+            };
         }
         if let Some(f) = self.fill_orientation {
             c.fill = match f {

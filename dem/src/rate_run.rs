@@ -203,6 +203,11 @@ fn model_text(t: &HopperCase) -> String {
     if t.fill == FillOrientation::RandomYaw {
         s += "; lattice fill with random yaw";
     }
+    match t.rolling {
+        crate::contact::RollingModel::Directional => {}
+        crate::contact::RollingModel::Cdt => s += "; rolling friction cdt",
+        crate::contact::RollingModel::None => s += "; no rolling friction",
+    }
     s
 }
 

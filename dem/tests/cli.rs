@@ -206,6 +206,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "120",
         "--cohesive-friction",
         "net",
+        "--rolling",
+        "none",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -219,8 +221,9 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling none"
     );
+    assert_eq!(t.rolling, dem::contact::RollingModel::None);
     // The groove rule resolves per class: A's rods get 11 spheres, C's keep six.
     let db = dem::material::MaterialDb::paper();
     assert_eq!(t.rod.for_class(db.class("A").unwrap()), 11);
@@ -238,18 +241,20 @@ fn case_choices_reach_every_case_and_the_provenance() {
     };
     let base = HopperCase::representative("A", 63.0, 28.0, 1);
     assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());
-    // The seed's choices (six spheres, Thornton–Yin, layered fill) add no keys, so tables
-    // computed before these options existed keep their hash.
-    let seed_model = HopperCase {
-        rod: RodSpheres::Fixed(6),
-        ..base.clone()
-    };
-    let json = serde_json::to_string(&seed_model).unwrap();
+    // The seed's choices (six spheres, Thornton–Yin, layered fill, directional rolling)
+    // add no keys, so tables computed before these options existed keep their hash.
+    let json = serde_json::to_string(&base).unwrap();
+    for key in ["rod", "cohesive_friction", "fill\"", "rolling"] {
+        assert!(!json.contains(key), "{key} in {json}");
+    }
     assert!(
-        !json.contains("rod") && !json.contains("cohesive_friction") && !json.contains("fill\""),
-        "{json}"
+        serde_json::to_string(&HopperCase {
+            rod: RodSpheres::MaxGroove(0.1),
+            ..base.clone()
+        })
+        .unwrap()
+        .contains("max-groove")
     );
-    assert!(serde_json::to_string(&base).unwrap().contains("max-groove"));
     // Values no case can run with are refused with the flag's name.
     let bad = Cli::try_parse_from([
         "x",

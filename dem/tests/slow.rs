@@ -68,7 +68,7 @@ fn within_stated_error(name: &str, r: (f64, usize), r0: (f64, usize)) -> Result<
 fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
     // Each variant undoes one choice of the representative case (class A, 28 mm, 63°):
     // bed mass and bin width, slice thickness (both doubled), rod resolution (grooves of
-    // 5 % instead of 10 % of the sphere radius: 15 spheres for A instead of 11) and the time
+    // 10 % of the sphere radius: 11 spheres for A instead of the seed's six) and the time
     // step (10 % of the Rayleigh step instead of 20 %). The stiffness is the paper's in all
     // (the stiffness ladder below shows why). docs/dem.md records the outcome.
     use dem::scenario::hopper::RodSpheres;
@@ -86,7 +86,7 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
         ..base(s)
     };
     let finer = |s: u64| HopperCase {
-        rod: RodSpheres::MaxGroove(0.05),
+        rod: RodSpheres::MaxGroove(0.1),
         ..base(s)
     };
     let shorter_step = |s: u64| HopperCase {
@@ -113,7 +113,8 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
 /// The cheapest case that shows the stiffness and shape effects (class A, 28 mm, 120 g in
 /// an 80 mm bin, 0.8 s window: the representative case of the first table), at shear
 /// moduli × `k`, surface energy scaled by k^`exponent` (or replaced by `gamma`), with the
-/// representative case's rods unless `rod` is given.
+/// 11-sphere rods for class A (grooves ≤ 10 % of r, as these ladders were run) unless `rod`
+/// is given.
 fn cheap(
     s: u64,
     k: f64,
@@ -129,7 +130,7 @@ fn cheap(
         stiffness_scale: k,
         cohesion_exponent: exponent,
         surface_energy: gamma,
-        rod: rod.unwrap_or(base.rod),
+        rod: rod.unwrap_or(dem::scenario::hopper::RodSpheres::MaxGroove(0.1)),
         ..base
     }
 }
@@ -137,8 +138,8 @@ fn cheap(
 #[test]
 #[ignore = "slow: 18 hopper discharges of the cheap case, about 50 minutes in release on 2 cores"]
 fn stiffness_ladder_converges_to_the_paper_stiffness() {
-    // Shear moduli × s for s = 0.02 and 0.1 against s = 1 (the paper's modulus), rods of the
-    // representative case (A: 11 spheres), with the surface energy scaled by s^(2/5)
+    // Shear moduli × s for s = 0.02 and 0.1 against s = 1 (the paper's modulus), 11-sphere
+    // rods, with the surface energy scaled by s^(2/5)
     // (Washino et al. 2018), kept (s^0: the pull-off force 3πγR* is kept), and with
     // cohesion off. A reduced stiffness is usable when its rate is within the stated error
     // (20 %, as above) of s = 1 with the same cohesion.
@@ -166,10 +167,10 @@ fn stiffness_ladder_converges_to_the_paper_stiffness() {
 #[test]
 #[ignore = "slow: 9 hopper discharges of the cheap case at the paper's stiffness, about 60 minutes in release on 2 cores"]
 fn rod_resolution_converges_at_the_paper_stiffness() {
-    // The seed's six spheres leave class A's rod grooves of half the sphere radius; the
-    // representative case's 11 (grooves of 10 %) must give the rate of 16 (4 %) within the
-    // stated error, with the same outcome. Six is run for the record: it is the reading of
-    // the seed that the paper's package flows with and ours jams with.
+    // The seed's six spheres leave class A's rod grooves of half the sphere radius, 11 leave
+    // 10 % and 16 leave 4 %. The representative case (six) must give the rate of the
+    // smoother rods within the stated error, with the same outcome; 11 against 16 is the
+    // convergence of the smoother rods themselves.
     use dem::scenario::hopper::RodSpheres;
     let run = |n: usize| three_seeds(&|s| cheap(s, 1.0, 0.0, None, Some(RodSpheres::Fixed(n))));
     let (r16, v16, c16) = run(16);
@@ -178,7 +179,14 @@ fn rod_resolution_converges_at_the_paper_stiffness() {
     eprintln!("11 spheres: {r11:.4} kg/s {v11:.3?}, {c11}/3 clogged");
     let (r6, v6, c6) = run(6);
     eprintln!("6 spheres: {r6:.4} kg/s {v6:.3?}, {c6}/3 clogged");
-    within_stated_error("11 vs 16 spheres", (r11, c11), (r16, c16)).unwrap();
+    let failures: Vec<String> = [
+        within_stated_error("6 vs 16 spheres", (r6, c6), (r16, c16)),
+        within_stated_error("11 vs 16 spheres", (r11, c11), (r16, c16)),
+    ]
+    .into_iter()
+    .filter_map(Result::err)
+    .collect();
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
 #[test]

@@ -80,6 +80,10 @@ pub struct HopperCase {
     /// Pellet orientations of the lattice fill (omitted when the default).
     #[serde(default, skip_serializing_if = "is_default_fill")]
     pub fill: FillOrientation,
+    /// Rolling friction model (the paper's package's directional torque by default;
+    /// omitted when the default).
+    #[serde(default = "directional", skip_serializing_if = "is_directional")]
+    pub rolling: RollingModel,
     /// A user's own bin walls (STL) replacing the parametric floor, apron and back wall
     /// (`trunc_width` is then unused: the mesh sets the back of the bin). Left out of the
     /// serialization when `None`, so cases without it keep their inputs hash.
@@ -100,6 +104,14 @@ pub enum FillOrientation {
     RandomYaw,
 }
 
+fn directional() -> RollingModel {
+    RollingModel::Directional
+}
+
+fn is_directional(r: &RollingModel) -> bool {
+    *r == RollingModel::Directional
+}
+
 fn is_default_fill(f: &FillOrientation) -> bool {
     *f == FillOrientation::default()
 }
@@ -107,9 +119,6 @@ fn is_default_fill(f: &FillOrientation) -> bool {
 fn null_as_infinity<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::INFINITY))
 }
-
-/// Groove bound of the representative case's rods (A: 11 spheres; B, C: 6).
-pub const REPRESENTATIVE_GROOVE: f64 = 0.10;
 
 /// How many spheres make a pellet rod.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -415,9 +424,10 @@ fn column_tops(
 impl HopperCase {
     /// The representative case of the rate table (docs/dem.md explains each choice): the
     /// paper's stiffness (no softened particle reproduced its rate, see the stiffness
-    /// ladders in docs/dem.md) and rods smooth to 10 % of the sphere radius (six spheres
-    /// leave class A a chain of beads that jams). Softening by `stiffness_scale` keeps the
-    /// pull-off force (`cohesion_exponent` 0), the closer of the two scalings tried.
+    /// ladders in docs/dem.md) and the seed's six-sphere rods (smoother rods did not change
+    /// the mass passed at the paper's stiffness beyond the seed scatter). Softening by
+    /// `stiffness_scale` keeps the pull-off force (`cohesion_exponent` 0), the closer of the
+    /// two scalings tried.
     pub fn representative(class: &str, slope_deg: f64, baffle_mm: f64, seed: u64) -> Self {
         HopperCase {
             class: class.to_string(),
@@ -433,9 +443,10 @@ impl HopperCase {
             max_flow_time: 1.5,
             surface_energy: None,
             seed,
-            rod: RodSpheres::MaxGroove(REPRESENTATIVE_GROOVE),
+            rod: RodSpheres::default(),
             cohesive_friction: CohesiveFriction::default(),
             fill: FillOrientation::default(),
+            rolling: RollingModel::Directional,
             bin_stl: None,
         }
     }
@@ -545,7 +556,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     );
     cfg.periodic_x = Some(case.slice);
     cfg.kill_z = -0.05;
-    cfg.rolling = RollingModel::Directional;
+    cfg.rolling = case.rolling;
     let mut w = World::new(cfg, 1, pp)?;
     // Lattice fill: layers alternate the pellet axis between x (along the trough) and y.
     let (yb, yg) = (y_back, geo.width);
