@@ -189,6 +189,13 @@ pub enum FillArg {
     RandomYaw,
 }
 
+/// The command-line spelling of a value of a clap value enum.
+fn enum_name<T: clap::ValueEnum>(v: &T) -> String {
+    v.to_possible_value()
+        .map(|p| p.get_name().to_string())
+        .unwrap_or_default()
+}
+
 /// Command-line spelling of [`crate::contact::CohesiveFriction`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum CohesiveFrictionArg {
@@ -224,29 +231,14 @@ impl CaseArgs {
         add("max-groove", self.max_groove.map(|v| v.to_string()));
         add(
             "cohesive-friction",
-            self.cohesive_friction.map(|v| {
-                clap::ValueEnum::to_possible_value(&v)
-                    .map(|p| p.get_name().to_string())
-                    .unwrap_or_default()
-            }),
+            self.cohesive_friction.as_ref().map(enum_name),
         );
         add("max-flow-s", self.max_flow_s.map(|v| v.to_string()));
         add(
             "fill-orientation",
-            self.fill_orientation.map(|v| {
-                clap::ValueEnum::to_possible_value(&v)
-                    .map(|p| p.get_name().to_string())
-                    .unwrap_or_default()
-            }),
+            self.fill_orientation.as_ref().map(enum_name),
         );
-        add(
-            "rolling",
-            self.rolling.map(|v| {
-                clap::ValueEnum::to_possible_value(&v)
-                    .map(|p| p.get_name().to_string())
-                    .unwrap_or_default()
-            }),
-        );
+        add("rolling", self.rolling.as_ref().map(enum_name));
         f
     }
 
