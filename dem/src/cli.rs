@@ -54,14 +54,6 @@ pub enum DemCommand {
         cache_dir: Option<PathBuf>,
         #[arg(long = "no-cache")]
         no_cache: bool,
-        /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
-        /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
-        /// floor at z = 0; see docs/dem.md).
-        #[arg(long = "bin-stl")]
-        bin_stl: Option<PathBuf>,
-        /// Metres per STL unit (default 0.001: the file is in millimetres).
-        #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
-        stl_scale: f64,
     },
     /// Time the LIGGGHTS comparison case.
     Bench {
@@ -98,14 +90,6 @@ pub enum DemCommand {
         case: CaseArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
-        /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
-        /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
-        /// floor at z = 0; see docs/dem.md).
-        #[arg(long = "bin-stl")]
-        bin_stl: Option<PathBuf>,
-        /// Metres per STL unit (default 0.001: the file is in millimetres).
-        #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
-        stl_scale: f64,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.
     Repose {
@@ -133,7 +117,7 @@ pub enum DemCommand {
 
 /// Case choices of a single discharge; every default is the representative case's
 /// (`HopperCase::representative`).
-#[derive(Debug, Clone, Default, Args)]
+#[derive(Debug, Clone, Args)]
 pub struct CaseArgs {
     /// Pellet mass in the slice, g.
     #[arg(long = "fill-g")]
@@ -162,31 +146,24 @@ pub struct CaseArgs {
     pub max_groove: Option<f64>,
     /// Normal force of the Coulomb limit of cohesive contacts.
     #[arg(long = "cohesive-friction", value_enum)]
-    pub cohesive_friction: Option<CohesiveFrictionArg>,
+    pub cohesive_friction: Option<crate::contact::CohesiveFriction>,
     /// Longest simulated flow after opening, s.
     #[arg(long = "max-flow-s")]
     pub max_flow_s: Option<f64>,
     /// Pellet orientations of the lattice fill.
     #[arg(long = "fill-orientation", value_enum)]
-    pub fill_orientation: Option<FillArg>,
+    pub fill_orientation: Option<hopper::FillOrientation>,
     /// Rolling friction model (directional: the paper's package's constant torque).
     #[arg(long = "rolling", value_enum)]
-    pub rolling: Option<RollingArg>,
-}
-
-/// Command-line spelling of [`crate::contact::RollingModel`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RollingArg {
-    Directional,
-    Cdt,
-    None,
-}
-
-/// Command-line spelling of [`crate::scenario::hopper::FillOrientation`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum FillArg {
-    Layered,
-    RandomYaw,
+    pub rolling: Option<crate::contact::RollingModel>,
+    /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
+    /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
+    /// floor at z = 0; see docs/dem.md).
+    #[arg(long = "bin-stl")]
+    pub bin_stl: Option<PathBuf>,
+    /// Metres per STL unit (default 0.001: the file is in millimetres).
+    #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
+    pub stl_scale: f64,
 }
 
 /// The command-line spelling of a value of a clap value enum.
@@ -194,14 +171,6 @@ fn enum_name<T: clap::ValueEnum>(v: &T) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_string())
         .unwrap_or_default()
-}
-
-/// Command-line spelling of [`crate::contact::CohesiveFriction`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum CohesiveFrictionArg {
-    ThorntonYin,
-    Repulsive,
-    Net,
 }
 
 impl CaseArgs {
@@ -239,12 +208,22 @@ impl CaseArgs {
             self.fill_orientation.as_ref().map(enum_name),
         );
         add("rolling", self.rolling.as_ref().map(enum_name));
+        if let Some(p) = &self.bin_stl {
+            add("bin-stl", Some(p.display().to_string()));
+            add("stl-scale", Some(self.stl_scale.to_string()));
+        }
         f
     }
 
-    /// Overrides the given fields of `c`; rejects values no case can run with.
+    /// Overrides the given fields of `c` (and reads the user's STL bin); rejects values no
+    /// case can run with.
     pub fn apply(&self, c: &mut HopperCase) -> Result<(), DemError> {
-        use crate::contact::CohesiveFriction as F;
+        if self.bin_stl.is_some() && self.width_mm.is_some() {
+            return Err(DemError::Config(
+                "--width-mm cannot be used with --bin-stl: the mesh sets the back of the bin"
+                    .into(),
+            ));
+        }
         let positive = |name: &str, v: Option<f64>| match v {
             Some(x) if !(x > 0.0 && x.is_finite()) => Err(DemError::Config(format!(
                 "--{name} must be a positive number, got {x}"
@@ -289,24 +268,16 @@ impl CaseArgs {
             c.rod = hopper::RodSpheres::MaxGroove(g);
         }
         if let Some(r) = self.rolling {
-            c.rolling = match r {
-                RollingArg::Directional => crate::contact::RollingModel::Directional,
-                RollingArg::Cdt => crate::contact::RollingModel::Cdt,
-                RollingArg::None => crate::contact::RollingModel::None,
-            };
+            c.rolling = r;
         }
         if let Some(f) = self.fill_orientation {
-            c.fill = match f {
-                FillArg::Layered => hopper::FillOrientation::Layered,
-                FillArg::RandomYaw => hopper::FillOrientation::RandomYaw,
-            };
+            c.fill = f;
         }
         if let Some(f) = self.cohesive_friction {
-            c.cohesive_friction = match f {
-                CohesiveFrictionArg::ThorntonYin => F::ThorntonYin,
-                CohesiveFrictionArg::Repulsive => F::Repulsive,
-                CohesiveFrictionArg::Net => F::Net,
-            };
+            c.cohesive_friction = f;
+        }
+        if let Some(f) = &self.bin_stl {
+            c.bin_stl = Some(BinStl::from_file(f, self.stl_scale)?);
         }
         Ok(())
     }
@@ -330,25 +301,14 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             case,
             cache_dir,
             no_cache,
-            bin_stl,
-            stl_scale,
         } => {
             if replicates == 0 {
                 return Err(DemError::Config("--replicates must be at least 1".into()));
             }
-            if bin_stl.is_some() && case.width_mm.is_some() {
-                return Err(DemError::Config(
-                    "--width-mm cannot be used with --bin-stl: the mesh sets the back of the bin"
-                        .into(),
-                ));
-            }
             let mut template = HopperCase::representative("A", slope_deg, 28.0, seed);
             case.apply(&mut template)?;
-            if let Some(f) = &bin_stl {
-                template.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
-            }
             // Case size always explicit, then every other choice that was given.
-            let mut command = format!(
+            let command = format!(
                 "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {}{} --out {}",
                 class.join(","),
                 baffle_mm
@@ -364,9 +324,6 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 case.other_flags(),
                 out.display()
             );
-            if let Some(f) = &bin_stl {
-                command += &format!(" --bin-stl {} --stl-scale {stl_scale}", f.display());
-            }
             let req = RatesRequest {
                 classes: class,
                 baffles_mm: baffle_mm,
@@ -451,20 +408,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             seed,
             case,
             threads,
-            bin_stl,
-            stl_scale,
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
-            if bin_stl.is_some() && case.width_mm.is_some() {
-                return Err(DemError::Config(
-                    "--width-mm cannot be used with --bin-stl: the mesh sets the back of the bin"
-                        .into(),
-                ));
-            }
             case.apply(&mut c)?;
-            if let Some(f) = &bin_stl {
-                c.bin_stl = Some(BinStl::from_file(f, stl_scale)?);
-            }
             let d = hopper::run(&c, threads)?;
             println!("{}", to_json(&d));
             Ok(())

@@ -27,8 +27,10 @@
 use crate::V3;
 use crate::material::{PairCoeffs, Solid};
 
-/// Rolling friction form.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+/// Rolling friction form (`--rolling directional|cdt|none`).
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
 pub enum RollingModel {
     None,
     /// Constant directional torque on each sphere from its own angular velocity.
@@ -39,7 +41,17 @@ pub enum RollingModel {
 
 /// Which normal force bounds the tangential force of a cohesive (JKR) contact,
 /// `|F_t| ≤ μ N`. Without cohesion all three are the plain `|F_n|`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
 #[serde(rename_all = "kebab-case")]
 pub enum CohesiveFriction {
     /// `N = |F_n + 2F_c|` (Thornton & Yin 1991): the load measured from the pull-off force,

@@ -356,11 +356,9 @@ fn stl_flags_parse_for_discharge_and_rates() {
     ])
     .unwrap();
     match c.args.command {
-        DemCommand::Discharge {
-            bin_stl, stl_scale, ..
-        } => {
-            assert_eq!(bin_stl, Some(PathBuf::from("my-trough.stl")));
-            assert_eq!(stl_scale, 1.0);
+        DemCommand::Discharge { case, .. } => {
+            assert_eq!(case.bin_stl, Some(PathBuf::from("my-trough.stl")));
+            assert_eq!(case.stl_scale, 1.0);
         }
         other => panic!("{other:?}"),
     }
@@ -378,11 +376,9 @@ fn stl_flags_parse_for_discharge_and_rates() {
     ])
     .unwrap();
     match r.args.command {
-        DemCommand::Rates {
-            bin_stl, stl_scale, ..
-        } => {
-            assert_eq!(bin_stl, Some(PathBuf::from("b.stl")));
-            assert_eq!(stl_scale, 1e-3, "the default unit is the millimetre");
+        DemCommand::Rates { case, .. } => {
+            assert_eq!(case.bin_stl, Some(PathBuf::from("b.stl")));
+            assert_eq!(case.stl_scale, 1e-3, "the default unit is the millimetre");
         }
         other => panic!("{other:?}"),
     }
@@ -390,7 +386,7 @@ fn stl_flags_parse_for_discharge_and_rates() {
         Cli::try_parse_from(["x", "discharge", "--class", "A", "--baffle-mm", "28"]).unwrap();
     assert!(matches!(
         none.args.command,
-        DemCommand::Discharge { bin_stl: None, .. }
+        DemCommand::Discharge { case, .. } if case.bin_stl.is_none()
     ));
     assert!(
         Cli::try_parse_from([

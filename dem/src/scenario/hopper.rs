@@ -92,7 +92,7 @@ pub struct HopperCase {
 }
 
 /// How the lattice fill orients the pellets before they fall into the bin.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum FillOrientation {
     /// Layers alternate the pellet axis between x (along the trough, parallel to the gate)
