@@ -90,6 +90,13 @@ pub enum DemCommand {
         case: CaseArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        /// Case cache shared with `rates` (default as for `rates`); a case computed once is
+        /// served from it (its `wall_seconds` are the original run's).
+        #[arg(long = "cache-dir")]
+        cache_dir: Option<PathBuf>,
+        /// Always compute, and do not store the result.
+        #[arg(long = "no-cache")]
+        no_cache: bool,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.
     Repose {
@@ -110,6 +117,9 @@ pub enum DemCommand {
         /// γ × stiffness_scale^this (default: `HeapCase::standard`).
         #[arg(long = "cohesion-exponent")]
         cohesion_exponent: Option<f64>,
+        /// Rolling friction form (default: `HeapCase::standard`'s, the hopper's).
+        #[arg(long = "rolling", value_enum)]
+        rolling: Option<crate::contact::RollingModel>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -174,8 +184,9 @@ fn enum_name<T: clap::ValueEnum>(v: &T) -> String {
 }
 
 impl CaseArgs {
-    /// The given choices other than `--fill-g` and `--slice-mm`, as command-line flags
-    /// (each with a leading space), for a table's provenance.
+    /// The given choices other than `--fill-g`, `--slice-mm` and `--rolling` (which the
+    /// provenance always spells out), as command-line flags (each with a leading space), for
+    /// a table's provenance.
     pub fn other_flags(&self) -> String {
         let mut f = String::new();
         let mut add = |name: &str, v: Option<String>| {
@@ -207,7 +218,6 @@ impl CaseArgs {
             "fill-orientation",
             self.fill_orientation.as_ref().map(enum_name),
         );
-        add("rolling", self.rolling.as_ref().map(enum_name));
         if let Some(p) = &self.bin_stl {
             add("bin-stl", Some(p.display().to_string()));
             add("stl-scale", Some(self.stl_scale.to_string()));
@@ -307,9 +317,10 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             }
             let mut template = HopperCase::representative("A", slope_deg, 28.0, seed);
             case.apply(&mut template)?;
-            // Case size always explicit, then every other choice that was given.
+            // Case size and rolling model always explicit (defaults that have changed
+            // before), then every other choice that was given.
             let command = format!(
-                "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {}{} --out {}",
+                "feedstation dem rates --class {} --baffle-mm {} --slope-deg {} --replicates {} --seed {} --fill-g {} --slice-mm {} --rolling {}{} --out {}",
                 class.join(","),
                 baffle_mm
                     .iter()
@@ -321,6 +332,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 seed,
                 template.fill_kg * 1e3,
                 template.slice * 1e3,
+                enum_name(&template.rolling),
                 case.other_flags(),
                 out.display()
             );
@@ -335,7 +347,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 command,
             };
             let cache = (!no_cache).then(|| cache_dir.unwrap_or_else(rate_run::default_cache_dir));
-            let (table, cases, was_cached) = rate_run::compute(&req, cache.as_deref(), true)?;
+            let (table, cases, used) = rate_run::compute(&req, cache.as_deref(), true)?;
             if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(d).map_err(|source| DemError::Io {
                     path: d.display().to_string(),
@@ -347,11 +359,22 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 source,
             })?;
             let wall: f64 = cases.iter().map(|c| c.wall_seconds).sum();
+            let from = if used.table {
+                ", from the table cache".to_string()
+            } else if used.cases > 0 {
+                format!(
+                    ", {} of {} cases from the case cache",
+                    used.cases,
+                    cases.len()
+                )
+            } else {
+                String::new()
+            };
             eprintln!(
                 "wrote {} ({} entries{}; {:.0} s of case compute)",
                 out.display(),
                 table.entries.len(),
-                if was_cached { ", from cache" } else { "" },
+                from,
                 wall
             );
             Ok(())
@@ -408,10 +431,31 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             seed,
             case,
             threads,
+            cache_dir,
+            no_cache,
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             case.apply(&mut c)?;
-            let d = hopper::run(&c, threads)?;
+            let cc = (!no_cache).then(|| {
+                rate_run::CaseCache::new(&cache_dir.unwrap_or_else(rate_run::default_cache_dir))
+            });
+            let stored = match &cc {
+                Some(cc) => cc.load(&c)?,
+                None => None,
+            };
+            let d = match stored {
+                Some(d) => {
+                    eprintln!("served from the case cache");
+                    d
+                }
+                None => {
+                    let d = hopper::run(&c, threads)?;
+                    if let Some(cc) = &cc {
+                        cc.store(&c, &d)?;
+                    }
+                    d
+                }
+            };
             println!("{}", to_json(&d));
             Ok(())
         }
@@ -423,9 +467,11 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             seed,
             stiffness_scale,
             cohesion_exponent,
+            rolling,
             threads,
         } => {
             let mut base = HeapCase::standard(&class, surface_energy, seed);
+            base.rolling = rolling.unwrap_or(base.rolling);
             base.pellets = pellets.unwrap_or(base.pellets);
             base.stiffness_scale = stiffness_scale.unwrap_or(base.stiffness_scale);
             base.cohesion_exponent = cohesion_exponent.unwrap_or(base.cohesion_exponent);

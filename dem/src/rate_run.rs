@@ -1,7 +1,8 @@
 //! The `rates` computation: every (class, baffle, replicate) hopper case in parallel with a
 //! progress bar, aggregated into a [`rates::RateTable`] with mean and SD per entry, clogged
-//! entries marked, provenance (inputs hash, version, seed, case sizes), and a cache keyed by
-//! the inputs hash.
+//! entries marked, provenance (inputs hash, version, seed, case sizes), and two caches: the
+//! table by its inputs hash, and every case by its own hash ([`CaseCache`]), so an
+//! interrupted table resumes and tables share the cases they have in common.
 
 use crate::DemError;
 use crate::exec::Exec;
@@ -52,15 +53,99 @@ impl RatesRequest {
     /// SHA-256 over every input that determines the result: the cases, the material tables
     /// and the engine version.
     pub fn inputs_hash(&self) -> String {
-        let mut h = sha2::Sha256::new();
-        h.update(serde_json::to_string(&self.cases()).unwrap_or_default());
-        h.update(material::PELLETS_CSV);
-        h.update(material::MATERIALS_CSV);
-        h.update(material::STEEL_CSV);
-        h.update(env!("CARGO_PKG_VERSION"));
-        h.update(ESTIMATOR);
-        h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+        digest(&serde_json::to_string(&self.cases()).unwrap_or_default())
     }
+}
+
+/// SHA-256 (hex) of a JSON text of cases with the material tables, the engine version and
+/// the estimator name.
+fn digest(cases_json: &str) -> String {
+    let mut h = sha2::Sha256::new();
+    h.update(cases_json);
+    h.update(material::PELLETS_CSV);
+    h.update(material::MATERIALS_CSV);
+    h.update(material::STEEL_CSV);
+    h.update(env!("CARGO_PKG_VERSION"));
+    h.update(ESTIMATOR);
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// The inputs hash of one case (same inputs as [`RatesRequest::inputs_hash`]): the key of
+/// its [`CaseCache`] entry.
+pub fn case_hash(case: &HopperCase) -> String {
+    digest(&serde_json::to_string(case).unwrap_or_default())
+}
+
+/// One file per computed case under `<cache dir>/cases/`, named by [`case_hash`]. A case is
+/// stored as soon as it finishes (written to a temporary file, then renamed, so a killed run
+/// leaves no half entry), so a table that is interrupted resumes where it stopped, and a
+/// table that adds replicates or baffle heights, or a `discharge` run of one of its cases,
+/// reuses what was computed.
+#[derive(Debug, Clone)]
+pub struct CaseCache {
+    dir: PathBuf,
+}
+
+impl CaseCache {
+    /// The case cache inside a cache directory.
+    pub fn new(cache_dir: &Path) -> Self {
+        CaseCache {
+            dir: cache_dir.join("cases"),
+        }
+    }
+
+    /// Where `case` is (or would be) stored.
+    pub fn path(&self, case: &HopperCase) -> PathBuf {
+        self.dir.join(format!("case-{}.json", case_hash(case)))
+    }
+
+    /// The stored result of `case`, if any. An entry that exists but does not parse is an
+    /// error naming the file (delete it to recompute), not a silent re-run.
+    pub fn load(&self, case: &HopperCase) -> Result<Option<Discharge>, DemError> {
+        let path = self.path(case);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+            Err(source) => {
+                return Err(DemError::Io {
+                    path: path.display().to_string(),
+                    source,
+                });
+            }
+        };
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| DemError::Snapshot {
+                path: path.display().to_string(),
+                problem: format!("{e} (a damaged case cache entry: delete it to recompute)"),
+            })
+    }
+
+    /// Stores the result of `case`.
+    pub fn store(&self, case: &HopperCase, result: &Discharge) -> Result<(), DemError> {
+        let io = |path: &Path| {
+            let path = path.display().to_string();
+            move |source| DemError::Io { path, source }
+        };
+        std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
+        let path = self.path(case);
+        let tmp = path.with_extension(format!("json.tmp{}", std::process::id()));
+        let js = serde_json::to_string(result).map_err(|e| DemError::Snapshot {
+            path: path.display().to_string(),
+            problem: e.to_string(),
+        })?;
+        std::fs::write(&tmp, js).map_err(io(&tmp))?;
+        std::fs::rename(&tmp, &path).map_err(io(&path))
+    }
+}
+
+/// How much of a [`compute`] came from the cache.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CacheUse {
+    /// The whole table was served by its inputs hash.
+    pub table: bool,
+    /// Cases served from the [`CaseCache`] (all of them when `table`).
+    pub cases: usize,
 }
 
 /// Default cache directory: `$XDG_CACHE_HOME/feedstation-dem`, else
@@ -203,20 +288,22 @@ fn model_text(t: &HopperCase) -> String {
     if t.fill == FillOrientation::RandomYaw {
         s += "; lattice fill with random yaw";
     }
-    match t.rolling {
-        crate::contact::RollingModel::Directional => {}
-        crate::contact::RollingModel::Cdt => s += "; rolling friction cdt",
-        crate::contact::RollingModel::None => s += "; no rolling friction",
-    }
+    s += match t.rolling {
+        crate::contact::RollingModel::Directional => {
+            "; rolling friction directional (each body's own angular velocity)"
+        }
+        crate::contact::RollingModel::Cdt => "; rolling friction cdt (relative angular velocity)",
+        crate::contact::RollingModel::None => "; no rolling friction",
+    };
     s
 }
 
-/// Runs (or loads from the cache) the table. `cache` = None disables caching.
+/// Runs (or loads from the caches) the table. `cache` = None disables caching.
 pub fn compute(
     req: &RatesRequest,
     cache: Option<&Path>,
     progress: bool,
-) -> Result<(RateTable, Vec<Discharge>, bool), DemError> {
+) -> Result<(RateTable, Vec<Discharge>, CacheUse), DemError> {
     let hash = req.inputs_hash();
     let cached = cache.map(|d| d.join(format!("rates-{hash}.toml")));
     let detail = cache.map(|d| d.join(format!("rates-{hash}.cases.json")));
@@ -235,9 +322,23 @@ pub fn compute(
                 path: dj.display().to_string(),
                 problem: e.to_string(),
             })?;
-        return Ok((t, cases, true));
+        let n = cases.len();
+        return Ok((
+            t,
+            cases,
+            CacheUse {
+                table: true,
+                cases: n,
+            },
+        ));
     }
     let cases = req.cases();
+    let case_cache = cache.map(CaseCache::new);
+    let mut results: Vec<Option<Discharge>> = match &case_cache {
+        Some(cc) => cases.iter().map(|c| cc.load(c)).collect::<Result<_, _>>()?,
+        None => vec![None; cases.len()],
+    };
+    let hits = results.iter().filter(|r| r.is_some()).count();
     let bar = if progress {
         let b = indicatif::ProgressBar::new(cases.len() as u64);
         b.set_style(
@@ -250,15 +351,31 @@ pub fn compute(
     } else {
         indicatif::ProgressBar::hidden()
     };
+    bar.inc(hits as u64);
+    if hits > 0 {
+        bar.set_message(format!("{hits} from the case cache"));
+    }
+    let todo: Vec<(usize, HopperCase)> = cases
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| results[*k].is_none())
+        .map(|(k, c)| (k, c.clone()))
+        .collect();
     let exec = Exec::with_threads(req.threads)?;
-    let results: Vec<Result<Discharge, DemError>> = exec.run_jobs(cases.clone(), |c| {
-        let r = hopper::run(&c, 1);
+    let ran: Vec<(usize, Result<Discharge, DemError>)> = exec.run_jobs(todo, |(k, c)| {
+        let r = hopper::run(&c, 1).and_then(|d| match &case_cache {
+            Some(cc) => cc.store(&c, &d).map(|()| d),
+            None => Ok(d),
+        });
         bar.set_message(format!("last: {} {} mm", c.class, c.baffle_mm));
         bar.inc(1);
-        r
+        (k, r)
     });
     bar.finish();
-    let results: Vec<Discharge> = results.into_iter().collect::<Result<_, _>>()?;
+    for (k, r) in ran {
+        results[k] = Some(r?);
+    }
+    let results: Vec<Discharge> = results.into_iter().flatten().collect();
     let spheres: usize = results.iter().map(|d| d.spheres).max().unwrap_or(0);
     let table = RateTable {
         provenance: Provenance {
@@ -292,5 +409,12 @@ pub fn compute(
             source,
         })?;
     }
-    Ok((table, results, false))
+    Ok((
+        table,
+        results,
+        CacheUse {
+            table: false,
+            cases: hits,
+        },
+    ))
 }

@@ -1,7 +1,8 @@
 //! The rate-table plumbing without long simulations: argument parsing of `rates` and
 //! `bench`, inputs hashing, aggregation (mean, SD, clogged), and the cache lookup by inputs
 //! hash (a table put under the request's hash is served without simulating; any other
-//! request misses it).
+//! request misses it), and the per-case cache (a table assembled from stored cases, shared
+//! cases between requests, a damaged entry named in the error, `discharge` served from it).
 
 use clap::Parser;
 use dem::cli::{DemArgs, DemCommand};
@@ -161,7 +162,7 @@ fn cache_serves_a_table_by_inputs_hash() {
     )
     .unwrap();
     let (t, cases, cached) = dem::rate_run::compute(&r, Some(dir.path()), false).unwrap();
-    assert!(cached);
+    assert!(cached.table && cached.cases == 8);
     assert_eq!(cases.len(), 8);
     assert_eq!(t.entries, table.entries);
     assert_eq!(t.provenance.command, "test");
@@ -221,7 +222,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling none"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net"
     );
     assert_eq!(t.rolling, dem::contact::RollingModel::None);
     // The groove rule resolves per class: A's rods get 11 spheres, C's keep six.
@@ -242,11 +243,23 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let base = HopperCase::representative("A", 63.0, 28.0, 1);
     assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());
     // The seed's choices (six spheres, Thornton–Yin, layered fill, directional rolling)
-    // add no keys, so tables computed before these options existed keep their hash.
-    let json = serde_json::to_string(&base).unwrap();
+    // add no keys, so tables computed before these options existed keep their hash; the
+    // representative case's cdt rolling is a key, so it never meets those old entries.
+    let legacy = HopperCase {
+        rolling: dem::contact::RollingModel::Directional,
+        ..base.clone()
+    };
+    let json = serde_json::to_string(&legacy).unwrap();
     for key in ["rod", "cohesive_friction", "fill\"", "rolling"] {
         assert!(!json.contains(key), "{key} in {json}");
     }
+    let json = serde_json::to_string(&base).unwrap();
+    assert!(json.contains("\"rolling\":\"Cdt\""), "{json}");
+    let back: HopperCase = serde_json::from_str(&serde_json::to_string(&legacy).unwrap()).unwrap();
+    assert_eq!(
+        back, legacy,
+        "an old key without `rolling` reads as directional"
+    );
     assert!(
         serde_json::to_string(&HopperCase {
             rod: RodSpheres::MaxGroove(0.1),
@@ -284,4 +297,105 @@ fn a_clogged_case_survives_the_cache_round_trip() {
     let finite: Vec<Discharge> =
         serde_json::from_str(&serde_json::to_string(&vec![d(0.5, false)]).unwrap()).unwrap();
     assert_eq!(finite[0].flow_time_12kg_s, 1.0);
+}
+
+#[test]
+fn a_table_is_assembled_from_the_case_cache_without_simulating() {
+    use dem::rate_run::{CaseCache, case_hash};
+    let dir = tempfile::tempdir().unwrap();
+    let r = req(1);
+    let cc = CaseCache::new(dir.path());
+    // Distinct fake results: had any case been simulated instead, its rate would differ
+    // from these (and the run would take minutes, not milliseconds).
+    let fakes: Vec<Discharge> = (0..8).map(|k| d(0.4 + 0.01 * k as f64, false)).collect();
+    for (c, f) in r.cases().iter().zip(&fakes) {
+        assert!(cc.load(c).unwrap().is_none());
+        cc.store(c, f).unwrap();
+    }
+    let (t, cases, used) = dem::rate_run::compute(&r, Some(dir.path()), false).unwrap();
+    assert_eq!(
+        used,
+        dem::rate_run::CacheUse {
+            table: false,
+            cases: 8
+        }
+    );
+    assert_eq!(cases, fakes);
+    assert_eq!(t.entries, aggregate(&r, &fakes));
+    // ... and the assembled table is now in the table cache too.
+    assert!(
+        dir.path()
+            .join(format!("rates-{}.toml", r.inputs_hash()))
+            .exists()
+    );
+    // More replicates: the first two seeds of every entry are the same cases.
+    let more = RatesRequest {
+        replicates: 3,
+        ..req(1)
+    };
+    let shared = more
+        .cases()
+        .iter()
+        .filter(|c| r.cases().iter().any(|o| case_hash(o) == case_hash(c)))
+        .count();
+    assert_eq!(shared, 8);
+    assert_ne!(more.inputs_hash(), r.inputs_hash());
+    // Another choice (here the fill) is another case.
+    let mut other = r.cases()[0].clone();
+    other.fill_kg *= 2.0;
+    assert!(cc.load(&other).unwrap().is_none());
+}
+
+#[test]
+fn a_damaged_case_cache_entry_is_an_error_that_names_the_file() {
+    use dem::rate_run::CaseCache;
+    let dir = tempfile::tempdir().unwrap();
+    let r = req(1);
+    let cc = CaseCache::new(dir.path());
+    let c = &r.cases()[3];
+    cc.store(c, &d(0.5, false)).unwrap();
+    std::fs::write(cc.path(c), "{\"rate_kg_s\": 0.5, trunc").unwrap();
+    let e = dem::rate_run::compute(&r, Some(dir.path()), false)
+        .unwrap_err()
+        .to_string();
+    let name = cc
+        .path(c)
+        .file_name()
+        .unwrap()
+        .to_string_lossy()
+        .to_string();
+    assert!(e.contains(&name) && e.contains("delete it"), "{e}");
+}
+
+#[test]
+fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
+    use dem::rate_run::CaseCache;
+    let dir = tempfile::tempdir().unwrap();
+    // The case `dem discharge --class C --baffle-mm 30 --seed 4` asks for.
+    let c = HopperCase::representative("C", 63.0, 30.0, 4);
+    let mut fake = d(0.123456, false);
+    fake.spheres = 4242;
+    CaseCache::new(dir.path()).store(&c, &fake).unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args([
+            "discharge",
+            "--class",
+            "C",
+            "--baffle-mm",
+            "30",
+            "--seed",
+            "4",
+        ])
+        .arg("--cache-dir")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let got: Discharge = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(got, fake);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
 }

@@ -80,8 +80,9 @@ pub struct HopperCase {
     /// Pellet orientations of the lattice fill (omitted when the default).
     #[serde(default, skip_serializing_if = "is_default_fill")]
     pub fill: FillOrientation,
-    /// Rolling friction model (the paper's package's directional torque by default;
-    /// omitted when the default).
+    /// Rolling friction model. Omitted from the serialization (and so from the cache key)
+    /// when `Directional`, and read as `Directional` when absent: the model of every case
+    /// cached before the representative case moved to `Cdt`, whose keys stay valid.
     #[serde(default = "directional", skip_serializing_if = "is_directional")]
     pub rolling: RollingModel,
     /// A user's own bin walls (STL) replacing the parametric floor, apron and back wall
@@ -427,7 +428,11 @@ impl HopperCase {
     /// ladders in docs/dem.md) and the seed's six-sphere rods (smoother rods did not change
     /// the mass passed at the paper's stiffness beyond the seed scatter). Softening by
     /// `stiffness_scale` keeps the pull-off force (`cohesion_exponent` 0), the closer of the
-    /// two scalings tried.
+    /// two scalings tried. Rolling friction in the relative (`cdt`) form: it resists the
+    /// relative rotation of the two bodies, so a rigidly turning pair feels none (the
+    /// directional form on each body's own ω does not have that frame independence), and it
+    /// came closer to the paper's Table 3 at the paper's stiffness (docs/dem.md, "Rolling
+    /// friction form").
     pub fn representative(class: &str, slope_deg: f64, baffle_mm: f64, seed: u64) -> Self {
         HopperCase {
             class: class.to_string(),
@@ -446,7 +451,7 @@ impl HopperCase {
             rod: RodSpheres::default(),
             cohesive_friction: CohesiveFriction::default(),
             fill: FillOrientation::default(),
-            rolling: RollingModel::Directional,
+            rolling: RollingModel::Cdt,
             bin_stl: None,
         }
     }

@@ -78,6 +78,9 @@ pub struct HeapCase {
     pub stiffness_scale: f64,
     /// The surface energy is multiplied by `stiffness_scale^cohesion_exponent`.
     pub cohesion_exponent: f64,
+    /// Rolling friction form (the hopper's representative case's, so that γ is calibrated
+    /// with the model the rate table uses).
+    pub rolling: RollingModel,
     pub seed: u64,
 }
 
@@ -85,7 +88,9 @@ impl HeapCase {
     /// The documented heap of docs/dem.md: 1100 pellets, 40 mm slice, base 120 mm wide
     /// (7 pellet lengths of class A) with a 3.2 mm rim, 40 mm column (about 170 mm high
     /// once settled), walls lifted at 0.2 m/s, shear moduli × 0.1 with the pull-off force
-    /// kept. About 800 pellets stay on the base; the rest flows off.
+    /// kept, the relative (`cdt`) rolling friction of the hopper's representative case
+    /// (the figures of docs/dem.md were measured with the directional form:
+    /// `--rolling directional`). About 800 pellets stay on the base; the rest flows off.
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Self {
         HeapCase {
             class: class.into(),
@@ -98,6 +103,7 @@ impl HeapCase {
             lift_speed: 0.2,
             stiffness_scale: 0.1,
             cohesion_exponent: 0.0,
+            rolling: RollingModel::Cdt,
             seed,
         }
     }
@@ -319,7 +325,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         p(case.slice, b + margin, col_h + 0.02),
     );
     cfg.periodic_x = Some(case.slice);
-    cfg.rolling = RollingModel::Directional;
+    cfg.rolling = case.rolling;
     cfg.kill_z = -0.02;
     let mut w = World::new(cfg, 1, pp)?;
     w.set_threads(threads)?;
