@@ -14,7 +14,8 @@ use std::path::{Path, PathBuf};
 
 /// Name of the steady-rate estimator (part of the inputs hash, so a change of estimator
 /// invalidates cached tables).
-pub const ESTIMATOR: &str = "ls-slope t>=lift+0.1s to 80% of bed";
+pub const ESTIMATOR: &str =
+    "ls-slope t>=lift+0.1s to 80% of bed; clog = 0.3 s stall with the bed at rest";
 
 /// What to compute.
 #[derive(Debug, Clone, PartialEq)]
@@ -220,7 +221,7 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
 pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
     let t = &req.template;
     format!(
-        "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; {} replicate(s) per entry, seeds {}..{}",
+        "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
         t.slice * 1e3,
         t.slice * 1e3,
         match &t.bin_stl {

@@ -1,6 +1,12 @@
 //! Slow checks (minutes each in release): run with
 //! `cargo test -p dem --release --test slow -- --ignored --test-threads=1`.
 //! Figures and outcomes are recorded in docs/dem.md.
+//!
+//! Hopper cases go through the per-case cache that `dem rates` and `dem discharge` fill
+//! (`dem::rate_run::default_cache_dir()`: `$XDG_CACHE_HOME/feedstation-dem`, ...): a case a
+//! rate table has computed is not computed again (results are bit-identical for any thread
+//! count, so a cached case is the case). Set `XDG_CACHE_HOME` to an empty directory to
+//! recompute everything.
 
 use dem::DemError;
 use dem::scenario::hopper::{self, HopperCase};
@@ -20,15 +26,32 @@ const PAPER: [(&str, f64, f64, bool); 9] = [
     ("C", 32.0, 0.7219, false),
 ];
 
+/// One hopper case on 2 threads, from the case cache when a table or an earlier run has
+/// computed it (stored there otherwise).
+fn run(case: &HopperCase) -> hopper::Discharge {
+    let cache = dem::rate_run::CaseCache::new(&dem::rate_run::default_cache_dir());
+    if let Some(d) = cache.load(case).unwrap() {
+        return d;
+    }
+    let d = hopper::run(case, 2).unwrap();
+    cache.store(case, &d).unwrap();
+    d
+}
+
 fn mean_rate(class: &str, baffle: f64, reps: u64) -> (f64, f64, usize) {
     let mut v = Vec::new();
     let mut clogged = 0;
     for s in 1..=reps {
-        let d = hopper::run(&HopperCase::representative(class, 63.0, baffle, s), 2).unwrap();
+        let d = run(&HopperCase::representative(class, 63.0, baffle, s));
         if d.clogged {
             clogged += 1;
+        } else {
+            v.push(d.rate_kg_s);
         }
-        v.push(d.rate_kg_s);
+    }
+    // As the rate table aggregates (rate_run::aggregate): over the flowing seeds.
+    if v.is_empty() {
+        return (0.0, 0.0, clogged);
     }
     let m = v.iter().sum::<f64>() / v.len() as f64;
     let sd =
@@ -38,7 +61,7 @@ fn mean_rate(class: &str, baffle: f64, reps: u64) -> (f64, f64, usize) {
 
 /// Mean of seeds 1..=3 of one case family, the three rates, and how many of them clogged.
 fn three_seeds(f: &dyn Fn(u64) -> HopperCase) -> (f64, Vec<f64>, usize) {
-    let runs: Vec<_> = (1..=3).map(|s| hopper::run(&f(s), 2).unwrap()).collect();
+    let runs: Vec<_> = (1..=3).map(|s| run(&f(s))).collect();
     let rates: Vec<f64> = runs.iter().map(|d| d.rate_kg_s).collect();
     let clogged = runs.iter().filter(|d| d.clogged).count();
     (rates.iter().sum::<f64>() / 3.0, rates, clogged)

@@ -647,6 +647,39 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     Ok((w, bi, geo))
 }
 
+/// How long nothing may pass the monitoring zone before the flow counts as stalled, s.
+pub const STALL_S: f64 = 0.3;
+/// Below this speed (the settling criterion's) every pellet still above the gate, a stalled
+/// bed is at rest: a standing arch.
+pub const REST_SPEED: f64 = 0.05;
+
+/// Whether the flow has stalled: the gate fully open for more than [`STALL_S`] and nothing
+/// through the zone in the last [`STALL_S`] of `samples` (0.02 s apart, cumulative mass).
+///
+/// The clog rule of [`run`] is a stall with more than 10 % of the mass above the gate at
+/// rest (every pellet above the gate slower than [`REST_SPEED`]: a standing arch); the run
+/// stops there. A pause of bursty flow while the bed still moves is not a clog, even at
+/// the end of the window (the steady rate then includes the pause): in a 40 mm slice,
+/// pauses of 0.3 s that the flow recovers from are common (docs/dem.md, "Clogging rule"),
+/// and the earlier rule (any 0.3 s pause) stopped and marked those runs.
+pub fn stalled(samples: &[(f64, f64)], lift_time: f64) -> bool {
+    let n = (STALL_S / SAMPLE_DT).round() as usize;
+    let Some(&(t, cum)) = samples.last() else {
+        return false;
+    };
+    t > lift_time + STALL_S && samples.len() > n && cum - samples[samples.len() - 1 - n].1 < 1e-12
+}
+
+/// Largest speed of the active pellets not yet through the zone.
+fn max_speed_above_gate(w: &World, passed: &[bool]) -> f64 {
+    w.bodies
+        .iter()
+        .zip(passed)
+        .filter(|(b, p)| b.active && !**p)
+        .map(|(b, _)| b.vel.norm())
+        .fold(0.0, f64::max)
+}
+
 /// Runs one case: settle, open, monitor; `threads` for the pipeline.
 pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
     let t_wall = std::time::Instant::now();
@@ -681,17 +714,16 @@ pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
         }
         samples.push((t, cum));
         let left = mass_total - cum;
-        if left < 0.05 * mass_total || t >= case.max_flow_time {
+        // Clogging (see `stalled`): a stall with the bed at rest ends the run.
+        if left > 0.1 * mass_total
+            && stalled(&samples, case.lift_time)
+            && max_speed_above_gate(&w, &passed) < REST_SPEED
+        {
+            clogged = true;
             break;
         }
-        // Clogging: gate fully open, nothing through the zone for 0.3 s, mass left above.
-        let stall = (0.3 / SAMPLE_DT).round() as usize;
-        if t > case.lift_time + 0.3 && samples.len() > stall {
-            let old = samples[samples.len() - 1 - stall].1;
-            if cum - old < 1e-12 && left > 0.1 * mass_total {
-                clogged = true;
-                break;
-            }
+        if left < 0.05 * mass_total || t >= case.max_flow_time {
+            break;
         }
     }
     let slice_rate = if clogged {
@@ -752,6 +784,54 @@ pub fn steady_rate(samples: &[(f64, f64)], lift_time: f64, mass_total: f64) -> f
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Cumulative samples every 0.02 s from 0 to `t_end`, with `rate` kg/s except inside
+    /// `pause` (start, end).
+    fn series(t_end: f64, rate: f64, pause: (f64, f64)) -> Vec<(f64, f64)> {
+        let mut v = vec![(0.0, 0.0)];
+        let n = (t_end / SAMPLE_DT).round() as usize;
+        for k in 1..=n {
+            let t = k as f64 * SAMPLE_DT;
+            let (_, m) = v[k - 1];
+            let flowing = !(t > pause.0 + 1e-9 && t <= pause.1 + 1e-9);
+            v.push((t, if flowing { m + rate * SAMPLE_DT } else { m }));
+        }
+        v
+    }
+
+    #[test]
+    fn a_stall_is_a_full_pause_of_stall_s_after_the_stroke() {
+        let lift = 0.05;
+        // Flowing: no stall.
+        assert!(!stalled(&series(1.0, 0.1, (9.0, 9.0)), lift));
+        // A pause of 0.30 s up to now is a stall; 0.28 s is not.
+        assert!(stalled(&series(1.0, 0.1, (0.70, 1.0)), lift));
+        assert!(!stalled(&series(1.0, 0.1, (0.72, 1.0)), lift));
+        // A pause that the flow recovered from is no stall any more.
+        assert!(!stalled(&series(1.2, 0.1, (0.5, 1.0)), lift));
+        // Nothing through before the gate has been open for STALL_S is not yet a stall
+        // (the first pellets need time to reach the zone).
+        assert!(!stalled(&series(0.34, 0.0, (0.0, 0.34)), lift));
+        assert!(stalled(&series(0.36, 0.0, (0.0, 0.36)), lift));
+        assert!(!stalled(&[], lift));
+    }
+
+    #[test]
+    fn a_gate_lower_than_the_pellet_arches_and_the_run_ends_at_rest() {
+        // Class C (d = 6.5 mm) behind a 4 mm gate cannot pass; the bed comes to rest behind
+        // it and the run stops there as clogged, long before the end of its window (had the
+        // at-rest test never fired, the run would go on to the window's end). Softened 100x (10x the time
+        // step) to keep the test to seconds: it checks the rule, not the rate.
+        let mut c = HopperCase::representative("C", 63.0, 4.0, 1);
+        c.fill_kg = 0.03;
+        c.stiffness_scale = 0.01;
+        c.max_flow_time = 3.0;
+        let d = run(&c, 1).unwrap();
+        let t_end = d.samples.last().unwrap().0;
+        assert!(d.clogged && d.rate_kg_s == 0.0, "{d:?}");
+        assert!(d.mass_left_kg > 0.9 * d.mass_total_kg, "{d:?}");
+        assert!(t_end < 1.5, "ran to {t_end} s");
+    }
 
     /// Fraction of pellets whose axis points within 45° of x, and the smallest surface gap
     /// between spheres of different pellets (bodies added at their fill positions).
