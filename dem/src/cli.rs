@@ -163,9 +163,12 @@ pub struct CaseArgs {
     /// Pellet orientations of the lattice fill.
     #[arg(long = "fill-orientation", value_enum)]
     pub fill_orientation: Option<hopper::FillOrientation>,
-    /// Rolling friction model (directional: the paper's package's constant torque).
+    /// Rolling friction model (default cdt: relative angular velocity).
     #[arg(long = "rolling", value_enum)]
     pub rolling: Option<crate::contact::RollingModel>,
+    /// Multiplier of the paper's rolling friction coefficients (both pairs; 1 = the paper's).
+    #[arg(long = "rolling-scale")]
+    pub rolling_scale: Option<f64>,
     /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
     /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
     /// floor at z = 0; see docs/dem.md).
@@ -214,6 +217,7 @@ impl CaseArgs {
             self.cohesive_friction.as_ref().map(enum_name),
         );
         add("max-flow-s", self.max_flow_s.map(|v| v.to_string()));
+        add("rolling-scale", self.rolling_scale.map(|v| v.to_string()));
         add(
             "fill-orientation",
             self.fill_orientation.as_ref().map(enum_name),
@@ -279,6 +283,14 @@ impl CaseArgs {
         }
         if let Some(r) = self.rolling {
             c.rolling = r;
+        }
+        if let Some(k) = self.rolling_scale {
+            if !(k >= 0.0 && k.is_finite()) {
+                return Err(DemError::Config(format!(
+                    "--rolling-scale must be at least 0, got {k}"
+                )));
+            }
+            c.rolling_scale = k;
         }
         if let Some(f) = self.fill_orientation {
             c.fill = f;

@@ -183,7 +183,16 @@ fn shipped_rate_table_is_engine_made_and_readable_by_the_plc_format() {
     assert_eq!(t.classes(), ["A", "B", "C"]);
     assert_eq!(t.entries.len(), 15);
     for c in ["A", "B", "C"] {
-        t.curve(c, 63.0).unwrap();
+        // A class that flows at some opening gives the PLC a curve; one that clogs at every
+        // opening (class A of the current table, docs/dem.md) gives the PLC's clear refusal.
+        let flows = t.entries.iter().any(|e| e.class == c && !e.clogged);
+        match t.curve(c, 63.0) {
+            Ok(_) => assert!(flows, "class {c}: a curve from clogged entries only"),
+            Err(e) => {
+                assert!(!flows, "class {c} flows but has no curve: {e}");
+                assert!(matches!(e, rates::RateError::NoFlow { ref class, .. } if class == c));
+            }
+        }
     }
 }
 
@@ -209,6 +218,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "net",
         "--rolling",
         "none",
+        "--rolling-scale",
+        "0.5",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -222,9 +233,10 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-scale 0.5"
     );
     assert_eq!(t.rolling, dem::contact::RollingModel::None);
+    assert_eq!(t.rolling_scale, 0.5);
     // The groove rule resolves per class: A's rods get 11 spheres, C's keep six.
     let db = dem::material::MaterialDb::paper();
     assert_eq!(t.rod.for_class(db.class("A").unwrap()), 11);
@@ -250,7 +262,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
         ..base.clone()
     };
     let json = serde_json::to_string(&legacy).unwrap();
-    for key in ["rod", "cohesive_friction", "fill\"", "rolling"] {
+    for key in [
+        "rod",
+        "cohesive_friction",
+        "fill\"",
+        "rolling",
+        "rolling_scale",
+    ] {
         assert!(!json.contains(key), "{key} in {json}");
     }
     let json = serde_json::to_string(&base).unwrap();

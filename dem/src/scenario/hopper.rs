@@ -85,6 +85,10 @@ pub struct HopperCase {
     /// cached before the representative case moved to `Cdt`, whose keys stay valid.
     #[serde(default = "directional", skip_serializing_if = "is_directional")]
     pub rolling: RollingModel,
+    /// Multiplier of the paper's rolling friction coefficients (pellet–pellet and
+    /// pellet–steel); omitted from the serialization when 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub rolling_scale: f64,
     /// A user's own bin walls (STL) replacing the parametric floor, apron and back wall
     /// (`trunc_width` is then unused: the mesh sets the back of the bin). Left out of the
     /// serialization when `None`, so cases without it keep their inputs hash.
@@ -111,6 +115,14 @@ fn directional() -> RollingModel {
 
 fn is_directional(r: &RollingModel) -> bool {
     *r == RollingModel::Directional
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+fn is_one(x: &f64) -> bool {
+    *x == 1.0
 }
 
 fn is_default_fill(f: &FillOrientation) -> bool {
@@ -452,6 +464,7 @@ impl HopperCase {
             cohesive_friction: CohesiveFriction::default(),
             fill: FillOrientation::default(),
             rolling: RollingModel::Cdt,
+            rolling_scale: 1.0,
             bin_stl: None,
         }
     }
@@ -514,7 +527,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         * class.length_mean;
     let pellets = (case.fill_kg / m_mean).round().max(1.0) as usize;
     let gamma = case.surface_energy.unwrap_or(class.surface_energy);
-    let (mut pp, pw) = super::pellet_pairs_scaled(
+    let (mut pp, mut pw) = super::pellet_pairs_scaled(
         db,
         class,
         case.stiffness_scale,
@@ -522,6 +535,8 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         case.cohesion_exponent,
     );
     pp.cohesive_friction = case.cohesive_friction;
+    pp.rolling_friction *= case.rolling_scale;
+    pw.rolling_friction *= case.rolling_scale;
     let d_min = class.diameter_mean - 3.0 * class.diameter_sd;
     let dt = super::time_step(
         &class.solid,
