@@ -54,7 +54,8 @@ impl RatesRequest {
     /// SHA-256 over every input that determines the result: the cases, the material tables
     /// and the engine version.
     pub fn inputs_hash(&self) -> String {
-        digest(&serde_json::to_string(&self.cases()).unwrap_or_default())
+        let keyed: Vec<HopperCase> = self.cases().iter().map(HopperCase::keyed).collect();
+        digest(&serde_json::to_string(&keyed).unwrap_or_default())
     }
 }
 
@@ -71,10 +72,10 @@ fn digest(cases_json: &str) -> String {
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// The inputs hash of one case (same inputs as [`RatesRequest::inputs_hash`]): the key of
-/// its [`CaseCache`] entry.
+/// The inputs hash of one case (same inputs as [`RatesRequest::inputs_hash`], through
+/// [`HopperCase::keyed`]): the key of its [`CaseCache`] entry.
 pub fn case_hash(case: &HopperCase) -> String {
-    digest(&serde_json::to_string(case).unwrap_or_default())
+    digest(&serde_json::to_string(&case.keyed()).unwrap_or_default())
 }
 
 /// One file per computed case under `<cache dir>/cases/`, named by [`case_hash`]. A case is

@@ -365,6 +365,29 @@ fn a_table_is_assembled_from_the_case_cache_without_simulating() {
 }
 
 #[test]
+fn a_rod_rule_that_gives_six_spheres_shares_the_six_sphere_cases() {
+    use dem::rate_run::case_hash;
+    use dem::scenario::hopper::RodSpheres;
+    let with = |class: &str, rod| HopperCase {
+        rod,
+        ..HopperCase::representative(class, 63.0, 30.0, 2)
+    };
+    // The groove rule leaves B and C at six spheres: same run, same key.
+    for c in ["B", "C"] {
+        assert_eq!(
+            case_hash(&with(c, RodSpheres::MaxGroove(0.1))),
+            case_hash(&with(c, RodSpheres::Fixed(6))),
+            "class {c}"
+        );
+    }
+    // A gets 11 spheres under it: another run, another key (and not the key of an explicit
+    // 11-sphere rod either: only the six-sphere case is folded).
+    let a = case_hash(&with("A", RodSpheres::MaxGroove(0.1)));
+    assert_ne!(a, case_hash(&with("A", RodSpheres::Fixed(6))));
+    assert_ne!(a, case_hash(&with("A", RodSpheres::Fixed(11))));
+}
+
+#[test]
 fn a_damaged_case_cache_entry_is_an_error_that_names_the_file() {
     use dem::rate_run::CaseCache;
     let dir = tempfile::tempdir().unwrap();

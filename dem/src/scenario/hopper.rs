@@ -470,6 +470,23 @@ impl HopperCase {
     }
 }
 
+impl HopperCase {
+    /// The case as it enters cache keys and inputs hashes: a rod rule that gives this class
+    /// the seed's six spheres is the seed's rod (the run is the same, only the sphere count
+    /// reaches the simulation), so `--max-groove 0.1` tables share their B and C cases with
+    /// six-sphere tables. Every other field is kept as it is.
+    pub fn keyed(&self) -> HopperCase {
+        let mut c = self.clone();
+        if let RodSpheres::MaxGroove(_) = c.rod
+            && let Ok(class) = MaterialDb::paper().class(&c.class)
+            && c.rod.for_class(class) == SEED_SPHERES
+        {
+            c.rod = RodSpheres::Fixed(SEED_SPHERES);
+        }
+        c
+    }
+}
+
 /// Outcome of one discharge.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Discharge {
