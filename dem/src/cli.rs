@@ -244,6 +244,12 @@ impl CaseArgs {
             ))),
             _ => Ok(v),
         };
+        let non_negative = |name: &str, v: Option<f64>| match v {
+            Some(x) if !(x >= 0.0 && x.is_finite()) => Err(DemError::Config(format!(
+                "--{name} must be at least 0, got {x}"
+            ))),
+            _ => Ok(v),
+        };
         if let Some(g) = positive("fill-g", self.fill_g)? {
             c.fill_kg = g * 1e-3;
         }
@@ -262,12 +268,7 @@ impl CaseArgs {
         if let Some(e) = self.cohesion_exponent {
             c.cohesion_exponent = e;
         }
-        if let Some(g) = self.surface_energy {
-            if !(g >= 0.0 && g.is_finite()) {
-                return Err(DemError::Config(format!(
-                    "--surface-energy must be at least 0, got {g}"
-                )));
-            }
+        if let Some(g) = non_negative("surface-energy", self.surface_energy)? {
             c.surface_energy = Some(g);
         }
         if let Some(n) = self.spheres_per_pellet {
@@ -284,12 +285,7 @@ impl CaseArgs {
         if let Some(r) = self.rolling {
             c.rolling = r;
         }
-        if let Some(k) = self.rolling_scale {
-            if !(k >= 0.0 && k.is_finite()) {
-                return Err(DemError::Config(format!(
-                    "--rolling-scale must be at least 0, got {k}"
-                )));
-            }
+        if let Some(k) = non_negative("rolling-scale", self.rolling_scale)? {
             c.rolling_scale = k;
         }
         if let Some(f) = self.fill_orientation {
