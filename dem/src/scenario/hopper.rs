@@ -437,8 +437,9 @@ fn column_tops(
 impl HopperCase {
     /// The representative case of the rate table (docs/dem.md explains each choice): the
     /// paper's stiffness (no softened particle reproduced its rate, see the stiffness
-    /// ladders in docs/dem.md) and the seed's six-sphere rods (smoother rods did not change
-    /// the mass passed at the paper's stiffness beyond the seed scatter). Softening by
+    /// ladders in docs/dem.md) and the seed's six-sphere rods (the model; in this case
+    /// they arch class A at every opening, where 11-sphere rods flow before they arch:
+    /// docs/dem.md, "Class A with smooth rods"). Softening by
     /// `stiffness_scale` keeps the pull-off force (`cohesion_exponent` 0), the closer of the
     /// two scalings tried. Rolling friction in the relative (`cdt`) form: it resists the
     /// relative rotation of the two bodies, so a rigidly turning pair feels none (the
@@ -468,9 +469,7 @@ impl HopperCase {
             bin_stl: None,
         }
     }
-}
 
-impl HopperCase {
     /// The case as it enters cache keys and inputs hashes: a rod rule that gives this class
     /// the seed's six spheres is the seed's rod (the run is the same, only the sphere count
     /// reaches the simulation), so `--max-groove 0.1` tables share their B and C cases with
