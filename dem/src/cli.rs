@@ -444,25 +444,17 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
         } => {
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             case.apply(&mut c)?;
-            let cc = (!no_cache).then(|| {
-                rate_run::CaseCache::new(&cache_dir.unwrap_or_else(rate_run::default_cache_dir))
-            });
-            let stored = match &cc {
-                Some(cc) => cc.load(&c)?,
-                None => None,
-            };
-            let d = match stored {
-                Some(d) => {
+            let d = if no_cache {
+                hopper::run(&c, threads)?
+            } else {
+                let cc = rate_run::CaseCache::new(
+                    &cache_dir.unwrap_or_else(rate_run::default_cache_dir),
+                );
+                let (d, cached) = cc.load_or_run(&c, threads)?;
+                if cached {
                     eprintln!("served from the case cache");
-                    d
                 }
-                None => {
-                    let d = hopper::run(&c, threads)?;
-                    if let Some(cc) = &cc {
-                        cc.store(&c, &d)?;
-                    }
-                    d
-                }
+                d
             };
             println!("{}", to_json(&d));
             Ok(())

@@ -139,6 +139,21 @@ impl CaseCache {
         std::fs::write(&tmp, js).map_err(io(&tmp))?;
         std::fs::rename(&tmp, &path).map_err(io(&path))
     }
+
+    /// The stored result of `case`, or a fresh run on `threads` stored for next time; the
+    /// flag says whether it came from the cache.
+    pub fn load_or_run(
+        &self,
+        case: &HopperCase,
+        threads: usize,
+    ) -> Result<(Discharge, bool), DemError> {
+        if let Some(d) = self.load(case)? {
+            return Ok((d, true));
+        }
+        let d = hopper::run(case, threads)?;
+        self.store(case, &d)?;
+        Ok((d, false))
+    }
 }
 
 /// How much of a [`compute`] came from the cache.

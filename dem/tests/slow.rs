@@ -29,13 +29,10 @@ const PAPER: [(&str, f64, f64, bool); 9] = [
 /// One hopper case on 2 threads, from the case cache when a table or an earlier run has
 /// computed it (stored there otherwise).
 fn run(case: &HopperCase) -> hopper::Discharge {
-    let cache = dem::rate_run::CaseCache::new(&dem::rate_run::default_cache_dir());
-    if let Some(d) = cache.load(case).unwrap() {
-        return d;
-    }
-    let d = hopper::run(case, 2).unwrap();
-    cache.store(case, &d).unwrap();
-    d
+    dem::rate_run::CaseCache::new(&dem::rate_run::default_cache_dir())
+        .load_or_run(case, 2)
+        .unwrap()
+        .0
 }
 
 fn mean_rate(class: &str, baffle: f64, reps: u64) -> (f64, f64, usize) {
