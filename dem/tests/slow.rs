@@ -1,6 +1,6 @@
 //! Slow checks (minutes each in release): run with
 //! `cargo test -p dem --release --test slow -- --ignored --test-threads=1`.
-//! Figures and outcomes are recorded in docs/dem.md.
+//! Figures and outcomes are recorded in docs/validation.md (section "DEM engine").
 //!
 //! Hopper cases go through the per-case cache that `dem rates` and `dem discharge` fill
 //! (`dem::rate_run::default_cache_dir()`: `$XDG_CACHE_HOME/feedstation-dem`, ...): a case a
@@ -90,7 +90,7 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
     // bed mass and bin width, slice thickness (both doubled), rod resolution (grooves of
     // 10 % of the sphere radius: 11 spheres for A instead of the seed's six) and the time
     // step (10 % of the Rayleigh step instead of 20 %). The stiffness is the paper's in all
-    // (the stiffness ladder below shows why). docs/dem.md records the outcome.
+    // (the stiffness ladder below shows why). docs/validation.md records the outcome.
     use dem::scenario::hopper::RodSpheres;
     let base = |s: u64| HopperCase::representative("A", 63.0, 28.0, s);
     let (r0, v0, c0) = three_seeds(&base);
@@ -271,7 +271,7 @@ fn slot_orifice_follows_beverloo_with_published_k_and_c() {
 }
 
 #[test]
-#[ignore = "slow: 8 to 20 fixed-base heaps of 1100 class-A pellets on one thread, 1.5 to 5.5 minutes each in release (23 minutes, failing, in docs/dem.md)"]
+#[ignore = "slow: 8 to 20 fixed-base heaps of 1100 class-A pellets on one thread, 1.5 to 5.5 minutes each in release (23 minutes, failing, in docs/validation.md)"]
 fn repose_calibration_recovers_a_known_surface_energy() {
     // Self-consistency (the paper prints no measured angle): "the angle" at a γ is the mean
     // of the standard heap's angle over seeds 1 and 2, and the target is that angle at

@@ -29,7 +29,7 @@
 //! JKR pull-off force `3 π γ R*`, which does not depend on E, is kept): a heap at rest is a
 //! quasi-static balance of gravity, friction and pull-off forces, so the Bond number pull-off /
 //! weight is what the angle should see. The paper's stiffness is `stiffness_scale = 1` (3.2×
-//! the steps). Measured (docs/dem.md): the reduction is **not** valid for this heap: at s = 1
+//! the steps). Measured (docs/validation.md, "Angle of repose"): the reduction is **not** valid for this heap: at s = 1
 //! the column stands at γ = 0.15 J/m² where ×0.1 gives 36°, and the cohesionless heap is 16°
 //! flatter; ×0.1 stays the default only because a curve at s = 1 was not affordable.
 //!
@@ -85,11 +85,11 @@ pub struct HeapCase {
 }
 
 impl HeapCase {
-    /// The documented heap of docs/dem.md: 1100 pellets, 40 mm slice, base 120 mm wide
+    /// The documented heap of docs/validation.md: 1100 pellets, 40 mm slice, base 120 mm wide
     /// (7 pellet lengths of class A) with a 3.2 mm rim, 40 mm column (about 170 mm high
     /// once settled), walls lifted at 0.2 m/s, shear moduli × 0.1 with the pull-off force
     /// kept, the relative (`cdt`) rolling friction of the hopper's representative case
-    /// (the figures of docs/dem.md were measured with the directional form:
+    /// (the figures of docs/validation.md were measured with the directional form:
     /// `--rolling directional`). About 800 pellets stay on the base; the rest flows off.
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Self {
         HeapCase {
