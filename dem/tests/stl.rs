@@ -19,7 +19,7 @@ struct Cli {
 }
 
 /// A small discharge that still fills two lattice layers over the sloping floor: 12
-/// class-C pellets (72 spheres) in a 50 mm bin, soft (shear moduli × 0.001, so the time
+/// class-C pellets (72 spheres) in a 50 mm bin and a 40 mm slice, soft (shear moduli × 0.001, so the time
 /// step is long; the overlap under the tiny bed's weight stays near 5 % of d), stopped
 /// after 0.12 s of flow through a 34 mm opening, mid-discharge.
 fn tiny(seed: u64) -> HopperCase {
@@ -33,6 +33,7 @@ fn tiny(seed: u64) -> HopperCase {
         cohesion_exponent: 0.4,
         lift_time: 0.02,
         max_flow_time: 0.12,
+        slice: 0.04,
         ..HopperCase::representative("C", 63.0, 34.0, seed)
     }
 }
@@ -72,13 +73,15 @@ fn as_stl(dir: &Path, case: &HopperCase) -> HopperCase {
 fn stock_bin_as_stl_fills_like_the_parametric_bin() {
     // The same pellets (same random draws, so the same cells accepted in the same order) at
     // the same places, for the tiny case and for the rate table's representative bin (class
-    // A, 100 mm next to the gate) with 40 g (about 230 pellets in layers over the whole
-    // sloping floor; the full 180 g only adds layers above it and costs seconds in debug).
+    // A, 100 mm next to the gate) with 40 g in a 40 mm slice (about 230 pellets in layers
+    // over the whole sloping floor; the full 540 g in 120 mm only adds layers and length and
+    // costs seconds in debug).
     // The STL holds 10 significant digits in mm (5e-11 m) and mm → m rounds by an ulp, so
     // positions agree to far better than 1 nm but not bitwise.
     let db = MaterialDb::paper();
     let representative = HopperCase {
         fill_kg: 0.04,
+        slice: 0.04,
         ..HopperCase::representative("A", 63.0, 28.0, 1)
     };
     for (param, n) in [(tiny(3), Some(12)), (representative, None)] {

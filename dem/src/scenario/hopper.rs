@@ -445,15 +445,19 @@ impl HopperCase {
     /// relative rotation of the two bodies, so a rigidly turning pair feels none (the
     /// directional form on each body's own ω does not have that frame independence), and it
     /// came closer to the paper's Table 3 at the paper's stiffness (docs/dem.md, "Rolling
-    /// friction form").
+    /// friction form"). A 120 mm periodic slice (7–9 pellet lengths) with 540 g: in the
+    /// 40 mm slice of the earlier tables (2.4–2.9 lengths of B and C) a third to two thirds
+    /// of the B and C seeds arched at rest, in the 120 mm slice none of the same entries did
+    /// (docs/dem.md, "Slice width"): an arch that only has to hold over 40 mm of periodic
+    /// trough is a finite-size artefact.
     pub fn representative(class: &str, slope_deg: f64, baffle_mm: f64, seed: u64) -> Self {
         HopperCase {
             class: class.to_string(),
             slope_deg,
             baffle_mm,
-            slice: 0.04,
+            slice: 0.12,
             trunc_width: 0.10,
-            fill_kg: 0.18,
+            fill_kg: 0.54,
             stiffness_scale: 1.0,
             cohesion_exponent: 0.0,
             dt_fraction: 0.2,
