@@ -84,7 +84,7 @@ fn within_stated_error(name: &str, r: (f64, usize), r0: (f64, usize)) -> Result<
 }
 
 #[test]
-#[ignore = "slow: 12 hopper discharges of class C at the paper's stiffness, about 40 minutes in release on 2 cores"]
+#[ignore = "slow: 12 hopper discharges of class C at the paper's stiffness, about an hour in release on 2 cores (57 minutes beside other work, with the 3 base cases cached)"]
 fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
     // Each variant undoes one choice of the representative case, on class C at 30 mm and
     // 63° (the paper's optimum for C): bed mass and bin width, slice thickness (both

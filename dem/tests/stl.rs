@@ -19,9 +19,9 @@ struct Cli {
 }
 
 /// A small discharge that still fills two lattice layers over the sloping floor: 12
-/// class-C pellets (72 spheres) in a 50 mm bin and a 40 mm slice, soft (shear moduli × 0.001, so the time
-/// step is long; the overlap under the tiny bed's weight stays near 5 % of d), stopped
-/// after 0.12 s of flow through a 34 mm opening, mid-discharge.
+/// class-C pellets (72 spheres) in a 50 mm bin and a 40 mm slice, soft (shear moduli
+/// × 0.001, so the time step is long; the overlap under the tiny bed's weight stays near
+/// 5 % of d), stopped after 0.12 s of flow through a 34 mm opening, mid-discharge.
 fn tiny(seed: u64) -> HopperCase {
     HopperCase {
         fill_kg: 0.0072,

@@ -446,10 +446,10 @@ impl HopperCase {
     /// directional form on each body's own ω does not have that frame independence), and it
     /// came closer to the paper's Table 3 at the paper's stiffness (docs/dem.md, "Rolling
     /// friction form"). A 120 mm periodic slice (7–9 pellet lengths) with 540 g: in the
-    /// 40 mm slice of the earlier tables (2.4–2.9 lengths of B and C) a third to two thirds
-    /// of the B and C seeds arched at rest, in the 120 mm slice none of the same entries did
-    /// (docs/dem.md, "Slice width"): an arch that only has to hold over 40 mm of periodic
-    /// trough is a finite-size artefact.
+    /// 40 mm slice of the earlier tables (2.4–2.9 lengths of B and C) 11 of the 30 B and C
+    /// seeds of the table arched at rest, in the 120 mm slice 2 of 30 (docs/dem.md, "Slice
+    /// width"): an arch that only has to hold over 40 mm of periodic trough is mostly a
+    /// finite-size artefact.
     pub fn representative(class: &str, slope_deg: f64, baffle_mm: f64, seed: u64) -> Self {
         HopperCase {
             class: class.to_string(),

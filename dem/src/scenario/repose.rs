@@ -29,9 +29,10 @@
 //! JKR pull-off force `3 π γ R*`, which does not depend on E, is kept): a heap at rest is a
 //! quasi-static balance of gravity, friction and pull-off forces, so the Bond number pull-off /
 //! weight is what the angle should see. The paper's stiffness is `stiffness_scale = 1` (3.2×
-//! the steps). Measured (docs/validation.md, "Angle of repose"): the reduction is **not** valid for this heap: at s = 1
-//! the column stands at γ = 0.15 J/m² where ×0.1 gives 36°, and the cohesionless heap is 16°
-//! flatter; ×0.1 stays the default only because a curve at s = 1 was not affordable.
+//! the steps). Measured (docs/validation.md, "Angle of repose"): the reduction is **not**
+//! valid for this heap: at s = 1 the column stands at γ = 0.15 J/m² where ×0.1 gives 36°,
+//! and the cohesionless heap is 16° flatter; ×0.1 stays the default only because a curve at
+//! s = 1 was not affordable.
 //!
 //! [`calibrate_with`] is regula falsi (Illinois) on the measured angle − target over a
 //! bracket of γ, stopping at the first heap within 5 % of the target; [`band`] gives the γ
