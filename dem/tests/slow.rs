@@ -211,7 +211,7 @@ fn rod_resolution_converges_at_the_paper_stiffness() {
 }
 
 #[test]
-#[ignore = "slow: 27 hopper discharges of the representative case at the paper's stiffness, about 4 hours in release on 2 cores"]
+#[ignore = "slow: 27 hopper discharges of the representative case at the paper's stiffness, 14,296 s of case compute in release (about 2 hours on 2 cores; docs/validation.md)"]
 fn paper_63deg_rates_within_10_percent_and_clogging() {
     let mut failures = Vec::new();
     let mut by_class: std::collections::BTreeMap<&str, Vec<(f64, f64)>> = Default::default();

@@ -469,7 +469,7 @@ fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
     );
     assert_eq!(plain.inputs_hash(), shipped.provenance.inputs_sha256);
     assert_eq!(
-        dem::rate_run::provenance_case(&plain, 6714),
+        dem::rate_run::provenance_case(&plain, 20136),
         shipped.provenance.case,
         "provenance text of a case without STL changed"
     );
