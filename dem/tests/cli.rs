@@ -104,6 +104,7 @@ fn d(rate: f64, clogged: bool) -> Discharge {
         dt: 1.0,
         wall_seconds: 0.0,
         stage_seconds: vec![],
+        bed_top_mm: vec![],
     }
 }
 

@@ -515,6 +515,36 @@ pub struct Discharge {
     pub wall_seconds: f64,
     /// Seconds spent per pipeline stage.
     pub stage_seconds: Vec<(String, f64)>,
+    /// What is left above the gate at the end of the run: per 10 mm band of distance from
+    /// the gate plane, (band centre, height of the highest pellet centre above the gate
+    /// floor), both in mm; empty bands are left out. A standing arch keeps the bed top well
+    /// above the slot at the gate; a bed drained to its angle of repose has its top rising
+    /// from the slot's edge into the bin. (Absent from cache entries written before it:
+    /// read back empty.)
+    #[serde(default)]
+    pub bed_top_mm: Vec<(f64, f64)>,
+}
+
+/// Band width of [`Discharge::bed_top_mm`], m.
+const BED_TOP_BAND: f64 = 0.01;
+
+/// The free surface of the pellets not yet through the zone (see
+/// [`Discharge::bed_top_mm`]); `gate_y` is the gate plane.
+fn bed_top(w: &World, passed: &[bool], gate_y: f64) -> Vec<(f64, f64)> {
+    let mut top: std::collections::BTreeMap<i64, f64> = Default::default();
+    for (b, _) in w
+        .bodies
+        .iter()
+        .zip(passed)
+        .filter(|(b, p)| b.active && !**p && b.pos.y <= gate_y)
+    {
+        let band = ((gate_y - b.pos.y) / BED_TOP_BAND).floor() as i64;
+        let z = top.entry(band).or_insert(f64::NEG_INFINITY);
+        *z = z.max(b.pos.z);
+    }
+    top.into_iter()
+        .map(|(k, z)| ((k as f64 + 0.5) * BED_TOP_BAND * 1e3, z * 1e3))
+        .collect()
 }
 
 /// The parametric fixed walls (floor, apron, back wall) that [`build`] uses for `case`
@@ -789,6 +819,7 @@ pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
             .iter()
             .map(|c| (c.name.to_string(), c.seconds))
             .collect(),
+        bed_top_mm: bed_top(&w, &passed, geo.width),
     })
 }
 
@@ -866,6 +897,14 @@ mod tests {
         assert!(d.clogged && d.rate_kg_s == 0.0, "{d:?}");
         assert!(d.mass_left_kg > 0.9 * d.mass_total_kg, "{d:?}");
         assert!(t_end < 1.5, "ran to {t_end} s");
+        // The bed that stands behind the gate covers it: its top in the band next to the
+        // gate is above the 4 mm slot by more than a pellet diameter (6.5 mm), and the
+        // bands run from the gate into the bin without leaving the 100 mm kept.
+        let top = &d.bed_top_mm;
+        assert!(!top.is_empty(), "{d:?}");
+        assert!(top.windows(2).all(|w| w[0].0 < w[1].0), "{top:?}");
+        assert!(top[0].0 == 5.0 && top[0].1 > 4.0 + 6.5, "{top:?}");
+        assert!(top.last().unwrap().0 < 100.0, "{top:?}");
     }
 
     /// Fraction of pellets whose axis points within 45° of x, and the smallest surface gap
