@@ -30,7 +30,7 @@ use crate::clump::{Rng, SEED_SPHERES, draw_rod, rod_spheres};
 use crate::contact::{CohesiveFriction, RollingModel};
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
-use crate::world::{Config, World};
+use crate::world::{Body, Config, World};
 use crate::{DemError, V3};
 use nalgebra::UnitQuaternion;
 use serde::{Deserialize, Serialize};
@@ -532,12 +532,7 @@ const BED_TOP_BAND: f64 = 0.01;
 /// [`Discharge::bed_top_mm`]); `gate_y` is the gate plane.
 fn bed_top(w: &World, passed: &[bool], gate_y: f64) -> Vec<(f64, f64)> {
     let mut top: std::collections::BTreeMap<i64, f64> = Default::default();
-    for (b, _) in w
-        .bodies
-        .iter()
-        .zip(passed)
-        .filter(|(b, p)| b.active && !**p && b.pos.y <= gate_y)
-    {
+    for b in not_passed(w, passed).filter(|b| b.pos.y <= gate_y) {
         let band = ((gate_y - b.pos.y) / BED_TOP_BAND).floor() as i64;
         let z = top.entry(band).or_insert(f64::NEG_INFINITY);
         *z = z.max(b.pos.z);
@@ -737,12 +732,18 @@ pub fn stalled(samples: &[(f64, f64)], lift_time: f64) -> bool {
 
 /// Largest speed of the active pellets not yet through the zone.
 fn max_speed_above_gate(w: &World, passed: &[bool]) -> f64 {
+    not_passed(w, passed)
+        .map(|b| b.vel.norm())
+        .fold(0.0, f64::max)
+}
+
+/// The pellets still in the simulation that have not yet passed the monitoring zone.
+fn not_passed<'a>(w: &'a World, passed: &'a [bool]) -> impl Iterator<Item = &'a Body> {
     w.bodies
         .iter()
         .zip(passed)
         .filter(|(b, p)| b.active && !**p)
-        .map(|(b, _)| b.vel.norm())
-        .fold(0.0, f64::max)
+        .map(|(b, _)| b)
 }
 
 /// Runs one case: settle, open, monitor; `threads` for the pipeline.
