@@ -90,6 +90,10 @@ pub enum DemCommand {
         case: CaseArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        /// Print a progress line to stderr every this many seconds of simulated flow
+        /// (0: none). The JSON on stdout is the same either way.
+        #[arg(long = "progress-s", default_value_t = 1.0)]
+        progress_s: f64,
         /// Case cache shared with `rates` (default as for `rates`); a case computed once is
         /// served from it (its `wall_seconds` are the original run's).
         #[arg(long = "cache-dir")]
@@ -301,6 +305,19 @@ impl CaseArgs {
     }
 }
 
+/// One progress line of `discharge`.
+pub fn progress_line(p: &hopper::FlowProgress) -> String {
+    format!(
+        "t {:.2} s: {:.0} of {:.0} g through ({:.1} %), {:.3} kg/s since the last line (trough), wall {:.0} s",
+        p.t,
+        p.passed_kg * 1e3,
+        p.total_kg * 1e3,
+        100.0 * p.passed_kg / p.total_kg.max(1e-12),
+        p.recent_rate_kg_s,
+        p.wall_s
+    )
+}
+
 fn to_json<T: serde::Serialize>(v: &T) -> String {
     serde_json::to_string_pretty(v).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
 }
@@ -439,18 +456,25 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             seed,
             case,
             threads,
+            progress_s,
             cache_dir,
             no_cache,
         } => {
+            if !progress_s.is_finite() || progress_s < 0.0 {
+                return Err(DemError::Config(format!(
+                    "--progress-s must be a finite number of seconds, at least 0 (got {progress_s})"
+                )));
+            }
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             case.apply(&mut c)?;
+            let mut report = |p: &hopper::FlowProgress| eprintln!("{}", progress_line(p));
             let d = if no_cache {
-                hopper::run(&c, threads)?
+                hopper::run_observed(&c, threads, progress_s, &mut report)?
             } else {
                 let cc = rate_run::CaseCache::new(
                     &cache_dir.unwrap_or_else(rate_run::default_cache_dir),
                 );
-                let (d, cached) = cc.load_or_run(&c, threads)?;
+                let (d, cached) = cc.load_or_run_observed(&c, threads, progress_s, &mut report)?;
                 if cached {
                     eprintln!("served from the case cache");
                 }

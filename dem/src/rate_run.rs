@@ -147,10 +147,22 @@ impl CaseCache {
         case: &HopperCase,
         threads: usize,
     ) -> Result<(Discharge, bool), DemError> {
+        self.load_or_run_observed(case, threads, 0.0, &mut |_| {})
+    }
+
+    /// [`Self::load_or_run`] with a progress observer for a computed case (see
+    /// [`hopper::run_observed`]; a cached case reports nothing).
+    pub fn load_or_run_observed(
+        &self,
+        case: &HopperCase,
+        threads: usize,
+        every_s: f64,
+        observe: &mut dyn FnMut(&hopper::FlowProgress),
+    ) -> Result<(Discharge, bool), DemError> {
         if let Some(d) = self.load(case)? {
             return Ok((d, true));
         }
-        let d = hopper::run(case, threads)?;
+        let d = hopper::run_observed(case, threads, every_s, observe)?;
         self.store(case, &d)?;
         Ok((d, false))
     }

@@ -2,7 +2,8 @@
 //! `bench`, inputs hashing, aggregation (mean, SD, clogged), and the cache lookup by inputs
 //! hash (a table put under the request's hash is served without simulating; any other
 //! request misses it), and the per-case cache (a table assembled from stored cases, shared
-//! cases between requests, a damaged entry named in the error, `discharge` served from it).
+//! cases between requests, a damaged entry named in the error, `discharge` served from it),
+//! and `discharge`'s progress lines (a dozen-pellet run).
 
 use clap::Parser;
 use dem::cli::{DemArgs, DemCommand};
@@ -440,4 +441,63 @@ fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
     let got: Discharge = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(got, fake);
     assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
+}
+
+#[test]
+fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
+    // A dozen softened pellets (tests/stl.rs's case): a real run of a few seconds.
+    let tiny = [
+        "discharge",
+        "--class",
+        "C",
+        "--baffle-mm",
+        "34",
+        "--seed",
+        "3",
+        "--fill-g",
+        "7.2",
+        "--width-mm",
+        "50",
+        "--slice-mm",
+        "40",
+        "--stiffness-scale",
+        "0.001",
+        "--cohesion-exponent",
+        "0.4",
+        "--max-flow-s",
+        "0.16",
+        "--no-cache",
+    ];
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args(tiny)
+        .args(["--progress-s", "0.05"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let got: Discharge = serde_json::from_slice(&out.stdout).unwrap();
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("t ")).collect();
+    // One report at the first sample at or past each 0.05 s mark of the 0.16 s run.
+    assert_eq!(lines.len(), 3, "{err}");
+    let total = format!("of {:.0} g through", got.mass_total_kg * 1e3);
+    assert!(lines.iter().all(|l| l.contains(&total)), "{err}");
+    // Each line's time and mass are those of a sample of the run's JSON.
+    for l in &lines {
+        let t: f64 = l[2..l.find(" s:").unwrap()].parse().unwrap();
+        let g: f64 = l[l.find(": ").unwrap() + 2..l.find(" of").unwrap()]
+            .parse()
+            .unwrap();
+        let s = got
+            .samples
+            .iter()
+            .find(|s| (s.0 - t).abs() < 0.005)
+            .unwrap();
+        assert_eq!(g, (s.1 * 1e3).round(), "{l} vs sample {s:?}");
+    }
+    // A negative or non-finite interval is refused with the flag's name.
+    for bad in ["--progress-s=-1", "--progress-s=NaN"] {
+        let c = Cli::try_parse_from(["x"].into_iter().chain(tiny).chain([bad])).unwrap();
+        let e = dem::cli::run(c.args).unwrap_err().to_string();
+        assert!(e.contains("--progress-s"), "{e}");
+    }
 }

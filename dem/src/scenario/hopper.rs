@@ -746,8 +746,34 @@ fn not_passed<'a>(w: &'a World, passed: &'a [bool]) -> impl Iterator<Item = &'a 
         .map(|(b, _)| b)
 }
 
+/// A report on a discharge in progress (see [`run_observed`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlowProgress {
+    /// Time since the baffle began to lift, s.
+    pub t: f64,
+    /// Mass through the monitoring zone so far, kg (the slice's).
+    pub passed_kg: f64,
+    /// Mass of the bed at the opening, kg (the slice's).
+    pub total_kg: f64,
+    /// Mean rate since the previous report, scaled to the trough's length, kg/s.
+    pub recent_rate_kg_s: f64,
+    /// Wall time since the run began (fill and settle included), s.
+    pub wall_s: f64,
+}
+
 /// Runs one case: settle, open, monitor; `threads` for the pipeline.
 pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
+    run_observed(case, threads, 0.0, &mut |_| {})
+}
+
+/// [`run`], calling `observe` every `every_s` of flow time (not at all when `every_s` is
+/// not positive). The observer only reads: the run is the same with or without it.
+pub fn run_observed(
+    case: &HopperCase,
+    threads: usize,
+    every_s: f64,
+    observe: &mut dyn FnMut(&FlowProgress),
+) -> Result<Discharge, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let (mut w, baffle, geo) = build(case, &db)?;
@@ -767,6 +793,7 @@ pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
     let mut samples = vec![(0.0, 0.0)];
     let mut cum = 0.0;
     let mut clogged = false;
+    let mut next_report = (every_s > 0.0).then_some((every_s, 0.0, 0.0));
     loop {
         w.run(every)?;
         let t = w.time - t_open;
@@ -779,6 +806,19 @@ pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
             }
         }
         samples.push((t, cum));
+        if let Some((at, t_prev, cum_prev)) = next_report
+            && t >= at - 1e-9
+        {
+            observe(&FlowProgress {
+                t,
+                passed_kg: cum,
+                total_kg: mass_total,
+                recent_rate_kg_s: (cum - cum_prev) / (t - t_prev).max(1e-12) * TROUGH_LENGTH
+                    / case.slice,
+                wall_s: t_wall.elapsed().as_secs_f64(),
+            });
+            next_report = Some((at + every_s, t, cum));
+        }
         let left = mass_total - cum;
         // Clogging (see `stalled`): a stall with the bed at rest ends the run.
         if left > 0.1 * mass_total
@@ -951,5 +991,57 @@ mod tests {
         // SD is 0.056, so 0.5 ± 0.2 is 3.5 SD and cannot fail by chance.
         assert!((fx1 - 0.5).abs() < 0.2, "random yaw near x: {fx1}");
         assert!(fx0 > 0.0 && fx0 < 1.0, "layered near x: {fx0}");
+    }
+
+    #[test]
+    fn progress_reports_follow_the_samples_and_leave_the_run_unchanged() {
+        // A dozen softened pellets (the walls test's case in tests/stl.rs): a real run,
+        // a few seconds in debug.
+        let case = HopperCase {
+            fill_kg: 0.0072,
+            trunc_width: 0.05,
+            stiffness_scale: 0.001,
+            cohesion_exponent: 0.4,
+            lift_time: 0.02,
+            max_flow_time: 0.12,
+            slice: 0.04,
+            ..HopperCase::representative("C", 63.0, 34.0, 3)
+        };
+        let plain = run(&case, 1).unwrap();
+        let mut reports = Vec::new();
+        let seen = run_observed(&case, 1, 0.04, &mut |p| reports.push(*p)).unwrap();
+        assert_eq!(seen.samples, plain.samples);
+        assert_eq!(
+            (seen.steps, seen.mass_left_kg),
+            (plain.steps, plain.mass_left_kg)
+        );
+        assert!(plain.mass_total_kg > plain.mass_left_kg, "nothing flowed");
+        // One report per 0.04 s of flow, each at a sample and carrying its mass.
+        let times: Vec<f64> = reports.iter().map(|p| p.t).collect();
+        assert_eq!(reports.len(), 3, "{times:?}");
+        let mut through = 0.0;
+        let mut t_prev = 0.0;
+        for (k, p) in reports.iter().enumerate() {
+            assert!((p.t - 0.04 * (k + 1) as f64).abs() < SAMPLE_DT, "{times:?}");
+            let s = plain
+                .samples
+                .iter()
+                .find(|s| s.0 == p.t)
+                .expect("at a sample");
+            assert_eq!(p.passed_kg, s.1);
+            assert_eq!(p.total_kg, plain.mass_total_kg);
+            // The recent rates add up to the mass through (trough scale back to the slice).
+            through += p.recent_rate_kg_s * (p.t - t_prev) * case.slice / TROUGH_LENGTH;
+            t_prev = p.t;
+            assert!(
+                (through - p.passed_kg).abs() < 1e-12,
+                "{through} vs {}",
+                p.passed_kg
+            );
+        }
+        // No observer calls when reports are off.
+        let mut n = 0;
+        run_observed(&case, 1, 0.0, &mut |_| n += 1).unwrap();
+        assert_eq!(n, 0);
     }
 }
