@@ -161,6 +161,9 @@ pub struct CaseArgs {
     /// Normal force of the Coulomb limit of cohesive contacts.
     #[arg(long = "cohesive-friction", value_enum)]
     pub cohesive_friction: Option<crate::contact::CohesiveFriction>,
+    /// Normal force of the rolling torque of cohesive contacts.
+    #[arg(long = "rolling-load", value_enum)]
+    pub rolling_load: Option<crate::contact::RollingLoad>,
     /// Longest simulated flow after opening, s.
     #[arg(long = "max-flow-s")]
     pub max_flow_s: Option<f64>,
@@ -220,6 +223,7 @@ impl CaseArgs {
             "cohesive-friction",
             self.cohesive_friction.as_ref().map(enum_name),
         );
+        add("rolling-load", self.rolling_load.as_ref().map(enum_name));
         add("max-flow-s", self.max_flow_s.map(|v| v.to_string()));
         add("rolling-scale", self.rolling_scale.map(|v| v.to_string()));
         add(
@@ -297,6 +301,9 @@ impl CaseArgs {
         }
         if let Some(f) = self.cohesive_friction {
             c.cohesive_friction = f;
+        }
+        if let Some(f) = self.rolling_load {
+            c.rolling_load = f;
         }
         if let Some(f) = &self.bin_stl {
             c.bin_stl = Some(BinStl::from_file(f, self.stl_scale)?);

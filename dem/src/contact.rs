@@ -22,7 +22,9 @@
 //! - Rolling friction: [`RollingModel::Directional`] is the constant directional torque
 //!   `τ_i = −μ_r |F_n| r_i ω̂_i` on each sphere (the paper's DEM package); [`RollingModel::Cdt`]
 //!   is LIGGGHTS's `cdt`: `τ_i = −μ_r F_n,el R* ω̂_rel`, `ω_rel = ω_i − ω_j` with its normal
-//!   (twisting) part removed, and `τ_j = −τ_i`.
+//!   (twisting) part removed, and `τ_j = −τ_i`. At a cohesive contact the normal force of
+//!   either torque is a choice ([`RollingLoad`]): the net force (the default, above) or the
+//!   repulsive Hertz part `4E*a³/(3R*)` of the JKR force.
 
 use crate::V3;
 use crate::material::{PairCoeffs, Solid};
@@ -66,6 +68,33 @@ pub enum CohesiveFriction {
     Net,
 }
 
+/// Which normal force sets the rolling-friction torque of a cohesive (JKR) contact
+/// (`--rolling-load net|repulsive`). Without cohesion both are the Hertz force (the total
+/// normal force, damping included, for the directional form, as before).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum RollingLoad {
+    /// The net normal force: `|F_n|` (directional form) or the net JKR elastic force
+    /// `|4E*a³/(3R*) − √(8πwE*a³)|` (`cdt`). A cohesive contact at zero load carries no
+    /// rolling resistance.
+    #[default]
+    Net,
+    /// The repulsive (Hertz) part `4E*a³/(3R*)` of the JKR force, for both forms, as
+    /// LIGGGHTS's `cdt` takes `k_n δ_n` and leaves an added cohesion force out: at zero
+    /// load that is `4 F_c`.
+    Repulsive,
+}
+
 /// Pre-computed constants of one material pair.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairParams {
@@ -79,6 +108,8 @@ pub struct PairParams {
     pub work_adhesion: f64,
     /// Normal force of the Coulomb limit of a cohesive contact.
     pub cohesive_friction: CohesiveFriction,
+    /// Normal force of the rolling torque of a cohesive contact.
+    pub rolling_load: RollingLoad,
 }
 
 /// Damping ratio β (positive) of restitution e.
@@ -107,6 +138,21 @@ impl PairParams {
             rolling_friction: c.rolling_friction,
             work_adhesion: 2.0 * surface_energy,
             cohesive_friction: CohesiveFriction::default(),
+            rolling_load: RollingLoad::default(),
+        }
+    }
+
+    /// The normal force of the rolling torque of contact output `o` under `model`
+    /// ([`RollingLoad`]); 0 for [`RollingModel::None`].
+    #[inline(always)]
+    pub fn rolling_normal(&self, o: &ContactOutput, model: RollingModel) -> f64 {
+        if self.work_adhesion > 0.0 && self.rolling_load == RollingLoad::Repulsive {
+            return o.fn_repulsive;
+        }
+        match model {
+            RollingModel::None => 0.0,
+            RollingModel::Directional => o.fn_total,
+            RollingModel::Cdt => o.fn_elastic.abs(),
         }
     }
 
@@ -206,6 +252,9 @@ pub struct ContactOutput {
     pub fn_elastic: f64,
     /// Magnitude of the total normal force.
     pub fn_total: f64,
+    /// Repulsive (Hertz) part of the elastic normal force, `4E*a³/(3R*)` at the contact
+    /// radius `a` (equal to `fn_elastic` without cohesion).
+    pub fn_repulsive: f64,
 }
 
 /// Per-pair constants of the force law that do not depend on the contact (computed once per
@@ -336,6 +385,11 @@ pub fn contact_force_rooted(
         force: c.n * fn_total + ft,
         fn_elastic: fe,
         fn_total: fn_total.abs(),
+        fn_repulsive: if p.work_adhesion > 0.0 {
+            4.0 * p.e_star * a * a * a / (3.0 * c.r_eff)
+        } else {
+            fe
+        },
     }
 }
 

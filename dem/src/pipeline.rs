@@ -222,7 +222,7 @@ impl Ctx<'_> {
         match self.rolling {
             RollingModel::None => {}
             RollingModel::Directional => {
-                let m = p.rolling_friction * o.fn_total;
+                let m = p.rolling_friction * p.rolling_normal(&o, self.rolling);
                 let (wi, wj) = (si.omega.norm(), sj.omega.norm());
                 if wi > 0.0 {
                     ti -= si.omega * (m * ri / wi);
@@ -236,7 +236,8 @@ impl Ctx<'_> {
                 w -= n * w.dot(&n);
                 let wm = w.norm();
                 if wm > 0.0 {
-                    let tr = w * (p.rolling_friction * o.fn_elastic.abs() * r_eff / wm);
+                    let tr =
+                        w * (p.rolling_friction * p.rolling_normal(&o, self.rolling) * r_eff / wm);
                     ti -= tr;
                     tj += tr;
                 }
@@ -342,12 +343,7 @@ impl Ctx<'_> {
             };
             let wm = w.norm();
             if wm > 0.0 {
-                let fnm = if self.rolling == RollingModel::Cdt {
-                    o.fn_elastic.abs()
-                } else {
-                    o.fn_total
-                };
-                t -= w * (p.rolling_friction * fnm * r / wm);
+                t -= w * (p.rolling_friction * p.rolling_normal(&o, self.rolling) * r / wm);
             }
             *f_out += o.force;
             *t_out += t;

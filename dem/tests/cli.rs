@@ -218,6 +218,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "120",
         "--cohesive-friction",
         "net",
+        "--rolling-load",
+        "repulsive",
         "--rolling",
         "none",
         "--rolling-scale",
@@ -235,7 +237,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-scale 0.5"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5"
+    );
+    assert_eq!(t.rolling_load, dem::contact::RollingLoad::Repulsive);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"rolling_load\":\"repulsive\"")
     );
     assert_eq!(t.rolling, dem::contact::RollingModel::None);
     assert_eq!(t.rolling_scale, 0.5);
@@ -267,6 +275,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
     for key in [
         "rod",
         "cohesive_friction",
+        "rolling_load",
         "fill\"",
         "rolling",
         "rolling_scale",

@@ -1,13 +1,13 @@
 //! Fast physics checks of the engine against analytic results: restitution (sphere–sphere and
 //! sphere–wall), the sliding threshold on an incline, JKR adhesion holding a contact, rolling
-//! friction deceleration (both rolling forms), free rotation of a clump, energy conservation
+//! friction deceleration (both rolling forms, and both loads of a cohesive contact), free rotation of a clump, energy conservation
 //! without damping, bit-identical serial and parallel runs, runs that do not depend on how
 //! they are split into calls, and a snapshot that restores the contact histories. Each runs
 //! in about a second in debug builds.
 
 use dem::V3;
 use dem::clump::{Clump, Rng};
-use dem::contact::{PairParams, RollingModel};
+use dem::contact::{PairParams, RollingLoad, RollingModel};
 use dem::material::{MaterialDb, PairCoeffs, Solid, rayleigh_dt};
 use dem::mesh::Mesh;
 use dem::world::{Config, World};
@@ -214,6 +214,72 @@ fn rolling_friction_decelerates_at_five_sevenths_mu_r_g() {
         assert!((a / exact - 1.0).abs() < 0.05, "{m:?}: {a} vs {exact}");
     }
     assert!(rolling_deceleration(RollingModel::None).abs() < 0.02 * exact);
+}
+
+/// Spin-down rate of sphere 0 (spinning about y) against sphere 1 (at rest) when the two
+/// sit at the JKR zero-load overlap, frictionless (μ = 0: no tangential force), rad/s²;
+/// also the spin rate sphere 1 picked up, rad/s.
+fn cohesive_spin_down(model: RollingModel, load: RollingLoad) -> (f64, f64, PairParams) {
+    let s = pellet_solid();
+    let mut pp = PairParams::new(&s, &s, &coeffs(0.36, 0.0, 0.1), 0.15);
+    pp.rolling_load = load;
+    let mut w = world(dt(), pp, model);
+    let c = Clump::sphere(R, s.density);
+    let (r_eff, wk) = (R / 2.0, pp.work_adhesion);
+    let a0 = (9.0 * std::f64::consts::PI * wk * r_eff * r_eff / (2.0 * pp.e_star)).powf(1.0 / 3.0);
+    let d0 = a0 * a0 / r_eff - (2.0 * std::f64::consts::PI * wk * a0 / pp.e_star).sqrt();
+    let q = UnitQuaternion::identity();
+    let i = w.add_body(&c, 0, V3::new(-R + d0 / 2.0, 0.0, 0.0), q, V3::zeros());
+    let j = w.add_body(&c, 0, V3::new(R - d0 / 2.0, 0.0, 0.0), q, V3::zeros());
+    w.set_omega(i, V3::new(0.0, 100.0, 0.0));
+    let n = (1e-3 / w.cfg.dt) as u64;
+    w.run(n).unwrap();
+    let w0 = w.bodies[i].omega.y;
+    w.run(n).unwrap();
+    assert_eq!(w.n_contacts(), 1, "the cohesive contact must hold");
+    (
+        (w0 - w.bodies[i].omega.y) / (n as f64 * w.cfg.dt),
+        w.bodies[j].omega.y,
+        pp,
+    )
+}
+
+#[test]
+fn rolling_load_of_a_cohesive_contact_at_zero_load() {
+    // At the JKR zero-load overlap the net normal force is 0 and its repulsive Hertz part
+    // 4E*a0³/(3R*) is 4 F_c (F_c = 3/2 π w R*). So the default (net) load gives no rolling
+    // torque, and `repulsive` a constant one: μr 4F_c R* (cdt, on the relative spin) or
+    // μr 4F_c r (directional, on the sphere's own spin), a spin-down of torque / I with
+    // I = 2/5 m r². Tolerance 2 %: the pair's normal oscillation about zero load is tiny.
+    let s = pellet_solid();
+    let m = Clump::sphere(R, s.density).mass;
+    let inertia = 0.4 * m * R * R;
+    for model in [RollingModel::Cdt, RollingModel::Directional] {
+        let (a_rep, spun, pp) = cohesive_spin_down(model, RollingLoad::Repulsive);
+        let fc = pp.pull_off_force(R / 2.0);
+        let arm = if model == RollingModel::Cdt {
+            R / 2.0
+        } else {
+            R
+        };
+        let exact = 0.1 * 4.0 * fc * arm / inertia;
+        assert!(
+            (a_rep / exact - 1.0).abs() < 0.02,
+            "{model:?}: {a_rep} vs {exact}"
+        );
+        // cdt's torque is equal and opposite on the partner, which spins up; the
+        // directional form's acts on each sphere's own spin only.
+        if model == RollingModel::Cdt {
+            assert!((spun / (2e-3 * exact) - 1.0).abs() < 0.05, "{spun}");
+        } else {
+            assert!(spun.abs() < 1e-6 * 2e-3 * exact, "{spun}");
+        }
+        let (a_net, _, _) = cohesive_spin_down(model, RollingLoad::Net);
+        assert!(
+            a_net.abs() < 0.02 * exact,
+            "{model:?} net: {a_net} vs {exact}"
+        );
+    }
 }
 
 #[test]

@@ -27,7 +27,7 @@
 //! wall, and none under an overhang).
 
 use crate::clump::{Rng, SEED_SPHERES, draw_rod, rod_spheres};
-use crate::contact::{CohesiveFriction, RollingModel};
+use crate::contact::{CohesiveFriction, RollingLoad, RollingModel};
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
 use crate::world::{Body, Config, World};
@@ -77,6 +77,9 @@ pub struct HopperCase {
     /// Normal force of the Coulomb limit of cohesive contacts (omitted when the default).
     #[serde(default, skip_serializing_if = "is_default_friction")]
     pub cohesive_friction: CohesiveFriction,
+    /// Normal force of the rolling torque of cohesive contacts (omitted when the default).
+    #[serde(default, skip_serializing_if = "is_default_rolling_load")]
+    pub rolling_load: RollingLoad,
     /// Pellet orientations of the lattice fill (omitted when the default).
     #[serde(default, skip_serializing_if = "is_default_fill")]
     pub fill: FillOrientation,
@@ -166,6 +169,10 @@ fn is_seed_rod(r: &RodSpheres) -> bool {
 
 fn is_default_friction(f: &CohesiveFriction) -> bool {
     *f == CohesiveFriction::default()
+}
+
+fn is_default_rolling_load(f: &RollingLoad) -> bool {
+    *f == RollingLoad::default()
 }
 
 /// Default STL unit: millimetres (metres per file unit).
@@ -467,6 +474,7 @@ impl HopperCase {
             seed,
             rod: RodSpheres::default(),
             cohesive_friction: CohesiveFriction::default(),
+            rolling_load: RollingLoad::default(),
             fill: FillOrientation::default(),
             rolling: RollingModel::Cdt,
             rolling_scale: 1.0,
@@ -580,6 +588,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         case.cohesion_exponent,
     );
     pp.cohesive_friction = case.cohesive_friction;
+    pp.rolling_load = case.rolling_load;
     pp.rolling_friction *= case.rolling_scale;
     pw.rolling_friction *= case.rolling_scale;
     let d_min = class.diameter_mean - 3.0 * class.diameter_sd;
