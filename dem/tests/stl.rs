@@ -18,26 +18,6 @@ struct Cli {
     args: DemArgs,
 }
 
-/// A small discharge that still fills two lattice layers over the sloping floor: 12
-/// class-C pellets (72 spheres) in a 50 mm bin and a 40 mm slice, soft (shear moduli
-/// × 0.001, so the time step is long; the overlap under the tiny bed's weight stays near
-/// 5 % of d), stopped after 0.12 s of flow through a 34 mm opening, mid-discharge.
-fn tiny(seed: u64) -> HopperCase {
-    HopperCase {
-        fill_kg: 0.0072,
-        trunc_width: 0.05,
-        stiffness_scale: 0.001,
-        // Softened this far, an unscaled surface energy makes the few pellets a sticky lump
-        // whose settling time is chaotic; the collisional scaling keeps them a granular
-        // flow (the test is about walls, not cohesion).
-        cohesion_exponent: 0.4,
-        lift_time: 0.02,
-        max_flow_time: 0.12,
-        slice: 0.04,
-        ..HopperCase::representative("C", 63.0, 34.0, seed)
-    }
-}
-
 /// Writes triangles (in m) as an ASCII STL in mm.
 fn write_mm(path: &Path, tris: &[Triangle], shift: V3) {
     let mm: Vec<Triangle> = tris
@@ -84,7 +64,10 @@ fn stock_bin_as_stl_fills_like_the_parametric_bin() {
         slice: 0.04,
         ..HopperCase::representative("A", 63.0, 28.0, 1)
     };
-    for (param, n) in [(tiny(3), Some(12)), (representative, None)] {
+    for (param, n) in [
+        (HopperCase::dozen_pellets(3), Some(12)),
+        (representative, None),
+    ] {
         let dir = tempfile::tempdir().unwrap();
         let user = as_stl(dir.path(), &param);
         let (wp, _, _) = hopper::build(&param, &db).unwrap();
@@ -110,7 +93,7 @@ fn stock_bin_as_stl_fills_like_the_parametric_bin() {
 #[test]
 fn stock_bin_as_stl_discharges_like_the_parametric_bin() {
     let dir = tempfile::tempdir().unwrap();
-    let param = tiny(3);
+    let param = HopperCase::dozen_pellets(3);
     let user = as_stl(dir.path(), &param);
     let dp = hopper::run(&param, 1).unwrap();
     let du = hopper::run(&user, 1).unwrap();
@@ -208,7 +191,7 @@ fn fill_of_a_stepped_trough_stays_above_its_floor_and_inside_its_walls() {
     let case = HopperCase {
         trunc_width: 0.2,
         bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
-        ..tiny(2)
+        ..HopperCase::dozen_pellets(2)
     };
     let case = HopperCase {
         fill_kg: 0.03,
@@ -253,7 +236,7 @@ fn err_text(r: Result<impl std::fmt::Debug, DemError>) -> String {
 fn bad_stl_files_give_errors_naming_file_and_problem() {
     let dir = tempfile::tempdir().unwrap();
     let db = MaterialDb::paper();
-    let case = tiny(1);
+    let case = HopperCase::dozen_pellets(1);
     let with = |f: &Path| {
         let stl = BinStl::from_file(f, 1e-3)?;
         hopper::build(

@@ -442,6 +442,27 @@ fn column_tops(
 }
 
 impl HopperCase {
+    /// A small discharge for tests, seconds in a debug build: 12 class-C pellets (72 spheres)
+    /// in a 50 mm bin and a 40 mm slice, two lattice layers over the sloping floor, soft
+    /// (shear moduli × 0.001, so the time step is long; the overlap under the tiny bed's
+    /// weight stays near 5 % of d), stopped after 0.12 s of flow through a 34 mm opening,
+    /// mid-discharge. Not a physical case (the stiffness ladder rules out the softening).
+    pub fn dozen_pellets(seed: u64) -> Self {
+        HopperCase {
+            fill_kg: 0.0072,
+            trunc_width: 0.05,
+            stiffness_scale: 0.001,
+            // Softened this far, an unscaled surface energy makes the few pellets a sticky
+            // lump whose settling time is chaotic; the collisional scaling keeps them a
+            // granular flow.
+            cohesion_exponent: 0.4,
+            lift_time: 0.02,
+            max_flow_time: 0.12,
+            slice: 0.04,
+            ..HopperCase::representative("C", 63.0, 34.0, seed)
+        }
+    }
+
     /// The representative case of the rate table (docs/dem.md explains each choice): the
     /// paper's stiffness (no softened particle reproduced its rate, see the stiffness
     /// ladders in docs/dem.md) and the seed's six-sphere rods (the model; in this case
@@ -1004,18 +1025,8 @@ mod tests {
 
     #[test]
     fn progress_reports_follow_the_samples_and_leave_the_run_unchanged() {
-        // A dozen softened pellets (the walls test's case in tests/stl.rs): a real run,
-        // a few seconds in debug.
-        let case = HopperCase {
-            fill_kg: 0.0072,
-            trunc_width: 0.05,
-            stiffness_scale: 0.001,
-            cohesion_exponent: 0.4,
-            lift_time: 0.02,
-            max_flow_time: 0.12,
-            slice: 0.04,
-            ..HopperCase::representative("C", 63.0, 34.0, 3)
-        };
+        // A real run, a few seconds in debug.
+        let case = HopperCase::dozen_pellets(3);
         let plain = run(&case, 1).unwrap();
         let mut reports = Vec::new();
         let seen = run_observed(&case, 1, 0.04, &mut |p| reports.push(*p)).unwrap();
