@@ -357,10 +357,17 @@ pub fn contact_force_rooted(
     let mut shear = (old - c.n * old.dot(&c.n)) * r.rot;
     shear += vt * dt;
     let mut ft = -(shear * st) - vt * gt;
+    // The Hertz part of the JKR force at contact radius a (the Hertz force itself without
+    // cohesion): a Coulomb limit and a rolling load may use it.
+    let fn_repulsive = if p.work_adhesion > 0.0 {
+        4.0 * p.e_star * a * a * a / (3.0 * c.r_eff)
+    } else {
+        fe
+    };
     let limit_n = if p.work_adhesion > 0.0 {
         match p.cohesive_friction {
             CohesiveFriction::ThorntonYin => (fn_total + 2.0 * p.pull_off_force(c.r_eff)).abs(),
-            CohesiveFriction::Repulsive => 4.0 * p.e_star * a * a * a / (3.0 * c.r_eff),
+            CohesiveFriction::Repulsive => fn_repulsive,
             CohesiveFriction::Net => fn_total.abs(),
         }
     } else {
@@ -385,11 +392,7 @@ pub fn contact_force_rooted(
         force: c.n * fn_total + ft,
         fn_elastic: fe,
         fn_total: fn_total.abs(),
-        fn_repulsive: if p.work_adhesion > 0.0 {
-            4.0 * p.e_star * a * a * a / (3.0 * c.r_eff)
-        } else {
-            fe
-        },
+        fn_repulsive,
     }
 }
 
