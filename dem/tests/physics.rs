@@ -1,7 +1,7 @@
 //! Fast physics checks of the engine against analytic results: restitution (sphere–sphere and
 //! sphere–wall), the sliding threshold on an incline, JKR adhesion holding a contact, rolling
 //! friction deceleration (both rolling forms, both loads of a cohesive contact, and both arms
-//! of the directional torque on a rod), free rotation of a clump, energy conservation
+//! of the directional torque, on a rod's wall contacts and at a pair contact), free rotation of a clump, energy conservation
 //! without damping, bit-identical serial and parallel runs, runs that do not depend on how
 //! they are split into calls, and a snapshot that restores the contact histories. Each runs
 //! in about a second in debug builds.
@@ -295,6 +295,79 @@ fn directional_torque_arm_is_the_sphere_radius_or_the_distance_to_the_body_centr
     let (a_sphere, ..) = rod_spin_down(RollingArm::Sphere);
     let (a_body, ..) = rod_spin_down(RollingArm::Body);
     assert!(a_body > 1.3 * a_sphere, "{a_body} vs {a_sphere}");
+}
+
+/// Spin-down of a class-C rod about its own axis against a lone sphere held to the rod's
+/// end by JKR cohesion at the zero-load overlap (no gravity, frictionless, the rolling
+/// torque on the repulsive part, so the load is a constant 4 F_c), rad/s²; also the
+/// analytic spin-down μr 4F_c a / I_xx for the arm `arm`. `rod_first` orders the bodies so
+/// that the rod is the pair's first sphere or its second (the two arms of the pair code).
+fn rod_end_spin_down(arm: RollingArm, rod_first: bool) -> (f64, f64) {
+    let db = MaterialDb::paper();
+    let class = db.class("C").unwrap();
+    let s = class.solid;
+    let r = class.diameter_mean / 2.0;
+    let mut pp = PairParams::new(&s, &s, &coeffs(0.36, 0.0, 0.11), class.surface_energy);
+    pp.rolling_load = RollingLoad::Repulsive;
+    let mut cfg = Config::new(
+        0.2 * rayleigh_dt(r, &s),
+        V3::new(-0.02, -0.01, -0.01),
+        V3::new(0.03, 0.01, 0.01),
+    );
+    cfg.gravity = V3::zeros();
+    cfg.rolling = RollingModel::Directional;
+    cfg.rolling_arm = arm;
+    let mut w = World::new(cfg, 1, pp).unwrap();
+    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
+    let x_end = rod.offsets.iter().map(|o| o.x).fold(f64::MIN, f64::max);
+    let (r_eff, wk) = (r / 2.0, pp.work_adhesion);
+    let a0 = (9.0 * std::f64::consts::PI * wk * r_eff * r_eff / (2.0 * pp.e_star)).powf(1.0 / 3.0);
+    let d0 = a0 * a0 / r_eff - (2.0 * std::f64::consts::PI * wk * a0 / pp.e_star).sqrt();
+    let q = UnitQuaternion::identity();
+    let ball = V3::new(x_end + 2.0 * r - d0, 0.0, 0.0);
+    let ids = if rod_first {
+        let i = w.add_body(&rod, 0, V3::zeros(), q, V3::zeros());
+        (
+            i,
+            w.add_body(&Clump::sphere(r, s.density), 0, ball, q, V3::zeros()),
+        )
+    } else {
+        let j = w.add_body(&Clump::sphere(r, s.density), 0, ball, q, V3::zeros());
+        (w.add_body(&rod, 0, V3::zeros(), q, V3::zeros()), j)
+    };
+    let id = ids.0;
+    w.set_omega(id, V3::new(100.0, 0.0, 0.0));
+    let n = (1e-3 / w.cfg.dt) as u64;
+    w.run(n).unwrap();
+    let w0 = w.bodies[id].omega.x;
+    w.run(n).unwrap();
+    assert_eq!(w.n_contacts(), 1, "the cohesive contact must hold");
+    let a = match arm {
+        RollingArm::Sphere => r,
+        // The contact point sits half the overlap inside the end sphere's surface.
+        RollingArm::Body => x_end + r - d0 / 2.0,
+    };
+    (
+        (w0 - w.bodies[id].omega.x) / (n as f64 * w.cfg.dt),
+        0.11 * 4.0 * pp.pull_off_force(r_eff) * a / rod.inertia.x,
+    )
+}
+
+#[test]
+fn directional_torque_arm_of_a_pair_contact_reaches_from_the_body_centre() {
+    // The pair-contact branch of the arm (the floor test above covers the wall branch): a
+    // rod spinning about its axis against a ball on that axis feels μr F a about the axis,
+    // with a = r or, on the body arm, the end sphere's offset plus r − δ/2 (2.5 times r on
+    // class C's rod). Tolerance 2 %, as for the zero-load spin-down above.
+    for rod_first in [true, false] {
+        for arm in [RollingArm::Sphere, RollingArm::Body] {
+            let (alpha, exact) = rod_end_spin_down(arm, rod_first);
+            assert!(
+                (alpha / exact - 1.0).abs() < 0.02,
+                "{arm:?}, rod first {rod_first}: {alpha} vs {exact} rad/s²"
+            );
+        }
+    }
 }
 
 /// Spin-down rate of sphere 0 (spinning about y) against sphere 1 (at rest) when the two
