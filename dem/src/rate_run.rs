@@ -314,8 +314,12 @@ fn model_text(t: &HopperCase) -> String {
         CohesiveFriction::Repulsive => s += "; cohesive Coulomb limit on the repulsive JKR force",
         CohesiveFriction::Net => s += "; cohesive Coulomb limit on the net normal force",
     }
-    if t.fill == FillOrientation::RandomYaw {
-        s += "; lattice fill with random yaw";
+    match t.fill {
+        FillOrientation::Layered => {}
+        FillOrientation::RandomYaw => s += "; lattice fill with random yaw",
+        FillOrientation::Random => {
+            s += "; random fill (3-D orientation, random sequential addition)"
+        }
     }
     s += match t.rolling {
         crate::contact::RollingModel::Directional => {

@@ -226,6 +226,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "0.5",
         "--sliding-scale",
         "1.5,2",
+        "--fill-orientation",
+        "random",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -239,7 +241,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --fill-orientation random"
+    );
+    assert_eq!(t.fill, dem::scenario::hopper::FillOrientation::Random);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"fill\":\"random\"")
     );
     assert_eq!(t.rolling_load, dem::contact::RollingLoad::Repulsive);
     assert!(

@@ -91,6 +91,25 @@ fn stock_bin_as_stl_fills_like_the_parametric_bin() {
 }
 
 #[test]
+fn random_fill_is_refused_with_a_user_bin() {
+    // The random fill tests clearance against the stock bin's planes; a user's mesh gets
+    // a lattice fill, and the error says so.
+    let dir = tempfile::tempdir().unwrap();
+    let case = HopperCase {
+        fill: hopper::FillOrientation::Random,
+        ..as_stl(dir.path(), &HopperCase::dozen_pellets(1))
+    };
+    let err = hopper::build(&case, &MaterialDb::paper())
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(
+        err.contains("--fill-orientation random") && err.contains("--bin-stl"),
+        "{err}"
+    );
+}
+
+#[test]
 fn stock_bin_as_stl_discharges_like_the_parametric_bin() {
     let dir = tempfile::tempdir().unwrap();
     let param = HopperCase::dozen_pellets(3);

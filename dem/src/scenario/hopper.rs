@@ -119,7 +119,16 @@ pub enum FillOrientation {
     /// Every pellet gets a uniformly random yaw in square cells of one pellet length (no
     /// preferred direction in the horizontal plane; the column is about 4x taller).
     RandomYaw,
+    /// No lattice: each pellet gets a uniformly random orientation in 3-D and a random
+    /// position in the bin, kept only where it overlaps no wall and no pellet placed before
+    /// (random sequential addition, bottom up: the region's top rises by half a diameter
+    /// whenever [`RANDOM_FILL_TRIES`] draws in a row fail). This is how a package's static
+    /// box factory fills: a loose random packing with no preferred axis. Stock bin only.
+    Random,
 }
+
+/// Consecutive rejected draws of [`FillOrientation::Random`] before its region's top rises.
+pub const RANDOM_FILL_TRIES: usize = 200;
 
 fn directional() -> RollingModel {
     RollingModel::Directional
@@ -721,6 +730,28 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     let bi = w.add_mesh(baffle, vec![pw]);
     let mut rng = Rng::new(case.seed);
     let spheres = case.rod.for_class(class);
+    if case.fill == FillOrientation::Random {
+        if user {
+            return Err(DemError::Config(
+                "--fill-orientation random needs the stock bin, not --bin-stl (the lattice \
+                 fills follow a user's mesh)"
+                    .into(),
+            ));
+        }
+        let region = FillRegion {
+            slice: case.slice,
+            y_back,
+            geo: &geo,
+            z_max: top + 0.38,
+            gap: 0.05 * d_max,
+            r_max: d_max / 2.0,
+        };
+        for (c, pos, q) in random_fill(&region, pellets, &mut rng, |r| draw_rod(class, r, spheres))?
+        {
+            w.add_body(&c, 0, pos, q, V3::zeros());
+        }
+        return Ok((w, bi, geo));
+    }
     let mut placed = 0;
     let mut layer = 0usize;
     while placed < pellets {
@@ -768,6 +799,127 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         layer += 1;
     }
     Ok((w, bi, geo))
+}
+
+/// Where [`FillOrientation::Random`] may put pellets: the stock bin between its back wall
+/// and the gate plane, above the floor, one slice long (periodic), below `z_max`.
+struct FillRegion<'a> {
+    slice: f64,
+    y_back: f64,
+    geo: &'a BinGeometry,
+    z_max: f64,
+    /// Least clearance to a wall or another pellet, m.
+    gap: f64,
+    /// Largest sphere radius of the class (sizes the overlap grid), m.
+    r_max: f64,
+}
+
+impl FillRegion<'_> {
+    /// Whether a sphere at `p` of radius `r` keeps the gap to the floor, the back wall, the
+    /// gate plane and the top.
+    fn clear_of_walls(&self, p: &V3, r: f64) -> bool {
+        let (w, k) = (self.geo.width, self.geo.floor_drop() / self.geo.width);
+        let above_floor = (p.z + k * p.y - k * w) / (1.0 + k * k).sqrt();
+        above_floor >= r + self.gap
+            && p.y - r - self.gap >= self.y_back
+            && p.y + r + self.gap <= w
+            && p.z + r <= self.z_max
+    }
+}
+
+/// [`FillOrientation::Random`]: `n` pellets from `draw`, each at a uniformly random
+/// orientation and position that clears the walls and every pellet placed before by
+/// `region.gap`; the region's top starts at the gate floor and rises by half the largest
+/// sphere's diameter after [`RANDOM_FILL_TRIES`] rejected draws in a row.
+fn random_fill(
+    region: &FillRegion,
+    n: usize,
+    rng: &mut Rng,
+    mut draw: impl FnMut(&mut Rng) -> crate::clump::Clump,
+) -> Result<Vec<(crate::clump::Clump, V3, UnitQuaternion<f64>)>, DemError> {
+    use std::collections::HashMap;
+    let mut out = Vec::with_capacity(n);
+    // Sphere grid for the overlap test: cells wider than any two radii plus the gap.
+    let mut grid: HashMap<(i64, i64, i64), Vec<(V3, f64)>> = HashMap::new();
+    let h = 2.0 * region.r_max + region.gap;
+    let nx = ((region.slice / h).floor() as i64).max(1);
+    let mut z_cap = 0.0;
+    while out.len() < n {
+        let c = draw(rng);
+        let cell = |p: &V3| {
+            let ix = ((p.x.rem_euclid(region.slice)) / region.slice * nx as f64).floor() as i64;
+            (
+                ix.min(nx - 1),
+                (p.y / h).floor() as i64,
+                (p.z / h).floor() as i64,
+            )
+        };
+        let mut fails = 0;
+        loop {
+            if z_cap > region.z_max {
+                return Err(DemError::Config(format!(
+                    "random fill of {n} pellets does not fit above the bin (only {} placed)",
+                    out.len()
+                )));
+            }
+            // Uniform rotation (Shoemake's three-uniform construction).
+            let (u1, u2, u3) = (rng.uniform(), rng.uniform(), rng.uniform());
+            let tau = std::f64::consts::TAU;
+            let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
+                u1.sqrt() * (tau * u3).cos(),
+                (1.0 - u1).sqrt() * (tau * u2).sin(),
+                (1.0 - u1).sqrt() * (tau * u2).cos(),
+                u1.sqrt() * (tau * u3).sin(),
+            ));
+            let pos = V3::new(
+                region.slice * rng.uniform(),
+                region.y_back + (region.geo.width - region.y_back) * rng.uniform(),
+                z_cap * rng.uniform(),
+            );
+            let spheres: Vec<(V3, f64)> = c
+                .offsets
+                .iter()
+                .zip(&c.radii)
+                .map(|(o, &r)| (pos + q * o, r))
+                .collect();
+            let clear = spheres.iter().all(|(p, r)| {
+                region.clear_of_walls(p, *r) && {
+                    let (ix, iy, iz) = cell(p);
+                    let mut xs = [ix - 1, ix, ix + 1].map(|i| i.rem_euclid(nx));
+                    xs.sort_unstable();
+                    let mut free = true;
+                    for (k, &cx) in xs.iter().enumerate() {
+                        if k > 0 && xs[k - 1] == cx {
+                            continue;
+                        }
+                        for cy in iy - 1..=iy + 1 {
+                            for cz in iz - 1..=iz + 1 {
+                                for (o, ro) in grid.get(&(cx, cy, cz)).into_iter().flatten() {
+                                    let mut d = p - o;
+                                    d.x -= region.slice * (d.x / region.slice).round();
+                                    free &= d.norm() >= r + ro + region.gap;
+                                }
+                            }
+                        }
+                    }
+                    free
+                }
+            });
+            if clear {
+                for (p, r) in spheres {
+                    grid.entry(cell(&p)).or_default().push((p, r));
+                }
+                out.push((c, pos, q));
+                break;
+            }
+            fails += 1;
+            if fails >= RANDOM_FILL_TRIES {
+                fails = 0;
+                z_cap += region.r_max;
+            }
+        }
+    }
+    Ok(out)
 }
 
 /// How long nothing may pass the monitoring zone before the flow counts as stalled, s.
@@ -1012,22 +1164,33 @@ mod tests {
     }
 
     /// Fraction of pellets whose axis points within 45° of x, and the smallest surface gap
-    /// between spheres of different pellets (bodies added at their fill positions).
-    fn fill_stats(case: &HopperCase) -> (usize, f64, f64) {
+    /// between spheres of different pellets or between a sphere and the floor or the gate
+    /// plane (bodies added at their fill positions); also the mean |axis · z|.
+    fn fill_stats(case: &HopperCase) -> (usize, f64, f64, f64) {
         let db = MaterialDb::paper();
-        let (w, _, _) = build(case, &db).unwrap();
+        let (w, _, geo) = build(case, &db).unwrap();
         let near_x = w
             .bodies
             .iter()
             .filter(|b| (b.q * V3::x()).x.abs() > std::f64::consts::FRAC_1_SQRT_2)
             .count();
+        let up = w
+            .bodies
+            .iter()
+            .map(|b| (b.q * V3::x()).z.abs())
+            .sum::<f64>();
         let pos: Vec<V3> = (0..w.n_spheres())
             .map(|i| {
                 let b = &w.bodies[w.sbody[i] as usize];
                 b.pos + b.q * w.local[i]
             })
             .collect();
+        let k = geo.floor_drop() / geo.width;
         let mut gap = f64::INFINITY;
+        for (p, r) in pos.iter().zip(&w.radius) {
+            let floor = (p.z + k * p.y - k * geo.width) / (1.0 + k * k).sqrt();
+            gap = gap.min(floor - r).min(geo.width - p.y - r);
+        }
         for i in 0..pos.len() {
             for j in i + 1..pos.len() {
                 if w.sbody[i] != w.sbody[j] {
@@ -1037,7 +1200,8 @@ mod tests {
                 }
             }
         }
-        (w.bodies.len(), near_x as f64 / w.bodies.len() as f64, gap)
+        let n = w.bodies.len();
+        (n, near_x as f64 / n as f64, gap, up / n as f64)
     }
 
     #[test]
@@ -1074,19 +1238,52 @@ mod tests {
     }
 
     #[test]
-    fn both_fills_place_every_pellet_without_overlap_and_random_yaw_has_no_preferred_axis() {
+    fn every_fill_places_every_pellet_without_overlap_and_the_random_ones_have_no_preferred_axis() {
         let mut case = HopperCase::representative("C", 63.0, 28.0, 3);
         case.fill_kg = 0.05;
-        let (n0, fx0, gap0) = fill_stats(&case);
+        let (n0, fx0, gap0, up0) = fill_stats(&case);
         case.fill = FillOrientation::RandomYaw;
-        let (n1, fx1, gap1) = fill_stats(&case);
-        assert_eq!(n0, n1);
-        assert!(gap0 > 0.0 && gap1 > 0.0, "overlap at fill: {gap0} {gap1}");
+        let (n1, fx1, gap1, up1) = fill_stats(&case);
+        case.fill = FillOrientation::Random;
+        let (n2, fx2, gap2, up2) = fill_stats(&case);
+        assert!(n0 == n1 && n1 == n2, "{n0} {n1} {n2}");
+        assert!(
+            gap0 > 0.0 && gap1 > 0.0 && gap2 > 0.0,
+            "overlap at fill: {gap0} {gap1} {gap2}"
+        );
         // Layered: every other layer along x (about half, by layer sizes). Random yaw: a
         // uniform yaw puts half the pellets within 45° of x; with ~80 pellets the binomial
         // SD is 0.056, so 0.5 ± 0.2 is 3.5 SD and cannot fail by chance.
         assert!((fx1 - 0.5).abs() < 0.2, "random yaw near x: {fx1}");
         assert!(fx0 > 0.0 && fx0 < 1.0, "layered near x: {fx0}");
+        // Both lattice fills lay the pellets flat (a pitch of ±0.025 rad).
+        assert!(
+            up0 < 0.03 && up1 < 0.03,
+            "lattice fills not flat: {up0} {up1}"
+        );
+        // Random in 3-D: the axis is uniform on the sphere, so |axis · z| is uniform on
+        // [0, 1] (mean 1/2, SD 0.289: 0.032 on ~80 pellets) and P(|axis · x| > 1/√2) is
+        // 1 − 1/√2 = 0.293 (binomial SD 0.051); both bands are about 4 SD wide.
+        assert!((up2 - 0.5).abs() < 0.13, "random: mean |axis · z| {up2}");
+        assert!((fx2 - 0.293).abs() < 0.2, "random: near x {fx2}");
+    }
+
+    #[test]
+    fn random_fill_refuses_a_fill_that_does_not_fit() {
+        // A 30 mm slice of a 20 mm bin below the domain's top (about 0.7 m) holds some
+        // 0.4 l, so well under 0.5 kg at any packing of pellets of 1.1 g/cm³.
+        let db = MaterialDb::paper();
+        let mut case = HopperCase::representative("C", 63.0, 28.0, 1);
+        case.fill = FillOrientation::Random;
+        (case.slice, case.trunc_width, case.fill_kg) = (0.03, 0.02, 0.5);
+        let Err(e) = build(&case, &db) else {
+            panic!("0.5 kg cannot fit")
+        };
+        let err = e.to_string();
+        assert!(
+            err.contains("random fill") && err.contains("does not fit"),
+            "{err}"
+        );
     }
 
     #[test]
