@@ -185,6 +185,10 @@ pub struct CaseArgs {
     /// PP,STEEL for pellet–pellet (0.41) and pellet–steel (0.30) apart; 1 = the paper's.
     #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
     pub sliding_scale: Option<Vec<f64>>,
+    /// Multiplier of the pellet–steel sliding friction on the baffle plate alone (after
+    /// --sliding-scale; 0 = a frictionless gate face): a diagnostic, 1 = the paper's.
+    #[arg(long = "baffle-sliding-scale")]
+    pub baffle_sliding_scale: Option<f64>,
     /// A user's own bin: STL walls (ASCII or binary) replacing the stock bin's floor and
     /// back wall (x along the trough, y across towards the gate at y = 250 mm, z up, gate
     /// floor at z = 0; see docs/dem.md).
@@ -244,6 +248,10 @@ impl CaseArgs {
                     .collect::<Vec<_>>()
                     .join(",")
             }),
+        );
+        add(
+            "baffle-sliding-scale",
+            self.baffle_sliding_scale.map(|v| v.to_string()),
         );
         add(
             "fill-orientation",
@@ -332,6 +340,9 @@ impl CaseArgs {
                     )));
                 }
             };
+        }
+        if let Some(k) = non_negative("baffle-sliding-scale", self.baffle_sliding_scale)? {
+            c.baffle_sliding_scale = k;
         }
         if let Some(f) = self.fill_orientation {
             c.fill = f;

@@ -343,6 +343,12 @@ fn model_text(t: &HopperCase) -> String {
             )
         }
     }
+    if t.baffle_sliding_scale != 1.0 {
+        s += &format!(
+            "; pellet-steel sliding friction on the baffle x{}",
+            t.baffle_sliding_scale
+        );
+    }
     s
 }
 

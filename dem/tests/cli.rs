@@ -228,6 +228,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "1.5,2",
         "--fill-orientation",
         "random",
+        "--baffle-sliding-scale",
+        "0",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -241,8 +243,9 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --fill-orientation random"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --fill-orientation random"
     );
+    assert_eq!(t.baffle_sliding_scale, 0.0);
     assert_eq!(t.fill, dem::scenario::hopper::FillOrientation::Random);
     assert!(
         serde_json::to_string(&t)
@@ -292,6 +295,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "rolling_scale",
         "sliding_scale",
         "rolling_arm",
+        "baffle_sliding_scale",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }
@@ -346,6 +350,10 @@ fn case_choices_reach_every_case_and_the_provenance() {
     ] {
         let e = sliding(v).unwrap_err().to_string();
         assert!(e.contains("--sliding-scale"), "{v}: {e}");
+    }
+    for v in ["--baffle-sliding-scale=-1", "--baffle-sliding-scale=NaN"] {
+        let e = discharge_case(&[v]).unwrap_err().to_string();
+        assert!(e.contains("--baffle-sliding-scale"), "{v}: {e}");
     }
     // --rolling-arm body is the directional form's option: it keys the case, and a case
     // with another rolling form refuses it when it is built.

@@ -101,6 +101,11 @@ pub struct HopperCase {
     /// both are 1.
     #[serde(default = "ones", skip_serializing_if = "are_ones")]
     pub sliding_scale: [f64; 2],
+    /// Multiplier of the pellet–steel sliding friction on the baffle plate alone (on top of
+    /// `sliding_scale`'s steel factor); a diagnostic of what the gate's face carries.
+    /// Omitted from the serialization when 1.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub baffle_sliding_scale: f64,
     /// A user's own bin walls (STL) replacing the parametric floor, apron and back wall
     /// (`trunc_width` is then unused: the mesh sets the back of the bin). Left out of the
     /// serialization when `None`, so cases without it keep their inputs hash.
@@ -531,6 +536,7 @@ impl HopperCase {
             rolling_arm: RollingArm::Sphere,
             rolling_scale: 1.0,
             sliding_scale: [1.0, 1.0],
+            baffle_sliding_scale: 1.0,
             bin_stl: None,
         }
     }
@@ -727,7 +733,9 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         distance: case.baffle_mm * 1e-3,
         dir: V3::z(),
     });
-    let bi = w.add_mesh(baffle, vec![pw]);
+    let mut pw_baffle = pw;
+    pw_baffle.friction *= case.baffle_sliding_scale;
+    let bi = w.add_mesh(baffle, vec![pw_baffle]);
     let mut rng = Rng::new(case.seed);
     let spheres = case.rod.for_class(class);
     if case.fill == FillOrientation::Random {
@@ -1211,17 +1219,36 @@ mod tests {
         let scaled = HopperCase {
             sliding_scale: [1.5, 2.0],
             rolling_scale: 0.5,
+            baffle_sliding_scale: 0.25,
             ..base.clone()
         };
-        let (w0, ..) = build(&base, &db).unwrap();
-        let (w1, ..) = build(&scaled, &db).unwrap();
-        let walls = |w: &World| w.wall_pair.iter().flatten().copied().collect::<Vec<_>>();
+        let (w0, b0, _) = build(&base, &db).unwrap();
+        let (w1, b1, _) = build(&scaled, &db).unwrap();
+        assert_eq!(b0, b1);
+        // The baffle's pair: the steel factor times the baffle's own.
+        let (bp0, bp1) = (w0.wall_pair[b0][0], w1.wall_pair[b1][0]);
+        assert!((bp0.friction - 0.30).abs() < 1e-12, "{}", bp0.friction);
+        assert!(
+            (bp1.friction - 0.25 * 2.0 * 0.30).abs() < 1e-12,
+            "{}",
+            bp1.friction
+        );
+        assert!((bp1.rolling_friction - 0.5 * bp0.rolling_friction).abs() < 1e-15);
+        // Every other wall (`wall_pair` is per mesh, then per sphere material).
+        let walls = |w: &World, b: usize| {
+            w.wall_pair
+                .iter()
+                .enumerate()
+                .filter(|(m, _)| *m != b)
+                .flat_map(|(_, ps)| ps.iter().copied())
+                .collect::<Vec<_>>()
+        };
         let (p0, p1) = (&w0.pair[0], &w1.pair[0]);
         // materials.csv: 0.41 sliding and 0.11 rolling pellet–pellet, 0.30 and 0.12 on steel.
         assert!((p0.friction - 0.41).abs() < 1e-12, "{}", p0.friction);
         assert!((p1.friction - 1.5 * 0.41).abs() < 1e-12, "{}", p1.friction);
         assert!((p1.rolling_friction - 0.5 * 0.11).abs() < 1e-12);
-        let (ws0, ws1) = (walls(&w0), walls(&w1));
+        let (ws0, ws1) = (walls(&w0, b0), walls(&w1, b1));
         assert!(!ws0.is_empty() && ws0.len() == ws1.len());
         for (a, b) in ws0.iter().zip(&ws1) {
             assert!((a.friction - 0.30).abs() < 1e-12, "{}", a.friction);
