@@ -297,6 +297,27 @@ fn directional_torque_arm_is_the_sphere_radius_or_the_distance_to_the_body_centr
     assert!(a_body > 1.3 * a_sphere, "{a_body} vs {a_sphere}");
 }
 
+/// JKR zero-load overlap of a pair with effective radius `r_eff`: the contact radius
+/// a0 = (9π w R*² / 2E*)^(1/3) and δ0 = a0²/R* − √(2π w a0 / E*).
+fn jkr_zero_load_overlap(pp: &PairParams, r_eff: f64) -> f64 {
+    let wk = pp.work_adhesion;
+    let a0 = (9.0 * std::f64::consts::PI * wk * r_eff * r_eff / (2.0 * pp.e_star)).powf(1.0 / 3.0);
+    a0 * a0 / r_eff - (2.0 * std::f64::consts::PI * wk * a0 / pp.e_star).sqrt()
+}
+
+/// Spins body `id` at 100 rad/s about `axis` (a unit vector), lets 1 ms pass, and returns
+/// the mean spin-down rate over the next 1 ms, rad/s²; the world must keep exactly one
+/// contact (the cohesive one) throughout.
+fn spin_down_about(w: &mut World, id: usize, axis: V3) -> f64 {
+    w.set_omega(id, axis * 100.0);
+    let n = (1e-3 / w.cfg.dt) as u64;
+    w.run(n).unwrap();
+    let w0 = w.bodies[id].omega.dot(&axis);
+    w.run(n).unwrap();
+    assert_eq!(w.n_contacts(), 1, "the cohesive contact must hold");
+    (w0 - w.bodies[id].omega.dot(&axis)) / (n as f64 * w.cfg.dt)
+}
+
 /// Spin-down of a class-C rod about its own axis against a lone sphere held to the rod's
 /// end by JKR cohesion at the zero-load overlap (no gravity, frictionless, the rolling
 /// torque on the repulsive part, so the load is a constant 4 F_c), rad/s²; also the
@@ -320,9 +341,8 @@ fn rod_end_spin_down(arm: RollingArm, rod_first: bool) -> (f64, f64) {
     let mut w = World::new(cfg, 1, pp).unwrap();
     let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
     let x_end = rod.offsets.iter().map(|o| o.x).fold(f64::MIN, f64::max);
-    let (r_eff, wk) = (r / 2.0, pp.work_adhesion);
-    let a0 = (9.0 * std::f64::consts::PI * wk * r_eff * r_eff / (2.0 * pp.e_star)).powf(1.0 / 3.0);
-    let d0 = a0 * a0 / r_eff - (2.0 * std::f64::consts::PI * wk * a0 / pp.e_star).sqrt();
+    let r_eff = r / 2.0;
+    let d0 = jkr_zero_load_overlap(&pp, r_eff);
     let q = UnitQuaternion::identity();
     let ball = V3::new(x_end + 2.0 * r - d0, 0.0, 0.0);
     let ids = if rod_first {
@@ -335,20 +355,14 @@ fn rod_end_spin_down(arm: RollingArm, rod_first: bool) -> (f64, f64) {
         let j = w.add_body(&Clump::sphere(r, s.density), 0, ball, q, V3::zeros());
         (w.add_body(&rod, 0, V3::zeros(), q, V3::zeros()), j)
     };
-    let id = ids.0;
-    w.set_omega(id, V3::new(100.0, 0.0, 0.0));
-    let n = (1e-3 / w.cfg.dt) as u64;
-    w.run(n).unwrap();
-    let w0 = w.bodies[id].omega.x;
-    w.run(n).unwrap();
-    assert_eq!(w.n_contacts(), 1, "the cohesive contact must hold");
+    let alpha = spin_down_about(&mut w, ids.0, V3::x());
     let a = match arm {
         RollingArm::Sphere => r,
         // The contact point sits half the overlap inside the end sphere's surface.
         RollingArm::Body => x_end + r - d0 / 2.0,
     };
     (
-        (w0 - w.bodies[id].omega.x) / (n as f64 * w.cfg.dt),
+        alpha,
         0.11 * 4.0 * pp.pull_off_force(r_eff) * a / rod.inertia.x,
     )
 }
@@ -379,23 +393,11 @@ fn cohesive_spin_down(model: RollingModel, load: RollingLoad) -> (f64, f64, Pair
     pp.rolling_load = load;
     let mut w = world(dt(), pp, model);
     let c = Clump::sphere(R, s.density);
-    let (r_eff, wk) = (R / 2.0, pp.work_adhesion);
-    let a0 = (9.0 * std::f64::consts::PI * wk * r_eff * r_eff / (2.0 * pp.e_star)).powf(1.0 / 3.0);
-    let d0 = a0 * a0 / r_eff - (2.0 * std::f64::consts::PI * wk * a0 / pp.e_star).sqrt();
+    let d0 = jkr_zero_load_overlap(&pp, R / 2.0);
     let q = UnitQuaternion::identity();
     let i = w.add_body(&c, 0, V3::new(-R + d0 / 2.0, 0.0, 0.0), q, V3::zeros());
     let j = w.add_body(&c, 0, V3::new(R - d0 / 2.0, 0.0, 0.0), q, V3::zeros());
-    w.set_omega(i, V3::new(0.0, 100.0, 0.0));
-    let n = (1e-3 / w.cfg.dt) as u64;
-    w.run(n).unwrap();
-    let w0 = w.bodies[i].omega.y;
-    w.run(n).unwrap();
-    assert_eq!(w.n_contacts(), 1, "the cohesive contact must hold");
-    (
-        (w0 - w.bodies[i].omega.y) / (n as f64 * w.cfg.dt),
-        w.bodies[j].omega.y,
-        pp,
-    )
+    (spin_down_about(&mut w, i, V3::y()), w.bodies[j].omega.y, pp)
 }
 
 #[test]
