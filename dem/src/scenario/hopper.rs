@@ -1,6 +1,6 @@
 //! Hopper discharge from the seed's stock bin: a periodic slice of the trough (x), the
-//! parametric bin from θ and μ (y–z), six-sphere pellets drawn from pellets.csv, fill on a
-//! lattice and settle, lift the baffle with a prescribed profile, and monitor the mass through
+//! parametric bin from θ and μ (y–z), six-sphere pellets drawn from pellets.csv, fill (on a
+//! lattice, or by random sequential addition) and settle, lift the baffle with a prescribed profile, and monitor the mass through
 //! a 5 mm zone past the gate every 0.02 s. Reports the steady rate (scaled from the slice to
 //! the 500 mm trough), the flow time, and clogging.
 //!
