@@ -277,6 +277,12 @@ impl BinGeometry {
     pub fn floor_z(&self, y: f64) -> f64 {
         (self.width - y) * self.floor_drop() / self.width
     }
+    /// Distance of the point (y, z) above the floor's plane, measured along its normal
+    /// (negative below it).
+    pub fn above_floor(&self, y: f64, z: f64) -> f64 {
+        let k = self.floor_drop() / self.width;
+        (z - self.floor_z(y)) / (1.0 + k * k).sqrt()
+    }
     /// y of the back wall (short wall, or the truncation wall).
     pub fn back_y(&self) -> f64 {
         self.width - self.trunc_width.min(self.width)

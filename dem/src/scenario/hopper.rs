@@ -1,7 +1,7 @@
 //! Hopper discharge from the seed's stock bin: a periodic slice of the trough (x), the
 //! parametric bin from θ and μ (y–z), six-sphere pellets drawn from pellets.csv, fill (on a
-//! lattice, or by random sequential addition) and settle, lift the baffle with a prescribed profile, and monitor the mass through
-//! a 5 mm zone past the gate every 0.02 s. Reports the steady rate (scaled from the slice to
+//! lattice, or by random sequential addition) and settle, lift the baffle with a prescribed
+//! profile, and monitor the mass through a 5 mm zone past the gate every 0.02 s. Reports the steady rate (scaled from the slice to
 //! the 500 mm trough), the flow time, and clogging.
 //!
 //! A user's own trough ([`BinStl`], `--bin-stl FILE`) replaces the parametric fixed walls
@@ -826,11 +826,9 @@ impl FillRegion<'_> {
     /// Whether a sphere at `p` of radius `r` keeps the gap to the floor, the back wall, the
     /// gate plane and the top.
     fn clear_of_walls(&self, p: &V3, r: f64) -> bool {
-        let (w, k) = (self.geo.width, self.geo.floor_drop() / self.geo.width);
-        let above_floor = (p.z + k * p.y - k * w) / (1.0 + k * k).sqrt();
-        above_floor >= r + self.gap
+        self.geo.above_floor(p.y, p.z) >= r + self.gap
             && p.y - r - self.gap >= self.y_back
-            && p.y + r + self.gap <= w
+            && p.y + r + self.gap <= self.geo.width
             && p.z + r <= self.z_max
     }
 }
@@ -852,16 +850,16 @@ fn random_fill(
     let h = 2.0 * region.r_max + region.gap;
     let nx = ((region.slice / h).floor() as i64).max(1);
     let mut z_cap = 0.0;
+    let cell = |p: &V3| {
+        let ix = ((p.x.rem_euclid(region.slice)) / region.slice * nx as f64).floor() as i64;
+        (
+            ix.min(nx - 1),
+            (p.y / h).floor() as i64,
+            (p.z / h).floor() as i64,
+        )
+    };
     while out.len() < n {
         let c = draw(rng);
-        let cell = |p: &V3| {
-            let ix = ((p.x.rem_euclid(region.slice)) / region.slice * nx as f64).floor() as i64;
-            (
-                ix.min(nx - 1),
-                (p.y / h).floor() as i64,
-                (p.z / h).floor() as i64,
-            )
-        };
         let mut fails = 0;
         loop {
             if z_cap > region.z_max {
@@ -1193,11 +1191,11 @@ mod tests {
                 b.pos + b.q * w.local[i]
             })
             .collect();
-        let k = geo.floor_drop() / geo.width;
         let mut gap = f64::INFINITY;
         for (p, r) in pos.iter().zip(&w.radius) {
-            let floor = (p.z + k * p.y - k * geo.width) / (1.0 + k * k).sqrt();
-            gap = gap.min(floor - r).min(geo.width - p.y - r);
+            gap = gap
+                .min(geo.above_floor(p.y, p.z) - r)
+                .min(geo.width - p.y - r);
         }
         for i in 0..pos.len() {
             for j in i + 1..pos.len() {
