@@ -178,6 +178,11 @@ pub struct CaseArgs {
     /// manual); only with --rolling directional.
     #[arg(long = "rolling-arm", value_enum)]
     pub rolling_arm: Option<crate::contact::RollingArm>,
+    /// How the sphere-pair contacts between two pellets add up: each a full contact
+    /// (default, the seed's), or shared so that two pellets press and cohere like one
+    /// sphere pair (a diagnostic of multi-sphere over-stiffness and multiplied cohesion).
+    #[arg(long = "clump-contacts", value_enum)]
+    pub clump_contacts: Option<crate::contact::ClumpContacts>,
     /// Multiplier of the paper's rolling friction coefficients (both pairs; 1 = the paper's).
     #[arg(long = "rolling-scale")]
     pub rolling_scale: Option<f64>,
@@ -254,6 +259,10 @@ impl CaseArgs {
             self.baffle_sliding_scale.map(|v| v.to_string()),
         );
         add(
+            "clump-contacts",
+            self.clump_contacts.as_ref().map(enum_name),
+        );
+        add(
             "fill-orientation",
             self.fill_orientation.as_ref().map(enum_name),
         );
@@ -322,6 +331,9 @@ impl CaseArgs {
         }
         if let Some(a) = self.rolling_arm {
             c.rolling_arm = a;
+        }
+        if let Some(m) = self.clump_contacts {
+            c.clump_contacts = m;
         }
         if let Some(k) = non_negative("rolling-scale", self.rolling_scale)? {
             c.rolling_scale = k;

@@ -68,6 +68,38 @@ pub enum RollingArm {
     Body,
 }
 
+/// How the sphere-pair contacts between two bodies (clumps) add up.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClumpContacts {
+    /// Every touching sphere pair is a full contact of its own (the seed's bonded-sphere
+    /// pellets, and the multi-sphere method as usually implemented): two rods lying side
+    /// by side press, cohere and resist sliding through up to a dozen contacts.
+    #[default]
+    Spheres,
+    /// The touching sphere pairs of two bodies share one contact's worth of force: each
+    /// carries the fraction `e_k / Σ e` of its own force (elastic, damping, cohesive,
+    /// tangential and rolling alike), with `e` the overlap beyond the pair's breaking
+    /// overlap, so the shares change continuously as contacts form and break. With equal
+    /// overlaps the bodies press and cohere like one sphere pair. A per-clump-pair
+    /// normalisation of the over-stiffness and multiplied cohesion of multi-sphere
+    /// contacts (Berry, Zhang and Haeri, Powder Technol. 416 (2023) 118209, discuss the
+    /// errors; the overlap weighting is this engine's): a diagnostic, not a calibrated
+    /// model. The Coulomb limit scales with the normal force, so the friction ratio of a
+    /// clump pair is unchanged.
+    Shared,
+}
+
 /// Which normal force bounds the tangential force of a cohesive (JKR) contact,
 /// `|F_t| ≤ μ N`. Without cohesion all three are the plain `|F_n|`.
 #[derive(

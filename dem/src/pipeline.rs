@@ -13,7 +13,9 @@
 //!    history; the histories of the previous list are carried over by a merge (same rule);
 //! 5. `detect_walls`: sphere–triangle candidates within radius plus skin, slots likewise;
 //! 6. `contact_forces`: Hertz–Mindlin/JKR/rolling per pair slot and wall slot, history
-//!    updated in place, forces summed onto the spheres;
+//!    updated in place, forces summed onto the spheres (with
+//!    [`ClumpContacts::Shared`], a pass over the bodies first gives each pair slot its
+//!    share of the force of its body pair);
 //! 7. `integrate_velocities`: sphere sums onto bodies plus gravity, second half kick, and
 //!    removal of bodies below `kill_z` (non-finite states stop the run).
 //!
@@ -28,7 +30,8 @@
 //! count, and serial and parallel runs agree bit for bit.
 
 use crate::contact::{
-    ContactInput, Derived, History, PairParams, RollingArm, RollingModel, contact_force_with,
+    ClumpContacts, ContactInput, Derived, History, PairParams, RollingArm, RollingModel,
+    contact_force_with,
 };
 use crate::mesh::{Feature, Mesh};
 use crate::world::{PairContact, SphereDyn, StageCounter, WallContact, World, Wrench};
@@ -146,6 +149,9 @@ struct Ctx<'a> {
     periodic: Option<f64>,
     rolling: RollingModel,
     rolling_arm: RollingArm,
+    /// Per pair slot (global index), the share of its force a slot carries
+    /// ([`ClumpContacts::Shared`]); `None`: every slot carries all of it.
+    share: Option<&'a [f64]>,
     dt: f64,
     /// Store the updated tangential springs (false in the set-up force evaluation).
     update: bool,
@@ -160,22 +166,19 @@ fn min_image(periodic: Option<f64>, mut d: V3) -> V3 {
 }
 
 impl Ctx<'_> {
-    /// Force on i (and torques on i and j) of one pair slot; updates the slot.
+    /// The geometry of pair slot (i, `slot.j`) when the two spheres touch, or are held
+    /// by a JKR neck at δ < 0 that has not broken: (i − j, distance, overlap δ, R*, pair
+    /// constants' index). `None`: no contact this step.
     #[inline(always)]
-    fn pair(&self, i: usize, slot: &mut PairSlot) -> Option<(V3, V3, V3)> {
+    fn touching(&self, i: usize, slot: &PairSlot) -> Option<(V3, f64, f64, f64, usize)> {
         let j = slot.j as usize;
-        let (si, sj) = (&self.sph[i], &self.sph[j]);
-        let d = min_image(self.periodic, si.pos - sj.pos);
+        let d = min_image(self.periodic, self.sph[i].pos - self.sph[j].pos);
         let dist2 = d.norm_squared();
         let (ri, rj) = (self.radius[i], self.radius[j]);
         let pk = self.smat[i] as usize * self.n_mat + self.smat[j] as usize;
         let p = &self.pair[pk];
         let sum = ri + rj;
         if !self.sactive[j] || (p.work_adhesion <= 0.0 && dist2 >= sum * sum) {
-            *slot = PairSlot {
-                j: slot.j,
-                ..Default::default()
-            };
             return None;
         }
         let dist = dist2.sqrt();
@@ -183,12 +186,79 @@ impl Ctx<'_> {
         let r_eff = ri * rj / sum;
         if delta <= 0.0 && (!slot.touch || p.work_adhesion <= 0.0 || delta < p.break_overlap(r_eff))
         {
+            return None;
+        }
+        Some((d, dist, delta, r_eff, pk))
+    }
+
+    /// Per pair slot, the share of its force it carries under [`ClumpContacts::Shared`]:
+    /// `e_k / Σ e` over the touching slots between the same two bodies, `e` the overlap
+    /// beyond the pair's breaking overlap (δ for a pair without cohesion); 0 for a slot
+    /// out of contact. All slots between bodies I < J sit in the rows of I's spheres
+    /// (pairs are stored at their lower sphere, bodies own contiguous sphere runs), so
+    /// each body's rows are one independent work item.
+    fn shares(
+        &self,
+        exec: &crate::exec::Exec,
+        ps: &[PairSlot],
+        bstart: &[u32],
+        sbody: &[u32],
+    ) -> Vec<f64> {
+        let nb = bstart.len().saturating_sub(1);
+        exec.flat_map_chunks(nb, BODY_CHUNK, |bodies| {
+            let (r0, r1) = (bstart[bodies.start] as usize, bstart[bodies.end] as usize);
+            let mut out = Vec::with_capacity((self.pstart[r1] - self.pstart[r0]) as usize);
+            // (partner body, Σ e) of the body being done: a handful of partners.
+            let mut sums: Vec<(u32, f64)> = Vec::new();
+            for b in bodies {
+                let (s0, s1) = (bstart[b] as usize, bstart[b + 1] as usize);
+                let first = out.len();
+                sums.clear();
+                for i in s0..s1 {
+                    for slot in &ps[self.pstart[i] as usize..self.pstart[i + 1] as usize] {
+                        let e = self
+                            .touching(i, slot)
+                            .map_or(0.0, |(_, _, delta, r_eff, pk)| {
+                                (delta - self.pair[pk].break_overlap(r_eff)).max(0.0)
+                            });
+                        let jb = sbody[slot.j as usize];
+                        match sums.iter_mut().find(|(k, _)| *k == jb) {
+                            Some((_, t)) => *t += e,
+                            None => sums.push((jb, e)),
+                        }
+                        out.push(e);
+                    }
+                }
+                let mut k = first;
+                for i in s0..s1 {
+                    for slot in &ps[self.pstart[i] as usize..self.pstart[i + 1] as usize] {
+                        let jb = sbody[slot.j as usize];
+                        let t = sums.iter().find(|(b2, _)| *b2 == jb).map_or(0.0, |x| x.1);
+                        // A lone contact exactly at its breaking overlap: all of its force.
+                        out[k] = if t > 0.0 { out[k] / t } else { 1.0 };
+                        k += 1;
+                    }
+                }
+            }
+            out
+        })
+    }
+
+    /// Force on i (and torques on i and j) of one pair slot (global index `g`); updates
+    /// the slot.
+    #[inline(always)]
+    fn pair(&self, i: usize, g: usize, slot: &mut PairSlot) -> Option<(V3, V3, V3)> {
+        let Some((d, dist, delta, r_eff, pk)) = self.touching(i, slot) else {
             *slot = PairSlot {
                 j: slot.j,
                 ..Default::default()
             };
             return None;
-        }
+        };
+        let j = slot.j as usize;
+        let (si, sj) = (&self.sph[i], &self.sph[j]);
+        let (ri, rj) = (self.radius[i], self.radius[j]);
+        let p = &self.pair[pk];
         let n = d * (1.0 / dist);
         let (cri, crj) = (ri - 0.5 * delta, rj - 0.5 * delta);
         let v_rel = (si.vel + si.omega.cross(&(-n * cri))) - (sj.vel + sj.omega.cross(&(n * crj)));
@@ -249,6 +319,10 @@ impl Ctx<'_> {
                     tj += tr;
                 }
             }
+        }
+        if let Some(share) = self.share {
+            let w = share[g];
+            return Some((f * w, ti * w, tj * w));
         }
         Some((f, ti, tj))
     }
@@ -399,8 +473,9 @@ impl Ctx<'_> {
                 continue;
             }
             let (mut fi, mut ti) = (V3::zeros(), V3::zeros());
-            for slot in &mut ps[pr] {
-                if let Some((f, t_i, t_j)) = self.pair(i, slot) {
+            let g0 = p0 + pr.start;
+            for (k, slot) in ps[pr].iter_mut().enumerate() {
+                if let Some((f, t_i, t_j)) = self.pair(i, g0 + k, slot) {
                     fi += f;
                     ti += t_i;
                     let a = &mut acc[slot.j as usize - s0];
@@ -1012,8 +1087,17 @@ impl World {
             periodic: self.cfg.periodic_x,
             rolling: self.cfg.rolling,
             rolling_arm: self.cfg.rolling_arm,
+            share: None,
             dt: self.cfg.dt,
             update,
+        };
+        let shares = match self.cfg.clump_contacts {
+            ClumpContacts::Spheres => None,
+            ClumpContacts::Shared => Some(ctx.shares(&self.exec, &ps, &s.bstart, &self.sbody)),
+        };
+        let ctx = Ctx {
+            share: shares.as_deref(),
+            ..ctx
         };
         let live = self.exec.phased_blocks(
             PHASES,

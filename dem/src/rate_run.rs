@@ -349,6 +349,9 @@ fn model_text(t: &HopperCase) -> String {
             t.baffle_sliding_scale
         );
     }
+    if t.clump_contacts == crate::contact::ClumpContacts::Shared {
+        s += "; the sphere contacts between two pellets share one contact's force";
+    }
     s
 }
 

@@ -24,6 +24,8 @@ pub struct Config {
     pub rolling: RollingModel,
     /// Lever arm of the directional rolling torque (unused by the other forms).
     pub rolling_arm: crate::contact::RollingArm,
+    /// How the sphere-pair contacts between two bodies add up.
+    pub clump_contacts: crate::contact::ClumpContacts,
     /// Work-split length of the parallel loops (does not change results).
     pub chunk: usize,
     /// Neighbour-list skin as a fraction of the largest sphere radius.
@@ -41,6 +43,7 @@ impl Config {
             kill_z: f64::NEG_INFINITY,
             rolling: RollingModel::Directional,
             rolling_arm: crate::contact::RollingArm::Sphere,
+            clump_contacts: crate::contact::ClumpContacts::Spheres,
             chunk: 512,
             skin_factor: 0.5,
         }

@@ -230,6 +230,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "random",
         "--baffle-sliding-scale",
         "0",
+        "--clump-contacts",
+        "shared",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -243,7 +245,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --fill-orientation random"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random"
+    );
+    assert_eq!(t.clump_contacts, dem::contact::ClumpContacts::Shared);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"clump_contacts\":\"shared\"")
     );
     assert_eq!(t.baffle_sliding_scale, 0.0);
     assert_eq!(t.fill, dem::scenario::hopper::FillOrientation::Random);
@@ -296,6 +304,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "sliding_scale",
         "rolling_arm",
         "baffle_sliding_scale",
+        "clump_contacts",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }

@@ -8,7 +8,7 @@
 
 use dem::V3;
 use dem::clump::{Clump, Rng};
-use dem::contact::{PairParams, RollingArm, RollingLoad, RollingModel};
+use dem::contact::{ClumpContacts, PairParams, RollingArm, RollingLoad, RollingModel};
 use dem::material::{MaterialDb, PairCoeffs, Solid, rayleigh_dt};
 use dem::mesh::Mesh;
 use dem::world::{Config, World};
@@ -597,4 +597,174 @@ fn snapshot_restores_contact_histories() {
     assert!(same_bodies(&a, &b), "restored run differs");
     // Without the histories the same restart differs (the check above can fail).
     assert!(!same_bodies(&a, &c));
+}
+
+/// Contact force on body `probe` of a world of class-A rods and balls at rest (no gravity,
+/// fresh springs: only the normal forces act), for one `ClumpContacts` mode.
+fn static_force(mode: ClumpContacts, pp: PairParams, place: &dyn Fn(&mut World)) -> Vec<V3> {
+    let mut cfg = Config::new(
+        dt(),
+        V3::new(-0.02, -0.02, -0.02),
+        V3::new(0.04, 0.02, 0.02),
+    );
+    cfg.gravity = V3::zeros();
+    cfg.rolling = RollingModel::Cdt;
+    cfg.clump_contacts = mode;
+    let mut w = World::new(cfg, 1, pp).unwrap();
+    place(&mut w);
+    w.prepare().unwrap();
+    w.bodies.iter().map(|b| b.force).collect()
+}
+
+#[test]
+fn shared_clump_contacts_press_two_parallel_rods_like_one_sphere_pair() {
+    // Two six-sphere class-A rods side by side, every sphere of one pressed into its
+    // counterpart by δ (the diagonal neighbours, 4.2 mm apart against 3.2 mm, do not
+    // touch): six equal contacts. Each sphere pair alone must give the Hertz (or JKR) force
+    // of one sphere pair, so `Spheres` must press with six of them and `Shared` with one,
+    // to rounding (1e-9: the same formula summed in another order).
+    let db = MaterialDb::paper();
+    let class = db.class("A").unwrap();
+    let s = class.solid;
+    let r = class.diameter_mean / 2.0;
+    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
+    assert_eq!(rod.radii.len(), 6);
+    for gamma in [0.0, class.surface_energy] {
+        let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.11), gamma);
+        let delta = 2e-6;
+        let q = UnitQuaternion::identity();
+        let place = |w: &mut World| {
+            w.add_body(&rod, 0, V3::zeros(), q, V3::zeros());
+            w.add_body(&rod, 0, V3::new(0.0, 2.0 * r - delta, 0.0), q, V3::zeros());
+        };
+        let one = pp.normal_elastic(r / 2.0, delta).0;
+        for (mode, n) in [(ClumpContacts::Spheres, 6.0), (ClumpContacts::Shared, 1.0)] {
+            let f = static_force(mode, pp, &place);
+            assert!(
+                (f[1].y / (n * one) - 1.0).abs() < 1e-9 && f[1].x.abs() < 1e-9 * one.abs(),
+                "γ = {gamma}, {mode:?}: {:?} against {n} × {one}",
+                f[1]
+            );
+            assert!((f[0] + f[1]).norm() < 1e-9 * one.abs(), "action ≠ reaction");
+        }
+    }
+}
+
+#[test]
+fn shared_clump_contacts_weight_each_sphere_pair_by_its_overlap_within_its_body_pair() {
+    // A ball pressed into the groove between spheres 0 and 1 of a rod, off-centre so that
+    // its two overlaps differ, and a second ball touching the rod's far end alone. Under
+    // `Shared` the groove ball feels (δ1 F1 + δ2 F2)/(δ1 + δ2) (no cohesion: e = δ), and
+    // the lone ball its whole Hertz force: the shares are per body pair, not per rod.
+    let db = MaterialDb::paper();
+    let class = db.class("A").unwrap();
+    let s = class.solid;
+    let r = class.diameter_mean / 2.0;
+    let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.11), 0.0);
+    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
+    let q = UnitQuaternion::identity();
+    let (c0, c1) = (rod.offsets[0], rod.offsets[1]);
+    let mid = (c0 + c1) / 2.0;
+    let half = (c1 - c0).norm() / 2.0;
+    // Height above the rod's axis at which a ball at `mid` touches both spheres, minus 4 µm.
+    let h = ((2.0 * r).powi(2) - half * half).sqrt() - 4e-6;
+    let groove = mid + V3::new(0.8e-6, 0.0, h);
+    let end = rod.offsets[5] + V3::new(2.0 * r - 3e-6, 0.0, 0.0);
+    let place = |w: &mut World| {
+        w.add_body(&rod, 0, V3::zeros(), q, V3::zeros());
+        w.add_body(&Clump::sphere(r, s.density), 0, groove, q, V3::zeros());
+        w.add_body(&Clump::sphere(r, s.density), 0, end, q, V3::zeros());
+    };
+    let hertz = |c: V3, p: V3| {
+        let d = p - c;
+        let delta = 2.0 * r - d.norm();
+        assert!(delta > 0.0);
+        (delta, d.normalize() * pp.normal_elastic(r / 2.0, delta).0)
+    };
+    let ((d1, f1), (d2, f2)) = (hertz(c0, groove), hertz(c1, groove));
+    assert!(
+        d1.max(d2) > 1.1 * d1.min(d2),
+        "the overlaps must differ: {d1} {d2}"
+    );
+    let (_, f_end) = hertz(rod.offsets[5], end);
+    let spheres = static_force(ClumpContacts::Spheres, pp, &place);
+    let shared = static_force(ClumpContacts::Shared, pp, &place);
+    let close = |a: V3, b: V3| (a - b).norm() < 1e-9 * b.norm();
+    assert!(
+        close(spheres[1], f1 + f2),
+        "{:?} vs {:?}",
+        spheres[1],
+        f1 + f2
+    );
+    let want = (f1 * d1 + f2 * d2) / (d1 + d2);
+    assert!(close(shared[1], want), "{:?} vs {want:?}", shared[1]);
+    assert!(close(shared[2], f_end) && close(spheres[2], f_end));
+}
+
+/// A box of 18 class-C rods (three layers of six, alternate layers crossed, random
+/// velocities) falling onto the floor: many rod pairs touch through several sphere pairs.
+fn rod_pile(threads: usize, mode: ClumpContacts) -> World {
+    let db = MaterialDb::paper();
+    let class = db.class("C").unwrap();
+    let s = class.solid;
+    let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.11), class.surface_energy);
+    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
+    let d = class.diameter_mean;
+    let l = 0.024;
+    let mut cfg = Config::new(
+        0.2 * rayleigh_dt(d / 2.0, &s),
+        V3::new(-l, -l, -0.001),
+        V3::new(l, l, 0.04),
+    );
+    cfg.rolling = RollingModel::Cdt;
+    cfg.clump_contacts = mode;
+    let mut w = World::new(cfg, 1, pp).unwrap();
+    w.set_threads(threads).unwrap();
+    w.cfg.chunk = 16;
+    floor(&mut w, pp);
+    let mut rng = Rng::new(11);
+    let yaw = UnitQuaternion::from_axis_angle(&V3::z_axis(), std::f64::consts::FRAC_PI_2);
+    for layer in 0..3 {
+        for k in 0..6 {
+            let across = (k as f64 - 2.5) * 1.02 * d;
+            let z = d / 2.0 + layer as f64 * 1.02 * d;
+            let (pos, q) = if layer % 2 == 0 {
+                (V3::new(0.0, across, z), UnitQuaternion::identity())
+            } else {
+                (V3::new(across, 0.0, z), yaw)
+            };
+            let v = V3::new(rng.normal(), rng.normal(), rng.normal()) * 0.05;
+            w.add_body(&rod, 0, pos, q, v);
+        }
+    }
+    w
+}
+
+#[test]
+fn shared_clump_contacts_run_bit_identical_in_serial_and_parallel() {
+    // The shares are computed per body from that body's own rows, so the work split must
+    // not change them; and they must change the run (the option acts).
+    let mut a = rod_pile(1, ClumpContacts::Shared);
+    let mut b = rod_pile(2, ClumpContacts::Shared);
+    let mut c = rod_pile(1, ClumpContacts::Spheres);
+    for w in [&mut a, &mut b, &mut c] {
+        w.run(600).unwrap();
+    }
+    assert_eq!(b.exec.threads(), 2);
+    assert!(same_bodies(&a, &b), "serial and parallel runs differ");
+    assert!(!same_bodies(&a, &c), "the shared contacts changed nothing");
+    // Several sphere pairs between one pair of rods (what the shares act on).
+    let pairs = a.pair_contacts();
+    let body = |i: u32| a.sbody[i as usize];
+    let multi = pairs.iter().any(|p| {
+        pairs
+            .iter()
+            .filter(|q| (body(q.i), body(q.j)) == (body(p.i), body(p.j)))
+            .count()
+            > 1
+    });
+    assert!(
+        multi,
+        "no rod pair touched through more than one sphere pair"
+    );
 }

@@ -27,7 +27,7 @@
 //! wall, and none under an overhang).
 
 use crate::clump::{Rng, SEED_SPHERES, draw_rod, rod_spheres};
-use crate::contact::{CohesiveFriction, RollingArm, RollingLoad, RollingModel};
+use crate::contact::{ClumpContacts, CohesiveFriction, RollingArm, RollingLoad, RollingModel};
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
 use crate::world::{Body, Config, World};
@@ -92,6 +92,10 @@ pub struct HopperCase {
     /// omitted from the serialization when the default, the sphere's radius).
     #[serde(default, skip_serializing_if = "is_default_arm")]
     pub rolling_arm: RollingArm,
+    /// How the sphere-pair contacts between two pellets add up (omitted from the
+    /// serialization when the default, every sphere pair a full contact).
+    #[serde(default, skip_serializing_if = "is_default_clump_contacts")]
+    pub clump_contacts: ClumpContacts,
     /// Multiplier of the paper's rolling friction coefficients (pellet–pellet and
     /// pellet–steel); omitted from the serialization when 1.
     #[serde(default = "one", skip_serializing_if = "is_one")]
@@ -204,6 +208,10 @@ fn is_default_friction(f: &CohesiveFriction) -> bool {
 
 fn is_default_arm(a: &RollingArm) -> bool {
     *a == RollingArm::default()
+}
+
+fn is_default_clump_contacts(m: &ClumpContacts) -> bool {
+    *m == ClumpContacts::default()
 }
 
 fn is_default_rolling_load(f: &RollingLoad) -> bool {
@@ -534,6 +542,7 @@ impl HopperCase {
             fill: FillOrientation::default(),
             rolling: RollingModel::Cdt,
             rolling_arm: RollingArm::Sphere,
+            clump_contacts: ClumpContacts::Spheres,
             rolling_scale: 1.0,
             sliding_scale: [1.0, 1.0],
             baffle_sliding_scale: 1.0,
@@ -700,6 +709,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     cfg.kill_z = -0.05;
     cfg.rolling = case.rolling;
     cfg.rolling_arm = case.rolling_arm;
+    cfg.clump_contacts = case.clump_contacts;
     let mut w = World::new(cfg, 1, pp)?;
     // Lattice fill: layers alternate the pellet axis between x (along the trough) and y.
     let (yb, yg) = (y_back, geo.width);
