@@ -124,6 +124,9 @@ pub enum DemCommand {
         /// Rolling friction form (default: `HeapCase::standard`'s, the hopper's).
         #[arg(long = "rolling", value_enum)]
         rolling: Option<crate::contact::RollingModel>,
+        /// How the sphere contacts between two pellets add up (as for `discharge`).
+        #[arg(long = "clump-contacts", value_enum)]
+        clump_contacts: Option<crate::contact::ClumpContacts>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -559,10 +562,12 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             stiffness_scale,
             cohesion_exponent,
             rolling,
+            clump_contacts,
             threads,
         } => {
             let mut base = HeapCase::standard(&class, surface_energy, seed);
             base.rolling = rolling.unwrap_or(base.rolling);
+            base.clump_contacts = clump_contacts.unwrap_or(base.clump_contacts);
             base.pellets = pellets.unwrap_or(base.pellets);
             base.stiffness_scale = stiffness_scale.unwrap_or(base.stiffness_scale);
             base.cohesion_exponent = cohesion_exponent.unwrap_or(base.cohesion_exponent);

@@ -75,6 +75,15 @@ fn rates_and_bench_flags_parse_as_the_issue_specifies() {
         Cli::try_parse_from(["x", "rates", "--class", "A"]).is_err(),
         "missing --baffle-mm and --out accepted"
     );
+    let r =
+        Cli::try_parse_from(["x", "repose", "--class", "A", "--clump-contacts", "shared"]).unwrap();
+    assert!(matches!(
+        r.args.command,
+        DemCommand::Repose {
+            clump_contacts: Some(dem::contact::ClumpContacts::Shared),
+            ..
+        }
+    ));
 }
 
 fn req(seed: u64) -> RatesRequest {

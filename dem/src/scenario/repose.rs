@@ -82,6 +82,8 @@ pub struct HeapCase {
     /// Rolling friction form (the hopper's representative case's, so that γ is calibrated
     /// with the model the rate table uses).
     pub rolling: RollingModel,
+    /// How the sphere contacts between two pellets add up (the hopper's option).
+    pub clump_contacts: crate::contact::ClumpContacts,
     pub seed: u64,
 }
 
@@ -105,6 +107,7 @@ impl HeapCase {
             stiffness_scale: 0.1,
             cohesion_exponent: 0.0,
             rolling: RollingModel::Cdt,
+            clump_contacts: crate::contact::ClumpContacts::Spheres,
             seed,
         }
     }
@@ -327,6 +330,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     );
     cfg.periodic_x = Some(case.slice);
     cfg.rolling = case.rolling;
+    cfg.clump_contacts = case.clump_contacts;
     cfg.kill_z = -0.02;
     let mut w = World::new(cfg, 1, pp)?;
     w.set_threads(threads)?;
