@@ -3,7 +3,9 @@
 //! friction deceleration (both rolling forms, both loads of a cohesive contact, and both arms
 //! of the directional torque, on a rod's wall contacts and at a pair contact), free rotation of a clump, energy conservation
 //! without damping, bit-identical serial and parallel runs, runs that do not depend on how
-//! they are split into calls, and a snapshot that restores the contact histories. Each runs
+//! they are split into calls, a snapshot that restores the contact histories, and the
+//! shared pellet contacts (`ClumpContacts::Shared`: one contact's force per body pair,
+//! overlap-weighted, serial = parallel). Each runs
 //! in about a second in debug builds.
 
 use dem::V3;
@@ -616,6 +618,15 @@ fn static_force(mode: ClumpContacts, pp: PairParams, place: &dyn Fn(&mut World))
     w.bodies.iter().map(|b| b.force).collect()
 }
 
+/// Class A's pellet solid, sphere radius, six-sphere rod and surface energy.
+fn class_a_rod() -> (Solid, f64, Clump, f64) {
+    let db = MaterialDb::paper();
+    let class = db.class("A").unwrap();
+    let s = class.solid;
+    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
+    (s, class.diameter_mean / 2.0, rod, class.surface_energy)
+}
+
 #[test]
 fn shared_clump_contacts_press_two_parallel_rods_like_one_sphere_pair() {
     // Two six-sphere class-A rods side by side, every sphere of one pressed into its
@@ -623,13 +634,9 @@ fn shared_clump_contacts_press_two_parallel_rods_like_one_sphere_pair() {
     // touch): six equal contacts. Each sphere pair alone must give the Hertz (or JKR) force
     // of one sphere pair, so `Spheres` must press with six of them and `Shared` with one,
     // to rounding (1e-9: the same formula summed in another order).
-    let db = MaterialDb::paper();
-    let class = db.class("A").unwrap();
-    let s = class.solid;
-    let r = class.diameter_mean / 2.0;
-    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
+    let (s, r, rod, gamma_a) = class_a_rod();
     assert_eq!(rod.radii.len(), 6);
-    for gamma in [0.0, class.surface_energy] {
+    for gamma in [0.0, gamma_a] {
         let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.11), gamma);
         let delta = 2e-6;
         let q = UnitQuaternion::identity();
@@ -656,12 +663,8 @@ fn shared_clump_contacts_weight_each_sphere_pair_by_its_overlap_within_its_body_
     // its two overlaps differ, and a second ball touching the rod's far end alone. Under
     // `Shared` the groove ball feels (δ1 F1 + δ2 F2)/(δ1 + δ2) (no cohesion: e = δ), and
     // the lone ball its whole Hertz force: the shares are per body pair, not per rod.
-    let db = MaterialDb::paper();
-    let class = db.class("A").unwrap();
-    let s = class.solid;
-    let r = class.diameter_mean / 2.0;
+    let (s, r, rod, _) = class_a_rod();
     let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.11), 0.0);
-    let rod = Clump::pellet(class.diameter_mean, class.length_mean, s.density);
     let q = UnitQuaternion::identity();
     let (c0, c1) = (rod.offsets[0], rod.offsets[1]);
     let mid = (c0 + c1) / 2.0;
