@@ -193,8 +193,9 @@ impl Ctx<'_> {
 
     /// Per pair slot, the share of its force it carries under [`ClumpContacts::Shared`]:
     /// `e_k / Σ e` over the touching slots between the same two bodies, `e` the overlap
-    /// beyond the pair's breaking overlap (δ for a pair without cohesion); 0 for a slot
-    /// out of contact. All slots between bodies I < J sit in the rows of I's spheres
+    /// beyond the pair's breaking overlap (δ for a pair without cohesion; 0 out of
+    /// contact, where [`Ctx::pair`] gives no force whatever the share; 1 where `Σ e` is 0).
+    /// All slots between bodies I < J sit in the rows of I's spheres
     /// (pairs are stored at their lower sphere, bodies own contiguous sphere runs), so
     /// each body's rows are one independent work item.
     fn shares(
