@@ -127,6 +127,24 @@ pub enum DemCommand {
         /// How the sphere contacts between two pellets add up (as for `discharge`).
         #[arg(long = "clump-contacts", value_enum)]
         clump_contacts: Option<crate::contact::ClumpContacts>,
+        /// The heap's size: `standard` (the documented 40 mm slice, 120 mm base, shear
+        /// moduli × 0.1) or `large` (scaled to the class's pellet length L: base 15 L, slice
+        /// 5 L, column 5 L, the paper's stiffness; `HeapCase::large`). The options below
+        /// override single fields of either.
+        #[arg(long = "heap", value_enum, default_value_t = HeapSize::Standard)]
+        heap: HeapSize,
+        /// Periodic slice length along the base's edge, mm.
+        #[arg(long = "slice-mm")]
+        slice_mm: Option<f64>,
+        /// Width of the base plate, mm (the heap's toes sit on its rims).
+        #[arg(long = "base-mm")]
+        base_mm: Option<f64>,
+        /// Width of the central column between the two lifted walls, mm.
+        #[arg(long = "column-mm")]
+        column_mm: Option<f64>,
+        /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
+        #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
+        sliding_scale: Option<Vec<f64>>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -208,6 +226,32 @@ pub struct CaseArgs {
 }
 
 /// The command-line spelling of a value of a clap value enum.
+/// `--sliding-scale K` or `PP,STEEL` as the two multipliers `[pellet–pellet, pellet–steel]`.
+fn sliding_pair(v: &[f64]) -> Result<[f64; 2], DemError> {
+    if let Some(k) = v.iter().find(|k| !(k.is_finite() && **k >= 0.0)) {
+        return Err(DemError::Config(format!(
+            "--sliding-scale must be at least 0, got {k}"
+        )));
+    }
+    match *v {
+        [k] => Ok([k, k]),
+        [pp, steel] => Ok([pp, steel]),
+        _ => Err(DemError::Config(format!(
+            "--sliding-scale takes K or PP,STEEL (one or two numbers), got {} numbers",
+            v.len()
+        ))),
+    }
+}
+
+/// The heap sizes of `dem repose --heap`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum HeapSize {
+    /// `HeapCase::standard`.
+    Standard,
+    /// `HeapCase::large`.
+    Large,
+}
+
 fn enum_name<T: clap::ValueEnum>(v: &T) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_string())
@@ -342,19 +386,7 @@ impl CaseArgs {
             c.rolling_scale = k;
         }
         if let Some(v) = &self.sliding_scale {
-            for &k in v {
-                non_negative("sliding-scale", Some(k))?;
-            }
-            c.sliding_scale = match v[..] {
-                [k] => [k, k],
-                [pp, steel] => [pp, steel],
-                _ => {
-                    return Err(DemError::Config(format!(
-                        "--sliding-scale takes K or PP,STEEL (one or two numbers), got {} numbers",
-                        v.len()
-                    )));
-                }
-            };
+            c.sliding_scale = sliding_pair(v)?;
         }
         if let Some(k) = non_negative("baffle-sliding-scale", self.baffle_sliding_scale)? {
             c.baffle_sliding_scale = k;
@@ -563,16 +595,47 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             cohesion_exponent,
             rolling,
             clump_contacts,
+            heap,
+            slice_mm,
+            base_mm,
+            column_mm,
+            sliding_scale,
             threads,
         } => {
-            let mut base = HeapCase::standard(&class, surface_energy, seed);
+            let mut base = match heap {
+                HeapSize::Standard => HeapCase::standard(&class, surface_energy, seed),
+                HeapSize::Large => HeapCase::large(&class, surface_energy, seed)?,
+            };
+            for (flag, v, field, per_mm) in [
+                ("slice-mm", slice_mm, &mut base.slice, 1e-3),
+                ("base-mm", base_mm, &mut base.base_half_width, 0.5e-3),
+                ("column-mm", column_mm, &mut base.column_width, 1e-3),
+            ] {
+                if let Some(mm) = v {
+                    if !(mm.is_finite() && mm > 0.0) {
+                        return Err(DemError::Config(format!(
+                            "--{flag} must be a positive number, got {mm}"
+                        )));
+                    }
+                    *field = mm * per_mm;
+                }
+            }
+            if let Some(v) = &sliding_scale {
+                base.sliding_scale = sliding_pair(v)?;
+            }
             base.rolling = rolling.unwrap_or(base.rolling);
             base.clump_contacts = clump_contacts.unwrap_or(base.clump_contacts);
             base.pellets = pellets.unwrap_or(base.pellets);
             base.stiffness_scale = stiffness_scale.unwrap_or(base.stiffness_scale);
             base.cohesion_exponent = cohesion_exponent.unwrap_or(base.cohesion_exponent);
             match target_deg {
-                None => println!("{}", to_json(&repose::run(&base, threads)?)),
+                None => println!(
+                    "{}",
+                    to_json(&repose::HeapRun {
+                        heap: repose::run(&base, threads)?,
+                        case: base,
+                    })
+                ),
                 Some(t) => println!(
                     "{}",
                     to_json(&repose::calibrate(&base, t, 0.0, 0.5, 6, threads)?)

@@ -86,6 +86,60 @@ fn rates_and_bench_flags_parse_as_the_issue_specifies() {
     ));
 }
 
+#[test]
+fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
+    let r = Cli::try_parse_from([
+        "x",
+        "repose",
+        "--class",
+        "C",
+        "--heap",
+        "large",
+        "--base-mm",
+        "300",
+        "--sliding-scale",
+        "0.5,1.5",
+    ])
+    .unwrap();
+    assert!(matches!(
+        &r.args.command,
+        DemCommand::Repose {
+            heap: dem::cli::HeapSize::Large,
+            base_mm: Some(b),
+            sliding_scale: Some(k),
+            ..
+        } if *b == 300.0 && k[..] == [0.5, 1.5]
+    ));
+    // Each bad value is refused with the flag's name, before a heap is formed (these
+    // return at once; a heap would take minutes).
+    for (args, needle) in [
+        (
+            vec!["--base-mm=-3"],
+            "--base-mm must be a positive number, got -3",
+        ),
+        (
+            vec!["--slice-mm", "0"],
+            "--slice-mm must be a positive number, got 0",
+        ),
+        (vec!["--sliding-scale", "1,2,3"], "got 3 numbers"),
+        (
+            vec!["--sliding-scale=-1"],
+            "--sliding-scale must be at least 0, got -1",
+        ),
+        // A base narrower than the column is the heap case's own check.
+        (vec!["--base-mm", "20"], "column"),
+    ] {
+        let cli = Cli::try_parse_from(
+            ["x", "repose", "--class", "C", "--heap", "large"]
+                .into_iter()
+                .chain(args.iter().copied()),
+        )
+        .unwrap();
+        let e = dem::cli::run(cli.args).unwrap_err().to_string();
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
+}
+
 fn req(seed: u64) -> RatesRequest {
     RatesRequest {
         classes: vec!["A".into(), "C".into()],

@@ -84,6 +84,9 @@ pub struct HeapCase {
     pub rolling: RollingModel,
     /// How the sphere contacts between two pellets add up (the hopper's option).
     pub clump_contacts: crate::contact::ClumpContacts,
+    /// Multipliers of the pellet–pellet and pellet–steel sliding friction of materials.csv
+    /// (as the hopper case's `sliding_scale`; `[1, 1]` = the paper's).
+    pub sliding_scale: [f64; 2],
     pub seed: u64,
 }
 
@@ -108,9 +111,50 @@ impl HeapCase {
             cohesion_exponent: 0.0,
             rolling: RollingModel::Cdt,
             clump_contacts: crate::contact::ClumpContacts::Spheres,
+            sliding_scale: [1.0, 1.0],
             seed,
         }
     }
+
+    /// A heap scaled to the class's pellet length L (the standard heap is 7 lengths of
+    /// class A wide and 2.3 long, so its flanks are a few rods long and carry cliffs of
+    /// interlocked rods): base 15 L wide with a rim of one pellet diameter, slice 5 L,
+    /// column 5 L wide, at the paper's stiffness (`stiffness_scale` 1). The column holds
+    /// 1.3 × the pellets of a 40° heap on the base at the class's bulk density, so the heap's
+    /// height is set by its angle up to 40° (steeper heaps are cut by the column's content
+    /// and the run says so: their flanks reach the crest). Class C's heap is about 1600
+    /// pellets, class A's about 7400 (with its smaller time step, ≈ 9× C's cost).
+    pub fn large(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
+        let db = MaterialDb::paper();
+        let c = db.class(class)?;
+        let l = c.length_mean;
+        let b = 7.5 * l;
+        let slice = 5.0 * l;
+        let volume = std::f64::consts::FRAC_PI_4 * c.diameter_mean.powi(2) * l;
+        let solid_fraction = c.bulk_density / c.solid.density;
+        let heap_volume = b * b * LARGE_FILL_ANGLE_DEG.to_radians().tan() * slice;
+        let pellets = (1.3 * heap_volume * solid_fraction / volume).ceil() as usize;
+        Ok(HeapCase {
+            pellets,
+            slice,
+            base_half_width: b,
+            rim_height: c.diameter_mean,
+            column_width: 5.0 * l,
+            stiffness_scale: 1.0,
+            ..Self::standard(class, surface_energy, seed)
+        })
+    }
+}
+
+/// The heap angle whose volume [`HeapCase::large`] fills (with 30 % to spare).
+pub const LARGE_FILL_ANGLE_DEG: f64 = 40.0;
+
+/// A heap with the case that formed it (what `dem repose` prints).
+#[derive(Debug, Clone, Serialize)]
+pub struct HeapRun {
+    pub case: HeapCase,
+    #[serde(flatten)]
+    pub heap: Heap,
 }
 
 /// Straight-line fit of one flank.
@@ -238,6 +282,16 @@ fn check(case: &HeapCase) -> Result<(), DemError> {
             )));
         }
     }
+    if !case
+        .sliding_scale
+        .iter()
+        .all(|k| k.is_finite() && *k >= 0.0)
+    {
+        return Err(DemError::Config(format!(
+            "heap case: sliding_scale must be two numbers ≥ 0, got {:?}",
+            case.sliding_scale
+        )));
+    }
     if !(case.surface_energy.is_finite() && case.surface_energy >= 0.0) {
         return Err(DemError::Config(format!(
             "heap case: surface_energy must be ≥ 0, got {}",
@@ -268,13 +322,15 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
-    let (pp, pw) = super::pellet_pairs_scaled(
+    let (mut pp, mut pw) = super::pellet_pairs_scaled(
         &db,
         class,
         case.stiffness_scale,
         case.surface_energy,
         case.cohesion_exponent,
     );
+    pp.friction *= case.sliding_scale[0];
+    pw.friction *= case.sliding_scale[1];
     let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
     let l_max = class.length_mean + 3.0 * class.length_sd;
     if case.slice < 2.0 * l_max {
@@ -642,6 +698,55 @@ pub fn band(curve: &[(f64, f64)], target_deg: f64, tol: f64) -> Vec<(f64, f64)> 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The large heap is measured in the class's own pellet lengths, at the paper's
+    /// stiffness, and its column holds a 40° heap on its base with 30 % to spare (the heap's
+    /// cross-section b² tan 40° times the slice, at the class's bulk density).
+    #[test]
+    fn large_heap_scales_with_the_pellet_and_fills_a_40_degree_heap() {
+        let db = MaterialDb::paper();
+        for class in ["A", "B", "C"] {
+            let c = db.class(class).unwrap();
+            let h = HeapCase::large(class, 0.22, 3).unwrap();
+            let l = c.length_mean;
+            assert!((2.0 * h.base_half_width / l - 15.0).abs() < 1e-12, "{h:?}");
+            assert!((h.slice / l - 5.0).abs() < 1e-12 && (h.column_width / l - 5.0).abs() < 1e-12);
+            assert_eq!(
+                (h.stiffness_scale, h.surface_energy, h.seed),
+                (1.0, 0.22, 3)
+            );
+            assert_eq!(h.rim_height, c.diameter_mean);
+            let bulk = h.pellets as f64 * std::f64::consts::FRAC_PI_4 * c.diameter_mean.powi(2) * l
+                / (c.bulk_density / c.solid.density);
+            let heap = h.base_half_width.powi(2) * 40f64.to_radians().tan() * h.slice;
+            assert!(
+                (1.3..1.31).contains(&(bulk / heap)),
+                "{class}: {}",
+                bulk / heap
+            );
+            check(&h).unwrap();
+        }
+        // Class C's coarse rods: about 1600 pellets; class A's fine ones about 4.5 × that.
+        let (a, c) = (
+            HeapCase::large("A", 0.15, 1).unwrap().pellets,
+            HeapCase::large("C", 0.22, 1).unwrap().pellets,
+        );
+        assert!(
+            (1500..1750).contains(&c) && (4.0..5.0).contains(&(a as f64 / c as f64)),
+            "{a} {c}"
+        );
+        assert!(HeapCase::large("D", 0.1, 1).is_err());
+        let bad = HeapCase {
+            sliding_scale: [1.0, -0.5],
+            ..HeapCase::standard("A", 0.0, 1)
+        };
+        assert!(
+            check(&bad)
+                .unwrap_err()
+                .to_string()
+                .contains("sliding_scale")
+        );
+    }
 
     /// A synthetic symmetric heap of 30° on a 120 mm base, with a flat crest and the toe
     /// against the rim: both flanks must fit 30° exactly (R² = 1), and the fit range must
