@@ -129,7 +129,7 @@ pub enum DemCommand {
         clump_contacts: Option<crate::contact::ClumpContacts>,
         /// The heap's size: `standard` (the documented 40 mm slice, 120 mm base, shear
         /// moduli × 0.1) or `large` (scaled to the class's pellet length L: base 15 L, slice
-        /// 5 L, column 5 L, the paper's stiffness; `HeapCase::large`). The options below
+        /// 5 L, column 8 L, the paper's stiffness; `HeapCase::large`). The options below
         /// override single fields of either.
         #[arg(long = "heap", value_enum, default_value_t = HeapSize::Standard)]
         heap: HeapSize,

@@ -119,11 +119,12 @@ impl HeapCase {
     /// A heap scaled to the class's pellet length L (the standard heap is 7 lengths of
     /// class A wide and 2.3 long, so its flanks are a few rods long and carry cliffs of
     /// interlocked rods): base 15 L wide with a rim of one pellet diameter, slice 5 L,
-    /// column 5 L wide, at the paper's stiffness (`stiffness_scale` 1). The column holds
-    /// 1.3 × the pellets of a 40° heap on the base at the class's bulk density, so the heap's
-    /// height is set by its angle up to 40° (steeper heaps are cut by the column's content
-    /// and the run says so: their flanks reach the crest). Class C's heap is about 1600
-    /// pellets, class A's about 7400 (with its smaller time step, ≈ 9× C's cost).
+    /// column 8 L wide, at the paper's stiffness (`stiffness_scale` 1). The column holds
+    /// 1.3 × the pellets of a [`LARGE_FILL_ANGLE_DEG`] heap on the base at the class's bulk
+    /// density, so the heap's height is set by its angle up to that angle (a steeper heap
+    /// keeps nearly the whole column and is flagged `content_limited`). Class C's heap is
+    /// about 2300 pellets, class A's about 4.5 × that (with its smaller time step, ≈ 9× C's
+    /// cost).
     pub fn large(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
         let db = MaterialDb::paper();
         let c = db.class(class)?;
@@ -139,7 +140,7 @@ impl HeapCase {
             slice,
             base_half_width: b,
             rim_height: c.diameter_mean,
-            column_width: 5.0 * l,
+            column_width: 8.0 * l,
             stiffness_scale: 1.0,
             ..Self::standard(class, surface_energy, seed)
         })
@@ -147,7 +148,10 @@ impl HeapCase {
 }
 
 /// The heap angle whose volume [`HeapCase::large`] fills (with 30 % to spare).
-pub const LARGE_FILL_ANGLE_DEG: f64 = 40.0;
+pub const LARGE_FILL_ANGLE_DEG: f64 = 50.0;
+/// A heap that keeps this fraction of the column's pellets on its base is limited by the
+/// column's content (a heap at the fill angle keeps 1/1.3 ≈ 77 % of [`HeapCase::large`]'s).
+pub const CONTENT_LIMIT: f64 = 0.95;
 
 /// A heap with the case that formed it (what `dem repose` prints).
 #[derive(Debug, Clone, Serialize)]
@@ -179,6 +183,10 @@ pub struct Heap {
     pub height: f64,
     /// Pellets left on the base.
     pub pellets_on_base: usize,
+    /// The heap kept at least [`CONTENT_LIMIT`] of the column's pellets: it shed almost
+    /// nothing, so its height (and perhaps its flanks) were set by how much the column
+    /// held, not by its angle. [`calibrate`] refuses such a heap.
+    pub content_limited: bool,
     /// (y, top height above the base) of every bin.
     pub profile: Vec<(f64, f64)>,
     /// Simulated time, s, and wall-clock time, s.
@@ -518,6 +526,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         .count();
     Ok(Heap {
         angle_deg: 0.5 * (left.angle_deg + right.angle_deg),
+        content_limited: pellets_on_base as f64 >= CONTENT_LIMIT * case.pellets as f64,
         height: profile.iter().map(|q| q.1).fold(0.0, f64::max),
         left,
         right,
@@ -652,9 +661,23 @@ pub fn calibrate(
             },
             threads,
         )
-        .map(|h| h.angle_deg)
+        .and_then(|h| measured_angle(&h, g))
     };
     calibrate_with(&mut f, target_deg, lo, hi, max_iter)
+}
+
+/// The heap's angle, or an error when the heap is [`Heap::content_limited`] (its angle
+/// would say how much the column held, not the surface energy `g` it ran at).
+pub fn measured_angle(h: &Heap, g: f64) -> Result<f64, DemError> {
+    if h.content_limited {
+        return Err(DemError::Config(format!(
+            "heap at γ = {g} J/m² kept {} pellets on its base, {:.0} % or more of the column:              its shape is the column's content, not its angle ({:.1}°); use a larger column",
+            h.pellets_on_base,
+            CONTENT_LIMIT * 100.0,
+            h.angle_deg
+        )));
+    }
+    Ok(h.angle_deg)
 }
 
 /// The γ intervals on which the piecewise-linear curve through `curve` (γ, angle), sorted by
@@ -700,17 +723,17 @@ mod tests {
     use super::*;
 
     /// The large heap is measured in the class's own pellet lengths, at the paper's
-    /// stiffness, and its column holds a 40° heap on its base with 30 % to spare (the heap's
+    /// stiffness, and its column holds a 50° heap on its base with 30 % to spare (the heap's
     /// cross-section b² tan 40° times the slice, at the class's bulk density).
     #[test]
-    fn large_heap_scales_with_the_pellet_and_fills_a_40_degree_heap() {
+    fn large_heap_scales_with_the_pellet_and_fills_a_50_degree_heap() {
         let db = MaterialDb::paper();
         for class in ["A", "B", "C"] {
             let c = db.class(class).unwrap();
             let h = HeapCase::large(class, 0.22, 3).unwrap();
             let l = c.length_mean;
             assert!((2.0 * h.base_half_width / l - 15.0).abs() < 1e-12, "{h:?}");
-            assert!((h.slice / l - 5.0).abs() < 1e-12 && (h.column_width / l - 5.0).abs() < 1e-12);
+            assert!((h.slice / l - 5.0).abs() < 1e-12 && (h.column_width / l - 8.0).abs() < 1e-12);
             assert_eq!(
                 (h.stiffness_scale, h.surface_energy, h.seed),
                 (1.0, 0.22, 3)
@@ -718,7 +741,7 @@ mod tests {
             assert_eq!(h.rim_height, c.diameter_mean);
             let bulk = h.pellets as f64 * std::f64::consts::FRAC_PI_4 * c.diameter_mean.powi(2) * l
                 / (c.bulk_density / c.solid.density);
-            let heap = h.base_half_width.powi(2) * 40f64.to_radians().tan() * h.slice;
+            let heap = h.base_half_width.powi(2) * 50f64.to_radians().tan() * h.slice;
             assert!(
                 (1.3..1.31).contains(&(bulk / heap)),
                 "{class}: {}",
@@ -726,13 +749,13 @@ mod tests {
             );
             check(&h).unwrap();
         }
-        // Class C's coarse rods: about 1600 pellets; class A's fine ones about 4.5 × that.
+        // Class C's coarse rods: about 2300 pellets; class A's fine ones about 4.5 × that.
         let (a, c) = (
             HeapCase::large("A", 0.15, 1).unwrap().pellets,
             HeapCase::large("C", 0.22, 1).unwrap().pellets,
         );
         assert!(
-            (1500..1750).contains(&c) && (4.0..5.0).contains(&(a as f64 / c as f64)),
+            (2200..2450).contains(&c) && (4.0..5.0).contains(&(a as f64 / c as f64)),
             "{a} {c}"
         );
         assert!(HeapCase::large("D", 0.1, 1).is_err());
@@ -746,6 +769,36 @@ mod tests {
                 .to_string()
                 .contains("sliding_scale")
         );
+    }
+
+    /// A heap that kept nearly its whole column is refused by the calibration's angle, with
+    /// the numbers that say why; one that shed its excess is measured.
+    #[test]
+    fn a_content_limited_heap_has_no_angle_for_the_calibration() {
+        let flank = FlankFit {
+            angle_deg: 46.0,
+            r2: 0.98,
+            rms: 0.003,
+            bins: 10,
+        };
+        let mut h = Heap {
+            angle_deg: 46.0,
+            left: flank.clone(),
+            right: flank,
+            height: 0.11,
+            pellets_on_base: 2300,
+            content_limited: true,
+            profile: vec![],
+            sim_time: 2.0,
+            wall_s: 1.0,
+        };
+        let e = measured_angle(&h, 0.22).unwrap_err().to_string();
+        assert!(
+            e.contains("γ = 0.22") && e.contains("2300 pellets") && e.contains("95 %"),
+            "{e}"
+        );
+        h.content_limited = false;
+        assert_eq!(measured_angle(&h, 0.22).unwrap(), 46.0);
     }
 
     /// A synthetic symmetric heap of 30° on a 120 mm base, with a flat crest and the toe
