@@ -43,6 +43,10 @@ pub enum DemError {
     Stl { path: String, problem: String },
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// A heap test whose column still stands after its walls were lifted (too cohesive for
+    /// the test to measure an angle).
+    #[error("heap did not form: {0}")]
+    HeapStands(String),
     #[error("unknown pellet class `{0}` (known: A, B, C)")]
     UnknownClass(String),
     #[error("simulation became unstable at step {step}: {problem}")]

@@ -10,7 +10,7 @@
 
 use dem::DemError;
 use dem::scenario::hopper::{self, HopperCase};
-use dem::scenario::repose::{self, HeapCase};
+use dem::scenario::repose::{self, HeapCase, Reading};
 use dem::scenario::slot::{self, SlotCase};
 
 /// Paper Table 3 (discharge_63deg.csv): (class, baffle, kg/s, clogged).
@@ -272,70 +272,104 @@ fn slot_orifice_follows_beverloo_with_published_k_and_c() {
 }
 
 #[test]
-#[ignore = "slow: 8 to 20 fixed-base heaps of 1100 class-A pellets on one thread, 1.5 to 5.5 minutes each in release (23 minutes, failing, in docs/validation.md)"]
+#[ignore = "slow: 10 to 22 large fixed-base heaps of 2317 class-C pellets at the paper's stiffness, two at a time on two threads, 5 to 8 minutes each in release (docs/validation.md)"]
 fn repose_calibration_recovers_a_known_surface_energy() {
     // Self-consistency (the paper prints no measured angle): "the angle" at a γ is the mean
-    // of the standard heap's angle over seeds 1 and 2, and the target is that angle at
-    // γ = 0.15 J/m². The curve at γ = 0, 0.15, 0.3, 0.5 gives the γ band whose angles are
-    // within 5 % of the target; regula falsi from [0, 0.5] (its ends are the curve's heaps)
-    // must return a γ whose angle is within 5 % and which lies in that band. The angle
-    // identifies γ only if every γ of the curve forms a heap, the two seeds agree within
-    // the 5 % band at every γ (else the 5 % is below the heap's own noise) and the band is
-    // one interval strictly inside the bracket (neither γ = 0 nor γ = 0.5 within 5 %).
+    // of the large class-C heap's angle (`HeapCase::large`: base 15 pellet lengths, the
+    // paper's stiffness; the paper calibrates on class C) over seeds 1 and 2, and the target
+    // is that angle at γ = 0.11 J/m² (the paper's 0.22 for C, read with the pull-off
+    // 3/2 π γ R* of its package's manual, is our 0.11: docs/validation.md). The curve
+    // `CURVE_G` gives the γ band whose angles are within 5 % of the target; regula falsi
+    // from the seed's [0, 0.5] (its ends are the curve's heaps) must return a γ whose angle
+    // is within 5 % and which lies in that band. The angle identifies γ only if every γ up
+    // to the target forms a heap that shed its excess (above it, both seeds may be steeper
+    // than the heap measures: the calibration bisects towards such an end), the two seeds
+    // agree within the 5 % band at every measured γ (else the 5 % is below the heap's own
+    // noise) and the band is one resolved interval strictly inside the bracket (neither
+    // γ = 0 nor γ = 0.5 within 5 %).
     use std::collections::BTreeMap;
     use std::sync::Mutex;
-    let memo: Mutex<BTreeMap<(u64, u64), Result<f64, String>>> = Mutex::new(BTreeMap::new());
-    let heap = |g: f64, seed: u64| -> Result<f64, String> {
+    const TARGET_G: f64 = 0.11;
+    const CURVE_G: [f64; 5] = [0.0, 0.055, TARGET_G, 0.22, 0.5];
+    let memo: Mutex<BTreeMap<(u64, u64), Result<Reading, String>>> = Mutex::new(BTreeMap::new());
+    let heap = |g: f64, seed: u64| -> Result<Reading, String> {
         let key = (g.to_bits(), seed);
         if let Some(r) = memo.lock().unwrap().get(&key) {
             return r.clone();
         }
-        let r = match repose::run(&HeapCase::standard("A", g, seed), 1) {
-            Ok(h) => {
-                eprintln!(
-                    "γ = {g:.3} seed {seed}: {:.2}° (left {:.2}° R² {:.3}, right {:.2}° R² \
-                     {:.3}; {:.1} mm high, {} pellets on the base; {:.2} s simulated, {:.0} s \
-                     wall)",
-                    h.angle_deg,
-                    h.left.angle_deg,
-                    h.left.r2,
-                    h.right.angle_deg,
-                    h.right.r2,
-                    h.height * 1e3,
-                    h.pellets_on_base,
-                    h.sim_time,
-                    h.wall_s
-                );
-                Ok(h.angle_deg)
-            }
-            Err(e) => {
-                eprintln!("γ = {g:.3} seed {seed}: {e}");
-                Err(format!("γ = {g} seed {seed}: {e}"))
-            }
-        };
+        let r = repose::run(&HeapCase::large("C", g, seed).unwrap(), 1).inspect(|h| {
+            eprintln!(
+                "γ = {g:.3} seed {seed}: {:.2}° (left {:.2}° R² {:.3}, right {:.2}° R² {:.3}; \
+                 cone {:.2}°; {:.1} mm high, {} pellets on the base{}; {:.2} s simulated, \
+                 {:.0} s wall)",
+                h.angle_deg,
+                h.left.angle_deg,
+                h.left.r2,
+                h.right.angle_deg,
+                h.right.r2,
+                h.cone_angle_deg,
+                h.height * 1e3,
+                h.pellets_on_base,
+                if h.content_limited {
+                    ", content-limited"
+                } else {
+                    ""
+                },
+                h.sim_time,
+                h.wall_s
+            );
+        });
+        let r = repose::reading(r, g).map_err(|e| {
+            eprintln!("γ = {g:.3} seed {seed}: {e}");
+            format!("γ = {g} seed {seed}: {e}")
+        });
         memo.lock().unwrap().insert(key, r.clone());
         r
     };
-    let mean_angle = |g: f64| -> Result<(f64, f64), String> {
-        let (a, b) = (heap(g, 1)?, heap(g, 2)?);
-        Ok((0.5 * (a + b), (a - b).abs()))
+    // The two seeds of a γ run side by side (each heap on one thread, as the CLI runs it,
+    // so the heaps are bit-identical to `dem repose --heap large`'s).
+    // Ok(Some((mean, spread))), Ok(None) when both seeds are steeper than the heap measures.
+    let mean_angle = |g: f64| -> Result<Option<(f64, f64)>, String> {
+        let (a, b) = std::thread::scope(|s| {
+            let second = s.spawn(|| heap(g, 2));
+            (heap(g, 1), second.join().unwrap())
+        });
+        match (a?, b?) {
+            (Reading::Angle(a), Reading::Angle(b)) => Ok(Some((0.5 * (a + b), (a - b).abs()))),
+            (Reading::Steeper(_), Reading::Steeper(_)) => Ok(None),
+            (x, y) => Err(format!(
+                "γ = {g}: one seed has an angle, the other is steeper than measurable \
+                 ({x:?}, {y:?})"
+            )),
+        }
     };
     let mut failures = Vec::new();
     let mut curve: Vec<(f64, f64)> = Vec::new();
     let mut spread: Vec<(f64, f64)> = Vec::new();
-    for g in [0.0, 0.15, 0.3, 0.5] {
+    // γ above which both seeds were steeper than the heap measures (the curve stops there).
+    let mut steep_from = None;
+    for g in CURVE_G {
         match mean_angle(g) {
-            Ok((a, d)) => {
+            Ok(Some((a, d))) => {
                 curve.push((g, a));
                 spread.push((g, d));
             }
-            // A heap that does not form (the column stands, or a flank cannot be fitted)
-            // is a failure of the test, not a point of the curve.
+            // Both seeds too steep to measure: fine above the target (the calibration
+            // bisects towards such an end), a failure at or below it.
+            Ok(None) if g > TARGET_G => {
+                steep_from.get_or_insert(g);
+            }
+            Ok(None) => failures.push(format!("γ = {g}: no angle at or below the target γ")),
+            // A heap that does not form in one seed only, or a flank that cannot be
+            // fitted, is a failure of the test, not a point of the curve.
             Err(e) => failures.push(format!("no angle: {e}")),
         }
     }
-    let Some(&(_, target)) = curve.iter().find(|p| p.0 == 0.15) else {
-        panic!("no angle at the target γ = 0.15: {}", failures.join("\n"));
+    let Some(&(_, target)) = curve.iter().find(|p| p.0 == TARGET_G) else {
+        panic!(
+            "no angle at the target γ = {TARGET_G}: {}",
+            failures.join("\n")
+        );
     };
     let tol = repose::TOLERANCE * target;
     let band = repose::band(&curve, target, repose::TOLERANCE);
@@ -363,7 +397,21 @@ fn repose_calibration_recovers_a_known_surface_energy() {
             band.len()
         ));
     }
-    let mut f = |g: f64| mean_angle(g).map(|p| p.0).map_err(DemError::Config);
+    if let (Some(&(g_last, a_last)), Some(g_steep)) = (curve.last(), steep_from)
+        && (a_last / target - 1.0).abs() <= repose::TOLERANCE
+    {
+        failures.push(format!(
+            "the 5 % band's upper end is not resolved: γ = {g_last} is still within 5 % \
+             ({a_last:.2}°) and γ = {g_steep} is steeper than measurable"
+        ));
+    }
+    let mut f = |g: f64| match mean_angle(g) {
+        Ok(Some((a, _))) => Ok(Reading::Angle(a)),
+        Ok(None) => Ok(Reading::Steeper(format!(
+            "γ = {g}: both seeds steeper than measurable"
+        ))),
+        Err(e) => Err(DemError::Config(e)),
+    };
     let cal = repose::calibrate_with(&mut f, target, 0.0, 0.5, 6);
     eprintln!("calibration: {cal:?}");
     match cal {

@@ -181,6 +181,10 @@ pub struct Heap {
     pub right: FlankFit,
     /// Peak height above the base plate, m.
     pub height: f64,
+    /// The fixed-base cone angle atan(H / b): H the mean height of the highest bins that
+    /// span one pellet length (the crest, less one bin's noise), b the base's half-width. A
+    /// second reading of the same heap, which sees its height and not its flanks' shape.
+    pub cone_angle_deg: f64,
     /// Pellets left on the base.
     pub pellets_on_base: usize,
     /// The heap kept at least [`CONTENT_LIMIT`] of the column's pellets: it shed almost
@@ -192,6 +196,16 @@ pub struct Heap {
     /// Simulated time, s, and wall-clock time, s.
     pub sim_time: f64,
     pub wall_s: f64,
+}
+
+/// The fixed-base cone angle of a profile binned at `bin` over a base of half-width `b`:
+/// atan(H / b), H the mean of the highest ⌈`crest` / `bin`⌉ bins.
+pub fn cone_angle(profile: &[(f64, f64)], b: f64, crest: f64, bin: f64) -> f64 {
+    let mut h: Vec<f64> = profile.iter().map(|q| q.1).collect();
+    h.sort_by(|x, y| y.total_cmp(x));
+    let n = ((crest / bin).ceil() as usize).clamp(1, h.len().max(1));
+    let top = h.iter().take(n).sum::<f64>() / n as f64;
+    (top / b).atan().to_degrees()
 }
 
 /// Least-squares line through `p`: (slope, intercept, R², RMS residual).
@@ -507,8 +521,8 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     let profile = surface_profile(&w, b, class.diameter_mean);
     let peak = profile.iter().map(|q| q.1).fold(0.0, f64::max);
     if peak > 0.8 * column_top {
-        return Err(DemError::Config(format!(
-            "heap did not form: the column still stands {:.1} mm high after the walls were \
+        return Err(DemError::HeapStands(format!(
+            "the column still stands {:.1} mm high after the walls were \
              lifted (settled column {:.1} mm; class {}, γ = {} J/m², stiffness × {}, seed {})",
             peak * 1e3,
             column_top * 1e3,
@@ -519,6 +533,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         )));
     }
     let (left, right) = fit_flanks(&profile, FIT_LO, FIT_HI)?;
+    let cone_angle_deg = cone_angle(&profile, b, class.length_mean, class.diameter_mean);
     let pellets_on_base = w
         .bodies
         .iter()
@@ -527,6 +542,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     Ok(Heap {
         angle_deg: 0.5 * (left.angle_deg + right.angle_deg),
         content_limited: pellets_on_base as f64 >= CONTENT_LIMIT * case.pellets as f64,
+        cone_angle_deg,
         height: profile.iter().map(|q| q.1).fold(0.0, f64::max),
         left,
         right,
@@ -538,10 +554,14 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
 }
 
 /// One evaluated point of a calibration.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CalPoint {
     pub surface_energy: f64,
-    pub angle_deg: f64,
+    /// The heap's angle; `None` when it was steeper than the test measures (see `steeper`).
+    pub angle_deg: Option<f64>,
+    /// Why the heap had no angle ([`Reading::Steeper`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub steeper: Option<String>,
 }
 
 /// Result of a calibration: the accepted γ and its angle, and every heap evaluated in order.
@@ -556,10 +576,13 @@ pub struct Calibration {
 /// Regula falsi (Illinois variant) of γ in [lo, hi] on `angle(γ) − target`: evaluates both
 /// ends, then the secant root of the current bracket, halving the weight of an end that is
 /// kept twice, until a heap is within [`TOLERANCE`] of `target_deg` (an end may be that heap).
-/// Errors when the bracket's angles do not straddle the target or after `max_iter` heaps
+/// A heap steeper than the test measures ([`Reading::Steeper`]) counts as above the target:
+/// it may be the upper end of the bracket, and while an end has no angle the next γ is the
+/// bracket's midpoint (bisection). Errors when the bracket's angles do not straddle the
+/// target, when its lower end is already steeper than measurable, or after `max_iter` heaps
 /// beyond the two ends, naming the closest one.
 pub fn calibrate_with(
-    angle: &mut dyn FnMut(f64) -> Result<f64, DemError>,
+    angle: &mut dyn FnMut(f64) -> Result<Reading, DemError>,
     target_deg: f64,
     lo: f64,
     hi: f64,
@@ -571,71 +594,100 @@ pub fn calibrate_with(
         )));
     }
     let mut evaluated = Vec::new();
-    let mut eval = |g: f64, ev: &mut Vec<CalPoint>| -> Result<f64, DemError> {
-        let a = angle(g)?;
+    // The angle − target of a heap, None when steeper than measurable (counted above).
+    let mut eval = |g: f64, ev: &mut Vec<CalPoint>| -> Result<Option<f64>, DemError> {
+        let (a, steeper) = match angle(g)? {
+            Reading::Angle(a) => (Some(a), None),
+            Reading::Steeper(why) => (None, Some(why)),
+        };
         ev.push(CalPoint {
             surface_energy: g,
             angle_deg: a,
+            steeper,
         });
-        Ok(a)
+        Ok(a.map(|a| a - target_deg))
     };
-    let within = |a: f64| (a - target_deg).abs() <= TOLERANCE * target_deg;
-    let done = |g: f64, a: f64, ev: Vec<CalPoint>| Calibration {
+    let within = |f: Option<f64>| f.is_some_and(|f| f.abs() <= TOLERANCE * target_deg);
+    let done = |g: f64, f: Option<f64>, ev: Vec<CalPoint>| Calibration {
         surface_energy: g,
-        angle_deg: a,
+        angle_deg: f.unwrap_or(f64::NAN) + target_deg,
         target_deg,
         evaluated: ev,
     };
     let (mut a, mut b) = (lo, hi);
-    let fa_angle = eval(a, &mut evaluated)?;
-    let fb_angle = eval(b, &mut evaluated)?;
-    let (mut fa, mut fb) = (fa_angle - target_deg, fb_angle - target_deg);
+    let mut fa = eval(a, &mut evaluated)?;
+    let mut fb = eval(b, &mut evaluated)?;
     // Closest end first if both are within the band.
-    for (g, ang) in [(a, fa_angle), (b, fb_angle)] {
-        if within(ang) {
-            return Ok(done(g, ang, evaluated));
+    for (g, f) in [(a, fa), (b, fb)] {
+        if within(f) {
+            return Ok(done(g, f, evaluated));
         }
     }
-    if fa * fb > 0.0 {
+    let show = |f: Option<f64>| match f {
+        Some(f) => format!("{:.2}°", f + target_deg),
+        None => "steeper than the test measures".to_string(),
+    };
+    let Some(fa0) = fa else {
+        return Err(DemError::Config(format!(
+            "calibration: the bracket's lower end γ = {lo} is already steeper than the test \
+             measures ({})",
+            evaluated[0].steeper.as_deref().unwrap_or_default()
+        )));
+    };
+    if fa0 > 0.0 && fb.is_some_and(|fb| fb < 0.0) {
+        return Err(DemError::Config(format!(
+            "calibration: the angle falls with γ across the bracket (γ = {lo}: {}, γ = {hi}: \
+             {}); cohesion should steepen a heap, so this heap cannot calibrate γ",
+            show(fa),
+            show(fb)
+        )));
+    }
+    if fa0 > 0.0 || fb.is_some_and(|fb| fb < 0.0) {
         return Err(DemError::Config(format!(
             "calibration: the target {target_deg:.2}° is not between the angles of the bracket \
-             (γ = {lo}: {fa_angle:.2}°, γ = {hi}: {fb_angle:.2}°)"
+             (γ = {lo}: {}, γ = {hi}: {})",
+            show(fa),
+            show(fb)
         )));
     }
     let mut side = 0i8;
     for _ in 0..max_iter {
-        let g = (a * fb - b * fa) / (fb - fa);
-        let ang = eval(g, &mut evaluated)?;
-        if within(ang) {
-            return Ok(done(g, ang, evaluated));
+        let g = match (fa, fb) {
+            (Some(fa), Some(fb)) => (a * fb - b * fa) / (fb - fa),
+            _ => 0.5 * (a + b),
+        };
+        let fg = eval(g, &mut evaluated)?;
+        if within(fg) {
+            return Ok(done(g, fg, evaluated));
         }
-        let fg = ang - target_deg;
-        if fg * fb > 0.0 {
+        // The bracket's lower end is below the target: a heap above it (or steeper than
+        // measurable) replaces the upper end.
+        if fg.is_none_or(|fg| fg > 0.0) {
             // g replaces b; a kept twice in a row has its value halved (Illinois).
             b = g;
             fb = fg;
             if side == -1 {
-                fa *= 0.5;
+                fa = fa.map(|f| 0.5 * f);
             }
             side = -1;
         } else {
             a = g;
             fa = fg;
             if side == 1 {
-                fb *= 0.5;
+                fb = fb.map(|f| 0.5 * f);
             }
             side = 1;
         }
     }
     let best = evaluated
         .iter()
+        .filter_map(|p| p.angle_deg.map(|a| (p.surface_energy, a)))
         .min_by(|x, y| {
-            (x.angle_deg - target_deg)
+            (x.1 - target_deg)
                 .abs()
-                .total_cmp(&(y.angle_deg - target_deg).abs())
-        })
-        .copied();
-    let (bg, ba) = best.map_or((f64::NAN, f64::NAN), |p| (p.surface_energy, p.angle_deg));
+                .total_cmp(&(y.1 - target_deg).abs())
+        });
+    let (bg, ba) = best.unwrap_or((f64::NAN, f64::NAN));
     Err(DemError::Config(format!(
         "calibration did not reach {:.0} % in {max_iter} heaps after the ends; closest γ = \
          {bg:.3} J/m² at {ba:.2}° ({:+.1} % from {target_deg:.2}°)",
@@ -654,30 +706,46 @@ pub fn calibrate(
     threads: usize,
 ) -> Result<Calibration, DemError> {
     let mut f = |g: f64| {
-        run(
+        let r = run(
             &HeapCase {
                 surface_energy: g,
                 ..base.clone()
             },
             threads,
-        )
-        .and_then(|h| measured_angle(&h, g))
+        );
+        reading(r, g)
     };
     calibrate_with(&mut f, target_deg, lo, hi, max_iter)
 }
 
-/// The heap's angle, or an error when the heap is [`Heap::content_limited`] (its angle
-/// would say how much the column held, not the surface energy `g` it ran at).
-pub fn measured_angle(h: &Heap, g: f64) -> Result<f64, DemError> {
-    if h.content_limited {
-        return Err(DemError::Config(format!(
-            "heap at γ = {g} J/m² kept {} pellets on its base, {:.0} % or more of the column:              its shape is the column's content, not its angle ({:.1}°); use a larger column",
+/// What one heap says about the angle at a γ, for the calibration.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum Reading {
+    /// A heap that shed its excess: its fitted angle, degrees.
+    Angle(f64),
+    /// Steeper than the test can measure: the column stood ([`DemError::HeapStands`]) or the
+    /// heap kept nearly the whole column ([`Heap::content_limited`]), with the reason. The
+    /// calibration counts it as above its target (so a target must be an angle the test
+    /// can measure) and bisects towards it, having no value for a secant.
+    Steeper(String),
+}
+
+/// The [`Reading`] of a heap run at surface energy `g`; other errors pass through.
+pub fn reading(run: Result<Heap, DemError>, g: f64) -> Result<Reading, DemError> {
+    match run {
+        Ok(h) if h.content_limited => Ok(Reading::Steeper(format!(
+            "the heap at γ = {g} J/m² kept {} pellets on its base, {:.0} % or more of the \
+             column: its shape is the column's content, not its angle ({:.1}°)",
             h.pellets_on_base,
             CONTENT_LIMIT * 100.0,
             h.angle_deg
-        )));
+        ))),
+        Ok(h) => Ok(Reading::Angle(h.angle_deg)),
+        Err(DemError::HeapStands(why)) => Ok(Reading::Steeper(format!(
+            "at γ = {g} J/m² the heap did not form: {why}"
+        ))),
+        Err(e) => Err(e),
     }
-    Ok(h.angle_deg)
 }
 
 /// The γ intervals on which the piecewise-linear curve through `curve` (γ, angle), sorted by
@@ -771,10 +839,10 @@ mod tests {
         );
     }
 
-    /// A heap that kept nearly its whole column is refused by the calibration's angle, with
-    /// the numbers that say why; one that shed its excess is measured.
+    /// A heap that kept nearly its whole column has no angle for the calibration, with the
+    /// numbers that say why; one that shed its excess is measured.
     #[test]
-    fn a_content_limited_heap_has_no_angle_for_the_calibration() {
+    fn a_content_limited_heap_or_a_standing_column_reads_steeper_than_measurable() {
         let flank = FlankFit {
             angle_deg: 46.0,
             r2: 0.98,
@@ -786,19 +854,28 @@ mod tests {
             left: flank.clone(),
             right: flank,
             height: 0.11,
+            cone_angle_deg: 42.0,
             pellets_on_base: 2300,
             content_limited: true,
             profile: vec![],
             sim_time: 2.0,
             wall_s: 1.0,
         };
-        let e = measured_angle(&h, 0.22).unwrap_err().to_string();
+        let Reading::Steeper(e) = reading(Ok(h.clone()), 0.22).unwrap() else {
+            panic!("a content-limited heap read as an angle");
+        };
         assert!(
             e.contains("γ = 0.22") && e.contains("2300 pellets") && e.contains("95 %"),
             "{e}"
         );
         h.content_limited = false;
-        assert_eq!(measured_angle(&h, 0.22).unwrap(), 46.0);
+        assert_eq!(reading(Ok(h), 0.22).unwrap(), Reading::Angle(46.0));
+        // A standing column is steeper than measurable; any other error stays an error.
+        let stands = reading(Err(DemError::HeapStands("173 mm".into())), 0.5).unwrap();
+        assert!(
+            matches!(&stands, Reading::Steeper(w) if w.contains("γ = 0.5") && w.contains("173 mm"))
+        );
+        assert!(reading(Err(DemError::Config("x".into())), 0.5).is_err());
     }
 
     /// A synthetic symmetric heap of 30° on a 120 mm base, with a flat crest and the toe
@@ -816,6 +893,12 @@ mod tests {
                 (y, h)
             })
             .collect();
+        // Its crest is truncated 5 mm below the apex: the cone angle sees that height.
+        let cone = cone_angle(&profile, b, 0.0048, 0.0048);
+        assert!(
+            (cone - ((b * t - 0.005) / b).atan().to_degrees()).abs() < 1e-12,
+            "{cone}"
+        );
         let (l, r) = fit_flanks(&profile, FIT_LO, FIT_HI).unwrap();
         for f in [&l, &r] {
             assert!((f.angle_deg - 30.0).abs() < 1e-9, "{f:?}");
@@ -861,7 +944,7 @@ mod tests {
     fn calibration_recovers_gamma_on_a_synthetic_curve() {
         let curve = |g: f64| 20.0 + 40.0 * g.powf(0.7);
         let target = curve(0.15);
-        let mut f = |g: f64| Ok(curve(g));
+        let mut f = |g: f64| Ok(Reading::Angle(curve(g)));
         let c = calibrate_with(&mut f, target, 0.0, 0.5, 8).unwrap();
         assert!((c.angle_deg / target - 1.0).abs() <= TOLERANCE);
         let pts: Vec<(f64, f64)> = (0..=50)
@@ -876,9 +959,65 @@ mod tests {
 
     #[test]
     fn calibration_refuses_a_target_outside_the_bracket() {
-        let mut f = |g: f64| Ok(20.0 + 10.0 * g);
+        let mut f = |g: f64| Ok(Reading::Angle(20.0 + 10.0 * g));
         let e = calibrate_with(&mut f, 40.0, 0.0, 0.5, 8).unwrap_err();
         assert!(e.to_string().contains("not between"), "{e}");
+        // A target below a bracket whose upper end is steeper than measurable.
+        let mut f = |g: f64| {
+            Ok(if g > 0.3 {
+                Reading::Steeper("stands".into())
+            } else {
+                Reading::Angle(30.0 + 10.0 * g)
+            })
+        };
+        let e = calibrate_with(&mut f, 20.0, 0.0, 0.5, 8).unwrap_err();
+        assert!(
+            e.to_string().contains("not between") && e.to_string().contains("steeper"),
+            "{e}"
+        );
+        // An angle that falls with γ (the standard class-A heap's, docs/validation.md).
+        let mut f = |g: f64| Ok(Reading::Angle(43.0 - 40.0 * g));
+        let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, 8).unwrap_err();
+        assert!(e.to_string().contains("falls with γ"), "{e}");
+        // A lower end that is already steeper than measurable.
+        let mut f = |_: f64| Ok(Reading::Steeper("the column stood".into()));
+        let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, 8).unwrap_err();
+        assert!(
+            e.to_string().contains("lower end") && e.to_string().contains("column stood"),
+            "{e}"
+        );
+    }
+
+    /// Above γ = 0.3 the synthetic heap is steeper than measurable (the column stands): the
+    /// calibration bisects from the steep end until it has a secant bracket, recovers a γ
+    /// within 5 %, and records the unmeasured heaps with their reason.
+    #[test]
+    fn calibration_bisects_from_an_end_steeper_than_measurable() {
+        let curve = |g: f64| 30.0 + 60.0 * g;
+        let target = curve(0.12);
+        let mut calls = Vec::new();
+        let mut f = |g: f64| {
+            calls.push(g);
+            Ok(if g > 0.3 {
+                Reading::Steeper(format!("column stands at {g}"))
+            } else {
+                Reading::Angle(curve(g))
+            })
+        };
+        let c = calibrate_with(&mut f, target, 0.0, 0.5, 8).unwrap();
+        assert!((c.angle_deg / target - 1.0).abs() <= TOLERANCE, "{c:?}");
+        assert!(
+            (c.surface_energy - 0.12).abs() <= TOLERANCE * target / 60.0 + 1e-12,
+            "{c:?}"
+        );
+        // Ends first, then the midpoint 0.25 (no secant to the steep end).
+        assert_eq!(&calls[..3], &[0.0, 0.5, 0.25]);
+        assert_eq!(c.evaluated[1].angle_deg, None);
+        assert_eq!(
+            c.evaluated[1].steeper.as_deref(),
+            Some("column stands at 0.5")
+        );
+        assert_eq!(c.evaluated.len(), calls.len());
     }
 
     #[test]
