@@ -286,7 +286,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
     // than the heap measures: the calibration bisects towards such an end), the two seeds
     // agree within the 5 % band at every measured γ (else the 5 % is below the heap's own
     // noise) and the band is one resolved interval strictly inside the bracket (neither
-    // γ = 0 nor γ = 0.5 within 5 %).
+    // γ = 0 nor γ = 0.5 within 5 %) and inside [γ/2, 2γ] of the known γ.
     use std::collections::BTreeMap;
     use std::sync::Mutex;
     const TARGET_G: f64 = 0.11;
@@ -388,6 +388,19 @@ fn repose_calibration_recovers_a_known_surface_energy() {
         failures.push(format!(
             "γ is not identifiable from the angle: the 5 % band {band:.3?} reaches an end of \
              [0, 0.5] (curve {curve:.2?})"
+        ));
+    }
+    // Within 5 % of the angle must also mean within a factor of two of γ: a band wider than
+    // [γ/2, 2γ] says the angle cannot tell the known γ from one twice or half as large.
+    if band
+        .iter()
+        .any(|b| b.0 < 0.5 * TARGET_G || b.1 > 2.0 * TARGET_G)
+    {
+        failures.push(format!(
+            "γ is not identified to a factor of two: the 5 % band {band:.3?} leaves \
+             [{:.3}, {:.3}] (curve {curve:.2?})",
+            0.5 * TARGET_G,
+            2.0 * TARGET_G
         ));
     }
     if band.len() > 1 {

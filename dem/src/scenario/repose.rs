@@ -34,10 +34,17 @@
 //! and the cohesionless heap is 16° flatter; ×0.1 stays the default only because a curve at
 //! s = 1 was not affordable.
 //!
+//! [`HeapCase::large`] is the same test scaled to the class's pellet length (base 15 L) at the
+//! paper's stiffness: on class C its angle rises with γ up to ≈ 0.1 J/m² and then stays
+//! flat (docs/dem.md, "The friction table read the other way round, and a large heap of
+//! class C").
+//!
 //! [`calibrate_with`] is regula falsi (Illinois) on the measured angle − target over a
-//! bracket of γ, stopping at the first heap within 5 % of the target; [`band`] gives the γ
-//! interval whose angles on a measured curve are within 5 % of the target, which says
-//! whether the angle can identify γ at all.
+//! bracket of γ, stopping at the first heap within 5 % of the target; a heap steeper than
+//! the test measures (a standing column, or one that kept nearly its whole column) is a
+//! [`Reading::Steeper`], counted above the target and approached by bisection. [`band`]
+//! gives the γ interval whose angles on a measured curve are within 5 % of the target,
+//! which says whether the angle can identify γ at all.
 
 use crate::clump::{Rng, draw_pellet};
 use crate::contact::RollingModel;
@@ -189,7 +196,7 @@ pub struct Heap {
     pub pellets_on_base: usize,
     /// The heap kept at least [`CONTENT_LIMIT`] of the column's pellets: it shed almost
     /// nothing, so its height (and perhaps its flanks) were set by how much the column
-    /// held, not by its angle. [`calibrate`] refuses such a heap.
+    /// held, not by its angle. [`reading`] gives it no angle ([`Reading::Steeper`]).
     pub content_limited: bool,
     /// (y, top height above the base) of every bin.
     pub profile: Vec<(f64, f64)>,
