@@ -36,8 +36,8 @@
 //!
 //! [`HeapCase::large`] is the same test scaled to the class's pellet length (base 15 L) at the
 //! paper's stiffness: on class C its angle rises with γ up to ≈ 0.1 J/m² and then stays
-//! flat (docs/dem.md, "The friction table read the other way round, and a large heap of
-//! class C").
+//! flat (docs/dem.md, "The friction table read the other way round, smooth class-A rods, and a
+//! large heap of class C").
 //!
 //! [`calibrate_with`] is regula falsi (Illinois) on the measured angle − target over a
 //! bracket of γ, stopping at the first heap within 5 % of the target; a heap steeper than
