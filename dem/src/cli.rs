@@ -226,12 +226,30 @@ pub struct CaseArgs {
 }
 
 /// The command-line spelling of a value of a clap value enum.
+/// `v` itself, or an error naming `--name` when it is not a positive number.
+fn positive(name: &str, v: Option<f64>) -> Result<Option<f64>, DemError> {
+    match v {
+        Some(x) if !(x > 0.0 && x.is_finite()) => Err(DemError::Config(format!(
+            "--{name} must be a positive number, got {x}"
+        ))),
+        _ => Ok(v),
+    }
+}
+
+/// `v` itself, or an error naming `--name` when it is negative or not a number.
+fn non_negative(name: &str, v: Option<f64>) -> Result<Option<f64>, DemError> {
+    match v {
+        Some(x) if !(x >= 0.0 && x.is_finite()) => Err(DemError::Config(format!(
+            "--{name} must be at least 0, got {x}"
+        ))),
+        _ => Ok(v),
+    }
+}
+
 /// `--sliding-scale K` or `PP,STEEL` as the two multipliers `[pellet–pellet, pellet–steel]`.
 fn sliding_pair(v: &[f64]) -> Result<[f64; 2], DemError> {
-    if let Some(k) = v.iter().find(|k| !(k.is_finite() && **k >= 0.0)) {
-        return Err(DemError::Config(format!(
-            "--sliding-scale must be at least 0, got {k}"
-        )));
+    for &k in v {
+        non_negative("sliding-scale", Some(k))?;
     }
     match *v {
         [k] => Ok([k, k]),
@@ -329,18 +347,6 @@ impl CaseArgs {
                     .into(),
             ));
         }
-        let positive = |name: &str, v: Option<f64>| match v {
-            Some(x) if !(x > 0.0 && x.is_finite()) => Err(DemError::Config(format!(
-                "--{name} must be a positive number, got {x}"
-            ))),
-            _ => Ok(v),
-        };
-        let non_negative = |name: &str, v: Option<f64>| match v {
-            Some(x) if !(x >= 0.0 && x.is_finite()) => Err(DemError::Config(format!(
-                "--{name} must be at least 0, got {x}"
-            ))),
-            _ => Ok(v),
-        };
         if let Some(g) = positive("fill-g", self.fill_g)? {
             c.fill_kg = g * 1e-3;
         }
@@ -611,12 +617,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 ("base-mm", base_mm, &mut base.base_half_width, 0.5e-3),
                 ("column-mm", column_mm, &mut base.column_width, 1e-3),
             ] {
-                if let Some(mm) = v {
-                    if !(mm.is_finite() && mm > 0.0) {
-                        return Err(DemError::Config(format!(
-                            "--{flag} must be a positive number, got {mm}"
-                        )));
-                    }
+                if let Some(mm) = positive(flag, v)? {
                     *field = mm * per_mm;
                 }
             }
