@@ -225,7 +225,6 @@ pub struct CaseArgs {
     pub stl_scale: f64,
 }
 
-/// The command-line spelling of a value of a clap value enum.
 /// `v` itself, or an error naming `--name` when it is not a positive number.
 fn positive(name: &str, v: Option<f64>) -> Result<Option<f64>, DemError> {
     match v {
@@ -270,6 +269,7 @@ pub enum HeapSize {
     Large,
 }
 
+/// The command-line spelling of a value of a clap value enum.
 fn enum_name<T: clap::ValueEnum>(v: &T) -> String {
     v.to_possible_value()
         .map(|p| p.get_name().to_string())
