@@ -550,7 +550,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         angle_deg: 0.5 * (left.angle_deg + right.angle_deg),
         content_limited: pellets_on_base as f64 >= CONTENT_LIMIT * case.pellets as f64,
         cone_angle_deg,
-        height: profile.iter().map(|q| q.1).fold(0.0, f64::max),
+        height: peak,
         left,
         right,
         pellets_on_base,
@@ -799,7 +799,7 @@ mod tests {
 
     /// The large heap is measured in the class's own pellet lengths, at the paper's
     /// stiffness, and its column holds a 50° heap on its base with 30 % to spare (the heap's
-    /// cross-section b² tan 40° times the slice, at the class's bulk density).
+    /// cross-section b² tan 50° times the slice, at the class's bulk density).
     #[test]
     fn large_heap_scales_with_the_pellet_and_fills_a_50_degree_heap() {
         let db = MaterialDb::paper();
