@@ -142,6 +142,10 @@ pub enum DemCommand {
         /// Width of the central column between the two lifted walls, mm.
         #[arg(long = "column-mm")]
         column_mm: Option<f64>,
+        /// Height of the rims at both base edges, mm (0: a bare plate, whose edges alone
+        /// fix the heap's toes).
+        #[arg(long = "rim-mm")]
+        rim_mm: Option<f64>,
         /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
         #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
         sliding_scale: Option<Vec<f64>>,
@@ -605,6 +609,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             slice_mm,
             base_mm,
             column_mm,
+            rim_mm,
             sliding_scale,
             threads,
         } => {
@@ -620,6 +625,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 if let Some(mm) = positive(flag, v)? {
                     *field = mm * per_mm;
                 }
+            }
+            if let Some(mm) = non_negative("rim-mm", rim_mm)? {
+                base.rim_height = mm * 1e-3;
             }
             if let Some(v) = &sliding_scale {
                 base.sliding_scale = sliding_pair(v)?;

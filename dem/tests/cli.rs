@@ -97,6 +97,8 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
         "large",
         "--base-mm",
         "300",
+        "--rim-mm",
+        "0",
         "--sliding-scale",
         "0.5,1.5",
     ])
@@ -106,9 +108,10 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
         DemCommand::Repose {
             heap: dem::cli::HeapSize::Large,
             base_mm: Some(b),
+            rim_mm: Some(rim),
             sliding_scale: Some(k),
             ..
-        } if *b == 300.0 && k[..] == [0.5, 1.5]
+        } if *b == 300.0 && *rim == 0.0 && k[..] == [0.5, 1.5]
     ));
     // Each bad value is refused with the flag's name, before a heap is formed (these
     // return at once; a heap would take minutes).
@@ -121,6 +124,7 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
             vec!["--slice-mm", "0"],
             "--slice-mm must be a positive number, got 0",
         ),
+        (vec!["--rim-mm=-1"], "--rim-mm must be at least 0, got -1"),
         (vec!["--sliding-scale", "1,2,3"], "got 3 numbers"),
         (
             vec!["--sliding-scale=-1"],
