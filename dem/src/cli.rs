@@ -133,6 +133,11 @@ pub enum DemCommand {
         /// override single fields of either.
         #[arg(long = "heap", value_enum, default_value_t = HeapSize::Standard)]
         heap: HeapSize,
+        /// How the heap is formed: `lifted` (the column's walls are lifted) or `poured`
+        /// (layers released over a stream two pellet cells wide, `HeapCase::poured`;
+        /// `--column-mm` then sets the stream's width).
+        #[arg(long = "method", value_enum, default_value_t = repose::HeapMethod::Lifted)]
+        method: repose::HeapMethod,
         /// Periodic slice length along the base's edge, mm.
         #[arg(long = "slice-mm")]
         slice_mm: Option<f64>,
@@ -606,6 +611,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             rolling,
             clump_contacts,
             heap,
+            method,
             slice_mm,
             base_mm,
             column_mm,
@@ -617,6 +623,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 HeapSize::Standard => HeapCase::standard(&class, surface_energy, seed),
                 HeapSize::Large => HeapCase::large(&class, surface_energy, seed)?,
             };
+            if method == repose::HeapMethod::Poured {
+                base = base.poured()?;
+            }
             for (flag, v, field, per_mm) in [
                 ("slice-mm", slice_mm, &mut base.slice, 1e-3),
                 ("base-mm", base_mm, &mut base.base_half_width, 0.5e-3),

@@ -132,6 +132,12 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
         ),
         // A base narrower than the column is the heap case's own check.
         (vec!["--base-mm", "20"], "column"),
+        // A poured heap's stream must hold one pellet at any yaw (refused before a pellet
+        // is released).
+        (
+            vec!["--method", "poured", "--column-mm", "10"],
+            "pouring stream 10.0 mm narrower than one pellet cell",
+        ),
     ] {
         let cli = Cli::try_parse_from(
             ["x", "repose", "--class", "C", "--heap", "large"]

@@ -39,6 +39,11 @@
 //! flat (docs/dem.md, "The friction table read the other way round, smooth class-A rods, and a
 //! large heap of class C").
 //!
+//! [`HeapMethod::Poured`] forms the heap on the same base by pouring instead (the funnel
+//! method in a slice): layers of horizontal pellets are released one pellet length above
+//! the heap's top from a stream two pellets wide, so the heap grows by avalanches down its
+//! flanks rather than by the collapse of a column ([`HeapCase::poured`]).
+//!
 //! [`calibrate_with`] is regula falsi (Illinois) on the measured angle − target over a
 //! bracket of γ, stopping at the first heap within 5 % of the target; a heap steeper than
 //! the test measures (a standing column, or one that kept nearly its whole column) is a
@@ -94,8 +99,33 @@ pub struct HeapCase {
     /// Multipliers of the pellet–pellet and pellet–steel sliding friction of materials.csv
     /// (as the hopper case's `sliding_scale`; `[1, 1]` = the paper's).
     pub sliding_scale: [f64; 2],
+    /// How the heap is formed: a lifted column ([`HeapMethod::Lifted`], the default) or
+    /// poured from a narrow stream ([`HeapMethod::Poured`]).
+    pub method: HeapMethod,
     pub seed: u64,
 }
+
+/// How a heap is formed on the fixed base (`dem repose --method`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum HeapMethod {
+    /// The column between the two walls (`column_width`) is settled and the walls are
+    /// lifted at `lift_speed` (the cylinder-lift test in a slice).
+    Lifted,
+    /// The pellets are poured from a stream `column_width` wide centred over the base: one
+    /// layer of horizontal pellets at a time, released [`POUR_DROP_LENGTHS`] pellet lengths
+    /// above the heap's top under the stream, moving down at [`POUR_SPEED`] (the funnel
+    /// method of ISO 4324 in a slice; the heap grows by avalanches on its flanks).
+    Poured,
+}
+
+/// Drop height of a poured layer above the heap's top under the stream, in pellet lengths.
+pub const POUR_DROP_LENGTHS: f64 = 1.0;
+/// Downward speed of a poured layer at release, m/s.
+pub const POUR_SPEED: f64 = 0.5;
+/// A body slower than this counts as part of the heap when the pour finds the heap's top
+/// (a released layer is faster from the start, [`POUR_SPEED`]), m/s.
+pub const POUR_REST_SPEED: f64 = 0.3;
 
 impl HeapCase {
     /// The documented heap of docs/validation.md: 1100 pellets, 40 mm slice, base 120 mm wide
@@ -119,6 +149,7 @@ impl HeapCase {
             rolling: RollingModel::Cdt,
             clump_contacts: crate::contact::ClumpContacts::Spheres,
             sliding_scale: [1.0, 1.0],
+            method: HeapMethod::Lifted,
             seed,
         }
     }
@@ -150,6 +181,19 @@ impl HeapCase {
             column_width: 8.0 * l,
             stiffness_scale: 1.0,
             ..Self::standard(class, surface_energy, seed)
+        })
+    }
+}
+
+impl HeapCase {
+    /// The same heap poured ([`HeapMethod::Poured`]) from a stream two [`pour_cell`]s wide
+    /// (two pellets across, at any yaw) instead of lifted from the column.
+    pub fn poured(self) -> Result<Self, DemError> {
+        let cell = pour_cell(MaterialDb::paper().class(&self.class)?);
+        Ok(HeapCase {
+            method: HeapMethod::Poured,
+            column_width: 2.0 * cell,
+            ..self
         })
     }
 }
@@ -376,42 +420,26 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         0.2,
     );
     let b = case.base_half_width;
-    let half = case.column_width / 2.0;
-    let gap = 0.15 * d_max;
-    let (cl, cs) = (l_max + gap, d_max + gap);
-    // Lattice: layers alternately along x and along y; count the layers first to size the box.
-    let per_layer = |layer: usize| -> (usize, usize) {
-        if layer.is_multiple_of(2) {
-            (
-                (case.slice / cl).floor().max(1.0) as usize,
-                (case.column_width / cs).floor() as usize,
-            )
-        } else {
-            (
-                (case.slice / cs).floor().max(1.0) as usize,
-                (case.column_width / cl).floor() as usize,
-            )
-        }
+    let g = Sizes {
+        l_max,
+        d_max,
+        gap: 0.15 * d_max,
+        x0: -2.0 * l_max,
+        x1: case.slice + 2.0 * l_max,
+        dt,
     };
-    let (mut layers, mut n) = (0usize, 0usize);
-    while n < case.pellets {
-        let (nx, ny) = per_layer(layers);
-        if nx * ny == 0 {
-            return Err(DemError::Config(format!(
-                "heap case: column {} m narrower than a pellet",
-                case.column_width
-            )));
-        }
-        n += nx * ny;
-        layers += 1;
-    }
-    let col_h = gap + layers as f64 * cs + d_max;
     let p = V3::new;
     let margin = 0.04 + l_max;
+    // The box's height: the lifted column's lattice, or (poured) a 70° heap on the base
+    // with a falling layer above it.
+    let top = match case.method {
+        HeapMethod::Lifted => column_height(case, &g)? + 0.02,
+        HeapMethod::Poured => b * 70f64.to_radians().tan() + 3.0 * l_max,
+    };
     let mut cfg = Config::new(
         dt,
         p(0.0, -b - margin, -0.03),
-        p(case.slice, b + margin, col_h + 0.02),
+        p(case.slice, b + margin, top),
     );
     cfg.periodic_x = Some(case.slice);
     cfg.rolling = case.rolling;
@@ -419,7 +447,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     cfg.kill_z = -0.02;
     let mut w = World::new(cfg, 1, pp)?;
     w.set_threads(threads)?;
-    let (x0, x1) = (-2.0 * l_max, case.slice + 2.0 * l_max);
+    let (x0, x1) = (g.x0, g.x1);
     w.add_mesh(
         Mesh::quad(
             "base",
@@ -444,32 +472,144 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
             );
         }
     }
+    let mut rng = Rng::new(case.seed);
+    let every = 500;
+    // The settled column's top (a lifted heap higher than 0.8 of it still stands).
+    let column_top = match case.method {
+        HeapMethod::Lifted => Some(lift_column(&mut w, case, class, &g, pw, &mut rng, every)?),
+        HeapMethod::Poured => {
+            pour(&mut w, case, class, &g, &mut rng)?;
+            None
+        }
+    };
+    super::settle(&mut w, 0.01, 2.0, every)?;
+    let profile = surface_profile(&w, b, class.diameter_mean);
+    let peak = profile.iter().map(|q| q.1).fold(0.0, f64::max);
+    if let Some(column_top) = column_top.filter(|&t| peak > 0.8 * t) {
+        return Err(DemError::HeapStands(format!(
+            "the column still stands {:.1} mm high after the walls were \
+             lifted (settled column {:.1} mm; class {}, γ = {} J/m², stiffness × {}, seed {})",
+            peak * 1e3,
+            column_top * 1e3,
+            case.class,
+            case.surface_energy,
+            case.stiffness_scale,
+            case.seed
+        )));
+    }
+    let (left, right) = fit_flanks(&profile, FIT_LO, FIT_HI)?;
+    let cone_angle_deg = cone_angle(&profile, b, class.length_mean, class.diameter_mean);
+    let pellets_on_base = w
+        .bodies
+        .iter()
+        .filter(|q| q.active && q.pos.z > 0.0 && q.pos.y.abs() <= b)
+        .count();
+    Ok(Heap {
+        angle_deg: 0.5 * (left.angle_deg + right.angle_deg),
+        content_limited: pellets_on_base as f64 >= CONTENT_LIMIT * case.pellets as f64,
+        cone_angle_deg,
+        height: peak,
+        left,
+        right,
+        pellets_on_base,
+        profile,
+        sim_time: w.time,
+        wall_s: t_wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// Sizes of a heap case's pellets and slice that forming the heap needs.
+struct Sizes {
+    /// Largest pellet length and diameter (mean + 3 SD).
+    l_max: f64,
+    d_max: f64,
+    /// Clearance between lattice cells.
+    gap: f64,
+    /// Extent of the walls along x (the slice and two pellet lengths either side).
+    x0: f64,
+    x1: f64,
+    dt: f64,
+}
+
+/// Pellets per lattice layer (along x, across y) of the lifted column: layers alternately
+/// along x and along y.
+fn column_layer(case: &HeapCase, g: &Sizes, layer: usize) -> (usize, usize) {
+    let (cl, cs) = (g.l_max + g.gap, g.d_max + g.gap);
+    if layer.is_multiple_of(2) {
+        (
+            (case.slice / cl).floor().max(1.0) as usize,
+            (case.column_width / cs).floor() as usize,
+        )
+    } else {
+        (
+            (case.slice / cs).floor().max(1.0) as usize,
+            (case.column_width / cl).floor() as usize,
+        )
+    }
+}
+
+/// Layers of the lifted column's lattice that hold `case.pellets`.
+fn column_layers(case: &HeapCase, g: &Sizes) -> Result<usize, DemError> {
+    let (mut layers, mut n) = (0usize, 0usize);
+    while n < case.pellets {
+        let (nx, ny) = column_layer(case, g, layers);
+        if nx * ny == 0 {
+            return Err(DemError::Config(format!(
+                "heap case: column {} m narrower than a pellet",
+                case.column_width
+            )));
+        }
+        n += nx * ny;
+        layers += 1;
+    }
+    Ok(layers)
+}
+
+/// Height of the lifted column's walls (its lattice with a clearance above).
+fn column_height(case: &HeapCase, g: &Sizes) -> Result<f64, DemError> {
+    Ok(g.gap + column_layers(case, g)? as f64 * (g.d_max + g.gap) + g.d_max)
+}
+
+/// [`HeapMethod::Lifted`]: fills the column between two walls with a lattice of agitated
+/// pellets, settles it, lifts both walls and removes them. Returns the settled column's top.
+fn lift_column(
+    w: &mut World,
+    case: &HeapCase,
+    class: &crate::material::PelletClass,
+    g: &Sizes,
+    pw: crate::contact::PairParams,
+    rng: &mut Rng,
+    every: u64,
+) -> Result<f64, DemError> {
+    let p = V3::new;
+    let half = case.column_width / 2.0;
+    let col_h = column_height(case, g)?;
     let mut walls = Vec::new();
     for (name, y) in [("wall-left", -half), ("wall-right", half)] {
         walls.push(w.add_mesh(
             Mesh::quad(
                 name,
-                p(x0, y, 0.0),
-                p(x1, y, 0.0),
-                p(x1, y, col_h),
-                p(x0, y, col_h),
+                p(g.x0, y, 0.0),
+                p(g.x1, y, 0.0),
+                p(g.x1, y, col_h),
+                p(g.x0, y, col_h),
             ),
             vec![pw],
         ));
     }
-    let mut rng = Rng::new(case.seed);
+    let cs = g.d_max + g.gap;
     let mut placed = 0;
-    for layer in 0..layers {
-        let z = d_max / 2.0 + gap + layer as f64 * cs;
+    for layer in 0..column_layers(case, g)? {
+        let z = g.d_max / 2.0 + g.gap + layer as f64 * cs;
         let along_x = layer.is_multiple_of(2);
-        let (nx, ny) = per_layer(layer);
+        let (nx, ny) = column_layer(case, g, layer);
         let cy = case.column_width / ny as f64;
         for iy in 0..ny {
             for ix in 0..nx {
                 if placed == case.pellets {
                     break;
                 }
-                let c = draw_pellet(class, &mut rng);
+                let c = draw_pellet(class, rng);
                 let yaw = if along_x {
                     0.0
                 } else {
@@ -504,8 +644,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
             }
         }
     }
-    let every = 500;
-    super::settle(&mut w, 0.02, 1.0, every)?;
+    super::settle(w, 0.02, 1.0, every)?;
     let column_top = (0..w.sph.len())
         .filter(|&i| w.bodies[w.sbody[i] as usize].active)
         .map(|i| w.sph[i].pos.z + w.radius[i])
@@ -519,45 +658,114 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
             dir: p(0.0, 0.0, 1.0),
         });
     }
-    let n_lift = ((lift_h / case.lift_speed / dt).ceil() as u64).max(1);
+    let n_lift = ((lift_h / case.lift_speed / g.dt).ceil() as u64).max(1);
     w.run(n_lift)?;
     for &m in &walls {
         w.disable_mesh(m);
     }
-    super::settle(&mut w, 0.01, 2.0, every)?;
-    let profile = surface_profile(&w, b, class.diameter_mean);
-    let peak = profile.iter().map(|q| q.1).fold(0.0, f64::max);
-    if peak > 0.8 * column_top {
-        return Err(DemError::HeapStands(format!(
-            "the column still stands {:.1} mm high after the walls were \
-             lifted (settled column {:.1} mm; class {}, γ = {} J/m², stiffness × {}, seed {})",
-            peak * 1e3,
-            column_top * 1e3,
-            case.class,
-            case.surface_energy,
-            case.stiffness_scale,
-            case.seed
+    Ok(column_top)
+}
+
+/// Side of the square lattice cell in which a poured pellet of the class may lie at any
+/// yaw (its largest horizontal extent, the diagonal of length and diameter, plus the
+/// lattice clearance), m.
+pub fn pour_cell(class: &crate::material::PelletClass) -> f64 {
+    let (l, d) = (
+        class.length_mean + 3.0 * class.length_sd,
+        class.diameter_mean + 3.0 * class.diameter_sd,
+    );
+    l.hypot(d) + 0.15 * d
+}
+
+/// Layers released without a pellet placed before a pour gives up (each waits one layer's
+/// interval, so this is a stall of a few tenths of a second).
+const POUR_MAX_EMPTY_LAYERS: usize = 30;
+
+/// [`HeapMethod::Poured`]: releases layers of horizontal pellets at random yaw over the
+/// stream (`column_width` wide, centred at y = 0), each [`POUR_DROP_LENGTHS`] above the
+/// highest resting sphere under the stream, moving down at [`POUR_SPEED`], one layer each
+/// time the previous one has fallen 1.5 layer thicknesses, until `case.pellets` are placed.
+/// A cell whose pellet would overlap a sphere already there is left empty for that layer.
+fn pour(
+    w: &mut World,
+    case: &HeapCase,
+    class: &crate::material::PelletClass,
+    g: &Sizes,
+    rng: &mut Rng,
+) -> Result<(), DemError> {
+    let p = V3::new;
+    let cell = pour_cell(class);
+    let nx = (case.slice / cell).floor().max(1.0) as usize;
+    let ny = (case.column_width / cell + 1e-9).floor() as usize;
+    if ny == 0 {
+        return Err(DemError::Config(format!(
+            "heap case: pouring stream {:.1} mm narrower than one pellet cell ({:.1} mm)",
+            case.column_width * 1e3,
+            cell * 1e3
         )));
     }
-    let (left, right) = fit_flanks(&profile, FIT_LO, FIT_HI)?;
-    let cone_angle_deg = cone_angle(&profile, b, class.length_mean, class.diameter_mean);
-    let pellets_on_base = w
-        .bodies
-        .iter()
-        .filter(|q| q.active && q.pos.z > 0.0 && q.pos.y.abs() <= b)
-        .count();
-    Ok(Heap {
-        angle_deg: 0.5 * (left.angle_deg + right.angle_deg),
-        content_limited: pellets_on_base as f64 >= CONTENT_LIMIT * case.pellets as f64,
-        cone_angle_deg,
-        height: peak,
-        left,
-        right,
-        pellets_on_base,
-        profile,
-        sim_time: w.time,
-        wall_s: t_wall.elapsed().as_secs_f64(),
-    })
+    let gravity = w.cfg.gravity.norm();
+    // Time for a layer released at POUR_SPEED to fall 1.5 of its thickness (horizontal rods).
+    let fall = 1.5 * (g.d_max + g.gap);
+    let interval = ((POUR_SPEED.powi(2) + 2.0 * gravity * fall).sqrt() - POUR_SPEED) / gravity;
+    let steps = ((interval / g.dt).ceil() as u64).max(1);
+    let reach = case.column_width / 2.0 + class.length_mean;
+    let drop = POUR_DROP_LENGTHS * class.length_mean;
+    let (mut placed, mut empty) = (0usize, 0usize);
+    while placed < case.pellets {
+        // The heap's top under the stream: resting bodies only (a falling layer is faster).
+        let top = (0..w.sph.len())
+            .filter(|&i| {
+                let body = &w.bodies[w.sbody[i] as usize];
+                body.active && body.vel.norm() < POUR_REST_SPEED && w.sph[i].pos.y.abs() <= reach
+            })
+            .map(|i| w.sph[i].pos.z + w.radius[i])
+            .fold(0.0, f64::max);
+        let z = top + drop + g.d_max / 2.0;
+        let before = w.sph.len();
+        let mut added = 0;
+        for iy in 0..ny {
+            for ix in 0..nx {
+                if placed == case.pellets {
+                    break;
+                }
+                let c = draw_pellet(class, rng);
+                let q = UnitQuaternion::from_euler_angles(
+                    0.0,
+                    0.0,
+                    std::f64::consts::PI * rng.uniform(),
+                );
+                let centre = p(
+                    (ix as f64 + 0.5) * case.slice / nx as f64,
+                    (iy as f64 + 0.5 - ny as f64 / 2.0) * cell,
+                    z,
+                );
+                let clear = c.offsets.iter().zip(&c.radii).all(|(o, r)| {
+                    let at = centre + q * o;
+                    (0..before).all(|j| {
+                        !w.bodies[w.sbody[j] as usize].active
+                            || w.min_image(w.sph[j].pos - at).norm() >= r + w.radius[j] + g.gap
+                    })
+                });
+                if clear {
+                    w.add_body(&c, 0, centre, q, p(0.0, 0.0, -POUR_SPEED));
+                    placed += 1;
+                    added += 1;
+                }
+            }
+        }
+        empty = if added == 0 { empty + 1 } else { 0 };
+        if empty > POUR_MAX_EMPTY_LAYERS {
+            return Err(DemError::Config(format!(
+                "heap pour: no pellet could be released for {POUR_MAX_EMPTY_LAYERS} layers \
+                 ({placed} of {} placed; release height {:.1} mm above the base)",
+                case.pellets,
+                z * 1e3
+            )));
+        }
+        w.run(steps)?;
+    }
+    Ok(())
 }
 
 /// One evaluated point of a calibration.
@@ -843,6 +1051,43 @@ mod tests {
                 .unwrap_err()
                 .to_string()
                 .contains("sliding_scale")
+        );
+    }
+
+    /// A poured heap (soft, few pellets, so it runs in seconds): every pellet is released
+    /// (none is refused as overlapping, none is launched off the wide base by an overlap at
+    /// release), and the heap peaks under the stream with both flanks falling away from it.
+    #[test]
+    fn a_poured_heap_releases_every_pellet_and_peaks_under_the_stream() {
+        let mut c = HeapCase::standard("C", 0.0, 3).poured().unwrap();
+        let cell = pour_cell(MaterialDb::paper().class("C").unwrap());
+        assert_eq!(c.method, HeapMethod::Poured);
+        assert!((c.column_width - 2.0 * cell).abs() < 1e-15);
+        c.pellets = 40;
+        c.slice = 2.0 * cell;
+        c.base_half_width = 0.1;
+        c.rim_height = 0.0;
+        c.stiffness_scale = 0.01;
+        let h = run(&c, 1).unwrap();
+        assert_eq!(h.pellets_on_base, 40, "{h:?}");
+        let (y_peak, peak) = h
+            .profile
+            .iter()
+            .copied()
+            .fold((0.0, 0.0), |m, q| if q.1 > m.1 { q } else { m });
+        assert!(peak > 0.0 && (peak - h.height).abs() < 1e-12);
+        let length = MaterialDb::paper().class("C").unwrap().length_mean;
+        assert!(
+            y_peak.abs() <= c.column_width / 2.0 + length,
+            "peak at y = {y_peak} m: {h:?}"
+        );
+        assert!(h.left.angle_deg > 5.0 && h.right.angle_deg > 5.0, "{h:?}");
+        // A stream narrower than one cell cannot release a pellet.
+        c.column_width = 0.5 * cell;
+        let e = run(&c, 1).unwrap_err().to_string();
+        assert!(
+            e.contains("pouring stream") && e.contains("narrower"),
+            "{e}"
         );
     }
 
