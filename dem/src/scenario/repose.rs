@@ -183,9 +183,7 @@ impl HeapCase {
             ..Self::standard(class, surface_energy, seed)
         })
     }
-}
 
-impl HeapCase {
     /// The same heap poured ([`HeapMethod::Poured`]) from a stream two [`pour_cell`]s wide
     /// (two pellets across, at any yaw) instead of lifted from the column.
     pub fn poured(self) -> Result<Self, DemError> {
@@ -433,7 +431,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     // The box's height: the lifted column's lattice, or (poured) a 70° heap on the base
     // with a falling layer above it.
     let top = match case.method {
-        HeapMethod::Lifted => column_height(case, &g)? + 0.02,
+        HeapMethod::Lifted => column_lattice(case, &g)?.1 + 0.02,
         HeapMethod::Poured => b * 70f64.to_radians().tan() + 3.0 * l_max,
     };
     let mut cfg = Config::new(
@@ -548,8 +546,9 @@ fn column_layer(case: &HeapCase, g: &Sizes, layer: usize) -> (usize, usize) {
     }
 }
 
-/// Layers of the lifted column's lattice that hold `case.pellets`.
-fn column_layers(case: &HeapCase, g: &Sizes) -> Result<usize, DemError> {
+/// The lifted column's lattice layers that hold `case.pellets`, and the height of its walls
+/// (the lattice with a clearance above).
+fn column_lattice(case: &HeapCase, g: &Sizes) -> Result<(usize, f64), DemError> {
     let (mut layers, mut n) = (0usize, 0usize);
     while n < case.pellets {
         let (nx, ny) = column_layer(case, g, layers);
@@ -562,12 +561,7 @@ fn column_layers(case: &HeapCase, g: &Sizes) -> Result<usize, DemError> {
         n += nx * ny;
         layers += 1;
     }
-    Ok(layers)
-}
-
-/// Height of the lifted column's walls (its lattice with a clearance above).
-fn column_height(case: &HeapCase, g: &Sizes) -> Result<f64, DemError> {
-    Ok(g.gap + column_layers(case, g)? as f64 * (g.d_max + g.gap) + g.d_max)
+    Ok((layers, g.gap + layers as f64 * (g.d_max + g.gap) + g.d_max))
 }
 
 /// [`HeapMethod::Lifted`]: fills the column between two walls with a lattice of agitated
@@ -583,7 +577,7 @@ fn lift_column(
 ) -> Result<f64, DemError> {
     let p = V3::new;
     let half = case.column_width / 2.0;
-    let col_h = column_height(case, g)?;
+    let (layers, col_h) = column_lattice(case, g)?;
     let mut walls = Vec::new();
     for (name, y) in [("wall-left", -half), ("wall-right", half)] {
         walls.push(w.add_mesh(
@@ -599,7 +593,7 @@ fn lift_column(
     }
     let cs = g.d_max + g.gap;
     let mut placed = 0;
-    for layer in 0..column_layers(case, g)? {
+    for layer in 0..layers {
         let z = g.d_max / 2.0 + g.gap + layer as f64 * cs;
         let along_x = layer.is_multiple_of(2);
         let (nx, ny) = column_layer(case, g, layer);
