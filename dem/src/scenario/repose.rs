@@ -402,8 +402,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     );
     pp.friction *= case.sliding_scale[0];
     pw.friction *= case.sliding_scale[1];
-    let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
-    let l_max = class.length_mean + 3.0 * class.length_sd;
+    let (l_max, d_max) = largest_pellet(class);
     if case.slice < 2.0 * l_max {
         return Err(DemError::Config(format!(
             "heap case: slice {} m shorter than two pellet lengths ({:.4} m)",
@@ -421,7 +420,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     let g = Sizes {
         l_max,
         d_max,
-        gap: 0.15 * d_max,
+        gap: LATTICE_GAP * d_max,
         x0: -2.0 * l_max,
         x1: case.slice + 2.0 * l_max,
         dt,
@@ -664,15 +663,23 @@ fn lift_column(
 /// yaw (its largest horizontal extent, the diagonal of length and diameter, plus the
 /// lattice clearance), m.
 pub fn pour_cell(class: &crate::material::PelletClass) -> f64 {
-    let (l, d) = (
-        class.length_mean + 3.0 * class.length_sd,
-        class.diameter_mean + 3.0 * class.diameter_sd,
-    );
-    l.hypot(d) + 0.15 * d
+    let (l, d) = largest_pellet(class);
+    l.hypot(d) + LATTICE_GAP * d
 }
 
-/// Layers released without a pellet placed before a pour gives up (each waits one layer's
-/// interval, so this is a stall of a few tenths of a second).
+/// Clearance between the cells of a heap's lattice (column or pour), in largest diameters.
+const LATTICE_GAP: f64 = 0.15;
+
+/// Length and diameter of the class's largest pellets (mean + 3 SD), m.
+fn largest_pellet(class: &crate::material::PelletClass) -> (f64, f64) {
+    (
+        class.length_mean + 3.0 * class.length_sd,
+        class.diameter_mean + 3.0 * class.diameter_sd,
+    )
+}
+
+/// A pour gives up after more than this many layers in a row without a pellet placed (each
+/// waits one layer's interval, so this is a stall of a few tenths of a second).
 const POUR_MAX_EMPTY_LAYERS: usize = 30;
 
 /// [`HeapMethod::Poured`]: releases layers of horizontal pellets at random yaw over the
@@ -751,7 +758,7 @@ fn pour(
         empty = if added == 0 { empty + 1 } else { 0 };
         if empty > POUR_MAX_EMPTY_LAYERS {
             return Err(DemError::Config(format!(
-                "heap pour: no pellet could be released for {POUR_MAX_EMPTY_LAYERS} layers \
+                "heap pour: no pellet could be released for {empty} layers in a row \
                  ({placed} of {} placed; release height {:.1} mm above the base)",
                 case.pellets,
                 z * 1e3
