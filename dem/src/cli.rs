@@ -1,9 +1,10 @@
 //! Command line of the engine: `rates` (the PLC's rate table), `bench` (the LIGGGHTS wedge
-//! case), and `discharge` / `repose` for single cases. `feedstation dem ...` and the crate's
+//! case), and `discharge` / `repose` / `drum` for single cases. `feedstation dem ...` and the crate's
 //! own `dem` binary both call [`run`].
 
 use crate::DemError;
 use crate::rate_run::{self, RatesRequest};
+use crate::scenario::drum::{self, DrumCase};
 use crate::scenario::hopper::{self, BinStl, HopperCase};
 use crate::scenario::repose::{self, HeapCase};
 use crate::scenario::wedge::WedgeCase;
@@ -151,6 +152,56 @@ pub enum DemCommand {
         /// fix the heap's toes).
         #[arg(long = "rim-mm")]
         rim_mm: Option<f64>,
+        /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
+        #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
+        sliding_scale: Option<Vec<f64>>,
+        #[arg(long, default_value_t = 1)]
+        threads: usize,
+    },
+    /// Turn a drum of pellets and print its bed's dynamic angle of repose; with
+    /// --target-deg, calibrate γ to an angle
+    /// (`DrumCase::standard`: radius 6 pellet lengths, slice 4, 35 % full, 10 rpm, 16 ribs,
+    /// the paper's stiffness; the options below override single fields).
+    Drum {
+        #[arg(long = "class")]
+        class: String,
+        #[arg(long = "surface-energy", default_value_t = 0.15)]
+        surface_energy: f64,
+        /// Calibrate γ in [0, 0.5] J/m² to this dynamic angle (within 5 %) instead.
+        #[arg(long = "target-deg")]
+        target_deg: Option<f64>,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Inner radius of the drum, mm.
+        #[arg(long = "radius-mm")]
+        radius_mm: Option<f64>,
+        /// Periodic slice along the drum's axis, mm.
+        #[arg(long = "slice-mm")]
+        slice_mm: Option<f64>,
+        /// Fraction of the drum's volume the bed fills at bulk density (below 0.5).
+        #[arg(long)]
+        fill: Option<f64>,
+        /// Turns per minute.
+        #[arg(long)]
+        rpm: Option<f64>,
+        /// Radial ribs on the drum's inside (0: a smooth steel drum).
+        #[arg(long)]
+        lifters: Option<usize>,
+        /// Height of the ribs, mm.
+        #[arg(long = "lifter-mm")]
+        lifter_mm: Option<f64>,
+        /// Turns before the surface is sampled.
+        #[arg(long = "spin-up-turns")]
+        spin_up_turns: Option<f64>,
+        /// Turns over which the surface is sampled (every 20 ms).
+        #[arg(long = "measure-turns")]
+        measure_turns: Option<f64>,
+        /// Shear moduli × this (1 = the paper's).
+        #[arg(long = "stiffness-scale")]
+        stiffness_scale: Option<f64>,
+        /// Rolling friction form (default: the heap's, the hopper's).
+        #[arg(long = "rolling", value_enum)]
+        rolling: Option<crate::contact::RollingModel>,
         /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
         #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
         sliding_scale: Option<Vec<f64>>,
@@ -657,6 +708,73 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 Some(t) => println!(
                     "{}",
                     to_json(&repose::calibrate(&base, t, 0.0, 0.5, 6, threads)?)
+                ),
+            }
+            Ok(())
+        }
+        DemCommand::Drum {
+            class,
+            surface_energy,
+            target_deg,
+            seed,
+            radius_mm,
+            slice_mm,
+            fill,
+            rpm,
+            lifters,
+            lifter_mm,
+            spin_up_turns,
+            measure_turns,
+            stiffness_scale,
+            rolling,
+            sliding_scale,
+            threads,
+        } => {
+            let mut case = DrumCase::standard(&class, surface_energy, seed)?;
+            for (flag, v, field, scale) in [
+                ("radius-mm", radius_mm, &mut case.radius, 1e-3),
+                ("slice-mm", slice_mm, &mut case.slice, 1e-3),
+                ("fill", fill, &mut case.fill, 1.0),
+                ("rpm", rpm, &mut case.rpm, 1.0),
+                ("measure-turns", measure_turns, &mut case.measure_turns, 1.0),
+                (
+                    "stiffness-scale",
+                    stiffness_scale,
+                    &mut case.stiffness_scale,
+                    1.0,
+                ),
+            ] {
+                if let Some(x) = positive(flag, v)? {
+                    *field = x * scale;
+                }
+            }
+            for (flag, v, field, scale) in [
+                ("lifter-mm", lifter_mm, &mut case.lifter_height, 1e-3),
+                ("spin-up-turns", spin_up_turns, &mut case.spin_up_turns, 1.0),
+            ] {
+                if let Some(x) = non_negative(flag, v)? {
+                    *field = x * scale;
+                }
+            }
+            if let Some(v) = &sliding_scale {
+                case.sliding_scale = sliding_pair(v)?;
+            }
+            case.lifters = lifters.unwrap_or(case.lifters);
+            if case.lifters == 0 {
+                case.lifter_height = 0.0;
+            }
+            case.rolling = rolling.unwrap_or(case.rolling);
+            match target_deg {
+                None => println!(
+                    "{}",
+                    to_json(&drum::DrumRun {
+                        drum: drum::run(&case, threads)?,
+                        case,
+                    })
+                ),
+                Some(t) => println!(
+                    "{}",
+                    to_json(&drum::calibrate(&case, t, 0.0, 0.5, 6, threads)?)
                 ),
             }
             Ok(())

@@ -1,6 +1,6 @@
 //! Triangle-mesh walls: closest-point queries, STL import (ASCII and binary), prescribed
-//! translation (the lifting baffle), and parametric generators for the seed's stock bin and
-//! the LIGGGHTS wedge benchmark.
+//! translation (the lifting baffle) and rotation (the rotating drum), and parametric
+//! generators for the seed's stock bin, the LIGGGHTS wedge benchmark and the drum.
 
 use crate::{DemError, V3};
 
@@ -109,16 +109,50 @@ impl Lift {
     }
 }
 
-/// A wall: triangles in their reference position plus an optional lift.
+/// Prescribed rotation of a mesh about a fixed axis at a constant rate from `start`:
+/// the angle is `rate · (t − start)` after `start` and 0 before.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Spin {
+    /// A point on the axis.
+    pub centre: V3,
+    /// Unit direction of the axis (the rotation is right-handed about it).
+    pub axis: V3,
+    /// Angular speed, rad/s.
+    pub rate: f64,
+    pub start: f64,
+}
+
+impl Spin {
+    pub fn angle(&self, t: f64) -> f64 {
+        self.rate * (t - self.start).max(0.0)
+    }
+    /// Angular velocity vector at `t`.
+    pub fn omega(&self, t: f64) -> V3 {
+        if t >= self.start {
+            self.axis * self.rate
+        } else {
+            V3::zeros()
+        }
+    }
+}
+
+/// A wall: triangles in their reference position plus an optional lift or spin.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Mesh {
     pub name: String,
     pub tris: Vec<Triangle>,
     pub lift: Option<Lift>,
-    /// Current triangles (reference + offset), refreshed each step.
+    /// Rotation about a fixed axis (the drum); a mesh has a lift or a spin, not both.
+    pub spin: Option<Spin>,
+    /// Current triangles (reference + offset, or rotated), refreshed each step.
     pub current: Vec<Triangle>,
-    /// Current wall velocity.
+    /// Current translational velocity of the wall.
     pub velocity: V3,
+    /// Current angular velocity about the spin's axis (zero without a spin).
+    pub omega: V3,
+    /// Index (triangle · 3 + vertex) of the reference vertex farthest from the spin's axis:
+    /// its displacement bounds every vertex's, so the neighbour lists' rebuild test watches it.
+    probe: usize,
 }
 
 impl Mesh {
@@ -128,7 +162,52 @@ impl Mesh {
             current: tris.clone(),
             tris,
             lift: None,
+            spin: None,
             velocity: V3::zeros(),
+            omega: V3::zeros(),
+            probe: 0,
+        }
+    }
+
+    /// Sets the mesh spinning (see [`Spin`]); the axis is normalised. Refused for a mesh
+    /// that also has a lift, or a zero axis.
+    pub fn set_spin(&mut self, mut spin: Spin) -> Result<(), DemError> {
+        let l = spin.axis.norm();
+        if self.lift.is_some() || !(l > 0.0 && l.is_finite() && spin.rate.is_finite()) {
+            return Err(DemError::Config(format!(
+                "mesh {}: a spin needs a finite non-zero axis, a finite rate and no lift",
+                self.name
+            )));
+        }
+        spin.axis /= l;
+        let dist = |v: &V3| {
+            let r = v - spin.centre;
+            (r - spin.axis * r.dot(&spin.axis)).norm()
+        };
+        self.probe = (0..3 * self.tris.len())
+            .max_by(|&i, &j| dist(&self.vertex(i)).total_cmp(&dist(&self.vertex(j))))
+            .unwrap_or(0);
+        self.spin = Some(spin);
+        Ok(())
+    }
+
+    fn vertex(&self, i: usize) -> V3 {
+        let t = &self.tris[i / 3];
+        [t.a, t.b, t.c][i % 3]
+    }
+
+    /// The current position of the vertex whose displacement bounds every vertex's (the
+    /// first vertex for a translated mesh), or None for an empty mesh.
+    pub fn probe(&self) -> Option<V3> {
+        let t = self.current.get(self.probe / 3)?;
+        Some([t.a, t.b, t.c][self.probe % 3])
+    }
+
+    /// Velocity of the wall's surface at the point `q`.
+    pub fn velocity_at(&self, q: &V3) -> V3 {
+        match &self.spin {
+            Some(s) => self.velocity + self.omega.cross(&(q - s.centre)),
+            None => self.velocity,
         }
     }
 
@@ -143,7 +222,22 @@ impl Mesh {
 
     /// Updates the current position for time `t`.
     pub fn update(&mut self, t: f64) {
-        if let Some(l) = self.lift {
+        if let Some(s) = self.spin {
+            let rot = nalgebra::Rotation3::from_axis_angle(
+                &nalgebra::Unit::new_unchecked(s.axis),
+                s.angle(t),
+            );
+            self.omega = s.omega(t);
+            for (c, r) in self.current.iter_mut().zip(&self.tris) {
+                let m = |v: &V3| s.centre + rot * (v - s.centre);
+                *c = Triangle {
+                    a: m(&r.a),
+                    b: m(&r.b),
+                    c: m(&r.c),
+                    n: rot * r.n,
+                };
+            }
+        } else if let Some(l) = self.lift {
             let d = l.offset(t);
             self.velocity = l.velocity(t);
             for (c, r) in self.current.iter_mut().zip(&self.tris) {
@@ -411,6 +505,55 @@ pub fn wedge(slot: f64, depth: f64, wall_deg: f64, height: f64) -> (Mesh, Mesh) 
     (Mesh::new("wedge", tris), gate)
 }
 
+/// The rotating drum's wall: a cylinder of `radius` about the axis through `centre` along
+/// x, from `x0` to `x1`, as `facets` flat quads with their normals towards the axis, and
+/// `lifters` radial plates `lifter_height` high on its inside, evenly spaced (the first at
+/// the bottom). One mesh, so a [`Spin`] turns the lifters with the wall.
+pub fn drum(
+    centre: V3,
+    radius: f64,
+    x0: f64,
+    x1: f64,
+    facets: usize,
+    lifters: usize,
+    lifter_height: f64,
+) -> Mesh {
+    let at =
+        |x: f64, r: f64, phi: f64| V3::new(x, centre.y + r * phi.sin(), centre.z - r * phi.cos());
+    let step = std::f64::consts::TAU / facets.max(3) as f64;
+    let mut tris = Vec::new();
+    for k in 0..facets.max(3) {
+        let (f0, f1) = (k as f64 * step, (k + 1) as f64 * step);
+        tris.extend(
+            Mesh::quad(
+                "",
+                at(x0, radius, f0),
+                at(x1, radius, f0),
+                at(x1, radius, f1),
+                at(x0, radius, f1),
+            )
+            .tris,
+        );
+    }
+    if lifter_height > 0.0 {
+        for k in 0..lifters {
+            let phi = k as f64 * std::f64::consts::TAU / lifters as f64;
+            let inner = radius - lifter_height;
+            tris.extend(
+                Mesh::quad(
+                    "",
+                    at(x0, radius, phi),
+                    at(x1, radius, phi),
+                    at(x1, inner, phi),
+                    at(x0, inner, phi),
+                )
+                .tris,
+            );
+        }
+    }
+    Mesh::new("drum", tris)
+}
+
 /// Writes triangles as ASCII STL (for handing the same walls to LIGGGHTS).
 pub fn write_stl(path: &std::path::Path, name: &str, tris: &[Triangle]) -> Result<(), DemError> {
     use std::fmt::Write;
@@ -436,6 +579,71 @@ pub fn write_stl(path: &std::path::Path, name: &str, tris: &[Triangle]) -> Resul
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_spinning_drum_turns_rigidly_and_its_surface_velocity_is_the_rotations() {
+        let c = V3::new(0.0, 0.0, 0.1);
+        let mut m = drum(c, 0.1, 0.0, 0.05, 24, 4, 0.01);
+        assert_eq!(m.tris.len(), 2 * (24 + 4));
+        // Every facet's normal points towards the axis.
+        for t in &m.tris[..48] {
+            let mid = (t.a + t.b + t.c) / 3.0;
+            assert!(t.n.dot(&(c - mid)) > 0.0, "{t:?}");
+        }
+        let rate = 2.0;
+        m.set_spin(Spin {
+            centre: c,
+            axis: V3::new(2.0, 0.0, 0.0),
+            rate,
+            start: 0.1,
+        })
+        .unwrap();
+        // The probe is a vertex on the cylinder (the lifters' inner edges are nearer the axis).
+        let r0 = m.probe().unwrap() - c;
+        assert!((r0.y.hypot(r0.z) - 0.1).abs() < 1e-12);
+        m.update(0.05);
+        assert_eq!(m.current, m.tris, "no turn before the start");
+        assert_eq!(m.velocity_at(&V3::new(0.0, 0.0, 0.0)), V3::zeros());
+        let (t1, dt) = (0.3, 1e-6);
+        m.update(t1);
+        let before = m.current.clone();
+        // The bottom point moves along +y at ω R (right-handed about +x).
+        let v = m.velocity_at(&V3::new(0.01, 0.0, 0.0));
+        assert!((v - V3::new(0.0, rate * 0.1, 0.0)).norm() < 1e-12, "{v}");
+        m.update(t1 + dt);
+        for (a, b) in before.iter().zip(&m.current) {
+            // Rigid: the finite-difference velocity of each vertex is ω × r at that vertex.
+            for (p, q) in [(a.a, b.a), (a.b, b.b), (a.c, b.c)] {
+                let fd = (q - p) / dt;
+                assert!((fd - m.velocity_at(&p)).norm() < 1e-6 * rate * 0.1 + 1e-9);
+            }
+            assert!((a.n.norm() - 1.0).abs() < 1e-12 && (b.n - a.n).norm() < 1e-5);
+        }
+        // A spin on a lifted mesh, or about no axis, is refused.
+        let mut lifted = Mesh::quad("q", c, c + V3::x(), c + V3::y(), c - V3::x());
+        lifted.lift = Some(Lift {
+            start: 0.0,
+            duration: 1.0,
+            distance: 0.1,
+            dir: V3::z(),
+        });
+        let spin = Spin {
+            centre: c,
+            axis: V3::x(),
+            rate,
+            start: 0.0,
+        };
+        assert!(lifted.set_spin(spin).is_err());
+        let mut plain = Mesh::quad("q", c, c + V3::x(), c + V3::y(), c - V3::x());
+        assert!(
+            plain
+                .set_spin(Spin {
+                    axis: V3::zeros(),
+                    ..spin
+                })
+                .is_err()
+        );
+    }
 
     #[test]
     fn closest_point_features() {

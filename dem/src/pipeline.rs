@@ -3,7 +3,7 @@
 //! 1. `integrate_positions`: half kick + drift of every body (velocity Verlet), quaternion
 //!    update from ω, periodic wrap, and in the same pass the sphere positions and velocities
 //!    from their bodies and the largest sphere displacement since the last neighbour build;
-//! 2. `move_walls`: prescribed wall motion (the baffle lift);
+//! 2. `move_walls`: prescribed wall motion (the baffle lift, the drum's spin);
 //! 3. `build_grid`: counting sort of spheres into cells no smaller than the largest sphere
 //!    diameter plus the JKR reach and a skin, over the live spheres' bounding box, periodic
 //!    along x; run only when a sphere has moved more than half the skin, or a wall more than
@@ -394,7 +394,7 @@ impl Ctx<'_> {
             let delta = r - dist;
             let (p, pd) = &self.wall_pair[mi * self.n_mat + self.smat[i] as usize];
             let cr = r - 0.5 * delta;
-            let v_rel = s.vel + s.omega.cross(&(-n * cr)) - self.meshes[mi].velocity;
+            let v_rel = s.vel + s.omega.cross(&(-n * cr)) - self.meshes[mi].velocity_at(&q);
             let mut hist = if slots[k].touch {
                 slots[k].hist
             } else {
@@ -630,8 +630,8 @@ impl World {
         self.meshes
             .iter()
             .zip(&s.build_mesh)
-            .any(|(m, b)| match (m.current.first(), b) {
-                (Some(t), Some(a)) => (t.a - a).norm_squared() > lim,
+            .any(|(m, b)| match (m.probe(), b) {
+                (Some(t), Some(a)) => (t - a).norm_squared() > lim,
                 (None, None) => false,
                 _ => true,
             })
@@ -650,11 +650,7 @@ impl World {
             let s = &mut self.scratch;
             s.build_pos.clear();
             s.build_pos.extend(self.sph.iter().map(|x| x.pos));
-            s.build_mesh = self
-                .meshes
-                .iter()
-                .map(|m| m.current.first().map(|t| t.a))
-                .collect();
+            s.build_mesh = self.meshes.iter().map(|m| m.probe()).collect();
             s.max_disp2 = 0.0;
             s.need_rebuild = false;
             s.builds += 1;

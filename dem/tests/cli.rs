@@ -3,7 +3,8 @@
 //! hash (a table put under the request's hash is served without simulating; any other
 //! request misses it), and the per-case cache (a table assembled from stored cases, shared
 //! cases between requests, a damaged entry named in the error, `discharge` served from it),
-//! and `discharge`'s progress lines (a dozen-pellet run).
+//! and `discharge`'s progress lines (a dozen-pellet run); `repose` and `drum` options and
+//! their refusals.
 
 use clap::Parser;
 use dem::cli::{DemArgs, DemCommand};
@@ -84,6 +85,58 @@ fn rates_and_bench_flags_parse_as_the_issue_specifies() {
             ..
         }
     ));
+}
+
+#[test]
+fn drum_options_parse_and_refuse_bad_values_before_simulating() {
+    let r = Cli::try_parse_from([
+        "x",
+        "drum",
+        "--class",
+        "C",
+        "--rpm",
+        "5",
+        "--lifters",
+        "0",
+        "--target-deg",
+        "40",
+    ])
+    .unwrap();
+    assert!(matches!(
+        &r.args.command,
+        DemCommand::Drum {
+            rpm: Some(v),
+            lifters: Some(0),
+            target_deg: Some(t),
+            ..
+        } if *v == 5.0 && *t == 40.0
+    ));
+    // Each bad value is refused with its flag's or field's name before a pellet is placed.
+    for (args, needle) in [
+        (vec!["--rpm", "0"], "--rpm must be a positive number, got 0"),
+        (
+            vec!["--radius-mm=-5"],
+            "--radius-mm must be a positive number, got -5",
+        ),
+        (
+            vec!["--lifter-mm=-1"],
+            "--lifter-mm must be at least 0, got -1",
+        ),
+        (vec!["--fill", "0.7"], "fill must be in (0, 0.5)"),
+        (vec!["--slice-mm", "20"], "shorter than two pellet lengths"),
+        (vec!["--lifter-mm", "60"], "ribs lower than half the radius"),
+        (vec!["--radius-mm", "30"], "the lattice holds"),
+        (vec!["--sliding-scale", "1,2,3"], "got 3 numbers"),
+    ] {
+        let cli = Cli::try_parse_from(
+            ["x", "drum", "--class", "C"]
+                .into_iter()
+                .chain(args.iter().copied()),
+        )
+        .unwrap();
+        let e = dem::cli::run(cli.args).unwrap_err().to_string();
+        assert!(e.contains(needle), "{args:?}: {e}");
+    }
 }
 
 #[test]

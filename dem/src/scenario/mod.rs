@@ -1,7 +1,8 @@
 //! Scenarios built on the engine: material set-up for a pellet class, lattice filling and
-//! settling, and the concrete cases (hopper discharge, angle of repose, Beverloo slot, the
-//! LIGGGHTS wedge benchmark).
+//! settling, and the concrete cases (hopper discharge, angle of repose, rotating drum,
+//! Beverloo slot, the LIGGGHTS wedge benchmark).
 
+pub mod drum;
 pub mod hopper;
 pub mod repose;
 pub mod slot;

@@ -1,0 +1,563 @@
+//! Rotating drum: the dynamic angle of repose of a bed of pellets in a horizontal drum that
+//! turns at a constant rate, a second test of the JKR surface energy beside the static heap
+//! of [`super::repose`].
+//!
+//! The test, in a periodic slice along the drum's axis x (an endless drum: no end-wall
+//! friction):
+//! - a steel **drum** of radius `radius` about the axis (y, z) = (0, `radius`), so its bottom
+//!   is at z = 0, as [`crate::mesh::drum`] facets with `lifters` radial ribs `lifter_height`
+//!   high that keep the bed from slipping on the smooth steel (drums for this test are
+//!   roughened or ribbed);
+//! - a **lattice fill** of pellets along x in the drum's lower part, agitated like the heap's
+//!   column ([`super::repose::AGITATION_SPEED`]) so that it settles into a random packing;
+//!   the case's pellets fill `fill` of the drum's volume at the class's bulk density;
+//! - the drum turns right-handed about +x at `rpm` (its bottom moves towards +y, so the bed
+//!   climbs on the +y side); after `spin_up_turns` the free surface is sampled every
+//!   `sample_dt` for `measure_turns`;
+//! - the **free surface** of a sample is the highest sphere top per bin of one pellet
+//!   diameter across the drum ([`super::repose::surface_profile`]); a line is fitted first
+//!   over the bins within [`FIRST_FIT`] of the drum's radius of the axis, then over the bins
+//!   within [`FIT_FRACTION`] of the half-chord of the bed's surface (the segment of the
+//!   drum's cross-section the bed fills) around the chord's midpoint for that angle, which
+//!   leaves out the bed's corners against the wall, where the ribs carry pellets above it;
+//! - the **dynamic angle** is the mean of the samples' angles; their SD and range say how
+//!   much it avalanches (a slumping bed swings between the angle at which it fails and the
+//!   one at which it stops), and the centre of mass's turn about the axis says whether the
+//!   bed is carried at all (a bed that slips on the wall stays at the bottom, flat).
+//!
+//! [`calibrate`] fits γ to a target dynamic angle with the heap's regula falsi.
+//!
+//! Why a drum: the fixed-base heap's angle stops rising with γ above ≈ 0.1 J/m² (docs/dem.md,
+//! sessions 12 and 13), because a cohesive heap grows cliffs instead of steeper flanks. A
+//! drum's bed keeps shearing, so a cohesion that holds the bed at a steeper angle before it
+//! avalanches shows in the angle it keeps.
+
+use super::repose::{
+    AGITATION_SPEED, Calibration, Reading, calibrate_with, line_fit, surface_profile,
+};
+use crate::clump::{Rng, draw_pellet};
+use crate::contact::RollingModel;
+use crate::material::MaterialDb;
+use crate::mesh::{self, Spin};
+use crate::world::{Config, World};
+use crate::{DemError, V3};
+use nalgebra::UnitQuaternion;
+use serde::Serialize;
+
+/// The first fit of a sample takes the bins within this fraction of the radius of the axis.
+pub const FIRST_FIT: f64 = 0.4;
+/// The second fit takes the bins within this fraction of the surface's half-chord around the
+/// chord's midpoint (in its horizontal projection).
+pub const FIT_FRACTION: f64 = 0.6;
+/// Clearance between lattice cells, in largest pellet diameters (the heap's).
+const LATTICE_GAP: f64 = 0.15;
+
+/// A rotating-drum case.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct DrumCase {
+    pub class: String,
+    /// JKR surface energy γ between pellets, J/m² (before the stiffness scaling).
+    pub surface_energy: f64,
+    /// Inner radius of the drum, m.
+    pub radius: f64,
+    /// Periodic length along the axis, m.
+    pub slice: f64,
+    /// Fraction of the drum's volume the bed fills at the class's bulk density.
+    pub fill: f64,
+    /// Turns per minute.
+    pub rpm: f64,
+    /// Radial ribs on the drum's inside, evenly spaced, and their height, m.
+    pub lifters: usize,
+    pub lifter_height: f64,
+    /// Flat facets of the drum's wall.
+    pub facets: usize,
+    /// Turns before the surface is sampled, and turns over which it is sampled.
+    pub spin_up_turns: f64,
+    pub measure_turns: f64,
+    /// Interval between samples, s.
+    pub sample_dt: f64,
+    /// Both shear moduli × this factor (1 = the paper's).
+    pub stiffness_scale: f64,
+    /// The surface energy is multiplied by `stiffness_scale^cohesion_exponent`.
+    pub cohesion_exponent: f64,
+    pub rolling: RollingModel,
+    pub clump_contacts: crate::contact::ClumpContacts,
+    /// Multipliers of the pellet–pellet and pellet–steel sliding friction of materials.csv.
+    pub sliding_scale: [f64; 2],
+    pub seed: u64,
+}
+
+impl DrumCase {
+    /// The drum scaled to the class's pellet length L: radius 6 L (a 12 L drum, 196 mm for
+    /// class C), slice 4 L, 35 % full, 10 rpm (Froude number ω²R/g ≈ 0.01 for C: the rolling
+    /// to slumping regime, far below cascading), 16 ribs one pellet diameter high, at the
+    /// paper's stiffness with the large heap's rolling form and pellet contacts; 0.3 turns
+    /// of spin-up (the bed reaches its angle within a fifth of a turn), then 0.3 turns
+    /// sampled every 20 ms (the paper's output interval). About 850 pellets for class C.
+    pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
+        let c = MaterialDb::paper().class(class)?.clone();
+        let heap = super::repose::HeapCase::standard(class, surface_energy, seed);
+        Ok(DrumCase {
+            class: class.into(),
+            surface_energy,
+            radius: 6.0 * c.length_mean,
+            slice: 4.0 * c.length_mean,
+            fill: 0.35,
+            rpm: 10.0,
+            lifters: 16,
+            lifter_height: c.diameter_mean,
+            facets: 96,
+            spin_up_turns: 0.3,
+            measure_turns: 0.3,
+            sample_dt: 0.02,
+            stiffness_scale: 1.0,
+            cohesion_exponent: 0.0,
+            rolling: heap.rolling,
+            clump_contacts: heap.clump_contacts,
+            sliding_scale: [1.0, 1.0],
+            seed,
+        })
+    }
+
+    /// Pellets that fill `fill` of the drum at the class's bulk density.
+    pub fn pellets(&self) -> Result<usize, DemError> {
+        let c = MaterialDb::paper().class(&self.class)?.clone();
+        let volume = std::f64::consts::FRAC_PI_4 * c.diameter_mean.powi(2) * c.length_mean;
+        let bed = self.fill * std::f64::consts::PI * self.radius.powi(2) * self.slice;
+        Ok((bed * c.bulk_density / c.solid.density / volume).round() as usize)
+    }
+}
+
+/// One sampled free surface.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Sample {
+    pub time: f64,
+    /// Angle of the fitted surface above horizontal (positive when it rises towards +y).
+    pub angle_deg: f64,
+    pub r2: f64,
+    pub bins: usize,
+    /// Turn of the bed's centre of mass about the axis from the bottom, towards +y.
+    pub com_deg: f64,
+}
+
+/// Measured drum.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Drum {
+    /// Mean of the samples' angles (the dynamic angle of repose).
+    pub angle_deg: f64,
+    /// SD, smallest and largest of the samples' angles.
+    pub angle_sd_deg: f64,
+    pub angle_min_deg: f64,
+    pub angle_max_deg: f64,
+    /// Mean R² of the samples' fits.
+    pub r2_mean: f64,
+    /// Mean turn of the bed's centre of mass about the axis, degrees.
+    pub com_deg: f64,
+    pub pellets: usize,
+    pub samples: Vec<Sample>,
+    /// (y, top height above the drum's bottom) of every bin of the last sample.
+    pub profile: Vec<(f64, f64)>,
+    /// Simulated time, s, and wall-clock time, s.
+    pub sim_time: f64,
+    pub wall_s: f64,
+}
+
+/// A drum run with the case that made it (what `dem drum` prints).
+#[derive(Debug, Clone, Serialize)]
+pub struct DrumRun {
+    pub case: DrumCase,
+    #[serde(flatten)]
+    pub drum: Drum,
+}
+
+fn check(case: &DrumCase) -> Result<(), DemError> {
+    for (name, v) in [
+        ("radius", case.radius),
+        ("slice", case.slice),
+        ("rpm", case.rpm),
+        ("measure_turns", case.measure_turns),
+        ("sample_dt", case.sample_dt),
+        ("stiffness_scale", case.stiffness_scale),
+    ] {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(DemError::Config(format!(
+                "drum case: {name} must be positive, got {v}"
+            )));
+        }
+    }
+    if !(case.fill.is_finite() && case.fill > 0.0 && case.fill < 0.5) {
+        return Err(DemError::Config(format!(
+            "drum case: fill must be in (0, 0.5) so that the bed's surface lies below the \
+             axis, got {}",
+            case.fill
+        )));
+    }
+    let nonneg = [
+        ("spin_up_turns", case.spin_up_turns),
+        ("lifter_height", case.lifter_height),
+        ("surface_energy", case.surface_energy),
+        ("sliding_scale (pellet–pellet)", case.sliding_scale[0]),
+        ("sliding_scale (pellet–steel)", case.sliding_scale[1]),
+    ];
+    for (name, v) in nonneg {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(DemError::Config(format!(
+                "drum case: {name} must be ≥ 0, got {v}"
+            )));
+        }
+    }
+    if case.lifter_height >= 0.5 * case.radius || case.facets < 12 {
+        return Err(DemError::Config(format!(
+            "drum case: need ribs lower than half the radius and at least 12 facets, got \
+             {} m and {}",
+            case.lifter_height, case.facets
+        )));
+    }
+    if !case.cohesion_exponent.is_finite() {
+        return Err(DemError::Config(
+            "drum case: cohesion_exponent must be finite".into(),
+        ));
+    }
+    Ok(())
+}
+
+/// Half-angle α/2 of the circular segment that holds `fill` of the circle's area:
+/// `(α − sin α) / 2π = fill`, by bisection on α ∈ (0, 2π).
+pub fn segment_half_angle(fill: f64) -> f64 {
+    let (mut lo, mut hi) = (0.0, std::f64::consts::TAU);
+    for _ in 0..100 {
+        let a = 0.5 * (lo + hi);
+        if (a - a.sin()) / std::f64::consts::TAU < fill {
+            lo = a;
+        } else {
+            hi = a;
+        }
+    }
+    0.25 * (lo + hi)
+}
+
+/// Fits the bed's free surface in `profile` (y, top height above the drum's bottom) of a
+/// drum of `radius` filled to `fill` (see the module's description). Returns (angle in
+/// degrees, R², bins), or None when fewer than 4 bins fall in the fitted range.
+pub fn fit_surface(profile: &[(f64, f64)], radius: f64, fill: f64) -> Option<(f64, f64, usize)> {
+    let pick = |lo: f64, hi: f64| -> Vec<(f64, f64)> {
+        profile
+            .iter()
+            .copied()
+            .filter(|&(y, h)| y >= lo && y <= hi && h > 0.0)
+            .collect()
+    };
+    let first = pick(-FIRST_FIT * radius, FIRST_FIT * radius);
+    if first.len() < 4 {
+        return None;
+    }
+    let theta = line_fit(&first).0.atan();
+    // The bed's surface is a chord at distance d from the axis, half-length c; its midpoint
+    // lies d below the axis along the surface's normal, so d sin θ towards the raised side.
+    let half = segment_half_angle(fill);
+    let (c, d) = (radius * half.sin(), radius * half.cos());
+    let mid = d * theta.sin();
+    let reach = FIT_FRACTION * c * theta.cos();
+    let second = pick(mid - reach, mid + reach);
+    if second.len() < 4 {
+        return None;
+    }
+    let (k, _, r2, _) = line_fit(&second);
+    Some((k.atan().to_degrees(), r2, second.len()))
+}
+
+/// Fills and settles the drum, turns it, samples and fits its bed's free surface.
+pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
+    check(case)?;
+    let t_wall = std::time::Instant::now();
+    let db = MaterialDb::paper();
+    let class = db.class(&case.class)?;
+    let (mut pp, mut pw) = super::pellet_pairs_scaled(
+        &db,
+        class,
+        case.stiffness_scale,
+        case.surface_energy,
+        case.cohesion_exponent,
+    );
+    pp.friction *= case.sliding_scale[0];
+    pw.friction *= case.sliding_scale[1];
+    let l_max = class.length_mean + 3.0 * class.length_sd;
+    let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
+    if case.slice < 2.0 * l_max {
+        return Err(DemError::Config(format!(
+            "drum case: slice {} m shorter than two pellet lengths ({:.4} m)",
+            case.slice,
+            2.0 * l_max
+        )));
+    }
+    let dt = super::time_step(
+        &class.solid,
+        (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0,
+        case.stiffness_scale,
+        0.2,
+    );
+    let r = case.radius;
+    let p = V3::new;
+    let margin = 0.02 + l_max;
+    let mut cfg = Config::new(
+        dt,
+        p(0.0, -r - margin, -margin),
+        p(case.slice, r + margin, 2.0 * r + margin),
+    );
+    cfg.periodic_x = Some(case.slice);
+    cfg.rolling = case.rolling;
+    cfg.clump_contacts = case.clump_contacts;
+    // A pellet below the drum has left it (a gap in the facets): count it out.
+    cfg.kill_z = -margin;
+    let mut w = World::new(cfg, 1, pp)?;
+    w.set_threads(threads)?;
+    let centre = p(0.0, 0.0, r);
+    let (x0, x1) = (-2.0 * l_max, case.slice + 2.0 * l_max);
+    let drum = w.add_mesh(
+        mesh::drum(
+            centre,
+            r,
+            x0,
+            x1,
+            case.facets,
+            case.lifters,
+            case.lifter_height,
+        ),
+        vec![pw],
+    );
+    // The lattice: rods along x in cells of (l + gap) × (d + gap) × (d + gap), every cell of
+    // the cross-section whose corners keep a clearance to the wall (and its ribs), filled
+    // from the bottom row up.
+    let gap = LATTICE_GAP * d_max;
+    let cs = d_max + gap;
+    let nx = (case.slice / (l_max + gap)).floor().max(1.0) as usize;
+    let inner = r - case.lifter_height - gap;
+    let rows = (2.0 * inner / cs).floor() as usize;
+    let mut cells = Vec::new();
+    for iz in 0..rows {
+        let z = r - inner + (iz as f64 + 0.5) * cs;
+        let dz = (z - r).abs() + 0.5 * cs;
+        if dz >= inner {
+            continue;
+        }
+        let half = (inner * inner - dz * dz).sqrt() - 0.5 * cs;
+        let ny = ((2.0 * half) / cs).floor().max(0.0) as usize;
+        for iy in 0..ny {
+            cells.push((-(ny as f64) * cs / 2.0 + (iy as f64 + 0.5) * cs, z));
+        }
+    }
+    let pellets = case.pellets()?;
+    if cells.len() * nx < pellets {
+        return Err(DemError::Config(format!(
+            "drum case: the lattice holds {} pellets, fewer than the {pellets} of a {:.0} % \
+             fill; lower the fill or widen the drum",
+            cells.len() * nx,
+            case.fill * 100.0
+        )));
+    }
+    let mut rng = Rng::new(case.seed);
+    let mut placed = 0;
+    'fill: for &(y, z) in &cells {
+        for ix in 0..nx {
+            if placed == pellets {
+                break 'fill;
+            }
+            let c = draw_pellet(class, &mut rng);
+            let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1 * (rng.uniform() - 0.5));
+            let mut rand3 = |scale: f64| {
+                p(
+                    scale * (2.0 * rng.uniform() - 1.0),
+                    scale * (2.0 * rng.uniform() - 1.0),
+                    scale * (2.0 * rng.uniform() - 1.0),
+                )
+            };
+            let v = rand3(AGITATION_SPEED);
+            let omega = rand3(4.0 * AGITATION_SPEED / class.length_mean);
+            let body = w.add_body(
+                &c,
+                0,
+                p((ix as f64 + 0.5) * case.slice / nx as f64, y, z),
+                q,
+                v,
+            );
+            w.set_omega(body, omega);
+            placed += 1;
+        }
+    }
+    let every = 500;
+    super::settle(&mut w, 0.02, 1.0, every)?;
+    let rate = case.rpm * std::f64::consts::TAU / 60.0;
+    w.meshes[drum].set_spin(Spin {
+        centre,
+        axis: p(1.0, 0.0, 0.0),
+        rate,
+        start: w.time,
+    })?;
+    let turn = std::f64::consts::TAU / rate;
+    let steps = |t: f64| ((t / dt).round() as u64).max(1);
+    w.run(steps(case.spin_up_turns * turn))?;
+    let n_samples = ((case.measure_turns * turn / case.sample_dt).round() as usize).max(1);
+    let per_sample = steps(case.sample_dt);
+    let bin = class.diameter_mean;
+    let mut samples = Vec::with_capacity(n_samples);
+    let mut profile = Vec::new();
+    for _ in 0..n_samples {
+        w.run(per_sample)?;
+        profile = surface_profile(&w, r, bin);
+        let (mut my, mut mz, mut m) = (0.0, 0.0, 0.0);
+        for b in w.bodies.iter().filter(|b| b.active) {
+            my += b.mass * b.pos.y;
+            mz += b.mass * b.pos.z;
+            m += b.mass;
+        }
+        let com_deg = if m > 0.0 {
+            (my / m).atan2(r - mz / m).to_degrees()
+        } else {
+            0.0
+        };
+        let Some((angle_deg, r2, bins)) = fit_surface(&profile, r, case.fill) else {
+            return Err(DemError::Config(format!(
+                "drum: the bed's surface has fewer than 4 bins in its fitted range at t = \
+                 {:.3} s (class {}, γ = {} J/m², seed {}); profile (mm): {:.1?}",
+                w.time,
+                case.class,
+                case.surface_energy,
+                case.seed,
+                profile
+                    .iter()
+                    .map(|q| (q.0 * 1e3, q.1 * 1e3))
+                    .collect::<Vec<_>>()
+            )));
+        };
+        samples.push(Sample {
+            time: w.time,
+            angle_deg,
+            r2,
+            bins,
+            com_deg,
+        });
+    }
+    let n = samples.len() as f64;
+    let mean = |f: &dyn Fn(&Sample) -> f64| samples.iter().map(f).sum::<f64>() / n;
+    let angle = mean(&|s| s.angle_deg);
+    let sd = if samples.len() > 1 {
+        (samples
+            .iter()
+            .map(|s| (s.angle_deg - angle).powi(2))
+            .sum::<f64>()
+            / (n - 1.0))
+            .sqrt()
+    } else {
+        0.0
+    };
+    Ok(Drum {
+        angle_deg: angle,
+        angle_sd_deg: sd,
+        angle_min_deg: samples
+            .iter()
+            .map(|s| s.angle_deg)
+            .fold(f64::INFINITY, f64::min),
+        angle_max_deg: samples
+            .iter()
+            .map(|s| s.angle_deg)
+            .fold(f64::NEG_INFINITY, f64::max),
+        r2_mean: mean(&|s| s.r2),
+        com_deg: mean(&|s| s.com_deg),
+        pellets: w.bodies.iter().filter(|b| b.active).count(),
+        samples,
+        profile,
+        sim_time: w.time,
+        wall_s: t_wall.elapsed().as_secs_f64(),
+    })
+}
+
+/// Calibrates γ of `base` in [lo, hi] to a target dynamic angle, by the heap's regula
+/// falsi ([`calibrate_with`]: stops at the first drum within 5 % of the target) on drums run
+/// with `threads`.
+pub fn calibrate(
+    base: &DrumCase,
+    target_deg: f64,
+    lo: f64,
+    hi: f64,
+    max_iter: usize,
+    threads: usize,
+) -> Result<Calibration, DemError> {
+    let mut f = |g: f64| {
+        let case = DrumCase {
+            surface_energy: g,
+            ..base.clone()
+        };
+        run(&case, threads).map(|d| Reading::Angle(d.angle_deg))
+    };
+    calibrate_with(&mut f, target_deg, lo, hi, max_iter)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_segment_and_the_surface_fit_follow_the_geometry() {
+        // Half full: the chord is a diameter (α = π); a small segment's area is ≈ R² α³ / 12,
+        // so its fraction of the circle ≈ α³ / 12π.
+        assert!((segment_half_angle(0.5) - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        let a: f64 = 2.0 * segment_half_angle(1e-3);
+        assert!((a.powi(3) / (12.0 * std::f64::consts::PI) / 1e-3 - 1.0).abs() < 0.01);
+        // A straight surface at 35° through its chord's midpoint is fitted at 35°, with the
+        // ribs' pellets against both walls (outside the fitted range) ignored.
+        let (r, fill) = (0.1, 0.35);
+        let theta = 35f64.to_radians();
+        let d = r * segment_half_angle(fill).cos();
+        let profile: Vec<(f64, f64)> = (0..40)
+            .map(|k| {
+                let y = -r + (k as f64 + 0.5) * 0.005;
+                let h = r - d / theta.cos() + (y - 0.0) * theta.tan();
+                let wall = r - (r * r - y * y).sqrt();
+                let h = if y.abs() > 0.09 { r } else { h.max(wall) };
+                (y, h)
+            })
+            .collect();
+        let (angle, r2, bins) = fit_surface(&profile, r, fill).unwrap();
+        assert!((angle - 35.0).abs() < 1e-6, "{angle}");
+        assert!(r2 > 0.999 && bins >= 4);
+    }
+
+    #[test]
+    fn a_turning_drum_carries_its_bed_up_the_rising_side() {
+        // A small soft drum of class C (radius 3 L, ×0.002 stiffness, no cohesion) turned at
+        // 30 rpm: the bed must be carried towards +y (its centre of mass turns that way) and
+        // its surface must rise towards +y. A drum whose wall velocity were ignored would
+        // leave the bed flat at the bottom (angle and turn near 0).
+        let base = DrumCase::standard("C", 0.0, 3).unwrap();
+        let l = base.radius / 6.0;
+        let case = DrumCase {
+            radius: 3.0 * l,
+            slice: 2.2 * l,
+            rpm: 30.0,
+            facets: 24,
+            lifters: 6,
+            stiffness_scale: 0.002,
+            spin_up_turns: 0.15,
+            measure_turns: 0.06,
+            sample_dt: 0.04,
+            ..base
+        };
+        let d = run(&case, 1).unwrap();
+        eprintln!(
+            "{} pellets, {:.1}° ± {:.1}, turn {:.1}°, {:.2} s simulated, {:.1} s wall",
+            d.pellets, d.angle_deg, d.angle_sd_deg, d.com_deg, d.sim_time, d.wall_s
+        );
+        assert!(d.pellets > 50, "{d:?}");
+        assert!(
+            d.angle_deg > 15.0 && d.angle_deg < 75.0,
+            "angle {:.1}° (samples {:?})",
+            d.angle_deg,
+            d.samples
+        );
+        assert!(d.com_deg > 5.0, "centre of mass turned {:.1}°", d.com_deg);
+        // Bad input says which field.
+        let bad = DrumCase { fill: 0.6, ..case };
+        let e = run(&bad, 1).unwrap_err().to_string();
+        assert!(e.contains("fill"), "{e}");
+    }
+}
