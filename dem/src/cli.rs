@@ -167,9 +167,13 @@ pub enum DemCommand {
         class: String,
         #[arg(long = "surface-energy", default_value_t = 0.15)]
         surface_energy: f64,
-        /// Calibrate γ in [0, 0.5] J/m² to this dynamic angle (within 5 %) instead.
+        /// Calibrate γ in [0, 0.5] J/m² to this angle (within 5 %) instead.
         #[arg(long = "target-deg")]
         target_deg: Option<f64>,
+        /// Which reading --target-deg matches: `mean` (the dynamic angle) or `upper` (the
+        /// samples' 90th percentile, the angle before an avalanche).
+        #[arg(long = "reading", value_enum, default_value_t = drum::DrumReading::Mean)]
+        reading: drum::DrumReading,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Inner radius of the drum, mm.
@@ -193,7 +197,7 @@ pub enum DemCommand {
         /// Turns before the surface is sampled.
         #[arg(long = "spin-up-turns")]
         spin_up_turns: Option<f64>,
-        /// Turns over which the surface is sampled (every 20 ms).
+        /// Turns over which the surface is sampled (every 20 ms; default one).
         #[arg(long = "measure-turns")]
         measure_turns: Option<f64>,
         /// Shear moduli × this (1 = the paper's).
@@ -716,6 +720,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             class,
             surface_energy,
             target_deg,
+            reading,
             seed,
             radius_mm,
             slice_mm,
@@ -774,7 +779,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 ),
                 Some(t) => println!(
                     "{}",
-                    to_json(&drum::calibrate(&case, t, 0.0, 0.5, 6, threads)?)
+                    to_json(&drum::calibrate(&case, reading, t, 0.0, 0.5, 6, threads)?)
                 ),
             }
             Ok(())

@@ -343,12 +343,88 @@ fn repose_calibration_recovers_a_known_surface_energy() {
             )),
         }
     };
+    calibration_identifies(TARGET_G, &CURVE_G, &mean_angle, "heap");
+}
+
+#[test]
+#[ignore = "slow: 10 rotating drums of 842 class-C pellets at the paper's stiffness, 1.3 turns each, two at a time on two threads, about 10 minutes each in release (docs/validation.md)"]
+fn drum_calibration_recovers_a_known_surface_energy() {
+    // The heap's calibration test on the rotating drum (`DrumCase::standard`, class C, the
+    // paper's stiffness): same target (the angle at γ = 0.11 J/m²), curve and checks
+    // (`calibration_identifies`). The reading is the drum's upper angle (the 90th
+    // percentile of its samples, the angle the bed reaches before it avalanches), chosen on
+    // a pilot of 0.3-turn drums (docs/dem.md, session 14) before this test ran: there the
+    // mean (dynamic) angle moved by 1.5° from γ = 0 to 0.5, inside the seeds' noise, the
+    // upper angle by 9°.
+    use dem::scenario::drum::{self, DrumCase, DrumReading};
+    use std::collections::BTreeMap;
+    use std::sync::Mutex;
+    const TARGET_G: f64 = 0.11;
+    const CURVE_G: [f64; 5] = [0.0, 0.055, TARGET_G, 0.22, 0.5];
+    let memo: Mutex<BTreeMap<(u64, u64), Result<f64, String>>> = Mutex::new(BTreeMap::new());
+    let one = |g: f64, seed: u64| -> Result<f64, String> {
+        let key = (g.to_bits(), seed);
+        if let Some(r) = memo.lock().unwrap().get(&key) {
+            return r.clone();
+        }
+        let r = DrumCase::standard("C", g, seed)
+            .and_then(|c| drum::run(&c, 1))
+            .map(|d| {
+                eprintln!(
+                    "γ = {g:.3} seed {seed}: upper {:.2}°, mean {:.2}° ± {:.2}, lower {:.2}° \
+                     ({} avalanches from {:.2?}° to {:.2?}°; R² {:.3}; bed turned {:.1}°; \
+                     {} pellets; {:.2} s simulated, {:.0} s wall)",
+                    d.angle_p90_deg,
+                    d.angle_deg,
+                    d.angle_sd_deg,
+                    d.angle_p10_deg,
+                    d.avalanches,
+                    d.avalanche_angle_deg,
+                    d.rest_angle_deg,
+                    d.r2_mean,
+                    d.com_deg,
+                    d.pellets,
+                    d.sim_time,
+                    d.wall_s
+                );
+                DrumReading::Upper.of(&d)
+            })
+            .map_err(|e| format!("γ = {g} seed {seed}: {e}"));
+        memo.lock().unwrap().insert(key, r.clone());
+        r
+    };
+    // Seeds 1 and 2 side by side, each drum on one thread (as `dem drum` runs it).
+    let mean_angle = |g: f64| -> Result<Option<(f64, f64)>, String> {
+        let (a, b) = std::thread::scope(|s| {
+            let second = s.spawn(|| one(g, 2));
+            (one(g, 1), second.join().unwrap())
+        });
+        let (a, b) = (a?, b?);
+        Ok(Some((0.5 * (a + b), (a - b).abs())))
+    };
+    calibration_identifies(TARGET_G, &CURVE_G, &mean_angle, "drum");
+}
+
+/// The seed's calibration on a measured curve, and whether the angle identifies γ there:
+/// `mean_angle(γ)` is Ok(Some((mean of two seeds, their spread))), Ok(None) when both seeds
+/// are steeper than the test measures, or an error. The target is the angle at `target_g`;
+/// the checks (see `repose_calibration_recovers_a_known_surface_energy`) are the seeds'
+/// agreement within the 5 % band at every γ of `curve_g`, a 5 % band of γ that is one
+/// resolved interval strictly inside the bracket [0, 0.5] and inside [γ/2, 2γ], and regula
+/// falsi from the bracket returning a γ within 5 % and within that band. `what` names the
+/// test's object in the messages.
+fn calibration_identifies(
+    target_g: f64,
+    curve_g: &[f64],
+    mean_angle: &dyn Fn(f64) -> Result<Option<(f64, f64)>, String>,
+    what: &str,
+) {
     let mut failures = Vec::new();
     let mut curve: Vec<(f64, f64)> = Vec::new();
     let mut spread: Vec<(f64, f64)> = Vec::new();
     // γ above which both seeds were steeper than the heap measures (the curve stops there).
     let mut steep_from = None;
-    for g in CURVE_G {
+    for &g in curve_g {
         match mean_angle(g) {
             Ok(Some((a, d))) => {
                 curve.push((g, a));
@@ -356,7 +432,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
             }
             // Both seeds too steep to measure: fine above the target (the calibration
             // bisects towards such an end), a failure at or below it.
-            Ok(None) if g > TARGET_G => {
+            Ok(None) if g > target_g => {
                 steep_from.get_or_insert(g);
             }
             Ok(None) => failures.push(format!("γ = {g}: no angle at or below the target γ")),
@@ -365,9 +441,9 @@ fn repose_calibration_recovers_a_known_surface_energy() {
             Err(e) => failures.push(format!("no angle: {e}")),
         }
     }
-    let Some(&(_, target)) = curve.iter().find(|p| p.0 == TARGET_G) else {
+    let Some(&(_, target)) = curve.iter().find(|p| p.0 == target_g) else {
         panic!(
-            "no angle at the target γ = {TARGET_G}: {}",
+            "no angle at the target γ = {target_g}: {}",
             failures.join("\n")
         );
     };
@@ -394,13 +470,13 @@ fn repose_calibration_recovers_a_known_surface_energy() {
     // [γ/2, 2γ] says the angle cannot tell the known γ from one twice or half as large.
     if band
         .iter()
-        .any(|b| b.0 < 0.5 * TARGET_G || b.1 > 2.0 * TARGET_G)
+        .any(|b| b.0 < 0.5 * target_g || b.1 > 2.0 * target_g)
     {
         failures.push(format!(
             "γ is not identified to a factor of two: the 5 % band {band:.3?} leaves \
              [{:.3}, {:.3}] (curve {curve:.2?})",
-            0.5 * TARGET_G,
-            2.0 * TARGET_G
+            0.5 * target_g,
+            2.0 * target_g
         ));
     }
     if band.len() > 1 {
@@ -432,7 +508,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
         Ok(c) => {
             if (c.angle_deg / target - 1.0).abs() > repose::TOLERANCE {
                 failures.push(format!(
-                    "calibrated heap {:.2}° not within 5 %",
+                    "calibrated {what} {:.2}° not within 5 %",
                     c.angle_deg
                 ));
             }

@@ -43,12 +43,16 @@ use crate::world::{Config, World};
 use crate::{DemError, V3};
 use nalgebra::UnitQuaternion;
 use serde::Serialize;
+use statrs::statistics::{Data, OrderStatistics, Statistics};
 
 /// The first fit of a sample takes the bins within this fraction of the radius of the axis.
 pub const FIRST_FIT: f64 = 0.4;
 /// The second fit takes the bins within this fraction of the surface's half-chord around the
 /// chord's midpoint (in its horizontal projection).
 pub const FIT_FRACTION: f64 = 0.6;
+/// A fall of the sampled angle by at least this from its last peak is an avalanche, degrees
+/// (above the rolling bed's sample-to-sample noise of 1–2°).
+pub const AVALANCHE_DROP_DEG: f64 = 4.0;
 /// Clearance between lattice cells, in largest pellet diameters (the heap's).
 const LATTICE_GAP: f64 = 0.15;
 
@@ -92,8 +96,9 @@ impl DrumCase {
     /// class C), slice 4 L, 35 % full, 10 rpm (Froude number ω²R/g ≈ 0.01 for C: the rolling
     /// to slumping regime, far below cascading), 16 ribs one pellet diameter high, at the
     /// paper's stiffness with the large heap's rolling form and pellet contacts; 0.3 turns
-    /// of spin-up (the bed reaches its angle within a fifth of a turn), then 0.3 turns
-    /// sampled every 20 ms (the paper's output interval). About 850 pellets for class C.
+    /// of spin-up (the bed reaches its angle within a fifth of a turn), then one turn
+    /// sampled every 20 ms (the paper's output interval; a cohesive bed avalanches every
+    /// 1–1.5 s, so a turn holds about five avalanches). About 850 pellets for class C.
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
         let c = MaterialDb::paper().class(class)?.clone();
         let heap = super::repose::HeapCase::standard(class, surface_energy, seed);
@@ -108,7 +113,7 @@ impl DrumCase {
             lifter_height: c.diameter_mean,
             facets: 96,
             spin_up_turns: 0.3,
-            measure_turns: 0.3,
+            measure_turns: 1.0,
             sample_dt: 0.02,
             stiffness_scale: 1.0,
             cohesion_exponent: 0.0,
@@ -149,6 +154,16 @@ pub struct Drum {
     pub angle_sd_deg: f64,
     pub angle_min_deg: f64,
     pub angle_max_deg: f64,
+    /// The 10th and 90th percentiles of the samples' angles (statrs' median-unbiased
+    /// quantile): the lower and upper angle between which the bed swings ([`DrumReading`]).
+    pub angle_p10_deg: f64,
+    pub angle_p90_deg: f64,
+    /// Avalanches seen: falls of the angle by at least [`AVALANCHE_DROP_DEG`] from a peak
+    /// ([`avalanches`]); the mean angle at their start (the avalanche angle) and at their
+    /// end (the rest angle), None without an avalanche.
+    pub avalanches: usize,
+    pub avalanche_angle_deg: Option<f64>,
+    pub rest_angle_deg: Option<f64>,
     /// Mean R² of the samples' fits.
     pub r2_mean: f64,
     /// Mean turn of the bed's centre of mass about the axis, degrees.
@@ -219,6 +234,59 @@ fn check(case: &DrumCase) -> Result<(), DemError> {
         ));
     }
     Ok(())
+}
+
+/// Which reading of a drum the calibration matches to its target (`dem drum --reading`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum DrumReading {
+    /// The mean of the samples' angles (the dynamic angle of repose).
+    #[default]
+    Mean,
+    /// The 90th percentile of the samples' angles: the angle the bed reaches before it
+    /// avalanches (defined also for a bed that rolls without avalanches).
+    Upper,
+}
+
+impl DrumReading {
+    pub fn of(self, d: &Drum) -> f64 {
+        match self {
+            DrumReading::Mean => d.angle_deg,
+            DrumReading::Upper => d.angle_p90_deg,
+        }
+    }
+}
+
+/// The avalanches of an angle series: a zig-zag with threshold `drop`, so a peak is
+/// recorded when the series has fallen `drop` below its highest value since the last
+/// trough, and a trough when it has risen `drop` above its lowest since that peak. Returns
+/// (the peaks, the troughs that followed them; the last avalanche's trough only once the
+/// series has risen again by `drop`).
+pub fn avalanches(angles: &[f64], drop: f64) -> (Vec<f64>, Vec<f64>) {
+    let (mut peaks, mut troughs) = (Vec::new(), Vec::new());
+    let Some(&first) = angles.first() else {
+        return (peaks, troughs);
+    };
+    // Rising: tracking a peak; falling: tracking a trough after a recorded peak.
+    let (mut rising, mut hi, mut lo) = (true, first, first);
+    for &a in &angles[1..] {
+        if rising {
+            hi = hi.max(a);
+            if a <= hi - drop {
+                peaks.push(hi);
+                rising = false;
+                lo = a;
+            }
+        } else {
+            lo = lo.min(a);
+            if a >= lo + drop {
+                troughs.push(lo);
+                rising = true;
+                hi = a;
+            }
+        }
+    }
+    (peaks, troughs)
 }
 
 /// Half-angle α/2 of the circular segment that holds `fill` of the circle's area:
@@ -437,32 +505,26 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
             com_deg,
         });
     }
-    let n = samples.len() as f64;
-    let mean = |f: &dyn Fn(&Sample) -> f64| samples.iter().map(f).sum::<f64>() / n;
-    let angle = mean(&|s| s.angle_deg);
-    let sd = if samples.len() > 1 {
-        (samples
-            .iter()
-            .map(|s| (s.angle_deg - angle).powi(2))
-            .sum::<f64>()
-            / (n - 1.0))
-            .sqrt()
-    } else {
-        0.0
-    };
+    let angles: Vec<f64> = samples.iter().map(|s| s.angle_deg).collect();
+    let (peaks, troughs) = avalanches(&angles, AVALANCHE_DROP_DEG);
+    let mean_of = |v: &[f64]| (!v.is_empty()).then(|| v.iter().mean());
+    let mut order = Data::new(angles.clone());
     Ok(Drum {
-        angle_deg: angle,
-        angle_sd_deg: sd,
-        angle_min_deg: samples
-            .iter()
-            .map(|s| s.angle_deg)
-            .fold(f64::INFINITY, f64::min),
-        angle_max_deg: samples
-            .iter()
-            .map(|s| s.angle_deg)
-            .fold(f64::NEG_INFINITY, f64::max),
-        r2_mean: mean(&|s| s.r2),
-        com_deg: mean(&|s| s.com_deg),
+        angle_deg: angles.iter().mean(),
+        angle_sd_deg: if angles.len() > 1 {
+            angles.iter().std_dev()
+        } else {
+            0.0
+        },
+        angle_min_deg: Statistics::min(angles.iter()),
+        angle_max_deg: Statistics::max(angles.iter()),
+        angle_p10_deg: order.quantile(0.1),
+        angle_p90_deg: order.quantile(0.9),
+        avalanches: peaks.len(),
+        avalanche_angle_deg: mean_of(&peaks),
+        rest_angle_deg: mean_of(&troughs),
+        r2_mean: samples.iter().map(|s| s.r2).mean(),
+        com_deg: samples.iter().map(|s| s.com_deg).mean(),
         pellets: w.bodies.iter().filter(|b| b.active).count(),
         samples,
         profile,
@@ -471,11 +533,12 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
     })
 }
 
-/// Calibrates γ of `base` in [lo, hi] to a target dynamic angle, by the heap's regula
-/// falsi ([`calibrate_with`]: stops at the first drum within 5 % of the target) on drums run
-/// with `threads`.
+/// Calibrates γ of `base` in [lo, hi] so that the drum's `reading` matches a target angle,
+/// by the heap's regula falsi ([`calibrate_with`]: stops at the first drum within 5 % of the
+/// target) on drums run with `threads`.
 pub fn calibrate(
     base: &DrumCase,
+    reading: DrumReading,
     target_deg: f64,
     lo: f64,
     hi: f64,
@@ -487,7 +550,7 @@ pub fn calibrate(
             surface_energy: g,
             ..base.clone()
         };
-        run(&case, threads).map(|d| Reading::Angle(d.angle_deg))
+        run(&case, threads).map(|d| Reading::Angle(reading.of(&d)))
     };
     calibrate_with(&mut f, target_deg, lo, hi, max_iter)
 }
@@ -520,6 +583,23 @@ mod tests {
         let (angle, r2, bins) = fit_surface(&profile, r, fill).unwrap();
         assert!((angle - 35.0).abs() < 1e-6, "{angle}");
         assert!(r2 > 0.999 && bins >= 4);
+    }
+
+    #[test]
+    fn avalanches_are_falls_of_at_least_the_threshold() {
+        // Two slumps (50 → 30, 49 → 31) and noise of ±1° on a rising bed.
+        let a = [
+            30.0, 35.0, 40.0, 45.0, 50.0, 49.0, 40.0, 30.0, 31.0, 38.0, 44.0, 49.0, 48.0, 31.0,
+            32.0, 33.0, 32.0, 34.0, 35.0,
+        ];
+        let (p, t) = avalanches(&a, 4.0);
+        assert_eq!(p, vec![50.0, 49.0]);
+        assert_eq!(t, vec![30.0, 31.0]);
+        let noisy: Vec<f64> = (0..50)
+            .map(|k| 40.0 + if k % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        assert_eq!(avalanches(&noisy, 4.0), (vec![], vec![]));
+        assert_eq!(avalanches(&[], 4.0), (vec![], vec![]));
     }
 
     #[test]
