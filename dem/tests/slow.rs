@@ -347,7 +347,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
 }
 
 #[test]
-#[ignore = "slow: 10 rotating drums of 842 class-C pellets at the paper's stiffness, 1.3 turns each, two at a time on two threads, about 10 minutes each in release (docs/validation.md)"]
+#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 1.3 turns each, two at a time on two threads, about 10 minutes each in release (4012 s for 12 drums, docs/validation.md)"]
 fn drum_calibration_recovers_a_known_surface_energy() {
     // The heap's calibration test on the rotating drum (`DrumCase::standard`, class C, the
     // paper's stiffness): same target (the angle at γ = 0.11 J/m²), curve and checks
@@ -372,15 +372,15 @@ fn drum_calibration_recovers_a_known_surface_energy() {
             .map(|d| {
                 eprintln!(
                     "γ = {g:.3} seed {seed}: upper {:.2}°, mean {:.2}° ± {:.2}, lower {:.2}° \
-                     ({} avalanches from {:.2?}° to {:.2?}°; R² {:.3}; bed turned {:.1}°; \
-                     {} pellets; {:.2} s simulated, {:.0} s wall)",
+                     ({} avalanches from {:.2}° to {:.2}° (NaN: none); R² {:.3}; bed turned \
+                     {:.1}°; {} pellets; {:.2} s simulated, {:.0} s wall)",
                     d.angle_p90_deg,
                     d.angle_deg,
                     d.angle_sd_deg,
                     d.angle_p10_deg,
                     d.avalanches,
-                    d.avalanche_angle_deg,
-                    d.rest_angle_deg,
+                    d.avalanche_angle_deg.unwrap_or(f64::NAN),
+                    d.rest_angle_deg.unwrap_or(f64::NAN),
                     d.r2_mean,
                     d.com_deg,
                     d.pellets,
