@@ -518,37 +518,33 @@ pub fn drum(
     lifters: usize,
     lifter_height: f64,
 ) -> Mesh {
-    let at =
-        |x: f64, r: f64, phi: f64| V3::new(x, centre.y + r * phi.sin(), centre.z - r * phi.cos());
+    // The quad along x between the points at (radius r, angle φ from the bottom) of the
+    // cross-section.
+    let strip = |(r0, f0): (f64, f64), (r1, f1): (f64, f64)| {
+        let at = |x: f64, r: f64, phi: f64| {
+            V3::new(x, centre.y + r * phi.sin(), centre.z - r * phi.cos())
+        };
+        Mesh::quad(
+            "",
+            at(x0, r0, f0),
+            at(x1, r0, f0),
+            at(x1, r1, f1),
+            at(x0, r1, f1),
+        )
+        .tris
+    };
     let step = std::f64::consts::TAU / facets.max(3) as f64;
     let mut tris = Vec::new();
     for k in 0..facets.max(3) {
-        let (f0, f1) = (k as f64 * step, (k + 1) as f64 * step);
-        tris.extend(
-            Mesh::quad(
-                "",
-                at(x0, radius, f0),
-                at(x1, radius, f0),
-                at(x1, radius, f1),
-                at(x0, radius, f1),
-            )
-            .tris,
-        );
+        tris.extend(strip(
+            (radius, k as f64 * step),
+            (radius, (k + 1) as f64 * step),
+        ));
     }
     if lifter_height > 0.0 {
         for k in 0..lifters {
             let phi = k as f64 * std::f64::consts::TAU / lifters as f64;
-            let inner = radius - lifter_height;
-            tris.extend(
-                Mesh::quad(
-                    "",
-                    at(x0, radius, phi),
-                    at(x1, radius, phi),
-                    at(x1, inner, phi),
-                    at(x0, inner, phi),
-                )
-                .tris,
-            );
+            tris.extend(strip((radius, phi), (radius - lifter_height, phi)));
         }
     }
     Mesh::new("drum", tris)

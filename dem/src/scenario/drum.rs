@@ -35,6 +35,7 @@
 use super::repose::{
     AGITATION_SPEED, Calibration, Reading, calibrate_with, line_fit, surface_profile,
 };
+use super::{LATTICE_GAP, largest_pellet};
 use crate::clump::{Rng, draw_pellet};
 use crate::contact::RollingModel;
 use crate::material::MaterialDb;
@@ -53,8 +54,6 @@ pub const FIT_FRACTION: f64 = 0.6;
 /// A fall of the sampled angle by at least this from its last peak is an avalanche, degrees
 /// (above the rolling bed's sample-to-sample noise of 1–2°).
 pub const AVALANCHE_DROP_DEG: f64 = 4.0;
-/// Clearance between lattice cells, in largest pellet diameters (the heap's).
-const LATTICE_GAP: f64 = 0.15;
 
 /// A rotating-drum case.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -340,17 +339,15 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
-    let (mut pp, mut pw) = super::pellet_pairs_scaled(
+    let (pp, pw, dt) = super::bed_pairs(
         &db,
         class,
         case.stiffness_scale,
         case.surface_energy,
         case.cohesion_exponent,
+        case.sliding_scale,
     );
-    pp.friction *= case.sliding_scale[0];
-    pw.friction *= case.sliding_scale[1];
-    let l_max = class.length_mean + 3.0 * class.length_sd;
-    let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
+    let (l_max, d_max) = largest_pellet(class);
     if case.slice < 2.0 * l_max {
         return Err(DemError::Config(format!(
             "drum case: slice {} m shorter than two pellet lengths ({:.4} m)",
@@ -358,12 +355,6 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
             2.0 * l_max
         )));
     }
-    let dt = super::time_step(
-        &class.solid,
-        (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0,
-        case.stiffness_scale,
-        0.2,
-    );
     let r = case.radius;
     let p = V3::new;
     let margin = 0.02 + l_max;

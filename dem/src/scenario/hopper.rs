@@ -668,17 +668,15 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     pw.rolling_friction *= case.rolling_scale;
     pp.friction *= case.sliding_scale[0];
     pw.friction *= case.sliding_scale[1];
-    let d_min = class.diameter_mean - 3.0 * class.diameter_sd;
     let dt = super::time_step(
         &class.solid,
-        d_min / 2.0,
+        super::smallest_radius(class),
         case.stiffness_scale,
         case.dt_fraction,
     );
     let (geo, pad) = stock_geometry(case, class);
-    let d_max = class.diameter_mean + 3.0 * class.diameter_sd;
-    let l_max = class.length_mean + 3.0 * class.length_sd;
-    let gap = 0.15 * d_max;
+    let (l_max, d_max) = super::largest_pellet(class);
+    let gap = super::LATTICE_GAP * d_max;
     let (x0, x1) = (-pad, case.slice + pad);
     // Fixed walls, baffle, and the bin's extent: back of the fill, front of the walls, top.
     let (bin, mut baffle, user, (y_back, y_front, top, z_low)) = match &case.bin_stl {

@@ -53,6 +53,48 @@ pub fn pellet_pairs_scaled(
     )
 }
 
+/// Clearance between the cells of a lattice fill (hopper, heap column, pour, drum), in
+/// largest pellet diameters.
+pub const LATTICE_GAP: f64 = 0.15;
+
+/// Length and diameter of the class's largest pellets (mean + 3 SD), m.
+pub fn largest_pellet(class: &PelletClass) -> (f64, f64) {
+    (
+        class.length_mean + 3.0 * class.length_sd,
+        class.diameter_mean + 3.0 * class.diameter_sd,
+    )
+}
+
+/// Radius of the class's smallest spheres (diameter mean − 3 SD), m: the one that sets the
+/// time step.
+pub fn smallest_radius(class: &PelletClass) -> f64 {
+    (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0
+}
+
+/// Pair constants and time step of a heap or a drum: [`pellet_pairs_scaled`] with each
+/// pair's sliding friction × `sliding_scale` (pellet–pellet, pellet–steel), and 20 % of the
+/// Rayleigh step of the smallest sphere (the paper's fraction).
+pub fn bed_pairs(
+    db: &MaterialDb,
+    class: &PelletClass,
+    stiffness_scale: f64,
+    surface_energy: f64,
+    cohesion_exponent: f64,
+    sliding_scale: [f64; 2],
+) -> (PairParams, PairParams, f64) {
+    let (mut pp, mut pw) = pellet_pairs_scaled(
+        db,
+        class,
+        stiffness_scale,
+        surface_energy,
+        cohesion_exponent,
+    );
+    pp.friction *= sliding_scale[0];
+    pw.friction *= sliding_scale[1];
+    let dt = time_step(&class.solid, smallest_radius(class), stiffness_scale, 0.2);
+    (pp, pw, dt)
+}
+
 /// Time step: `fraction` of the Rayleigh step of the smallest sphere radius (the paper uses
 /// 20 % of class A's).
 pub fn time_step(solid: &Solid, r_min: f64, stiffness_scale: f64, fraction: f64) -> f64 {

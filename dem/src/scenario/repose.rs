@@ -51,6 +51,7 @@
 //! gives the γ interval whose angles on a measured curve are within 5 % of the target,
 //! which says whether the angle can identify γ at all.
 
+use super::{LATTICE_GAP, largest_pellet};
 use crate::clump::{Rng, draw_pellet};
 use crate::contact::RollingModel;
 use crate::material::MaterialDb;
@@ -393,15 +394,14 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
-    let (mut pp, mut pw) = super::pellet_pairs_scaled(
+    let (pp, pw, dt) = super::bed_pairs(
         &db,
         class,
         case.stiffness_scale,
         case.surface_energy,
         case.cohesion_exponent,
+        case.sliding_scale,
     );
-    pp.friction *= case.sliding_scale[0];
-    pw.friction *= case.sliding_scale[1];
     let (l_max, d_max) = largest_pellet(class);
     if case.slice < 2.0 * l_max {
         return Err(DemError::Config(format!(
@@ -410,12 +410,6 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
             2.0 * l_max
         )));
     }
-    let dt = super::time_step(
-        &class.solid,
-        (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0,
-        case.stiffness_scale,
-        0.2,
-    );
     let b = case.base_half_width;
     let g = Sizes {
         l_max,
@@ -665,17 +659,6 @@ fn lift_column(
 pub fn pour_cell(class: &crate::material::PelletClass) -> f64 {
     let (l, d) = largest_pellet(class);
     l.hypot(d) + LATTICE_GAP * d
-}
-
-/// Clearance between the cells of a heap's lattice (column or pour), in largest diameters.
-const LATTICE_GAP: f64 = 0.15;
-
-/// Length and diameter of the class's largest pellets (mean + 3 SD), m.
-fn largest_pellet(class: &crate::material::PelletClass) -> (f64, f64) {
-    (
-        class.length_mean + 3.0 * class.length_sd,
-        class.diameter_mean + 3.0 * class.diameter_sd,
-    )
 }
 
 /// A pour gives up after more than this many layers in a row without a pellet placed (each
