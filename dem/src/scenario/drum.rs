@@ -32,10 +32,10 @@
 //! drum's bed keeps shearing, so a cohesion that holds the bed at a steeper angle before it
 //! avalanches shows in the angle it keeps.
 
+use super::LATTICE_GAP;
 use super::repose::{
     AGITATION_SPEED, Calibration, Reading, calibrate_with, line_fit, surface_profile,
 };
-use super::{LATTICE_GAP, largest_pellet};
 use crate::clump::{Rng, draw_pellet};
 use crate::contact::RollingModel;
 use crate::material::MaterialDb;
@@ -339,22 +339,22 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
-    let (pp, pw, dt) = super::bed_pairs(
+    let super::Bed {
+        pp,
+        pw,
+        dt,
+        l_max,
+        d_max,
+    } = super::bed(
+        "drum",
         &db,
         class,
         case.stiffness_scale,
         case.surface_energy,
         case.cohesion_exponent,
         case.sliding_scale,
-    );
-    let (l_max, d_max) = largest_pellet(class);
-    if case.slice < 2.0 * l_max {
-        return Err(DemError::Config(format!(
-            "drum case: slice {} m shorter than two pellet lengths ({:.4} m)",
-            case.slice,
-            2.0 * l_max
-        )));
-    }
+        case.slice,
+    )?;
     let r = case.radius;
     let p = V3::new;
     let margin = 0.02 + l_max;

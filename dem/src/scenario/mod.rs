@@ -71,17 +71,32 @@ pub fn smallest_radius(class: &PelletClass) -> f64 {
     (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0
 }
 
-/// Pair constants and time step of a heap or a drum: [`pellet_pairs_scaled`] with each
-/// pair's sliding friction × `sliding_scale` (pellet–pellet, pellet–steel), and 20 % of the
-/// Rayleigh step of the smallest sphere (the paper's fraction).
-pub fn bed_pairs(
+/// What a heap or a drum sets up from its pellet class: the pair constants, the time step,
+/// and the largest pellet.
+#[derive(Debug, Clone)]
+pub struct Bed {
+    pub pp: PairParams,
+    pub pw: PairParams,
+    pub dt: f64,
+    pub l_max: f64,
+    pub d_max: f64,
+}
+
+/// The [`Bed`] of a heap or a drum (`what` names it in the error): [`pellet_pairs_scaled`]
+/// with each pair's sliding friction × `sliding_scale` (pellet–pellet, pellet–steel), 20 %
+/// of the Rayleigh step of the smallest sphere (the paper's fraction), and the largest
+/// pellet; a periodic `slice` shorter than two of its lengths is refused.
+#[allow(clippy::too_many_arguments)]
+pub fn bed(
+    what: &str,
     db: &MaterialDb,
     class: &PelletClass,
     stiffness_scale: f64,
     surface_energy: f64,
     cohesion_exponent: f64,
     sliding_scale: [f64; 2],
-) -> (PairParams, PairParams, f64) {
+    slice: f64,
+) -> Result<Bed, crate::DemError> {
     let (mut pp, mut pw) = pellet_pairs_scaled(
         db,
         class,
@@ -91,8 +106,20 @@ pub fn bed_pairs(
     );
     pp.friction *= sliding_scale[0];
     pw.friction *= sliding_scale[1];
-    let dt = time_step(&class.solid, smallest_radius(class), stiffness_scale, 0.2);
-    (pp, pw, dt)
+    let (l_max, d_max) = largest_pellet(class);
+    if slice < 2.0 * l_max {
+        return Err(crate::DemError::Config(format!(
+            "{what} case: slice {slice} m shorter than two pellet lengths ({:.4} m)",
+            2.0 * l_max
+        )));
+    }
+    Ok(Bed {
+        pp,
+        pw,
+        dt: time_step(&class.solid, smallest_radius(class), stiffness_scale, 0.2),
+        l_max,
+        d_max,
+    })
 }
 
 /// Time step: `fraction` of the Rayleigh step of the smallest sphere radius (the paper uses

@@ -394,22 +394,22 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
-    let (pp, pw, dt) = super::bed_pairs(
+    let super::Bed {
+        pp,
+        pw,
+        dt,
+        l_max,
+        d_max,
+    } = super::bed(
+        "heap",
         &db,
         class,
         case.stiffness_scale,
         case.surface_energy,
         case.cohesion_exponent,
         case.sliding_scale,
-    );
-    let (l_max, d_max) = largest_pellet(class);
-    if case.slice < 2.0 * l_max {
-        return Err(DemError::Config(format!(
-            "heap case: slice {} m shorter than two pellet lengths ({:.4} m)",
-            case.slice,
-            2.0 * l_max
-        )));
-    }
+        case.slice,
+    )?;
     let b = case.base_half_width;
     let g = Sizes {
         l_max,
