@@ -9,7 +9,7 @@
 //!   high that keep the bed from slipping on the smooth steel (drums for this test are
 //!   roughened or ribbed);
 //! - a **lattice fill** of pellets along x in the drum's lower part, agitated like the heap's
-//!   column ([`super::repose::AGITATION_SPEED`]) so that it settles into a random packing;
+//!   column (`repose::add_agitated`) so that it settles into a random packing;
 //!   the case's pellets fill `fill` of the drum's volume at the class's bulk density;
 //! - the drum turns right-handed about +x at `rpm` (its bottom moves towards +y, so the bed
 //!   climbs on the +y side); after `spin_up_turns` the free surface is sampled every
@@ -34,15 +34,14 @@
 
 use super::LATTICE_GAP;
 use super::repose::{
-    AGITATION_SPEED, Calibration, Reading, calibrate_with, line_fit, surface_profile,
+    Calibration, Reading, add_agitated, calibrate_with, line_fit, surface_profile,
 };
-use crate::clump::{Rng, draw_pellet};
+use crate::clump::Rng;
 use crate::contact::RollingModel;
 use crate::material::MaterialDb;
 use crate::mesh::{self, Spin};
 use crate::world::{Config, World};
 use crate::{DemError, V3};
-use nalgebra::UnitQuaternion;
 use serde::Serialize;
 use statrs::statistics::{Data, OrderStatistics, Statistics};
 
@@ -421,25 +420,8 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
             if placed == pellets {
                 break 'fill;
             }
-            let c = draw_pellet(class, &mut rng);
-            let q = UnitQuaternion::from_euler_angles(0.0, 0.0, 0.1 * (rng.uniform() - 0.5));
-            let mut rand3 = |scale: f64| {
-                p(
-                    scale * (2.0 * rng.uniform() - 1.0),
-                    scale * (2.0 * rng.uniform() - 1.0),
-                    scale * (2.0 * rng.uniform() - 1.0),
-                )
-            };
-            let v = rand3(AGITATION_SPEED);
-            let omega = rand3(4.0 * AGITATION_SPEED / class.length_mean);
-            let body = w.add_body(
-                &c,
-                0,
-                p((ix as f64 + 0.5) * case.slice / nx as f64, y, z),
-                q,
-                v,
-            );
-            w.set_omega(body, omega);
+            let at = p((ix as f64 + 0.5) * case.slice / nx as f64, y, z);
+            add_agitated(&mut w, class, &mut rng, at, 0.0);
             placed += 1;
         }
     }

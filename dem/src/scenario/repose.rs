@@ -557,6 +557,34 @@ fn column_lattice(case: &HeapCase, g: &Sizes) -> Result<(usize, f64), DemError> 
     Ok((layers, g.gap + layers as f64 * (g.d_max + g.gap) + g.d_max))
 }
 
+/// Adds one pellet of `class` at `at`, lying horizontally at `yaw` ± 0.05 rad, with a random
+/// start velocity (each component up to [`AGITATION_SPEED`]) and spin (up to twice that at
+/// its tips): lattice rods collide with their neighbours at once and settle into a random
+/// packing instead of the crossed stack of the lattice, which stands like timber. Returns
+/// the body. Used by the heap's column and the drum's fill.
+pub(super) fn add_agitated(
+    w: &mut World,
+    class: &crate::material::PelletClass,
+    rng: &mut Rng,
+    at: V3,
+    yaw: f64,
+) -> usize {
+    let c = draw_pellet(class, rng);
+    let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw + 0.1 * (rng.uniform() - 0.5));
+    let mut rand3 = |scale: f64| {
+        V3::new(
+            scale * (2.0 * rng.uniform() - 1.0),
+            scale * (2.0 * rng.uniform() - 1.0),
+            scale * (2.0 * rng.uniform() - 1.0),
+        )
+    };
+    let v = rand3(AGITATION_SPEED);
+    let omega = rand3(2.0 * AGITATION_SPEED / class.length_mean * 2.0);
+    let body = w.add_body(&c, 0, at, q, v);
+    w.set_omega(body, omega);
+    body
+}
+
 /// [`HeapMethod::Lifted`]: fills the column between two walls with a lattice of agitated
 /// pellets, settles it, lifts both walls and removes them. Returns the settled column's top.
 fn lift_column(
@@ -596,37 +624,17 @@ fn lift_column(
                 if placed == case.pellets {
                     break;
                 }
-                let c = draw_pellet(class, rng);
                 let yaw = if along_x {
                     0.0
                 } else {
                     std::f64::consts::FRAC_PI_2
-                } + 0.1 * (rng.uniform() - 0.5);
-                let q = UnitQuaternion::from_euler_angles(0.0, 0.0, yaw);
-                // Random start velocity and spin: the rods collide with their lattice
-                // neighbours at once and settle into a random packing instead of the
-                // crossed stack of the lattice, which stands like timber.
-                let mut rand3 = |scale: f64| {
-                    p(
-                        scale * (2.0 * rng.uniform() - 1.0),
-                        scale * (2.0 * rng.uniform() - 1.0),
-                        scale * (2.0 * rng.uniform() - 1.0),
-                    )
                 };
-                let v = rand3(AGITATION_SPEED);
-                let omega = rand3(2.0 * AGITATION_SPEED / class.length_mean * 2.0);
-                let body = w.add_body(
-                    &c,
-                    0,
-                    p(
-                        (ix as f64 + 0.5) * case.slice / nx as f64,
-                        -half + (iy as f64 + 0.5) * cy,
-                        z,
-                    ),
-                    q,
-                    v,
+                let at = p(
+                    (ix as f64 + 0.5) * case.slice / nx as f64,
+                    -half + (iy as f64 + 0.5) * cy,
+                    z,
                 );
-                w.set_omega(body, omega);
+                add_agitated(w, class, rng, at, yaw);
                 placed += 1;
             }
         }
