@@ -4,6 +4,7 @@
 
 use crate::DemError;
 use crate::rate_run::{self, RatesRequest};
+use crate::scenario::PelletModel;
 use crate::scenario::drum::{self, DrumCase};
 use crate::scenario::hopper::{self, BinStl, HopperCase};
 use crate::scenario::repose::{self, HeapCase};
@@ -116,18 +117,8 @@ pub enum DemCommand {
         target_deg: Option<f64>,
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Shear moduli × this (1 = the paper's; default: `HeapCase::standard`).
-        #[arg(long = "stiffness-scale")]
-        stiffness_scale: Option<f64>,
-        /// γ × stiffness_scale^this (default: `HeapCase::standard`).
-        #[arg(long = "cohesion-exponent")]
-        cohesion_exponent: Option<f64>,
-        /// Rolling friction form (default: `HeapCase::standard`'s, the hopper's).
-        #[arg(long = "rolling", value_enum)]
-        rolling: Option<crate::contact::RollingModel>,
-        /// How the sphere contacts between two pellets add up (as for `discharge`).
-        #[arg(long = "clump-contacts", value_enum)]
-        clump_contacts: Option<crate::contact::ClumpContacts>,
+        #[command(flatten)]
+        model: ModelArgs,
         /// The heap's size: `standard` (the documented 40 mm slice, 120 mm base, shear
         /// moduli × 0.1) or `large` (scaled to the class's pellet length L: base 15 L, slice
         /// 5 L, column 8 L, the paper's stiffness; `HeapCase::large`). The options below
@@ -152,9 +143,6 @@ pub enum DemCommand {
         /// fix the heap's toes).
         #[arg(long = "rim-mm")]
         rim_mm: Option<f64>,
-        /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
-        #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
-        sliding_scale: Option<Vec<f64>>,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
@@ -200,18 +188,51 @@ pub enum DemCommand {
         /// Turns over which the surface is sampled (every 20 ms; default one).
         #[arg(long = "measure-turns")]
         measure_turns: Option<f64>,
-        /// Shear moduli × this (1 = the paper's).
-        #[arg(long = "stiffness-scale")]
-        stiffness_scale: Option<f64>,
-        /// Rolling friction form (default: the heap's, the hopper's).
-        #[arg(long = "rolling", value_enum)]
-        rolling: Option<crate::contact::RollingModel>,
-        /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
-        #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
-        sliding_scale: Option<Vec<f64>>,
+        #[command(flatten)]
+        model: ModelArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
     },
+}
+
+/// The pellet-model options of `repose` and `drum`: each given one overrides that field of
+/// the case's [`PelletModel`] (default: the case's, i.e. the hopper's rolling form and
+/// pellet contacts, the paper's sliding friction, γ kept when softened).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct ModelArgs {
+    /// Shear moduli × this (1 = the paper's).
+    #[arg(long = "stiffness-scale")]
+    pub stiffness_scale: Option<f64>,
+    /// γ × stiffness_scale^this.
+    #[arg(long = "cohesion-exponent")]
+    pub cohesion_exponent: Option<f64>,
+    /// Rolling friction form.
+    #[arg(long = "rolling", value_enum)]
+    pub rolling: Option<crate::contact::RollingModel>,
+    /// How the sphere contacts between two pellets add up (as for `discharge`).
+    #[arg(long = "clump-contacts", value_enum)]
+    pub clump_contacts: Option<crate::contact::ClumpContacts>,
+    /// Sliding friction × K, or PP,STEEL separately (as for `discharge`).
+    #[arg(long = "sliding-scale", value_delimiter = ',', num_args = 1)]
+    pub sliding_scale: Option<Vec<f64>>,
+}
+
+impl ModelArgs {
+    /// Overrides the fields of `model` that were given, refusing a bad value by its flag.
+    fn apply(&self, model: &mut PelletModel) -> Result<(), DemError> {
+        if let Some(k) = positive("stiffness-scale", self.stiffness_scale)? {
+            model.stiffness_scale = k;
+        }
+        if let Some(e) = self.cohesion_exponent {
+            model.cohesion_exponent = e;
+        }
+        if let Some(v) = &self.sliding_scale {
+            model.sliding_scale = sliding_pair(v)?;
+        }
+        model.rolling = self.rolling.unwrap_or(model.rolling);
+        model.clump_contacts = self.clump_contacts.unwrap_or(model.clump_contacts);
+        Ok(())
+    }
 }
 
 /// Case choices of a single discharge; every default is the representative case's
@@ -661,17 +682,13 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             pellets,
             target_deg,
             seed,
-            stiffness_scale,
-            cohesion_exponent,
-            rolling,
-            clump_contacts,
+            model,
             heap,
             method,
             slice_mm,
             base_mm,
             column_mm,
             rim_mm,
-            sliding_scale,
             threads,
         } => {
             let mut base = match heap {
@@ -693,14 +710,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             if let Some(mm) = non_negative("rim-mm", rim_mm)? {
                 base.rim_height = mm * 1e-3;
             }
-            if let Some(v) = &sliding_scale {
-                base.sliding_scale = sliding_pair(v)?;
-            }
-            base.rolling = rolling.unwrap_or(base.rolling);
-            base.clump_contacts = clump_contacts.unwrap_or(base.clump_contacts);
+            model.apply(&mut base.model)?;
             base.pellets = pellets.unwrap_or(base.pellets);
-            base.stiffness_scale = stiffness_scale.unwrap_or(base.stiffness_scale);
-            base.cohesion_exponent = cohesion_exponent.unwrap_or(base.cohesion_exponent);
             match target_deg {
                 None => println!(
                     "{}",
@@ -730,9 +741,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             lifter_mm,
             spin_up_turns,
             measure_turns,
-            stiffness_scale,
-            rolling,
-            sliding_scale,
+            model,
             threads,
         } => {
             let mut case = DrumCase::standard(&class, surface_energy, seed)?;
@@ -742,12 +751,6 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 ("fill", fill, &mut case.fill, 1.0),
                 ("rpm", rpm, &mut case.rpm, 1.0),
                 ("measure-turns", measure_turns, &mut case.measure_turns, 1.0),
-                (
-                    "stiffness-scale",
-                    stiffness_scale,
-                    &mut case.stiffness_scale,
-                    1.0,
-                ),
             ] {
                 if let Some(x) = positive(flag, v)? {
                     *field = x * scale;
@@ -761,14 +764,11 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                     *field = x * scale;
                 }
             }
-            if let Some(v) = &sliding_scale {
-                case.sliding_scale = sliding_pair(v)?;
-            }
+            model.apply(&mut case.model)?;
             case.lifters = lifters.unwrap_or(case.lifters);
             if case.lifters == 0 {
                 case.lifter_height = 0.0;
             }
-            case.rolling = rolling.unwrap_or(case.rolling);
             match target_deg {
                 None => println!(
                     "{}",

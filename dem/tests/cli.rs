@@ -81,7 +81,10 @@ fn rates_and_bench_flags_parse_as_the_issue_specifies() {
     assert!(matches!(
         r.args.command,
         DemCommand::Repose {
-            clump_contacts: Some(dem::contact::ClumpContacts::Shared),
+            model: dem::cli::ModelArgs {
+                clump_contacts: Some(dem::contact::ClumpContacts::Shared),
+                ..
+            },
             ..
         }
     ));
@@ -127,6 +130,15 @@ fn drum_options_parse_and_refuse_bad_values_before_simulating() {
         (vec!["--lifter-mm", "60"], "ribs lower than half the radius"),
         (vec!["--radius-mm", "30"], "the lattice holds"),
         (vec!["--sliding-scale", "1,2,3"], "got 3 numbers"),
+        // The pellet-model flags are the heap's (`cli::ModelArgs`), checked alike.
+        (
+            vec!["--stiffness-scale", "0"],
+            "--stiffness-scale must be a positive number, got 0",
+        ),
+        (
+            vec!["--cohesion-exponent", "NaN"],
+            "cohesion_exponent must be finite",
+        ),
     ] {
         let cli = Cli::try_parse_from(
             ["x", "drum", "--class", "C"]
@@ -162,7 +174,10 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
             heap: dem::cli::HeapSize::Large,
             base_mm: Some(b),
             rim_mm: Some(rim),
-            sliding_scale: Some(k),
+            model: dem::cli::ModelArgs {
+                sliding_scale: Some(k),
+                ..
+            },
             ..
         } if *b == 300.0 && *rim == 0.0 && k[..] == [0.5, 1.5]
     ));
@@ -182,6 +197,14 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
         (
             vec!["--sliding-scale=-1"],
             "--sliding-scale must be at least 0, got -1",
+        ),
+        (
+            vec!["--stiffness-scale=-1"],
+            "--stiffness-scale must be a positive number, got -1",
+        ),
+        (
+            vec!["--cohesion-exponent", "inf"],
+            "heap case: cohesion_exponent must be finite",
         ),
         // A base narrower than the column is the heap case's own check.
         (vec!["--base-mm", "20"], "column"),

@@ -32,12 +32,11 @@
 //! drum's bed keeps shearing, so a cohesion that holds the bed at a steeper angle before it
 //! avalanches shows in the angle it keeps.
 
-use super::LATTICE_GAP;
 use super::repose::{
     Calibration, Reading, add_agitated, calibrate_with, line_fit, surface_profile,
 };
+use super::{LATTICE_GAP, PelletModel};
 use crate::clump::Rng;
-use crate::contact::RollingModel;
 use crate::material::MaterialDb;
 use crate::mesh::{self, Spin};
 use crate::world::{Config, World};
@@ -58,8 +57,6 @@ pub const AVALANCHE_DROP_DEG: f64 = 4.0;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DrumCase {
     pub class: String,
-    /// JKR surface energy γ between pellets, J/m² (before the stiffness scaling).
-    pub surface_energy: f64,
     /// Inner radius of the drum, m.
     pub radius: f64,
     /// Periodic length along the axis, m.
@@ -78,14 +75,10 @@ pub struct DrumCase {
     pub measure_turns: f64,
     /// Interval between samples, s.
     pub sample_dt: f64,
-    /// Both shear moduli × this factor (1 = the paper's).
-    pub stiffness_scale: f64,
-    /// The surface energy is multiplied by `stiffness_scale^cohesion_exponent`.
-    pub cohesion_exponent: f64,
-    pub rolling: RollingModel,
-    pub clump_contacts: crate::contact::ClumpContacts,
-    /// Multipliers of the pellet–pellet and pellet–steel sliding friction of materials.csv.
-    pub sliding_scale: [f64; 2],
+    /// The pellet contact model (γ, stiffness, rolling form, pellet contacts, sliding
+    /// friction), shared with the heap.
+    #[serde(flatten)]
+    pub model: PelletModel,
     pub seed: u64,
 }
 
@@ -99,10 +92,8 @@ impl DrumCase {
     /// 1–1.5 s, so a turn holds about five avalanches). About 850 pellets for class C.
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
         let c = MaterialDb::paper().class(class)?.clone();
-        let heap = super::repose::HeapCase::standard(class, surface_energy, seed);
         Ok(DrumCase {
             class: class.into(),
-            surface_energy,
             radius: 6.0 * c.length_mean,
             slice: 4.0 * c.length_mean,
             fill: 0.35,
@@ -113,11 +104,7 @@ impl DrumCase {
             spin_up_turns: 0.3,
             measure_turns: 1.0,
             sample_dt: 0.02,
-            stiffness_scale: 1.0,
-            cohesion_exponent: 0.0,
-            rolling: heap.rolling,
-            clump_contacts: heap.clump_contacts,
-            sliding_scale: [1.0, 1.0],
+            model: PelletModel::paper(surface_energy, 1.0),
             seed,
         })
     }
@@ -184,13 +171,13 @@ pub struct DrumRun {
 }
 
 fn check(case: &DrumCase) -> Result<(), DemError> {
+    case.model.check("drum")?;
     for (name, v) in [
         ("radius", case.radius),
         ("slice", case.slice),
         ("rpm", case.rpm),
         ("measure_turns", case.measure_turns),
         ("sample_dt", case.sample_dt),
-        ("stiffness_scale", case.stiffness_scale),
     ] {
         if !(v.is_finite() && v > 0.0) {
             return Err(DemError::Config(format!(
@@ -208,9 +195,6 @@ fn check(case: &DrumCase) -> Result<(), DemError> {
     let nonneg = [
         ("spin_up_turns", case.spin_up_turns),
         ("lifter_height", case.lifter_height),
-        ("surface_energy", case.surface_energy),
-        ("sliding_scale (pellet–pellet)", case.sliding_scale[0]),
-        ("sliding_scale (pellet–steel)", case.sliding_scale[1]),
     ];
     for (name, v) in nonneg {
         if !(v.is_finite() && v >= 0.0) {
@@ -225,11 +209,6 @@ fn check(case: &DrumCase) -> Result<(), DemError> {
              {} m and {}",
             case.lifter_height, case.facets
         )));
-    }
-    if !case.cohesion_exponent.is_finite() {
-        return Err(DemError::Config(
-            "drum case: cohesion_exponent must be finite".into(),
-        ));
     }
     Ok(())
 }
@@ -344,16 +323,7 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
         dt,
         l_max,
         d_max,
-    } = super::bed(
-        "drum",
-        &db,
-        class,
-        case.stiffness_scale,
-        case.surface_energy,
-        case.cohesion_exponent,
-        case.sliding_scale,
-        case.slice,
-    )?;
+    } = super::bed("drum", &db, class, &case.model, case.slice)?;
     let r = case.radius;
     let p = V3::new;
     let margin = 0.02 + l_max;
@@ -363,8 +333,7 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
         p(case.slice, r + margin, 2.0 * r + margin),
     );
     cfg.periodic_x = Some(case.slice);
-    cfg.rolling = case.rolling;
-    cfg.clump_contacts = case.clump_contacts;
+    case.model.configure(&mut cfg);
     // A pellet below the drum has left it (a gap in the facets): count it out.
     cfg.kill_z = -margin;
     let mut w = World::new(cfg, 1, pp)?;
@@ -462,7 +431,7 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
                  {:.3} s (class {}, γ = {} J/m², seed {}); profile (mm): {:.1?}",
                 w.time,
                 case.class,
-                case.surface_energy,
+                case.model.surface_energy,
                 case.seed,
                 profile
                     .iter()
@@ -519,10 +488,8 @@ pub fn calibrate(
     threads: usize,
 ) -> Result<Calibration, DemError> {
     let mut f = |g: f64| {
-        let case = DrumCase {
-            surface_energy: g,
-            ..base.clone()
-        };
+        let mut case = base.clone();
+        case.model.surface_energy = g;
         run(&case, threads).map(|d| Reading::Angle(reading.of(&d)))
     };
     calibrate_with(&mut f, target_deg, lo, hi, max_iter)
@@ -589,7 +556,10 @@ mod tests {
             rpm: 30.0,
             facets: 24,
             lifters: 6,
-            stiffness_scale: 0.002,
+            model: PelletModel {
+                stiffness_scale: 0.002,
+                ..base.model.clone()
+            },
             spin_up_turns: 0.15,
             measure_turns: 0.06,
             sample_dt: 0.04,

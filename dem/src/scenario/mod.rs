@@ -8,9 +8,10 @@ pub mod repose;
 pub mod slot;
 pub mod wedge;
 
-use crate::contact::PairParams;
+use crate::contact::{ClumpContacts, PairParams, RollingModel};
 use crate::material::{MaterialDb, PelletClass, Solid, rayleigh_dt};
-use crate::world::World;
+use crate::world::{Config, World};
+use serde::Serialize;
 
 /// Pair constants of a pellet class against itself and against steel, with both solids'
 /// moduli scaled by `stiffness_scale` (the documented soft-particle choice) and JKR cohesion
@@ -71,6 +72,74 @@ pub fn smallest_radius(class: &PelletClass) -> f64 {
     (class.diameter_mean - 3.0 * class.diameter_sd) / 2.0
 }
 
+/// The pellet contact model of a heap or a drum case: what a calibration varies (γ) and
+/// what a diagnostic overrides (stiffness, rolling form, pellet contacts, sliding friction),
+/// one struct so that both tests read one model and check it alike. Flattened into the
+/// cases' JSON, so a case prints these as its own fields.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PelletModel {
+    /// JKR surface energy γ between pellets, J/m² (before the stiffness scaling).
+    pub surface_energy: f64,
+    /// Both shear moduli × this factor (1 = the paper's).
+    pub stiffness_scale: f64,
+    /// The surface energy is multiplied by `stiffness_scale^cohesion_exponent`.
+    pub cohesion_exponent: f64,
+    /// Rolling friction form (the hopper's representative case's by default, so that γ is
+    /// calibrated with the model the rate table uses).
+    pub rolling: RollingModel,
+    /// How the sphere contacts between two pellets add up (the hopper's option).
+    pub clump_contacts: ClumpContacts,
+    /// Multipliers of the pellet–pellet and pellet–steel sliding friction of materials.csv
+    /// (as the hopper case's `sliding_scale`; `[1, 1]` = the paper's).
+    pub sliding_scale: [f64; 2],
+}
+
+impl PelletModel {
+    /// The paper's pellets at `stiffness_scale` with γ kept (exponent 0), the `cdt` rolling
+    /// form, every sphere pair a contact and the paper's sliding friction.
+    pub fn paper(surface_energy: f64, stiffness_scale: f64) -> Self {
+        PelletModel {
+            surface_energy,
+            stiffness_scale,
+            cohesion_exponent: 0.0,
+            rolling: RollingModel::Cdt,
+            clump_contacts: ClumpContacts::Spheres,
+            sliding_scale: [1.0, 1.0],
+        }
+    }
+
+    /// Refuses a model no run can use, naming the field (`what` names the case).
+    pub fn check(&self, what: &str) -> Result<(), crate::DemError> {
+        let err = |m: String| Err(crate::DemError::Config(format!("{what} case: {m}")));
+        let s = self.stiffness_scale;
+        if !(s.is_finite() && s > 0.0) {
+            return err(format!("stiffness_scale must be positive, got {s}"));
+        }
+        for (name, v) in [
+            ("surface_energy", self.surface_energy),
+            ("sliding_scale (pellet–pellet)", self.sliding_scale[0]),
+            ("sliding_scale (pellet–steel)", self.sliding_scale[1]),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return err(format!("{name} must be ≥ 0, got {v}"));
+            }
+        }
+        if !self.cohesion_exponent.is_finite() {
+            return err(format!(
+                "cohesion_exponent must be finite, got {}",
+                self.cohesion_exponent
+            ));
+        }
+        Ok(())
+    }
+
+    /// Sets the engine options of this model (rolling form, pellet contacts) on `cfg`.
+    pub fn configure(&self, cfg: &mut Config) {
+        cfg.rolling = self.rolling;
+        cfg.clump_contacts = self.clump_contacts;
+    }
+}
+
 /// What a heap or a drum sets up from its pellet class: the pair constants, the time step,
 /// and the largest pellet.
 #[derive(Debug, Clone)]
@@ -85,27 +154,24 @@ pub struct Bed {
 /// The [`Bed`] of a heap or a drum (`what` names it in the error): [`pellet_pairs_scaled`]
 /// with each pair's sliding friction × `sliding_scale` (pellet–pellet, pellet–steel), 20 %
 /// of the Rayleigh step of the smallest sphere (the paper's fraction), and the largest
-/// pellet; a periodic `slice` shorter than two of its lengths is refused.
-#[allow(clippy::too_many_arguments)]
+/// pellet (the case checks its model with [`PelletModel::check`] first); a periodic `slice`
+/// shorter than two of the pellet's lengths is refused.
 pub fn bed(
     what: &str,
     db: &MaterialDb,
     class: &PelletClass,
-    stiffness_scale: f64,
-    surface_energy: f64,
-    cohesion_exponent: f64,
-    sliding_scale: [f64; 2],
+    model: &PelletModel,
     slice: f64,
 ) -> Result<Bed, crate::DemError> {
     let (mut pp, mut pw) = pellet_pairs_scaled(
         db,
         class,
-        stiffness_scale,
-        surface_energy,
-        cohesion_exponent,
+        model.stiffness_scale,
+        model.surface_energy,
+        model.cohesion_exponent,
     );
-    pp.friction *= sliding_scale[0];
-    pw.friction *= sliding_scale[1];
+    pp.friction *= model.sliding_scale[0];
+    pw.friction *= model.sliding_scale[1];
     let (l_max, d_max) = largest_pellet(class);
     if slice < 2.0 * l_max {
         return Err(crate::DemError::Config(format!(
@@ -116,7 +182,12 @@ pub fn bed(
     Ok(Bed {
         pp,
         pw,
-        dt: time_step(&class.solid, smallest_radius(class), stiffness_scale, 0.2),
+        dt: time_step(
+            &class.solid,
+            smallest_radius(class),
+            model.stiffness_scale,
+            0.2,
+        ),
         l_max,
         d_max,
     })

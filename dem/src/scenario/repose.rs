@@ -51,9 +51,8 @@
 //! gives the γ interval whose angles on a measured curve are within 5 % of the target,
 //! which says whether the angle can identify γ at all.
 
-use super::{LATTICE_GAP, largest_pellet};
+use super::{LATTICE_GAP, PelletModel, largest_pellet};
 use crate::clump::{Rng, draw_pellet};
-use crate::contact::RollingModel;
 use crate::material::MaterialDb;
 use crate::mesh::{Lift, Mesh};
 use crate::world::{Config, World};
@@ -75,8 +74,6 @@ pub const TOLERANCE: f64 = 0.05;
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct HeapCase {
     pub class: String,
-    /// JKR surface energy γ between pellets, J/m² (before the stiffness scaling).
-    pub surface_energy: f64,
     pub pellets: usize,
     /// Periodic length along x.
     pub slice: f64,
@@ -88,18 +85,10 @@ pub struct HeapCase {
     pub column_width: f64,
     /// Speed at which both retaining walls are lifted, m/s.
     pub lift_speed: f64,
-    /// Both shear moduli × this factor (1 = the paper's).
-    pub stiffness_scale: f64,
-    /// The surface energy is multiplied by `stiffness_scale^cohesion_exponent`.
-    pub cohesion_exponent: f64,
-    /// Rolling friction form (the hopper's representative case's, so that γ is calibrated
-    /// with the model the rate table uses).
-    pub rolling: RollingModel,
-    /// How the sphere contacts between two pellets add up (the hopper's option).
-    pub clump_contacts: crate::contact::ClumpContacts,
-    /// Multipliers of the pellet–pellet and pellet–steel sliding friction of materials.csv
-    /// (as the hopper case's `sliding_scale`; `[1, 1]` = the paper's).
-    pub sliding_scale: [f64; 2],
+    /// The pellet contact model (γ, stiffness, rolling form, pellet contacts, sliding
+    /// friction), shared with the drum.
+    #[serde(flatten)]
+    pub model: PelletModel,
     /// How the heap is formed: a lifted column ([`HeapMethod::Lifted`], the default) or
     /// poured from a narrow stream ([`HeapMethod::Poured`]).
     pub method: HeapMethod,
@@ -138,18 +127,13 @@ impl HeapCase {
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Self {
         HeapCase {
             class: class.into(),
-            surface_energy,
             pellets: 1100,
             slice: 0.04,
             base_half_width: 0.06,
             rim_height: 3.2e-3,
             column_width: 0.04,
             lift_speed: 0.2,
-            stiffness_scale: 0.1,
-            cohesion_exponent: 0.0,
-            rolling: RollingModel::Cdt,
-            clump_contacts: crate::contact::ClumpContacts::Spheres,
-            sliding_scale: [1.0, 1.0],
+            model: PelletModel::paper(surface_energy, 0.1),
             method: HeapMethod::Lifted,
             seed,
         }
@@ -180,7 +164,7 @@ impl HeapCase {
             base_half_width: b,
             rim_height: c.diameter_mean,
             column_width: 8.0 * l,
-            stiffness_scale: 1.0,
+            model: PelletModel::paper(surface_energy, 1.0),
             ..Self::standard(class, surface_energy, seed)
         })
     }
@@ -340,12 +324,12 @@ pub fn surface_profile(w: &World, b: f64, bin: f64) -> Vec<(f64, f64)> {
 }
 
 fn check(case: &HeapCase) -> Result<(), DemError> {
+    case.model.check("heap")?;
     let pos = [
         ("slice", case.slice),
         ("base_half_width", case.base_half_width),
         ("column_width", case.column_width),
         ("lift_speed", case.lift_speed),
-        ("stiffness_scale", case.stiffness_scale),
     ];
     for (name, v) in pos {
         if !(v.is_finite() && v > 0.0) {
@@ -354,29 +338,11 @@ fn check(case: &HeapCase) -> Result<(), DemError> {
             )));
         }
     }
-    if !case
-        .sliding_scale
-        .iter()
-        .all(|k| k.is_finite() && *k >= 0.0)
-    {
+    if !(case.rim_height.is_finite() && case.rim_height >= 0.0) {
         return Err(DemError::Config(format!(
-            "heap case: sliding_scale must be two numbers ≥ 0, got {:?}",
-            case.sliding_scale
+            "heap case: rim_height must be ≥ 0, got {}",
+            case.rim_height
         )));
-    }
-    if !(case.surface_energy.is_finite() && case.surface_energy >= 0.0) {
-        return Err(DemError::Config(format!(
-            "heap case: surface_energy must be ≥ 0, got {}",
-            case.surface_energy
-        )));
-    }
-    if !(case.rim_height.is_finite()
-        && case.rim_height >= 0.0
-        && case.cohesion_exponent.is_finite())
-    {
-        return Err(DemError::Config(
-            "heap case: rim_height must be ≥ 0 and cohesion_exponent finite".into(),
-        ));
     }
     if case.column_width > 2.0 * case.base_half_width {
         return Err(DemError::Config(format!(
@@ -400,16 +366,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         dt,
         l_max,
         d_max,
-    } = super::bed(
-        "heap",
-        &db,
-        class,
-        case.stiffness_scale,
-        case.surface_energy,
-        case.cohesion_exponent,
-        case.sliding_scale,
-        case.slice,
-    )?;
+    } = super::bed("heap", &db, class, &case.model, case.slice)?;
     let b = case.base_half_width;
     let g = Sizes {
         l_max,
@@ -433,8 +390,7 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
         p(case.slice, b + margin, top),
     );
     cfg.periodic_x = Some(case.slice);
-    cfg.rolling = case.rolling;
-    cfg.clump_contacts = case.clump_contacts;
+    case.model.configure(&mut cfg);
     cfg.kill_z = -0.02;
     let mut w = World::new(cfg, 1, pp)?;
     w.set_threads(threads)?;
@@ -483,8 +439,8 @@ pub fn run(case: &HeapCase, threads: usize) -> Result<Heap, DemError> {
             peak * 1e3,
             column_top * 1e3,
             case.class,
-            case.surface_energy,
-            case.stiffness_scale,
+            case.model.surface_energy,
+            case.model.stiffness_scale,
             case.seed
         )));
     }
@@ -913,13 +869,9 @@ pub fn calibrate(
     threads: usize,
 ) -> Result<Calibration, DemError> {
     let mut f = |g: f64| {
-        let r = run(
-            &HeapCase {
-                surface_energy: g,
-                ..base.clone()
-            },
-            threads,
-        );
+        let mut case = base.clone();
+        case.model.surface_energy = g;
+        let r = run(&case, threads);
         reading(r, g)
     };
     calibrate_with(&mut f, target_deg, lo, hi, max_iter)
@@ -1010,7 +962,7 @@ mod tests {
             assert!((2.0 * h.base_half_width / l - 15.0).abs() < 1e-12, "{h:?}");
             assert!((h.slice / l - 5.0).abs() < 1e-12 && (h.column_width / l - 8.0).abs() < 1e-12);
             assert_eq!(
-                (h.stiffness_scale, h.surface_energy, h.seed),
+                (h.model.stiffness_scale, h.model.surface_energy, h.seed),
                 (1.0, 0.22, 3)
             );
             assert_eq!(h.rim_height, c.diameter_mean);
@@ -1034,10 +986,8 @@ mod tests {
             "{a} {c}"
         );
         assert!(HeapCase::large("D", 0.1, 1).is_err());
-        let bad = HeapCase {
-            sliding_scale: [1.0, -0.5],
-            ..HeapCase::standard("A", 0.0, 1)
-        };
+        let mut bad = HeapCase::standard("A", 0.0, 1);
+        bad.model.sliding_scale = [1.0, -0.5];
         assert!(
             check(&bad)
                 .unwrap_err()
@@ -1059,7 +1009,7 @@ mod tests {
         c.slice = 2.0 * cell;
         c.base_half_width = 0.1;
         c.rim_height = 0.0;
-        c.stiffness_scale = 0.01;
+        c.model.stiffness_scale = 0.01;
         let h = run(&c, 1).unwrap();
         assert_eq!(h.pellets_on_base, 40, "{h:?}");
         let (y_peak, peak) = h
