@@ -192,6 +192,14 @@ pub enum DemCommand {
         model: ModelArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
+        /// Case cache shared with `rates` and `discharge` (default as for `rates`): a drum
+        /// computed once, here, in a calibration or in the slow test, is served from it
+        /// (its `wall_s` is the original run's).
+        #[arg(long = "cache-dir")]
+        cache_dir: Option<PathBuf>,
+        /// Always compute, and do not store the result.
+        #[arg(long = "no-cache")]
+        no_cache: bool,
     },
 }
 
@@ -743,6 +751,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             measure_turns,
             model,
             threads,
+            cache_dir,
+            no_cache,
         } => {
             let mut case = DrumCase::standard(&class, surface_energy, seed)?;
             for (flag, v, field, scale) in [
@@ -769,17 +779,29 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             if case.lifters == 0 {
                 case.lifter_height = 0.0;
             }
+            let cache = (!no_cache).then(|| {
+                rate_run::CaseCache::new(&cache_dir.unwrap_or_else(rate_run::default_cache_dir))
+            });
             match target_deg {
-                None => println!(
-                    "{}",
-                    to_json(&drum::DrumRun {
-                        drum: drum::run(&case, threads)?,
-                        case,
-                    })
-                ),
+                None => {
+                    let (d, cached) = drum::run_cached(&case, threads, cache.as_ref())?;
+                    if cached {
+                        eprintln!("served from the case cache");
+                    }
+                    println!("{}", to_json(&drum::DrumRun { drum: d, case }))
+                }
                 Some(t) => println!(
                     "{}",
-                    to_json(&drum::calibrate(&case, reading, t, 0.0, 0.5, 6, threads)?)
+                    to_json(&drum::calibrate(
+                        &case,
+                        reading,
+                        t,
+                        0.0,
+                        0.5,
+                        6,
+                        threads,
+                        cache.as_ref()
+                    )?)
                 ),
             }
             Ok(())

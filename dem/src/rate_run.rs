@@ -55,13 +55,14 @@ impl RatesRequest {
     /// and the engine version.
     pub fn inputs_hash(&self) -> String {
         let keyed: Vec<HopperCase> = self.cases().iter().map(HopperCase::keyed).collect();
-        digest(&serde_json::to_string(&keyed).unwrap_or_default())
+        key_digest(&serde_json::to_string(&keyed).unwrap_or_default())
     }
 }
 
 /// SHA-256 (hex) of a JSON text of cases with the material tables, the engine version and
-/// the estimator name.
-fn digest(cases_json: &str) -> String {
+/// the estimator name: the key of every cache entry (a drum adds its own estimator's
+/// constants to its case's JSON, `drum::cache_key`).
+pub fn key_digest(cases_json: &str) -> String {
     let mut h = sha2::Sha256::new();
     h.update(cases_json);
     h.update(material::PELLETS_CSV);
@@ -75,7 +76,7 @@ fn digest(cases_json: &str) -> String {
 /// The inputs hash of one case (same inputs as [`RatesRequest::inputs_hash`], through
 /// [`HopperCase::keyed`]): the key of its [`CaseCache`] entry.
 pub fn case_hash(case: &HopperCase) -> String {
-    digest(&serde_json::to_string(&case.keyed()).unwrap_or_default())
+    key_digest(&serde_json::to_string(&case.keyed()).unwrap_or_default())
 }
 
 /// One file per computed case under `<cache dir>/cases/`, named by [`case_hash`]. A case is
@@ -98,14 +99,33 @@ impl CaseCache {
 
     /// Where `case` is (or would be) stored.
     pub fn path(&self, case: &HopperCase) -> PathBuf {
-        self.dir.join(format!("case-{}.json", case_hash(case)))
+        self.entry(&format!("case-{}", case_hash(case)))
     }
 
     /// The stored result of `case`, if any. An entry that exists but does not parse is an
     /// error naming the file (delete it to recompute), not a silent re-run.
     pub fn load(&self, case: &HopperCase) -> Result<Option<Discharge>, DemError> {
-        let path = self.path(case);
-        let text = match std::fs::read_to_string(&path) {
+        self.load_entry(&self.path(case))
+    }
+
+    /// Stores the result of `case`.
+    pub fn store(&self, case: &HopperCase, result: &Discharge) -> Result<(), DemError> {
+        self.store_entry(&self.path(case), result)
+    }
+
+    /// The file of the entry `name` (a kind prefix and a [`key_digest`]; the hopper's are
+    /// `case-<hash>`, the drum's `drum-<hash>`).
+    pub fn entry(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.json"))
+    }
+
+    /// The stored entry at `path`, if any; one that does not parse is an error naming the
+    /// file.
+    pub fn load_entry<T: serde::de::DeserializeOwned>(
+        &self,
+        path: &Path,
+    ) -> Result<Option<T>, DemError> {
+        let text = match std::fs::read_to_string(path) {
             Ok(t) => t,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
             Err(source) => {
@@ -123,21 +143,24 @@ impl CaseCache {
             })
     }
 
-    /// Stores the result of `case`.
-    pub fn store(&self, case: &HopperCase, result: &Discharge) -> Result<(), DemError> {
+    /// Stores `result` at `path` (a temporary file renamed into place).
+    pub fn store_entry<T: serde::Serialize>(
+        &self,
+        path: &Path,
+        result: &T,
+    ) -> Result<(), DemError> {
         let io = |path: &Path| {
             let path = path.display().to_string();
             move |source| DemError::Io { path, source }
         };
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let path = self.path(case);
         let tmp = path.with_extension(format!("json.tmp{}", std::process::id()));
         let js = serde_json::to_string(result).map_err(|e| DemError::Snapshot {
             path: path.display().to_string(),
             problem: e.to_string(),
         })?;
         std::fs::write(&tmp, js).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, &path).map_err(io(&path))
+        std::fs::rename(&tmp, path).map_err(io(path))
     }
 
     /// The stored result of `case`, or a fresh run on `threads` stored for next time; the

@@ -729,3 +729,62 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
         assert!(e.contains("--progress-s"), "{e}");
     }
 }
+
+#[test]
+fn drum_is_served_from_the_case_cache() {
+    use dem::rate_run::CaseCache;
+    use dem::scenario::drum::{self, Drum, DrumCase};
+    let dir = tempfile::tempdir().unwrap();
+    // The case `dem drum --class C --surface-energy 0.3 --seed 4 --rpm 5` asks for.
+    let mut case = DrumCase::standard("C", 0.3, 4).unwrap();
+    case.rpm = 5.0;
+    let fake = Drum {
+        angle_deg: 41.234567,
+        angle_sd_deg: 2.5,
+        angle_min_deg: 35.0,
+        angle_max_deg: 47.0,
+        angle_p10_deg: 38.0,
+        angle_p90_deg: 44.5,
+        avalanches: 3,
+        avalanche_angle_deg: Some(45.0),
+        rest_angle_deg: None,
+        r2_mean: 0.97,
+        com_deg: 40.0,
+        pellets: 4242,
+        samples: vec![],
+        profile: vec![(0.0, 0.05)],
+        sim_time: 8.0,
+        wall_s: 600.0,
+    };
+    let cache = CaseCache::new(dir.path());
+    cache
+        .store_entry(&cache.entry(&drum::cache_key(&case)), &fake)
+        .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args([
+            "drum",
+            "--class",
+            "C",
+            "--surface-energy",
+            "0.3",
+            "--seed",
+            "4",
+            "--rpm",
+            "5",
+        ])
+        .arg("--cache-dir")
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
+    let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(got["angle_deg"], 41.234567);
+    assert_eq!(got["pellets"], 4242);
+    assert_eq!(got["case"]["rpm"], 5.0);
+    assert_eq!(got["case"]["surface_energy"], 0.3);
+}

@@ -5,8 +5,9 @@
 //! Hopper cases go through the per-case cache that `dem rates` and `dem discharge` fill
 //! (`dem::rate_run::default_cache_dir()`: `$XDG_CACHE_HOME/feedstation-dem`, ...): a case a
 //! rate table has computed is not computed again (results are bit-identical for any thread
-//! count, so a cached case is the case). Set `XDG_CACHE_HOME` to an empty directory to
-//! recompute everything.
+//! count, so a cached case is the case). The drum test's drums go through the same cache,
+//! which `dem drum` fills. Set `XDG_CACHE_HOME` to an empty directory to recompute
+//! everything.
 
 use dem::DemError;
 use dem::scenario::hopper::{self, HopperCase};
@@ -367,13 +368,14 @@ fn drum_calibration_recovers_a_known_surface_energy() {
         if let Some(r) = memo.lock().unwrap().get(&key) {
             return r.clone();
         }
+        let cache = dem::rate_run::CaseCache::new(&dem::rate_run::default_cache_dir());
         let r = DrumCase::standard("C", g, seed)
-            .and_then(|c| drum::run(&c, 1))
-            .map(|d| {
+            .and_then(|c| drum::run_cached(&c, 1, Some(&cache)))
+            .map(|(d, cached)| {
                 eprintln!(
                     "γ = {g:.3} seed {seed}: upper {:.2}°, mean {:.2}° ± {:.2}, lower {:.2}° \
                      ({} avalanches from {:.2}° to {:.2}° (NaN: none); R² {:.3}; bed turned \
-                     {:.1}°; {} pellets; {:.2} s simulated, {:.0} s wall)",
+                     {:.1}°; {} pellets; {:.2} s simulated, {:.0} s wall{})",
                     d.angle_p90_deg,
                     d.angle_deg,
                     d.angle_sd_deg,
@@ -385,7 +387,8 @@ fn drum_calibration_recovers_a_known_surface_energy() {
                     d.com_deg,
                     d.pellets,
                     d.sim_time,
-                    d.wall_s
+                    d.wall_s,
+                    if cached { ", from the case cache" } else { "" }
                 );
                 DrumReading::Upper.of(&d)
             })

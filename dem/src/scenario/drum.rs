@@ -39,9 +39,10 @@ use super::{LATTICE_GAP, PelletModel};
 use crate::clump::Rng;
 use crate::material::MaterialDb;
 use crate::mesh::{self, Spin};
+use crate::rate_run::{CaseCache, key_digest};
 use crate::world::{Config, World};
 use crate::{DemError, V3};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use statrs::statistics::{Data, OrderStatistics, Statistics};
 
 /// The first fit of a sample takes the bins within this fraction of the radius of the axis.
@@ -119,7 +120,7 @@ impl DrumCase {
 }
 
 /// One sampled free surface.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Sample {
     pub time: f64,
     /// Angle of the fitted surface above horizontal (positive when it rises towards +y).
@@ -131,7 +132,7 @@ pub struct Sample {
 }
 
 /// Measured drum.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Drum {
     /// Mean of the samples' angles (the dynamic angle of repose).
     pub angle_deg: f64,
@@ -475,9 +476,45 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
     })
 }
 
+/// The name of `case`'s entry in a [`CaseCache`]: `drum-` and the [`key_digest`] of the
+/// case's JSON with this module's fit and avalanche constants, so a changed case or
+/// estimator makes a new entry (the digest holds the engine's version, as the hopper's
+/// keys do, not its code).
+pub fn cache_key(case: &DrumCase) -> String {
+    let js = serde_json::to_string(case).unwrap_or_default();
+    format!(
+        "drum-{}",
+        key_digest(&format!(
+            "{js} fit {FIRST_FIT} {FIT_FRACTION} bins of one diameter; avalanche drop \
+             {AVALANCHE_DROP_DEG}"
+        ))
+    )
+}
+
+/// [`run`] through `cache` (none: always run): a drum stored under [`cache_key`] is
+/// returned as it was measured (with its own wall time), a computed one is stored when it
+/// finishes. The flag says whether it came from the cache.
+pub fn run_cached(
+    case: &DrumCase,
+    threads: usize,
+    cache: Option<&CaseCache>,
+) -> Result<(Drum, bool), DemError> {
+    let Some(cache) = cache else {
+        return run(case, threads).map(|d| (d, false));
+    };
+    let path = cache.entry(&cache_key(case));
+    if let Some(d) = cache.load_entry(&path)? {
+        return Ok((d, true));
+    }
+    let d = run(case, threads)?;
+    cache.store_entry(&path, &d)?;
+    Ok((d, false))
+}
+
 /// Calibrates γ of `base` in [lo, hi] so that the drum's `reading` matches a target angle,
 /// by the heap's regula falsi ([`calibrate_with`]: stops at the first drum within 5 % of the
 /// target) on drums run with `threads`.
+#[allow(clippy::too_many_arguments)] // the heap's calibrate's six, with the reading and the cache
 pub fn calibrate(
     base: &DrumCase,
     reading: DrumReading,
@@ -486,11 +523,12 @@ pub fn calibrate(
     hi: f64,
     max_iter: usize,
     threads: usize,
+    cache: Option<&CaseCache>,
 ) -> Result<Calibration, DemError> {
     let mut f = |g: f64| {
         let mut case = base.clone();
         case.model.surface_energy = g;
-        run(&case, threads).map(|d| Reading::Angle(reading.of(&d)))
+        run_cached(&case, threads, cache).map(|(d, _)| Reading::Angle(reading.of(&d)))
     };
     calibrate_with(&mut f, target_deg, lo, hi, max_iter)
 }
@@ -565,7 +603,21 @@ mod tests {
             sample_dt: 0.04,
             ..base
         };
-        let d = run(&case, 1).unwrap();
+        // Through a case cache: computed and stored once, then served as it was measured.
+        let dir = tempfile::tempdir().unwrap();
+        let cache = CaseCache::new(dir.path());
+        let (d, cached) = run_cached(&case, 1, Some(&cache)).unwrap();
+        assert!(!cached);
+        assert!(cache.entry(&cache_key(&case)).is_file());
+        assert_eq!(
+            run_cached(&case, 1, Some(&cache)).unwrap(),
+            (d.clone(), true)
+        );
+        let other = DrumCase {
+            seed: 4,
+            ..case.clone()
+        };
+        assert_ne!(cache_key(&other), cache_key(&case));
         eprintln!(
             "{} pellets, {:.1}° ± {:.1}, turn {:.1}°, {:.2} s simulated, {:.1} s wall",
             d.pellets, d.angle_deg, d.angle_sd_deg, d.com_deg, d.sim_time, d.wall_s
