@@ -185,7 +185,7 @@ pub enum DemCommand {
         /// Turns before the surface is sampled.
         #[arg(long = "spin-up-turns")]
         spin_up_turns: Option<f64>,
-        /// Turns over which the surface is sampled (every 20 ms; default one).
+        /// Turns over which the surface is sampled (every 20 ms; default three).
         #[arg(long = "measure-turns")]
         measure_turns: Option<f64>,
         #[command(flatten)]

@@ -735,9 +735,18 @@ fn drum_is_served_from_the_case_cache() {
     use dem::rate_run::CaseCache;
     use dem::scenario::drum::{self, Drum, DrumCase};
     let dir = tempfile::tempdir().unwrap();
-    // The case `dem drum --class C --surface-energy 0.3 --seed 4 --rpm 5` asks for.
+    // The case `dem drum --class C --surface-energy 0.3 --seed 4 --rpm 5 ...` asks for, a
+    // small soft drum of 16 pellets sampled briefly: should its key ever differ from the one
+    // the command looks up, the command computes it (25 s in debug beside other work) and the
+    // test fails on the cache message instead of running a full drum.
     let mut case = DrumCase::standard("C", 0.3, 4).unwrap();
     case.rpm = 5.0;
+    case.radius = 35.0 * 1e-3;
+    case.slice = 34.0 * 1e-3;
+    case.fill = 0.1;
+    case.spin_up_turns = 0.0;
+    case.measure_turns = 0.01;
+    case.model.stiffness_scale = 0.002;
     let fake = Drum {
         angle_deg: 41.234567,
         angle_sd_deg: 2.5,
@@ -771,6 +780,18 @@ fn drum_is_served_from_the_case_cache() {
             "4",
             "--rpm",
             "5",
+            "--radius-mm",
+            "35",
+            "--slice-mm",
+            "34",
+            "--fill",
+            "0.1",
+            "--spin-up-turns",
+            "0",
+            "--measure-turns",
+            "0.01",
+            "--stiffness-scale",
+            "0.002",
         ])
         .arg("--cache-dir")
         .arg(dir.path())

@@ -348,7 +348,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
 }
 
 #[test]
-#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 1.3 turns each, two at a time on two threads, about 10 minutes each in release (4012 s for 12 drums, docs/validation.md)"]
+#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 3.3 turns each, two at a time on two threads, about 38 minutes each in release (2264 to 2312 s; about 4 hours for 12 drums, docs/dem.md)"]
 fn drum_calibration_recovers_a_known_surface_energy() {
     // The heap's calibration test on the rotating drum (`DrumCase::standard`, class C, the
     // paper's stiffness): same target (the angle at γ = 0.11 J/m²), curve and checks
@@ -356,7 +356,10 @@ fn drum_calibration_recovers_a_known_surface_energy() {
     // percentile of its samples, the angle the bed reaches before it avalanches), chosen on
     // a pilot of 0.3-turn drums (docs/dem.md, session 14) before this test ran: there the
     // mean (dynamic) angle moved by 1.5° from γ = 0 to 0.5, inside the seeds' noise, the
-    // upper angle by 9°.
+    // upper angle by 9°. Since session 16 the drum samples three turns (`DrumCase::standard`),
+    // which the one-turn run of session 14 showed too noisy for a factor-of-two check: a
+    // turn's 90th percentile scatters by about 1.4° from turn to turn, and the angle rises
+    // by about 2° from γ = 0.11 to 0.22.
     use dem::scenario::drum::{self, DrumCase, DrumReading};
     use std::collections::BTreeMap;
     use std::sync::Mutex;

@@ -88,9 +88,12 @@ impl DrumCase {
     /// class C), slice 4 L, 35 % full, 10 rpm (Froude number ω²R/g ≈ 0.01 for C: the rolling
     /// to slumping regime, far below cascading), 16 ribs one pellet diameter high, at the
     /// paper's stiffness with the large heap's rolling form and pellet contacts; 0.3 turns
-    /// of spin-up (the bed reaches its angle within a fifth of a turn), then one turn
-    /// sampled every 20 ms (the paper's output interval; a cohesive bed avalanches every
-    /// 1–1.5 s, so a turn holds about five avalanches). About 850 pellets for class C.
+    /// of spin-up (the bed reaches its angle within a fifth of a turn), then three turns
+    /// sampled every 20 ms (the paper's output interval). A cohesive bed avalanches every
+    /// 1–1.5 s, so a turn holds only about five avalanches, and the 90th percentile of one
+    /// turn's samples scatters by about 1.4° (SD) from turn to turn of the same drum,
+    /// 60 % of the 5 % band's half-width; three turns hold about fifteen (docs/dem.md,
+    /// sessions 15 and 16). About 850 pellets for class C.
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
         let c = MaterialDb::paper().class(class)?.clone();
         Ok(DrumCase {
@@ -103,7 +106,7 @@ impl DrumCase {
             lifter_height: c.diameter_mean,
             facets: 96,
             spin_up_turns: 0.3,
-            measure_turns: 1.0,
+            measure_turns: 3.0,
             sample_dt: 0.02,
             model: PelletModel::paper(surface_energy, 1.0),
             seed,
