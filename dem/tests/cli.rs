@@ -638,6 +638,22 @@ fn a_damaged_case_cache_entry_is_an_error_that_names_the_file() {
     assert!(e.contains(&name) && e.contains("delete it"), "{e}");
 }
 
+/// Runs the `dem` binary with `args` and `--cache-dir dir`, and asserts that it succeeded.
+fn dem_with_cache(args: &[&str], dir: &std::path::Path) -> std::process::Output {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args(args)
+        .arg("--cache-dir")
+        .arg(dir)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 #[test]
 fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
     use dem::rate_run::CaseCache;
@@ -647,8 +663,8 @@ fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
     let mut fake = d(0.123456, false);
     fake.spheres = 4242;
     CaseCache::new(dir.path()).store(&c, &fake).unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-        .args([
+    let out = dem_with_cache(
+        &[
             "discharge",
             "--class",
             "C",
@@ -656,15 +672,8 @@ fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
             "30",
             "--seed",
             "4",
-        ])
-        .arg("--cache-dir")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
+        dir.path(),
     );
     let got: Discharge = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(got, fake);
@@ -769,8 +778,8 @@ fn drum_is_served_from_the_case_cache() {
     cache
         .store_entry(&cache.entry(&drum::cache_key(&case)), &fake)
         .unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-        .args([
+    let out = dem_with_cache(
+        &[
             "drum",
             "--class",
             "C",
@@ -792,15 +801,8 @@ fn drum_is_served_from_the_case_cache() {
             "0.01",
             "--stiffness-scale",
             "0.002",
-        ])
-        .arg("--cache-dir")
-        .arg(dir.path())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
+        dir.path(),
     );
     assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
     let got: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
