@@ -356,10 +356,10 @@ fn drum_calibration_recovers_a_known_surface_energy() {
     // percentile of its samples, the angle the bed reaches before it avalanches), chosen on
     // a pilot of 0.3-turn drums (docs/dem.md, session 14) before this test ran: there the
     // mean (dynamic) angle moved by 1.5° from γ = 0 to 0.5, inside the seeds' noise, the
-    // upper angle by 9°. Since session 16 the drum samples three turns (`DrumCase::standard`),
-    // which the one-turn run of session 14 showed too noisy for a factor-of-two check: a
-    // turn's 90th percentile scatters by about 1.4° from turn to turn, and the angle rises
-    // by about 2° from γ = 0.11 to 0.22.
+    // upper angle by 9°. Since session 16 the drum samples three turns (`DrumCase::standard`):
+    // one turn proved too noisy for a factor-of-two check (sessions 15–16), its 90th
+    // percentile scattering by about 1.5° from turn to turn of one drum, while over three
+    // turns the angle rises by about 2.8° from γ = 0.11 to 0.22.
     use dem::scenario::drum::{self, DrumCase, DrumReading};
     use std::collections::BTreeMap;
     use std::sync::Mutex;

@@ -91,8 +91,8 @@ impl DrumCase {
     /// of spin-up (the bed reaches its angle within a fifth of a turn), then three turns
     /// sampled every 20 ms (the paper's output interval). A cohesive bed avalanches every
     /// 1–1.5 s, so a turn holds only about five avalanches, and the 90th percentile of one
-    /// turn's samples scatters by about 1.4° (SD) from turn to turn of the same drum,
-    /// 60 % of the 5 % band's half-width; three turns hold about fifteen (docs/dem.md,
+    /// turn's samples scatters by about 1.5° (SD) from turn to turn of the same drum,
+    /// 63 % of the 5 % band's half-width; three turns hold about fifteen (docs/dem.md,
     /// sessions 15 and 16). About 850 pellets for class C.
     pub fn standard(class: &str, surface_energy: f64, seed: u64) -> Result<Self, DemError> {
         let c = MaterialDb::paper().class(class)?.clone();
