@@ -182,11 +182,24 @@ impl CaseCache {
         every_s: f64,
         observe: &mut dyn FnMut(&hopper::FlowProgress),
     ) -> Result<(Discharge, bool), DemError> {
-        if let Some(d) = self.load(case)? {
+        self.load_or_compute(&self.path(case), || {
+            hopper::run_observed(case, threads, every_s, observe)
+        })
+    }
+
+    /// The entry at `path`, or `compute`'s result stored there for next time (any
+    /// scenario's: the hopper's cases, the drum's runs); the flag says whether it came from
+    /// the cache.
+    pub fn load_or_compute<T: serde::Serialize + serde::de::DeserializeOwned>(
+        &self,
+        path: &Path,
+        compute: impl FnOnce() -> Result<T, DemError>,
+    ) -> Result<(T, bool), DemError> {
+        if let Some(d) = self.load_entry(path)? {
             return Ok((d, true));
         }
-        let d = hopper::run_observed(case, threads, every_s, observe)?;
-        self.store(case, &d)?;
+        let d = compute()?;
+        self.store_entry(path, &d)?;
         Ok((d, false))
     }
 }

@@ -505,13 +505,7 @@ pub fn run_cached(
     let Some(cache) = cache else {
         return run(case, threads).map(|d| (d, false));
     };
-    let path = cache.entry(&cache_key(case));
-    if let Some(d) = cache.load_entry(&path)? {
-        return Ok((d, true));
-    }
-    let d = run(case, threads)?;
-    cache.store_entry(&path, &d)?;
-    Ok((d, false))
+    cache.load_or_compute(&cache.entry(&cache_key(case)), || run(case, threads))
 }
 
 /// Calibrates γ of `base` in [lo, hi] so that the drum's `reading` matches a target angle,
