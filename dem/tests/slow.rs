@@ -348,7 +348,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
 }
 
 #[test]
-#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 3.3 turns each, two at a time on two threads, about 38 minutes each in release (2264 to 2312 s; about 4 hours for 12 drums, docs/dem.md)"]
+#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 3.3 turns each, two at a time on two threads, 22 to 45 minutes each in release (1317 to 2699 s); its 12 drums took about 3.3 hours of wall two at a time over sessions 16 and 17, docs/dem.md"]
 fn drum_calibration_recovers_a_known_surface_energy() {
     // The heap's calibration test on the rotating drum (`DrumCase::standard`, class C, the
     // paper's stiffness): same target (the angle at γ = 0.11 J/m²), curve and checks
@@ -359,7 +359,10 @@ fn drum_calibration_recovers_a_known_surface_energy() {
     // upper angle by 9°. Since session 16 the drum samples three turns (`DrumCase::standard`):
     // one turn proved too noisy for a factor-of-two check (sessions 15–16), its 90th
     // percentile scattering by about 1.5° from turn to turn of one drum, while over three
-    // turns the angle rises by about 2.8° from γ = 0.11 to 0.22.
+    // turns the angle rises by about 2.8° from γ = 0.11 to 0.22. Run at three turns
+    // (session 17) it fails on one check: regula falsi stops at γ = 0.222, within 5 % of
+    // the target angle but outside the curve's band [0.056, 0.204]; 5 % of this angle is a
+    // factor of two in γ (docs/dem.md, "The slow drum test at three turns").
     use dem::scenario::drum::{self, DrumCase, DrumReading};
     use std::collections::BTreeMap;
     use std::sync::Mutex;
