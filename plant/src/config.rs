@@ -60,12 +60,44 @@ pub enum ScriptAction {
 }
 
 /// A scripted action.
+///
+/// Read through [`ScriptStep::try_from`] rather than serde's `deny_unknown_fields`, which
+/// does not work with `flatten`: on the step it refused every key of the action (`action`
+/// itself included), and on the action it lets unit actions take any key.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(try_from = "BTreeMap<String, toml::Value>")]
 pub struct ScriptStep {
     pub at_s: f64,
     #[serde(flatten)]
     pub action: ScriptAction,
+}
+
+impl TryFrom<BTreeMap<String, toml::Value>> for ScriptStep {
+    type Error = String;
+
+    /// `at_s`, then the action from the other keys; a key the action does not have is an
+    /// error (the action written back must hold every key that was read).
+    fn try_from(mut keys: BTreeMap<String, toml::Value>) -> Result<Self, String> {
+        let at_s = match keys.remove("at_s") {
+            Some(toml::Value::Float(f)) => f,
+            Some(toml::Value::Integer(i)) => i as f64,
+            Some(v) => return Err(format!("at_s: expected seconds, got {v}")),
+            None => return Err("missing field `at_s`".into()),
+        };
+        let table: toml::Table = keys.into_iter().collect();
+        let action: ScriptAction = toml::Value::Table(table.clone())
+            .try_into()
+            .map_err(|e: toml::de::Error| e.message().trim().to_string())?;
+        let known = toml::Value::try_from(&action).map_err(|e| e.to_string())?;
+        if let Some(k) = table
+            .keys()
+            .find(|k| known.as_table().is_none_or(|t| !t.contains_key(*k)))
+        {
+            let name = known.get("action").and_then(|a| a.as_str()).unwrap_or("?");
+            return Err(format!("unknown field `{k}` for action `{name}`"));
+        }
+        Ok(ScriptStep { at_s, action })
+    }
 }
 
 /// The simulated station's parameters.

@@ -172,3 +172,45 @@ fn config_problems_name_their_field() {
     assert!(p.iter().any(|m| m.starts_with("plant.pulses_per_mm")));
     assert!(p.iter().any(|m| m.starts_with("plant.low_fill_rate_drop")));
 }
+
+#[test]
+fn a_script_reads_from_toml_and_an_unknown_key_of_a_step_is_refused() {
+    let cfg: PlantConfig = toml::from_str(
+        "[[script]]\nat_s = 6.0\naction = \"press_estop\"\n\n\
+         [[script]]\nat_s = 20.0\naction = \"auto_mode\"\non = false\n",
+    )
+    .expect("a script in TOML");
+    assert_eq!(
+        cfg.script,
+        [
+            crate::ScriptStep {
+                at_s: 6.0,
+                action: ScriptAction::PressEstop
+            },
+            crate::ScriptStep {
+                at_s: 20.0,
+                action: ScriptAction::AutoMode { on: false }
+            },
+        ]
+    );
+    let e = toml::from_str::<PlantConfig>(
+        "[[script]]\nat_s = 1.0\naction = \"press_estop\"\nhow = 2\n",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("unknown field `how`"), "{e}");
+}
+
+#[test]
+fn a_script_step_with_a_wrong_key_of_a_struct_action_is_refused_too() {
+    let e = toml::from_str::<PlantConfig>(
+        "[[script]]\nat_s = 1.0\naction = \"reader_offline\"\nfor_s = 2.0\nfor_ms = 5\n",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("unknown field `for_ms`"), "{e}");
+    let e = toml::from_str::<PlantConfig>("[[script]]\naction = \"press_estop\"\n")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("at_s"), "{e}");
+}
