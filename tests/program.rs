@@ -237,6 +237,47 @@ fn jog_moves_only_while_pressed_and_leaving_manual_homes() {
 }
 
 #[test]
+fn a_commanded_jog_stops_when_its_lease_is_not_renewed() {
+    use plc::program::COMMAND_JOG_LEASE_MS;
+    let mut s = ready(|_| {});
+    s.plant.apply(ScriptAction::AutoMode { on: false });
+    run_to_state(&mut s, "manual", 1.0);
+    // Renewed every 150 ms for 1 s, as the panel does while the button is held: it moves on.
+    for _ in 0..7 {
+        s.command(Command::JogUp { on: true });
+        s.run_for(0.15);
+    }
+    let renewed = s.plant.gap_mm();
+    assert!(renewed > 8.0, "a renewed jog reached only {renewed} mm");
+    // Then the panel goes silent without an `off`: the jog stops one lease later.
+    s.run_for(COMMAND_JOG_LEASE_MS / 1000.0 + 0.1);
+    let stopped = s.plant.gap_mm();
+    s.run_for(1.0);
+    assert!(
+        (s.plant.gap_mm() - stopped).abs() < 1e-9,
+        "still moving {} s after the last jog command",
+        COMMAND_JOG_LEASE_MS / 1000.0 + 1.1
+    );
+    // 10 mm/s for at most 1.05 s of commands plus one lease.
+    assert!(
+        stopped < 10.0 * (1.05 + COMMAND_JOG_LEASE_MS / 1000.0) + 0.5,
+        "{stopped}"
+    );
+    // An explicit `off` stops it at once.
+    s.command(Command::JogDown { on: true });
+    s.run_for(0.2);
+    s.command(Command::JogDown { on: false });
+    s.run_for(0.05);
+    let here = s.plant.gap_mm();
+    s.run_for(0.3);
+    assert!((s.plant.gap_mm() - here).abs() < 1e-9);
+    assert!(
+        here < stopped - 1.0,
+        "jog down did not move: {here} vs {stopped}"
+    );
+}
+
+#[test]
 fn servo_link_lost_while_open_faults_attempts_to_close_and_records_interrupted() {
     let mut s = ready(|_| {});
     arrive(&mut s);

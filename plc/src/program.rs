@@ -44,15 +44,22 @@ pub struct Tick {
 pub enum Command {
     /// Acknowledge alarms (same as the reset button).
     Reset,
-    /// Jog up while `on` (maintenance mode only).
+    /// Jog up while `on` (maintenance mode only). A commanded jog is a lease: it stops
+    /// [`COMMAND_JOG_LEASE_MS`] after the last `on`, so the sender repeats it while its
+    /// button is held, and a panel, browser or network that goes away stops the baffle.
     JogUp { on: bool },
-    /// Jog down while `on` (maintenance mode only).
+    /// Jog down while `on` (maintenance mode only; a lease like [`Command::JogUp`]).
     JogDown { on: bool },
     /// Block new feeds (the HMI's pause), or allow them again.
     Inhibit { on: bool },
     /// Finish or abort the feed safely, close the baffle and stop.
     Shutdown,
 }
+
+/// How long one `on` of a commanded jog keeps the servo moving, ms. The touch panel repeats
+/// the command every 150 ms while a jog button is held; the physical jog inputs (`M6`, `M7`)
+/// need no lease.
+pub const COMMAND_JOG_LEASE_MS: f64 = 500.0;
 
 /// What one scan exchanges besides the image.
 #[derive(Debug, Default)]
@@ -328,7 +335,9 @@ pub struct Program {
     link_down_since: [Option<f64>; 4],
     opened_since_ms: Option<f64>,
     inhibit: bool,
-    jog: (bool, bool),
+    /// Until when the commanded jog up / down holds (monotonic ms): see
+    /// [`COMMAND_JOG_LEASE_MS`].
+    jog_until: (Option<f64>, Option<f64>),
     jogging: i8,
     shutdown: bool,
     counters: Counters,
@@ -378,7 +387,7 @@ impl Program {
             link_down_since: [None; 4],
             opened_since_ms: None,
             inhibit: false,
-            jog: (false, false),
+            jog_until: (None, None),
             jogging: 0,
             shutdown: false,
             counters: Counters::default(),
@@ -418,6 +427,11 @@ impl Program {
         matches!(self.state, State::Off)
     }
 
+    /// New feeds are blocked by [`Command::Inhibit`] (the panel's pause).
+    pub fn inhibited(&self) -> bool {
+        self.inhibit
+    }
+
     /// The rate curve the program uses for a profile.
     pub fn curve(&self, profile: &str) -> Option<&RateCurve> {
         self.curves.get(profile)
@@ -451,8 +465,12 @@ impl Program {
         for c in std::mem::take(&mut io.commands) {
             match c {
                 Command::Reset => reset = true,
-                Command::JogUp { on } => self.jog.0 = on,
-                Command::JogDown { on } => self.jog.1 = on,
+                Command::JogUp { on } => {
+                    self.jog_until.0 = on.then_some(now + COMMAND_JOG_LEASE_MS)
+                }
+                Command::JogDown { on } => {
+                    self.jog_until.1 = on.then_some(now + COMMAND_JOG_LEASE_MS)
+                }
                 Command::Inhibit { on } => self.inhibit = on,
                 Command::Shutdown => self.shutdown = true,
             }
@@ -549,7 +567,8 @@ impl Program {
         }
     }
 
-    fn position_mm(&self, inp: &InputImage) -> f64 {
+    /// The baffle's position the drive reports, mm above closed.
+    pub fn position_mm(&self, inp: &InputImage) -> f64 {
         self.cfg.servo.mm(inp.servo.position_pulses)
     }
 
@@ -1695,8 +1714,9 @@ impl Program {
         out: &mut OutputImage,
         io: &mut ScanIo,
     ) -> State {
-        let up = inp.get(DI::JogUp) || self.jog.0;
-        let down = inp.get(DI::JogDown) || self.jog.1;
+        let held = |until: Option<f64>| until.is_some_and(|t| tick.mono_ms < t);
+        let up = inp.get(DI::JogUp) || held(self.jog_until.0);
+        let down = inp.get(DI::JogDown) || held(self.jog_until.1);
         let servo = self.cfg.servo.clone();
         let want: i8 = match (up, down) {
             (true, false) if !inp.get(DI::UpperLimit) => 1,

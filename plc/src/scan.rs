@@ -242,6 +242,11 @@ pub fn run_periodic(period: Duration, mut body: impl FnMut() -> bool) -> LoopSta
 pub struct Status {
     pub state: String,
     pub alarms: Vec<crate::events::Alarm>,
+    /// New feeds are blocked ([`Command::Inhibit`], the panel's pause).
+    pub inhibited: bool,
+    /// Baffle position the drive reports, mm above closed. Kept current every scan but not
+    /// a reason to notify watchers on its own (it changes on every scan of a move).
+    pub baffle_mm: f64,
     pub counters: Counters,
     pub feed_id: Option<u64>,
 }
@@ -310,6 +315,8 @@ impl Cycle {
             let snapshot = Status {
                 state: program.state().name().to_string(),
                 alarms: program.alarms().iter().copied().collect(),
+                inhibited: program.inhibited(),
+                baffle_mm: program.position_mm(&self.inputs),
                 counters: program.counters().clone(),
                 feed_id: program.current_feed().map(|f| f.intent.feed_id),
             };
@@ -317,6 +324,7 @@ impl Cycle {
                 // Scan counts change every cycle; publish on anything else.
                 let changed = s.state != snapshot.state
                     || s.alarms != snapshot.alarms
+                    || s.inhibited != snapshot.inhibited
                     || s.feed_id != snapshot.feed_id
                     || s.counters.feeds_started != snapshot.counters.feeds_started
                     || s.counters.feeds_completed != snapshot.counters.feeds_completed;
