@@ -29,6 +29,8 @@ pub async fn scan(loaded: Loaded, seconds: f64) -> Result<ScanBench, Error> {
     // A private ledger so a benchmark never mixes with a station's records.
     let dir = std::env::temp_dir().join(format!("feedstation-bench-{}", std::process::id()));
     loaded.state_dir = dir.clone();
+    // Nor serves a panel beside the station it measures.
+    loaded.config.hmi = None;
     let opts = crate::daemon::RunOptions {
         duration: Some(d),
         ..Default::default()

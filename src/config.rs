@@ -57,6 +57,15 @@ fn default_shutdown_ms() -> f64 {
     5000.0
 }
 
+/// The `[hmi]` section: the touch panel's HTTP endpoint (hmi-api).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct HmiSection {
+    /// Address and port to serve the panel on, e.g. "0.0.0.0:8080" (port 0: any free port,
+    /// printed at start).
+    pub listen: std::net::SocketAddr,
+}
+
 /// The whole file.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -78,6 +87,9 @@ pub struct StationConfig {
     /// The field bus (with `station.io = "bus"`; also read by `feedstation simulate`).
     #[serde(default)]
     pub bus: Option<fieldbus::BusConfig>,
+    /// The touch panel (none: no HTTP endpoint; `feedstation run --hmi ADDR` adds one).
+    #[serde(default)]
+    pub hmi: Option<HmiSection>,
 }
 
 /// One problem in a configuration file.
@@ -377,7 +389,11 @@ fn field_of_span(text: &str, span: Option<std::ops::Range<usize>>) -> String {
         })
         .unwrap_or_default();
     let key = line.split('=').next().unwrap_or("").trim();
-    match (header.is_empty(), key.is_empty() || key.starts_with('[')) {
+    if key.starts_with('[') {
+        // The span is a table's own header (an error in the table as a whole).
+        return key.trim_matches(['[', ']']).trim().to_string();
+    }
+    match (header.is_empty(), key.is_empty()) {
         (_, true) => header,
         (true, false) => key.to_string(),
         (false, false) => format!("{header}.{key}"),
@@ -464,6 +480,34 @@ mod tests {
             .unwrap()
             + 1;
         assert_eq!(p.line, want);
+    }
+
+    #[test]
+    fn a_bad_script_step_names_its_table_and_line() {
+        let text = format!(
+            "{SIM_TOML}\n[[plant.script]]\nat_s = 1.0\naction = \"press_estop\"\nhow = 2\n"
+        );
+        let e = parse(&text, "s.toml", None).unwrap_err();
+        let p = &e.problems[0];
+        assert_eq!(p.field, "plant.script", "{e}");
+        assert!(p.message.contains("unknown field `how`"), "{e}");
+        let want = text.lines().position(|l| l == "[[plant.script]]").unwrap() + 1;
+        assert_eq!(p.line, want, "{e}");
+    }
+
+    #[test]
+    fn a_script_in_the_file_reaches_the_plant() {
+        let text = format!(
+            "{SIM_TOML}\n[[plant.script]]\nat_s = 6.0\naction = \"auto_mode\"\non = false\n"
+        );
+        let l = parse(&text, "s.toml", None).unwrap();
+        assert_eq!(
+            l.config.plant.script,
+            [plant::ScriptStep {
+                at_s: 6.0,
+                action: plant::ScriptAction::AutoMode { on: false }
+            }]
+        );
     }
 
     #[test]

@@ -1,6 +1,6 @@
 //! The real-time station: the scan thread, the simulated plant (or field bus) on its own
-//! thread, the ledger writer, the event log, and an orderly shutdown that finishes or aborts
-//! the feed and closes the baffle before exiting.
+//! thread, the ledger writer, the event log, the touch panel's HTTP endpoint, and an orderly
+//! shutdown that finishes or aborts the feed and closes the baffle before exiting.
 
 use crate::Error;
 use crate::config::{IoKind, LedgerKind, Loaded};
@@ -31,6 +31,8 @@ pub struct RunOptions {
     pub record: Option<PathBuf>,
     /// The configuration text (for the trace header).
     pub config_text: String,
+    /// Serve the touch panel here (overrides `[hmi] listen`).
+    pub hmi: Option<std::net::SocketAddr>,
 }
 
 /// What a run did.
@@ -245,6 +247,19 @@ pub async fn run(
     opts: RunOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary, Error> {
+    // The panel's socket first: an address that cannot be served stops the start-up before
+    // anything moves.
+    let hmi_listener = match opts.hmi.or(loaded.config.hmi.as_ref().map(|h| h.listen)) {
+        Some(addr) => Some(
+            tokio::net::TcpListener::bind(addr)
+                .await
+                .map_err(|source| Error::Io {
+                    context: format!("hmi: listening on {addr}"),
+                    source,
+                })?,
+        ),
+        None => None,
+    };
     let opened = open_store(&loaded)?;
     let (first_id, recovered, ledger_path) =
         (opened.next_feed_id, opened.recovered, opened.path.clone());
@@ -316,7 +331,29 @@ pub async fn run(
 
     let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
     let (ev_tx, ev_rx) = mpsc::channel::<Event>();
-    let (status_tx, _status_rx) = tokio::sync::watch::channel(Status::default());
+    let (status_tx, status_rx) = tokio::sync::watch::channel(Status::default());
+    let panel_events = hmi_api::EventLog::default();
+    let hmi_token = tokio_util::sync::CancellationToken::new();
+    let hmi_task = match hmi_listener {
+        Some(listener) => {
+            let url = listener
+                .local_addr()
+                .map(|a| format!("http://{a}/"))
+                .unwrap_or_default();
+            let hmi = hmi_api::Hmi {
+                station: loaded.config.station.name.clone(),
+                status: status_rx,
+                commands: cmd_tx.clone(),
+                events: panel_events.clone(),
+            };
+            let token = hmi_token.clone();
+            tracing::info!(url = %url, "hmi listening");
+            Some(tokio::spawn(hmi_api::serve(listener, hmi, async move {
+                token.cancelled().await
+            })))
+        }
+        None => None,
+    };
     let trace: Option<Box<dyn scan::TraceSink>> = match &opts.record {
         Some(p) => {
             let w =
@@ -362,6 +399,7 @@ pub async fn run(
             // full state (with the outlier history) is saved at the orderly stop.
             for ev in ev_rx {
                 log_event(&ev);
+                panel_events.push(ev.clone());
                 if let EventKind::Learned {
                     key,
                     rate_factor,
@@ -408,6 +446,14 @@ pub async fn run(
     let report = handle
         .join()
         .map_err(|_| Error::Other("scan thread panicked".into()))?;
+    hmi_token.cancel();
+    if let Some(task) = hmi_task {
+        match task.await {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => tracing::error!("{e}"),
+            Err(e) => tracing::error!("hmi task: {e}"),
+        }
+    }
     // The devices stop last, so that the closing command reached the drive.
     plant_stop.store(true, Ordering::SeqCst);
     bus_token.cancel();

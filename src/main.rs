@@ -30,6 +30,10 @@ enum Cmd {
         /// Write a time-stamped trace of the I/O image to this file.
         #[arg(long)]
         record: Option<PathBuf>,
+        /// Serve the touch panel (web page and JSON endpoint) on this address, e.g.
+        /// 127.0.0.1:8080 (overrides the file's `[hmi] listen`; port 0: any free port).
+        #[arg(long, value_name = "ADDR")]
+        hmi: Option<std::net::SocketAddr>,
     },
     /// Check a configuration file and print every problem.
     Check {
@@ -151,12 +155,14 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             config,
             duration,
             record,
+            hmi,
         } => {
             let (loaded, text) = load(config.as_ref())?;
             let opts = feedstation::daemon::RunOptions {
                 duration: duration.map(Duration::from_secs_f64),
                 record,
                 config_text: text,
+                hmi,
             };
             let summary = rt.block_on(feedstation::daemon::run(loaded, opts, shutdown_signal()))?;
             println!("{summary}");

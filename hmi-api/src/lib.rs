@@ -1,0 +1,244 @@
+//! The station's touch panel: an HTTP endpoint and the web page it serves.
+//!
+//! The panel reads what the scan publishes (the [`plc::scan::Status`] snapshot and the
+//! [`plc::events::Event`] stream) and changes outputs only through the PLC's command queue:
+//! every button becomes a [`plc::program::Command`] that the next scan takes. Nothing here
+//! touches the process image, the field bus or the ledger.
+//!
+//! Endpoints (JSON unless said otherwise):
+//! - `GET /`: the panel page (HTML, no external assets);
+//! - `GET /api/status`: station name, program state, raised alarms (with whether each
+//!   latches), the pause flag, the baffle's position, counters and the feed in progress;
+//! - `GET /api/events?since=N`: the events after sequence number `N` from a ring of the
+//!   latest [`EVENT_RING`], with the `next` number to ask from;
+//! - `POST /api/command`: one command as `{"command": "reset"}`, `{"command": "inhibit",
+//!   "on": true}`, `{"command": "jog_up", "on": true}` or `jog_down`; answers 202 once it
+//!   is queued. A commanded jog is a lease that the PLC ends
+//!   ([`plc::program::COMMAND_JOG_LEASE_MS`]); the page renews it while a jog button is
+//!   held. `shutdown` is refused (403): the service manager stops the controller.
+//!
+//! Bad requests get a 4xx answer whose `error` says what was wrong and where.
+//! [`serve`] takes its shutdown future like mini-redis's `run`; tests bind port 0.
+
+use axum::Json;
+use axum::extract::rejection::{JsonRejection, QueryRejection};
+use axum::extract::{Query, State};
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use plc::events::{Alarm, Event};
+use plc::program::Command;
+use plc::scan::Status;
+use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
+use std::sync::{Arc, Mutex, mpsc};
+use tokio::sync::watch;
+
+/// How many of the latest events the panel can page through.
+pub const EVENT_RING: usize = 500;
+
+/// The panel page (inline CSS and script).
+pub const PAGE: &str = include_str!("page.html");
+
+/// Errors of the HMI server.
+#[derive(Debug, thiserror::Error)]
+pub enum HmiError {
+    #[error("hmi: serving HTTP: {0}")]
+    Serve(#[source] std::io::Error),
+}
+
+/// An event with its place in the ring.
+#[derive(Debug, Clone, Serialize)]
+pub struct Numbered {
+    pub seq: u64,
+    #[serde(flatten)]
+    pub event: Event,
+}
+
+#[derive(Debug, Default)]
+struct Ring {
+    next: u64,
+    items: VecDeque<Numbered>,
+}
+
+/// The latest events, numbered from 1, shared between the daemon's event logger (which
+/// pushes) and the server (which reads). Cloning shares the ring.
+#[derive(Debug, Clone, Default)]
+pub struct EventLog(Arc<Mutex<Ring>>);
+
+impl EventLog {
+    /// Appends one event, dropping the oldest beyond [`EVENT_RING`].
+    pub fn push(&self, event: Event) {
+        let mut r = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        r.next += 1;
+        let seq = r.next;
+        r.items.push_back(Numbered { seq, event });
+        if r.items.len() > EVENT_RING {
+            r.items.pop_front();
+        }
+    }
+
+    /// The events numbered above `since`, oldest first, and the number of the newest.
+    pub fn since(&self, since: u64) -> (Vec<Numbered>, u64) {
+        let r = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        let items = r.items.iter().filter(|n| n.seq > since).cloned().collect();
+        (items, r.next)
+    }
+}
+
+/// What the server needs from a running station.
+#[derive(Debug, Clone)]
+pub struct Hmi {
+    /// The station's name, shown on the panel.
+    pub station: String,
+    /// The scan's status snapshots.
+    pub status: watch::Receiver<Status>,
+    /// The PLC's command queue.
+    pub commands: mpsc::Sender<Command>,
+    /// The latest events.
+    pub events: EventLog,
+}
+
+/// One raised alarm as the panel shows it.
+#[derive(Debug, Serialize)]
+struct AlarmView {
+    alarm: Alarm,
+    /// Stays raised after its cause clears until a reset.
+    latched: bool,
+}
+
+#[derive(Debug, Serialize)]
+struct StatusView {
+    station: String,
+    state: String,
+    alarms: Vec<AlarmView>,
+    inhibited: bool,
+    baffle_mm: f64,
+    counters: plc::program::Counters,
+    feed_id: Option<u64>,
+}
+
+#[derive(Debug, Serialize)]
+struct EventsView {
+    next: u64,
+    events: Vec<Numbered>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EventsQuery {
+    #[serde(default)]
+    since: u64,
+}
+
+#[derive(Debug, Serialize)]
+struct Accepted {
+    accepted: Command,
+}
+
+/// A 4xx/5xx answer with a JSON `error`.
+#[derive(Debug)]
+struct ApiError(StatusCode, String);
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        #[derive(Serialize)]
+        struct Body {
+            error: String,
+        }
+        (self.0, Json(Body { error: self.1 })).into_response()
+    }
+}
+
+/// The routes, for [`serve`] or for a caller's own server.
+pub fn router(hmi: Hmi) -> axum::Router {
+    axum::Router::new()
+        .route("/", get(page))
+        .route("/api/status", get(status))
+        .route("/api/events", get(events))
+        .route("/api/command", post(command))
+        .with_state(Arc::new(hmi))
+}
+
+/// Serves the panel on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    hmi: Hmi,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), HmiError> {
+    axum::serve(listener, router(hmi))
+        .with_graceful_shutdown(shutdown)
+        .await
+        .map_err(HmiError::Serve)
+}
+
+async fn page() -> impl IntoResponse {
+    (
+        [
+            (header::CONTENT_TYPE, "text/html; charset=utf-8"),
+            (header::CACHE_CONTROL, "no-store"),
+        ],
+        PAGE,
+    )
+}
+
+async fn status(State(hmi): State<Arc<Hmi>>) -> Json<StatusView> {
+    let s = hmi.status.borrow().clone();
+    Json(StatusView {
+        station: hmi.station.clone(),
+        state: s.state,
+        alarms: s
+            .alarms
+            .into_iter()
+            .map(|alarm| AlarmView {
+                alarm,
+                latched: alarm.latched(),
+            })
+            .collect(),
+        inhibited: s.inhibited,
+        baffle_mm: s.baffle_mm,
+        counters: s.counters,
+        feed_id: s.feed_id,
+    })
+}
+
+async fn events(
+    State(hmi): State<Arc<Hmi>>,
+    q: Result<Query<EventsQuery>, QueryRejection>,
+) -> Result<Json<EventsView>, ApiError> {
+    let Query(q) = q.map_err(|e| {
+        ApiError(
+            StatusCode::BAD_REQUEST,
+            format!("query of /api/events: {}", e.body_text()),
+        )
+    })?;
+    let (events, next) = hmi.events.since(q.since);
+    Ok(Json(EventsView { next, events }))
+}
+
+async fn command(
+    State(hmi): State<Arc<Hmi>>,
+    body: Result<Json<Command>, JsonRejection>,
+) -> Result<(StatusCode, Json<Accepted>), ApiError> {
+    let Json(c) = body.map_err(|e| {
+        let code = match e {
+            JsonRejection::MissingJsonContentType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            _ => StatusCode::BAD_REQUEST,
+        };
+        ApiError(code, format!("body of /api/command: {}", e.body_text()))
+    })?;
+    if c == Command::Shutdown {
+        return Err(ApiError(
+            StatusCode::FORBIDDEN,
+            "the panel cannot stop the controller; stop the service instead".into(),
+        ));
+    }
+    hmi.commands.send(c.clone()).map_err(|_| {
+        ApiError(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the PLC scan is not running: command not queued".into(),
+        )
+    })?;
+    tracing::info!(command = ?c, "hmi command queued");
+    Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c })))
+}

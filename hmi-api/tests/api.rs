@@ -1,0 +1,270 @@
+//! The HTTP endpoint over a real socket (port 0): what the panel reads, what it may send,
+//! and the errors it gets, with the PLC's real command queue and status channel on the
+//! other side. The station end to end, in a real browser, is `tests/hmi.rs` at the root.
+
+use hmi_api::{EVENT_RING, EventLog, Hmi};
+use plc::events::{Alarm, Event, EventKind};
+use plc::program::Command;
+use plc::scan::Status;
+use serde_json::Value;
+use std::net::SocketAddr;
+use std::sync::mpsc;
+use std::time::Duration;
+
+struct Server {
+    addr: SocketAddr,
+    commands: mpsc::Receiver<Command>,
+    status: tokio::sync::watch::Sender<Status>,
+    events: EventLog,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Server {
+    fn start() -> Server {
+        let (cmd_tx, commands) = mpsc::channel();
+        let (status, status_rx) = tokio::sync::watch::channel(Status::default());
+        let events = EventLog::default();
+        let hmi = Hmi {
+            station: "test-station".into(),
+            status: status_rx,
+            commands: cmd_tx,
+            events: events.clone(),
+        };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let (addr_tx, addr_rx) = mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .unwrap();
+            rt.block_on(async move {
+                let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+                addr_tx.send(l.local_addr().unwrap()).unwrap();
+                hmi_api::serve(l, hmi, async {
+                    let _ = stopped.await;
+                })
+                .await
+                .unwrap();
+            });
+        });
+        Server {
+            addr: addr_rx.recv_timeout(Duration::from_secs(10)).unwrap(),
+            commands,
+            status,
+            events,
+            stop: Some(stop),
+            thread: Some(thread),
+        }
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.addr)
+    }
+
+    fn get(&self, path: &str) -> (u16, String) {
+        let mut r = agent().get(&self.url(path)).call().unwrap();
+        (r.status().as_u16(), r.body_mut().read_to_string().unwrap())
+    }
+
+    fn post(&self, body: &str) -> (u16, Value) {
+        let mut r = agent()
+            .post(&self.url("/api/command"))
+            .header("Content-Type", "application/json")
+            .send(body)
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.body_mut().read_json().unwrap())
+    }
+
+    /// The command the server queued, if any within a short wait.
+    fn queued(&self) -> Option<Command> {
+        self.commands.recv_timeout(Duration::from_millis(200)).ok()
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(10)))
+        .build()
+        .into()
+}
+
+fn event(kind: EventKind) -> Event {
+    Event {
+        t_ms: 1.0,
+        wall_ms: 1_700_000_000_000,
+        kind,
+    }
+}
+
+#[test]
+fn the_page_is_served_with_its_controls() {
+    let s = Server::start();
+    let (code, html) = s.get("/");
+    assert_eq!(code, 200);
+    for id in [
+        "btn-reset",
+        "btn-pause",
+        "btn-jog-up",
+        "btn-jog-down",
+        "state",
+        "alarms",
+    ] {
+        assert!(
+            html.contains(&format!("id=\"{id}\"")),
+            "no #{id} in the page"
+        );
+    }
+    assert_eq!(s.get("/nothing-here").0, 404);
+}
+
+#[test]
+fn status_shows_what_the_scan_published() {
+    let s = Server::start();
+    let v: Value = serde_json::from_str(&s.get("/api/status").1).unwrap();
+    assert_eq!(v["station"], "test-station");
+    assert_eq!(v["alarms"], serde_json::json!([]));
+    let mut st = Status {
+        state: "estop".into(),
+        alarms: vec![Alarm::EstopPressed, Alarm::ReaderLost],
+        inhibited: true,
+        feed_id: Some(7),
+        ..Status::default()
+    };
+    st.counters.feeds_completed = 3;
+    st.counters.estimated_g = 1234.5;
+    s.status.send_replace(st);
+    let v: Value = serde_json::from_str(&s.get("/api/status").1).unwrap();
+    assert_eq!(v["state"], "estop");
+    assert_eq!(v["inhibited"], true);
+    assert_eq!(v["feed_id"], 7);
+    assert_eq!(v["counters"]["feeds_completed"], 3);
+    assert_eq!(v["counters"]["estimated_g"], 1234.5);
+    assert_eq!(
+        v["alarms"],
+        serde_json::json!([
+            {"alarm": "estop_pressed", "latched": true},
+            {"alarm": "reader_lost", "latched": false},
+        ])
+    );
+}
+
+#[test]
+fn commands_go_to_the_plc_queue_as_sent() {
+    let s = Server::start();
+    let cases = [
+        (r#"{"command":"reset"}"#, Command::Reset),
+        (
+            r#"{"command":"inhibit","on":true}"#,
+            Command::Inhibit { on: true },
+        ),
+        (
+            r#"{"command":"jog_up","on":true}"#,
+            Command::JogUp { on: true },
+        ),
+        (
+            r#"{"command":"jog_down","on":false}"#,
+            Command::JogDown { on: false },
+        ),
+    ];
+    for (body, want) in cases {
+        let (code, v) = s.post(body);
+        assert_eq!(code, 202, "{body}: {v}");
+        assert_eq!(v["accepted"], serde_json::to_value(&want).unwrap());
+        assert_eq!(s.queued(), Some(want), "{body}");
+    }
+    assert_eq!(s.queued(), None, "one command per request");
+}
+
+#[test]
+fn bad_commands_are_refused_with_what_and_where_and_nothing_is_queued() {
+    let s = Server::start();
+    let (code, v) = s.post(r#"{"command":"open_gate"}"#);
+    assert_eq!(code, 400);
+    let e = v["error"].as_str().unwrap();
+    assert!(
+        e.contains("/api/command") && e.contains("open_gate"),
+        "unclear: {e}"
+    );
+    let (code, v) = s.post(r#"{"command":"inhibit"}"#);
+    assert_eq!(code, 400);
+    assert!(v["error"].as_str().unwrap().contains("missing field `on`"));
+    let (code, v) = s.post(r#"{"command":"reset""#);
+    assert_eq!(code, 400);
+    assert!(
+        v["error"].as_str().unwrap().contains("line 1 column"),
+        "{v}"
+    );
+    let (code, v) = s.post(r#"{"command":"shutdown"}"#);
+    assert_eq!(code, 403);
+    assert!(v["error"].as_str().unwrap().contains("stop the service"));
+    let mut r = agent()
+        .post(&s.url("/api/command"))
+        .header("Content-Type", "text/plain")
+        .send(r#"{"command":"reset"}"#)
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 415);
+    let v: Value = r.body_mut().read_json().unwrap();
+    assert!(v["error"].as_str().unwrap().contains("Content-Type"), "{v}");
+    assert_eq!(s.queued(), None);
+}
+
+#[test]
+fn a_command_for_a_stopped_scan_is_an_error_not_a_silent_drop() {
+    let mut s = Server::start();
+    let (_tx, rx) = mpsc::channel();
+    drop(std::mem::replace(&mut s.commands, rx));
+    let (code, v) = s.post(r#"{"command":"reset"}"#);
+    assert_eq!(code, 503);
+    assert!(v["error"].as_str().unwrap().contains("not queued"));
+}
+
+#[test]
+fn events_page_from_a_sequence_number_and_the_ring_keeps_the_latest() {
+    let s = Server::start();
+    for tag in 1..=3 {
+        s.events.push(event(EventKind::TagRead { tag }));
+    }
+    let v: Value = serde_json::from_str(&s.get("/api/events").1).unwrap();
+    assert_eq!(v["next"], 3);
+    let tags: Vec<u64> = v["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| {
+            assert_eq!(e["kind"], "tag_read");
+            e["tag"].as_u64().unwrap()
+        })
+        .collect();
+    assert_eq!(tags, [1, 2, 3]);
+    let v: Value = serde_json::from_str(&s.get("/api/events?since=2").1).unwrap();
+    assert_eq!(v["events"].as_array().unwrap().len(), 1);
+    assert_eq!(v["events"][0]["seq"], 3);
+    for tag in 4..=(EVENT_RING as u64 + 10) {
+        s.events.push(event(EventKind::TagRead { tag }));
+    }
+    let v: Value = serde_json::from_str(&s.get("/api/events").1).unwrap();
+    let ev = v["events"].as_array().unwrap();
+    assert_eq!(ev.len(), EVENT_RING);
+    assert_eq!(ev[0]["seq"], 11);
+    assert_eq!(ev[EVENT_RING - 1]["tag"], EVENT_RING as u64 + 10);
+    let (code, body) = s.get("/api/events?since=soon");
+    assert_eq!(code, 400);
+    assert!(
+        body.contains("/api/events") && body.contains("since"),
+        "{body}"
+    );
+}

@@ -1,0 +1,452 @@
+//! The touch panel end to end: the real `feedstation` binary on its simulated plant with the
+//! panel on port 0, driven over HTTP and from Debian's chromium through chromedriver
+//! (packages `chromium` and `chromium-driver`, which `.ci/run` installs; the browser test
+//! fails, it does not skip, when they are missing).
+
+use fantoccini::actions::{InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction};
+use fantoccini::{Client, Locator};
+use serde_json::{Value, json};
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// A running station with its panel, and everything it logged so far.
+struct Station {
+    child: Child,
+    url: String,
+    log: Arc<Mutex<Vec<String>>>,
+    _state: tempfile::TempDir,
+}
+
+impl Station {
+    /// Starts `feedstation run` with `args` and waits for the panel's address in its log.
+    fn start(args: &[&str], state: tempfile::TempDir) -> Station {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+            .args(["run", "--hmi", "127.0.0.1:0", "--duration", "120"])
+            .args(args)
+            .env("FEEDSTATION_STATE_DIR", state.path())
+            .env("RUST_LOG", "info")
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let log = Arc::new(Mutex::new(Vec::new()));
+        let (url_tx, url_rx) = std::sync::mpsc::channel();
+        let lines = BufReader::new(child.stderr.take().unwrap()).lines();
+        let sink = log.clone();
+        std::thread::spawn(move || {
+            for line in lines.map_while(Result::ok) {
+                if let Some(rest) = line.split("url=").nth(1)
+                    && line.contains("hmi listening")
+                {
+                    let _ = url_tx.send(rest.trim().trim_end_matches('/').to_string());
+                }
+                sink.lock().unwrap().push(line);
+            }
+        });
+        let url = url_rx
+            .recv_timeout(Duration::from_secs(30))
+            .unwrap_or_else(|_| panic!("no panel address logged: {:?}", log.lock().unwrap()));
+        Station {
+            child,
+            url,
+            log,
+            _state: state,
+        }
+    }
+
+    fn status(&self) -> Value {
+        let mut r = agent()
+            .get(&format!("{}/api/status", self.url))
+            .call()
+            .unwrap();
+        r.body_mut().read_json().unwrap()
+    }
+
+    fn command(&self, c: Value) {
+        let r = agent()
+            .post(&format!("{}/api/command", self.url))
+            .send_json(&c)
+            .unwrap();
+        assert_eq!(r.status().as_u16(), 202, "{c}");
+    }
+
+    /// Waits up to `secs` for `cond` on the status.
+    fn wait_status(&self, secs: f64, what: &str, cond: impl Fn(&Value) -> bool) -> Value {
+        let end = Instant::now() + Duration::from_secs_f64(secs);
+        loop {
+            let s = self.status();
+            if cond(&s) {
+                return s;
+            }
+            assert!(Instant::now() < end, "{what}: never; last status {s}");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// SIGTERM, then the exit status and what it printed.
+    fn stop(mut self) -> (bool, String) {
+        let st = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let status = self.child.wait().unwrap();
+        let mut out = String::new();
+        std::io::Read::read_to_string(self.child.stdout.as_mut().unwrap(), &mut out).unwrap();
+        (status.success(), out)
+    }
+}
+
+impl Drop for Station {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(10)))
+        .build()
+        .into()
+}
+
+fn counter(s: &Value, name: &str) -> u64 {
+    s["counters"][name].as_u64().unwrap()
+}
+
+#[test]
+fn pausing_from_the_panel_holds_feeds_back_and_resuming_lets_them_go() {
+    // The embedded simulated station: the first animal arrives 2 s after the start.
+    let st = Station::start(&[], tempfile::tempdir().unwrap());
+    st.command(json!({"command": "inhibit", "on": true}));
+    let s = st.wait_status(5.0, "paused", |s| s["inhibited"] == true);
+    assert_eq!(
+        counter(&s, "feeds_started"),
+        0,
+        "a feed started before the pause reached the scan"
+    );
+    // Animals come and go (every 5 s on average, 6 s at the trough): none is fed.
+    std::thread::sleep(Duration::from_secs(10));
+    let s = st.status();
+    assert_eq!(counter(&s, "feeds_started"), 0, "fed while paused: {s}");
+    let log = st.log.lock().unwrap().join("\n");
+    assert!(!log.contains("feed start"), "{log}");
+    st.command(json!({"command": "inhibit", "on": false}));
+    st.wait_status(30.0, "a feed after resuming", |s| {
+        s["inhibited"] == false && counter(s, "feeds_started") >= 1
+    });
+    let url = st.url.clone();
+    let (ok, out) = st.stop();
+    assert!(ok && out.contains("final state off"), "{out}");
+    // The panel goes with the station.
+    assert!(agent().get(&format!("{url}/api/status")).call().is_err());
+}
+
+#[test]
+fn a_panel_address_that_cannot_be_served_stops_the_start() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["run", "--duration", "5", "--hmi", &addr])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains(&format!("hmi: listening on {addr}")), "{err}");
+    // Refused before anything ran: no ledger was opened.
+    assert!(!dir.path().join("ledger.db").exists());
+}
+
+#[test]
+fn a_bad_panel_address_in_the_file_is_refused_with_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("panel.toml");
+    let text = format!(
+        "{}\n[hmi]\nlisten = \"panel:80\"\n",
+        include_str!("../config/sim.toml")
+    );
+    let line = text.lines().count();
+    std::fs::write(&path, &text).unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["check", "--config", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains(&format!("panel.toml:{line}:")) && err.contains("hmi.listen"),
+        "{err}"
+    );
+}
+
+// --- In a real browser -------------------------------------------------------------------
+
+/// chromedriver on a free port, and a headless chromium session on it.
+struct Browser {
+    driver: Child,
+    _profile: tempfile::TempDir,
+}
+
+impl Drop for Browser {
+    fn drop(&mut self) {
+        let _ = self.driver.kill();
+        let _ = self.driver.wait();
+    }
+}
+
+async fn browser() -> (Browser, Client) {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let driver = Command::new("chromedriver")
+        .arg(format!("--port={port}"))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("chromedriver not found: install Debian's chromium and chromium-driver");
+    let profile = tempfile::tempdir().unwrap();
+    let b = Browser {
+        driver,
+        _profile: profile,
+    };
+    let caps = json!({
+        "goog:chromeOptions": {
+            "binary": "/usr/bin/chromium",
+            // As root in a container, with the machine's closed network: no sandbox, and no
+            // background connections that would be refused.
+            "args": [
+                "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
+                "--disable-quic", "--no-first-run", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", "--window-size=800,1000",
+                format!("--user-data-dir={}", b._profile.path().display()),
+            ],
+        }
+    });
+    let caps = caps.as_object().unwrap().clone();
+    let end = Instant::now() + Duration::from_secs(30);
+    loop {
+        match fantoccini::ClientBuilder::new(
+            hyper_util::client::legacy::connect::HttpConnector::new(),
+        )
+        .capabilities(caps.clone())
+        .connect(&format!("http://127.0.0.1:{port}"))
+        .await
+        {
+            Ok(c) => return (b, c),
+            Err(e) if Instant::now() < end => {
+                let _ = e;
+                tokio::time::sleep(Duration::from_millis(200)).await;
+            }
+            Err(e) => panic!("no WebDriver session from chromedriver: {e}"),
+        }
+    }
+}
+
+async fn text(c: &Client, id: &str) -> String {
+    c.find(Locator::Id(id)).await.unwrap().text().await.unwrap()
+}
+
+/// Waits up to `secs` for `cond` on the text of element `id`.
+async fn wait_text(c: &Client, id: &str, secs: f64, cond: impl Fn(&str) -> bool) -> String {
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    loop {
+        let t = text(c, id).await;
+        if cond(&t) {
+            return t;
+        }
+        assert!(Instant::now() < end, "#{id} never matched; it shows {t:?}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+async fn alarms_shown(c: &Client) -> Vec<String> {
+    let mut v = Vec::new();
+    for li in c.find_all(Locator::Css("#alarms li")).await.unwrap() {
+        v.push(li.attr("data-alarm").await.unwrap().unwrap_or_default());
+    }
+    v
+}
+
+async fn status_in(st: &Station) -> Value {
+    let url = format!("{}/api/status", st.url);
+    tokio::task::spawn_blocking(move || {
+        let mut r = agent().get(&url).call().unwrap();
+        r.body_mut().read_json::<Value>().unwrap()
+    })
+    .await
+    .unwrap()
+}
+
+/// Baffle position from the API, once it has not changed for `still_s`.
+async fn settled_baffle(st: &Station, still_s: f64, secs: f64) -> f64 {
+    let end = Instant::now() + Duration::from_secs_f64(secs);
+    let mut last: Option<f64> = None;
+    let mut since = Instant::now();
+    loop {
+        let b = status_in(st).await["baffle_mm"].as_f64().unwrap();
+        if last.is_none_or(|l| (b - l).abs() > 1e-6) {
+            last = Some(b);
+            since = Instant::now();
+        } else if since.elapsed().as_secs_f64() >= still_s {
+            return b;
+        }
+        assert!(
+            Instant::now() < end,
+            "the baffle never stood still; at {b} mm"
+        );
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc() {
+    // No animals; the operator presses the e-stop at 6 s and releases it at 7 s, and turns
+    // the selector to maintenance at 20 s.
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("panel.toml");
+    let file = include_str!("../config/sim.toml")
+        .replace("first_arrival_s = 2.0", "first_arrival_s = 1e9")
+        + "\n[[plant.script]]\nat_s = 6.0\naction = \"press_estop\"\n\
+           \n[[plant.script]]\nat_s = 7.0\naction = \"release_estop\"\n\
+           \n[[plant.script]]\nat_s = 20.0\naction = \"auto_mode\"\non = false\n";
+    std::fs::write(&cfg, file).unwrap();
+    let st = Station::start(&["--config", cfg.to_str().unwrap()], state);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", st.url)).await.unwrap();
+
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    assert_eq!(text(&c, "station").await, "sim-1");
+
+    // Pause and resume: the page's button, the PLC's state, and the page again.
+    c.find(Locator::Id("btn-pause"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "btn-pause", 5.0, |t| t == "Resume feeding").await;
+    assert_eq!(status_in(&st).await["inhibited"], true);
+    assert!(text(&c, "state").await.contains("(feeding paused)"));
+    c.find(Locator::Id("btn-pause"))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+    wait_text(&c, "btn-pause", 5.0, |t| t == "Pause feeding").await;
+    assert_eq!(status_in(&st).await["inhibited"], false);
+
+    // The e-stop: shown as a state and a latched alarm.
+    wait_text(&c, "state", 30.0, |t| t.starts_with("estop")).await;
+    let shown = alarms_shown(&c).await;
+    assert!(shown.contains(&"estop_pressed".to_string()), "{shown:?}");
+    let alarm_text = text(&c, "alarms").await;
+    assert!(
+        alarm_text.contains("Emergency stop pressed (reset needed)"),
+        "{alarm_text}"
+    );
+    // Reset from the panel, as often as an operator would until the button is out again.
+    let end = Instant::now() + Duration::from_secs(20);
+    while !alarms_shown(&c).await.is_empty() {
+        assert!(Instant::now() < end, "reset never accepted");
+        c.find(Locator::Id("btn-reset"))
+            .await
+            .unwrap()
+            .click()
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(500)).await;
+    }
+    let events = text(&c, "events").await;
+    assert!(events.contains("reset accepted"), "{events}");
+    assert_eq!(status_in(&st).await["alarms"], json!([]));
+
+    // Jog buttons only in maintenance; there, holding one moves the baffle and letting go
+    // stops it.
+    assert!(
+        !c.find(Locator::Id("btn-jog-up"))
+            .await
+            .unwrap()
+            .is_enabled()
+            .await
+            .unwrap()
+    );
+    wait_text(&c, "state", 40.0, |t| t.starts_with("manual")).await;
+    let jog = c.find(Locator::Id("btn-jog-up")).await.unwrap();
+    let end = Instant::now() + Duration::from_secs(5);
+    while !jog.is_enabled().await.unwrap() {
+        assert!(Instant::now() < end, "jog button stays disabled in manual");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let start = settled_baffle(&st, 0.3, 10.0).await;
+    let hold = MouseActions::new("finger".into())
+        .then(PointerAction::MoveToElement {
+            element: jog.clone(),
+            duration: None,
+            x: 0.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down {
+            button: MOUSE_BUTTON_LEFT,
+        })
+        .pause(Duration::from_millis(2500))
+        .then(PointerAction::Up {
+            button: MOUSE_BUTTON_LEFT,
+        });
+    c.perform_actions(hold).await.unwrap();
+    let after = settled_baffle(&st, 0.5, 10.0).await;
+    // 10 mm/s for 2.5 s: 25 mm, less the start-up of the first command and plus at most
+    // one lease (0.5 s) had the `off` been lost.
+    assert!(
+        after - start > 18.0 && after - start < 31.0,
+        "held 2.5 s: {start} -> {after} mm"
+    );
+    assert_eq!(
+        wait_text(&c, "baffle", 2.0, |t| t.ends_with(" mm")).await,
+        format!("{after:.1} mm")
+    );
+
+    // The panel goes away with the button held: the PLC ends the jog by itself.
+    let down = c.find(Locator::Id("btn-jog-down")).await.unwrap();
+    let press = MouseActions::new("finger2".into())
+        .then(PointerAction::MoveToElement {
+            element: down,
+            duration: None,
+            x: 0.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down {
+            button: MOUSE_BUTTON_LEFT,
+        })
+        .pause(Duration::from_millis(300));
+    c.perform_actions(press).await.unwrap();
+    // Away without a pointer-up, as a panel whose page is closed or crashes: whether the
+    // page's last `off` gets out or not, the baffle must stop within a lease or so (the
+    // lease alone is tested in tests/program.rs).
+    c.goto("about:blank").await.unwrap();
+    let gone = Instant::now();
+    let left = settled_baffle(&st, 1.0, 10.0).await;
+    let moving_s = gone.elapsed().as_secs_f64() - 1.0;
+    assert!(
+        left < after - 1.0,
+        "jog down did not move: {after} -> {left}"
+    );
+    assert!(
+        left > 0.5,
+        "the jog ran on to the closed end after the panel left: {left} mm"
+    );
+    assert!(
+        moving_s < 2.0,
+        "moved for {moving_s} s after the panel left"
+    );
+    c.close().await.unwrap();
+    drop(st);
+}
