@@ -446,12 +446,18 @@ pub async fn run(
     let report = handle
         .join()
         .map_err(|_| Error::Other("scan thread panicked".into()))?;
+    // The panel finishes the requests in flight, for at most a second: a client that holds
+    // its connection open must not keep the process alive.
     hmi_token.cancel();
-    if let Some(task) = hmi_task {
-        match task.await {
-            Ok(Ok(())) => {}
-            Ok(Err(e)) => tracing::error!("{e}"),
-            Err(e) => tracing::error!("hmi task: {e}"),
+    if let Some(mut task) = hmi_task {
+        match tokio::time::timeout(Duration::from_secs(1), &mut task).await {
+            Ok(Ok(Ok(()))) => {}
+            Ok(Ok(Err(e))) => tracing::error!("{e}"),
+            Ok(Err(e)) => tracing::error!("hmi task: {e}"),
+            Err(_) => {
+                tracing::warn!("hmi: connections still open after 1 s; closed");
+                task.abort();
+            }
         }
     }
     // The devices stop last, so that the closing command reached the drive.

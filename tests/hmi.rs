@@ -147,6 +147,23 @@ fn pausing_from_the_panel_holds_feeds_back_and_resuming_lets_them_go() {
 }
 
 #[test]
+fn a_client_that_holds_its_connection_does_not_keep_the_station_up() {
+    let st = Station::start(&[], tempfile::tempdir().unwrap());
+    st.wait_status(10.0, "idle", |s| s["state"] == "idle");
+    // Half a request, never finished: a panel that hangs mid-request.
+    let addr = st.url.trim_start_matches("http://").to_string();
+    let mut stuck = std::net::TcpStream::connect(&addr).unwrap();
+    std::io::Write::write_all(&mut stuck, b"GET /api/status HTTP/1.1\r\nHost: panel\r\n").unwrap();
+    let t0 = Instant::now();
+    let (ok, out) = st.stop();
+    let took = t0.elapsed();
+    assert!(ok && out.contains("final state off"), "{out}");
+    // The orderly stop of an idle station plus at most the panel's 1 s.
+    assert!(took < Duration::from_secs(5), "exit took {took:?}");
+    drop(stuck);
+}
+
+#[test]
 fn a_panel_address_that_cannot_be_served_stops_the_start() {
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let addr = taken.local_addr().unwrap().to_string();
@@ -250,6 +267,15 @@ async fn browser() -> (Browser, Client) {
     }
 }
 
+async fn click(c: &Client, id: &str) {
+    c.find(Locator::Id(id))
+        .await
+        .unwrap()
+        .click()
+        .await
+        .unwrap();
+}
+
 async fn text(c: &Client, id: &str) -> String {
     c.find(Locator::Id(id)).await.unwrap().text().await.unwrap()
 }
@@ -326,21 +352,11 @@ async fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc()
     assert_eq!(text(&c, "station").await, "sim-1");
 
     // Pause and resume: the page's button, the PLC's state, and the page again.
-    c.find(Locator::Id("btn-pause"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "btn-pause").await;
     wait_text(&c, "btn-pause", 5.0, |t| t == "Resume feeding").await;
     assert_eq!(status_in(&st).await["inhibited"], true);
     assert!(text(&c, "state").await.contains("(feeding paused)"));
-    c.find(Locator::Id("btn-pause"))
-        .await
-        .unwrap()
-        .click()
-        .await
-        .unwrap();
+    click(&c, "btn-pause").await;
     wait_text(&c, "btn-pause", 5.0, |t| t == "Pause feeding").await;
     assert_eq!(status_in(&st).await["inhibited"], false);
 
@@ -357,12 +373,7 @@ async fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc()
     let end = Instant::now() + Duration::from_secs(20);
     while !alarms_shown(&c).await.is_empty() {
         assert!(Instant::now() < end, "reset never accepted");
-        c.find(Locator::Id("btn-reset"))
-            .await
-            .unwrap()
-            .click()
-            .await
-            .unwrap();
+        click(&c, "btn-reset").await;
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
     let events = text(&c, "events").await;
