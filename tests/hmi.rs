@@ -22,8 +22,13 @@ struct Station {
 impl Station {
     /// Starts `feedstation run` with `args` and waits for the panel's address in its log.
     fn start(args: &[&str], state: tempfile::TempDir) -> Station {
+        Station::start_on("127.0.0.1:0", args, state)
+    }
+
+    /// The same with the panel on `addr`.
+    fn start_on(addr: &str, args: &[&str], state: tempfile::TempDir) -> Station {
         let mut child = Command::new(env!("CARGO_BIN_EXE_feedstation"))
-            .args(["run", "--hmi", "127.0.0.1:0", "--duration", "120"])
+            .args(["run", "--hmi", addr, "--duration", "120"])
             .args(args)
             .env("FEEDSTATION_STATE_DIR", state.path())
             .env("RUST_LOG", "info")
@@ -460,4 +465,32 @@ async fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc()
     );
     c.close().await.unwrap();
     drop(st);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_page_shows_a_lost_station_and_follows_its_restart() {
+    let first = Station::start(&[], tempfile::tempdir().unwrap());
+    let addr = first.url.trim_start_matches("http://").to_string();
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", first.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    wait_text(&c, "events", 10.0, |t| t.contains("state: idle")).await;
+    let (ok, _) = tokio::task::spawn_blocking(move || first.stop())
+        .await
+        .unwrap();
+    assert!(ok);
+    wait_text(&c, "link", 5.0, |t| t == "no connection to the station").await;
+    // The same address again: a new run, numbered from 1.
+    let second = tokio::task::spawn_blocking(move || {
+        Station::start_on(&addr, &[], tempfile::tempdir().unwrap())
+    })
+    .await
+    .unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let events = wait_text(&c, "events", 10.0, |t| t.contains("state: idle")).await;
+    // Only the second run's events: one power-up, and no shutdown of the first run.
+    assert_eq!(events.matches("state: power up").count(), 1, "{events}");
+    assert!(!events.contains("state: off"), "{events}");
+    c.close().await.unwrap();
+    drop(second);
 }

@@ -9,8 +9,10 @@
 //! - `GET /`: the panel page (HTML, no external assets);
 //! - `GET /api/status`: station name, program state, raised alarms (with whether each
 //!   latches), the pause flag, the baffle's position, counters and the feed in progress;
-//! - `GET /api/events?since=N`: the events after sequence number `N` from a ring of the
-//!   latest [`EVENT_RING`], with the `next` number to ask from;
+//! - `GET /api/events?since=N&run=R`: the events after sequence number `N` from a ring of
+//!   the latest [`EVENT_RING`], with the `next` number to ask from and the `run` they are
+//!   numbered in; a client that names another run (the station restarted since its last
+//!   poll) gets the whole ring and `restarted: true`;
 //! - `POST /api/command`: one command as `{"command": "reset"}`, `{"command": "inhibit",
 //!   "on": true}`, `{"command": "jog_up", "on": true}` or `jog_down`; answers 202 once it
 //!   is queued. A commanded jog is a lease that the PLC ends
@@ -55,18 +57,38 @@ pub struct Numbered {
     pub event: Event,
 }
 
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Ring {
+    /// Names this ring's numbering: the wall clock at its creation, ns since the epoch.
+    run: u64,
     next: u64,
     items: VecDeque<Numbered>,
 }
 
 /// The latest events, numbered from 1, shared between the daemon's event logger (which
 /// pushes) and the server (which reads). Cloning shares the ring.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct EventLog(Arc<Mutex<Ring>>);
 
+impl Default for EventLog {
+    fn default() -> Self {
+        let run = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos() as u64);
+        EventLog(Arc::new(Mutex::new(Ring {
+            run,
+            next: 0,
+            items: VecDeque::new(),
+        })))
+    }
+}
+
 impl EventLog {
+    /// The run this ring numbers its events in.
+    pub fn run(&self) -> u64 {
+        self.0.lock().unwrap_or_else(|p| p.into_inner()).run
+    }
+
     /// Appends one event, dropping the oldest beyond [`EVENT_RING`].
     pub fn push(&self, event: Event) {
         let mut r = self.0.lock().unwrap_or_else(|p| p.into_inner());
@@ -120,7 +142,10 @@ struct StatusView {
 
 #[derive(Debug, Serialize)]
 struct EventsView {
+    run: u64,
     next: u64,
+    /// The client named another run: `events` is the whole ring, not what followed `since`.
+    restarted: bool,
     events: Vec<Numbered>,
 }
 
@@ -129,6 +154,8 @@ struct EventsView {
 struct EventsQuery {
     #[serde(default)]
     since: u64,
+    /// The run the client's `since` counts in.
+    run: Option<u64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -212,8 +239,15 @@ async fn events(
             format!("query of /api/events: {}", e.body_text()),
         )
     })?;
-    let (events, next) = hmi.events.since(q.since);
-    Ok(Json(EventsView { next, events }))
+    let run = hmi.events.run();
+    let restarted = q.run.is_some_and(|r| r != run);
+    let (events, next) = hmi.events.since(if restarted { 0 } else { q.since });
+    Ok(Json(EventsView {
+        run,
+        next,
+        restarted,
+        events,
+    }))
 }
 
 async fn command(

@@ -261,6 +261,16 @@ fn events_page_from_a_sequence_number_and_the_ring_keeps_the_latest() {
     assert_eq!(ev.len(), EVENT_RING);
     assert_eq!(ev[0]["seq"], 11);
     assert_eq!(ev[EVENT_RING - 1]["tag"], EVENT_RING as u64 + 10);
+    // A client that counted in another run (the station restarted) gets the whole ring.
+    let run = v["run"].as_u64().unwrap();
+    let v: Value =
+        serde_json::from_str(&s.get(&format!("/api/events?since=500&run={run}")).1).unwrap();
+    assert_eq!(v["restarted"], false);
+    assert_eq!(v["events"].as_array().unwrap().len(), 10);
+    let v: Value =
+        serde_json::from_str(&s.get(&format!("/api/events?since=500&run={}", run + 1)).1).unwrap();
+    assert_eq!(v["restarted"], true);
+    assert_eq!(v["events"].as_array().unwrap().len(), EVENT_RING);
     let (code, body) = s.get("/api/events?since=soon");
     assert_eq!(code, 400);
     assert!(
