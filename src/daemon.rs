@@ -214,6 +214,20 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
     }
 }
 
+/// The panel's ledger reports: read from the SQLite file with a read-only connection of
+/// their own (WAL lets it read beside the writer thread).
+#[derive(Debug)]
+struct LedgerReports {
+    path: PathBuf,
+}
+
+impl hmi_api::Reports for LedgerReports {
+    fn intake_today(&self) -> Result<serde_json::Value, String> {
+        let rows = ledger::cli::intake_today(&self.path).map_err(|e| e.to_string())?;
+        serde_json::to_value(rows).map_err(|e| e.to_string())
+    }
+}
+
 /// Where the learned rate factors and preacts are kept between runs.
 fn learned_path(loaded: &Loaded) -> PathBuf {
     loaded.state_dir.join("learned.json")
@@ -345,6 +359,11 @@ pub async fn run(
                 status: status_rx,
                 commands: cmd_tx.clone(),
                 events: panel_events.clone(),
+                reports: matches!(loaded.config.station.ledger, LedgerKind::Sqlite).then(|| {
+                    Arc::new(LedgerReports {
+                        path: ledger_path.clone(),
+                    }) as Arc<dyn hmi_api::Reports>
+                }),
             };
             let token = hmi_token.clone();
             tracing::info!(url = %url, "hmi listening");

@@ -142,8 +142,26 @@ fn pausing_from_the_panel_holds_feeds_back_and_resuming_lets_them_go() {
     assert!(!log.contains("feed start"), "{log}");
     st.command(json!({"command": "inhibit", "on": false}));
     st.wait_status(30.0, "a feed after resuming", |s| {
-        s["inhibited"] == false && counter(s, "feeds_started") >= 1
+        s["inhibited"] == false && counter(s, "feeds_completed") >= 1
     });
+    // Today's intake on the panel comes from the SQLite ledger: the fed animal has its feed.
+    let mut r = agent()
+        .get(&format!("{}/api/intake", st.url))
+        .call()
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let v: Value = r.body_mut().read_json().unwrap();
+    let rows = v["rows"].as_array().unwrap();
+    assert!(rows.len() >= 3, "one row per animal of the roster: {v}");
+    let fed: Vec<&Value> = rows
+        .iter()
+        .filter(|r| r["feeds"].as_u64() > Some(0))
+        .collect();
+    assert!(!fed.is_empty(), "{v}");
+    for r in fed {
+        assert!(r["fed_g"].as_f64().unwrap() > 100.0, "{r}");
+        assert!(r["allowance_g"].as_f64().unwrap() > 0.0, "{r}");
+    }
     let url = st.url.clone();
     let (ok, out) = st.stop();
     assert!(ok && out.contains("final state off"), "{out}");
@@ -488,6 +506,9 @@ async fn the_page_shows_a_lost_station_and_follows_its_restart() {
     .unwrap();
     wait_text(&c, "link", 10.0, |t| t == "connected").await;
     let events = wait_text(&c, "events", 10.0, |t| t.contains("state: idle")).await;
+    // Today's table lists the roster from the new station's ledger.
+    let intake = wait_text(&c, "intake", 10.0, |t| t.contains("ram-477 (477)")).await;
+    assert!(intake.contains("ewe-236 (236)"), "{intake}");
     // Only the second run's events: one power-up, and no shutdown of the first run.
     assert_eq!(events.matches("state: power up").count(), 1, "{events}");
     assert!(!events.contains("state: off"), "{events}");

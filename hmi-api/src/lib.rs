@@ -13,6 +13,8 @@
 //!   the latest [`EVENT_RING`], with the `next` number to ask from and the `run` they are
 //!   numbered in; a client that names another run (the station restarted since its last
 //!   poll) gets the whole ring and `restarted: true`;
+//! - `GET /api/intake`: today's intake per animal against its allowance, from the
+//!   ledger through the daemon's [`Reports`] (404 when the station keeps no ledger);
 //! - `POST /api/command`: one command as `{"command": "reset"}`, `{"command": "inhibit",
 //!   "on": true}`, `{"command": "jog_up", "on": true}` or `jog_down`; answers 202 once it
 //!   is queued. A commanded jog is a lease that the PLC ends
@@ -108,6 +110,13 @@ impl EventLog {
     }
 }
 
+/// Ledger reports the panel shows. The daemon provides them, so the panel knows nothing of
+/// the ledger; they are called off the async threads (`spawn_blocking`).
+pub trait Reports: Send + Sync + std::fmt::Debug {
+    /// Today's intake per animal against its allowance, as JSON rows.
+    fn intake_today(&self) -> Result<serde_json::Value, String>;
+}
+
 /// What the server needs from a running station.
 #[derive(Debug, Clone)]
 pub struct Hmi {
@@ -119,6 +128,8 @@ pub struct Hmi {
     pub commands: mpsc::Sender<Command>,
     /// The latest events.
     pub events: EventLog,
+    /// The ledger's reports (`None`: the station keeps none).
+    pub reports: Option<Arc<dyn Reports>>,
 }
 
 /// One raised alarm as the panel shows it.
@@ -183,6 +194,7 @@ pub fn router(hmi: Hmi) -> axum::Router {
         .route("/", get(page))
         .route("/api/status", get(status))
         .route("/api/events", get(events))
+        .route("/api/intake", get(intake))
         .route("/api/command", post(command))
         .with_state(Arc::new(hmi))
 }
@@ -248,6 +260,31 @@ async fn events(
         restarted,
         events,
     }))
+}
+
+#[derive(Debug, Serialize)]
+struct IntakeView {
+    rows: serde_json::Value,
+}
+
+async fn intake(State(hmi): State<Arc<Hmi>>) -> Result<Json<IntakeView>, ApiError> {
+    let Some(reports) = hmi.reports.clone() else {
+        return Err(ApiError(
+            StatusCode::NOT_FOUND,
+            "this station keeps no ledger reports (station.ledger is not \"sqlite\")".into(),
+        ));
+    };
+    match tokio::task::spawn_blocking(move || reports.intake_today()).await {
+        Ok(Ok(rows)) => Ok(Json(IntakeView { rows })),
+        Ok(Err(e)) => Err(ApiError(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("intake report: {e}"),
+        )),
+        Err(e) => Err(ApiError(
+            StatusCode::INTERNAL_SERVER_ERROR,
+            format!("intake report: {e}"),
+        )),
+    }
 }
 
 async fn command(

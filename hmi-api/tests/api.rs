@@ -2,13 +2,13 @@
 //! and the errors it gets, with the PLC's real command queue and status channel on the
 //! other side. The station end to end, in a real browser, is `tests/hmi.rs` at the root.
 
-use hmi_api::{EVENT_RING, EventLog, Hmi};
+use hmi_api::{EVENT_RING, EventLog, Hmi, Reports};
 use plc::events::{Alarm, Event, EventKind};
 use plc::program::Command;
 use plc::scan::Status;
 use serde_json::Value;
 use std::net::SocketAddr;
-use std::sync::mpsc;
+use std::sync::{Arc, mpsc};
 use std::time::Duration;
 
 struct Server {
@@ -22,6 +22,10 @@ struct Server {
 
 impl Server {
     fn start() -> Server {
+        Server::with_reports(None)
+    }
+
+    fn with_reports(reports: Option<Arc<dyn Reports>>) -> Server {
         let (cmd_tx, commands) = mpsc::channel();
         let (status, status_rx) = tokio::sync::watch::channel(Status::default());
         let events = EventLog::default();
@@ -30,6 +34,7 @@ impl Server {
             status: status_rx,
             commands: cmd_tx,
             events: events.clone(),
+            reports,
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let (addr_tx, addr_rx) = mpsc::channel();
@@ -277,4 +282,32 @@ fn events_page_from_a_sequence_number_and_the_ring_keeps_the_latest() {
         body.contains("/api/events") && body.contains("since"),
         "{body}"
     );
+}
+
+/// A report source with a fixed answer: the endpoint's own behaviour, not the ledger's
+/// (the ledger's report is tested in ledger/, and through the station in tests/hmi.rs).
+#[derive(Debug)]
+struct Fixed(Result<Value, String>);
+
+impl Reports for Fixed {
+    fn intake_today(&self) -> Result<Value, String> {
+        self.0.clone()
+    }
+}
+
+#[test]
+fn intake_comes_from_the_station_reports_and_says_when_there_are_none() {
+    let s = Server::start();
+    let (code, body) = s.get("/api/intake");
+    assert_eq!(code, 404);
+    assert!(body.contains("no ledger reports"), "{body}");
+    let rows = serde_json::json!([{"tag": 300, "fed_g": 250.0}]);
+    let s = Server::with_reports(Some(Arc::new(Fixed(Ok(rows.clone())))));
+    let (code, body) = s.get("/api/intake");
+    assert_eq!(code, 200);
+    assert_eq!(serde_json::from_str::<Value>(&body).unwrap()["rows"], rows);
+    let s = Server::with_reports(Some(Arc::new(Fixed(Err("ledger.db: locked".into())))));
+    let (code, body) = s.get("/api/intake");
+    assert_eq!(code, 500);
+    assert!(body.contains("intake report: ledger.db: locked"), "{body}");
 }

@@ -140,26 +140,7 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
             write_accuracy(&report::accuracy(&rows, *by), select, out)
         }
         ReportCommand::Intake(select) => {
-            let roster = store.roster()?;
-            // Yesterday's intake is needed for carry-over into the first day.
-            let mut wide = filter.clone();
-            wide.from_ms = from.map(|d| rules.day_start_ms(d.yesterday().unwrap_or(d)));
-            let rows = store.feeds(&wide)?;
-            let now_day = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
-            let first = rows
-                .iter()
-                .map(|r| rules.feeding_day(r.intent_wall_ms))
-                .min()
-                .unwrap_or(now_day);
-            let from = from.unwrap_or(first);
-            let to = to.unwrap_or(now_day.max(from));
-            let days = to.since(from).map(|s| s.get_days()).unwrap_or(0);
-            if days > 3660 {
-                return Err(LedgerError::Report(format!(
-                    "--from {from} --to {to}: more than 10 years of days"
-                )));
-            }
-            let rows = report::intake(&rules, &roster, &rows, from, to, select.tag);
+            let rows = intake_rows(&store, &rules, &filter, from, to)?;
             write_rows(&rows, select, out, |r| {
                 format!(
                     "{:<8} {:<14} {}  {:>3} feeds  {:>8.1} g of {:>8.1} g (carry {:>6.1} g)  {:>5.1} %",
@@ -175,6 +156,50 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
             })
         }
     }
+}
+
+/// The intake rows of `[from, to]` (default: the first feeding day in the ledger, today).
+fn intake_rows(
+    store: &SqliteStore,
+    rules: &Rules,
+    filter: &FeedFilter,
+    from: Option<jiff::civil::Date>,
+    to: Option<jiff::civil::Date>,
+) -> Result<Vec<report::IntakeRow>, LedgerError> {
+    let roster = store.roster()?;
+    // Yesterday's intake is needed for carry-over into the first day.
+    let mut wide = filter.clone();
+    wide.from_ms = from.map(|d| rules.day_start_ms(d.yesterday().unwrap_or(d)));
+    let rows = store.feeds(&wide)?;
+    let now_day = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
+    let first = rows
+        .iter()
+        .map(|r| rules.feeding_day(r.intent_wall_ms))
+        .min()
+        .unwrap_or(now_day);
+    let from = from.unwrap_or(first);
+    let to = to.unwrap_or(now_day.max(from));
+    let days = to.since(from).map(|s| s.get_days()).unwrap_or(0);
+    if days > 3660 {
+        return Err(LedgerError::Report(format!(
+            "--from {from} --to {to}: more than 10 years of days"
+        )));
+    }
+    Ok(report::intake(rules, &roster, &rows, from, to, filter.tag))
+}
+
+/// Today's intake per animal against its allowance (the feeding day now, in the ledger's
+/// time zone and reset time), read from the ledger at `db_path` without writing to it.
+pub fn intake_today(db_path: &Path) -> Result<Vec<report::IntakeRow>, LedgerError> {
+    let store = SqliteStore::open_read_only(db_path)?;
+    let rules = report_rules(&store)?;
+    let today = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
+    let filter = FeedFilter {
+        from_ms: Some(rules.day_start_ms(today)),
+        to_ms: Some(rules.day_end_ms(today)),
+        tag: None,
+    };
+    intake_rows(&store, &rules, &filter, Some(today), Some(today))
 }
 
 fn write_accuracy(
