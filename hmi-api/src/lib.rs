@@ -274,17 +274,17 @@ async fn intake(State(hmi): State<Arc<Hmi>>) -> Result<Json<IntakeView>, ApiErro
             "this station keeps no ledger reports (station.ledger is not \"sqlite\")".into(),
         ));
     };
-    match tokio::task::spawn_blocking(move || reports.intake_today()).await {
-        Ok(Ok(rows)) => Ok(Json(IntakeView { rows })),
-        Ok(Err(e)) => Err(ApiError(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("intake report: {e}"),
-        )),
-        Err(e) => Err(ApiError(
-            StatusCode::INTERNAL_SERVER_ERROR,
-            format!("intake report: {e}"),
-        )),
-    }
+    let rows = tokio::task::spawn_blocking(move || reports.intake_today())
+        .await
+        .map_err(|e| e.to_string())
+        .and_then(|r| r)
+        .map_err(|e| {
+            ApiError(
+                StatusCode::INTERNAL_SERVER_ERROR,
+                format!("intake report: {e}"),
+            )
+        })?;
+    Ok(Json(IntakeView { rows }))
 }
 
 async fn command(
