@@ -1,5 +1,6 @@
 //! `feedstation bench scan`: lateness of the real scan thread running the station program on
-//! the simulated plant, against a bare absolute-deadline sleep loop run in the same command.
+//! the simulated plant, against a bare absolute-deadline sleep loop run in the same command,
+//! and optionally again with the touch panel served and polled in the same process.
 
 use crate::Error;
 use crate::config::Loaded;
@@ -7,17 +8,106 @@ use plc::scan::{LoopSummary, run_periodic};
 use serde::Serialize;
 use std::time::Duration;
 
-/// Both loops' figures.
+/// Both loops' figures, and the station's again under panel load if asked.
 #[derive(Debug, Clone, Serialize)]
 pub struct ScanBench {
     pub scan: LoopSummary,
     pub baseline: LoopSummary,
     pub seconds: f64,
     pub feeds_completed: u64,
+    /// The station run a second time with its touch panel served and polled.
+    pub with_panel: Option<PanelLoad>,
 }
 
-/// Runs the baseline loop, then the station, each for `seconds`.
-pub async fn scan(loaded: Loaded, seconds: f64) -> Result<ScanBench, Error> {
+/// The scan's figures while `clients` pollers read the panel as its page does (status and
+/// events, every `interval_ms`; 0: as fast as they can).
+#[derive(Debug, Clone, Serialize)]
+pub struct PanelLoad {
+    pub clients: usize,
+    pub interval_ms: f64,
+    /// HTTP requests answered with 200 during the run.
+    pub requests: u64,
+    /// Requests that failed once the panel had answered (the pollers stop 0.3 s before the
+    /// station does).
+    pub errors: u64,
+    pub scan: LoopSummary,
+}
+
+/// Panel load for [`scan`]: pollers and their interval.
+#[derive(Debug, Clone, Copy)]
+pub struct PanelPolling {
+    pub clients: usize,
+    pub interval_ms: f64,
+}
+
+/// One run of the station for `d` with a private ledger (a benchmark never mixes with a
+/// station's records), serving the panel on `hmi` if given.
+async fn station_run(
+    loaded: &Loaded,
+    d: Duration,
+    hmi: Option<std::net::SocketAddr>,
+    tag: &str,
+) -> Result<crate::daemon::Summary, Error> {
+    let mut loaded = loaded.clone();
+    let dir = std::env::temp_dir().join(format!("feedstation-bench-{}-{tag}", std::process::id()));
+    loaded.state_dir = dir.clone();
+    // The panel only where asked, never the file's own.
+    loaded.config.hmi = None;
+    let opts = crate::daemon::RunOptions {
+        duration: Some(d),
+        hmi,
+        ..Default::default()
+    };
+    let summary = crate::daemon::run(loaded, opts, std::future::pending()).await;
+    let _ = std::fs::remove_dir_all(&dir);
+    summary
+}
+
+/// A poller like the panel page: status, then the events since the last, every
+/// `interval`, until `until` (before the station's own end, so that its orderly stop does
+/// not count as failures) or `stop`; counts answers once the panel is up.
+fn poll_panel(
+    base: String,
+    interval: Duration,
+    until: std::time::Instant,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    ok: std::sync::Arc<std::sync::atomic::AtomicU64>,
+    failed: std::sync::Arc<std::sync::atomic::AtomicU64>,
+) {
+    use std::sync::atomic::Ordering::Relaxed;
+    let agent: ureq::Agent = ureq::Agent::config_builder()
+        .timeout_global(Some(Duration::from_secs(2)))
+        .build()
+        .into();
+    let (mut up, mut next) = (false, 0u64);
+    while !stop.load(Relaxed) && std::time::Instant::now() < until {
+        let status = agent.get(&format!("{base}/api/status")).call();
+        let events = agent
+            .get(&format!("{base}/api/events?since={next}"))
+            .call()
+            .and_then(|mut r| r.body_mut().read_json::<serde_json::Value>());
+        match (status, events) {
+            (Ok(_), Ok(v)) => {
+                up = true;
+                next = v["next"].as_u64().unwrap_or(next);
+                ok.fetch_add(2, Relaxed);
+            }
+            _ if up => {
+                failed.fetch_add(1, Relaxed);
+            }
+            _ => std::thread::sleep(Duration::from_millis(20)),
+        }
+        std::thread::sleep(interval);
+    }
+}
+
+/// Runs the baseline loop, then the station, each for `seconds`; then, with `panel`, the
+/// station again with its panel polled.
+pub async fn scan(
+    loaded: Loaded,
+    seconds: f64,
+    panel: Option<PanelPolling>,
+) -> Result<ScanBench, Error> {
     let d = Duration::from_secs_f64(seconds);
     let baseline = tokio::task::spawn_blocking(move || {
         let end = std::time::Instant::now() + d;
@@ -25,18 +115,47 @@ pub async fn scan(loaded: Loaded, seconds: f64) -> Result<ScanBench, Error> {
     })
     .await
     .map_err(|e| Error::Other(format!("baseline loop: {e}")))?;
-    let mut loaded = loaded;
-    // A private ledger so a benchmark never mixes with a station's records.
-    let dir = std::env::temp_dir().join(format!("feedstation-bench-{}", std::process::id()));
-    loaded.state_dir = dir.clone();
-    // Nor serves a panel beside the station it measures.
-    loaded.config.hmi = None;
-    let opts = crate::daemon::RunOptions {
-        duration: Some(d),
-        ..Default::default()
+    let summary = station_run(&loaded, d, None, "bare").await?;
+    let with_panel = match panel {
+        None => None,
+        Some(p) => {
+            use std::sync::Arc;
+            use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+            // A free port for the panel (bound and released: the daemon binds it again).
+            let addr = std::net::TcpListener::bind("127.0.0.1:0")
+                .and_then(|l| l.local_addr())
+                .map_err(|source| Error::Io {
+                    context: "finding a free port for the panel".into(),
+                    source,
+                })?;
+            let stop = Arc::new(AtomicBool::new(false));
+            let (ok, failed) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));
+            let until = std::time::Instant::now() + d.saturating_sub(Duration::from_millis(300));
+            let pollers: Vec<_> = (0..p.clients)
+                .map(|_| {
+                    let (stop, ok, failed) = (stop.clone(), ok.clone(), failed.clone());
+                    let base = format!("http://{addr}");
+                    let every = Duration::from_secs_f64(p.interval_ms.max(0.0) / 1e3);
+                    std::thread::spawn(move || poll_panel(base, every, until, stop, ok, failed))
+                })
+                .collect();
+            let run = station_run(&loaded, d, Some(addr), "panel").await;
+            stop.store(true, Ordering::Relaxed);
+            for t in pollers {
+                let _ = t.join();
+            }
+            let run = run?;
+            Some(PanelLoad {
+                clients: p.clients,
+                interval_ms: p.interval_ms,
+                requests: ok.load(Ordering::Relaxed),
+                errors: failed.load(Ordering::Relaxed),
+                scan: run
+                    .scan
+                    .ok_or_else(|| Error::Other("no scan statistics".into()))?,
+            })
+        }
     };
-    let summary = crate::daemon::run(loaded, opts, std::future::pending()).await?;
-    let _ = std::fs::remove_dir_all(&dir);
     Ok(ScanBench {
         scan: summary
             .scan
@@ -44,6 +163,7 @@ pub async fn scan(loaded: Loaded, seconds: f64) -> Result<ScanBench, Error> {
         baseline,
         seconds,
         feeds_completed: summary.feeds_completed,
+        with_panel,
     })
 }
 

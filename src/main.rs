@@ -93,6 +93,13 @@ enum BenchCmd {
         json: bool,
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Then run the station again with its touch panel served and this many clients
+        /// polling it as the page does (status and events).
+        #[arg(long, default_value_t = 0)]
+        panel_clients: usize,
+        /// The panel clients' poll interval, ms (the page's is 250; 0: as fast as they can).
+        #[arg(long, default_value_t = 250.0)]
+        panel_interval_ms: f64,
     },
 }
 
@@ -318,13 +325,23 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 seconds,
                 json,
                 config,
+                panel_clients,
+                panel_interval_ms,
             } => {
                 let (loaded, _) = load(config.as_ref())?;
-                let r = rt.block_on(feedstation::bench::scan(loaded, seconds))?;
+                let panel = (panel_clients > 0).then_some(feedstation::bench::PanelPolling {
+                    clients: panel_clients,
+                    interval_ms: panel_interval_ms,
+                });
+                let r = rt.block_on(feedstation::bench::scan(loaded, seconds, panel))?;
                 if json {
                     println!("{}", serde_json::to_string_pretty(&r)?);
                 } else {
-                    for (name, s) in [("scan", &r.scan), ("baseline", &r.baseline)] {
+                    let mut rows = vec![("scan", &r.scan), ("baseline", &r.baseline)];
+                    if let Some(p) = &r.with_panel {
+                        rows.push(("+panel", &p.scan));
+                    }
+                    for (name, s) in rows {
                         println!(
                             "{name:8} lateness p50 {} us  p99 {} us  p99.9 {} us  max {} us  \
                              cycles {}  overruns {}",
@@ -338,6 +355,18 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                         r.seconds,
                         r.feeds_completed
                     );
+                    if let Some(p) = &r.with_panel {
+                        println!(
+                            "with the panel ({} clients every {} ms, {} requests answered, {} \
+                             failed): p50 {:.2}  p99 {:.2} of the bare scan's",
+                            p.clients,
+                            p.interval_ms,
+                            p.requests,
+                            p.errors,
+                            p.scan.p50_us as f64 / r.scan.p50_us.max(1) as f64,
+                            p.scan.p99_us as f64 / r.scan.p99_us.max(1) as f64,
+                        );
+                    }
                 }
             }
         },
