@@ -515,3 +515,27 @@ async fn the_page_shows_a_lost_station_and_follows_its_restart() {
     c.close().await.unwrap();
     drop(second);
 }
+
+#[test]
+fn the_scan_benchmark_polls_the_panel_and_reports_it() {
+    // Plumbing only (the figures are README's): the third run serves the panel, the poller
+    // is answered, and its counts reach the JSON.
+    let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["bench", "scan", "--seconds", "2", "--panel-clients", "1"])
+        .args(["--panel-interval-ms", "50", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    let p = &v["with_panel"];
+    assert_eq!(p["clients"], 1);
+    // 2 s less the last 0.3 s at one status-and-events pair per 50 ms or slower.
+    let n = p["requests"].as_u64().unwrap();
+    assert!((10..=2 * 34).contains(&n), "{p}");
+    assert_eq!(p["errors"], 0, "{p}");
+    assert!(p["scan"]["cycles"].as_u64().unwrap() > 1000, "{p}");
+}
