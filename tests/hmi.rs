@@ -11,6 +11,26 @@ use std::process::{Child, Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+/// The browser tests and the benchmark run one at a time: two chromiums and a benchmark
+/// at once on a 2-core machine would starve the page's 150 ms jog renewals, which is not
+/// what the tests are about.
+static HEAVY: Mutex<()> = Mutex::new(());
+
+fn heavy() -> std::sync::MutexGuard<'static, ()> {
+    HEAVY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Runs a browser test's body on its own runtime while holding [`HEAVY`].
+fn one_at_a_time(body: impl std::future::Future<Output = ()>) {
+    let _one = heavy();
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+        .block_on(body);
+}
+
 /// A running station with its panel, and everything it logged so far.
 struct Station {
     child: Child,
@@ -355,8 +375,12 @@ async fn settled_baffle(st: &Station, still_s: f64, secs: f64) -> f64 {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc() {
+#[test]
+fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc() {
+    one_at_a_time(panel_in_chromium());
+}
+
+async fn panel_in_chromium() {
     // No animals; the operator presses the e-stop at 6 s and releases it at 7 s, and turns
     // the selector to maintenance at 20 s.
     let state = tempfile::tempdir().unwrap();
@@ -485,8 +509,12 @@ async fn the_panel_in_chromium_shows_the_station_and_its_buttons_drive_the_plc()
     drop(st);
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn the_page_shows_a_lost_station_and_follows_its_restart() {
+#[test]
+fn the_page_shows_a_lost_station_and_follows_its_restart() {
+    one_at_a_time(lost_and_restarted_station());
+}
+
+async fn lost_and_restarted_station() {
     let first = Station::start(&[], tempfile::tempdir().unwrap());
     let addr = first.url.trim_start_matches("http://").to_string();
     let (_b, c) = browser().await;
@@ -520,6 +548,7 @@ async fn the_page_shows_a_lost_station_and_follows_its_restart() {
 fn the_scan_benchmark_polls_the_panel_and_reports_it() {
     // Plumbing only (the figures are README's): the third run serves the panel, the poller
     // is answered, and its counts reach the JSON.
+    let _one = heavy();
     let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
         .args(["bench", "scan", "--seconds", "2", "--panel-clients", "1"])
         .args(["--panel-interval-ms", "50", "--json"])
