@@ -568,3 +568,60 @@ fn the_scan_benchmark_polls_the_panel_and_reports_it() {
     assert_eq!(p["errors"], 0, "{p}");
     assert!(p["scan"]["cycles"].as_u64().unwrap() > 1000, "{p}");
 }
+
+#[test]
+fn a_panel_session_is_in_the_trace_and_replays_exactly() {
+    use feedstation::trace::{Trace, replay};
+    use plc::program::Command as Plc;
+    // No animals; the selector goes to maintenance at 1 s.
+    let state = tempfile::tempdir().unwrap();
+    let out = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("panel.toml");
+    let trace = out.path().join("panel.jsonl");
+    let file = include_str!("../config/sim.toml")
+        .replace("first_arrival_s = 2.0", "first_arrival_s = 1e9")
+        + "\n[[plant.script]]\nat_s = 1.0\naction = \"auto_mode\"\non = false\n";
+    std::fs::write(&cfg, file).unwrap();
+    let st = Station::start(
+        &[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--record",
+            trace.to_str().unwrap(),
+        ],
+        state,
+    );
+    st.wait_status(10.0, "maintenance", |s| s["state"] == "manual");
+    for _ in 0..7 {
+        st.command(json!({"command": "jog_up", "on": true}));
+        std::thread::sleep(Duration::from_millis(150));
+    }
+    st.command(json!({"command": "jog_up", "on": false}));
+    st.command(json!({"command": "inhibit", "on": true}));
+    st.wait_status(5.0, "paused", |s| s["inhibited"] == true);
+    let moved = st.status()["baffle_mm"].as_f64().unwrap();
+    assert!(moved > 5.0, "jogged to {moved} mm");
+    let (ok, _) = st.stop();
+    assert!(ok);
+
+    let t = Trace::load(&trace).unwrap();
+    // Every panel command reached the scan and the trace, in order, then the daemon's stop.
+    let taken: Vec<Plc> = t.records.iter().flat_map(|r| r.commands.clone()).collect();
+    let mut want = vec![Plc::JogUp { on: true }; 7];
+    want.extend([
+        Plc::JogUp { on: false },
+        Plc::Inhibit { on: true },
+        Plc::Shutdown,
+    ]);
+    assert_eq!(taken, want);
+    // The replay issues the same servo commands at the same scan times.
+    let recorded = t.recorded_commands();
+    let replayed = replay(&t).unwrap();
+    assert_eq!(recorded, replayed);
+    assert!(
+        recorded
+            .iter()
+            .any(|c| matches!(c.1.kind, plc::image::ServoCommandKind::MoveAbs { .. })),
+        "no jog move recorded: {recorded:?}"
+    );
+}
