@@ -231,3 +231,42 @@ fn a_corrupt_ledger_blocks_feeding_with_an_alarm_that_says_why() {
         b"this is not a SQLite database at all...."
     );
 }
+
+#[test]
+fn the_shipped_systemd_unit_verifies_and_its_commands_run() {
+    // The unit as shipped, with this build's binary and the repository's station file in
+    // place of the installed paths.
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let station = root.join("config/station.toml");
+    let unit = include_str!("../config/feedstation.service")
+        .replace(
+            "/usr/local/bin/feedstation",
+            env!("CARGO_BIN_EXE_feedstation"),
+        )
+        .replace("/etc/feedstation/station.toml", station.to_str().unwrap());
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("feedstation.service");
+    std::fs::write(&path, &unit).unwrap();
+    let out = Command::new("systemd-analyze")
+        .arg("verify")
+        .arg(&path)
+        .output()
+        .expect("systemd-analyze (Debian package systemd; .ci/run installs it)");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success() && err.trim().is_empty(), "{err}");
+    // Its check command passes on the shipped station file.
+    let pre = unit
+        .lines()
+        .find_map(|l| l.strip_prefix("ExecStartPre="))
+        .unwrap();
+    let mut words = pre.split_whitespace();
+    let st = Command::new(words.next().unwrap())
+        .args(words)
+        .output()
+        .unwrap();
+    assert!(
+        st.status.success(),
+        "{}",
+        String::from_utf8_lossy(&st.stderr)
+    );
+}
