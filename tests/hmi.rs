@@ -336,12 +336,17 @@ async fn wait_text(c: &Client, id: &str, secs: f64, cond: impl Fn(&str) -> bool)
     }
 }
 
+/// The alarms the page lists, read in one script: the page rebuilds the list on every poll,
+/// so elements found one call earlier can be gone (stale) by the next.
 async fn alarms_shown(c: &Client) -> Vec<String> {
-    let mut v = Vec::new();
-    for li in c.find_all(Locator::Css("#alarms li")).await.unwrap() {
-        v.push(li.attr("data-alarm").await.unwrap().unwrap_or_default());
-    }
-    v
+    let v = c
+        .execute(
+            "return [...document.querySelectorAll('#alarms li')].map((li) => li.dataset.alarm);",
+            vec![],
+        )
+        .await
+        .unwrap();
+    serde_json::from_value(v).unwrap()
 }
 
 async fn status_in(st: &Station) -> Value {
