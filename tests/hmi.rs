@@ -428,8 +428,9 @@ async fn panel_in_chromium() {
         click(&c, "btn-reset").await;
         tokio::time::sleep(Duration::from_millis(500)).await;
     }
-    let events = text(&c, "events").await;
-    assert!(events.contains("reset accepted"), "{events}");
+    // The event reaches the panel's ring through the logger thread, a moment after the
+    // status that cleared the alarm.
+    wait_text(&c, "events", 5.0, |t| t.contains("reset accepted")).await;
     assert_eq!(status_in(&st).await["alarms"], json!([]));
 
     // Jog buttons only in maintenance; there, holding one moves the baffle and letting go
@@ -472,10 +473,8 @@ async fn panel_in_chromium() {
         after - start > 18.0 && after - start < 31.0,
         "held 2.5 s: {start} -> {after} mm"
     );
-    assert_eq!(
-        wait_text(&c, "baffle", 2.0, |t| t.ends_with(" mm")).await,
-        format!("{after:.1} mm")
-    );
+    let shown = format!("{after:.1} mm");
+    wait_text(&c, "baffle", 2.0, |t| t == shown).await;
 
     // The panel goes away with the button held: the PLC ends the jog by itself.
     let down = c.find(Locator::Id("btn-jog-down")).await.unwrap();
@@ -538,6 +537,19 @@ async fn lost_and_restarted_station() {
     .await
     .unwrap();
     wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    // Until the page has taken the new run's numbering, its list is still the first run's.
+    let url = format!("{}/api/events", second.url);
+    let new_run = tokio::task::spawn_blocking(move || {
+        let mut r = agent().get(&url).call().unwrap();
+        r.body_mut().read_json::<Value>().unwrap()["run"].clone()
+    })
+    .await
+    .unwrap();
+    let end = Instant::now() + Duration::from_secs(10);
+    while c.execute("return run;", vec![]).await.unwrap() != new_run {
+        assert!(Instant::now() < end, "the page never took run {new_run}");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
     let events = wait_text(&c, "events", 10.0, |t| t.contains("state: idle")).await;
     // Today's table lists the roster from the new station's ledger.
     let intake = wait_text(&c, "intake", 10.0, |t| t.contains("ram-477 (477)")).await;

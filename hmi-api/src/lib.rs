@@ -61,7 +61,9 @@ pub struct Numbered {
 
 #[derive(Debug)]
 struct Ring {
-    /// Names this ring's numbering: the wall clock at its creation, ns since the epoch.
+    /// Names this ring's numbering: the wall clock at its creation, ms since the epoch (an
+    /// integer the page's JavaScript holds exactly, unlike nanoseconds beyond 2^53; two
+    /// station starts are more than a millisecond apart).
     run: u64,
     next: u64,
     items: VecDeque<Numbered>,
@@ -76,7 +78,7 @@ impl Default for EventLog {
     fn default() -> Self {
         let run = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.as_nanos() as u64);
+            .map_or(0, |d| d.as_millis() as u64);
         EventLog(Arc::new(Mutex::new(Ring {
             run,
             next: 0,

@@ -268,6 +268,10 @@ fn events_page_from_a_sequence_number_and_the_ring_keeps_the_latest() {
     assert_eq!(ev[EVENT_RING - 1]["tag"], EVENT_RING as u64 + 10);
     // A client that counted in another run (the station restarted) gets the whole ring.
     let run = v["run"].as_u64().unwrap();
+    assert!(
+        run < 1 << 53,
+        "run {run} is not exact in the page's JavaScript"
+    );
     let v: Value =
         serde_json::from_str(&s.get(&format!("/api/events?since=500&run={run}")).1).unwrap();
     assert_eq!(v["restarted"], false);
