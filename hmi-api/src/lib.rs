@@ -59,12 +59,8 @@ pub struct Numbered {
     pub event: Event,
 }
 
-#[derive(Debug)]
+#[derive(Debug, Default)]
 struct Ring {
-    /// Names this ring's numbering: the wall clock at its creation, ms since the epoch (an
-    /// integer the page's JavaScript holds exactly, unlike nanoseconds beyond 2^53; two
-    /// station starts are more than a millisecond apart).
-    run: u64,
     next: u64,
     items: VecDeque<Numbered>,
 }
@@ -72,30 +68,35 @@ struct Ring {
 /// The latest events, numbered from 1, shared between the daemon's event logger (which
 /// pushes) and the server (which reads). Cloning shares the ring.
 #[derive(Debug, Clone)]
-pub struct EventLog(Arc<Mutex<Ring>>);
+pub struct EventLog {
+    /// Names this ring's numbering: the wall clock at its creation, ms since the epoch (an
+    /// integer the page's JavaScript holds exactly, unlike nanoseconds beyond 2^53; two
+    /// station starts are more than a millisecond apart).
+    run: u64,
+    ring: Arc<Mutex<Ring>>,
+}
 
 impl Default for EventLog {
     fn default() -> Self {
         let run = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_millis() as u64);
-        EventLog(Arc::new(Mutex::new(Ring {
+        EventLog {
             run,
-            next: 0,
-            items: VecDeque::new(),
-        })))
+            ring: Arc::default(),
+        }
     }
 }
 
 impl EventLog {
     /// The run this ring numbers its events in.
     pub fn run(&self) -> u64 {
-        self.0.lock().unwrap_or_else(|p| p.into_inner()).run
+        self.run
     }
 
     /// Appends one event, dropping the oldest beyond [`EVENT_RING`].
     pub fn push(&self, event: Event) {
-        let mut r = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        let mut r = self.ring.lock().unwrap_or_else(|p| p.into_inner());
         r.next += 1;
         let seq = r.next;
         r.items.push_back(Numbered { seq, event });
@@ -106,7 +107,7 @@ impl EventLog {
 
     /// The events numbered above `since`, oldest first, and the number of the newest.
     pub fn since(&self, since: u64) -> (Vec<Numbered>, u64) {
-        let r = self.0.lock().unwrap_or_else(|p| p.into_inner());
+        let r = self.ring.lock().unwrap_or_else(|p| p.into_inner());
         let items = r.items.iter().filter(|n| n.seq > since).cloned().collect();
         (items, r.next)
     }
