@@ -82,11 +82,7 @@ impl Station {
     }
 
     fn status(&self) -> Value {
-        let mut r = agent()
-            .get(&format!("{}/api/status", self.url))
-            .call()
-            .unwrap();
-        r.body_mut().read_json().unwrap()
+        get_json(&format!("{}/api/status", self.url))
     }
 
     fn command(&self, c: Value) {
@@ -129,6 +125,19 @@ impl Drop for Station {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// The JSON answer of a GET.
+fn get_json(url: &str) -> Value {
+    let mut r = agent().get(url).call().unwrap();
+    r.body_mut().read_json().unwrap()
+}
+
+/// [`get_json`] from async code (the client blocks).
+async fn get_json_async(url: String) -> Value {
+    tokio::task::spawn_blocking(move || get_json(&url))
+        .await
+        .unwrap()
 }
 
 fn agent() -> ureq::Agent {
@@ -350,13 +359,7 @@ async fn alarms_shown(c: &Client) -> Vec<String> {
 }
 
 async fn status_in(st: &Station) -> Value {
-    let url = format!("{}/api/status", st.url);
-    tokio::task::spawn_blocking(move || {
-        let mut r = agent().get(&url).call().unwrap();
-        r.body_mut().read_json::<Value>().unwrap()
-    })
-    .await
-    .unwrap()
+    get_json_async(format!("{}/api/status", st.url)).await
 }
 
 /// Baffle position from the API, once it has not changed for `still_s`.
@@ -538,13 +541,7 @@ async fn lost_and_restarted_station() {
     .unwrap();
     wait_text(&c, "link", 10.0, |t| t == "connected").await;
     // Until the page has taken the new run's numbering, its list is still the first run's.
-    let url = format!("{}/api/events", second.url);
-    let new_run = tokio::task::spawn_blocking(move || {
-        let mut r = agent().get(&url).call().unwrap();
-        r.body_mut().read_json::<Value>().unwrap()["run"].clone()
-    })
-    .await
-    .unwrap();
+    let new_run = get_json_async(format!("{}/api/events", second.url)).await["run"].clone();
     let end = Instant::now() + Duration::from_secs(10);
     while c.execute("return run;", vec![]).await.unwrap() != new_run {
         assert!(Instant::now() < end, "the page never took run {new_run}");
