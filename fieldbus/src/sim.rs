@@ -529,8 +529,11 @@ where
                 out[last] ^= 0xA5;
             }
             io.write_all(&out).await?;
-            io.flush().await?;
+            // The answer is on the line once written: stamped before the flush, whose await
+            // may hand the thread to other work and date the end later than the master saw
+            // it (a clean-clone CI run measured a 3630 µs gap against 3646 µs that way).
             last_reply_at = Some(Instant::now());
+            io.flush().await?;
         }
     }
 }
