@@ -235,45 +235,78 @@ impl PairParams {
         1.5 * std::f64::consts::PI * self.work_adhesion * r_eff
     }
 
-    /// JKR force and contact radius (kept out of line: the Hertz path is the hot one).
+    /// JKR force and contact radius (kept out of line: the Hertz path is the hot one),
+    /// the radius solve started from `seed` (see [`PairParams::normal_elastic_seeded`]).
     #[inline(never)]
-    fn jkr_elastic(&self, r_eff: f64, delta: f64) -> (f64, f64) {
-        let a = self.jkr_radius(r_eff, delta);
+    fn jkr_elastic(&self, r_eff: f64, delta: f64, seed: &mut f32) -> (f64, f64) {
+        let s = self.jkr_root(r_eff, delta, *seed);
+        *seed = s as f32;
+        let a = s * s;
         let f = 4.0 * self.e_star * a * a * a / (3.0 * r_eff)
-            - 2.0
-                * (2.0 * std::f64::consts::PI * self.work_adhesion * self.e_star).sqrt()
-                * a
-                * a.sqrt();
+            - 2.0 * (2.0 * std::f64::consts::PI * self.work_adhesion * self.e_star).sqrt() * a * s;
         (f, a)
     }
 
     /// JKR contact radius on the stable branch for overlap δ (≥ break overlap).
     pub fn jkr_radius(&self, r_eff: f64, delta: f64) -> f64 {
-        // Solve s⁴/R − c s − δ = 0 for s = √a by Newton from the right (g is convex there,
-        // so iterates decrease monotonically onto the stable root).
+        let s = self.jkr_root(r_eff, delta, f32::INFINITY);
+        s * s
+    }
+
+    /// `s = √a` of the stable JKR branch: the larger root of `g(s) = s⁴/R − c s − δ`, by
+    /// Newton to a step of 1e-12 s. `g` is convex for s > 0, so from any start right of
+    /// the stable root the iterates fall onto it monotonically, and from a start between
+    /// g's minimum and the root the first step lands right of it. The cold start
+    /// `(Rδ)^¼ + (cR)^⅓` lies right of the root; a `warm` start (the contact's root of the
+    /// step before, which moves by a small fraction between steps) is taken where g rises
+    /// there and its first step does not more than double it, and otherwise the cold one.
+    fn jkr_root(&self, r_eff: f64, delta: f64, warm: f32) -> f64 {
         let c = self.jkr_c();
-        let mut s = (r_eff * delta.max(0.0)).sqrt().sqrt() + (c * r_eff).cbrt();
-        for _ in 0..40 {
+        let inv_r = 1.0 / r_eff;
+        let newton = |s: f64| {
             let s3 = s * s * s;
-            let g = s3 * s / r_eff - c * s - delta;
-            let dg = 4.0 * s3 / r_eff - c;
-            if dg <= 0.0 {
-                break;
+            let dg = 4.0 * s3 * inv_r - c;
+            (dg > 0.0).then(|| (s3 * s * inv_r - c * s - delta) / dg)
+        };
+        let w = warm as f64;
+        let (mut s, mut step) = match (w.is_finite() && w > 0.0).then(|| newton(w)).flatten() {
+            Some(st) if st > -w => (w, st),
+            _ => {
+                let s0 = (r_eff * delta.max(0.0)).sqrt().sqrt() + (c * r_eff).cbrt();
+                match newton(s0) {
+                    Some(st) => (s0, st),
+                    None => return s0,
+                }
             }
-            let step = g / dg;
+        };
+        for _ in 0..40 {
             s -= step;
             if step.abs() <= 1e-12 * s {
                 break;
             }
+            match newton(s) {
+                Some(st) => step = st,
+                None => break,
+            }
         }
-        s * s
+        s
     }
 
     /// Elastic normal force (repulsive positive) and contact radius at overlap δ.
     #[inline(always)]
     pub fn normal_elastic(&self, r_eff: f64, delta: f64) -> (f64, f64) {
+        let mut cold = f32::INFINITY;
+        self.normal_elastic_seeded(r_eff, delta, &mut cold)
+    }
+
+    /// [`PairParams::normal_elastic`] with the JKR radius solve started from `seed`, the
+    /// contact's `√a` of the step before (`∞` or 0: no warm start), which it updates for a
+    /// cohesive pair and leaves as it is otherwise. The start changes the result only
+    /// within the solve's tolerance (1e-12 of `√a`).
+    #[inline(always)]
+    pub fn normal_elastic_seeded(&self, r_eff: f64, delta: f64, seed: &mut f32) -> (f64, f64) {
         if self.work_adhesion > 0.0 {
-            self.jkr_elastic(r_eff, delta)
+            self.jkr_elastic(r_eff, delta, seed)
         } else if delta > 0.0 {
             let a = (r_eff * delta).sqrt();
             (4.0 / 3.0 * self.e_star * a * delta, a)
@@ -324,34 +357,58 @@ pub struct Derived {
     damp: f64,
     /// `√(S_t / S_n) = 2 √(G*/E*)`: tangential over normal damping.
     gt_per_gn: f64,
+    /// `k³` of the breaking overlap `δ_c = k R*^⅓` (0 without cohesion).
+    break_k3: f64,
 }
 
 impl PairParams {
     /// The contact-independent constants of [`contact_force_with`].
     pub fn derived(&self) -> Derived {
+        // δ_c = a²/R − c √a at a = (cR/4)^⅔ is k R^⅓ with k = q^⁴ᐟ³ − 4q q^⅓ = −3 q^⁴ᐟ³,
+        // q = c/4.
+        let k = if self.work_adhesion > 0.0 {
+            let q = self.jkr_c() / 4.0;
+            -3.0 * q * q.cbrt()
+        } else {
+            0.0
+        };
         Derived {
             damp: 2.0 * (5.0f64 / 6.0).sqrt() * self.beta,
             gt_per_gn: 2.0 * (self.g_star / self.e_star).sqrt(),
+            break_k3: k * k * k,
         }
+    }
+}
+
+impl Derived {
+    /// True when a cohesive contact of R* at overlap δ ≤ 0 has passed its breaking overlap
+    /// ([`PairParams::break_overlap`]): `δ < k R^⅓`, compared as `δ³ < k³ R` (the cube
+    /// is monotonic), which takes no root per contact.
+    #[inline(always)]
+    pub fn breaks(&self, r_eff: f64, delta: f64) -> bool {
+        delta * delta * delta < self.break_k3 * r_eff
     }
 }
 
 /// Hertz–Mindlin (+JKR) force on i; updates the tangential history.
 #[inline]
 pub fn contact_force(p: &PairParams, c: &ContactInput, h: &mut History, dt: f64) -> ContactOutput {
-    contact_force_with(p, &p.derived(), c, h, dt)
+    let mut cold = f32::INFINITY;
+    contact_force_with(p, &p.derived(), c, h, &mut cold, dt)
 }
 
-/// [`contact_force`] with the pair's [`Derived`] constants given.
+/// [`contact_force`] with the pair's [`Derived`] constants given, and the JKR radius
+/// solve's warm start `seed` ([`PairParams::normal_elastic_seeded`]; `∞`: none).
 #[inline(always)]
 pub fn contact_force_with(
     p: &PairParams,
     d: &Derived,
     c: &ContactInput,
     h: &mut History,
+    seed: &mut f32,
     dt: f64,
 ) -> ContactOutput {
-    let r = roots(p, c, h);
+    let r = roots(p, c, h, seed);
     contact_force_rooted(p, d, c, &r, h, dt)
 }
 
@@ -371,10 +428,10 @@ pub struct Roots {
     rot: f64,
 }
 
-/// [`Roots`] of one contact.
+/// [`Roots`] of one contact (`seed` as for [`contact_force_with`]).
 #[inline(always)]
-pub fn roots(p: &PairParams, c: &ContactInput, h: &History) -> Roots {
-    let (fe, a) = p.normal_elastic(c.r_eff, c.delta);
+pub fn roots(p: &PairParams, c: &ContactInput, h: &History, seed: &mut f32) -> Roots {
+    let (fe, a) = p.normal_elastic_seeded(c.r_eff, c.delta, seed);
     let sn = 2.0 * p.e_star * a;
     let old = h.shear;
     let old_mag2 = old.norm_squared();
@@ -464,6 +521,72 @@ mod tests {
         let db = MaterialDb::paper();
         let a = db.class("A").unwrap().solid;
         PairParams::new(&a, &a, &db.pellet_pellet, gamma)
+    }
+
+    #[test]
+    fn warm_started_jkr_radius_equals_the_cold_solve() {
+        // A contact loaded, unloaded to just short of its breaking overlap and reloaded,
+        // its solve started each step from the step before's root as a pair slot does:
+        // the roots agree with the cold solve to the solve's tolerance, near the break
+        // (where g' → 0) too, and a start from a far root or none falls back to cold.
+        let p = pp(0.22);
+        let r = 1.6e-3;
+        let dc = p.break_overlap(r);
+        let top = 4e-5;
+        let n = 2000;
+        let path = (0..=n)
+            .map(|k| top * k as f64 / n as f64)
+            .chain((0..=n).map(|k| top - (top - dc * (1.0 - 1e-6)) * k as f64 / n as f64))
+            .chain((0..=n).map(|k| dc + (top - dc) * k as f64 / n as f64));
+        let mut seed = f32::INFINITY;
+        let mut steps = 0;
+        for delta in path {
+            let (fw, aw) = p.normal_elastic_seeded(r, delta, &mut seed);
+            let (fc, ac) = p.normal_elastic(r, delta);
+            // At the break itself the two roots meet: g is flat there, so any solve
+            // determines `a`, and the force with it, only to about √ε.
+            let tol = if (delta / dc - 1.0).abs() < 1e-5 {
+                1e-7
+            } else {
+                1e-10
+            };
+            assert!(
+                (aw / ac - 1.0).abs() < tol,
+                "δ {delta:e}: a {aw:e} against {ac:e}"
+            );
+            assert!(
+                (fw - fc).abs() < tol * p.pull_off_force(r),
+                "δ {delta:e}: F {fw:e} against {fc:e}"
+            );
+            assert_eq!(seed, aw.sqrt() as f32);
+            steps += 1;
+        }
+        assert_eq!(steps, 3 * (n + 1));
+        for bad in [0.0, f32::INFINITY, 1e-9, 10.0] {
+            let mut s = bad;
+            let a = p.normal_elastic_seeded(r, 1e-5, &mut s).1;
+            assert!(
+                (a / p.jkr_radius(r, 1e-5) - 1.0).abs() < 1e-10,
+                "seed {bad}"
+            );
+        }
+        // A pair without cohesion leaves the seed as it is.
+        let mut s = 7.0f32;
+        pp(0.0).normal_elastic_seeded(r, 1e-5, &mut s);
+        assert_eq!(s, 7.0);
+    }
+
+    #[test]
+    fn breaking_test_matches_the_breaking_overlap() {
+        let p = pp(0.22);
+        let d = p.derived();
+        for r in [0.5e-3, 1.6e-3, 3e-3] {
+            let dc = p.break_overlap(r);
+            assert!(dc < 0.0);
+            assert!(!d.breaks(r, dc * (1.0 - 1e-9)), "R {r}: holds just inside");
+            assert!(d.breaks(r, dc * (1.0 + 1e-9)), "R {r}: breaks just beyond");
+        }
+        assert_eq!(pp(0.0).derived().break_k3, 0.0);
     }
 
     #[test]

@@ -83,9 +83,20 @@ const BODY_CHUNK: usize = 512;
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct PairSlot {
     pub(crate) j: u32,
-    /// In contact at the end of the last step (a JKR neck may then persist at δ < 0).
-    pub(crate) touch: bool,
+    /// 0: not in contact at the end of the last step. Positive: in contact (a JKR neck
+    /// may then persist at δ < 0), holding the `√a` of that step as the warm start of a
+    /// cohesive pair's radius solve, or `∞` for none. (One `f32` for both keeps the slot
+    /// at 32 bytes.)
+    pub(crate) seed: f32,
     pub(crate) hist: History,
+}
+
+impl PairSlot {
+    /// In contact at the end of the last step.
+    #[inline(always)]
+    pub(crate) fn touch(&self) -> bool {
+        self.seed > 0.0
+    }
 }
 
 /// One candidate sphere–triangle contact; `tri` = mesh index << 20 | triangle index.
@@ -160,9 +171,24 @@ struct Ctx<'a> {
 #[inline(always)]
 fn min_image(periodic: Option<f64>, mut d: V3) -> V3 {
     if let Some(l) = periodic {
-        d.x -= l * (d.x / l).round();
+        // Most pairs are within half a period already: skip the rounding (a libm call on
+        // baseline x86-64) for them.
+        if d.x.abs() > 0.5 * l {
+            d.x -= l * (d.x / l).round();
+        }
     }
     d
+}
+
+/// `x` wrapped into the period `[0, l)`; inside it already, as nearly every coordinate is at
+/// every step, without the floor (a libm call on baseline x86-64).
+#[inline(always)]
+fn wrap(x: f64, l: f64) -> f64 {
+    if (0.0..l).contains(&x) {
+        x
+    } else {
+        x - l * (x / l).floor()
+    }
 }
 
 impl Ctx<'_> {
@@ -178,14 +204,15 @@ impl Ctx<'_> {
         let pk = self.smat[i] as usize * self.n_mat + self.smat[j] as usize;
         let p = &self.pair[pk];
         let sum = ri + rj;
-        if !self.sactive[j] || (p.work_adhesion <= 0.0 && dist2 >= sum * sum) {
+        // Apart, only a neck that held at the last step may still hold.
+        let neck = p.work_adhesion > 0.0 && slot.touch();
+        if !self.sactive[j] || (dist2 >= sum * sum && !neck) {
             return None;
         }
         let dist = dist2.sqrt();
         let delta = sum - dist;
         let r_eff = ri * rj / sum;
-        if delta <= 0.0 && (!slot.touch || p.work_adhesion <= 0.0 || delta < p.break_overlap(r_eff))
-        {
+        if delta <= 0.0 && (!neck || self.pair_d[pk].breaks(r_eff, delta)) {
             return None;
         }
         Some((d, dist, delta, r_eff, pk))
@@ -264,10 +291,10 @@ impl Ctx<'_> {
         let (cri, crj) = (ri - 0.5 * delta, rj - 0.5 * delta);
         let v_rel = (si.vel + si.omega.cross(&(-n * cri))) - (sj.vel + sj.omega.cross(&(n * crj)));
         let (mi, mj) = (self.smass[i], self.smass[j]);
-        let mut hist = if slot.touch {
-            slot.hist
+        let (mut hist, mut seed) = if slot.touch() {
+            (slot.hist, slot.seed)
         } else {
-            History::default()
+            (History::default(), f32::INFINITY)
         };
         let o = contact_force_with(
             p,
@@ -280,14 +307,15 @@ impl Ctx<'_> {
                 v_rel,
             },
             &mut hist,
+            &mut seed,
             self.dt,
         );
         // (A slot out of contact always holds a zero spring, so skipping the store in the
-        // set-up evaluation keeps new contacts at zero.)
+        // set-up evaluation keeps new contacts at zero. The seed is only a start.)
         if self.update {
             slot.hist = hist;
         }
-        slot.touch = true;
+        slot.seed = seed;
         let f = o.force;
         let mut ti = (-n * cri).cross(&f);
         let mut tj = (n * crj).cross(&(-f));
@@ -395,6 +423,7 @@ impl Ctx<'_> {
             let (p, pd) = &self.wall_pair[mi * self.n_mat + self.smat[i] as usize];
             let cr = r - 0.5 * delta;
             let v_rel = s.vel + s.omega.cross(&(-n * cr)) - self.meshes[mi].velocity_at(&q);
+            let mut cold = f32::INFINITY;
             let mut hist = if slots[k].touch {
                 slots[k].hist
             } else {
@@ -411,6 +440,8 @@ impl Ctx<'_> {
                     v_rel,
                 },
                 &mut hist,
+                // Walls carry no cohesion: no radius solve to start.
+                &mut cold,
                 self.dt,
             );
             if self.update {
@@ -726,7 +757,7 @@ impl World {
                         b.omega = b.omega_from_angmom();
                         b.pos += b.vel * dt;
                         if let Some(l) = per {
-                            b.pos.x -= l * (b.pos.x / l).floor();
+                            b.pos.x = wrap(b.pos.x, l);
                         }
                         // A single sphere's orientation never enters a force: skip it.
                         let w = b.omega * dt;
@@ -739,7 +770,7 @@ impl World {
                         if n == 1 {
                             let mut pos = b.pos;
                             if let Some(l) = per {
-                                pos.x -= l * (pos.x / l).floor();
+                                pos.x = wrap(pos.x, l);
                             }
                             sp[0] = SphereDyn {
                                 pos,
@@ -752,7 +783,7 @@ impl World {
                                 let off = b.q.transform_vector(&local[s0 + k + m]);
                                 let mut pos = b.pos + off;
                                 if let Some(l) = per {
-                                    pos.x -= l * (pos.x / l).floor();
+                                    pos.x = wrap(pos.x, l);
                                 }
                                 *s = SphereDyn {
                                     pos,
@@ -1120,7 +1151,7 @@ impl World {
         let mut out = Vec::new();
         for i in 0..s.pstart.len().saturating_sub(1) {
             for p in &s.pslots[s.pstart[i] as usize..s.pstart[i + 1] as usize] {
-                if p.touch {
+                if p.touch() {
                     out.push(PairContact {
                         i: i as u32,
                         j: p.j,
@@ -1160,7 +1191,7 @@ impl World {
 
     /// Number of sphere–sphere contacts.
     pub fn n_contacts(&self) -> usize {
-        self.scratch.pslots.iter().filter(|p| p.touch).count()
+        self.scratch.pslots.iter().filter(|p| p.touch()).count()
     }
 
     /// Installs contact histories (e.g. from a snapshot); they are matched to the neighbour
@@ -1207,7 +1238,7 @@ impl World {
             .iter()
             .map(|c| PairSlot {
                 j: c.j,
-                touch: true,
+                seed: f32::INFINITY,
                 hist: c.hist,
             })
             .collect();
