@@ -779,8 +779,11 @@ impl World {
                                 off: V3::zeros(),
                             };
                         } else {
+                            // One matrix per body: a mat-vec per sphere is half the
+                            // flops of a quaternion rotation.
+                            let rm = b.q.to_rotation_matrix();
                             for (m, s) in sp.iter_mut().enumerate() {
-                                let off = b.q.transform_vector(&local[s0 + k + m]);
+                                let off = rm * local[s0 + k + m];
                                 let mut pos = b.pos + off;
                                 if let Some(l) = per {
                                     pos.x = wrap(pos.x, l);
