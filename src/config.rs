@@ -64,6 +64,36 @@ pub struct HmiSection {
     /// Address and port to serve the panel on, e.g. "0.0.0.0:8080" (port 0: any free port,
     /// printed at start).
     pub listen: std::net::SocketAddr,
+    /// A file holding the access token that the panel's commands must carry (relative to
+    /// the station file; at least 16 characters, surrounding whitespace ignored). Without
+    /// it anyone who reaches the port can reset, pause and jog.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub token_file: Option<PathBuf>,
+}
+
+/// The shortest access token accepted (a token is meant to be generated, e.g. with
+/// `openssl rand -hex 16`, not typed).
+pub const MIN_TOKEN_LEN: usize = 16;
+
+/// The panel's access token from `hmi.token_file`.
+fn read_token(path: &Path) -> Result<String, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("cannot read {}: {e}", path.display()))?;
+    let t = text.trim();
+    if t.len() < MIN_TOKEN_LEN {
+        return Err(format!(
+            "{} holds a token of {} characters; at least {MIN_TOKEN_LEN} are needed",
+            path.display(),
+            t.len()
+        ));
+    }
+    if let Some(c) = t.chars().find(|c| c.is_whitespace() || c.is_control()) {
+        return Err(format!(
+            "{}: the token contains {c:?}; it must be one word of printable characters",
+            path.display()
+        ));
+    }
+    Ok(t.to_string())
 }
 
 /// The whole file.
@@ -142,6 +172,8 @@ pub struct Loaded {
     pub rates: rates::RateTable,
     /// The resolved state directory.
     pub state_dir: PathBuf,
+    /// The panel's access token, read from `hmi.token_file`.
+    pub hmi_token: Option<String>,
 }
 
 impl Loaded {
@@ -295,11 +327,25 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     if s.state_dir.trim().is_empty() {
         issues.push(ConfigIssue::at("station.state_dir", "must not be empty"));
     }
+    let hmi_token = match config.hmi.as_ref().and_then(|h| h.token_file.as_ref()) {
+        Some(f) => {
+            let path = base.map(|b| b.join(f)).unwrap_or_else(|| f.clone());
+            match read_token(&path) {
+                Ok(t) => Some(t),
+                Err(e) => {
+                    issues.push(ConfigIssue::at("hmi.token_file", e));
+                    None
+                }
+            }
+        }
+        None => None,
+    };
     let draft = Loaded {
         config: config.clone(),
         origin: origin.to_string(),
         rates: rates.clone().unwrap_or_default(),
         state_dir: PathBuf::new(),
+        hmi_token: None,
     };
     issues.extend(draft.program().validate(rates.as_ref()));
     // The plant's and the ledger's messages start with their dotted field.
@@ -366,6 +412,7 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         origin: origin.to_string(),
         rates: rates.unwrap_or_default(),
         state_dir,
+        hmi_token,
     })
 }
 

@@ -364,6 +364,7 @@ pub async fn run(
                         path: ledger_path.clone(),
                     }) as Arc<dyn hmi_api::Reports>
                 }),
+                token: loaded.hmi_token.clone(),
             };
             let token = hmi_token.clone();
             tracing::info!(url = %url, "hmi listening");

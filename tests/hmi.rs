@@ -517,6 +517,128 @@ async fn panel_in_chromium() {
 }
 
 #[test]
+fn a_panel_with_a_token_acts_only_for_a_page_opened_with_it() {
+    one_at_a_time(panel_with_a_token());
+}
+
+async fn panel_with_a_token() {
+    // The station file names a token file beside it; no animals come.
+    const TOKEN: &str = "c0ffee0ddba11f00d5eed5";
+    let state = tempfile::tempdir().unwrap();
+    std::fs::write(state.path().join("panel.token"), format!("{TOKEN}\n")).unwrap();
+    let cfg = state.path().join("panel.toml");
+    let file = include_str!("../config/sim.toml")
+        .replace("first_arrival_s = 2.0", "first_arrival_s = 1e9")
+        + "\n[hmi]\nlisten = \"127.0.0.1:0\"\ntoken_file = \"panel.token\"\n";
+    std::fs::write(&cfg, file).unwrap();
+    let st = Station::start(&["--config", cfg.to_str().unwrap()], state);
+    // Over HTTP: the daemon took the file's token.
+    let post = |auth: Option<String>| {
+        let url = format!("{}/api/command", st.url);
+        async move {
+            tokio::task::spawn_blocking(move || {
+                let mut r = agent().post(&url);
+                if let Some(a) = auth {
+                    r = r.header("Authorization", &a);
+                }
+                r.send_json(json!({"command": "reset"}))
+                    .unwrap()
+                    .status()
+                    .as_u16()
+            })
+            .await
+            .unwrap()
+        }
+    };
+    assert_eq!(post(None).await, 401);
+    assert_eq!(post(Some(format!("Bearer {TOKEN}"))).await, 202);
+
+    let (_b, c) = browser().await;
+    // Opened without the token: the page reads, but Pause is refused and says why.
+    c.goto(&format!("{}/", st.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    click(&c, "btn-pause").await;
+    wait_text(&c, "msg", 5.0, |t| t.contains("access token")).await;
+    assert_eq!(status_in(&st).await["inhibited"], false);
+    assert_eq!(text(&c, "btn-pause").await, "Pause feeding");
+    // The token added to the open page's address: it acts, and the token leaves the
+    // address bar.
+    c.goto(&format!("{}/#token={TOKEN}", st.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let shown = c.current_url().await.unwrap();
+    assert!(
+        !shown.as_str().contains(TOKEN),
+        "the address still shows the token: {shown}"
+    );
+    click(&c, "btn-pause").await;
+    wait_text(&c, "btn-pause", 5.0, |t| t == "Resume feeding").await;
+    assert_eq!(status_in(&st).await["inhibited"], true);
+    // The browser keeps it: a plain reload still acts.
+    c.goto(&format!("{}/", st.url)).await.unwrap();
+    wait_text(&c, "btn-pause", 10.0, |t| t == "Resume feeding").await;
+    click(&c, "btn-pause").await;
+    wait_text(&c, "btn-pause", 5.0, |t| t == "Pause feeding").await;
+    assert_eq!(status_in(&st).await["inhibited"], false);
+    c.close().await.unwrap();
+    // A fresh browser started on the token's address, as a kiosk is.
+    let (_b2, k) = browser().await;
+    k.goto(&format!("{}/#token={TOKEN}", st.url)).await.unwrap();
+    wait_text(&k, "link", 10.0, |t| t == "connected").await;
+    let shown = k.current_url().await.unwrap();
+    assert!(
+        !shown.as_str().contains(TOKEN),
+        "the address still shows the token: {shown}"
+    );
+    click(&k, "btn-pause").await;
+    wait_text(&k, "btn-pause", 5.0, |t| t == "Resume feeding").await;
+    assert_eq!(status_in(&st).await["inhibited"], true);
+    k.close().await.unwrap();
+}
+
+#[test]
+fn a_bad_panel_token_file_is_refused_with_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("panel.toml");
+    let text = format!(
+        "{}\n[hmi]\nlisten = \"127.0.0.1:0\"\ntoken_file = \"panel.token\"\n",
+        include_str!("../config/sim.toml")
+    );
+    let line = text.lines().count();
+    std::fs::write(&path, &text).unwrap();
+    let check = || {
+        let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+            .args(["check", "--config", path.to_str().unwrap()])
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).to_string(),
+        )
+    };
+    // Missing, too short, two words: each refused at the key, saying what is wrong.
+    for (content, says) in [
+        (None, "cannot read"),
+        (Some("short\n"), "at least 16"),
+        (Some("0123456789abcdef 0123456789abcdef\n"), "one word"),
+    ] {
+        if let Some(t) = content {
+            std::fs::write(dir.path().join("panel.token"), t).unwrap();
+        }
+        let (ok, err) = check();
+        assert!(!ok, "{content:?} passed the check");
+        assert!(
+            err.contains(&format!("panel.toml:{line}:"))
+                && err.contains("hmi.token_file")
+                && err.contains(says),
+            "{content:?}: {err}"
+        );
+    }
+    std::fs::write(dir.path().join("panel.token"), "0123456789abcdef\n").unwrap();
+    let (ok, err) = check();
+    assert!(ok, "{err}");
+}
+
+#[test]
 fn the_page_shows_a_lost_station_and_follows_its_restart() {
     one_at_a_time(lost_and_restarted_station());
 }

@@ -21,13 +21,20 @@
 //!   ([`plc::program::COMMAND_JOG_LEASE_MS`]); the page renews it while a jog button is
 //!   held. `shutdown` is refused (403): the service manager stops the controller.
 //!
+//! **Access token.** With [`Hmi::token`] set, a command needs the header
+//! `Authorization: Bearer TOKEN` (401 otherwise, nothing queued); the reads stay open, so a
+//! display elsewhere on the station's network can watch without being able to act. The
+//! page takes the token from its address once (`http://HOST:PORT/#token=TOKEN`, the form
+//! a kiosk browser is started with), keeps it in the browser's local storage and removes
+//! it from the address bar. The comparison takes the same time wherever the tokens differ.
+//!
 //! Bad requests get a 4xx answer whose `error` says what was wrong and where.
 //! [`serve`] takes its shutdown future like mini-redis's `run`; tests bind port 0.
 
 use axum::Json;
 use axum::extract::rejection::{JsonRejection, QueryRejection};
 use axum::extract::{Query, State};
-use axum::http::{StatusCode, header};
+use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use plc::events::{Alarm, Event};
@@ -133,6 +140,9 @@ pub struct Hmi {
     pub events: EventLog,
     /// The ledger's reports (`None`: the station keeps none).
     pub reports: Option<Arc<dyn Reports>>,
+    /// The access token that commands must carry (`None`: commands are open to whoever
+    /// reaches the port).
+    pub token: Option<String>,
 }
 
 /// One raised alarm as the panel shows it.
@@ -187,7 +197,14 @@ impl IntoResponse for ApiError {
         struct Body {
             error: String,
         }
-        (self.0, Json(Body { error: self.1 })).into_response()
+        let mut r = (self.0, Json(Body { error: self.1 })).into_response();
+        if self.0 == StatusCode::UNAUTHORIZED {
+            r.headers_mut().insert(
+                header::WWW_AUTHENTICATE,
+                header::HeaderValue::from_static("Bearer"),
+            );
+        }
+        r
     }
 }
 
@@ -290,10 +307,42 @@ async fn intake(State(hmi): State<Arc<Hmi>>) -> Result<Json<IntakeView>, ApiErro
     Ok(Json(IntakeView { rows }))
 }
 
+/// Refuses a command without the panel's token (when it has one).
+fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
+    let Some(want) = hmi.token.as_deref() else {
+        return Ok(());
+    };
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "));
+    let ok = given.is_some_and(|g| {
+        use subtle::ConstantTimeEq;
+        bool::from(g.as_bytes().ct_eq(want.as_bytes()))
+    });
+    if ok {
+        return Ok(());
+    }
+    Err(ApiError(
+        StatusCode::UNAUTHORIZED,
+        match given {
+            None => "this panel's commands need its access token (header \
+                     `Authorization: Bearer TOKEN`; open the page as /#token=TOKEN)"
+                .into(),
+            Some(_) => "wrong access token: command not queued".into(),
+        },
+    ))
+}
+
 async fn command(
     State(hmi): State<Arc<Hmi>>,
+    headers: HeaderMap,
     body: Result<Json<Command>, JsonRejection>,
 ) -> Result<(StatusCode, Json<Accepted>), ApiError> {
+    if let Err(e) = authorise(&hmi, &headers) {
+        tracing::warn!(error = %e.1, "hmi command refused");
+        return Err(e);
+    }
     let Json(c) = body.map_err(|e| {
         let code = match e {
             JsonRejection::MissingJsonContentType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,

@@ -26,6 +26,10 @@ impl Server {
     }
 
     fn with_reports(reports: Option<Arc<dyn Reports>>) -> Server {
+        Server::with(reports, None)
+    }
+
+    fn with(reports: Option<Arc<dyn Reports>>, token: Option<&str>) -> Server {
         let (cmd_tx, commands) = mpsc::channel();
         let (status, status_rx) = tokio::sync::watch::channel(Status::default());
         let events = EventLog::default();
@@ -35,6 +39,7 @@ impl Server {
             commands: cmd_tx,
             events: events.clone(),
             reports,
+            token: token.map(str::to_string),
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let (addr_tx, addr_rx) = mpsc::channel();
@@ -73,13 +78,25 @@ impl Server {
     }
 
     fn post(&self, body: &str) -> (u16, Value) {
-        let mut r = agent()
+        self.post_with(body, None).0
+    }
+
+    /// POSTs a command with an `Authorization` header if given; also returns the
+    /// `WWW-Authenticate` header of the answer.
+    fn post_with(&self, body: &str, auth: Option<&str>) -> ((u16, Value), Option<String>) {
+        let mut req = agent()
             .post(&self.url("/api/command"))
-            .header("Content-Type", "application/json")
-            .send(body)
-            .unwrap();
+            .header("Content-Type", "application/json");
+        if let Some(a) = auth {
+            req = req.header("Authorization", a);
+        }
+        let mut r = req.send(body).unwrap();
         let status = r.status().as_u16();
-        (status, r.body_mut().read_json().unwrap())
+        let challenge = r
+            .headers()
+            .get("www-authenticate")
+            .map(|v| v.to_str().unwrap().to_string());
+        ((status, r.body_mut().read_json().unwrap()), challenge)
     }
 
     /// The command the server queued, if any within a short wait.
@@ -314,4 +331,43 @@ fn intake_comes_from_the_station_reports_and_says_when_there_are_none() {
     let (code, body) = s.get("/api/intake");
     assert_eq!(code, 500);
     assert!(body.contains("intake report: ledger.db: locked"), "{body}");
+}
+
+#[test]
+fn a_panel_with_a_token_queues_only_commands_that_carry_it() {
+    const TOKEN: &str = "0123456789abcdef0123";
+    let s = Server::with(None, Some(TOKEN));
+    let reset = r#"{"command": "reset"}"#;
+    // Without the header, with another scheme, with a wrong or truncated token: 401 with
+    // a challenge and a message, and nothing queued.
+    for auth in [
+        None,
+        Some(format!("Basic {TOKEN}")),
+        Some("Bearer 0123456789abcdef0124".to_string()),
+        Some(format!("Bearer {}", &TOKEN[..TOKEN.len() - 1])),
+        Some(format!("Bearer {TOKEN}x")),
+    ] {
+        let ((code, body), challenge) = s.post_with(reset, auth.as_deref());
+        assert_eq!(code, 401, "{auth:?}: {body}");
+        assert_eq!(challenge.as_deref(), Some("Bearer"), "{auth:?}");
+        let msg = body["error"].as_str().unwrap();
+        assert!(msg.contains("token"), "{auth:?}: {msg}");
+        assert_eq!(s.queued(), None, "{auth:?} queued a command");
+    }
+    // The token is checked before the body: a bad body without it is still a 401.
+    assert_eq!(s.post_with("{not json", None).0.0, 401);
+    // With it: queued, and the body's own checks still apply.
+    let ((code, body), _) = s.post_with(reset, Some(&format!("Bearer {TOKEN}")));
+    assert_eq!(code, 202, "{body}");
+    assert_eq!(s.queued(), Some(Command::Reset));
+    let ((code, _), _) = s.post_with(
+        r#"{"command": "shutdown"}"#,
+        Some(&format!("Bearer {TOKEN}")),
+    );
+    assert_eq!(code, 403);
+    assert_eq!(s.queued(), None);
+    // Reads need no token.
+    assert_eq!(s.get("/api/status").0, 200);
+    assert_eq!(s.get("/api/events").0, 200);
+    assert_eq!(s.get("/").0, 200);
 }
