@@ -7,7 +7,10 @@
 #   bench/dem/ab.sh OLD_BIN NEW_BIN [CASES] [SEEDS]
 # CASES: space-separated CLASS:BAFFLE_MM (default "C:30 B:28 A:28"); SEEDS default "1 2 3".
 # Each run is the cheap case (120 g in the default slice, bin 80 mm wide, 0.3 s of flow
-# after the fill and settle), uncached, on one thread.
+# after the fill and settle), uncached, on one thread. The case `wedge` instead times 1,000
+# discharge steps of the LIGGGHTS comparison case from its settled bed (cached by the first
+# run; 60,000 settling steps) and compares sphere-steps per second, new/old, once per
+# "seed" (the seed is only a repeat count there: the bed is the same).
 set -euo pipefail
 OLD=$1
 NEW=$2
@@ -18,7 +21,23 @@ run() {
     --fill-g 120 --width-mm 80 --max-flow-s 0.3 --no-cache --progress-s 0 2>&1 >/dev/null \
     | tail -1 | awk '{print $1 + $2}'
 }
+wedge() {
+  "$1" bench --case wedge --threads 1 --steps 1000 --settle-steps 60000 --json \
+    | python3 -c 'import json,sys; print(json.load(sys.stdin)["sphere_steps_per_s"])'
+}
 for c in $CASES; do
+  if [ "$c" = wedge ]; then
+    ratios=()
+    for s in $SEEDS; do
+      a=$(wedge "$OLD")
+      b=$(wedge "$NEW")
+      r=$(python3 -c "print('%.3f' % ($b / $a))")
+      ratios+=("$r")
+      echo "wedge run $s: old $a  new $b sphere-steps/s  new/old $r   ($(uptime | sed 's/.*load/load/'))"
+    done
+    python3 -c "import statistics,sys; print('wedge: median new/old %.3f over %d runs' % (statistics.median(map(float, sys.argv[1:])), len(sys.argv) - 1))" "${ratios[@]}"
+    continue
+  fi
   cls=${c%%:*}
   mm=${c##*:}
   ratios=()
