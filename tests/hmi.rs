@@ -232,22 +232,28 @@ fn a_panel_address_that_cannot_be_served_stops_the_start() {
     assert!(!dir.path().join("ledger.db").exists());
 }
 
-#[test]
-fn a_bad_panel_address_in_the_file_is_refused_with_line_and_field() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("panel.toml");
-    let text = format!(
-        "{}\n[hmi]\nlisten = \"panel:80\"\n",
-        include_str!("../config/sim.toml")
-    );
-    let line = text.lines().count();
+/// `feedstation check` on the simulated default with `[hmi]` given as `section` (in
+/// `dir/panel.toml`): the file's last line (the section's last key), success, stderr.
+fn check_panel_section(dir: &std::path::Path, section: &str) -> (usize, bool, String) {
+    let path = dir.join("panel.toml");
+    let text = format!("{}\n[hmi]\n{section}", include_str!("../config/sim.toml"));
     std::fs::write(&path, &text).unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
         .args(["check", "--config", path.to_str().unwrap()])
         .output()
         .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    (
+        text.lines().count(),
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
+#[test]
+fn a_bad_panel_address_in_the_file_is_refused_with_line_and_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let (line, ok, err) = check_panel_section(dir.path(), "listen = \"panel:80\"\n");
+    assert!(!ok);
     assert!(
         err.contains(&format!("panel.toml:{line}:")) && err.contains("hmi.listen"),
         "{err}"
@@ -563,16 +569,7 @@ async fn panel_with_a_token() {
     assert_eq!(text(&c, "btn-pause").await, "Pause feeding");
     // The token added to the open page's address: it acts, and the token leaves the
     // address bar.
-    c.goto(&format!("{}/#token={TOKEN}", st.url)).await.unwrap();
-    wait_text(&c, "link", 10.0, |t| t == "connected").await;
-    let shown = c.current_url().await.unwrap();
-    assert!(
-        !shown.as_str().contains(TOKEN),
-        "the address still shows the token: {shown}"
-    );
-    click(&c, "btn-pause").await;
-    wait_text(&c, "btn-pause", 5.0, |t| t == "Resume feeding").await;
-    assert_eq!(status_in(&st).await["inhibited"], true);
+    open_with_token_and_pause(&c, &st, TOKEN).await;
     // The browser keeps it: a plain reload still acts.
     c.goto(&format!("{}/", st.url)).await.unwrap();
     wait_text(&c, "btn-pause", 10.0, |t| t == "Resume feeding").await;
@@ -582,39 +579,29 @@ async fn panel_with_a_token() {
     c.close().await.unwrap();
     // A fresh browser started on the token's address, as a kiosk is.
     let (_b2, k) = browser().await;
-    k.goto(&format!("{}/#token={TOKEN}", st.url)).await.unwrap();
-    wait_text(&k, "link", 10.0, |t| t == "connected").await;
-    let shown = k.current_url().await.unwrap();
+    open_with_token_and_pause(&k, &st, TOKEN).await;
+    k.close().await.unwrap();
+}
+
+/// Opens the page with `token` in its address, checks that the token left the address
+/// bar, and pauses feeding from the page.
+async fn open_with_token_and_pause(c: &Client, st: &Station, token: &str) {
+    c.goto(&format!("{}/#token={token}", st.url)).await.unwrap();
+    wait_text(c, "link", 10.0, |t| t == "connected").await;
+    let shown = c.current_url().await.unwrap();
     assert!(
-        !shown.as_str().contains(TOKEN),
+        !shown.as_str().contains(token),
         "the address still shows the token: {shown}"
     );
-    click(&k, "btn-pause").await;
-    wait_text(&k, "btn-pause", 5.0, |t| t == "Resume feeding").await;
-    assert_eq!(status_in(&st).await["inhibited"], true);
-    k.close().await.unwrap();
+    click(c, "btn-pause").await;
+    wait_text(c, "btn-pause", 5.0, |t| t == "Resume feeding").await;
+    assert_eq!(status_in(st).await["inhibited"], true);
 }
 
 #[test]
 fn a_bad_panel_token_file_is_refused_with_line_and_field() {
     let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("panel.toml");
-    let text = format!(
-        "{}\n[hmi]\nlisten = \"127.0.0.1:0\"\ntoken_file = \"panel.token\"\n",
-        include_str!("../config/sim.toml")
-    );
-    let line = text.lines().count();
-    std::fs::write(&path, &text).unwrap();
-    let check = || {
-        let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
-            .args(["check", "--config", path.to_str().unwrap()])
-            .output()
-            .unwrap();
-        (
-            out.status.success(),
-            String::from_utf8_lossy(&out.stderr).to_string(),
-        )
-    };
+    let section = "listen = \"127.0.0.1:0\"\ntoken_file = \"panel.token\"\n";
     // Missing, too short, two words: each refused at the key, saying what is wrong.
     for (content, says) in [
         (None, "cannot read"),
@@ -624,7 +611,7 @@ fn a_bad_panel_token_file_is_refused_with_line_and_field() {
         if let Some(t) = content {
             std::fs::write(dir.path().join("panel.token"), t).unwrap();
         }
-        let (ok, err) = check();
+        let (line, ok, err) = check_panel_section(dir.path(), section);
         assert!(!ok, "{content:?} passed the check");
         assert!(
             err.contains(&format!("panel.toml:{line}:"))
@@ -634,7 +621,7 @@ fn a_bad_panel_token_file_is_refused_with_line_and_field() {
         );
     }
     std::fs::write(dir.path().join("panel.token"), "0123456789abcdef\n").unwrap();
-    let (ok, err) = check();
+    let (_, ok, err) = check_panel_section(dir.path(), section);
     assert!(ok, "{err}");
 }
 
