@@ -1,7 +1,10 @@
 //! Saving and restoring body states (positions, orientations, velocities) and contact
 //! histories (tangential springs), so that a filled and settled bed can be reused between
 //! runs (the benchmark's set-up cache): a restored run continues exactly as the run that
-//! wrote the snapshot would after its own `prepare`.
+//! wrote the snapshot would after its own `prepare`. (Bit for bit without cohesion. A
+//! cohesive contact's JKR radius solve starts from the root of its step before, which a
+//! snapshot does not keep: restored, its first solve starts cold, and the run agrees with
+//! the continuous one to the solve's tolerance, 1e-12 of `√a`, not to the bit.)
 
 use crate::contact::History;
 use crate::world::{PairContact, WallContact, World};
