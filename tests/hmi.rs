@@ -265,13 +265,20 @@ fn a_bad_panel_address_in_the_file_is_refused_with_line_and_field() {
 /// chromedriver on a free port, and a headless chromium session on it.
 struct Browser {
     driver: Child,
-    _profile: tempfile::TempDir,
+    profile: tempfile::TempDir,
 }
 
 impl Drop for Browser {
     fn drop(&mut self) {
         let _ = self.driver.kill();
         let _ = self.driver.wait();
+        // A test that fails before closing its session leaves chromium running once its
+        // driver is gone: end the processes of this session's own profile.
+        let _ = Command::new("pkill")
+            .args(["-f", "--"])
+            .arg(format!("--user-data-dir={}", self.profile.path().display()))
+            .stderr(Stdio::null())
+            .status();
     }
 }
 
@@ -288,10 +295,7 @@ async fn browser() -> (Browser, Client) {
         .spawn()
         .expect("chromedriver not found: install Debian's chromium and chromium-driver");
     let profile = tempfile::tempdir().unwrap();
-    let b = Browser {
-        driver,
-        _profile: profile,
-    };
+    let b = Browser { driver, profile };
     let caps = json!({
         "goog:chromeOptions": {
             "binary": "/usr/bin/chromium",
@@ -301,7 +305,7 @@ async fn browser() -> (Browser, Client) {
                 "--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
                 "--disable-quic", "--no-first-run", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--window-size=800,1000",
-                format!("--user-data-dir={}", b._profile.path().display()),
+                format!("--user-data-dir={}", b.profile.path().display()),
             ],
         }
     });
