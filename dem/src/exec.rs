@@ -231,7 +231,11 @@ impl Exec {
                         .into_iter()
                         .map(|j| {
                             let key = if timed {
-                                let k = (cum / tot * SHARES as f64) as usize;
+                                // A block goes to the thread that holds its midpoint: the
+                                // split is then off by at most half a block (by its start,
+                                // the first thread took every straddling block whole; on
+                                // the wedge its share ran 30 % above the other's).
+                                let k = ((cum + 0.5 * times[j.0]) / tot * SHARES as f64) as usize;
                                 cum += times[j.0];
                                 k
                             } else {
