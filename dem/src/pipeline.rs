@@ -24,10 +24,10 @@
 //!
 //! **Determinism.** Every parallel loop goes through [`crate::exec::Exec`], whose work split
 //! depends only on the data. The force sums use a partition of the spheres into blocks chosen
-//! at each neighbour build so that the pairs of block b only reach into blocks b, b + 1 and
-//! b + 2; the blocks b ≡ 0 (mod 3) run first (in parallel, each writing only its own three
-//! blocks), then b ≡ 1, then b ≡ 2. Every sphere's force is therefore summed in one fixed order whatever the thread
-//! count, and serial and parallel runs agree bit for bit.
+//! at each neighbour build so that the pairs of block b only reach into blocks b .. b + 3;
+//! the blocks b ≡ 0 (mod 4) run first (in parallel, each writing only its own four
+//! blocks), then b ≡ 1, 2 and 3. Every sphere's force is therefore summed in one fixed
+//! order whatever the thread count, and serial and parallel runs agree bit for bit.
 
 use crate::contact::{
     ClumpContacts, ContactInput, Derived, History, PairParams, RollingArm, RollingModel,
@@ -71,10 +71,12 @@ struct PassOut {
 }
 
 /// Phases of the block loop of the force sums: block b writes blocks b .. b + PHASES − 1, and
-/// the blocks of one phase (b mod PHASES) run in parallel. Three phases give blocks of about
-/// half the partner span (better balance than two, for one more barrier per step). Fixed:
-/// the summation order depends on it, never on the thread count.
-const PHASES: usize = 3;
+/// the blocks of one phase (b mod PHASES) run in parallel. Four phases give blocks of about
+/// a third of the partner span: on the wedge (session 19) the blocks at the bed's wide top
+/// had carried 17 % and 27 % of a phase with three, and two threads could not share them
+/// out (speed-up 1.74 with three phases, 1.85 with four, 1.82 with five, medians of four
+/// alternations). Fixed: the summation order depends on it, never on the thread count.
+const PHASES: usize = 4;
 
 /// Bodies per work item of the body loops (fixed: does not depend on the thread count).
 const BODY_CHUNK: usize = 512;
