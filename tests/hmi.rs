@@ -86,11 +86,7 @@ impl Station {
     }
 
     fn command(&self, c: Value) {
-        let r = agent()
-            .post(&format!("{}/api/command", self.url))
-            .send_json(&c)
-            .unwrap();
-        assert_eq!(r.status().as_u16(), 202, "{c}");
+        assert_eq!(post_command(&self.url, &c, None), 202, "{c}");
     }
 
     /// Waits up to `secs` for `cond` on the status.
@@ -125,6 +121,16 @@ impl Drop for Station {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// POSTs command `c` to the panel at `url` (with an `Authorization` header if given);
+/// the HTTP status.
+fn post_command(url: &str, c: &Value, auth: Option<&str>) -> u16 {
+    let mut r = agent().post(&format!("{url}/api/command"));
+    if let Some(a) = auth {
+        r = r.header("Authorization", a);
+    }
+    r.send_json(c).unwrap().status().as_u16()
 }
 
 /// The JSON answer of a GET.
@@ -544,17 +550,10 @@ async fn panel_with_a_token() {
     let st = Station::start(&["--config", cfg.to_str().unwrap()], state);
     // Over HTTP: the daemon took the file's token.
     let post = |auth: Option<String>| {
-        let url = format!("{}/api/command", st.url);
+        let url = st.url.clone();
         async move {
             tokio::task::spawn_blocking(move || {
-                let mut r = agent().post(&url);
-                if let Some(a) = auth {
-                    r = r.header("Authorization", &a);
-                }
-                r.send_json(json!({"command": "reset"}))
-                    .unwrap()
-                    .status()
-                    .as_u16()
+                post_command(&url, &json!({"command": "reset"}), auth.as_deref())
             })
             .await
             .unwrap()
