@@ -316,6 +316,11 @@ pub struct CaseArgs {
     /// Metres per STL unit (default 0.001: the file is in millimetres).
     #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
     pub stl_scale: f64,
+    /// Close the slice with flat steel end walls instead of the periodic boundary (with
+    /// --slice-mm 500: the paper's whole 500 mm bin; a shorter walled slice measures what
+    /// the trough's two ends take from the rate).
+    #[arg(long = "end-walls")]
+    pub end_walls: bool,
 }
 
 /// `v` itself, or an error naming `--name` when it is not a positive number.
@@ -428,6 +433,9 @@ impl CaseArgs {
             add("bin-stl", Some(p.display().to_string()));
             add("stl-scale", Some(self.stl_scale.to_string()));
         }
+        if self.end_walls {
+            f += " --end-walls";
+        }
         f
     }
 
@@ -501,6 +509,9 @@ impl CaseArgs {
         }
         if let Some(f) = &self.bin_stl {
             c.bin_stl = Some(BinStl::from_file(f, self.stl_scale)?);
+        }
+        if self.end_walls {
+            c.end_walls = true;
         }
         Ok(())
     }

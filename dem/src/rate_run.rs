@@ -388,6 +388,9 @@ fn model_text(t: &HopperCase) -> String {
     if t.clump_contacts == crate::contact::ClumpContacts::Shared {
         s += "; the sphere contacts between two pellets share one contact's force";
     }
+    if t.end_walls {
+        s += "; the slice closed by steel end walls (not periodic)";
+    }
     s
 }
 

@@ -381,6 +381,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "0",
         "--clump-contacts",
         "shared",
+        "--end-walls",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -394,7 +395,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --end-walls"
+    );
+    assert!(t.end_walls);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"end_walls\":true")
     );
     assert_eq!(t.clump_contacts, dem::contact::ClumpContacts::Shared);
     assert!(
@@ -454,6 +461,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "rolling_arm",
         "baffle_sliding_scale",
         "clump_contacts",
+        "end_walls",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }

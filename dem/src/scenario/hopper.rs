@@ -115,6 +115,14 @@ pub struct HopperCase {
     /// serialization when `None`, so cases without it keep their inputs hash.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub bin_stl: Option<BinStl>,
+    /// Close the slice with flat steel end walls at x = 0 and x = `slice` instead of the
+    /// periodic boundary: the paper's bin is a 500 mm box, so a slice of 500 mm with end walls
+    /// is the whole trough, and a shorter walled slice measures what the two end walls take
+    /// from the rate (a walled slice of length s carries s/500 of that loss into the trough's
+    /// figure if the walls' zones do not overlap; docs/dem.md). Left out of the
+    /// serialization when false, so periodic cases keep their inputs hash.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub end_walls: bool,
 }
 
 /// How the lattice fill orients the pellets before they fall into the bin.
@@ -547,6 +555,7 @@ impl HopperCase {
             sliding_scale: [1.0, 1.0],
             baffle_sliding_scale: 1.0,
             bin_stl: None,
+            end_walls: false,
         }
     }
 
@@ -703,7 +712,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         V3::new(0.0, y_back - 0.01, z_low),
         V3::new(case.slice, y_front + 0.04, top + 0.4),
     );
-    cfg.periodic_x = Some(case.slice);
+    cfg.periodic_x = (!case.end_walls).then_some(case.slice);
     cfg.kill_z = -0.05;
     cfg.rolling = case.rolling;
     cfg.rolling_arm = case.rolling_arm;
@@ -744,6 +753,12 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     let mut pw_baffle = pw;
     pw_baffle.friction *= case.baffle_sliding_scale;
     let bi = w.add_mesh(baffle, vec![pw_baffle]);
+    if case.end_walls {
+        // From behind the bin's back to past the gate, and from below the gate floor to
+        // above the fill's top: a pellet in the bin cannot get round them.
+        let (y0, y1, z0, z1) = (y_back - 0.01, y_front + 0.04, z_low, top + 0.4);
+        w.add_mesh(end_walls(case.slice, y0, y1, z0, z1), vec![pw]);
+    }
     let mut rng = Rng::new(case.seed);
     let spheres = case.rod.for_class(class);
     if case.fill == FillOrientation::Random {
@@ -761,6 +776,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
             z_max: top + 0.38,
             gap: 0.05 * d_max,
             r_max: d_max / 2.0,
+            end_walls: case.end_walls,
         };
         for (c, pos, q) in random_fill(&region, pellets, &mut rng, |r| draw_rod(class, r, spheres))?
         {
@@ -817,8 +833,35 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     Ok((w, bi, geo))
 }
 
+/// The two flat end walls of a walled slice, x = 0 (normal +x) and x = `slice` (normal −x),
+/// over y ∈ [y0, y1] and z ∈ [z0, z1].
+fn end_walls(slice: f64, y0: f64, y1: f64, z0: f64, z1: f64) -> Mesh {
+    let p = V3::new;
+    let mut tris = Mesh::quad(
+        "end x0",
+        p(0.0, y0, z0),
+        p(0.0, y1, z0),
+        p(0.0, y1, z1),
+        p(0.0, y0, z1),
+    )
+    .tris;
+    tris.extend(
+        Mesh::quad(
+            "end x1",
+            p(slice, y0, z0),
+            p(slice, y0, z1),
+            p(slice, y1, z1),
+            p(slice, y1, z0),
+        )
+        .tris,
+    );
+    Mesh::new("ends", tris)
+}
+
 /// Where [`FillOrientation::Random`] may put pellets: the stock bin between its back wall
-/// and the gate plane, above the floor, one slice long (periodic), below `z_max`.
+/// and the gate plane, above the floor, one slice long (periodic, or between end walls),
+/// below `z_max`. The overlap test wraps x across the slice either way: between end walls
+/// that only keeps pellets at the two ends further apart than they need be.
 struct FillRegion<'a> {
     slice: f64,
     y_back: f64,
@@ -828,6 +871,8 @@ struct FillRegion<'a> {
     gap: f64,
     /// Largest sphere radius of the class (sizes the overlap grid), m.
     r_max: f64,
+    /// The slice is closed by end walls at x = 0 and x = `slice` (else periodic).
+    end_walls: bool,
 }
 
 impl FillRegion<'_> {
@@ -838,6 +883,8 @@ impl FillRegion<'_> {
             && p.y - r - self.gap >= self.y_back
             && p.y + r + self.gap <= self.geo.width
             && p.z + r <= self.z_max
+            && (!self.end_walls
+                || (p.x - r - self.gap >= 0.0 && p.x + r + self.gap <= self.slice))
     }
 }
 
@@ -1204,12 +1251,17 @@ mod tests {
             gap = gap
                 .min(geo.above_floor(p.y, p.z) - r)
                 .min(geo.width - p.y - r);
+            if case.end_walls {
+                gap = gap.min(p.x - r).min(case.slice - p.x - r);
+            }
         }
         for i in 0..pos.len() {
             for j in i + 1..pos.len() {
                 if w.sbody[i] != w.sbody[j] {
                     let mut d = pos[i] - pos[j];
-                    d.x -= case.slice * (d.x / case.slice).round();
+                    if !case.end_walls {
+                        d.x -= case.slice * (d.x / case.slice).round();
+                    }
                     gap = gap.min(d.norm() - w.radius[i] - w.radius[j]);
                 }
             }
@@ -1299,6 +1351,60 @@ mod tests {
         // 1 − 1/√2 = 0.293 (binomial SD 0.051); both bands are about 4 SD wide.
         assert!((up2 - 0.5).abs() < 0.13, "random: mean |axis · z| {up2}");
         assert!((fx2 - 0.293).abs() < 0.2, "random: near x {fx2}");
+    }
+
+    #[test]
+    fn every_fill_keeps_clear_of_the_end_walls() {
+        // Class A's long rods along x are the tightest fit between the walls (a cell of one
+        // longest rod plus the lattice gap), class C's the widest spheres.
+        for class in ["A", "C"] {
+            let mut case = HopperCase::representative(class, 63.0, 28.0, 2);
+            case.fill_kg = 0.05;
+            case.end_walls = true;
+            for fill in [
+                FillOrientation::Layered,
+                FillOrientation::RandomYaw,
+                FillOrientation::Random,
+            ] {
+                case.fill = fill;
+                let (n, _, gap, _) = fill_stats(&case);
+                assert!(n > 0 && gap > 0.0, "{class} {fill:?}: {n} pellets, gap {gap}");
+            }
+        }
+    }
+
+    #[test]
+    fn end_walls_hold_the_bed_in_the_slice_and_let_it_discharge() {
+        let db = MaterialDb::paper();
+        let mut case = HopperCase::dozen_pellets(1);
+        case.end_walls = true;
+        let (mut w, _, _) = build(&case, &db).unwrap();
+        assert_eq!(w.cfg.periodic_x, None);
+        let ends = w.meshes.len() - 1;
+        assert_eq!(w.meshes[ends].name, "ends");
+        let every = ((SAMPLE_DT / w.cfg.dt).round() as u64).max(1);
+        super::super::settle(&mut w, 0.05, 1.0, every).unwrap();
+        // Every sphere stays between the walls, up to a Hertz overlap (a few % of d under
+        // this bed's weight at its softened stiffness; 20 % of r is far beyond it): without
+        // the walls, and without the period, the pellets at the slice's ends roll off the
+        // floor's pad.
+        let mut worst: f64 = 0.0;
+        for i in 0..w.n_spheres() {
+            let (x, r) = (w.sph[i].pos.x, w.radius[i]);
+            worst = worst.max((r - x) / r).max((x + r - case.slice) / r);
+        }
+        assert!(worst < 0.2, "a sphere reaches {worst} r into an end wall");
+        // The walls carry the bed: some sphere leans on them.
+        let on_ends = w
+            .wall_contacts()
+            .iter()
+            .filter(|c| (c.tri >> 20) as usize == ends)
+            .count();
+        assert!(on_ends > 0, "no sphere touches an end wall");
+        // And the walled slice discharges through the gate like the periodic one.
+        let d = run(&case, 1).unwrap();
+        assert!(!d.clogged && d.rate_kg_s > 0.0, "{d:?}");
+        assert!(d.mass_total_kg - d.mass_left_kg > 0.2 * d.mass_total_kg, "{d:?}");
     }
 
     #[test]
