@@ -255,6 +255,7 @@ fn d(rate: f64, clogged: bool) -> Discharge {
         wall_seconds: 0.0,
         stage_seconds: vec![],
         bed_top_mm: vec![],
+        passed_by_x_g: vec![],
     }
 }
 

@@ -608,9 +608,16 @@ pub struct Discharge {
     /// read back empty.)
     #[serde(default)]
     pub bed_top_mm: Vec<(f64, f64)>,
+    /// Where along the trough the mass through the zone came from: per 10 mm band of x
+    /// across the slice (the last band takes the remainder), (band centre, grams through),
+    /// from each pellet's centre when it passed. Even across a periodic slice; with end
+    /// walls it shows how far the walls' slowing reaches. (Absent from cache entries
+    /// written before it: read back empty.)
+    #[serde(default)]
+    pub passed_by_x_g: Vec<(f64, f64)>,
 }
 
-/// Band width of [`Discharge::bed_top_mm`], m.
+/// Band width of [`Discharge::bed_top_mm`] and [`Discharge::passed_by_x_g`], m.
 const BED_TOP_BAND: f64 = 0.01;
 
 /// The free surface of the pellets not yet through the zone (see
@@ -1064,6 +1071,9 @@ pub fn run_observed(
     let y_zone = geo.width + 0.005;
     let mass_total: f64 = w.bodies.iter().filter(|b| b.active).map(|b| b.mass).sum();
     let mut passed = vec![false; w.bodies.len()];
+    // (1e-9: 0.12 / 0.01 is 11.999... in floating point.)
+    let x_bands = ((case.slice / BED_TOP_BAND + 1e-9).floor() as usize).max(1);
+    let mut by_x = vec![0.0; x_bands];
     let mut first_pass: Option<f64> = None;
     let mut last_pass = 0.0;
     let mut samples = vec![(0.0, 0.0)];
@@ -1077,6 +1087,8 @@ pub fn run_observed(
             if !passed[k] && (!b.active || b.pos.y > y_zone) {
                 passed[k] = true;
                 cum += b.mass;
+                let band = (b.pos.x / BED_TOP_BAND).floor().max(0.0) as usize;
+                by_x[band.min(x_bands - 1)] += b.mass;
                 first_pass.get_or_insert(t);
                 last_pass = t;
             }
@@ -1137,6 +1149,18 @@ pub fn run_observed(
             .map(|c| (c.name.to_string(), c.seconds))
             .collect(),
         bed_top_mm: bed_top(&w, &passed, geo.width),
+        passed_by_x_g: by_x
+            .iter()
+            .enumerate()
+            .map(|(k, m)| {
+                let hi = if k + 1 == x_bands {
+                    case.slice
+                } else {
+                    (k + 1) as f64 * BED_TOP_BAND
+                };
+                (500.0 * (k as f64 * BED_TOP_BAND + hi), 1e3 * m)
+            })
+            .collect(),
     })
 }
 
@@ -1405,6 +1429,13 @@ mod tests {
         let d = run(&case, 1).unwrap();
         assert!(!d.clogged && d.rate_kg_s > 0.0, "{d:?}");
         assert!(d.mass_total_kg - d.mass_left_kg > 0.2 * d.mass_total_kg, "{d:?}");
+        // The bands along the trough: four of 10 mm over the 40 mm slice, centred, holding
+        // every gram through.
+        let centres: Vec<f64> = d.passed_by_x_g.iter().map(|b| b.0).collect();
+        assert_eq!(centres, [5.0, 15.0, 25.0, 35.0]);
+        let through: f64 = d.passed_by_x_g.iter().map(|b| b.1).sum();
+        let want = 1e3 * (d.mass_total_kg - d.mass_left_kg);
+        assert!((through - want).abs() < 1e-9 * want, "{through} g vs {want} g");
     }
 
     #[test]
