@@ -130,6 +130,31 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
     assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
+#[test]
+#[ignore = "slow: 6 hopper discharges of class C at the paper's stiffness, 3 of them the whole 500 mm trough (about 25 minutes in release on 2 cores, docs/validation.md)"]
+fn periodic_slice_stands_for_the_walled_trough() {
+    // The paper's bin is a 500 mm box: the slot runs between two steel end walls, which a
+    // periodic slice leaves out. Against the representative case (120 mm, periodic): the
+    // whole 500 mm trough between end walls with a bed of the same depth (540 g per 120 mm
+    // is 2.25 kg), class C at 30 mm, three seeds each, within the stated error (20 %) and
+    // with the same outcome. (A walled 120 mm slice is not the check: its two walls weigh
+    // four times what they do in the trough.) docs/validation.md records the outcome.
+    let base = |s: u64| HopperCase::representative("C", 63.0, 30.0, s);
+    let trough = |s: u64| HopperCase {
+        slice: hopper::TROUGH_LENGTH,
+        fill_kg: 2.25,
+        end_walls: true,
+        ..base(s)
+    };
+    let depth = |c: &HopperCase| c.fill_kg / c.slice;
+    assert!((depth(&trough(1)) / depth(&base(1)) - 1.0).abs() < 1e-12);
+    let (r0, v0, c0) = three_seeds(&base);
+    eprintln!("periodic 120 mm: {r0:.4} kg/s {v0:.3?}, {c0}/3 clogged");
+    let (r, v, c) = three_seeds(&trough);
+    eprintln!("walled 500 mm: {r:.4} kg/s {v:.3?}, {c}/3 clogged");
+    within_stated_error("walled 500 mm trough", (r, c), (r0, c0)).unwrap();
+}
+
 /// The cheapest case that shows the stiffness and shape effects (class A, 28 mm, 120 g in
 /// an 80 mm bin, 40 mm slice, 0.8 s window: the representative case of the first table;
 /// the ladders were run on it, so it keeps the 40 mm slice), at shear

@@ -890,8 +890,7 @@ impl FillRegion<'_> {
             && p.y - r - self.gap >= self.y_back
             && p.y + r + self.gap <= self.geo.width
             && p.z + r <= self.z_max
-            && (!self.end_walls
-                || (p.x - r - self.gap >= 0.0 && p.x + r + self.gap <= self.slice))
+            && (!self.end_walls || (p.x - r - self.gap >= 0.0 && p.x + r + self.gap <= self.slice))
     }
 }
 
@@ -1392,7 +1391,10 @@ mod tests {
             ] {
                 case.fill = fill;
                 let (n, _, gap, _) = fill_stats(&case);
-                assert!(n > 0 && gap > 0.0, "{class} {fill:?}: {n} pellets, gap {gap}");
+                assert!(
+                    n > 0 && gap > 0.0,
+                    "{class} {fill:?}: {n} pellets, gap {gap}"
+                );
             }
         }
     }
@@ -1428,14 +1430,20 @@ mod tests {
         // And the walled slice discharges through the gate like the periodic one.
         let d = run(&case, 1).unwrap();
         assert!(!d.clogged && d.rate_kg_s > 0.0, "{d:?}");
-        assert!(d.mass_total_kg - d.mass_left_kg > 0.2 * d.mass_total_kg, "{d:?}");
+        assert!(
+            d.mass_total_kg - d.mass_left_kg > 0.2 * d.mass_total_kg,
+            "{d:?}"
+        );
         // The bands along the trough: four of 10 mm over the 40 mm slice, centred, holding
         // every gram through.
         let centres: Vec<f64> = d.passed_by_x_g.iter().map(|b| b.0).collect();
         assert_eq!(centres, [5.0, 15.0, 25.0, 35.0]);
         let through: f64 = d.passed_by_x_g.iter().map(|b| b.1).sum();
         let want = 1e3 * (d.mass_total_kg - d.mass_left_kg);
-        assert!((through - want).abs() < 1e-9 * want, "{through} g vs {want} g");
+        assert!(
+            (through - want).abs() < 1e-9 * want,
+            "{through} g vs {want} g"
+        );
     }
 
     #[test]
