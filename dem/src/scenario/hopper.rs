@@ -840,28 +840,24 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     Ok((w, bi, geo))
 }
 
-/// The two flat end walls of a walled slice, x = 0 (normal +x) and x = `slice` (normal −x),
-/// over y ∈ [y0, y1] and z ∈ [z0, z1].
+/// The two flat end walls of a walled slice, x = 0 and x = `slice`, over y ∈ [y0, y1] and
+/// z ∈ [z0, z1] (a triangle's normal is bookkeeping only: contact normals come from closest
+/// points, so both walls share one vertex order).
 fn end_walls(slice: f64, y0: f64, y1: f64, z0: f64, z1: f64) -> Mesh {
     let p = V3::new;
-    let mut tris = Mesh::quad(
-        "end x0",
-        p(0.0, y0, z0),
-        p(0.0, y1, z0),
-        p(0.0, y1, z1),
-        p(0.0, y0, z1),
-    )
-    .tris;
-    tris.extend(
-        Mesh::quad(
-            "end x1",
-            p(slice, y0, z0),
-            p(slice, y0, z1),
-            p(slice, y1, z1),
-            p(slice, y1, z0),
-        )
-        .tris,
-    );
+    let tris = [0.0, slice]
+        .into_iter()
+        .flat_map(|x| {
+            Mesh::quad(
+                "end",
+                p(x, y0, z0),
+                p(x, y1, z0),
+                p(x, y1, z1),
+                p(x, y0, z1),
+            )
+            .tris
+        })
+        .collect();
     Mesh::new("ends", tris)
 }
 
