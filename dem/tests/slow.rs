@@ -131,7 +131,7 @@ fn representative_case_choices_do_not_move_the_rate_beyond_its_error() {
 }
 
 #[test]
-#[ignore = "slow: 6 hopper discharges of class C at the paper's stiffness, 3 of them the whole 500 mm trough (about 25 minutes in release on 2 cores, docs/validation.md)"]
+#[ignore = "slow: 6 hopper discharges of class C at the paper's stiffness, 3 of them the whole 500 mm trough (about 20 minutes of case compute in release: 66-84 s per 120 mm case, 302-353 s per 500 mm case on one thread; docs/validation.md)"]
 fn periodic_slice_stands_for_the_walled_trough() {
     // The paper's bin is a 500 mm box: the slot runs between two steel end walls, which a
     // periodic slice leaves out. Against the representative case (120 mm, periodic): the
