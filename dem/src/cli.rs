@@ -317,8 +317,7 @@ pub struct CaseArgs {
     #[arg(long = "stl-scale", default_value_t = hopper::STL_SCALE_MM)]
     pub stl_scale: f64,
     /// Close the slice with flat steel end walls instead of the periodic boundary (with
-    /// --slice-mm 500: the paper's whole 500 mm bin; a shorter walled slice measures what
-    /// the trough's two ends take from the rate).
+    /// --slice-mm 500 and the fill scaled to it: the paper's whole 500 mm bin).
     #[arg(long = "end-walls")]
     pub end_walls: bool,
 }
@@ -510,9 +509,7 @@ impl CaseArgs {
         if let Some(f) = &self.bin_stl {
             c.bin_stl = Some(BinStl::from_file(f, self.stl_scale)?);
         }
-        if self.end_walls {
-            c.end_walls = true;
-        }
+        c.end_walls |= self.end_walls;
         Ok(())
     }
 }

@@ -117,10 +117,9 @@ pub struct HopperCase {
     pub bin_stl: Option<BinStl>,
     /// Close the slice with flat steel end walls at x = 0 and x = `slice` instead of the
     /// periodic boundary: the paper's bin is a 500 mm box, so a slice of 500 mm with end walls
-    /// is the whole trough, and a shorter walled slice measures what the two end walls take
-    /// from the rate (a walled slice of length s carries s/500 of that loss into the trough's
-    /// figure if the walls' zones do not overlap; docs/dem.md). Left out of the
-    /// serialization when false, so periodic cases keep their inputs hash.
+    /// is the whole trough. (A shorter walled slice weighs the walls by 500/slice against the
+    /// trough and scatters more: docs/dem.md, "End walls".) Left out of the serialization
+    /// when false, so periodic cases keep their inputs hash.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub end_walls: bool,
 }
