@@ -21,16 +21,19 @@ run() {
     --fill-g 120 --width-mm 80 --max-flow-s 0.3 --no-cache --progress-s 0 2>&1 >/dev/null \
     | tail -1 | awk '{print $1 + $2}'
 }
+# The wedge's end-state digests of the two builds go to wedge-digest-{old,new}.txt in the
+# temporary directory: equal digests say the builds computed the same states bit for bit.
+DIGESTS=$(mktemp -d)
 wedge() {
   "$1" bench --case wedge --threads 1 --steps 1000 --settle-steps 60000 --json \
-    | python3 -c 'import json,sys; print(json.load(sys.stdin)["sphere_steps_per_s"])'
+    | python3 -c 'import json,sys; d = json.load(sys.stdin); print(d["sphere_steps_per_s"]); open(sys.argv[1], "w").write(d.get("state_digest", "(none: an older build)"))' "$DIGESTS/wedge-digest-$2.txt"
 }
 # One loop for both kinds: the speed-up of the new build is old/new of a CPU time, or
 # new/old of a rate.
 for c in $CASES; do
   if [ "$c" = wedge ]; then
     label="wedge"; unit="sphere-steps/s"; ratio='b / a'
-    measure() { wedge "$1"; }
+    measure() { wedge "$1" "$3"; }
   else
     cls=${c%%:*}; mm=${c##*:}
     label="$cls $mm mm"; unit="CPU s"; ratio='a / b'
@@ -38,11 +41,19 @@ for c in $CASES; do
   fi
   ratios=()
   for s in $SEEDS; do
-    a=$(measure "$OLD" "$s")
-    b=$(measure "$NEW" "$s")
+    a=$(measure "$OLD" "$s" old)
+    b=$(measure "$NEW" "$s" new)
     r=$(python3 -c "a, b = $a, $b; print('%.3f' % ($ratio))")
     ratios+=("$r")
-    echo "$label seed $s: old $a  new $b $unit  speed-up $r   ($(uptime | sed 's/.*load/load/'))"
+    same=""
+    if [ "$c" = wedge ]; then
+      if cmp -s "$DIGESTS/wedge-digest-old.txt" "$DIGESTS/wedge-digest-new.txt"; then
+        same="  states: the same bit for bit"
+      else
+        same="  states: differ"
+      fi
+    fi
+    echo "$label seed $s: old $a  new $b $unit  speed-up $r$same   ($(uptime | sed 's/.*load/load/'))"
   done
   python3 -c "import statistics,sys; print('%s: median speed-up %.3f over %d runs' % (sys.argv[1], statistics.median(map(float, sys.argv[2:])), len(sys.argv) - 2))" "$label" "${ratios[@]}"
 done

@@ -640,12 +640,19 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 println!("{}", serde_json::to_string(&r).unwrap_or_default());
             } else {
                 println!(
-                    "wedge: {} spheres, {} steps, {} thread(s): {:.3e} sphere-steps/s, discharge {:.4} kg/s",
-                    r.spheres, r.steps, r.threads, r.sphere_steps_per_s, r.discharge_rate_kg_s
+                    "wedge: {} spheres, {} steps, {} thread(s): {:.3e} sphere-steps/s, discharge {:.4} kg/s, state {}",
+                    r.spheres,
+                    r.steps,
+                    r.threads,
+                    r.sphere_steps_per_s,
+                    r.discharge_rate_kg_s,
+                    r.state_digest
                 );
                 let (builds, blocks) = w.neighbour_stats();
+                let (ps, ws) = w.slot_counts();
                 println!(
-                    "  neighbour builds {builds}, force blocks {blocks}, contacts {} + {} wall",
+                    "  neighbour builds {builds}, force blocks {blocks}, contacts {} + {} wall, \
+                     candidate slots {ps} + {ws} wall",
                     w.n_contacts(),
                     w.wall_contacts().len()
                 );

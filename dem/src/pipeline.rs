@@ -1194,6 +1194,12 @@ impl World {
         )
     }
 
+    /// Candidate pair and wall slots of the Verlet lists (the contact kernel visits every
+    /// one each step).
+    pub fn slot_counts(&self) -> (usize, usize) {
+        (self.scratch.pslots.len(), self.scratch.wslots.len())
+    }
+
     /// Number of sphere–sphere contacts.
     pub fn n_contacts(&self) -> usize {
         self.scratch.pslots.iter().filter(|p| p.touch()).count()

@@ -91,6 +91,46 @@ fn rates_and_bench_flags_parse_as_the_issue_specifies() {
 }
 
 #[test]
+fn wedge_bench_reports_the_issues_keys_and_a_state_digest_that_tells_runs_apart() {
+    // A small wedge (400 spheres, a short settle): the JSON carries the issue's
+    // keys; one and two threads end in the same state, so their digests agree; one step
+    // more gives another digest (the digest can tell two states apart).
+    use dem::scenario::wedge::WedgeCase;
+    let wc = WedgeCase {
+        spheres: 400,
+        height: 0.08,
+        settle_steps: 1500,
+        ..Default::default()
+    };
+    // The first run settles the bed and caches it; the others start from that snapshot.
+    let dir = tempfile::tempdir().unwrap();
+    let (a, wa) = wc.bench(1, 200, Some(dir.path())).unwrap();
+    let (b, _) = wc.bench(2, 200, Some(dir.path())).unwrap();
+    let (c, _) = wc.bench(1, 201, Some(dir.path())).unwrap();
+    let json = serde_json::to_value(&a).unwrap();
+    for key in [
+        "spheres",
+        "steps",
+        "threads",
+        "sphere_steps_per_s",
+        "discharge_rate_kg_s",
+    ] {
+        assert!(json.get(key).is_some(), "no `{key}` in {json}");
+    }
+    assert_eq!((a.spheres, a.steps, a.threads, b.threads), (400, 200, 1, 2));
+    assert!(a.sphere_steps_per_s > 0.0 && a.sphere_steps > 0);
+    assert!(wa.n_contacts() > 0, "the settled bed has no contacts");
+    assert_eq!(a.state_digest.len(), 16);
+    assert_eq!(
+        a.state_digest, b.state_digest,
+        "serial and parallel runs differ"
+    );
+    assert_ne!(a.state_digest, c.state_digest);
+    let (ps, _) = wa.slot_counts();
+    assert!(ps >= wa.n_contacts(), "fewer candidate slots than contacts");
+}
+
+#[test]
 fn drum_options_parse_and_refuse_bad_values_before_simulating() {
     let r = Cli::try_parse_from([
         "x",

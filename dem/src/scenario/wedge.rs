@@ -61,6 +61,10 @@ pub struct BenchResult {
     /// wall-clock seconds they took.
     pub sphere_steps: u64,
     pub seconds: f64,
+    /// SHA-256 (first 16 hex digits) of every body's position, velocity and angular
+    /// momentum bits at the end: two runs of the case agree on it exactly when their
+    /// states agree bit for bit (two builds of the engine, or two thread counts, must).
+    pub state_digest: String,
 }
 
 impl WedgeCase {
@@ -267,10 +271,28 @@ impl WedgeCase {
                 discharge_rate_kg_s: second_half_rate(&samples),
                 sphere_steps,
                 seconds: secs,
+                state_digest: state_digest(&w),
             },
             w,
         ))
     }
+}
+
+/// [`BenchResult::state_digest`] of a world.
+pub fn state_digest(w: &World) -> String {
+    use sha2::Digest;
+    let mut h = sha2::Sha256::new();
+    for b in &w.bodies {
+        for v in [&b.pos, &b.vel, &b.angmom] {
+            for x in v.iter() {
+                h.update(x.to_bits().to_le_bytes());
+            }
+        }
+    }
+    h.finalize()[..8]
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// Mass-loss rate over the second half of (time, mass in the hopper) samples, by a
