@@ -24,6 +24,7 @@ run() {
 # The wedge's end-state digests of the two builds go to wedge-digest-{old,new}.txt in the
 # temporary directory: equal digests say the builds computed the same states bit for bit.
 DIGESTS=$(mktemp -d)
+trap 'rm -rf "$DIGESTS"' EXIT
 wedge() {
   "$1" bench --case wedge --threads 1 --steps 1000 --settle-steps 60000 --json \
     | python3 -c 'import json,sys; d = json.load(sys.stdin); print(d["sphere_steps_per_s"]); open(sys.argv[1], "w").write(d.get("state_digest", "(none: an older build)"))' "$DIGESTS/wedge-digest-$2.txt"
