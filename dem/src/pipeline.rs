@@ -203,12 +203,17 @@ impl Ctx<'_> {
         let d = min_image(self.periodic, self.sph[i].pos - self.sph[j].pos);
         let dist2 = d.norm_squared();
         let (ri, rj) = (self.radius[i], self.radius[j]);
+        let sum = ri + rj;
+        let apart = dist2 >= sum * sum;
+        // Apart, only a neck that held at the last step may still hold: a slot that did
+        // not touch then (most candidates) is done before its pair constants are looked up.
+        if (apart && !slot.touch()) || !self.sactive[j] {
+            return None;
+        }
         let pk = self.smat[i] as usize * self.n_mat + self.smat[j] as usize;
         let p = &self.pair[pk];
-        let sum = ri + rj;
-        // Apart, only a neck that held at the last step may still hold.
         let neck = p.work_adhesion > 0.0 && slot.touch();
-        if !self.sactive[j] || (dist2 >= sum * sum && !neck) {
+        if apart && !neck {
             return None;
         }
         let dist = dist2.sqrt();
