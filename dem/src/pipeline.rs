@@ -741,7 +741,11 @@ impl World {
                         if finish == Finish::Kick && b.active {
                             b.vel += b.force * (0.5 * dt / b.mass);
                             b.angmom += b.torque * (0.5 * dt);
-                            b.omega = b.omega_from_angmom();
+                            // A step that starts in this pass sets ω again from the next
+                            // half kick's L before anything reads it.
+                            if !start {
+                                b.omega = b.omega_from_angmom();
+                            }
                             if !(b.pos.x.is_finite()
                                 && b.pos.y.is_finite()
                                 && b.pos.z.is_finite()
