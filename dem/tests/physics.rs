@@ -160,9 +160,10 @@ fn sliding_starts_at_the_friction_angle() {
 }
 
 #[test]
-fn jkr_contact_holds_two_spheres_at_negative_overlap() {
+fn jkr_contact_holds_two_spheres_together_at_rest() {
     // Two cohesive spheres released at rest just touching settle at the JKR zero-load
-    // overlap; they stay together (the neck) instead of separating.
+    // overlap (a positive one); they stay together instead of separating. The neck at
+    // δ < 0 is `jkr_neck_holds_past_zero_overlap_and_breaks_at_its_limit`.
     let s = pellet_solid();
     let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.0), 0.15);
     let mut w = world(dt(), pp, RollingModel::None);
@@ -180,6 +181,77 @@ fn jkr_contact_holds_two_spheres_at_negative_overlap() {
     w2.add_body(&c, 0, V3::new(R, 0.0, 0.0), q, V3::new(-0.01, 0.0, 0.0));
     w2.run(4000).unwrap();
     assert!(w2.n_contacts() == 0, "non-cohesive pair stuck");
+}
+
+#[test]
+fn jkr_neck_holds_past_zero_overlap_and_breaks_at_its_limit() {
+    // Two cohesive spheres in contact, pulled apart at a constant 2 mm/s (so heavy that
+    // the adhesion cannot change their speed: the pipeline sees a prescribed separation):
+    // the contact holds at δ < 0, pulling, and breaks where δ passes the breaking overlap
+    // δ_c, within one step's travel. Pushed back together from apart, no contact forms
+    // until δ reaches 0 (JKR's hysteresis).
+    let s = pellet_solid();
+    let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.0), 0.15);
+    let r_eff = R / 2.0;
+    let dc = pp.break_overlap(r_eff);
+    assert!(dc < -1e-7, "no neck to test: δ_c = {dc:e}");
+    let dt = dt();
+    let v = 2e-3;
+    let step = 2.0 * v * dt;
+    let heavy = Clump::sphere(R, s.density * 1e12);
+    let q = UnitQuaternion::identity();
+    let gap = |w: &World| 2.0 * R - (w.bodies[1].pos.x - w.bodies[0].pos.x);
+    let start = |delta: f64, sign: f64| {
+        let mut w = world(dt, pp, RollingModel::None);
+        let x = R - 0.5 * delta;
+        w.add_body(
+            &heavy,
+            0,
+            V3::new(-x, 0.0, 0.0),
+            q,
+            V3::new(-sign * v, 0.0, 0.0),
+        );
+        w.add_body(
+            &heavy,
+            0,
+            V3::new(x, 0.0, 0.0),
+            q,
+            V3::new(sign * v, 0.0, 0.0),
+        );
+        w
+    };
+    // Apart: from δ = +1 µm through 0 to the break.
+    let mut w = start(1e-6, 1.0);
+    let (mut last_held, mut pulled) = (f64::INFINITY, false);
+    for _ in 0..((1e-6 - dc) / step * 1.5) as usize {
+        w.step().unwrap();
+        let delta = gap(&w);
+        if w.n_contacts() == 1 {
+            last_held = delta;
+            // The force on the right sphere points to −x: adhesion pulls.
+            pulled |= delta < 0.0 && w.wrench[1].force.x < 0.0;
+        }
+    }
+    assert!(pulled, "the neck never pulled at δ < 0");
+    assert!(
+        (last_held - dc).abs() <= 1.01 * step,
+        "held last at δ = {last_held:e}, the breaking overlap is {dc:e} (step {step:e})"
+    );
+    assert_eq!(w.n_contacts(), 0, "never broke");
+    // Together: from δ = 0.8 δ_c (inside the neck's range, but apart) to δ > 0.
+    let mut w = start(0.8 * dc, -1.0);
+    let mut formed_at = None;
+    for _ in 0..((-0.8 * dc) / step * 2.0) as usize + 2 {
+        w.step().unwrap();
+        if w.n_contacts() == 1 && formed_at.is_none() {
+            formed_at = Some(gap(&w));
+        }
+    }
+    let formed_at = formed_at.expect("no contact formed");
+    assert!(
+        (0.0..=step).contains(&formed_at),
+        "formed at δ = {formed_at:e}, not at δ = 0"
+    );
 }
 
 fn rolling_deceleration(model: RollingModel) -> f64 {
