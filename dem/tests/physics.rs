@@ -640,6 +640,17 @@ fn runs_do_not_depend_on_how_they_are_split_into_calls() {
     b.run(50).unwrap();
     assert!(a.counter("contact_forces").unwrap().items > 0);
     assert!(same_bodies(&a, &b));
+    // Between calls ω is that of the final angular momentum (what a snapshot, the kinetic
+    // energy and a drum's sampling read), though the fused pass skips it inside a call.
+    for w in [&a, &b] {
+        assert!(
+            w.bodies.iter().any(|x| x.omega != V3::zeros()),
+            "nothing spins"
+        );
+        for x in &w.bodies {
+            assert_eq!(x.omega, x.omega_from_angmom());
+        }
+    }
 }
 
 #[test]
