@@ -24,6 +24,11 @@ pub use world::World;
 /// Three-vector of f64 used throughout the engine.
 pub type V3 = nalgebra::Vector3<f64>;
 
+/// Lower-case hex of `bytes` (the digests of cache keys, STL files and bench states).
+pub(crate) fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
 /// Every error the engine reports.
 #[derive(Debug, thiserror::Error)]
 pub enum DemError {

@@ -70,7 +70,7 @@ pub fn key_digest(cases_json: &str) -> String {
     h.update(material::STEEL_CSV);
     h.update(env!("CARGO_PKG_VERSION"));
     h.update(ESTIMATOR);
-    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    crate::hex(&h.finalize())
 }
 
 /// The inputs hash of one case (same inputs as [`RatesRequest::inputs_hash`], through

@@ -144,7 +144,7 @@ impl WedgeCase {
         use sha2::Digest;
         let text = serde_json::to_string(self).unwrap_or_default();
         let h = sha2::Sha256::digest(format!("{text}|{}", env!("CARGO_PKG_VERSION")).as_bytes());
-        h.iter().take(8).map(|b| format!("{b:02x}")).collect()
+        crate::hex(&h[..8])
     }
 
     /// Writes the LIGGGHTS inputs (data file with the same lattice, STL walls) into `dir`.
@@ -289,10 +289,7 @@ pub fn state_digest(w: &World) -> String {
             }
         }
     }
-    h.finalize()[..8]
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    crate::hex(&h.finalize()[..8])
 }
 
 /// Mass-loss rate over the second half of (time, mass in the hopper) samples, by a
