@@ -320,6 +320,11 @@ pub struct CaseArgs {
     /// --slice-mm 500 and the fill scaled to it: the paper's whole 500 mm bin).
     #[arg(long = "end-walls")]
     pub end_walls: bool,
+    /// A horizontal steel apron continuing the gate floor this far past the gate before
+    /// the pellets fall off, mm (default 0: no floor past the gate, the paper's outlet);
+    /// a diagnostic of the outlet's surroundings. Stock bin only.
+    #[arg(long = "apron-mm")]
+    pub apron_mm: Option<f64>,
 }
 
 /// `v` itself, or an error naming `--name` when it is not a positive number.
@@ -432,6 +437,7 @@ impl CaseArgs {
             add("bin-stl", Some(p.display().to_string()));
             add("stl-scale", Some(self.stl_scale.to_string()));
         }
+        add("apron-mm", self.apron_mm.map(|v| v.to_string()));
         if self.end_walls {
             f += " --end-walls";
         }
@@ -510,6 +516,9 @@ impl CaseArgs {
             c.bin_stl = Some(BinStl::from_file(f, self.stl_scale)?);
         }
         c.end_walls |= self.end_walls;
+        if let Some(mm) = non_negative("apron-mm", self.apron_mm)? {
+            c.apron = mm * 1e-3;
+        }
         Ok(())
     }
 }

@@ -391,6 +391,12 @@ fn model_text(t: &HopperCase) -> String {
     if t.end_walls {
         s += "; the slice closed by steel end walls (not periodic)";
     }
+    if t.apron > 0.0 {
+        s += &format!(
+            "; a {} mm steel apron continuing the gate floor past the gate",
+            t.apron * 1e3
+        );
+    }
     s
 }
 

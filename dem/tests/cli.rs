@@ -423,6 +423,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "--clump-contacts",
         "shared",
         "--end-walls",
+        "--apron-mm",
+        "40",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -436,9 +438,15 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --end-walls"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --end-walls"
     );
     assert!(t.end_walls);
+    assert!((t.apron - 0.04).abs() < 1e-15);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"apron\":0.04")
+    );
     assert!(
         serde_json::to_string(&t)
             .unwrap()
@@ -503,6 +511,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "baffle_sliding_scale",
         "clump_contacts",
         "end_walls",
+        "apron",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }

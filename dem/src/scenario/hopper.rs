@@ -122,6 +122,15 @@ pub struct HopperCase {
     /// when false, so periodic cases keep their inputs hash.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub end_walls: bool,
+    /// Length of a horizontal steel apron that continues the gate floor (z = 0) past the
+    /// gate plane before the pellets fall off its edge, m. The paper describes no floor
+    /// past the gate (its DEM model names an outlet port and a collection device below
+    /// it), so the stock bin has none (0); an apron lets the spill pile up in front of the
+    /// slot and is a diagnostic of how much the outlet's surroundings set the rate.
+    /// Stock bin only (a user's STL carries its own). Omitted from the serialization when 0,
+    /// so cases without it keep their inputs hash.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub apron: f64,
 }
 
 /// How the lattice fill orients the pellets before they fall into the bin.
@@ -160,6 +169,10 @@ fn one() -> f64 {
 
 fn is_one(x: &f64) -> bool {
     *x == 1.0
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 fn ones() -> [f64; 2] {
@@ -552,6 +565,7 @@ impl HopperCase {
             baffle_sliding_scale: 1.0,
             bin_stl: None,
             end_walls: false,
+            apron: 0.0,
         }
     }
 
@@ -643,6 +657,7 @@ pub fn stock_walls(case: &HopperCase, db: &MaterialDb) -> Result<Mesh, DemError>
 fn stock_geometry(case: &HopperCase, class: &crate::material::PelletClass) -> (BinGeometry, f64) {
     let mut geo = BinGeometry::seed(case.slope_deg);
     geo.trunc_width = case.trunc_width.min(geo.width);
+    geo.apron = case.apron;
     let l_max = class.length_mean + 3.0 * class.length_sd;
     (geo, 2.0 * l_max)
 }
@@ -656,6 +671,19 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
              not {:?} (the cdt torque's arm is R*)",
             case.rolling
         )));
+    }
+    if !(case.apron >= 0.0 && case.apron.is_finite()) {
+        return Err(DemError::Config(format!(
+            "the apron past the gate must be at least 0 m long, got {}",
+            case.apron
+        )));
+    }
+    if case.apron > 0.0 && case.bin_stl.is_some() {
+        return Err(DemError::Config(
+            "an apron (--apron-mm) needs the stock bin: a user's STL bin carries its own floor \
+             past the gate"
+                .into(),
+        ));
     }
     if !(case.baffle_mm > 0.0 && case.slice > 0.0 && case.trunc_width > 0.0 && case.fill_kg > 0.0) {
         return Err(DemError::Config(format!(
@@ -1436,6 +1464,74 @@ mod tests {
             (through - want).abs() < 1e-9 * want,
             "{through} g vs {want} g"
         );
+    }
+
+    #[test]
+    fn an_apron_carries_the_spill_past_the_gate_and_no_apron_lets_it_fall() {
+        let db = MaterialDb::paper();
+        // Where the pellets that left the bin are after `flow_s` of discharge: (y, lowest
+        // sphere z) of each body past the monitoring zone, and the geometry.
+        let spill = |apron: f64, flow_s: f64| {
+            let mut case = HopperCase::dozen_pellets(1);
+            case.apron = apron;
+            let (mut w, baffle, geo) = build(&case, &db).unwrap();
+            let every = ((SAMPLE_DT / w.cfg.dt).round() as u64).max(1);
+            super::super::settle(&mut w, 0.05, 1.0, every).unwrap();
+            w.meshes[baffle].lift.as_mut().unwrap().start = w.time;
+            w.run((flow_s / w.cfg.dt).round() as u64).unwrap();
+            let mut out = Vec::new();
+            for b in &w.bodies {
+                if b.active && b.pos.y > geo.width + 0.005 {
+                    let first = b.first_sphere as usize;
+                    let low = (first..first + b.n_spheres as usize)
+                        .map(|i| w.sph[i].pos.z - w.radius[i])
+                        .fold(f64::INFINITY, f64::min);
+                    out.push((b.pos.y, low));
+                }
+            }
+            (out, geo)
+        };
+        // The apron is part of the fixed walls, from the gate plane to its edge at z = 0.
+        let mut case = HopperCase::dozen_pellets(1);
+        case.apron = 0.1;
+        let walls = stock_walls(&case, &db).unwrap();
+        let apron: Vec<_> = walls
+            .tris
+            .iter()
+            .filter(|t| [t.a, t.b, t.c].iter().all(|p| p.y >= 0.25 - 1e-12))
+            .collect();
+        assert_eq!(apron.len(), 2);
+        for t in &apron {
+            for p in [t.a, t.b, t.c] {
+                assert!(p.z.abs() < 1e-12 && p.y <= 0.35 + 1e-12, "{p:?}");
+            }
+        }
+        // 0.12 s after opening: without an apron what left the bin is falling below the
+        // gate floor (1/2 g t² is 10 mm at 0.045 s); on a 100 mm apron it lies or slides on
+        // it, its lowest point within a Hertz overlap (a few % of d at this softened
+        // stiffness) of z = 0, and no pellet has reached the apron's edge.
+        let (free, _) = spill(0.0, 0.12);
+        assert!(
+            free.iter().any(|&(_, low)| low < -0.005),
+            "without an apron nothing fell: {free:?}"
+        );
+        let (held, geo) = spill(0.1, 0.12);
+        assert!(!held.is_empty(), "nothing left the bin");
+        for &(y, low) in &held {
+            assert!(low > -0.1 * 6.5e-3, "a pellet sank {low} m into the apron");
+            assert!(y < geo.width + 0.1, "a pellet at y = {y} is past the edge");
+        }
+        // A negative apron, or one with a user's bin, is refused before anything runs.
+        case.apron = -0.01;
+        assert!(build(&case, &db).unwrap_err().to_string().contains("apron"));
+        case.apron = 0.01;
+        case.bin_stl = Some(BinStl {
+            path: "trough.stl".into(),
+            scale: STL_SCALE_MM,
+            sha256: String::new(),
+        });
+        let e = build(&case, &db).unwrap_err().to_string();
+        assert!(e.contains("apron") && e.contains("stock bin"), "{e}");
     }
 
     #[test]
