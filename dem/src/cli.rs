@@ -103,6 +103,11 @@ pub enum DemCommand {
         /// Always compute, and do not store the result.
         #[arg(long = "no-cache")]
         no_cache: bool,
+        /// Write the case's LIGGGHTS inputs (case.in, rod.txt, bin.stl, baffle.stl) for
+        /// bench/liggghts/in.hopper into this directory and exit without running it (needs
+        /// --surface-energy 0: LIGGGHTS-PUBLIC has no JKR; see bench/liggghts/hopper.sh).
+        #[arg(long = "export-liggghts")]
+        export_liggghts: Option<PathBuf>,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.
     Repose {
@@ -684,6 +689,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             progress_s,
             cache_dir,
             no_cache,
+            export_liggghts,
         } => {
             if !progress_s.is_finite() || progress_s < 0.0 {
                 return Err(DemError::Config(format!(
@@ -692,6 +698,21 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             }
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             case.apply(&mut c)?;
+            if let Some(dir) = export_liggghts {
+                let e = crate::scenario::liggghts::export_hopper(&c, &dir)?;
+                println!(
+                    "{}",
+                    serde_json::json!({
+                        "dir": dir.display().to_string(),
+                        "files": e.files.iter().map(|f| f.display().to_string()).collect::<Vec<_>>(),
+                        "pellets": e.pellets,
+                        "spheres_per_pellet": e.spheres_per_pellet,
+                        "dt": e.dt,
+                        "insert_seed": e.insert_seed,
+                    })
+                );
+                return Ok(());
+            }
             let mut report = |p: &hopper::FlowProgress| eprintln!("{}", progress_line(p));
             let d = if no_cache {
                 hopper::run_observed(&c, threads, progress_s, &mut report)?

@@ -869,3 +869,78 @@ fn drum_is_served_from_the_case_cache() {
     assert_eq!(got["case"]["rpm"], 5.0);
     assert_eq!(got["case"]["surface_energy"], 0.3);
 }
+
+#[test]
+fn discharge_exports_a_liggghts_case_whose_every_deck_variable_it_defines() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_dir = dir.path().join("c30");
+    let base = [
+        "discharge",
+        "--class",
+        "C",
+        "--baffle-mm",
+        "30",
+        "--seed",
+        "4",
+        "--fill-orientation",
+        "random",
+    ];
+    let run = |extra: &[&str]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+            .args(base)
+            .args(extra)
+            .arg("--export-liggghts")
+            .arg(&out_dir)
+            .output()
+            .unwrap()
+    };
+    // The paper's γ cannot go to LIGGGHTS-PUBLIC: refused, nothing written, nothing run.
+    let out = run(&[]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--surface-energy 0"), "{err}");
+    assert!(!out_dir.exists());
+    let out = run(&["--surface-energy", "0"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["pellets"], 904);
+    assert_eq!(summary["spheres_per_pellet"], 6);
+    assert_eq!(summary["insert_seed"], 1_000_039);
+    let case_in = std::fs::read_to_string(out_dir.join("case.in")).unwrap();
+    let defined: std::collections::HashSet<&str> = case_in
+        .lines()
+        .filter_map(|l| l.strip_prefix("variable "))
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    // Every ${name} of the repository's deck is the export's, or the deck's own.
+    let deck = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/liggghts/in.hopper"),
+    )
+    .unwrap();
+    let own: std::collections::HashSet<&str> = deck
+        .lines()
+        .filter_map(|l| l.strip_prefix("variable "))
+        .filter_map(|l| l.split_whitespace().next())
+        .collect();
+    let used: Vec<&str> = deck
+        .split("${")
+        .skip(1)
+        .map(|s| &s[..s.find('}').unwrap()])
+        .collect();
+    assert!(used.len() > 30, "{used:?}");
+    for v in used {
+        assert!(
+            defined.contains(v) || own.contains(v),
+            "in.hopper uses ${{{v}}}, which case.in does not define"
+        );
+    }
+    // The deck reads the files the export wrote.
+    for f in ["case.in", "rod.txt", "bin.stl", "baffle.stl"] {
+        assert!(deck.contains(f), "{f}");
+        assert!(out_dir.join(f).exists(), "{f}");
+    }
+}

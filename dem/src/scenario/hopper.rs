@@ -27,7 +27,9 @@
 //! wall, and none under an overhang).
 
 use crate::clump::{Rng, SEED_SPHERES, draw_rod, rod_spheres};
-use crate::contact::{ClumpContacts, CohesiveFriction, RollingArm, RollingLoad, RollingModel};
+use crate::contact::{
+    ClumpContacts, CohesiveFriction, PairParams, RollingArm, RollingLoad, RollingModel,
+};
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
 use crate::world::{Body, Config, World};
@@ -654,13 +656,64 @@ pub fn stock_walls(case: &HopperCase, db: &MaterialDb) -> Result<Mesh, DemError>
 
 /// The seed's bin for `case` and the wall pad along x either side of the slice (two of the
 /// longest pellets).
-fn stock_geometry(case: &HopperCase, class: &crate::material::PelletClass) -> (BinGeometry, f64) {
+pub(crate) fn stock_geometry(
+    case: &HopperCase,
+    class: &crate::material::PelletClass,
+) -> (BinGeometry, f64) {
     let mut geo = BinGeometry::seed(case.slope_deg);
     geo.trunc_width = case.trunc_width.min(geo.width);
     geo.apron = case.apron;
     let l_max = class.length_mean + 3.0 * class.length_sd;
     (geo, 2.0 * l_max)
 }
+
+/// Pellets of the case's fill: its mass over the mean pellet's (the measured `d × len`
+/// cylinder at the particle density), at least one.
+pub fn pellet_count(case: &HopperCase, class: &crate::material::PelletClass) -> usize {
+    let m_mean = class.solid.density * std::f64::consts::PI / 4.0
+        * class.diameter_mean.powi(2)
+        * class.length_mean;
+    (case.fill_kg / m_mean).round().max(1.0) as usize
+}
+
+/// The case's pellet–pellet and pellet–steel pair constants: the class's γ (or the case's),
+/// the stiffness and cohesion scalings, and the case's friction and rolling scales.
+pub fn case_pairs(
+    case: &HopperCase,
+    db: &MaterialDb,
+    class: &crate::material::PelletClass,
+) -> (PairParams, PairParams) {
+    let gamma = case.surface_energy.unwrap_or(class.surface_energy);
+    let (mut pp, mut pw) = super::pellet_pairs_scaled(
+        db,
+        class,
+        case.stiffness_scale,
+        gamma,
+        case.cohesion_exponent,
+    );
+    pp.cohesive_friction = case.cohesive_friction;
+    pp.rolling_load = case.rolling_load;
+    pp.rolling_friction *= case.rolling_scale;
+    pw.rolling_friction *= case.rolling_scale;
+    pp.friction *= case.sliding_scale[0];
+    pw.friction *= case.sliding_scale[1];
+    (pp, pw)
+}
+
+/// The case's time step: `dt_fraction` of the Rayleigh step of the class's smallest sphere.
+pub fn case_dt(case: &HopperCase, class: &crate::material::PelletClass) -> f64 {
+    super::time_step(
+        &class.solid,
+        super::smallest_radius(class),
+        case.stiffness_scale,
+        case.dt_fraction,
+    )
+}
+
+/// Settling before the baffle opens: until every pellet is slower than this, m/s ...
+pub const SETTLE_SPEED: f64 = 0.05;
+/// ... or this much time has passed, s.
+pub const SETTLE_MAX_S: f64 = 1.0;
 
 /// Builds the filled (unsettled) world; returns (world, baffle mesh index, geometry).
 pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeometry), DemError> {
@@ -690,30 +743,9 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
             "hopper case needs positive baffle, slice, width, fill: {case:?}"
         )));
     }
-    let m_mean = class.solid.density * std::f64::consts::PI / 4.0
-        * class.diameter_mean.powi(2)
-        * class.length_mean;
-    let pellets = (case.fill_kg / m_mean).round().max(1.0) as usize;
-    let gamma = case.surface_energy.unwrap_or(class.surface_energy);
-    let (mut pp, mut pw) = super::pellet_pairs_scaled(
-        db,
-        class,
-        case.stiffness_scale,
-        gamma,
-        case.cohesion_exponent,
-    );
-    pp.cohesive_friction = case.cohesive_friction;
-    pp.rolling_load = case.rolling_load;
-    pp.rolling_friction *= case.rolling_scale;
-    pw.rolling_friction *= case.rolling_scale;
-    pp.friction *= case.sliding_scale[0];
-    pw.friction *= case.sliding_scale[1];
-    let dt = super::time_step(
-        &class.solid,
-        super::smallest_radius(class),
-        case.stiffness_scale,
-        case.dt_fraction,
-    );
+    let pellets = pellet_count(case, class);
+    let (pp, pw) = case_pairs(case, db, class);
+    let dt = case_dt(case, class);
     let (geo, pad) = stock_geometry(case, class);
     let (l_max, d_max) = super::largest_pellet(class);
     let gap = super::LATTICE_GAP * d_max;
@@ -1082,7 +1114,7 @@ pub fn run_observed(
     w.set_threads(threads)?;
     let every = ((SAMPLE_DT / w.cfg.dt).round() as u64).max(1);
     // Settle: until every pellet is slower than 5 cm/s, at most 1 s.
-    super::settle(&mut w, 0.05, 1.0, every)?;
+    super::settle(&mut w, SETTLE_SPEED, SETTLE_MAX_S, every)?;
     let t_open = w.time;
     if let Some(l) = w.meshes[baffle].lift.as_mut() {
         l.start = t_open;

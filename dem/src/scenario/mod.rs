@@ -1,9 +1,10 @@
 //! Scenarios built on the engine: material set-up for a pellet class, lattice filling and
 //! settling, and the concrete cases (hopper discharge, angle of repose, rotating drum,
-//! Beverloo slot, the LIGGGHTS wedge benchmark).
+//! Beverloo slot, the LIGGGHTS wedge benchmark), and a hopper case's LIGGGHTS inputs.
 
 pub mod drum;
 pub mod hopper;
+pub mod liggghts;
 pub mod repose;
 pub mod slot;
 pub mod wedge;

@@ -1,0 +1,117 @@
+#!/usr/bin/env bash
+# The representative hopper case in the dem engine and in LIGGGHTS (multisphere rods), seed
+# by seed, with both steady rates and their comparison.
+#   bench/liggghts/hopper.sh CLASS BAFFLE_MM "SEEDS" [dem case flags ...]
+# e.g. bench/liggghts/hopper.sh C 30 "1 2 3 4 5 6"
+# Both codes run the case without cohesion (--surface-energy 0: LIGGGHTS-PUBLIC has no
+# JKR), with cdt rolling friction and the paper's stiffness; the engine fills with
+# --fill-orientation random, the like of LIGGGHTS's insert/pack. Extra flags go to both
+# (through the export): e.g. --sliding-scale 1.5 or --rolling none. Needs `liggghts`
+# (Debian package) and python3. JOBS (default 2) runs are in flight at once, one thread or
+# rank each; WORK (default a new temporary directory) keeps every seed's inputs and logs.
+#
+# Each seed S: `dem discharge ... --seed S --no-cache --threads 1` (JSON in WORK/sS/dem.json)
+# and LIGGGHTS on `dem discharge ... --export-liggghts WORK/sS` with bench/liggghts/in.hopper
+# (log in WORK/sS/log.liggghts). LIGGGHTS's rate is the engine's estimator on its samples
+# (hopper::steady_rate: least-squares slope of the passed mass from 0.1 s after the stroke
+# to 80 % of the bed, scaled from the slice to the 500 mm trough).
+set -euo pipefail
+if [ $# -lt 3 ]; then
+  sed -n '2,9p' "$0" >&2
+  exit 2
+fi
+CLASS=$1; BAFFLE=$2; SEEDS=$3; shift 3
+HERE=$(cd "$(dirname "$0")" && pwd)
+ROOT=$(cd "$HERE/../.." && pwd)
+WORK=${WORK:-$(mktemp -d)}
+JOBS=${JOBS:-2}
+mkdir -p "$WORK"
+export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$ROOT/target}
+cargo build -q -p dem --release --bin dem --manifest-path "$ROOT/Cargo.toml"
+DEM="$CARGO_TARGET_DIR/release/dem"
+CASE=(--class "$CLASS" --baffle-mm "$BAFFLE" --surface-energy 0 --fill-orientation random "$@")
+: > "$WORK/jobs"
+for S in $SEEDS; do
+  D="$WORK/s$S"
+  "$DEM" discharge "${CASE[@]}" --seed "$S" --export-liggghts "$D" > "$D.export.json"
+  cp "$HERE/in.hopper" "$D/"
+  printf '%s\n' "cd '$D' && '$DEM' discharge ${CASE[*]} --seed $S --no-cache --threads 1 --progress-s 0 > dem.json 2> dem.err" \
+    "cd '$D' && liggghts -in in.hopper -log log.liggghts -screen screen.liggghts > /dev/null" >> "$WORK/jobs"
+done
+echo "load before: $(uptime)"
+tr '\n' '\0' < "$WORK/jobs" | xargs -0 -P "$JOBS" -I{} bash -c {}
+echo "load after:  $(uptime)"
+
+python3 - "$WORK" "$CLASS" "$BAFFLE" $SEEDS <<'PY'
+import itertools, json, math, re, statistics as st, sys
+work, cls, baffle, seeds = sys.argv[1], sys.argv[2], sys.argv[3], sys.argv[4:]
+TROUGH, STALL = 0.5, 0.3
+
+def case_vars(d):
+    v = {}
+    for l in open(f"{d}/case.in"):
+        f = l.split()
+        if len(f) >= 4 and f[0] == "variable":
+            v[f[1]] = f[3]
+    return v
+
+def steady(samples, lift, total):
+    # hopper::steady_rate: the slope over t >= lift + 0.1 s and passed <= 80 % of the bed.
+    win = [(t, c) for t, c in samples if t >= lift + 0.1 - 1e-9 and c <= 0.8 * total]
+    if len(win) < 3:
+        return samples[-1][1] / max(samples[-1][0], 1e-9)
+    mt = sum(t for t, _ in win) / len(win); mc = sum(c for _, c in win) / len(win)
+    return max(0.0, sum((t - mt) * (c - mc) for t, c in win) / sum((t - mt) ** 2 for t, _ in win))
+
+def liggghts(d, lift=0.05):
+    v = case_vars(d)
+    m, n, slice_m = float(v["mass"]), int(v["nspheres"]), float(v["xhi"])
+    t_open = None; rows = []; top = None; last = None; cols = None
+    for l in open(f"{d}/log.liggghts"):
+        mo = re.match(r"OPEN at (\S+) atoms (\d+)", l)
+        if mo:
+            t_open, n0 = float(mo.group(1)), int(mo.group(2)); top = last; continue
+        f = l.split()
+        if f[:2] == ["Step", "Time"]:
+            cols = f; continue
+        if cols and len(f) == len(cols) and f[0].isdigit():
+            last = float(f[cols.index("ztop")])
+            if t_open is not None:
+                rows.append((float(f[1]) - t_open, (n0 - float(f[cols.index("nin")])) / n * m))
+    if t_open is None or not rows:
+        raise SystemExit(f"{d}/log.liggghts: no discharge (no OPEN line or no samples after it)")
+    total = n0 / n * m
+    k = round(STALL / 0.02)
+    stalled = rows[-1][0] > lift + STALL and total - rows[-1][1] > 0.1 * total \
+        and rows[-1][1] - rows[-1 - k][1] < 1e-12
+    rate = 0.0 if stalled else steady(rows, lift, total) * TROUGH / slice_m
+    if n0 // n != int(v["pellets"]):
+        print(f"{d}: LIGGGHTS holds {n0 // n} pellets at the stroke, the case {v['pellets']}")
+    return rate, stalled, total, n0 // n, top
+
+res = []
+print(f"class {cls}, baffle {baffle} mm, no cohesion; rates in kg/s over the 500 mm trough")
+print("seed | dem | dem clogged | LIGGGHTS | LIGGGHTS stalled | bodies | LIGGGHTS bed top (sphere centre), mm")
+for s in seeds:
+    d = f"{work}/s{s}"
+    j = json.load(open(f"{d}/dem.json"))
+    lr, ls, total, bodies, top = liggghts(d)
+    res.append((j["rate_kg_s"], lr))
+    print(f"{s} | {j['rate_kg_s']:.4f} | {j['clogged']} | {lr:.4f} | {ls} | {bodies} | {top*1e3:.1f}")
+a = [r[0] for r in res]; b = [r[1] for r in res]
+def msd(x):
+    return (st.mean(x), st.stdev(x) if len(x) > 1 else float("nan"))
+(ma, sa), (mb, sb) = msd(a), msd(b)
+print(f"dem      mean {ma:.4f} SD {sa:.4f} (n {len(a)})")
+print(f"LIGGGHTS mean {mb:.4f} SD {sb:.4f} (n {len(b)})")
+print(f"ratio of means dem/LIGGGHTS {ma / mb:.3f}" if mb > 0 else "LIGGGHTS mean 0")
+# Mann-Whitney U (exact two-sided p by enumerating the labellings; ties count one half).
+def u_of(x, y):
+    return sum((xi > yi) + 0.5 * (xi == yi) for xi in x for yi in y)
+u = u_of(a, b); pooled = a + b; n = len(a)
+us = [u_of([pooled[i] for i in c], [pooled[i] for i in range(len(pooled)) if i not in c])
+      for c in itertools.combinations(range(len(pooled)), n)]
+mid = n * len(b) / 2
+p = sum(abs(x - mid) >= abs(u - mid) - 1e-12 for x in us) / len(us)
+print(f"Mann-Whitney U (dem > LIGGGHTS pairs) {u:g} of {n * len(b)}, exact two-sided p {p:.3f}")
+PY
