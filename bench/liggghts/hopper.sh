@@ -81,23 +81,30 @@ def liggghts(d, lift=0.05):
     if t_open is None or not rows:
         raise SystemExit(f"{d}/log.liggghts: no discharge (no OPEN line or no samples after it)")
     total = n0 / n * m
+    # Wall time and steps of all runs (fill, settle, stroke, flow): "Loop time of S on P
+    # procs for N steps".
+    loops = [l.split() for l in open(f"{d}/log.liggghts") if l.startswith("Loop time of")]
+    wall = (sum(float(f[3]) for f in loops), sum(int(f[8]) for f in loops))
     k = round(STALL / 0.02)
     stalled = rows[-1][0] > lift + STALL and total - rows[-1][1] > 0.1 * total \
         and rows[-1][1] - rows[-1 - k][1] < 1e-12
     rate = 0.0 if stalled else steady(rows, lift, total) * TROUGH / slice_m
     if n0 // n != int(v["pellets"]):
         print(f"{d}: LIGGGHTS holds {n0 // n} pellets at the stroke, the case {v['pellets']}")
-    return rate, stalled, total, n0 // n, top
+    return rate, stalled, total, n0 // n, top, wall
 
-res = []
+res = []; per_step = []
 print(f"class {cls}, baffle {baffle} mm, no cohesion; rates in kg/s over the 500 mm trough")
-print("seed | dem | dem clogged | LIGGGHTS | LIGGGHTS stalled | bodies | LIGGGHTS bed top (sphere centre), mm")
+print("seed | dem | dem clogged | LIGGGHTS | LIGGGHTS stalled | bodies | LIGGGHTS bed top (sphere centre), mm"
+      " | dem s / steps | LIGGGHTS s / steps")
 for s in seeds:
     d = f"{work}/s{s}"
     j = json.load(open(f"{d}/dem.json"))
-    lr, ls, total, bodies, top = liggghts(d)
+    lr, ls, total, bodies, top, (lw, ln) = liggghts(d)
     res.append((j["rate_kg_s"], lr))
-    print(f"{s} | {j['rate_kg_s']:.4f} | {j['clogged']} | {lr:.4f} | {ls} | {bodies} | {top*1e3:.1f}")
+    per_step.append((lw / ln) / (j["wall_seconds"] / j["steps"]))
+    print(f"{s} | {j['rate_kg_s']:.4f} | {j['clogged']} | {lr:.4f} | {ls} | {bodies} | {top*1e3:.1f}"
+          f" | {j['wall_seconds']:.0f} / {j['steps']} | {lw:.0f} / {ln}")
 a = [r[0] for r in res]; b = [r[1] for r in res]
 def msd(x):
     return (st.mean(x), st.stdev(x) if len(x) > 1 else float("nan"))
@@ -105,6 +112,8 @@ def msd(x):
 print(f"dem      mean {ma:.4f} SD {sa:.4f} (n {len(a)})")
 print(f"LIGGGHTS mean {mb:.4f} SD {sb:.4f} (n {len(b)})")
 print(f"ratio of means dem/LIGGGHTS {ma / mb:.3f}" if mb > 0 else "LIGGGHTS mean 0")
+print(f"wall time per step LIGGGHTS/dem, median over seeds {st.median(per_step):.2f} "
+      f"(range {min(per_step):.2f}-{max(per_step):.2f}; runs side by side, JOBS at once: not a benchmark)")
 # Mann-Whitney U (exact two-sided p by enumerating the labellings; ties count one half).
 def u_of(x, y):
     return sum((xi > yi) + 0.5 * (xi == yi) for xi in x for yi in y)

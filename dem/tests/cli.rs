@@ -697,6 +697,17 @@ fn a_damaged_case_cache_entry_is_an_error_that_names_the_file() {
 }
 
 /// Runs the `dem` binary with `args` and `--cache-dir dir`, and asserts that it succeeded.
+/// One representative case's discharge, as the tests below call it.
+const C30_SEED4: [&str; 7] = [
+    "discharge",
+    "--class",
+    "C",
+    "--baffle-mm",
+    "30",
+    "--seed",
+    "4",
+];
+
 fn dem_with_cache(args: &[&str], dir: &std::path::Path) -> std::process::Output {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
         .args(args)
@@ -721,18 +732,7 @@ fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
     let mut fake = d(0.123456, false);
     fake.spheres = 4242;
     CaseCache::new(dir.path()).store(&c, &fake).unwrap();
-    let out = dem_with_cache(
-        &[
-            "discharge",
-            "--class",
-            "C",
-            "--baffle-mm",
-            "30",
-            "--seed",
-            "4",
-        ],
-        dir.path(),
-    );
+    let out = dem_with_cache(&C30_SEED4, dir.path());
     let got: Discharge = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(got, fake);
     assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
@@ -874,20 +874,10 @@ fn drum_is_served_from_the_case_cache() {
 fn discharge_exports_a_liggghts_case_whose_every_deck_variable_it_defines() {
     let dir = tempfile::tempdir().unwrap();
     let out_dir = dir.path().join("c30");
-    let base = [
-        "discharge",
-        "--class",
-        "C",
-        "--baffle-mm",
-        "30",
-        "--seed",
-        "4",
-        "--fill-orientation",
-        "random",
-    ];
     let run = |extra: &[&str]| {
         std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-            .args(base)
+            .args(C30_SEED4)
+            .args(["--fill-orientation", "random"])
             .args(extra)
             .arg("--export-liggghts")
             .arg(&out_dir)
