@@ -715,9 +715,10 @@ pub const SETTLE_SPEED: f64 = 0.05;
 /// ... or this much time has passed, s.
 pub const SETTLE_MAX_S: f64 = 1.0;
 
-/// Builds the filled (unsettled) world; returns (world, baffle mesh index, geometry).
-pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeometry), DemError> {
-    let class = db.class(&case.class)?;
+/// The case's own consistency (what `build` and the LIGGGHTS export both need): the body
+/// arm only with the directional torque, a finite non-negative apron and only on the stock
+/// bin, and a positive opening, slice, bin width and fill.
+pub fn check(case: &HopperCase) -> Result<(), DemError> {
     if case.rolling_arm != RollingArm::Sphere && case.rolling != RollingModel::Directional {
         return Err(DemError::Config(format!(
             "the body arm of the rolling torque (--rolling-arm body) needs --rolling directional, \
@@ -743,6 +744,13 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
             "hopper case needs positive baffle, slice, width, fill: {case:?}"
         )));
     }
+    Ok(())
+}
+
+/// Builds the filled (unsettled) world; returns (world, baffle mesh index, geometry).
+pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeometry), DemError> {
+    let class = db.class(&case.class)?;
+    check(case)?;
     let pellets = pellet_count(case, class);
     let (pp, pw) = case_pairs(case, db, class);
     let dt = case_dt(case, class);

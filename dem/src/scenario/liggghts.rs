@@ -13,7 +13,7 @@
 //! the classes' diameter SDs are 1–2.5 %).
 
 use super::hopper::{
-    HopperCase, SAMPLE_DT, SETTLE_SPEED, case_dt, case_pairs, pellet_count, stock_geometry,
+    HopperCase, SAMPLE_DT, SETTLE_SPEED, case_dt, case_pairs, check, pellet_count, stock_geometry,
 };
 use crate::DemError;
 use crate::clump::Clump;
@@ -75,6 +75,7 @@ fn refuse(what: &str) -> DemError {
 pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemError> {
     let db = MaterialDb::paper();
     let class = db.class(&case.class)?;
+    check(case)?;
     let gamma = case.surface_energy.unwrap_or(class.surface_energy);
     if gamma != 0.0 {
         return Err(refuse(&format!(
@@ -327,6 +328,10 @@ mod tests {
         let mut c = no_cohesion("B");
         c.baffle_sliding_scale = 0.0;
         assert!(err(&c).contains("--baffle-sliding-scale"));
+        // The case's own checks come first, as in a run.
+        let mut c = no_cohesion("B");
+        c.baffle_mm = 0.0;
+        assert!(err(&c).contains("positive baffle"));
         // Nothing was written by a refused export.
         assert!(std::fs::read_dir(dir.path()).unwrap().next().is_none());
         // Without rolling friction the deck turns it off; scaled friction is exported scaled.
