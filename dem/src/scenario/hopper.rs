@@ -710,6 +710,18 @@ pub fn case_dt(case: &HopperCase, class: &crate::material::PelletClass) -> f64 {
     )
 }
 
+/// The monitoring zone starts this far past the gate plane, m (the seed's 5 mm zone).
+pub const ZONE_PAST_GATE: f64 = 0.005;
+/// A body that falls below this height (the gate floor is at 0) is removed, m.
+pub const KILL_Z: f64 = -0.05;
+/// The simulated box reaches this far behind the bin's back, past its front (the gate or
+/// the apron's end) and above its top, m.
+pub const BOX_BEHIND: f64 = 0.01;
+/// See [`BOX_BEHIND`].
+pub const BOX_PAST_FRONT: f64 = 0.04;
+/// See [`BOX_BEHIND`].
+pub const BOX_ABOVE_TOP: f64 = 0.4;
+
 /// Settling before the baffle opens: until every pellet is slower than this, m/s ...
 pub const SETTLE_SPEED: f64 = 0.05;
 /// ... or this much time has passed, s.
@@ -780,11 +792,11 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     };
     let mut cfg = Config::new(
         dt,
-        V3::new(0.0, y_back - 0.01, z_low),
-        V3::new(case.slice, y_front + 0.04, top + 0.4),
+        V3::new(0.0, y_back - BOX_BEHIND, z_low),
+        V3::new(case.slice, y_front + BOX_PAST_FRONT, top + BOX_ABOVE_TOP),
     );
     cfg.periodic_x = (!case.end_walls).then_some(case.slice);
-    cfg.kill_z = -0.05;
+    cfg.kill_z = KILL_Z;
     cfg.rolling = case.rolling;
     cfg.rolling_arm = case.rolling_arm;
     cfg.clump_contacts = case.clump_contacts;
@@ -827,7 +839,12 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     if case.end_walls {
         // From behind the bin's back to past the gate, and from below the gate floor to
         // above the fill's top: a pellet in the bin cannot get round them.
-        let (y0, y1, z0, z1) = (y_back - 0.01, y_front + 0.04, z_low, top + 0.4);
+        let (y0, y1, z0, z1) = (
+            y_back - BOX_BEHIND,
+            y_front + BOX_PAST_FRONT,
+            z_low,
+            top + BOX_ABOVE_TOP,
+        );
         w.add_mesh(end_walls(case.slice, y0, y1, z0, z1), vec![pw]);
     }
     let mut rng = Rng::new(case.seed);
@@ -1127,7 +1144,7 @@ pub fn run_observed(
     if let Some(l) = w.meshes[baffle].lift.as_mut() {
         l.start = t_open;
     }
-    let y_zone = geo.width + 0.005;
+    let y_zone = geo.width + ZONE_PAST_GATE;
     let mass_total: f64 = w.bodies.iter().filter(|b| b.active).map(|b| b.mass).sum();
     let mut passed = vec![false; w.bodies.len()];
     // (1e-9: 0.12 / 0.01 is 11.999... in floating point.)

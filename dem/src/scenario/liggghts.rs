@@ -13,7 +13,8 @@
 //! the classes' diameter SDs are 1–2.5 %).
 
 use super::hopper::{
-    HopperCase, SAMPLE_DT, SETTLE_SPEED, case_dt, case_pairs, check, pellet_count, stock_geometry,
+    BOX_ABOVE_TOP, BOX_BEHIND, BOX_PAST_FRONT, HopperCase, KILL_Z, SAMPLE_DT, SETTLE_SPEED,
+    ZONE_PAST_GATE, case_dt, case_pairs, check, pellet_count, stock_geometry,
 };
 use crate::DemError;
 use crate::clump::Clump;
@@ -23,9 +24,6 @@ use crate::mesh::write_stl;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
-/// Below the gate floor the deck's box ends here, m: a sphere that crosses it is lost and its
-/// pellet removed (the engine's `kill_z`).
-pub const KILL_Z: f64 = -0.05;
 /// How long LIGGGHTS may settle, s: the engine's [`super::hopper::SETTLE_MAX_S`] from its bottom-up fill,
 /// plus the fall from `insert/pack`'s block (about 0.3 s from its top, 5 cm above the long
 /// wall's) and the rebound.
@@ -153,10 +151,15 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
     var("dt", format!("{dt:e}"));
     var("every", format!("{}", (SAMPLE_DT / dt).round() as u64));
     var("xhi", format!("{:e}", case.slice));
-    var("ylo", format!("{:e}", yb - 0.01));
-    var("yhi", format!("{:e}", geo.width + geo.apron + 0.04));
+    // The engine's box; below the gate floor it ends at the engine's kill height, where a
+    // lost sphere takes its pellet with it.
+    var("ylo", format!("{:e}", yb - BOX_BEHIND));
+    var(
+        "yhi",
+        format!("{:e}", geo.width + geo.apron + BOX_PAST_FRONT),
+    );
     var("zlo", format!("{KILL_Z:e}"));
-    var("zhi", format!("{:e}", top + 0.4));
+    var("zhi", format!("{:e}", top + BOX_ABOVE_TOP));
     var("skin", format!("{:e}", 0.5 * class.diameter_mean / 2.0));
     var("E_pellet", format!("{:e}", young(class.solid)));
     var("E_steel", format!("{:e}", young(db.steel)));
@@ -194,7 +197,7 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
             ((case.max_flow_time - case.lift_time) / dt).round() as u64
         ),
     );
-    var("y_zone", format!("{:e}", geo.width + 0.005));
+    var("y_zone", format!("{:e}", geo.width + ZONE_PAST_GATE));
     let _ = writeln!(s, "variable rolling index {rolling}");
 
     let mut rod_txt = String::new();
