@@ -8,11 +8,14 @@
 # --fill-orientation random, the like of LIGGGHTS's insert/pack. Extra flags go to both
 # (through the export): e.g. --sliding-scale 1.5 or --rolling none. Needs `liggghts`
 # (Debian package) and python3. JOBS (default 2) runs are in flight at once, one thread or
-# rank each; WORK (default a new temporary directory) keeps every seed's inputs and logs.
+# rank each; WORK (default a new temporary directory) keeps every seed's inputs and logs;
+# REPORT_ONLY=1 with the WORK of an earlier call only prints its report again.
 #
 # Each seed S: `dem discharge ... --seed S --no-cache --threads 1` (JSON in WORK/sS/dem.json)
 # and LIGGGHTS on `dem discharge ... --export-liggghts WORK/sS` with bench/liggghts/in.hopper
-# (log in WORK/sS/log.liggghts). LIGGGHTS's rate is the engine's estimator on its samples
+# (log in WORK/sS/log.liggghts), then the engine again from LIGGGHTS's settled bed
+# (`--start-bed WORK/sS/settled.dump`, JSON in WORK/sS/dem-bed.json): the same start for both
+# codes, so that what the fill does and what the codes do come apart. LIGGGHTS's rate is the engine's estimator on its samples
 # (hopper::steady_rate: least-squares slope of the passed mass from 0.1 s after the stroke
 # to 80 % of the bed, scaled from the slice to the 500 mm trough).
 set -euo pipefail
@@ -30,17 +33,19 @@ export CARGO_TARGET_DIR=${CARGO_TARGET_DIR:-$ROOT/target}
 cargo build -q -p dem --release --bin dem --manifest-path "$ROOT/Cargo.toml"
 DEM="$CARGO_TARGET_DIR/release/dem"
 CASE=(--class "$CLASS" --baffle-mm "$BAFFLE" --surface-energy 0 --fill-orientation random "$@")
-: > "$WORK/jobs"
-for S in $SEEDS; do
-  D="$WORK/s$S"
-  "$DEM" discharge "${CASE[@]}" --seed "$S" --export-liggghts "$D" > "$D.export.json"
-  cp "$HERE/in.hopper" "$D/"
-  printf '%s\n' "cd '$D' && '$DEM' discharge ${CASE[*]} --seed $S --no-cache --threads 1 --progress-s 0 > dem.json 2> dem.err" \
-    "cd '$D' && liggghts -in in.hopper -log log.liggghts -screen screen.liggghts > /dev/null" >> "$WORK/jobs"
-done
-echo "load before: $(uptime)"
-tr '\n' '\0' < "$WORK/jobs" | xargs -0 -P "$JOBS" -I{} bash -c {}
-echo "load after:  $(uptime)"
+if [ -z "${REPORT_ONLY:-}" ]; then
+  : > "$WORK/jobs"
+  for S in $SEEDS; do
+    D="$WORK/s$S"
+    "$DEM" discharge "${CASE[@]}" --seed "$S" --export-liggghts "$D" > "$D.export.json"
+    cp "$HERE/in.hopper" "$D/"
+    printf '%s\n' "cd '$D' && '$DEM' discharge ${CASE[*]} --seed $S --no-cache --threads 1 --progress-s 0 > dem.json 2> dem.err" \
+      "cd '$D' && liggghts -in in.hopper -log log.liggghts -screen screen.liggghts > /dev/null && '$DEM' discharge ${CASE[*]} --seed $S --start-bed settled.dump --no-cache --threads 1 --progress-s 0 > dem-bed.json 2> dem-bed.err" >> "$WORK/jobs"
+  done
+  echo "load before: $(uptime)"
+  tr '\n' '\0' < "$WORK/jobs" | xargs -0 -P "$JOBS" -I{} bash -c {}
+  echo "load after:  $(uptime)"
+fi
 
 python3 - "$WORK" "$CLASS" "$BAFFLE" $SEEDS <<'PY'
 import itertools, json, math, re, statistics as st, sys
@@ -95,32 +100,79 @@ def liggghts(d, lift=0.05):
 
 res = []; per_step = []
 print(f"class {cls}, baffle {baffle} mm, no cohesion; rates in kg/s over the 500 mm trough")
-print("seed | dem | dem clogged | LIGGGHTS | LIGGGHTS stalled | bodies | LIGGGHTS bed top (sphere centre), mm"
-      " | dem s / steps | LIGGGHTS s / steps")
+print("seed | dem | dem clogged | LIGGGHTS | LIGGGHTS stalled | dem from LIGGGHTS's bed | clogged"
+      " | bodies | LIGGGHTS bed top (sphere centre), mm | dem s / steps | LIGGGHTS s / steps")
 for s in seeds:
     d = f"{work}/s{s}"
     j = json.load(open(f"{d}/dem.json"))
+    jb = json.load(open(f"{d}/dem-bed.json"))
     lr, ls, total, bodies, top, (lw, ln) = liggghts(d)
-    res.append((j["rate_kg_s"], lr))
+    res.append((j["rate_kg_s"], lr, jb["rate_kg_s"]))
     per_step.append((lw / ln) / (j["wall_seconds"] / j["steps"]))
-    print(f"{s} | {j['rate_kg_s']:.4f} | {j['clogged']} | {lr:.4f} | {ls} | {bodies} | {top*1e3:.1f}"
+    print(f"{s} | {j['rate_kg_s']:.4f} | {j['clogged']} | {lr:.4f} | {ls} | {jb['rate_kg_s']:.4f}"
+          f" | {jb['clogged']} | {bodies} | {top*1e3:.1f}"
           f" | {j['wall_seconds']:.0f} / {j['steps']} | {lw:.0f} / {ln}")
-a = [r[0] for r in res]; b = [r[1] for r in res]
+a = [r[0] for r in res]; b = [r[1] for r in res]; c = [r[2] for r in res]
 def msd(x):
     return (st.mean(x), st.stdev(x) if len(x) > 1 else float("nan"))
-(ma, sa), (mb, sb) = msd(a), msd(b)
-print(f"dem      mean {ma:.4f} SD {sa:.4f} (n {len(a)})")
-print(f"LIGGGHTS mean {mb:.4f} SD {sb:.4f} (n {len(b)})")
-print(f"ratio of means dem/LIGGGHTS {ma / mb:.3f}" if mb > 0 else "LIGGGHTS mean 0")
+for name, x in [("dem, own fill", a), ("LIGGGHTS", b), ("dem, LIGGGHTS's bed", c)]:
+    m, sd = msd(x)
+    print(f"{name:20} mean {m:.4f} SD {sd:.4f} median {st.median(x):.4f} (n {len(x)})")
+mb = st.mean(b)
+if mb > 0:
+    print(f"ratio of means dem/LIGGGHTS {st.mean(a) / mb:.3f}; same start {st.mean(c) / mb:.3f}")
 print(f"wall time per step LIGGGHTS/dem, median over seeds {st.median(per_step):.2f} "
       f"(range {min(per_step):.2f}-{max(per_step):.2f}; runs side by side, JOBS at once: not a benchmark)")
-# Mann-Whitney U (exact two-sided p by enumerating the labellings; ties count one half).
-def u_of(x, y):
-    return sum((xi > yi) + 0.5 * (xi == yi) for xi in x for yi in y)
-u = u_of(a, b); pooled = a + b; n = len(a)
-us = [u_of([pooled[i] for i in c], [pooled[i] for i in range(len(pooled)) if i not in c])
-      for c in itertools.combinations(range(len(pooled)), n)]
-mid = n * len(b) / 2
-p = sum(abs(x - mid) >= abs(u - mid) - 1e-12 for x in us) / len(us)
-print(f"Mann-Whitney U (dem > LIGGGHTS pairs) {u:g} of {n * len(b)}, exact two-sided p {p:.3f}")
+
+def mann_whitney(x, y):
+    """U (pairs with x above y, ties one half) and its exact two-sided p: by the counting
+    recurrence when nothing ties, else by enumerating the labellings."""
+    u = sum((xi > yi) + 0.5 * (xi == yi) for xi in x for yi in y)
+    m, n = len(x), len(y); mid = m * n / 2
+    if len(set(x + y)) == m + n:
+        f = [[[0] * (m * n + 1) for _ in range(n + 1)] for _ in range(m + 1)]
+        for i in range(m + 1):
+            for j in range(n + 1):
+                for v in range(i * j + 1):
+                    if i == 0 or j == 0:
+                        f[i][j][v] = 1 if v == 0 else 0
+                    else:
+                        f[i][j][v] = (f[i - 1][j][v - j] if v >= j else 0) + f[i][j - 1][v]
+        dist = f[m][n]; total = sum(dist)
+        p = sum(cnt for v, cnt in enumerate(dist) if abs(v - mid) >= abs(u - mid) - 1e-12) / total
+    else:
+        pooled = x + y
+        us = [sum((pooled[i] > pooled[k]) + 0.5 * (pooled[i] == pooled[k])
+                  for i in cb for k in range(m + n) if k not in cb)
+              for cb in itertools.combinations(range(m + n), m)]
+        p = sum(abs(w - mid) >= abs(u - mid) - 1e-12 for w in us) / len(us)
+    return u, m * n, p
+
+def signed_rank(x, y):
+    """Wilcoxon's signed-rank statistic W+ of the paired differences x - y and its exact
+    two-sided p over the 2^n sign flips (zero differences dropped, ties get mean ranks)."""
+    d = [xi - yi for xi, yi in zip(x, y) if xi != yi]
+    order = sorted(range(len(d)), key=lambda k: abs(d[k])); ranks = [0.0] * len(d); k = 0
+    while k < len(d):
+        e = k
+        while e + 1 < len(d) and abs(d[order[e + 1]]) == abs(d[order[k]]):
+            e += 1
+        for t in range(k, e + 1):
+            ranks[order[t]] = (k + e) / 2 + 1
+        k = e + 1
+    w = sum(r for r, di in zip(ranks, d) if di > 0); mid = sum(ranks) / 2
+    ws = [sum(r for r, bit in zip(ranks, bits) if bit)
+          for bits in itertools.product([0, 1], repeat=len(d))]
+    return w, sum(ranks), sum(abs(v - mid) >= abs(w - mid) - 1e-12 for v in ws) / len(ws)
+
+u, un, p = mann_whitney(a, b)
+print(f"Mann-Whitney U (dem own fill > LIGGGHTS pairs) {u:g} of {un}, exact two-sided p {p:.3f}")
+u, un, p = mann_whitney(a, c)
+print(f"Mann-Whitney U (dem own fill > dem from LIGGGHTS's bed pairs) {u:g} of {un}, exact two-sided p {p:.3f}")
+if len(c) <= 20:
+    w, wn, p = signed_rank(c, b)
+    ratios = [ci / bi for ci, bi in zip(c, b) if bi > 0]
+    print(f"same start, per seed dem/LIGGGHTS: median {st.median(ratios):.3f} "
+          f"(range {min(ratios):.3f}-{max(ratios):.3f}); Wilcoxon signed-rank W+ {w:g} of {wn:g}, "
+          f"exact two-sided p {p:.3f}")
 PY

@@ -330,6 +330,15 @@ pub struct CaseArgs {
     /// a diagnostic of the outlet's surroundings. Stock bin only.
     #[arg(long = "apron-mm")]
     pub apron_mm: Option<f64>,
+    /// Pellet sizes: drawn from pellets.csv (default) or all of the class's mean size (as
+    /// LIGGGHTS's template; a diagnostic of the size spread).
+    #[arg(long = "pellet-sizes", value_enum)]
+    pub pellet_sizes: Option<hopper::PelletSizes>,
+    /// Start from a settled bed instead of filling: the one-frame LIGGGHTS dump (id, x, y,
+    /// z, radius) that bench/liggghts/in.hopper writes at the baffle's opening
+    /// (settled.dump), for the same case. Stock periodic bin only.
+    #[arg(long = "start-bed")]
+    pub start_bed: Option<PathBuf>,
 }
 
 /// `v` itself, or an error naming `--name` when it is not a positive number.
@@ -443,6 +452,11 @@ impl CaseArgs {
             add("stl-scale", Some(self.stl_scale.to_string()));
         }
         add("apron-mm", self.apron_mm.map(|v| v.to_string()));
+        add("pellet-sizes", self.pellet_sizes.as_ref().map(enum_name));
+        add(
+            "start-bed",
+            self.start_bed.as_ref().map(|p| p.display().to_string()),
+        );
         if self.end_walls {
             f += " --end-walls";
         }
@@ -523,6 +537,12 @@ impl CaseArgs {
         c.end_walls |= self.end_walls;
         if let Some(mm) = non_negative("apron-mm", self.apron_mm)? {
             c.apron = mm * 1e-3;
+        }
+        if let Some(s) = self.pellet_sizes {
+            c.sizes = s;
+        }
+        if let Some(f) = &self.start_bed {
+            c.start_bed = Some(crate::scenario::liggghts::StartBed::from_file(f)?);
         }
         Ok(())
     }

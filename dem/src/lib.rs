@@ -46,6 +46,14 @@ pub enum DemError {
     },
     #[error("STL {path}: {problem}")]
     Stl { path: String, problem: String },
+    /// A settled bed that cannot be read or does not fit the case (`line` of the file when
+    /// one line is at fault).
+    #[error("settled bed {path}{}: {problem}", line.map(|l| format!(" line {l}")).unwrap_or_default())]
+    Bed {
+        path: String,
+        line: Option<usize>,
+        problem: String,
+    },
     #[error("invalid configuration: {0}")]
     Config(String),
     /// A heap test whose column still stands after its walls were lifted (too cohesive for

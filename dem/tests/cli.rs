@@ -425,6 +425,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "--end-walls",
         "--apron-mm",
         "40",
+        "--pellet-sizes",
+        "mean",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -438,7 +440,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --end-walls"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --pellet-sizes mean --end-walls"
+    );
+    assert_eq!(t.sizes, dem::scenario::hopper::PelletSizes::Mean);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"sizes\":\"mean\"")
     );
     assert!(t.end_walls);
     assert!((t.apron - 0.04).abs() < 1e-15);
@@ -928,9 +936,55 @@ fn discharge_exports_a_liggghts_case_whose_every_deck_variable_it_defines() {
             "in.hopper uses ${{{v}}}, which case.in does not define"
         );
     }
-    // The deck reads the files the export wrote.
+    // The deck reads the files the export wrote, and writes the settled bed the engine
+    // can start from.
     for f in ["case.in", "rod.txt", "bin.stl", "baffle.stl"] {
         assert!(deck.contains(f), "{f}");
         assert!(out_dir.join(f).exists(), "{f}");
     }
+    assert!(deck.contains("write_dump all custom settled.dump id type x y z radius"));
+    // A bed to start from is the engine's, not the deck's; a missing one is named.
+    let bed = dir.path().join("settled.dump");
+    std::fs::write(&bed, "not read by the export").unwrap();
+    let other = dir.path().join("other");
+    let bed_arg = bed.to_str().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args(C30_SEED4)
+        .args(["--surface-energy", "0", "--start-bed", bed_arg])
+        .arg("--export-liggghts")
+        .arg(&other)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--start-bed") && err.contains("insert/pack"),
+        "{err}"
+    );
+    assert!(!other.exists());
+    let missing = dir.path().join("missing.dump");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args(C30_SEED4)
+        .arg("--start-bed")
+        .arg(&missing)
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("missing.dump") && err.contains("cannot read"),
+        "{err}"
+    );
+    // A file that is no dump: refused with the reason before anything runs.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args(C30_SEED4)
+        .args(["--start-bed", bed_arg, "--no-cache"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("settled bed") && err.contains("ITEM: ATOMS"),
+        "{err}"
+    );
 }

@@ -26,7 +26,7 @@
 //! the highest mesh point over the cell's footprint (so no pellet starts inside or below a
 //! wall, and none under an overhang).
 
-use crate::clump::{Rng, SEED_SPHERES, draw_rod, rod_spheres};
+use crate::clump::{Clump, Rng, SEED_SPHERES, draw_rod, rod_spheres};
 use crate::contact::{
     ClumpContacts, CohesiveFriction, PairParams, RollingArm, RollingLoad, RollingModel,
 };
@@ -133,6 +133,35 @@ pub struct HopperCase {
     /// so cases without it keep their inputs hash.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub apron: f64,
+    /// Pellet sizes: drawn from pellets.csv (the default) or all of the class's mean size
+    /// (LIGGGHTS's template: a diagnostic of what the size spread does). Omitted from the
+    /// serialization when drawn, so other cases keep their inputs hash.
+    #[serde(default, skip_serializing_if = "is_default_sizes")]
+    pub sizes: PelletSizes,
+    /// A settled bed to start from instead of the fill and its fall: a LIGGGHTS dump of the
+    /// same case (`write_dump` by bench/liggghts/in.hopper at the baffle's opening), read by
+    /// [`super::liggghts::StartBed`]. The engine then settles it again to its own criterion
+    /// (its tangential springs start at zero) and opens the baffle. Stock periodic bin only;
+    /// omitted from the serialization when `None`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_bed: Option<super::liggghts::StartBed>,
+}
+
+/// Where the pellets' sizes come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum PelletSizes {
+    /// Diameter and length of each pellet drawn from the class's normal distributions
+    /// (pellets.csv, truncated at ±3 SD).
+    #[default]
+    Drawn,
+    /// Every pellet of the class's mean diameter and length. The draws are still made, so a
+    /// lattice fill puts the pellets where the drawn case does.
+    Mean,
+}
+
+fn is_default_sizes(s: &PelletSizes) -> bool {
+    *s == PelletSizes::Drawn
 }
 
 /// How the lattice fill orients the pellets before they fall into the bin.
@@ -265,7 +294,7 @@ pub struct BinStl {
     pub sha256: String,
 }
 
-fn sha256_hex(bytes: &[u8]) -> String {
+pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     crate::hex(&sha2::Sha256::digest(bytes))
 }
 
@@ -568,6 +597,8 @@ impl HopperCase {
             bin_stl: None,
             end_walls: false,
             apron: 0.0,
+            sizes: PelletSizes::Drawn,
+            start_bed: None,
         }
     }
 
@@ -729,7 +760,8 @@ pub const SETTLE_MAX_S: f64 = 1.0;
 
 /// The case's own consistency (what `build` and the LIGGGHTS export both need): the body
 /// arm only with the directional torque, a finite non-negative apron and only on the stock
-/// bin, and a positive opening, slice, bin width and fill.
+/// bin, a settled bed only in the stock periodic bin, and a positive opening, slice, bin width
+/// and fill.
 pub fn check(case: &HopperCase) -> Result<(), DemError> {
     if case.rolling_arm != RollingArm::Sphere && case.rolling != RollingModel::Directional {
         return Err(DemError::Config(format!(
@@ -748,6 +780,13 @@ pub fn check(case: &HopperCase) -> Result<(), DemError> {
         return Err(DemError::Config(
             "an apron (--apron-mm) needs the stock bin: a user's STL bin carries its own floor \
              past the gate"
+                .into(),
+        ));
+    }
+    if case.start_bed.is_some() && (case.bin_stl.is_some() || case.end_walls) {
+        return Err(DemError::Config(
+            "a settled bed (--start-bed) needs the stock periodic bin, where LIGGGHTS's deck \
+             settles it: not a user's STL bin (--bin-stl) or end walls (--end-walls)"
                 .into(),
         ));
     }
@@ -847,8 +886,41 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         );
         w.add_mesh(end_walls(case.slice, y0, y1, z0, z1), vec![pw]);
     }
-    let mut rng = Rng::new(case.seed);
     let spheres = case.rod.for_class(class);
+    if let Some(bed) = &case.start_bed {
+        let bodies = bed.bodies(spheres, case.slice, class.solid.density)?;
+        if bodies.len() != pellets {
+            return Err(bed.error(
+                None,
+                format!(
+                    "it holds {} pellets of {spheres} spheres, the case fills {pellets} \
+                     (--fill-g {} g of class {})",
+                    bodies.len(),
+                    case.fill_kg * 1e3,
+                    case.class
+                ),
+            ));
+        }
+        for (c, pos, q, line) in &bodies {
+            bed.check_clear(&w, c, pos, q, *line)?;
+            w.add_body(c, 0, *pos, *q, V3::zeros());
+        }
+        return Ok((w, bi, geo));
+    }
+    let mut rng = Rng::new(case.seed);
+    let mean_rod = Clump::rod(
+        class.diameter_mean,
+        class.length_mean,
+        class.solid.density,
+        spheres,
+    );
+    let draw = |rng: &mut Rng| {
+        let drawn = draw_rod(class, rng, spheres);
+        match case.sizes {
+            PelletSizes::Drawn => drawn,
+            PelletSizes::Mean => mean_rod.clone(),
+        }
+    };
     if case.fill == FillOrientation::Random {
         if user {
             return Err(DemError::Config(
@@ -866,8 +938,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
             r_max: d_max / 2.0,
             end_walls: case.end_walls,
         };
-        for (c, pos, q) in random_fill(&region, pellets, &mut rng, |r| draw_rod(class, r, spheres))?
-        {
+        for (c, pos, q) in random_fill(&region, pellets, &mut rng, draw)? {
             w.add_body(&c, 0, pos, q, V3::zeros());
         }
         return Ok((w, bi, geo));
@@ -902,7 +973,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                 if blocked {
                     continue;
                 }
-                let c = draw_rod(class, &mut rng, spheres);
+                let c = draw(&mut rng);
                 let yaw = if random {
                     std::f64::consts::PI * rng.uniform()
                 } else if along_x {
@@ -1267,6 +1338,7 @@ pub fn steady_rate(samples: &[(f64, f64)], lift_time: f64, mass_total: f64) -> f
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::scenario::liggghts::StartBed;
 
     /// Cumulative samples every 0.02 s from 0 to `t_end`, with `rate` kg/s except inside
     /// `pause` (start, end).
@@ -1649,5 +1721,183 @@ mod tests {
         let mut n = 0;
         run_observed(&case, 1, 0.0, &mut |_| n += 1).unwrap();
         assert_eq!(n, 0);
+    }
+
+    /// A LIGGGHTS-style dump of `w`'s spheres (ids in the world's sphere order, lines in
+    /// reverse, x wrapped into the slice), sphere i moved by `shift(i)`.
+    fn dump_of(w: &World, slice: f64, shift: impl Fn(usize) -> V3) -> String {
+        let mut lines = Vec::new();
+        for i in 0..w.n_spheres() {
+            let b = &w.bodies[w.sbody[i] as usize];
+            let mut p = b.pos + b.q * w.local[i] + shift(i);
+            p.x = p.x.rem_euclid(slice);
+            lines.push(format!(
+                "{} 1 {:.15e} {:.15e} {:.15e} {:.15e}",
+                i + 1,
+                p.x,
+                p.y,
+                p.z,
+                w.radius[i]
+            ));
+        }
+        lines.reverse();
+        format!(
+            "ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n{}\nITEM: BOX BOUNDS pp ff ff\n0 {slice}\n\
+             0 1\n0 1\nITEM: ATOMS id type x y z radius\n{}\n",
+            lines.len(),
+            lines.join("\n")
+        )
+    }
+
+    #[test]
+    fn a_settled_bed_starts_every_sphere_where_the_dump_has_it_and_a_foreign_bed_is_refused() {
+        let db = MaterialDb::paper();
+        let case = HopperCase::dozen_pellets(5);
+        let (mut w, _, _) = build(&case, &db).unwrap();
+        w.run(300).unwrap();
+        // Translating along the trough is a symmetry of the periodic bin: put the first
+        // pellet's centre on the boundary, so that its spheres lie on both sides of it.
+        let shift = V3::new(-w.bodies[0].pos.x, 0.0, 0.0);
+        let dir = tempfile::tempdir().unwrap();
+        let write = |name: &str, text: &str| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, text).unwrap();
+            StartBed::from_file(&p).unwrap()
+        };
+        let bed = write("bed.dump", &dump_of(&w, case.slice, |_| shift));
+        let from_bed = HopperCase {
+            start_bed: Some(bed.clone()),
+            ..case.clone()
+        };
+        let (v, _, _) = build(&from_bed, &db).unwrap();
+        assert_eq!(v.bodies.len(), w.bodies.len());
+        assert_eq!(v.n_spheres(), w.n_spheres());
+        let min_image = |d: V3| V3::new(d.x - case.slice * (d.x / case.slice).round(), d.y, d.z);
+        let straddles = |x: &World, b: &Body| {
+            let xs = (0..b.n_spheres).map(|k| {
+                let i = (b.first_sphere + k) as usize;
+                (b.pos + b.q * x.local[i]).x
+            });
+            xs.clone().any(|x| x < 0.0) && xs.clone().any(|x| x > 0.0)
+        };
+        assert!(
+            straddles(&v, &v.bodies[0]),
+            "the first pellet should straddle x = 0"
+        );
+        for (a, b) in w.bodies.iter().zip(&v.bodies) {
+            // The rod rebuilt from its diameter and length has the drawn rod's mass.
+            assert!(
+                (a.mass - b.mass).abs() < 1e-9 * a.mass,
+                "{} vs {}",
+                a.mass,
+                b.mass
+            );
+            assert!(
+                b.vel.norm() == 0.0 && b.angmom.norm() == 0.0,
+                "a bed starts at rest"
+            );
+            assert!(b.pos.x >= 0.0 && b.pos.x < case.slice);
+            for k in 0..a.n_spheres {
+                let (i, j) = ((a.first_sphere + k) as usize, (b.first_sphere + k) as usize);
+                let pa = a.pos + a.q * w.local[i] + shift;
+                let pb = b.pos + b.q * v.local[j];
+                assert!(
+                    min_image(pa - pb).norm() < 1e-9,
+                    "sphere {i}: {pa:?} vs {pb:?}"
+                );
+                assert!((w.radius[i] - v.radius[j]).abs() < 1e-12);
+            }
+        }
+        // Refused, each with its reason: a bed pressed 2 mm into the floor (every class's
+        // radius is above 1.6 mm, so 0.1 r is under 0.33 mm), one sphere 0.1 mm off its rod,
+        // spheres of two rods (of other sizes) swapped, and a bed of another fill.
+        let sunk = write(
+            "sunk.dump",
+            &dump_of(&w, case.slice, |_| shift - V3::new(0.0, 0.0, 0.002)),
+        );
+        let off = write(
+            "off.dump",
+            &dump_of(&w, case.slice, |i| {
+                shift + V3::new(0.0, 0.0, if i == 8 { 1e-4 } else { 0.0 })
+            }),
+        );
+        let swapped = {
+            let text = dump_of(&w, case.slice, |_| shift);
+            let n = w.n_spheres();
+            text.replace(&format!("\n{} 1 ", n), "\nX 1 ")
+                .replace(&format!("\n{} 1 ", n - 6), &format!("\n{} 1 ", n))
+                .replace("\nX 1 ", &format!("\n{} 1 ", n - 6))
+        };
+        let swapped = write("swapped.dump", &swapped);
+        let err = |bed: &StartBed, fill_kg: f64| {
+            let c = HopperCase {
+                start_bed: Some(bed.clone()),
+                fill_kg,
+                ..case.clone()
+            };
+            match build(&c, &db) {
+                Ok(_) => panic!("a foreign bed was accepted"),
+                Err(e) => e.to_string(),
+            }
+        };
+        let e = err(&sunk, case.fill_kg);
+        assert!(
+            e.contains("presses") && e.contains("line ") && e.contains("bin wall"),
+            "{e}"
+        );
+        let e = err(&off, case.fill_kg);
+        assert!(
+            e.contains("sphere id 9 lies 0.08") && e.contains("off the straight"),
+            "{e}"
+        );
+        let e = err(&swapped, case.fill_kg);
+        assert!(e.contains("has radius") && e.contains("line "), "{e}");
+        let e = err(&bed, 2.0 * case.fill_kg);
+        assert!(
+            e.contains("holds 12 pellets") && e.contains("fills 24"),
+            "{e}"
+        );
+        // A bed and a user's bin do not go together.
+        let c = HopperCase {
+            start_bed: Some(bed),
+            end_walls: true,
+            ..case.clone()
+        };
+        assert!(check(&c).unwrap_err().to_string().contains("--start-bed"));
+    }
+
+    #[test]
+    fn mean_sizes_give_every_pellet_the_mean_rod_in_the_drawn_case_s_places() {
+        let db = MaterialDb::paper();
+        let case = HopperCase::dozen_pellets(2);
+        let class = db.class(&case.class).unwrap();
+        let mean = Clump::rod(
+            class.diameter_mean,
+            class.length_mean,
+            class.solid.density,
+            SEED_SPHERES,
+        );
+        let (drawn, _, _) = build(&case, &db).unwrap();
+        let (same, _, _) = build(
+            &HopperCase {
+                sizes: PelletSizes::Mean,
+                ..case.clone()
+            },
+            &db,
+        )
+        .unwrap();
+        assert_eq!(drawn.bodies.len(), same.bodies.len());
+        let masses: Vec<f64> = drawn.bodies.iter().map(|b| b.mass).collect();
+        assert!(
+            masses
+                .iter()
+                .any(|m| (m - mean.mass).abs() > 1e-3 * mean.mass),
+            "the drawn sizes should differ from the mean: {masses:?}"
+        );
+        for (a, b) in drawn.bodies.iter().zip(&same.bodies) {
+            assert_eq!(b.mass, mean.mass);
+            assert_eq!((a.pos, a.q), (b.pos, b.q), "the lattice places the same");
+        }
+        assert!(same.radius.iter().all(|&r| r == mean.radii[0]));
     }
 }

@@ -16,11 +16,11 @@ use super::hopper::{
     BOX_ABOVE_TOP, BOX_BEHIND, BOX_PAST_FRONT, HopperCase, KILL_Z, SAMPLE_DT, SETTLE_SPEED,
     ZONE_PAST_GATE, case_dt, case_pairs, check, pellet_count, stock_geometry,
 };
-use crate::DemError;
 use crate::clump::Clump;
 use crate::contact::{ClumpContacts, RollingModel};
 use crate::material::MaterialDb;
 use crate::mesh::write_stl;
+use crate::{DemError, V3};
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
@@ -82,6 +82,11 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
     }
     if case.bin_stl.is_some() {
         return Err(refuse("a user's bin (--bin-stl)"));
+    }
+    if case.start_bed.is_some() {
+        return Err(refuse(
+            "a settled bed to start from (--start-bed); the deck fills by insert/pack",
+        ));
     }
     if case.end_walls {
         return Err(refuse(
@@ -227,6 +232,336 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
     })
 }
 
+/// A settled bed from LIGGGHTS to start a hopper case from (`dem discharge --start-bed
+/// FILE`): the one frame of a `dump custom` / `write_dump` with the columns `id`, `x`, `y`, `z`
+/// and `radius` (any order, others ignored), as bench/liggghts/in.hopper writes it at the
+/// baffle's opening. LIGGGHTS numbers a multisphere body's spheres consecutively, so ids
+/// 1..n are the first rod, n+1..2n the second, and so on (checked: every group must be a
+/// rigid straight rod of equal, evenly spaced spheres). Path and SHA-256 of the bytes are
+/// kept so that the case, and a rate table's inputs hash, change when the file does.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct StartBed {
+    /// Path of the dump, as given.
+    pub path: String,
+    /// SHA-256 of the file's bytes, lower-case hex.
+    pub sha256: String,
+}
+
+/// One sphere of a dump: its id, centre, radius and the file line it came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DumpSphere {
+    pub id: u64,
+    pub pos: V3,
+    pub radius: f64,
+    pub line: usize,
+}
+
+/// Largest distance of a dumped sphere from the rigid rod rebuilt from its group, as a
+/// fraction of its radius. LIGGGHTS places a body's spheres from its centre and quaternion,
+/// so a group of one body fits to rounding (1e-12 m with the deck's `%.12e`; 5e-7 m with
+/// LIGGGHTS's default `%g`, under 1e-3 of any class's radius); a sphere of another body is
+/// off by a good part of a radius.
+pub const ROD_FIT: f64 = 1e-3;
+
+/// Deepest overlap of a dumped sphere with a wall of the case, as a fraction of its radius.
+/// A settled bed presses into the steel by Hertz overlaps of order 1e-3 of r; a bed settled
+/// in another bin (slope, width, opening) overlaps the case's walls by far more.
+pub const WALL_OVERLAP_MAX: f64 = 0.1;
+
+/// The rods of a bed: (clump, centre, orientation, line of the rod's first sphere).
+pub type BedBodies = Vec<(Clump, V3, nalgebra::UnitQuaternion<f64>, usize)>;
+
+impl StartBed {
+    /// Reads the file and records its hash (it is parsed and checked when the case is built).
+    pub fn from_file(path: &Path) -> Result<Self, DemError> {
+        let bytes = std::fs::read(path).map_err(|source| DemError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Ok(StartBed {
+            path: path.display().to_string(),
+            sha256: super::hopper::sha256_hex(&bytes),
+        })
+    }
+
+    /// The error `problem` at `line` (or the whole file) of this bed.
+    pub fn error(&self, line: Option<usize>, problem: String) -> DemError {
+        DemError::Bed {
+            path: self.path.clone(),
+            line,
+            problem,
+        }
+    }
+
+    /// Reads the file (checking it is still the file that was hashed) and parses its spheres.
+    pub fn spheres(&self) -> Result<Vec<DumpSphere>, DemError> {
+        let bytes = std::fs::read(&self.path).map_err(|source| DemError::Io {
+            path: self.path.clone(),
+            source,
+        })?;
+        let now = super::hopper::sha256_hex(&bytes);
+        if now != self.sha256 {
+            return Err(self.error(
+                None,
+                format!(
+                    "the file changed since the case was made (SHA-256 {} then, {now} now)",
+                    self.sha256
+                ),
+            ));
+        }
+        let text = String::from_utf8(bytes)
+            .map_err(|e| self.error(None, format!("not UTF-8 text: {e}")))?;
+        parse_dump(&text).map_err(|(line, problem)| self.error(line, problem))
+    }
+
+    /// The bed's rods of `per_pellet` spheres, in a periodic slice of length `slice` along x
+    /// (centres wrapped into `[0, slice)`), with the mass of the measured cylinder of their
+    /// diameter and length at `density` (as [`Clump::rod`] gives every rod of the engine).
+    pub fn bodies(
+        &self,
+        per_pellet: usize,
+        slice: f64,
+        density: f64,
+    ) -> Result<BedBodies, DemError> {
+        rods(&self.spheres()?, per_pellet, slice, density)
+            .map_err(|(line, problem)| self.error(line, problem))
+    }
+
+    /// Refuses a rod that leaves the world's box or presses into one of its walls by more
+    /// than [`WALL_OVERLAP_MAX`] of a sphere's radius: the bed was not settled in this case.
+    pub fn check_clear(
+        &self,
+        w: &crate::World,
+        c: &Clump,
+        pos: &V3,
+        q: &nalgebra::UnitQuaternion<f64>,
+        line: usize,
+    ) -> Result<(), DemError> {
+        let (lo, hi) = (w.cfg.lo, w.cfg.hi);
+        for (k, (o, &r)) in c.offsets.iter().zip(&c.radii).enumerate() {
+            let p = pos + q * o;
+            if p.y < lo.y || p.y > hi.y || p.z < lo.z || p.z > hi.z {
+                return Err(self.error(
+                    Some(line),
+                    format!(
+                        "sphere {} of this rod, at y = {:.4} m, z = {:.4} m, lies outside the \
+                         case's box (y {:.4} to {:.4} m, z {:.4} to {:.4} m)",
+                        k + 1,
+                        p.y,
+                        p.z,
+                        lo.y,
+                        hi.y,
+                        lo.z,
+                        hi.z
+                    ),
+                ));
+            }
+            for m in &w.meshes {
+                for t in &m.tris {
+                    let depth = r - (p - t.closest(&p).0).norm();
+                    if depth > WALL_OVERLAP_MAX * r {
+                        return Err(self.error(
+                            Some(line),
+                            format!(
+                                "sphere {} of this rod presses {:.3} mm into the case's {} \
+                                 wall (at most {} of its radius, {:.3} mm): the bed was not \
+                                 settled in this case's bin",
+                                k + 1,
+                                depth * 1e3,
+                                m.name,
+                                WALL_OVERLAP_MAX,
+                                WALL_OVERLAP_MAX * r * 1e3
+                            ),
+                        ));
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The spheres of a dump's one frame (sorted by id), or the line and the problem.
+pub fn parse_dump(text: &str) -> Result<Vec<DumpSphere>, (Option<usize>, String)> {
+    let lines: Vec<&str> = text.lines().collect();
+    let items: Vec<usize> = (0..lines.len())
+        .filter(|&k| lines[k].starts_with("ITEM: ATOMS"))
+        .collect();
+    let header = match items.as_slice() {
+        [] => return Err((None, "no `ITEM: ATOMS` line: not a LIGGGHTS dump".into())),
+        [h] => *h,
+        [_, second, ..] => {
+            return Err((
+                Some(second + 1),
+                format!(
+                    "a second frame ({} in all): the bed is one frame (write_dump)",
+                    items.len()
+                ),
+            ));
+        }
+    };
+    let expected = (0..header)
+        .find(|&k| lines[k].starts_with("ITEM: NUMBER OF ATOMS"))
+        .and_then(|k| lines.get(k + 1).map(|l| (k + 2, l.trim())))
+        .map(|(n, l)| {
+            l.parse::<usize>()
+                .map_err(|_| (Some(n), format!("number of atoms `{l}` is not a count")))
+        })
+        .transpose()?;
+    let cols: Vec<&str> = lines[header]["ITEM: ATOMS".len()..]
+        .split_whitespace()
+        .collect();
+    let col = |name: &str| {
+        cols.iter().position(|c| *c == name).ok_or((
+            Some(header + 1),
+            format!("no `{name}` column (the bed needs id, x, y, z and radius; has {cols:?})"),
+        ))
+    };
+    let [ci, cx, cy, cz, cr] = [col("id")?, col("x")?, col("y")?, col("z")?, col("radius")?];
+    let mut out = Vec::new();
+    for (k, l) in lines.iter().enumerate().skip(header + 1) {
+        let line = k + 1;
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.is_empty() {
+            continue;
+        }
+        if f.len() != cols.len() {
+            return Err((
+                Some(line),
+                format!("{} fields, the header names {}", f.len(), cols.len()),
+            ));
+        }
+        let num = |c: usize| {
+            f[c].parse::<f64>().ok().filter(|v| v.is_finite()).ok_or((
+                Some(line),
+                format!("`{}` = `{}` is not a finite number", cols[c], f[c]),
+            ))
+        };
+        let id = f[ci].parse::<u64>().map_err(|_| {
+            (
+                Some(line),
+                format!("id `{}` is not a positive integer", f[ci]),
+            )
+        })?;
+        let radius = num(cr)?;
+        if radius <= 0.0 {
+            return Err((Some(line), format!("radius {radius} is not positive")));
+        }
+        out.push(DumpSphere {
+            id,
+            pos: V3::new(num(cx)?, num(cy)?, num(cz)?),
+            radius,
+            line,
+        });
+    }
+    if let Some(n) = expected
+        && n != out.len()
+    {
+        return Err((
+            None,
+            format!(
+                "the header announces {n} atoms, the frame holds {}",
+                out.len()
+            ),
+        ));
+    }
+    out.sort_by_key(|s| s.id);
+    if let Some(w) = out.windows(2).find(|w| w[0].id == w[1].id) {
+        return Err((Some(w[1].line), format!("id {} appears twice", w[1].id)));
+    }
+    Ok(out)
+}
+
+/// Groups spheres (sorted by id) into rigid rods of `n` spheres each, rebuilding each rod as
+/// the engine's [`Clump::rod`] of their diameter and length, centred on their mean in a
+/// periodic slice of length `slice` along x; checks that every sphere lies where the rod
+/// puts it (within [`ROD_FIT`] of its radius).
+pub fn rods(
+    spheres: &[DumpSphere],
+    n: usize,
+    slice: f64,
+    density: f64,
+) -> Result<BedBodies, (Option<usize>, String)> {
+    if n < 2 || !spheres.len().is_multiple_of(n) {
+        return Err((
+            None,
+            format!(
+                "{} spheres do not make whole rods of {n} spheres (the case's rod)",
+                spheres.len()
+            ),
+        ));
+    }
+    // LIGGGHTS maps atoms back into its periodic box, [0, xhi) along x, when it rebuilds its
+    // neighbour lists, so between rebuilds an atom can lie outside by up to half the skin
+    // (the deck's skin is half a radius): allow one radius.
+    if let Some(s) = spheres
+        .iter()
+        .find(|s| !(-s.radius..=slice + s.radius).contains(&s.pos.x))
+    {
+        return Err((
+            Some(s.line),
+            format!(
+                "sphere id {} at x = {} m lies outside the case's periodic slice, 0 to {slice} m \
+                 (--slice-mm): the bed was settled in another slice",
+                s.id, s.pos.x
+            ),
+        ));
+    }
+    let unwrap = |x: f64, x0: f64| x - slice * ((x - x0) / slice).round();
+    let mut out = Vec::with_capacity(spheres.len() / n);
+    for g in spheres.chunks(n) {
+        let r = g[0].radius;
+        if let Some(s) = g.iter().find(|s| (s.radius - r).abs() > ROD_FIT * r) {
+            return Err((
+                Some(s.line),
+                format!(
+                    "sphere id {} has radius {} where its rod's first (id {}) has {r}: the \
+                     engine's rods are of equal spheres",
+                    s.id, s.radius, g[0].id
+                ),
+            ));
+        }
+        let x0 = g[0].pos.x;
+        let p: Vec<V3> = g
+            .iter()
+            .map(|s| V3::new(unwrap(s.pos.x, x0), s.pos.y, s.pos.z))
+            .collect();
+        let centre = p.iter().sum::<V3>() / n as f64;
+        let axis = p[n - 1] - p[0];
+        let span = axis.norm();
+        let c = Clump::rod(2.0 * r, span + 2.0 * r, density, n);
+        // The rod's body x axis from the first sphere to the last (Clump::rod's offsets rise
+        // along x from sphere 1 to sphere n).
+        let q = nalgebra::UnitQuaternion::rotation_between(&V3::x(), &axis).unwrap_or_else(|| {
+            nalgebra::UnitQuaternion::from_axis_angle(&V3::z_axis(), std::f64::consts::PI)
+        });
+        // The sphere farthest from where the rod puts it (one stray sphere also moves the
+        // mean, so the worst one names it).
+        let (s, off) = g
+            .iter()
+            .zip(p.iter().zip(&c.offsets))
+            .map(|(s, (pk, o))| (s, (centre + q * o - pk).norm()))
+            .fold((&g[0], 0.0), |a, b| if b.1 > a.1 { b } else { a });
+        if off > ROD_FIT * r {
+            return Err((
+                Some(s.line),
+                format!(
+                    "sphere id {} lies {:.4} mm off the straight, evenly spaced rod of ids {} \
+                     to {}: the ids do not group into the case's rods of {n} spheres",
+                    s.id,
+                    off * 1e3,
+                    g[0].id,
+                    g[n - 1].id
+                ),
+            ));
+        }
+        let mut centre = centre;
+        centre.x = centre.x.rem_euclid(slice);
+        out.push((c, centre, q, g[0].line));
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -357,5 +692,83 @@ mod tests {
             let e = liggghts_seed(bad).unwrap_err().to_string();
             assert!(e.contains(&format!("seed {bad}")), "{e}");
         }
+    }
+
+    /// Two rods of three spheres (r = 1 mm, 2 mm apart along x and y), as a dump.
+    const TWO_RODS: &str = "ITEM: TIMESTEP\n7\nITEM: NUMBER OF ATOMS\n6\n\
+        ITEM: BOX BOUNDS pp ff ff\n0 0.1\n0 1\n0 1\nITEM: ATOMS id type x y z radius\n\
+        4 1 0.05 0.30 0.01 0.001\n\
+        1 1 0.098 0.20 0.01 0.001\n\
+        2 1 0.000 0.20 0.01 0.001\n\
+        3 1 0.002 0.20 0.01 0.001\n\
+        5 1 0.05 0.302 0.01 0.001\n\
+        6 1 0.05 0.304 0.01 0.001\n";
+
+    #[test]
+    fn a_dump_reads_into_rods_across_the_periodic_boundary() {
+        let spheres = parse_dump(TWO_RODS).unwrap();
+        assert_eq!(
+            spheres.iter().map(|s| (s.id, s.line)).collect::<Vec<_>>(),
+            [(1, 11), (2, 12), (3, 13), (4, 10), (5, 14), (6, 15)]
+        );
+        let rods = rods(&spheres, 3, 0.1, 1000.0).unwrap();
+        assert_eq!(rods.len(), 2);
+        // The first rod straddles x = 0 (spheres at −2, 0 and +2 mm): centred on 0, along x.
+        let (c, pos, q, line) = &rods[0];
+        assert!(
+            pos.x.abs() < 1e-12 || (pos.x - 0.1).abs() < 1e-12,
+            "{pos:?}"
+        );
+        assert!(((q * V3::x()).x - 1.0).abs() < 1e-12);
+        assert_eq!(*line, 11);
+        // Diameter 2 mm, length 6 mm: the measured cylinder's mass, as Clump::rod gives.
+        let want = Clump::rod(0.002, 0.006, 1000.0, 3);
+        assert!((c.mass - want.mass).abs() < 1e-15 && c.radii == want.radii);
+        // The second lies along y.
+        let (_, pos, q, _) = &rods[1];
+        assert!((pos - V3::new(0.05, 0.302, 0.01)).norm() < 1e-12);
+        assert!(((q * V3::x()).y - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_dump_that_is_not_one_frame_of_the_case_s_rods_is_refused_with_the_line() {
+        let parse_err = |text: &str| parse_dump(text).unwrap_err();
+        let two_frames = format!("{TWO_RODS}{TWO_RODS}");
+        assert_eq!(parse_err(&two_frames).0, Some(24));
+        assert!(parse_err(&two_frames).1.contains("second frame"));
+        let (line, e) = parse_err(&TWO_RODS.replace(" radius", ""));
+        assert!(
+            line == Some(9) && e.contains("no `radius` column"),
+            "{line:?} {e}"
+        );
+        let (line, e) = parse_err(&TWO_RODS.replace("0.302", "nan"));
+        assert!(
+            line == Some(14) && e.contains("`y` = `nan`"),
+            "{line:?} {e}"
+        );
+        let (line, e) = parse_err(&TWO_RODS.replace("\n5 1", "\n3 1"));
+        assert!(
+            line == Some(14) && e.contains("id 3 appears twice"),
+            "{line:?} {e}"
+        );
+        let (line, e) = parse_err(&TWO_RODS.replace("ATOMS\n6", "ATOMS\n7"));
+        assert!(line.is_none() && e.contains("announces 7 atoms"), "{e}");
+        let (_, e) = parse_err(&TWO_RODS.replace("6 1 0.05 0.304 0.01 0.001", "6 1 0.05"));
+        assert!(e.contains("3 fields, the header names 6"), "{e}");
+        let spheres = parse_dump(TWO_RODS).unwrap();
+        let (_, e) = rods(&spheres, 4, 0.1, 1000.0).unwrap_err();
+        assert!(e.contains("whole rods of 4"), "{e}");
+        let (line, e) = rods(&spheres, 3, 0.08, 1000.0).unwrap_err();
+        assert!(
+            line == Some(11) && e.contains("outside the case's periodic slice"),
+            "{e}"
+        );
+        // A rod bent at its middle sphere.
+        let bent = parse_dump(&TWO_RODS.replace("5 1 0.05 0.302", "5 1 0.051 0.302")).unwrap();
+        let (line, e) = rods(&bent, 3, 0.1, 1000.0).unwrap_err();
+        assert!(
+            line == Some(14) && e.contains("sphere id 5 lies"),
+            "{line:?} {e}"
+        );
     }
 }
