@@ -944,45 +944,40 @@ fn discharge_exports_a_liggghts_case_whose_every_deck_variable_it_defines() {
     }
     assert!(deck.contains("write_dump all custom settled.dump id type x y z radius"));
     // A bed to start from is the engine's, not the deck's; a missing one is named.
+    let refused = |extra: &[&std::ffi::OsStr]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+            .args(C30_SEED4)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(!out.status.success());
+        String::from_utf8_lossy(&out.stderr).into_owned()
+    };
+    let os = |s: &'static str| std::ffi::OsStr::new(s);
     let bed = dir.path().join("settled.dump");
     std::fs::write(&bed, "not read by the export").unwrap();
     let other = dir.path().join("other");
-    let bed_arg = bed.to_str().unwrap();
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-        .args(C30_SEED4)
-        .args(["--surface-energy", "0", "--start-bed", bed_arg])
-        .arg("--export-liggghts")
-        .arg(&other)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused(&[
+        os("--surface-energy"),
+        os("0"),
+        os("--start-bed"),
+        bed.as_os_str(),
+        os("--export-liggghts"),
+        other.as_os_str(),
+    ]);
     assert!(
         err.contains("--start-bed") && err.contains("insert/pack"),
         "{err}"
     );
     assert!(!other.exists());
     let missing = dir.path().join("missing.dump");
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-        .args(C30_SEED4)
-        .arg("--start-bed")
-        .arg(&missing)
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused(&[os("--start-bed"), missing.as_os_str()]);
     assert!(
         err.contains("missing.dump") && err.contains("cannot read"),
         "{err}"
     );
     // A file that is no dump: refused with the reason before anything runs.
-    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-        .args(C30_SEED4)
-        .args(["--start-bed", bed_arg, "--no-cache"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    let err = String::from_utf8_lossy(&out.stderr);
+    let err = refused(&[os("--start-bed"), bed.as_os_str(), os("--no-cache")]);
     assert!(
         err.contains("settled bed") && err.contains("ITEM: ATOMS"),
         "{err}"
