@@ -339,6 +339,11 @@ pub struct CaseArgs {
     /// (settled.dump), for the same case. Stock periodic bin only.
     #[arg(long = "start-bed")]
     pub start_bed: Option<PathBuf>,
+    /// What the Coulomb limit holds: the whole tangential force (default, as LAMMPS) or the
+    /// spring alone, the damping added only while it holds (LIGGGHTS-PUBLIC 3.8's rule; a
+    /// diagnostic for the comparison with it).
+    #[arg(long = "coulomb-limit", value_enum)]
+    pub coulomb_limit: Option<crate::contact::CoulombLimit>,
 }
 
 /// `v` itself, or an error naming `--name` when it is not a positive number.
@@ -457,6 +462,7 @@ impl CaseArgs {
             "start-bed",
             self.start_bed.as_ref().map(|p| p.display().to_string()),
         );
+        add("coulomb-limit", self.coulomb_limit.as_ref().map(enum_name));
         if self.end_walls {
             f += " --end-walls";
         }
@@ -543,6 +549,9 @@ impl CaseArgs {
         }
         if let Some(f) = &self.start_bed {
             c.start_bed = Some(crate::scenario::liggghts::StartBed::from_file(f)?);
+        }
+        if let Some(r) = self.coulomb_limit {
+            c.coulomb_limit = r;
         }
         Ok(())
     }

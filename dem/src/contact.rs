@@ -127,6 +127,32 @@ pub enum CohesiveFriction {
     Net,
 }
 
+/// What the Coulomb limit `μ N` holds (`--coulomb-limit total|spring`). The two rules agree
+/// while a contact sticks with little damping force and differ when the tangential damping
+/// is large, at the first steps of an impact and in fast sliding.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum CoulombLimit {
+    /// The whole tangential force, spring and damping, is held to `μ N`, and the spring is
+    /// cut back to match (LAMMPS's `gran/hertz/history`; the engine's default).
+    #[default]
+    Total,
+    /// The spring force alone is held to `μ N`; the damping force is added only while the
+    /// spring holds, so the total may exceed `μ N` (LIGGGHTS-PUBLIC 3.8's `tangential
+    /// history`, a diagnostic for the comparison with it).
+    Spring,
+}
+
 /// Which normal force sets the rolling-friction torque of a cohesive (JKR) contact
 /// (`--rolling-load net|repulsive`). Without cohesion both are the Hertz force (the total
 /// normal force, damping included, for the directional form, as before).
@@ -169,6 +195,8 @@ pub struct PairParams {
     pub cohesive_friction: CohesiveFriction,
     /// Normal force of the rolling torque of a cohesive contact.
     pub rolling_load: RollingLoad,
+    /// What the Coulomb limit holds.
+    pub coulomb_limit: CoulombLimit,
 }
 
 /// Damping ratio β (positive) of restitution e.
@@ -198,6 +226,7 @@ impl PairParams {
             work_adhesion: 2.0 * surface_energy,
             cohesive_friction: CohesiveFriction::default(),
             rolling_load: RollingLoad::default(),
+            coulomb_limit: CoulombLimit::default(),
         }
     }
 
@@ -490,6 +519,23 @@ pub fn contact_force_rooted(
         fn_total.abs()
     };
     let f_coul = p.friction * limit_n;
+    if p.coulomb_limit == CoulombLimit::Spring {
+        // The spring alone against the limit; sliding drops the damping force.
+        let fs = -(shear * st);
+        let fs2 = fs.norm_squared();
+        if fs2 > f_coul * f_coul {
+            let s = f_coul / fs2.sqrt();
+            shear *= s;
+            ft = fs * s;
+        }
+        h.shear = shear;
+        return ContactOutput {
+            force: c.n * fn_total + ft,
+            fn_elastic: fe,
+            fn_total: fn_total.abs(),
+            fn_repulsive,
+        };
+    }
     // Both sides are non-negative: compare squares and take the root only when sliding.
     let ftm2 = ft.norm_squared();
     if ftm2 > f_coul * f_coul {
@@ -697,5 +743,61 @@ mod tests {
     fn damping_ratio_of_elastic_is_zero() {
         assert_eq!(beta_of_restitution(1.0), 0.0);
         assert!(beta_of_restitution(0.36) > beta_of_restitution(0.46));
+    }
+
+    #[test]
+    fn the_coulomb_limit_holds_the_whole_force_or_the_spring_alone() {
+        // A fresh contact (no spring yet) of pellet A without cohesion, 1 µm of overlap,
+        // sliding at `v` m/s tangentially for one step of 1e-6 s: the spring has grown by
+        // v·dt, the damping force is γ_t v. Slow, both are under μ F_n and the rules agree;
+        // fast, the damping alone exceeds μ F_n while the spring does not (the total rule
+        // cuts the whole force to μ F_n, the spring rule keeps spring + damping), and
+        // faster still the spring exceeds it too (both give μ F_n, the spring rule without
+        // damping: the spring itself is the force).
+        let base = pp(0.0);
+        let r = 1.6e-3;
+        let dt = 1e-6;
+        let run = |rule: CoulombLimit, v: f64| {
+            let p = PairParams {
+                coulomb_limit: rule,
+                ..base
+            };
+            let input = ContactInput {
+                n: V3::z(),
+                delta: 1e-6,
+                r_eff: r,
+                m_eff: 1e-4,
+                v_rel: V3::new(v, 0.0, 0.0),
+            };
+            let mut h = History::default();
+            let o = contact_force(&p, &input, &mut h, dt);
+            (o.force.x, o.force.z, h.shear.x)
+        };
+        let (_, fn0, _) = run(CoulombLimit::Total, 0.0);
+        let limit = base.friction * fn0;
+        let d = base.derived();
+        let a = (r * 1e-6f64).sqrt();
+        let st = 8.0 * base.g_star * a;
+        let gt = d.damp * (2.0 * base.e_star * a * 1e-4).sqrt() * d.gt_per_gn;
+        // Speeds: well under the limit; damping alone over it; the spring over it too.
+        let (slow, mid, fast) = (
+            0.1 * limit / (gt + st * dt),
+            2.0 * limit / gt,
+            2.0 * limit / (st * dt),
+        );
+        assert!(gt * mid > limit && st * dt * mid < limit && st * dt * fast > limit);
+        let (ft, _, s) = run(CoulombLimit::Total, slow);
+        assert_eq!((ft, s), {
+            let (f, _, s) = run(CoulombLimit::Spring, slow);
+            (f, s)
+        });
+        assert!((ft + (st * dt + gt) * slow).abs() < 1e-9 * ft.abs());
+        let (ft, _, _) = run(CoulombLimit::Total, mid);
+        assert!((ft.abs() - limit).abs() < 1e-9 * limit, "{ft} vs {limit}");
+        let (ft, _, s) = run(CoulombLimit::Spring, mid);
+        assert!((ft + (st * dt + gt) * mid).abs() < 1e-9 * ft.abs(), "{ft}");
+        assert!(ft.abs() > 1.5 * limit && (s - mid * dt).abs() < 1e-12 * s);
+        let (ft, _, s) = run(CoulombLimit::Spring, fast);
+        assert!((ft.abs() - limit).abs() < 1e-9 * limit && (ft + st * s).abs() < 1e-9 * limit);
     }
 }

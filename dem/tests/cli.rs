@@ -427,6 +427,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "40",
         "--pellet-sizes",
         "mean",
+        "--coulomb-limit",
+        "spring",
     ])
     .unwrap();
     let DemCommand::Rates { case, .. } = c.args.command else {
@@ -440,7 +442,13 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --pellet-sizes mean --end-walls"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --pellet-sizes mean --coulomb-limit spring --end-walls"
+    );
+    assert_eq!(t.coulomb_limit, dem::contact::CoulombLimit::Spring);
+    assert!(
+        serde_json::to_string(&t)
+            .unwrap()
+            .contains("\"coulomb_limit\":\"spring\"")
     );
     assert_eq!(t.sizes, dem::scenario::hopper::PelletSizes::Mean);
     assert!(

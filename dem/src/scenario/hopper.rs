@@ -28,7 +28,8 @@
 
 use crate::clump::{Clump, Rng, SEED_SPHERES, draw_rod, rod_spheres};
 use crate::contact::{
-    ClumpContacts, CohesiveFriction, PairParams, RollingArm, RollingLoad, RollingModel,
+    ClumpContacts, CohesiveFriction, CoulombLimit, PairParams, RollingArm, RollingLoad,
+    RollingModel,
 };
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
@@ -145,6 +146,11 @@ pub struct HopperCase {
     /// omitted from the serialization when `None`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub start_bed: Option<super::liggghts::StartBed>,
+    /// What the Coulomb limit holds, on pellet and wall contacts alike (the whole
+    /// tangential force by default; the spring alone as LIGGGHTS-PUBLIC 3.8 does). Omitted
+    /// from the serialization when the default.
+    #[serde(default, skip_serializing_if = "is_default_coulomb")]
+    pub coulomb_limit: CoulombLimit,
 }
 
 /// Where the pellets' sizes come from.
@@ -158,6 +164,10 @@ pub enum PelletSizes {
     /// Every pellet of the class's mean diameter and length. The draws are still made, so a
     /// lattice fill puts the pellets where the drawn case does.
     Mean,
+}
+
+fn is_default_coulomb(c: &CoulombLimit) -> bool {
+    *c == CoulombLimit::Total
 }
 
 fn is_default_sizes(s: &PelletSizes) -> bool {
@@ -599,6 +609,7 @@ impl HopperCase {
             apron: 0.0,
             sizes: PelletSizes::Drawn,
             start_bed: None,
+            coulomb_limit: CoulombLimit::Total,
         }
     }
 
@@ -724,6 +735,8 @@ pub fn case_pairs(
     );
     pp.cohesive_friction = case.cohesive_friction;
     pp.rolling_load = case.rolling_load;
+    pp.coulomb_limit = case.coulomb_limit;
+    pw.coulomb_limit = case.coulomb_limit;
     pp.rolling_friction *= case.rolling_scale;
     pw.rolling_friction *= case.rolling_scale;
     pp.friction *= case.sliding_scale[0];
