@@ -15,7 +15,8 @@
 # and LIGGGHTS on `dem discharge ... --export-liggghts WORK/sS` with bench/liggghts/in.hopper
 # (log in WORK/sS/log.liggghts), then the engine again from LIGGGHTS's settled bed
 # (`--start-bed WORK/sS/settled.dump`, JSON in WORK/sS/dem-bed.json): the same start for both
-# codes, so that what the fill does and what the codes do come apart. LIGGGHTS's rate is the engine's estimator on its samples
+# codes, so that what the fill does and what the codes do come apart; and once more from that
+# bed with LIGGGHTS's Coulomb rule (`--coulomb-limit spring`, WORK/sS/dem-bed-spring.json). LIGGGHTS's rate is the engine's estimator on its samples
 # (hopper::steady_rate: least-squares slope of the passed mass from 0.1 s after the stroke
 # to 80 % of the bed, scaled from the slice to the 500 mm trough).
 set -euo pipefail
@@ -40,7 +41,7 @@ if [ -z "${REPORT_ONLY:-}" ]; then
     "$DEM" discharge "${CASE[@]}" --seed "$S" --export-liggghts "$D" > "$D.export.json"
     cp "$HERE/in.hopper" "$D/"
     printf '%s\n' "cd '$D' && '$DEM' discharge ${CASE[*]} --seed $S --no-cache --threads 1 --progress-s 0 > dem.json 2> dem.err" \
-      "cd '$D' && liggghts -in in.hopper -log log.liggghts -screen screen.liggghts > /dev/null && '$DEM' discharge ${CASE[*]} --seed $S --start-bed settled.dump --no-cache --threads 1 --progress-s 0 > dem-bed.json 2> dem-bed.err" >> "$WORK/jobs"
+      "cd '$D' && liggghts -in in.hopper -log log.liggghts -screen screen.liggghts > /dev/null && '$DEM' discharge ${CASE[*]} --seed $S --start-bed settled.dump --no-cache --threads 1 --progress-s 0 > dem-bed.json 2> dem-bed.err && '$DEM' discharge ${CASE[*]} --seed $S --start-bed settled.dump --coulomb-limit spring --no-cache --threads 1 --progress-s 0 > dem-bed-spring.json 2> dem-bed-spring.err" >> "$WORK/jobs"
   done
   echo "load before: $(uptime)"
   tr '\n' '\0' < "$WORK/jobs" | xargs -0 -P "$JOBS" -I{} bash -c {}
@@ -101,26 +102,30 @@ def liggghts(d, lift=0.05):
 res = []; per_step = []
 print(f"class {cls}, baffle {baffle} mm, no cohesion; rates in kg/s over the 500 mm trough")
 print("seed | dem | dem clogged | LIGGGHTS | LIGGGHTS stalled | dem from LIGGGHTS's bed | clogged"
+      " | the same, --coulomb-limit spring | clogged"
       " | bodies | LIGGGHTS bed top (sphere centre), mm | dem s / steps | LIGGGHTS s / steps")
 for s in seeds:
     d = f"{work}/s{s}"
     j = json.load(open(f"{d}/dem.json"))
     jb = json.load(open(f"{d}/dem-bed.json"))
+    js = json.load(open(f"{d}/dem-bed-spring.json"))
     lr, ls, total, bodies, top, (lw, ln) = liggghts(d)
-    res.append((j["rate_kg_s"], lr, jb["rate_kg_s"]))
+    res.append((j["rate_kg_s"], lr, jb["rate_kg_s"], js["rate_kg_s"]))
     per_step.append((lw / ln) / (j["wall_seconds"] / j["steps"]))
     print(f"{s} | {j['rate_kg_s']:.4f} | {j['clogged']} | {lr:.4f} | {ls} | {jb['rate_kg_s']:.4f}"
-          f" | {jb['clogged']} | {bodies} | {top*1e3:.1f}"
+          f" | {jb['clogged']} | {js['rate_kg_s']:.4f} | {js['clogged']} | {bodies} | {top*1e3:.1f}"
           f" | {j['wall_seconds']:.0f} / {j['steps']} | {lw:.0f} / {ln}")
-a = [r[0] for r in res]; b = [r[1] for r in res]; c = [r[2] for r in res]
+a = [r[0] for r in res]; b = [r[1] for r in res]; c = [r[2] for r in res]; e = [r[3] for r in res]
 def msd(x):
     return (st.mean(x), st.stdev(x) if len(x) > 1 else float("nan"))
-for name, x in [("dem, own fill", a), ("LIGGGHTS", b), ("dem, LIGGGHTS's bed", c)]:
+for name, x in [("dem, own fill", a), ("LIGGGHTS", b), ("dem, LIGGGHTS's bed", c),
+                ("the same, spring rule", e)]:
     m, sd = msd(x)
-    print(f"{name:20} mean {m:.4f} SD {sd:.4f} median {st.median(x):.4f} (n {len(x)})")
+    print(f"{name:21} mean {m:.4f} SD {sd:.4f} median {st.median(x):.4f} (n {len(x)})")
 mb = st.mean(b)
 if mb > 0:
-    print(f"ratio of means dem/LIGGGHTS {st.mean(a) / mb:.3f}; same start {st.mean(c) / mb:.3f}")
+    print(f"ratio of means dem/LIGGGHTS {st.mean(a) / mb:.3f}; same start {st.mean(c) / mb:.3f}; "
+          f"same start and Coulomb rule {st.mean(e) / mb:.3f}")
 print(f"wall time per step LIGGGHTS/dem, median over seeds {st.median(per_step):.2f} "
       f"(range {min(per_step):.2f}-{max(per_step):.2f}; runs side by side, JOBS at once: not a benchmark)")
 
@@ -170,9 +175,10 @@ print(f"Mann-Whitney U (dem own fill > LIGGGHTS pairs) {u:g} of {un}, exact two-
 u, un, p = mann_whitney(a, c)
 print(f"Mann-Whitney U (dem own fill > dem from LIGGGHTS's bed pairs) {u:g} of {un}, exact two-sided p {p:.3f}")
 if len(c) <= 20:
-    w, wn, p = signed_rank(c, b)
-    ratios = [ci / bi for ci, bi in zip(c, b) if bi > 0]
-    print(f"same start, per seed dem/LIGGGHTS: median {st.median(ratios):.3f} "
-          f"(range {min(ratios):.3f}-{max(ratios):.3f}); Wilcoxon signed-rank W+ {w:g} of {wn:g}, "
-          f"exact two-sided p {p:.3f}")
+    for name, x in [("same start", c), ("same start and Coulomb rule", e)]:
+        w, wn, p = signed_rank(x, b)
+        ratios = [xi / bi for xi, bi in zip(x, b) if bi > 0]
+        print(f"{name}, per seed dem/LIGGGHTS: median {st.median(ratios):.3f} "
+              f"(range {min(ratios):.3f}-{max(ratios):.3f}); Wilcoxon signed-rank W+ {w:g} of "
+              f"{wn:g}, exact two-sided p {p:.3f}")
 PY
