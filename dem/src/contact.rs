@@ -5,8 +5,11 @@
 //! - Hertz: `F_n = 4/3 E* √R* δ^1.5`, normal stiffness `S_n = 2 E* a` with `a = √(R* δ)`,
 //!   tangential stiffness `S_t = 8 G* a`.
 //! - Damping: `γ = 2 √(5/6) β √(S m*)` with `β = −ln e / √(ln² e + π²)` on both directions.
-//! - Tangential history as in LIGGGHTS `tangential history`: the spring is rotated onto the
-//!   current tangent plane, incremented by `v_t dt`, and rescaled when `|F_t| > μ |F_n|`.
+//! - Tangential history: the spring is rotated onto the current tangent plane (keeping its
+//!   length), incremented by `v_t dt`, and rescaled when the whole tangential force, spring
+//!   and damping, exceeds `μ |F_n|` (LAMMPS's rule). [`CoulombLimit::Spring`] is
+//!   LIGGGHTS-PUBLIC 3.8's instead: the spring alone is held to `μ |F_n|`, the damping added
+//!   only while it holds.
 //! - **JKR γ convention.** pellets.csv gives the *surface energy per surface* γ as entered in
 //!   the paper's DEM package, whose force law is
 //!   `F = 4E*a³/(3R*) − 4√(πγE*) a^1.5`, `δ = a²/R* − 2√(πγa/E*)`. That is classical JKR
