@@ -522,34 +522,32 @@ pub fn contact_force_rooted(
         fn_total.abs()
     };
     let f_coul = p.friction * limit_n;
-    if p.coulomb_limit == CoulombLimit::Spring {
-        // The spring alone against the limit; sliding drops the damping force.
-        let fs = -(shear * st);
-        let fs2 = fs.norm_squared();
-        if fs2 > f_coul * f_coul {
-            let s = f_coul / fs2.sqrt();
-            shear *= s;
-            ft = fs * s;
+    match p.coulomb_limit {
+        CoulombLimit::Total => {
+            // Both sides are non-negative: compare squares and take the root only when
+            // sliding.
+            let ftm2 = ft.norm_squared();
+            if ftm2 > f_coul * f_coul {
+                let ftm = ftm2.sqrt();
+                if ftm > 0.0 && st > 0.0 {
+                    let s = f_coul / ftm;
+                    shear = (shear + vt * (gt / st)) * s - vt * (gt / st);
+                    ft *= s;
+                } else {
+                    shear = V3::zeros();
+                    ft = V3::zeros();
+                }
+            }
         }
-        h.shear = shear;
-        return ContactOutput {
-            force: c.n * fn_total + ft,
-            fn_elastic: fe,
-            fn_total: fn_total.abs(),
-            fn_repulsive,
-        };
-    }
-    // Both sides are non-negative: compare squares and take the root only when sliding.
-    let ftm2 = ft.norm_squared();
-    if ftm2 > f_coul * f_coul {
-        let ftm = ftm2.sqrt();
-        if ftm > 0.0 && st > 0.0 {
-            let s = f_coul / ftm;
-            shear = (shear + vt * (gt / st)) * s - vt * (gt / st);
-            ft *= s;
-        } else {
-            shear = V3::zeros();
-            ft = V3::zeros();
+        CoulombLimit::Spring => {
+            // The spring alone against the limit; sliding drops the damping force.
+            let fs = -(shear * st);
+            let fs2 = fs.norm_squared();
+            if fs2 > f_coul * f_coul {
+                let s = f_coul / fs2.sqrt();
+                shear *= s;
+                ft = fs * s;
+            }
         }
     }
     h.shear = shear;
