@@ -2,7 +2,8 @@
 //! parametric bin from θ and μ (y–z), six-sphere pellets drawn from pellets.csv, fill (on a
 //! lattice, or by random sequential addition) and settle, lift the baffle with a prescribed
 //! profile, and monitor the mass through a 5 mm zone past the gate every 0.02 s. Reports the steady rate (scaled from the slice to
-//! the 500 mm trough), the flow time, and clogging.
+//! the 500 mm trough), the flow time, and clogging. Instead of filling, a case can start
+//! from a bed settled in LIGGGHTS ([`super::liggghts::StartBed`], `--start-bed FILE`).
 //!
 //! A user's own trough ([`BinStl`], `--bin-stl FILE`) replaces the parametric fixed walls
 //! (floor, apron, back wall); the baffle stays the parametric plate in the gate plane, lifted

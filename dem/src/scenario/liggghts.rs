@@ -11,6 +11,9 @@
 //! block over the bin, then a fall; the engine's `--fill-orientation random` is the like
 //! fill), and its pellets all have the mean size (the engine draws sizes from pellets.csv;
 //! the classes' diameter SDs are 1–2.5 %).
+//!
+//! The other way round, [`StartBed`] reads the bed LIGGGHTS settled (the deck's
+//! `settled.dump`) back into the engine, so that both codes can run one case from one start.
 
 use super::hopper::{
     BOX_ABOVE_TOP, BOX_BEHIND, BOX_PAST_FRONT, HopperCase, KILL_Z, SAMPLE_DT, SETTLE_SPEED,
