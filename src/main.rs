@@ -52,7 +52,7 @@ enum Cmd {
     /// backed by the simulated plant of the station file.
     Simulate(fieldbus::cli::SimulateArgs),
     /// The discrete element engine: rate tables, the LIGGGHTS benchmark, single cases.
-    Dem(dem::cli::DemArgs),
+    Dem(Box<dem::cli::DemArgs>),
     /// Analyse bench trials: where the feed model is wrong, why, and the gain of the fix.
     Analyze(validation::cli::AnalyzeArgs),
     /// Benchmarks.
@@ -185,7 +185,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             ledger::cli::run(report, &path)?;
         }
         Cmd::Analyze(args) => validation::cli::run(args)?,
-        Cmd::Dem(args) => dem::cli::run(args)?,
+        Cmd::Dem(args) => dem::cli::run(*args)?,
         Cmd::Simulate(args) => {
             let (loaded, _) = load(args.config.as_ref())?;
             let bus = loaded.config.bus.clone().unwrap_or_default();
