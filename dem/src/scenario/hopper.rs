@@ -309,6 +309,22 @@ pub(crate) fn sha256_hex(bytes: &[u8]) -> String {
     crate::hex(&sha2::Sha256::digest(bytes))
 }
 
+/// The bytes of a file a case names by path (a user's STL bin, a settled bed).
+pub(crate) fn read_case_file(path: &str) -> Result<Vec<u8>, DemError> {
+    std::fs::read(path).map_err(|source| DemError::Io {
+        path: path.to_string(),
+        source,
+    })
+}
+
+/// The problem, if `bytes` are no longer the file whose SHA-256 the case recorded.
+pub(crate) fn changed_since(bytes: &[u8], sha256: &str) -> Option<String> {
+    let now = sha256_hex(bytes);
+    (now != sha256).then(|| {
+        format!("the file changed since the case was made (SHA-256 {sha256} then, {now} now)")
+    })
+}
+
 impl BinStl {
     /// Reads the file and records its hash (the file is parsed and checked when the case is
     /// built).
@@ -320,10 +336,7 @@ impl BinStl {
                 problem: format!("scale {scale} must be a positive number of metres per unit"),
             });
         }
-        let bytes = std::fs::read(path).map_err(|source| DemError::Io {
-            path: p.clone(),
-            source,
-        })?;
+        let bytes = read_case_file(&p)?;
         Ok(BinStl {
             path: p,
             scale,
@@ -347,19 +360,12 @@ impl BinStl {
                 self.scale
             )));
         }
-        let bytes = std::fs::read(&self.path).map_err(|source| DemError::Io {
-            path: self.path.clone(),
-            source,
-        })?;
+        let bytes = read_case_file(&self.path)?;
         if bytes.is_empty() {
             return Err(self.error("the file is empty".into()));
         }
-        let now = sha256_hex(&bytes);
-        if now != self.sha256 {
-            return Err(self.error(format!(
-                "the file changed since the case was made (SHA-256 {} then, {now} now)",
-                self.sha256
-            )));
+        if let Some(problem) = changed_since(&bytes, &self.sha256) {
+            return Err(self.error(problem));
         }
         let tris = parse_stl(&bytes, self.scale).map_err(|p| self.error(p))?;
         let finite = |v: &V3| v.iter().all(|c| c.is_finite());

@@ -277,14 +277,9 @@ pub type BedBodies = Vec<(Clump, V3, nalgebra::UnitQuaternion<f64>, usize)>;
 impl StartBed {
     /// Reads the file and records its hash (it is parsed and checked when the case is built).
     pub fn from_file(path: &Path) -> Result<Self, DemError> {
-        let bytes = std::fs::read(path).map_err(|source| DemError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Ok(StartBed {
-            path: path.display().to_string(),
-            sha256: super::hopper::sha256_hex(&bytes),
-        })
+        let path = path.display().to_string();
+        let sha256 = super::hopper::sha256_hex(&super::hopper::read_case_file(&path)?);
+        Ok(StartBed { path, sha256 })
     }
 
     /// The error `problem` at `line` (or the whole file) of this bed.
@@ -298,19 +293,9 @@ impl StartBed {
 
     /// Reads the file (checking it is still the file that was hashed) and parses its spheres.
     pub fn spheres(&self) -> Result<Vec<DumpSphere>, DemError> {
-        let bytes = std::fs::read(&self.path).map_err(|source| DemError::Io {
-            path: self.path.clone(),
-            source,
-        })?;
-        let now = super::hopper::sha256_hex(&bytes);
-        if now != self.sha256 {
-            return Err(self.error(
-                None,
-                format!(
-                    "the file changed since the case was made (SHA-256 {} then, {now} now)",
-                    self.sha256
-                ),
-            ));
+        let bytes = super::hopper::read_case_file(&self.path)?;
+        if let Some(problem) = super::hopper::changed_since(&bytes, &self.sha256) {
+            return Err(self.error(None, problem));
         }
         let text = String::from_utf8(bytes)
             .map_err(|e| self.error(None, format!("not UTF-8 text: {e}")))?;
