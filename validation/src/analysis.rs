@@ -12,8 +12,9 @@
 //! 3. its grouped cross-validated RMSE is below the baseline's.
 //!
 //! Among eligible candidates the named effect with the lowest AICc wins; a generic
-//! (`unexplained`) dependence wins only when no named effect is eligible or when its AICc is
-//! lower by more than `generic_margin` (strong evidence that the named effect does not fit).
+//! (`unexplained`) dependence wins only when no named effect is eligible, or when its AICc is
+//! lower by more than `generic_margin` (strong evidence that the named effect does not fit)
+//! and its grouped cross-validated RMSE is lower too.
 //! The reported p-value is the larger of (1) and (2): an intersection–union test at level α.
 
 use crate::ValidationError;
@@ -257,8 +258,17 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     let best_generic = scored
         .iter()
         .position(|s| s.eligible && s.cand.effect == Effect::Unexplained);
+    // The generic dependence has four or more parameters more than a named effect: beside
+    // the AICc margin it must also predict held-out sessions better, or the named effect
+    // stays (a drift fitted by hinges gains in-sample what it loses held-out).
+    let held_out = |i: usize| scored[i].cv_rmse_g.unwrap_or(f64::INFINITY);
     let choice = match (best_named, best_generic) {
-        (Some(a), Some(g)) if scored[g].aicc < scored[a].aicc - opts.generic_margin => Some(g),
+        (Some(a), Some(g))
+            if scored[g].aicc < scored[a].aicc - opts.generic_margin
+                && held_out(g) < held_out(a) =>
+        {
+            Some(g)
+        }
         (Some(a), _) => Some(a),
         (None, g) => g,
     };

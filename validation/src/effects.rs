@@ -11,6 +11,7 @@
 //! | `drift`       | base · d · (trial − mid) / span                  | d (total change)        |
 //! | `step`        | base · s · [trial ≥ t₀]                          | s, t₀ (grid)            |
 //! | `class_scale` | base · s_class                                   | one s per class         |
+//! | `rate_level`  | base · s (the whole table off by one factor)     | s                       |
 //! | `unexplained` | base · f(column), f piecewise linear (hinges at the quartiles) or one level per text value | 5 or one per level |
 //!
 //! R(h) is the table's rate at the commanded opening. Fits minimise the relative residuals
@@ -37,13 +38,15 @@ pub enum Effect {
     Drift,
     Step,
     ClassScale,
+    /// The whole rate table off by one factor, every class and opening alike.
+    RateLevel,
     /// A smooth dependence on a column the library has no physical name for.
     Unexplained,
 }
 
 impl Effect {
     /// The named (physical) effects, in library order.
-    pub const NAMED: [Effect; 8] = [
+    pub const NAMED: [Effect; 9] = [
         Effect::DeadTime,
         Effect::InFlight,
         Effect::FillHead,
@@ -52,6 +55,7 @@ impl Effect {
         Effect::Drift,
         Effect::Step,
         Effect::ClassScale,
+        Effect::RateLevel,
     ];
 
     pub fn name(self) -> &'static str {
@@ -64,6 +68,7 @@ impl Effect {
             Effect::Drift => "drift",
             Effect::Step => "step",
             Effect::ClassScale => "class_scale",
+            Effect::RateLevel => "rate_level",
             Effect::Unexplained => "unexplained",
         }
     }
@@ -78,6 +83,8 @@ impl Effect {
             Effect::Moisture => "humidity_pct",
             Effect::Drift | Effect::Step => "trial",
             Effect::ClassScale => "class",
+            // The residual in grams grows with the predicted mass: that is its plot.
+            Effect::RateLevel => "predicted_g",
             Effect::Unexplained => "",
         }
     }
@@ -92,6 +99,7 @@ impl Effect {
             Effect::Moisture => &["humidity_pct"],
             Effect::Drift | Effect::Step => &["trial"],
             Effect::ClassScale => &["class"],
+            Effect::RateLevel => &[crate::screen::LEVEL],
             Effect::Unexplained => &[],
         }
     }
@@ -122,6 +130,9 @@ impl Effect {
             }
             Effect::ClassScale => {
                 "the rate table is off by a constant factor for some pellet classes"
+            }
+            Effect::RateLevel => {
+                "the whole rate table is off by one factor, for every class and opening (a gate of another length, pellets of another bulk density, a simulation's level)"
             }
             Effect::Unexplained => {
                 "the residuals depend on this column, and no physical effect in the library explains it"
@@ -274,6 +285,7 @@ impl Candidate {
                 if t[i] >= grid { base * th[0] } else { 0.0 }
             }
             Effect::ClassScale => base * th[inp.class_idx[i]],
+            Effect::RateLevel => base * th[0],
             Effect::Unexplained => match &self.basis {
                 Basis::Hinge { z, knots } => {
                     let x = z[i];
@@ -375,6 +387,13 @@ pub fn named_candidates(inp: &Inputs) -> Vec<Candidate> {
             .map(|c| p(&format!("scale_{c}"), -0.5, 0.5))
             .collect(),
         vec![vec![0.0; k]],
+    ));
+    // Down to a tenth of the table's rate and up to five times it: beyond that the table is
+    // not a model of this hopper at all.
+    v.push(mk(
+        Effect::RateLevel,
+        vec![p("scale", -0.9, 4.0)],
+        vec![vec![0.0]],
     ));
     v
 }
@@ -652,6 +671,7 @@ mod tests {
             (Effect::Drift, vec![0.04], 0.0),
             (Effect::Step, vec![0.03], 61.0),
             (Effect::ClassScale, vec![0.02, -0.03, 0.01], 0.0),
+            (Effect::RateLevel, vec![-0.3], 0.0),
         ];
         let cands = named_candidates(&inp0);
         assert_eq!(cands.len(), truth.len());

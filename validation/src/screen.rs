@@ -1,7 +1,9 @@
 //! Screening: every column (and a few derived ones: the baseline prediction, the approach
 //! direction of the baffle) is tested for structure left in the relative residuals —
 //! distance correlation with permutations for numbers, Kruskal–Wallis for text, a CUSUM
-//! change-point test along `trial` — and the family of p-values is Holm-corrected.
+//! change-point test along `trial` — plus a test of the residuals' overall level (a one-sample
+//! t-test on the means of the sessions, or of contiguous blocks of the trial order), and the
+//! family of p-values is Holm-corrected.
 
 use crate::baseline::Baseline;
 use crate::data::{Dataset, Kind, Value};
@@ -25,7 +27,7 @@ pub struct Variable {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Test {
     pub column: String,
-    /// `dcor`, `kruskal_wallis` or `cusum`.
+    /// `dcor`, `kruskal_wallis`, `cusum` or `t_clusters` (on [`LEVEL`]).
     pub test: &'static str,
     pub statistic: f64,
     pub p_value: f64,
@@ -40,6 +42,15 @@ pub const DCOR_MAX_ROWS: usize = 800;
 
 /// Name of the derived approach-direction variable.
 pub const APPROACH: &str = "approach";
+
+/// Name under which the test of the residuals' overall level is listed (it belongs to no
+/// column: a rate table off by one factor everywhere leaves nothing for a column to explain).
+pub const LEVEL: &str = "level";
+
+/// Fewest clusters the level test runs on (it needs a spread between cluster means).
+const MIN_CLUSTERS: usize = 3;
+/// Contiguous blocks of the trial order used as clusters when there are no sessions.
+const BLOCKS: usize = 5;
 
 /// The variables of a dataset: required columns except `measured_g`, every extra column, the
 /// baseline prediction (as `predicted_g` when the file has no such column) and the approach
@@ -183,11 +194,78 @@ pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize]) -> Vec<Test> {
             }
         }
     }
+    if let Some(t) = level_test(vars, resid, order) {
+        tests.push(t);
+    }
     let adj = stats::holm(&tests.iter().map(|t| t.p_value).collect::<Vec<_>>());
     for (t, a) in tests.iter_mut().zip(adj) {
         t.p_adjusted = a;
     }
     tests
+}
+
+/// The test of the residuals' overall level: is their mean zero? Feeds of one session share
+/// its hopper, pellets and set-up, so their residuals are not independent, and a test on
+/// single feeds would take a session's own offset for a level: the t-test runs on the
+/// cluster means, one per session (`session` with at least [`MIN_CLUSTERS`] values), else
+/// one per [`BLOCKS`] contiguous blocks of the trial order (file order without `trial`).
+/// Its degrees of freedom are the clusters' less one, so it is conservative whenever the
+/// sessions differ for any other reason.
+fn level_test(vars: &[Variable], resid: &[f64], order: &[usize]) -> Option<Test> {
+    let n = resid.len();
+    let mut label: Vec<usize> = vec![0; n];
+    let mut k = 0;
+    let session = vars
+        .iter()
+        .find(|v| v.name == "session")
+        .map(|v| match &v.values {
+            Values::Num(x) => x.iter().map(|v| format!("{v}")).collect::<Vec<_>>(),
+            Values::Text(g) => g.clone(),
+        });
+    if let Some(g) = session {
+        let mut lv = g.clone();
+        lv.sort();
+        lv.dedup();
+        if lv.len() >= MIN_CLUSTERS {
+            for (i, s) in g.iter().enumerate() {
+                label[i] = lv.iter().position(|l| l == s).unwrap_or(0);
+            }
+            k = lv.len();
+        }
+    }
+    if k == 0 {
+        k = BLOCKS.min(n);
+        for (rank, &i) in order.iter().enumerate() {
+            label[i] = rank * k / n.max(1);
+        }
+    }
+    if k < MIN_CLUSTERS {
+        return None;
+    }
+    let mut sum = vec![0.0; k];
+    let mut count = vec![0usize; k];
+    for (i, &e) in resid.iter().enumerate() {
+        sum[label[i]] += e;
+        count[label[i]] += 1;
+    }
+    let means: Vec<f64> = sum
+        .iter()
+        .zip(&count)
+        .filter(|(_, c)| **c > 0)
+        .map(|(s, c)| s / *c as f64)
+        .collect();
+    if means.len() < MIN_CLUSTERS {
+        return None;
+    }
+    let (t, p) = stats::t_test_zero(&means);
+    (!t.is_nan()).then_some(Test {
+        column: LEVEL.into(),
+        test: "t_clusters",
+        statistic: t,
+        p_value: p,
+        p_adjusted: 1.0,
+        change_after: None,
+    })
 }
 
 /// Smallest adjusted p-value of the tests on a column (1 when it was not screened).
@@ -197,4 +275,54 @@ pub fn column_p(tests: &[Test], column: &str) -> f64 {
         .filter(|t| t.column == column)
         .map(|t| t.p_adjusted)
         .fold(1.0, f64::min)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sessions(k: usize, per: usize) -> Vec<Variable> {
+        vec![Variable {
+            name: "session".into(),
+            values: Values::Num((0..k * per).map(|i| (i / per + 1) as f64).collect()),
+        }]
+    }
+
+    /// ±0.5 % alternating noise: zero mean within every session.
+    fn noise(n: usize) -> Vec<f64> {
+        (0..n)
+            .map(|i| if i % 2 == 0 { 0.005 } else { -0.005 })
+            .collect()
+    }
+
+    #[test]
+    fn the_level_test_sees_a_shift_of_every_session_and_not_one_odd_session() {
+        let (k, per) = (6, 20);
+        let n = k * per;
+        let order: Vec<usize> = (0..n).collect();
+        let vars = sessions(k, per);
+        // 2 % everywhere, with a little spread between sessions: a level.
+        let level: Vec<f64> = noise(n)
+            .iter()
+            .enumerate()
+            .map(|(i, e)| e + 0.02 + 0.001 * (i / per) as f64)
+            .collect();
+        let t = level_test(&vars, &level, &order).unwrap();
+        assert_eq!((t.column.as_str(), t.test), (LEVEL, "t_clusters"));
+        assert!(t.p_value < 1e-4, "{t:?}");
+        // One session 5 % off, the others not: 120 single feeds would call the mean of
+        // 0.83 % a level (t ≈ 4.5); the six session means do not (t ≈ 1).
+        let odd: Vec<f64> = noise(n)
+            .iter()
+            .enumerate()
+            .map(|(i, e)| e + if i / per == 2 { 0.05 } else { 0.0 })
+            .collect();
+        let t = level_test(&vars, &odd, &order).unwrap();
+        assert!(t.p_value > 0.2, "{t:?}");
+        let (_, p_rows) = stats::t_test_zero(&odd);
+        assert!(p_rows < 1e-3, "single feeds: p = {p_rows}");
+        // Without sessions: five blocks of the trial order.
+        let t = level_test(&[], &level, &order).unwrap();
+        assert!(t.p_value < 1e-3, "{t:?}");
+    }
 }

@@ -141,6 +141,7 @@ pub fn generate(seed: u64, hidden: Hidden) -> SynthLog {
         Drift(f64),
         Step(f64, f64),
         Scale([f64; 3]),
+        Level(f64),
         Unnamed(f64),
     }
     let p = match hidden {
@@ -164,10 +165,14 @@ pub fn generate(seed: u64, hidden: Hidden) -> SynthLog {
                 for v in &mut s {
                     *v = rng.random_range(-0.04..0.04);
                 }
+                // One class 2 to 4 % off the others' mean: a class effect, which an equal
+                // shift of every class (the `rate_level` effect) is not.
                 let k = rng.random_range(0..3);
-                s[k] = signed(&mut rng, 0.02, 0.04);
+                let others = (s.iter().sum::<f64>() - s[k]) / 2.0;
+                s[k] = others + signed(&mut rng, 0.02, 0.04);
                 P::Scale(s)
             }
+            Effect::RateLevel => P::Level(signed(&mut rng, 0.02, 0.06)),
             Effect::Unexplained => P::Unnamed(signed(&mut rng, 0.02, 0.05)),
         },
     };
@@ -186,6 +191,7 @@ pub fn generate(seed: u64, hidden: Hidden) -> SynthLog {
                 s[0], s[1], s[2]
             )
         }
+        P::Level(s) => truth = format!("scale = {s:.4}"),
         P::Unnamed(c) => truth = format!("tanh amplitude = {c:.4}"),
     }
     match hidden {
@@ -227,6 +233,7 @@ pub fn generate(seed: u64, hidden: Hidden) -> SynthLog {
                 P::Drift(d) => base * (1.0 + d * (f.trial as f64 - trial_mid) / trial_span),
                 P::Step(st, t0) => base * (1.0 + if f.trial as f64 >= t0 { st } else { 0.0 }),
                 P::Scale(sc) => base * (1.0 + sc[cidx(f.class)]),
+                P::Level(s) => base * (1.0 + s),
                 P::Unnamed(a) => base * (1.0 + a * ((f.vib - 5.0) / 1.5).tanh()),
             };
             // measured = truth(fill before = after + measured) · (1 + noise): a contraction

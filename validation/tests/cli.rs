@@ -166,3 +166,55 @@ fn paper_logs_run_end_to_end() {
         assert!(v["n"].as_u64().unwrap() >= 24, "{name}");
     }
 }
+
+#[test]
+fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
+    // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
+    // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
+    // prediction of the feed that the DEM table would make. docs/dem.md records the table at
+    // +34 to +60 % on the paper's five flowing B and C entries and class A clogged at 26 to
+    // 30 mm, so the analysis must skip A's nine rows (the model predicts no flow there) and
+    // name one factor for the whole table, well below 1, rather than a dependence on a
+    // column: a fault of the table's level, not of its shape.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("table3.csv");
+    let src = std::fs::read_to_string(fixtures().join("paper_discharge_63deg.csv")).unwrap();
+    let header: Vec<&str> = src.lines().next().unwrap().split(',').collect();
+    let drop = header.iter().position(|h| *h == "predicted_g").unwrap();
+    let csv: String = src
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            let kept: Vec<&str> = f
+                .iter()
+                .enumerate()
+                .filter(|(i, _)| *i != drop)
+                .map(|(_, s)| *s)
+                .collect();
+            kept.join(",") + "\n"
+        })
+        .collect();
+    std::fs::write(&path, csv).unwrap();
+    let table = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/rates-dem.toml");
+    let (ok, out, err) = analyze(&[
+        path.to_str().unwrap(),
+        "--rates",
+        table.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(
+        v["n"], 15,
+        "B and C's five flowing entries, three runs each"
+    );
+    assert_eq!(v["cause"]["effect"], "rate_level", "{out}");
+    let s = &v["cause"]["params"]["scale"];
+    let (est, hi) = (
+        s["estimate"].as_f64().unwrap(),
+        s["ci95"][1].as_f64().unwrap(),
+    );
+    // +34 % at the least on every entry is a scale of 1/1.34 − 1 = −0.25 or lower.
+    assert!(est < -0.25 && hi < -0.2, "scale {est}, CI upper {hi}");
+    assert!(v["heldout"]["gain_pct"].as_f64().unwrap() > 50.0, "{out}");
+}

@@ -3,9 +3,9 @@
 //! nothing on logs without an effect in at least 95 % of the seeds, and report a dependence
 //! on a column the library has no name for as an unexplained dependence on that column.
 //!
-//! Sizes: 40 seeds with an effect (5 of each of the 8 named effects), 40 null seeds, 10
-//! seeds with the unnamed numeric column and 5 with an unnamed text column: about 95
-//! analyses of 120 feeds, 110 to 150 s on two cores in a debug build. 95 % of 40 seeds allows
+//! Sizes: 45 seeds with an effect (5 of each of the 9 named effects), 40 null seeds, 10
+//! seeds with the unnamed numeric column and 5 with an unnamed text column: about 100
+//! analyses of 120 feeds, 120 to 160 s on two cores in a debug build. 95 % of 45 seeds allows
 //! two misses. `cargo run --release -p validation --bin sweep -- 0 400` measures the rates on
 //! ten times as many seeds.
 
@@ -25,7 +25,7 @@ fn run(seed: u64, hidden: Hidden) -> validation::Analysis {
 
 #[test]
 fn hidden_named_effects_are_found_with_a_heldout_gain() {
-    let seeds = 0..40u64;
+    let seeds = 0..(5 * Effect::NAMED.len() as u64);
     let mut right = 0;
     let mut misses = Vec::new();
     let mut gains = Vec::new();
