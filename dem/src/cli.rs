@@ -330,6 +330,12 @@ pub struct CaseArgs {
     /// a diagnostic of the outlet's surroundings. Stock bin only.
     #[arg(long = "apron-mm")]
     pub apron_mm: Option<f64>,
+    /// Length of the gate's opening along the trough, centred in the slice, mm (default:
+    /// the whole slice, the reading of the paper's bin); beside it the gate plane is fixed
+    /// steel wall. With --end-walls --slice-mm 500, a gate of that length in the paper's
+    /// trough.
+    #[arg(long = "gate-mm")]
+    pub gate_mm: Option<f64>,
     /// Pellet sizes: drawn from pellets.csv (default) or all of the class's mean size (as
     /// LIGGGHTS's template; a diagnostic of the size spread).
     #[arg(long = "pellet-sizes", value_enum)]
@@ -457,6 +463,7 @@ impl CaseArgs {
             add("stl-scale", Some(self.stl_scale.to_string()));
         }
         add("apron-mm", self.apron_mm.map(|v| v.to_string()));
+        add("gate-mm", self.gate_mm.map(|v| v.to_string()));
         add("pellet-sizes", self.pellet_sizes.as_ref().map(enum_name));
         add(
             "start-bed",
@@ -543,6 +550,9 @@ impl CaseArgs {
         c.end_walls |= self.end_walls;
         if let Some(mm) = non_negative("apron-mm", self.apron_mm)? {
             c.apron = mm * 1e-3;
+        }
+        if let Some(mm) = non_negative("gate-mm", self.gate_mm)? {
+            c.gate = mm * 1e-3;
         }
         if let Some(s) = self.pellet_sizes {
             c.sizes = s;

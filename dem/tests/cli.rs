@@ -425,6 +425,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "--end-walls",
         "--apron-mm",
         "40",
+        "--gate-mm",
+        "80",
         "--pellet-sizes",
         "mean",
         "--coulomb-limit",
@@ -442,7 +444,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
     let flags = case.other_flags();
     assert_eq!(
         flags,
-        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --pellet-sizes mean --coulomb-limit spring --end-walls"
+        " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --gate-mm 80 --pellet-sizes mean --coulomb-limit spring --end-walls"
     );
     assert_eq!(t.coulomb_limit, dem::contact::CoulombLimit::Spring);
     assert!(
@@ -463,6 +465,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
             .unwrap()
             .contains("\"apron\":0.04")
     );
+    assert!((t.gate - 0.08).abs() < 1e-15);
+    assert!(serde_json::to_string(&t).unwrap().contains("\"gate\":0.08"));
     assert!(
         serde_json::to_string(&t)
             .unwrap()
@@ -528,6 +532,7 @@ fn case_choices_reach_every_case_and_the_provenance() {
         "clump_contacts",
         "end_walls",
         "apron",
+        "gate",
     ] {
         assert!(!json.contains(key), "{key} in {json}");
     }

@@ -152,6 +152,15 @@ pub struct HopperCase {
     /// from the serialization when the default.
     #[serde(default, skip_serializing_if = "is_default_coulomb")]
     pub coulomb_limit: CoulombLimit,
+    /// Length of the gate's opening along the trough, centred in the slice, m; 0 (the
+    /// default, READING.md's reading) opens the whole slice. Beside a shorter gate the gate
+    /// plane is a fixed steel wall from the floor to the bin's top (the baffle plate covers
+    /// the opening alone), so the bed beside it must flow sideways to get out. With
+    /// `end_walls` and a 500 mm slice, a gate of that length in the paper's trough; in a
+    /// periodic slice, one such gate every slice length. Omitted from the serialization
+    /// when 0, so cases without it keep their inputs hash.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub gate: f64,
 }
 
 /// Where the pellets' sizes come from.
@@ -617,6 +626,7 @@ impl HopperCase {
             sizes: PelletSizes::Drawn,
             start_bed: None,
             coulomb_limit: CoulombLimit::Total,
+            gate: 0.0,
         }
     }
 
@@ -780,8 +790,8 @@ pub const SETTLE_MAX_S: f64 = 1.0;
 
 /// The case's own consistency (what `build` and the LIGGGHTS export both need): the body
 /// arm only with the directional torque, a finite non-negative apron and only on the stock
-/// bin, a settled bed only in the stock periodic bin, and a positive opening, slice, bin width
-/// and fill.
+/// bin, a gate no longer than the slice, a settled bed only in the stock periodic bin, and a
+/// positive opening, slice, bin width and fill.
 pub fn check(case: &HopperCase) -> Result<(), DemError> {
     if case.rolling_arm != RollingArm::Sphere && case.rolling != RollingModel::Directional {
         return Err(DemError::Config(format!(
@@ -802,6 +812,14 @@ pub fn check(case: &HopperCase) -> Result<(), DemError> {
              past the gate"
                 .into(),
         ));
+    }
+    if !(case.gate >= 0.0 && case.gate <= case.slice) {
+        return Err(DemError::Config(format!(
+            "the gate's opening (--gate-mm) must be between 0 (the whole slice) and the slice's \
+             {} mm along the trough, got {} mm",
+            case.slice * 1e3,
+            case.gate * 1e3
+        )));
     }
     if case.start_bed.is_some() && (case.bin_stl.is_some() || case.end_walls) {
         return Err(DemError::Config(
@@ -829,17 +847,26 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     let (l_max, d_max) = super::largest_pellet(class);
     let gap = super::LATTICE_GAP * d_max;
     let (x0, x1) = (-pad, case.slice + pad);
+    // The baffle's plate covers the gate's opening; beside a shorter gate the gate plane is
+    // fixed wall (`gate_cheeks`).
+    let (g0, g1) = if case.gate > 0.0 {
+        let m = 0.5 * case.slice;
+        (m - 0.5 * case.gate, m + 0.5 * case.gate)
+    } else {
+        (x0, x1)
+    };
     // Fixed walls, baffle, and the bin's extent: back of the fill, front of the walls, top.
     let (bin, mut baffle, user, (y_back, y_front, top, z_low)) = match &case.bin_stl {
         None => {
-            let (bin, baffle) = geo.meshes(x0, x1);
+            let (bin, _) = geo.meshes(x0, x1);
+            let baffle = geo.baffle(g0, g1, geo.long_wall());
             let extent = (geo.back_y(), geo.width + geo.apron, geo.long_wall(), -0.06);
             (bin, baffle, false, extent)
         }
         Some(stl) => {
             let bin = user_walls(stl, geo.width, case.slice, pad)?;
             let (lo, hi) = bbox(&bin.tris).ok_or_else(|| stl.error("no triangles".into()))?;
-            let baffle = geo.baffle(x0, x1, hi.z.max(geo.long_wall()));
+            let baffle = geo.baffle(g0, g1, hi.z.max(geo.long_wall()));
             let extent = (
                 lo.y,
                 hi.y.max(geo.width + geo.apron),
@@ -895,6 +922,9 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     let mut pw_baffle = pw;
     pw_baffle.friction *= case.baffle_sliding_scale;
     let bi = w.add_mesh(baffle, vec![pw_baffle]);
+    if case.gate > 0.0 {
+        w.add_mesh(gate_cheeks(geo.width, (x0, g0), (g1, x1), top), vec![pw]);
+    }
     if case.end_walls {
         // From behind the bin's back to past the gate, and from below the gate floor to
         // above the fill's top: a pellet in the bin cannot get round them.
@@ -1010,6 +1040,29 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         layer += 1;
     }
     Ok((w, bi, geo))
+}
+
+/// The fixed parts of the gate plane y = `gate_y` beside a gate shorter than the slice:
+/// x over `left` and `right`, from the gate floor z = 0 to `top` (a triangle's normal is
+/// bookkeeping only, as for [`end_walls`]).
+fn gate_cheeks(gate_y: f64, left: (f64, f64), right: (f64, f64), top: f64) -> Mesh {
+    let p = V3::new;
+    let mut tris = Vec::new();
+    for (a, b) in [left, right] {
+        if b > a {
+            tris.extend(
+                Mesh::quad(
+                    "gate cheek",
+                    p(a, gate_y, 0.0),
+                    p(a, gate_y, top),
+                    p(b, gate_y, top),
+                    p(b, gate_y, 0.0),
+                )
+                .tris,
+            );
+        }
+    }
+    Mesh::new("gate cheeks", tris)
 }
 
 /// The two flat end walls of a walled slice, x = 0 and x = `slice`, over y ∈ [y0, y1] and
@@ -1613,6 +1666,62 @@ mod tests {
             (through - want).abs() < 1e-9 * want,
             "{through} g vs {want} g"
         );
+    }
+
+    #[test]
+    fn a_gate_shorter_than_the_slice_passes_pellets_through_its_opening_alone() {
+        // A walled 120 mm slice with three times the dozen pellets' bed, discharged through a
+        // 40 mm gate centred at x = 60 mm, and through the whole slice for comparison. The
+        // gate plane beside the opening is fixed wall, so every pellet through came out
+        // within [40, 80] mm: its centre, when the zone 5 mm past the gate counts it, at most
+        // half a C pellet's length (8.2 mm for the mean 16.37 mm) plus a band's 10 mm
+        // outside the opening. The whole slice lets pellets out beyond that band.
+        let case = |gate: f64| HopperCase {
+            slice: 0.12,
+            fill_kg: 3.0 * 0.0072,
+            end_walls: true,
+            gate,
+            max_flow_time: 0.2,
+            ..HopperCase::dozen_pellets(3)
+        };
+        let db = MaterialDb::paper();
+        // The cheeks are one fixed mesh in the gate plane, 2 × 2 triangles from the floor to
+        // the bin's top beside the opening; the baffle spans the opening alone.
+        let (w, bi, geo) = build(&case(0.04), &db).unwrap();
+        let cheeks = w.meshes.iter().find(|m| m.name == "gate cheeks").unwrap();
+        assert_eq!(cheeks.tris.len(), 4);
+        for t in &cheeks.tris {
+            for v in [t.a, t.b, t.c] {
+                assert!((v.y - geo.width).abs() < 1e-12 && !(0.04 < v.x && v.x < 0.08));
+            }
+        }
+        for t in &w.meshes[bi].tris {
+            for v in [t.a, t.b, t.c] {
+                assert!(
+                    (0.04 - 1e-12..=0.08 + 1e-12).contains(&v.x),
+                    "baffle at {v:?}"
+                );
+            }
+        }
+        let outside = |d: &Discharge| -> f64 {
+            d.passed_by_x_g
+                .iter()
+                .filter(|(x, _)| *x < 40.0 - 8.2 - 10.0 || *x > 80.0 + 8.2 + 10.0)
+                .map(|b| b.1)
+                .sum()
+        };
+        let gated = run(&case(0.04), 1).unwrap();
+        let through = 1e3 * (gated.mass_total_kg - gated.mass_left_kg);
+        assert!(
+            through > 2.0,
+            "the 40 mm gate passed {through} g: {gated:?}"
+        );
+        assert_eq!(outside(&gated), 0.0, "{:?}", gated.passed_by_x_g);
+        let whole = run(&case(0.0), 1).unwrap();
+        assert!(outside(&whole) > 0.0, "{:?}", whole.passed_by_x_g);
+        // A gate longer than the slice is refused, naming the flag.
+        let e = build(&case(0.13), &db).unwrap_err().to_string();
+        assert!(e.contains("--gate-mm") && e.contains("130"), "{e}");
     }
 
     #[test]

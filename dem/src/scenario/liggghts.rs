@@ -96,6 +96,11 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
             "end walls (--end-walls); the deck's slice is periodic",
         ));
     }
+    if case.gate > 0.0 {
+        return Err(refuse(
+            "a gate shorter than the slice (--gate-mm); the deck's baffle spans the slice",
+        ));
+    }
     let rolling = match case.rolling {
         RollingModel::Cdt => "cdt",
         RollingModel::None => "off",
@@ -648,6 +653,9 @@ mod tests {
         let mut c = no_cohesion("B");
         c.end_walls = true;
         assert!(err(&c).contains("--end-walls"));
+        let mut c = no_cohesion("B");
+        c.gate = 0.06;
+        assert!(err(&c).contains("--gate-mm"));
         let mut c = no_cohesion("B");
         c.clump_contacts = ClumpContacts::Shared;
         assert!(err(&c).contains("shared"));
