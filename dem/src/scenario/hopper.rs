@@ -923,7 +923,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     pw_baffle.friction *= case.baffle_sliding_scale;
     let bi = w.add_mesh(baffle, vec![pw_baffle]);
     if case.gate > 0.0 {
-        w.add_mesh(gate_cheeks(geo.width, (x0, g0), (g1, x1), top), vec![pw]);
+        w.add_mesh(gate_cheeks(&geo, (x0, g0), (g1, x1), top), vec![pw]);
     }
     if case.end_walls {
         // From behind the bin's back to past the gate, and from below the gate floor to
@@ -1042,26 +1042,14 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     Ok((w, bi, geo))
 }
 
-/// The fixed parts of the gate plane y = `gate_y` beside a gate shorter than the slice:
-/// x over `left` and `right`, from the gate floor z = 0 to `top` (a triangle's normal is
-/// bookkeeping only, as for [`end_walls`]).
-fn gate_cheeks(gate_y: f64, left: (f64, f64), right: (f64, f64), top: f64) -> Mesh {
-    let p = V3::new;
-    let mut tris = Vec::new();
-    for (a, b) in [left, right] {
-        if b > a {
-            tris.extend(
-                Mesh::quad(
-                    "gate cheek",
-                    p(a, gate_y, 0.0),
-                    p(a, gate_y, top),
-                    p(b, gate_y, top),
-                    p(b, gate_y, 0.0),
-                )
-                .tris,
-            );
-        }
-    }
+/// The fixed parts of the gate plane beside a gate shorter than the slice: the baffle's
+/// plate over x in `left` and `right`, from the gate floor z = 0 to `top`, standing still.
+fn gate_cheeks(geo: &BinGeometry, left: (f64, f64), right: (f64, f64), top: f64) -> Mesh {
+    let tris = [left, right]
+        .into_iter()
+        .filter(|(a, b)| b > a)
+        .flat_map(|(a, b)| geo.baffle(a, b, top).tris)
+        .collect();
     Mesh::new("gate cheeks", tris)
 }
 
