@@ -186,7 +186,8 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     let n = inputs.n();
     let vars = screen::variables(&ds, &base);
     let order = trial_order(&ds);
-    let tests = screen::screen(&vars, &base.resid_rel, &order);
+    let (fold, k, fold_by) = folds(&ds);
+    let tests = screen::screen(&vars, &base.resid_rel, &order, &fold);
 
     let mut cands = effects::named_candidates(&inputs);
     for v in &vars {
@@ -243,7 +244,6 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     }
     scored.sort_by(|a, b| b.delta_aicc.total_cmp(&a.delta_aicc));
 
-    let (fold, k, fold_by) = folds(&ds);
     // Held-out error of the best few candidates (and of every eligible one).
     for (rank, s) in scored.iter_mut().enumerate() {
         if rank < 5 || s.eligible {

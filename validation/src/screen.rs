@@ -2,8 +2,8 @@
 //! direction of the baffle) is tested for structure left in the relative residuals —
 //! distance correlation with permutations for numbers, Kruskal–Wallis for text, a CUSUM
 //! change-point test along `trial` — plus a test of the residuals' overall level (a one-sample
-//! t-test on the means of the sessions, or of contiguous blocks of the trial order), and the
-//! family of p-values is Holm-corrected.
+//! t-test on the means of the cross-validation folds: sessions, or contiguous blocks of the
+//! trial order), and the family of p-values is Holm-corrected.
 
 use crate::baseline::Baseline;
 use crate::data::{Dataset, Kind, Value};
@@ -49,8 +49,6 @@ pub const LEVEL: &str = "level";
 
 /// Fewest clusters the level test runs on (it needs a spread between cluster means).
 const MIN_CLUSTERS: usize = 3;
-/// Contiguous blocks of the trial order used as clusters when there are no sessions.
-const BLOCKS: usize = 5;
 
 /// The variables of a dataset: required columns except `measured_g`, every extra column, the
 /// baseline prediction (as `predicted_g` when the file has no such column) and the approach
@@ -129,8 +127,9 @@ fn seed_of(name: &str, salt: u64) -> u64 {
     h
 }
 
-/// Runs every test on the relative residuals `resid`; `order` is the trial order.
-pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize]) -> Vec<Test> {
+/// Runs every test on the relative residuals `resid`; `order` is the trial order and
+/// `cluster` each row's cross-validation fold, the clusters of the level test.
+pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize], cluster: &[usize]) -> Vec<Test> {
     let n = resid.len();
     let mut tests = Vec::new();
     for var in vars {
@@ -194,7 +193,7 @@ pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize]) -> Vec<Test> {
             }
         }
     }
-    if let Some(t) = level_test(vars, resid, order) {
+    if let Some(t) = level_test(resid, cluster) {
         tests.push(t);
     }
     let adj = stats::holm(&tests.iter().map(|t| t.p_value).collect::<Vec<_>>());
@@ -207,46 +206,17 @@ pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize]) -> Vec<Test> {
 /// The test of the residuals' overall level: is their mean zero? Feeds of one session share
 /// its hopper, pellets and set-up, so their residuals are not independent, and a test on
 /// single feeds would take a session's own offset for a level: the t-test runs on the
-/// cluster means, one per session (`session` with at least [`MIN_CLUSTERS`] values), else
-/// one per [`BLOCKS`] contiguous blocks of the trial order (file order without `trial`).
-/// Its degrees of freedom are the clusters' less one, so it is conservative whenever the
-/// sessions differ for any other reason.
-fn level_test(vars: &[Variable], resid: &[f64], order: &[usize]) -> Option<Test> {
-    let n = resid.len();
-    let mut label: Vec<usize> = vec![0; n];
-    let mut k = 0;
-    let session = vars
-        .iter()
-        .find(|v| v.name == "session")
-        .map(|v| match &v.values {
-            Values::Num(x) => x.iter().map(|v| format!("{v}")).collect::<Vec<_>>(),
-            Values::Text(g) => g.clone(),
-        });
-    if let Some(g) = session {
-        let mut lv = g.clone();
-        lv.sort();
-        lv.dedup();
-        if lv.len() >= MIN_CLUSTERS {
-            for (i, s) in g.iter().enumerate() {
-                label[i] = lv.iter().position(|l| l == s).unwrap_or(0);
-            }
-            k = lv.len();
-        }
-    }
-    if k == 0 {
-        k = BLOCKS.min(n);
-        for (rank, &i) in order.iter().enumerate() {
-            label[i] = rank * k / n.max(1);
-        }
-    }
-    if k < MIN_CLUSTERS {
-        return None;
-    }
+/// cluster means, `cluster[i]` being row i's cross-validation fold (a session, or a
+/// contiguous block of the trial order; see `analysis`). Its degrees of freedom are the
+/// clusters' less one, so it is conservative whenever the sessions differ for any other
+/// reason.
+fn level_test(resid: &[f64], cluster: &[usize]) -> Option<Test> {
+    let k = cluster.iter().max().map_or(0, |m| m + 1);
     let mut sum = vec![0.0; k];
     let mut count = vec![0usize; k];
-    for (i, &e) in resid.iter().enumerate() {
-        sum[label[i]] += e;
-        count[label[i]] += 1;
+    for (&e, &c) in resid.iter().zip(cluster) {
+        sum[c] += e;
+        count[c] += 1;
     }
     let means: Vec<f64> = sum
         .iter()
@@ -281,11 +251,8 @@ pub fn column_p(tests: &[Test], column: &str) -> f64 {
 mod tests {
     use super::*;
 
-    fn sessions(k: usize, per: usize) -> Vec<Variable> {
-        vec![Variable {
-            name: "session".into(),
-            values: Values::Num((0..k * per).map(|i| (i / per + 1) as f64).collect()),
-        }]
+    fn sessions(k: usize, per: usize) -> Vec<usize> {
+        (0..k * per).map(|i| i / per).collect()
     }
 
     /// ±0.5 % alternating noise: zero mean within every session.
@@ -299,15 +266,14 @@ mod tests {
     fn the_level_test_sees_a_shift_of_every_session_and_not_one_odd_session() {
         let (k, per) = (6, 20);
         let n = k * per;
-        let order: Vec<usize> = (0..n).collect();
-        let vars = sessions(k, per);
+        let cluster = sessions(k, per);
         // 2 % everywhere, with a little spread between sessions: a level.
         let level: Vec<f64> = noise(n)
             .iter()
             .enumerate()
             .map(|(i, e)| e + 0.02 + 0.001 * (i / per) as f64)
             .collect();
-        let t = level_test(&vars, &level, &order).unwrap();
+        let t = level_test(&level, &cluster).unwrap();
         assert_eq!((t.column.as_str(), t.test), (LEVEL, "t_clusters"));
         assert!(t.p_value < 1e-4, "{t:?}");
         // One session 5 % off, the others not: 120 single feeds would call the mean of
@@ -317,12 +283,11 @@ mod tests {
             .enumerate()
             .map(|(i, e)| e + if i / per == 2 { 0.05 } else { 0.0 })
             .collect();
-        let t = level_test(&vars, &odd, &order).unwrap();
+        let t = level_test(&odd, &cluster).unwrap();
         assert!(t.p_value > 0.2, "{t:?}");
         let (_, p_rows) = stats::t_test_zero(&odd);
         assert!(p_rows < 1e-3, "single feeds: p = {p_rows}");
-        // Without sessions: five blocks of the trial order.
-        let t = level_test(&[], &level, &order).unwrap();
-        assert!(t.p_value < 1e-3, "{t:?}");
+        // Fewer than three clusters: no test.
+        assert!(level_test(&level, &vec![0; n]).is_none());
     }
 }
