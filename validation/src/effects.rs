@@ -73,7 +73,9 @@ impl Effect {
         }
     }
 
-    /// The column the effect is tied to (the one its screening test gates on).
+    /// The column the effect is tied to: the one its screening test gates on, except for
+    /// `rate_level`, which acts through no column and gates on the level test (its column
+    /// is the one its residuals grow with, for the report and the plot).
     pub fn column(self) -> &'static str {
         match self {
             Effect::DeadTime => "open_ms",
