@@ -847,26 +847,21 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     let (l_max, d_max) = super::largest_pellet(class);
     let gap = super::LATTICE_GAP * d_max;
     let (x0, x1) = (-pad, case.slice + pad);
-    // The baffle's plate covers the gate's opening; beside a shorter gate the gate plane is
-    // fixed wall (`gate_cheeks`).
-    let (g0, g1) = if case.gate > 0.0 {
-        let m = 0.5 * case.slice;
-        (m - 0.5 * case.gate, m + 0.5 * case.gate)
-    } else {
-        (x0, x1)
-    };
+    // The baffle's plate covers the gate's openings; beside a shorter gate the gate plane
+    // is fixed wall (`gate_cheeks`).
+    let openings = gate_openings(case, x0, x1);
     // Fixed walls, baffle, and the bin's extent: back of the fill, front of the walls, top.
     let (bin, mut baffle, user, (y_back, y_front, top, z_low)) = match &case.bin_stl {
         None => {
             let (bin, _) = geo.meshes(x0, x1);
-            let baffle = geo.baffle(g0, g1, geo.long_wall());
+            let baffle = plates(&geo, "baffle", &openings, geo.long_wall());
             let extent = (geo.back_y(), geo.width + geo.apron, geo.long_wall(), -0.06);
             (bin, baffle, false, extent)
         }
         Some(stl) => {
             let bin = user_walls(stl, geo.width, case.slice, pad)?;
             let (lo, hi) = bbox(&bin.tris).ok_or_else(|| stl.error("no triangles".into()))?;
-            let baffle = geo.baffle(g0, g1, hi.z.max(geo.long_wall()));
+            let baffle = plates(&geo, "baffle", &openings, hi.z.max(geo.long_wall()));
             let extent = (
                 lo.y,
                 hi.y.max(geo.width + geo.apron),
@@ -923,7 +918,8 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     pw_baffle.friction *= case.baffle_sliding_scale;
     let bi = w.add_mesh(baffle, vec![pw_baffle]);
     if case.gate > 0.0 {
-        w.add_mesh(gate_cheeks(&geo, (x0, g0), (g1, x1), top), vec![pw]);
+        let cheeks = plates(&geo, "gate cheeks", &gaps(&openings, x0, x1), top);
+        w.add_mesh(cheeks, vec![pw]);
     }
     if case.end_walls {
         // From behind the bin's back to past the gate, and from below the gate floor to
@@ -1042,15 +1038,62 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     Ok((w, bi, geo))
 }
 
-/// The fixed parts of the gate plane beside a gate shorter than the slice: the baffle's
-/// plate over x in `left` and `right`, from the gate floor z = 0 to `top`, standing still.
-fn gate_cheeks(geo: &BinGeometry, left: (f64, f64), right: (f64, f64), top: f64) -> Mesh {
-    let tris = [left, right]
-        .into_iter()
-        .filter(|(a, b)| b > a)
-        .flat_map(|(a, b)| geo.baffle(a, b, top).tris)
+/// The gate's openings over the walls' x extent [x0, x1]: the whole of it without a gate
+/// length; else the gate centred in the slice, and in a periodic slice its images one period
+/// either side too, so that the pad beyond the slice's edge shows what lies across the
+/// boundary. Ascending, touching openings merged (a periodic gate as long as the slice is
+/// the whole of it).
+fn gate_openings(case: &HopperCase, x0: f64, x1: f64) -> Vec<(f64, f64)> {
+    if case.gate <= 0.0 {
+        return vec![(x0, x1)];
+    }
+    let (g0, g1) = (
+        0.5 * (case.slice - case.gate),
+        0.5 * (case.slice + case.gate),
+    );
+    let shifts: &[f64] = if case.end_walls {
+        &[0.0]
+    } else {
+        &[-case.slice, 0.0, case.slice]
+    };
+    let mut out: Vec<(f64, f64)> = Vec::new();
+    for s in shifts {
+        let (a, b) = ((g0 + s).max(x0), (g1 + s).min(x1));
+        if b <= a {
+            continue;
+        }
+        match out.last_mut() {
+            Some(last) if a <= last.1 => last.1 = last.1.max(b),
+            _ => out.push((a, b)),
+        }
+    }
+    out
+}
+
+/// What [x0, x1] holds beside the ascending `openings`: the fixed parts of the gate plane.
+fn gaps(openings: &[(f64, f64)], x0: f64, x1: f64) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    let mut from = x0;
+    for &(a, b) in openings {
+        if a > from {
+            out.push((from, a));
+        }
+        from = from.max(b);
+    }
+    if x1 > from {
+        out.push((from, x1));
+    }
+    out
+}
+
+/// Plates in the gate plane over the x intervals `spans`, from the gate floor z = 0 to `top`
+/// (the baffle's quad, [`BinGeometry::baffle`], for each), as one mesh.
+fn plates(geo: &BinGeometry, name: &str, spans: &[(f64, f64)], top: f64) -> Mesh {
+    let tris = spans
+        .iter()
+        .flat_map(|&(a, b)| geo.baffle(a, b, top).tris)
         .collect();
-    Mesh::new("gate cheeks", tris)
+    Mesh::new(name, tris)
 }
 
 /// The two flat end walls of a walled slice, x = 0 and x = `slice`, over y ∈ [y0, y1] and
@@ -1707,6 +1750,28 @@ mod tests {
         assert_eq!(outside(&gated), 0.0, "{:?}", gated.passed_by_x_g);
         let whole = run(&case(0.0), 1).unwrap();
         assert!(outside(&whole) > 0.0, "{:?}", whole.passed_by_x_g);
+        // In a periodic slice the pad beyond each edge shows the neighbouring period: a gate
+        // as long as the slice is the whole gate (no cheeks), and a gate reaching into the
+        // pad has its image there (openings over x0..x1 = −pad..slice + pad).
+        let periodic = |gate: f64| HopperCase {
+            end_walls: false,
+            ..case(gate)
+        };
+        let (x0, x1) = (-0.035, 0.155);
+        assert_eq!(gate_openings(&periodic(0.12), x0, x1), [(x0, x1)]);
+        assert!(gaps(&gate_openings(&periodic(0.12), x0, x1), x0, x1).is_empty());
+        let o = gate_openings(&periodic(0.1), x0, x1);
+        let near = |a: &[(f64, f64)], b: &[(f64, f64)]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(p, q)| (p.0 - q.0).abs() < 1e-12 && (p.1 - q.1).abs() < 1e-12)
+        };
+        assert!(near(&o, &[(x0, -0.01), (0.01, 0.11), (0.13, x1)]), "{o:?}");
+        let g = gaps(&o, x0, x1);
+        assert!(near(&g, &[(-0.01, 0.01), (0.11, 0.13)]), "{g:?}");
+        // With end walls only the gate itself opens.
+        assert!(near(&gate_openings(&case(0.1), x0, x1), &[(0.01, 0.11)]));
         // A gate longer than the slice is refused, naming the flag.
         let e = build(&case(0.13), &db).unwrap_err().to_string();
         assert!(e.contains("--gate-mm") && e.contains("130"), "{e}");
