@@ -52,6 +52,8 @@ pub enum DemCommand {
         #[command(flatten)]
         case: CaseArgs,
         /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or `<target>/dem-cache`).
+        /// Keyed by the case, the material tables and the crate's version, not the build: after
+        /// an engine change within one version, use a fresh directory or --no-cache.
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
         #[arg(long = "no-cache")]
@@ -97,7 +99,8 @@ pub enum DemCommand {
         #[arg(long = "progress-s", default_value_t = 1.0)]
         progress_s: f64,
         /// Case cache shared with `rates` (default as for `rates`); a case computed once is
-        /// served from it (its `wall_seconds` are the original run's).
+        /// served from it (its `wall_seconds` are the original run's). Keyed by the case, the
+        /// material tables and the crate's version, not the build (see `rates --cache-dir`).
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
         /// Always compute, and do not store the result.
