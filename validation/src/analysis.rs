@@ -112,8 +112,9 @@ fn aicc(n: usize, rss: f64, k: usize) -> f64 {
 }
 
 /// Fold labels for grouped cross-validation: by `session` when it has at least three
-/// values, else contiguous blocks of the trial order (file order without `trial`).
-fn folds(ds: &Dataset) -> (Vec<usize>, usize, String) {
+/// values, else contiguous blocks of the trial order `order` ([`trial_order`]; file order
+/// without `trial`).
+fn folds(ds: &Dataset, order: &[usize]) -> (Vec<usize>, usize, String) {
     let n = ds.rows.len();
     if let Some(c) = ds.col("session") {
         let labels: Vec<String> = ds.rows.iter().map(|r| ds.text(r, c)).collect();
@@ -134,7 +135,6 @@ fn folds(ds: &Dataset) -> (Vec<usize>, usize, String) {
         }
     }
     let k = 5.min(n);
-    let order = trial_order(ds);
     let mut fold = vec![0; n];
     for (rank, &i) in order.iter().enumerate() {
         fold[i] = rank * k / n;
@@ -186,7 +186,7 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     let n = inputs.n();
     let vars = screen::variables(&ds, &base);
     let order = trial_order(&ds);
-    let (fold, k, fold_by) = folds(&ds);
+    let (fold, k, fold_by) = folds(&ds, &order);
     let tests = screen::screen(&vars, &base.resid_rel, &order, &fold);
 
     let mut cands = effects::named_candidates(&inputs);
