@@ -917,9 +917,11 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
     let mut pw_baffle = pw;
     pw_baffle.friction *= case.baffle_sliding_scale;
     let bi = w.add_mesh(baffle, vec![pw_baffle]);
-    if case.gate > 0.0 {
-        let cheeks = plates(&geo, "gate cheeks", &gaps(&openings, x0, x1), top);
-        w.add_mesh(cheeks, vec![pw]);
+    // Fixed wall beside a gate shorter than the slice; none where the openings cover x0..x1
+    // (a periodic gate as long as the slice is the whole gate).
+    let cheek_spans = gaps(&openings, x0, x1);
+    if !cheek_spans.is_empty() {
+        w.add_mesh(plates(&geo, "gate cheeks", &cheek_spans, top), vec![pw]);
     }
     if case.end_walls {
         // From behind the bin's back to past the gate, and from below the gate floor to
@@ -1760,6 +1762,8 @@ mod tests {
         let (x0, x1) = (-0.035, 0.155);
         assert_eq!(gate_openings(&periodic(0.12), x0, x1), [(x0, x1)]);
         assert!(gaps(&gate_openings(&periodic(0.12), x0, x1), x0, x1).is_empty());
+        let (w, _, _) = build(&periodic(0.12), &db).unwrap();
+        assert!(w.meshes.iter().all(|m| m.name != "gate cheeks"));
         let o = gate_openings(&periodic(0.1), x0, x1);
         let near = |a: &[(f64, f64)], b: &[(f64, f64)]| {
             a.len() == b.len()
