@@ -111,6 +111,15 @@ pub enum DemCommand {
         /// --surface-energy 0: LIGGGHTS-PUBLIC has no JKR; see bench/liggghts/hopper.sh).
         #[arg(long = "export-liggghts")]
         export_liggghts: Option<PathBuf>,
+        /// Write particle frames into this directory (created if missing) as LIGGGHTS
+        /// `dump custom` text, one file per frame, `flow_<ms>ms.dump` from the opening on
+        /// (OVITO and ParaView read them; columns in `dem::dump::COLUMNS`). The case is
+        /// computed, not served from the cache, and not stored; the JSON is the same.
+        #[arg(long = "dump-dir")]
+        dump_dir: Option<PathBuf>,
+        /// Flow time between two frames of --dump-dir, s.
+        #[arg(long = "dump-every-s", default_value_t = 0.1, requires = "dump_dir")]
+        dump_every_s: f64,
     },
     /// Form a heap and print its angle of repose; with --target-deg, calibrate γ.
     Repose {
@@ -639,12 +648,12 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             let cache = (!no_cache).then(|| cache_dir.unwrap_or_else(rate_run::default_cache_dir));
             let (table, cases, used) = rate_run::compute(&req, cache.as_deref(), true)?;
             if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(d).map_err(|source| DemError::Io {
+                std::fs::create_dir_all(d).map_err(|source| DemError::Write {
                     path: d.display().to_string(),
                     source,
                 })?;
             }
-            std::fs::write(&out, table.to_toml_string()).map_err(|source| DemError::Io {
+            std::fs::write(&out, table.to_toml_string()).map_err(|source| DemError::Write {
                 path: out.display().to_string(),
                 source,
             })?;
@@ -732,6 +741,8 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             cache_dir,
             no_cache,
             export_liggghts,
+            dump_dir,
+            dump_every_s,
         } => {
             if !progress_s.is_finite() || progress_s < 0.0 {
                 return Err(DemError::Config(format!(
@@ -756,7 +767,18 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 return Ok(());
             }
             let mut report = |p: &hopper::FlowProgress| eprintln!("{}", progress_line(p));
-            let d = if no_cache {
+            let d = if let Some(dir) = dump_dir {
+                let mut frames = crate::dump::Frames::new(&dir, dump_every_s)?;
+                let d = hopper::run_with_frames(
+                    &c,
+                    threads,
+                    progress_s,
+                    &mut report,
+                    Some(&mut frames),
+                )?;
+                eprintln!("{} frames in {}", frames.written.len(), dir.display());
+                d
+            } else if no_cache {
                 hopper::run_observed(&c, threads, progress_s, &mut report)?
             } else {
                 let cc = rate_run::CaseCache::new(

@@ -10,6 +10,7 @@
 pub mod cli;
 pub mod clump;
 pub mod contact;
+pub mod dump;
 pub mod exec;
 pub mod material;
 pub mod mesh;
@@ -34,6 +35,11 @@ pub(crate) fn hex(bytes: &[u8]) -> String {
 pub enum DemError {
     #[error("{path}: cannot read: {source}")]
     Io {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("{path}: cannot write: {source}")]
+    Write {
         path: String,
         source: std::io::Error,
     },

@@ -566,7 +566,7 @@ pub fn write_stl(path: &std::path::Path, name: &str, tris: &[Triangle]) -> Resul
         s.push_str("endloop\nendfacet\n");
     }
     let _ = writeln!(s, "endsolid {name}");
-    std::fs::write(path, s).map_err(|source| DemError::Io {
+    std::fs::write(path, s).map_err(|source| DemError::Write {
         path: path.display().to_string(),
         source,
     })

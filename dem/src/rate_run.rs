@@ -151,7 +151,7 @@ impl CaseCache {
     ) -> Result<(), DemError> {
         let io = |path: &Path| {
             let path = path.display().to_string();
-            move |source| DemError::Io { path, source }
+            move |source| DemError::Write { path, source }
         };
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
         let tmp = path.with_extension(format!("json.tmp{}", std::process::id()));
@@ -493,12 +493,12 @@ pub fn compute(
     table.validate()?;
     if let (Some(f), Some(dj)) = (&cached, &detail) {
         if let Some(d) = f.parent() {
-            std::fs::create_dir_all(d).map_err(|source| DemError::Io {
+            std::fs::create_dir_all(d).map_err(|source| DemError::Write {
                 path: d.display().to_string(),
                 source,
             })?;
         }
-        std::fs::write(f, table.to_toml_string()).map_err(|source| DemError::Io {
+        std::fs::write(f, table.to_toml_string()).map_err(|source| DemError::Write {
             path: f.display().to_string(),
             source,
         })?;
@@ -506,7 +506,7 @@ pub fn compute(
             path: dj.display().to_string(),
             problem: e.to_string(),
         })?;
-        std::fs::write(dj, js).map_err(|source| DemError::Io {
+        std::fs::write(dj, js).map_err(|source| DemError::Write {
             path: dj.display().to_string(),
             source,
         })?;

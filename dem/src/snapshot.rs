@@ -123,12 +123,12 @@ impl Snapshot {
             problem: e.to_string(),
         })?;
         if let Some(d) = path.parent() {
-            std::fs::create_dir_all(d).map_err(|source| DemError::Io {
+            std::fs::create_dir_all(d).map_err(|source| DemError::Write {
                 path: d.display().to_string(),
                 source,
             })?;
         }
-        std::fs::write(path, text).map_err(|source| DemError::Io {
+        std::fs::write(path, text).map_err(|source| DemError::Write {
             path: path.display().to_string(),
             source,
         })

@@ -819,6 +819,85 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
 }
 
 #[test]
+fn discharge_writes_particle_frames_and_the_same_json() {
+    // The dozen softened pellets again, with and without frames: the frames only read.
+    let tiny = [
+        "discharge",
+        "--class",
+        "C",
+        "--baffle-mm",
+        "34",
+        "--seed",
+        "3",
+        "--fill-g",
+        "7.2",
+        "--width-mm",
+        "50",
+        "--slice-mm",
+        "40",
+        "--stiffness-scale",
+        "0.001",
+        "--cohesion-exponent",
+        "0.4",
+        "--max-flow-s",
+        "0.1",
+        "--progress-s",
+        "0",
+    ];
+    let dir = tempfile::tempdir().unwrap();
+    let frames = dir.path().join("frames");
+    let run = |extra: &[&std::ffi::OsStr]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+            .args(tiny)
+            .args(extra)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(out.status.success(), "{err}");
+        (
+            serde_json::from_slice::<Discharge>(&out.stdout).unwrap(),
+            err,
+        )
+    };
+    let (plain, _) = run(&["--no-cache".as_ref()]);
+    let (framed, err) = run(&[
+        "--dump-dir".as_ref(),
+        frames.as_os_str(),
+        "--dump-every-s".as_ref(),
+        "0.04".as_ref(),
+    ]);
+    assert_eq!(
+        (framed.samples.clone(), framed.steps, framed.mass_left_kg),
+        (plain.samples.clone(), plain.steps, plain.mass_left_kg)
+    );
+    // A frame every 0.04 s from the opening to the last sample (0.1 s and the sample that
+    // reaches it), each at the sample nearest its time, each one `dump custom` frame.
+    let half = 0.5 * plain.samples[1].0;
+    let t_last = plain.samples.last().unwrap().0;
+    let want = (0..)
+        .take_while(|k| 0.04 * *k as f64 <= t_last + half)
+        .count();
+    assert!(want >= 3, "{t_last}");
+    let mut names: Vec<String> = std::fs::read_dir(&frames)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    assert_eq!(names.len(), want, "{names:?}");
+    assert!(err.contains(&format!("{want} frames in")), "{err}");
+    let last = std::fs::read_to_string(frames.join(names.last().unwrap())).unwrap();
+    let spheres = dem::scenario::liggghts::parse_dump(&last).unwrap();
+    assert!(!spheres.is_empty() && spheres.len() <= plain.spheres);
+    // Frames are the case's own run: the interval needs them asked for.
+    let c = Cli::try_parse_from(["x"].into_iter().chain(tiny).chain(["--dump-every-s", "1"]));
+    let Err(e) = c else {
+        panic!("--dump-every-s without --dump-dir was taken")
+    };
+    let e = e.to_string();
+    assert!(e.contains("--dump-dir"), "{e}");
+}
+
+#[test]
 fn drum_is_served_from_the_case_cache() {
     use dem::rate_run::CaseCache;
     use dem::scenario::drum::{self, Drum, DrumCase};

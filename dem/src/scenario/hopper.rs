@@ -1310,6 +1310,19 @@ pub fn run_observed(
     every_s: f64,
     observe: &mut dyn FnMut(&FlowProgress),
 ) -> Result<Discharge, DemError> {
+    run_with_frames(case, threads, every_s, observe, None)
+}
+
+/// [`run_observed`], also offering `frames` the world at the opening (flow time 0) and after
+/// every sample (it writes those its interval asks for). Frames only read: the run is the same
+/// with or without them.
+pub fn run_with_frames(
+    case: &HopperCase,
+    threads: usize,
+    every_s: f64,
+    observe: &mut dyn FnMut(&FlowProgress),
+    mut frames: Option<&mut crate::dump::Frames>,
+) -> Result<Discharge, DemError> {
     let t_wall = std::time::Instant::now();
     let db = MaterialDb::paper();
     let (mut w, baffle, geo) = build(case, &db)?;
@@ -1333,9 +1346,16 @@ pub fn run_observed(
     let mut cum = 0.0;
     let mut clogged = false;
     let mut next_report = (every_s > 0.0).then_some((every_s, 0.0, 0.0));
+    let frame_slack = 0.5 * every as f64 * w.cfg.dt;
+    if let Some(f) = frames.as_deref_mut() {
+        f.offer(&w, 0.0, frame_slack)?;
+    }
     loop {
         w.run(every)?;
         let t = w.time - t_open;
+        if let Some(f) = frames.as_deref_mut() {
+            f.offer(&w, t, frame_slack)?;
+        }
         for (k, b) in w.bodies.iter().enumerate() {
             if !passed[k] && (!b.active || b.pos.y > y_zone) {
                 passed[k] = true;
@@ -1865,6 +1885,39 @@ mod tests {
             err.contains("random fill") && err.contains("does not fit"),
             "{err}"
         );
+    }
+
+    #[test]
+    fn frames_come_on_their_interval_from_the_opening_and_leave_the_run_unchanged() {
+        // A real run, a few seconds in debug: 0.12 s of flow, a frame every 0.05 s.
+        let case = HopperCase::dozen_pellets(3);
+        let plain = run(&case, 1).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut frames = crate::dump::Frames::new(dir.path(), 0.05).unwrap();
+        let seen = run_with_frames(&case, 1, 0.0, &mut |_| {}, Some(&mut frames)).unwrap();
+        assert_eq!(seen.samples, plain.samples);
+        assert_eq!(seen.steps, plain.steps);
+        // At the opening and at the samples nearest 0.05 and 0.10 s (`ITEM: TIME`), each
+        // named after its time in ms.
+        let half = 0.5 * plain.samples[1].0;
+        assert_eq!(frames.written.len(), 3, "{:?}", frames.written);
+        for (k, f) in frames.written.iter().enumerate() {
+            let text = std::fs::read_to_string(f).unwrap();
+            let t: f64 = text.lines().nth(3).unwrap().parse().unwrap();
+            assert!(
+                plain.samples.iter().any(|s| s.0 == t),
+                "{t} is not a sample"
+            );
+            assert!(
+                (t - 0.05 * k as f64).abs() <= half + 1e-12,
+                "frame {k} at {t}"
+            );
+            let name = f.file_name().unwrap().to_string_lossy().into_owned();
+            assert_eq!(name, format!("flow_{:05}ms.dump", (t * 1e3).round()));
+        }
+        let first = std::fs::read_to_string(&frames.written[0]).unwrap();
+        let spheres = crate::scenario::liggghts::parse_dump(&first).unwrap();
+        assert_eq!(spheres.len(), plain.spheres);
     }
 
     #[test]

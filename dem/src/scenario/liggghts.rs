@@ -119,7 +119,7 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
         ));
     }
     let seed = liggghts_seed(case.seed)?;
-    std::fs::create_dir_all(dir).map_err(|source| DemError::Io {
+    std::fs::create_dir_all(dir).map_err(|source| DemError::Write {
         path: dir.display().to_string(),
         source,
     })?;
@@ -219,7 +219,7 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
     }
     let write = |name: &str, text: &str| -> Result<PathBuf, DemError> {
         let p = dir.join(name);
-        std::fs::write(&p, text).map_err(|source| DemError::Io {
+        std::fs::write(&p, text).map_err(|source| DemError::Write {
             path: p.display().to_string(),
             source,
         })?;

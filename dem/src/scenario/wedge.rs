@@ -150,7 +150,7 @@ impl WedgeCase {
     /// Writes the LIGGGHTS inputs (data file with the same lattice, STL walls) into `dir`.
     pub fn export_liggghts(&self, dir: &Path) -> Result<(), DemError> {
         use std::fmt::Write;
-        std::fs::create_dir_all(dir).map_err(|source| DemError::Io {
+        std::fs::create_dir_all(dir).map_err(|source| DemError::Write {
             path: dir.display().to_string(),
             source,
         })?;
@@ -191,7 +191,7 @@ impl WedgeCase {
             );
         }
         let f = dir.join("wedge.data");
-        std::fs::write(&f, s).map_err(|source| DemError::Io {
+        std::fs::write(&f, s).map_err(|source| DemError::Write {
             path: f.display().to_string(),
             source,
         })?;
