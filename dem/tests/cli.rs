@@ -759,33 +759,35 @@ fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
 }
 
+/// A dozen softened pellets (tests/stl.rs's case): a real discharge of a few seconds.
+const DOZEN_PELLETS: [&str; 17] = [
+    "discharge",
+    "--class",
+    "C",
+    "--baffle-mm",
+    "34",
+    "--seed",
+    "3",
+    "--fill-g",
+    "7.2",
+    "--width-mm",
+    "50",
+    "--slice-mm",
+    "40",
+    "--stiffness-scale",
+    "0.001",
+    "--cohesion-exponent",
+    "0.4",
+];
+
 #[test]
 fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
-    // A dozen softened pellets (tests/stl.rs's case): a real run of a few seconds.
-    let tiny = [
-        "discharge",
-        "--class",
-        "C",
-        "--baffle-mm",
-        "34",
-        "--seed",
-        "3",
-        "--fill-g",
-        "7.2",
-        "--width-mm",
-        "50",
-        "--slice-mm",
-        "40",
-        "--stiffness-scale",
-        "0.001",
-        "--cohesion-exponent",
-        "0.4",
-        "--max-flow-s",
-        "0.16",
-        "--no-cache",
-    ];
+    let tiny: Vec<&str> = DOZEN_PELLETS
+        .into_iter()
+        .chain(["--max-flow-s", "0.16", "--no-cache"])
+        .collect();
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-        .args(tiny)
+        .args(&tiny)
         .args(["--progress-s", "0.05"])
         .output()
         .unwrap();
@@ -812,7 +814,8 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
     }
     // A negative or non-finite interval is refused with the flag's name.
     for bad in ["--progress-s=-1", "--progress-s=NaN"] {
-        let c = Cli::try_parse_from(["x"].into_iter().chain(tiny).chain([bad])).unwrap();
+        let c = Cli::try_parse_from(["x"].into_iter().chain(tiny.iter().copied()).chain([bad]))
+            .unwrap();
         let e = dem::cli::run(c.args).unwrap_err().to_string();
         assert!(e.contains("--progress-s"), "{e}");
     }
@@ -820,35 +823,16 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
 
 #[test]
 fn discharge_writes_particle_frames_and_the_same_json() {
-    // The dozen softened pellets again, with and without frames: the frames only read.
-    let tiny = [
-        "discharge",
-        "--class",
-        "C",
-        "--baffle-mm",
-        "34",
-        "--seed",
-        "3",
-        "--fill-g",
-        "7.2",
-        "--width-mm",
-        "50",
-        "--slice-mm",
-        "40",
-        "--stiffness-scale",
-        "0.001",
-        "--cohesion-exponent",
-        "0.4",
-        "--max-flow-s",
-        "0.1",
-        "--progress-s",
-        "0",
-    ];
+    // With and without frames: the frames only read.
+    let tiny: Vec<&str> = DOZEN_PELLETS
+        .into_iter()
+        .chain(["--max-flow-s", "0.1", "--progress-s", "0"])
+        .collect();
     let dir = tempfile::tempdir().unwrap();
     let frames = dir.path().join("frames");
     let run = |extra: &[&std::ffi::OsStr]| {
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
-            .args(tiny)
+            .args(&tiny)
             .args(extra)
             .output()
             .unwrap();
@@ -889,7 +873,12 @@ fn discharge_writes_particle_frames_and_the_same_json() {
     let spheres = dem::scenario::liggghts::parse_dump(&last).unwrap();
     assert!(!spheres.is_empty() && spheres.len() <= plain.spheres);
     // Frames are the case's own run: the interval needs them asked for.
-    let c = Cli::try_parse_from(["x"].into_iter().chain(tiny).chain(["--dump-every-s", "1"]));
+    let c = Cli::try_parse_from(
+        ["x"]
+            .into_iter()
+            .chain(tiny.iter().copied())
+            .chain(["--dump-every-s", "1"]),
+    );
     let Err(e) = c else {
         panic!("--dump-every-s without --dump-dir was taken")
     };
