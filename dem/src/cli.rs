@@ -114,7 +114,8 @@ pub enum DemCommand {
         /// Write particle frames into this directory (created if missing) as LIGGGHTS
         /// `dump custom` text, one file per frame, `flow_<ms>ms.dump` from the opening on
         /// (OVITO and ParaView read them; columns in `dem::dump::COLUMNS`). The case is
-        /// computed, not served from the cache, and not stored; the JSON is the same.
+        /// computed, not served from the cache, and not stored; the JSON is the same. A
+        /// directory that already holds frames is refused.
         #[arg(long = "dump-dir")]
         dump_dir: Option<PathBuf>,
         /// Flow time between two frames of --dump-dir, s.

@@ -76,6 +76,8 @@ pub struct Frames {
 
 impl Frames {
     /// Frames into `dir` (created if missing) every `every_s` > 0 seconds, the first at t = 0.
+    /// A directory that already holds frames is refused: a second run would overwrite some
+    /// of them and leave the rest, mixing two runs in one sequence.
     pub fn new(dir: &Path, every_s: f64) -> Result<Frames, DemError> {
         if !(every_s.is_finite() && every_s > 0.0) {
             return Err(DemError::Config(format!(
@@ -86,6 +88,24 @@ impl Frames {
             path: dir.display().to_string(),
             source,
         })?;
+        let listing = std::fs::read_dir(dir).map_err(|source| DemError::Io {
+            path: dir.display().to_string(),
+            source,
+        })?;
+        let mut old: Vec<String> = listing
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("flow_") && n.ends_with("ms.dump"))
+            .collect();
+        old.sort();
+        if let Some(first) = old.first() {
+            return Err(DemError::Config(format!(
+                "--dump-dir {}: it already holds another run's frames ({first}, {} in all); \
+                 give an empty or new directory",
+                dir.display(),
+                old.len()
+            )));
+        }
         Ok(Frames {
             dir: dir.to_path_buf(),
             every_s,
@@ -188,5 +208,22 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("a-file") && e.contains("cannot write"), "{e}");
+        // A directory with another run's frames is refused and its frames kept.
+        let used = dir.path().join("used");
+        std::fs::create_dir(&used).unwrap();
+        std::fs::write(used.join("flow_00100ms.dump"), "earlier").unwrap();
+        std::fs::write(used.join("notes.txt"), "").unwrap();
+        let e = Frames::new(&used, 0.1).unwrap_err().to_string();
+        assert!(
+            e.contains("--dump-dir") && e.contains("(flow_00100ms.dump, 1 in all)"),
+            "{e}"
+        );
+        assert_eq!(
+            std::fs::read_to_string(used.join("flow_00100ms.dump")).unwrap(),
+            "earlier"
+        );
+        // Other files do not count.
+        std::fs::remove_file(used.join("flow_00100ms.dump")).unwrap();
+        assert!(Frames::new(&used, 0.1).is_ok());
     }
 }
