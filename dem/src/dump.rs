@@ -3,8 +3,8 @@
 //! active sphere's id, body (`mol`), material (`type`), position, velocity, spin and radius.
 //!
 //! Writing a frame only reads the world: a run computes the same bits with or without frames.
-//! The format is the one [`crate::scenario::liggghts::parse_dump`] reads, so one frame of a
-//! settled bed can also be a `--start-bed`.
+//! Each frame is in the form [`crate::scenario::liggghts::parse_dump`] reads (the tests read
+//! them back with it).
 
 use crate::{DemError, World};
 use std::fmt::Write as _;
@@ -12,6 +12,11 @@ use std::path::{Path, PathBuf};
 
 /// The columns of `ITEM: ATOMS`, in order.
 pub const COLUMNS: &str = "id mol type x y z vx vy vz omegax omegay omegaz radius";
+
+/// A frame's file name, `flow_<ms>ms.dump`, and the test for one: the two halves around the
+/// zero-padded flow time in milliseconds.
+const NAME_PREFIX: &str = "flow_";
+const NAME_SUFFIX: &str = "ms.dump";
 
 /// One frame of `w` in `dump custom` form, with `t` (the run's own clock, s) as `ITEM: TIME`.
 /// Ids are sphere index + 1, `mol` body index + 1, `type` material index + 1; removed spheres
@@ -95,7 +100,7 @@ impl Frames {
         let mut old: Vec<String> = listing
             .filter_map(|e| e.ok())
             .map(|e| e.file_name().to_string_lossy().into_owned())
-            .filter(|n| n.starts_with("flow_") && n.ends_with("ms.dump"))
+            .filter(|n| n.starts_with(NAME_PREFIX) && n.ends_with(NAME_SUFFIX))
             .collect();
         old.sort();
         if let Some(first) = old.first() {
@@ -121,9 +126,10 @@ impl Frames {
         if t < self.next_t - slack {
             return Ok(());
         }
-        let path = self
-            .dir
-            .join(format!("flow_{:05}ms.dump", (t * 1e3).round() as u64));
+        let path = self.dir.join(format!(
+            "{NAME_PREFIX}{:05}{NAME_SUFFIX}",
+            (t * 1e3).round() as u64
+        ));
         std::fs::write(&path, frame(w, t)).map_err(|source| DemError::Write {
             path: path.display().to_string(),
             source,
