@@ -80,7 +80,8 @@ pub enum DemCommand {
         #[arg(long = "export-liggghts")]
         export_liggghts: Option<PathBuf>,
     },
-    /// Run one hopper discharge and print its figures as JSON.
+    /// Run one hopper discharge and print its figures as JSON, with the case that produced
+    /// them under `case`.
     Discharge {
         #[arg(long = "class")]
         class: String,
@@ -597,6 +598,16 @@ fn to_json<T: serde::Serialize>(v: &T) -> String {
     serde_json::to_string_pretty(v).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
 }
 
+/// What `dem discharge` prints: the result, then under `case` the case that produced it
+/// (serialized as the cache keys it: lengths in m, options at their defaults left out), so
+/// a run's JSON says what was run without its file name.
+#[derive(serde::Serialize)]
+struct DischargeReport<'a> {
+    #[serde(flatten)]
+    result: &'a hopper::Discharge,
+    case: &'a HopperCase,
+}
+
 /// Runs a `dem` subcommand.
 pub fn run(args: DemArgs) -> Result<(), DemError> {
     match args.command {
@@ -791,7 +802,13 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 }
                 d
             };
-            println!("{}", to_json(&d));
+            println!(
+                "{}",
+                to_json(&DischargeReport {
+                    result: &d,
+                    case: &c
+                })
+            );
             Ok(())
         }
         DemCommand::Repose {

@@ -794,6 +794,21 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     let got: Discharge = serde_json::from_slice(&out.stdout).unwrap();
+    // The JSON names the case the flags made: the slice, fill, opening and seed asked for,
+    // and the defaults of what was not asked.
+    let js: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let case: HopperCase = serde_json::from_value(js["case"].clone()).unwrap();
+    let want = HopperCase::representative("C", 63.0, 34.0, 3);
+    assert_eq!(
+        (case.class.as_str(), case.baffle_mm, case.seed, case.slice),
+        ("C", 34.0, 3, 0.04)
+    );
+    assert!((case.fill_kg - 0.0072).abs() < 1e-12, "{}", case.fill_kg);
+    assert_eq!(
+        (case.gate, case.end_walls, case.max_flow_time),
+        (0.0, false, 0.16)
+    );
+    assert_eq!(case.dt_fraction, want.dt_fraction);
     let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("t ")).collect();
     // One report at the first sample at or past each 0.05 s mark of the 0.16 s run.
     assert_eq!(lines.len(), 3, "{err}");
