@@ -599,8 +599,8 @@ fn to_json<T: serde::Serialize>(v: &T) -> String {
 }
 
 /// What `dem discharge` prints: the result, then under `case` the case that produced it
-/// (serialized as the cache keys it: lengths in m, options at their defaults left out), so
-/// a run's JSON says what was run without its file name.
+/// (serialized the way the case cache's keys are: lengths in m, options at their defaults
+/// left out), so a run's JSON says what was run without its file name.
 #[derive(serde::Serialize)]
 struct DischargeReport<'a> {
     #[serde(flatten)]
