@@ -9,8 +9,8 @@ give them for JSON written before (G = S for a gate over the whole slice).
 A run's `passed_by_x_g` says how many grams left through each 10 mm band along the trough.
 The inner bands (wholly 50 mm or more inside the opening's ends, past the reach of a wall's
 own slowing in the 500 mm trough: docs/dem.md, session 20) give the per-mm rate away from
-the ends:
-the slice's steady rate times the inner bands' share of the outflow per mm. The edge loss is
+the ends: the slice's steady rate times the inner bands' share of the outflow per mm. The
+edge loss is
 the length of opening the two ends cost together: the opening's length less the length that
 would pass the run's outflow at the inner per-mm rate. So
 
