@@ -1,8 +1,10 @@
 #!/usr/bin/env python3
 """Where a gated discharge stalls, from its particle frames (`dem discharge --dump-dir DIR`).
 
-usage: bench/dem/frames.py DIR GATE_MM BAFFLE_MM [DIR GATE_MM BAFFLE_MM ...]
-(GATE_MM 500 for the whole walled trough; needs numpy)
+usage: bench/dem/frames.py [--slice-mm S] RUN ... , each RUN either DIR RUN.json (the
+        run's `dem discharge` JSON since session 28, which names its slice, gate and baffle)
+        or DIR GATE_MM BAFFLE_MM (older runs; the slice is --slice-mm, default 500, the
+        gate centred in it; GATE_MM = the slice for a gate over the whole slice); needs numpy
 
 For each run: which 10 mm band along the trough every pellet left through between two
 frames (its centre past the monitoring zone, 5 mm beyond the gate plane y = 250 mm), the
@@ -14,6 +16,7 @@ turned since the opening, per band (docs/dem.md, session 27).
 """
 import collections
 import glob
+import json
 import sys
 
 import numpy as np
@@ -38,9 +41,10 @@ def pellets(path):
     return out
 
 
-def report(d, gate_mm, baffle_mm):
-    lo, hi = 0.25 - gate_mm / 2000, 0.25 + gate_mm / 2000
-    inside = [b for b in range(int(0.5 / BAND)) if b * BAND >= lo + 0.02 and (b + 1) * BAND <= hi - 0.02]
+def report(d, slice_mm, gate_mm, baffle_mm):
+    # the slice runs from x = 0 to its length (dem::scenario::hopper), the gate centred in it
+    lo, hi = (slice_mm - gate_mm) / 2000, (slice_mm + gate_mm) / 2000
+    inside = [b for b in range(round(slice_mm / 1000 / BAND)) if b * BAND >= lo + 0.02 and (b + 1) * BAND <= hi - 0.02]
     files = sorted(glob.glob(d + "/flow_*ms.dump"))
     frames = [pellets(f) for f in files]
     rows, prev = [], None
@@ -74,9 +78,33 @@ def report(d, gate_mm, baffle_mm):
         print(f"  {b * 10:4d} {len(moved[b]):3d} {np.median(moved[b]):6.1f} {np.median(turned[b]):6.1f}")
 
 
+def runs(argv):
+    """(DIR, slice mm, gate mm, baffle mm) per RUN of the command line."""
+    slice_mm = 500.0
+    if argv[:1] == ["--slice-mm"]:
+        if len(argv) < 2:
+            sys.exit(__doc__)
+        slice_mm, argv = float(argv[1]), argv[2:]
+    out = []
+    while argv:
+        if len(argv) >= 2 and argv[1].endswith(".json"):
+            case = json.load(open(argv[1])).get("case")
+            if case is None:
+                sys.exit(f"{argv[1]}: no case in the JSON (written before session 28): give DIR GATE_MM BAFFLE_MM")
+            s = 1000 * case["slice"]
+            out.append((argv[0], s, 1000 * case.get("gate", 0.0) or s, case["baffle_mm"]))
+            argv = argv[2:]
+        elif len(argv) >= 3:
+            out.append((argv[0], slice_mm, float(argv[1]), float(argv[2])))
+            argv = argv[3:]
+        else:
+            sys.exit(__doc__)
+    return out
+
+
 if __name__ == "__main__":
-    a = sys.argv[1:]
-    if not a or len(a) % 3:
+    todo = runs(sys.argv[1:])
+    if not todo:
         sys.exit(__doc__)
-    for i in range(0, len(a), 3):
-        report(a[i], float(a[i + 1]), float(a[i + 2]))
+    for run in todo:
+        report(*run)
