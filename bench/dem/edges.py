@@ -28,12 +28,18 @@ BAND_MM = 10.0  # dem::scenario::hopper::BED_TOP_BAND
 INNER_MM = 50.0
 
 
+def opening_mm(case):
+    """(slice, gate) of a run's `case` in mm (its lengths are in m; a gate of 0, or none, is
+    the whole slice). Shared by frames.py and lengths.py."""
+    slice_mm = 1000 * case["slice"]
+    return slice_mm, 1000 * case.get("gate", 0.0) or slice_mm
+
+
 def split(path, slice_mm, gate_mm):
     """(gate mm, the slice's rate kg/s, inner per-mm rate g/s/mm, edge loss mm) of one run."""
     d = json.load(open(path))
     if "case" in d:
-        slice_mm = 1000 * d["case"]["slice"]
-        gate_mm = 1000 * d["case"].get("gate", 0.0) or slice_mm  # 0: the whole slice
+        slice_mm, gate_mm = opening_mm(d["case"])
     elif slice_mm is None or gate_mm is None:
         sys.exit(f"{path}: no case in the JSON: give --slice-mm and --gate-mm")
     bands = d["passed_by_x_g"]

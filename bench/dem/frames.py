@@ -21,6 +21,8 @@ import sys
 
 import numpy as np
 
+from edges import opening_mm
+
 GATE_Y = 0.25  # the stock bin's gate plane, m (dem::mesh::BinGeometry::seed)
 ZONE = 0.005  # the monitoring zone past it, m (hopper::ZONE_PAST_GATE)
 BAND = 0.01
@@ -45,16 +47,23 @@ def report(d, slice_mm, gate_mm, baffle_mm):
     # the slice runs from x = 0 to its length (dem::scenario::hopper), the gate centred in it
     lo, hi = (slice_mm - gate_mm) / 2000, (slice_mm + gate_mm) / 2000
     inside = [b for b in range(round(slice_mm / 1000 / BAND)) if b * BAND >= lo + 0.02 and (b + 1) * BAND <= hi - 0.02]
+    if len(inside) < 3:
+        sys.exit(f"{d}: a {gate_mm:.0f} mm opening has fewer than three 10 mm bands 20 mm clear of its ends")
     files = sorted(glob.glob(d + "/flow_*ms.dump"))
+    ms = [int(f.rsplit("flow_", 1)[1][:-len("ms.dump")]) for f in files]
     frames = [pellets(f) for f in files]
     rows, prev = [], None
-    for fr in frames:
+    for k, fr in enumerate(frames):
         out = {m for m, (c, _) in fr.items() if c[1] > GATE_Y + ZONE}
-        if prev is not None:
+        # the intervals that start 0.2 s or more after the opening
+        if prev is not None and ms[k - 1] >= 200:
             n = collections.Counter(int(fr[m][0][0] / BAND) for m in out - prev)
             rows.append([n[b] for b in inside])
         prev = out
-    r = np.array(rows)[2:]
+    if not rows:
+        sys.exit(f"{d}: no frame interval from 0.2 s of flow on ({len(files)} frames)")
+    step_s = (ms[-1] - ms[0]) / (len(ms) - 1) / 1000  # the frames' interval (--dump-every-s)
+    r = np.array(rows)
     stalled = np.array([[r[t, k:k + 3].sum() == 0 for k in range(r.shape[1] - 2)] for t in range(r.shape[0])])
     best = (0, 0)
     for k in range(stalled.shape[1]):
@@ -63,7 +72,7 @@ def report(d, slice_mm, gate_mm, baffle_mm):
             run = run + 1 if stalled[t, k] else 0
             if run > best[0]:
                 best = (run, inside[k] * 10)
-    print(f"{d}: {len(files)} frames; longest 30 mm stall {best[0] / 10:.1f} s at x = {best[1]}-{best[1] + 30} mm; "
+    print(f"{d}: {len(files)} frames; longest 30 mm stall {best[0] * step_s:.1f} s at x = {best[1]}-{best[1] + 30} mm; "
           f"band-frames stalled {100 * stalled.mean():.1f} %")
     first, last = frames[0], frames[-1]
     moved, turned = collections.defaultdict(list), collections.defaultdict(list)
@@ -91,8 +100,7 @@ def runs(argv):
             case = json.load(open(argv[1])).get("case")
             if case is None:
                 sys.exit(f"{argv[1]}: no case in the JSON (written before session 28): give DIR GATE_MM BAFFLE_MM")
-            s = 1000 * case["slice"]
-            out.append((argv[0], s, 1000 * case.get("gate", 0.0) or s, case["baffle_mm"]))
+            out.append((argv[0], *opening_mm(case), case["baffle_mm"]))
             argv = argv[2:]
         elif len(argv) >= 3:
             out.append((argv[0], slice_mm, float(argv[1]), float(argv[2])))

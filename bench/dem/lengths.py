@@ -24,7 +24,8 @@ import sys
 import numpy as np
 from scipy import stats
 
-BAND_MM = 10.0  # dem::scenario::hopper::BED_TOP_BAND
+from edges import BAND_MM, opening_mm
+
 END_MM = 20.0  # bands this close to the slice's ends are the walls' own (session 20)
 
 
@@ -36,8 +37,7 @@ def load(arg):
     except (OSError, json.JSONDecodeError) as e:
         sys.exit(f"{path}: not a discharge's JSON ({e})")
     if "case" in d:
-        slice_mm = 1000 * d["case"]["slice"]
-        gate_mm = 1000 * d["case"].get("gate", 0.0) or slice_mm
+        slice_mm, gate_mm = opening_mm(d["case"])
     elif mm is None:
         sys.exit(f"{path}: no case in the JSON (written before session 28): give it as MM:{path}")
     else:
@@ -91,7 +91,8 @@ def main(argv):
     if len(by) < 2:
         sys.exit("one length only: no line to fit")
     a0, b0 = fit(x, y)
-    print(f"line over {len(y)} runs: rate = {1000 * b0:.3f} g/s per mm x (L - {-a0 / b0:.0f} mm)")
+    l0 = -a0 / b0
+    print(f"line over {len(y)} runs: rate = {1000 * b0:.3f} g/s per mm x (L {'-' if l0 >= 0 else '+'} {abs(l0):.0f} mm)")
     if len(by) >= 3 and len(y) > 3:
         rss1 = float(((y - a0 - b0 * x) ** 2).sum())
         c = np.polyfit(x, y, 2)
