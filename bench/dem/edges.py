@@ -35,6 +35,13 @@ def opening_mm(case):
     return slice_mm, 1000 * case.get("gate", 0.0) or slice_mm
 
 
+def inner(bands, slice_mm, gate_mm, margin_mm):
+    """The (x mm, g) bands of `passed_by_x_g` wholly margin_mm or more inside the opening's
+    ends (the gate centred in the slice, which runs from x = 0)."""
+    lo, hi = (slice_mm - gate_mm) / 2 + margin_mm, (slice_mm + gate_mm) / 2 - margin_mm
+    return [(x, g) for x, g in bands if x - BAND_MM / 2 >= lo and x + BAND_MM / 2 <= hi]
+
+
 def split(path, slice_mm, gate_mm):
     """(gate mm, the slice's rate kg/s, inner per-mm rate g/s/mm, edge loss mm) of one run."""
     d = json.load(open(path))
@@ -45,12 +52,11 @@ def split(path, slice_mm, gate_mm):
     bands = d["passed_by_x_g"]
     if not bands:
         sys.exit(f"{path}: no passed_by_x_g (a cache entry from before session 20?)")
-    lo, hi = (slice_mm - gate_mm) / 2, (slice_mm + gate_mm) / 2
     total = sum(g for _, g in bands)
-    inner = [g for x, g in bands if x - BAND_MM / 2 >= lo + INNER_MM and x + BAND_MM / 2 <= hi - INNER_MM]
-    if not inner or total <= 0:
+    mid = [g for _, g in inner(bands, slice_mm, gate_mm, INNER_MM)]
+    if not mid or total <= 0:
         sys.exit(f"{path}: no outflow in bands {INNER_MM:.0f} mm inside a {gate_mm:.0f} mm gate")
-    per_mm = statistics.mean(inner) / BAND_MM  # g per mm of opening over the run
+    per_mm = statistics.mean(mid) / BAND_MM  # g per mm of opening over the run
     rate = d["slice_rate_kg_s"]  # the slice's own rate (rate_kg_s is scaled to a 500 mm trough)
     return gate_mm, rate, 1000 * rate * per_mm / total, gate_mm - total / per_mm
 
@@ -63,8 +69,8 @@ def main(argv):
     a = ap.parse_args(argv)
     rows = [(p, *split(p, a.slice_mm, a.gate_mm)) for p in a.runs]
     print("run: gate mm, the slice's rate kg/s, per mm of gate g/s, inner per mm g/s, edge loss mm")
-    for p, gate, rate, inner, loss in rows:
-        print(f"  {p}: {gate:.0f} {rate:.3f} {1000 * rate / gate:.3f} {inner:.3f} {loss:5.1f}")
+    for p, gate, rate, inner_pm, loss in rows:
+        print(f"  {p}: {gate:.0f} {rate:.3f} {1000 * rate / gate:.3f} {inner_pm:.3f} {loss:5.1f}")
     if len(rows) > 1:
         cols = list(zip(*[(r, 1000 * r / g, i, l) for _, g, r, i, l in rows]))
         ms = "  ".join(f"{statistics.mean(c):.{k}f} ± {statistics.stdev(c):.{k}f}" for c, k in zip(cols, (3, 3, 3, 1)))

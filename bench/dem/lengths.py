@@ -24,7 +24,7 @@ import sys
 import numpy as np
 from scipy import stats
 
-from edges import BAND_MM, opening_mm
+from edges import BAND_MM, inner, opening_mm
 
 END_MM = 20.0  # bands this close to the slice's ends are the walls' own (session 20)
 
@@ -43,12 +43,6 @@ def load(arg):
     else:
         slice_mm = gate_mm = mm
     return gate_mm, slice_mm, d["slice_rate_kg_s"], bool(d.get("clogged")), d.get("passed_by_x_g") or []
-
-
-def inner(bands, slice_mm, gate_mm):
-    """The bands of `passed_by_x_g` wholly END_MM or more inside the opening's ends."""
-    lo, hi = (slice_mm - gate_mm) / 2 + END_MM, (slice_mm + gate_mm) / 2 - END_MM
-    return [(x, g) for x, g in bands if x - BAND_MM / 2 >= lo and x + BAND_MM / 2 <= hi]
 
 
 def fit(x, y):
@@ -73,17 +67,17 @@ def main(argv):
     if a.stall_ref_mm is not None:
         if a.stall_ref_mm not in by:
             sys.exit(f"--stall-ref-mm {a.stall_ref_mm:.0f}: no run of that opening")
-        ref = statistics.median(g for s, _, _, bands in by[a.stall_ref_mm] for x, g in inner(bands, s, a.stall_ref_mm))
+        ref = statistics.median(g for s, _, _, bands in by[a.stall_ref_mm] for x, g in inner(bands, s, a.stall_ref_mm, END_MM))
         print(f"stall reference: median band of the {a.stall_ref_mm:.0f} mm runs, {ref:.2f} g")
-    print("opening mm: runs, g/s per mm per run, mean ± SD, clogged" + (", stalled mm per run" if ref else ""))
+    print("opening mm: runs, g/s per mm per run, mean ± SD, clogged" + (", stalled mm per run" if ref is not None else ""))
     for gate in sorted(by):
         pm = [1000 * r / gate for _, r, _, _ in by[gate]]
         sd = f"{statistics.stdev(pm):.2f}" if len(pm) > 1 else "-"
         line = f"  {gate:4.0f}: {len(pm)}, {', '.join(f'{v:.2f}' for v in pm)}, {statistics.mean(pm):.2f} ± {sd}, {sum(c for _, _, c, _ in by[gate])}"
-        if ref:
+        if ref is not None:
             held = []
             for slice_mm, _, _, bands in by[gate]:
-                held.append(BAND_MM * sum(1 for _, g in inner(bands, slice_mm, gate) if g < ref / 2))
+                held.append(BAND_MM * sum(1 for _, g in inner(bands, slice_mm, gate, END_MM) if g < ref / 2))
             line += f", {', '.join(f'{h:.0f}' for h in held)}"
         print(line)
     x = np.array([r[0] for r in rows])
