@@ -132,8 +132,11 @@ pub enum DemCommand {
         /// Pellets in the column (default: `HeapCase::standard`).
         #[arg(long)]
         pellets: Option<usize>,
+        /// Calibrate γ in [0, 0.5] J/m² to this angle (within 5 %) instead.
         #[arg(long = "target-deg")]
         target_deg: Option<f64>,
+        #[command(flatten)]
+        stop: StopArgs,
         #[arg(long, default_value_t = 1)]
         seed: u64,
         #[command(flatten)]
@@ -177,6 +180,8 @@ pub enum DemCommand {
         /// Calibrate γ in [0, 0.5] J/m² to this angle (within 5 %) instead.
         #[arg(long = "target-deg")]
         target_deg: Option<f64>,
+        #[command(flatten)]
+        stop: StopArgs,
         /// Which reading --target-deg matches: `mean` (the dynamic angle) or `upper` (the
         /// samples' 90th percentile, the angle before an avalanche).
         #[arg(long = "reading", value_enum, default_value_t = drum::DrumReading::Mean)]
@@ -220,6 +225,28 @@ pub enum DemCommand {
         #[arg(long = "no-cache")]
         no_cache: bool,
     },
+}
+
+/// When a calibration (`repose` or `drum` with --target-deg) stops ([`repose::Stop`]).
+#[derive(Debug, Clone, clap::Args)]
+pub struct StopArgs {
+    /// Go on until a reading is within this many degrees of the target (e.g. the reading's
+    /// own standard error) instead of stopping at the first one within 5 % (the seed's
+    /// rule, the default), and return the closest one within 5 % if none gets that close.
+    #[arg(long = "converge-deg", requires = "target_deg")]
+    pub converge_deg: Option<f64>,
+    /// Readings to evaluate beyond the bracket's two ends, at most.
+    #[arg(long = "max-iter", default_value_t = 6, requires = "target_deg")]
+    pub max_iter: usize,
+}
+
+impl StopArgs {
+    pub fn stop(&self) -> repose::Stop {
+        repose::Stop {
+            converge_deg: self.converge_deg,
+            max_iter: self.max_iter,
+        }
+    }
 }
 
 /// The pellet-model options of `repose` and `drum`: each given one overrides that field of
@@ -816,6 +843,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             surface_energy,
             pellets,
             target_deg,
+            stop,
             seed,
             model,
             heap,
@@ -857,7 +885,14 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 ),
                 Some(t) => println!(
                     "{}",
-                    to_json(&repose::calibrate(&base, t, 0.0, 0.5, 6, threads)?)
+                    to_json(&repose::calibrate(
+                        &base,
+                        t,
+                        0.0,
+                        0.5,
+                        stop.stop(),
+                        threads
+                    )?)
                 ),
             }
             Ok(())
@@ -866,6 +901,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             class,
             surface_energy,
             target_deg,
+            stop,
             reading,
             seed,
             radius_mm,
@@ -925,7 +961,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                         t,
                         0.0,
                         0.5,
-                        6,
+                        stop.stop(),
                         threads,
                         cache.as_ref()
                     )?)

@@ -154,6 +154,37 @@ fn drum_options_parse_and_refuse_bad_values_before_simulating() {
             ..
         } if *v == 5.0 && *t == 40.0
     ));
+    // The calibration's stopping rule: the seed's by default, a threshold when given, and
+    // neither without a target to calibrate to.
+    let DemCommand::Drum { stop, .. } = &r.args.command else {
+        unreachable!()
+    };
+    assert_eq!(stop.stop(), dem::scenario::repose::Stop::seed(6));
+    let r = Cli::try_parse_from([
+        "x",
+        "drum",
+        "--class",
+        "C",
+        "--target-deg",
+        "40",
+        "--converge-deg",
+        "0.4",
+        "--max-iter",
+        "3",
+    ])
+    .unwrap();
+    let DemCommand::Drum { stop, .. } = &r.args.command else {
+        unreachable!()
+    };
+    assert_eq!(
+        (stop.converge_deg, stop.max_iter),
+        (Some(0.4), 3),
+        "{stop:?}"
+    );
+    let e = Cli::try_parse_from(["x", "drum", "--class", "C", "--converge-deg", "0.4"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--target-deg"), "{e}");
     // Each bad value is refused with its flag's or field's name before a pellet is placed.
     for (args, needle) in [
         (vec!["--rpm", "0"], "--rpm must be a positive number, got 0"),
@@ -178,6 +209,10 @@ fn drum_options_parse_and_refuse_bad_values_before_simulating() {
         (
             vec!["--cohesion-exponent", "NaN"],
             "cohesion_exponent must be finite",
+        ),
+        (
+            vec!["--target-deg", "40", "--converge-deg=-0.5"],
+            "convergence threshold must be a finite angle >= 0, got -0.5°",
         ),
     ] {
         let cli = Cli::try_parse_from(

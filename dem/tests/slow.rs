@@ -306,7 +306,8 @@ fn repose_calibration_recovers_a_known_surface_energy() {
     // is that angle at γ = 0.11 J/m² (the paper's 0.22 for C, read with the pull-off
     // 3/2 π γ R* of its package's manual, is our 0.11: docs/validation.md). The curve
     // `CURVE_G` gives the γ band whose angles are within 5 % of the target; regula falsi
-    // from the seed's [0, 0.5] (its ends are the curve's heaps) must return a γ whose angle
+    // from the seed's [0, 0.5] (its ends are the curve's heaps), run until a reading is
+    // within the two-seed mean's standard error of the target, must return a γ whose angle
     // is within 5 % and which lies in that band. The angle identifies γ only if every γ up
     // to the target forms a heap that shed its excess (above it, both seeds may be steeper
     // than the heap measures: the calibration bisects towards such an end), the two seeds
@@ -385,9 +386,12 @@ fn drum_calibration_recovers_a_known_surface_energy() {
     // one turn proved too noisy for a factor-of-two check (sessions 15–16), its 90th
     // percentile scattering by about 1.5° from turn to turn of one drum, while over three
     // turns the angle rises by about 2.8° from γ = 0.11 to 0.22. Run at three turns
-    // (session 17) it fails on one check: regula falsi stops at γ = 0.222, within 5 % of
-    // the target angle but outside the curve's band [0.056, 0.204]; 5 % of this angle is a
-    // factor of two in γ (docs/dem.md, "The slow drum test at three turns").
+    // (session 17) it failed on one check: regula falsi, stopping at the first drum within
+    // 5 %, returned γ = 0.222, within 5 % of the target angle but outside the curve's band
+    // [0.056, 0.204]; 5 % of this angle is a factor of two in γ (docs/dem.md, "The slow drum
+    // test at three turns"). Since session 30 the calibration goes on to the readings' noise
+    // (`calibration_identifies`; docs/dem.md, "The drum calibration run to the readings'
+    // noise").
     use dem::scenario::drum::{self, DrumCase, DrumReading};
     use std::collections::BTreeMap;
     use std::sync::Mutex;
@@ -445,7 +449,9 @@ fn drum_calibration_recovers_a_known_surface_energy() {
 /// the checks (see `repose_calibration_recovers_a_known_surface_energy`) are the seeds'
 /// agreement within the 5 % band at every γ of `curve_g`, a 5 % band of γ that is one
 /// resolved interval strictly inside the bracket [0, 0.5] and inside [γ/2, 2γ], and regula
-/// falsi from the bracket returning a γ within 5 % and within that band. `what` names the
+/// falsi from the bracket, run until a reading is within the standard error of a two-seed
+/// mean (pooled from the curve's seed pairs) of the target, returning a γ within 5 % and
+/// within that band. `what` names the
 /// test's object in the messages.
 fn calibration_identifies(
     target_g: f64,
@@ -535,7 +541,20 @@ fn calibration_identifies(
         ))),
         Err(e) => Err(DemError::Config(e)),
     };
-    let cal = repose::calibrate_with(&mut f, target, 0.0, 0.5, 6);
+    // The calibration goes on until a reading is within one standard error of a two-seed
+    // mean of the target, as the curve's own seed pairs estimate it (each pair's spread d
+    // gives the seed-to-seed variance d²/2, pooled over the pairs; the mean of two has half
+    // of it): stopping at the first reading within 5 % instead returns whichever γ of the
+    // band the iteration lands on first, and at the band's edge the readings' noise decides
+    // whether it is inside (session 17: γ = 0.222 for the known 0.11, 0.10° inside the
+    // target's 5 % and 0.39° outside the curve's band).
+    let se = (spread.iter().map(|&(_, d)| d * d).sum::<f64>() / (4.0 * spread.len() as f64)).sqrt();
+    eprintln!("standard error of a two-seed mean from the curve's pairs: {se:.2}°");
+    let stop = repose::Stop {
+        converge_deg: Some(se),
+        max_iter: 6,
+    };
+    let cal = repose::calibrate_with(&mut f, target, 0.0, 0.5, stop);
     eprintln!("calibration: {cal:?}");
     match cal {
         Err(e) => failures.push(format!("calibration failed: {e}")),

@@ -33,7 +33,7 @@
 //! avalanches shows in the angle it keeps.
 
 use super::repose::{
-    Calibration, Reading, add_agitated, calibrate_with, line_fit, surface_profile,
+    Calibration, Reading, Stop, add_agitated, calibrate_with, line_fit, surface_profile,
 };
 use super::{LATTICE_GAP, PelletModel};
 use crate::clump::Rng;
@@ -509,8 +509,8 @@ pub fn run_cached(
 }
 
 /// Calibrates γ of `base` in [lo, hi] so that the drum's `reading` matches a target angle,
-/// by the heap's regula falsi ([`calibrate_with`]: stops at the first drum within 5 % of the
-/// target) on drums run with `threads`.
+/// by the heap's regula falsi ([`calibrate_with`], stopping by `stop`) on drums run with
+/// `threads`.
 #[allow(clippy::too_many_arguments)] // the heap's calibrate's six, with the reading and the cache
 pub fn calibrate(
     base: &DrumCase,
@@ -518,7 +518,7 @@ pub fn calibrate(
     target_deg: f64,
     lo: f64,
     hi: f64,
-    max_iter: usize,
+    stop: Stop,
     threads: usize,
     cache: Option<&CaseCache>,
 ) -> Result<Calibration, DemError> {
@@ -527,7 +527,7 @@ pub fn calibrate(
         case.model.surface_energy = g;
         run_cached(&case, threads, cache).map(|(d, _)| Reading::Angle(reading.of(&d)))
     };
-    calibrate_with(&mut f, target_deg, lo, hi, max_iter)
+    calibrate_with(&mut f, target_deg, lo, hi, stop)
 }
 
 #[cfg(test)]

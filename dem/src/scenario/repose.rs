@@ -45,7 +45,10 @@
 //! flanks rather than by the collapse of a column ([`HeapCase::poured`]).
 //!
 //! [`calibrate_with`] is regula falsi (Illinois) on the measured angle − target over a
-//! bracket of γ, stopping at the first heap within 5 % of the target; a heap steeper than
+//! bracket of γ. It accepts a heap within 5 % of the target (the seed's criterion) and stops
+//! at the first one ([`Stop::seed`]) or, given a threshold at the reading's noise, goes on
+//! until a heap is that close (a γ near the middle of the 5 % band, not at its edge); it
+//! reports the γ band the evaluated heaps leave within 5 %. A heap steeper than
 //! the test measures (a standing column, or one that kept nearly its whole column) is a
 //! [`Reading::Steeper`], counted above the target and approached by bisection. [`band`]
 //! gives the γ interval whose angles on a measured curve are within 5 % of the target,
@@ -727,35 +730,81 @@ pub struct CalPoint {
     pub steeper: Option<String>,
 }
 
+/// When a calibration stops. A reading within [`TOLERANCE`] of the target is acceptable (the
+/// seed's criterion); the calibration goes on until one is within `converge_deg` of it, or
+/// until it has evaluated `max_iter` readings beyond the bracket's two ends, and then
+/// returns the closest acceptable one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Stop {
+    /// Stop at the first reading this close to the target, degrees; at or above
+    /// [`TOLERANCE`] × target (or `None`) the seed's rule: the first acceptable reading.
+    /// Stopping at the first acceptable reading returns whichever γ of the band the
+    /// iteration happens to land on first, often near an edge, where a reading's noise
+    /// decides whether the γ lies inside the band at all (the slow drum test, session 17);
+    /// a threshold at the reading's own noise returns a γ near the band's middle.
+    pub converge_deg: Option<f64>,
+    /// Readings beyond the two ends.
+    pub max_iter: usize,
+}
+
+impl Stop {
+    /// The seed's rule: the first reading within [`TOLERANCE`], in at most `max_iter`.
+    pub fn seed(max_iter: usize) -> Stop {
+        Stop {
+            converge_deg: None,
+            max_iter,
+        }
+    }
+}
+
 /// Result of a calibration: the accepted γ and its angle, and every heap evaluated in order.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Calibration {
     pub surface_energy: f64,
     pub angle_deg: f64,
     pub target_deg: f64,
+    /// The stopping rule it ran with.
+    pub stop: Stop,
+    /// Whether the accepted reading met `stop.converge_deg` (always, under the seed's rule);
+    /// false when the iterations ran out and the closest acceptable reading was returned.
+    pub converged: bool,
+    /// The γ intervals on which the piecewise-linear curve through the evaluated readings is
+    /// within [`TOLERANCE`] of the target ([`band`]): the γ that the seed's 5 % cannot tell
+    /// from the accepted one, as far as the evaluated readings show.
+    pub band: Vec<(f64, f64)>,
     pub evaluated: Vec<CalPoint>,
 }
 
 /// Regula falsi (Illinois variant) of γ in [lo, hi] on `angle(γ) − target`: evaluates both
 /// ends, then the secant root of the current bracket, halving the weight of an end that is
-/// kept twice, until a heap is within [`TOLERANCE`] of `target_deg` (an end may be that heap).
+/// kept twice, until a reading meets `stop` (an end may be that reading; see [`Stop`]).
 /// A heap steeper than the test measures ([`Reading::Steeper`]) counts as above the target:
 /// it may be the upper end of the bracket, and while an end has no angle the next γ is the
 /// bracket's midpoint (bisection). Errors when the bracket's angles do not straddle the
-/// target, when its lower end is already steeper than measurable, or after `max_iter` heaps
-/// beyond the two ends, naming the closest one.
+/// target (unless an end is within [`TOLERANCE`]: it is returned), when its lower end is
+/// already steeper than measurable, or when no reading came within [`TOLERANCE`] in
+/// `stop.max_iter` beyond the two ends, naming the closest one.
 pub fn calibrate_with(
     angle: &mut dyn FnMut(f64) -> Result<Reading, DemError>,
     target_deg: f64,
     lo: f64,
     hi: f64,
-    max_iter: usize,
+    stop: Stop,
 ) -> Result<Calibration, DemError> {
     if !(target_deg.is_finite() && target_deg > 0.0 && lo.is_finite() && hi > lo) {
         return Err(DemError::Config(format!(
             "calibration: need target > 0 and lo < hi, got target {target_deg}, [{lo}, {hi}]"
         )));
     }
+    if let Some(c) = stop.converge_deg
+        && !(c.is_finite() && c >= 0.0)
+    {
+        return Err(DemError::Config(format!(
+            "calibration: the convergence threshold must be a finite angle >= 0, got {c}°"
+        )));
+    }
+    let accept_deg = TOLERANCE * target_deg;
+    let converge_deg = stop.converge_deg.map_or(accept_deg, |c| c.min(accept_deg));
     let mut evaluated = Vec::new();
     // The angle − target of a heap, None when steeper than measurable (counted above).
     let mut eval = |g: f64, ev: &mut Vec<CalPoint>| -> Result<Option<f64>, DemError> {
@@ -770,26 +819,47 @@ pub fn calibrate_with(
         });
         Ok(a.map(|a| a - target_deg))
     };
-    let within = |f: Option<f64>| f.is_some_and(|f| f.abs() <= TOLERANCE * target_deg);
-    let done = |g: f64, f: Option<f64>, ev: Vec<CalPoint>| Calibration {
-        surface_energy: g,
-        angle_deg: f.unwrap_or(f64::NAN) + target_deg,
-        target_deg,
-        evaluated: ev,
+    let converged = |f: f64| f.abs() <= converge_deg;
+    // The calibration that accepts the reading at γ = g with angle − target f.
+    let done = |g: f64, f: f64, conv: bool, ev: Vec<CalPoint>| {
+        let pts: Vec<(f64, f64)> = ev
+            .iter()
+            .filter_map(|p| p.angle_deg.map(|a| (p.surface_energy, a)))
+            .collect();
+        Calibration {
+            surface_energy: g,
+            angle_deg: f + target_deg,
+            target_deg,
+            stop,
+            converged: conv,
+            band: band(&pts, target_deg, TOLERANCE),
+            evaluated: ev,
+        }
     };
+    // The evaluated reading closest to the target (the first of equals), if acceptable:
+    // what the calibration returns when it stops without converging.
+    let closest = |ev: &[CalPoint]| {
+        ev.iter()
+            .filter_map(|p| p.angle_deg.map(|a| (p.surface_energy, a - target_deg)))
+            .reduce(|x, y| if y.1.abs() < x.1.abs() { y } else { x })
+    };
+    let acceptable = |c: Option<(f64, f64)>| c.filter(|c| c.1.abs() <= accept_deg);
     let (mut a, mut b) = (lo, hi);
     let mut fa = eval(a, &mut evaluated)?;
     let mut fb = eval(b, &mut evaluated)?;
-    // Closest end first if both are within the band.
-    for (g, f) in [(a, fa), (b, fb)] {
-        if within(f) {
-            return Ok(done(g, f, evaluated));
-        }
-    }
     let show = |f: Option<f64>| match f {
         Some(f) => format!("{:.2}°", f + target_deg),
         None => "steeper than the test measures".to_string(),
     };
+    // An end that meets the threshold is the answer (the closer one if both do).
+    let ends = [(a, fa), (b, fb)];
+    if let Some((g, f)) = ends
+        .iter()
+        .filter_map(|&(g, f)| f.filter(|&f| converged(f)).map(|f| (g, f)))
+        .reduce(|x, y| if y.1.abs() < x.1.abs() { y } else { x })
+    {
+        return Ok(done(g, f, true, evaluated));
+    }
     let Some(fa0) = fa else {
         return Err(DemError::Config(format!(
             "calibration: the bracket's lower end γ = {lo} is already steeper than the test \
@@ -797,31 +867,38 @@ pub fn calibrate_with(
             evaluated[0].steeper.as_deref().unwrap_or_default()
         )));
     };
-    if fa0 > 0.0 && fb.is_some_and(|fb| fb < 0.0) {
-        return Err(DemError::Config(format!(
-            "calibration: the angle falls with γ across the bracket (γ = {lo}: {}, γ = {hi}: \
-             {}); cohesion should steepen a heap, so this heap cannot calibrate γ",
-            show(fa),
-            show(fb)
-        )));
-    }
     if fa0 > 0.0 || fb.is_some_and(|fb| fb < 0.0) {
-        return Err(DemError::Config(format!(
-            "calibration: the target {target_deg:.2}° is not between the angles of the bracket \
-             (γ = {lo}: {}, γ = {hi}: {})",
-            show(fa),
-            show(fb)
-        )));
+        // An end within the seed's 5 % is still an answer, if not a converged one.
+        if let Some((g, f)) = acceptable(closest(&evaluated)) {
+            return Ok(done(g, f, false, evaluated));
+        }
+        return Err(DemError::Config(
+            if fa0 > 0.0 && fb.is_some_and(|fb| fb < 0.0) {
+                format!(
+                    "calibration: the angle falls with γ across the bracket (γ = {lo}: {}, γ = \
+                 {hi}: {}); cohesion should steepen a heap, so this heap cannot calibrate γ",
+                    show(fa),
+                    show(fb)
+                )
+            } else {
+                format!(
+                    "calibration: the target {target_deg:.2}° is not between the angles of the \
+                 bracket (γ = {lo}: {}, γ = {hi}: {})",
+                    show(fa),
+                    show(fb)
+                )
+            },
+        ));
     }
     let mut side = 0i8;
-    for _ in 0..max_iter {
+    for _ in 0..stop.max_iter {
         let g = match (fa, fb) {
             (Some(fa), Some(fb)) => (a * fb - b * fa) / (fb - fa),
             _ => 0.5 * (a + b),
         };
         let fg = eval(g, &mut evaluated)?;
-        if within(fg) {
-            return Ok(done(g, fg, evaluated));
+        if let Some(f) = fg.filter(|&f| converged(f)) {
+            return Ok(done(g, f, true, evaluated));
         }
         // The bracket's lower end is below the target: a heap above it (or steeper than
         // measurable) replaces the upper end.
@@ -842,20 +919,18 @@ pub fn calibrate_with(
             side = 1;
         }
     }
-    let best = evaluated
-        .iter()
-        .filter_map(|p| p.angle_deg.map(|a| (p.surface_energy, a)))
-        .min_by(|x, y| {
-            (x.1 - target_deg)
-                .abs()
-                .total_cmp(&(y.1 - target_deg).abs())
-        });
-    let (bg, ba) = best.unwrap_or((f64::NAN, f64::NAN));
+    let best = closest(&evaluated);
+    if let Some((g, f)) = acceptable(best) {
+        return Ok(done(g, f, false, evaluated));
+    }
+    let (bg, bf) = best.unwrap_or((f64::NAN, f64::NAN));
     Err(DemError::Config(format!(
-        "calibration did not reach {:.0} % in {max_iter} heaps after the ends; closest γ = \
-         {bg:.3} J/m² at {ba:.2}° ({:+.1} % from {target_deg:.2}°)",
+        "calibration did not reach {:.0} % in {} heaps after the ends; closest γ = {bg:.3} \
+         J/m² at {:.2}° ({:+.1} % from {target_deg:.2}°)",
         TOLERANCE * 100.0,
-        (ba / target_deg - 1.0) * 100.0
+        stop.max_iter,
+        bf + target_deg,
+        bf / target_deg * 100.0
     )))
 }
 
@@ -865,7 +940,7 @@ pub fn calibrate(
     target_deg: f64,
     lo: f64,
     hi: f64,
-    max_iter: usize,
+    stop: Stop,
     threads: usize,
 ) -> Result<Calibration, DemError> {
     let mut f = |g: f64| {
@@ -874,7 +949,7 @@ pub fn calibrate(
         let r = run(&case, threads);
         reading(r, g)
     };
-    calibrate_with(&mut f, target_deg, lo, hi, max_iter)
+    calibrate_with(&mut f, target_deg, lo, hi, stop)
 }
 
 /// What one heap says about the angle at a γ, for the calibration.
@@ -1139,7 +1214,7 @@ mod tests {
         let curve = |g: f64| 20.0 + 40.0 * g.powf(0.7);
         let target = curve(0.15);
         let mut f = |g: f64| Ok(Reading::Angle(curve(g)));
-        let c = calibrate_with(&mut f, target, 0.0, 0.5, 8).unwrap();
+        let c = calibrate_with(&mut f, target, 0.0, 0.5, Stop::seed(8)).unwrap();
         assert!((c.angle_deg / target - 1.0).abs() <= TOLERANCE);
         let pts: Vec<(f64, f64)> = (0..=50)
             .map(|i| i as f64 * 0.01)
@@ -1151,10 +1226,104 @@ mod tests {
         assert!(bd[0].0 > 0.0 && bd[0].1 < 0.5, "{bd:?}");
     }
 
+    /// On the same curve, a threshold at 0.05° goes past the seed's first acceptable heap
+    /// to the γ of the target (within 0.05° over the curve's slope there), while the seed's
+    /// rule stops further off; both report the 5 % band of the heaps they evaluated.
+    #[test]
+    fn calibration_converges_past_the_first_acceptable_heap() {
+        let curve = |g: f64| 20.0 + 40.0 * g.powf(0.7);
+        let target = curve(0.15);
+        let mut f = |g: f64| Ok(Reading::Angle(curve(g)));
+        let seed = calibrate_with(&mut f, target, 0.0, 0.5, Stop::seed(8)).unwrap();
+        let stop = Stop {
+            converge_deg: Some(0.05),
+            max_iter: 8,
+        };
+        let c = calibrate_with(&mut f, target, 0.0, 0.5, stop).unwrap();
+        assert!(seed.converged && c.converged, "{seed:?} {c:?}");
+        assert!((c.angle_deg - target).abs() <= 0.05, "{c:?}");
+        // d angle / dγ = 28 γ^-0.3 ≈ 49°/(J/m²) at 0.15.
+        assert!((c.surface_energy - 0.15).abs() <= 0.05 / 45.0, "{c:?}");
+        assert!(
+            (seed.surface_energy - 0.15).abs() > 10.0 * (c.surface_energy - 0.15).abs(),
+            "the seed's rule should stop further off: {seed:?}"
+        );
+        assert!(c.evaluated.len() > seed.evaluated.len());
+        for r in [&seed, &c] {
+            assert_eq!(r.stop.max_iter, 8);
+            assert_eq!(r.band.len(), 1, "{r:?}");
+            assert!(r.band[0].0 <= r.surface_energy && r.surface_energy <= r.band[0].1);
+        }
+    }
+
+    /// A threshold no reading meets: after `max_iter` the closest heap within 5 % is
+    /// returned, marked not converged; none within 5 % is an error naming the closest.
+    #[test]
+    fn calibration_out_of_iterations_returns_the_closest_acceptable_heap() {
+        // A step in the angle at γ = 0.2: no γ gives the target exactly.
+        let curve = |g: f64| {
+            if g < 0.2 {
+                34.5 + 5.0 * g
+            } else {
+                36.6 + 5.0 * g
+            }
+        };
+        let stop = Stop {
+            converge_deg: Some(0.0),
+            max_iter: 5,
+        };
+        let mut f = |g: f64| Ok(Reading::Angle(curve(g)));
+        let target = 36.0;
+        let c = calibrate_with(&mut f, target, 0.0, 0.5, stop).unwrap();
+        assert!(!c.converged, "{c:?}");
+        assert_eq!(c.evaluated.len(), 7);
+        let best = c
+            .evaluated
+            .iter()
+            .map(|p| (p.angle_deg.unwrap() - target).abs())
+            .fold(f64::INFINITY, f64::min);
+        assert_eq!((c.angle_deg - target).abs(), best);
+        assert!((c.angle_deg / target - 1.0).abs() <= TOLERANCE);
+        // With a wider step no heap comes within 5 % of 36°.
+        let mut f = |g: f64| Ok(Reading::Angle(if g < 0.2 { 30.0 } else { 45.0 }));
+        let e = calibrate_with(&mut f, target, 0.0, 0.5, stop).unwrap_err();
+        assert!(e.to_string().contains("did not reach 5 % in 5"), "{e}");
+    }
+
+    /// The ends: one within 5 % but past the target is returned when the bracket does not
+    /// straddle (converged under the seed's rule, not under a tighter threshold); a
+    /// threshold that is not an angle is refused before any heap is run.
+    #[test]
+    fn calibration_ends_and_thresholds() {
+        let mut f = |g: f64| Ok(Reading::Angle(37.0 + 10.0 * g));
+        let seed = calibrate_with(&mut f, 36.0, 0.0, 0.5, Stop::seed(8)).unwrap();
+        assert!(seed.converged && seed.surface_energy == 0.0, "{seed:?}");
+        let stop = Stop {
+            converge_deg: Some(0.5),
+            max_iter: 8,
+        };
+        let c = calibrate_with(&mut f, 36.0, 0.0, 0.5, stop).unwrap();
+        assert!(!c.converged && c.surface_energy == 0.0, "{c:?}");
+        for bad in [f64::NAN, -1.0, f64::INFINITY] {
+            let mut calls = 0;
+            let mut f = |_: f64| {
+                calls += 1;
+                Ok(Reading::Angle(40.0))
+            };
+            let stop = Stop {
+                converge_deg: Some(bad),
+                max_iter: 8,
+            };
+            let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, stop).unwrap_err();
+            assert!(e.to_string().contains("convergence threshold"), "{e}");
+            assert_eq!(calls, 0);
+        }
+    }
+
     #[test]
     fn calibration_refuses_a_target_outside_the_bracket() {
         let mut f = |g: f64| Ok(Reading::Angle(20.0 + 10.0 * g));
-        let e = calibrate_with(&mut f, 40.0, 0.0, 0.5, 8).unwrap_err();
+        let e = calibrate_with(&mut f, 40.0, 0.0, 0.5, Stop::seed(8)).unwrap_err();
         assert!(e.to_string().contains("not between"), "{e}");
         // A target below a bracket whose upper end is steeper than measurable.
         let mut f = |g: f64| {
@@ -1164,18 +1333,18 @@ mod tests {
                 Reading::Angle(30.0 + 10.0 * g)
             })
         };
-        let e = calibrate_with(&mut f, 20.0, 0.0, 0.5, 8).unwrap_err();
+        let e = calibrate_with(&mut f, 20.0, 0.0, 0.5, Stop::seed(8)).unwrap_err();
         assert!(
             e.to_string().contains("not between") && e.to_string().contains("steeper"),
             "{e}"
         );
         // An angle that falls with γ (the standard class-A heap's, docs/validation.md).
         let mut f = |g: f64| Ok(Reading::Angle(43.0 - 40.0 * g));
-        let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, 8).unwrap_err();
+        let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, Stop::seed(8)).unwrap_err();
         assert!(e.to_string().contains("falls with γ"), "{e}");
         // A lower end that is already steeper than measurable.
         let mut f = |_: f64| Ok(Reading::Steeper("the column stood".into()));
-        let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, 8).unwrap_err();
+        let e = calibrate_with(&mut f, 36.0, 0.0, 0.5, Stop::seed(8)).unwrap_err();
         assert!(
             e.to_string().contains("lower end") && e.to_string().contains("column stood"),
             "{e}"
@@ -1198,7 +1367,7 @@ mod tests {
                 Reading::Angle(curve(g))
             })
         };
-        let c = calibrate_with(&mut f, target, 0.0, 0.5, 8).unwrap();
+        let c = calibrate_with(&mut f, target, 0.0, 0.5, Stop::seed(8)).unwrap();
         assert!((c.angle_deg / target - 1.0).abs() <= TOLERANCE, "{c:?}");
         assert!(
             (c.surface_energy - 0.12).abs() <= TOLERANCE * target / 60.0 + 1e-12,
