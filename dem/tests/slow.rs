@@ -374,7 +374,7 @@ fn repose_calibration_recovers_a_known_surface_energy() {
 }
 
 #[test]
-#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 3.3 turns each, two at a time on two threads, 22 to 45 minutes each in release (1317 to 2699 s); its 12 drums took about 3.3 hours of wall two at a time over sessions 16 and 17, docs/dem.md"]
+#[ignore = "slow: 12 to 22 rotating drums of 842 class-C pellets at the paper's stiffness, 3.3 turns each, two at a time on two threads, 10 to 45 minutes each in release (589 to 2699 s) by the machine; its 14 drums took 80 minutes of wall in session 30, docs/dem.md"]
 fn drum_calibration_recovers_a_known_surface_energy() {
     // The heap's calibration test on the rotating drum (`DrumCase::standard`, class C, the
     // paper's stiffness): same target (the angle at γ = 0.11 J/m²), curve and checks
@@ -390,8 +390,9 @@ fn drum_calibration_recovers_a_known_surface_energy() {
     // 5 %, returned γ = 0.222, within 5 % of the target angle but outside the curve's band
     // [0.056, 0.204]; 5 % of this angle is a factor of two in γ (docs/dem.md, "The slow drum
     // test at three turns"). Since session 30 the calibration goes on to the readings' noise
-    // (`calibration_identifies`; docs/dem.md, "The drum calibration run to the readings'
-    // noise").
+    // (`calibration_identifies`). Run so on 8aadd55 it recovers γ = 0.109, and fails on the
+    // factor-of-two check: that build's curve gives the band [0.037, 0.194] (docs/dem.md,
+    // "The drum calibration run to the readings' noise").
     use dem::scenario::drum::{self, DrumCase, DrumReading};
     use std::collections::BTreeMap;
     use std::sync::Mutex;
