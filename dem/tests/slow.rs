@@ -452,8 +452,7 @@ fn drum_calibration_recovers_a_known_surface_energy() {
 /// resolved interval strictly inside the bracket [0, 0.5] and inside [γ/2, 2γ], and regula
 /// falsi from the bracket, run until a reading is within the standard error of a two-seed
 /// mean (pooled from the curve's seed pairs) of the target, returning a γ within 5 % and
-/// within that band. `what` names the
-/// test's object in the messages.
+/// within that band. `what` names the test's object in the messages.
 fn calibration_identifies(
     target_g: f64,
     curve_g: &[f64],

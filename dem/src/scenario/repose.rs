@@ -852,12 +852,7 @@ pub fn calibrate_with(
         None => "steeper than the test measures".to_string(),
     };
     // An end that meets the threshold is the answer (the closer one if both do).
-    let ends = [(a, fa), (b, fb)];
-    if let Some((g, f)) = ends
-        .iter()
-        .filter_map(|&(g, f)| f.filter(|&f| converged(f)).map(|f| (g, f)))
-        .reduce(|x, y| if y.1.abs() < x.1.abs() { y } else { x })
-    {
+    if let Some((g, f)) = closest(&evaluated).filter(|&(_, f)| converged(f)) {
         return Ok(done(g, f, true, evaluated));
     }
     let Some(fa0) = fa else {
