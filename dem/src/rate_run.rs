@@ -285,7 +285,12 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
 pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
     let t = &req.template;
     format!(
-        "periodic slice {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
+        "{} {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke to the end of the {:.1} s flow window; clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
+        if t.end_walls {
+            "walled section (steel end walls)"
+        } else {
+            "periodic slice"
+        },
         t.slice * 1e3,
         t.slice * 1e3,
         match &t.bin_stl {
@@ -335,6 +340,13 @@ fn rod_text(req: &RatesRequest) -> String {
             )
         }
     }
+}
+
+/// A length in m as mm for the provenance: to 0.1 mm, without a trailing ".0" (3 mm, not
+/// 3.0000000000000004).
+fn mm_text(m: f64) -> String {
+    let t = format!("{:.1}", m * 1e3);
+    t.strip_suffix(".0").map(str::to_string).unwrap_or(t)
 }
 
 /// The non-default model choices of a case, each with a leading "; ".
@@ -388,13 +400,31 @@ fn model_text(t: &HopperCase) -> String {
     if t.clump_contacts == crate::contact::ClumpContacts::Shared {
         s += "; the sphere contacts between two pellets share one contact's force";
     }
-    if t.end_walls {
-        s += "; the slice closed by steel end walls (not periodic)";
+    if t.rolling_load == crate::contact::RollingLoad::Repulsive {
+        s += "; rolling torque of cohesive contacts on the repulsive JKR force";
+    }
+    if t.coulomb_limit == crate::contact::CoulombLimit::Spring {
+        s += "; Coulomb limit on the tangential spring alone (LIGGGHTS-PUBLIC's rule)";
+    }
+    if t.sizes == crate::scenario::hopper::PelletSizes::Mean {
+        s += "; every pellet of its class's mean size";
     }
     if t.apron > 0.0 {
         s += &format!(
             "; a {} mm steel apron continuing the gate floor past the gate",
-            t.apron * 1e3
+            mm_text(t.apron)
+        );
+    }
+    if t.gate > 0.0 {
+        s += &format!(
+            "; a gate opening {} mm long, centred, the rest of the gate plane a fixed steel wall",
+            mm_text(t.gate)
+        );
+    }
+    if let Some(bed) = &t.start_bed {
+        s += &format!(
+            "; started from the settled bed {} (SHA-256 {})",
+            bed.path, bed.sha256
         );
     }
     s
@@ -519,4 +549,67 @@ pub fn compute(
             cases: hits,
         },
     ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::contact::{CoulombLimit, RollingLoad};
+    use crate::scenario::hopper::PelletSizes;
+    use crate::scenario::liggghts::StartBed;
+
+    fn request(template: HopperCase) -> RatesRequest {
+        RatesRequest {
+            classes: vec!["B".into()],
+            baffles_mm: vec![28.0],
+            slope_deg: 63.0,
+            replicates: 3,
+            seed: 1,
+            template,
+            threads: 1,
+            command: String::new(),
+        }
+    }
+
+    #[test]
+    fn the_provenance_names_every_non_default_choice_of_the_case() {
+        // A table's free text must say what was computed: a walled trough is not a
+        // periodic slice, and a shorter gate, a ledge, LIGGGHTS's Coulomb rule, the mean
+        // sizes, the repulsive rolling load or a foreign start bed each move the rate
+        // (docs/dem.md), so each must show, and none may show on the default case.
+        let base = HopperCase::representative("B", 63.0, 28.0, 1);
+        let plain = provenance_case(&request(base.clone()), 100);
+        assert!(plain.starts_with("periodic slice 120 mm"), "{plain}");
+        let changed = HopperCase {
+            slice: 0.5,
+            end_walls: true,
+            apron: 0.003,
+            gate: 0.39,
+            coulomb_limit: CoulombLimit::Spring,
+            sizes: PelletSizes::Mean,
+            rolling_load: RollingLoad::Repulsive,
+            start_bed: Some(StartBed {
+                path: "bed.dump".into(),
+                sha256: "ab12".into(),
+            }),
+            ..base
+        };
+        let text = provenance_case(&request(changed), 100);
+        for want in [
+            "walled section (steel end walls) 500 mm of the 500 mm trough",
+            "a 3 mm steel apron",
+            "a gate opening 390 mm long",
+            "tangential spring alone",
+            "mean size",
+            "repulsive JKR force",
+            "bed.dump (SHA-256 ab12)",
+        ] {
+            assert!(text.contains(want), "missing {want:?} in {text}");
+            assert!(
+                !plain.contains(want),
+                "{want:?} in the default case: {plain}"
+            );
+        }
+        assert!(!text.contains("periodic"), "{text}");
+    }
 }
