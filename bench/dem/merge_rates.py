@@ -5,19 +5,20 @@ usage: bench/dem/merge_rates.py TABLE.toml ... > MERGED.toml   (standard library
 
 `dem rates` takes one list of openings for all its classes, so B at 26-30 mm and C at
 28-32 mm are two runs and two files; `analyze --rates` reads one. The tables must agree
-on the source, the engine version, the material inputs, the seed and the case text (the
+on the source, the engine version, the seed and the case text (the
 same model and set-up; only its "up to N spheres", which follows the class, may differ,
 and the merged text gives the largest N); otherwise the merge refuses, naming the file and the field, as a
 merged table must not hide a mixture of cases. An entry (class, slope, opening) given by
 two tables is refused too. The merged provenance's command is the tables' commands
-joined by " && ", so the merged file still says how to recompute it (docs/dem.md,
-session 34).
+joined by " && ", so the merged file still says how to recompute it, and its
+inputs_sha256 (each table's cache key, which covers its classes and openings) the keys
+joined by " + " (docs/dem.md, session 34).
 """
 import re
 import sys
 import tomllib
 
-SAME = ("source", "version", "inputs_sha256", "seed")
+SAME = ("source", "version", "seed")
 # The case text names the largest case's sphere count, which differs between classes.
 SPHERES = re.compile(r"up to (\d+) spheres")
 
@@ -59,6 +60,7 @@ def main(paths):
     counts = [int(n) for _, t in tables for n in SPHERES.findall(t["provenance"]["case"])]
     if counts:
         prov["case"] = SPHERES.sub(f"up to {max(counts)} spheres", prov["case"])
+    prov["inputs_sha256"] = " + ".join(t["provenance"]["inputs_sha256"] for _, t in tables)
     prov["command"] = " && ".join(t["provenance"]["command"] for _, t in tables)
     seen = {}
     entries = []

@@ -77,6 +77,10 @@ pub struct Analysis {
     pub cause_p: f64,
     /// Why no cause was named, or what was checked.
     pub note: String,
+    /// Indices into `tests` of the screening tests significant at the gate level
+    /// (Holm-adjusted): with no cause named, a discrepancy the data show that none of the
+    /// candidate effects explains out of sample, which the report must not call "none".
+    pub flagged: Vec<usize>,
     pub folds: usize,
     pub fold_by: String,
     pub heldout_baseline_rmse_g: f64,
@@ -298,6 +302,9 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             s.gate_p
         );
     }
+    let flagged: Vec<usize> = (0..tests.len())
+        .filter(|&i| tests[i].p_adjusted < opts.gate_alpha)
+        .collect();
     let ext_cv = cause.and_then(|i| scored[i].cv_rmse_g).unwrap_or(base_cv);
     let gain_pct = if base_cv > 0.0 {
         100.0 * (1.0 - ext_cv / base_cv)
@@ -314,6 +321,7 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         cause,
         cause_p,
         note,
+        flagged,
         folds: k,
         fold_by,
         heldout_baseline_rmse_g: base_cv,

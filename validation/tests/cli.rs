@@ -167,17 +167,10 @@ fn paper_logs_run_end_to_end() {
     }
 }
 
-#[test]
-fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
-    // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
-    // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
-    // prediction of the feed that the DEM table would make. docs/dem.md records the table at
-    // +34 to +60 % on the paper's five flowing B and C entries and class A clogged at 26 to
-    // 30 mm, so the analysis must skip A's nine rows (the model predicts no flow there) and
-    // name one factor for the whole table, well below 1, rather than a dependence on a
-    // column: a fault of the table's level, not of its shape.
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("table3.csv");
+/// The paper's Table 3 (its 12 kg discharges) as a bench log without `predicted_g`, so that
+/// the baseline comes from the rate table given to `--rates`.
+fn table3_without_predicted(dir: &std::path::Path) -> PathBuf {
+    let path = dir.join("table3.csv");
     let src = std::fs::read_to_string(fixtures().join("paper_discharge_63deg.csv")).unwrap();
     let header: Vec<&str> = src.lines().next().unwrap().split(',').collect();
     let drop = header.iter().position(|h| *h == "predicted_g").unwrap();
@@ -195,6 +188,61 @@ fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
         })
         .collect();
     std::fs::write(&path, csv).unwrap();
+    path
+}
+
+#[test]
+fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
+    // The engine's B and C entries in the paper's own trough, the 500 mm between steel end
+    // walls, with the layered fill (fixture, session 34): B 26 stalls and runs 19 % below
+    // the paper where the other four run 41-52 % above it (docs/dem.md). So the bench passes
+    // more than the table predicts at B 26 and less everywhere else: no one factor fits,
+    // and the report must say that the table is wrong (the screening flags the predicted
+    // mass) without naming a cause, not that it found nothing.
+    let dir = tempfile::tempdir().unwrap();
+    let path = table3_without_predicted(dir.path());
+    let table = fixtures().join("rates-dem-walled-layered.toml");
+    let args = [path.to_str().unwrap(), "--rates", table.to_str().unwrap()];
+    let (ok, out, err) = analyze(&args);
+    assert!(ok, "{err}");
+    let bias = |class: &str, mm: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                f.len() >= 5 && f[0] == class && f[1] == mm
+            })
+            .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {out}"));
+        line.split_whitespace().nth(4).unwrap().parse().unwrap()
+    };
+    assert!(bias("B", "26.0") > 10.0, "{out}");
+    for (c, mm) in [("B", "28.0"), ("B", "30.0"), ("C", "30.0"), ("C", "32.0")] {
+        assert!(bias(c, mm) < -20.0, "{c} {mm}: {out}");
+    }
+    assert!(
+        out.contains("A discrepancy is found but not explained"),
+        "{out}"
+    );
+    assert!(!out.contains("No significant discrepancy"), "{out}");
+    let verdict = &out[out.find("Verdict").unwrap()..];
+    assert!(verdict.contains("`predicted_g` (dcor"), "{verdict}");
+    let (ok, json, err) = analyze(&[args[0], args[1], args[2], "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert!(v["cause"].is_null(), "{json}");
+}
+
+#[test]
+fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
+    // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
+    // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
+    // prediction of the feed that the DEM table would make. docs/dem.md records the table at
+    // +34 to +60 % on the paper's five flowing B and C entries and class A clogged at 26 to
+    // 30 mm, so the analysis must skip A's nine rows (the model predicts no flow there) and
+    // name one factor for the whole table, well below 1, rather than a dependence on a
+    // column: a fault of the table's level, not of its shape.
+    let dir = tempfile::tempdir().unwrap();
+    let path = table3_without_predicted(dir.path());
     let table = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/rates-dem.toml");
     let (ok, out, err) = analyze(&[
         path.to_str().unwrap(),
