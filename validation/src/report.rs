@@ -254,14 +254,19 @@ pub fn text_report(a: &Analysis) -> String {
                 .iter()
                 .map(|&i| {
                     let t = &a.tests[i];
-                    format!("`{}` ({}, p = {})", t.column, t.test, pfmt(t.p_adjusted))
+                    format!(
+                        "`{}` ({}, Holm p = {})",
+                        t.column,
+                        t.test,
+                        pfmt(t.p_adjusted)
+                    )
                 })
                 .collect();
             let _ = writeln!(
                 o,
-                "  A discrepancy is found but not explained: the screening flags {}, but no \
-                 cause passes the tests, so none is named and the baseline model is \
-                 kept.",
+                "  Flagged but not explained: the screening finds the residuals depend on {}, \
+                 but no cause passes the tests, so none is named and the \
+                 baseline model is kept.",
                 flags.join(", ")
             );
             if !a.note.is_empty() {

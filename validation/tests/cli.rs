@@ -219,10 +219,7 @@ fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
     for (c, mm) in [("B", "28.0"), ("B", "30.0"), ("C", "30.0"), ("C", "32.0")] {
         assert!(bias(c, mm) < -20.0, "{c} {mm}: {out}");
     }
-    assert!(
-        out.contains("A discrepancy is found but not explained"),
-        "{out}"
-    );
+    assert!(out.contains("Flagged but not explained"), "{out}");
     assert!(!out.contains("No significant discrepancy"), "{out}");
     let verdict = &out[out.find("Verdict").unwrap()..];
     assert!(verdict.contains("`predicted_g` (dcor"), "{verdict}");
