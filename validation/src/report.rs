@@ -239,36 +239,34 @@ pub fn text_report(a: &Analysis) -> String {
                 );
             }
         }
-        None if a.flagged.is_empty() => {
-            let _ = writeln!(
-                o,
-                "  No significant discrepancy found: the baseline model is kept."
-            );
-            if !a.note.is_empty() {
-                let _ = writeln!(o, "  ({})", a.note);
-            }
-        }
         None => {
-            let flags: Vec<String> = a
-                .flagged
-                .iter()
-                .map(|&i| {
-                    let t = &a.tests[i];
-                    format!(
-                        "`{}` ({}, Holm p = {})",
-                        t.column,
-                        t.test,
-                        pfmt(t.p_adjusted)
-                    )
-                })
-                .collect();
-            let _ = writeln!(
-                o,
-                "  Flagged but not explained: the screening finds the residuals depend on {}, \
-                 but no cause passes the tests, so none is named and the \
-                 baseline model is kept.",
-                flags.join(", ")
-            );
+            if a.flagged.is_empty() {
+                let _ = writeln!(
+                    o,
+                    "  No significant discrepancy found: the baseline model is kept."
+                );
+            } else {
+                let flags: Vec<String> = a
+                    .flagged
+                    .iter()
+                    .map(|&i| {
+                        let t = &a.tests[i];
+                        format!(
+                            "`{}` ({}, Holm p = {})",
+                            t.column,
+                            t.test,
+                            pfmt(t.p_adjusted)
+                        )
+                    })
+                    .collect();
+                let _ = writeln!(
+                    o,
+                    "  Flagged but not explained: the screening finds the residuals depend on {}, \
+                     but no cause passes the tests, so none is named and the \
+                     baseline model is kept.",
+                    flags.join(", ")
+                );
+            }
             if !a.note.is_empty() {
                 let _ = writeln!(o, "  ({})", a.note);
             }
