@@ -99,6 +99,43 @@ fn run(cfg: &Path, state: &Path, seconds: f64) -> (String, String) {
     (o, e)
 }
 
+/// Runs the daemon until `n` feeds have ended (its `feed end` log lines), then stops it with
+/// SIGTERM as systemd does; `max_s` is its `--duration`, the deadline if they never end.
+/// Returns (stdout, stderr). A test that needs a completed feed waits for the feed, not for
+/// a fixed time, so a loaded machine that is slow to home and feed does not fail it by
+/// slowness alone; the bus timing and the faults it checks are the same.
+fn run_until_fed(cfg: &Path, state: &Path, n: usize, max_s: f64) -> (String, String) {
+    let mut child = bin()
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .args(["--duration", &max_s.to_string()])
+        .env("FEEDSTATION_STATE_DIR", state)
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = String::new();
+    let mut ended = 0;
+    for line in BufReader::new(child.stderr.take().unwrap()).lines() {
+        let line = line.unwrap();
+        if line.contains("feed end") {
+            ended += 1;
+            if ended == n {
+                let st = Command::new("kill")
+                    .args(["-TERM", &child.id().to_string()])
+                    .status()
+                    .unwrap();
+                assert!(st.success(), "kill -TERM failed");
+            }
+        }
+        err.push_str(&line);
+        err.push('\n');
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{err}");
+    (String::from_utf8_lossy(&out.stdout).to_string(), err)
+}
+
 fn feeds(cfg: &Path, state: &Path) -> Vec<serde_json::Value> {
     let out = bin()
         .args([
@@ -164,7 +201,7 @@ fn a_full_feed_cycle_over_rtu_on_a_pseudo_terminal() {
     let sim = simulate(&cfg, &["--rtu", "pty"], &[]);
     assert!(sim.endpoint.starts_with("/dev/"), "{}", sim.endpoint);
     let cfg = station(dir.path(), &rtu_line(&sim.endpoint), 300.0);
-    let (out, err) = run(&cfg, dir.path(), 6.0);
+    let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
     assert!(out.contains("1 feeds completed"), "{out}\n{err}");
     assert_one_good_feed(&feeds(&cfg, dir.path()));
     assert!(stat(&err, "servo", "ok") > 100, "{err}");
@@ -180,7 +217,7 @@ fn a_full_feed_cycle_over_tcp() {
     let cfg = station(dir.path(), &tcp("127.0.0.1:1"), 300.0);
     let sim = simulate(&cfg, &["--tcp", "127.0.0.1:0"], &[]);
     let cfg = station(dir.path(), &tcp(&sim.endpoint), 300.0);
-    let (out, err) = run(&cfg, dir.path(), 6.0);
+    let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
     assert!(out.contains("1 feeds completed"), "{out}\n{err}");
     assert_one_good_feed(&feeds(&cfg, dir.path()));
 }
@@ -254,7 +291,7 @@ fn crc_errors_exceptions_and_late_answers_are_counted_and_survived() {
     ];
     let sim = simulate(&cfg, &["--rtu", "pty"], &faults);
     let cfg = station(dir.path(), &rtu_line(&sim.endpoint), 300.0);
-    let (out, err) = run(&cfg, dir.path(), 6.0);
+    let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
     assert!(out.contains("1 feeds completed"), "{out}\n{err}");
     let f = feeds(&cfg, dir.path());
     assert_eq!(f.len(), 1, "{f:?}");
@@ -277,6 +314,7 @@ fn crc_errors_exceptions_and_late_answers_are_counted_and_survived() {
         .iter()
         .map(|d| stat(&err, d, "timeouts"))
         .sum();
+    eprintln!("crc errors {crc}, exceptions {exc}, timeouts {late}");
     assert!(
         crc > 0 && exc > 0 && late > 0,
         "crc {crc} exceptions {exc} timeouts {late}"
