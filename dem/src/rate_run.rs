@@ -32,6 +32,22 @@ pub struct RatesRequest {
 }
 
 impl RatesRequest {
+    /// A table of `classes` × `baffles_mm` on `template`'s case at the paper's 63° with the
+    /// rate table's defaults (three replicates from seed 1, one thread, no command line
+    /// recorded); set the fields to change them.
+    pub fn new(classes: &[&str], baffles_mm: &[f64], template: HopperCase) -> Self {
+        RatesRequest {
+            classes: classes.iter().map(|c| c.to_string()).collect(),
+            baffles_mm: baffles_mm.to_vec(),
+            slope_deg: 63.0,
+            replicates: 3,
+            seed: 1,
+            template,
+            threads: 1,
+            command: String::new(),
+        }
+    }
+
     /// The cases in table order; replicate r uses seed `seed + r`.
     pub fn cases(&self) -> Vec<HopperCase> {
         let mut v = Vec::new();
@@ -559,16 +575,7 @@ mod tests {
     use crate::scenario::liggghts::StartBed;
 
     fn request(template: HopperCase) -> RatesRequest {
-        RatesRequest {
-            classes: vec!["B".into()],
-            baffles_mm: vec![28.0],
-            slope_deg: 63.0,
-            replicates: 3,
-            seed: 1,
-            template,
-            threads: 1,
-            command: String::new(),
-        }
+        RatesRequest::new(&["B"], &[28.0], template)
     }
 
     #[test]

@@ -303,14 +303,14 @@ fn repose_heap_options_parse_and_refuse_bad_sizes_before_simulating() {
 
 fn req(seed: u64) -> RatesRequest {
     RatesRequest {
-        classes: vec!["A".into(), "C".into()],
-        baffles_mm: vec![28.0, 30.0],
-        slope_deg: 63.0,
         replicates: 2,
         seed,
-        template: HopperCase::representative("A", 63.0, 28.0, seed),
-        threads: 1,
         command: "test".into(),
+        ..RatesRequest::new(
+            &["A", "C"],
+            &[28.0, 30.0],
+            HopperCase::representative("A", 63.0, 28.0, seed),
+        )
     }
 }
 
@@ -535,14 +535,8 @@ fn case_choices_reach_every_case_and_the_provenance() {
     assert_eq!(t.rod.for_class(db.class("C").unwrap()), 6);
     // A choice changes the inputs hash; the defaults serialize as before (no new keys).
     let req = |template: HopperCase| RatesRequest {
-        classes: vec!["A".into()],
-        baffles_mm: vec![28.0],
-        slope_deg: 63.0,
         replicates: 1,
-        seed: 1,
-        template,
-        threads: 1,
-        command: String::new(),
+        ..RatesRequest::new(&["A"], &[28.0], template)
     };
     let base = HopperCase::representative("A", 63.0, 28.0, 1);
     assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());

@@ -426,16 +426,7 @@ fn stl_flags_parse_for_discharge_and_rates() {
 }
 
 fn request(template: HopperCase) -> RatesRequest {
-    RatesRequest {
-        classes: vec!["A".into(), "B".into(), "C".into()],
-        baffles_mm: vec![26.0, 28.0, 30.0, 32.0, 34.0],
-        slope_deg: 63.0,
-        replicates: 3,
-        seed: 1,
-        template,
-        threads: 1,
-        command: String::new(),
-    }
+    RatesRequest::new(&["A", "B", "C"], &[26.0, 28.0, 30.0, 32.0, 34.0], template)
 }
 
 #[test]
