@@ -95,8 +95,9 @@ pub enum DemCommand {
         case: CaseArgs,
         #[arg(long, default_value_t = 1)]
         threads: usize,
-        /// Print a progress line to stderr every this many seconds of simulated flow
-        /// (0: none). The JSON on stdout is the same either way.
+        /// Print a progress line to stderr when the baffle opens (after the fill and
+        /// settle) and then every this many seconds of simulated flow (0: none). The JSON
+        /// on stdout is the same either way.
         #[arg(long = "progress-s", default_value_t = 1.0)]
         progress_s: f64,
         /// Case cache shared with `rates` (default as for `rates`); a case computed once is
@@ -610,6 +611,13 @@ impl CaseArgs {
 
 /// One progress line of `discharge`.
 pub fn progress_line(p: &hopper::FlowProgress) -> String {
+    if p.t == 0.0 {
+        return format!(
+            "t 0.00 s: the baffle opens on a settled bed of {:.0} g, wall {:.0} s (fill and settle)",
+            p.total_kg * 1e3,
+            p.wall_s
+        );
+    }
     format!(
         "t {:.2} s: {:.0} of {:.0} g through ({:.1} %), {:.3} kg/s since the last line (trough), wall {:.0} s",
         p.t,

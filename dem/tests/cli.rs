@@ -838,9 +838,19 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
         (0.0, false, 0.16)
     );
     assert_eq!(case.dt_fraction, want.dt_fraction);
-    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("t ")).collect();
-    // One report at the first sample at or past each 0.05 s mark of the 0.16 s run.
-    assert_eq!(lines.len(), 3, "{err}");
+    let mut lines: Vec<&str> = err.lines().filter(|l| l.starts_with("t ")).collect();
+    // The opening first, with the bed's mass, then one report at the first sample at or
+    // past each 0.05 s mark of the 0.16 s run.
+    assert_eq!(lines.len(), 4, "{err}");
+    let open = lines.remove(0);
+    let bed = format!(
+        "the baffle opens on a settled bed of {:.0} g",
+        got.mass_total_kg * 1e3
+    );
+    assert!(
+        open.starts_with("t 0.00 s: ") && open.contains(&bed),
+        "{err}"
+    );
     let total = format!("of {:.0} g through", got.mass_total_kg * 1e3);
     assert!(lines.iter().all(|l| l.contains(&total)), "{err}");
     // Each line's time and mass are those of a sample of the run's JSON.

@@ -1302,8 +1302,9 @@ pub fn run(case: &HopperCase, threads: usize) -> Result<Discharge, DemError> {
     run_observed(case, threads, 0.0, &mut |_| {})
 }
 
-/// [`run`], calling `observe` every `every_s` of flow time (not at all when `every_s` is
-/// not positive). The observer only reads: the run is the same with or without it.
+/// [`run`], calling `observe` at the opening (flow time 0, after the fill and settle) and
+/// then every `every_s` of flow time (not at all when `every_s` is not positive). The
+/// observer only reads: the run is the same with or without it.
 pub fn run_observed(
     case: &HopperCase,
     threads: usize,
@@ -1346,6 +1347,16 @@ pub fn run_with_frames(
     let mut cum = 0.0;
     let mut clogged = false;
     let mut next_report = (every_s > 0.0).then_some((every_s, 0.0, 0.0));
+    // The first report is the opening itself: a long fill and settle shows when it ends.
+    if next_report.is_some() {
+        observe(&FlowProgress {
+            t: 0.0,
+            passed_kg: 0.0,
+            total_kg: mass_total,
+            recent_rate_kg_s: 0.0,
+            wall_s: t_wall.elapsed().as_secs_f64(),
+        });
+    }
     let frame_slack = 0.5 * every as f64 * w.cfg.dt;
     if let Some(f) = frames.as_deref_mut() {
         f.offer(&w, 0.0, frame_slack)?;
@@ -1933,9 +1944,14 @@ mod tests {
             (plain.steps, plain.mass_left_kg)
         );
         assert!(plain.mass_total_kg > plain.mass_left_kg, "nothing flowed");
-        // One report per 0.04 s of flow, each at a sample and carrying its mass.
+        // One report at the opening, with nothing through yet and the wall time of the fill
+        // and settle, then one per 0.04 s of flow, each at a sample and carrying its mass.
         let times: Vec<f64> = reports.iter().map(|p| p.t).collect();
-        assert_eq!(reports.len(), 3, "{times:?}");
+        assert_eq!(reports.len(), 4, "{times:?}");
+        let open = reports.remove(0);
+        assert_eq!((open.t, open.passed_kg), (0.0, 0.0));
+        assert_eq!(open.total_kg, plain.mass_total_kg);
+        assert!(open.wall_s > 0.0 && open.wall_s <= reports[0].wall_s);
         let mut through = 0.0;
         let mut t_prev = 0.0;
         for (k, p) in reports.iter().enumerate() {
