@@ -1,8 +1,7 @@
 #!/usr/bin/env python3
-# The "Contents" list of a long doc (docs/dem.md): python3 docs/contents.py docs/dem.md
-# Writes (or rewrites) the "Contents" list of docs/dem.md from its ## and ### headings, with
+# Writes (or rewrites) the "Contents" list of a long doc from its ## and ### headings, with
 # GitHub's anchors (lower case; letters, digits, spaces, hyphens and underscores kept; spaces
-# to hyphens; repeats numbered).
+# to hyphens; repeats numbered). Usage: python3 docs/contents.py docs/dem.md
 import re, sys
 p = sys.argv[1]
 text = open(p).read()

@@ -82,15 +82,19 @@ fn simulate(cfg: &Path, transport: &[&str], faults: &[&str]) -> Sim {
     Sim { child, endpoint }
 }
 
-/// Runs the daemon for `seconds`; returns (stdout, stderr).
-fn run(cfg: &Path, state: &Path, seconds: f64) -> (String, String) {
-    let out = bin()
-        .args(["run", "--config", cfg.to_str().unwrap()])
+/// The daemon on `cfg` with its state in `state`, stopping itself after `seconds`.
+fn daemon(cfg: &Path, state: &Path, seconds: f64) -> Command {
+    let mut c = bin();
+    c.args(["run", "--config", cfg.to_str().unwrap()])
         .args(["--duration", &seconds.to_string()])
         .env("FEEDSTATION_STATE_DIR", state)
-        .env("RUST_LOG", "info")
-        .output()
-        .unwrap();
+        .env("RUST_LOG", "info");
+    c
+}
+
+/// Runs the daemon for `seconds`; returns (stdout, stderr).
+fn run(cfg: &Path, state: &Path, seconds: f64) -> (String, String) {
+    let out = daemon(cfg, state, seconds).output().unwrap();
     let (o, e) = (
         String::from_utf8_lossy(&out.stdout).to_string(),
         String::from_utf8_lossy(&out.stderr).to_string(),
@@ -105,11 +109,7 @@ fn run(cfg: &Path, state: &Path, seconds: f64) -> (String, String) {
 /// a fixed time, so a loaded machine that is slow to home and feed does not fail it by
 /// slowness alone; the bus timing and the faults it checks are the same.
 fn run_until_fed(cfg: &Path, state: &Path, n: usize, max_s: f64) -> (String, String) {
-    let mut child = bin()
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .args(["--duration", &max_s.to_string()])
-        .env("FEEDSTATION_STATE_DIR", state)
-        .env("RUST_LOG", "info")
+    let mut child = daemon(cfg, state, max_s)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
