@@ -81,6 +81,9 @@ pub struct Analysis {
     /// (Holm-adjusted): with no cause named, a discrepancy the data show that none of the
     /// candidate effects explains out of sample, which the report must not call "none".
     pub flagged: Vec<usize>,
+    /// The gate level the screening was read at ([`AnalysisOptions::gate_alpha`]): `flagged`
+    /// holds the tests below it, and the report stars the same ones.
+    pub gate_alpha: f64,
     pub folds: usize,
     pub fold_by: String,
     pub heldout_baseline_rmse_g: f64,
@@ -322,6 +325,7 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         cause_p,
         note,
         flagged,
+        gate_alpha: opts.gate_alpha,
         folds: k,
         fold_by,
         heldout_baseline_rmse_g: base_cv,

@@ -167,8 +167,9 @@ pub fn text_report(a: &Analysis) -> String {
     }
     let _ = writeln!(
         o,
-        "\nScreening of the relative residuals (Holm-corrected over {} tests)",
-        a.tests.len()
+        "\nScreening of the relative residuals (Holm-corrected over {} tests; * p_holm < {})",
+        a.tests.len(),
+        a.gate_alpha
     );
     let _ = writeln!(
         o,
@@ -193,7 +194,11 @@ pub fn text_report(a: &Analysis) -> String {
             t.statistic,
             pfmt(t.p_value),
             pfmt(t.p_adjusted),
-            if t.p_adjusted < 0.05 { " *" } else { "" },
+            if t.p_adjusted < a.gate_alpha {
+                " *"
+            } else {
+                ""
+            },
             extra
         );
     }
@@ -283,4 +288,46 @@ pub fn text_report(a: &Analysis) -> String {
         a.heldout_baseline_rmse_g, a.heldout_extended_rmse_g, a.gain_pct
     );
     o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::analysis::{AnalysisOptions, analyze};
+    use crate::baseline::Model;
+    use crate::synth::{Hidden, generate};
+
+    /// The screening lines of a text report that carry the significance star.
+    fn starred(text: &str) -> usize {
+        text.lines()
+            .skip_while(|l| !l.starts_with("Screening of the relative residuals"))
+            .skip(2)
+            .take_while(|l| !l.is_empty())
+            .filter(|l| l.contains(" *"))
+            .count()
+    }
+
+    #[test]
+    fn the_screening_stars_the_tests_below_the_gate_level_the_analysis_used() {
+        // A log with a hidden dependence on an unnamed column: some screening tests are
+        // significant at 0.05 (the cause is named from them).
+        let log = generate(2000, Hidden::Unnamed);
+        let model = Model::paper();
+        let ds = crate::read_csv_str(&log.csv, "synth-2000", &model.classes()).unwrap();
+        let mut counts = Vec::new();
+        for gate in [0.05, 1e-12] {
+            let opts = AnalysisOptions {
+                gate_alpha: gate,
+                ..AnalysisOptions::default()
+            };
+            let a = analyze(ds.clone(), &opts).unwrap();
+            let text = text_report(&a);
+            let below = a.tests.iter().filter(|t| t.p_adjusted < gate).count();
+            assert_eq!(starred(&text), below, "gate {gate}:\n{text}");
+            assert!(text.contains(&format!("* p_holm < {gate}")), "{text}");
+            counts.push(below);
+        }
+        // The test sees the gate: the strict level stars fewer tests than the default.
+        assert!(counts[0] > counts[1], "{counts:?}");
+    }
 }
