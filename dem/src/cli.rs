@@ -312,6 +312,10 @@ pub struct CaseArgs {
     /// Pellet JKR surface energy γ, J/m² (default: pellets.csv).
     #[arg(long = "surface-energy")]
     pub surface_energy: Option<f64>,
+    /// JKR surface energy γ of the pellet–steel pair, J/m², on every wall (default 0: the
+    /// paper gives none for that pair; a diagnostic reading).
+    #[arg(long = "wall-surface-energy")]
+    pub wall_surface_energy: Option<f64>,
     /// Spheres per pellet rod for every class (the seed's model: 6).
     #[arg(long = "spheres-per-pellet", conflicts_with = "max_groove")]
     pub spheres_per_pellet: Option<usize>,
@@ -467,6 +471,10 @@ impl CaseArgs {
         );
         add("surface-energy", self.surface_energy.map(|v| v.to_string()));
         add(
+            "wall-surface-energy",
+            self.wall_surface_energy.map(|v| v.to_string()),
+        );
+        add(
             "spheres-per-pellet",
             self.spheres_per_pellet.map(|v| v.to_string()),
         );
@@ -547,6 +555,9 @@ impl CaseArgs {
         }
         if let Some(g) = non_negative("surface-energy", self.surface_energy)? {
             c.surface_energy = Some(g);
+        }
+        if let Some(g) = non_negative("wall-surface-energy", self.wall_surface_energy)? {
+            c.wall_surface_energy = g;
         }
         if let Some(n) = self.spheres_per_pellet {
             if n < 2 {

@@ -20,8 +20,9 @@
 //!   `δ_c = δ(a_min)`, `a_min = (c R*/4)^(2/3)`, `c = √(2πw/E*)`. The normal force the
 //!   Coulomb limit of a cohesive contact sees is a choice ([`CohesiveFriction`]): `|F_n + 2F_c|`
 //!   (Thornton–Yin, the default), the repulsive Hertz part `4E*a³/(3R*)` of the JKR force, or
-//!   the net normal force `|F_n|`. Only pellet–pellet contacts are cohesive: the paper gives no
-//!   pellet–steel surface energy.
+//!   the net normal force `|F_n|`. By default only pellet–pellet contacts are cohesive: the
+//!   paper gives no pellet–steel surface energy (a hopper case can set one,
+//!   `HopperCase::wall_surface_energy`; a wall is then a cohesive partner of R* = r).
 //! - Rolling friction: [`RollingModel::Directional`] is the constant directional torque
 //!   `τ_i = −μ_r |F_n| r_i ω̂_i` on each sphere (the paper's DEM package), with the arm `r_i`
 //!   the sphere's radius or, as that package's manual defines it, the distance from the

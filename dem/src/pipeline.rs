@@ -105,8 +105,19 @@ impl PairSlot {
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub(crate) struct WallSlot {
     pub(crate) tri: u32,
-    pub(crate) touch: bool,
+    /// As [`PairSlot::seed`]: 0 when not in contact at the end of the last step, else the
+    /// `√a` of a cohesive wall contact's radius solve (or `∞`); a cohesive wall contact's
+    /// neck may then persist at δ < 0.
+    pub(crate) seed: f32,
     pub(crate) hist: History,
+}
+
+impl WallSlot {
+    /// In contact at the end of the last step.
+    #[inline(always)]
+    pub(crate) fn touch(&self) -> bool {
+        self.seed > 0.0
+    }
 }
 
 /// Re-used buffers of the pipeline: grid, Verlet lists with their histories, blocks.
@@ -155,7 +166,7 @@ struct Ctx<'a> {
     pair_d: &'a [Derived],
     n_mat: usize,
     meshes: &'a [Mesh],
-    /// Wall pair constants per (mesh, sphere material), cohesion removed, and derived.
+    /// Wall pair constants per (mesh, sphere material), and derived.
     wall_pair: &'a [(PairParams, Derived)],
     pstart: &'a [u32],
     wstart: &'a [u32],
@@ -380,12 +391,19 @@ impl Ctx<'_> {
             let (mi, ti) = ((slot.tri >> 20) as usize, (slot.tri & 0xFFFFF) as usize);
             let t = &self.meshes[mi].current[ti];
             let h = (s.pos - t.a).dot(&t.n);
-            if h.abs() >= r {
+            // Apart, only a cohesive contact that held at the last step may still hold, on
+            // its neck, until its breaking overlap (as sphere pairs, [`Ctx::touching`]).
+            let wp = mi * self.n_mat + self.smat[i] as usize;
+            let neck = slot.touch() && self.wall_pair[wp].0.work_adhesion > 0.0;
+            if h.abs() >= r && !neck {
                 continue;
             }
             let (q, feat) = t.closest(&s.pos);
             let d2 = (s.pos - q).norm_squared();
-            if d2 < r * r && d2 > 0.0 {
+            if d2 <= 0.0 {
+                continue;
+            }
+            if d2 < r * r || (neck && !self.wall_pair[wp].1.breaks(r, r - d2.sqrt())) {
                 cand.push((k, q, feat, d2.sqrt()));
             }
         }
@@ -398,7 +416,7 @@ impl Ctx<'_> {
                 next - 1
             });
             let Some(ci) = ci else {
-                slots[k].touch = false;
+                slots[k].seed = 0.0;
                 slots[k].hist = History::default();
                 continue;
             };
@@ -419,7 +437,7 @@ impl Ctx<'_> {
                     .iter()
                     .any(|c| c.2 != Feature::Face && (c.1 - q).norm_squared() < 1e-20);
                 if on_face || dup {
-                    slots[k].touch = false;
+                    slots[k].seed = 0.0;
                     slots[k].hist = History::default();
                     continue;
                 }
@@ -430,11 +448,10 @@ impl Ctx<'_> {
             let (p, pd) = &self.wall_pair[mi * self.n_mat + self.smat[i] as usize];
             let cr = r - 0.5 * delta;
             let v_rel = s.vel + s.omega.cross(&(-n * cr)) - self.meshes[mi].velocity_at(&q);
-            let mut cold = f32::INFINITY;
-            let mut hist = if slots[k].touch {
-                slots[k].hist
+            let (mut hist, mut seed) = if slots[k].touch() {
+                (slots[k].hist, slots[k].seed)
             } else {
-                History::default()
+                (History::default(), f32::INFINITY)
             };
             let o = contact_force_with(
                 p,
@@ -447,14 +464,13 @@ impl Ctx<'_> {
                     v_rel,
                 },
                 &mut hist,
-                // Walls carry no cohesion: no radius solve to start.
-                &mut cold,
+                &mut seed,
                 self.dt,
             );
             if self.update {
                 slots[k].hist = hist;
             }
-            slots[k].touch = true;
+            slots[k].seed = seed;
             let mut t = (-n * cr).cross(&o.force);
             let w = match self.rolling {
                 RollingModel::None => V3::zeros(),
@@ -1102,16 +1118,13 @@ impl World {
         let mut bt = std::mem::take(&mut self.scratch.block_times);
         let s = &self.scratch;
         let pair_d: Vec<Derived> = self.pair.iter().map(|p| p.derived()).collect();
-        // Walls carry no cohesion (no pellet–steel surface energy).
+        // Wall pairs carry the cohesion their constants give (none unless a case sets a
+        // pellet–steel surface energy: the paper gives none for that pair).
         let wall_pair: Vec<(PairParams, Derived)> = self
             .wall_pair
             .iter()
             .flat_map(|per_mat| per_mat.iter())
-            .map(|p| {
-                let mut pw = *p;
-                pw.work_adhesion = 0.0;
-                (pw, pw.derived())
-            })
+            .map(|p| (*p, p.derived()))
             .collect();
         let ctx = Ctx {
             sph: &self.sph,
@@ -1183,7 +1196,7 @@ impl World {
         let mut out = Vec::new();
         for i in 0..s.wstart.len().saturating_sub(1) {
             for w in &s.wslots[s.wstart[i] as usize..s.wstart[i + 1] as usize] {
-                if w.touch {
+                if w.touch() {
                     out.push(WallContact {
                         s: i as u32,
                         tri: w.tri,
@@ -1266,7 +1279,7 @@ impl World {
             .iter()
             .map(|c| WallSlot {
                 tri: c.tri,
-                touch: true,
+                seed: f32::INFINITY,
                 hist: c.hist,
             })
             .collect();

@@ -373,6 +373,12 @@ fn model_text(t: &HopperCase) -> String {
     if let Some(g) = t.surface_energy {
         s += &format!("; surface energy {g} J/m2 in place of pellets.csv");
     }
+    if t.wall_surface_energy > 0.0 {
+        s += &format!(
+            "; pellet-steel surface energy {} J/m2 on every wall",
+            t.wall_surface_energy
+        );
+    }
     match t.cohesive_friction {
         CohesiveFriction::ThorntonYin => {}
         CohesiveFriction::Repulsive => s += "; cohesive Coulomb limit on the repulsive JKR force",
@@ -595,6 +601,7 @@ mod tests {
             coulomb_limit: CoulombLimit::Spring,
             sizes: PelletSizes::Mean,
             rolling_load: RollingLoad::Repulsive,
+            wall_surface_energy: 0.22,
             start_bed: Some(StartBed {
                 path: "bed.dump".into(),
                 sha256: "ab12".into(),
@@ -610,6 +617,7 @@ mod tests {
             "mean size",
             "repulsive JKR force",
             "bed.dump (SHA-256 ab12)",
+            "pellet-steel surface energy 0.22 J/m2",
         ] {
             assert!(text.contains(want), "missing {want:?} in {text}");
             assert!(

@@ -1,5 +1,6 @@
 //! Fast physics checks of the engine against analytic results: restitution (sphere–sphere and
-//! sphere–wall), the sliding threshold on an incline, JKR adhesion holding a contact, rolling
+//! sphere–wall), the sliding threshold on an incline, JKR adhesion holding a contact (sphere
+//! pairs and a cohesive wall's neck and pull-off force), rolling
 //! friction deceleration (both rolling forms, both loads of a cohesive contact, and both arms
 //! of the directional torque, on a rod's wall contacts and at a pair contact), free rotation of a clump, energy conservation
 //! without damping, bit-identical serial and parallel runs, runs that do not depend on how
@@ -252,6 +253,85 @@ fn jkr_neck_holds_past_zero_overlap_and_breaks_at_its_limit() {
         (0.0..=step).contains(&formed_at),
         "formed at δ = {formed_at:e}, not at δ = 0"
     );
+}
+
+#[test]
+fn jkr_wall_neck_pulls_to_the_pull_off_force_and_breaks_at_its_limit() {
+    // A cohesive pellet–steel pair (`HopperCase::wall_surface_energy`): a sphere so heavy
+    // that the adhesion cannot change its speed, lifted off a steel floor at a constant
+    // 2 mm/s from 1 µm of overlap. The wall is a flat body of infinite radius, so R* is the
+    // sphere's radius: the contact must pull at δ < 0 with at most the load-controlled
+    // pull-off force 3/2 π w R (which the displacement-controlled path passes through; the
+    // overlap changes by 4e-11 m a step, so the largest pull sampled is within 0.5 % of it),
+    // and break where δ passes the breaking overlap δ_c(R) within one step's travel.
+    // Lowered back from inside the neck's range, no contact forms before δ = 0. Without
+    // the wall's surface energy the same lift never pulls.
+    let db = MaterialDb::paper();
+    let s = pellet_solid();
+    let dt = dt();
+    let v = 2e-3;
+    let step = v * dt;
+    let heavy = Clump::sphere(R, s.density * 1e12);
+    let q = UnitQuaternion::identity();
+    let start = |gamma: f64, delta: f64, sign: f64| {
+        // Restitution 1: no damping force (which the heavy sphere's mass would make huge),
+        // so the normal force is the JKR force alone.
+        let pw = PairParams::new(&s, &db.steel, &coeffs(1.0, 0.30, 0.0), gamma);
+        let pp = PairParams::new(&s, &s, &coeffs(0.36, 0.41, 0.0), 0.0);
+        let mut w = world(dt, pp, RollingModel::None);
+        floor(&mut w, pw);
+        w.add_body(
+            &heavy,
+            0,
+            V3::new(0.0, 0.0, R - delta),
+            q,
+            V3::new(0.0, 0.0, sign * v),
+        );
+        (w, pw)
+    };
+    let gap = |w: &World| R - w.bodies[0].pos.z;
+    let (mut w, pw) = start(0.15, 1e-6, 1.0);
+    let dc = pw.break_overlap(R);
+    assert!(dc < -1e-7, "no neck to test: δ_c = {dc:e}");
+    let (mut last_held, mut max_pull) = (f64::INFINITY, 0.0f64);
+    for _ in 0..((1e-6 - dc) / step * 1.2) as usize {
+        w.step().unwrap();
+        if w.wall_contacts().len() == 1 {
+            last_held = gap(&w);
+            max_pull = max_pull.max(-w.wrench[0].force.z);
+        }
+    }
+    let fc = pw.pull_off_force(R);
+    assert!(
+        max_pull <= fc * (1.0 + 1e-9) && max_pull > 0.995 * fc,
+        "largest pull {max_pull:e} N, the pull-off force 3/2 π w R is {fc:e} N"
+    );
+    assert!(
+        (last_held - dc).abs() <= 1.01 * step,
+        "held last at δ = {last_held:e}, the breaking overlap is {dc:e} (step {step:e})"
+    );
+    assert!(w.wall_contacts().is_empty(), "never broke");
+    assert_eq!(w.wrench[0].force.z, 0.0, "a force after the break");
+    // Lowered from δ = 0.8 δ_c (inside the neck's range, but apart) to δ > 0.
+    let (mut w, _) = start(0.15, 0.8 * dc, -1.0);
+    let mut formed_at = None;
+    for _ in 0..((-0.8 * dc) / step * 2.0) as usize + 2 {
+        w.step().unwrap();
+        if !w.wall_contacts().is_empty() && formed_at.is_none() {
+            formed_at = Some(gap(&w));
+        }
+    }
+    let formed_at = formed_at.expect("no contact formed");
+    assert!(
+        (0.0..=step).contains(&formed_at),
+        "formed at δ = {formed_at:e}, not at δ = 0"
+    );
+    // Without wall cohesion the lift never pulls.
+    let (mut w, _) = start(0.0, 1e-6, 1.0);
+    for _ in 0..((1e-6 - dc) / step * 1.2) as usize {
+        w.step().unwrap();
+        assert!(w.wrench[0].force.z >= 0.0, "a non-cohesive wall pulled");
+    }
 }
 
 fn rolling_deceleration(model: RollingModel) -> f64 {

@@ -161,6 +161,13 @@ pub struct HopperCase {
     /// when 0, so cases without it keep their inputs hash.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub gate: f64,
+    /// JKR surface energy γ of the pellet–steel pair (every wall: bin, baffle, cheeks, end
+    /// walls), J/m², under the pellet pairs' convention (w = 2γ) and scaled with the
+    /// stiffness as theirs. The paper gives none for that pair, so 0 (no wall cohesion) is
+    /// the default; a reading to test, not a fact. Omitted from the serialization when 0, so
+    /// cases without it keep their inputs hash.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub wall_surface_energy: f64,
 }
 
 /// Where the pellets' sizes come from.
@@ -627,6 +634,7 @@ impl HopperCase {
             start_bed: None,
             coulomb_limit: CoulombLimit::Total,
             gate: 0.0,
+            wall_surface_energy: 0.0,
         }
     }
 
@@ -735,8 +743,9 @@ pub fn pellet_count(case: &HopperCase, class: &crate::material::PelletClass) -> 
     (case.fill_kg / m_mean).round().max(1.0) as usize
 }
 
-/// The case's pellet–pellet and pellet–steel pair constants: the class's γ (or the case's),
-/// the stiffness and cohesion scalings, and the case's friction and rolling scales.
+/// The case's pellet–pellet and pellet–steel pair constants: the class's γ (or the case's)
+/// and the case's pellet–steel γ, the stiffness and cohesion scalings, and the case's
+/// friction and rolling scales.
 pub fn case_pairs(
     case: &HopperCase,
     db: &MaterialDb,
@@ -754,6 +763,11 @@ pub fn case_pairs(
     pp.rolling_load = case.rolling_load;
     pp.coulomb_limit = case.coulomb_limit;
     pw.coulomb_limit = case.coulomb_limit;
+    // Wall cohesion, when a case sets it, follows the pellet pairs' rules.
+    pw.work_adhesion =
+        2.0 * case.wall_surface_energy * case.stiffness_scale.powf(case.cohesion_exponent);
+    pw.cohesive_friction = case.cohesive_friction;
+    pw.rolling_load = case.rolling_load;
     pp.rolling_friction *= case.rolling_scale;
     pw.rolling_friction *= case.rolling_scale;
     pp.friction *= case.sliding_scale[0];
@@ -819,6 +833,13 @@ pub fn check(case: &HopperCase) -> Result<(), DemError> {
              {} mm along the trough, got {} mm",
             case.slice * 1e3,
             case.gate * 1e3
+        )));
+    }
+    if !(case.wall_surface_energy >= 0.0 && case.wall_surface_energy.is_finite()) {
+        return Err(DemError::Config(format!(
+            "the pellet-steel surface energy (--wall-surface-energy) must be at least 0 J/m2, \
+             got {}",
+            case.wall_surface_energy
         )));
     }
     if case.start_bed.is_some() && (case.bin_stl.is_some() || case.end_walls) {
@@ -1489,6 +1510,39 @@ mod tests {
             v.push((t, if flowing { m + rate * SAMPLE_DT } else { m }));
         }
         v
+    }
+
+    #[test]
+    fn a_pellet_steel_surface_energy_makes_every_wall_cohesive_and_leaves_other_keys_alone() {
+        let db = MaterialDb::paper();
+        let base = HopperCase::representative("C", 63.0, 30.0, 1);
+        // Cases without it serialize as before: their cache keys and inputs hashes hold.
+        let json = serde_json::to_string(&base).unwrap();
+        assert!(!json.contains("wall_surface_energy"), "{json}");
+        let mut c = base.clone();
+        c.wall_surface_energy = 0.22;
+        c.end_walls = true;
+        c.gate = 0.06;
+        assert!(
+            serde_json::to_string(&c)
+                .unwrap()
+                .contains("\"wall_surface_energy\":0.22")
+        );
+        // Every wall (bin, baffle, gate cheeks, end walls) gets w = 2γ; the pellet pair
+        // keeps the class's γ; the plain case's walls stay without cohesion.
+        let (w, ..) = build(&c, &db).unwrap();
+        assert_eq!(w.wall_pair.len(), 4);
+        for per_mat in &w.wall_pair {
+            assert_eq!(per_mat[0].work_adhesion, 0.44);
+        }
+        let gamma_c = db.class("C").unwrap().surface_energy;
+        assert_eq!(w.pair[0].work_adhesion, 2.0 * gamma_c);
+        let (w0, ..) = build(&base, &db).unwrap();
+        assert!(w0.wall_pair.iter().all(|p| p[0].work_adhesion == 0.0));
+        // A negative or non-finite one is refused with the flag's name.
+        c.wall_surface_energy = -0.1;
+        let err = build(&c, &db).unwrap_err().to_string();
+        assert!(err.contains("--wall-surface-energy"), "{err}");
     }
 
     #[test]

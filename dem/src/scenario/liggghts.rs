@@ -83,6 +83,13 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
             "γ = {gamma} J/m² (LIGGGHTS-PUBLIC has no JKR cohesion: pass --surface-energy 0)"
         )));
     }
+    if case.wall_surface_energy != 0.0 {
+        return Err(refuse(&format!(
+            "a pellet-steel γ = {} J/m² (--wall-surface-energy; LIGGGHTS-PUBLIC has no JKR \
+             cohesion)",
+            case.wall_surface_energy
+        )));
+    }
     if case.bin_stl.is_some() {
         return Err(refuse("a user's bin (--bin-stl)"));
     }
@@ -662,6 +669,9 @@ mod tests {
         let mut c = no_cohesion("B");
         c.baffle_sliding_scale = 0.0;
         assert!(err(&c).contains("--baffle-sliding-scale"));
+        let mut c = no_cohesion("B");
+        c.wall_surface_energy = 0.22;
+        assert!(err(&c).contains("--wall-surface-energy"));
         // The case's own checks come first, as in a run.
         let mut c = no_cohesion("B");
         c.baffle_mm = 0.0;
