@@ -230,6 +230,55 @@ fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
 }
 
 #[test]
+fn the_cohesive_wall_table_against_table_3_has_the_level_but_not_the_shape() {
+    // The representative case with a pellet-steel surface energy of 0.04 J/m2 (fixture,
+    // session 36): B 26 clogs in two seeds of three, so its three bench rows are skipped
+    // (the model predicts no flow: a miss the analysis cannot score), and the other four
+    // entries lie 7-17 % about the paper in both directions, B 28 and C 30 below it, B 30
+    // and C 32 above (docs/dem.md). So no one factor is named, the screening flags the
+    // dependence on the opening time and the predicted mass (a rise with the opening
+    // steeper than the bench's), and the baseline's error is far below the shipped
+    // table's 6311 g per 12 kg.
+    let dir = tempfile::tempdir().unwrap();
+    let path = table3_without_predicted(dir.path());
+    let table = fixtures().join("rates-dem-wall-cohesion-0.04.toml");
+    let args = [path.to_str().unwrap(), "--rates", table.to_str().unwrap()];
+    let (ok, out, err) = analyze(&args);
+    assert!(ok, "{err}");
+    assert_eq!(
+        out.matches("the model predicts no flow for class B at 26 mm")
+            .count(),
+        3,
+        "{out}"
+    );
+    let bias = |class: &str, mm: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                f.len() >= 5 && f[0] == class && f[1] == mm
+            })
+            .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {out}"));
+        line.split_whitespace().nth(4).unwrap().parse().unwrap()
+    };
+    for (c, mm) in [("B", "28.0"), ("C", "30.0")] {
+        assert!(bias(c, mm) > 10.0, "{c} {mm}: {out}");
+    }
+    assert!(bias("B", "30.0") < -10.0, "{out}");
+    assert!(bias("C", "32.0") < 0.0, "{out}");
+    assert!(out.contains("Flagged but not explained"), "{out}");
+    let verdict = &out[out.find("Verdict").unwrap()..];
+    assert!(verdict.contains("`open_ms` (dcor"), "{verdict}");
+    let (ok, json, err) = analyze(&[args[0], args[1], args[2], "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["n"], 12, "{json}");
+    assert!(v["cause"].is_null(), "{json}");
+    let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
+    assert!(rmse < 2000.0, "{rmse}");
+}
+
+#[test]
 fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
     // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
     // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
