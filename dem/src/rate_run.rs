@@ -452,6 +452,27 @@ fn model_text(t: &HopperCase) -> String {
     s
 }
 
+/// The progress line of one finished case when no bar can be drawn: how many of the table's
+/// cases are done, the case, and its outcome (rate, clog, wall time) or its error.
+fn case_line(done: usize, total: usize, c: &HopperCase, r: &Result<Discharge, DemError>) -> String {
+    let case = format!(
+        "[{done}/{total}] {} {} mm seed {}",
+        c.class,
+        mm_text(c.baffle_mm / 1000.0),
+        c.seed
+    );
+    match r {
+        Ok(d) if d.clogged => format!(
+            "{case}: clogged, {:.0} g of {:.0} g left ({:.0} s)",
+            d.mass_left_kg * 1000.0,
+            d.mass_total_kg * 1000.0,
+            d.wall_seconds
+        ),
+        Ok(d) => format!("{case}: {:.3} kg/s ({:.0} s)", d.rate_kg_s, d.wall_seconds),
+        Err(e) => format!("{case}: failed: {e}"),
+    }
+}
+
 /// Runs (or loads from the caches) the table. `cache` = None disables caching.
 pub fn compute(
     req: &RatesRequest,
@@ -523,6 +544,12 @@ pub fn compute(
         });
         bar.set_message(format!("last: {} {} mm", c.class, c.baffle_mm));
         bar.inc(1);
+        if progress && bar.is_hidden() {
+            // No terminal to draw the bar on (a log file, nohup, a service): a line per
+            // case instead, so a table of hours shows where it is.
+            let done = bar.position() as usize;
+            eprintln!("{}", case_line(done, cases.len(), &c, &r));
+        }
         (k, r)
     });
     bar.finish();
@@ -626,5 +653,44 @@ mod tests {
             );
         }
         assert!(!text.contains("periodic"), "{text}");
+    }
+
+    #[test]
+    fn a_case_line_says_the_case_and_its_rate_clog_or_error() {
+        // Without a terminal the table's progress is a line per case: it must name the
+        // case and say what came of it, since that log is all a user sees for hours.
+        let c = HopperCase::representative("C", 63.0, 28.5, 2);
+        let mut d = Discharge {
+            rate_kg_s: 0.4741,
+            slice_rate_kg_s: 0.114,
+            flow_time_s: 1.2,
+            flow_time_12kg_s: 25.3,
+            clogged: false,
+            mass_left_kg: 0.2,
+            mass_total_kg: 0.54,
+            samples: vec![],
+            spheres: 10,
+            steps: 1,
+            dt: 1e-5,
+            wall_seconds: 212.4,
+            stage_seconds: vec![],
+            bed_top_mm: vec![],
+            passed_by_x_g: vec![],
+        };
+        let flowing = case_line(3, 9, &c, &Ok(d.clone()));
+        assert_eq!(flowing, "[3/9] C 28.5 mm seed 2: 0.474 kg/s (212 s)");
+        d.clogged = true;
+        d.rate_kg_s = 0.0;
+        let clogged = case_line(4, 9, &c, &Ok(d));
+        assert_eq!(
+            clogged,
+            "[4/9] C 28.5 mm seed 2: clogged, 200 g of 540 g left (212 s)"
+        );
+        let failed = case_line(5, 9, &c, &Err(DemError::Config("unknown class Z".into())));
+        assert!(
+            failed.starts_with("[5/9] C 28.5 mm seed 2: failed: "),
+            "{failed}"
+        );
+        assert!(failed.contains('Z'), "{failed}");
     }
 }

@@ -1118,3 +1118,34 @@ fn discharge_exports_a_liggghts_case_whose_every_deck_variable_it_defines() {
         "{err}"
     );
 }
+
+#[test]
+fn rates_without_a_terminal_log_a_line_per_case() {
+    // Under nohup, a service or a pipe the bar cannot be drawn; the table must still say
+    // on stderr which case finished and what came of it (stderr here is a pipe).
+    let dir = tempfile::tempdir().unwrap();
+    let out_file = dir.path().join("t.toml");
+    // The dozen pellets' flags after `discharge` (class C, 34 mm, seed 3): a table of two
+    // replicates, seeds 3 and 4.
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .arg("rates")
+        .args(&DOZEN_PELLETS[1..])
+        .args(["--replicates", "2", "--max-flow-s", "0.16"])
+        .args(["--threads", "1", "--no-cache", "--out"])
+        .arg(&out_file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    for (k, seed) in [(1, 3), (2, 4)] {
+        let head = format!("[{k}/2] C 34 mm seed {seed}: ");
+        let line = err
+            .lines()
+            .find(|l| l.starts_with(&head))
+            .unwrap_or_else(|| panic!("no {head:?} line in {err}"));
+        assert!(
+            line.ends_with(" s)") && (line.contains("kg/s") || line.contains("clogged")),
+            "{line}"
+        );
+    }
+}
