@@ -279,6 +279,50 @@ fn the_cohesive_wall_table_against_table_3_has_the_level_but_not_the_shape() {
 }
 
 #[test]
+fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening() {
+    // The same 0.04 J/m2 pellet-steel surface energy in the paper's whole 500 mm trough
+    // between steel end walls (fixture, sessions 37-38): every B and C entry flows, so all 15
+    // bench rows are scored. B 30 is within 1 % of the paper and B 28 and C 32 within 12 %,
+    // but B 26 runs 45 % and C 30 27 % below it (docs/dem.md): the table rises more steeply
+    // with the opening than the bench. So the analysis names no one factor; its verdict is a
+    // dependence on the opening time that no physical effect of the library explains. Its
+    // baseline error lies between the periodic case's (1640 g) and the shipped table's (6311 g).
+    let dir = tempfile::tempdir().unwrap();
+    let path = table3_without_predicted(dir.path());
+    let table = fixtures().join("rates-dem-walled-wall-cohesion-0.04.toml");
+    let args = [path.to_str().unwrap(), "--rates", table.to_str().unwrap()];
+    let (ok, out, err) = analyze(&args);
+    assert!(ok, "{err}");
+    assert!(
+        !out.contains("the model predicts no flow for class B"),
+        "{out}"
+    );
+    let bias = |class: &str, mm: &str| -> f64 {
+        let line = out
+            .lines()
+            .find(|l| {
+                let f: Vec<&str> = l.split_whitespace().collect();
+                f.len() >= 5 && f[0] == class && f[1] == mm
+            })
+            .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {out}"));
+        line.split_whitespace().nth(4).unwrap().parse().unwrap()
+    };
+    // Bench above the table by more than the 6 % noise floor at the small openings ...
+    assert!(bias("B", "26.0") > 50.0, "{out}");
+    assert!(bias("C", "30.0") > 20.0, "{out}");
+    // ... and within it at B's largest.
+    assert!(bias("B", "30.0").abs() < 6.0, "{out}");
+    let (ok, json, err) = analyze(&[args[0], args[1], args[2], "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["n"], 15, "{json}");
+    assert_eq!(v["cause"]["effect"], "unexplained", "{json}");
+    assert_eq!(v["cause"]["column"], "open_ms", "{json}");
+    let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
+    assert!((2000.0..3500.0).contains(&rmse), "{rmse}");
+}
+
+#[test]
 fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
     // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
     // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
