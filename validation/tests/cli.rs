@@ -191,6 +191,31 @@ fn table3_without_predicted(dir: &std::path::Path) -> PathBuf {
     path
 }
 
+/// `analyze` on Table 3 (`table3_without_predicted`) with `rates` as the model and `extra`
+/// flags after it; asserts that it succeeded and returns its stdout.
+fn table3_against(rates: &std::path::Path, extra: &[&str]) -> String {
+    let dir = tempfile::tempdir().unwrap();
+    let path = table3_without_predicted(dir.path());
+    let mut args = vec![path.to_str().unwrap(), "--rates", rates.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let (ok, out, err) = analyze(&args);
+    assert!(ok, "{err}");
+    out
+}
+
+/// The mean relative residual (%, bench − table) of one class and baffle height in the
+/// report's "bias by class and baffle height" table.
+fn condition_bias_pct(report: &str, class: &str, mm: &str) -> f64 {
+    let line = report
+        .lines()
+        .find(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            f.len() >= 5 && f[0] == class && f[1] == mm
+        })
+        .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {report}"));
+    line.split_whitespace().nth(4).unwrap().parse().unwrap()
+}
+
 #[test]
 fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
     // The engine's B and C entries in the paper's own trough, the 500 mm between steel end
@@ -199,22 +224,9 @@ fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
     // more than the table predicts at B 26 and less everywhere else: no one factor fits,
     // and the report must say that the table is wrong (the screening flags the predicted
     // mass) without naming a cause, not that it found nothing.
-    let dir = tempfile::tempdir().unwrap();
-    let path = table3_without_predicted(dir.path());
     let table = fixtures().join("rates-dem-walled-layered.toml");
-    let args = [path.to_str().unwrap(), "--rates", table.to_str().unwrap()];
-    let (ok, out, err) = analyze(&args);
-    assert!(ok, "{err}");
-    let bias = |class: &str, mm: &str| -> f64 {
-        let line = out
-            .lines()
-            .find(|l| {
-                let f: Vec<&str> = l.split_whitespace().collect();
-                f.len() >= 5 && f[0] == class && f[1] == mm
-            })
-            .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {out}"));
-        line.split_whitespace().nth(4).unwrap().parse().unwrap()
-    };
+    let out = table3_against(&table, &[]);
+    let bias = |class: &str, mm: &str| condition_bias_pct(&out, class, mm);
     assert!(bias("B", "26.0") > 10.0, "{out}");
     for (c, mm) in [("B", "28.0"), ("B", "30.0"), ("C", "30.0"), ("C", "32.0")] {
         assert!(bias(c, mm) < -20.0, "{c} {mm}: {out}");
@@ -223,8 +235,7 @@ fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
     assert!(!out.contains("No significant discrepancy"), "{out}");
     let verdict = &out[out.find("Verdict").unwrap()..];
     assert!(verdict.contains("`predicted_g` (dcor"), "{verdict}");
-    let (ok, json, err) = analyze(&[args[0], args[1], args[2], "--json"]);
-    assert!(ok, "{err}");
+    let json = table3_against(&table, &["--json"]);
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert!(v["cause"].is_null(), "{json}");
 }
@@ -239,28 +250,15 @@ fn the_cohesive_wall_table_against_table_3_has_the_level_but_not_the_shape() {
     // dependence on the opening time and the predicted mass (a rise with the opening
     // steeper than the bench's), and the baseline's error is far below the shipped
     // table's 6311 g per 12 kg.
-    let dir = tempfile::tempdir().unwrap();
-    let path = table3_without_predicted(dir.path());
     let table = fixtures().join("rates-dem-wall-cohesion-0.04.toml");
-    let args = [path.to_str().unwrap(), "--rates", table.to_str().unwrap()];
-    let (ok, out, err) = analyze(&args);
-    assert!(ok, "{err}");
+    let out = table3_against(&table, &[]);
     assert_eq!(
         out.matches("the model predicts no flow for class B at 26 mm")
             .count(),
         3,
         "{out}"
     );
-    let bias = |class: &str, mm: &str| -> f64 {
-        let line = out
-            .lines()
-            .find(|l| {
-                let f: Vec<&str> = l.split_whitespace().collect();
-                f.len() >= 5 && f[0] == class && f[1] == mm
-            })
-            .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {out}"));
-        line.split_whitespace().nth(4).unwrap().parse().unwrap()
-    };
+    let bias = |class: &str, mm: &str| condition_bias_pct(&out, class, mm);
     for (c, mm) in [("B", "28.0"), ("C", "30.0")] {
         assert!(bias(c, mm) > 10.0, "{c} {mm}: {out}");
     }
@@ -269,8 +267,7 @@ fn the_cohesive_wall_table_against_table_3_has_the_level_but_not_the_shape() {
     assert!(out.contains("Flagged but not explained"), "{out}");
     let verdict = &out[out.find("Verdict").unwrap()..];
     assert!(verdict.contains("`open_ms` (dcor"), "{verdict}");
-    let (ok, json, err) = analyze(&[args[0], args[1], args[2], "--json"]);
-    assert!(ok, "{err}");
+    let json = table3_against(&table, &["--json"]);
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["n"], 12, "{json}");
     assert!(v["cause"].is_null(), "{json}");
@@ -287,33 +284,19 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
     // with the opening than the bench. So the analysis names no one factor; its verdict is a
     // dependence on the opening time that no physical effect of the library explains. Its
     // baseline error lies between the periodic case's (1640 g) and the shipped table's (6311 g).
-    let dir = tempfile::tempdir().unwrap();
-    let path = table3_without_predicted(dir.path());
     let table = fixtures().join("rates-dem-walled-wall-cohesion-0.04.toml");
-    let args = [path.to_str().unwrap(), "--rates", table.to_str().unwrap()];
-    let (ok, out, err) = analyze(&args);
-    assert!(ok, "{err}");
+    let out = table3_against(&table, &[]);
     assert!(
         !out.contains("the model predicts no flow for class B"),
         "{out}"
     );
-    let bias = |class: &str, mm: &str| -> f64 {
-        let line = out
-            .lines()
-            .find(|l| {
-                let f: Vec<&str> = l.split_whitespace().collect();
-                f.len() >= 5 && f[0] == class && f[1] == mm
-            })
-            .unwrap_or_else(|| panic!("no bias line for {class} {mm} in {out}"));
-        line.split_whitespace().nth(4).unwrap().parse().unwrap()
-    };
+    let bias = |class: &str, mm: &str| condition_bias_pct(&out, class, mm);
     // Bench above the table by more than the 6 % noise floor at the small openings ...
     assert!(bias("B", "26.0") > 50.0, "{out}");
     assert!(bias("C", "30.0") > 20.0, "{out}");
     // ... and within it at B's largest.
     assert!(bias("B", "30.0").abs() < 6.0, "{out}");
-    let (ok, json, err) = analyze(&[args[0], args[1], args[2], "--json"]);
-    assert!(ok, "{err}");
+    let json = table3_against(&table, &["--json"]);
     let v: serde_json::Value = serde_json::from_str(&json).unwrap();
     assert_eq!(v["n"], 15, "{json}");
     assert_eq!(v["cause"]["effect"], "unexplained", "{json}");
@@ -331,16 +314,8 @@ fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
     // 30 mm, so the analysis must skip A's nine rows (the model predicts no flow there) and
     // name one factor for the whole table, well below 1, rather than a dependence on a
     // column: a fault of the table's level, not of its shape.
-    let dir = tempfile::tempdir().unwrap();
-    let path = table3_without_predicted(dir.path());
     let table = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/rates-dem.toml");
-    let (ok, out, err) = analyze(&[
-        path.to_str().unwrap(),
-        "--rates",
-        table.to_str().unwrap(),
-        "--json",
-    ]);
-    assert!(ok, "{err}");
+    let out = table3_against(&table, &["--json"]);
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(
         v["n"], 15,
