@@ -452,6 +452,21 @@ fn model_text(t: &HopperCase) -> String {
     s
 }
 
+/// How many of a table's cases are done, counted by the jobs as they finish: each call of
+/// `next` returns its own count, however many jobs finish at once.
+struct DoneCounter(std::sync::atomic::AtomicUsize);
+
+impl DoneCounter {
+    fn starting_at(done: usize) -> Self {
+        Self(std::sync::atomic::AtomicUsize::new(done))
+    }
+
+    /// Counts one more finished case and returns the count including it.
+    fn next(&self) -> usize {
+        self.0.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1
+    }
+}
+
 /// The progress line of one finished case when no bar can be drawn: how many of the table's
 /// cases are done, the case, and its outcome (rate, clog, wall time) or its error.
 fn case_line(done: usize, total: usize, c: &HopperCase, r: &Result<Discharge, DemError>) -> String {
@@ -537,6 +552,7 @@ pub fn compute(
         .map(|(k, c)| (k, c.clone()))
         .collect();
     let exec = Exec::with_threads(req.threads)?;
+    let finished = DoneCounter::starting_at(hits);
     let ran: Vec<(usize, Result<Discharge, DemError>)> = exec.run_jobs(todo, |(k, c)| {
         let r = hopper::run(&c, 1).and_then(|d| match &case_cache {
             Some(cc) => cc.store(&c, &d).map(|()| d),
@@ -544,10 +560,12 @@ pub fn compute(
         });
         bar.set_message(format!("last: {} {} mm", c.class, c.baffle_mm));
         bar.inc(1);
+        // Counted apart from the bar: reading the bar's position after its increment would
+        // give two cases finishing together the same count.
+        let done = finished.next();
         if progress && bar.is_hidden() {
             // No terminal to draw the bar on (a log file, nohup, a service): a line per
             // case instead, so a table of hours shows where it is.
-            let done = bar.position() as usize;
             eprintln!("{}", case_line(done, cases.len(), &c, &r));
         }
         (k, r)
@@ -653,6 +671,26 @@ mod tests {
             );
         }
         assert!(!text.contains("periodic"), "{text}");
+    }
+
+    #[test]
+    fn cases_finishing_together_get_distinct_counts() {
+        // Two jobs finishing at the same instant must not print the same [k/n]: the counts
+        // handed out across threads are exactly hits+1 ..= hits+jobs, each once.
+        let hits = 3;
+        let counter = DoneCounter::starting_at(hits);
+        let mut got: Vec<usize> = std::thread::scope(|s| {
+            let handles: Vec<_> = (0..8)
+                .map(|_| s.spawn(|| (0..250).map(|_| counter.next()).collect::<Vec<_>>()))
+                .collect();
+            handles
+                .into_iter()
+                .flat_map(|h| h.join().expect("a counting thread panicked"))
+                .collect()
+        });
+        got.sort_unstable();
+        let want: Vec<usize> = (hits + 1..=hits + 8 * 250).collect();
+        assert_eq!(got, want);
     }
 
     #[test]
