@@ -306,6 +306,35 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
 }
 
 #[test]
+fn the_walled_trough_at_0_03_fits_the_middle_entries_but_not_the_ends() {
+    // The whole walled 500 mm trough with 0.03 J/m2 on the pellet-steel contacts (fixture,
+    // sessions 38-39): B 28, B 30 and C 30 land within 7 % of the paper, but B 26 runs 32 %
+    // below it and C 32 20 % above (docs/dem.md). A table right in the middle and wrong at
+    // both ends in opposite directions is neither a level nor one of the library's effects:
+    // the analysis must score all 15 rows, flag the dependence on the opening without
+    // naming a cause, and its baseline error must lie below the same trough's at 0.04
+    // (2666 g per 12 kg) but far above the noise floor (5 % of 12 kg is 600 g).
+    let table = fixtures().join("rates-dem-walled-wall-cohesion-0.03.toml");
+    let out = table3_against(&table, &[]);
+    let bias = |class: &str, mm: &str| condition_bias_pct(&out, class, mm);
+    // Within the 10 % the issue asks per entry (the bias is bench - table over Table 3's
+    // runs, relative to the table's mass, so a table below the paper reads positive) ...
+    for (c, mm) in [("B", "28.0"), ("B", "30.0"), ("C", "30.0")] {
+        assert!(bias(c, mm).abs() < 10.0, "{c} {mm}: {out}");
+    }
+    // ... and outside it at both ends, in opposite directions.
+    assert!(bias("B", "26.0") > 20.0, "{out}");
+    assert!(bias("C", "32.0") < -10.0, "{out}");
+    assert!(out.contains("Flagged but not explained"), "{out}");
+    let json = table3_against(&table, &["--json"]);
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["n"], 15, "{json}");
+    assert!(v["cause"].is_null(), "{json}");
+    let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
+    assert!((1200.0..2666.0).contains(&rmse), "{rmse}");
+}
+
+#[test]
 fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
     // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
     // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
