@@ -203,6 +203,13 @@ fn table3_against(rates: &std::path::Path, extra: &[&str]) -> String {
     out
 }
 
+/// `table3_against` with `--json`: the report parsed, and its text for assertion messages.
+fn table3_json_against(rates: &std::path::Path) -> (serde_json::Value, String) {
+    let json = table3_against(rates, &["--json"]);
+    let v = serde_json::from_str(&json).unwrap_or_else(|e| panic!("{e}: {json}"));
+    (v, json)
+}
+
 /// The mean relative residual (%, bench − table) of one class and baffle height in the
 /// report's "bias by class and baffle height" table.
 fn condition_bias_pct(report: &str, class: &str, mm: &str) -> f64 {
@@ -235,8 +242,7 @@ fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
     assert!(!out.contains("No significant discrepancy"), "{out}");
     let verdict = &out[out.find("Verdict").unwrap()..];
     assert!(verdict.contains("`predicted_g` (dcor"), "{verdict}");
-    let json = table3_against(&table, &["--json"]);
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let (v, json) = table3_json_against(&table);
     assert!(v["cause"].is_null(), "{json}");
 }
 
@@ -267,8 +273,7 @@ fn the_cohesive_wall_table_against_table_3_has_the_level_but_not_the_shape() {
     assert!(out.contains("Flagged but not explained"), "{out}");
     let verdict = &out[out.find("Verdict").unwrap()..];
     assert!(verdict.contains("`open_ms` (dcor"), "{verdict}");
-    let json = table3_against(&table, &["--json"]);
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let (v, json) = table3_json_against(&table);
     assert_eq!(v["n"], 12, "{json}");
     assert!(v["cause"].is_null(), "{json}");
     let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
@@ -296,8 +301,7 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
     assert!(bias("C", "30.0") > 20.0, "{out}");
     // ... and within it at B's largest.
     assert!(bias("B", "30.0").abs() < 6.0, "{out}");
-    let json = table3_against(&table, &["--json"]);
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let (v, json) = table3_json_against(&table);
     assert_eq!(v["n"], 15, "{json}");
     assert_eq!(v["cause"]["effect"], "unexplained", "{json}");
     assert_eq!(v["cause"]["column"], "open_ms", "{json}");
@@ -326,8 +330,7 @@ fn the_walled_trough_at_0_03_fits_the_middle_entries_but_not_the_ends() {
     assert!(bias("B", "26.0") > 20.0, "{out}");
     assert!(bias("C", "32.0") < -10.0, "{out}");
     assert!(out.contains("Flagged but not explained"), "{out}");
-    let json = table3_against(&table, &["--json"]);
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let (v, json) = table3_json_against(&table);
     assert_eq!(v["n"], 15, "{json}");
     assert!(v["cause"].is_null(), "{json}");
     let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
@@ -344,8 +347,7 @@ fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
     // name one factor for the whole table, well below 1, rather than a dependence on a
     // column: a fault of the table's level, not of its shape.
     let table = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/rates-dem.toml");
-    let out = table3_against(&table, &["--json"]);
-    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let (v, out) = table3_json_against(&table);
     assert_eq!(
         v["n"], 15,
         "B and C's five flowing entries, three runs each"
