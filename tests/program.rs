@@ -214,7 +214,38 @@ fn upper_limit_while_jogging_stops_the_jog_and_latches() {
         "moved on after the limit"
     );
     assert!(here < 20.5);
-    assert_eq!(s.state(), "fault");
+    // Latched, but still in maintenance: the technician can get the baffle off the switch.
+    assert_eq!(s.state(), "manual");
+    // Jogging up stays refused while the switch is on.
+    s.plant.apply(ScriptAction::JogUp { on: false });
+    s.plant.apply(ScriptAction::JogUp { on: true });
+    s.run_for(0.5);
+    assert!(
+        (s.plant.gap_mm() - here).abs() < 1e-9,
+        "jogged up on the limit"
+    );
+    s.plant.apply(ScriptAction::JogUp { on: false });
+    // A reset is refused while the switch is on.
+    s.plant.apply(ScriptAction::PressReset);
+    s.run_for(0.2);
+    assert_eq!(
+        count(&s, |k| matches!(k, EventKind::Reset { accepted: false })),
+        1
+    );
+    // Jogging down leaves the switch; the alarm stays latched until a reset.
+    s.plant.apply(ScriptAction::JogDown { on: true });
+    assert!(s.run_until(5.0, |s| !s.plant.digital_input(DI::UpperLimit)));
+    s.run_for(0.5);
+    s.plant.apply(ScriptAction::JogDown { on: false });
+    assert!(s.plant.gap_mm() < here - 1.0, "jog down did not move");
+    assert!(s.program.alarms().contains(&Alarm::UpperLimitHit));
+    s.plant.apply(ScriptAction::PressReset);
+    s.run_for(0.2);
+    assert!(!s.program.alarms().contains(&Alarm::UpperLimitHit));
+    // Back to automatic: the reference run closes the baffle and the station feeds again.
+    s.plant.apply(ScriptAction::AutoMode { on: true });
+    run_to_state(&mut s, "idle", 10.0);
+    assert!(s.plant.gap_mm() < 0.2);
 }
 
 #[test]
@@ -507,8 +538,13 @@ fn ledger_failure_blocks_the_feed_before_the_baffle_opens() {
     s.run_for(0.5);
     s.run_for(8.0);
     arrive(&mut s);
-    s.run_until(10.0, |s| !s.results.is_empty());
-    assert_eq!(s.results.len(), 1);
+    s.run_until(10.0, |s| s.results.len() > 1);
+    // The refused feed's result went out too (aborted, never opened), so the ledger has it
+    // closed should its intent have been written after all; then the fed one.
+    assert_eq!(s.results.len(), 2);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
+    assert_eq!(s.results[0].actual_hold_ms, 0.0);
+    assert_eq!(s.results[1].outcome, FeedOutcome::Completed);
 }
 
 #[test]

@@ -3,14 +3,18 @@
 //! The program sends a [`LedgerRequest`] (intent before the baffle opens, result after it
 //! closes, events) and, for intents, waits *in its state machine* (never in the scan) for a
 //! [`LedgerAck`]. A [`LedgerWriter`] thread owns a [`FeedStore`] and works through a bounded
-//! queue; a full queue or a failing store comes back as a failure ack, which the program turns
-//! into the `LedgerFailed` alarm (no new feed starts).
+//! queue. What the queue has no room for waits in the port's backlog, in order, and goes out
+//! on the next scans (and, at the latest, when the port is dropped at shutdown), so a slow
+//! store delays records but does not lose them. A failing store, a writer that stopped or a
+//! backlog past [`BACKLOG_MAX`] comes back as a failure ack, which the program turns into the
+//! `LedgerFailed` alarm (no new feed starts).
 //!
 //! [`JsonlStore`] is the append-only JSON-lines store used until the SQLite ledger lands; the
 //! `ledger` crate provides the SQLite one behind the same trait.
 
 use crate::events::{Event, FeedOutcome};
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
@@ -247,29 +251,86 @@ impl FeedStore for JsonlStore {
     }
 }
 
-/// The program's end of the ledger: a bounded queue to the writer thread and its acks.
+/// Requests the port keeps while the writer's queue is full. A store that stays behind by
+/// this many (minutes of events at the scan's rates) is stuck; past it the oldest event is
+/// dropped, and a failure is reported. Intents and results are never dropped for room.
+pub const BACKLOG_MAX: usize = 65_536;
+
+/// The program's end of the ledger: a bounded queue to the writer thread, the backlog of what
+/// it had no room for, and the writer's acks.
 #[derive(Debug)]
 pub struct LedgerPort {
     tx: mpsc::SyncSender<LedgerRequest>,
     acks: mpsc::Receiver<LedgerAck>,
     ack_tx: mpsc::Sender<LedgerAck>,
+    backlog: VecDeque<LedgerRequest>,
+    /// A full backlog has been reported (once until it drains).
+    overflow_reported: bool,
+    /// Set when the port is dropped: the writer's retries shorten to [`Retry::after_close`].
+    closing: std::sync::Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl LedgerPort {
-    /// Queues a request without blocking. A full or closed queue is reported back as a
-    /// `Failed` ack on the next [`LedgerPort::poll`].
-    pub fn submit(&self, req: LedgerRequest) {
-        let feed_id = req.feed_id();
-        if let Err(e) = self.tx.try_send(req) {
-            let reason = match e {
-                mpsc::TrySendError::Full(_) => "ledger queue full (store too slow or stuck)",
-                mpsc::TrySendError::Disconnected(_) => "ledger writer stopped",
+    /// Queues a request without blocking: behind any backlog, so the store sees requests in
+    /// the order they were made. A writer that stopped, or a backlog past [`BACKLOG_MAX`], is
+    /// reported as a `Failed` ack on the next [`LedgerPort::poll`].
+    pub fn submit(&mut self, req: LedgerRequest) {
+        self.backlog.push_back(req);
+        self.flush();
+        if self.backlog.len() > BACKLOG_MAX {
+            let oldest_event = self
+                .backlog
+                .iter()
+                .position(|r| matches!(r, LedgerRequest::Event(_)));
+            let dropped = match oldest_event {
+                Some(i) => self.backlog.remove(i),
+                // Nothing but intents and results: the newest is refused, not an older one.
+                None => self.backlog.pop_back(),
             };
-            let _ = self.ack_tx.send(LedgerAck::Failed {
-                feed_id,
-                reason: reason.to_string(),
-            });
+            let critical = !matches!(dropped, Some(LedgerRequest::Event(_)));
+            if critical || !self.overflow_reported {
+                self.overflow_reported = true;
+                let _ = self.ack_tx.send(LedgerAck::Failed {
+                    feed_id: dropped.as_ref().and_then(LedgerRequest::feed_id),
+                    reason: format!(
+                        "ledger backlog of {BACKLOG_MAX} requests full (store too slow or \
+                         stuck); dropped {}",
+                        match dropped {
+                            Some(LedgerRequest::Event(_)) => "the oldest event",
+                            _ => "this request",
+                        }
+                    ),
+                });
+            }
         }
+    }
+
+    /// Moves what the writer's queue has room for from the backlog into it, oldest first.
+    pub fn flush(&mut self) {
+        while let Some(req) = self.backlog.pop_front() {
+            match self.tx.try_send(req) {
+                Ok(()) => {}
+                Err(mpsc::TrySendError::Full(req)) => {
+                    self.backlog.push_front(req);
+                    return;
+                }
+                Err(mpsc::TrySendError::Disconnected(req)) => {
+                    for r in std::iter::once(req).chain(self.backlog.drain(..)) {
+                        let _ = self.ack_tx.send(LedgerAck::Failed {
+                            feed_id: r.feed_id(),
+                            reason: "ledger writer stopped".to_string(),
+                        });
+                    }
+                    return;
+                }
+            }
+        }
+        self.overflow_reported = false;
+    }
+
+    /// Requests waiting for room in the writer's queue.
+    pub fn backlog(&self) -> usize {
+        self.backlog.len()
     }
 
     /// Reports a ledger failure found outside a write (e.g. the database could not be opened
@@ -287,6 +348,91 @@ impl LedgerPort {
     }
 }
 
+impl Drop for LedgerPort {
+    /// Hands the backlog to the writer, waiting for room (the scan has ended by then): a
+    /// record made before a shutdown is not lost to a slow store.
+    fn drop(&mut self) {
+        self.closing
+            .store(true, std::sync::atomic::Ordering::Relaxed);
+        for req in self.backlog.drain(..) {
+            if self.tx.send(req).is_err() {
+                break;
+            }
+        }
+    }
+}
+
+/// How long the writer retries an intent or a result that the store refused (a database
+/// locked by a backup or a report, a brief I/O error): with back-off from 50 ms to 2 s,
+/// for `running` while the station runs and for `after_close` once the port is dropped at
+/// shutdown (the service's stop time-out is 15 s). The first failure is reported at once,
+/// so the program raises `LedgerFailed` and starts no feed meanwhile; a write that succeeds
+/// on a retry sends its durable ack then. What still fails is reported again and left to
+/// the start-up recovery (an intent without a result is recorded as interrupted).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Retry {
+    pub running: std::time::Duration,
+    pub after_close: std::time::Duration,
+}
+
+impl Default for Retry {
+    fn default() -> Self {
+        Retry {
+            running: std::time::Duration::from_secs(60),
+            after_close: std::time::Duration::from_secs(3),
+        }
+    }
+}
+
+fn write_with_retry(
+    store: &mut dyn FeedStore,
+    req: &LedgerRequest,
+    retry: Retry,
+    closing: &std::sync::atomic::AtomicBool,
+    acks: &mpsc::Sender<LedgerAck>,
+) {
+    let failed = |a: &Option<LedgerAck>| matches!(a, Some(LedgerAck::Failed { .. }));
+    let mut ack = apply(store, req);
+    // Events are the log: one attempt. Intents and results are the feed record.
+    if failed(&ack) && req.feed_id().is_some() {
+        if let Some(a) = ack.take() {
+            let _ = acks.send(a);
+        }
+        let start = std::time::Instant::now();
+        let mut closed_at = None;
+        let mut wait = std::time::Duration::from_millis(50);
+        loop {
+            std::thread::sleep(wait);
+            wait = (wait * 2).min(std::time::Duration::from_secs(2));
+            ack = apply(store, req);
+            if !failed(&ack) {
+                break;
+            }
+            let now = std::time::Instant::now();
+            if closing.load(std::sync::atomic::Ordering::Relaxed) {
+                closed_at.get_or_insert(now);
+            }
+            let gave_up = now - start >= retry.running
+                || closed_at.is_some_and(|c| now - c >= retry.after_close);
+            if gave_up {
+                if let Some(LedgerAck::Failed { feed_id, reason }) = ack.take() {
+                    let _ = acks.send(LedgerAck::Failed {
+                        feed_id,
+                        reason: format!(
+                            "{reason} (gave up after {:.1} s of retries)",
+                            (now - start).as_secs_f64()
+                        ),
+                    });
+                }
+                return;
+            }
+        }
+    }
+    if let Some(a) = ack {
+        let _ = acks.send(a);
+    }
+}
+
 /// Handle on the writer thread; dropping the port ends it after the queue drains.
 #[derive(Debug)]
 pub struct LedgerWriter {
@@ -295,23 +441,38 @@ pub struct LedgerWriter {
 
 impl LedgerWriter {
     /// Starts the writer thread over `store` with a queue of `capacity` requests.
-    pub fn spawn(mut store: Box<dyn FeedStore>, capacity: usize) -> (LedgerPort, LedgerWriter) {
+    pub fn spawn(store: Box<dyn FeedStore>, capacity: usize) -> (LedgerPort, LedgerWriter) {
+        Self::spawn_with(store, capacity, Retry::default())
+    }
+
+    /// [`LedgerWriter::spawn`] with its own retry limits (tests).
+    pub fn spawn_with(
+        mut store: Box<dyn FeedStore>,
+        capacity: usize,
+        retry: Retry,
+    ) -> (LedgerPort, LedgerWriter) {
         let (tx, rx) = mpsc::sync_channel::<LedgerRequest>(capacity);
         let (ack_tx, acks) = mpsc::channel();
         let thread_acks = ack_tx.clone();
+        let closing = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let thread_closing = closing.clone();
         let handle = std::thread::Builder::new()
             .name("ledger-writer".into())
             .spawn(move || {
                 for req in rx {
-                    let ack = apply(store.as_mut(), &req);
-                    if let Some(a) = ack {
-                        let _ = thread_acks.send(a);
-                    }
+                    write_with_retry(store.as_mut(), &req, retry, &thread_closing, &thread_acks);
                 }
             })
             .expect("spawn ledger writer thread");
         (
-            LedgerPort { tx, acks, ack_tx },
+            LedgerPort {
+                tx,
+                acks,
+                ack_tx,
+                backlog: VecDeque::new(),
+                overflow_reported: false,
+                closing,
+            },
             LedgerWriter {
                 handle: Some(handle),
             },
@@ -407,7 +568,11 @@ mod tests {
 
     #[test]
     fn writer_reports_store_failures_as_acks() {
-        let (port, writer) = LedgerWriter::spawn(Box::new(Failing), 4);
+        let quick = Retry {
+            running: std::time::Duration::from_millis(200),
+            after_close: std::time::Duration::from_millis(200),
+        };
+        let (mut port, writer) = LedgerWriter::spawn_with(Box::new(Failing), 4, quick);
         port.submit(LedgerRequest::Intent(intent(7)));
         let ack = loop {
             if let Some(a) = port.poll().pop() {
@@ -424,5 +589,210 @@ mod tests {
         );
         drop(port);
         writer.join();
+    }
+
+    /// A store whose first `fails` writes of a result fail (a database locked for a while).
+    #[derive(Debug)]
+    struct LockedForAWhile {
+        fails: u32,
+        results: std::sync::Arc<std::sync::Mutex<Vec<u64>>>,
+    }
+    impl FeedStore for LockedForAWhile {
+        fn record_intent(&mut self, _: &FeedIntent) -> Result<(), StoreError> {
+            Ok(())
+        }
+        fn record_result(&mut self, r: &FeedResult) -> Result<(), StoreError> {
+            if self.fails > 0 {
+                self.fails -= 1;
+                return Err(StoreError("database is locked".into()));
+            }
+            self.results.lock().unwrap().push(r.feed_id);
+            Ok(())
+        }
+        fn record_event(&mut self, _: &Event) -> Result<(), StoreError> {
+            Ok(())
+        }
+        fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
+            Ok(vec![])
+        }
+        fn max_feed_id(&mut self) -> Result<u64, StoreError> {
+            Ok(0)
+        }
+    }
+
+    fn result(id: u64) -> FeedResult {
+        FeedResult {
+            feed_id: id,
+            outcome: FeedOutcome::Completed,
+            actual_hold_ms: 350.0,
+            estimated_g: 300.0,
+            measured_g: Some(311.0),
+            closed_wall_ms: 1,
+        }
+    }
+
+    #[test]
+    fn a_result_the_store_refuses_for_a_while_is_retried_until_it_is_written() {
+        let results = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let store = LockedForAWhile {
+            fails: 3,
+            results: results.clone(),
+        };
+        let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
+        port.submit(LedgerRequest::Result(result(5)));
+        let mut acks = Vec::new();
+        let t0 = std::time::Instant::now();
+        while !acks
+            .iter()
+            .any(|a| matches!(a, LedgerAck::ResultDurable { .. }))
+        {
+            assert!(t0.elapsed().as_secs() < 10, "no durable ack: {acks:?}");
+            acks.extend(port.poll());
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        // The first failure is reported at once (the alarm), then the retry's success.
+        assert!(
+            matches!(&acks[0], LedgerAck::Failed { feed_id: Some(5), reason } if reason == "database is locked")
+        );
+        assert_eq!(acks.last(), Some(&LedgerAck::ResultDurable { feed_id: 5 }));
+        drop(port);
+        writer.join();
+        assert_eq!(*results.lock().unwrap(), vec![5]);
+    }
+
+    #[test]
+    fn a_result_that_keeps_failing_is_given_up_soon_after_shutdown() {
+        let results = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let store = LockedForAWhile {
+            fails: u32::MAX,
+            results: results.clone(),
+        };
+        let retry = Retry {
+            running: std::time::Duration::from_secs(600),
+            after_close: std::time::Duration::from_millis(300),
+        };
+        let (mut port, writer) = LedgerWriter::spawn_with(Box::new(store), 4, retry);
+        port.submit(LedgerRequest::Result(result(6)));
+        std::thread::sleep(std::time::Duration::from_millis(100));
+        let t0 = std::time::Instant::now();
+        drop(port);
+        writer.join();
+        // Bounded by after_close and the last back-off step, far inside the 600 s.
+        assert!(t0.elapsed().as_secs_f64() < 5.0, "{:?}", t0.elapsed());
+        assert!(results.lock().unwrap().is_empty());
+    }
+
+    /// A store that holds every write until the test opens its gate, and keeps what it got.
+    #[derive(Debug)]
+    struct Gated {
+        gate: std::sync::Arc<(std::sync::Mutex<bool>, std::sync::Condvar)>,
+        seen: std::sync::Arc<std::sync::Mutex<Vec<Option<u64>>>>,
+    }
+    impl Gated {
+        fn wait(&self) {
+            let (open, cv) = &*self.gate;
+            let mut g = open.lock().unwrap();
+            while !*g {
+                g = cv.wait(g).unwrap();
+            }
+        }
+        fn keep(&self, id: Option<u64>) -> Result<(), StoreError> {
+            self.wait();
+            self.seen.lock().unwrap().push(id);
+            Ok(())
+        }
+    }
+    impl FeedStore for Gated {
+        fn record_intent(&mut self, i: &FeedIntent) -> Result<(), StoreError> {
+            self.keep(Some(i.feed_id))
+        }
+        fn record_result(&mut self, r: &FeedResult) -> Result<(), StoreError> {
+            self.keep(Some(r.feed_id + 1000))
+        }
+        fn record_event(&mut self, _: &Event) -> Result<(), StoreError> {
+            self.keep(None)
+        }
+        fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
+            Ok(vec![])
+        }
+        fn max_feed_id(&mut self) -> Result<u64, StoreError> {
+            Ok(0)
+        }
+    }
+
+    #[test]
+    fn a_stuck_store_delays_records_in_order_and_loses_none() {
+        let gate = std::sync::Arc::new((std::sync::Mutex::new(false), std::sync::Condvar::new()));
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let store = Gated {
+            gate: gate.clone(),
+            seen: seen.clone(),
+        };
+        // A queue of 2: the third request onwards cannot go in while the store is stuck.
+        let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 2);
+        let mut want = Vec::new();
+        for id in 1..=20u64 {
+            port.submit(LedgerRequest::Intent(intent(id)));
+            port.submit(LedgerRequest::Event(Event {
+                t_ms: id as f64,
+                wall_ms: 0,
+                kind: EventKind::Homed,
+            }));
+            port.submit(LedgerRequest::Result(FeedResult {
+                feed_id: id,
+                outcome: FeedOutcome::Completed,
+                actual_hold_ms: 350.0,
+                estimated_g: 300.0,
+                measured_g: None,
+                closed_wall_ms: 1,
+            }));
+            want.extend([Some(id), None, Some(id + 1000)]);
+        }
+        // Before: a full queue was a failure, and the request was gone.
+        assert!(port.backlog() >= 50, "backlog {}", port.backlog());
+        port.flush();
+        assert!(port.poll().is_empty(), "a slow store is not a failure");
+        // The store comes back; the last requests go out when the port is dropped.
+        let (open, cv) = &*gate;
+        *open.lock().unwrap() = true;
+        cv.notify_all();
+        drop(port);
+        writer.join();
+        assert_eq!(*seen.lock().unwrap(), want);
+    }
+
+    #[test]
+    fn past_the_backlog_limit_events_go_first_and_it_is_reported() {
+        let gate = std::sync::Arc::new((std::sync::Mutex::new(false), std::sync::Condvar::new()));
+        let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let store = Gated {
+            gate: gate.clone(),
+            seen: seen.clone(),
+        };
+        let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 1);
+        port.submit(LedgerRequest::Intent(intent(1)));
+        for i in 0..BACKLOG_MAX + 10 {
+            port.submit(LedgerRequest::Event(Event {
+                t_ms: i as f64,
+                wall_ms: 0,
+                kind: EventKind::Homed,
+            }));
+        }
+        port.submit(LedgerRequest::Intent(intent(2)));
+        assert!(port.backlog() <= BACKLOG_MAX);
+        let acks = port.poll();
+        assert_eq!(acks.len(), 1, "{acks:?}");
+        assert!(
+            matches!(&acks[0], LedgerAck::Failed { feed_id: None, reason } if reason.contains("backlog"))
+        );
+        let (open, cv) = &*gate;
+        *open.lock().unwrap() = true;
+        cv.notify_all();
+        drop(port);
+        writer.join();
+        let seen = seen.lock().unwrap();
+        // Both intents are kept; only events made room.
+        assert_eq!(seen.iter().filter(|s| s.is_some()).count(), 2);
+        assert_eq!(seen.last(), Some(&Some(2)));
     }
 }

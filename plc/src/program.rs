@@ -180,8 +180,12 @@ fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
 /// Program states.
 #[derive(Debug, Clone, PartialEq)]
 pub enum State {
-    /// Enabling the drive before the reference run.
-    PowerUp { since_ms: f64 },
+    /// Enabling the drive before the reference run; after a reset, with the feed the fault or
+    /// emergency stop cut short (recorded once the baffle is home).
+    PowerUp {
+        since_ms: f64,
+        feed: Option<Box<Feed>>,
+    },
     /// Reference run (the seed's ZRN); a feed cut short is finished when the baffle is home.
     Homing {
         since_ms: f64,
@@ -238,9 +242,10 @@ impl State {
             | State::Holding { feed }
             | State::Closing { feed, .. }
             | State::Settling { feed, .. } => Some(feed),
-            State::Homing { feed, .. } | State::EStop { feed } | State::Fault { feed, .. } => {
-                feed.as_deref()
-            }
+            State::PowerUp { feed, .. }
+            | State::Homing { feed, .. }
+            | State::EStop { feed }
+            | State::Fault { feed, .. } => feed.as_deref(),
             _ => None,
         }
     }
@@ -252,9 +257,10 @@ impl State {
             | State::Holding { feed }
             | State::Closing { feed, .. }
             | State::Settling { feed, .. } => Some(feed),
-            State::Homing { feed, .. } | State::EStop { feed } | State::Fault { feed, .. } => {
-                feed.as_deref_mut()
-            }
+            State::PowerUp { feed, .. }
+            | State::Homing { feed, .. }
+            | State::EStop { feed }
+            | State::Fault { feed, .. } => feed.as_deref_mut(),
             _ => None,
         }
     }
@@ -266,7 +272,10 @@ impl State {
             | State::Holding { feed }
             | State::Closing { feed, .. }
             | State::Settling { feed, .. } => Some(feed),
-            State::Homing { feed, .. } | State::EStop { feed } | State::Fault { feed, .. } => feed,
+            State::PowerUp { feed, .. }
+            | State::Homing { feed, .. }
+            | State::EStop { feed }
+            | State::Fault { feed, .. } => feed,
             _ => None,
         }
     }
@@ -314,6 +323,16 @@ const INTENT_TIMEOUT_MS: f64 = 2000.0;
 const MIN_CLOSE_MS: f64 = 100.0;
 /// After the drive reports the closed position, the home switch has this long to confirm.
 const CLOSE_VERIFY_MS: f64 = 300.0;
+/// What a planned feed leaves between its open time (hold and strokes) and the maximum open
+/// time: the close command's way to the drive (a bus cycle, 10-30 ms on RTU at 9600 baud)
+/// and scan jitter, with room to spare, so a feed that runs to plan never trips the watchdog.
+const OPEN_MARGIN_MS: f64 = 100.0;
+/// After a reset sent the drive an alarm reset, its alarm code is not acted on for this long:
+/// the code read back may be a poll older than the reset, and a drive may clear its alarm a
+/// few ms after taking the command (together a few bus cycles, 10-100 ms on RTU). A drive that has
+/// not cleared its alarm in a second has not cleared it. The drive is in alarm meanwhile,
+/// so it does not move, and the program waits in power-up for the alarm to clear.
+const ALARM_RESET_MS: f64 = 1000.0;
 
 /// The station program.
 #[derive(Debug)]
@@ -339,6 +358,13 @@ pub struct Program {
     /// [`COMMAND_JOG_LEASE_MS`].
     jog_until: (Option<f64>, Option<f64>),
     jogging: i8,
+    /// When a reset sent the drive an alarm reset (monotonic ms); see [`ALARM_RESET_MS`].
+    alarm_reset: Option<f64>,
+    /// Both jogs have been seen released since maintenance began: only then does a jog move.
+    jog_released: bool,
+    /// The I/O module's link has been up (its inputs read) since the start: until then the
+    /// drive is not enabled and no reference run starts (the e-stop is unknown).
+    dio_seen: bool,
     shutdown: bool,
     counters: Counters,
     learned: Learned,
@@ -375,7 +401,10 @@ impl Program {
             cfg,
             curves,
             rations,
-            state: State::PowerUp { since_ms: 0.0 },
+            state: State::PowerUp {
+                since_ms: 0.0,
+                feed: None,
+            },
             alarms: BTreeSet::new(),
             prev: InputImage::default(),
             first_scan: true,
@@ -389,6 +418,9 @@ impl Program {
             inhibit: false,
             jog_until: (None, None),
             jogging: 0,
+            alarm_reset: None,
+            jog_released: false,
+            dio_seen: false,
             shutdown: false,
             counters: Counters::default(),
             learned: Learned::default(),
@@ -444,7 +476,10 @@ impl Program {
             self.prev = inp.clone();
             self.last_ms = now;
             self.first_scan = false;
-            self.state = State::PowerUp { since_ms: now };
+            self.state = State::PowerUp {
+                since_ms: now,
+                feed: None,
+            };
             self.emit(
                 io,
                 tick,
@@ -475,9 +510,11 @@ impl Program {
                 Command::Shutdown => self.shutdown = true,
             }
         }
+        self.dio_seen |= inp.links.dio;
         self.handle_acks(tick, io);
         self.integrate_feed_mass(inp, dt_s);
         self.safety(tick, inp, out, io);
+        self.track_entrance(inp);
         if reset {
             self.reset(tick, inp, out, io);
         }
@@ -726,6 +763,7 @@ impl Program {
             return;
         }
         if inp.get(DI::UpperLimit) {
+            let first = !self.alarms.contains(&Alarm::UpperLimitHit);
             self.raise(
                 io,
                 tick,
@@ -733,16 +771,24 @@ impl Program {
                 "upper limit switch reached".into(),
             );
             if matches!(self.state, State::Manual) {
-                // Maintenance: stop where it is; no automatic move next to a technician.
-                self.command(out, ServoCommandKind::Halt);
-                self.jogging = 0;
-                self.fault(out, false, false);
+                // Maintenance: stop where it is, no automatic move next to a technician. The
+                // alarm latches (no automatic feed until a reset), but the program stays in
+                // maintenance so that the technician can jog down off the switch: a reset is
+                // refused while the switch is on, and a fault would allow no jog, so the
+                // baffle would stay open on the switch. Jogging up stays refused (`manual`).
+                if first || self.jogging > 0 {
+                    self.command(out, ServoCommandKind::Halt);
+                    self.jogging = 0;
+                }
             } else if !matches!(self.state, State::Fault { .. }) {
                 self.command(out, ServoCommandKind::Stop);
                 self.fault(out, true, false);
             }
         }
-        if inp.servo.alarm_code != 0 {
+        if inp.servo.alarm_code == 0 {
+            self.alarm_reset = None;
+        } else if !self.alarm_resetting(now) {
+            self.alarm_reset = None;
             self.raise(
                 io,
                 tick,
@@ -781,6 +827,28 @@ impl Program {
         }
     }
 
+    /// The opening and the closing stroke to `baffle_mm` together, ms.
+    fn strokes_ms(&self, baffle_mm: f64) -> f64 {
+        let stroke = TrapezoidMove::new(0.0, baffle_mm, self.cfg.servo.limits());
+        2.0 * stroke.duration_s() * 1000.0
+    }
+
+    /// How long a gravimetric hold may wait for the load cell: the configured factor on the
+    /// planned hold, but never so long that the baffle would trip the maximum open time
+    /// (a feed that closes at its limit is recorded, one the watchdog stops is a fault).
+    fn gravimetric_hold_limit_ms(&self, intent: &FeedIntent) -> f64 {
+        let by_factor = intent.hold_ms * self.cfg.feed.gravimetric.max_hold_factor;
+        let by_watchdog =
+            self.cfg.safety.max_open_ms - OPEN_MARGIN_MS - self.strokes_ms(intent.baffle_mm);
+        by_factor.min(by_watchdog).max(intent.hold_ms)
+    }
+
+    /// A drive alarm reset is on its way: sent less than [`ALARM_RESET_MS`] ago.
+    fn alarm_resetting(&self, now: f64) -> bool {
+        self.alarm_reset
+            .is_some_and(|since| now - since <= ALARM_RESET_MS)
+    }
+
     fn reset(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
         // A reset is refused while any cause is still present.
         let cause_present =
@@ -790,10 +858,9 @@ impl Program {
             return;
         }
         self.emit(io, tick, EventKind::Reset { accepted: true });
-        // The open-time watchdog restarts: the reference run gets its own chance to close.
-        self.opened_since_ms = None;
         if inp.servo.alarm_code != 0 {
             self.command(out, ServoCommandKind::ResetAlarm);
+            self.alarm_reset = Some(tick.mono_ms);
         }
         let latched: Vec<Alarm> = self
             .alarms
@@ -805,17 +872,16 @@ impl Program {
             self.clear(io, tick, a);
         }
         if matches!(self.state, State::EStop { .. } | State::Fault { .. }) {
+            // The open-time watchdog restarts: the reference run gets its own chance to close.
+            // Only here: a reset outside a fault or an emergency stop leads to no reference
+            // run, so it must not extend an open baffle's time.
+            self.opened_since_ms = None;
+            // A feed cut short is kept until the baffle is home, then recorded.
             let feed = self.state.take_feed();
             self.state = State::PowerUp {
                 since_ms: tick.mono_ms,
+                feed,
             };
-            if let Some(f) = feed {
-                // Keep the feed until the baffle is home, then record it.
-                self.state = State::Homing {
-                    since_ms: f64::NAN,
-                    feed: Some(f),
-                };
-            }
         }
     }
 
@@ -912,14 +978,20 @@ impl Program {
         let servo = self.cfg.servo.clone();
         let state = std::mem::replace(&mut self.state, State::Off);
         self.state = match state {
-            State::PowerUp { since_ms } => {
+            State::PowerUp { since_ms, feed } => {
                 if self.shutdown {
+                    // Stopping before the drive came on: a feed cut short ends here, its
+                    // baffle's position unconfirmed.
+                    if let Some(mut f) = feed {
+                        f.interrupted = true;
+                        self.end_feed(tick, inp, &f, io);
+                    }
                     State::Off
-                } else if inp.servo.servo_on && inp.servo.alarm_code == 0 {
+                } else if self.dio_seen && inp.servo.servo_on && inp.servo.alarm_code == 0 {
                     self.home(out);
                     State::Homing {
                         since_ms: now,
-                        feed: None,
+                        feed,
                     }
                 } else {
                     if now - since_ms > servo.homing_timeout_ms {
@@ -927,27 +999,22 @@ impl Program {
                             io,
                             tick,
                             Alarm::HomingFailed,
-                            "drive did not power up".into(),
+                            format!(
+                                "drive not on and free of alarms after {} ms",
+                                servo.homing_timeout_ms
+                            ),
                         );
+                        // Back into the state first: `fault` takes the feed from it (and
+                        // ignores a program that is off).
+                        self.state = State::PowerUp { since_ms, feed };
                         self.fault(out, false, false);
                         return;
                     }
-                    State::PowerUp { since_ms }
+                    State::PowerUp { since_ms, feed }
                 }
             }
             State::Homing { since_ms, feed } => {
-                if since_ms.is_nan() || !inp.servo.servo_on {
-                    // Waiting for the drive to come back on after a reset.
-                    if inp.servo.servo_on && inp.servo.alarm_code == 0 {
-                        self.home(out);
-                        State::Homing {
-                            since_ms: now,
-                            feed,
-                        }
-                    } else {
-                        State::Homing { since_ms, feed }
-                    }
-                } else if inp.servo.homed && self.move_done(inp) && self.is_closed(inp) {
+                if inp.servo.homed && self.move_done(inp) && self.is_closed(inp) {
                     if let Some(f) = feed {
                         self.end_feed(tick, inp, &f, io);
                     }
@@ -979,6 +1046,9 @@ impl Program {
                 if self.shutdown {
                     State::Off
                 } else if !inp.get(DI::AutoMode) {
+                    // A jog held (or a panel's jog still renewed) from before does not move
+                    // the baffle: both jogs must be seen released in maintenance first.
+                    self.jog_released = self.jogs(tick, inp) == (false, false);
                     State::Manual
                 } else {
                     self.acquire(tick, inp, io).unwrap_or(State::Idle)
@@ -990,7 +1060,12 @@ impl Program {
                     matches!(a, LedgerAck::IntentDurable { feed_id } if *feed_id == feed.intent.feed_id)
                 });
                 if self.alarms.contains(&Alarm::LedgerFailed) {
-                    // Nothing opened: the feed never happened.
+                    // Nothing opened. The result goes out anyway: should the intent become
+                    // durable late, the ledger has the feed closed (aborted, nothing
+                    // dispensed), not left open for the next start to call interrupted.
+                    let mut f = feed;
+                    f.aborted = true;
+                    self.end_feed(tick, inp, &f, io);
                     State::Idle
                 } else if durable {
                     if !self.ready_for_feed(inp) {
@@ -1017,6 +1092,10 @@ impl Program {
                             feed.intent.feed_id
                         ),
                     );
+                    // As above: the ledger gets the feed closed, whenever it writes.
+                    let mut f = feed;
+                    f.aborted = true;
+                    self.end_feed(tick, inp, &f, io);
                     State::Idle
                 } else {
                     State::AwaitIntent { since_ms, feed }
@@ -1081,6 +1160,9 @@ impl Program {
                         let scale = self
                             .matched_scale(&mut feed, now - start, net)
                             .unwrap_or(slope_scale);
+                        // Whatever the estimators made of this feed, the close condition
+                        // only ever compares numbers.
+                        let scale = if scale.is_finite() { scale } else { 1.0 };
                         feed.preact_scale = scale;
                         // A straight-line fit is a less noisy reading of the trough than one
                         // sample: over the steady flow once there is one, else over the last
@@ -1091,10 +1173,10 @@ impl Program {
                         }
                         let reading = fitted
                             .or_else(|| line_at(feed.cell_window.make_contiguous(), now))
+                            .filter(|r| r.is_finite())
                             .unwrap_or(net);
                         reading >= feed.intent.target_g - feed.preact_g * scale
-                            || now - start
-                                >= feed.intent.hold_ms * self.cfg.feed.gravimetric.max_hold_factor
+                            || now - start >= self.gravimetric_hold_limit_ms(&feed.intent)
                     }
                     None => now - start >= feed.intent.hold_ms,
                 };
@@ -1223,9 +1305,9 @@ impl Program {
         };
     }
 
-    /// Acquisition and parameter setting; returns the next state when a feed starts.
-    fn acquire(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) -> Option<State> {
-        let now = tick.mono_ms;
+    /// The entrance sensor, in every state: an animal that arrives while the last feed closes
+    /// or settles is armed for when the station is idle again (a reference run disarms).
+    fn track_entrance(&mut self, inp: &InputImage) {
         let present = inp.get(DI::AnimalAtEntrance);
         if present && !self.prev.get(DI::AnimalAtEntrance) {
             self.acq.armed = true;
@@ -1235,6 +1317,11 @@ impl Program {
         if !present && self.cfg.acquisition.require_presence {
             self.acq.armed = false;
         }
+    }
+
+    /// Acquisition and parameter setting; returns the next state when a feed starts.
+    fn acquire(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) -> Option<State> {
+        let now = tick.mono_ms;
         if !self.cfg.acquisition.require_presence && !self.acq.armed {
             self.acq.armed = true;
         }
@@ -1378,14 +1465,28 @@ impl Program {
             }
         };
         let hold_ms = hold_s * 1000.0;
-        if hold_ms > self.cfg.safety.max_open_ms {
+        if !(hold_ms.is_finite() && hold_ms >= 0.0) {
+            // Nothing learned or configured may open the baffle for a time that is not one.
+            self.emit(
+                io,
+                tick,
+                EventKind::RationNotFeasible {
+                    tag,
+                    reason: format!("hold of {hold_ms} ms is not a time"),
+                },
+            );
+            return None;
+        }
+        let open_ms = hold_ms + self.strokes_ms(profile.baffle_mm);
+        if open_ms + OPEN_MARGIN_MS > self.cfg.safety.max_open_ms {
             self.emit(
                 io,
                 tick,
                 EventKind::RationNotFeasible {
                     tag,
                     reason: format!(
-                        "hold of {hold_ms:.0} ms exceeds the maximum open time {} ms",
+                        "hold of {hold_ms:.0} ms with the strokes keeps the baffle open {open_ms:.0} \
+                         ms, more than the maximum open time {} ms less {OPEN_MARGIN_MS} ms",
                         self.cfg.safety.max_open_ms
                     ),
                 },
@@ -1554,7 +1655,8 @@ impl Program {
         let se2 = resid2 * q.sdd / det;
         let prior = (self.cfg.feed.learning.noise_sd_pct / 100.0).powi(2);
         let w = prior / (prior + se2);
-        Some((1.0 + (f - 1.0) * w).clamp(0.9, 1.1))
+        // `clamp` passes a NaN through: a scale that is not a number is no estimate.
+        Some((1.0 + (f - 1.0) * w).clamp(0.9, 1.1)).filter(|s| s.is_finite())
     }
 
     /// Folds a completed gravimetric feed's readings into its profile's template.
@@ -1576,14 +1678,15 @@ impl Program {
                 *m + TEMPLATE_GAIN * (y - *m)
             };
         }
-        // Indices a scan skipped take their neighbour's value.
+        // The hold starts at zero; indices a scan skipped take their left neighbour's value
+        // (so the start first: a late first scan leaves the indices before it unset).
+        if template.first().is_some_and(|m| m.is_nan()) {
+            template[0] = 0.0;
+        }
         for i in 1..template.len() {
             if template[i].is_nan() {
                 template[i] = template[i - 1];
             }
-        }
-        if template.first().is_some_and(|m| m.is_nan()) {
-            template[0] = 0.0;
         }
     }
 
@@ -1614,7 +1717,10 @@ impl Program {
         };
         let outlier_pct = self.cfg.feed.learning.outlier_pct;
         let history = self.learned.history.entry(key.clone()).or_default();
+        // A mass of zero or less (an animal eating from the trough, a hopper that let nothing
+        // through) is no reading of the rate: its logarithm would poison the factor.
         let outlier = !ratio.is_finite()
+            || ratio <= 0.0
             || (history.len() >= 3 && {
                 let mut h = history.clone();
                 h.sort_by(f64::total_cmp);
@@ -1664,7 +1770,11 @@ impl Program {
                 let g = &self.cfg.feed.gravimetric;
                 // The preact used was preact_g * scale; normalised back to the model's flow.
                 let over = measured_g - feed.intent.target_g;
-                let scale = feed.preact_scale.max(1e-6);
+                let scale = if feed.preact_scale.is_finite() && feed.preact_scale > 0.0 {
+                    feed.preact_scale
+                } else {
+                    1.0
+                };
                 // The first overshoots are averaged (gain 1/(n+1)): the initial preact is a
                 // model estimate and may be far off; then the gain settles at preact_gain.
                 let n = self.learned.preact_feeds.entry(key.clone()).or_insert(0);
@@ -1707,6 +1817,15 @@ impl Program {
         self.learned = learned;
     }
 
+    /// Jog up and jog down held: the panel's hard-wired inputs or a commanded jog's lease.
+    fn jogs(&self, tick: Tick, inp: &InputImage) -> (bool, bool) {
+        let held = |until: Option<f64>| until.is_some_and(|t| tick.mono_ms < t);
+        (
+            inp.get(DI::JogUp) || held(self.jog_until.0),
+            inp.get(DI::JogDown) || held(self.jog_until.1),
+        )
+    }
+
     fn manual(
         &mut self,
         tick: Tick,
@@ -1714,11 +1833,13 @@ impl Program {
         out: &mut OutputImage,
         io: &mut ScanIo,
     ) -> State {
-        let held = |until: Option<f64>| until.is_some_and(|t| tick.mono_ms < t);
-        let up = inp.get(DI::JogUp) || held(self.jog_until.0);
-        let down = inp.get(DI::JogDown) || held(self.jog_until.1);
+        let (up, down) = self.jogs(tick, inp);
+        if !up && !down {
+            self.jog_released = true;
+        }
         let servo = self.cfg.servo.clone();
         let want: i8 = match (up, down) {
+            _ if !self.jog_released => 0,
             (true, false) if !inp.get(DI::UpperLimit) => 1,
             (false, true) => -1,
             _ => 0,
@@ -1767,9 +1888,10 @@ impl Program {
             DQ::ReadyLamp,
             matches!(self.state, State::Idle) && self.alarms.is_empty() && !self.inhibit,
         );
+        // Not before the I/O module has been read once: the e-stop and the limits are unknown.
         out.set(
             DQ::ServoEnable,
-            !matches!(self.state, State::EStop { .. } | State::Off),
+            self.dio_seen && !matches!(self.state, State::EStop { .. } | State::Off),
         );
     }
 }

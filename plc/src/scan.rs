@@ -284,7 +284,8 @@ impl Cycle {
     /// Runs one scan: inputs already in `self.inputs`; outputs left in `self.outputs`.
     pub fn run(&mut self, program: &mut Program, tick: Tick, ports: &mut Ports) {
         self.io.commands.extend(ports.commands.try_iter());
-        if let Some(l) = &ports.ledger {
+        if let Some(l) = &mut ports.ledger {
+            l.flush();
             self.io.acks.extend(l.poll());
         }
         let traced_in = ports
@@ -293,7 +294,7 @@ impl Cycle {
             .map(|_| (self.io.acks.clone(), self.io.commands.clone()));
         program.scan(tick, &self.inputs, &mut self.outputs, &mut self.io);
         for req in self.io.requests.drain(..) {
-            match &ports.ledger {
+            match &mut ports.ledger {
                 Some(l) => l.submit(req),
                 None => {
                     // No ledger configured: acknowledge intents at once (tests only).
@@ -306,7 +307,7 @@ impl Cycle {
             }
         }
         for ev in self.io.events.drain(..) {
-            if let Some(l) = &ports.ledger {
+            if let Some(l) = &mut ports.ledger {
                 l.submit(LedgerRequest::Event(ev.clone()));
             }
             let _ = ports.events.send(ev);

@@ -1,0 +1,607 @@
+//! The station program alone, against an ideal drive scripted scan by scan: the edge cases
+//! of faults, resets, learning and the ledger that the plant-level tests in `tests/` cannot
+//! stage (a drive that does not power up, an alarm that clears a few polls late, a load cell
+//! that reads less after a feed, a late first scan, a ledger that never acknowledges).
+use plc::config::ProgramConfig;
+use plc::events::{Alarm, EventKind};
+use plc::image::{DigitalInput as DI, InputImage, OutputImage, ScaleInput, ServoCommandKind};
+use plc::ledger::{LedgerAck, LedgerRequest};
+use plc::program::{Command, Program, ScanIo, Tick};
+use plc::rations::FixedRation;
+use rates::RateTable;
+
+const CFG: &str = r#"
+[servo]
+pulses_per_mm = 100.0
+speed_mm_per_s = 200.0
+accel_mm_per_s2 = 4000.0
+travel_min_mm = 0.0
+travel_max_mm = 38.0
+home_speed_mm_per_s = 10.0
+jog_speed_mm_per_s = 10.0
+move_timeout_ms = 1000.0
+homing_timeout_ms = 10000.0
+closed_tolerance_mm = 0.2
+
+[acquisition]
+tag_check = "seed_xor"
+debounce_reads = 2
+repeat_window_ms = 0.0
+require_presence = true
+tag_max_age_ms = 2000.0
+
+[safety]
+max_open_ms = 5000.0
+comm_loss_ms = 200.0
+
+[feed]
+mode = "timed"
+slope_deg = 63.0
+
+[[profile]]
+name = "Lamb"
+pellet_class = "A"
+baffle_mm = 28.0
+rate_g_per_s = 604.0
+
+[[profile]]
+name = "Ram"
+pellet_class = "C"
+baffle_mm = 30.0
+rate_g_per_s = 598.0
+
+[[animal]]
+tag = 300
+name = "lamb-300"
+profile = "Lamb"
+ration_g = 300.0
+
+[[animal]]
+tag = 477
+name = "ram-477"
+profile = "Ram"
+ration_g = 700.0
+"#;
+
+struct St {
+    p: Program,
+    inp: InputImage,
+    out: OutputImage,
+    t: f64,
+    events: Vec<EventKind>,
+    planned: Vec<f64>,
+    results: Vec<plc::ledger::FeedResult>,
+    pending_acks: Vec<LedgerAck>,
+    last_seq: u32,
+    /// The drive clears an alarm this many ms after ResetAlarm (None: never until told).
+    alarm_clear_at: Option<f64>,
+    alarm_latency_ms: f64,
+    /// The drive refuses to power on.
+    drive_dead: bool,
+    /// The ledger acknowledges intents (else they are never durable).
+    ack_intents: bool,
+    max_open_seen_ms: f64,
+    open_since: Option<f64>,
+    dt: f64,
+}
+
+impl St {
+    fn new(edit: impl FnOnce(&mut ProgramConfig)) -> St {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        edit(&mut cfg);
+        let p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
+        let mut inp = InputImage::default();
+        inp.links.dio = true;
+        inp.links.servo = true;
+        inp.links.reader = true;
+        inp.set(DI::EstopOk, true);
+        inp.set(DI::AutoMode, true);
+        inp.set(DI::BinHasFeed, true);
+        inp.servo.servo_on = true;
+        St {
+            p,
+            inp,
+            out: OutputImage::default(),
+            t: 0.0,
+            events: vec![],
+            planned: vec![],
+            results: vec![],
+            pending_acks: vec![],
+            last_seq: 0,
+            alarm_clear_at: None,
+            alarm_latency_ms: 0.0,
+            drive_dead: false,
+            ack_intents: true,
+            max_open_seen_ms: 0.0,
+            open_since: None,
+            dt: 1.0,
+        }
+    }
+    fn with_scale(mut self, g: f64) -> St {
+        self.inp.links.scale = true;
+        self.inp.scale = Some(ScaleInput {
+            grams: g,
+            stable: true,
+        });
+        self
+    }
+    fn step_cmds(&mut self, commands: Vec<Command>) {
+        self.t += self.dt;
+        let mut io = ScanIo {
+            acks: std::mem::take(&mut self.pending_acks),
+            commands,
+            ..Default::default()
+        };
+        self.p.scan(
+            Tick {
+                mono_ms: self.t,
+                wall_ms: 1_700_000_000_000 + self.t as i64,
+            },
+            &self.inp,
+            &mut self.out,
+            &mut io,
+        );
+        for r in io.requests {
+            match r {
+                LedgerRequest::Intent(i) => {
+                    self.planned.push(i.hold_ms);
+                    if self.ack_intents {
+                        self.pending_acks
+                            .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
+                    }
+                }
+                LedgerRequest::Result(r) => self.results.push(r),
+                _ => {}
+            }
+        }
+        self.events.extend(io.events.into_iter().map(|e| e.kind));
+        self.drive();
+    }
+    fn step(&mut self) {
+        self.step_cmds(vec![]);
+    }
+    fn run(&mut self, ms: u32) {
+        for _ in 0..ms {
+            self.step();
+        }
+    }
+    fn run_to(&mut self, state: &str, max_ms: u32) {
+        for _ in 0..max_ms {
+            if self.p.state().name() == state {
+                return;
+            }
+            self.step();
+        }
+        panic!("never reached {state}; in {}", self.p.state().name());
+    }
+    /// An ideal drive: each new command is done at once (servo image for the next scan).
+    fn drive(&mut self) {
+        let s = &mut self.inp.servo;
+        let enable = self.out.get(plc::image::DigitalOutput::ServoEnable);
+        s.servo_on = enable && !self.drive_dead;
+        if let Some(at) = self.alarm_clear_at
+            && self.t >= at
+        {
+            s.alarm_code = 0;
+            self.alarm_clear_at = None;
+        }
+        let c = self.out.servo;
+        if c.seq != self.last_seq && s.servo_on {
+            self.last_seq = c.seq;
+            s.acked_seq = c.seq;
+            match c.kind {
+                ServoCommandKind::MoveAbs { target_pulses, .. } if s.alarm_code == 0 => {
+                    s.position_pulses = target_pulses;
+                    s.in_position = true;
+                    s.moving = false;
+                }
+                ServoCommandKind::Home { .. } if s.alarm_code == 0 => {
+                    s.position_pulses = 0;
+                    s.homed = true;
+                    s.in_position = true;
+                    s.moving = false;
+                }
+                ServoCommandKind::ResetAlarm => {
+                    self.alarm_clear_at = Some(self.t + self.alarm_latency_ms);
+                }
+                _ => {}
+            }
+        }
+        let pos = s.position_pulses;
+        self.inp.set(DI::HomeSwitch, pos == 0);
+        if pos > 20 {
+            let since = *self.open_since.get_or_insert(self.t);
+            self.max_open_seen_ms = self.max_open_seen_ms.max(self.t - since);
+        } else {
+            self.open_since = None;
+        }
+    }
+    fn frame(&mut self, tag: u64, check_ok: bool) {
+        self.inp.tag.seq += 1;
+        self.inp.tag.id = tag;
+        self.inp.tag.words = plc::tag::seed_words(tag);
+        self.inp.tag.check_ok = check_ok;
+    }
+    fn arrive(&mut self, tag: u64) {
+        self.inp.set(DI::AnimalAtEntrance, true);
+        self.step();
+        for _ in 0..2 {
+            self.frame(tag, true);
+            self.run(50);
+        }
+    }
+    fn leave(&mut self) {
+        self.inp.set(DI::AnimalAtEntrance, false);
+        self.run(10);
+    }
+    fn has_alarm(&self, a: Alarm) -> bool {
+        self.p.alarms().contains(&a)
+    }
+}
+
+fn count(s: &St, f: impl Fn(&EventKind) -> bool) -> usize {
+    s.events.iter().filter(|e| f(e)).count()
+}
+
+/// A drive that does not power up in time is a fault with an alarm, not the end of the
+/// program (an `Off` program stops the scan thread and the daemon exits as if shut down).
+#[test]
+fn a_drive_that_does_not_power_up_is_a_fault_and_a_reset_recovers() {
+    let mut s = St::new(|_| {});
+    s.drive_dead = true;
+    s.inp.servo.servo_on = false;
+    s.run(10_100);
+    assert!(!s.p.is_off());
+    assert_eq!(s.p.state().name(), "fault");
+    assert!(s.has_alarm(Alarm::HomingFailed));
+    s.drive_dead = false;
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 1000);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+}
+
+/// After a reset, a drive that does not come back on is found out by the same time-out, and
+/// the feed the emergency stop cut short is kept until the baffle is home, then recorded.
+#[test]
+fn a_drive_that_stays_off_after_a_reset_times_out_and_keeps_the_feed() {
+    // The reference run's time-out shorter than the open time's: the baffle stays open where
+    // the emergency stop halted it, and that would trip the watchdog first.
+    let mut s = St::new(|c| c.servo.homing_timeout_ms = 3000.0);
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.inp.set(DI::EstopOk, false);
+    s.run(10);
+    assert_eq!(s.p.state().name(), "estop");
+    s.inp.set(DI::EstopOk, true);
+    s.drive_dead = true;
+    s.step_cmds(vec![Command::Reset]);
+    s.run(3100);
+    assert!(s.has_alarm(Alarm::HomingFailed), "{:?}", s.p.alarms());
+    assert_eq!(s.p.state().name(), "fault");
+    assert!(s.results.is_empty(), "recorded before the baffle was home");
+    s.drive_dead = false;
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 1000);
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.results[0].outcome, plc::events::FeedOutcome::Aborted);
+}
+
+/// Learning mode: a feed that leaves the load cell at or below its reading before (an animal
+/// eating from the trough, a hopper that let nothing through) teaches nothing; the next feed
+/// is planned as the first was.
+#[test]
+fn learning_ignores_a_measured_mass_of_zero_or_less() {
+    for after_g in [99.5, 100.0] {
+        let mut s = St::new(|c| c.feed.mode = plc::config::DosingMode::Learning).with_scale(100.0);
+        s.run_to("idle", 100);
+        s.arrive(300);
+        s.run_to("settling", 3000);
+        s.inp.scale = Some(ScaleInput {
+            grams: after_g,
+            stable: true,
+        });
+        s.run_to("idle", 5000);
+        s.leave();
+        let rf = s.p.learned().rate_factor.get("A@28.0mm").copied();
+        assert!(rf.is_none_or(|f| f.is_finite()), "rate factor {rf:?}");
+        assert_eq!(
+            count(&s, |e| matches!(e, EventKind::LearnRejected { .. })),
+            1
+        );
+        s.arrive(300);
+        assert_eq!(s.planned.len(), 2);
+        assert!(
+            (s.planned[1] - s.planned[0]).abs() < 1e-9,
+            "holds {:?} after {after_g} g",
+            s.planned
+        );
+        s.run_to("idle", 5000);
+        assert!(!s.has_alarm(Alarm::MaxOpenTime));
+    }
+}
+
+/// A reset outside a fault leads to no reference run, so it does not restart the maximum
+/// open time: a baffle standing open in idle (pushed up, a drive that drifted) trips the
+/// watchdog however often the panel's reset is pressed.
+#[test]
+fn resets_outside_a_fault_do_not_restart_the_open_time_watchdog() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.inp.servo.position_pulses = 1000; // 10 mm open, no command
+    for _ in 0..10 {
+        s.run(699);
+        if s.has_alarm(Alarm::MaxOpenTime) {
+            break;
+        }
+        s.step_cmds(vec![Command::Reset]);
+    }
+    assert!(s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
+    assert!(s.t < 5000.0 + 800.0, "tripped at {} ms", s.t);
+}
+
+/// Gravimetric mode: a hold that waits for a load cell that creeps far below target ends at
+/// its limit, and the limit keeps the whole opening (strokes included) inside the maximum
+/// open time, so the feed is recorded rather than stopped by the watchdog.
+#[test]
+fn a_gravimetric_hold_limit_stays_inside_the_maximum_open_time() {
+    // The lamb's 300 g: a hold of about 360 ms and strokes of 2 × 190 ms to 28 mm, so the
+    // feed fits 1000 ms, but twice the hold (the default hold limit) with the strokes does not.
+    let mut s = St::new(|c| {
+        c.feed.mode = plc::config::DosingMode::Gravimetric;
+        c.safety.max_open_ms = 1000.0;
+    })
+    .with_scale(0.0);
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    let mut g = 0.0;
+    for _ in 0..3000 {
+        g += 0.02;
+        s.inp.scale = Some(ScaleInput {
+            grams: g,
+            stable: false,
+        });
+        s.step();
+        if s.p.state().name() != "holding" {
+            break;
+        }
+    }
+    s.inp.scale = Some(ScaleInput {
+        grams: g,
+        stable: true,
+    });
+    s.run_to("idle", 5000);
+    assert!(!s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
+    assert!(
+        s.max_open_seen_ms <= 1000.0,
+        "open {} ms",
+        s.max_open_seen_ms
+    );
+    assert_eq!(s.results.len(), 1);
+    // The cap acted: the hold ended well before twice its plan.
+    let hold = s.results[0].actual_hold_ms;
+    assert!(
+        hold > s.planned[0] && hold < 2.0 * s.planned[0] - 100.0,
+        "held {hold} ms, planned {:?}",
+        s.planned
+    );
+}
+
+/// A ration whose hold fits the maximum open time but not with the strokes is refused before
+/// the baffle opens, not cut short by the watchdog.
+#[test]
+fn a_ration_whose_opening_with_strokes_exceeds_the_maximum_open_time_is_refused() {
+    let mut probe = St::new(|_| {});
+    probe.run_to("idle", 100);
+    probe.arrive(477);
+    let hold = probe.planned[0];
+    let mut s = St::new(|c| c.safety.max_open_ms = hold + 50.0);
+    s.run_to("idle", 100);
+    s.arrive(477);
+    assert!(s.planned.is_empty(), "planned {:?}", s.planned);
+    assert_eq!(
+        count(&s, |e| matches!(e, EventKind::RationNotFeasible { .. })),
+        1
+    );
+    // With room for the strokes (2 × 200 ms to 30 mm) and the margin it feeds.
+    let mut s = St::new(|c| c.safety.max_open_ms = hold + 600.0);
+    s.run_to("idle", 100);
+    s.arrive(477);
+    assert_eq!(s.planned.len(), 1);
+}
+
+/// A drive whose alarm register reads back clear a few polls after the alarm reset: one
+/// reset recovers.
+#[test]
+fn one_reset_clears_a_drive_alarm_that_reads_back_late() {
+    for latency_ms in [0.0, 30.0, 200.0] {
+        let mut s = St::new(|_| {});
+        s.alarm_latency_ms = latency_ms;
+        s.run_to("idle", 100);
+        s.inp.servo.alarm_code = 21;
+        s.run(10);
+        assert_eq!(s.p.state().name(), "fault");
+        s.step_cmds(vec![Command::Reset]);
+        s.run_to("idle", 3000);
+        assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    }
+}
+
+/// An alarm the reset does not clear is raised again once the reset has had its time.
+#[test]
+fn a_drive_alarm_that_stays_faults_again_after_the_reset() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.inp.servo.alarm_code = 21;
+    s.run(10);
+    s.step_cmds(vec![Command::Reset]);
+    s.alarm_clear_at = None;
+    s.alarm_latency_ms = 1e9;
+    s.run(500);
+    assert!(
+        !s.has_alarm(Alarm::ServoAlarm),
+        "raised inside the reset's time"
+    );
+    s.run(1000);
+    assert!(s.has_alarm(Alarm::ServoAlarm));
+    assert_eq!(s.p.state().name(), "fault");
+}
+
+/// An animal that arrives while the last feed closes or settles is fed once it is idle.
+#[test]
+fn an_arrival_during_settling_is_fed() {
+    let mut s = St::new(|_| {}).with_scale(0.0);
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("settling", 3000);
+    s.inp.set(DI::AnimalAtEntrance, false);
+    s.run(20);
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.inp.scale = Some(ScaleInput {
+        grams: 300.0,
+        stable: true,
+    });
+    s.run_to("idle", 5000);
+    for _ in 0..20 {
+        s.frame(477, true);
+        s.run(100);
+    }
+    assert_eq!(s.planned.len(), 2, "planned {:?}", s.planned);
+}
+
+/// A ledger that never makes the intent durable: the feed is refused with an alarm, and its
+/// result is sent anyway, so an intent written late is closed, not left open.
+#[test]
+fn an_intent_that_is_never_durable_still_gets_its_result() {
+    let mut s = St::new(|_| {});
+    s.ack_intents = false;
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run(2500);
+    assert!(s.has_alarm(Alarm::LedgerFailed));
+    assert_eq!(s.p.state().name(), "idle");
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.results[0].outcome, plc::events::FeedOutcome::Aborted);
+    assert_eq!(s.results[0].actual_hold_ms, 0.0);
+    assert_eq!(s.max_open_seen_ms, 0.0);
+}
+
+fn grav_feed(s: &mut St, late_first_scan: bool) -> f64 {
+    s.inp.scale = Some(ScaleInput {
+        grams: 0.0,
+        stable: true,
+    });
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.step();
+    s.frame(477, true);
+    s.run(50);
+    s.frame(477, true);
+    s.run_to("holding", 3000);
+    let t0 = s.t;
+    let n0 = s.results.len();
+    if late_first_scan {
+        s.dt = 2.0;
+        s.step();
+        s.dt = 1.0;
+    }
+    while s.results.len() == n0 && s.t - t0 < 10_000.0 {
+        let t = s.t - t0;
+        let holding = s.p.state().name() == "holding";
+        let g = if holding {
+            5.0 + 0.6 * t
+        } else {
+            s.inp.scale.unwrap().grams
+        };
+        s.inp.scale = Some(ScaleInput {
+            grams: g,
+            stable: !holding,
+        });
+        s.step();
+    }
+    s.leave();
+    s.run(100);
+    s.results.last().unwrap().actual_hold_ms
+}
+
+/// Gravimetric: a late first scan of the hold that starts a profile's template (one late
+/// scan, or a scan period of 2 ms) leaves no hole in it; the later feeds close as they do
+/// without the late scan.
+#[test]
+fn a_late_first_scan_does_not_spoil_the_gravimetric_template() {
+    let mut s = St::new(|c| c.feed.mode = plc::config::DosingMode::Gravimetric).with_scale(0.0);
+    s.run_to("idle", 100);
+    grav_feed(&mut s, true);
+    let tpl = s.p.learned().templates.get("C@30.0mm").cloned().unwrap();
+    assert!(tpl.iter().all(|m| m.is_finite()), "{:?}", &tpl[..4]);
+    let h2 = grav_feed(&mut s, false);
+    let mut c = St::new(|c| c.feed.mode = plc::config::DosingMode::Gravimetric).with_scale(0.0);
+    c.run_to("idle", 100);
+    grav_feed(&mut c, false);
+    let k2 = grav_feed(&mut c, false);
+    // The same load-cell curve: the second feed's hold differs by the first's scan at most.
+    assert!((h2 - k2).abs() <= 0.05 * k2, "holds {h2} against {k2} ms");
+}
+
+/// A jog that was held (or a panel's jog still being renewed) when the selector left
+/// automatic does not move the baffle: maintenance needs both jogs released first.
+#[test]
+fn a_jog_held_from_before_maintenance_does_not_move_the_baffle() {
+    // The panel's jog, renewed every 100 ms from automatic into maintenance.
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    for i in 0..20 {
+        if i == 5 {
+            s.inp.set(DI::AutoMode, false);
+        }
+        s.step_cmds(vec![Command::JogUp { on: true }]);
+        s.run(99);
+    }
+    assert_eq!(s.p.state().name(), "manual");
+    assert_eq!(s.inp.servo.position_pulses, 0, "jogged on an old press");
+    // Released, then pressed again in maintenance: it jogs.
+    s.step_cmds(vec![Command::JogUp { on: false }]);
+    s.run(10);
+    s.step_cmds(vec![Command::JogUp { on: true }]);
+    s.run(10);
+    assert!(s.inp.servo.position_pulses > 0);
+    // The same with the panel's hard-wired jog input held across the switch.
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.inp.set(DI::JogUp, true);
+    s.run(10);
+    s.inp.set(DI::AutoMode, false);
+    s.run(100);
+    assert_eq!(s.p.state().name(), "manual");
+    assert_eq!(
+        s.inp.servo.position_pulses, 0,
+        "jogged on a press held from automatic"
+    );
+    s.inp.set(DI::JogUp, false);
+    s.run(10);
+    s.inp.set(DI::JogUp, true);
+    s.run(10);
+    assert!(
+        s.inp.servo.position_pulses > 0,
+        "a fresh press after release jogs"
+    );
+}
+
+/// Until the I/O module has been read once, the e-stop and the limits are unknown: the drive
+/// is not enabled and the reference run does not start; the lost module faults as usual.
+#[test]
+fn nothing_moves_before_the_io_module_has_been_read() {
+    let mut s = St::new(|_| {});
+    s.inp.links.dio = false;
+    s.run(1000);
+    assert!(
+        !s.out.get(plc::image::DigitalOutput::ServoEnable),
+        "drive enabled blind"
+    );
+    assert!(!s.inp.servo.homed, "homed blind");
+    assert!(s.has_alarm(Alarm::DioLost));
+    s.inp.links.dio = true;
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 1000);
+    assert!(s.inp.servo.homed);
+}
