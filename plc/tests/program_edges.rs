@@ -80,6 +80,12 @@ struct St {
     drive_dead: bool,
     /// The ledger acknowledges intents (else they are never durable).
     ack_intents: bool,
+    /// Every intent made, and those acknowledged durable.
+    intents: Vec<u64>,
+    acked: std::collections::BTreeSet<u64>,
+    /// Check the invariants after every scan (`St::check`), keeping the first violation.
+    checking: bool,
+    violation: Option<String>,
     max_open_seen_ms: f64,
     open_since: Option<f64>,
     dt: f64,
@@ -112,6 +118,10 @@ impl St {
             alarm_latency_ms: 0.0,
             drive_dead: false,
             ack_intents: true,
+            intents: vec![],
+            acked: Default::default(),
+            checking: false,
+            violation: None,
             max_open_seen_ms: 0.0,
             open_since: None,
             dt: 1.0,
@@ -145,7 +155,9 @@ impl St {
             match r {
                 LedgerRequest::Intent(i) => {
                     self.planned.push(i.hold_ms);
+                    self.intents.push(i.feed_id);
                     if self.ack_intents {
+                        self.acked.insert(i.feed_id);
                         self.pending_acks
                             .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
                     }
@@ -155,6 +167,12 @@ impl St {
             }
         }
         self.events.extend(io.events.into_iter().map(|e| e.kind));
+        if self.checking && self.violation.is_none() {
+            let estop = self.inp.links.dio && !self.inp.get(DI::EstopOk);
+            if let Err(e) = self.check(estop) {
+                self.violation = Some(format!("at {} ms: {e}", self.t));
+            }
+        }
         self.drive();
     }
     fn step(&mut self) {
@@ -604,4 +622,207 @@ fn nothing_moves_before_the_io_module_has_been_read() {
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 1000);
     assert!(s.inp.servo.homed);
+}
+
+/// One disturbance of the station's world, between stretches of ordinary scans.
+#[derive(Debug, Clone)]
+enum Poke {
+    /// Toggle a digital input.
+    Flip(usize),
+    /// Toggle a link (reader, servo, dio, scale).
+    Link(u8),
+    AlarmCode(u16),
+    DriveDead(bool),
+    Position(i32),
+    Homed(bool),
+    Tag(u64, bool),
+    Scale(f64),
+    Command(u8),
+    /// The next scans' period, ms.
+    Period(u8),
+    /// The ledger stops (or starts again) acknowledging intents.
+    Ledger(bool),
+    /// A failure ack out of the blue.
+    FailAck(Option<u64>),
+    /// An animal arrives and its tag is read twice.
+    Arrive(u64),
+    /// The animal leaves.
+    Leave,
+}
+
+fn poke() -> impl proptest::strategy::Strategy<Value = Poke> {
+    use proptest::prelude::*;
+    let disturbance = prop_oneof![
+        (0u8..4).prop_map(Poke::Link),
+        prop_oneof![Just(0u16), any::<u16>()].prop_map(Poke::AlarmCode),
+        any::<bool>().prop_map(Poke::DriveDead),
+        prop_oneof![Just(0), -5000i32..10_000, any::<i32>()].prop_map(Poke::Position),
+        any::<bool>().prop_map(Poke::Homed),
+        (
+            prop_oneof![Just(300u64), Just(477), any::<u64>()],
+            any::<bool>()
+        )
+            .prop_map(|(t, ok)| Poke::Tag(t, ok)),
+        prop_oneof![
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(-1e12),
+            -10.0..2000.0f64,
+            any::<f64>()
+        ]
+        .prop_map(Poke::Scale),
+        (0u8..8).prop_map(Poke::Command),
+        (0u8..6).prop_map(Poke::Period),
+        any::<bool>().prop_map(Poke::Ledger),
+        prop_oneof![Just(None), (0u64..5).prop_map(Some)].prop_map(Poke::FailAck),
+        (0..DI::ALL.len()).prop_map(Poke::Flip),
+    ];
+    prop_oneof![
+        4 => prop_oneof![Just(300u64), Just(477)].prop_map(Poke::Arrive),
+        2 => Just(Poke::Leave),
+        2 => Just(Poke::Command(0)),
+        6 => disturbance,
+    ]
+}
+
+impl St {
+    fn apply(&mut self, p: &Poke) -> Vec<Command> {
+        match *p {
+            Poke::Flip(i) => {
+                let d = DI::ALL[i];
+                let v = self.inp.get(d);
+                self.inp.set(d, !v);
+            }
+            Poke::Link(0) => self.inp.links.reader ^= true,
+            Poke::Link(1) => self.inp.links.servo ^= true,
+            Poke::Link(2) => self.inp.links.dio ^= true,
+            Poke::Link(_) => self.inp.links.scale ^= true,
+            Poke::AlarmCode(c) => self.inp.servo.alarm_code = c,
+            Poke::DriveDead(d) => self.drive_dead = d,
+            Poke::Position(p) => self.inp.servo.position_pulses = p,
+            Poke::Homed(h) => self.inp.servo.homed = h,
+            Poke::Tag(t, ok) => {
+                self.inp.tag.seq = self.inp.tag.seq.wrapping_add(1);
+                self.inp.tag.id = t;
+                self.inp.tag.words = plc::tag::seed_words(t);
+                self.inp.tag.check_ok = ok;
+            }
+            Poke::Scale(g) => {
+                self.inp.scale = Some(ScaleInput {
+                    grams: g,
+                    stable: g.is_finite(),
+                })
+            }
+            Poke::Command(c) => {
+                return vec![match c {
+                    0 => Command::Reset,
+                    1 => Command::JogUp { on: true },
+                    2 => Command::JogUp { on: false },
+                    3 => Command::JogDown { on: true },
+                    4 => Command::JogDown { on: false },
+                    5 => Command::Inhibit { on: true },
+                    _ => Command::Inhibit { on: false },
+                }];
+            }
+            Poke::Period(ms) => self.dt = f64::from(ms),
+            Poke::Ledger(on) => self.ack_intents = on,
+            Poke::FailAck(id) => self.pending_acks.push(LedgerAck::Failed {
+                feed_id: id,
+                reason: "disturbed".into(),
+            }),
+            Poke::Arrive(tag) => {
+                self.inp.set(DI::AnimalAtEntrance, false);
+                self.step();
+                self.arrive(tag);
+            }
+            Poke::Leave => self.leave(),
+        }
+        vec![]
+    }
+
+    /// What must hold after every scan, whatever the world did.
+    fn check(&self, estop_seen: bool) -> Result<(), String> {
+        let state = self.p.state().name();
+        if let ServoCommandKind::MoveAbs { target_pulses, .. } = self.out.servo.kind
+            && !(0..=3800).contains(&target_pulses)
+        {
+            return Err(format!(
+                "move to {target_pulses} pulses, outside the travel"
+            ));
+        }
+        if matches!(state, "opening" | "holding") {
+            let id = self.p.current_feed().map(|f| f.intent.feed_id);
+            if !id.is_some_and(|id| self.acked.contains(&id)) {
+                return Err(format!("{state} without a durable intent ({id:?})"));
+            }
+        }
+        if state == "off" {
+            return Err("off without a shutdown".into());
+        }
+        if estop_seen && state != "estop" {
+            return Err(format!("e-stop read, state {state}"));
+        }
+        if state == "estop" && self.out.get(plc::image::DigitalOutput::ServoEnable) {
+            return Err(format!("drive enabled in {state}"));
+        }
+        if let Some(h) = self.planned.iter().find(|h| !(h.is_finite() && **h >= 0.0)) {
+            return Err(format!("planned hold {h}"));
+        }
+        Ok(())
+    }
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(128))]
+    /// Whatever the inputs, links, drive, tags, load cell, commands and ledger do: the scan
+    /// does not panic, moves stay inside the travel, nothing opens without a durable intent,
+    /// an e-stop read is an e-stop at once, no hold is planned that is not a time; and once
+    /// the world is healthy again a shutdown ends the program with every feed recorded.
+    #[test]
+    fn no_disturbance_breaks_the_program_s_invariants(
+        pokes in proptest::collection::vec((0u16..400, poke()), 0..80)
+    ) {
+        let mut s = St::new(|c| c.feed.mode = plc::config::DosingMode::Learning).with_scale(0.0);
+        s.checking = true;
+        for (gap, p) in &pokes {
+            let cmds = s.apply(p);
+            s.step_cmds(cmds);
+            s.run(u32::from(*gap));
+            proptest::prop_assert!(s.violation.is_none(), "{:?} (last poke {p:?})", s.violation);
+        }
+        // The stop below is the only way to `off`.
+        s.checking = false;
+        // A healthy world, a reset if it is needed, and a stop.
+        s.dt = 1.0;
+        s.drive_dead = false;
+        s.ack_intents = true;
+        s.inp.links.reader = true;
+        s.inp.links.servo = true;
+        s.inp.links.dio = true;
+        s.inp.servo.alarm_code = 0;
+        for d in [DI::UpperLimit, DI::ResetButton, DI::JogUp, DI::JogDown] {
+            s.inp.set(d, false);
+        }
+        s.inp.set(DI::EstopOk, true);
+        s.inp.scale = Some(ScaleInput { grams: 0.0, stable: true });
+        s.run(1500);
+        s.step_cmds(vec![Command::Reset]);
+        s.run(100);
+        s.step_cmds(vec![Command::Shutdown]);
+        for _ in 0..30_000 {
+            if s.p.is_off() {
+                break;
+            }
+            s.step();
+        }
+        proptest::prop_assert!(s.p.is_off(), "not off after the stop: {}", s.p.state().name());
+        if std::env::var("FUZZ_STATS").is_ok() {
+            eprintln!("intents {} results {} events {}", s.intents.len(), s.results.len(), s.events.len());
+        }
+        let recorded: std::collections::BTreeSet<u64> =
+            s.results.iter().map(|r| r.feed_id).collect();
+        for id in &s.intents {
+            proptest::prop_assert!(recorded.contains(id), "feed {id} has no result");
+        }
+    }
 }
