@@ -102,6 +102,15 @@ impl Station {
         }
     }
 
+    /// Sends signal `sig` (`STOP`, `CONT`, ...) to the station's process.
+    fn signal(&self, sig: &str) {
+        let st = Command::new("kill")
+            .args([&format!("-{sig}"), &self.child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(st.success(), "kill -{sig}");
+    }
+
     /// SIGTERM, then the exit status and what it printed.
     fn stop(mut self) -> (bool, String) {
         let st = Command::new("kill")
@@ -668,6 +677,66 @@ async fn lost_and_restarted_station() {
     assert!(!events.contains("state: off"), "{events}");
     c.close().await.unwrap();
     drop(second);
+}
+
+#[test]
+fn the_page_shows_a_station_that_stops_answering_and_polls_on() {
+    one_at_a_time(stalled_station());
+}
+
+/// Whether the page marks what it shows as stale, whether the state banner is greyed
+/// (drawn less than opaque), and the "as of" note beside the link.
+async fn stale_shown(c: &Client) -> (bool, bool, String) {
+    let v = c
+        .execute(
+            "return [document.body.classList.contains('stale'), \
+                     getComputedStyle(document.getElementById('state')).opacity < 1, \
+                     (document.getElementById('updated') || {}).textContent || ''];",
+            vec![],
+        )
+        .await
+        .unwrap();
+    serde_json::from_value(v).unwrap()
+}
+
+async fn stalled_station() {
+    // The real daemon stopped with SIGSTOP: the kernel still accepts the page's connections
+    // and takes its requests, but nothing answers (a hung process or host). Without the
+    // page's deadlines its poll waited for good and it went on showing "connected".
+    let st = Station::start(&[], tempfile::tempdir().unwrap());
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", st.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    wait_text(&c, "intake", 10.0, |t| t.contains("ram-477 (477)")).await;
+    assert_eq!(stale_shown(&c).await, (false, false, String::new()));
+    st.signal("STOP");
+    let stopped = Instant::now();
+    // The status poll's deadline is 750 ms: within a few seconds it says so.
+    wait_text(&c, "link", 3.0, |t| t == "no connection to the station").await;
+    let lost_after = stopped.elapsed();
+    // What it shows is the last answer's, greyed, with when that was.
+    let (stale, grey, note) = stale_shown(&c).await;
+    assert!(
+        stale && grey && note.starts_with("shown as of "),
+        "{stale} {grey} {note:?}"
+    );
+    assert!(text(&c, "baffle").await.ends_with(" mm"));
+    // The intake poll (every 5 s, 5 s deadline) marks its table too.
+    wait_text(&c, "intake-msg", 12.0, |t| t.contains("not updated since")).await;
+    let intake_after = stopped.elapsed();
+    // The polls went on: the station answering again is followed at once.
+    st.signal("CONT");
+    let resumed = Instant::now();
+    wait_text(&c, "link", 5.0, |t| t == "connected").await;
+    let back_after = resumed.elapsed();
+    assert_eq!(stale_shown(&c).await, (false, false, String::new()));
+    wait_text(&c, "intake-msg", 12.0, |t| t.is_empty()).await;
+    eprintln!(
+        "stopped: no connection shown after {lost_after:?}, intake stale after \
+         {intake_after:?}; continued: connected after {back_after:?}"
+    );
+    c.close().await.unwrap();
+    drop(st);
 }
 
 #[test]

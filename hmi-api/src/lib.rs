@@ -22,18 +22,20 @@
 //!   held. `shutdown` is refused (403): the service manager stops the controller.
 //!
 //! **Access token.** With [`Hmi::token`] set, a command needs the header
-//! `Authorization: Bearer TOKEN` (401 otherwise, nothing queued); the reads stay open, so a
-//! display elsewhere on the station's network can watch without being able to act. The
-//! page takes the token from its address once (`http://HOST:PORT/#token=TOKEN`, the form
-//! a kiosk browser is started with), keeps it in the browser's local storage and removes
-//! it from the address bar. The comparison takes the same time wherever the tokens differ.
+//! `Authorization: Bearer TOKEN` (401 otherwise, nothing queued), checked from the headers
+//! before a byte of the body is read (a half-sent body without it is refused at once); the
+//! reads stay open, so a display elsewhere on the station's network can watch without
+//! being able to act. The page takes the token from its address once
+//! (`http://HOST:PORT/#token=TOKEN`, the form a kiosk browser is started with), keeps it in
+//! the browser's local storage and removes it from the address bar. The comparison takes
+//! the same time wherever the tokens differ.
 //!
 //! Bad requests get a 4xx answer whose `error` says what was wrong and where.
 //! [`serve`] takes its shutdown future like mini-redis's `run`; tests bind port 0.
 
 use axum::Json;
 use axum::extract::rejection::{JsonRejection, QueryRejection};
-use axum::extract::{Query, State};
+use axum::extract::{FromRequest, Query, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -334,15 +336,20 @@ fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
     ))
 }
 
+/// `POST /api/command`. The request is taken whole, unread, so the token is checked from
+/// its headers before a byte of the body is read: a client without the token gets its 401
+/// at once and cannot hold the server with a half-sent body (a `Json` extractor would
+/// buffer and parse the body, up to the 2 MB limit, before the handler ran). Only then is
+/// the body read and parsed, by the same `Json` extractor and with its messages.
 async fn command(
     State(hmi): State<Arc<Hmi>>,
-    headers: HeaderMap,
-    body: Result<Json<Command>, JsonRejection>,
+    request: Request,
 ) -> Result<(StatusCode, Json<Accepted>), ApiError> {
-    if let Err(e) = authorise(&hmi, &headers) {
+    if let Err(e) = authorise(&hmi, request.headers()) {
         tracing::warn!(error = %e.1, "hmi command refused");
         return Err(e);
     }
+    let body: Result<Json<Command>, JsonRejection> = Json::from_request(request, &()).await;
     let Json(c) = body.map_err(|e| {
         let code = match e {
             JsonRejection::MissingJsonContentType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,

@@ -371,3 +371,59 @@ fn a_panel_with_a_token_queues_only_commands_that_carry_it() {
     assert_eq!(s.get("/api/events").0, 200);
     assert_eq!(s.get("/").0, 200);
 }
+
+/// Sends `head` (request line and headers, with a `Content-Length` longer than `body`) and
+/// `body`, never the rest; the answer's first bytes, how long they took, and whether the
+/// server then closed the connection (within 2 s).
+fn half_sent(addr: SocketAddr, head: &str, body: &str) -> (String, Duration, bool) {
+    use std::io::{Read, Write};
+    let mut c = std::net::TcpStream::connect(addr).unwrap();
+    c.set_read_timeout(Some(Duration::from_secs(3))).unwrap();
+    c.write_all(head.as_bytes()).unwrap();
+    c.write_all(body.as_bytes()).unwrap();
+    let t0 = std::time::Instant::now();
+    let mut buf = [0u8; 4096];
+    let n = c.read(&mut buf).unwrap_or(0);
+    let took = t0.elapsed();
+    let answer = String::from_utf8_lossy(&buf[..n]).to_string();
+    c.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+    let mut rest = Vec::new();
+    let closed = c.read_to_end(&mut rest).is_ok();
+    (answer, took, closed)
+}
+
+#[test]
+fn a_command_without_the_token_is_refused_before_its_body_arrives() {
+    // A client without the token that sends the headers and part of a long body: the
+    // refusal comes at once, not after the body (the extractor used to wait for all of
+    // it, up to 2 MB, before the handler checked the token).
+    const TOKEN: &str = "0123456789abcdef0123";
+    let s = Server::with(None, Some(TOKEN));
+    let head = "POST /api/command HTTP/1.1\r\nHost: panel\r\n\
+                Content-Type: application/json\r\nContent-Length: 100000\r\n\r\n";
+    let (answer, took, closed) = half_sent(s.addr, head, r#"{"command": "res"#);
+    assert!(answer.starts_with("HTTP/1.1 401"), "{took:?}: {answer:?}");
+    assert!(answer.contains("access token"), "{answer}");
+    assert!(took < Duration::from_secs(1), "401 after {took:?}");
+    // Nor does the connection stay open waiting for the rest.
+    assert!(
+        closed,
+        "the connection stayed open for the rest of the body"
+    );
+    assert_eq!(s.queued(), None);
+    // With the token the same half-sent command waits for its body (no answer yet), and
+    // the whole one is queued.
+    let with = head.replace(
+        "\r\n\r\n",
+        &format!("\r\nAuthorization: Bearer {TOKEN}\r\n\r\n"),
+    );
+    let (answer, took, _) = half_sent(s.addr, &with, r#"{"command": "res"#);
+    assert!(
+        answer.is_empty() && took >= Duration::from_secs(2),
+        "{took:?}: {answer:?}"
+    );
+    let ((code, body), _) =
+        s.post_with(r#"{"command": "reset"}"#, Some(&format!("Bearer {TOKEN}")));
+    assert_eq!(code, 202, "{body}");
+    assert_eq!(s.queued(), Some(Command::Reset));
+}

@@ -90,11 +90,12 @@ pub fn accuracy(rows: &[FeedRow], by: GroupBy) -> AccuracyReport {
         }
         let key = match by {
             GroupBy::Tag => (r.tag, format!("tag {}", r.tag)),
-            // Targets to the milligram, so 300.0 and 300.0004 group together.
-            GroupBy::Target => (
-                (r.target_g * 1000.0).round() as u64,
-                format!("{} g", r.target_g),
-            ),
+            // Targets to the milligram, so 300.0 and 300.0004 group together; the label is
+            // that rounded target (the key and what is shown must agree).
+            GroupBy::Target => {
+                let mg = (r.target_g * 1000.0).round() as u64;
+                (mg, format!("{} g", mg as f64 / 1000.0))
+            }
         };
         buckets.entry(key).or_default().push(r);
     }

@@ -20,7 +20,7 @@ use crate::drymatter;
 use crate::store::RosterEntry;
 use jiff::Timestamp;
 use jiff::civil::{Date, Time};
-use jiff::tz::TimeZone;
+use jiff::tz::{AmbiguousOffset, TimeZone};
 use plc::rations::MealDecision;
 
 /// A meal window, resolved.
@@ -70,13 +70,26 @@ fn to_ts(ms: i64) -> Timestamp {
     })
 }
 
-/// Epoch ms of local `date` at `time` in `tz` (gap → after it, fold → first).
+/// Epoch ms of local `date` at `time` in `tz`. A local time in a spring-forward gap is the
+/// instant the gap ends (02:30 on a 02:00 → 03:00 day is 03:00, not jiff's compatible
+/// 03:30 nor its earlier 01:30); a repeated one (fold) is its first instant.
 pub fn local_ms(tz: &TimeZone, date: Date, time: Time) -> i64 {
-    match date.to_datetime(time).to_zoned_datetime(tz.clone()) {
-        Ok(z) => z.timestamp().as_millisecond(),
+    let dt = date.to_datetime(time);
+    let amb = tz.to_ambiguous_timestamp(dt);
+    let ts = match amb.offset() {
+        // `earlier` in a gap is before the transition (the local time read with the offset
+        // after it); the first transition following it is the gap's end.
+        AmbiguousOffset::Gap { .. } => amb
+            .earlier()
+            .ok()
+            .and_then(|e| tz.following(e).next().map(|t| t.timestamp())),
+        AmbiguousOffset::Fold { .. } => amb.earlier().ok(),
+        AmbiguousOffset::Unambiguous { .. } => amb.compatible().ok(),
+    };
+    match ts {
+        Some(t) => t.as_millisecond(),
         // Only at the ends of jiff's range: fall back to UTC.
-        Err(_) => date
-            .to_datetime(time)
+        None => dt
             .to_zoned_datetime(TimeZone::UTC)
             .map(|z| z.timestamp().as_millisecond())
             .unwrap_or(0),
@@ -169,12 +182,13 @@ impl Rules {
     }
 }
 
+/// Grams of the intakes in `[from_ms, to_ms)`: 0.0, not the -0.0 an f64 `sum` of nothing
+/// gives (an animal without feeds would show `-0.0 g` and `"fed_g": -0.0`).
 fn sum_in(intakes: &[Intake], from_ms: i64, to_ms: i64) -> f64 {
     intakes
         .iter()
         .filter(|i| (from_ms..to_ms).contains(&i.wall_ms))
-        .map(|i| i.grams)
-        .sum()
+        .fold(0.0, |s, i| s + i.grams)
 }
 
 /// Where an animal stands at `wall_ms`: allowance, carry-over and intake of the day.

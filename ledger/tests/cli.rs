@@ -147,6 +147,80 @@ fn accuracy_report_uses_completed_measured_feeds() {
 }
 
 #[test]
+fn accuracy_by_target_groups_fractional_targets_by_the_rounded_target_it_shows() {
+    // The policy hands out fractional targets: 300.0004 g is the 300 g group, not a third
+    // one (the reviewer's ledger e7/d: F(2, 3) with the unrounded target as the label).
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let cfg = config();
+    let mut s = SqliteStore::open(&p).unwrap();
+    s.save_config(&cfg).unwrap();
+    s.seed_roster(&cfg.animals, 0).unwrap();
+    let feeds = [
+        (1, 300, 300.0, 301.0),
+        (2, 300, 300.0, 302.5),
+        (3, 300, 300.0004, 299.0),
+        (4, 300, 300.0004, 303.0),
+        (5, 236, 450.0, 451.0),
+        (6, 236, 450.0, 455.0),
+    ];
+    let t = at("2026-03-10T07:00");
+    for (id, tag, target, m) in feeds {
+        let w = t + id as i64 * 60_000;
+        s.record_intent(&intent(id, tag, target, w)).unwrap();
+        s.record_result(&result(id, target, Some(m), w + 1500))
+            .unwrap();
+    }
+    drop(s);
+    let v: serde_json::Value =
+        serde_json::from_str(&run(&p, &["accuracy", "--by", "target", "--json"]).unwrap()).unwrap();
+    let labels: Vec<&str> = v["groups"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["label"].as_str().unwrap())
+        .collect();
+    assert_eq!(labels, ["300 g", "450 g"], "{v}");
+    assert_eq!(v["groups"][0]["mass_g"]["n"], 4);
+    assert_eq!(v["anova"]["df_between"], 1.0, "{}", v["anova"]);
+    assert_eq!(v["anova"]["df_within"], 4.0, "{}", v["anova"]);
+    let text = run(&p, &["accuracy", "--by", "target"]).unwrap();
+    assert!(
+        text.contains("F(1, 4)") && !text.contains("300.0004"),
+        "{text}"
+    );
+}
+
+#[test]
+fn an_animal_without_feeds_has_zero_intake_not_minus_zero() {
+    // Lamb 300 has no feeds in this ledger: a sum of nothing.
+    let (_d, p) = ledger();
+    let args = ["intake", "--from", "2026-03-10", "--to", "2026-03-10"];
+    let text = run(&p, &args).unwrap();
+    let lamb = text.lines().find(|l| l.starts_with("300 ")).unwrap();
+    assert!(!lamb.contains("-0.0"), "{lamb}");
+    assert!(
+        lamb.contains(" 0.0 g of") && lamb.contains(" 0.0 %"),
+        "{lamb}"
+    );
+    let json = run(&p, &[&args[..], &["--json"]].concat()).unwrap();
+    assert!(!json.contains("-0.0"), "{json}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let row = v
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|r| r["tag"] == 300)
+        .unwrap();
+    for k in ["fed_g", "pct_of_allowance"] {
+        let x = row[k].as_f64().unwrap();
+        assert!(x == 0.0 && x.is_sign_positive(), "{k}: {row}");
+    }
+    let csv = run(&p, &[&args[..], &["--csv"]].concat()).unwrap();
+    assert!(!csv.contains(",-0"), "{csv}");
+}
+
+#[test]
 fn accuracy_report_recomputes_the_papers_table() {
     let csv = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures/feeding_accuracy.csv");
     let text = run(

@@ -260,6 +260,49 @@ fn feeding_days_are_23_and_25_hours_long_across_dst_changes() {
 }
 
 #[test]
+fn a_reset_in_the_spring_forward_gap_starts_the_day_at_the_end_of_the_gap() {
+    // New York springs forward on 2027-03-14: 02:00 EST → 03:00 EDT. A 02:30 reset does
+    // not exist that day; the day starts at the instant after the gap, 03:00 EDT (jiff's
+    // compatible choice would be 03:30, leaving a 03:10 feed on the day before).
+    let mut cfg = config();
+    cfg.time_zone = "America/New_York".into();
+    cfg.day_reset_local = "02:30".into();
+    assert_eq!(cfg.validate(), Vec::<String>::new());
+    let r = cfg.rules().unwrap();
+    let ny = |local: &str| at_tz("America/New_York", local);
+    let d14: jiff::civil::Date = "2027-03-14".parse().unwrap();
+    assert_eq!(r.day_start_ms(d14), ny("2027-03-14T03:00"));
+    assert_eq!(r.feeding_day(ny("2027-03-14T03:10")), d14);
+    assert_eq!(
+        r.feeding_day(ny("2027-03-14T01:59")),
+        d14.yesterday().unwrap()
+    );
+    // The days either side: 02:30 EST → 03:00 EDT and 03:00 EDT → 02:30 EDT, 23.5 h each.
+    let h = |d: jiff::civil::Date| (r.day_end_ms(d) - r.day_start_ms(d)) as f64 / 3_600_000.0;
+    assert_eq!(h(d14.yesterday().unwrap()), 23.5);
+    assert_eq!(h(d14), 23.5);
+    // A feed at 03:10 counts on the 14th.
+    let ewe = ewe(&cfg);
+    let fed = [Intake {
+        wall_ms: ny("2027-03-14T03:10"),
+        grams: 300.0,
+    }];
+    let st = day_status(&r, &ewe, &fed, ny("2027-03-14T12:00"));
+    assert_eq!((st.day, st.fed_g), (d14, 300.0));
+    let st = day_status(&r, &ewe, &fed, ny("2027-03-13T12:00"));
+    assert_eq!(st.fed_g, 0.0);
+    // A repeated local time is taken at its first instant: 01:30 on 2027-11-07 is EDT (-4).
+    assert_eq!(
+        ledger::rules::local_ms(
+            &r.tz,
+            "2027-11-07".parse().unwrap(),
+            "01:30".parse().unwrap()
+        ),
+        at_tz("UTC", "2027-11-07T05:30")
+    );
+}
+
+#[test]
 fn policy_refuses_unknown_tags_and_counts_what_it_is_told() {
     let cfg = config();
     let r = cfg.rules().unwrap();

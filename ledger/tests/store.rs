@@ -230,7 +230,7 @@ fn writer_thread_over_sqlite_acks_durable_intents() {
     let dir = tempfile::tempdir().unwrap();
     let p = db(&dir);
     let s = SqliteStore::open(&p).unwrap();
-    let (port, writer) = LedgerWriter::spawn(Box::new(s), 16);
+    let (mut port, writer) = LedgerWriter::spawn(Box::new(s), 16);
     let t = at("2026-03-10T07:00");
     port.submit(LedgerRequest::Intent(intent(1, 236, 300.0, t)));
     assert_eq!(next_ack(&port), LedgerAck::IntentDurable { feed_id: 1 });
@@ -283,7 +283,7 @@ fn a_corrupt_file_is_a_clear_error_and_the_writer_acks_failed() {
     assert!(matches!(e, LedgerError::Corrupt { .. }), "{e:?}");
 
     // What the daemon does with it: an unavailable store, whose writes fail with the reason.
-    let (port, writer) = LedgerWriter::spawn(
+    let (mut port, writer) = LedgerWriter::spawn(
         Box::new(UnavailableStore {
             reason: e.to_string(),
         }),
@@ -351,7 +351,7 @@ impl Drop for Tmpfs {
 /// Fills the ledger through the writer until it fails; returns the ids acked durable and
 /// the failure reason.
 fn fill_until_failure(store: SqliteStore) -> (Vec<u64>, String) {
-    let (port, writer) = LedgerWriter::spawn(Box::new(store), 4);
+    let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
     let mut durable = Vec::new();
     let mut reason = None;
     for id in 1..=100_000u64 {
