@@ -57,6 +57,9 @@ fn default_shutdown_ms() -> f64 {
     5000.0
 }
 
+/// The accepted `station.shutdown_timeout_ms` (see the check in [`parse`]).
+pub const SHUTDOWN_TIMEOUT_MS: std::ops::RangeInclusive<f64> = 500.0..=600_000.0;
+
 /// The `[hmi]` section: the touch panel's HTTP endpoint (hmi-api).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -324,6 +327,22 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             format!("must be within 0.1..=100 ms, got {}", s.scan_period_ms),
         ));
     }
+    // The orderly stop waits this long for the program to close the baffle. Below half a
+    // second not even a close from full travel with its confirmation fits (0 would leave
+    // the baffle where it is); beyond ten minutes a stop that cannot finish (a drive that
+    // does not answer) holds the station, and systemd's TimeoutStopSec must exceed it
+    // anyway. NaN, infinities and negatives are refused (`Duration` cannot hold them).
+    if !(SHUTDOWN_TIMEOUT_MS.contains(&s.shutdown_timeout_ms)) {
+        issues.push(ConfigIssue::at(
+            "station.shutdown_timeout_ms",
+            format!(
+                "must be within {}..={} ms, got {}",
+                SHUTDOWN_TIMEOUT_MS.start(),
+                SHUTDOWN_TIMEOUT_MS.end(),
+                s.shutdown_timeout_ms
+            ),
+        ));
+    }
     if s.state_dir.trim().is_empty() {
         issues.push(ConfigIssue::at("station.state_dir", "must not be empty"));
     }
@@ -555,6 +574,35 @@ mod tests {
                 action: plant::ScriptAction::AutoMode { on: false }
             }]
         );
+    }
+
+    #[test]
+    fn shutdown_timeout_is_bounded_and_finite() {
+        for bad in ["-1.0", "nan", "0.0", "inf", "499.0", "600001.0"] {
+            let text = SIM_TOML.replace(
+                "shutdown_timeout_ms = 5000.0",
+                &format!("shutdown_timeout_ms = {bad}"),
+            );
+            assert_ne!(text, SIM_TOML);
+            let e = parse(&text, "st.toml", None).unwrap_err();
+            let line = text
+                .lines()
+                .position(|l| l.starts_with("shutdown_timeout_ms"))
+                .unwrap()
+                + 1;
+            assert_eq!(e.problems.len(), 1, "{bad}: {e}");
+            let want = format!(
+                "st.toml:{line}:23: station.shutdown_timeout_ms: must be within 500..=600000 ms"
+            );
+            assert!(e.to_string().starts_with(&want), "{bad}: {e}");
+        }
+        for ok in ["500.0", "600000.0", "1500.0"] {
+            let text = SIM_TOML.replace(
+                "shutdown_timeout_ms = 5000.0",
+                &format!("shutdown_timeout_ms = {ok}"),
+            );
+            parse(&text, "st.toml", None).unwrap_or_else(|e| panic!("{ok}: {e}"));
+        }
     }
 
     #[test]

@@ -1,6 +1,8 @@
 //! The real-time station: the scan thread, the simulated plant (or field bus) on its own
 //! thread, the ledger writer, the event log, the touch panel's HTTP endpoint, and an orderly
-//! shutdown that finishes or aborts the feed and closes the baffle before exiting.
+//! shutdown that finishes or aborts the feed and closes the baffle before exiting. A field
+//! bus task that ends before it is told to takes every link down in the image the program
+//! reads, and the station stops with an error (for the service manager to restart it).
 
 use crate::Error;
 use crate::config::{IoKind, LedgerKind, Loaded};
@@ -20,6 +22,51 @@ use std::time::{Duration, Instant};
 enum Io {
     Plant(std::thread::JoinHandle<f64>),
     Bus(tokio::task::JoinHandle<Result<(), fieldbus::error::BusError>>),
+}
+
+/// What the bus masters run as: `fieldbus::run_io_with_stats` (tests put a failing bus in
+/// its place).
+pub(crate) type BusFuture =
+    std::pin::Pin<Box<dyn std::future::Future<Output = Result<(), fieldbus::BusError>> + Send>>;
+
+/// Starts the bus masters on the image's channels.
+pub(crate) type BusStarter = Box<
+    dyn FnOnce(
+            fieldbus::BusConfig,
+            tokio::sync::watch::Sender<plc::image::InputImage>,
+            tokio::sync::watch::Receiver<plc::image::OutputImage>,
+            tokio_util::sync::CancellationToken,
+            fieldbus::BusStats,
+        ) -> BusFuture
+        + Send,
+>;
+
+fn real_bus() -> BusStarter {
+    Box::new(|bus, inputs, outputs, token, stats| {
+        Box::pin(async move {
+            let map = bus.io_map.clone();
+            fieldbus::run_io_with_stats(&bus, &map, inputs, outputs, token, stats).await
+        })
+    })
+}
+
+/// How the bus task ended.
+type BusResult = Result<Result<(), fieldbus::BusError>, tokio::task::JoinError>;
+
+/// Why the bus task ended before it was told to.
+fn bus_end_reason(r: &BusResult) -> String {
+    match r {
+        Ok(Ok(())) => "the field bus task ended on its own".into(),
+        Ok(Err(e)) => format!("the field bus task failed: {e}"),
+        Err(e) if e.is_panic() => format!("the field bus task panicked: {e}"),
+        Err(e) => format!("the field bus task was cancelled: {e}"),
+    }
+}
+
+/// Nothing updates the image any more: every link reads down, so the program fails safe
+/// (its link alarms after `safety.comm_loss_ms`, no input taken as healthy).
+fn links_down(inputs: &tokio::sync::watch::Sender<plc::image::InputImage>) {
+    inputs.send_modify(|img| img.links = plc::image::LinkStatus::default());
 }
 
 /// Options of `feedstation run`.
@@ -255,12 +302,34 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
     }
 }
 
-/// Runs the station until `shutdown` resolves or the duration passes.
+/// Runs the station until `shutdown` resolves or the duration passes. A field bus that
+/// stops before it is told to is an error (after the orderly stop), so that the service
+/// manager restarts the station.
 pub async fn run(
     loaded: Loaded,
     opts: RunOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary, Error> {
+    let (summary, bus_failure) = run_with_bus(loaded, opts, shutdown, real_bus()).await?;
+    match bus_failure {
+        None => Ok(summary),
+        Some(reason) => {
+            tracing::error!("stopped after a field bus failure: {summary}");
+            Err(Error::Other(format!(
+                "{reason}; the station was stopped with every link reported down"
+            )))
+        }
+    }
+}
+
+/// [`run`] with the bus masters given by `bus`; also returns why the bus ended early, if
+/// it did.
+pub(crate) async fn run_with_bus(
+    loaded: Loaded,
+    opts: RunOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+    bus: BusStarter,
+) -> Result<(Summary, Option<String>), Error> {
     // The panel's socket first: an address that cannot be served stops the start-up before
     // anything moves.
     let hmi_listener = match opts.hmi.or(loaded.config.hmi.as_ref().map(|h| h.listen)) {
@@ -303,7 +372,13 @@ pub async fn run(
     let plant_stop = Arc::new(AtomicBool::new(false));
     let bus_token = tokio_util::sync::CancellationToken::new();
     let bus_stats = fieldbus::stats::BusStats::new();
-    let io = match (loaded.config.station.io, loaded.config.bus.clone()) {
+    // The daemon's own handle on the inputs: if the bus task ends, it reports the links
+    // down itself (the last image would otherwise stay, links up, for the scan to read).
+    let bus_inputs = inputs_tx.clone();
+    // And on the scan's outputs: once the scan has let go of them (its last scan is done),
+    // the bus masters write them a last time and end, as they should.
+    let scan_outputs = outputs_rx.clone();
+    let mut io = match (loaded.config.station.io, loaded.config.bus.clone()) {
         (IoKind::Sim, _) => {
             let mut plant = plant::Plant::new(&loaded.plant())?;
             let stop = plant_stop.clone();
@@ -329,12 +404,9 @@ pub async fn run(
                 })?;
             Io::Plant(t)
         }
-        (IoKind::Bus, Some(bus)) => {
+        (IoKind::Bus, Some(cfg)) => {
             let (token, stats) = (bus_token.clone(), bus_stats.clone());
-            Io::Bus(tokio::spawn(async move {
-                let map = bus.io_map.clone();
-                fieldbus::run_io_with_stats(&bus, &map, inputs_tx, outputs_rx, token, stats).await
-            }))
+            Io::Bus(tokio::spawn(bus(cfg, inputs_tx, outputs_rx, token, stats)))
         }
         (IoKind::Bus, None) => {
             return Err(Error::Other(
@@ -438,6 +510,19 @@ pub async fn run(
         })?;
 
     let duration = opts.duration;
+    // How the bus task ended, once it has; and why, if it ended before it was told to.
+    let mut bus_result: Option<BusResult> = None;
+    let mut bus_failure: Option<String> = None;
+    let bus_ended = |r: &BusResult| {
+        // Ending after the scan dropped its outputs is the masters' normal end.
+        if matches!(r, Ok(Ok(()))) && scan_outputs.has_changed().is_err() {
+            return None;
+        }
+        let reason = bus_end_reason(r);
+        tracing::error!("{reason}: every link reported down; stopping");
+        links_down(&bus_inputs);
+        Some(reason)
+    };
     tokio::select! {
         _ = shutdown => tracing::info!("shutdown requested"),
         _ = async {
@@ -451,12 +536,41 @@ pub async fn run(
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
         } => tracing::warn!("scan thread ended on its own"),
+        r = async {
+            match &mut io {
+                Io::Bus(task) => task.await,
+                Io::Plant(_) => std::future::pending().await,
+            }
+        } => {
+            bus_failure = bus_ended(&r);
+            bus_result = Some(r);
+            // The program sees the links down for its comm_loss_ms first: it raises its
+            // link alarms and fails safe (a feed in progress is recorded as interrupted)
+            // before the orderly stop.
+            let grace = Duration::from_secs_f64(
+                (loaded.config.safety.comm_loss_ms.max(0.0) + 100.0).min(10_000.0) / 1e3,
+            );
+            let until = Instant::now() + grace;
+            while bus_failure.is_some() && !handle.is_finished() && Instant::now() < until {
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        }
     }
     // Orderly stop: the program finishes or aborts the feed and closes the baffle.
     let _ = cmd_tx.send(Command::Shutdown);
-    let deadline =
-        Instant::now() + Duration::from_secs_f64(loaded.config.station.shutdown_timeout_ms / 1e3);
+    // Checked at load: finite and within `config::SHUTDOWN_TIMEOUT_MS`.
+    let timeout = Duration::try_from_secs_f64(loaded.config.station.shutdown_timeout_ms / 1e3)
+        .unwrap_or(Duration::from_secs(5));
+    let deadline = Instant::now() + timeout;
     while !handle.is_finished() && Instant::now() < deadline {
+        if bus_result.is_none()
+            && let Io::Bus(task) = &mut io
+            && task.is_finished()
+        {
+            let r = task.await;
+            bus_failure = bus_ended(&r);
+            bus_result = Some(r);
+        }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
     if !handle.is_finished() {
@@ -480,16 +594,32 @@ pub async fn run(
             }
         }
     }
-    // The devices stop last, so that the closing command reached the drive.
+    // The devices stop last, so that the closing command reached the drive; the bus
+    // masters write the final outputs (drive disabled, lamps off) before they end, within
+    // a budget of their own (at most a few seconds); the bound here is a backstop.
     plant_stop.store(true, Ordering::SeqCst);
     bus_token.cancel();
     let plant_dispensed = match io {
         Io::Plant(t) => t.join().ok(),
-        Io::Bus(task) => {
-            match task.await {
-                Ok(Ok(())) => {}
-                Ok(Err(e)) => tracing::error!("field bus: {e}"),
-                Err(e) => tracing::error!("field bus task: {e}"),
+        Io::Bus(mut task) => {
+            let r = match bus_result {
+                Some(r) => Some(r),
+                None => match tokio::time::timeout(Duration::from_secs(10), &mut task).await {
+                    Ok(r) => Some(r),
+                    Err(_) => {
+                        tracing::error!("field bus still running 10 s after the stop; aborted");
+                        task.abort();
+                        None
+                    }
+                },
+            };
+            // A failure before the stop was logged when it happened.
+            if bus_failure.is_none() {
+                match r {
+                    Some(Ok(Err(e))) => tracing::error!("field bus: {e}"),
+                    Some(Err(e)) => tracing::error!("field bus task: {e}"),
+                    Some(Ok(Ok(()))) | None => {}
+                }
             }
             tracing::info!("field bus statistics:\n{}", bus_stats.report());
             None
@@ -504,7 +634,7 @@ pub async fn run(
         save_learned(&learned_file, report.program.learned());
     }
     let c = report.program.counters();
-    Ok(Summary {
+    let summary = Summary {
         feeds_completed: c.feeds_completed,
         feeds_aborted: c.feeds_aborted,
         feeds_interrupted: c.feeds_interrupted,
@@ -515,5 +645,94 @@ pub async fn run(
         scan: Some(report.stats.summary()),
         final_state: report.program.state().name().into(),
         ledger: ledger_path,
-    })
+    };
+    Ok((summary, bus_failure))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The simulated station's file with its devices on the example field bus, loaded with
+    /// its state in `dir`.
+    fn bus_station(dir: &std::path::Path) -> Loaded {
+        let bus = include_str!("../fieldbus/bus-example.toml");
+        let text = crate::config::SIM_TOML.replace("io = \"sim\"", "io = \"bus\"")
+            + &bus[bus.find("\n[bus]\n").unwrap()..];
+        let mut l = crate::config::parse(&text, "bus.toml", Some(dir)).unwrap();
+        l.state_dir = dir.to_path_buf();
+        if let Some(ledger) = l.config.ledger.as_mut() {
+            ledger.path = dir.join("ledger.db");
+        }
+        l
+    }
+
+    /// A bus that delivers a healthy image, then panics (as a bug in a bus task would):
+    /// before the fix the daemon did not notice, the scan kept reading the last image with
+    /// every link up, and the run went on to its duration with no alarm.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_bus_task_that_dies_takes_the_links_down_and_stops_the_station() {
+        let dir = tempfile::tempdir().unwrap();
+        let loaded = bus_station(dir.path());
+        let (probe_tx, probe_rx) = std::sync::mpsc::channel();
+        let bus: BusStarter = Box::new(move |_cfg, inputs, _outputs, _token, _stats| {
+            Box::pin(async move {
+                let _ = probe_tx.send(inputs.subscribe());
+                inputs.send_modify(|img| {
+                    img.links = plc::image::LinkStatus {
+                        reader: true,
+                        servo: true,
+                        dio: true,
+                        scale: true,
+                    };
+                    img.set(plc::image::DigitalInput::EstopOk, true);
+                    img.set(plc::image::DigitalInput::AutoMode, true);
+                });
+                tokio::time::sleep(Duration::from_millis(300)).await;
+                panic!("injected bus failure");
+            })
+        });
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(8)),
+            ..RunOptions::default()
+        };
+        let t0 = Instant::now();
+        let (summary, failure) = run_with_bus(loaded, opts, std::future::pending(), bus)
+            .await
+            .unwrap();
+        let took = t0.elapsed();
+        let failure = failure.expect("the bus failure was not noticed");
+        assert!(failure.contains("panicked"), "{failure}");
+        // Stopped soon after the failure (the program's grace to fail safe, then the
+        // orderly stop), not at the end of the duration.
+        assert!(took < Duration::from_secs(3), "ran for {took:?}");
+        let img = probe_rx.recv().unwrap().borrow().clone();
+        assert_eq!(img.links, plc::image::LinkStatus::default(), "{img:?}");
+        // The program saw the links down and raised its link alarms before it stopped.
+        assert!(summary.alarms >= 2, "{summary}");
+        assert_eq!(summary.final_state, "off", "{summary}");
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_bus_that_fails_at_once_is_reported() {
+        let dir = tempfile::tempdir().unwrap();
+        let loaded = bus_station(dir.path());
+        let bus: BusStarter = Box::new(|_cfg, _inputs, _outputs, _token, _stats| {
+            Box::pin(async {
+                Err(fieldbus::BusError::Task {
+                    line: "rs485".into(),
+                    message: "injected".into(),
+                })
+            })
+        });
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(8)),
+            ..RunOptions::default()
+        };
+        let (_, failure) = run_with_bus(loaded, opts, std::future::pending(), bus)
+            .await
+            .unwrap();
+        let failure = failure.expect("not noticed");
+        assert!(failure.contains("injected"), "{failure}");
+    }
 }

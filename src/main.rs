@@ -25,8 +25,8 @@ enum Cmd {
         #[arg(long)]
         config: Option<PathBuf>,
         /// Stop after this many seconds (default: until SIGINT or SIGTERM).
-        #[arg(long)]
-        duration: Option<f64>,
+        #[arg(long, value_name = "SECONDS", value_parser = seconds, allow_hyphen_values = true)]
+        duration: Option<Duration>,
         /// Write a time-stamped trace of the I/O image to this file.
         #[arg(long)]
         record: Option<PathBuf>,
@@ -87,8 +87,8 @@ enum BenchCmd {
     },
     /// Scan lateness of the station program on the simulated plant vs a bare sleep loop.
     Scan {
-        #[arg(long, default_value_t = 10.0)]
-        seconds: f64,
+        #[arg(long, default_value = "10", value_parser = seconds, allow_hyphen_values = true)]
+        seconds: Duration,
         #[arg(long)]
         json: bool,
         #[arg(long)]
@@ -101,6 +101,17 @@ enum BenchCmd {
         #[arg(long, default_value_t = 250.0)]
         panel_interval_ms: f64,
     },
+}
+
+/// A number of seconds: finite and not negative (a `Duration` cannot hold anything else;
+/// NaN, -1 or 1e300 would otherwise panic where the duration is made).
+fn seconds(text: &str) -> Result<Duration, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    Duration::try_from_secs_f64(v)
+        .map_err(|_| format!("{text:?} seconds: need a finite number of seconds, 0 or more"))
 }
 
 fn load(path: Option<&PathBuf>) -> anyhow::Result<(config::Loaded, String)> {
@@ -166,7 +177,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         } => {
             let (loaded, text) = load(config.as_ref())?;
             let opts = feedstation::daemon::RunOptions {
-                duration: duration.map(Duration::from_secs_f64),
+                duration,
                 record,
                 config_text: text,
                 hmi,
@@ -333,7 +344,11 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     clients: panel_clients,
                     interval_ms: panel_interval_ms,
                 });
-                let r = rt.block_on(feedstation::bench::scan(loaded, seconds, panel))?;
+                let r = rt.block_on(feedstation::bench::scan(
+                    loaded,
+                    seconds.as_secs_f64(),
+                    panel,
+                ))?;
                 if json {
                     println!("{}", serde_json::to_string_pretty(&r)?);
                 } else {

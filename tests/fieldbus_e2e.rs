@@ -1,6 +1,7 @@
 //! End to end over the wire: `feedstation simulate` (reader, servo drive, I/O module and load
 //! cell backed by the simulated plant) and `feedstation run` as two processes, talking Modbus
-//! RTU over a pseudo-terminal or Modbus TCP on a port the simulator picked.
+//! RTU over a pseudo-terminal or Modbus TCP on a port the simulator picked; faults include
+//! a gateway answering only exceptions, and a clean stop is checked on the devices after.
 
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -320,4 +321,109 @@ fn crc_errors_exceptions_and_late_answers_are_counted_and_survived() {
         "crc {crc} exceptions {exc} timeouts {late}"
     );
     assert!(!err.contains("alarm=ServoLinkLost"), "{err}");
+}
+
+/// The timestamp of a log line, seconds since midnight UTC.
+fn log_time_s(line: &str) -> f64 {
+    let t = line
+        .split('T')
+        .nth(1)
+        .unwrap_or_else(|| panic!("no time in {line}"));
+    let hms: Vec<f64> = t[..15].split(':').map(|x| x.parse().unwrap()).collect();
+    hms[0] * 3600.0 + hms[1] * 60.0 + hms[2]
+}
+
+#[test]
+fn an_io_module_behind_a_gateway_answering_only_exceptions_raises_the_lost_alarm() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let tcp = |addr: &str| {
+        format!("transport = \"tcp\"\naddress = \"{addr}\"\ntimeout_ms = 50\nretries = 2")
+    };
+    let cfg = station(dir.path(), &tcp("127.0.0.1:1"), 300.0);
+    // From 2.5 s on the gateway answers every request for the I/O module with exception
+    // 0x0B (gateway target device failed to respond), as for an unplugged RTU device.
+    let sim = simulate(
+        &cfg,
+        &["--tcp", "127.0.0.1:0"],
+        &[
+            "--fault-device",
+            "dio",
+            "--offline",
+            "2.5:60",
+            "--offline-exception",
+            "11",
+        ],
+    );
+    let cfg = station(dir.path(), &tcp(&sim.endpoint), 300.0);
+    let (out, err) = run(&cfg, dir.path(), 5.0);
+    let lost = err
+        .lines()
+        .find(|l| l.contains("device link lost") && l.contains("dio"))
+        .unwrap_or_else(|| panic!("the dio link never went down:\n{err}"));
+    let alarm = err
+        .lines()
+        .find(|l| l.contains("alarm=DioLost"))
+        .unwrap_or_else(|| panic!("no DioLost alarm:\n{err}"));
+    let started = err.lines().find(|l| l.contains("station running")).unwrap();
+    // The simulator started before the daemon, so its 2.5 s is at most 2.5 s into the run;
+    // the link goes down within a few polls and the alarm comm_loss_ms (200 ms) later.
+    let t0 = log_time_s(started);
+    let (t_lost, t_alarm) = (log_time_s(lost) - t0, log_time_s(alarm) - t0);
+    assert!(
+        t_lost < 2.5 + 0.3,
+        "link lost {t_lost:.3} s into the run\n{err}"
+    );
+    assert!(
+        t_alarm >= t_lost + 0.19 && t_alarm < t_lost + 1.0,
+        "lost at {t_lost:.3} s, alarm at {t_alarm:.3} s\n{err}"
+    );
+    assert!(!out.contains(" 0 alarms"), "{out}");
+}
+
+#[test]
+fn a_clean_stop_over_rtu_at_9600_baud_leaves_the_coils_and_the_drive_off() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let slow = |path: &str| rtu_line(path).replace("baud = 115200", "baud = 9600");
+    let cfg = station(dir.path(), &slow("/dev/null"), 300.0);
+    let sim = simulate(&cfg, &["--rtu", "pty"], &[]);
+    let cfg = station(dir.path(), &slow(&sim.endpoint), 300.0);
+    // Homed and idle (ready lamp and drive enable on) when the duration ends.
+    let (out, err) = run(&cfg, dir.path(), 2.5);
+    assert!(err.contains("Homed"), "{err}");
+    assert!(out.contains("final state off"), "{out}");
+    // Read the I/O module's coils and the drive's enable register back over the line.
+    let bus = fieldbus::BusConfig::from_toml_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
+    let line = bus.lines[0].clone();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (coils, enable) = rt.block_on(async {
+        let mut c = fieldbus::client::LineClient::new(&line, fieldbus::BusStats::new());
+        let coils = c
+            .transact(
+                "check",
+                bus.dio.unit,
+                &fieldbus::client::Op::ReadCoils(bus.dio.coils_start, bus.dio.coil_count),
+            )
+            .await;
+        let enable = c
+            .transact(
+                "check",
+                bus.servo.unit,
+                &fieldbus::client::Op::ReadHolding(bus.servo.enable_register, 1),
+            )
+            .await;
+        (coils, enable)
+    });
+    let n = usize::from(bus.dio.coil_count);
+    assert_eq!(
+        coils,
+        Ok(fieldbus::client::Reply::Bits(vec![false; n])),
+        "coils after a clean stop\n{err}"
+    );
+    assert_eq!(
+        enable,
+        Ok(fieldbus::client::Reply::Words(vec![0])),
+        "drive enable after a clean stop\n{err}"
+    );
 }

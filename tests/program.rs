@@ -622,7 +622,7 @@ fn an_image_nobody_filled_is_not_taken_for_a_pressed_estop_or_a_healthy_station(
         OutputImage::default(),
         ScanIo::default(),
     );
-    for k in 0..300 {
+    for k in 0..2100 {
         let tick = Tick {
             mono_ms: k as f64,
             wall_ms: 0,
@@ -630,7 +630,8 @@ fn an_image_nobody_filled_is_not_taken_for_a_pressed_estop_or_a_healthy_station(
         p.scan(tick, &inp, &mut out, &mut io);
     }
     assert!(!p.alarms().contains(&Alarm::EstopPressed));
-    // After the link-loss delay the silence is an alarm; the only move is a closing attempt.
+    // After the first contact's grace (2 s) the silence is an alarm; the only move is a
+    // closing attempt.
     assert!(p.alarms().contains(&Alarm::DioLost));
     assert_eq!(p.state().name(), "fault");
     assert!(

@@ -62,6 +62,11 @@ pub struct SimulateArgs {
     /// Off-line period START_S:DURATION_S (seconds since start); repeatable.
     #[arg(long, value_name = "START_S:DURATION_S")]
     pub offline: Vec<String>,
+    /// While off line, answer with this exception code instead of staying silent, as a
+    /// Modbus TCP gateway does for an unplugged device (11 = gateway target failed to
+    /// respond).
+    #[arg(long, value_name = "CODE")]
+    pub offline_exception: Option<u8>,
     /// Seed of the fault dice.
     #[arg(long)]
     pub fault_seed: Option<u64>,
@@ -118,6 +123,9 @@ pub fn apply_fault_flags(args: &SimulateArgs, cfg: &mut BusConfig) -> Result<(),
             f.exception_code = 4;
         }
         f.offline.extend(offline.iter().cloned());
+        if let Some(c) = args.offline_exception {
+            f.offline_exception = Some(c);
+        }
     };
     let t = args.fault_device;
     if matches!(t, FaultTarget::Reader | FaultTarget::All) {

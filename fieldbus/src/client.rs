@@ -35,6 +35,19 @@ pub enum Op {
     WriteCoils(u16, Vec<bool>),
 }
 
+impl Op {
+    /// A read: repeating it changes nothing on the device.
+    pub fn is_read(&self) -> bool {
+        matches!(
+            self,
+            Op::ReadCoils(..)
+                | Op::ReadDiscreteInputs(..)
+                | Op::ReadHolding(..)
+                | Op::ReadInput(..)
+        )
+    }
+}
+
 /// The useful part of an answer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Reply {
@@ -362,24 +375,41 @@ impl LineClient {
     }
 
     /// Runs one operation with the line's timeout and retries; statistics go to `device`.
+    /// A read answered with an exception is retried too (a gateway whose device did not
+    /// answer, a busy device: the next attempt may get the data), with a budget of its own
+    /// of `retries`, so that sporadic exceptions do not use up the retries of sporadic
+    /// transport errors; a write answered with one is not retried (the device refused it;
+    /// the bus master paces its retries).
     pub async fn transact(
         &mut self,
         device: &str,
         unit: u8,
         op: &Op,
     ) -> Result<Reply, TransactionError> {
-        let mut last = TransactionError::Timeout(self.cfg.timeout_ms);
-        for attempt in 0..=self.cfg.retries {
-            if attempt > 0 {
+        let mut transport_left = self.cfg.retries;
+        let mut exceptions_left = if op.is_read() { self.cfg.retries } else { 0 };
+        let mut first = true;
+        loop {
+            if !first {
                 self.stats.device(device, |d| d.retries += 1);
             }
+            first = false;
             match self.attempt(device, unit, op).await {
                 Ok(r) => return Ok(r),
-                Err(e @ TransactionError::Exception(_)) => return Err(e),
-                Err(e) => last = e,
+                Err(e @ TransactionError::Exception(_)) => {
+                    if exceptions_left == 0 {
+                        return Err(e);
+                    }
+                    exceptions_left -= 1;
+                }
+                Err(e) => {
+                    if transport_left == 0 {
+                        return Err(e);
+                    }
+                    transport_left -= 1;
+                }
             }
         }
-        Err(last)
     }
 
     /// One attempt, no retry.

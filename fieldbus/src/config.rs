@@ -306,6 +306,11 @@ pub struct FaultSpec {
     pub exception_code: u8,
     /// Periods during which the device does not answer at all.
     pub offline: Vec<OfflinePeriod>,
+    /// While off line, answer every request with this exception code instead of staying
+    /// silent, as a Modbus TCP gateway does for an unplugged device behind it (0x0B, gateway
+    /// target device failed to respond). Absent: silent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub offline_exception: Option<u8>,
 }
 
 impl Default for FaultSpec {
@@ -319,6 +324,7 @@ impl Default for FaultSpec {
             exception_share: 0.0,
             exception_code: 4,
             offline: Vec::new(),
+            offline_exception: None,
         }
     }
 }
@@ -425,6 +431,14 @@ impl BusConfig {
             if l.retries > 10 {
                 bad(f("retries"), format!("{} is more than 10", l.retries));
             }
+            // After a failed attempt the line stays quiet for the guard: longer than a
+            // minute (the timeout's bound) would stall every device on it.
+            if l.late_guard_ms > 60_000 {
+                bad(
+                    f("late_guard_ms"),
+                    format!("{} is outside 0..=60000 (0 = timeout_ms)", l.late_guard_ms),
+                );
+            }
             match &l.transport {
                 Transport::Rtu {
                     path,
@@ -452,10 +466,26 @@ impl BusConfig {
                     }
                 }
                 Transport::Tcp { address } => {
-                    if address.parse::<std::net::SocketAddr>().is_err() && !address.contains(':') {
-                        bad(f("address"), format!("{address:?} is not host:port"));
+                    if let Err(e) = check_host_port(address) {
+                        bad(f("address"), e);
                     }
                 }
+            }
+            // Two masters on one port or connection would interleave their frames.
+            let endpoint = |t: &Transport| match t {
+                Transport::Rtu { path, .. } => ("path", path.trim().to_string()),
+                Transport::Tcp { address } => ("address", address.trim().to_ascii_lowercase()),
+            };
+            let (key, here) = endpoint(&l.transport);
+            if let Some((j, o)) = self.lines[..i]
+                .iter()
+                .enumerate()
+                .find(|(_, o)| endpoint(&o.transport) == (key, here.clone()))
+            {
+                bad(
+                    f(key),
+                    format!("{here:?} is also used by line[{j}] ({:?})", o.name),
+                );
             }
         }
         let mut devices: Vec<(&str, &str, u8)> = vec![
@@ -500,6 +530,15 @@ impl BusConfig {
                         "input {n} is beyond the module's {} discrete inputs",
                         self.dio.discrete_input_count
                     ),
+                });
+            }
+        }
+        let mut seen_inputs = BTreeMap::new();
+        for (s, &n) in &self.io_map.inputs {
+            if let Some(o) = seen_inputs.insert(n, *s) {
+                p.push(ConfigProblem {
+                    field: format!("io_map.inputs.{}", s.name()),
+                    message: format!("input {n} is also mapped to {}", o.name()),
                 });
             }
         }
@@ -563,6 +602,12 @@ impl BusConfig {
                     message: "0 is not an exception code".into(),
                 });
             }
+            if fs.offline_exception == Some(0) {
+                p.push(ConfigProblem {
+                    field: format!("faults.{dev}.offline_exception"),
+                    message: "0 is not an exception code".into(),
+                });
+            }
             for (k, o) in fs.offline.iter().enumerate() {
                 if !(o.start_s >= 0.0 && o.duration_s > 0.0) {
                     p.push(ConfigProblem {
@@ -573,6 +618,42 @@ impl BusConfig {
             }
         }
         p
+    }
+}
+
+/// Checks a Modbus TCP address: an IP socket address, or `host:port` with a host name and
+/// a port in 1..=65535 (IPv6 literals in brackets, `[::1]:502`).
+fn check_host_port(address: &str) -> Result<(), String> {
+    if let Ok(a) = address.parse::<std::net::SocketAddr>() {
+        return if a.port() == 0 {
+            Err(format!("{address:?}: port 0 cannot be connected to"))
+        } else {
+            Ok(())
+        };
+    }
+    let Some((host, port)) = address.rsplit_once(':') else {
+        return Err(format!("{address:?} is not host:port"));
+    };
+    let host_ok = !host.is_empty()
+        && host.len() <= 253
+        && host.split('.').all(|label| {
+            !label.is_empty()
+                && label.len() <= 63
+                && !label.starts_with('-')
+                && !label.ends_with('-')
+                && label.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
+        });
+    if !host_ok {
+        return Err(format!(
+            "{address:?}: {host:?} is not a host name or IP address"
+        ));
+    }
+    match port.parse::<u16>() {
+        Ok(0) => Err(format!("{address:?}: port 0 cannot be connected to")),
+        Ok(_) => Ok(()),
+        Err(_) => Err(format!(
+            "{address:?}: port {port:?} is not a number in 1..=65535"
+        )),
     }
 }
 
@@ -613,6 +694,70 @@ mod tests {
         ] {
             assert!(fields.iter().any(|x| x == f), "{f} missing from {fields:?}");
         }
+    }
+
+    #[test]
+    fn tcp_addresses_are_parsed() {
+        for ok in [
+            "127.0.0.1:502",
+            "[::1]:1502",
+            "plc-gw.local:502",
+            "gateway:1",
+        ] {
+            assert_eq!(check_host_port(ok), Ok(()), "{ok}");
+        }
+        for bad in [
+            "localhost:99999",
+            "localhost",
+            ":502",
+            "host:",
+            "host:port",
+            "127.0.0.1:0",
+            "a b:502",
+            "::1:502",
+            "host:-1",
+        ] {
+            assert!(check_host_port(bad).is_err(), "{bad} accepted");
+        }
+    }
+
+    #[test]
+    fn shared_inputs_ports_and_long_guards_are_refused() {
+        let mut c = BusConfig::default();
+        c.io_map.inputs.insert(DigitalInput::AutoMode, 0);
+        c.lines[0].late_guard_ms = 9_000_000_000_000_000;
+        let mut second = c.lines[0].clone();
+        second.name = "other".into();
+        c.lines.push(second);
+        let tcp = |name: &str, address: &str| LineConfig {
+            name: name.into(),
+            transport: Transport::Tcp {
+                address: address.into(),
+            },
+            timeout_ms: 50,
+            retries: 1,
+            late_guard_ms: 0,
+        };
+        c.lines.push(tcp("gw1", "10.0.0.5:502"));
+        c.lines.push(tcp("gw2", "10.0.0.5:502"));
+        c.lines.push(tcp("gw3", "10.0.0.5:503"));
+        let p = c.validate();
+        let find = |f: &str| p.iter().find(|x| x.field == f).map(|x| x.message.clone());
+        // The later signal in the map's order is the one reported.
+        assert_eq!(
+            find("io_map.inputs.auto_mode").as_deref(),
+            Some("input 0 is also mapped to estop_ok"),
+            "{p:?}"
+        );
+        assert!(find("line[0].late_guard_ms").is_some(), "{p:?}");
+        assert_eq!(
+            find("line[1].path").as_deref(),
+            Some("\"/dev/ttyUSB0\" is also used by line[0] (\"rs485\")"),
+            "{p:?}"
+        );
+        assert!(find("line[3].address").is_some(), "{p:?}");
+        assert!(find("line[4].address").is_none(), "{p:?}");
+        assert!(find("line[2].address").is_none(), "{p:?}");
     }
 
     #[test]

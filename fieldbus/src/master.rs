@@ -1,15 +1,21 @@
 //! The bus masters: one task per line, scheduling the requests of the devices on it by
 //! priority (servo commands, servo feedback, digital I/O, RFID poll), mapping answers into
 //! the input image and outputs onto the devices, and supervising each device's link (lost
-//! after repeated failures, retried with exponential back-off, one attempt per probe).
+//! after repeated failed polls, timeouts and exception answers alike, retried with
+//! exponential back-off, one attempt per probe). A refused write is retried with a back-off
+//! of its own, after the polls; the drive's command sequence continues from what the drive
+//! holds at every (re)connect; at a stop the job in flight is finished and the final outputs
+//! are written once, within a bounded time.
 
 use crate::client::{LineClient, Op, Reply};
 use crate::config::{BusConfig, IoMap, LineConfig};
 use crate::error::{BusError, TransactionError};
-use crate::regmap::{self, RegisterKind, SERVO_FEEDBACK_FIELDS};
+use crate::regmap::{self, RegisterKind, SERVO_COMMAND_SEQ_OFFSET, SERVO_FEEDBACK_FIELDS};
 use crate::stats::BusStats;
 use crate::tag;
-use plc::image::{DigitalOutput, InputImage, OutputImage, TagInput};
+use plc::image::{
+    DigitalOutput, InputImage, OutputImage, ServoCommand, ServoCommandKind, TagInput,
+};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::watch;
@@ -17,8 +23,9 @@ use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
 /// Runs the bus masters until `shutdown` is cancelled (or the output image's sender is
-/// dropped). Only an invalid configuration is an error: an absent port or device is reported
-/// through `links.*` and retried.
+/// dropped), then writes the last outputs once (drive enable, coils) before returning. Only
+/// an invalid configuration is an error: an absent port or device is reported through
+/// `links.*` and retried.
 pub async fn run_io(
     cfg: &BusConfig,
     io_map: &IoMap,
@@ -98,9 +105,13 @@ impl Dev {
     }
 }
 
-/// Jobs in priority order (the derive order is the priority).
+/// Jobs in priority order (the derive order is the priority; a write being retried after
+/// it failed goes after every other job, see [`LineTask::pick`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Job {
+    /// Reads the drive's feedback and its command_seq register, at first contact and after
+    /// a lost link, before any command is written (see [`LineTask::servo_sync`]).
+    ServoSync,
     ServoEnable,
     ServoCommand,
     ServoFeedback,
@@ -110,11 +121,26 @@ enum Job {
     ReaderPoll,
 }
 
+impl Job {
+    const ALL: [Job; 8] = [
+        Job::ServoSync,
+        Job::ServoEnable,
+        Job::ServoCommand,
+        Job::ServoFeedback,
+        Job::DioWrite,
+        Job::DioRead,
+        Job::ScalePoll,
+        Job::ReaderPoll,
+    ];
+}
+
 /// Link supervision of one device.
 #[derive(Debug)]
 struct Link {
     /// The device stopped answering; `links.*` reads false until a read succeeds again.
     lost: bool,
+    /// Consecutive failed transactions (a read that got no data, answered with exceptions
+    /// or not at all, or a write that got no answer).
     failures: u32,
     backoff: Duration,
     retry_at: Instant,
@@ -134,11 +160,9 @@ impl Link {
             period: Duration::from_millis(period_ms),
         }
     }
-    fn ready(&self, now: Instant) -> bool {
-        !self.lost || now >= self.retry_at
-    }
-    fn poll_due(&self, now: Instant) -> bool {
-        self.ready(now) && now >= self.next_poll
+    /// When the device may next be addressed: any time, or at its retry when lost.
+    fn ready_at(&self) -> Option<Instant> {
+        self.lost.then_some(self.retry_at)
     }
     /// When this device next wants the line for a poll.
     fn wake(&self) -> Instant {
@@ -150,25 +174,86 @@ impl Link {
     }
 }
 
+/// A write that failed: the same value is written again only after a back-off (one poll
+/// period, doubling with each further failure up to `link.backoff_max_ms`); a different
+/// value goes out at once.
+#[derive(Debug, Clone, PartialEq)]
+struct WriteRetry<T> {
+    value: T,
+    at: Instant,
+    backoff: Duration,
+}
+
+impl<T: PartialEq> WriteRetry<T> {
+    fn after_failure(
+        prev: Option<&WriteRetry<T>>,
+        value: T,
+        now: Instant,
+        period: Duration,
+        max: Duration,
+    ) -> Self {
+        let backoff = match prev {
+            Some(r) if r.value == value => (r.backoff * 2).min(max.max(period)),
+            _ => period,
+        };
+        WriteRetry {
+            value,
+            at: now + backoff,
+            backoff,
+        }
+    }
+
+    /// When `value` may be written again (None: it is not being held back).
+    fn hold(r: &Option<WriteRetry<T>>, value: &T) -> Option<Instant> {
+        r.as_ref().filter(|r| r.value == *value).map(|r| r.at)
+    }
+}
+
+/// `t`, or `u` if that is later.
+fn later(t: Instant, u: Option<Instant>) -> Instant {
+    u.map_or(t, |u| t.max(u))
+}
+
 struct LineTask {
     cfg: Arc<BusConfig>,
     inputs: Arc<watch::Sender<InputImage>>,
     outputs: watch::Receiver<OutputImage>,
     stats: BusStats,
     client: LineClient,
+    line: String,
     reader: Option<Link>,
     servo: Option<Link>,
     dio: Option<Link>,
     scale: Option<Link>,
-    // Servo state.
-    written_seq: Option<u32>,
+    /// When the task started: "due at once" for [`LineTask::due`].
+    epoch: Instant,
+    /// How long the job in flight and the final writes may take once shut down.
+    flush_budget: Duration,
+    // Servo state. The program numbers its commands from 1 in every run, and a drive
+    // executes a command only when its command_seq register changes: the master writes its
+    // own sequence, continued from what the drive holds, so that the first command after
+    // a (re)connect always differs from the drive's last and a leftover acknowledgement is
+    // never taken for a new command.
+    /// The drive's sequence registers have been read since the last (re)connect.
+    servo_synced: bool,
+    /// The last drive-side seq used (or, after a sync, the drive's command_seq).
+    drive_seq: u16,
+    /// The drive's command_seq and acked_seq as read at the sync: the next drive-side seq
+    /// differs from both (cleared once a command is written).
+    drive_seen: [Option<u16>; 2],
+    /// The program's command being written and its drive-side seq, kept across retries
+    /// of the write so that a repeated write is never executed twice.
+    pending_cmd: Option<(u32, u16)>,
+    /// The last command written: the program's seq and the drive-side one.
+    written_cmd: Option<(u32, u16)>,
     enable_written: Option<bool>,
+    enable_retry: Option<WriteRetry<bool>>,
+    command_retry: Option<WriteRetry<u32>>,
     acked_seq: u32,
     // I/O module state.
     coils_written: Option<Vec<bool>>,
     coils_written_at: Instant,
-    /// No coil write before this (paces retries of a failing write).
-    coils_retry_at: Instant,
+    coils_retry: Option<WriteRetry<Vec<bool>>>,
     // Reader state.
     reader_baseline: Option<([u16; 4], Option<u16>)>,
     tag_seq: u32,
@@ -183,8 +268,23 @@ impl LineTask {
         stats: BusStats,
     ) -> Self {
         let on = |l: &str| l == line.name;
+        let now = Instant::now();
+        // The job in flight and three writes, each with its retries and a late guard;
+        // bounded so that a dead line cannot hold the exit.
+        let guard = if line.late_guard_ms > 0 {
+            line.late_guard_ms
+        } else {
+            line.timeout_ms
+        };
+        let per_job = line
+            .timeout_ms
+            .saturating_mul(u64::from(line.retries) + 1)
+            .saturating_add(guard);
+        let flush_budget = Duration::from_millis(per_job.saturating_mul(4))
+            .clamp(Duration::from_millis(500), Duration::from_secs(5));
         LineTask {
             client: LineClient::new(&line, stats.clone()),
+            line: line.name.clone(),
             reader: on(&cfg.reader.line).then(|| Link::new(cfg.reader.poll_period_ms)),
             servo: on(&cfg.servo.line).then(|| Link::new(cfg.servo.poll_period_ms)),
             dio: on(&cfg.dio.line).then(|| Link::new(cfg.dio.poll_period_ms)),
@@ -197,25 +297,56 @@ impl LineTask {
             inputs,
             outputs,
             stats,
-            written_seq: None,
+            epoch: now,
+            flush_budget,
+            servo_synced: false,
+            drive_seq: 0,
+            drive_seen: [None; 2],
+            pending_cmd: None,
+            written_cmd: None,
             enable_written: None,
+            enable_retry: None,
+            command_retry: None,
             acked_seq: 0,
             coils_written: None,
-            coils_written_at: Instant::now(),
-            coils_retry_at: Instant::now(),
+            coils_written_at: now,
+            coils_retry: None,
             reader_baseline: None,
             tag_seq: 0,
         }
     }
 
-    fn link(&mut self, d: Dev) -> &mut Link {
+    fn link(&self, d: Dev) -> Option<&Link> {
+        match d {
+            Dev::Reader => self.reader.as_ref(),
+            Dev::Servo => self.servo.as_ref(),
+            Dev::Dio => self.dio.as_ref(),
+            Dev::Scale => self.scale.as_ref(),
+        }
+    }
+
+    fn link_mut(&mut self, d: Dev) -> Option<&mut Link> {
         match d {
             Dev::Reader => self.reader.as_mut(),
             Dev::Servo => self.servo.as_mut(),
             Dev::Dio => self.dio.as_mut(),
             Dev::Scale => self.scale.as_mut(),
         }
-        .expect("jobs are only picked for devices on this line")
+    }
+
+    fn period(&self, d: Dev) -> Duration {
+        self.link(d).map_or(Duration::from_millis(10), |l| l.period)
+    }
+
+    /// The next poll of `d` is due at `t`.
+    fn poll_at(&mut self, d: Dev, t: Instant) {
+        if let Some(l) = self.link_mut(d) {
+            l.next_poll = t;
+        }
+    }
+
+    fn write_backoff_max(&self) -> Duration {
+        Duration::from_millis(self.cfg.link.backoff_max_ms)
     }
 
     fn desired_coils(&self, out: &OutputImage) -> Vec<bool> {
@@ -229,106 +360,171 @@ impl LineTask {
             .unwrap_or(0);
         let mut v = vec![false; usize::from(n)];
         for (&s, &c) in &self.cfg.io_map.outputs {
-            v[usize::from(c)] = out.get(s);
+            if let Some(b) = v.get_mut(usize::from(c)) {
+                *b = out.get(s);
+            }
         }
         v
     }
 
-    fn pick(&self, now: Instant, out: &OutputImage) -> Option<Job> {
-        let mut jobs = Vec::new();
-        if let Some(l) = &self.servo
-            && l.ready(now)
-        {
-            if self.cfg.servo.enable_from_output
-                && self.enable_written != Some(out.get(DigitalOutput::ServoEnable))
-            {
-                jobs.push(Job::ServoEnable);
+    /// When `job` is next due (`None`: not wanted). `pick` runs what is due by priority and
+    /// the loop sleeps until the earliest due time, so the two cannot disagree: whenever
+    /// nothing is picked, every due time lies in the future.
+    fn due(&self, job: Job, out: &OutputImage) -> Option<Instant> {
+        let ready = |l: &Option<Link>| l.as_ref().map(|l| later(self.epoch, l.ready_at()));
+        match job {
+            Job::ServoSync => {
+                let t = ready(&self.servo)?;
+                (!self.servo_synced).then_some(t)
             }
-            if out.servo.kind != plc::image::ServoCommandKind::None
-                && self.written_seq != Some(out.servo.seq)
-            {
-                jobs.push(Job::ServoCommand);
+            Job::ServoEnable => {
+                let t = ready(&self.servo)?;
+                let v = out.get(DigitalOutput::ServoEnable);
+                if !self.cfg.servo.enable_from_output || self.enable_written == Some(v) {
+                    return None;
+                }
+                Some(later(t, WriteRetry::hold(&self.enable_retry, &v)))
             }
-            if l.poll_due(now) {
-                jobs.push(Job::ServoFeedback);
+            Job::ServoCommand => {
+                let t = ready(&self.servo)?;
+                let seq = out.servo.seq;
+                if !self.servo_synced
+                    || out.servo.kind == ServoCommandKind::None
+                    || self.written_cmd.map(|w| w.0) == Some(seq)
+                {
+                    return None;
+                }
+                Some(later(t, WriteRetry::hold(&self.command_retry, &seq)))
             }
+            Job::ServoFeedback => self.servo.as_ref().map(Link::wake),
+            Job::DioWrite => {
+                let t = ready(&self.dio)?;
+                if self.cfg.io_map.outputs.is_empty() {
+                    return None;
+                }
+                let coils = self.desired_coils(out);
+                let t = if self.coils_written.as_ref() == Some(&coils) {
+                    // Unchanged: rewritten every coil_refresh_ms.
+                    t.max(
+                        self.coils_written_at + Duration::from_millis(self.cfg.dio.coil_refresh_ms),
+                    )
+                } else {
+                    t
+                };
+                Some(later(t, WriteRetry::hold(&self.coils_retry, &coils)))
+            }
+            Job::DioRead => {
+                let l = self.dio.as_ref()?;
+                (!self.cfg.io_map.inputs.is_empty()).then(|| l.wake())
+            }
+            Job::ScalePoll => self.scale.as_ref().map(Link::wake),
+            Job::ReaderPoll => self.reader.as_ref().map(Link::wake),
         }
-        if let Some(l) = &self.dio
-            && l.ready(now)
-        {
-            let refresh =
-                now >= self.coils_written_at + Duration::from_millis(self.cfg.dio.coil_refresh_ms);
-            if !self.cfg.io_map.outputs.is_empty()
-                && now >= self.coils_retry_at
-                && (refresh || self.coils_written.as_ref() != Some(&self.desired_coils(out)))
-            {
-                jobs.push(Job::DioWrite);
-            }
-            if l.poll_due(now) && !self.cfg.io_map.inputs.is_empty() {
-                jobs.push(Job::DioRead);
-            }
-        }
-        if let Some(l) = &self.scale
-            && l.poll_due(now)
-        {
-            jobs.push(Job::ScalePoll);
-        }
-        if let Some(l) = &self.reader
-            && l.poll_due(now)
-        {
-            jobs.push(Job::ReaderPoll);
-        }
-        jobs.into_iter().min()
     }
 
-    fn next_wake(&self) -> Instant {
-        let mut w = Instant::now() + Duration::from_secs(1);
-        for l in [&self.reader, &self.servo, &self.dio, &self.scale]
-            .into_iter()
-            .flatten()
-        {
-            w = w.min(l.wake());
-            if l.lost {
-                w = w.min(l.retry_at.max(Instant::now()));
+    /// A write whose last attempt at the same value failed.
+    fn is_retry(&self, job: Job, out: &OutputImage) -> bool {
+        match job {
+            Job::ServoEnable => {
+                WriteRetry::hold(&self.enable_retry, &out.get(DigitalOutput::ServoEnable)).is_some()
             }
+            Job::ServoCommand => WriteRetry::hold(&self.command_retry, &out.servo.seq).is_some(),
+            Job::DioWrite => {
+                WriteRetry::hold(&self.coils_retry, &self.desired_coils(out)).is_some()
+            }
+            _ => false,
         }
-        if self.dio.is_some() {
-            w = w.min(
-                (self.coils_written_at + Duration::from_millis(self.cfg.dio.coil_refresh_ms))
-                    .max(self.coils_retry_at),
-            );
-        }
-        w
+    }
+
+    /// The job to run now: the first due in priority order, except that a write being
+    /// retried after a failure goes after every due poll, so a device that keeps refusing a
+    /// write cannot keep the I/O module's inputs (the emergency stop) from being read.
+    fn pick(&self, now: Instant, out: &OutputImage) -> Option<Job> {
+        Job::ALL
+            .into_iter()
+            .filter(|&j| self.due(j, out).is_some_and(|t| t <= now))
+            .min_by_key(|&j| (self.is_retry(j, out), j))
+    }
+
+    /// When to look again: the earliest due time (in the future whenever `pick(now, out)`
+    /// found nothing), at the latest in a second.
+    fn next_wake(&self, now: Instant, out: &OutputImage) -> Instant {
+        Job::ALL
+            .into_iter()
+            .filter_map(|j| self.due(j, out))
+            .fold(now + Duration::from_secs(1), Instant::min)
     }
 
     async fn run(mut self, shutdown: CancellationToken) -> Result<(), BusError> {
-        loop {
+        let budget = self.flush_budget;
+        let line = self.line.clone();
+        let stopped_at: Option<Instant> = loop {
             if shutdown.is_cancelled() {
-                return Ok(());
+                break Some(Instant::now());
             }
             let out = self.outputs.borrow_and_update().clone();
             let now = Instant::now();
             match self.pick(now, &out) {
                 Some(job) => {
-                    tokio::select! {
-                        () = shutdown.cancelled() => return Ok(()),
-                        () = self.execute(job, &out) => {}
+                    let exec = self.execute(job, &out);
+                    tokio::pin!(exec);
+                    let cancelled = tokio::select! {
+                        () = &mut exec => None,
+                        () = shutdown.cancelled() => {
+                            // The job in flight is finished (its answer may be on its way;
+                            // it may be the write of the final outputs), within the budget.
+                            let at = Instant::now();
+                            if tokio::time::timeout_at(at + budget, &mut exec).await.is_err() {
+                                tracing::warn!(%line, ?job, "job in flight abandoned at shutdown");
+                            }
+                            Some(at)
+                        }
+                    };
+                    if cancelled.is_some() {
+                        break cancelled;
                     }
                 }
                 None => {
-                    let wake = self.next_wake();
+                    let wake = self.next_wake(now, &out);
                     tokio::select! {
-                        () = shutdown.cancelled() => return Ok(()),
+                        () = shutdown.cancelled() => break Some(Instant::now()),
                         () = tokio::time::sleep_until(wake) => {}
-                        r = self.outputs.changed() => if r.is_err() { return Ok(()) },
+                        r = self.outputs.changed() => if r.is_err() {
+                            // The scan is gone: its last outputs are final.
+                            break None;
+                        },
                     }
                 }
             }
+        };
+        let deadline = stopped_at.unwrap_or_else(Instant::now) + budget;
+        if tokio::time::timeout_at(deadline, self.flush())
+            .await
+            .is_err()
+        {
+            tracing::warn!(line = %self.line, "final outputs not confirmed written within {budget:?}");
         }
+        Ok(())
+    }
+
+    /// Writes the final outputs once before the task ends: the drive's enable, the coils,
+    /// and a command not yet written (a lost device gets one attempt each).
+    async fn flush(&mut self) {
+        let out = self.outputs.borrow().clone();
+        if self.servo.is_some() && self.cfg.servo.enable_from_output {
+            self.execute(Job::ServoEnable, &out).await;
+        }
+        if self.dio.is_some() && !self.cfg.io_map.outputs.is_empty() {
+            self.execute(Job::DioWrite, &out).await;
+        }
+        if self.due(Job::ServoCommand, &out).is_some() {
+            self.execute(Job::ServoCommand, &out).await;
+        }
+        tracing::debug!(line = %self.line, "final outputs written");
     }
 
     async fn transact(&mut self, dev: Dev, unit: u8, op: Op) -> Result<Reply, TransactionError> {
-        let lost = self.link(dev).lost;
+        let lost = self.link(dev).is_some_and(|l| l.lost);
         let r = if lost {
             // A lost device is probed with one attempt so it does not hold the line.
             self.client.attempt(dev.name(), unit, &op).await
@@ -337,9 +533,15 @@ impl LineTask {
         };
         let now = Instant::now();
         match &r {
-            Ok(_) => self.on_ok(dev),
-            // The device is there and answering: not a link loss.
-            Err(TransactionError::Exception(_)) => {}
+            // Only a read brings fresh data: it alone clears the failure count and brings a
+            // lost link back.
+            Ok(_) if op.is_read() => self.on_read_ok(dev),
+            Ok(_) => {}
+            // A refused write: the device is there and answering, not a link loss (the
+            // caller paces its retries).
+            Err(TransactionError::Exception(_)) if !op.is_read() => {}
+            // A read answered only with exceptions (after the retries) delivered no data:
+            // a failed poll like a timeout (a gateway answers 0x0B for an unplugged device).
             Err(e) => self.on_failure(dev, now, e),
         }
         r
@@ -354,31 +556,36 @@ impl LineTask {
         });
     }
 
-    fn on_ok(&mut self, dev: Dev) {
-        let l = self.link(dev);
+    fn on_read_ok(&mut self, dev: Dev) {
+        let Some(l) = self.link_mut(dev) else {
+            return;
+        };
         l.failures = 0;
-        // The image reports the link up only together with fresh data from a read (see
-        // `execute`): a write answered first must not present unread inputs as healthy.
+        // The image reports the link up only together with the fresh data (see `execute`).
         if l.lost {
             l.lost = false;
             tracing::info!(device = dev.name(), "device link recovered");
-            if dev == Dev::Reader {
+            match dev {
                 // A frame still in the reader from before the loss is not a new read.
-                self.reader_baseline = None;
-            }
-            if dev == Dev::Servo {
-                self.enable_written = None;
-            }
-            if dev == Dev::Dio {
-                self.coils_written = None;
+                Dev::Reader => self.reader_baseline = None,
+                // The drive may have been restarted: its enable is written again, and its
+                // sequence registers are read again before the next command.
+                Dev::Servo => {
+                    self.enable_written = None;
+                    self.servo_synced = false;
+                }
+                Dev::Dio => self.coils_written = None,
+                Dev::Scale => {}
             }
         }
     }
 
     fn on_failure(&mut self, dev: Dev, now: Instant, e: &TransactionError) {
         let lc = self.cfg.link.clone();
-        let l = self.link(dev);
-        l.failures += 1;
+        let Some(l) = self.link_mut(dev) else {
+            return;
+        };
+        l.failures = l.failures.saturating_add(1);
         if !l.lost && l.failures >= lc.lost_after_failures {
             l.lost = true;
             l.backoff = Duration::from_millis(lc.backoff_initial_ms);
@@ -392,9 +599,83 @@ impl LineTask {
         }
     }
 
+    /// The next drive-side command seq: after the last one, never 0 (a drive's power-up
+    /// value) and never what the drive held at the last sync.
+    fn next_drive_seq(&mut self) -> u16 {
+        let mut d = self.drive_seq;
+        loop {
+            d = d.wrapping_add(1);
+            if d != 0 && !self.drive_seen.contains(&Some(d)) {
+                break;
+            }
+        }
+        self.drive_seq = d;
+        d
+    }
+
+    /// Publishes a feedback block, mapping the drive's acknowledgement back to the
+    /// program's seq of the command written.
+    fn publish_feedback(&mut self, block: &[u16; 5]) {
+        let mut fb = regmap::decode_servo_feedback(block);
+        if let Some((prog, drive)) = self.written_cmd
+            && fb.acked_seq as u16 == drive
+        {
+            self.acked_seq = prog;
+        }
+        fb.acked_seq = self.acked_seq;
+        self.inputs.send_modify(|img| {
+            img.servo = fb;
+            img.links.servo = true;
+        });
+    }
+
+    /// Reads the drive's feedback (with its acked_seq) and its command_seq register, and
+    /// continues the drive-side sequence from them. A drive that does not let its command
+    /// block be read back answers that read with an exception: its acknowledgement alone
+    /// then stands for it.
+    async fn servo_sync(&mut self) {
+        let now = Instant::now();
+        let (unit, fb_block, cmd_block) = (
+            self.cfg.servo.unit,
+            self.cfg.servo.feedback_block,
+            self.cfg.servo.command_block,
+        );
+        let n = SERVO_FEEDBACK_FIELDS.len() as u16;
+        let r = self
+            .transact(Dev::Servo, unit, Op::ReadHolding(fb_block, n))
+            .await;
+        self.poll_at(Dev::Servo, now + self.period(Dev::Servo));
+        let Ok(Reply::Words(w)) = r else {
+            return;
+        };
+        let Ok(block) = <[u16; 5]>::try_from(w.as_slice()) else {
+            return;
+        };
+        let ack = block[4];
+        let op = Op::ReadHolding(cmd_block.saturating_add(SERVO_COMMAND_SEQ_OFFSET), 1);
+        let cmd = match self.client.transact(Dev::Servo.name(), unit, &op).await {
+            Ok(Reply::Words(w)) => w.first().copied(),
+            Ok(_) => None,
+            Err(TransactionError::Exception(code)) => {
+                tracing::debug!(code, "servo command_seq not readable; using acked_seq");
+                None
+            }
+            Err(e) => {
+                self.on_failure(Dev::Servo, Instant::now(), &e);
+                return;
+            }
+        };
+        self.drive_seq = cmd.unwrap_or(ack);
+        self.drive_seen = [Some(ack), cmd];
+        self.servo_synced = true;
+        tracing::debug!(acked_seq = ack, command_seq = ?cmd, "servo drive sequence read");
+        self.publish_feedback(&block);
+    }
+
     async fn execute(&mut self, job: Job, out: &OutputImage) {
         let now = Instant::now();
         match job {
+            Job::ServoSync => self.servo_sync().await,
             Job::ServoEnable => {
                 let v = out.get(DigitalOutput::ServoEnable);
                 let op = Op::WriteRegister(self.cfg.servo.enable_register, u16::from(v));
@@ -404,43 +685,61 @@ impl LineTask {
                     .is_ok()
                 {
                     self.enable_written = Some(v);
+                    self.enable_retry = None;
+                } else {
+                    self.enable_retry = Some(WriteRetry::after_failure(
+                        self.enable_retry.as_ref(),
+                        v,
+                        Instant::now(),
+                        self.period(Dev::Servo),
+                        self.write_backoff_max(),
+                    ));
                 }
             }
             Job::ServoCommand => {
                 let cmd = out.servo;
+                let drive_seq = match self.pending_cmd {
+                    Some((p, d)) if p == cmd.seq => d,
+                    _ => self.next_drive_seq(),
+                };
+                self.pending_cmd = Some((cmd.seq, drive_seq));
+                let wire = ServoCommand {
+                    seq: u32::from(drive_seq),
+                    ..cmd
+                };
                 let op = Op::WriteRegisters(
                     self.cfg.servo.command_block,
-                    regmap::encode_servo_command(&cmd).to_vec(),
+                    regmap::encode_servo_command(&wire).to_vec(),
                 );
                 if self
                     .transact(Dev::Servo, self.cfg.servo.unit, op)
                     .await
                     .is_ok()
                 {
-                    self.written_seq = Some(cmd.seq);
+                    self.written_cmd = Some((cmd.seq, drive_seq));
+                    self.drive_seen = [None; 2];
+                    self.command_retry = None;
                     // Read the acknowledgement at once.
-                    self.link(Dev::Servo).next_poll = Instant::now();
+                    self.poll_at(Dev::Servo, Instant::now());
+                } else {
+                    self.command_retry = Some(WriteRetry::after_failure(
+                        self.command_retry.as_ref(),
+                        cmd.seq,
+                        Instant::now(),
+                        self.period(Dev::Servo),
+                        self.write_backoff_max(),
+                    ));
                 }
             }
             Job::ServoFeedback => {
                 let n = SERVO_FEEDBACK_FIELDS.len() as u16;
                 let op = Op::ReadHolding(self.cfg.servo.feedback_block, n);
                 let r = self.transact(Dev::Servo, self.cfg.servo.unit, op).await;
-                self.link(Dev::Servo).next_poll = now + self.link(Dev::Servo).period;
+                self.poll_at(Dev::Servo, now + self.period(Dev::Servo));
                 if let Ok(Reply::Words(w)) = r
                     && let Ok(block) = <[u16; 5]>::try_from(w.as_slice())
                 {
-                    let mut fb = regmap::decode_servo_feedback(&block);
-                    if let Some(s) = self.written_seq
-                        && s as u16 == fb.acked_seq as u16
-                    {
-                        self.acked_seq = s;
-                    }
-                    fb.acked_seq = self.acked_seq;
-                    self.inputs.send_modify(|img| {
-                        img.servo = fb;
-                        img.links.servo = true;
-                    });
+                    self.publish_feedback(&block);
                 }
             }
             Job::DioWrite => {
@@ -449,9 +748,16 @@ impl LineTask {
                 if self.transact(Dev::Dio, self.cfg.dio.unit, op).await.is_ok() {
                     self.coils_written = Some(coils);
                     self.coils_written_at = Instant::now();
+                    self.coils_retry = None;
                 } else {
-                    // Do not hammer a failing module: retry after a poll period.
-                    self.coils_retry_at = Instant::now() + self.link(Dev::Dio).period;
+                    // Do not hammer a failing module: the same coils again after a back-off.
+                    self.coils_retry = Some(WriteRetry::after_failure(
+                        self.coils_retry.as_ref(),
+                        coils,
+                        Instant::now(),
+                        self.period(Dev::Dio),
+                        self.write_backoff_max(),
+                    ));
                 }
             }
             Job::DioRead => {
@@ -465,12 +771,14 @@ impl LineTask {
                     .unwrap_or(1);
                 let op = Op::ReadDiscreteInputs(self.cfg.dio.discrete_inputs_start, n);
                 let r = self.transact(Dev::Dio, self.cfg.dio.unit, op).await;
-                self.link(Dev::Dio).next_poll = now + self.link(Dev::Dio).period;
-                if let Ok(Reply::Bits(b)) = r {
+                self.poll_at(Dev::Dio, now + self.period(Dev::Dio));
+                if let Ok(Reply::Bits(b)) = r
+                    && b.len() >= usize::from(n)
+                {
                     let map = self.cfg.io_map.inputs.clone();
                     self.inputs.send_modify(|img| {
                         for (&s, &c) in &map {
-                            img.set(s, b[usize::from(c)]);
+                            img.set(s, b.get(usize::from(c)).copied().unwrap_or(false));
                         }
                         img.links.dio = true;
                     });
@@ -482,7 +790,7 @@ impl LineTask {
                 };
                 let op = Op::ReadHolding(m.block, regmap::SCALE_FIELDS.len() as u16);
                 let r = self.transact(Dev::Scale, m.unit, op).await;
-                self.link(Dev::Scale).next_poll = now + self.link(Dev::Scale).period;
+                self.poll_at(Dev::Scale, now + self.period(Dev::Scale));
                 if let Ok(Reply::Words(w)) = r
                     && let Ok(block) = <[u16; 3]>::try_from(w.as_slice())
                 {
@@ -501,9 +809,10 @@ impl LineTask {
                     RegisterKind::Input => Op::ReadInput(lo, n),
                 };
                 let r = self.transact(Dev::Reader, self.cfg.reader.unit, op).await;
-                self.link(Dev::Reader).next_poll = now + self.link(Dev::Reader).period;
-                if let Ok(Reply::Words(w)) = r {
-                    self.reader_frame(lo, &w);
+                self.poll_at(Dev::Reader, now + self.period(Dev::Reader));
+                if let Ok(Reply::Words(w)) = r
+                    && self.reader_frame(lo, &w)
+                {
                     self.inputs
                         .send_if_modified(|img| !std::mem::replace(&mut img.links.reader, true));
                 }
@@ -511,12 +820,30 @@ impl LineTask {
         }
     }
 
-    fn reader_frame(&mut self, lo: u16, w: &[u16]) {
+    /// Takes a reader block read from `lo`; false when it does not cover the data and the
+    /// read counter (never indexed out of range, whatever the map and the answer).
+    fn reader_frame(&mut self, lo: u16, w: &[u16]) -> bool {
         let m = &self.cfg.reader;
-        let off = usize::from(m.start - lo);
-        let mut words = [0u16; 4];
-        words.copy_from_slice(&w[off..off + 4]);
-        let seq = m.seq_register.map(|s| w[usize::from(s - lo)]);
+        let Some(off) = m.start.checked_sub(lo).map(usize::from) else {
+            return false;
+        };
+        let Some(words) = w
+            .get(off..off + 4)
+            .and_then(|s| <[u16; 4]>::try_from(s).ok())
+        else {
+            tracing::debug!(len = w.len(), "reader block without its data words");
+            return false;
+        };
+        let seq = match m.seq_register {
+            Some(s) => match s.checked_sub(lo).and_then(|i| w.get(usize::from(i))) {
+                Some(&v) => Some(v),
+                None => {
+                    tracing::debug!(len = w.len(), "reader block without its read counter");
+                    return false;
+                }
+            },
+            None => None,
+        };
         let new_read = match (&self.reader_baseline, seq) {
             // First frame after start or recovery: the baseline, not a read.
             (None, _) => false,
@@ -536,6 +863,7 @@ impl LineTask {
             tracing::debug!(seq = t.seq, id = t.id, ok = t.check_ok, "tag read");
             self.inputs.send_modify(|img| img.tag = t);
         }
+        true
     }
 }
 
@@ -544,36 +872,46 @@ mod tests {
     use super::*;
     use plc::image::{ServoCommand, ServoCommandKind};
 
-    #[test]
-    fn jobs_are_picked_by_priority() {
-        let cfg = Arc::new(BusConfig::default());
+    fn task(cfg: BusConfig) -> LineTask {
+        let cfg = Arc::new(cfg);
         let (tx, _rx) = watch::channel(InputImage::default());
         let (_otx, orx) = watch::channel(OutputImage::default());
-        let mut t = LineTask::new(
+        LineTask::new(
             cfg.lines[0].clone(),
             cfg.clone(),
             Arc::new(tx),
             orx,
             BusStats::new(),
-        );
-        let mut out = OutputImage {
-            servo: ServoCommand {
-                seq: 1,
-                kind: ServoCommandKind::MoveAbs {
-                    target_pulses: 5,
-                    speed_pps: 1,
-                    accel_pps2: 1,
-                },
+        )
+    }
+
+    fn move_cmd(seq: u32) -> ServoCommand {
+        ServoCommand {
+            seq,
+            kind: ServoCommandKind::MoveAbs {
+                target_pulses: 5,
+                speed_pps: 1,
+                accel_pps2: 1,
             },
+        }
+    }
+
+    #[test]
+    fn jobs_are_picked_by_priority() {
+        let mut t = task(BusConfig::default());
+        let mut out = OutputImage {
+            servo: move_cmd(1),
             ..OutputImage::default()
         };
         let now = Instant::now();
         let later = now + Duration::from_secs(10);
-        // Everything is due: servo first, the reader last.
+        // Everything is due: the drive's sequence first, the reader last.
+        assert_eq!(t.pick(now, &out), Some(Job::ServoSync));
+        t.servo_synced = true;
         assert_eq!(t.pick(now, &out), Some(Job::ServoEnable));
         t.enable_written = Some(false);
         assert_eq!(t.pick(now, &out), Some(Job::ServoCommand));
-        t.written_seq = Some(1);
+        t.written_cmd = Some((1, 1));
         assert_eq!(t.pick(now, &out), Some(Job::ServoFeedback));
         t.servo.as_mut().unwrap().next_poll = later;
         assert_eq!(t.pick(now, &out), Some(Job::DioWrite));
@@ -589,7 +927,7 @@ mod tests {
         out.set(DigitalOutput::FaultLamp, true);
         t.reader.as_mut().unwrap().next_poll = now;
         assert_eq!(t.pick(now, &out), Some(Job::ServoCommand));
-        t.written_seq = Some(2);
+        t.written_cmd = Some((2, 2));
         assert_eq!(t.pick(now, &out), Some(Job::DioWrite));
         // A lost device waits for its back-off.
         let r = t.reader.as_mut().unwrap();
@@ -602,5 +940,150 @@ mod tests {
         t.dio.as_mut().unwrap().next_poll = after;
         t.coils_written_at = later;
         assert_eq!(t.pick(later, &out), Some(Job::ReaderPoll));
+    }
+
+    /// Whenever `pick` finds nothing, the loop sleeps until `next_wake`: it must lie in the
+    /// future, or the loop spins. Before the fix the coil refresh time counted even when no
+    /// coil write could be picked (module lost and backing off, or no outputs mapped).
+    #[test]
+    fn nothing_picked_means_a_wake_up_in_the_future() {
+        let check = |t: &LineTask, now: Instant, out: &OutputImage, what: &str| {
+            if t.pick(now, out).is_none() {
+                assert!(
+                    t.next_wake(now, out) > now,
+                    "{what}: nothing to do, but the loop would wake at once"
+                );
+            }
+        };
+        let out = OutputImage::default();
+        let mut t = task(BusConfig::default());
+        let now = Instant::now() + Duration::from_secs(5);
+        let later = now + Duration::from_secs(1);
+        t.servo_synced = true;
+        t.enable_written = Some(false);
+        for l in [&mut t.reader, &mut t.servo, &mut t.dio]
+            .into_iter()
+            .flatten()
+        {
+            l.next_poll = later;
+        }
+        // The I/O module is lost and backing off; its coil refresh is long overdue.
+        let d = t.dio.as_mut().unwrap();
+        d.lost = true;
+        d.retry_at = later;
+        t.coils_written = Some(t.desired_coils(&out));
+        t.coils_written_at = now - Duration::from_secs(4);
+        assert_eq!(t.pick(now, &out), None);
+        check(&t, now, &out, "dio lost, refresh due");
+        assert_eq!(t.next_wake(now, &out), later);
+        // A failed coil write waits for its back-off even when the refresh is due.
+        t.dio.as_mut().unwrap().lost = false;
+        t.coils_retry = Some(WriteRetry {
+            value: t.desired_coils(&out),
+            at: now + Duration::from_millis(20),
+            backoff: Duration::from_millis(20),
+        });
+        assert_eq!(t.pick(now, &out), None);
+        check(&t, now, &out, "coil write backing off");
+        assert_eq!(t.next_wake(now, &out), now + Duration::from_millis(20));
+        // No outputs (and no inputs) mapped: no coil write and no input read ever.
+        let mut cfg = BusConfig::default();
+        cfg.io_map.outputs.clear();
+        cfg.io_map.inputs.clear();
+        let mut t = task(cfg);
+        t.servo_synced = true;
+        t.enable_written = Some(false);
+        for l in [&mut t.reader, &mut t.servo].into_iter().flatten() {
+            l.next_poll = later;
+        }
+        // Its poll time long past: never picked, so never a reason to wake.
+        t.dio.as_mut().unwrap().next_poll = now - Duration::from_secs(1);
+        t.coils_written_at = now - Duration::from_secs(4);
+        assert_eq!(t.pick(now, &out), None);
+        check(&t, now, &out, "no outputs mapped");
+        assert_eq!(t.next_wake(now, &out), later);
+    }
+
+    /// A write refused again and again is retried with a growing back-off and goes after
+    /// the polls, so the I/O module's inputs keep being read.
+    #[test]
+    fn a_failing_write_backs_off_and_yields_to_the_polls() {
+        let mut t = task(BusConfig::default());
+        let out = OutputImage {
+            servo: move_cmd(1),
+            ..OutputImage::default()
+        };
+        let now = Instant::now() + Duration::from_secs(5);
+        t.servo_synced = true;
+        t.enable_written = Some(false);
+        t.coils_written = Some(t.desired_coils(&out));
+        t.coils_written_at = now;
+        for l in [&mut t.reader, &mut t.servo].into_iter().flatten() {
+            l.next_poll = now + Duration::from_secs(1);
+        }
+        t.dio.as_mut().unwrap().next_poll = now;
+        assert_eq!(t.pick(now, &out), Some(Job::ServoCommand));
+        // The command was refused: the I/O module's inputs first, then the retry.
+        let p = t.period(Dev::Servo);
+        t.command_retry = Some(WriteRetry::after_failure(
+            None,
+            1,
+            now,
+            p,
+            t.write_backoff_max(),
+        ));
+        assert_eq!(t.pick(now, &out), Some(Job::DioRead));
+        assert_eq!(t.pick(now + p, &out), Some(Job::DioRead));
+        t.dio.as_mut().unwrap().next_poll = now + Duration::from_secs(1);
+        assert_eq!(t.pick(now, &out), None);
+        assert_eq!(t.pick(now + p, &out), Some(Job::ServoCommand));
+        // Each further refusal doubles the wait, up to link.backoff_max_ms.
+        let mut r = t.command_retry.clone();
+        let mut waits = Vec::new();
+        for _ in 0..10 {
+            let n = WriteRetry::after_failure(r.as_ref(), 1, now, p, t.write_backoff_max());
+            waits.push(n.backoff.as_millis());
+            r = Some(n);
+        }
+        assert_eq!(waits[..5], [20, 40, 80, 160, 320]);
+        assert_eq!(*waits.last().unwrap(), 2000);
+        // A new command is not held back by the old one's back-off.
+        let newer = OutputImage {
+            servo: move_cmd(2),
+            ..out
+        };
+        assert_eq!(t.pick(now, &newer), Some(Job::ServoCommand));
+    }
+
+    #[test]
+    fn drive_seqs_continue_from_the_drive_and_skip_what_it_holds() {
+        let mut t = task(BusConfig::default());
+        // A drive left at command_seq = acked_seq = 1 by a previous run.
+        t.drive_seq = 1;
+        t.drive_seen = [Some(1), Some(1)];
+        assert_eq!(t.next_drive_seq(), 2);
+        // A drive whose registers disagree: both are skipped.
+        t.drive_seq = 6;
+        t.drive_seen = [Some(7), Some(6)];
+        assert_eq!(t.next_drive_seq(), 8);
+        // Wrapping skips 0.
+        t.drive_seq = u16::MAX;
+        t.drive_seen = [None; 2];
+        assert_eq!(t.next_drive_seq(), 1);
+    }
+
+    #[test]
+    fn a_short_reader_block_is_ignored_not_indexed() {
+        let mut cfg = BusConfig::default();
+        cfg.reader.start = 65530;
+        cfg.reader.seq_register = Some(65535);
+        let mut t = task(cfg);
+        let (lo, n) = t.cfg.reader.poll_block();
+        assert_eq!((lo, n), (65530, 6));
+        assert!(!t.reader_frame(lo, &[1, 2, 3, 4, 5]));
+        assert!(!t.reader_frame(lo, &[1, 2]));
+        assert!(!t.reader_frame(65535, &[1, 2, 3, 4, 5, 6]));
+        assert!(t.reader_frame(lo, &[1, 2, 3, 4, 0, 9]));
+        assert_eq!(t.reader_baseline, Some(([1, 2, 3, 4], Some(9))));
     }
 }

@@ -78,17 +78,23 @@ impl Default for ReaderMap {
 
 impl ReaderMap {
     /// The register block one poll reads: (first, count), covering the data and the
-    /// sequence register.
+    /// sequence register. Exact for every map [`ReaderMap::problems`] accepts (a block may
+    /// end at register 65535 inclusive, as Modbus allows); an invalid map's count saturates.
     pub fn poll_block(&self) -> (u16, u16) {
-        let lo = self.start;
-        let hi = self.start.saturating_add(self.count);
+        let (lo, hi) = self.poll_span();
+        let n = u16::try_from(hi - lo).unwrap_or(u16::MAX);
+        // `lo` is the data block's start or the sequence register, both u16.
+        (u16::try_from(lo).unwrap_or(u16::MAX), n)
+    }
+
+    /// The poll block as [first, end) in u32, so that an end of 65536 (the block includes
+    /// register 65535) is represented, not saturated away.
+    fn poll_span(&self) -> (u32, u32) {
+        let lo = u32::from(self.start);
+        let hi = lo + u32::from(self.count);
         match self.seq_register {
-            Some(s) => {
-                let lo2 = lo.min(s);
-                let hi2 = hi.max(s.saturating_add(1));
-                (lo2, hi2 - lo2)
-            }
-            None => (lo, self.count),
+            Some(s) => (lo.min(u32::from(s)), hi.max(u32::from(s) + 1)),
+            None => (lo, hi),
         }
     }
 
@@ -122,7 +128,10 @@ impl ReaderMap {
                 format!("{s} lies inside the data block"),
             ));
         }
-        if self.poll_block().1 > 125 {
+        // The block one poll reads, in u32: it passes register 65535 only when the data
+        // block does (reported above; the sequence register's end is at most 65536).
+        let (lo, hi) = self.poll_span();
+        if hi <= 0x1_0000 && hi - lo > 125 {
             p.push(problem(
                 "reader.seq_register",
                 "data and sequence registers are more than 125 registers apart".into(),
@@ -222,11 +231,15 @@ pub const SERVO_COMMAND_FIELDS: &[Field] = &[
         meaning: "command code (table below)",
     },
     Field {
-        offset: 7,
+        offset: SERVO_COMMAND_SEQ_OFFSET,
         name: "command_seq",
-        meaning: "low 16 bits of the command's seq; the drive executes a command when this changes",
+        meaning: "the master's drive-side sequence number of the command; the drive executes a command when this changes",
     },
 ];
+
+/// Offset of `command_seq` in the command block (read back at (re)connect, see
+/// `master.rs`).
+pub const SERVO_COMMAND_SEQ_OFFSET: u16 = 7;
 
 /// The servo feedback block.
 pub const SERVO_FEEDBACK_FIELDS: &[Field] = &[
@@ -658,8 +671,12 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
     }
     let _ = writeln!(
         s,
-        "\nThe master reports a command's full 32-bit seq as `acked_seq` once the drive's\n\
-         `acked_seq` register equals the low 16 bits of the command it wrote.\n"
+        "\nThe master numbers the commands it writes in the drive's own sequence: at first\n\
+         contact and after every link recovery it reads the drive's `command_seq` and\n\
+         `acked_seq` and continues from them, never writing 0 or the value the drive holds\n\
+         (so a restarted controller's first command is never taken for one already done). It\n\
+         reports the program's 32-bit seq as `acked_seq` once the drive's `acked_seq`\n\
+         register equals the number it wrote for that command.\n"
     );
     let sc = cfg.scale.clone().unwrap_or_default();
     let _ = writeln!(
@@ -798,5 +815,26 @@ mod tests {
         assert_eq!(m.poll_block(), (2, 5));
         m.seq_register = Some(0);
         assert_eq!(m.poll_block(), (0, 6));
+        // At the top of the address space: the block ends at register 65535 inclusive
+        // (start + count = 65536, which Modbus allows), the counter included.
+        m.start = 65530;
+        m.seq_register = Some(65535);
+        assert_eq!(m.poll_block(), (65530, 6));
+        assert!(m.problems().is_empty(), "{:?}", m.problems());
+        // Counter and data too far apart for one read: refused, not read as 0 registers.
+        m.start = 0;
+        assert!(
+            m.problems()
+                .iter()
+                .any(|p| p.field == "reader.seq_register" && p.message.contains("125")),
+            "{:?}",
+            m.problems()
+        );
+        // A data block past the end is refused once, for the data block.
+        m.start = 65533;
+        m.seq_register = None;
+        let p = m.problems();
+        assert_eq!(p.len(), 1, "{p:?}");
+        assert_eq!(p[0].field, "reader.start");
     }
 }

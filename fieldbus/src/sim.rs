@@ -211,7 +211,15 @@ impl Simulator {
                     .any(|o| t >= o.start_s && t < o.start_s + o.duration_s)
             {
                 counters.offline += 1;
-                return Some(Action::Silent);
+                return Some(match spec.offline_exception {
+                    // A gateway in front of the unplugged device answers for it.
+                    Some(code) => {
+                        counters.exceptions_injected += 1;
+                        counters.answered += 1;
+                        Action::Reply(frame::encode_response(fc, &Err(code)))
+                    }
+                    None => Action::Silent,
+                });
             }
             let mut dice = |p: f64| p > 0.0 && f.rng.random::<f64>() < p;
             let drop = dice(spec.drop_share);
@@ -268,10 +276,12 @@ impl Simulator {
                 let t = lock(&self.backend).tag_frame();
                 let seq_reg = m.sim_seq_register();
                 let mut words = Vec::with_capacity(usize::from(n));
-                for r in a..a.saturating_add(n) {
-                    if r >= m.start && r < m.start + m.count {
-                        words.push(t.words[usize::from(r - m.start)]);
-                    } else if r == seq_reg {
+                // In u32: a block may end at register 65535 inclusive.
+                let (start, end) = (u32::from(m.start), u32::from(m.start) + u32::from(m.count));
+                for r in u32::from(a)..u32::from(a) + u32::from(n) {
+                    if r >= start && r < end {
+                        words.push(t.words.get((r - start) as usize).copied().unwrap_or(0));
+                    } else if r == u32::from(seq_reg) {
                         words.push(t.seq as u16);
                     } else {
                         return Err(ILLEGAL_ADDRESS);

@@ -207,7 +207,10 @@ async fn late_answer_scenario(
         SimDevice::Reader,
         FaultSpec {
             delay_share: 1.0,
-            delay_ms: 200,
+            // Past the 100 ms time-out, and well inside the next request's window (about
+            // 101-201 ms after this one with a 1 ms guard): at 200 ms the control case raced
+            // that window's end and failed about one run in twenty.
+            delay_ms: 150,
             ..FaultSpec::default()
         },
     );

@@ -323,6 +323,9 @@ const INTENT_TIMEOUT_MS: f64 = 2000.0;
 const MIN_CLOSE_MS: f64 = 100.0;
 /// After the drive reports the closed position, the home switch has this long to confirm.
 const CLOSE_VERIFY_MS: f64 = 300.0;
+/// How long a device may take to answer for the first time after the start before its link
+/// counts as lost (a running link gets `safety.comm_loss_ms`).
+const FIRST_CONTACT_MS: f64 = 2000.0;
 /// What a planned feed leaves between its open time (hold and strokes) and the maximum open
 /// time: the close command's way to the drive (a bus cycle, 10-30 ms on RTU at 9600 baud)
 /// and scan jitter, with room to spare, so a feed that runs to plan never trips the watchdog.
@@ -352,6 +355,8 @@ pub struct Program {
     /// The seq of the last move we commanded, and its target.
     move_target: Option<(u32, i32)>,
     link_down_since: [Option<f64>; 4],
+    /// Each link has been up since the start (see [`FIRST_CONTACT_MS`]).
+    link_seen: [bool; 4],
     opened_since_ms: Option<f64>,
     inhibit: bool,
     /// Until when the commanded jog up / down holds (monotonic ms): see
@@ -414,6 +419,7 @@ impl Program {
             servo_seq: 0,
             move_target: None,
             link_down_since: [None; 4],
+            link_seen: [false; 4],
             opened_since_ms: None,
             inhibit: false,
             jog_until: (None, None),
@@ -656,10 +662,19 @@ impl Program {
     fn link_lost(&mut self, i: usize, up: bool, now: f64) -> bool {
         if up {
             self.link_down_since[i] = None;
+            self.link_seen[i] = true;
             return false;
         }
         let since = *self.link_down_since[i].get_or_insert(now);
-        now - since >= self.cfg.safety.comm_loss_ms
+        // A device not yet reached since the start gets longer: nothing moves before the
+        // I/O module has been read, and a first contact on a busy line (a serial port
+        // opened, a TCP connect) may take longer than a running link may be silent.
+        let allowed = if self.link_seen[i] {
+            self.cfg.safety.comm_loss_ms
+        } else {
+            self.cfg.safety.comm_loss_ms.max(FIRST_CONTACT_MS)
+        };
+        now - since >= allowed
     }
 
     /// Moves the program into the fault state, closing the baffle if the drive can move.

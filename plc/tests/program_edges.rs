@@ -606,7 +606,8 @@ fn a_jog_held_from_before_maintenance_does_not_move_the_baffle() {
 }
 
 /// Until the I/O module has been read once, the e-stop and the limits are unknown: the drive
-/// is not enabled and the reference run does not start; the lost module faults as usual.
+/// is not enabled and the reference run does not start; a module that never answers is lost
+/// after the first contact's 2 s.
 #[test]
 fn nothing_moves_before_the_io_module_has_been_read() {
     let mut s = St::new(|_| {});
@@ -617,7 +618,11 @@ fn nothing_moves_before_the_io_module_has_been_read() {
         "drive enabled blind"
     );
     assert!(!s.inp.servo.homed, "homed blind");
+    // A first contact gets 2 s before the link counts as lost (a running one 200 ms).
+    assert!(!s.has_alarm(Alarm::DioLost));
+    s.run(1100);
     assert!(s.has_alarm(Alarm::DioLost));
+    assert!(!s.inp.servo.homed, "homed blind");
     s.inp.links.dio = true;
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 1000);

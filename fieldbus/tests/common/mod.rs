@@ -1,5 +1,6 @@
 //! Shared helpers of the fieldbus integration tests: simulators on pseudo-terminals and TCP
-//! port 0, bus masters on watch channels, and polling with a deadline.
+//! port 0, bus masters on watch channels, polling with a deadline, and a Modbus TCP proxy
+//! that answers chosen requests with an exception (a gateway, a device refusing writes).
 #![allow(dead_code)]
 
 use fieldbus::bench_plant::BenchPlant;
@@ -125,7 +126,7 @@ pub async fn rig_tcp(tweak: impl FnOnce(&mut BusConfig)) -> Rig {
     start_master(cfg, plant, sim, sd)
 }
 
-fn start_master(
+pub fn start_master(
     cfg: BusConfig,
     plant: Arc<Mutex<BenchPlant>>,
     sim: Arc<Simulator>,
@@ -171,4 +172,82 @@ pub async fn wait_for(
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
+}
+
+/// What the proxy does with one request: forward it, or answer it with this exception.
+pub type ProxyRule = dyn Fn(u8, u8) -> Option<u8> + Send + Sync;
+
+/// A Modbus TCP proxy in front of `upstream` (like a TCP gateway in front of RTU devices):
+/// `rule(unit, function)` decides per request; every request is counted by (unit, function).
+pub struct Proxy {
+    pub addr: String,
+    pub counts: Arc<Mutex<std::collections::BTreeMap<(u8, u8), u64>>>,
+}
+
+impl Proxy {
+    pub fn count(&self, unit: u8, functions: &[u8]) -> u64 {
+        let c = self.counts.lock().unwrap();
+        functions
+            .iter()
+            .map(|f| c.get(&(unit, *f)).copied().unwrap_or(0))
+            .sum()
+    }
+}
+
+pub async fn proxy_tcp(upstream: &str, rule: Arc<ProxyRule>, sd: &CancellationToken) -> Proxy {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap().to_string();
+    let counts: Arc<Mutex<std::collections::BTreeMap<(u8, u8), u64>>> = Arc::default();
+    let (up, c2, sd2) = (upstream.to_string(), counts.clone(), sd.clone());
+    tokio::spawn(async move {
+        loop {
+            let (mut down, _) = tokio::select! {
+                () = sd2.cancelled() => return,
+                r = l.accept() => match r { Ok(c) => c, Err(_) => return },
+            };
+            let _ = down.set_nodelay(true);
+            let (up, counts, rule, sd3) = (up.clone(), c2.clone(), rule.clone(), sd2.clone());
+            tokio::spawn(async move {
+                let Ok(mut upc) = tokio::net::TcpStream::connect(up.as_str()).await else {
+                    return;
+                };
+                let _ = upc.set_nodelay(true);
+                let relay = async {
+                    loop {
+                        let mut h = [0u8; 7];
+                        down.read_exact(&mut h).await?;
+                        let n = usize::from(u16::from_be_bytes([h[4], h[5]])).saturating_sub(1);
+                        let mut pdu = vec![0u8; n];
+                        down.read_exact(&mut pdu).await?;
+                        let (unit, fc) = (h[6], pdu.first().copied().unwrap_or(0));
+                        *counts.lock().unwrap().entry((unit, fc)).or_default() += 1;
+                        if let Some(code) = rule(unit, fc) {
+                            let mut m = h[..4].to_vec();
+                            m.extend_from_slice(&3u16.to_be_bytes());
+                            m.extend_from_slice(&[unit, fc | 0x80, code]);
+                            down.write_all(&m).await?;
+                            continue;
+                        }
+                        upc.write_all(&h).await?;
+                        upc.write_all(&pdu).await?;
+                        let mut rh = [0u8; 7];
+                        upc.read_exact(&mut rh).await?;
+                        let rn = usize::from(u16::from_be_bytes([rh[4], rh[5]])).saturating_sub(1);
+                        let mut rp = vec![0u8; rn];
+                        upc.read_exact(&mut rp).await?;
+                        down.write_all(&rh).await?;
+                        down.write_all(&rp).await?;
+                    }
+                    #[allow(unreachable_code)]
+                    Ok::<(), std::io::Error>(())
+                };
+                tokio::select! {
+                    () = sd3.cancelled() => {}
+                    _ = relay => {}
+                }
+            });
+        }
+    });
+    Proxy { addr, counts }
 }

@@ -1,0 +1,344 @@
+//! The bus master's supervision and scheduling against the simulators over real Modbus
+//! frames: a device answering only with exceptions is lost, refused writes back off and
+//! cannot starve the emergency-stop input, a lost module does not make the loop spin, the
+//! final outputs reach the devices at a clean stop, a restarted master continues the drive's
+//! command sequence, and a reader block may end at register 65535.
+
+mod common;
+
+use common::*;
+use fieldbus::sim::{DeviceBackend as _, SimDevice};
+use fieldbus::{BusStats, FaultSpec};
+use plc::image::{
+    DigitalInput as DI, DigitalOutput as DO, InputImage, OutputImage, ServoCommand,
+    ServoCommandKind,
+};
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::watch;
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+
+const T: Duration = Duration::from_secs(5);
+
+fn move_to(seq: u32, target: i32) -> ServoCommand {
+    ServoCommand {
+        seq,
+        kind: ServoCommandKind::MoveAbs {
+            target_pulses: target,
+            speed_pps: 100_000,
+            accel_pps2: 1_000_000,
+        },
+    }
+}
+
+async fn wait_until(what: &str, timeout: Duration, f: impl Fn() -> bool) {
+    let deadline = Instant::now() + timeout;
+    while !f() {
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// A TCP gateway whose RTU device was unplugged answers every request for it with exception
+/// 0x0B: no data arrives, so the link must go down (within a few polls, well inside the
+/// PLC's comm_loss_ms) and stay down; before the fix it stayed up with frozen inputs.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_device_answering_only_exceptions_is_lost() {
+    let rig = rig_tcp(|_| {}).await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    wait_for(&rig, "dio link up", T, |i| {
+        i.links.dio && i.get(DI::EstopOk)
+    })
+    .await;
+    rig.sim.set_faults(
+        SimDevice::Dio,
+        FaultSpec {
+            offline_exception: Some(0x0B),
+            ..FaultSpec::default()
+        },
+    );
+    rig.sim.set_offline(SimDevice::Dio, true);
+    let t0 = Instant::now();
+    // The input changes behind the gateway: it must never show as fresh data.
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, false);
+    wait_for(&rig, "dio link lost", T, |i| !i.links.dio).await;
+    let took = t0.elapsed();
+    eprintln!("dio link lost {took:?} after the gateway started answering exceptions");
+    // 2 failed polls (lost_after_failures) of 3 fast attempts, 10 ms apart; the PLC's
+    // comm_loss_ms is 200 ms.
+    assert!(
+        took < Duration::from_millis(200),
+        "link lost after {took:?}"
+    );
+    let img = rig.inputs.borrow().clone();
+    assert!(img.get(DI::EstopOk), "an input changed while no data came");
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        !rig.inputs.borrow().links.dio,
+        "link came back without data"
+    );
+    let s = rig.stats.device_snapshot("dio");
+    assert_eq!(s.link_losses, 1, "{}", s.summary());
+    // The other devices on the line are unaffected.
+    let links = rig.inputs.borrow().links;
+    assert!(links.servo && links.reader, "{links:?}");
+    // The device comes back: the link with it, with fresh data.
+    rig.sim.set_offline(SimDevice::Dio, false);
+    wait_for(&rig, "dio back", T, |i| i.links.dio && !i.get(DI::EstopOk)).await;
+}
+
+/// A drive that answers its feedback but refuses every write (exception 6, busy): before
+/// the fix the enable and command writes were re-sent back to back (thousands per second)
+/// and, ranking above the I/O module's poll, kept the emergency stop from being read.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn refused_servo_writes_back_off_and_the_estop_is_still_read() {
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let servo_unit = cfg.servo.unit;
+    let refuse: Arc<ProxyRule> =
+        Arc::new(move |unit, fc| (unit == servo_unit && matches!(fc, 6 | 16)).then_some(6));
+    let proxy = proxy_tcp(&addr, refuse, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp {
+        address: proxy.addr.clone(),
+    };
+    plant.lock().unwrap().set_input(DI::EstopOk, true);
+    let rig = start_master(cfg, plant, sim, sd);
+    rig.outputs.send_modify(|o| {
+        o.set(DO::ServoEnable, true);
+        o.servo = move_to(1, 500);
+    });
+    wait_for(&rig, "servo feedback", T, |i| i.links.servo).await;
+    let w0 = proxy.count(servo_unit, &[6, 16]);
+    let t0 = Instant::now();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    // The emergency stop is pressed while the drive keeps refusing: it is read at once.
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, false);
+    let pressed = Instant::now();
+    wait_for(&rig, "estop seen", Duration::from_secs(2), |i| {
+        i.links.dio && !i.get(DI::EstopOk)
+    })
+    .await;
+    let seen = pressed.elapsed();
+    eprintln!("estop seen after {seen:?} while the drive refuses every write");
+    // Read every 10 ms (poll_period_ms); before the fix it was never read at all.
+    assert!(
+        seen < Duration::from_millis(250),
+        "estop seen after {seen:?}"
+    );
+    tokio::time::sleep(Duration::from_millis(1000).saturating_sub(t0.elapsed())).await;
+    let writes = proxy.count(servo_unit, &[6, 16]) - w0;
+    // Back-off from the 10 ms poll period doubling to 200 ms: about 8 tries a second for
+    // each of the two writes.
+    assert!(writes <= 40, "{writes} refused writes in 1 s");
+    assert!(
+        writes >= 4,
+        "{writes} writes: the refused writes are not retried"
+    );
+    // The drive's link stays up: it answers (its feedback reads), it only refuses.
+    let img = rig.inputs.borrow().clone();
+    assert!(img.links.servo && img.links.dio, "{:?}", img.links);
+    assert!(rig.plant.lock().unwrap().commands.is_empty());
+}
+
+/// With the I/O module lost and backing off, the loop used to wake at the (overdue) coil
+/// refresh time, find nothing to do, and wake again at once: a busy loop for the whole
+/// back-off. The master runs on a thread of its own here, whose CPU time is measured.
+#[test]
+fn a_lost_module_does_not_make_the_loop_spin() {
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    // Longer back-off: the module is retried at 0.2, 0.6, 1.4 s.
+    cfg.link.backoff_initial_ms = 200;
+    cfg.link.backoff_max_ms = 800;
+    cfg.lines[0].timeout_ms = 20;
+    let (_plant, sim, addr) = rt.block_on(sim_tcp(&cfg, &sd));
+    sim.set_offline(SimDevice::Dio, true);
+    cfg.lines[0].transport = fieldbus::Transport::Tcp { address: addr };
+    let master = std::thread::spawn(move || {
+        let rt = tokio::runtime::Builder::new_current_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let (itx, irx) = watch::channel(InputImage::default());
+        let (_otx, orx) = watch::channel(OutputImage::default());
+        let stop = CancellationToken::new();
+        let (c, s2) = (cfg.clone(), stop.clone());
+        rt.block_on(async move {
+            let m = tokio::spawn(async move {
+                fieldbus::run_io_with_stats(&c, &c.io_map, itx, orx, s2, BusStats::new()).await
+            });
+            let t0 = Instant::now();
+            while irx.borrow().links.servo == irx.borrow().links.dio {
+                assert!(
+                    t0.elapsed() < T,
+                    "links never settled: {:?}",
+                    irx.borrow().links
+                );
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+            let cpu0 = thread_cpu_ms();
+            tokio::time::sleep(Duration::from_millis(1500)).await;
+            let cpu = thread_cpu_ms() - cpu0;
+            stop.cancel();
+            let _ = m.await;
+            cpu
+        })
+    });
+    let cpu_ms = master.join().unwrap();
+    sd.cancel();
+    // A spinning loop burns most of the 1.5 s; polling 3 devices takes a few ms.
+    assert!(
+        cpu_ms < 300,
+        "master thread used {cpu_ms} ms of CPU in 1.5 s"
+    );
+}
+
+/// CPU time of the calling thread, ms (Linux: utime + stime of /proc/thread-self/stat).
+fn thread_cpu_ms() -> u64 {
+    let s = std::fs::read_to_string("/proc/thread-self/stat").expect("Linux /proc");
+    let rest = &s[s.rfind(')').unwrap() + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: u64 = f[11].parse::<u64>().unwrap() + f[12].parse::<u64>().unwrap();
+    // USER_HZ is 100 on every Linux the project runs on.
+    ticks * 10
+}
+
+/// The program's last scan clears the drive's enable and the lamps; the stop must not drop
+/// them on the floor. Over RTU at 9600 baud the line is busy polling when the stop comes:
+/// before the fix the job in flight was dropped and the coils stayed on (0b1001).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_clean_stop_writes_the_final_outputs() {
+    let sim_sd = CancellationToken::new();
+    let mut cfg = test_config(rtu_line("placeholder"));
+    if let fieldbus::Transport::Rtu { baud, .. } = &mut cfg.lines[0].transport {
+        *baud = 9600;
+    }
+    let (plant, sim, path) = sim_rtu(&cfg, &sim_sd);
+    if let fieldbus::Transport::Rtu { path: p, .. } = &mut cfg.lines[0].transport {
+        *p = path.clone();
+    }
+    let line = cfg.lines[0].clone();
+    let servo = cfg.servo.clone();
+    let mut rig = start_master(cfg, plant, sim, CancellationToken::new());
+    rig.outputs.send_modify(|o| {
+        o.set(DO::ReadyLamp, true);
+        o.set(DO::ServoEnable, true);
+    });
+    wait_for(&rig, "servo on", T, |i| i.servo.servo_on).await;
+    wait_until("ready lamp coil", T, || {
+        rig.sim.coils()[0] && rig.sim.coils()[3]
+    })
+    .await;
+    // Let the polls take the line, then the last scan and the stop at the same instant.
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    rig.outputs.send_modify(|o| {
+        o.set(DO::ReadyLamp, false);
+        o.set(DO::ServoEnable, false);
+    });
+    rig.shutdown.cancel();
+    let t0 = Instant::now();
+    tokio::time::timeout(T, &mut rig.master)
+        .await
+        .expect("master did not stop")
+        .unwrap()
+        .unwrap();
+    assert!(
+        t0.elapsed() < Duration::from_secs(2),
+        "stop took {:?}",
+        t0.elapsed()
+    );
+    assert_eq!(rig.sim.coils(), vec![false; 8], "coils after the stop");
+    assert!(!rig.plant.lock().unwrap().output(DO::ServoEnable));
+    // The drive's own enable register, read back over the line as a technician would.
+    let mut client = fieldbus::client::LineClient::new(&line, BusStats::new());
+    let r = client
+        .transact(
+            "check",
+            servo.unit,
+            &fieldbus::client::Op::ReadHolding(servo.enable_register, 1),
+        )
+        .await;
+    assert_eq!(
+        r,
+        Ok(fieldbus::client::Reply::Words(vec![0])),
+        "enable register"
+    );
+    sim_sd.cancel();
+}
+
+/// A daemon restart without a power cycle of the drive: the drive still holds command_seq =
+/// acked_seq = 1 from the previous run, and the new program numbers its first command 1
+/// again. Before the fix the drive ignored it (its command_seq did not change) and the
+/// master took the leftover acknowledgement for it: the move was reported done, never made.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restarted_master_continues_the_drives_sequence() {
+    let sim_sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    let (plant, sim, addr) = sim_tcp(&cfg, &sim_sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp { address: addr };
+    // The first run: enable, home (seq 1), stop.
+    let mut first = start_master(
+        cfg.clone(),
+        plant.clone(),
+        sim.clone(),
+        CancellationToken::new(),
+    );
+    first.outputs.send_modify(|o| {
+        o.set(DO::ServoEnable, true);
+        o.servo = ServoCommand {
+            seq: 1,
+            kind: ServoCommandKind::Home { speed_pps: 100_000 },
+        };
+    });
+    wait_for(&first, "homed", T, |i| {
+        i.servo.acked_seq == 1 && i.servo.homed
+    })
+    .await;
+    first.shutdown.cancel();
+    (&mut first.master).await.unwrap().unwrap();
+    assert_eq!(plant.lock().unwrap().servo_feedback().acked_seq, 1);
+    // The second run: its first command is seq 1 again.
+    let second = start_master(cfg, plant.clone(), sim, CancellationToken::new());
+    second.outputs.send_modify(|o| {
+        o.set(DO::ServoEnable, true);
+        o.servo = move_to(1, 700);
+    });
+    wait_for(&second, "move executed", T, |i| {
+        i.servo.acked_seq == 1 && i.servo.position_pulses == 700 && !i.servo.moving
+    })
+    .await;
+    let cmds = plant.lock().unwrap().commands.clone();
+    assert_eq!(cmds.len(), 2, "{cmds:?}");
+    assert_ne!(cmds[0].seq, cmds[1].seq, "{cmds:?}");
+    // The next command of the run goes out once and is acknowledged with its own seq.
+    second.outputs.send_modify(|o| o.servo = move_to(2, 100));
+    wait_for(&second, "second move", T, |i| {
+        i.servo.acked_seq == 2 && i.servo.position_pulses == 100
+    })
+    .await;
+    assert_eq!(plant.lock().unwrap().commands.len(), 3);
+    sim_sd.cancel();
+}
+
+/// A reader whose read counter is register 65535: the poll block ends there inclusive. It
+/// used to saturate one short, leaving the counter out (a device answering the short block
+/// made the master index past it and panic; the simulator refused the short block).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_reader_block_may_end_at_register_65535() {
+    // Data words 65531..=65534, the counter right after them (the simulator refuses a
+    // block with a gap, as many devices do).
+    let rig = rig_tcp(|c| {
+        c.reader.start = 65531;
+        c.reader.seq_register = Some(65535);
+    })
+    .await;
+    wait_for(&rig, "reader link", T, |i| i.links.reader).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    rig.plant.lock().unwrap().present_tag([5, 6, 7, 5 ^ 0x55]);
+    let img = wait_for(&rig, "tag", T, |i| i.tag.seq == 1).await;
+    assert_eq!(img.tag.words, [5, 6, 7, 5 ^ 0x55]);
+    assert!(!rig.master.is_finished());
+}

@@ -1,0 +1,187 @@
+//! `feedstation check` and the command line refuse what would panic or misbehave at run
+//! time, each problem with file:line:column: field: message: the shutdown timeout (negative,
+//! NaN, zero), a negative or NaN `--duration`, two signals on one discrete input, an
+//! unbounded late guard, a TCP address without a valid port, two lines on one port.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_feedstation"))
+}
+
+/// The simulated station with its devices on the example field bus (an RTU line), with
+/// `edit` applied to the text.
+fn station(dir: &Path, edit: impl FnOnce(String) -> String) -> (PathBuf, String) {
+    let bus = include_str!("../fieldbus/bus-example.toml");
+    let text = include_str!("../config/sim.toml").replace("io = \"sim\"", "io = \"bus\"")
+        + &bus[bus.find("\n[bus]\n").unwrap()..];
+    let text = edit(text);
+    let path = dir.join("station.toml");
+    std::fs::write(&path, &text).unwrap();
+    (path, text)
+}
+
+fn check(path: &Path) -> Output {
+    bin()
+        .args(["check", "--config", path.to_str().unwrap()])
+        .output()
+        .unwrap()
+}
+
+/// 1-based line and column of the first occurrence of `needle` in `text`, at `value`'s
+/// start within it.
+fn at(text: &str, needle: &str, value: &str) -> (usize, usize) {
+    let off = text
+        .find(needle)
+        .unwrap_or_else(|| panic!("{needle:?} not in the file"));
+    let off = off + needle.find(value).unwrap();
+    let line = text[..off].matches('\n').count() + 1;
+    let col = off - text[..off].rfind('\n').map_or(0, |i| i + 1) + 1;
+    (line, col)
+}
+
+/// Runs `check` on the edited station and returns its stderr, asserting a refusal.
+fn refused(edit: impl FnOnce(String) -> String) -> (String, String, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, text) = station(dir.path(), edit);
+    let out = check(&path);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    (err, text, path.display().to_string())
+}
+
+#[test]
+fn the_example_bus_station_checks() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = station(dir.path(), |t| t);
+    let out = check(&path);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
+fn a_shutdown_timeout_that_is_negative_nan_or_zero_is_refused() {
+    for v in ["-1.0", "nan", "0.0", "inf"] {
+        let (err, text, file) = refused(|t| {
+            t.replace(
+                "shutdown_timeout_ms = 5000.0",
+                &format!("shutdown_timeout_ms = {v}"),
+            )
+        });
+        let (line, col) = at(&text, &format!("shutdown_timeout_ms = {v}"), v);
+        let want = format!(
+            "{file}:{line}:{col}: station.shutdown_timeout_ms: must be within 500..=600000 ms"
+        );
+        assert!(err.contains(&want), "{v}: {err}");
+    }
+}
+
+#[test]
+fn a_negative_or_nan_duration_is_refused_by_the_command_line() {
+    for v in ["-1", "NaN", "inf", "1e300", "soon"] {
+        for args in [
+            vec!["run".to_string(), "--duration".into(), v.into()],
+            vec!["run".to_string(), format!("--duration={v}")],
+            vec![
+                "bench".to_string(),
+                "scan".into(),
+                "--seconds".into(),
+                v.into(),
+            ],
+        ] {
+            let out = bin().args(&args).output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+            assert!(!err.contains("panicked"), "{args:?}: {err}");
+            assert!(err.contains("invalid value"), "{args:?}: {err}");
+            assert!(
+                err.contains("seconds"),
+                "{args:?}: the message does not say what is expected: {err}"
+            );
+        }
+    }
+}
+
+#[test]
+fn two_signals_on_one_discrete_input_are_refused() {
+    let (err, text, file) = refused(|t| t.replacen("auto_mode = 1", "auto_mode = 0", 1));
+    let (line, col) = at(&text, "auto_mode = 0", "0");
+    let want = format!(
+        "{file}:{line}:{col}: bus.io_map.inputs.auto_mode: input 0 is also mapped to estop_ok"
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
+#[test]
+fn an_unbounded_late_guard_is_refused() {
+    let (err, text, file) =
+        refused(|t| t.replacen("late_guard_ms = 0 ", "late_guard_ms = 9000000000000000 ", 1));
+    let (line, col) = at(&text, "late_guard_ms = 9000000000000000", "9");
+    let want = format!(
+        "{file}:{line}:{col}: bus.line[0].late_guard_ms: 9000000000000000 is outside 0..=60000"
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
+/// The example's RTU line as a TCP line to `address`.
+fn tcp_line(t: String, address: &str) -> String {
+    let line = t.find("[[bus.line]]").unwrap();
+    let start = line + t[line..].find("transport = \"rtu\"").unwrap();
+    let end = line + t[line..].find("\ntimeout_ms = 50").unwrap() + 1;
+    format!(
+        "{}transport = \"tcp\"\naddress = \"{address}\"\n{}",
+        &t[..start],
+        &t[end..]
+    )
+}
+
+#[test]
+fn a_tcp_address_without_a_valid_port_is_refused() {
+    for (addr, why) in [
+        (
+            "localhost:99999",
+            "port \"99999\" is not a number in 1..=65535",
+        ),
+        ("localhost", "is not host:port"),
+        ("127.0.0.1:0", "port 0"),
+        ("gate way:502", "is not a host name or IP address"),
+    ] {
+        let (err, text, file) = refused(|t| tcp_line(t, addr));
+        let (line, col) = at(&text, &format!("address = \"{addr}\""), "\"");
+        let want = format!("{file}:{line}:{col}: bus.line[0].address: ");
+        assert!(err.contains(&want) && err.contains(why), "{addr}: {err}");
+    }
+}
+
+/// A second line named `second` with the first line's transport settings.
+fn second_line(t: String) -> String {
+    let start = t.find("[[bus.line]]").unwrap();
+    let end = t.find("[bus.reader]").unwrap();
+    let line = t[start..end].replacen("name = \"rs485\"", "name = \"second\"", 1);
+    format!("{}{line}{}", &t[..end], &t[end..])
+}
+
+#[test]
+fn two_lines_on_one_serial_port_or_tcp_address_are_refused() {
+    let (err, text, file) = refused(second_line);
+    let second = text.rfind("[[bus.line]]").unwrap();
+    let (line, col) = {
+        let (l, c) = at(&text[second..], "path = \"/dev/ttyUSB0\"", "\"");
+        (l + text[..second].matches('\n').count(), c)
+    };
+    let want = format!(
+        "{file}:{line}:{col}: bus.line[1].path: \"/dev/ttyUSB0\" is also used by line[0] (\"rs485\")"
+    );
+    assert!(err.contains(&want), "{err}");
+
+    let (err, _, _) = refused(|t| second_line(tcp_line(t, "10.0.0.5:502")));
+    assert!(
+        err.contains("bus.line[1].address: \"10.0.0.5:502\" is also used by line[0] (\"rs485\")"),
+        "{err}"
+    );
+}
