@@ -400,6 +400,17 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             for p in b.validate() {
                 issues.push(ConfigIssue::at(&format!("bus.{}", p.field), p.message));
             }
+            // "plain" trusts any non-zero id: right for a reader that checks its frames
+            // itself, but with the seed's XOR profile it would throw that check away.
+            if config.acquisition.tag_check == plc::config::TagCheck::Plain
+                && b.reader.profile == fieldbus::regmap::TagProfile::SeedXor
+            {
+                issues.push(ConfigIssue::at(
+                    "acquisition.tag_check",
+                    "\"plain\" ignores the check word of the reader's \"seed_xor\" frames \
+                     (bus.reader.profile); use \"seed_xor\"",
+                ));
+            }
         }
         (IoKind::Sim, None) => {}
     }

@@ -1,7 +1,8 @@
 //! `feedstation check` and the command line refuse what would panic or misbehave at run
 //! time, each problem with file:line:column: field: message: the shutdown timeout (negative,
 //! NaN, zero), a negative or NaN `--duration`, two signals on one discrete input, an
-//! unbounded late guard, a TCP address without a valid port, two lines on one port.
+//! unbounded late guard, a TCP address without a valid port, two lines on one port, a
+//! "plain" tag check that would ignore the reader's XOR check word.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -184,4 +185,16 @@ fn two_lines_on_one_serial_port_or_tcp_address_are_refused() {
         err.contains("bus.line[1].address: \"10.0.0.5:502\" is also used by line[0] (\"rs485\")"),
         "{err}"
     );
+}
+
+#[test]
+fn a_plain_tag_check_with_the_seed_s_xor_frames_is_refused() {
+    let (err, text, file) =
+        refused(|t| t.replacen("tag_check = \"seed_xor\"", "tag_check = \"plain\"", 1));
+    let (line, col) = at(&text, "tag_check = \"plain\"", "\"plain\"");
+    let want = format!(
+        "{file}:{line}:{col}: acquisition.tag_check: \"plain\" ignores the check word of the \
+         reader's \"seed_xor\" frames (bus.reader.profile); use \"seed_xor\""
+    );
+    assert!(err.contains(&want), "{err}");
 }
