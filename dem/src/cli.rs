@@ -36,7 +36,8 @@ pub enum DemCommand {
         /// Baffle opening heights in mm, comma separated.
         #[arg(long = "baffle-mm", value_delimiter = ',', required = true)]
         baffle_mm: Vec<f64>,
-        /// Bin slope θ from the vertical, degrees.
+        /// Bin slope θ from the vertical, degrees, in the open range the stock bin supports
+        /// (3.31° to 90°, `hopper::slope_range_deg`).
         #[arg(long = "slope-deg", default_value_t = 63.0)]
         slope_deg: f64,
         #[arg(long, default_value_t = 1)]
@@ -87,6 +88,7 @@ pub enum DemCommand {
         class: String,
         #[arg(long = "baffle-mm")]
         baffle_mm: f64,
+        /// Bin slope θ from the vertical, degrees (as for `rates`).
         #[arg(long = "slope-deg", default_value_t = 63.0)]
         slope_deg: f64,
         #[arg(long, default_value_t = 1)]
@@ -669,9 +671,6 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             cache_dir,
             no_cache,
         } => {
-            if replicates == 0 {
-                return Err(DemError::Config("--replicates must be at least 1".into()));
-            }
             let mut template = HopperCase::representative("A", slope_deg, 28.0, seed);
             case.apply(&mut template)?;
             // Case size and rolling model always explicit (defaults that have changed
@@ -703,6 +702,11 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 threads: threads.unwrap_or_else(default_threads),
                 command,
             };
+            // Everything that can be refused is refused before a case runs: the request
+            // (classes, openings, replicates, every case's own check), the output file, and
+            // (in `compute`) the cache directories.
+            req.check()?;
+            rate_run::check_output(&out)?;
             let cache = (!no_cache).then(|| cache_dir.unwrap_or_else(rate_run::default_cache_dir));
             let (table, cases, used) = rate_run::compute(&req, cache.as_deref(), true)?;
             if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
@@ -809,6 +813,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             }
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             case.apply(&mut c)?;
+            // Before the case cache is asked: a case no run can make is refused, not served.
+            crate::material::MaterialDb::paper().class(&c.class)?;
+            hopper::check(&c)?;
             if let Some(dir) = export_liggghts {
                 let e = crate::scenario::liggghts::export_hopper(&c, &dir)?;
                 println!(

@@ -70,6 +70,14 @@ pub enum DemError {
     UnknownClass(String),
     #[error("simulation became unstable at step {step}: {problem}")]
     Unstable { step: u64, problem: String },
+    /// A rate-table entry that can hold neither a rate nor a clog: its cases passed no feed
+    /// (a zero steady rate) without clogging by the clog rule (`rate_run::aggregate`).
+    #[error("rate table entry class {class} at {baffle_mm} mm: {problem}")]
+    NoRate {
+        class: String,
+        baffle_mm: f64,
+        problem: String,
+    },
     #[error("snapshot {path}: {problem}")]
     Snapshot { path: String, problem: String },
     #[error(transparent)]

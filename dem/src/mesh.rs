@@ -266,67 +266,173 @@ impl Mesh {
 }
 
 /// Parses STL bytes into triangles; degenerate facets are dropped.
+///
+/// ASCII: every `facet` holds one `outer loop` of exactly three `vertex` lines closed by
+/// `endloop` and then `endfacet`; anything else (a vertex outside a loop, a loop of two or
+/// four vertices, a missing `endloop` or `endfacet`, a facet left open at the end) is an
+/// error naming its line. Binary: the file must be exactly the 84-byte header and count plus
+/// 50 bytes per declared facet.
 pub fn parse_stl(bytes: &[u8], scale: f64) -> Result<Vec<Triangle>, String> {
     let is_ascii = bytes.starts_with(b"solid")
         && std::str::from_utf8(bytes)
             .map(|s| s.contains("facet"))
             .unwrap_or(false);
-    let mut out = Vec::new();
-    if is_ascii {
+    let out = if is_ascii {
         let text = std::str::from_utf8(bytes).map_err(|e| e.to_string())?;
-        let mut verts = Vec::new();
-        for (ln, line) in text.lines().enumerate() {
-            let mut w = line.split_whitespace();
-            if w.next() == Some("vertex") {
+        parse_ascii_stl(text, scale)?
+    } else {
+        parse_binary_stl(bytes, scale)?
+    };
+    if out.is_empty() {
+        return Err("no non-degenerate facets".into());
+    }
+    Ok(out)
+}
+
+/// The ASCII STL's facets (see [`parse_stl`]); line numbers from 1.
+fn parse_ascii_stl(text: &str, scale: f64) -> Result<Vec<Triangle>, String> {
+    let mut out = Vec::new();
+    // Line of the open `facet`, whether it has had its loop, line of the open `outer loop`,
+    // and the loop's vertices so far.
+    let mut facet: Option<usize> = None;
+    let mut looped = false;
+    let mut outer: Option<usize> = None;
+    let mut verts: Vec<V3> = Vec::with_capacity(3);
+    for (ln, line) in text.lines().enumerate() {
+        let ln = ln + 1;
+        let mut w = line.split_whitespace();
+        let Some(key) = w.next() else { continue };
+        match key {
+            "facet" => {
+                if let Some(f) = facet {
+                    return Err(format!(
+                        "line {ln}: facet inside the facet of line {f} (no endfacet)"
+                    ));
+                }
+                facet = Some(ln);
+                looped = false;
+            }
+            "outer" => {
+                if w.next() != Some("loop") {
+                    return Err(format!("line {ln}: `outer` not followed by `loop`"));
+                }
+                let Some(f) = facet else {
+                    return Err(format!("line {ln}: outer loop outside a facet"));
+                };
+                if let Some(o) = outer {
+                    return Err(format!(
+                        "line {ln}: outer loop inside the loop of line {o} (no endloop)"
+                    ));
+                }
+                if looped {
+                    return Err(format!(
+                        "line {ln}: a second outer loop in the facet of line {f} (a facet has one)"
+                    ));
+                }
+                outer = Some(ln);
+                verts.clear();
+            }
+            "vertex" => {
+                let Some(o) = outer else {
+                    return Err(format!(
+                        "line {ln}: vertex outside an outer loop ... endloop"
+                    ));
+                };
+                if verts.len() == 3 {
+                    return Err(format!(
+                        "line {ln}: a fourth vertex in the loop of line {o} (a facet has exactly 3)"
+                    ));
+                }
                 let mut v = [0.0; 3];
                 for (k, x) in v.iter_mut().enumerate() {
                     let s = w
                         .next()
-                        .ok_or_else(|| format!("line {}: vertex needs 3 coordinates", ln + 1))?;
+                        .ok_or_else(|| format!("line {ln}: vertex needs 3 coordinates"))?;
                     *x = s
                         .parse::<f64>()
-                        .map_err(|e| format!("line {}: coordinate {}: {e}", ln + 1, k + 1))?;
+                        .map_err(|e| format!("line {ln}: coordinate {}: {e}", k + 1))?;
                 }
                 verts.push(V3::new(v[0], v[1], v[2]) * scale);
-                if verts.len() == 3 {
-                    if let Some(t) = Triangle::new(verts[0], verts[1], verts[2]) {
-                        out.push(t);
-                    }
-                    verts.clear();
+            }
+            "endloop" => {
+                let Some(o) = outer else {
+                    return Err(format!("line {ln}: endloop without an outer loop"));
+                };
+                if verts.len() != 3 {
+                    return Err(format!(
+                        "line {ln}: the loop of line {o} has {} vertices (a facet has exactly 3)",
+                        verts.len()
+                    ));
+                }
+                if let Some(t) = Triangle::new(verts[0], verts[1], verts[2]) {
+                    out.push(t);
+                }
+                outer = None;
+                looped = true;
+            }
+            "endfacet" => {
+                let Some(f) = facet else {
+                    return Err(format!("line {ln}: endfacet without a facet"));
+                };
+                if let Some(o) = outer {
+                    return Err(format!(
+                        "line {ln}: endfacet before the endloop of the loop of line {o}"
+                    ));
+                }
+                if !looped {
+                    return Err(format!(
+                        "line {ln}: the facet of line {f} has no outer loop"
+                    ));
+                }
+                facet = None;
+            }
+            "endsolid" | "solid" => {
+                if let Some(f) = facet {
+                    return Err(format!(
+                        "line {ln}: {key} inside the facet of line {f} (no endfacet)"
+                    ));
                 }
             }
-        }
-        if !verts.is_empty() {
-            return Err("facet with fewer than 3 vertices at end of file".into());
-        }
-    } else {
-        if bytes.len() < 84 {
-            return Err(format!(
-                "binary STL shorter than its 84-byte header ({} bytes)",
-                bytes.len()
-            ));
-        }
-        let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize;
-        if bytes.len() < 84 + 50 * n {
-            return Err(format!(
-                "binary STL declares {n} facets but holds {} bytes",
-                bytes.len()
-            ));
-        }
-        for i in 0..n {
-            let base = 84 + 50 * i + 12;
-            let f = |k: usize| {
-                let o = base + 4 * k;
-                f32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]) as f64
-            };
-            let v = |j: usize| V3::new(f(3 * j), f(3 * j + 1), f(3 * j + 2)) * scale;
-            if let Some(t) = Triangle::new(v(0), v(1), v(2)) {
-                out.push(t);
-            }
+            _ => {}
         }
     }
-    if out.is_empty() {
-        return Err("no non-degenerate facets".into());
+    if let Some(f) = facet {
+        return Err(format!(
+            "the facet of line {f} is not closed (no {}endfacet) at the end of the file",
+            if outer.is_some() { "endloop or " } else { "" }
+        ));
+    }
+    Ok(out)
+}
+
+/// The binary STL's facets (see [`parse_stl`]).
+fn parse_binary_stl(bytes: &[u8], scale: f64) -> Result<Vec<Triangle>, String> {
+    if bytes.len() < 84 {
+        return Err(format!(
+            "binary STL shorter than its 84-byte header ({} bytes)",
+            bytes.len()
+        ));
+    }
+    let n = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize;
+    let want = 50usize.checked_mul(n).and_then(|b| b.checked_add(84));
+    if want != Some(bytes.len()) {
+        return Err(format!(
+            "binary STL declares {n} facets, which take 84 + 50 × {n} = {} bytes, but the file holds {} bytes",
+            84 + 50 * n as u128,
+            bytes.len()
+        ));
+    }
+    let mut out = Vec::with_capacity(n);
+    for i in 0..n {
+        let base = 84 + 50 * i + 12;
+        let f = |k: usize| {
+            let o = base + 4 * k;
+            f32::from_le_bytes([bytes[o], bytes[o + 1], bytes[o + 2], bytes[o + 3]]) as f64
+        };
+        let v = |j: usize| V3::new(f(3 * j), f(3 * j + 1), f(3 * j + 2)) * scale;
+        if let Some(t) = Triangle::new(v(0), v(1), v(2)) {
+            out.push(t);
+        }
     }
     Ok(out)
 }
@@ -676,12 +782,101 @@ mod tests {
         let b = parse_stl(&bin, 1e-3).unwrap();
         assert_eq!(a.len(), 1);
         assert!((a[0].b - b[0].b).norm() < 1e-12);
-        let e = parse_stl(b"solid x\nfacet\nvertex 0 0 q\n", 1.0).unwrap_err();
-        assert!(e.contains("line 3"), "{e}");
+        let e = parse_stl(b"solid x\nfacet\nouter loop\nvertex 0 0 q\n", 1.0).unwrap_err();
+        assert!(e.contains("line 4: coordinate 3"), "{e}");
         assert!(
             parse_stl(&bin[..100], 1.0)
                 .unwrap_err()
                 .contains("declares 1 facets")
         );
+    }
+
+    /// An ASCII STL of the facets, each given as its vertex lines; `extra` goes between the
+    /// last vertex and `endloop` of the facet it is paired with.
+    fn ascii(facets: &[&[&str]]) -> String {
+        let mut s = String::from("solid t\n");
+        for f in facets {
+            s += "  facet normal 0 0 1\n    outer loop\n";
+            for v in *f {
+                s += &format!("      vertex {v}\n");
+            }
+            s += "    endloop\n  endfacet\n";
+        }
+        s + "endsolid t\n"
+    }
+
+    const A: &str = "0 0 0";
+    const B: &str = "1 0 0";
+    const C: &str = "0 1 0";
+    const D: &str = "1 1 0";
+
+    #[test]
+    fn ascii_stl_facets_need_exactly_three_vertices_in_their_loop() {
+        // The reviewer's shifted.stl: a 2-vertex facet and a 4-vertex facet used to make two
+        // triangles from vertices of different facets.
+        let two_then_four = ascii(&[&[A, B], &[A, B, C, D]]);
+        let e = parse_stl(two_then_four.as_bytes(), 1.0).unwrap_err();
+        // solid, facet, outer loop, vertex, vertex, endloop: line 6.
+        assert!(
+            e.contains("line 6") && e.contains("the loop of line 3 has 2 vertices"),
+            "{e}"
+        );
+        let four = ascii(&[&[A, B, C], &[A, B, C, D]]);
+        let e = parse_stl(four.as_bytes(), 1.0).unwrap_err();
+        assert!(e.contains("line 14") && e.contains("fourth vertex"), "{e}");
+        // A vertex missing in the middle of the file (dropmid.stl) is found at its facet,
+        // not at the end of the file.
+        let mid = ascii(&[&[A, B, C], &[A, B], &[A, C, D]]);
+        let e = parse_stl(mid.as_bytes(), 1.0).unwrap_err();
+        assert!(e.contains("line 13") && !e.contains("end of file"), "{e}");
+        // A loop without endloop (noendloop.stl), a vertex outside a loop, a facet left
+        // open at the end of the file.
+        let no_endloop = ascii(&[&[A, B, C]]).replace("    endloop\n", "");
+        let e = parse_stl(no_endloop.as_bytes(), 1.0).unwrap_err();
+        assert!(
+            e.contains("line 7: endfacet before the endloop of the loop of line 3"),
+            "{e}"
+        );
+        let loose = "solid t\nfacet normal 0 0 1\nvertex 0 0 0\nendfacet\nendsolid t\n";
+        let e = parse_stl(loose.as_bytes(), 1.0).unwrap_err();
+        assert!(e.contains("line 3: vertex outside an outer loop"), "{e}");
+        let open = "solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\n";
+        let e = parse_stl(open.as_bytes(), 1.0).unwrap_err();
+        assert!(e.contains("facet of line 2 is not closed"), "{e}");
+        // Well-formed facets still parse, in order, scaled.
+        let good = ascii(&[&[A, B, C], &[B, D, C]]);
+        let t = parse_stl(good.as_bytes(), 1e-3).unwrap();
+        assert_eq!(t.len(), 2);
+        assert_eq!(t[1].b, V3::new(1e-3, 1e-3, 0.0));
+    }
+
+    #[test]
+    fn a_binary_stl_must_be_exactly_as_long_as_its_facet_count_says() {
+        // Four facets' bytes under counts of 4 (the reviewer's bin_good.stl), 2
+        // (bin_fewer.stl: the rest used to be dropped silently), 10 (bin_toomany.stl) and 0.
+        let file = |count: u32| {
+            let mut b = b"solid exported by CAD".to_vec();
+            b.resize(80, b' ');
+            b.extend(count.to_le_bytes());
+            for k in 0..4 {
+                let z = k as f32;
+                for v in [0.0f32, 0.0, 1.0, 0.0, 0.0, z, 1.0, 0.0, z, 0.0, 1.0, z] {
+                    b.extend(v.to_le_bytes());
+                }
+                b.extend([0u8, 0]);
+            }
+            b
+        };
+        assert_eq!(file(4).len(), 284);
+        assert_eq!(parse_stl(&file(4), 1.0).unwrap().len(), 4);
+        for (count, want) in [(2, 184), (10, 584), (0, 84)] {
+            let e = parse_stl(&file(count), 1.0).unwrap_err();
+            assert!(
+                e.contains(&format!("declares {count} facets"))
+                    && e.contains(&format!("= {want} bytes"))
+                    && e.contains("holds 284 bytes"),
+                "{e}"
+            );
+        }
     }
 }

@@ -67,6 +67,77 @@ impl RatesRequest {
         v
     }
 
+    /// Refuses a request that cannot give a valid table, before any case runs: an empty or
+    /// unknown class, a class or opening given twice (the table would hold two entries for
+    /// it; openings in the same micrometre are one), an opening that is not a positive
+    /// number of mm, no replicates, seeds past `u64::MAX`, any case that [`hopper::check`]
+    /// refuses (the bin slope among them), and a user's bin STL that does not parse.
+    pub fn check(&self) -> Result<(), DemError> {
+        if self.classes.is_empty() || self.baffles_mm.is_empty() {
+            return Err(DemError::Config(
+                "a rate table needs at least one class (--class) and one baffle opening \
+                 (--baffle-mm)"
+                    .into(),
+            ));
+        }
+        let db = material::MaterialDb::paper();
+        for (k, c) in self.classes.iter().enumerate() {
+            db.class(c)?;
+            if self.classes[..k].contains(c) {
+                return Err(DemError::Config(format!(
+                    "class {c} is given twice (--class): the table would hold two entries for \
+                     each of its openings"
+                )));
+            }
+        }
+        for (k, &b) in self.baffles_mm.iter().enumerate() {
+            if !(b > 0.0 && b.is_finite()) {
+                return Err(DemError::Config(format!(
+                    "baffle opening {b} mm (--baffle-mm) must be a positive number of mm"
+                )));
+            }
+            // Openings in the same micrometre are one point of the PLC's rate curve (and
+            // one entry of the table, which refuses the second).
+            let um = |mm: f64| (mm * 1000.0).round();
+            if let Some(&o) = self.baffles_mm[..k].iter().find(|&&o| um(o) == um(b)) {
+                return Err(DemError::Config(if o == b {
+                    format!(
+                        "baffle opening {b} mm is given twice (--baffle-mm): the table would \
+                         hold two entries for it in every class"
+                    )
+                } else {
+                    format!(
+                        "baffle openings {o} and {b} mm (--baffle-mm) lie in the same \
+                         micrometre: one point of the rate curve, given twice"
+                    )
+                }));
+            }
+        }
+        if self.replicates == 0 {
+            return Err(DemError::Config("--replicates must be at least 1".into()));
+        }
+        if self
+            .seed
+            .checked_add(u64::from(self.replicates) - 1)
+            .is_none()
+        {
+            return Err(DemError::Config(format!(
+                "seeds {} to {} + {} (--seed, --replicates) run past the largest seed",
+                self.seed,
+                self.seed,
+                self.replicates - 1
+            )));
+        }
+        for c in self.cases() {
+            hopper::check(&c)?;
+        }
+        // Every case reads the same user's bin: a file that is no STL fails them all.
+        if let Some(stl) = &self.template.bin_stl {
+            stl.triangles()?;
+        }
+        Ok(())
+    }
+
     /// SHA-256 over every input that determines the result: the cases, the material tables
     /// and the engine version.
     pub fn inputs_hash(&self) -> String {
@@ -111,6 +182,12 @@ impl CaseCache {
         CaseCache {
             dir: cache_dir.join("cases"),
         }
+    }
+
+    /// Makes sure entries can be stored: the directory is created if missing and a probe
+    /// file written to it and removed ([`probe_writable_dir`]).
+    pub fn probe(&self) -> Result<(), DemError> {
+        probe_writable_dir(&self.dir)
     }
 
     /// Where `case` is (or would be) stored.
@@ -220,6 +297,69 @@ impl CaseCache {
     }
 }
 
+/// Makes sure files can be created in `dir`, before anything is computed that would be
+/// written there: the directory is created if missing, and a probe file is written to it and
+/// removed. The error names the directory.
+pub fn probe_writable_dir(dir: &Path) -> Result<(), DemError> {
+    use std::io::Write;
+    static PROBES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let err = |source| DemError::Write {
+        path: dir.display().to_string(),
+        source,
+    };
+    std::fs::create_dir_all(dir).map_err(err)?;
+    let probe = dir.join(format!(
+        ".write-probe-{}-{}",
+        std::process::id(),
+        PROBES.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .and_then(|mut f| {
+            let written = f.write_all(b"probe\n");
+            drop(f);
+            let removed = std::fs::remove_file(&probe);
+            written.and(removed)
+        })
+        .map_err(err)
+}
+
+/// Makes sure the table can be written to `out` before anything is computed: its directory is
+/// created if missing, an existing `out` must be a file that opens for writing (opened to
+/// append, which leaves it as it is), and a missing one is created and removed again. The
+/// error names the path at fault.
+pub fn check_output(out: &Path) -> Result<(), DemError> {
+    let err = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| DemError::Write { path, source }
+    };
+    if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(d).map_err(err(d))?;
+    }
+    match std::fs::metadata(out) {
+        Ok(m) if m.is_dir() => Err(DemError::Write {
+            path: out.display().to_string(),
+            source: std::io::Error::new(std::io::ErrorKind::IsADirectory, "is a directory"),
+        }),
+        Ok(_) => std::fs::OpenOptions::new()
+            .append(true)
+            .open(out)
+            .map(drop)
+            .map_err(err(out)),
+        Err(_) => std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(out)
+            .and_then(|f| {
+                drop(f);
+                std::fs::remove_file(out)
+            })
+            .map_err(err(out)),
+    }
+}
+
 /// How much of a [`compute`] came from the cache.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct CacheUse {
@@ -258,9 +398,24 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
 /// Aggregates per-case results (in [`RatesRequest::cases`] order) into table entries. An
 /// entry is clogged when more than half of its replicates clogged; its rate is then 0,
 /// otherwise the mean and SD are over the flowing replicates.
-pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
+///
+/// A case that passes no feed in its window (a steady rate of 0, the bed left above the gate)
+/// without meeting the clog rule (a 0.3 s stall with the bed at rest, [`hopper::stalled`]) is
+/// neither: a window too short to show a stall (shorter than the stroke and
+/// [`hopper::STALL_S`]) ends so. An entry whose flowing replicates all passed nothing would
+/// be a zero rate not marked clogged, which a rate table refuses: it is a
+/// [`DemError::NoRate`] naming the entry and its cases instead (the computed cases stay in
+/// the case cache). Results that are not one per case are an error too.
+pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Result<Vec<RateEntry>, DemError> {
     let mut out = Vec::new();
     let n = req.replicates as usize;
+    let want = req.classes.len() * req.baffles_mm.len() * n;
+    if results.len() != want {
+        return Err(DemError::Config(format!(
+            "{} case results for a table of {want} cases",
+            results.len()
+        )));
+    }
     let mut k = 0;
     for c in &req.classes {
         for &b in &req.baffles_mm {
@@ -278,6 +433,9 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
             } else {
                 mean_sd(&flowing)
             };
+            if !clogged && m == 0.0 {
+                return Err(no_rate(req, c, b, rs, clogged_n));
+            }
             out.push(RateEntry {
                 class: c.clone(),
                 slope_deg: req.slope_deg,
@@ -293,7 +451,44 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Vec<RateEntry> {
             });
         }
     }
-    out
+    Ok(out)
+}
+
+/// The error of an entry (class `c`, opening `b`, replicates `rs`) that is neither clogged
+/// nor flowing: each unclogged case's seed, window and mass through, and the rule.
+fn no_rate(req: &RatesRequest, c: &str, b: f64, rs: &[Discharge], clogged_n: usize) -> DemError {
+    let cases: Vec<String> = rs
+        .iter()
+        .enumerate()
+        .filter(|(_, d)| !d.clogged)
+        .map(|(r, d)| {
+            format!(
+                "seed {} passed {:.1} of {:.1} g in its {:.2} s flow window (steady rate {} kg/s)",
+                req.seed + r as u64,
+                (d.mass_total_kg - d.mass_left_kg) * 1e3,
+                d.mass_total_kg * 1e3,
+                d.samples.last().map(|s| s.0).unwrap_or(0.0),
+                d.rate_kg_s
+            )
+        })
+        .collect();
+    DemError::NoRate {
+        class: c.to_string(),
+        baffle_mm: b,
+        problem: format!(
+            "no feed rate and no clog: {}; {clogged_n} of {} replicate(s) clogged (the clog \
+             rule: nothing through the zone for {} s with more than 10 % of the bed above the \
+             gate, all of it at rest), so the entry is neither a rate nor a clog; a flow window \
+             (--max-flow-s) longer than {} s (the {} s stroke and the {} s stall) lets a case \
+             show one or the other",
+            cases.join("; "),
+            rs.len(),
+            hopper::STALL_S,
+            req.template.lift_time + hopper::STALL_S,
+            req.template.lift_time,
+            hopper::STALL_S
+        ),
+    }
 }
 
 /// The provenance's free-text case description: case sizes, stiffness and time-step
@@ -488,12 +683,59 @@ fn case_line(done: usize, total: usize, c: &HopperCase, r: &Result<Discharge, De
     }
 }
 
-/// Runs (or loads from the caches) the table. `cache` = None disables caching.
+/// Runs (or loads from the caches) the table. `cache` = None disables caching. Before any
+/// case runs, the request is checked ([`RatesRequest::check`]) and, unless the table is
+/// served whole, both cache directories must take files ([`probe_writable_dir`]). Every
+/// computed case is stored as it finishes, so a case that fails, or an entry that
+/// [`aggregate`] refuses, loses none of the others.
 pub fn compute(
     req: &RatesRequest,
     cache: Option<&Path>,
     progress: bool,
 ) -> Result<(RateTable, Vec<Discharge>, CacheUse), DemError> {
+    compute_with_bar(req, cache, progress, |n| progress_bar(progress, n))
+}
+
+/// The progress bar of [`compute`]: drawn on a terminal, hidden otherwise (or without
+/// `progress`).
+fn progress_bar(progress: bool, cases: usize) -> indicatif::ProgressBar {
+    if !progress {
+        return indicatif::ProgressBar::hidden();
+    }
+    let b = indicatif::ProgressBar::new(cases as u64);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{elapsed_precise} [{bar:30}] {pos}/{len} cases  {msg}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    b
+}
+
+/// Reports a finished case: without a terminal to draw the bar on (a log file, nohup, a
+/// service) a line per case, so that a table of hours shows where it is; on a terminal,
+/// where the bar shows the progress, a line above the bar for a case that failed.
+fn report_case(bar: &indicatif::ProgressBar, progress: bool, line: String, failed: bool) {
+    if !progress {
+        return;
+    }
+    if bar.is_hidden() {
+        eprintln!("{line}");
+    } else if failed {
+        bar.println(line);
+    }
+}
+
+/// [`compute`] with its progress bar, made by `make_bar` for the number of cases once the
+/// table has not been served whole (a table from the table cache draws none).
+fn compute_with_bar(
+    req: &RatesRequest,
+    cache: Option<&Path>,
+    progress: bool,
+    make_bar: impl FnOnce(usize) -> indicatif::ProgressBar,
+) -> Result<(RateTable, Vec<Discharge>, CacheUse), DemError> {
+    // The request first: nothing is loaded or run for a table that cannot be valid.
+    req.check()?;
     let hash = req.inputs_hash();
     let cached = cache.map(|d| d.join(format!("rates-{hash}.toml")));
     let detail = cache.map(|d| d.join(format!("rates-{hash}.cases.json")));
@@ -524,23 +766,18 @@ pub fn compute(
     }
     let cases = req.cases();
     let case_cache = cache.map(CaseCache::new);
+    // Both cache directories must take files before a case runs: every computed case is
+    // stored as it finishes, and the table at the end.
+    if let (Some(d), Some(cc)) = (cache, &case_cache) {
+        probe_writable_dir(d)?;
+        cc.probe()?;
+    }
     let mut results: Vec<Option<Discharge>> = match &case_cache {
         Some(cc) => cases.iter().map(|c| cc.load(c)).collect::<Result<_, _>>()?,
         None => vec![None; cases.len()],
     };
     let hits = results.iter().filter(|r| r.is_some()).count();
-    let bar = if progress {
-        let b = indicatif::ProgressBar::new(cases.len() as u64);
-        b.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{elapsed_precise} [{bar:30}] {pos}/{len} cases  {msg}",
-            )
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-        );
-        b
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
+    let bar = make_bar(cases.len());
     bar.inc(hits as u64);
     if hits > 0 {
         bar.set_message(format!("{hits} from the case cache"));
@@ -563,11 +800,12 @@ pub fn compute(
         // Counted apart from the bar: reading the bar's position after its increment would
         // give two cases finishing together the same count.
         let done = finished.next();
-        if progress && bar.is_hidden() {
-            // No terminal to draw the bar on (a log file, nohup, a service): a line per
-            // case instead, so a table of hours shows where it is.
-            eprintln!("{}", case_line(done, cases.len(), &c, &r));
-        }
+        report_case(
+            &bar,
+            progress,
+            case_line(done, cases.len(), &c, &r),
+            r.is_err(),
+        );
         (k, r)
     });
     bar.finish();
@@ -585,7 +823,7 @@ pub fn compute(
             seed: req.seed,
             case: provenance_case(req, spheres),
         },
-        entries: aggregate(req, &results),
+        entries: aggregate(req, &results)?,
     };
     table.validate()?;
     if let (Some(f), Some(dj)) = (&cached, &detail) {
@@ -671,6 +909,228 @@ mod tests {
             );
         }
         assert!(!text.contains("periodic"), "{text}");
+    }
+
+    /// Files under `dir`, recursively (what a refused request must not have written).
+    fn files_under(dir: &Path) -> Vec<PathBuf> {
+        let Ok(rd) = std::fs::read_dir(dir) else {
+            return vec![];
+        };
+        rd.flatten()
+            .flat_map(|e| {
+                let p = e.path();
+                if p.is_dir() { files_under(&p) } else { vec![p] }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_request_that_cannot_make_a_table_is_refused_before_any_case_runs() {
+        // Each of these used to be found only after every case had run (an unknown class
+        // failed alone while the others ran; a duplicate opening was refused by the table's
+        // validation at the end), or never (a slope of 0 spun in the fill for ever).
+        let dir = tempfile::tempdir().unwrap();
+        let tiny = |classes: &[&str], baffles: &[f64]| RatesRequest {
+            replicates: 1,
+            ..RatesRequest::new(classes, baffles, HopperCase::dozen_pellets(1))
+        };
+        let with_slope = |slope_deg: f64| RatesRequest {
+            slope_deg,
+            ..tiny(&["C"], &[34.0])
+        };
+        // A user's bin whose first facet has two vertices (kept outside the cache dir).
+        let stl_dir = tempfile::tempdir().unwrap();
+        let f = stl_dir.path().join("two.stl");
+        std::fs::write(
+            &f,
+            "solid t\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nendloop\n\
+             endfacet\nendsolid t\n",
+        )
+        .unwrap();
+        let stl = RatesRequest {
+            template: HopperCase {
+                bin_stl: Some(hopper::BinStl::from_file(&f, 1e-3).unwrap()),
+                ..HopperCase::dozen_pellets(1)
+            },
+            ..tiny(&["C"], &[34.0])
+        };
+        let arm = RatesRequest {
+            template: HopperCase {
+                rolling_arm: crate::contact::RollingArm::Body,
+                ..HopperCase::dozen_pellets(1)
+            },
+            ..tiny(&["C"], &[34.0])
+        };
+        for (req, needle) in [
+            (tiny(&["Z", "C"], &[34.0]), "unknown pellet class `Z`"),
+            (tiny(&["C", "B", "C"], &[34.0]), "class C is given twice"),
+            (tiny(&["C"], &[34.0, 30.0, 34.0]), "34 mm is given twice"),
+            (
+                tiny(&["C"], &[34.0, 34.0002]),
+                "openings 34 and 34.0002 mm (--baffle-mm) lie in the same micrometre",
+            ),
+            (tiny(&["C"], &[34.0, f64::NAN]), "opening NaN mm"),
+            (tiny(&["C"], &[-2.0]), "opening -2 mm"),
+            (tiny(&["C"], &[f64::INFINITY]), "opening inf mm"),
+            (tiny(&[], &[34.0]), "at least one class"),
+            (
+                RatesRequest {
+                    replicates: 0,
+                    ..tiny(&["C"], &[34.0])
+                },
+                "--replicates must be at least 1",
+            ),
+            (
+                RatesRequest {
+                    seed: u64::MAX,
+                    replicates: 2,
+                    ..tiny(&["C"], &[34.0])
+                },
+                "past the largest seed",
+            ),
+            (with_slope(0.0), "--slope-deg"),
+            (with_slope(f64::NAN), "got NaN"),
+            (with_slope(-63.0), "got -63"),
+            (with_slope(90.0), "got 90"),
+            (with_slope(120.0), "got 120"),
+            (arm, "--rolling-arm body"),
+            (stl, "line 6: the loop of line 3 has 2 vertices"),
+        ] {
+            let e = compute(&req, Some(dir.path()), false)
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(needle), "{needle:?}: {e}");
+            assert!(
+                files_under(dir.path()).is_empty(),
+                "{needle:?}: {:?}",
+                files_under(dir.path())
+            );
+        }
+    }
+
+    #[test]
+    fn the_cache_directories_must_take_files_before_a_case_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("afile");
+        std::fs::write(&file, "").unwrap();
+        let req = RatesRequest {
+            replicates: 1,
+            ..RatesRequest::new(&["C"], &[34.0], HopperCase::dozen_pellets(1))
+        };
+        // A cache under a plain file cannot be created: refused at once, naming it (the
+        // case would otherwise run for seconds and fail when stored).
+        let t0 = std::time::Instant::now();
+        let e = compute(&req, Some(&file.join("cache")), false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("afile/cache: cannot write"), "{e}");
+        assert!(t0.elapsed().as_secs_f64() < 1.0, "{:?}", t0.elapsed());
+        // Nor can one in /proc, which reads as empty (so every case used to run first).
+        let proc_cache = Path::new("/proc/nonexistent-dem-cache");
+        let t0 = std::time::Instant::now();
+        let e = compute(&req, Some(proc_cache), false)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nonexistent-dem-cache: cannot write"), "{e}");
+        assert!(t0.elapsed().as_secs_f64() < 1.0, "{:?}", t0.elapsed());
+        // A writable one keeps no probe behind.
+        let ok = dir.path().join("cache");
+        probe_writable_dir(&ok).unwrap();
+        CaseCache::new(&ok).probe().unwrap();
+        assert!(files_under(&ok).is_empty(), "{:?}", files_under(&ok));
+        assert!(ok.join("cases").is_dir());
+    }
+
+    #[test]
+    fn the_output_file_must_be_writable_before_a_case_runs() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("afile");
+        std::fs::write(&file, "kept").unwrap();
+        // Under a plain file, or a directory: refused, naming the path.
+        let e = check_output(&file.join("t.toml")).unwrap_err().to_string();
+        assert!(e.contains("afile: cannot write"), "{e}");
+        let e = check_output(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("cannot write") && e.contains("directory"), "{e}");
+        // A new file in a new directory: the directory is made, the file is not left.
+        let new = dir.path().join("sub/dir/t.toml");
+        check_output(&new).unwrap();
+        assert!(new.parent().unwrap().is_dir() && !new.exists());
+        // An existing file is left as it is.
+        check_output(&file).unwrap();
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "kept");
+    }
+
+    /// A terminal that keeps what is written to it.
+    #[derive(Debug, Default, Clone)]
+    struct Screen(std::sync::Arc<std::sync::Mutex<Vec<String>>>);
+
+    impl indicatif::TermLike for Screen {
+        fn width(&self) -> u16 {
+            120
+        }
+        fn move_cursor_up(&self, _: usize) -> std::io::Result<()> {
+            Ok(())
+        }
+        fn move_cursor_down(&self, _: usize) -> std::io::Result<()> {
+            Ok(())
+        }
+        fn move_cursor_right(&self, _: usize) -> std::io::Result<()> {
+            Ok(())
+        }
+        fn move_cursor_left(&self, _: usize) -> std::io::Result<()> {
+            Ok(())
+        }
+        fn write_line(&self, s: &str) -> std::io::Result<()> {
+            self.0.lock().unwrap().push(s.to_string());
+            Ok(())
+        }
+        fn write_str(&self, s: &str) -> std::io::Result<()> {
+            self.0.lock().unwrap().push(s.to_string());
+            Ok(())
+        }
+        fn clear_line(&self) -> std::io::Result<()> {
+            Ok(())
+        }
+        fn flush(&self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn on_a_terminal_a_failed_case_gets_its_line_above_the_bar() {
+        // A fill far too large for the bin fails when the case is built (no request check
+        // can tell: the fill's fit is the lattice's); with a bar drawn on a terminal that
+        // failure used to show nowhere until the table ended.
+        let screen = Screen::default();
+        let bar = indicatif::ProgressBar::with_draw_target(
+            Some(1),
+            indicatif::ProgressDrawTarget::term_like(Box::new(screen.clone())),
+        );
+        assert!(!bar.is_hidden());
+        let req = RatesRequest {
+            replicates: 1,
+            seed: 7,
+            ..RatesRequest::new(
+                &["C"],
+                &[34.0],
+                HopperCase {
+                    fill_kg: 20.0,
+                    ..HopperCase::dozen_pellets(1)
+                },
+            )
+        };
+        let e = compute_with_bar(&req, None, true, |_| bar)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("does not fit"), "{e}");
+        let lines = screen.0.lock().unwrap().clone();
+        assert!(
+            lines
+                .iter()
+                .any(|l| l.starts_with("[1/1] C 34 mm seed 7: failed: ")
+                    && l.contains("does not fit")),
+            "{lines:?}"
+        );
     }
 
     #[test]

@@ -4,7 +4,9 @@
 //! request misses it), and the per-case cache (a table assembled from stored cases, shared
 //! cases between requests, a damaged entry named in the error, `discharge` served from it),
 //! and `discharge`'s progress lines (a dozen-pellet run); `repose` and `drum` options and
-//! their refusals.
+//! their refusals; what `rates` and `discharge` refuse before any case runs (a bin slope the
+//! bin cannot have, an unknown class, a duplicate opening, an unwritable cache or output);
+//! and an entry that neither flowed nor clogged, named, its case kept in the cache.
 
 use clap::Parser;
 use dem::cli::{DemArgs, DemCommand};
@@ -354,7 +356,7 @@ fn aggregation_gives_mean_sd_and_marks_clogging() {
         d(0.4, false),
         d(0.0, true),
     ];
-    let e = aggregate(&r, &res);
+    let e = aggregate(&r, &res).unwrap();
     assert_eq!(e.len(), 4);
     assert!((e[0].rate_g_per_s - 600.0).abs() < 1e-9);
     assert!((e[0].sd_g_per_s - 100.0 * 2f64.sqrt()).abs() < 1e-6);
@@ -375,7 +377,7 @@ fn cache_serves_a_table_by_inputs_hash() {
             inputs_sha256: r.inputs_hash(),
             ..Default::default()
         },
-        entries: aggregate(&r, &res),
+        entries: aggregate(&r, &res).unwrap(),
     };
     let h = r.inputs_hash();
     std::fs::write(
@@ -677,7 +679,7 @@ fn a_table_is_assembled_from_the_case_cache_without_simulating() {
         }
     );
     assert_eq!(cases, fakes);
-    assert_eq!(t.entries, aggregate(&r, &fakes));
+    assert_eq!(t.entries, aggregate(&r, &fakes).unwrap());
     // ... and the assembled table is now in the table cache too.
     assert!(
         dir.path()
@@ -1148,4 +1150,227 @@ fn rates_without_a_terminal_log_a_line_per_case() {
             "{line}"
         );
     }
+}
+
+/// Runs `dem rates` on the dozen pellets' case (class C, 34 mm, seed 3) with `extra` flags
+/// and no terminal; (success, stderr).
+fn dozen_rates(extra: &[&std::ffi::OsStr]) -> (bool, String) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .arg("rates")
+        .args(&DOZEN_PELLETS[1..])
+        .args(["--threads", "1"])
+        .args(extra)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn rates_refuses_a_bad_request_cache_or_output_before_any_case_runs() {
+    // Each of these used to be found only after cases had run (an unknown class failed
+    // alone while the others were simulated; a duplicate opening was refused by the
+    // table's validation at the end; an unwritable cache or --out after every case had been
+    // computed), or never (a slope of 0 spun in the fill for ever). Without a terminal each
+    // finished case prints a "[k/n]" line: none may appear.
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("afile");
+    std::fs::write(&file, "").unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("t.toml");
+    let os = |s: &'static str| std::ffi::OsStr::new(s);
+    let good_cache = [os("--cache-dir"), cache.as_os_str()];
+    let good_out = [os("--out"), out.as_os_str()];
+    let bad_cache = file.join("cache");
+    // The reviewer's: a cache that reads as empty (so the old code ran every case) but
+    // cannot be created.
+    let proc_cache = std::path::Path::new("/proc/nonexistent-dem-cache");
+    let bad_out = file.join("t.toml");
+    let cases: Vec<(Vec<&std::ffi::OsStr>, String)> = vec![
+        (
+            vec![os("--cache-dir"), proc_cache.as_os_str()],
+            format!("{}: cannot write", proc_cache.display()),
+        ),
+        (
+            vec![os("--class"), os("Z,C")],
+            "unknown pellet class `Z`".into(),
+        ),
+        (
+            vec![os("--baffle-mm"), os("34,34")],
+            "34 mm is given twice".into(),
+        ),
+        (vec![os("--slope-deg"), os("0")], "--slope-deg".into()),
+        (vec![os("--slope-deg"), os("NaN")], "got NaN".into()),
+        (vec![os("--slope-deg=-5")], "got -5".into()),
+        (vec![os("--slope-deg"), os("95")], "got 95".into()),
+        (vec![os("--replicates"), os("0")], "--replicates".into()),
+        (
+            vec![os("--cache-dir"), bad_cache.as_os_str()],
+            format!("{}: cannot write", bad_cache.display()),
+        ),
+        (
+            vec![os("--out"), bad_out.as_os_str()],
+            format!("{}: cannot write", file.display()),
+        ),
+        (
+            vec![os("--out"), dir.path().as_os_str()],
+            "is a directory".into(),
+        ),
+    ];
+    for (flags, want) in cases {
+        // With the good cache and output unless the case gives its own (a --class or
+        // --baffle-mm given here adds to the dozen pellets' C and 34).
+        let mut args: Vec<&std::ffi::OsStr> = Vec::new();
+        if !flags.contains(&os("--cache-dir")) {
+            args.extend(good_cache);
+        }
+        if !flags.contains(&os("--out")) {
+            args.extend(good_out);
+        }
+        args.extend(&flags);
+        let t0 = std::time::Instant::now();
+        let (ok, err) = dozen_rates(&args);
+        assert!(!ok && err.contains(&want), "{flags:?}: {err}");
+        assert!(!err.contains("[1/"), "{flags:?} ran a case: {err}");
+        assert!(t0.elapsed().as_secs() < 20, "{flags:?}: {:?}", t0.elapsed());
+    }
+    assert!(!out.exists());
+    assert!(
+        std::fs::read_dir(cache.join("cases"))
+            .map(|d| d.count())
+            .unwrap_or(0)
+            == 0,
+        "a refused table stored a case"
+    );
+}
+
+#[test]
+fn discharge_refuses_a_bin_slope_the_bin_cannot_have() {
+    // The reviewer's probe: a slope of 0 hung with no output (an infinitely high floor),
+    // NaN reported "a settled bed of -0 g", negative and >90° ran.
+    for slope in ["0", "NaN", "-20", "90", "120", "inf", "2"] {
+        for fill in ["layered", "random"] {
+            let c = Cli::try_parse_from([
+                "x",
+                "discharge",
+                "--class",
+                "A",
+                "--baffle-mm",
+                "28",
+                "--fill-g",
+                "1",
+                "--max-flow-s",
+                "0.05",
+                "--no-cache",
+                "--threads",
+                "1",
+                "--fill-orientation",
+                fill,
+                &format!("--slope-deg={slope}"),
+            ])
+            .unwrap();
+            let e = dem::cli::run(c.args).unwrap_err().to_string();
+            assert!(
+                e.contains("--slope-deg") && e.contains(&format!("got {slope}")),
+                "{slope} {fill}: {e}"
+            );
+        }
+    }
+}
+
+#[test]
+fn aggregation_refuses_an_entry_that_neither_flowed_nor_clogged() {
+    // A case that passed nothing in its window without meeting the clog rule (here a
+    // 0.06 s window: no 0.3 s stall fits in it) used to make a zero rate not marked clogged,
+    // which the table's validation refused with no word of which case.
+    let r = req(5);
+    let mut none = d(0.0, false);
+    none.mass_left_kg = 0.4;
+    none.mass_total_kg = 0.4;
+    none.samples = vec![(0.0, 0.0), (0.02, 0.0), (0.04, 0.0), (0.06, 0.0)];
+    // A 28 (seeds 5, 6), A 30, C 28, C 30: C 30 passes nothing in both seeds.
+    let mut res = vec![d(0.5, false); 6];
+    res.extend([none.clone(), none.clone()]);
+    let e = aggregate(&r, &res).unwrap_err();
+    assert!(
+        matches!(&e, dem::DemError::NoRate { class, baffle_mm, .. } if class == "C" && *baffle_mm == 30.0),
+        "{e:?}"
+    );
+    let e = e.to_string();
+    for want in [
+        "class C at 30 mm",
+        "seed 5 passed 0.0 of 400.0 g in its 0.06 s flow window",
+        "seed 6 passed",
+        "0 of 2 replicate(s) clogged",
+        "--max-flow-s",
+    ] {
+        assert!(e.contains(want), "{want:?} in {e}");
+    }
+    // One seed clogged and one that passed nothing: not a clog by the majority, no rate.
+    res[6] = d(0.0, true);
+    let e = aggregate(&r, &res).unwrap_err().to_string();
+    assert!(
+        e.contains("1 of 2 replicate(s) clogged") && !e.contains("seed 5"),
+        "{e}"
+    );
+    // Both clogged: a clogged entry, as before; a flowing seed beside one that passed
+    // nothing: the flowing one's rate.
+    res[7] = d(0.0, true);
+    assert!(aggregate(&r, &res).unwrap()[3].clogged);
+    res[6] = d(0.3, false);
+    res[7] = none;
+    let e = aggregate(&r, &res).unwrap();
+    assert!(!e[3].clogged && (e[3].rate_g_per_s - 150.0).abs() < 1e-9);
+    // Results that are not one per case are refused, not sliced past their end.
+    assert!(aggregate(&r, &res[..7]).is_err());
+}
+
+#[test]
+fn a_table_whose_entry_neither_flowed_nor_clogged_names_it_and_keeps_its_cases() {
+    // The dozen pellets with a 0.01 s window: nothing reaches the zone, and no stall fits.
+    // The table is refused with the case named, and the computed case stays in the case
+    // cache (the table is not written, nor its table-cache entry).
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("t.toml");
+    let os = std::ffi::OsStr::new;
+    let (ok, err) = dozen_rates(&[
+        os("--max-flow-s"),
+        os("0.01"),
+        os("--cache-dir"),
+        cache.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+    ]);
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains("class C at 34 mm") && err.contains("seed 3 passed 0.0 of"),
+        "{err}"
+    );
+    assert!(
+        !err.contains("zero rate on an entry not marked clogged"),
+        "{err}"
+    );
+    assert!(!out.exists());
+    let stored: Vec<_> = std::fs::read_dir(cache.join("cases"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert!(
+        stored.len() == 1 && stored[0].starts_with("case-") && stored[0].ends_with(".json"),
+        "{stored:?}"
+    );
+    let tables = std::fs::read_dir(&cache)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with("rates-")
+        })
+        .count();
+    assert_eq!(tables, 0);
 }

@@ -1,7 +1,9 @@
 //! A user's own bin from an STL file (`--bin-stl`): the stock bin's own walls written as an
 //! STL (in mm) give the same fill and the same discharge as the parametric walls; bad files
-//! give errors that name the file and the problem; the CLI flags parse; and the rate table's
-//! inputs hash follows the STL's bytes while cases without an STL keep their old hash.
+//! give errors that name the file and the problem (a facet without exactly three vertices
+//! by its line, a binary file by its declared and actual sizes); a fill under a roof far above
+//! gives up after its layer bound; the CLI flags parse; and the rate table's inputs hash
+//! follows the STL's bytes while cases without an STL keep their old hash.
 
 use clap::Parser;
 use dem::cli::{DemArgs, DemCommand};
@@ -245,6 +247,140 @@ fn fill_of_a_stepped_trough_stays_above_its_floor_and_inside_its_walls() {
         low > 0 && high > 0,
         "fill did not use both floors: {low} low, {high} high spheres"
     );
+}
+
+#[test]
+fn a_roof_far_above_the_fill_ends_the_lattice_fill_after_its_layer_bound() {
+    // The stepped trough's flat floor and back wall under a roof 1000 km up: no lattice cell
+    // is clear of the roof below it, so the fill climbs towards it layer by layer (1e11
+    // layers: the loop used to run for ever) and now gives up after MAX_FILL_LAYERS.
+    let dir = tempfile::tempdir().unwrap();
+    let (xa, xb) = (-60.0, 80.0);
+    let roof = 1e9;
+    let mut tris = Vec::new();
+    tris.extend(quad(
+        [xa, 150.0, 0.0],
+        [xb, 150.0, 0.0],
+        [xb, 250.0, 0.0],
+        [xa, 250.0, 0.0],
+    ));
+    tris.extend(quad(
+        [xa, 150.0, 0.0],
+        [xa, 150.0, 300.0],
+        [xb, 150.0, 300.0],
+        [xb, 150.0, 0.0],
+    ));
+    tris.extend(quad(
+        [xa, 150.0, roof],
+        [xb, 150.0, roof],
+        [xb, 250.0, roof],
+        [xa, 250.0, roof],
+    ));
+    let f = dir.path().join("roofed.stl");
+    write_mm(&f, &tris, V3::new(100e-3, 0.0, 0.0));
+    let case = HopperCase {
+        bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
+        ..HopperCase::dozen_pellets(2)
+    };
+    let t0 = std::time::Instant::now();
+    let e = err_text(hopper::build(&case, &MaterialDb::paper()));
+    assert!(
+        e.contains(&format!("gave up after {} layers", hopper::MAX_FILL_LAYERS))
+            && e.contains("0 of 12 pellets placed"),
+        "{e}"
+    );
+    assert!(t0.elapsed().as_secs() < 30, "{:?}", t0.elapsed());
+}
+
+#[test]
+fn malformed_stl_files_are_refused_with_the_line_or_the_sizes() {
+    // The reviewer's probes, as small files: ASCII facets of two and four vertices
+    // (grouped in threes across facets, they used to make two triangles), a vertex missing
+    // mid-file (reported "at end of file"), a loop without endloop, and binary files whose
+    // facet count does not match their size (the extra facets used to be dropped silently).
+    let dir = tempfile::tempdir().unwrap();
+    let facet = |vs: &[&str]| {
+        let mut s = String::from(" facet normal 0 0 0\n  outer loop\n");
+        for v in vs {
+            s += &format!("   vertex {v}\n");
+        }
+        s + "  endloop\n endfacet\n"
+    };
+    let solid = |facets: &[String]| format!("solid bin\n{}endsolid bin\n", facets.concat());
+    let (a, b, c, d) = (
+        "-200 150 50.9525",
+        "320 150 50.9525",
+        "320 250 0",
+        "-200 250 0",
+    );
+    let good = [facet(&[a, b, c]), facet(&[a, c, d])];
+    let files = [
+        (
+            "shifted.stl",
+            solid(&[facet(&[a, b]), facet(&[a, c, d, a])]),
+            "line 6: the loop of line 3 has 2 vertices",
+        ),
+        (
+            "dropmid.stl",
+            solid(&[good[0].clone(), facet(&[a, c]), good[1].clone()]),
+            "line 13: the loop of line 10 has 2 vertices",
+        ),
+        (
+            "noendloop.stl",
+            solid(&[good[0].replace("  endloop\n", ""), good[1].clone()]),
+            "line 7: endfacet before the endloop of the loop of line 3",
+        ),
+    ];
+    for (name, text, want) in files {
+        let f = dir.path().join(name);
+        std::fs::write(&f, text).unwrap();
+        let e = err_text(BinStl::from_file(&f, 1e-3).unwrap().triangles());
+        assert!(e.contains(name) && e.contains(want), "{e}");
+    }
+    let f = dir.path().join("good.stl");
+    std::fs::write(&f, solid(&good)).unwrap();
+    assert_eq!(
+        BinStl::from_file(&f, 1e-3)
+            .unwrap()
+            .triangles()
+            .unwrap()
+            .len(),
+        2
+    );
+    // Binary: four facets' bytes (284) under the counts 4, 2, 10 and 0.
+    let binary = |count: u32| {
+        let mut bytes = b"solid exported by CAD".to_vec();
+        bytes.resize(80, b' ');
+        bytes.extend(count.to_le_bytes());
+        for k in 0..4 {
+            let y = 150.0 + 10.0 * k as f32;
+            for v in [
+                0.0f32, 0.0, 1.0, -200.0, y, 50.0, 320.0, y, 50.0, 320.0, 250.0, 0.0,
+            ] {
+                bytes.extend(v.to_le_bytes());
+            }
+            bytes.extend([0u8, 0]);
+        }
+        bytes
+    };
+    for (count, want) in [(4, None), (2, Some(184)), (10, Some(584)), (0, Some(84))] {
+        let f = dir.path().join(format!("bin_{count}.stl"));
+        std::fs::write(&f, binary(count)).unwrap();
+        let tris = BinStl::from_file(&f, 1e-3).unwrap().triangles();
+        match want {
+            None => assert_eq!(tris.unwrap().len(), 4),
+            Some(want) => {
+                let e = err_text(tris);
+                assert!(
+                    e.contains(&format!("bin_{count}.stl"))
+                        && e.contains(&format!("declares {count} facets"))
+                        && e.contains(&format!("= {want} bytes"))
+                        && e.contains("holds 284 bytes"),
+                    "{e}"
+                );
+            }
+        }
+    }
 }
 
 fn err_text(r: Result<impl std::fmt::Debug, DemError>) -> String {

@@ -802,11 +802,65 @@ pub const SETTLE_SPEED: f64 = 0.05;
 /// ... or this much time has passed, s.
 pub const SETTLE_MAX_S: f64 = 1.0;
 
-/// The case's own consistency (what `build` and the LIGGGHTS export both need): the body
-/// arm only with the directional torque, a finite non-negative apron and only on the stock
-/// bin, a gate no longer than the slice, a settled bed only in the stock periodic bin, and a
-/// positive opening, slice, bin width and fill.
+/// The fill may place pellets up to this far above the bin's top (the stock bin's long wall,
+/// or a user's mesh's highest point), m: the lattice fill refuses a fill that does not fit
+/// below it, and the random fill's region ends there.
+pub const FILL_ABOVE_TOP: f64 = 0.38;
+
+/// The lattice fill gives up after this many layers, whatever the bin (a layer is at least
+/// one pellet diameter, so 100,000 layers are over 300 m of fill: never reached in the stock
+/// bin, whose slopes [`slope_range_deg`] keeps below 5 m, but a bound on the loop for a
+/// user's mesh of any height).
+pub const MAX_FILL_LAYERS: usize = 100_000;
+
+/// The bin slopes θ (from the vertical, degrees) that the stock bin's generator
+/// ([`BinGeometry::seed`]) supports: the open interval `(min, 90)`, min ≈ 3.31°.
+///
+/// - Below 90°: the floor falls `width · cot θ` from the back of the bin to the gate, its
+///   low end, where the generator puts the gate floor (z = 0) and the baffle. At 90° the
+///   floor is level, and beyond 90° it rises towards the gate (a negative fall: the gate is
+///   no longer at the floor's low end and the long wall is lower than the short one).
+/// - Above min: at 0° the fall is infinite (a vertical floor holds no bin, and the lattice
+///   fill's loop would never end), and as θ goes to 0 the bin grows without bound (14 m at
+///   1°). The bin must still settle its fill before the baffle opens: the settle stops after
+///   [`SETTLE_MAX_S`] whatever the speeds, so a pellet placed at the top of the fill region
+///   ([`FILL_ABOVE_TOP`] above the long wall `L = width · cot θ + short wall`) must reach the
+///   gate floor in that time falling from rest (the fill gives it 0.5 m/s downwards, so this
+///   is on the safe side): `L + FILL_ABOVE_TOP ≤ g · SETTLE_MAX_S² / 2`, i.e.
+///   `θ ≥ atan(width / (g · SETTLE_MAX_S² / 2 − FILL_ABOVE_TOP − short wall))`. That also
+///   bounds the fill's loops: the fill region is at most 4.9 m high.
+pub fn slope_range_deg() -> (f64, f64) {
+    let geo = BinGeometry::seed(63.0);
+    let g = Config::new(1.0, V3::zeros(), V3::zeros()).gravity.norm();
+    let fall = 0.5 * g * SETTLE_MAX_S * SETTLE_MAX_S;
+    let min = (geo.width / (fall - FILL_ABOVE_TOP - geo.short_wall))
+        .atan()
+        .to_degrees();
+    (min, 90.0)
+}
+
+/// Refuses a bin slope outside [`slope_range_deg`] (or not a number), naming the flag.
+pub fn check_slope(slope_deg: f64) -> Result<(), DemError> {
+    let (lo, hi) = slope_range_deg();
+    // (Written so that NaN fails.)
+    if slope_deg > lo && slope_deg < hi {
+        return Ok(());
+    }
+    Err(DemError::Config(format!(
+        "the bin slope (--slope-deg, θ from the vertical) must lie between {lo:.2}° and \
+         {hi}°, both excluded, got {slope_deg}: at {hi}° and beyond the floor no longer falls \
+         towards the gate, and below {lo:.2}° the bin (250 mm · cot θ + 200 mm high) is too \
+         tall for its fill to settle in the {SETTLE_MAX_S} s before the baffle opens"
+    )))
+}
+
+/// The case's own consistency (what `build` and the LIGGGHTS export both need): a bin
+/// slope the generator supports ([`check_slope`]), the body arm only with the directional
+/// torque, a finite non-negative apron and only on the stock bin, a gate no longer than the
+/// slice, a settled bed only in the stock periodic bin, a positive finite opening, slice, bin
+/// width and fill, and a positive finite flow window.
 pub fn check(case: &HopperCase) -> Result<(), DemError> {
+    check_slope(case.slope_deg)?;
     if case.rolling_arm != RollingArm::Sphere && case.rolling != RollingModel::Directional {
         return Err(DemError::Config(format!(
             "the body arm of the rolling torque (--rolling-arm body) needs --rolling directional, \
@@ -849,9 +903,21 @@ pub fn check(case: &HopperCase) -> Result<(), DemError> {
                 .into(),
         ));
     }
-    if !(case.baffle_mm > 0.0 && case.slice > 0.0 && case.trunc_width > 0.0 && case.fill_kg > 0.0) {
+    let positive = |x: f64| x > 0.0 && x.is_finite();
+    if !(positive(case.baffle_mm)
+        && positive(case.slice)
+        && positive(case.trunc_width)
+        && positive(case.fill_kg))
+    {
         return Err(DemError::Config(format!(
             "hopper case needs positive baffle, slice, width, fill: {case:?}"
+        )));
+    }
+    // The flow loop ends at the window's end (or when the bed has drained or clogged).
+    if !positive(case.max_flow_time) {
+        return Err(DemError::Config(format!(
+            "the flow window (--max-flow-s) must be a positive number of seconds, got {}",
+            case.max_flow_time
         )));
     }
     Ok(())
@@ -1002,7 +1068,7 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
             slice: case.slice,
             y_back,
             geo: &geo,
-            z_max: top + 0.38,
+            z_max: top + FILL_ABOVE_TOP,
             gap: 0.05 * d_max,
             r_max: d_max / 2.0,
             end_walls: case.end_walls,
@@ -1012,11 +1078,21 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         }
         return Ok((w, bi, geo));
     }
+    // The layers rise by `cell_short` up to `z_top` (the slope's range keeps the stock bin's
+    // finite; a user's mesh is checked finite) and never beyond MAX_FILL_LAYERS: the loop
+    // ends, with an error naming what was placed when the fill does not fit.
+    let z_top = top + FILL_ABOVE_TOP;
+    if !(z_top.is_finite() && cell_short > 0.0) {
+        return Err(DemError::Config(format!(
+            "the lattice fill's region (up to z = {z_top} m, layers {cell_short} m apart) is not \
+             a finite height"
+        )));
+    }
     let mut placed = 0;
     let mut layer = 0usize;
     while placed < pellets {
         let z = d_max / 2.0 + gap + layer as f64 * cell_short;
-        if z > top + 0.38 {
+        if z > z_top {
             return Err(DemError::Config(match &case.bin_stl {
                 None => format!("fill of {pellets} pellets does not fit above the bin"),
                 Some(stl) => format!(
@@ -1024,6 +1100,12 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                     stl.path
                 ),
             }));
+        }
+        if layer >= MAX_FILL_LAYERS {
+            return Err(DemError::Config(format!(
+                "the lattice fill gave up after {MAX_FILL_LAYERS} layers (up to z = {z:.1} m) \
+                 with {placed} of {pellets} pellets placed"
+            )));
         }
         let along_x = layer.is_multiple_of(2);
         let (_, cy, nx, ny) = layer_cells(along_x);
@@ -1180,6 +1262,16 @@ fn random_fill(
     mut draw: impl FnMut(&mut Rng) -> crate::clump::Clump,
 ) -> Result<Vec<(crate::clump::Clump, V3, UnitQuaternion<f64>)>, DemError> {
     use std::collections::HashMap;
+    // The region's top rises by r_max after every RANDOM_FILL_TRIES rejected draws in a row
+    // and the fill gives up above z_max: finitely many draws when both are finite and
+    // r_max positive.
+    if !(region.z_max.is_finite() && region.r_max > 0.0 && region.r_max.is_finite()) {
+        return Err(DemError::Config(format!(
+            "random fill: the region's top {} m and the largest sphere radius {} m must be \
+             finite and the radius positive",
+            region.z_max, region.r_max
+        )));
+    }
     let mut out = Vec::with_capacity(n);
     // Sphere grid for the overlap test: cells wider than any two radii plus the gap.
     let mut grid: HashMap<(i64, i64, i64), Vec<(V3, f64)>> = HashMap::new();
@@ -1510,6 +1602,78 @@ mod tests {
             v.push((t, if flowing { m + rate * SAMPLE_DT } else { m }));
         }
         v
+    }
+
+    #[test]
+    fn a_bin_slope_outside_the_stock_bins_range_is_refused_before_the_fill() {
+        // The lower end: the fill region's top (the long wall plus FILL_ABOVE_TOP) is a 1 s
+        // free fall above the gate floor.
+        let (lo, hi) = slope_range_deg();
+        assert_eq!(hi, 90.0);
+        let want = (0.25f64 / (0.5 * 9.81 - FILL_ABOVE_TOP - 0.2))
+            .atan()
+            .to_degrees();
+        assert!(
+            (lo - want).abs() < 1e-12 && (lo - 3.308).abs() < 1e-3,
+            "{lo}"
+        );
+        let top = BinGeometry::seed(lo).long_wall() + FILL_ABOVE_TOP;
+        assert!(
+            (top - 0.5 * 9.81 * SETTLE_MAX_S.powi(2)).abs() < 1e-9,
+            "{top}"
+        );
+        for ok in [lo + 1e-9, 27.0, 60.0, 63.0, 65.0, 89.99] {
+            check_slope(ok).unwrap();
+        }
+        for bad in [
+            0.0,
+            -0.0,
+            lo,
+            3.0,
+            90.0,
+            90.5,
+            180.0,
+            -63.0,
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+        ] {
+            let e = check_slope(bad).unwrap_err().to_string();
+            assert!(
+                e.contains("--slope-deg") && e.contains(&format!("got {bad}")),
+                "{e}"
+            );
+        }
+        // The case's check and its build refuse it before a pellet is placed: a slope of 0
+        // used to spin in the lattice fill for ever (the floor infinitely high), and NaN to
+        // fill a world of NaN walls (the random fill's loop never ended on it).
+        let db = MaterialDb::paper();
+        for (slope_deg, fill) in [
+            (0.0, FillOrientation::Layered),
+            (f64::NAN, FillOrientation::Layered),
+            (f64::NAN, FillOrientation::Random),
+            (-10.0, FillOrientation::Layered),
+            (95.0, FillOrientation::RandomYaw),
+        ] {
+            let c = HopperCase {
+                slope_deg,
+                fill,
+                ..HopperCase::dozen_pellets(1)
+            };
+            assert!(check(&c).is_err());
+            let Err(e) = build(&c, &db) else {
+                panic!("slope {slope_deg} built")
+            };
+            assert!(e.to_string().contains("--slope-deg"), "{e}");
+        }
+        // A window that never ends is refused alike.
+        for t in [0.0, f64::NAN, f64::INFINITY] {
+            let c = HopperCase {
+                max_flow_time: t,
+                ..HopperCase::dozen_pellets(1)
+            };
+            assert!(check(&c).unwrap_err().to_string().contains("--max-flow-s"));
+        }
     }
 
     #[test]
