@@ -297,9 +297,40 @@ fn positive(out: &mut Vec<ConfigIssue>, path: &str, v: f64) {
     }
 }
 
+/// Why a profile's opening cannot be fed from its class's rate curve, if it cannot: the class
+/// clogs there, or the opening lies outside the openings the table measured
+/// ([`rates::RateCurve::range_mm`]), where the curve's rate is an extrapolation (above the
+/// table a line continued, which for a table falling with the opening reaches no flow).
+fn opening_problem(p: &Profile, c: &rates::RateCurve, slope_deg: f64) -> Option<String> {
+    let h = p.baffle_mm;
+    if c.covers(h) {
+        return None;
+    }
+    let (lo, hi) = c.range_mm();
+    let range = if lo == hi {
+        format!("{lo} mm only")
+    } else {
+        format!("{lo} to {hi} mm")
+    };
+    match c.clogged_at_mm() {
+        Some(cl) if h <= cl + 5e-4 => Some(format!(
+            "profile {:?}: class {} does not flow at {h} mm: the rate table has it clogged at \
+             {cl} mm, and flowing at {range}",
+            p.name, p.pellet_class
+        )),
+        _ => Some(format!(
+            "profile {:?}: {h} mm is outside the rate table's openings for class {} at \
+             {slope_deg} deg ({range}): the rate there would be extrapolated, not measured",
+            p.name, p.pellet_class
+        )),
+    }
+}
+
 impl ProgramConfig {
     /// Every problem in the values, each with the path of its field. `table` is the rate table
-    /// the program will use (to check that profiles have a flowing curve).
+    /// the program will use: every profile's class must have a flowing curve at the feed's
+    /// slope, and its opening must lie within the openings the table measured for that class
+    /// (an opening where the class clogs, or below or above the table, is refused).
     pub fn validate(&self, table: Option<&rates::RateTable>) -> Vec<ConfigIssue> {
         let mut out = Vec::new();
         let s = &self.servo;
@@ -410,16 +441,11 @@ impl ProgramConfig {
                         &format!("{base}.pellet_class"),
                         e.to_string(),
                     )),
-                    Ok(c) if c.rate_g_per_s(p.baffle_mm) <= 0.0 => out.push(ConfigIssue::at(
-                        &format!("{base}.baffle_mm"),
-                        format!(
-                            "class {} does not flow at {} mm (clogs at {:?} mm)",
-                            p.pellet_class,
-                            p.baffle_mm,
-                            c.clogged_at_mm()
-                        ),
-                    )),
-                    Ok(_) => {}
+                    Ok(c) => {
+                        if let Some(m) = opening_problem(p, &c, self.feed.slope_deg) {
+                            out.push(ConfigIssue::at(&format!("{base}.baffle_mm"), m));
+                        }
+                    }
                 }
             }
         }
@@ -462,6 +488,123 @@ impl ProgramConfig {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const CFG: &str = r#"
+[servo]
+pulses_per_mm = 100.0
+speed_mm_per_s = 200.0
+accel_mm_per_s2 = 4000.0
+travel_max_mm = 40.0
+home_speed_mm_per_s = 10.0
+jog_speed_mm_per_s = 10.0
+move_timeout_ms = 1000.0
+homing_timeout_ms = 10000.0
+closed_tolerance_mm = 0.2
+
+[acquisition]
+tag_check = "seed_xor"
+debounce_reads = 2
+repeat_window_ms = 0.0
+require_presence = true
+tag_max_age_ms = 2000.0
+
+[safety]
+max_open_ms = 5000.0
+comm_loss_ms = 200.0
+
+[feed]
+mode = "timed"
+slope_deg = 63.0
+
+[[profile]]
+name = "Lamb"
+pellet_class = "A"
+baffle_mm = 28.0
+
+[[animal]]
+tag = 300
+name = "lamb-300"
+profile = "Lamb"
+ration_g = 300.0
+"#;
+
+    /// The issues of the config with its one profile at `mm` against `table`.
+    fn issues_at(mm: f64, class: &str, table: &rates::RateTable) -> Vec<ConfigIssue> {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.profiles[0].baffle_mm = mm;
+        cfg.profiles[0].pellet_class = class.into();
+        cfg.validate(Some(table))
+    }
+
+    #[test]
+    fn a_profile_outside_its_class_table_is_refused_with_the_range() {
+        let paper = rates::RateTable::paper();
+        // Class A is tabulated at 26, 28 and 30 mm: every opening in that range is fed.
+        for mm in [26.0, 27.0, 28.0, 30.0] {
+            assert!(issues_at(mm, "A", &paper).is_empty(), "{mm}");
+        }
+        // 38 mm is within the servo's travel but 8 mm above the table (the reviewer's
+        // s-beyond38.toml), 25 mm below it.
+        for mm in [38.0, 25.0] {
+            let issues = issues_at(mm, "A", &paper);
+            assert_eq!(issues.len(), 1, "{issues:?}");
+            assert_eq!(issues[0].dotted(), "profile[0].baffle_mm");
+            let m = &issues[0].message;
+            assert!(
+                m.contains("profile \"Lamb\"")
+                    && m.contains(&format!("{mm} mm is outside"))
+                    && m.contains("class A at 63 deg (26 to 30 mm)"),
+                "{m}"
+            );
+        }
+        // Class C clogs at 28 mm: said so, with the clogging height, not an `Option`.
+        let issues = issues_at(28.0, "C", &paper);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        let m = &issues[0].message;
+        assert!(
+            m.contains("does not flow at 28 mm") && m.contains("clogged at 28 mm"),
+            "{m}"
+        );
+        assert!(!m.contains("None") && !m.contains("Some"), "{m}");
+        // A table whose rate falls with the opening (r-nonmono.toml: A 800, 625, 400 g/s at
+        // 26, 28, 30 mm): 33 mm (62.5 g/s by the line continued) and 36 mm (no flow) are
+        // outside the table, not "does not flow ... clogs at None".
+        let falling = paper
+            .to_toml_string()
+            .replace("rate_g_per_s = 544.3", "rate_g_per_s = 800.0")
+            .replace("rate_g_per_s = 785.1", "rate_g_per_s = 400.0");
+        let falling = rates::RateTable::from_toml_str(&falling, "falling").unwrap();
+        for mm in [33.0, 36.0] {
+            let issues = issues_at(mm, "A", &falling);
+            assert_eq!(issues.len(), 1, "{issues:?}");
+            let m = &issues[0].message;
+            assert!(m.contains("outside") && m.contains("26 to 30 mm"), "{m}");
+        }
+    }
+
+    #[test]
+    fn the_shipped_configurations_profiles_lie_inside_their_tables() {
+        // config/station.toml reads config/rates-paper.toml, sim.toml and
+        // bench-accuracy.toml the embedded paper table: every profile is at A 28, B 28 or
+        // C 30 mm, inside A 26-30, B 26-30 and C 30-32.
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        for file in ["station.toml", "sim.toml", "bench-accuracy.toml"] {
+            let doc: toml::Table =
+                toml::from_str(&std::fs::read_to_string(root.join(file)).unwrap()).unwrap();
+            let table = match doc["feed"].get("rates_file") {
+                Some(f) => rates::RateTable::load(&root.join(f.as_str().unwrap())).unwrap(),
+                None => rates::RateTable::paper(),
+            };
+            let slope = doc["feed"]["slope_deg"].as_float().unwrap();
+            let profiles = doc["profile"].as_array().unwrap();
+            assert!(!profiles.is_empty(), "{file}");
+            for p in profiles {
+                let p: Profile = p.clone().try_into().unwrap();
+                let c = table.curve(&p.pellet_class, slope).unwrap();
+                assert_eq!(opening_problem(&p, &c, slope), None, "{file}: {p:?}");
+            }
+        }
+    }
 
     #[test]
     fn paths_parse_and_print() {

@@ -27,6 +27,18 @@
 //! that the controller integrates over the servo stroke: linear between table points, and
 //! below the lowest flowing point a Beverloo-type `(h - h0)^1.5` fall to zero at a gap `h0`
 //! fitted through the two lowest flowing points.
+//!
+//! Outside its points the curve is a model, not a measurement (see [`RateCurve::rate_g_per_s`]):
+//! below the lowest flowing point it is the Beverloo fall, which the stroke integral needs
+//! (the baffle passes every gap from closed to the opening); above the highest it continues
+//! the line through the two highest points (with one point, the `1.5` power), and never below
+//! zero. A feed's opening should lie inside the table: [`RateCurve::range_mm`] is the range a
+//! configuration check or an analysis compares it with.
+//!
+//! A table is checked when read ([`RateTable::from_toml_str`]): every problem names the file,
+//! the line of the entry's `[[entry]]` header and its 1-based entry number. Two entries of one
+//! class and slope whose openings round to the same micrometre are duplicates: the curve keys
+//! its points by the micrometre, so the later one would silently win.
 
 pub mod stroke;
 
@@ -39,27 +51,79 @@ use std::path::Path;
 pub const PAPER_TOML: &str = include_str!("../../config/rates-paper.toml");
 
 /// Errors reading or using a rate table.
+///
+/// The messages carry their cause's text, so none of them is also an error `source`: a
+/// caller that prints the chain (`anyhow`'s `{:#}`) prints each message once.
 #[derive(Debug, thiserror::Error)]
 pub enum RateError {
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("{path}: {source}")]
+    #[error("{path}: cannot read: {error}")]
+    Io { path: String, error: std::io::Error },
+    #[error("{path}: {error}")]
     Parse {
         path: String,
-        source: Box<toml::de::Error>,
+        error: Box<toml::de::Error>,
     },
-    #[error("rate table entry {index} (class {class}, baffle {baffle_mm} mm): {problem}")]
+    /// An entry with a value the table may not hold. `entry` is 1-based (the n-th
+    /// `[[entry]]`); `origin` and `line` (1-based, the entry's header) are known when the
+    /// table was read from text.
+    #[error(
+        "{}rate table entry {entry} (class {class}, baffle {baffle_mm} mm): {problem}",
+        location(.origin, .line)
+    )]
     BadEntry {
-        index: usize,
+        origin: Option<String>,
+        line: Option<usize>,
+        entry: usize,
         class: String,
         baffle_mm: f64,
         problem: String,
     },
     #[error("rate table has no flowing entry for class {class} at slope {slope_deg} deg")]
     NoFlow { class: String, slope_deg: f64 },
+}
+
+fn location(origin: &Option<String>, line: &Option<usize>) -> String {
+    match (origin, line) {
+        (Some(o), Some(l)) => format!("{o}:{l}: "),
+        (Some(o), None) => format!("{o}: "),
+        (None, _) => String::new(),
+    }
+}
+
+/// The curve's key of an opening: micrometres, so that its points sort by height (and two
+/// openings with one key are one point).
+fn height_key(baffle_mm: f64) -> i64 {
+    (baffle_mm * 1000.0).round() as i64
+}
+
+/// Two slopes the curve takes as one (it selects entries within this of the asked slope).
+const SLOPE_TOLERANCE_DEG: f64 = 1e-9;
+
+/// The line (1-based) of each `[[entry]]` table's header, in order.
+fn entry_lines(text: &str) -> Vec<usize> {
+    #[derive(Deserialize)]
+    struct Spans {
+        #[serde(default)]
+        entry: Vec<toml::Spanned<serde::de::IgnoredAny>>,
+    }
+    let Ok(spans) = toml::from_str::<Spans>(text) else {
+        return Vec::new();
+    };
+    spans
+        .entry
+        .iter()
+        .map(|s| {
+            // The span is the table's; its header is the last `[[entry]]` that starts at or
+            // before it (an inline `entry = [{ .. }]` has none: the span's own line).
+            let start = s.span().start.min(text.len());
+            let mut end = (start + "[[entry]]".len()).min(text.len());
+            while !text.is_char_boundary(end) {
+                end -= 1;
+            }
+            let head = text[..end].rfind("[[entry]]").unwrap_or(start);
+            text[..head].matches('\n').count() + 1
+        })
+        .collect()
 }
 
 /// Where a table came from.
@@ -126,9 +190,25 @@ impl RateTable {
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, RateError> {
         let table: RateTable = toml::from_str(text).map_err(|e| RateError::Parse {
             path: origin.to_string(),
-            source: Box::new(e),
+            error: Box::new(e),
         })?;
-        table.validate()?;
+        table.validate().map_err(|e| match e {
+            RateError::BadEntry {
+                entry,
+                class,
+                baffle_mm,
+                problem,
+                ..
+            } => RateError::BadEntry {
+                origin: Some(origin.to_string()),
+                line: entry_lines(text).get(entry - 1).copied(),
+                entry,
+                class,
+                baffle_mm,
+                problem,
+            },
+            other => other,
+        })?;
         Ok(table)
     }
 
@@ -140,9 +220,9 @@ impl RateTable {
 
     /// Reads and validates a table file.
     pub fn load(path: &Path) -> Result<Self, RateError> {
-        let text = std::fs::read_to_string(path).map_err(|source| RateError::Io {
+        let text = std::fs::read_to_string(path).map_err(|error| RateError::Io {
             path: path.display().to_string(),
-            source,
+            error,
         })?;
         Self::from_toml_str(&text, &path.display().to_string())
     }
@@ -152,35 +232,73 @@ impl RateTable {
         toml::to_string(self).expect("rate table serialises")
     }
 
-    /// Checks every entry for physically meaningful values.
+    /// Checks every entry for physically meaningful values: a class, a slope within 0..90°
+    /// (from vertical), a positive opening, a finite rate and SD, at least one replicate, a
+    /// rate of 0 exactly when clogged, and no two entries the curve would take for one point
+    /// (same class, slope within [`SLOPE_TOLERANCE_DEG`], opening in the same micrometre).
+    /// The first problem is returned, its entry numbered from 1.
     pub fn validate(&self) -> Result<(), RateError> {
         for (index, e) in self.entries.iter().enumerate() {
-            let bad = |problem: &str| RateError::BadEntry {
-                index,
+            let bad = |problem: String| RateError::BadEntry {
+                origin: None,
+                line: None,
+                entry: index + 1,
                 class: e.class.clone(),
                 baffle_mm: e.baffle_mm,
-                problem: problem.to_string(),
+                problem,
             };
             if e.class.trim().is_empty() {
-                return Err(bad("empty class"));
+                return Err(bad("empty class".into()));
+            }
+            if !(e.slope_deg.is_finite() && e.slope_deg > 0.0 && e.slope_deg < 90.0) {
+                return Err(bad(format!(
+                    "slope_deg must be within 0..90 degrees from vertical, got {}",
+                    e.slope_deg
+                )));
             }
             if !(e.baffle_mm.is_finite() && e.baffle_mm > 0.0) {
-                return Err(bad("baffle_mm must be positive"));
+                return Err(bad(format!(
+                    "baffle_mm must be positive, got {}",
+                    e.baffle_mm
+                )));
             }
             if !(e.rate_g_per_s.is_finite() && e.rate_g_per_s >= 0.0) {
-                return Err(bad("rate_g_per_s must be finite and >= 0"));
+                return Err(bad(format!(
+                    "rate_g_per_s must be finite and >= 0, got {}",
+                    e.rate_g_per_s
+                )));
             }
             if !(e.sd_g_per_s.is_finite() && e.sd_g_per_s >= 0.0) {
-                return Err(bad("sd_g_per_s must be finite and >= 0"));
+                return Err(bad(format!(
+                    "sd_g_per_s must be finite and >= 0, got {}",
+                    e.sd_g_per_s
+                )));
+            }
+            if e.replicates == 0 {
+                return Err(bad("replicates must be at least 1".into()));
             }
             if !e.clogged && e.rate_g_per_s == 0.0 {
-                return Err(bad("zero rate on an entry not marked clogged"));
+                return Err(bad("zero rate on an entry not marked clogged".into()));
             }
-            let dup = self.entries[..index].iter().any(|o| {
-                o.class == e.class && o.slope_deg == e.slope_deg && o.baffle_mm == e.baffle_mm
+            if e.clogged && e.rate_g_per_s != 0.0 {
+                return Err(bad(format!(
+                    "a clogged entry has rate_g_per_s = 0, got {} (mark it clogged = false, or \
+                     give the rate 0)",
+                    e.rate_g_per_s
+                )));
+            }
+            let dup = self.entries[..index].iter().position(|o| {
+                o.class == e.class
+                    && (o.slope_deg - e.slope_deg).abs() < SLOPE_TOLERANCE_DEG
+                    && height_key(o.baffle_mm) == height_key(e.baffle_mm)
             });
-            if dup {
-                return Err(bad("duplicate entry"));
+            if let Some(first) = dup {
+                return Err(bad(format!(
+                    "duplicate of entry {} (baffle {} mm): openings in the same micrometre are \
+                     one point of the rate curve",
+                    first + 1,
+                    self.entries[first].baffle_mm
+                )));
             }
         }
         Ok(())
@@ -209,11 +327,12 @@ impl RateTable {
         for e in self
             .entries
             .iter()
-            .filter(|e| e.class == class && (e.slope_deg - slope_deg).abs() < 1e-9)
+            .filter(|e| e.class == class && (e.slope_deg - slope_deg).abs() < SLOPE_TOLERANCE_DEG)
         {
-            // Key in micrometres so the map sorts by height.
+            // Key in micrometres so the map sorts by height ([`validate`] refuses two
+            // entries with one key).
             pts.insert(
-                (e.baffle_mm * 1000.0).round() as i64,
+                height_key(e.baffle_mm),
                 (e.baffle_mm, e.rate_g_per_s, e.clogged),
             );
         }
@@ -295,7 +414,28 @@ impl RateCurve {
         &self.points
     }
 
+    /// The openings the curve was measured over: its lowest and highest flowing points, mm.
+    /// Outside them [`RateCurve::rate_g_per_s`] is an extrapolation.
+    pub fn range_mm(&self) -> (f64, f64) {
+        (self.points[0].0, self.points[self.points.len() - 1].0)
+    }
+
+    /// Whether `h_mm` lies within [`RateCurve::range_mm`] (to a micrometre's rounding).
+    pub fn covers(&self, h_mm: f64) -> bool {
+        let (lo, hi) = self.range_mm();
+        h_mm >= lo - 5e-4 && h_mm <= hi + 5e-4
+    }
+
     /// Rate in g/s at an opening of `h_mm`.
+    ///
+    /// - at or below the zero-flow gap: 0;
+    /// - between the gap and the lowest flowing point: the Beverloo fall
+    ///   `w1 · ((h − h0) / (h1 − h0))^1.5`;
+    /// - between points: linear;
+    /// - above the highest point: the line through the two highest points continued, not
+    ///   below 0 (a table whose rate falls with the opening reaches 0 there); with a single
+    ///   point the Beverloo `1.5` power. Neither is measured: configurations and analyses
+    ///   keep feeds inside [`RateCurve::range_mm`].
     pub fn rate_g_per_s(&self, h_mm: f64) -> f64 {
         let (h1, w1) = self.points[0];
         if h_mm <= self.zero_gap_mm {
@@ -318,7 +458,7 @@ impl RateCurve {
             return w1 * x.powf(1.5);
         }
         let ((ha, wa), (hb, wb)) = (self.points[n - 2], self.points[n - 1]);
-        wb + (wb - wa) * (h_mm - hb) / (hb - ha)
+        (wb + (wb - wa) * (h_mm - hb) / (hb - ha)).max(0.0)
     }
 
     /// The same curve scaled so that its rate at `h_mm` equals `rate_g_per_s`.
@@ -395,8 +535,9 @@ baffle_mm = 28.0
 rate_g_per_s = 0.0
 "#;
         let e = RateTable::from_toml_str(text, "x").unwrap_err().to_string();
+        // Numbered from 1, located at the entry's header (line 4 of the text).
         assert!(
-            e.contains("entry 0") && e.contains("not marked clogged"),
+            e.starts_with("x:4: rate table entry 1 ") && e.contains("not marked clogged"),
             "{e}"
         );
         let unknown = "[provenance]\nsource = \"paper\"\nbogus = 1\n";
@@ -404,6 +545,114 @@ rate_g_per_s = 0.0
             .unwrap_err()
             .to_string();
         assert!(e.contains("f.toml") && e.contains("bogus"), "{e}");
+    }
+
+    /// The paper's table with `extra` appended, and the 1-based line of the appended text's
+    /// first `[[entry]]` header.
+    fn paper_plus(extra: &str) -> (String, usize) {
+        let text = format!("{PAPER_TOML}\n{extra}");
+        let at = text[PAPER_TOML.len()..].find("[[entry]]").unwrap() + PAPER_TOML.len();
+        let line = text[..at].matches('\n').count() + 1;
+        (text, line)
+    }
+
+    fn entry(class: &str, slope: &str, mm: &str, rate: &str, more: &str) -> String {
+        format!(
+            "[[entry]]\nclass = \"{class}\"\nslope_deg = {slope}\nbaffle_mm = {mm}\n\
+             rate_g_per_s = {rate}\n{more}\n"
+        )
+    }
+
+    #[test]
+    fn bad_values_name_the_file_the_line_and_the_1_based_entry_once() {
+        // The reviewer's probes (review-research/cfg/r-*.toml): the paper's nine entries and
+        // a tenth that the table may not hold.
+        let cases = [
+            (
+                entry("D", "63.0", "28", "nan", "clogged = false"),
+                "rate_g_per_s must be finite",
+            ),
+            (
+                entry("D", "nan", "28", "500", ""),
+                "slope_deg must be within 0..90",
+            ),
+            (
+                entry("D", "-63.0", "28", "500", ""),
+                "slope_deg must be within 0..90",
+            ),
+            (
+                entry("D", "63.0", "28", "500", "replicates = 0"),
+                "replicates must be at least 1",
+            ),
+            (
+                entry("D", "63.0", "28", "500", "clogged = true"),
+                "a clogged entry has rate_g_per_s = 0",
+            ),
+            (
+                entry("D", "63.0", "28", "-5", ""),
+                "rate_g_per_s must be finite and >= 0",
+            ),
+            // 28.0000001 mm is the curve's point 28000 µm, as the paper's 28.0 is: the later
+            // entry would silently replace the first.
+            (
+                entry("A", "63.0", "28.0000001", "900", ""),
+                "duplicate of entry 2",
+            ),
+            (
+                entry("A", "63.0", "28.0", "600", ""),
+                "duplicate of entry 2",
+            ),
+        ];
+        for (extra, want) in cases {
+            let (text, line) = paper_plus(&extra);
+            let e = RateTable::from_toml_str(&text, "r.toml").unwrap_err();
+            let msg = e.to_string();
+            assert!(
+                msg.starts_with(&format!("r.toml:{line}: rate table entry 10 ")),
+                "{msg}"
+            );
+            assert!(msg.contains(want), "{want}: {msg}");
+            // The message is the whole error: no source to print it a second time.
+            assert!(std::error::Error::source(&e).is_none(), "{msg}");
+        }
+        // A problem in the first entry points at its header, line 13 of the paper's file.
+        let text = PAPER_TOML.replacen("slope_deg = 63.0", "slope_deg = nan", 1);
+        let e = RateTable::from_toml_str(&text, "p.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.starts_with("p.toml:13: rate table entry 1 (class A, baffle 26 mm): slope_deg"),
+            "{e}"
+        );
+        // Openings a micrometre apart are two points.
+        let (text, _) = paper_plus(&entry("A", "63.0", "28.001", "630", ""));
+        assert_eq!(
+            RateTable::from_toml_str(&text, "r")
+                .unwrap()
+                .curve("A", 63.0)
+                .unwrap()
+                .points()
+                .len(),
+            4
+        );
+    }
+
+    #[test]
+    fn the_curve_is_linear_above_the_table_never_negative_and_reports_its_range() {
+        let c = paper().curve("A", 63.0).unwrap();
+        assert_eq!(c.range_mm(), (26.0, 30.0));
+        assert!(c.covers(26.0) && c.covers(30.0) && !c.covers(30.01) && !c.covers(25.9));
+        // Above 30 mm the 28-30 line continues: 785.1 + 79.9 / mm.
+        assert!((c.rate_g_per_s(32.0) - (785.1 + 2.0 * 79.9)).abs() < 1e-9);
+        // C: clogged at 28, flowing 30..32.
+        assert_eq!(paper().curve("C", 63.0).unwrap().range_mm(), (30.0, 32.0));
+        // A falling table (review-research/cfg/r-nonmono.toml: 800, 625, 400 g/s at 26, 28,
+        // 30 mm) continues its fall above 30 mm and stops at 0.
+        let falling =
+            RateCurve::new(vec![(26.0, 800.0), (28.0, 625.0), (30.0, 400.0)], None).unwrap();
+        assert!((falling.rate_g_per_s(33.0) - 62.5).abs() < 1e-9);
+        assert_eq!(falling.rate_g_per_s(36.0), 0.0);
+        assert_eq!(falling.rate_g_per_s(40.0), 0.0);
     }
 
     #[test]

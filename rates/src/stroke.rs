@@ -8,8 +8,21 @@
 //! curve over the motion profile:
 //!
 //! `hold = (ration - m_open - m_close) / rate(opening)`.
+//!
+//! A move's mass is integrated by Simpson's rule on 0.1 ms panels, at most
+//! [`MAX_PANELS`] of them: any move of up to 2 s (every move of a station's limits: 40 mm at
+//! 200 mm/s is 0.25 s) is integrated exactly as before, and a slower one in a bounded number
+//! of rate evaluations with the relative accuracy of a 2 s move. [`check_stroke`] refuses
+//! limits under which one stroke would take longer than [`MAX_STROKE_S`].
 
 use crate::RateCurve;
+
+/// Most Simpson panels one move is integrated on (even).
+pub const MAX_PANELS: usize = 20_000;
+
+/// Longest stroke (one move from closed to an opening) a feed model accepts, s: a baffle that
+/// needs more than a minute to open is not a feeder's servo but a unit mistake in its limits.
+pub const MAX_STROKE_S: f64 = 60.0;
 
 /// Servo motion limits, in baffle millimetres.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -92,7 +105,8 @@ impl TrapezoidMove {
 
     /// Feed mass that flows during the move, g: the integral of the rate over the gap,
     /// by composite Simpson's rule on 0.1 ms panels (the profile is piecewise quadratic, so
-    /// the error is far below a milligram).
+    /// the error is far below a milligram), at most [`MAX_PANELS`] of them for moves longer
+    /// than 2 s.
     pub fn mass_g(&self, curve: &RateCurve) -> f64 {
         integrate(self.duration_s(), |t| {
             curve.rate_g_per_s(self.position_mm(t))
@@ -104,7 +118,11 @@ fn integrate(total: f64, f: impl Fn(f64) -> f64) -> f64 {
     if total <= 0.0 {
         return 0.0;
     }
-    let n = ((total / 1e-4).ceil() as usize).max(2).next_multiple_of(2);
+    // 0.1 ms panels, capped: a move of 2800 s (28 mm at 0.01 mm/s) would otherwise take
+    // 28 million evaluations.
+    let n = ((total / 1e-4).ceil().min(MAX_PANELS as f64) as usize)
+        .max(2)
+        .next_multiple_of(2);
     let h = total / n as f64;
     let mut sum = f(0.0) + f(total);
     for i in 1..n {
@@ -114,9 +132,54 @@ fn integrate(total: f64, f: impl Fn(f64) -> f64) -> f64 {
     sum * h / 3.0
 }
 
+/// Checks that one stroke from `closed_mm` to `opening_mm` under `limits` takes at most
+/// [`MAX_STROKE_S`]; returns its duration, s.
+pub fn check_stroke(
+    limits: MotionLimits,
+    closed_mm: f64,
+    opening_mm: f64,
+) -> Result<f64, PlanError> {
+    let (v, a) = (limits.speed_mm_per_s, limits.accel_mm_per_s2);
+    if !(v.is_finite() && v > 0.0 && a.is_finite() && a > 0.0) {
+        return Err(PlanError::BadLimits {
+            speed_mm_per_s: v,
+            accel_mm_per_s2: a,
+        });
+    }
+    let t = TrapezoidMove::new(closed_mm, opening_mm, limits).duration_s();
+    if t > MAX_STROKE_S {
+        return Err(PlanError::StrokeTooLong {
+            opening_mm,
+            stroke_s: t,
+            speed_mm_per_s: v,
+            accel_mm_per_s2: a,
+        });
+    }
+    Ok(t)
+}
+
 /// Why a ration cannot be dispensed by a timed feed.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PlanError {
+    #[error(
+        "servo limits must be positive and finite (speed {speed_mm_per_s} mm/s, acceleration \
+         {accel_mm_per_s2} mm/s²)"
+    )]
+    BadLimits {
+        speed_mm_per_s: f64,
+        accel_mm_per_s2: f64,
+    },
+    #[error(
+        "servo limits of {speed_mm_per_s} mm/s and {accel_mm_per_s2} mm/s² take {stroke_s:.0} s \
+         to open to {opening_mm} mm, more than the {MAX_STROKE_S} s a feed's stroke may take \
+         (a unit mistake? the station's limits are of the order of 200 mm/s and 4000 mm/s²)"
+    )]
+    StrokeTooLong {
+        opening_mm: f64,
+        stroke_s: f64,
+        speed_mm_per_s: f64,
+        accel_mm_per_s2: f64,
+    },
     #[error("opening {opening_mm} mm gives no flow (zero-flow gap {zero_gap_mm:.1} mm)")]
     NoFlow { opening_mm: f64, zero_gap_mm: f64 },
     #[error(
@@ -220,6 +283,102 @@ mod tests {
         // The rate jumps from 0 to 1000 g/s at t = 0; Simpson's rule on 0.1 ms panels misses
         // at most rate * h / 3 = 0.033 g of that step.
         assert!((m.mass_g(&curve) - 1000.0 * m.duration_s()).abs() < 0.05);
+    }
+
+    /// The integration before the panel cap: 0.1 ms panels without a bound.
+    fn integrate_uncapped(total: f64, f: impl Fn(f64) -> f64) -> f64 {
+        let n = ((total / 1e-4).ceil() as usize).max(2).next_multiple_of(2);
+        let h = total / n as f64;
+        let mut sum = f(0.0) + f(total);
+        for i in 1..n {
+            let w = if i % 2 == 1 { 4.0 } else { 2.0 };
+            sum += w * f(i as f64 * h);
+        }
+        sum * h / 3.0
+    }
+
+    #[test]
+    fn the_panel_cap_leaves_the_shipped_limits_unchanged_and_bounds_slow_moves() {
+        let table = crate::RateTable::paper();
+        // The shipped limits (config/*.toml: 200 mm/s, 4000 mm/s²) at every tabulated
+        // opening and the full travel: the same mass to 1e-9 relative (in fact bit for bit,
+        // the panel count is the same).
+        for class in ["A", "B", "C"] {
+            let curve = table.curve(class, 63.0).unwrap();
+            for h in [26.0, 28.0, 30.0, 32.0, 40.0] {
+                for m in [
+                    TrapezoidMove::new(0.0, h, LIM),
+                    TrapezoidMove::new(h, 0.0, LIM),
+                ] {
+                    let old = integrate_uncapped(m.duration_s(), |t| {
+                        curve.rate_g_per_s(m.position_mm(t))
+                    });
+                    let new = m.mass_g(&curve);
+                    assert!(
+                        (new - old).abs() <= 1e-9 * old.abs(),
+                        "{class} {h}: {new} vs {old}"
+                    );
+                }
+            }
+        }
+        // 28 mm at 0.01 mm/s is a 2800 s move: a bounded number of evaluations. The flat
+        // curve's rate jumps from 0 to 1000 g/s at the start, which Simpson's rule misses by
+        // rate·h/3, i.e. 1/(3·MAX_PANELS) of the mass; the paper's curve, continuous from
+        // its zero gap, is within 1e-6 of a 40-times finer integration.
+        let slow = MotionLimits {
+            speed_mm_per_s: 0.01,
+            accel_mm_per_s2: 0.01,
+        };
+        let m = TrapezoidMove::new(0.0, 28.0, slow);
+        assert!(m.duration_s() > 2000.0);
+        let calls = std::cell::Cell::new(0usize);
+        let flat = RateCurve::with_zero_gap(vec![(1e-9, 1000.0), (40.0, 1000.0)], 0.0).unwrap();
+        let mass = integrate(m.duration_s(), |t| {
+            calls.set(calls.get() + 1);
+            flat.rate_g_per_s(m.position_mm(t))
+        });
+        assert!(calls.get() <= MAX_PANELS + 1, "{} evaluations", calls.get());
+        let exact = 1000.0 * m.duration_s();
+        let jump = 1.0 / (3.0 * MAX_PANELS as f64);
+        assert!(
+            (mass - exact).abs() <= 1.01 * jump * exact,
+            "{mass} vs {exact}"
+        );
+        let curve = table.curve("A", 63.0).unwrap();
+        let got = m.mass_g(&curve);
+        let n = 40 * MAX_PANELS;
+        let h = m.duration_s() / n as f64;
+        let f = |t: f64| curve.rate_g_per_s(m.position_mm(t));
+        let mut fine = f(0.0) + f(m.duration_s());
+        for i in 1..n {
+            fine += if i % 2 == 1 { 4.0 } else { 2.0 } * f(i as f64 * h);
+        }
+        fine *= h / 3.0;
+        assert!((got - fine).abs() <= 1e-6 * fine, "{got} vs {fine}");
+    }
+
+    #[test]
+    fn limits_whose_stroke_takes_over_a_minute_are_refused() {
+        assert!((check_stroke(LIM, 0.0, 28.0).unwrap() - 0.19).abs() < 1e-12);
+        for (v, a) in [(0.2, 4000.0), (0.01, 4000.0), (200.0, 0.01)] {
+            let lim = MotionLimits {
+                speed_mm_per_s: v,
+                accel_mm_per_s2: a,
+            };
+            let e = check_stroke(lim, 0.0, 28.0).unwrap_err();
+            assert!(matches!(e, PlanError::StrokeTooLong { .. }), "{e}");
+            assert!(e.to_string().contains("more than the 60 s"), "{e}");
+        }
+        let e = check_stroke(
+            MotionLimits {
+                speed_mm_per_s: f64::NAN,
+                accel_mm_per_s2: 1.0,
+            },
+            0.0,
+            28.0,
+        )
+        .unwrap_err();
+        assert!(matches!(e, PlanError::BadLimits { .. }), "{e}");
     }
 
     #[test]

@@ -16,12 +16,19 @@
 //! lower by more than `generic_margin` (strong evidence that the named effect does not fit)
 //! and its grouped cross-validated RMSE is lower too.
 //! The reported p-value is the larger of (1) and (2): an intersection–union test at level α.
+//!
+//! A choice is still not named when its fit is not evidence: an estimate on its parameter's
+//! bound (the data want more of the effect than it physically allows; its F-test and interval
+//! are a constrained fit's) or a fit that leaves no spread at all (rows identical within the
+//! effect's groups). The report then says so and names no cause. Before any of this the log
+//! passes [`sanity::check`]: a column in the wrong unit or rows without spread are refused.
 
 use crate::ValidationError;
 use crate::baseline::{Baseline, Model, trial_order};
 use crate::data::Dataset;
 use crate::effects::{self, Candidate, Effect, Fit, Inputs};
-use crate::screen::{self, Test, Variable};
+use crate::sanity;
+use crate::screen::{self, Derived, Test, Variable};
 use statrs::distribution::{ContinuousCDF, FisherSnedecor};
 
 /// Tunables of the analysis.
@@ -60,6 +67,55 @@ pub struct Scored {
     pub gate_p: f64,
     pub cv_rmse_g: Option<f64>,
     pub eligible: bool,
+    /// Why the fit is no evidence even if it passes the tests; such a candidate is never
+    /// named.
+    pub refusal: Option<Refusal>,
+}
+
+/// Why a fitted candidate is no evidence for its effect.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Refusal {
+    /// An estimate on its parameter's bound ([`effects::at_bound`]).
+    AtBound {
+        param: String,
+        estimate: f64,
+        bound: f64,
+    },
+    /// The fit leaves no spread: every row predicted exactly.
+    ExactFit,
+}
+
+impl Refusal {
+    /// A few words for the candidates table.
+    pub fn short(&self) -> &'static str {
+        match self {
+            Refusal::AtBound { .. } => "on its bound",
+            Refusal::ExactFit => "exact fit",
+        }
+    }
+}
+
+impl std::fmt::Display for Refusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Refusal::AtBound {
+                param,
+                estimate,
+                bound,
+            } => write!(
+                f,
+                "its fit hit the bound of its parameter ({param} = {estimate:.5}, bound \
+                 {bound}): the data want more of the effect than it physically allows, so its \
+                 F-test and interval are a constrained fit's (a unit mistake, a wrong class or \
+                 rate table is likelier than the effect)"
+            ),
+            Refusal::ExactFit => write!(
+                f,
+                "it fits every row exactly: no spread is left to test it against (rows \
+                 identical within its groups)"
+            ),
+        }
+    }
 }
 
 /// The outcome of one analysis.
@@ -74,6 +130,11 @@ pub struct Analysis {
     pub candidates: Vec<Scored>,
     /// Index into `candidates` of the named cause.
     pub cause: Option<usize>,
+    /// Index into `candidates` of the choice that was not named because its fit is no
+    /// evidence ([`Scored::refusal`]).
+    pub refused: Option<usize>,
+    /// The names of the analysis' own variable and test in this log.
+    pub derived: Derived,
     pub cause_p: f64,
     /// Why no cause was named, or what was checked.
     pub note: String,
@@ -189,12 +250,14 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             details: ds.bad_summary(),
         });
     }
+    sanity::check(&ds, &base, &opts.model)?;
     let inputs = Inputs::new(&ds, &base);
     let n = inputs.n();
+    let derived = Derived::for_dataset(&ds);
     let vars = screen::variables(&ds, &base);
     let order = trial_order(&ds);
     let (fold, k, fold_by) = folds(&ds, &order);
-    let tests = screen::screen(&vars, &base.resid_rel, &order, &fold);
+    let tests = screen::screen(&vars, &base.resid_rel, &order, &fold, &derived.level);
 
     let mut cands = effects::named_candidates(&inputs);
     for v in &vars {
@@ -232,11 +295,22 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             c.effect
                 .gate_columns()
                 .iter()
-                .map(|g| screen::column_p(&tests, g))
+                .map(|g| screen::column_p(&tests, derived.resolve(g)))
                 .fold(1.0, f64::min)
         };
         let p_f_adj = (p_f * n_cands).min(1.0);
         let eligible = p_f_adj < opts.alpha && gate_p < opts.gate_alpha && a < aicc0;
+        let refusal = if let Some((param, estimate, bound)) = effects::at_bound(&c, &fit) {
+            Some(Refusal::AtBound {
+                param,
+                estimate,
+                bound,
+            })
+        } else if rss0 > 0.0 && fit.rss <= 1e-20 * rss0 {
+            Some(Refusal::ExactFit)
+        } else {
+            None
+        };
         scored.push(Scored {
             cand: c,
             fit,
@@ -247,6 +321,7 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             gate_p,
             cv_rmse_g: None,
             eligible,
+            refusal,
         });
     }
     scored.sort_by(|a, b| b.delta_aicc.total_cmp(&a.delta_aicc));
@@ -281,11 +356,19 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     };
     let mut note = String::new();
     let mut cause = None;
+    let mut refused = None;
     let mut cause_p = 1.0;
     if let Some(i) = choice {
         let s = &scored[i];
         let cv = s.cv_rmse_g.unwrap_or(f64::INFINITY);
-        if cv < base_cv {
+        if let Some(why) = &s.refusal {
+            refused = Some(i);
+            note = format!(
+                "the best candidate ({} on {}) passes the tests, but {why}: no cause is named",
+                s.cand.effect.name(),
+                s.cand.column
+            );
+        } else if cv < base_cv {
             cause = Some(i);
             cause_p = s.p_f_adj.max(s.gate_p);
         } else {
@@ -322,6 +405,8 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         tests,
         candidates: scored,
         cause,
+        refused,
+        derived,
         cause_p,
         note,
         flagged,

@@ -5,7 +5,7 @@
 use crate::ValidationError;
 use crate::data::{BadRow, Dataset};
 use crate::stats;
-use rates::stroke::{MotionLimits, predicted_mass_g};
+use rates::stroke::{MotionLimits, check_stroke, predicted_mass_g};
 use rates::{RateCurve, RateTable};
 
 /// Default hopper slope, degrees from vertical (the paper's optimum).
@@ -102,8 +102,10 @@ pub struct Baseline {
 }
 
 impl Baseline {
-    /// Predicts every row. Rows the model cannot predict (no flow at that opening) move to the
-    /// dataset's bad rows.
+    /// Predicts every row. Rows the model cannot predict (no flow at that opening, an opening
+    /// outside the rate table's for the class, a `predicted_g` that is no mass) move to the
+    /// dataset's bad rows; servo limits under which a stroke would take more than a minute
+    /// ([`rates::stroke::check_stroke`]) refuse the run.
     pub fn compute(ds: &mut Dataset, model: &Model) -> Result<Self, ValidationError> {
         let pred_col = ds.col("predicted_g");
         let slope_col = ds.col("slope_deg");
@@ -136,11 +138,53 @@ impl Baseline {
                 crate::data::Value::Num(x) => Some(*x),
                 _ => None,
             });
+            // The log's own prediction must be a mass (the model's no-flow rows are below).
+            if let Some(p) = given
+                && (p.is_nan() || p <= 0.0)
+            {
+                moved.push(BadRow {
+                    line: row.line,
+                    problem: format!(
+                        "`predicted_g` = {p} is not a positive mass: the log's prediction, not \
+                         the model, gives no feed here"
+                    ),
+                });
+                continue;
+            }
+            // A row outside the openings the table measured for its class has no rate but an
+            // extrapolated one (rates::RateCurve::rate_g_per_s): refused, as a no-flow row is.
+            // A row where the class clogs, or below its zero-flow gap, is the model's no-flow
+            // row when the model predicts it.
+            if let Some(ci) = curve {
+                let c = &curves[ci];
+                let h = row.baffle_mm;
+                let no_flow = given.is_none() && h <= c.range_mm().0 && c.rate_g_per_s(h) <= 0.0;
+                if !no_flow && !c.covers(h) {
+                    let (lo, hi) = c.range_mm();
+                    let range = if lo == hi {
+                        format!("{lo} mm only")
+                    } else {
+                        format!("{lo} to {hi} mm")
+                    };
+                    moved.push(BadRow {
+                        line: row.line,
+                        problem: format!(
+                            "`baffle_mm` = {h} is outside the rate table's openings for class {} \
+                             at {slope} deg ({range}): the model's rate there would be \
+                             extrapolated, not measured",
+                            row.class
+                        ),
+                    });
+                    continue;
+                }
+            }
             let (base_g, rate) = match (given, curve) {
                 (Some(p), Some(ci)) => (p, curves[ci].rate_g_per_s(row.baffle_mm)),
                 (Some(p), None) => (p, if hold_s > 0.0 { p / hold_s } else { 0.0 }),
                 (None, Some(ci)) => {
                     let c = &curves[ci];
+                    check_stroke(model.limits, model.closed_mm, row.baffle_mm)
+                        .map_err(ValidationError::Limits)?;
                     (
                         predicted_mass_g(c, model.limits, model.closed_mm, row.baffle_mm, hold_s),
                         c.rate_g_per_s(row.baffle_mm),

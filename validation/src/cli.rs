@@ -88,7 +88,7 @@ pub fn run(args: AnalyzeArgs) -> Result<(), ValidationError> {
         // A closed pipe (`analyze ... | head`) is the reader's choice, not an error.
         Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(ValidationError::Io {
             path: "standard output".into(),
-            source: e,
+            error: e,
         }),
         _ => Ok(()),
     }

@@ -103,9 +103,9 @@ impl Dataset {
 
 /// Reads a bench log from a file. `classes` are the class names accepted.
 pub fn read_csv(path: &Path, classes: &[String]) -> Result<Dataset, ValidationError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ValidationError::Io {
+    let text = std::fs::read_to_string(path).map_err(|error| ValidationError::Io {
         path: path.display().to_string(),
-        source,
+        error,
     })?;
     read_csv_str(&text, &path.display().to_string(), classes)
 }

@@ -459,8 +459,10 @@ pub fn unexplained_candidate(var: &Variable) -> Option<Candidate> {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fit {
     pub theta: Vec<f64>,
-    /// 95 % confidence intervals of `theta` (Wald, Student t).
+    /// 95 % confidence intervals of `theta` (Wald, Student t), clipped to the bounds.
     pub ci: Vec<(f64, f64)>,
+    /// Whether each interval was clipped (its Wald interval reached past a bound).
+    pub ci_clipped: Vec<bool>,
     pub grid: Option<f64>,
     /// 95 % profile interval of the grid parameter.
     pub grid_ci: Option<(f64, f64)>,
@@ -620,7 +622,7 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
     let j = prob.jac_theta(&theta);
     let s2 = rss / (n - k) as f64;
     let tq = stats::t_quantile(0.95, (n - k) as f64);
-    let ci = match (j.transpose() * &j).try_inverse() {
+    let wald: Vec<(f64, f64)> = match (j.transpose() * &j).try_inverse() {
         Some(cov) => theta
             .iter()
             .enumerate()
@@ -631,13 +633,46 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
             .collect(),
         None => theta.iter().map(|_| (f64::NAN, f64::NAN)).collect(),
     };
+    // A parameter cannot leave its bounds, so neither does its interval: the Wald interval
+    // is clipped to them, and the clipping recorded. An interval that cannot be computed
+    // (a singular information matrix: the parameter is not identified) is the whole range,
+    // clipped.
+    let mut ci = Vec::with_capacity(wald.len());
+    let mut ci_clipped = Vec::with_capacity(wald.len());
+    for (p, &(lo, hi)) in c.params.iter().zip(&wald) {
+        ci_clipped.push(!(lo >= p.lo && hi <= p.hi));
+        ci.push((lo.max(p.lo), hi.min(p.hi)));
+    }
     Some(Fit {
         theta,
         ci,
+        ci_clipped,
         grid,
         grid_ci,
         rss,
         n,
+    })
+}
+
+/// How close to a bound (as a fraction of the bounds' width) an estimate counts as on it.
+/// The logistic reparametrisation reaches a bound only in the limit, so a fit that wants to
+/// go past it stops within about 1e-7 of it; an interior optimum that close is improbable.
+pub const BOUND_TOLERANCE: f64 = 1e-4;
+
+/// The first parameter of a fit whose estimate lies on its bound (within
+/// [`BOUND_TOLERANCE`]): its name, estimate and the bound. Such a fit describes the data no
+/// better than the effect's physical limit allows; its F-test and interval are those of a
+/// constrained fit, and it is not named as a cause.
+pub fn at_bound(c: &Candidate, f: &Fit) -> Option<(String, f64, f64)> {
+    c.params.iter().zip(&f.theta).find_map(|(p, &t)| {
+        let tol = BOUND_TOLERANCE * (p.hi - p.lo);
+        if t - p.lo <= tol {
+            Some((p.name.clone(), t, p.lo))
+        } else if p.hi - t <= tol {
+            Some((p.name.clone(), t, p.hi))
+        } else {
+            None
+        }
     })
 }
 
@@ -696,6 +731,39 @@ mod tests {
             }
             assert!(f.rss < 1e-12, "{e:?}: rss {}", f.rss);
         }
+    }
+
+    #[test]
+    fn an_estimate_on_its_bound_is_found_and_intervals_stay_inside_the_bounds() {
+        // A dead time of 0.8 s, past the library's 0.5 s (holds written in seconds look like
+        // this): the fit stops on the bound, and its interval does not pass it.
+        let inp0 = inputs();
+        let all: Vec<usize> = (0..inp0.n()).collect();
+        let c = named_candidates(&inp0)
+            .into_iter()
+            .find(|c| c.effect == Effect::DeadTime)
+            .unwrap();
+        let mut inp = inp0.clone();
+        for i in 0..inp.n() {
+            // 0.8 s of extra flow and a few per cent of alternating noise.
+            let noise = if i % 2 == 0 { 1.03 } else { 0.97 };
+            inp.measured[i] = (inp.base[i] + inp.rate[i] * 0.8) * noise;
+        }
+        let f = fit(&c, &inp, &all).unwrap();
+        let (name, t, bound) = at_bound(&c, &f).expect("on the bound");
+        assert_eq!((name.as_str(), bound), ("tau_s", 0.5));
+        assert!((t - 0.5).abs() < 1e-4, "{t}");
+        let (lo, hi) = f.ci[0];
+        assert!(lo >= -0.5 && hi <= 0.5, "[{lo}, {hi}]");
+        assert!(f.ci_clipped[0], "{:?}", f.ci);
+        // The truth inside the bounds: not on them, nothing clipped.
+        let mut inp = inp0.clone();
+        for i in 0..inp.n() {
+            inp.measured[i] = inp.base[i] + inp.rate[i] * 0.05;
+        }
+        let f = fit(&c, &inp, &all).unwrap();
+        assert_eq!(at_bound(&c, &f), None);
+        assert_eq!(f.ci_clipped, vec![false]);
     }
 
     #[test]

@@ -4,8 +4,9 @@
 //! grouped cross-validation, and reports the cause (or that there is none) with its held-out
 //! gain. [`synth`] generates bench logs from a plant with one hidden effect for the tests.
 //!
-//! Pipeline: [`data::read_csv`] → [`baseline::Baseline::compute`] → [`screen::screen`] →
-//! [`effects`] (fit) → [`analysis::analyze`] → [`report`] (text / JSON) and [`plots`].
+//! Pipeline: [`data::read_csv`] → [`baseline::Baseline::compute`] → [`sanity::check`] (unit
+//! mistakes, no spread) → [`screen::screen`] → [`effects`] (fit) → [`analysis::analyze`] →
+//! [`report`] (text / JSON) and [`plots`].
 
 pub mod analysis;
 pub mod baseline;
@@ -15,6 +16,7 @@ pub mod effects;
 pub mod paper;
 pub mod plots;
 pub mod report;
+pub mod sanity;
 pub mod screen;
 pub mod stats;
 pub mod synth;
@@ -23,13 +25,13 @@ pub use analysis::{Analysis, AnalysisOptions, analyze};
 pub use data::{Dataset, read_csv, read_csv_str};
 
 /// Everything that can go wrong in a validation run.
+///
+/// Each message carries its cause's text, so none of them is also an error `source`: a
+/// caller that prints the chain (`feedstation`'s `{:#}`) prints each message once.
 #[derive(Debug, thiserror::Error)]
 pub enum ValidationError {
-    #[error("{path}: cannot read: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
+    #[error("{path}: cannot read: {error}")]
+    Io { path: String, error: std::io::Error },
     #[error("{origin}: line {line}: {problem}")]
     Csv {
         origin: String,
@@ -50,10 +52,27 @@ pub enum ValidationError {
         min: usize,
         details: String,
     },
+    /// A log no feed could have produced: a column in the wrong unit, or rows that carry no
+    /// spread to test anything on ([`sanity`]).
+    #[error("{origin}: `{column}`: {problem}; the log is not analysed")]
+    Implausible {
+        origin: String,
+        column: String,
+        problem: String,
+    },
     #[error("rate table: {0}")]
-    Rates(#[from] rates::RateError),
+    Rates(rates::RateError),
+    /// Servo limits the stroke model cannot work with (the message names them).
+    #[error("{0}")]
+    Limits(rates::stroke::PlanError),
     #[error("plots: cannot write {path}: {problem}")]
     Plot { path: String, problem: String },
     #[error("invalid option: {0}")]
     Option(String),
+}
+
+impl From<rates::RateError> for ValidationError {
+    fn from(e: rates::RateError) -> Self {
+        ValidationError::Rates(e)
+    }
 }

@@ -5,7 +5,7 @@
 use crate::ValidationError;
 use crate::analysis::Analysis;
 use crate::effects::Effect;
-use crate::screen::{APPROACH, Values};
+use crate::screen::Values;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 
@@ -32,7 +32,7 @@ fn range(v: impl Iterator<Item = f64>) -> (f64, f64) {
 /// The column plotted on the x axis and its values (numeric, or level index + names).
 fn x_axis(a: &Analysis) -> (String, Vec<f64>, Option<Vec<String>>) {
     let name = match a.cause() {
-        Some(s) if s.cand.effect == Effect::Backlash => APPROACH.to_string(),
+        Some(s) if s.cand.effect == Effect::Backlash => a.derived.approach.clone(),
         Some(s) => s.cand.column.clone(),
         None => {
             let mut t = a.tests.clone();

@@ -6,11 +6,15 @@ use serde::Serialize;
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-/// A parameter estimate with its 95 % confidence interval.
+/// A parameter estimate with its 95 % confidence interval (within the parameter's bounds).
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct ParamOut {
     pub estimate: f64,
     pub ci95: [f64; 2],
+    /// The Wald interval reached past a bound and was clipped to it (the key is written
+    /// only then).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub ci_clipped: bool,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -60,12 +64,19 @@ fn fin(x: f64) -> f64 {
 /// Parameters of a fitted candidate by name.
 pub fn params_of(s: &Scored) -> BTreeMap<String, ParamOut> {
     let mut m = BTreeMap::new();
-    for (p, (t, ci)) in s.cand.params.iter().zip(s.fit.theta.iter().zip(&s.fit.ci)) {
+    for (i, (p, (t, ci))) in s
+        .cand
+        .params
+        .iter()
+        .zip(s.fit.theta.iter().zip(&s.fit.ci))
+        .enumerate()
+    {
         m.insert(
             p.name.clone(),
             ParamOut {
                 estimate: *t,
                 ci95: [fin(ci.0), fin(ci.1)],
+                ci_clipped: s.fit.ci_clipped.get(i).copied().unwrap_or(false),
             },
         );
     }
@@ -75,6 +86,7 @@ pub fn params_of(s: &Scored) -> BTreeMap<String, ParamOut> {
             ParamOut {
                 estimate: g,
                 ci95: [ci.0, ci.1],
+                ci_clipped: false,
             },
         );
     }
@@ -112,7 +124,10 @@ pub fn json_report(a: &Analysis) -> JsonReport {
 }
 
 fn pfmt(p: f64) -> String {
-    if p < 1e-4 {
+    if p.is_nan() {
+        // A test on values without spread (stats::t_test_zero) is no test.
+        "no spread".into()
+    } else if p < 1e-4 {
         format!("{p:.1e}")
     } else {
         format!("{p:.4}")
@@ -213,7 +228,7 @@ pub fn text_report(a: &Analysis) -> String {
     for s in &a.candidates {
         let _ = writeln!(
             o,
-            "    {:<13} {:<16} {:>2} {:>8.1}   {:<9}  {:<9}  {}{}",
+            "    {:<13} {:<16} {:>2} {:>8.1}   {:<9}  {:<9}  {}{}{}",
             s.cand.effect.name(),
             s.cand.column,
             s.cand.k(),
@@ -223,7 +238,11 @@ pub fn text_report(a: &Analysis) -> String {
             s.cv_rmse_g
                 .map(|v| format!("{v:.2}"))
                 .unwrap_or_else(|| "-".into()),
-            if s.eligible { "  eligible" } else { "" }
+            if s.eligible { "  eligible" } else { "" },
+            s.refusal
+                .as_ref()
+                .map(|r| format!("  ({}: not evidence)", r.short()))
+                .unwrap_or_default()
         );
     }
     let _ = writeln!(o, "\nVerdict");
@@ -239,10 +258,32 @@ pub fn text_report(a: &Analysis) -> String {
             for (name, p) in params_of(s) {
                 let _ = writeln!(
                     o,
-                    "    {name} = {:.5}  (95 % CI {:.5} .. {:.5})",
-                    p.estimate, p.ci95[0], p.ci95[1]
+                    "    {name} = {:.5}  (95 % CI {:.5} .. {:.5}{})",
+                    p.estimate,
+                    p.ci95[0],
+                    p.ci95[1],
+                    if p.ci_clipped {
+                        ", clipped to the parameter's bounds"
+                    } else {
+                        ""
+                    }
                 );
             }
+        }
+        None if a.refused.is_some() => {
+            let s = &a.candidates[a.refused.unwrap_or(0)];
+            let why = s
+                .refusal
+                .as_ref()
+                .map(|r| r.to_string())
+                .unwrap_or_default();
+            let _ = writeln!(
+                o,
+                "  No cause named: the best candidate, {} on `{}`, passes the tests, but {why}.",
+                s.cand.effect.name(),
+                s.cand.column
+            );
+            let _ = writeln!(o, "  The baseline model is kept.");
         }
         None => {
             if a.flagged.is_empty() {

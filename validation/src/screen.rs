@@ -4,6 +4,10 @@
 //! change-point test along `trial` — plus a test of the residuals' overall level (a one-sample
 //! t-test on the means of the cross-validation folds: sessions, or contiguous blocks of the
 //! trial order), and the family of p-values is Holm-corrected.
+//!
+//! The analysis' own names (the approach direction, the level test) never share a name with
+//! a column of the log ([`Derived`]): a log's `level` or `approach` column is screened as a
+//! column of its own, and neither lends its p-value to the other.
 
 use crate::baseline::Baseline;
 use crate::data::{Dataset, Kind, Value};
@@ -27,7 +31,7 @@ pub struct Variable {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Test {
     pub column: String,
-    /// `dcor`, `kruskal_wallis`, `cusum` or `t_clusters` (on [`LEVEL`]).
+    /// `dcor`, `kruskal_wallis`, `cusum` or `t_clusters` (on [`Derived::level`]).
     pub test: &'static str,
     pub statistic: f64,
     pub p_value: f64,
@@ -40,20 +44,66 @@ pub struct Test {
 /// Largest sample the distance-correlation test runs on.
 pub const DCOR_MAX_ROWS: usize = 800;
 
-/// Name of the derived approach-direction variable.
+/// Name of the derived approach-direction variable (see [`Derived`]).
 pub const APPROACH: &str = "approach";
 
 /// Name under which the test of the residuals' overall level is listed (it belongs to no
-/// column: a rate table off by one factor everywhere leaves nothing for a column to explain).
+/// column: a rate table off by one factor everywhere leaves nothing for a column to explain;
+/// see [`Derived`]).
 pub const LEVEL: &str = "level";
+
+/// The names the analysis lists its own variable and test under in one log: [`APPROACH`]
+/// and [`LEVEL`], unless the log has a column of that name; then the first of
+/// `approach (derived)`, `approach (derived 2)`, ... that it has not. Every lookup by name
+/// (a gate, a p-value, a plot) goes through these, so a column of the log never takes the
+/// place of the analysis' own test.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Derived {
+    pub approach: String,
+    pub level: String,
+}
+
+impl Derived {
+    pub fn for_dataset(ds: &Dataset) -> Self {
+        let taken = |n: &str| ds.col(n).is_some() || crate::data::REQUIRED.contains(&n);
+        let free = |base: &str| {
+            let mut name = base.to_string();
+            let mut k = 1;
+            while taken(&name) {
+                name = if k == 1 {
+                    format!("{base} (derived)")
+                } else {
+                    format!("{base} (derived {k})")
+                };
+                k += 1;
+            }
+            name
+        };
+        Derived {
+            approach: free(APPROACH),
+            level: free(LEVEL),
+        }
+    }
+
+    /// The listed name of a name in [`crate::effects::Effect::gate_columns`]: there
+    /// [`APPROACH`] and [`LEVEL`] mean the analysis' own, every other name a column.
+    pub fn resolve<'a>(&'a self, name: &'a str) -> &'a str {
+        match name {
+            APPROACH => &self.approach,
+            LEVEL => &self.level,
+            other => other,
+        }
+    }
+}
 
 /// Fewest clusters the level test runs on (it needs a spread between cluster means).
 const MIN_CLUSTERS: usize = 3;
 
 /// The variables of a dataset: required columns except `measured_g`, every extra column, the
 /// baseline prediction (as `predicted_g` when the file has no such column) and the approach
-/// direction when `prev_baffle_mm` is present.
+/// direction when `prev_baffle_mm` is present (as [`Derived::approach`]).
 pub fn variables(ds: &Dataset, base: &Baseline) -> Vec<Variable> {
+    let derived = Derived::for_dataset(ds);
     let mut v = vec![
         Variable {
             name: "class".into(),
@@ -94,7 +144,7 @@ pub fn variables(ds: &Dataset, base: &Baseline) -> Vec<Variable> {
     }
     if let Some(p) = ds.col("prev_baffle_mm") {
         v.push(Variable {
-            name: APPROACH.into(),
+            name: derived.approach.clone(),
             values: Values::Text(
                 ds.rows
                     .iter()
@@ -128,8 +178,15 @@ fn seed_of(name: &str, salt: u64) -> u64 {
 }
 
 /// Runs every test on the relative residuals `resid`; `order` is the trial order and
-/// `cluster` each row's cross-validation fold, the clusters of the level test.
-pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize], cluster: &[usize]) -> Vec<Test> {
+/// `cluster` each row's cross-validation fold, the clusters of the level test, which is
+/// listed as `level_name` ([`Derived::level`]).
+pub fn screen(
+    vars: &[Variable],
+    resid: &[f64],
+    order: &[usize],
+    cluster: &[usize],
+    level_name: &str,
+) -> Vec<Test> {
     let n = resid.len();
     let mut tests = Vec::new();
     for var in vars {
@@ -193,7 +250,8 @@ pub fn screen(vars: &[Variable], resid: &[f64], order: &[usize], cluster: &[usiz
             }
         }
     }
-    if let Some(t) = level_test(resid, cluster) {
+    if let Some(mut t) = level_test(resid, cluster) {
+        t.column = level_name.into();
         tests.push(t);
     }
     let adj = stats::holm(&tests.iter().map(|t| t.p_value).collect::<Vec<_>>());

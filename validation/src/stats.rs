@@ -54,19 +54,19 @@ pub fn mad_sd(x: &[f64]) -> f64 {
 }
 
 /// Two-sided p-value of a one-sample t-test of mean zero, with the t statistic.
+///
+/// A sample with no spread (fewer than two values, or all equal) is no test: both are NaN,
+/// not an infinite t with p = 0 — identical values are one measurement repeated, and their
+/// mean's distance from zero cannot be weighed against a noise they do not show. Callers
+/// leave such a test out (the level test) or print it as having no spread (the bias table).
 pub fn t_test_zero(x: &[f64]) -> (f64, f64) {
     let n = x.len();
     if n < 2 {
         return (f64::NAN, f64::NAN);
     }
     let s = sd(x);
-    if s == 0.0 {
-        let m = mean(x);
-        return if m == 0.0 {
-            (0.0, 1.0)
-        } else {
-            (f64::INFINITY, 0.0)
-        };
+    if s.is_nan() || s <= 1e-12 * mean(x).abs() {
+        return (f64::NAN, f64::NAN);
     }
     let t = mean(x) / (s / (n as f64).sqrt());
     let dist = StudentsT::new(0.0, 1.0, (n - 1) as f64).expect("dof > 0");
@@ -341,6 +341,16 @@ mod tests {
         let (t, at) = cusum_test(&y, 3);
         assert!(t.p_value < 0.01);
         assert!((48..=50).contains(&at), "{at}");
+    }
+
+    #[test]
+    fn a_sample_with_no_spread_is_no_t_test() {
+        // Twenty identical residuals (review-research/csv/ident_min.csv): t = inf, p = 0
+        // before; now no test at all.
+        let (t, p) = t_test_zero(&[0.023; 20]);
+        assert!(t.is_nan() && p.is_nan(), "t {t} p {p}");
+        let (t, p) = t_test_zero(&[0.0; 5]);
+        assert!(t.is_nan() && p.is_nan(), "t {t} p {p}");
     }
 
     #[test]
