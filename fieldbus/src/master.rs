@@ -110,7 +110,8 @@ impl Dev {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 enum Job {
     /// Reads the drive's feedback and its command_seq register, at first contact and after
-    /// a lost link, before any command is written (see [`LineTask::servo_sync`]).
+    /// a lost link, before any command is written (see [`LineTask::servo_sync`]); in the
+    /// servo's poll slot, so a sync that fails does not take the line from the other devices.
     ServoSync,
     ServoEnable,
     ServoCommand,
@@ -174,9 +175,24 @@ impl Link {
     }
 }
 
+/// How many of its device's poll periods a refused write waits at most before its next try.
+const WRITE_RETRY_POLLS: u32 = 4;
+/// The longest wait between two tries of a refused write, whatever the poll period.
+///
+/// A refused write is a command, an enable or the coils the program is waiting for: the
+/// PLC gives a command `servo.move_timeout_ms` (1000 ms by default) to be acknowledged and
+/// reads a link as lost after `safety.comm_loss_ms` (200 ms), so a device that was busy for
+/// a moment must get the write well inside those, not after a link back-off of seconds
+/// (`link.backoff_max_ms`, 2 s by default, is for devices that do not answer at all). The
+/// back-off only has to keep a refusing device from being hammered: at most 4 polls (40 ms
+/// at the default 10 ms) or 100 ms, so the drive is asked at most once per 4 of its polls
+/// and the command is late by at most that much after the drive is ready. It never starves
+/// the polls whatever its length: a retried write goes after every due poll (`pick`).
+const WRITE_RETRY_MAX: Duration = Duration::from_millis(100);
+
 /// A write that failed: the same value is written again only after a back-off (one poll
-/// period, doubling with each further failure up to `link.backoff_max_ms`); a different
-/// value goes out at once.
+/// period, doubling with each further failure up to `max`, see [`WRITE_RETRY_MAX`]); a
+/// different value goes out at once.
 #[derive(Debug, Clone, PartialEq)]
 struct WriteRetry<T> {
     value: T,
@@ -193,9 +209,10 @@ impl<T: PartialEq> WriteRetry<T> {
         max: Duration,
     ) -> Self {
         let backoff = match prev {
-            Some(r) if r.value == value => (r.backoff * 2).min(max.max(period)),
+            Some(r) if r.value == value => r.backoff * 2,
             _ => period,
-        };
+        }
+        .min(max);
         WriteRetry {
             value,
             at: now + backoff,
@@ -208,6 +225,12 @@ impl<T: PartialEq> WriteRetry<T> {
         r.as_ref().filter(|r| r.value == *value).map(|r| r.at)
     }
 }
+
+/// Consecutive syncs whose read of the drive's command_seq got no answer (timeouts, not an
+/// exception) after which the sync continues from the drive's acked_seq alone, as for a
+/// drive that refuses that read: a drive that never answers it is then still commanded
+/// instead of being synced (and lost) again and again.
+const SYNC_READ_TRIES: u32 = 3;
 
 /// `t`, or `u` if that is later.
 fn later(t: Instant, u: Option<Instant>) -> Instant {
@@ -238,9 +261,12 @@ struct LineTask {
     servo_synced: bool,
     /// The last drive-side seq used (or, after a sync, the drive's command_seq).
     drive_seq: u16,
-    /// The drive's command_seq and acked_seq as read at the sync: the next drive-side seq
-    /// differs from both (cleared once a command is written).
+    /// The drive's command_seq and acked_seq as read at the sync (or, without command_seq,
+    /// the acked_seq and the number after it): the next drive-side seq differs from both
+    /// (cleared once a command is written).
     drive_seen: [Option<u16>; 2],
+    /// Consecutive syncs whose command_seq read went unanswered (see [`SYNC_READ_TRIES`]).
+    sync_failures: u32,
     /// The program's command being written and its drive-side seq, kept across retries
     /// of the write so that a repeated write is never executed twice.
     pending_cmd: Option<(u32, u16)>,
@@ -302,6 +328,7 @@ impl LineTask {
             servo_synced: false,
             drive_seq: 0,
             drive_seen: [None; 2],
+            sync_failures: 0,
             pending_cmd: None,
             written_cmd: None,
             enable_written: None,
@@ -345,8 +372,9 @@ impl LineTask {
         }
     }
 
-    fn write_backoff_max(&self) -> Duration {
-        Duration::from_millis(self.cfg.link.backoff_max_ms)
+    /// The longest back-off of a refused write to `d` (see [`WRITE_RETRY_MAX`]).
+    fn write_retry_max(&self, d: Dev) -> Duration {
+        (self.period(d) * WRITE_RETRY_POLLS).min(WRITE_RETRY_MAX)
     }
 
     fn desired_coils(&self, out: &OutputImage) -> Vec<bool> {
@@ -374,8 +402,10 @@ impl LineTask {
         let ready = |l: &Option<Link>| l.as_ref().map(|l| later(self.epoch, l.ready_at()));
         match job {
             Job::ServoSync => {
-                let t = ready(&self.servo)?;
-                (!self.servo_synced).then_some(t)
+                // Paced like the feedback poll it stands in for: a sync that failed is tried
+                // again at the servo's next poll (or retry, when lost), not at once.
+                let l = self.servo.as_ref()?;
+                (!self.servo_synced).then(|| later(self.epoch, Some(l.wake())))
             }
             Job::ServoEnable => {
                 let t = ready(&self.servo)?;
@@ -524,15 +554,25 @@ impl LineTask {
     }
 
     async fn transact(&mut self, dev: Dev, unit: u8, op: Op) -> Result<Reply, TransactionError> {
-        let lost = self.link(dev).is_some_and(|l| l.lost);
-        let r = if lost {
+        let r = self.send(dev, unit, &op).await;
+        self.settle(dev, &op, &r);
+        r
+    }
+
+    /// One request to `dev`, without accounting it to the link (see [`LineTask::settle`]).
+    async fn send(&mut self, dev: Dev, unit: u8, op: &Op) -> Result<Reply, TransactionError> {
+        if self.link(dev).is_some_and(|l| l.lost) {
             // A lost device is probed with one attempt so it does not hold the line.
-            self.client.attempt(dev.name(), unit, &op).await
+            self.client.attempt(dev.name(), unit, op).await
         } else {
-            self.client.transact(dev.name(), unit, &op).await
-        };
+            self.client.transact(dev.name(), unit, op).await
+        }
+    }
+
+    /// Accounts the outcome of a request to `dev` to its link supervision.
+    fn settle(&mut self, dev: Dev, op: &Op, r: &Result<Reply, TransactionError>) {
         let now = Instant::now();
-        match &r {
+        match r {
             // Only a read brings fresh data: it alone clears the failure count and brings a
             // lost link back.
             Ok(_) if op.is_read() => self.on_read_ok(dev),
@@ -544,7 +584,6 @@ impl LineTask {
             // a failed poll like a timeout (a gateway answers 0x0B for an unplugged device).
             Err(e) => self.on_failure(dev, now, e),
         }
-        r
     }
 
     fn set_link(&self, dev: Dev, up: bool) {
@@ -600,17 +639,45 @@ impl LineTask {
     }
 
     /// The next drive-side command seq: after the last one, never 0 (a drive's power-up
-    /// value) and never what the drive held at the last sync.
+    /// value), never what the drive held at the last sync, and never the number of the
+    /// command being written or of the last one written (a sync may have set the sequence
+    /// back to the drive's command_seq below the number saved for a pending command: given
+    /// to the next command too, the drive would see no change and do nothing, and its
+    /// acknowledgement of the number would be taken for that command).
     fn next_drive_seq(&mut self) -> u16 {
+        let taken = [
+            self.drive_seen[0],
+            self.drive_seen[1],
+            self.pending_cmd.map(|(_, d)| d),
+            self.written_cmd.map(|(_, d)| d),
+        ];
         let mut d = self.drive_seq;
+        // At most 5 numbers are excluded: the loop ends within 6 steps.
         loop {
             d = d.wrapping_add(1);
-            if d != 0 && !self.drive_seen.contains(&Some(d)) {
+            if d != 0 && !taken.contains(&Some(d)) {
                 break;
             }
         }
         self.drive_seq = d;
         d
+    }
+
+    /// Continues the drive-side sequence from the drive's registers as read at a sync. With
+    /// its command_seq unknown (the drive does not answer that read), the drive may still
+    /// hold command_seq = acked_seq + 1 (a command written and never acknowledged): a first
+    /// command numbered so would be ignored, so the number after the ack is skipped too.
+    fn continue_from_drive(&mut self, ack: u16, cmd: Option<u16>) {
+        match cmd {
+            Some(c) => {
+                self.drive_seq = c;
+                self.drive_seen = [Some(ack), Some(c)];
+            }
+            None => {
+                self.drive_seq = ack;
+                self.drive_seen = [Some(ack), Some(ack.wrapping_add(1))];
+            }
+        }
     }
 
     /// Publishes a feedback block, mapping the drive's acknowledgement back to the
@@ -630,9 +697,12 @@ impl LineTask {
     }
 
     /// Reads the drive's feedback (with its acked_seq) and its command_seq register, and
-    /// continues the drive-side sequence from them. A drive that does not let its command
-    /// block be read back answers that read with an exception: its acknowledgement alone
-    /// then stands for it.
+    /// continues the drive-side sequence from them. The two reads are one poll of the
+    /// servo: it succeeded only if both were answered (the feedback read alone does not
+    /// clear the failure count), so a drive that drops the second read goes down by the
+    /// usual rule. A drive that does not let its command block be read back answers that
+    /// read with an exception, and one that has not answered it [`SYNC_READ_TRIES`] times
+    /// running is taken to be such a drive: its acknowledgement alone then stands for it.
     async fn servo_sync(&mut self) {
         let now = Instant::now();
         let (unit, fb_block, cmd_block) = (
@@ -641,32 +711,42 @@ impl LineTask {
             self.cfg.servo.command_block,
         );
         let n = SERVO_FEEDBACK_FIELDS.len() as u16;
-        let r = self
-            .transact(Dev::Servo, unit, Op::ReadHolding(fb_block, n))
-            .await;
+        let fb_op = Op::ReadHolding(fb_block, n);
+        let r = self.send(Dev::Servo, unit, &fb_op).await;
         self.poll_at(Dev::Servo, now + self.period(Dev::Servo));
-        let Ok(Reply::Words(w)) = r else {
-            return;
+        let block = match &r {
+            Ok(Reply::Words(w)) => <[u16; 5]>::try_from(w.as_slice()).ok(),
+            _ => None,
         };
-        let Ok(block) = <[u16; 5]>::try_from(w.as_slice()) else {
+        let Some(block) = block else {
+            self.settle(Dev::Servo, &fb_op, &r);
             return;
         };
         let ack = block[4];
         let op = Op::ReadHolding(cmd_block.saturating_add(SERVO_COMMAND_SEQ_OFFSET), 1);
-        let cmd = match self.client.transact(Dev::Servo.name(), unit, &op).await {
-            Ok(Reply::Words(w)) => w.first().copied(),
+        let cmd = match self.send(Dev::Servo, unit, &op).await {
+            Ok(Reply::Words(w)) => {
+                self.sync_failures = 0;
+                w.first().copied()
+            }
             Ok(_) => None,
             Err(TransactionError::Exception(code)) => {
                 tracing::debug!(code, "servo command_seq not readable; using acked_seq");
                 None
             }
             Err(e) => {
-                self.on_failure(Dev::Servo, Instant::now(), &e);
-                return;
+                self.sync_failures = self.sync_failures.saturating_add(1);
+                if self.sync_failures < SYNC_READ_TRIES {
+                    tracing::debug!(error = %e, tries = self.sync_failures, "servo command_seq read failed");
+                    self.on_failure(Dev::Servo, Instant::now(), &e);
+                    return;
+                }
+                tracing::warn!(error = %e, "servo command_seq read unanswered {SYNC_READ_TRIES} times; using acked_seq");
+                None
             }
         };
-        self.drive_seq = cmd.unwrap_or(ack);
-        self.drive_seen = [Some(ack), cmd];
+        self.settle(Dev::Servo, &fb_op, &r);
+        self.continue_from_drive(ack, cmd);
         self.servo_synced = true;
         tracing::debug!(acked_seq = ack, command_seq = ?cmd, "servo drive sequence read");
         self.publish_feedback(&block);
@@ -692,14 +772,19 @@ impl LineTask {
                         v,
                         Instant::now(),
                         self.period(Dev::Servo),
-                        self.write_backoff_max(),
+                        self.write_retry_max(Dev::Servo),
                     ));
                 }
             }
             Job::ServoCommand => {
                 let cmd = out.servo;
                 let drive_seq = match self.pending_cmd {
-                    Some((p, d)) if p == cmd.seq => d,
+                    // The number saved for this command is the last one used again (a sync
+                    // may have set the sequence back below it).
+                    Some((p, d)) if p == cmd.seq => {
+                        self.drive_seq = d;
+                        d
+                    }
                     _ => self.next_drive_seq(),
                 };
                 self.pending_cmd = Some((cmd.seq, drive_seq));
@@ -727,7 +812,7 @@ impl LineTask {
                         cmd.seq,
                         Instant::now(),
                         self.period(Dev::Servo),
-                        self.write_backoff_max(),
+                        self.write_retry_max(Dev::Servo),
                     ));
                 }
             }
@@ -756,7 +841,7 @@ impl LineTask {
                         coils,
                         Instant::now(),
                         self.period(Dev::Dio),
-                        self.write_backoff_max(),
+                        self.write_retry_max(Dev::Dio),
                     ));
                 }
             }
@@ -1030,23 +1115,38 @@ mod tests {
             1,
             now,
             p,
-            t.write_backoff_max(),
+            t.write_retry_max(Dev::Servo),
         ));
         assert_eq!(t.pick(now, &out), Some(Job::DioRead));
         assert_eq!(t.pick(now + p, &out), Some(Job::DioRead));
         t.dio.as_mut().unwrap().next_poll = now + Duration::from_secs(1);
         assert_eq!(t.pick(now, &out), None);
         assert_eq!(t.pick(now + p, &out), Some(Job::ServoCommand));
-        // Each further refusal doubles the wait, up to link.backoff_max_ms.
-        let mut r = t.command_retry.clone();
-        let mut waits = Vec::new();
-        for _ in 0..10 {
-            let n = WriteRetry::after_failure(r.as_ref(), 1, now, p, t.write_backoff_max());
-            waits.push(n.backoff.as_millis());
-            r = Some(n);
-        }
-        assert_eq!(waits[..5], [20, 40, 80, 160, 320]);
-        assert_eq!(*waits.last().unwrap(), 2000);
+        // Each further refusal doubles the wait, up to 4 polls of the drive (40 ms), far
+        // inside the PLC's move_timeout_ms (1000) and comm_loss_ms (200): before the fix it
+        // went up to link.backoff_max_ms (2000 ms), and a drive busy for 700 ms got its
+        // command after 1283 ms.
+        let waits = |period: Duration, max: Duration| {
+            let mut r = None;
+            let mut waits = Vec::new();
+            for _ in 0..10 {
+                let n = WriteRetry::after_failure(r.as_ref(), 1, now, period, max);
+                waits.push(n.backoff.as_millis());
+                r = Some(n);
+            }
+            waits
+        };
+        assert_eq!(
+            waits(p, t.write_retry_max(Dev::Servo)),
+            [10, 20, 40, 40, 40, 40, 40, 40, 40, 40]
+        );
+        // A slow poll is capped at 100 ms.
+        let mut cfg = BusConfig::default();
+        cfg.servo.poll_period_ms = 60;
+        let slow = task(cfg);
+        let max = slow.write_retry_max(Dev::Servo);
+        assert_eq!(max, Duration::from_millis(100));
+        assert_eq!(waits(slow.period(Dev::Servo), max)[..3], [60, 100, 100]);
         // A new command is not held back by the old one's back-off.
         let newer = OutputImage {
             servo: move_cmd(2),
@@ -1070,6 +1170,78 @@ mod tests {
         t.drive_seq = u16::MAX;
         t.drive_seen = [None; 2];
         assert_eq!(t.next_drive_seq(), 1);
+    }
+
+    /// A drive whose command_seq cannot be read: the ack alone stands for it, and the drive
+    /// may hold command_seq = ack + 1 (written, never acknowledged). Before the fix the
+    /// first command was numbered ack + 1, which such a drive ignores.
+    #[test]
+    fn an_ack_only_sync_skips_the_ack_and_the_number_after_it() {
+        let mut t = task(BusConfig::default());
+        t.drive_seq = 40;
+        t.continue_from_drive(5, None);
+        assert_eq!(t.next_drive_seq(), 7);
+        assert_eq!(t.next_drive_seq(), 8);
+        // Around the wrap: neither the ack, the number after it, nor 0.
+        t.continue_from_drive(u16::MAX - 1, None);
+        assert_eq!(t.next_drive_seq(), 1);
+        t.continue_from_drive(u16::MAX, None);
+        assert_eq!(t.next_drive_seq(), 1);
+        // With command_seq read, numbering continues right after it.
+        t.continue_from_drive(5, Some(6));
+        assert_eq!(t.next_drive_seq(), 7);
+    }
+
+    /// Command 3 got drive number 8, its write failed and the link was lost; the drive came
+    /// back holding command_seq = acked_seq = 7, so the sync continues from 7. Command 3 is
+    /// retried under its 8; the next command must not get 8 too (before the fix it did: the
+    /// drive ignored it and its ack of 8 was reported as that command's).
+    #[test]
+    fn a_number_saved_for_a_pending_command_is_never_given_to_another() {
+        let mut t = task(BusConfig::default());
+        t.drive_seq = 8;
+        t.written_cmd = Some((2, 7));
+        t.pending_cmd = Some((3, 8));
+        t.continue_from_drive(7, Some(7));
+        // The program moved on before the retry: command 4 skips the saved 8.
+        assert_eq!(t.next_drive_seq(), 9);
+        // Command 3 written under 8 after the sync, then command 4.
+        t.drive_seq = 7;
+        t.pending_cmd = Some((3, 8));
+        t.written_cmd = Some((3, 8));
+        t.drive_seen = [None; 2];
+        assert_eq!(t.next_drive_seq(), 9);
+        // The drive's ack of 8 maps to command 3, and only 9's to command 4.
+        t.pending_cmd = Some((4, 9));
+        t.written_cmd = Some((4, 9));
+        t.acked_seq = 3;
+        t.publish_feedback(&[0, 0, 0, 0, 8]);
+        assert_eq!(t.acked_seq, 3);
+        t.publish_feedback(&[0, 0, 0, 0, 9]);
+        assert_eq!(t.acked_seq, 4);
+    }
+
+    /// A sync that failed is not due again before the servo's next poll (or its retry, when
+    /// lost): before the fix it was due at once, with top priority, for ever.
+    #[test]
+    fn a_failed_sync_waits_for_the_servos_next_poll() {
+        let mut t = task(BusConfig::default());
+        let out = OutputImage::default();
+        let now = Instant::now() + Duration::from_secs(5);
+        t.enable_written = Some(false);
+        assert_eq!(t.pick(now, &out), Some(Job::ServoSync));
+        let p = t.period(Dev::Servo);
+        t.servo.as_mut().unwrap().next_poll = now + p;
+        t.dio.as_mut().unwrap().next_poll = now;
+        assert_eq!(t.pick(now, &out), Some(Job::DioWrite));
+        t.coils_written = Some(t.desired_coils(&out));
+        t.coils_written_at = now;
+        assert_eq!(t.pick(now, &out), Some(Job::DioRead));
+        assert_eq!(t.pick(now + p, &out), Some(Job::ServoSync));
+        let l = t.servo.as_mut().unwrap();
+        l.lost = true;
+        l.retry_at = now + p * 5;
+        assert_eq!(t.due(Job::ServoSync, &out), Some(now + p * 5));
     }
 
     #[test]

@@ -2,7 +2,9 @@
 //! frames: a device answering only with exceptions is lost, refused writes back off and
 //! cannot starve the emergency-stop input, a lost module does not make the loop spin, the
 //! final outputs reach the devices at a clean stop, a restarted master continues the drive's
-//! command sequence, and a reader block may end at register 65535.
+//! command sequence, a reader block may end at register 65535, the command after a resync
+//! with a pending write gets a number of its own, a drive that drops its command_seq read
+//! does not starve the emergency-stop input, and a briefly busy drive gets its command soon.
 
 mod common;
 
@@ -129,9 +131,9 @@ async fn refused_servo_writes_back_off_and_the_estop_is_still_read() {
     );
     tokio::time::sleep(Duration::from_millis(1000).saturating_sub(t0.elapsed())).await;
     let writes = proxy.count(servo_unit, &[6, 16]) - w0;
-    // Back-off from the 10 ms poll period doubling to 200 ms: about 8 tries a second for
-    // each of the two writes.
-    assert!(writes <= 40, "{writes} refused writes in 1 s");
+    // Back-off from the 10 ms poll period doubling to 40 ms (4 polls, the write retry
+    // cap): about 25 tries a second for each of the two writes (thousands before the fix).
+    assert!(writes <= 60, "{writes} refused writes in 1 s");
     assert!(
         writes >= 4,
         "{writes} writes: the refused writes are not retried"
@@ -341,4 +343,208 @@ async fn a_reader_block_may_end_at_register_65535() {
     let img = wait_for(&rig, "tag", T, |i| i.tag.seq == 1).await;
     assert_eq!(img.tag.words, [5, 6, 7, 5 ^ 0x55]);
     assert!(!rig.master.is_finished());
+}
+
+/// A command whose write fails because the drive dropped off the line (link lost), the
+/// drive back before the program gives up: the sync reads the drive's old command_seq and
+/// the master retries the pending command under the number it had saved for it. Before the
+/// fix the next command was given that same number again: the drive saw no change and did
+/// nothing, and its acknowledgement of the number was taken for the new command (reported
+/// done in a few ms, never made; the review's probe, 6 rounds out of 6).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_command_after_a_resync_with_a_pending_write_is_executed() {
+    let rig = rig_tcp(|_| {}).await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
+    wait_for(&rig, "servo on", T, |i| i.servo.servo_on && i.links.servo).await;
+    let mut seq = 1u32;
+    rig.outputs.send_modify(|o| o.servo = move_to(seq, 500));
+    wait_for(&rig, "first move", T, |i| {
+        i.servo.acked_seq == 1 && i.servo.position_pulses == 500
+    })
+    .await;
+    for round in 0..3u8 {
+        seq += 1;
+        let target = 900 + i32::from(round) * 10;
+        // The command goes out while the drive is silent: its write fails, the link is lost.
+        rig.sim.set_offline(SimDevice::Servo, true);
+        rig.outputs.send_modify(|o| o.servo = move_to(seq, target));
+        wait_for(&rig, "servo lost", T, |i| !i.links.servo).await;
+        tokio::time::sleep(Duration::from_millis(150 + 37 * u64::from(round))).await;
+        rig.sim.set_offline(SimDevice::Servo, false);
+        let s = seq;
+        wait_for(&rig, "pending move executed", T, |i| {
+            i.links.servo
+                && i.servo.acked_seq == s
+                && i.servo.position_pulses == target
+                && !i.servo.moving
+        })
+        .await;
+        // The next command: executed, and acknowledged only once the drive has it.
+        let before = rig.plant.lock().unwrap().commands.len();
+        seq += 1;
+        let s = seq;
+        rig.outputs.send_modify(|o| o.servo = move_to(s, 100));
+        let t0 = Instant::now();
+        loop {
+            let img = rig.inputs.borrow().clone();
+            let executed = rig.plant.lock().unwrap().commands.len() > before;
+            assert!(
+                img.servo.acked_seq != s || executed,
+                "round {round}: command {s} reported acked, never executed by the drive \
+                 (drive seqs {:?})",
+                rig.plant
+                    .lock()
+                    .unwrap()
+                    .commands
+                    .iter()
+                    .map(|c| c.seq)
+                    .collect::<Vec<_>>()
+            );
+            if img.servo.acked_seq == s && img.servo.position_pulses == 100 {
+                break;
+            }
+            assert!(
+                t0.elapsed() < Duration::from_millis(1500),
+                "round {round}: command {s} not executed: {:?}",
+                img.servo
+            );
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+    }
+    // Every command the drive executed came with a number of its own.
+    let seqs: Vec<u32> = rig
+        .plant
+        .lock()
+        .unwrap()
+        .commands
+        .iter()
+        .map(|c| c.seq)
+        .collect();
+    let mut distinct = seqs.clone();
+    distinct.sort_unstable();
+    distinct.dedup();
+    assert_eq!(distinct.len(), seqs.len(), "drive seqs reused: {seqs:?}");
+    assert_eq!(seqs.len(), 7, "{seqs:?}");
+}
+
+/// A drive that answers its feedback but never a read of its command_seq register (after a
+/// link loss, here): before the fix the sync returned after the unanswered read, the
+/// feedback read just before it had cleared the failure count, and the sync was due again
+/// at once with top priority: the I/O module was never read again (the e-stop not seen)
+/// while every link read up. The sync now waits for the servo's next poll, counts as a
+/// failed poll, and after a few tries continues from the drive's acknowledgement alone.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drive_that_drops_command_seq_reads_does_not_starve_the_estop() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let drop = Arc::new(AtomicBool::new(false));
+    let seq_addr = cfg.servo.command_block + 7;
+    let (servo_unit, dio_unit) = (cfg.servo.unit, cfg.dio.unit);
+    let d2 = drop.clone();
+    let rule: Arc<PduRule> = Arc::new(move |unit, pdu| {
+        let reads_seq =
+            pdu.len() >= 3 && pdu[0] == 3 && u16::from_be_bytes([pdu[1], pdu[2]]) == seq_addr;
+        if unit == servo_unit && reads_seq && d2.load(Ordering::SeqCst) {
+            Verdict::Silent
+        } else {
+            Verdict::Forward
+        }
+    });
+    let proxy = proxy_tcp_pdu(&addr, rule, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp {
+        address: proxy.addr.clone(),
+    };
+    plant.lock().unwrap().set_input(DI::EstopOk, true);
+    let rig = start_master(cfg, plant, sim, sd);
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
+    wait_for(&rig, "all up", T, |i| {
+        i.links.servo && i.links.dio && i.servo.servo_on && i.get(DI::EstopOk)
+    })
+    .await;
+    drop.store(true, Ordering::SeqCst);
+    rig.sim.set_offline(SimDevice::Servo, true);
+    wait_for(&rig, "servo lost", T, |i| !i.links.servo).await;
+    rig.sim.set_offline(SimDevice::Servo, false);
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    let r0 = proxy.count(dio_unit, &[2]);
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, false);
+    let pressed = Instant::now();
+    wait_for(&rig, "estop seen", Duration::from_secs(2), |i| {
+        i.links.dio && !i.get(DI::EstopOk)
+    })
+    .await;
+    let seen = pressed.elapsed();
+    tokio::time::sleep(Duration::from_millis(1500).saturating_sub(seen)).await;
+    let reads = proxy.count(dio_unit, &[2]) - r0;
+    eprintln!("estop seen after {seen:?}; {reads} I/O module reads in 1.5 s");
+    // An unanswered read holds the line for its 3 attempts of 100 ms; the module is read
+    // between two of them (before the fix: never again).
+    assert!(
+        seen < Duration::from_millis(400),
+        "estop seen after {seen:?}"
+    );
+    assert!(reads >= 20, "{reads} I/O module reads in 1.5 s");
+    // The sync fell back on the drive's acknowledgement: the link is up, and a command is
+    // executed under a number that is neither the drive's ack nor the one after it.
+    let img = wait_for(&rig, "servo back", T, |i| i.links.servo).await;
+    let ack = rig.plant.lock().unwrap().servo_feedback().acked_seq;
+    assert_eq!(img.servo.acked_seq, 0, "{:?}", img.servo);
+    rig.outputs.send_modify(|o| o.servo = move_to(1, 300));
+    wait_for(&rig, "move after the fallback", T, |i| {
+        i.servo.acked_seq == 1 && i.servo.position_pulses == 300
+    })
+    .await;
+    let cmds = rig.plant.lock().unwrap().commands.clone();
+    assert_eq!(cmds.len(), 1, "{cmds:?}");
+    assert_eq!(cmds[0].seq, ack + 2, "{cmds:?}");
+}
+
+/// A drive busy for 700 ms refuses the command write (exception 6) meanwhile: the write is
+/// retried often enough to be executed soon after, well inside the PLC's move_timeout_ms
+/// (1000 ms). Before the fix the retry backed off up to link.backoff_max_ms (2 s): executed
+/// after 1283 ms (the review's measurement).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_briefly_busy_drive_gets_the_command_soon_after() {
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    cfg.link.backoff_max_ms = 2000;
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let servo_unit = cfg.servo.unit;
+    let busy_until: Arc<std::sync::Mutex<Option<std::time::Instant>>> = Arc::default();
+    let b2 = busy_until.clone();
+    let rule: Arc<ProxyRule> = Arc::new(move |unit, fc| {
+        let until = *b2.lock().unwrap();
+        let busy = until.is_some_and(|u| std::time::Instant::now() < u);
+        (unit == servo_unit && fc == 16 && busy).then_some(6)
+    });
+    let proxy = proxy_tcp(&addr, rule, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp {
+        address: proxy.addr.clone(),
+    };
+    plant.lock().unwrap().set_input(DI::EstopOk, true);
+    let rig = start_master(cfg, plant, sim, sd);
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
+    wait_for(&rig, "servo on", T, |i| i.servo.servo_on && i.links.servo).await;
+    for (i, busy_ms) in [300u64, 700].into_iter().enumerate() {
+        let seq = i as u32 + 1;
+        let t0 = std::time::Instant::now();
+        *busy_until.lock().unwrap() = Some(t0 + Duration::from_millis(busy_ms));
+        rig.outputs
+            .send_modify(|o| o.servo = move_to(seq, 100 * seq as i32));
+        wait_until("command executed", T, || {
+            rig.plant.lock().unwrap().commands.len() == i + 1
+        })
+        .await;
+        let took = t0.elapsed();
+        eprintln!("drive busy {busy_ms} ms: command executed after {took:?}");
+        // Retried at least every 40 ms (4 servo polls) once refused.
+        assert!(
+            took < Duration::from_millis(busy_ms + 100),
+            "busy {busy_ms} ms: executed after {took:?}"
+        );
+        wait_for(&rig, "acked", T, |i| i.servo.acked_seq == seq).await;
+    }
 }

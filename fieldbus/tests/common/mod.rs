@@ -1,6 +1,7 @@
 //! Shared helpers of the fieldbus integration tests: simulators on pseudo-terminals and TCP
 //! port 0, bus masters on watch channels, polling with a deadline, and a Modbus TCP proxy
-//! that answers chosen requests with an exception (a gateway, a device refusing writes).
+//! that answers chosen requests with an exception or not at all (a gateway, a device
+//! refusing writes, a drive that drops the reads of one register).
 #![allow(dead_code)]
 
 use fieldbus::bench_plant::BenchPlant;
@@ -195,6 +196,30 @@ impl Proxy {
 }
 
 pub async fn proxy_tcp(upstream: &str, rule: Arc<ProxyRule>, sd: &CancellationToken) -> Proxy {
+    let rule: Arc<PduRule> =
+        Arc::new(
+            move |unit, pdu| match rule(unit, pdu.first().copied().unwrap_or(0)) {
+                Some(code) => Verdict::Exception(code),
+                None => Verdict::Forward,
+            },
+        );
+    proxy_tcp_pdu(upstream, rule, sd).await
+}
+
+/// What the proxy does with one request.
+pub enum Verdict {
+    Forward,
+    /// Answered by the proxy with this exception code.
+    Exception(u8),
+    /// Never answered (the request is swallowed).
+    Silent,
+}
+
+/// A rule over the request's unit and whole PDU (function code first).
+pub type PduRule = dyn Fn(u8, &[u8]) -> Verdict + Send + Sync;
+
+/// [`proxy_tcp`] with a rule that sees the whole request PDU.
+pub async fn proxy_tcp_pdu(upstream: &str, rule: Arc<PduRule>, sd: &CancellationToken) -> Proxy {
     use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
     let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = l.local_addr().unwrap().to_string();
@@ -222,12 +247,16 @@ pub async fn proxy_tcp(upstream: &str, rule: Arc<ProxyRule>, sd: &CancellationTo
                         down.read_exact(&mut pdu).await?;
                         let (unit, fc) = (h[6], pdu.first().copied().unwrap_or(0));
                         *counts.lock().unwrap().entry((unit, fc)).or_default() += 1;
-                        if let Some(code) = rule(unit, fc) {
-                            let mut m = h[..4].to_vec();
-                            m.extend_from_slice(&3u16.to_be_bytes());
-                            m.extend_from_slice(&[unit, fc | 0x80, code]);
-                            down.write_all(&m).await?;
-                            continue;
+                        match rule(unit, &pdu) {
+                            Verdict::Forward => {}
+                            Verdict::Exception(code) => {
+                                let mut m = h[..4].to_vec();
+                                m.extend_from_slice(&3u16.to_be_bytes());
+                                m.extend_from_slice(&[unit, fc | 0x80, code]);
+                                down.write_all(&m).await?;
+                                continue;
+                            }
+                            Verdict::Silent => continue,
                         }
                         upc.write_all(&h).await?;
                         upc.write_all(&pdu).await?;
