@@ -51,6 +51,11 @@ async fn station_run(
     let mut loaded = loaded.clone();
     let dir = std::env::temp_dir().join(format!("feedstation-bench-{}-{tag}", std::process::id()));
     loaded.state_dir = dir.clone();
+    // The ledger's path was resolved against the station's state directory at load time:
+    // move it too, or the benchmark's feeds would go into the station's real ledger.
+    if let Some(l) = loaded.config.ledger.as_mut() {
+        l.path = bench_ledger_path(&dir, &l.path);
+    }
     // The panel only where asked, never the file's own.
     loaded.config.hmi = None;
     let opts = crate::daemon::RunOptions {
@@ -61,6 +66,11 @@ async fn station_run(
     let summary = crate::daemon::run(loaded, opts, std::future::pending()).await;
     let _ = std::fs::remove_dir_all(&dir);
     summary
+}
+
+/// The benchmark's ledger in its private directory `dir`, named as the station's `real`.
+fn bench_ledger_path(dir: &std::path::Path, real: &std::path::Path) -> std::path::PathBuf {
+    dir.join(real.file_name().unwrap_or("ledger.db".as_ref()))
 }
 
 /// A poller like the panel page: status, then the events since the last, every
@@ -191,7 +201,8 @@ pub struct ModeFigures {
     /// SD of the error over all feeds, g.
     pub sd_g: f64,
     pub targets: Vec<TargetFigures>,
-    /// The same figures without each target's first ten feeds (the learning period).
+    /// The same figures without each target's first ten feeds (the learning period); none
+    /// with ten feeds per target or fewer.
     pub after_first_ten: Option<Box<ModeFigures>>,
 }
 
@@ -239,6 +250,19 @@ impl AccuracyBench {
             ));
         }
         out
+    }
+}
+
+/// The median of the values that are numbers (NaN stands for a seed without the figure):
+/// the mean of the two middle ones for an even count; none without any.
+pub fn median(values: &[f64]) -> Option<f64> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
     }
 }
 
@@ -377,7 +401,9 @@ pub fn accuracy(
             })
             .copied()
             .collect();
-        fig.after_first_ten = Some(Box::new(figures(&name, &later)));
+        // With ten feeds per target or fewer there is nothing after the first ten: no
+        // figures (null in the JSON, n/a in the table), not the figures of no feeds (0).
+        fig.after_first_ten = (!later.is_empty()).then(|| Box::new(figures(&name, &later)));
         out.push(fig);
     }
     Ok(AccuracyBench {
@@ -386,4 +412,59 @@ pub fn accuracy(
         modes: out,
         records,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_median_of_an_even_count_is_the_mean_of_the_two_middles() {
+        assert_eq!(median(&[4.0, 1.0, 3.0, 2.0]), Some(2.5));
+        assert_eq!(median(&[3.0, 1.0, 2.0]), Some(2.0));
+        assert_eq!(median(&[1.0, 2.0]), Some(1.5));
+        assert_eq!(median(&[f64::NAN, 5.0]), Some(5.0));
+        assert_eq!(median(&[f64::NAN]), None);
+        assert_eq!(median(&[]), None);
+    }
+
+    #[test]
+    fn ten_feeds_or_fewer_have_no_figures_after_the_first_ten() {
+        let base = crate::config::parse(ACCURACY_TOML, "<bench-accuracy>", None).unwrap();
+        let r = accuracy(&base, &[plc::config::DosingMode::Timed], 2).unwrap();
+        let m = &r.modes[0];
+        assert_eq!(m.feeds, 2 * base.config.roster.len());
+        assert!(m.after_first_ten.is_none(), "{:?}", m.after_first_ten);
+        let json = serde_json::to_value(&r).unwrap();
+        assert!(json["modes"][0]["after_first_ten"].is_null(), "{json}");
+    }
+
+    #[test]
+    fn the_bench_ledger_is_in_the_bench_directory() {
+        let dir = std::path::Path::new("/tmp/feedstation-bench-1-bare");
+        let real = std::path::Path::new("/var/lib/feedstation/ledger.db");
+        assert_eq!(bench_ledger_path(dir, real), dir.join("ledger.db"));
+    }
+
+    #[test]
+    fn a_scan_bench_writes_nothing_into_the_station_ledger() {
+        // The station's state directory as FEEDSTATION_STATE_DIR sets it: the configuration
+        // resolved the ledger into it at load time.
+        let state = tempfile::tempdir().unwrap();
+        let mut loaded = crate::config::embedded_sim().unwrap();
+        loaded.state_dir = state.path().to_path_buf();
+        let ledger = loaded.config.ledger.as_mut().unwrap();
+        ledger.path = state.path().join(ledger.path.file_name().unwrap());
+        let rt = tokio::runtime::Builder::new_multi_thread()
+            .enable_all()
+            .build()
+            .unwrap();
+        let r = rt.block_on(scan(loaded, 1.0, None)).unwrap();
+        assert!(r.scan.cycles > 0);
+        let left: Vec<_> = std::fs::read_dir(state.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert!(left.is_empty(), "left in the state directory: {left:?}");
+    }
 }

@@ -437,6 +437,8 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         // A relative ledger path lives in the state directory.
         l.path = state_dir.join(&l.path);
     }
+    // A relative `[plant] rates_file` is next to the station file, as `feed.rates_file` is.
+    config.plant.base_dir = base.map(Path::to_path_buf);
     Ok(Loaded {
         config,
         origin: origin.to_string(),

@@ -448,8 +448,13 @@ pub(crate) async fn run_with_bus(
     };
     let trace: Option<Box<dyn scan::TraceSink>> = match &opts.record {
         Some(p) => {
-            let w =
-                crate::trace::TraceWriter::create(p, &loaded.origin, &opts.config_text, first_id)?;
+            let w = crate::trace::TraceWriter::create(
+                p,
+                &loaded,
+                &opts.config_text,
+                first_id,
+                &learned,
+            )?;
             Some(Box::new(match &decisions {
                 Some(log) => w.with_decisions(log.clone()),
                 None => w,

@@ -287,8 +287,8 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                             "{:12} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
                             m.mode, "all", m.feeds, "", m.sd_g, m.mean_abs_error_pct, m.bias_pct
                         );
-                        if let Some(a) = &m.after_first_ten {
-                            println!(
+                        match &m.after_first_ten {
+                            Some(a) => println!(
                                 "{:12} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
                                 format!("{} >10", a.mode),
                                 "all",
@@ -297,7 +297,18 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                                 a.sd_g,
                                 a.mean_abs_error_pct,
                                 a.bias_pct
-                            );
+                            ),
+                            // Ten feeds per target or fewer: nothing after the first ten.
+                            None => println!(
+                                "{:12} {:>8} {:>6} {:>10} {:>8} {:>9} {:>8}",
+                                format!("{} >10", m.mode),
+                                "all",
+                                0,
+                                "",
+                                "n/a",
+                                "n/a",
+                                "n/a"
+                            ),
                         }
                     }
                 }
@@ -321,14 +332,15 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     println!(
                         "mean |err| % after each target's first ten feeds, plant seeds {seeds:?}:"
                     );
-                    for (mode, mut vs) in per_mode {
-                        let shown: Vec<String> = vs.iter().map(|v| format!("{v:.3}")).collect();
-                        vs.sort_by(f64::total_cmp);
-                        let median = vs[vs.len() / 2];
-                        println!(
-                            "{mode:12} median {median:.3}  per seed [{}]",
-                            shown.join(", ")
-                        );
+                    // NaN: a seed without figures after the first ten (n/a).
+                    let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
+                    for (mode, vs) in per_mode {
+                        let shown: Vec<String> = vs
+                            .iter()
+                            .map(|v| fmt((!v.is_nan()).then_some(*v)))
+                            .collect();
+                        let median = fmt(feedstation::bench::median(&vs));
+                        println!("{mode:12} median {median}  per seed [{}]", shown.join(", "));
                     }
                 }
             }

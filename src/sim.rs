@@ -1,6 +1,7 @@
 //! Virtual-time station: the real program and the simulated plant stepped in lockstep on one
 //! thread, with a synchronous store behind the ledger port. Tests, replays and the accuracy
-//! benchmark use it: fast (no sleeping) and deterministic for a given plant seed.
+//! benchmark use it: fast (no sleeping) and deterministic for a given plant seed. A
+//! [`TraceSink`] can record its scans as the scan thread's trace hook does.
 
 use plant::Plant;
 use plc::events::Event;
@@ -8,6 +9,7 @@ use plc::image::{InputImage, OutputImage, ServoCommand};
 use plc::ledger::{FeedResult, FeedStore, LedgerAck, LedgerRequest, NullStore};
 use plc::program::{Command, Program, ScanIo, Tick};
 use plc::rations::{FixedRation, RationPolicy};
+use plc::scan::{TraceEntry, TraceSink};
 
 /// A servo command as it left the program, with its scan time.
 #[derive(Debug, Clone, PartialEq)]
@@ -43,6 +45,18 @@ pub struct Lockstep {
     /// Links taken down: their inputs freeze at the last value, their outputs are not
     /// delivered, and the image reports the link lost (what a field bus master does).
     pub down: Down,
+    /// Records every scan, as `--record` does (see [`Lockstep::record_to`]).
+    trace: Option<Recorder>,
+    last_traced: Option<(InputImage, OutputImage)>,
+}
+
+/// A trace sink (which need not be `Debug`).
+struct Recorder(Box<dyn TraceSink>);
+
+impl std::fmt::Debug for Recorder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Recorder")
+    }
 }
 
 /// Which device links are down in a [`Lockstep`] run.
@@ -85,7 +99,22 @@ impl Lockstep {
             pending: Vec::new(),
             ledger_fails: false,
             down: Down::default(),
+            trace: None,
+            last_traced: None,
         })
+    }
+
+    /// Records every scan from now on into `sink`, the way the scan thread's trace hook
+    /// does (a scan is a change when the image differs from the last one recorded or the
+    /// program received acknowledgements or commands).
+    pub fn record_to(&mut self, sink: Box<dyn TraceSink>) {
+        self.trace = Some(Recorder(sink));
+        self.last_traced = None;
+    }
+
+    /// Stops recording and hands the sink back (dropping a `TraceWriter` finishes its file).
+    pub fn stop_recording(&mut self) -> Option<Box<dyn TraceSink>> {
+        self.trace.take().map(|r| r.0)
     }
 
     /// Queues a command for the next scan (as the HMI would).
@@ -130,8 +159,32 @@ impl Lockstep {
         };
         self.io.commands.append(&mut self.pending);
         let before = self.outputs.servo;
+        let traced_in = self
+            .trace
+            .as_ref()
+            .map(|_| (self.io.acks.clone(), self.io.commands.clone()));
         self.program
             .scan(tick, &self.inputs, &mut self.outputs, &mut self.io);
+        if let (Some(sink), Some((acks, commands))) =
+            (self.trace.as_mut().map(|r| &mut r.0), traced_in)
+        {
+            let same = matches!(&self.last_traced,
+                Some((i, o)) if *i == self.inputs && *o == self.outputs);
+            let changed = !same || !acks.is_empty() || !commands.is_empty();
+            sink.record(
+                TraceEntry {
+                    tick,
+                    inputs: &self.inputs,
+                    outputs: &self.outputs,
+                    acks: &acks,
+                    commands: &commands,
+                },
+                changed,
+            );
+            if changed {
+                self.last_traced = Some((self.inputs.clone(), self.outputs.clone()));
+            }
+        }
         if self.outputs.servo.seq != before.seq {
             self.commands.push(TimedCommand {
                 t_ms: self.t_ms,
@@ -190,5 +243,32 @@ impl Lockstep {
     /// The program's state name.
     pub fn state(&self) -> &'static str {
         self.program.state().name()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_relative_plant_rates_file_is_next_to_the_station_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let name = "plant-rates-next-to-station.toml";
+        let paper =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rates-paper.toml");
+        std::fs::copy(&paper, dir.path().join(name)).unwrap();
+        let text = crate::config::SIM_TOML.replace(
+            "\n[plant]\n",
+            &format!("\n[plant]\nrates_file = \"{name}\"\n"),
+        );
+        assert_ne!(text, crate::config::SIM_TOML);
+        let path = dir.path().join("station.toml");
+        std::fs::write(&path, text).unwrap();
+        // The test runs in the package's directory, which has no such file.
+        assert!(!std::path::Path::new(name).exists());
+        let loaded = crate::config::load(&path).unwrap();
+        assert_eq!(loaded.plant().rates_path(), Some(dir.path().join(name)));
+        let mut s = Lockstep::new(&loaded).unwrap();
+        s.run_for(0.1);
     }
 }

@@ -106,8 +106,14 @@ impl TryFrom<BTreeMap<String, toml::Value>> for ScriptStep {
 pub struct PlantConfig {
     /// Seed of every random draw.
     pub seed: u64,
-    /// The plant's own rate table file; `None` = the paper's table.
+    /// The plant's own rate table file; `None` = the paper's table. A relative path is in
+    /// `base_dir`.
     pub rates_file: Option<String>,
+    /// Where a relative `rates_file` is: the station file's directory, as for
+    /// `feed.rates_file` (set by the station's configuration, not a `[plant]` key); `None`:
+    /// the current directory.
+    #[serde(skip)]
+    pub base_dir: Option<std::path::PathBuf>,
     /// Slope of the hopper floor, degrees (selects the table rows).
     pub slope_deg: f64,
     /// Multiplies the plant's rates per class (the real hopper differs from the model).
@@ -175,6 +181,7 @@ impl Default for PlantConfig {
         PlantConfig {
             seed: 1,
             rates_file: None,
+            base_dir: None,
             slope_deg: 63.0,
             rate_scale: BTreeMap::new(),
             flow_sd_rel: 0.0,
@@ -267,10 +274,19 @@ impl PlantConfig {
         p
     }
 
+    /// Where `rates_file` is: a relative path is taken in `base_dir`.
+    pub fn rates_path(&self) -> Option<std::path::PathBuf> {
+        let f = std::path::Path::new(self.rates_file.as_ref()?);
+        Some(match &self.base_dir {
+            Some(b) if f.is_relative() => b.join(f),
+            _ => f.to_path_buf(),
+        })
+    }
+
     /// The plant's rate table.
     pub fn rate_table(&self) -> Result<rates::RateTable, rates::RateError> {
-        match &self.rates_file {
-            Some(path) => rates::RateTable::load(std::path::Path::new(path)),
+        match self.rates_path() {
+            Some(path) => rates::RateTable::load(&path),
             None => Ok(rates::RateTable::paper()),
         }
     }

@@ -1,5 +1,5 @@
 //! Plant physics checks: servo kinematics and homing, flow against the rate curve, mass
-//! conservation, determinism.
+//! conservation, determinism, where a relative rate table file is found.
 
 use super::*;
 use plc::image::ServoCommandKind;
@@ -213,4 +213,35 @@ fn a_script_step_with_a_wrong_key_of_a_struct_action_is_refused_too() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("at_s"), "{e}");
+}
+
+#[test]
+fn a_relative_rates_file_is_found_in_the_base_directory_not_the_current_one() {
+    let dir = std::env::temp_dir().join(format!("plant-rates-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let name = "plant-rates-relative-test.toml";
+    let paper = rates::RateTable::paper();
+    let mut table = paper.clone();
+    for e in &mut table.entries {
+        e.rate_g_per_s *= 0.5;
+    }
+    std::fs::write(dir.join(name), toml::to_string(&table).unwrap()).unwrap();
+    let mut cfg = PlantConfig {
+        rates_file: Some(name.into()),
+        base_dir: Some(dir.clone()),
+        ..PlantConfig::default()
+    };
+    assert_eq!(cfg.rates_path(), Some(dir.join(name)));
+    let read = cfg.rate_table().unwrap();
+    assert_eq!(read.entries.len(), table.entries.len());
+    assert_ne!(read, paper);
+    // An absolute path stays as it is.
+    cfg.rates_file = Some(dir.join(name).display().to_string());
+    cfg.base_dir = Some("/nonexistent".into());
+    assert!(cfg.rate_table().is_ok());
+    // Without a base the current directory (the package's, which has no such file).
+    cfg.rates_file = Some(name.into());
+    cfg.base_dir = None;
+    assert!(cfg.rate_table().is_err());
+    std::fs::remove_dir_all(&dir).unwrap();
 }
