@@ -101,7 +101,7 @@ fn the_file_is_flushed_within_a_second_while_the_writer_runs() {
 /// By hand: `FEEDSTATION_TRACE=path cargo test --test trace_writer -- --ignored` replays a
 /// recorded trace and checks it is exact.
 #[test]
-#[ignore]
+#[ignore = "a tool run by hand, not a check: needs FEEDSTATION_TRACE=<recorded trace>"]
 fn a_trace_named_in_the_environment_replays_exactly() {
     let path = std::env::var_os("FEEDSTATION_TRACE").expect("FEEDSTATION_TRACE");
     let trace = Trace::load(Path::new(&path)).unwrap();
