@@ -100,8 +100,13 @@ impl WatchExchange {
 }
 
 impl Exchange for WatchExchange {
+    /// The latest image; once every sender is gone (the I/O task ended), nothing will
+    /// update it again, so its links read down whatever they last said.
     fn read_inputs(&mut self, img: &mut InputImage) {
         img.clone_from(&self.inputs.borrow());
+        if self.inputs.has_changed().is_err() {
+            img.links = crate::image::LinkStatus::default();
+        }
     }
     fn write_outputs(&mut self, out: &OutputImage) {
         self.outputs.send_if_modified(|o| {
@@ -413,6 +418,23 @@ pub fn spawn(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn an_image_whose_sender_is_gone_reads_its_links_down() {
+        use super::Exchange;
+        let (mut ex, itx, _orx) = super::WatchExchange::pair();
+        itx.send_modify(|i| {
+            i.links.dio = true;
+            i.links.servo = true;
+            i.links.reader = true;
+        });
+        let mut img = crate::image::InputImage::default();
+        ex.read_inputs(&mut img);
+        assert!(img.links.dio && img.links.servo && img.links.reader);
+        drop(itx);
+        ex.read_inputs(&mut img);
+        assert_eq!(img.links, crate::image::LinkStatus::default());
+    }
+
     use super::*;
 
     #[test]
