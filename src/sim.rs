@@ -168,10 +168,9 @@ impl Lockstep {
         if let (Some(sink), Some((acks, commands))) =
             (self.trace.as_mut().map(|r| &mut r.0), traced_in)
         {
-            let same = matches!(&self.last_traced,
-                Some((i, o)) if *i == self.inputs && *o == self.outputs);
-            let changed = !same || !acks.is_empty() || !commands.is_empty();
-            sink.record(
+            plc::scan::record_scan(
+                sink.as_mut(),
+                &mut self.last_traced,
                 TraceEntry {
                     tick,
                     inputs: &self.inputs,
@@ -179,11 +178,7 @@ impl Lockstep {
                     acks: &acks,
                     commands: &commands,
                 },
-                changed,
             );
-            if changed {
-                self.last_traced = Some((self.inputs.clone(), self.outputs.clone()));
-            }
         }
         if self.outputs.servo.seq != before.seq {
             self.commands.push(TimedCommand {

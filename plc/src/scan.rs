@@ -136,6 +136,22 @@ pub trait TraceSink: Send {
     fn record(&mut self, entry: TraceEntry<'_>, changed: bool);
 }
 
+/// Hands one scan to a trace sink, marked changed when its image differs from the last
+/// changed scan's or it took acks or commands (the scan engine and `Lockstep` alike, so a
+/// virtual-time trace is cut as a real one).
+pub fn record_scan(
+    sink: &mut dyn TraceSink,
+    last: &mut Option<(InputImage, OutputImage)>,
+    entry: TraceEntry<'_>,
+) {
+    let same = matches!(last, Some((i, o)) if i == entry.inputs && o == entry.outputs);
+    let changed = !same || !entry.acks.is_empty() || !entry.commands.is_empty();
+    sink.record(entry, changed);
+    if changed {
+        *last = Some((entry.inputs.clone(), entry.outputs.clone()));
+    }
+}
+
 /// Asks the kernel to wake this thread as close to its deadline as it can (1 ns timer slack
 /// instead of the default 50 us). Best effort: failure leaves the default.
 pub fn tighten_timer_slack() {
@@ -339,9 +355,9 @@ impl Cycle {
             });
         }
         if let (Some(sink), Some((acks, commands))) = (ports.trace.as_mut(), traced_in) {
-            let same = matches!(&self.last_traced, Some((i, o)) if *i == self.inputs && *o == self.outputs);
-            let changed = !same || !acks.is_empty() || !commands.is_empty();
-            sink.record(
+            record_scan(
+                sink.as_mut(),
+                &mut self.last_traced,
                 TraceEntry {
                     tick,
                     inputs: &self.inputs,
@@ -349,11 +365,7 @@ impl Cycle {
                     acks: &acks,
                     commands: &commands,
                 },
-                changed,
             );
-            if changed {
-                self.last_traced = Some((self.inputs.clone(), self.outputs.clone()));
-            }
         }
     }
 }
