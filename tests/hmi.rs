@@ -699,6 +699,20 @@ async fn stale_shown(c: &Client) -> (bool, bool, String) {
     serde_json::from_value(v).unwrap()
 }
 
+/// Whether the reset, pause, jog-up and jog-down buttons are disabled.
+async fn buttons_disabled(c: &Client) -> [bool; 4] {
+    let v = c
+        .execute(
+            "return ['btn-reset', 'btn-pause', 'btn-jog-up', 'btn-jog-down']\
+             .map((id) => document.getElementById(id).disabled);",
+            vec![],
+        )
+        .await
+        .unwrap();
+    let b: Vec<bool> = serde_json::from_value(v).unwrap();
+    [b[0], b[1], b[2], b[3]]
+}
+
 async fn stalled_station() {
     // The real daemon stopped with SIGSTOP: the kernel still accepts the page's connections
     // and takes its requests, but nothing answers (a hung process or host). Without the
@@ -721,6 +735,8 @@ async fn stalled_station() {
         "{stale} {grey} {note:?}"
     );
     assert!(text(&c, "baffle").await.ends_with(" mm"));
+    // No command can be confirmed by a station that does not answer: the buttons are off.
+    assert_eq!(buttons_disabled(&c).await, [true; 4]);
     // The intake poll (every 5 s, 5 s deadline) marks its table too.
     wait_text(&c, "intake-msg", 12.0, |t| t.contains("not updated since")).await;
     let intake_after = stopped.elapsed();
@@ -730,6 +746,8 @@ async fn stalled_station() {
     wait_text(&c, "link", 5.0, |t| t == "connected").await;
     let back_after = resumed.elapsed();
     assert_eq!(stale_shown(&c).await, (false, false, String::new()));
+    // Reset and pause are back; the jogs only in maintenance (the station is automatic).
+    assert_eq!(buttons_disabled(&c).await, [false, false, true, true]);
     wait_text(&c, "intake-msg", 12.0, |t| t.is_empty()).await;
     eprintln!(
         "stopped: no connection shown after {lost_after:?}, intake stale after \
