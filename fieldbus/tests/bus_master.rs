@@ -21,19 +21,6 @@ use tokio::sync::watch;
 use tokio::time::Instant;
 use tokio_util::sync::CancellationToken;
 
-const T: Duration = Duration::from_secs(5);
-
-fn move_to(seq: u32, target: i32) -> ServoCommand {
-    ServoCommand {
-        seq,
-        kind: ServoCommandKind::MoveAbs {
-            target_pulses: target,
-            speed_pps: 100_000,
-            accel_pps2: 1_000_000,
-        },
-    }
-}
-
 async fn wait_until(what: &str, timeout: Duration, f: impl Fn() -> bool) {
     let deadline = Instant::now() + timeout;
     while !f() {

@@ -10,8 +10,6 @@ use fieldbus::tag::FdxB;
 use plc::image::{DigitalInput as DI, DigitalOutput as DO, ServoCommand, ServoCommandKind};
 use std::time::Duration;
 
-const T: Duration = Duration::from_secs(5);
-
 async fn full_exchange(mut rig: Rig) {
     // The load cell.
     rig.plant.lock().unwrap().scale = Some(plc::image::ScaleInput {

@@ -8,21 +8,8 @@ use common::*;
 use fieldbus::client::{LineClient, Op, Reply};
 use fieldbus::sim::SimDevice;
 use fieldbus::{BusStats, FaultSpec, TransactionError};
-use plc::image::{DigitalOutput as DO, ServoCommand, ServoCommandKind};
+use plc::image::DigitalOutput as DO;
 use std::time::Duration;
-
-const T: Duration = Duration::from_secs(5);
-
-fn move_to(seq: u32, target: i32) -> ServoCommand {
-    ServoCommand {
-        seq,
-        kind: ServoCommandKind::MoveAbs {
-            target_pulses: target,
-            speed_pps: 100_000,
-            accel_pps2: 1_000_000,
-        },
-    }
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn reader_unplugged_and_back() {

@@ -152,6 +152,21 @@ pub fn start_master(
     }
 }
 
+/// How long the tests wait for what should happen within a few polls.
+pub const T: Duration = Duration::from_secs(5);
+
+/// An absolute move to `target` pulses at the tests' speed and acceleration.
+pub fn move_to(seq: u32, target: i32) -> plc::image::ServoCommand {
+    plc::image::ServoCommand {
+        seq,
+        kind: plc::image::ServoCommandKind::MoveAbs {
+            target_pulses: target,
+            speed_pps: 100_000,
+            accel_pps2: 1_000_000,
+        },
+    }
+}
+
 /// Waits until `f` holds for the input image, or panics with `what` after `timeout`.
 pub async fn wait_for(
     rig: &Rig,
