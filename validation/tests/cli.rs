@@ -1,25 +1,11 @@
 //! End-to-end tests of the `analyze` binary: JSON shape, bad-row reporting, refusal on too
 //! few rows, SVG figures, and the derived paper fixtures matching their derivation.
 
+mod common;
+
+use common::{fixtures, run_analyze as analyze};
 use std::path::PathBuf;
-use std::process::Command;
 use validation::synth::{Hidden, generate};
-
-fn analyze(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_analyze"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
 
 #[test]
 fn json_has_the_issue_shape_and_names_a_hidden_step() {

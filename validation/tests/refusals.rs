@@ -5,6 +5,9 @@
 //! would take minutes. The logs are the reviewer's probes (review-research/csv, cfg, lv),
 //! generated here from the synthetic generator and the paper fixtures.
 
+mod common;
+
+use common::{fixtures, run_analyze as bin};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -12,22 +15,6 @@ use validation::analysis::{AnalysisOptions, analyze};
 use validation::baseline::Model;
 use validation::effects::Effect;
 use validation::synth::{Hidden, generate};
-
-fn bin(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_analyze"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
-
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures")
-}
 
 /// `csv` with the column `name` rewritten cell by cell.
 fn map_column(csv: &str, name: &str, f: impl Fn(&str) -> String) -> String {
