@@ -367,9 +367,6 @@ pub struct Program {
     alarm_reset: Option<f64>,
     /// Both jogs have been seen released since maintenance began: only then does a jog move.
     jog_released: bool,
-    /// The I/O module's link has been up (its inputs read) since the start: until then the
-    /// drive is not enabled and no reference run starts (the e-stop is unknown).
-    dio_seen: bool,
     shutdown: bool,
     counters: Counters,
     learned: Learned,
@@ -426,7 +423,6 @@ impl Program {
             jogging: 0,
             alarm_reset: None,
             jog_released: false,
-            dio_seen: false,
             shutdown: false,
             counters: Counters::default(),
             learned: Learned::default(),
@@ -516,7 +512,6 @@ impl Program {
                 Command::Shutdown => self.shutdown = true,
             }
         }
-        self.dio_seen |= inp.links.dio;
         self.handle_acks(tick, io);
         self.integrate_feed_mass(inp, dt_s);
         self.safety(tick, inp, out, io);
@@ -842,6 +837,12 @@ impl Program {
         }
     }
 
+    /// The I/O module's link has been up (its inputs read) since the start: until then the
+    /// drive is not enabled and no reference run starts (the e-stop is unknown).
+    fn dio_seen(&self) -> bool {
+        self.link_seen[2]
+    }
+
     /// The opening and the closing stroke to `baffle_mm` together, ms.
     fn strokes_ms(&self, baffle_mm: f64) -> f64 {
         let stroke = TrapezoidMove::new(0.0, baffle_mm, self.cfg.servo.limits());
@@ -1002,7 +1003,7 @@ impl Program {
                         self.end_feed(tick, inp, &f, io);
                     }
                     State::Off
-                } else if self.dio_seen && inp.servo.servo_on && inp.servo.alarm_code == 0 {
+                } else if self.dio_seen() && inp.servo.servo_on && inp.servo.alarm_code == 0 {
                     self.home(out);
                     State::Homing {
                         since_ms: now,
@@ -1906,7 +1907,7 @@ impl Program {
         // Not before the I/O module has been read once: the e-stop and the limits are unknown.
         out.set(
             DQ::ServoEnable,
-            self.dio_seen && !matches!(self.state, State::EStop { .. } | State::Off),
+            self.dio_seen() && !matches!(self.state, State::EStop { .. } | State::Off),
         );
     }
 }
