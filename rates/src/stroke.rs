@@ -120,9 +120,12 @@ fn integrate(total: f64, f: impl Fn(f64) -> f64) -> f64 {
     }
     // 0.1 ms panels, capped: a move of 2800 s (28 mm at 0.01 mm/s) would otherwise take
     // 28 million evaluations.
-    let n = ((total / 1e-4).ceil().min(MAX_PANELS as f64) as usize)
-        .max(2)
-        .next_multiple_of(2);
+    simpson(total, (total / 1e-4).ceil().min(MAX_PANELS as f64) as usize, f)
+}
+
+/// Composite Simpson's rule over `[0, total]` on `panels` panels (made even, at least 2).
+fn simpson(total: f64, panels: usize, f: impl Fn(f64) -> f64) -> f64 {
+    let n = panels.max(2).next_multiple_of(2);
     let h = total / n as f64;
     let mut sum = f(0.0) + f(total);
     for i in 1..n {
@@ -287,14 +290,7 @@ mod tests {
 
     /// The integration before the panel cap: 0.1 ms panels without a bound.
     fn integrate_uncapped(total: f64, f: impl Fn(f64) -> f64) -> f64 {
-        let n = ((total / 1e-4).ceil() as usize).max(2).next_multiple_of(2);
-        let h = total / n as f64;
-        let mut sum = f(0.0) + f(total);
-        for i in 1..n {
-            let w = if i % 2 == 1 { 4.0 } else { 2.0 };
-            sum += w * f(i as f64 * h);
-        }
-        sum * h / 3.0
+        simpson(total, (total / 1e-4).ceil() as usize, f)
     }
 
     #[test]
