@@ -120,7 +120,11 @@ fn integrate(total: f64, f: impl Fn(f64) -> f64) -> f64 {
     }
     // 0.1 ms panels, capped: a move of 2800 s (28 mm at 0.01 mm/s) would otherwise take
     // 28 million evaluations.
-    simpson(total, (total / 1e-4).ceil().min(MAX_PANELS as f64) as usize, f)
+    simpson(
+        total,
+        (total / 1e-4).ceil().min(MAX_PANELS as f64) as usize,
+        f,
+    )
 }
 
 /// Composite Simpson's rule over `[0, total]` on `panels` panels (made even, at least 2).
