@@ -897,7 +897,8 @@ impl FeedStore for SqliteStore {
 }
 
 /// A ledger that could not be opened: every call fails with the reason, so the writer acks
-/// `Failed` and the program raises `LedgerFailed` instead of feeding unrecorded.
+/// `Failed` (once per record: it is [`FeedStore::unavailable`], so nothing is retried) and
+/// the program raises `LedgerFailed` instead of feeding unrecorded.
 #[derive(Debug, Clone)]
 pub struct UnavailableStore {
     pub reason: String,
@@ -924,5 +925,8 @@ impl FeedStore for UnavailableStore {
     }
     fn max_feed_id(&mut self) -> Result<u64, StoreError> {
         self.fail()
+    }
+    fn unavailable(&self) -> bool {
+        true
     }
 }

@@ -302,6 +302,13 @@ fn a_corrupt_file_is_a_clear_error_and_the_writer_acks_failed() {
         }
         a => panic!("{a:?}"),
     }
+    // Known down from the start: nothing is retried, so what follows is refused at once
+    // too (next_ack waits 20 s; a retried intent would hold the event for 60 s).
+    port.submit(LedgerRequest::Event(ev(0, EventKind::Homed)));
+    assert!(
+        matches!(next_ack(&port), LedgerAck::Failed { feed_id: None, .. }),
+        "the event after the intent"
+    );
     drop(port);
     writer.join();
 }

@@ -144,6 +144,11 @@ pub trait FeedStore: Send + std::fmt::Debug {
     fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError>;
     /// The largest feed id ever recorded (0 if none).
     fn max_feed_id(&mut self) -> Result<u64, StoreError>;
+    /// A store that cannot write at all (a ledger that could not be opened): the writer
+    /// counts it as down from the start, one attempt per record and no retries.
+    fn unavailable(&self) -> bool {
+        false
+    }
 }
 
 /// Append-only JSON-lines store: one [`LedgerRequest`] per line, fsynced after each intent.
@@ -362,13 +367,17 @@ impl Drop for LedgerPort {
     }
 }
 
-/// How long the writer retries an intent or a result that the store refused (a database
-/// locked by a backup or a report, a brief I/O error): with back-off from 50 ms to 2 s,
-/// for `running` while the station runs and for `after_close` once the port is dropped at
-/// shutdown (the service's stop time-out is 15 s). The first failure is reported at once,
-/// so the program raises `LedgerFailed` and starts no feed meanwhile; a write that succeeds
-/// on a retry sends its durable ack then. What still fails is reported again and left to
-/// the start-up recovery (an intent without a result is recorded as interrupted).
+/// How long the writer retries a record that the store refused (a database locked by a
+/// backup or a report, a brief I/O error): with back-off from 50 ms to 2 s, for `running`
+/// while the station runs, and once the port is dropped at shutdown for `after_close` in all
+/// (not per record; the service's stop time-out is 15 s). Intents, results and events alike:
+/// the writer keeps the store's order, so what follows a refused record waits behind it. The
+/// first failure is reported at once, so the program raises `LedgerFailed` and starts no
+/// feed meanwhile; a write that succeeds on a retry sends its durable ack then. A record that
+/// still fails is reported again and given up (an intent without a result is left to the
+/// start-up recovery, which records it as interrupted), and the store counts as down: each
+/// later record gets one attempt, without retries, until a write succeeds, so a store that
+/// is gone for good neither grows the backlog nor holds a shutdown for a retry per record.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Retry {
     pub running: std::time::Duration,
@@ -384,49 +393,76 @@ impl Default for Retry {
     }
 }
 
+/// What the writer thread knows of its store across records.
+#[derive(Debug)]
+struct WriterState {
+    retry: Retry,
+    /// A record was given up and nothing has been written since: one attempt per record.
+    store_down: bool,
+    /// When the writer first saw the port closed: `after_close` counts from here.
+    closed_at: Option<std::time::Instant>,
+}
+
+impl WriterState {
+    /// How much longer a record first tried at `start` may be retried (zero: give up).
+    fn time_left(
+        &mut self,
+        start: std::time::Instant,
+        closing: &std::sync::atomic::AtomicBool,
+    ) -> std::time::Duration {
+        let now = std::time::Instant::now();
+        if closing.load(std::sync::atomic::Ordering::Relaxed) {
+            self.closed_at.get_or_insert(now);
+        }
+        let running = self.retry.running.saturating_sub(now - start);
+        match self.closed_at {
+            Some(c) => running.min(self.retry.after_close.saturating_sub(now - c)),
+            None => running,
+        }
+    }
+}
+
 fn write_with_retry(
     store: &mut dyn FeedStore,
     req: &LedgerRequest,
-    retry: Retry,
+    state: &mut WriterState,
     closing: &std::sync::atomic::AtomicBool,
     acks: &mpsc::Sender<LedgerAck>,
 ) {
     let failed = |a: &Option<LedgerAck>| matches!(a, Some(LedgerAck::Failed { .. }));
+    let start = std::time::Instant::now();
     let mut ack = apply(store, req);
-    // Events are the log: one attempt. Intents and results are the feed record.
-    if failed(&ack) && req.feed_id().is_some() {
+    if failed(&ack) && !state.store_down {
         if let Some(a) = ack.take() {
             let _ = acks.send(a);
         }
-        let start = std::time::Instant::now();
-        let mut closed_at = None;
         let mut wait = std::time::Duration::from_millis(50);
         loop {
-            std::thread::sleep(wait);
-            wait = (wait * 2).min(std::time::Duration::from_secs(2));
-            ack = apply(store, req);
-            if !failed(&ack) {
-                break;
-            }
-            let now = std::time::Instant::now();
-            if closing.load(std::sync::atomic::Ordering::Relaxed) {
-                closed_at.get_or_insert(now);
-            }
-            let gave_up = now - start >= retry.running
-                || closed_at.is_some_and(|c| now - c >= retry.after_close);
-            if gave_up {
+            let left = state.time_left(start, closing);
+            if left.is_zero() {
+                state.store_down = true;
                 if let Some(LedgerAck::Failed { feed_id, reason }) = ack.take() {
                     let _ = acks.send(LedgerAck::Failed {
                         feed_id,
                         reason: format!(
                             "{reason} (gave up after {:.1} s of retries)",
-                            (now - start).as_secs_f64()
+                            start.elapsed().as_secs_f64()
                         ),
                     });
                 }
                 return;
             }
+            // The last wait ends with the time left, so a give-up is not late by a step.
+            std::thread::sleep(wait.min(left));
+            wait = (wait * 2).min(std::time::Duration::from_secs(2));
+            ack = apply(store, req);
+            if !failed(&ack) {
+                break;
+            }
         }
+    }
+    if !failed(&ack) {
+        state.store_down = false;
     }
     if let Some(a) = ack {
         let _ = acks.send(a);
@@ -459,8 +495,19 @@ impl LedgerWriter {
         let handle = std::thread::Builder::new()
             .name("ledger-writer".into())
             .spawn(move || {
+                let mut state = WriterState {
+                    retry,
+                    store_down: store.unavailable(),
+                    closed_at: None,
+                };
                 for req in rx {
-                    write_with_retry(store.as_mut(), &req, retry, &thread_closing, &thread_acks);
+                    write_with_retry(
+                        store.as_mut(),
+                        &req,
+                        &mut state,
+                        &thread_closing,
+                        &thread_acks,
+                    );
                 }
             })
             .expect("spawn ledger writer thread");
@@ -591,26 +638,40 @@ mod tests {
         writer.join();
     }
 
-    /// A store whose first `fails` writes of a result fail (a database locked for a while).
-    #[derive(Debug)]
+    /// A store whose first `fails` writes of a result or an event fail (a database locked
+    /// for a while), or every write while `down` is set; it keeps the results' feed ids
+    /// (events as 0) and counts every attempt.
+    #[derive(Debug, Default)]
     struct LockedForAWhile {
         fails: u32,
+        down: std::sync::Arc<std::sync::atomic::AtomicBool>,
         results: std::sync::Arc<std::sync::Mutex<Vec<u64>>>,
+        attempts: std::sync::Arc<std::sync::atomic::AtomicUsize>,
+    }
+    impl LockedForAWhile {
+        fn write(&mut self, id: u64) -> Result<(), StoreError> {
+            self.attempts
+                .fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+            if self.down.load(std::sync::atomic::Ordering::SeqCst) {
+                return Err(StoreError("disk I/O error".into()));
+            }
+            if self.fails > 0 {
+                self.fails -= 1;
+                return Err(StoreError("database is locked".into()));
+            }
+            self.results.lock().unwrap().push(id);
+            Ok(())
+        }
     }
     impl FeedStore for LockedForAWhile {
         fn record_intent(&mut self, _: &FeedIntent) -> Result<(), StoreError> {
             Ok(())
         }
         fn record_result(&mut self, r: &FeedResult) -> Result<(), StoreError> {
-            if self.fails > 0 {
-                self.fails -= 1;
-                return Err(StoreError("database is locked".into()));
-            }
-            self.results.lock().unwrap().push(r.feed_id);
-            Ok(())
+            self.write(r.feed_id)
         }
         fn record_event(&mut self, _: &Event) -> Result<(), StoreError> {
-            Ok(())
+            self.write(0)
         }
         fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
             Ok(vec![])
@@ -637,6 +698,7 @@ mod tests {
         let store = LockedForAWhile {
             fails: 3,
             results: results.clone(),
+            ..Default::default()
         };
         let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
         port.submit(LedgerRequest::Result(result(5)));
@@ -666,6 +728,7 @@ mod tests {
         let store = LockedForAWhile {
             fails: u32::MAX,
             results: results.clone(),
+            ..Default::default()
         };
         let retry = Retry {
             running: std::time::Duration::from_secs(600),
@@ -680,6 +743,138 @@ mod tests {
         // Bounded by after_close and the last back-off step, far inside the 600 s.
         assert!(t0.elapsed().as_secs_f64() < 5.0, "{:?}", t0.elapsed());
         assert!(results.lock().unwrap().is_empty());
+    }
+
+    fn homed(t_ms: f64) -> LedgerRequest {
+        LedgerRequest::Event(Event {
+            t_ms,
+            wall_ms: 0,
+            kind: EventKind::Homed,
+        })
+    }
+
+    /// Polls until `done` holds for the acks so far (10 s at most), and returns them.
+    fn acks_until(port: &LedgerPort, done: impl Fn(&[LedgerAck]) -> bool) -> Vec<LedgerAck> {
+        let mut acks = Vec::new();
+        let t0 = std::time::Instant::now();
+        while !done(&acks) {
+            assert!(t0.elapsed().as_secs() < 10, "waited 10 s: {acks:?}");
+            acks.extend(port.poll());
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        acks
+    }
+
+    #[test]
+    fn an_event_the_store_refuses_for_a_while_is_retried_in_order_before_what_follows() {
+        let results = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let store = LockedForAWhile {
+            fails: 3,
+            results: results.clone(),
+            ..Default::default()
+        };
+        let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
+        port.submit(homed(1.0));
+        port.submit(LedgerRequest::Result(result(8)));
+        let acks = acks_until(&port, |a| {
+            a.contains(&LedgerAck::ResultDurable { feed_id: 8 })
+        });
+        // The refusal is reported at once (the alarm); the event was written, then the result.
+        assert!(
+            matches!(&acks[0], LedgerAck::Failed { feed_id: None, reason } if reason == "database is locked"),
+            "{acks:?}"
+        );
+        drop(port);
+        writer.join();
+        // Before, an event had one attempt: the log lost it and only the result was kept.
+        assert_eq!(*results.lock().unwrap(), vec![0, 8]);
+    }
+
+    #[test]
+    fn with_the_store_gone_a_shutdown_retries_for_after_close_in_all_not_per_record() {
+        let store = LockedForAWhile {
+            fails: u32::MAX,
+            ..Default::default()
+        };
+        let attempts = store.attempts.clone();
+        let retry = Retry {
+            running: std::time::Duration::from_secs(600),
+            after_close: std::time::Duration::from_millis(200),
+        };
+        let (mut port, writer) = LedgerWriter::spawn_with(Box::new(store), 16, retry);
+        port.submit(LedgerRequest::Result(result(1)));
+        for id in 2..=6 {
+            port.submit(LedgerRequest::Result(result(id)));
+            port.submit(homed(id as f64));
+        }
+        // The first result is being retried; the other ten wait behind it.
+        acks_until(&port, |a| !a.is_empty());
+        drop(port);
+        writer.join();
+        // The first record's retries end 200 ms after the close (steps of 50, 100 and the
+        // last 50 ms: 4 attempts, more only if this thread was slow to close the port, 8 if
+        // it took 600 ms); the store is then down, and each of the ten records behind it is
+        // tried once. Before, every result had 200 ms of retries of its own (29 attempts).
+        let n = attempts.load(std::sync::atomic::Ordering::SeqCst);
+        assert!((11..=10 + 8).contains(&n), "{n} attempts");
+    }
+
+    #[test]
+    fn a_store_given_up_gets_one_attempt_per_record_until_a_write_succeeds() {
+        let store = LockedForAWhile::default();
+        let down = store.down.clone();
+        let attempts = store.attempts.clone();
+        let results = store.results.clone();
+        let tries = || attempts.load(std::sync::atomic::Ordering::SeqCst);
+        let retry = Retry {
+            running: std::time::Duration::from_millis(120),
+            after_close: std::time::Duration::from_secs(5),
+        };
+        let (mut port, writer) = LedgerWriter::spawn_with(Box::new(store), 4, retry);
+        down.store(true, std::sync::atomic::Ordering::SeqCst);
+        port.submit(LedgerRequest::Result(result(1)));
+        let gave_up = |a: &[LedgerAck]| {
+            a.iter().any(
+                |a| matches!(a, LedgerAck::Failed { reason, .. } if reason.contains("gave up")),
+            )
+        };
+        acks_until(&port, gave_up);
+        // Down: the next record is tried once and reported, with no retries behind it.
+        let before = tries();
+        port.submit(LedgerRequest::Result(result(2)));
+        let acks = acks_until(&port, |a| !a.is_empty());
+        assert!(
+            matches!(
+                &acks[..],
+                [LedgerAck::Failed {
+                    feed_id: Some(2),
+                    ..
+                }]
+            ),
+            "{acks:?}"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        assert_eq!(
+            tries() - before,
+            1,
+            "a record of a store given up is retried"
+        );
+        // The store is back: a write that succeeds ends it, and a later refusal is retried.
+        down.store(false, std::sync::atomic::Ordering::SeqCst);
+        port.submit(LedgerRequest::Result(result(3)));
+        acks_until(&port, |a| {
+            a.contains(&LedgerAck::ResultDurable { feed_id: 3 })
+        });
+        down.store(true, std::sync::atomic::Ordering::SeqCst);
+        port.submit(LedgerRequest::Result(result(4)));
+        acks_until(&port, |a| !a.is_empty());
+        down.store(false, std::sync::atomic::Ordering::SeqCst);
+        acks_until(&port, |a| {
+            a.contains(&LedgerAck::ResultDurable { feed_id: 4 })
+        });
+        drop(port);
+        writer.join();
+        assert_eq!(*results.lock().unwrap(), vec![3, 4]);
     }
 
     /// A store that holds every write until the test opens its gate, and keeps what it got.
