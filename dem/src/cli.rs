@@ -703,12 +703,12 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 command,
             };
             // Everything that can be refused is refused before a case runs: the request
-            // (classes, openings, replicates, every case's own check), the output file, and
-            // (in `compute`) the cache directories.
+            // (classes, openings, replicates, every case's own check and the build of its
+            // world), the output file, and (in `compute_checked`) the cache directories.
             req.check()?;
             rate_run::check_output(&out)?;
             let cache = (!no_cache).then(|| cache_dir.unwrap_or_else(rate_run::default_cache_dir));
-            let (table, cases, used) = rate_run::compute(&req, cache.as_deref(), true)?;
+            let (table, cases, used) = rate_run::compute_checked(&req, cache.as_deref(), true)?;
             if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(d).map_err(|source| DemError::Write {
                     path: d.display().to_string(),
@@ -831,6 +831,12 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 );
                 return Ok(());
             }
+            // The case's world built as its run builds it, without a step (the fill placed or
+            // counted, a user's STL placed, a settled bed matched), as `rates` does for every
+            // case: a case that cannot be built is refused before a frame directory is made
+            // or the case cache is asked. (The export above builds no world: the deck fills
+            // its own.)
+            hopper::preflight(std::slice::from_ref(&c))?;
             let mut report = |p: &hopper::FlowProgress| eprintln!("{}", progress_line(p));
             let d = if let Some(dir) = dump_dir {
                 let mut frames = crate::dump::Frames::new(&dir, dump_every_s)?;

@@ -71,7 +71,11 @@ impl RatesRequest {
     /// unknown class, a class or opening given twice (the table would hold two entries for
     /// it; openings in the same micrometre are one), an opening that is not a positive
     /// number of mm, no replicates, seeds past `u64::MAX`, any case that [`hopper::check`]
-    /// refuses (the bin slope among them), and a user's bin STL that does not parse.
+    /// refuses (the bin slope among them), a user's bin STL that does not parse, and any case
+    /// whose world cannot be built ([`hopper::preflight`], without a time step: the walls,
+    /// a user's STL placed and checked, a lattice fill's cells counted, a random fill
+    /// placed for each class's first seed, a settled bed read and matched to the case),
+    /// named by class, opening and seed with the build's error.
     pub fn check(&self) -> Result<(), DemError> {
         if self.classes.is_empty() || self.baffles_mm.is_empty() {
             return Err(DemError::Config(
@@ -135,7 +139,13 @@ impl RatesRequest {
         if let Some(stl) = &self.template.bin_stl {
             stl.triangles()?;
         }
-        Ok(())
+        // Every case's world built as its run would build it, without a step: a fill that
+        // does not fit the bin, a user's STL that does not fit the slice or the gate, a
+        // settled bed that does not fit the case, found now rather than when the case's turn
+        // comes. One build per class: the opening changes nothing of a build and the seed
+        // nothing of a lattice fill's or a settled bed's; a random fill does depend on the
+        // seed and is built for the first seed alone (`hopper::preflight`).
+        hopper::preflight(&self.cases())
     }
 
     /// SHA-256 over every input that determines the result: the cases, the material tables
@@ -693,6 +703,20 @@ pub fn compute(
     cache: Option<&Path>,
     progress: bool,
 ) -> Result<(RateTable, Vec<Discharge>, CacheUse), DemError> {
+    // The request first: nothing is loaded or run for a table that cannot be valid.
+    req.check()?;
+    compute_with_bar(req, cache, progress, |n| progress_bar(progress, n))
+}
+
+/// [`compute`] of a request its caller has just checked ([`RatesRequest::check`]), which is
+/// not checked a second time: `dem rates` checks it before its output file, and the check
+/// builds the cases' worlds ([`hopper::preflight`]: milliseconds with a lattice fill, about
+/// a second for the representative table's random fills).
+pub(crate) fn compute_checked(
+    req: &RatesRequest,
+    cache: Option<&Path>,
+    progress: bool,
+) -> Result<(RateTable, Vec<Discharge>, CacheUse), DemError> {
     compute_with_bar(req, cache, progress, |n| progress_bar(progress, n))
 }
 
@@ -726,16 +750,15 @@ fn report_case(bar: &indicatif::ProgressBar, progress: bool, line: String, faile
     }
 }
 
-/// [`compute`] with its progress bar, made by `make_bar` for the number of cases once the
-/// table has not been served whole (a table from the table cache draws none).
+/// [`compute`] past its check of the request (which the caller has made), with its progress
+/// bar, made by `make_bar` for the number of cases once the table has not been served whole
+/// (a table from the table cache draws none).
 fn compute_with_bar(
     req: &RatesRequest,
     cache: Option<&Path>,
     progress: bool,
     make_bar: impl FnOnce(usize) -> indicatif::ProgressBar,
 ) -> Result<(RateTable, Vec<Discharge>, CacheUse), DemError> {
-    // The request first: nothing is loaded or run for a table that cannot be valid.
-    req.check()?;
     let hash = req.inputs_hash();
     let cached = cache.map(|d| d.join(format!("rates-{hash}.toml")));
     let detail = cache.map(|d| d.join(format!("rates-{hash}.cases.json")));
@@ -859,7 +882,9 @@ fn compute_with_bar(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::V3;
     use crate::contact::{CoulombLimit, RollingLoad};
+    use crate::mesh::Triangle;
     use crate::scenario::hopper::PelletSizes;
     use crate::scenario::liggghts::StartBed;
 
@@ -1008,6 +1033,364 @@ mod tests {
         }
     }
 
+    /// `tris` (m) as an ASCII STL `name` in `dir`, read as a user's bin of 1 m per unit.
+    fn user_bin(dir: &Path, name: &str, tris: &[Triangle]) -> hopper::BinStl {
+        let f = dir.join(name);
+        crate::mesh::write_stl(&f, "bin", tris).unwrap();
+        hopper::BinStl::from_file(&f, 1.0).unwrap()
+    }
+
+    /// The stock walls of `case` moved by `shift` (m), as a user's bin `name` in `dir`.
+    fn stock_bin(dir: &Path, name: &str, case: &HopperCase, shift: V3) -> hopper::BinStl {
+        let walls = hopper::stock_walls(case, &material::MaterialDb::paper()).unwrap();
+        let moved: Vec<Triangle> = walls
+            .tris
+            .iter()
+            .map(|t| Triangle {
+                a: t.a + shift,
+                b: t.b + shift,
+                c: t.c + shift,
+                n: t.n,
+            })
+            .collect();
+        user_bin(dir, name, &moved)
+    }
+
+    /// The two triangles of the quad `a b c d` (m).
+    fn quad(a: [f64; 3], b: [f64; 3], c: [f64; 3], d: [f64; 3]) -> Vec<Triangle> {
+        let v = |p: [f64; 3]| V3::new(p[0], p[1], p[2]);
+        [(a, b, c), (a, c, d)]
+            .into_iter()
+            .map(|(p, q, r)| Triangle::new(v(p), v(q), v(r)).unwrap())
+            .collect()
+    }
+
+    /// `w`'s spheres lowered by `dz` (m) as a one-frame LIGGGHTS dump `name` in `dir` (the
+    /// columns bench/liggghts/in.hopper writes), read as a settled bed.
+    fn bed(dir: &Path, name: &str, w: &crate::World, slice: f64, dz: f64) -> StartBed {
+        let lines: Vec<String> = (0..w.n_spheres())
+            .map(|i| {
+                let b = &w.bodies[w.sbody[i] as usize];
+                let p = b.pos + b.q * w.local[i] - V3::new(0.0, 0.0, dz);
+                format!(
+                    "{} 1 {:.15e} {:.15e} {:.15e} {:.15e}",
+                    i + 1,
+                    p.x.rem_euclid(slice),
+                    p.y,
+                    p.z,
+                    w.radius[i]
+                )
+            })
+            .collect();
+        let f = dir.join(name);
+        std::fs::write(
+            &f,
+            format!(
+                "ITEM: TIMESTEP\n0\nITEM: NUMBER OF ATOMS\n{}\nITEM: BOX BOUNDS pp ff ff\n0 \
+                 {slice}\n0 1\n0 1\nITEM: ATOMS id type x y z radius\n{}\n",
+                lines.len(),
+                lines.join("\n")
+            ),
+        )
+        .unwrap();
+        StartBed::from_file(&f).unwrap()
+    }
+
+    #[test]
+    fn a_request_whose_case_cannot_be_built_is_refused_before_any_case_runs() {
+        // Each of these used to pass the request's check and fail only when its case was
+        // built, in its turn in the table (hours in, while the table's other cases ran on),
+        // with an error that did not say which case: a fill the bin cannot hold, a user's
+        // STL bin that does not fit the slice or the gate, a random fill in a user's bin, a
+        // settled bed that does not fit the case, a time step of 0. Now the check builds
+        // every case's world (no step) and names the first case that cannot be built, with
+        // the build's own error; nothing is computed or written.
+        let db = material::MaterialDb::paper();
+        let dir = tempfile::tempdir().unwrap();
+        let files = tempfile::tempdir().unwrap();
+        let fd = files.path();
+        let dozen = HopperCase::dozen_pellets(1);
+        let with = |classes: &[&str], template: HopperCase| RatesRequest {
+            replicates: 2,
+            seed: 3,
+            ..RatesRequest::new(classes, &[30.0, 34.0], template)
+        };
+        let in_bin = |bin: hopper::BinStl| HopperCase {
+            bin_stl: Some(bin),
+            ..dozen.clone()
+        };
+        // The dozen pellets' slice is x ∈ [0, 40] mm (the walls must reach two pellet
+        // lengths, some 35 mm, past either end: these reach 100 mm) and its bin y ∈ [200,
+        // 250] mm (the gate plane), the gate floor at z = 0.
+        let (x0, x1) = (-0.1, 0.14);
+        let (yb, yg) = (0.2, 0.25);
+        let stock = |name: &str, shift: V3| stock_bin(fd, name, &dozen, shift);
+        // The dozen pellets as they are filled, as a bed (of class C's 12 pellets); and
+        // raised 1 m, above the case's box.
+        let (w, _, _) = hopper::build(&dozen, &db).unwrap();
+        let settled = bed(fd, "bed.dump", &w, dozen.slice, 0.0);
+        let high = bed(fd, "high.dump", &w, dozen.slice, -1.0);
+        std::fs::write(fd.join("text.dump"), "a settled bed, not\n").unwrap();
+        let text = StartBed::from_file(&fd.join("text.dump")).unwrap();
+        let from = |bed: StartBed| HopperCase {
+            start_bed: Some(bed),
+            ..dozen.clone()
+        };
+        let roofed = {
+            // A flat floor and back wall under a roof 1000 km up: no lattice cell is clear of
+            // it, and the fill climbs layer by layer to its bound.
+            let mut t = quad([x0, yb, 0.0], [x1, yb, 0.0], [x1, yg, 0.0], [x0, yg, 0.0]);
+            t.extend(quad(
+                [x0, yb, 0.0],
+                [x0, yb, 0.3],
+                [x1, yb, 0.3],
+                [x1, yb, 0.0],
+            ));
+            t.extend(quad(
+                [x0, yb, 1e6],
+                [x1, yb, 1e6],
+                [x1, yg, 1e6],
+                [x0, yg, 1e6],
+            ));
+            user_bin(fd, "roofed.stl", &t)
+        };
+        // Walls slanting across the bin, every one vertical: nothing under the fill.
+        let vertical = quad([x0, yb, 0.0], [x1, yg, 0.0], [x1, yg, 0.3], [x0, yb, 0.3]);
+        // A floor that stops 10 mm short of the gate, closed by a vertical wall there.
+        let mut short = quad(
+            [x0, yb, 0.0],
+            [x1, yb, 0.0],
+            [x1, 0.24, 0.0],
+            [x0, 0.24, 0.0],
+        );
+        short.extend(quad(
+            [x0, 0.24, 0.0],
+            [x1, yg, 0.0],
+            [x1, yg, 0.3],
+            [x0, 0.24, 0.3],
+        ));
+        // Two triangles, 2 m apart along the trough: their box covers the slice, no triangle
+        // is near it.
+        let far = [-1.0, 1.0].map(|x| {
+            Triangle::new(
+                V3::new(x, yb, 0.0),
+                V3::new(x + 0.01, yg, 0.0),
+                V3::new(x, yg, 0.0),
+            )
+            .unwrap()
+        });
+        let cases: Vec<(RatesRequest, &str, &str)> = vec![
+            (
+                with(
+                    &["C"],
+                    HopperCase {
+                        fill_kg: 20.0,
+                        ..dozen.clone()
+                    },
+                ),
+                "class C at 30 mm, seed 3",
+                "pellets does not fit above the bin",
+            ),
+            (
+                // A bin 4 mm wide (--width-mm) holds no lattice cell at all.
+                with(
+                    &["C"],
+                    HopperCase {
+                        trunc_width: 0.004,
+                        ..dozen.clone()
+                    },
+                ),
+                "class C at 30 mm, seed 3",
+                "fill of 12 pellets does not fit above the bin",
+            ),
+            (
+                with(
+                    &["C"],
+                    HopperCase {
+                        fill_kg: 20.0,
+                        ..in_bin(stock("big.stl", V3::zeros()))
+                    },
+                ),
+                "class C at 30 mm, seed 3",
+                "pellets does not fit above the bin of",
+            ),
+            (
+                with(&["C"], in_bin(roofed)),
+                "class C at 30 mm, seed 3",
+                "gave up after 100000 layers",
+            ),
+            (
+                // The stock walls of class C's pad: too short for A's longer pellets.
+                with(&["C", "A"], in_bin(stock("c.stl", V3::zeros()))),
+                "class A at 30 mm, seed 3",
+                "along x (the trough)",
+            ),
+            (
+                with(&["C"], in_bin(stock("back.stl", V3::new(0.0, -0.01, 0.0)))),
+                "class C at 30 mm, seed 3",
+                "does not reach the gate plane",
+            ),
+            (
+                with(&["C"], in_bin(stock("up.stl", V3::new(0.0, 0.0, 0.003)))),
+                "class C at 30 mm, seed 3",
+                "the floor at the gate",
+            ),
+            (
+                with(&["C"], in_bin(user_bin(fd, "vertical.stl", &vertical))),
+                "class C at 30 mm, seed 3",
+                "no triangle under the fill region",
+            ),
+            (
+                with(&["C"], in_bin(user_bin(fd, "short.stl", &short))),
+                "class C at 30 mm, seed 3",
+                "no floor under the gate",
+            ),
+            (
+                with(&["C"], in_bin(user_bin(fd, "far.stl", &far))),
+                "class C at 30 mm, seed 3",
+                "no triangles near the slice",
+            ),
+            (
+                with(
+                    &["C"],
+                    HopperCase {
+                        fill: hopper::FillOrientation::Random,
+                        ..in_bin(stock("random.stl", V3::zeros()))
+                    },
+                ),
+                "class C at 30 mm, seed 3",
+                "--fill-orientation random needs the stock bin",
+            ),
+            (
+                with(
+                    &["C"],
+                    HopperCase {
+                        // A 30 mm slice of a 20 mm bin holds well under 0.5 kg.
+                        fill: hopper::FillOrientation::Random,
+                        slice: 0.03,
+                        trunc_width: 0.02,
+                        fill_kg: 0.5,
+                        ..dozen.clone()
+                    },
+                ),
+                "class C at 30 mm, seed 3",
+                "random fill of 837 pellets does not fit above the bin",
+            ),
+            (
+                // The dozen C pellets' bed for a table of C and B: B fills other pellets.
+                with(&["C", "B"], from(settled)),
+                "class B at 30 mm, seed 3",
+                "it holds 12 pellets of 6 spheres",
+            ),
+            (
+                with(&["C"], from(high)),
+                "class C at 30 mm, seed 3",
+                "lies outside the case's box",
+            ),
+            (
+                with(&["C"], from(text)),
+                "class C at 30 mm, seed 3",
+                "no `ITEM: ATOMS` line",
+            ),
+            (
+                with(
+                    &["C"],
+                    HopperCase {
+                        dt_fraction: 0.0,
+                        ..dozen.clone()
+                    },
+                ),
+                "class C at 30 mm, seed 3",
+                "time step 0 must be positive",
+            ),
+        ];
+        // Every request tried (a list of what went wrong, not the first of it).
+        let mut wrong = Vec::new();
+        for (req, case, cause) in &cases {
+            let t0 = std::time::Instant::now();
+            let e = match compute(req, Some(dir.path()), false) {
+                Ok(_) => "a table".to_string(),
+                Err(e) => e.to_string(),
+            };
+            let secs = t0.elapsed().as_secs_f64();
+            let written = files_under(dir.path());
+            if !(e.contains(&format!("the case {case} cannot be built")) && e.contains(cause)) {
+                wrong.push(format!("{cause:?}: refused as {e}"));
+            }
+            if !written.is_empty() {
+                wrong.push(format!("{cause:?}: wrote {written:?}"));
+            }
+            // (Debug build: each is a build or two without a step; the slowest, the random
+            // fill that climbs to the top of its region, about 2 s.)
+            if secs > 30.0 {
+                wrong.push(format!("{cause:?}: took {secs:.1} s"));
+            }
+            for f in written {
+                std::fs::remove_file(f).unwrap();
+            }
+        }
+        assert!(wrong.is_empty(), "{}", wrong.join("\n"));
+    }
+
+    #[test]
+    fn a_request_whose_cases_all_build_passes_the_check_at_once() {
+        // The rate table's own request (15 cases x 3 replicates on the representative case,
+        // 540 g in a 120 mm slice), a user's bin that is the stock bin's walls, a settled
+        // bed of the case, and a random fill: each passes, in a fraction of what one case
+        // costs (the lattice fill is counted, not drawn: hopper::preflight).
+        let db = material::MaterialDb::paper();
+        let files = tempfile::tempdir().unwrap();
+        let dozen = HopperCase::dozen_pellets(1);
+        let (w, _, _) = hopper::build(&dozen, &db).unwrap();
+        let table = RatesRequest::new(
+            &["A", "B", "C"],
+            &[26.0, 28.0, 30.0, 32.0, 34.0],
+            HopperCase::representative("A", 63.0, 28.0, 1),
+        );
+        let representative = HopperCase::representative("A", 63.0, 28.0, 1);
+        let stl = RatesRequest {
+            template: HopperCase {
+                bin_stl: Some(stock_bin(
+                    files.path(),
+                    "a.stl",
+                    &representative,
+                    V3::zeros(),
+                )),
+                ..representative.clone()
+            },
+            ..table.clone()
+        };
+        let from_bed = RatesRequest {
+            template: HopperCase {
+                start_bed: Some(bed(files.path(), "bed.dump", &w, dozen.slice, 0.0)),
+                ..dozen.clone()
+            },
+            ..RatesRequest::new(&["C"], &[30.0, 34.0], dozen.clone())
+        };
+        let random = RatesRequest {
+            template: HopperCase {
+                fill: hopper::FillOrientation::Random,
+                ..dozen.clone()
+            },
+            ..RatesRequest::new(&["A", "B", "C"], &[30.0, 34.0], dozen.clone())
+        };
+        for (name, req) in [
+            ("table", table),
+            ("stl", stl),
+            ("bed", from_bed),
+            ("random", random),
+        ] {
+            let t0 = std::time::Instant::now();
+            req.check().unwrap_or_else(|e| panic!("{name}: {e}"));
+            // (Debug build.)
+            assert!(
+                t0.elapsed().as_secs_f64() < 5.0,
+                "{name}: {:?}",
+                t0.elapsed()
+            );
+        }
+    }
+
     #[test]
     fn the_cache_directories_must_take_files_before_a_case_runs() {
         let dir = tempfile::tempdir().unwrap();
@@ -1098,9 +1481,11 @@ mod tests {
 
     #[test]
     fn on_a_terminal_a_failed_case_gets_its_line_above_the_bar() {
-        // A fill far too large for the bin fails when the case is built (no request check
-        // can tell: the fill's fit is the lattice's); with a bar drawn on a terminal that
-        // failure used to show nowhere until the table ended.
+        // A fill far too large for the bin fails when the case is built; with a bar drawn on
+        // a terminal that failure used to show nowhere until the table ended. (The request's
+        // check refuses that case now, `hopper::preflight`: past the check, which
+        // `compute_with_bar` leaves to its caller, it stands for any case failing in its
+        // run.)
         let screen = Screen::default();
         let bar = indicatif::ProgressBar::with_draw_target(
             Some(1),

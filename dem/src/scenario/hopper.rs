@@ -925,6 +925,28 @@ pub fn check(case: &HopperCase) -> Result<(), DemError> {
 
 /// Builds the filled (unsettled) world; returns (world, baffle mesh index, geometry).
 pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeometry), DemError> {
+    build_filled(case, db, Fill::Place)
+}
+
+/// What [`build_filled`] does with a lattice fill.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Fill {
+    /// Draws and places every pellet: the run's build ([`build`]).
+    Place,
+    /// Counts the lattice cells that take a pellet, layer by layer as `Place` does, without
+    /// drawing or placing one ([`preflight`]): the draws are most of a build's cost (each
+    /// rod's inertia is integrated) and cannot change whether the fill fits
+    /// ([`build_depends_on_seed`]), so the build fails, or not, as with `Place`, with the
+    /// same error. The random fill and a settled bed are placed as with `Place`.
+    Count,
+}
+
+/// [`build`], with the lattice fill placed or only counted (`fill`).
+fn build_filled(
+    case: &HopperCase,
+    db: &MaterialDb,
+    fill: Fill,
+) -> Result<(World, usize, BinGeometry), DemError> {
     let class = db.class(&case.class)?;
     check(case)?;
     let pellets = pellet_count(case, class);
@@ -1124,6 +1146,10 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
                 if blocked {
                     continue;
                 }
+                if fill == Fill::Count {
+                    placed += 1;
+                    continue;
+                }
                 let c = draw(&mut rng);
                 let yaw = if random {
                     std::f64::consts::PI * rng.uniform()
@@ -1141,6 +1167,78 @@ pub fn build(case: &HopperCase, db: &MaterialDb) -> Result<(World, usize, BinGeo
         layer += 1;
     }
     Ok((w, bi, geo))
+}
+
+/// Whether [`build`]'s outcome (the world, or the error it refuses the case with) can depend
+/// on the case's seed. Only the random fill's can: it draws every pellet's position and
+/// orientation from the seed ([`random_fill`]), and whether the last pellet finds a place
+/// below the region's top depends on where the others went. The lattice fills draw from the
+/// seed too, but only each pellet's size (`draw_rod`) and its small yaw and tilt: whether a
+/// cell takes a pellet is the `blocked` test of [`build`], on the cell's place, the bin's
+/// floor (or the user's mesh's column tops), the class's largest pellet and the gap, none of
+/// them drawn, and the layers go on until the count (the fill's mass over the class's mean
+/// pellet, [`pellet_count`]) is placed; so whether the fill fits, and how many it placed
+/// when it does not, is the same for every seed. A settled bed reads no seed.
+pub fn build_depends_on_seed(case: &HopperCase) -> bool {
+    case.start_bed.is_none() && case.fill == FillOrientation::Random
+}
+
+/// Builds the world of each of `cases` as [`run`] does before its first time step, and drops
+/// it: the case's own [`check`], the class, the time step and the world's box, the stock
+/// bin's walls or a user's STL (read, placed along x and checked against the coordinates of
+/// the module header), the baffle, cheeks and end walls, and the fill (a lattice's cells
+/// counted, a random fill placed, or a settled bed read, matched to the fill and checked
+/// clear of the walls). A case that cannot be built is refused here, named by class,
+/// opening and seed, with the build's own error, instead of when its turn comes in a table
+/// (possibly hours in). Nothing is stepped or written.
+///
+/// Cases that build alike are built once, so that a table's pre-flight is a build per
+/// class: nothing of [`build`] depends on the opening ([`check`] aside, which runs for every
+/// case: `baffle_mm` is only the baffle's lift distance), and a lattice fill and a settled
+/// bed do not depend on the seed ([`build_depends_on_seed`]), so one seed stands for all.
+/// The lattice fill is counted, not drawn ([`Fill::Count`]), for the same outcome: in
+/// release the representative 540 g cost 0.08–0.28 s per class drawn and under a
+/// millisecond counted. The random fill does depend on the seed and costs a full fill (in
+/// release 0.2–0.6 s per class for the representative 540 g, and more for a fill that does
+/// not fit: 2.7 s to refuse 20 kg of class A), so only the first case's seed of each class
+/// is built: a random fill far too large for the bin fails for every seed and is refused,
+/// but one at the edge of what the bin holds may fit one seed and not another, and then the
+/// other seed's case still fails when it is built. The case named is the first of `cases`
+/// whose build fails.
+pub fn preflight(cases: &[HopperCase]) -> Result<(), DemError> {
+    let db = MaterialDb::paper();
+    let mut built: Vec<HopperCase> = Vec::new();
+    for c in cases {
+        check(c)?;
+        // The case with what the pre-flight does not tell apart cleared: the opening, and
+        // the seed (see above for the random fill).
+        let alike = HopperCase {
+            baffle_mm: 0.0,
+            seed: 0,
+            ..c.clone()
+        };
+        if built.contains(&alike) {
+            continue;
+        }
+        if let Err(e) = build_filled(c, &db, Fill::Count) {
+            let problem = match e {
+                DemError::Config(m) => m,
+                e => e.to_string(),
+            };
+            let alike = if build_depends_on_seed(c) {
+                "every opening of the class builds alike with this seed"
+            } else {
+                "every opening and seed of the class builds alike"
+            };
+            return Err(DemError::Config(format!(
+                "the case class {} at {} mm, seed {} cannot be built ({alike}), so no case was \
+                 run: {problem}",
+                c.class, c.baffle_mm, c.seed
+            )));
+        }
+        built.push(alike);
+    }
+    Ok(())
 }
 
 /// The gate's openings over the walls' x extent [x0, x1]: the whole of it without a gate
@@ -2096,6 +2194,108 @@ mod tests {
         });
         let e = build(&case, &db).unwrap_err().to_string();
         assert!(e.contains("apron") && e.contains("stock bin"), "{e}");
+    }
+
+    #[test]
+    fn the_preflight_s_counted_lattice_fails_as_the_build_does_and_alike_for_every_seed() {
+        // The pre-flight counts a lattice fill's cells instead of drawing its pellets, and
+        // builds one seed for all (build_depends_on_seed): at the edge of what the bin holds,
+        // the most pellets that fit must fit with every seed, one more must fail with every
+        // seed, and the build that places them must agree with the count, error and all.
+        let db = MaterialDb::paper();
+        let class = db.class("C").unwrap();
+        let m_mean = class.solid.density * std::f64::consts::PI / 4.0
+            * class.diameter_mean.powi(2)
+            * class.length_mean;
+        // The dozen pellets' bin cut to 25 mm next to the gate: a few hundred pellets.
+        let of = |fill: FillOrientation, n: usize, seed: u64| HopperCase {
+            fill,
+            fill_kg: n as f64 * m_mean,
+            trunc_width: 0.025,
+            ..HopperCase::dozen_pellets(seed)
+        };
+        let text = |r: Result<(World, usize, BinGeometry), DemError>| match r {
+            Ok((w, _, _)) => Ok(w.bodies.len()),
+            Err(e) => Err(e.to_string()),
+        };
+        for fill in [FillOrientation::Layered, FillOrientation::RandomYaw] {
+            assert!(!build_depends_on_seed(&of(fill, 1, 1)));
+            // The most pellets the lattice holds, by bisection of the count.
+            let fits = |n: usize| build_filled(&of(fill, n, 1), &db, Fill::Count).is_ok();
+            let (mut lo, mut hi) = (1, 2);
+            while fits(hi) {
+                (lo, hi) = (hi, 2 * hi);
+            }
+            while hi - lo > 1 {
+                let mid = (lo + hi) / 2;
+                if fits(mid) { lo = mid } else { hi = mid }
+            }
+            assert_eq!(pellet_count(&of(fill, lo, 1), class), lo);
+            for seed in [1, 2, 7] {
+                for n in [lo, lo + 1] {
+                    let c = of(fill, n, seed);
+                    let placed = text(build(&c, &db));
+                    let counted = text(build_filled(&c, &db, Fill::Count)).map(|_| n);
+                    assert_eq!(placed, counted, "{fill:?} {n} pellets, seed {seed}");
+                    assert_eq!(placed.is_ok(), n == lo, "{fill:?} {n} pellets, seed {seed}");
+                }
+            }
+        }
+        // A random fill depends on its seed; a settled bed does not.
+        let random = of(FillOrientation::Random, 1, 1);
+        assert!(build_depends_on_seed(&random));
+        let bed = HopperCase {
+            start_bed: Some(StartBed {
+                path: "bed.dump".into(),
+                sha256: String::new(),
+            }),
+            ..random
+        };
+        assert!(!build_depends_on_seed(&bed));
+    }
+
+    #[test]
+    fn the_preflight_names_the_first_case_that_cannot_be_built() {
+        // Openings never change a build and a lattice fill's seed does not either: a good
+        // table passes; one whose second class cannot fill is refused with that class's
+        // first case named; a case that fails its own check is refused whatever it
+        // shares with a case built before.
+        let dozen = HopperCase::dozen_pellets(1);
+        let table = |classes: &[&str], template: &HopperCase| -> Vec<HopperCase> {
+            let mut v = Vec::new();
+            for c in classes {
+                for b in [30.0, 34.0] {
+                    for seed in [4, 5] {
+                        v.push(HopperCase {
+                            class: c.to_string(),
+                            baffle_mm: b,
+                            seed,
+                            ..template.clone()
+                        });
+                    }
+                }
+            }
+            v
+        };
+        preflight(&table(&["C", "B", "A"], &dozen)).unwrap();
+        // The dozen pellets' bin holds about 630 g of A's lattice and 510 g of C's.
+        let full = HopperCase {
+            fill_kg: 0.55,
+            ..dozen.clone()
+        };
+        let e = preflight(&table(&["A", "C"], &full))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("the case class C at 30 mm, seed 4 cannot be built")
+                && e.contains("every opening and seed of the class builds alike")
+                && e.contains("does not fit above the bin"),
+            "{e}"
+        );
+        let mut cases = table(&["C"], &dozen);
+        cases[3].baffle_mm = -1.0;
+        let e = preflight(&cases).unwrap_err().to_string();
+        assert!(e.contains("positive baffle"), "{e}");
     }
 
     #[test]
