@@ -4,15 +4,27 @@
 //! built from (its configuration, the rate table's contents, the learned state it started
 //! with), then one record per scan in which the image changed or the program received ledger
 //! acknowledgements or commands. The times of the scans in between (same inputs, nothing
-//! received) are kept in the next record's `quiet_ms`, or, for a long quiet run, in
-//! `{"quiet_ms": [...]}` lines of at most [`QUIET_CHUNK`] times, so a replay runs the program
-//! at exactly the live scan times and must reproduce the live servo commands and their times
-//! exactly, without reading any file but the trace.
+//! received) are written before the record that ends their run, or, for a long quiet run, as
+//! it goes, in `{"quiet_ns": ...}` lines of at most [`QUIET_CHUNK`] times, so a replay runs
+//! the program at exactly the live scan times (bit for bit) and must reproduce the live servo
+//! commands and their times exactly, without reading any file but the trace.
+//!
+//! Quiet times (version 3): the scan clock's times are a whole number of nanoseconds `n` as
+//! milliseconds, `Duration::from_nanos(n).as_secs_f64() * 1000.0` ([`ms_of_ns`], the
+//! formula of `plc::scan::SystemClock`). A `quiet_ns` line holds the first scan's `n`
+//! (`first`), a `step` (the median difference) and each later scan's difference from the one
+//! before less the step (`d`): integer arithmetic, so exact, about 5 bytes a 1 ms scan with
+//! its jitter instead of about 14 for the decimal milliseconds of version 2. The writer keeps
+//! `n` only for a time that [`ms_of_ns`] gives back bit for bit; any other time (virtual time,
+//! say) is also written as it is (`ms`: index in the run and milliseconds). Versions 1 and 2
+//! (times as `quiet_ms` lists of milliseconds) still load.
 //!
 //! The scan thread only hands each scan to a writer thread through a bounded queue (it never
 //! waits and never serializes); the writer thread encodes, writes and flushes at least once a
-//! second. Scans the queue had no room for are counted, logged and written in a last
-//! `{"dropped": n}` line (such a trace does not replay exactly).
+//! second. Scans the queue had no room for are counted and logged, and written as
+//! `{"dropped": n}` lines: where they were lost, as soon as the queue has room again, and the
+//! rest in a last line. Such a trace does not replay exactly: [`Trace::load`] and [`replay`]
+//! refuse it, naming the file and the count ([`Trace::load_incomplete`] reads it anyway).
 
 use crate::Error;
 use plc::config::ProgramConfig;
@@ -25,7 +37,7 @@ use rates::RateTable;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::io::{BufWriter, Write};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
@@ -38,8 +50,13 @@ pub const QUIET_CHUNK: usize = 1000;
 pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 /// Scans the queue to the writer thread holds (16 s of 1 ms scans).
 pub const QUEUE_CAPACITY: usize = 16_384;
-/// The current header version (2: `program`, `rates` and `learned` in the header).
-pub const VERSION: u32 = 2;
+/// The current header version (2: `program`, `rates` and `learned` in the header; 3: quiet
+/// scan times in `quiet_ns` lines).
+pub const VERSION: u32 = 3;
+/// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
+/// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
+/// within a few ε of it, ε = 2.2·10⁻¹⁶).
+const NS_SEARCH: u64 = 16;
 
 /// First line of a trace.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -78,7 +95,8 @@ pub struct Record {
     /// The ration policy's answers in this scan (replayed in order).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub decisions: Vec<Decision>,
-    /// Times of the unchanged scans since the previous record, ms.
+    /// Times of the unchanged scans since the previous record, ms (read back from the
+    /// `quiet_ns` lines before the record; versions 1 and 2 wrote them here).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub quiet_ms: Vec<f64>,
 }
@@ -145,10 +163,139 @@ impl RationPolicy for ReplayPolicy {
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields)]
 struct Extra {
+    /// Versions 1 and 2: the times, ms.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     quiet_ms: Vec<f64>,
+    /// Version 3: the times as nanosecond counts.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    quiet_ns: Option<QuietNs>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     dropped: Option<u64>,
+}
+
+/// The scan clock's time, ms, of a nanosecond count since its start: what
+/// `plc::scan::SystemClock` computes from the `Duration` it measures.
+pub fn ms_of_ns(n: u64) -> f64 {
+    Duration::from_nanos(n).as_secs_f64() * 1000.0
+}
+
+/// The nanosecond count behind a scan time: an `n` (at most `i64::MAX`) whose [`ms_of_ns`]
+/// is `t` bit for bit, if there is one near `t × 10⁶` ([`NS_SEARCH`]). [`ms_of_ns`] never
+/// decreases with `n` (roundings of sums and products of non-negative numbers), so the
+/// first `n` not below `t` is found by bisection.
+pub fn ns_of_ms(t: f64) -> Option<u64> {
+    let guess = (t * 1e6).round();
+    // Also false for NaN.
+    if !(0.0..=i64::MAX as f64).contains(&guess) {
+        return None;
+    }
+    let g = guess as u64;
+    let exact = |n: u64| ms_of_ns(n).to_bits() == t.to_bits();
+    if g <= i64::MAX as u64 && exact(g) {
+        return Some(g);
+    }
+    let w = (guess * 1e-15) as u64 + NS_SEARCH;
+    let top = g.saturating_add(w).min(i64::MAX as u64);
+    let (mut lo, mut hi) = (g.saturating_sub(w), top.saturating_add(1));
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if ms_of_ns(mid) < t {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    (lo <= top && exact(lo)).then_some(lo)
+}
+
+/// A run of quiet scan times (version 3): nanosecond counts `n₀ = first`,
+/// `nᵢ = nᵢ₋₁ + step + d[i-1]` (integers, wrapping), each time [`ms_of_ns`]`(nᵢ)` unless
+/// `ms` gives it.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+struct QuietNs {
+    /// The first scan's count, ns.
+    first: i64,
+    /// What `d` is taken from: the median difference, ns.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    step: i64,
+    /// Each later scan's count less the one before, less `step`, ns.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    d: Vec<i64>,
+    /// The times that are not a whole count (its `n` is only a place holder): index in the
+    /// run, ms; in order.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    ms: Vec<(usize, f64)>,
+}
+
+fn is_zero(v: &i64) -> bool {
+    *v == 0
+}
+
+impl QuietNs {
+    /// Encodes a run of times (not empty); [`QuietNs::times`] gives them back bit for bit.
+    fn encode(times: &[f64]) -> QuietNs {
+        let mut ms = Vec::new();
+        let counts: Vec<i64> = times
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| match ns_of_ms(t) {
+                // At most i64::MAX (ns_of_ms checks).
+                Some(n) => n as i64,
+                None => {
+                    ms.push((i, t));
+                    // The nearest count keeps the next difference small (saturating; NaN: 0).
+                    (t * 1e6).round() as i64
+                }
+            })
+            .collect();
+        let diffs: Vec<i64> = counts.windows(2).map(|w| w[1].wrapping_sub(w[0])).collect();
+        let step = if diffs.is_empty() {
+            0
+        } else {
+            let mut sorted = diffs.clone();
+            sorted.sort_unstable();
+            sorted[sorted.len() / 2]
+        };
+        QuietNs {
+            first: counts.first().copied().unwrap_or(0),
+            step,
+            d: diffs.iter().map(|x| x.wrapping_sub(step)).collect(),
+            ms,
+        }
+    }
+
+    /// The times, ms; an error says what is wrong with the line.
+    fn times(&self) -> Result<Vec<f64>, String> {
+        let len = self.d.len() + 1;
+        if let Some(w) = self.ms.windows(2).find(|w| w[0].0 >= w[1].0) {
+            return Err(format!(
+                "quiet_ns: ms index {} after {}, not in order",
+                w[1].0, w[0].0
+            ));
+        }
+        if let Some(&(i, _)) = self.ms.last().filter(|(i, _)| *i >= len) {
+            return Err(format!("quiet_ns: ms index {i} past the run's {len} times"));
+        }
+        let mut given = self.ms.iter().peekable();
+        let mut n = self.first;
+        let mut out = Vec::with_capacity(len);
+        for i in 0..len {
+            if i > 0 {
+                n = n.wrapping_add(self.step).wrapping_add(self.d[i - 1]);
+            }
+            match given.next_if(|(j, _)| *j == i) {
+                Some(&(_, t)) => out.push(t),
+                None if n >= 0 => out.push(ms_of_ns(n as u64)),
+                None => {
+                    return Err(format!(
+                        "quiet_ns: time {i} is {n} ns, before the clock's start"
+                    ));
+                }
+            }
+        }
+        Ok(out)
+    }
 }
 
 /// What the scan thread hands the writer thread.
@@ -156,7 +303,9 @@ struct Extra {
 enum Msg {
     Quiet(f64),
     Record(Box<Record>),
-    /// The last message: the scans dropped.
+    /// Scans lost here (the queue had no room for them), sent once it has room again.
+    Dropped(u64),
+    /// The last message: the scans lost since the last `Dropped`.
     End(u64),
 }
 
@@ -168,6 +317,8 @@ pub struct TraceWriter {
     thread: Option<std::thread::JoinHandle<()>>,
     failed: Arc<AtomicBool>,
     dropped: u64,
+    /// Of `dropped`, those already sent to the writer thread as [`Msg::Dropped`].
+    dropped_sent: u64,
     decisions: Option<DecisionLog>,
 }
 
@@ -259,6 +410,7 @@ impl TraceWriter {
             thread: Some(thread),
             failed,
             dropped: 0,
+            dropped_sent: 0,
             decisions: None,
         })
     }
@@ -274,22 +426,42 @@ impl TraceWriter {
         self.dropped
     }
 
-    /// Queues a message without waiting; a full queue drops it (counted).
+    /// Queues a scan without waiting; a full queue drops it (counted). Scans dropped before
+    /// are first reported in the trace, where they were lost, once the queue has room.
     fn send(&mut self, m: Msg) {
-        let Some(tx) = &self.tx else { return };
-        match tx.try_send(m) {
-            Ok(()) => {}
-            Err(TrySendError::Full(_)) => {
-                if self.dropped == 0 {
-                    tracing::error!(
-                        "trace writer behind: scans dropped, the trace will not replay exactly"
-                    );
-                }
-                self.dropped += 1;
+        if self.dropped > self.dropped_sent {
+            let lost = self.dropped - self.dropped_sent;
+            if !self.try_send(Msg::Dropped(lost)) {
+                return self.count_drop();
             }
-            // The writer thread has stopped (it reported why).
-            Err(TrySendError::Disconnected(_)) => self.tx = None,
+            self.dropped_sent = self.dropped;
         }
+        if !self.try_send(m) {
+            self.count_drop();
+        }
+    }
+
+    /// Queues a message without waiting: false when the queue is full.
+    fn try_send(&mut self, m: Msg) -> bool {
+        let Some(tx) = &self.tx else { return true };
+        match tx.try_send(m) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) => false,
+            // The writer thread has stopped (it reported why).
+            Err(TrySendError::Disconnected(_)) => {
+                self.tx = None;
+                true
+            }
+        }
+    }
+
+    fn count_drop(&mut self) {
+        if self.dropped == 0 {
+            tracing::error!(
+                "trace writer behind: scans dropped, the trace will not replay exactly"
+            );
+        }
+        self.dropped += 1;
     }
 }
 
@@ -308,14 +480,19 @@ fn write_loop(mut out: BufWriter<std::fs::File>, rx: Receiver<Msg>, failed: &Ato
     let mut ok = true;
     let mut dropped = 0;
     let flush_quiet = |out: &mut BufWriter<std::fs::File>, quiet: &mut Vec<f64>| {
-        quiet.is_empty()
-            || write_line(
-                out,
-                &Extra {
-                    quiet_ms: std::mem::take(quiet),
-                    dropped: None,
-                },
-            )
+        if quiet.is_empty() {
+            return true;
+        }
+        let line = Extra {
+            quiet_ns: Some(QuietNs::encode(quiet)),
+            ..Extra::default()
+        };
+        quiet.clear();
+        write_line(out, &line)
+    };
+    let lost = |n: u64| Extra {
+        dropped: Some(n),
+        ..Extra::default()
     };
     while ok {
         let wait = FLUSH_EVERY.saturating_sub(last_flush.elapsed());
@@ -326,9 +503,11 @@ fn write_loop(mut out: BufWriter<std::fs::File>, rx: Receiver<Msg>, failed: &Ato
                     ok = flush_quiet(&mut out, &mut quiet);
                 }
             }
-            Ok(Msg::Record(mut r)) => {
-                r.quiet_ms = std::mem::take(&mut quiet);
-                ok = write_line(&mut out, &r);
+            Ok(Msg::Record(r)) => {
+                ok = flush_quiet(&mut out, &mut quiet) && write_line(&mut out, &r);
+            }
+            Ok(Msg::Dropped(n)) => {
+                ok = flush_quiet(&mut out, &mut quiet) && write_line(&mut out, &lost(n));
             }
             Ok(Msg::End(n)) => {
                 dropped = n;
@@ -345,14 +524,7 @@ fn write_loop(mut out: BufWriter<std::fs::File>, rx: Receiver<Msg>, failed: &Ato
     }
     if ok {
         ok = flush_quiet(&mut out, &mut quiet)
-            && (dropped == 0
-                || write_line(
-                    &mut out,
-                    &Extra {
-                        quiet_ms: Vec::new(),
-                        dropped: Some(dropped),
-                    },
-                ))
+            && (dropped == 0 || write_line(&mut out, &lost(dropped)))
             && out.flush().is_ok();
     }
     if !ok {
@@ -393,7 +565,7 @@ impl Drop for TraceWriter {
     fn drop(&mut self) {
         // The rest of the queue is written, then the file is flushed.
         if let Some(tx) = self.tx.take() {
-            let _ = tx.send(Msg::End(self.dropped));
+            let _ = tx.send(Msg::End(self.dropped - self.dropped_sent));
         }
         if self.dropped > 0 {
             tracing::error!(dropped = self.dropped, "trace: scans dropped");
@@ -407,19 +579,33 @@ impl Drop for TraceWriter {
 /// A trace read back.
 #[derive(Debug, Clone)]
 pub struct Trace {
+    /// The file it was read from.
+    pub path: PathBuf,
     pub header: Header,
     pub records: Vec<Record>,
     /// Quiet scans after the last record.
     pub trailing_quiet_ms: Vec<f64>,
-    /// Scans the writer had no room for (0: the trace is complete).
+    /// Scans the writer had no room for (0: the trace is complete); only
+    /// [`Trace::load_incomplete`] reads a trace that lost any.
     pub dropped: u64,
+    /// The lines (numbered from 1) that say so.
+    pub dropped_lines: Vec<usize>,
     /// The last line was cut short (the station was killed) and left out.
     pub truncated: bool,
 }
 
 impl Trace {
-    /// Reads a trace file; a bad line is an error naming its line number.
+    /// Reads a trace file; a bad line is an error naming its line number, and so is a trace
+    /// that lost scans while it was recorded (it does not replay exactly).
     pub fn load(path: &Path) -> Result<Trace, Error> {
+        let trace = Self::load_incomplete(path)?;
+        trace.complete()?;
+        Ok(trace)
+    }
+
+    /// [`Trace::load`], also of a trace that lost scans (`dropped`), to look at what it
+    /// has; [`replay`] refuses it.
+    pub fn load_incomplete(path: &Path) -> Result<Trace, Error> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
             context: format!("reading trace {}", path.display()),
             source,
@@ -428,6 +614,15 @@ impl Trace {
         let mut lines = text.lines();
         let first = lines.next().ok_or_else(|| bad(1, "empty trace".into()))?;
         let header: Header = serde_json::from_str(first).map_err(|e| bad(1, e.to_string()))?;
+        if header.version > VERSION {
+            return Err(bad(
+                1,
+                format!(
+                    "trace version {} is newer than this build reads ({VERSION})",
+                    header.version
+                ),
+            ));
+        }
         // A station killed while recording leaves its last line cut short (the writer flushes
         // every second, not at every line): that line is left out, any other bad line is an
         // error.
@@ -436,6 +631,7 @@ impl Trace {
         let mut records = Vec::new();
         let mut quiet: Vec<f64> = Vec::new();
         let mut dropped = 0;
+        let mut dropped_lines = Vec::new();
         let mut truncated = false;
         for (i, line) in lines.enumerate() {
             if line.trim().is_empty() {
@@ -453,7 +649,13 @@ impl Trace {
                 Err(e) => match serde_json::from_str::<Extra>(line) {
                     Ok(x) => {
                         quiet.extend(x.quiet_ms);
-                        dropped += x.dropped.unwrap_or(0);
+                        if let Some(q) = x.quiet_ns {
+                            quiet.extend(q.times().map_err(|e| bad(i + 2, e))?);
+                        }
+                        if let Some(n) = x.dropped {
+                            dropped += n;
+                            dropped_lines.push(i + 2);
+                        }
                     }
                     Err(_) if cut_short && i + 2 == last => truncated = true,
                     Err(_) => return Err(bad(i + 2, e.to_string())),
@@ -461,12 +663,31 @@ impl Trace {
             }
         }
         Ok(Trace {
+            path: path.to_path_buf(),
             header,
             records,
             trailing_quiet_ms: quiet,
             dropped,
+            dropped_lines,
             truncated,
         })
+    }
+
+    /// An error if the trace lost scans while it was recorded.
+    fn complete(&self) -> Result<(), Error> {
+        if self.dropped == 0 {
+            return Ok(());
+        }
+        let lines: Vec<String> = self.dropped_lines.iter().map(|l| l.to_string()).collect();
+        let s = if lines.len() == 1 { "" } else { "s" };
+        Err(Error::Other(format!(
+            "{}:{}: the trace lost {} scans while recording (the trace writer fell behind; \
+             \"dropped\" on line{s} {}), so it does not replay exactly",
+            self.path.display(),
+            self.dropped_lines.first().copied().unwrap_or(0),
+            self.dropped,
+            lines.join(", ")
+        )))
     }
 
     /// The servo commands the live program issued, with their scan times.
@@ -485,8 +706,9 @@ impl Trace {
 
 /// Replays a trace against a fresh program built from the header alone (its configuration,
 /// rate table and learned state; a version 1 trace from its configuration text); returns the
-/// servo commands it issued.
+/// servo commands it issued. A trace that lost scans is refused.
 pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
+    trace.complete()?;
     let h = &trace.header;
     let (cfg, table) = match (&h.program, &h.rates) {
         (Some(p), Some(r)) => (p.clone(), r.clone()),
@@ -511,10 +733,14 @@ pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
     let mut out = OutputImage::default();
     let mut commands = Vec::new();
     let mut inputs = InputImage::default();
-    let (mut t, mut wall) = match trace.records.first() {
+    // The wall clock of a quiet scan is not recorded: it is the last record's, advanced by
+    // the monotonic time since that record (not summed scan by scan, which would lose the
+    // fraction of a millisecond at every step and fall behind over an idle stretch).
+    let (mut base_t, mut base_wall) = match trace.records.first() {
         Some(r) => (r.t_ms, r.wall_ms),
         None => return Ok(Vec::new()),
     };
+    let wall_at = |base_t: f64, base_wall: i64, q: f64| base_wall + (q - base_t).floor() as i64;
     let mut scan = |t: f64, wall: i64, inputs: &InputImage, io: &mut ScanIo| {
         let seq = out.servo.seq;
         program.scan(
@@ -535,21 +761,189 @@ pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
     for r in &trace.records {
         // The scans between records saw the previous inputs and received nothing.
         for &q in &r.quiet_ms {
-            wall += (q - t) as i64;
-            t = q;
-            scan(t, wall, &inputs, &mut io);
+            scan(q, wall_at(base_t, base_wall, q), &inputs, &mut io);
         }
-        t = r.t_ms;
-        wall = r.wall_ms;
+        (base_t, base_wall) = (r.t_ms, r.wall_ms);
         inputs.clone_from(&r.inputs);
         io.acks.extend(r.acks.iter().cloned());
         io.commands.extend(r.commands.iter().cloned());
-        scan(t, wall, &inputs, &mut io);
+        scan(r.t_ms, r.wall_ms, &inputs, &mut io);
     }
     for &q in &trace.trailing_quiet_ms {
-        wall += (q - t) as i64;
-        t = q;
-        scan(t, wall, &inputs, &mut io);
+        scan(q, wall_at(base_t, base_wall, q), &inputs, &mut io);
     }
     Ok(commands)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The times a `quiet_ns` line gives back after a trip through its JSON text.
+    fn round_trip(times: &[f64]) -> (Vec<f64>, usize) {
+        let line = serde_json::to_string(&Extra {
+            quiet_ns: Some(QuietNs::encode(times)),
+            ..Extra::default()
+        })
+        .unwrap();
+        let back: Extra = serde_json::from_str(&line).unwrap();
+        (back.quiet_ns.unwrap().times().unwrap(), line.len())
+    }
+
+    fn assert_bit_exact(times: &[f64]) -> usize {
+        let (back, len) = round_trip(times);
+        let bits = |v: &[f64]| v.iter().map(|t| t.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&back), bits(times), "{times:?}");
+        len
+    }
+
+    /// A seeded generator of jitter (no dependency for one test).
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> u64 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            self.0 >> 33
+        }
+    }
+
+    #[test]
+    fn the_scan_clock_times_are_whole_nanoseconds_to_the_encoder() {
+        // The real clock, sampled back to back and across sleeps: every time is found as a
+        // count (none written as milliseconds), and comes back bit for bit.
+        use plc::scan::Clock;
+        let clock = plc::scan::SystemClock::new();
+        let mut times = Vec::new();
+        for i in 0..3000 {
+            if i % 100 == 0 {
+                std::thread::sleep(Duration::from_micros(700));
+            }
+            times.push(clock.now().mono_ms);
+        }
+        let q = QuietNs::encode(&times);
+        assert!(
+            q.ms.is_empty(),
+            "times not whole ns: {:?}",
+            &q.ms[..q.ms.len().min(5)]
+        );
+        assert_bit_exact(&times);
+    }
+
+    #[test]
+    fn a_count_is_found_for_clock_times_over_centuries_of_uptime() {
+        let mut rng = Lcg(7);
+        // Up to 2^62 ns (146 years) since the clock's start.
+        for shift in 0..62 {
+            for _ in 0..200 {
+                let n = (1u64 << shift) + rng.next() % (1u64 << shift).max(1);
+                let t = ms_of_ns(n);
+                let m = ns_of_ms(t).unwrap_or_else(|| panic!("no count for {n} ns ({t} ms)"));
+                assert_eq!(ms_of_ns(m).to_bits(), t.to_bits());
+            }
+        }
+    }
+
+    #[test]
+    fn any_run_of_times_comes_back_bit_for_bit() {
+        // Jittered 1 ms scans with overruns, virtual time (f64 sums, not whole ns), and times
+        // no clock gives.
+        let mut rng = Lcg(1);
+        let mut n: u64 = 3_600_000_000_000;
+        let real: Vec<f64> = (0..1000)
+            .map(|i| {
+                n += 1_000_000 - 40_000
+                    + rng.next() % 80_000
+                    + if i % 97 == 0 { 5_000_000 } else { 0 };
+                ms_of_ns(n)
+            })
+            .collect();
+        assert_bit_exact(&real);
+        for step in [1.0, 0.1, 0.25, 2.5, 1.0 / 3.0] {
+            let mut t = 0.0;
+            let virt: Vec<f64> = (0..1000)
+                .map(|_| {
+                    t += step;
+                    t
+                })
+                .collect();
+            assert_bit_exact(&virt);
+        }
+        let odd = [
+            0.0,
+            -0.0,
+            -1.5,
+            f64::MIN_POSITIVE,
+            5e-324,
+            1e-7,
+            1e300,
+            -1e300,
+            f64::MAX,
+            123.456_789_012_345_67,
+            9.3e15,
+            0.0,
+        ];
+        assert_bit_exact(&odd);
+        for t in odd {
+            assert_bit_exact(&[t]);
+        }
+    }
+
+    #[test]
+    fn a_jittered_1_ms_scan_takes_well_under_half_the_bytes_of_version_2() {
+        // An hour in, ±20 µs of uniform jitter: ~6 bytes a scan, against ~16 as decimal ms.
+        let mut rng = Lcg(3);
+        let mut n: u64 = 3_600_000_000_000;
+        let times: Vec<f64> = (0..QUIET_CHUNK)
+            .map(|_| {
+                n += 1_000_000 - 20_000 + rng.next() % 40_000;
+                ms_of_ns(n)
+            })
+            .collect();
+        let v3 = assert_bit_exact(&times) as f64 / times.len() as f64;
+        let v2 = serde_json::to_string(&Extra {
+            quiet_ms: times.clone(),
+            ..Extra::default()
+        })
+        .unwrap()
+        .len() as f64
+            / times.len() as f64;
+        assert!(
+            v3 < 6.5 && v3 * 2.5 < v2,
+            "{v3:.2} bytes a scan (version 2: {v2:.2})"
+        );
+        // Virtual time's constant step costs two bytes a scan.
+        let virt: Vec<f64> = (1..=QUIET_CHUNK).map(|k| k as f64).collect();
+        let v = assert_bit_exact(&virt) as f64 / virt.len() as f64;
+        assert!(v < 3.0, "{v:.2}");
+    }
+
+    #[test]
+    fn a_bad_quiet_ns_line_says_what_is_wrong() {
+        let q = |ms: Vec<(usize, f64)>| QuietNs {
+            first: 1_000_000,
+            step: 1_000_000,
+            d: vec![0, 0],
+            ms,
+        };
+        assert!(
+            q(vec![(2, 1.0), (1, 2.0)])
+                .times()
+                .unwrap_err()
+                .contains("not in order")
+        );
+        assert!(q(vec![(3, 1.0)]).times().unwrap_err().contains("past"));
+        let before = QuietNs {
+            first: -5,
+            ..QuietNs::default()
+        };
+        assert!(
+            before
+                .times()
+                .unwrap_err()
+                .contains("before the clock's start")
+        );
+        assert_eq!(q(vec![(1, 7.5)]).times().unwrap(), vec![1.0, 7.5, 3.0]);
+    }
 }

@@ -72,7 +72,7 @@ fn a_learning_run_replays_with_the_learned_state_it_started_with() {
     std::fs::remove_dir_all(&state).unwrap();
 
     let trace = Trace::load(&trace_path).unwrap();
-    assert_eq!(trace.header.version, 2);
+    assert_eq!(trace.header.version, feedstation::trace::VERSION);
     assert_eq!(
         trace.header.learned.as_ref().unwrap().rate_factor["A@28.0mm"],
         1.08

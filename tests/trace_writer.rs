@@ -51,7 +51,7 @@ fn a_long_idle_stretch_is_written_in_bounded_lines_and_replays_exactly() {
     let lines: Vec<&str> = text.lines().skip(1).collect();
     let quiet_lines = lines
         .iter()
-        .filter(|l| l.starts_with("{\"quiet_ms\""))
+        .filter(|l| l.starts_with("{\"quiet_ns\""))
         .count();
     // The idle stretch went out as it ran, in lines of QUIET_CHUNK times at most.
     assert!(quiet_lines >= 35, "{quiet_lines} quiet lines");
