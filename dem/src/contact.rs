@@ -28,9 +28,17 @@
 //!   the sphere's radius or, as that package's manual defines it, the distance from the
 //!   contact point to the body's centre of mass ([`RollingArm`]); [`RollingModel::Cdt`]
 //!   is LIGGGHTS's `cdt`: `τ_i = −μ_r F_n,el R* ω̂_rel`, `ω_rel = ω_i − ω_j` with its normal
-//!   (twisting) part removed, and `τ_j = −τ_i`. At a cohesive contact the normal force of
-//!   either torque is a choice ([`RollingLoad`]): the net force (the default, above) or the
-//!   repulsive Hertz part `4E*a³/(3R*)` of the JKR force.
+//!   (twisting) part removed, and `τ_j = −τ_i`. At a wall both forms take the sphere's
+//!   rotation relative to the wall's, `ω_i − ω_wall` (the drum's spin; zero for a fixed or
+//!   lifted wall), so a pellet carried rigidly by a spinning wall feels none. At a cohesive
+//!   contact the normal force of either torque is a choice ([`RollingLoad`]): the net force
+//!   (the default, above) or the repulsive Hertz part `4E*a³/(3R*)` of the JKR force.
+//!   Neither form caps the torque (LIGGGHTS's `cdt` has no cap either): it keeps its full
+//!   size however small the spin it resists, so near rest it overshoots and reverses each
+//!   step, and the spin is left at a residual that no longer decays (below half a step's
+//!   change `μ_r F_n r dt / I`; a class-A sphere that rolled to rest on steel at 20 % of
+//!   the Rayleigh step kept 1.6e-4 rad/s, creeping at 2.6e-7 m/s, with its half-step ω
+//!   swinging by ±8e-3 rad/s about it).
 
 use crate::V3;
 use crate::material::{PairCoeffs, Solid};

@@ -1,8 +1,9 @@
 //! The time step as a pipeline of named stages over the plain data sets of [`World`]:
 //!
 //! 1. `integrate_positions`: half kick + drift of every body (velocity Verlet), quaternion
-//!    update from ω, periodic wrap, and in the same pass the sphere positions and velocities
-//!    from their bodies and the largest sphere displacement since the last neighbour build;
+//!    update from ω by the midpoint rule, periodic wrap, and in the same pass the sphere
+//!    positions and velocities from their bodies and the largest sphere displacement since
+//!    the last neighbour build;
 //! 2. `move_walls`: prescribed wall motion (the baffle lift, the drum's spin);
 //! 3. `build_grid`: counting sort of spheres into cells no smaller than the largest sphere
 //!    diameter plus the JKR reach and a skin, over the live spheres' bounding box, periodic
@@ -11,7 +12,9 @@
 //! 4. `detect_pairs`: candidate pairs i < j within contact distance plus skin from the 27
 //!    neighbouring cells, as a list of slots per sphere (CSR) that carry the tangential
 //!    history; the histories of the previous list are carried over by a merge (same rule);
-//! 5. `detect_walls`: sphere–triangle candidates within radius plus skin, slots likewise;
+//!    two spheres of different bodies at one point are an error naming the bodies;
+//! 5. `detect_walls`: sphere–triangle candidates within radius plus skin (plus the neck's
+//!    reach of a cohesive wall pair), slots likewise;
 //! 6. `contact_forces`: Hertz–Mindlin/JKR/rolling per pair slot and wall slot, history
 //!    updated in place, forces summed onto the spheres (with
 //!    [`ClumpContacts::Shared`], a pass over the bodies first gives each pair slot its
@@ -436,7 +439,25 @@ impl Ctx<'_> {
                 let dup = cand[..ci]
                     .iter()
                     .any(|c| c.2 != Feature::Face && (c.1 - q).norm_squared() < 1e-20);
-                if on_face || dup {
+                // A point that also lies on another candidate triangle whose own closest
+                // point is nearer (and elsewhere) is not a closest point of the surface:
+                // the vertex V between two segments A | B of a convex ridge, seen from B's
+                // triangles by a sphere over A, lies on A's triangle, whose edge point is
+                // nearer; so does the point of a quad's diagonal seen from beyond the
+                // plate's free edge (a gate cheek's side), or a plate's corner seen from
+                // under its lower edge. The nearest points of a concave corner (two faces;
+                // a cheek's side and the lifted baffle's lower edge at a corner of the
+                // opening) lie on no nearer triangle and stay.
+                let inside = !(on_face || dup)
+                    && cand.iter().any(|&(kj, qj, _, dj)| {
+                        kj != k && dj < dist && (qj - q).norm_squared() >= 1e-20 && {
+                            let tj = slots[kj].tri;
+                            let t =
+                                &self.meshes[(tj >> 20) as usize].current[(tj & 0xFFFFF) as usize];
+                            (t.closest(&q).0 - q).norm_squared() < 1e-18
+                        }
+                    });
+                if on_face || dup || inside {
                     slots[k].seed = 0.0;
                     slots[k].hist = History::default();
                     continue;
@@ -472,10 +493,14 @@ impl Ctx<'_> {
             }
             slots[k].seed = seed;
             let mut t = (-n * cr).cross(&o.force);
+            // Both forms resist the sphere's rotation relative to the wall: a sphere turning
+            // rigidly with a spinning wall (the drum) rolls on it no more than a sphere at
+            // rest on a fixed wall (whose ω is zero: there the relative ω is the sphere's).
+            let rel = s.omega - self.meshes[mi].omega;
             let w = match self.rolling {
                 RollingModel::None => V3::zeros(),
-                RollingModel::Directional => s.omega,
-                RollingModel::Cdt => s.omega - n * s.omega.dot(&n),
+                RollingModel::Directional => rel,
+                RollingModel::Cdt => rel - n * rel.dot(&n),
             };
             let wm = w.norm();
             if wm > 0.0 {
@@ -698,7 +723,18 @@ impl World {
                 Ok(n) => (n, Ok(())),
                 Err(e) => (0, Err(e)),
             })?;
-            self.timed(3, |w| (w.detect_pairs(), ()));
+            let same = self.timed(3, |w| w.detect_pairs());
+            if let Some((i, j)) = same {
+                let (bi, bj) = (self.sbody[i], self.sbody[j]);
+                let p = self.sph[i].pos;
+                return Err(DemError::Config(format!(
+                    "bodies {bi} and {bj} have coincident sphere centres (spheres {i} and {j}, \
+                     both at ({:.6e}, {:.6e}, {:.6e}) m): a contact between them has no \
+                     normal; two bodies were placed at the same point (a start bed or a fill \
+                     with a duplicate pellet?)",
+                    p.x, p.y, p.z
+                )));
+            }
             self.timed(4, |w| (w.detect_walls(), ()));
             self.make_blocks();
             let s = &mut self.scratch;
@@ -781,12 +817,19 @@ impl World {
                     if start && b.active {
                         b.vel += b.force * (0.5 * dt / b.mass);
                         b.angmom += b.torque * (0.5 * dt);
-                        b.omega = b.omega_from_angmom();
+                        // The rotation's midpoint rule: ω_{n+½} is the ω of L_{n+½} at the
+                        // midpoint orientation q_{n+½} (to second order,
+                        // [`crate::world::Body::omega_midpoint`]), and the body turns by it
+                        // for the whole step, q_{n+1} = exp(ω_{n+½} dt) q_n. (Turning by the
+                        // ω at q_n, the step's start, was first order: a torque-free rod
+                        // tumbling at 300 rad/s gained 0.23 of its energy in 1.5 s.)
+                        b.omega = b.omega_midpoint(0.5 * dt);
                         b.pos += b.vel * dt;
                         if let Some(l) = per {
                             b.pos.x = wrap(b.pos.x, l);
                         }
-                        // A single sphere's orientation never enters a force: skip it.
+                        // A single sphere's orientation never enters a force: skip it. The
+                        // body turns by its midpoint ω for the whole step.
                         let w = b.omega * dt;
                         if n > 1 && w.norm_squared() > 0.0 {
                             b.q = UnitQuaternion::from_scaled_axis(w) * b.q;
@@ -938,7 +981,10 @@ impl World {
     }
 
     /// New pair slots from the grid, with the histories of the previous slots carried over.
-    fn detect_pairs(&mut self) -> u64 {
+    /// Two spheres of different bodies at the same point have no contact normal (the kernel
+    /// would divide by their distance): the first such pair (i, j) is returned with the count
+    /// (found here, once per build, so the force kernel tests nothing per contact).
+    fn detect_pairs(&mut self) -> (u64, Option<(usize, usize)>) {
         let s = &self.scratch;
         let (sph, radius, sbody) = (&self.sph, &self.radius, &self.sbody);
         let dims = s.dims;
@@ -951,6 +997,7 @@ impl World {
             let mut counts = Vec::with_capacity(range.len());
             let mut out = Vec::new();
             let mut mine: Vec<u32> = Vec::new();
+            let mut same: Option<(usize, usize)> = None;
             for i in range {
                 let ci = s.cell_of[i];
                 if ci == u32::MAX {
@@ -985,7 +1032,11 @@ impl World {
                                 }
                                 let d = min_image(periodic, pi - sph[j as usize].pos);
                                 let cut = ri + radius[j as usize] + reach;
-                                if d.norm_squared() < cut * cut {
+                                let d2 = d.norm_squared();
+                                if d2 < cut * cut {
+                                    if d2 == 0.0 && same.is_none_or(|p| (i, j as usize) < p) {
+                                        same = Some((i, j as usize));
+                                    }
                                     mine.push(j);
                                 }
                             }
@@ -1015,16 +1066,18 @@ impl World {
                 }
                 counts.push(mine.len() as u32);
             }
-            (counts, out)
+            ((counts, out), same)
         });
-        let (start, slots) = concat_csr(n, parts);
+        let same = parts.iter().find_map(|p| p.1);
+        let (start, slots) = concat_csr(n, parts.into_iter().map(|p| p.0).collect());
         let s = &mut self.scratch;
         s.pstart = start;
         s.pslots = slots;
-        s.pslots.len() as u64
+        (s.pslots.len() as u64, same)
     }
 
-    /// New wall slots (triangles within radius plus skin), histories carried over.
+    /// New wall slots (triangles within radius plus skin, plus the breaking distance of a
+    /// cohesive wall pair's neck), histories carried over.
     fn detect_walls(&mut self) -> u64 {
         let s = &self.scratch;
         let n = self.radius.len();
@@ -1032,6 +1085,7 @@ impl World {
         let (old_start, old) = (&s.wstart, &s.wslots);
         let have_old = old_start.len() == n + 1;
         let (sph, radius, sactive, meshes) = (&self.sph, &self.radius, &self.sactive, &self.meshes);
+        let (smat, wall_pair) = (&self.smat, &self.wall_pair);
         let parts = self.exec.map_chunks(n, self.cfg.chunk, |range| {
             let mut counts = Vec::with_capacity(range.len());
             let mut out = Vec::new();
@@ -1039,7 +1093,6 @@ impl World {
                 let before = out.len();
                 if sactive[i] {
                     let p = sph[i].pos;
-                    let cut = radius[i] + skin;
                     let prev: &[WallSlot] = if have_old {
                         &old[old_start[i] as usize..old_start[i + 1] as usize]
                     } else {
@@ -1047,6 +1100,15 @@ impl World {
                     };
                     let mut k = 0;
                     for (mi, m) in meshes.iter().enumerate() {
+                        // A cohesive wall contact holds on its neck out to δ_c(R* = r) < 0
+                        // (`Ctx::walls`): its triangle must stay a candidate that far even
+                        // without a skin. (Without wall cohesion the reach is 0.)
+                        let wp = &wall_pair[mi][smat[i] as usize];
+                        let cut = if wp.work_adhesion > 0.0 {
+                            radius[i] + skin - wp.break_overlap(radius[i])
+                        } else {
+                            radius[i] + skin
+                        };
                         for (ti, t) in m.current.iter().enumerate() {
                             if (p - t.a).dot(&t.n).abs() >= cut
                                 || (p - t.closest(&p).0).norm_squared() >= cut * cut

@@ -17,6 +17,13 @@ use std::path::{Path, PathBuf};
 pub const ESTIMATOR: &str =
     "ls-slope t>=lift+0.1s to 80% of bed; clog = 0.3 s stall with the bed at rest";
 
+/// The engine's physics revision, part of every cache key: raised with a change that moves
+/// results within one crate version (every commit so far is 0.1.0), so that entries the
+/// older engine computed are not served. 2 (session 41): the rotation update's midpoint
+/// rule (every clump run's last bits) and one contact per nearest point of a mesh (gated
+/// cases' cheeks and baffle corners); 1: everything before.
+pub const ENGINE_REVISION: u32 = 2;
+
 /// What to compute.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RatesRequest {
@@ -157,8 +164,8 @@ impl RatesRequest {
 }
 
 /// SHA-256 (hex) of a JSON text of cases with the material tables, the engine version and
-/// the estimator name: the key of every cache entry (a drum adds its own estimator's
-/// constants to its case's JSON, `drum::cache_key`).
+/// physics revision ([`ENGINE_REVISION`]) and the estimator name: the key of every cache
+/// entry (a drum adds its own estimator's constants to its case's JSON, `drum::cache_key`).
 pub fn key_digest(cases_json: &str) -> String {
     let mut h = sha2::Sha256::new();
     h.update(cases_json);
@@ -166,6 +173,10 @@ pub fn key_digest(cases_json: &str) -> String {
     h.update(material::MATERIALS_CSV);
     h.update(material::STEEL_CSV);
     h.update(env!("CARGO_PKG_VERSION"));
+    // Revision 1 added nothing, so the keys of entries computed before it existed hold.
+    if ENGINE_REVISION > 1 {
+        h.update(format!("engine revision {ENGINE_REVISION}"));
+    }
     h.update(ESTIMATOR);
     crate::hex(&h.finalize())
 }

@@ -86,6 +86,25 @@ impl Body {
         let lb = self.q.inverse_transform_vector(&self.angmom);
         self.q.transform_vector(&lb.component_mul(&i))
     }
+    /// ω at the orientation the body reaches turning `half_dt` from its own, to second
+    /// order: the midpoint predictor of the rotation update. With L fixed in the world, the
+    /// body-frame `L_b = Rᵀ L` turns as `dL_b/dt = L_b × ω_b` (Euler's equations without a
+    /// torque), so the midpoint's ω is `R I⁻¹ (L_b + half_dt L_b × ω_b)`, `ω_b = I⁻¹ L_b`,
+    /// up to O(half_dt²) (turning that body-frame ω with R rather than the midpoint's
+    /// rotation changes it by O(half_dt²) too, since ω_b × ω_b = 0): a cross product more
+    /// than [`Body::omega_from_angmom`] (the two rotations are shared), where the
+    /// quaternion of the midpoint would take a turn and two more rotations. For an isotropic body it is [`Body::omega_from_angmom`]'s.
+    #[inline(always)]
+    pub fn omega_midpoint(&self, half_dt: f64) -> V3 {
+        let i = self.inv_inertia;
+        if i.x == i.y && i.y == i.z {
+            return self.angmom * i.x;
+        }
+        let lb = self.q.inverse_transform_vector(&self.angmom);
+        let wb = lb.component_mul(&i);
+        let mid = lb + lb.cross(&wb) * half_dt;
+        self.q.transform_vector(&mid.component_mul(&i))
+    }
     /// L from ω (for setting initial spins).
     pub fn angmom_from_omega(&self, w: &V3) -> V3 {
         let wb = self.q.inverse_transform_vector(w);

@@ -12,8 +12,9 @@
 //!   column (`repose::add_agitated`) so that it settles into a random packing;
 //!   the case's pellets fill `fill` of the drum's volume at the class's bulk density;
 //! - the drum turns right-handed about +x at `rpm` (its bottom moves towards +y, so the bed
-//!   climbs on the +y side); after `spin_up_turns` the free surface is sampled every
-//!   `sample_dt` for `measure_turns`;
+//!   climbs on the +y side); the rolling torque at its wall resists a pellet's rotation
+//!   relative to the wall's ([`WALL_ROLLING`]); after `spin_up_turns` the free surface is
+//!   sampled every `sample_dt` for `measure_turns`;
 //! - the **free surface** of a sample is the highest sphere top per bin of one pellet
 //!   diameter across the drum ([`super::repose::surface_profile`]); a line is fitted first
 //!   over the bins within [`FIRST_FIT`] of the drum's radius of the axis, then over the bins
@@ -479,17 +480,23 @@ pub fn run(case: &DrumCase, threads: usize) -> Result<Drum, DemError> {
     })
 }
 
+/// Which rotation the rolling torque at the drum's wall resists, as [`cache_key`] names it:
+/// the sphere's relative to the spinning wall's (`ω − ω_wall`, both rolling forms). Before
+/// (no name in the key) it was the sphere's own ω, which gave a pellet carried rigidly by
+/// the wall the full rolling torque `μ_r F_n r`: such a drum is not served for this one.
+pub const WALL_ROLLING: &str = "relative to the wall";
+
 /// The name of `case`'s entry in a [`CaseCache`]: `drum-` and the [`key_digest`] of the
-/// case's JSON with this module's fit and avalanche constants, so a changed case or
-/// estimator makes a new entry (the digest holds the engine's version, as the hopper's
-/// keys do, not its code).
+/// case's JSON with this module's fit and avalanche constants and the wall's rolling
+/// reading ([`WALL_ROLLING`]), so a changed case, estimator or wall rolling makes a new
+/// entry (the digest holds the engine's version, as the hopper's keys do, not its code).
 pub fn cache_key(case: &DrumCase) -> String {
     let js = serde_json::to_string(case).unwrap_or_default();
     format!(
         "drum-{}",
         key_digest(&format!(
             "{js} fit {FIRST_FIT} {FIT_FRACTION} bins of one diameter; avalanche drop \
-             {AVALANCHE_DROP_DEG}"
+             {AVALANCHE_DROP_DEG}; wall rolling {WALL_ROLLING}"
         ))
     )
 }
@@ -615,6 +622,17 @@ mod tests {
             ..case.clone()
         };
         assert_ne!(cache_key(&other), cache_key(&case));
+        // A drum computed when the wall's rolling torque read the sphere's own ω (the key
+        // without the wall rolling's name) is not this drum's entry.
+        let js = serde_json::to_string(&case).unwrap();
+        let before = format!(
+            "drum-{}",
+            key_digest(&format!(
+                "{js} fit {FIRST_FIT} {FIT_FRACTION} bins of one diameter; avalanche drop \
+                 {AVALANCHE_DROP_DEG}"
+            ))
+        );
+        assert_ne!(before, cache_key(&case));
         eprintln!(
             "{} pellets, {:.1}° ± {:.1}, turn {:.1}°, {:.2} s simulated, {:.1} s wall",
             d.pellets, d.angle_deg, d.angle_sd_deg, d.com_deg, d.sim_time, d.wall_s
