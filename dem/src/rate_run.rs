@@ -158,8 +158,14 @@ impl RatesRequest {
     /// SHA-256 over every input that determines the result: the cases, the material tables
     /// and the engine version.
     pub fn inputs_hash(&self) -> String {
+        self.inputs_hash_at(ENGINE_REVISION)
+    }
+
+    /// [`RatesRequest::inputs_hash`] as the engine of physics revision `revision` keyed it
+    /// (a table computed before a revision keeps the hash of its own).
+    pub fn inputs_hash_at(&self, revision: u32) -> String {
         let keyed: Vec<HopperCase> = self.cases().iter().map(HopperCase::keyed).collect();
-        key_digest(&serde_json::to_string(&keyed).unwrap_or_default())
+        key_digest_at(&serde_json::to_string(&keyed).unwrap_or_default(), revision)
     }
 }
 
@@ -167,6 +173,11 @@ impl RatesRequest {
 /// physics revision ([`ENGINE_REVISION`]) and the estimator name: the key of every cache
 /// entry (a drum adds its own estimator's constants to its case's JSON, `drum::cache_key`).
 pub fn key_digest(cases_json: &str) -> String {
+    key_digest_at(cases_json, ENGINE_REVISION)
+}
+
+/// [`key_digest`] as the engine of physics revision `revision` computed it.
+pub fn key_digest_at(cases_json: &str, revision: u32) -> String {
     let mut h = sha2::Sha256::new();
     h.update(cases_json);
     h.update(material::PELLETS_CSV);
@@ -174,8 +185,8 @@ pub fn key_digest(cases_json: &str) -> String {
     h.update(material::STEEL_CSV);
     h.update(env!("CARGO_PKG_VERSION"));
     // Revision 1 added nothing, so the keys of entries computed before it existed hold.
-    if ENGINE_REVISION > 1 {
-        h.update(format!("engine revision {ENGINE_REVISION}"));
+    if revision > 1 {
+        h.update(format!("engine revision {revision}"));
     }
     h.update(ESTIMATOR);
     crate::hex(&h.finalize())
