@@ -4,32 +4,17 @@
 //! version 2 encoder and by hand, still load and replay; a newer version or a bad
 //! `quiet_ns` line is refused with its file and line.
 
+mod common;
+
 use feedstation::config;
-use feedstation::sim::Lockstep;
-use feedstation::trace::{
-    Header, QUIET_CHUNK, RecordingPolicy, Trace, TraceWriter, VERSION, replay,
-};
-use plc::ledger::NullStore;
+use feedstation::trace::{Header, QUIET_CHUNK, Trace, VERSION, replay};
 use plc::program::Learned;
-use plc::rations::FixedRation;
 use std::path::Path;
 
 /// Records the simulated station (first animal at 3 s) for `seconds` of virtual time into
 /// `path`; returns the live servo commands with their times.
 fn record(path: &Path, seconds: f64) -> Vec<(f64, plc::image::ServoCommand)> {
-    let text = config::SIM_TOML.replace("first_arrival_s = 2.0", "first_arrival_s = 3.0");
-    assert_ne!(text, config::SIM_TOML);
-    let loaded = config::parse(&text, "<versions>", None).unwrap();
-    let log = feedstation::trace::DecisionLog::default();
-    let policy = RecordingPolicy {
-        inner: Box::new(FixedRation),
-        log: log.clone(),
-    };
-    let mut ls = Lockstep::with_policy(&loaded, Box::new(policy), Box::new(NullStore), 1).unwrap();
-    let w = TraceWriter::create(path, &loaded, &text, 1, &Learned::default())
-        .unwrap()
-        .with_decisions(log);
-    ls.record_to(Box::new(w));
+    let mut ls = common::recording_station(path, 3.0, "<versions>");
     ls.run_for(seconds);
     drop(ls.stop_recording());
     ls.commands.iter().map(|c| (c.t_ms, c.command)).collect()

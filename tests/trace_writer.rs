@@ -2,33 +2,14 @@
 //! written in bounded lines as it goes (not held until the next change), the file is flushed
 //! within a second, and the replay is still exact.
 
-use feedstation::config;
+mod common;
+
 use feedstation::sim::Lockstep;
-use feedstation::trace::{QUIET_CHUNK, RecordingPolicy, Trace, TraceWriter, replay};
-use plc::ledger::NullStore;
-use plc::program::Learned;
-use plc::rations::FixedRation;
+use feedstation::trace::{QUIET_CHUNK, Trace, replay};
 use std::path::Path;
 
-/// The simulated station, first animal after `first_arrival_s`, recording into `path`.
 fn station(path: &Path, first_arrival_s: f64) -> Lockstep {
-    let text = config::SIM_TOML.replace(
-        "first_arrival_s = 2.0",
-        &format!("first_arrival_s = {first_arrival_s:?}"),
-    );
-    assert_ne!(text, config::SIM_TOML);
-    let loaded = config::parse(&text, "<idle>", None).unwrap();
-    let log = feedstation::trace::DecisionLog::default();
-    let policy = RecordingPolicy {
-        inner: Box::new(FixedRation),
-        log: log.clone(),
-    };
-    let mut ls = Lockstep::with_policy(&loaded, Box::new(policy), Box::new(NullStore), 1).unwrap();
-    let w = TraceWriter::create(path, &loaded, &text, 1, &Learned::default())
-        .unwrap()
-        .with_decisions(log);
-    ls.record_to(Box::new(w));
-    ls
+    common::recording_station(path, first_arrival_s, "<idle>")
 }
 
 #[test]

@@ -702,16 +702,10 @@ mod tests {
         };
         let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
         port.submit(LedgerRequest::Result(result(5)));
-        let mut acks = Vec::new();
-        let t0 = std::time::Instant::now();
-        while !acks
-            .iter()
-            .any(|a| matches!(a, LedgerAck::ResultDurable { .. }))
-        {
-            assert!(t0.elapsed().as_secs() < 10, "no durable ack: {acks:?}");
-            acks.extend(port.poll());
-            std::thread::sleep(std::time::Duration::from_millis(5));
-        }
+        let acks = acks_until(&port, |a| {
+            a.iter()
+                .any(|a| matches!(a, LedgerAck::ResultDurable { .. }))
+        });
         // The first failure is reported at once (the alarm), then the retry's success.
         assert!(
             matches!(&acks[0], LedgerAck::Failed { feed_id: Some(5), reason } if reason == "database is locked")

@@ -1,0 +1,31 @@
+//! What the root package's trace tests share: the simulated station recording its trace.
+
+use feedstation::config;
+use feedstation::sim::Lockstep;
+use feedstation::trace::{RecordingPolicy, TraceWriter};
+use plc::ledger::NullStore;
+use plc::program::Learned;
+use plc::rations::FixedRation;
+use std::path::Path;
+
+/// The simulated station in virtual time, first animal after `first_arrival_s`, recording
+/// into `path` (`origin` names the configuration in its errors).
+pub fn recording_station(path: &Path, first_arrival_s: f64, origin: &str) -> Lockstep {
+    let text = config::SIM_TOML.replace(
+        "first_arrival_s = 2.0",
+        &format!("first_arrival_s = {first_arrival_s:?}"),
+    );
+    assert_ne!(text, config::SIM_TOML);
+    let loaded = config::parse(&text, origin, None).unwrap();
+    let log = feedstation::trace::DecisionLog::default();
+    let policy = RecordingPolicy {
+        inner: Box::new(FixedRation),
+        log: log.clone(),
+    };
+    let mut ls = Lockstep::with_policy(&loaded, Box::new(policy), Box::new(NullStore), 1).unwrap();
+    let w = TraceWriter::create(path, &loaded, &text, 1, &Learned::default())
+        .unwrap()
+        .with_decisions(log);
+    ls.record_to(Box::new(w));
+    ls
+}
