@@ -20,17 +20,6 @@ fn record(path: &Path, seconds: f64) -> Vec<(f64, plc::image::ServoCommand)> {
     ls.commands.iter().map(|c| (c.t_ms, c.command)).collect()
 }
 
-/// Every scan time of a trace, in order.
-fn scan_times(t: &Trace) -> Vec<u64> {
-    let mut out = Vec::new();
-    for r in &t.records {
-        out.extend(r.quiet_ms.iter().map(|q| q.to_bits()));
-        out.push(r.t_ms.to_bits());
-    }
-    out.extend(t.trailing_quiet_ms.iter().map(|q| q.to_bits()));
-    out
-}
-
 /// The version 2 encoder: the header marked version 2, each quiet run in `quiet_ms` lines
 /// of [`QUIET_CHUNK`] times as it fills and the rest in its record's `quiet_ms`.
 fn write_v2(t: &Trace, path: &Path) {
@@ -75,7 +64,7 @@ fn a_version_3_trace_keeps_quiet_scans_as_nanosecond_lines_and_replays_exactly()
     let trace = Trace::load(&path).unwrap();
     assert_eq!(VERSION, 3);
     assert_eq!(trace.header.version, VERSION);
-    assert_eq!(scan_times(&trace).len(), 8000);
+    assert_eq!(common::scan_times(&trace).len(), 8000);
     assert_eq!(trace.recorded_commands(), live);
     assert_eq!(replay(&trace).unwrap(), live);
 }
@@ -99,7 +88,7 @@ fn a_version_2_trace_from_the_version_2_encoder_loads_and_replays_exactly() {
 
     let t2 = Trace::load(&v2).unwrap();
     assert_eq!(t2.header.version, 2);
-    assert_eq!(scan_times(&t2), scan_times(&t3));
+    assert_eq!(common::scan_times(&t2), common::scan_times(&t3));
     assert_eq!(t2.records, t3.records);
     assert_eq!(t2.recorded_commands(), live);
     assert_eq!(replay(&t2).unwrap(), live);

@@ -45,14 +45,7 @@ fn a_long_idle_stretch_is_written_in_bounded_lines_and_replays_exactly() {
     let trace = Trace::load(&path).unwrap();
     assert_eq!(trace.dropped, 0);
     // Every scan is in the trace, once.
-    let n = trace.records.len()
-        + trace
-            .records
-            .iter()
-            .map(|r| r.quiet_ms.len())
-            .sum::<usize>()
-        + trace.trailing_quiet_ms.len();
-    assert_eq!(n, scans);
+    assert_eq!(common::scan_times(&trace).len(), scans);
     let recorded = trace.recorded_commands();
     let at: Vec<_> = live.iter().map(|c| (c.t_ms, c.command)).collect();
     assert_eq!(recorded, at);
@@ -68,14 +61,7 @@ fn the_file_is_flushed_within_a_second_while_the_writer_runs() {
     std::thread::sleep(std::time::Duration::from_millis(1500));
     // Still recording: what the scans queued is on disk, quiet times included.
     let trace = Trace::load(&path).unwrap();
-    let n = trace.records.len()
-        + trace
-            .records
-            .iter()
-            .map(|r| r.quiet_ms.len())
-            .sum::<usize>()
-        + trace.trailing_quiet_ms.len();
-    assert_eq!(n, 500);
+    assert_eq!(common::scan_times(&trace).len(), 500);
     drop(ls.stop_recording());
 }
 

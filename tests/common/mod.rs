@@ -1,8 +1,9 @@
-//! What the root package's trace tests share: the simulated station recording its trace.
+//! What the root package's trace tests share: the simulated station recording its trace,
+//! and a loaded trace's scan times.
 
 use feedstation::config;
 use feedstation::sim::Lockstep;
-use feedstation::trace::{RecordingPolicy, TraceWriter};
+use feedstation::trace::{RecordingPolicy, Trace, TraceWriter};
 use plc::ledger::NullStore;
 use plc::program::Learned;
 use plc::rations::FixedRation;
@@ -28,4 +29,16 @@ pub fn recording_station(path: &Path, first_arrival_s: f64, origin: &str) -> Loc
         .with_decisions(log);
     ls.record_to(Box::new(w));
     ls
+}
+
+/// Every scan time of a loaded trace (records and the quiet scans between them), in order,
+/// as the bits of its f64 milliseconds.
+pub fn scan_times(t: &Trace) -> Vec<u64> {
+    let mut out = Vec::new();
+    for r in &t.records {
+        out.extend(r.quiet_ms.iter().map(|q| q.to_bits()));
+        out.push(r.t_ms.to_bits());
+    }
+    out.extend(t.trailing_quiet_ms.iter().map(|q| q.to_bits()));
+    out
 }
