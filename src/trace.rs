@@ -25,6 +25,11 @@
 //! `{"dropped": n}` lines: where they were lost, as soon as the queue has room again, and the
 //! rest in a last line. Such a trace does not replay exactly: [`Trace::load`] and [`replay`]
 //! refuse it, naming the file and the count ([`Trace::load_incomplete`] reads it anyway).
+//! A station killed after a loss but before its next scan leaves that loss unwritten, and
+//! with it everything still queued; what the file holds is then scans that precede every
+//! lost one, in order: a prefix of the run, which replays exactly as far as it goes, like
+//! the trace of any station killed (the last second before a kill is never certain to be
+//! written).
 
 use crate::Error;
 use plc::config::ProgramConfig;

@@ -522,46 +522,20 @@ impl BusConfig {
         {
             p.push(pr);
         }
-        for (s, &n) in &self.io_map.inputs {
-            if n >= self.dio.discrete_input_count {
-                p.push(ConfigProblem {
-                    field: format!("io_map.inputs.{}", s.name()),
-                    message: format!(
-                        "input {n} is beyond the module's {} discrete inputs",
-                        self.dio.discrete_input_count
-                    ),
-                });
-            }
-        }
-        let mut seen_inputs = BTreeMap::new();
-        for (s, &n) in &self.io_map.inputs {
-            if let Some(o) = seen_inputs.insert(n, *s) {
-                p.push(ConfigProblem {
-                    field: format!("io_map.inputs.{}", s.name()),
-                    message: format!("input {n} is also mapped to {}", o.name()),
-                });
-            }
-        }
-        for (s, &n) in &self.io_map.outputs {
-            if n >= self.dio.coil_count {
-                p.push(ConfigProblem {
-                    field: format!("io_map.outputs.{}", s.name()),
-                    message: format!(
-                        "coil {n} is beyond the module's {} coils",
-                        self.dio.coil_count
-                    ),
-                });
-            }
-        }
-        let mut seen = BTreeMap::new();
-        for (s, &n) in &self.io_map.outputs {
-            if let Some(o) = seen.insert(n, *s) {
-                p.push(ConfigProblem {
-                    field: format!("io_map.outputs.{}", s.name()),
-                    message: format!("coil {n} is also mapped to {}", o.name()),
-                });
-            }
-        }
+        map_problems(
+            &mut p,
+            self.io_map.inputs.iter().map(|(s, &n)| (s.name(), n)),
+            "io_map.inputs",
+            ("input", "discrete inputs"),
+            self.dio.discrete_input_count,
+        );
+        map_problems(
+            &mut p,
+            self.io_map.outputs.iter().map(|(s, &n)| (s.name(), n)),
+            "io_map.outputs",
+            ("coil", "coils"),
+            self.dio.coil_count,
+        );
         let l = &self.link;
         if l.lost_after_failures == 0 {
             p.push(ConfigProblem {
@@ -623,6 +597,33 @@ impl BusConfig {
 
 /// Checks a Modbus TCP address: an IP socket address, or `host:port` with a host name and
 /// a port in 1..=65535 (IPv6 literals in brackets, `[::1]:502`).
+/// The problems of one I/O map: a signal on a point beyond the module's `count` points, or on
+/// a point another signal of the map also has. `what` names a point and the points
+/// ("input", "discrete inputs").
+fn map_problems<'a>(
+    p: &mut Vec<ConfigProblem>,
+    map: impl Iterator<Item = (&'a str, u16)> + Clone,
+    field: &str,
+    what: (&str, &str),
+    count: u16,
+) {
+    for (s, n) in map.clone().filter(|&(_, n)| n >= count) {
+        p.push(ConfigProblem {
+            field: format!("{field}.{s}"),
+            message: format!("{} {n} is beyond the module's {count} {}", what.0, what.1),
+        });
+    }
+    let mut seen = BTreeMap::new();
+    for (s, n) in map {
+        if let Some(o) = seen.insert(n, s) {
+            p.push(ConfigProblem {
+                field: format!("{field}.{s}"),
+                message: format!("{} {n} is also mapped to {o}", what.0),
+            });
+        }
+    }
+}
+
 fn check_host_port(address: &str) -> Result<(), String> {
     if let Ok(a) = address.parse::<std::net::SocketAddr>() {
         return if a.port() == 0 {
@@ -694,6 +695,62 @@ mod tests {
         ] {
             assert!(fields.iter().any(|x| x == f), "{f} missing from {fields:?}");
         }
+    }
+
+    #[test]
+    fn io_map_points_beyond_the_module_or_shared_are_named() {
+        let mut c = BusConfig::default();
+        let (inputs, coils) = (c.dio.discrete_input_count, c.dio.coil_count);
+        c.io_map.inputs.insert(DigitalInput::EstopOk, inputs);
+        let taken = *c
+            .io_map
+            .inputs
+            .keys()
+            .find(|&&k| k != DigitalInput::EstopOk && k != DigitalInput::AutoMode)
+            .unwrap();
+        let point = c.io_map.inputs[&taken];
+        c.io_map.inputs.insert(DigitalInput::AutoMode, point);
+        let first = *c.io_map.outputs.keys().next().unwrap();
+        c.io_map.outputs.insert(first, coils + 3);
+        let last = *c.io_map.outputs.keys().last().unwrap();
+        let shared = c.io_map.outputs[&last];
+        let other = *c.io_map.outputs.keys().nth(1).unwrap();
+        c.io_map.outputs.insert(other, shared);
+        let got: Vec<(String, String)> = c
+            .validate()
+            .into_iter()
+            .map(|p| (p.field, p.message))
+            .collect();
+        let want = [
+            (
+                "io_map.inputs.estop_ok".to_string(),
+                format!("input {inputs} is beyond the module's {inputs} discrete inputs"),
+            ),
+            (
+                format!("io_map.outputs.{}", first.name()),
+                format!("coil {} is beyond the module's {coils} coils", coils + 3),
+            ),
+            (
+                format!("io_map.outputs.{}", last.name()),
+                format!("coil {shared} is also mapped to {}", other.name()),
+            ),
+        ];
+        for w in &want {
+            assert!(got.contains(w), "{w:?} missing from {got:?}");
+        }
+        // Auto mode on another signal's input: the later of the two in the map's order
+        // is named, with the earlier.
+        let (a, b) = (DigitalInput::AutoMode, taken);
+        let (later, earlier) = if a > b {
+            (a.name(), b.name())
+        } else {
+            (b.name(), a.name())
+        };
+        let clash = (
+            format!("io_map.inputs.{later}"),
+            format!("input {point} is also mapped to {earlier}"),
+        );
+        assert!(got.contains(&clash), "{clash:?} missing from {got:?}");
     }
 
     #[test]
