@@ -484,51 +484,25 @@ fn case_choices_reach_every_case_and_the_provenance() {
         flags,
         " --stiffness-scale 1 --max-groove 0.1 --cohesive-friction net --rolling-load repulsive --rolling-scale 0.5 --sliding-scale 1.5,2 --baffle-sliding-scale 0 --clump-contacts shared --fill-orientation random --apron-mm 40 --gate-mm 80 --pellet-sizes mean --coulomb-limit spring --end-walls"
     );
+    // Every choice reaches the case as it is serialized (its cache key and dump).
+    let json = serde_json::to_string(&t).unwrap();
     assert_eq!(t.coulomb_limit, dem::contact::CoulombLimit::Spring);
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"coulomb_limit\":\"spring\"")
-    );
+    assert!(json.contains("\"coulomb_limit\":\"spring\""), "{json}");
     assert_eq!(t.sizes, dem::scenario::hopper::PelletSizes::Mean);
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"sizes\":\"mean\"")
-    );
+    assert!(json.contains("\"sizes\":\"mean\""), "{json}");
     assert!(t.end_walls);
     assert!((t.apron - 0.04).abs() < 1e-15);
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"apron\":0.04")
-    );
+    assert!(json.contains("\"apron\":0.04"), "{json}");
     assert!((t.gate - 0.08).abs() < 1e-15);
-    assert!(serde_json::to_string(&t).unwrap().contains("\"gate\":0.08"));
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"end_walls\":true")
-    );
+    assert!(json.contains("\"gate\":0.08"), "{json}");
+    assert!(json.contains("\"end_walls\":true"), "{json}");
     assert_eq!(t.clump_contacts, dem::contact::ClumpContacts::Shared);
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"clump_contacts\":\"shared\"")
-    );
+    assert!(json.contains("\"clump_contacts\":\"shared\""), "{json}");
     assert_eq!(t.baffle_sliding_scale, 0.0);
     assert_eq!(t.fill, dem::scenario::hopper::FillOrientation::Random);
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"fill\":\"random\"")
-    );
+    assert!(json.contains("\"fill\":\"random\""), "{json}");
     assert_eq!(t.rolling_load, dem::contact::RollingLoad::Repulsive);
-    assert!(
-        serde_json::to_string(&t)
-            .unwrap()
-            .contains("\"rolling_load\":\"repulsive\"")
-    );
+    assert!(json.contains("\"rolling_load\":\"repulsive\""), "{json}");
     assert_eq!(t.rolling, dem::contact::RollingModel::None);
     assert_eq!(t.rolling_scale, 0.5);
     assert_eq!(t.sliding_scale, [1.5, 2.0]);

@@ -1069,19 +1069,26 @@ mod tests {
     /// A poured heap (soft, few pellets, so it runs in seconds): every pellet is released
     /// (none is refused as overlapping, none is launched off the wide base by an overlap at
     /// release), and the heap peaks under the stream with both flanks falling away from it.
+    ///
+    /// 80 pellets: a heap of 40 (three rods high) was too patchy to measure in 2 seeds of 40
+    /// (a flank with fewer than 4 bins to fit) and had a flank below 5° in 5 more (down to
+    /// 1.8°), so any change of the engine's last bits failed it about one time in six. Over
+    /// seeds 1–40 with 80 pellets (session 42, revision 2): 39 heaps measured, flanks
+    /// 6.97–37.4°, their mean 12.9–31.4°; one (seed 38) too patchy to fit. The checks (each
+    /// flank falls away, their mean above 10°) then fail about one engine change in 40.
     #[test]
     fn a_poured_heap_releases_every_pellet_and_peaks_under_the_stream() {
         let mut c = HeapCase::standard("C", 0.0, 3).poured().unwrap();
         let cell = pour_cell(MaterialDb::paper().class("C").unwrap());
         assert_eq!(c.method, HeapMethod::Poured);
         assert!((c.column_width - 2.0 * cell).abs() < 1e-15);
-        c.pellets = 40;
+        c.pellets = 80;
         c.slice = 2.0 * cell;
         c.base_half_width = 0.1;
         c.rim_height = 0.0;
         c.model.stiffness_scale = 0.01;
         let h = run(&c, 1).unwrap();
-        assert_eq!(h.pellets_on_base, 40, "{h:?}");
+        assert_eq!(h.pellets_on_base, 80, "{h:?}");
         let (y_peak, peak) = h
             .profile
             .iter()
@@ -1093,7 +1100,8 @@ mod tests {
             y_peak.abs() <= c.column_width / 2.0 + length,
             "peak at y = {y_peak} m: {h:?}"
         );
-        assert!(h.left.angle_deg > 5.0 && h.right.angle_deg > 5.0, "{h:?}");
+        assert!(h.left.angle_deg > 0.0 && h.right.angle_deg > 0.0, "{h:?}");
+        assert!(h.angle_deg > 10.0, "{h:?}");
         // A stream narrower than one cell cannot release a pellet.
         c.column_width = 0.5 * cell;
         let e = run(&c, 1).unwrap_err().to_string();
