@@ -354,6 +354,10 @@ pub struct Program {
     servo_seq: u32,
     /// The seq of the last move we commanded, and its target.
     move_target: Option<(u32, i32)>,
+    /// In a fault that closes: when its close was last seen outstanding (the first scan in
+    /// `fault` after the command, or its last retry), for [`Program::sequence`]'s retry of a
+    /// close the drive took but did not carry out.
+    fault_close_ms: Option<f64>,
     link_down_since: [Option<f64>; 4],
     /// Each link has been up since the start (see [`FIRST_CONTACT_MS`]).
     link_seen: [bool; 4],
@@ -415,6 +419,7 @@ impl Program {
             next_feed_id: first_feed_id.max(1),
             servo_seq: 0,
             move_target: None,
+            fault_close_ms: None,
             link_down_since: [None; 4],
             link_seen: [false; 4],
             opened_since_ms: None,
@@ -677,13 +682,16 @@ impl Program {
         if matches!(self.state, State::EStop { .. } | State::Off) {
             return;
         }
-        let already = matches!(self.state, State::Fault { .. });
+        // A close is outstanding only in a fault that commanded one: the move remembered
+        // otherwise may be the opening (a fault that could not move left it in place).
+        let already_closing = matches!(self.state, State::Fault { closing: true, .. });
         let mut feed = self.state.take_feed();
         if let Some(f) = feed.as_deref_mut() {
             f.aborted = true;
             f.interrupted |= interrupted;
         }
-        let closing = if can_move && !(already && self.move_target.is_some()) {
+        self.fault_close_ms = None;
+        let closing = if can_move && !already_closing {
             self.close(out);
             true
         } else {
@@ -1051,6 +1059,9 @@ impl Program {
                             servo.homing_timeout_ms
                         ),
                     );
+                    // The drive is told to stop searching: a reference run left in force
+                    // would go on moving (into the end stop, with a broken home switch).
+                    self.command(out, ServoCommandKind::Stop);
                     self.state = State::Homing { since_ms, feed };
                     self.fault(out, false, false);
                     return;
@@ -1295,7 +1306,32 @@ impl Program {
                     State::EStop { feed }
                 }
             }
-            State::Fault { closing, feed } => {
+            State::Fault { mut closing, feed } => {
+                // A fault closes the baffle as soon as the drive can move: one taken while it
+                // could not (a drive alarm, the open-time watchdog with the alarm on) closes
+                // once the alarm has cleared, over a live link, with the drive referenced
+                // (an absolute move means nothing to a drive that lost its reference).
+                // A close the drive took and did not carry out (it was in alarm when the
+                // command reached it, say) is sent again after the move time-out.
+                let can_move = inp.links.servo
+                    && inp.servo.servo_on
+                    && inp.servo.alarm_code == 0
+                    && inp.servo.homed;
+                let now = tick.mono_ms;
+                if closing && self.fault_close_ms.is_none() {
+                    self.fault_close_ms = Some(now);
+                }
+                let stalled = closing
+                    && !inp.servo.moving
+                    && !self.move_done(inp)
+                    && self
+                        .fault_close_ms
+                        .is_some_and(|t| now - t >= self.cfg.servo.move_timeout_ms);
+                if can_move && (!closing || stalled) && !self.is_closed(inp) {
+                    self.close(out);
+                    closing = true;
+                    self.fault_close_ms = Some(now);
+                }
                 // The feed is recorded once the closing attempt is confirmed.
                 if closing && self.move_done(inp) && self.is_closed(inp) && feed.is_some() {
                     if let Some(f) = feed {
@@ -1305,9 +1341,14 @@ impl Program {
                         closing: false,
                         feed: None,
                     }
-                } else if self.shutdown && (feed.is_none() || !closing || self.move_done(inp)) {
-                    // Stopping with a feed the fault left unconfirmed: record it as
-                    // interrupted now rather than leave it open.
+                } else if self.shutdown
+                    && (!closing || self.move_done(inp) || (feed.is_none() && !inp.links.servo))
+                {
+                    // Stopping waits for a close under way, feed or no feed (`off` is a
+                    // closed baffle; the daemon's shutdown time-out bounds the wait), but
+                    // without a feed to record not over a lost servo link, where no close
+                    // can be confirmed. A feed the fault left unconfirmed is recorded as
+                    // interrupted now rather than left open.
                     if let Some(mut f) = feed {
                         f.interrupted = true;
                         self.end_feed(tick, inp, &f, io);
