@@ -4,9 +4,11 @@
 //! that reads less after a feed, a late first scan, a ledger that never acknowledges).
 use plc::config::ProgramConfig;
 use plc::events::{Alarm, EventKind};
-use plc::image::{DigitalInput as DI, InputImage, OutputImage, ScaleInput, ServoCommandKind};
+use plc::image::{
+    DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ScaleInput, ServoCommandKind,
+};
 use plc::ledger::{LedgerAck, LedgerRequest};
-use plc::program::{Command, Program, ScanIo, Tick};
+use plc::program::{Command, Program, ScanIo, State, Tick};
 use plc::rations::FixedRation;
 use rates::RateTable;
 
@@ -89,6 +91,14 @@ struct St {
     max_open_seen_ms: f64,
     open_since: Option<f64>,
     dt: f64,
+    /// Moves run at their commanded speed instead of finishing at once.
+    slow: bool,
+    /// A reference run never finds the home switch: the drive keeps searching.
+    home_never_done: bool,
+    /// A slow move under way: its target, speed (pulses per ms) and exact position.
+    target: Option<i32>,
+    speed_p_per_ms: f64,
+    pos: f64,
 }
 
 impl St {
@@ -125,6 +135,11 @@ impl St {
             max_open_seen_ms: 0.0,
             open_since: None,
             dt: 1.0,
+            slow: false,
+            home_never_done: false,
+            target: None,
+            speed_p_per_ms: 0.0,
+            pos: 0.0,
         }
     }
     fn with_scale(mut self, g: f64) -> St {
@@ -192,7 +207,9 @@ impl St {
         }
         panic!("never reached {state}; in {}", self.p.state().name());
     }
-    /// An ideal drive: each new command is done at once (servo image for the next scan).
+    /// A scripted drive: each new command is done at once (servo image for the next scan),
+    /// or with `slow` a move runs at its commanded speed; a drive in alarm takes a command
+    /// (acknowledges it) and does not move.
     fn drive(&mut self) {
         let s = &mut self.inp.servo;
         let enable = self.out.get(plc::image::DigitalOutput::ServoEnable);
@@ -208,21 +225,62 @@ impl St {
             self.last_seq = c.seq;
             s.acked_seq = c.seq;
             match c.kind {
-                ServoCommandKind::MoveAbs { target_pulses, .. } if s.alarm_code == 0 => {
-                    s.position_pulses = target_pulses;
-                    s.in_position = true;
-                    s.moving = false;
+                ServoCommandKind::MoveAbs {
+                    target_pulses,
+                    speed_pps,
+                    ..
+                } if s.alarm_code == 0 => {
+                    if self.slow {
+                        self.pos = f64::from(s.position_pulses);
+                        self.target = Some(target_pulses);
+                        self.speed_p_per_ms = f64::from(speed_pps) / 1000.0;
+                        s.moving = true;
+                        s.in_position = false;
+                    } else {
+                        s.position_pulses = target_pulses;
+                        s.in_position = true;
+                        s.moving = false;
+                    }
                 }
                 ServoCommandKind::Home { .. } if s.alarm_code == 0 => {
-                    s.position_pulses = 0;
-                    s.homed = true;
-                    s.in_position = true;
+                    self.target = None;
+                    if self.home_never_done {
+                        s.homed = false;
+                        s.moving = true;
+                        s.in_position = false;
+                    } else {
+                        s.position_pulses = 0;
+                        s.homed = true;
+                        s.in_position = true;
+                        s.moving = false;
+                    }
+                }
+                ServoCommandKind::Stop | ServoCommandKind::Halt => {
+                    self.target = None;
                     s.moving = false;
+                    s.in_position = true;
                 }
                 ServoCommandKind::ResetAlarm => {
                     self.alarm_clear_at = Some(self.t + self.alarm_latency_ms);
                 }
                 _ => {}
+            }
+        }
+        if !s.servo_on || s.alarm_code != 0 {
+            self.target = None;
+            if self.slow || self.home_never_done {
+                s.moving = false;
+            }
+        }
+        if let Some(tg) = self.target {
+            let d = f64::from(tg) - self.pos;
+            self.pos += d.clamp(-self.speed_p_per_ms, self.speed_p_per_ms);
+            s.position_pulses = self.pos.round() as i32;
+            if (f64::from(tg) - self.pos).abs() < 0.5 {
+                s.position_pulses = tg;
+                s.moving = false;
+                s.in_position = true;
+                self.target = None;
             }
         }
         let pos = s.position_pulses;
@@ -254,6 +312,12 @@ impl St {
     }
     fn has_alarm(&self, a: Alarm) -> bool {
         self.p.alarms().contains(&a)
+    }
+    fn closing_flag(&self) -> Option<bool> {
+        match self.p.state() {
+            State::Fault { closing, .. } => Some(*closing),
+            _ => None,
+        }
     }
 }
 
@@ -830,4 +894,167 @@ proptest::proptest! {
             proptest::prop_assert!(recorded.contains(id), "feed {id} has no result");
         }
     }
+}
+
+// How a fault closes the baffle (session 42, from a review of the safety paths; each of
+// these failed on the code before its fix but `a_drive_in_alarm_gets_no_close_until_it_clears`,
+// which guards the fix against commanding a drive in alarm).
+
+/// A drive alarm read during a hold (one bad poll, or a drive alarm that clears by itself)
+/// is a fault taken with "cannot move"; once the drive is free of alarms the fault closes
+/// the baffle at once, long before the maximum open time (before the fix nothing closed
+/// it: the watchdog tripped but does nothing in `fault`, and the baffle stayed open over
+/// live feed until a reset).
+#[test]
+fn a_drive_alarm_that_clears_lets_the_fault_close_the_baffle() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.run(20);
+    s.inp.servo.alarm_code = 21;
+    s.step();
+    assert_eq!(s.p.state().name(), "fault");
+    assert_eq!(
+        s.closing_flag(),
+        Some(false),
+        "the drive in alarm cannot move"
+    );
+    assert_ne!(s.inp.servo.position_pulses, 0);
+    s.inp.servo.alarm_code = 0; // the drive is free of alarms and can move again
+    s.step();
+    assert_eq!(s.closing_flag(), Some(true));
+    assert!(
+        matches!(
+            s.out.servo.kind,
+            ServoCommandKind::MoveAbs {
+                target_pulses: 0,
+                ..
+            }
+        ),
+        "{:?}",
+        s.out.servo.kind
+    );
+    s.run(6000);
+    assert_eq!(s.inp.servo.position_pulses, 0, "baffle left open");
+    assert!(!s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
+    // The feed cut short is recorded once the baffle is confirmed closed, as aborted.
+    assert_eq!(s.results.len(), 1, "{:?}", s.results);
+    assert_eq!(s.p.state().name(), "fault", "a reset is still needed");
+}
+
+/// A drive that stays in alarm is not commanded (it cannot move); the fault keeps waiting.
+#[test]
+fn a_drive_in_alarm_gets_no_close_until_it_clears() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.run(20);
+    s.inp.servo.alarm_code = 21;
+    s.step();
+    let seq = s.out.servo.seq;
+    s.run(1000);
+    assert_eq!(s.closing_flag(), Some(false));
+    assert_eq!(s.out.servo.seq, seq, "a command to a drive in alarm");
+}
+
+/// After a fault that could not move (a drive alarm during the hold), a servo link loss
+/// re-enters `fault` to attempt a close (the command goes out when the link comes back).
+/// Before the fix `fault()` took the remembered move, the opening, for a close already
+/// sent: the state said `closing: true` and no close was ever commanded.
+#[test]
+fn a_link_loss_after_a_cannot_move_fault_commands_the_close_it_claims() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.run(20);
+    s.inp.servo.alarm_code = 21;
+    s.run(10);
+    assert_eq!(s.closing_flag(), Some(false));
+    // The servo link drops long enough to count as lost (the drive's alarm clears
+    // meanwhile, unseen), then comes back.
+    s.inp.links.servo = false;
+    s.run(300);
+    assert!(s.has_alarm(Alarm::ServoLinkLost), "{:?}", s.p.alarms());
+    s.inp.servo.alarm_code = 0;
+    s.inp.links.servo = true;
+    // The close reached the drive while it was still in alarm (this scripted drive takes
+    // commands over the lost link too) and was not carried out: the fault sends it again
+    // after the move time-out (1 s), well inside the maximum open time.
+    s.run(1500);
+    assert!(!s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
+    let closing = s.closing_flag();
+    let cmd = s.out.servo.kind;
+    assert!(
+        closing != Some(true)
+            || matches!(
+                cmd,
+                ServoCommandKind::MoveAbs {
+                    target_pulses: 0,
+                    ..
+                }
+            ),
+        "fault says closing {closing:?} but the last servo command is {cmd:?}; baffle at {} mm",
+        s.p.position_mm(&s.inp)
+    );
+    assert_eq!(s.inp.servo.position_pulses, 0, "baffle left open");
+}
+
+/// A reference run that does not finish in time is a fault, and the drive is told to stop
+/// (before the fix the `Home` command stayed in force and the drive kept searching).
+#[test]
+fn a_homing_time_out_stops_the_reference_run() {
+    let mut s = St::new(|c| c.servo.homing_timeout_ms = 2000.0);
+    s.home_never_done = true;
+    s.run(2200);
+    assert!(s.has_alarm(Alarm::HomingFailed), "{:?}", s.p.alarms());
+    assert_eq!(s.p.state().name(), "fault");
+    assert!(s.out.get(DQ::ServoEnable), "drive enabled in fault");
+    let cmd = s.out.servo.kind;
+    assert!(
+        matches!(cmd, ServoCommandKind::Stop | ServoCommandKind::Halt),
+        "after HomingFailed the drive is still enabled with {cmd:?} in force (moving {})",
+        s.inp.servo.moving
+    );
+}
+
+/// A shutdown while a fault's closing move is under way and no feed is attached waits for
+/// the close (`off` is "baffle closed, drive disabled"; before the fix it stopped at once
+/// with the baffle open). Here: maintenance, jogged up 10 mm, the I/O module drops, the
+/// fault starts the close, the daemon stops (SIGTERM).
+#[test]
+fn a_shutdown_during_a_faults_close_without_a_feed_waits_for_the_close() {
+    let mut s = St::new(|_| {});
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.inp.set(DI::AutoMode, false);
+    s.run(10);
+    assert_eq!(s.p.state().name(), "manual");
+    s.inp.set(DI::JogUp, true);
+    s.run(1000); // 10 mm/s for 1 s
+    s.inp.set(DI::JogUp, false);
+    s.run(10);
+    let open = s.inp.servo.position_pulses;
+    assert!(open > 800, "jogged to {open}");
+    s.inp.links.dio = false;
+    s.run(210);
+    assert_eq!(s.p.state().name(), "fault");
+    assert_eq!(s.closing_flag(), Some(true));
+    s.step_cmds(vec![Command::Shutdown]);
+    for _ in 0..2000 {
+        if s.p.is_off() {
+            break;
+        }
+        s.step();
+    }
+    assert!(s.p.is_off());
+    assert_eq!(
+        s.inp.servo.position_pulses,
+        0,
+        "off with the baffle at {} mm and the drive disabled (enable {})",
+        s.p.position_mm(&s.inp),
+        s.out.get(DQ::ServoEnable)
+    );
 }
