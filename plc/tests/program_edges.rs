@@ -900,13 +900,8 @@ proptest::proptest! {
 // these failed on the code before its fix but `a_drive_in_alarm_gets_no_close_until_it_clears`,
 // which guards the fix against commanding a drive in alarm).
 
-/// A drive alarm read during a hold (one bad poll, or a drive alarm that clears by itself)
-/// is a fault taken with "cannot move"; once the drive is free of alarms the fault closes
-/// the baffle at once, long before the maximum open time (before the fix nothing closed
-/// it: the watchdog tripped but does nothing in `fault`, and the baffle stayed open over
-/// live feed until a reset).
-#[test]
-fn a_drive_alarm_that_clears_lets_the_fault_close_the_baffle() {
+/// A feed in its hold, 20 ms in, when the drive reads an alarm (code 21): one scan later.
+fn alarm_in_the_hold() -> St {
     let mut s = St::new(|_| {});
     s.run_to("idle", 100);
     s.arrive(300);
@@ -914,6 +909,17 @@ fn a_drive_alarm_that_clears_lets_the_fault_close_the_baffle() {
     s.run(20);
     s.inp.servo.alarm_code = 21;
     s.step();
+    s
+}
+
+/// A drive alarm read during a hold (one bad poll, or a drive alarm that clears by itself)
+/// is a fault taken with "cannot move"; once the drive is free of alarms the fault closes
+/// the baffle at once, long before the maximum open time (before the fix nothing closed
+/// it: the watchdog tripped but does nothing in `fault`, and the baffle stayed open over
+/// live feed until a reset).
+#[test]
+fn a_drive_alarm_that_clears_lets_the_fault_close_the_baffle() {
+    let mut s = alarm_in_the_hold();
     assert_eq!(s.p.state().name(), "fault");
     assert_eq!(
         s.closing_flag(),
@@ -940,19 +946,14 @@ fn a_drive_alarm_that_clears_lets_the_fault_close_the_baffle() {
     assert!(!s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
     // The feed cut short is recorded once the baffle is confirmed closed, as aborted.
     assert_eq!(s.results.len(), 1, "{:?}", s.results);
+    assert_eq!(s.results[0].outcome, plc::events::FeedOutcome::Aborted);
     assert_eq!(s.p.state().name(), "fault", "a reset is still needed");
 }
 
 /// A drive that stays in alarm is not commanded (it cannot move); the fault keeps waiting.
 #[test]
 fn a_drive_in_alarm_gets_no_close_until_it_clears() {
-    let mut s = St::new(|_| {});
-    s.run_to("idle", 100);
-    s.arrive(300);
-    s.run_to("holding", 3000);
-    s.run(20);
-    s.inp.servo.alarm_code = 21;
-    s.step();
+    let mut s = alarm_in_the_hold();
     let seq = s.out.servo.seq;
     s.run(1000);
     assert_eq!(s.closing_flag(), Some(false));
@@ -965,13 +966,8 @@ fn a_drive_in_alarm_gets_no_close_until_it_clears() {
 /// sent: the state said `closing: true` and no close was ever commanded.
 #[test]
 fn a_link_loss_after_a_cannot_move_fault_commands_the_close_it_claims() {
-    let mut s = St::new(|_| {});
-    s.run_to("idle", 100);
-    s.arrive(300);
-    s.run_to("holding", 3000);
-    s.run(20);
-    s.inp.servo.alarm_code = 21;
-    s.run(10);
+    let mut s = alarm_in_the_hold();
+    s.run(9);
     assert_eq!(s.closing_flag(), Some(false));
     // The servo link drops long enough to count as lost (the drive's alarm clears
     // meanwhile, unseen), then comes back.
