@@ -208,9 +208,13 @@ pub enum State {
     /// Emergency stop latched; the drive is halted and disabled.
     EStop { feed: Option<Box<Feed>> },
     /// A latched fault: the baffle is being closed (if it can be) and a reset is needed.
+    /// `closing`: a close has been commanded. `manual`: the fault came in maintenance, where
+    /// nothing moves by itself next to a technician: the drive is halted where it is, and
+    /// the reset's reference run closes the baffle.
     Fault {
         closing: bool,
         feed: Option<Box<Feed>>,
+        manual: bool,
     },
     /// Shut down: baffle closed, drive disabled.
     Off,
@@ -677,9 +681,27 @@ impl Program {
         now - since >= allowed
     }
 
-    /// Moves the program into the fault state, closing the baffle if the drive can move.
+    /// Moves the program into the fault state, closing the baffle if the drive can move; in
+    /// maintenance, halting it instead.
     fn fault(&mut self, out: &mut OutputImage, can_move: bool, interrupted: bool) {
         if matches!(self.state, State::EStop { .. } | State::Off) {
+            return;
+        }
+        if matches!(
+            self.state,
+            State::Manual | State::Fault { manual: true, .. }
+        ) {
+            // Maintenance: as at the upper limit, stop where it is; no automatic move next
+            // to a technician (a lost I/O module leaves the e-stop unreadable, too).
+            if matches!(self.state, State::Manual) {
+                self.command(out, ServoCommandKind::Halt);
+                self.jogging = 0;
+            }
+            self.state = State::Fault {
+                closing: false,
+                feed: None,
+                manual: true,
+            };
             return;
         }
         // A close is outstanding only in a fault that commanded one: the move remembered
@@ -697,7 +719,11 @@ impl Program {
         } else {
             can_move
         };
-        self.state = State::Fault { closing, feed };
+        self.state = State::Fault {
+            closing,
+            feed,
+            manual: false,
+        };
     }
 
     fn safety(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
@@ -1306,7 +1332,11 @@ impl Program {
                     State::EStop { feed }
                 }
             }
-            State::Fault { mut closing, feed } => {
+            State::Fault {
+                mut closing,
+                feed,
+                manual,
+            } => {
                 // A fault closes the baffle as soon as the drive can move: one taken while it
                 // could not (a drive alarm, the open-time watchdog with the alarm on) closes
                 // once the alarm has cleared, over a live link, with the drive referenced
@@ -1327,7 +1357,7 @@ impl Program {
                     && self
                         .fault_close_ms
                         .is_some_and(|t| now - t >= self.cfg.servo.move_timeout_ms);
-                if can_move && (!closing || stalled) && !self.is_closed(inp) {
+                if !manual && can_move && (!closing || stalled) && !self.is_closed(inp) {
                     self.close(out);
                     closing = true;
                     self.fault_close_ms = Some(now);
@@ -1340,6 +1370,7 @@ impl Program {
                     State::Fault {
                         closing: false,
                         feed: None,
+                        manual,
                     }
                 } else if self.shutdown
                     && (!closing || self.move_done(inp) || (feed.is_none() && !inp.links.servo))
@@ -1355,7 +1386,11 @@ impl Program {
                     }
                     State::Off
                 } else {
-                    State::Fault { closing, feed }
+                    State::Fault {
+                        closing,
+                        feed,
+                        manual,
+                    }
                 }
             }
             State::Off => State::Off,

@@ -1016,12 +1016,8 @@ fn a_homing_time_out_stops_the_reference_run() {
     );
 }
 
-/// A shutdown while a fault's closing move is under way and no feed is attached waits for
-/// the close (`off` is "baffle closed, drive disabled"; before the fix it stopped at once
-/// with the baffle open). Here: maintenance, jogged up 10 mm, the I/O module drops, the
-/// fault starts the close, the daemon stops (SIGTERM).
-#[test]
-fn a_shutdown_during_a_faults_close_without_a_feed_waits_for_the_close() {
+/// The baffle jogged up 10 mm in maintenance (a slow drive), as a test's starting point.
+fn jogged_up_in_maintenance() -> St {
     let mut s = St::new(|_| {});
     s.slow = true;
     s.run_to("idle", 100);
@@ -1032,12 +1028,31 @@ fn a_shutdown_during_a_faults_close_without_a_feed_waits_for_the_close() {
     s.run(1000); // 10 mm/s for 1 s
     s.inp.set(DI::JogUp, false);
     s.run(10);
-    let open = s.inp.servo.position_pulses;
-    assert!(open > 800, "jogged to {open}");
+    assert!(
+        s.inp.servo.position_pulses > 800,
+        "jogged to {}",
+        s.inp.servo.position_pulses
+    );
+    s
+}
+
+/// A shutdown while a fault's closing move is under way and no feed is attached waits for
+/// the close (`off` is "baffle closed, drive disabled"; before the fix it stopped at once
+/// with the baffle open). Here: the baffle left open by maintenance, the selector back to
+/// automatic, the reference run still searching, the I/O module drops, the fault starts
+/// the close, the daemon stops (SIGTERM).
+#[test]
+fn a_shutdown_during_a_faults_close_without_a_feed_waits_for_the_close() {
+    let mut s = jogged_up_in_maintenance();
+    s.home_never_done = true;
+    s.inp.set(DI::AutoMode, true);
+    s.run(10);
+    assert_eq!(s.p.state().name(), "homing");
     s.inp.links.dio = false;
     s.run(210);
     assert_eq!(s.p.state().name(), "fault");
     assert_eq!(s.closing_flag(), Some(true));
+    assert!(s.inp.servo.position_pulses > 0, "closed already");
     s.step_cmds(vec![Command::Shutdown]);
     for _ in 0..2000 {
         if s.p.is_off() {
@@ -1053,4 +1068,44 @@ fn a_shutdown_during_a_faults_close_without_a_feed_waits_for_the_close() {
         s.p.position_mm(&s.inp),
         s.out.get(DQ::ServoEnable)
     );
+}
+
+/// A fault in maintenance moves nothing by itself next to the technician, as at the upper
+/// limit: a lost I/O module (the e-stop unreadable) halts the drive where it is, and a drive
+/// alarm that clears does not let the fault close the baffle; the reset's reference run
+/// does (before, the lost module commanded a close at feed speed, 200 mm/s).
+#[test]
+fn a_fault_in_maintenance_halts_and_leaves_the_close_to_the_reference_run() {
+    let mut s = jogged_up_in_maintenance();
+    let open = s.inp.servo.position_pulses;
+    s.inp.set(DI::JogUp, true);
+    s.run(100);
+    s.inp.links.dio = false;
+    s.run(210);
+    assert_eq!(s.p.state().name(), "fault");
+    assert!(s.has_alarm(Alarm::DioLost), "{:?}", s.p.alarms());
+    assert!(
+        matches!(s.out.servo.kind, ServoCommandKind::Halt),
+        "{:?}",
+        s.out.servo.kind
+    );
+    let halted = s.inp.servo.position_pulses;
+    assert!(halted >= open, "moved down from {open} to {halted}");
+    s.inp.links.dio = true;
+    s.inp.set(DI::JogUp, false);
+    // A drive alarm that comes and goes in the fault: still nothing moves.
+    s.inp.servo.alarm_code = 21;
+    s.run(10);
+    s.inp.servo.alarm_code = 0;
+    s.run(2000);
+    assert_eq!(s.closing_flag(), Some(false));
+    assert_eq!(
+        s.inp.servo.position_pulses, halted,
+        "moved by itself in maintenance"
+    );
+    // The technician resets (selector in automatic): the reference run closes the baffle.
+    s.inp.set(DI::AutoMode, true);
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 5000);
+    assert_eq!(s.inp.servo.position_pulses, 0);
 }
