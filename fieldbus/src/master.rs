@@ -759,14 +759,16 @@ impl LineTask {
             Job::ServoEnable => {
                 let v = out.get(DigitalOutput::ServoEnable);
                 let op = Op::WriteRegister(self.cfg.servo.enable_register, u16::from(v));
-                if self
-                    .transact(Dev::Servo, self.cfg.servo.unit, op)
-                    .await
-                    .is_ok()
-                {
+                let r = self.transact(Dev::Servo, self.cfg.servo.unit, op).await;
+                if r.is_ok() {
                     self.enable_written = Some(v);
                     self.enable_retry = None;
                 } else {
+                    if outcome_unknown(&r) {
+                        // The drive may have applied it: what it holds is unknown, so the
+                        // wanted value is written again whatever it is, even the old one.
+                        self.enable_written = None;
+                    }
                     self.enable_retry = Some(WriteRetry::after_failure(
                         self.enable_retry.as_ref(),
                         v,
@@ -830,11 +832,17 @@ impl LineTask {
             Job::DioWrite => {
                 let coils = self.desired_coils(out);
                 let op = Op::WriteCoils(self.cfg.dio.coils_start, coils.clone());
-                if self.transact(Dev::Dio, self.cfg.dio.unit, op).await.is_ok() {
+                let r = self.transact(Dev::Dio, self.cfg.dio.unit, op).await;
+                if r.is_ok() {
                     self.coils_written = Some(coils);
                     self.coils_written_at = Instant::now();
                     self.coils_retry = None;
                 } else {
+                    if outcome_unknown(&r) {
+                        // The module may hold the coils sent: the wanted ones go out again
+                        // at once, even if they are the last confirmed ones.
+                        self.coils_written = None;
+                    }
                     // Do not hammer a failing module: the same coils again after a back-off.
                     self.coils_retry = Some(WriteRetry::after_failure(
                         self.coils_retry.as_ref(),
@@ -950,6 +958,12 @@ impl LineTask {
         }
         true
     }
+}
+
+/// A write that failed other than by the device's refusal (an exception): no answer, a
+/// garbled one or a broken transport, so the device may or may not have applied it.
+fn outcome_unknown(r: &Result<Reply, TransactionError>) -> bool {
+    matches!(r, Err(e) if !matches!(e, TransactionError::Exception(_)))
 }
 
 #[cfg(test)]

@@ -1,0 +1,202 @@
+//! Writes whose answer was lost (the device may have applied them, the master cannot know):
+//! the wanted value goes out again even when it is the last confirmed one. And how long a
+//! silent line keeps its links up (a known defect, below). From a review of the bus in
+//! session 42; the two write tests failed before the fix.
+
+mod common;
+
+use common::*;
+use fieldbus::sim::{DeviceBackend as _, SimDevice};
+use plc::image::{DigitalInput as DI, DigitalOutput as DO};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+use tokio::time::Instant;
+use tokio_util::sync::CancellationToken;
+
+/// Decides per request (unit, PDU) whether the device's answer is dropped after the request
+/// was forwarded: the device carries the request out, the master never hears of it.
+type DropReply = dyn Fn(u8, &[u8]) -> bool + Send + Sync;
+
+/// A Modbus TCP proxy that forwards every request and drops the answers `drop` selects.
+async fn lossy_proxy(upstream: &str, drop: Arc<DropReply>, sd: &CancellationToken) -> String {
+    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
+    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = l.local_addr().unwrap().to_string();
+    let (up, sd2) = (upstream.to_string(), sd.clone());
+    tokio::spawn(async move {
+        loop {
+            let (mut down, _) = tokio::select! {
+                () = sd2.cancelled() => return,
+                r = l.accept() => match r { Ok(c) => c, Err(_) => return },
+            };
+            let _ = down.set_nodelay(true);
+            let (up, drop, sd3) = (up.clone(), drop.clone(), sd2.clone());
+            tokio::spawn(async move {
+                let Ok(mut upc) = tokio::net::TcpStream::connect(up.as_str()).await else {
+                    return;
+                };
+                let _ = upc.set_nodelay(true);
+                let relay = async {
+                    loop {
+                        let mut h = [0u8; 7];
+                        down.read_exact(&mut h).await?;
+                        let n = usize::from(u16::from_be_bytes([h[4], h[5]])).saturating_sub(1);
+                        let mut pdu = vec![0u8; n];
+                        down.read_exact(&mut pdu).await?;
+                        upc.write_all(&h).await?;
+                        upc.write_all(&pdu).await?;
+                        let mut rh = [0u8; 7];
+                        upc.read_exact(&mut rh).await?;
+                        let rn = usize::from(u16::from_be_bytes([rh[4], rh[5]])).saturating_sub(1);
+                        let mut rp = vec![0u8; rn];
+                        upc.read_exact(&mut rp).await?;
+                        if drop(h[6], &pdu) {
+                            continue;
+                        }
+                        down.write_all(&rh).await?;
+                        down.write_all(&rp).await?;
+                    }
+                    #[allow(unreachable_code)]
+                    Ok::<(), std::io::Error>(())
+                };
+                tokio::select! {
+                    () = sd3.cancelled() => {}
+                    _ = relay => {}
+                }
+            });
+        }
+    });
+    addr
+}
+
+/// The program enables the drive; the drive takes the enable write but its answer is lost
+/// (every attempt), so the master keeps retrying it. The program then disables the drive
+/// (e.g. an e-stop, a fault): the drive must be disabled. The master still holds the last
+/// *confirmed* enable (false) and takes the wanted `false` for already written: it never
+/// writes it, and the drive stays enabled for good.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_disable_after_an_enable_whose_answer_was_lost_is_written() {
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    // The enable goes through the drive's register only (not also wired to a coil).
+    cfg.io_map.outputs.remove(&DO::ServoEnable);
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let unit = cfg.servo.unit;
+    let [ah, al] = cfg.servo.enable_register.to_be_bytes();
+    let lossy = Arc::new(AtomicBool::new(false));
+    let l2 = lossy.clone();
+    let drop: Arc<DropReply> =
+        Arc::new(move |u, pdu| l2.load(Ordering::SeqCst) && u == unit && pdu == [6, ah, al, 0, 1]);
+    let paddr = lossy_proxy(&addr, drop, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp { address: paddr };
+    let rig = start_master(cfg, plant, sim, sd);
+    // Disabled and confirmed.
+    wait_for(&rig, "servo link up, drive disabled", T, |i| {
+        i.links.servo && !i.servo.servo_on
+    })
+    .await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    lossy.store(true, Ordering::SeqCst);
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
+    let p = rig.plant.clone();
+    let t0 = Instant::now();
+    while !p.lock().unwrap().servo_feedback().servo_on {
+        assert!(t0.elapsed() < T, "the enable never reached the drive");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    // Let the first transaction time out (3 attempts of 100 ms) and a retry or two go.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    // The program disables the drive.
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, false));
+    let t1 = Instant::now();
+    while p.lock().unwrap().servo_feedback().servo_on {
+        assert!(
+            t1.elapsed() < Duration::from_secs(2),
+            "drive still enabled {:?} after the program disabled it (links {:?}, image servo_on {})",
+            t1.elapsed(),
+            rig.inputs.borrow().links,
+            rig.inputs.borrow().servo.servo_on,
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// The same for the coils: a coil write the module carried out but whose answer was lost,
+/// then the program sets the coils back to what was last confirmed: the module must follow
+/// at once (here the drive's enable is wired through the module only), not at the next
+/// coil refresh (3 s here).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn coils_set_back_after_a_write_whose_answer_was_lost_are_written() {
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    cfg.servo.enable_from_output = false;
+    cfg.dio.coil_refresh_ms = 3000;
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let unit = cfg.dio.unit;
+    let lossy = Arc::new(AtomicBool::new(false));
+    let l2 = lossy.clone();
+    // Drop the answers of coil writes (function 15) while lossy.
+    let drop: Arc<DropReply> =
+        Arc::new(move |u, pdu| l2.load(Ordering::SeqCst) && u == unit && pdu.first() == Some(&15));
+    let paddr = lossy_proxy(&addr, drop, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp { address: paddr };
+    let rig = start_master(cfg, plant, sim.clone(), sd);
+    wait_for(&rig, "dio link up", T, |i| i.links.dio).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    lossy.store(true, Ordering::SeqCst);
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
+    let p = rig.plant.clone();
+    let t0 = Instant::now();
+    while !p.lock().unwrap().output(DO::ServoEnable) {
+        assert!(t0.elapsed() < T, "the coil write never reached the module");
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    // The program clears the enable (the module still takes every write, its answers are
+    // still lost: a master that writes the coils again gets them applied).
+    rig.outputs.send_modify(|o| o.set(DO::ServoEnable, false));
+    let t1 = Instant::now();
+    while p.lock().unwrap().output(DO::ServoEnable) {
+        assert!(
+            t1.elapsed() < Duration::from_secs(1),
+            "servo_enable coil still on {:?} after the program cleared it (coils {:?})",
+            t1.elapsed(),
+            sim.coils(),
+        );
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
+/// The whole line goes silent (a cable cut): no device answers. The I/O module's picture
+/// (the e-stop among it) is stale from the first unanswered poll; its link must read down
+/// within its own loss rule, lost_after_failures (2) polls of timeout × (retries + 1)
+/// = 300 ms each, i.e. 600 ms, plus a margin. The master takes turns over the three
+/// silent devices, each failed poll holding the line for 300 ms, so the module's second
+/// failure comes only after the others' and its link reads up (with the e-stop released)
+/// for much longer.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "known defect, not fixed (session 42): on a silent shared line a device goes down only after its own failed polls, which take turns with the other devices' (1.33 s here against 0.6 s); see ARCHITECTURE.md, the bus invariant"]
+async fn a_silent_line_takes_the_io_module_down_within_its_loss_rule() {
+    let rig = rig_tcp(|_| {}).await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    wait_for(&rig, "all links up", T, |i| {
+        i.links.dio && i.links.servo && i.links.reader && i.get(DI::EstopOk)
+    })
+    .await;
+    for d in [SimDevice::Servo, SimDevice::Dio, SimDevice::Reader] {
+        rig.sim.set_offline(d, true);
+    }
+    let t0 = Instant::now();
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, false);
+    let img = wait_for(&rig, "dio link lost", T, |i| !i.links.dio).await;
+    let took = t0.elapsed();
+    eprintln!(
+        "dio link read up {took:?} after the line went silent; links {:?}",
+        img.links
+    );
+    assert!(
+        took < Duration::from_millis(800),
+        "the I/O module's link read up (e-stop released) for {took:?} after the line went silent"
+    );
+}
