@@ -82,6 +82,12 @@ pub struct Feed {
     pub hold_started_ms: Option<f64>,
     /// Hold end time.
     pub hold_ended_ms: Option<f64>,
+    /// The opening move was commanded. A feed that ends before (waiting for its intent)
+    /// dispensed nothing: it has no measured mass and starts no repeat window.
+    pub opened: bool,
+    /// Gravimetric: the hold limit closed the gate, not the load cell's reading (a partial
+    /// clog, a cell that lags): the feed never closed on its preact and teaches it nothing.
+    pub limit_closed: bool,
     /// Mass estimated from the measured servo position, integrated over scans.
     pub estimated_g: f64,
     /// Load cell reading when the feed was planned.
@@ -312,6 +318,10 @@ pub enum ProgramError {
 struct Acquisition {
     last_seq: u32,
     last_frame_ms: f64,
+    /// The reader's latest frame (its seq) and when a scan first saw it, in every state:
+    /// a frame that came during a feed is as old as that when the station is idle again.
+    seen_seq: u32,
+    seen_ms: f64,
     candidate: u64,
     count: u32,
     /// Armed by the rising edge of the entrance sensor: one feed per arrival.
@@ -525,6 +535,10 @@ impl Program {
         self.integrate_feed_mass(inp, dt_s);
         self.safety(tick, inp, out, io);
         self.track_entrance(inp);
+        if inp.tag.seq != self.acq.seen_seq {
+            self.acq.seen_seq = inp.tag.seq;
+            self.acq.seen_ms = tick.mono_ms;
+        }
         if reset {
             self.reset(tick, inp, out, io);
         }
@@ -628,11 +642,17 @@ impl Program {
     fn integrate_feed_mass(&mut self, inp: &InputImage, dt_s: f64) {
         let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
         let homed = inp.servo.homed;
-        let Some(profile) = self.state.feed().map(|f| f.intent.profile.clone()) else {
+        let Some((profile, factor)) = self
+            .state
+            .feed()
+            .map(|f| (f.intent.profile.clone(), f.rate_factor))
+        else {
             return;
         };
+        // The curve the feed was planned on: the profile's, scaled by the learned rate
+        // factor (1 outside mode `learning`), so a planned hold estimates its target.
         let rate = match self.curves.get(&profile) {
-            Some(c) if homed && gap > 0.0 => c.rate_g_per_s(gap),
+            Some(c) if homed && gap > 0.0 => c.rate_g_per_s(gap) * factor,
             _ => 0.0,
         };
         if let Some(f) = self.state.feed_mut() {
@@ -946,7 +966,7 @@ impl Program {
         let settled = (!feed.settle_samples.is_empty())
             .then(|| feed.settle_samples.iter().sum::<f64>() / feed.settle_samples.len() as f64);
         let measured = match (feed.scale_before_g, inp.scale) {
-            (Some(b), Some(s)) if inp.links.scale && !feed.unsettled => {
+            (Some(b), Some(s)) if feed.opened && inp.links.scale && !feed.unsettled => {
                 Some(settled.unwrap_or(s.grams) - b)
             }
             _ => None,
@@ -975,11 +995,13 @@ impl Program {
             FeedOutcome::Interrupted => self.counters.feeds_interrupted += 1,
         }
         self.counters.estimated_g += feed.estimated_g;
-        let grams = measured.unwrap_or(feed.estimated_g);
-        self.learned.dispensed(grams);
-        self.rations
-            .record_fed(feed.intent.tag, grams, tick.wall_ms);
-        self.acq.last_fed = Some((feed.intent.tag, tick.mono_ms));
+        if feed.opened {
+            let grams = measured.unwrap_or(feed.estimated_g);
+            self.learned.dispensed(grams);
+            self.rations
+                .record_fed(feed.intent.tag, grams, tick.wall_ms);
+            self.acq.last_fed = Some((feed.intent.tag, tick.mono_ms));
+        }
         io.requests.push(LedgerRequest::Result(result));
         self.emit(
             io,
@@ -1130,6 +1152,8 @@ impl Program {
                     } else {
                         let mm = servo.travel_min_mm + feed.intent.baffle_mm;
                         self.move_to(out, mm, servo.speed_mm_per_s);
+                        let mut feed = feed;
+                        feed.opened = true;
                         State::Opening {
                             since_ms: now,
                             feed,
@@ -1228,8 +1252,10 @@ impl Program {
                             .or_else(|| line_at(feed.cell_window.make_contiguous(), now))
                             .filter(|r| r.is_finite())
                             .unwrap_or(net);
-                        reading >= feed.intent.target_g - feed.preact_g * scale
-                            || now - start >= self.gravimetric_hold_limit_ms(&feed.intent)
+                        let reached = reading >= feed.intent.target_g - feed.preact_g * scale;
+                        let limit = now - start >= self.gravimetric_hold_limit_ms(&feed.intent);
+                        feed.limit_closed = limit && !reached;
+                        reached || limit
                     }
                     None => now - start >= feed.intent.hold_ms,
                 };
@@ -1256,6 +1282,9 @@ impl Program {
                                 feed,
                             }
                         } else {
+                            // A shutdown skips settling: the reading now is no measurement
+                            // of the feed (and nothing is learned from it).
+                            feed.unsettled |= self.shutdown;
                             self.end_feed(tick, inp, &feed, io);
                             if self.shutdown {
                                 State::Off
@@ -1422,8 +1451,15 @@ impl Program {
             return None;
         }
         self.acq.last_seq = t.seq;
-        let prev_frame_ms = std::mem::replace(&mut self.acq.last_frame_ms, now);
+        let frame_ms = self.acq.seen_ms;
+        let prev_frame_ms = std::mem::replace(&mut self.acq.last_frame_ms, frame_ms);
         if !inp.links.reader {
+            return None;
+        }
+        // A frame older than the tag age (read while a feed ran, say) is stale: it starts
+        // nothing and restarts the debounce.
+        if now - frame_ms > self.cfg.acquisition.tag_max_age_ms {
+            self.acq.count = 0;
             return None;
         }
         let valid = match self.cfg.acquisition.tag_check {
@@ -1436,7 +1472,7 @@ impl Program {
             return None;
         }
         // Debounce on consecutive, fresh frames: a gap longer than the tag age restarts it.
-        let fresh = now - prev_frame_ms <= self.cfg.acquisition.tag_max_age_ms;
+        let fresh = frame_ms - prev_frame_ms <= self.cfg.acquisition.tag_max_age_ms;
         if t.id == self.acq.candidate && fresh {
             self.acq.count = self.acq.count.saturating_add(1);
         } else {
@@ -1618,6 +1654,8 @@ impl Program {
                 intent,
                 hold_started_ms: None,
                 hold_ended_ms: None,
+                opened: false,
+                limit_closed: false,
                 estimated_g: 0.0,
                 scale_before_g: inp.scale.filter(|_| inp.links.scale).map(|s| s.grams),
                 interrupted: false,
@@ -1807,6 +1845,12 @@ impl Program {
             DosingMode::Gravimetric => measured_g / feed.intent.target_g.max(1e-9),
             DosingMode::Naive | DosingMode::Timed => return,
         };
+        if mode == DosingMode::Gravimetric && feed.limit_closed {
+            // Closed at the hold limit, not on the preact: its overshoot (or shortfall) is
+            // no reading of the preact, its curve no template of a normal feed.
+            self.emit(io, tick, EventKind::LearnRejected { key, ratio });
+            return;
+        }
         let outlier_pct = self.cfg.feed.learning.outlier_pct;
         let history = self.learned.history.entry(key.clone()).or_default();
         // A mass of zero or less (an animal eating from the trough, a hopper that let nothing

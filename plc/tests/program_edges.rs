@@ -2,13 +2,13 @@
 //! of faults, resets, learning and the ledger that the plant-level tests in `tests/` cannot
 //! stage (a drive that does not power up, an alarm that clears a few polls late, a load cell
 //! that reads less after a feed, a late first scan, a ledger that never acknowledges).
-use plc::config::ProgramConfig;
-use plc::events::{Alarm, EventKind};
+use plc::config::{DosingMode, ProgramConfig};
+use plc::events::{Alarm, EventKind, FeedOutcome};
 use plc::image::{
     DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ScaleInput, ServoCommandKind,
 };
 use plc::ledger::{LedgerAck, LedgerRequest};
-use plc::program::{Command, Program, ScanIo, State, Tick};
+use plc::program::{Command, Learned, Program, ScanIo, State, Tick};
 use plc::rations::FixedRation;
 use rates::RateTable;
 
@@ -366,7 +366,7 @@ fn a_drive_that_stays_off_after_a_reset_times_out_and_keeps_the_feed() {
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 1000);
     assert_eq!(s.results.len(), 1);
-    assert_eq!(s.results[0].outcome, plc::events::FeedOutcome::Aborted);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
 }
 
 /// Learning mode: a feed that leaves the load cell at or below its reading before (an animal
@@ -564,7 +564,7 @@ fn an_intent_that_is_never_durable_still_gets_its_result() {
     assert!(s.has_alarm(Alarm::LedgerFailed));
     assert_eq!(s.p.state().name(), "idle");
     assert_eq!(s.results.len(), 1);
-    assert_eq!(s.results[0].outcome, plc::events::FeedOutcome::Aborted);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
     assert_eq!(s.results[0].actual_hold_ms, 0.0);
     assert_eq!(s.max_open_seen_ms, 0.0);
 }
@@ -946,7 +946,7 @@ fn a_drive_alarm_that_clears_lets_the_fault_close_the_baffle() {
     assert!(!s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
     // The feed cut short is recorded once the baffle is confirmed closed, as aborted.
     assert_eq!(s.results.len(), 1, "{:?}", s.results);
-    assert_eq!(s.results[0].outcome, plc::events::FeedOutcome::Aborted);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
     assert_eq!(s.p.state().name(), "fault", "a reset is still needed");
 }
 
@@ -1108,4 +1108,211 @@ fn a_fault_in_maintenance_halts_and_leaves_the_close_to_the_reference_run() {
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 5000);
     assert_eq!(s.inp.servo.position_pulses, 0);
+}
+
+// The normal feed sequence's records (session 42, from a review of it; each failed on
+// the code before its fix).
+
+/// Learning mode: the estimated mass of a feed (what the ledger's intake falls back on when
+/// there is no measurement, and what the ration policy is told) must come from the model the
+/// feed was planned with. With a learned rate factor of 0.8 the plan holds 25 % longer, so
+/// the unscaled table curve (before the fix) overstated the mass by 25 %.
+#[test]
+fn learning_estimate_uses_the_learned_rate_factor() {
+    let est = |factor: Option<f64>| {
+        let mut s = St::new(|c| c.feed.mode = DosingMode::Learning);
+        s.slow = true;
+        let mut l = Learned::default();
+        if let Some(f) = factor {
+            l.rate_factor.insert("A@28.0mm".into(), f);
+        }
+        s.p.set_learned(l);
+        s.run_to("idle", 100);
+        s.arrive(300);
+        s.run_to("idle", 10_000);
+        assert_eq!(s.results.len(), 1);
+        assert_eq!(s.results[0].outcome, FeedOutcome::Completed);
+        assert_eq!(s.results[0].measured_g, None);
+        (s.results[0].estimated_g, s.planned[0])
+    };
+    let (e1, h1) = est(None);
+    let (e08, h08) = est(Some(0.8));
+    assert!(h08 > 1.2 * h1, "holds {h1} and {h08} ms");
+    assert!(
+        (e08 - e1).abs() <= 0.03 * e1,
+        "estimated {e08:.1} g with factor 0.8 against {e1:.1} g with none (target 300 g)"
+    );
+}
+
+/// A shutdown while the baffle closes after a full hold: the feed goes straight from
+/// `closing` to its result, with no settling; the reading taken at that instant (the last
+/// pellets still in the air, the cell reporting unstable) must not be learned from.
+#[test]
+fn a_shutdown_while_closing_does_not_learn_from_an_unsettled_reading() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Learning).with_scale(100.0);
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("closing", 5000);
+    s.inp.scale = Some(ScaleInput {
+        grams: 180.0,
+        stable: false,
+    });
+    s.step_cmds(vec![Command::Shutdown]);
+    for _ in 0..2000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.results.len(), 1);
+    let r = &s.results[0];
+    let learned = count(&s, |e| matches!(e, EventKind::Learned { .. }));
+    assert_eq!(
+        (learned, s.p.learned().rate_factor.get("A@28.0mm").copied()),
+        (0, None),
+        "outcome {:?}, measured {:?} g (unstable, unsettled)",
+        r.outcome,
+        r.measured_g
+    );
+}
+
+/// The configuration says a tag frame older than `tag_max_age_ms` when the cycle would start
+/// is stale. A frame that arrived while the last feed settled (an animal passing by) is seen
+/// by the acquisition only once the station is idle again, 3 s later: it starts nothing
+/// (before the fix its age was counted from then, and it started a feed).
+#[test]
+fn a_frame_older_than_the_tag_age_does_not_start_a_feed() {
+    let mut s = St::new(|c| {
+        c.acquisition.require_presence = false;
+        c.acquisition.debounce_reads = 1;
+    })
+    .with_scale(0.0);
+    s.run_to("idle", 100);
+    s.frame(300, true);
+    s.run_to("settling", 3000);
+    // A passing animal read once, at the start of settling; then nothing more.
+    s.frame(477, true);
+    let t_frame = s.t;
+    s.inp.scale = Some(ScaleInput {
+        grams: 300.0,
+        stable: false,
+    });
+    s.run_to("idle", 5000);
+    s.inp.scale = Some(ScaleInput {
+        grams: 300.0,
+        stable: true,
+    });
+    s.run(5);
+    assert_eq!(
+        s.planned.len(),
+        1,
+        "a feed planned from a frame {:.0} ms old (tag_max_age_ms 2000)",
+        s.t - t_frame
+    );
+}
+
+/// Gravimetric: a feed that closes at the hold limit (a hopper that barely flows) did not
+/// close on the preact, so its shortfall says nothing about the preact; it must not wipe
+/// the preact out (the next normal feed would overshoot by the whole preact).
+#[test]
+fn a_gravimetric_feed_closed_at_the_hold_limit_does_not_wipe_the_preact() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
+    s.run_to("idle", 100);
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.step();
+    s.frame(477, true);
+    s.run(50);
+    s.frame(477, true);
+    s.run_to("holding", 3000);
+    let p0 = s.p.current_feed().unwrap().preact_g;
+    let planned = s.planned[0];
+    let t0 = s.t;
+    while s.results.is_empty() && s.t - t0 < 10_000.0 {
+        let t = s.t - t0;
+        let holding = s.p.state().name() == "holding";
+        // A partial clog: 100 g/s instead of about 600.
+        let g = if holding {
+            5.0 + 0.1 * t
+        } else {
+            s.inp.scale.unwrap().grams
+        };
+        s.inp.scale = Some(ScaleInput {
+            grams: g,
+            stable: !holding,
+        });
+        s.step();
+    }
+    let r = s.results[0].clone();
+    assert_eq!(r.outcome, FeedOutcome::Completed);
+    assert!(
+        r.actual_hold_ms > 1.5 * planned,
+        "hold {} of {planned}",
+        r.actual_hold_ms
+    );
+    let p1 = s.p.learned().preact_g.get("C@30.0mm").copied();
+    assert!(
+        p1.is_none_or(|p| p >= 0.9 * p0),
+        "preact {p0:.1} g became {p1:?} after a feed closed at its hold limit ({:?} g of 700)",
+        r.measured_g
+    );
+}
+
+/// A feed whose intent became durable after the station stopped being ready (the panel's
+/// pause pressed while the intent was written) ends aborted with nothing dispensed; the
+/// animal was not fed, so its next visit is not "a repeat of the last fed tag".
+#[test]
+fn a_feed_aborted_before_the_baffle_opened_does_not_start_the_repeat_window() {
+    let mut s = St::new(|c| c.acquisition.repeat_window_ms = 60_000.0);
+    s.run_to("idle", 100);
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.step();
+    s.frame(300, true);
+    s.run(50);
+    s.frame(300, true);
+    s.run_to("await_intent", 100);
+    s.step_cmds(vec![Command::Inhibit { on: true }]);
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
+    assert_eq!(s.results[0].actual_hold_ms, 0.0);
+    assert_eq!(s.max_open_seen_ms, 0.0);
+    s.step_cmds(vec![Command::Inhibit { on: false }]);
+    s.leave();
+    s.arrive(300);
+    assert_eq!(
+        s.planned.len(),
+        2,
+        "repeat ignored: {}",
+        count(&s, |e| matches!(e, EventKind::TagRepeatIgnored { .. }))
+    );
+}
+
+/// A feed that never opened (aborted in `await_intent`) dispensed nothing: its result must not
+/// carry a load-cell difference as its measured mass (the ledger's intake takes measured_g
+/// first), nor count it as mass that left the hopper.
+#[test]
+fn a_feed_that_never_opened_records_no_measured_mass() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Learning).with_scale(100.0);
+    s.run_to("idle", 100);
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.step();
+    s.frame(300, true);
+    s.run(50);
+    s.frame(300, true);
+    s.run_to("await_intent", 100);
+    // The animal's head on the trough while the intent is written.
+    s.inp.scale = Some(ScaleInput {
+        grams: 135.0,
+        stable: true,
+    });
+    s.step_cmds(vec![Command::Inhibit { on: true }]);
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.max_open_seen_ms, 0.0);
+    let r = &s.results[0];
+    assert_eq!(
+        (r.outcome, r.measured_g.filter(|m| *m != 0.0)),
+        (FeedOutcome::Aborted, None),
+        "hopper dispensed {} g",
+        s.p.learned().hopper.dispensed_g
+    );
 }
