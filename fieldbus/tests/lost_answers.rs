@@ -20,54 +20,14 @@ type DropReply = dyn Fn(u8, &[u8]) -> bool + Send + Sync;
 
 /// A Modbus TCP proxy that forwards every request and drops the answers `drop` selects.
 async fn lossy_proxy(upstream: &str, drop: Arc<DropReply>, sd: &CancellationToken) -> String {
-    use tokio::io::{AsyncReadExt as _, AsyncWriteExt as _};
-    let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let addr = l.local_addr().unwrap().to_string();
-    let (up, sd2) = (upstream.to_string(), sd.clone());
-    tokio::spawn(async move {
-        loop {
-            let (mut down, _) = tokio::select! {
-                () = sd2.cancelled() => return,
-                r = l.accept() => match r { Ok(c) => c, Err(_) => return },
-            };
-            let _ = down.set_nodelay(true);
-            let (up, drop, sd3) = (up.clone(), drop.clone(), sd2.clone());
-            tokio::spawn(async move {
-                let Ok(mut upc) = tokio::net::TcpStream::connect(up.as_str()).await else {
-                    return;
-                };
-                let _ = upc.set_nodelay(true);
-                let relay = async {
-                    loop {
-                        let mut h = [0u8; 7];
-                        down.read_exact(&mut h).await?;
-                        let n = usize::from(u16::from_be_bytes([h[4], h[5]])).saturating_sub(1);
-                        let mut pdu = vec![0u8; n];
-                        down.read_exact(&mut pdu).await?;
-                        upc.write_all(&h).await?;
-                        upc.write_all(&pdu).await?;
-                        let mut rh = [0u8; 7];
-                        upc.read_exact(&mut rh).await?;
-                        let rn = usize::from(u16::from_be_bytes([rh[4], rh[5]])).saturating_sub(1);
-                        let mut rp = vec![0u8; rn];
-                        upc.read_exact(&mut rp).await?;
-                        if drop(h[6], &pdu) {
-                            continue;
-                        }
-                        down.write_all(&rh).await?;
-                        down.write_all(&rp).await?;
-                    }
-                    #[allow(unreachable_code)]
-                    Ok::<(), std::io::Error>(())
-                };
-                tokio::select! {
-                    () = sd3.cancelled() => {}
-                    _ = relay => {}
-                }
-            });
+    let rule: Arc<PduRule> = Arc::new(move |unit, pdu| {
+        if drop(unit, pdu) {
+            Verdict::DropReply
+        } else {
+            Verdict::Forward
         }
     });
-    addr
+    proxy_tcp_pdu(upstream, rule, sd).await.addr
 }
 
 /// The program enables the drive; the drive takes the enable write but its answer is lost

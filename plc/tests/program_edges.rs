@@ -313,6 +313,24 @@ impl St {
     fn has_alarm(&self, a: Alarm) -> bool {
         self.p.alarms().contains(&a)
     }
+    /// Runs a gravimetric feed that began its hold at `t0` until its result (the `n0`-th
+    /// ends it) or 10 s: the cell reads 5 g plus `g_per_ms` per ms while holding (unstable),
+    /// then stays where it stopped (stable).
+    fn feed_on_a_cell(&mut self, t0: f64, n0: usize, g_per_ms: f64) {
+        while self.results.len() == n0 && self.t - t0 < 10_000.0 {
+            let holding = self.p.state().name() == "holding";
+            let g = if holding {
+                5.0 + g_per_ms * (self.t - t0)
+            } else {
+                self.inp.scale.unwrap().grams
+            };
+            self.inp.scale = Some(ScaleInput {
+                grams: g,
+                stable: !holding,
+            });
+            self.step();
+        }
+    }
     fn closing_flag(&self) -> Option<bool> {
         match self.p.state() {
             State::Fault { closing, .. } => Some(*closing),
@@ -587,20 +605,7 @@ fn grav_feed(s: &mut St, late_first_scan: bool) -> f64 {
         s.step();
         s.dt = 1.0;
     }
-    while s.results.len() == n0 && s.t - t0 < 10_000.0 {
-        let t = s.t - t0;
-        let holding = s.p.state().name() == "holding";
-        let g = if holding {
-            5.0 + 0.6 * t
-        } else {
-            s.inp.scale.unwrap().grams
-        };
-        s.inp.scale = Some(ScaleInput {
-            grams: g,
-            stable: !holding,
-        });
-        s.step();
-    }
+    s.feed_on_a_cell(t0, n0, 0.6);
     s.leave();
     s.run(100);
     s.results.last().unwrap().actual_hold_ms
@@ -1228,21 +1233,8 @@ fn a_gravimetric_feed_closed_at_the_hold_limit_does_not_wipe_the_preact() {
     let p0 = s.p.current_feed().unwrap().preact_g;
     let planned = s.planned[0];
     let t0 = s.t;
-    while s.results.is_empty() && s.t - t0 < 10_000.0 {
-        let t = s.t - t0;
-        let holding = s.p.state().name() == "holding";
-        // A partial clog: 100 g/s instead of about 600.
-        let g = if holding {
-            5.0 + 0.1 * t
-        } else {
-            s.inp.scale.unwrap().grams
-        };
-        s.inp.scale = Some(ScaleInput {
-            grams: g,
-            stable: !holding,
-        });
-        s.step();
-    }
+    // A partial clog: 100 g/s instead of about 600.
+    s.feed_on_a_cell(t0, 0, 0.1);
     let r = s.results[0].clone();
     assert_eq!(r.outcome, FeedOutcome::Completed);
     assert!(

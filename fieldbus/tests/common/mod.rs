@@ -228,6 +228,9 @@ pub enum Verdict {
     Exception(u8),
     /// Never answered (the request is swallowed).
     Silent,
+    /// Forwarded, and the device's answer swallowed: the device carries the request out,
+    /// the master never hears of it.
+    DropReply,
 }
 
 /// A rule over the request's unit and whole PDU (function code first).
@@ -262,8 +265,9 @@ pub async fn proxy_tcp_pdu(upstream: &str, rule: Arc<PduRule>, sd: &Cancellation
                         down.read_exact(&mut pdu).await?;
                         let (unit, fc) = (h[6], pdu.first().copied().unwrap_or(0));
                         *counts.lock().unwrap().entry((unit, fc)).or_default() += 1;
-                        match rule(unit, &pdu) {
-                            Verdict::Forward => {}
+                        let verdict = rule(unit, &pdu);
+                        match verdict {
+                            Verdict::Forward | Verdict::DropReply => {}
                             Verdict::Exception(code) => {
                                 let mut m = h[..4].to_vec();
                                 m.extend_from_slice(&3u16.to_be_bytes());
@@ -280,6 +284,9 @@ pub async fn proxy_tcp_pdu(upstream: &str, rule: Arc<PduRule>, sd: &Cancellation
                         let rn = usize::from(u16::from_be_bytes([rh[4], rh[5]])).saturating_sub(1);
                         let mut rp = vec![0u8; rn];
                         upc.read_exact(&mut rp).await?;
+                        if matches!(verdict, Verdict::DropReply) {
+                            continue;
+                        }
                         down.write_all(&rh).await?;
                         down.write_all(&rp).await?;
                     }
