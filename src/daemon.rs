@@ -582,9 +582,11 @@ pub(crate) async fn run_with_bus(
         tracing::error!("baffle not confirmed closed before the shutdown timeout; stopping");
         handle.stop_now();
     }
-    let report = handle
-        .join()
-        .map_err(|_| Error::Other("scan thread panicked".into()))?;
+    let Ok(report) = handle.join() else {
+        // The panel stops too: it must not go on serving the dead scan's last state.
+        hmi_token.cancel();
+        return Err(Error::Other("scan thread panicked".into()));
+    };
     // The panel finishes the requests in flight, for at most a second: a client that holds
     // its connection open must not keep the process alive.
     hmi_token.cancel();

@@ -19,7 +19,13 @@
 //!   "on": true}`, `{"command": "jog_up", "on": true}` or `jog_down`; answers 202 once it
 //!   is queued. A commanded jog is a lease that the PLC ends
 //!   ([`plc::program::COMMAND_JOG_LEASE_MS`]); the page renews it while a jog button is
-//!   held. `shutdown` is refused (403): the service manager stops the controller.
+//!   held. `shutdown` is refused (403): the service manager stops the controller. A
+//!   command's body must arrive within [`COMMAND_BODY_TIMEOUT`] of its headers (408
+//!   otherwise: a jog held up on the way must not start the baffle late) and fit
+//!   [`COMMAND_BODY_LIMIT`] (413); a field the command does not have is refused (400); a
+//!   jog `on` whose request began before a release of the same direction that was queued
+//!   first is refused (409), so a renewal overtaken by its release cannot restart the jog.
+//!   With the scan ended, `/api/status` answers 503 rather than its last snapshot.
 //!
 //! **Access token.** With [`Hmi::token`] set, a command needs the header
 //! `Authorization: Bearer TOKEN` (401 otherwise, nothing queued), checked from the headers
@@ -30,12 +36,13 @@
 //! the browser's local storage and removes it from the address bar. The comparison takes
 //! the same time wherever the tokens differ.
 //!
-//! Bad requests get a 4xx answer whose `error` says what was wrong and where.
+//! Bad requests get a 4xx answer whose `error` says what was wrong and where, an unknown
+//! path (404) or a wrong method (405) too.
 //! [`serve`] takes its shutdown future like mini-redis's `run`; tests bind port 0.
 
 use axum::Json;
 use axum::extract::rejection::{JsonRejection, QueryRejection};
-use axum::extract::{FromRequest, Query, Request, State};
+use axum::extract::{DefaultBodyLimit, Extension, FromRequest, Query, Request, State};
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
@@ -45,7 +52,20 @@ use plc::scan::Status;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex, mpsc};
+use std::time::{Duration, Instant};
 use tokio::sync::watch;
+
+/// The longest a command's body may take to arrive after its headers: well inside a jog's
+/// lease ([`plc::program::COMMAND_JOG_LEASE_MS`], 500 ms), so a jog `on` held up on the way
+/// cannot start the baffle long after the panel sent it.
+pub const COMMAND_BODY_TIMEOUT: Duration = Duration::from_millis(250);
+/// The largest command body taken, bytes (a command is about 40).
+pub const COMMAND_BODY_LIMIT: usize = 1024;
+
+/// When the last jog `off` of each direction (up, down) was queued: a jog `on` whose request
+/// began before it is a renewal the release overtook, and is not queued after it.
+#[derive(Debug, Default)]
+struct JogReleases(Mutex<[Option<Instant>; 2]>);
 
 /// How many of the latest events the panel can page through.
 pub const EVENT_RING: usize = 500;
@@ -217,7 +237,13 @@ pub fn router(hmi: Hmi) -> axum::Router {
         .route("/api/status", get(status))
         .route("/api/events", get(events))
         .route("/api/intake", get(intake))
-        .route("/api/command", post(command))
+        .route(
+            "/api/command",
+            post(command).layer(DefaultBodyLimit::max(COMMAND_BODY_LIMIT)),
+        )
+        .fallback(no_such_path)
+        .method_not_allowed_fallback(wrong_method)
+        .layer(Extension(Arc::new(JogReleases::default())))
         .with_state(Arc::new(hmi))
 }
 
@@ -233,6 +259,48 @@ pub async fn serve(
         .map_err(HmiError::Serve)
 }
 
+/// A command from its JSON object, refusing a field the command does not have (serde's
+/// `deny_unknown_fields` does not reach the unit variants of an internally tagged enum:
+/// `{"command":"reset","on":false}` would be taken for a reset).
+fn parse_command(v: serde_json::Value) -> Result<Command, String> {
+    let allowed: &[&str] = match v.get("command").and_then(|c| c.as_str()) {
+        Some("jog_up" | "jog_down" | "inhibit") => &["command", "on"],
+        _ => &["command"],
+    };
+    if let Some(o) = v.as_object()
+        && let Some(extra) = o.keys().find(|k| !allowed.contains(&k.as_str()))
+    {
+        return Err(format!(
+            "field `{extra}` is not one of this command's ({})",
+            allowed.join(", ")
+        ));
+    }
+    serde_json::from_value(v).map_err(|e| e.to_string())
+}
+
+async fn no_such_path(method: axum::http::Method, uri: axum::http::Uri) -> ApiError {
+    ApiError(
+        StatusCode::NOT_FOUND,
+        format!(
+            "no {method} {}: the panel serves GET /, GET /api/status, GET /api/events, \
+             GET /api/intake and POST /api/command",
+            uri.path()
+        ),
+    )
+}
+
+async fn wrong_method(method: axum::http::Method, uri: axum::http::Uri) -> ApiError {
+    let allowed = if uri.path() == "/api/command" {
+        "POST"
+    } else {
+        "GET"
+    };
+    ApiError(
+        StatusCode::METHOD_NOT_ALLOWED,
+        format!("{method} {}: only {allowed} is served there", uri.path()),
+    )
+}
+
 async fn page() -> impl IntoResponse {
     (
         [
@@ -243,9 +311,16 @@ async fn page() -> impl IntoResponse {
     )
 }
 
-async fn status(State(hmi): State<Arc<Hmi>>) -> Json<StatusView> {
+async fn status(State(hmi): State<Arc<Hmi>>) -> Result<Json<StatusView>, ApiError> {
+    // A scan that has ended left its last snapshot behind: that is no current state.
+    if hmi.status.has_changed().is_err() {
+        return Err(ApiError(
+            StatusCode::SERVICE_UNAVAILABLE,
+            "the PLC scan is not running: state unknown".into(),
+        ));
+    }
     let s = hmi.status.borrow().clone();
-    Json(StatusView {
+    Ok(Json(StatusView {
         station: hmi.station.clone(),
         state: s.state,
         alarms: s
@@ -260,7 +335,7 @@ async fn status(State(hmi): State<Arc<Hmi>>) -> Json<StatusView> {
         baffle_mm: s.baffle_mm,
         counters: s.counters,
         feed_id: s.feed_id,
-    })
+    }))
 }
 
 async fn events(
@@ -343,24 +418,62 @@ fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
 /// the body read and parsed, by the same `Json` extractor and with its messages.
 async fn command(
     State(hmi): State<Arc<Hmi>>,
+    Extension(releases): Extension<Arc<JogReleases>>,
     request: Request,
 ) -> Result<(StatusCode, Json<Accepted>), ApiError> {
+    let began = Instant::now();
     if let Err(e) = authorise(&hmi, request.headers()) {
         tracing::warn!(error = %e.1, "hmi command refused");
         return Err(e);
     }
-    let body: Result<Json<Command>, JsonRejection> = Json::from_request(request, &()).await;
-    let Json(c) = body.map_err(|e| {
-        let code = match e {
-            JsonRejection::MissingJsonContentType(_) => StatusCode::UNSUPPORTED_MEDIA_TYPE,
+    let body = tokio::time::timeout(COMMAND_BODY_TIMEOUT, Json::from_request(request, &()))
+        .await
+        .map_err(|_| {
+            ApiError(
+                StatusCode::REQUEST_TIMEOUT,
+                format!(
+                    "body of /api/command not complete {} ms after its headers: not queued \
+                     (a jog held up on the way must not start the baffle late)",
+                    COMMAND_BODY_TIMEOUT.as_millis()
+                ),
+            )
+        })?;
+    let body: Result<Json<serde_json::Value>, JsonRejection> = body;
+    let Json(v) = body.map_err(|e| {
+        // 415 without the JSON content type and 413 past the size limit, as the rejection
+        // says; any body that is not JSON is a 400.
+        let code = match e.status() {
+            c @ (StatusCode::UNSUPPORTED_MEDIA_TYPE | StatusCode::PAYLOAD_TOO_LARGE) => c,
             _ => StatusCode::BAD_REQUEST,
         };
         ApiError(code, format!("body of /api/command: {}", e.body_text()))
+    })?;
+    let c = parse_command(v).map_err(|e| {
+        ApiError(
+            StatusCode::BAD_REQUEST,
+            format!("body of /api/command: {e}"),
+        )
     })?;
     if c == Command::Shutdown {
         return Err(ApiError(
             StatusCode::FORBIDDEN,
             "the panel cannot stop the controller; stop the service instead".into(),
+        ));
+    }
+    // A jog renewal sent before a release of the same direction that was queued first
+    // (requests run side by side) would restart the jog after the operator let go.
+    let jog = match c {
+        Command::JogUp { on } => Some((0, on)),
+        Command::JogDown { on } => Some((1, on)),
+        _ => None,
+    };
+    let mut last_off = releases.0.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some((dir, true)) = jog
+        && last_off[dir].is_some_and(|off| began < off)
+    {
+        return Err(ApiError(
+            StatusCode::CONFLICT,
+            "jog renewal sent before a release that was queued first: not queued".into(),
         ));
     }
     hmi.commands.send(c.clone()).map_err(|_| {
@@ -369,6 +482,10 @@ async fn command(
             "the PLC scan is not running: command not queued".into(),
         )
     })?;
+    if let Some((dir, false)) = jog {
+        last_off[dir] = Some(Instant::now());
+    }
+    drop(last_off);
     tracing::info!(command = ?c, "hmi command queued");
     Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c })))
 }

@@ -7,14 +7,15 @@ use plc::events::{Alarm, Event, EventKind};
 use plc::program::Command;
 use plc::scan::Status;
 use serde_json::Value;
+use std::io::{Read, Write};
 use std::net::SocketAddr;
 use std::sync::{Arc, mpsc};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 struct Server {
     addr: SocketAddr,
     commands: mpsc::Receiver<Command>,
-    status: tokio::sync::watch::Sender<Status>,
+    status: Option<tokio::sync::watch::Sender<Status>>,
     events: EventLog,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<()>>,
@@ -61,7 +62,7 @@ impl Server {
         Server {
             addr: addr_rx.recv_timeout(Duration::from_secs(10)).unwrap(),
             commands,
-            status,
+            status: Some(status),
             events,
             stop: Some(stop),
             thread: Some(thread),
@@ -102,6 +103,15 @@ impl Server {
     /// The command the server queued, if any within a short wait.
     fn queued(&self) -> Option<Command> {
         self.commands.recv_timeout(Duration::from_millis(200)).ok()
+    }
+
+    /// Every command queued within 300 ms of the last.
+    fn drain(&self) -> Vec<Command> {
+        let mut v = Vec::new();
+        while let Ok(c) = self.commands.recv_timeout(Duration::from_millis(300)) {
+            v.push(c);
+        }
+        v
     }
 }
 
@@ -168,7 +178,7 @@ fn status_shows_what_the_scan_published() {
     };
     st.counters.feeds_completed = 3;
     st.counters.estimated_g = 1234.5;
-    s.status.send_replace(st);
+    s.status.as_ref().unwrap().send_replace(st);
     let v: Value = serde_json::from_str(&s.get("/api/status").1).unwrap();
     assert_eq!(v["state"], "estop");
     assert_eq!(v["inhibited"], true);
@@ -411,19 +421,187 @@ fn a_command_without_the_token_is_refused_before_its_body_arrives() {
         "the connection stayed open for the rest of the body"
     );
     assert_eq!(s.queued(), None);
-    // With the token the same half-sent command waits for its body (no answer yet), and
-    // the whole one is queued.
+    // With the token the same half-sent command waits for its body, but only
+    // COMMAND_BODY_TIMEOUT (250 ms): then a 408 and nothing queued; the whole one is queued.
     let with = head.replace(
         "\r\n\r\n",
         &format!("\r\nAuthorization: Bearer {TOKEN}\r\n\r\n"),
     );
     let (answer, took, _) = half_sent(s.addr, &with, r#"{"command": "res"#);
     assert!(
-        answer.is_empty() && took >= Duration::from_secs(2),
+        answer.starts_with("HTTP/1.1 408")
+            && took >= hmi_api::COMMAND_BODY_TIMEOUT
+            && took < Duration::from_secs(2),
         "{took:?}: {answer:?}"
     );
+    assert_eq!(s.queued(), None);
     let ((code, body), _) =
         s.post_with(r#"{"command": "reset"}"#, Some(&format!("Bearer {TOKEN}")));
     assert_eq!(code, 202, "{body}");
     assert_eq!(s.queued(), Some(Command::Reset));
+}
+
+fn head(len: usize) -> String {
+    format!(
+        "POST /api/command HTTP/1.1\r\nHost: panel\r\nContent-Type: application/json\r\n\
+         Content-Length: {len}\r\nConnection: close\r\n\r\n"
+    )
+}
+
+fn answer(c: &mut std::net::TcpStream) -> String {
+    c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    let mut s = String::new();
+    let _ = c.read_to_string(&mut s);
+    s
+}
+
+// From a review of the command path (session 42); each failed before its fix.
+
+/// A renewal `jog_up on` that the panel sent before its release, but whose bytes reach
+/// the server after the release's `off` (still inside the body time-out): it is refused
+/// with a 409, not queued after the `off` (before the fix it was, and the PLC's lease
+/// restarted after the operator let go: the baffle moved for another lease).
+#[test]
+fn a_jog_renewal_sent_before_the_release_is_not_queued_after_it() {
+    let s = Server::start();
+    let on = r#"{"command":"jog_up","on":true}"#;
+    // The renewal: its headers and most of its body are on the wire first.
+    let mut renewal = std::net::TcpStream::connect(s.addr).unwrap();
+    renewal.write_all(head(on.len()).as_bytes()).unwrap();
+    renewal.write_all(&on.as_bytes()[..on.len() - 1]).unwrap();
+    std::thread::sleep(Duration::from_millis(100));
+    // The release, on another connection, arrives whole.
+    let (code, body) = s.post(r#"{"command":"jog_up","on":false}"#);
+    assert_eq!(code, 202, "{body}");
+    // The renewal's last byte arrives late (a retransmission, a busy link), but inside
+    // COMMAND_BODY_TIMEOUT, so only the release's ordering can refuse it.
+    std::thread::sleep(Duration::from_millis(50));
+    renewal.write_all(&on.as_bytes()[on.len() - 1..]).unwrap();
+    let a = answer(&mut renewal);
+    let queued = s.drain();
+    assert!(a.starts_with("HTTP/1.1 409"), "{a:?}");
+    assert_ne!(
+        queued.last(),
+        Some(&Command::JogUp { on: true }),
+        "the last jog the PLC takes is a stale `on` (begun {}ms before the release, \
+         completed after it): queue {queued:?}; renewal answered {:?}",
+        100,
+        a.lines().next()
+    );
+}
+
+/// A jog `on` whose body takes longer than a lease to arrive is refused with a 408 (before
+/// the fix the server had no deadline on a command's body, and such a jog started a lease
+/// long after the panel sent it).
+#[test]
+fn a_jog_on_that_arrives_later_than_a_lease_is_refused() {
+    let s = Server::start();
+    let on = r#"{"command":"jog_down","on":true}"#;
+    let mut c = std::net::TcpStream::connect(s.addr).unwrap();
+    c.write_all(head(on.len()).as_bytes()).unwrap();
+    c.write_all(&on.as_bytes()[..5]).unwrap();
+    let t0 = Instant::now();
+    std::thread::sleep(Duration::from_millis(1500));
+    c.write_all(&on.as_bytes()[5..]).unwrap();
+    let a = answer(&mut c);
+    let queued = s.drain();
+    assert!(
+        queued.is_empty(),
+        "a jog_down on completed {:?} after its headers (3 leases of {} ms) was queued: \
+         {queued:?}; answer {:?}",
+        t0.elapsed(),
+        plc::program::COMMAND_JOG_LEASE_MS,
+        a.lines().next()
+    );
+}
+
+/// "Bad requests get a 4xx answer whose `error` says what was wrong": a wrong method or an
+/// unknown path too (axum's defaults sent an empty body).
+#[test]
+fn a_wrong_method_or_path_gets_a_json_error() {
+    let s = Server::start();
+    for (method, path, want) in [
+        ("GET", "/api/command", 405),
+        ("PUT", "/api/command", 405),
+        ("POST", "/api/status", 405),
+        ("POST", "/api/comand", 404),
+    ] {
+        let mut c = std::net::TcpStream::connect(s.addr).unwrap();
+        let body = r#"{"command":"reset"}"#;
+        c.write_all(
+            format!(
+                "{method} {path} HTTP/1.1\r\nHost: panel\r\nContent-Type: application/json\r\n\
+                 Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+                body.len()
+            )
+            .as_bytes(),
+        )
+        .unwrap();
+        let a = answer(&mut c);
+        assert!(
+            a.starts_with(&format!("HTTP/1.1 {want}")),
+            "{method} {path}: {a:?}"
+        );
+        let json = a.split("\r\n\r\n").nth(1).unwrap_or("");
+        let v: Option<Value> = serde_json::from_str(json).ok();
+        assert!(
+            v.as_ref().is_some_and(|v| v["error"].is_string()),
+            "{method} {path}: {want} without a JSON `error`: body {json:?}"
+        );
+    }
+    assert!(s.drain().is_empty());
+}
+
+/// An oversized body is "413 Payload Too Large", not a 400 that reads like a syntax error.
+#[test]
+fn an_oversized_command_is_a_413() {
+    let s = Server::start();
+    let big = format!(
+        r#"{{"command":"reset","pad":"{}"}}"#,
+        "x".repeat(2 * hmi_api::COMMAND_BODY_LIMIT)
+    );
+    let (code, body) = s.post(&big);
+    assert_eq!(code, 413, "oversized body answered {code}: {body}");
+    assert!(body["error"].is_string(), "{body}");
+    assert!(s.drain().is_empty());
+}
+
+/// Fields a command does not have are refused (they were ignored, so a malformed command
+/// was carried out as another one: `reset` with an `on`, a jog with a made-up `ms`). A
+/// second `command` key is not caught: serde_json keeps the last.
+#[test]
+fn a_command_with_fields_it_does_not_have_is_refused() {
+    let s = Server::start();
+    for body in [
+        r#"{"command":"reset","on":false}"#,
+        r#"{"command":"jog_up","on":true,"ms":60000}"#,
+    ] {
+        let (code, answer) = s.post(body);
+        let queued = s.drain();
+        assert!(
+            code == 400 && queued.is_empty(),
+            "{body}: answered {code} {answer}, queued {queued:?}"
+        );
+    }
+}
+
+/// Once the scan has stopped publishing (its status sender dropped: the scan thread ended),
+/// the last snapshot is no current state: a 503 (it was served with a 200).
+#[test]
+fn status_after_the_scan_ended_is_not_served_as_current() {
+    let mut s = Server::start();
+    let tx = s.status.take().unwrap();
+    tx.send_replace(Status {
+        state: "manual".into(),
+        baffle_mm: 42.0,
+        ..Status::default()
+    });
+    drop(tx);
+    let mut r = agent().get(&s.url("/api/status")).call().unwrap();
+    let code = r.status().as_u16();
+    let body = r.body_mut().read_to_string().unwrap();
+    assert_ne!(
+        code, 200,
+        "the scan is gone but /api/status still answers 200 with its last snapshot: {body}"
+    );
 }
