@@ -681,11 +681,16 @@ impl SqliteStore {
             } else {
                 intent.predicted_g
             };
+            // The meal counts on the day it was given: it ended at the latest when its
+            // planned hold did (the restart may be days later; the event keeps that time).
+            let closed = intent
+                .wall_ms
+                .saturating_add(intent.hold_ms.max(0.0) as i64);
             tx.execute(
                 "UPDATE feeds SET outcome = 'interrupted', estimated_g = ?2,
                         closed_wall_ms = ?3, recovered = 1
                  WHERE feed_id = ?1 AND outcome IS NULL",
-                params![intent.feed_id as i64, est, wall_ms],
+                params![intent.feed_id as i64, est, closed],
             )
             .map_err(e)?;
             let ev = Event {
@@ -719,27 +724,77 @@ impl SqliteStore {
                  FROM feeds WHERE outcome IS NULL ORDER BY feed_id",
             )
             .map_err(self.err(during))?;
-        let rows = st
-            .query_map([], |r| {
-                Ok(FeedIntent {
-                    feed_id: r.get::<_, i64>(0)? as u64,
-                    tag: r.get::<_, i64>(1)? as u64,
-                    animal: r.get(2)?,
-                    profile: r.get(3)?,
-                    pellet_class: r.get(4)?,
-                    baffle_mm: r.get(5)?,
-                    target_g: r.get(6)?,
-                    predicted_g: r.get(7)?,
-                    hold_ms: r.get(8)?,
-                    wall_ms: r.get(9)?,
-                })
-            })
-            .map_err(self.err(during))?;
+        let rows = st.query_map([], intent_of_row).map_err(self.err(during))?;
         rows.collect::<Result<_, _>>().map_err(self.err(during))
+    }
+
+    /// The result stored for `feed_id`, if it has one.
+    fn stored_result(&self, feed_id: u64, during: &str) -> Result<Option<FeedResult>, LedgerError> {
+        let row = self
+            .conn
+            .query_row(
+                "SELECT outcome, actual_hold_ms, estimated_g, measured_g, closed_wall_ms
+                 FROM feeds WHERE feed_id = ?1 AND outcome IS NOT NULL",
+                params![feed_id as i64],
+                |r| {
+                    Ok((
+                        r.get::<_, String>(0)?,
+                        r.get::<_, Option<f64>>(1)?,
+                        r.get::<_, Option<f64>>(2)?,
+                        r.get::<_, Option<f64>>(3)?,
+                        r.get::<_, Option<i64>>(4)?,
+                    ))
+                },
+            )
+            .optional()
+            .map_err(|e| classify(&self.path, during, e))?;
+        Ok(row.and_then(|(o, hold, est, measured_g, closed)| {
+            Some(FeedResult {
+                feed_id,
+                outcome: [
+                    FeedOutcome::Completed,
+                    FeedOutcome::Aborted,
+                    FeedOutcome::Interrupted,
+                ]
+                .into_iter()
+                .find(|x| outcome_str(*x) == o)?,
+                actual_hold_ms: hold?,
+                estimated_g: est?,
+                measured_g,
+                closed_wall_ms: closed?,
+            })
+        }))
+    }
+
+    /// The intent stored under `feed_id`, if any.
+    fn stored_intent(&self, feed_id: u64, during: &str) -> Result<Option<FeedIntent>, LedgerError> {
+        self.conn
+            .query_row(
+                "SELECT feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
+                        predicted_g, hold_ms, intent_wall_ms
+                 FROM feeds WHERE feed_id = ?1",
+                params![feed_id as i64],
+                intent_of_row,
+            )
+            .optional()
+            .map_err(|e| classify(&self.path, during, e))
     }
 
     fn write_intent(&mut self, i: &FeedIntent) -> Result<(), LedgerError> {
         let during = format!("recording the intent of feed {}", i.feed_id);
+        for (name, v) in [
+            ("baffle_mm", i.baffle_mm),
+            ("target_g", i.target_g),
+            ("predicted_g", i.predicted_g),
+            ("hold_ms", i.hold_ms),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(LedgerError::BadRecord {
+                    path: self.path.clone(),
+                    detail: format!("{during}: {name} = {v} is not a finite mass or time ≥ 0"),
+                });
+            }
+        }
         let n = self
             .conn
             .execute(
@@ -761,7 +816,9 @@ impl SqliteStore {
                 ],
             )
             .map_err(|e| classify(&self.path, &during, e))?;
-        if n == 0 {
+        // The same intent already stored is a retry whose commit went through but whose
+        // answer was lost: done. Another intent under the same id is refused.
+        if n == 0 && self.stored_intent(i.feed_id, &during)?.as_ref() != Some(i) {
             return Err(LedgerError::BadRecord {
                 path: self.path.clone(),
                 detail: format!("{during}: feed id {} is already in the ledger", i.feed_id),
@@ -772,6 +829,20 @@ impl SqliteStore {
 
     fn write_result(&mut self, r: &FeedResult) -> Result<(), LedgerError> {
         let during = format!("recording the result of feed {}", r.feed_id);
+        for (name, v) in [
+            ("actual_hold_ms", Some(r.actual_hold_ms)),
+            ("estimated_g", Some(r.estimated_g)),
+            ("measured_g", r.measured_g),
+        ] {
+            if let Some(v) = v.filter(|v| !v.is_finite()) {
+                // SQLite would store NaN as NULL (counted at the prediction) and an infinite
+                // mass as it is (an animal refused for the day after a restart).
+                return Err(LedgerError::BadRecord {
+                    path: self.path.clone(),
+                    detail: format!("{during}: {name} = {v} is not finite"),
+                });
+            }
+        }
         let n = self
             .conn
             .execute(
@@ -797,6 +868,11 @@ impl SqliteStore {
                     |row| row.get(0),
                 )
                 .map_err(|e| classify(&self.path, &during, e))?;
+            // The same result already stored is a retry whose commit went through but
+            // whose answer was lost: done.
+            if exists && self.stored_result(r.feed_id, &during)?.as_ref() == Some(r) {
+                return Ok(());
+            }
             let why = if exists {
                 "the feed already has a result"
             } else {
@@ -929,4 +1005,21 @@ impl FeedStore for UnavailableStore {
     fn unavailable(&self) -> bool {
         true
     }
+}
+
+/// A `feeds` row's intent columns (feed_id, tag, animal, profile, pellet_class, baffle_mm,
+/// target_g, predicted_g, hold_ms, intent_wall_ms, in that order).
+fn intent_of_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedIntent> {
+    Ok(FeedIntent {
+        feed_id: r.get::<_, i64>(0)? as u64,
+        tag: r.get::<_, i64>(1)? as u64,
+        animal: r.get(2)?,
+        profile: r.get(3)?,
+        pellet_class: r.get(4)?,
+        baffle_mm: r.get(5)?,
+        target_g: r.get(6)?,
+        predicted_g: r.get(7)?,
+        hold_ms: r.get(8)?,
+        wall_ms: r.get(9)?,
+    })
 }

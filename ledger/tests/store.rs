@@ -94,8 +94,12 @@ fn intents_results_and_events_round_trip() {
     assert_eq!(s.max_feed_id().unwrap(), 2);
     let open = s.open_feeds().unwrap();
     assert_eq!(open, vec![intent(2, 236, 100.0, t + 60_000)]);
-    // Duplicates and orphans are refused with a reason.
-    let e = s.record_intent(&intent(1, 236, 300.0, t)).unwrap_err();
+    // The same intent again is a retry whose commit went through (its answer lost): done.
+    s.record_intent(&intent(1, 236, 300.0, t)).unwrap();
+    s.record_result(&result(1, 298.0, Some(301.5), t + 1500))
+        .unwrap();
+    // Another intent or result under a used id, and orphans, are refused with a reason.
+    let e = s.record_intent(&intent(1, 236, 250.0, t)).unwrap_err();
     assert!(e.0.contains("already in the ledger"), "{}", e.0);
     let e = s.record_result(&result(1, 1.0, None, t)).unwrap_err();
     assert!(e.0.contains("already has a result"), "{}", e.0);
@@ -201,7 +205,10 @@ fn recovery_closes_open_feeds_and_the_policy_does_not_feed_the_meal_twice() {
     let rows = s.feeds(&FeedFilter::default()).unwrap();
     assert_eq!(rows[1].outcome.as_deref(), Some("interrupted"));
     assert!(rows[1].recovered);
-    assert_eq!(rows[1].closed_wall_ms, Some(now));
+    // Closed at the latest end of its planned hold, so the meal counts on the day it was
+    // given, not the day of the restart (the event keeps the recovery time).
+    let planned_end = t + 60_000 + intent(2, 236, 250.0, t + 60_000).hold_ms as i64;
+    assert_eq!(rows[1].closed_wall_ms, Some(planned_end));
     // The completed feed is untouched.
     assert_eq!(rows[0].outcome.as_deref(), Some("completed"));
     let evs = s.events().unwrap();

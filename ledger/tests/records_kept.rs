@@ -1,0 +1,173 @@
+//! What the ledger keeps when things go wrong: a retry of an intent or result whose commit
+//! went through but whose answer was lost is done, not refused; a result with a mass that is
+//! not finite is refused; a feed recovered after a crash counts on the day it was given.
+//! From a review of the ledger (session 42); each test failed before its fix.
+
+mod common;
+
+use common::{at, config, intent, result};
+use ledger::SqliteStore;
+use ledger::store::FeedFilter;
+use plc::events::Event;
+use plc::ledger::{
+    FeedIntent, FeedResult, FeedStore, LedgerAck, LedgerRequest, LedgerWriter, Retry, StoreError,
+};
+use std::time::{Duration, Instant};
+
+/// A feed interrupted by a crash on the 10th, the daemon restarted a day later: the meal was
+/// given on the 10th and must not be counted against the 11th's allowance.
+#[test]
+fn recovered_feed_counts_on_the_day_it_was_given_not_the_restart_day() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config();
+    cfg.path = dir.path().join("ledger.db");
+    let given = at("2026-03-10T07:00");
+    {
+        let mut s = SqliteStore::open(&cfg.path).unwrap();
+        s.record_intent(&intent(1, 236, 300.0, given)).unwrap();
+        // crash: no result
+    }
+    let restart = at("2026-03-11T07:00");
+    let st = ledger::startup::start(&cfg, restart, |i| i.predicted_g).unwrap();
+    assert_eq!(st.recovered.len(), 1);
+    let today = st.policy.status(236, restart).unwrap();
+    let yesterday = st.policy.status(236, given + 60_000).unwrap();
+    assert_eq!(
+        (yesterday.fed_g, today.fed_g),
+        (300.0, 0.0),
+        "interrupted meal of the 10th counted on the restart day (fed_g 10th, 11th)"
+    );
+}
+
+/// Non-finite masses in a result are bad input: a clear error, not a silent NULL (NaN) or
+/// an infinite intake.
+#[test]
+fn non_finite_result_masses_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = SqliteStore::open(&dir.path().join("ledger.db")).unwrap();
+    let t = at("2026-03-10T07:00");
+    s.record_intent(&intent(1, 236, 300.0, t)).unwrap();
+    s.record_intent(&intent(2, 236, 300.0, t + 60_000)).unwrap();
+    let nan = s.record_result(&result(1, f64::NAN, Some(f64::NAN), t + 1000));
+    let inf = s.record_result(&result(2, 300.0, Some(f64::INFINITY), t + 61_000));
+    let rows = s.feeds(&FeedFilter::default()).unwrap();
+    assert!(
+        nan.is_err() && inf.is_err(),
+        "accepted: NaN -> {nan:?} stored as estimated {:?} measured {:?} (counted {}), \
+         inf -> {inf:?} counted {}",
+        rows[0].estimated_g,
+        rows[0].measured_g,
+        rows[0].counted_g(),
+        rows[1].counted_g()
+    );
+}
+
+/// A store whose first write of each kind commits but whose answer is lost (reported as an
+/// error), as a commit whose reply fails after the data reached the disk.
+#[derive(Debug)]
+struct LostAnswer {
+    inner: SqliteStore,
+    lose_next: bool,
+}
+
+impl LostAnswer {
+    fn once<T>(&mut self, r: Result<T, StoreError>) -> Result<T, StoreError> {
+        let r = r?;
+        if std::mem::take(&mut self.lose_next) {
+            return Err(StoreError("I/O error: answer lost after commit".into()));
+        }
+        Ok(r)
+    }
+}
+
+impl FeedStore for LostAnswer {
+    fn record_intent(&mut self, i: &FeedIntent) -> Result<(), StoreError> {
+        let r = self.inner.record_intent(i);
+        self.once(r)
+    }
+    fn record_result(&mut self, r: &FeedResult) -> Result<(), StoreError> {
+        let x = self.inner.record_result(r);
+        self.once(x)
+    }
+    fn record_event(&mut self, e: &Event) -> Result<(), StoreError> {
+        self.inner.record_event(e)
+    }
+    fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
+        self.inner.open_feeds()
+    }
+    fn max_feed_id(&mut self) -> Result<u64, StoreError> {
+        self.inner.max_feed_id()
+    }
+}
+
+fn acks_until_quiet(port: &plc::ledger::LedgerPort, quiet: Duration) -> Vec<LedgerAck> {
+    let mut out = Vec::new();
+    let mut last = Instant::now();
+    while last.elapsed() < quiet {
+        let a = port.poll();
+        if !a.is_empty() {
+            last = Instant::now();
+            out.extend(a);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    out
+}
+
+/// The writer retries an intent whose commit succeeded but whose answer was lost: the retry
+/// of the same intent must be recognised as already durable, not refused as a duplicate.
+#[test]
+fn retry_of_an_intent_whose_commit_answer_was_lost_acks_durable() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let store = LostAnswer {
+        inner: SqliteStore::open(&p).unwrap(),
+        lose_next: true,
+    };
+    let retry = Retry {
+        running: Duration::from_millis(400),
+        after_close: Duration::from_millis(400),
+    };
+    let (mut port, writer) = LedgerWriter::spawn_with(Box::new(store), 4, retry);
+    let t = at("2026-03-10T07:00");
+    port.submit(LedgerRequest::Intent(intent(1, 236, 300.0, t)));
+    let acks = acks_until_quiet(&port, Duration::from_millis(1500));
+    drop(port);
+    writer.join();
+    assert!(
+        acks.contains(&LedgerAck::IntentDurable { feed_id: 1 }),
+        "intent 1 is in the ledger but the writer never acked it durable: {acks:#?}"
+    );
+}
+
+/// Same for a result: the committed result must not end as a `Failed` ack (LedgerFailed).
+#[test]
+fn retry_of_a_result_whose_commit_answer_was_lost_acks_durable() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let t = at("2026-03-10T07:00");
+    let mut inner = SqliteStore::open(&p).unwrap();
+    inner.record_intent(&intent(1, 236, 300.0, t)).unwrap();
+    let store = LostAnswer {
+        inner,
+        lose_next: true,
+    };
+    let retry = Retry {
+        running: Duration::from_millis(400),
+        after_close: Duration::from_millis(400),
+    };
+    let (mut port, writer) = LedgerWriter::spawn_with(Box::new(store), 4, retry);
+    port.submit(LedgerRequest::Result(result(
+        1,
+        298.0,
+        Some(301.0),
+        t + 1500,
+    )));
+    let acks = acks_until_quiet(&port, Duration::from_millis(1500));
+    drop(port);
+    writer.join();
+    assert!(
+        acks.contains(&LedgerAck::ResultDurable { feed_id: 1 }),
+        "result 1 is in the ledger but the writer never acked it durable: {acks:#?}"
+    );
+}
