@@ -42,7 +42,7 @@ fn recovered_feed_counts_on_the_day_it_was_given_not_the_restart_day() {
 /// Non-finite masses in a result are bad input: a clear error, not a silent NULL (NaN) or
 /// an infinite intake.
 #[test]
-fn non_finite_result_masses_are_refused() {
+fn non_finite_masses_and_times_are_refused() {
     let dir = tempfile::tempdir().unwrap();
     let mut s = SqliteStore::open(&dir.path().join("ledger.db")).unwrap();
     let t = at("2026-03-10T07:00");
@@ -60,6 +60,25 @@ fn non_finite_result_masses_are_refused() {
         rows[0].counted_g(),
         rows[1].counted_g()
     );
+    let e = nan.unwrap_err().0;
+    assert!(
+        e.contains("= NaN is not finite") && e.contains("result of feed 1"),
+        "{e}"
+    );
+    // An intent's numbers too, named (a NaN used to fail only on a raw NOT NULL constraint).
+    let mut bad = intent(3, 236, 300.0, t + 120_000);
+    bad.hold_ms = f64::NAN;
+    let e = s.record_intent(&bad).unwrap_err();
+    assert!(
+        e.0.contains("hold_ms = NaN") && e.0.contains("feed 3"),
+        "{}",
+        e.0
+    );
+    bad.hold_ms = 400.0;
+    bad.target_g = -1.0;
+    let e = s.record_intent(&bad).unwrap_err();
+    assert!(e.0.contains("target_g = -1"), "{}", e.0);
+    assert_eq!(s.max_feed_id().unwrap(), 2, "nothing stored");
 }
 
 /// A store whose first write of each kind commits but whose answer is lost (reported as an
