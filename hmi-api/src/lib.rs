@@ -261,21 +261,25 @@ pub async fn serve(
 
 /// A command from its JSON object, refusing a field the command does not have (serde's
 /// `deny_unknown_fields` does not reach the unit variants of an internally tagged enum:
-/// `{"command":"reset","on":false}` would be taken for a reset).
+/// `{"command":"reset","on":false}` would be taken for a reset). The command's own fields
+/// are those it serializes back to, so the rule follows `Command` as it grows.
 fn parse_command(v: serde_json::Value) -> Result<Command, String> {
-    let allowed: &[&str] = match v.get("command").and_then(|c| c.as_str()) {
-        Some("jog_up" | "jog_down" | "inhibit") => &["command", "on"],
-        _ => &["command"],
-    };
-    if let Some(o) = v.as_object()
-        && let Some(extra) = o.keys().find(|k| !allowed.contains(&k.as_str()))
+    let c: Command = serde_json::from_value(v.clone()).map_err(|e| e.to_string())?;
+    let own = serde_json::to_value(&c).map_err(|e| e.to_string())?;
+    let own: Vec<&str> = own
+        .as_object()
+        .map(|o| o.keys().map(String::as_str).collect())
+        .unwrap_or_default();
+    if let Some(extra) = v
+        .as_object()
+        .and_then(|o| o.keys().find(|k| !own.contains(&k.as_str())))
     {
         return Err(format!(
             "field `{extra}` is not one of this command's ({})",
-            allowed.join(", ")
+            own.join(", ")
         ));
     }
-    serde_json::from_value(v).map_err(|e| e.to_string())
+    Ok(c)
 }
 
 async fn no_such_path(method: axum::http::Method, uri: axum::http::Uri) -> ApiError {
@@ -426,20 +430,22 @@ async fn command(
         tracing::warn!(error = %e.1, "hmi command refused");
         return Err(e);
     }
-    let body = tokio::time::timeout(COMMAND_BODY_TIMEOUT, Json::from_request(request, &()))
-        .await
-        .map_err(|_| {
-            ApiError(
-                StatusCode::REQUEST_TIMEOUT,
-                format!(
-                    "body of /api/command not complete {} ms after its headers: not queued \
+    let body = tokio::time::timeout(
+        COMMAND_BODY_TIMEOUT,
+        Json::<serde_json::Value>::from_request(request, &()),
+    )
+    .await
+    .map_err(|_| {
+        ApiError(
+            StatusCode::REQUEST_TIMEOUT,
+            format!(
+                "body of /api/command not complete {} ms after its headers: not queued \
                      (a jog held up on the way must not start the baffle late)",
-                    COMMAND_BODY_TIMEOUT.as_millis()
-                ),
-            )
-        })?;
-    let body: Result<Json<serde_json::Value>, JsonRejection> = body;
-    let Json(v) = body.map_err(|e| {
+                COMMAND_BODY_TIMEOUT.as_millis()
+            ),
+        )
+    })?;
+    let Json(v) = body.map_err(|e: JsonRejection| {
         // 415 without the JSON content type and 413 past the size limit, as the rejection
         // says; any body that is not JSON is a 400.
         let code = match e.status() {
