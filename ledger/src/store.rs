@@ -137,6 +137,41 @@ pub struct FeedRow {
 }
 
 impl FeedRow {
+    /// The intent the row was written from.
+    pub fn intent(&self) -> FeedIntent {
+        FeedIntent {
+            feed_id: self.feed_id,
+            tag: self.tag,
+            animal: self.animal.clone(),
+            profile: self.profile.clone(),
+            pellet_class: self.pellet_class.clone(),
+            baffle_mm: self.baffle_mm,
+            target_g: self.target_g,
+            predicted_g: self.predicted_g,
+            hold_ms: self.hold_ms,
+            wall_ms: self.intent_wall_ms,
+        }
+    }
+
+    /// The result it was closed with (None while open).
+    pub fn result(&self) -> Option<FeedResult> {
+        let o = self.outcome.as_deref()?;
+        Some(FeedResult {
+            feed_id: self.feed_id,
+            outcome: [
+                FeedOutcome::Completed,
+                FeedOutcome::Aborted,
+                FeedOutcome::Interrupted,
+            ]
+            .into_iter()
+            .find(|x| outcome_str(*x) == o)?,
+            actual_hold_ms: self.actual_hold_ms?,
+            estimated_g: self.estimated_g?,
+            measured_g: self.measured_g,
+            closed_wall_ms: self.closed_wall_ms?,
+        })
+    }
+
     /// The mass counted against the allowance: measured, else estimated, else predicted.
     pub fn counted_g(&self) -> f64 {
         self.measured_g
@@ -534,40 +569,18 @@ impl SqliteStore {
         let during = "reading feeds";
         let mut st = self
             .conn
-            .prepare(
-                "SELECT feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
-                        predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms,
-                        estimated_g, measured_g, closed_wall_ms, recovered
-                 FROM feeds
+            .prepare(&format!(
+                "SELECT {FEED_COLUMNS} FROM feeds
                  WHERE (?1 IS NULL OR intent_wall_ms >= ?1)
                    AND (?2 IS NULL OR intent_wall_ms < ?2)
                    AND (?3 IS NULL OR tag = ?3)
-                 ORDER BY feed_id",
-            )
+                 ORDER BY feed_id"
+            ))
             .map_err(self.err(during))?;
         let rows = st
             .query_map(
                 params![filter.from_ms, filter.to_ms, filter.tag.map(tag_sql)],
-                |r| {
-                    Ok(FeedRow {
-                        feed_id: r.get::<_, i64>(0)? as u64,
-                        tag: r.get::<_, i64>(1)? as u64,
-                        animal: r.get(2)?,
-                        profile: r.get(3)?,
-                        pellet_class: r.get(4)?,
-                        baffle_mm: r.get(5)?,
-                        target_g: r.get(6)?,
-                        predicted_g: r.get(7)?,
-                        hold_ms: r.get(8)?,
-                        intent_wall_ms: r.get(9)?,
-                        outcome: r.get(10)?,
-                        actual_hold_ms: r.get(11)?,
-                        estimated_g: r.get(12)?,
-                        measured_g: r.get(13)?,
-                        closed_wall_ms: r.get(14)?,
-                        recovered: r.get::<_, i64>(15)? != 0,
-                    })
-                },
+                feed_row,
             )
             .map_err(self.err(during))?;
         rows.collect::<Result<_, _>>().map_err(self.err(during))
@@ -718,63 +731,23 @@ impl SqliteStore {
         let during = "reading open feeds";
         let mut st = self
             .conn
-            .prepare(
-                "SELECT feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
-                        predicted_g, hold_ms, intent_wall_ms
-                 FROM feeds WHERE outcome IS NULL ORDER BY feed_id",
-            )
+            .prepare(&format!(
+                "SELECT {FEED_COLUMNS} FROM feeds WHERE outcome IS NULL ORDER BY feed_id"
+            ))
             .map_err(self.err(during))?;
-        let rows = st.query_map([], intent_of_row).map_err(self.err(during))?;
+        let rows = st
+            .query_map([], |r| feed_row(r).map(|f| f.intent()))
+            .map_err(self.err(during))?;
         rows.collect::<Result<_, _>>().map_err(self.err(during))
     }
 
-    /// The result stored for `feed_id`, if it has one.
-    fn stored_result(&self, feed_id: u64, during: &str) -> Result<Option<FeedResult>, LedgerError> {
-        let row = self
-            .conn
-            .query_row(
-                "SELECT outcome, actual_hold_ms, estimated_g, measured_g, closed_wall_ms
-                 FROM feeds WHERE feed_id = ?1 AND outcome IS NOT NULL",
-                params![feed_id as i64],
-                |r| {
-                    Ok((
-                        r.get::<_, String>(0)?,
-                        r.get::<_, Option<f64>>(1)?,
-                        r.get::<_, Option<f64>>(2)?,
-                        r.get::<_, Option<f64>>(3)?,
-                        r.get::<_, Option<i64>>(4)?,
-                    ))
-                },
-            )
-            .optional()
-            .map_err(|e| classify(&self.path, during, e))?;
-        Ok(row.and_then(|(o, hold, est, measured_g, closed)| {
-            Some(FeedResult {
-                feed_id,
-                outcome: [
-                    FeedOutcome::Completed,
-                    FeedOutcome::Aborted,
-                    FeedOutcome::Interrupted,
-                ]
-                .into_iter()
-                .find(|x| outcome_str(*x) == o)?,
-                actual_hold_ms: hold?,
-                estimated_g: est?,
-                measured_g,
-                closed_wall_ms: closed?,
-            })
-        }))
-    }
-
-    /// The intent stored under `feed_id`, if any.
-    fn stored_intent(&self, feed_id: u64, during: &str) -> Result<Option<FeedIntent>, LedgerError> {
+    /// The feed stored under `feed_id`, if any.
+    fn stored_row(&self, feed_id: u64, during: &str) -> Result<Option<FeedRow>, LedgerError> {
         self.conn
             .query_row(
-                "SELECT feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
-                        predicted_g, hold_ms, intent_wall_ms
-                 FROM feeds WHERE feed_id = ?1",
+                &format!("SELECT {FEED_COLUMNS} FROM feeds WHERE feed_id = ?1"),
                 params![feed_id as i64],
-                intent_of_row,
+                feed_row,
             )
             .optional()
             .map_err(|e| classify(&self.path, during, e))
@@ -818,7 +791,13 @@ impl SqliteStore {
             .map_err(|e| classify(&self.path, &during, e))?;
         // The same intent already stored is a retry whose commit went through but whose
         // answer was lost: done. Another intent under the same id is refused.
-        if n == 0 && self.stored_intent(i.feed_id, &during)?.as_ref() != Some(i) {
+        if n == 0
+            && self
+                .stored_row(i.feed_id, &during)?
+                .map(|f| f.intent())
+                .as_ref()
+                != Some(i)
+        {
             return Err(LedgerError::BadRecord {
                 path: self.path.clone(),
                 detail: format!("{during}: feed id {} is already in the ledger", i.feed_id),
@@ -870,7 +849,13 @@ impl SqliteStore {
                 .map_err(|e| classify(&self.path, &during, e))?;
             // The same result already stored is a retry whose commit went through but
             // whose answer was lost: done.
-            if exists && self.stored_result(r.feed_id, &during)?.as_ref() == Some(r) {
+            if exists
+                && self
+                    .stored_row(r.feed_id, &during)?
+                    .and_then(|f| f.result())
+                    .as_ref()
+                    == Some(r)
+            {
                 return Ok(());
             }
             let why = if exists {
@@ -1007,10 +992,14 @@ impl FeedStore for UnavailableStore {
     }
 }
 
-/// A `feeds` row's intent columns (feed_id, tag, animal, profile, pellet_class, baffle_mm,
-/// target_g, predicted_g, hold_ms, intent_wall_ms, in that order).
-fn intent_of_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedIntent> {
-    Ok(FeedIntent {
+/// The columns [`feed_row`] reads, in its order.
+const FEED_COLUMNS: &str = "feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
+    predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms, estimated_g, measured_g,
+    closed_wall_ms, recovered";
+
+/// A `feeds` row selected as [`FEED_COLUMNS`].
+fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
+    Ok(FeedRow {
         feed_id: r.get::<_, i64>(0)? as u64,
         tag: r.get::<_, i64>(1)? as u64,
         animal: r.get(2)?,
@@ -1020,6 +1009,12 @@ fn intent_of_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedIntent> {
         target_g: r.get(6)?,
         predicted_g: r.get(7)?,
         hold_ms: r.get(8)?,
-        wall_ms: r.get(9)?,
+        intent_wall_ms: r.get(9)?,
+        outcome: r.get(10)?,
+        actual_hold_ms: r.get(11)?,
+        estimated_g: r.get(12)?,
+        measured_g: r.get(13)?,
+        closed_wall_ms: r.get(14)?,
+        recovered: r.get::<_, i64>(15)? != 0,
     })
 }
