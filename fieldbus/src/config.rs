@@ -271,6 +271,9 @@ impl Default for IoMap {
 #[serde(deny_unknown_fields, default)]
 pub struct LinkConfig {
     /// Consecutive failed requests (each after its retries) before a device is reported lost.
+    /// A device whose request failed after it went this many requests' time
+    /// (`timeout_ms × (retries + 1)` each) without data is reported lost at once: on a
+    /// shared line the others' failures take turns with its own.
     pub lost_after_failures: u32,
     /// First retry interval of a lost device, ms; doubled after each failed retry.
     pub backoff_initial_ms: u64,

@@ -143,6 +143,10 @@ struct Link {
     /// Consecutive failed transactions (a read that got no data, answered with exceptions
     /// or not at all, or a write that got no answer).
     failures: u32,
+    /// The last read that brought data (or when supervision started): a failure after the
+    /// line's loss window without one takes the link down at once (see
+    /// [`LineTask::on_failure`]).
+    last_read: Instant,
     backoff: Duration,
     retry_at: Instant,
     next_poll: Instant,
@@ -155,6 +159,7 @@ impl Link {
         Link {
             lost: false,
             failures: 0,
+            last_read: now,
             backoff: Duration::ZERO,
             retry_at: now,
             next_poll: now,
@@ -252,6 +257,11 @@ struct LineTask {
     epoch: Instant,
     /// How long the job in flight and the final writes may take once shut down.
     flush_budget: Duration,
+    /// How long a device's own loss rule takes when it has the line to itself:
+    /// `link.lost_after_failures` failed transactions of `timeout_ms × (retries + 1)` each.
+    /// A device that fails after going this long without data is lost at its first failure
+    /// (see [`LineTask::on_failure`]).
+    loss_window: Duration,
     // Servo state. The program numbers its commands from 1 in every run, and a drive
     // executes a command only when its command_seq register changes: the master writes its
     // own sequence, continued from what the drive holds, so that the first command after
@@ -308,6 +318,11 @@ impl LineTask {
             .saturating_add(guard);
         let flush_budget = Duration::from_millis(per_job.saturating_mul(4))
             .clamp(Duration::from_millis(500), Duration::from_secs(5));
+        let loss_window = Duration::from_millis(
+            line.timeout_ms
+                .saturating_mul(u64::from(line.retries) + 1)
+                .saturating_mul(u64::from(cfg.link.lost_after_failures)),
+        );
         LineTask {
             client: LineClient::new(&line, stats.clone()),
             line: line.name.clone(),
@@ -325,6 +340,7 @@ impl LineTask {
             stats,
             epoch: now,
             flush_budget,
+            loss_window,
             servo_synced: false,
             drive_seq: 0,
             drive_seen: [None; 2],
@@ -466,14 +482,31 @@ impl LineTask {
         }
     }
 
+    /// A read of a device whose last transaction failed: it goes after the other devices'
+    /// due jobs, so a device that stopped answering (each failed read holding the line for
+    /// its retries) does not keep the line for its own loss rule while the I/O module's
+    /// inputs (the emergency stop) go unread.
+    fn is_failing_read(&self, job: Job) -> bool {
+        let dev = match job {
+            Job::ServoSync | Job::ServoFeedback => Dev::Servo,
+            Job::DioRead => Dev::Dio,
+            Job::ScalePoll => Dev::Scale,
+            Job::ReaderPoll => Dev::Reader,
+            Job::ServoEnable | Job::ServoCommand | Job::DioWrite => return false,
+        };
+        self.link(dev).is_some_and(|l| l.failures > 0)
+    }
+
     /// The job to run now: the first due in priority order, except that a write being
     /// retried after a failure goes after every due poll, so a device that keeps refusing a
-    /// write cannot keep the I/O module's inputs (the emergency stop) from being read.
+    /// write cannot keep the I/O module's inputs (the emergency stop) from being read, and
+    /// a read of a device that just failed goes after the others' (see
+    /// [`LineTask::is_failing_read`]).
     fn pick(&self, now: Instant, out: &OutputImage) -> Option<Job> {
         Job::ALL
             .into_iter()
             .filter(|&j| self.due(j, out).is_some_and(|t| t <= now))
-            .min_by_key(|&j| (self.is_retry(j, out), j))
+            .min_by_key(|&j| (self.is_retry(j, out) || self.is_failing_read(j), j))
     }
 
     /// When to look again: the earliest due time (in the future whenever `pick(now, out)`
@@ -494,6 +527,7 @@ impl LineTask {
             }
             let out = self.outputs.borrow_and_update().clone();
             let now = Instant::now();
+            self.expire_stale(now);
             match self.pick(now, &out) {
                 Some(job) => {
                     let exec = self.execute(job, &out);
@@ -600,6 +634,7 @@ impl LineTask {
             return;
         };
         l.failures = 0;
+        l.last_read = Instant::now();
         // The image reports the link up only together with the fresh data (see `execute`).
         if l.lost {
             l.lost = false;
@@ -619,6 +654,9 @@ impl LineTask {
         }
     }
 
+    /// A failed transaction of `dev`: its link goes down after `link.lost_after_failures`
+    /// of them in a row (or when stale, see [`LineTask::expire_stale`]); a lost device's
+    /// retries back off.
     fn on_failure(&mut self, dev: Dev, now: Instant, e: &TransactionError) {
         let lc = self.cfg.link.clone();
         let Some(l) = self.link_mut(dev) else {
@@ -626,16 +664,47 @@ impl LineTask {
         };
         l.failures = l.failures.saturating_add(1);
         if !l.lost && l.failures >= lc.lost_after_failures {
-            l.lost = true;
-            l.backoff = Duration::from_millis(lc.backoff_initial_ms);
-            l.retry_at = now + l.backoff;
-            tracing::warn!(device = dev.name(), error = %e, "device link lost");
-            self.stats.device(dev.name(), |d| d.link_losses += 1);
-            self.set_link(dev, false);
+            self.lose(dev, now, &e.to_string());
         } else if l.lost {
             l.backoff = (l.backoff * 2).min(Duration::from_millis(lc.backoff_max_ms));
             l.retry_at = now + l.backoff;
+        } else {
+            self.expire_stale(now);
         }
+    }
+
+    /// Takes down the link of every device whose last transaction failed and which has
+    /// gone a loss window without data. On a shared line whose devices all fell silent,
+    /// each device's failed transactions take turns with the others' (each holding the line
+    /// for its retries), and counting failures alone would report the I/O module's stale
+    /// inputs (the e-stop) as live for several windows. A device whose last transaction
+    /// succeeded is never taken down this way, however long a dead neighbour held the line.
+    fn expire_stale(&mut self, now: Instant) {
+        let window = self.loss_window;
+        for dev in [Dev::Servo, Dev::Dio, Dev::Scale, Dev::Reader] {
+            if self.link(dev).is_some_and(|l| {
+                !l.lost && l.failures > 0 && now.saturating_duration_since(l.last_read) >= window
+            }) {
+                self.lose(
+                    dev,
+                    now,
+                    "no data for the loss window after a failed transaction",
+                );
+            }
+        }
+    }
+
+    fn lose(&mut self, dev: Dev, now: Instant, why: &str) {
+        let initial = Duration::from_millis(self.cfg.link.backoff_initial_ms);
+        let Some(l) = self.link_mut(dev) else {
+            return;
+        };
+        l.lost = true;
+        l.backoff = initial;
+        l.retry_at = now + initial;
+        tracing::warn!(device = dev.name(), error = %why, "device link lost");
+        self.stats.device(dev.name(), |d| d.link_losses += 1);
+        self.set_link(dev, false);
     }
 
     /// The next drive-side command seq: after the last one, never 0 (a drive's power-up
@@ -1101,6 +1170,69 @@ mod tests {
         assert_eq!(t.pick(now, &out), None);
         check(&t, now, &out, "no outputs mapped");
         assert_eq!(t.next_wake(now, &out), later);
+    }
+
+    /// A device whose last transaction failed does not keep the line: its reads go after
+    /// the other devices' due jobs.
+    #[test]
+    fn a_device_that_just_failed_is_read_after_the_others() {
+        let mut t = task(BusConfig::default());
+        let out = OutputImage::default();
+        let now = Instant::now() + Duration::from_secs(5);
+        t.servo_synced = true;
+        t.enable_written = Some(false);
+        t.coils_written = Some(t.desired_coils(&out));
+        t.coils_written_at = now;
+        for l in [&mut t.reader, &mut t.servo, &mut t.dio]
+            .into_iter()
+            .flatten()
+        {
+            l.next_poll = now;
+        }
+        assert_eq!(t.pick(now, &out), Some(Job::ServoFeedback));
+        // The drive's poll failed (held the line for its retries): the I/O module and the
+        // reader are read before it is tried again, whatever its priority.
+        t.servo.as_mut().unwrap().failures = 1;
+        assert_eq!(t.pick(now, &out), Some(Job::DioRead));
+        t.dio.as_mut().unwrap().next_poll = now + Duration::from_secs(1);
+        assert_eq!(t.pick(now, &out), Some(Job::ReaderPoll));
+        t.reader.as_mut().unwrap().next_poll = now + Duration::from_secs(1);
+        assert_eq!(t.pick(now, &out), Some(Job::ServoFeedback));
+        // Its writes keep their place (a refused one is paced by its own retry).
+        let moving = OutputImage {
+            servo: move_cmd(1),
+            ..OutputImage::default()
+        };
+        t.dio.as_mut().unwrap().next_poll = now;
+        assert_eq!(t.pick(now, &moving), Some(Job::ServoCommand));
+    }
+
+    /// The age rule: only a device whose own transaction failed is taken down for going its
+    /// loss window without data.
+    #[test]
+    fn a_failed_device_stale_for_its_loss_window_is_lost_and_one_that_answers_is_not() {
+        let mut cfg = BusConfig::default();
+        cfg.lines[0].timeout_ms = 100;
+        cfg.lines[0].retries = 2;
+        cfg.link.lost_after_failures = 2;
+        let mut t = task(cfg);
+        assert_eq!(t.loss_window, Duration::from_millis(600));
+        let t0 = Instant::now();
+        for l in [&mut t.reader, &mut t.servo, &mut t.dio]
+            .into_iter()
+            .flatten()
+        {
+            l.last_read = t0;
+        }
+        // The I/O module failed once; the reader never did (its data is as old, because
+        // a neighbour held the line).
+        t.dio.as_mut().unwrap().failures = 1;
+        t.expire_stale(t0 + Duration::from_millis(599));
+        assert!(!t.dio.as_ref().unwrap().lost);
+        t.expire_stale(t0 + Duration::from_millis(600));
+        assert!(t.dio.as_ref().unwrap().lost);
+        assert!(!t.reader.as_ref().unwrap().lost);
+        assert!(!t.servo.as_ref().unwrap().lost);
     }
 
     /// A write refused again and again is retried with a growing back-off and goes after

@@ -1,6 +1,6 @@
 //! Writes whose answer was lost (the device may have applied them, the master cannot know):
 //! the wanted value goes out again even when it is the last confirmed one. And how long a
-//! silent line keeps its links up (a known defect, below). From a review of the bus in
+//! silent line keeps its links up. From a review of the bus in
 //! session 42; the two write tests failed before the fix.
 
 mod common;
@@ -131,12 +131,12 @@ async fn coils_set_back_after_a_write_whose_answer_was_lost_are_written() {
 /// The whole line goes silent (a cable cut): no device answers. The I/O module's picture
 /// (the e-stop among it) is stale from the first unanswered poll; its link must read down
 /// within its own loss rule, lost_after_failures (2) polls of timeout × (retries + 1)
-/// = 300 ms each, i.e. 600 ms, plus a margin. The master takes turns over the three
-/// silent devices, each failed poll holding the line for 300 ms, so the module's second
-/// failure comes only after the others' and its link reads up (with the e-stop released)
-/// for much longer.
+/// = 300 ms each, i.e. 600 ms, plus a margin for the poll in flight and the scheduler.
+/// The master takes turns over the three silent devices, each failed poll holding the line
+/// for 300 ms; counting each device's own failures alone, the module's second failure came
+/// only after the others' and its link read up (with the e-stop released) for 1.33 s
+/// (session 42; 0.92 s with the age rule but a failing servo keeping its priority).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "known defect, not fixed (session 42): on a silent shared line a device goes down only after its own failed polls, which take turns with the other devices' (1.33 s here against 0.6 s); see ARCHITECTURE.md, the bus invariant"]
 async fn a_silent_line_takes_the_io_module_down_within_its_loss_rule() {
     let rig = rig_tcp(|_| {}).await;
     rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
@@ -158,5 +158,71 @@ async fn a_silent_line_takes_the_io_module_down_within_its_loss_rule() {
     assert!(
         took < Duration::from_millis(800),
         "the I/O module's link read up (e-stop released) for {took:?} after the line went silent"
+    );
+}
+
+/// The same cut, in the order worst for the I/O module: its poll is the first to fail (it
+/// fell silent 150 ms before the rest), so one failure of its own is all it has when the
+/// others' failures hold the line. Its link must still read down within about its loss
+/// window (600 ms from its last answer, here < 800 ms from its going silent); counting
+/// failures alone, its second failure came after the servo's and the reader's, at 1.2 s.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn an_io_module_whose_poll_failed_first_is_down_within_its_loss_window() {
+    let rig = rig_tcp(|_| {}).await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    wait_for(&rig, "all links up", T, |i| {
+        i.links.dio && i.links.servo && i.links.reader && i.get(DI::EstopOk)
+    })
+    .await;
+    rig.sim.set_offline(SimDevice::Dio, true);
+    let t0 = Instant::now();
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, false);
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    for d in [SimDevice::Servo, SimDevice::Reader] {
+        rig.sim.set_offline(d, true);
+    }
+    let img = wait_for(&rig, "dio link lost", T, |i| !i.links.dio).await;
+    let took = t0.elapsed();
+    eprintln!(
+        "dio link read up {took:?} after it went silent; links {:?}",
+        img.links
+    );
+    assert!(
+        took < Duration::from_millis(800),
+        "the I/O module's link read up (e-stop released) for {took:?} after it went silent"
+    );
+}
+
+/// The other side of that rule: a dead drive holds the line with its failed polls (and,
+/// once lost, its probes), but the I/O module and the reader keep answering. Their links
+/// must stay up however old their data grew while the drive held the line: only a device
+/// whose own transaction failed is ever taken down for its age.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_dead_drive_does_not_take_down_the_devices_that_answer() {
+    let rig = rig_tcp(|_| {}).await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    wait_for(&rig, "all links up", T, |i| {
+        i.links.dio && i.links.servo && i.links.reader && i.get(DI::EstopOk)
+    })
+    .await;
+    rig.sim.set_offline(SimDevice::Servo, true);
+    let t0 = Instant::now();
+    let mut servo_lost = None;
+    while t0.elapsed() < Duration::from_millis(2500) {
+        let i = rig.inputs.borrow().clone();
+        assert!(
+            i.links.dio && i.links.reader,
+            "a device that answers read down {:?} after the drive fell silent: {:?}",
+            t0.elapsed(),
+            i.links
+        );
+        if !i.links.servo && servo_lost.is_none() {
+            servo_lost = Some(t0.elapsed());
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    assert!(
+        servo_lost.is_some(),
+        "the silent drive's link never read down"
     );
 }
