@@ -259,6 +259,38 @@ pub async fn serve(
         .map_err(HmiError::Serve)
 }
 
+/// A command body's top-level JSON object, refusing a key given twice (serde_json keeps the
+/// last of them: `{"command":"jog_up","on":true,"command":"reset"}` would be a reset, and
+/// what the panel meant is not knowable). Values below the top level are plain JSON: no
+/// command has a nested field.
+struct UniqueKeys(serde_json::Map<String, serde_json::Value>);
+
+impl<'de> Deserialize<'de> for UniqueKeys {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = UniqueKeys;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                mut m: A,
+            ) -> Result<UniqueKeys, A::Error> {
+                let mut out = serde_json::Map::new();
+                while let Some((k, v)) = m.next_entry::<String, serde_json::Value>()? {
+                    if out.contains_key(&k) {
+                        return Err(serde::de::Error::custom(format!("field `{k}` given twice")));
+                    }
+                    out.insert(k, v);
+                }
+                Ok(UniqueKeys(out))
+            }
+        }
+        d.deserialize_map(Visit)
+    }
+}
+
 /// A command from its JSON object, refusing a field the command does not have (serde's
 /// `deny_unknown_fields` does not reach the unit variants of an internally tagged enum:
 /// `{"command":"reset","on":false}` would be taken for a reset). The command's own fields
@@ -432,7 +464,7 @@ async fn command(
     }
     let body = tokio::time::timeout(
         COMMAND_BODY_TIMEOUT,
-        Json::<serde_json::Value>::from_request(request, &()),
+        Json::<UniqueKeys>::from_request(request, &()),
     )
     .await
     .map_err(|_| {
@@ -454,7 +486,7 @@ async fn command(
         };
         ApiError(code, format!("body of /api/command: {}", e.body_text()))
     })?;
-    let c = parse_command(v).map_err(|e| {
+    let c = parse_command(serde_json::Value::Object(v.0)).map_err(|e| {
         ApiError(
             StatusCode::BAD_REQUEST,
             format!("body of /api/command: {e}"),

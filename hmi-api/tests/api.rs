@@ -567,14 +567,17 @@ fn an_oversized_command_is_a_413() {
 }
 
 /// Fields a command does not have are refused (they were ignored, so a malformed command
-/// was carried out as another one: `reset` with an `on`, a jog with a made-up `ms`). A
-/// second `command` key is not caught: serde_json keeps the last.
+/// was carried out as another one: `reset` with an `on`, a jog with a made-up `ms`), and so
+/// is a key given twice (serde_json kept the last: a jog was taken for a reset, and a jog's
+/// `on` for its opposite; session 43).
 #[test]
 fn a_command_with_fields_it_does_not_have_is_refused() {
     let s = Server::start();
     for body in [
         r#"{"command":"reset","on":false}"#,
         r#"{"command":"jog_up","on":true,"ms":60000}"#,
+        r#"{"command":"jog_up","on":true,"command":"reset"}"#,
+        r#"{"command":"jog_up","on":false,"on":true}"#,
     ] {
         let (code, answer) = s.post(body);
         let queued = s.drain();
