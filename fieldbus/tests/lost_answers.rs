@@ -130,15 +130,27 @@ async fn coils_set_back_after_a_write_whose_answer_was_lost_are_written() {
 
 /// The whole line goes silent (a cable cut): no device answers. The I/O module's picture
 /// (the e-stop among it) is stale from the first unanswered poll; its link must read down
-/// within its own loss rule, lost_after_failures (2) polls of timeout × (retries + 1)
-/// = 300 ms each, i.e. 600 ms, plus a margin for the poll in flight and the scheduler.
-/// The master takes turns over the three silent devices, each failed poll holding the line
-/// for 300 ms; counting each device's own failures alone, the module's second failure came
-/// only after the others' and its link read up (with the e-stop released) for 1.33 s
-/// (session 42; 0.92 s with the age rule but a failing servo keeping its priority).
+/// within its own loss rule: lost_after_failures (2) failed polls, each of 3 tries of
+/// timeout_ms (100). Over TCP a failed poll holds the line for 300 ms, so 600 ms, and the
+/// bound is 800 ms for the poll in flight and the scheduler. Over a serial line every
+/// timed-out try is followed by the late-answer guard (timeout_ms again) before the next
+/// frame, so a failed poll holds the line for 600 ms and the rule takes 1.2 s; bound
+/// 1.3 s. The master takes turns over the three silent devices; counting each device's
+/// own failures alone, the module's second failure came only after the others' and its
+/// link read up (with the e-stop released) for 1.33 s over TCP and 2.53 s over the serial
+/// line (session 42; 0.92 s over TCP with the age rule but a failing servo keeping its
+/// priority).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_line_takes_the_io_module_down_within_its_loss_rule() {
-    let rig = rig_tcp(|_| {}).await;
+    silent_line(rig_tcp(|_| {}).await, Duration::from_millis(800)).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_silent_serial_line_takes_the_io_module_down_within_its_loss_rule() {
+    silent_line(rig_rtu(|_| {}).await, Duration::from_millis(1300)).await;
+}
+
+async fn silent_line(rig: Rig, bound: Duration) {
     rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
     wait_for(&rig, "all links up", T, |i| {
         i.links.dio && i.links.servo && i.links.reader && i.get(DI::EstopOk)
@@ -156,7 +168,7 @@ async fn a_silent_line_takes_the_io_module_down_within_its_loss_rule() {
         img.links
     );
     assert!(
-        took < Duration::from_millis(800),
+        took < bound,
         "the I/O module's link read up (e-stop released) for {took:?} after the line went silent"
     );
 }
