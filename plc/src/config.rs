@@ -126,7 +126,9 @@ pub struct AcquisitionConfig {
     pub debounce_reads: u32,
     /// A repeat of the last fed tag within this window is ignored, ms.
     pub repeat_window_ms: f64,
-    /// Only accept a tag while the entrance sensor sees an animal.
+    /// Only accept a tag while the entrance sensor sees an animal: one decision (fed,
+    /// refused, unknown) per arrival. Without the sensor (`false`) one decision per visit,
+    /// a visit being the run of a tag's frames none more than `tag_max_age_ms` apart.
     pub require_presence: bool,
     /// A tag frame older than this when the cycle would start is stale, ms.
     pub tag_max_age_ms: f64,

@@ -21,7 +21,7 @@
 use crate::config::{DosingMode, ProgramConfig, TagCheck};
 use crate::events::{Alarm, Event, EventKind, FeedOutcome};
 use crate::image::{
-    DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ServoCommandKind,
+    DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ServoCommandKind, TagInput,
 };
 use crate::ledger::{FeedIntent, FeedResult, LedgerAck, LedgerRequest};
 use crate::rations::{MealDecision, RationPolicy};
@@ -329,6 +329,12 @@ struct Acquisition {
     last_fed: Option<(u64, f64)>,
     /// Tags already reported as ignored or refused in this visit (no event flood).
     reported: BTreeSet<u64>,
+    /// Without the entrance sensor: the tags decided (fed, refused, unknown, ignored as a
+    /// repeat) in their current visit, each with its last frame's time. A visit is a run of
+    /// a tag's frames none more than the tag age apart; a tag is neither decided nor
+    /// reported again before its visit ends (at every debounced read it was counted as a
+    /// new arrival, and an unknown tag at the reader flooded the event log).
+    visits: BTreeMap<u64, f64>,
 }
 
 /// Ledger acknowledgement time-out: an intent not durable after this is a ledger failure.
@@ -538,6 +544,7 @@ impl Program {
         if inp.tag.seq != self.acq.seen_seq {
             self.acq.seen_seq = inp.tag.seq;
             self.acq.seen_ms = tick.mono_ms;
+            self.continue_visit(inp, tick.mono_ms);
         }
         if reset {
             self.reset(tick, inp, out, io);
@@ -1440,6 +1447,31 @@ impl Program {
         }
     }
 
+    fn tag_valid(&self, t: &TagInput) -> bool {
+        match self.cfg.acquisition.tag_check {
+            TagCheck::SeedXor => t.check_ok,
+            TagCheck::Plain => t.id != 0,
+        }
+    }
+
+    /// A new reader frame at `now`, in any state: without the entrance sensor, the visits
+    /// of tags that were decided end once their tag has not been read for the tag age, and
+    /// go on while it is (a feed or a fault in between does not end them: the animal that
+    /// was fed and stays at the reader is not a new arrival).
+    fn continue_visit(&mut self, inp: &InputImage, now: f64) {
+        if self.cfg.acquisition.require_presence {
+            return;
+        }
+        let age = self.cfg.acquisition.tag_max_age_ms;
+        self.acq.visits.retain(|_, last| now - *last <= age);
+        if inp.links.reader
+            && self.tag_valid(&inp.tag)
+            && let Some(last) = self.acq.visits.get_mut(&inp.tag.id)
+        {
+            *last = now;
+        }
+    }
+
     /// Acquisition and parameter setting; returns the next state when a feed starts.
     fn acquire(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) -> Option<State> {
         let now = tick.mono_ms;
@@ -1462,13 +1494,13 @@ impl Program {
             self.acq.count = 0;
             return None;
         }
-        let valid = match self.cfg.acquisition.tag_check {
-            TagCheck::SeedXor => t.check_ok,
-            TagCheck::Plain => t.id != 0,
-        };
-        if !valid {
+        if !self.tag_valid(&t) {
             self.acq.count = 0;
             self.emit(io, tick, EventKind::TagInvalid { words: t.words });
+            return None;
+        }
+        if self.acq.visits.contains_key(&t.id) {
+            // Still the visit it was decided in (see `continue_visit`).
             return None;
         }
         // Debounce on consecutive, fresh frames: a gap longer than the tag age restarts it.
@@ -1487,7 +1519,10 @@ impl Program {
             && last == tag
             && now - at < self.cfg.acquisition.repeat_window_ms
         {
-            if self.acq.reported.insert(tag) {
+            if !self.cfg.acquisition.require_presence {
+                self.acq.visits.insert(tag, frame_ms);
+                self.emit(io, tick, EventKind::TagRepeatIgnored { tag });
+            } else if self.acq.reported.insert(tag) {
                 self.emit(io, tick, EventKind::TagRepeatIgnored { tag });
             }
             return None;
@@ -1497,8 +1532,11 @@ impl Program {
         }
         self.counters.tags_accepted += 1;
         self.emit(io, tick, EventKind::TagRead { tag });
-        // One decision per arrival from here on.
+        // One decision per arrival (per visit, without the entrance sensor) from here on.
         self.acq.armed = !self.cfg.acquisition.require_presence;
+        if !self.cfg.acquisition.require_presence {
+            self.acq.visits.insert(tag, frame_ms);
+        }
         let Some(animal) = self.cfg.animal(tag).cloned() else {
             self.emit(io, tick, EventKind::UnknownTag { tag });
             return None;

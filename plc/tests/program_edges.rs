@@ -1308,3 +1308,40 @@ fn a_feed_that_never_opened_records_no_measured_mass() {
         s.p.learned().hopper.dispensed_g
     );
 }
+
+/// Without the entrance sensor a visit is the run of a tag's frames, none more than the tag
+/// age apart: a tag is decided once per visit. An unknown tag standing at the reader (read
+/// every 100 ms for 10 s) was taken for a new arrival at every debounced read (99 `TagRead`
+/// and `UnknownTag` events, pushing the alarms out of the panel's event list); a fed
+/// animal that stayed was fed again as soon as the station was idle (repeat window 0). A
+/// tag that comes back after a gap longer than the tag age is a new visit.
+#[test]
+fn without_the_entrance_sensor_a_tag_is_decided_once_per_visit() {
+    let mut s = St::new(|c| c.acquisition.require_presence = false);
+    s.run_to("idle", 100);
+    let read_for = |s: &mut St, tag: u64, ms: u32| {
+        for _ in 0..ms / 100 {
+            s.frame(tag, true);
+            s.run(100);
+        }
+    };
+    let unknown = |s: &St| count(s, |e| matches!(e, EventKind::UnknownTag { tag: 999 }));
+    read_for(&mut s, 999, 10_000);
+    assert_eq!(unknown(&s), 1, "an unknown tag standing at the reader");
+    assert_eq!(s.p.counters().tags_accepted, 1);
+    // It leaves (3 s without a read, more than the 2 s tag age) and comes back.
+    s.run(3000);
+    read_for(&mut s, 999, 1000);
+    assert_eq!(unknown(&s), 2, "an unknown tag back after it left");
+    // A known animal is fed and stays at the reader through its feed and after it.
+    read_for(&mut s, 300, 15_000);
+    assert_eq!(
+        s.planned.len(),
+        1,
+        "fed again while it stayed at the reader"
+    );
+    // It leaves and comes back: a new visit, fed again (no repeat window here).
+    s.run(3000);
+    read_for(&mut s, 300, 15_000);
+    assert_eq!(s.planned.len(), 2, "not fed on its next visit");
+}
