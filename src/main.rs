@@ -130,20 +130,42 @@ fn load(path: Option<&PathBuf>) -> anyhow::Result<(config::Loaded, String)> {
     }
 }
 
-async fn shutdown_signal() {
-    let ctrl_c = tokio::signal::ctrl_c();
+/// The signals that stop the station in order (the baffle closed, the feed recorded, the
+/// drive disabled): SIGTERM (systemd, `kill`), SIGINT (Ctrl-C), SIGHUP (the terminal or SSH
+/// session it was started from went away) and SIGQUIT (Ctrl-\). Left at their default
+/// action, the last two killed the process mid-feed with the drive enabled and the baffle
+/// open. The handlers are installed here, before the station starts, not when the returned
+/// future is first polled.
+fn shutdown_signal(
+    rt: &tokio::runtime::Runtime,
+) -> anyhow::Result<impl Future<Output = ()> + use<>> {
+    let _in_runtime = rt.enter();
     #[cfg(unix)]
     {
-        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
-            .expect("install SIGTERM handler");
-        tokio::select! {
-            _ = ctrl_c => {}
-            _ = term.recv() => {}
-        }
+        use tokio::signal::unix::{SignalKind, signal};
+        let install = |kind: SignalKind, name: &str| {
+            signal(kind).with_context(|| format!("installing the {name} handler"))
+        };
+        let mut term = install(SignalKind::terminate(), "SIGTERM")?;
+        let mut int = install(SignalKind::interrupt(), "SIGINT")?;
+        let mut hup = install(SignalKind::hangup(), "SIGHUP")?;
+        let mut quit = install(SignalKind::quit(), "SIGQUIT")?;
+        Ok(async move {
+            let name = tokio::select! {
+                _ = term.recv() => "SIGTERM",
+                _ = int.recv() => "SIGINT",
+                _ = hup.recv() => "SIGHUP",
+                _ = quit.recv() => "SIGQUIT",
+            };
+            tracing::info!("{name} received: stopping");
+        })
     }
     #[cfg(not(unix))]
     {
-        let _ = ctrl_c.await;
+        let ctrl_c = tokio::signal::ctrl_c();
+        Ok(async move {
+            let _ = ctrl_c.await;
+        })
     }
 }
 
@@ -182,7 +204,8 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 config_text: text,
                 hmi,
             };
-            let summary = rt.block_on(feedstation::daemon::run(loaded, opts, shutdown_signal()))?;
+            let stop = shutdown_signal(&rt)?;
+            let summary = rt.block_on(feedstation::daemon::run(loaded, opts, stop))?;
             println!("{summary}");
         }
         Cmd::Report { config, report } => {
@@ -205,9 +228,10 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 std::sync::Arc::new(std::sync::Mutex::new(plant));
             let token = tokio_util::sync::CancellationToken::new();
             let stop = token.clone();
+            let signalled = shutdown_signal(&rt)?;
             rt.block_on(async move {
                 tokio::spawn(async move {
-                    shutdown_signal().await;
+                    signalled.await;
                     stop.cancel();
                 });
                 fieldbus::cli::simulate(args, bus, backend, token).await

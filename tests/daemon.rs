@@ -70,6 +70,21 @@ fn the_simulated_default_feeds_and_prints_a_summary() {
 
 #[test]
 fn sigterm_during_a_feed_closes_the_baffle_and_records_it() {
+    stop_during_a_feed("TERM");
+}
+
+/// The other signals that end a process by default stop it in the same order: SIGHUP (the
+/// terminal or SSH session it ran in went away) and SIGQUIT (Ctrl-\) killed it mid-feed,
+/// leaving the drive enabled, the baffle open and the feed open in the ledger; SIGINT is
+/// Ctrl-C.
+#[test]
+fn sighup_sigquit_and_sigint_during_a_feed_stop_it_in_order_too() {
+    for sig in ["HUP", "QUIT", "INT"] {
+        stop_during_a_feed(sig);
+    }
+}
+
+fn stop_during_a_feed(sig: &str) {
     let dir = tempfile::tempdir().unwrap();
     let mut child = bin()
         .args(["run"])
@@ -83,18 +98,28 @@ fn sigterm_during_a_feed_closes_the_baffle_and_records_it() {
     let mut lines = BufReader::new(stderr).lines();
     wait_for(&mut lines, "FeedHoldStarted");
     let st = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
+        .args([&format!("-{sig}"), &child.id().to_string()])
         .status()
         .unwrap();
     assert!(st.success());
     let rest: Vec<String> = lines.map_while(Result::ok).collect();
     let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", rest.join("\n"));
+    assert!(
+        out.status.success(),
+        "SIG{sig}: {:?} {}",
+        out.status,
+        rest.join("\n")
+    );
+    assert!(
+        rest.iter()
+            .any(|l| l.contains(&format!("SIG{sig} received"))),
+        "SIG{sig}: {rest:#?}"
+    );
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("final state off"), "{stdout}");
+    assert!(stdout.contains("final state off"), "SIG{sig}: {stdout}");
     let f = feeds(None, dir.path());
-    assert_eq!(f.len(), 1, "{f:?}");
-    assert_eq!(f[0]["outcome"], "aborted", "{f:?}");
+    assert_eq!(f.len(), 1, "SIG{sig}: {f:?}");
+    assert_eq!(f[0]["outcome"], "aborted", "SIG{sig}: {f:?}");
 }
 
 #[test]
