@@ -330,6 +330,21 @@ pub(crate) async fn run_with_bus(
     shutdown: impl std::future::Future<Output = ()>,
     bus: BusStarter,
 ) -> Result<(Summary, Option<String>), Error> {
+    run_with_hooks(loaded, opts, shutdown, bus, Box::new(|e| Box::new(e))).await
+}
+
+/// What the scan thread exchanges the image through, made from the watch pair (tests wrap
+/// it, e.g. to make the scan thread fail).
+pub(crate) type ExchangeWrap = Box<dyn FnOnce(WatchExchange) -> Box<dyn scan::Exchange> + Send>;
+
+/// [`run_with_bus`] with the scan's exchange given by `wrap`.
+pub(crate) async fn run_with_hooks(
+    loaded: Loaded,
+    opts: RunOptions,
+    shutdown: impl std::future::Future<Output = ()>,
+    bus: BusStarter,
+    wrap: ExchangeWrap,
+) -> Result<(Summary, Option<String>), Error> {
     // The panel's socket first: an address that cannot be served stops the start-up before
     // anything moves.
     let hmi_listener = match opts.hmi.or(loaded.config.hmi.as_ref().map(|h| h.listen)) {
@@ -472,7 +487,7 @@ pub(crate) async fn run_with_bus(
     let period = Duration::from_secs_f64(loaded.config.station.scan_period_ms / 1000.0);
     let handle = scan::spawn(
         program,
-        Box::new(exchange),
+        wrap(exchange),
         ports,
         Box::new(SystemClock::new()),
         period,
@@ -582,11 +597,10 @@ pub(crate) async fn run_with_bus(
         tracing::error!("baffle not confirmed closed before the shutdown timeout; stopping");
         handle.stop_now();
     }
-    let Ok(report) = handle.join() else {
-        // The panel stops too: it must not go on serving the dead scan's last state.
-        hmi_token.cancel();
-        return Err(Error::Other("scan thread panicked".into()));
-    };
+    // A scan thread that panicked (a bug) left the outputs off (`WatchExchange`'s drop);
+    // the rest stops as after an orderly end, so that the bus masters write those outputs
+    // and what the ledger writer holds (the dying scan's backlog among it) is written.
+    let joined = handle.join();
     // The panel finishes the requests in flight, for at most a second: a client that holds
     // its connection open must not keep the process alive.
     hmi_token.cancel();
@@ -634,6 +648,11 @@ pub(crate) async fn run_with_bus(
     };
     writer.join();
     let _ = logger.join();
+    let Ok(report) = joined else {
+        return Err(Error::Other(
+            "scan thread panicked; outputs set off, devices and ledger stopped".into(),
+        ));
+    };
     if matches!(
         loaded.config.feed.mode,
         plc::config::DosingMode::Learning | plc::config::DosingMode::Gravimetric
@@ -718,6 +737,84 @@ mod tests {
         // The program saw the links down and raised its link alarms before it stopped.
         assert!(summary.alarms >= 2, "{summary}");
         assert_eq!(summary.final_state, "off", "{summary}");
+    }
+
+    /// The scan thread's exchange, failing (panicking) at its `fail_at`-th read: a bug in the scan.
+    struct FailingExchange {
+        inner: WatchExchange,
+        reads: u32,
+        fail_at: u32,
+    }
+
+    impl scan::Exchange for FailingExchange {
+        fn read_inputs(&mut self, img: &mut plc::image::InputImage) {
+            self.reads += 1;
+            assert!(self.reads < self.fail_at, "injected scan failure");
+            self.inner.read_inputs(img);
+        }
+        fn write_outputs(&mut self, out: &plc::image::OutputImage) {
+            self.inner.write_outputs(out);
+        }
+    }
+
+    /// A scan thread that panics with the drive enabled: the run ends with an error, and
+    /// on the way the outputs go off (the drive disabled) and the bus is stopped and
+    /// awaited, so its masters write them. Before the fix the daemon returned at once: the
+    /// bus was never told to stop (the process exit killed it mid-write) and the ledger
+    /// writer and event logger were left running, with whatever they still held.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_scan_that_panics_stops_the_devices_with_the_outputs_off() {
+        use plc::image::DigitalOutput as DQ;
+        let dir = tempfile::tempdir().unwrap();
+        let loaded = bus_station(dir.path());
+        let (seen_tx, seen_rx) = std::sync::mpsc::channel();
+        let bus: BusStarter = Box::new(move |_cfg, inputs, mut outputs, token, _stats| {
+            Box::pin(async move {
+                inputs.send_modify(|img| {
+                    img.links = plc::image::LinkStatus {
+                        reader: true,
+                        servo: true,
+                        dio: true,
+                        scale: true,
+                    };
+                    img.set(plc::image::DigitalInput::EstopOk, true);
+                    img.set(plc::image::DigitalInput::AutoMode, true);
+                });
+                let mut enabled = false;
+                loop {
+                    tokio::select! {
+                        () = token.cancelled() => break,
+                        r = outputs.changed() => if r.is_err() { break },
+                    }
+                    enabled |= outputs.borrow().get(DQ::ServoEnable);
+                }
+                // What the masters would write as final, once told to stop.
+                token.cancelled().await;
+                let _ = seen_tx.send((enabled, outputs.borrow().clone()));
+                Ok(())
+            })
+        });
+        let wrap: ExchangeWrap = Box::new(|inner| {
+            Box::new(FailingExchange {
+                inner,
+                reads: 0,
+                fail_at: 500,
+            })
+        });
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(8)),
+            ..RunOptions::default()
+        };
+        let t0 = Instant::now();
+        let r = run_with_hooks(loaded, opts, std::future::pending(), bus, wrap).await;
+        let err = r.expect_err("a panicked scan is an error").to_string();
+        assert!(err.contains("panicked"), "{err}");
+        assert!(t0.elapsed() < Duration::from_secs(4), "{:?}", t0.elapsed());
+        let (enabled, last) = seen_rx
+            .try_recv()
+            .expect("the bus was not stopped and awaited before the run returned");
+        assert!(enabled, "the drive was never enabled before the failure");
+        assert!(!last.get(DQ::ServoEnable), "drive left enabled: {last:?}");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -120,6 +120,19 @@ impl Exchange for WatchExchange {
     }
 }
 
+/// A scan thread that panics (a bug: the program never panics on input) leaves the
+/// outputs in their safe state, as a hardware PLC does when its CPU stops: every digital
+/// output off (the drive disabled, which stops it) and no new drive command. Without this
+/// the I/O side kept the panicked scan's last outputs, with the drive enabled and the
+/// baffle held open, and the bus masters wrote them as final.
+impl Drop for WatchExchange {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            self.outputs.send_modify(|o| o.dq = Default::default());
+        }
+    }
+}
+
 /// What one scan saw and did, for the `--record` trace.
 #[derive(Debug, Clone, Copy)]
 pub struct TraceEntry<'a> {
@@ -430,6 +443,40 @@ pub fn spawn(
 
 #[cfg(test)]
 mod tests {
+    /// The scan thread panics with the drive enabled and a move commanded: the I/O side
+    /// then sees every output off (and the same drive command, so nothing new moves); an
+    /// exchange dropped in an orderly way leaves the last outputs as they were (the
+    /// program's own final image).
+    #[test]
+    fn a_scan_that_panics_leaves_the_outputs_off() {
+        use super::Exchange;
+        use crate::image::{DigitalOutput as DQ, OutputImage, ServoCommandKind};
+        let mut out = OutputImage::default();
+        out.set(DQ::ServoEnable, true);
+        out.set(DQ::FeedingLamp, true);
+        out.servo.seq = 7;
+        out.servo.kind = ServoCommandKind::MoveAbs {
+            target_pulses: 2800,
+            speed_pps: 20_000,
+            accel_pps2: 400_000,
+        };
+        let (mut ex, _itx, orx) = super::WatchExchange::pair();
+        ex.write_outputs(&out);
+        let scan = std::thread::spawn(move || {
+            let _ex = ex;
+            panic!("injected scan failure");
+        });
+        assert!(scan.join().is_err());
+        let last = orx.borrow().clone();
+        assert_eq!(last.dq, OutputImage::default().dq, "{last:?}");
+        assert_eq!(last.servo, out.servo);
+        // An orderly end keeps the final image.
+        let (mut ex, _itx, orx) = super::WatchExchange::pair();
+        ex.write_outputs(&out);
+        drop(ex);
+        assert_eq!(*orx.borrow(), out);
+    }
+
     #[test]
     fn an_image_whose_sender_is_gone_reads_its_links_down() {
         use super::Exchange;
