@@ -328,6 +328,15 @@ fn opening_problem(p: &Profile, c: &rates::RateCurve, slope_deg: f64) -> Option<
     }
 }
 
+/// The longest settling time-out, ms: ten minutes, far beyond any scale's settling (a few
+/// seconds) and short enough that a cell that never settles is noticed the same day.
+pub const SETTLE_MAX_MS: f64 = 600_000.0;
+/// The longest pellet flight or scale lag, s: a feeder's pellets reach the trough in well
+/// under a second and a load cell's filter lags by about as much.
+pub const FLIGHT_MAX_S: f64 = 10.0;
+/// The largest gravimetric hold limit, as a multiple of the planned hold.
+pub const HOLD_FACTOR_MAX: f64 = 10.0;
+
 impl ProgramConfig {
     /// Every problem in the values, each with the path of its field. `table` is the rate table
     /// the program will use: every profile's class must have a flowing curve at the feed's
@@ -373,10 +382,16 @@ impl ProgramConfig {
         positive(&mut out, "safety.comm_loss_ms", self.safety.comm_loss_ms);
         let f = &self.feed;
         positive(&mut out, "feed.settle_min_ms", f.settle_min_ms);
-        if f.settle_max_ms.is_nan() || f.settle_max_ms < f.settle_min_ms {
+        // Finite and bounded: the settling time-out is the only way out of `settling` when
+        // the cell does not settle (an animal eating from the trough, a lost scale), so an
+        // infinite one held the station there for good without an alarm.
+        if !(f.settle_max_ms >= f.settle_min_ms && f.settle_max_ms <= SETTLE_MAX_MS) {
             out.push(ConfigIssue::at(
                 "feed.settle_max_ms",
-                "must be at least settle_min_ms",
+                format!(
+                    "must be at least settle_min_ms ({}) and at most {SETTLE_MAX_MS}, got {}",
+                    f.settle_min_ms, f.settle_max_ms
+                ),
             ));
         }
         let l = &f.learning;
@@ -391,11 +406,18 @@ impl ProgramConfig {
         positive(&mut out, "feed.learning.max_step_pct", l.max_step_pct);
         positive(&mut out, "feed.learning.outlier_pct", l.outlier_pct);
         let g = &f.gravimetric;
-        if !(g.in_flight_s >= 0.0 && g.scale_lag_s >= 0.0) {
-            out.push(ConfigIssue::at(
-                "feed.gravimetric.in_flight_s",
-                "in_flight_s and scale_lag_s must be >= 0",
-            ));
+        // Seconds between the baffle and the scale: an infinite one made the preact infinite
+        // (every gravimetric feed closed at once) and the stuck-cell check never begin.
+        for (field, v) in [
+            ("feed.gravimetric.in_flight_s", g.in_flight_s),
+            ("feed.gravimetric.scale_lag_s", g.scale_lag_s),
+        ] {
+            if !(0.0..=FLIGHT_MAX_S).contains(&v) {
+                out.push(ConfigIssue::at(
+                    field,
+                    format!("must be within 0..={FLIGHT_MAX_S} s, got {v}"),
+                ));
+            }
         }
         if !(g.preact_gain > 0.0 && g.preact_gain <= 1.0) {
             out.push(ConfigIssue::at(
@@ -405,10 +427,13 @@ impl ProgramConfig {
         }
         positive(&mut out, "feed.gravimetric.stuck_ms", g.stuck_ms);
         positive(&mut out, "feed.gravimetric.stuck_band_g", g.stuck_band_g);
-        if g.max_hold_factor.is_nan() || g.max_hold_factor < 1.0 {
+        if !(1.0..=HOLD_FACTOR_MAX).contains(&g.max_hold_factor) {
             out.push(ConfigIssue::at(
                 "feed.gravimetric.max_hold_factor",
-                "must be at least 1",
+                format!(
+                    "must be within 1..={HOLD_FACTOR_MAX}, got {}",
+                    g.max_hold_factor
+                ),
             ));
         }
         if !(self.feed.slope_deg > 0.0 && self.feed.slope_deg < 90.0) {
@@ -581,6 +606,45 @@ ration_g = 300.0
             assert_eq!(issues.len(), 1, "{issues:?}");
             let m = &issues[0].message;
             assert!(m.contains("outside") && m.contains("26 to 30 mm"), "{m}");
+        }
+    }
+
+    /// Infinite (or absurdly long) settling, flight and scale lag times are refused with
+    /// their field: `settle_max_ms = inf` held the station in `settling` for good when the
+    /// cell did not settle, and `in_flight_s = inf` made the preact infinite; both passed.
+    #[test]
+    fn infinite_feed_times_are_refused_with_their_field() {
+        let paper = rates::RateTable::paper();
+        let with = |edit: &dyn Fn(&mut ProgramConfig)| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            edit(&mut cfg);
+            cfg.validate(Some(&paper))
+                .iter()
+                .map(ConfigIssue::dotted)
+                .collect::<Vec<_>>()
+        };
+        assert!(with(&|_| {}).is_empty());
+        for v in [f64::INFINITY, f64::NAN, 1e12] {
+            assert_eq!(
+                with(&|c| c.feed.settle_max_ms = v),
+                ["feed.settle_max_ms"],
+                "{v}"
+            );
+            assert_eq!(
+                with(&|c| c.feed.gravimetric.in_flight_s = v),
+                ["feed.gravimetric.in_flight_s"],
+                "{v}"
+            );
+            assert_eq!(
+                with(&|c| c.feed.gravimetric.scale_lag_s = v),
+                ["feed.gravimetric.scale_lag_s"],
+                "{v}"
+            );
+            assert_eq!(
+                with(&|c| c.feed.gravimetric.max_hold_factor = v),
+                ["feed.gravimetric.max_hold_factor"],
+                "{v}"
+            );
         }
     }
 
