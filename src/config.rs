@@ -58,7 +58,7 @@ fn default_shutdown_ms() -> f64 {
 }
 
 /// The accepted `station.shutdown_timeout_ms` (see the check in [`parse`]).
-pub const SHUTDOWN_TIMEOUT_MS: std::ops::RangeInclusive<f64> = 500.0..=600_000.0;
+pub const SHUTDOWN_TIMEOUT_MS: std::ops::RangeInclusive<f64> = 500.0..=30_000.0;
 
 /// The `[hmi]` section: the touch panel's HTTP endpoint (hmi-api).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -329,9 +329,12 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     }
     // The orderly stop waits this long for the program to close the baffle. Below half a
     // second not even a close from full travel with its confirmation fits (0 would leave
-    // the baffle where it is); beyond ten minutes a stop that cannot finish (a drive that
-    // does not answer) holds the station, and systemd's TimeoutStopSec must exceed it
-    // anyway. NaN, infinities and negatives are refused (`Duration` cannot hold them).
+    // the baffle where it is); 30 s is many closes from full travel, and the whole stop
+    // (this, the panel's second, the bus masters' final writes and the ledger writer's
+    // last retries) must end inside the service's TimeoutStopSec, or systemd kills the
+    // process before the drive is disabled (config/feedstation.service, 60 s; up to 600 s
+    // was accepted against its 15 s). NaN, infinities and negatives are refused
+    // (`Duration` cannot hold them).
     if !(SHUTDOWN_TIMEOUT_MS.contains(&s.shutdown_timeout_ms)) {
         issues.push(ConfigIssue::at(
             "station.shutdown_timeout_ms",
@@ -591,7 +594,7 @@ mod tests {
 
     #[test]
     fn shutdown_timeout_is_bounded_and_finite() {
-        for bad in ["-1.0", "nan", "0.0", "inf", "499.0", "600001.0"] {
+        for bad in ["-1.0", "nan", "0.0", "inf", "499.0", "30001.0", "600000.0"] {
             let text = SIM_TOML.replace(
                 "shutdown_timeout_ms = 5000.0",
                 &format!("shutdown_timeout_ms = {bad}"),
@@ -605,11 +608,11 @@ mod tests {
                 + 1;
             assert_eq!(e.problems.len(), 1, "{bad}: {e}");
             let want = format!(
-                "st.toml:{line}:23: station.shutdown_timeout_ms: must be within 500..=600000 ms"
+                "st.toml:{line}:23: station.shutdown_timeout_ms: must be within 500..=30000 ms"
             );
             assert!(e.to_string().starts_with(&want), "{bad}: {e}");
         }
-        for ok in ["500.0", "600000.0", "1500.0"] {
+        for ok in ["500.0", "30000.0", "1500.0"] {
             let text = SIM_TOML.replace(
                 "shutdown_timeout_ms = 5000.0",
                 &format!("shutdown_timeout_ms = {ok}"),

@@ -279,6 +279,20 @@ fn the_shipped_systemd_unit_verifies_and_its_commands_run() {
         .expect("systemd-analyze (Debian package systemd; .ci/run installs it)");
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success() && err.trim().is_empty(), "{err}");
+    // systemd waits long enough for the longest orderly stop a station file may ask for
+    // (the scan's close, the panel's second, the bus masters' 10 s backstop and the ledger
+    // writer's 3 s) before it kills the process; it waited 15 s while 600 s were accepted.
+    let stop_s: f64 = unit
+        .lines()
+        .find_map(|l| l.strip_prefix("TimeoutStopSec="))
+        .unwrap()
+        .parse()
+        .unwrap();
+    let worst_s = feedstation::config::SHUTDOWN_TIMEOUT_MS.end() / 1000.0 + 1.0 + 10.0 + 3.0;
+    assert!(
+        stop_s > worst_s,
+        "TimeoutStopSec={stop_s} against {worst_s} s"
+    );
     // Its check command passes on the shipped station file.
     let pre = unit
         .lines()
