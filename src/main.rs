@@ -98,20 +98,26 @@ enum BenchCmd {
         #[arg(long, default_value_t = 0)]
         panel_clients: usize,
         /// The panel clients' poll interval, ms (the page's is 250; 0: as fast as they can).
-        #[arg(long, default_value_t = 250.0)]
+        #[arg(long, default_value_t = 250.0, value_parser = millis)]
         panel_interval_ms: f64,
     },
 }
 
-/// A number of seconds: finite and not negative (a `Duration` cannot hold anything else;
-/// NaN, -1 or 1e300 would otherwise panic where the duration is made).
-fn seconds(text: &str) -> Result<Duration, String> {
+use fieldbus::cli::seconds;
+
+/// A number of milliseconds on the command line: finite and not negative (`inf` panicked
+/// where the poll interval was made).
+fn millis(text: &str) -> Result<f64, String> {
     let v: f64 = text
         .trim()
         .parse()
-        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
-    Duration::try_from_secs_f64(v)
-        .map_err(|_| format!("{text:?} seconds: need a finite number of seconds, 0 or more"))
+        .map_err(|_| format!("{text:?} is not a number of milliseconds"))?;
+    match Duration::try_from_secs_f64(v / 1000.0) {
+        Ok(_) => Ok(v),
+        Err(_) => Err(format!(
+            "{text:?} milliseconds: need a finite number of milliseconds, 0 or more"
+        )),
+    }
 }
 
 fn load(path: Option<&PathBuf>) -> anyhow::Result<(config::Loaded, String)> {

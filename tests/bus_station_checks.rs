@@ -76,14 +76,14 @@ fn a_shutdown_timeout_that_is_negative_nan_or_zero_is_refused() {
         });
         let (line, col) = at(&text, &format!("shutdown_timeout_ms = {v}"), v);
         let want = format!(
-            "{file}:{line}:{col}: station.shutdown_timeout_ms: must be within 500..=600000 ms"
+            "{file}:{line}:{col}: station.shutdown_timeout_ms: must be within 500..=30000 ms"
         );
         assert!(err.contains(&want), "{v}: {err}");
     }
 }
 
 #[test]
-fn a_negative_or_nan_duration_is_refused_by_the_command_line() {
+fn a_negative_nan_or_endless_duration_is_refused_by_the_command_line() {
     for v in ["-1", "NaN", "inf", "1e300", "soon"] {
         for args in [
             vec!["run".to_string(), "--duration".into(), v.into()],
@@ -94,6 +94,13 @@ fn a_negative_or_nan_duration_is_refused_by_the_command_line() {
                 "--seconds".into(),
                 v.into(),
             ],
+            // These two panicked (exit 101, or a simulator left running) on inf and 1e300.
+            vec!["simulate".to_string(), format!("--run-for-s={v}")],
+            vec![
+                "bench".to_string(),
+                "scan".into(),
+                format!("--panel-interval-ms={v}"),
+            ],
         ] {
             let out = bin().args(&args).output().unwrap();
             let err = String::from_utf8_lossy(&out.stderr);
@@ -101,7 +108,7 @@ fn a_negative_or_nan_duration_is_refused_by_the_command_line() {
             assert!(!err.contains("panicked"), "{args:?}: {err}");
             assert!(err.contains("invalid value"), "{args:?}: {err}");
             assert!(
-                err.contains("seconds"),
+                err.contains("seconds") || err.contains("milliseconds"),
                 "{args:?}: the message does not say what is expected: {err}"
             );
         }

@@ -71,8 +71,19 @@ pub struct SimulateArgs {
     #[arg(long)]
     pub fault_seed: Option<u64>,
     /// Stop after this many seconds (default: run until interrupted).
-    #[arg(long)]
-    pub run_for_s: Option<f64>,
+    #[arg(long, value_parser = seconds)]
+    pub run_for_s: Option<Duration>,
+}
+
+/// A number of seconds on the command line: finite and not negative (a `Duration` cannot
+/// hold anything else; `inf`, -1 or 1e300 panicked where the duration was made).
+pub fn seconds(text: &str) -> Result<Duration, String> {
+    let v: f64 = text
+        .trim()
+        .parse()
+        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
+    Duration::try_from_secs_f64(v)
+        .map_err(|_| format!("{text:?} seconds: need a finite number of seconds, 0 or more"))
 }
 
 /// Reads the `[bus]` section of a station file (or a file holding only the section).
@@ -170,7 +181,7 @@ pub async fn simulate(
     if let Some(t) = args.run_for_s {
         let sd = shutdown.clone();
         tokio::spawn(async move {
-            tokio::time::sleep(Duration::from_secs_f64(t.max(0.0))).await;
+            tokio::time::sleep(t).await;
             sd.cancel();
         });
     }
