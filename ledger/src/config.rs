@@ -16,7 +16,7 @@ use std::path::PathBuf;
 pub struct LedgerConfig {
     /// SQLite database file (created with its directory if missing).
     pub path: PathBuf,
-    /// Capacity of the writer thread's queue, requests.
+    /// Capacity of the writer thread's queue, requests (1 to [`QUEUE_CAPACITY_MAX`]).
     #[serde(default = "default_queue_capacity")]
     pub queue_capacity: usize,
     /// IANA time zone of the station, e.g. "Asia/Shanghai".
@@ -44,6 +44,14 @@ pub struct LedgerConfig {
     #[serde(default, rename = "animal")]
     pub animals: Vec<AnimalConfig>,
 }
+
+/// Largest `queue_capacity`. The queue is a `std::sync::mpsc::sync_channel`, which allocates
+/// its whole buffer at start (a `LedgerRequest` is 128 bytes, so a huge capacity aborts the
+/// process on allocation, with no word of which setting did it). What the queue has no room
+/// for waits in the port's backlog, which itself holds up to `plc::ledger::BACKLOG_MAX`
+/// (65 536) requests, so a longer queue buys nothing; at this bound the buffer is about 9 MB.
+pub const QUEUE_CAPACITY_MAX: usize = 65_536;
+const _: () = assert!(QUEUE_CAPACITY_MAX <= plc::ledger::BACKLOG_MAX);
 
 fn default_queue_capacity() -> usize {
     64
@@ -203,8 +211,14 @@ impl LedgerConfig {
         if self.path.as_os_str().is_empty() {
             bad("path", "must name the database file".into());
         }
-        if self.queue_capacity == 0 {
-            bad("queue_capacity", "must be at least 1".into());
+        if !(1..=QUEUE_CAPACITY_MAX).contains(&self.queue_capacity) {
+            bad(
+                "queue_capacity",
+                format!(
+                    "{} must be in 1..={QUEUE_CAPACITY_MAX} (requests; the queue is allocated at start)",
+                    self.queue_capacity
+                ),
+            );
         }
         if jiff::tz::TimeZone::get(&self.time_zone).is_err() {
             bad(

@@ -4,6 +4,13 @@
 //! feeding day, interrupted feeds counted at their estimate and feeds still open at their
 //! predicted mass), then kept current by `record_fed`. `decide` and `record_fed` do no I/O:
 //! they call the pure functions of [`crate::rules`].
+//!
+//! The wall clock is not trusted to be later than what the ledger holds: the policy knows
+//! the newest feed time of the ledger (read at start-up, then every feed recorded since), and
+//! `decide` refuses at a wall time earlier than that (a clock not set after a reboot, e.g.
+//! 1970, or an NTP step backwards), since by such a clock the day's feeds seem not to have
+//! happened yet. Intakes kept in memory are pruned relative to that newest time, never to
+//! the wall time of the moment.
 
 use crate::LedgerError;
 use crate::rules::{self, Intake, Rules};
@@ -11,8 +18,9 @@ use crate::store::{RosterEntry, SqliteStore};
 use plc::rations::{MealDecision, RationPolicy};
 use std::collections::HashMap;
 
-/// How long intakes are kept in memory: yesterday's are needed for carry-over, and a feeding
-/// day lasts at most 25 h, so 3 days is more than enough.
+/// How long before the newest feed intakes are kept in memory. `decide` runs only at or after
+/// the newest feed and needs the intake since the start of yesterday's feeding day (for
+/// carry-over); two feeding days last at most 50 h, so 3 days is more than enough.
 const KEEP_MS: i64 = 3 * 24 * 3600 * 1000;
 
 /// Daily allowances split into meal windows, per animal of the roster.
@@ -21,15 +29,27 @@ pub struct DailyAllowancePolicy {
     rules: Rules,
     roster: HashMap<u64, RosterEntry>,
     intakes: HashMap<u64, Vec<Intake>>,
+    /// The newest feed time known (ms): the ledger's at load, and every feed recorded since.
+    newest_ms: Option<i64>,
+}
+
+/// `ms` as a UTC date and time to the second, for messages.
+fn utc(ms: i64) -> String {
+    match jiff::Timestamp::from_millisecond(ms) {
+        Ok(t) => t.strftime("%Y-%m-%d %H:%M:%S UTC").to_string(),
+        Err(_) => format!("{ms} ms since 1970"),
+    }
 }
 
 impl DailyAllowancePolicy {
-    /// A policy over an explicit roster and intakes (for tests and tools).
+    /// A policy over an explicit roster and intakes (for tests and tools). The newest of the
+    /// intakes is the newest feed it knows of.
     pub fn new(rules: Rules, roster: Vec<RosterEntry>, intakes: Vec<(u64, Intake)>) -> Self {
         let mut p = DailyAllowancePolicy {
             rules,
             roster: roster.into_iter().map(|a| (a.tag, a)).collect(),
             intakes: HashMap::new(),
+            newest_ms: intakes.iter().map(|(_, i)| i.wall_ms).max(),
         };
         for (tag, i) in intakes {
             p.intakes.entry(tag).or_default().push(i);
@@ -39,17 +59,33 @@ impl DailyAllowancePolicy {
 
     /// Builds the policy from the database at start-up, `now_ms` being the wall time. Run
     /// [`SqliteStore::recover_open_feeds`] first so interrupted feeds carry their estimate.
+    ///
+    /// The days read are those `decide` can need once the wall clock is at or past both
+    /// `now_ms` and the ledger's newest feed ([`SqliteStore::newest_feed_ms`], intents of
+    /// feeds still open included): from the start of the feeding day before the later of
+    /// the two, and every later feed (by a clock that is behind, the ledger's last feeds
+    /// lie in its future).
     pub fn load(store: &mut SqliteStore, rules: Rules, now_ms: i64) -> Result<Self, LedgerError> {
-        let today = rules.feeding_day(now_ms);
+        let newest = store.newest_feed_ms()?;
+        let basis = newest.map_or(now_ms, |n| n.max(now_ms));
+        let today = rules.feeding_day(basis);
         let from = rules.day_start_ms(today.yesterday().unwrap_or(today));
         let roster = store.roster()?;
         let intakes = store.intakes_since(from)?;
-        Ok(Self::new(rules, roster, intakes))
+        let mut p = Self::new(rules, roster, intakes);
+        p.newest_ms = p.newest_ms.max(newest);
+        Ok(p)
     }
 
     /// The rules in force.
     pub fn rules(&self) -> &Rules {
         &self.rules
+    }
+
+    /// The newest feed time the policy knows of, ms (None before the first feed): `decide`
+    /// refuses at an earlier wall time.
+    pub fn newest_feed_ms(&self) -> Option<i64> {
+        self.newest_ms
     }
 
     /// The day's status of `tag` at `wall_ms` (None if not on the roster).
@@ -68,19 +104,31 @@ impl RationPolicy for DailyAllowancePolicy {
                 reason: format!("tag {tag} is not on the ledger roster"),
             };
         };
+        if let Some(newest) = self.newest_ms
+            && wall_ms < newest
+        {
+            return MealDecision::Refuse {
+                reason: format!(
+                    "tag {tag}: the wall clock ({}) is earlier than the ledger's newest feed ({}): clock not set or stepped back; no feed until it passes it",
+                    utc(wall_ms),
+                    utc(newest)
+                ),
+            };
+        }
         let empty = Vec::new();
         let i = self.intakes.get(&tag).unwrap_or(&empty);
         rules::decide_meal(&self.rules, a, i, roster_ration_g, wall_ms)
     }
 
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {
-        let grams = if grams.is_finite() {
-            grams.max(0.0)
-        } else {
-            0.0
-        };
+        let newest = self.newest_ms.map_or(wall_ms, |n| n.max(wall_ms));
+        self.newest_ms = Some(newest);
         let v = self.intakes.entry(tag).or_default();
-        v.push(Intake { wall_ms, grams });
-        v.retain(|i| i.wall_ms >= wall_ms - KEEP_MS);
+        v.push(Intake {
+            wall_ms,
+            grams: rules::intake_g(grams),
+        });
+        let keep_from = newest.saturating_sub(KEEP_MS);
+        v.retain(|i| i.wall_ms >= keep_from);
     }
 }

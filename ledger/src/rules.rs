@@ -11,6 +11,7 @@
 //!   refused when that is below the minimum meal.
 //! - Carry-over = `carry_over_pct` of yesterday's *base* allowance left unused (capped by
 //!   `carry_over_max_g`); carry-over itself is never carried again.
+//! - An intake counts [`intake_g`] of its recorded mass: never below 0.
 //!
 //! Local times are resolved with jiff; a local time that does not exist (spring-forward gap)
 //! is taken as the instant after the gap, a repeated one (fall-back fold) as the first.
@@ -46,7 +47,8 @@ pub struct Rules {
     pub pellet_share: f64,
 }
 
-/// One feed counted against an allowance: when it ended and how much it gave.
+/// One feed counted against an allowance: when it ended and how much it gave (counted as
+/// [`intake_g`] of `grams`, so never below 0).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Intake {
     pub wall_ms: i64,
@@ -182,13 +184,29 @@ impl Rules {
     }
 }
 
-/// Grams of the intakes in `[from_ms, to_ms)`: 0.0, not the -0.0 an f64 `sum` of nothing
-/// gives (an animal without feeds would show `-0.0 g` and `"fed_g": -0.0`).
+/// The grams a feed counts as intake, from the mass it was recorded with: at least 0. A
+/// measured mass can be negative (leftovers in the trough eaten while the scale settled:
+/// the scale says −100 g); the ledger keeps that reading as a record, but the animal was
+/// not given −100 g, and counting it so would hand the 100 g out again later that day. A
+/// mass that is not finite counts 0 too. Every place that counts or reports an intake (the
+/// store's [`crate::SqliteStore::intakes_since`], [`crate::FeedRow::counted_g`], the
+/// policy's `record_fed`, [`day_status`] and the intake report) goes through this.
+pub fn intake_g(grams: f64) -> f64 {
+    if grams.is_finite() && grams > 0.0 {
+        grams
+    } else {
+        0.0
+    }
+}
+
+/// Grams of the intakes in `[from_ms, to_ms)`, each at least 0 ([`intake_g`]): 0.0, not the
+/// -0.0 an f64 `sum` of nothing gives (an animal without feeds would show `-0.0 g` and
+/// `"fed_g": -0.0`).
 fn sum_in(intakes: &[Intake], from_ms: i64, to_ms: i64) -> f64 {
     intakes
         .iter()
         .filter(|i| (from_ms..to_ms).contains(&i.wall_ms))
-        .fold(0.0, |s, i| s + i.grams)
+        .fold(0.0, |s, i| s + intake_g(i.grams))
 }
 
 /// Where an animal stands at `wall_ms`: allowance, carry-over and intake of the day.

@@ -18,7 +18,7 @@
 
 use crate::LedgerError;
 use crate::config::{AnimalClass, AnimalConfig, LedgerConfig, Stage};
-use crate::rules::Intake;
+use crate::rules::{self, Intake};
 use plc::events::{Event, EventKind, FeedOutcome};
 use plc::ledger::{FeedIntent, FeedResult, FeedStore, StoreError};
 use rusqlite::{Connection, ErrorCode, OpenFlags, OptionalExtension, params};
@@ -172,11 +172,15 @@ impl FeedRow {
         })
     }
 
-    /// The mass counted against the allowance: measured, else estimated, else predicted.
+    /// The mass counted against the allowance: measured, else estimated, else predicted,
+    /// and at least 0 ([`crate::rules::intake_g`]; `measured_g` itself stays as the scale
+    /// read it).
     pub fn counted_g(&self) -> f64 {
-        self.measured_g
-            .or(self.estimated_g)
-            .unwrap_or(self.predicted_g)
+        rules::intake_g(
+            self.measured_g
+                .or(self.estimated_g)
+                .unwrap_or(self.predicted_g),
+        )
     }
 }
 
@@ -538,7 +542,10 @@ impl SqliteStore {
     }
 
     /// Mass counted against allowances for every feed that ended (or, if still open, was
-    /// intended) at or after `from_ms`: measured, else estimated, else predicted.
+    /// intended) at or after `from_ms`, with no upper bound (feeds in the "future" of a clock
+    /// that is behind are read too): measured, else estimated, else predicted, at least 0
+    /// ([`rules::intake_g`], as [`FeedRow::counted_g`] and the policy's `record_fed` count
+    /// it).
     pub fn intakes_since(&self, from_ms: i64) -> Result<Vec<(u64, Intake)>, LedgerError> {
         let during = "reading the intake";
         let mut st = self
@@ -556,12 +563,28 @@ impl SqliteStore {
                     r.get::<_, i64>(0)? as u64,
                     Intake {
                         wall_ms: r.get(1)?,
-                        grams: r.get(2)?,
+                        grams: rules::intake_g(r.get(2)?),
                     },
                 ))
             })
             .map_err(self.err(during))?;
         rows.collect::<Result<_, _>>().map_err(self.err(during))
+    }
+
+    /// The newest time of any feed in the ledger, in ms (None if it holds none): the latest
+    /// intent or end time, whatever today's clock says. A wall clock earlier than this was
+    /// not set after a reboot, or was stepped back (the policy refuses to feed until it
+    /// passes it). Scans `feeds` once; run at start-up.
+    pub fn newest_feed_ms(&self) -> Result<Option<i64>, LedgerError> {
+        let (intent, closed): (Option<i64>, Option<i64>) = self
+            .conn
+            .query_row(
+                "SELECT MAX(intent_wall_ms), MAX(closed_wall_ms) FROM feeds",
+                [],
+                |r| Ok((r.get(0)?, r.get(1)?)),
+            )
+            .map_err(self.err("reading the newest feed time"))?;
+        Ok(intent.max(closed))
     }
 
     /// Feeds matching `filter`, by feed id.
@@ -813,6 +836,8 @@ impl SqliteStore {
             ("estimated_g", Some(r.estimated_g)),
             ("measured_g", r.measured_g),
         ] {
+            // A negative mass is kept as the scale read it (leftovers eaten while it
+            // settled): it is a record, and counts 0 as intake (`rules::intake_g`).
             if let Some(v) = v.filter(|v| !v.is_finite()) {
                 // SQLite would store NaN as NULL (counted at the prediction) and an infinite
                 // mass as it is (an animal refused for the day after a restart).

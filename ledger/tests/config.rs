@@ -1,5 +1,6 @@
 //! `[ledger]` configuration: parsing with unknown fields refused, and validation messages
-//! that name the field.
+//! that name the field (`queue_capacity` bounded at both ends, since its queue is allocated
+//! at start).
 
 mod common;
 
@@ -132,4 +133,30 @@ fn a_window_may_cross_midnight_but_not_the_daily_reset() {
     );
     // A window that starts exactly at the reset is fine.
     assert!(errors(|c| c.day_reset_local = "22:00".into()).is_empty());
+}
+
+/// `queue_capacity` is bounded above as well as below, with the field named: the writer's
+/// queue is a `sync_channel` that allocates its whole buffer at start, so a huge value
+/// aborted the daemon on allocation with no file or line. The old code accepted
+/// `usize::MAX` and 10^12 (no error at all) and said only "must be at least 1" for 0.
+#[test]
+fn queue_capacity_is_bounded_above_and_the_error_names_the_field() {
+    for bad in [usize::MAX, 1_000_000_000_000, 65_537, 0] {
+        has(
+            &errors(|c| c.queue_capacity = bad),
+            "ledger.queue_capacity",
+            &format!("{bad} must be in 1..=65536"),
+        );
+    }
+    for good in [1, 64, 65_536] {
+        assert_eq!(
+            errors(|c| c.queue_capacity = good),
+            Vec::<String>::new(),
+            "{good}"
+        );
+    }
+    // From a station file too.
+    let c: LedgerConfig =
+        toml::from_str(&format!("queue_capacity = 1000000000000\n{CONFIG}")).unwrap();
+    has(&c.validate(), "ledger.queue_capacity", "1..=65536");
 }

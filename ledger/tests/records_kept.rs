@@ -1,17 +1,21 @@
 //! What the ledger keeps when things go wrong: a retry of an intent or result whose commit
 //! went through but whose answer was lost is done, not refused; a result with a mass that is
 //! not finite is refused; a feed recovered after a crash counts on the day it was given.
-//! From a review of the ledger (session 42); each test failed before its fix.
+//! From a review of the ledger (session 42); each test failed before its fix. A later review
+//! added: a restart with a clock behind the ledger (unset, or stepped back) feeds nothing
+//! until the clock passes the ledger's newest feed, and a negative measured mass is kept as
+//! recorded but counts 0 g of intake in the store, the policy and the report alike.
 
 mod common;
 
 use common::{at, config, intent, result};
-use ledger::SqliteStore;
 use ledger::store::FeedFilter;
+use ledger::{DailyAllowancePolicy, SqliteStore};
 use plc::events::Event;
 use plc::ledger::{
     FeedIntent, FeedResult, FeedStore, LedgerAck, LedgerRequest, LedgerWriter, Retry, StoreError,
 };
+use plc::rations::{MealDecision, RationPolicy};
 use std::time::{Duration, Instant};
 
 /// A feed interrupted by a crash on the 10th, the daemon restarted a day later: the meal was
@@ -36,6 +40,121 @@ fn recovered_feed_counts_on_the_day_it_was_given_not_the_restart_day() {
         (yesterday.fed_g, today.fed_g),
         (300.0, 0.0),
         "interrupted meal of the 10th counted on the restart day (fed_g 10th, 11th)"
+    );
+}
+
+/// A restart whose clock is behind the ledger: not set after a reboot (1970), or stepped
+/// back a day. The ledger holds the morning's 300 g and a 100 g feed the crash left open
+/// (recovered at its estimate, its intent the newest feed). The old code loaded the policy
+/// by the wrong clock, found nothing fed that day and fed the ewe 300 g at both clocks (to be
+/// recorded on the wrong day). Now `decide` refuses naming both times, and once the clock is
+/// right again the real morning is used up.
+#[test]
+fn a_restart_with_a_clock_behind_the_ledger_feeds_nothing_until_it_passes_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config();
+    cfg.path = dir.path().join("ledger.db");
+    {
+        let mut s = SqliteStore::open(&cfg.path).unwrap();
+        s.record_intent(&intent(1, 236, 300.0, at("2026-03-10T06:30")))
+            .unwrap();
+        s.record_result(&result(1, 300.0, Some(300.0), at("2026-03-10T06:31")))
+            .unwrap();
+        s.record_intent(&intent(2, 236, 100.0, at("2026-03-10T07:00")))
+            .unwrap();
+        // crash: feed 2 has no result
+    }
+    for (clock, shown) in [
+        (at("1970-01-01T07:00"), "1969-12-31 23:00:00 UTC"),
+        (at("2026-03-09T07:10"), "2026-03-08 23:10:00 UTC"),
+    ] {
+        let mut st = ledger::startup::start(&cfg, clock, |i| i.predicted_g).unwrap();
+        let at_wrong_clock = st.policy.decide(236, 300.0, clock);
+        let why = match &at_wrong_clock {
+            MealDecision::Refuse { reason } => reason.clone(),
+            MealDecision::Feed { grams } => {
+                panic!("restarted with the clock at {shown}: fed {grams} g")
+            }
+        };
+        assert!(
+            why.contains(&format!(
+                "the wall clock ({shown}) is earlier than the ledger's newest feed (2026-03-09 23:00:00 UTC)"
+            )),
+            "{why}"
+        );
+        // The clock set right: 300 g + the interrupted 100 g use the 400 g morning window.
+        match st.policy.decide(236, 300.0, at("2026-03-10T07:05")) {
+            MealDecision::Refuse { reason } => {
+                assert!(
+                    reason.contains("meal 'morning' used: fed 400 g"),
+                    "{reason}"
+                )
+            }
+            d => panic!("clock right again: {d:?}"),
+        }
+        assert_eq!(
+            st.policy.decide(236, 300.0, at("2026-03-10T17:00")),
+            MealDecision::Feed { grams: 300.0 }
+        );
+    }
+}
+
+/// A negative measured mass: leftovers in the trough, the animal eats while the scale
+/// settles, the scale says −100 g. The ledger keeps that reading, but the feed counts 0 g of
+/// intake in memory, from the store after a restart and in the intake report alike. The old
+/// code counted 0 g in memory but −100 g from the store (the restarted policy saw 200 g fed
+/// of the morning's 400 g and offered 200 g, not 100 g) and in the intake report (200 g).
+#[test]
+fn a_negative_measured_mass_is_kept_as_read_but_counts_zero_everywhere() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config();
+    let rules = cfg.rules().unwrap();
+    let mut s = SqliteStore::open(&dir.path().join("ledger.db")).unwrap();
+    s.seed_roster(&cfg.animals, 0).unwrap();
+    s.record_intent(&intent(1, 236, 300.0, at("2026-03-10T06:30")))
+        .unwrap();
+    s.record_result(&result(1, 300.0, Some(300.0), at("2026-03-10T06:31")))
+        .unwrap();
+    s.record_intent(&intent(2, 236, 100.0, at("2026-03-10T06:40")))
+        .unwrap();
+    s.record_result(&result(2, 100.0, Some(-100.0), at("2026-03-10T06:41")))
+        .unwrap();
+    // What the program told the running policy: the measured masses.
+    let mut live = DailyAllowancePolicy::new(rules.clone(), s.roster().unwrap(), vec![]);
+    live.record_fed(236, 300.0, at("2026-03-10T06:31"));
+    live.record_fed(236, -100.0, at("2026-03-10T06:41"));
+    let now = at("2026-03-10T07:00");
+    let mut restarted = DailyAllowancePolicy::load(&mut s, rules.clone(), now).unwrap();
+    let rows = s.feeds(&FeedFilter::default()).unwrap();
+    let day = rules.feeding_day(now);
+    let report = ledger::report::intake(&rules, &s.roster().unwrap(), &rows, day, day, Some(236));
+    let stored: Vec<f64> = s
+        .intakes_since(0)
+        .unwrap()
+        .iter()
+        .map(|(_, i)| i.grams)
+        .collect();
+    assert_eq!(rows[1].measured_g, Some(-100.0), "the reading is kept");
+    assert_eq!(
+        (
+            live.status(236, now).unwrap().fed_g,
+            restarted.status(236, now).unwrap().fed_g,
+            stored,
+            rows[1].counted_g(),
+            report[0].fed_g,
+        ),
+        (300.0, 300.0, vec![300.0, 0.0], 0.0, 300.0),
+        "(live fed, restarted fed, store intakes, counted, report fed)"
+    );
+    assert_eq!(
+        (
+            live.decide(236, 300.0, now),
+            restarted.decide(236, 300.0, now)
+        ),
+        (
+            MealDecision::Feed { grams: 100.0 },
+            MealDecision::Feed { grams: 100.0 }
+        )
     );
 }
 

@@ -323,6 +323,97 @@ fn policy_refuses_unknown_tags_and_counts_what_it_is_told() {
     assert_eq!(p.status(236, t + 120_000).unwrap().fed_g, 400.0);
 }
 
+/// A wall clock behind the newest feed the policy holds (a reboot without a set clock:
+/// 1970; an NTP step back of a day) refuses every visit, naming both times, rather than
+/// finding that day empty; once the clock has passed the newest feed the real day's budget
+/// holds. The old code fed 300 g at both wrong clocks, though the morning's 400 g had been
+/// given (and those feeds would have been recorded on the wrong days).
+#[test]
+fn a_clock_behind_the_newest_feed_refuses_and_names_both_times() {
+    let cfg = config();
+    let r = cfg.rules().unwrap();
+    let morning = vec![
+        (236, fed("2026-03-10T07:00", 300.0)),
+        (236, fed("2026-03-10T07:30", 100.0)),
+    ];
+    let mut p = DailyAllowancePolicy::new(r, vec![ewe(&cfg)], morning);
+    let unset = at("1970-01-01T07:00");
+    let stepped_back = at("2026-03-09T07:30");
+    for (clock, shown) in [
+        (unset, "(1969-12-31 23:00:00 UTC)"),
+        (stepped_back, "(2026-03-08 23:30:00 UTC)"),
+    ] {
+        let why = match p.decide(236, 300.0, clock) {
+            MealDecision::Refuse { reason } => reason,
+            MealDecision::Feed { grams } => panic!("clock {shown}: fed {grams} g"),
+        };
+        assert!(
+            why.contains(&format!("the wall clock {shown} is earlier than the ledger's newest feed (2026-03-09 23:30:00 UTC)"))
+                && why.contains("clock not set or stepped back; no feed until it passes it"),
+            "{why}"
+        );
+    }
+    // A feed that ended by the stepped-back clock (decided before the step) does not make
+    // that clock the reference: still refused.
+    p.record_fed(236, 50.0, stepped_back);
+    assert!(
+        reason(&p.decide(236, 300.0, stepped_back + 60_000))
+            .contains("earlier than the ledger's newest feed (2026-03-09 23:30:00 UTC)")
+    );
+    // At the newest feed and after, the rules decide: the morning is used up ...
+    let why = reason(&p.decide(236, 300.0, at("2026-03-10T07:30"))).to_string();
+    assert!(why.contains("meal 'morning' used"), "{why}");
+    // ... and the evening window offers its share.
+    assert_eq!(grams(&p.decide(236, 300.0, at("2026-03-10T17:00"))), 300.0);
+}
+
+/// A bogus forward jump of more than 3 days during which a feed ended, then the correction
+/// back to the real time: the feed at the bogus time must not let the real day be fed again.
+/// The old code pruned the intakes relative to the bogus wall time (dropping the real
+/// morning's 400 g) and, back at the real time, fed the morning window again (300 g). Now
+/// the station refuses until the clock passes the bogus feed, and intakes are pruned
+/// relative to the newest feed, not the wall time of the moment.
+#[test]
+fn a_forward_clock_jump_then_its_correction_does_not_feed_the_real_day_again() {
+    let cfg = config();
+    let r = cfg.rules().unwrap();
+    let morning = vec![
+        (236, fed("2026-03-10T07:00", 300.0)),
+        (236, fed("2026-03-10T07:30", 100.0)),
+    ];
+    let mut p = DailyAllowancePolicy::new(r, vec![ewe(&cfg)], morning);
+    let bogus = at("2026-03-14T07:05");
+    assert_eq!(grams(&p.decide(236, 300.0, bogus)), 300.0);
+    p.record_fed(236, 300.0, bogus + 1000);
+    let corrected = at("2026-03-10T08:00");
+    let why = match p.decide(236, 300.0, corrected) {
+        MealDecision::Refuse { reason } => reason,
+        MealDecision::Feed { grams } => panic!("fed the real morning again: {grams} g"),
+    };
+    assert!(
+        why.contains("earlier than the ledger's newest feed (2026-03-13 23:05:01 UTC)"),
+        "{why}"
+    );
+}
+
+/// Intakes are pruned relative to the newest feed, never the wall time passed in: a feed
+/// recorded by a clock stepped back 5 days keeps the real days' intakes, and the newest
+/// feed's day still counts them. (The old code pruned relative to the passed wall time,
+/// which kept more, not less; this pins the new rule rather than an old failure.)
+#[test]
+fn intakes_are_kept_relative_to_the_newest_feed() {
+    let cfg = config();
+    let r = cfg.rules().unwrap();
+    let mut p = DailyAllowancePolicy::new(r, vec![ewe(&cfg)], vec![]);
+    p.record_fed(236, 300.0, at("2026-03-10T07:00"));
+    p.record_fed(236, 60.0, at("2026-03-05T07:00"));
+    assert_eq!(p.status(236, at("2026-03-10T08:00")).unwrap().fed_g, 300.0);
+    // Four days later the 10th is past the 3 days kept, and pruned.
+    p.record_fed(236, 200.0, at("2026-03-14T07:00"));
+    assert_eq!(p.status(236, at("2026-03-10T08:00")).unwrap().fed_g, 0.0);
+    assert_eq!(p.status(236, at("2026-03-14T08:00")).unwrap().fed_g, 200.0);
+}
+
 mod prop {
     use super::*;
     use proptest::prelude::*;
