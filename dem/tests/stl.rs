@@ -568,8 +568,8 @@ fn request(template: HopperCase) -> RatesRequest {
 #[test]
 fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
     // Without an STL the cases serialize as before: the shipped table's recorded hash is
-    // still the hash of the request its recorded command describes, as the engine of the
-    // revision that computed it (1) keyed it; the current revision keys it anew.
+    // the hash of the request its recorded command describes, keyed by the engine revision
+    // that computed it (the current one, 2); revision 1 keyed the same request otherwise.
     let shipped = rates::RateTable::from_toml_str(
         include_str!("../../config/rates-dem.toml"),
         "config/rates-dem.toml",
@@ -597,8 +597,9 @@ fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
             .unwrap()
             .contains("bin_stl")
     );
-    assert_eq!(plain.inputs_hash_at(1), shipped.provenance.inputs_sha256);
-    assert_ne!(plain.inputs_hash(), shipped.provenance.inputs_sha256);
+    // Recomputed at engine revision 2 in sessions 42-43 (revision 1's hash no longer).
+    assert_eq!(plain.inputs_hash(), shipped.provenance.inputs_sha256);
+    assert_ne!(plain.inputs_hash_at(1), shipped.provenance.inputs_sha256);
     assert_eq!(
         dem::rate_run::provenance_case(&plain, 20136),
         shipped.provenance.case,

@@ -153,16 +153,19 @@ fn paper_logs_run_end_to_end() {
     }
 }
 
-/// The paper's Table 3 (its 12 kg discharges) as a bench log without `predicted_g`, so that
-/// the baseline comes from the rate table given to `--rates`.
-fn table3_without_predicted(dir: &std::path::Path) -> PathBuf {
+/// The rows of `classes` of the paper's Table 3 (its 12 kg discharges) as a bench log
+/// without `predicted_g`, so that the baseline comes from the rate table given to `--rates`.
+fn table3_of_classes(dir: &std::path::Path, classes: &[&str]) -> PathBuf {
     let path = dir.join("table3.csv");
     let src = std::fs::read_to_string(fixtures().join("paper_discharge_63deg.csv")).unwrap();
     let header: Vec<&str> = src.lines().next().unwrap().split(',').collect();
     let drop = header.iter().position(|h| *h == "predicted_g").unwrap();
+    let class = header.iter().position(|h| *h == "class").unwrap();
     let csv: String = src
         .lines()
-        .map(|l| {
+        .enumerate()
+        .filter(|(i, l)| *i == 0 || classes.contains(&l.split(',').nth(class).unwrap_or("")))
+        .map(|(_, l)| {
             let f: Vec<&str> = l.split(',').collect();
             let kept: Vec<&str> = f
                 .iter()
@@ -177,11 +180,16 @@ fn table3_without_predicted(dir: &std::path::Path) -> PathBuf {
     path
 }
 
-/// `analyze` on Table 3 (`table3_without_predicted`) with `rates` as the model and `extra`
+/// `analyze` on Table 3 (`table3_of_classes`, every class) with `rates` as the model and `extra`
 /// flags after it; asserts that it succeeded and returns its stdout.
 fn table3_against(rates: &std::path::Path, extra: &[&str]) -> String {
+    table3_of_classes_against(&["A", "B", "C"], rates, extra)
+}
+
+/// `table3_against` on the rows of `classes` only.
+fn table3_of_classes_against(classes: &[&str], rates: &std::path::Path, extra: &[&str]) -> String {
     let dir = tempfile::tempdir().unwrap();
-    let path = table3_without_predicted(dir.path());
+    let path = table3_of_classes(dir.path(), classes);
     let mut args = vec![path.to_str().unwrap(), "--rates", rates.to_str().unwrap()];
     args.extend_from_slice(extra);
     let (ok, out, err) = analyze(&args);
@@ -324,27 +332,52 @@ fn the_walled_trough_at_0_03_fits_the_middle_entries_but_not_the_ends() {
 }
 
 #[test]
-fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast() {
+fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast_on_b_and_c() {
     // The paper's Table 3 as the bench (its 12 kg discharges, each over the window the rate
-    // implies) and the engine's shipped table, config/rates-dem.toml, as the model: the
-    // prediction of the feed that the DEM table would make. docs/dem.md records the table at
-    // +34 to +60 % on the paper's five flowing B and C entries and class A clogged at 26 to
-    // 30 mm, so the analysis must skip A's nine rows (the model predicts no flow there) and
-    // name one factor for the whole table, well below 1, rather than a dependence on a
-    // column: a fault of the table's level, not of its shape.
+    // implies) and the engine's shipped table, config/rates-dem.toml (engine revision 2,
+    // sessions 42-43), as the model: the prediction of the feed that the DEM table would
+    // make. docs/dem.md records B and C's five flowing entries at +28 to +58 % of the paper,
+    // class A clogged at 26 and 28 mm and trickling at 30 mm (74 g/s, one seed of three
+    // clogged, against the paper's 785). On the whole table no one factor fits (A 30 is an
+    // order of magnitude slow where B and C are fast): the report must say the table is
+    // wrong, by its predicted mass, without naming a cause.
     let table = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../config/rates-dem.toml");
-    let (v, out) = table3_json_against(&table);
+    let out = table3_against(&table, &[]);
+    let bias = |class: &str, mm: &str| condition_bias_pct(&out, class, mm);
+    assert!(bias("A", "30.0") > 500.0, "{out}");
+    for (c, mm) in [
+        ("B", "26.0"),
+        ("B", "28.0"),
+        ("B", "30.0"),
+        ("C", "30.0"),
+        ("C", "32.0"),
+    ] {
+        // +28 to +58 % fast is a bench 22 to 37 % below the table (the analysis's window
+        // includes the strokes); 3 % noise around that.
+        assert!((-45.0..-15.0).contains(&bias(c, mm)), "{c} {mm}: {out}");
+    }
+    let (v, json) = table3_json_against(&table);
+    assert_eq!(
+        v["n"], 18,
+        "A 30 and B and C's five, three runs each: {json}"
+    );
+    assert!(v["cause"].is_null(), "{json}");
+    // On B and C alone the fault is of the table's level, not of its shape: one factor for
+    // every entry, well below 1, rather than a dependence on a column.
+    let bc = table3_of_classes_against(&["B", "C"], &table, &["--json"]);
+    let v: serde_json::Value = serde_json::from_str(&bc).unwrap();
     assert_eq!(
         v["n"], 15,
         "B and C's five flowing entries, three runs each"
     );
-    assert_eq!(v["cause"]["effect"], "rate_level", "{out}");
+    assert_eq!(v["cause"]["effect"], "rate_level", "{bc}");
     let s = &v["cause"]["params"]["scale"];
     let (est, hi) = (
         s["estimate"].as_f64().unwrap(),
         s["ci95"][1].as_f64().unwrap(),
     );
-    // +34 % at the least on every entry is a scale of 1/1.34 − 1 = −0.25 or lower.
+    // +28 % at the least on every entry is a scale of 1/1.28 − 1 = −0.22 or lower; the
+    // entries' mean, about +41 %, is −0.29.
     assert!(est < -0.25 && hi < -0.2, "scale {est}, CI upper {hi}");
-    assert!(v["heldout"]["gain_pct"].as_f64().unwrap() > 50.0, "{out}");
+    assert!(v["heldout"]["gain_pct"].as_f64().unwrap() > 50.0, "{bc}");
 }
