@@ -283,7 +283,8 @@ pub fn intake(
             .iter()
             .filter(|r| r.tag == a.tag)
             .map(|r| Intake {
-                wall_ms: r.closed_wall_ms.unwrap_or(r.intent_wall_ms),
+                // At the decision, as the policy counts it.
+                wall_ms: r.intent_wall_ms,
                 grams: r.counted_g(),
             })
             .collect();

@@ -541,8 +541,8 @@ impl SqliteStore {
         Ok(out)
     }
 
-    /// Mass counted against allowances for every feed that ended (or, if still open, was
-    /// intended) at or after `from_ms`, with no upper bound (feeds in the "future" of a clock
+    /// Mass counted against allowances for every feed decided (its intent's wall time, the
+    /// time a meal counts at) at or after `from_ms`, with no upper bound (feeds in the "future" of a clock
     /// that is behind are read too): measured, else estimated, else predicted, at least 0
     /// ([`rules::intake_g`], as [`FeedRow::counted_g`] and the policy's `record_fed` count
     /// it).
@@ -551,9 +551,9 @@ impl SqliteStore {
         let mut st = self
             .conn
             .prepare(
-                "SELECT tag, COALESCE(closed_wall_ms, intent_wall_ms),
+                "SELECT tag, intent_wall_ms,
                         COALESCE(measured_g, estimated_g, predicted_g)
-                 FROM feeds WHERE COALESCE(closed_wall_ms, intent_wall_ms) >= ?1
+                 FROM feeds WHERE intent_wall_ms >= ?1
                  ORDER BY feed_id",
             )
             .map_err(self.err(during))?;

@@ -4,7 +4,8 @@
 //! From a review of the ledger (session 42); each test failed before its fix. A later review
 //! added: a restart with a clock behind the ledger (unset, or stepped back) feeds nothing
 //! until the clock passes the ledger's newest feed, and a negative measured mass is kept as
-//! recorded but counts 0 g of intake in the store, the policy and the report alike.
+//! recorded but counts 0 g of intake in the store, the policy and the report alike; a feed
+//! counts in the meal window that granted it, however late its record closes (session 43).
 
 mod common;
 
@@ -40,6 +41,32 @@ fn recovered_feed_counts_on_the_day_it_was_given_not_the_restart_day() {
         (yesterday.fed_g, today.fed_g),
         (300.0, 0.0),
         "interrupted meal of the 10th counted on the restart day (fed_g 10th, 11th)"
+    );
+}
+
+/// A meal counts where it was granted: the ewe (1000 g a day: evening 350 g, night 250 g)
+/// is fed 300 g at 19:55 in the evening window; an e-stop holds the feed and its record
+/// closes only after the reset, at 22:05, in the night window. From the store after a
+/// restart the 300 g are the evening's and the night's 250 g are still to give. The old code counted the feed at its closing time: the night meal read
+/// as used (300 g of 250 g) and the ewe was refused her night meal.
+#[test]
+fn a_feed_counts_in_the_window_that_granted_it_however_late_it_closes() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config();
+    cfg.path = dir.path().join("ledger.db");
+    {
+        let mut s = SqliteStore::open(&cfg.path).unwrap();
+        s.record_intent(&intent(1, 236, 300.0, at("2026-03-10T19:55")))
+            .unwrap();
+        s.record_result(&result(1, 300.0, Some(300.0), at("2026-03-10T22:05")))
+            .unwrap();
+    }
+    let restart = at("2026-03-10T22:10");
+    let mut st = ledger::startup::start(&cfg, restart, |i| i.predicted_g).unwrap();
+    assert_eq!(
+        st.policy.decide(236, 300.0, restart),
+        MealDecision::Feed { grams: 250.0 },
+        "the night meal after an evening feed that closed at 22:05"
     );
 }
 

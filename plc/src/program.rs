@@ -1005,8 +1005,11 @@ impl Program {
         if feed.opened {
             let grams = measured.unwrap_or(feed.estimated_g);
             self.learned.dispensed(grams);
+            // Charged at the decision (the intent's wall time), in the meal window and on
+            // the day that granted it: a feed held through an e-stop and closed after the
+            // reset was charged to the window of the reset, whose own meal it then used up.
             self.rations
-                .record_fed(feed.intent.tag, grams, tick.wall_ms);
+                .record_fed(feed.intent.tag, grams, feed.intent.wall_ms);
             self.acq.last_fed = Some((feed.intent.tag, tick.mono_ms));
         }
         io.requests.push(LedgerRequest::Result(result));

@@ -20,8 +20,9 @@ pub trait RationPolicy: Send + std::fmt::Debug {
     /// The meal for `tag` at wall time `wall_ms` (ms since the Unix epoch, UTC);
     /// `roster_ration_g` is the ration per feed the roster gives.
     fn decide(&mut self, tag: u64, roster_ration_g: f64, wall_ms: i64) -> MealDecision;
-    /// A feed of `grams` (estimated or measured) for `tag` ended at `wall_ms`, whatever
-    /// its outcome.
+    /// A feed of `grams` (estimated or measured) for `tag` has ended, whatever its outcome;
+    /// `wall_ms` is when it was decided (its intent's wall time): a meal counts in the
+    /// window and on the day that granted it, however late its record closes.
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64);
 }
 

@@ -9,7 +9,7 @@ use plc::image::{
 };
 use plc::ledger::{LedgerAck, LedgerRequest};
 use plc::program::{Command, Learned, Program, ScanIo, State, Tick};
-use plc::rations::FixedRation;
+use plc::rations::{FixedRation, MealDecision, RationPolicy};
 use rates::RateTable;
 
 const CFG: &str = r#"
@@ -103,9 +103,12 @@ struct St {
 
 impl St {
     fn new(edit: impl FnOnce(&mut ProgramConfig)) -> St {
+        St::with_policy(edit, Box::new(FixedRation))
+    }
+    fn with_policy(edit: impl FnOnce(&mut ProgramConfig), policy: Box<dyn RationPolicy>) -> St {
         let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
         edit(&mut cfg);
-        let p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
+        let p = Program::new(cfg, &RateTable::paper(), policy, 1).unwrap();
         let mut inp = InputImage::default();
         inp.links.dio = true;
         inp.links.servo = true;
@@ -1344,4 +1347,62 @@ fn without_the_entrance_sensor_a_tag_is_decided_once_per_visit() {
     s.run(3000);
     read_for(&mut s, 300, 15_000);
     assert_eq!(s.planned.len(), 2, "not fed on its next visit");
+}
+
+/// The roster's ration at every visit, and a log of what the program charged: (tag, grams,
+/// wall time).
+#[derive(Debug, Clone, Default)]
+struct Charges(std::sync::Arc<std::sync::Mutex<Vec<(u64, f64, i64)>>>);
+
+impl RationPolicy for Charges {
+    fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
+        MealDecision::Feed {
+            grams: roster_ration_g,
+        }
+    }
+    fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {
+        self.0.lock().unwrap().push((tag, grams, wall_ms));
+    }
+}
+
+/// A feed is charged to the ration policy at its decision (its intent's wall time), not when
+/// its record closes: held through an e-stop of 20 s and closed after the reset, it still
+/// counts in the window that granted it. The old code charged it at the closing scan's wall
+/// time, 20 s and more later (in the field, hours: the reset's meal window).
+#[test]
+fn a_feed_is_charged_at_its_decision_not_when_its_record_closes() {
+    let charges = Charges::default();
+    let mut s = St::with_policy(|_| {}, Box::new(charges.clone()));
+    s.run_to("idle", 100);
+    s.arrive(477);
+    s.run_to("holding", 3000);
+    let decided = 1_700_000_000_000 + s.t as i64;
+    s.inp.set(DI::EstopOk, false);
+    s.run(20_000);
+    s.inp.set(DI::EstopOk, true);
+    s.run(100);
+    s.step_cmds(vec![Command::Reset]);
+    for _ in 0..20_000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.results.len(), 1, "in {}", s.p.state().name());
+    let closed = s.results[0].closed_wall_ms;
+    let charged = charges.0.lock().unwrap().clone();
+    assert_eq!(charged.len(), 1, "{charged:?}");
+    let (tag, _, at) = charged[0];
+    assert_eq!(tag, 477);
+    assert!(
+        closed - decided > 20_000,
+        "closed {closed}, decided about {decided}"
+    );
+    // The intent is written a few scans before the hold starts.
+    assert!(
+        (decided - 2000..=decided).contains(&at),
+        "charged at {at}: {} ms after the hold began, the record closed at +{} ms",
+        at - decided,
+        closed - decided
+    );
 }
