@@ -282,7 +282,7 @@ fn issues_to_problems(text: &str, origin: &str, issues: &[ConfigIssue]) -> Vec<P
 
 /// Parses and checks a configuration. `base` resolves relative paths (the file's directory).
 pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, ConfigError> {
-    let config: StationConfig = match toml::from_str(text) {
+    let mut config: StationConfig = match toml::from_str(text) {
         Ok(c) => c,
         Err(e) => {
             let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
@@ -378,18 +378,43 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     for p in config.plant.validate() {
         issues.push(located(&p, "plant"));
     }
+    // The plant's own rate table, read here as `feed.rates_file` is (a relative path is next
+    // to the station file) and kept for `Plant::new`: a missing file or a slope it has no
+    // rows for is a problem of this file, not an error when `run`, `simulate` or `bench`
+    // builds the plant.
+    config.plant.base_dir = base.map(Path::to_path_buf);
+    if let Err(p) = config.plant.load_rates() {
+        issues.push(located(&p, "plant"));
+    }
     match (&config.station.ledger, &config.ledger) {
         (LedgerKind::Sqlite, None) => issues.push(ConfigIssue::at(
             "station.ledger",
             "\"sqlite\" needs a [ledger] section",
         )),
-        (_, Some(l)) => {
+        (kind, Some(l)) => {
             for p in l.validate() {
                 issues.push(located(&p, "ledger"));
             }
             let program = config.roster.iter().map(|r| (r.tag, r.profile.as_str()));
             for p in l.roster_mismatches(program) {
                 issues.push(located(&p, "ledger"));
+            }
+            // The allowance policy refuses a roster ration below the minimum meal at every
+            // visit (ledger::rules::decide_meal); the "jsonl" ledger feeds fixed rations and
+            // has no minimum. A ration that is not positive is the program's problem above.
+            if *kind == LedgerKind::Sqlite {
+                for (i, r) in config.roster.iter().enumerate() {
+                    if r.ration_g > 0.0 && r.ration_g < l.min_meal_g {
+                        issues.push(ConfigIssue::at(
+                            &format!("animal[{i}].ration_g"),
+                            format!(
+                                "{} g is below ledger.min_meal_g ({} g): the animal would be \
+                                 refused at every visit",
+                                r.ration_g, l.min_meal_g
+                            ),
+                        ));
+                    }
+                }
             }
         }
         (LedgerKind::Jsonl, None) => {}
@@ -433,15 +458,12 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             }
         }
     };
-    let mut config = config;
     if let Some(l) = config.ledger.as_mut()
         && l.path.is_relative()
     {
         // A relative ledger path lives in the state directory.
         l.path = state_dir.join(&l.path);
     }
-    // A relative `[plant] rates_file` is next to the station file, as `feed.rates_file` is.
-    config.plant.base_dir = base.map(Path::to_path_buf);
     Ok(Loaded {
         config,
         origin: origin.to_string(),
@@ -626,5 +648,59 @@ mod tests {
         let text = SIM_TOML.replace("max_open_ms = 5000.0", "max_open_ms = \"long\"");
         let e = parse(&text, "t.toml", None).unwrap_err();
         assert_eq!(e.problems[0].field, "safety.max_open_ms", "{e}");
+    }
+
+    /// The plant's table named by `[plant] rates_file` is read by `parse` and kept: the
+    /// plant builds from it after the file is gone, and a `rates_file` changed after the
+    /// load is read afresh (a missing one then fails). The old code read the file only in
+    /// `Plant::new`, so the plant could not be built once the file was gone.
+    #[test]
+    fn the_plant_rate_table_is_read_once_by_the_load_and_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let table = dir.path().join("plant-rates.toml");
+        std::fs::write(&table, rates::PAPER_TOML).unwrap();
+        let text = SIM_TOML.replacen(
+            "\n[plant]\n",
+            "\n[plant]\nrates_file = \"plant-rates.toml\"\n",
+            1,
+        );
+        let mut l = parse(&text, "p.toml", Some(dir.path())).unwrap();
+        std::fs::remove_file(&table).unwrap();
+        plant::Plant::new(&l.plant()).unwrap();
+        // Another seed or scale uses the same table; another file is read afresh.
+        l.config.plant.seed = 99;
+        l.config.plant.rate_scale.insert("A".into(), 0.9);
+        plant::Plant::new(&l.plant()).unwrap();
+        l.config.plant.rates_file = Some("other.toml".into());
+        let e = plant::Plant::new(&l.plant()).unwrap_err().to_string();
+        assert!(e.contains("other.toml"), "{e}");
+    }
+
+    /// A roster ration below `ledger.min_meal_g` is refused at the animal's `ration_g` with
+    /// the "sqlite" ledger, whose allowance policy would refuse the animal at every visit;
+    /// with "jsonl" (fixed rations, no minimum meal) the same roster is fine. The old code
+    /// accepted it with either.
+    #[test]
+    fn a_ration_below_the_minimum_meal_is_refused_only_with_the_allowance_ledger() {
+        let text = SIM_TOML.replacen("ration_g = 700.0", "ration_g = 149.5", 1);
+        let e = parse(&text, "m.toml", None).unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        let line = text.lines().position(|l| l == "ration_g = 149.5").unwrap() + 1;
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "m.toml:{line}:12: animal[2].ration_g: 149.5 g is below ledger.min_meal_g \
+                 (150 g): the animal would be refused at every visit"
+            )
+        );
+        // At the minimum is a meal.
+        parse(
+            &SIM_TOML.replacen("ration_g = 700.0", "ration_g = 150.0", 1),
+            "m.toml",
+            None,
+        )
+        .unwrap();
+        let jsonl = text.replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1);
+        parse(&jsonl, "m.toml", None).unwrap();
     }
 }

@@ -280,25 +280,85 @@ fn learned_path(loaded: &Loaded) -> PathBuf {
     loaded.state_dir.join("learned.json")
 }
 
+/// The learned state kept in `state_dir`, or a fresh one. A file that cannot be read or
+/// parsed is logged with its path and the error and moved aside (see [`set_aside`]) before
+/// starting fresh, so the first save does not replace what was learned.
 fn load_learned(loaded: &Loaded) -> Learned {
     let path = learned_path(loaded);
-    match std::fs::read_to_string(&path) {
-        Ok(text) => serde_json::from_str(&text).unwrap_or_else(|e| {
-            tracing::warn!(file = %path.display(), "learned state unreadable, starting fresh: {e}");
-            Learned::default()
-        }),
-        Err(_) => Learned::default(),
+    let why = match std::fs::read(&path) {
+        Ok(bytes) => match serde_json::from_slice(&bytes) {
+            Ok(learned) => return learned,
+            Err(e) => format!("cannot be parsed: {e}"),
+        },
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            tracing::info!(file = %path.display(), "no learned state yet, starting fresh");
+            return Learned::default();
+        }
+        Err(e) => format!("cannot be read: {e}"),
+    };
+    match set_aside(&path, unix_now_s()) {
+        Ok(moved) => tracing::error!(
+            file = %path.display(),
+            moved_to = %moved.display(),
+            "learned state {why}; moved it to {} and starting fresh",
+            moved.display()
+        ),
+        Err(e) => tracing::error!(
+            file = %path.display(),
+            "learned state {why}; COULD NOT MOVE IT ASIDE ({e}): starting fresh, and the first \
+             save of the learned state will replace it (copy it elsewhere now to keep it)"
+        ),
     }
+    Learned::default()
+}
+
+/// Seconds since the Unix epoch (0 for a clock before it).
+fn unix_now_s() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+/// Moves a bad learned state file to `<name>.bad-<unix_s>` beside it (`.bad-<unix_s>-<n>`
+/// if that exists already: an earlier bad file is never overwritten); returns where it went.
+fn set_aside(path: &std::path::Path, unix_s: u64) -> std::io::Result<PathBuf> {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "learned.json".into());
+    for n in 0..1000u32 {
+        let aside = match n {
+            0 => path.with_file_name(format!("{name}.bad-{unix_s}")),
+            n => path.with_file_name(format!("{name}.bad-{unix_s}-{n}")),
+        };
+        // `rename` replaces an existing file: only a name nothing has is used.
+        match std::fs::symlink_metadata(&aside) {
+            Ok(_) => continue,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+        std::fs::rename(path, &aside)?;
+        return Ok(aside);
+    }
+    Err(std::io::Error::other(format!(
+        "{name}.bad-{unix_s} and 999 more names beside it are taken"
+    )))
 }
 
 /// Writes the learned state atomically (temporary file, then rename).
 fn save_learned(path: &std::path::Path, learned: &Learned) {
     let tmp = path.with_extension("json.tmp");
-    let ok = serde_json::to_vec_pretty(learned)
-        .ok()
-        .is_some_and(|b| std::fs::write(&tmp, b).is_ok() && std::fs::rename(&tmp, path).is_ok());
-    if !ok {
-        tracing::error!(file = %path.display(), "could not save the learned state");
+    let saved = serde_json::to_vec_pretty(learned)
+        .map_err(|e| format!("cannot serialize it: {e}"))
+        .and_then(|b| {
+            std::fs::write(&tmp, b).map_err(|e| format!("cannot write {}: {e}", tmp.display()))
+        })
+        .and_then(|()| {
+            std::fs::rename(&tmp, path)
+                .map_err(|e| format!("cannot rename {} to it: {e}", tmp.display()))
+        });
+    if let Err(e) = saved {
+        tracing::error!(file = %path.display(), "could not save the learned state: {e}");
     }
 }
 
@@ -838,5 +898,131 @@ mod tests {
             .unwrap();
         let failure = failure.expect("not noticed");
         assert!(failure.contains("injected"), "{failure}");
+    }
+
+    /// The `learned.json.bad-*` files beside `dir/learned.json` and their contents, by name.
+    fn set_aside_files(dir: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+        let mut v: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with("learned.json.bad-"))
+            })
+            .map(|p| {
+                let bytes = if p.is_dir() {
+                    Vec::new()
+                } else {
+                    std::fs::read(&p).unwrap()
+                };
+                (p.file_name().unwrap().to_string_lossy().into_owned(), bytes)
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// A `learned.json` that does not parse is moved to `learned.json.bad-<unix-seconds>` (a
+    /// second one beside it, not over it) and the next save writes a fresh file. The old code
+    /// logged the parse error, left the file where it was and let the first `Learned` event's
+    /// save replace it: no `.bad-` copy, the learned state lost.
+    #[test]
+    fn a_learned_file_that_does_not_parse_is_moved_aside_not_overwritten() {
+        let dir = tempfile::tempdir().unwrap();
+        let loaded = bus_station(dir.path());
+        let path = learned_path(&loaded);
+        std::fs::write(&path, b"{\"rate_factor\": {\"A@28\": 1.07,").unwrap();
+        assert_eq!(load_learned(&loaded), Learned::default());
+        assert!(
+            !path.exists(),
+            "the bad file was left where the next save writes"
+        );
+        let aside = set_aside_files(dir.path());
+        assert_eq!(aside.len(), 1, "{aside:?}");
+        assert_eq!(aside[0].1, b"{\"rate_factor\": {\"A@28\": 1.07,");
+        // The next save writes a fresh file and leaves the bad one alone; it loads back.
+        let mut learned = Learned::default();
+        learned.rate_factor.insert("A@28".into(), 1.03);
+        save_learned(&path, &learned);
+        assert_eq!(load_learned(&loaded), learned);
+        assert_eq!(set_aside_files(dir.path()), aside);
+        // A second bad file (in the same second, likely) goes beside the first.
+        std::fs::write(&path, b"garbage").unwrap();
+        assert_eq!(load_learned(&loaded), Learned::default());
+        let both = set_aside_files(dir.path());
+        assert_eq!(both.len(), 2, "{both:?}");
+        assert!(
+            both.contains(&aside[0]),
+            "the first bad file was overwritten: {both:?}"
+        );
+        assert!(both.iter().any(|(_, b)| b == b"garbage"), "{both:?}");
+    }
+
+    /// A `learned.json` that cannot be read as text (bytes that are not UTF-8) or not at all
+    /// (a directory: an I/O error other than not-found) is moved aside as a bad one is. The
+    /// old code took either read error for "no file": a fresh state with no word in the log;
+    /// the first save then replaced the non-UTF-8 file, and over the directory every save
+    /// failed.
+    #[test]
+    fn an_unreadable_learned_file_is_moved_aside_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let loaded = bus_station(dir.path());
+        let path = learned_path(&loaded);
+        std::fs::write(&path, b"{\"rate_factor\": {\"A@28\": 1.0\xff}}").unwrap();
+        assert_eq!(load_learned(&loaded), Learned::default());
+        let aside = set_aside_files(dir.path());
+        assert_eq!(aside.len(), 1, "{aside:?}");
+        assert_eq!(aside[0].1, b"{\"rate_factor\": {\"A@28\": 1.0\xff}}");
+
+        std::fs::create_dir(&path).unwrap();
+        std::fs::write(path.join("inside"), b"kept").unwrap();
+        assert_eq!(load_learned(&loaded), Learned::default());
+        assert!(!path.exists(), "the directory was left in the way");
+        let aside = set_aside_files(dir.path());
+        assert_eq!(aside.len(), 2, "{aside:?}");
+        let moved = aside.iter().find(|(_, b)| b.is_empty()).unwrap();
+        assert_eq!(
+            std::fs::read(dir.path().join(&moved.0).join("inside")).unwrap(),
+            b"kept"
+        );
+        let mut learned = Learned::default();
+        learned.preact_g.insert("Lamb".into(), 4.0);
+        save_learned(&path, &learned);
+        assert_eq!(load_learned(&loaded), learned);
+    }
+
+    /// `set_aside` takes the first free name and never replaces an earlier bad file. (New:
+    /// the old code kept no bad file at all.)
+    #[test]
+    fn set_aside_takes_a_free_name() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("learned.json");
+        for (i, want) in [
+            "learned.json.bad-5",
+            "learned.json.bad-5-1",
+            "learned.json.bad-5-2",
+        ]
+        .iter()
+        .enumerate()
+        {
+            std::fs::write(&path, format!("bad {i}")).unwrap();
+            let got = set_aside(&path, 5).unwrap();
+            assert_eq!(got, dir.path().join(want));
+        }
+        for (i, name) in [
+            "learned.json.bad-5",
+            "learned.json.bad-5-1",
+            "learned.json.bad-5-2",
+        ]
+        .iter()
+        .enumerate()
+        {
+            assert_eq!(
+                std::fs::read_to_string(dir.path().join(name)).unwrap(),
+                format!("bad {i}")
+            );
+        }
+        // Nothing to move: an error, not a panic.
+        assert!(set_aside(&path, 6).is_err());
     }
 }

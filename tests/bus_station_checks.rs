@@ -2,7 +2,9 @@
 //! time, each problem with file:line:column: field: message: the shutdown timeout (negative,
 //! NaN, zero), a negative or NaN `--duration`, two signals on one discrete input, an
 //! unbounded late guard, a TCP address without a valid port, two lines on one port, a
-//! "plain" tag check that would ignore the reader's XOR check word.
+//! "plain" tag check that would ignore the reader's XOR check word, a `[plant]` rate table
+//! that is missing or has no rows at `plant.slope_deg` (also for `run` and `simulate`), a
+//! roster ration below the ledger's minimum meal.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -202,6 +204,109 @@ fn a_plain_tag_check_with_the_seed_s_xor_frames_is_refused() {
     let want = format!(
         "{file}:{line}:{col}: acquisition.tag_check: \"plain\" ignores the check word of the \
          reader's \"seed_xor\" frames (bus.reader.profile); use \"seed_xor\""
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
+/// `run` (with `io = "sim"`) and `simulate` on the station file at `path`: their stderr,
+/// asserting each failed.
+fn run_and_simulate(path: &Path) -> Vec<String> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let sim = path.with_file_name("sim-station.toml");
+    std::fs::write(&sim, text.replacen("io = \"bus\"", "io = \"sim\"", 1)).unwrap();
+    let state = path.with_file_name("state");
+    let runs = [
+        vec!["run", "--duration", "1", "--config", sim.to_str().unwrap()],
+        vec![
+            "simulate",
+            "--tcp",
+            "127.0.0.1:0",
+            "--run-for-s=1",
+            "--config",
+            path.to_str().unwrap(),
+        ],
+    ];
+    runs.iter()
+        .map(|args| {
+            let out = bin()
+                .args(args)
+                .env("FEEDSTATION_STATE_DIR", &state)
+                .output()
+                .unwrap();
+            let err = String::from_utf8_lossy(&out.stderr).to_string();
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+            // `run` names the file it was given, the io = "sim" copy.
+            err.replace(sim.to_str().unwrap(), path.to_str().unwrap())
+        })
+        .collect()
+}
+
+/// A `[plant] rates_file` that does not exist is refused by `check`, at the field, and `run`
+/// and `simulate` give the same located error. The old code passed `check` (the plant's
+/// table was first read by `Plant::new`), and `run` with `io = "sim"` and `simulate` failed
+/// with `error: plant rate table: <path>: cannot read: ...`, naming neither the station
+/// file, a line, nor the field.
+#[test]
+fn a_missing_plant_rate_table_is_refused_at_its_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, text) = station(dir.path(), |t| {
+        t.replacen(
+            "\n[plant]\n",
+            "\n[plant]\nrates_file = \"missing.toml\"\n",
+            1,
+        )
+    });
+    let out = check(&path);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let (line, col) = at(&text, "rates_file = \"missing.toml\"", "\"");
+    let want = format!(
+        "{}:{line}:{col}: plant.rates_file: {}: cannot read: ",
+        path.display(),
+        dir.path().join("missing.toml").display()
+    );
+    assert!(err.contains(&want), "{err}");
+    for err in run_and_simulate(&path) {
+        assert!(err.contains(&want), "{err}");
+    }
+}
+
+/// A `[plant] slope_deg` the plant's table has no rows for is refused by `check` at that
+/// field. The old code passed `check`; `run` (sim) and `simulate` then failed with `error:
+/// plant rate table: rate table has no flowing entry for class A at slope 45 deg`, with no
+/// file, line or field.
+#[test]
+fn a_plant_slope_the_rate_table_has_no_rows_for_is_refused_at_its_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, text) = station(dir.path(), |t| {
+        t.replacen("\n[plant]\n", "\n[plant]\nslope_deg = 45.0\n", 1)
+    });
+    let out = check(&path);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let (line, col) = at(&text, "slope_deg = 45.0", "45");
+    let want = format!(
+        "{}:{line}:{col}: plant.slope_deg: rate table has no flowing entry for class A at \
+         slope 45 deg in the paper's table (no plant.rates_file)",
+        path.display()
+    );
+    assert!(err.contains(&want), "{err}");
+    for err in run_and_simulate(&path) {
+        assert!(err.contains(&want), "{err}");
+    }
+}
+
+/// An animal whose `ration_g` is below `ledger.min_meal_g` (150 g) is refused at its
+/// `ration_g`. The old code accepted it, and the allowance policy then refused the animal at
+/// every visit ("roster ration 100 g is below the minimum meal 150 g"), with nothing at
+/// `check` or start-up.
+#[test]
+fn a_roster_ration_below_the_minimum_meal_is_refused() {
+    let (err, text, file) = refused(|t| t.replacen("ration_g = 450.0", "ration_g = 100.0", 1));
+    let (line, col) = at(&text, "ration_g = 100.0", "100");
+    let want = format!(
+        "{file}:{line}:{col}: animal[1].ration_g: 100 g is below ledger.min_meal_g (150 g): \
+         the animal would be refused at every visit"
     );
     assert!(err.contains(&want), "{err}");
 }

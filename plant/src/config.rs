@@ -1,5 +1,6 @@
 //! The `[plant]` section: every physical effect of the simulated station and its size.
 
+use rates::RateCurve;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -114,6 +115,10 @@ pub struct PlantConfig {
     /// the current directory.
     #[serde(skip)]
     pub base_dir: Option<std::path::PathBuf>,
+    /// The rate table as [`PlantConfig::load_rates`] read and checked it (not a `[plant]`
+    /// key), so that [`crate::Plant::new`] does not read the file a second time.
+    #[serde(skip)]
+    pub table_read: TableRead,
     /// Slope of the hopper floor, degrees (selects the table rows).
     pub slope_deg: f64,
     /// Multiplies the plant's rates per class (the real hopper differs from the model).
@@ -182,6 +187,7 @@ impl Default for PlantConfig {
             seed: 1,
             rates_file: None,
             base_dir: None,
+            table_read: TableRead::default(),
             slope_deg: 63.0,
             rate_scale: BTreeMap::new(),
             flow_sd_rel: 0.0,
@@ -283,11 +289,97 @@ impl PlantConfig {
         })
     }
 
-    /// The plant's rate table.
+    /// The plant's rate table: the one [`PlantConfig::load_rates`] kept, if it was read from
+    /// the file `rates_file` names now, else read afresh.
     pub fn rate_table(&self) -> Result<rates::RateTable, rates::RateError> {
-        match self.rates_path() {
+        let path = self.rates_path();
+        if let Some((from, table)) = &self.table_read.0
+            && *from == path
+        {
+            return Ok(table.clone());
+        }
+        match path {
             Some(path) => rates::RateTable::load(&path),
             None => Ok(rates::RateTable::paper()),
         }
+    }
+
+    /// The plant's rate curve of every class of `table`: its rows at `slope_deg`, scaled by
+    /// the class's `rate_scale`.
+    pub fn curves(
+        &self,
+        table: &rates::RateTable,
+    ) -> Result<BTreeMap<String, RateCurve>, rates::RateError> {
+        let mut curves = BTreeMap::new();
+        for class in table.classes() {
+            let curve = table.curve(&class, self.slope_deg)?;
+            let scale = self.rate_scale.get(&class).copied().unwrap_or(1.0);
+            let h = curve.points()[0].0;
+            let r = curve.rate_g_per_s(h) * scale;
+            curves.insert(class, curve.scaled_to(h, r));
+        }
+        Ok(curves)
+    }
+
+    /// Reads the rate table and checks that it has a curve for every class at `slope_deg`;
+    /// keeps it for [`crate::Plant::new`]. A problem names its field (`plant.rates_file`,
+    /// `plant.slope_deg`), as those of [`PlantConfig::validate`] do.
+    pub fn load_rates(&mut self) -> Result<(), String> {
+        self.table_read = TableRead::default();
+        let table = self
+            .rate_table()
+            .map_err(|e| format!("plant.rates_file: {e}"))?;
+        if let Err(e) = self.curves(&table) {
+            let which = match self.rates_path() {
+                Some(p) => p.display().to_string(),
+                None => "the paper's table (no plant.rates_file)".to_string(),
+            };
+            return Err(format!("plant.slope_deg: {e} in {which}"));
+        }
+        self.table_read = TableRead(Some((self.rates_path(), table)));
+        Ok(())
+    }
+}
+
+/// A rate table read by [`PlantConfig::load_rates`], with the path it was read from (`None`:
+/// the embedded paper table). A cache, not configuration: it compares equal to any other,
+/// so that a configuration equals itself written out and read back.
+#[derive(Debug, Clone, Default)]
+pub struct TableRead(Option<(Option<std::path::PathBuf>, rates::RateTable)>);
+
+impl PartialEq for TableRead {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `load_rates` names the field of each problem: the file (`plant.rates_file`) or a
+    /// slope with no rows in the table (`plant.slope_deg`, naming the table). The old code
+    /// had no such check: both surfaced only as `Plant::new`'s `plant rate table: ...`.
+    #[test]
+    fn load_rates_names_the_field_of_each_problem() {
+        let mut cfg = PlantConfig {
+            rates_file: Some("/nonexistent/plant-rates.toml".into()),
+            ..PlantConfig::default()
+        };
+        let e = cfg.load_rates().unwrap_err();
+        assert!(
+            e.starts_with("plant.rates_file: /nonexistent/plant-rates.toml: cannot read: "),
+            "{e}"
+        );
+        cfg.rates_file = None;
+        cfg.slope_deg = 30.0;
+        assert_eq!(
+            cfg.load_rates().unwrap_err(),
+            "plant.slope_deg: rate table has no flowing entry for class A at slope 30 deg in \
+             the paper's table (no plant.rates_file)"
+        );
+        cfg.slope_deg = 63.0;
+        cfg.load_rates().unwrap();
+        assert_eq!(cfg.rate_table().unwrap(), rates::RateTable::paper());
     }
 }

@@ -23,7 +23,7 @@ pub mod config;
 mod rng;
 mod servo;
 
-pub use config::{Animal, PlantConfig, ScriptAction, ScriptStep};
+pub use config::{Animal, PlantConfig, ScriptAction, ScriptStep, TableRead};
 pub use servo::ServoModel;
 
 use plc::image::{
@@ -39,8 +39,16 @@ use std::collections::BTreeMap;
 pub enum PlantError {
     #[error("plant: {0}")]
     Config(String),
+    /// The message carries the table's error, so it is not also the `source` (a caller
+    /// printing the chain, as `main` does with `{:#}`, printed it twice).
     #[error("plant rate table: {0}")]
-    Rates(#[from] rates::RateError),
+    Rates(rates::RateError),
+}
+
+impl From<rates::RateError> for PlantError {
+    fn from(e: rates::RateError) -> Self {
+        PlantError::Rates(e)
+    }
 }
 
 /// An animal's visit in progress.
@@ -114,15 +122,8 @@ impl Plant {
         if !problems.is_empty() {
             return Err(PlantError::Config(problems.join("; ")));
         }
-        let table = cfg.rate_table()?;
-        let mut curves = BTreeMap::new();
-        for class in table.classes() {
-            let curve = table.curve(&class, cfg.slope_deg)?;
-            let scale = cfg.rate_scale.get(&class).copied().unwrap_or(1.0);
-            let h = curve.points()[0].0;
-            let r = curve.rate_g_per_s(h) * scale;
-            curves.insert(class, curve.scaled_to(h, r));
-        }
+        // The table `PlantConfig::load_rates` kept, if the station's configuration read it.
+        let curves = cfg.curves(&cfg.rate_table()?)?;
         let mut rng = Rng::new(cfg.seed);
         let first = cfg
             .first_arrival_s

@@ -245,3 +245,21 @@ fn a_relative_rates_file_is_found_in_the_base_directory_not_the_current_one() {
     assert!(cfg.rate_table().is_err());
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A rate table the plant cannot read is said once: the error is not also its own source.
+/// The old `#[from]` made it the source, and `main`'s `{:#}` printed "plant rate table:
+/// X: cannot read: ...: X: cannot read: ...".
+#[test]
+fn a_rate_table_error_is_said_once() {
+    let cfg = PlantConfig {
+        rates_file: Some("/nonexistent/plant-rates.toml".into()),
+        ..PlantConfig::default()
+    };
+    let e = Plant::new(&cfg).unwrap_err();
+    assert!(std::error::Error::source(&e).is_none(), "{e:?}");
+    let said = e.to_string();
+    assert!(
+        said.starts_with("plant rate table: /nonexistent/plant-rates.toml: cannot read: "),
+        "{said}"
+    );
+}
