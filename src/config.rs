@@ -385,6 +385,30 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     config.plant.base_dir = base.map(Path::to_path_buf);
     if let Err(p) = config.plant.load_rates() {
         issues.push(located(&p, "plant"));
+    } else if let Ok(table) = config.plant.rate_table() {
+        // The simulated hopper flows at the rate of the class its animal eats: a class its
+        // table lacks flowed silently at another class's rate.
+        let classes = table.classes();
+        for (i, p) in config.profiles.iter().enumerate() {
+            if !classes.contains(&p.pellet_class) {
+                issues.push(ConfigIssue::at(
+                    &format!("profile[{i}].pellet_class"),
+                    format!(
+                        "class {} (profile {:?}) is not in the plant's rate table ({}; it has {})",
+                        p.pellet_class,
+                        p.name,
+                        config
+                            .plant
+                            .rates_file
+                            .as_ref()
+                            .map_or("the paper's table".into(), |f| format!(
+                                "plant.rates_file {f}"
+                            )),
+                        classes.join(", ")
+                    ),
+                ));
+            }
+        }
     }
     match (&config.station.ledger, &config.ledger) {
         (LedgerKind::Sqlite, None) => issues.push(ConfigIssue::at(

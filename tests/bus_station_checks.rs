@@ -296,6 +296,36 @@ fn a_plant_slope_the_rate_table_has_no_rows_for_is_refused_at_its_field() {
     }
 }
 
+/// A profile whose pellet class the plant's rate table lacks is refused at the profile's
+/// `pellet_class`: the simulated hopper flowed silently at another class's rate for it.
+#[test]
+fn a_profile_class_the_plant_table_lacks_is_refused_at_its_field() {
+    let dir = tempfile::tempdir().unwrap();
+    // The paper's table without class A, as the plant's.
+    let paper = include_str!("../config/rates-paper.toml");
+    let mut blocks = paper.split("\n[[entry]]\n");
+    let head = blocks.next().unwrap().to_string();
+    let without_a: String = blocks
+        .filter(|b| !b.starts_with("class = \"A\""))
+        .map(|b| format!("\n[[entry]]\n{b}"))
+        .collect();
+    assert!(without_a.contains("class = \"B\"") && !without_a.contains("class = \"A\""));
+    std::fs::write(dir.path().join("bc.toml"), head + &without_a).unwrap();
+    let (path, text) = station(dir.path(), |t| {
+        t.replacen("\n[plant]\n", "\n[plant]\nrates_file = \"bc.toml\"\n", 1)
+    });
+    let out = check(&path);
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    let (line, col) = at(&text, "pellet_class = \"A\"", "\"A\"");
+    let want = format!(
+        "{}:{line}:{col}: profile[0].pellet_class: class A (profile \"Lamb\") is not in the \
+         plant's rate table (plant.rates_file bc.toml; it has B, C)",
+        path.display()
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
 /// An animal whose `ration_g` is below `ledger.min_meal_g` (150 g) is refused at its
 /// `ration_g`. The old code accepted it, and the allowance policy then refused the animal at
 /// every visit ("roster ration 100 g is below the minimum meal 150 g"), with nothing at
