@@ -113,17 +113,39 @@ fn entry_lines(text: &str) -> Vec<usize> {
         .entry
         .iter()
         .map(|s| {
-            // The span is the table's; its header is the last `[[entry]]` that starts at or
-            // before it (an inline `entry = [{ .. }]` has none: the span's own line).
-            let start = s.span().start.min(text.len());
-            let mut end = (start + "[[entry]]".len()).min(text.len());
-            while !text.is_char_boundary(end) {
-                end -= 1;
+            // The span is the table's; its header is the last `[[entry]]` line at or before
+            // the span's start, however it is spelt (`[[ entry ]]`, `[["entry"]]`); an inline
+            // `entry = [{ .. }]` has none: the span's own line.
+            let mut start = s.span().start.min(text.len());
+            while !text.is_char_boundary(start) {
+                start -= 1;
             }
-            let head = text[..end].rfind("[[entry]]").unwrap_or(start);
-            text[..head].matches('\n').count() + 1
+            let own = text[..start].matches('\n').count();
+            let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+            let lines: Vec<&str> = text[..line_end].lines().collect();
+            lines
+                .iter()
+                .rposition(|l| is_entry_header(l))
+                .unwrap_or(own)
+                + 1
         })
         .collect()
+}
+
+/// Whether `line` is an `[[entry]]` header, in any of TOML's spellings of it.
+fn is_entry_header(line: &str) -> bool {
+    let t = line.trim_start();
+    let Some(rest) = t.strip_prefix("[[") else {
+        return false;
+    };
+    let Some(end) = rest.find("]]") else {
+        return false;
+    };
+    let key: String = rest[..end]
+        .chars()
+        .filter(|c| !c.is_whitespace() && *c != '"' && *c != '\'')
+        .collect();
+    key == "entry"
 }
 
 /// Where a table came from.
@@ -381,8 +403,13 @@ impl RateCurve {
             // One point, or a non-increasing pair: the gap closes at half the first height.
             _ => h1 * 0.5,
         };
+        // Nothing flows at or below a tabulated clogging height, however close it lies to
+        // the lowest flowing point (capped at 0.95 of that point, a table clogged at 28 and
+        // flowing at 28.5 mm flowed at 28 mm at 314 g/s). A clogging height at or above the
+        // lowest flowing point contradicts the points and keeps the cap.
         let zero_gap_mm = match clogged_at_mm {
-            Some(c) => zero_gap_mm.max(c.min(h1 * 0.95)),
+            Some(c) if c < h1 => zero_gap_mm.max(c),
+            Some(_) => zero_gap_mm.max(h1 * 0.95),
             None => zero_gap_mm,
         };
         Some(RateCurve {
@@ -523,6 +550,25 @@ mod tests {
         assert!(c.rate_g_per_s(30.0) > 500.0);
     }
 
+    /// A clogging height just below the lowest flowing point (clogged at 28, flowing at 28.5
+    /// and 30 mm): nothing flows at 28 mm or below, and the rate rises monotonically to the
+    /// first point. The zero-flow gap was capped at 0.95 × 28.5 = 27.075 mm, so the curve
+    /// gave 314 g/s at 28 mm, where the table says it clogs.
+    #[test]
+    fn a_clogging_height_just_below_the_first_point_flows_nothing() {
+        let c = RateCurve::new(vec![(28.5, 600.0), (30.0, 700.0)], Some(28.0)).unwrap();
+        assert_eq!(c.rate_g_per_s(28.0), 0.0);
+        assert_eq!(c.rate_g_per_s(27.5), 0.0);
+        let mut last = 0.0;
+        for i in 0..=50 {
+            let h = 28.0 + i as f64 * 0.01;
+            let r = c.rate_g_per_s(h);
+            assert!(r >= last && r <= 600.0, "{h} mm: {r}");
+            last = r;
+        }
+        assert_eq!(c.rate_g_per_s(28.5), 600.0);
+    }
+
     #[test]
     fn bad_entries_are_rejected_with_their_index() {
         let text = r#"
@@ -605,6 +651,28 @@ rate_g_per_s = 0.0
         ];
         for (extra, want) in cases {
             let (text, line) = paper_plus(&extra);
+            // And with the header spelt as TOML also allows (it was located at the previous
+            // entry's `[[entry]]`, 9 lines up).
+            for header in ["[[ entry ]]", "[[\"entry\"]]"] {
+                let text = text.replacen(
+                    "[[entry]]\nclass = \"D\"",
+                    &format!("{header}\nclass = \"D\""),
+                    1,
+                );
+                let text = if extra.contains("class = \"D\"") {
+                    text
+                } else {
+                    let at = text.rfind("[[entry]]").unwrap();
+                    format!("{}{header}{}", &text[..at], &text[at + "[[entry]]".len()..])
+                };
+                let msg = RateTable::from_toml_str(&text, "r.toml")
+                    .unwrap_err()
+                    .to_string();
+                assert!(
+                    msg.starts_with(&format!("r.toml:{line}: rate table entry 10 ")),
+                    "{header}: {msg}"
+                );
+            }
             let e = RateTable::from_toml_str(&text, "r.toml").unwrap_err();
             let msg = e.to_string();
             assert!(

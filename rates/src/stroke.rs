@@ -193,6 +193,8 @@ pub enum PlanError {
         "ration {ration_g:.1} g is below the {stroke_g:.1} g that flows during the stroke alone"
     )]
     RationBelowStroke { ration_g: f64, stroke_g: f64 },
+    #[error("ration {ration_g} g is not a finite mass")]
+    RationNotFinite { ration_g: f64 },
 }
 
 /// A timed feed: the moves and the hold that together dispense the ration.
@@ -219,6 +221,11 @@ pub fn plan_feed(
     opening_mm: f64,
     ration_g: f64,
 ) -> Result<FeedPlan, PlanError> {
+    // A NaN ration passed the stroke check (`<` is false) and an infinite one gave an
+    // infinite hold: both are refused here, not only by the program's own checks.
+    if !ration_g.is_finite() {
+        return Err(PlanError::RationNotFinite { ration_g });
+    }
     let rate = curve.rate_g_per_s(opening_mm);
     if rate <= 0.0 {
         return Err(PlanError::NoFlow {
@@ -394,5 +401,17 @@ mod tests {
         assert!(naive > 300.0 + 0.5 * p.stroke_g);
         let e = plan_feed(&curve, LIM, 0.0, 28.0, 10.0).unwrap_err();
         assert!(matches!(e, PlanError::RationBelowStroke { .. }));
+    }
+
+    /// A ration that is not a finite mass is refused: NaN passed the stroke check and gave a
+    /// NaN hold, infinity an infinite one, both as `Ok` plans.
+    #[test]
+    fn a_ration_that_is_not_finite_is_refused() {
+        let curve =
+            RateCurve::new(vec![(26.0, 544.3), (28.0, 625.3), (30.0, 785.1)], None).unwrap();
+        for g in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let e = plan_feed(&curve, LIM, 0.0, 28.0, g).unwrap_err();
+            assert!(matches!(e, PlanError::RationNotFinite { .. }), "{g}: {e}");
+        }
     }
 }
