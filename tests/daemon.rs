@@ -205,12 +205,30 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
         "a tag before homing: {seen:#?}"
     );
     // The lamb was fed before the crash; the ewe's meal was interrupted and counts at its
-    // planned mass: both are refused when they come back, and nothing opens.
+    // planned mass: both are refused when they come back, and neither is fed. (In whatever
+    // order: on a loaded machine the restart's reference run can outlast the lamb's first
+    // visit, and the ram, with a day's allowance left, may be fed in between; the test
+    // required the lamb first and no feed at all until both were refused, and failed so
+    // once in about a dozen runs beside a long computation.)
+    let mut refused = std::collections::BTreeSet::new();
+    let mut seen_all = Vec::new();
+    while refused.len() < 2 {
+        let seen = wait_for(&mut lines, "NotFed { tag: ");
+        let last = seen.last().unwrap().clone();
+        seen_all.extend(seen);
+        for tag in [300, 236] {
+            if last.contains(&format!("NotFed {{ tag: {tag},")) {
+                refused.insert(tag);
+            }
+        }
+        assert!(seen_all.len() < 100_000, "{seen_all:#?}");
+    }
     for tag in [300, 236] {
-        let seen = wait_for(&mut lines, &format!("NotFed {{ tag: {tag}"));
         assert!(
-            !seen.iter().any(|l| l.contains("feed start")),
-            "fed twice: {seen:#?}"
+            !seen_all
+                .iter()
+                .any(|l| l.contains("feed start") && l.contains(&format!("tag={tag} "))),
+            "tag {tag} fed twice: {seen_all:#?}"
         );
     }
     Command::new("kill")
