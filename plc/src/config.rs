@@ -68,7 +68,8 @@ pub struct ServoConfig {
     pub speed_mm_per_s: f64,
     /// Acceleration of feed moves, mm/s².
     pub accel_mm_per_s2: f64,
-    /// Lowest commandable position (closed), mm.
+    /// Lowest commandable position (closed), mm. A profile's `baffle_mm` is the opening
+    /// above it: `travel_min_mm + baffle_mm` must not exceed `travel_max_mm`.
     #[serde(default)]
     pub travel_min_mm: f64,
     /// Highest commandable position, mm (the baffle's mechanical travel is 0 to 40 mm).
@@ -450,12 +451,20 @@ impl ProgramConfig {
                     format!("duplicate profile name {:?}", p.name),
                 ));
             }
-            if !(p.baffle_mm > s.travel_min_mm && p.baffle_mm <= s.travel_max_mm) {
+            // The opening is a gap above the closed position: the move goes to
+            // travel_min_mm + baffle_mm, which must be commandable (before, the opening was
+            // checked as an absolute position: travel 2..29 mm passed a 28 mm profile, whose
+            // move to 30 mm was clamped to 29, a 27 mm gap and about 6.5 % less feed).
+            if !(p.baffle_mm > 0.0 && s.travel_min_mm + p.baffle_mm <= s.travel_max_mm) {
                 out.push(ConfigIssue::at(
                     &format!("{base}.baffle_mm"),
                     format!(
-                        "{} mm is outside the servo travel {}..{} mm",
-                        p.baffle_mm, s.travel_min_mm, s.travel_max_mm
+                        "an opening of {} mm above the closed position {} mm must be positive \
+                         and reach at most travel_max_mm ({} mm), got {} mm",
+                        p.baffle_mm,
+                        s.travel_min_mm,
+                        s.travel_max_mm,
+                        s.travel_min_mm + p.baffle_mm
                     ),
                 ));
             }
@@ -670,6 +679,30 @@ ration_g = 300.0
                 assert_eq!(opening_problem(&p, &c, slope), None, "{file}: {p:?}");
             }
         }
+    }
+
+    /// The opening is commanded above the closed position, so it is checked there:
+    /// `travel_min_mm = 2`, `travel_max_mm = 29` and a 28 mm profile is refused at the
+    /// profile's `baffle_mm` (the old check, `baffle_mm <= travel_max_mm`, passed it, and the
+    /// move to 30 mm was clamped to 29: a 27 mm gap).
+    #[test]
+    fn an_opening_is_checked_above_the_closed_position() {
+        let paper = rates::RateTable::paper();
+        let with = |min: f64, max: f64| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            cfg.servo.travel_min_mm = min;
+            cfg.servo.travel_max_mm = max;
+            cfg.validate(Some(&paper))
+        };
+        let issues = with(2.0, 29.0);
+        assert_eq!(
+            issues.iter().map(ConfigIssue::dotted).collect::<Vec<_>>(),
+            ["profile[0].baffle_mm"],
+            "{issues:?}"
+        );
+        assert!(issues[0].message.contains("30 mm"), "{}", issues[0].message);
+        assert!(with(2.0, 30.0).is_empty());
+        assert!(with(0.0, 28.0).is_empty());
     }
 
     #[test]

@@ -122,6 +122,10 @@ pub enum EventKind {
     RefillSeen { dispensed_g: f64 },
     /// A feed's measurement was rejected as an outlier and taught nothing.
     LearnRejected { key: String, ratio: f64 },
+    /// Consecutive outliers of a key agreed with each other: a lasting change, not noise.
+    /// The key's history starts again from them (`median`: their median observation, a
+    /// class factor or a preact in g) and this feed is learned from.
+    LearnReseeded { key: String, median: f64 },
     /// The program entered a new state.
     State { state: String },
 }

@@ -18,6 +18,13 @@
 //!   a full bin. The hinge of a cycle is kept as the prior of the next one (refills are assumed
 //!   to go to the same level). A term that does not fit a significant fall is dropped.
 //!
+//! A key is a pellet class and an exact opening ([`learn_key`]); its factor multiplies the
+//! curve of the key's first profile (`Program::key_reference_g_per_s`), so profiles that
+//! differ only in their expected rate learn one flow. Each feed's observation passes an
+//! outlier screen first ([`Learned::screen`]): against the median of the key's recent
+//! accepted observations, or the plan's assumption before there are any; a single outlier
+//! teaches nothing, [`RESEED_AFTER`] consistent ones in a row are a lasting change.
+//!
 //! Everything is a function of the feeds' measurements and the bin sensor: no clock, no I/O.
 
 use std::collections::BTreeMap;
@@ -26,12 +33,63 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::LearningConfig;
 
-/// Ratios kept per key for the outlier screen.
+/// Observations kept per key for the outlier screen.
 pub const LEARN_HISTORY: usize = 9;
 
-/// The learning key of a pellet class and opening.
+/// Consecutive rejected observations of a key that, agreeing with each other within the
+/// outlier band, are taken for a lasting change: the screen's history is re-seeded from
+/// them and the feed that completes them is learned from. Four, so that three disturbed
+/// feeds in a row (stones in the trough) still teach nothing.
+pub const RESEED_AFTER: usize = 4;
+
+/// The learning key of a pellet class and opening, exact: the opening as written with one
+/// decimal when that is the opening itself (the form of every earlier version, so a stored
+/// `A@28.0mm` is still found), else in full (`A@28.04mm`: openings within 0.1 mm shared one
+/// key before, `{:.1}`).
 pub fn learn_key(class: &str, baffle_mm: f64) -> String {
+    let short = format!("{baffle_mm:.1}");
+    if short.parse::<f64>() == Ok(baffle_mm) {
+        format!("{class}@{short}mm")
+    } else {
+        format!("{class}@{baffle_mm}mm")
+    }
+}
+
+/// The key earlier versions gave a pellet class and opening (`{:.1}`, colliding within
+/// 0.1 mm), for [`Learned::adopt_legacy_key`].
+pub fn legacy_learn_key(class: &str, baffle_mm: f64) -> String {
     format!("{class}@{baffle_mm:.1}mm")
+}
+
+/// How the outlier screen measures the distance between two observations.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Spread {
+    /// Relative to the reference (a rate factor): |a − b| / b.
+    Relative,
+    /// In units of this many (a preact in grams against the feed's target): |a − b| / unit.
+    Per(f64),
+}
+
+impl Spread {
+    fn distance(self, a: f64, reference: f64) -> f64 {
+        match self {
+            Spread::Relative => (a - reference).abs() / reference.abs().max(1e-12),
+            Spread::Per(unit) => (a - reference).abs() / unit.abs().max(1e-12),
+        }
+    }
+}
+
+/// What the outlier screen made of one feed's observation.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Screened {
+    /// Within the band of the reference: learn from it.
+    Accepted,
+    /// Outside: teaches nothing (kept among the consecutive rejections).
+    Rejected,
+    /// The [`RESEED_AFTER`]-th consecutive rejection, all of them within the band of each
+    /// other: a lasting change. The history now holds them (their median given); learn from
+    /// this feed, as from the first feeds of a key.
+    Reseeded { median: f64 },
 }
 
 /// What the program has learned, per pellet class and opening (persisted by the daemon).
@@ -51,9 +109,18 @@ pub struct Learned {
     /// Gravimetric feeds each preact has learned from.
     #[serde(default)]
     pub preact_feeds: BTreeMap<String, u32>,
-    /// The latest accepted measured/predicted ratios (outlier screen).
+    /// The latest accepted observations of each key (the outlier screen's history): mode
+    /// `learning`, the class factor each feed showed (measured over the key's reference
+    /// curve, the fill term removed); mode `gravimetric`, the preact each feed showed, g.
+    /// Earlier versions kept the feeds' measured/predicted ratios as `history`, a field no
+    /// longer read: a converged key's ratios are about 1 whatever its factor, so a median of
+    /// them could not follow a change (the screen starts again from the key's factor).
     #[serde(default)]
-    pub history: BTreeMap<String, Vec<f64>>,
+    pub observed: BTreeMap<String, Vec<f64>>,
+    /// The observations rejected since each key's last accepted one, at most
+    /// [`RESEED_AFTER`] (the latest).
+    #[serde(default)]
+    pub rejected: BTreeMap<String, Vec<f64>>,
     /// Variance of each class factor's log and the feeds it has learned from.
     #[serde(default)]
     pub uncertainty: BTreeMap<String, Uncertainty>,
@@ -240,6 +307,105 @@ const FILL_MIN_CONTEXT: usize = 4;
 const FILL_CONTEXT: usize = 8;
 
 impl Learned {
+    /// The outlier screen of one feed's observation `obs` of `key` (see [`Learned::observed`]):
+    /// against the median of the key's recent accepted observations or, with none yet, the
+    /// `prior` (what the feed's plan assumed; `None`: nothing trustworthy, the observation is
+    /// accepted). Further than `band` (a fraction, by `spread`) is a rejection; the
+    /// [`RESEED_AFTER`]-th consecutive one re-seeds the history if the rejections agree with
+    /// each other within the band (see [`Screened::Reseeded`]). The first feeds of a key are
+    /// screened too, against the prior and then against each other, so they cannot fix a
+    /// median the later feeds are measured against: one outlier among them is rejected, and a
+    /// prior that is far off costs [`RESEED_AFTER`] − 1 feeds before the change is learned.
+    pub fn screen(
+        &mut self,
+        key: &str,
+        obs: f64,
+        prior: Option<f64>,
+        band: f64,
+        spread: Spread,
+    ) -> Screened {
+        let history = self.observed.entry(key.to_string()).or_default();
+        let reference = if history.is_empty() {
+            prior
+        } else {
+            let mut h = history.clone();
+            h.sort_by(f64::total_cmp);
+            Some(h[h.len() / 2])
+        };
+        let accept = |history: &mut Vec<f64>, obs: f64| {
+            history.push(obs);
+            if history.len() > LEARN_HISTORY {
+                history.remove(0);
+            }
+        };
+        match reference {
+            Some(r) if spread.distance(obs, r) > band => {}
+            _ => {
+                accept(history, obs);
+                self.rejected.remove(key);
+                return Screened::Accepted;
+            }
+        }
+        let rejected = self.rejected.entry(key.to_string()).or_default();
+        rejected.push(obs);
+        if rejected.len() > RESEED_AFTER {
+            rejected.remove(0);
+        }
+        if rejected.len() < RESEED_AFTER {
+            return Screened::Rejected;
+        }
+        let mut r = rejected.clone();
+        r.sort_by(f64::total_cmp);
+        let median = r[r.len() / 2];
+        // Agreeing with each other: no two further apart than the band.
+        if spread.distance(r[r.len() - 1], r[0]) > band {
+            return Screened::Rejected;
+        }
+        let seed = std::mem::take(rejected);
+        self.rejected.remove(key);
+        let history = self.observed.entry(key.to_string()).or_default();
+        *history = seed;
+        Screened::Reseeded { median }
+    }
+
+    /// After a re-seed in mode `learning`: the class factor of `key` is known no better than
+    /// a new key's, so the next feeds move it with the first feeds' gains (bounded steps).
+    pub fn forget_class_confidence(&mut self, cfg: &LearningConfig, key: &str) {
+        let var_ln = (cfg.prior_sd_pct / 100.0).powi(2);
+        if let Some(u) = self.uncertainty.get_mut(key) {
+            u.var_ln = u.var_ln.max(var_ln);
+        }
+    }
+
+    /// Earlier versions keyed an opening by `{:.1}`: a profile whose exact key has nothing
+    /// learned takes over what its old key has (rate factor, its uncertainty, preact, flow
+    /// ratio, the screen's history). Returns whether anything was taken.
+    pub fn adopt_legacy_key(&mut self, legacy: &str, exact: &str) -> bool {
+        if legacy == exact
+            || self.rate_factor.contains_key(exact)
+            || self.preact_g.contains_key(exact)
+        {
+            return false;
+        }
+        let mut taken = false;
+        fn copy<T: Clone>(m: &mut BTreeMap<String, T>, from: &str, to: &str) -> bool {
+            match m.get(from).cloned() {
+                Some(v) => {
+                    m.entry(to.to_string()).or_insert(v);
+                    true
+                }
+                None => false,
+            }
+        }
+        taken |= copy(&mut self.rate_factor, legacy, exact);
+        taken |= copy(&mut self.preact_g, legacy, exact);
+        copy(&mut self.uncertainty, legacy, exact);
+        copy(&mut self.flow_ratio, legacy, exact);
+        copy(&mut self.preact_feeds, legacy, exact);
+        copy(&mut self.observed, legacy, exact);
+        taken
+    }
+
     /// The class factor and the fill factor to plan a feed of `key` of `grams`.
     /// The fill factor moves by at most `max_step_pct` from the one the last feed used, as
     /// a class factor does.
@@ -482,6 +648,69 @@ mod tests {
                 ratio - 1.0
             })
             .collect()
+    }
+
+    /// The screen of a key's observations, `band` 10 %: what each of `obs` came to.
+    fn screened(l: &mut Learned, prior: f64, obs: &[f64]) -> Vec<Screened> {
+        obs.iter()
+            .map(|&o| l.screen("A", o, Some(prior), 0.10, Spread::Relative))
+            .collect()
+    }
+
+    #[test]
+    fn one_outlier_is_rejected_and_a_lasting_change_reseeds_after_four() {
+        use Screened::*;
+        let mut l = Learned::default();
+        // A stone in the trough once: rejected, and the next feed is accepted again.
+        let got = screened(&mut l, 1.0, &[1.0, 1.002, 1.25, 0.999]);
+        assert_eq!(got, [Accepted, Accepted, Rejected, Accepted]);
+        // Three stones in a row teach nothing either.
+        let got = screened(&mut l, 1.0, &[1.25, 1.26, 1.24, 1.0]);
+        assert_eq!(got, [Rejected, Rejected, Rejected, Accepted]);
+        // A lasting change of +12 %: the fourth consistent rejection re-seeds, and the
+        // change is the reference from then on.
+        let got = screened(&mut l, 1.0, &[1.12, 1.121, 1.119, 1.12, 1.12]);
+        assert!(matches!(got[3], Reseeded { median } if (median - 1.12).abs() < 0.002));
+        assert_eq!(got[..3], [Rejected, Rejected, Rejected]);
+        assert_eq!(got[4], Accepted);
+        assert_eq!(l.observed["A"].len(), RESEED_AFTER + 1);
+        // Rejections that disagree with each other (scatter, not a change) re-seed nothing.
+        let got = screened(&mut l, 1.0, &[0.9, 1.4, 0.85, 1.45, 0.9]);
+        assert!(got.iter().all(|g| *g == Rejected), "{got:?}");
+    }
+
+    #[test]
+    fn start_up_observations_are_screened_against_the_prior_then_each_other() {
+        use Screened::*;
+        // Against the prior while there is no history: a first outlier cannot become the
+        // reference (before, the first three were taken unscreened and fixed the median).
+        let mut l = Learned::default();
+        let got = screened(&mut l, 1.0, &[0.645, 1.0, 1.03]);
+        assert_eq!(got, [Rejected, Accepted, Accepted]);
+        // Without a trusted prior the first is taken, and the next against it.
+        let mut l = Learned::default();
+        let g = |l: &mut Learned, o: f64| l.screen("G", o, None, 0.10, Spread::Per(300.0));
+        assert_eq!(g(&mut l, 135.0), Accepted);
+        assert_eq!(g(&mut l, 135.0 - 106.0), Rejected);
+        assert_eq!(g(&mut l, 158.0), Accepted);
+    }
+
+    #[test]
+    fn a_legacy_key_is_adopted_by_an_exact_key_with_nothing_learned() {
+        assert_eq!(learn_key("A", 28.0), "A@28.0mm");
+        assert_eq!(learn_key("A", 28.04), "A@28.04mm");
+        assert_eq!(legacy_learn_key("A", 28.04), "A@28.0mm");
+        let mut l = Learned::default();
+        l.rate_factor.insert("A@28.0mm".into(), 1.07);
+        l.preact_g.insert("A@28.0mm".into(), 140.0);
+        assert!(l.adopt_legacy_key("A@28.0mm", "A@28.04mm"));
+        assert_eq!(l.rate_factor["A@28.04mm"], 1.07);
+        assert_eq!(l.preact_g["A@28.04mm"], 140.0);
+        // Once the exact key has learned, the legacy key is left alone.
+        l.rate_factor.insert("A@28.04mm".into(), 1.01);
+        assert!(!l.adopt_legacy_key("A@28.0mm", "A@28.04mm"));
+        assert_eq!(l.rate_factor["A@28.04mm"], 1.01);
+        assert!(!l.adopt_legacy_key("A@28.0mm", "A@28.0mm"));
     }
 
     #[test]

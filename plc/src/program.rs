@@ -88,6 +88,14 @@ pub struct Feed {
     /// Gravimetric: the hold limit closed the gate, not the load cell's reading (a partial
     /// clog, a cell that lags): the feed never closed on its preact and teaches it nothing.
     pub limit_closed: bool,
+    /// Gravimetric: the feed closes on its planned hold, as a timed one, because the load
+    /// cell cannot decide it: the hold is no longer than the pellets' flight and the cell's
+    /// lag (`in_flight_s + scale_lag_s`), or the target is within the preact, so the close
+    /// condition would hold before the flow shows on the cell. It teaches no preact.
+    pub planned_close: bool,
+    /// Gravimetric: the largest preact this feed may teach its key, g: twice the model's
+    /// (the closing stroke and the flow during flight and lag at the planned rate).
+    pub preact_max_g: f64,
     /// Mass estimated from the measured servo position, integrated over scans.
     pub estimated_g: f64,
     /// Load cell reading when the feed was planned.
@@ -101,8 +109,13 @@ pub struct Feed {
     pub rate_factor: f64,
     pub preact_g: f64,
     /// Mode `learning`: the class and fill factors the plan used (their product is
-    /// `rate_factor`) and the mass dispensed since the refill when it was planned, g.
+    /// `rate_factor`, on the profile's curve) and the mass dispensed since the refill when it
+    /// was planned, g.
     pub factors: (f64, f64),
+    /// The profile's rate at its opening over the key's reference rate (see
+    /// [`Program::key_reference_g_per_s`]): the class factor on the key's reference curve is
+    /// `factors.0 * profile_over_key`.
+    pub profile_over_key: f64,
     pub dispensed_before_g: f64,
     /// Gravimetric stuck-cell tracking: last distinct reading and when it changed.
     pub cell_last: Option<(f64, f64)>,
@@ -140,7 +153,9 @@ pub struct MatchSums {
     pub syy: f64,
 }
 
-pub use crate::learning::{LEARN_HISTORY, Learned, RateUpdate, learn_key};
+pub use crate::learning::{
+    LEARN_HISTORY, Learned, RESEED_AFTER, RateUpdate, Screened, Spread, learn_key,
+};
 
 /// Template readings below this are noise and do not count in the matched filter, g.
 const MATCH_MIN_G: f64 = 2.0;
@@ -153,6 +168,13 @@ const TEMPLATE_GAIN: f64 = 0.2;
 
 /// Share of each feed's load-cell slope ratio taken into its profile's typical one.
 const FLOW_RATIO_GAIN: f64 = 0.2;
+
+/// The largest flow scale a gravimetric preact is taken at (the estimators' bound).
+const FLOW_SCALE_MAX: f64 = 1.1;
+
+/// A gravimetric preact is at most this multiple of the model's (closing stroke, flight and
+/// lag at the planned rate): room for a flight and lag twice the configured guesses.
+const PREACT_BOUND_FACTOR: f64 = 2.0;
 
 /// Samples of the short straight-line fit of a gravimetric reading (20 ms at a 1 ms scan:
 /// the end value of the fit has about half the noise of one sample, and the flow's curvature
@@ -396,6 +418,9 @@ pub struct Program {
     learned: Learned,
     /// The latest scan interval, ms (sizes time windows kept as samples).
     last_period_ms: f64,
+    /// Each learning key's reference rate at its opening, g/s: see
+    /// [`Program::key_reference_g_per_s`].
+    key_ref: BTreeMap<String, f64>,
 }
 
 impl Program {
@@ -415,12 +440,16 @@ impl Program {
             return Err(ProgramError::Config(msg.join("; ")));
         }
         let mut curves = BTreeMap::new();
+        let mut key_ref = BTreeMap::new();
         for p in &cfg.profiles {
             let c = table.curve(&p.pellet_class, cfg.feed.slope_deg)?;
             let c = match p.rate_g_per_s {
                 Some(r) => c.scaled_to(p.baffle_mm, r),
                 None => c,
             };
+            key_ref
+                .entry(learn_key(&p.pellet_class, p.baffle_mm))
+                .or_insert(c.rate_g_per_s(p.baffle_mm));
             curves.insert(p.name.clone(), c);
         }
         Ok(Program {
@@ -452,7 +481,22 @@ impl Program {
             counters: Counters::default(),
             learned: Learned::default(),
             last_period_ms: 1.0,
+            key_ref,
         })
+    }
+
+    /// The rate at the opening that a learning key's class factor multiplies, g/s: the one
+    /// of the first profile (in the configuration's order) with the key's pellet class and
+    /// opening. One hopper has one flow per pellet class and opening, so every profile of a
+    /// key plans on this curve times the learned factor once the key has learned one (before,
+    /// each planned on its own curve times a factor learned from all of them: Lamb at
+    /// 604 g/s and a profile of the same class and opening at 680 g/s, on a hopper flowing
+    /// 604, left the second's feeds 11 % short for good). A profile's own `rate_g_per_s`
+    /// plans its feeds until its key has learned something. With one profile per key (or
+    /// profiles of one rate) this is that profile's curve, as in every earlier version, so
+    /// the factors a `learned.json` holds keep their meaning.
+    pub fn key_reference_g_per_s(&self, key: &str) -> Option<f64> {
+        self.key_ref.get(key).copied()
     }
 
     /// The current state.
@@ -1222,7 +1266,10 @@ impl Program {
             }
             State::Holding { mut feed } => {
                 let start = feed.hold_started_ms.unwrap_or(now);
-                let done = match self.gravimetric_reading(inp, &feed) {
+                let reading = self
+                    .gravimetric_reading(inp, &feed)
+                    .filter(|_| !feed.planned_close);
+                let done = match reading {
                     // Closed loop: close when the trough has the target less the preact, or
                     // at the hold limit whatever the scale says.
                     Some(net) => {
@@ -1579,23 +1626,38 @@ impl Program {
         let limits = self.cfg.servo.limits();
         let closed = 0.0;
         let key = learn_key(&profile.pellet_class, profile.baffle_mm);
+        let own_rate = curve.rate_g_per_s(profile.baffle_mm);
+        let profile_over_key = match self.key_ref.get(&key) {
+            Some(&r) if r > 0.0 && own_rate > 0.0 => own_rate / r,
+            _ => 1.0,
+        };
         let factors = match self.cfg.feed.mode {
             DosingMode::Learning => {
-                self.learned
-                    .planning_factors(&self.cfg.feed.learning, &key, grams)
+                let (class, fill) =
+                    self.learned
+                        .planning_factors(&self.cfg.feed.learning, &key, grams);
+                // A learned factor is on the key's reference curve; before one, the
+                // profile's own curve.
+                let class = if self.learned.rate_factor.contains_key(&key) {
+                    class / profile_over_key
+                } else {
+                    1.0
+                };
+                (class, fill)
             }
             _ => (1.0, 1.0),
         };
         let rate_factor = factors.0 * factors.1;
         let dispensed_before_g = self.learned.hopper.dispensed_g;
-        let curve = curve.scaled_to(
-            profile.baffle_mm,
-            curve.rate_g_per_s(profile.baffle_mm) * rate_factor,
-        );
+        let curve = curve.scaled_to(profile.baffle_mm, own_rate * rate_factor);
+        let model_preact = self.initial_preact(&curve, profile.baffle_mm);
         let preact_g = match self.learned.preact_g.get(&key) {
             Some(&p) => p,
-            None => self.initial_preact(&curve, profile.baffle_mm),
+            None => model_preact,
         };
+        let preact_max_g = Some(PREACT_BOUND_FACTOR * model_preact)
+            .filter(|p| p.is_finite() && *p >= 0.0)
+            .unwrap_or(0.0);
         let (hold_s, predicted) = match self.cfg.feed.mode {
             DosingMode::Timed | DosingMode::Learning | DosingMode::Gravimetric => {
                 match plan_feed(&curve, limits, closed, profile.baffle_mm, grams) {
@@ -1662,6 +1724,14 @@ impl Program {
             );
             return None;
         }
+        // Gravimetric: a hold no longer than the flight and the cell's lag ends before the
+        // cell shows the flow it would close on, and a target within the preact meets the
+        // close condition before anything has landed: such a feed closes on its plan (a
+        // 130 g feed with a 132 g preact closed after 1 ms, at 84 g, the stroke mass).
+        let g = &self.cfg.feed.gravimetric;
+        let planned_close = self.cfg.feed.mode == DosingMode::Gravimetric
+            && (hold_ms <= (g.in_flight_s + g.scale_lag_s) * 1000.0
+                || grams <= preact_g * FLOW_SCALE_MAX);
         let feed_id = self.next_feed_id;
         self.next_feed_id += 1;
         let intent = FeedIntent {
@@ -1697,6 +1767,8 @@ impl Program {
                 hold_ended_ms: None,
                 opened: false,
                 limit_closed: false,
+                planned_close,
+                preact_max_g,
                 estimated_g: 0.0,
                 scale_before_g: inp.scale.filter(|_| inp.links.scale).map(|s| s.grams),
                 interrupted: false,
@@ -1705,6 +1777,7 @@ impl Program {
                 rate_factor,
                 preact_g,
                 factors,
+                profile_over_key,
                 dispensed_before_g,
                 cell_last: None,
                 unsettled: false,
@@ -1712,7 +1785,9 @@ impl Program {
                 close_done_ms: None,
                 flow_samples: Vec::new(),
                 cell_window: Default::default(),
-                model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm),
+                // On the key's reference curve: the load cell's typical slope over it (the
+                // flow ratio) is one per key, whichever profile's feed it came from.
+                model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm) / profile_over_key,
                 preact_scale: 1.0,
                 flow_ratio: None,
                 curve: Vec::new(),
@@ -1875,9 +1950,15 @@ impl Program {
     }
 
     /// Updates the learned rate factor (mode `learning`) or preact (mode `gravimetric`) from a
-    /// completed feed's measured mass. A measurement far from the median of the recent ones
-    /// of the same key is an outlier and teaches nothing; without history, the bounded step
-    /// alone limits what one feed can do.
+    /// completed feed's measured mass. What the feed shows (the class factor over the key's
+    /// reference curve, or the preact it implies) is screened against the key's recent
+    /// accepted observations, or the plan's assumption before there are any
+    /// ([`Learned::screen`]): an outlier teaches nothing, and [`RESEED_AFTER`] consistent
+    /// ones in a row are a lasting change, learned from then on. Before, each feed's
+    /// measured/predicted ratio was screened against the median of the accepted ratios and
+    /// the first three were not screened: a lasting change of more than `outlier_pct` was
+    /// rejected for good (a hopper 12 % faster than the key had learned: 30 of 30 feeds
+    /// rejected), and the start-up ratios could fix a median nothing later matched.
     fn learn(&mut self, tick: Tick, feed: &Feed, measured_g: f64, io: &mut ScanIo) {
         let key = feed.key.clone();
         let mode = self.cfg.feed.mode;
@@ -1886,39 +1967,78 @@ impl Program {
             DosingMode::Gravimetric => measured_g / feed.intent.target_g.max(1e-9),
             DosingMode::Naive | DosingMode::Timed => return,
         };
+        if mode == DosingMode::Gravimetric && feed.planned_close {
+            // Closed on the planned hold: the load cell decided nothing, so the feed says
+            // nothing of the preact (nor is its short curve a template).
+            return;
+        }
         if mode == DosingMode::Gravimetric && feed.limit_closed {
             // Closed at the hold limit, not on the preact: its overshoot (or shortfall) is
             // no reading of the preact, its curve no template of a normal feed.
             self.emit(io, tick, EventKind::LearnRejected { key, ratio });
             return;
         }
-        let outlier_pct = self.cfg.feed.learning.outlier_pct;
-        let history = self.learned.history.entry(key.clone()).or_default();
         // A mass of zero or less (an animal eating from the trough, a hopper that let nothing
         // through) is no reading of the rate: its logarithm would poison the factor.
-        let outlier = !ratio.is_finite()
-            || ratio <= 0.0
-            || (history.len() >= 3 && {
-                let mut h = history.clone();
-                h.sort_by(f64::total_cmp);
-                let median = h[h.len() / 2];
-                (ratio - median).abs() * 100.0 > outlier_pct
-            });
-        if outlier {
+        if !ratio.is_finite() || ratio <= 0.0 {
             self.emit(io, tick, EventKind::LearnRejected { key, ratio });
             return;
         }
-        history.push(ratio);
-        if history.len() > LEARN_HISTORY {
-            history.remove(0);
+        let lc = self.cfg.feed.learning.clone();
+        let band = lc.outlier_pct / 100.0;
+        // The preact used was preact_g * scale; normalised back to the model's flow.
+        let scale = if feed.preact_scale.is_finite() && feed.preact_scale > 0.0 {
+            feed.preact_scale
+        } else {
+            1.0
+        };
+        // The class factor the plan used, on the key's reference curve.
+        let class_used = feed.factors.0 * feed.profile_over_key;
+        let over = measured_g - feed.intent.target_g;
+        let (obs, prior, spread) = match mode {
+            DosingMode::Learning => (ratio * class_used, Some(class_used), Spread::Relative),
+            _ => (
+                feed.preact_g + over / scale,
+                // The model's first preact may be far off (its flight and lag are guesses):
+                // a key's first feed is taken as it comes, as before.
+                self.learned
+                    .preact_feeds
+                    .get(&key)
+                    .is_some_and(|n| *n > 0)
+                    .then_some(feed.preact_g),
+                Spread::Per(feed.intent.target_g),
+            ),
+        };
+        match self.learned.screen(&key, obs, prior, band, spread) {
+            Screened::Accepted => {}
+            Screened::Rejected => {
+                self.emit(io, tick, EventKind::LearnRejected { key, ratio });
+                return;
+            }
+            Screened::Reseeded { median } => {
+                self.emit(
+                    io,
+                    tick,
+                    EventKind::LearnReseeded {
+                        key: key.clone(),
+                        median,
+                    },
+                );
+                match mode {
+                    DosingMode::Learning => self.learned.forget_class_confidence(&lc, &key),
+                    _ => {
+                        self.learned.preact_feeds.insert(key.clone(), 0);
+                    }
+                }
+            }
         }
         match mode {
             DosingMode::Learning => {
                 let update = self.learned.observe_rate(
-                    &self.cfg.feed.learning,
+                    &lc,
                     &key,
                     ratio,
-                    feed.factors,
+                    (class_used, feed.factors.1),
                     feed.dispensed_before_g,
                     feed.intent.target_g,
                 );
@@ -1945,19 +2065,15 @@ impl Program {
             }
             _ => {
                 let g = &self.cfg.feed.gravimetric;
-                // The preact used was preact_g * scale; normalised back to the model's flow.
-                let over = measured_g - feed.intent.target_g;
-                let scale = if feed.preact_scale.is_finite() && feed.preact_scale > 0.0 {
-                    feed.preact_scale
-                } else {
-                    1.0
-                };
                 // The first overshoots are averaged (gain 1/(n+1)): the initial preact is a
                 // model estimate and may be far off; then the gain settles at preact_gain.
                 let n = self.learned.preact_feeds.entry(key.clone()).or_insert(0);
                 let gain = (1.0 / (f64::from(*n) + 1.0)).max(g.preact_gain);
                 *n += 1;
-                let p = (feed.preact_g + gain * over / scale).clamp(0.0, feed.intent.target_g);
+                // The key's preact serves every target of the key: bounded by what can
+                // physically come after the close, not by this feed's target (clamped to
+                // it, a 120 g feed capped a 132 g preact that 300 g feeds of the key needed).
+                let p = (feed.preact_g + gain * over / scale).clamp(0.0, feed.preact_max_g);
                 self.learned.preact_g.insert(key.clone(), p);
                 self.learn_template(feed);
                 if let Some(raw) = feed.flow_ratio.filter(|r| r.is_finite() && *r > 0.0) {
@@ -1989,9 +2105,16 @@ impl Program {
         &self.learned
     }
 
-    /// Restores what an earlier run learned.
+    /// Restores what an earlier run learned. A profile whose opening the earlier versions'
+    /// key rounded to 0.1 mm takes over what that key holds if its exact key has nothing
+    /// ([`Learned::adopt_legacy_key`]).
     pub fn set_learned(&mut self, learned: Learned) {
         self.learned = learned;
+        for p in &self.cfg.profiles {
+            let exact = learn_key(&p.pellet_class, p.baffle_mm);
+            let legacy = crate::learning::legacy_learn_key(&p.pellet_class, p.baffle_mm);
+            self.learned.adopt_legacy_key(&legacy, &exact);
+        }
     }
 
     /// Jog up and jog down held: the panel's hard-wired inputs or a commanded jog's lease.

@@ -1406,3 +1406,272 @@ fn a_feed_is_charged_at_its_decision_not_when_its_record_closes() {
         closed - decided
     );
 }
+
+// Dosing and learning (from a review that ran the program against the simulated plant; each
+// of these failed on the code before its fix, but the learned.json compatibility check).
+
+/// One learning feed of `tag` from a hopper that flows `truth_g_per_s` at the profile's
+/// opening on the profile's curve shape: the cell reads the planned mass scaled by the true
+/// rate over the planned one. Returns the measured mass and the estimated mass less the true
+/// mass of the hold (this drive's strokes take no time, so the estimate integrates the hold
+/// alone), g.
+fn learning_feed(s: &mut St, tag: u64, truth_g_per_s: f64) -> (f64, f64) {
+    let n0 = s.results.len();
+    s.arrive(tag);
+    s.run_to("settling", 3000);
+    let f = s.p.current_feed().unwrap().clone();
+    let planned =
+        s.p.curve(&f.intent.profile)
+            .unwrap()
+            .rate_g_per_s(f.intent.baffle_mm)
+            * f.rate_factor;
+    let m = f.intent.predicted_g * truth_g_per_s / planned;
+    s.inp.scale = Some(ScaleInput {
+        grams: f.scale_before_g.unwrap() + m,
+        stable: true,
+    });
+    s.run_to("idle", 5000);
+    s.leave();
+    assert_eq!(s.results.len(), n0 + 1);
+    let r = &s.results[n0];
+    (m, r.estimated_g - truth_g_per_s * r.actual_hold_ms / 1000.0)
+}
+
+/// A lasting change of the hopper's flow is learned. The key learned the lamb's 604 g/s
+/// (nine feeds), then the hopper runs 12 % faster: the old screen compared each ratio with
+/// the median of the accepted ones only, so every feed was rejected (30 of 30) and each
+/// dosed 336 g for 300, for good. Now four consistent rejections are taken for the change.
+#[test]
+fn a_lasting_change_of_the_flow_is_learned_not_rejected_for_good() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Learning).with_scale(0.0);
+    s.run_to("idle", 100);
+    for _ in 0..9 {
+        learning_feed(&mut s, 300, 604.0);
+    }
+    let m: Vec<f64> = (0..16)
+        .map(|_| learning_feed(&mut s, 300, 1.12 * 604.0).0)
+        .collect();
+    let rejected = count(&s, |e| matches!(e, EventKind::LearnRejected { .. }));
+    for x in &m[12..] {
+        assert!(
+            (x - 300.0).abs() < 3.0,
+            "{rejected} rejected; masses {m:.0?}"
+        );
+    }
+    assert!(rejected <= 3, "{rejected} rejected; masses {m:.0?}");
+    // The change is said once, as an event of its own.
+    let reseeded = count(
+        &s,
+        |e| matches!(e, EventKind::LearnReseeded { key, .. } if key == "A@28.0mm"),
+    );
+    assert_eq!(reseeded, 1, "masses {m:.0?}");
+}
+
+/// The first feeds of a key cannot fix a bad median: a fresh key whose profile's rate is
+/// 25 % below the hopper's. The old screen took the first three ratios unscreened while the
+/// bounded steps were still climbing (1.25, 1.21, 1.18), rejected every feed that came
+/// closer than 10 % to 1 below that median, and left the factor at 1.1255: +11 % for good.
+#[test]
+fn a_fresh_key_whose_profile_is_far_off_is_learned() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Learning).with_scale(0.0);
+    s.run_to("idle", 100);
+    let m: Vec<f64> = (0..20)
+        .map(|_| learning_feed(&mut s, 300, 1.25 * 604.0).0)
+        .collect();
+    let f = s.p.learned().rate_factor["A@28.0mm"];
+    for x in &m[16..] {
+        assert!((x - 300.0).abs() < 3.0, "factor {f}; masses {m:.0?}");
+    }
+}
+
+/// Two profiles of one pellet class and opening on one hopper share one physical flow:
+/// Lamb (A 28 mm, 604 g/s, true) and a profile written at 680 g/s. The old key shared one
+/// factor learned against each profile's own curve: the second's feeds stayed 11 % short
+/// (its ratios rejected against the lamb's) and its estimated mass 34 g high.
+#[test]
+fn profiles_differing_only_in_rate_learn_one_flow() {
+    let mut s = St::new(|c| {
+        c.feed.mode = DosingMode::Learning;
+        c.profiles[1].pellet_class = "A".into();
+        c.profiles[1].baffle_mm = 28.0;
+        c.profiles[1].rate_g_per_s = Some(680.0);
+        c.roster[1].ration_g = 300.0;
+    })
+    .with_scale(0.0);
+    s.run_to("idle", 100);
+    let mut second = Vec::new();
+    for _ in 0..8 {
+        learning_feed(&mut s, 300, 604.0);
+        second.push(learning_feed(&mut s, 477, 604.0));
+    }
+    for (m, est) in &second[4..] {
+        assert!(
+            (m - 300.0).abs() < 3.0 && est.abs() < 3.0,
+            "second profile (measured, estimated - true of the hold): {second:.1?}"
+        );
+    }
+}
+
+/// Keys are exact: openings within 0.1 mm (28.0 and 28.04 mm) used to share `A@28.0mm`.
+/// The one-decimal form of every earlier version stays, so stored keys are still found.
+#[test]
+fn learning_keys_are_exact_and_keep_the_stored_form() {
+    use plc::program::learn_key;
+    assert_eq!(learn_key("A", 28.0), "A@28.0mm");
+    assert_eq!(learn_key("C", 30.5), "C@30.5mm");
+    assert_ne!(learn_key("A", 28.04), learn_key("A", 28.0));
+    assert_ne!(learn_key("A", 28.05), learn_key("A", 28.1));
+}
+
+/// A learned.json written by an earlier version (its `history` of ratios, its keys) still
+/// loads, and its factor plans the feeds: a factor of 1.08 shortens the hold by 1/1.08.
+#[test]
+fn a_learned_file_of_the_old_format_still_loads_and_plans() {
+    let old = r#"{
+        "rate_factor": {"A@28.0mm": 1.08},
+        "preact_g": {"C@30.0mm": 150.0},
+        "flow_ratio": {"C@30.0mm": 0.97},
+        "preact_feeds": {"C@30.0mm": 12},
+        "history": {"A@28.0mm": [1.001, 0.999, 1.0, 1.002, 0.998, 1.0, 1.0, 1.001, 0.999]},
+        "uncertainty": {"A@28.0mm": {"var_ln": 1e-6, "feeds": 40}},
+        "hopper": {"dispensed_g": 1200.0, "cusum": 0.0, "active": null, "last_cycle": null}
+    }"#;
+    let learned: Learned = serde_json::from_str(old).unwrap();
+    assert_eq!(learned.rate_factor["A@28.0mm"], 1.08);
+    let hold = |l: Option<Learned>| {
+        let mut s = St::new(|c| c.feed.mode = DosingMode::Learning);
+        if let Some(l) = l {
+            s.p.set_learned(l);
+        }
+        s.run_to("idle", 100);
+        s.arrive(300);
+        s.planned[0]
+    };
+    let (fresh, loaded) = (hold(None), hold(Some(learned)));
+    // The strokes' mass scales too: the hold shortens by somewhat more than 1/1.08.
+    assert!(loaded < fresh / 1.07, "holds {fresh} and {loaded} ms");
+}
+
+/// A gravimetric feed of `tag` on a cell that shows the flow (0.6 g/ms) 150 ms into the
+/// hold; once it closes, the trough settles at what `measured` makes of the feed (its
+/// preact and flow scale as planned and used), g.
+fn grav_feed_settling_at(
+    s: &mut St,
+    tag: u64,
+    mut measured: impl FnMut(&plc::program::Feed) -> f64,
+) {
+    let n0 = s.results.len();
+    s.arrive(tag);
+    // A short hold may have begun (and ended) while the tag was read.
+    for _ in 0..3000 {
+        if matches!(s.p.state().name(), "holding" | "closing" | "settling") {
+            break;
+        }
+        s.step();
+    }
+    let f = s.p.current_feed().unwrap();
+    let t0 = f.hold_started_ms.unwrap();
+    let before = f.scale_before_g.unwrap();
+    while s.p.state().name() == "holding" && s.t - t0 < 5000.0 {
+        s.inp.scale = Some(ScaleInput {
+            grams: before + (0.6 * (s.t - t0 - 150.0)).max(0.0),
+            stable: false,
+        });
+        s.step();
+    }
+    let m = measured(s.p.current_feed().unwrap());
+    s.inp.scale = Some(ScaleInput {
+        grams: before + m,
+        stable: true,
+    });
+    s.run_to("idle", 5000);
+    s.leave();
+    assert_eq!(s.results.len(), n0 + 1);
+}
+
+/// Gravimetric start-up: the first feeds of a key are screened against each other. Three
+/// disturbed ones (ratios 0.90, 0.645, 1.077) and then a cell whose true preact differs
+/// from the learned one: the old screen took the first three unscreened, fixed the median
+/// at 0.90, and rejected every later feed (+22 % here), the preact frozen.
+#[test]
+fn gravimetric_start_up_feeds_cannot_fix_a_bad_median() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
+    s.run_to("idle", 100);
+    let mut p0 = 0.0;
+    for r in [0.90, 0.645, 1.077] {
+        grav_feed_settling_at(&mut s, 300, |f| {
+            if p0 == 0.0 {
+                p0 = f.preact_g;
+            }
+            300.0 * r
+        });
+    }
+    // From here the after-close mass is p0 - 8 g at this feed's flow.
+    let truth = p0 - 8.0;
+    let mut m = Vec::new();
+    for _ in 0..12 {
+        grav_feed_settling_at(&mut s, 300, |f| {
+            let x = 300.0 + f.preact_scale * (truth - f.preact_g);
+            m.push(x);
+            x
+        });
+    }
+    let rejected = count(&s, |e| matches!(e, EventKind::LearnRejected { .. }));
+    for x in &m[8..] {
+        assert!(
+            (x - 300.0).abs() < 3.0,
+            "{rejected} rejected; masses {m:.0?}"
+        );
+    }
+}
+
+/// Gravimetric: a target within what the cell cannot see in time closes on its planned
+/// hold, teaches no preact, and the shared preact is not clamped to it. A 300/120 g ration
+/// mix on one key with a learned preact of 132 g: the old close condition (target less the
+/// preact) held at the hold's first scan, so the 120 g feed closed at once with the stroke
+/// mass (84 g), and the preact was clamped to 120 g, which the 300 g feeds then overshot.
+#[test]
+fn a_small_gravimetric_target_closes_on_its_plan_and_leaves_the_preact_alone() {
+    let mut s = St::new(|c| {
+        c.feed.mode = DosingMode::Gravimetric;
+        c.roster[1].profile = "Lamb".into();
+        c.roster[1].ration_g = 120.0;
+    })
+    .with_scale(0.0);
+    let mut l = Learned::default();
+    l.preact_g.insert("A@28.0mm".into(), 132.0);
+    l.preact_feeds.insert("A@28.0mm".into(), 20);
+    s.p.set_learned(l);
+    s.run_to("idle", 100);
+    // The mass the small feed gave: the plan's, less the flow of the hold it did not get.
+    let small = |s: &mut St| {
+        let n = s.results.len();
+        let mut planned = (0.0, 0.0);
+        grav_feed_settling_at(s, 477, |f| {
+            planned = (f.intent.predicted_g, f.intent.hold_ms);
+            f.intent.predicted_g
+        });
+        let r = &s.results[n];
+        let m = planned.0 + 0.604 * (r.actual_hold_ms - planned.1);
+        (m, r.actual_hold_ms, planned.1)
+    };
+    let preact = |s: &St| s.p.learned().preact_g["A@28.0mm"];
+    let (m, hold, planned) = small(&mut s);
+    assert!(
+        hold >= planned - 1.0 && (m - 120.0).abs() < 2.0 && preact(&s) == 132.0,
+        "120 g feed held {hold} of {planned} ms: {m:.1} g; the preact became {} g",
+        preact(&s)
+    );
+    // The 300 g feed closes on the cell and teaches: its true preact is 140 g.
+    grav_feed_settling_at(&mut s, 300, |f| {
+        300.0 + f.preact_scale * (140.0 - f.preact_g)
+    });
+    let learned = preact(&s);
+    assert!(learned > 132.5, "preact {learned}");
+    let (m, hold, planned) = small(&mut s);
+    assert!(
+        hold >= planned - 1.0 && (m - 120.0).abs() < 2.0,
+        "120 g feed held {hold} of {planned} ms: {m:.1} g"
+    );
+    assert_eq!(preact(&s), learned, "the 120 g feed moved the preact");
+}
