@@ -72,6 +72,11 @@ pub struct HmiSection {
     /// it anyone who reaches the port can reset, pause and jog.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub token_file: Option<PathBuf>,
+    /// Host names the panel's commands are also taken under, besides IP addresses,
+    /// `localhost` and this machine's name (a DNS alias of the station, the name a proxy
+    /// passes on); a command under any other `Host` is refused (DNS rebinding).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hosts: Vec<String>,
 }
 
 /// The shortest access token accepted (a token is meant to be generated, e.g. with
@@ -348,6 +353,23 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     }
     if s.state_dir.trim().is_empty() {
         issues.push(ConfigIssue::at("station.state_dir", "must not be empty"));
+    }
+    // A host name as a `Host` header carries it: no scheme, port, path or spaces.
+    for (i, h) in config.hmi.iter().flat_map(|h| h.hosts.iter()).enumerate() {
+        let name = h.trim().trim_end_matches('.');
+        let plain = !name.is_empty()
+            && name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '.');
+        if !plain {
+            issues.push(ConfigIssue::at(
+                &format!("hmi.hosts[{i}]"),
+                format!(
+                    "{h:?} is not a host name (letters, digits, '-' and '.', without a scheme \
+                     or port: e.g. \"station-3.farm.lan\")"
+                ),
+            ));
+        }
     }
     let hmi_token = match config.hmi.as_ref().and_then(|h| h.token_file.as_ref()) {
         Some(f) => {

@@ -512,6 +512,12 @@ pub(crate) async fn run_with_hooks(
                     }) as Arc<dyn hmi_api::Reports>
                 }),
                 token: loaded.hmi_token.clone(),
+                hosts: loaded
+                    .config
+                    .hmi
+                    .as_ref()
+                    .map(|h| h.hosts.clone())
+                    .unwrap_or_default(),
             };
             let token = hmi_token.clone();
             tracing::info!(url = %url, "hmi listening");

@@ -340,3 +340,21 @@ fn a_roster_ration_below_the_minimum_meal_is_refused() {
     );
     assert!(err.contains(&want), "{err}");
 }
+
+/// An `[hmi] hosts` entry that is not a plain host name (a URL, a port) is refused at its
+/// index: it could never match a `Host` header, and the panel would refuse the commands
+/// of the name the technician meant.
+#[test]
+fn an_hmi_host_that_is_not_a_host_name_is_refused_at_its_index() {
+    let (err, text, file) = refused(|t| {
+        t + "\n[hmi]\nlisten = \"127.0.0.1:0\"\nhosts = [\"panel.lan\", \"http://station-3:8080\"]\n"
+    });
+    let (line, _) = at(&text, "hosts = [", "hosts");
+    let want = format!("{file}:{line}:");
+    assert!(
+        err.contains(&want)
+            && err.contains("hmi.hosts[1]: \"http://station-3:8080\" is not a host name"),
+        "{err}"
+    );
+    assert!(!err.contains("hmi.hosts[0]"), "{err}");
+}

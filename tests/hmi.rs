@@ -3,7 +3,9 @@
 //! (packages `chromium` and `chromium-driver`, which `.ci/run` installs; the browser test
 //! fails, it does not skip, when they are missing).
 
-use fantoccini::actions::{InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction};
+use fantoccini::actions::{
+    InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction, TouchActions,
+};
 use fantoccini::{Client, Locator};
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
@@ -47,6 +49,10 @@ impl Station {
 
     /// The same with the panel on `addr`.
     fn start_on(addr: &str, args: &[&str], state: tempfile::TempDir) -> Station {
+        Station::spawn(addr, args, state)
+    }
+
+    fn spawn(addr: &str, args: &[&str], state: tempfile::TempDir) -> Station {
         let mut child = Command::new(env!("CARGO_BIN_EXE_feedstation"))
             .args(["run", "--hmi", addr, "--duration", "120"])
             .args(args)
@@ -837,4 +843,394 @@ fn a_panel_session_is_in_the_trace_and_replays_exactly() {
             .any(|c| matches!(c.1.kind, plc::image::ServoCommandKind::MoveAbs { .. })),
         "no jog move recorded: {recorded:?}"
     );
+}
+
+// --- From the review of the touch panel; each failed before its fix ---------------------
+
+/// Hold-to-run: a finger that presses **Jog up**, slides off onto the header, comes back
+/// onto the button and lifts 2.5 s after the press moves the baffle only while it was on
+/// the button the first time, and the page says why it stopped. Before the fix the button
+/// held the pointer (`setPointerCapture`) and stopped only at its release: the jog ran the
+/// whole 2.5 s (the review: slid off and held 2 s, 0 -> 23.3 mm). Also: every `on` and the
+/// `off` of the press carry the same press id (the daemon logs it).
+#[test]
+fn a_finger_sliding_off_a_jog_button_stops_the_jog() {
+    one_at_a_time(finger_slides_off());
+}
+
+async fn finger_slides_off() {
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("panel.toml");
+    let file = include_str!("../config/sim.toml")
+        .replace("first_arrival_s = 2.0", "first_arrival_s = 1e9")
+        + "\n[[plant.script]]\nat_s = 1.0\naction = \"auto_mode\"\non = false\n";
+    std::fs::write(&cfg, file).unwrap();
+    let st = Station::start(&["--config", cfg.to_str().unwrap()], state);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", st.url)).await.unwrap();
+    wait_text(&c, "state", 20.0, |t| t.starts_with("manual")).await;
+    let jog = c.find(Locator::Id("btn-jog-up")).await.unwrap();
+    let end = Instant::now() + Duration::from_secs(5);
+    while !jog.is_enabled().await.unwrap() {
+        assert!(Instant::now() < end, "jog button stays disabled in manual");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let start = settled_baffle(&st, 0.3, 10.0).await;
+    let header = c.find(Locator::Css("h1")).await.unwrap();
+    let slide = TouchActions::new("finger".into())
+        .then(PointerAction::MoveToElement {
+            element: jog.clone(),
+            duration: None,
+            x: 0.0,
+            y: 0.0,
+        })
+        .then(PointerAction::Down {
+            button: MOUSE_BUTTON_LEFT,
+        })
+        .pause(Duration::from_millis(300))
+        .then(PointerAction::MoveToElement {
+            element: header,
+            duration: Some(Duration::from_millis(100)),
+            x: 0.0,
+            y: 0.0,
+        })
+        .pause(Duration::from_millis(600))
+        .then(PointerAction::MoveToElement {
+            element: jog.clone(),
+            duration: Some(Duration::from_millis(100)),
+            x: 0.0,
+            y: 0.0,
+        })
+        .pause(Duration::from_millis(1400))
+        .then(PointerAction::Up {
+            button: MOUSE_BUTTON_LEFT,
+        });
+    c.perform_actions(slide).await.unwrap();
+    let after = settled_baffle(&st, 0.5, 10.0).await;
+    eprintln!("slid off: {start} -> {after} mm");
+    // 0.3 s on the button at 10 mm/s, less the start-up: about 3 mm; 2.5 s held: 25 mm.
+    assert!(
+        after - start > 0.5 && after - start < 8.0,
+        "pressed 0.3 s, slid off and back, lifted at 2.5 s: {start} -> {after} mm"
+    );
+    let msg = text(&c, "msg").await;
+    assert!(msg.contains("left the button"), "{msg:?}");
+    // The press's commands carry one id, the page's.
+    let log = st.log.lock().unwrap().clone();
+    let ids: Vec<&str> = log
+        .iter()
+        .filter(|l| l.contains("hmi command queued") && l.contains("JogUp"))
+        .map(|l| l.split("press=").nth(1).unwrap_or("-").trim())
+        .collect();
+    assert!(ids.len() >= 2, "{log:?}");
+    assert!(
+        ids.iter().all(|i| *i == ids[0] && i.parse::<u64>().is_ok()),
+        "{ids:?}"
+    );
+    c.close().await.unwrap();
+    drop(st);
+}
+
+/// A malformed %-escape in the token of the address (`/#token=abc%zz`): the page says
+/// `bad token in the address`, takes the fragment out of the address and runs on. Before
+/// the fix `decodeURIComponent` threw at the script's top level and the page stayed at
+/// `connecting…` for good.
+#[test]
+fn a_malformed_token_in_the_address_is_reported_and_the_page_runs() {
+    one_at_a_time(malformed_token());
+}
+
+async fn malformed_token() {
+    let panel = Panel::start(Some(idle_status()), None);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/#token=abc%zz", panel.url))
+        .await
+        .unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let msg = text(&c, "msg").await;
+    assert!(msg.contains("bad token in the address"), "{msg:?}");
+    let shown = c.current_url().await.unwrap();
+    assert!(!shown.as_str().contains("abc"), "{shown}");
+    c.close().await.unwrap();
+}
+
+/// A station that answers `/api/status` with an error (503, its scan not running) shows
+/// the server's message, not `no connection to the station`: the connection is fine, the
+/// station is not. Before the fix the page threw the answer's `error` away.
+#[test]
+fn the_page_shows_the_station_s_own_error() {
+    one_at_a_time(station_error_shown());
+}
+
+async fn station_error_shown() {
+    // The scan gone: its status sender dropped.
+    let panel = Panel::start(None, None);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", panel.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| {
+        t == "the PLC scan is not running: state unknown"
+    })
+    .await;
+    assert_eq!(buttons_disabled(&c).await, [true; 4]);
+    c.close().await.unwrap();
+}
+
+/// An intake answer that is an error (the ledger's 500) is no update of the table: when the
+/// station then stops answering, the table says `not updated` without a time, as it never
+/// had one. Before the fix the error's arrival was taken for an update (`not updated since`
+/// the 500's time).
+#[test]
+fn an_intake_error_is_not_an_update_of_the_table() {
+    one_at_a_time(intake_error_is_no_update());
+}
+
+async fn intake_error_is_no_update() {
+    let panel = Panel::start(Some(idle_status()), Some("ledger.db: locked"));
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", panel.url)).await.unwrap();
+    wait_text(&c, "intake-msg", 10.0, |t| {
+        t.contains("intake report: ledger.db: locked")
+    })
+    .await;
+    drop(panel);
+    wait_text(&c, "link", 5.0, |t| t == "no connection to the station").await;
+    let msg = wait_text(&c, "intake-msg", 12.0, |t| t.starts_with("not updated")).await;
+    assert!(!msg.contains("since"), "{msg:?}");
+    c.close().await.unwrap();
+}
+
+/// A scan thread alive but not cycling leaves its last status in place, served with a
+/// 200: the page sees the scan count stand still and says so, greyed, with the buttons
+/// off; once the count moves again it is connected. Before the fix it showed `connected`.
+#[test]
+fn a_scan_that_stopped_cycling_is_shown_as_not_current() {
+    one_at_a_time(stuck_scan());
+}
+
+async fn stuck_scan() {
+    let panel = Panel::start(Some(idle_status()), None);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", panel.url)).await.unwrap();
+    // At least one poll connected (the count is new to the page), then it stands still.
+    let shown = wait_text(&c, "link", 10.0, |t| t.contains("scan has stopped")).await;
+    assert!(shown.contains("not current"), "{shown}");
+    let (stale, grey, note) = stale_shown(&c).await;
+    assert!(
+        stale && grey && note.starts_with("shown as of "),
+        "{stale} {grey} {note:?}"
+    );
+    assert_eq!(buttons_disabled(&c).await, [true; 4]);
+    // The scan cycles again.
+    let tx = panel.status.clone().unwrap();
+    let run = Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let going = run.clone();
+    let ticker = std::thread::spawn(move || {
+        while going.load(std::sync::atomic::Ordering::Relaxed) {
+            tx.send_modify(|s| s.counters.scans += 50);
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    });
+    wait_text(&c, "link", 5.0, |t| t == "connected").await;
+    run.store(false, std::sync::atomic::Ordering::Relaxed);
+    ticker.join().unwrap();
+    c.close().await.unwrap();
+}
+
+/// Small things of the review: why the jogs are disabled is visible text (it was only a
+/// `title` tooltip, which a touch screen never shows); the connection label and the message
+/// area are `aria-live` regions (they were not); every disabled button's label has a
+/// contrast of at least 4.5:1 on its background (white on #90a4ae was 2.6:1, and a
+/// disabled **Reset** kept its orange, looking enabled).
+#[test]
+fn the_page_says_why_jogs_are_off_and_is_readable() {
+    one_at_a_time(readable_page());
+}
+
+async fn readable_page() {
+    let panel = Panel::start(Some(idle_status()), None);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", panel.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let note = c
+        .execute(
+            "const n = document.getElementById('jog-note'); \
+             return n ? [n.innerText, n.offsetHeight > 0] : ['(no #jog-note)', false];",
+            vec![],
+        )
+        .await
+        .unwrap();
+    let (note, shown): (String, bool) = serde_json::from_value(note).unwrap();
+    assert!(shown && note.contains("maintenance mode"), "{note:?}");
+    for id in ["link", "msg"] {
+        let live = c
+            .execute(
+                "return document.getElementById(arguments[0]).getAttribute('aria-live');",
+                vec![json!(id)],
+            )
+            .await
+            .unwrap();
+        assert_eq!(live, json!("polite"), "#{id}");
+    }
+    // Each button disabled in turn, its label's contrast (WCAG 2's relative luminance).
+    let ratios = c
+        .execute(
+            r#"const lum = (c) => { const [r, g, b] = c.match(/[\d.]+/g).slice(0, 3).map((v) => {
+                 v /= 255; return v <= 0.03928 ? v / 12.92 : ((v + 0.055) / 1.055) ** 2.4; });
+               return 0.2126 * r + 0.7152 * g + 0.0722 * b; };
+               return [...document.querySelectorAll('button')].map((b) => {
+                 const was = b.disabled; b.disabled = true;
+                 const s = getComputedStyle(b);
+                 const [l1, l2] = [lum(s.color), lum(s.backgroundColor)].sort((x, y) => y - x);
+                 b.disabled = was;
+                 return [b.id, (l1 + 0.05) / (l2 + 0.05)]; });"#,
+            vec![],
+        )
+        .await
+        .unwrap();
+    let ratios: Vec<(String, f64)> = serde_json::from_value(ratios).unwrap();
+    assert_eq!(ratios.len(), 4, "{ratios:?}");
+    for (id, r) in &ratios {
+        assert!(*r >= 4.5, "disabled #{id}: contrast {r:.2}:1 ({ratios:?})");
+    }
+    // In maintenance the note goes.
+    panel
+        .status
+        .as_ref()
+        .unwrap()
+        .send_modify(|s| s.state = "manual".into());
+    wait_text(&c, "state", 5.0, |t| t.starts_with("manual")).await;
+    let gone = c
+        .execute(
+            "return document.getElementById('jog-note').offsetHeight === 0;",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(gone, json!(true));
+    c.close().await.unwrap();
+}
+
+/// A status of an idle station whose scan count moves only when a test moves it.
+fn idle_status() -> plc::scan::Status {
+    let mut s = plc::scan::Status {
+        state: "idle".into(),
+        ..Default::default()
+    };
+    s.counters.scans = 1000;
+    s
+}
+
+/// The panel's server alone, in this process (`hmi_api::serve` on its own thread), with a
+/// status the test sets (`None`: the scan gone, its sender dropped) and an intake report
+/// that fails with `intake_error` (or lists nobody).
+struct Panel {
+    url: String,
+    status: Option<tokio::sync::watch::Sender<plc::scan::Status>>,
+    _commands: std::sync::mpsc::Receiver<plc::program::Command>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+}
+
+#[derive(Debug)]
+struct FixedReport(Result<Value, String>);
+
+impl hmi_api::Reports for FixedReport {
+    fn intake_today(&self) -> Result<Value, String> {
+        self.0.clone()
+    }
+}
+
+impl Panel {
+    fn start(status: Option<plc::scan::Status>, intake_error: Option<&str>) -> Panel {
+        let (cmd_tx, commands) = std::sync::mpsc::channel();
+        let (tx, rx) = tokio::sync::watch::channel(status.clone().unwrap_or_default());
+        let report = match intake_error {
+            Some(e) => Err(e.to_string()),
+            None => Ok(json!([])),
+        };
+        let hmi = hmi_api::Hmi {
+            station: "panel-only".into(),
+            status: rx,
+            commands: cmd_tx,
+            events: hmi_api::EventLog::default(),
+            reports: Some(Arc::new(FixedReport(report))),
+            token: None,
+            hosts: vec![],
+        };
+        let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
+        let (addr_tx, addr_rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let rt = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()
+                .unwrap();
+            rt.block_on(async move {
+                let l = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+                addr_tx.send(l.local_addr().unwrap()).unwrap();
+                let _ = hmi_api::serve(l, hmi, async {
+                    let _ = stopped.await;
+                })
+                .await;
+            });
+            // The runtime's drop closes every connection still open.
+        });
+        let addr = addr_rx.recv_timeout(Duration::from_secs(10)).unwrap();
+        Panel {
+            url: format!("http://{addr}"),
+            status: status.map(|_| tx),
+            _commands: commands,
+            stop: Some(stop),
+        }
+    }
+}
+
+impl Drop for Panel {
+    fn drop(&mut self) {
+        if let Some(s) = self.stop.take() {
+            let _ = s.send(());
+        }
+    }
+}
+
+/// A command under a host name that is not the station's (DNS rebinding) is refused with a
+/// 403 and nothing queued, unless the name is listed in the station file's `[hmi] hosts`; the
+/// station's IP address passes. Before the fix every host was taken.
+#[test]
+fn a_command_under_a_foreign_host_name_is_refused_unless_listed() {
+    let state = tempfile::tempdir().unwrap();
+    let cfg = state.path().join("station.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "{}\n[hmi]\nlisten = \"127.0.0.1:0\"\nhosts = [\"station-3.farm.example\", \"panel.lan\"]\n",
+            include_str!("../config/sim.toml")
+        ),
+    )
+    .unwrap();
+    let st = Station::start(&["--config", cfg.to_str().unwrap()], state);
+    let addr = st.url.trim_start_matches("http://").to_string();
+    let post = |host: &str| {
+        use std::io::{Read, Write};
+        let body = r#"{"command":"inhibit","on":true}"#;
+        let mut c = std::net::TcpStream::connect(&addr).unwrap();
+        c.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        write!(
+            c,
+            "POST /api/command HTTP/1.1\r\nHost: {host}\r\nContent-Type: application/json\r\n\
+             Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        )
+        .unwrap();
+        let mut a = String::new();
+        let _ = c.read_to_string(&mut a);
+        a
+    };
+    let a = post("attacker.example");
+    assert!(a.starts_with("HTTP/1.1 403"), "{a}");
+    assert!(a.contains("[hmi] hosts"), "{a}");
+    assert_eq!(st.status()["inhibited"], false);
+    for host in ["STATION-3.farm.example:8080", "panel.lan", &addr] {
+        let a = post(host);
+        assert!(a.starts_with("HTTP/1.1 202"), "{host}: {a}");
+    }
+    st.wait_status(5.0, "paused", |s| s["inhibited"] == true);
 }

@@ -22,19 +22,35 @@
 //!   held. `shutdown` is refused (403): the service manager stops the controller. A
 //!   command's body must arrive within [`COMMAND_BODY_TIMEOUT`] of its headers (408
 //!   otherwise: a jog held up on the way must not start the baffle late) and fit
-//!   [`COMMAND_BODY_LIMIT`] (413); a field the command does not have is refused (400); a
-//!   jog `on` whose request began before a release of the same direction that was queued
-//!   first is refused (409), so a renewal overtaken by its release cannot restart the jog.
+//!   [`COMMAND_BODY_LIMIT`] (413); a field the command does not have is refused (400).
 //!   With the scan ended, `/api/status` answers 503 rather than its last snapshot.
 //!
+//! **Jog presses.** The page names each press of a jog button with a random id and sends
+//! it as `"press": N` with every `on` and the `off` of that press (`press` is the panel's
+//! field, not the PLC's: it is taken off before the command is parsed, and refused on
+//! any other command). The server remembers, per direction, the latest [`PRESS_MEMORY`]
+//! presses and whether each was released, and refuses (409) an `on` of a released press:
+//! a renewal or a first `on` held up in the network that arrives after its `off` cannot
+//! restart the jog (an `off` seen before its press's first `on` releases the press too).
+//! An `off` without an id (curl) releases every press seen before it; an `on` without an
+//! id is refused only when its request began before a release of that direction was
+//! queued.
+//!
+//! **Host and origin.** A command is refused (403) unless its `Host` is an IP address,
+//! `localhost`, this machine's name (the kernel's host name, also with `.local`) or a
+//! name listed in [`Hmi::hosts`] (the station file's `[hmi] hosts`), and, when it has an `Origin`
+//! header, that origin is the request's own host: a page served under another name
+//! (DNS rebinding) or from another site cannot act on the station. The reads stay open.
+//!
 //! **Access token.** With [`Hmi::token`] set, a command needs the header
-//! `Authorization: Bearer TOKEN` (401 otherwise, nothing queued), checked from the headers
-//! before a byte of the body is read (a half-sent body without it is refused at once); the
-//! reads stay open, so a display elsewhere on the station's network can watch without
-//! being able to act. The page takes the token from its address once
-//! (`http://HOST:PORT/#token=TOKEN`, the form a kiosk browser is started with), keeps it in
-//! the browser's local storage and removes it from the address bar. The comparison takes
-//! the same time wherever the tokens differ.
+//! `Authorization: Bearer TOKEN` (the scheme in any case; 401 otherwise, nothing queued),
+//! checked from the headers before a byte of the body is read (a half-sent body without it
+//! is refused at once); the reads stay open, so a display elsewhere on the station's
+//! network can watch without being able to act. The page takes the token from its address
+//! once (`http://HOST:PORT/#token=TOKEN`, the form a kiosk browser is started with), keeps
+//! it in the browser's local storage and removes it from the address bar. The comparison
+//! takes the same time for every token of the right length wherever it differs; a token of
+//! another length is refused at once, so its length can be learned (not its bytes).
 //!
 //! Bad requests get a 4xx answer whose `error` says what was wrong and where, an unknown
 //! path (404) or a wrong method (405) too.
@@ -62,10 +78,124 @@ pub const COMMAND_BODY_TIMEOUT: Duration = Duration::from_millis(250);
 /// The largest command body taken, bytes (a command is about 40).
 pub const COMMAND_BODY_LIMIT: usize = 1024;
 
-/// When the last jog `off` of each direction (up, down) was queued: a jog `on` whose request
-/// began before it is a renewal the release overtook, and is not queued after it.
+/// How many jog presses of each direction the server remembers (with whether each was
+/// released): an `on` of a press older than that is taken as a new press. At one press a
+/// second, minutes of presses; a request held up in the network is refused long before.
+pub const PRESS_MEMORY: usize = 256;
+
+/// The jog presses of one direction.
 #[derive(Debug, Default)]
-struct JogReleases(Mutex<[Option<Instant>; 2]>);
+struct JogPresses {
+    /// When the last `off` was queued: an id-less `on` whose request began before it is a
+    /// renewal the release overtook.
+    last_off: Option<Instant>,
+    /// Presses by first sight, oldest first, and whether each was released; at most
+    /// [`PRESS_MEMORY`].
+    presses: VecDeque<(u64, bool)>,
+}
+
+impl JogPresses {
+    fn find(&mut self, press: u64) -> Option<&mut (u64, bool)> {
+        self.presses.iter_mut().find(|(p, _)| *p == press)
+    }
+
+    fn remember(&mut self, press: u64, released: bool) {
+        self.presses.push_back((press, released));
+        if self.presses.len() > PRESS_MEMORY {
+            self.presses.pop_front();
+        }
+    }
+
+    /// Whether an `on` of `press` (or an id-less one, whose request began at `began`) may
+    /// be queued; a press seen for the first time is remembered.
+    fn on(&mut self, press: Option<u64>, began: Instant) -> Result<(), String> {
+        match press {
+            None if self.last_off.is_some_and(|off| began < off) => {
+                Err("jog renewal sent before a release that was queued first: not queued".into())
+            }
+            None => Ok(()),
+            Some(p) => match self.find(p) {
+                Some((_, true)) => Err(format!(
+                    "jog press {p} was already released: this `on` arrived after its `off` \
+                     (held up on the way): not queued"
+                )),
+                Some(_) => Ok(()),
+                None => {
+                    self.remember(p, false);
+                    Ok(())
+                }
+            },
+        }
+    }
+
+    /// An `off`: releases `press` (remembered released if not yet seen: its first `on` may
+    /// still be on the way), or without an id every press seen so far.
+    fn off(&mut self, press: Option<u64>) {
+        self.last_off = Some(Instant::now());
+        match press {
+            None => self.presses.iter_mut().for_each(|(_, r)| *r = true),
+            Some(p) => match self.find(p) {
+                Some((_, r)) => *r = true,
+                None => self.remember(p, true),
+            },
+        }
+    }
+}
+
+/// The jog presses of each direction (up, down).
+#[derive(Debug, Default)]
+struct Jogs(Mutex<[JogPresses; 2]>);
+
+/// The host names commands are taken under (see [`Hmi::hosts`]), lower case; IP addresses
+/// are always.
+#[derive(Debug, Clone)]
+struct Hosts(Vec<String>);
+
+impl Hosts {
+    /// `localhost`, this machine's name (with and without `.local`, and its first label
+    /// when it has dots), and the `extra` names.
+    fn of_this_machine(extra: &[String]) -> Hosts {
+        let mut names = vec!["localhost".to_string()];
+        let kernel = ["/proc/sys/kernel/hostname", "/etc/hostname"]
+            .iter()
+            .find_map(|f| std::fs::read_to_string(f).ok())
+            .map(|h| h.trim().trim_end_matches('.').to_ascii_lowercase())
+            .filter(|h| !h.is_empty());
+        if let Some(h) = kernel {
+            if let Some((short, _)) = h.split_once('.') {
+                names.push(short.to_string());
+            }
+            names.push(format!("{h}.local"));
+            names.push(h);
+        }
+        names.extend(
+            extra
+                .iter()
+                .map(|n| n.trim().trim_end_matches('.').to_ascii_lowercase())
+                .filter(|n| !n.is_empty()),
+        );
+        Hosts(names)
+    }
+
+    /// Whether `authority` (a `Host` header: name or address, with or without a port) is
+    /// one of this station's.
+    fn allows(&self, authority: &str) -> bool {
+        let host = match authority.strip_prefix('[') {
+            // An IPv6 literal, `[::1]:8080`.
+            Some(v6) => {
+                return v6
+                    .split_once(']')
+                    .is_some_and(|(a, _)| a.parse::<std::net::Ipv6Addr>().is_ok());
+            }
+            None => match authority.rsplit_once(':') {
+                Some((h, port)) if port.bytes().all(|b| b.is_ascii_digit()) => h,
+                _ => authority,
+            },
+        };
+        let host = host.trim_end_matches('.').to_ascii_lowercase();
+        host.parse::<std::net::Ipv4Addr>().is_ok() || self.0.contains(&host)
+    }
+}
 
 /// How many of the latest events the panel can page through.
 pub const EVENT_RING: usize = 500;
@@ -165,6 +295,10 @@ pub struct Hmi {
     /// The access token that commands must carry (`None`: commands are open to whoever
     /// reaches the port).
     pub token: Option<String>,
+    /// Host names commands are also taken under, besides IP addresses, `localhost` and
+    /// this machine's name: a DNS alias of the station, or the name a proxy in front of it
+    /// passes on (the station file's `[hmi] hosts`).
+    pub hosts: Vec<String>,
 }
 
 /// One raised alarm as the panel shows it.
@@ -207,6 +341,9 @@ struct EventsQuery {
 #[derive(Debug, Serialize)]
 struct Accepted {
     accepted: Command,
+    /// The jog press the command belongs to, as sent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    press: Option<u64>,
 }
 
 /// A 4xx/5xx answer with a JSON `error`.
@@ -243,7 +380,8 @@ pub fn router(hmi: Hmi) -> axum::Router {
         )
         .fallback(no_such_path)
         .method_not_allowed_fallback(wrong_method)
-        .layer(Extension(Arc::new(JogReleases::default())))
+        .layer(Extension(Arc::new(Jogs::default())))
+        .layer(Extension(Arc::new(Hosts::of_this_machine(&hmi.hosts))))
         .with_state(Arc::new(hmi))
 }
 
@@ -420,7 +558,54 @@ async fn intake(State(hmi): State<Arc<Hmi>>) -> Result<Json<IntakeView>, ApiErro
     Ok(Json(IntakeView { rows }))
 }
 
-/// Refuses a command without the panel's token (when it has one).
+/// Refuses a command under a host name that is not the station's, or from a page of
+/// another origin: a browser that loaded a page from `attacker.example`, whose name then
+/// resolves to the station (DNS rebinding), sends `Host: attacker.example`; a page of
+/// another site posting to the station's address sends its own `Origin`.
+fn same_origin(hosts: &Hosts, request: &Request) -> Result<(), ApiError> {
+    let headers = request.headers();
+    let host = headers
+        .get(header::HOST)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string)
+        .or_else(|| request.uri().authority().map(|a| a.to_string()));
+    let Some(host) = host else {
+        return Err(ApiError(
+            StatusCode::FORBIDDEN,
+            "a command needs a Host header: not queued".into(),
+        ));
+    };
+    if !hosts.allows(&host) {
+        return Err(ApiError(
+            StatusCode::FORBIDDEN,
+            format!(
+                "Host `{host}` is not this station's: commands are taken under its IP address, \
+                 `localhost`, its host name ({}) or a name in the station file's `[hmi] hosts`; \
+                 not queued",
+                hosts.0.join(", ")
+            ),
+        ));
+    }
+    if let Some(origin) = headers.get(header::ORIGIN) {
+        let origin = origin.to_str().unwrap_or("");
+        let own = origin
+            .split_once("://")
+            .is_some_and(|(_, authority)| authority.eq_ignore_ascii_case(&host));
+        if !own {
+            return Err(ApiError(
+                StatusCode::FORBIDDEN,
+                format!(
+                    "command from a page of another origin (`{origin}`, not this station's \
+                     `{host}`): not queued"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// Refuses a command without the panel's token (when it has one). The scheme is matched in
+/// any case (RFC 9110: `bearer` is `Bearer`).
 fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
     let Some(want) = hmi.token.as_deref() else {
         return Ok(());
@@ -428,7 +613,9 @@ fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
     let given = headers
         .get(header::AUTHORIZATION)
         .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "));
+        .and_then(|v| v.split_once(' '))
+        .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
+        .map(|(_, token)| token.trim_start_matches(' '));
     let ok = given.is_some_and(|g| {
         use subtle::ConstantTimeEq;
         bool::from(g.as_bytes().ct_eq(want.as_bytes()))
@@ -454,11 +641,13 @@ fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
 /// the body read and parsed, by the same `Json` extractor and with its messages.
 async fn command(
     State(hmi): State<Arc<Hmi>>,
-    Extension(releases): Extension<Arc<JogReleases>>,
+    Extension(jogs): Extension<Arc<Jogs>>,
+    Extension(hosts): Extension<Arc<Hosts>>,
     request: Request,
 ) -> Result<(StatusCode, Json<Accepted>), ApiError> {
     let began = Instant::now();
-    if let Err(e) = authorise(&hmi, request.headers()) {
+    if let Err(e) = same_origin(&hosts, &request).and_then(|()| authorise(&hmi, request.headers()))
+    {
         tracing::warn!(error = %e.1, "hmi command refused");
         return Err(e);
     }
@@ -477,7 +666,7 @@ async fn command(
             ),
         )
     })?;
-    let Json(v) = body.map_err(|e: JsonRejection| {
+    let Json(mut v) = body.map_err(|e: JsonRejection| {
         // 415 without the JSON content type and 413 past the size limit, as the rejection
         // says; any body that is not JSON is a 400.
         let code = match e.status() {
@@ -486,33 +675,51 @@ async fn command(
         };
         ApiError(code, format!("body of /api/command: {}", e.body_text()))
     })?;
-    let c = parse_command(serde_json::Value::Object(v.0)).map_err(|e| {
+    let bad = |e: String| {
         ApiError(
             StatusCode::BAD_REQUEST,
             format!("body of /api/command: {e}"),
         )
-    })?;
+    };
+    // The jog press is the panel's, not the PLC's: taken off before the command is parsed.
+    let press = v.0.remove("press");
+    let c = parse_command(serde_json::Value::Object(v.0)).map_err(bad)?;
+    let press = match (press, &c) {
+        (None, _) => None,
+        (Some(p), Command::JogUp { .. } | Command::JogDown { .. }) => {
+            Some(p.as_u64().ok_or_else(|| {
+                bad(format!(
+                    "field `press` must be a whole number from 0 (the jog press's id), not {p}"
+                ))
+            })?)
+        }
+        (Some(_), _) => {
+            return Err(bad(
+                "field `press` is only for jog_up and jog_down (the jog press's id)".into(),
+            ));
+        }
+    };
     if c == Command::Shutdown {
         return Err(ApiError(
             StatusCode::FORBIDDEN,
             "the panel cannot stop the controller; stop the service instead".into(),
         ));
     }
-    // A jog renewal sent before a release of the same direction that was queued first
-    // (requests run side by side) would restart the jog after the operator let go.
+    // A jog `on` that arrives after the release of its press (a renewal or a first `on`
+    // held up in the network) would restart the jog after the operator let go. Checked,
+    // queued and recorded under one lock, so requests running side by side keep the order.
     let jog = match c {
         Command::JogUp { on } => Some((0, on)),
         Command::JogDown { on } => Some((1, on)),
         _ => None,
     };
-    let mut last_off = releases.0.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some((dir, true)) = jog
-        && last_off[dir].is_some_and(|off| began < off)
-    {
-        return Err(ApiError(
-            StatusCode::CONFLICT,
-            "jog renewal sent before a release that was queued first: not queued".into(),
-        ));
+    let mut presses = jogs.0.lock().unwrap_or_else(|e| e.into_inner());
+    match jog {
+        Some((dir, true)) => presses[dir]
+            .on(press, began)
+            .map_err(|e| ApiError(StatusCode::CONFLICT, e))?,
+        Some((dir, false)) => presses[dir].off(press),
+        None => {}
     }
     hmi.commands.send(c.clone()).map_err(|_| {
         ApiError(
@@ -520,10 +727,7 @@ async fn command(
             "the PLC scan is not running: command not queued".into(),
         )
     })?;
-    if let Some((dir, false)) = jog {
-        last_off[dir] = Some(Instant::now());
-    }
-    drop(last_off);
-    tracing::info!(command = ?c, "hmi command queued");
-    Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c })))
+    drop(presses);
+    tracing::info!(command = ?c, press, "hmi command queued");
+    Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c, press })))
 }

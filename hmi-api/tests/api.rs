@@ -41,6 +41,7 @@ impl Server {
             events: events.clone(),
             reports,
             token: token.map(str::to_string),
+            hosts: vec![],
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let (addr_tx, addr_rx) = mpsc::channel();
@@ -409,7 +410,7 @@ fn a_command_without_the_token_is_refused_before_its_body_arrives() {
     // it, up to 2 MB, before the handler checked the token).
     const TOKEN: &str = "0123456789abcdef0123";
     let s = Server::with(None, Some(TOKEN));
-    let head = "POST /api/command HTTP/1.1\r\nHost: panel\r\n\
+    let head = "POST /api/command HTTP/1.1\r\nHost: 127.0.0.1\r\n\
                 Content-Type: application/json\r\nContent-Length: 100000\r\n\r\n";
     let (answer, took, closed) = half_sent(s.addr, head, r#"{"command": "res"#);
     assert!(answer.starts_with("HTTP/1.1 401"), "{took:?}: {answer:?}");
@@ -443,7 +444,7 @@ fn a_command_without_the_token_is_refused_before_its_body_arrives() {
 
 fn head(len: usize) -> String {
     format!(
-        "POST /api/command HTTP/1.1\r\nHost: panel\r\nContent-Type: application/json\r\n\
+        "POST /api/command HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n\
          Content-Length: {len}\r\nConnection: close\r\n\r\n"
     )
 }
@@ -607,4 +608,228 @@ fn status_after_the_scan_ended_is_not_served_as_current() {
         code, 200,
         "the scan is gone but /api/status still answers 200 with its last snapshot: {body}"
     );
+}
+
+// From the review of the touch panel; each failed before its fix.
+
+/// The queued jog commands of `queued`, as (up?, on) pairs.
+fn jogs(queued: &[Command]) -> Vec<(bool, bool)> {
+    queued
+        .iter()
+        .filter_map(|c| match c {
+            Command::JogUp { on } => Some((true, *on)),
+            Command::JogDown { on } => Some((false, *on)),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A renewal of a press that arrives whole after the press's `off` (a lost TCP segment sent
+/// again 200 ms later): refused with a 409 that says why, and not queued after the `off`.
+/// Before the fix the server knew no presses: it refused only a renewal whose request
+/// *began* before the release was queued, so such a renewal looked like a new press and
+/// was queued (202), and the PLC's lease restarted after the release (5.01 mm of travel
+/// in the review); the old server also refused the `press` field itself (400).
+#[test]
+fn a_jog_renewal_that_arrives_after_its_release_is_refused() {
+    let s = Server::start();
+    let press = 4_503_599_627_370_495_u64; // 2^52 - 1: the page's ids run to 2^53
+    let (code, v) = s.post(&format!(
+        r#"{{"command":"jog_up","on":true,"press":{press}}}"#
+    ));
+    assert_eq!(code, 202, "{v}");
+    assert_eq!(v["press"], press, "{v}");
+    let (code, v) = s.post(&format!(
+        r#"{{"command":"jog_up","on":false,"press":{press}}}"#
+    ));
+    assert_eq!(code, 202, "{v}");
+    // The renewal sent before the release, arriving after it.
+    let (code, v) = s.post(&format!(
+        r#"{{"command":"jog_up","on":true,"press":{press}}}"#
+    ));
+    let queued = s.drain();
+    assert_eq!(
+        jogs(&queued),
+        [(true, true), (true, false)],
+        "a renewal arriving after its release was queued (answered {code} {v})"
+    );
+    assert_eq!(code, 409, "{v}");
+    let e = v["error"].as_str().unwrap();
+    assert!(
+        e.contains("already released") && e.contains("not queued"),
+        "{e}"
+    );
+    // A new press of the same button jogs again; the other direction is its own.
+    let (code, v) = s.post(r#"{"command":"jog_up","on":true,"press":7}"#);
+    assert_eq!(code, 202, "{v}");
+    let (code, v) = s.post(&format!(
+        r#"{{"command":"jog_down","on":true,"press":{press}}}"#
+    ));
+    assert_eq!(code, 202, "{v}");
+    assert_eq!(jogs(&s.drain()), [(true, true), (false, true)]);
+}
+
+/// A press whose first `on` is held up in the network behind its `off` (a tap): the `off`
+/// releases the press it has not seen yet, and the late `on` is refused, so the baffle does
+/// not start after the finger lifted. Before the fix that `on` began after the `off` and
+/// was queued (202): a whole lease of travel after the release.
+#[test]
+fn a_first_jog_on_that_arrives_after_its_off_is_refused() {
+    let s = Server::start();
+    let (code, v) = s.post(r#"{"command":"jog_down","on":false,"press":12345}"#);
+    assert_eq!(code, 202, "{v}");
+    let (code, v) = s.post(r#"{"command":"jog_down","on":true,"press":12345}"#);
+    let queued = s.drain();
+    assert!(
+        code == 409 && jogs(&queued) == [(false, false)],
+        "a first `on` after its `off`: answered {code} {v}, queued {queued:?}"
+    );
+}
+
+/// Without press ids (curl) the jog works as before: an `on`, its renewals, an `off`, and
+/// a new `on`. An id-less `off` releases every press seen before it, so a page's renewal
+/// after it is refused, while a new press jogs. Only the page's `press` is taken besides
+/// the command's own fields, only on jogs, and only as a whole number. (Before the fix a
+/// `press` was refused on every command.)
+#[test]
+fn jogs_without_press_ids_still_work_and_an_id_less_off_releases_every_press() {
+    let s = Server::start();
+    for body in [
+        r#"{"command":"jog_up","on":true}"#,
+        r#"{"command":"jog_up","on":true}"#,
+        r#"{"command":"jog_up","on":false}"#,
+        r#"{"command":"jog_up","on":true}"#,
+        r#"{"command":"jog_up","on":false}"#,
+    ] {
+        let (code, v) = s.post(body);
+        assert_eq!(code, 202, "{body}: {v}");
+    }
+    assert_eq!(s.drain().len(), 5);
+    // A page's press, released by a curl `off`.
+    assert_eq!(
+        s.post(r#"{"command":"jog_up","on":true,"press":99}"#).0,
+        202
+    );
+    assert_eq!(s.post(r#"{"command":"jog_up","on":false}"#).0, 202);
+    let (code, v) = s.post(r#"{"command":"jog_up","on":true,"press":99}"#);
+    assert_eq!(code, 409, "{v}");
+    assert_eq!(
+        s.post(r#"{"command":"jog_up","on":true,"press":100}"#).0,
+        202
+    );
+    assert_eq!(
+        jogs(&s.drain()),
+        [(true, true), (true, false), (true, true)]
+    );
+    for body in [
+        r#"{"command":"reset","press":1}"#,
+        r#"{"command":"inhibit","on":true,"press":1}"#,
+        r#"{"command":"jog_up","on":true,"press":"1"}"#,
+        r#"{"command":"jog_up","on":true,"press":-1}"#,
+        r#"{"command":"jog_up","on":true,"press":1.5}"#,
+        r#"{"command":"jog_up","on":true,"press":1,"press":2}"#,
+    ] {
+        let (code, v) = s.post(body);
+        let queued = s.drain();
+        assert!(
+            code == 400 && queued.is_empty() && v["error"].as_str().unwrap().contains("press"),
+            "{body}: answered {code} {v}, queued {queued:?}"
+        );
+    }
+}
+
+/// Sends a whole command with the given extra header lines (each ending in `\r\n`); the
+/// status and the body of the answer.
+fn post_raw(addr: SocketAddr, headers: &str, body: &str) -> (u16, String) {
+    let mut c = std::net::TcpStream::connect(addr).unwrap();
+    c.write_all(
+        format!(
+            "POST /api/command HTTP/1.1\r\n{headers}Content-Type: application/json\r\n\
+             Content-Length: {}\r\nConnection: close\r\n\r\n{body}",
+            body.len()
+        )
+        .as_bytes(),
+    )
+    .unwrap();
+    let a = answer(&mut c);
+    let code = a.get(9..12).and_then(|c| c.parse().ok()).unwrap_or(0);
+    (code, a.split("\r\n\r\n").nth(1).unwrap_or("").to_string())
+}
+
+/// DNS rebinding: a page from `attacker.example`, whose name then resolves to the station,
+/// posts to the station with `Host: attacker.example`; a page of another site posts to the
+/// station's address with its own `Origin`. Both are refused (403, nothing queued), while
+/// the station's IP address, `localhost` and its host name pass, with or without a
+/// matching `Origin`, and the reads stay open. Before the fix every one of them was queued.
+#[test]
+fn a_command_under_another_host_name_or_from_another_origin_is_refused() {
+    let s = Server::start();
+    let port = s.addr.port();
+    let reset = r#"{"command":"reset"}"#;
+    let name = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap();
+    let name = name.trim();
+    for headers in [
+        "Host: attacker.example\r\n".to_string(),
+        format!("Host: attacker.example:{port}\r\n"),
+        format!("Host: localhost.attacker.example:{port}\r\n"),
+        format!("Host: 127.0.0.1.attacker.example:{port}\r\n"),
+        format!("Host: {name}.attacker.example:{port}\r\n"),
+        format!("Host: 127.0.0.1:{port}\r\nOrigin: http://attacker.example\r\n"),
+        format!(
+            "Host: 127.0.0.1:{port}\r\nOrigin: http://127.0.0.1:{}\r\n",
+            port + 1
+        ),
+        format!("Host: 127.0.0.1:{port}\r\nOrigin: null\r\n"),
+        // No Host at all (no browser sends that).
+        String::new(),
+    ] {
+        let (code, body) = post_raw(s.addr, &headers, reset);
+        let queued = s.drain();
+        assert!(
+            code == 403 && queued.is_empty(),
+            "{headers:?}: answered {code} {body}, queued {queued:?}"
+        );
+        assert!(
+            body.contains("not queued") && (body.contains("Host") || body.contains("origin")),
+            "{headers:?}: {body}"
+        );
+    }
+    for headers in [
+        format!("Host: 127.0.0.1:{port}\r\n"),
+        format!("Host: 127.0.0.1:{port}\r\nOrigin: http://127.0.0.1:{port}\r\n"),
+        format!("Host: 192.168.4.20:{port}\r\nOrigin: http://192.168.4.20:{port}\r\n"),
+        format!("Host: [::1]:{port}\r\nOrigin: http://[::1]:{port}\r\n"),
+        format!("Host: localhost:{port}\r\nOrigin: http://LOCALHOST:{port}\r\n"),
+        format!("Host: {name}:{port}\r\nOrigin: http://{name}:{port}\r\n"),
+        format!("Host: {name}.local\r\n"),
+        "Host: 10.0.0.7\r\n".to_string(),
+    ] {
+        let (code, body) = post_raw(s.addr, &headers, reset);
+        assert_eq!(code, 202, "{headers:?}: {body}");
+        assert_eq!(s.queued(), Some(Command::Reset), "{headers:?}");
+    }
+    let mut c = std::net::TcpStream::connect(s.addr).unwrap();
+    c.write_all(b"GET /api/status HTTP/1.1\r\nHost: attacker.example\r\nConnection: close\r\n\r\n")
+        .unwrap();
+    let a = answer(&mut c);
+    assert!(a.starts_with("HTTP/1.1 200"), "{a:?}");
+}
+
+/// The scheme of `Authorization` is case-insensitive (RFC 9110 §11.1): `bearer TOKEN` and
+/// `BEARER TOKEN` carry the token (they were refused with a 401).
+#[test]
+fn the_bearer_scheme_is_matched_in_any_case() {
+    const TOKEN: &str = "0123456789abcdef0123";
+    let s = Server::with(None, Some(TOKEN));
+    for scheme in ["bearer", "BEARER", "BeArEr"] {
+        let ((code, body), _) = s.post_with(
+            r#"{"command": "reset"}"#,
+            Some(&format!("{scheme} {TOKEN}")),
+        );
+        assert_eq!(code, 202, "{scheme}: {body}");
+        assert_eq!(s.queued(), Some(Command::Reset), "{scheme}");
+    }
+    let ((code, _), _) = s.post_with(r#"{"command": "reset"}"#, Some(&format!("Bearers {TOKEN}")));
+    assert_eq!(code, 401);
+    assert_eq!(s.queued(), None);
 }
