@@ -474,6 +474,34 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             for p in b.validate() {
                 issues.push(ConfigIssue::at(&format!("bus.{}", p.field), p.message));
             }
+            // Without the reader's read counter a new read is a change of its words, so a
+            // tag the reader holds is one read however long it stays: a debounce of more
+            // than one read never completes and nothing is ever fed (the example station
+            // fed 0 times in 30 s over the bus; with the counter, 3).
+            if b.reader.seq_register.is_none() && config.acquisition.debounce_reads > 1 {
+                issues.push(ConfigIssue::at(
+                    "acquisition.debounce_reads",
+                    format!(
+                        "{} reads need the reader's read counter (bus.reader.seq_register): \
+                         without it a tag the reader holds counts as one read; set \
+                         debounce_reads = 1 or configure the counter",
+                        config.acquisition.debounce_reads
+                    ),
+                ));
+            }
+            // The entrance sensor may be left unwired only where tags are taken without it.
+            if config.acquisition.require_presence
+                && b.io_map
+                    .unwired
+                    .contains(&plc::image::DigitalInput::AnimalAtEntrance)
+            {
+                issues.push(ConfigIssue::at(
+                    "bus.io_map.unwired",
+                    "animal_at_entrance is unwired but acquisition.require_presence = true: \
+                     no tag would ever be accepted; wire the sensor or set require_presence = \
+                     false",
+                ));
+            }
             // "plain" trusts any non-zero id: right for a reader that checks its frames
             // itself, but with the seed's XOR profile it would throw that check away.
             if config.acquisition.tag_check == plc::config::TagCheck::Plain

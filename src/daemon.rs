@@ -749,8 +749,10 @@ mod tests {
     /// its state in `dir`.
     fn bus_station(dir: &std::path::Path) -> Loaded {
         let bus = include_str!("../fieldbus/bus-example.toml");
+        // With the reader's read counter, which sim.toml's two-read debounce needs.
         let text = crate::config::SIM_TOML.replace("io = \"sim\"", "io = \"bus\"")
-            + &bus[bus.find("\n[bus]\n").unwrap()..];
+            + &bus[bus.find("\n[bus]\n").unwrap()..]
+                .replace("# seq_register = 6", "seq_register = 6");
         let mut l = crate::config::parse(&text, "bus.toml", Some(dir)).unwrap();
         l.state_dir = dir.to_path_buf();
         if let Some(ledger) = l.config.ledger.as_mut() {

@@ -17,8 +17,10 @@ fn bin() -> Command {
 /// `edit` applied to the text.
 fn station(dir: &Path, edit: impl FnOnce(String) -> String) -> (PathBuf, String) {
     let bus = include_str!("../fieldbus/bus-example.toml");
+    // The simulator serves the reader's read counter; sim.toml debounces two reads, which
+    // needs it (`acquisition.debounce_reads` is refused without it).
     let text = include_str!("../config/sim.toml").replace("io = \"sim\"", "io = \"bus\"")
-        + &bus[bus.find("\n[bus]\n").unwrap()..];
+        + &bus[bus.find("\n[bus]\n").unwrap()..].replace("# seq_register = 6", "seq_register = 6");
     let text = edit(text);
     let path = dir.join("station.toml");
     std::fs::write(&path, &text).unwrap();
@@ -357,4 +359,38 @@ fn an_hmi_host_that_is_not_a_host_name_is_refused_at_its_index() {
         "{err}"
     );
     assert!(!err.contains("hmi.hosts[0]"), "{err}");
+}
+
+/// Without the reader's read counter a two-read debounce is refused at
+/// `acquisition.debounce_reads`: a tag the reader holds is one read, so the example station
+/// over the bus fed nothing in 30 s (with the counter, 3 feeds); `check` said ok.
+#[test]
+fn a_debounce_that_needs_the_read_counter_is_refused_without_it() {
+    let (err, text, file) = refused(|t| t.replace("seq_register = 6", "# seq_register = 6"));
+    let (line, col) = at(&text, "debounce_reads = 2", "2");
+    let want = format!(
+        "{file}:{line}:{col}: acquisition.debounce_reads: 2 reads need the reader's read \
+         counter (bus.reader.seq_register)"
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
+/// An input left out of `[bus.io_map.inputs]` is refused, naming the signal, at the map in
+/// the file (it read false for ever: without `upper_limit` the over-travel halt never
+/// fired, and `check` said ok); the entrance sensor may be listed as unwired only when tags
+/// are taken without it.
+#[test]
+fn an_unmapped_input_is_refused_in_the_file() {
+    let (err, _, file) = refused(|t| {
+        let i = t.find("\nupper_limit = ").unwrap();
+        let j = i + 1 + t[i + 1..].find('\n').unwrap();
+        format!("{}{}", &t[..i], &t[j..])
+    });
+    assert!(err.contains(&format!("{file}:")), "{err}");
+    assert!(err.contains("upper_limit"), "{err}");
+    let (err, _, _) = refused(|t| t.replace("unwired = []", "unwired = [\"animal_at_entrance\"]"));
+    assert!(
+        err.contains("bus.io_map.unwired: animal_at_entrance is unwired but acquisition.require_presence = true"),
+        "{err}"
+    );
 }

@@ -2,7 +2,7 @@
 //! Modbus TCP or RTU (a serial port, or a fresh pseudo-terminal with `--rtu pty`), prints
 //! where it listens, and applies fault-injection flags on top of the configuration.
 
-use crate::config::{BusConfig, FaultSpec, OfflinePeriod};
+use crate::config::{BusConfig, FaultSpec, LineConfig, OfflinePeriod, Transport};
 use crate::error::BusError;
 use crate::sim::{self, SharedBackend, Simulator};
 use std::io::Write as _;
@@ -197,13 +197,9 @@ pub async fn simulate(
             .await
             .map_err(|e| BusError::io("tcp simulator", e))
     } else if let Some(path) = &args.rtu {
-        let silence = Duration::from_micros(
-            cfg.lines
-                .iter()
-                .find(|l| matches!(l.transport, crate::Transport::Rtu { .. }))
-                .map_or(1750, |l| l.transport.silence_us()),
-        );
-        serve_rtu_path(path, sim.clone(), silence, shutdown.clone()).await
+        let line = simulated_rtu_line(&cfg, path);
+        let silence = Duration::from_micros(line.transport.silence_us());
+        serve_rtu_path(&line, sim.clone(), silence, shutdown.clone()).await
     } else {
         Err(BusError::ConfigFile {
             path: "simulate".into(),
@@ -215,12 +211,39 @@ pub async fn simulate(
     r
 }
 
+/// The serial line `simulate --rtu PATH` serves: the RTU line the simulated devices are on
+/// (the I/O module's, else the drive's, the reader's or the load cell's; else the first RTU
+/// line; else the default 115200 8N1), with `path` for its port. Its baud rate, parity and
+/// stop bits are the port's: the port used to be opened at 115200 8N1 whatever the line's
+/// settings, so a master at 9600 8E1 saw only garbage.
+pub fn simulated_rtu_line(cfg: &BusConfig, path: &str) -> LineConfig {
+    let mut names = vec![&cfg.dio.line, &cfg.servo.line, &cfg.reader.line];
+    if let Some(s) = &cfg.scale {
+        names.push(&s.line);
+    }
+    let default = BusConfig::default().lines.remove(0);
+    let mut line = names
+        .into_iter()
+        .filter_map(|n| cfg.line(n))
+        .chain(&cfg.lines)
+        .find(|l| matches!(l.transport, Transport::Rtu { .. }))
+        .cloned()
+        .unwrap_or(default);
+    if let Transport::Rtu { path: p, .. } = &mut line.transport {
+        *p = path.into();
+    }
+    line
+}
+
 async fn serve_rtu_path(
-    path: &str,
+    line: &LineConfig,
     sim: Arc<Simulator>,
     silence: Duration,
     shutdown: CancellationToken,
 ) -> Result<(), BusError> {
+    let Transport::Rtu { path, .. } = &line.transport else {
+        unreachable!("simulated_rtu_line gives an RTU line");
+    };
     if path == "pty" {
         let (ours, name) = open_pty()?;
         say(&format!("fieldbus simulator listening on rtu {name}"));
@@ -228,21 +251,7 @@ async fn serve_rtu_path(
             .await
             .map_err(|e| BusError::io("rtu simulator", e))
     } else {
-        let line = crate::LineConfig {
-            name: "simulator".into(),
-            transport: crate::Transport::Rtu {
-                path: path.into(),
-                baud: 115_200,
-                parity: crate::Parity::None,
-                stop_bits: 1,
-                data_bits: 8,
-                inter_frame_silence_us: silence.as_micros() as u64,
-            },
-            timeout_ms: 100,
-            retries: 0,
-            late_guard_ms: 0,
-        };
-        let port = crate::client::open_serial(&line)?;
+        let port = crate::client::open_serial(line)?;
         say(&format!("fieldbus simulator listening on rtu {path}"));
         sim::serve_rtu(port, sim, silence, shutdown)
             .await

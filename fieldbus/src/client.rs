@@ -139,8 +139,62 @@ impl<T: AsyncWrite + Unpin> AsyncWrite for Tap<T> {
 }
 
 impl<T: AsyncRead + Unpin> Tap<T> {
-    /// Reads and discards whatever is already buffered; returns the byte count.
+    /// Reads and discards whatever is already buffered; returns the byte count. Bytes read
+    /// are line activity: `last_rx` is stamped (now: they arrived at the latest now), so the
+    /// next frame keeps the inter-frame silence after them.
     async fn drain(&self) -> io::Result<usize> {
+        let r = self.drain_buffered().await;
+        if let Ok(n) = r
+            && n > 0
+        {
+            lock(&self.state).last_rx = Some(Instant::now());
+        }
+        r
+    }
+
+    /// Reads and discards what arrives until the line has been quiet for `quiet` since the
+    /// later of `since` and its last byte (every byte restarts the wait), or until
+    /// `deadline`; stamps `last_rx` at every byte. Returns the byte count.
+    async fn discard_until_quiet(
+        &self,
+        quiet: Duration,
+        since: Instant,
+        deadline: Instant,
+    ) -> io::Result<usize> {
+        let mut total = 0;
+        let mut b = [0u8; 256];
+        loop {
+            let last = lock(&self.state).last_rx.map_or(since, |l| l.max(since));
+            let until = (last + quiet).min(deadline);
+            if Instant::now() >= until {
+                return Ok(total);
+            }
+            let read = std::future::poll_fn(|cx| {
+                let mut rb = ReadBuf::new(&mut b);
+                match Pin::new(&mut *lock(&self.inner)).poll_read(cx, &mut rb) {
+                    Poll::Ready(Ok(())) => Poll::Ready(Ok(rb.filled().len())),
+                    Poll::Ready(Err(e)) => Poll::Ready(Err(e)),
+                    Poll::Pending => Poll::Pending,
+                }
+            });
+            match tokio::time::timeout_at(until, read).await {
+                // Quiet until the wait's end (checked again above).
+                Err(_) => {}
+                Ok(Ok(0)) => tokio::time::sleep_until(until).await,
+                Ok(Ok(n)) => {
+                    total += n;
+                    lock(&self.state).last_rx = Some(Instant::now());
+                }
+                Ok(Err(e)) if e.kind() == io::ErrorKind::WouldBlock => {
+                    tokio::time::sleep(Duration::from_millis(1).min(until - Instant::now())).await;
+                }
+                Ok(Err(e)) => return Err(e),
+            }
+        }
+    }
+
+    /// Reads and discards whatever is already buffered, without stamping it.
+    async fn drain_buffered(&self) -> io::Result<usize> {
         std::future::poll_fn(|cx| {
             let mut total = 0;
             let mut b = [0u8; 256];
@@ -344,31 +398,30 @@ impl LineClient {
         } else {
             self.silence().max(Duration::from_millis(2))
         };
-        let deadline = Instant::now() + guard * 10;
-        let mut quiet_since = Instant::now();
-        loop {
-            let last = lock(&self.state).last_rx;
-            if let Some(l) = last
-                && l > quiet_since
-            {
-                quiet_since = l;
-            }
-            let until = quiet_since + guard;
-            let now = Instant::now();
-            if now >= until || now >= deadline {
-                break;
-            }
-            tokio::time::sleep_until(until.min(deadline)).await;
-        }
+        // The line is read (and each byte stamped) while the guard runs, and every byte
+        // restarts it: a late answer still arriving keeps the line taken. (The guard used
+        // to be a sleep that only a byte read by someone else could extend, and nothing
+        // read the line meanwhile: the next request went out over the late answer.)
+        let start = Instant::now();
+        let deadline = start + guard * 10;
         if let Some(Conn::Rtu(tap)) = &self.conn {
-            match tap.drain().await {
-                Ok(n) if n > 0 => self
-                    .stats
-                    .line(&self.cfg.name, |l| l.stale_bytes_discarded += n as u64),
-                Ok(_) => {}
-                Err(_) => {
-                    self.conn = None;
-                }
+            let mut discarded = 0;
+            let mut r = tap.discard_until_quiet(guard, start, deadline).await;
+            if let Ok(n) = r {
+                discarded += n;
+                r = tap.drain().await;
+            }
+            match r {
+                Ok(n) => discarded += n,
+                Err(_) => self.conn = None,
+            }
+            if discarded > 0 {
+                self.stats.line(&self.cfg.name, |l| {
+                    l.stale_bytes_discarded += discarded as u64
+                });
+            }
+            if let Some(l) = lock(&self.state).last_rx {
+                self.next_send_at = self.next_send_at.max(l + self.silence());
             }
         }
         self.ctx = None;
@@ -434,14 +487,27 @@ impl LineClient {
             };
             return Err(e);
         }
-        wait_until(self.next_send_at).await;
-        // Discard anything that arrived unasked since the last answer.
-        if let Some(Conn::Rtu(tap)) = &self.conn
-            && let Ok(n) = tap.drain().await
-            && n > 0
-        {
-            self.stats
-                .line(&self.cfg.name, |l| l.stale_bytes_discarded += n as u64);
+        // Discard anything that arrived unasked since the last answer; bytes discarded are
+        // line activity, so the request waits the inter-frame silence after them too (at
+        // most the line's timeout: a line that never falls quiet is talked over).
+        let quiet_by = Instant::now() + Duration::from_millis(self.cfg.timeout_ms);
+        loop {
+            wait_until(self.next_send_at).await;
+            let Some(Conn::Rtu(tap)) = &self.conn else {
+                break;
+            };
+            match tap.drain().await {
+                Ok(n) if n > 0 => {
+                    self.stats
+                        .line(&self.cfg.name, |l| l.stale_bytes_discarded += n as u64);
+                    self.next_send_at = Instant::now() + self.silence();
+                    if self.next_send_at > quiet_by {
+                        wait_until(self.next_send_at).await;
+                        break;
+                    }
+                }
+                _ => break,
+            }
         }
         {
             let mut s = lock(&self.state);

@@ -45,7 +45,9 @@ pub struct LineConfig {
     pub name: String,
     /// The transport.
     pub transport: Transport,
-    /// Time allowed for the answer to one request, ms.
+    /// Time allowed for the answer to one request, ms. On a serial line at least the
+    /// longest exchange's time on the wire (request, silence and answer; `validate()`
+    /// refuses less).
     pub timeout_ms: u64,
     /// Further attempts after a failed one (timeouts, CRC errors, mismatches; not exceptions).
     pub retries: u32,
@@ -209,14 +211,28 @@ fn default_data_bits() -> u8 {
 }
 
 impl Transport {
+    /// Bits of one character on an RTU line (start, data, parity, stop); 0 for TCP.
+    pub fn char_bits(&self) -> u32 {
+        match self {
+            Transport::Rtu {
+                parity,
+                stop_bits,
+                data_bits,
+                ..
+            } => {
+                1 + u32::from(*data_bits)
+                    + u32::from(*stop_bits)
+                    + u32::from(*parity != Parity::None)
+            }
+            Transport::Tcp { .. } => 0,
+        }
+    }
+
     /// The RTU inter-frame silence in µs (0 for TCP).
     pub fn silence_us(&self) -> u64 {
         match self {
             Transport::Rtu {
                 baud,
-                parity,
-                stop_bits,
-                data_bits,
                 inter_frame_silence_us,
                 ..
             } => {
@@ -227,10 +243,7 @@ impl Transport {
                     // Modbus over serial line, 2.5.1.1: fixed 1.75 ms above 19200 baud.
                     return 1750;
                 }
-                let bits = 1
-                    + u64::from(*data_bits)
-                    + u64::from(*stop_bits)
-                    + u64::from(*parity != Parity::None);
+                let bits = u64::from(self.char_bits());
                 // 3.5 characters, rounded up.
                 (35 * bits * 1_000_000).div_ceil(10 * u64::from(*baud))
             }
@@ -241,11 +254,69 @@ impl Transport {
 
 /// Signal-to-module mapping: input name → discrete input number, output name → coil number
 /// (both relative to the module's `discrete_inputs_start` / `coils_start`).
+///
+/// Every input must be mapped or listed in `unwired`: an input the master does not read
+/// reads false for ever, so a forgotten `upper_limit` would silently disable the
+/// over-travel halt. Only the inputs a real station may lack can be unwired
+/// ([`input_may_be_unwired`]); the lamps may be left out, and `servo_enable` too when the
+/// drive's enable register carries it (`servo.enable_from_output`).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct IoMap {
     pub inputs: BTreeMap<DigitalInput, u16>,
     pub outputs: BTreeMap<DigitalOutput, u16>,
+    /// Inputs the station has no wire for, left out of `inputs` on purpose (they read false).
+    #[serde(default, skip_serializing_if = "BTreeSet::is_empty")]
+    pub unwired: BTreeSet<DigitalInput>,
+}
+
+/// What an input is for (as a missing one is reported), and why a station may have none of
+/// it (`None`: every station must wire it).
+pub fn input_role(s: DigitalInput) -> (&'static str, Option<&'static str>) {
+    match s {
+        DigitalInput::EstopOk => (
+            "the emergency-stop chain (normally closed: unread, the station stays stopped)",
+            None,
+        ),
+        DigitalInput::AutoMode => (
+            "the mode selector (unread, the station never runs in automatic)",
+            None,
+        ),
+        DigitalInput::AnimalAtEntrance => (
+            "the entrance sensor whose rising edge starts a feed",
+            Some("a station that takes tags without it (acquisition.require_presence = false)"),
+        ),
+        DigitalInput::BinHasFeed => (
+            "the bin level sensor (unread, the bin reads empty and no feed starts; a station \
+             without one wires the input closed)",
+            None,
+        ),
+        DigitalInput::UpperLimit => (
+            "the baffle's upper travel limit (unread, the over-travel halt never fires)",
+            None,
+        ),
+        DigitalInput::HomeSwitch => (
+            "the baffle's home switch (the reference run and the check that the baffle closed)",
+            None,
+        ),
+        DigitalInput::ResetButton => (
+            "the manual reset push button",
+            Some("a station reset from the touch panel only"),
+        ),
+        DigitalInput::JogUp => (
+            "the maintenance jog-up push button",
+            Some("a station jogged from the touch panel only"),
+        ),
+        DigitalInput::JogDown => (
+            "the maintenance jog-down push button",
+            Some("a station jogged from the touch panel only"),
+        ),
+    }
+}
+
+/// Whether an input may be listed in `[bus.io_map] unwired`.
+pub fn input_may_be_unwired(s: DigitalInput) -> bool {
+    input_role(s).1.is_some()
 }
 
 impl Default for IoMap {
@@ -262,6 +333,7 @@ impl Default for IoMap {
                 .enumerate()
                 .map(|(i, &s)| (s, i as u16))
                 .collect(),
+            unwired: BTreeSet::new(),
         }
     }
 }
@@ -455,6 +527,32 @@ impl BusConfig {
                     }
                     if !(300..=4_000_000).contains(baud) {
                         bad(f("baud"), format!("{baud} is outside 300..=4000000"));
+                    } else if l.timeout_ms > 0
+                        && let Some(x) = self.longest_exchange(&l.name)
+                    {
+                        // A time-out shorter than the longest exchange's time on the wire
+                        // fails that exchange every time, however healthy the device.
+                        let char_us = 1e6 * l.transport.char_bits() as f64 / f64::from(*baud);
+                        let silence_us = l.transport.silence_us() as f64;
+                        let wire_us = (x.request + x.answer) as f64 * char_us + silence_us;
+                        if (l.timeout_ms as f64) * 1000.0 < wire_us {
+                            bad(
+                                f("timeout_ms"),
+                                format!(
+                                    "{} ms is shorter than the {}'s {} on the wire at {baud} \
+                                     baud: {} + {} bytes of {} bits and the {:.1} ms silence \
+                                     between them take {:.1} ms",
+                                    l.timeout_ms,
+                                    x.device,
+                                    x.what,
+                                    x.request,
+                                    x.answer,
+                                    l.transport.char_bits(),
+                                    silence_us / 1000.0,
+                                    wire_us / 1000.0
+                                ),
+                            );
+                        }
                     }
                     if !matches!(stop_bits, 1 | 2) {
                         bad(f("stop_bits"), format!("{stop_bits} is not 1 or 2"));
@@ -500,11 +598,33 @@ impl BusConfig {
             devices.push(("scale", &sc.line, sc.unit));
         }
         for (i, (dev, line, unit)) in devices.iter().enumerate() {
-            if self.line(line).is_none() {
+            let on = self.line(line);
+            if on.is_none() {
                 bad(format!("{dev}.line"), format!("no line named {line:?}"));
             }
-            if *unit == 0 || *unit > 247 {
-                bad(format!("{dev}.unit"), format!("{unit} is outside 1..=247"));
+            // On a serial line 0 is the broadcast address (no device answers it) and
+            // 248..=255 are reserved. A Modbus TCP device addressed by its IP takes 255 (the
+            // Modbus TCP guide's recommendation) or 0; 248..=254 stay reserved.
+            match on.map(|l| &l.transport) {
+                Some(Transport::Tcp { .. }) => {
+                    if matches!(unit, 248..=254) {
+                        bad(
+                            format!("{dev}.unit"),
+                            format!("{unit} is outside 0..=247 and 255 (Modbus TCP)"),
+                        );
+                    }
+                }
+                _ => {
+                    if *unit == 0 || *unit > 247 {
+                        bad(
+                            format!("{dev}.unit"),
+                            format!(
+                                "{unit} is outside 1..=247 (a serial line{})",
+                                if *unit == 0 { ": 0 is broadcast" } else { "" }
+                            ),
+                        );
+                    }
+                }
             }
             for (odev, oline, ounit) in &devices[..i] {
                 if oline == line && ounit == unit {
@@ -539,6 +659,7 @@ impl BusConfig {
             ("coil", "coils"),
             self.dio.coil_count,
         );
+        self.wiring_problems(&mut p);
         let l = &self.link;
         if l.lost_after_failures == 0 {
             p.push(ConfigProblem {
@@ -598,8 +719,116 @@ impl BusConfig {
     }
 }
 
-/// Checks a Modbus TCP address: an IP socket address, or `host:port` with a host name and
-/// a port in 1..=65535 (IPv6 literals in brackets, `[::1]:502`).
+/// One exchange of the bus masters: request and answer lengths in RTU bytes (address, PDU
+/// and CRC).
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Exchange {
+    device: &'static str,
+    what: &'static str,
+    request: usize,
+    answer: usize,
+}
+
+impl BusConfig {
+    /// The longest exchange (request and answer together) the masters make on a line.
+    fn longest_exchange(&self, line: &str) -> Option<Exchange> {
+        let read_words = |device, what, n: usize| Exchange {
+            device,
+            what,
+            request: 8,
+            answer: 5 + 2 * n,
+        };
+        let mut x = Vec::new();
+        if self.reader.line == line {
+            let n = usize::from(self.reader.poll_block().1);
+            x.push(read_words("reader", "block read", n));
+        }
+        if self.servo.line == line {
+            let n = crate::regmap::SERVO_COMMAND_FIELDS.len();
+            x.push(Exchange {
+                device: "servo",
+                what: "command write (function 16)",
+                request: 9 + 2 * n,
+                answer: 8,
+            });
+            let n = crate::regmap::SERVO_FEEDBACK_FIELDS.len();
+            x.push(read_words("servo", "feedback read", n));
+        }
+        if self.dio.line == line {
+            let bytes = |n: Option<u16>| usize::from(n.map_or(1, |c| c + 1)).div_ceil(8);
+            x.push(Exchange {
+                device: "dio",
+                what: "input read (function 2)",
+                request: 8,
+                answer: 5 + bytes(self.io_map.inputs.values().copied().max()),
+            });
+            x.push(Exchange {
+                device: "dio",
+                what: "coil write (function 15)",
+                request: 9 + bytes(self.io_map.outputs.values().copied().max()),
+                answer: 8,
+            });
+        }
+        if self.scale.as_ref().is_some_and(|s| s.line == line) {
+            let n = crate::regmap::SCALE_FIELDS.len();
+            x.push(read_words("scale", "read", n));
+        }
+        x.into_iter().max_by_key(|e| e.request + e.answer)
+    }
+
+    /// Signals the station needs but the map leaves out: every input must be mapped or,
+    /// when a station may lack it, listed in `io_map.unwired`; `servo_enable` must be on a
+    /// coil when the drive's enable register does not carry it.
+    fn wiring_problems(&self, p: &mut Vec<ConfigProblem>) {
+        let m = &self.io_map;
+        for &s in DigitalInput::ALL {
+            let (role, optional) = input_role(s);
+            let mapped = m.inputs.get(&s);
+            if m.unwired.contains(&s) {
+                let message = match (mapped, optional) {
+                    (Some(n), _) => {
+                        format!("{} is listed as unwired but mapped to input {n}", s.name())
+                    }
+                    (None, None) => format!(
+                        "{} cannot be unwired: it is {role}; map it to a discrete input",
+                        s.name()
+                    ),
+                    (None, Some(_)) => continue,
+                };
+                p.push(ConfigProblem {
+                    field: "io_map.unwired".into(),
+                    message,
+                });
+            } else if mapped.is_none() {
+                let message = match optional {
+                    None => format!(
+                        "{} is not mapped: it is {role}; map it to a discrete input",
+                        s.name()
+                    ),
+                    Some(when) => format!(
+                        "{} is not mapped: it is {role}; map it to a discrete input, or list it \
+                         in io_map.unwired for {when}",
+                        s.name()
+                    ),
+                };
+                p.push(ConfigProblem {
+                    field: "io_map.inputs".into(),
+                    message,
+                });
+            }
+        }
+        if !self.servo.enable_from_output && !m.outputs.contains_key(&DigitalOutput::ServoEnable) {
+            p.push(ConfigProblem {
+                field: "io_map.outputs".into(),
+                message: "servo_enable is not mapped and servo.enable_from_output is false: \
+                          nothing would switch the drive's power stage (not even off at an \
+                          emergency stop); map it to a coil or set enable_from_output = true"
+                    .into(),
+            });
+        }
+    }
+}
+
 /// The problems of one I/O map: a signal on a point beyond the module's `count` points, or on
 /// a point another signal of the map also has. `what` names a point and the points
 /// ("input", "discrete inputs").
@@ -627,6 +856,8 @@ fn map_problems<'a>(
     }
 }
 
+/// Checks a Modbus TCP address: an IP socket address, or `host:port` with a host name and
+/// a port in 1..=65535 (IPv6 literals in brackets, `[::1]:502`).
 fn check_host_port(address: &str) -> Result<(), String> {
     if let Ok(a) = address.parse::<std::net::SocketAddr>() {
         return if a.port() == 0 {
@@ -754,6 +985,241 @@ mod tests {
             format!("input {point} is also mapped to {earlier}"),
         );
         assert!(got.contains(&clash), "{clash:?} missing from {got:?}");
+    }
+
+    /// The old `validate()` checked only the points' range and duplicates: an input left out
+    /// of `io_map.inputs` was accepted (it reads false for ever: without `upper_limit` the
+    /// over-travel halt never fires), and so was a `servo_enable` on no coil with the
+    /// drive's register not carrying it. Now each is refused, naming the signal and its
+    /// use; an input a station may lack is accepted only when listed in `unwired`.
+    #[test]
+    fn every_input_must_be_mapped_or_explicitly_unwired() {
+        let problems = |c: &BusConfig| -> Vec<(String, String)> {
+            c.validate()
+                .into_iter()
+                .map(|p| (p.field, p.message))
+                .collect()
+        };
+        for &s in DigitalInput::ALL {
+            let mut c = BusConfig::default();
+            c.io_map.inputs.remove(&s);
+            let got = problems(&c);
+            assert_eq!(got.len(), 1, "{s:?}: {got:?}");
+            let (field, message) = &got[0];
+            assert_eq!(field, "io_map.inputs", "{s:?}");
+            assert!(
+                message.starts_with(&format!("{} is not mapped: it is ", s.name()))
+                    && message.contains(input_role(s).0),
+                "{s:?}: {message}"
+            );
+            c.io_map.unwired.insert(s);
+            let got = problems(&c);
+            if input_may_be_unwired(s) {
+                assert_eq!(got, vec![], "{s:?}");
+            } else {
+                assert_eq!(
+                    got,
+                    vec![(
+                        "io_map.unwired".to_string(),
+                        format!(
+                            "{} cannot be unwired: it is {}; map it to a discrete input",
+                            s.name(),
+                            input_role(s).0
+                        )
+                    )],
+                    "{s:?}"
+                );
+            }
+        }
+        let mut c = BusConfig::default();
+        c.io_map.inputs.remove(&DigitalInput::UpperLimit);
+        assert_eq!(
+            problems(&c),
+            vec![(
+                "io_map.inputs".to_string(),
+                "upper_limit is not mapped: it is the baffle's upper travel limit (unread, the \
+                 over-travel halt never fires); map it to a discrete input"
+                    .to_string()
+            )]
+        );
+        // The station's optional inputs, and a contradiction.
+        let unwired = [
+            DigitalInput::AnimalAtEntrance,
+            DigitalInput::ResetButton,
+            DigitalInput::JogUp,
+            DigitalInput::JogDown,
+        ];
+        assert_eq!(
+            DigitalInput::ALL
+                .iter()
+                .copied()
+                .filter(|&s| input_may_be_unwired(s))
+                .collect::<Vec<_>>(),
+            unwired
+        );
+        let mut c = BusConfig::default();
+        c.io_map.unwired.insert(DigitalInput::JogUp);
+        assert_eq!(
+            problems(&c),
+            vec![(
+                "io_map.unwired".to_string(),
+                "jog_up is listed as unwired but mapped to input 7".to_string()
+            )]
+        );
+        // The unwired list round-trips through TOML.
+        c.io_map.inputs.remove(&DigitalInput::JogUp);
+        let back = BusConfig::from_toml_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+        // The drive's enable: on a coil, through its register, or both; never on neither.
+        let mut c = BusConfig::default();
+        c.io_map.outputs.remove(&DigitalOutput::ServoEnable);
+        assert_eq!(problems(&c), vec![]);
+        c.servo.enable_from_output = false;
+        let got = problems(&c);
+        assert!(
+            got.len() == 1
+                && got[0].0 == "io_map.outputs"
+                && got[0].1.starts_with("servo_enable is not mapped"),
+            "{got:?}"
+        );
+        c.io_map.outputs.insert(DigitalOutput::ServoEnable, 3);
+        assert_eq!(problems(&c), vec![]);
+        // The lamps are indications only.
+        let mut c = BusConfig::default();
+        c.io_map.outputs.remove(&DigitalOutput::FaultLamp);
+        assert_eq!(problems(&c), vec![]);
+    }
+
+    /// The old check refused unit 0 and 248..=255 on every line, though a Modbus TCP device
+    /// addressed by its IP takes 255 (the Modbus TCP guide's recommendation) or 0. They are
+    /// accepted on TCP lines; a serial line keeps 1..=247 (0 is its broadcast address).
+    #[test]
+    fn tcp_lines_take_unit_0_and_255() {
+        let mut c = BusConfig::default();
+        let unit_problems = |c: &BusConfig| -> Vec<(String, String)> {
+            c.validate()
+                .into_iter()
+                .filter(|p| p.field.ends_with(".unit"))
+                .map(|p| (p.field, p.message))
+                .collect()
+        };
+        c.servo.unit = 0;
+        c.dio.unit = 255;
+        assert_eq!(
+            unit_problems(&c),
+            vec![
+                (
+                    "servo.unit".to_string(),
+                    "0 is outside 1..=247 (a serial line: 0 is broadcast)".to_string()
+                ),
+                (
+                    "dio.unit".to_string(),
+                    "255 is outside 1..=247 (a serial line)".to_string()
+                ),
+            ]
+        );
+        c.lines[0].transport = Transport::Tcp {
+            address: "10.0.0.5:502".into(),
+        };
+        assert_eq!(unit_problems(&c), vec![]);
+        c.reader.unit = 250;
+        assert_eq!(
+            unit_problems(&c),
+            vec![(
+                "reader.unit".to_string(),
+                "250 is outside 0..=247 and 255 (Modbus TCP)".to_string()
+            )]
+        );
+        // Two devices on one TCP connection still need units of their own.
+        c.reader.unit = 255;
+        assert_eq!(
+            unit_problems(&c),
+            vec![(
+                "dio.unit".to_string(),
+                "unit 255 is also used by reader on line \"rs485\"".to_string()
+            )]
+        );
+    }
+
+    /// The old `validate()` took any `timeout_ms` from 1 ms: at 1200 baud a 250 ms time-out
+    /// fails the drive's command write every time (25 + 8 bytes of 10 bits are 275 ms on
+    /// the wire, 304 ms with the silence between request and answer). Such a time-out is
+    /// refused with the numbers; the longest exchange decides, on each line its own devices.
+    #[test]
+    fn a_timeout_shorter_than_the_longest_exchange_on_the_wire_is_refused() {
+        let mut c = BusConfig::default();
+        let set = |c: &mut BusConfig, b: u32, parity: Parity, stop: u8| {
+            if let Transport::Rtu {
+                baud,
+                parity: p,
+                stop_bits,
+                ..
+            } = &mut c.lines[0].transport
+            {
+                *baud = b;
+                *p = parity;
+                *stop_bits = stop;
+            }
+        };
+        let timeout_problems = |c: &BusConfig| -> Vec<String> {
+            c.validate()
+                .into_iter()
+                .filter(|p| p.field == "line[0].timeout_ms")
+                .map(|p| p.message)
+                .collect()
+        };
+        set(&mut c, 1200, Parity::None, 1);
+        c.lines[0].timeout_ms = 250;
+        assert_eq!(
+            timeout_problems(&c),
+            vec![
+                "250 ms is shorter than the servo's command write (function 16) on the wire at \
+                 1200 baud: 25 + 8 bytes of 10 bits and the 29.2 ms silence between them take \
+                 304.2 ms"
+                    .to_string()
+            ]
+        );
+        c.lines[0].timeout_ms = 305;
+        assert_eq!(timeout_problems(&c), Vec::<String>::new());
+        // 8E2: 12 bits a character.
+        set(&mut c, 1200, Parity::Even, 2);
+        let p = timeout_problems(&c);
+        assert!(
+            p.len() == 1 && p[0].contains("of 12 bits") && p[0].ends_with("take 365.0 ms"),
+            "{p:?}"
+        );
+        // The default line (115200 baud, 50 ms) is far from it; 1 ms is not.
+        let mut c = BusConfig::default();
+        assert_eq!(timeout_problems(&c), Vec::<String>::new());
+        c.lines[0].timeout_ms = 1;
+        let p = timeout_problems(&c);
+        assert!(
+            p.len() == 1 && p[0].contains("servo's command write"),
+            "{p:?}"
+        );
+        // Without the drive on the line, its command write does not count: the reader's
+        // block read (8 + 13 bytes) is the longest.
+        let mut c = BusConfig::default();
+        set(&mut c, 1200, Parity::None, 1);
+        c.lines[0].timeout_ms = 250;
+        let mut tcp = c.lines[0].clone();
+        tcp.name = "gw".into();
+        tcp.transport = Transport::Tcp {
+            address: "10.0.0.9:502".into(),
+        };
+        c.lines.push(tcp);
+        c.servo.line = "gw".into();
+        c.dio.line = "gw".into();
+        assert_eq!(timeout_problems(&c), Vec::<String>::new());
+        c.lines[0].timeout_ms = 200;
+        assert_eq!(
+            timeout_problems(&c),
+            vec![
+                "200 ms is shorter than the reader's block read on the wire at 1200 baud: \
+                 8 + 13 bytes of 10 bits and the 29.2 ms silence between them take 204.2 ms"
+                    .to_string()
+            ]
+        );
     }
 
     #[test]

@@ -74,6 +74,11 @@ pub enum Response {
 /// Decodes a complete request PDU; `Err` carries the exception code to answer with.
 pub fn decode_request(pdu: &[u8]) -> Result<Request, u8> {
     let fc = *pdu.first().ok_or(1u8)?;
+    // The function first: an unsupported one is illegal whatever follows it (the address
+    // and quantity used to be read first, so `[0x11]` got exception 3).
+    if !matches!(fc, 1..=6 | 15 | 16) {
+        return Err(1);
+    }
     let w = |i: usize| -> Result<u16, u8> {
         Ok(u16::from_be_bytes([
             *pdu.get(i).ok_or(3u8)?,
@@ -184,6 +189,8 @@ mod tests {
         );
         assert_eq!(decode_request(&[3, 0, 2, 0, 0]), Err(3));
         assert_eq!(decode_request(&[0x2B, 0, 0, 0, 0]), Err(1));
+        assert_eq!(decode_request(&[0x11]), Err(1));
+        assert_eq!(decode_request(&[3, 0]), Err(3));
         assert_eq!(
             decode_request(&[15, 0, 0, 0, 10, 2, 0b0000_0101, 0b10]),
             Ok(Request::WriteMultipleCoils(

@@ -721,6 +721,26 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
             sig.seed_alias()
         );
     }
+    for sig in &cfg.io_map.unwired {
+        let _ = writeln!(s, "| (unwired) | {} | {} |", sig.name(), sig.seed_alias());
+    }
+    let optional: Vec<String> = plc::image::DigitalInput::ALL
+        .iter()
+        .filter(|&&i| crate::config::input_may_be_unwired(i))
+        .map(|i| format!("`{}`", i.name()))
+        .collect();
+    let _ = writeln!(
+        s,
+        "\nEvery input must be mapped: an input the master does not read reads false for ever\n\
+         (`feedstation check` refuses a map without `upper_limit`, whose halt would never\n\
+         fire). Only {}\n\
+         may be listed in `[bus.io_map] unwired` instead, for a station without them (reset and\n\
+         jog from the touch panel; tags taken without the entrance sensor,\n\
+         `acquisition.require_presence = false`). A station without a bin level sensor wires\n\
+         `bin_has_feed` closed. The lamps may be left out, and so may\n\
+         `servo_enable` while the drive's enable register carries it (`servo.enable_from_output`).",
+        optional.join(", ")
+    );
     let _ = writeln!(s, "\n| coil | signal | seed alias |\n| --- | --- | --- |");
     let mut outs: Vec<_> = cfg.io_map.outputs.iter().collect();
     outs.sort_by_key(|(_, n)| **n);

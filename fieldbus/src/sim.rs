@@ -59,7 +59,8 @@ pub struct SimCounters {
     pub delayed: u64,
     pub corrupted: u64,
     pub exceptions_injected: u64,
-    /// Requests ignored because the device was off line.
+    /// Requests ignored because the device was off line (forced, scheduled, or absent from
+    /// the backend: a reader off line, no load cell).
     pub offline: u64,
     /// Incoming frames with a bad CRC or broken framing.
     pub bad_frames: u64,
@@ -192,6 +193,14 @@ impl Simulator {
     pub fn handle(&self, unit: u8, pdu: &[u8]) -> Option<Action> {
         let dev = self.device_of(unit)?;
         let fc = *pdu.first()?;
+        // A device the plant does not have now (a reader unplugged by the plant's script, a
+        // station without a load cell) is off line: silent, as a real absent device is (it
+        // used to answer: the reader its last frame, the load cell zeros).
+        let absent = match dev {
+            SimDevice::Reader => !lock(&self.backend).reader_online(),
+            SimDevice::Scale => lock(&self.backend).scale().is_none(),
+            SimDevice::Servo | SimDevice::Dio => false,
+        };
         let mut counters = lock(&self.counters);
         counters.requests += 1;
         let (drop, exc, delay, corrupt) = {
@@ -204,7 +213,8 @@ impl Simulator {
                 SimDevice::Dio => f.dio.clone(),
                 SimDevice::Scale => f.scale.clone(),
             };
-            if forced
+            if absent
+                || forced
                 || spec
                     .offline
                     .iter()
@@ -446,7 +456,8 @@ pub async fn step_backend(backend: SharedBackend, shutdown: CancellationToken) {
 }
 
 /// Serves Modbus RTU on a byte stream (a serial port or one end of a pseudo-terminal pair).
-/// A frame ends at its length (from the function code) or at `silence` without bytes;
+/// A frame ends at its length (from the function code) or at `silence` without bytes (a
+/// function the simulators do not serve, answered with exception 1 when its CRC checks);
 /// a bad CRC or a broken frame is discarded (counted in `bad_frames`) without an answer.
 pub async fn serve_rtu<T>(
     mut io: T,
@@ -467,9 +478,22 @@ where
         };
         match read {
             Err(_) => {
-                // Silence: whatever is buffered is an incomplete frame.
+                // Silence: the frame of a function whose length cannot be told from its
+                // bytes ends here, and is answered (exception 1, illegal function) when its
+                // CRC checks; it used to be dropped without an answer. Anything else
+                // buffered is an incomplete frame.
                 if !buf.is_empty() {
-                    lock(&sim.counters).bad_frames += 1;
+                    let n = buf.len();
+                    if n >= 4
+                        && frame::request_pdu_len(&buf[1..]).is_err()
+                        && frame::crc16(&buf[..n - 2])
+                            == u16::from_le_bytes([buf[n - 2], buf[n - 1]])
+                    {
+                        let f = std::mem::take(&mut buf);
+                        answer_rtu(&mut io, &sim, f[0], &f[1..n - 2], &mut last_reply_at).await?;
+                    } else {
+                        lock(&sim.counters).bad_frames += 1;
+                    }
                     buf.clear();
                 }
                 continue;
@@ -502,7 +526,7 @@ where
                 Ok(Some(l)) => l,
                 Ok(None) => break,
                 Err(_) => {
-                    // Unknown function: cannot frame it; wait for the silence to drop it.
+                    // Unknown function: its length cannot be told; it ends at the silence.
                     break;
                 }
             };
@@ -517,35 +541,48 @@ where
                 buf.clear();
                 break;
             }
-            let unit = f[0];
-            let Some(action) = sim.handle(unit, &f[1..total - 2]) else {
-                continue;
-            };
-            let (delay, pdu, corrupt) = match action {
-                Action::Silent => continue,
-                Action::Reply(p) => (None, p, false),
-                Action::Late(d, p) => (Some(d), p, false),
-                Action::Corrupt(p) => (None, p, true),
-            };
-            if let Some(d) = delay {
-                tokio::time::sleep(d).await;
-            }
-            let mut out = Vec::with_capacity(pdu.len() + 3);
-            out.push(unit);
-            out.extend_from_slice(&pdu);
-            frame::push_crc(&mut out);
-            if corrupt {
-                let last = out.len() - 1;
-                out[last] ^= 0xA5;
-            }
-            io.write_all(&out).await?;
-            // The answer is on the line once written: stamped before the flush, whose await
-            // may hand the thread to other work and date the end later than the master saw
-            // it (a clean-clone CI run measured a 3630 µs gap against 3646 µs that way).
-            last_reply_at = Some(Instant::now());
-            io.flush().await?;
+            answer_rtu(&mut io, &sim, f[0], &f[1..total - 2], &mut last_reply_at).await?;
         }
     }
+}
+
+/// Hands one RTU request to the simulator and writes its answer, if any.
+async fn answer_rtu<T>(
+    io: &mut T,
+    sim: &Simulator,
+    unit: u8,
+    pdu: &[u8],
+    last_reply_at: &mut Option<Instant>,
+) -> io::Result<()>
+where
+    T: AsyncWrite + Unpin,
+{
+    let Some(action) = sim.handle(unit, pdu) else {
+        return Ok(());
+    };
+    let (delay, pdu, corrupt) = match action {
+        Action::Silent => return Ok(()),
+        Action::Reply(p) => (None, p, false),
+        Action::Late(d, p) => (Some(d), p, false),
+        Action::Corrupt(p) => (None, p, true),
+    };
+    if let Some(d) = delay {
+        tokio::time::sleep(d).await;
+    }
+    let mut out = Vec::with_capacity(pdu.len() + 3);
+    out.push(unit);
+    out.extend_from_slice(&pdu);
+    frame::push_crc(&mut out);
+    if corrupt {
+        let last = out.len() - 1;
+        out[last] ^= 0xA5;
+    }
+    io.write_all(&out).await?;
+    // The answer is on the line once written: stamped before the flush, whose await may
+    // hand the thread to other work and date the end later than the master saw it (a
+    // clean-clone CI run measured a 3630 µs gap against 3646 µs that way).
+    *last_reply_at = Some(Instant::now());
+    io.flush().await
 }
 
 /// Serves Modbus TCP on a listener until cancelled; each connection gets its own task.

@@ -180,3 +180,32 @@ async fn fdx_b_tag_over_rtu_without_read_counter() {
     rig.plant.lock().unwrap().present_tag(f.to_words());
     wait_for(&rig, "fdx-b tag again", T, |i| i.tag.seq == 2).await;
 }
+
+/// Modbus TCP devices addressed by their IP answer unit 255 (the Modbus TCP guide's
+/// recommendation) or 0: with the drive on unit 0 and the I/O module on 255 the links come
+/// up, the module's inputs are read and a move is made. The old `validate()` refused both
+/// units on every line, so the master did not start.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tcp_devices_on_units_0_and_255() {
+    let rig = rig_tcp(|c| {
+        c.servo.unit = 0;
+        c.dio.unit = 255;
+    })
+    .await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    rig.outputs.send_modify(|o| {
+        o.set(DO::ServoEnable, true);
+        o.servo = move_to(1, 700);
+    });
+    let img = wait_for(&rig, "links up, inputs read, move done", T, |i| {
+        i.links.servo
+            && i.links.dio
+            && i.links.reader
+            && i.get(DI::EstopOk)
+            && i.servo.acked_seq == 1
+    })
+    .await;
+    assert!(!rig.master.is_finished(), "the master ended");
+    assert!(img.servo.servo_on);
+    wait_for(&rig, "at the target", T, |i| i.servo.position_pulses == 700).await;
+}
