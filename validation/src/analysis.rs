@@ -3,12 +3,14 @@
 //! gain.
 //!
 //! Decision rule (all three must hold to name a cause):
-//! 1. the extension's F-test against the baseline, Bonferroni-corrected over every candidate
-//!    fitted, is below `alpha` (0.01);
+//! 1. the extension's F-test, Bonferroni-corrected over every candidate fitted, is below
+//!    `alpha` (0.01): against the baseline, and for what it explains beyond one overall
+//!    factor (the larger p of the two; the overall level is the level test's);
 //! 2. a screening test of a column the effect acts through is significant after Holm's
 //!    correction (`gate_alpha`, 0.05) — this keeps grid-searched parameters (the step's trial,
 //!    the head scale) from making their own F-test anti-conservative: the screening p-values
-//!    are permutation-based and valid;
+//!    are permutation-based (within sessions when there are sessions) or on session means,
+//!    and valid when feeds of a session share an offset;
 //! 3. its grouped cross-validated RMSE is below the baseline's.
 //!
 //! Among eligible candidates the named effect with the lowest AICc wins; a generic
@@ -28,7 +30,7 @@ use crate::baseline::{Baseline, Model, trial_order};
 use crate::data::Dataset;
 use crate::effects::{self, Candidate, Effect, Fit, Inputs};
 use crate::sanity;
-use crate::screen::{self, Derived, Test, Variable};
+use crate::screen::{self, Derived, Sessions, Skipped, Test, Variable};
 use statrs::distribution::{ContinuousCDF, FisherSnedecor};
 
 /// Tunables of the analysis.
@@ -126,6 +128,19 @@ pub struct Analysis {
     pub inputs: Inputs,
     pub vars: Vec<Variable>,
     pub tests: Vec<Test>,
+    /// Columns the screening could not test, or that it flagged but no extension can be
+    /// fitted on, with the reason: a column left out is named, never dropped silently.
+    pub skipped: Vec<Skipped>,
+    /// The number of sessions the screening tested within and between (`None`: the log has
+    /// no `session` column, and every row counts as exchangeable).
+    pub sessions: Option<usize>,
+    /// Most permutations drawn for one permutation p-value of the screening.
+    pub permutations: usize,
+    /// Whether that count let the smallest permutation p-value, after Holm's correction over
+    /// every test, reach a fifth of the gate level ([`crate::stats::permutations_for`]).
+    pub resolution_ok: bool,
+    /// The smallest Holm-adjusted p-value a permutation test of the screening could reach.
+    pub permutation_floor_holm: f64,
     /// Sorted by `delta_aicc`, best first.
     pub candidates: Vec<Scored>,
     /// Index into `candidates` of the named cause.
@@ -168,7 +183,12 @@ impl Analysis {
     }
 }
 
+/// AICc of a Gaussian least-squares fit with `k` parameters: K = k + 1 counts the noise
+/// variance, which the likelihood estimates as well (the baseline, k = 0, has K = 1).
+/// Before session 43 K was k, which made every extension's penalty too small by one
+/// parameter, most at small n.
 fn aicc(n: usize, rss: f64, k: usize) -> f64 {
+    let k = k + 1;
     let n_f = n as f64;
     let k_f = k as f64;
     let pen = if n > k + 1 {
@@ -257,23 +277,45 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     let vars = screen::variables(&ds, &base);
     let order = trial_order(&ds);
     let (fold, k, fold_by) = folds(&ds, &order);
-    let tests = screen::screen(&vars, &base.resid_rel, &order, &fold, &derived.level);
+    let sessions = Sessions::of_dataset(&ds, &order);
+    let screening = screen::screen(
+        &vars,
+        &base.resid_rel,
+        &screen::Setup {
+            order: &order,
+            cluster: &fold,
+            level_name: &derived.level,
+            sessions: sessions.as_ref(),
+            alpha: opts.gate_alpha,
+        },
+    );
+    let tests = screening.tests.clone();
+    let mut skipped = screening.skipped.clone();
 
     let mut cands = effects::named_candidates(&inputs);
     for v in &vars {
         if v.name == "class" {
             continue; // a generic dependence on class is exactly `class_scale`
         }
-        if screen::column_p(&tests, &v.name) < opts.gate_alpha
-            && let Some(c) = effects::unexplained_candidate(v)
-        {
-            cands.push(c);
+        if screen::column_p(&tests, &v.name) < opts.gate_alpha {
+            match effects::unexplained_candidate(v) {
+                Some(c) => cands.push(c),
+                None => skipped.push(Skipped {
+                    column: v.name.clone(),
+                    reason: effects::no_candidate_reason(v),
+                }),
+            }
         }
     }
     let all: Vec<usize> = (0..n).collect();
     let rss0: f64 = base.resid_rel.iter().map(|e| e * e).sum();
     let aicc0 = aicc(n, rss0, 0);
     let n_cands = cands.len().max(1) as f64;
+    let rss_level = cands
+        .iter()
+        .find(|c| c.effect == Effect::RateLevel)
+        .and_then(|c| effects::fit(c, &inputs, &all))
+        .map(|f| f.rss);
     let mut scored: Vec<Scored> = Vec::new();
     for c in cands {
         let Some(fit) = effects::fit(&c, &inputs, &all) else {
@@ -281,14 +323,39 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         };
         let k = c.k();
         let a = aicc(n, fit.rss, k);
-        let p_f = if fit.rss < rss0 && n > k {
-            let f = ((rss0 - fit.rss) / k as f64) / (fit.rss.max(1e-300) / (n - k) as f64);
-            FisherSnedecor::new(k as f64, (n - k) as f64)
-                .map(|d| d.sf(f))
-                .unwrap_or(1.0)
-        } else {
-            1.0
+        // The F-test has two parts, and both must pass (the larger p is the test's): the
+        // extension against the baseline, and what it explains beyond one overall factor
+        // (the one-factor fit, `rate_level`): an extension that carries a level of its own
+        // (one scale per class, the generic dependence's level) against that fit with one
+        // parameter fewer, any other with an overall level beside it against the same fit.
+        // The overall level itself is the level test's, over sessions (or blocks of the
+        // trial order): on single feeds a session-to-session noise's mean level counted for
+        // every extension (session 43: a null log with 1 % session noise named `backlash`,
+        // 0.08 mm, and an `unexplained` dependence on `approach`, its three levels all about
+        // -1 %). `rate_level` itself is tested against the baseline only.
+        let f_test = |r0: f64, r1: f64, df1: usize, df2: usize| {
+            if r1 < r0 && df1 > 0 && df2 > 0 {
+                let f = ((r0 - r1) / df1 as f64) / (r1.max(1e-300) / df2 as f64);
+                FisherSnedecor::new(df1 as f64, df2 as f64)
+                    .map(|d| d.sf(f))
+                    .unwrap_or(1.0)
+            } else {
+                1.0
+            }
         };
+        let p_baseline = f_test(rss0, fit.rss, k, n.saturating_sub(k));
+        let p_beyond_level = match rss_level {
+            _ if c.effect == Effect::RateLevel => None,
+            Some(r) if c.effect.carries_level() => {
+                (k > 1).then(|| f_test(r, fit.rss, k - 1, n.saturating_sub(k)))
+            }
+            Some(r) => c
+                .with_level()
+                .and_then(|cl| effects::fit(&cl, &inputs, &all))
+                .map(|fl| f_test(r, fl.rss.min(fit.rss), k, n.saturating_sub(k + 1))),
+            None => None,
+        };
+        let p_f = p_baseline.max(p_beyond_level.unwrap_or(0.0));
         let gate_p = if c.effect == Effect::Unexplained {
             screen::column_p(&tests, &c.column)
         } else {
@@ -403,6 +470,11 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         inputs,
         vars,
         tests,
+        skipped,
+        sessions: sessions.as_ref().map(Sessions::len),
+        permutations: screening.permutations,
+        resolution_ok: screening.resolution_ok,
+        permutation_floor_holm: screening.permutation_floor_holm(),
         candidates: scored,
         cause,
         refused,
@@ -417,4 +489,29 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         heldout_extended_rmse_g: ext_cv,
         gain_pct,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Gaussian least squares estimates the noise variance too: K = k + 1. Before session 43
+    /// `aicc(n, rss, k)` used K = k (the baseline K = 0), an extension's penalty one
+    /// parameter short: at n = 15 a one-parameter extension paid 2.31 against the baseline
+    /// where it pays 2.69, a five-parameter one 16.7 where it pays 20.2.
+    #[test]
+    fn aicc_counts_the_noise_variance() {
+        let (n, rss) = (15usize, 0.3);
+        let base = n as f64 * (rss / n as f64).ln();
+        for k in 0..=5usize {
+            let kk = (k + 1) as f64;
+            let want = base + 2.0 * kk + 2.0 * kk * (kk + 1.0) / (n as f64 - kk - 1.0);
+            assert!((aicc(n, rss, k) - want).abs() < 1e-12, "k = {k}");
+        }
+        let pen = |k| aicc(n, rss, k) - aicc(n, rss, 0);
+        assert!((pen(1) - (5.0 - 2.0 - 4.0 / 13.0)).abs() < 1e-12);
+        assert!((pen(5) - (12.0 + 84.0 / 8.0 - 2.0 - 4.0 / 13.0)).abs() < 1e-12);
+        // Too few rows for the correction: infinite, never chosen.
+        assert!(aicc(6, rss, 4).is_infinite());
+    }
 }

@@ -26,7 +26,8 @@ pub enum Value {
     Text(String),
 }
 
-/// Whether an extra column is numeric (every good row parses) or text.
+/// Whether an extra column is numeric (most of its cells parse as numbers; the others make
+/// their rows bad rows) or text.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
     Numeric,
@@ -102,12 +103,43 @@ impl Dataset {
 }
 
 /// Reads a bench log from a file. `classes` are the class names accepted.
+///
+/// The file is read as bytes: a file that is not UTF-8 (a spreadsheet's Latin-1 export) is
+/// refused with the line and column of its first bad byte, not as a whole.
 pub fn read_csv(path: &Path, classes: &[String]) -> Result<Dataset, ValidationError> {
-    let text = std::fs::read_to_string(path).map_err(|error| ValidationError::Io {
-        path: path.display().to_string(),
+    let origin = path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|error| ValidationError::Io {
+        path: origin.clone(),
         error,
     })?;
-    read_csv_str(&text, &path.display().to_string(), classes)
+    let text = utf8(&bytes, &origin)?;
+    read_csv_str(text, &origin, classes)
+}
+
+/// `bytes` as UTF-8 text, or the error naming the first byte that is not.
+fn utf8<'a>(bytes: &'a [u8], origin: &str) -> Result<&'a str, ValidationError> {
+    std::str::from_utf8(bytes).map_err(|e| {
+        let at = e.valid_up_to();
+        let before = &bytes[..at];
+        let line = 1 + before.iter().filter(|&&b| b == b'\n').count() as u64;
+        let line_start = before
+            .iter()
+            .rposition(|&b| b == b'\n')
+            .map_or(0, |p| p + 1);
+        // Characters (not bytes) before it on its line: what an editor's column shows.
+        let column = 1 + String::from_utf8_lossy(&before[line_start..])
+            .chars()
+            .count();
+        ValidationError::Csv {
+            origin: origin.into(),
+            line,
+            problem: format!(
+                "byte 0x{:02X} at column {column} is not UTF-8 text (a Latin-1 or Windows \
+                 export?): save the file as UTF-8",
+                bytes[at]
+            ),
+        }
+    })
 }
 
 fn parse_num(s: &str) -> Option<f64> {
@@ -135,12 +167,25 @@ pub fn read_csv_str(
         .map(|s| s.to_string())
         .collect();
     let mut seen = BTreeSet::new();
-    for h in &header {
+    for (k, h) in header.iter().enumerate() {
         if h.is_empty() {
+            let after = match k {
+                0 => String::new(),
+                _ => format!(", after `{}`", header[k - 1]),
+            };
+            let trailing = if header[k..].iter().all(|h| h.is_empty()) {
+                " (a trailing comma on the header line?)"
+            } else {
+                ""
+            };
             return Err(ValidationError::Csv {
                 origin: origin.into(),
                 line: 1,
-                problem: "empty column name in the header".into(),
+                problem: format!(
+                    "empty column name in the header: column {} of {}{after}{trailing}",
+                    k + 1,
+                    header.len()
+                ),
             });
         }
         if !seen.insert(h.clone()) {
@@ -154,10 +199,10 @@ pub fn read_csv_str(
     let idx = |name: &str| header.iter().position(|h| h == name);
     let mut req = [0usize; 4];
     for (k, name) in REQUIRED.iter().enumerate() {
-        req[k] = idx(name).ok_or_else(|| ValidationError::MissingColumn {
-            origin: origin.into(),
-            column: name.to_string(),
-        })?;
+        req[k] = match idx(name) {
+            Some(i) => i,
+            None => return Err(missing_column(&header, origin, name)),
+        };
     }
     let extra_idx: Vec<usize> = (0..header.len()).filter(|i| !req.contains(i)).collect();
 
@@ -190,17 +235,20 @@ pub fn read_csv_str(
         }
     }
 
-    // Column kinds: known numeric columns are numeric; other extras are numeric when every
-    // non-empty value parses, text otherwise.
+    // Column kinds: known numeric columns are numeric; other extras are numeric when most of
+    // their non-empty cells parse, text otherwise. A cell that does not fit its column's kind
+    // (an `n/a` among numbers) makes its row a bad row, reported with its line and column:
+    // before session 43 one such cell made the whole column text, and the screening then
+    // dropped it as a text column with as many values as rows, without a word.
     let columns: Vec<Column> = extra_idx
         .iter()
         .map(|&i| {
             let name = header[i].clone();
-            let numeric = KNOWN_NUMERIC.contains(&name.as_str())
-                || raw
-                    .iter()
-                    .filter(|(_, f)| !f[i].is_empty())
-                    .all(|(_, f)| parse_num(&f[i]).is_some());
+            let cells = raw.iter().filter(|(_, f)| !f[i].is_empty());
+            let (numbers, all) = cells.fold((0usize, 0usize), |(k, n), (_, f)| {
+                (k + usize::from(parse_num(&f[i]).is_some()), n + 1)
+            });
+            let numeric = KNOWN_NUMERIC.contains(&name.as_str()) || 2 * numbers > all;
             Column {
                 name,
                 kind: if numeric { Kind::Numeric } else { Kind::Text },
@@ -305,6 +353,32 @@ pub fn read_csv_str(
     })
 }
 
+/// The error for a required column `name` not in `header`: when the header is one field
+/// holding another separator (`;`, a tab), the file was read with the wrong one, and the
+/// message says so instead of naming the first required column.
+fn missing_column(header: &[String], origin: &str, name: &str) -> ValidationError {
+    if header.len() == 1 {
+        let h = &header[0];
+        for (sep, called) in [(';', "semicolons"), ('\t', "tabs"), ('|', "bars")] {
+            if h.contains(sep) {
+                return ValidationError::Csv {
+                    origin: origin.into(),
+                    line: 1,
+                    problem: format!(
+                        "the header was read as one field ({h:?}): the file is separated by \
+                         {called}, and a bench log's fields are separated by commas (decimal \
+                         points, not commas)"
+                    ),
+                };
+            }
+        }
+    }
+    ValidationError::MissingColumn {
+        origin: origin.into(),
+        column: name.to_string(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -342,5 +416,83 @@ mod tests {
     fn missing_required_column_is_named() {
         let e = read_csv_str("class,baffle_mm,open_ms\nA,28,800\n", "x.csv", &abc()).unwrap_err();
         assert!(e.to_string().contains("measured_g"), "{e}");
+    }
+
+    /// One `n/a` among 120 numbers. Before session 43 the whole column became text, the
+    /// screening skipped it as a text column with about as many values as rows, and a log
+    /// whose residuals depended on it read "No significant discrepancy found".
+    #[test]
+    fn a_column_is_typed_by_most_of_its_cells_and_a_cell_that_does_not_fit_is_a_bad_row() {
+        let mut text = String::from("class,baffle_mm,open_ms,measured_g,vibration_mm_s,lot\n");
+        for i in 0..20 {
+            let v = if i == 7 {
+                "n/a".to_string()
+            } else {
+                format!("{}.5", i % 9)
+            };
+            let lot = if i == 3 {
+                "12".to_string()
+            } else {
+                format!("L{}", i % 3)
+            };
+            text.push_str(&format!("A,28,800,{},{v},{lot}\n", 600 + i));
+        }
+        let d = read_csv_str(&text, "t.csv", &abc()).unwrap();
+        assert_eq!(d.columns[0].kind, Kind::Numeric);
+        // A number among text labels is a label.
+        assert_eq!(d.columns[1].kind, Kind::Text);
+        assert_eq!(d.rows.len(), 19);
+        assert_eq!(d.bad.len(), 1);
+        assert_eq!(d.bad[0].line, 9);
+        assert_eq!(
+            d.bad[0].problem,
+            "`vibration_mm_s` = \"n/a\" is not a number"
+        );
+        // Half and half is no majority: text.
+        let half = "class,baffle_mm,open_ms,measured_g,x\nA,28,800,600,1\nA,28,800,600,a\n";
+        assert_eq!(
+            read_csv_str(half, "h", &abc()).unwrap().columns[0].kind,
+            Kind::Text
+        );
+    }
+
+    /// Before session 43: "missing required column `class`" for a `;`-separated file, "empty
+    /// column name in the header" without its place, and "cannot read: stream did not
+    /// contain valid UTF-8" without a line for a Latin-1 byte.
+    #[test]
+    fn a_file_read_with_the_wrong_separator_encoding_or_header_says_which() {
+        let semi = "class;baffle_mm;open_ms;measured_g\nA;28;800;600,5\n";
+        let e = read_csv_str(semi, "s.csv", &abc()).unwrap_err().to_string();
+        assert!(
+            e.contains("line 1") && e.contains("read as one field") && e.contains("semicolons"),
+            "{e}"
+        );
+        let trail = "class,baffle_mm,open_ms,measured_g,\nA,28,800,600,\n";
+        let e = read_csv_str(trail, "t.csv", &abc())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("column 5 of 5, after `measured_g`") && e.contains("trailing comma"),
+            "{e}"
+        );
+        let inner = "class,,open_ms,measured_g\nA,28,800,600\n";
+        let e = read_csv_str(inner, "i.csv", &abc())
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("column 2 of 4, after `class`") && !e.contains("trailing"),
+            "{e}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("latin1.csv");
+        let mut bytes = b"class,baffle_mm,open_ms,measured_g,lot\nA,28,800,600,L1\n".to_vec();
+        bytes.extend_from_slice(b"A,28,800,600,L\xb5\n");
+        std::fs::write(&path, bytes).unwrap();
+        let e = read_csv(&path, &abc()).unwrap_err().to_string();
+        assert!(
+            e.contains("line 3") && e.contains("0xB5 at column 15"),
+            "{e}"
+        );
+        assert!(e.contains("not UTF-8"), "{e}");
     }
 }

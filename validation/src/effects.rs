@@ -106,6 +106,12 @@ impl Effect {
         }
     }
 
+    /// Whether the effect's parameters include an overall level (a scale common to every
+    /// row): then its F-test is against the one-factor fit ([`Effect::RateLevel`]).
+    pub fn carries_level(self) -> bool {
+        matches!(self, Effect::ClassScale | Effect::Unexplained)
+    }
+
     /// One-line physical meaning, for reports.
     pub fn meaning(self) -> &'static str {
         match self {
@@ -244,6 +250,9 @@ pub struct Candidate {
     /// A parameter searched on a grid (name, values).
     pub grid: Option<(String, Vec<f64>)>,
     basis: Basis,
+    /// With one more parameter, last: an overall level `base · s` on every row
+    /// ([`Candidate::with_level`]).
+    overall_level: bool,
 }
 
 impl Candidate {
@@ -252,8 +261,35 @@ impl Candidate {
         self.params.len() + usize::from(self.grid.is_some())
     }
 
+    /// The candidate with an overall level beside its effect, `base · s` on every row with
+    /// s in `rate_level`'s bounds: the model its F-test compares with the one-factor fit,
+    /// so that an extension is credited only with what it explains beyond one factor for
+    /// the whole table. `None` for an effect that carries a level of its own
+    /// ([`Effect::carries_level`]) or is the level.
+    pub fn with_level(&self) -> Option<Candidate> {
+        if self.effect.carries_level() || self.effect == Effect::RateLevel || self.overall_level {
+            return None;
+        }
+        let mut c = self.clone();
+        c.params.push(p("overall_level", -0.9, 4.0));
+        for s in &mut c.starts {
+            s.push(0.0);
+        }
+        c.overall_level = true;
+        Some(c)
+    }
+
     /// Mass correction for row `i`, g.
     pub fn delta(&self, inp: &Inputs, i: usize, th: &[f64], grid: f64) -> f64 {
+        let level = if self.overall_level {
+            inp.base[i] * th[th.len() - 1]
+        } else {
+            0.0
+        };
+        self.effect_delta(inp, i, th, grid) + level
+    }
+
+    fn effect_delta(&self, inp: &Inputs, i: usize, th: &[f64], grid: f64) -> f64 {
         let base = inp.base[i];
         match self.effect {
             Effect::DeadTime => inp.rate[i] * th[0],
@@ -321,6 +357,7 @@ pub fn named_candidates(inp: &Inputs) -> Vec<Candidate> {
         starts,
         grid: None,
         basis: Basis::None,
+        overall_level: false,
     };
     let typical = stats::median(&inp.base).max(1.0);
     let mut v = vec![
@@ -427,13 +464,14 @@ pub fn unexplained_candidate(var: &Variable) -> Option<Candidate> {
                 starts: vec![vec![0.0; 5]],
                 grid: None,
                 basis: Basis::Hinge { z, knots },
+                overall_level: false,
             })
         }
         Values::Text(g) => {
             let mut levels = g.clone();
             levels.sort();
             levels.dedup();
-            if levels.len() < 2 || levels.len() > 12 {
+            if levels.len() < 2 || levels.len() > MAX_LEVELS {
                 return None;
             }
             let idx = g
@@ -450,10 +488,33 @@ pub fn unexplained_candidate(var: &Variable) -> Option<Candidate> {
                 starts: vec![vec![0.0; levels.len()]],
                 grid: None,
                 basis: Basis::Levels { idx },
+                overall_level: false,
             })
         }
     }
 }
+
+/// Why [`unexplained_candidate`] gives no candidate for a variable, for the report.
+pub fn no_candidate_reason(var: &Variable) -> String {
+    match &var.values {
+        Values::Num(_) => {
+            "flagged by the screening, but its values have no spread to fit a dependence on".into()
+        }
+        Values::Text(g) => {
+            let mut levels = g.clone();
+            levels.sort();
+            levels.dedup();
+            format!(
+                "flagged by the screening, but a dependence on it is not fitted: text with {} \
+                 values (one level each is fitted for 2 to {MAX_LEVELS})",
+                levels.len()
+            )
+        }
+    }
+}
+
+/// Most levels of a text column the generic dependence fits one level each for.
+pub const MAX_LEVELS: usize = 12;
 
 /// A fitted extension.
 #[derive(Debug, Clone, PartialEq)]

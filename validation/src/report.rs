@@ -42,8 +42,9 @@ pub struct HeldoutOut {
 pub struct CandidateOut {
     pub effect: String,
     pub column: String,
-    /// AICc improvement over the baseline (positive: better than the baseline).
-    pub score: f64,
+    /// AICc improvement over the baseline (positive: better than the baseline); `null` when
+    /// it is not a finite number (a fit with too few rows left for AICc's correction).
+    pub score: Option<f64>,
 }
 
 /// The `--json` object.
@@ -56,9 +57,10 @@ pub struct JsonReport {
     pub candidates: Vec<CandidateOut>,
 }
 
-/// Finite or null: JSON has no NaN.
-fn fin(x: f64) -> f64 {
-    if x.is_finite() { x } else { 0.0 }
+/// Finite or null: JSON has no NaN. (Before session 43 this wrote 0.0, which read as a
+/// candidate exactly as good as the baseline.)
+fn fin(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
 }
 
 /// Parameters of a fitted candidate by name.
@@ -75,7 +77,8 @@ pub fn params_of(s: &Scored) -> BTreeMap<String, ParamOut> {
             p.name.clone(),
             ParamOut {
                 estimate: *t,
-                ci95: [fin(ci.0), fin(ci.1)],
+                // Clipped to the parameter's bounds, so always finite.
+                ci95: [ci.0, ci.1],
                 ci_clipped: s.fit.ci_clipped.get(i).copied().unwrap_or(false),
             },
         );
@@ -217,6 +220,55 @@ pub fn text_report(a: &Analysis) -> String {
             extra
         );
     }
+    let _ = writeln!(o);
+    match a.sessions {
+        Some(k) => {
+            let _ = writeln!(
+                o,
+                "  {k} sessions: columns that vary within sessions are tested there (the \
+                 `_within` tests: deviations from the session means, permuted within \
+                 sessions), columns that change mostly from session to session on the session \
+                 means (the `_sessions` tests), so that a session's own offset does not count \
+                 as a dependence"
+            );
+        }
+        None => {
+            let _ = writeln!(
+                o,
+                "  no `session` column: every feed counts as exchangeable with every other"
+            );
+        }
+    }
+    let _ = writeln!(
+        o,
+        "  permutation p-values: up to {} permutations (stopped early after 12 exceedances), \
+         the smallest reachable Holm p {}",
+        a.permutations,
+        pfmt(a.permutation_floor_holm)
+    );
+    if a.permutation_floor_holm >= a.gate_alpha {
+        let _ = writeln!(
+            o,
+            "  RESOLUTION LIMIT: with {} tests no permutation p-value can pass the gate \
+             (p_holm < {}); a cause gated only on a permutation test is vetoed by the \
+             permutation count, not by the data",
+            a.tests.len(),
+            a.gate_alpha
+        );
+    } else if !a.resolution_ok {
+        let _ = writeln!(
+            o,
+            "  (the permutation count is capped on this many rows: a permutation-gated cause's \
+             p-value cannot fall below {})",
+            pfmt(a.permutation_floor_holm)
+        );
+    }
+    if !a.skipped.is_empty() {
+        let _ = writeln!(o, "  Columns not tested or not fitted:");
+        for sk in &a.skipped {
+            let _ = writeln!(o, "    `{}`: {}", sk.column, sk.reason);
+        }
+    }
     let _ = writeln!(
         o,
         "\nCandidate extensions (dAICc > 0 is better than the baseline)"
@@ -328,6 +380,14 @@ pub fn text_report(a: &Analysis) -> String {
         "  baseline {:.2} g, extended {:.2} g, reduction {:.1} %",
         a.heldout_baseline_rmse_g, a.heldout_extended_rmse_g, a.gain_pct
     );
+    if a.cause.is_some() {
+        let _ = writeln!(
+            o,
+            "  (each fold refits the extension's parameters without its held-out rows, but the \
+             screening and the choice of the extension saw every row: the reduction is \
+             optimistic)"
+        );
+    }
     o
 }
 
@@ -370,5 +430,34 @@ mod tests {
         }
         // The test sees the gate: the strict level stars fewer tests than the default.
         assert!(counts[0] > counts[1], "{counts:?}");
+    }
+
+    /// A score JSON cannot hold is `null`. Before session 43 `fin` wrote 0.0 (read: "exactly
+    /// as good as the baseline"); with AICc's K = k + 1 a fit with n = k + 2 rows has no
+    /// finite AICc: here one scale per class on five feeds of three classes.
+    #[test]
+    fn a_score_that_is_not_finite_is_null_in_the_json() {
+        assert_eq!(fin(f64::NAN), None);
+        assert_eq!(fin(f64::NEG_INFINITY), None);
+        assert_eq!(fin(-2.5), Some(-2.5));
+        let text = "class,baffle_mm,open_ms,measured_g,predicted_g\n\
+                    A,28,800,610,600\nA,28,800,594,600\nB,28,800,640,620\n\
+                    B,28,800,611,620\nC,30,800,505,500\n";
+        let model = Model::paper();
+        let ds = crate::read_csv_str(text, "five", &model.classes()).unwrap();
+        let opts = AnalysisOptions {
+            min_rows: 5,
+            ..AnalysisOptions::default()
+        };
+        let a = analyze(ds, &opts).unwrap();
+        let json = serde_json::to_value(json_report(&a)).unwrap();
+        let class = json["candidates"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["effect"] == "class_scale")
+            .expect("class_scale scored");
+        assert!(class["score"].is_null(), "{json}");
+        assert!(json["candidates"][0]["score"].is_number(), "{json}");
     }
 }

@@ -234,8 +234,15 @@ fn the_walled_layered_table_against_table_3_is_wrong_but_not_one_factor() {
     }
     assert!(out.contains("Flagged but not explained"), "{out}");
     assert!(!out.contains("No significant discrepancy"), "{out}");
+    // Every column is one value per condition (the log's `session`), so the predicted mass
+    // is tested on the five conditions' means (t = -25, Holm p = 0.0008). Before session 43
+    // its distance correlation ran on the 15 rows, each condition's three reconstructed
+    // runs counted as independent feeds (Holm p = 0.006), and flagged `baffle_mm`,
+    // `open_ms` and `session` beside it (Holm p 0.010-0.012), which five means do not bear
+    // out (0.38-0.52).
     let verdict = &out[out.find("Verdict").unwrap()..];
-    assert!(verdict.contains("`predicted_g` (dcor"), "{verdict}");
+    assert!(verdict.contains("`predicted_g` (t_sessions"), "{verdict}");
+    assert!(!verdict.contains("`open_ms`"), "{verdict}");
     let (v, json) = table3_json_against(&table);
     assert!(v["cause"].is_null(), "{json}");
 }
@@ -265,8 +272,11 @@ fn the_cohesive_wall_table_against_table_3_has_the_level_but_not_the_shape() {
     assert!(bias("B", "30.0") < -10.0, "{out}");
     assert!(bias("C", "32.0") < 0.0, "{out}");
     assert!(out.contains("Flagged but not explained"), "{out}");
+    // Four conditions, tested on their means (session 43): the predicted mass (t = -13.1,
+    // Holm p = 0.035); the opening time's slope (raw p = 0.031) does not pass Holm over four
+    // means. Before, distance correlation on the 12 rows flagged both at Holm p = 0.006.
     let verdict = &out[out.find("Verdict").unwrap()..];
-    assert!(verdict.contains("`open_ms` (dcor"), "{verdict}");
+    assert!(verdict.contains("`predicted_g` (t_sessions"), "{verdict}");
     let (v, json) = table3_json_against(&table);
     assert_eq!(v["n"], 12, "{json}");
     assert!(v["cause"].is_null(), "{json}");
@@ -283,6 +293,16 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
     // with the opening than the bench. So the analysis names no one factor; its verdict is a
     // dependence on the opening time that no physical effect of the library explains. Its
     // baseline error lies between the periodic case's (1640 g) and the shipped table's (6311 g).
+    //
+    // Session 43: the five conditions are five units, not fifteen feeds. On their means the
+    // opening time's dependence does not pass Holm (t = 3.43, raw p = 0.042, Holm 0.21), so
+    // the generic dependence on `open_ms` that was named before (from distance correlation
+    // on the 15 rows, the three reconstructed runs of a condition counted as independent)
+    // is no longer a candidate. The predicted mass's is (t = -9.1, Holm p = 0.017): the
+    // relative excess falls as the predicted mass grows, which the library's nearest form is
+    // a fixed extra mass per discharge, `in_flight`, 2.7 kg per 12 kg. Its held-out gain is
+    // 0.5 %: the same finding, that the table rises too steeply, in a form that hardly
+    // predicts a condition it was not fitted on; no one factor either way.
     let table = fixtures().join("rates-dem-walled-wall-cohesion-0.04.toml");
     let out = table3_against(&table, &[]);
     assert!(
@@ -297,8 +317,10 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
     assert!(bias("B", "30.0").abs() < 6.0, "{out}");
     let (v, json) = table3_json_against(&table);
     assert_eq!(v["n"], 15, "{json}");
-    assert_eq!(v["cause"]["effect"], "unexplained", "{json}");
-    assert_eq!(v["cause"]["column"], "open_ms", "{json}");
+    assert_eq!(v["cause"]["effect"], "in_flight", "{json}");
+    assert_eq!(v["cause"]["column"], "predicted_g", "{json}");
+    let gain = v["heldout"]["gain_pct"].as_f64().unwrap();
+    assert!(gain > 0.0 && gain < 5.0, "{json}");
     let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
     assert!((2000.0..3500.0).contains(&rmse), "{rmse}");
 }
@@ -380,4 +402,112 @@ fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast_on_b_and_
     // entries' mean, about +41 %, is −0.29.
     assert!(est < -0.25 && hi < -0.2, "scale {est}, CI upper {hi}");
     assert!(v["heldout"]["gain_pct"].as_f64().unwrap() > 50.0, "{bc}");
+}
+
+/// One `n/a` in `vibration_mm_s` of a log whose residuals depend on it, and an identifier
+/// column. Before session 43 the `n/a` made the column text, the screening dropped it as
+/// a text column with about as many values as rows, and the report said "No significant
+/// discrepancy found" without naming it; the identifier was dropped without a word too.
+#[test]
+fn one_bad_cell_is_a_bad_row_and_every_column_left_out_is_named() {
+    let log = generate(2000, Hidden::Unnamed).csv;
+    let mut lines = log.lines();
+    let header = lines.next().unwrap();
+    let v = header
+        .split(',')
+        .position(|h| h == "vibration_mm_s")
+        .unwrap();
+    let mut text = format!("{header},ear_tag\n");
+    for (i, l) in lines.enumerate() {
+        let mut f: Vec<String> = l.split(',').map(String::from).collect();
+        if i == 48 {
+            f[v] = "n/a".into();
+        }
+        text.push_str(&format!("{},tag{i:03}\n", f.join(",")));
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("un_na.csv");
+    std::fs::write(&path, text).unwrap();
+    let (ok, out, err) = analyze(&[path.to_str().unwrap()]);
+    assert!(ok, "{err}");
+    assert!(out.contains("119 good rows, 1 bad rows"), "{out}");
+    assert!(
+        out.contains("skipped line 50: `vibration_mm_s` = \"n/a\" is not a number"),
+        "{out}"
+    );
+    assert!(
+        out.contains("Cause: an unexplained dependence on `vibration_mm_s`"),
+        "{out}"
+    );
+    assert!(out.contains("Columns not tested or not fitted:"), "{out}");
+    assert!(
+        out.contains("`ear_tag`: text with 119 distinct values in 119 rows"),
+        "{out}"
+    );
+    // The held-out gain says what it is.
+    assert!(out.contains("the reduction is optimistic"), "{out}");
+}
+
+/// `log` with `k` columns of uniform noise appended (and without `session` when `drop` is
+/// set).
+fn with_noise_columns(log: &str, k: usize, drop_session: bool) -> String {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(44);
+    let mut lines = log.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let s = header.iter().position(|h| *h == "session").unwrap();
+    let keep = |f: &[&str]| -> Vec<String> {
+        f.iter()
+            .enumerate()
+            .filter(|(i, _)| !(drop_session && *i == s))
+            .map(|(_, x)| x.to_string())
+            .collect()
+    };
+    let mut h = keep(&header);
+    h.extend((0..k).map(|j| format!("x{j}")));
+    let mut out = h.join(",") + "\n";
+    for l in lines {
+        let f: Vec<&str> = l.split(',').collect();
+        let mut row = keep(&f);
+        row.extend((0..k).map(|_| format!("{:.4}", rng.random_range(0.0..1.0))));
+        out.push_str(&(row.join(",") + "\n"));
+    }
+    out
+}
+
+/// A step of 4.8 % at trial 28 among 40 columns of noise. Before session 43 every
+/// permutation test drew at most 999 permutations, so its p-value was at least 0.001, and
+/// Holm over the 55-56 tests put the step's trial tests at 0.054-0.055, above the gate: the
+/// verdict named an `unexplained` dependence on `lot` (its lots split the sessions before
+/// and after the step) with or without the `session` column. The permutation count now
+/// follows the number of tests.
+#[test]
+fn a_step_among_forty_noise_columns_is_still_found() {
+    let log = generate(6, Hidden::Named(validation::effects::Effect::Step)).csv;
+    let dir = tempfile::tempdir().unwrap();
+    for drop_session in [false, true] {
+        let path = dir.path().join(format!("wide_{drop_session}.csv"));
+        std::fs::write(&path, with_noise_columns(&log, 40, drop_session)).unwrap();
+        let (ok, out, err) = analyze(&[path.to_str().unwrap()]);
+        assert!(ok, "{err}");
+        let m: usize = out
+            .split("Holm-corrected over ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{out}"));
+        assert!(m >= 55, "{m} tests");
+        assert!(
+            out.contains("Cause: step (column `trial`)"),
+            "session dropped: {drop_session}\n{out}"
+        );
+        assert!(!out.contains("RESOLUTION LIMIT"), "{out}");
+        let perms: usize = out
+            .split("up to ")
+            .nth(1)
+            .and_then(|r| r.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("{out}"));
+        assert!(perms >= 5000, "{perms}");
+    }
 }

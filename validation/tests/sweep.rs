@@ -127,3 +127,62 @@ fn a_text_column_without_a_name_is_reported_as_unexplained() {
     }
     assert!(wrong.is_empty(), "{wrong:#?}");
 }
+
+/// A null log whose every session is off by its own factor: each session's measured masses
+/// times (1 + N(0, 1 %)), the same factor for all its feeds (a hopper refilled from another
+/// sack, a load cell re-zeroed), seeded per log.
+fn session_noise_log(seed: u64) -> String {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let log = generate(seed, Hidden::None).csv;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5e55_1011);
+    let normal = Normal::new(0.0, 0.01).unwrap();
+    let offsets: Vec<f64> = (0..validation::synth::SESSIONS)
+        .map(|_| normal.sample(&mut rng))
+        .collect();
+    let mut lines = log.lines();
+    let header = lines.next().unwrap();
+    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+    let (m, s) = (col("measured_g"), col("session"));
+    let mut csv = format!("{header}\n");
+    for line in lines {
+        let mut f: Vec<String> = line.split(',').map(String::from).collect();
+        let k: usize = f[s].parse().unwrap();
+        let v: f64 = f[m].parse().unwrap();
+        f[m] = format!("{:.1}", v * (1.0 + offsets[k - 1]));
+        csv.push_str(&(f.join(",") + "\n"));
+    }
+    csv
+}
+
+/// Session-to-session noise is no cause. Before session 43 the screening permuted all 120
+/// feeds freely, so a session's own offset counted once per feed: every column that changes
+/// with the session (trial, session, humidity, temperature, lot) came out at the
+/// permutation floor, and six of the eight seeds below named a cause at p = 0.015 (`drift`
+/// on seeds 1, 4, 7 and 8, `step` on seed 5, an `unexplained` dependence on `temp_c` on
+/// seed 6). Now columns are tested within sessions (permuted within them) and between them
+/// on session means, and an extension's F-test must also pass beyond one overall factor.
+#[test]
+fn session_to_session_noise_names_no_cause() {
+    let mut named = Vec::new();
+    for seed in 1..=8u64 {
+        let model = Model::paper();
+        let ds = validation::read_csv_str(
+            &session_noise_log(seed),
+            &format!("sess-{seed}"),
+            &model.classes(),
+        )
+        .unwrap();
+        let a = analyze(ds, &AnalysisOptions::default()).unwrap();
+        assert_eq!(a.sessions, Some(validation::synth::SESSIONS));
+        if let Some(s) = a.cause() {
+            named.push(format!(
+                "seed {seed}: {} on {} p = {}",
+                s.cand.effect.name(),
+                s.cand.column,
+                a.cause_p
+            ));
+        }
+    }
+    assert!(named.is_empty(), "{named:#?}");
+}
