@@ -398,6 +398,17 @@ pub struct CaseArgs {
     /// diagnostic for the comparison with it).
     #[arg(long = "coulomb-limit", value_enum)]
     pub coulomb_limit: Option<crate::contact::CoulombLimit>,
+    /// Which mass sets the contacts' damping: the body masses (default, the shipped
+    /// table's model), or the effective mass along the normal at the contact point,
+    /// shared among the contacts of a body pair (or a body and a wall), so that a rod's
+    /// impact rebounds with the input restitution.
+    #[arg(long = "contact-damping", value_enum)]
+    pub contact_damping: Option<crate::contact::ContactDamping>,
+    /// Whether a contact without cohesion may pull at its end, where the damping outweighs
+    /// the elastic force (default, the shipped table's model), or its normal force is
+    /// clamped at 0.
+    #[arg(long = "damping-tension", value_enum)]
+    pub damping_tension: Option<crate::contact::DampingTension>,
 }
 
 /// `v` itself, or an error naming `--name` when it is not a positive number.
@@ -522,6 +533,14 @@ impl CaseArgs {
             self.start_bed.as_ref().map(|p| p.display().to_string()),
         );
         add("coulomb-limit", self.coulomb_limit.as_ref().map(enum_name));
+        add(
+            "contact-damping",
+            self.contact_damping.as_ref().map(enum_name),
+        );
+        add(
+            "damping-tension",
+            self.damping_tension.as_ref().map(enum_name),
+        );
         if self.end_walls {
             f += " --end-walls";
         }
@@ -617,6 +636,12 @@ impl CaseArgs {
         }
         if let Some(r) = self.coulomb_limit {
             c.coulomb_limit = r;
+        }
+        if let Some(d) = self.contact_damping {
+            c.contact_damping = d;
+        }
+        if let Some(d) = self.damping_tension {
+            c.damping_tension = d;
         }
         Ok(())
     }

@@ -161,8 +161,81 @@ pub enum CoulombLimit {
     Total,
     /// The spring force alone is held to `μ N`; the damping force is added only while the
     /// spring holds, so the total may exceed `μ N` (LIGGGHTS-PUBLIC 3.8's `tangential
-    /// history`, a diagnostic for the comparison with it).
+    /// history`, a diagnostic for the comparison with it). While sliding the force is the
+    /// capped spring alone, along its own direction, so it too always opposes a slide in
+    /// one direction (it does not have [`CoulombLimit::Total`]'s reversed spring).
     Spring,
+    /// The whole tangential force is held to `μ N` as by [`CoulombLimit::Total`], but the
+    /// stored spring is set to the capped force alone, `s = −F_t/k_t` (length `μN/k_t`
+    /// along the capped force), with no damping folded into it. `Total` stores
+    /// `(s + v_t γ_t/k_t)·(μN/|F_t|) − v_t γ_t/k_t`: when the damping force alone exceeds
+    /// `μN` that spring points against the force, up to `γ_t|v_t|/k_t` long (1350 times
+    /// the elastic limit in a pellet's slide on steel), and a few per cent drop of the
+    /// sliding speed in one step then turns the capped force along the slip (power in).
+    /// Under this rule the force of a slide in one direction always opposes it, and
+    /// `|F_t| ≤ μN` always. Opt-in (`--coulomb-limit spring-capped`); the shipped table
+    /// keeps `Total`.
+    SpringCapped,
+}
+
+/// Whether the normal force of a contact without cohesion may pull
+/// (`--damping-tension pull|clamp`).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum DampingTension {
+    /// `F_n = F_Hertz − γ_n v_n` as it comes: near the end of a contact the damping term
+    /// outweighs the small elastic force and the contact pulls (in the last ~20–26 % of a
+    /// pellet impact), and the Coulomb limit `μ|F_n|` then grows with the pull (the
+    /// engine's default, as LIGGGHTS's Hertz model without `limitForce`).
+    #[default]
+    Pull,
+    /// A contact without cohesion never pulls: `F_n = max(0, F_Hertz − γ_n v_n)`, so the
+    /// Coulomb limit is 0 where the damping would have pulled (LIGGGHTS's `limitForce on`).
+    /// Cohesive (JKR) contacts are not affected. Opt-in; the shipped table keeps `Pull`.
+    Clamp,
+}
+
+/// Which mass sets a contact's damping, `γ = 2√(5/6) β √(S m*)` (`--contact-damping
+/// body|effective`).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ContactDamping {
+    /// `m*` from the two bodies' masses alone, `M_i M_j/(M_i + M_j)` (a wall: `M_i`), for
+    /// every sphere contact (the engine's default and revision 2's model). With N sphere
+    /// contacts of one body pair in parallel the stiffness adds and the damping ratio is
+    /// about √N too high, and an off-centre impact, whose true effective mass is smaller
+    /// (about M/3 at a rod's end), is over-damped as well: a class-A rod landing flat on
+    /// steel rebounds with e ≈ 0.09 for the input 0.46.
+    #[default]
+    Body,
+    /// The contacts between one body and one partner (another body, or one wall mesh)
+    /// share the damping of one contact of the pair's summed stiffness and its effective
+    /// mass along the normal: `1/m* = Σ_b (1/M_b + (r̄_b × n̄)ᵀ I_b⁻¹ (r̄_b × n̄))` at the
+    /// stiffness-weighted mean contact point `r̄_b` (from body b's centre) and mean normal
+    /// `n̄`; contact k carries `m*_k = m* w_k/Σw`, `w = √(R*(δ − δ_c))` ∝ its normal
+    /// stiffness, so that `Σ_k γ_k = 2√(5/6) β √(S_tot m*)`. A single contact gets the
+    /// standard effective mass along its normal. Opt-in; the shipped table keeps `Body`.
+    Effective,
 }
 
 /// Which normal force sets the rolling-friction torque of a cohesive (JKR) contact
@@ -209,6 +282,8 @@ pub struct PairParams {
     pub rolling_load: RollingLoad,
     /// What the Coulomb limit holds.
     pub coulomb_limit: CoulombLimit,
+    /// Whether a contact without cohesion may pull.
+    pub damping_tension: DampingTension,
 }
 
 /// Damping ratio β (positive) of restitution e.
@@ -239,6 +314,7 @@ impl PairParams {
             cohesive_friction: CohesiveFriction::default(),
             rolling_load: RollingLoad::default(),
             coulomb_limit: CoulombLimit::default(),
+            damping_tension: DampingTension::default(),
         }
     }
 
@@ -507,7 +583,10 @@ pub fn contact_force_rooted(
     let gn = d.damp * r.snm;
     let gt = gn * d.gt_per_gn;
     let vn = c.v_rel.dot(&c.n);
-    let fn_total = fe - gn * vn;
+    let mut fn_total = fe - gn * vn;
+    if fn_total < 0.0 && p.damping_tension == DampingTension::Clamp && p.work_adhesion <= 0.0 {
+        fn_total = 0.0;
+    }
     let vt = c.v_rel - c.n * vn;
     // Rotate the old spring onto the tangent plane, keeping its length.
     let old = h.shear;
@@ -542,6 +621,19 @@ pub fn contact_force_rooted(
                     let s = f_coul / ftm;
                     shear = (shear + vt * (gt / st)) * s - vt * (gt / st);
                     ft *= s;
+                } else {
+                    shear = V3::zeros();
+                    ft = V3::zeros();
+                }
+            }
+        }
+        CoulombLimit::SpringCapped => {
+            let ftm2 = ft.norm_squared();
+            if ftm2 > f_coul * f_coul {
+                let ftm = ftm2.sqrt();
+                if ftm > 0.0 && st > 0.0 {
+                    ft *= f_coul / ftm;
+                    shear = ft * (-1.0 / st);
                 } else {
                     shear = V3::zeros();
                     ft = V3::zeros();

@@ -33,8 +33,8 @@
 //! order whatever the thread count, and serial and parallel runs agree bit for bit.
 
 use crate::contact::{
-    ClumpContacts, ContactInput, Derived, History, PairParams, RollingArm, RollingModel,
-    contact_force_with,
+    ClumpContacts, ContactDamping, ContactInput, Derived, History, PairParams, RollingArm,
+    RollingModel, contact_force_with,
 };
 use crate::mesh::{Feature, Mesh};
 use crate::world::{PairContact, SphereDyn, StageCounter, WallContact, World, Wrench};
@@ -83,6 +83,9 @@ const PHASES: usize = 4;
 
 /// Bodies per work item of the body loops (fixed: does not depend on the thread count).
 const BODY_CHUNK: usize = 512;
+
+/// A wall candidate of one sphere: (slot, closest point, feature, distance).
+type WallCand = (usize, V3, Feature, f64);
 
 /// One candidate pair of the Verlet list; the first sphere i is the CSR row.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -179,6 +182,9 @@ struct Ctx<'a> {
     /// Per pair slot (global index), the share of its force a slot carries
     /// ([`ClumpContacts::Shared`]); `None`: every slot carries all of it.
     share: Option<&'a [f64]>,
+    /// Per pair slot and per wall slot (global indices), the mass of its damping
+    /// ([`ContactDamping::Effective`]); `None`: the body masses.
+    damp_mass: Option<(&'a [f64], &'a [f64])>,
     dt: f64,
     /// Store the updated tangential springs (false in the set-up force evaluation).
     update: bool,
@@ -324,7 +330,10 @@ impl Ctx<'_> {
                 n,
                 delta,
                 r_eff,
-                m_eff: mi * mj / (mi + mj),
+                m_eff: match self.damp_mass {
+                    None => mi * mj / (mi + mj),
+                    Some((pm, _)) => pm[g],
+                },
                 v_rel,
             },
             &mut hist,
@@ -377,16 +386,10 @@ impl Ctx<'_> {
         Some((f, ti, tj))
     }
 
-    /// Wall forces and torques on sphere i from its wall slots (updated); returns contacts.
-    #[inline]
-    fn walls(
-        &self,
-        i: usize,
-        slots: &mut [WallSlot],
-        cand: &mut Vec<(usize, V3, Feature, f64)>,
-        f_out: &mut V3,
-        t_out: &mut V3,
-    ) -> u64 {
+    /// The wall slots of sphere i whose triangle it touches (or holds by a cohesive neck):
+    /// (slot, closest point, feature, distance), in slot order.
+    #[inline(always)]
+    fn wall_candidates(&self, i: usize, slots: &[WallSlot], cand: &mut Vec<WallCand>) {
         let s = &self.sph[i];
         let r = self.radius[i];
         cand.clear();
@@ -410,6 +413,225 @@ impl Ctx<'_> {
                 cand.push((k, q, feat, d2.sqrt()));
             }
         }
+    }
+
+    /// True when candidate `ci` of [`Ctx::wall_candidates`] is not a contact of its own.
+    #[inline(always)]
+    fn wall_dropped(&self, slots: &[WallSlot], cand: &[WallCand], ci: usize) -> bool {
+        let (k, q, feat, dist) = cand[ci];
+        if feat == Feature::Face {
+            return false;
+        }
+        // An edge or vertex point that lies on the plane of a face contact of the
+        // same sphere is a seam of a flat or concave wall: the face contact already
+        // carries it.
+        let on_face = cand.iter().any(|&(kj, _, fj, _)| {
+            fj == Feature::Face && {
+                let tj = slots[kj].tri;
+                let t = &self.meshes[(tj >> 20) as usize].current[(tj & 0xFFFFF) as usize];
+                (q - t.a).dot(&t.n).abs() < 1e-9
+            }
+        });
+        // Two triangles sharing the edge give the same point: keep the first.
+        let dup = cand[..ci]
+            .iter()
+            .any(|c| c.2 != Feature::Face && (c.1 - q).norm_squared() < 1e-20);
+        // A point that also lies on another candidate triangle whose own closest
+        // point is nearer (and elsewhere) is not a closest point of the surface:
+        // the vertex V between two segments A | B of a convex ridge, seen from B's
+        // triangles by a sphere over A, lies on A's triangle, whose edge point is
+        // nearer; so does the point of a quad's diagonal seen from beyond the
+        // plate's free edge (a gate cheek's side), or a plate's corner seen from
+        // under its lower edge. The nearest points of a concave corner (two faces;
+        // a cheek's side and the lifted baffle's lower edge at a corner of the
+        // opening) lie on no nearer triangle and stay.
+        let inside = !(on_face || dup)
+            && cand.iter().any(|&(kj, qj, _, dj)| {
+                kj != k && dj < dist && (qj - q).norm_squared() >= 1e-20 && {
+                    let tj = slots[kj].tri;
+                    let t = &self.meshes[(tj >> 20) as usize].current[(tj & 0xFFFFF) as usize];
+                    (t.closest(&q).0 - q).norm_squared() < 1e-18
+                }
+            });
+        on_face || dup || inside
+    }
+
+    /// Per pair slot and per wall slot, the mass of its damping under
+    /// [`ContactDamping::Effective`]: the contacts of body b with one partner (a body, or
+    /// one wall mesh) share the damping of one contact of their summed stiffness and the
+    /// effective mass along the normal at their stiffness-weighted mean contact point,
+    /// each in proportion to its stiffness (0 for a slot out of contact). Pair slots
+    /// between bodies I < J sit in the rows of I's spheres and a sphere's wall slots in
+    /// its own row, so each body's rows are one independent work item.
+    fn damping_masses(
+        &self,
+        exec: &crate::exec::Exec,
+        ps: &[PairSlot],
+        ws: &[WallSlot],
+        bstart: &[u32],
+        sbody: &[u32],
+        bodies: &[crate::world::Body],
+    ) -> (Vec<f64>, Vec<f64>) {
+        // (r × n)ᵀ I⁻¹ (r × n) of body b, I⁻¹ in the body frame.
+        let rot = |b: usize, r: V3, n: V3| {
+            let u = bodies[b].q.inverse_transform_vector(&r.cross(&n));
+            u.component_mul(&u).dot(&bodies[b].inv_inertia)
+        };
+        // A partner's sums: Σw, Σw n, Σw r_i, Σw r_j.
+        #[derive(Clone, Copy)]
+        struct Sum {
+            key: u32,
+            w: f64,
+            n: V3,
+            ri: V3,
+            rj: V3,
+        }
+        let add = |sums: &mut Vec<Sum>, key: u32, w: f64, n: V3, ri: V3, rj: V3| {
+            let t = match sums.iter_mut().position(|s| s.key == key) {
+                Some(k) => &mut sums[k],
+                None => {
+                    sums.push(Sum {
+                        key,
+                        w: 0.0,
+                        n: V3::zeros(),
+                        ri: V3::zeros(),
+                        rj: V3::zeros(),
+                    });
+                    sums.last_mut().unwrap()
+                }
+            };
+            t.w += w;
+            t.n += n * w;
+            t.ri += ri * w;
+            t.rj += rj * w;
+        };
+        // The group's effective mass (j: the partner body, `None` for a wall).
+        let group_mass = |b: usize, j: Option<usize>, t: &Sum, n_one: V3| {
+            let (n, ri, rj) = if t.w > 0.0 && t.n.norm_squared() > 0.0 {
+                (t.n.normalize(), t.ri / t.w, t.rj / t.w)
+            } else {
+                (n_one, V3::zeros(), V3::zeros())
+            };
+            let mut inv = 1.0 / bodies[b].mass + rot(b, ri, n);
+            if let Some(j) = j {
+                inv += 1.0 / bodies[j].mass + rot(j, rj, n);
+            }
+            1.0 / inv
+        };
+        let nb = bstart.len().saturating_sub(1);
+        let pm = exec.flat_map_chunks(nb, BODY_CHUNK, |range| {
+            let (r0, r1) = (bstart[range.start] as usize, bstart[range.end] as usize);
+            let mut out = Vec::with_capacity((self.pstart[r1] - self.pstart[r0]) as usize);
+            let mut sums: Vec<Sum> = Vec::new();
+            // Per slot: (partner body, weight, normal).
+            let mut per: Vec<(u32, f64, V3)> = Vec::new();
+            for b in range {
+                let (s0, s1) = (bstart[b] as usize, bstart[b + 1] as usize);
+                sums.clear();
+                per.clear();
+                for i in s0..s1 {
+                    for slot in &ps[self.pstart[i] as usize..self.pstart[i + 1] as usize] {
+                        let jb = sbody[slot.j as usize];
+                        match self.touching(i, slot) {
+                            Some((d, dist, delta, r_eff, pk)) => {
+                                let j = slot.j as usize;
+                                let n = d * (1.0 / dist);
+                                let w = (r_eff * (delta - self.pair[pk].break_overlap(r_eff)))
+                                    .max(0.0)
+                                    .sqrt();
+                                let ri = self.sph[i].off - n * (self.radius[i] - 0.5 * delta);
+                                let rj = self.sph[j].off + n * (self.radius[j] - 0.5 * delta);
+                                add(&mut sums, jb, w, n, ri, rj);
+                                per.push((jb, w, n));
+                            }
+                            None => per.push((jb, 0.0, V3::zeros())),
+                        }
+                    }
+                }
+                for &(jb, w, n) in &per {
+                    let m = match sums.iter().find(|s| s.key == jb) {
+                        Some(t) if n != V3::zeros() => {
+                            let m = group_mass(b, Some(jb as usize), t, n);
+                            if t.w > 0.0 { m * w / t.w } else { m }
+                        }
+                        _ => 0.0,
+                    };
+                    out.push(m);
+                }
+            }
+            out
+        });
+        let wm = exec.flat_map_chunks(nb, BODY_CHUNK, |range| {
+            let (r0, r1) = (bstart[range.start] as usize, bstart[range.end] as usize);
+            let mut out = Vec::with_capacity((self.wstart[r1] - self.wstart[r0]) as usize);
+            let mut sums: Vec<Sum> = Vec::new();
+            let mut per: Vec<(u32, f64, V3)> = Vec::new();
+            let mut cand = Vec::new();
+            for b in range {
+                let (s0, s1) = (bstart[b] as usize, bstart[b + 1] as usize);
+                sums.clear();
+                per.clear();
+                for i in s0..s1 {
+                    let slots = &ws[self.wstart[i] as usize..self.wstart[i + 1] as usize];
+                    let first = per.len();
+                    per.extend(std::iter::repeat_n((0, 0.0, V3::zeros()), slots.len()));
+                    if !self.sactive[i] {
+                        continue;
+                    }
+                    self.wall_candidates(i, slots, &mut cand);
+                    let (s, r) = (&self.sph[i], self.radius[i]);
+                    for ci in 0..cand.len() {
+                        if self.wall_dropped(slots, &cand, ci) {
+                            continue;
+                        }
+                        let (k, q, _, dist) = cand[ci];
+                        let mi = slots[k].tri >> 20;
+                        let n = (s.pos - q) * (1.0 / dist);
+                        let delta = r - dist;
+                        let wp = mi as usize * self.n_mat + self.smat[i] as usize;
+                        let w = (r * (delta - self.wall_pair[wp].0.break_overlap(r)))
+                            .max(0.0)
+                            .sqrt();
+                        add(
+                            &mut sums,
+                            mi,
+                            w,
+                            n,
+                            s.off - n * (r - 0.5 * delta),
+                            V3::zeros(),
+                        );
+                        per[first + k] = (mi, w, n);
+                    }
+                }
+                for &(mi, w, n) in &per {
+                    let m = match sums.iter().find(|s| s.key == mi) {
+                        Some(t) if n != V3::zeros() => {
+                            let m = group_mass(b, None, t, n);
+                            if t.w > 0.0 { m * w / t.w } else { m }
+                        }
+                        _ => 0.0,
+                    };
+                    out.push(m);
+                }
+            }
+            out
+        });
+        (pm, wm)
+    }
+
+    /// Wall forces and torques on sphere i from its wall slots (updated); returns contacts.
+    #[inline]
+    fn walls(
+        &self,
+        i: usize,
+        slots: &mut [WallSlot],
+        cand: &mut Vec<WallCand>,
+        f_out: &mut V3,
+        t_out: &mut V3,
+    ) -> u64 {
+        let s = &self.sph[i];
+        let r = self.radius[i];
+        self.wall_candidates(i, slots, cand);
         let mut kept = 0;
         let mut next = 0;
         for k in 0..slots.len() {
@@ -423,45 +645,11 @@ impl Ctx<'_> {
                 slots[k].hist = History::default();
                 continue;
             };
-            let (_, q, feat, dist) = cand[ci];
-            if feat != Feature::Face {
-                // An edge or vertex point that lies on the plane of a face contact of the
-                // same sphere is a seam of a flat or concave wall: the face contact already
-                // carries it.
-                let on_face = cand.iter().any(|&(kj, _, fj, _)| {
-                    fj == Feature::Face && {
-                        let tj = slots[kj].tri;
-                        let t = &self.meshes[(tj >> 20) as usize].current[(tj & 0xFFFFF) as usize];
-                        (q - t.a).dot(&t.n).abs() < 1e-9
-                    }
-                });
-                // Two triangles sharing the edge give the same point: keep the first.
-                let dup = cand[..ci]
-                    .iter()
-                    .any(|c| c.2 != Feature::Face && (c.1 - q).norm_squared() < 1e-20);
-                // A point that also lies on another candidate triangle whose own closest
-                // point is nearer (and elsewhere) is not a closest point of the surface:
-                // the vertex V between two segments A | B of a convex ridge, seen from B's
-                // triangles by a sphere over A, lies on A's triangle, whose edge point is
-                // nearer; so does the point of a quad's diagonal seen from beyond the
-                // plate's free edge (a gate cheek's side), or a plate's corner seen from
-                // under its lower edge. The nearest points of a concave corner (two faces;
-                // a cheek's side and the lifted baffle's lower edge at a corner of the
-                // opening) lie on no nearer triangle and stay.
-                let inside = !(on_face || dup)
-                    && cand.iter().any(|&(kj, qj, _, dj)| {
-                        kj != k && dj < dist && (qj - q).norm_squared() >= 1e-20 && {
-                            let tj = slots[kj].tri;
-                            let t =
-                                &self.meshes[(tj >> 20) as usize].current[(tj & 0xFFFFF) as usize];
-                            (t.closest(&q).0 - q).norm_squared() < 1e-18
-                        }
-                    });
-                if on_face || dup || inside {
-                    slots[k].seed = 0.0;
-                    slots[k].hist = History::default();
-                    continue;
-                }
+            let (_, q, _, dist) = cand[ci];
+            if self.wall_dropped(slots, cand, ci) {
+                slots[k].seed = 0.0;
+                slots[k].hist = History::default();
+                continue;
             }
             let mi = (slots[k].tri >> 20) as usize;
             let n = (s.pos - q) * (1.0 / dist);
@@ -481,7 +669,10 @@ impl Ctx<'_> {
                     n,
                     delta,
                     r_eff: r,
-                    m_eff: self.smass[i],
+                    m_eff: match self.damp_mass {
+                        None => self.smass[i],
+                        Some((_, wm)) => wm[self.wstart[i] as usize + k],
+                    },
                     v_rel,
                 },
                 &mut hist,
@@ -1205,6 +1396,7 @@ impl World {
             rolling: self.cfg.rolling,
             rolling_arm: self.cfg.rolling_arm,
             share: None,
+            damp_mass: None,
             dt: self.cfg.dt,
             update,
         };
@@ -1212,8 +1404,15 @@ impl World {
             ClumpContacts::Spheres => None,
             ClumpContacts::Shared => Some(ctx.shares(&self.exec, &ps, &s.bstart, &self.sbody)),
         };
+        let damp = match self.cfg.contact_damping {
+            ContactDamping::Body => None,
+            ContactDamping::Effective => {
+                Some(ctx.damping_masses(&self.exec, &ps, &ws, &s.bstart, &self.sbody, &self.bodies))
+            }
+        };
         let ctx = Ctx {
             share: shares.as_deref(),
+            damp_mass: damp.as_ref().map(|(p, w)| (p.as_slice(), w.as_slice())),
             ..ctx
         };
         let live = self.exec.phased_blocks(

@@ -655,6 +655,15 @@ fn model_text(t: &HopperCase) -> String {
     if t.coulomb_limit == crate::contact::CoulombLimit::Spring {
         s += "; Coulomb limit on the tangential spring alone (LIGGGHTS-PUBLIC's rule)";
     }
+    if t.coulomb_limit == crate::contact::CoulombLimit::SpringCapped {
+        s += "; Coulomb limit on the whole tangential force, the spring capped along it";
+    }
+    if t.contact_damping == crate::contact::ContactDamping::Effective {
+        s += "; contact damping on the effective mass along the normal, shared per body pair";
+    }
+    if t.damping_tension == crate::contact::DampingTension::Clamp {
+        s += "; normal force of contacts without cohesion clamped at 0 (no damping pull)";
+    }
     if t.sizes == crate::scenario::hopper::PelletSizes::Mean {
         s += "; every pellet of its class's mean size";
     }
@@ -932,6 +941,8 @@ mod tests {
             sizes: PelletSizes::Mean,
             rolling_load: RollingLoad::Repulsive,
             wall_surface_energy: 0.22,
+            contact_damping: crate::contact::ContactDamping::Effective,
+            damping_tension: crate::contact::DampingTension::Clamp,
             start_bed: Some(StartBed {
                 path: "bed.dump".into(),
                 sha256: "ab12".into(),
@@ -948,6 +959,8 @@ mod tests {
             "repulsive JKR force",
             "bed.dump (SHA-256 ab12)",
             "pellet-steel surface energy 0.22 J/m2",
+            "damping on the effective mass",
+            "clamped at 0",
         ] {
             assert!(text.contains(want), "missing {want:?} in {text}");
             assert!(

@@ -26,6 +26,8 @@ pub struct Config {
     pub rolling_arm: crate::contact::RollingArm,
     /// How the sphere-pair contacts between two bodies add up.
     pub clump_contacts: crate::contact::ClumpContacts,
+    /// Which mass sets the contacts' damping.
+    pub contact_damping: crate::contact::ContactDamping,
     /// Work-split length of the parallel loops (does not change results).
     pub chunk: usize,
     /// Neighbour-list skin as a fraction of the largest sphere radius.
@@ -44,6 +46,7 @@ impl Config {
             rolling: RollingModel::Directional,
             rolling_arm: crate::contact::RollingArm::Sphere,
             clump_contacts: crate::contact::ClumpContacts::Spheres,
+            contact_damping: crate::contact::ContactDamping::Body,
             chunk: 512,
             skin_factor: 0.5,
         }

@@ -1441,3 +1441,66 @@ fn discharge_refuses_a_case_that_cannot_be_built_before_its_frame_directory_is_m
         assert!(files_under(&cache).is_empty(), "{:?}", files_under(&cache));
     }
 }
+
+#[test]
+fn contact_damping_and_spring_capped_flags_reach_the_case_and_its_hash_only_when_set() {
+    // The opt-in models of the review of revision 2: each reaches the case as serialized
+    // (so its cache key and the table's inputs hash), the flags text and the provenance; the
+    // defaults add no key, so revision 2's hashes (the shipped table's) are unchanged.
+    let c = Cli::try_parse_from([
+        "x",
+        "rates",
+        "--class",
+        "B",
+        "--baffle-mm",
+        "28",
+        "--out",
+        "t.toml",
+        "--contact-damping",
+        "effective",
+        "--coulomb-limit",
+        "spring-capped",
+        "--damping-tension",
+        "clamp",
+    ])
+    .unwrap();
+    let DemCommand::Rates { case, .. } = c.args.command else {
+        panic!("not rates")
+    };
+    let base = HopperCase::representative("B", 63.0, 28.0, 1);
+    let mut t = base.clone();
+    case.apply(&mut t).unwrap();
+    assert_eq!(t.contact_damping, dem::contact::ContactDamping::Effective);
+    assert_eq!(t.coulomb_limit, dem::contact::CoulombLimit::SpringCapped);
+    assert_eq!(
+        case.other_flags(),
+        " --coulomb-limit spring-capped --contact-damping effective --damping-tension clamp"
+    );
+    assert_eq!(t.damping_tension, dem::contact::DampingTension::Clamp);
+    let json = serde_json::to_string(&t).unwrap();
+    assert!(json.contains("\"contact_damping\":\"effective\""), "{json}");
+    assert!(
+        json.contains("\"coulomb_limit\":\"spring-capped\""),
+        "{json}"
+    );
+    assert!(json.contains("\"damping_tension\":\"clamp\""), "{json}");
+    let plain = serde_json::to_string(&base).unwrap();
+    assert!(
+        !plain.contains("contact_damping")
+            && !plain.contains("coulomb_limit")
+            && !plain.contains("damping_tension"),
+        "{plain}"
+    );
+    let req = |template: HopperCase| RatesRequest {
+        replicates: 1,
+        ..RatesRequest::new(&["B"], &[28.0], template)
+    };
+    let text = dem::rate_run::provenance_case(&req(t.clone()), 100);
+    assert!(
+        text.contains("effective mass")
+            && text.contains("spring capped")
+            && text.contains("clamped at 0"),
+        "{text}"
+    );
+    assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());
+}

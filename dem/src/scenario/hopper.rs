@@ -29,8 +29,8 @@
 
 use crate::clump::{Clump, Rng, SEED_SPHERES, draw_rod, rod_spheres};
 use crate::contact::{
-    ClumpContacts, CohesiveFriction, CoulombLimit, PairParams, RollingArm, RollingLoad,
-    RollingModel,
+    ClumpContacts, CohesiveFriction, ContactDamping, CoulombLimit, DampingTension, PairParams,
+    RollingArm, RollingLoad, RollingModel,
 };
 use crate::material::MaterialDb;
 use crate::mesh::{BinGeometry, Lift, Mesh, Triangle, parse_stl};
@@ -168,6 +168,25 @@ pub struct HopperCase {
     /// cases without it keep their inputs hash.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub wall_surface_energy: f64,
+    /// Which mass sets the contacts' damping (pellet and wall contacts alike): the body
+    /// masses (the default, revision 2's model) or the effective mass along the normal
+    /// shared among a body pair's contacts ([`ContactDamping::Effective`]). Omitted from
+    /// the serialization when the default, so cases without it keep their inputs hash.
+    #[serde(default, skip_serializing_if = "is_default_damping")]
+    pub contact_damping: ContactDamping,
+    /// Whether a contact without cohesion may pull at its end (the default, revision 2's
+    /// model) or its normal force is clamped at 0 ([`DampingTension::Clamp`]). Omitted from
+    /// the serialization when the default.
+    #[serde(default, skip_serializing_if = "is_default_tension")]
+    pub damping_tension: DampingTension,
+}
+
+fn is_default_tension(d: &DampingTension) -> bool {
+    *d == DampingTension::default()
+}
+
+fn is_default_damping(d: &ContactDamping) -> bool {
+    *d == ContactDamping::default()
 }
 
 /// Where the pellets' sizes come from.
@@ -635,6 +654,8 @@ impl HopperCase {
             coulomb_limit: CoulombLimit::Total,
             gate: 0.0,
             wall_surface_energy: 0.0,
+            contact_damping: ContactDamping::Body,
+            damping_tension: DampingTension::Pull,
         }
     }
 
@@ -763,6 +784,8 @@ pub fn case_pairs(
     pp.rolling_load = case.rolling_load;
     pp.coulomb_limit = case.coulomb_limit;
     pw.coulomb_limit = case.coulomb_limit;
+    pp.damping_tension = case.damping_tension;
+    pw.damping_tension = case.damping_tension;
     // Wall cohesion, when a case sets it, follows the pellet pairs' rules.
     pw.work_adhesion =
         2.0 * case.wall_surface_energy * case.stiffness_scale.powf(case.cohesion_exponent);
@@ -990,6 +1013,7 @@ fn build_filled(
     cfg.rolling = case.rolling;
     cfg.rolling_arm = case.rolling_arm;
     cfg.clump_contacts = case.clump_contacts;
+    cfg.contact_damping = case.contact_damping;
     let mut w = World::new(cfg, 1, pp)?;
     // Lattice fill: layers alternate the pellet axis between x (along the trough) and y.
     let (yb, yg) = (y_back, geo.width);

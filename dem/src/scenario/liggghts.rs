@@ -120,6 +120,14 @@ pub fn export_hopper(case: &HopperCase, dir: &Path) -> Result<HopperExport, DemE
     if case.clump_contacts != ClumpContacts::Spheres {
         return Err(refuse("shared clump contacts (--clump-contacts shared)"));
     }
+    if case.damping_tension != crate::contact::DampingTension::Pull {
+        return Err(refuse("a clamped normal force (--damping-tension clamp)"));
+    }
+    if case.contact_damping != crate::contact::ContactDamping::Body {
+        return Err(refuse(
+            "the effective-mass contact damping (--contact-damping effective)",
+        ));
+    }
     if case.baffle_sliding_scale != 1.0 {
         return Err(refuse(
             "a baffle friction of its own (--baffle-sliding-scale); the deck has one steel",
