@@ -431,6 +431,19 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
                 ));
             }
         }
+        // A rate scale for a class the table lacks scales nothing: a typo ("b" for "B").
+        for class in config.plant.rate_scale.keys() {
+            if !classes.contains(class) {
+                issues.push(ConfigIssue::at(
+                    &format!("plant.rate_scale.{class}"),
+                    format!(
+                        "class {class} is not in the plant's rate table (it has {}): this scale \
+                         would change nothing",
+                        classes.join(", ")
+                    ),
+                ));
+            }
+        }
     }
     match (&config.station.ledger, &config.ledger) {
         (LedgerKind::Sqlite, None) => issues.push(ConfigIssue::at(

@@ -394,3 +394,19 @@ fn an_unmapped_input_is_refused_in_the_file() {
         "{err}"
     );
 }
+
+/// A `[plant] rate_scale` for a class the plant's table lacks (a typo: `b` for `B`) is
+/// refused at that key: it scaled nothing, silently.
+#[test]
+fn a_plant_rate_scale_for_a_class_the_table_lacks_is_refused() {
+    let (err, text, file) =
+        refused(|t| t.replacen("\n[plant]\n", "\n[plant]\nrate_scale = { b = 1.1 }\n", 1));
+    let (line, _) = at(&text, "rate_scale = { b", "rate_scale");
+    assert!(
+        err.contains(&format!("{file}:{line}:"))
+            && err.contains(
+                "plant.rate_scale.b: class b is not in the plant's rate table (it has A, B, C)"
+            ),
+        "{err}"
+    );
+}
