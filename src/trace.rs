@@ -139,6 +139,9 @@ impl RationPolicy for RecordingPolicy {
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {
         self.inner.record_fed(tag, grams, wall_ms);
     }
+    fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
+        self.inner.wall_clock_problem(wall_ms)
+    }
 }
 
 /// Answers with the recorded decisions, in order.

@@ -104,20 +104,23 @@ impl RationPolicy for DailyAllowancePolicy {
                 reason: format!("tag {tag} is not on the ledger roster"),
             };
         };
-        if let Some(newest) = self.newest_ms
-            && wall_ms < newest
-        {
+        if let Some(why) = self.wall_clock_problem(wall_ms) {
             return MealDecision::Refuse {
-                reason: format!(
-                    "tag {tag}: the wall clock ({}) is earlier than the ledger's newest feed ({}): clock not set or stepped back; no feed until it passes it",
-                    utc(wall_ms),
-                    utc(newest)
-                ),
+                reason: format!("tag {tag}: {why}"),
             };
         }
         let empty = Vec::new();
         let i = self.intakes.get(&tag).unwrap_or(&empty);
         rules::decide_meal(&self.rules, a, i, roster_ration_g, wall_ms)
+    }
+
+    fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
+        let newest = self.newest_ms.filter(|n| wall_ms < *n)?;
+        Some(format!(
+            "the wall clock ({}) is earlier than the ledger's newest feed ({}): clock not set or stepped back; no feed until it passes it",
+            utc(wall_ms),
+            utc(newest)
+        ))
     }
 
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {

@@ -96,6 +96,9 @@ fn a_restart_with_a_clock_behind_the_ledger_feeds_nothing_until_it_passes_it() {
         (at("2026-03-09T07:10"), "2026-03-08 23:10:00 UTC"),
     ] {
         let mut st = ledger::startup::start(&cfg, clock, |i| i.predicted_g).unwrap();
+        // The program raises its alarm from this, without waiting for a visit.
+        assert!(st.policy.wall_clock_problem(clock).is_some(), "{shown}");
+        assert_eq!(st.policy.wall_clock_problem(at("2026-03-10T07:05")), None);
         let at_wrong_clock = st.policy.decide(236, 300.0, clock);
         let why = match &at_wrong_clock {
             MealDecision::Refuse { reason } => reason.clone(),

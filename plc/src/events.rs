@@ -37,6 +37,9 @@ pub enum Alarm {
     BinEmpty,
     /// The load cell did not change while the gate was open (gravimetric mode).
     StuckLoadCell,
+    /// The wall clock is behind the newest feed the ration policy knows of (not set after a
+    /// reboot, or stepped back): no feed starts until it passes it.
+    ClockBehindLedger,
 }
 
 impl Alarm {
@@ -44,7 +47,11 @@ impl Alarm {
     pub fn latched(self) -> bool {
         !matches!(
             self,
-            Alarm::ReaderLost | Alarm::DioLost | Alarm::ScaleLost | Alarm::BinEmpty
+            Alarm::ReaderLost
+                | Alarm::DioLost
+                | Alarm::ScaleLost
+                | Alarm::BinEmpty
+                | Alarm::ClockBehindLedger
         )
     }
 }

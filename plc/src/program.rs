@@ -1083,6 +1083,13 @@ impl Program {
 
     fn sequence(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
         let now = tick.mono_ms;
+        // A wall clock behind the ledger (not set after a reboot, stepped back): the policy
+        // refuses every meal until it passes the newest feed; the alarm says why on the
+        // panel, and clears by itself once the clock is right.
+        match self.rations.wall_clock_problem(tick.wall_ms) {
+            Some(why) => self.raise(io, tick, Alarm::ClockBehindLedger, why),
+            None => self.clear(io, tick, Alarm::ClockBehindLedger),
+        }
         // Bin level: a plain (non-latched) condition.
         if !inp.get(DI::BinHasFeed) && inp.links.dio {
             self.raise(

@@ -24,6 +24,11 @@ pub trait RationPolicy: Send + std::fmt::Debug {
     /// `wall_ms` is when it was decided (its intent's wall time): a meal counts in the
     /// window and on the day that granted it, however late its record closes.
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64);
+    /// Why the wall clock `wall_ms` cannot be trusted for feeding (it is behind the newest
+    /// feed the policy knows of), if it cannot; the program raises an alarm while it is so.
+    fn wall_clock_problem(&self, _wall_ms: i64) -> Option<String> {
+        None
+    }
 }
 
 /// Feeds the roster's ration at every visit.

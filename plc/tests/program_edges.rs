@@ -1675,3 +1675,45 @@ fn a_small_gravimetric_target_closes_on_its_plan_and_leaves_the_preact_alone() {
     );
     assert_eq!(preact(&s), learned, "the 120 g feed moved the preact");
 }
+
+/// A policy whose clock check fails while `behind` is set (as the ledger's does while the
+/// wall clock is earlier than its newest feed), feeding the roster's ration otherwise.
+#[derive(Debug, Clone, Default)]
+struct ClockCheck(std::sync::Arc<std::sync::atomic::AtomicBool>);
+
+impl RationPolicy for ClockCheck {
+    fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
+        MealDecision::Feed {
+            grams: roster_ration_g,
+        }
+    }
+    fn record_fed(&mut self, _tag: u64, _grams: f64, _wall_ms: i64) {}
+    fn wall_clock_problem(&self, _wall_ms: i64) -> Option<String> {
+        self.0
+            .load(std::sync::atomic::Ordering::SeqCst)
+            .then(|| "the wall clock is earlier than the ledger's newest feed".into())
+    }
+}
+
+/// A wall clock behind the ledger raises `ClockBehindLedger` at once, without waiting for a
+/// visit, and nothing is fed while it stands; it clears by itself once the clock is right,
+/// and the next visit is fed. Before, only each visit's `NotFed` reason said why the
+/// station fed nothing, possibly for days after a bogus forward jump was corrected.
+#[test]
+fn a_clock_behind_the_ledger_is_an_alarm_that_clears_by_itself() {
+    let check = ClockCheck::default();
+    check.0.store(true, std::sync::atomic::Ordering::SeqCst);
+    let mut s = St::with_policy(|_| {}, Box::new(check.clone()));
+    s.run_to("idle", 100);
+    assert!(s.has_alarm(Alarm::ClockBehindLedger));
+    s.arrive(477);
+    s.run(500);
+    assert!(s.planned.is_empty(), "fed with the clock behind the ledger");
+    s.leave();
+    check.0.store(false, std::sync::atomic::Ordering::SeqCst);
+    s.run(5);
+    assert!(!s.has_alarm(Alarm::ClockBehindLedger));
+    s.arrive(477);
+    s.run(500);
+    assert_eq!(s.planned.len(), 1, "not fed once the clock was right");
+}
