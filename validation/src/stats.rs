@@ -276,33 +276,70 @@ fn ranks(y: &[f64]) -> (Vec<f64>, f64) {
     (r, ties)
 }
 
+/// The groups of a Kruskal–Wallis test of `y` across `g`: the ranks, the tie correction
+/// factor, each row's group and the groups' sizes. `None` with fewer than two groups, or as
+/// many groups as rows.
+struct KwGroups {
+    r: Vec<f64>,
+    c: f64,
+    gi: Vec<usize>,
+    count: Vec<usize>,
+}
+
+impl KwGroups {
+    fn new(y: &[f64], g: &[String]) -> Option<KwGroups> {
+        let n = y.len();
+        let mut levels: Vec<&String> = g.iter().collect();
+        levels.sort();
+        levels.dedup();
+        let k = levels.len();
+        if k < 2 || k >= n {
+            return None;
+        }
+        let (r, ties) = ranks(y);
+        let nf = n as f64;
+        let c = 1.0 - ties / (nf * nf * nf - nf);
+        let gi: Vec<usize> = g
+            .iter()
+            .map(|x| levels.iter().position(|l| *l == x).unwrap_or(0))
+            .collect();
+        let mut count = vec![0usize; k];
+        for &j in &gi {
+            count[j] += 1;
+        }
+        Some(KwGroups { r, c, gi, count })
+    }
+
+    fn k(&self) -> usize {
+        self.count.len()
+    }
+
+    /// H, tie-corrected, with row `i` taking the rank of row `p[i]` (`sums`: scratch space
+    /// of one value per group).
+    fn h(&self, p: &[usize], sums: &mut [f64]) -> f64 {
+        let nf = self.r.len() as f64;
+        sums.iter_mut().for_each(|v| *v = 0.0);
+        for (i, &pi) in p.iter().enumerate() {
+            sums[self.gi[i]] += self.r[pi];
+        }
+        let s: f64 = sums
+            .iter()
+            .zip(&self.count)
+            .map(|(s, &c)| s * s / c as f64)
+            .sum();
+        (12.0 / (nf * (nf + 1.0)) * s - 3.0 * (nf + 1.0)) / self.c
+    }
+}
+
 /// Kruskal–Wallis H test of `y` across the groups `g`; `None` with fewer than two groups.
 pub fn kruskal_wallis(y: &[f64], g: &[String]) -> Option<(f64, f64, usize)> {
-    let n = y.len();
-    let mut levels: Vec<&String> = g.iter().collect();
-    levels.sort();
-    levels.dedup();
-    let k = levels.len();
-    if k < 2 || k >= n {
-        return None;
-    }
-    let (r, ties) = ranks(y);
-    let nf = n as f64;
-    let mut h = 0.0;
-    for lv in &levels {
-        let (sum, cnt) = r
-            .iter()
-            .zip(g)
-            .filter(|(_, gi)| gi == lv)
-            .fold((0.0, 0usize), |(s, c), (ri, _)| (s + ri, c + 1));
-        h += sum * sum / cnt as f64;
-    }
-    h = 12.0 / (nf * (nf + 1.0)) * h - 3.0 * (nf + 1.0);
-    let c = 1.0 - ties / (nf * nf * nf - nf);
-    if c <= 0.0 {
+    let kw = KwGroups::new(y, g)?;
+    let k = kw.k();
+    if kw.c <= 0.0 {
         return Some((0.0, 1.0, k));
     }
-    h /= c;
+    let id: Vec<usize> = (0..y.len()).collect();
+    let h = kw.h(&id, &mut vec![0.0; k]);
     let p = ChiSquared::new((k - 1) as f64)
         .expect("k > 1")
         .sf(h.max(0.0));
@@ -372,41 +409,13 @@ pub fn kruskal_wallis_perm(
     seed: u64,
     scheme: &Permutations,
 ) -> Option<PermTest> {
+    let kw = KwGroups::new(y, g)?;
+    if kw.c <= 0.0 {
+        return None;
+    }
+    let mut sums = vec![0.0; kw.k()];
+    let mut h_of = |p: &[usize]| kw.h(p, &mut sums);
     let n = y.len();
-    let mut levels: Vec<&String> = g.iter().collect();
-    levels.sort();
-    levels.dedup();
-    let k = levels.len();
-    if k < 2 || k >= n {
-        return None;
-    }
-    let (r, ties) = ranks(y);
-    let nf = n as f64;
-    let c = 1.0 - ties / (nf * nf * nf - nf);
-    if c <= 0.0 {
-        return None;
-    }
-    let gi: Vec<usize> = g
-        .iter()
-        .map(|x| levels.iter().position(|l| *l == x).unwrap_or(0))
-        .collect();
-    let mut count = vec![0usize; k];
-    for &j in &gi {
-        count[j] += 1;
-    }
-    let mut sums = vec![0.0; k];
-    let mut h_of = |p: &[usize]| {
-        sums.iter_mut().for_each(|v| *v = 0.0);
-        for (i, &pi) in p.iter().enumerate() {
-            sums[gi[i]] += r[pi];
-        }
-        let s: f64 = sums
-            .iter()
-            .zip(&count)
-            .map(|(s, &c)| s * s / c as f64)
-            .sum();
-        (12.0 / (nf * (nf + 1.0)) * s - 3.0 * (nf + 1.0)) / c
-    };
     let id: Vec<usize> = (0..n).collect();
     let h = h_of(&id);
     if !h.is_finite() {
