@@ -6,7 +6,7 @@ mod common;
 
 use common::*;
 use fieldbus::client::{LineClient, Op, Reply};
-use fieldbus::sim::{self, SharedBackend, Simulator};
+use fieldbus::sim::Simulator;
 use fieldbus::{BusConfig, BusStats, TransactionError, Transport};
 use plant::{Plant, PlantConfig, ScriptAction};
 use plc::image::{InputImage, OutputImage};
@@ -24,16 +24,7 @@ fn plant_rtu(
     sd: &CancellationToken,
 ) -> (Arc<Mutex<Plant>>, Arc<Simulator>, String) {
     let plant = Arc::new(Mutex::new(Plant::new(plant_cfg).expect("plant")));
-    let backend: SharedBackend = plant.clone();
-    let sim = Simulator::new(cfg, backend.clone());
-    let (ours, path) = fieldbus::cli::open_pty().expect("pty pair");
-    tokio::spawn(sim::step_backend(backend, sd.clone()));
-    tokio::spawn(sim::serve_rtu(
-        ours,
-        sim.clone(),
-        Duration::from_micros(1750),
-        sd.clone(),
-    ));
+    let (sim, path) = serve_rtu(cfg, plant.clone(), sd);
     (plant, sim, path)
 }
 

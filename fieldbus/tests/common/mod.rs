@@ -76,7 +76,17 @@ pub fn sim_rtu(
     sd: &CancellationToken,
 ) -> (Arc<Mutex<BenchPlant>>, Arc<Simulator>, String) {
     let plant = Arc::new(Mutex::new(BenchPlant::new()));
-    let backend: SharedBackend = plant.clone();
+    let (sim, path) = serve_rtu(cfg, plant.clone(), sd);
+    (plant, sim, path)
+}
+
+/// The simulator over `backend` on a pseudo-terminal, the backend stepped in real time;
+/// returns the simulator and the path a master opens.
+pub fn serve_rtu(
+    cfg: &BusConfig,
+    backend: SharedBackend,
+    sd: &CancellationToken,
+) -> (Arc<Simulator>, String) {
     let sim = Simulator::new(cfg, backend.clone());
     let (ours, path) = fieldbus::cli::open_pty().expect("pty pair");
     tokio::spawn(sim::step_backend(backend, sd.clone()));
@@ -86,7 +96,7 @@ pub fn sim_rtu(
         Duration::from_micros(1750),
         sd.clone(),
     ));
-    (plant, sim, path)
+    (sim, path)
 }
 
 /// Starts the simulator on TCP port 0; returns it and its address.
