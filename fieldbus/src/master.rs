@@ -655,7 +655,7 @@ impl LineTask {
     }
 
     /// A failed transaction of `dev`: its link goes down after `link.lost_after_failures`
-    /// of them in a row (or when stale, see [`LineTask::expire_stale`]); a lost device's
+    /// of them in a row (or, checked before every job, when stale: [`LineTask::expire_stale`]); a lost device's
     /// retries back off.
     fn on_failure(&mut self, dev: Dev, now: Instant, e: &TransactionError) {
         let lc = self.cfg.link.clone();
@@ -668,8 +668,6 @@ impl LineTask {
         } else if l.lost {
             l.backoff = (l.backoff * 2).min(Duration::from_millis(lc.backoff_max_ms));
             l.retry_at = now + l.backoff;
-        } else {
-            self.expire_stale(now);
         }
     }
 
