@@ -250,7 +250,7 @@ async fn command_latency(cfg: &BusConfig, n: usize, sd: &CancellationToken) {
     let mut raw = tokio_modbus::client::rtu::attach_slave(port, Slave(cfg.servo.unit));
     for k in 1..=n as u32 {
         tokio::time::sleep(Duration::from_millis(5)).await;
-        let words = fieldbus::regmap::encode_servo_command(&cmd(k)).to_vec();
+        let words = fieldbus::regmap::encode_servo_command(&cmd(k), cfg.servo.word_order).to_vec();
         let t0 = Instant::now();
         raw.call(Request::WriteMultipleRegisters(
             cfg.servo.command_block,

@@ -92,9 +92,9 @@ pub fn load_bus_config(path: &std::path::Path) -> Result<BusConfig, BusError> {
         path: path.display().to_string(),
         message: e.to_string(),
     })?;
-    BusConfig::from_toml_str(&text).map_err(|message| BusError::ConfigFile {
+    BusConfig::from_toml_str(&text).map_err(|e| BusError::ConfigFile {
         path: path.display().to_string(),
-        message,
+        message: e.to_string(),
     })
 }
 

@@ -1,9 +1,9 @@
 //! The `[bus]` configuration: serial lines and TCP connections, the devices on them with their
 //! register maps, the mapping of named signals to the I/O module, back-off and the simulator's
-//! fault injection. Every field carries its unit in its name; `validate()` names the field of
-//! every problem it finds.
+//! fault injection. Every field carries its unit in its name; a parse error names its line,
+//! column and field, and `validate()` names the field of every problem it finds.
 
-use crate::error::ConfigProblem;
+use crate::error::{ConfigParseError, ConfigProblem};
 use crate::regmap::{DioMap, ReaderMap, ScaleMap, ServoMap};
 use plc::image::{DigitalInput, DigitalOutput};
 use serde::{Deserialize, Serialize};
@@ -466,15 +466,27 @@ impl Default for BusConfig {
 
 impl BusConfig {
     /// Parses a `[bus]` table given as TOML text (the table's contents, or a whole station
-    /// file: if the text has a top-level `bus` table, that table is used).
-    pub fn from_toml_str(text: &str) -> Result<BusConfig, String> {
-        let value: toml::Table = toml::from_str(text).map_err(|e| e.to_string())?;
-        let table = match value.get("bus") {
-            Some(toml::Value::Table(t)) => t.clone(),
-            Some(_) => return Err("`bus` is not a table".into()),
-            None => value,
-        };
-        BusConfig::deserialize(toml::Value::Table(table)).map_err(|e| e.to_string())
+    /// file: if the text has a top-level `bus` key, its table is used and the rest of the
+    /// file is not looked at). A problem is reported with its line, column and field
+    /// (`line 41, column 14: bus.servo.word_order: unknown variant ...`); the values are
+    /// checked by [`BusConfig::validate`].
+    pub fn from_toml_str(text: &str) -> Result<BusConfig, ConfigParseError> {
+        /// A station file: only its `bus` table is read.
+        #[derive(Deserialize)]
+        struct Station {
+            bus: BusConfig,
+        }
+        let located = |e: toml::de::Error| located_parse_error(text, &e);
+        // Deserialized from the text itself, not from a parsed table, so that every error
+        // keeps its place in the text.
+        let value: toml::Table = toml::from_str(text).map_err(located)?;
+        if value.contains_key("bus") {
+            toml::from_str::<Station>(text)
+                .map(|s| s.bus)
+                .map_err(located)
+        } else {
+            toml::from_str::<BusConfig>(text).map_err(located)
+        }
     }
 
     /// The line a device refers to.
@@ -853,6 +865,92 @@ fn map_problems<'a>(
                 message: format!("{} {n} is also mapped to {o}", what.0),
             });
         }
+    }
+}
+
+/// A TOML error with its line, column and field.
+fn located_parse_error(text: &str, e: &toml::de::Error) -> ConfigParseError {
+    // toml's message carries no location (its `Display` adds one, and a source excerpt).
+    let message = e.message().trim().to_string();
+    let Some(span) = e.span() else {
+        return ConfigParseError::Unlocated { message };
+    };
+    let start = span.start.min(text.len());
+    let start = (0..=start)
+        .rev()
+        .find(|&i| text.is_char_boundary(i))
+        .unwrap_or(0);
+    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let mut field = field_at(text, line_start);
+    // An error the parser could not place inside an array of tables (a line's table is
+    // buffered whole, for its `transport` tag) is reported at the array's first header: with
+    // more than one element, name the array, not its first element.
+    let first_line = text[line_start..].lines().next().unwrap_or("").trim();
+    if first_line.starts_with("[[")
+        && field.ends_with("[0]")
+        && text[line_start..]
+            .lines()
+            .skip(1)
+            .any(|l| l.trim() == first_line)
+    {
+        field.truncate(field.len() - 3);
+    }
+    ConfigParseError::Invalid {
+        line: text[..start].matches('\n').count() + 1,
+        column: text[line_start..start].chars().count() + 1,
+        field,
+        message,
+    }
+}
+
+/// The dotted path of the key on the line starting at `line_start` (best effort: the
+/// enclosing table's header and the line's key; an array of tables with its index,
+/// `bus.line[1].baud`; a header line names its table).
+fn field_at(text: &str, line_start: usize) -> String {
+    let header_name = |l: &str| -> Option<(String, bool)> {
+        let l = l.trim();
+        let (inner, array) = if let Some(r) = l.strip_prefix("[[") {
+            (r.split("]]").next()?, true)
+        } else {
+            (l.strip_prefix('[')?.split(']').next()?, false)
+        };
+        Some((inner.trim().to_string(), array))
+    };
+    // The table a line is in, with the index of an array of tables' element.
+    let table_of = |lines: &[&str]| -> String {
+        let Some((k, (name, array))) = lines
+            .iter()
+            .enumerate()
+            .rev()
+            .find_map(|(k, l)| header_name(l).map(|h| (k, h)))
+        else {
+            return String::new();
+        };
+        if !array {
+            return name;
+        }
+        let index = lines[..k]
+            .iter()
+            .filter(|l| header_name(l) == Some((name.clone(), true)))
+            .count();
+        format!("{name}[{index}]")
+    };
+    let before: Vec<&str> = text[..line_start].lines().collect();
+    let line = text[line_start..].lines().next().unwrap_or("");
+    if header_name(line).is_some() {
+        let mut with_header = before;
+        with_header.push(line);
+        return table_of(&with_header);
+    }
+    let table = table_of(&before);
+    let key = match line.split_once('=') {
+        Some((k, _)) => k.trim(),
+        None => "",
+    };
+    match (table.is_empty(), key.is_empty()) {
+        (_, true) => table,
+        (true, false) => key.to_string(),
+        (false, false) => format!("{table}.{key}"),
     }
 }
 
@@ -1286,11 +1384,160 @@ mod tests {
         assert!(find("line[2].address").is_none(), "{p:?}");
     }
 
+    /// `word_order` of the drive and the load cell. The old maps had no such field
+    /// (`word_order = "low_first"` was refused as an unknown field, and a parse error named
+    /// no line: the section was deserialized from a parsed table, which keeps no places).
+    /// Now it is `high_first` when absent, `low_first` is taken, and a bad value is refused
+    /// with its line, column and field.
+    #[test]
+    fn word_order_defaults_to_high_first_takes_low_first_and_refuses_others() {
+        use crate::regmap::WordOrder;
+        let example =
+            std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/bus-example.toml"))
+                .unwrap();
+        // Absent: high word first, for the drive and the load cell.
+        let without: String = example
+            .lines()
+            .filter(|l| !l.starts_with("word_order"))
+            .map(|l| format!("{l}\n"))
+            .collect();
+        assert!(!without.contains("\nword_order"));
+        let c = BusConfig::from_toml_str(&without).unwrap();
+        assert_eq!(c.servo.word_order, WordOrder::HighFirst);
+        assert_eq!(c.scale.as_ref().unwrap().word_order, WordOrder::HighFirst);
+        assert_eq!(c.servo, ServoMap::default());
+        // Each device its own.
+        let with = |servo: &str, scale: &str| {
+            without
+                .replace(
+                    "[bus.servo]\n",
+                    &format!("[bus.servo]\nword_order = {servo}\n"),
+                )
+                .replace(
+                    "[bus.scale]\n",
+                    &format!("[bus.scale]\nword_order = {scale}\n"),
+                )
+        };
+        let c = BusConfig::from_toml_str(&with("\"low_first\"", "\"high_first\"")).unwrap();
+        assert_eq!(c.servo.word_order, WordOrder::LowFirst);
+        assert_eq!(c.scale.as_ref().unwrap().word_order, WordOrder::HighFirst);
+        assert_eq!(c.validate(), vec![]);
+        let c = BusConfig::from_toml_str(&with("\"high_first\"", "\"low_first\"")).unwrap();
+        assert_eq!(c.servo.word_order, WordOrder::HighFirst);
+        assert_eq!(c.scale.as_ref().unwrap().word_order, WordOrder::LowFirst);
+        // It round-trips.
+        let back = BusConfig::from_toml_str(&toml::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back, c);
+        // A bad value: its line, column and field, and the choices.
+        let text = with("\"low-first\"", "\"high_first\"");
+        let line = text
+            .lines()
+            .position(|l| l == "word_order = \"low-first\"")
+            .unwrap()
+            + 1;
+        let e = BusConfig::from_toml_str(&text).unwrap_err();
+        match &e {
+            ConfigParseError::Invalid {
+                line: l,
+                column,
+                field,
+                message,
+            } => {
+                assert_eq!((*l, *column), (line, 14), "{e}");
+                assert_eq!(field, "bus.servo.word_order", "{e}");
+                assert!(
+                    message.contains("low-first")
+                        && message.contains("high_first")
+                        && message.contains("low_first"),
+                    "{e}"
+                );
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(
+            e.to_string()
+                .starts_with(&format!("line {line}, column 14: bus.servo.word_order: ")),
+            "{e}"
+        );
+        // The load cell's, and a value of the wrong type.
+        let text = with("\"low_first\"", "2");
+        let line = text.lines().position(|l| l == "word_order = 2").unwrap() + 1;
+        match BusConfig::from_toml_str(&text).unwrap_err() {
+            ConfigParseError::Invalid { line: l, field, .. } => {
+                assert_eq!((l, field.as_str()), (line, "bus.scale.word_order"))
+            }
+            other => panic!("{other:?}"),
+        }
+        // Through the file: its name too.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bus.toml");
+        std::fs::write(&path, with("\"middle\"", "\"low_first\"")).unwrap();
+        let e = crate::cli::load_bus_config(&path).unwrap_err().to_string();
+        let line = with("\"middle\"", "\"low_first\"")
+            .lines()
+            .position(|l| l == "word_order = \"middle\"")
+            .unwrap()
+            + 1;
+        assert!(
+            e.starts_with(&format!(
+                "bus configuration {}: line {line}, column 14: bus.servo.word_order: unknown \
+                 variant `middle`",
+                path.display()
+            )),
+            "{e}"
+        );
+        // A device without 32-bit values has no word order.
+        let text = without.replace("[bus.dio]\n", "[bus.dio]\nword_order = \"low_first\"\n");
+        let e = BusConfig::from_toml_str(&text).unwrap_err().to_string();
+        assert!(
+            e.contains("bus.dio.word_order") && e.contains("unknown field"),
+            "{e}"
+        );
+    }
+
+    /// Where a parse error cannot be placed inside an array of tables (a line's table is
+    /// buffered whole, for its `transport` tag), the array is named at its first element,
+    /// not that element; in a `[bus]`-only text (no `bus` table around it) the field is
+    /// named as written.
+    #[test]
+    fn parse_errors_in_the_lines_name_the_array() {
+        let mut c = BusConfig::default();
+        let mut second = c.lines[0].clone();
+        second.name = "other".into();
+        c.lines.push(second);
+        let text = toml::to_string(&c).unwrap();
+        let at = text.rfind("parity = \"none\"").unwrap();
+        let bad = format!("{}parity = \"nine\"{}", &text[..at], &text[at + 15..]);
+        match BusConfig::from_toml_str(&bad).unwrap_err() {
+            ConfigParseError::Invalid {
+                field,
+                message,
+                line,
+                ..
+            } => {
+                assert_eq!((line, field.as_str()), (1, "line"));
+                assert!(message.contains("nine"), "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
+        // Where the span is one element's, the element is named.
+        let text = "[[bus.line]]\nname = \"a\"\n\n[[bus.line]]\nname = \"b\"\nbaud = 9600\n\
+                    [bus.servo]\nunit = 1\n";
+        let at = |needle: &str| {
+            let i = text.find(needle).unwrap();
+            field_at(text, text[..i].rfind('\n').map_or(0, |j| j + 1))
+        };
+        assert_eq!(at("baud"), "bus.line[1].baud");
+        assert_eq!(at("name = \"a\""), "bus.line[0].name");
+        assert_eq!(at("[[bus.line]]\nname = \"b\""), "bus.line[1]");
+        assert_eq!(at("unit"), "bus.servo.unit");
+    }
+
     #[test]
     fn unknown_fields_are_rejected() {
         let mut text = toml::to_string(&BusConfig::default()).unwrap();
         text = text.replacen("timeout_ms", "timeout_s = 1\ntimeout_ms", 1);
-        let e = BusConfig::from_toml_str(&text).unwrap_err();
+        let e = BusConfig::from_toml_str(&text).unwrap_err().to_string();
         assert!(e.contains("timeout_s"), "{e}");
     }
 

@@ -18,6 +18,41 @@ impl std::fmt::Display for ConfigProblem {
     }
 }
 
+/// Why a `[bus]` section could not be read ([`crate::BusConfig::from_toml_str`]): where in
+/// the text and in which field, and what is wrong. A file's name is added by the caller
+/// ([`BusError::ConfigFile`]).
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+pub enum ConfigParseError {
+    /// The text is not TOML, or a value does not fit its field (an unknown field, a wrong
+    /// type, a value that is not one of the field's choices).
+    #[error("line {line}, column {column}: {}{message}", field_prefix(.field))]
+    Invalid {
+        /// 1-based line of the offending text.
+        line: usize,
+        /// 1-based column (in characters) of the offending text.
+        column: usize,
+        /// Dotted path of the field as written in the file (`bus.servo.word_order`), best
+        /// effort: the key on the offending line under its table; empty when unknown.
+        field: String,
+        /// What is wrong, without the location.
+        message: String,
+    },
+    /// As [`ConfigParseError::Invalid`], where the parser could not say where.
+    #[error("{message}")]
+    Unlocated {
+        /// What is wrong.
+        message: String,
+    },
+}
+
+fn field_prefix(field: &str) -> String {
+    if field.is_empty() {
+        String::new()
+    } else {
+        format!("{field}: ")
+    }
+}
+
 /// Errors of the bus masters and the simulators.
 #[derive(Debug, Error)]
 pub enum BusError {

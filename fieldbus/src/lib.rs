@@ -22,6 +22,6 @@ pub mod tag;
 pub use config::{
     BusConfig, FaultConfig, FaultSpec, IoMap, LineConfig, LinkConfig, Parity, Transport,
 };
-pub use error::{BusError, ConfigProblem, TransactionError};
+pub use error::{BusError, ConfigParseError, ConfigProblem, TransactionError};
 pub use master::{run_io, run_io_with_stats};
 pub use stats::{BusStats, DeviceStats};

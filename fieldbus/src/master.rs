@@ -750,7 +750,7 @@ impl LineTask {
     /// Publishes a feedback block, mapping the drive's acknowledgement back to the
     /// program's seq of the command written.
     fn publish_feedback(&mut self, block: &[u16; 5]) {
-        let mut fb = regmap::decode_servo_feedback(block);
+        let mut fb = regmap::decode_servo_feedback(block, self.cfg.servo.word_order);
         if let Some((prog, drive)) = self.written_cmd
             && fb.acked_seq as u16 == drive
         {
@@ -863,7 +863,7 @@ impl LineTask {
                 };
                 let op = Op::WriteRegisters(
                     self.cfg.servo.command_block,
-                    regmap::encode_servo_command(&wire).to_vec(),
+                    regmap::encode_servo_command(&wire, self.cfg.servo.word_order).to_vec(),
                 );
                 if self
                     .transact(Dev::Servo, self.cfg.servo.unit, op)
@@ -954,7 +954,7 @@ impl LineTask {
                 if let Ok(Reply::Words(w)) = r
                     && let Ok(block) = <[u16; 3]>::try_from(w.as_slice())
                 {
-                    let v = regmap::decode_scale(&block);
+                    let v = regmap::decode_scale(&block, m.word_order);
                     self.inputs.send_modify(|img| {
                         img.scale = Some(v);
                         img.links.scale = true;

@@ -1,6 +1,7 @@
-//! Register maps of the three devices, the encoding of every register both the bus masters
-//! and the simulators use, and the generator of `docs/registers.md` from them, so the
-//! document, the driver and the simulator cannot drift apart.
+//! Register maps of the devices, the encoding of every register both the bus masters and
+//! the simulators use (32-bit values in each device's configured [`WordOrder`]), and the
+//! generator of `docs/registers.md` from them, so the document, the driver and the
+//! simulator cannot drift apart.
 
 use crate::error::ConfigProblem;
 use plc::image::{ServoCommand, ServoCommandKind, ServoFeedback};
@@ -35,6 +36,74 @@ pub enum TagProfile {
     SeedXor,
     /// ISO 11784 FDX-B: the 64-bit code in four registers, most significant word first.
     FdxB,
+}
+
+/// The order of the two registers of a 32-bit value (`word_order` of `[bus.servo]` and
+/// `[bus.scale]`). Modbus fixes only the byte order inside a register (high byte first);
+/// which register of a pair carries the high word differs between devices.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WordOrder {
+    /// The high word at the lower address (`"high_first"`, the seed's choice and the
+    /// default).
+    #[default]
+    HighFirst,
+    /// The low word at the lower address (`"low_first"`, as many servo drives and weighing
+    /// modules have it).
+    LowFirst,
+}
+
+impl WordOrder {
+    /// The name in the configuration file.
+    pub fn name(self) -> &'static str {
+        match self {
+            WordOrder::HighFirst => "high_first",
+            WordOrder::LowFirst => "low_first",
+        }
+    }
+
+    /// The two registers of `v`, lower address first.
+    pub fn split_u32(self, v: u32) -> [u16; 2] {
+        let (hi, lo) = ((v >> 16) as u16, v as u16);
+        match self {
+            WordOrder::HighFirst => [hi, lo],
+            WordOrder::LowFirst => [lo, hi],
+        }
+    }
+
+    /// The value of two registers, lower address first.
+    pub fn join_u32(self, r: [u16; 2]) -> u32 {
+        let (hi, lo) = match self {
+            WordOrder::HighFirst => (r[0], r[1]),
+            WordOrder::LowFirst => (r[1], r[0]),
+        };
+        (u32::from(hi) << 16) | u32::from(lo)
+    }
+
+    /// The two registers of a signed value (two's complement), lower address first.
+    pub fn split_i32(self, v: i32) -> [u16; 2] {
+        self.split_u32(v as u32)
+    }
+
+    /// The signed value (two's complement) of two registers, lower address first.
+    pub fn join_i32(self, r: [u16; 2]) -> i32 {
+        self.join_u32(r) as i32
+    }
+
+    /// Where a block's register at `offset` (in the default order) is in this order: the
+    /// two registers of each 32-bit value of `pairs` (the high word's offset, the low
+    /// word's one after it) change places for `LowFirst`; other registers stay.
+    fn offset_in(self, pairs: &[u16], offset: u16) -> u16 {
+        if self == WordOrder::HighFirst {
+            offset
+        } else if pairs.contains(&offset) {
+            offset + 1
+        } else if offset > 0 && pairs.contains(&(offset - 1)) {
+            offset - 1
+        } else {
+            offset
+        }
+    }
 }
 
 /// Register map of the RFID reader.
@@ -169,6 +238,10 @@ pub struct ServoMap {
     pub enable_from_output: bool,
     /// Feedback poll period, ms.
     pub poll_period_ms: u64,
+    /// Order of the two registers of the target, speed, acceleration and actual position
+    /// (`"high_first"` when absent).
+    #[serde(default)]
+    pub word_order: WordOrder,
 }
 
 impl Default for ServoMap {
@@ -181,6 +254,7 @@ impl Default for ServoMap {
             feedback_block: 0x0030,
             enable_from_output: true,
             poll_period_ms: 10,
+            word_order: WordOrder::HighFirst,
         }
     }
 }
@@ -193,7 +267,8 @@ pub struct Field {
     pub meaning: &'static str,
 }
 
-/// The servo command block.
+/// The servo command block, in the default word order (with `low_first` the two registers
+/// of each 32-bit value, [`SERVO_COMMAND_PAIRS`], change places).
 pub const SERVO_COMMAND_FIELDS: &[Field] = &[
     Field {
         offset: 0,
@@ -237,11 +312,19 @@ pub const SERVO_COMMAND_FIELDS: &[Field] = &[
     },
 ];
 
+/// Offsets of the 32-bit values in the command block (target, speed, acceleration): the
+/// high word's in the default order, the low word's one after it.
+pub const SERVO_COMMAND_PAIRS: &[u16] = &[0, 2, 4];
+
 /// Offset of `command_seq` in the command block (read back at (re)connect, see
 /// `master.rs`).
 pub const SERVO_COMMAND_SEQ_OFFSET: u16 = 7;
 
-/// The servo feedback block.
+/// Offsets of the 32-bit values in the feedback block (the actual position).
+pub const SERVO_FEEDBACK_PAIRS: &[u16] = &[0];
+
+/// The servo feedback block, in the default word order (with `low_first` the position's two
+/// registers, [`SERVO_FEEDBACK_PAIRS`], change places).
 pub const SERVO_FEEDBACK_FIELDS: &[Field] = &[
     Field {
         offset: 0,
@@ -293,16 +376,8 @@ pub const SERVO_STATUS_BITS: &[(u16, &str)] = &[
     (4, "alarm (alarm_code != 0)"),
 ];
 
-fn split32(v: u32) -> [u16; 2] {
-    [(v >> 16) as u16, v as u16]
-}
-
-fn join32(hi: u16, lo: u16) -> u32 {
-    (u32::from(hi) << 16) | u32::from(lo)
-}
-
-/// Encodes a servo command as the command block.
-pub fn encode_servo_command(cmd: &ServoCommand) -> [u16; 8] {
+/// Encodes a servo command as the command block, its 32-bit values in `order`.
+pub fn encode_servo_command(cmd: &ServoCommand, order: WordOrder) -> [u16; 8] {
     let (code, target, speed, accel) = match cmd.kind {
         ServoCommandKind::None => (0, 0, 0, 0),
         ServoCommandKind::MoveAbs {
@@ -315,17 +390,18 @@ pub fn encode_servo_command(cmd: &ServoCommand) -> [u16; 8] {
         ServoCommandKind::Home { speed_pps } => (4, 0, speed_pps, 0),
         ServoCommandKind::ResetAlarm => (5, 0, 0, 0),
     };
-    let t = split32(target as u32);
-    let s = split32(speed);
-    let a = split32(accel);
+    let t = order.split_i32(target);
+    let s = order.split_u32(speed);
+    let a = order.split_u32(accel);
     [t[0], t[1], s[0], s[1], a[0], a[1], code, cmd.seq as u16]
 }
 
-/// Decodes a command block; `Err` names the bad command code.
-pub fn decode_servo_command(r: &[u16; 8]) -> Result<ServoCommand, u16> {
-    let target = join32(r[0], r[1]) as i32;
-    let speed = join32(r[2], r[3]);
-    let accel = join32(r[4], r[5]);
+/// Decodes a command block whose 32-bit values are in `order`; `Err` names the bad command
+/// code.
+pub fn decode_servo_command(r: &[u16; 8], order: WordOrder) -> Result<ServoCommand, u16> {
+    let target = order.join_i32([r[0], r[1]]);
+    let speed = order.join_u32([r[2], r[3]]);
+    let accel = order.join_u32([r[4], r[5]]);
     let kind = match r[6] {
         0 => ServoCommandKind::None,
         1 => ServoCommandKind::MoveAbs {
@@ -345,9 +421,10 @@ pub fn decode_servo_command(r: &[u16; 8]) -> Result<ServoCommand, u16> {
     })
 }
 
-/// Encodes servo feedback as the feedback block (`acked_seq` truncated to 16 bits).
-pub fn encode_servo_feedback(f: &ServoFeedback) -> [u16; 5] {
-    let p = split32(f.position_pulses as u32);
+/// Encodes servo feedback as the feedback block, the position in `order` (`acked_seq`
+/// truncated to 16 bits).
+pub fn encode_servo_feedback(f: &ServoFeedback, order: WordOrder) -> [u16; 5] {
+    let p = order.split_i32(f.position_pulses);
     let status = u16::from(f.servo_on)
         | (u16::from(f.in_position) << 1)
         | (u16::from(f.homed) << 2)
@@ -356,10 +433,11 @@ pub fn encode_servo_feedback(f: &ServoFeedback) -> [u16; 5] {
     [p[0], p[1], status, f.alarm_code, f.acked_seq as u16]
 }
 
-/// Decodes the feedback block; `acked_seq` holds the drive's 16-bit value.
-pub fn decode_servo_feedback(r: &[u16; 5]) -> ServoFeedback {
+/// Decodes the feedback block, the position in `order`; `acked_seq` holds the drive's
+/// 16-bit value.
+pub fn decode_servo_feedback(r: &[u16; 5], order: WordOrder) -> ServoFeedback {
     ServoFeedback {
-        position_pulses: join32(r[0], r[1]) as i32,
+        position_pulses: order.join_i32([r[0], r[1]]),
         servo_on: r[2] & 1 != 0,
         in_position: r[2] & 2 != 0,
         homed: r[2] & 4 != 0,
@@ -494,6 +572,9 @@ pub struct ScaleMap {
     pub block: u16,
     /// Poll period, ms.
     pub poll_period_ms: u64,
+    /// Order of the net mass's two registers (`"high_first"` when absent).
+    #[serde(default)]
+    pub word_order: WordOrder,
 }
 
 impl Default for ScaleMap {
@@ -503,6 +584,7 @@ impl Default for ScaleMap {
             unit: 3,
             block: 0x0040,
             poll_period_ms: 20,
+            word_order: WordOrder::HighFirst,
         }
     }
 }
@@ -523,7 +605,11 @@ impl ScaleMap {
     }
 }
 
-/// The load cell block.
+/// Offsets of the 32-bit values in the load cell block (the net mass).
+pub const SCALE_PAIRS: &[u16] = &[0];
+
+/// The load cell block, in the default word order (with `low_first` the net mass's two
+/// registers, [`SCALE_PAIRS`], change places).
 pub const SCALE_FIELDS: &[Field] = &[
     Field {
         offset: 0,
@@ -542,19 +628,19 @@ pub const SCALE_FIELDS: &[Field] = &[
     },
 ];
 
-/// Encodes a load-cell reading (0.1 g resolution, saturating).
-pub fn encode_scale(s: &plc::image::ScaleInput) -> [u16; 3] {
+/// Encodes a load-cell reading (0.1 g resolution, saturating), the net mass in `order`.
+pub fn encode_scale(s: &plc::image::ScaleInput, order: WordOrder) -> [u16; 3] {
     let d = (s.grams * 10.0)
         .round()
         .clamp(f64::from(i32::MIN), f64::from(i32::MAX)) as i32;
-    let w = split32(d as u32);
+    let w = order.split_i32(d);
     [w[0], w[1], u16::from(s.stable)]
 }
 
-/// Decodes a load-cell block.
-pub fn decode_scale(r: &[u16; 3]) -> plc::image::ScaleInput {
+/// Decodes a load-cell block whose net mass is in `order`.
+pub fn decode_scale(r: &[u16; 3], order: WordOrder) -> plc::image::ScaleInput {
     plc::image::ScaleInput {
-        grams: f64::from(join32(r[0], r[1]) as i32) / 10.0,
+        grams: f64::from(order.join_i32([r[0], r[1]])) / 10.0,
         stable: r[2] & 1 == 1,
     }
 }
@@ -573,8 +659,10 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
          the test `registers_doc` fails when this file and the code disagree (regenerate with\n\
          `UPDATE_REGISTERS_DOC=1 cargo test -p fieldbus --test registers_doc`). Every address is\n\
          configurable in `[bus.reader]`, `[bus.servo]`, `[bus.dio]` and `[bus.io_map]`.\n\
-         Addresses are zero-based protocol addresses (decimal, hex in brackets). 32-bit values\n\
-         are two registers, high word first.\n"
+         Addresses are zero-based protocol addresses (decimal, hex in brackets). A 32-bit value\n\
+         is two registers; which of them comes first is the device's `word_order` (`[bus.servo]`,\n\
+         `[bus.scale]`): `\"high_first\"`, the high word at the lower address (the default), or\n\
+         `\"low_first\"`, the low word there. The tables show each device's configured order.\n"
     );
     let _ = writeln!(s, "## RFID reader (unit {})\n", r.unit);
     let _ = writeln!(
@@ -638,11 +726,26 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
     );
     let _ = writeln!(
         s,
+        "{}\n",
+        word_order_note(
+            "The target, speed, acceleration and actual position are 32-bit values, two \
+             registers each",
+            sv.word_order
+        )
+    );
+    let _ = writeln!(
+        s,
         "Command block, written at once with function 16 ({} registers from {}):\n",
         SERVO_COMMAND_FIELDS.len(),
         addr(sv.command_block)
     );
-    block(&mut s, sv.command_block, SERVO_COMMAND_FIELDS);
+    block(
+        &mut s,
+        sv.command_block,
+        SERVO_COMMAND_FIELDS,
+        SERVO_COMMAND_PAIRS,
+        sv.word_order,
+    );
     let _ = writeln!(s, "\n| command | name | action |\n| --- | --- | --- |");
     for (c, n, m) in SERVO_COMMAND_CODES {
         let _ = writeln!(s, "| {c} | {n} | {m} |");
@@ -664,7 +767,13 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
         SERVO_FEEDBACK_FIELDS.len(),
         addr(sv.feedback_block)
     );
-    block(&mut s, sv.feedback_block, SERVO_FEEDBACK_FIELDS);
+    block(
+        &mut s,
+        sv.feedback_block,
+        SERVO_FEEDBACK_FIELDS,
+        SERVO_FEEDBACK_PAIRS,
+        sv.word_order,
+    );
     let _ = writeln!(s, "\n| status bit | meaning |\n| --- | --- |");
     for (b, n) in SERVO_STATUS_BITS {
         let _ = writeln!(s, "| {b} | {n} |");
@@ -681,18 +790,23 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
     let sc = cfg.scale.clone().unwrap_or_default();
     let _ = writeln!(
         s,
-        "## Load cell (unit {}, {})\n\nRead every {} ms with function 3 ({} registers from {}):\n",
+        "## Load cell (unit {}, {})\n\n{}\n\n\
+         Read every {} ms with function 3 ({} registers from {}):\n",
         sc.unit,
         if cfg.scale.is_some() {
             "configured"
         } else {
             "optional: `[bus.scale]`, absent by default"
         },
+        word_order_note(
+            "The net mass is a 32-bit value of two registers",
+            sc.word_order
+        ),
         sc.poll_period_ms,
         SCALE_FIELDS.len(),
         addr(sc.block)
     );
-    block(&mut s, sc.block, SCALE_FIELDS);
+    block(&mut s, sc.block, SCALE_FIELDS, SCALE_PAIRS, sc.word_order);
     let _ = writeln!(s);
     let _ = writeln!(s, "## Digital I/O module (unit {})\n", d.unit);
     let _ = writeln!(
@@ -760,13 +874,50 @@ fn addr(a: u16) -> String {
     format!("{a} (0x{a:04X})")
 }
 
-fn block(s: &mut String, start: u16, fields: &[Field]) {
+/// The paragraph on a device's word order: `what` are its 32-bit values ("The net mass is
+/// a 32-bit value of two registers"), wrapped as the rest of the document.
+fn word_order_note(what: &str, order: WordOrder) -> String {
+    let how = match order {
+        WordOrder::HighFirst => {
+            ", high word first (`word_order = \"high_first\"`, the default; with \
+             `\"low_first\"` the low word comes first and the table lists it first)."
+        }
+        WordOrder::LowFirst => {
+            ", low word first (`word_order = \"low_first\"`; the default is \
+             `\"high_first\"`)."
+        }
+    };
+    let mut out = String::new();
+    let mut line = String::new();
+    for word in format!("{what}{how}").split_whitespace() {
+        if !line.is_empty() && line.len() + 1 + word.len() > 90 {
+            out.push_str(&line);
+            out.push('\n');
+            line.clear();
+        }
+        if !line.is_empty() {
+            line.push(' ');
+        }
+        line.push_str(word);
+    }
+    out.push_str(&line);
+    out
+}
+
+/// A block's table, its rows in address order: the registers of the 32-bit values of
+/// `pairs` where `order` puts them.
+fn block(s: &mut String, start: u16, fields: &[Field], pairs: &[u16], order: WordOrder) {
     let _ = writeln!(s, "| register | name | content |\n| --- | --- | --- |");
-    for f in fields {
+    let mut rows: Vec<(u16, &Field)> = fields
+        .iter()
+        .map(|f| (order.offset_in(pairs, f.offset), f))
+        .collect();
+    rows.sort_by_key(|(o, _)| *o);
+    for (offset, f) in rows {
         let _ = writeln!(
             s,
             "| {} | {} | {} |",
-            addr(start + f.offset),
+            addr(start + offset),
             f.name,
             f.meaning
         );
@@ -795,12 +946,14 @@ mod tests {
                 seq: 0x1_0005,
                 kind,
             };
-            let back = decode_servo_command(&encode_servo_command(&c)).unwrap();
-            assert_eq!(back, ServoCommand { seq: 5, kind });
+            for order in [WordOrder::HighFirst, WordOrder::LowFirst] {
+                let back = decode_servo_command(&encode_servo_command(&c, order), order).unwrap();
+                assert_eq!(back, ServoCommand { seq: 5, kind }, "{order:?}");
+            }
         }
-        let mut bad = encode_servo_command(&ServoCommand::default());
+        let mut bad = encode_servo_command(&ServoCommand::default(), WordOrder::HighFirst);
         bad[6] = 9;
-        assert_eq!(decode_servo_command(&bad), Err(9));
+        assert_eq!(decode_servo_command(&bad, WordOrder::HighFirst), Err(9));
     }
 
     #[test]
@@ -814,7 +967,12 @@ mod tests {
             alarm_code: 0x21,
             acked_seq: 77,
         };
-        assert_eq!(decode_servo_feedback(&encode_servo_feedback(&f)), f);
+        for order in [WordOrder::HighFirst, WordOrder::LowFirst] {
+            assert_eq!(
+                decode_servo_feedback(&encode_servo_feedback(&f, order), order),
+                f
+            );
+        }
     }
 
     #[test]
@@ -823,8 +981,149 @@ mod tests {
             grams: -12.34,
             stable: true,
         };
-        let back = decode_scale(&encode_scale(&s));
-        assert!((back.grams - -12.3).abs() < 1e-9 && back.stable);
+        for order in [WordOrder::HighFirst, WordOrder::LowFirst] {
+            let back = decode_scale(&encode_scale(&s, order), order);
+            assert!(
+                (back.grams - -12.3).abs() < 1e-9 && back.stable,
+                "{order:?}"
+            );
+        }
+    }
+
+    /// 32-bit values in both word orders: the registers on the wire, and back. The old code
+    /// had one order only (high word first), so a low-first device's registers were read
+    /// with their halves swapped: 100 000 pulses, 0x0001_86A0, sent as [0x86A0, 0x0001],
+    /// read as 0x86A0_0001 (-2 036 334 591).
+    #[test]
+    fn thirty_two_bit_values_round_trip_in_both_word_orders() {
+        use WordOrder::{HighFirst, LowFirst};
+        // Unsigned, above 65535: registers lower address first.
+        assert_eq!(HighFirst.split_u32(0x0001_86A0), [0x0001, 0x86A0]);
+        assert_eq!(LowFirst.split_u32(0x0001_86A0), [0x86A0, 0x0001]);
+        assert_eq!(LowFirst.join_u32([0x86A0, 0x0001]), 100_000);
+        assert_eq!(HighFirst.join_u32([0x86A0, 0x0001]), 0x86A0_0001);
+        // Signed, two's complement across both registers.
+        assert_eq!(HighFirst.split_i32(-2), [0xFFFF, 0xFFFE]);
+        assert_eq!(LowFirst.split_i32(-2), [0xFFFE, 0xFFFF]);
+        assert_eq!(LowFirst.split_i32(-70_000), [0xEE90, 0xFFFE]);
+        assert_eq!(LowFirst.join_i32([0xEE90, 0xFFFE]), -70_000);
+        for order in [HighFirst, LowFirst] {
+            for v in [
+                0,
+                1,
+                -1,
+                65_535,
+                65_536,
+                -65_536,
+                -65_537,
+                100_000,
+                -123_456,
+                i32::MAX,
+                i32::MIN,
+            ] {
+                assert_eq!(order.join_i32(order.split_i32(v)), v, "{order:?} {v}");
+            }
+            for v in [0, 65_535, 65_536, 400_000, 0xDEAD_BEEF, u32::MAX] {
+                assert_eq!(order.join_u32(order.split_u32(v)), v, "{order:?} {v}");
+            }
+        }
+        // The blocks: each 32-bit value where the order puts it, everything else unmoved.
+        let cmd = ServoCommand {
+            seq: 7,
+            kind: ServoCommandKind::MoveAbs {
+                target_pulses: -70_000,
+                speed_pps: 400_000,
+                accel_pps2: 2_000_000,
+            },
+        };
+        assert_eq!(
+            encode_servo_command(&cmd, HighFirst),
+            [0xFFFE, 0xEE90, 0x0006, 0x1A80, 0x001E, 0x8480, 1, 7]
+        );
+        assert_eq!(
+            encode_servo_command(&cmd, LowFirst),
+            [0xEE90, 0xFFFE, 0x1A80, 0x0006, 0x8480, 0x001E, 1, 7]
+        );
+        for order in [HighFirst, LowFirst] {
+            assert_eq!(
+                decode_servo_command(&encode_servo_command(&cmd, order), order),
+                Ok(cmd)
+            );
+        }
+        // A low-first block read as high-first is not the command sent.
+        assert_ne!(
+            decode_servo_command(&encode_servo_command(&cmd, LowFirst), HighFirst),
+            Ok(cmd)
+        );
+        let fb = ServoFeedback {
+            position_pulses: 100_000,
+            in_position: true,
+            acked_seq: 7,
+            ..ServoFeedback::default()
+        };
+        assert_eq!(
+            encode_servo_feedback(&fb, LowFirst),
+            [0x86A0, 0x0001, 2, 0, 7]
+        );
+        assert_eq!(
+            decode_servo_feedback(&[0x86A0, 0x0001, 2, 0, 7], LowFirst),
+            fb
+        );
+        assert_eq!(
+            decode_servo_feedback(&[0x86A0, 0x0001, 2, 0, 7], HighFirst).position_pulses,
+            -2_036_334_591
+        );
+        // The load cell: 7000.3 g is 70 003 tenths (0x0001_1173), -12.5 g is -125.
+        let heavy = plc::image::ScaleInput {
+            grams: 7000.3,
+            stable: true,
+        };
+        assert_eq!(encode_scale(&heavy, HighFirst), [0x0001, 0x1173, 1]);
+        assert_eq!(encode_scale(&heavy, LowFirst), [0x1173, 0x0001, 1]);
+        for grams in [7000.3, -12.5, -7000.3, 0.0] {
+            for order in [HighFirst, LowFirst] {
+                let s = plc::image::ScaleInput {
+                    grams,
+                    stable: false,
+                };
+                let back = decode_scale(&encode_scale(&s, order), order);
+                assert!((back.grams - grams).abs() < 1e-9, "{order:?} {grams}");
+            }
+        }
+    }
+
+    /// The register tables follow the configured order: for a low-first drive and load
+    /// cell each pair's low word is listed at the lower address.
+    #[test]
+    fn the_register_document_shows_the_configured_word_order() {
+        let mut c = crate::BusConfig::default();
+        let default = registers_markdown(&c);
+        assert!(default.contains("| 16 (0x0010) | target_hi |"), "{default}");
+        assert!(
+            default.contains("`word_order = \"high_first\"`, the default"),
+            "{default}"
+        );
+        c.servo.word_order = WordOrder::LowFirst;
+        c.scale = Some(ScaleMap {
+            word_order: WordOrder::LowFirst,
+            ..ScaleMap::default()
+        });
+        let low = registers_markdown(&c);
+        for row in [
+            "| 16 (0x0010) | target_lo |",
+            "| 17 (0x0011) | target_hi |",
+            "| 18 (0x0012) | speed_lo |",
+            "| 21 (0x0015) | accel_hi |",
+            "| 22 (0x0016) | command |",
+            "| 48 (0x0030) | position_lo |",
+            "| 49 (0x0031) | position_hi |",
+            "| 50 (0x0032) | status |",
+            "| 64 (0x0040) | net_lo |",
+            "| 65 (0x0041) | net_hi |",
+        ] {
+            assert!(low.contains(row), "{row} missing:\n{low}");
+        }
+        assert!(low.contains("low word first"), "{low}");
     }
 
     #[test]

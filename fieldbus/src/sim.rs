@@ -1,7 +1,8 @@
 //! Device simulators speaking real Modbus frames (RTU over a serial line or pseudo-terminal,
 //! and Modbus TCP): the RFID reader, the servo drive and the digital I/O module with the
-//! register maps of [`crate::regmap`], backed by a [`DeviceBackend`] (the simulated plant),
-//! with fault injection (dropped, late, CRC-corrupted and exception answers, devices off line).
+//! register maps of [`crate::regmap`] (32-bit values in each map's `word_order`, so either
+//! order can be simulated), backed by a [`DeviceBackend`] (the simulated plant), with fault
+//! injection (dropped, late, CRC-corrupted and exception answers, devices off line).
 
 use crate::config::{BusConfig, FaultSpec};
 use crate::frame::{self, Request, Response};
@@ -309,6 +310,7 @@ impl Simulator {
                         if let Some(off) = range(a, n, m.feedback_block, nfb) {
                             let fb = regmap::encode_servo_feedback(
                                 &lock(&self.backend).servo_feedback(),
+                                m.word_order,
                             );
                             Ok(Response::Words(fb[off..off + n].to_vec()))
                         } else if let Some(off) = range(a, n, m.command_block, ncmd) {
@@ -352,7 +354,7 @@ impl Simulator {
                     range(a, n, m.block, regmap::SCALE_FIELDS.len()).ok_or(ILLEGAL_ADDRESS)?;
                 let r = lock(&self.backend).scale().unwrap_or_default();
                 Ok(Response::Words(
-                    regmap::encode_scale(&r)[off..off + n].to_vec(),
+                    regmap::encode_scale(&r, m.word_order)[off..off + n].to_vec(),
                 ))
             }
             SimDevice::Dio => {
@@ -426,7 +428,7 @@ impl Simulator {
         let mut next = regs.command;
         next[a - lo..a - lo + v.len()].copy_from_slice(v);
         let seq_written = (a - lo..a - lo + v.len()).contains(&7);
-        let cmd = regmap::decode_servo_command(&next).map_err(|_| 3u8)?;
+        let cmd = regmap::decode_servo_command(&next, m.word_order).map_err(|_| 3u8)?;
         regs.command = next;
         if seq_written && regs.last_seq != Some(next[7]) {
             regs.last_seq = Some(next[7]);

@@ -82,7 +82,7 @@ fn example_bus_section_parses() {
     let text = std::fs::read_to_string(&path)
         .unwrap()
         .replace("coil_refresh_ms", "coil_refresh_s");
-    let e = BusConfig::from_toml_str(&text).unwrap_err();
+    let e = BusConfig::from_toml_str(&text).unwrap_err().to_string();
     assert!(e.contains("coil_refresh_s"), "{e}");
 }
 
