@@ -360,7 +360,7 @@ pub fn accuracy(
                                 "fill fall from {knee_g:.0} g at {slope_pct_per_kg:.2} %/kg"
                             )),
                             K::FillFallDropped => Some("fill fall dropped".into()),
-                            K::RefillSeen { dispensed_g } => {
+                            K::RefillSeen { dispensed_g, .. } => {
                                 Some(format!("refill after {dispensed_g:.0} g"))
                             }
                             K::LearnRejected { ratio, .. } => {

@@ -161,6 +161,19 @@ fn log_event(ev: &Event) {
         EventKind::AlarmRaised { alarm, detail } => tracing::warn!(?alarm, detail, "alarm"),
         EventKind::AlarmCleared { alarm } => tracing::info!(?alarm, "alarm cleared"),
         EventKind::State { state } => tracing::debug!(state, "state"),
+        // Without the learned state they carry (the whole screen, for the save).
+        EventKind::Learned {
+            key,
+            rate_factor,
+            preact_g,
+            ..
+        } => tracing::info!(key, rate_factor, preact_g, "learned"),
+        EventKind::LearnRejected { key, ratio, .. } => {
+            tracing::info!(key, ratio, "learning rejected a feed's measurement")
+        }
+        EventKind::RefillSeen { dispensed_g, .. } => {
+            tracing::info!(dispensed_g, "refill seen")
+        }
         other => tracing::info!(event = ?other, "event"),
     }
 }
@@ -345,13 +358,20 @@ fn set_aside(path: &std::path::Path, unix_s: u64) -> std::io::Result<PathBuf> {
     )))
 }
 
-/// Writes the learned state atomically (temporary file, then rename).
+/// Writes the learned state atomically (temporary file, synced, then renamed over the old
+/// one): a crash or power loss leaves either the previous file or this one.
 fn save_learned(path: &std::path::Path, learned: &Learned) {
     let tmp = path.with_extension("json.tmp");
     let saved = serde_json::to_vec_pretty(learned)
         .map_err(|e| format!("cannot serialize it: {e}"))
         .and_then(|b| {
-            std::fs::write(&tmp, b).map_err(|e| format!("cannot write {}: {e}", tmp.display()))
+            let write = || -> std::io::Result<()> {
+                use std::io::Write;
+                let mut f = std::fs::File::create(&tmp)?;
+                f.write_all(&b)?;
+                f.sync_all()
+            };
+            write().map_err(|e| format!("cannot write {}: {e}", tmp.display()))
         })
         .and_then(|()| {
             std::fs::rename(&tmp, path)
@@ -359,6 +379,25 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
         });
     if let Err(e) = saved {
         tracing::error!(file = %path.display(), "could not save the learned state: {e}");
+    }
+}
+
+/// What the event-log thread does with each event: logs it, hands it to the panel and, if it
+/// carries the program's learned state (a factor, a preact, the outlier screen or the fill term changed:
+/// [`plc::events::LearnedState`]), saves that to `learned_file`, so that a crash keeps the
+/// whole state an orderly stop would have saved, the screen's windows included. The state is
+/// taken out of the event first: the panel's ring keeps the event, not a copy of the state.
+fn keep_event(mut ev: Event, panel: &hmi_api::EventLog, learned_file: &std::path::Path) {
+    let state = match &mut ev.kind {
+        EventKind::Learned { state, .. }
+        | EventKind::LearnRejected { state, .. }
+        | EventKind::RefillSeen { state, .. } => state.take(),
+        _ => None,
+    };
+    log_event(&ev);
+    panel.push(ev);
+    if let Some(state) = state {
+        save_learned(learned_file, &state);
     }
 }
 
@@ -437,7 +476,7 @@ pub(crate) async fn run_with_hooks(
         None => opened.policy,
     };
     let mut program = Program::new(loaded.program(), &loaded.rates, policy, first_id)?;
-    let mut learned = load_learned(&loaded);
+    let learned = load_learned(&loaded);
     program.set_learned(learned.clone());
     let learned_file = learned_path(&loaded);
     let log_learned_file = learned_file.clone();
@@ -573,21 +612,10 @@ pub(crate) async fn run_with_hooks(
     let logger = std::thread::Builder::new()
         .name("event-log".into())
         .spawn(move || {
-            // Each correction is saved as it is learned, so a crash keeps it; the program's
-            // full state (with the outlier history) is saved at the orderly stop.
+            // The learned state is saved as each feed changes it (with the outlier screen's
+            // windows), so a crash keeps it; the orderly stop saves it once more.
             for ev in ev_rx {
-                log_event(&ev);
-                panel_events.push(ev.clone());
-                if let EventKind::Learned {
-                    key,
-                    rate_factor,
-                    preact_g,
-                } = &ev.kind
-                {
-                    learned.rate_factor.insert(key.clone(), *rate_factor);
-                    learned.preact_g.insert(key.clone(), *preact_g);
-                    save_learned(&log_learned_file, &learned);
-                }
+                keep_event(ev, &panel_events, &log_learned_file);
             }
         })
         .map_err(|source| Error::Io {
@@ -997,6 +1025,86 @@ mod tests {
         learned.preact_g.insert("Lamb".into(), 4.0);
         save_learned(&path, &learned);
         assert_eq!(load_learned(&loaded), learned);
+    }
+
+    /// The crash-time save keeps the outlier screen. A gravimetric station on the simulated
+    /// plant learns its lamb's preact over six feeds, every event going through the
+    /// event-log thread's [`keep_event`]; then the daemon dies (no orderly-stop save) and
+    /// restarts from the file those saves left. A stone in the trough (+75 g on a 300 g feed)
+    /// is rejected by the restarted screen as by the one that was running. The old save kept
+    /// only the factors and preacts: the restarted screen had no window and no feed count, so
+    /// it took the stone as a key's first feed and learned a preact from it.
+    #[test]
+    fn the_state_saved_as_events_come_keeps_the_outlier_screen_over_a_crash() {
+        use plant::{Animal, ScriptAction};
+        let dir = tempfile::tempdir().unwrap();
+        let mut loaded = crate::config::embedded_sim().unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        loaded.config.feed.mode = plc::config::DosingMode::Gravimetric;
+        loaded.config.acquisition.repeat_window_ms = 0.0;
+        let p = &mut loaded.config.plant;
+        p.rate_scale.insert("A".into(), 604.0 / 625.3);
+        p.animals = vec![Animal {
+            tag: 300,
+            pellet_class: "A".into(),
+            bad_check: false,
+        }];
+        p.first_arrival_s = Some(1.0);
+        p.mean_interarrival_s = 0.5;
+        p.dwell_s = 3.0;
+        let file = learned_path(&loaded);
+        let panel = hmi_api::EventLog::default();
+        // Runs `s` until `n` more feeds have ended, `stone` g landing in the trough while
+        // each settles; every event goes to the event-log thread's handling if `log`.
+        let run = |s: &mut crate::sim::Lockstep, n: usize, stone: f64, log: bool| {
+            let (r0, mut seen) = (s.results.len(), s.events.len());
+            let t0 = s.t_ms;
+            let mut dropped = false;
+            while s.results.len() < r0 + n {
+                assert!(s.t_ms - t0 < 10_000.0 * n as f64, "feeds did not end");
+                s.step();
+                if stone > 0.0 && s.state() == "settling" && !dropped {
+                    s.plant.apply(ScriptAction::AddToTrough { grams: stone });
+                    dropped = true;
+                }
+                if s.state() != "settling" {
+                    dropped = false;
+                }
+                if log {
+                    for ev in &s.events[seen..] {
+                        keep_event(ev.clone(), &panel, &file);
+                    }
+                }
+                seen = s.events.len();
+            }
+        };
+        let rejected = |s: &crate::sim::Lockstep| {
+            s.events
+                .iter()
+                .filter(|e| matches!(e.kind, EventKind::LearnRejected { .. }))
+                .count()
+        };
+        let mut running = crate::sim::Lockstep::new(&loaded).unwrap();
+        run(&mut running, 6, 0.0, true);
+        assert_eq!(rejected(&running), 0);
+        // The crash: what the file holds is all that is left.
+        let saved = load_learned(&loaded);
+        assert_eq!(saved, running.program.learned().persisted());
+        let mut restarted = crate::sim::Lockstep::new(&loaded).unwrap();
+        restarted.program.set_learned(saved);
+        let key = "A@28.0mm";
+        let preact = restarted.program.learned().preact_g[key];
+        run(&mut running, 1, 75.0, false);
+        run(&mut restarted, 1, 75.0, false);
+        assert_eq!(rejected(&running), 1, "the running screen took the stone");
+        assert_eq!(
+            (
+                rejected(&restarted),
+                restarted.program.learned().preact_g[key]
+            ),
+            (1, preact),
+            "the restarted screen took the stone"
+        );
     }
 
     /// `set_aside` takes the first free name and never replaces an earlier bad file. (New:

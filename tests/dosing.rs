@@ -240,6 +240,16 @@ fn learning_finds_the_fall_near_empty_and_keeps_the_full_bin_factor_across_refil
         .filter(|e| matches!(e.kind, EventKind::RefillSeen { .. }))
         .count();
     assert!(refills >= 2, "{refills} refills");
+    // Each refill carries the learned state for the crash-time save, its fill term restarted
+    // (before, a crash after a refill restored the fill term of the bin that ran empty).
+    for e in &with.events {
+        if let EventKind::RefillSeen { dispensed_g, state } = &e.kind {
+            let state = state.as_ref().expect("a refill carries the learned state");
+            assert!(*dispensed_g > 1000.0, "{dispensed_g} g before the refill");
+            assert_eq!(state.hopper.dispensed_g, 0.0);
+            assert!(state.hopper.active.is_none());
+        }
+    }
     let mut off = station(DosingMode::Learning, |l| {
         falling_bin(l);
         l.config.feed.learning.fill_term = false;

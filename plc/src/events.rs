@@ -3,7 +3,11 @@
 //! The program emits them as plain data; the scan engine forwards them to the log, the
 //! ledger and the HMI. Alarms are also states in the program (see `program::Safety`).
 
+use std::sync::Arc;
+
 use serde::{Deserialize, Serialize};
+
+use crate::learning::Learned;
 
 /// A condition that stops feeding until it clears (and, for latched ones, until reset).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -119,16 +123,31 @@ pub enum EventKind {
         key: String,
         rate_factor: f64,
         preact_g: f64,
+        /// What the daemon saves (see [`LearnedState`]).
+        #[serde(skip)]
+        state: LearnedState,
     },
     /// Mode `learning` found the rate falling with the mass dispensed since the refill (the
     /// bin nearing empty), from `knee_g`, by `slope_pct_per_kg`.
     FillFall { knee_g: f64, slope_pct_per_kg: f64 },
     /// The fill term's fit no longer shows a fall: dropped.
     FillFallDropped,
-    /// The bin level sensor reports feed again after empty: a refill.
-    RefillSeen { dispensed_g: f64 },
-    /// A feed's measurement was rejected as an outlier and taught nothing.
-    LearnRejected { key: String, ratio: f64 },
+    /// The bin level sensor reports feed again after empty: a refill. `state` is the learned
+    /// state with the fill term restarted (see [`LearnedState`]).
+    RefillSeen {
+        dispensed_g: f64,
+        #[serde(skip)]
+        state: LearnedState,
+    },
+    /// A feed's measurement was rejected as an outlier and taught nothing. `state` is there
+    /// when the outlier screen kept the rejection (see [`LearnedState`]); a measurement that
+    /// never reached the screen (no reading of the rate) changed nothing and has none.
+    LearnRejected {
+        key: String,
+        ratio: f64,
+        #[serde(skip)]
+        state: LearnedState,
+    },
     /// Consecutive outliers of a key agreed with each other: a lasting change, not noise.
     /// The key's history starts again from them (`median`: their median observation, a
     /// class factor or a preact in g) and this feed is learned from.
@@ -136,6 +155,13 @@ pub enum EventKind {
     /// The program entered a new state.
     State { state: String },
 }
+
+/// The program's whole persisted learned state after the change an event reports
+/// ([`Learned::persisted`]: factors, preacts, the outlier screen's windows, the fill term),
+/// for the daemon to save as `learned.json` as it logs the event, so that a crash keeps what
+/// the orderly stop would have saved. In-process only: never serialized (the ledger, the
+/// panel and the logs see the key and the values), `None` when an event is read back.
+pub type LearnedState = Option<Arc<Learned>>;
 
 /// An event with its time stamps.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

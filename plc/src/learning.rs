@@ -25,6 +25,30 @@
 //! accepted observations, or the plan's assumption before there are any; a single outlier
 //! teaches nothing, [`RESEED_AFTER`] consistent ones in a row are a lasting change.
 //!
+//! **A saved factor means a flow in g/s, whatever the configuration it is loaded under.**
+//! The reference a key's values are relative to is saved with them
+//! ([`Learned::reference_g_per_s`]), and a program re-anchors them to its own reference when
+//! it takes a saved state ([`Learned::anchor`]): the class factor, the load cell's flow
+//! ratio, the hopper detector's recent feeds of the key and, in mode `learning`, the
+//! screen's observations are scaled by saved over current reference, so factor × reference
+//! (the flow the feeds are planned on) is what it was. Reordering profiles that share a key
+//! but differ in rate plans the same feeds as before (the plain rule alone, the first
+//! profile's curve, let a reordering change every plan of the key), and so does anything
+//! else that moves the reference (the first profile's `rate_g_per_s` edited or the profile
+//! removed, a new rate table): a learned flow is a measurement of the hopper, and stands
+//! until the feeds show otherwise. What is not relative to the reference is left as it is:
+//! preacts (g), the factors' uncertainty (of a logarithm), the fill term. A state without a
+//! reference for a key (a file of an earlier version, which had no such field) is taken to
+//! be relative to the program's current reference for it, the rule those versions used: it
+//! holds if the profiles have not been reordered or edited since the file was written.
+//!
+//! The daemon saves the state at every feed that the screen accepts or keeps as a rejection,
+//! not only at an orderly stop: the program's `Learned` and `LearnRejected` events carry a
+//! copy of what is persisted ([`Learned::persisted`]: factors, preacts, the screen's
+//! windows, the fill term), in-process only, and the event logger writes it (the scan does
+//! no I/O). A crash loses only what changed after the latest such event: the mass of later
+//! feeds that taught nothing and a refill seen since (the fill term's cycle).
+//!
 //! Everything is a function of the feeds' measurements and the bin sensor: no clock, no I/O.
 
 use std::collections::BTreeMap;
@@ -127,6 +151,12 @@ pub struct Learned {
     /// The hopper fill term.
     #[serde(default)]
     pub hopper: HopperTerm,
+    /// Each key's reference rate at its opening, g/s, when the state was saved: what its
+    /// class factor, flow ratio, the detector's recent feeds of it and (mode `learning`) its
+    /// screen's observations are relative to (see [`Learned::anchor`]). Absent in files of
+    /// earlier versions: those values are then taken as relative to the current reference.
+    #[serde(default)]
+    pub reference_g_per_s: BTreeMap<String, f64>,
 }
 
 /// How well a class factor is known.
@@ -379,7 +409,10 @@ impl Learned {
 
     /// Earlier versions keyed an opening by `{:.1}`: a profile whose exact key has nothing
     /// learned takes over what its old key has (rate factor, its uncertainty, preact, flow
-    /// ratio, the screen's history). Returns whether anything was taken.
+    /// ratio, the screen's history). Returns whether anything was taken. The old key's
+    /// reference rate is not taken: a factor of another opening carries over as a factor (the
+    /// flow relative to the model), so what is taken counts as relative to the exact key's
+    /// current reference when [`Learned::anchor`] comes to it.
     pub fn adopt_legacy_key(&mut self, legacy: &str, exact: &str) -> bool {
         if legacy == exact
             || self.rate_factor.contains_key(exact)
@@ -404,6 +437,84 @@ impl Learned {
         copy(&mut self.preact_feeds, legacy, exact);
         copy(&mut self.observed, legacy, exact);
         taken
+    }
+
+    /// Re-anchors `key`'s values to the reference rate `current_g_per_s` (the rate at the
+    /// key's opening that its class factor multiplies in the configuration now in force) and
+    /// records it. With a saved reference r₀ ≠ r the values relative to the reference are
+    /// multiplied by s = r₀ / r, so each keeps the flow in g/s it stood for: the class factor,
+    /// the flow ratio (the load cell's slope over the reference rate), the fill detector's
+    /// recent feeds of the key (their ln(measured / predicted) and factor before) and, if
+    /// `observed_are_factors` (mode `learning`; in mode `gravimetric` they are preacts in g),
+    /// the screen's accepted and rejected observations. Preacts, the uncertainty of ln(factor)
+    /// and the fill term's hinge (residuals against the factor) do not depend on it. Without
+    /// a saved reference (a file of an earlier version) or with one that is not a positive
+    /// rate, the values are taken as relative to `current_g_per_s`, as before. A current rate
+    /// that is not positive changes nothing. Returns the scale applied (1: none).
+    pub fn anchor(&mut self, key: &str, current_g_per_s: f64, observed_are_factors: bool) -> f64 {
+        if !(current_g_per_s.is_finite() && current_g_per_s > 0.0) {
+            return 1.0;
+        }
+        let s = match self.reference_g_per_s.get(key) {
+            Some(&saved) if saved.is_finite() && saved > 0.0 => saved / current_g_per_s,
+            _ => 1.0,
+        };
+        if s != 1.0 {
+            let scale = |v: Option<&mut f64>| {
+                if let Some(v) = v {
+                    *v *= s;
+                }
+            };
+            scale(self.rate_factor.get_mut(key));
+            scale(self.flow_ratio.get_mut(key));
+            if observed_are_factors {
+                for v in self.observed.get_mut(key).into_iter().flatten() {
+                    *v *= s;
+                }
+                for v in self.rejected.get_mut(key).into_iter().flatten() {
+                    *v *= s;
+                }
+            }
+            for f in self.hopper.recent.iter_mut().filter(|f| f.key == key) {
+                f.ln_total += s.ln();
+                if let Some((factor, _)) = &mut f.factor_before {
+                    *factor *= s;
+                }
+            }
+        }
+        self.reference_g_per_s
+            .insert(key.to_string(), current_g_per_s);
+        s
+    }
+
+    /// What `learned.json` keeps of this state: all of it but the gravimetric templates
+    /// (rebuilt after a start, and the largest part by far). The program's `Learned` and
+    /// `LearnRejected` events carry this copy for the daemon's crash-time save.
+    pub fn persisted(&self) -> Learned {
+        let Learned {
+            rate_factor,
+            preact_g,
+            flow_ratio,
+            templates: _,
+            preact_feeds,
+            observed,
+            rejected,
+            uncertainty,
+            hopper,
+            reference_g_per_s,
+        } = self;
+        Learned {
+            rate_factor: rate_factor.clone(),
+            preact_g: preact_g.clone(),
+            flow_ratio: flow_ratio.clone(),
+            templates: BTreeMap::new(),
+            preact_feeds: preact_feeds.clone(),
+            observed: observed.clone(),
+            rejected: rejected.clone(),
+            uncertainty: uncertainty.clone(),
+            hopper: hopper.clone(),
+            reference_g_per_s: reference_g_per_s.clone(),
+        }
     }
 
     /// The class factor and the fill factor to plan a feed of `key` of `grams`.
@@ -711,6 +822,85 @@ mod tests {
         assert!(!l.adopt_legacy_key("A@28.0mm", "A@28.04mm"));
         assert_eq!(l.rate_factor["A@28.04mm"], 1.01);
         assert!(!l.adopt_legacy_key("A@28.0mm", "A@28.0mm"));
+    }
+
+    /// A key's values relative to its reference are re-anchored to a new reference so that
+    /// each keeps its flow; a state without a saved reference (an earlier version's file) is
+    /// taken as relative to the current one. (New: the old state had no reference, and a
+    /// changed reference changed what its factor meant.)
+    #[test]
+    fn anchoring_to_a_new_reference_keeps_the_learned_flow() {
+        let key = "A@28.0mm";
+        let mut l = Learned::default();
+        l.rate_factor.insert(key.into(), 1.02);
+        l.flow_ratio.insert(key.into(), 0.95);
+        l.preact_g.insert(key.into(), 130.0);
+        l.observed.insert(key.into(), vec![1.0, 1.02, 1.04]);
+        l.rejected.insert(key.into(), vec![1.3]);
+        l.hopper.recent.push(RunFeed {
+            key: key.into(),
+            before_g: 0.0,
+            mid_g: 150.0,
+            ln_total: 0.01,
+            factor_before: Some((
+                1.01,
+                Uncertainty {
+                    var_ln: 1e-5,
+                    feeds: 9,
+                },
+            )),
+        });
+        // First anchoring: no saved reference, nothing moves.
+        assert_eq!(l.anchor(key, 604.0, true), 1.0);
+        assert_eq!(l.rate_factor[key], 1.02);
+        assert_eq!(l.reference_g_per_s[key], 604.0);
+        // The same state under a reference of 680 g/s: the same flows.
+        let mut m = l.clone();
+        let s = m.anchor(key, 680.0, true);
+        assert!((s - 604.0 / 680.0).abs() < 1e-15);
+        let flow = |x: &Learned, v: f64| v * x.reference_g_per_s[key];
+        assert!((flow(&m, m.rate_factor[key]) - 1.02 * 604.0).abs() < 1e-9);
+        assert!((flow(&m, m.flow_ratio[key]) - 0.95 * 604.0).abs() < 1e-9);
+        assert!((flow(&m, m.observed[key][2]) - 1.04 * 604.0).abs() < 1e-9);
+        assert!((flow(&m, m.rejected[key][0]) - 1.3 * 604.0).abs() < 1e-9);
+        let f = &m.hopper.recent[0];
+        assert!((f.ln_total - (0.01 + s.ln())).abs() < 1e-15);
+        assert!((flow(&m, f.factor_before.unwrap().0) - 1.01 * 604.0).abs() < 1e-9);
+        assert_eq!(m.preact_g[key], 130.0);
+        // Back to 604: the original values (within rounding).
+        m.anchor(key, 604.0, true);
+        assert!((m.rate_factor[key] - 1.02).abs() < 1e-12);
+        // Gravimetric: the screen's observations are preacts, in g, and stay.
+        let mut g = l.clone();
+        g.observed.insert(key.into(), vec![130.0, 131.0]);
+        g.anchor(key, 680.0, false);
+        assert_eq!(g.observed[key], [130.0, 131.0]);
+        assert!((g.rate_factor[key] - 1.02 * 604.0 / 680.0).abs() < 1e-12);
+        // A reference that is no rate changes nothing.
+        let mut z = l.clone();
+        assert_eq!(z.anchor(key, 0.0, true), 1.0);
+        z.reference_g_per_s.insert(key.into(), f64::NAN);
+        assert_eq!(z.anchor(key, 680.0, true), 1.0);
+        assert_eq!(z.rate_factor[key], 1.02);
+        assert_eq!(z.reference_g_per_s[key], 680.0);
+    }
+
+    /// A file without `reference_g_per_s` (every earlier version's) loads, with no reference
+    /// for any key; what is persisted round-trips and leaves the templates out.
+    #[test]
+    fn a_state_without_references_loads_and_the_persisted_part_round_trips() {
+        let old = r#"{"rate_factor": {"A@28.0mm": 1.08}, "preact_g": {}}"#;
+        let l: Learned = serde_json::from_str(old).unwrap();
+        assert_eq!(l.rate_factor["A@28.0mm"], 1.08);
+        assert!(l.reference_g_per_s.is_empty());
+        let mut l = l;
+        l.anchor("A@28.0mm", 604.0, true);
+        l.templates.insert("A@28.0mm".into(), vec![1.0; 100]);
+        let p = l.persisted();
+        assert!(p.templates.is_empty());
+        let back: Learned = serde_json::from_str(&serde_json::to_string(&l).unwrap()).unwrap();
+        assert_eq!(back, p);
+        assert_eq!(back.reference_g_per_s["A@28.0mm"], 604.0);
     }
 
     #[test]

@@ -28,6 +28,7 @@ use crate::rations::{MealDecision, RationPolicy};
 use rates::stroke::{TrapezoidMove, plan_feed, predicted_mass_g};
 use rates::{RateCurve, RateTable};
 use std::collections::{BTreeMap, BTreeSet};
+use std::sync::Arc;
 
 /// One reading of the injected clock, taken once per scan.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -479,7 +480,12 @@ impl Program {
             jog_released: false,
             shutdown: false,
             counters: Counters::default(),
-            learned: Learned::default(),
+            // The references are kept with what is learned, so that a saved state says what
+            // its factors are relative to (see `Learned::anchor`).
+            learned: Learned {
+                reference_g_per_s: key_ref.clone(),
+                ..Learned::default()
+            },
             last_period_ms: 1.0,
             key_ref,
         })
@@ -493,8 +499,11 @@ impl Program {
     /// 604 g/s and a profile of the same class and opening at 680 g/s, on a hopper flowing
     /// 604, left the second's feeds 11 % short for good). A profile's own `rate_g_per_s`
     /// plans its feeds until its key has learned something. With one profile per key (or
-    /// profiles of one rate) this is that profile's curve, as in every earlier version, so
-    /// the factors a `learned.json` holds keep their meaning.
+    /// profiles of one rate) this is that profile's curve, as in every earlier version.
+    /// Since the reference depends on the configuration's order, it is saved with the
+    /// learned state ([`Learned::reference_g_per_s`]) and a restored state is re-anchored to
+    /// this one ([`Program::set_learned`]): a saved factor keeps the flow it stood for across
+    /// a reordering of the profiles and a restart.
     pub fn key_reference_g_per_s(&self, key: &str) -> Option<f64> {
         self.key_ref.get(key).copied()
     }
@@ -1022,6 +1031,11 @@ impl Program {
             }
             _ => None,
         };
+        // Counted before learning, so that the state a learning event carries (the daemon's
+        // crash-time save) includes this feed's mass.
+        if feed.opened {
+            self.learned.dispensed(measured.unwrap_or(feed.estimated_g));
+        }
         if outcome == FeedOutcome::Completed
             && let Some(m) = measured
         {
@@ -1048,7 +1062,6 @@ impl Program {
         self.counters.estimated_g += feed.estimated_g;
         if feed.opened {
             let grams = measured.unwrap_or(feed.estimated_g);
-            self.learned.dispensed(grams);
             // Charged at the decision (the intent's wall time), in the meal window and on
             // the day that granted it: a feed held through an e-stop and closed after the
             // reset was charged to the window of the reset, whose own meal it then used up.
@@ -1104,7 +1117,10 @@ impl Program {
                 let dispensed_g = self.learned.hopper.dispensed_g;
                 self.learned
                     .refill_seen(self.cfg.feed.learning.noise_sd_pct);
-                self.emit(io, tick, EventKind::RefillSeen { dispensed_g });
+                // Saved too: a crash after a refill would otherwise restore the fill term
+                // of the bin that ran empty.
+                let state = Some(Arc::new(self.learned.persisted()));
+                self.emit(io, tick, EventKind::RefillSeen { dispensed_g, state });
             }
             self.clear(io, tick, Alarm::BinEmpty);
         }
@@ -1982,13 +1998,29 @@ impl Program {
         if mode == DosingMode::Gravimetric && feed.limit_closed {
             // Closed at the hold limit, not on the preact: its overshoot (or shortfall) is
             // no reading of the preact, its curve no template of a normal feed.
-            self.emit(io, tick, EventKind::LearnRejected { key, ratio });
+            self.emit(
+                io,
+                tick,
+                EventKind::LearnRejected {
+                    key,
+                    ratio,
+                    state: None,
+                },
+            );
             return;
         }
         // A mass of zero or less (an animal eating from the trough, a hopper that let nothing
         // through) is no reading of the rate: its logarithm would poison the factor.
         if !ratio.is_finite() || ratio <= 0.0 {
-            self.emit(io, tick, EventKind::LearnRejected { key, ratio });
+            self.emit(
+                io,
+                tick,
+                EventKind::LearnRejected {
+                    key,
+                    ratio,
+                    state: None,
+                },
+            );
             return;
         }
         let lc = self.cfg.feed.learning.clone();
@@ -2019,7 +2051,9 @@ impl Program {
         match self.learned.screen(&key, obs, prior, band, spread) {
             Screened::Accepted => {}
             Screened::Rejected => {
-                self.emit(io, tick, EventKind::LearnRejected { key, ratio });
+                // The screen kept the rejection (a lasting change counts them): saved too.
+                let state = Some(Arc::new(self.learned.persisted()));
+                self.emit(io, tick, EventKind::LearnRejected { key, ratio, state });
                 return;
             }
             Screened::Reseeded { median } => {
@@ -2103,6 +2137,7 @@ impl Program {
                 key,
                 rate_factor,
                 preact_g,
+                state: Some(Arc::new(self.learned.persisted())),
             },
         );
     }
@@ -2114,13 +2149,22 @@ impl Program {
 
     /// Restores what an earlier run learned. A profile whose opening the earlier versions'
     /// key rounded to 0.1 mm takes over what that key holds if its exact key has nothing
-    /// ([`Learned::adopt_legacy_key`]).
+    /// ([`Learned::adopt_legacy_key`]). Then every key of this configuration is re-anchored
+    /// to its reference here ([`Program::key_reference_g_per_s`], [`Learned::anchor`]): a
+    /// factor saved against another reference (the profiles reordered since) keeps the flow
+    /// it stood for, and one saved without a reference (an earlier version's file) is taken
+    /// as relative to this one. Keys no profile has any more are kept as they are, with
+    /// their saved reference.
     pub fn set_learned(&mut self, learned: Learned) {
         self.learned = learned;
         for p in &self.cfg.profiles {
             let exact = learn_key(&p.pellet_class, p.baffle_mm);
             let legacy = crate::learning::legacy_learn_key(&p.pellet_class, p.baffle_mm);
             self.learned.adopt_legacy_key(&legacy, &exact);
+        }
+        let factors = self.cfg.feed.mode == DosingMode::Learning;
+        for (key, &r) in &self.key_ref {
+            self.learned.anchor(key, r, factors);
         }
     }
 

@@ -1717,3 +1717,175 @@ fn a_clock_behind_the_ledger_is_an_alarm_that_clears_by_itself() {
     s.run(500);
     assert_eq!(s.planned.len(), 1, "not fed once the clock was right");
 }
+
+// The learned state across a reordering of the profiles and across a crash (each failed on
+// the code before its fix).
+
+/// The station with the lamb's profile (A 28 mm, 604 g/s) and a second of the same class and
+/// opening written at 680 g/s (the ram's, 300 g), in learning mode; `swapped`: the second
+/// profile first in the configuration.
+fn shared_key(swapped: bool) -> impl FnOnce(&mut ProgramConfig) {
+    move |c| {
+        c.feed.mode = DosingMode::Learning;
+        c.profiles[1].pellet_class = "A".into();
+        c.profiles[1].baffle_mm = 28.0;
+        c.profiles[1].rate_g_per_s = Some(680.0);
+        c.roster[1].ration_g = 300.0;
+        if swapped {
+            c.profiles.swap(0, 1);
+        }
+    }
+}
+
+/// The hold planned for `tag`'s next feed by a station configured by `edit` that loaded the
+/// learned state `json` (a `learned.json`), and what it would save of it.
+fn plan_after_loading(
+    edit: impl FnOnce(&mut ProgramConfig),
+    json: &str,
+    tag: u64,
+) -> (f64, String) {
+    let mut s = St::new(edit).with_scale(0.0);
+    s.p.set_learned(serde_json::from_str(json).unwrap());
+    s.run_to("idle", 100);
+    s.arrive(tag);
+    assert_eq!(s.planned.len(), 1, "no feed planned for {tag}");
+    (s.planned[0], serde_json::to_string(s.p.learned()).unwrap())
+}
+
+/// A factor learned with the lamb's profile first, saved, and loaded with the profiles the
+/// other way round plans both profiles' feeds as before, and so after one more save and
+/// load in the first order (a restart). Before, the factor multiplied the curve of whichever
+/// profile came first: loaded behind the 680 g/s profile, the learned 630 g/s became 709,
+/// every feed of the key 11 % short.
+#[test]
+fn a_saved_factor_plans_the_same_feeds_after_the_profiles_are_reordered() {
+    let mut s = St::new(shared_key(false)).with_scale(0.0);
+    s.run_to("idle", 100);
+    for _ in 0..6 {
+        learning_feed(&mut s, 300, 630.0);
+    }
+    let f = s.p.learned().rate_factor["A@28.0mm"];
+    assert!((f * 604.0 / 630.0 - 1.0).abs() < 0.01, "factor {f}");
+    let saved = serde_json::to_string(s.p.learned()).unwrap();
+    for tag in [300, 477] {
+        let (first, _) = plan_after_loading(shared_key(false), &saved, tag);
+        let (swapped, resaved) = plan_after_loading(shared_key(true), &saved, tag);
+        let (back, _) = plan_after_loading(shared_key(false), &resaved, tag);
+        assert!(
+            (swapped - first).abs() < 1e-6 * first && (back - first).abs() < 1e-6 * first,
+            "tag {tag}: holds {first} ms (saved order), {swapped} ms (reordered), {back} ms \
+             (reordered, saved and loaded in the first order again)"
+        );
+    }
+}
+
+/// A `learned.json` of an earlier version (no `reference_g_per_s`) still loads and plans as
+/// it did: its factors count as relative to the current first profile of their key, the
+/// rule those versions used (documented in `plc::learning`). From then on the reference is
+/// saved with it, so a later reordering of the profiles keeps its meaning. Before, the file
+/// loaded too, but once reordered its factor meant another flow.
+#[test]
+fn an_old_learned_file_without_references_loads_and_then_keeps_its_meaning() {
+    let old = r#"{
+        "rate_factor": {"A@28.0mm": 1.08},
+        "preact_g": {},
+        "observed": {"A@28.0mm": [1.079, 1.081, 1.08]},
+        "uncertainty": {"A@28.0mm": {"var_ln": 1e-6, "feeds": 40}},
+        "hopper": {"dispensed_g": 1200.0, "cusum": 0.0, "active": null, "last_cycle": null}
+    }"#;
+    let learned: Learned = serde_json::from_str(old).unwrap();
+    assert!(learned.reference_g_per_s.is_empty());
+    // With the lamb alone on the key the file's meaning is plain: 1.08 × 604 g/s.
+    let (alone, _) = plan_after_loading(|c| c.feed.mode = DosingMode::Learning, old, 300);
+    let (first, resaved) = plan_after_loading(shared_key(false), old, 300);
+    assert!(
+        (first - alone).abs() < 1e-6 * alone,
+        "{first} ms against {alone} ms"
+    );
+    let resaved_state: Learned = serde_json::from_str(&resaved).unwrap();
+    assert_eq!(resaved_state.reference_g_per_s["A@28.0mm"], 604.0);
+    assert_eq!(resaved_state.rate_factor["A@28.0mm"], 1.08);
+    let (swapped, _) = plan_after_loading(shared_key(true), &resaved, 300);
+    assert!(
+        (swapped - alone).abs() < 1e-6 * alone,
+        "reordered after loading the old file: {swapped} ms against {alone} ms"
+    );
+}
+
+/// The learned state the latest event carries (what the daemon saved last).
+fn last_saved_state(s: &St) -> Learned {
+    let state = s.events.iter().rev().find_map(|e| match e {
+        EventKind::Learned { state, .. } | EventKind::LearnRejected { state, .. } => state.clone(),
+        _ => None,
+    });
+    let json = serde_json::to_string(&*state.expect("no event carried the learned state")).unwrap();
+    serde_json::from_str(&json).unwrap()
+}
+
+/// A crash keeps the outlier screen: the state the latest learning event carried (all the
+/// daemon saves before an orderly stop) restores a program whose screen decides as the
+/// crashed one's would have. Nine feeds at 604 g/s, then the hopper runs 12 % faster:
+/// - crashed after three of the faster feeds, the restarted program takes the fourth for the
+///   lasting change, as the running one does (the crash-time save had only the factors and
+///   preacts: the rejections were lost and the window started again);
+/// - crashed after the change was learned (median of the window 1.12, the factor one bounded
+///   step from 1), a single feed at the old flow less 2 % is rejected by both (the restarted
+///   screen, with only the factor to go by, took it: 5 % from 1.03).
+#[test]
+fn the_learned_state_in_the_events_restores_the_outlier_screen_after_a_crash() {
+    let learning = |c: &mut ProgramConfig| c.feed.mode = DosingMode::Learning;
+    let restart = |saved: Learned| {
+        let mut r = St::new(learning).with_scale(0.0);
+        r.p.set_learned(saved);
+        r.run_to("idle", 100);
+        r
+    };
+    let reseeded = |s: &St| count(s, |e| matches!(e, EventKind::LearnReseeded { .. }));
+    let rejected = |s: &St| count(s, |e| matches!(e, EventKind::LearnRejected { .. }));
+    let mut s = St::new(learning).with_scale(0.0);
+    s.run_to("idle", 100);
+    for _ in 0..9 {
+        learning_feed(&mut s, 300, 604.0);
+    }
+    for _ in 0..3 {
+        learning_feed(&mut s, 300, 1.12 * 604.0);
+    }
+    assert_eq!((rejected(&s), reseeded(&s)), (3, 0));
+    let saved = last_saved_state(&s);
+    assert_eq!(
+        saved,
+        s.p.learned().persisted(),
+        "the event's state is not the program's"
+    );
+    let mut r = restart(saved);
+    assert_eq!(r.p.learned().persisted(), s.p.learned().persisted());
+    learning_feed(&mut s, 300, 1.12 * 604.0);
+    learning_feed(&mut r, 300, 1.12 * 604.0);
+    assert_eq!(
+        reseeded(&s),
+        1,
+        "the running program did not take the change"
+    );
+    assert_eq!(
+        reseeded(&r),
+        1,
+        "the restarted program did not take the change"
+    );
+
+    let saved = last_saved_state(&s);
+    let f = saved.rate_factor["A@28.0mm"];
+    assert!(
+        f < 1.05,
+        "factor {f}: the test needs it far from the window's median"
+    );
+    let mut r = restart(saved);
+    let (n, m) = (rejected(&s), rejected(&r));
+    learning_feed(&mut s, 300, 0.98 * 604.0);
+    learning_feed(&mut r, 300, 0.98 * 604.0);
+    assert_eq!(rejected(&s), n + 1, "the running program took the outlier");
+    assert_eq!(
+        rejected(&r),
+        m + 1,
+        "the restarted program took the outlier"
+    );
+}
