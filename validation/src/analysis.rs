@@ -41,6 +41,11 @@ pub struct AnalysisOptions {
     pub gate_alpha: f64,
     pub min_rows: usize,
     pub generic_margin: f64,
+    /// Whether to estimate the held-out gain by nested cross-validation (the analysis rerun
+    /// on each outer fold's training part, [`Nested`]). Off, the held-out figures are the
+    /// refit-only ones (optimistic: the screening and the choice saw every row); only for
+    /// callers that read the verdict alone (the seed sweeps of the null logs).
+    pub nested: bool,
 }
 
 impl Default for AnalysisOptions {
@@ -51,6 +56,7 @@ impl Default for AnalysisOptions {
             gate_alpha: 0.05,
             min_rows: 10,
             generic_margin: 10.0,
+            nested: true,
         }
     }
 }
@@ -162,9 +168,21 @@ pub struct Analysis {
     pub gate_alpha: f64,
     pub folds: usize,
     pub fold_by: String,
+    /// The baseline's held-out RMSE, g: its RMSE (it has no fitted parameters).
     pub heldout_baseline_rmse_g: f64,
+    /// The headline held-out RMSE, g, and its reduction against the baseline's, %: the
+    /// nested estimate ([`Nested`]) when it was computed, else the refit-only one.
     pub heldout_extended_rmse_g: f64,
     pub gain_pct: f64,
+    /// The refit-only estimate: the named cause's grouped cross-validated RMSE, its
+    /// parameters refitted without each fold but the screening and the choice made on
+    /// every row, so optimistic (the baseline's when nothing is named); the selection's own
+    /// criterion. Kept beside the nested figure to show how much the selection leaked.
+    pub refit_only_extended_rmse_g: f64,
+    pub refit_only_gain_pct: f64,
+    /// The nested cross-validation, fold by fold (`None` when [`AnalysisOptions::nested`]
+    /// is off).
+    pub nested: Option<Nested>,
 }
 
 impl Analysis {
@@ -257,27 +275,49 @@ fn cv_rmse(c: &Candidate, inp: &Inputs, fold: &[usize], k: usize) -> f64 {
     (sse / n as f64).sqrt()
 }
 
-/// Runs the whole analysis on a parsed dataset.
-pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, ValidationError> {
-    let total = ds.rows.len() + ds.bad.len();
-    let base = Baseline::compute(&mut ds, &opts.model)?;
-    if ds.rows.len() < opts.min_rows {
-        return Err(ValidationError::TooFewRows {
-            origin: ds.origin.clone(),
-            good: ds.rows.len(),
-            total,
-            min: opts.min_rows,
-            details: ds.bad_summary(),
-        });
-    }
-    sanity::check(&ds, &base, &opts.model)?;
-    let inputs = Inputs::new(&ds, &base);
+/// Which run of the selection this is: on the whole log (the reported analysis) or on the
+/// training part of an outer fold of the nested cross-validation, where only the choice is
+/// kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Pass {
+    Whole,
+    Fold,
+}
+
+/// What one run of the screening, the fits, the gates and the choice saw and chose.
+struct Selection {
+    screening: screen::Screening,
+    skipped: Vec<Skipped>,
+    derived: Derived,
+    vars: Vec<Variable>,
+    sessions: Option<usize>,
+    candidates: Vec<Scored>,
+    cause: Option<usize>,
+    refused: Option<usize>,
+    cause_p: f64,
+    note: String,
+    fold: Vec<usize>,
+    k: usize,
+    fold_by: String,
+}
+
+/// Screening, fit of every applicable extension, gates and choice on one log (the whole log,
+/// or the training part of an outer fold: `pass`). Inside a fold the permutation tests draw
+/// fewer permutations ([`FOLD_RESOLUTION`]) and only the candidates the choice compares get
+/// a cross-validated error: the same choice, at a fraction of the cost.
+fn select(
+    ds: &Dataset,
+    base: &Baseline,
+    inputs: &Inputs,
+    opts: &AnalysisOptions,
+    pass: Pass,
+) -> Selection {
     let n = inputs.n();
-    let derived = Derived::for_dataset(&ds);
-    let vars = screen::variables(&ds, &base);
-    let order = trial_order(&ds);
-    let (fold, k, fold_by) = folds(&ds, &order);
-    let sessions = Sessions::of_dataset(&ds, &order);
+    let derived = Derived::for_dataset(ds);
+    let vars = screen::variables(ds, base);
+    let order = trial_order(ds);
+    let (fold, k, fold_by) = folds(ds, &order);
+    let sessions = Sessions::of_dataset(ds, &order);
     let screening = screen::screen(
         &vars,
         &base.resid_rel,
@@ -287,17 +327,21 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             level_name: &derived.level,
             sessions: sessions.as_ref(),
             alpha: opts.gate_alpha,
+            resolution: match pass {
+                Pass::Whole => screen::RESOLUTION,
+                Pass::Fold => FOLD_RESOLUTION,
+            },
         },
     );
-    let tests = screening.tests.clone();
+    let tests = &screening.tests;
     let mut skipped = screening.skipped.clone();
 
-    let mut cands = effects::named_candidates(&inputs);
+    let mut cands = effects::named_candidates(inputs);
     for v in &vars {
         if v.name == "class" {
             continue; // a generic dependence on class is exactly `class_scale`
         }
-        if screen::column_p(&tests, &v.name) < opts.gate_alpha {
+        if screen::column_p(tests, &v.name) < opts.gate_alpha {
             match effects::unexplained_candidate(v) {
                 Some(c) => cands.push(c),
                 None => skipped.push(Skipped {
@@ -314,11 +358,11 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     let rss_level = cands
         .iter()
         .find(|c| c.effect == Effect::RateLevel)
-        .and_then(|c| effects::fit(c, &inputs, &all))
+        .and_then(|c| effects::fit(c, inputs, &all))
         .map(|f| f.rss);
     let mut scored: Vec<Scored> = Vec::new();
     for c in cands {
-        let Some(fit) = effects::fit(&c, &inputs, &all) else {
+        let Some(fit) = effects::fit(&c, inputs, &all) else {
             continue;
         };
         let k = c.k();
@@ -351,18 +395,18 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             }
             Some(r) => c
                 .with_level()
-                .and_then(|cl| effects::fit(&cl, &inputs, &all))
+                .and_then(|cl| effects::fit(&cl, inputs, &all))
                 .map(|fl| f_test(r, fl.rss.min(fit.rss), k, n.saturating_sub(k + 1))),
             None => None,
         };
         let p_f = p_baseline.max(p_beyond_level.unwrap_or(0.0));
         let gate_p = if c.effect == Effect::Unexplained {
-            screen::column_p(&tests, &c.column)
+            screen::column_p(tests, &c.column)
         } else {
             c.effect
                 .gate_columns()
                 .iter()
-                .map(|g| screen::column_p(&tests, derived.resolve(g)))
+                .map(|g| screen::column_p(tests, derived.resolve(g)))
                 .fold(1.0, f64::min)
         };
         let p_f_adj = (p_f * n_cands).min(1.0);
@@ -393,20 +437,26 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
     }
     scored.sort_by(|a, b| b.delta_aicc.total_cmp(&a.delta_aicc));
 
-    // Held-out error of the best few candidates (and of every eligible one).
-    for (rank, s) in scored.iter_mut().enumerate() {
-        if rank < 5 || s.eligible {
-            s.cv_rmse_g = Some(cv_rmse(&s.cand, &inputs, &fold, k));
-        }
-    }
-    let base_cv = base.rmse_g;
-
     let best_named = scored
         .iter()
         .position(|s| s.eligible && s.cand.effect != Effect::Unexplained);
     let best_generic = scored
         .iter()
         .position(|s| s.eligible && s.cand.effect == Effect::Unexplained);
+    // Held-out error (grouped cross-validation within this log): on the whole log of the
+    // best few candidates and of every eligible one, for the report; inside a fold only of
+    // the two the choice compares (the best eligible named and generic candidates), which is
+    // all the choice reads.
+    for (rank, s) in scored.iter_mut().enumerate() {
+        let wanted = match pass {
+            Pass::Whole => rank < 5 || s.eligible,
+            Pass::Fold => Some(rank) == best_named || Some(rank) == best_generic,
+        };
+        if wanted {
+            s.cv_rmse_g = Some(cv_rmse(&s.cand, inputs, &fold, k));
+        }
+    }
+    let base_cv = base.rmse_g;
     // The generic dependence has four or more parameters more than a named effect: beside
     // the AICc margin it must also predict held-out sessions better, or the named effect
     // stays (a drift fitted by hinges gains in-sample what it loses held-out).
@@ -455,39 +505,250 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
             s.gate_p
         );
     }
+    Selection {
+        skipped,
+        derived,
+        vars,
+        sessions: sessions.as_ref().map(Sessions::len),
+        screening,
+        candidates: scored,
+        cause,
+        refused,
+        cause_p,
+        note,
+        fold,
+        k,
+        fold_by,
+    }
+}
+
+/// The permutation resolution inside the folds of the nested cross-validation: the
+/// smallest permutation p-value times the number of tests is at most `gate_alpha /
+/// FOLD_RESOLUTION` (the whole log's screening: a fifth, [`screen::RESOLUTION`]). A fold
+/// reads its screening only against the gate (pass or not); the p-values themselves are not
+/// reported. With 1/2 a test at the permutation floor still passes Holm's first step at
+/// half the gate, so a dependence the whole log's screening finds at its floor is not
+/// lost to the count; the count still rises with the number of tests, as on the whole log
+/// ([`crate::stats::permutations_for`]), never below 999.
+pub const FOLD_RESOLUTION: f64 = 2.0;
+
+/// What the analysis of one outer fold's training part chose, and how that choice did on
+/// the fold's held-out rows.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FoldOutcome {
+    /// The fold (its index in the grouped cross-validation).
+    pub fold: usize,
+    /// Held-out rows.
+    pub rows: usize,
+    /// The cause the training part's analysis named (effect and column); `None`: nothing
+    /// (it keeps the baseline, and the fold scores the baseline's error).
+    pub chosen: Option<(Effect, String)>,
+    /// Whether that is the whole log's verdict (the same cause, or nothing for nothing).
+    pub same_as_whole: bool,
+    /// The training part had fewer rows than the analysis needs ([`AnalysisOptions::min_rows`])
+    /// or would be refused ([`sanity::check`]): nothing was selected.
+    pub not_analysed: bool,
+    /// RMSE on the held-out rows of the baseline and of the training part's choice, g.
+    pub baseline_rmse_g: f64,
+    pub extended_rmse_g: f64,
+}
+
+/// The nested cross-validation: in each outer fold the whole analysis (screening, fits,
+/// gates, choice, its own inner grouped cross-validation) reruns on the training part, the
+/// chosen extension (or the baseline) is fitted there and scored on the held-out part.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Nested {
+    pub folds: Vec<FoldOutcome>,
+    /// Pooled RMSE over every held-out row, g.
+    pub extended_rmse_g: f64,
+    pub gain_pct: f64,
+    /// Folds whose training part chose what the whole log did.
+    pub same: usize,
+}
+
+/// The candidate `effect` on `column` built on the whole log's rows, for fitting on a
+/// fold's training rows and predicting its held-out ones.
+fn candidate_on(
+    inputs: &Inputs,
+    vars: &[Variable],
+    effect: Effect,
+    column: &str,
+) -> Option<Candidate> {
+    if effect == Effect::Unexplained {
+        vars.iter()
+            .find(|v| v.name == column)
+            .and_then(effects::unexplained_candidate)
+    } else {
+        effects::named_candidates(inputs)
+            .into_iter()
+            .find(|c| c.effect == effect)
+    }
+}
+
+/// The log of `rows` only, with their baseline: a training part, analysed as if it were
+/// the whole log.
+fn part(
+    ds: &Dataset,
+    rows: &[usize],
+    model: &Model,
+) -> Result<(Dataset, Baseline), ValidationError> {
+    let mut sub = Dataset {
+        origin: ds.origin.clone(),
+        columns: ds.columns.clone(),
+        rows: rows.iter().map(|&i| ds.rows[i].clone()).collect(),
+        bad: Vec::new(),
+    };
+    let base = Baseline::compute(&mut sub, model)?;
+    Ok((sub, base))
+}
+
+/// The nested estimate of the held-out gain (see [`Nested`]). Covariate-only set-up (the
+/// generic dependence's hinge knots at the column's quartiles, the step's grid of trials,
+/// the mean humidity) is taken from every row, as the refit-only estimate does; no measured
+/// mass of a held-out row enters the training part's screening, choice or fit.
+fn nested(
+    ds: &Dataset,
+    inputs: &Inputs,
+    whole: &Selection,
+    opts: &AnalysisOptions,
+) -> Result<Nested, ValidationError> {
+    let n = inputs.n();
+    let whole_choice = whole.cause.map(|i| {
+        let c = &whole.candidates[i].cand;
+        (c.effect, c.column.clone())
+    });
+    let mut outcomes = Vec::with_capacity(whole.k);
+    let mut sse = 0.0;
+    for f in 0..whole.k {
+        let train: Vec<usize> = (0..n).filter(|&i| whole.fold[i] != f).collect();
+        let test: Vec<usize> = (0..n).filter(|&i| whole.fold[i] == f).collect();
+        if test.is_empty() {
+            continue;
+        }
+        let (sub, sub_base) = part(ds, &train, &opts.model)?;
+        let analysable = sub.rows.len() == train.len()
+            && train.len() >= opts.min_rows
+            && sanity::check(&sub, &sub_base, &opts.model).is_ok();
+        let chosen = if analysable {
+            let sub_inputs = Inputs::new(&sub, &sub_base);
+            let sel = select(&sub, &sub_base, &sub_inputs, opts, Pass::Fold);
+            sel.cause.map(|i| {
+                let c = &sel.candidates[i].cand;
+                (c.effect, c.column.clone())
+            })
+        } else {
+            None
+        };
+        let fitted = chosen.as_ref().and_then(|(e, col)| {
+            let c = candidate_on(inputs, &whole.vars, *e, col)?;
+            let fit = effects::fit(&c, inputs, &train)?;
+            Some((c, fit))
+        });
+        let (mut sse_b, mut sse_e) = (0.0, 0.0);
+        for &i in &test {
+            let pred = match &fitted {
+                Some((c, ft)) => effects::predict(c, inputs, ft, i),
+                None => inputs.base[i],
+            };
+            sse_e += (inputs.measured[i] - pred).powi(2);
+            sse_b += (inputs.measured[i] - inputs.base[i]).powi(2);
+        }
+        sse += sse_e;
+        let m = test.len() as f64;
+        outcomes.push(FoldOutcome {
+            fold: f,
+            rows: test.len(),
+            same_as_whole: chosen == whole_choice,
+            chosen,
+            not_analysed: !analysable,
+            baseline_rmse_g: (sse_b / m).sqrt(),
+            extended_rmse_g: (sse_e / m).sqrt(),
+        });
+    }
+    let rmse = (sse / n as f64).sqrt();
+    let base = inputs
+        .base
+        .iter()
+        .zip(&inputs.measured)
+        .map(|(b, m)| (m - b).powi(2))
+        .sum::<f64>();
+    let base_rmse = (base / n as f64).sqrt();
+    Ok(Nested {
+        same: outcomes.iter().filter(|o| o.same_as_whole).count(),
+        folds: outcomes,
+        extended_rmse_g: rmse,
+        gain_pct: gain(base_rmse, rmse),
+    })
+}
+
+/// Reduction of `ext` against `base`, %; 0 without a baseline error.
+fn gain(base: f64, ext: f64) -> f64 {
+    if base > 0.0 {
+        100.0 * (1.0 - ext / base)
+    } else {
+        0.0
+    }
+}
+
+/// Runs the whole analysis on a parsed dataset.
+pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, ValidationError> {
+    let total = ds.rows.len() + ds.bad.len();
+    let base = Baseline::compute(&mut ds, &opts.model)?;
+    if ds.rows.len() < opts.min_rows {
+        return Err(ValidationError::TooFewRows {
+            origin: ds.origin.clone(),
+            good: ds.rows.len(),
+            total,
+            min: opts.min_rows,
+            details: ds.bad_summary(),
+        });
+    }
+    sanity::check(&ds, &base, &opts.model)?;
+    let inputs = Inputs::new(&ds, &base);
+    let whole = select(&ds, &base, &inputs, opts, Pass::Whole);
+    let nested = if opts.nested {
+        Some(nested(&ds, &inputs, &whole, opts)?)
+    } else {
+        None
+    };
+    let tests = whole.screening.tests.clone();
     let flagged: Vec<usize> = (0..tests.len())
         .filter(|&i| tests[i].p_adjusted < opts.gate_alpha)
         .collect();
-    let ext_cv = cause.and_then(|i| scored[i].cv_rmse_g).unwrap_or(base_cv);
-    let gain_pct = if base_cv > 0.0 {
-        100.0 * (1.0 - ext_cv / base_cv)
-    } else {
-        0.0
-    };
+    let base_cv = base.rmse_g;
+    let refit_cv = whole
+        .cause
+        .and_then(|i| whole.candidates[i].cv_rmse_g)
+        .unwrap_or(base_cv);
     Ok(Analysis {
         ds,
         base,
         inputs,
-        vars,
+        vars: whole.vars,
         tests,
-        skipped,
-        sessions: sessions.as_ref().map(Sessions::len),
-        permutations: screening.permutations,
-        resolution_ok: screening.resolution_ok,
-        permutation_floor_holm: screening.permutation_floor_holm(),
-        candidates: scored,
-        cause,
-        refused,
-        derived,
-        cause_p,
-        note,
+        skipped: whole.skipped,
+        sessions: whole.sessions,
+        permutations: whole.screening.permutations,
+        resolution_ok: whole.screening.resolution_ok,
+        permutation_floor_holm: whole.screening.permutation_floor_holm(),
+        candidates: whole.candidates,
+        cause: whole.cause,
+        refused: whole.refused,
+        derived: whole.derived,
+        cause_p: whole.cause_p,
+        note: whole.note,
         flagged,
         gate_alpha: opts.gate_alpha,
-        folds: k,
-        fold_by,
+        folds: whole.k,
+        fold_by: whole.fold_by,
         heldout_baseline_rmse_g: base_cv,
-        heldout_extended_rmse_g: ext_cv,
-        gain_pct,
+        heldout_extended_rmse_g: nested.as_ref().map_or(refit_cv, |n| n.extended_rmse_g),
+        gain_pct: nested
+            .as_ref()
+            .map_or(gain(base_cv, refit_cv), |n| n.gain_pct),
+        refit_only_extended_rmse_g: refit_cv,
+        refit_only_gain_pct: gain(base_cv, refit_cv),
+        nested,
     })
 }
 

@@ -31,11 +31,53 @@ pub struct CauseOut {
     pub p_value: f64,
 }
 
+/// The held-out error. `extended_rmse_g` and `gain_pct` are the headline: the nested
+/// estimate (`estimate` = `"nested"`: the analysis rerun on each fold's training part) when
+/// it was computed, else the refit-only one (`"refit_only"`). Before session 44 they were
+/// always the refit-only figures, which are now under `refit_only_*`.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct HeldoutOut {
     pub baseline_rmse_g: f64,
     pub extended_rmse_g: f64,
     pub gain_pct: f64,
+    pub estimate: &'static str,
+    /// The whole log's choice refitted without each fold (screening and choice on every
+    /// row: optimistic).
+    pub refit_only_extended_rmse_g: f64,
+    pub refit_only_gain_pct: f64,
+    /// How many folds' training parts chose what the whole log did (nested only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub selection_stability: Option<StabilityOut>,
+    /// Fold by fold (nested only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub folds: Vec<FoldOut>,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct StabilityOut {
+    pub same: usize,
+    pub folds: usize,
+}
+
+/// One fold of the nested cross-validation.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct FoldOut {
+    pub fold: usize,
+    pub rows: usize,
+    /// What its training part's analysis named; `null`: nothing (the baseline is scored).
+    pub chosen: Option<ChosenOut>,
+    pub same_as_whole: bool,
+    /// Only when the training part could not be analysed (too few rows, refused).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub not_analysed: bool,
+    pub baseline_rmse_g: f64,
+    pub extended_rmse_g: f64,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct ChosenOut {
+    pub effect: String,
+    pub column: String,
 }
 
 #[derive(Debug, Clone, Serialize, PartialEq)]
@@ -113,6 +155,34 @@ pub fn json_report(a: &Analysis) -> JsonReport {
             baseline_rmse_g: a.heldout_baseline_rmse_g,
             extended_rmse_g: a.heldout_extended_rmse_g,
             gain_pct: a.gain_pct,
+            estimate: if a.nested.is_some() {
+                "nested"
+            } else {
+                "refit_only"
+            },
+            refit_only_extended_rmse_g: a.refit_only_extended_rmse_g,
+            refit_only_gain_pct: a.refit_only_gain_pct,
+            selection_stability: a.nested.as_ref().map(|n| StabilityOut {
+                same: n.same,
+                folds: n.folds.len(),
+            }),
+            folds: a
+                .nested
+                .iter()
+                .flat_map(|n| &n.folds)
+                .map(|f| FoldOut {
+                    fold: f.fold + 1,
+                    rows: f.rows,
+                    chosen: f.chosen.as_ref().map(|(e, c)| ChosenOut {
+                        effect: e.name().into(),
+                        column: c.clone(),
+                    }),
+                    same_as_whole: f.same_as_whole,
+                    not_analysed: f.not_analysed,
+                    baseline_rmse_g: f.baseline_rmse_g,
+                    extended_rmse_g: f.extended_rmse_g,
+                })
+                .collect(),
         },
         candidates: a
             .candidates
@@ -375,18 +445,82 @@ pub fn text_report(a: &Analysis) -> String {
         "\nHeld-out error, grouped cross-validation by {}",
         a.fold_by
     );
-    let _ = writeln!(
-        o,
-        "  baseline {:.2} g, extended {:.2} g, reduction {:.1} %",
-        a.heldout_baseline_rmse_g, a.heldout_extended_rmse_g, a.gain_pct
-    );
-    if a.cause.is_some() {
-        let _ = writeln!(
-            o,
-            "  (each fold refits the extension's parameters without its held-out rows, but the \
-             screening and the choice of the extension saw every row: the reduction is \
-             optimistic)"
-        );
+    let named = |e: crate::effects::Effect, c: &str| {
+        if e == crate::effects::Effect::Unexplained {
+            format!("an unexplained dependence on `{c}`")
+        } else {
+            format!("{} on `{c}`", e.name())
+        }
+    };
+    let whole = a
+        .cause()
+        .map(|s| named(s.cand.effect, &s.cand.column))
+        .unwrap_or_else(|| "nothing".into());
+    match &a.nested {
+        Some(n) => {
+            let _ = writeln!(
+                o,
+                "  nested: baseline {:.2} g, extended {:.2} g, reduction {:.1} %",
+                a.heldout_baseline_rmse_g, a.heldout_extended_rmse_g, a.gain_pct
+            );
+            let _ = writeln!(
+                o,
+                "  (in each fold the whole analysis, screening, choice and fit, reran on the \
+                 other folds' rows alone and its choice was scored on the fold's rows; a fold \
+                 whose training part named nothing scores the baseline's error)"
+            );
+            let _ = writeln!(
+                o,
+                "  selection stability: {} of {} folds chose what the whole log did ({whole})",
+                n.same,
+                n.folds.len()
+            );
+            for f in &n.folds {
+                let chose = match &f.chosen {
+                    Some((e, c)) => named(*e, c),
+                    None if f.not_analysed => "nothing (too few rows or refused)".into(),
+                    None => "nothing".into(),
+                };
+                let _ = writeln!(
+                    o,
+                    "    fold {:>2} ({:>3} rows): {chose}; {:.2} g against the baseline's {:.2} g",
+                    f.fold + 1,
+                    f.rows,
+                    f.extended_rmse_g,
+                    f.baseline_rmse_g
+                );
+            }
+            if a.cause.is_none() && n.same < n.folds.len() {
+                let _ = writeln!(
+                    o,
+                    "  (the whole log names nothing and keeps the baseline; the nested figure is \
+                     what the analysis would have gained on rows it had not seen, where some \
+                     training parts named a cause)"
+                );
+            }
+            if a.cause.is_some() {
+                let _ = writeln!(
+                    o,
+                    "  refit-only: extended {:.2} g, reduction {:.1} % (the whole log's choice \
+                     refitted without each fold; its screening and choice saw every row, so \
+                     this figure is optimistic: the selection's own criterion, not an estimate)",
+                    a.refit_only_extended_rmse_g, a.refit_only_gain_pct
+                );
+            }
+        }
+        None => {
+            let _ = writeln!(
+                o,
+                "  refit-only: baseline {:.2} g, extended {:.2} g, reduction {:.1} %",
+                a.heldout_baseline_rmse_g, a.refit_only_extended_rmse_g, a.refit_only_gain_pct
+            );
+            let _ = writeln!(
+                o,
+                "  (the nested estimate was not computed: each fold refits the extension's \
+                 parameters without its held-out rows, but the screening and the choice saw \
+                 every row, so the reduction is optimistic)"
+            );
+        }
     }
     o
 }

@@ -315,7 +315,16 @@ pub struct Setup<'a> {
     /// The level the screening is read at: the permutation count is set so that Holm's
     /// correction over every test can reach it ([`stats::permutations_for`]).
     pub alpha: f64,
+    /// How far below `alpha` the smallest Holm-adjusted permutation p-value can reach:
+    /// `alpha / resolution` ([`RESOLUTION`] on the whole log; the folds of the nested
+    /// cross-validation, which only read pass or fail, use less,
+    /// [`crate::analysis::FOLD_RESOLUTION`]).
+    pub resolution: f64,
 }
+
+/// The whole log's permutation resolution: the smallest Holm-adjusted permutation p-value
+/// can reach a fifth of the gate level ([`stats::permutations_for`]).
+pub const RESOLUTION: f64 = 5.0;
 
 /// The screening's tests and what it could not test.
 #[derive(Debug, Clone, PartialEq)]
@@ -496,7 +505,7 @@ pub fn screen(vars: &[Variable], resid: &[f64], setup: &Setup) -> Screening {
     let level = level_test(resid, setup.cluster);
     let m = jobs.len() + usize::from(level.is_some());
     let n_eff = n.min(DCOR_MAX_ROWS);
-    let (max, resolution_ok) = stats::permutations_for(m, setup.alpha, n_eff);
+    let (max, resolution_ok) = stats::permutations_at(m, setup.alpha, n_eff, setup.resolution);
     let free = stats::Permutations { max, blocks: None };
     let within = sessions.map(|ss| stats::Permutations {
         max,
@@ -792,6 +801,7 @@ mod tests {
                     level_name: LEVEL,
                     sessions,
                     alpha: 0.05,
+                    resolution: RESOLUTION,
                 },
             )
         };
@@ -856,6 +866,7 @@ mod tests {
                 level_name: LEVEL,
                 sessions: Some(&ss),
                 alpha: 0.05,
+                resolution: RESOLUTION,
             },
         );
         let get = |c: &str, t: &str| {

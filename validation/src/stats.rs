@@ -68,7 +68,14 @@ impl Permutations {
 /// [`PERMUTATION_BUDGET`] allows on `n` rows. Returns the count and whether it reaches the
 /// target.
 pub fn permutations_for(m: usize, alpha: f64, n: usize) -> (usize, bool) {
-    let needed = (5.0 * m as f64 / alpha).ceil() as usize;
+    permutations_at(m, alpha, n, 5.0)
+}
+
+/// [`permutations_for`] with the target `alpha / resolution` in place of a fifth of
+/// `alpha`: the smallest p-value times `m` is at most `alpha / resolution`. The folds of
+/// the nested cross-validation use 2 (`analysis::FOLD_RESOLUTION`).
+pub fn permutations_at(m: usize, alpha: f64, n: usize, resolution: f64) -> (usize, bool) {
+    let needed = (resolution * m as f64 / alpha).ceil() as usize;
     let n2 = (n.max(1) as f64).powi(2);
     let budget = (PERMUTATION_BUDGET / n2).floor() as usize;
     let max = needed.saturating_sub(1).min(budget).max(MAX_PERMUTATIONS);
@@ -221,16 +228,23 @@ pub fn dcor_test_with(x: &[f64], y: &[f64], seed: u64, scheme: &Permutations) ->
     let n = x.len();
     let a = centred_distances(x);
     let b = centred_distances(y);
+    // Both matrices are symmetric, so the sum over every pair (i, j) is the diagonal plus
+    // twice the upper triangle: half the products of the plain double loop, which is most
+    // of an analysis' time (session 44, where the nested cross-validation reruns the
+    // screening in every fold). The order of the sum differs from the plain loop's by
+    // rounding only, far inside the relative tolerance `permutation_p` compares with.
     let dot = |p: &[usize]| {
-        let mut s = 0.0;
+        let mut diag = 0.0;
+        let mut upper = 0.0;
         for i in 0..n {
             let ai = &a[i * n..(i + 1) * n];
             let bi = &b[p[i] * n..(p[i] + 1) * n];
-            for j in 0..n {
-                s += ai[j] * bi[p[j]];
+            diag += ai[i] * bi[p[i]];
+            for j in i + 1..n {
+                upper += ai[j] * bi[p[j]];
             }
         }
-        s
+        diag + 2.0 * upper
     };
     let id: Vec<usize> = (0..n).collect();
     let vxy = dot(&id);

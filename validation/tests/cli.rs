@@ -35,6 +35,21 @@ fn json_has_the_issue_shape_and_names_a_hidden_step() {
     let h = &v["heldout"];
     assert!(h["extended_rmse_g"].as_f64().unwrap() < h["baseline_rmse_g"].as_f64().unwrap());
     assert!(h["gain_pct"].as_f64().unwrap() > 0.0);
+    // The headline is the nested estimate (session 44); the refit-only one is kept beside
+    // it, with how often a fold's training part chose the step again, fold by fold.
+    assert_eq!(h["estimate"], "nested", "{out}");
+    assert!(h["refit_only_gain_pct"].as_f64().unwrap() > 0.0, "{out}");
+    assert!(h["refit_only_extended_rmse_g"].is_number(), "{out}");
+    assert_eq!(h["selection_stability"]["folds"], 6, "{out}");
+    assert_eq!(h["selection_stability"]["same"], 6, "{out}");
+    let folds = h["folds"].as_array().unwrap();
+    assert_eq!(folds.len(), 6, "{out}");
+    for f in folds {
+        assert_eq!(f["chosen"]["effect"], "step", "{out}");
+        assert_eq!(f["chosen"]["column"], "trial", "{out}");
+        assert_eq!(f["same_as_whole"], true, "{out}");
+        assert_eq!(f["rows"], 20, "{out}");
+    }
     let c = &v["candidates"][0];
     assert!(c["effect"].is_string() && c["column"].is_string() && c["score"].is_number());
 }
@@ -300,9 +315,14 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
     // on the 15 rows, the three reconstructed runs of a condition counted as independent)
     // is no longer a candidate. The predicted mass's is (t = -9.1, Holm p = 0.017): the
     // relative excess falls as the predicted mass grows, which the library's nearest form is
-    // a fixed extra mass per discharge, `in_flight`, 2.7 kg per 12 kg. Its held-out gain is
-    // 0.5 %: the same finding, that the table rises too steeply, in a form that hardly
-    // predicts a condition it was not fitted on; no one factor either way.
+    // a fixed extra mass per discharge, `in_flight`, 2.7 kg per 12 kg. Its refit-only
+    // held-out gain is 0.5 %: the same finding, that the table rises too steeply, in a form
+    // that hardly predicts a condition it was not fitted on; no one factor either way.
+    //
+    // Session 44: rerun on the rows of four conditions, the analysis names nothing in any of
+    // the five folds (the predicted mass's slope over four means does not pass Holm), so
+    // the nested held-out gain, the headline since, is 0: the verdict of the whole log is
+    // not one its parts reproduce, and the report says so (selection stability 0 of 5).
     let table = fixtures().join("rates-dem-walled-wall-cohesion-0.04.toml");
     let out = table3_against(&table, &[]);
     assert!(
@@ -319,8 +339,12 @@ fn the_cohesive_walled_trough_against_table_3_rises_too_steeply_with_the_opening
     assert_eq!(v["n"], 15, "{json}");
     assert_eq!(v["cause"]["effect"], "in_flight", "{json}");
     assert_eq!(v["cause"]["column"], "predicted_g", "{json}");
+    let refit = v["heldout"]["refit_only_gain_pct"].as_f64().unwrap();
+    assert!(refit > 0.0 && refit < 5.0, "{json}");
     let gain = v["heldout"]["gain_pct"].as_f64().unwrap();
-    assert!(gain > 0.0 && gain < 5.0, "{json}");
+    assert!(gain.abs() < 1e-9, "{json}");
+    assert_eq!(v["heldout"]["selection_stability"]["same"], 0, "{json}");
+    assert_eq!(v["heldout"]["selection_stability"]["folds"], 5, "{json}");
     let rmse = v["baseline"]["rmse_g"].as_f64().unwrap();
     assert!((2000.0..3500.0).contains(&rmse), "{rmse}");
 }
@@ -402,6 +426,8 @@ fn the_dem_table_against_the_papers_table_3_is_one_rate_level_too_fast_on_b_and_
     // entries' mean, about +41 %, is −0.29.
     assert!(est < -0.25 && hi < -0.2, "scale {est}, CI upper {hi}");
     assert!(v["heldout"]["gain_pct"].as_f64().unwrap() > 50.0, "{bc}");
+    // Every fold's training part (four conditions) names the one factor again.
+    assert_eq!(v["heldout"]["selection_stability"]["same"], 5, "{bc}");
 }
 
 /// One `n/a` in `vibration_mm_s` of a log whose residuals depend on it, and an identifier
@@ -444,8 +470,17 @@ fn one_bad_cell_is_a_bad_row_and_every_column_left_out_is_named() {
         out.contains("`ear_tag`: text with 119 distinct values in 119 rows"),
         "{out}"
     );
-    // The held-out gain says what it is.
-    assert!(out.contains("the reduction is optimistic"), "{out}");
+    // The held-out gain says what it is: the nested estimate first, with how often the
+    // folds chose the same cause, and the refit-only one labelled as optimistic.
+    let held = &out[out.find("Held-out error").unwrap()..];
+    assert!(held.contains("\n  nested: baseline"), "{held}");
+    assert!(
+        held.contains(
+            "folds chose what the whole log did (an unexplained dependence on `vibration_mm_s`)"
+        ),
+        "{held}"
+    );
+    assert!(held.contains("so this figure is optimistic"), "{held}");
 }
 
 /// `log` with `k` columns of uniform noise appended (and without `session` when `drop` is

@@ -5,9 +5,14 @@
 //!
 //! Sizes: 45 seeds with an effect (5 of each of the 9 named effects), 40 null seeds, 10
 //! seeds with the unnamed numeric column and 5 with an unnamed text column: about 100
-//! analyses of 120 feeds, 120 to 160 s on two cores in a debug build. 95 % of 45 seeds allows
-//! two misses. `cargo run --release -p validation --bin sweep -- 0 400` measures the rates on
-//! ten times as many seeds.
+//! analyses of 120 feeds. 95 % of 45 seeds allows two misses. `cargo run --release -p
+//! validation --bin sweep -- 0 400` measures the rates on ten times as many seeds.
+//!
+//! The held-out gain a test asserts is the nested one (session 44: the analysis rerun on
+//! each fold's training part), which costs about three times the analysis itself. The null
+//! sweeps (null logs, session noise) assert the verdict only, so they run without it
+//! ([`AnalysisOptions::nested`] off); `tests/nested.rs` checks the nested gain of null
+//! logs that name a spurious cause.
 
 use validation::analysis::{AnalysisOptions, analyze};
 use validation::baseline::Model;
@@ -15,12 +20,21 @@ use validation::effects::Effect;
 use validation::synth::{Hidden, UNNAMED_COLUMN, effect_for_seed, generate};
 
 fn run(seed: u64, hidden: Hidden) -> validation::Analysis {
+    run_with(seed, hidden, true)
+}
+
+/// `run`, with or without the nested cross-validation.
+fn run_with(seed: u64, hidden: Hidden, nested: bool) -> validation::Analysis {
     let log = generate(seed, hidden);
     let model = Model::paper();
     let ds =
         validation::read_csv_str(&log.csv, &format!("synth-{seed}"), &model.classes()).unwrap();
     assert!(ds.bad.is_empty(), "generator wrote bad rows: {:?}", ds.bad);
-    analyze(ds, &AnalysisOptions::default()).unwrap()
+    let opts = AnalysisOptions {
+        nested,
+        ..AnalysisOptions::default()
+    };
+    analyze(ds, &opts).unwrap()
 }
 
 #[test]
@@ -29,13 +43,21 @@ fn hidden_named_effects_are_found_with_a_heldout_gain() {
     let mut right = 0;
     let mut misses = Vec::new();
     let mut gains = Vec::new();
+    let mut refit = Vec::new();
+    let (mut same, mut folds) = (0, 0);
     for seed in seeds.clone() {
         let e = effect_for_seed(seed);
         let a = run(seed, Hidden::Named(e));
         let got = a.cause().map(|s| (s.cand.effect, s.cand.column.clone()));
+        let n = a.nested.as_ref().expect("nested by default");
+        same += n.same;
+        folds += n.folds.len();
+        // The gain asserted is the nested one (the headline).
+        assert_eq!(a.gain_pct, n.gain_pct);
         if got == Some((e, e.column().to_string())) && a.gain_pct > 0.0 {
             right += 1;
             gains.push(a.gain_pct);
+            refit.push(a.refit_only_gain_pct);
         } else {
             misses.push(format!(
                 "seed {seed}: hidden {} got {got:?} gain {:.1} %",
@@ -46,10 +68,15 @@ fn hidden_named_effects_are_found_with_a_heldout_gain() {
     }
     let n = seeds.count();
     gains.sort_by(f64::total_cmp);
+    refit.sort_by(f64::total_cmp);
     eprintln!(
-        "named effects: {right}/{n} right; held-out gain min {:.1} %, median {:.1} %; misses: {misses:#?}",
+        "named effects: {right}/{n} right; nested held-out gain min {:.1} %, median {:.1} % \
+         (refit-only min {:.1} %, median {:.1} %); {same} of {folds} folds chose the whole \
+         log's cause again; misses: {misses:#?}",
         gains.first().copied().unwrap_or(0.0),
-        gains.get(gains.len() / 2).copied().unwrap_or(0.0)
+        gains.get(gains.len() / 2).copied().unwrap_or(0.0),
+        refit.first().copied().unwrap_or(0.0),
+        refit.get(refit.len() / 2).copied().unwrap_or(0.0)
     );
     assert!(right * 100 >= 95 * n, "only {right}/{n} right: {misses:#?}");
 }
@@ -59,7 +86,7 @@ fn null_logs_name_no_cause() {
     let seeds = 1000..1040u64;
     let mut named = Vec::new();
     for seed in seeds.clone() {
-        let a = run(seed, Hidden::None);
+        let a = run_with(seed, Hidden::None, false);
         if let Some(s) = a.cause() {
             named.push(format!(
                 "seed {seed}: {} on {} p = {}",
@@ -173,7 +200,11 @@ fn session_to_session_noise_names_no_cause() {
             &model.classes(),
         )
         .unwrap();
-        let a = analyze(ds, &AnalysisOptions::default()).unwrap();
+        let opts = AnalysisOptions {
+            nested: false,
+            ..AnalysisOptions::default()
+        };
+        let a = analyze(ds, &opts).unwrap();
         assert_eq!(a.sessions, Some(validation::synth::SESSIONS));
         if let Some(s) = a.cause() {
             named.push(format!(

@@ -1,19 +1,62 @@
 //! Larger seed sweeps than the test suite runs, for measuring the analysis' hit and
 //! false-alarm rates: `sweep FIRST_SEED COUNT` prints, per hidden effect, how often the right
-//! cause was named, and how often a null log named anything. Use a release build.
+//! cause was named, its median held-out gain (nested, and refit-only beside it) and how many
+//! folds chose the same cause again, and how often a null log named anything. Use a release
+//! build.
 
 use validation::analysis::{AnalysisOptions, analyze};
 use validation::baseline::Model;
 use validation::effects::Effect;
 use validation::synth::{Hidden, UNNAMED_COLUMN, effect_for_seed, generate};
 
-fn run(seed: u64, hidden: Hidden) -> Option<(Effect, String, f64)> {
+/// The named cause, with the nested and refit-only held-out gains and the folds that chose
+/// it again out of all folds.
+struct Named {
+    effect: Effect,
+    column: String,
+    gain: f64,
+    refit: f64,
+    same: usize,
+    folds: usize,
+}
+
+fn run(seed: u64, hidden: Hidden) -> Option<Named> {
     let log = generate(seed, hidden);
     let model = Model::paper();
     let ds = validation::read_csv_str(&log.csv, "synth", &model.classes()).ok()?;
     let a = analyze(ds, &AnalysisOptions::default()).ok()?;
-    a.cause()
-        .map(|s| (s.cand.effect, s.cand.column.clone(), a.gain_pct))
+    let (same, folds) = a
+        .nested
+        .as_ref()
+        .map_or((0, 0), |n| (n.same, n.folds.len()));
+    a.cause().map(|s| Named {
+        effect: s.cand.effect,
+        column: s.cand.column.clone(),
+        gain: a.gain_pct,
+        refit: a.refit_only_gain_pct,
+        same,
+        folds,
+    })
+}
+
+fn describe(n: &Option<Named>) -> String {
+    match n {
+        None => "nothing".into(),
+        Some(n) => format!(
+            "{} on {} (nested gain {:.1} %, refit-only {:.1} %, {} of {} folds)",
+            n.effect.name(),
+            n.column,
+            n.gain,
+            n.refit,
+            n.same,
+            n.folds
+        ),
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(v.len() / 2).copied().unwrap_or(0.0)
 }
 
 fn main() {
@@ -25,41 +68,57 @@ fn main() {
         args.first().copied().unwrap_or(0),
         args.get(1).copied().unwrap_or(80),
     );
-    let mut per: Vec<(Effect, usize, usize, Vec<f64>)> = Effect::NAMED
+    // Per effect: seeds, right, nested gains, refit-only gains, folds choosing it, folds.
+    type Tally = (Effect, usize, usize, Vec<f64>, Vec<f64>, usize, usize);
+    let mut per: Vec<Tally> = Effect::NAMED
         .iter()
-        .map(|&e| (e, 0, 0, Vec::new()))
+        .map(|&e| (e, 0, 0, Vec::new(), Vec::new(), 0, 0))
         .collect();
     let (mut null_named, mut unnamed_right) = (0, 0);
+    let mut null_gains = Vec::new();
     for seed in first..first + count {
         let e = effect_for_seed(seed);
         let slot = per.iter_mut().find(|p| p.0 == e).expect("named effect");
         slot.1 += 1;
         match run(seed, Hidden::Named(e)) {
-            Some((got, col, gain)) if got == e && col == e.column() && gain > 0.0 => {
+            Some(n) if n.effect == e && n.column == e.column() && n.gain > 0.0 => {
                 slot.2 += 1;
-                slot.3.push(gain);
+                slot.3.push(n.gain);
+                slot.4.push(n.refit);
+                slot.5 += n.same;
+                slot.6 += n.folds;
             }
-            other => println!("seed {seed}: hidden {} -> {other:?}", e.name()),
+            other => println!("seed {seed}: hidden {} -> {}", e.name(), describe(&other)),
         }
-        if let Some(c) = run(seed + 1_000_000, Hidden::None) {
+        let null = run(seed + 1_000_000, Hidden::None);
+        if let Some(n) = &null {
             null_named += 1;
-            println!("null seed {}: named {c:?}", seed + 1_000_000);
+            null_gains.push((n.gain, n.refit));
+            println!("null seed {}: named {}", seed + 1_000_000, describe(&null));
         }
         match run(seed + 2_000_000, Hidden::Unnamed) {
-            Some((Effect::Unexplained, col, g)) if col == UNNAMED_COLUMN && g > 0.0 => {
+            Some(n)
+                if n.effect == Effect::Unexplained
+                    && n.column == UNNAMED_COLUMN
+                    && n.gain > 0.0 =>
+            {
                 unnamed_right += 1
             }
-            other => println!("unnamed seed {}: {other:?}", seed + 2_000_000),
+            other => println!("unnamed seed {}: {}", seed + 2_000_000, describe(&other)),
         }
     }
-    for (e, n, right, mut gains) in per {
-        gains.sort_by(f64::total_cmp);
-        let med = gains.get(gains.len() / 2).copied().unwrap_or(0.0);
+    for (e, n, right, gains, refit, same, folds) in per {
         println!(
-            "{:<12} {right}/{n} right, median held-out gain {med:.1} %",
-            e.name()
+            "{:<12} {right}/{n} right, median held-out gain {:.1} % nested ({:.1} % refit-only), \
+             {same} of {folds} folds chose it again",
+            e.name(),
+            median(gains),
+            median(refit)
         );
     }
     println!("null logs naming a cause: {null_named}/{count}");
+    for (g, r) in null_gains {
+        println!("  a null log's cause: nested gain {g:.1} %, refit-only {r:.1} %");
+    }
     println!("unnamed column reported as unexplained: {unnamed_right}/{count}");
 }
