@@ -48,6 +48,15 @@ enum Cmd {
         #[command(flatten)]
         report: ledger::cli::ReportArgs,
     },
+    /// The ledger's tools: feeds dated after the clock (recorded while it was ahead) and
+    /// their recorded correction (`future`, `retime`, `undo`, `corrections`).
+    Ledger {
+        /// Station configuration file whose ledger to use (default: the simulated station).
+        #[arg(long, global = true)]
+        config: Option<PathBuf>,
+        #[command(flatten)]
+        ledger: ledger::cli::LedgerArgs,
+    },
     /// Serve the simulated reader, servo drive and I/O module over Modbus (RTU or TCP),
     /// backed by the simulated plant of the station file.
     Simulate(fieldbus::cli::SimulateArgs),
@@ -223,6 +232,24 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 .map(|l| l.path.clone())
                 .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))?;
             ledger::cli::run(report, &path)?;
+        }
+        Cmd::Ledger { config, ledger } => {
+            let (loaded, _) = load(config.as_ref())?;
+            if loaded.config.station.ledger == config::LedgerKind::Jsonl {
+                // The JSON-lines journal feeds fixed rations: no clock guard, nothing to move.
+                anyhow::bail!(
+                    "{}: station.ledger = \"jsonl\": the JSON-lines journal keeps no allowances \
+                     and no clock guard reads its times, so there is nothing to correct",
+                    loaded.origin
+                );
+            }
+            let path = loaded
+                .config
+                .ledger
+                .as_ref()
+                .map(|l| l.path.clone())
+                .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))?;
+            ledger::cli::run_ledger(ledger, &path)?;
         }
         Cmd::Analyze(args) => validation::cli::run(args)?,
         Cmd::Dem(args) => dem::cli::run(*args)?,

@@ -1,12 +1,14 @@
-//! `feedstation report ...`: the ledger's report subcommands.
+//! `feedstation report ...`: the ledger's report subcommands; `feedstation ledger ...`: its
+//! maintenance tools (feeds dated after the clock and their correction, [`crate::retime`]).
 //!
-//! The binary embeds [`ReportArgs`] and calls [`run`] with the database path from the
-//! station configuration. Dates are feeding days (local date of the day's start, in the
+//! The binary embeds [`ReportArgs`] and calls [`run`] (and [`LedgerArgs`], [`run_ledger`])
+//! with the database path from the station configuration. Dates are feeding days (local date of the day's start, in the
 //! time zone and with the reset time the daemon saved in the ledger; UTC and 00:00 if it
 //! never did), both ends inclusive.
 
 use crate::LedgerError;
 use crate::report::{self, GroupBy};
+use crate::retime;
 use crate::rules::Rules;
 use crate::store::{FeedFilter, FeedRow, SqliteStore};
 use std::io::Write;
@@ -291,7 +293,7 @@ fn write_feeds(
     write_rows(rows, select, out, |r| {
         let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         format!(
-            "#{:<6} {} tag {:<6} {:<10} target {:>7.1} g  predicted {:>7.1} g  {:<12} hold {:>7} ms  est {:>7} g  measured {:>7} g{}",
+            "#{:<6} {} tag {:<6} {:<10} target {:>7.1} g  predicted {:>7.1} g  {:<12} hold {:>7} ms  est {:>7} g  measured {:>7} g{}{}",
             r.feed_id,
             jiff::Timestamp::from_millisecond(r.intent_wall_ms)
                 .map(|t| t.to_zoned_datetime(rules.tz.clone()).datetime().to_string())
@@ -308,7 +310,425 @@ fn write_feeds(
                 "  (recovered at start-up)"
             } else {
                 ""
-            }
+            },
+            r.recorded_intent_wall_ms
+                .map(|t| format!(
+                    "  (moved by a clock correction; recorded at {})",
+                    retime::fmt_time(t, &rules.tz)
+                ))
+                .unwrap_or_default()
         )
     })
+}
+
+/// `ledger` arguments: the ledger's maintenance tools.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LedgerArgs {
+    #[command(subcommand)]
+    pub command: LedgerCommand,
+}
+
+/// The ledger's maintenance tools: feeds recorded while the wall clock was ahead, and their
+/// correction ([`crate::retime`]).
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum LedgerCommand {
+    /// Feeds dated after the clock now (recorded while it was ahead: the station refuses to
+    /// feed until the clock passes them), and the shifts that would bring them back. Only
+    /// reads; safe while the station runs.
+    Future {
+        /// JSON output.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Moves feeds recorded by a clock that was ahead back by the clock's error, keeping
+    /// the recorded times and recording the correction. Shows what it would do unless
+    /// `--apply`; with `--apply` the station must be stopped.
+    Retime(RetimeArgs),
+    /// Undoes a correction: its feeds go back to where it found them (as a new correction).
+    /// Shows what it would do unless `--apply`; with `--apply` the station must be stopped.
+    Undo {
+        /// The correction's number (`feedstation ledger corrections`).
+        id: i64,
+        #[command(flatten)]
+        who: Who,
+        /// Write it (default: show what would be done and change nothing).
+        #[arg(long)]
+        apply: bool,
+    },
+    /// The clock corrections recorded in the ledger.
+    Corrections {
+        /// JSON output.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// Who makes a correction, and why: recorded with it.
+#[derive(Debug, Clone, clap::Args)]
+pub struct Who {
+    /// Who makes it (default: $SUDO_USER, else $USER, else $LOGNAME).
+    #[arg(long, value_name = "NAME")]
+    pub by: Option<String>,
+    /// Why, in a few words (e.g. "RTC fault, NTP stepped the clock back 365 days").
+    #[arg(long, default_value = "")]
+    pub reason: String,
+}
+
+/// `ledger retime` arguments. Times are local times in the ledger's time zone
+/// (`2027-12-24T06:00`, `2027-12-24 06:00:05`) or carry an offset (`2027-12-23T22:00:00Z`,
+/// `2027-12-24 06:00:00 +08:00`, the form the commands print).
+#[derive(Debug, Clone, clap::Args)]
+#[command(group(clap::ArgGroup::new("how").required(true).args(["shift", "first_at"])))]
+pub struct RetimeArgs {
+    /// The first feed to move: feeds decided (intent time, as recorded) at or after this.
+    #[arg(long, value_name = "TIME")]
+    pub from: String,
+    /// The last feed to move: decided at or before this (default: every later feed).
+    #[arg(long, value_name = "TIME")]
+    pub to: Option<String>,
+    /// How far back to move them, negative: the clock's error, e.g. -365d, -8760h,
+    /// "-1d 2h 30m" (units d, h, m, s, ms).
+    #[arg(long, value_name = "DURATION", allow_hyphen_values = true)]
+    pub shift: Option<String>,
+    /// Or: when the first of them really happened (the shift follows from it).
+    #[arg(long, value_name = "TIME")]
+    pub first_at: Option<String>,
+    #[command(flatten)]
+    pub who: Who,
+    /// Write it (default: show what would be done and change nothing).
+    #[arg(long)]
+    pub apply: bool,
+}
+
+/// Runs a `ledger` tool on the ledger at `db_path` by the system clock, writing to stdout.
+pub fn run_ledger(args: LedgerArgs, db_path: &Path) -> Result<(), LedgerError> {
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    run_ledger_to(
+        args,
+        db_path,
+        jiff::Timestamp::now().as_millisecond(),
+        &mut out,
+    )
+}
+
+/// The login name a correction is recorded under when `--by` is not given.
+fn operator(who: &Who) -> String {
+    who.by
+        .clone()
+        .or_else(|| {
+            ["SUDO_USER", "USER", "LOGNAME"]
+                .into_iter()
+                .find_map(|v| std::env::var(v).ok().filter(|s| !s.is_empty()))
+        })
+        .unwrap_or_else(|| "unknown".into())
+}
+
+fn retime_arg(store: &SqliteStore, e: retime::RetimeError) -> LedgerError {
+    LedgerError::retime(store.path(), e)
+}
+
+/// Runs a `ledger` tool with the clock at `now_ms`, writing to `out` (for tests and other
+/// front ends). `future`, `corrections` and the dry runs open the ledger read-only; an
+/// `--apply` holds it exclusively ([`SqliteStore::open_exclusive`]: refused while the
+/// daemon has it open) and migrates an older schema first.
+pub fn run_ledger_to(
+    args: LedgerArgs,
+    db_path: &Path,
+    now_ms: i64,
+    out: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    let apply = match &args.command {
+        LedgerCommand::Retime(r) => r.apply,
+        LedgerCommand::Undo { apply, .. } => *apply,
+        _ => false,
+    };
+    let mut store = if apply {
+        SqliteStore::open_exclusive(db_path)?
+    } else {
+        SqliteStore::open_read_only(db_path)?
+    };
+    let tz = report_rules(&store)?.tz;
+    let zone = tz.iana_name().unwrap_or("UTC").to_string();
+    writeln!(
+        out,
+        "ledger {} (times in {zone}); clock now {}",
+        db_path.display(),
+        retime::fmt_time(now_ms, &tz)
+    )
+    .map_err(io)?;
+    match args.command {
+        LedgerCommand::Future { json } => {
+            let a = retime::ahead(&store.feed_times()?, now_ms);
+            if json {
+                serde_json::to_writer_pretty(&mut *out, &a)
+                    .map_err(|e| LedgerError::Output(e.to_string()))?;
+                return writeln!(out).map_err(io);
+            }
+            write_ahead(&a, &tz, now_ms, out)
+        }
+        LedgerCommand::Corrections { json } => {
+            let cs = store.corrections()?;
+            if json {
+                serde_json::to_writer_pretty(&mut *out, &cs)
+                    .map_err(|e| LedgerError::Output(e.to_string()))?;
+                return writeln!(out).map_err(io);
+            }
+            if cs.is_empty() {
+                writeln!(out, "no clock correction recorded").map_err(io)?;
+            }
+            for c in &cs {
+                writeln!(
+                    out,
+                    "correction {} at {} by {}: feeds {} to {} ({}) moved by {}{}{}{}",
+                    c.id,
+                    retime::fmt_time(c.applied_wall_ms, &tz),
+                    c.operator,
+                    c.first_feed_id,
+                    c.last_feed_id,
+                    c.feeds,
+                    retime::fmt_shift(c.shift_ms),
+                    c.undoes
+                        .map(|u| format!(", undoing correction {u}"))
+                        .unwrap_or_default(),
+                    c.undone_by
+                        .map(|u| format!(", undone by correction {u}"))
+                        .unwrap_or_default(),
+                    if c.reason.is_empty() {
+                        String::new()
+                    } else {
+                        format!(": {}", c.reason)
+                    }
+                )
+                .map_err(io)?;
+            }
+            Ok(())
+        }
+        LedgerCommand::Retime(r) => {
+            let from =
+                retime::parse_time("--from", &r.from, &tz).map_err(|e| retime_arg(&store, e))?;
+            let to =
+                r.to.as_deref()
+                    .map(|t| retime::parse_time("--to", t, &tz))
+                    .transpose()
+                    .map_err(|e| retime_arg(&store, e))?;
+            let shift = match (&r.shift, &r.first_at) {
+                (Some(s), _) => retime::ShiftSpec::By(
+                    retime::parse_shift(s).map_err(|e| retime_arg(&store, e))?,
+                ),
+                (None, Some(t)) => retime::ShiftSpec::FirstAt(
+                    retime::parse_time("--first-at", t, &tz).map_err(|e| retime_arg(&store, e))?,
+                ),
+                (None, None) => {
+                    return Err(retime_arg(
+                        &store,
+                        retime::RetimeError::BadArgument {
+                            flag: "--shift".into(),
+                            text: String::new(),
+                            why: "give --shift or --first-at".into(),
+                        },
+                    ));
+                }
+            };
+            let sel = retime::Selection {
+                from_ms: from,
+                to_ms: to,
+            };
+            let plan = store.plan_retime(sel, shift, now_ms, &tz)?;
+            write_plan(&plan, &tz, now_ms, "correction", out)?;
+            let info = retime::CorrectionInfo {
+                applied_wall_ms: now_ms,
+                operator: operator(&r.who),
+                reason: r.who.reason.clone(),
+                from_ms: Some(from),
+                to_ms: to,
+                undoes: None,
+            };
+            finish(&mut store, &plan, &info, apply, out)
+        }
+        LedgerCommand::Undo { id, who, .. } => {
+            let (c, plan) = store.plan_undo(id, &tz)?;
+            write_plan(
+                &plan,
+                &tz,
+                now_ms,
+                &format!("undo of correction {id} (by {})", c.operator),
+                out,
+            )?;
+            let info = retime::CorrectionInfo {
+                applied_wall_ms: now_ms,
+                operator: operator(&who),
+                reason: who.reason.clone(),
+                from_ms: None,
+                to_ms: None,
+                undoes: Some(id),
+            };
+            finish(&mut store, &plan, &info, apply, out)
+        }
+    }
+}
+
+/// Applies a shown plan, or says that nothing was changed.
+fn finish(
+    store: &mut SqliteStore,
+    plan: &retime::Plan,
+    info: &retime::CorrectionInfo,
+    apply: bool,
+    out: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    if !apply {
+        return writeln!(
+            out,
+            "dry run: nothing was changed; add --apply to write it (stop the station first: systemctl stop feedstation)"
+        )
+        .map_err(io);
+    }
+    let id = store.apply_correction(plan, info)?;
+    writeln!(
+        out,
+        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`feedstation ledger corrections`; undo: `feedstation ledger undo {id} --apply`); start the station again (systemctl start feedstation)",
+        info.operator,
+        match plan.moves.len() {
+            1 => "1 feed".to_string(),
+            n => format!("{n} feeds"),
+        },
+        retime::fmt_shift(plan.shift_ms)
+    )
+    .map_err(io)
+}
+
+fn feed_line(f: &retime::FeedTimes, tz: &jiff::tz::TimeZone) -> String {
+    format!(
+        "#{:<6} tag {:<6} decided {}  {}",
+        f.feed_id,
+        f.tag,
+        retime::fmt_time(f.intent_ms, tz),
+        f.closed_ms
+            .map(|c| format!("ended {}", retime::fmt_time(c, tz)))
+            .unwrap_or_else(|| "open".into())
+    )
+}
+
+fn write_plan(
+    plan: &retime::Plan,
+    tz: &jiff::tz::TimeZone,
+    now_ms: i64,
+    what: &str,
+    out: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    let (Some(first), Some(last)) = (plan.moves.first(), plan.moves.last()) else {
+        return Ok(());
+    };
+    writeln!(
+        out,
+        "{what}: feeds {} to {} ({}), moved by {}",
+        first.feed.feed_id,
+        last.feed.feed_id,
+        plan.moves.len(),
+        retime::fmt_shift(plan.shift_ms)
+    )
+    .map_err(io)?;
+    if let Some(b) = &plan.before {
+        writeln!(out, "  {}  (the feed before; not moved)", feed_line(b, tz)).map_err(io)?;
+    }
+    for m in &plan.moves {
+        writeln!(
+            out,
+            "  #{:<6} tag {:<6} decided {} -> {}{}",
+            m.feed.feed_id,
+            m.feed.tag,
+            retime::fmt_time(m.feed.intent_ms, tz),
+            retime::fmt_time(m.intent_ms, tz),
+            match (m.feed.closed_ms, m.closed_ms) {
+                (Some(a), Some(b)) => format!(
+                    ", ended {} -> {}",
+                    retime::fmt_time(a, tz),
+                    retime::fmt_time(b, tz)
+                ),
+                _ => ", open".into(),
+            }
+        )
+        .map_err(io)?;
+    }
+    if let Some(a) = &plan.after {
+        writeln!(out, "  {}  (the feed after; not moved)", feed_line(a, tz)).map_err(io)?;
+    }
+    if let Some(n) = plan.newest_after_ms {
+        writeln!(
+            out,
+            "the ledger's newest feed would then be at {}: {}",
+            retime::fmt_time(n, tz),
+            if n <= now_ms {
+                "not after the clock, so the station feeds again"
+            } else {
+                "after the clock, so the station goes on refusing to feed until the clock passes it"
+            }
+        )
+        .map_err(io)?;
+    }
+    Ok(())
+}
+
+fn write_ahead(
+    a: &retime::Ahead,
+    tz: &jiff::tz::TimeZone,
+    now_ms: i64,
+    out: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    let (Some(first), Some(newest)) = (a.feeds.first(), a.feeds.iter().map(|f| f.last_ms()).max())
+    else {
+        return writeln!(out, "no feed is dated after the clock").map_err(io);
+    };
+    writeln!(
+        out,
+        "{} dated after the clock: recorded while it was ahead, or the clock is behind now (check it: timedatectl). The station refuses to feed until the clock passes {} (in {}).",
+        match a.feeds.len() {
+            1 => "1 feed is".to_string(),
+            n => format!("{n} feeds are"),
+        },
+        retime::fmt_time(newest, tz),
+        retime::fmt_shift(newest.saturating_sub(now_ms))
+    )
+    .map_err(io)?;
+    if let Some(b) = &a.before {
+        writeln!(out, "  {}  (the last feed before them)", feed_line(b, tz)).map_err(io)?;
+    }
+    for f in &a.feeds {
+        writeln!(out, "  {}", feed_line(f, tz)).map_err(io)?;
+    }
+    writeln!(
+        out,
+        "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  feedstation ledger retime --from \"{}\" --shift <DURATION> --apply\n  feedstation ledger retime --from \"{}\" --first-at <TIME> --apply",
+        retime::fmt_time(first.intent_ms, tz),
+        retime::fmt_time(first.intent_ms, tz),
+    )
+    .map_err(io)?;
+    match (a.least_shift_ms, a.most_shift_ms) {
+        (Some(least), Some(most)) if most <= least => writeln!(
+            out,
+            "A shift from {} (the last of them at the clock now) to {} (the first of them at the end of feed {}) keeps the feeds in order.",
+            retime::fmt_shift(least),
+            retime::fmt_shift(most),
+            a.before.map(|b| b.feed_id).unwrap_or_default()
+        ),
+        (Some(least), Some(most)) => writeln!(
+            out,
+            "No single shift fits: bringing the last of them to the clock ({}) would put the first before the end of feed {} ({} at most): check the clock, or correct them in parts with --to.",
+            retime::fmt_shift(least),
+            a.before.map(|b| b.feed_id).unwrap_or_default(),
+            retime::fmt_shift(most)
+        ),
+        (Some(least), None) => writeln!(
+            out,
+            "A shift of at least {} brings the last of them to the clock now.",
+            retime::fmt_shift(least)
+        ),
+        _ => Ok(()),
+    }
+    .map_err(io)?;
+    writeln!(
+        out,
+        "Without --apply, retime shows what it would do and changes nothing."
+    )
+    .map_err(io)
 }

@@ -11,6 +11,9 @@
 //! - [`stats`]: descriptive statistics, one-sample t-test, one-way ANOVA, Tukey's HSD.
 //! - [`report`], [`cli`]: the `feeds`, `intake` and `accuracy` reports.
 //! - [`startup`]: the daemon's start-up sequence over the ledger, in one call.
+//! - [`retime`]: corrections of feeds recorded by a clock that was ahead (`feedstation
+//!   ledger future / retime / undo / corrections`): the recorded times kept, every
+//!   correction recorded, feeds never reordered, refused while the daemon has the ledger.
 //!
 //! See `docs/ledger.md` for the schema, the allowance rules and where the accuracy report
 //! differs from the seed paper.
@@ -20,6 +23,7 @@ pub mod config;
 pub mod drymatter;
 pub mod policy;
 pub mod report;
+pub mod retime;
 pub mod rules;
 pub mod startup;
 pub mod stats;
@@ -36,13 +40,15 @@ use std::path::PathBuf;
 #[derive(Debug, thiserror::Error)]
 pub enum LedgerError {
     /// A SQLite call failed; `hint` says what it usually means for the operator.
-    #[error("ledger {}: {during}: {source}{hint}", path.display())]
+    ///
+    /// The SQLite error is part of the message and not also the error's `source()`: the
+    /// binary prints an error with its chain (`{e:#}`), which repeated it.
+    #[error("ledger {}: {during}: {error}{hint}", path.display())]
     Sqlite {
         path: PathBuf,
         during: String,
         hint: String,
-        #[source]
-        source: Box<rusqlite::Error>,
+        error: Box<rusqlite::Error>,
     },
     /// The file is not a usable SQLite database.
     #[error("ledger {}: corrupt or not a SQLite database ({detail}); move it aside to start a new ledger", path.display())]
@@ -58,12 +64,12 @@ pub enum LedgerError {
         known: i64,
     },
     /// A file-system operation failed.
-    #[error("ledger {}: {during}: {source}", path.display())]
+    /// (The I/O error is in the message only, as for [`LedgerError::Sqlite`].)
+    #[error("ledger {}: {during}: {error}", path.display())]
     Io {
         path: PathBuf,
         during: String,
-        #[source]
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// The configuration is invalid; each entry names the field.
     #[error("invalid [ledger] configuration: {}", .0.join("; "))]
@@ -71,12 +77,35 @@ pub enum LedgerError {
     /// A stored record cannot be decoded.
     #[error("ledger {}: bad record: {detail}", path.display())]
     BadRecord { path: PathBuf, detail: String },
+    /// Another process has the ledger open (the station daemon, a report): a maintenance
+    /// tool that writes refuses to run beside it.
+    #[error("ledger {}: in use by another process (the station daemon, or a report still running); stop the station first (`systemctl stop feedstation`) and run the command again; nothing was changed", path.display())]
+    InUse { path: PathBuf },
+    /// A clock correction was refused (`feedstation ledger retime` / `undo`); nothing was
+    /// changed.
+    /// `refused` is boxed (the error would be large), and the message carries it whole, so
+    /// it is not also given as the error's source (a `{:#}` chain would print it twice).
+    #[error("ledger {}: {refused}; nothing was changed", path.display())]
+    Retime {
+        path: PathBuf,
+        refused: Box<retime::RetimeError>,
+    },
     /// A report argument is invalid (dates, tags).
     #[error("report: {0}")]
     Report(String),
     /// Writing a report failed.
     #[error("report output: {0}")]
     Output(String),
+}
+
+impl LedgerError {
+    /// A refused clock correction of the ledger at `path` ([`LedgerError::Retime`]).
+    pub fn retime(path: &std::path::Path, source: retime::RetimeError) -> Self {
+        LedgerError::Retime {
+            path: path.to_path_buf(),
+            refused: Box::new(source),
+        }
+    }
 }
 
 impl From<LedgerError> for plc::ledger::StoreError {

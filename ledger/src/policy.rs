@@ -10,7 +10,9 @@
 //! `decide` refuses at a wall time earlier than that (a clock not set after a reboot, e.g.
 //! 1970, or an NTP step backwards), since by such a clock the day's feeds seem not to have
 //! happened yet. Intakes kept in memory are pruned relative to that newest time, never to
-//! the wall time of the moment.
+//! the wall time of the moment. Feeds recorded while the clock was ahead (a forward jump,
+//! corrected since) keep the station waiting until the clock reaches them; the refusal names
+//! `feedstation ledger future` and `retime` ([`crate::retime`]), which move them back.
 
 use crate::LedgerError;
 use crate::rules::{self, Intake, Rules};
@@ -117,7 +119,7 @@ impl RationPolicy for DailyAllowancePolicy {
     fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
         let newest = self.newest_ms.filter(|n| wall_ms < *n)?;
         Some(format!(
-            "the wall clock ({}) is earlier than the ledger's newest feed ({}): clock not set or stepped back; no feed until it passes it",
+            "the wall clock ({}) is earlier than the ledger's newest feed ({}): clock not set or stepped back; no feed until it passes it (if the clock was ahead when that feed was recorded: `feedstation ledger future`, then `feedstation ledger retime`)",
             utc(wall_ms),
             utc(newest)
         ))

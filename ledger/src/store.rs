@@ -11,6 +11,8 @@
 //!   (the `[ledger]` configuration, so reports know the time zone and reset time).
 //! - [`SqliteStore::recover_open_feeds`]: at start-up, marks feeds left open as interrupted
 //!   with an estimate and records an event for each.
+//! - [`SqliteStore::open_exclusive`]: the maintenance tools' connection (clock corrections,
+//!   [`crate::retime`]), refused while the daemon or any other process has the file open.
 //!
 //! Errors name the file and the operation, with a hint for disk-full, read-only and corrupt
 //! files. [`UnavailableStore`] stands in when the ledger cannot be opened: every write fails
@@ -78,7 +80,41 @@ pub const MIGRATIONS: &[&str] = &[
         key   TEXT PRIMARY KEY,
         value TEXT NOT NULL
      );",
+    // 2: clock corrections (`feedstation ledger retime`). `intent_wall_ms` and
+    // `closed_wall_ms` stay the times everything counts by (the corrected ones);
+    // `recorded_*` keep the times the station recorded, set by the first correction of a
+    // feed and never changed after (NULL: never moved). `clock_corrections` records each
+    // correction (who, when, the shift, the feeds), `feed_retimes` every feed it moved.
+    "ALTER TABLE feeds ADD COLUMN recorded_intent_wall_ms INTEGER;
+     ALTER TABLE feeds ADD COLUMN recorded_closed_wall_ms INTEGER;
+     CREATE TABLE clock_corrections (
+        id              INTEGER PRIMARY KEY AUTOINCREMENT,
+        applied_wall_ms INTEGER NOT NULL,
+        operator        TEXT NOT NULL,
+        reason          TEXT NOT NULL,
+        shift_ms        INTEGER NOT NULL,
+        from_ms         INTEGER,
+        to_ms           INTEGER,
+        first_feed_id   INTEGER NOT NULL,
+        last_feed_id    INTEGER NOT NULL,
+        feeds           INTEGER NOT NULL,
+        undoes          INTEGER REFERENCES clock_corrections (id),
+        undone_by       INTEGER REFERENCES clock_corrections (id)
+     );
+     CREATE TABLE feed_retimes (
+        correction_id      INTEGER NOT NULL REFERENCES clock_corrections (id),
+        feed_id            INTEGER NOT NULL REFERENCES feeds (feed_id),
+        old_intent_wall_ms INTEGER NOT NULL,
+        new_intent_wall_ms INTEGER NOT NULL,
+        old_closed_wall_ms INTEGER,
+        new_closed_wall_ms INTEGER,
+        PRIMARY KEY (correction_id, feed_id)
+     );",
 ];
+
+/// How long [`SqliteStore::open_exclusive`] waits for other connections to close (a report
+/// in progress) before it gives up with [`LedgerError::InUse`].
+pub const EXCLUSIVE_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
 /// Schema version this program writes.
 pub const SCHEMA_VERSION: i64 = MIGRATIONS.len() as i64;
@@ -134,6 +170,11 @@ pub struct FeedRow {
     pub closed_wall_ms: Option<i64>,
     /// Closed by start-up recovery (the mass is an estimate).
     pub recovered: bool,
+    /// The intent time the station recorded, if a clock correction (`ledger retime`) has
+    /// moved `intent_wall_ms` since; None if never moved.
+    pub recorded_intent_wall_ms: Option<i64>,
+    /// The end time the station recorded, if a clock correction moved `closed_wall_ms`.
+    pub recorded_closed_wall_ms: Option<i64>,
 }
 
 impl FeedRow {
@@ -233,7 +274,7 @@ fn tag_sql(tag: u64) -> i64 {
 #[derive(Debug)]
 pub struct SqliteStore {
     path: PathBuf,
-    conn: Connection,
+    pub(crate) conn: Connection,
 }
 
 fn hint(e: &rusqlite::Error) -> &'static str {
@@ -260,10 +301,10 @@ impl SqliteStore {
     /// Opens (creating file and directory if needed) and migrates the ledger at `path`.
     pub fn open(path: &Path) -> Result<Self, LedgerError> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(|source| LedgerError::Io {
+            std::fs::create_dir_all(dir).map_err(|error| LedgerError::Io {
                 path: dir.to_path_buf(),
                 during: "creating the ledger directory".into(),
-                source,
+                error,
             })?;
         }
         let p = path.to_path_buf();
@@ -279,14 +320,72 @@ impl SqliteStore {
         }
     }
 
+    /// Opens an existing ledger for a maintenance tool (`feedstation ledger retime`, `undo`)
+    /// and holds it exclusively until dropped, then migrates it like [`SqliteStore::open`].
+    ///
+    /// The station daemon keeps its connection open for as long as it runs, and a SQLite
+    /// connection in WAL mode holds a shared lock on the database file while it is open:
+    /// `locking_mode = EXCLUSIVE` and `BEGIN EXCLUSIVE` here get the file's exclusive lock
+    /// only if no other connection (daemon, report, crash-test writer) has it open, waiting
+    /// up to [`EXCLUSIVE_WAIT`] for a report to finish, and keep it until the store is
+    /// dropped. A live writer gives [`LedgerError::InUse`] and nothing is changed; a daemon
+    /// started meanwhile cannot open the ledger (it starts with `LedgerFailed` and feeds
+    /// nothing). The lock is the operating system's: a killed daemon leaves none behind.
+    /// No file is created.
+    pub fn open_exclusive(path: &Path) -> Result<Self, LedgerError> {
+        let p = path.to_path_buf();
+        if !path.is_file() {
+            return Err(LedgerError::Io {
+                path: p,
+                during: "opening the ledger for a correction".into(),
+                error: std::io::Error::new(std::io::ErrorKind::NotFound, "no such ledger file"),
+            });
+        }
+        let flags = OpenFlags::SQLITE_OPEN_READ_WRITE | OpenFlags::SQLITE_OPEN_NO_MUTEX;
+        let conn = Connection::open_with_flags(path, flags)
+            .map_err(|e| classify(&p, "opening for a correction", e))?;
+        let locking = "taking the ledger's exclusive lock";
+        // Set before the first access: in WAL mode the connection then takes the file's
+        // EXCLUSIVE lock as it opens the WAL (and keeps the WAL index in its own memory),
+        // which fails while any other connection holds its SHARED lock (a WAL connection
+        // holds one for as long as it is open). In rollback mode the first write
+        // transaction takes it; in either mode it is kept until the connection closes.
+        let mode: String = conn
+            .pragma_update_and_check(None, "locking_mode", "EXCLUSIVE", |r| r.get(0))
+            .map_err(|e| classify(&p, locking, e))?;
+        if !mode.eq_ignore_ascii_case("exclusive") {
+            return Err(LedgerError::Sqlite {
+                path: p,
+                during: locking.into(),
+                hint: format!(" (locking mode stayed {mode:?})"),
+                error: Box::new(rusqlite::Error::InvalidQuery),
+            });
+        }
+        conn.busy_timeout(EXCLUSIVE_WAIT)
+            .map_err(|e| classify(&p, locking, e))?;
+        if let Err(e) = conn.execute_batch("BEGIN EXCLUSIVE; COMMIT;") {
+            return Err(match e.sqlite_error_code() {
+                Some(ErrorCode::DatabaseBusy) | Some(ErrorCode::DatabaseLocked) => {
+                    LedgerError::InUse { path: p }
+                }
+                _ => diagnose_read_only(path).unwrap_or_else(|| classify(&p, locking, e)),
+            });
+        }
+        let mut store = SqliteStore { path: p, conn };
+        match store.init() {
+            Ok(()) => Ok(store),
+            Err(e) => Err(diagnose_read_only(path).unwrap_or(e)),
+        }
+    }
+
     /// Opens an existing ledger read-only (reports): no file is created, nothing migrated.
     pub fn open_read_only(path: &Path) -> Result<Self, LedgerError> {
         let p = path.to_path_buf();
         if !path.is_file() {
             return Err(LedgerError::Io {
                 path: p,
-                during: "opening the ledger for a report".into(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such ledger file"),
+                during: "opening the ledger to read it".into(),
+                error: std::io::Error::new(std::io::ErrorKind::NotFound, "no such ledger file"),
             });
         }
         let conn = Connection::open_with_flags(
@@ -358,7 +457,7 @@ impl SqliteStore {
                 hint: format!(
                     " (journal mode stayed {mode:?}: the file system may not support WAL)"
                 ),
-                source: Box::new(rusqlite::Error::InvalidQuery),
+                error: Box::new(rusqlite::Error::InvalidQuery),
             });
         }
         self.conn
@@ -949,7 +1048,7 @@ fn diagnose_read_only(path: &Path) -> Option<LedgerError> {
 }
 
 /// Turns a SQLite error into a [`LedgerError`] naming the file and the operation.
-fn classify(path: &Path, during: &str, e: rusqlite::Error) -> LedgerError {
+pub(crate) fn classify(path: &Path, during: &str, e: rusqlite::Error) -> LedgerError {
     match e.sqlite_error_code() {
         Some(ErrorCode::NotADatabase) | Some(ErrorCode::DatabaseCorrupt) => LedgerError::Corrupt {
             path: path.to_path_buf(),
@@ -959,7 +1058,7 @@ fn classify(path: &Path, during: &str, e: rusqlite::Error) -> LedgerError {
             path: path.to_path_buf(),
             during: during.to_string(),
             hint: hint(&e).to_string(),
-            source: Box::new(e),
+            error: Box::new(e),
         },
     }
 }
@@ -1020,7 +1119,7 @@ impl FeedStore for UnavailableStore {
 /// The columns [`feed_row`] reads, in its order.
 const FEED_COLUMNS: &str = "feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
     predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms, estimated_g, measured_g,
-    closed_wall_ms, recovered";
+    closed_wall_ms, recovered, recorded_intent_wall_ms, recorded_closed_wall_ms";
 
 /// A `feeds` row selected as [`FEED_COLUMNS`].
 fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
@@ -1041,5 +1140,7 @@ fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
         measured_g: r.get(13)?,
         closed_wall_ms: r.get(14)?,
         recovered: r.get::<_, i64>(15)? != 0,
+        recorded_intent_wall_ms: r.get(16)?,
+        recorded_closed_wall_ms: r.get(17)?,
     })
 }

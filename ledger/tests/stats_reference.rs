@@ -53,6 +53,8 @@ fn raw_rows() -> Vec<FeedRow> {
                 measured_g: Some(r[2].parse().unwrap()),
                 closed_wall_ms: Some(0),
                 recovered: false,
+                recorded_intent_wall_ms: None,
+                recorded_closed_wall_ms: None,
             }
         })
         .collect()

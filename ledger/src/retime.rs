@@ -1,0 +1,1011 @@
+//! Clock corrections: feeds recorded while the wall clock was ahead, moved back to when they
+//! happened (`feedstation ledger future / retime / undo / corrections`).
+//!
+//! A clock that jumps forward (an RTC fault, a bad NTP server) dates the feeds made during
+//! the jump in the future. Once the clock is corrected the ledger's newest feed lies ahead
+//! of it, and the policy refuses every feed until the clock passes it (the guard against a
+//! clock that is behind, [`crate::policy`]). Ignoring those feeds would feed the animals the
+//! day's meals again: they really happened, near the real time. A correction moves them
+//! back by the clock's error:
+//!
+//! - the selection is one run of consecutive feeds (by id), chosen by their recorded intent
+//!   times (`--from`, `--to`, both inclusive); all move by the same shift, so their order
+//!   and spacing stay as recorded;
+//! - the shift must be negative, must not put the first feed before the end of the feed
+//!   before it nor the last after the feed after it, and must bring every moved feed to or
+//!   before the clock now (or the station would still refuse); each refusal names the feed,
+//!   the times and the limit;
+//! - `feeds.intent_wall_ms` / `closed_wall_ms` take the corrected times, so the policy, the
+//!   clock guard (`SqliteStore::newest_feed_ms`), the intake of the day and the reports all
+//!   count by them; `recorded_intent_wall_ms` / `recorded_closed_wall_ms` keep the times the
+//!   station recorded (set by the first correction of a feed, never changed by later ones);
+//! - `clock_corrections` records each correction (who, when by the clock of the moment, the
+//!   shift, the window, the feeds, a reason), and `feed_retimes` every feed it moved from
+//!   where to where; `undo` applies the inverse of one correction as a new correction, if
+//!   its feeds are still where it put them and no feed recorded since would be reordered;
+//! - only events and alarms keep the clock's times: they are a log of what the station saw.
+//!
+//! Planning is pure ([`plan`], [`plan_undo_moves`], [`ahead`]); the store applies a plan in
+//! one transaction on a connection that holds the ledger exclusively
+//! ([`SqliteStore::open_exclusive`]), so it is refused while the daemon runs.
+
+use crate::LedgerError;
+use crate::store::{SqliteStore, classify};
+use jiff::tz::TimeZone;
+use rusqlite::{OptionalExtension, params};
+use serde::Serialize;
+use std::collections::HashMap;
+
+/// A feed's times as the ledger holds them now.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct FeedTimes {
+    pub feed_id: u64,
+    pub tag: u64,
+    /// When it was decided (ms since the epoch): the time its meal counts at.
+    pub intent_ms: i64,
+    /// When it ended (None while open).
+    pub closed_ms: Option<i64>,
+}
+
+impl FeedTimes {
+    /// The feed's latest time: its end if it has one (and is later), else its intent.
+    pub fn last_ms(&self) -> i64 {
+        self.closed_ms
+            .map_or(self.intent_ms, |c| c.max(self.intent_ms))
+    }
+}
+
+/// How far a correction moves its feeds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ShiftSpec {
+    /// By this many ms (negative: back in time).
+    By(i64),
+    /// So that the first selected feed's intent lands at this time (ms since the epoch).
+    FirstAt(i64),
+}
+
+/// Which feeds a correction moves: intent times in `[from_ms, to_ms]` (both inclusive, no
+/// upper bound if `to_ms` is None).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Selection {
+    pub from_ms: i64,
+    pub to_ms: Option<i64>,
+}
+
+/// One feed moved: from its times now to new ones.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Move {
+    pub feed: FeedTimes,
+    pub intent_ms: i64,
+    pub closed_ms: Option<i64>,
+}
+
+/// A checked correction, not yet applied.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Plan {
+    /// The shift, ms (the same for every feed).
+    pub shift_ms: i64,
+    /// The feeds moved, by feed id.
+    pub moves: Vec<Move>,
+    /// The feed before the first moved one (not moved).
+    pub before: Option<FeedTimes>,
+    /// The feed after the last moved one (not moved).
+    pub after: Option<FeedTimes>,
+    /// The ledger's newest feed time once applied (what the clock guard will read).
+    pub newest_after_ms: Option<i64>,
+}
+
+/// Why a correction was refused. Times are shown in the ledger's time zone.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RetimeError {
+    /// A command-line value that cannot be read.
+    #[error("{flag} {text:?}: {why}")]
+    BadArgument {
+        flag: String,
+        text: String,
+        why: String,
+    },
+    /// No feed has its intent in the window.
+    #[error("no feed was decided from {from}{}{}", .to.as_ref().map(|t| format!(" to {t}")).unwrap_or_default(), .newest.as_ref().map(|n| format!(" (the newest feed is {n})")).unwrap_or_else(|| " (the ledger holds no feed)".into()))]
+    NothingSelected {
+        from: String,
+        to: Option<String>,
+        newest: Option<String>,
+    },
+    /// A feed between the selected ones (by id) lies outside the window.
+    #[error(
+        "feed {feed_id} (decided at {at}) lies between the selected feeds {first} and {last} but outside --from/--to: a correction moves one run of consecutive feeds; change the window"
+    )]
+    NotConsecutive {
+        feed_id: u64,
+        at: String,
+        first: u64,
+        last: u64,
+    },
+    /// The shift does not move the feeds back.
+    #[error(
+        "shift {shift}: a correction moves feeds recorded by a clock that was ahead back in time, so the shift must be negative, e.g. -365d (a correction is undone with `feedstation ledger undo ID`)"
+    )]
+    NotBack { shift: String },
+    /// A shifted time does not fit the time range.
+    #[error("shift {shift}: feed {feed_id}'s time overflows")]
+    Overflow { feed_id: u64, shift: String },
+    /// The first moved feed would come before the end of the one before it.
+    #[error(
+        "shift {shift} would put feed {feed_id} at {new_at}, before feed {neighbour_id} (the feed before it, which ended at {neighbour_at}): feeds would be reordered; the largest shift back that keeps the order is {limit}"
+    )]
+    BeforeNeighbour {
+        feed_id: u64,
+        shift: String,
+        new_at: String,
+        neighbour_id: u64,
+        neighbour_at: String,
+        limit: String,
+    },
+    /// The last moved feed would end after the one after it was decided.
+    #[error(
+        "shift {shift} would put the end of feed {feed_id} at {new_at}, after feed {neighbour_id} (the feed after it, decided at {neighbour_at}): feeds would be reordered"
+    )]
+    AfterNeighbour {
+        feed_id: u64,
+        shift: String,
+        new_at: String,
+        neighbour_id: u64,
+        neighbour_at: String,
+    },
+    /// A moved feed would still be ahead of the clock.
+    #[error(
+        "shift {shift} would leave feed {feed_id} at {new_at}, still after the clock now ({now}): the station would go on refusing to feed; shift back by at least {needed}"
+    )]
+    StillAhead {
+        feed_id: u64,
+        shift: String,
+        new_at: String,
+        now: String,
+        needed: String,
+    },
+    /// `undo` of a correction the ledger does not hold.
+    #[error("no correction {id} in the ledger (`feedstation ledger corrections` lists them)")]
+    UnknownCorrection { id: i64 },
+    /// `undo` of a correction already undone.
+    #[error("correction {id} was already undone by correction {by}")]
+    AlreadyUndone { id: i64, by: i64 },
+    /// `undo` of an undo.
+    #[error(
+        "correction {id} is the undo of correction {undoes}; to move the feeds again make a new correction (`feedstation ledger retime`)"
+    )]
+    UndoOfUndo { id: i64, undoes: i64 },
+    /// A feed is no longer where the correction (or the plan) found it.
+    #[error(
+        "feed {feed_id} is at {found}, not at {expected} where {what} left it: it was moved or closed since; undo later corrections first (`feedstation ledger corrections`)"
+    )]
+    MovedSince {
+        feed_id: u64,
+        what: String,
+        expected: String,
+        found: String,
+    },
+}
+
+/// `ms` as a local time with its offset, e.g. `2027-12-24 06:02:11 +08:00` (the form
+/// [`parse_time`] reads back).
+pub fn fmt_time(ms: i64, tz: &TimeZone) -> String {
+    match jiff::Timestamp::from_millisecond(ms) {
+        Ok(t) => t
+            .to_zoned_datetime(tz.clone())
+            .strftime("%Y-%m-%d %H:%M:%S %:z")
+            .to_string(),
+        Err(_) => format!("{ms} ms since 1970"),
+    }
+}
+
+/// A shift in ms as days, hours, minutes, seconds and ms, e.g. `-365d 2h 30s` (the form
+/// [`parse_shift`] reads back).
+pub fn fmt_shift(ms: i64) -> String {
+    if ms == 0 {
+        return "0s".into();
+    }
+    let mut left = ms.unsigned_abs();
+    let mut parts = Vec::new();
+    for (unit, size) in [
+        ("d", 86_400_000u64),
+        ("h", 3_600_000),
+        ("m", 60_000),
+        ("s", 1_000),
+        ("ms", 1),
+    ] {
+        let n = left / size;
+        left %= size;
+        if n > 0 {
+            parts.push(format!("{n}{unit}"));
+        }
+    }
+    format!("{}{}", if ms < 0 { "-" } else { "" }, parts.join(" "))
+}
+
+/// Reads a shift: an optional sign, then one or more `<whole number><unit>` with the units
+/// `d`, `h`, `m`, `s` and `ms`, spaces allowed between them (`-365d`, `-8760h`,
+/// `-1d 2h 30m`). Returns ms.
+pub fn parse_shift(text: &str) -> Result<i64, RetimeError> {
+    let bad = |why: &str| RetimeError::BadArgument {
+        flag: "--shift".into(),
+        text: text.into(),
+        why: format!("{why}; expected e.g. -365d, -8760h or \"-1d 2h 30m\" (units d, h, m, s, ms)"),
+    };
+    let t = text.trim();
+    let (sign, rest) = match t.strip_prefix('-') {
+        Some(r) => (-1i64, r),
+        None => (1, t.strip_prefix('+').unwrap_or(t)),
+    };
+    let mut chars = rest.trim_start().chars().peekable();
+    let mut total: i64 = 0;
+    let mut parts = 0;
+    while chars.peek().is_some() {
+        let mut digits = String::new();
+        while let Some(c) = chars.peek().filter(|c| c.is_ascii_digit()) {
+            digits.push(*c);
+            chars.next();
+        }
+        let mut unit = String::new();
+        while let Some(c) = chars.peek().filter(|c| c.is_ascii_alphabetic()) {
+            unit.push(*c);
+            chars.next();
+        }
+        if digits.is_empty() {
+            return Err(bad("a number must come before each unit"));
+        }
+        let size: i64 = match unit.as_str() {
+            "d" => 86_400_000,
+            "h" => 3_600_000,
+            "m" => 60_000,
+            "s" => 1_000,
+            "ms" => 1,
+            "" => return Err(bad(&format!("{digits} has no unit"))),
+            u => return Err(bad(&format!("unknown unit {u:?}"))),
+        };
+        let n: i64 = digits.parse().map_err(|_| bad("number too large"))?;
+        total = n
+            .checked_mul(size)
+            .and_then(|v| total.checked_add(v))
+            .ok_or_else(|| bad("too large"))?;
+        parts += 1;
+        while chars.peek().is_some_and(|c| c.is_whitespace()) {
+            chars.next();
+        }
+    }
+    if parts == 0 {
+        return Err(bad("empty"));
+    }
+    Ok(sign * total)
+}
+
+/// Reads a time for `flag`: RFC 3339 with an offset (`2027-12-23T22:00:00Z`,
+/// `2027-12-24T06:00+08:00`), the form [`fmt_time`] shows (`2027-12-24 06:00:00 +08:00`),
+/// or a local date and time in `tz` (`2027-12-24T06:00`, `2027-12-24 06:00:05`; a local
+/// time that a DST change skips or repeats is refused: give the offset), or a date (its
+/// local midnight). Returns ms since the epoch.
+pub fn parse_time(flag: &str, text: &str, tz: &TimeZone) -> Result<i64, RetimeError> {
+    let t = text.trim();
+    let zone = tz.iana_name().unwrap_or("UTC").to_string();
+    let bad = |why: String| RetimeError::BadArgument {
+        flag: flag.into(),
+        text: text.into(),
+        why,
+    };
+    if let Ok(ts) = t.parse::<jiff::Timestamp>() {
+        return Ok(ts.as_millisecond());
+    }
+    if let Ok(ts) =
+        jiff::fmt::strtime::parse("%Y-%m-%d %H:%M:%S %:z", t).and_then(|b| b.to_timestamp())
+    {
+        return Ok(ts.as_millisecond());
+    }
+    let local = t.parse::<jiff::civil::DateTime>().ok().or_else(|| {
+        t.parse::<jiff::civil::Date>()
+            .ok()
+            .map(|d| d.to_datetime(jiff::civil::Time::midnight()))
+    });
+    match local {
+        Some(dt) => tz
+            .to_ambiguous_timestamp(dt)
+            .unambiguous()
+            .map(|ts| ts.as_millisecond())
+            .map_err(|_| {
+                bad(format!(
+                    "{dt} is skipped or repeated in {zone} (a DST change): give the offset, e.g. {}",
+                    fmt_time(
+                        tz.to_ambiguous_timestamp(dt)
+                            .compatible()
+                            .map(|ts| ts.as_millisecond())
+                            .unwrap_or(0),
+                        tz
+                    )
+                ))
+            }),
+        None => Err(bad(format!(
+            "expected a time such as 2027-12-24T06:00 (local, {zone}), \"2027-12-24 06:00:00 +08:00\" or 2027-12-23T22:00:00Z"
+        ))),
+    }
+}
+
+/// Feeds dated after the clock, and the feed before the first of them.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Ahead {
+    /// The feed before the first one ahead (by id), if any.
+    pub before: Option<FeedTimes>,
+    /// Feeds whose intent or end is later than the clock, by id.
+    pub feeds: Vec<FeedTimes>,
+    /// The shift back that brings the last of them to the clock (the least a correction
+    /// needs).
+    pub least_shift_ms: Option<i64>,
+    /// The shift back that puts the first of them at the end of the feed before it (the
+    /// most a correction may move them back).
+    pub most_shift_ms: Option<i64>,
+}
+
+/// The feeds of `all` (by id) that lie ahead of `now_ms`, with the range of shifts that
+/// would bring all of them back without reordering the ledger.
+pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
+    let feeds: Vec<FeedTimes> = all
+        .iter()
+        .filter(|f| f.last_ms() > now_ms)
+        .copied()
+        .collect();
+    let first_idx = feeds
+        .first()
+        .and_then(|f| all.iter().position(|a| a.feed_id == f.feed_id));
+    let before = first_idx.and_then(|i| i.checked_sub(1)).map(|i| all[i]);
+    let least = feeds
+        .iter()
+        .map(FeedTimes::last_ms)
+        .max()
+        .map(|l| now_ms.saturating_sub(l));
+    let most = match (before, feeds.first()) {
+        (Some(b), Some(f)) => Some(b.last_ms().saturating_sub(f.intent_ms)),
+        _ => None,
+    };
+    Ahead {
+        before,
+        feeds,
+        least_shift_ms: least,
+        most_shift_ms: most,
+    }
+}
+
+fn shifted(ms: i64, by: i64, feed_id: u64) -> Result<i64, RetimeError> {
+    ms.checked_add(by).ok_or(RetimeError::Overflow {
+        feed_id,
+        shift: fmt_shift(by),
+    })
+}
+
+/// The newest time of `all` once `moves` are applied.
+fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
+    let moved: HashMap<u64, &Move> = moves.iter().map(|m| (m.feed.feed_id, m)).collect();
+    all.iter()
+        .map(|f| match moved.get(&f.feed_id) {
+            Some(m) => FeedTimes {
+                intent_ms: m.intent_ms,
+                closed_ms: m.closed_ms,
+                ..*f
+            }
+            .last_ms(),
+            None => f.last_ms(),
+        })
+        .max()
+}
+
+/// Checks that moving the run `all[first..=last]` as `moves` keeps it after the feed before
+/// and before the feed after; returns those two feeds.
+fn check_neighbours(
+    all: &[FeedTimes],
+    first: usize,
+    last: usize,
+    moves: &[Move],
+    shift_ms: i64,
+    tz: &TimeZone,
+) -> Result<(Option<FeedTimes>, Option<FeedTimes>), RetimeError> {
+    let before = first.checked_sub(1).map(|i| all[i]);
+    let after = all.get(last + 1).copied();
+    if let (Some(b), Some(m)) = (before, moves.first())
+        && m.intent_ms < b.last_ms()
+    {
+        return Err(RetimeError::BeforeNeighbour {
+            feed_id: m.feed.feed_id,
+            shift: fmt_shift(shift_ms),
+            new_at: fmt_time(m.intent_ms, tz),
+            neighbour_id: b.feed_id,
+            neighbour_at: fmt_time(b.last_ms(), tz),
+            limit: fmt_shift(b.last_ms().saturating_sub(m.feed.intent_ms)),
+        });
+    }
+    if let (Some(a), Some(m)) = (after, moves.last()) {
+        let end = m.closed_ms.map_or(m.intent_ms, |c| c.max(m.intent_ms));
+        if end > a.intent_ms {
+            return Err(RetimeError::AfterNeighbour {
+                feed_id: m.feed.feed_id,
+                shift: fmt_shift(shift_ms),
+                new_at: fmt_time(end, tz),
+                neighbour_id: a.feed_id,
+                neighbour_at: fmt_time(a.intent_ms, tz),
+            });
+        }
+    }
+    Ok((before, after))
+}
+
+/// Plans a correction of the feeds `all` (every feed of the ledger, by id) at clock
+/// `now_ms`: the feeds of `sel`, moved by `shift`. Refuses (naming the feed and the times,
+/// in `tz`) a selection that is empty or not one run of consecutive feeds, a shift that is
+/// not back in time, one that would reorder the moved feeds with their neighbours, and one
+/// that would leave a moved feed after `now_ms`.
+pub fn plan(
+    all: &[FeedTimes],
+    sel: Selection,
+    shift: ShiftSpec,
+    now_ms: i64,
+    tz: &TimeZone,
+) -> Result<Plan, RetimeError> {
+    let inside =
+        |f: &FeedTimes| f.intent_ms >= sel.from_ms && sel.to_ms.is_none_or(|t| f.intent_ms <= t);
+    let (Some(first), Some(last)) = (all.iter().position(inside), all.iter().rposition(inside))
+    else {
+        return Err(RetimeError::NothingSelected {
+            from: fmt_time(sel.from_ms, tz),
+            to: sel.to_ms.map(|t| fmt_time(t, tz)),
+            newest: all
+                .iter()
+                .max_by_key(|f| f.last_ms())
+                .map(|f| format!("feed {} at {}", f.feed_id, fmt_time(f.last_ms(), tz))),
+        });
+    };
+    if let Some(f) = all[first..=last].iter().find(|f| !inside(f)) {
+        return Err(RetimeError::NotConsecutive {
+            feed_id: f.feed_id,
+            at: fmt_time(f.intent_ms, tz),
+            first: all[first].feed_id,
+            last: all[last].feed_id,
+        });
+    }
+    let shift_ms = match shift {
+        ShiftSpec::By(ms) => ms,
+        ShiftSpec::FirstAt(t) => t.saturating_sub(all[first].intent_ms),
+    };
+    if shift_ms >= 0 {
+        return Err(RetimeError::NotBack {
+            shift: fmt_shift(shift_ms),
+        });
+    }
+    let moves = all[first..=last]
+        .iter()
+        .map(|f| {
+            Ok(Move {
+                feed: *f,
+                intent_ms: shifted(f.intent_ms, shift_ms, f.feed_id)?,
+                closed_ms: f
+                    .closed_ms
+                    .map(|c| shifted(c, shift_ms, f.feed_id))
+                    .transpose()?,
+            })
+        })
+        .collect::<Result<Vec<_>, RetimeError>>()?;
+    let (before, after) = check_neighbours(all, first, last, &moves, shift_ms, tz)?;
+    if let Some((m, end)) = moves
+        .iter()
+        .map(|m| (m, m.closed_ms.map_or(m.intent_ms, |c| c.max(m.intent_ms))))
+        .max_by_key(|(_, end)| *end)
+        .filter(|(_, end)| *end > now_ms)
+    {
+        return Err(RetimeError::StillAhead {
+            feed_id: m.feed.feed_id,
+            shift: fmt_shift(shift_ms),
+            new_at: fmt_time(end, tz),
+            now: fmt_time(now_ms, tz),
+            needed: fmt_shift(now_ms.saturating_sub(m.feed.last_ms())),
+        });
+    }
+    Ok(Plan {
+        shift_ms,
+        newest_after_ms: newest_after(all, &moves),
+        moves,
+        before,
+        after,
+    })
+}
+
+/// One feed a recorded correction moved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct Retimed {
+    pub feed_id: u64,
+    pub old_intent_ms: i64,
+    pub new_intent_ms: i64,
+    pub old_closed_ms: Option<i64>,
+    pub new_closed_ms: Option<i64>,
+}
+
+/// Plans the undo of correction `id` (`shift_ms` its shift, `rows` the feeds it moved) over
+/// `all` (every feed, by id): every feed must still be where the correction put it, and
+/// moving them back must not reorder them with feeds recorded since.
+pub fn plan_undo_moves(
+    id: i64,
+    shift_ms: i64,
+    rows: &[Retimed],
+    all: &[FeedTimes],
+    tz: &TimeZone,
+) -> Result<Plan, RetimeError> {
+    let index: HashMap<u64, usize> = all
+        .iter()
+        .enumerate()
+        .map(|(i, f)| (f.feed_id, i))
+        .collect();
+    let what = format!("correction {id}");
+    let show = |intent: i64, closed: Option<i64>| match closed {
+        Some(c) => format!("{} (ended {})", fmt_time(intent, tz), fmt_time(c, tz)),
+        None => format!("{} (open)", fmt_time(intent, tz)),
+    };
+    let mut moves = Vec::new();
+    let mut idx = Vec::new();
+    for r in rows {
+        let now = index.get(&r.feed_id).map(|&i| all[i]);
+        match now {
+            Some(f) if f.intent_ms == r.new_intent_ms && f.closed_ms == r.new_closed_ms => {
+                idx.push(index[&r.feed_id]);
+                moves.push(Move {
+                    feed: f,
+                    intent_ms: r.old_intent_ms,
+                    closed_ms: r.old_closed_ms,
+                });
+            }
+            other => {
+                return Err(RetimeError::MovedSince {
+                    feed_id: r.feed_id,
+                    what,
+                    expected: show(r.new_intent_ms, r.new_closed_ms),
+                    found: other.map_or("missing".into(), |f| show(f.intent_ms, f.closed_ms)),
+                });
+            }
+        }
+    }
+    let (Some(&first), Some(&last)) = (idx.iter().min(), idx.iter().max()) else {
+        return Err(RetimeError::UnknownCorrection { id });
+    };
+    let undo_shift = shift_ms.saturating_neg();
+    let (before, after) = check_neighbours(all, first, last, &moves, undo_shift, tz)?;
+    Ok(Plan {
+        shift_ms: undo_shift,
+        newest_after_ms: newest_after(all, &moves),
+        moves,
+        before,
+        after,
+    })
+}
+
+/// A recorded correction.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct Correction {
+    pub id: i64,
+    /// When it was applied, by the clock of that moment (ms since the epoch).
+    pub applied_wall_ms: i64,
+    /// Who applied it (`--by`, else the login name).
+    pub operator: String,
+    pub reason: String,
+    pub shift_ms: i64,
+    /// The window it was asked for (None for an undo).
+    pub from_ms: Option<i64>,
+    pub to_ms: Option<i64>,
+    pub first_feed_id: u64,
+    pub last_feed_id: u64,
+    pub feeds: u64,
+    /// The correction this one undoes.
+    pub undoes: Option<i64>,
+    /// The correction that undid this one.
+    pub undone_by: Option<i64>,
+}
+
+/// Who, when and why, for [`SqliteStore::apply_correction`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct CorrectionInfo {
+    pub applied_wall_ms: i64,
+    pub operator: String,
+    pub reason: String,
+    pub from_ms: Option<i64>,
+    pub to_ms: Option<i64>,
+    /// Set for an undo: the correction it undoes.
+    pub undoes: Option<i64>,
+}
+
+impl SqliteStore {
+    fn retime_err(&self, source: RetimeError) -> LedgerError {
+        LedgerError::retime(self.path(), source)
+    }
+
+    /// Every feed's times, by feed id.
+    pub fn feed_times(&self) -> Result<Vec<FeedTimes>, LedgerError> {
+        let during = "reading the feeds' times";
+        let e = |e| classify(self.path(), during, e);
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT feed_id, tag, intent_wall_ms, closed_wall_ms FROM feeds ORDER BY feed_id",
+            )
+            .map_err(e)?;
+        let rows = st
+            .query_map([], |r| {
+                Ok(FeedTimes {
+                    feed_id: r.get::<_, i64>(0)? as u64,
+                    tag: r.get::<_, i64>(1)? as u64,
+                    intent_ms: r.get(2)?,
+                    closed_ms: r.get(3)?,
+                })
+            })
+            .map_err(e)?;
+        rows.collect::<Result<_, _>>().map_err(e)
+    }
+
+    /// The recorded corrections, oldest first.
+    pub fn corrections(&self) -> Result<Vec<Correction>, LedgerError> {
+        let during = "reading the clock corrections";
+        let e = |e| classify(self.path(), during, e);
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT id, applied_wall_ms, operator, reason, shift_ms, from_ms, to_ms,
+                        first_feed_id, last_feed_id, feeds, undoes, undone_by
+                 FROM clock_corrections ORDER BY id",
+            )
+            .map_err(e)?;
+        let rows = st
+            .query_map([], |r| {
+                Ok(Correction {
+                    id: r.get(0)?,
+                    applied_wall_ms: r.get(1)?,
+                    operator: r.get(2)?,
+                    reason: r.get(3)?,
+                    shift_ms: r.get(4)?,
+                    from_ms: r.get(5)?,
+                    to_ms: r.get(6)?,
+                    first_feed_id: r.get::<_, i64>(7)? as u64,
+                    last_feed_id: r.get::<_, i64>(8)? as u64,
+                    feeds: r.get::<_, i64>(9)? as u64,
+                    undoes: r.get(10)?,
+                    undone_by: r.get(11)?,
+                })
+            })
+            .map_err(e)?;
+        rows.collect::<Result<_, _>>().map_err(e)
+    }
+
+    /// The feeds correction `id` moved, by feed id.
+    pub fn retimed_by(&self, id: i64) -> Result<Vec<Retimed>, LedgerError> {
+        let during = "reading a correction's feeds";
+        let e = |e| classify(self.path(), during, e);
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT feed_id, old_intent_wall_ms, new_intent_wall_ms, old_closed_wall_ms,
+                        new_closed_wall_ms
+                 FROM feed_retimes WHERE correction_id = ?1 ORDER BY feed_id",
+            )
+            .map_err(e)?;
+        let rows = st
+            .query_map(params![id], |r| {
+                Ok(Retimed {
+                    feed_id: r.get::<_, i64>(0)? as u64,
+                    old_intent_ms: r.get(1)?,
+                    new_intent_ms: r.get(2)?,
+                    old_closed_ms: r.get(3)?,
+                    new_closed_ms: r.get(4)?,
+                })
+            })
+            .map_err(e)?;
+        rows.collect::<Result<_, _>>().map_err(e)
+    }
+
+    /// Plans a correction over the ledger's feeds ([`plan`]).
+    pub fn plan_retime(
+        &self,
+        sel: Selection,
+        shift: ShiftSpec,
+        now_ms: i64,
+        tz: &TimeZone,
+    ) -> Result<Plan, LedgerError> {
+        let all = self.feed_times()?;
+        plan(&all, sel, shift, now_ms, tz).map_err(|e| self.retime_err(e))
+    }
+
+    /// Plans the undo of correction `id` ([`plan_undo_moves`]).
+    pub fn plan_undo(&self, id: i64, tz: &TimeZone) -> Result<(Correction, Plan), LedgerError> {
+        let c = self
+            .conn
+            .query_row(
+                "SELECT shift_ms, undoes, undone_by FROM clock_corrections WHERE id = ?1",
+                params![id],
+                |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, Option<i64>>(1)?,
+                        r.get::<_, Option<i64>>(2)?,
+                    ))
+                },
+            )
+            .optional()
+            .map_err(|e| classify(self.path(), "reading a clock correction", e))?;
+        let (shift_ms, undoes, undone_by) =
+            c.ok_or_else(|| self.retime_err(RetimeError::UnknownCorrection { id }))?;
+        if let Some(by) = undone_by {
+            return Err(self.retime_err(RetimeError::AlreadyUndone { id, by }));
+        }
+        if let Some(undoes) = undoes {
+            return Err(self.retime_err(RetimeError::UndoOfUndo { id, undoes }));
+        }
+        let rows = self.retimed_by(id)?;
+        let all = self.feed_times()?;
+        let p = plan_undo_moves(id, shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?;
+        let corr = self
+            .corrections()?
+            .into_iter()
+            .find(|c| c.id == id)
+            .ok_or_else(|| self.retime_err(RetimeError::UnknownCorrection { id }))?;
+        Ok((corr, p))
+    }
+
+    /// Applies `plan` as a new correction in one transaction and returns its id: moves the
+    /// feeds (keeping the recorded times in `recorded_*` on a feed's first move, and clearing
+    /// them once it is back where it was recorded), records the correction and every feed it
+    /// moved, and for an undo marks the undone correction. A feed that is not where the plan
+    /// found it rolls everything back. Use on a store from [`SqliteStore::open_exclusive`].
+    pub fn apply_correction(
+        &mut self,
+        plan: &Plan,
+        info: &CorrectionInfo,
+    ) -> Result<i64, LedgerError> {
+        let path = self.path().to_path_buf();
+        let during = "recording the clock correction";
+        let e = |e| classify(&path, during, e);
+        let (Some(first), Some(last)) = (plan.moves.first(), plan.moves.last()) else {
+            return Err(LedgerError::retime(
+                &path,
+                RetimeError::NothingSelected {
+                    from: "-".into(),
+                    to: None,
+                    newest: None,
+                },
+            ));
+        };
+        let tx = self.conn.transaction().map_err(e)?;
+        tx.execute(
+            "INSERT INTO clock_corrections (applied_wall_ms, operator, reason, shift_ms, from_ms,
+                    to_ms, first_feed_id, last_feed_id, feeds, undoes)
+             VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)",
+            params![
+                info.applied_wall_ms,
+                info.operator,
+                info.reason,
+                plan.shift_ms,
+                info.from_ms,
+                info.to_ms,
+                first.feed.feed_id as i64,
+                last.feed.feed_id as i64,
+                plan.moves.len() as i64,
+                info.undoes
+            ],
+        )
+        .map_err(e)?;
+        let id = tx.last_insert_rowid();
+        for m in &plan.moves {
+            let f = m.feed;
+            let n = tx
+                .execute(
+                    "UPDATE feeds SET intent_wall_ms = ?2, closed_wall_ms = ?3,
+                        recorded_intent_wall_ms = COALESCE(recorded_intent_wall_ms, intent_wall_ms),
+                        recorded_closed_wall_ms = CASE WHEN recorded_intent_wall_ms IS NULL
+                            THEN closed_wall_ms ELSE recorded_closed_wall_ms END
+                     WHERE feed_id = ?1 AND intent_wall_ms = ?4 AND closed_wall_ms IS ?5",
+                    params![
+                        f.feed_id as i64,
+                        m.intent_ms,
+                        m.closed_ms,
+                        f.intent_ms,
+                        f.closed_ms
+                    ],
+                )
+                .map_err(e)?;
+            if n != 1 {
+                return Err(LedgerError::retime(
+                    &path,
+                    RetimeError::MovedSince {
+                        feed_id: f.feed_id,
+                        what: "the plan".into(),
+                        expected: fmt_time(f.intent_ms, &TimeZone::UTC),
+                        found: "another time".into(),
+                    },
+                ));
+            }
+            // Back where it was recorded (an undo): nothing to keep.
+            tx.execute(
+                "UPDATE feeds SET recorded_intent_wall_ms = NULL, recorded_closed_wall_ms = NULL
+                 WHERE feed_id = ?1 AND recorded_intent_wall_ms = intent_wall_ms
+                   AND recorded_closed_wall_ms IS closed_wall_ms",
+                params![f.feed_id as i64],
+            )
+            .map_err(e)?;
+            tx.execute(
+                "INSERT INTO feed_retimes (correction_id, feed_id, old_intent_wall_ms,
+                        new_intent_wall_ms, old_closed_wall_ms, new_closed_wall_ms)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+                params![
+                    id,
+                    f.feed_id as i64,
+                    f.intent_ms,
+                    m.intent_ms,
+                    f.closed_ms,
+                    m.closed_ms
+                ],
+            )
+            .map_err(e)?;
+        }
+        if let Some(undone) = info.undoes {
+            tx.execute(
+                "UPDATE clock_corrections SET undone_by = ?1 WHERE id = ?2 AND undone_by IS NULL",
+                params![id, undone],
+            )
+            .map_err(e)?;
+        }
+        tx.commit().map_err(e)?;
+        Ok(id)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn f(id: u64, intent: i64, closed: Option<i64>) -> FeedTimes {
+        FeedTimes {
+            feed_id: id,
+            tag: 236,
+            intent_ms: intent,
+            closed_ms: closed,
+        }
+    }
+
+    const DAY: i64 = 86_400_000;
+
+    #[test]
+    fn shifts_read_and_print_back() {
+        assert_eq!(parse_shift("-365d"), Ok(-365 * DAY));
+        assert_eq!(parse_shift("-1d 2h 30m"), Ok(-(DAY + 9_000_000)));
+        assert_eq!(parse_shift("-1d2h30m5s7ms"), Ok(-(DAY + 9_005_007)));
+        assert_eq!(parse_shift("+2h"), Ok(7_200_000));
+        for bad in [
+            "",
+            "-",
+            "365",
+            "-365y",
+            "-d",
+            "- 3x",
+            "-99999999999999999999d",
+        ] {
+            let e = parse_shift(bad).unwrap_err();
+            assert!(
+                e.to_string().starts_with(&format!("--shift {bad:?}")),
+                "{e}"
+            );
+        }
+        for ms in [-365 * DAY, -(DAY + 9_005_007), 1, 0] {
+            assert_eq!(parse_shift(&fmt_shift(ms)), Ok(ms), "{}", fmt_shift(ms));
+        }
+    }
+
+    #[test]
+    fn times_read_in_the_ledgers_zone_or_with_an_offset() {
+        let tz = TimeZone::get("Asia/Shanghai").unwrap();
+        let utc = parse_time("--from", "2027-12-23T22:00:00Z", &tz).unwrap();
+        assert_eq!(parse_time("--from", "2027-12-24T06:00", &tz), Ok(utc));
+        assert_eq!(parse_time("--from", "2027-12-24 06:00:00", &tz), Ok(utc));
+        assert_eq!(parse_time("--from", "2027-12-24T06:00+08:00", &tz), Ok(utc));
+        assert_eq!(parse_time("--from", &fmt_time(utc, &tz), &tz), Ok(utc));
+        assert_eq!(
+            parse_time("--from", "2027-12-24", &tz),
+            Ok(utc - 6 * 3_600_000)
+        );
+        let e = parse_time("--to", "yesterday", &tz)
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("--to \"yesterday\": expected a time"), "{e}");
+        let ny = TimeZone::get("America/New_York").unwrap();
+        let e = parse_time("--from", "2027-03-14T02:30", &ny)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("skipped or repeated in America/New_York"), "{e}");
+    }
+
+    #[test]
+    fn a_plan_moves_one_run_and_keeps_the_order() {
+        let tz = TimeZone::UTC;
+        let all = [
+            f(1, 10 * DAY, Some(10 * DAY + 500)),
+            f(2, 400 * DAY, Some(400 * DAY + 500)),
+            f(3, 400 * DAY + 60_000, None),
+        ];
+        let sel = Selection {
+            from_ms: 300 * DAY,
+            to_ms: None,
+        };
+        let p = plan(&all, sel, ShiftSpec::By(-365 * DAY), 36 * DAY, &tz).unwrap();
+        assert_eq!(p.moves.len(), 2);
+        assert_eq!(p.moves[0].intent_ms, 35 * DAY);
+        assert_eq!(p.moves[1].closed_ms, None);
+        assert_eq!(p.newest_after_ms, Some(35 * DAY + 60_000));
+        assert_eq!(p.before.map(|b| b.feed_id), Some(1));
+        let p2 = plan(&all, sel, ShiftSpec::FirstAt(35 * DAY), 36 * DAY, &tz).unwrap();
+        assert_eq!(p2, p);
+        // Too far back: before feed 1's end.
+        let e = plan(&all, sel, ShiftSpec::By(-395 * DAY), 36 * DAY, &tz).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                RetimeError::BeforeNeighbour {
+                    feed_id: 2,
+                    neighbour_id: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("-389d 23h 59m 59s 500ms"), "{e}");
+        // Not far enough: still ahead of the clock.
+        let e = plan(&all, sel, ShiftSpec::By(-300 * DAY), 36 * DAY, &tz).unwrap_err();
+        assert!(
+            matches!(e, RetimeError::StillAhead { feed_id: 3, .. }),
+            "{e}"
+        );
+        // Forward, or nothing.
+        assert!(matches!(
+            plan(&all, sel, ShiftSpec::By(DAY), 36 * DAY, &tz),
+            Err(RetimeError::NotBack { .. })
+        ));
+        // A window that skips a feed in the middle of the run.
+        let all2 = [f(1, 10, None), f(2, 20, None), f(3, 30, None)];
+        let e = plan(
+            &[all2[0], f(2, 5, None), all2[2]],
+            Selection {
+                from_ms: 10,
+                to_ms: None,
+            },
+            ShiftSpec::By(-1),
+            100,
+            &tz,
+        )
+        .unwrap_err();
+        assert!(
+            matches!(e, RetimeError::NotConsecutive { feed_id: 2, .. }),
+            "{e}"
+        );
+        let e = plan(
+            &all2,
+            Selection {
+                from_ms: 40,
+                to_ms: None,
+            },
+            ShiftSpec::By(-1),
+            100,
+            &tz,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("the newest feed is feed 3"), "{e}");
+    }
+
+    #[test]
+    fn ahead_gives_the_range_of_shifts() {
+        let all = [
+            f(1, 10 * DAY, Some(10 * DAY + 500)),
+            f(2, 400 * DAY, Some(400 * DAY + 500)),
+        ];
+        let a = ahead(&all, 36 * DAY);
+        assert_eq!(a.feeds.len(), 1);
+        assert_eq!(a.least_shift_ms, Some(36 * DAY - 400 * DAY - 500));
+        assert_eq!(a.most_shift_ms, Some(10 * DAY + 500 - 400 * DAY));
+        assert!(ahead(&all, 401 * DAY).feeds.is_empty());
+    }
+}

@@ -1,0 +1,505 @@
+//! Clock corrections end to end on real SQLite files (`feedstation ledger future / retime /
+//! undo / corrections`): a ledger whose last feeds were recorded a year ahead (a clock that
+//! jumped forward and was corrected) feeds nothing; moved back, the station feeds again and
+//! the moved feeds still count in the day's intake; the recorded times and the correction
+//! are kept; a shift that would reorder feeds is refused; a file of schema version 1
+//! migrates; nothing is written while another process (the daemon) has the ledger open.
+
+mod common;
+
+use clap::Parser;
+use common::{at, config, intent, result};
+use ledger::cli::{LedgerArgs, ReportArgs, run_ledger_to, run_to};
+use ledger::retime::RetimeError;
+use ledger::store::FeedFilter;
+use ledger::{LedgerError, SqliteStore};
+use plc::ledger::FeedStore;
+use plc::rations::{MealDecision, RationPolicy};
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Parser)]
+struct Tool {
+    #[command(flatten)]
+    ledger: LedgerArgs,
+}
+
+#[derive(Debug, Parser)]
+struct Report {
+    #[command(flatten)]
+    report: ReportArgs,
+}
+
+/// `feedstation ledger ARGS` with the clock at `now`.
+fn tool(db: &Path, now: i64, args: &[&str]) -> Result<String, LedgerError> {
+    let mut argv = vec!["ledger"];
+    argv.extend_from_slice(args);
+    let cli = Tool::try_parse_from(argv).map_err(|e| LedgerError::Report(e.to_string()))?;
+    let mut out = Vec::new();
+    run_ledger_to(cli.ledger, db, now, &mut out)?;
+    Ok(String::from_utf8(out).unwrap())
+}
+
+const YEAR_MS: i64 = 365 * 86_400_000;
+
+/// The real day is 2026-12-24 (Asia/Shanghai). Ewe 236 (1000 g a day: morning 400 g,
+/// evening 350 g, night 250 g) was fed 300 g at 06:30. At 07:00 the clock jumped a year
+/// ahead: her 350 g evening meal at 17:30 and the lamb's 200 g at 17:40 were recorded on
+/// 2027-12-24. NTP corrected the clock at 18:00.
+fn jumped_ledger() -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let cfg = config();
+    let mut s = SqliteStore::open(&p).unwrap();
+    s.save_config(&cfg).unwrap();
+    s.seed_roster(&cfg.animals, at("2026-12-01T00:00")).unwrap();
+    let feeds = [
+        (1, 236, at("2026-12-24T06:30"), 300.0),
+        (2, 236, at("2027-12-24T17:30"), 350.0),
+        (3, 300, at("2027-12-24T17:40"), 200.0),
+    ];
+    for (id, tag, t, g) in feeds {
+        s.record_intent(&intent(id, tag, g, t)).unwrap();
+        s.record_result(&result(id, g, Some(g), t + 1500)).unwrap();
+    }
+    (dir, p)
+}
+
+fn rows(p: &Path) -> Vec<ledger::FeedRow> {
+    SqliteStore::open_read_only(p)
+        .unwrap()
+        .feeds(&FeedFilter::default())
+        .unwrap()
+}
+
+fn retime_error(e: LedgerError) -> RetimeError {
+    match e {
+        LedgerError::Retime { refused, .. } => *refused,
+        other => panic!("expected a refused correction, got {other}"),
+    }
+}
+
+/// The scenario of the brief: before the correction the restarted station refuses every
+/// feed (the refusal names the tool); `future` lists the two feeds; the dry run changes
+/// nothing; after `retime --apply` the newest feed is in the past, the policy feeds again,
+/// and the day's intake still counts the moved evening meal (the evening is used, the night
+/// meal is given, no double meal).
+#[test]
+fn a_forward_jump_moved_back_feeds_again_and_still_counts_the_moved_feeds() {
+    let (_d, p) = jumped_ledger();
+    let mut cfg = config();
+    cfg.path = p.clone();
+    let now = at("2026-12-24T18:05");
+
+    let mut st = ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap();
+    let why = st
+        .policy
+        .wall_clock_problem(now)
+        .expect("clock behind the ledger");
+    assert!(why.contains("`feedstation ledger future`"), "{why}");
+    assert!(matches!(
+        st.policy.decide(236, 300.0, now),
+        MealDecision::Refuse { .. }
+    ));
+    drop(st);
+
+    let future = tool(&p, now, &["future"]).unwrap();
+    assert!(
+        future.contains("2 feeds are dated after the clock")
+            && future.contains("#2 ")
+            && future.contains("#3 ")
+            && future.contains("(the last feed before them)")
+            && future.contains("--from \"2027-12-24 17:30:00 +08:00\""),
+        "{future}"
+    );
+
+    let args = [
+        "retime",
+        "--from",
+        "2027-12-24T17:00",
+        "--shift",
+        "-365d",
+        "--by",
+        "tech-anna",
+        "--reason",
+        "RTC fault, NTP stepped back a year",
+    ];
+    let dry = tool(&p, now, &args).unwrap();
+    assert!(
+        dry.contains("correction: feeds 2 to 3 (2), moved by -365d")
+            && dry.contains("2027-12-24 17:30:00 +08:00 -> 2026-12-24 17:30:00 +08:00")
+            && dry.contains("dry run: nothing was changed"),
+        "{dry}"
+    );
+    assert_eq!(
+        rows(&p)[1].intent_wall_ms,
+        at("2027-12-24T17:30"),
+        "dry run wrote"
+    );
+
+    let applied = tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
+    assert!(
+        applied.contains("recorded as correction 1 by tech-anna: 2 feeds moved by -365d"),
+        "{applied}"
+    );
+
+    let store = SqliteStore::open_read_only(&p).unwrap();
+    assert_eq!(
+        store.newest_feed_ms().unwrap(),
+        Some(at("2026-12-24T17:40") + 1500)
+    );
+    drop(store);
+    let mut st = ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap();
+    assert_eq!(st.policy.wall_clock_problem(now), None);
+    match st.policy.decide(236, 300.0, at("2026-12-24T18:10")) {
+        MealDecision::Refuse { reason } => {
+            assert!(
+                reason.contains("meal 'evening' used: fed 350 g"),
+                "{reason}"
+            )
+        }
+        d => panic!("the evening meal was fed twice: {d:?}"),
+    }
+    assert_eq!(
+        st.policy.decide(236, 300.0, at("2026-12-24T22:10")),
+        MealDecision::Feed { grams: 250.0 }
+    );
+    drop(st);
+
+    // The intake report counts the moved feeds on the real day.
+    let cli = Report::try_parse_from([
+        "report",
+        "intake",
+        "--from",
+        "2026-12-24",
+        "--to",
+        "2026-12-24",
+        "--tag",
+        "236",
+        "--json",
+    ])
+    .unwrap();
+    let mut out = Vec::new();
+    run_to(cli.report, &p, &mut out).unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
+    assert_eq!(v[0]["fed_g"], 650.0, "{v}");
+}
+
+/// The times the station recorded are kept beside the corrected ones, the correction is
+/// recorded (who, when, shift, feeds), `report feeds` marks the moved feeds, and `undo`
+/// puts them back (as a second correction) and cannot be repeated.
+#[test]
+fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
+    let (_d, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24 17:30:00 +08:00",
+            "--first-at",
+            "2026-12-24T17:30",
+            "--by",
+            "tech-anna",
+            "--apply",
+        ],
+    )
+    .unwrap();
+    let r = rows(&p);
+    assert_eq!(
+        (r[0].intent_wall_ms, r[0].recorded_intent_wall_ms),
+        (at("2026-12-24T06:30"), None)
+    );
+    for (row, t) in r[1..].iter().zip(["17:30", "17:40"]) {
+        let recorded = at(&format!("2027-12-24T{t}"));
+        assert_eq!(row.intent_wall_ms, recorded - YEAR_MS);
+        assert_eq!(row.recorded_intent_wall_ms, Some(recorded));
+        assert_eq!(row.closed_wall_ms, Some(recorded - YEAR_MS + 1500));
+        assert_eq!(row.recorded_closed_wall_ms, Some(recorded + 1500));
+    }
+    let store = SqliteStore::open_read_only(&p).unwrap();
+    let cs = store.corrections().unwrap();
+    assert_eq!(cs.len(), 1);
+    let c = &cs[0];
+    assert_eq!(
+        (
+            c.operator.as_str(),
+            c.applied_wall_ms,
+            c.shift_ms,
+            c.first_feed_id,
+            c.last_feed_id,
+            c.feeds
+        ),
+        ("tech-anna", now, -YEAR_MS, 2, 3, 2)
+    );
+    assert_eq!(store.retimed_by(1).unwrap().len(), 2);
+    drop(store);
+    let cli = Report::try_parse_from(["report", "feeds"]).unwrap();
+    let mut out = Vec::new();
+    run_to(cli.report, &p, &mut out).unwrap();
+    let text = String::from_utf8(out).unwrap();
+    assert!(
+        text.contains("(moved by a clock correction; recorded at 2027-12-24 17:30:00 +08:00)"),
+        "{text}"
+    );
+
+    let listed = tool(&p, now, &["corrections"]).unwrap();
+    assert!(
+        listed.contains("correction 1 at 2026-12-24 18:05:00 +08:00 by tech-anna: feeds 2 to 3 (2) moved by -365d"),
+        "{listed}"
+    );
+    let undone = tool(&p, now, &["undo", "1", "--by", "tech-ben", "--apply"]).unwrap();
+    assert!(undone.contains("recorded as correction 2"), "{undone}");
+    let r = rows(&p);
+    assert_eq!(r[1].intent_wall_ms, at("2027-12-24T17:30"));
+    assert_eq!(r[1].recorded_intent_wall_ms, None);
+    let cs = SqliteStore::open_read_only(&p)
+        .unwrap()
+        .corrections()
+        .unwrap();
+    assert_eq!((cs[0].undone_by, cs[1].undoes), (Some(2), Some(1)));
+    let e = retime_error(tool(&p, now, &["undo", "1", "--apply"]).unwrap_err());
+    assert_eq!(e, RetimeError::AlreadyUndone { id: 1, by: 2 });
+}
+
+/// Refused, with nothing written: a shift that would put the moved feeds before the feed
+/// before them (the message names both feeds, the times and the largest shift that keeps
+/// the order), one too small to bring them behind the clock, a forward one, and an undo that
+/// would put old feeds after one recorded since.
+#[test]
+fn a_shift_that_would_reorder_feeds_is_refused_with_the_feeds_and_times() {
+    let (_d, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    let run = |shift: &str| {
+        tool(
+            &p,
+            now,
+            &[
+                "retime",
+                "--from",
+                "2027-12-24T00:00",
+                "--shift",
+                shift,
+                "--apply",
+            ],
+        )
+    };
+    let e = run("-365d 11h").unwrap_err();
+    let text = e.to_string();
+    assert!(
+        text.contains(&format!("ledger {}: shift -365d 11h would put feed 2 at 2026-12-24 06:30:00 +08:00, before feed 1 (the feed before it, which ended at 2026-12-24 06:30:01 +08:00): feeds would be reordered; the largest shift back that keeps the order is -365d 10h 59m 58s 500ms; nothing was changed", p.display())),
+        "{text}"
+    );
+    let e = retime_error(run("-364d").unwrap_err());
+    assert!(
+        matches!(e, RetimeError::StillAhead { feed_id: 3, .. }),
+        "{e}"
+    );
+    assert!(e.to_string().contains("shift back by at least"), "{e}");
+    let e = retime_error(run("+1d").unwrap_err());
+    assert!(matches!(e, RetimeError::NotBack { .. }), "{e}");
+    assert!(
+        rows(&p).iter().all(|r| r.recorded_intent_wall_ms.is_none())
+            && rows(&p)[1].intent_wall_ms == at("2027-12-24T17:30"),
+        "a refused correction wrote"
+    );
+
+    // Corrected, then the station fed again at 18:10: undoing the correction would put the
+    // year-ahead feeds before feed 4 by id but after it in time.
+    run("-365d").unwrap();
+    {
+        let mut s = SqliteStore::open(&p).unwrap();
+        s.record_intent(&intent(4, 236, 250.0, at("2026-12-24T22:10")))
+            .unwrap();
+    }
+    let e = retime_error(tool(&p, now, &["undo", "1", "--apply"]).unwrap_err());
+    assert!(
+        matches!(
+            e,
+            RetimeError::AfterNeighbour {
+                feed_id: 3,
+                neighbour_id: 4,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("feeds would be reordered"), "{e}");
+}
+
+/// The schema as the previous program wrote it (version 1), frozen here so this test keeps
+/// checking the migration from what stations have on disk.
+const SCHEMA_V1: &str = "CREATE TABLE feeds (
+    feed_id INTEGER PRIMARY KEY, tag INTEGER NOT NULL, animal TEXT NOT NULL,
+    profile TEXT NOT NULL, pellet_class TEXT NOT NULL, baffle_mm REAL NOT NULL,
+    target_g REAL NOT NULL, predicted_g REAL NOT NULL, hold_ms REAL NOT NULL,
+    intent_wall_ms INTEGER NOT NULL,
+    outcome TEXT CHECK (outcome IN ('completed', 'aborted', 'interrupted')),
+    actual_hold_ms REAL, estimated_g REAL, measured_g REAL, closed_wall_ms INTEGER,
+    recovered INTEGER NOT NULL DEFAULT 0);
+ CREATE INDEX feeds_by_tag_time ON feeds (tag, intent_wall_ms);
+ CREATE INDEX feeds_open ON feeds (feed_id) WHERE outcome IS NULL;
+ CREATE TABLE events (id INTEGER PRIMARY KEY AUTOINCREMENT, wall_ms INTEGER NOT NULL,
+    t_ms REAL NOT NULL, kind TEXT NOT NULL, body TEXT NOT NULL);
+ CREATE INDEX events_by_time ON events (wall_ms);
+ CREATE TABLE alarms (id INTEGER PRIMARY KEY AUTOINCREMENT, wall_ms INTEGER NOT NULL,
+    alarm TEXT NOT NULL, action TEXT NOT NULL CHECK (action IN ('raised', 'cleared')),
+    detail TEXT NOT NULL);
+ CREATE TABLE animals (tag INTEGER PRIMARY KEY, name TEXT NOT NULL, class TEXT NOT NULL,
+    stage TEXT NOT NULL, body_weight_kg REAL NOT NULL, profile TEXT NOT NULL,
+    daily_allowance_g REAL, since_wall_ms INTEGER NOT NULL, updated_wall_ms INTEGER NOT NULL);
+ CREATE TABLE settings (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+ PRAGMA user_version = 1;";
+
+fn v1_ledger(p: &Path) {
+    let c = rusqlite::Connection::open(p).unwrap();
+    c.pragma_update(None, "journal_mode", "WAL").unwrap();
+    c.execute_batch(SCHEMA_V1).unwrap();
+    for (id, t) in [(1, "2026-12-24T06:30"), (2, "2027-12-24T17:30")] {
+        c.execute(
+            "INSERT INTO feeds (feed_id, tag, animal, profile, pellet_class, baffle_mm,
+                target_g, predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms,
+                estimated_g, measured_g, closed_wall_ms)
+             VALUES (?1, 236, 'ewe-236', 'Ewe', 'B', 28, 300, 300, 498, ?2, 'completed', 498,
+                300, 301, ?3)",
+            rusqlite::params![id, at(t), at(t) + 1500],
+        )
+        .unwrap();
+    }
+}
+
+/// A version-1 file opened by the daemon's `open` or by `retime --apply` is migrated to
+/// the current version: its feeds are all there, never moved, and can be corrected.
+#[test]
+fn a_file_of_the_old_schema_migrates_and_can_be_corrected() {
+    let dir = tempfile::tempdir().unwrap();
+    for by_tool in [false, true] {
+        let p = dir.path().join(format!("v1-{by_tool}.db"));
+        v1_ledger(&p);
+        let now = at("2026-12-24T18:05");
+        if by_tool {
+            tool(
+                &p,
+                now,
+                &[
+                    "retime",
+                    "--from",
+                    "2027-12-24T00:00",
+                    "--shift",
+                    "-365d",
+                    "--apply",
+                ],
+            )
+            .unwrap();
+        } else {
+            let s = SqliteStore::open(&p).unwrap();
+            assert_eq!(s.schema_version().unwrap(), ledger::store::SCHEMA_VERSION);
+            assert_eq!(ledger::store::SCHEMA_VERSION, 2);
+        }
+        let r = rows(&p);
+        assert_eq!(r.len(), 2);
+        assert_eq!(r[0].measured_g, Some(301.0));
+        assert_eq!(r[0].recorded_intent_wall_ms, None);
+        if by_tool {
+            assert_eq!(r[1].intent_wall_ms, at("2026-12-24T17:30"));
+            assert_eq!(r[1].recorded_intent_wall_ms, Some(at("2027-12-24T17:30")));
+        } else {
+            assert_eq!(r[1].intent_wall_ms, at("2027-12-24T17:30"));
+            assert!(
+                SqliteStore::open_read_only(&p)
+                    .unwrap()
+                    .corrections()
+                    .unwrap()
+                    .is_empty()
+            );
+        }
+    }
+}
+
+/// While the daemon holds the ledger (its writer's connection stays open as long as it
+/// runs) `--apply` is refused and nothing is written; the dry run and `future` read beside
+/// it. While the tool holds the ledger, a daemon starting cannot open it (it would start
+/// with the ledger unavailable and feed nothing) instead of writing beside the correction.
+#[test]
+fn apply_is_refused_while_the_daemon_holds_the_ledger() {
+    let (_d, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    let args = ["retime", "--from", "2027-12-24T00:00", "--shift", "-365d"];
+    let daemon = SqliteStore::open(&p).unwrap();
+    let e = tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
+    assert!(matches!(e, LedgerError::InUse { .. }), "{e}");
+    assert!(
+        e.to_string().contains("in use by another process")
+            && e.to_string().contains("nothing was changed"),
+        "{e}"
+    );
+    let dry = tool(&p, now, &args).unwrap();
+    assert!(dry.contains("dry run"), "{dry}");
+    assert!(tool(&p, now, &["future"]).unwrap().contains("2 feeds"));
+    drop(daemon);
+    assert_eq!(
+        rows(&p)[1].recorded_intent_wall_ms,
+        None,
+        "written beside the daemon"
+    );
+
+    let held = SqliteStore::open_exclusive(&p).unwrap();
+    let mut cfg = config();
+    cfg.path = p.clone();
+    assert!(ledger::startup::start(&cfg, now, |i| i.predicted_g).is_err());
+    assert!(
+        SqliteStore::open_read_only(&p)
+            .and_then(|s| s.feed_times())
+            .is_err()
+    );
+    drop(held);
+    tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
+}
+
+/// The same against a live writer in another process (the crash test's writer, which keeps
+/// recording feeds): refused while it runs; once it is killed (the operating system drops
+/// its lock, no stale lock file) the ledger can be held.
+#[test]
+fn apply_is_refused_while_another_process_writes_the_ledger() {
+    use std::io::BufRead;
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    /// Kills the writer however the test ends (a failed assertion must not leave it
+    /// writing forever).
+    struct Writer(std::process::Child);
+    impl Drop for Writer {
+        fn drop(&mut self) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+    let mut child = Writer(
+        std::process::Command::new(env!("CARGO_BIN_EXE_ledger-crash-writer"))
+            .arg(&p)
+            .stdout(std::process::Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
+    let mut lines = std::io::BufReader::new(child.0.stdout.take().unwrap()).lines();
+    assert_eq!(lines.next().unwrap().unwrap(), "intent 1");
+    // Still writing: the tool is refused beside a live writer, not one that stopped.
+    assert!(lines.nth(20).is_some(), "the writer stopped");
+    let e = tool(
+        &p,
+        at("2026-12-24T18:05"),
+        &[
+            "retime",
+            "--from",
+            "1970-01-01T00:00:00Z",
+            "--shift",
+            "-1ms",
+            "--apply",
+        ],
+    )
+    .unwrap_err();
+    assert!(matches!(e, LedgerError::InUse { .. }), "{e}");
+    drop(child);
+    let held = SqliteStore::open_exclusive(&p).unwrap();
+    assert!(held.max_id().unwrap() >= 1);
+}
