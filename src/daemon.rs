@@ -174,6 +174,14 @@ fn log_event(ev: &Event) {
         EventKind::RefillSeen { dispensed_g, .. } => {
             tracing::info!(dispensed_g, "refill seen")
         }
+        EventKind::WallClockStepped {
+            by_ms,
+            from_wall_ms,
+        } => tracing::warn!(
+            by_ms,
+            from_wall_ms,
+            "the wall clock stepped; if it was wrong since, `feedstation ledger future` lists the feeds dated by it"
+        ),
         other => tracing::info!(event = ?other, "event"),
     }
 }

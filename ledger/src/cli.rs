@@ -459,7 +459,7 @@ pub fn run_ledger_to(
     .map_err(io)?;
     match args.command {
         LedgerCommand::Future { json } => {
-            let a = retime::ahead(&store.feed_times()?, now_ms);
+            let a = retime::ahead(&store.feed_times()?, now_ms).with_steps(&store.clock_steps()?);
             if json {
                 serde_json::to_writer_pretty(&mut *out, &a)
                     .map_err(|e| LedgerError::Output(e.to_string()))?;
@@ -703,6 +703,18 @@ fn write_ahead(
         retime::fmt_time(first.intent_ms, tz),
     )
     .map_err(io)?;
+    for step in &a.clock_steps {
+        writeln!(
+            out,
+            "The station saw its clock step forward by {} at {} (it read {} before): if that step was wrong, undoing it is\n  feedstation ledger retime --from \"{}\" --shift \"{}\" --apply",
+            retime::fmt_shift(step.by_ms),
+            retime::fmt_time(step.wall_ms, tz),
+            retime::fmt_time(step.from_wall_ms, tz),
+            retime::fmt_time(first.intent_ms, tz),
+            retime::fmt_shift(-step.by_ms),
+        )
+        .map_err(io)?;
+    }
     match (a.least_shift_ms, a.most_shift_ms) {
         (Some(least), Some(most)) if most <= least => writeln!(
             out,

@@ -328,6 +328,18 @@ pub fn parse_time(flag: &str, text: &str, tz: &TimeZone) -> Result<i64, RetimeEr
     }
 }
 
+/// A step of the wall clock the station saw while it ran (its `wall_clock_stepped` event,
+/// `plc::program::WALL_CLOCK_STEP_MS` or more against the monotonic clock).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct ClockStep {
+    /// The clock's reading just after the step (the event's time).
+    pub wall_ms: i64,
+    /// What it would have read without the step.
+    pub from_wall_ms: i64,
+    /// The step, ms; forward if positive.
+    pub by_ms: i64,
+}
+
 /// Feeds dated after the clock, and the feed before the first of them.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize)]
 pub struct Ahead {
@@ -335,6 +347,10 @@ pub struct Ahead {
     pub before: Option<FeedTimes>,
     /// Feeds whose intent or end is later than the clock, by id.
     pub feeds: Vec<FeedTimes>,
+    /// The steps forward the station recorded between the end of the feed before them (or
+    /// the ledger's start) and the first of them: the likely cause, and the shift that would
+    /// undo it ([`Ahead::with_steps`]; empty from [`ahead`] alone).
+    pub clock_steps: Vec<ClockStep>,
     /// The shift back that brings the last of them to the clock (the least a correction
     /// needs).
     pub least_shift_ms: Option<i64>,
@@ -367,8 +383,28 @@ pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
     Ahead {
         before,
         feeds,
+        clock_steps: Vec::new(),
         least_shift_ms: least,
         most_shift_ms: most,
+    }
+}
+
+impl Ahead {
+    /// Keeps the steps of `steps` that can have dated these feeds: forward, after the end of
+    /// the feed before them (by its recorded time) and no later than the first of them. A
+    /// step's own time is on the new clock, so a step forward that dated the first feed
+    /// ahead lies between the two.
+    pub fn with_steps(mut self, steps: &[ClockStep]) -> Ahead {
+        let Some(first) = self.feeds.first() else {
+            return self;
+        };
+        let after = self.before.map_or(i64::MIN, |b| b.last_ms());
+        self.clock_steps = steps
+            .iter()
+            .filter(|s| s.by_ms > 0 && s.from_wall_ms >= after && s.wall_ms <= first.intent_ms)
+            .copied()
+            .collect();
+        self
     }
 }
 
@@ -640,6 +676,49 @@ impl SqliteStore {
             })
             .map_err(e)?;
         rows.collect::<Result<_, _>>().map_err(e)
+    }
+
+    /// The wall clock's steps the station recorded (`wall_clock_stepped` events), oldest
+    /// first. A body that does not parse is a [`LedgerError::BadRecord`] naming its row.
+    pub fn clock_steps(&self) -> Result<Vec<ClockStep>, LedgerError> {
+        let during = "reading the clock steps";
+        let e = |e| classify(self.path(), during, e);
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT id, wall_ms, body FROM events WHERE kind = 'wall_clock_stepped' \
+                 ORDER BY id",
+            )
+            .map_err(e)?;
+        let rows: Vec<(i64, i64, String)> = st
+            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+            .map_err(e)?
+            .collect::<Result<_, _>>()
+            .map_err(e)?;
+        rows.into_iter()
+            .map(|(id, wall_ms, body)| {
+                let v: serde_json::Value =
+                    serde_json::from_str(&body).map_err(|err| LedgerError::BadRecord {
+                        path: self.path().to_path_buf(),
+                        detail: format!("events row {id}: {err}"),
+                    })?;
+                let field = |name: &str| {
+                    v.get(name)
+                        .and_then(serde_json::Value::as_i64)
+                        .ok_or_else(|| LedgerError::BadRecord {
+                            path: self.path().to_path_buf(),
+                            detail: format!(
+                                "events row {id} (wall_clock_stepped): no integer `{name}`"
+                            ),
+                        })
+                };
+                Ok(ClockStep {
+                    wall_ms,
+                    from_wall_ms: field("from_wall_ms")?,
+                    by_ms: field("by_ms")?,
+                })
+            })
+            .collect()
     }
 
     /// The recorded corrections, oldest first.

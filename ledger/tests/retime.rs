@@ -503,3 +503,78 @@ fn apply_is_refused_while_another_process_writes_the_ledger() {
     let held = SqliteStore::open_exclusive(&p).unwrap();
     assert!(held.max_id().unwrap() >= 1);
 }
+
+/// The step the station recorded (its `wall_clock_stepped` event) is named by `future` with
+/// the command that undoes it, and that command, run as printed, brings the feeds back. Steps
+/// that cannot have dated the feeds ahead are not named: one before the last good feed, and
+/// one back. (New in session 45: before, the station recorded no step and `future` could only
+/// give the range of shifts that fit.)
+#[test]
+fn future_names_the_recorded_step_and_its_undoing_command() {
+    use plc::events::{Event, EventKind};
+    let (_dir, p) = jumped_ledger();
+    let step = |s: &mut SqliteStore, wall_ms: i64, by_ms: i64| {
+        s.record_event(&Event {
+            t_ms: 0.0,
+            wall_ms,
+            kind: EventKind::WallClockStepped {
+                by_ms,
+                from_wall_ms: wall_ms - by_ms,
+            },
+        })
+        .unwrap();
+    };
+    {
+        let mut s = SqliteStore::open(&p).unwrap();
+        step(&mut s, at("2026-12-24T05:00"), 4_000); // before feed 1: not this one
+        step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the jump
+        step(&mut s, at("2026-12-24T18:00"), -YEAR_MS); // NTP's correction, back
+        assert_eq!(s.clock_steps().unwrap().len(), 3);
+    }
+    let now = at("2026-12-24T18:05");
+    let out = tool(&p, now, &["future"]).unwrap();
+    assert_eq!(
+        out.matches("The station saw its clock step forward")
+            .count(),
+        1,
+        "{out}"
+    );
+    assert!(
+        out.contains("step forward by 365d at 2027-12-24 07:00:00"),
+        "{out}"
+    );
+    assert!(out.contains("(it read 2026-12-24 07:00:00"), "{out}");
+    let v: serde_json::Value = serde_json::from_str(
+        tool(&p, now, &["future", "--json"])
+            .unwrap()
+            .split_once('\n')
+            .unwrap()
+            .1,
+    )
+    .unwrap();
+    assert_eq!(v["clock_steps"].as_array().unwrap().len(), 1, "{v}");
+    assert_eq!(v["clock_steps"][0]["by_ms"], YEAR_MS, "{v}");
+    // The printed command, run as printed.
+    let line = out
+        .lines()
+        .find(|l| {
+            l.trim_start().starts_with("feedstation ledger retime") && l.contains("--shift \"")
+        })
+        .unwrap_or_else(|| panic!("no command in {out}"));
+    let quoted: Vec<&str> = line.split('"').collect();
+    let (from, shift) = (quoted[1], quoted[3]);
+    assert_eq!(shift, "-365d", "{line}");
+    tool(
+        &p,
+        now,
+        &[
+            "retime", "--from", from, "--shift", shift, "--apply", "--by", "test",
+        ],
+    )
+    .unwrap();
+    let r = rows(&p);
+    assert_eq!(r[1].intent_wall_ms, at("2026-12-24T17:30"));
+    assert_eq!(r[2].intent_wall_ms, at("2026-12-24T17:40"));
+    let out = tool(&p, now, &["future"]).unwrap();
+    assert!(out.contains("no feed is dated after the clock"), "{out}");
+}

@@ -148,6 +148,12 @@ pub enum EventKind {
         #[serde(skip)]
         state: LearnedState,
     },
+    /// The wall clock stepped by `by_ms` (forward if positive) against the monotonic clock
+    /// between two scans: a time service's step or a clock set by hand. The event's
+    /// `wall_ms` is the new reading; `from_wall_ms` what the clock would have read without
+    /// the step. Feeds recorded after a bogus forward step are dated ahead and can be moved
+    /// back by that step (`feedstation ledger future` lists it, `retime` moves them).
+    WallClockStepped { by_ms: i64, from_wall_ms: i64 },
     /// Consecutive outliers of a key agreed with each other: a lasting change, not noise.
     /// The key's history starts again from them (`median`: their median observation, a
     /// class factor or a preact in g) and this feed is learned from.

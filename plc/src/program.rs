@@ -57,6 +57,10 @@ pub enum Command {
     Shutdown,
 }
 
+/// The least change of the wall clock against the monotonic clock between two scans that is
+/// reported as a step (see `Program::watch_wall_clock`), ms.
+pub const WALL_CLOCK_STEP_MS: f64 = 1000.0;
+
 /// How long one `on` of a commanded jog keeps the servo moving, ms. The touch panel repeats
 /// the command every 150 ms while a jog button is held; the physical jog inputs (`M6`, `M7`)
 /// need no lease.
@@ -419,6 +423,9 @@ pub struct Program {
     learned: Learned,
     /// The latest scan interval, ms (sizes time windows kept as samples).
     last_period_ms: f64,
+    /// The wall clock less the monotonic one at the last scan, ms: a change of at least
+    /// [`WALL_CLOCK_STEP_MS`] between two scans is a step of the wall clock.
+    wall_offset_ms: Option<f64>,
     /// Each learning key's reference rate at its opening, g/s: see
     /// [`Program::key_reference_g_per_s`].
     key_ref: BTreeMap<String, f64>,
@@ -487,6 +494,7 @@ impl Program {
                 ..Learned::default()
             },
             last_period_ms: 1.0,
+            wall_offset_ms: None,
             key_ref,
         })
     }
@@ -568,6 +576,7 @@ impl Program {
                 },
             );
         }
+        self.watch_wall_clock(tick, io);
         let dt_s = ((now - self.last_ms) / 1000.0).max(0.0);
         if dt_s > 0.0 {
             self.last_period_ms = dt_s * 1000.0;
@@ -616,6 +625,33 @@ impl Program {
             );
         }
         self.prev = inp.clone();
+    }
+
+    /// Reports a step of the wall clock against the monotonic one ([`EventKind::WallClockStepped`]).
+    /// Between two scans both clocks advance alike, however long the scan took; a time
+    /// service slewing the clock changes their difference by at most 83 ms per second
+    /// (chrony's default `maxslewrate`; the kernel's frequency limit alone is 0.5 ms/s),
+    /// under 0.1 ms over a 1 ms scan and under a second over a scan stalled for ten, so a
+    /// change of a second or more is a step (a time service's step or a clock set by hand).
+    /// The program cannot tell which of the two times is right, so it feeds on (no alarm):
+    /// a step back is caught by the ration policy's guard at the next decision, and the
+    /// event, recorded in the ledger, dates a step forward for `feedstation ledger future`.
+    fn watch_wall_clock(&mut self, tick: Tick, io: &mut ScanIo) {
+        let offset = tick.wall_ms as f64 - tick.mono_ms;
+        if let Some(prev) = self.wall_offset_ms.replace(offset) {
+            let by = offset - prev;
+            if by.abs() >= WALL_CLOCK_STEP_MS {
+                let by_ms = by.round() as i64;
+                self.emit(
+                    io,
+                    tick,
+                    EventKind::WallClockStepped {
+                        by_ms,
+                        from_wall_ms: tick.wall_ms.saturating_sub(by_ms),
+                    },
+                );
+            }
+        }
     }
 
     fn emit(&mut self, io: &mut ScanIo, tick: Tick, kind: EventKind) {

@@ -99,6 +99,8 @@ struct St {
     target: Option<i32>,
     speed_p_per_ms: f64,
     pos: f64,
+    /// Added to the wall clock's reading, ms (a step or a slew of the wall clock).
+    wall_extra_ms: f64,
 }
 
 impl St {
@@ -143,6 +145,7 @@ impl St {
             target: None,
             speed_p_per_ms: 0.0,
             pos: 0.0,
+            wall_extra_ms: 0.0,
         }
     }
     fn with_scale(mut self, g: f64) -> St {
@@ -163,7 +166,7 @@ impl St {
         self.p.scan(
             Tick {
                 mono_ms: self.t,
-                wall_ms: 1_700_000_000_000 + self.t as i64,
+                wall_ms: 1_700_000_000_000 + (self.t + self.wall_extra_ms).floor() as i64,
             },
             &self.inp,
             &mut self.out,
@@ -1888,4 +1891,59 @@ fn the_learned_state_in_the_events_restores_the_outlier_screen_after_a_crash() {
         m + 1,
         "the restarted program took the outlier"
     );
+}
+
+/// A step of the wall clock against the monotonic one is reported once, with its size and
+/// the reading it replaced; a slew (83 ms/s, chrony's fastest) and a long stalled scan are
+/// not steps. Before, nothing in the station noticed a step: the feeds recorded after a
+/// bogus step forward were only found once the clock was right again and the guard
+/// refused to feed.
+#[test]
+fn a_wall_clock_step_is_reported_once_and_a_slew_or_a_stalled_scan_is_not() {
+    let steps = |s: &St| -> Vec<(i64, i64)> {
+        s.events
+            .iter()
+            .filter_map(|e| match e {
+                EventKind::WallClockStepped {
+                    by_ms,
+                    from_wall_ms,
+                } => Some((*by_ms, *from_wall_ms)),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut s = St::new(|_| {});
+    s.run(2000);
+    assert_eq!(steps(&s), vec![]);
+    // Slewed 83 ms per second for 5 s: 415 ms in all, never a second between two scans.
+    for _ in 0..5000 {
+        s.wall_extra_ms += 0.083;
+        s.step();
+    }
+    assert_eq!(steps(&s), vec![]);
+    // A scan stalled for 10 s: both clocks moved on alike.
+    s.dt = 10_000.0;
+    s.step();
+    s.dt = 1.0;
+    s.run(10);
+    assert_eq!(steps(&s), vec![]);
+    // A year forward, then 5 s back.
+    const YEAR_MS: f64 = 365.0 * 86_400_000.0;
+    let wall = |s: &St| 1_700_000_000_000 + (s.t + s.wall_extra_ms).floor() as i64;
+    let before = wall(&s) + 1;
+    s.wall_extra_ms += YEAR_MS;
+    s.run(100);
+    let got = steps(&s);
+    assert_eq!(got.len(), 1, "{got:?}");
+    assert!((got[0].0 - YEAR_MS as i64).abs() <= 1, "{got:?}");
+    assert!((got[0].1 - before).abs() <= 1, "{got:?} against {before}");
+    s.wall_extra_ms -= 5000.0;
+    s.run(100);
+    let got = steps(&s);
+    assert_eq!(got.len(), 2, "{got:?}");
+    assert!((got[1].0 + 5000).abs() <= 1, "{got:?}");
+    // Just under the threshold: not a step.
+    s.wall_extra_ms += plc::program::WALL_CLOCK_STEP_MS - 2.0;
+    s.run(10);
+    assert_eq!(steps(&s).len(), 2);
 }
