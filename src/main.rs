@@ -203,6 +203,16 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+/// The SQLite ledger file of a station configuration (`report`, `ledger`).
+fn ledger_path(loaded: &config::Loaded) -> anyhow::Result<PathBuf> {
+    loaded
+        .config
+        .ledger
+        .as_ref()
+        .map(|l| l.path.clone())
+        .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))
+}
+
 fn real_main(cli: Cli) -> anyhow::Result<()> {
     let rt = tokio::runtime::Runtime::new().context("starting the async runtime")?;
     match cli.command {
@@ -225,13 +235,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         }
         Cmd::Report { config, report } => {
             let (loaded, _) = load(config.as_ref())?;
-            let path = loaded
-                .config
-                .ledger
-                .as_ref()
-                .map(|l| l.path.clone())
-                .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))?;
-            ledger::cli::run(report, &path)?;
+            ledger::cli::run(report, &ledger_path(&loaded)?)?;
         }
         Cmd::Ledger { config, ledger } => {
             let (loaded, _) = load(config.as_ref())?;
@@ -243,13 +247,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     loaded.origin
                 );
             }
-            let path = loaded
-                .config
-                .ledger
-                .as_ref()
-                .map(|l| l.path.clone())
-                .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))?;
-            ledger::cli::run_ledger(ledger, &path)?;
+            ledger::cli::run_ledger(ledger, &ledger_path(&loaded)?)?;
         }
         Cmd::Analyze(args) => validation::cli::run(args)?,
         Cmd::Dem(args) => dem::cli::run(*args)?,

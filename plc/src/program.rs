@@ -2031,23 +2031,13 @@ impl Program {
             // nothing of the preact (nor is its short curve a template).
             return;
         }
-        if mode == DosingMode::Gravimetric && feed.limit_closed {
-            // Closed at the hold limit, not on the preact: its overshoot (or shortfall) is
-            // no reading of the preact, its curve no template of a normal feed.
-            self.emit(
-                io,
-                tick,
-                EventKind::LearnRejected {
-                    key,
-                    ratio,
-                    state: None,
-                },
-            );
-            return;
-        }
-        // A mass of zero or less (an animal eating from the trough, a hopper that let nothing
-        // through) is no reading of the rate: its logarithm would poison the factor.
-        if !ratio.is_finite() || ratio <= 0.0 {
+        // Closed at the hold limit, not on the preact: its overshoot (or shortfall) is no
+        // reading of the preact, its curve no template of a normal feed. A mass of zero or
+        // less (an animal eating from the trough, a hopper that let nothing through) is no
+        // reading of the rate: its logarithm would poison the factor. Neither reaches the
+        // screen, so neither changes the learned state.
+        let at_limit = mode == DosingMode::Gravimetric && feed.limit_closed;
+        if at_limit || !ratio.is_finite() || ratio <= 0.0 {
             self.emit(
                 io,
                 tick,
