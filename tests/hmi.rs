@@ -466,6 +466,28 @@ async fn panel_in_chromium() {
     // status that cleared the alarm.
     wait_text(&c, "events", 5.0, |t| t.contains("reset accepted")).await;
     assert_eq!(status_in(&st).await["alarms"], json!([]));
+    // A step of the wall clock as the page words it (the station's own clock cannot be
+    // stepped by a test, so the event is given to the page's own function).
+    for (by_ms, shown) in [
+        (
+            31_536_000_000i64,
+            "clock stepped forward by 365 d: check the time",
+        ),
+        (
+            -5_400_000,
+            "clock stepped back by 1 h 30 min: check the time",
+        ),
+        (1_000, "clock stepped forward by 1 s: check the time"),
+    ] {
+        let got = c
+            .execute(
+                "return describe({kind: 'wall_clock_stepped', by_ms: arguments[0], from_wall_ms: 0});",
+                vec![json!(by_ms)],
+            )
+            .await
+            .unwrap();
+        assert_eq!(got, json!(shown));
+    }
 
     // Jog buttons only in maintenance; there, holding one moves the baffle and letting go
     // stops it.
