@@ -55,7 +55,7 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use crate::config::LearningConfig;
+use crate::config::{DosingMode, LearningConfig};
 
 /// Observations kept per key for the outlier screen.
 pub const LEARN_HISTORY: usize = 9;
@@ -157,6 +157,11 @@ pub struct Learned {
     /// earlier versions: those values are then taken as relative to the current reference.
     #[serde(default)]
     pub reference_g_per_s: BTreeMap<String, f64>,
+    /// The mode whose observations `observed` and `rejected` hold (`learning`: class
+    /// factors; `gravimetric`: preacts in g), set as the screen takes one. Absent in files of
+    /// earlier versions: they are then taken as the current mode's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub observed_mode: Option<DosingMode>,
 }
 
 /// How well a class factor is known.
@@ -502,6 +507,7 @@ impl Learned {
             uncertainty,
             hopper,
             reference_g_per_s,
+            observed_mode,
         } = self;
         Learned {
             rate_factor: rate_factor.clone(),
@@ -514,6 +520,7 @@ impl Learned {
             uncertainty: uncertainty.clone(),
             hopper: hopper.clone(),
             reference_g_per_s: reference_g_per_s.clone(),
+            observed_mode: *observed_mode,
         }
     }
 

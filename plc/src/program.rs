@@ -2074,6 +2074,7 @@ impl Program {
                 Spread::Per(feed.intent.target_g),
             ),
         };
+        self.learned.observed_mode = Some(mode);
         match self.learned.screen(&key, obs, prior, band, spread) {
             Screened::Accepted => {}
             Screened::Rejected => {
@@ -2188,9 +2189,21 @@ impl Program {
             let legacy = crate::learning::legacy_learn_key(&p.pellet_class, p.baffle_mm);
             self.learned.adopt_legacy_key(&legacy, &exact);
         }
-        let factors = self.cfg.feed.mode == DosingMode::Learning;
+        // The screen's observations are class factors if they were taken in mode
+        // `learning`, whatever the mode now: a state saved in `learning`, loaded under
+        // another reference in `timed` and saved again keeps them in step with the factor.
+        let mode = self.cfg.feed.mode;
+        let factors = self.learned.observed_mode.unwrap_or(mode) == DosingMode::Learning;
         for (key, &r) in &self.key_ref {
             self.learned.anchor(key, r, factors);
+        }
+        // A mode that screens other observations (factors against preacts) starts its
+        // screen again from the key's factor or preact, as for a key without history.
+        let screens = matches!(mode, DosingMode::Learning | DosingMode::Gravimetric);
+        if screens && self.learned.observed_mode.is_some_and(|m| m != mode) {
+            self.learned.observed.clear();
+            self.learned.rejected.clear();
+            self.learned.observed_mode = None;
         }
     }
 

@@ -1947,3 +1947,63 @@ fn a_wall_clock_step_is_reported_once_and_a_slew_or_a_stalled_scan_is_not() {
     s.run(10);
     assert_eq!(steps(&s).len(), 2);
 }
+
+/// The screen's observations keep in step with the factor through a mode without learning.
+/// A state learned in mode `learning` with the lamb's profile (604 g/s) first, loaded in
+/// mode `timed` with the 680 g/s profile first and saved again, then loaded in `learning`
+/// with that order: the feeds at the true 604 g/s are accepted. Before, `timed` scaled the
+/// factor to the new reference but not the screen's factors (they were taken for preacts
+/// outside mode `learning`), and the first three feeds were rejected against a factor that
+/// was right. A state loaded in a mode that screens other observations (`gravimetric`:
+/// preacts) starts its screen again.
+#[test]
+fn the_screen_follows_the_factor_through_a_timed_restart_and_restarts_in_another_mode() {
+    let roundtrip = |l: &Learned| -> Learned {
+        serde_json::from_str(&serde_json::to_string(&l.persisted()).unwrap()).unwrap()
+    };
+    let rejected = |s: &St| count(s, |e| matches!(e, EventKind::LearnRejected { .. }));
+    let mut s = St::new(shared_key(false)).with_scale(0.0);
+    s.run_to("idle", 100);
+    for _ in 0..6 {
+        learning_feed(&mut s, 300, 604.0);
+    }
+    assert_eq!(rejected(&s), 0);
+    let saved = roundtrip(s.p.learned());
+    assert_eq!(saved.observed_mode, Some(DosingMode::Learning));
+    assert!(saved.observed["A@28.0mm"].len() >= 5);
+
+    let timed = |c: &mut ProgramConfig| {
+        shared_key(true)(c);
+        c.feed.mode = DosingMode::Timed;
+    };
+    let mut t = St::new(timed).with_scale(0.0);
+    t.p.set_learned(saved.clone());
+    let resaved = roundtrip(t.p.learned());
+    let (f, w) = (
+        &resaved.rate_factor["A@28.0mm"],
+        &resaved.observed["A@28.0mm"],
+    );
+    for v in w {
+        assert!(
+            (v / f - 1.0).abs() < 0.05,
+            "window {w:?} against factor {f}"
+        );
+    }
+
+    let mut u = St::new(shared_key(true)).with_scale(0.0);
+    u.p.set_learned(resaved);
+    u.run_to("idle", 100);
+    for _ in 0..3 {
+        learning_feed(&mut u, 300, 604.0);
+    }
+    assert_eq!(rejected(&u), 0, "feeds at the learned flow were rejected");
+
+    let gravimetric = |c: &mut ProgramConfig| {
+        shared_key(false)(c);
+        c.feed.mode = DosingMode::Gravimetric;
+    };
+    let mut g = St::new(gravimetric).with_scale(0.0);
+    g.p.set_learned(saved);
+    assert!(g.p.learned().observed.is_empty(), "factors kept as preacts");
+    assert_eq!(g.p.learned().observed_mode, None);
+}
