@@ -222,12 +222,10 @@ impl Loaded {
     }
 }
 
+/// The 1-based line and column (in characters) of a byte offset.
 fn line_col(text: &str, offset: usize) -> (usize, usize) {
-    let offset = offset.min(text.len());
-    let before = &text[..offset];
-    let line = before.matches('\n').count() + 1;
-    let col = before.rfind('\n').map_or(offset, |i| offset - i - 1) + 1;
-    (line, col)
+    let at = fieldbus::config::toml_location(text, offset);
+    (at.line, at.column)
 }
 
 /// Finds the byte span of a field in the document: the value if it exists, else the nearest
@@ -290,7 +288,9 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     let mut config: StationConfig = match toml::from_str(text) {
         Ok(c) => c,
         Err(e) => {
-            let (line, column) = e.span().map(|s| line_col(text, s.start)).unwrap_or((1, 1));
+            let at = e
+                .span()
+                .map(|s| fieldbus::config::toml_location(text, s.start));
             // toml's message repeats the location and a source excerpt; keep its first line.
             let message = e
                 .message()
@@ -298,7 +298,8 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
                 .next()
                 .unwrap_or("invalid TOML")
                 .to_string();
-            let field = field_of_span(text, e.span());
+            let (line, column, field) =
+                at.map_or((1, 1, String::new()), |a| (a.line, a.column, a.field));
             return Err(ConfigError {
                 problems: vec![Problem {
                     file: origin.to_string(),
@@ -560,37 +561,6 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     })
 }
 
-/// The dotted key at a parse error's span, best effort (the line's key).
-fn field_of_span(text: &str, span: Option<std::ops::Range<usize>>) -> String {
-    let Some(span) = span else {
-        return String::new();
-    };
-    let start = span.start.min(text.len());
-    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
-    let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
-    let line = &text[line_start..line_end];
-    // The enclosing table header, searching backwards.
-    let header = text[..line_start]
-        .lines()
-        .rev()
-        .find_map(|l| {
-            let l = l.trim();
-            l.starts_with('[')
-                .then(|| l.trim_matches(['[', ']']).trim().to_string())
-        })
-        .unwrap_or_default();
-    let key = line.split('=').next().unwrap_or("").trim();
-    if key.starts_with('[') {
-        // The span is a table's own header (an error in the table as a whole).
-        return key.trim_matches(['[', ']']).trim().to_string();
-    }
-    match (header.is_empty(), key.is_empty()) {
-        (_, true) => header,
-        (true, false) => key.to_string(),
-        (false, false) => format!("{header}.{key}"),
-    }
-}
-
 /// Loads a configuration file.
 pub fn load(path: &Path) -> Result<Loaded, ConfigError> {
     let origin = path.display().to_string();
@@ -671,6 +641,39 @@ mod tests {
             .unwrap()
             + 1;
         assert_eq!(p.line, want);
+    }
+
+    /// A header with a comment after it, and a character of more than one byte before the
+    /// error on its line. Before, the field took the comment into the table's name
+    /// (`feed.learning]  # mode "learning": ...outlier_pct`) and the column counted bytes.
+    #[test]
+    fn a_parse_error_under_a_commented_header_names_the_field_and_counts_characters() {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("config/station.toml"),
+        )
+        .unwrap();
+        let header = text
+            .lines()
+            .find(|l| l.starts_with("[feed.learning]"))
+            .unwrap();
+        assert!(
+            header.contains('#'),
+            "the test wants a commented header: {header}"
+        );
+        let line = text
+            .lines()
+            .position(|l| l.starts_with("outlier_pct ="))
+            .unwrap();
+        let mut lines: Vec<String> = text.lines().map(str::to_string).collect();
+        lines[line] = "outlier_pct = { \"é\" = 1, x = }".into();
+        let bad = lines.join("\n");
+        let e = parse(&bad, "s.toml", None).unwrap_err();
+        let p = &e.problems[0];
+        assert_eq!(p.field, "feed.learning.outlier_pct", "{e}");
+        assert_eq!(p.line, line + 1, "{e}");
+        // `outlier_pct = { "é" = 1, x = }`: the missing value after `x =` is at character 30
+        // (byte 31).
+        assert_eq!(p.column, 30, "{e}");
     }
 
     #[test]

@@ -875,47 +875,66 @@ fn located_parse_error(text: &str, e: &toml::de::Error) -> ConfigParseError {
     let Some(span) = e.span() else {
         return ConfigParseError::Unlocated { message };
     };
-    let start = span.start.min(text.len());
+    let at = toml_location(text, span.start);
+    ConfigParseError::Invalid {
+        line: at.line,
+        column: at.column,
+        field: at.field,
+        message,
+    }
+}
+
+/// Where a byte offset of a TOML text is: its 1-based line and column (in characters) and
+/// the dotted path of the field there ([`toml_location`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TomlLocation {
+    pub line: usize,
+    pub column: usize,
+    pub field: String,
+}
+
+/// The line, column and field of the byte offset `at` of `text`, for parse errors of this
+/// section and of the station file around it (`src/config.rs`). The field is best effort:
+/// the enclosing table's header and the line's key; an array of tables with its index
+/// (`bus.line[1].baud`); a header line names its table. An error the parser could not place
+/// inside an array of tables (a line's table is buffered whole, for its `transport` tag) is
+/// reported at the array's first header, so at an array's header the array is named, not
+/// an element. Comments after a header are not part of its name.
+pub fn toml_location(text: &str, at: usize) -> TomlLocation {
+    let start = at.min(text.len());
     let start = (0..=start)
         .rev()
         .find(|&i| text.is_char_boundary(i))
         .unwrap_or(0);
     let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
-    let mut field = field_at(text, line_start);
-    // An error the parser could not place inside an array of tables (a line's table is
-    // buffered whole, for its `transport` tag) is reported at the array's first header: with
-    // more than one element, name the array, not its first element.
-    let first_line = text[line_start..].lines().next().unwrap_or("").trim();
-    if first_line.starts_with("[[")
-        && field.ends_with("[0]")
-        && text[line_start..]
-            .lines()
-            .skip(1)
-            .any(|l| l.trim() == first_line)
-    {
-        field.truncate(field.len() - 3);
-    }
-    ConfigParseError::Invalid {
+    // At an array of tables' header the parser may stand for any of its elements: the
+    // array is named, without an index.
+    let first_line = text[line_start..].lines().next().unwrap_or("");
+    let field = match header_name(first_line) {
+        Some((name, true)) => name,
+        _ => field_at(text, line_start),
+    };
+    TomlLocation {
         line: text[..start].matches('\n').count() + 1,
         column: text[line_start..start].chars().count() + 1,
         field,
-        message,
     }
 }
 
-/// The dotted path of the key on the line starting at `line_start` (best effort: the
-/// enclosing table's header and the line's key; an array of tables with its index,
-/// `bus.line[1].baud`; a header line names its table).
-fn field_at(text: &str, line_start: usize) -> String {
-    let header_name = |l: &str| -> Option<(String, bool)> {
-        let l = l.trim();
-        let (inner, array) = if let Some(r) = l.strip_prefix("[[") {
-            (r.split("]]").next()?, true)
-        } else {
-            (l.strip_prefix('[')?.split(']').next()?, false)
-        };
-        Some((inner.trim().to_string(), array))
+/// A table header's name and whether it is an array of tables (`[[...]]`); `None` for a
+/// line that is not a header. A comment after the header is not part of the name.
+fn header_name(l: &str) -> Option<(String, bool)> {
+    let l = l.trim();
+    let (inner, array) = if let Some(r) = l.strip_prefix("[[") {
+        (r.split("]]").next()?, true)
+    } else {
+        (l.strip_prefix('[')?.split(']').next()?, false)
     };
+    Some((inner.trim().to_string(), array))
+}
+
+/// The dotted path of the key on the line starting at `line_start` (see [`toml_location`]).
+fn field_at(text: &str, line_start: usize) -> String {
     // The table a line is in, with the index of an array of tables' element.
     let table_of = |lines: &[&str]| -> String {
         let Some((k, (name, array))) = lines
@@ -1531,6 +1550,25 @@ mod tests {
         assert_eq!(at("name = \"a\""), "bus.line[0].name");
         assert_eq!(at("[[bus.line]]\nname = \"b\""), "bus.line[1]");
         assert_eq!(at("unit"), "bus.servo.unit");
+    }
+
+    /// A comment after an array's header is not part of its name: an error in the second
+    /// `[[bus.line]]` of a file whose first header has a comment names the array. Before,
+    /// the header was compared as written, comment and all, and the error was put on
+    /// `bus.line[0]`.
+    #[test]
+    fn a_commented_array_header_still_names_the_array() {
+        let text = "[[bus.line]]   # the RS-485 line\nname = \"a\"\ntransport = \"rtu\"\n\
+                    \n[[bus.line]]\nname = \"b\"\ntransport = \"rtu\"\nparity = \"nine\"\n";
+        match BusConfig::from_toml_str(text).unwrap_err() {
+            ConfigParseError::Invalid { field, .. } => assert_eq!(field, "bus.line"),
+            other => panic!("{other:?}"),
+        }
+        let at = toml_location(text, text.find("name = \"b\"").unwrap());
+        assert_eq!(
+            (at.line, at.column, at.field.as_str()),
+            (6, 1, "bus.line[1].name")
+        );
     }
 
     #[test]
