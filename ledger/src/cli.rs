@@ -390,7 +390,8 @@ pub struct RetimeArgs {
     /// "-1d 2h 30m" (units d, h, m, s, ms).
     #[arg(long, value_name = "DURATION", allow_hyphen_values = true)]
     pub shift: Option<String>,
-    /// Or: when the first of them really happened (the shift follows from it).
+    /// Or: when the first selected time stamp really was (the first feed's intent, or the
+    /// end of a feed the clock stepped during); the shift follows from it.
     #[arg(long, value_name = "TIME")]
     pub first_at: Option<String>,
     #[command(flatten)]
@@ -431,7 +432,8 @@ fn retime_arg(store: &SqliteStore, e: retime::RetimeError) -> LedgerError {
 /// Runs a `ledger` tool with the clock at `now_ms`, writing to `out` (for tests and other
 /// front ends). `future`, `corrections` and the dry runs open the ledger read-only; an
 /// `--apply` holds it exclusively ([`SqliteStore::open_exclusive`]: refused while the
-/// daemon has it open) and migrates an older schema first.
+/// daemon has it open) and migrates an older schema with the correction, in its
+/// transaction (a refused one leaves the file as it was).
 pub fn run_ledger_to(
     args: LedgerArgs,
     db_path: &Path,
@@ -586,7 +588,7 @@ fn finish(
     let id = store.apply_correction(plan, info)?;
     writeln!(
         out,
-        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`feedstation ledger corrections`; undo: `feedstation ledger undo {id} --apply`); start the station again (systemctl start feedstation)",
+        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`feedstation ledger corrections`; undo: `feedstation ledger undo {id} --apply`); now restart the station (systemctl restart feedstation: a daemon started while the ledger was held runs without it and does not retry)",
         info.operator,
         match plan.moves.len() {
             1 => "1 feed".to_string(),
@@ -631,20 +633,25 @@ fn write_plan(
     if let Some(b) = &plan.before {
         writeln!(out, "  {}  (the feed before; not moved)", feed_line(b, tz)).map_err(io)?;
     }
+    let change = |a: i64, b: i64| {
+        if a == b {
+            format!(
+                "{} (not moved: not after the clock)",
+                retime::fmt_time(a, tz)
+            )
+        } else {
+            format!("{} -> {}", retime::fmt_time(a, tz), retime::fmt_time(b, tz))
+        }
+    };
     for m in &plan.moves {
         writeln!(
             out,
-            "  #{:<6} tag {:<6} decided {} -> {}{}",
+            "  #{:<6} tag {:<6} decided {}{}",
             m.feed.feed_id,
             m.feed.tag,
-            retime::fmt_time(m.feed.intent_ms, tz),
-            retime::fmt_time(m.intent_ms, tz),
+            change(m.feed.intent_ms, m.intent_ms),
             match (m.feed.closed_ms, m.closed_ms) {
-                (Some(a), Some(b)) => format!(
-                    ", ended {} -> {}",
-                    retime::fmt_time(a, tz),
-                    retime::fmt_time(b, tz)
-                ),
+                (Some(a), Some(b)) => format!(", ended {}", change(a, b)),
                 _ => ", open".into(),
             }
         )
@@ -675,8 +682,7 @@ fn write_ahead(
     now_ms: i64,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
-    let (Some(first), Some(newest)) = (a.feeds.first(), a.feeds.iter().map(|f| f.last_ms()).max())
-    else {
+    let (Some(from), Some(newest)) = (a.from_ms, a.feeds.iter().map(|f| f.last_ms()).max()) else {
         return writeln!(out, "no feed is dated after the clock").map_err(io);
     };
     writeln!(
@@ -699,8 +705,8 @@ fn write_ahead(
     writeln!(
         out,
         "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  feedstation ledger retime --from \"{}\" --shift <DURATION> --apply\n  feedstation ledger retime --from \"{}\" --first-at <TIME> --apply",
-        retime::fmt_time(first.intent_ms, tz),
-        retime::fmt_time(first.intent_ms, tz),
+        retime::fmt_time(from, tz),
+        retime::fmt_time(from, tz),
     )
     .map_err(io)?;
     for step in &a.clock_steps {
@@ -710,7 +716,7 @@ fn write_ahead(
             retime::fmt_shift(step.by_ms),
             retime::fmt_time(step.wall_ms, tz),
             retime::fmt_time(step.from_wall_ms, tz),
-            retime::fmt_time(first.intent_ms, tz),
+            retime::fmt_time(from, tz),
             retime::fmt_shift(-step.by_ms),
         )
         .map_err(io)?;
@@ -718,21 +724,21 @@ fn write_ahead(
     match (a.least_shift_ms, a.most_shift_ms) {
         (Some(least), Some(most)) if most <= least => writeln!(
             out,
-            "A shift from {} (the last of them at the clock now) to {} (the first of them at the end of feed {}) keeps the feeds in order.",
+            "A shift from {} (the last of them at the clock now) to {} (the first of them at {}, the time recorded before it) keeps the feeds in order.",
             retime::fmt_shift(least),
             retime::fmt_shift(most),
-            a.before.map(|b| b.feed_id).unwrap_or_default()
+            a.last_right_ms.map(|t| retime::fmt_time(t, tz)).unwrap_or_default()
         ),
         (Some(least), Some(most)) => writeln!(
             out,
-            "No single shift fits: bringing the last of them to the clock ({}) would put the first before the end of feed {} ({} at most): check the clock, or correct them in parts with --to.",
+            "No single shift fits: bringing the last of them to the clock ({}) would put the first before {}, the time recorded before it ({} at most): check the clock, or correct them in parts with --to.",
             retime::fmt_shift(least),
-            a.before.map(|b| b.feed_id).unwrap_or_default(),
+            a.last_right_ms.map(|t| retime::fmt_time(t, tz)).unwrap_or_default(),
             retime::fmt_shift(most)
         ),
         (Some(least), None) => writeln!(
             out,
-            "A shift of at least {} brings the last of them to the clock now.",
+            "A shift of {} or further back brings the last of them to the clock now.",
             retime::fmt_shift(least)
         ),
         _ => Ok(()),

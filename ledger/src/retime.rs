@@ -8,13 +8,17 @@
 //! day's meals again: they really happened, near the real time. A correction moves them
 //! back by the clock's error:
 //!
-//! - the selection is one run of consecutive feeds (by id), chosen by their recorded intent
-//!   times (`--from`, `--to`, both inclusive); all move by the same shift, so their order
-//!   and spacing stay as recorded;
-//! - the shift must be negative, must not put the first feed before the end of the feed
-//!   before it nor the last after the feed after it, and must bring every moved feed to or
-//!   before the clock now (or the station would still refuse); each refusal names the feed,
-//!   the times and the limit;
+//! - a correction moves time stamps, a feed's intent and end each on its own: the intent if
+//!   it lies in `[--from, --to]`, the end if it is at or after `--from` and the intent at
+//!   or before `--to`; the selected stamps are one run in ledger order (by feed id, intent
+//!   then end) and all move by the same shift. Only stamps dated after the clock now are
+//!   moved (a selected stamp that is not is refused), so a feed during which the clock
+//!   stepped has only its stamp ahead moved;
+//! - the shift must be negative, must not put a stamp before 1970, must not reorder the
+//!   ledger (checked on the resulting times: no end before its intent, no intent before the
+//!   previous feed's end or intent, where the move made it so) and must bring every moved
+//!   stamp to or before the clock now (or the station would still refuse); each refusal
+//!   names the feed, the times and the limit;
 //! - `feeds.intent_wall_ms` / `closed_wall_ms` take the corrected times, so the policy, the
 //!   clock guard (`SqliteStore::newest_feed_ms`), the intake of the day and the reports all
 //!   count by them; `recorded_intent_wall_ms` / `recorded_closed_wall_ms` keep the times the
@@ -114,7 +118,7 @@ pub enum RetimeError {
     },
     /// A feed between the selected ones (by id) lies outside the window.
     #[error(
-        "feed {feed_id} (decided at {at}) lies between the selected feeds {first} and {last} but outside --from/--to: a correction moves one run of consecutive feeds; change the window"
+        "feed {feed_id} ({at}) lies between the selected feeds {first} and {last} but outside --from/--to: a correction moves one run of consecutive feeds; change the window"
     )]
     NotConsecutive {
         feed_id: u64,
@@ -130,24 +134,27 @@ pub enum RetimeError {
     /// A shifted time does not fit the time range.
     #[error("shift {shift}: feed {feed_id}'s time overflows")]
     Overflow { feed_id: u64, shift: String },
-    /// The first moved feed would come before the end of the one before it.
+    /// A moved feed's intent would come before the end (or intent) of the feed before it.
     #[error(
-        "shift {shift} would put feed {feed_id} at {new_at}, before feed {neighbour_id} (the feed before it, which ended at {neighbour_at}): feeds would be reordered; the largest shift back that keeps the order is {limit}"
+        "shift {shift} would put feed {feed_id} at {new_at}, before feed {neighbour_id} (the feed before it, which {neighbour_at}): feeds would be reordered; the largest shift back that keeps the order is {limit}"
     )]
     BeforeNeighbour {
         feed_id: u64,
         shift: String,
         new_at: String,
         neighbour_id: u64,
+        /// "ended at TIME" or "was decided at TIME".
         neighbour_at: String,
         limit: String,
     },
-    /// The last moved feed would end after the one after it was decided.
+    /// A moved feed's end (or intent) would come after the intent of the feed after it.
     #[error(
-        "shift {shift} would put the end of feed {feed_id} at {new_at}, after feed {neighbour_id} (the feed after it, decided at {neighbour_at}): feeds would be reordered"
+        "shift {shift} would put {stamp} of feed {feed_id} at {new_at}, after feed {neighbour_id} (the feed after it, decided at {neighbour_at}): feeds would be reordered"
     )]
     AfterNeighbour {
         feed_id: u64,
+        /// "the end" or "the intent".
+        stamp: String,
         shift: String,
         new_at: String,
         neighbour_id: u64,
@@ -155,7 +162,7 @@ pub enum RetimeError {
     },
     /// A moved feed would still be ahead of the clock.
     #[error(
-        "shift {shift} would leave feed {feed_id} at {new_at}, still after the clock now ({now}): the station would go on refusing to feed; shift back by at least {needed}"
+        "shift {shift} would leave feed {feed_id} at {new_at}, still after the clock now ({now}): the station would go on refusing to feed; it needs a shift of {needed} or further back"
     )]
     StillAhead {
         feed_id: u64,
@@ -163,6 +170,48 @@ pub enum RetimeError {
         new_at: String,
         now: String,
         needed: String,
+    },
+    /// A selected time stamp is not ahead of the clock: a correction moves only those.
+    #[error(
+        "feed {feed_id} ({stamp} at {at}) is in the window but not after the clock now ({now}): a correction moves only times dated after the clock; start the window after it (`feedstation ledger future` suggests one)"
+    )]
+    NotAhead {
+        feed_id: u64,
+        stamp: String,
+        at: String,
+        now: String,
+    },
+    /// A moved time would fall before 1970 or outside the calendar.
+    #[error(
+        "shift {shift} would put {stamp} of feed {feed_id} before 1970 (at {new_at}): a correction brings feeds back by the clock's error; check the shift"
+    )]
+    OutOfRange {
+        feed_id: u64,
+        stamp: String,
+        shift: String,
+        new_at: String,
+    },
+    /// A move would put a feed's end before its intent.
+    #[error(
+        "shift {shift} would put the end of feed {feed_id} at {end_at}, before its intent at {intent_at}: feeds would be reordered"
+    )]
+    EndBeforeIntent {
+        feed_id: u64,
+        shift: String,
+        intent_at: String,
+        end_at: String,
+    },
+    /// `undo` of a correction that moved a feed then open, which has been closed since (the
+    /// station's recovery at start-up, by the corrected clock).
+    #[error(
+        "feed {feed_id} was open when correction {id} moved it to {intent_at} and has been closed since (ended {end_at}, by the corrected clock): undoing would put its intent back at {back_at}, after its end, and there is no recorded end to put back; correction {id} cannot be undone (a new correction can move the other feeds: `feedstation ledger retime`)"
+    )]
+    ClosedSince {
+        id: i64,
+        feed_id: u64,
+        intent_at: String,
+        end_at: String,
+        back_at: String,
     },
     /// `undo` of a correction the ledger does not hold.
     #[error("no correction {id} in the ledger (`feedstation ledger corrections` lists them)")]
@@ -187,14 +236,24 @@ pub enum RetimeError {
     },
 }
 
-/// `ms` as a local time with its offset, e.g. `2027-12-24 06:02:11 +08:00` (the form
-/// [`parse_time`] reads back).
+/// `ms` as a local time with its offset, e.g. `2027-12-24 06:02:11 +08:00`, with the
+/// milliseconds when there are any (`2027-12-24 17:40:00.700 +08:00`): the form
+/// [`parse_time`] reads back to the same ms, so a time copied from the output selects the
+/// feed it was printed for.
 pub fn fmt_time(ms: i64, tz: &TimeZone) -> String {
     match jiff::Timestamp::from_millisecond(ms) {
-        Ok(t) => t
-            .to_zoned_datetime(tz.clone())
-            .strftime("%Y-%m-%d %H:%M:%S %:z")
-            .to_string(),
+        Ok(t) => {
+            let z = t.to_zoned_datetime(tz.clone());
+            let frac = match ms.rem_euclid(1000) {
+                0 => String::new(),
+                n => format!(".{n:03}"),
+            };
+            format!(
+                "{}{frac} {}",
+                z.strftime("%Y-%m-%d %H:%M:%S"),
+                z.strftime("%:z")
+            )
+        }
         Err(_) => format!("{ms} ms since 1970"),
     }
 }
@@ -280,7 +339,8 @@ pub fn parse_shift(text: &str) -> Result<i64, RetimeError> {
 }
 
 /// Reads a time for `flag`: RFC 3339 with an offset (`2027-12-23T22:00:00Z`,
-/// `2027-12-24T06:00+08:00`), the form [`fmt_time`] shows (`2027-12-24 06:00:00 +08:00`),
+/// `2027-12-24T06:00+08:00`), the form [`fmt_time`] shows (`2027-12-24 06:00:00 +08:00`,
+/// `2027-12-24 06:00:00.700 +08:00`; fractional seconds are read in every form),
 /// or a local date and time in `tz` (`2027-12-24T06:00`, `2027-12-24 06:00:05`; a local
 /// time that a DST change skips or repeats is refused: give the offset), or a date (its
 /// local midnight). Returns ms since the epoch.
@@ -296,7 +356,7 @@ pub fn parse_time(flag: &str, text: &str, tz: &TimeZone) -> Result<i64, RetimeEr
         return Ok(ts.as_millisecond());
     }
     if let Ok(ts) =
-        jiff::fmt::strtime::parse("%Y-%m-%d %H:%M:%S %:z", t).and_then(|b| b.to_timestamp())
+        jiff::fmt::strtime::parse("%Y-%m-%d %H:%M:%S%.f %:z", t).and_then(|b| b.to_timestamp())
     {
         return Ok(ts.as_millisecond());
     }
@@ -345,23 +405,60 @@ pub struct ClockStep {
 pub struct Ahead {
     /// The feed before the first one ahead (by id), if any.
     pub before: Option<FeedTimes>,
-    /// Feeds whose intent or end is later than the clock, by id.
+    /// Feeds whose intent or end is later than the clock, by id (a feed during which the
+    /// clock stepped forward has its intent before the clock and its end ahead).
     pub feeds: Vec<FeedTimes>,
-    /// The steps forward the station recorded between the end of the feed before them (or
-    /// the ledger's start) and the first of them: the likely cause, and the shift that would
+    /// The earliest time stamp (intent or end) ahead of the clock: the `--from` that selects
+    /// every stamp ahead and none that is not.
+    pub from_ms: Option<i64>,
+    /// The time stamp before the first one ahead, in ledger order (the intent of a feed
+    /// whose end is ahead, else the end of the feed before): the last one the clock dated
+    /// right, if any.
+    pub last_right_ms: Option<i64>,
+    /// The steps forward the station recorded between [`Ahead::last_right_ms`] (or the
+    /// ledger's start) and the first stamp ahead: the likely cause, and the shift that would
     /// undo it ([`Ahead::with_steps`]; empty from [`ahead`] alone).
     pub clock_steps: Vec<ClockStep>,
     /// The shift back that brings the last of them to the clock (the least a correction
     /// needs).
     pub least_shift_ms: Option<i64>,
-    /// The shift back that puts the first of them at the end of the feed before it (the
-    /// most a correction may move them back).
+    /// The shift back that puts the first stamp ahead at the stamp before it (the most a
+    /// correction may move them back).
     pub most_shift_ms: Option<i64>,
 }
 
+/// Which of a feed's two time stamps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stamp {
+    Intent,
+    End,
+}
+
+impl Stamp {
+    fn name(self) -> &'static str {
+        match self {
+            Stamp::Intent => "decided",
+            Stamp::End => "ended",
+        }
+    }
+}
+
+/// The time stamps of `all` in ledger order (by feed id, intent then end): the index of the
+/// feed in `all`, which stamp, its time.
+fn stamps(all: &[FeedTimes]) -> Vec<(usize, Stamp, i64)> {
+    all.iter()
+        .enumerate()
+        .flat_map(|(i, f)| {
+            std::iter::once((i, Stamp::Intent, f.intent_ms))
+                .chain(f.closed_ms.map(|c| (i, Stamp::End, c)))
+        })
+        .collect()
+}
+
 /// The feeds of `all` (by id) that lie ahead of `now_ms`, with the range of shifts that
-/// would bring all of them back without reordering the ledger.
+/// would bring all their stamps ahead back without reordering the ledger.
 pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
+    let st = stamps(all);
     let feeds: Vec<FeedTimes> = all
         .iter()
         .filter(|f| f.last_ms() > now_ms)
@@ -371,18 +468,19 @@ pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
         .first()
         .and_then(|f| all.iter().position(|a| a.feed_id == f.feed_id));
     let before = first_idx.and_then(|i| i.checked_sub(1)).map(|i| all[i]);
-    let least = feeds
-        .iter()
-        .map(FeedTimes::last_ms)
-        .max()
-        .map(|l| now_ms.saturating_sub(l));
-    let most = match (before, feeds.first()) {
-        (Some(b), Some(f)) => Some(b.last_ms().saturating_sub(f.intent_ms)),
+    let first_pos = st.iter().position(|s| s.2 > now_ms);
+    let last_right_ms = first_pos.and_then(|p| p.checked_sub(1)).map(|p| st[p].2);
+    let ahead_ms = st.iter().map(|s| s.2).filter(|&t| t > now_ms);
+    let least = ahead_ms.clone().max().map(|l| now_ms.saturating_sub(l));
+    let most = match (last_right_ms, first_pos) {
+        (Some(r), Some(p)) => Some(r.saturating_sub(st[p].2)),
         _ => None,
     };
     Ahead {
         before,
         feeds,
+        from_ms: ahead_ms.min(),
+        last_right_ms,
         clock_steps: Vec::new(),
         least_shift_ms: least,
         most_shift_ms: most,
@@ -390,29 +488,54 @@ pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
 }
 
 impl Ahead {
-    /// Keeps the steps of `steps` that can have dated these feeds: forward, after the end of
-    /// the feed before them (by its recorded time) and no later than the first of them. A
-    /// step's own time is on the new clock, so a step forward that dated the first feed
-    /// ahead lies between the two.
+    /// Keeps the steps of `steps` that can have dated these feeds: forward, after the last
+    /// stamp dated right ([`Ahead::last_right_ms`], by its recorded time) and no later than
+    /// the first stamp ahead. A step's own time is on the new clock, so a step forward that
+    /// dated the first stamp ahead lies between the two (also a step during a feed: after
+    /// its intent, at or before its end).
     pub fn with_steps(mut self, steps: &[ClockStep]) -> Ahead {
-        let Some(first) = self.feeds.first() else {
+        let Some(first) = self.from_ms else {
             return self;
         };
-        let after = self.before.map_or(i64::MIN, |b| b.last_ms());
+        let after = self.last_right_ms.unwrap_or(i64::MIN);
         self.clock_steps = steps
             .iter()
-            .filter(|s| s.by_ms > 0 && s.from_wall_ms >= after && s.wall_ms <= first.intent_ms)
+            .filter(|s| s.by_ms > 0 && s.from_wall_ms >= after && s.wall_ms <= first)
             .copied()
             .collect();
         self
     }
 }
 
-fn shifted(ms: i64, by: i64, feed_id: u64) -> Result<i64, RetimeError> {
-    ms.checked_add(by).ok_or(RetimeError::Overflow {
+/// `ms + by` for feed `feed_id`'s `stamp`: refused if it overflows or falls before 1970.
+fn shifted(
+    ms: i64,
+    by: i64,
+    feed_id: u64,
+    stamp: Stamp,
+    tz: &TimeZone,
+) -> Result<i64, RetimeError> {
+    let new = ms.checked_add(by).ok_or(RetimeError::Overflow {
         feed_id,
         shift: fmt_shift(by),
-    })
+    })?;
+    if new < 0 {
+        return Err(RetimeError::OutOfRange {
+            feed_id,
+            stamp: match stamp {
+                Stamp::Intent => "the intent",
+                Stamp::End => "the end",
+            }
+            .into(),
+            shift: fmt_shift(by),
+            new_at: if jiff::Timestamp::from_millisecond(new).is_ok() {
+                fmt_time(new, tz)
+            } else {
+                "a time before the year -9999".into()
+            },
+        });
+    }
+    Ok(new)
 }
 
 /// The newest time of `all` once `moves` are applied.
@@ -431,50 +554,109 @@ fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
         .max()
 }
 
-/// Checks that moving the run `all[first..=last]` as `moves` keeps it after the feed before
-/// and before the feed after; returns those two feeds.
-fn check_neighbours(
+/// Whether a pair of times that was `old_gap` apart (later minus earlier) is out of order
+/// by the move to `new_gap`: it is now inverted and was in order, or is inverted more than
+/// it was (an inversion the record already had and the move does not worsen is left).
+fn reordered(old_gap: i64, new_gap: i64) -> bool {
+    new_gap < 0 && new_gap < old_gap.min(0)
+}
+
+/// Checks the order of the ledger once `moves` are applied: no feed's end before its
+/// intent, no feed's intent before the previous feed's (by id) end or intent, where the
+/// move made that so. Returns the feeds before the first and after the last moved one.
+fn check_order(
     all: &[FeedTimes],
-    first: usize,
-    last: usize,
     moves: &[Move],
     shift_ms: i64,
     tz: &TimeZone,
 ) -> Result<(Option<FeedTimes>, Option<FeedTimes>), RetimeError> {
-    let before = first.checked_sub(1).map(|i| all[i]);
-    let after = all.get(last + 1).copied();
-    if let (Some(b), Some(m)) = (before, moves.first())
-        && m.intent_ms < b.last_ms()
-    {
-        return Err(RetimeError::BeforeNeighbour {
-            feed_id: m.feed.feed_id,
-            shift: fmt_shift(shift_ms),
-            new_at: fmt_time(m.intent_ms, tz),
-            neighbour_id: b.feed_id,
-            neighbour_at: fmt_time(b.last_ms(), tz),
-            limit: fmt_shift(b.last_ms().saturating_sub(m.feed.intent_ms)),
-        });
-    }
-    if let (Some(a), Some(m)) = (after, moves.last()) {
-        let end = m.closed_ms.map_or(m.intent_ms, |c| c.max(m.intent_ms));
-        if end > a.intent_ms {
-            return Err(RetimeError::AfterNeighbour {
-                feed_id: m.feed.feed_id,
+    let moved: HashMap<u64, &Move> = moves.iter().map(|m| (m.feed.feed_id, m)).collect();
+    let new: Vec<FeedTimes> = all
+        .iter()
+        .map(|f| match moved.get(&f.feed_id) {
+            Some(m) => FeedTimes {
+                intent_ms: m.intent_ms,
+                closed_ms: m.closed_ms,
+                ..*f
+            },
+            None => *f,
+        })
+        .collect();
+    for i in 0..all.len() {
+        let (o, n) = (all[i], new[i]);
+        if i > 0 {
+            let (op, np) = (all[i - 1], new[i - 1]);
+            let pairs = [
+                (op.closed_ms, np.closed_ms, Stamp::End),
+                (Some(op.intent_ms), Some(np.intent_ms), Stamp::Intent),
+            ];
+            for (old_p, new_p, stamp) in pairs {
+                let (Some(old_p), Some(new_p)) = (old_p, new_p) else {
+                    continue;
+                };
+                if !reordered(o.intent_ms - old_p, n.intent_ms - new_p) {
+                    continue;
+                }
+                return Err(if n.intent_ms != o.intent_ms {
+                    RetimeError::BeforeNeighbour {
+                        feed_id: n.feed_id,
+                        shift: fmt_shift(shift_ms),
+                        new_at: fmt_time(n.intent_ms, tz),
+                        neighbour_id: np.feed_id,
+                        neighbour_at: format!(
+                            "{} at {}",
+                            match stamp {
+                                Stamp::End => "ended",
+                                Stamp::Intent => "was decided",
+                            },
+                            fmt_time(new_p, tz)
+                        ),
+                        limit: fmt_shift(new_p.saturating_sub(o.intent_ms)),
+                    }
+                } else {
+                    RetimeError::AfterNeighbour {
+                        feed_id: np.feed_id,
+                        stamp: match stamp {
+                            Stamp::End => "the end".into(),
+                            Stamp::Intent => "the intent".into(),
+                        },
+                        shift: fmt_shift(shift_ms),
+                        new_at: fmt_time(new_p, tz),
+                        neighbour_id: n.feed_id,
+                        neighbour_at: fmt_time(n.intent_ms, tz),
+                    }
+                });
+            }
+        }
+        if let (Some(oc), Some(nc)) = (o.closed_ms, n.closed_ms)
+            && reordered(oc - o.intent_ms, nc - n.intent_ms)
+        {
+            return Err(RetimeError::EndBeforeIntent {
+                feed_id: n.feed_id,
                 shift: fmt_shift(shift_ms),
-                new_at: fmt_time(end, tz),
-                neighbour_id: a.feed_id,
-                neighbour_at: fmt_time(a.intent_ms, tz),
+                intent_at: fmt_time(n.intent_ms, tz),
+                end_at: fmt_time(nc, tz),
             });
         }
     }
+    let idx =
+        |m: Option<&Move>| m.and_then(|m| all.iter().position(|f| f.feed_id == m.feed.feed_id));
+    let before = idx(moves.first())
+        .and_then(|i| i.checked_sub(1))
+        .map(|i| all[i]);
+    let after = idx(moves.last()).and_then(|i| all.get(i + 1).copied());
     Ok((before, after))
 }
 
 /// Plans a correction of the feeds `all` (every feed of the ledger, by id) at clock
-/// `now_ms`: the feeds of `sel`, moved by `shift`. Refuses (naming the feed and the times,
-/// in `tz`) a selection that is empty or not one run of consecutive feeds, a shift that is
-/// not back in time, one that would reorder the moved feeds with their neighbours, and one
-/// that would leave a moved feed after `now_ms`.
+/// `now_ms`: the time stamps `sel` selects, moved by `shift`. A feed's intent is selected if
+/// it lies in `[from, to]`, its end if it is at or after `from` and the intent at or before
+/// `to` (so a feed whose intent is before the window and end in it, one during which the
+/// clock stepped forward, has only its end moved). Refuses (naming the feed and the times,
+/// in `tz`) a selection that is empty or not one run of consecutive stamps, one with a
+/// stamp not ahead of `now_ms` (only those are moved), a shift that is not back in time,
+/// one that would put a stamp before 1970, one that would reorder the ledger, and one that
+/// would leave a moved stamp after `now_ms`.
 pub fn plan(
     all: &[FeedTimes],
     sel: Selection,
@@ -482,9 +664,11 @@ pub fn plan(
     now_ms: i64,
     tz: &TimeZone,
 ) -> Result<Plan, RetimeError> {
-    let inside =
-        |f: &FeedTimes| f.intent_ms >= sel.from_ms && sel.to_ms.is_none_or(|t| f.intent_ms <= t);
-    let (Some(first), Some(last)) = (all.iter().position(inside), all.iter().rposition(inside))
+    let st = stamps(all);
+    let inside = |&(i, _, ms): &(usize, Stamp, i64)| {
+        ms >= sel.from_ms && sel.to_ms.is_none_or(|t| all[i].intent_ms <= t)
+    };
+    let (Some(first), Some(last)) = (st.iter().position(inside), st.iter().rposition(inside))
     else {
         return Err(RetimeError::NothingSelected {
             from: fmt_time(sel.from_ms, tz),
@@ -495,49 +679,71 @@ pub fn plan(
                 .map(|f| format!("feed {} at {}", f.feed_id, fmt_time(f.last_ms(), tz))),
         });
     };
-    if let Some(f) = all[first..=last].iter().find(|f| !inside(f)) {
+    if let Some(&(i, stamp, ms)) = st[first..=last].iter().find(|s| !inside(s)) {
         return Err(RetimeError::NotConsecutive {
-            feed_id: f.feed_id,
-            at: fmt_time(f.intent_ms, tz),
-            first: all[first].feed_id,
-            last: all[last].feed_id,
+            feed_id: all[i].feed_id,
+            at: format!("{} at {}", stamp.name(), fmt_time(ms, tz)),
+            first: all[st[first].0].feed_id,
+            last: all[st[last].0].feed_id,
+        });
+    }
+    if let Some(&(i, stamp, ms)) = st[first..=last].iter().find(|s| s.2 <= now_ms) {
+        return Err(RetimeError::NotAhead {
+            feed_id: all[i].feed_id,
+            stamp: stamp.name().into(),
+            at: fmt_time(ms, tz),
+            now: fmt_time(now_ms, tz),
         });
     }
     let shift_ms = match shift {
         ShiftSpec::By(ms) => ms,
-        ShiftSpec::FirstAt(t) => t.saturating_sub(all[first].intent_ms),
+        ShiftSpec::FirstAt(t) => t.saturating_sub(st[first].2),
     };
     if shift_ms >= 0 {
         return Err(RetimeError::NotBack {
             shift: fmt_shift(shift_ms),
         });
     }
-    let moves = all[first..=last]
+    let mut moves: Vec<Move> = Vec::new();
+    for &(i, stamp, ms) in &st[first..=last] {
+        let f = all[i];
+        let new = shifted(ms, shift_ms, f.feed_id, stamp, tz)?;
+        if moves.last().is_none_or(|m| m.feed.feed_id != f.feed_id) {
+            moves.push(Move {
+                feed: f,
+                intent_ms: f.intent_ms,
+                closed_ms: f.closed_ms,
+            });
+        }
+        let m = moves.last_mut().expect("pushed");
+        match stamp {
+            Stamp::Intent => m.intent_ms = new,
+            Stamp::End => m.closed_ms = Some(new),
+        }
+    }
+    let (before, after) = check_order(all, &moves, shift_ms, tz)?;
+    // Every moved stamp (the feed, its new time, its time now), the latest first.
+    if let Some((m, new, old)) = moves
         .iter()
-        .map(|f| {
-            Ok(Move {
-                feed: *f,
-                intent_ms: shifted(f.intent_ms, shift_ms, f.feed_id)?,
-                closed_ms: f
-                    .closed_ms
-                    .map(|c| shifted(c, shift_ms, f.feed_id))
-                    .transpose()?,
-            })
+        .flat_map(|m| {
+            [
+                Some((m.intent_ms, m.feed.intent_ms)),
+                m.closed_ms.zip(m.feed.closed_ms),
+            ]
+            .into_iter()
+            .flatten()
+            .filter(|(new, old)| new != old)
+            .map(move |(new, old)| (m, new, old))
         })
-        .collect::<Result<Vec<_>, RetimeError>>()?;
-    let (before, after) = check_neighbours(all, first, last, &moves, shift_ms, tz)?;
-    if let Some((m, end)) = moves
-        .iter()
-        .map(|m| (m, m.closed_ms.map_or(m.intent_ms, |c| c.max(m.intent_ms))))
-        .max_by_key(|(_, end)| *end)
-        .filter(|(_, end)| *end > now_ms)
+        .max_by_key(|(_, new, _)| *new)
+        .filter(|(_, new, _)| *new > now_ms)
     {
         return Err(RetimeError::StillAhead {
             feed_id: m.feed.feed_id,
             shift: fmt_shift(shift_ms),
-            new_at: fmt_time(end, tz),
+            new_at: fmt_time(new, tz),
             now: fmt_time(now_ms, tz),
-            needed: fmt_shift(now_ms.saturating_sub(m.feed.last_ms())),
+            needed: fmt_shift(now_ms.saturating_sub(old)),
         });
     }
     Ok(Plan {
@@ -592,6 +798,19 @@ pub fn plan_undo_moves(
                     closed_ms: r.old_closed_ms,
                 });
             }
+            Some(f)
+                if f.intent_ms == r.new_intent_ms
+                    && r.new_closed_ms.is_none()
+                    && r.old_closed_ms.is_none() =>
+            {
+                return Err(RetimeError::ClosedSince {
+                    id,
+                    feed_id: f.feed_id,
+                    intent_at: fmt_time(f.intent_ms, tz),
+                    end_at: f.closed_ms.map(|c| fmt_time(c, tz)).unwrap_or_default(),
+                    back_at: fmt_time(r.old_intent_ms, tz),
+                });
+            }
             other => {
                 return Err(RetimeError::MovedSince {
                     feed_id: r.feed_id,
@@ -602,11 +821,12 @@ pub fn plan_undo_moves(
             }
         }
     }
-    let (Some(&first), Some(&last)) = (idx.iter().min(), idx.iter().max()) else {
+    if idx.is_empty() {
         return Err(RetimeError::UnknownCorrection { id });
-    };
+    }
+    moves.sort_by_key(|m| m.feed.feed_id);
     let undo_shift = shift_ms.saturating_neg();
-    let (before, after) = check_neighbours(all, first, last, &moves, undo_shift, tz)?;
+    let (before, after) = check_order(all, &moves, undo_shift, tz)?;
     Ok(Plan {
         shift_ms: undo_shift,
         newest_after_ms: newest_after(all, &moves),
@@ -721,8 +941,11 @@ impl SqliteStore {
             .collect()
     }
 
-    /// The recorded corrections, oldest first.
+    /// The recorded corrections, oldest first (none in a version-1 file).
     pub fn corrections(&self) -> Result<Vec<Correction>, LedgerError> {
+        if !self.has_corrections()? {
+            return Ok(Vec::new());
+        }
         let during = "reading the clock corrections";
         let e = |e| classify(self.path(), during, e);
         let mut st = self
@@ -756,6 +979,9 @@ impl SqliteStore {
 
     /// The feeds correction `id` moved, by feed id.
     pub fn retimed_by(&self, id: i64) -> Result<Vec<Retimed>, LedgerError> {
+        if !self.has_corrections()? {
+            return Ok(Vec::new());
+        }
         let during = "reading a correction's feeds";
         let e = |e| classify(self.path(), during, e);
         let mut st = self
@@ -794,6 +1020,9 @@ impl SqliteStore {
 
     /// Plans the undo of correction `id` ([`plan_undo_moves`]).
     pub fn plan_undo(&self, id: i64, tz: &TimeZone) -> Result<(Correction, Plan), LedgerError> {
+        if !self.has_corrections()? {
+            return Err(self.retime_err(RetimeError::UnknownCorrection { id }));
+        }
         let c = self
             .conn
             .query_row(
@@ -831,8 +1060,9 @@ impl SqliteStore {
     /// Applies `plan` as a new correction in one transaction and returns its id: moves the
     /// feeds (keeping the recorded times in `recorded_*` on a feed's first move, and clearing
     /// them once it is back where it was recorded), records the correction and every feed it
-    /// moved, and for an undo marks the undone correction. A feed that is not where the plan
-    /// found it rolls everything back. Use on a store from [`SqliteStore::open_exclusive`].
+    /// moved, and for an undo marks the undone correction; a file of an older schema is
+    /// migrated in the same transaction. A feed that is not where the plan found it rolls
+    /// everything back. Use on a store from [`SqliteStore::open_exclusive`].
     pub fn apply_correction(
         &mut self,
         plan: &Plan,
@@ -852,6 +1082,9 @@ impl SqliteStore {
             ));
         };
         let tx = self.conn.transaction().map_err(e)?;
+        // An older file is migrated here, with the correction: a refused correction never
+        // reaches this, and a failed one rolls the migration back with it.
+        SqliteStore::migrate_in(&tx, &path)?;
         tx.execute(
             "INSERT INTO clock_corrections (applied_wall_ms, operator, reason, shift_ms, from_ms,
                     to_ms, first_feed_id, last_feed_id, feeds, undoes)

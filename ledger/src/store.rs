@@ -321,7 +321,9 @@ impl SqliteStore {
     }
 
     /// Opens an existing ledger for a maintenance tool (`feedstation ledger retime`, `undo`)
-    /// and holds it exclusively until dropped, then migrates it like [`SqliteStore::open`].
+    /// and holds it exclusively until dropped. An older schema is not migrated here: the
+    /// correction migrates it in its own transaction ([`SqliteStore::apply_correction`]),
+    /// so a refused correction leaves the file as it was.
     ///
     /// The station daemon keeps its connection open for as long as it runs, and a SQLite
     /// connection in WAL mode holds a shared lock on the database file while it is open:
@@ -372,13 +374,16 @@ impl SqliteStore {
             });
         }
         let mut store = SqliteStore { path: p, conn };
-        match store.init() {
+        match store.init_checks() {
             Ok(()) => Ok(store),
             Err(e) => Err(diagnose_read_only(path).unwrap_or(e)),
         }
     }
 
-    /// Opens an existing ledger read-only (reports): no file is created, nothing migrated.
+    /// Opens an existing ledger read-only (reports, `feedstation ledger future`,
+    /// `corrections`, dry runs): no file is created, nothing migrated. A file of schema
+    /// version 1 (before the clock corrections) is read as it is: no correction, and no
+    /// feed ever moved.
     pub fn open_read_only(path: &Path) -> Result<Self, LedgerError> {
         let p = path.to_path_buf();
         if !path.is_file() {
@@ -402,7 +407,7 @@ impl SqliteStore {
                 known: SCHEMA_VERSION,
             });
         }
-        if v < SCHEMA_VERSION {
+        if v < 1 {
             return Err(LedgerError::BadRecord {
                 path: store.path.clone(),
                 detail: format!(
@@ -414,6 +419,12 @@ impl SqliteStore {
     }
 
     fn init(&mut self) -> Result<(), LedgerError> {
+        self.init_checks()?;
+        self.migrate()
+    }
+
+    /// [`SqliteStore::init`] without the migration.
+    fn init_checks(&mut self) -> Result<(), LedgerError> {
         let path = self.path.clone();
         let err = |during: &'static str| {
             let path = path.clone();
@@ -463,7 +474,40 @@ impl SqliteStore {
         self.conn
             .pragma_update(None, "synchronous", "FULL")
             .map_err(err("setting synchronous = FULL"))?;
-        self.migrate()
+        Ok(())
+    }
+
+    /// Whether the file has the clock corrections' tables and columns (schema version 2 and
+    /// later); a version-1 file opened read-only has neither.
+    pub fn has_corrections(&self) -> Result<bool, LedgerError> {
+        Ok(self.schema_version()? >= 2)
+    }
+
+    /// Applies the migrations the file lacks inside `tx` (a clock correction's transaction:
+    /// a refused or failed correction rolls them back with it).
+    pub(crate) fn migrate_in(
+        tx: &rusqlite::Transaction<'_>,
+        path: &Path,
+    ) -> Result<(), LedgerError> {
+        let version: i64 = tx
+            .pragma_query_value(None, "user_version", |r| r.get(0))
+            .map_err(|e| classify(path, "reading user_version", e))?;
+        if version > SCHEMA_VERSION {
+            return Err(LedgerError::SchemaTooNew {
+                path: path.to_path_buf(),
+                found: version,
+                known: SCHEMA_VERSION,
+            });
+        }
+        for (i, sql) in MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
+            let to = i as i64 + 1;
+            let during = format!("migrating the schema to version {to}");
+            tx.execute_batch(sql)
+                .map_err(|e| classify(path, &during, e))?;
+            tx.pragma_update(None, "user_version", to)
+                .map_err(|e| classify(path, &during, e))?;
+        }
+        Ok(())
     }
 
     fn migrate(&mut self) -> Result<(), LedgerError> {
@@ -689,10 +733,19 @@ impl SqliteStore {
     /// Feeds matching `filter`, by feed id.
     pub fn feeds(&self, filter: &FeedFilter) -> Result<Vec<FeedRow>, LedgerError> {
         let during = "reading feeds";
+        // A version-1 file (read-only) has no `recorded_*` columns: never moved.
+        let columns = if self.has_corrections()? {
+            FEED_COLUMNS.to_string()
+        } else {
+            FEED_COLUMNS.replace(
+                "recorded_intent_wall_ms, recorded_closed_wall_ms",
+                "NULL AS recorded_intent_wall_ms, NULL AS recorded_closed_wall_ms",
+            )
+        };
         let mut st = self
             .conn
             .prepare(&format!(
-                "SELECT {FEED_COLUMNS} FROM feeds
+                "SELECT {columns} FROM feeds
                  WHERE (?1 IS NULL OR intent_wall_ms >= ?1)
                    AND (?2 IS NULL OR intent_wall_ms < ?2)
                    AND (?3 IS NULL OR tag = ?3)

@@ -288,7 +288,7 @@ fn a_shift_that_would_reorder_feeds_is_refused_with_the_feeds_and_times() {
     let e = run("-365d 11h").unwrap_err();
     let text = e.to_string();
     assert!(
-        text.contains(&format!("ledger {}: shift -365d 11h would put feed 2 at 2026-12-24 06:30:00 +08:00, before feed 1 (the feed before it, which ended at 2026-12-24 06:30:01 +08:00): feeds would be reordered; the largest shift back that keeps the order is -365d 10h 59m 58s 500ms; nothing was changed", p.display())),
+        text.contains(&format!("ledger {}: shift -365d 11h would put feed 2 at 2026-12-24 06:30:00 +08:00, before feed 1 (the feed before it, which ended at 2026-12-24 06:30:01.500 +08:00): feeds would be reordered; the largest shift back that keeps the order is -365d 10h 59m 58s 500ms; nothing was changed", p.display())),
         "{text}"
     );
     let e = retime_error(run("-364d").unwrap_err());
@@ -296,7 +296,7 @@ fn a_shift_that_would_reorder_feeds_is_refused_with_the_feeds_and_times() {
         matches!(e, RetimeError::StillAhead { feed_id: 3, .. }),
         "{e}"
     );
-    assert!(e.to_string().contains("shift back by at least"), "{e}");
+    assert!(e.to_string().contains("or further back"), "{e}");
     let e = retime_error(run("+1d").unwrap_err());
     assert!(matches!(e, RetimeError::NotBack { .. }), "{e}");
     assert!(
@@ -577,4 +577,475 @@ fn future_names_the_recorded_step_and_its_undoing_command() {
     assert_eq!(r[2].intent_wall_ms, at("2026-12-24T17:40"));
     let out = tool(&p, now, &["future"]).unwrap();
     assert!(out.contains("no feed is dated after the clock"), "{out}");
+}
+
+/// A ledger of ewe 236's feeds `(id, intent, end)` (300 g each).
+fn ledger_of(feeds: &[(u64, i64, Option<i64>)]) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let cfg = config();
+    let mut s = SqliteStore::open(&p).unwrap();
+    s.save_config(&cfg).unwrap();
+    s.seed_roster(&cfg.animals, at("2026-12-01T00:00")).unwrap();
+    for &(id, t, closed) in feeds {
+        s.record_intent(&intent(id, 236, 300.0, t)).unwrap();
+        if let Some(c) = closed {
+            s.record_result(&result(id, 300.0, Some(300.0), c)).unwrap();
+        }
+    }
+    (dir, p)
+}
+
+/// The `feedstation ledger retime --from "..." --shift <DURATION>` line `future` prints, as
+/// the `--from` value it suggests.
+fn suggested_from(out: &str) -> String {
+    let line = out
+        .lines()
+        .find(|l| l.contains("feedstation ledger retime --from") && l.contains("<DURATION>"))
+        .unwrap_or_else(|| panic!("no suggested command in {out}"));
+    line.split('"').nth(1).unwrap().to_string()
+}
+
+/// Times with milliseconds are printed with them, and read back: a `--to` copied from the
+/// time `future` prints for the last feed selects it (before, `17:40:00 +08:00` was printed
+/// for 17:40:00.700 and the window left the feed out).
+#[test]
+fn a_to_copied_from_the_printed_times_includes_the_last_feed() {
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+        (
+            2,
+            at("2027-12-24T17:30") + 700,
+            Some(at("2027-12-24T17:30") + 2200),
+        ),
+        (
+            3,
+            at("2027-12-24T17:40") + 700,
+            Some(at("2027-12-24T17:40") + 2200),
+        ),
+    ]);
+    let now = at("2026-12-24T18:05");
+    let out = tool(&p, now, &["future"]).unwrap();
+    assert!(
+        out.contains("decided 2027-12-24 17:40:00.700 +08:00"),
+        "{out}"
+    );
+    assert!(
+        out.contains("ended 2026-12-24 06:30:01.500 +08:00"),
+        "{out}"
+    );
+    let printed = |id: &str| {
+        let l = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(id))
+            .unwrap_or_else(|| panic!("no {id} in {out}"));
+        l.split("decided ")
+            .nth(1)
+            .unwrap()
+            .split("  ")
+            .next()
+            .unwrap()
+            .to_string()
+    };
+    let (from, to) = (printed("#2 "), printed("#3 "));
+    let dry = tool(
+        &p,
+        now,
+        &["retime", "--from", &from, "--to", &to, "--shift", "-365d"],
+    )
+    .unwrap();
+    assert!(
+        dry.contains("correction: feeds 2 to 3 (2), moved by -365d"),
+        "{dry}"
+    );
+    let tz = jiff::tz::TimeZone::get("Asia/Shanghai").unwrap();
+    assert_eq!(
+        ledger::retime::parse_time("--to", "2027-12-24 17:40:00.7 +08:00", &tz),
+        Ok(at("2027-12-24T17:40") + 700)
+    );
+    assert_eq!(
+        ledger::retime::parse_time("--to", "2027-12-24T17:40:00.700", &tz),
+        Ok(at("2027-12-24T17:40") + 700)
+    );
+    assert_eq!(
+        ledger::retime::fmt_time(at("2027-12-24T17:40"), &tz),
+        "2027-12-24 17:40:00 +08:00"
+    );
+}
+
+/// Only time stamps dated after the clock are moved. A `--from` a year too early (which
+/// selected the right feed 1 and moved it back a year, so the day's intake missed it) is
+/// refused naming feed 1, its time and the clock; a shift that would put a feed before 1970
+/// (or out of the calendar) is refused instead of writing year -7966.
+#[test]
+fn a_feed_not_ahead_of_the_clock_or_a_result_before_1970_is_refused() {
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+        (
+            2,
+            at("2027-12-24T17:30"),
+            Some(at("2027-12-24T17:30") + 1500),
+        ),
+    ]);
+    let now = at("2026-12-24T18:05");
+    let e = tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2026-12-24",
+            "--shift",
+            "-365d",
+            "--apply",
+        ],
+    )
+    .unwrap_err();
+    let text = e.to_string();
+    let e = retime_error(e);
+    assert!(matches!(e, RetimeError::NotAhead { feed_id: 1, .. }), "{e}");
+    assert!(
+        text.contains("feed 1")
+            && text.contains("decided at 2026-12-24 06:30:00 +08:00")
+            && text.contains("not after the clock now (2026-12-24 18:05:00 +08:00)")
+            && text.contains("nothing was changed"),
+        "{text}"
+    );
+    assert_eq!(
+        rows(&p)[0].intent_wall_ms,
+        at("2026-12-24T06:30"),
+        "refused, but wrote"
+    );
+
+    let (_d, p) = ledger_of(&[(
+        1,
+        at("2027-12-24T17:30"),
+        Some(at("2027-12-24T17:30") + 1500),
+    )]);
+    for shift in ["-3650000d", "-36500000d", "-21200d"] {
+        let text = tool(
+            &p,
+            now,
+            &[
+                "retime",
+                "--from",
+                "2027-12-24",
+                "--shift",
+                shift,
+                "--apply",
+            ],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            text.contains("feed 1")
+                && text.contains("before 1970")
+                && !text.contains("ms since 1970"),
+            "{shift}: {text}"
+        );
+    }
+    assert_eq!(
+        rows(&p)[0].intent_wall_ms,
+        at("2027-12-24T17:30"),
+        "refused, but wrote"
+    );
+}
+
+/// A feed during which the clock stepped. (A) Forward: decided at 07:00 by the right clock,
+/// ended a year ahead; every selection was refused and the station was stuck for a year.
+/// (B) Back (NTP): decided a year ahead, ended by the right clock; `--shift -365d` moved the
+/// right end a year back, before its intent. Each stamp moves only if it is ahead of the
+/// clock: `future`'s suggested command, run as printed, now works in both; the result is
+/// checked for order (an end before its intent is refused, naming the feed); the step
+/// recorded during feed 2 is named; the partial move is undone.
+#[test]
+fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
+    use plc::events::{Event, EventKind};
+    let now = at("2026-12-24T18:05");
+    // (A)
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+        (
+            2,
+            at("2026-12-24T07:00"),
+            Some(at("2026-12-24T07:00") + 1500 + YEAR_MS),
+        ),
+        (
+            3,
+            at("2027-12-24T17:30"),
+            Some(at("2027-12-24T17:30") + 1500),
+        ),
+    ]);
+    {
+        let mut s = SqliteStore::open(&p).unwrap();
+        s.record_event(&Event {
+            t_ms: 0.0,
+            wall_ms: at("2026-12-24T07:00") + 500 + YEAR_MS,
+            kind: EventKind::WallClockStepped {
+                by_ms: YEAR_MS,
+                from_wall_ms: at("2026-12-24T07:00") + 500,
+            },
+        })
+        .unwrap();
+    }
+    let out = tool(&p, now, &["future"]).unwrap();
+    assert!(
+        out.contains("2 feeds are dated after the clock") && out.contains("#2 "),
+        "{out}"
+    );
+    assert!(
+        out.contains("step forward by 365d"),
+        "the step during feed 2 not named: {out}"
+    );
+    let from = suggested_from(&out);
+    assert_eq!(from, "2027-12-24 07:00:01.500 +08:00", "{out}");
+    let e = retime_error(
+        tool(&p, now, &["retime", "--from", &from, "--shift", "-365d 1h"]).unwrap_err(),
+    );
+    assert!(
+        matches!(e, RetimeError::EndBeforeIntent { feed_id: 2, .. }),
+        "{e}"
+    );
+    assert!(
+        e.to_string().contains("feed 2") && e.to_string().contains("2026-12-24 07:00:00 +08:00"),
+        "{e}"
+    );
+    tool(
+        &p,
+        now,
+        &["retime", "--from", &from, "--shift", "-365d", "--apply"],
+    )
+    .unwrap();
+    let r = rows(&p);
+    assert_eq!(
+        (
+            r[1].intent_wall_ms,
+            r[1].closed_wall_ms,
+            r[1].recorded_closed_wall_ms
+        ),
+        (
+            at("2026-12-24T07:00"),
+            Some(at("2026-12-24T07:00") + 1500),
+            Some(at("2026-12-24T07:00") + 1500 + YEAR_MS)
+        )
+    );
+    assert_eq!(r[2].intent_wall_ms, at("2026-12-24T17:30"));
+    assert!(
+        tool(&p, now, &["future"])
+            .unwrap()
+            .contains("no feed is dated after the clock")
+    );
+    tool(&p, now, &["undo", "1", "--apply"]).unwrap();
+    let r = rows(&p);
+    assert_eq!(
+        (
+            r[1].intent_wall_ms,
+            r[1].closed_wall_ms,
+            r[1].recorded_intent_wall_ms
+        ),
+        (
+            at("2026-12-24T07:00"),
+            Some(at("2026-12-24T07:00") + 1500 + YEAR_MS),
+            None
+        )
+    );
+
+    // (B)
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+        (2, at("2027-12-24T17:59"), Some(at("2026-12-24T18:00"))),
+    ]);
+    let out = tool(&p, now, &["future"]).unwrap();
+    let from = suggested_from(&out);
+    assert_eq!(from, "2027-12-24 17:59:00 +08:00", "{out}");
+    tool(
+        &p,
+        now,
+        &["retime", "--from", &from, "--shift", "-365d", "--apply"],
+    )
+    .unwrap();
+    let r = rows(&p);
+    assert_eq!(
+        (r[1].intent_wall_ms, r[1].closed_wall_ms),
+        (at("2026-12-24T17:59"), Some(at("2026-12-24T18:00"))),
+        "the right end was moved"
+    );
+}
+
+/// A version-1 ledger (before the corrections' migration) can be read: `future`, a dry run,
+/// `corrections` and `report feeds` work on it; a refused `--apply` leaves it at version 1
+/// ("nothing was changed" is true); an accepted one migrates it with the correction.
+#[test]
+fn a_version_1_ledger_is_read_as_is_and_a_refused_apply_does_not_migrate_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("v1.db");
+    v1_ledger(&p);
+    let version = |p: &Path| -> i64 {
+        rusqlite::Connection::open(p)
+            .unwrap()
+            .pragma_query_value(None, "user_version", |r| r.get(0))
+            .unwrap()
+    };
+    let now = at("2026-12-24T18:05");
+    let out = tool(&p, now, &["future"]).unwrap();
+    assert!(out.contains("1 feed is dated after the clock"), "{out}");
+    let dry = tool(
+        &p,
+        now,
+        &["retime", "--from", "2027-12-24", "--shift", "-365d"],
+    )
+    .unwrap();
+    assert!(dry.contains("dry run: nothing was changed"), "{dry}");
+    let listed = tool(&p, now, &["corrections"]).unwrap();
+    assert!(listed.contains("no clock correction recorded"), "{listed}");
+    let cli = Report::try_parse_from(["report", "feeds"]).unwrap();
+    run_to(cli.report, &p, &mut Vec::new()).unwrap();
+    assert_eq!(rows(&p)[1].recorded_intent_wall_ms, None);
+    let e = tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24",
+            "--shift",
+            "-1d",
+            "--apply",
+        ],
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("nothing was changed"), "{e}");
+    assert_eq!(version(&p), 1, "a refused --apply migrated the file");
+    tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24",
+            "--shift",
+            "-365d",
+            "--apply",
+        ],
+    )
+    .unwrap();
+    assert_eq!(version(&p), 2);
+    assert_eq!(rows(&p)[1].intent_wall_ms, at("2026-12-24T17:30"));
+}
+
+/// After `--apply` the operator is told to restart the station (a daemon started while the
+/// tool held the ledger runs without it and never retries; `start` does nothing to a
+/// running unit); a shift too small says plainly how far back it must go.
+#[test]
+fn the_messages_say_restart_and_how_far_back() {
+    let (_d, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    let e = tool(
+        &p,
+        now,
+        &["retime", "--from", "2027-12-24", "--shift", "-364d"],
+    )
+    .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        !text.contains("at least -")
+            && text.contains("it needs a shift of -364d 23h 35m 1s 500ms or further back"),
+        "{text}"
+    );
+    let out = tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24",
+            "--shift",
+            "-365d",
+            "--apply",
+        ],
+    )
+    .unwrap();
+    assert!(
+        out.contains("systemctl restart feedstation") && !out.contains("systemctl start"),
+        "{out}"
+    );
+}
+
+/// A correction that moved a feed then open, which the station's recovery closed since (by
+/// the corrected clock), cannot be undone: putting the intent back a year ahead would put it
+/// after its end. The refusal says so, naming the feed and both times, and writes nothing.
+#[test]
+fn an_undo_of_a_feed_closed_since_by_recovery_says_why_it_is_refused() {
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+        (
+            2,
+            at("2027-12-24T17:30"),
+            Some(at("2027-12-24T17:30") + 1500),
+        ),
+        (3, at("2027-12-24T17:40"), None),
+    ]);
+    let now = at("2026-12-24T18:05");
+    tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24",
+            "--shift",
+            "-365d",
+            "--apply",
+        ],
+    )
+    .unwrap();
+    let mut cfg = config();
+    cfg.path = p.clone();
+    drop(ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap());
+    let closed = rows(&p)[2].closed_wall_ms.expect("recovery closed feed 3");
+    let e = tool(&p, now, &["undo", "1", "--apply"]).unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(
+            retime_error(e),
+            RetimeError::ClosedSince {
+                id: 1,
+                feed_id: 3,
+                ..
+            }
+        ),
+        "{text}"
+    );
+    assert!(
+        text.contains("feed 3 was open when correction 1 moved it")
+            && text.contains("has been closed since")
+            && text.contains("back at 2027-12-24 17:40:00 +08:00, after its end")
+            && text.contains("nothing was changed"),
+        "{text}"
+    );
+    let r = rows(&p);
+    assert_eq!(
+        (r[2].intent_wall_ms, r[2].closed_wall_ms),
+        (at("2026-12-24T17:40"), Some(closed))
+    );
 }
