@@ -203,14 +203,24 @@ fn main() -> std::process::ExitCode {
     }
 }
 
-/// The SQLite ledger file of a station configuration (`report`, `ledger`).
-fn ledger_path(loaded: &config::Loaded) -> anyhow::Result<PathBuf> {
-    loaded
+/// The SQLite ledger file of a station configuration (`report`, `ledger`). Without
+/// `--config` (`given` false) that is the simulated station's, which is said on standard
+/// error: on a station PC the technician wants the installed station's file.
+fn ledger_path(loaded: &config::Loaded, given: bool) -> anyhow::Result<PathBuf> {
+    let path = loaded
         .config
         .ledger
         .as_ref()
         .map(|l| l.path.clone())
-        .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))
+        .ok_or_else(|| anyhow::anyhow!("{}: no [ledger] section", loaded.origin))?;
+    if !given {
+        eprintln!(
+            "note: no --config given: this is the simulated station's ledger ({}); for an \
+             installed station give its file, e.g. --config /etc/feedstation/station.toml",
+            path.display()
+        );
+    }
+    Ok(path)
 }
 
 fn real_main(cli: Cli) -> anyhow::Result<()> {
@@ -235,7 +245,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         }
         Cmd::Report { config, report } => {
             let (loaded, _) = load(config.as_ref())?;
-            ledger::cli::run(report, &ledger_path(&loaded)?)?;
+            ledger::cli::run(report, &ledger_path(&loaded, config.is_some())?)?;
         }
         Cmd::Ledger { config, ledger } => {
             let (loaded, _) = load(config.as_ref())?;
@@ -247,7 +257,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     loaded.origin
                 );
             }
-            ledger::cli::run_ledger(ledger, &ledger_path(&loaded)?)?;
+            ledger::cli::run_ledger(ledger, &ledger_path(&loaded, config.is_some())?)?;
         }
         Cmd::Analyze(args) => validation::cli::run(args)?,
         Cmd::Dem(args) => dem::cli::run(*args)?,

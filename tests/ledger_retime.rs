@@ -346,3 +346,23 @@ fn a_missing_ledger_is_reported_once() {
     assert_eq!(err.matches("no such ledger file").count(), 1, "{err}");
     assert!(!db.exists(), "a read-only tool created the ledger");
 }
+
+/// Without `--config` the tools read the simulated station's ledger, and say so on standard
+/// error with the file's path (a technician on the station PC wants the installed file).
+/// Before, only the header line on standard output named the path.
+#[test]
+fn without_a_config_the_tools_say_whose_ledger_they_read() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = feedstation(dir.path(), &["ledger", "corrections"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("no --config given") && err.contains("--config /etc/feedstation/station.toml"),
+        "{err}"
+    );
+    assert!(err.contains(&dir.path().display().to_string()), "{err}");
+    let out = feedstation(
+        dir.path(),
+        &["ledger", "corrections", "--config", "config/sim.toml"],
+    );
+    assert!(!String::from_utf8_lossy(&out.stderr).contains("no --config given"));
+}
