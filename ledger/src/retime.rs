@@ -355,10 +355,22 @@ pub fn parse_time(flag: &str, text: &str, tz: &TimeZone) -> Result<i64, RetimeEr
     if let Ok(ts) = t.parse::<jiff::Timestamp>() {
         return Ok(ts.as_millisecond());
     }
-    if let Ok(ts) =
-        jiff::fmt::strtime::parse("%Y-%m-%d %H:%M:%S%.f %:z", t).and_then(|b| b.to_timestamp())
-    {
-        return Ok(ts.as_millisecond());
+    // A time with a zone name in brackets (RFC 9557, `2027-12-24T06:00[America/New_York]`):
+    // read in that zone, not taken for a local time with the name dropped.
+    if let Ok(z) = t.parse::<jiff::ZonedDateTime>() {
+        return Ok(z.timestamp().as_millisecond());
+    }
+    // An offset as the tool prints it (`+08:00`) or without its colon (`+0800`), with or
+    // without seconds.
+    for pattern in [
+        "%Y-%m-%d %H:%M:%S%.f %:z",
+        "%Y-%m-%d %H:%M:%S%.f %z",
+        "%Y-%m-%d %H:%M %:z",
+        "%Y-%m-%d %H:%M %z",
+    ] {
+        if let Ok(ts) = jiff::fmt::strtime::parse(pattern, t).and_then(|b| b.to_timestamp()) {
+            return Ok(ts.as_millisecond());
+        }
     }
     let local = t.parse::<jiff::civil::DateTime>().ok().or_else(|| {
         t.parse::<jiff::civil::Date>()

@@ -677,6 +677,31 @@ fn a_to_copied_from_the_printed_times_includes_the_last_feed() {
     );
 }
 
+/// The ways an operator writes a time with its zone: an offset without its colon or
+/// without seconds, and a zone name in brackets, which was read as a local time of the
+/// ledger's zone with the name dropped (13 h off for New York against Shanghai); the
+/// first two were refused.
+#[test]
+fn times_with_an_offset_or_a_zone_name_are_read_in_that_zone() {
+    let tz = jiff::tz::TimeZone::get("Asia/Shanghai").unwrap();
+    let want = at("2027-12-24T17:40");
+    for text in [
+        "2027-12-24 17:40:00 +08:00",
+        "2027-12-24 17:40:00 +0800",
+        "2027-12-24 17:40 +08:00",
+        "2027-12-24 17:40 +0800",
+        "2027-12-24T09:40:00Z",
+        "2027-12-24T04:40[America/New_York]",
+    ] {
+        assert_eq!(
+            ledger::retime::parse_time("--from", text, &tz),
+            Ok(want),
+            "{text}"
+        );
+    }
+    assert!(ledger::retime::parse_time("--from", "2027-12-24 17:40 +8", &tz).is_err());
+}
+
 /// Only time stamps dated after the clock are moved. A `--from` a year too early (which
 /// selected the right feed 1 and moved it back a year, so the day's intake missed it) is
 /// refused naming feed 1, its time and the clock; a shift that would put a feed before 1970
