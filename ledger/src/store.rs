@@ -291,7 +291,8 @@ fn hint(e: &rusqlite::Error) -> &'static str {
         }
         Some(ErrorCode::SystemIoFailure) => " (I/O error from the disk)",
         Some(ErrorCode::DatabaseBusy) | Some(ErrorCode::DatabaseLocked) => {
-            " (another process holds the database)"
+            " (another process holds the database: a clock correction being applied, \
+             `feedstation ledger retime --apply` or `undo --apply`, holds it until it ends)"
         }
         _ => "",
     }
