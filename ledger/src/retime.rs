@@ -431,8 +431,8 @@ pub struct Ahead {
     /// ledger's start) and the first stamp ahead: the likely cause, and the shift that would
     /// undo it ([`Ahead::with_steps`]; empty from [`ahead`] alone).
     pub clock_steps: Vec<ClockStep>,
-    /// The shift back that brings the last of them to the clock (the least a correction
-    /// needs).
+    /// The shift nearest zero that fits: every stamp ahead at or before the clock and before
+    /// the stamps after it that stay (the least a correction needs).
     pub least_shift_ms: Option<i64>,
     /// The shift back that puts the first stamp ahead at the stamp before it (the most a
     /// correction may move them back).
@@ -483,7 +483,19 @@ pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
     let first_pos = st.iter().position(|s| s.2 > now_ms);
     let last_right_ms = first_pos.and_then(|p| p.checked_sub(1)).map(|p| st[p].2);
     let ahead_ms = st.iter().map(|s| s.2).filter(|&t| t > now_ms);
-    let least = ahead_ms.clone().max().map(|l| now_ms.saturating_sub(l));
+    // The shift nearest zero that fits: every stamp ahead at or before the clock, and at or
+    // before the stamp after it in ledger order where that one stays (a feed's end recorded
+    // after the clock stepped back during it, a feed recorded since).
+    let to_clock = ahead_ms.clone().max().map(|l| now_ms.saturating_sub(l));
+    let to_next = st
+        .windows(2)
+        .filter(|w| w[0].2 > now_ms && w[1].2 <= now_ms)
+        .map(|w| w[1].2.saturating_sub(w[0].2))
+        .min();
+    let least = match (to_clock, to_next) {
+        (Some(a), Some(b)) => Some(a.min(b)),
+        (a, b) => a.or(b),
+    };
     let most = match (last_right_ms, first_pos) {
         (Some(r), Some(p)) => Some(r.saturating_sub(st[p].2)),
         _ => None,
@@ -567,22 +579,31 @@ fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
 }
 
 /// Whether a pair of times that was `old_gap` apart (later minus earlier) is out of order
-/// by the move to `new_gap`: it is now inverted and was in order, or is inverted more than
-/// it was (an inversion the record already had and the move does not worsen is left).
+/// by the move to `new_gap`: the move changed the gap and left it inverted. A pair the move
+/// does not touch keeps an inversion the record had; one it touches must come out in order
+/// (a move that only narrowed a feed's end-before-intent, taking its intent back to 40 min
+/// after its end and past the next feed, was let through).
 fn reordered(old_gap: i64, new_gap: i64) -> bool {
-    new_gap < 0 && new_gap < old_gap.min(0)
+    new_gap < 0 && new_gap != old_gap
 }
 
 /// Checks the order of the ledger once `moves` are applied: no feed's end before its
 /// intent, no feed's intent before the previous feed's (by id) end or intent, where the
 /// move made that so. Returns the feeds before the first and after the last moved one.
+///
+/// `restoring`: an undo, which puts the correction's feeds back where the station recorded
+/// them; a pair of stamps of those feeds alone gets back the gap it had then, inverted or
+/// not (a feed during which the clock stepped back ended before its recorded intent), so
+/// only pairs with a feed outside them (one recorded or corrected since) are checked.
 fn check_order(
     all: &[FeedTimes],
     moves: &[Move],
     shift_ms: i64,
+    restoring: bool,
     tz: &TimeZone,
 ) -> Result<(Option<FeedTimes>, Option<FeedTimes>), RetimeError> {
     let moved: HashMap<u64, &Move> = moves.iter().map(|m| (m.feed.feed_id, m)).collect();
+    let restored = |id: u64| restoring && moved.contains_key(&id);
     let new: Vec<FeedTimes> = all
         .iter()
         .map(|f| match moved.get(&f.feed_id) {
@@ -606,6 +627,9 @@ fn check_order(
                 let (Some(old_p), Some(new_p)) = (old_p, new_p) else {
                     continue;
                 };
+                if restored(n.feed_id) && restored(np.feed_id) {
+                    continue;
+                }
                 if !reordered(o.intent_ms - old_p, n.intent_ms - new_p) {
                     continue;
                 }
@@ -641,6 +665,7 @@ fn check_order(
             }
         }
         if let (Some(oc), Some(nc)) = (o.closed_ms, n.closed_ms)
+            && !restored(n.feed_id)
             && reordered(oc - o.intent_ms, nc - n.intent_ms)
         {
             return Err(RetimeError::EndBeforeIntent {
@@ -733,7 +758,7 @@ pub fn plan(
             Stamp::End => m.closed_ms = Some(new),
         }
     }
-    let (before, after) = check_order(all, &moves, shift_ms, tz)?;
+    let (before, after) = check_order(all, &moves, shift_ms, false, tz)?;
     // Every moved stamp (the feed, its new time, its time now), the latest first.
     if let Some((m, new, old)) = moves
         .iter()
@@ -838,7 +863,7 @@ pub fn plan_undo_moves(
     }
     moves.sort_by_key(|m| m.feed.feed_id);
     let undo_shift = shift_ms.saturating_neg();
-    let (before, after) = check_order(all, &moves, undo_shift, tz)?;
+    let (before, after) = check_order(all, &moves, undo_shift, true, tz)?;
     Ok(Plan {
         shift_ms: undo_shift,
         newest_after_ms: newest_after(all, &moves),

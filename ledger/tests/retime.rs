@@ -1074,3 +1074,108 @@ fn an_undo_of_a_feed_closed_since_by_recovery_says_why_it_is_refused() {
         (at("2026-12-24T17:40"), Some(closed))
     );
 }
+
+/// The clock stepped back (NTP's correction) during a feed: its intent was recorded a year
+/// ahead, its end right. Three things the order check got wrong (session 45's review):
+/// - such a correction could not be undone (the undo put back the feed's own recorded
+///   end-before-intent, which the check took for a reordering);
+/// - a shift that only narrowed that inversion was let through: `--first-at 06:45` put the
+///   intent 40 min after its own end (06:05) and after the next feed (06:30);
+/// - `future`'s nearest shift ignored the end that stays: -364d 23h put the intent at 07:00,
+///   after the end; the nearest that fits is -364d 23h 55m, the intent at the end.
+#[test]
+fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone() {
+    // Corrected, then undone.
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+        (2, at("2027-12-24T17:59"), Some(at("2026-12-24T18:00"))),
+    ]);
+    let now = at("2026-12-24T18:05");
+    tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24T17:59",
+            "--shift",
+            "-365d",
+            "--apply",
+        ],
+    )
+    .unwrap();
+    let r = rows(&p);
+    assert_eq!(r[1].intent_wall_ms, at("2026-12-24T17:59"));
+    assert_eq!(r[1].closed_wall_ms, Some(at("2026-12-24T18:00")));
+    tool(&p, now, &["undo", "1", "--apply"]).unwrap_or_else(|e| panic!("undo refused: {e}"));
+    let r = rows(&p);
+    assert_eq!(r[1].intent_wall_ms, at("2027-12-24T17:59"));
+    assert_eq!(r[1].closed_wall_ms, Some(at("2026-12-24T18:00")));
+
+    // A shift that leaves the intent after its end and after the next feed: refused.
+    let (_d, p) = ledger_of(&[
+        (
+            1,
+            at("2026-12-24T05:00"),
+            Some(at("2026-12-24T05:00") + 1500),
+        ),
+        (2, at("2027-12-24T06:00"), Some(at("2026-12-24T06:05"))),
+        (
+            3,
+            at("2026-12-24T06:30"),
+            Some(at("2026-12-24T06:30") + 1500),
+        ),
+    ]);
+    let now = at("2026-12-24T07:00");
+    let before = rows(&p);
+    let e = tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24T06:00",
+            "--first-at",
+            "2026-12-24T06:45",
+            "--apply",
+        ],
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("feed 2"), "{e}");
+    assert_eq!(rows(&p), before, "a refused correction changed the ledger");
+
+    // The nearest shift `future` offers fits, run as printed.
+    let out = tool(&p, now, &["future"]).unwrap();
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("A shift from "))
+        .unwrap_or_else(|| panic!("no range in {out}"));
+    let least = line
+        .strip_prefix("A shift from ")
+        .unwrap()
+        .split(" (")
+        .next()
+        .unwrap();
+    assert_eq!(least, "-364d 23h 55m", "{out}");
+    tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            "2027-12-24T06:00",
+            "--shift",
+            least,
+            "--apply",
+        ],
+    )
+    .unwrap_or_else(|e| panic!("the offered shift {least} was refused: {e}"));
+    let r = rows(&p);
+    assert_eq!(r[1].intent_wall_ms, at("2026-12-24T06:05"));
+    assert!(r[1].intent_wall_ms <= r[2].intent_wall_ms);
+}
