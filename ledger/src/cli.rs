@@ -633,12 +633,16 @@ fn write_plan(
     if let Some(b) = &plan.before {
         writeln!(out, "  {}  (the feed before; not moved)", feed_line(b, tz)).map_err(io)?;
     }
+    // A stamp a correction leaves is not after the clock; one an undo leaves was not moved
+    // by the correction it undoes.
+    let unmoved = if what == "correction" {
+        "not moved: not after the clock"
+    } else {
+        "not moved: the correction did not move it"
+    };
     let change = |a: i64, b: i64| {
         if a == b {
-            format!(
-                "{} (not moved: not after the clock)",
-                retime::fmt_time(a, tz)
-            )
+            format!("{} ({unmoved})", retime::fmt_time(a, tz))
         } else {
             format!("{} -> {}", retime::fmt_time(a, tz), retime::fmt_time(b, tz))
         }

@@ -1111,6 +1111,14 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
     let r = rows(&p);
     assert_eq!(r[1].intent_wall_ms, at("2026-12-24T17:59"));
     assert_eq!(r[1].closed_wall_ms, Some(at("2026-12-24T18:00")));
+    // The undo's plan says why the end stays (it was not after the clock once, but that is
+    // not why an undo leaves it).
+    let dry = tool(&p, now, &["undo", "1"]).unwrap();
+    assert!(
+        dry.contains("not moved: the correction did not move it")
+            && !dry.contains("not after the clock"),
+        "{dry}"
+    );
     tool(&p, now, &["undo", "1", "--apply"]).unwrap_or_else(|e| panic!("undo refused: {e}"));
     let r = rows(&p);
     assert_eq!(r[1].intent_wall_ms, at("2027-12-24T17:59"));
