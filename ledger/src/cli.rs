@@ -425,10 +425,6 @@ fn operator(who: &Who) -> String {
         .unwrap_or_else(|| "unknown".into())
 }
 
-fn retime_arg(store: &SqliteStore, e: retime::RetimeError) -> LedgerError {
-    LedgerError::retime(store.path(), e)
-}
-
 /// Runs a `ledger` tool with the clock at `now_ms`, writing to `out` (for tests and other
 /// front ends). `future`, `corrections` and the dry runs open the ledger read-only; an
 /// `--apply` holds it exclusively ([`SqliteStore::open_exclusive`]: refused while the
@@ -508,28 +504,25 @@ pub fn run_ledger_to(
         }
         LedgerCommand::Retime(r) => {
             let from =
-                retime::parse_time("--from", &r.from, &tz).map_err(|e| retime_arg(&store, e))?;
+                retime::parse_time("--from", &r.from, &tz).map_err(|e| store.retime_err(e))?;
             let to =
                 r.to.as_deref()
                     .map(|t| retime::parse_time("--to", t, &tz))
                     .transpose()
-                    .map_err(|e| retime_arg(&store, e))?;
+                    .map_err(|e| store.retime_err(e))?;
             let shift = match (&r.shift, &r.first_at) {
-                (Some(s), _) => retime::ShiftSpec::By(
-                    retime::parse_shift(s).map_err(|e| retime_arg(&store, e))?,
-                ),
+                (Some(s), _) => {
+                    retime::ShiftSpec::By(retime::parse_shift(s).map_err(|e| store.retime_err(e))?)
+                }
                 (None, Some(t)) => retime::ShiftSpec::FirstAt(
-                    retime::parse_time("--first-at", t, &tz).map_err(|e| retime_arg(&store, e))?,
+                    retime::parse_time("--first-at", t, &tz).map_err(|e| store.retime_err(e))?,
                 ),
                 (None, None) => {
-                    return Err(retime_arg(
-                        &store,
-                        retime::RetimeError::BadArgument {
-                            flag: "--shift".into(),
-                            text: String::new(),
-                            why: "give --shift or --first-at".into(),
-                        },
-                    ));
+                    return Err(store.retime_err(retime::RetimeError::BadArgument {
+                        flag: "--shift".into(),
+                        text: String::new(),
+                        why: "give --shift or --first-at".into(),
+                    }));
                 }
             };
             let sel = retime::Selection {
@@ -537,7 +530,7 @@ pub fn run_ledger_to(
                 to_ms: to,
             };
             let plan = store.plan_retime(sel, shift, now_ms, &tz)?;
-            write_plan(&plan, &tz, now_ms, "correction", out)?;
+            write_plan(&plan, &tz, now_ms, "correction", false, out)?;
             let info = retime::CorrectionInfo {
                 applied_wall_ms: now_ms,
                 operator: operator(&r.who),
@@ -555,6 +548,7 @@ pub fn run_ledger_to(
                 &tz,
                 now_ms,
                 &format!("undo of correction {id} (by {})", c.operator),
+                true,
                 out,
             )?;
             let info = retime::CorrectionInfo {
@@ -611,11 +605,14 @@ fn feed_line(f: &retime::FeedTimes, tz: &jiff::tz::TimeZone) -> String {
     )
 }
 
+/// Shows a plan under the heading `what`; `undo`: the plan of an undo, whose unmoved stamps
+/// are those the undone correction did not move (a correction's are not after the clock).
 fn write_plan(
     plan: &retime::Plan,
     tz: &jiff::tz::TimeZone,
     now_ms: i64,
     what: &str,
+    undo: bool,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     let (Some(first), Some(last)) = (plan.moves.first(), plan.moves.last()) else {
@@ -633,12 +630,10 @@ fn write_plan(
     if let Some(b) = &plan.before {
         writeln!(out, "  {}  (the feed before; not moved)", feed_line(b, tz)).map_err(io)?;
     }
-    // A stamp a correction leaves is not after the clock; one an undo leaves was not moved
-    // by the correction it undoes.
-    let unmoved = if what == "correction" {
-        "not moved: not after the clock"
-    } else {
+    let unmoved = if undo {
         "not moved: the correction did not move it"
+    } else {
+        "not moved: not after the clock"
     };
     let change = |a: i64, b: i64| {
         if a == b {

@@ -36,7 +36,7 @@
 use crate::LedgerError;
 use crate::store::{SqliteStore, classify};
 use jiff::tz::TimeZone;
-use rusqlite::{OptionalExtension, params};
+use rusqlite::params;
 use serde::Serialize;
 use std::collections::HashMap;
 
@@ -453,6 +453,14 @@ impl Stamp {
             Stamp::End => "ended",
         }
     }
+
+    /// The stamp as a noun, for messages ("the intent of feed 2").
+    fn noun(self) -> &'static str {
+        match self {
+            Stamp::Intent => "the intent",
+            Stamp::End => "the end",
+        }
+    }
 }
 
 /// The time stamps of `all` in ledger order (by feed id, intent then end): the index of the
@@ -546,11 +554,7 @@ fn shifted(
     if new < 0 {
         return Err(RetimeError::OutOfRange {
             feed_id,
-            stamp: match stamp {
-                Stamp::Intent => "the intent",
-                Stamp::End => "the end",
-            }
-            .into(),
+            stamp: stamp.noun().into(),
             shift: fmt_shift(by),
             new_at: if jiff::Timestamp::from_millisecond(new).is_ok() {
                 fmt_time(new, tz)
@@ -562,8 +566,8 @@ fn shifted(
     Ok(new)
 }
 
-/// The newest time of `all` once `moves` are applied.
-fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
+/// The feeds of `all` once `moves` are applied, in the same order.
+fn applied(all: &[FeedTimes], moves: &[Move]) -> Vec<FeedTimes> {
     let moved: HashMap<u64, &Move> = moves.iter().map(|m| (m.feed.feed_id, m)).collect();
     all.iter()
         .map(|f| match moved.get(&f.feed_id) {
@@ -571,11 +575,15 @@ fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
                 intent_ms: m.intent_ms,
                 closed_ms: m.closed_ms,
                 ..*f
-            }
-            .last_ms(),
-            None => f.last_ms(),
+            },
+            None => *f,
         })
-        .max()
+        .collect()
+}
+
+/// The newest time of `all` once `moves` are applied.
+fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
+    applied(all, moves).iter().map(FeedTimes::last_ms).max()
 }
 
 /// Whether a pair of times that was `old_gap` apart (later minus earlier) is out of order
@@ -602,19 +610,9 @@ fn check_order(
     restoring: bool,
     tz: &TimeZone,
 ) -> Result<(Option<FeedTimes>, Option<FeedTimes>), RetimeError> {
-    let moved: HashMap<u64, &Move> = moves.iter().map(|m| (m.feed.feed_id, m)).collect();
-    let restored = |id: u64| restoring && moved.contains_key(&id);
-    let new: Vec<FeedTimes> = all
-        .iter()
-        .map(|f| match moved.get(&f.feed_id) {
-            Some(m) => FeedTimes {
-                intent_ms: m.intent_ms,
-                closed_ms: m.closed_ms,
-                ..*f
-            },
-            None => *f,
-        })
-        .collect();
+    let moved: std::collections::HashSet<u64> = moves.iter().map(|m| m.feed.feed_id).collect();
+    let restored = |id: u64| restoring && moved.contains(&id);
+    let new = applied(all, moves);
     for i in 0..all.len() {
         let (o, n) = (all[i], new[i]);
         if i > 0 {
@@ -652,10 +650,7 @@ fn check_order(
                 } else {
                     RetimeError::AfterNeighbour {
                         feed_id: np.feed_id,
-                        stamp: match stamp {
-                            Stamp::End => "the end".into(),
-                            Stamp::Intent => "the intent".into(),
-                        },
+                        stamp: stamp.noun().into(),
                         shift: fmt_shift(shift_ms),
                         new_at: fmt_time(new_p, tz),
                         neighbour_id: n.feed_id,
@@ -823,12 +818,10 @@ pub fn plan_undo_moves(
         None => format!("{} (open)", fmt_time(intent, tz)),
     };
     let mut moves = Vec::new();
-    let mut idx = Vec::new();
     for r in rows {
         let now = index.get(&r.feed_id).map(|&i| all[i]);
         match now {
             Some(f) if f.intent_ms == r.new_intent_ms && f.closed_ms == r.new_closed_ms => {
-                idx.push(index[&r.feed_id]);
                 moves.push(Move {
                     feed: f,
                     intent_ms: r.old_intent_ms,
@@ -858,7 +851,7 @@ pub fn plan_undo_moves(
             }
         }
     }
-    if idx.is_empty() {
+    if moves.is_empty() {
         return Err(RetimeError::UnknownCorrection { id });
     }
     moves.sort_by_key(|m| m.feed.feed_id);
@@ -908,7 +901,7 @@ pub struct CorrectionInfo {
 }
 
 impl SqliteStore {
-    fn retime_err(&self, source: RetimeError) -> LedgerError {
+    pub(crate) fn retime_err(&self, source: RetimeError) -> LedgerError {
         LedgerError::retime(self.path(), source)
     }
 
@@ -936,45 +929,38 @@ impl SqliteStore {
     }
 
     /// The wall clock's steps the station recorded (`wall_clock_stepped` events), oldest
-    /// first. A body that does not parse is a [`LedgerError::BadRecord`] naming its row.
+    /// first. A body that is not such an event is a [`LedgerError::BadRecord`].
     pub fn clock_steps(&self) -> Result<Vec<ClockStep>, LedgerError> {
-        let during = "reading the clock steps";
-        let e = |e| classify(self.path(), during, e);
-        let mut st = self
-            .conn
-            .prepare(
-                "SELECT id, wall_ms, body FROM events WHERE kind = 'wall_clock_stepped' \
-                 ORDER BY id",
-            )
-            .map_err(e)?;
-        let rows: Vec<(i64, i64, String)> = st
-            .query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
-            .map_err(e)?
-            .collect::<Result<_, _>>()
-            .map_err(e)?;
-        rows.into_iter()
-            .map(|(id, wall_ms, body)| {
-                let v: serde_json::Value =
-                    serde_json::from_str(&body).map_err(|err| LedgerError::BadRecord {
+        use plc::events::{Event, EventKind};
+        self.events_of("wall_clock_stepped")?
+            .into_iter()
+            .map(
+                |row| match <Event as serde::Deserialize>::deserialize(&row.body) {
+                    Ok(Event {
+                        kind:
+                            EventKind::WallClockStepped {
+                                by_ms,
+                                from_wall_ms,
+                            },
+                        ..
+                    }) => Ok(ClockStep {
+                        wall_ms: row.wall_ms,
+                        from_wall_ms,
+                        by_ms,
+                    }),
+                    other => Err(LedgerError::BadRecord {
                         path: self.path().to_path_buf(),
-                        detail: format!("events row {id}: {err}"),
-                    })?;
-                let field = |name: &str| {
-                    v.get(name)
-                        .and_then(serde_json::Value::as_i64)
-                        .ok_or_else(|| LedgerError::BadRecord {
-                            path: self.path().to_path_buf(),
-                            detail: format!(
-                                "events row {id} (wall_clock_stepped): no integer `{name}`"
-                            ),
-                        })
-                };
-                Ok(ClockStep {
-                    wall_ms,
-                    from_wall_ms: field("from_wall_ms")?,
-                    by_ms: field("by_ms")?,
-                })
-            })
+                        detail: format!(
+                            "wall_clock_stepped event at {} ms: {}",
+                            row.wall_ms,
+                            match other {
+                                Err(e) => e.to_string(),
+                                Ok(ev) => format!("holds {:?}", ev.kind),
+                            }
+                        ),
+                    }),
+                },
+            )
             .collect()
     }
 
@@ -1057,40 +1043,21 @@ impl SqliteStore {
 
     /// Plans the undo of correction `id` ([`plan_undo_moves`]).
     pub fn plan_undo(&self, id: i64, tz: &TimeZone) -> Result<(Correction, Plan), LedgerError> {
-        if !self.has_corrections()? {
-            return Err(self.retime_err(RetimeError::UnknownCorrection { id }));
-        }
-        let c = self
-            .conn
-            .query_row(
-                "SELECT shift_ms, undoes, undone_by FROM clock_corrections WHERE id = ?1",
-                params![id],
-                |r| {
-                    Ok((
-                        r.get::<_, i64>(0)?,
-                        r.get::<_, Option<i64>>(1)?,
-                        r.get::<_, Option<i64>>(2)?,
-                    ))
-                },
-            )
-            .optional()
-            .map_err(|e| classify(self.path(), "reading a clock correction", e))?;
-        let (shift_ms, undoes, undone_by) =
-            c.ok_or_else(|| self.retime_err(RetimeError::UnknownCorrection { id }))?;
-        if let Some(by) = undone_by {
-            return Err(self.retime_err(RetimeError::AlreadyUndone { id, by }));
-        }
-        if let Some(undoes) = undoes {
-            return Err(self.retime_err(RetimeError::UndoOfUndo { id, undoes }));
-        }
-        let rows = self.retimed_by(id)?;
-        let all = self.feed_times()?;
-        let p = plan_undo_moves(id, shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?;
         let corr = self
             .corrections()?
             .into_iter()
             .find(|c| c.id == id)
             .ok_or_else(|| self.retime_err(RetimeError::UnknownCorrection { id }))?;
+        if let Some(by) = corr.undone_by {
+            return Err(self.retime_err(RetimeError::AlreadyUndone { id, by }));
+        }
+        if let Some(undoes) = corr.undoes {
+            return Err(self.retime_err(RetimeError::UndoOfUndo { id, undoes }));
+        }
+        let rows = self.retimed_by(id)?;
+        let all = self.feed_times()?;
+        let p =
+            plan_undo_moves(id, corr.shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?;
         Ok((corr, p))
     }
 

@@ -513,31 +513,10 @@ impl SqliteStore {
 
     fn migrate(&mut self) -> Result<(), LedgerError> {
         let path = self.path.clone();
-        let version: i64 = self
-            .conn
-            .pragma_query_value(None, "user_version", |r| r.get(0))
-            .map_err(|e| classify(&path, "reading user_version", e))?;
-        if version > SCHEMA_VERSION {
-            return Err(LedgerError::SchemaTooNew {
-                path,
-                found: version,
-                known: SCHEMA_VERSION,
-            });
-        }
-        for (i, sql) in MIGRATIONS.iter().enumerate().skip(version.max(0) as usize) {
-            let to = i as i64 + 1;
-            let during = format!("migrating the schema to version {to}");
-            let tx = self
-                .conn
-                .transaction()
-                .map_err(|e| classify(&path, &during, e))?;
-            tx.execute_batch(sql)
-                .map_err(|e| classify(&path, &during, e))?;
-            tx.pragma_update(None, "user_version", to)
-                .map_err(|e| classify(&path, &during, e))?;
-            tx.commit().map_err(|e| classify(&path, &during, e))?;
-        }
-        Ok(())
+        let e = |e| classify(&path, "migrating the schema", e);
+        let tx = self.conn.transaction().map_err(e)?;
+        SqliteStore::migrate_in(&tx, &path)?;
+        tx.commit().map_err(e)
     }
 
     /// The file this store writes.
@@ -764,13 +743,24 @@ impl SqliteStore {
 
     /// Stored events, oldest first.
     pub fn events(&self) -> Result<Vec<EventRow>, LedgerError> {
+        self.events_where(None)
+    }
+
+    /// Stored events of one kind (`wall_clock_stepped`), oldest first.
+    pub fn events_of(&self, kind: &str) -> Result<Vec<EventRow>, LedgerError> {
+        self.events_where(Some(kind))
+    }
+
+    fn events_where(&self, kind: Option<&str>) -> Result<Vec<EventRow>, LedgerError> {
         let during = "reading events";
         let mut st = self
             .conn
-            .prepare("SELECT wall_ms, kind, body FROM events ORDER BY id")
+            .prepare(
+                "SELECT wall_ms, kind, body FROM events WHERE ?1 IS NULL OR kind = ?1 ORDER BY id",
+            )
             .map_err(self.err(during))?;
         let rows = st
-            .query_map([], |r| {
+            .query_map(params![kind], |r| {
                 Ok((
                     r.get::<_, i64>(0)?,
                     r.get::<_, String>(1)?,
