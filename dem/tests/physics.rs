@@ -9,6 +9,8 @@
 //! overlap-weighted, serial = parallel). Each runs
 //! in about a second in debug builds.
 
+mod common;
+
 use dem::V3;
 use dem::clump::{Clump, Rng};
 use dem::contact::{ClumpContacts, PairParams, RollingArm, RollingLoad, RollingModel};
@@ -38,15 +40,7 @@ fn world(dt: f64, pp: PairParams, rolling: RollingModel) -> World {
 }
 
 fn floor(w: &mut World, pw: PairParams) {
-    let p = V3::new;
-    let m = Mesh::quad(
-        "floor",
-        p(-0.05, -0.05, 0.0),
-        p(0.05, -0.05, 0.0),
-        p(0.05, 0.05, 0.0),
-        p(-0.05, 0.05, 0.0),
-    );
-    w.add_mesh(m, vec![pw]);
+    w.add_mesh(common::floor_mesh(0.05), vec![pw]);
 }
 
 const R: f64 = 1.6e-3;

@@ -4,6 +4,8 @@
 //! rods (six spheres, 3.21 × 17.14 mm), no friction and no rolling friction in the
 //! impacts, 0.5 m/s, no gravity. Under a second in debug builds.
 
+mod common;
+
 use dem::V3;
 use dem::clump::Clump;
 use dem::contact::{
@@ -11,7 +13,6 @@ use dem::contact::{
     contact_force,
 };
 use dem::material::{MaterialDb, rayleigh_dt};
-use dem::mesh::Mesh;
 use dem::world::{Config, World};
 use nalgebra::{UnitQuaternion, Vector3};
 
@@ -44,17 +45,7 @@ fn rod_on_steel(damping: ContactDamping, tilt_deg: f64) -> f64 {
     };
     let rod = Clump::pellet(D, L, a.density);
     let mut w = World::new(config(damping), 1, pw).unwrap();
-    let p = V3::new;
-    w.add_mesh(
-        Mesh::quad(
-            "floor",
-            p(-0.05, -0.05, 0.0),
-            p(0.05, -0.05, 0.0),
-            p(0.05, 0.05, 0.0),
-            p(-0.05, 0.05, 0.0),
-        ),
-        vec![pw],
-    );
+    w.add_mesh(common::floor_mesh(0.05), vec![pw]);
     let q = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -tilt_deg.to_radians());
     let low = |k: usize| (q * rod.offsets[k]).z;
     let k = (0..rod.offsets.len())
@@ -252,17 +243,7 @@ fn sphere_on_steel(tension: DampingTension) -> (f64, f64, f64) {
         ..PairParams::new(&a, &db.steel, &db.pellet_steel, 0.0)
     };
     let mut w = World::new(config(ContactDamping::Body), 1, pw).unwrap();
-    let p = V3::new;
-    w.add_mesh(
-        Mesh::quad(
-            "floor",
-            p(-0.05, -0.05, 0.0),
-            p(0.05, -0.05, 0.0),
-            p(0.05, 0.05, 0.0),
-            p(-0.05, 0.05, 0.0),
-        ),
-        vec![pw],
-    );
+    w.add_mesh(common::floor_mesh(0.05), vec![pw]);
     let sphere = Clump::sphere(R, a.density);
     let q = UnitQuaternion::identity();
     w.add_body(&sphere, 0, V3::new(0.0, 0.0, R + 1e-5), q, -V3::z() * 0.5);
@@ -325,17 +306,7 @@ fn effective_mass_damping_runs_bit_identical_in_serial_and_parallel() {
         cfg.chunk = 2;
         let mut w = World::new(cfg, 1, pp).unwrap();
         w.set_threads(threads).unwrap();
-        let p = V3::new;
-        w.add_mesh(
-            Mesh::quad(
-                "floor",
-                p(-0.05, -0.05, 0.0),
-                p(0.05, -0.05, 0.0),
-                p(0.05, 0.05, 0.0),
-                p(-0.05, 0.05, 0.0),
-            ),
-            vec![pw],
-        );
+        w.add_mesh(common::floor_mesh(0.05), vec![pw]);
         let rod = Clump::pellet(D, L, a.density);
         // A layer of rods along x just above the floor, a crossing layer along y above it
         // (with a tilt), all falling: flat and crossed rod pairs, rods on the floor.

@@ -7,6 +7,8 @@
 //! cohesive wall contact holds to its JKR breaking overlap with or without a neighbour-list
 //! skin. Each runs in well under a second in debug builds.
 
+mod common;
+
 use dem::V3;
 use dem::clump::Clump;
 use dem::contact::{PairParams, RollingModel};
@@ -322,13 +324,7 @@ fn spinning_floor(
     let delta = 2e-6;
     let mut w = world(rolling);
     let centre = p(0.0, 0.0, 0.05);
-    let mut floor = Mesh::quad(
-        "floor",
-        p(-0.03, -0.03, 0.0),
-        p(0.03, -0.03, 0.0),
-        p(0.03, 0.03, 0.0),
-        p(-0.03, 0.03, 0.0),
-    );
+    let mut floor = common::floor_mesh(0.03);
     if wall_rate != 0.0 {
         floor
             .set_spin(Spin {
@@ -426,16 +422,7 @@ fn a_cohesive_wall_contact_holds_to_its_breaking_overlap_without_a_skin() {
     for skin in [0.0, 0.5] {
         let mut w = world(RollingModel::None);
         w.cfg.skin_factor = skin;
-        w.add_mesh(
-            Mesh::quad(
-                "floor",
-                V3::new(-0.02, -0.02, 0.0),
-                V3::new(0.02, -0.02, 0.0),
-                V3::new(0.02, 0.02, 0.0),
-                V3::new(-0.02, 0.02, 0.0),
-            ),
-            vec![pw],
-        );
+        w.add_mesh(common::floor_mesh(0.02), vec![pw]);
         let q = UnitQuaternion::identity();
         w.add_body(&heavy, 0, V3::new(0.0, 0.0, r - 1e-6), q, V3::z() * v);
         let mut last_held = f64::INFINITY;
