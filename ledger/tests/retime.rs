@@ -579,6 +579,11 @@ fn future_names_the_recorded_step_and_its_undoing_command() {
     assert!(out.contains("no feed is dated after the clock"), "{out}");
 }
 
+/// Feed `id` decided at the local time `t` and ended 1.5 s later, for [`ledger_of`].
+fn done(id: u64, t: &str) -> (u64, i64, Option<i64>) {
+    (id, at(t), Some(at(t) + 1500))
+}
+
 /// A ledger of ewe 236's feeds `(id, intent, end)` (300 g each).
 fn ledger_of(feeds: &[(u64, i64, Option<i64>)]) -> (tempfile::TempDir, PathBuf) {
     let dir = tempfile::tempdir().unwrap();
@@ -612,11 +617,7 @@ fn suggested_from(out: &str) -> String {
 #[test]
 fn a_to_copied_from_the_printed_times_includes_the_last_feed() {
     let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
+        done(1, "2026-12-24T06:30"),
         (
             2,
             at("2027-12-24T17:30") + 700,
@@ -708,18 +709,7 @@ fn times_with_an_offset_or_a_zone_name_are_read_in_that_zone() {
 /// (or out of the calendar) is refused instead of writing year -7966.
 #[test]
 fn a_feed_not_ahead_of_the_clock_or_a_result_before_1970_is_refused() {
-    let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
-        (
-            2,
-            at("2027-12-24T17:30"),
-            Some(at("2027-12-24T17:30") + 1500),
-        ),
-    ]);
+    let (_d, p) = ledger_of(&[done(1, "2026-12-24T06:30"), done(2, "2027-12-24T17:30")]);
     let now = at("2026-12-24T18:05");
     let e = tool(
         &p,
@@ -750,11 +740,7 @@ fn a_feed_not_ahead_of_the_clock_or_a_result_before_1970_is_refused() {
         "refused, but wrote"
     );
 
-    let (_d, p) = ledger_of(&[(
-        1,
-        at("2027-12-24T17:30"),
-        Some(at("2027-12-24T17:30") + 1500),
-    )]);
+    let (_d, p) = ledger_of(&[done(1, "2027-12-24T17:30")]);
     for shift in ["-3650000d", "-36500000d", "-21200d"] {
         let text = tool(
             &p,
@@ -797,21 +783,13 @@ fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
     let now = at("2026-12-24T18:05");
     // (A)
     let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
+        done(1, "2026-12-24T06:30"),
         (
             2,
             at("2026-12-24T07:00"),
             Some(at("2026-12-24T07:00") + 1500 + YEAR_MS),
         ),
-        (
-            3,
-            at("2027-12-24T17:30"),
-            Some(at("2027-12-24T17:30") + 1500),
-        ),
+        done(3, "2027-12-24T17:30"),
     ]);
     {
         let mut s = SqliteStore::open(&p).unwrap();
@@ -889,11 +867,7 @@ fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
 
     // (B)
     let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
+        done(1, "2026-12-24T06:30"),
         (2, at("2027-12-24T17:59"), Some(at("2026-12-24T18:00"))),
     ]);
     let out = tool(&p, now, &["future"]).unwrap();
@@ -1018,16 +992,8 @@ fn the_messages_say_restart_and_how_far_back() {
 #[test]
 fn an_undo_of_a_feed_closed_since_by_recovery_says_why_it_is_refused() {
     let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
-        (
-            2,
-            at("2027-12-24T17:30"),
-            Some(at("2027-12-24T17:30") + 1500),
-        ),
+        done(1, "2026-12-24T06:30"),
+        done(2, "2027-12-24T17:30"),
         (3, at("2027-12-24T17:40"), None),
     ]);
     let now = at("2026-12-24T18:05");
@@ -1087,11 +1053,7 @@ fn an_undo_of_a_feed_closed_since_by_recovery_says_why_it_is_refused() {
 fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone() {
     // Corrected, then undone.
     let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
+        done(1, "2026-12-24T06:30"),
         (2, at("2027-12-24T17:59"), Some(at("2026-12-24T18:00"))),
     ]);
     let now = at("2026-12-24T18:05");
@@ -1126,17 +1088,9 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
 
     // A shift that leaves the intent after its end and after the next feed: refused.
     let (_d, p) = ledger_of(&[
-        (
-            1,
-            at("2026-12-24T05:00"),
-            Some(at("2026-12-24T05:00") + 1500),
-        ),
+        done(1, "2026-12-24T05:00"),
         (2, at("2027-12-24T06:00"), Some(at("2026-12-24T06:05"))),
-        (
-            3,
-            at("2026-12-24T06:30"),
-            Some(at("2026-12-24T06:30") + 1500),
-        ),
+        done(3, "2026-12-24T06:30"),
     ]);
     let now = at("2026-12-24T07:00");
     let before = rows(&p);
