@@ -222,12 +222,6 @@ impl Loaded {
     }
 }
 
-/// The 1-based line and column (in characters) of a byte offset.
-fn line_col(text: &str, offset: usize) -> (usize, usize) {
-    let at = fieldbus::config::toml_location(text, offset);
-    (at.line, at.column)
-}
-
 /// Finds the byte span of a field in the document: the value if it exists, else the nearest
 /// enclosing table or array element.
 fn locate(doc: &toml_edit::Document<&str>, path: &[PathSeg]) -> usize {
@@ -270,7 +264,7 @@ fn issues_to_problems(text: &str, origin: &str, issues: &[ConfigIssue]) -> Vec<P
         .map(|i| {
             let (line, column) = doc
                 .as_ref()
-                .map(|d| line_col(text, locate(d, &i.path)))
+                .map(|d| fieldbus::config::toml_line_column(text, locate(d, &i.path)))
                 .unwrap_or((1, 1));
             Problem {
                 file: origin.to_string(),

@@ -901,12 +901,7 @@ pub struct TomlLocation {
 /// reported at the array's first header, so at an array's header the array is named, not
 /// an element. Comments after a header are not part of its name.
 pub fn toml_location(text: &str, at: usize) -> TomlLocation {
-    let start = at.min(text.len());
-    let start = (0..=start)
-        .rev()
-        .find(|&i| text.is_char_boundary(i))
-        .unwrap_or(0);
-    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let (line, column, line_start) = position(text, at);
     // At an array of tables' header the parser may stand for any of its elements: the
     // array is named, without an index.
     let first_line = text[line_start..].lines().next().unwrap_or("");
@@ -915,10 +910,33 @@ pub fn toml_location(text: &str, at: usize) -> TomlLocation {
         _ => field_at(text, line_start),
     };
     TomlLocation {
-        line: text[..start].matches('\n').count() + 1,
-        column: text[line_start..start].chars().count() + 1,
+        line,
+        column,
         field,
     }
+}
+
+/// The 1-based line and column (in characters) of the byte offset `at` of `text`, for a
+/// place whose field is known otherwise (a checked value's span, `src/config.rs`).
+pub fn toml_line_column(text: &str, at: usize) -> (usize, usize) {
+    let (line, column, _) = position(text, at);
+    (line, column)
+}
+
+/// Line, column and the byte offset of the line's start, of `at` (moved back to a character
+/// boundary).
+fn position(text: &str, at: usize) -> (usize, usize, usize) {
+    let start = at.min(text.len());
+    let start = (0..=start)
+        .rev()
+        .find(|&i| text.is_char_boundary(i))
+        .unwrap_or(0);
+    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    (
+        text[..start].matches('\n').count() + 1,
+        text[line_start..start].chars().count() + 1,
+        line_start,
+    )
 }
 
 /// A table header's name and whether it is an array of tables (`[[...]]`); `None` for a
