@@ -296,7 +296,12 @@ fn write_feeds(
             "#{:<6} {} tag {:<6} {:<10} target {:>7.1} g  predicted {:>7.1} g  {:<12} hold {:>7} ms  est {:>7} g  measured {:>7} g{}{}",
             r.feed_id,
             jiff::Timestamp::from_millisecond(r.intent_wall_ms)
-                .map(|t| t.to_zoned_datetime(rules.tz.clone()).datetime().to_string())
+                // Milliseconds always, three digits: jiff's own display drops trailing
+                // zeros (`13:43:00.98`, `13:43:00`), which broke the columns.
+                .map(|t| t
+                    .to_zoned_datetime(rules.tz.clone())
+                    .strftime("%Y-%m-%dT%H:%M:%S%.3f")
+                    .to_string())
                 .unwrap_or_else(|_| r.intent_wall_ms.to_string()),
             r.tag,
             r.profile,

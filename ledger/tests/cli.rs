@@ -86,8 +86,12 @@ fn feeds_report_filters_by_feeding_day_and_tag() {
     assert_eq!(lines.count(), 4);
     let text = run(&p, &["feeds"]).unwrap();
     assert!(text.contains("completed") && text.contains("#3"), "{text}");
-    // Text shows local station time (Asia/Shanghai).
-    assert!(text.contains("2026-03-10T07:00:00"), "{text}");
+    // Text shows local station time (Asia/Shanghai), to the millisecond, in one column
+    // width whatever the time (a whole second printed without its fraction shifted the
+    // rest of its line).
+    assert!(text.contains("2026-03-10T07:00:00.000 tag 236"), "{text}");
+    let widths: Vec<usize> = text.lines().map(|l| l.find("target").unwrap()).collect();
+    assert!(widths.windows(2).all(|w| w[0] == w[1]), "{text}");
 }
 
 #[test]
