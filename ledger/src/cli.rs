@@ -728,16 +728,16 @@ fn write_ahead(
     match (a.least_shift_ms, a.most_shift_ms) {
         (Some(least), Some(most)) if most <= least => writeln!(
             out,
-            "A shift from {} (every time ahead at the clock now, and before the times recorded after it) to {} (the first of them at {}, the time recorded before it) keeps the feeds in order.",
+            "A shift from {} (every time ahead at the clock now, and before the times recorded after it) to {} (the first of them at {}, the latest time recorded before it) keeps the feeds in order.",
             retime::fmt_shift(least),
             retime::fmt_shift(most),
-            a.last_right_ms.map(|t| retime::fmt_time(t, tz)).unwrap_or_default()
+            a.latest_right_ms.map(|t| retime::fmt_time(t, tz)).unwrap_or_default()
         ),
         (Some(least), Some(most)) => writeln!(
             out,
-            "No single shift fits: bringing every time ahead to the clock and before the times recorded after it ({}) would put the first before {}, the time recorded before it ({} at most): check the clock, or correct them in parts with --to.",
+            "No single shift fits: bringing every time ahead to the clock and before the times recorded after it ({}) would put the first before {}, the latest time recorded before it ({} at most): check the clock, or correct them in parts with --to.",
             retime::fmt_shift(least),
-            a.last_right_ms.map(|t| retime::fmt_time(t, tz)).unwrap_or_default(),
+            a.latest_right_ms.map(|t| retime::fmt_time(t, tz)).unwrap_or_default(),
             retime::fmt_shift(most)
         ),
         (Some(least), None) => writeln!(

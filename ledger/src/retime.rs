@@ -15,8 +15,8 @@
 //!   moved (a selected stamp that is not is refused), so a feed during which the clock
 //!   stepped has only its stamp ahead moved;
 //! - the shift must be negative, must not put a stamp before 1970, must not reorder the
-//!   ledger (checked on the resulting times: no end before its intent, no intent before the
-//!   previous feed's end or intent, where the move made it so) and must bring every moved
+//!   ledger (checked on the resulting times: no end before its intent, no stamp before a
+//!   stamp of any feed recorded before it, where the move made it so) and must bring every moved
 //!   stamp to or before the clock now (or the station would still refuse); each refusal
 //!   names the feed, the times and the limit;
 //! - `feeds.intent_wall_ms` / `closed_wall_ms` take the corrected times, so the policy, the
@@ -134,12 +134,15 @@ pub enum RetimeError {
     /// A shifted time does not fit the time range.
     #[error("shift {shift}: feed {feed_id}'s time overflows")]
     Overflow { feed_id: u64, shift: String },
-    /// A moved feed's intent would come before the end (or intent) of the feed before it.
+    /// A moved feed's intent (or end) would come before the end (or intent) of a feed
+    /// recorded before it.
     #[error(
-        "shift {shift} would put feed {feed_id} at {new_at}, before feed {neighbour_id} (the feed before it, which {neighbour_at}): feeds would be reordered; the largest shift back that keeps the order is {limit}"
+        "shift {shift} would put {stamp} of feed {feed_id} at {new_at}, before feed {neighbour_id} (recorded before it, which {neighbour_at}): feeds would be reordered; the largest shift back that keeps the order is {limit}"
     )]
     BeforeNeighbour {
         feed_id: u64,
+        /// Which of the feed's stamps (shown as "the intent" or "the end").
+        stamp: Stamp,
         shift: String,
         new_at: String,
         neighbour_id: u64,
@@ -147,9 +150,10 @@ pub enum RetimeError {
         neighbour_at: String,
         limit: String,
     },
-    /// A moved feed's end (or intent) would come after the intent of the feed after it.
+    /// A moved feed's end (or intent) would come after the intent (or end) of a feed
+    /// recorded after it.
     #[error(
-        "shift {shift} would put {stamp} of feed {feed_id} at {new_at}, after feed {neighbour_id} (the feed after it, decided at {neighbour_at}): feeds would be reordered"
+        "shift {shift} would put {stamp} of feed {feed_id} at {new_at}, after feed {neighbour_id} (recorded after it, which {neighbour_at}): feeds would be reordered"
     )]
     AfterNeighbour {
         feed_id: u64,
@@ -427,6 +431,10 @@ pub struct Ahead {
     /// whose end is ahead, else the end of the feed before): the last one the clock dated
     /// right, if any.
     pub last_right_ms: Option<i64>,
+    /// The latest time stamp dated right that is recorded before a stamp ahead: the one the
+    /// furthest shift back ([`Ahead::most_shift_ms`]) brings a stamp ahead to. It is
+    /// [`Ahead::last_right_ms`] unless the ids were already out of time order.
+    pub latest_right_ms: Option<i64>,
     /// The steps forward the station recorded between [`Ahead::last_right_ms`] (or the
     /// ledger's start) and the first stamp ahead: the likely cause, and the shift that would
     /// undo it ([`Ahead::with_steps`]; empty from [`ahead`] alone).
@@ -434,22 +442,37 @@ pub struct Ahead {
     /// The shift nearest zero that fits: every stamp ahead at or before the clock and before
     /// the stamps after it that stay (the least a correction needs).
     pub least_shift_ms: Option<i64>,
-    /// The shift back that puts the first stamp ahead at the stamp before it (the most a
-    /// correction may move them back).
+    /// The shift back that puts a stamp ahead at the latest stamp recorded before it
+    /// ([`Ahead::latest_right_ms`]; the most a correction may move them back).
     pub most_shift_ms: Option<i64>,
 }
 
 /// Which of a feed's two time stamps.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Stamp {
+pub enum Stamp {
     Intent,
     End,
+}
+
+/// The stamp as a noun ("the intent", "the end").
+impl std::fmt::Display for Stamp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.noun())
+    }
 }
 
 impl Stamp {
     fn name(self) -> &'static str {
         match self {
             Stamp::Intent => "decided",
+            Stamp::End => "ended",
+        }
+    }
+
+    /// What happened at the stamp, for messages ("feed 1, which ended at ...").
+    fn past(self) -> &'static str {
+        match self {
+            Stamp::Intent => "was decided",
             Stamp::End => "ended",
         }
     }
@@ -492,27 +515,42 @@ pub fn ahead(all: &[FeedTimes], now_ms: i64) -> Ahead {
     let last_right_ms = first_pos.and_then(|p| p.checked_sub(1)).map(|p| st[p].2);
     let ahead_ms = st.iter().map(|s| s.2).filter(|&t| t > now_ms);
     // The shift nearest zero that fits: every stamp ahead at or before the clock, and at or
-    // before the stamp after it in ledger order where that one stays (a feed's end recorded
-    // after the clock stepped back during it, a feed recorded since).
+    // before every stamp after it in ledger order that stays (a feed's end recorded after
+    // the clock stepped back during it, a feed recorded since). The furthest back: every
+    // stamp ahead at or after every stamp before it that stays, the latest of which is
+    // `latest_right_ms`. Each stamp is compared with the latest earlier one on the other
+    // side (every pair, not only neighbours: see `check_order`).
     let to_clock = ahead_ms.clone().max().map(|l| now_ms.saturating_sub(l));
-    let to_next = st
-        .windows(2)
-        .filter(|w| w[0].2 > now_ms && w[1].2 <= now_ms)
-        .map(|w| w[1].2.saturating_sub(w[0].2))
-        .min();
+    let (mut ahead_max, mut right_max): (Option<i64>, Option<i64>) = (None, None);
+    let (mut to_next, mut most, mut latest_right_ms): (Option<i64>, Option<i64>, Option<i64>) =
+        (None, None, None);
+    for &(_, _, t) in &st {
+        if t > now_ms {
+            if let Some(r) = right_max
+                && most.is_none_or(|m| r.saturating_sub(t) > m)
+            {
+                most = Some(r.saturating_sub(t));
+                latest_right_ms = Some(r);
+            }
+            ahead_max = ahead_max.max(Some(t));
+        } else {
+            if let Some(a) = ahead_max {
+                let fit = t.saturating_sub(a);
+                to_next = Some(to_next.map_or(fit, |n| n.min(fit)));
+            }
+            right_max = right_max.max(Some(t));
+        }
+    }
     let least = match (to_clock, to_next) {
         (Some(a), Some(b)) => Some(a.min(b)),
         (a, b) => a.or(b),
-    };
-    let most = match (last_right_ms, first_pos) {
-        (Some(r), Some(p)) => Some(r.saturating_sub(st[p].2)),
-        _ => None,
     };
     Ahead {
         before,
         feeds,
         from_ms: ahead_ms.min(),
         last_right_ms,
+        latest_right_ms,
         clock_steps: Vec::new(),
         least_shift_ms: least,
         most_shift_ms: most,
@@ -595,9 +633,16 @@ fn reordered(old_gap: i64, new_gap: i64) -> bool {
     new_gap < 0 && new_gap != old_gap
 }
 
-/// Checks the order of the ledger once `moves` are applied: no feed's end before its
-/// intent, no feed's intent before the previous feed's (by id) end or intent, where the
-/// move made that so. Returns the feeds before the first and after the last moved one.
+/// Checks the order of the ledger once `moves` are applied: no stamp before a stamp that
+/// precedes it in ledger order (by feed id, intent then end: a feed's end before its
+/// intent, a feed's intent or end before the intent or end of any feed recorded before it),
+/// where the move made that so ([`reordered`]). Every pair is checked, not only
+/// neighbours: a ledger whose ids were already out of time order (an RTC that was reset
+/// backwards and then stepped ahead) could otherwise take a moved feed before an older one
+/// that is not its neighbour. A pair's gap changes only when exactly one of its stamps
+/// moves (every moved stamp moves by the same shift), so each stamp is compared with the
+/// latest earlier stamp on the other side of the move: O(n) with two running maxima.
+/// Returns the feeds before the first and after the last moved one.
 ///
 /// `restoring`: an undo, which puts the correction's feeds back where the station recorded
 /// them; a pair of stamps of those feeds alone gets back the gap it had then, inverted or
@@ -610,66 +655,79 @@ fn check_order(
     restoring: bool,
     tz: &TimeZone,
 ) -> Result<(Option<FeedTimes>, Option<FeedTimes>), RetimeError> {
-    let moved: std::collections::HashSet<u64> = moves.iter().map(|m| m.feed.feed_id).collect();
-    let restored = |id: u64| restoring && moved.contains(&id);
-    let new = applied(all, moves);
-    for i in 0..all.len() {
-        let (o, n) = (all[i], new[i]);
-        if i > 0 {
-            let (op, np) = (all[i - 1], new[i - 1]);
-            let pairs = [
-                (op.closed_ms, np.closed_ms, Stamp::End),
-                (Some(op.intent_ms), Some(np.intent_ms), Stamp::Intent),
-            ];
-            for (old_p, new_p, stamp) in pairs {
-                let (Some(old_p), Some(new_p)) = (old_p, new_p) else {
-                    continue;
-                };
-                if restored(n.feed_id) && restored(np.feed_id) {
-                    continue;
-                }
-                if !reordered(o.intent_ms - old_p, n.intent_ms - new_p) {
-                    continue;
-                }
-                return Err(if n.intent_ms != o.intent_ms {
-                    RetimeError::BeforeNeighbour {
-                        feed_id: n.feed_id,
-                        shift: fmt_shift(shift_ms),
-                        new_at: fmt_time(n.intent_ms, tz),
-                        neighbour_id: np.feed_id,
-                        neighbour_at: format!(
-                            "{} at {}",
-                            match stamp {
-                                Stamp::End => "ended",
-                                Stamp::Intent => "was decided",
-                            },
-                            fmt_time(new_p, tz)
-                        ),
-                        limit: fmt_shift(new_p.saturating_sub(o.intent_ms)),
-                    }
-                } else {
-                    RetimeError::AfterNeighbour {
-                        feed_id: np.feed_id,
-                        stamp: stamp.noun().into(),
-                        shift: fmt_shift(shift_ms),
-                        new_at: fmt_time(new_p, tz),
-                        neighbour_id: n.feed_id,
-                        neighbour_at: fmt_time(n.intent_ms, tz),
-                    }
-                });
+    let moved_feeds: std::collections::HashSet<u64> =
+        moves.iter().map(|m| m.feed.feed_id).collect();
+    let restored = |i: usize| restoring && moved_feeds.contains(&all[i].feed_id);
+    let (old_st, new_st) = (stamps(all), stamps(&applied(all, moves)));
+    // The latest earlier stamp that moved (its new time) and the latest that stays
+    // (leaving out, in an undo, the restored feeds' own), each with its place in the stamps.
+    let mut moved_max: Option<(i64, usize)> = None;
+    let mut kept_max: Option<(i64, usize)> = None;
+    let later = |m: Option<(i64, usize)>, t: i64, k: usize| match m {
+        Some((mt, _)) if mt >= t => m,
+        _ => Some((t, k)),
+    };
+    // The first pair out of order (the earlier stamp's place, the later one's), and the
+    // most a shift may move the stamps back: each moved one at or after the latest earlier
+    // one that stays (the refusal's hint).
+    let mut first_err: Option<(usize, usize)> = None;
+    let mut limit: Option<i64> = None;
+    for (k, (&(i, _, old), &(_, _, now))) in old_st.iter().zip(&new_st).enumerate() {
+        let moved = old != now;
+        let against = if moved {
+            if let Some((t, _)) = kept_max {
+                limit = limit.max(Some(t.saturating_sub(old)));
             }
-        }
-        if let (Some(oc), Some(nc)) = (o.closed_ms, n.closed_ms)
-            && !restored(n.feed_id)
-            && reordered(oc - o.intent_ms, nc - n.intent_ms)
+            kept_max
+        } else if restored(i) {
+            None
+        } else {
+            moved_max
+        };
+        if first_err.is_none()
+            && let Some((t, j)) = against
+            && reordered(old - old_st[j].2, now - t)
         {
-            return Err(RetimeError::EndBeforeIntent {
-                feed_id: n.feed_id,
-                shift: fmt_shift(shift_ms),
-                intent_at: fmt_time(n.intent_ms, tz),
-                end_at: fmt_time(nc, tz),
-            });
+            first_err = Some((j, k));
         }
+        if moved {
+            moved_max = later(moved_max, now, k);
+        } else if !restored(i) {
+            kept_max = later(kept_max, old, k);
+        }
+    }
+    if let Some((j, k)) = first_err {
+        let ((fi, stamp, old), (gi, g_stamp, _)) = (old_st[k], old_st[j]);
+        let (now, g_now) = (new_st[k].2, new_st[j].2);
+        let (f, g) = (all[fi].feed_id, all[gi].feed_id);
+        let at = |stamp: Stamp, t: i64| format!("{} at {}", stamp.past(), fmt_time(t, tz));
+        return Err(if f == g {
+            RetimeError::EndBeforeIntent {
+                feed_id: f,
+                shift: fmt_shift(shift_ms),
+                intent_at: fmt_time(g_now, tz),
+                end_at: fmt_time(now, tz),
+            }
+        } else if now != old {
+            RetimeError::BeforeNeighbour {
+                feed_id: f,
+                stamp,
+                shift: fmt_shift(shift_ms),
+                new_at: fmt_time(now, tz),
+                neighbour_id: g,
+                neighbour_at: at(g_stamp, g_now),
+                limit: fmt_shift(limit.unwrap_or(g_now.saturating_sub(old))),
+            }
+        } else {
+            RetimeError::AfterNeighbour {
+                feed_id: g,
+                stamp: g_stamp.noun().into(),
+                shift: fmt_shift(shift_ms),
+                new_at: fmt_time(g_now, tz),
+                neighbour_id: f,
+                neighbour_at: at(stamp, old),
+            }
+        });
     }
     let idx =
         |m: Option<&Move>| m.and_then(|m| all.iter().position(|f| f.feed_id == m.feed.feed_id));
@@ -1234,6 +1292,74 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("skipped or repeated in America/New_York"), "{e}");
+    }
+
+    /// A ledger whose ids are already out of time order (an RTC reset backwards: feed 2 dated
+    /// ten days before feed 1) and then a clock ahead (feed 3): a shift that puts feed 3
+    /// after its neighbour, feed 2, but before feed 1 reorders the ledger and is refused,
+    /// with the hint of the shift that keeps it after feed 1. Only neighbours were compared
+    /// before, and this shift went through.
+    #[test]
+    fn a_moved_feed_is_kept_after_every_older_feed_not_only_its_neighbour() {
+        let tz = TimeZone::UTC;
+        let all = [
+            f(1, 30 * DAY, Some(30 * DAY + 500)),
+            f(2, 20 * DAY, Some(20 * DAY + 500)),
+            f(3, 400 * DAY, Some(400 * DAY + 500)),
+        ];
+        let sel = Selection {
+            from_ms: 300 * DAY,
+            to_ms: None,
+        };
+        let e = plan(&all, sel, ShiftSpec::By(-375 * DAY), 36 * DAY, &tz).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                RetimeError::BeforeNeighbour {
+                    feed_id: 3,
+                    neighbour_id: 1,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("is -369d 23h 59m 59s 500ms"), "{e}");
+        // The hint's shift fits, and so does a year.
+        let hint = -(369 * DAY + 23 * 3_600_000 + 59 * 60_000 + 59_500);
+        assert!(plan(&all, sel, ShiftSpec::By(hint), 36 * DAY, &tz).is_ok());
+        assert!(plan(&all, sel, ShiftSpec::By(hint - 1), 36 * DAY, &tz).is_err());
+        let p = plan(&all, sel, ShiftSpec::By(-365 * DAY), 36 * DAY, &tz).unwrap();
+        assert_eq!(p.moves[0].intent_ms, 35 * DAY);
+        // `future`'s range says the same: at most back to feed 1's end, not feed 2's.
+        let a = ahead(&all, 36 * DAY);
+        assert_eq!(a.most_shift_ms, Some(hint));
+        assert_eq!(a.latest_right_ms, Some(30 * DAY + 500));
+        assert_eq!(a.last_right_ms, Some(20 * DAY + 500));
+        // Undone after feed 4 was recorded: feed 3 would go back after feed 4 in time, which
+        // is no neighbour of feed 1; refused naming feed 3 and feed 4.
+        let mut later = all.to_vec();
+        later[2] = f(3, 35 * DAY, Some(35 * DAY + 500));
+        later.push(f(4, 36 * DAY, None));
+        let rows = [Retimed {
+            feed_id: 3,
+            old_intent_ms: 400 * DAY,
+            new_intent_ms: 35 * DAY,
+            old_closed_ms: Some(400 * DAY + 500),
+            new_closed_ms: Some(35 * DAY + 500),
+        }];
+        let e = plan_undo_moves(1, -365 * DAY, &rows, &later, &tz).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                RetimeError::AfterNeighbour {
+                    feed_id: 3,
+                    neighbour_id: 4,
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(plan_undo_moves(1, -365 * DAY, &rows, &later[..3], &tz).is_ok());
     }
 
     #[test]

@@ -288,7 +288,7 @@ fn a_shift_that_would_reorder_feeds_is_refused_with_the_feeds_and_times() {
     let e = run("-365d 11h").unwrap_err();
     let text = e.to_string();
     assert!(
-        text.contains(&format!("ledger {}: shift -365d 11h would put feed 2 at 2026-12-24 06:30:00 +08:00, before feed 1 (the feed before it, which ended at 2026-12-24 06:30:01.500 +08:00): feeds would be reordered; the largest shift back that keeps the order is -365d 10h 59m 58s 500ms; nothing was changed", p.display())),
+        text.contains(&format!("ledger {}: shift -365d 11h would put the intent of feed 2 at 2026-12-24 06:30:00 +08:00, before feed 1 (recorded before it, which ended at 2026-12-24 06:30:01.500 +08:00): feeds would be reordered; the largest shift back that keeps the order is -365d 10h 59m 58s 500ms; nothing was changed", p.display())),
         "{text}"
     );
     let e = retime_error(run("-364d").unwrap_err());
