@@ -367,11 +367,29 @@ fn set_aside(path: &std::path::Path, unix_s: u64) -> std::io::Result<PathBuf> {
 }
 
 /// Writes the learned state atomically (temporary file, synced, then renamed over the old
-/// one): a crash or power loss leaves either the previous file or this one.
+/// one): a crash or power loss leaves either the previous file or this one. A state that
+/// would not read back is not written, and the previous file stays: JSON has no NaN or
+/// infinity, so serde_json writes a non-finite number as `null`, which the next start
+/// cannot parse (it would set the whole file aside and start fresh). The error names the
+/// line of the refused state, e.g. `"A@28.0mm": null`.
 fn save_learned(path: &std::path::Path, learned: &Learned) {
     let tmp = path.with_extension("json.tmp");
     let saved = serde_json::to_vec_pretty(learned)
         .map_err(|e| format!("cannot serialize it: {e}"))
+        .and_then(|b| match serde_json::from_slice::<Learned>(&b) {
+            Ok(_) => Ok(b),
+            Err(e) => {
+                let line = String::from_utf8_lossy(&b)
+                    .lines()
+                    .nth(e.line().saturating_sub(1))
+                    .map(|l| format!(" (`{}`)", l.trim()))
+                    .unwrap_or_default();
+                Err(format!(
+                    "it would not read back: {e}{line}, most likely a value that is not a \
+                     finite number; the previous file is kept"
+                ))
+            }
+        })
         .and_then(|b| {
             let write = || -> std::io::Result<()> {
                 use std::io::Write;
@@ -1000,6 +1018,30 @@ mod tests {
             "the first bad file was overwritten: {both:?}"
         );
         assert!(both.iter().any(|(_, b)| b == b"garbage"), "{both:?}");
+    }
+
+    /// A state that would not read back (a NaN factor: serde_json writes it as `null`) is
+    /// not saved, and the file saved before it stays as it was. The old code wrote it, and
+    /// the next start set the whole file aside and learned from scratch.
+    #[test]
+    fn a_learned_state_that_would_not_read_back_is_not_saved_over_the_last_good_one() {
+        let dir = tempfile::tempdir().unwrap();
+        let loaded = bus_station(dir.path());
+        let path = learned_path(&loaded);
+        let mut good = Learned::default();
+        good.rate_factor.insert("A@28.0mm".into(), 1.04);
+        save_learned(&path, &good);
+        let before = std::fs::read(&path).unwrap();
+        let mut bad = good.clone();
+        bad.rate_factor.insert("B@30.0mm".into(), f64::NAN);
+        save_learned(&path, &bad);
+        assert_eq!(std::fs::read(&path).unwrap(), before);
+        assert_eq!(load_learned(&loaded), good);
+        assert!(set_aside_files(dir.path()).is_empty());
+        // Once the value is finite again the state is saved.
+        bad.rate_factor.insert("B@30.0mm".into(), 0.98);
+        save_learned(&path, &bad);
+        assert_eq!(load_learned(&loaded), bad);
     }
 
     /// A `learned.json` that cannot be read as text (bytes that are not UTF-8) or not at all
