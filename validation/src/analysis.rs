@@ -543,11 +543,17 @@ pub struct FoldOutcome {
     /// The cause the training part's analysis named (effect and column); `None`: nothing
     /// (it keeps the baseline, and the fold scores the baseline's error).
     pub chosen: Option<(Effect, String)>,
-    /// Whether that is the whole log's verdict (the same cause, or nothing for nothing).
+    /// Whether that is the whole log's verdict (the same cause, or nothing for nothing); never
+    /// for a fold that was not analysed (it chose nothing because it could not choose).
     pub same_as_whole: bool,
     /// The training part had fewer rows than the analysis needs ([`AnalysisOptions::min_rows`])
     /// or would be refused ([`sanity::check`]): nothing was selected.
     pub not_analysed: bool,
+    /// Rows of the training part.
+    pub training_rows: usize,
+    /// The training part named a cause, but it could not be fitted on the training rows
+    /// over the whole log's columns: the fold scores the baseline's error, and says so.
+    pub not_scored: bool,
     /// RMSE on the held-out rows of the baseline and of the training part's choice, g.
     pub baseline_rmse_g: f64,
     pub extended_rmse_g: f64,
@@ -564,6 +570,8 @@ pub struct Nested {
     pub gain_pct: f64,
     /// Folds whose training part chose what the whole log did.
     pub same: usize,
+    /// Folds whose training part was analysed (the others cannot choose).
+    pub analysed: usize,
 }
 
 /// The candidate `effect` on `column` built on the whole log's rows, for fitting on a
@@ -573,11 +581,12 @@ fn candidate_on(
     vars: &[Variable],
     effect: Effect,
     column: &str,
+    train: &[usize],
 ) -> Option<Candidate> {
     if effect == Effect::Unexplained {
         vars.iter()
             .find(|v| v.name == column)
-            .and_then(effects::unexplained_candidate)
+            .and_then(|v| effects::unexplained_candidate_on(v, Some(train)))
     } else {
         effects::named_candidates(inputs)
             .into_iter()
@@ -640,7 +649,7 @@ fn nested(
             None
         };
         let fitted = chosen.as_ref().and_then(|(e, col)| {
-            let c = candidate_on(inputs, &whole.vars, *e, col)?;
+            let c = candidate_on(inputs, &whole.vars, *e, col, &train)?;
             let fit = effects::fit(&c, inputs, &train)?;
             Some((c, fit))
         });
@@ -658,9 +667,11 @@ fn nested(
         outcomes.push(FoldOutcome {
             fold: f,
             rows: test.len(),
-            same_as_whole: chosen == whole_choice,
+            same_as_whole: analysable && chosen == whole_choice,
+            not_scored: chosen.is_some() && fitted.is_none(),
             chosen,
             not_analysed: !analysable,
+            training_rows: train.len(),
             baseline_rmse_g: (sse_b / m).sqrt(),
             extended_rmse_g: (sse_e / m).sqrt(),
         });
@@ -675,6 +686,7 @@ fn nested(
     let base_rmse = (base / n as f64).sqrt();
     Ok(Nested {
         same: outcomes.iter().filter(|o| o.same_as_whole).count(),
+        analysed: outcomes.iter().filter(|o| !o.not_analysed).count(),
         folds: outcomes,
         extended_rmse_g: rmse,
         gain_pct: gain(base_rmse, rmse),

@@ -439,6 +439,13 @@ pub fn named_candidates(inp: &Inputs) -> Vec<Candidate> {
 
 /// A generic smooth dependence on one screened variable; `None` for unusable variables.
 pub fn unexplained_candidate(var: &Variable) -> Option<Candidate> {
+    unexplained_candidate_on(var, None)
+}
+
+/// [`unexplained_candidate`] for fitting on `rows` only: the limit of [`MAX_LEVELS`] is on
+/// the levels those rows have (a level only outside them keeps no correction: its
+/// parameter is not identified and stays at its start, 0).
+pub fn unexplained_candidate_on(var: &Variable, rows: Option<&[usize]>) -> Option<Candidate> {
     match &var.values {
         Values::Num(x) => {
             let q1 = stats::quantile(x, 0.25);
@@ -471,7 +478,16 @@ pub fn unexplained_candidate(var: &Variable) -> Option<Candidate> {
             let mut levels = g.clone();
             levels.sort();
             levels.dedup();
-            if levels.len() < 2 || levels.len() > MAX_LEVELS {
+            // The levels the fit sees: the rows', or the whole column's.
+            let fitted = match rows {
+                Some(r) => r
+                    .iter()
+                    .map(|&i| &g[i])
+                    .collect::<std::collections::BTreeSet<_>>()
+                    .len(),
+                None => levels.len(),
+            };
+            if !(2..=MAX_LEVELS).contains(&fitted) {
                 return None;
             }
             let idx = g

@@ -57,6 +57,8 @@ pub struct HeldoutOut {
 pub struct StabilityOut {
     pub same: usize,
     pub folds: usize,
+    /// Folds whose training part was analysed: `same` counts among these.
+    pub analysed: usize,
 }
 
 /// One fold of the nested cross-validation.
@@ -70,6 +72,10 @@ pub struct FoldOut {
     /// Only when the training part could not be analysed (too few rows, refused).
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub not_analysed: bool,
+    pub training_rows: usize,
+    /// Only when the training part's choice could not be fitted (the baseline is scored).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub not_scored: bool,
     pub baseline_rmse_g: f64,
     pub extended_rmse_g: f64,
 }
@@ -165,6 +171,7 @@ pub fn json_report(a: &Analysis) -> JsonReport {
             selection_stability: a.nested.as_ref().map(|n| StabilityOut {
                 same: n.same,
                 folds: n.folds.len(),
+                analysed: n.analysed,
             }),
             folds: a
                 .nested
@@ -179,6 +186,8 @@ pub fn json_report(a: &Analysis) -> JsonReport {
                     }),
                     same_as_whole: f.same_as_whole,
                     not_analysed: f.not_analysed,
+                    training_rows: f.training_rows,
+                    not_scored: f.not_scored,
                     baseline_rmse_g: f.baseline_rmse_g,
                     extended_rmse_g: f.extended_rmse_g,
                 })
@@ -469,16 +478,31 @@ pub fn text_report(a: &Analysis) -> String {
                  other folds' rows alone and its choice was scored on the fold's rows; a fold \
                  whose training part named nothing scores the baseline's error)"
             );
+            let not_analysed = n.folds.len() - n.analysed;
             let _ = writeln!(
                 o,
-                "  selection stability: {} of {} folds chose what the whole log did ({whole})",
+                "  selection stability: {} of {} analysed folds chose what the whole log did \
+                 ({whole}){}",
                 n.same,
-                n.folds.len()
+                n.analysed,
+                match not_analysed {
+                    0 => String::new(),
+                    k => format!("; {k} of {} folds not analysed", n.folds.len()),
+                }
             );
             for f in &n.folds {
                 let chose = match &f.chosen {
+                    Some((e, c)) if f.not_scored => format!(
+                        "{}, which could not be fitted on the training part's {} rows (the \
+                         baseline is scored)",
+                        named(*e, c),
+                        f.training_rows
+                    ),
                     Some((e, c)) => named(*e, c),
-                    None if f.not_analysed => "nothing (too few rows or refused)".into(),
+                    None if f.not_analysed => format!(
+                        "not analysed (a training part of {} rows: too few, or refused)",
+                        f.training_rows
+                    ),
                     None => "nothing".into(),
                 };
                 let _ = writeln!(
@@ -490,7 +514,7 @@ pub fn text_report(a: &Analysis) -> String {
                     f.baseline_rmse_g
                 );
             }
-            if a.cause.is_none() && n.same < n.folds.len() {
+            if a.cause.is_none() && n.folds.iter().any(|f| f.chosen.is_some()) {
                 let _ = writeln!(
                     o,
                     "  (the whole log names nothing and keeps the baseline; the nested figure is \

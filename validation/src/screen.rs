@@ -442,7 +442,8 @@ pub fn screen(vars: &[Variable], resid: &[f64], setup: &Setup) -> Screening {
                     skip(
                         &var.name,
                         format!(
-                            "constant within each session, and {} sessions are too few to                              test it on their means ({MIN_SESSIONS} needed)",
+                            "constant within each session, and {} sessions are too few to \
+                             test it on their means ({MIN_SESSIONS} needed)",
                             ss.len()
                         ),
                     );
@@ -466,7 +467,9 @@ pub fn screen(vars: &[Variable], resid: &[f64], setup: &Setup) -> Screening {
                         skip(
                             &var.name,
                             format!(
-                                "one value per session ({} values, {} sessions): sessions                                  differ by the session-level noise as well, which it cannot                                  be told apart from",
+                                "one value per session ({} values, {} sessions): sessions \
+                                 differ by the session-level noise as well, which it cannot \
+                                 be told apart from",
                                 levels.len(),
                                 ss.len()
                             ),
@@ -475,7 +478,8 @@ pub fn screen(vars: &[Variable], resid: &[f64], setup: &Setup) -> Screening {
                         skip(
                             &var.name,
                             format!(
-                                "constant within each session, and {} sessions are too few                                  to test it on their means ({MIN_SESSIONS} needed)",
+                                "constant within each session, and {} sessions are too few \
+                                 to test it on their means ({MIN_SESSIONS} needed)",
                                 ss.len()
                             ),
                         );
@@ -488,7 +492,8 @@ pub fn screen(vars: &[Variable], resid: &[f64], setup: &Setup) -> Screening {
                     skip(
                         &var.name,
                         format!(
-                            "text with {} distinct values in {n} rows (more than half of the                              rows: an identifier, not a grouping)",
+                            "text with {} distinct values in {n} rows (more than half of the \
+                             rows: an identifier, not a grouping)",
                             levels.len()
                         ),
                     );

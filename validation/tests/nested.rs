@@ -88,3 +88,151 @@ fn a_real_effect_is_chosen_in_every_fold_and_keeps_its_held_out_gain() {
         );
     }
 }
+
+/// The synthetic null log of `seed`, its rows kept by `keep(trial, session)`, with a text
+/// column `name` appended whose level is `level(trial, session)` and which moves each row's
+/// measured mass by the relative `offset(level)`.
+fn with_column(
+    seed: u64,
+    keep: impl Fn(usize, usize) -> bool,
+    name: &str,
+    level: impl Fn(usize, usize) -> String,
+    offset: impl Fn(&str) -> f64,
+) -> String {
+    let log = generate(seed, Hidden::None);
+    let mut lines = log.csv.lines();
+    let header = lines.next().unwrap();
+    let col = |c: &str| header.split(',').position(|h| h == c).unwrap();
+    let (trial, session, measured) = (col("trial"), col("session"), col("measured_g"));
+    let mut out = format!("{header},{name}\n");
+    for line in lines {
+        let mut f: Vec<String> = line.split(',').map(String::from).collect();
+        let (t, s): (usize, usize) = (f[trial].parse().unwrap(), f[session].parse().unwrap());
+        if !keep(t, s) {
+            continue;
+        }
+        let l = level(t, s);
+        let m: f64 = f[measured].parse().unwrap();
+        f[measured] = format!("{:.1}", m * (1.0 + offset(&l)));
+        out.push_str(&format!("{},{l}\n", f.join(",")));
+    }
+    out
+}
+
+fn analyse(csv: &str, name: &str) -> validation::Analysis {
+    let model = Model::paper();
+    let ds = validation::read_csv_str(csv, name, &model.classes()).unwrap();
+    analyze(ds, &AnalysisOptions::default()).unwrap()
+}
+
+/// A text column with 13 levels on the whole log (one more than the generic dependence
+/// fits one level each for, `effects::MAX_LEVELS`) and 12 in every training part without
+/// session 6. That training part chooses an `unexplained` dependence on it; its fold must
+/// score that choice. The candidate was rebuilt from the whole log's column, whose 13
+/// levels give none, and the fold silently scored the baseline's error while it reported
+/// the choice (nested gain 0 % where the choice gains about 8 %; found by review).
+#[test]
+fn a_fold_scores_its_choice_on_a_column_with_levels_it_has_not_seen() {
+    let csv = with_column(
+        11,
+        |_, _| true,
+        "batch",
+        |t, s| {
+            if s == 6 && t % 4 == 0 {
+                "B13".to_string()
+            } else {
+                format!("B{:02}", t % 12 + 1)
+            }
+        },
+        |b| 0.03 * (b[1..].parse::<f64>().unwrap() * 1.7).sin(),
+    );
+    let a = analyse(&csv, "batch13");
+    let n = a.nested.as_ref().unwrap();
+    let f6 = &n.folds[5];
+    assert_eq!(
+        f6.chosen,
+        Some((Effect::Unexplained, "batch".to_string())),
+        "{f6:?}"
+    );
+    assert!(!f6.not_scored, "{f6:?}");
+    // The choice's error, well under the baseline's (14.8 g; 3.4 g when it was checked).
+    assert!(
+        f6.extended_rmse_g < 0.5 * f6.baseline_rmse_g,
+        "fold 6 reports {:?} but scores {f6:?}",
+        f6.chosen
+    );
+    assert!(a.gain_pct > 2.0, "nested gain {}", a.gain_pct);
+}
+
+/// Sessions of 20, 2 and 2 rows: without session 1 the training part has 4 rows, too few
+/// to analyse. That fold chose nothing because it could not choose, so it does not count
+/// as agreeing with a whole log that names nothing (it was "3 of 3 folds chose what the
+/// whole log did"), and the report says how many rows its training part had (it showed
+/// the held-out part's 20, which read as if 20 rows were too few).
+#[test]
+fn a_fold_that_was_not_analysed_does_not_count_as_choosing_the_same() {
+    let csv = with_column(
+        3,
+        |t, s| s == 1 || (s <= 3 && (t - 1) % 20 < 2),
+        "note",
+        |_, _| "x".into(),
+        |_| 0.0,
+    );
+    let a = analyse(&csv, "uneven");
+    let n = a.nested.as_ref().unwrap();
+    let skipped: Vec<_> = n.folds.iter().filter(|f| f.not_analysed).collect();
+    assert_eq!(skipped.len(), 1, "{:?}", n.folds);
+    assert_eq!((skipped[0].rows, skipped[0].training_rows), (20, 4));
+    assert!(n.folds.iter().all(|f| !(f.not_analysed && f.same_as_whole)));
+    assert_eq!((n.analysed, n.same), (2, 2), "{:?}", n.folds);
+    let text = validation::report::text_report(&a);
+    assert!(
+        text.contains("2 of 2 analysed folds chose what the whole log did (nothing); 1 of 3 folds not analysed"),
+        "{text}"
+    );
+    assert!(
+        text.contains("not analysed (a training part of 4 rows: too few, or refused)"),
+        "{text}"
+    );
+    let j = serde_json::to_value(validation::report::json_report(&a)).unwrap();
+    let st = &j["heldout"]["selection_stability"];
+    assert_eq!(
+        (st["same"].as_u64(), st["analysed"].as_u64()),
+        (Some(2), Some(2))
+    );
+    assert_eq!(j["heldout"]["folds"][0]["training_rows"], 4);
+}
+
+/// The reasons a column is not tested are whole sentences: four of them were string
+/// literals broken over two source lines without a continuation, and printed a run of
+/// about thirty spaces ("too few to                              test it").
+#[test]
+fn the_reasons_for_skipped_columns_have_no_runs_of_spaces() {
+    let csv = with_column(
+        3,
+        |_, s| s <= 3,
+        "ear_tag",
+        |t, _| format!("tag{t}"),
+        |_| 0.0,
+    );
+    let text = validation::report::text_report(&analyse(&csv, "skipped"));
+    let lines: Vec<&str> = text
+        .lines()
+        .skip_while(|l| !l.contains("Columns not tested or not fitted"))
+        .skip(1)
+        .take_while(|l| l.starts_with("    `"))
+        .collect();
+    assert!(
+        lines.iter().any(|l| l.contains(
+            "`ear_tag`: text with 60 distinct values in 60 rows (more than half of the rows: an identifier, not a grouping)"
+        )),
+        "{text}"
+    );
+    assert!(
+        lines.iter().any(|l| l.contains("sessions are too few")),
+        "{text}"
+    );
+    for l in &lines {
+        assert!(!l.trim_start().contains("  "), "{l}");
+    }
+}
