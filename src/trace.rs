@@ -2,8 +2,9 @@
 //!
 //! A trace is JSON lines: a header with the configuration text and everything the program was
 //! built from (its configuration, the rate table's contents, the learned state it started
-//! with), then one record per scan in which the image changed or the program received ledger
-//! acknowledgements or commands. The times of the scans in between (same inputs, nothing
+//! with), then one record per scan in which the image changed, the program received ledger
+//! acknowledgements or commands, or the ration policy answered (a decision, or a change of
+//! its clock guard's answer: the policy reads the ledger, which a replay has not). The times of the scans in between (same inputs, nothing
 //! received) are written before the record that ends their run, or, for a long quiet run, as
 //! it goes, in `{"quiet_ns": ...}` lines of at most [`QUIET_CHUNK`] times, so a replay runs
 //! the program at exactly the live scan times (bit for bit) and must reproduce the live servo
@@ -56,8 +57,9 @@ pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 /// Scans the queue to the writer thread holds (16 s of 1 ms scans).
 pub const QUEUE_CAPACITY: usize = 16_384;
 /// The current header version (2: `program`, `rates` and `learned` in the header; 3: quiet
-/// scan times in `quiet_ns` lines).
-pub const VERSION: u32 = 3;
+/// scan times in `quiet_ns` lines; 4: the clock guard's answers in `clock`, so a build that
+/// would replay without them refuses the trace).
+pub const VERSION: u32 = 4;
 /// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
 /// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
 /// within a few ε of it, ε = 2.2·10⁻¹⁶).
@@ -100,6 +102,11 @@ pub struct Record {
     /// The ration policy's answers in this scan (replayed in order).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub decisions: Vec<Decision>,
+    /// The policy's clock guard (`wall_clock_problem`) answered differently in this scan
+    /// from the scan before (or for the first time): its new answer, in force until the
+    /// next record that has one (version 4; earlier traces replay with no problem).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub clock: Option<ClockAnswer>,
     /// Times of the unchanged scans since the previous record, ms (read back from the
     /// `quiet_ns` lines before the record; versions 1 and 2 wrote them here).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
@@ -114,11 +121,31 @@ pub struct Decision {
     pub decision: MealDecision,
 }
 
-/// The decisions a [`RecordingPolicy`] made and the trace has not written yet.
-pub type DecisionLog = Arc<Mutex<Vec<Decision>>>;
+/// What the ration policy's clock guard answered: the wall clock is behind the ledger's
+/// newest feed (`behind`, why), or not (`null`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct ClockAnswer {
+    pub behind: Option<String>,
+}
 
-/// Wraps the station's ration policy and logs every answer for the trace: allowances depend
-/// on the ledger's history, so a replay takes the recorded answers instead.
+/// What a [`RecordingPolicy`] answered and the trace has not written yet.
+#[derive(Debug, Default)]
+pub struct PolicyLog {
+    /// The decisions, in order.
+    pub decisions: Vec<Decision>,
+    /// The clock guard's answer, if it changed since the last one written.
+    pub clock: Option<ClockAnswer>,
+    /// The clock guard's last answer (kept across records: only a change is written).
+    last_clock: Option<ClockAnswer>,
+}
+
+/// The answers a [`RecordingPolicy`] gave and the trace has not written yet.
+pub type DecisionLog = Arc<Mutex<PolicyLog>>;
+
+/// Wraps the station's ration policy and logs every answer for the trace: allowances and
+/// the clock guard depend on the ledger's history, so a replay takes the recorded answers
+/// instead. The guard is asked every scan; only a change of its answer is logged (and makes
+/// that scan a record).
 #[derive(Debug)]
 pub struct RecordingPolicy {
     pub inner: Box<dyn RationPolicy>,
@@ -129,7 +156,7 @@ impl RationPolicy for RecordingPolicy {
     fn decide(&mut self, tag: u64, roster_ration_g: f64, wall_ms: i64) -> MealDecision {
         let d = self.inner.decide(tag, roster_ration_g, wall_ms);
         if let Ok(mut log) = self.log.lock() {
-            log.push(Decision {
+            log.decisions.push(Decision {
                 tag,
                 decision: d.clone(),
             });
@@ -140,14 +167,25 @@ impl RationPolicy for RecordingPolicy {
         self.inner.record_fed(tag, grams, wall_ms);
     }
     fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
-        self.inner.wall_clock_problem(wall_ms)
+        let behind = self.inner.wall_clock_problem(wall_ms);
+        if let Ok(mut log) = self.log.lock()
+            && log.last_clock.as_ref().is_none_or(|c| c.behind != behind)
+        {
+            let answer = ClockAnswer {
+                behind: behind.clone(),
+            };
+            log.last_clock = Some(answer.clone());
+            log.clock = Some(answer);
+        }
+        behind
     }
 }
 
-/// Answers with the recorded decisions, in order.
+/// Answers with the recorded decisions, in order, and the clock guard's recorded answer.
 #[derive(Debug, Default)]
 struct ReplayPolicy {
     queue: Arc<Mutex<VecDeque<Decision>>>,
+    clock: Arc<Mutex<Option<String>>>,
 }
 
 impl RationPolicy for ReplayPolicy {
@@ -164,6 +202,9 @@ impl RationPolicy for ReplayPolicy {
         }
     }
     fn record_fed(&mut self, _tag: u64, _grams: f64, _wall_ms: i64) {}
+    fn wall_clock_problem(&self, _wall_ms: i64) -> Option<String> {
+        self.clock.lock().ok().and_then(|c| c.clone())
+    }
 }
 
 /// A line that is not a scan: a quiet run written before the scan that ends it, or the
@@ -547,17 +588,22 @@ impl TraceSink for TraceWriter {
         if self.tx.is_none() || self.failed.load(Ordering::Relaxed) {
             return;
         }
-        let decisions: Vec<Decision> = self
+        let (decisions, clock) = self
             .decisions
             .as_ref()
-            .and_then(|l| l.lock().ok().map(|mut v| std::mem::take(&mut *v)))
+            .and_then(|l| {
+                l.lock()
+                    .ok()
+                    .map(|mut v| (std::mem::take(&mut v.decisions), v.clock.take()))
+            })
             .unwrap_or_default();
-        if !changed && decisions.is_empty() {
+        if !changed && decisions.is_empty() && clock.is_none() {
             self.send(Msg::Quiet(e.tick.mono_ms));
             return;
         }
         self.send(Msg::Record(Box::new(Record {
             decisions,
+            clock,
             quiet_ms: Vec::new(),
             t_ms: e.tick.mono_ms,
             wall_ms: e.tick.wall_ms,
@@ -730,8 +776,10 @@ pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
         .iter()
         .flat_map(|r| r.decisions.iter().cloned())
         .collect();
+    let clock = Arc::new(Mutex::new(None));
     let policy = ReplayPolicy {
         queue: Arc::new(Mutex::new(queue)),
+        clock: clock.clone(),
     };
     let mut program = Program::new(cfg, &table, Box::new(policy), h.first_feed_id)?;
     if let Some(l) = &h.learned {
@@ -775,6 +823,9 @@ pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
         inputs.clone_from(&r.inputs);
         io.acks.extend(r.acks.iter().cloned());
         io.commands.extend(r.commands.iter().cloned());
+        if let (Some(c), Ok(mut now)) = (&r.clock, clock.lock()) {
+            now.clone_from(&c.behind);
+        }
         scan(r.t_ms, r.wall_ms, &inputs, &mut io);
     }
     for &q in &trace.trailing_quiet_ms {
