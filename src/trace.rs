@@ -166,6 +166,9 @@ impl RationPolicy for RecordingPolicy {
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {
         self.inner.record_fed(tag, grams, wall_ms);
     }
+    fn saw_feed_time(&mut self, wall_ms: i64) {
+        self.inner.saw_feed_time(wall_ms);
+    }
     fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
         let behind = self.inner.wall_clock_problem(wall_ms);
         if let Ok(mut log) = self.log.lock()

@@ -125,9 +125,13 @@ impl RationPolicy for DailyAllowancePolicy {
         ))
     }
 
+    fn saw_feed_time(&mut self, wall_ms: i64) {
+        self.newest_ms = Some(self.newest_ms.map_or(wall_ms, |n| n.max(wall_ms)));
+    }
+
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {
-        let newest = self.newest_ms.map_or(wall_ms, |n| n.max(wall_ms));
-        self.newest_ms = Some(newest);
+        self.saw_feed_time(wall_ms);
+        let newest = self.newest_ms.unwrap_or(wall_ms);
         let v = self.intakes.entry(tag).or_default();
         v.push(Intake {
             wall_ms,

@@ -633,3 +633,40 @@ fn roster_mismatches_name_both_sides() {
     assert!(m[1].contains("300 is not on the program's roster"));
     assert!(m[2].contains("tag 477"));
 }
+
+/// The running policy and one loaded from the ledger agree on the clock guard when a feed
+/// ended a year ahead (the clock stepped forward while it held) and the clock was then put
+/// right: the program tells the running policy of every stamp (`saw_feed_time`), and the
+/// loaded one reads the newest intent or end. The running one knew only the intent and fed
+/// on, where a restart refused (found by review).
+#[test]
+fn the_running_guard_agrees_with_the_loaded_one_after_a_step_during_a_feed() {
+    const YEAR_MS: i64 = 365 * 86_400_000;
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config();
+    let rules = cfg.rules().unwrap();
+    let mut s = SqliteStore::open(&dir.path().join("ledger.db")).unwrap();
+    s.seed_roster(&cfg.animals, 0).unwrap();
+    let mut live = DailyAllowancePolicy::new(rules.clone(), s.roster().unwrap(), vec![]);
+    let t = at("2026-12-24T07:00");
+    let end = t + 1500 + YEAR_MS;
+    // What the program does: the intent's time when it is decided, the end's when it closes,
+    // and the meal charged at the intent.
+    s.record_intent(&intent(1, 236, 300.0, t)).unwrap();
+    live.saw_feed_time(t);
+    s.record_result(&result(1, 300.0, Some(300.0), end))
+        .unwrap();
+    live.saw_feed_time(end);
+    live.record_fed(236, 300.0, t);
+    let now = t + 60_000;
+    let loaded = DailyAllowancePolicy::load(&mut s, rules, now).unwrap();
+    let refused = |p: &DailyAllowancePolicy| p.wall_clock_problem(now);
+    assert!(refused(&loaded).is_some());
+    assert_eq!(refused(&live), refused(&loaded));
+    assert!(matches!(
+        live.decide(236, 300.0, now),
+        MealDecision::Refuse { .. }
+    ));
+    // Once the clock passes the end, both feed.
+    assert_eq!(live.wall_clock_problem(end), None);
+}

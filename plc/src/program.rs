@@ -1090,6 +1090,7 @@ impl Program {
             measured_g: measured,
             closed_wall_ms: tick.wall_ms,
         };
+        self.rations.saw_feed_time(tick.wall_ms);
         match outcome {
             FeedOutcome::Completed => self.counters.feeds_completed += 1,
             FeedOutcome::Aborted => self.counters.feeds_aborted += 1,
@@ -1806,6 +1807,7 @@ impl Program {
             wall_ms: tick.wall_ms,
         };
         self.counters.feeds_started += 1;
+        self.rations.saw_feed_time(tick.wall_ms);
         io.requests.push(LedgerRequest::Intent(intent.clone()));
         self.emit(
             io,

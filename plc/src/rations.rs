@@ -24,6 +24,11 @@ pub trait RationPolicy: Send + std::fmt::Debug {
     /// `wall_ms` is when it was decided (its intent's wall time): a meal counts in the
     /// window and on the day that granted it, however late its record closes.
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64);
+    /// A time stamp the ledger now holds (a feed's intent when it is decided, its end when
+    /// it closes, whatever the outcome and whether or not it opened): the clock guard's
+    /// newest feed is the latest of these, as the ledger's newest feed is at start-up, so a
+    /// running station and a restarted one agree on whether the clock is behind.
+    fn saw_feed_time(&mut self, _wall_ms: i64) {}
     /// Why the wall clock `wall_ms` cannot be trusted for feeding (it is behind the newest
     /// feed the policy knows of), if it cannot; the program raises an alarm while it is so.
     fn wall_clock_problem(&self, _wall_ms: i64) -> Option<String> {

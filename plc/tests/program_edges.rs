@@ -2007,3 +2007,98 @@ fn the_screen_follows_the_factor_through_a_timed_restart_and_restarts_in_another
     assert!(g.p.learned().observed.is_empty(), "factors kept as preacts");
     assert_eq!(g.p.learned().observed_mode, None);
 }
+
+/// A guard as the ledger's policy keeps it: the newest feed time it has been told of, from
+/// `record_fed` (intents) and `saw_feed_time` (every stamp the ledger gets).
+#[derive(Debug, Clone, Default)]
+struct NewestGuard(std::sync::Arc<std::sync::Mutex<Option<i64>>>);
+
+impl NewestGuard {
+    fn see(&self, wall_ms: i64) {
+        let mut n = self.0.lock().unwrap();
+        *n = Some(n.map_or(wall_ms, |v| v.max(wall_ms)));
+    }
+}
+
+impl RationPolicy for NewestGuard {
+    fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
+        MealDecision::Feed {
+            grams: roster_ration_g,
+        }
+    }
+    fn record_fed(&mut self, _tag: u64, _grams: f64, wall_ms: i64) {
+        self.see(wall_ms);
+    }
+    fn saw_feed_time(&mut self, wall_ms: i64) {
+        self.see(wall_ms);
+    }
+    fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
+        self.0
+            .lock()
+            .unwrap()
+            .filter(|n| wall_ms < *n)
+            .map(|n| format!("clock {wall_ms} behind {n}"))
+    }
+}
+
+/// The clock steps a year forward while a feed holds, so the feed ends a year ahead, and
+/// then back (a time server putting it right): the running station's guard knows of the
+/// end, as the ledger (and so a restarted station) does, and raises `ClockBehindLedger`.
+/// The program told the policy only of the intent (`record_fed`), so the running station
+/// fed on while a restart would refuse (found by review). A feed that never opened tells
+/// the guard of its intent and end too.
+#[test]
+fn the_running_guard_knows_every_stamp_the_ledger_gets() {
+    const YEAR_MS: f64 = 365.0 * 86_400_000.0;
+    let guard = NewestGuard::default();
+    let mut s = St::with_policy(|_| {}, Box::new(guard.clone()));
+    s.run_to("idle", 100);
+    s.arrive(477);
+    s.run_to("holding", 3000);
+    s.wall_extra_ms += YEAR_MS;
+    for _ in 0..20_000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.results.len(), 1, "in {}", s.p.state().name());
+    let closed = s.results[0].closed_wall_ms;
+    assert_eq!(*guard.0.lock().unwrap(), Some(closed));
+    s.leave();
+    s.wall_extra_ms -= YEAR_MS;
+    s.run(10);
+    assert!(s.has_alarm(Alarm::ClockBehindLedger));
+    s.arrive(477);
+    s.run(500);
+    assert_eq!(s.planned.len(), 1, "fed with the clock behind the ledger");
+
+    // A feed decided and stopped by an e-stop before the baffle opened.
+    let guard = NewestGuard::default();
+    let mut s = St::with_policy(|_| {}, Box::new(guard.clone()));
+    s.run_to("idle", 100);
+    s.arrive(477);
+    for _ in 0..3000 {
+        if !s.planned.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.planned.len(), 1);
+    let decided = *guard.0.lock().unwrap();
+    assert!(decided.is_some(), "the intent's time was not seen");
+    s.inp.set(DI::EstopOk, false);
+    s.run(100);
+    s.inp.set(DI::EstopOk, true);
+    s.run(100);
+    s.step_cmds(vec![Command::Reset]);
+    for _ in 0..5000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.results.len(), 1, "in {}", s.p.state().name());
+    assert_ne!(s.results[0].outcome, FeedOutcome::Completed);
+    assert_eq!(*guard.0.lock().unwrap(), Some(s.results[0].closed_wall_ms));
+}
