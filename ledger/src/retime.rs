@@ -567,12 +567,24 @@ impl Ahead {
         let Some(first) = self.from_ms else {
             return self;
         };
-        let after = self.last_right_ms.unwrap_or(i64::MIN);
-        self.clock_steps = steps
-            .iter()
-            .filter(|s| s.by_ms > 0 && s.from_wall_ms >= after && s.wall_ms <= first)
-            .copied()
-            .collect();
+        let candidates = steps.iter().filter(|s| {
+            s.by_ms > 0
+                && s.wall_ms <= first
+                && self.last_right_ms.is_none_or(|a| s.from_wall_ms >= a)
+        });
+        // With no stamp dated right before them, every step forward in the station's history
+        // lies before the first stamp ahead, the right one that set a dead RTC's 1970 clock
+        // at the first boot too (undoing that would date the feeds in 1971): only the latest
+        // is named. Undoing it never moves them too far back; if an earlier step was wrong
+        // as well, `future` names it the next time.
+        self.clock_steps = match self.last_right_ms {
+            Some(_) => candidates.copied().collect(),
+            None => candidates
+                .max_by_key(|s| s.wall_ms)
+                .copied()
+                .into_iter()
+                .collect(),
+        };
         self
     }
 }

@@ -1141,3 +1141,51 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
     assert_eq!(r[1].intent_wall_ms, at("2026-12-24T06:05"));
     assert!(r[1].intent_wall_ms <= r[2].intent_wall_ms);
 }
+
+/// A ledger whose every feed is ahead (the clock jumped before the station's first feed):
+/// no stamp is dated right before them, so every step forward of the station's history
+/// could have dated them, the first boot's too, when a time server set a dead RTC's 1970
+/// clock right. `future` names only the latest step; it named both, and the boot's undoing
+/// command would have dated the feeds in 1971 (found by review).
+#[test]
+fn with_no_feed_dated_right_future_names_only_the_latest_step_forward() {
+    use plc::events::{Event, EventKind};
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let cfg = config();
+    let mut s = SqliteStore::open(&p).unwrap();
+    s.save_config(&cfg).unwrap();
+    s.seed_roster(&cfg.animals, 0).unwrap();
+    let step = |s: &mut SqliteStore, wall_ms: i64, by_ms: i64| {
+        s.record_event(&Event {
+            t_ms: 0.0,
+            wall_ms,
+            kind: EventKind::WallClockStepped {
+                by_ms,
+                from_wall_ms: wall_ms - by_ms,
+            },
+        })
+        .unwrap();
+    };
+    let boot = at("2026-12-01T08:00");
+    step(&mut s, boot, boot - 30_000); // the RTC read 1970; the time server set it right
+    step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the wrong step
+    for (id, t) in [(1, at("2027-12-24T17:30")), (2, at("2027-12-24T17:40"))] {
+        s.record_intent(&intent(id, 236, 300.0, t)).unwrap();
+        s.record_result(&result(id, 300.0, Some(300.0), t + 1500))
+            .unwrap();
+    }
+    step(&mut s, at("2026-12-24T18:00"), -YEAR_MS);
+    drop(s);
+    let out = tool(&p, at("2026-12-24T18:05"), &["future"]).unwrap();
+    assert_eq!(
+        out.matches("The station saw its clock step forward")
+            .count(),
+        1,
+        "{out}"
+    );
+    assert!(
+        out.contains("step forward by 365d at 2027-12-24 07:00:00"),
+        "{out}"
+    );
+}
