@@ -1,8 +1,10 @@
 //! Larger seed sweeps than the test suite runs, for measuring the analysis' hit and
 //! false-alarm rates: `sweep FIRST_SEED COUNT` prints, per hidden effect, how often the right
 //! cause was named, its median held-out gain (nested, and refit-only beside it) and how many
-//! folds chose the same cause again, and how often a null log named anything. Use a release
-//! build.
+//! folds chose the same cause again, and how often a null log named anything. A seed counts
+//! as right if it names the hidden cause with a positive nested gain; the medians are over
+//! those seeds, and the nested median over every seed naming the right cause, whatever its
+//! gain, is printed beside them. Use a release build.
 
 use validation::analysis::{AnalysisOptions, analyze};
 use validation::baseline::Model;
@@ -68,11 +70,21 @@ fn main() {
         args.first().copied().unwrap_or(0),
         args.get(1).copied().unwrap_or(80),
     );
-    // Per effect: seeds, right, nested gains, refit-only gains, folds choosing it, folds.
-    type Tally = (Effect, usize, usize, Vec<f64>, Vec<f64>, usize, usize);
+    // Per effect: seeds, right, nested gains, refit-only gains, folds choosing it, folds,
+    // and the nested gains of every seed naming the right cause (a gain ≤ 0 included).
+    type Tally = (
+        Effect,
+        usize,
+        usize,
+        Vec<f64>,
+        Vec<f64>,
+        usize,
+        usize,
+        Vec<f64>,
+    );
     let mut per: Vec<Tally> = Effect::NAMED
         .iter()
-        .map(|&e| (e, 0, 0, Vec::new(), Vec::new(), 0, 0))
+        .map(|&e| (e, 0, 0, Vec::new(), Vec::new(), 0, 0, Vec::new()))
         .collect();
     let (mut null_named, mut unnamed_right) = (0, 0);
     let mut null_gains = Vec::new();
@@ -80,7 +92,14 @@ fn main() {
         let e = effect_for_seed(seed);
         let slot = per.iter_mut().find(|p| p.0 == e).expect("named effect");
         slot.1 += 1;
-        match run(seed, Hidden::Named(e)) {
+        let named = run(seed, Hidden::Named(e));
+        if let Some(n) = &named
+            && n.effect == e
+            && n.column == e.column()
+        {
+            slot.7.push(n.gain);
+        }
+        match named {
             Some(n) if n.effect == e && n.column == e.column() && n.gain > 0.0 => {
                 slot.2 += 1;
                 slot.3.push(n.gain);
@@ -107,13 +126,15 @@ fn main() {
             other => println!("unnamed seed {}: {}", seed + 2_000_000, describe(&other)),
         }
     }
-    for (e, n, right, gains, refit, same, folds) in per {
+    for (e, n, right, gains, refit, same, folds, all) in per {
         println!(
             "{:<12} {right}/{n} right, median held-out gain {:.1} % nested ({:.1} % refit-only), \
-             {same} of {folds} folds chose it again",
+             {same} of {folds} folds chose it again; {} named it, median nested gain {:.1} %",
             e.name(),
             median(gains),
-            median(refit)
+            median(refit),
+            all.len(),
+            median(all)
         );
     }
     println!("null logs naming a cause: {null_named}/{count}");
