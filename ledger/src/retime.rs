@@ -435,9 +435,10 @@ pub struct Ahead {
     /// furthest shift back ([`Ahead::most_shift_ms`]) brings a stamp ahead to. It is
     /// [`Ahead::last_right_ms`] unless the ids were already out of time order.
     pub latest_right_ms: Option<i64>,
-    /// The steps forward the station recorded between [`Ahead::last_right_ms`] (or the
-    /// ledger's start) and the first stamp ahead: the likely cause, and the shift that would
-    /// undo it ([`Ahead::with_steps`]; empty from [`ahead`] alone).
+    /// The steps forward the station recorded between [`Ahead::last_right_ms`] and the first
+    /// stamp ahead (with no stamp dated right, the latest steps that together bring the
+    /// stamps ahead to the clock): the likely cause, and the shift that would undo it
+    /// ([`Ahead::with_steps`]; empty from [`ahead`] alone).
     pub clock_steps: Vec<ClockStep>,
     /// The shift nearest zero that fits: every stamp ahead at or before the clock and before
     /// the stamps after it that stay (the least a correction needs).
@@ -575,15 +576,26 @@ impl Ahead {
         // With no stamp dated right before them, every step forward in the station's history
         // lies before the first stamp ahead, the right one that set a dead RTC's 1970 clock
         // at the first boot too (undoing that would date the feeds in 1971): only the latest
-        // is named. Undoing it never moves them too far back; if an earlier step was wrong
-        // as well, `future` names it the next time.
+        // steps are named, going back until together they bring every stamp ahead to the
+        // clock (the least shift that fits). Naming only the latest left two wrong steps
+        // (a year, then a day) with a command that stays ahead and is refused.
         self.clock_steps = match self.last_right_ms {
             Some(_) => candidates.copied().collect(),
-            None => candidates
-                .max_by_key(|s| s.wall_ms)
-                .copied()
-                .into_iter()
-                .collect(),
+            None => {
+                let need = self.least_shift_ms.map_or(0, i64::saturating_neg);
+                let mut latest: Vec<ClockStep> = candidates.copied().collect();
+                latest.sort_by_key(|s| std::cmp::Reverse(s.wall_ms));
+                let (mut covered, mut named) = (0i64, Vec::new());
+                for s in latest {
+                    if covered >= need && !named.is_empty() {
+                        break;
+                    }
+                    covered = covered.saturating_add(s.by_ms);
+                    named.push(s);
+                }
+                named.reverse();
+                named
+            }
         };
         self
     }
@@ -1372,6 +1384,40 @@ mod tests {
             "{e}"
         );
         assert!(plan_undo_moves(1, -365 * DAY, &rows, &later[..3], &tz).is_ok());
+    }
+
+    /// No stamp dated right before the feeds ahead, and two wrong steps forward (a year,
+    /// then a day) after the first boot's right one (a 1970 RTC set right): the two wrong
+    /// ones are named, their undoing together fits, and the boot's is left out. Naming only
+    /// the latest (the day) gave a command that left the feeds ahead and was refused.
+    #[test]
+    fn with_no_stamp_dated_right_the_latest_steps_that_bring_the_feeds_back_are_named() {
+        let tz = TimeZone::UTC;
+        let now = 36 * DAY;
+        let all = [f(1, 401 * DAY, Some(401 * DAY + 1500))];
+        let step = |wall_ms: i64, by_ms: i64| ClockStep {
+            wall_ms,
+            from_wall_ms: wall_ms - by_ms,
+            by_ms,
+        };
+        let steps = [
+            step(DAY, DAY - 30_000),
+            step(395 * DAY, 365 * DAY),
+            step(397 * DAY, DAY),
+        ];
+        let a = ahead(&all, now).with_steps(&steps);
+        assert_eq!(a.last_right_ms, None);
+        let named: Vec<i64> = a.clock_steps.iter().map(|s| s.by_ms).collect();
+        assert_eq!(named, [365 * DAY, DAY]);
+        let sel = Selection {
+            from_ms: a.from_ms.unwrap(),
+            to_ms: None,
+        };
+        assert!(plan(&all, sel, ShiftSpec::By(-366 * DAY), now, &tz).is_ok());
+        // One wrong step that brings them back alone: only it.
+        let a = ahead(&[f(1, 400 * DAY, Some(400 * DAY + 1500))], now).with_steps(&steps[..2]);
+        let named: Vec<i64> = a.clock_steps.iter().map(|s| s.by_ms).collect();
+        assert_eq!(named, [365 * DAY]);
     }
 
     #[test]

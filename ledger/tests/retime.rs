@@ -1145,10 +1145,12 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
 /// A ledger whose every feed is ahead (the clock jumped before the station's first feed):
 /// no stamp is dated right before them, so every step forward of the station's history
 /// could have dated them, the first boot's too, when a time server set a dead RTC's 1970
-/// clock right. `future` names only the latest step; it named both, and the boot's undoing
-/// command would have dated the feeds in 1971 (found by review).
+/// clock right. `future` names the latest step, which alone brings the feeds back; it named
+/// both, and the boot's undoing command would have dated the feeds in 1971 (found by
+/// review; two wrong steps: `retime`'s unit test
+/// `with_no_stamp_dated_right_the_latest_steps_that_bring_the_feeds_back_are_named`).
 #[test]
-fn with_no_feed_dated_right_future_names_only_the_latest_step_forward() {
+fn with_no_feed_dated_right_future_names_the_latest_step_forward_not_the_boots() {
     use plc::events::{Event, EventKind};
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("ledger.db");
