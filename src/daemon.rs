@@ -377,7 +377,14 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
     let saved = serde_json::to_vec_pretty(learned)
         .map_err(|e| format!("cannot serialize it: {e}"))
         .and_then(|b| match serde_json::from_slice::<Learned>(&b) {
-            Ok(_) => Ok(b),
+            Ok(back) if back == learned.persisted() => Ok(b),
+            // A NaN in an optional value (a fill term's prior slope) reads back as absent:
+            // refused too, rather than saved as a different state.
+            Ok(_) => Err(
+                "it would not read back as it is: a value that is not a finite number (JSON \
+                 has none, and writes it as null); the previous file is kept"
+                    .to_string(),
+            ),
             Err(e) => {
                 let line = String::from_utf8_lossy(&b)
                     .lines()
@@ -1038,6 +1045,17 @@ mod tests {
         assert_eq!(std::fs::read(&path).unwrap(), before);
         assert_eq!(load_learned(&loaded), good);
         assert!(set_aside_files(dir.path()).is_empty());
+        // A NaN in an optional value reads back as absent, not as an error: refused too.
+        let mut odd = good.clone();
+        odd.hopper.last_cycle = Some(plc::learning::Hinge {
+            knee_g: 500.0,
+            slope_per_kg: -0.1,
+            prior_slope_per_kg: Some(f64::NAN),
+            points: Vec::new(),
+            knee_latest_g: None,
+        });
+        save_learned(&path, &odd);
+        assert_eq!(std::fs::read(&path).unwrap(), before);
         // Once the value is finite again the state is saved.
         bad.rate_factor.insert("B@30.0mm".into(), 0.98);
         save_learned(&path, &bad);
