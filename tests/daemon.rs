@@ -277,17 +277,44 @@ fn a_corrupt_ledger_blocks_feeding_with_an_alarm_that_says_why() {
 
 #[test]
 fn the_shipped_systemd_unit_verifies_and_its_commands_run() {
-    // The unit as shipped, with this build's binary and the repository's station file in
-    // place of the installed paths.
+    // The unit as shipped, with this build's binary in place of the installed one, and
+    // /etc/feedstation made in a temporary directory by the header's own `install` steps
+    // (only what they install is there: the station file alone, as they once installed it,
+    // failed its check on the rate table it names).
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
-    let station = root.join("config/station.toml");
-    let unit = include_str!("../config/feedstation.service")
+    let dir = tempfile::tempdir().unwrap();
+    let etc = dir.path().join("etc/feedstation");
+    let text = include_str!("../config/feedstation.service");
+    let mut installed = 0;
+    for line in text.lines().filter_map(|l| l.strip_prefix("#   install ")) {
+        let words: Vec<&str> = line
+            .split('#')
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .filter(|w| !w.starts_with('-') && w.parse::<u32>().is_err())
+            .collect();
+        let [src, dest] = words[..] else {
+            panic!("an install step this test does not read: {line}")
+        };
+        let Some(rest) = dest.strip_prefix("/etc/feedstation/") else {
+            continue; // the binary and the unit itself
+        };
+        let to = match rest {
+            "" => etc.join(std::path::Path::new(src).file_name().unwrap()),
+            name => etc.join(name),
+        };
+        std::fs::create_dir_all(&etc).unwrap();
+        std::fs::copy(root.join(src), &to).unwrap();
+        installed += 1;
+    }
+    assert!(installed >= 2, "the header installs the station file and its rate table");
+    let unit = text
         .replace(
             "/usr/local/bin/feedstation",
             env!("CARGO_BIN_EXE_feedstation"),
         )
-        .replace("/etc/feedstation/station.toml", station.to_str().unwrap());
-    let dir = tempfile::tempdir().unwrap();
+        .replace("/etc/feedstation/", &format!("{}/", etc.display()));
     let path = dir.path().join("feedstation.service");
     std::fs::write(&path, &unit).unwrap();
     let out = Command::new("systemd-analyze")
