@@ -308,7 +308,10 @@ fn the_shipped_systemd_unit_verifies_and_its_commands_run() {
         std::fs::copy(root.join(src), &to).unwrap();
         installed += 1;
     }
-    assert!(installed >= 2, "the header installs the station file and its rate table");
+    assert!(
+        installed >= 2,
+        "the header installs the station file and its rate table"
+    );
     let unit = text
         .replace(
             "/usr/local/bin/feedstation",
