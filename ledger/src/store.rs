@@ -837,8 +837,9 @@ impl SqliteStore {
     /// Start-up recovery: every feed with an intent and no result is closed as
     /// `interrupted` with `estimate(intent)` grams, at `wall_ms`, and a `feed_ended` event
     /// (outcome interrupted) is recorded for it, all in one transaction. Returns the feeds
-    /// so closed, oldest first. Call after the baffle is confirmed closed and before the
-    /// ration policy is loaded.
+    /// so closed, oldest first. Call at start-up, before the ration policy is loaded (the
+    /// daemon does so before its scan starts, whose first act is to home the baffle; the
+    /// records do not depend on where the baffle is).
     pub fn recover_open_feeds(
         &mut self,
         estimate: impl Fn(&FeedIntent) -> f64,
@@ -861,10 +862,15 @@ impl SqliteStore {
                 intent.predicted_g
             };
             // The meal counts on the day it was given: it ended at the latest when its
-            // planned hold did (the restart may be days later; the event keeps that time).
-            let closed = intent
+            // planned hold did (the restart may be days later; the event keeps that time),
+            // and at the latest now: a restart within the hold (a crash, `RestartSec=2`)
+            // dated the end in the future, and the clock guard, which reads the ledger's
+            // newest time, raised `ClockBehindLedger` until the clock passed it. Never
+            // before the intent (a clock behind it keeps the planned end).
+            let planned = intent
                 .wall_ms
                 .saturating_add(intent.hold_ms.max(0.0) as i64);
+            let closed = planned.min(wall_ms.max(intent.wall_ms));
             tx.execute(
                 "UPDATE feeds SET outcome = 'interrupted', estimated_g = ?2,
                         closed_wall_ms = ?3, recovered = 1

@@ -209,6 +209,7 @@ fn recovery_closes_open_feeds_and_the_policy_does_not_feed_the_meal_twice() {
     // given, not the day of the restart (the event keeps the recovery time).
     let planned_end = t + 60_000 + intent(2, 236, 250.0, t + 60_000).hold_ms as i64;
     assert_eq!(rows[1].closed_wall_ms, Some(planned_end));
+    assert!(planned_end < now);
     // The completed feed is untouched.
     assert_eq!(rows[0].outcome.as_deref(), Some("completed"));
     let evs = s.events().unwrap();
@@ -669,4 +670,36 @@ fn the_running_guard_agrees_with_the_loaded_one_after_a_step_during_a_feed() {
     ));
     // Once the clock passes the end, both feed.
     assert_eq!(live.wall_clock_problem(end), None);
+}
+
+/// A restart within the feed's planned hold (a crash, then the service's 2 s restart)
+/// closes the interrupted feed at the restart, not at the planned end still ahead: the
+/// ledger's newest time would otherwise be ahead of the clock, and the policy loaded from
+/// it raised `ClockBehindLedger` until the clock passed it. A clock behind the intent keeps
+/// the end at the intent at the earliest.
+#[test]
+fn a_feed_recovered_within_its_hold_ends_at_the_restart() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = db(&dir);
+    let cfg = config();
+    let rules = cfg.rules().unwrap();
+    let t = at("2026-03-10T07:00");
+    let mut s = SqliteStore::open(&p).unwrap();
+    s.seed_roster(&cfg.animals, 0).unwrap();
+    let mut long = intent(1, 236, 250.0, t);
+    long.hold_ms = 10_000.0;
+    s.record_intent(&long).unwrap();
+    let now = t + 2_500;
+    s.recover_open_feeds(|i| i.predicted_g, now).unwrap();
+    let rows = s.feeds(&FeedFilter::default()).unwrap();
+    assert_eq!(rows[0].closed_wall_ms, Some(now));
+    let policy = DailyAllowancePolicy::load(&mut s, rules, now).unwrap();
+    assert_eq!(policy.wall_clock_problem(now), None);
+    // The clock behind the intent at the restart: the end is not put before it.
+    long.feed_id = 2;
+    long.wall_ms = t + 60_000;
+    s.record_intent(&long).unwrap();
+    s.recover_open_feeds(|i| i.predicted_g, t + 30_000).unwrap();
+    let rows = s.feeds(&FeedFilter::default()).unwrap();
+    assert_eq!(rows[1].closed_wall_ms, Some(t + 60_000));
 }
