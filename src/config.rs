@@ -130,6 +130,17 @@ pub struct StationConfig {
     pub hmi: Option<HmiSection>,
 }
 
+impl StationConfig {
+    /// The station has a load cell: `[bus.scale]` on a field bus (`station.io = "bus"`), the
+    /// simulated plant's `load_cell` otherwise.
+    pub fn load_cell(&self) -> bool {
+        match self.station.io {
+            IoKind::Sim => self.plant.load_cell,
+            IoKind::Bus => self.bus.as_ref().is_some_and(|b| b.scale.is_some()),
+        }
+    }
+}
+
 /// One problem in a configuration file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Problem {
@@ -182,6 +193,10 @@ pub struct Loaded {
     pub state_dir: PathBuf,
     /// The panel's access token, read from `hmi.token_file`.
     pub hmi_token: Option<String>,
+    /// What the file asks for that works, but not as its words promise (mode `learning`
+    /// without a load cell): [`parse`] logs each as a warning (`check` prints it, `run` logs
+    /// it at the start).
+    pub warnings: Vec<Problem>,
 }
 
 impl Loaded {
@@ -195,6 +210,7 @@ impl Loaded {
             feed: c.feed.clone(),
             profiles: c.profiles.clone(),
             roster: c.roster.clone(),
+            load_cell: c.load_cell(),
         }
     }
 
@@ -385,8 +401,42 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         rates: rates.clone().unwrap_or_default(),
         state_dir: PathBuf::new(),
         hmi_token: None,
+        warnings: Vec::new(),
     };
     issues.extend(draft.program().validate(rates.as_ref()));
+    // The modes that read the load cell, on a station without one. Gravimetric closes on the
+    // cell: without it every feed closed on its plan, as in mode "timed", and the run said
+    // nothing. Learning still plans on what it has learned (state_dir/learned.json; the
+    // table's rates before anything is), so it works, but learns nothing: a warning.
+    let mut warnings = Vec::new();
+    if !config.load_cell() {
+        let (none, add) = match config.station.io {
+            IoKind::Bus => (
+                "no [bus.scale] section",
+                "configure the load cell in [bus.scale]",
+            ),
+            IoKind::Sim => ("plant.load_cell = false", "set plant.load_cell = true"),
+        };
+        match config.feed.mode {
+            plc::config::DosingMode::Gravimetric => issues.push(ConfigIssue::at(
+                "feed.mode",
+                format!(
+                    "\"gravimetric\" closes the baffle on the load cell, but this station has \
+                     none ({none}): every feed would close on its plan unmeasured; {add}, or use \
+                     mode \"timed\" (or \"learning\", which needs the load cell to learn)"
+                ),
+            )),
+            plc::config::DosingMode::Learning => warnings.push(ConfigIssue::at(
+                "feed.mode",
+                format!(
+                    "\"learning\" learns the rates from the load cell, but this station has none \
+                     ({none}): nothing will be learned, feeds are planned on the rates learned \
+                     so far (the table's before any); {add}, or use mode \"timed\""
+                ),
+            )),
+            _ => {}
+        }
+    }
     // The plant's and the ledger's messages start with their dotted field.
     let located = |p: &str, section: &str| {
         let (field, msg) = p.split_once(": ").unwrap_or((section, p));
@@ -529,6 +579,10 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             problems: issues_to_problems(text, origin, &issues),
         });
     }
+    let warnings = issues_to_problems(text, origin, &warnings);
+    for w in &warnings {
+        tracing::warn!("{w}");
+    }
     let state_dir = match std::env::var_os("FEEDSTATION_STATE_DIR") {
         Some(d) => PathBuf::from(d),
         None => {
@@ -552,6 +606,7 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         rates: rates.unwrap_or_default(),
         state_dir,
         hmi_token,
+        warnings,
     })
 }
 
@@ -615,11 +670,110 @@ mod tests {
         let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
         for f in ["station.toml", "sim.toml", "bench-accuracy.toml"] {
             let l = load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+            assert!(l.warnings.is_empty(), "{f}: {:?}", l.warnings);
+            assert!(l.program().load_cell, "{f}");
             if f == "station.toml" {
                 assert_eq!(l.config.station.io, IoKind::Bus);
                 assert!(l.config.bus.is_some() && l.config.ledger.is_some());
             }
         }
+    }
+
+    /// The shipped stations' directory (their rate tables are next to them).
+    fn shipped() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("config")
+    }
+
+    /// The shipped station without its `[bus.scale]` section (up to the next section).
+    fn station_without_scale() -> String {
+        let text = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("config/station.toml"),
+        )
+        .unwrap();
+        let from = text.find("\n[bus.scale]").unwrap();
+        let to = from + 1 + text[from + 1..].find("\n[").unwrap();
+        format!("{}{}", &text[..from], &text[to..])
+    }
+
+    /// The line (1-based) of the first line of `text` that starts with `start`.
+    fn line_of(text: &str, start: &str) -> usize {
+        text.lines().position(|l| l.starts_with(start)).unwrap() + 1
+    }
+
+    /// Mode "gravimetric" closes on the load cell: a station without one is refused at
+    /// `feed.mode`, saying what to do, on a field bus (no `[bus.scale]`) and in the simulation
+    /// (`plant.load_cell = false`). Before, both passed and every feed closed on its plan,
+    /// unmeasured, with no alarm.
+    #[test]
+    fn gravimetric_without_a_load_cell_is_refused_at_the_mode() {
+        let bus =
+            station_without_scale().replacen("mode = \"learning\"", "mode = \"gravimetric\"", 1);
+        let e = parse(&bus, "st.toml", Some(&shipped())).unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        let p = &e.problems[0];
+        assert_eq!(
+            (p.file.as_str(), p.line, p.column, p.field.as_str()),
+            ("st.toml", line_of(&bus, "mode = "), 8, "feed.mode"),
+            "{e}"
+        );
+        for want in ["no [bus.scale] section", "[bus.scale]", "\"timed\""] {
+            assert!(p.message.contains(want), "{want}: {e}");
+        }
+        let sim = SIM_TOML
+            .replacen("mode = \"timed\"", "mode = \"gravimetric\"", 1)
+            .replacen("load_cell = true", "load_cell = false", 1);
+        let e = parse(&sim, "sim.toml", None).unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        let p = &e.problems[0];
+        assert_eq!(
+            (p.line, p.field.as_str()),
+            (line_of(&sim, "mode = "), "feed.mode")
+        );
+        assert!(p.message.contains("plant.load_cell = false"), "{e}");
+        assert!(e.to_string().starts_with("sim.toml:"), "{e}");
+        // With the cell, both are fine, and the program is told it has one.
+        for ok in [
+            SIM_TOML.replacen("mode = \"timed\"", "mode = \"gravimetric\"", 1),
+            std::fs::read_to_string(
+                Path::new(env!("CARGO_MANIFEST_DIR")).join("config/station.toml"),
+            )
+            .unwrap()
+            .replacen("mode = \"learning\"", "mode = \"gravimetric\"", 1),
+        ] {
+            let l = parse(&ok, "ok.toml", Some(&shipped())).unwrap();
+            assert!(l.program().load_cell && l.warnings.is_empty());
+        }
+    }
+
+    /// Mode "learning" without a load cell works (it plans on what it learned before), but
+    /// learns nothing: a warning at `feed.mode`, not a refusal; the program knows it has no
+    /// cell. Before, nothing was said.
+    #[test]
+    fn learning_without_a_load_cell_is_a_warning_at_the_mode() {
+        let bus = station_without_scale();
+        let l = parse(&bus, "st.toml", Some(&shipped())).unwrap();
+        assert!(!l.program().load_cell);
+        assert_eq!(l.warnings.len(), 1, "{:?}", l.warnings);
+        let w = &l.warnings[0];
+        assert_eq!(
+            (w.line, w.field.as_str()),
+            (line_of(&bus, "mode = "), "feed.mode")
+        );
+        assert!(w.message.contains("nothing will be learned"), "{w}");
+        assert!(w.message.contains("[bus.scale]"), "{w}");
+        let timed = bus.replacen("mode = \"learning\"", "mode = \"timed\"", 1);
+        assert!(
+            parse(&timed, "st.toml", Some(&shipped()))
+                .unwrap()
+                .warnings
+                .is_empty()
+        );
+        let sim = SIM_TOML
+            .replacen("mode = \"timed\"", "mode = \"learning\"", 1)
+            .replacen("load_cell = true", "load_cell = false", 1);
+        let l = parse(&sim, "sim.toml", None).unwrap();
+        assert_eq!(l.warnings.len(), 1, "{:?}", l.warnings);
+        assert!(l.warnings[0].to_string().starts_with("sim.toml:"));
     }
 
     #[test]

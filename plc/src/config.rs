@@ -292,6 +292,14 @@ pub struct ProgramConfig {
     pub profiles: Vec<Profile>,
     #[serde(rename = "animal")]
     pub roster: Vec<RosterEntry>,
+    /// The station has a load cell: `[bus.scale]` on a field bus, the simulated plant's
+    /// `load_cell`. Not a field of the station file: its loader sets it. A configured cell
+    /// is expected to answer from the start, so one that never does raises
+    /// [`Alarm::ScaleLost`](crate::events::Alarm::ScaleLost) as one lost while running does.
+    /// Without it (the default, as in a trace of an earlier version) a cell counts as there
+    /// only once it has given a reading.
+    #[serde(default)]
+    pub load_cell: bool,
 }
 
 fn positive(out: &mut Vec<ConfigIssue>, path: &str, v: f64) {

@@ -848,7 +848,13 @@ impl Program {
         let dio_lost = self.link_lost(2, inp.links.dio, now);
         let servo_lost = self.link_lost(1, inp.links.servo, now);
         let reader_lost = self.link_lost(0, inp.links.reader, now);
-        let scale_lost = inp.scale.is_some() && self.link_lost(3, inp.links.scale, now);
+        // A configured load cell is watched from the start, with the first contact's grace
+        // of every device (`link_lost`): the image has a reading only after a first good
+        // one, so a cell dead from power-up (a wrong unit id, unplugged) went unnoticed and
+        // every gravimetric feed closed on its plan. A reading seen means a cell is there,
+        // whatever the configuration says (a program built without `load_cell`).
+        let scale_expected = self.cfg.load_cell || inp.scale.is_some();
+        let scale_lost = scale_expected && self.link_lost(3, inp.links.scale, now);
         if reader_lost {
             self.raise(
                 io,
@@ -860,7 +866,12 @@ impl Program {
             self.clear(io, tick, Alarm::ReaderLost);
         }
         if scale_lost {
-            self.raise(io, tick, Alarm::ScaleLost, "load cell not answering".into());
+            let detail = if self.link_seen[3] {
+                "load cell not answering"
+            } else {
+                "load cell not answering since the start"
+            };
+            self.raise(io, tick, Alarm::ScaleLost, detail.into());
         } else if inp.links.scale {
             self.clear(io, tick, Alarm::ScaleLost);
         }
@@ -1123,6 +1134,10 @@ impl Program {
     fn ready_for_feed(&self, inp: &InputImage) -> bool {
         inp.links.dio
             && inp.links.servo
+            // A configured load cell not yet reached since the start: no feed before it
+            // answers (a gravimetric one would close on its plan unseen) or, after the first
+            // contact's grace, its alarm stops them.
+            && (!self.cfg.load_cell || self.link_seen[3])
             && self.alarms.is_empty()
             && !self.inhibit
             && !self.shutdown

@@ -2102,3 +2102,108 @@ fn the_running_guard_knows_every_stamp_the_ledger_gets() {
     assert_ne!(s.results[0].outcome, FeedOutcome::Completed);
     assert_eq!(*guard.0.lock().unwrap(), Some(s.results[0].closed_wall_ms));
 }
+
+/// A station configured with a load cell (`load_cell`) in mode gravimetric.
+fn with_cell(c: &mut ProgramConfig) {
+    c.feed.mode = DosingMode::Gravimetric;
+    c.load_cell = true;
+}
+
+fn scale_lost_raised(s: &St) -> Vec<String> {
+    s.events
+        .iter()
+        .filter_map(|e| match e {
+            EventKind::AlarmRaised {
+                alarm: Alarm::ScaleLost,
+                detail,
+            } => Some(detail.clone()),
+            _ => None,
+        })
+        .collect()
+}
+
+/// A configured load cell that never answers from the start (a wrong unit id, unplugged):
+/// no feed starts while it has not answered, its first contact's grace (2 s, as every
+/// device's) later `ScaleLost` is raised, as for a cell lost while running, and it clears
+/// once the cell answers, after which a feed closes on the cell. Before, the alarm watched
+/// the cell only after a first good reading: no alarm, and the gravimetric feeds closed on
+/// their plan, unmeasured.
+#[test]
+fn a_configured_load_cell_dead_from_the_start_raises_scale_lost_and_nothing_is_fed() {
+    let mut s = St::new(with_cell);
+    s.run_to("idle", 100);
+    s.arrive(477);
+    s.run(1000);
+    // Within the grace: no alarm yet, and no feed on a cell not yet heard from.
+    assert!(s.t < 2000.0);
+    assert!(scale_lost_raised(&s).is_empty());
+    assert!(s.planned.is_empty(), "fed before the cell answered");
+    s.run(1000);
+    assert!(s.has_alarm(Alarm::ScaleLost), "{:?}", s.p.alarms());
+    assert_eq!(
+        scale_lost_raised(&s),
+        ["load cell not answering since the start"]
+    );
+    assert!(s.out.get(DQ::FaultLamp) && !s.out.get(DQ::ReadyLamp));
+    s.leave();
+    s.arrive(477);
+    s.run(500);
+    assert!(s.planned.is_empty(), "fed with the load cell lost");
+    s.leave();
+    // The cell answers: the alarm clears by itself, and the next feed closes on its reading.
+    s = s.with_scale(0.0);
+    s.run(10);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    grav_feed(&mut s, false);
+    assert_eq!(s.results.len(), 1);
+    let r = &s.results[0];
+    assert_eq!(r.outcome, FeedOutcome::Completed);
+    assert!(
+        r.actual_hold_ms < s.planned[0] - 50.0,
+        "held {} ms of {} planned: not closed on the cell",
+        r.actual_hold_ms,
+        s.planned[0]
+    );
+    assert_eq!(scale_lost_raised(&s).len(), 1);
+}
+
+/// No false alarm at the start: a configured cell that answers from the first scan (the
+/// simulated plant), or only within the first contact's grace (the first poll of a bus
+/// line), raises nothing; one lost later gets the running link's `comm_loss_ms`, as before.
+#[test]
+fn a_configured_load_cell_answering_within_the_grace_raises_nothing() {
+    let mut s = St::new(with_cell).with_scale(0.0);
+    s.run_to("idle", 100);
+    grav_feed(&mut s, false);
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Completed);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    assert_eq!(count(&s, |e| matches!(e, EventKind::AlarmRaised { .. })), 0);
+
+    let mut late = St::new(with_cell);
+    late.run(1900);
+    assert!(late.p.alarms().is_empty(), "{:?}", late.p.alarms());
+    late = late.with_scale(0.0);
+    late.run(3000);
+    assert!(late.p.alarms().is_empty(), "{:?}", late.p.alarms());
+    // Lost once it has answered: the alarm after comm_loss_ms (200 ms).
+    late.inp.links.scale = false;
+    late.run(150);
+    assert!(!late.has_alarm(Alarm::ScaleLost));
+    late.run(100);
+    assert_eq!(scale_lost_raised(&late), ["load cell not answering"]);
+}
+
+/// Without a configured cell (and none seen), nothing watches it: a timed station without
+/// a load cell raises no alarm and feeds.
+#[test]
+fn no_load_cell_configured_raises_no_scale_alarm() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.run(3000);
+    s.arrive(300);
+    s.run_to("idle", 5000);
+    s.run(100);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    assert_eq!(s.planned.len(), 1);
+}
