@@ -51,9 +51,7 @@ enum Cmd {
     /// The ledger's tools: feeds dated after the clock (recorded while it was ahead) and
     /// their recorded correction (`future`, `retime`, `undo`, `corrections`).
     Ledger {
-        /// Station configuration file whose ledger to use (default: the simulated station).
-        #[arg(long, global = true)]
-        config: Option<PathBuf>,
+        /// `--config FILE` is among these: the tools repeat it in the commands they suggest.
         #[command(flatten)]
         ledger: ledger::cli::LedgerArgs,
     },
@@ -244,10 +242,17 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             println!("{summary}");
         }
         Cmd::Report { config, report } => {
-            let (loaded, _) = load(config.as_ref())?;
-            ledger::cli::run(report, &ledger_path(&loaded, config.is_some())?)?;
+            // `accuracy --summary-csv` reads a published table: no ledger to find or name.
+            let db = if report.reads_ledger() {
+                let (loaded, _) = load(config.as_ref())?;
+                ledger_path(&loaded, config.is_some())?
+            } else {
+                PathBuf::new()
+            };
+            ledger::cli::run(report, &db)?;
         }
-        Cmd::Ledger { config, ledger } => {
+        Cmd::Ledger { ledger } => {
+            let config = ledger.config.clone();
             let (loaded, _) = load(config.as_ref())?;
             if loaded.config.station.ledger == config::LedgerKind::Jsonl {
                 // The JSON-lines journal feeds fixed rations: no clock guard, nothing to move.

@@ -2,7 +2,9 @@
 //! maintenance tools (feeds dated after the clock and their correction, [`crate::retime`]).
 //!
 //! The binary embeds [`ReportArgs`] and calls [`run`] (and [`LedgerArgs`], [`run_ledger`])
-//! with the database path from the station configuration. Dates are feeding days (local date of the day's start, in the
+//! with the database path from the station configuration ([`LedgerArgs::config`], the
+//! `--config FILE` it came from, is repeated in the commands the tools suggest; a report
+//! that reads no ledger, [`ReportArgs::reads_ledger`], needs no path). Dates are feeding days (local date of the day's start, in the
 //! time zone and with the reset time the daemon saved in the ledger; UTC and 00:00 if it
 //! never did), both ends inclusive.
 
@@ -19,6 +21,20 @@ use std::path::{Path, PathBuf};
 pub struct ReportArgs {
     #[command(subcommand)]
     pub command: ReportCommand,
+}
+
+impl ReportArgs {
+    /// Whether the report reads the ledger: all do but `accuracy --summary-csv`, which reads
+    /// a published table (the binary then resolves no ledger and says nothing about one).
+    pub fn reads_ledger(&self) -> bool {
+        !matches!(
+            self.command,
+            ReportCommand::Accuracy {
+                summary_csv: Some(_),
+                ..
+            }
+        )
+    }
 }
 
 /// Date range, tag and output format shared by the reports.
@@ -210,7 +226,17 @@ fn write_accuracy(
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     if select.json {
-        serde_json::to_writer_pretty(&mut *out, r)
+        let mut v = serde_json::to_value(r).map_err(|e| LedgerError::Output(e.to_string()))?;
+        // No SD with fewer than two feeds (n − 1 = 0): null, not the 0 it is computed as.
+        if let Some(groups) = v["groups"].as_array_mut() {
+            for (g, src) in groups.iter_mut().zip(&r.groups) {
+                if !src.sd_defined() {
+                    g["mass_g"]["sd"] = serde_json::Value::Null;
+                    g["error_pct"]["sd"] = serde_json::Value::Null;
+                }
+            }
+        }
+        serde_json::to_writer_pretty(&mut *out, &v)
             .map_err(|e| LedgerError::Output(e.to_string()))?;
         writeln!(out).map_err(io)
     } else if select.csv {
@@ -235,16 +261,23 @@ fn write_accuracy(
                 .t_test
                 .map(|t| (t.t.to_string(), t.df.to_string(), t.p.to_string()))
                 .unwrap_or_default();
+            let sd = |x: f64| {
+                if !g.sd_defined() {
+                    String::new()
+                } else {
+                    x.to_string()
+                }
+            };
             w.write_record([
                 g.label.clone(),
                 g.target_g.to_string(),
                 g.mass_g.n.to_string(),
                 g.mass_g.mean.to_string(),
-                g.mass_g.sd.to_string(),
+                sd(g.mass_g.sd),
                 g.mass_g.min.to_string(),
                 g.mass_g.max.to_string(),
                 g.error_pct.mean.to_string(),
-                g.error_pct.sd.to_string(),
+                sd(g.error_pct.sd),
                 t,
                 df,
                 p,
@@ -329,6 +362,11 @@ fn write_feeds(
 /// `ledger` arguments: the ledger's maintenance tools.
 #[derive(Debug, Clone, clap::Args)]
 pub struct LedgerArgs {
+    /// Station configuration file whose ledger to use (default: the simulated station).
+    /// The binary reads the ledger's path from it; the tools repeat it in the commands they
+    /// suggest.
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     #[command(subcommand)]
     pub command: LedgerCommand,
 }
@@ -453,22 +491,46 @@ pub fn run_ledger_to(
     };
     let tz = report_rules(&store)?.tz;
     let zone = tz.iana_name().unwrap_or("UTC").to_string();
-    writeln!(
-        out,
-        "ledger {} (times in {zone}); clock now {}",
-        db_path.display(),
-        retime::fmt_time(now_ms, &tz)
-    )
-    .map_err(io)?;
+    // With --json, standard output is the JSON alone: no header line before it.
+    let json = match &args.command {
+        LedgerCommand::Future { json } | LedgerCommand::Corrections { json } => *json,
+        _ => false,
+    };
+    if !json {
+        writeln!(
+            out,
+            "ledger {} (times in {zone}); clock now {}",
+            db_path.display(),
+            retime::fmt_time(now_ms, &tz)
+        )
+        .map_err(io)?;
+    }
+    let cmd = Suggest {
+        config: args.config.as_deref(),
+    };
     match args.command {
         LedgerCommand::Future { json } => {
             let a = retime::ahead(&store.feed_times()?, now_ms).with_steps(&store.clock_steps()?);
             if json {
-                serde_json::to_writer_pretty(&mut *out, &a)
+                /// `future --json`: the clock it compared with and the ledger's zone, with
+                /// what it found.
+                #[derive(serde::Serialize)]
+                struct FutureJson<'a> {
+                    now_ms: i64,
+                    time_zone: &'a str,
+                    #[serde(flatten)]
+                    ahead: &'a retime::Ahead,
+                }
+                let v = FutureJson {
+                    now_ms,
+                    time_zone: &zone,
+                    ahead: &a,
+                };
+                serde_json::to_writer_pretty(&mut *out, &v)
                     .map_err(|e| LedgerError::Output(e.to_string()))?;
                 return writeln!(out).map_err(io);
             }
-            write_ahead(&a, &tz, now_ms, out)
+            write_ahead(&a, &tz, now_ms, &cmd, out)
         }
         LedgerCommand::Corrections { json } => {
             let cs = store.corrections()?;
@@ -544,7 +606,7 @@ pub fn run_ledger_to(
                 to_ms: to,
                 undoes: None,
             };
-            finish(&mut store, &plan, &info, apply, out)
+            finish(&mut store, &plan, &info, apply, &cmd, out)
         }
         LedgerCommand::Undo { id, who, .. } => {
             let (c, plan) = store.plan_undo(id, &tz)?;
@@ -564,7 +626,55 @@ pub fn run_ledger_to(
                 to_ms: None,
                 undoes: Some(id),
             };
-            finish(&mut store, &plan, &info, apply, out)
+            finish(&mut store, &plan, &info, apply, &cmd, out)
+        }
+    }
+}
+
+/// The `feedstation ledger ...` commands the tools suggest, with the `--config FILE` the
+/// user gave (a command copied on a station must work on that station's ledger, not the
+/// simulated default's).
+struct Suggest<'a> {
+    config: Option<&'a Path>,
+}
+
+impl Suggest<'_> {
+    /// `feedstation ledger ARGS [--config FILE]`. The `--config` goes after the arguments
+    /// (before an `--apply` the caller adds), so the `retime --from "..."` a script or
+    /// technician looks for reads as it did without one.
+    fn ledger(&self, args: &str) -> String {
+        match self.config {
+            Some(c) => format!("feedstation ledger {args} --config {}", shell_word(c)),
+            None => format!("feedstation ledger {args}"),
+        }
+    }
+}
+
+/// `path` as one word for a POSIX shell: as it is when it holds only characters no shell
+/// treats specially, else in single quotes (`'` as `'\''`), or as `$'...'` with `\xHH`
+/// escapes when it holds control characters or is not UTF-8 (bash, zsh, ksh).
+fn shell_word(path: &Path) -> String {
+    let bytes = path.as_os_str().as_encoded_bytes();
+    let plain = |b: &u8| b.is_ascii_alphanumeric() || b"_-./,:@%+".contains(b);
+    if !bytes.is_empty() && bytes.iter().all(plain) {
+        return String::from_utf8_lossy(bytes).into_owned();
+    }
+    match std::str::from_utf8(bytes) {
+        Ok(s) if !s.chars().any(char::is_control) => format!("'{}'", s.replace('\'', r"'\''")),
+        _ => {
+            let mut w = String::from("$'");
+            for &b in bytes {
+                match b {
+                    b'\'' | b'\\' => {
+                        w.push('\\');
+                        w.push(b as char);
+                    }
+                    0x20..=0x7e => w.push(b as char),
+                    _ => w.push_str(&format!("\\x{b:02x}")),
+                }
+            }
+            w.push('\'');
+            w
         }
     }
 }
@@ -575,6 +685,7 @@ fn finish(
     plan: &retime::Plan,
     info: &retime::CorrectionInfo,
     apply: bool,
+    cmd: &Suggest<'_>,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     if !apply {
@@ -585,15 +696,21 @@ fn finish(
         .map_err(io);
     }
     let id = store.apply_correction(plan, info)?;
+    // An undo cannot itself be undone (`RetimeError::UndoOfUndo`): no command for it.
+    let undo = match info.undoes {
+        Some(_) => String::new(),
+        None => format!("; undo: `{} --apply`", cmd.ledger(&format!("undo {id}"))),
+    };
     writeln!(
         out,
-        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`feedstation ledger corrections`; undo: `feedstation ledger undo {id} --apply`); now restart the station (systemctl restart feedstation: a daemon started while the ledger was held runs without it and does not retry)",
+        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`{}`{undo}); now restart the station (systemctl restart feedstation: a daemon started while the ledger was held runs without it and does not retry)",
         info.operator,
         match plan.moves.len() {
             1 => "1 feed".to_string(),
             n => format!("{n} feeds"),
         },
-        retime::fmt_shift(plan.shift_ms)
+        retime::fmt_shift(plan.shift_ms),
+        cmd.ledger("corrections")
     )
     .map_err(io)
 }
@@ -684,6 +801,7 @@ fn write_ahead(
     a: &retime::Ahead,
     tz: &jiff::tz::TimeZone,
     now_ms: i64,
+    cmd: &Suggest<'_>,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     let (Some(from), Some(newest)) = (a.from_ms, a.feeds.iter().map(|f| f.last_ms()).max()) else {
@@ -708,20 +826,29 @@ fn write_ahead(
     }
     writeln!(
         out,
-        "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  feedstation ledger retime --from \"{}\" --shift <DURATION> --apply\n  feedstation ledger retime --from \"{}\" --first-at <TIME> --apply",
-        retime::fmt_time(from, tz),
-        retime::fmt_time(from, tz),
+        "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  {} --apply\n  {} --apply",
+        cmd.ledger(&format!(
+            "retime --from \"{}\" --shift <DURATION>",
+            retime::fmt_time(from, tz)
+        )),
+        cmd.ledger(&format!(
+            "retime --from \"{}\" --first-at <TIME>",
+            retime::fmt_time(from, tz)
+        )),
     )
     .map_err(io)?;
     for step in &a.clock_steps {
         writeln!(
             out,
-            "The station saw its clock step forward by {} at {} (it read {} before): if that step was wrong, undoing it is\n  feedstation ledger retime --from \"{}\" --shift \"{}\" --apply",
+            "The station saw its clock step forward by {} at {} (it read {} before): if that step was wrong, undoing it is\n  {} --apply",
             retime::fmt_shift(step.by_ms),
             retime::fmt_time(step.wall_ms, tz),
             retime::fmt_time(step.from_wall_ms, tz),
-            retime::fmt_time(from, tz),
-            retime::fmt_shift(-step.by_ms),
+            cmd.ledger(&format!(
+                "retime --from \"{}\" --shift \"{}\"",
+                retime::fmt_time(from, tz),
+                retime::fmt_shift(-step.by_ms)
+            )),
         )
         .map_err(io)?;
     }
@@ -753,4 +880,30 @@ fn write_ahead(
         "Without --apply, retime shows what it would do and changes nothing."
     )
     .map_err(io)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::shell_word;
+    use std::path::Path;
+
+    #[test]
+    fn paths_are_quoted_for_the_shell_only_when_they_need_it() {
+        let w = |p: &str| shell_word(Path::new(p));
+        assert_eq!(
+            w("/etc/feedstation/station.toml"),
+            "/etc/feedstation/station.toml"
+        );
+        assert_eq!(w("config/sim.toml"), "config/sim.toml");
+        assert_eq!(w("/srv/my station.toml"), "'/srv/my station.toml'");
+        assert_eq!(w("/srv/it's $HOME.toml"), r"'/srv/it'\''s $HOME.toml'");
+        assert_eq!(w(""), "''");
+        assert_eq!(w("/srv/a\nb.toml"), r"$'/srv/a\x0ab.toml'");
+        #[cfg(unix)]
+        {
+            use std::os::unix::ffi::OsStrExt;
+            let p = std::ffi::OsStr::from_bytes(b"/srv/\xff'.toml");
+            assert_eq!(shell_word(Path::new(p)), r"$'/srv/\xff\'.toml'");
+        }
+    }
 }

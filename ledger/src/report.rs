@@ -40,6 +40,15 @@ pub struct AccuracyGroup {
     pub printed_p: Option<f64>,
 }
 
+impl AccuracyGroup {
+    /// Whether its SDs are defined: two feeds or more (with one, n − 1 = 0, and
+    /// [`crate::stats`] computes them as 0, which would read as "no variation"). The text
+    /// shows `-`, JSON `null` and CSV an empty field where they are not.
+    pub fn sd_defined(&self) -> bool {
+        self.mass_g.n >= 2
+    }
+}
+
 /// A Tukey pair with group labels.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NamedPair {
@@ -225,10 +234,15 @@ pub fn accuracy_text(r: &AccuracyReport) -> String {
             ),
             None => ("-".into(), "-".into(), "-".into()),
         };
+        // `-` for an SD that is not defined (one feed), not the 0 it is computed as.
+        let sd = |x: f64| match g.sd_defined() {
+            true => format!("{x:.3}"),
+            false => "-".into(),
+        };
         s.push_str(&format!(
-            "{:<12} {:>8.1} {:>3}   {:>8.2} ± {:<8.3}  {:>8.2}-{:<8.2}  {:>+8.3} ± {:<8.3}           {:<8} {:<4} {}",
-            g.label, g.target_g, g.mass_g.n, g.mass_g.mean, g.mass_g.sd, g.mass_g.min, g.mass_g.max,
-            g.error_pct.mean, g.error_pct.sd, t, df, p
+            "{:<12} {:>8.1} {:>3}   {:>8.2} ± {:<8}  {:>8.2}-{:<8.2}  {:>+8.3} ± {:<8}           {:<8} {:<4} {}",
+            g.label, g.target_g, g.mass_g.n, g.mass_g.mean, sd(g.mass_g.sd), g.mass_g.min, g.mass_g.max,
+            g.error_pct.mean, sd(g.error_pct.sd), t, df, p
         ));
         if let (Some(pt), Some(pp)) = (g.printed_t, g.printed_p) {
             s.push_str(&format!("   (printed: t = {pt}, p = {pp})"));

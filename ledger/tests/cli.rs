@@ -284,3 +284,71 @@ fn bad_arguments_and_missing_ledgers_are_clear_errors() {
         5
     );
 }
+
+/// A group of one feed has no SD (n − 1 = 0): the text shows `-`, JSON `null` and CSV an
+/// empty field, for the mass and for G alike; a group of two or more shows its SD. Before,
+/// n = 1 showed `± 0.000` (and 0 in JSON and CSV), as if the feeds had not varied.
+#[test]
+fn the_sd_of_a_group_of_one_is_not_shown_as_zero() {
+    // By target: 100 g, 250 g and 300 g, one measured feed each.
+    let (_d, p) = ledger();
+    let text = run(&p, &["accuracy", "--by", "target"]).unwrap();
+    let rows: Vec<&str> = text.lines().filter(|l| l.contains(" g ")).collect();
+    assert_eq!(rows.len(), 3, "{text}");
+    for r in &rows {
+        assert!(!r.contains("0.000"), "{r}");
+        assert_eq!(r.matches(" ± - ").count(), 2, "{r}");
+    }
+    // The columns stay where a group with an SD has them (by tag: one group of 3).
+    let by_tag = run(&p, &["accuracy"]).unwrap();
+    let with_sd = by_tag.lines().find(|l| l.starts_with("tag 236")).unwrap();
+    assert!(!with_sd.contains("± -"), "{by_tag}");
+    let at = |l: &str| l.match_indices('±').map(|(i, _)| i).collect::<Vec<_>>();
+    for r in &rows {
+        assert_eq!(at(r), at(with_sd), "{text}{by_tag}");
+    }
+    let v: serde_json::Value =
+        serde_json::from_str(&run(&p, &["accuracy", "--by", "target", "--json"]).unwrap()).unwrap();
+    for g in v["groups"].as_array().unwrap() {
+        assert_eq!(g["mass_g"]["n"], 1, "{g}");
+        assert!(g["mass_g"]["sd"].is_null(), "{g}");
+        assert!(g["error_pct"]["sd"].is_null(), "{g}");
+        assert!(g["mass_g"]["mean"].is_number(), "{g}");
+    }
+    let csv = run(&p, &["accuracy", "--by", "target", "--csv"]).unwrap();
+    let mut r = csv::Reader::from_reader(csv.as_bytes());
+    let h = r.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let recs: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+    assert_eq!(recs.len(), 3, "{csv}");
+    for rec in &recs {
+        assert_eq!(
+            (&rec[col("sd_g")], &rec[col("error_pct_sd")]),
+            ("", ""),
+            "{csv}"
+        );
+        assert!(!rec[col("mean_g")].is_empty(), "{csv}");
+    }
+    // By tag: one group of 3, whose SD is shown.
+    let v: serde_json::Value =
+        serde_json::from_str(&run(&p, &["accuracy", "--json"]).unwrap()).unwrap();
+    assert!(
+        v["groups"][0]["mass_g"]["sd"].as_f64().unwrap() > 0.0,
+        "{v}"
+    );
+}
+
+/// `--summary-csv` reads a published table, not the ledger: the binary must not resolve a
+/// ledger for it (nor say "no --config given: this is the simulated station's ledger").
+#[test]
+fn only_the_reports_that_read_the_ledger_say_they_read_it() {
+    let parse = |args: &[&str]| {
+        Cli::try_parse_from([&["report"], args].concat())
+            .unwrap()
+            .report
+    };
+    assert!(!parse(&["accuracy", "--summary-csv", "table.csv"]).reads_ledger());
+    for args in [&["accuracy"][..], &["feeds"], &["intake", "--json"]] {
+        assert!(parse(args).reads_ledger(), "{args:?}");
+    }
+}

@@ -191,7 +191,7 @@ fn a_forward_jump_moved_back_feeds_again_and_still_counts_the_moved_feeds() {
 fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
     let (_d, p) = jumped_ledger();
     let now = at("2026-12-24T18:05");
-    tool(
+    let applied = tool(
         &p,
         now,
         &[
@@ -206,6 +206,10 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
         ],
     )
     .unwrap();
+    assert!(
+        applied.contains("undo: `feedstation ledger undo 1 --apply`"),
+        "{applied}"
+    );
     let r = rows(&p);
     assert_eq!(
         (r[0].intent_wall_ms, r[0].recorded_intent_wall_ms),
@@ -251,6 +255,8 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
     );
     let undone = tool(&p, now, &["undo", "1", "--by", "tech-ben", "--apply"]).unwrap();
     assert!(undone.contains("recorded as correction 2"), "{undone}");
+    // An undo cannot be undone: no command to undo it is offered.
+    assert!(!undone.contains("ledger undo 2"), "{undone}");
     let r = rows(&p);
     assert_eq!(r[1].intent_wall_ms, at("2027-12-24T17:30"));
     assert_eq!(r[1].recorded_intent_wall_ms, None);
@@ -261,6 +267,11 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
     assert_eq!((cs[0].undone_by, cs[1].undoes), (Some(2), Some(1)));
     let e = retime_error(tool(&p, now, &["undo", "1", "--apply"]).unwrap_err());
     assert_eq!(e, RetimeError::AlreadyUndone { id: 1, by: 2 });
+    // With --json, standard output is the JSON alone.
+    let v: serde_json::Value =
+        serde_json::from_str(&tool(&p, now, &["corrections", "--json"]).unwrap()).unwrap();
+    assert_eq!(v.as_array().map(Vec::len), Some(2), "{v}");
+    assert_eq!(v[1]["undoes"], 1, "{v}");
 }
 
 /// Refused, with nothing written: a shift that would put the moved feeds before the feed
@@ -544,14 +555,14 @@ fn future_names_the_recorded_step_and_its_undoing_command() {
         "{out}"
     );
     assert!(out.contains("(it read 2026-12-24 07:00:00"), "{out}");
-    let v: serde_json::Value = serde_json::from_str(
-        tool(&p, now, &["future", "--json"])
-            .unwrap()
-            .split_once('\n')
-            .unwrap()
-            .1,
-    )
-    .unwrap();
+    // Standard output is the JSON alone (a header line before it made it unparsable).
+    let v: serde_json::Value =
+        serde_json::from_str(&tool(&p, now, &["future", "--json"]).unwrap()).unwrap();
+    assert_eq!(
+        (&v["now_ms"], &v["time_zone"]),
+        (&now.into(), &"Asia/Shanghai".into()),
+        "{v}"
+    );
     assert_eq!(v["clock_steps"].as_array().unwrap().len(), 1, "{v}");
     assert_eq!(v["clock_steps"][0]["by_ms"], YEAR_MS, "{v}");
     // The printed command, run as printed.
@@ -1189,5 +1200,80 @@ fn with_no_feed_dated_right_future_names_the_latest_step_forward_not_the_boots()
     assert!(
         out.contains("step forward by 365d at 2027-12-24 07:00:00"),
         "{out}"
+    );
+}
+
+/// Every command the tools suggest repeats the `--config FILE` the user gave (quoted for the
+/// shell when it needs it), so one copied on a station works on that station's ledger, not
+/// on the simulated default's; without `--config` none is added. Before, `future`'s retime
+/// commands and the undo command after an `--apply` left it out.
+#[test]
+fn the_suggested_commands_repeat_the_given_config() {
+    use plc::events::{Event, EventKind};
+    let (_dir, p) = jumped_ledger();
+    {
+        let mut s = SqliteStore::open(&p).unwrap();
+        s.record_event(&Event {
+            t_ms: 0.0,
+            wall_ms: at("2027-12-24T07:00"),
+            kind: EventKind::WallClockStepped {
+                by_ms: YEAR_MS,
+                from_wall_ms: at("2027-12-24T07:00") - YEAR_MS,
+            },
+        })
+        .unwrap();
+    }
+    let now = at("2026-12-24T18:05");
+    let cfg = "/etc/feed station/it's.toml";
+    let quoted = r#"--config '/etc/feed station/it'\''s.toml'"#;
+    let out = tool(&p, now, &["future", "--config", cfg]).unwrap();
+    let commands: Vec<&str> = out
+        .lines()
+        .map(str::trim_start)
+        .filter(|l| l.starts_with("feedstation "))
+        .collect();
+    assert_eq!(commands.len(), 3, "{out}");
+    for c in &commands {
+        assert!(
+            c.starts_with("feedstation ledger retime --from \"")
+                && c.ends_with(&format!(" {quoted} --apply")),
+            "{c}"
+        );
+    }
+    // A path the shell takes as it is stays as it is.
+    let out = tool(
+        &p,
+        now,
+        &["future", "--config", "/etc/feedstation/station.toml"],
+    )
+    .unwrap();
+    assert!(
+        out.contains(" --shift <DURATION> --config /etc/feedstation/station.toml --apply"),
+        "{out}"
+    );
+    // Without --config, none.
+    let out = tool(&p, now, &["future"]).unwrap();
+    assert!(!out.contains("--config"), "{out}");
+
+    let from = "2027-12-24 17:30:00 +08:00";
+    let retime = [
+        "retime", "--config", cfg, "--from", from, "--shift", "-365d",
+    ];
+    let dry = tool(&p, now, &retime).unwrap();
+    assert!(dry.contains("dry run: nothing was changed"), "{dry}");
+    let applied = tool(&p, now, &[&retime[..], &["--apply"]].concat()).unwrap();
+    assert!(
+        applied.contains(&format!("`feedstation ledger corrections {quoted}`"))
+            && applied.contains(&format!(
+                "undo: `feedstation ledger undo 1 {quoted} --apply`"
+            )),
+        "{applied}"
+    );
+    // The undo, with the config given: its own message offers no undo of it.
+    let undone = tool(&p, now, &["undo", "1", "--config", cfg, "--apply"]).unwrap();
+    assert!(
+        undone.contains(&format!("`feedstation ledger corrections {quoted}`"))
+            && !undone.contains("ledger undo 2"),
+        "{undone}"
     );
 }
