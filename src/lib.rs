@@ -23,10 +23,13 @@ pub enum Error {
     Plant(#[from] plant::PlantError),
     #[error(transparent)]
     Store(#[from] plc::ledger::StoreError),
-    #[error("{context}: {source}")]
+    /// `cause`, not `source`: a field named `source` is also the error's source, and a
+    /// report that prints the chain (`{:#}`) then said the cause twice ("...: Address
+    /// already in use (os error 98): Address already in use (os error 98)").
+    #[error("{context}: {cause}")]
     Io {
         context: String,
-        source: std::io::Error,
+        cause: std::io::Error,
     },
     #[error("{0}")]
     Other(String),

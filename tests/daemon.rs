@@ -357,3 +357,43 @@ fn the_shipped_systemd_unit_verifies_and_its_commands_run() {
         String::from_utf8_lossy(&st.stderr)
     );
 }
+
+/// An I/O error is said once: the panel's port already taken, and a trace file that cannot
+/// be made, each with what was done and the system's reason, not the reason twice
+/// ("...: Address already in use (os error 98): Address already in use (os error 98)").
+#[test]
+fn an_io_error_names_what_failed_and_its_cause_once() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let addr = taken.local_addr().unwrap().to_string();
+    let state = tempfile::tempdir().unwrap();
+    let runs: [(&[&str], &str); 2] = [
+        (
+            &["run", "--duration", "1", "--hmi", &addr],
+            "Address already in use",
+        ),
+        (
+            &[
+                "run",
+                "--duration",
+                "1",
+                "--record",
+                "/nonexistent-dir-for-the-test/t.jsonl",
+            ],
+            "No such file or directory",
+        ),
+    ];
+    for (args, cause) in runs {
+        let out = bin()
+            .args(args)
+            .env("FEEDSTATION_STATE_DIR", state.path())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        let line = err
+            .lines()
+            .find(|l| l.starts_with("error: "))
+            .unwrap_or_else(|| panic!("{args:?}: no error line in {err}"));
+        assert!(!out.status.success(), "{args:?}");
+        assert_eq!(line.matches(cause).count(), 1, "{args:?}: {line}");
+    }
+}
