@@ -37,8 +37,16 @@ enum Cmd {
     },
     /// Check a configuration file and print every problem.
     Check {
+        /// Station configuration file (default: the embedded simulated station).
         #[arg(long)]
         config: Option<PathBuf>,
+    },
+    /// Replay a trace recorded with `run --record`: the program, fed the recorded inputs at
+    /// the recorded scan times, must issue the recorded servo commands at the same times
+    /// (it fails, exit status 2, naming the first difference if it does not).
+    Replay {
+        /// The trace file (JSON lines).
+        file: PathBuf,
     },
     /// Reports from the ledger (SQLite): feeds, intake against allowance, accuracy.
     Report {
@@ -282,6 +290,18 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 });
                 fieldbus::cli::simulate(args, bus, backend, token).await
             })?;
+        }
+        Cmd::Replay { file } => {
+            let trace = feedstation::trace::Trace::load(&file)?;
+            let verdict = feedstation::trace::verify(&trace)?;
+            if verdict.first_difference.is_some() {
+                anyhow::bail!("{}: {verdict}", file.display());
+            }
+            println!(
+                "{}: {} records; {verdict}",
+                file.display(),
+                trace.records.len()
+            );
         }
         Cmd::Check { config } => {
             let (loaded, _) = load(config.as_ref())?;

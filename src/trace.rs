@@ -761,6 +761,60 @@ impl Trace {
     }
 }
 
+/// What [`verify`] found: the servo commands recorded and replayed, and the first place
+/// they differ (by index), if any.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Verdict {
+    pub recorded: Vec<(f64, ServoCommand)>,
+    pub replayed: Vec<(f64, ServoCommand)>,
+    /// The index of the first command that differs (in kind or in its scan's time), or the
+    /// length of the shorter list when one ends early.
+    pub first_difference: Option<usize>,
+}
+
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let at = |v: &[(f64, ServoCommand)], i: usize| match v.get(i) {
+            Some((t, c)) => format!("{:?} (seq {}) at {t} ms", c.kind, c.seq),
+            None => "nothing".into(),
+        };
+        match self.first_difference {
+            None => write!(
+                f,
+                "the replay issued the {} recorded servo commands, each at its recorded scan time",
+                self.recorded.len()
+            ),
+            Some(i) => write!(
+                f,
+                "the replay differs at servo command {} of {} recorded ({} replayed): recorded \
+                 {}, replayed {}",
+                i + 1,
+                self.recorded.len(),
+                self.replayed.len(),
+                at(&self.recorded, i),
+                at(&self.replayed, i)
+            ),
+        }
+    }
+}
+
+/// Replays `trace` ([`replay`]) and compares the servo commands with those it recorded, bit
+/// for bit in their scan times (`feedstation replay FILE`).
+pub fn verify(trace: &Trace) -> Result<Verdict, Error> {
+    let recorded = trace.recorded_commands();
+    let replayed = replay(trace)?;
+    let first_difference = recorded
+        .iter()
+        .zip(&replayed)
+        .position(|(r, p)| r.1 != p.1 || r.0.to_bits() != p.0.to_bits())
+        .or((recorded.len() != replayed.len()).then(|| recorded.len().min(replayed.len())));
+    Ok(Verdict {
+        recorded,
+        replayed,
+        first_difference,
+    })
+}
+
 /// Replays a trace against a fresh program built from the header alone (its configuration,
 /// rate table and learned state; a version 1 trace from its configuration text); returns the
 /// servo commands it issued. A trace that lost scans is refused.

@@ -2,31 +2,22 @@
 //! inputs, acknowledgements and commands at the recorded scan times, must issue exactly the
 //! recorded servo commands at exactly the recorded times.
 
-use feedstation::trace::{Trace, replay};
+use feedstation::trace::{Trace, replay, verify};
 use plc::image::ServoCommandKind;
 use std::path::Path;
 
 fn check(path: &Path) -> usize {
     let trace = Trace::load(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let recorded = trace.recorded_commands();
-    let replayed = replay(&trace).unwrap();
+    // Same commands, each in the same scan at the same floating-point time: the replay runs
+    // at the recorded instants.
+    let verdict = verify(&trace).unwrap();
     assert_eq!(
-        recorded.len(),
-        replayed.len(),
-        "{}: command count differs",
+        verdict.first_difference,
+        None,
+        "{}: {verdict}",
         path.display()
     );
-    for (i, (r, p)) in recorded.iter().zip(&replayed).enumerate() {
-        assert_eq!(r.1, p.1, "{}: command {i} differs", path.display());
-        // Same scan, same floating-point time: the replay runs at the recorded instants.
-        assert_eq!(
-            r.0,
-            p.0,
-            "{}: command {i} at a different time",
-            path.display()
-        );
-    }
-    recorded.len()
+    verdict.recorded.len()
 }
 
 #[test]
@@ -88,4 +79,47 @@ fn a_tampered_trace_is_detected() {
     }
     let replayed = replay(&trace).unwrap();
     assert_ne!(replayed, trace.recorded_commands());
+}
+
+/// `feedstation replay FILE` (the README calls a recorded trace replayable; before, only
+/// the library and these tests could replay one): the shipped trace replays, and a copy in
+/// which the drive never reports in position is refused, naming the first difference.
+#[test]
+fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/traces/sim-two-feeds.jsonl");
+    let bin = env!("CARGO_BIN_EXE_feedstation");
+    let out = std::process::Command::new(bin)
+        .arg("replay")
+        .arg(&p)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("the replay issued the") && stdout.contains("recorded servo commands"),
+        "{stdout}"
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let tampered = dir.path().join("tampered.jsonl");
+    let text = std::fs::read_to_string(&p).unwrap();
+    std::fs::write(
+        &tampered,
+        text.replace("\"in_position\":true", "\"in_position\":false"),
+    )
+    .unwrap();
+    let out = std::process::Command::new(bin)
+        .arg("replay")
+        .arg(&tampered)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("the replay differs at servo command"),
+        "{stderr}"
+    );
 }
