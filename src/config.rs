@@ -153,11 +153,13 @@ pub struct Problem {
 
 impl fmt::Display for Problem {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        write!(
-            f,
-            "{}:{}:{}: {}: {}",
-            self.file, self.line, self.column, self.field, self.message
-        )
+        write!(f, "{}:{}:{}: ", self.file, self.line, self.column)?;
+        // A problem of the whole file (a missing top-level table) has no field to name: it
+        // read `empty.toml:1:1: : missing field ...`.
+        if !self.field.is_empty() {
+            write!(f, "{}: ", self.field)?;
+        }
+        f.write_str(&self.message)
     }
 }
 
@@ -639,6 +641,18 @@ mod tests {
         let l = embedded_sim().unwrap();
         assert_eq!(l.config.station.io, IoKind::Sim);
         assert_eq!(l.plant().animals.len(), l.config.roster.len());
+    }
+
+    /// A problem of the whole file names no field, and says so without an empty one (it
+    /// read `empty.toml:1:1: : missing field ...`).
+    #[test]
+    fn a_problem_of_the_whole_file_names_no_empty_field() {
+        let e = parse("", "empty.toml", None).unwrap_err();
+        let text = e.to_string();
+        assert!(
+            text.starts_with("empty.toml:1:1: missing field `station`"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -213,6 +213,14 @@ fn main() -> std::process::ExitCode {
 /// `--config` (`given` false) that is the simulated station's, which is said on standard
 /// error: on a station PC the technician wants the installed station's file.
 fn ledger_path(loaded: &config::Loaded, given: bool) -> anyhow::Result<PathBuf> {
+    if loaded.config.station.ledger == config::LedgerKind::Jsonl {
+        anyhow::bail!(
+            "{}: station.ledger = \"jsonl\": this station keeps its feeds as JSON lines \
+             (feeds.jsonl in its state directory), with no SQLite ledger to report on or \
+             correct; station.ledger = \"sqlite\" and a [ledger] section keep one",
+            loaded.origin
+        );
+    }
     let path = loaded
         .config
         .ledger

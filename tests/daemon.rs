@@ -397,3 +397,28 @@ fn an_io_error_names_what_failed_and_its_cause_once() {
         assert_eq!(line.matches(cause).count(), 1, "{args:?}: {line}");
     }
 }
+
+/// A station that keeps its feeds as JSON lines has no SQLite ledger: `report` says so, as
+/// `ledger` does, rather than "no [ledger] section" or a missing database file.
+#[test]
+fn a_report_on_a_json_lines_station_says_it_keeps_no_ledger() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("jsonl.toml");
+    let text =
+        include_str!("../config/sim.toml").replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1);
+    std::fs::write(&path, &text).unwrap();
+    for args in [["report", "feeds"], ["ledger", "future"]] {
+        let out = bin()
+            .args(args)
+            .args(["--config", path.to_str().unwrap()])
+            .env("FEEDSTATION_STATE_DIR", dir.path())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains("station.ledger = \"jsonl\""),
+            "{args:?}: {err}"
+        );
+    }
+}
