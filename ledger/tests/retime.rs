@@ -71,6 +71,20 @@ fn rows(p: &Path) -> Vec<ledger::FeedRow> {
         .unwrap()
 }
 
+/// Records the station's `wall_clock_stepped` event: the clock read `wall_ms` just after a
+/// step of `by_ms`.
+fn record_step(s: &mut SqliteStore, wall_ms: i64, by_ms: i64) {
+    s.record_event(&plc::events::Event {
+        t_ms: 0.0,
+        wall_ms,
+        kind: plc::events::EventKind::WallClockStepped {
+            by_ms,
+            from_wall_ms: wall_ms - by_ms,
+        },
+    })
+    .unwrap();
+}
+
 fn retime_error(e: LedgerError) -> RetimeError {
     match e {
         LedgerError::Retime { refused, .. } => *refused,
@@ -522,24 +536,12 @@ fn apply_is_refused_while_another_process_writes_the_ledger() {
 /// give the range of shifts that fit.)
 #[test]
 fn future_names_the_recorded_step_and_its_undoing_command() {
-    use plc::events::{Event, EventKind};
     let (_dir, p) = jumped_ledger();
-    let step = |s: &mut SqliteStore, wall_ms: i64, by_ms: i64| {
-        s.record_event(&Event {
-            t_ms: 0.0,
-            wall_ms,
-            kind: EventKind::WallClockStepped {
-                by_ms,
-                from_wall_ms: wall_ms - by_ms,
-            },
-        })
-        .unwrap();
-    };
     {
         let mut s = SqliteStore::open(&p).unwrap();
-        step(&mut s, at("2026-12-24T05:00"), 4_000); // before feed 1: not this one
-        step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the jump
-        step(&mut s, at("2026-12-24T18:00"), -YEAR_MS); // NTP's correction, back
+        record_step(&mut s, at("2026-12-24T05:00"), 4_000); // before feed 1: not this one
+        record_step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the jump
+        record_step(&mut s, at("2026-12-24T18:00"), -YEAR_MS); // NTP's correction, back
         assert_eq!(s.clock_steps().unwrap().len(), 3);
     }
     let now = at("2026-12-24T18:05");
@@ -790,7 +792,6 @@ fn a_feed_not_ahead_of_the_clock_or_a_result_before_1970_is_refused() {
 /// recorded during feed 2 is named; the partial move is undone.
 #[test]
 fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
-    use plc::events::{Event, EventKind};
     let now = at("2026-12-24T18:05");
     // (A)
     let (_d, p) = ledger_of(&[
@@ -804,15 +805,7 @@ fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
     ]);
     {
         let mut s = SqliteStore::open(&p).unwrap();
-        s.record_event(&Event {
-            t_ms: 0.0,
-            wall_ms: at("2026-12-24T07:00") + 500 + YEAR_MS,
-            kind: EventKind::WallClockStepped {
-                by_ms: YEAR_MS,
-                from_wall_ms: at("2026-12-24T07:00") + 500,
-            },
-        })
-        .unwrap();
+        record_step(&mut s, at("2026-12-24T07:00") + 500 + YEAR_MS, YEAR_MS);
     }
     let out = tool(&p, now, &["future"]).unwrap();
     assert!(
@@ -1162,33 +1155,21 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
 /// `with_no_stamp_dated_right_the_latest_steps_that_bring_the_feeds_back_are_named`).
 #[test]
 fn with_no_feed_dated_right_future_names_the_latest_step_forward_not_the_boots() {
-    use plc::events::{Event, EventKind};
     let dir = tempfile::tempdir().unwrap();
     let p = dir.path().join("ledger.db");
     let cfg = config();
     let mut s = SqliteStore::open(&p).unwrap();
     s.save_config(&cfg).unwrap();
     s.seed_roster(&cfg.animals, 0).unwrap();
-    let step = |s: &mut SqliteStore, wall_ms: i64, by_ms: i64| {
-        s.record_event(&Event {
-            t_ms: 0.0,
-            wall_ms,
-            kind: EventKind::WallClockStepped {
-                by_ms,
-                from_wall_ms: wall_ms - by_ms,
-            },
-        })
-        .unwrap();
-    };
     let boot = at("2026-12-01T08:00");
-    step(&mut s, boot, boot - 30_000); // the RTC read 1970; the time server set it right
-    step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the wrong step
+    record_step(&mut s, boot, boot - 30_000); // the RTC read 1970; the time server set it right
+    record_step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the wrong step
     for (id, t) in [(1, at("2027-12-24T17:30")), (2, at("2027-12-24T17:40"))] {
         s.record_intent(&intent(id, 236, 300.0, t)).unwrap();
         s.record_result(&result(id, 300.0, Some(300.0), t + 1500))
             .unwrap();
     }
-    step(&mut s, at("2026-12-24T18:00"), -YEAR_MS);
+    record_step(&mut s, at("2026-12-24T18:00"), -YEAR_MS);
     drop(s);
     let out = tool(&p, at("2026-12-24T18:05"), &["future"]).unwrap();
     assert_eq!(
@@ -1209,19 +1190,10 @@ fn with_no_feed_dated_right_future_names_the_latest_step_forward_not_the_boots()
 /// commands and the undo command after an `--apply` left it out.
 #[test]
 fn the_suggested_commands_repeat_the_given_config() {
-    use plc::events::{Event, EventKind};
     let (_dir, p) = jumped_ledger();
     {
         let mut s = SqliteStore::open(&p).unwrap();
-        s.record_event(&Event {
-            t_ms: 0.0,
-            wall_ms: at("2027-12-24T07:00"),
-            kind: EventKind::WallClockStepped {
-                by_ms: YEAR_MS,
-                from_wall_ms: at("2027-12-24T07:00") - YEAR_MS,
-            },
-        })
-        .unwrap();
+        record_step(&mut s, at("2027-12-24T07:00"), YEAR_MS);
     }
     let now = at("2026-12-24T18:05");
     let cfg = "/etc/feed station/it's.toml";

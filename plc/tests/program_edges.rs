@@ -1368,6 +1368,23 @@ impl RationPolicy for Charges {
     }
 }
 
+/// The e-stop pressed for `held_ms`, released and reset; runs until the feed it stopped has
+/// its result (within 20 s).
+fn estop_then_reset(s: &mut St, held_ms: u32) {
+    s.inp.set(DI::EstopOk, false);
+    s.run(held_ms);
+    s.inp.set(DI::EstopOk, true);
+    s.run(100);
+    s.step_cmds(vec![Command::Reset]);
+    for _ in 0..20_000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.results.len(), 1, "in {}", s.p.state().name());
+}
+
 /// A feed is charged to the ration policy at its decision (its intent's wall time), not when
 /// its record closes: held through an e-stop of 20 s and closed after the reset, it still
 /// counts in the window that granted it. The old code charged it at the closing scan's wall
@@ -1380,18 +1397,7 @@ fn a_feed_is_charged_at_its_decision_not_when_its_record_closes() {
     s.arrive(477);
     s.run_to("holding", 3000);
     let decided = 1_700_000_000_000 + s.t as i64;
-    s.inp.set(DI::EstopOk, false);
-    s.run(20_000);
-    s.inp.set(DI::EstopOk, true);
-    s.run(100);
-    s.step_cmds(vec![Command::Reset]);
-    for _ in 0..20_000 {
-        if !s.results.is_empty() {
-            break;
-        }
-        s.step();
-    }
-    assert_eq!(s.results.len(), 1, "in {}", s.p.state().name());
+    estop_then_reset(&mut s, 20_000);
     let closed = s.results[0].closed_wall_ms;
     let charged = charges.0.lock().unwrap().clone();
     assert_eq!(charged.len(), 1, "{charged:?}");
@@ -2087,18 +2093,7 @@ fn the_running_guard_knows_every_stamp_the_ledger_gets() {
     assert_eq!(s.planned.len(), 1);
     let decided = *guard.0.lock().unwrap();
     assert!(decided.is_some(), "the intent's time was not seen");
-    s.inp.set(DI::EstopOk, false);
-    s.run(100);
-    s.inp.set(DI::EstopOk, true);
-    s.run(100);
-    s.step_cmds(vec![Command::Reset]);
-    for _ in 0..5000 {
-        if !s.results.is_empty() {
-            break;
-        }
-        s.step();
-    }
-    assert_eq!(s.results.len(), 1, "in {}", s.p.state().name());
+    estop_then_reset(&mut s, 100);
     assert_ne!(s.results[0].outcome, FeedOutcome::Completed);
     assert_eq!(*guard.0.lock().unwrap(), Some(s.results[0].closed_wall_ms));
 }
