@@ -81,7 +81,12 @@ impl Lockstep {
         store: Box<dyn FeedStore>,
         first_feed_id: u64,
     ) -> Result<Self, crate::Error> {
-        let program = Program::new(loaded.program(), &loaded.rates, rations, first_feed_id)?;
+        // The simulated plant answers here whatever `station.io` says: its load cell is the
+        // one there is (a bus file's `[bus.scale]` is not asked; a bench on such a file
+        // without the plant's cell raised ScaleLost and fed nothing).
+        let mut cfg = loaded.program();
+        cfg.load_cell = loaded.config.plant.load_cell;
+        let program = Program::new(cfg, &loaded.rates, rations, first_feed_id)?;
         let plant = Plant::new(&loaded.plant())?;
         Ok(Lockstep {
             program,

@@ -410,3 +410,30 @@ fn a_plant_rate_scale_for_a_class_the_table_lacks_is_refused() {
         "{err}"
     );
 }
+
+/// The lockstep simulation (`bench accuracy`, the replays' plant) drives the simulated plant
+/// whatever `station.io` says, so its load cell is the plant's: a bus file whose plant has
+/// none feeds (timed) without a ScaleLost alarm. The program was told of `[bus.scale]`,
+/// which the lockstep never asks, raised ScaleLost after 2 s and fed nothing (review).
+#[test]
+fn the_lockstep_plant_decides_whether_there_is_a_load_cell() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, text) = station(dir.path(), |t| {
+        t.replacen("load_cell = true", "load_cell = false", 1)
+    });
+    let loaded = feedstation::config::parse(&text, "bus-no-cell.toml", None).unwrap();
+    assert!(loaded.config.bus.is_some() && !loaded.config.plant.load_cell);
+    let mut ls = feedstation::sim::Lockstep::new(&loaded).unwrap();
+    ls.run_for(30.0);
+    let lost = ls.events.iter().any(|e| {
+        matches!(
+            e.kind,
+            plc::events::EventKind::AlarmRaised {
+                alarm: plc::events::Alarm::ScaleLost,
+                ..
+            }
+        )
+    });
+    assert!(!lost, "ScaleLost with no load cell on the plant");
+    assert!(!ls.results.is_empty(), "nothing fed in 30 s");
+}

@@ -644,7 +644,9 @@ impl Suggest<'_> {
     /// technician looks for reads as it did without one.
     fn ledger(&self, args: &str) -> String {
         match self.config {
-            Some(c) => format!("feedstation ledger {args} --config {}", shell_word(c)),
+            // `--config=PATH`, one word: a path starting with `-` given as `--config -x`
+            // is taken by the parser for an option.
+            Some(c) => format!("feedstation ledger {args} --config={}", shell_word(c)),
             None => format!("feedstation ledger {args}"),
         }
     }

@@ -1197,7 +1197,7 @@ fn the_suggested_commands_repeat_the_given_config() {
     }
     let now = at("2026-12-24T18:05");
     let cfg = "/etc/feed station/it's.toml";
-    let quoted = r#"--config '/etc/feed station/it'\''s.toml'"#;
+    let quoted = r#"--config='/etc/feed station/it'\''s.toml'"#;
     let out = tool(&p, now, &["future", "--config", cfg]).unwrap();
     let commands: Vec<&str> = out
         .lines()
@@ -1220,9 +1220,14 @@ fn the_suggested_commands_repeat_the_given_config() {
     )
     .unwrap();
     assert!(
-        out.contains(" --shift <DURATION> --config /etc/feedstation/station.toml --apply"),
+        out.contains(" --shift <DURATION> --config=/etc/feedstation/station.toml --apply"),
         "{out}"
     );
+    // A path starting with `-` is given as `--config=PATH`, and so suggested: as `--config
+    // -st.toml` the parser took it for an option.
+    let out = tool(&p, now, &["future", "--config=-st.toml"]).unwrap();
+    assert!(out.contains(" --config=-st.toml --apply"), "{out}");
+    assert!(Tool::try_parse_from(["ledger", "corrections", "--config=-st.toml"]).is_ok());
     // Without --config, none.
     let out = tool(&p, now, &["future"]).unwrap();
     assert!(!out.contains("--config"), "{out}");
