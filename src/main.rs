@@ -203,10 +203,27 @@ fn main() -> std::process::ExitCode {
     match real_main(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", report(&e));
             std::process::ExitCode::from(2)
         }
     }
+}
+
+/// An error and its causes on one line, each cause once: many of the libraries' errors say
+/// their cause in their own message and also give it as their source (thiserror's
+/// `#[from]`, a field named `source`), so the whole chain (`{:#}`) said it twice ("...: Address
+/// already in use (os error 98): Address already in use (os error 98)"). A cause whose text
+/// the message already holds is left out.
+fn report(e: &anyhow::Error) -> String {
+    let mut msg = e.to_string();
+    for cause in e.chain().skip(1) {
+        let c = cause.to_string();
+        if !msg.contains(&c) {
+            msg.push_str(": ");
+            msg.push_str(&c);
+        }
+    }
+    msg
 }
 
 /// The SQLite ledger file of a station configuration (`report`, `ledger`). Without
@@ -497,4 +514,27 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         },
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::report;
+
+    /// An error that says its source in its message and gives it as its source too.
+    #[derive(Debug, thiserror::Error)]
+    #[error("serving HTTP: {0}")]
+    struct Serve(#[source] std::io::Error);
+
+    #[test]
+    fn a_cause_is_said_once_and_a_context_keeps_its_cause() {
+        let io = || std::io::Error::new(std::io::ErrorKind::AddrInUse, "address in use");
+        let e = anyhow::Error::from(Serve(io()));
+        assert_eq!(
+            format!("{e:#}"),
+            "serving HTTP: address in use: address in use"
+        );
+        assert_eq!(report(&e), "serving HTTP: address in use");
+        let e = anyhow::Error::from(io()).context("listening on :80");
+        assert_eq!(report(&e), "listening on :80: address in use");
+    }
 }

@@ -58,8 +58,9 @@ pub const FLUSH_EVERY: Duration = Duration::from_secs(1);
 pub const QUEUE_CAPACITY: usize = 16_384;
 /// The current header version (2: `program`, `rates` and `learned` in the header; 3: quiet
 /// scan times in `quiet_ns` lines; 4: the clock guard's answers in `clock`, so a build that
-/// would replay without them refuses the trace).
-pub const VERSION: u32 = 4;
+/// would replay without them refuses the trace; 5: `program.load_cell`, which a build
+/// before it would refuse as an unknown field instead of saying the trace is newer).
+pub const VERSION: u32 = 5;
 /// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
 /// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
 /// within a few ε of it, ε = 2.2·10⁻¹⁶).
@@ -801,6 +802,14 @@ impl std::fmt::Display for Verdict {
 /// Replays `trace` ([`replay`]) and compares the servo commands with those it recorded, bit
 /// for bit in their scan times (`feedstation replay FILE`).
 pub fn verify(trace: &Trace) -> Result<Verdict, Error> {
+    // Zero commands replayed as zero recorded proves nothing: refused.
+    if trace.records.is_empty() {
+        return Err(Error::Other(format!(
+            "{}: nothing to replay: the trace holds no scan (its header only: a station \
+             stopped within a second of starting to record, before the first write)",
+            trace.path.display()
+        )));
+    }
     let recorded = trace.recorded_commands();
     let replayed = replay(trace)?;
     let first_difference = recorded

@@ -148,6 +148,12 @@ fn a_bad_configuration_is_refused_with_file_line_and_field() {
         "{err}"
     );
     assert!(err.contains("profile[2].baffle_mm"), "{err}");
+    // Each problem once (`report` in src/main.rs leaves out a cause the message holds).
+    assert_eq!(
+        err.matches("max_open_ms: must be positive").count(),
+        1,
+        "{err}"
+    );
     assert!(!dir.path().join("ledger.db").exists());
 }
 

@@ -123,3 +123,18 @@ fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
         "{stderr}"
     );
 }
+
+/// A trace with its header only (a station stopped within a second of `--record`, before
+/// the writer's first flush) has nothing to replay: refused, where zero commands replayed
+/// against zero recorded used to pass.
+#[test]
+fn a_trace_without_a_scan_is_refused_not_passed() {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/traces/sim-two-feeds.jsonl");
+    let dir = tempfile::tempdir().unwrap();
+    let header = dir.path().join("header-only.jsonl");
+    let text = std::fs::read_to_string(&p).unwrap();
+    std::fs::write(&header, format!("{}\n", text.lines().next().unwrap())).unwrap();
+    let trace = Trace::load(&header).unwrap();
+    let e = verify(&trace).unwrap_err().to_string();
+    assert!(e.contains("nothing to replay"), "{e}");
+}

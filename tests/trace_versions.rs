@@ -62,7 +62,7 @@ fn a_version_3_trace_keeps_quiet_scans_as_nanosecond_lines_and_replays_exactly()
     assert!(quiet_lines >= 8, "{quiet_lines} quiet lines");
 
     let trace = Trace::load(&path).unwrap();
-    assert_eq!(VERSION, 4); // version 4 keeps version 3's quiet lines
+    assert_eq!(VERSION, 5); // versions 4 and 5 keep version 3's quiet lines
     assert_eq!(trace.header.version, VERSION);
     assert_eq!(common::scan_times(&trace).len(), 8000);
     assert_eq!(trace.recorded_commands(), live);

@@ -866,7 +866,7 @@ impl SqliteStore {
             // and at the latest now: a restart within the hold (a crash, `RestartSec=2`)
             // dated the end in the future, and the clock guard, which reads the ledger's
             // newest time, raised `ClockBehindLedger` until the clock passed it. Never
-            // before the intent (a clock behind it keeps the planned end).
+            // before the intent (with the clock behind it, the end is the intent).
             let planned = intent
                 .wall_ms
                 .saturating_add(intent.hold_ms.max(0.0) as i64);
