@@ -43,7 +43,8 @@ enum Cmd {
     },
     /// Replay a trace recorded with `run --record`: the program, fed the recorded inputs at
     /// the recorded scan times, must issue the recorded servo commands at the same times
-    /// (it fails, exit status 2, naming the first difference if it does not).
+    /// (it fails, exit status 1, naming the first difference if it does not; 2: the trace
+    /// could not be read or replayed).
     Replay {
         /// The trace file (JSON lines).
         file: PathBuf,
@@ -204,10 +205,17 @@ fn main() -> std::process::ExitCode {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {}", report(&e));
-            std::process::ExitCode::from(2)
+            // A replay that ran and differs is 1; every other failure (a file that cannot be
+            // read, a bad configuration, a trace that cannot be replayed) is 2.
+            std::process::ExitCode::from(if e.is::<ReplayDiffers>() { 1 } else { 2 })
         }
     }
 }
+
+/// `replay`: the trace replayed, and its commands differ from the recorded ones.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct ReplayDiffers(String);
 
 /// An error and its causes on one line, each cause once: many of the libraries' errors say
 /// their cause in their own message and also give it as their source (thiserror's
@@ -320,7 +328,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             let trace = feedstation::trace::Trace::load(&file)?;
             let verdict = feedstation::trace::verify(&trace)?;
             if verdict.first_difference.is_some() {
-                anyhow::bail!("{}: {verdict}", file.display());
+                return Err(ReplayDiffers(format!("{}: {verdict}", file.display())).into());
             }
             println!(
                 "{}: {} records; {verdict}",

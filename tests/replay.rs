@@ -83,7 +83,8 @@ fn a_tampered_trace_is_detected() {
 
 /// `feedstation replay FILE` (the README calls a recorded trace replayable; before, only
 /// the library and these tests could replay one): the shipped trace replays, and a copy in
-/// which the drive never reports in position is refused, naming the first difference.
+/// which the drive never reports in position is refused, naming the first difference (exit
+/// status 1; a file that is no trace, 2).
 #[test]
 fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/traces/sim-two-feeds.jsonl");
@@ -117,11 +118,18 @@ fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(
         stderr.contains("the replay differs at servo command"),
         "{stderr}"
     );
+    // A file that is no trace: 2, not 1.
+    let out = std::process::Command::new(bin)
+        .arg("replay")
+        .arg(dir.path().join("missing.jsonl"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
 }
 
 /// A trace with its header only (a station stopped within a second of `--record`, before
