@@ -103,9 +103,9 @@ pub struct Record {
     /// The ration policy's answers in this scan (replayed in order).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub decisions: Vec<Decision>,
-    /// The policy's clock guard (`wall_clock_problem`) answered differently in this scan
-    /// from the scan before (or for the first time): its new answer, in force until the
-    /// next record that has one (version 4; earlier traces replay with no problem).
+    /// The policy's clock guard (`wall_clock_problem`) turned in this scan (behind the
+    /// ledger or not, or answered for the first time): its answer, in force until the next
+    /// record that has one (version 4; earlier traces replay with no problem).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub clock: Option<ClockAnswer>,
     /// Times of the unchanged scans since the previous record, ms (read back from the
@@ -172,8 +172,14 @@ impl RationPolicy for RecordingPolicy {
     }
     fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
         let behind = self.inner.wall_clock_problem(wall_ms);
+        // Logged when it turns (behind or not), with the reason of that scan: the program
+        // reads the reason only when it raises the alarm, at the turn, so that is exact,
+        // and a reason naming the time to the second does not make every second a record.
         if let Ok(mut log) = self.log.lock()
-            && log.last_clock.as_ref().is_none_or(|c| c.behind != behind)
+            && log
+                .last_clock
+                .as_ref()
+                .is_none_or(|c| c.behind.is_some() != behind.is_some())
         {
             let answer = ClockAnswer {
                 behind: behind.clone(),

@@ -35,6 +35,7 @@ impl RationPolicy for Guarded {
     fn wall_clock_problem(&self, wall_ms: i64) -> Option<String> {
         self.newest
             .filter(|n| wall_ms < *n)
+            // The time in the reason, as the ledger's policy words it: a new text every ms.
             .map(|n| format!("clock {wall_ms} behind {n}"))
     }
 }
@@ -88,6 +89,13 @@ fn record_and_replay(step_back_ms: i64) -> usize {
     let live: Vec<_> = ls.commands.iter().map(|c| (c.t_ms, c.command)).collect();
     let trace = Trace::load(&path).unwrap();
     assert_eq!(trace.recorded_commands(), live);
+    // The guard's answer is written when it turns, not every scan (or every second of a
+    // reason that names the time): the first answer, and behind and back once per step.
+    let answers = trace.records.iter().filter(|r| r.clock.is_some()).count();
+    assert!(
+        answers <= 1 + 2 * raised,
+        "{answers} clock answers for {raised} alarms"
+    );
     let replayed = replay(&trace).unwrap();
     assert_eq!(
         replayed.len(),
