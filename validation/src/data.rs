@@ -55,7 +55,7 @@ pub struct Row {
 }
 
 /// A rejected row and why.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct BadRow {
     pub line: u64,
     pub problem: String,

@@ -99,6 +99,8 @@ pub struct CandidateOut {
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct JsonReport {
     pub n: usize,
+    /// The rows left out and why (`{"line", "problem"}`), as the text report lists them.
+    pub bad_rows: Vec<crate::data::BadRow>,
     pub baseline: BaselineOut,
     pub cause: Option<CauseOut>,
     pub heldout: HeldoutOut,
@@ -147,6 +149,7 @@ pub fn params_of(s: &Scored) -> BTreeMap<String, ParamOut> {
 pub fn json_report(a: &Analysis) -> JsonReport {
     JsonReport {
         n: a.inputs.n(),
+        bad_rows: a.ds.bad.clone(),
         baseline: BaselineOut {
             rmse_g: a.base.rmse_g,
             bias_g: a.base.bias_g,

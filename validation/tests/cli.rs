@@ -74,6 +74,14 @@ fn bad_rows_are_reported_and_the_rest_is_analysed() {
         "{out}"
     );
     assert!(out.contains("No significant discrepancy found"), "{out}");
+    // The JSON lists them too (it said only `"n": 120`, the rows left out unnamed).
+    let (ok, out, err) = analyze(&[path.to_str().unwrap(), "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let bad = v["bad_rows"].as_array().expect("bad_rows");
+    assert_eq!(bad.len(), 2, "{out}");
+    assert_eq!(bad[0]["line"], 122);
+    assert_eq!(bad[1]["problem"], "`open_ms` = \"abc\" is not a number");
 }
 
 #[test]
