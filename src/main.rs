@@ -85,9 +85,9 @@ enum BenchCmd {
         /// Only this mode (naive, timed, learning, gravimetric); default all.
         #[arg(long)]
         mode: Option<String>,
-        /// Feeds per target mass.
-        #[arg(long, default_value_t = 30)]
-        feeds: usize,
+        /// Feeds per target mass (at least 1).
+        #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
+        feeds: u64,
         #[arg(long)]
         json: bool,
         /// Station file of the plant (default: the embedded config/bench-accuracy.toml).
@@ -355,6 +355,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 seeds,
             } => {
                 use plc::config::DosingMode as M;
+                let feeds = usize::try_from(feeds).context("--feeds")?;
                 let modes = match mode.as_deref() {
                     None => vec![M::Naive, M::Timed, M::Learning, M::Gravimetric],
                     Some(m) => vec![

@@ -133,10 +133,10 @@ pub enum DemCommand {
         #[arg(long = "surface-energy", default_value_t = 0.15)]
         surface_energy: f64,
         /// Pellets in the column (default: `HeapCase::standard`).
-        #[arg(long)]
+        #[arg(long, value_parser = heap_pellets)]
         pellets: Option<usize>,
         /// Calibrate γ in [0, 0.5] J/m² to this angle (within 5 %) instead.
-        #[arg(long = "target-deg")]
+        #[arg(long = "target-deg", value_parser = repose_angle)]
         target_deg: Option<f64>,
         #[command(flatten)]
         stop: StopArgs,
@@ -181,7 +181,7 @@ pub enum DemCommand {
         #[arg(long = "surface-energy", default_value_t = 0.15)]
         surface_energy: f64,
         /// Calibrate γ in [0, 0.5] J/m² to this angle (within 5 %) instead.
-        #[arg(long = "target-deg")]
+        #[arg(long = "target-deg", value_parser = repose_angle)]
         target_deg: Option<f64>,
         #[command(flatten)]
         stop: StopArgs,
@@ -679,6 +679,29 @@ struct DischargeReport<'a> {
     #[serde(flatten)]
     result: &'a hopper::Discharge,
     case: &'a HopperCase,
+}
+
+/// `--target-deg`: an angle of repose, strictly between 0° and 90° (a heap at 95° calibrated
+/// toward the impossible).
+fn repose_angle(s: &str) -> Result<f64, String> {
+    let x: f64 = s.parse().map_err(|e| format!("{e}"))?;
+    if x > 0.0 && x < 90.0 {
+        Ok(x)
+    } else {
+        Err(format!(
+            "an angle of repose lies strictly between 0 and 90 degrees, got {x}"
+        ))
+    }
+}
+
+/// `--pellets`: at least two (zero gave a heap of angle 0 and height 0, reported as found).
+fn heap_pellets(s: &str) -> Result<usize, String> {
+    let n: usize = s.parse().map_err(|e| format!("{e}"))?;
+    if n >= 2 {
+        Ok(n)
+    } else {
+        Err(format!("a heap needs at least 2 pellets, got {n}"))
+    }
 }
 
 /// Runs a `dem` subcommand.

@@ -1504,3 +1504,27 @@ fn contact_damping_and_spring_capped_flags_reach_the_case_and_its_hash_only_when
     );
     assert_ne!(req(base.clone()).inputs_hash(), req(t).inputs_hash());
 }
+
+/// `repose` refuses a heap it cannot form or an angle no heap has, before any run: zero
+/// pellets gave `"angle_deg": 0.0` as if a heap had been measured, and `--target-deg 95`
+/// started a calibration toward the impossible.
+#[test]
+fn repose_refuses_an_empty_heap_and_an_angle_outside_0_to_90() {
+    let parse = |extra: &[&str]| {
+        let mut argv = vec!["x", "repose", "--class", "A"];
+        argv.extend_from_slice(extra);
+        Cli::try_parse_from(argv)
+            .map(|_| ())
+            .map_err(|e| e.to_string())
+    };
+    let e = parse(&["--pellets", "0"]).unwrap_err();
+    assert!(e.contains("at least 2 pellets"), "{e}");
+    for bad in ["95", "90", "0", "-5", "NaN"] {
+        let e = parse(&[&format!("--target-deg={bad}")]).unwrap_err();
+        assert!(
+            e.contains("between 0 and 90 degrees") || e.contains("invalid"),
+            "{bad}: {e}"
+        );
+    }
+    assert!(parse(&["--pellets", "400", "--target-deg", "32.5"]).is_ok());
+}
