@@ -22,9 +22,17 @@ fn json_has_the_issue_shape_and_names_a_hidden_step() {
     let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
     assert_eq!(
         keys,
-        vec!["baseline", "candidates", "cause", "heldout", "n"]
+        vec![
+            "bad_rows",
+            "baseline",
+            "candidates",
+            "cause",
+            "heldout",
+            "n"
+        ]
     );
     assert_eq!(v["n"], 120);
+    assert_eq!(v["bad_rows"], serde_json::json!([]));
     assert!(v["baseline"]["rmse_g"].as_f64().unwrap() > 0.0);
     assert!(v["baseline"]["bias_g"].is_number());
     assert_eq!(v["cause"]["effect"], "step");
