@@ -39,6 +39,15 @@ fn tool(db: &Path, now: i64, args: &[&str]) -> Result<String, LedgerError> {
     Ok(String::from_utf8(out).unwrap())
 }
 
+/// `feedstation ledger retime --from FROM --shift SHIFT --apply` with the clock at `now`.
+fn retime_apply(db: &Path, now: i64, from: &str, shift: &str) -> Result<String, LedgerError> {
+    tool(
+        db,
+        now,
+        &["retime", "--from", from, "--shift", shift, "--apply"],
+    )
+}
+
 const YEAR_MS: i64 = 365 * 86_400_000;
 
 /// The real day is 2026-12-24 (Asia/Shanghai). Ewe 236 (1000 g a day: morning 400 g,
@@ -296,20 +305,7 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
 fn a_shift_that_would_reorder_feeds_is_refused_with_the_feeds_and_times() {
     let (_d, p) = jumped_ledger();
     let now = at("2026-12-24T18:05");
-    let run = |shift: &str| {
-        tool(
-            &p,
-            now,
-            &[
-                "retime",
-                "--from",
-                "2027-12-24T00:00",
-                "--shift",
-                shift,
-                "--apply",
-            ],
-        )
-    };
+    let run = |shift: &str| retime_apply(&p, now, "2027-12-24T00:00", shift);
     let e = run("-365d 11h").unwrap_err();
     let text = e.to_string();
     assert!(
@@ -404,19 +400,7 @@ fn a_file_of_the_old_schema_migrates_and_can_be_corrected() {
         v1_ledger(&p);
         let now = at("2026-12-24T18:05");
         if by_tool {
-            tool(
-                &p,
-                now,
-                &[
-                    "retime",
-                    "--from",
-                    "2027-12-24T00:00",
-                    "--shift",
-                    "-365d",
-                    "--apply",
-                ],
-            )
-            .unwrap();
+            retime_apply(&p, now, "2027-12-24T00:00", "-365d").unwrap();
         } else {
             let s = SqliteStore::open(&p).unwrap();
             assert_eq!(s.schema_version().unwrap(), ledger::store::SCHEMA_VERSION);
@@ -724,19 +708,7 @@ fn times_with_an_offset_or_a_zone_name_are_read_in_that_zone() {
 fn a_feed_not_ahead_of_the_clock_or_a_result_before_1970_is_refused() {
     let (_d, p) = ledger_of(&[done(1, "2026-12-24T06:30"), done(2, "2027-12-24T17:30")]);
     let now = at("2026-12-24T18:05");
-    let e = tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2026-12-24",
-            "--shift",
-            "-365d",
-            "--apply",
-        ],
-    )
-    .unwrap_err();
+    let e = retime_apply(&p, now, "2026-12-24", "-365d").unwrap_err();
     let text = e.to_string();
     let e = retime_error(e);
     assert!(matches!(e, RetimeError::NotAhead { feed_id: 1, .. }), "{e}");
@@ -755,20 +727,9 @@ fn a_feed_not_ahead_of_the_clock_or_a_result_before_1970_is_refused() {
 
     let (_d, p) = ledger_of(&[done(1, "2027-12-24T17:30")]);
     for shift in ["-3650000d", "-36500000d", "-21200d"] {
-        let text = tool(
-            &p,
-            now,
-            &[
-                "retime",
-                "--from",
-                "2027-12-24",
-                "--shift",
-                shift,
-                "--apply",
-            ],
-        )
-        .unwrap_err()
-        .to_string();
+        let text = retime_apply(&p, now, "2027-12-24", shift)
+            .unwrap_err()
+            .to_string();
         assert!(
             text.contains("feed 1")
                 && text.contains("before 1970")
@@ -829,12 +790,7 @@ fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
         e.to_string().contains("feed 2") && e.to_string().contains("2026-12-24 07:00:00 +08:00"),
         "{e}"
     );
-    tool(
-        &p,
-        now,
-        &["retime", "--from", &from, "--shift", "-365d", "--apply"],
-    )
-    .unwrap();
+    retime_apply(&p, now, &from, "-365d").unwrap();
     let r = rows(&p);
     assert_eq!(
         (
@@ -877,12 +833,7 @@ fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
     let out = tool(&p, now, &["future"]).unwrap();
     let from = suggested_from(&out);
     assert_eq!(from, "2027-12-24 17:59:00 +08:00", "{out}");
-    tool(
-        &p,
-        now,
-        &["retime", "--from", &from, "--shift", "-365d", "--apply"],
-    )
-    .unwrap();
+    retime_apply(&p, now, &from, "-365d").unwrap();
     let r = rows(&p);
     assert_eq!(
         (r[1].intent_wall_ms, r[1].closed_wall_ms),
@@ -920,34 +871,10 @@ fn a_version_1_ledger_is_read_as_is_and_a_refused_apply_does_not_migrate_it() {
     let cli = Report::try_parse_from(["report", "feeds"]).unwrap();
     run_to(cli.report, &p, &mut Vec::new()).unwrap();
     assert_eq!(rows(&p)[1].recorded_intent_wall_ms, None);
-    let e = tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2027-12-24",
-            "--shift",
-            "-1d",
-            "--apply",
-        ],
-    )
-    .unwrap_err();
+    let e = retime_apply(&p, now, "2027-12-24", "-1d").unwrap_err();
     assert!(e.to_string().contains("nothing was changed"), "{e}");
     assert_eq!(version(&p), 1, "a refused --apply migrated the file");
-    tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2027-12-24",
-            "--shift",
-            "-365d",
-            "--apply",
-        ],
-    )
-    .unwrap();
+    retime_apply(&p, now, "2027-12-24", "-365d").unwrap();
     assert_eq!(version(&p), 2);
     assert_eq!(rows(&p)[1].intent_wall_ms, at("2026-12-24T17:30"));
 }
@@ -971,19 +898,7 @@ fn the_messages_say_restart_and_how_far_back() {
             && text.contains("it needs a shift of -364d 23h 35m 1s 500ms or further back"),
         "{text}"
     );
-    let out = tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2027-12-24",
-            "--shift",
-            "-365d",
-            "--apply",
-        ],
-    )
-    .unwrap();
+    let out = retime_apply(&p, now, "2027-12-24", "-365d").unwrap();
     assert!(
         out.contains("systemctl restart feedstation") && !out.contains("systemctl start"),
         "{out}"
@@ -1001,19 +916,7 @@ fn an_undo_of_a_feed_closed_since_by_recovery_says_why_it_is_refused() {
         (3, at("2027-12-24T17:40"), None),
     ]);
     let now = at("2026-12-24T18:05");
-    tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2027-12-24",
-            "--shift",
-            "-365d",
-            "--apply",
-        ],
-    )
-    .unwrap();
+    retime_apply(&p, now, "2027-12-24", "-365d").unwrap();
     let mut cfg = config();
     cfg.path = p.clone();
     drop(ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap());
@@ -1061,19 +964,7 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
         (2, at("2027-12-24T17:59"), Some(at("2026-12-24T18:00"))),
     ]);
     let now = at("2026-12-24T18:05");
-    tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2027-12-24T17:59",
-            "--shift",
-            "-365d",
-            "--apply",
-        ],
-    )
-    .unwrap();
+    retime_apply(&p, now, "2027-12-24T17:59", "-365d").unwrap();
     let r = rows(&p);
     assert_eq!(r[1].intent_wall_ms, at("2026-12-24T17:59"));
     assert_eq!(r[1].closed_wall_ms, Some(at("2026-12-24T18:00")));
@@ -1128,19 +1019,8 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
         .next()
         .unwrap();
     assert_eq!(least, "-364d 23h 55m", "{out}");
-    tool(
-        &p,
-        now,
-        &[
-            "retime",
-            "--from",
-            "2027-12-24T06:00",
-            "--shift",
-            least,
-            "--apply",
-        ],
-    )
-    .unwrap_or_else(|e| panic!("the offered shift {least} was refused: {e}"));
+    retime_apply(&p, now, "2027-12-24T06:00", least)
+        .unwrap_or_else(|e| panic!("the offered shift {least} was refused: {e}"));
     let r = rows(&p);
     assert_eq!(r[1].intent_wall_ms, at("2026-12-24T06:05"));
     assert!(r[1].intent_wall_ms <= r[2].intent_wall_ms);
