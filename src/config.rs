@@ -681,9 +681,8 @@ mod tests {
 
     #[test]
     fn every_shipped_station_file_checks() {
-        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("config");
         for f in ["station.toml", "sim.toml", "bench-accuracy.toml"] {
-            let l = load(&dir.join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
+            let l = load(&shipped().join(f)).unwrap_or_else(|e| panic!("{f}: {e}"));
             assert!(l.warnings.is_empty(), "{f}: {:?}", l.warnings);
             assert!(l.program().load_cell, "{f}");
             if f == "station.toml" {
@@ -698,12 +697,14 @@ mod tests {
         Path::new(env!("CARGO_MANIFEST_DIR")).join("config")
     }
 
+    /// The text of the shipped station file, config/station.toml.
+    fn shipped_station() -> String {
+        std::fs::read_to_string(shipped().join("station.toml")).unwrap()
+    }
+
     /// The shipped station without its `[bus.scale]` section (up to the next section).
     fn station_without_scale() -> String {
-        let text = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("config/station.toml"),
-        )
-        .unwrap();
+        let text = shipped_station();
         let from = text.find("\n[bus.scale]").unwrap();
         let to = from + 1 + text[from + 1..].find("\n[").unwrap();
         format!("{}{}", &text[..from], &text[to..])
@@ -748,11 +749,7 @@ mod tests {
         // With the cell, both are fine, and the program is told it has one.
         for ok in [
             SIM_TOML.replacen("mode = \"timed\"", "mode = \"gravimetric\"", 1),
-            std::fs::read_to_string(
-                Path::new(env!("CARGO_MANIFEST_DIR")).join("config/station.toml"),
-            )
-            .unwrap()
-            .replacen("mode = \"learning\"", "mode = \"gravimetric\"", 1),
+            shipped_station().replacen("mode = \"learning\"", "mode = \"gravimetric\"", 1),
         ] {
             let l = parse(&ok, "ok.toml", Some(&shipped())).unwrap();
             assert!(l.program().load_cell && l.warnings.is_empty());
@@ -810,10 +807,7 @@ mod tests {
     /// (`feed.learning]  # mode "learning": ...outlier_pct`) and the column counted bytes.
     #[test]
     fn a_parse_error_under_a_commented_header_names_the_field_and_counts_characters() {
-        let text = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("config/station.toml"),
-        )
-        .unwrap();
+        let text = shipped_station();
         let header = text
             .lines()
             .find(|l| l.starts_with("[feed.learning]"))
