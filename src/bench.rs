@@ -136,7 +136,7 @@ pub async fn scan(
                 .and_then(|l| l.local_addr())
                 .map_err(|source| Error::Io {
                     context: "finding a free port for the panel".into(),
-                    cause: source,
+                    source,
                 })?;
             let stop = Arc::new(AtomicBool::new(false));
             let (ok, failed) = (Arc::new(AtomicU64::new(0)), Arc::new(AtomicU64::new(0)));

@@ -205,7 +205,7 @@ struct OpenedLedger {
 fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
     std::fs::create_dir_all(&loaded.state_dir).map_err(|source| Error::Io {
         context: format!("creating state directory {}", loaded.state_dir.display()),
-        cause: source,
+        source,
     })?;
     let now = scan::wall_ms_now();
     match (loaded.config.station.ledger, &loaded.config.ledger) {
@@ -485,7 +485,7 @@ pub(crate) async fn run_with_hooks(
                 .await
                 .map_err(|source| Error::Io {
                     context: format!("hmi: listening on {addr}"),
-                    cause: source,
+                    source,
                 })?,
         ),
         None => None,
@@ -547,7 +547,7 @@ pub(crate) async fn run_with_hooks(
                 })
                 .map_err(|source| Error::Io {
                     context: "starting the plant thread".into(),
-                    cause: source,
+                    source,
                 })?;
             Io::Plant(t)
         }
@@ -632,7 +632,7 @@ pub(crate) async fn run_with_hooks(
     )
     .map_err(|source| Error::Io {
         context: "starting the scan thread".into(),
-        cause: source,
+        source,
     })?;
     tracing::info!(
         station = loaded.config.station.name,
@@ -653,7 +653,7 @@ pub(crate) async fn run_with_hooks(
         })
         .map_err(|source| Error::Io {
             context: "starting the log thread".into(),
-            cause: source,
+            source,
         })?;
 
     let duration = opts.duration;

@@ -23,13 +23,10 @@ pub enum Error {
     Plant(#[from] plant::PlantError),
     #[error(transparent)]
     Store(#[from] plc::ledger::StoreError),
-    /// `cause`, not `source`: a field named `source` is also the error's source, and a
-    /// report that prints the chain (`{:#}`) then said the cause twice ("...: Address
-    /// already in use (os error 98): Address already in use (os error 98)").
-    #[error("{context}: {cause}")]
+    #[error("{context}: {source}")]
     Io {
         context: String,
-        cause: std::io::Error,
+        source: std::io::Error,
     },
     #[error("{0}")]
     Other(String),

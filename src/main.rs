@@ -238,6 +238,8 @@ fn report(e: &anyhow::Error) -> String {
 /// `--config` (`given` false) that is the simulated station's, which is said on standard
 /// error: on a station PC the technician wants the installed station's file.
 fn ledger_path(loaded: &config::Loaded, given: bool) -> anyhow::Result<PathBuf> {
+    // The JSON-lines journal feeds fixed rations: no allowances to report, no clock guard
+    // reading its times, nothing for the ledger tools to correct.
     if loaded.config.station.ledger == config::LedgerKind::Jsonl {
         anyhow::bail!(
             "{}: station.ledger = \"jsonl\": this station keeps its feeds as JSON lines \
@@ -295,14 +297,6 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         Cmd::Ledger { ledger } => {
             let config = ledger.config.clone();
             let (loaded, _) = load(config.as_ref())?;
-            if loaded.config.station.ledger == config::LedgerKind::Jsonl {
-                // The JSON-lines journal feeds fixed rations: no clock guard, nothing to move.
-                anyhow::bail!(
-                    "{}: station.ledger = \"jsonl\": the JSON-lines journal keeps no allowances \
-                     and no clock guard reads its times, so there is nothing to correct",
-                    loaded.origin
-                );
-            }
             ledger::cli::run_ledger(ledger, &ledger_path(&loaded, config.is_some())?)?;
         }
         Cmd::Analyze(args) => validation::cli::run(args)?,

@@ -425,7 +425,7 @@ impl TraceWriter {
     pub fn create_with(path: &Path, start: TraceStart<'_>) -> Result<Self, Error> {
         let f = std::fs::File::create(path).map_err(|source| Error::Io {
             context: format!("creating trace {}", path.display()),
-            cause: source,
+            source,
         })?;
         let mut out = BufWriter::new(f);
         let header = Header {
@@ -450,7 +450,7 @@ impl TraceWriter {
         }
         let io = |source| Error::Io {
             context: format!("writing trace {}", path.display()),
-            cause: source,
+            source,
         };
         writeln!(out, "{line}").map_err(io)?;
         out.flush().map_err(io)?;
@@ -462,7 +462,7 @@ impl TraceWriter {
             .spawn(move || write_loop(out, rx, &thread_failed))
             .map_err(|source| Error::Io {
                 context: "starting the trace writer thread".into(),
-                cause: source,
+                source,
             })?;
         Ok(TraceWriter {
             tx: Some(tx),
@@ -672,7 +672,7 @@ impl Trace {
     pub fn load_incomplete(path: &Path) -> Result<Trace, Error> {
         let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
             context: format!("reading trace {}", path.display()),
-            cause: source,
+            source,
         })?;
         let bad = |n: usize, e: String| Error::Other(format!("{}:{n}: {e}", path.display()));
         let mut lines = text.lines();
