@@ -648,24 +648,19 @@ fn newest_after(all: &[FeedTimes], moves: &[Move]) -> Option<i64> {
     applied(all, moves).iter().map(FeedTimes::last_ms).max()
 }
 
-/// Whether a pair of times that was `old_gap` apart (later minus earlier) is out of order
-/// by the move to `new_gap`: the move changed the gap and left it inverted. A pair the move
-/// does not touch keeps an inversion the record had; one it touches must come out in order
-/// (a move that only narrowed a feed's end-before-intent, taking its intent back to 40 min
-/// after its end and past the next feed, was let through).
-fn reordered(old_gap: i64, new_gap: i64) -> bool {
-    new_gap < 0 && new_gap != old_gap
-}
-
 /// Checks the order of the ledger once `moves` are applied: no stamp before a stamp that
 /// precedes it in ledger order (by feed id, intent then end: a feed's end before its
 /// intent, a feed's intent or end before the intent or end of any feed recorded before it),
-/// where the move made that so ([`reordered`]). Every pair is checked, not only
+/// where the move made that so. A pair the move does not touch keeps an inversion the
+/// record had; one it touches must come out in order (a move that only narrowed a feed's
+/// end-before-intent, taking its intent back to 40 min after its end and past the next
+/// feed, was let through). Every pair is checked, not only
 /// neighbours: a ledger whose ids were already out of time order (an RTC that was reset
 /// backwards and then stepped ahead) could otherwise take a moved feed before an older one
 /// that is not its neighbour. A pair's gap changes only when exactly one of its stamps
 /// moves (every moved stamp moves by the same shift), so each stamp is compared with the
-/// latest earlier stamp on the other side of the move: O(n) with two running maxima.
+/// latest earlier stamp on the other side of the move, a pair whose gap the move changed:
+/// out of order if the later stamp now comes first. O(n) with two running maxima.
 /// Returns the feeds before the first and after the last moved one.
 ///
 /// `restoring`: an undo, which puts the correction's feeds back where the station recorded
@@ -710,7 +705,7 @@ fn check_order(
         };
         if first_err.is_none()
             && let Some((t, j)) = against
-            && reordered(old - old_st[j].2, now - t)
+            && now < t
         {
             first_err = Some((j, k));
         }
