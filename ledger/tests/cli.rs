@@ -4,7 +4,7 @@
 mod common;
 
 use clap::Parser;
-use common::{at, config, intent, result};
+use common::{at, intent, new_ledger, result};
 use ledger::cli::{ReportArgs, run_to};
 use ledger::{LedgerError, SqliteStore};
 use plc::ledger::FeedStore;
@@ -28,12 +28,7 @@ fn run(db: &Path, args: &[&str]) -> Result<String, LedgerError> {
 /// Two feeding days for ewe 236: the 10th (300 g + 100 g measured, one interrupted 200 g)
 /// and the 11th (a night feed at 01:00 on the 12th still belongs to the 11th).
 fn ledger() -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("ledger.db");
-    let cfg = config();
-    let mut s = SqliteStore::open(&p).unwrap();
-    s.save_config(&cfg).unwrap();
-    s.seed_roster(&cfg.animals, 0).unwrap();
+    let (dir, p, mut s) = new_ledger(0);
     let feeds = [
         (1, "2026-03-10T07:00", 300.0, Some(301.2)),
         (2, "2026-03-10T07:30", 100.0, Some(99.1)),
@@ -154,12 +149,7 @@ fn accuracy_report_uses_completed_measured_feeds() {
 fn accuracy_by_target_groups_fractional_targets_by_the_rounded_target_it_shows() {
     // The policy hands out fractional targets: 300.0004 g is the 300 g group, not a third
     // one (the reviewer's ledger e7/d: F(2, 3) with the unrounded target as the label).
-    let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("ledger.db");
-    let cfg = config();
-    let mut s = SqliteStore::open(&p).unwrap();
-    s.save_config(&cfg).unwrap();
-    s.seed_roster(&cfg.animals, 0).unwrap();
+    let (_dir, p, mut s) = new_ledger(0);
     let feeds = [
         (1, 300, 300.0, 301.0),
         (2, 300, 300.0, 302.5),

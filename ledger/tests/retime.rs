@@ -8,7 +8,7 @@
 mod common;
 
 use clap::Parser;
-use common::{at, config, intent, result};
+use common::{at, config, intent, new_ledger, result};
 use ledger::cli::{LedgerArgs, ReportArgs, run_ledger_to, run_to};
 use ledger::retime::RetimeError;
 use ledger::store::FeedFilter;
@@ -55,12 +55,7 @@ const YEAR_MS: i64 = 365 * 86_400_000;
 /// ahead: her 350 g evening meal at 17:30 and the lamb's 200 g at 17:40 were recorded on
 /// 2027-12-24. NTP corrected the clock at 18:00.
 fn jumped_ledger() -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("ledger.db");
-    let cfg = config();
-    let mut s = SqliteStore::open(&p).unwrap();
-    s.save_config(&cfg).unwrap();
-    s.seed_roster(&cfg.animals, at("2026-12-01T00:00")).unwrap();
+    let (dir, p, mut s) = new_ledger(at("2026-12-01T00:00"));
     let feeds = [
         (1, 236, at("2026-12-24T06:30"), 300.0),
         (2, 236, at("2027-12-24T17:30"), 350.0),
@@ -583,12 +578,7 @@ fn done(id: u64, t: &str) -> (u64, i64, Option<i64>) {
 
 /// A ledger of ewe 236's feeds `(id, intent, end)` (300 g each).
 fn ledger_of(feeds: &[(u64, i64, Option<i64>)]) -> (tempfile::TempDir, PathBuf) {
-    let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("ledger.db");
-    let cfg = config();
-    let mut s = SqliteStore::open(&p).unwrap();
-    s.save_config(&cfg).unwrap();
-    s.seed_roster(&cfg.animals, at("2026-12-01T00:00")).unwrap();
+    let (dir, p, mut s) = new_ledger(at("2026-12-01T00:00"));
     for &(id, t, closed) in feeds {
         s.record_intent(&intent(id, 236, 300.0, t)).unwrap();
         if let Some(c) = closed {
@@ -1035,12 +1025,7 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
 /// `with_no_stamp_dated_right_the_latest_steps_that_bring_the_feeds_back_are_named`).
 #[test]
 fn with_no_feed_dated_right_future_names_the_latest_step_forward_not_the_boots() {
-    let dir = tempfile::tempdir().unwrap();
-    let p = dir.path().join("ledger.db");
-    let cfg = config();
-    let mut s = SqliteStore::open(&p).unwrap();
-    s.save_config(&cfg).unwrap();
-    s.seed_roster(&cfg.animals, 0).unwrap();
+    let (_dir, p, mut s) = new_ledger(0);
     let boot = at("2026-12-01T08:00");
     record_step(&mut s, boot, boot - 30_000); // the RTC read 1970; the time server set it right
     record_step(&mut s, at("2027-12-24T07:00"), YEAR_MS); // the wrong step

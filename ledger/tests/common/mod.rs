@@ -2,7 +2,7 @@
 //! feed intents and results.
 #![allow(dead_code)]
 
-use ledger::LedgerConfig;
+use ledger::{LedgerConfig, SqliteStore};
 use plc::events::FeedOutcome;
 use plc::ledger::{FeedIntent, FeedResult};
 
@@ -53,6 +53,18 @@ profile = "Lamb"
 
 pub fn config() -> LedgerConfig {
     toml::from_str(CONFIG).expect("test config parses")
+}
+
+/// A new ledger file in a temporary directory with the test configuration saved and its
+/// roster seeded as of `roster_since_ms`: the directory (keep it alive), the file, the store.
+pub fn new_ledger(roster_since_ms: i64) -> (tempfile::TempDir, std::path::PathBuf, SqliteStore) {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("ledger.db");
+    let cfg = config();
+    let mut s = SqliteStore::open(&p).unwrap();
+    s.save_config(&cfg).unwrap();
+    s.seed_roster(&cfg.animals, roster_since_ms).unwrap();
+    (dir, p, s)
 }
 
 pub fn config_with(extra_top: &str) -> LedgerConfig {
