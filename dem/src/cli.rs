@@ -8,7 +8,7 @@ use crate::scenario::PelletModel;
 use crate::scenario::drum::{self, DrumCase};
 use crate::scenario::hopper::{self, BinStl, HopperCase};
 use crate::scenario::repose::{self, HeapCase};
-use crate::scenario::wedge::WedgeCase;
+use crate::scenario::wedge::{BenchResult, WedgeCase};
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 
@@ -33,7 +33,8 @@ pub enum DemCommand {
         /// Pellet classes, comma separated.
         #[arg(long = "class", value_delimiter = ',', required = true)]
         class: Vec<String>,
-        /// Baffle opening heights in mm, comma separated.
+        /// Baffle opening heights in mm, comma separated, each above 0 and at most the bin's
+        /// long wall `250 mm · cot θ + 200 mm` (327.38 mm at 63°; `hopper::baffle_range_mm`).
         #[arg(long = "baffle-mm", value_delimiter = ',', required = true)]
         baffle_mm: Vec<f64>,
         /// Bin slope θ from the vertical, degrees, in the open range the stock bin supports
@@ -86,6 +87,7 @@ pub enum DemCommand {
     Discharge {
         #[arg(long = "class")]
         class: String,
+        /// Baffle opening height, mm (as for `rates`: above 0, at most the long wall).
         #[arg(long = "baffle-mm")]
         baffle_mm: f64,
         /// Bin slope θ from the vertical, degrees (as for `rates`).
@@ -671,6 +673,36 @@ fn to_json<T: serde::Serialize>(v: &T) -> String {
     serde_json::to_string_pretty(v).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
 }
 
+/// `bench --json`: the figures as one JSON object (in the struct's order), with no negative
+/// zero. A bed that passes nothing in the second half of the timed steps has a rate of `-0.0`
+/// (the negated slope of a flat mass line), which JSON readers take for a sign or a bug; every
+/// figure is written plus `0.0`, which turns `-0.0` into `0.0` and leaves every other number
+/// as it is. (The struct is taken apart field by field, so that a figure added to it has to
+/// be placed here.)
+pub fn bench_json(r: &BenchResult) -> String {
+    let BenchResult {
+        spheres,
+        steps,
+        threads,
+        sphere_steps_per_s,
+        discharge_rate_kg_s,
+        sphere_steps,
+        seconds,
+        state_digest,
+    } = r.clone();
+    let r = BenchResult {
+        spheres,
+        steps,
+        threads,
+        sphere_steps_per_s: sphere_steps_per_s + 0.0,
+        discharge_rate_kg_s: discharge_rate_kg_s + 0.0,
+        sphere_steps,
+        seconds: seconds + 0.0,
+        state_digest,
+    };
+    serde_json::to_string(&r).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+}
+
 /// What `dem discharge` prints: the result, then under `case` the case that produced it
 /// (serialized the way the case cache's keys are: lengths in m, options at their defaults
 /// left out), so a run's JSON says what was run without its file name.
@@ -679,6 +711,33 @@ struct DischargeReport<'a> {
     #[serde(flatten)]
     result: &'a hopper::Discharge,
     case: &'a HopperCase,
+}
+
+/// Refuses a `--baffle-mm` opening outside the range the case's bin can have
+/// ([`hopper::baffle_range_mm`]: above 0 and at most the gate plane's height, the long wall
+/// `L = 250 mm · cot θ + 200 mm` of the stock bin, 327.4 mm at 63°), naming the flag and the
+/// value, before any case runs. A slot higher than L is not a wider opening (the plate's lower
+/// edge is past the wall's top at L: the gate is wide open), and 0 or less never opens. An
+/// opening lower than a pellet is accepted: it is a gate that clogs.
+fn check_baffles(case: &HopperCase, baffles_mm: &[f64]) -> Result<(), DemError> {
+    let (lo, hi) = hopper::baffle_range_mm(case)?;
+    // (Written so that NaN fails.)
+    if let Some(&b) = baffles_mm.iter().find(|&&b| !(b > lo && b <= hi)) {
+        let bin = if case.bin_stl.is_some() {
+            "the gate plane's height, the higher of the stock long wall and the STL bin's top"
+        } else {
+            "the bin's long wall, 250 mm · cot θ + 200 mm"
+        };
+        return Err(DemError::Config(format!(
+            "the baffle opening (--baffle-mm) must be above {lo} mm and at most {hi:.2} mm at \
+             --slope-deg {}, got {b}: the baffle is the gate in the long wall, lifted by the \
+             opening from the gate floor, so 0 or less never opens it, and at {hi:.2} mm ({bin}) \
+             it clears the wall's top and the gate is wide open (a higher slot is not a wider \
+             opening); an opening lower than a pellet is allowed (it clogs)",
+            case.slope_deg
+        )));
+    }
+    Ok(())
 }
 
 /// `--target-deg`: an angle of repose, strictly between 0° and 90° (a heap at 95° calibrated
@@ -721,6 +780,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
         } => {
             let mut template = HopperCase::representative("A", slope_deg, 28.0, seed);
             case.apply(&mut template)?;
+            check_baffles(&template, &baffle_mm)?;
             // Case size and rolling model always explicit (defaults that have changed
             // before), then every other choice that was given.
             let command = format!(
@@ -812,7 +872,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             let cache = cache_dir.unwrap_or_else(rate_run::default_cache_dir);
             let (r, w) = wc.bench(threads, steps, Some(&cache))?;
             if json {
-                println!("{}", serde_json::to_string(&r).unwrap_or_default());
+                println!("{}", bench_json(&r));
             } else {
                 println!(
                     "wedge: {} spheres, {} steps, {} thread(s): {:.3e} sphere-steps/s, discharge {:.4} kg/s, state {}",
@@ -820,7 +880,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                     r.steps,
                     r.threads,
                     r.sphere_steps_per_s,
-                    r.discharge_rate_kg_s,
+                    r.discharge_rate_kg_s + 0.0,
                     r.state_digest
                 );
                 let (builds, blocks) = w.neighbour_stats();
@@ -861,6 +921,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             }
             let mut c = HopperCase::representative(&class, slope_deg, baffle_mm, seed);
             case.apply(&mut c)?;
+            check_baffles(&c, &[baffle_mm])?;
             // Before the case cache is asked: a case no run can make is refused, not served.
             crate::material::MaterialDb::paper().class(&c.class)?;
             hopper::check(&c)?;

@@ -1256,6 +1256,146 @@ fn discharge_refuses_a_bin_slope_the_bin_cannot_have() {
 }
 
 #[test]
+fn rates_and_discharge_refuse_a_baffle_opening_the_bin_cannot_have() {
+    // The reviewer's probe: `--baffle-mm 500` was accepted by both, in a bin whose long wall
+    // (the gate's height) is 327.4 mm at 63°: the plate lifted past the wall's top, a wide-open
+    // gate's rate named "500 mm". The range is (0, L], L = 250 mm · cot θ + 200 mm.
+    use dem::scenario::hopper;
+    let at = |slope: f64| {
+        let mut c = HopperCase::representative("C", slope, 30.0, 4);
+        c.baffle_mm = hopper::baffle_range_mm(&c).unwrap().1;
+        c
+    };
+    let l63 = at(63.0).baffle_mm;
+    assert!((l63 - 327.38).abs() < 0.01, "{l63}");
+    assert!((at(80.0).baffle_mm - 244.08).abs() < 0.01);
+    // Just inside (the wall's height itself) builds, the representative case and the
+    // dozen pellets' bin alike.
+    hopper::preflight(&[at(63.0), at(80.0)]).unwrap();
+    // `rates`: refused before any case runs (the dozen pellets' 34 mm and these).
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("t.toml");
+    let os = std::ffi::OsStr::new;
+    for (flags, got) in [
+        (vec!["--baffle-mm", "500"], "got 500"),
+        (vec!["--baffle-mm", "327.5"], "got 327.5"),
+        (vec!["--baffle-mm", "300", "--slope-deg", "80"], "got 300"),
+        (vec!["--baffle-mm=0"], "got 0"),
+        (vec!["--baffle-mm=-2"], "got -2"),
+        (vec!["--baffle-mm", "NaN"], "got NaN"),
+        (vec!["--baffle-mm", "inf"], "got inf"),
+    ] {
+        let mut args = vec![os("--cache-dir"), cache.as_os_str(), os("--out")];
+        args.push(out.as_os_str());
+        args.extend(flags.iter().copied().map(os));
+        let t0 = std::time::Instant::now();
+        let (ok, err) = dozen_rates(&args);
+        assert!(
+            !ok && err.contains("--baffle-mm") && err.contains(got) && err.contains("at most"),
+            "{flags:?}: {err}"
+        );
+        assert!(!err.contains("[1/"), "{flags:?} ran a case: {err}");
+        assert!(t0.elapsed().as_secs() < 20, "{flags:?}: {:?}", t0.elapsed());
+    }
+    assert!(!out.exists());
+    assert!(files_under(&cache).is_empty(), "{:?}", files_under(&cache));
+    let e = dozen_rates(&[
+        os("--cache-dir"),
+        cache.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+        os("--baffle-mm"),
+        os("500"),
+    ])
+    .1;
+    assert!(
+        e.contains("above 0 mm and at most 327.38 mm at --slope-deg 63, got 500"),
+        "{e}"
+    );
+    // `discharge`: the same refusal, and the slope's own first when both are bad.
+    for (baffle, slope, want) in [
+        ("500", "63", "--baffle-mm"),
+        ("244.1", "80", "--baffle-mm"),
+        ("0", "63", "--baffle-mm"),
+        ("NaN", "63", "--baffle-mm"),
+        ("500", "0", "--slope-deg"),
+    ] {
+        let c = Cli::try_parse_from([
+            "x",
+            "discharge",
+            "--class",
+            "C",
+            "--fill-g",
+            "1",
+            "--no-cache",
+            &format!("--baffle-mm={baffle}"),
+            &format!("--slope-deg={slope}"),
+        ])
+        .unwrap();
+        let e = dem::cli::run(c.args).unwrap_err().to_string();
+        assert!(
+            e.contains(want)
+                && e.contains(&format!(
+                    "got {}",
+                    if want == "--baffle-mm" { baffle } else { slope }
+                )),
+            "{baffle} {slope}: {e}"
+        );
+    }
+    // Accepted (the export runs no case): the wall's height, and an opening lower than a
+    // pellet (a gate that clogs).
+    for (baffle, slope) in [("327.38", "63"), ("244.08", "80"), ("1", "63")] {
+        let to = dir.path().join(format!("export-{baffle}"));
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+            .args(["discharge", "--class", "C", "--surface-energy", "0"])
+            .args(["--baffle-mm", baffle, "--slope-deg", slope])
+            .arg("--export-liggghts")
+            .arg(&to)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{baffle} {slope}: {err}");
+        assert!(to.join("case.in").exists());
+    }
+}
+
+#[test]
+fn bench_json_never_prints_negative_zero() {
+    // A bed that passed nothing in the timed steps printed `"discharge_rate_kg_s":-0.0`
+    // (the negated slope of a flat mass line).
+    use dem::scenario::wedge::BenchResult;
+    let r = BenchResult {
+        spheres: 400,
+        steps: 0,
+        threads: 1,
+        sphere_steps_per_s: -0.0,
+        discharge_rate_kg_s: -0.0,
+        sphere_steps: 0,
+        seconds: -0.0,
+        state_digest: "0123456789abcdef".into(),
+    };
+    assert!(serde_json::to_string(&r).unwrap().contains("-0.0"));
+    let json = dem::cli::bench_json(&r);
+    assert!(!json.contains("-0"), "{json}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    for key in ["sphere_steps_per_s", "discharge_rate_kg_s", "seconds"] {
+        let x = v[key].as_f64().unwrap();
+        assert!(x == 0.0 && x.is_sign_positive(), "{key}: {json}");
+    }
+    // Every other figure is as it was, and the keys keep the struct's order.
+    let r = BenchResult {
+        discharge_rate_kg_s: -0.125,
+        sphere_steps_per_s: 3.5e6,
+        ..r
+    };
+    assert_eq!(
+        dem::cli::bench_json(&r),
+        serde_json::to_string(&BenchResult { seconds: 0.0, ..r }).unwrap()
+    );
+}
+
+#[test]
 fn aggregation_refuses_an_entry_that_neither_flowed_nor_clogged() {
     // A case that passed nothing in its window without meeting the clog rule (here a
     // 0.06 s window: no 0.3 s stall fits in it) used to make a zero rate not marked clogged,

@@ -877,6 +877,37 @@ pub fn check_slope(slope_deg: f64) -> Result<(), DemError> {
     )))
 }
 
+/// The baffle openings μ (mm) the case's bin can have: the half-open interval `(0, top]`,
+/// `top` the height of the gate plane the baffle plate covers, which is the bin's long wall
+/// `L = 250 mm · cot θ + 200 mm` (READING.md: the baffle is a gate in the long wall at the
+/// floor's low end, lifting to open a slot of height μ; [`BinGeometry::long_wall`], 327.4 mm at
+/// 63°), or for a user's STL bin the higher of L and the mesh's top, as [`build`] makes the
+/// plate (`plates(.., hi.z.max(geo.long_wall()))`).
+///
+/// - Above 0: at μ ≤ 0 the gate never opens (the plate lifts by μ from z = 0), and a
+///   non-finite μ lifts it by nothing a rate could be read at.
+/// - At most `top`: the plate spans z = 0 to `top`; lifted by `top` its lower edge reaches the
+///   wall's top and the whole gate plane is open. A larger μ opens nothing more (a slot
+///   cannot be higher than the wall it is cut in): it only lifts the plate faster over the same
+///   `lift_time`, so a table entry "at 500 mm" would be the wide-open gate's rate under a
+///   wrong name.
+/// - No lower bound from the pellets: an opening lower than a pellet is a gate the bed cannot
+///   pass; it clogs, and a clogged entry is a legitimate table entry (the clog rule marks it;
+///   the unit test `a_gate_lower_than_the_pellet_arches_and_the_run_ends_at_rest`).
+///
+/// The slope is checked first ([`check_slope`]: L is finite and positive only inside its
+/// range); a user's STL is read (its triangles, as the build reads them).
+pub fn baffle_range_mm(case: &HopperCase) -> Result<(f64, f64), DemError> {
+    check_slope(case.slope_deg)?;
+    let mut top = BinGeometry::seed(case.slope_deg).long_wall();
+    if let Some(stl) = &case.bin_stl
+        && let Some((_, hi)) = bbox(&stl.triangles()?)
+    {
+        top = top.max(hi.z);
+    }
+    Ok((0.0, top * 1e3))
+}
+
 /// The case's own consistency (what `build` and the LIGGGHTS export both need): a bin
 /// slope the generator supports ([`check_slope`]), the body arm only with the directional
 /// torque, a finite non-negative apron and only on the stock bin, a gate no longer than the
