@@ -606,6 +606,7 @@ fn part(
         columns: ds.columns.clone(),
         rows: rows.iter().map(|&i| ds.rows[i].clone()).collect(),
         bad: Vec::new(),
+        warnings: Vec::new(),
     };
     let base = Baseline::compute(&mut sub, model)?;
     Ok((sub, base))

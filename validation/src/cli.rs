@@ -53,9 +53,26 @@ pub fn model_of(args: &AnalyzeArgs) -> Result<Model, ValidationError> {
     Ok(m)
 }
 
+/// Makes `dir` (as [`plots::write_plots`] would) and writes and removes a probe file in it,
+/// so a `--plots` directory that cannot be written is refused before the analysis runs, not
+/// after it. The error names the directory and the system's reason.
+pub fn check_plot_dir(dir: &std::path::Path) -> Result<(), ValidationError> {
+    let refuse = |what: &str, e: std::io::Error| ValidationError::Plot {
+        path: dir.display().to_string(),
+        problem: format!("{what}: {e}"),
+    };
+    std::fs::create_dir_all(dir).map_err(|e| refuse("the directory cannot be made", e))?;
+    let probe = dir.join(format!(".analyze-probe-{}", std::process::id()));
+    std::fs::write(&probe, b"").map_err(|e| refuse("no file can be written in it", e))?;
+    std::fs::remove_file(&probe).map_err(|e| refuse("its probe file cannot be removed", e))
+}
+
 /// Runs the analysis and returns the text that `run` prints (JSON or human report).
 pub fn render(args: &AnalyzeArgs) -> Result<String, ValidationError> {
     let model = model_of(args)?;
+    if let Some(dir) = &args.plots {
+        check_plot_dir(dir)?;
+    }
     let ds = data::read_csv(&args.file, &model.classes())?;
     let opts = AnalysisOptions {
         model,

@@ -61,6 +61,16 @@ pub struct BadRow {
     pub problem: String,
 }
 
+/// Something read as it stands that may be a mistake (a trial id that repeats, a known
+/// column's name with a unit after it): reported with the lines it concerns, in the text
+/// report and the JSON's `warnings`; it skips no row and refuses no file.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Warning {
+    /// The lines it concerns (the header is line 1).
+    pub lines: Vec<u64>,
+    pub problem: String,
+}
+
 /// A parsed bench log.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Dataset {
@@ -68,6 +78,7 @@ pub struct Dataset {
     pub columns: Vec<Column>,
     pub rows: Vec<Row>,
     pub bad: Vec<BadRow>,
+    pub warnings: Vec<Warning>,
 }
 
 impl Dataset {
@@ -205,6 +216,27 @@ pub fn read_csv_str(
         };
     }
     let extra_idx: Vec<usize> = (0..header.len()).filter(|i| !req.contains(i)).collect();
+    let mut warnings = Vec::new();
+    // A known optional column with its unit after the name (`target_g [g]`) is read as an
+    // extra column of its own name: said, since the analysis then does not know it.
+    for &i in &extra_idx {
+        if let Some(known) = KNOWN_NUMERIC
+            .iter()
+            .chain(&["session", "lot"])
+            .find(|k| without_unit(&header[i], k))
+            && idx(known).is_none()
+        {
+            warnings.push(Warning {
+                lines: vec![1],
+                problem: format!(
+                    "header column {} is `{}`: it is read as a column of that name, not as \
+                     `{known}`; write the name without its unit",
+                    i + 1,
+                    header[i]
+                ),
+            });
+        }
+    }
 
     // First pass: raw records with their line numbers.
     let mut raw: Vec<(u64, Vec<String>)> = Vec::new();
@@ -234,6 +266,8 @@ pub fn read_csv_str(
             }
         }
     }
+
+    warnings.extend(repeated_trials(&header, &raw));
 
     // Column kinds: known numeric columns are numeric; other extras are numeric when most of
     // their non-empty cells parse, text otherwise. A cell that does not fit its column's kind
@@ -323,6 +357,15 @@ pub fn read_csv_str(
             }
             match c.kind {
                 Kind::Numeric => match parse_num(s) {
+                    // A target is a ration: a mass, as `measured_g` is (refused like
+                    // `baffle_mm` <= 0, the row skipped and listed).
+                    Some(x) if c.name == "target_g" && x <= 0.0 => {
+                        bad.push(BadRow {
+                            line,
+                            problem: format!("`target_g` = {x} must be > 0 (a ration in g)"),
+                        });
+                        continue 'rows;
+                    }
                     Some(x) => values.push(Value::Num(x)),
                     None => {
                         bad.push(BadRow {
@@ -350,7 +393,63 @@ pub fn read_csv_str(
         columns,
         rows,
         bad,
+        warnings,
     })
+}
+
+/// Whether header cell `h` is `name` with a unit after it in parentheses or brackets
+/// (`mass_g (g)`, `target_g [g]`), or `name`'s stem with its unit so written (`measured (g)`
+/// for `measured_g`).
+fn without_unit(h: &str, name: &str) -> bool {
+    let Some(close) = h.chars().last().filter(|c| *c == ')' || *c == ']') else {
+        return false;
+    };
+    let open = if close == ')' { '(' } else { '[' };
+    let Some(at) = h.rfind(open) else {
+        return false;
+    };
+    let stem = h[..at].trim_end();
+    let unit = h[at + 1..h.len() - 1].trim();
+    !stem.is_empty() && (stem == name || (!unit.is_empty() && format!("{stem}_{unit}") == name))
+}
+
+/// A warning per trial id that appears on more than one line (ids read as numbers, so `7`
+/// and `7.0` are one id), in the order of their first line.
+fn repeated_trials(header: &[String], raw: &[(u64, Vec<String>)]) -> Vec<Warning> {
+    let Some(t) = header.iter().position(|h| h == "trial") else {
+        return Vec::new();
+    };
+    let mut ids: Vec<(f64, Vec<u64>)> = Vec::new();
+    let mut at: std::collections::HashMap<u64, usize> = Default::default();
+    for (line, f) in raw {
+        // + 0.0: -0 and 0 are one id.
+        let Some(x) = parse_num(&f[t]).map(|x| x + 0.0) else {
+            continue;
+        };
+        match at.get(&x.to_bits()) {
+            Some(&k) => ids[k].1.push(*line),
+            None => {
+                at.insert(x.to_bits(), ids.len());
+                ids.push((x, vec![*line]));
+            }
+        }
+    }
+    ids.into_iter()
+        .filter(|(_, lines)| lines.len() > 1)
+        .map(|(x, lines)| {
+            let list = lines
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(", ");
+            Warning {
+                problem: format!(
+                    "trial {x} repeats: lines {list} (trial ids are expected to be unique)"
+                ),
+                lines,
+            }
+        })
+        .collect()
 }
 
 /// The error for a required column `name` not in `header`: when the header is one field
@@ -372,6 +471,14 @@ fn missing_column(header: &[String], origin: &str, name: &str) -> ValidationErro
                 };
             }
         }
+    }
+    if let Some(k) = header.iter().position(|h| without_unit(h, name)) {
+        return ValidationError::MissingColumnUnit {
+            origin: origin.into(),
+            column: name.to_string(),
+            index: k + 1,
+            header: header[k].clone(),
+        };
     }
     ValidationError::MissingColumn {
         origin: origin.into(),
@@ -416,6 +523,53 @@ mod tests {
     fn missing_required_column_is_named() {
         let e = read_csv_str("class,baffle_mm,open_ms\nA,28,800\n", "x.csv", &abc()).unwrap_err();
         assert!(e.to_string().contains("measured_g"), "{e}");
+    }
+
+    /// Session 48: a `target_g` that is no ration is a bad row; a repeated trial id a
+    /// warning with its lines; a unit after a required column's name the reason it is missing.
+    #[test]
+    fn targets_repeated_trials_and_units_in_header_names() {
+        let text = "trial,class,baffle_mm,open_ms,measured_g,target_g\n\
+                    1,A,28,800,600,500\n\
+                    2,A,28,800,600,-5\n\
+                    1,A,28,800,600,500\n\
+                    3,A,28,800,600,0\n";
+        let d = read_csv_str(text, "t.csv", &abc()).unwrap();
+        assert_eq!(d.rows.len(), 2);
+        let bad: Vec<(u64, &str)> = d.bad.iter().map(|b| (b.line, b.problem.as_str())).collect();
+        assert_eq!(
+            bad,
+            vec![
+                (3, "`target_g` = -5 must be > 0 (a ration in g)"),
+                (5, "`target_g` = 0 must be > 0 (a ration in g)")
+            ]
+        );
+        assert_eq!(d.warnings.len(), 1);
+        assert_eq!(d.warnings[0].lines, vec![2, 4]);
+        assert!(
+            d.warnings[0]
+                .problem
+                .starts_with("trial 1 repeats: lines 2, 4")
+        );
+
+        assert!(without_unit("mass_g (g)", "mass_g"));
+        assert!(without_unit("target_g [g]", "target_g"));
+        assert!(without_unit("open (ms)", "open_ms"));
+        assert!(!without_unit("mass (g)", "measured_g"));
+        assert!(!without_unit("(g)", "g"));
+        assert!(!without_unit("measured_g", "measured_g"));
+        let e = read_csv_str(
+            "class,baffle_mm,open_ms,measured_g (g)\nA,28,800,600\n",
+            "u.csv",
+            &abc(),
+        )
+        .unwrap_err()
+        .to_string();
+        assert_eq!(
+            e,
+            "u.csv: line 1: missing required column `measured_g`: header column 4 is \
+             `measured_g (g)`; write the name without its unit (`measured_g`)"
+        );
     }
 
     /// One `n/a` among 120 numbers. Before session 43 the whole column became text, the

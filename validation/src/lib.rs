@@ -42,6 +42,17 @@ pub enum ValidationError {
         "{origin}: missing required column `{column}` (required: class, baffle_mm, open_ms, measured_g)"
     )]
     MissingColumn { origin: String, column: String },
+    /// A required column missing while a header cell is its name with a unit after it
+    /// (`measured_g (g)`, `baffle (mm)`): `index` is the cell's column, from 1.
+    #[error(
+        "{origin}: line 1: missing required column `{column}`: header column {index} is `{header}`; write the name without its unit (`{column}`)"
+    )]
+    MissingColumnUnit {
+        origin: String,
+        column: String,
+        index: usize,
+        header: String,
+    },
     #[error(
         "{origin}: only {good} good rows of {total} (at least {min} are needed); bad rows:\n{details}"
     )]

@@ -101,6 +101,9 @@ pub struct JsonReport {
     pub n: usize,
     /// The rows left out and why (`{"line", "problem"}`), as the text report lists them.
     pub bad_rows: Vec<crate::data::BadRow>,
+    /// What was read as it stands but may be a mistake (`{"lines", "problem"}`: a trial id
+    /// that repeats), as the text report lists them.
+    pub warnings: Vec<crate::data::Warning>,
     pub baseline: BaselineOut,
     pub cause: Option<CauseOut>,
     pub heldout: HeldoutOut,
@@ -150,6 +153,7 @@ pub fn json_report(a: &Analysis) -> JsonReport {
     JsonReport {
         n: a.inputs.n(),
         bad_rows: a.ds.bad.clone(),
+        warnings: a.ds.warnings.clone(),
         baseline: BaselineOut {
             rmse_g: a.base.rmse_g,
             bias_g: a.base.bias_g,
@@ -237,6 +241,9 @@ pub fn text_report(a: &Analysis) -> String {
     );
     for bad in &a.ds.bad {
         let _ = writeln!(o, "    skipped line {}: {}", bad.line, bad.problem);
+    }
+    for w in &a.ds.warnings {
+        let _ = writeln!(o, "    warning: {}", w.problem);
     }
     let _ = writeln!(o, "\nBaseline residuals (measured - predicted)");
     let _ = writeln!(o, "  RMSE {:.2} g, mean bias {:+.2} g", b.rmse_g, b.bias_g);

@@ -28,11 +28,13 @@ fn json_has_the_issue_shape_and_names_a_hidden_step() {
             "candidates",
             "cause",
             "heldout",
-            "n"
+            "n",
+            "warnings"
         ]
     );
     assert_eq!(v["n"], 120);
     assert_eq!(v["bad_rows"], serde_json::json!([]));
+    assert_eq!(v["warnings"], serde_json::json!([]));
     assert!(v["baseline"]["rmse_g"].as_f64().unwrap() > 0.0);
     assert!(v["baseline"]["bias_g"].is_number());
     assert_eq!(v["cause"]["effect"], "step");
