@@ -220,6 +220,9 @@ pub struct FeedRecord {
     /// What the learning did since the previous feed (fill fall found or dropped, refill
     /// seen, measurement rejected), `;`-separated.
     pub learning: String,
+    /// Whether the figures count this feed: false once its animal has its
+    /// `feeds_per_target` (the run goes on until every animal has).
+    pub counted: bool,
 }
 
 /// The accuracy benchmark's result.
@@ -234,18 +237,21 @@ pub struct AccuracyBench {
 }
 
 impl AccuracyBench {
-    /// The per-feed records as CSV (header `mode,index,target_g,measured_g,error_pct,hopper_g`).
+    /// The per-feed records as CSV (header
+    /// `mode,index,target_g,measured_g,error_pct,hopper_g,counted,learning`).
     pub fn records_csv(&self) -> String {
-        let mut out = String::from("mode,index,target_g,measured_g,error_pct,hopper_g,learning\n");
+        let mut out =
+            String::from("mode,index,target_g,measured_g,error_pct,hopper_g,counted,learning\n");
         for r in &self.records {
             out.push_str(&format!(
-                "{},{},{},{:.3},{:.4},{:.1},{}\n",
+                "{},{},{},{:.3},{:.4},{:.1},{},{}\n",
                 r.mode,
                 r.index,
                 r.target_g,
                 r.measured_g,
                 (r.measured_g - r.target_g) / r.target_g * 100.0,
                 r.hopper_g,
+                r.counted,
                 r.learning
             ));
         }
@@ -309,14 +315,18 @@ fn figures(mode: &str, feeds: &[(f64, f64)]) -> ModeFigures {
     }
 }
 
-/// Runs `feeds_per_target` feeds of each roster target in virtual time for each mode, on the
-/// same plant seed; the mass of each feed is the plant's true dispensed mass.
+/// Runs feeds in virtual time for each mode, on the same plant seed, until every roster animal
+/// (each with its target mass) has `feeds_per_target` completed feeds; the mass of each feed is
+/// the plant's true dispensed mass. The animals come round robin, but a visit can pass unfed
+/// (the bin empty and waiting for its refill), so an animal can reach its count before another:
+/// its later feeds still run (they draw on the hopper like any other) but are not counted
+/// (`FeedRecord::counted`).
 pub fn accuracy(
     base: &crate::config::Loaded,
     modes: &[plc::config::DosingMode],
     feeds_per_target: usize,
 ) -> Result<AccuracyBench, Error> {
-    let targets = base.config.roster.len();
+    let animals: Vec<u64> = base.config.roster.iter().map(|a| a.tag).collect();
     let mut out = Vec::new();
     let mut records = Vec::new();
     for &mode in modes {
@@ -324,28 +334,34 @@ pub fn accuracy(
         let mut l = base.clone();
         l.config.feed.mode = mode;
         let mut s = crate::sim::Lockstep::new(&l)?;
+        // The counted feeds, (target, measured), in order, and how many each animal has.
         let mut feeds: Vec<(f64, f64)> = Vec::new();
+        let mut counts: Vec<usize> = vec![0; animals.len()];
+        let mut run_feeds = 0;
         let mut seen = 0;
         let mut events_seen = 0;
-        let want = feeds_per_target * targets;
+        let short = |counts: &[usize]| counts.iter().any(|&c| c < feeds_per_target);
         // Each visit takes about 7 s of virtual time; allow three times that.
-        let limit_s = want as f64 * 21.0 + 60.0;
-        while feeds.len() < want && s.t_ms < limit_s * 1000.0 {
+        let limit_s = (feeds_per_target * animals.len()) as f64 * 21.0 + 60.0;
+        while short(&counts) && s.t_ms < limit_s * 1000.0 {
             s.step();
             if s.results.len() > seen {
                 seen = s.results.len();
                 let r = s.results.last().expect("a result");
-                let intent_target = s
+                let (tag, intent_target) = s
                     .events
                     .iter()
                     .rev()
                     .find_map(|e| match &e.kind {
                         plc::events::EventKind::FeedEnded {
-                            feed_id, target_g, ..
-                        } if *feed_id == r.feed_id => Some(*target_g),
+                            feed_id,
+                            tag,
+                            target_g,
+                            ..
+                        } if *feed_id == r.feed_id => Some((*tag, *target_g)),
                         _ => None,
                     })
-                    .unwrap_or(0.0);
+                    .unwrap_or((0, 0.0));
                 if r.outcome == plc::events::FeedOutcome::Completed
                     && let Some(&m) = s.plant.feeds_g().last()
                 {
@@ -370,23 +386,36 @@ pub fn accuracy(
                         })
                         .collect();
                     events_seen = s.events.len();
+                    // A feed of an animal that has its count is run but not counted.
+                    let slot = animals.iter().position(|&a| a == tag);
+                    let counted = slot.is_some_and(|i| counts[i] < feeds_per_target);
                     records.push(FeedRecord {
                         mode: name.clone(),
-                        index: feeds.len(),
+                        index: run_feeds,
                         target_g: intent_target,
                         measured_g: m,
                         hopper_g: s.plant.hopper_g(),
                         learning: learning.join(";"),
+                        counted,
                     });
-                    feeds.push((intent_target, m));
+                    run_feeds += 1;
+                    if let (true, Some(i)) = (counted, slot) {
+                        counts[i] += 1;
+                        feeds.push((intent_target, m));
+                    }
                 }
             }
         }
-        if feeds.len() < want {
+        if short(&counts) {
+            let have: Vec<String> = animals
+                .iter()
+                .zip(&counts)
+                .map(|(a, c)| format!("tag {a}: {c}"))
+                .collect();
             return Err(Error::Other(format!(
-                "mode {mode:?}: only {} of {want} feeds in {limit_s} s of virtual time \
-                 (alarms {:?})",
-                feeds.len(),
+                "mode {mode:?}: not {feeds_per_target} feeds of every animal in {limit_s} s \
+                 of virtual time ({}; alarms {:?})",
+                have.join(", "),
                 s.program.alarms()
             )));
         }
@@ -426,6 +455,45 @@ mod tests {
         assert_eq!(median(&[f64::NAN, 5.0]), Some(5.0));
         assert_eq!(median(&[f64::NAN]), None);
         assert_eq!(median(&[]), None);
+    }
+
+    /// The bench plant's bin runs empty about every 17 rounds and waits 20 s for its refill;
+    /// the visits in that wait pass unfed, so the round robin of feeds slips by an animal.
+    /// Every target must still get exactly its count (before, 20 / 21 / 19 here), the feed of
+    /// an animal past its count being run but not counted.
+    #[test]
+    fn every_target_gets_its_count_of_feeds_across_a_refill() {
+        let base = crate::config::parse(ACCURACY_TOML, "<bench-accuracy>", None).unwrap();
+        let n = 20;
+        let r = accuracy(&base, &[plc::config::DosingMode::Timed], n).unwrap();
+        let m = &r.modes[0];
+        let per_target: Vec<(f64, usize)> =
+            m.targets.iter().map(|t| (t.target_g, t.feeds)).collect();
+        assert_eq!(per_target, [(300.0, n), (450.0, n), (700.0, n)]);
+        assert_eq!(m.feeds, 3 * n);
+        let counted = r.records.iter().filter(|f| f.counted).count();
+        assert_eq!(counted, 3 * n);
+        // The slip happened (else this run tests nothing) and what was not counted came
+        // after its target had its count.
+        let extra: Vec<usize> = r
+            .records
+            .iter()
+            .filter(|f| !f.counted)
+            .map(|f| f.index)
+            .collect();
+        assert!(!extra.is_empty(), "no refill slip in {n} rounds");
+        for i in extra {
+            let t = r.records[i].target_g;
+            let before = r.records[..i]
+                .iter()
+                .filter(|f| f.counted && f.target_g == t)
+                .count();
+            assert_eq!(
+                before, n,
+                "feed {i} of {t} g not counted with {before} before it"
+            );
+        }
+        assert!(r.records.iter().enumerate().all(|(i, f)| f.index == i));
     }
 
     #[test]

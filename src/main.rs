@@ -85,7 +85,8 @@ enum BenchCmd {
         /// Only this mode (naive, timed, learning, gravimetric); default all.
         #[arg(long)]
         mode: Option<String>,
-        /// Feeds per target mass (at least 1).
+        /// Feeds per roster animal, each its own target mass (at least 1); the run goes on
+        /// until every animal has them.
         #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u64).range(1..))]
         feeds: u64,
         #[arg(long)]
@@ -374,13 +375,17 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 if json {
                     println!("{}", serde_json::to_string_pretty(&r)?);
                 } else {
+                    let plant = config.as_ref().map_or_else(
+                        || "config/bench-accuracy.toml".to_string(),
+                        |p| p.display().to_string(),
+                    );
                     println!(
-                        "plant config/bench-accuracy.toml (seed {}), {} feeds per target; \
+                        "plant {plant} (seed {}), {} feeds per target; \
                          mass = the plant's true dispensed mass",
                         r.plant_seed, r.feeds_per_target
                     );
                     println!(
-                        "{:12} {:>8} {:>6} {:>10} {:>8} {:>9} {:>8}",
+                        "{:15} {:>8} {:>6} {:>10} {:>8} {:>9} {:>8}",
                         "mode", "target_g", "feeds", "mean_g", "sd_g", "|err| %", "bias %"
                     );
                     for m in &r.modes {
@@ -391,7 +396,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                             .flat_map(|a| a.targets.iter().map(|t| (format!("{} >10", a.mode), t)));
                         for (name, t) in rows.chain(late) {
                             println!(
-                                "{:12} {:>8.0} {:>6} {:>10.2} {:>8.2} {:>9.3} {:>8.3}",
+                                "{:15} {:>8.0} {:>6} {:>10.2} {:>8.2} {:>9.3} {:>8.3}",
                                 name,
                                 t.target_g,
                                 t.feeds,
@@ -402,12 +407,12 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                             );
                         }
                         println!(
-                            "{:12} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
+                            "{:15} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
                             m.mode, "all", m.feeds, "", m.sd_g, m.mean_abs_error_pct, m.bias_pct
                         );
                         match &m.after_first_ten {
                             Some(a) => println!(
-                                "{:12} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
+                                "{:15} {:>8} {:>6} {:>10} {:>8.2} {:>9.3} {:>8.3}",
                                 format!("{} >10", a.mode),
                                 "all",
                                 a.feeds,
@@ -418,7 +423,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                             ),
                             // Ten feeds per target or fewer: nothing after the first ten.
                             None => println!(
-                                "{:12} {:>8} {:>6} {:>10} {:>8} {:>9} {:>8}",
+                                "{:15} {:>8} {:>6} {:>10} {:>8} {:>9} {:>8}",
                                 format!("{} >10", m.mode),
                                 "all",
                                 0,
@@ -458,7 +463,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                             .map(|v| fmt((!v.is_nan()).then_some(*v)))
                             .collect();
                         let median = fmt(feedstation::bench::median(&vs));
-                        println!("{mode:12} median {median}  per seed [{}]", shown.join(", "));
+                        println!("{mode:15} median {median}  per seed [{}]", shown.join(", "));
                     }
                 }
             }
