@@ -496,6 +496,22 @@ mod tests {
         assert!(r.records.iter().enumerate().all(|(i, f)| f.index == i));
     }
 
+    /// The simulated default switched to `gravimetric`: its plant's fall and cell lag are the
+    /// ones the preact's seeds assume, so the first feed of each key closes on its ration.
+    /// Before session 48 the plant had neither and the first feeds closed 40 / 27 / 17 %
+    /// short (180 g of 300); 5 % is well outside the 0.3 % flow variation and the first
+    /// feed's preact error, which the seeds bound to a few grams.
+    #[test]
+    fn the_simulated_default_doses_its_first_gravimetric_feeds_on_target() {
+        let base = crate::config::embedded_sim().unwrap();
+        let r = accuracy(&base, &[plc::config::DosingMode::Gravimetric], 1).unwrap();
+        assert_eq!(r.records.len(), 3);
+        for f in &r.records {
+            let err = (f.measured_g - f.target_g) / f.target_g;
+            assert!(err.abs() < 0.05, "{} g for {} g", f.measured_g, f.target_g);
+        }
+    }
+
     #[test]
     fn ten_feeds_or_fewer_have_no_figures_after_the_first_ten() {
         let base = crate::config::parse(ACCURACY_TOML, "<bench-accuracy>", None).unwrap();
