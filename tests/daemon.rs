@@ -428,3 +428,23 @@ fn a_report_on_a_json_lines_station_says_it_keeps_no_ledger() {
         );
     }
 }
+
+/// `feedstation ... | head`: the reader goes away before the command prints. Before, the
+/// first `println!` panicked ("failed printing to stdout: Broken pipe", with a backtrace
+/// under RUST_BACKTRACE); now the command ends as SIGPIPE ends a C tool, quietly with 141.
+#[test]
+fn a_reader_that_goes_away_ends_a_command_quietly() {
+    let mut child = bin()
+        .args(["bench", "accuracy", "--mode", "timed", "--feeds", "2"])
+        .env("RUST_BACKTRACE", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed before the run (a few hundred ms of virtual-time feeds) has printed anything.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(141), "{err}");
+}
