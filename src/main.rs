@@ -211,6 +211,16 @@ fn quiet_broken_pipe() {
     }));
 }
 
+/// Whether a command failed because the reader of its output went away: an I/O error of
+/// kind `BrokenPipe` anywhere in the error's chain (the ledger's and the analysis' output
+/// errors keep theirs as their source).
+fn reader_gone(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>()
+            .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
+    })
+}
+
 fn main() -> std::process::ExitCode {
     tracing_subscriber::fmt()
         .with_env_filter(
@@ -224,6 +234,9 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match real_main(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        // The reader of the output went away (`report feeds | head`): quietly, as the
+        // panic hook above does for `println!`.
+        Err(e) if reader_gone(&e) => std::process::ExitCode::from(141),
         Err(e) => {
             eprintln!("error: {}", report(&e));
             // A replay that ran and differs is 1; every other failure (a file that cannot be
@@ -303,7 +316,10 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
             };
             let stop = shutdown_signal(&rt)?;
             let summary = rt.block_on(feedstation::daemon::run(loaded, opts, stop))?;
-            println!("{summary}");
+            // The station has stopped in order (scan, ledger and logger joined): a summary
+            // nobody reads any more is no failure of the run (systemd would count one).
+            use std::io::Write as _;
+            let _ = writeln!(std::io::stdout(), "{summary}");
         }
         Cmd::Report { config, report } => {
             // `accuracy --summary-csv` reads a published table: no ledger to find or name.

@@ -429,22 +429,50 @@ fn a_report_on_a_json_lines_station_says_it_keeps_no_ledger() {
     }
 }
 
-/// `feedstation ... | head`: the reader goes away before the command prints. Before, the
-/// first `println!` panicked ("failed printing to stdout: Broken pipe", with a backtrace
-/// under RUST_BACKTRACE); now the command ends as SIGPIPE ends a C tool, quietly with 141.
-#[test]
-fn a_reader_that_goes_away_ends_a_command_quietly() {
+/// Runs `args` with its standard output's reader gone before the command prints (closed
+/// at once); returns the exit status and standard error.
+fn with_reader_gone(args: &[&str], state: &std::path::Path) -> (Option<i32>, String) {
     let mut child = bin()
-        .args(["bench", "accuracy", "--mode", "timed", "--feeds", "2"])
+        .args(args)
         .env("RUST_BACKTRACE", "1")
+        .env("FEEDSTATION_STATE_DIR", state)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    // Closed before the run (a few hundred ms of virtual-time feeds) has printed anything.
     drop(child.stdout.take());
     let out = child.wait_with_output().unwrap();
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!err.contains("panicked"), "{err}");
-    assert_eq!(out.status.code(), Some(141), "{err}");
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out.status.code(), err)
+}
+
+/// `feedstation ... | head`: the reader goes away before the command prints. Before, the
+/// first `println!` panicked ("failed printing to stdout: Broken pipe", with a backtrace
+/// under RUST_BACKTRACE), `report` failed with status 2 ("report output: Broken pipe") and
+/// `analyze` ended with 0; now each ends as SIGPIPE ends a C tool, quietly with 141. A
+/// station that stopped in order is no failure for want of a reader of its summary: 0.
+#[test]
+fn a_reader_that_goes_away_ends_a_command_quietly() {
+    let state = tempfile::tempdir().unwrap();
+    // The simulated default feeds the lamb from about 3 s.
+    let (code, err) = with_reader_gone(&["run", "--duration", "8"], state.path());
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("feed end"), "{err}");
+    let analyze = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/validation/fixtures/paper_feeding_accuracy.csv"
+    );
+    for args in [
+        &["bench", "accuracy", "--mode", "timed", "--feeds", "2"][..],
+        &["report", "feeds"],
+        &["report", "feeds", "--json"],
+        &["analyze", analyze],
+    ] {
+        let (code, err) = with_reader_gone(args, state.path());
+        assert!(
+            !err.contains("panicked") && !err.contains("error"),
+            "{args:?}: {err}"
+        );
+        assert_eq!(code, Some(141), "{args:?}: {err}");
+    }
 }

@@ -108,8 +108,8 @@ fn report_rules(store: &SqliteStore) -> Result<Rules, LedgerError> {
     }
 }
 
-fn io(e: std::io::Error) -> LedgerError {
-    LedgerError::Output(e.to_string())
+fn io(e: impl Into<std::io::Error>) -> LedgerError {
+    LedgerError::Output(e.into())
 }
 
 /// Runs a report, writing to `out` (for tests and other front ends).
@@ -226,7 +226,7 @@ fn write_accuracy(
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     if select.json {
-        let mut v = serde_json::to_value(r).map_err(|e| LedgerError::Output(e.to_string()))?;
+        let mut v = serde_json::to_value(r).map_err(io)?;
         // No SD with fewer than two feeds (n − 1 = 0): null, not the 0 it is computed as.
         if let Some(groups) = v["groups"].as_array_mut() {
             for (g, src) in groups.iter_mut().zip(&r.groups) {
@@ -236,8 +236,7 @@ fn write_accuracy(
                 }
             }
         }
-        serde_json::to_writer_pretty(&mut *out, &v)
-            .map_err(|e| LedgerError::Output(e.to_string()))?;
+        serde_json::to_writer_pretty(&mut *out, &v).map_err(io)?;
         writeln!(out).map_err(io)
     } else if select.csv {
         let mut w = csv::Writer::from_writer(&mut *out);
@@ -255,7 +254,7 @@ fn write_accuracy(
             "df",
             "p",
         ])
-        .map_err(|e| LedgerError::Output(e.to_string()))?;
+        .map_err(io)?;
         for g in &r.groups {
             let (t, df, p) = g
                 .t_test
@@ -282,7 +281,7 @@ fn write_accuracy(
                 df,
                 p,
             ])
-            .map_err(|e| LedgerError::Output(e.to_string()))?;
+            .map_err(io)?;
         }
         w.flush().map_err(io)
     } else {
@@ -298,14 +297,12 @@ fn write_rows<T: serde::Serialize>(
     text: impl Fn(&T) -> String,
 ) -> Result<(), LedgerError> {
     if select.json {
-        serde_json::to_writer_pretty(&mut *out, rows)
-            .map_err(|e| LedgerError::Output(e.to_string()))?;
+        serde_json::to_writer_pretty(&mut *out, rows).map_err(io)?;
         writeln!(out).map_err(io)
     } else if select.csv {
         let mut w = csv::Writer::from_writer(&mut *out);
         for r in rows {
-            w.serialize(r)
-                .map_err(|e| LedgerError::Output(e.to_string()))?;
+            w.serialize(r).map_err(io)?;
         }
         w.flush().map_err(io)
     } else {
@@ -526,8 +523,7 @@ pub fn run_ledger_to(
                     time_zone: &zone,
                     ahead: &a,
                 };
-                serde_json::to_writer_pretty(&mut *out, &v)
-                    .map_err(|e| LedgerError::Output(e.to_string()))?;
+                serde_json::to_writer_pretty(&mut *out, &v).map_err(io)?;
                 return writeln!(out).map_err(io);
             }
             write_ahead(&a, &tz, now_ms, &cmd, out)
@@ -535,8 +531,7 @@ pub fn run_ledger_to(
         LedgerCommand::Corrections { json } => {
             let cs = store.corrections()?;
             if json {
-                serde_json::to_writer_pretty(&mut *out, &cs)
-                    .map_err(|e| LedgerError::Output(e.to_string()))?;
+                serde_json::to_writer_pretty(&mut *out, &cs).map_err(io)?;
                 return writeln!(out).map_err(io);
             }
             if cs.is_empty() {

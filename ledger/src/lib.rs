@@ -93,9 +93,10 @@ pub enum LedgerError {
     /// A report argument is invalid (dates, tags).
     #[error("report: {0}")]
     Report(String),
-    /// Writing a report failed.
+    /// Writing a report failed (the I/O error kept as the source: `main` tells a reader that
+    /// went away, `BrokenPipe`, from a full disk).
     #[error("report output: {0}")]
-    Output(String),
+    Output(#[source] std::io::Error),
 }
 
 impl LedgerError {

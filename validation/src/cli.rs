@@ -55,16 +55,30 @@ pub fn model_of(args: &AnalyzeArgs) -> Result<Model, ValidationError> {
 
 /// Makes `dir` (as [`plots::write_plots`] would) and writes and removes a probe file in it,
 /// so a `--plots` directory that cannot be written is refused before the analysis runs, not
-/// after it. The error names the directory and the system's reason.
+/// after it. The error names the directory and the system's reason. The directories the
+/// probe made are removed again (`write_plots` makes them once there is something to write):
+/// a run that then fails on its log (a mistyped file name) leaves nothing behind.
 pub fn check_plot_dir(dir: &std::path::Path) -> Result<(), ValidationError> {
     let refuse = |what: &str, e: std::io::Error| ValidationError::Plot {
         path: dir.display().to_string(),
         problem: format!("{what}: {e}"),
     };
+    // The outermost directory of `dir` that does not exist yet (none: `dir` exists).
+    let made = dir
+        .ancestors()
+        .take_while(|a| !a.as_os_str().is_empty() && !a.exists())
+        .last()
+        .map(std::path::Path::to_path_buf);
     std::fs::create_dir_all(dir).map_err(|e| refuse("the directory cannot be made", e))?;
     let probe = dir.join(format!(".analyze-probe-{}", std::process::id()));
-    std::fs::write(&probe, b"").map_err(|e| refuse("no file can be written in it", e))?;
-    std::fs::remove_file(&probe).map_err(|e| refuse("its probe file cannot be removed", e))
+    let written = std::fs::write(&probe, b"");
+    let removed = match (&written, &made) {
+        (Ok(()), None) => std::fs::remove_file(&probe),
+        (_, Some(top)) => std::fs::remove_dir_all(top),
+        (Err(_), None) => Ok(()),
+    };
+    written.map_err(|e| refuse("no file can be written in it", e))?;
+    removed.map_err(|e| refuse("its probe cannot be removed", e))
 }
 
 /// Runs the analysis and returns the text that `run` prints (JSON or human report).
@@ -101,12 +115,7 @@ pub fn run(args: AnalyzeArgs) -> Result<(), ValidationError> {
     use std::io::Write;
     let text = render(&args)?;
     let mut out = std::io::stdout().lock();
-    match writeln!(out, "{}", text.trim_end()) {
-        // A closed pipe (`analyze ... | head`) is the reader's choice, not an error.
-        Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => Err(ValidationError::Io {
-            path: "standard output".into(),
-            error: e,
-        }),
-        _ => Ok(()),
-    }
+    // A closed pipe (`analyze ... | head`) comes back as an error too; the binary ends
+    // quietly on it (status 141, as SIGPIPE ends a C tool).
+    writeln!(out, "{}", text.trim_end()).map_err(ValidationError::Output)
 }

@@ -32,6 +32,10 @@ pub use data::{Dataset, read_csv, read_csv_str};
 pub enum ValidationError {
     #[error("{path}: cannot read: {error}")]
     Io { path: String, error: std::io::Error },
+    /// The report could not be written to standard output (the I/O error kept as the
+    /// source: `main` tells a reader that went away, `BrokenPipe`, from a full disk).
+    #[error("standard output: cannot write the report: {0}")]
+    Output(#[source] std::io::Error),
     #[error("{origin}: line {line}: {problem}")]
     Csv {
         origin: String,

@@ -17,6 +17,12 @@ fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
     match validation::cli::run(cli.args) {
         Ok(()) => std::process::ExitCode::SUCCESS,
+        // The reader went away (`| head`): quietly, as SIGPIPE ends a C tool.
+        Err(validation::ValidationError::Output(e))
+            if e.kind() == std::io::ErrorKind::BrokenPipe =>
+        {
+            std::process::ExitCode::from(141)
+        }
         Err(e) => {
             eprintln!("analyze: {e}");
             std::process::ExitCode::FAILURE
