@@ -201,7 +201,13 @@ fn shutdown_signal(
 fn quiet_broken_pipe() {
     let default = std::panic::take_hook();
     std::panic::set_hook(Box::new(move |info| {
-        let broken = info.payload_as_str().is_some_and(|m| {
+        // (`payload_as_str` is newer than the MSRV, 1.90.)
+        let p = info.payload();
+        let msg = p
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| p.downcast_ref::<&str>().copied());
+        let broken = msg.is_some_and(|m| {
             m.starts_with("failed printing to stdout") && m.contains("Broken pipe")
         });
         if broken {
