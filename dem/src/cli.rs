@@ -723,6 +723,9 @@ fn check_baffles(case: &HopperCase, baffles_mm: &[f64]) -> Result<(), DemError> 
     let (lo, hi) = hopper::baffle_range_mm(case)?;
     // (Written so that NaN fails.)
     if let Some(&b) = baffles_mm.iter().find(|&&b| !(b > lo && b <= hi)) {
+        // Shown rounded down: a value printed as allowed is allowed (433.1288 mm at 47° is
+        // "at most 433.12", not 433.13, which is refused).
+        let hi = (hi * 100.0).floor() / 100.0;
         let bin = if case.bin_stl.is_some() {
             "the gate plane's height, the higher of the stock long wall and the STL bin's top"
         } else {

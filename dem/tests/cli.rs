@@ -1343,9 +1343,31 @@ fn rates_and_discharge_refuse_a_baffle_opening_the_bin_cannot_have() {
             "{baffle} {slope}: {e}"
         );
     }
+    // The limit is shown rounded down, so that a value shown as allowed is: at 47° the wall
+    // is 433.1288 mm, and 433.13 is refused as above "at most 433.12" (it said 433.13).
+    let c = Cli::try_parse_from([
+        "x",
+        "discharge",
+        "--class",
+        "C",
+        "--no-cache",
+        "--baffle-mm=433.13",
+        "--slope-deg=47",
+    ])
+    .unwrap();
+    let e = dem::cli::run(c.args).unwrap_err().to_string();
+    assert!(
+        e.contains("at most 433.12 mm at --slope-deg 47, got 433.13"),
+        "{e}"
+    );
     // Accepted (the export runs no case): the wall's height, and an opening lower than a
     // pellet (a gate that clogs).
-    for (baffle, slope) in [("327.38", "63"), ("244.08", "80"), ("1", "63")] {
+    for (baffle, slope) in [
+        ("327.38", "63"),
+        ("244.08", "80"),
+        ("433.12", "47"),
+        ("1", "63"),
+    ] {
         let to = dir.path().join(format!("export-{baffle}"));
         let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
             .args(["discharge", "--class", "C", "--surface-energy", "0"])
