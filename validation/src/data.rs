@@ -413,30 +413,34 @@ fn without_unit(h: &str, name: &str) -> bool {
     !stem.is_empty() && (stem == name || (!unit.is_empty() && format!("{stem}_{unit}") == name))
 }
 
-/// A warning per trial id that appears on more than one line (ids read as numbers, so `7`
-/// and `7.0` are one id), in the order of their first line.
+/// A warning per trial id that appears on more than one line, in the order of their first
+/// line: ids that are numbers compare as numbers (`7` and `7.0` are one id), others as their
+/// text (`T7`); an empty cell is no id. Every row counts, a bad one too: a repeat is a fault
+/// of the log whichever row is kept.
 fn repeated_trials(header: &[String], raw: &[(u64, Vec<String>)]) -> Vec<Warning> {
     let Some(t) = header.iter().position(|h| h == "trial") else {
         return Vec::new();
     };
-    let mut ids: Vec<(f64, Vec<u64>)> = Vec::new();
-    let mut at: std::collections::HashMap<u64, usize> = Default::default();
+    let mut ids: Vec<(String, Vec<u64>)> = Vec::new();
+    let mut at: std::collections::HashMap<String, usize> = Default::default();
     for (line, f) in raw {
-        // + 0.0: -0 and 0 are one id.
-        let Some(x) = parse_num(&f[t]).map(|x| x + 0.0) else {
+        let cell = f.get(t).map_or("", |c| c.trim());
+        if cell.is_empty() {
             continue;
-        };
-        match at.get(&x.to_bits()) {
+        }
+        // + 0.0: -0 and 0 are one id.
+        let id = parse_num(cell).map_or_else(|| cell.to_string(), |x| format!("{}", x + 0.0));
+        match at.get(&id) {
             Some(&k) => ids[k].1.push(*line),
             None => {
-                at.insert(x.to_bits(), ids.len());
-                ids.push((x, vec![*line]));
+                at.insert(id.clone(), ids.len());
+                ids.push((id, vec![*line]));
             }
         }
     }
     ids.into_iter()
         .filter(|(_, lines)| lines.len() > 1)
-        .map(|(x, lines)| {
+        .map(|(id, lines)| {
             let list = lines
                 .iter()
                 .map(u64::to_string)
@@ -444,7 +448,7 @@ fn repeated_trials(header: &[String], raw: &[(u64, Vec<String>)]) -> Vec<Warning
                 .join(", ");
             Warning {
                 problem: format!(
-                    "trial {x} repeats: lines {list} (trial ids are expected to be unique)"
+                    "trial {id} repeats: lines {list} (trial ids are expected to be unique)"
                 ),
                 lines,
             }
@@ -550,6 +554,26 @@ mod tests {
             d.warnings[0]
                 .problem
                 .starts_with("trial 1 repeats: lines 2, 4")
+        );
+
+        // Text ids repeat too (they passed without a word); an empty id is none.
+        let text = "trial,class,baffle_mm,open_ms,measured_g\n\
+                    T1,A,28,800,600\n\
+                    ,A,28,800,600\n\
+                    T1,A,28,800,600\n\
+                    ,A,28,800,600\n";
+        let d = read_csv_str(text, "t.csv", &abc()).unwrap();
+        let w: Vec<(&[u64], &str)> = d
+            .warnings
+            .iter()
+            .map(|w| (&w.lines[..], w.problem.as_str()))
+            .collect();
+        assert_eq!(
+            w,
+            vec![(
+                &[2, 4][..],
+                "trial T1 repeats: lines 2, 4 (trial ids are expected to be unique)"
+            )]
         );
 
         assert!(without_unit("mass_g (g)", "mass_g"));

@@ -102,7 +102,8 @@ pub struct JsonReport {
     /// The rows left out and why (`{"line", "problem"}`), as the text report lists them.
     pub bad_rows: Vec<crate::data::BadRow>,
     /// What was read as it stands but may be a mistake (`{"lines", "problem"}`: a trial id
-    /// that repeats), as the text report lists them.
+    /// that repeats, a known column's name with its unit after it), as the text report lists
+    /// them.
     pub warnings: Vec<crate::data::Warning>,
     pub baseline: BaselineOut,
     pub cause: Option<CauseOut>,

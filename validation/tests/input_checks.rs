@@ -204,4 +204,13 @@ fn a_plots_directory_that_cannot_be_written_is_refused_before_the_analysis() {
         .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
         .collect();
     assert!(names.iter().all(|n| n.ends_with(".svg")), "{names:?}");
+    // A run that then fails on its log (too few rows, a mistyped name) leaves no directory
+    // the probe made behind (before, an empty `new/fig`).
+    let new = dir.path().join("new");
+    let fig = new.join("fig");
+    for log in [few.as_str(), "no-such-log.csv"] {
+        let (ok, _, err) = analyze(&[log, "--plots", fig.to_str().unwrap()]);
+        assert!(!ok && !err.contains("plots:"), "{err}");
+        assert!(!new.exists(), "{log}: {new:?} left behind");
+    }
 }
