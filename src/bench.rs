@@ -327,6 +327,20 @@ pub fn accuracy(
     feeds_per_target: usize,
 ) -> Result<AccuracyBench, Error> {
     let animals: Vec<u64> = base.config.roster.iter().map(|a| a.tag).collect();
+    // The figures are per target mass and the count per animal: two animals of one ration
+    // would pool into one row of twice the count, its "after the first ten" not each
+    // animal's.
+    let roster = &base.config.roster;
+    for (i, a) in roster.iter().enumerate() {
+        if let Some(b) = roster[..i].iter().find(|b| b.ration_g == a.ration_g) {
+            return Err(Error::Other(format!(
+                "{}: bench accuracy gives figures per target mass, and animals {} (tag {}) \
+                 and {} (tag {}) both have ration_g = {}: give each roster animal its own \
+                 ration",
+                base.origin, b.name, b.tag, a.name, a.tag, a.ration_g
+            )));
+        }
+    }
     let mut out = Vec::new();
     let mut records = Vec::new();
     for &mode in modes {
@@ -496,11 +510,14 @@ mod tests {
         assert!(r.records.iter().enumerate().all(|(i, f)| f.index == i));
     }
 
-    /// The simulated default switched to `gravimetric`: its plant's fall and cell lag are the
-    /// ones the preact's seeds assume, so the first feed of each key closes on its ration.
+    /// The simulated default's plant run in `gravimetric` mode: its fall and cell lag are the
+    /// ones the preact's seeds assume, so the first feed of each key closes near its ration.
     /// Before session 48 the plant had neither and the first feeds closed 40 / 27 / 17 %
-    /// short (180 g of 300); 5 % is well outside the 0.3 % flow variation and the first
-    /// feed's preact error, which the seeds bound to a few grams.
+    /// short (180 g of 300). Now they come out +1.9 / +0.95 / −0.79 %: the first preact is
+    /// sized on the profile's rate, which the plant's (the paper's Table 3) exceeds by 3.5 and
+    /// 2.8 % for the lamb and ewe and falls short of by 4.2 % for the ram (the errors' signs),
+    /// and the later feeds learn it; 3 % holds that with room and fails the old plant by a
+    /// factor of six.
     #[test]
     fn the_simulated_default_doses_its_first_gravimetric_feeds_on_target() {
         let base = crate::config::embedded_sim().unwrap();
@@ -508,8 +525,24 @@ mod tests {
         assert_eq!(r.records.len(), 3);
         for f in &r.records {
             let err = (f.measured_g - f.target_g) / f.target_g;
-            assert!(err.abs() < 0.05, "{} g for {} g", f.measured_g, f.target_g);
+            assert!(err.abs() < 0.03, "{} g for {} g", f.measured_g, f.target_g);
         }
+    }
+
+    /// Two animals of one ration would pool into one row of twice the count.
+    #[test]
+    fn two_animals_of_one_ration_are_refused() {
+        let text = ACCURACY_TOML.replacen("ration_g = 450.0", "ration_g = 300.0", 1);
+        let base = crate::config::parse(&text, "<two-lambs>", None).unwrap();
+        let e = accuracy(&base, &[plc::config::DosingMode::Timed], 1)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("<two-lambs>: bench accuracy gives figures per target mass")
+                && e.contains("(tag 300)")
+                && e.contains("(tag 236) both have ration_g = 300"),
+            "{e}"
+        );
     }
 
     #[test]
