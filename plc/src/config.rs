@@ -179,7 +179,9 @@ pub struct LearningConfig {
     /// Largest change of the rate factor per feed, %.
     pub max_step_pct: f64,
     /// A feed whose measured/predicted ratio differs from the median of the recent ones by
-    /// more than this is an outlier and does not teach, %. Also used by gravimetric mode.
+    /// more than this is an outlier and does not teach, %. Also used by gravimetric mode. A
+    /// key's first feeds in mode learning, compared with the plan, are allowed at least
+    /// `PRIOR_SCREEN_SD` × `prior_sd_pct` (`Learned::rate_screen_band`).
     pub outlier_pct: f64,
 }
 

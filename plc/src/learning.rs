@@ -341,6 +341,10 @@ const FILL_MIN_CONTEXT: usize = 4;
 /// The latest feeds that the knee fit sees.
 const FILL_CONTEXT: usize = 8;
 
+/// Standard deviations of the plan's uncertainty within which a key's first observations
+/// (screened against the plan) are accepted ([`Learned::rate_screen_band`]).
+pub const PRIOR_SCREEN_SD: f64 = 3.0;
+
 impl Learned {
     /// The outlier screen of one feed's observation `obs` of `key` (see [`Learned::observed`]):
     /// against the median of the key's recent accepted observations or, with none yet, the
@@ -401,6 +405,29 @@ impl Learned {
         let history = self.observed.entry(key.to_string()).or_default();
         *history = seed;
         Screened::Reseeded { median }
+    }
+
+    /// The outlier band (a fraction) for a feed's class-factor observation of `key` in mode
+    /// `learning`. Against the key's own accepted observations it is `outlier_pct`. While it
+    /// has none, the screen's reference is the plan's factor, which is itself uncertain: for
+    /// a key that has learned nothing, by `prior_sd_pct` (the filter's prior). A flow that
+    /// far from the table is then what the filter expects to see, not an outlier, so the
+    /// band is at least [`PRIOR_SCREEN_SD`] standard deviations of that uncertainty. Before
+    /// this, the band was `outlier_pct` (10 %) against a 5 % prior: the bench's ram, whose
+    /// class C flows 11 % under its profile, had its first three feeds rejected and the
+    /// fourth re-seed the screen, so its factor began learning three feeds late.
+    pub fn rate_screen_band(&self, cfg: &LearningConfig, key: &str) -> f64 {
+        let band = cfg.outlier_pct / 100.0;
+        if self.observed.get(key).is_some_and(|h| !h.is_empty()) {
+            return band;
+        }
+        let var_ln = self
+            .uncertainty
+            .get(key)
+            .map_or((cfg.prior_sd_pct / 100.0).powi(2), |u| u.var_ln);
+        let plan = PRIOR_SCREEN_SD * var_ln.max(0.0).sqrt();
+        // `max` keeps the configured band if the plan's spread is not a number.
+        band.max(plan)
     }
 
     /// After a re-seed in mode `learning`: the class factor of `key` is known no better than
@@ -811,6 +838,47 @@ mod tests {
         assert_eq!(g(&mut l, 135.0), Accepted);
         assert_eq!(g(&mut l, 135.0 - 106.0), Rejected);
         assert_eq!(g(&mut l, 158.0), Accepted);
+    }
+
+    /// A key's first observations are screened against the plan with a band of three prior
+    /// SDs (15 % with the default 5 %), so a profile 11 % off its table rate is learned from
+    /// its first feed; against the key's own observations the band is `outlier_pct`. A key
+    /// known better than the prior (a saved state without its screen's history) gets the
+    /// configured band. (New: the first feeds were screened with `outlier_pct` alone.)
+    #[test]
+    fn the_first_feeds_are_screened_with_the_prior_s_uncertainty() {
+        use Screened::*;
+        let c = cfg();
+        let mut l = Learned::default();
+        let band = l.rate_screen_band(&c, "C");
+        assert!((band - 0.15).abs() < 1e-12, "{band}");
+        assert_eq!(
+            l.screen("C", 0.887, Some(1.0), band, Spread::Relative),
+            Accepted
+        );
+        let band = l.rate_screen_band(&c, "C");
+        assert_eq!(band, 0.10);
+        assert_eq!(
+            l.screen("C", 0.76, Some(0.97), band, Spread::Relative),
+            Rejected
+        );
+        // A stone in the trough on the first feed is still one.
+        let mut l = Learned::default();
+        let band = l.rate_screen_band(&c, "A");
+        assert_eq!(
+            l.screen("A", 0.645, Some(1.0), band, Spread::Relative),
+            Rejected
+        );
+        // A learned key without a history: its own uncertainty, here below the band.
+        let mut l = Learned::default();
+        l.uncertainty.insert(
+            "B".into(),
+            Uncertainty {
+                var_ln: (0.001f64).powi(2),
+                feeds: 20,
+            },
+        );
+        assert_eq!(l.rate_screen_band(&c, "B"), 0.10);
     }
 
     #[test]

@@ -2067,7 +2067,12 @@ impl Program {
             return;
         }
         let lc = self.cfg.feed.learning.clone();
-        let band = lc.outlier_pct / 100.0;
+        // A key's first observations are screened against the plan, whose factor is itself
+        // uncertain: the band allows for that ([`Learned::rate_screen_band`]).
+        let band = match mode {
+            DosingMode::Learning => self.learned.rate_screen_band(&lc, &key),
+            _ => lc.outlier_pct / 100.0,
+        };
         // The preact used was preact_g * scale; normalised back to the model's flow.
         let scale = if feed.preact_scale.is_finite() && feed.preact_scale > 0.0 {
             feed.preact_scale

@@ -1,0 +1,227 @@
+//! Mode `learning`: how a profile's first feeds are screened against the plan, through the
+//! program (an ideal drive that finishes every move at once, a trough load cell scripted
+//! feed by feed).
+use plc::config::{DosingMode, ProgramConfig};
+use plc::events::EventKind;
+use plc::image::{DigitalInput as DI, InputImage, OutputImage, ScaleInput, ServoCommandKind};
+use plc::ledger::{LedgerAck, LedgerRequest};
+use plc::program::{Program, ScanIo, Tick};
+use plc::rations::FixedRation;
+use rates::RateTable;
+
+const CFG: &str = r#"
+[servo]
+pulses_per_mm = 100.0
+speed_mm_per_s = 200.0
+accel_mm_per_s2 = 4000.0
+travel_min_mm = 0.0
+travel_max_mm = 38.0
+home_speed_mm_per_s = 10.0
+jog_speed_mm_per_s = 10.0
+move_timeout_ms = 1000.0
+homing_timeout_ms = 10000.0
+closed_tolerance_mm = 0.2
+
+[acquisition]
+tag_check = "seed_xor"
+debounce_reads = 2
+repeat_window_ms = 0.0
+require_presence = true
+tag_max_age_ms = 2000.0
+
+[safety]
+max_open_ms = 5000.0
+comm_loss_ms = 200.0
+
+[feed]
+mode = "learning"
+slope_deg = 63.0
+
+[[profile]]
+name = "Ram"
+pellet_class = "C"
+baffle_mm = 30.0
+rate_g_per_s = 598.0
+
+[[animal]]
+tag = 477
+name = "ram-477"
+profile = "Ram"
+ration_g = 700.0
+"#;
+
+const KEY: &str = "C@30.0mm";
+const TAG: u64 = 477;
+
+struct Station {
+    p: Program,
+    inp: InputImage,
+    out: OutputImage,
+    t: f64,
+    last_seq: u32,
+    events: Vec<EventKind>,
+    /// The predicted mass of each feed planned, g.
+    predicted: Vec<f64>,
+    acks: Vec<LedgerAck>,
+}
+
+impl Station {
+    fn new() -> Station {
+        let cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        assert_eq!(cfg.feed.mode, DosingMode::Learning);
+        let p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
+        let mut inp = InputImage::default();
+        inp.links.dio = true;
+        inp.links.servo = true;
+        inp.links.reader = true;
+        inp.links.scale = true;
+        inp.scale = Some(ScaleInput {
+            grams: 100.0,
+            stable: true,
+        });
+        inp.set(DI::EstopOk, true);
+        inp.set(DI::AutoMode, true);
+        inp.set(DI::BinHasFeed, true);
+        inp.servo.servo_on = true;
+        Station {
+            p,
+            inp,
+            out: OutputImage::default(),
+            t: 0.0,
+            last_seq: 0,
+            events: vec![],
+            predicted: vec![],
+            acks: vec![],
+        }
+    }
+
+    fn step(&mut self) {
+        self.t += 1.0;
+        let mut io = ScanIo {
+            acks: std::mem::take(&mut self.acks),
+            ..Default::default()
+        };
+        self.p.scan(
+            Tick {
+                mono_ms: self.t,
+                wall_ms: 1_700_000_000_000 + self.t as i64,
+            },
+            &self.inp,
+            &mut self.out,
+            &mut io,
+        );
+        for r in io.requests {
+            if let LedgerRequest::Intent(i) = r {
+                self.predicted.push(i.predicted_g);
+                self.acks
+                    .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
+            }
+        }
+        self.events.extend(io.events.into_iter().map(|e| e.kind));
+        // An ideal drive: every command done by the next scan.
+        let s = &mut self.inp.servo;
+        s.servo_on = self.out.get(plc::image::DigitalOutput::ServoEnable);
+        let c = self.out.servo;
+        if c.seq != self.last_seq && s.servo_on {
+            self.last_seq = c.seq;
+            s.acked_seq = c.seq;
+            match c.kind {
+                ServoCommandKind::MoveAbs { target_pulses, .. } => {
+                    s.position_pulses = target_pulses;
+                    s.in_position = true;
+                    s.moving = false;
+                }
+                ServoCommandKind::Home { .. } => {
+                    s.position_pulses = 0;
+                    s.homed = true;
+                    s.in_position = true;
+                    s.moving = false;
+                }
+                _ => {}
+            }
+        }
+        let closed = s.position_pulses == 0;
+        self.inp.set(DI::HomeSwitch, closed);
+    }
+
+    fn run_to(&mut self, state: &str, max_ms: u32) {
+        for _ in 0..max_ms {
+            if self.p.state().name() == state {
+                return;
+            }
+            self.step();
+        }
+        panic!("never reached {state}; in {}", self.p.state().name());
+    }
+
+    /// One feed of the ram whose settled mass is `ratio` times the plan's prediction.
+    fn feed(&mut self, ratio: f64) {
+        self.run_to("idle", 100);
+        let before = self.inp.scale.map_or(0.0, |s| s.grams);
+        self.inp.set(DI::AnimalAtEntrance, true);
+        self.step();
+        for _ in 0..2 {
+            self.inp.tag.seq += 1;
+            self.inp.tag.id = TAG;
+            self.inp.tag.words = plc::tag::seed_words(TAG);
+            self.inp.tag.check_ok = true;
+            for _ in 0..50 {
+                self.step();
+            }
+        }
+        self.run_to("settling", 5000);
+        let predicted = *self.predicted.last().expect("a feed was planned");
+        self.inp.scale = Some(ScaleInput {
+            grams: before + ratio * predicted,
+            stable: true,
+        });
+        self.run_to("idle", 5000);
+        self.inp.set(DI::AnimalAtEntrance, false);
+        for _ in 0..10 {
+            self.step();
+        }
+    }
+
+    fn rejections(&self) -> usize {
+        self.events
+            .iter()
+            .filter(|e| matches!(e, EventKind::LearnRejected { .. }))
+            .count()
+    }
+}
+
+/// A profile whose hopper flows 11 % under the table (the bench's ram: class C at 30 mm) is
+/// within three prior SDs (5 % each) of the plan: its first feed teaches the class factor,
+/// a bounded step of 3 %, and the next feed is planned on it. Before, the first feeds were
+/// screened against the plan with `outlier_pct` (10 %) alone: three were rejected, and only
+/// the fourth (re-seeding the screen) began the learning.
+#[test]
+fn a_first_feed_eleven_percent_under_the_plan_teaches_the_class_factor() {
+    let mut s = Station::new();
+    s.feed(0.887);
+    assert_eq!(s.rejections(), 0, "events {:?}", s.events);
+    let f = s.p.learned().rate_factor.get(KEY).copied();
+    let bounded = 1.0 / 1.03;
+    assert!(
+        f.is_some_and(|f| (f - bounded).abs() < 1e-3),
+        "rate factor {f:?} after a first feed at 0.887 of the plan"
+    );
+    // The next feed holds longer by the step.
+    s.feed(0.887 * 1.03);
+    assert_eq!(s.rejections(), 0);
+    assert!(s.predicted.len() == 2);
+    // The key's own observations are now the reference, with the usual band: a feed 15 %
+    // under them is an outlier.
+    s.feed(0.85 * 0.887 * 1.03 * 1.03);
+    assert_eq!(s.rejections(), 1, "events {:?}", s.events);
+}
+
+/// The wider band of the first feeds is still a screen: a first feed at 65 % of the plan (a
+/// stone in the trough, a hopper that bridged) teaches nothing.
+#[test]
+fn a_first_feed_far_outside_the_prior_is_still_rejected() {
+    let mut s = Station::new();
+    s.feed(0.645);
+    assert_eq!(s.rejections(), 1, "events {:?}", s.events);
+    assert!(!s.p.learned().rate_factor.contains_key(KEY));
+}
