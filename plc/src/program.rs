@@ -126,6 +126,10 @@ pub struct Feed {
     pub cell_last: Option<(f64, f64)>,
     /// Settling ended without a stable reading: no trustworthy measurement.
     pub unsettled: bool,
+    /// The animal left the entrance (with `require_presence`) after the gate opened and
+    /// before the cell's reading was taken: it may have eaten from the trough, so the reading
+    /// is no measurement of the feed.
+    pub animal_left: bool,
     /// The load cell readings of the last 100 ms of settling (averaged for the measurement).
     pub settle_samples: std::collections::VecDeque<f64>,
     /// When the drive first reported the closing move done.
@@ -585,6 +589,18 @@ impl Program {
         self.counters.scans += 1;
         let before = self.state.name();
 
+        // An animal that leaves while its feed runs or settles may take feed with it (the
+        // simulated plant's eats the trough as it goes): the feed goes on and ends as it
+        // would, but with no measured mass. (A feed that began late in the visit, after a
+        // refill's wait, read 0.5 g of 698 in the accuracy bench; the ledger kept 0.5 g and
+        // the hopper's count since the refill lost 698 g.)
+        if self.cfg.acquisition.require_presence
+            && !inp.get(DI::AnimalAtEntrance)
+            && let Some(f) = self.state.feed_mut()
+            && f.opened
+        {
+            f.animal_left = true;
+        }
         let mut reset = inp.get(DI::ResetButton) && !self.prev.get(DI::ResetButton);
         for c in std::mem::take(&mut io.commands) {
             match c {
@@ -1073,7 +1089,9 @@ impl Program {
         let settled = (!feed.settle_samples.is_empty())
             .then(|| feed.settle_samples.iter().sum::<f64>() / feed.settle_samples.len() as f64);
         let measured = match (feed.scale_before_g, inp.scale) {
-            (Some(b), Some(s)) if feed.opened && inp.links.scale && !feed.unsettled => {
+            (Some(b), Some(s))
+                if feed.opened && inp.links.scale && !feed.unsettled && !feed.animal_left =>
+            {
                 Some(settled.unwrap_or(s.grams) - b)
             }
             _ => None,
@@ -1858,6 +1876,7 @@ impl Program {
                 cell_last: None,
                 unsettled: false,
                 settle_samples: Default::default(),
+                animal_left: false,
                 close_done_ms: None,
                 flow_samples: Vec::new(),
                 cell_window: Default::default(),

@@ -1,6 +1,6 @@
-//! Mode `learning`: how a profile's first feeds are screened against the plan, through the
-//! program (an ideal drive that finishes every move at once, a trough load cell scripted
-//! feed by feed).
+//! Mode `learning`: what a feed's measured mass teaches, through the program (an ideal drive
+//! that finishes every move at once, a trough load cell scripted feed by feed): a profile's
+//! first feeds screened against the plan, and a feed whose animal left before the reading.
 use plc::config::{DosingMode, ProgramConfig};
 use plc::events::EventKind;
 use plc::image::{DigitalInput as DI, InputImage, OutputImage, ScaleInput, ServoCommandKind};
@@ -62,6 +62,8 @@ struct Station {
     events: Vec<EventKind>,
     /// The predicted mass of each feed planned, g.
     predicted: Vec<f64>,
+    /// Each feed's measured mass as its result gives it to the ledger.
+    measured: Vec<Option<f64>>,
     acks: Vec<LedgerAck>,
 }
 
@@ -91,6 +93,7 @@ impl Station {
             last_seq: 0,
             events: vec![],
             predicted: vec![],
+            measured: vec![],
             acks: vec![],
         }
     }
@@ -111,10 +114,14 @@ impl Station {
             &mut io,
         );
         for r in io.requests {
-            if let LedgerRequest::Intent(i) = r {
-                self.predicted.push(i.predicted_g);
-                self.acks
-                    .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
+            match r {
+                LedgerRequest::Intent(i) => {
+                    self.predicted.push(i.predicted_g);
+                    self.acks
+                        .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
+                }
+                LedgerRequest::Result(r) => self.measured.push(r.measured_g),
+                LedgerRequest::Event(_) => {}
             }
         }
         self.events.extend(io.events.into_iter().map(|e| e.kind));
@@ -156,6 +163,12 @@ impl Station {
 
     /// One feed of the ram whose settled mass is `ratio` times the plan's prediction.
     fn feed(&mut self, ratio: f64) {
+        self.feed_and(ratio, false);
+    }
+
+    /// One feed as [`Station::feed`]; with `leaves`, the ram leaves as the cell starts to
+    /// settle and eats the trough as it goes (the reading falls to the tare).
+    fn feed_and(&mut self, ratio: f64, leaves: bool) {
         self.run_to("idle", 100);
         let before = self.inp.scale.map_or(0.0, |s| s.grams);
         self.inp.set(DI::AnimalAtEntrance, true);
@@ -175,6 +188,14 @@ impl Station {
             grams: before + ratio * predicted,
             stable: true,
         });
+        if leaves {
+            self.inp.set(DI::AnimalAtEntrance, false);
+            self.step();
+            self.inp.scale = Some(ScaleInput {
+                grams: before + 0.5,
+                stable: true,
+            });
+        }
         self.run_to("idle", 5000);
         self.inp.set(DI::AnimalAtEntrance, false);
         for _ in 0..10 {
@@ -224,4 +245,26 @@ fn a_first_feed_far_outside_the_prior_is_still_rejected() {
     s.feed(0.645);
     assert_eq!(s.rejections(), 1, "events {:?}", s.events);
     assert!(!s.p.learned().rate_factor.contains_key(KEY));
+}
+
+/// The ram leaves while the cell settles and eats the trough as it goes: the reading falls
+/// to the tare. Before, the feed's measured mass was that reading, 0.5 g (the accuracy bench:
+/// a 698 g feed begun late in the visit, after a refill's wait), the ledger kept it and the
+/// hopper's count since the refill lost the feed; the screen rejected it only as an outlier.
+/// Now the feed has no measured mass and teaches nothing, rejected or not.
+#[test]
+fn a_feed_whose_animal_left_before_the_reading_has_no_measured_mass() {
+    let mut s = Station::new();
+    s.feed(0.887);
+    let factor = s.p.learned().rate_factor.get(KEY).copied();
+    assert!(factor.is_some());
+    s.feed_and(1.0, true);
+    assert_eq!(s.measured.len(), 2, "{:?}", s.measured);
+    assert!(s.measured[0].is_some());
+    assert_eq!(s.measured[1], None, "{:?}", s.measured);
+    assert_eq!(s.rejections(), 0, "events {:?}", s.events);
+    assert_eq!(s.p.learned().rate_factor.get(KEY).copied(), factor);
+    // The animal that stays to the reading is measured again.
+    s.feed(0.887);
+    assert!(s.measured[2].is_some_and(|m| m > 500.0), "{:?}", s.measured);
 }
