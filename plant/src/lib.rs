@@ -89,6 +89,9 @@ pub struct Plant {
     in_flight: std::collections::VecDeque<(f64, f64)>,
     /// Flow multiplier of the current feed (feed-to-feed variation).
     flow_factor: f64,
+    /// The pellet class flowing: the animal's present when the gate opened, else the one
+    /// before (none: the first class of the table), kept until the gate opens again.
+    flow_class: Option<String>,
     was_open: bool,
     visit: Option<Visit>,
     next_arrival_s: f64,
@@ -138,6 +141,7 @@ impl Plant {
             refill_at_s: None,
             trough_g: 0.0,
             in_flight: Default::default(),
+            flow_class: None,
             flow_factor: 1.0,
             was_open: false,
             visit: None,
@@ -333,9 +337,13 @@ impl Plant {
         }
     }
 
+    /// The rate curve of the class flowing (`flow_class`'s; the table's first
+    /// without one).
     fn current_curve(&self) -> Option<&RateCurve> {
-        let class = &self.animal_present()?.pellet_class;
-        self.curves.get(class)
+        self.flow_class
+            .as_ref()
+            .and_then(|c| self.curves.get(c))
+            .or_else(|| self.curves.values().next())
     }
 
     fn step_flow(&mut self, dt_s: f64) {
@@ -344,9 +352,15 @@ impl Plant {
         // fraction of a millimetre above its seat, far below any flowing gap.
         let open = gap > self.cfg.home_switch_mm;
         if open && !self.was_open {
-            // A new feed: draw this feed's flow variation.
+            // A new feed: draw this feed's flow variation, and its pellets are the class of
+            // the animal at the station (an animal that leaves mid-feed does not change
+            // what is in the hopper: before, the flow went over to class A's curve, 16 to
+            // 34 % more at the ram's 30 mm).
             self.flow_factor = 1.0 + self.cfg.flow_sd_rel * self.rng.normal();
             self.feed_g = 0.0;
+            if let Some(a) = self.animal_present() {
+                self.flow_class = Some(a.pellet_class.clone());
+            }
         }
         if !open && self.was_open {
             self.feeds_g.push(self.feed_g);
@@ -354,10 +368,10 @@ impl Plant {
         self.was_open = open;
         let gap = if gap < self.cfg.min_gap_mm { 0.0 } else { gap };
         if open && self.hopper_g > 0.0 {
-            // Without an animal the plant still flows, at the class of the last animal or A.
+            // Without an animal the plant still flows, at the class of the feed's or the
+            // last animal (the first class without one).
             let rate = self
                 .current_curve()
-                .or_else(|| self.curves.values().next())
                 .map(|c| c.rate_g_per_s(gap))
                 .unwrap_or(0.0);
             let head = if self.hopper_g < self.cfg.low_fill_g && self.cfg.low_fill_g > 0.0 {

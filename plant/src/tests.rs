@@ -263,3 +263,47 @@ fn a_rate_table_error_is_said_once() {
         "{said}"
     );
 }
+
+/// The pellets of a feed are the class of the animal the gate opened for: the ram (class C)
+/// leaves while the gate is still open at 30 mm, and the flow stays C's. Before, the plant
+/// went over to the table's first class (A) once no animal was present: 16 to 34 % more
+/// on the accuracy bench's late ram feeds, which looked like the controller's overfeeding.
+#[test]
+fn an_animal_that_leaves_mid_feed_does_not_change_the_class_flowing() {
+    let mut cfg = quiet();
+    cfg.animals[0].pellet_class = "C".into();
+    cfg.first_arrival_s = Some(1.0);
+    cfg.dwell_s = 2.0;
+    let mut p = enabled_plant(&cfg);
+    p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 2000 }));
+    run(&mut p, 1.2);
+    assert!(p.animal_present().is_some());
+    p.servo_command(&cmd(
+        2,
+        ServoCommandKind::MoveAbs {
+            target_pulses: 3000,
+            speed_pps: 20_000,
+            accel_pps2: 400_000,
+        },
+    ));
+    run(&mut p, 0.5);
+    let rate_over = |p: &mut Plant, s: f64| {
+        let before = p.hopper_g();
+        run(p, s);
+        (before - p.hopper_g()) / s
+    };
+    let present = rate_over(&mut p, 1.0);
+    run(&mut p, 0.4);
+    assert!(p.animal_present().is_none(), "the ram should have left");
+    let gone = rate_over(&mut p, 1.0);
+    let table = cfg.rate_table().unwrap();
+    let c = table.curve("C", 63.0).unwrap().rate_g_per_s(30.0);
+    let a = table.curve("A", 63.0).unwrap().rate_g_per_s(30.0);
+    assert!((a - c).abs() > 0.05 * c, "A {a} and C {c} should differ");
+    // Steady flow at a held opening: the curve to rounding (no flow variation configured).
+    assert!((present - c).abs() < 1e-6 * c, "{present} g/s, C {c}");
+    assert!(
+        (gone - c).abs() < 1e-6 * c,
+        "{gone} g/s after the ram left, C {c}, A {a}"
+    );
+}
