@@ -354,8 +354,8 @@ impl Plant {
         if open && !self.was_open {
             // A new feed: draw this feed's flow variation, and its pellets are the class of
             // the animal at the station (an animal that leaves mid-feed does not change
-            // what is in the hopper: before, the flow went over to class A's curve, 16 to
-            // 34 % more at the ram's 30 mm).
+            // what is in the hopper: before, the flow went over to class A's curve, 37 %
+            // more than C's at the ram's 30 mm).
             self.flow_factor = 1.0 + self.cfg.flow_sd_rel * self.rng.normal();
             self.feed_g = 0.0;
             if let Some(a) = self.animal_present() {

@@ -180,8 +180,8 @@ pub struct LearningConfig {
     pub max_step_pct: f64,
     /// A feed whose measured/predicted ratio differs from the median of the recent ones by
     /// more than this is an outlier and does not teach, %. Also used by gravimetric mode. A
-    /// key's first feeds in mode learning, compared with the plan, are allowed at least
-    /// `PRIOR_SCREEN_SD` × `prior_sd_pct` (`Learned::rate_screen_band`).
+    /// key's first feeds in mode learning are compared with the plan instead, within up to
+    /// `PRIOR_SCREEN_SD` × `prior_sd_pct` (`Learned::screen_rate`).
     pub outlier_pct: f64,
 }
 

@@ -102,6 +102,10 @@ pub enum EventKind {
     },
     /// The baffle reached the opening; the timed hold started.
     FeedHoldStarted { feed_id: u64 },
+    /// The animal left the entrance (clear for [`crate::program::ANIMAL_LEFT_MS`]) while its
+    /// feed ran or settled: the trough's reading is no measurement of the feed (the feed
+    /// ends with none, teaches nothing, and a gravimetric one closes on its planned hold).
+    AnimalLeft { feed_id: u64, tag: u64 },
     /// The feed ended.
     FeedEnded {
         feed_id: u64,

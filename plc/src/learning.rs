@@ -371,6 +371,44 @@ impl Learned {
             h.sort_by(f64::total_cmp);
             Some(h[h.len() / 2])
         };
+        self.screen_against(key, obs, reference, band, spread)
+    }
+
+    /// The screen of mode `learning`'s class-factor observation `obs` of `key`, `plan` the
+    /// factor the feed's plan used (the filter's estimate). Until the key has
+    /// [`RESEED_AFTER`] accepted observations it is screened against the plan, with
+    /// [`Learned::rate_screen_band`]; from then on as [`Learned::screen`], against the median
+    /// of its recent accepted ones with `outlier_pct`. So a profile whose flow is well off the
+    /// table is learned from its first feed, and one disturbed first feed (a stone in the
+    /// trough) moves the factor by one bounded step without becoming the reference the next
+    /// feeds are held to (with the median of one observation as the reference, the three
+    /// good feeds after a first one 13 % high were rejected).
+    pub fn screen_rate(
+        &mut self,
+        cfg: &LearningConfig,
+        key: &str,
+        obs: f64,
+        plan: f64,
+    ) -> Screened {
+        let band = self.rate_screen_band(cfg, key);
+        if self.observed.get(key).map_or(0, Vec::len) < RESEED_AFTER {
+            self.screen_against(key, obs, Some(plan), band, Spread::Relative)
+        } else {
+            self.screen(key, obs, Some(plan), band, Spread::Relative)
+        }
+    }
+
+    /// The screen's decision against `reference` (none: accepted), with its history, its
+    /// rejections and their re-seed ([`Learned::screen`]).
+    fn screen_against(
+        &mut self,
+        key: &str,
+        obs: f64,
+        reference: Option<f64>,
+        band: f64,
+        spread: Spread,
+    ) -> Screened {
+        let history = self.observed.entry(key.to_string()).or_default();
         let accept = |history: &mut Vec<f64>, obs: f64| {
             history.push(obs);
             if history.len() > LEARN_HISTORY {
@@ -408,26 +446,31 @@ impl Learned {
     }
 
     /// The outlier band (a fraction) for a feed's class-factor observation of `key` in mode
-    /// `learning`. Against the key's own accepted observations it is `outlier_pct`. While it
-    /// has none, the screen's reference is the plan's factor, which is itself uncertain: for
-    /// a key that has learned nothing, by `prior_sd_pct` (the filter's prior). A flow that
-    /// far from the table is then what the filter expects to see, not an outlier, so the
-    /// band is at least [`PRIOR_SCREEN_SD`] standard deviations of that uncertainty. Before
-    /// this, the band was `outlier_pct` (10 %) against a 5 % prior: the bench's ram, whose
-    /// class C flows 11 % under its profile, had its first three feeds rejected and the
-    /// fourth re-seed the screen, so its factor began learning three feeds late.
+    /// `learning` ([`Learned::screen_rate`]). Against the key's own accepted observations
+    /// (from the [`RESEED_AFTER`]-th) it is `outlier_pct`. Before, the reference is the
+    /// plan's factor, which is itself uncertain: by the key's estimate's SD, at most
+    /// `prior_sd_pct` (the filter's prior, a new key's). A flow that far from the plan is what
+    /// the filter expects to see, not an outlier, so the band is at least
+    /// [`PRIOR_SCREEN_SD`] of those SDs. Before session 48 the band was `outlier_pct` (10 %)
+    /// against a 5 % prior: the bench's ram, whose class C flows 11 % under its profile, had
+    /// its first three feeds rejected and the fourth re-seed the screen, so its factor began
+    /// learning three feeds late.
     pub fn rate_screen_band(&self, cfg: &LearningConfig, key: &str) -> f64 {
         let band = cfg.outlier_pct / 100.0;
-        if self.observed.get(key).is_some_and(|h| !h.is_empty()) {
+        if self.observed.get(key).map_or(0, Vec::len) >= RESEED_AFTER {
             return band;
         }
-        let var_ln = self
+        // The estimate's own uncertainty, at most the prior's (a clamped step inflates it:
+        // a band of 3 × 9 % after one disturbed feed would let anything through).
+        let prior_sd = cfg.prior_sd_pct / 100.0;
+        let sd = self
             .uncertainty
             .get(key)
-            .map_or((cfg.prior_sd_pct / 100.0).powi(2), |u| u.var_ln);
-        let plan = PRIOR_SCREEN_SD * var_ln.max(0.0).sqrt();
-        // `max` keeps the configured band if the plan's spread is not a number.
-        band.max(plan)
+            .map_or(prior_sd, |u| u.var_ln.sqrt())
+            .min(prior_sd);
+        // (A NaN variance, from a corrupt saved state, gives the prior's: `f64::min` takes
+        // the number.)
+        band.max(PRIOR_SCREEN_SD * sd)
     }
 
     /// After a re-seed in mode `learning`: the class factor of `key` is known no better than
@@ -840,37 +883,51 @@ mod tests {
         assert_eq!(g(&mut l, 158.0), Accepted);
     }
 
-    /// A key's first observations are screened against the plan with a band of three prior
-    /// SDs (15 % with the default 5 %), so a profile 11 % off its table rate is learned from
-    /// its first feed; against the key's own observations the band is `outlier_pct`. A key
-    /// known better than the prior (a saved state without its screen's history) gets the
-    /// configured band. (New: the first feeds were screened with `outlier_pct` alone.)
+    /// A key's first observations are screened against the plan with a band of three SDs of
+    /// the estimate (at most the prior's: 15 % with the default 5 %), so a profile 11 % off
+    /// its table rate is learned from its first feed; from the [`RESEED_AFTER`]-th accepted
+    /// one, against their median with `outlier_pct`. A first feed 13 % high (a stone) is
+    /// taken, but the plan, not it, is the next feeds' reference: the good feeds after it are
+    /// accepted (with its median as the reference they were rejected). A key known better
+    /// than the prior (a saved state without its screen's history) gets `outlier_pct`.
     #[test]
-    fn the_first_feeds_are_screened_with_the_prior_s_uncertainty() {
+    fn the_first_feeds_are_screened_against_the_plan_with_its_uncertainty() {
         use Screened::*;
         let c = cfg();
         let mut l = Learned::default();
-        let band = l.rate_screen_band(&c, "C");
-        assert!((band - 0.15).abs() < 1e-12, "{band}");
-        assert_eq!(
-            l.screen("C", 0.887, Some(1.0), band, Spread::Relative),
-            Accepted
-        );
-        let band = l.rate_screen_band(&c, "C");
-        assert_eq!(band, 0.10);
-        assert_eq!(
-            l.screen("C", 0.76, Some(0.97), band, Spread::Relative),
-            Rejected
-        );
-        // A stone in the trough on the first feed is still one.
+        assert!((l.rate_screen_band(&c, "C") - 0.15).abs() < 1e-12);
+        assert_eq!(l.screen_rate(&c, "C", 0.887, 1.0), Accepted);
+        // Against the plan (0.97 after a step) while there are fewer than four.
+        assert_eq!(l.screen_rate(&c, "C", 0.76, 0.97), Rejected);
+        for _ in 0..3 {
+            assert_eq!(l.screen_rate(&c, "C", 0.89, 0.95), Accepted);
+        }
+        // Four accepted: the median and `outlier_pct`.
+        assert_eq!(l.rate_screen_band(&c, "C"), 0.10);
+        assert_eq!(l.screen_rate(&c, "C", 0.78, 0.89), Rejected);
+        assert_eq!(l.screen_rate(&c, "C", 0.88, 0.89), Accepted);
+
+        // A disturbed first feed does not hold the good ones after it.
         let mut l = Learned::default();
-        let band = l.rate_screen_band(&c, "A");
-        assert_eq!(
-            l.screen("A", 0.645, Some(1.0), band, Spread::Relative),
-            Rejected
+        assert_eq!(l.screen_rate(&c, "A", 1.13, 1.0), Accepted);
+        for plan in [1.03, 1.0, 1.0] {
+            assert_eq!(l.screen_rate(&c, "A", 1.0, plan), Accepted);
+        }
+        // Far outside the prior is still an outlier.
+        let mut l = Learned::default();
+        assert_eq!(l.screen_rate(&c, "A", 0.645, 1.0), Rejected);
+        assert_eq!(l.screen_rate(&c, "A", 1.2, 1.0), Rejected);
+        // An inflated (clamped-step) variance does not widen the band past the prior's.
+        let mut l = Learned::default();
+        l.uncertainty.insert(
+            "A".into(),
+            Uncertainty {
+                var_ln: 0.0085,
+                feeds: 1,
+            },
         );
+        assert!((l.rate_screen_band(&c, "A") - 0.15).abs() < 1e-12);
         // A learned key without a history: its own uncertainty, here below the band.
-        let mut l = Learned::default();
         l.uncertainty.insert(
             "B".into(),
             Uncertainty {
@@ -879,6 +936,14 @@ mod tests {
             },
         );
         assert_eq!(l.rate_screen_band(&c, "B"), 0.10);
+        l.uncertainty.insert(
+            "N".into(),
+            Uncertainty {
+                var_ln: f64::NAN,
+                feeds: 3,
+            },
+        );
+        assert!((l.rate_screen_band(&c, "N") - 0.15).abs() < 1e-12);
     }
 
     #[test]

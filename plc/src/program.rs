@@ -61,6 +61,11 @@ pub enum Command {
 /// reported as a step (see `Program::watch_wall_clock`), ms.
 pub const WALL_CLOCK_STEP_MS: f64 = 1000.0;
 
+/// How long the entrance must be clear, with a feed open or settling, before the animal
+/// counts as gone ([`Feed::animal_left`]), ms: a sheep shifting in the beam or wool across
+/// it clears the sensor for a few scans, not for this long.
+pub const ANIMAL_LEFT_MS: f64 = 300.0;
+
 /// How long one `on` of a commanded jog keeps the servo moving, ms. The touch panel repeats
 /// the command every 150 ms while a jog button is held; the physical jog inputs (`M6`, `M7`)
 /// need no lease.
@@ -414,6 +419,8 @@ pub struct Program {
     link_seen: [bool; 4],
     opened_since_ms: Option<f64>,
     inhibit: bool,
+    /// Since when the entrance sensor has read clear over a live I/O link (none: occupied).
+    entrance_clear_since: Option<f64>,
     /// Until when the commanded jog up / down holds (monotonic ms): see
     /// [`COMMAND_JOG_LEASE_MS`].
     jog_until: (Option<f64>, Option<f64>),
@@ -485,6 +492,7 @@ impl Program {
             link_seen: [false; 4],
             opened_since_ms: None,
             inhibit: false,
+            entrance_clear_since: None,
             jog_until: (None, None),
             jogging: 0,
             alarm_reset: None,
@@ -591,15 +599,26 @@ impl Program {
 
         // An animal that leaves while its feed runs or settles may take feed with it (the
         // simulated plant's eats the trough as it goes): the feed goes on and ends as it
-        // would, but with no measured mass. (A feed that began late in the visit, after a
-        // refill's wait, read 0.5 g of 698 in the accuracy bench; the ledger kept 0.5 g and
-        // the hopper's count since the refill lost 698 g.)
+        // would, but with no measured mass (a gravimetric one closes on its planned hold).
+        // (A feed that began late in the visit, after a refill's wait, read 0.5 g of 698 in
+        // the accuracy bench; the ledger kept 0.5 g and the hopper's count lost 698 g.) Gone
+        // means clear for ANIMAL_LEFT_MS over a live I/O link, not a flicker of the beam.
+        let clear = inp.links.dio && !inp.get(DI::AnimalAtEntrance);
+        self.entrance_clear_since = match (clear, self.entrance_clear_since) {
+            (false, _) => None,
+            (true, since) => Some(since.unwrap_or(now)),
+        };
         if self.cfg.acquisition.require_presence
-            && !inp.get(DI::AnimalAtEntrance)
+            && self
+                .entrance_clear_since
+                .is_some_and(|t| now - t >= ANIMAL_LEFT_MS)
             && let Some(f) = self.state.feed_mut()
             && f.opened
+            && !f.animal_left
         {
             f.animal_left = true;
+            let (feed_id, tag) = (f.intent.feed_id, f.intent.tag);
+            self.emit(io, tick, EventKind::AnimalLeft { feed_id, tag });
         }
         let mut reset = inp.get(DI::ResetButton) && !self.prev.get(DI::ResetButton);
         for c in std::mem::take(&mut io.commands) {
@@ -1359,9 +1378,11 @@ impl Program {
             }
             State::Holding { mut feed } => {
                 let start = feed.hold_started_ms.unwrap_or(now);
+                // The cell decides nothing once the animal has left (it may have eaten from
+                // the trough): the planned hold closes the feed, as a timed one.
                 let reading = self
                     .gravimetric_reading(inp, &feed)
-                    .filter(|_| !feed.planned_close);
+                    .filter(|_| !feed.planned_close && !feed.animal_left);
                 let done = match reading {
                     // Closed loop: close when the trough has the target less the preact, or
                     // at the hold limit whatever the scale says.
@@ -2086,12 +2107,7 @@ impl Program {
             return;
         }
         let lc = self.cfg.feed.learning.clone();
-        // A key's first observations are screened against the plan, whose factor is itself
-        // uncertain: the band allows for that ([`Learned::rate_screen_band`]).
-        let band = match mode {
-            DosingMode::Learning => self.learned.rate_screen_band(&lc, &key),
-            _ => lc.outlier_pct / 100.0,
-        };
+        let band = lc.outlier_pct / 100.0;
         // The preact used was preact_g * scale; normalised back to the model's flow.
         let scale = if feed.preact_scale.is_finite() && feed.preact_scale > 0.0 {
             feed.preact_scale
@@ -2116,7 +2132,13 @@ impl Program {
             ),
         };
         self.learned.observed_mode = Some(mode);
-        match self.learned.screen(&key, obs, prior, band, spread) {
+        // Mode learning: a key's first observations are screened against the plan, whose
+        // factor is itself uncertain ([`Learned::screen_rate`]).
+        let screened = match (mode, prior) {
+            (DosingMode::Learning, Some(plan)) => self.learned.screen_rate(&lc, &key, obs, plan),
+            _ => self.learned.screen(&key, obs, prior, band, spread),
+        };
+        match screened {
             Screened::Accepted => {}
             Screened::Rejected => {
                 // The screen kept the rejection (a lasting change counts them): saved too.

@@ -64,13 +64,24 @@ struct Station {
     predicted: Vec<f64>,
     /// Each feed's measured mass as its result gives it to the ledger.
     measured: Vec<Option<f64>>,
+    /// Each feed's hold as its result gives it, ms.
+    holds: Vec<f64>,
+    /// Planned holds, ms.
+    planned_ms: Vec<f64>,
+    /// While the gate is open, the trough's reading rises at this rate, g/s (0: the cell
+    /// reads what the test sets).
+    flow_g_per_s: f64,
     acks: Vec<LedgerAck>,
 }
 
 impl Station {
     fn new() -> Station {
-        let cfg: ProgramConfig = toml::from_str(CFG).unwrap();
-        assert_eq!(cfg.feed.mode, DosingMode::Learning);
+        Station::in_mode(DosingMode::Learning)
+    }
+
+    fn in_mode(mode: DosingMode) -> Station {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.feed.mode = mode;
         let p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
         let mut inp = InputImage::default();
         inp.links.dio = true;
@@ -94,6 +105,9 @@ impl Station {
             events: vec![],
             predicted: vec![],
             measured: vec![],
+            holds: vec![],
+            planned_ms: vec![],
+            flow_g_per_s: 0.0,
             acks: vec![],
         }
     }
@@ -117,10 +131,14 @@ impl Station {
             match r {
                 LedgerRequest::Intent(i) => {
                     self.predicted.push(i.predicted_g);
+                    self.planned_ms.push(i.hold_ms);
                     self.acks
                         .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
                 }
-                LedgerRequest::Result(r) => self.measured.push(r.measured_g),
+                LedgerRequest::Result(r) => {
+                    self.measured.push(r.measured_g);
+                    self.holds.push(r.actual_hold_ms);
+                }
                 LedgerRequest::Event(_) => {}
             }
         }
@@ -149,6 +167,12 @@ impl Station {
         }
         let closed = s.position_pulses == 0;
         self.inp.set(DI::HomeSwitch, closed);
+        if !closed
+            && self.flow_g_per_s > 0.0
+            && let Some(c) = self.inp.scale.as_mut()
+        {
+            c.grams += self.flow_g_per_s * 1e-3;
+        }
     }
 
     fn run_to(&mut self, state: &str, max_ms: u32) {
@@ -169,6 +193,11 @@ impl Station {
     /// One feed as [`Station::feed`]; with `leaves`, the ram leaves as the cell starts to
     /// settle and eats the trough as it goes (the reading falls to the tare).
     fn feed_and(&mut self, ratio: f64, leaves: bool) {
+        self.feed_with(ratio, leaves, |_| {});
+    }
+
+    /// One feed as [`Station::feed_and`], `at_hold` called once as the hold starts.
+    fn feed_with(&mut self, ratio: f64, leaves: bool, at_hold: impl FnOnce(&mut Station)) {
         self.run_to("idle", 100);
         let before = self.inp.scale.map_or(0.0, |s| s.grams);
         self.inp.set(DI::AnimalAtEntrance, true);
@@ -182,6 +211,8 @@ impl Station {
                 self.step();
             }
         }
+        self.run_to("holding", 5000);
+        at_hold(self);
         self.run_to("settling", 5000);
         let predicted = *self.predicted.last().expect("a feed was planned");
         self.inp.scale = Some(ScaleInput {
@@ -201,6 +232,13 @@ impl Station {
         for _ in 0..10 {
             self.step();
         }
+    }
+
+    fn left_events(&self) -> usize {
+        self.events
+            .iter()
+            .filter(|e| matches!(e, EventKind::AnimalLeft { .. }))
+            .count()
     }
 
     fn rejections(&self) -> usize {
@@ -267,4 +305,78 @@ fn a_feed_whose_animal_left_before_the_reading_has_no_measured_mass() {
     // The animal that stays to the reading is measured again.
     s.feed(0.887);
     assert!(s.measured[2].is_some_and(|m| m > 500.0), "{:?}", s.measured);
+}
+
+/// A first feed 13 % high (a stone in the trough) is taken within the first feeds' band and
+/// moves the factor by one bounded step; the plan, not that feed, is what the next feeds are
+/// screened against, so the good feeds after it teach and bring the factor back. Before
+/// (the screen's reference the median of the key's one accepted observation), the next three
+/// were rejected and each missed by 3 %.
+#[test]
+fn a_disturbed_first_feed_does_not_hold_back_the_good_ones_after_it() {
+    let mut s = Station::new();
+    s.feed(1.13);
+    let f = s.p.learned().rate_factor[KEY];
+    assert!((f - 1.03).abs() < 1e-3, "{f}");
+    for _ in 0..3 {
+        // The hopper flows at the table's rate: the plan's factor is what it is off by.
+        let f = s.p.learned().rate_factor[KEY];
+        s.feed(1.0 / f);
+    }
+    assert_eq!(s.rejections(), 0, "events {:?}", s.events);
+    let f = s.p.learned().rate_factor[KEY];
+    assert!((f - 1.0).abs() < 0.01, "factor {f} after three good feeds");
+}
+
+/// The entrance beam cleared for a few scans (a sheep shifting, wool across it) is no
+/// animal leaving: the feed keeps its measurement. One clear for [`ANIMAL_LEFT_MS`] is, and
+/// says so.
+#[test]
+fn a_flicker_of_the_entrance_beam_keeps_the_measurement() {
+    let mut s = Station::new();
+    s.feed_with(1.0, false, |s| {
+        s.inp.set(DI::AnimalAtEntrance, false);
+        for _ in 0..20 {
+            s.step();
+        }
+        s.inp.set(DI::AnimalAtEntrance, true);
+    });
+    assert!(s.measured[0].is_some(), "{:?}", s.measured);
+    assert_eq!(s.left_events(), 0);
+    s.feed_and(1.0, true);
+    assert_eq!(s.measured[1], None);
+    assert_eq!(s.left_events(), 1, "events {:?}", s.events);
+}
+
+/// Gravimetric: the ram leaves 100 ms into the hold and eats the trough (the reading falls to
+/// the tare and rises again). The cell no longer measures the feed, so the planned hold
+/// closes it, as a timed feed. Before, the program went on closing on the cell: it re-filled
+/// what the animal had eaten, for nobody, up to the hold limit (2 × the plan).
+#[test]
+fn a_gravimetric_feed_whose_animal_left_closes_on_its_planned_hold() {
+    use plc::program::ANIMAL_LEFT_MS;
+    let mut s = Station::in_mode(DosingMode::Gravimetric);
+    s.flow_g_per_s = 598.0;
+    s.feed(1.0);
+    // Closed on the cell: before the plan, which allows for the stroke and the flight.
+    let (closed_on_cell, plan) = (s.holds[0], s.planned_ms[0]);
+    assert!(
+        closed_on_cell < plan - 50.0,
+        "hold {closed_on_cell} ms, plan {plan} ms"
+    );
+    assert!(s.measured[0].is_some());
+    s.feed_with(1.0, false, |s| {
+        for _ in 0..100 {
+            s.step();
+        }
+        s.inp.set(DI::AnimalAtEntrance, false);
+        if let Some(c) = s.inp.scale.as_mut() {
+            c.grams = 100.0;
+        }
+    });
+    assert_eq!(s.left_events(), 1, "events {:?}", s.events);
+    let (hold, plan) = (s.holds[1], s.planned_ms[1]);
+    assert!(plan > 100.0 + ANIMAL_LEFT_MS);
+    assert!((hold - plan).abs() <= 2.0, "hold {hold} ms, plan {plan} ms");
+    assert_eq!(s.measured[1], None);
 }
