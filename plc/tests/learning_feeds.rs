@@ -9,46 +9,8 @@ use plc::program::{Program, ScanIo, Tick};
 use plc::rations::FixedRation;
 use rates::RateTable;
 
-const CFG: &str = r#"
-[servo]
-pulses_per_mm = 100.0
-speed_mm_per_s = 200.0
-accel_mm_per_s2 = 4000.0
-travel_min_mm = 0.0
-travel_max_mm = 38.0
-home_speed_mm_per_s = 10.0
-jog_speed_mm_per_s = 10.0
-move_timeout_ms = 1000.0
-homing_timeout_ms = 10000.0
-closed_tolerance_mm = 0.2
-
-[acquisition]
-tag_check = "seed_xor"
-debounce_reads = 2
-repeat_window_ms = 0.0
-require_presence = true
-tag_max_age_ms = 2000.0
-
-[safety]
-max_open_ms = 5000.0
-comm_loss_ms = 200.0
-
-[feed]
-mode = "learning"
-slope_deg = 63.0
-
-[[profile]]
-name = "Ram"
-pellet_class = "C"
-baffle_mm = 30.0
-rate_g_per_s = 598.0
-
-[[animal]]
-tag = 477
-name = "ram-477"
-profile = "Ram"
-ration_g = 700.0
-"#;
+mod common;
+use common::CFG;
 
 const KEY: &str = "C@30.0mm";
 const TAG: u64 = 477;

@@ -1,0 +1,56 @@
+//! The station configuration the program-level tests share: the seed's drive, a lamb
+//! (class A, 28 mm) and a ram (class C, 30 mm), each test setting the mode it needs.
+
+/// A station of two animals in mode `timed`.
+pub const CFG: &str = r#"
+[servo]
+pulses_per_mm = 100.0
+speed_mm_per_s = 200.0
+accel_mm_per_s2 = 4000.0
+travel_min_mm = 0.0
+travel_max_mm = 38.0
+home_speed_mm_per_s = 10.0
+jog_speed_mm_per_s = 10.0
+move_timeout_ms = 1000.0
+homing_timeout_ms = 10000.0
+closed_tolerance_mm = 0.2
+
+[acquisition]
+tag_check = "seed_xor"
+debounce_reads = 2
+repeat_window_ms = 0.0
+require_presence = true
+tag_max_age_ms = 2000.0
+
+[safety]
+max_open_ms = 5000.0
+comm_loss_ms = 200.0
+
+[feed]
+mode = "timed"
+slope_deg = 63.0
+
+[[profile]]
+name = "Lamb"
+pellet_class = "A"
+baffle_mm = 28.0
+rate_g_per_s = 604.0
+
+[[profile]]
+name = "Ram"
+pellet_class = "C"
+baffle_mm = 30.0
+rate_g_per_s = 598.0
+
+[[animal]]
+tag = 300
+name = "lamb-300"
+profile = "Lamb"
+ration_g = 300.0
+
+[[animal]]
+tag = 477
+name = "ram-477"
+profile = "Ram"
+ration_g = 700.0
+"#;
