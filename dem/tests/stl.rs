@@ -640,3 +640,50 @@ fn inputs_hash_follows_the_stl_bytes_and_keeps_old_keys() {
     let back: HopperCase = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
     assert_eq!(back, c);
 }
+
+/// `--baffle-mm`'s upper bound for a user's bin is the top of the walls the build keeps (the
+/// triangles within the slice's reach), as the build sizes the baffle's plate: a mast 600 mm
+/// tall two metres along the trough is no part of the slice's bin. Before, the whole file's
+/// top was taken and an opening of up to 600 mm was accepted.
+#[test]
+fn the_baffle_range_of_a_user_bin_is_the_top_of_the_walls_the_build_keeps() {
+    let dir = tempfile::tempdir().unwrap();
+    let case = HopperCase::representative("A", 63.0, 28.0, 1);
+    let db = MaterialDb::paper();
+    let stock_top = hopper::baffle_range_mm(&case).unwrap().1;
+    let mut tris = hopper::stock_walls(&case, &db).unwrap().tris;
+    tris.extend(quad(
+        [2000.0, 0.0, 0.0],
+        [2000.0, 50.0, 0.0],
+        [2000.0, 50.0, 600.0],
+        [2000.0, 0.0, 600.0],
+    ));
+    let f = dir.path().join("mast.stl");
+    write_mm(&f, &tris, V3::zeros());
+    let with_mast = HopperCase {
+        bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
+        ..case.clone()
+    };
+    let (lo, hi) = hopper::baffle_range_mm(&with_mast).unwrap();
+    assert_eq!(lo, 0.0);
+    assert!(
+        (hi - stock_top).abs() < 1e-6,
+        "{hi} mm, the stock wall {stock_top} mm"
+    );
+    // A taller wall inside the slice's reach does raise it.
+    let mut tris = hopper::stock_walls(&case, &db).unwrap().tris;
+    tris.extend(quad(
+        [0.0, 0.0, 0.0],
+        [0.0, 50.0, 0.0],
+        [0.0, 50.0, 400.0],
+        [0.0, 0.0, 400.0],
+    ));
+    let f = dir.path().join("tall.stl");
+    write_mm(&f, &tris, V3::zeros());
+    let tall = HopperCase {
+        bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
+        ..case
+    };
+    let (_, hi) = hopper::baffle_range_mm(&tall).unwrap();
+    assert!((hi - 400.0).abs() < 1e-6, "{hi}");
+}

@@ -896,14 +896,19 @@ pub fn check_slope(slope_deg: f64) -> Result<(), DemError> {
 ///   the unit test `a_gate_lower_than_the_pellet_arches_and_the_run_ends_at_rest`).
 ///
 /// The slope is checked first ([`check_slope`]: L is finite and positive only inside its
-/// range); a user's STL is read (its triangles, as the build reads them).
+/// range); a user's STL is read and kept to the slice's reach as the build keeps it
+/// ([`user_walls`]: its top is that of the triangles the build keeps, not the whole file's),
+/// so a mesh the build refuses is refused here with the build's error.
 pub fn baffle_range_mm(case: &HopperCase) -> Result<(f64, f64), DemError> {
     check_slope(case.slope_deg)?;
     let mut top = BinGeometry::seed(case.slope_deg).long_wall();
-    if let Some(stl) = &case.bin_stl
-        && let Some((_, hi)) = bbox(&stl.triangles()?)
-    {
-        top = top.max(hi.z);
+    if let Some(stl) = &case.bin_stl {
+        let class = MaterialDb::paper().class(&case.class)?.clone();
+        let (geo, pad) = stock_geometry(case, &class);
+        let bin = user_walls(stl, geo.width, case.slice, pad)?;
+        if let Some((_, hi)) = bbox(&bin.tris) {
+            top = top.max(hi.z);
+        }
     }
     Ok((0.0, top * 1e3))
 }
