@@ -8,7 +8,7 @@ use crate::scenario::PelletModel;
 use crate::scenario::drum::{self, DrumCase};
 use crate::scenario::hopper::{self, BinStl, HopperCase};
 use crate::scenario::repose::{self, HeapCase};
-use crate::scenario::wedge::{BenchResult, WedgeCase};
+use crate::scenario::wedge::WedgeCase;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 
@@ -673,36 +673,6 @@ fn to_json<T: serde::Serialize>(v: &T) -> String {
     serde_json::to_string_pretty(v).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
 }
 
-/// `bench --json`: the figures as one JSON object (in the struct's order), with no negative
-/// zero. A bed that passes nothing in the second half of the timed steps has a rate of `-0.0`
-/// (the negated slope of a flat mass line), which JSON readers take for a sign or a bug; every
-/// figure is written plus `0.0`, which turns `-0.0` into `0.0` and leaves every other number
-/// as it is. (The struct is taken apart field by field, so that a figure added to it has to
-/// be placed here.)
-pub fn bench_json(r: &BenchResult) -> String {
-    let BenchResult {
-        spheres,
-        steps,
-        threads,
-        sphere_steps_per_s,
-        discharge_rate_kg_s,
-        sphere_steps,
-        seconds,
-        state_digest,
-    } = r.clone();
-    let r = BenchResult {
-        spheres,
-        steps,
-        threads,
-        sphere_steps_per_s: sphere_steps_per_s + 0.0,
-        discharge_rate_kg_s: discharge_rate_kg_s + 0.0,
-        sphere_steps,
-        seconds: seconds + 0.0,
-        state_digest,
-    };
-    serde_json::to_string(&r).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
-}
-
 /// What `dem discharge` prints: the result, then under `case` the case that produced it
 /// (serialized the way the case cache's keys are: lengths in m, options at their defaults
 /// left out), so a run's JSON says what was run without its file name.
@@ -875,7 +845,10 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             let cache = cache_dir.unwrap_or_else(rate_run::default_cache_dir);
             let (r, w) = wc.bench(threads, steps, Some(&cache))?;
             if json {
-                println!("{}", bench_json(&r));
+                println!(
+                    "{}",
+                    serde_json::to_string(&r).unwrap_or_else(|e| format!("{{\"error\": \"{e}\"}}"))
+                );
             } else {
                 println!(
                     "wedge: {} spheres, {} steps, {} thread(s): {:.3e} sphere-steps/s, discharge {:.4} kg/s, state {}",
@@ -883,7 +856,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                     r.steps,
                     r.threads,
                     r.sphere_steps_per_s,
-                    r.discharge_rate_kg_s + 0.0,
+                    r.discharge_rate_kg_s,
                     r.state_digest
                 );
                 let (builds, blocks) = w.neighbour_stats();

@@ -1383,38 +1383,29 @@ fn rates_and_discharge_refuse_a_baffle_opening_the_bin_cannot_have() {
 }
 
 #[test]
-fn bench_json_never_prints_negative_zero() {
+fn a_bed_that_passes_nothing_has_a_rate_of_plus_zero() {
     // A bed that passed nothing in the timed steps printed `"discharge_rate_kg_s":-0.0`
-    // (the negated slope of a flat mass line).
-    use dem::scenario::wedge::BenchResult;
+    // (the negated slope of a flat mass line), in `dem bench`'s JSON and text alike.
+    use dem::scenario::wedge::{BenchResult, second_half_rate};
+    let flat = [(0.0, 2.5), (0.1, 2.5), (0.2, 2.5), (0.3, 2.5)];
+    let rate = second_half_rate(&flat);
+    assert!(rate == 0.0 && rate.is_sign_positive(), "{rate}");
     let r = BenchResult {
         spheres: 400,
         steps: 0,
         threads: 1,
-        sphere_steps_per_s: -0.0,
-        discharge_rate_kg_s: -0.0,
+        sphere_steps_per_s: 0.0,
+        discharge_rate_kg_s: rate,
         sphere_steps: 0,
-        seconds: -0.0,
+        seconds: 0.0,
         state_digest: "0123456789abcdef".into(),
     };
-    assert!(serde_json::to_string(&r).unwrap().contains("-0.0"));
-    let json = dem::cli::bench_json(&r);
+    let json = serde_json::to_string(&r).unwrap();
     assert!(!json.contains("-0"), "{json}");
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
-    for key in ["sphere_steps_per_s", "discharge_rate_kg_s", "seconds"] {
-        let x = v[key].as_f64().unwrap();
-        assert!(x == 0.0 && x.is_sign_positive(), "{key}: {json}");
-    }
-    // Every other figure is as it was, and the keys keep the struct's order.
-    let r = BenchResult {
-        discharge_rate_kg_s: -0.125,
-        sphere_steps_per_s: 3.5e6,
-        ..r
-    };
-    assert_eq!(
-        dem::cli::bench_json(&r),
-        serde_json::to_string(&BenchResult { seconds: 0.0, ..r }).unwrap()
-    );
+    assert!(!format!("{:.4}", r.discharge_rate_kg_s).starts_with('-'));
+    // A bed that passes pellets keeps its rate: 2 kg lost over the second half's 1 s.
+    let falling = [(0.0, 5.0), (1.0, 4.0), (2.0, 3.0), (3.0, 1.0)];
+    assert!((second_half_rate(&falling) - 2.0).abs() < 1e-12);
 }
 
 #[test]

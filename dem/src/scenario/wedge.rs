@@ -293,10 +293,11 @@ pub fn state_digest(w: &World) -> String {
 }
 
 /// Mass-loss rate over the second half of (time, mass in the hopper) samples, by a
-/// least-squares line.
+/// least-squares line. A flat line (nothing passed) is a rate of +0: `0 − slope`, not the
+/// negated slope, which is −0 there and printed as `-0.0` in `dem bench`'s JSON and text.
 pub fn second_half_rate(samples: &[(f64, f64)]) -> f64 {
     let half = &samples[samples.len() / 2..];
-    -slope(half)
+    0.0 - slope(half)
 }
 
 /// Least-squares slope of (x, y) points (0 if fewer than 2).
