@@ -903,8 +903,8 @@ pub fn baffle_range_mm(case: &HopperCase) -> Result<(f64, f64), DemError> {
     check_slope(case.slope_deg)?;
     let mut top = BinGeometry::seed(case.slope_deg).long_wall();
     if let Some(stl) = &case.bin_stl {
-        let class = MaterialDb::paper().class(&case.class)?.clone();
-        let (geo, pad) = stock_geometry(case, &class);
+        let db = MaterialDb::paper();
+        let (geo, pad) = stock_geometry(case, db.class(&case.class)?);
         let bin = user_walls(stl, geo.width, case.slice, pad)?;
         if let Some((_, hi)) = bbox(&bin.tris) {
             top = top.max(hi.z);
