@@ -391,11 +391,17 @@ impl Learned {
         plan: f64,
     ) -> Screened {
         let band = self.rate_screen_band(cfg, key);
-        if self.observed.get(key).map_or(0, Vec::len) < RESEED_AFTER {
+        if self.screening_on_the_plan(key) {
             self.screen_against(key, obs, Some(plan), band, Spread::Relative)
         } else {
             self.screen(key, obs, Some(plan), band, Spread::Relative)
         }
+    }
+
+    /// Whether `key`'s class-factor observations are still screened against the plan: it has
+    /// fewer than [`RESEED_AFTER`] accepted ones ([`Learned::screen_rate`]).
+    fn screening_on_the_plan(&self, key: &str) -> bool {
+        self.observed.get(key).map_or(0, Vec::len) < RESEED_AFTER
     }
 
     /// The screen's decision against `reference` (none: accepted), with its history, its
@@ -457,7 +463,7 @@ impl Learned {
     /// learning three feeds late.
     pub fn rate_screen_band(&self, cfg: &LearningConfig, key: &str) -> f64 {
         let band = cfg.outlier_pct / 100.0;
-        if self.observed.get(key).map_or(0, Vec::len) >= RESEED_AFTER {
+        if !self.screening_on_the_plan(key) {
             return band;
         }
         // The estimate's own uncertainty, at most the prior's (a clamped step inflates it:
