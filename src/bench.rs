@@ -326,7 +326,6 @@ pub fn accuracy(
     modes: &[plc::config::DosingMode],
     feeds_per_target: usize,
 ) -> Result<AccuracyBench, Error> {
-    let animals: Vec<u64> = base.config.roster.iter().map(|a| a.tag).collect();
     // The figures are per target mass and the count per animal: two animals of one ration
     // would pool into one row of twice the count, its "after the first ten" not each
     // animal's.
@@ -341,6 +340,7 @@ pub fn accuracy(
             )));
         }
     }
+    let animals: Vec<u64> = roster.iter().map(|a| a.tag).collect();
     let mut out = Vec::new();
     let mut records = Vec::new();
     for &mode in modes {
@@ -401,8 +401,10 @@ pub fn accuracy(
                         .collect();
                     events_seen = s.events.len();
                     // A feed of an animal that has its count is run but not counted.
-                    let slot = animals.iter().position(|&a| a == tag);
-                    let counted = slot.is_some_and(|i| counts[i] < feeds_per_target);
+                    let counted_as = animals
+                        .iter()
+                        .position(|&a| a == tag)
+                        .filter(|&i| counts[i] < feeds_per_target);
                     records.push(FeedRecord {
                         mode: name.clone(),
                         index: run_feeds,
@@ -410,10 +412,10 @@ pub fn accuracy(
                         measured_g: m,
                         hopper_g: s.plant.hopper_g(),
                         learning: learning.join(";"),
-                        counted,
+                        counted: counted_as.is_some(),
                     });
                     run_feeds += 1;
-                    if let (true, Some(i)) = (counted, slot) {
+                    if let Some(i) = counted_as {
                         counts[i] += 1;
                         feeds.push((intent_target, m));
                     }
