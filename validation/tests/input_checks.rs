@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{fixtures, run_analyze as analyze};
+use common::{fixtures, run_analyze as analyze, write};
 use std::path::Path;
 use validation::synth::{Hidden, generate};
 
@@ -17,12 +17,6 @@ fn set_cell(csv: &str, row: usize, name: &str, value: &str) -> String {
     cells[k] = value.to_string();
     lines[row + 1] = cells.join(",");
     lines.join("\n") + "\n"
-}
-
-fn write(dir: &Path, name: &str, text: &str) -> String {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p.to_str().unwrap().to_string()
 }
 
 /// Before: a negative, zero or infinite `target_g` was read as it stood (the non-finite one
@@ -111,13 +105,15 @@ fn a_unit_after_a_required_column_name_is_named() {
     let dir = tempfile::tempdir().unwrap();
     let csv = generate(3, Hidden::None).csv;
     let with = |from: &str, to: &str| csv.replacen(from, to, 1);
-    let path = write(
-        dir.path(),
-        "unit.csv",
-        &with(",measured_g,", ",measured_g (g),"),
-    );
-    let (ok, _, err) = analyze(&[&path]);
-    assert!(!ok);
+    // The log with header cell `from` renamed `to`, written as `name`: its path, and the
+    // refusal the analysis must give it.
+    let refused = |name: &str, from: &str, to: &str| {
+        let path = write(dir.path(), name, &with(from, to));
+        let (ok, _, err) = analyze(&[&path]);
+        assert!(!ok, "{name} was analysed");
+        (path, err)
+    };
+    let (path, err) = refused("unit.csv", ",measured_g,", ",measured_g (g),");
     assert!(
         err.contains(&format!(
             "{path}: line 1: missing required column `measured_g`: header column 7 is \
@@ -126,21 +122,13 @@ fn a_unit_after_a_required_column_name_is_named() {
         "{err}"
     );
     // The stem with its unit in brackets.
-    let path = write(
-        dir.path(),
-        "stem.csv",
-        &with(",baffle_mm,", ",baffle [mm],"),
-    );
-    let (ok, _, err) = analyze(&[&path]);
-    assert!(!ok);
+    let (_, err) = refused("stem.csv", ",baffle_mm,", ",baffle [mm],");
     assert!(
         err.contains("missing required column `baffle_mm`: header column 4 is `baffle [mm]`"),
         "{err}"
     );
     // A name that is not a required one with a unit is still only missing.
-    let path = write(dir.path(), "mass.csv", &with(",measured_g,", ",mass (g),"));
-    let (ok, _, err) = analyze(&[&path]);
-    assert!(!ok);
+    let (_, err) = refused("mass.csv", ",measured_g,", ",mass (g),");
     assert!(
         err.contains("missing required column `measured_g` (required:"),
         "{err}"

@@ -7,7 +7,7 @@
 
 mod common;
 
-use common::{fixtures, run_analyze as bin};
+use common::{fixtures, run_analyze as bin, write};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -29,12 +29,6 @@ fn map_column(csv: &str, name: &str, f: impl Fn(&str) -> String) -> String {
         out.push('\n');
     }
     out
-}
-
-fn write(dir: &Path, name: &str, text: &str) -> String {
-    let p = dir.join(name);
-    std::fs::write(&p, text).unwrap();
-    p.to_str().unwrap().to_string()
 }
 
 fn scaled(x: &str, k: f64) -> String {

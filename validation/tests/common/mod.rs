@@ -1,6 +1,9 @@
-//! What the `analyze` binary's test files share: running it, and where the fixtures are.
+//! What the `analyze` binary's test files share: running it, where the fixtures are, and
+//! writing a log for it.
+// Not every test file uses every helper.
+#![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 /// Runs the `analyze` binary: whether it succeeded, its stdout and its stderr.
@@ -19,4 +22,11 @@ pub fn run_analyze(args: &[&str]) -> (bool, String, String) {
 /// The crate's fixtures directory.
 pub fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("fixtures")
+}
+
+/// Writes `text` to `dir/name`; returns the path as a string, for the binary's arguments.
+pub fn write(dir: &Path, name: &str, text: &str) -> String {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p.to_str().unwrap().to_string()
 }
