@@ -651,39 +651,30 @@ fn the_baffle_range_of_a_user_bin_is_the_top_of_the_walls_the_build_keeps() {
     let case = HopperCase::representative("A", 63.0, 28.0, 1);
     let db = MaterialDb::paper();
     let stock_top = hopper::baffle_range_mm(&case).unwrap().1;
-    let mut tris = hopper::stock_walls(&case, &db).unwrap().tris;
-    tris.extend(quad(
-        [2000.0, 0.0, 0.0],
-        [2000.0, 50.0, 0.0],
-        [2000.0, 50.0, 600.0],
-        [2000.0, 0.0, 600.0],
-    ));
-    let f = dir.path().join("mast.stl");
-    write_mm(&f, &tris, V3::zeros());
-    let with_mast = HopperCase {
-        bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
-        ..case.clone()
+    // The case with the stock walls and a vertical plate 50 mm wide and `h` mm tall at
+    // x = `x` mm written to `name` as its bin.
+    let with_plate = |name: &str, x: f64, h: f64| {
+        let mut tris = hopper::stock_walls(&case, &db).unwrap().tris;
+        tris.extend(quad(
+            [x, 0.0, 0.0],
+            [x, 50.0, 0.0],
+            [x, 50.0, h],
+            [x, 0.0, h],
+        ));
+        let f = dir.path().join(name);
+        write_mm(&f, &tris, V3::zeros());
+        HopperCase {
+            bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
+            ..case.clone()
+        }
     };
-    let (lo, hi) = hopper::baffle_range_mm(&with_mast).unwrap();
+    let (lo, hi) = hopper::baffle_range_mm(&with_plate("mast.stl", 2000.0, 600.0)).unwrap();
     assert_eq!(lo, 0.0);
     assert!(
         (hi - stock_top).abs() < 1e-6,
         "{hi} mm, the stock wall {stock_top} mm"
     );
     // A taller wall inside the slice's reach does raise it.
-    let mut tris = hopper::stock_walls(&case, &db).unwrap().tris;
-    tris.extend(quad(
-        [0.0, 0.0, 0.0],
-        [0.0, 50.0, 0.0],
-        [0.0, 50.0, 400.0],
-        [0.0, 0.0, 400.0],
-    ));
-    let f = dir.path().join("tall.stl");
-    write_mm(&f, &tris, V3::zeros());
-    let tall = HopperCase {
-        bin_stl: Some(BinStl::from_file(&f, 1e-3).unwrap()),
-        ..case
-    };
-    let (_, hi) = hopper::baffle_range_mm(&tall).unwrap();
+    let (_, hi) = hopper::baffle_range_mm(&with_plate("tall.stl", 0.0, 400.0)).unwrap();
     assert!((hi - 400.0).abs() < 1e-6, "{hi}");
 }
