@@ -192,31 +192,6 @@ fn shutdown_signal(
     }
 }
 
-/// A reader that stops reading (`feedstation report feeds | head`) makes `println!` panic
-/// with "failed printing to stdout: Broken pipe" and a backtrace. Rust ignores SIGPIPE, and
-/// resetting it needs `unsafe` (forbidden here), so this panic hook ends the process as
-/// SIGPIPE would for a C tool, quietly with status 141 (128 + 13). Only that panic: every
-/// other one goes to the default hook. Only `println!` on the main thread writes to stdout
-/// (the scan and the I/O tasks log to stderr), so this cannot end a running station's scan.
-fn quiet_broken_pipe() {
-    let default = std::panic::take_hook();
-    std::panic::set_hook(Box::new(move |info| {
-        // (`payload_as_str` is newer than the MSRV, 1.90.)
-        let p = info.payload();
-        let msg = p
-            .downcast_ref::<String>()
-            .map(String::as_str)
-            .or_else(|| p.downcast_ref::<&str>().copied());
-        let broken = msg.is_some_and(|m| {
-            m.starts_with("failed printing to stdout") && m.contains("Broken pipe")
-        });
-        if broken {
-            std::process::exit(141);
-        }
-        default(info);
-    }));
-}
-
 /// Whether a command failed because the reader of its output went away: an I/O error of
 /// kind `BrokenPipe` anywhere in the error's chain (the ledger's and the analysis' output
 /// errors keep theirs as their source).
@@ -236,7 +211,8 @@ fn main() -> std::process::ExitCode {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    quiet_broken_pipe();
+    // The hook lives in dem::cli, the one command-line module both binaries link.
+    dem::cli::quiet_broken_pipe();
     let cli = Cli::parse();
     match real_main(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,

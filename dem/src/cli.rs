@@ -12,6 +12,32 @@ use crate::scenario::wedge::WedgeCase;
 use clap::{Args, Subcommand};
 use std::path::PathBuf;
 
+/// A reader that stops reading (`feedstation report feeds | head`, `dem discharge | head`)
+/// makes `println!` panic with "failed printing to stdout: Broken pipe" and a backtrace.
+/// Rust ignores SIGPIPE, and resetting it needs `unsafe` (forbidden here), so this panic
+/// hook ends the process as SIGPIPE would for a C tool, quietly with status 141 (128 + 13). Only that panic: every
+/// other one goes to the default hook. Installed by `feedstation`'s main and the `dem`
+/// binary's. In `feedstation` only `println!` on the main thread writes to stdout (the scan
+/// and the I/O tasks log to stderr), so this cannot end a running station's scan.
+pub fn quiet_broken_pipe() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        // (`payload_as_str` is newer than the MSRV, 1.90.)
+        let p = info.payload();
+        let msg = p
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| p.downcast_ref::<&str>().copied());
+        let broken = msg.is_some_and(|m| {
+            m.starts_with("failed printing to stdout") && m.contains("Broken pipe")
+        });
+        if broken {
+            std::process::exit(141);
+        }
+        default(info);
+    }));
+}
+
 /// `dem` arguments.
 #[derive(Debug, Args)]
 pub struct DemArgs {

@@ -765,6 +765,35 @@ fn discharge_is_served_from_the_case_cache_it_shares_with_rates() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("served from the case cache"));
 }
 
+/// `dem discharge ... | head`: the reader of the standard output is gone before the
+/// result is printed (a case served from the cache prints at once). Before, the stand-alone
+/// binary's `println!` panicked ("failed printing to stdout: Broken pipe", a backtrace under
+/// RUST_BACKTRACE, status 101); now it ends quietly with 141, as `feedstation` does.
+#[test]
+fn a_reader_that_goes_away_ends_the_dem_binary_quietly() {
+    use dem::rate_run::CaseCache;
+    let dir = tempfile::tempdir().unwrap();
+    let c = HopperCase::representative("C", 63.0, 30.0, 4);
+    CaseCache::new(dir.path())
+        .store(&c, &d(0.123456, false))
+        .unwrap();
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .args(C30_SEED4)
+        .arg("--cache-dir")
+        .arg(dir.path())
+        .env("RUST_BACKTRACE", "1")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("served from the case cache"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert_eq!(out.status.code(), Some(141), "{err}");
+}
+
 /// A dozen softened pellets (tests/stl.rs's case): a real discharge of a few seconds.
 const DOZEN_PELLETS: [&str; 17] = [
     "discharge",

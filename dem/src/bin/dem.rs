@@ -11,6 +11,8 @@ struct Cli {
 }
 
 fn main() {
+    // `dem discharge ... | head`: quietly with 141, as `feedstation dem` does.
+    dem::cli::quiet_broken_pipe();
     let cli = Cli::parse();
     if let Err(e) = dem::cli::run(cli.args) {
         eprintln!("error: {e}");
