@@ -48,6 +48,25 @@ impl Op {
     }
 }
 
+/// How a request is named in the log: the function, what it reads or writes, and where
+/// ("function 16 write of 8 registers at 16 (0x0010)").
+impl std::fmt::Display for Op {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (fc, what, a, n) = match self {
+            Op::ReadCoils(a, n) => (1, "read of", *a, (*n, "coil")),
+            Op::ReadDiscreteInputs(a, n) => (2, "read of", *a, (*n, "discrete input")),
+            Op::ReadHolding(a, n) => (3, "read of", *a, (*n, "holding register")),
+            Op::ReadInput(a, n) => (4, "read of", *a, (*n, "input register")),
+            Op::WriteRegister(a, _) => (6, "write of", *a, (1, "register")),
+            Op::WriteRegisters(a, v) => (16, "write of", *a, (v.len() as u16, "register")),
+            Op::WriteCoils(a, v) => (15, "write of", *a, (v.len() as u16, "coil")),
+        };
+        let (n, unit) = n;
+        let s = if n == 1 { "" } else { "s" };
+        write!(f, "function {fc} {what} {n} {unit}{s} at {a} ({a:#06x})")
+    }
+}
+
 /// The useful part of an answer.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Reply {
@@ -314,6 +333,11 @@ impl LineClient {
         &self.cfg.name
     }
 
+    /// Retries of a transaction after its first attempt (`retries` of the line).
+    pub fn retries(&self) -> u32 {
+        self.cfg.retries
+    }
+
     fn is_rtu(&self) -> bool {
         matches!(self.cfg.transport, Transport::Rtu { .. })
     }
@@ -334,7 +358,6 @@ impl LineClient {
         if self.ctx.is_some() {
             return Ok(());
         }
-        self.stats.line(&self.cfg.name, |l| l.reconnects += 1);
         match &self.cfg.transport {
             Transport::Rtu { .. } => {
                 if let Some(Conn::Rtu(tap)) = &self.conn {
@@ -353,6 +376,7 @@ impl LineClient {
                 };
                 self.ctx = Some(tokio_modbus::client::rtu::attach(tap.clone()));
                 self.conn = Some(Conn::Rtu(tap));
+                self.stats.line(&self.cfg.name, |l| l.reconnects += 1);
                 Ok(())
             }
             Transport::Tcp { address } => {
@@ -377,6 +401,7 @@ impl LineClient {
                 };
                 self.ctx = Some(tokio_modbus::client::tcp::attach(tap));
                 self.conn = Some(Conn::Tcp);
+                self.stats.line(&self.cfg.name, |l| l.reconnects += 1);
                 Ok(())
             }
         }

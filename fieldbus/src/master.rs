@@ -1,11 +1,12 @@
 //! The bus masters: one task per line, scheduling the requests of the devices on it by
 //! priority (servo commands, servo feedback, digital I/O, RFID poll), mapping answers into
 //! the input image and outputs onto the devices, and supervising each device's link (lost
-//! after repeated failed polls, timeouts and exception answers alike, retried with
-//! exponential back-off, one attempt per probe). A refused write is retried with a back-off
-//! of its own, after the polls; the drive's command sequence continues from what the drive
-//! holds at every (re)connect; at a stop the job in flight is finished and the final outputs
-//! are written once, within a bounded time.
+//! after repeated failed polls, timeouts and exception answers alike, or after as many
+//! unanswered write attempts, retried with exponential back-off, one attempt per probe). A
+//! refused write is retried with a back-off of its own, after the polls, and a failed write
+//! is logged with its unit and request; the drive's command sequence continues from what
+//! the drive holds at every (re)connect; at a stop the job in flight is finished and the
+//! final outputs are written once, within a bounded time.
 
 use crate::client::{LineClient, Op, Reply};
 use crate::config::{BusConfig, IoMap, LineConfig};
@@ -143,6 +144,8 @@ struct Link {
     /// Consecutive failed transactions (a read that got no data, answered with exceptions
     /// or not at all, or a write that got no answer).
     failures: u32,
+    /// The device's writes, per write function (see [`WriteHealth::slot`]).
+    writes: [WriteHealth; 3],
     /// The last read that brought data (or when supervision started): a failure after the
     /// line's loss window without one takes the link down at once (see
     /// [`LineTask::on_failure`]).
@@ -153,12 +156,46 @@ struct Link {
     period: Duration,
 }
 
+/// How one kind of write to a device (one write function: the drive's enable, its command
+/// block, the coils) has been going.
+#[derive(Debug, Default, Clone, Copy)]
+struct WriteHealth {
+    /// Attempts in a row that got no answer (timed out, garbled, or the transport failed),
+    /// whatever the reads between them brought: cleared only by a write of this kind the
+    /// device answered (done or refused). A device that answers its polls and drops these
+    /// writes (a broken output section, a gateway that drops function 15) is lost when this
+    /// reaches [`LineTask::write_loss_attempts`], and comes back only once such a write gets
+    /// through; until then its reads keep its link down.
+    unanswered: u32,
+    /// The last write of this kind failed (unanswered or refused): the next that gets
+    /// through is logged, as the first failure was.
+    failing: bool,
+}
+
+impl WriteHealth {
+    /// The slot of `op`'s write function in [`Link::writes`] (None: a read).
+    fn slot(op: &Op) -> Option<usize> {
+        match op {
+            Op::WriteRegister(..) => Some(0),
+            Op::WriteRegisters(..) => Some(1),
+            Op::WriteCoils(..) => Some(2),
+            _ => None,
+        }
+    }
+}
+
 impl Link {
+    /// The most attempts in a row any kind of write to the device went unanswered.
+    fn unanswered_writes(&self) -> u32 {
+        self.writes.iter().map(|w| w.unanswered).max().unwrap_or(0)
+    }
+
     fn new(period_ms: u64) -> Self {
         let now = Instant::now();
         Link {
             lost: false,
             failures: 0,
+            writes: Default::default(),
             last_read: now,
             backoff: Duration::ZERO,
             retry_at: now,
@@ -262,6 +299,13 @@ struct LineTask {
     /// A device that fails after going this long without data is lost at its first failure
     /// (see [`LineTask::on_failure`]).
     loss_window: Duration,
+    /// How many write attempts in a row may go unanswered before the device is lost: as
+    /// many as the loss rule of its reads takes (`link.lost_after_failures` transactions of
+    /// `retries + 1` attempts each). The first try of a write is a transaction with the
+    /// line's retries; once one failed, each retry is a single attempt (as a lost device's
+    /// probes are), so a device that drops writes holds the line for one timeout at a time
+    /// and its inputs (the emergency stop) are still read between the tries.
+    write_loss_attempts: u32,
     // Servo state. The program numbers its commands from 1 in every run, and a drive
     // executes a command only when its command_seq register changes: the master writes its
     // own sequence, continued from what the drive holds, so that the first command after
@@ -283,6 +327,9 @@ struct LineTask {
     /// The last command written: the program's seq and the drive-side one.
     written_cmd: Option<(u32, u16)>,
     enable_written: Option<bool>,
+    /// When the enable was last written and answered: an unchanged enable is written again
+    /// every `servo.enable_refresh_ms`, as the coils are.
+    enable_written_at: Instant,
     enable_retry: Option<WriteRetry<bool>>,
     command_retry: Option<WriteRetry<u32>>,
     acked_seq: u32,
@@ -323,6 +370,11 @@ impl LineTask {
                 .saturating_mul(u64::from(line.retries) + 1)
                 .saturating_mul(u64::from(cfg.link.lost_after_failures)),
         );
+        let write_loss_attempts = cfg
+            .link
+            .lost_after_failures
+            .saturating_mul(line.retries.saturating_add(1))
+            .max(1);
         LineTask {
             client: LineClient::new(&line, stats.clone()),
             line: line.name.clone(),
@@ -341,6 +393,7 @@ impl LineTask {
             epoch: now,
             flush_budget,
             loss_window,
+            write_loss_attempts,
             servo_synced: false,
             drive_seq: 0,
             drive_seen: [None; 2],
@@ -348,6 +401,7 @@ impl LineTask {
             pending_cmd: None,
             written_cmd: None,
             enable_written: None,
+            enable_written_at: now,
             enable_retry: None,
             command_retry: None,
             acked_seq: 0,
@@ -356,6 +410,16 @@ impl LineTask {
             coils_retry: None,
             reader_baseline: None,
             tag_seq: 0,
+        }
+    }
+
+    /// The Modbus unit (slave id) of `d`.
+    fn unit(&self, d: Dev) -> u8 {
+        match d {
+            Dev::Reader => self.cfg.reader.unit,
+            Dev::Servo => self.cfg.servo.unit,
+            Dev::Dio => self.cfg.dio.unit,
+            Dev::Scale => self.cfg.scale.as_ref().map_or(0, |s| s.unit),
         }
     }
 
@@ -426,9 +490,20 @@ impl LineTask {
             Job::ServoEnable => {
                 let t = ready(&self.servo)?;
                 let v = out.get(DigitalOutput::ServoEnable);
-                if !self.cfg.servo.enable_from_output || self.enable_written == Some(v) {
+                if !self.cfg.servo.enable_from_output {
                     return None;
                 }
+                let t = if self.enable_written == Some(v) {
+                    // Unchanged: written again every enable_refresh_ms (a drive that dropped
+                    // its enable by itself, a restart of its logic that the loss rule did not
+                    // see, gets it back).
+                    t.max(
+                        self.enable_written_at
+                            + Duration::from_millis(self.cfg.servo.enable_refresh_ms),
+                    )
+                } else {
+                    t
+                };
                 Some(later(t, WriteRetry::hold(&self.enable_retry, &v)))
             }
             Job::ServoCommand => {
@@ -588,18 +663,86 @@ impl LineTask {
     }
 
     async fn transact(&mut self, dev: Dev, unit: u8, op: Op) -> Result<Reply, TransactionError> {
+        let attempts = self.attempts(dev, &op);
         let r = self.send(dev, unit, &op).await;
         self.settle(dev, &op, &r);
+        if let Some(slot) = WriteHealth::slot(&op) {
+            self.settle_write(dev, unit, &op, slot, &r, attempts);
+        }
         r
+    }
+
+    /// How many attempts a request to `dev` gets: one for a lost device (a probe, so it does
+    /// not hold the line) and for a write after an unanswered one of its kind (see
+    /// [`LineTask::write_loss_attempts`]); else the line's retries.
+    fn attempts(&self, dev: Dev, op: &Op) -> u32 {
+        let single = self.link(dev).is_some_and(|l| {
+            l.lost || WriteHealth::slot(op).is_some_and(|k| l.writes[k].unanswered > 0)
+        });
+        if single {
+            1
+        } else {
+            self.client.retries().saturating_add(1)
+        }
     }
 
     /// One request to `dev`, without accounting it to the link (see [`LineTask::settle`]).
     async fn send(&mut self, dev: Dev, unit: u8, op: &Op) -> Result<Reply, TransactionError> {
-        if self.link(dev).is_some_and(|l| l.lost) {
-            // A lost device is probed with one attempt so it does not hold the line.
+        if self.attempts(dev, op) == 1 {
             self.client.attempt(dev.name(), unit, op).await
         } else {
             self.client.transact(dev.name(), unit, op).await
+        }
+    }
+
+    /// Accounts the outcome of a write to `dev` (its kind's `slot` in [`Link::writes`])
+    /// that took `attempts` attempts: its unanswered attempts, and a warning when writes of
+    /// its kind start failing (the first failure of a run, refused or unanswered, with the
+    /// unit, the request and the error) and an info when they get through again.
+    fn settle_write(
+        &mut self,
+        dev: Dev,
+        unit: u8,
+        op: &Op,
+        slot: usize,
+        r: &Result<Reply, TransactionError>,
+        attempts: u32,
+    ) {
+        let (limit, line) = (self.write_loss_attempts, self.line.clone());
+        let now = Instant::now();
+        let Some(l) = self.link_mut(dev) else {
+            return;
+        };
+        let w = &mut l.writes[slot];
+        let was_failing = std::mem::replace(&mut w.failing, r.is_err());
+        match r {
+            Ok(_) | Err(TransactionError::Exception(_)) => w.unanswered = 0,
+            Err(_) => w.unanswered = w.unanswered.saturating_add(attempts),
+        }
+        let unanswered = w.unanswered;
+        if r.is_ok() && l.lost {
+            // Its reads may have kept answering: the next one may bring the link back now.
+            l.retry_at = now;
+        }
+        let lost = l.lost;
+        match r {
+            Err(e) if !was_failing => tracing::warn!(
+                device = dev.name(),
+                unit,
+                %line,
+                "{op} failed: {e}"
+            ),
+            Ok(_) if was_failing => {
+                tracing::info!(device = dev.name(), unit, %line, "{op} went through again");
+            }
+            _ => {}
+        }
+        if !lost && unanswered >= limit {
+            let why = format!(
+                "{unanswered} write attempts in a row unanswered (the last: {op}), while its \
+                 reads may still be answered"
+            );
+            self.lose(dev, now, &why);
         }
     }
 
@@ -616,8 +759,13 @@ impl LineTask {
             Err(TransactionError::Exception(_)) if !op.is_read() => {}
             // A read answered only with exceptions (after the retries) delivered no data:
             // a failed poll like a timeout (a gateway answers 0x0B for an unplugged device).
-            Err(e) => self.on_failure(dev, now, e),
+            Err(e) => self.on_failure(dev, now, &format!("{op}: {e}")),
         }
+    }
+
+    /// Whether `dev`'s link is up (what a read that brought data publishes in `links.*`).
+    fn up(&self, dev: Dev) -> bool {
+        self.link(dev).is_some_and(|l| !l.lost)
     }
 
     fn set_link(&self, dev: Dev, up: bool) {
@@ -630,11 +778,22 @@ impl LineTask {
     }
 
     fn on_read_ok(&mut self, dev: Dev) {
+        let (limit, backoff_max) = (
+            self.write_loss_attempts,
+            Duration::from_millis(self.cfg.link.backoff_max_ms),
+        );
         let Some(l) = self.link_mut(dev) else {
             return;
         };
         l.failures = 0;
         l.last_read = Instant::now();
+        if l.lost && l.unanswered_writes() >= limit {
+            // Lost because its writes go unanswered: a read does not bring it back (its
+            // outputs would still not reach it); the next write is tried after the back-off.
+            l.backoff = (l.backoff * 2).min(backoff_max);
+            l.retry_at = l.last_read + l.backoff;
+            return;
+        }
         // The image reports the link up only together with the fresh data (see `execute`).
         if l.lost {
             l.lost = false;
@@ -657,14 +816,14 @@ impl LineTask {
     /// A failed transaction of `dev`: its link goes down after `link.lost_after_failures`
     /// of them in a row (or, checked before every job, when stale: [`LineTask::expire_stale`]); a lost device's
     /// retries back off.
-    fn on_failure(&mut self, dev: Dev, now: Instant, e: &TransactionError) {
+    fn on_failure(&mut self, dev: Dev, now: Instant, why: &str) {
         let lc = self.cfg.link.clone();
         let Some(l) = self.link_mut(dev) else {
             return;
         };
         l.failures = l.failures.saturating_add(1);
         if !l.lost && l.failures >= lc.lost_after_failures {
-            self.lose(dev, now, &e.to_string());
+            self.lose(dev, now, why);
         } else if l.lost {
             l.backoff = (l.backoff * 2).min(Duration::from_millis(lc.backoff_max_ms));
             l.retry_at = now + l.backoff;
@@ -700,7 +859,8 @@ impl LineTask {
         l.lost = true;
         l.backoff = initial;
         l.retry_at = now + initial;
-        tracing::warn!(device = dev.name(), error = %why, "device link lost");
+        let unit = self.unit(dev);
+        tracing::warn!(device = dev.name(), unit, line = %self.line, error = %why, "device link lost");
         self.stats.device(dev.name(), |d| d.link_losses += 1);
         self.set_link(dev, false);
     }
@@ -757,9 +917,10 @@ impl LineTask {
             self.acked_seq = prog;
         }
         fb.acked_seq = self.acked_seq;
+        let up = self.up(Dev::Servo);
         self.inputs.send_modify(|img| {
             img.servo = fb;
-            img.links.servo = true;
+            img.links.servo = up;
         });
     }
 
@@ -805,7 +966,7 @@ impl LineTask {
                 self.sync_failures = self.sync_failures.saturating_add(1);
                 if self.sync_failures < SYNC_READ_TRIES {
                     tracing::debug!(error = %e, tries = self.sync_failures, "servo command_seq read failed");
-                    self.on_failure(Dev::Servo, Instant::now(), &e);
+                    self.on_failure(Dev::Servo, Instant::now(), &format!("{op}: {e}"));
                     return;
                 }
                 tracing::warn!(error = %e, "servo command_seq read unanswered {SYNC_READ_TRIES} times; using acked_seq");
@@ -829,6 +990,7 @@ impl LineTask {
                 let r = self.transact(Dev::Servo, self.cfg.servo.unit, op).await;
                 if r.is_ok() {
                     self.enable_written = Some(v);
+                    self.enable_written_at = Instant::now();
                     self.enable_retry = None;
                 } else {
                     if outcome_unknown(&r) {
@@ -936,11 +1098,12 @@ impl LineTask {
                     && b.len() >= usize::from(n)
                 {
                     let map = self.cfg.io_map.inputs.clone();
+                    let up = self.up(Dev::Dio);
                     self.inputs.send_modify(|img| {
                         for (&s, &c) in &map {
                             img.set(s, b.get(usize::from(c)).copied().unwrap_or(false));
                         }
-                        img.links.dio = true;
+                        img.links.dio = up;
                     });
                 }
             }
@@ -955,9 +1118,10 @@ impl LineTask {
                     && let Ok(block) = <[u16; 3]>::try_from(w.as_slice())
                 {
                     let v = regmap::decode_scale(&block, m.word_order);
+                    let up = self.up(Dev::Scale);
                     self.inputs.send_modify(|img| {
                         img.scale = Some(v);
-                        img.links.scale = true;
+                        img.links.scale = up;
                     });
                 }
             }
@@ -973,8 +1137,9 @@ impl LineTask {
                 if let Ok(Reply::Words(w)) = r
                     && self.reader_frame(lo, &w)
                 {
+                    let up = self.up(Dev::Reader);
                     self.inputs
-                        .send_if_modified(|img| !std::mem::replace(&mut img.links.reader, true));
+                        .send_if_modified(|img| std::mem::replace(&mut img.links.reader, up) != up);
                 }
             }
         }
@@ -1038,7 +1203,10 @@ mod tests {
     use super::*;
     use plc::image::{ServoCommand, ServoCommandKind};
 
-    fn task(cfg: BusConfig) -> LineTask {
+    fn task(mut cfg: BusConfig) -> LineTask {
+        // An unchanged enable is not rewritten within these tests' horizon (its refresh has
+        // a test of its own below, and one over the wire in tests/bus_master.rs).
+        cfg.servo.enable_refresh_ms = 3_600_000;
         let cfg = Arc::new(cfg);
         let (tx, _rx) = watch::channel(InputImage::default());
         let (_otx, orx) = watch::channel(OutputImage::default());
@@ -1060,6 +1228,22 @@ mod tests {
                 accel_pps2: 1,
             },
         }
+    }
+
+    #[test]
+    fn an_unchanged_enable_is_written_again_every_refresh_period() {
+        let mut t = task(BusConfig::default());
+        let refresh = Duration::from_millis(500);
+        Arc::make_mut(&mut t.cfg).servo.enable_refresh_ms = 500;
+        let mut out = OutputImage::default();
+        out.set(DigitalOutput::ServoEnable, true);
+        let now = Instant::now();
+        t.enable_written = Some(true);
+        t.enable_written_at = now;
+        assert_eq!(t.due(Job::ServoEnable, &out), Some(now + refresh));
+        // A changed value is due at once.
+        out.set(DigitalOutput::ServoEnable, false);
+        assert_eq!(t.due(Job::ServoEnable, &out), Some(t.epoch));
     }
 
     #[test]

@@ -238,6 +238,11 @@ pub struct ServoMap {
     pub enable_from_output: bool,
     /// Feedback poll period, ms.
     pub poll_period_ms: u64,
+    /// The enable register is written again at least this often even when unchanged (a
+    /// drive that dropped its enable by itself, or whose logic restarted within the link's
+    /// loss rule, gets it back), ms; 500 when absent, as the coils' `dio.coil_refresh_ms`.
+    #[serde(default = "default_enable_refresh_ms")]
+    pub enable_refresh_ms: u64,
     /// Order of the two registers of the target, speed, acceleration and actual position
     /// (`"high_first"` when absent).
     #[serde(default)]
@@ -254,9 +259,14 @@ impl Default for ServoMap {
             feedback_block: 0x0030,
             enable_from_output: true,
             poll_period_ms: 10,
+            enable_refresh_ms: default_enable_refresh_ms(),
             word_order: WordOrder::HighFirst,
         }
     }
+}
+
+fn default_enable_refresh_ms() -> u64 {
+    500
 }
 
 /// One register of a block: offset, name, content.
@@ -484,6 +494,9 @@ impl ServoMap {
         }
         if self.poll_period_ms == 0 {
             p.push(problem("servo.poll_period_ms", "must be > 0".into()));
+        }
+        if self.enable_refresh_ms == 0 {
+            p.push(problem("servo.enable_refresh_ms", "must be > 0".into()));
         }
         p
     }
@@ -754,9 +767,12 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
         s,
         "\nEnable register (function 6){}:\n\n| register | name | content |\n| --- | --- | --- |\n| {} | enable | 0 = power stage off, 1 = on |\n",
         if sv.enable_from_output {
-            ", written from the `servo_enable` output"
+            format!(
+                ", written from the `servo_enable` output on change and every {} ms",
+                sv.enable_refresh_ms
+            )
         } else {
-            ", not written (enable wired through the I/O module)"
+            ", not written (enable wired through the I/O module)".into()
         },
         addr(sv.enable_register)
     );

@@ -535,3 +535,237 @@ async fn a_briefly_busy_drive_gets_the_command_soon_after() {
         wait_for(&rig, "acked", T, |i| i.servo.acked_seq == seq).await;
     }
 }
+
+/// Every log event at INFO or above, as "LEVEL field=value ... message=...": the master's
+/// warnings, captured on a current-thread runtime (every task logs into the thread's
+/// subscriber).
+#[derive(Clone, Default)]
+struct Logs(Arc<std::sync::Mutex<Vec<String>>>);
+
+impl Logs {
+    fn lines(&self) -> Vec<String> {
+        self.0.lock().unwrap().clone()
+    }
+}
+
+struct Fields(String);
+
+impl tracing::field::Visit for Fields {
+    fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+        use std::fmt::Write as _;
+        let _ = write!(self.0, " {}={v:?}", f.name());
+    }
+}
+
+impl tracing::Subscriber for Logs {
+    fn enabled(&self, m: &tracing::Metadata<'_>) -> bool {
+        *m.level() <= tracing::Level::INFO
+    }
+    fn new_span(&self, _: &tracing::span::Attributes<'_>) -> tracing::span::Id {
+        tracing::span::Id::from_u64(1)
+    }
+    fn record(&self, _: &tracing::span::Id, _: &tracing::span::Record<'_>) {}
+    fn record_follows_from(&self, _: &tracing::span::Id, _: &tracing::span::Id) {}
+    fn event(&self, e: &tracing::Event<'_>) {
+        let mut f = Fields(e.metadata().level().to_string());
+        e.record(&mut f);
+        self.0.lock().unwrap().push(f.0);
+    }
+    fn enter(&self, _: &tracing::span::Id) {}
+    fn exit(&self, _: &tracing::span::Id) {}
+}
+
+/// An I/O module that answers its input reads and never its coil writes (a broken output
+/// section, a gateway that drops function 15). Before, every failed write was a whole
+/// transaction (3 attempts of 100 ms here, with the e-stop unread meanwhile), each input
+/// read in between cleared the failure count, so the module's link never went down and
+/// nothing was logged: nothing told the program that no output reached the module. Now the
+/// retries of a write that got no answer are single attempts with the inputs read between
+/// them, the module is lost after as many unanswered attempts as its reads' loss rule
+/// takes (2 transactions × 3 attempts), its answered reads do not bring it back, and it
+/// comes back once a write gets through; the first failure, the loss and the recovery are
+/// logged with the unit and the request.
+#[tokio::test]
+async fn coil_writes_that_never_get_through_take_the_module_down_until_one_does() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    let logs = Logs::default();
+    let _guard = tracing::subscriber::set_default(logs.clone());
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let dio_unit = cfg.dio.unit;
+    let silence = Arc::new(AtomicBool::new(false));
+    // The module's requests in order: (function, swallowed).
+    let seen: Arc<std::sync::Mutex<Vec<(u8, bool)>>> = Arc::default();
+    let (s2, seen2) = (silence.clone(), seen.clone());
+    let rule: Arc<PduRule> = Arc::new(move |unit, pdu: &[u8]| {
+        let fc = pdu.first().copied().unwrap_or(0);
+        if unit != dio_unit {
+            return Verdict::Forward;
+        }
+        let swallow = fc == 15 && s2.load(Ordering::SeqCst);
+        seen2.lock().unwrap().push((fc, swallow));
+        if swallow {
+            Verdict::Silent
+        } else {
+            Verdict::Forward
+        }
+    });
+    let proxy = proxy_tcp_pdu(&addr, rule, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp {
+        address: proxy.addr.clone(),
+    };
+    plant.lock().unwrap().set_input(DI::EstopOk, true);
+    let rig = start_master(cfg, plant, sim, sd);
+    rig.outputs.send_modify(|o| o.set(DO::ReadyLamp, true));
+    wait_for(&rig, "dio up", T, |i| i.links.dio).await;
+    wait_until("lamp on", T, || {
+        rig.plant.lock().unwrap().output(DO::ReadyLamp)
+    })
+    .await;
+    silence.store(true, Ordering::SeqCst);
+    rig.outputs.send_modify(|o| o.set(DO::ReadyLamp, false));
+    wait_for(&rig, "dio lost", T, |i| !i.links.dio).await;
+    let at_loss = seen.lock().unwrap().clone();
+    let swallowed: Vec<usize> = (at_loss.iter().enumerate())
+        .filter(|(_, r)| r.1)
+        .map(|(k, _)| k)
+        .collect();
+    // 2 × (retries + 1) attempts; one more may have raced the image's update.
+    assert!(
+        (6..=7).contains(&swallowed.len()),
+        "{} unanswered writes before the loss: {at_loss:?}",
+        swallowed.len()
+    );
+    // The first try is a transaction (3 attempts back to back); every retry after it is
+    // one attempt, and the inputs are read before the next.
+    for w in swallowed[2..6].windows(2) {
+        let reads = at_loss[w[0]..w[1]].iter().filter(|r| r.0 == 2).count();
+        assert!(reads >= 1, "no input read between two retries: {at_loss:?}");
+    }
+    // It stays down (an answered read does not bring it back), probed with its writes.
+    tokio::time::sleep(Duration::from_millis(600)).await;
+    assert!(
+        !rig.inputs.borrow().links.dio,
+        "back up while its writes go unanswered"
+    );
+    let probes = seen.lock().unwrap()[at_loss.len()..]
+        .iter()
+        .filter(|r| r.1)
+        .count();
+    assert!(
+        probes >= 2,
+        "{probes} writes tried in 600 ms after the loss"
+    );
+    assert!(rig.plant.lock().unwrap().output(DO::ReadyLamp));
+    // The writes get through again: the module is back and has its coils.
+    silence.store(false, Ordering::SeqCst);
+    wait_for(&rig, "dio back", T, |i| i.links.dio).await;
+    wait_until("lamp off", T, || {
+        !rig.plant.lock().unwrap().output(DO::ReadyLamp)
+    })
+    .await;
+    let logged = logs.lines();
+    let has = |words: &[&str]| logged.iter().any(|l| words.iter().all(|w| l.contains(w)));
+    assert!(
+        has(&[
+            "WARN",
+            "device=\"dio\"",
+            "unit=2",
+            "function 15 write of 4 coils at 0 (0x0000) failed: timeout"
+        ]),
+        "{logged:#?}"
+    );
+    assert!(
+        has(&[
+            "device link lost",
+            "device=\"dio\"",
+            "unit=2",
+            "6 write attempts in a row unanswered"
+        ]),
+        "{logged:#?}"
+    );
+    assert!(
+        has(&["INFO", "device=\"dio\"", "went through again"]),
+        "{logged:#?}"
+    );
+}
+
+/// A drive whose command block is not where `[bus.servo] command_block` says (a technician
+/// copied the wrong address): every command write is refused with exception 2. Before, the
+/// only sign was the program's move time-out: nothing in the log said that the servo
+/// (unit 1) refused the write of 8 registers at 16. Now the first refusal is logged with
+/// the unit, the request and the exception, once for the run of refusals (not once per
+/// retry), and the drive's link stays up (it answers).
+#[tokio::test]
+async fn a_refused_command_write_is_logged_once_with_its_unit_and_register() {
+    let logs = Logs::default();
+    let _guard = tracing::subscriber::set_default(logs.clone());
+    let sd = CancellationToken::new();
+    let mut cfg = test_config(tcp_line("x:1"));
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let servo_unit = cfg.servo.unit;
+    let refuse: Arc<ProxyRule> =
+        Arc::new(move |unit, fc| (unit == servo_unit && fc == 16).then_some(2));
+    let proxy = proxy_tcp(&addr, refuse, &sd).await;
+    cfg.lines[0].transport = fieldbus::Transport::Tcp {
+        address: proxy.addr.clone(),
+    };
+    plant.lock().unwrap().set_input(DI::EstopOk, true);
+    let rig = start_master(cfg, plant, sim, sd);
+    rig.outputs.send_modify(|o| o.servo = move_to(1, 500));
+    wait_for(&rig, "servo link", T, |i| i.links.servo).await;
+    tokio::time::sleep(Duration::from_millis(1000)).await;
+    let refused = proxy.count(servo_unit, &[16]);
+    assert!(refused >= 5, "{refused} writes");
+    assert!(rig.inputs.borrow().links.servo);
+    let logged = logs.lines();
+    let refusals: Vec<&String> = logged
+        .iter()
+        .filter(|l| {
+            l.contains("WARN")
+                && l.contains("device=\"servo\"")
+                && l.contains("unit=1")
+                && l.contains(
+                    "function 16 write of 8 registers at 16 (0x0010) failed: exception code 0x02",
+                )
+        })
+        .collect();
+    assert_eq!(refusals.len(), 1, "{refused} refused writes: {logged:#?}");
+}
+
+/// The drive's power stage goes off by itself (an alarm that clears its enable, a restart
+/// of its logic shorter than the loss rule) while the program keeps `servo_enable` on, with
+/// the enable carried by the drive's register alone (`servo_enable` left out of the coils,
+/// as docs/registers.md allows). The coils are rewritten every coil_refresh_ms for this
+/// case; before, the enable register was written only on a change or after a link loss, so
+/// the drive stayed off for good (and a fault could never close the baffle: moving needs
+/// `servo_on`). Now it is rewritten every `servo.enable_refresh_ms` too.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_drive_that_dropped_its_enable_gets_it_back() {
+    let rig = rig_tcp(|c| {
+        c.io_map.outputs.remove(&DO::ServoEnable);
+    })
+    .await;
+    rig.plant.lock().unwrap().set_input(DI::EstopOk, true);
+    rig.outputs.send_modify(|o| {
+        o.set(DO::ServoEnable, true);
+        o.set(DO::ReadyLamp, true);
+    });
+    wait_for(&rig, "servo on", T, |i| i.links.servo && i.servo.servo_on).await;
+    {
+        let mut p = rig.plant.lock().unwrap();
+        p.set_digital_output(DO::ReadyLamp, false);
+        p.set_digital_output(DO::ServoEnable, false);
+    }
+    wait_for(&rig, "servo off", T, |i| !i.servo.servo_on).await;
+    // Both come back within their refresh period (500 ms) and a few polls.
+    wait_for(&rig, "servo on again", Duration::from_millis(1500), |i| {
+        i.links.servo && i.servo.servo_on
+    })
+    .await;
+    assert!(
+        rig.plant.lock().unwrap().output(DO::ReadyLamp),
+        "the coil was not refreshed"
+    );
+}
