@@ -72,7 +72,8 @@ impl DeviceStats {
 pub struct LineStats {
     /// Bytes found on the line before a request and discarded (late answers, noise).
     pub stale_bytes_discarded: u64,
-    /// Times the transport was (re)opened.
+    /// Times the transport was opened: the serial port, or a TCP connection made (not the
+    /// fresh client context attached to an open port after a failed attempt).
     pub reconnects: u64,
 }
 

@@ -224,6 +224,9 @@ async fn late_answer_not_misattributed_rtu() {
         let stats = BusStats::new();
         let mut client = LineClient::new(&line, stats.clone());
         let got = late_answer_scenario(&mut client, &plant, &sim).await;
+        // The port was opened once: after the time-out a fresh context is attached to it,
+        // which is no reconnect (each one was counted as one before).
+        assert_eq!(stats.line_snapshot("rs485").reconnects, 1);
         if expect_fresh {
             assert_eq!(got, t2, "the late answer was taken for the next request's");
             assert!(
