@@ -24,7 +24,10 @@ pub trait DeviceBackend: Send {
     /// The drive received a new command.
     fn servo_command(&mut self, cmd: &ServoCommand);
     fn servo_feedback(&self) -> ServoFeedback;
-    /// The reader's current frame (a new `seq` per read).
+    /// The reader's current frame (a new `seq` per read): `words` as the reader holds them,
+    /// served as they are; a backend that knows the animal's number gives it in `id` (with
+    /// `check_ok` false for a tag that reads with a failing check), and a reader of another
+    /// profile than the seed's (`[bus.reader] profile`) serves that number in its own frame.
     fn tag_frame(&self) -> TagInput;
     /// Whether the reader is connected (an unplugged reader does not answer).
     fn reader_online(&self) -> bool {
@@ -285,13 +288,14 @@ impl Simulator {
                     _ => return Err(ILLEGAL_FUNCTION),
                 };
                 let t = lock(&self.backend).tag_frame();
+                let data = reader_words(m.profile, &t);
                 let seq_reg = m.sim_seq_register();
                 let mut words = Vec::with_capacity(usize::from(n));
                 // In u32: a block may end at register 65535 inclusive.
                 let (start, end) = (u32::from(m.start), u32::from(m.start) + u32::from(m.count));
                 for r in u32::from(a)..u32::from(a) + u32::from(n) {
                     if r >= start && r < end {
-                        words.push(t.words.get((r - start) as usize).copied().unwrap_or(0));
+                        words.push(data.get((r - start) as usize).copied().unwrap_or(0));
                     } else if r == u32::from(seq_reg) {
                         words.push(t.seq as u16);
                     } else {
@@ -647,6 +651,27 @@ async fn tcp_connection(mut sock: tokio::net::TcpStream, sim: Arc<Simulator>) ->
         msg.push(unit);
         msg.extend_from_slice(&out);
         sock.write_all(&msg).await?;
+    }
+}
+
+/// The data words the simulated reader serves for the backend's frame `t`: its words, or
+/// for an FDX-B reader with the animal's number known, the FDX-B code of that number. A tag
+/// that reads with a failing check, or a number no FDX-B code carries, is served with
+/// country 0, which the master's plausibility check refuses (a real reader checks the
+/// code's CRC on the air and delivers no such frame; here the station sees a bad read).
+fn reader_words(profile: regmap::TagProfile, t: &TagInput) -> [u16; 4] {
+    match profile {
+        regmap::TagProfile::FdxB if t.id != 0 => {
+            let f = crate::tag::FdxB::from_number(t.id).filter(|_| t.check_ok);
+            f.unwrap_or(crate::tag::FdxB {
+                animal: true,
+                data_block: false,
+                country: 0,
+                national_id: (t.id % 1_000_000_000_000) & ((1 << 38) - 1),
+            })
+            .to_words()
+        }
+        _ => t.words,
     }
 }
 

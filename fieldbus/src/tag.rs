@@ -51,6 +51,19 @@ impl FdxB {
         u64::from(self.country) * 1_000_000_000_000 + self.national_id
     }
 
+    /// The animal tag that carries the 15-digit `number` (None when no code carries it: a
+    /// country above 999 or a national id of 2^38 or more).
+    pub fn from_number(number: u64) -> Option<FdxB> {
+        let country = u16::try_from(number / 1_000_000_000_000).ok()?;
+        let national_id = number % 1_000_000_000_000;
+        (country <= 999 && national_id < 1 << NATIONAL_BITS).then_some(FdxB {
+            animal: true,
+            data_block: false,
+            country,
+            national_id,
+        })
+    }
+
     /// Country code in 1..=999 and a non-zero national id (2^38 − 1 < 10^12, so the number
     /// always has 15 digits with leading zeros).
     pub fn plausible(&self) -> bool {
@@ -151,5 +164,18 @@ mod tests {
         // Country 0 is not a country.
         let none = FdxB { country: 0, ..f };
         assert!(!decode(TagProfile::FdxB, &none.to_words()).check_ok);
+    }
+
+    #[test]
+    fn a_number_gives_the_tag_that_carries_it_if_any() {
+        for n in [826_000_123_456_789, 999_274_877_906_943, 1_000_000_000_001] {
+            let f = FdxB::from_number(n).unwrap();
+            assert_eq!(f.number(), n);
+            assert!(f.animal && f.plausible());
+        }
+        // A national id past its 38 bits, a country past 999.
+        assert_eq!(FdxB::from_number(826_274_877_906_944), None);
+        assert_eq!(FdxB::from_number(1_000_000_000_000_000), None);
+        assert_eq!(FdxB::from_number(u64::MAX), None);
     }
 }

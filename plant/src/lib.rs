@@ -326,6 +326,10 @@ impl Plant {
             }
             let a = &self.cfg.animals[v.animal];
             self.tag.seq = self.tag.seq.wrapping_add(1);
+            // The number itself too: a simulated reader of another profile serves it in
+            // its own frame (fieldbus::sim::DeviceBackend::tag_frame).
+            self.tag.id = a.tag;
+            self.tag.check_ok = !a.bad_check;
             self.tag.words = if a.bad_check {
                 let mut w = plc::tag::seed_words(a.tag);
                 w[3] ^= 0x0100;
@@ -421,7 +425,8 @@ impl Plant {
         self.servo.feedback()
     }
 
-    /// The RFID reader's latest frame (words and sequence; the id is decoded by the driver).
+    /// The RFID reader's latest frame: the seed's words and the sequence, with the animal's
+    /// number and whether its tag reads whole (the station's driver decodes the words).
     pub fn tag_frame(&self) -> TagInput {
         self.tag
     }
