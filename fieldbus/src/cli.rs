@@ -17,6 +17,7 @@ pub enum FaultTarget {
     Reader,
     Servo,
     Dio,
+    Scale,
     All,
 }
 
@@ -147,6 +148,9 @@ pub fn apply_fault_flags(args: &SimulateArgs, cfg: &mut BusConfig) -> Result<(),
     }
     if matches!(t, FaultTarget::Dio | FaultTarget::All) {
         apply(&mut cfg.faults.dio);
+    }
+    if matches!(t, FaultTarget::Scale | FaultTarget::All) {
+        apply(&mut cfg.faults.scale);
     }
     if let Some(s) = args.fault_seed {
         cfg.faults.seed = s;

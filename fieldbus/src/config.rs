@@ -421,6 +421,8 @@ pub struct FaultConfig {
     pub reader: FaultSpec,
     pub servo: FaultSpec,
     pub dio: FaultSpec,
+    /// The load cell (`[bus.scale]`; ignored without one).
+    pub scale: FaultSpec,
 }
 
 impl Default for FaultConfig {
@@ -430,6 +432,7 @@ impl Default for FaultConfig {
             reader: FaultSpec::default(),
             servo: FaultSpec::default(),
             dio: FaultSpec::default(),
+            scale: FaultSpec::default(),
         }
     }
 }
@@ -692,6 +695,7 @@ impl BusConfig {
             ("reader", &self.faults.reader),
             ("servo", &self.faults.servo),
             ("dio", &self.faults.dio),
+            ("scale", &self.faults.scale),
         ] {
             for (name, v) in [
                 ("drop_share", fs.drop_share),

@@ -133,7 +133,7 @@ impl Simulator {
                 reader: cfg.faults.reader.clone(),
                 servo: cfg.faults.servo.clone(),
                 dio: cfg.faults.dio.clone(),
-                scale: FaultSpec::default(),
+                scale: cfg.faults.scale.clone(),
                 forced_offline: [false; 4],
                 rng: StdRng::seed_from_u64(cfg.faults.seed),
             }),

@@ -31,6 +31,20 @@ fn fault_flags_apply_to_the_chosen_device() {
     assert_eq!(c.faults.reader.drop_share, 0.3);
     assert_eq!(c.faults.reader.offline.len(), 1);
     assert_eq!(c.faults.servo.drop_share, 0.0);
+    // The load cell has faults of its own (before, `simulate` could not fault it at all).
+    let w = W::parse_from([
+        "x",
+        "--tcp",
+        "127.0.0.1:0",
+        "--fault-device",
+        "scale",
+        "--offline",
+        "1:2",
+    ]);
+    let mut c = BusConfig::default();
+    apply_fault_flags(&w.a, &mut c).unwrap();
+    assert_eq!(c.faults.scale.offline.len(), 1);
+    assert!(c.faults.dio.offline.is_empty() && c.faults.reader.offline.is_empty());
     let bad = W::parse_from(["x", "--tcp", "127.0.0.1:0", "--drop-share", "1.5"]);
     assert!(apply_fault_flags(&bad.a, &mut BusConfig::default()).is_err());
     assert!(
