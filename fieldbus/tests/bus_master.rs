@@ -82,18 +82,11 @@ async fn a_device_answering_only_exceptions_is_lost() {
 /// and, ranking above the I/O module's poll, kept the emergency stop from being read.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn refused_servo_writes_back_off_and_the_estop_is_still_read() {
-    let sd = CancellationToken::new();
-    let mut cfg = test_config(tcp_line("x:1"));
-    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let cfg = test_config(tcp_line("x:1"));
     let servo_unit = cfg.servo.unit;
     let refuse: Arc<ProxyRule> =
         Arc::new(move |unit, fc| (unit == servo_unit && matches!(fc, 6 | 16)).then_some(6));
-    let proxy = proxy_tcp(&addr, refuse, &sd).await;
-    cfg.lines[0].transport = fieldbus::Transport::Tcp {
-        address: proxy.addr.clone(),
-    };
-    plant.lock().unwrap().set_input(DI::EstopOk, true);
-    let rig = start_master(cfg, plant, sim, sd);
+    let (rig, proxy) = rig_behind_proxy(cfg, by_function(refuse)).await;
     rig.outputs.send_modify(|o| {
         o.set(DO::ServoEnable, true);
         o.servo = move_to(1, 500);
@@ -424,9 +417,7 @@ async fn the_command_after_a_resync_with_a_pending_write_is_executed() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_drive_that_drops_command_seq_reads_does_not_starve_the_estop() {
     use std::sync::atomic::{AtomicBool, Ordering};
-    let sd = CancellationToken::new();
-    let mut cfg = test_config(tcp_line("x:1"));
-    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let cfg = test_config(tcp_line("x:1"));
     let drop = Arc::new(AtomicBool::new(false));
     let seq_addr = cfg.servo.command_block + 7;
     let (servo_unit, dio_unit) = (cfg.servo.unit, cfg.dio.unit);
@@ -440,12 +431,7 @@ async fn a_drive_that_drops_command_seq_reads_does_not_starve_the_estop() {
             Verdict::Forward
         }
     });
-    let proxy = proxy_tcp_pdu(&addr, rule, &sd).await;
-    cfg.lines[0].transport = fieldbus::Transport::Tcp {
-        address: proxy.addr.clone(),
-    };
-    plant.lock().unwrap().set_input(DI::EstopOk, true);
-    let rig = start_master(cfg, plant, sim, sd);
+    let (rig, proxy) = rig_behind_proxy(cfg, rule).await;
     rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
     wait_for(&rig, "all up", T, |i| {
         i.links.servo && i.links.dio && i.servo.servo_on && i.get(DI::EstopOk)
@@ -495,10 +481,8 @@ async fn a_drive_that_drops_command_seq_reads_does_not_starve_the_estop() {
 /// after 1283 ms (the review's measurement).
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_briefly_busy_drive_gets_the_command_soon_after() {
-    let sd = CancellationToken::new();
     let mut cfg = test_config(tcp_line("x:1"));
     cfg.link.backoff_max_ms = 2000;
-    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
     let servo_unit = cfg.servo.unit;
     let busy_until: Arc<std::sync::Mutex<Option<std::time::Instant>>> = Arc::default();
     let b2 = busy_until.clone();
@@ -507,12 +491,7 @@ async fn a_briefly_busy_drive_gets_the_command_soon_after() {
         let busy = until.is_some_and(|u| std::time::Instant::now() < u);
         (unit == servo_unit && fc == 16 && busy).then_some(6)
     });
-    let proxy = proxy_tcp(&addr, rule, &sd).await;
-    cfg.lines[0].transport = fieldbus::Transport::Tcp {
-        address: proxy.addr.clone(),
-    };
-    plant.lock().unwrap().set_input(DI::EstopOk, true);
-    let rig = start_master(cfg, plant, sim, sd);
+    let (rig, _) = rig_behind_proxy(cfg, by_function(rule)).await;
     rig.outputs.send_modify(|o| o.set(DO::ServoEnable, true));
     wait_for(&rig, "servo on", T, |i| i.servo.servo_on && i.links.servo).await;
     for (i, busy_ms) in [300u64, 700].into_iter().enumerate() {
@@ -590,9 +569,7 @@ async fn coil_writes_that_never_get_through_take_the_module_down_until_one_does(
     use std::sync::atomic::{AtomicBool, Ordering};
     let logs = Logs::default();
     let _guard = tracing::subscriber::set_default(logs.clone());
-    let sd = CancellationToken::new();
-    let mut cfg = test_config(tcp_line("x:1"));
-    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let cfg = test_config(tcp_line("x:1"));
     let dio_unit = cfg.dio.unit;
     let silence = Arc::new(AtomicBool::new(false));
     // The module's requests in order: (function, swallowed).
@@ -611,12 +588,7 @@ async fn coil_writes_that_never_get_through_take_the_module_down_until_one_does(
             Verdict::Forward
         }
     });
-    let proxy = proxy_tcp_pdu(&addr, rule, &sd).await;
-    cfg.lines[0].transport = fieldbus::Transport::Tcp {
-        address: proxy.addr.clone(),
-    };
-    plant.lock().unwrap().set_input(DI::EstopOk, true);
-    let rig = start_master(cfg, plant, sim, sd);
+    let (rig, _) = rig_behind_proxy(cfg, rule).await;
     rig.outputs.send_modify(|o| o.set(DO::ReadyLamp, true));
     wait_for(&rig, "dio up", T, |i| i.links.dio).await;
     wait_until("lamp on", T, || {
@@ -701,18 +673,11 @@ async fn coil_writes_that_never_get_through_take_the_module_down_until_one_does(
 async fn a_refused_command_write_is_logged_once_with_its_unit_and_register() {
     let logs = Logs::default();
     let _guard = tracing::subscriber::set_default(logs.clone());
-    let sd = CancellationToken::new();
-    let mut cfg = test_config(tcp_line("x:1"));
-    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let cfg = test_config(tcp_line("x:1"));
     let servo_unit = cfg.servo.unit;
     let refuse: Arc<ProxyRule> =
         Arc::new(move |unit, fc| (unit == servo_unit && fc == 16).then_some(2));
-    let proxy = proxy_tcp(&addr, refuse, &sd).await;
-    cfg.lines[0].transport = fieldbus::Transport::Tcp {
-        address: proxy.addr.clone(),
-    };
-    plant.lock().unwrap().set_input(DI::EstopOk, true);
-    let rig = start_master(cfg, plant, sim, sd);
+    let (rig, proxy) = rig_behind_proxy(cfg, by_function(refuse)).await;
     rig.outputs.send_modify(|o| o.servo = move_to(1, 500));
     wait_for(&rig, "servo link", T, |i| i.links.servo).await;
     tokio::time::sleep(Duration::from_millis(1000)).await;

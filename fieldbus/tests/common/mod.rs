@@ -7,7 +7,7 @@
 use fieldbus::bench_plant::BenchPlant;
 use fieldbus::sim::{self, SharedBackend, Simulator};
 use fieldbus::{BusConfig, BusStats, LineConfig, Parity, Transport};
-use plc::image::{InputImage, OutputImage};
+use plc::image::{DigitalInput, InputImage, OutputImage};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::sync::watch;
@@ -221,14 +221,30 @@ impl Proxy {
 }
 
 pub async fn proxy_tcp(upstream: &str, rule: Arc<ProxyRule>, sd: &CancellationToken) -> Proxy {
-    let rule: Arc<PduRule> =
-        Arc::new(
-            move |unit, pdu| match rule(unit, pdu.first().copied().unwrap_or(0)) {
-                Some(code) => Verdict::Exception(code),
-                None => Verdict::Forward,
-            },
-        );
-    proxy_tcp_pdu(upstream, rule, sd).await
+    proxy_tcp_pdu(upstream, by_function(rule), sd).await
+}
+
+/// A [`ProxyRule`] over (unit, function) as a rule over the whole PDU.
+pub fn by_function(rule: Arc<ProxyRule>) -> Arc<PduRule> {
+    Arc::new(
+        move |unit, pdu| match rule(unit, pdu.first().copied().unwrap_or(0)) {
+            Some(code) => Verdict::Exception(code),
+            None => Verdict::Forward,
+        },
+    )
+}
+
+/// Simulator plus bus master over TCP with a proxy between them whose `rule` decides per
+/// request, the emergency stop released: the rig and the proxy.
+pub async fn rig_behind_proxy(mut cfg: BusConfig, rule: Arc<PduRule>) -> (Rig, Proxy) {
+    let sd = CancellationToken::new();
+    let (plant, sim, addr) = sim_tcp(&cfg, &sd).await;
+    let proxy = proxy_tcp_pdu(&addr, rule, &sd).await;
+    cfg.lines[0].transport = Transport::Tcp {
+        address: proxy.addr.clone(),
+    };
+    plant.lock().unwrap().set_input(DigitalInput::EstopOk, true);
+    (start_master(cfg, plant, sim, sd), proxy)
 }
 
 /// What the proxy does with one request.
