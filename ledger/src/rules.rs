@@ -16,7 +16,6 @@
 //! Local times are resolved with jiff; a local time that does not exist (spring-forward gap)
 //! is taken as the instant after the gap, a repeated one (fall-back fold) as the first.
 
-use crate::config::in_window_minutes;
 use crate::drymatter;
 use crate::store::RosterEntry;
 use jiff::Timestamp;
@@ -124,40 +123,32 @@ impl Rules {
         self.day_start_ms(day.tomorrow().unwrap_or(day))
     }
 
-    /// The meal window instance containing `wall_ms`, if any.
+    /// The meal window instance containing `wall_ms`, if any: by the instants of each
+    /// window's instance that starts on the local date of `wall_ms` or the day before, so
+    /// around a DST change a window is as long as its instants say (after the autumn fall
+    /// back, a 01:30-03:00 window runs from 01:30 summer time to 03:00 winter time, and
+    /// 01:10 winter time lies inside it although 01:10 is before 01:30 on the clock).
     pub fn window_at(&self, wall_ms: i64) -> Option<WindowSpan> {
-        let z = to_ts(wall_ms).to_zoned_datetime(self.tz.clone());
-        let t = minute_of_day(z.time());
-        let date = z.date();
-        for (index, w) in self.windows.iter().enumerate() {
-            let (s, e) = (minute_of_day(w.start), minute_of_day(w.end));
-            if !in_window_minutes(s, e, t) {
-                continue;
-            }
-            let crosses = e < s;
-            // A crossing window seen after midnight started the day before.
-            let start_date = if crosses && t < e {
-                date.yesterday().unwrap_or(date)
-            } else {
-                date
-            };
-            let end_date = if crosses {
-                start_date.tomorrow().unwrap_or(start_date)
-            } else {
-                start_date
-            };
-            let span = WindowSpan {
-                index,
-                start_ms: local_ms(&self.tz, start_date, w.start),
-                end_ms: local_ms(&self.tz, end_date, w.end),
-            };
-            // Around a DST change the minute-of-day test and the instants can disagree by
-            // the shift; trust the instants.
-            if (span.start_ms..span.end_ms).contains(&wall_ms) {
-                return Some(span);
-            }
-        }
-        None
+        let date = to_ts(wall_ms).to_zoned_datetime(self.tz.clone()).date();
+        let dates = [date.yesterday().unwrap_or(date), date];
+        self.windows.iter().enumerate().find_map(|(index, w)| {
+            let crosses = minute_of_day(w.end) < minute_of_day(w.start);
+            dates.iter().find_map(|&start_date| {
+                let end_date = if crosses {
+                    start_date.tomorrow().unwrap_or(start_date)
+                } else {
+                    start_date
+                };
+                let span = WindowSpan {
+                    index,
+                    start_ms: local_ms(&self.tz, start_date, w.start),
+                    end_ms: local_ms(&self.tz, end_date, w.end),
+                };
+                (span.start_ms..span.end_ms)
+                    .contains(&wall_ms)
+                    .then_some(span)
+            })
+        })
     }
 
     /// Daily allowance (as fed, g) of an animal: explicit, or from the dry-matter table.

@@ -259,6 +259,39 @@ fn feeding_days_are_23_and_25_hours_long_across_dst_changes() {
     assert_eq!(span.end_ms, at_tz("Europe/Berlin", "2026-03-29T02:00"));
 }
 
+/// New York falls back on 2027-11-07 (02:00 EDT → 01:00 EST). A 01:30-03:00 window that
+/// day runs, by the rules' instants (a repeated time is its first instant), from 01:30 EDT
+/// to 03:00 EST, 2.5 h. Before, `window_at` tested the minute of day first: a visit at 01:10
+/// EST, 40 minutes after the window opened, was refused as outside every meal window (found
+/// by review, session 49). Now the instants alone decide.
+#[test]
+fn a_window_across_the_fall_back_is_as_long_as_its_instants() {
+    let mut cfg = config();
+    cfg.time_zone = "America/New_York".into();
+    cfg.day_reset_local = "04:00".into();
+    cfg.meals[2].start_local = "01:30".into();
+    cfg.meals[2].end_local = "03:00".into();
+    assert_eq!(cfg.validate(), Vec::<String>::new());
+    let r = cfg.rules().unwrap();
+    let utc = |s: &str| at_tz("UTC", s);
+    // 01:30 EDT is 05:30 UTC, 03:00 EST is 08:00 UTC.
+    let (open, close) = (utc("2027-11-07T05:30"), utc("2027-11-07T08:00"));
+    for (t, inside) in [
+        (utc("2027-11-07T05:29"), false),
+        (open, true),
+        (utc("2027-11-07T05:59"), true), // 01:59 EDT
+        (utc("2027-11-07T06:10"), true), // 01:10 EST, the second 01:10 of the night
+        (utc("2027-11-07T07:59"), true), // 02:59 EST
+        (close, false),
+    ] {
+        let w = r.window_at(t);
+        assert_eq!(w.is_some(), inside, "{t}: {w:?}");
+        if let Some(w) = w {
+            assert_eq!((w.index, w.start_ms, w.end_ms), (2, open, close));
+        }
+    }
+}
+
 #[test]
 fn a_reset_in_the_spring_forward_gap_starts_the_day_at_the_end_of_the_gap() {
     // New York springs forward on 2027-03-14: 02:00 EST → 03:00 EDT. A 02:30 reset does
