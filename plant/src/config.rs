@@ -323,12 +323,18 @@ impl PlantConfig {
 
     /// Reads the rate table and checks that it has a curve for every class at `slope_deg`;
     /// keeps it for [`crate::Plant::new`]. A problem names its field (`plant.rates_file`,
-    /// `plant.slope_deg`), as those of [`PlantConfig::validate`] do.
+    /// `plant.slope_deg`), as those of [`PlantConfig::validate`] do; a table with several
+    /// bad entries gives one line per entry, each with the field.
     pub fn load_rates(&mut self) -> Result<(), String> {
         self.table_read = TableRead::default();
-        let table = self
-            .rate_table()
-            .map_err(|e| format!("plant.rates_file: {e}"))?;
+        let table = self.rate_table().map_err(|e| match e {
+            rates::RateError::BadEntries(all) => all
+                .iter()
+                .map(|e| format!("plant.rates_file: {e}"))
+                .collect::<Vec<_>>()
+                .join("\n"),
+            e => format!("plant.rates_file: {e}"),
+        })?;
         if let Err(e) = self.curves(&table) {
             let which = match self.rates_path() {
                 Some(p) => p.display().to_string(),
@@ -381,5 +387,20 @@ mod tests {
         cfg.slope_deg = 63.0;
         cfg.load_rates().unwrap();
         assert_eq!(cfg.rate_table().unwrap(), rates::RateTable::paper());
+        // Two bad entries: a line each, each with the field.
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("two-bad.toml");
+        let bad = rates::PAPER_TOML
+            .replacen("rate_g_per_s = 625.3", "rate_g_per_s = -1.0", 1)
+            .replacen("replicates = 3", "replicates = 0", 1);
+        std::fs::write(&path, bad).unwrap();
+        cfg.rates_file = Some(path.display().to_string());
+        let e = cfg.load_rates().unwrap_err();
+        let lines: Vec<&str> = e.lines().collect();
+        assert_eq!(lines.len(), 2, "{e}");
+        assert!(
+            lines.iter().all(|l| l.starts_with("plant.rates_file: ")),
+            "{e}"
+        );
     }
 }

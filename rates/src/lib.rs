@@ -35,10 +35,13 @@
 //! zero. A feed's opening should lie inside the table: [`RateCurve::range_mm`] is the range a
 //! configuration check or an analysis compares it with.
 //!
-//! A table is checked when read ([`RateTable::from_toml_str`]): every problem names the file,
-//! the line of the entry's `[[entry]]` header and its 1-based entry number. Two entries of one
-//! class and slope whose openings round to the same micrometre are duplicates: the curve keys
-//! its points by the micrometre, so the later one would silently win.
+//! A table is checked when read ([`RateTable::from_toml_str`]): a syntax or type error is one
+//! line, `file:line:column: field: message`; every bad entry is reported (one line each),
+//! naming the file, the line of the entry's `[[entry]]` header and its 1-based entry number.
+//! Two entries of one class and slope whose openings round to the same micrometre are
+//! duplicates: the curve keys its points by the micrometre, so the later one would silently
+//! win. A clogged entry above a flowing opening of its class and slope is a contradiction the
+//! curve cannot hold (it keeps only the openings above the highest clog), and is refused.
 
 pub mod stroke;
 
@@ -58,10 +61,17 @@ pub const PAPER_TOML: &str = include_str!("../../config/rates-paper.toml");
 pub enum RateError {
     #[error("{path}: cannot read: {error}")]
     Io { path: String, error: std::io::Error },
-    #[error("{path}: {error}")]
+    /// A syntax or type error: where (1-based line, column in characters), the field it is
+    /// in (`entry[2].rate_g_per_s`, `entry[2]` 0-based as the station file's paths; empty
+    /// when none) and the parser's message, on one line (toml's own text adds the location
+    /// again and a source excerpt on further lines).
+    #[error("{path}:{line}:{column}: {}{message}", field_prefix(.field))]
     Parse {
         path: String,
-        error: Box<toml::de::Error>,
+        line: usize,
+        column: usize,
+        field: String,
+        message: String,
     },
     /// An entry with a value the table may not hold. `entry` is 1-based (the n-th
     /// `[[entry]]`); `origin` and `line` (1-based, the entry's header) are known when the
@@ -78,8 +88,120 @@ pub enum RateError {
         baffle_mm: f64,
         problem: String,
     },
+    /// Every bad entry of a table ([`RateError::BadEntry`] each), one line each.
+    #[error("{}", lines(.0))]
+    BadEntries(Vec<RateError>),
     #[error("rate table has no flowing entry for class {class} at slope {slope_deg} deg")]
     NoFlow { class: String, slope_deg: f64 },
+    /// The class flows only below a clogged opening: the curve keeps only the openings above
+    /// the highest clog (a table that was not validated, such as one built in code).
+    #[error(
+        "rate table has class {class} at slope {slope_deg} deg clogged at {clogged_mm} mm, above \
+         all its flowing openings ({flowing}): a class that flows at an opening does not clog \
+         at a larger one"
+    )]
+    ClogAboveFlow {
+        class: String,
+        slope_deg: f64,
+        clogged_mm: f64,
+        flowing: String,
+    },
+}
+
+fn field_prefix(field: &str) -> String {
+    if field.is_empty() {
+        String::new()
+    } else {
+        format!("{field}: ")
+    }
+}
+
+fn lines(errors: &[RateError]) -> String {
+    errors
+        .iter()
+        .map(ToString::to_string)
+        .collect::<Vec<_>>()
+        .join("\n")
+}
+
+/// Openings as a list for a message: "26, 28 mm".
+fn mm_list(openings: &[f64]) -> String {
+    let v: Vec<String> = openings.iter().map(|h| h.to_string()).collect();
+    format!("{} mm", v.join(", "))
+}
+
+/// The parse error of `text` as one line: its line and column (in characters), the field
+/// at that place and the parser's message without its excerpt.
+fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> RateError {
+    let at = e.span().map_or(0, |s| s.start).min(text.len());
+    let at = (0..=at)
+        .rev()
+        .find(|&i| text.is_char_boundary(i))
+        .unwrap_or(0);
+    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    RateError::Parse {
+        path: origin.to_string(),
+        line: text[..at].matches('\n').count() + 1,
+        column: text[line_start..at].chars().count() + 1,
+        field: field_at(text, line_start),
+        message: e
+            .message()
+            .lines()
+            .next()
+            .unwrap_or("invalid TOML")
+            .to_string(),
+    }
+}
+
+/// The dotted field of the line starting at byte `line_start`: the table the line is in
+/// (an array of tables with its 0-based index) and the key the line assigns, if any.
+fn field_at(text: &str, line_start: usize) -> String {
+    let mut table = String::new();
+    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
+    let line = text[line_start..].lines().next().unwrap_or("");
+    for l in text[..line_start].lines().chain(std::iter::once(line)) {
+        if let Some((name, array)) = header(l) {
+            table = if array {
+                let n = counts.entry(name.clone()).or_default();
+                *n += 1;
+                format!("{name}[{}]", *n - 1)
+            } else {
+                name
+            };
+        }
+    }
+    if header(line).is_some() {
+        return table;
+    }
+    let key = line
+        .split_once('=')
+        .map(|(k, _)| k.trim().trim_matches(['"', '\'']).to_string())
+        .filter(|k| {
+            !k.is_empty()
+                && k.chars()
+                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.')
+        });
+    match (table.is_empty(), key) {
+        (_, None) => table,
+        (true, Some(k)) => k,
+        (false, Some(k)) => format!("{table}.{k}"),
+    }
+}
+
+/// A table header's name and whether it is an array of tables, in any of TOML's spellings
+/// (`[[ entry ]]`, `[["entry"]]`), a comment after it ignored; `None` for another line.
+fn header(line: &str) -> Option<(String, bool)> {
+    let t = line.trim_start();
+    let (rest, close, array) = match t.strip_prefix("[[") {
+        Some(r) => (r, "]]", true),
+        None => (t.strip_prefix('[')?, "]", false),
+    };
+    let end = rest.find(close)?;
+    let name: String = rest[..end]
+        .chars()
+        .filter(|c| !c.is_whitespace() && *c != '"' && *c != '\'')
+        .collect();
+    (!name.is_empty()).then_some((name, array))
 }
 
 fn location(origin: &Option<String>, line: &Option<usize>) -> String {
@@ -134,18 +256,7 @@ fn entry_lines(text: &str) -> Vec<usize> {
 
 /// Whether `line` is an `[[entry]]` header, in any of TOML's spellings of it.
 fn is_entry_header(line: &str) -> bool {
-    let t = line.trim_start();
-    let Some(rest) = t.strip_prefix("[[") else {
-        return false;
-    };
-    let Some(end) = rest.find("]]") else {
-        return false;
-    };
-    let key: String = rest[..end]
-        .chars()
-        .filter(|c| !c.is_whitespace() && *c != '"' && *c != '\'')
-        .collect();
-    key == "entry"
+    header(line).is_some_and(|(name, array)| array && name == "entry")
 }
 
 /// Where a table came from.
@@ -210,11 +321,8 @@ pub struct RateTable {
 impl RateTable {
     /// Parses a table from TOML text; `origin` names the source in errors.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, RateError> {
-        let table: RateTable = toml::from_str(text).map_err(|e| RateError::Parse {
-            path: origin.to_string(),
-            error: Box::new(e),
-        })?;
-        table.validate().map_err(|e| match e {
+        let table: RateTable = toml::from_str(text).map_err(|e| parse_error(text, origin, &e))?;
+        let located = |e: RateError| match e {
             RateError::BadEntry {
                 entry,
                 class,
@@ -230,6 +338,12 @@ impl RateTable {
                 problem,
             },
             other => other,
+        };
+        table.validate().map_err(|e| match e {
+            RateError::BadEntries(all) => {
+                RateError::BadEntries(all.into_iter().map(located).collect())
+            }
+            other => located(other),
         })?;
         Ok(table)
     }
@@ -256,74 +370,113 @@ impl RateTable {
 
     /// Checks every entry for physically meaningful values: a class, a slope within 0..90°
     /// (from vertical), a positive opening, a finite rate and SD, at least one replicate, a
-    /// rate of 0 exactly when clogged, and no two entries the curve would take for one point
-    /// (same class, slope within [`SLOPE_TOLERANCE_DEG`], opening in the same micrometre).
-    /// The first problem is returned, its entry numbered from 1.
+    /// rate of 0 exactly when clogged, no two entries the curve would take for one point
+    /// (same class, slope within [`SLOPE_TOLERANCE_DEG`], opening in the same micrometre), and
+    /// no clogged entry above a flowing opening of its class and slope. Every bad entry is
+    /// reported ([`RateError::BadEntries`], each entry's first problem, numbered from 1):
+    /// a table from the DEM or a transcription has its mistakes fixed in one pass.
     pub fn validate(&self) -> Result<(), RateError> {
-        for (index, e) in self.entries.iter().enumerate() {
-            let bad = |problem: String| RateError::BadEntry {
-                origin: None,
-                line: None,
-                entry: index + 1,
-                class: e.class.clone(),
-                baffle_mm: e.baffle_mm,
-                problem,
-            };
-            if e.class.trim().is_empty() {
-                return Err(bad("empty class".into()));
-            }
-            if !(e.slope_deg.is_finite() && e.slope_deg > 0.0 && e.slope_deg < 90.0) {
-                return Err(bad(format!(
-                    "slope_deg must be within 0..90 degrees from vertical, got {}",
-                    e.slope_deg
-                )));
-            }
-            if !(e.baffle_mm.is_finite() && e.baffle_mm > 0.0) {
-                return Err(bad(format!(
-                    "baffle_mm must be positive, got {}",
-                    e.baffle_mm
-                )));
-            }
-            if !(e.rate_g_per_s.is_finite() && e.rate_g_per_s >= 0.0) {
-                return Err(bad(format!(
-                    "rate_g_per_s must be finite and >= 0, got {}",
-                    e.rate_g_per_s
-                )));
-            }
-            if !(e.sd_g_per_s.is_finite() && e.sd_g_per_s >= 0.0) {
-                return Err(bad(format!(
-                    "sd_g_per_s must be finite and >= 0, got {}",
-                    e.sd_g_per_s
-                )));
-            }
-            if e.replicates == 0 {
-                return Err(bad("replicates must be at least 1".into()));
-            }
-            if !e.clogged && e.rate_g_per_s == 0.0 {
-                return Err(bad("zero rate on an entry not marked clogged".into()));
-            }
-            if e.clogged && e.rate_g_per_s != 0.0 {
-                return Err(bad(format!(
-                    "a clogged entry has rate_g_per_s = 0, got {} (mark it clogged = false, or \
-                     give the rate 0)",
-                    e.rate_g_per_s
-                )));
-            }
-            let dup = self.entries[..index].iter().position(|o| {
-                o.class == e.class
-                    && (o.slope_deg - e.slope_deg).abs() < SLOPE_TOLERANCE_DEG
-                    && height_key(o.baffle_mm) == height_key(e.baffle_mm)
-            });
-            if let Some(first) = dup {
-                return Err(bad(format!(
-                    "duplicate of entry {} (baffle {} mm): openings in the same micrometre are \
-                     one point of the rate curve",
-                    first + 1,
-                    self.entries[first].baffle_mm
-                )));
+        let bad: Vec<RateError> = self
+            .entries
+            .iter()
+            .enumerate()
+            .filter_map(|(index, e)| {
+                self.entry_problem(index)
+                    .map(|problem| RateError::BadEntry {
+                        origin: None,
+                        line: None,
+                        entry: index + 1,
+                        class: e.class.clone(),
+                        baffle_mm: e.baffle_mm,
+                        problem,
+                    })
+            })
+            .collect();
+        if bad.is_empty() {
+            Ok(())
+        } else {
+            Err(RateError::BadEntries(bad))
+        }
+    }
+
+    /// The first problem of entry `index` (0-based), if it has one.
+    fn entry_problem(&self, index: usize) -> Option<String> {
+        let e = &self.entries[index];
+        if e.class.trim().is_empty() {
+            return Some("empty class".into());
+        }
+        if !(e.slope_deg.is_finite() && e.slope_deg > 0.0 && e.slope_deg < 90.0) {
+            return Some(format!(
+                "slope_deg must be within 0..90 degrees from vertical, got {}",
+                e.slope_deg
+            ));
+        }
+        if !(e.baffle_mm.is_finite() && e.baffle_mm > 0.0) {
+            return Some(format!("baffle_mm must be positive, got {}", e.baffle_mm));
+        }
+        if !(e.rate_g_per_s.is_finite() && e.rate_g_per_s >= 0.0) {
+            return Some(format!(
+                "rate_g_per_s must be finite and >= 0, got {}",
+                e.rate_g_per_s
+            ));
+        }
+        if !(e.sd_g_per_s.is_finite() && e.sd_g_per_s >= 0.0) {
+            return Some(format!(
+                "sd_g_per_s must be finite and >= 0, got {}",
+                e.sd_g_per_s
+            ));
+        }
+        if e.replicates == 0 {
+            return Some("replicates must be at least 1".into());
+        }
+        if !e.clogged && e.rate_g_per_s == 0.0 {
+            return Some("zero rate on an entry not marked clogged".into());
+        }
+        if e.clogged && e.rate_g_per_s != 0.0 {
+            return Some(format!(
+                "a clogged entry has rate_g_per_s = 0, got {} (mark it clogged = false, or give \
+                 the rate 0)",
+                e.rate_g_per_s
+            ));
+        }
+        let same_curve = |o: &RateEntry| {
+            o.class == e.class && (o.slope_deg - e.slope_deg).abs() < SLOPE_TOLERANCE_DEG
+        };
+        let dup = self.entries[..index]
+            .iter()
+            .position(|o| same_curve(o) && height_key(o.baffle_mm) == height_key(e.baffle_mm));
+        if let Some(first) = dup {
+            return Some(format!(
+                "duplicate of entry {} (baffle {} mm): openings in the same micrometre are one \
+                 point of the rate curve",
+                first + 1,
+                self.entries[first].baffle_mm
+            ));
+        }
+        // The curve keeps only the openings above the highest clog: flowing points below one
+        // were dropped, and a class flowing only below it read "no flowing entry", which the
+        // table visibly has.
+        if e.clogged {
+            let mut below: Vec<f64> = self
+                .entries
+                .iter()
+                .filter(|o| same_curve(o) && !o.clogged && o.baffle_mm < e.baffle_mm)
+                .map(|o| o.baffle_mm)
+                .collect();
+            if !below.is_empty() {
+                below.sort_by(f64::total_cmp);
+                return Some(format!(
+                    "clogged at {} mm, above flowing openings of class {} at {} deg ({}): a \
+                     class that flows at an opening does not clog at a larger one (the curve \
+                     would drop every flowing point below the clog); check the entry",
+                    e.baffle_mm,
+                    e.class,
+                    e.slope_deg,
+                    mm_list(&below)
+                ));
             }
         }
-        Ok(())
+        None
     }
 
     /// The classes present, sorted.
@@ -369,9 +522,25 @@ impl RateTable {
             .map(|p| (p.0, p.1))
             .collect();
         RateCurve::new(flowing, clogged_below.is_finite().then_some(clogged_below)).ok_or_else(
-            || RateError::NoFlow {
-                class: class.to_string(),
-                slope_deg,
+            || {
+                let below: Vec<f64> = pts
+                    .values()
+                    .filter(|p| !p.2 && p.1 > 0.0)
+                    .map(|p| p.0)
+                    .collect();
+                if below.is_empty() {
+                    RateError::NoFlow {
+                        class: class.to_string(),
+                        slope_deg,
+                    }
+                } else {
+                    RateError::ClogAboveFlow {
+                        class: class.to_string(),
+                        slope_deg,
+                        clogged_mm: clogged_below,
+                        flowing: mm_list(&below),
+                    }
+                }
             },
         )
     }
@@ -702,6 +871,121 @@ rate_g_per_s = 0.0
                 .points()
                 .len(),
             4
+        );
+    }
+
+    /// The 1-based line and column (in characters) of the first `needle` in `text`, at
+    /// `value`'s start within it.
+    fn at(text: &str, needle: &str, value: &str) -> (usize, usize) {
+        let off = text.find(needle).unwrap() + needle.find(value).unwrap();
+        let line_start = text[..off].rfind('\n').map_or(0, |i| i + 1);
+        (
+            text[..off].matches('\n').count() + 1,
+            text[line_start..off].chars().count() + 1,
+        )
+    }
+
+    /// A type or syntax error is one line, `file:line:column: field: message` (the review's
+    /// F6: toml's message repeated the location and added a source excerpt on four more
+    /// lines, without the field).
+    #[test]
+    fn a_parse_error_is_one_line_with_its_place_and_field() {
+        let bad = PAPER_TOML.replacen("rate_g_per_s = 625.3", "rate_g_per_s = \"625.3\"", 1);
+        let e = RateTable::from_toml_str(&bad, "r.toml")
+            .unwrap_err()
+            .to_string();
+        let (line, col) = at(&bad, "rate_g_per_s = \"625.3\"", "\"");
+        assert_eq!(e.lines().count(), 1, "{e}");
+        // 625.3 is class A at 28 mm, the second entry (0-based index 1).
+        assert!(
+            e.starts_with(&format!("r.toml:{line}:{col}: entry[1].rate_g_per_s: ")),
+            "{e}"
+        );
+        assert!(e.contains("string") && !e.contains("-->"), "{e}");
+        // A syntax error in [provenance], and a header spelt with spaces.
+        let bad = PAPER_TOML.replacen("[provenance]", "[ provenance ]\nsource_x = = 1", 1);
+        let e = RateTable::from_toml_str(&bad, "s.toml")
+            .unwrap_err()
+            .to_string();
+        let (line, _) = at(&bad, "source_x", "source_x");
+        assert_eq!(e.lines().count(), 1, "{e}");
+        assert!(
+            e.starts_with(&format!("s.toml:{line}:")) && e.contains(": provenance.source_x: "),
+            "{e}"
+        );
+    }
+
+    /// Every bad entry is reported, each on its line with its own location (the first alone
+    /// was, so a table with three mistakes took three runs to fix).
+    #[test]
+    fn every_bad_entry_is_reported() {
+        let (text, line) = paper_plus(&format!(
+            "{}\n{}",
+            entry("D", "63.0", "28", "-5", ""),
+            entry("D", "nan", "30", "500", "")
+        ));
+        let e = RateTable::from_toml_str(&text, "r.toml")
+            .unwrap_err()
+            .to_string();
+        let lines: Vec<&str> = e.lines().collect();
+        assert_eq!(lines.len(), 2, "{e}");
+        assert!(
+            lines[0].starts_with(&format!(
+                "r.toml:{line}: rate table entry 10 (class D, baffle 28 mm): rate_g_per_s"
+            )),
+            "{e}"
+        );
+        assert!(
+            lines[1].starts_with(&format!(
+                "r.toml:{}: rate table entry 11 (class D, baffle 30 mm): slope_deg",
+                line + 7
+            )),
+            "{e}"
+        );
+    }
+
+    /// A clogged entry above flowing openings of its class is refused at that entry, saying
+    /// what contradicts it (it read "no flowing entry for class A", naming neither); a table
+    /// built in code without the check gets the same explanation from `curve`.
+    #[test]
+    fn a_clog_above_flowing_openings_is_refused_at_its_entry() {
+        let (text, line) = paper_plus(&entry("A", "63.0", "32.0", "0.0", "clogged = true"));
+        let e = RateTable::from_toml_str(&text, "r.toml")
+            .unwrap_err()
+            .to_string();
+        assert_eq!(
+            e,
+            format!(
+                "r.toml:{line}: rate table entry 10 (class A, baffle 32 mm): clogged at 32 mm, \
+                 above flowing openings of class A at 63 deg (26, 28, 30 mm): a class that \
+                 flows at an opening does not clog at a larger one (the curve would drop every \
+                 flowing point below the clog); check the entry"
+            )
+        );
+        // A clog between flowing points drops the lower ones: refused as well.
+        let (text, _) = paper_plus(&entry("A", "63.0", "27.0", "0.0", "clogged = true"));
+        let e = RateTable::from_toml_str(&text, "r.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("clogged at 27 mm, above flowing openings of class A at 63 deg (26 mm)"),
+            "{e}"
+        );
+        // The paper's class C, clogged at 28 and flowing above, is fine (tested above).
+        let mut t = paper();
+        t.entries.push(RateEntry {
+            class: "A".into(),
+            slope_deg: 63.0,
+            baffle_mm: 32.0,
+            rate_g_per_s: 0.0,
+            sd_g_per_s: 0.0,
+            replicates: 1,
+            clogged: true,
+        });
+        let e = t.curve("A", 63.0).unwrap_err().to_string();
+        assert!(
+            e.contains("clogged at 32 mm, above all its flowing openings (26, 28, 30 mm)"),
+            "{e}"
         );
     }
 
