@@ -1,6 +1,9 @@
 //! The station program's configuration: servo mechanics, acquisition, safety, feed model,
 //! animal profiles and the roster. Typed, with units in field names, unknown fields rejected,
-//! and a semantic check that reports every problem with the path of its field.
+//! and a semantic check that reports every problem with the path of its field
+//! ([`ProgramConfig::validate`], which the program applies), and the station file's check of
+//! what would fault or refuse every feed: time-outs against the motions and each ration
+//! against the program's own feed plan ([`ProgramConfig::check_operation`]).
 
 use rates::stroke::MotionLimits;
 use serde::{Deserialize, Serialize};
@@ -347,6 +350,41 @@ pub const SETTLE_MAX_MS: f64 = 600_000.0;
 pub const FLIGHT_MAX_S: f64 = 10.0;
 /// The largest gravimetric hold limit, as a multiple of the planned hold.
 pub const HOLD_FACTOR_MAX: f64 = 10.0;
+/// The widest `servo.closed_tolerance_mm`. The baffle counts as closed within it (with the
+/// home switch), and the maximum-open-time watchdog counts it open only beyond it
+/// (`Program`'s safety scan), so the window must stay far below any opening: at 1 mm the
+/// paper's classes flow nothing (their rate curves reach zero flow near 5 mm,
+/// `RateCurve::zero_gap_mm`), while a value meant in pulses (30) or in tenths of a mm took
+/// a baffle held at 28 mm by a drive alarm for closed and the watchdog never fired.
+pub const CLOSED_TOLERANCE_MAX_MM: f64 = 1.0;
+/// How far a commanded position may lie from the one asked for, mm. The drive is commanded
+/// in whole pulses ([`ServoConfig::pulses`]) while the feed is planned on `baffle_mm`: at the
+/// paper's 28 mm the rate changes by about 40 g/s per mm of 625 g/s (6.5 % per mm), so
+/// 0.05 mm is 0.3 % of the flow, the seed's feed-to-feed scatter; 0.1 pulses/mm put the
+/// 28 mm lamb opening at 30 mm, 29 % over.
+pub const PULSE_ERROR_MAX_MM: f64 = 0.05;
+/// The largest `feed.learning.prior_sd_pct` and `noise_sd_pct`: 100 % (1 SD) is a rate that
+/// may be off by a factor e, beyond which a table or a scale says nothing. Unbounded, a
+/// value whose square overflows (1e200) made the Kalman gain inf/inf = NaN at the first
+/// measured feed and every later plan "not a time".
+pub const LEARNING_SD_MAX_PCT: f64 = 100.0;
+/// The largest `feed.learning.drift_sd_pct`: a true rate that moves 10 % (1 SD) from one feed
+/// to the next is not a drift but another hopper; already at that the gain against the
+/// seed's 0.3 % scatter is 0.999, every feed taken at face value, so more follows no faster.
+pub const DRIFT_SD_MAX_PCT: f64 = 10.0;
+/// The longest `safety.comm_loss_ms`. The I/O module carries the e-stop chain's input: a
+/// station that cannot read it must stop within seconds, not after the minutes a value meant
+/// in other units (600 000) allowed, feeding on meanwhile. The daemon waits
+/// `comm_loss_ms` + 100 ms, at most 10 s, for the link alarms after the bus ends
+/// (src/daemon.rs), so a longer one would not be seen there either; 5 s leaves that margin
+/// and is twenty-five times the shipped 200 ms, above the bus's own loss rule (about 2.5 s
+/// on a silent serial line, fieldbus).
+pub const COMM_LOSS_MAX_MS: f64 = 5000.0;
+/// A motion's time-out must be at least this multiple of the motion's nominal duration ...
+pub const TIMEOUT_MOTION_FACTOR: f64 = 1.5;
+/// ... plus this, ms: the command's way to the drive and the in-position report's way back
+/// (a few bus cycles, 10-30 ms each on RTU at 9600 baud) and the drive's settling.
+pub const TIMEOUT_LATENCY_MS: f64 = 200.0;
 
 impl ProgramConfig {
     /// Every problem in the values, each with the path of its field. `table` is the rate table
@@ -364,6 +402,8 @@ impl ProgramConfig {
         positive(&mut out, "servo.move_timeout_ms", s.move_timeout_ms);
         positive(&mut out, "servo.homing_timeout_ms", s.homing_timeout_ms);
         positive(&mut out, "servo.closed_tolerance_mm", s.closed_tolerance_mm);
+        self.check_closed_tolerance(&mut out);
+        self.check_pulse_resolution(&mut out);
         if !(s.travel_min_mm >= 0.0 && s.travel_max_mm > s.travel_min_mm && s.travel_max_mm <= 40.0)
         {
             out.push(ConfigIssue::at(
@@ -390,7 +430,16 @@ impl ProgramConfig {
         }
         positive(&mut out, "acquisition.tag_max_age_ms", a.tag_max_age_ms);
         positive(&mut out, "safety.max_open_ms", self.safety.max_open_ms);
-        positive(&mut out, "safety.comm_loss_ms", self.safety.comm_loss_ms);
+        if !(self.safety.comm_loss_ms > 0.0 && self.safety.comm_loss_ms <= COMM_LOSS_MAX_MS) {
+            out.push(ConfigIssue::at(
+                "safety.comm_loss_ms",
+                format!(
+                    "must be positive and at most {COMM_LOSS_MAX_MS} ms (a lost I/O module is an \
+                     e-stop that cannot be read), got {}",
+                    self.safety.comm_loss_ms
+                ),
+            ));
+        }
         let f = &self.feed;
         positive(&mut out, "feed.settle_min_ms", f.settle_min_ms);
         // Finite and bounded: the settling time-out is the only way out of `settling` when
@@ -406,12 +455,24 @@ impl ProgramConfig {
             ));
         }
         let l = &f.learning;
-        positive(&mut out, "feed.learning.prior_sd_pct", l.prior_sd_pct);
-        positive(&mut out, "feed.learning.noise_sd_pct", l.noise_sd_pct);
-        if !(l.drift_sd_pct.is_finite() && l.drift_sd_pct >= 0.0) {
+        for (field, v) in [
+            ("feed.learning.prior_sd_pct", l.prior_sd_pct),
+            ("feed.learning.noise_sd_pct", l.noise_sd_pct),
+        ] {
+            if !(v > 0.0 && v <= LEARNING_SD_MAX_PCT) {
+                out.push(ConfigIssue::at(
+                    field,
+                    format!("must be positive and at most {LEARNING_SD_MAX_PCT} %, got {v}"),
+                ));
+            }
+        }
+        if !(l.drift_sd_pct >= 0.0 && l.drift_sd_pct <= DRIFT_SD_MAX_PCT) {
             out.push(ConfigIssue::at(
                 "feed.learning.drift_sd_pct",
-                format!("must be >= 0, got {}", l.drift_sd_pct),
+                format!(
+                    "must be within 0..={DRIFT_SD_MAX_PCT} % per feed, got {}",
+                    l.drift_sd_pct
+                ),
             ));
         }
         positive(&mut out, "feed.learning.max_step_pct", l.max_step_pct);
@@ -516,6 +577,235 @@ impl ProgramConfig {
                 ));
             }
             positive(&mut out, &format!("{base}.ration_g"), r.ration_g);
+        }
+        out
+    }
+
+    /// `servo.closed_tolerance_mm` against what it decides: at least half a pulse (the drive
+    /// reports whole pulses, so a narrower window may never hold the closed position), at most
+    /// [`CLOSED_TOLERANCE_MAX_MM`], and below half the smallest opening, so that a baffle held
+    /// half open counts as open for the maximum-open-time watchdog.
+    fn check_closed_tolerance(&self, out: &mut Vec<ConfigIssue>) {
+        let s = &self.servo;
+        let tol = s.closed_tolerance_mm;
+        if !(tol.is_finite() && tol > 0.0) {
+            return; // said above
+        }
+        let field = "servo.closed_tolerance_mm";
+        if s.pulses_per_mm.is_finite() && s.pulses_per_mm > 0.0 && tol < 0.5 / s.pulses_per_mm {
+            out.push(ConfigIssue::at(
+                field,
+                format!(
+                    "{tol} mm is less than half a drive pulse ({} mm at {} pulses/mm): the \
+                     reported position, in whole pulses, might never lie within it",
+                    0.5 / s.pulses_per_mm,
+                    s.pulses_per_mm
+                ),
+            ));
+        }
+        if tol > CLOSED_TOLERANCE_MAX_MM {
+            out.push(ConfigIssue::at(
+                field,
+                format!(
+                    "{tol} mm is more than {CLOSED_TOLERANCE_MAX_MM} mm: a baffle that far open \
+                     would count as closed, and the maximum-open-time watchdog counts it open \
+                     only beyond this (a value in pulses?)"
+                ),
+            ));
+        }
+        let smallest = self
+            .profiles
+            .iter()
+            .filter(|p| p.baffle_mm.is_finite() && p.baffle_mm > 0.0)
+            .min_by(|a, b| a.baffle_mm.total_cmp(&b.baffle_mm));
+        if let Some(p) = smallest
+            && tol <= CLOSED_TOLERANCE_MAX_MM
+            && tol >= p.baffle_mm / 2.0
+        {
+            out.push(ConfigIssue::at(
+                field,
+                format!(
+                    "{tol} mm is not below half the smallest opening ({} mm, profile {:?}): a \
+                     baffle held open there would escape the maximum-open-time watchdog",
+                    p.baffle_mm, p.name
+                ),
+            ));
+        }
+    }
+
+    /// The drive's pulses against the positions and speeds commanded in them: every opening
+    /// (and the closed position) within [`PULSE_ERROR_MAX_MM`] of a whole pulse, the travel
+    /// within the position's `i32` and every speed and the acceleration within the command's
+    /// `u32` (both saturated silently: [`ServoConfig::pulses`], [`ServoConfig::pps`]).
+    fn check_pulse_resolution(&self, out: &mut Vec<ConfigIssue>) {
+        let s = &self.servo;
+        let ppm = s.pulses_per_mm;
+        if !(ppm.is_finite() && ppm > 0.0) {
+            return; // said above
+        }
+        let field = "servo.pulses_per_mm";
+        if s.travel_max_mm.is_finite() && s.travel_max_mm * ppm > f64::from(i32::MAX) {
+            out.push(ConfigIssue::at(
+                field,
+                format!(
+                    "travel_max_mm {} mm at {ppm} pulses/mm is {:e} pulses, more than a drive \
+                     position holds ({})",
+                    s.travel_max_mm,
+                    s.travel_max_mm * ppm,
+                    i32::MAX
+                ),
+            ));
+            return;
+        }
+        let closed = std::iter::once(("the closed position travel_min_mm".to_string(), 0.0));
+        let openings = self.profiles.iter().map(|p| {
+            (
+                format!(
+                    "the opening of profile {:?} ({} mm above it)",
+                    p.name, p.baffle_mm
+                ),
+                p.baffle_mm,
+            )
+        });
+        for (what, above) in closed.chain(openings) {
+            let at = s.travel_min_mm + above;
+            if !at.is_finite() {
+                continue;
+            }
+            let pulses = s.pulses(at);
+            let off = (s.mm(pulses) - at).abs();
+            if off > PULSE_ERROR_MAX_MM {
+                out.push(ConfigIssue::at(
+                    field,
+                    format!(
+                        "at {ppm} pulses/mm {what}, {at} mm, is commanded as {pulses} pulses = \
+                         {} mm, {off:.3} mm off (at most {PULSE_ERROR_MAX_MM} mm; a value in \
+                         mm per pulse?)",
+                        s.mm(pulses)
+                    ),
+                ));
+            }
+        }
+        for (f, v) in [
+            ("servo.speed_mm_per_s", s.speed_mm_per_s),
+            ("servo.accel_mm_per_s2", s.accel_mm_per_s2),
+            ("servo.home_speed_mm_per_s", s.home_speed_mm_per_s),
+            ("servo.jog_speed_mm_per_s", s.jog_speed_mm_per_s),
+        ] {
+            if v.is_finite() && v * ppm > f64::from(u32::MAX) {
+                out.push(ConfigIssue::at(
+                    f,
+                    format!(
+                        "{v} at {ppm} pulses/mm is {:e} pulses, more than the drive command \
+                         holds ({})",
+                        v * ppm,
+                        u32::MAX
+                    ),
+                ));
+            }
+        }
+    }
+
+    /// What the station file's check adds to [`ProgramConfig::validate`]: settings the
+    /// program runs with safely but that fault or refuse every feed, so a station that
+    /// checks out could not feed. Time-outs shorter than the motions they bound (every move
+    /// or reference run a fault), and a roster ration the program's own planning
+    /// ([`crate::program::plan_hold`], on the profile's curve from `table`) refuses: below
+    /// the stroke mass, a hold beyond `max_open_ms`, a profile rate or servo speed in the
+    /// wrong unit. The plan is checked as configured: in mode `learning` a learned rate
+    /// factor moves it at run time (the program still refuses a plan that does not fit),
+    /// and the allowance ledger may grant less than `ration_g`.
+    ///
+    /// Not part of `validate`, which [`crate::program::Program::new`] (and so every replay)
+    /// applies: the program's own refusals and time-outs are tested on such settings.
+    pub fn check_operation(&self, table: Option<&rates::RateTable>) -> Vec<ConfigIssue> {
+        let mut out = Vec::new();
+        let s = &self.servo;
+        let motion_ok = [s.speed_mm_per_s, s.accel_mm_per_s2]
+            .iter()
+            .all(|v| v.is_finite() && *v > 0.0)
+            && s.travel_min_mm.is_finite()
+            && s.travel_max_mm.is_finite()
+            && s.travel_max_mm > s.travel_min_mm;
+        if motion_ok && s.move_timeout_ms.is_finite() && s.move_timeout_ms > 0.0 {
+            let longest =
+                rates::stroke::TrapezoidMove::new(s.travel_min_mm, s.travel_max_mm, s.limits())
+                    .duration_s()
+                    * 1000.0;
+            let least = TIMEOUT_MOTION_FACTOR * longest + TIMEOUT_LATENCY_MS;
+            if s.move_timeout_ms < least {
+                out.push(ConfigIssue::at(
+                    "servo.move_timeout_ms",
+                    format!(
+                        "{} ms is too short for the longest move, {longest:.0} ms from \
+                         travel_min_mm to travel_max_mm at {} mm/s and {} mm/s²: at least \
+                         {least:.0} ms ({TIMEOUT_MOTION_FACTOR} x the move + \
+                         {TIMEOUT_LATENCY_MS} ms for the bus and the drive's settling), or \
+                         every move would fault",
+                        s.move_timeout_ms, s.speed_mm_per_s, s.accel_mm_per_s2
+                    ),
+                ));
+            }
+        }
+        let v = s.home_speed_mm_per_s;
+        if v.is_finite()
+            && v > 0.0
+            && s.travel_max_mm.is_finite()
+            && s.homing_timeout_ms.is_finite()
+            && s.homing_timeout_ms > 0.0
+        {
+            let run = s.travel_max_mm / v * 1000.0;
+            let least = TIMEOUT_MOTION_FACTOR * run + TIMEOUT_LATENCY_MS;
+            if s.homing_timeout_ms < least {
+                out.push(ConfigIssue::at(
+                    "servo.homing_timeout_ms",
+                    format!(
+                        "{} ms is too short for a reference run from travel_max_mm ({} mm at \
+                         {v} mm/s, {run:.0} ms): at least {least:.0} ms \
+                         ({TIMEOUT_MOTION_FACTOR} x the run + {TIMEOUT_LATENCY_MS} ms), or a \
+                         start from the top would fault",
+                        s.homing_timeout_ms, s.travel_max_mm
+                    ),
+                ));
+            }
+        }
+        let Some(table) = table else {
+            return out;
+        };
+        let plannable =
+            motion_ok && self.safety.max_open_ms.is_finite() && self.safety.max_open_ms > 0.0;
+        for (i, r) in self.roster.iter().enumerate() {
+            let Some(p) = self.profile(&r.profile) else {
+                continue; // said by validate
+            };
+            let usable = plannable
+                && r.ration_g.is_finite()
+                && r.ration_g > 0.0
+                && p.rate_g_per_s.is_none_or(|v| v.is_finite() && v > 0.0)
+                && p.baffle_mm > 0.0;
+            let curve = match crate::program::profile_curve(table, p, self.feed.slope_deg) {
+                Ok(c) if usable && c.covers(p.baffle_mm) => c,
+                _ => continue, // said by validate
+            };
+            if let Err(reason) = crate::program::plan_hold(self, &curve, p.baffle_mm, r.ration_g) {
+                out.push(ConfigIssue::at(
+                    &format!("animal[{i}].ration_g"),
+                    format!(
+                        "{} g for {:?} (profile {:?}: class {} at {} mm, {:.1} g/s; servo {} \
+                         mm/s, {} mm/s²; max_open_ms {}): {reason}; the program would refuse it \
+                         at every visit (checked on the rates as configured)",
+                        r.ration_g,
+                        r.name,
+                        p.name,
+                        p.pellet_class,
+                        p.baffle_mm,
+                        curve.rate_g_per_s(p.baffle_mm),
+                        s.speed_mm_per_s,
+                        s.accel_mm_per_s2,
+                        self.safety.max_open_ms
+                    ),
+                ));
+            }
         }
         out
     }
@@ -713,6 +1003,56 @@ ration_g = 300.0
         assert!(issues[0].message.contains("30 mm"), "{}", issues[0].message);
         assert!(with(2.0, 30.0).is_empty());
         assert!(with(0.0, 28.0).is_empty());
+    }
+
+    /// The closed tolerance must be below half the smallest opening (the watchdog counts the
+    /// baffle open only beyond it): 0.9 mm against a 1.6 mm opening is refused (the station
+    /// file's tests check the upper bound and half a pulse).
+    #[test]
+    fn a_closed_tolerance_of_half_the_smallest_opening_is_refused() {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.profiles[0].baffle_mm = 1.6;
+        cfg.servo.closed_tolerance_mm = 0.9;
+        let issues = cfg.validate(None);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "servo.closed_tolerance_mm");
+        assert!(
+            issues[0]
+                .message
+                .contains("not below half the smallest opening (1.6 mm, profile \"Lamb\")"),
+            "{}",
+            issues[0].message
+        );
+        cfg.servo.closed_tolerance_mm = 0.79;
+        assert!(cfg.validate(None).is_empty());
+    }
+
+    /// The operation check runs the program's plan (`program::plan_hold`) for each roster
+    /// entry on the configuration as written, in every mode: a naive feed's hold is the
+    /// ration over the rate, and 3100 g at 604 g/s with the strokes exceeds 5 s.
+    #[test]
+    fn the_operation_check_plans_each_ration_with_the_program() {
+        let paper = rates::RateTable::paper();
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        assert!(cfg.check_operation(Some(&paper)).is_empty());
+        for mode in [
+            DosingMode::Naive,
+            DosingMode::Timed,
+            DosingMode::Gravimetric,
+        ] {
+            cfg.feed.mode = mode;
+            cfg.roster[0].ration_g = 3100.0;
+            let issues = cfg.check_operation(Some(&paper));
+            assert_eq!(issues.len(), 1, "{mode:?}: {issues:?}");
+            assert_eq!(issues[0].dotted(), "animal[0].ration_g");
+            assert!(
+                issues[0].message.contains("maximum open time"),
+                "{}",
+                issues[0].message
+            );
+            // Without a table nothing is planned; the time-outs are still checked.
+            assert!(cfg.check_operation(None).is_empty());
+        }
     }
 
     #[test]

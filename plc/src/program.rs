@@ -13,7 +13,8 @@
 //!    debounced, a repeat of the last fed tag inside the window ignored, fresh tags only, one
 //!    feed per arrival at the entrance;
 //! 3. **parameters**: roster and profile lookup, ration from the [`RationPolicy`], hold time
-//!    from the feed model with the stroke mass excluded;
+//!    from the feed model with the stroke mass excluded ([`plan_hold`], which the
+//!    configuration check also runs on every roster ration);
 //! 4. **servo**: reference run at power-up, absolute moves (the seed's DRVA) to the opening
 //!    and back, timed hold measured on the monotonic clock, closed-position check; manual jog
 //!    in maintenance mode that respects the upper limit switch.
@@ -393,6 +394,74 @@ const OPEN_MARGIN_MS: f64 = 100.0;
 /// so it does not move, and the program waits in power-up for the alarm to clear.
 const ALARM_RESET_MS: f64 = 1000.0;
 
+/// The opening and the closing stroke to `baffle_mm` together under `cfg`'s limits, ms.
+fn strokes_ms(cfg: &ProgramConfig, baffle_mm: f64) -> f64 {
+    let stroke = TrapezoidMove::new(0.0, baffle_mm, cfg.servo.limits());
+    2.0 * stroke.duration_s() * 1000.0
+}
+
+/// The rate curve a profile's feeds are planned on: its class's curve at the feed's slope,
+/// scaled to the profile's `rate_g_per_s` where it gives one.
+pub fn profile_curve(
+    table: &RateTable,
+    profile: &crate::config::Profile,
+    slope_deg: f64,
+) -> Result<RateCurve, rates::RateError> {
+    let c = table.curve(&profile.pellet_class, slope_deg)?;
+    Ok(match profile.rate_g_per_s {
+        Some(r) => c.scaled_to(profile.baffle_mm, r),
+        None => c,
+    })
+}
+
+/// The hold of a feed of `grams` at the opening `baffle_mm` on `curve` under `cfg`'s mode,
+/// servo limits and maximum open time, and the mass it predicts: `(hold_ms, predicted_g)`,
+/// or why the program refuses the feed (its `RationNotFeasible` reason). The program plans
+/// every feed with it, on the profile's curve times what it has learned; the configuration
+/// check ([`ProgramConfig::check_operation`]) runs it on the curve as configured, so a
+/// ration refused at every visit is refused when the file is read.
+pub fn plan_hold(
+    cfg: &ProgramConfig,
+    curve: &RateCurve,
+    baffle_mm: f64,
+    grams: f64,
+) -> Result<(f64, f64), String> {
+    let limits = cfg.servo.limits();
+    let closed = 0.0;
+    let (hold_s, predicted) = match cfg.feed.mode {
+        DosingMode::Timed | DosingMode::Learning | DosingMode::Gravimetric => {
+            let p =
+                plan_feed(curve, limits, closed, baffle_mm, grams).map_err(|e| e.to_string())?;
+            (p.hold_s, p.predicted_g)
+        }
+        DosingMode::Naive => {
+            let rate = curve.rate_g_per_s(baffle_mm);
+            if rate <= 0.0 {
+                return Err("no flow at the profile's opening".into());
+            }
+            let hold = grams / rate;
+            (
+                hold,
+                predicted_mass_g(curve, limits, closed, baffle_mm, hold),
+            )
+        }
+    };
+    let hold_ms = hold_s * 1000.0;
+    if !(hold_ms.is_finite() && hold_ms >= 0.0) {
+        // Nothing learned or configured may open the baffle for a time that is not one.
+        return Err(format!("hold of {hold_ms} ms is not a time"));
+    }
+    let open_ms = hold_ms + strokes_ms(cfg, baffle_mm);
+    if open_ms + OPEN_MARGIN_MS > cfg.safety.max_open_ms {
+        return Err(format!(
+            "hold of {hold_ms:.0} ms with the strokes keeps the baffle open {open_ms:.0} ms, more \
+             than the maximum open time {} ms less {OPEN_MARGIN_MS} ms",
+            cfg.safety.max_open_ms
+        ));
+    }
+    Ok((hold_ms, predicted))
+}
+
 /// The station program.
 #[derive(Debug)]
 pub struct Program {
@@ -461,11 +530,7 @@ impl Program {
         let mut curves = BTreeMap::new();
         let mut key_ref = BTreeMap::new();
         for p in &cfg.profiles {
-            let c = table.curve(&p.pellet_class, cfg.feed.slope_deg)?;
-            let c = match p.rate_g_per_s {
-                Some(r) => c.scaled_to(p.baffle_mm, r),
-                None => c,
-            };
+            let c = profile_curve(table, p, cfg.feed.slope_deg)?;
             key_ref
                 .entry(learn_key(&p.pellet_class, p.baffle_mm))
                 .or_insert(c.rate_g_per_s(p.baffle_mm));
@@ -1041,8 +1106,7 @@ impl Program {
 
     /// The opening and the closing stroke to `baffle_mm` together, ms.
     fn strokes_ms(&self, baffle_mm: f64) -> f64 {
-        let stroke = TrapezoidMove::new(0.0, baffle_mm, self.cfg.servo.limits());
-        2.0 * stroke.duration_s() * 1000.0
+        strokes_ms(&self.cfg, baffle_mm)
     }
 
     /// How long a gravimetric hold may wait for the load cell: the configured factor on the
@@ -1737,8 +1801,6 @@ impl Program {
                 return None;
             }
         };
-        let limits = self.cfg.servo.limits();
-        let closed = 0.0;
         let key = learn_key(&profile.pellet_class, profile.baffle_mm);
         let own_rate = curve.rate_g_per_s(profile.baffle_mm);
         let profile_over_key = match self.key_ref.get(&key) {
@@ -1772,72 +1834,13 @@ impl Program {
         let preact_max_g = Some(PREACT_BOUND_FACTOR * model_preact)
             .filter(|p| p.is_finite() && *p >= 0.0)
             .unwrap_or(0.0);
-        let (hold_s, predicted) = match self.cfg.feed.mode {
-            DosingMode::Timed | DosingMode::Learning | DosingMode::Gravimetric => {
-                match plan_feed(&curve, limits, closed, profile.baffle_mm, grams) {
-                    Ok(p) => (p.hold_s, p.predicted_g),
-                    Err(e) => {
-                        self.emit(
-                            io,
-                            tick,
-                            EventKind::RationNotFeasible {
-                                tag,
-                                reason: e.to_string(),
-                            },
-                        );
-                        return None;
-                    }
-                }
-            }
-            DosingMode::Naive => {
-                let rate = curve.rate_g_per_s(profile.baffle_mm);
-                if rate <= 0.0 {
-                    self.emit(
-                        io,
-                        tick,
-                        EventKind::RationNotFeasible {
-                            tag,
-                            reason: "no flow at the profile's opening".into(),
-                        },
-                    );
-                    return None;
-                }
-                let hold = grams / rate;
-                (
-                    hold,
-                    predicted_mass_g(&curve, limits, closed, profile.baffle_mm, hold),
-                )
+        let (hold_ms, predicted) = match plan_hold(&self.cfg, &curve, profile.baffle_mm, grams) {
+            Ok(p) => p,
+            Err(reason) => {
+                self.emit(io, tick, EventKind::RationNotFeasible { tag, reason });
+                return None;
             }
         };
-        let hold_ms = hold_s * 1000.0;
-        if !(hold_ms.is_finite() && hold_ms >= 0.0) {
-            // Nothing learned or configured may open the baffle for a time that is not one.
-            self.emit(
-                io,
-                tick,
-                EventKind::RationNotFeasible {
-                    tag,
-                    reason: format!("hold of {hold_ms} ms is not a time"),
-                },
-            );
-            return None;
-        }
-        let open_ms = hold_ms + self.strokes_ms(profile.baffle_mm);
-        if open_ms + OPEN_MARGIN_MS > self.cfg.safety.max_open_ms {
-            self.emit(
-                io,
-                tick,
-                EventKind::RationNotFeasible {
-                    tag,
-                    reason: format!(
-                        "hold of {hold_ms:.0} ms with the strokes keeps the baffle open {open_ms:.0} \
-                         ms, more than the maximum open time {} ms less {OPEN_MARGIN_MS} ms",
-                        self.cfg.safety.max_open_ms
-                    ),
-                },
-            );
-            return None;
-        }
         // Gravimetric: a hold no longer than the flight and the cell's lag ends before the
         // cell shows the flow it would close on, and a target within the preact meets the
         // close condition before anything has landed: such a feed closes on its plan (a
