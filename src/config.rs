@@ -95,9 +95,14 @@ fn read_token(path: &Path) -> Result<String, String> {
             t.len()
         ));
     }
-    if let Some(c) = t.chars().find(|c| c.is_whitespace() || c.is_control()) {
+    // Printable ASCII only: the panel sends it in an HTTP header, where a browser refuses
+    // (or sends as Latin-1, not UTF-8) anything past ASCII, and the server reads the header
+    // as ASCII; a token with a "ü" checked out and every command was then refused as having
+    // no token.
+    if let Some(c) = t.chars().find(|c| !c.is_ascii_graphic()) {
         return Err(format!(
-            "{}: the token contains {c:?}; it must be one word of printable characters",
+            "{}: the token contains {c:?}; it must be one word of printable ASCII characters \
+             (! to ~)",
             path.display()
         ));
     }
@@ -199,6 +204,11 @@ pub struct Loaded {
     /// without a load cell): [`parse`] logs each as a warning (`check` prints it, `run` logs
     /// it at the start).
     pub warnings: Vec<Problem>,
+    /// What is wrong with `[plant]` for a station that does not run the plant (`io =
+    /// "bus"`): a pellet class the plant's rate table lacks. Refused by [`parse`] for `io =
+    /// "sim"`; [`Loaded::check_plant`] refuses it where a bus station's plant is built
+    /// (`feedstation simulate`).
+    pub plant_problems: Vec<Problem>,
 }
 
 impl Loaded {
@@ -214,6 +224,27 @@ impl Loaded {
             roster: c.roster.clone(),
             load_cell: c.load_cell(),
         }
+    }
+
+    /// Whether the simulated plant of this file can be built as configured: for `io =
+    /// "bus"` its problems are not refused by [`parse`] (a real station does not run it),
+    /// but a command that serves or runs the plant must refuse them, each problem located
+    /// as `parse` does.
+    pub fn check_plant(&self) -> Result<(), ConfigError> {
+        if self.plant_problems.is_empty() {
+            Ok(())
+        } else {
+            Err(ConfigError {
+                problems: self.plant_problems.clone(),
+            })
+        }
+    }
+
+    /// The simulated plant of this file, for a command that runs or serves it: refused with
+    /// [`Loaded::check_plant`]'s problems first.
+    pub fn build_plant(&self) -> Result<plant::Plant, crate::Error> {
+        self.check_plant()?;
+        Ok(plant::Plant::new(&self.plant())?)
     }
 
     /// The plant's configuration, with the servo scaling taken from `[servo]` and the animals
@@ -295,6 +326,62 @@ fn issues_to_problems(text: &str, origin: &str, issues: &[ConfigIssue]) -> Vec<P
         .collect()
 }
 
+/// The roster tags the station's reader frame cannot deliver. The in-process plant (`io =
+/// "sim"`) sends the seed's frame, whose three data words carry 48 bits; on a field bus it is
+/// `bus.reader.profile`: the seed's frame again, or ISO 11784 FDX-B, whose 15-digit number is
+/// a country code 1..=999 (tag / 10^12) and a national id below 2^38 and not 0 (tag %
+/// 10^12). Such a tag read as another number (or a failed check), and the animal was never
+/// fed.
+fn tag_issues(config: &StationConfig) -> Vec<ConfigIssue> {
+    use fieldbus::regmap::TagProfile;
+    let profile = match (&config.station.io, &config.bus) {
+        (IoKind::Sim, _) => TagProfile::SeedXor,
+        (IoKind::Bus, Some(b)) => b.reader.profile,
+        (IoKind::Bus, None) => return Vec::new(), // said: "bus" needs [bus]
+    };
+    let mut out = Vec::new();
+    for (i, r) in config.roster.iter().enumerate() {
+        let tag = r.tag;
+        if tag == 0 {
+            continue; // said by the program's check
+        }
+        let problem = match profile {
+            TagProfile::SeedXor => {
+                let (id, _) = plc::tag::decode_seed(&plc::tag::seed_words(tag));
+                (id != tag).then(|| {
+                    format!(
+                        "{tag} does not fit the seed reader frame's 48 bits (at most {}): it \
+                         would read as {id}",
+                        (1u64 << 48) - 1
+                    )
+                })
+            }
+            TagProfile::FdxB => {
+                const NATIONAL: u64 = 1_000_000_000_000;
+                let (country, national) = (tag / NATIONAL, tag % NATIONAL);
+                if !(1..=999).contains(&country) {
+                    Some(format!(
+                        "{tag} is not an FDX-B number (bus.reader.profile): its country code \
+                         {country} (the first of 15 digits, tag / 10^12) must be within 1..=999"
+                    ))
+                } else if !(1..1u64 << 38).contains(&national) {
+                    Some(format!(
+                        "{tag} is not an FDX-B number (bus.reader.profile): its national id \
+                         {national} (tag % 10^12) must be within 1..2^38 ({})",
+                        1u64 << 38
+                    ))
+                } else {
+                    None
+                }
+            }
+        };
+        if let Some(m) = problem {
+            out.push(ConfigIssue::at(&format!("animal[{i}].tag"), m));
+        }
+    }
+    out
+}
+
 /// Parses and checks a configuration. `base` resolves relative paths (the file's directory).
 pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, ConfigError> {
     let mut config: StationConfig = match toml::from_str(text) {
@@ -333,6 +420,13 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     };
     let rates = match rates {
         Ok(t) => Some(t),
+        // Every bad entry is a problem of its own (one line each).
+        Err(rates::RateError::BadEntries(all)) => {
+            for e in all {
+                issues.push(ConfigIssue::at("feed.rates_file", e.to_string()));
+            }
+            None
+        }
         Err(e) => {
             issues.push(ConfigIssue::at("feed.rates_file", e.to_string()));
             None
@@ -404,8 +498,14 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         state_dir: PathBuf::new(),
         hmi_token: None,
         warnings: Vec::new(),
+        plant_problems: Vec::new(),
     };
-    issues.extend(draft.program().validate(rates.as_ref()));
+    let program = draft.program();
+    issues.extend(program.validate(rates.as_ref()));
+    // Time-outs shorter than the motions and rations the program's own plan refuses: the
+    // station would start and fault or refuse every feed.
+    issues.extend(program.check_operation(rates.as_ref()));
+    issues.extend(tag_issues(&config));
     // The modes that read the load cell, on a station without one. Gravimetric closes on the
     // cell: without it every feed closed on its plan, as in mode "timed", and the run said
     // nothing. Learning still plans on what it has learned (state_dir/learned.json; the
@@ -452,28 +552,51 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     // rows for is a problem of this file, not an error when `run`, `simulate` or `bench`
     // builds the plant.
     config.plant.base_dir = base.map(Path::to_path_buf);
+    let mut plant_issues = Vec::new();
     if let Err(p) = config.plant.load_rates() {
-        issues.push(located(&p, "plant"));
+        // One problem per line (a table with several bad entries).
+        for p in p.lines() {
+            issues.push(located(p, "plant"));
+        }
     } else if let Ok(table) = config.plant.rate_table() {
         // The simulated hopper flows at the rate of the class its animal eats: a class its
-        // table lacks flowed silently at another class's rate.
+        // table lacks flowed silently at another class's rate (the first class's). Where the
+        // plant is not used (io = "bus") the station's own rate table decides its classes
+        // (checked with the profiles): these are kept for `feedstation simulate`
+        // (`Loaded::check_plant`), not refused for a plant a real station does not run.
         let classes = table.classes();
+        let table_name = config
+            .plant
+            .rates_file
+            .as_ref()
+            .map_or("the paper's table".into(), |f| {
+                format!("plant.rates_file {f}")
+            });
         for (i, p) in config.profiles.iter().enumerate() {
             if !classes.contains(&p.pellet_class) {
-                issues.push(ConfigIssue::at(
+                plant_issues.push(ConfigIssue::at(
                     &format!("profile[{i}].pellet_class"),
                     format!(
-                        "class {} (profile {:?}) is not in the plant's rate table ({}; it has {})",
+                        "class {} (profile {:?}) is not in the plant's rate table ({table_name}; \
+                         it has {})",
                         p.pellet_class,
                         p.name,
-                        config
-                            .plant
-                            .rates_file
-                            .as_ref()
-                            .map_or("the paper's table".into(), |f| format!(
-                                "plant.rates_file {f}"
-                            )),
                         classes.join(", ")
+                    ),
+                ));
+            }
+        }
+        for (i, a) in config.plant.animals.iter().enumerate() {
+            if !classes.contains(&a.pellet_class) {
+                plant_issues.push(ConfigIssue::at(
+                    &format!("plant.animals[{i}].pellet_class"),
+                    format!(
+                        "class {} (tag {}) is not in the plant's rate table ({table_name}; it \
+                         has {}): the simulated hopper would flow at class {}'s rate",
+                        a.pellet_class,
+                        a.tag,
+                        classes.join(", "),
+                        classes.first().map_or("?", String::as_str)
                     ),
                 ));
             }
@@ -576,6 +699,13 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         }
         (IoKind::Sim, None) => {}
     }
+    let plant_problems = match config.station.io {
+        IoKind::Sim => {
+            issues.append(&mut plant_issues);
+            Vec::new()
+        }
+        IoKind::Bus => issues_to_problems(text, origin, &plant_issues),
+    };
     if !issues.is_empty() {
         return Err(ConfigError {
             problems: issues_to_problems(text, origin, &issues),
@@ -609,6 +739,7 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         state_dir,
         hmi_token,
         warnings,
+        plant_problems,
     })
 }
 
@@ -635,6 +766,32 @@ pub fn embedded_sim() -> Result<Loaded, ConfigError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A token the panel cannot send is refused when read: a letter past ASCII checked out
+    /// before (session 49's review), and every command then got "needs its access token",
+    /// since a browser cannot send it in a header as it is in the file.
+    #[test]
+    fn a_token_is_one_word_of_printable_ascii() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("token");
+        let read = |t: &str| {
+            std::fs::write(&path, t).unwrap();
+            read_token(&path)
+        };
+        assert_eq!(
+            read("  0123456789abcdef~!\n").unwrap(),
+            "0123456789abcdef~!"
+        );
+        for bad in [
+            "schlüssel-0123456789",
+            "0123456789 abcdef",
+            "0123456789\tabcdef",
+        ] {
+            let e = read(bad).unwrap_err();
+            assert!(e.contains("printable ASCII characters"), "{bad:?}: {e}");
+        }
+        assert!(read("short").unwrap_err().contains("at least 16"));
+    }
 
     #[test]
     fn embedded_sim_is_valid() {

@@ -527,7 +527,7 @@ pub(crate) async fn run_with_hooks(
     let scan_outputs = outputs_rx.clone();
     let mut io = match (loaded.config.station.io, loaded.config.bus.clone()) {
         (IoKind::Sim, _) => {
-            let mut plant = plant::Plant::new(&loaded.plant())?;
+            let mut plant = loaded.build_plant()?;
             let stop = plant_stop.clone();
             let t = std::thread::Builder::new()
                 .name("sim-plant".into())

@@ -323,7 +323,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
         Cmd::Simulate(args) => {
             let (loaded, _) = load(args.config.as_ref())?;
             let bus = loaded.config.bus.clone().unwrap_or_default();
-            let plant = plant::Plant::new(&loaded.plant())?;
+            let plant = loaded.build_plant()?;
             let backend: fieldbus::sim::SharedBackend =
                 std::sync::Arc::new(std::sync::Mutex::new(plant));
             let token = tokio_util::sync::CancellationToken::new();

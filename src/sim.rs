@@ -87,7 +87,7 @@ impl Lockstep {
         let mut cfg = loaded.program();
         cfg.load_cell = loaded.config.plant.load_cell;
         let program = Program::new(cfg, &loaded.rates, rations, first_feed_id)?;
-        let plant = Plant::new(&loaded.plant())?;
+        let plant = loaded.build_plant()?;
         Ok(Lockstep {
             program,
             plant,

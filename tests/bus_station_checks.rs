@@ -299,9 +299,12 @@ fn a_plant_slope_the_rate_table_has_no_rows_for_is_refused_at_its_field() {
 }
 
 /// A profile whose pellet class the plant's rate table lacks is refused at the profile's
-/// `pellet_class`: the simulated hopper flowed silently at another class's rate for it.
+/// `pellet_class` where the plant is run or served: the simulated hopper flowed silently at
+/// another class's rate for it. A bus station does not run the plant: `check` takes it
+/// (session 49: a real station with a class of its own was refused for the simulated
+/// plant's default table), `run` with `io = "sim"` and `simulate` refuse it.
 #[test]
-fn a_profile_class_the_plant_table_lacks_is_refused_at_its_field() {
+fn a_profile_class_the_plant_table_lacks_is_refused_where_the_plant_runs() {
     let dir = tempfile::tempdir().unwrap();
     // The paper's table without class A, as the plant's.
     let paper = include_str!("../config/rates-paper.toml");
@@ -318,14 +321,16 @@ fn a_profile_class_the_plant_table_lacks_is_refused_at_its_field() {
     });
     let out = check(&path);
     let err = String::from_utf8_lossy(&out.stderr).to_string();
-    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(out.status.code(), Some(0), "{err}");
     let (line, col) = at(&text, "pellet_class = \"A\"", "\"A\"");
     let want = format!(
         "{}:{line}:{col}: profile[0].pellet_class: class A (profile \"Lamb\") is not in the \
          plant's rate table (plant.rates_file bc.toml; it has B, C)",
         path.display()
     );
-    assert!(err.contains(&want), "{err}");
+    for err in run_and_simulate(&path) {
+        assert!(err.contains(&want), "{err}");
+    }
 }
 
 /// An animal whose `ration_g` is below `ledger.min_meal_g` (150 g) is refused at its
