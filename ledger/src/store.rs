@@ -300,6 +300,7 @@ fn hint(e: &rusqlite::Error) -> &'static str {
 
 impl SqliteStore {
     /// Opens (creating file and directory if needed) and migrates the ledger at `path`.
+    /// The pages are not all checked here (see [`SqliteStore::quick_check`]).
     pub fn open(path: &Path) -> Result<Self, LedgerError> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir).map_err(|error| LedgerError::Io {
@@ -334,7 +335,7 @@ impl SqliteStore {
     /// dropped. A live writer gives [`LedgerError::InUse`] and nothing is changed; a daemon
     /// started meanwhile cannot open the ledger (it starts with `LedgerFailed` and feeds
     /// nothing). The lock is the operating system's: a killed daemon leaves none behind.
-    /// No file is created.
+    /// No file is created; every page is checked ([`SqliteStore::quick_check`]).
     pub fn open_exclusive(path: &Path) -> Result<Self, LedgerError> {
         let p = path.to_path_buf();
         if !path.is_file() {
@@ -375,10 +376,30 @@ impl SqliteStore {
             });
         }
         let mut store = SqliteStore { path: p, conn };
-        match store.init_checks() {
+        match store.init_checks().and_then(|()| store.quick_check()) {
             Ok(()) => Ok(store),
             Err(e) => Err(diagnose_read_only(path).unwrap_or(e)),
         }
+    }
+
+    /// SQLite's `quick_check` of the whole file: corrupt pages are an error naming the file.
+    /// It reads every page, so it takes a time that grows with the ledger (seconds for a
+    /// ledger of a year or more): the maintenance tools run it when they open the file
+    /// ([`SqliteStore::open_exclusive`]); the daemon runs it on its writer thread after the
+    /// scan has started ([`FeedStore::verify`]), not in [`SqliteStore::open`], which runs
+    /// while a baffle left open by a crash still stands open.
+    pub fn quick_check(&self) -> Result<(), LedgerError> {
+        let check: String = self
+            .conn
+            .pragma_query_value(None, "quick_check", |r| r.get(0))
+            .map_err(|e| classify(&self.path, "checking integrity", e))?;
+        if check != "ok" {
+            return Err(LedgerError::Corrupt {
+                path: self.path.clone(),
+                detail: format!("quick_check: {check}"),
+            });
+        }
+        Ok(())
     }
 
     /// Opens an existing ledger read-only (reports, `feedstation ledger future`,
@@ -443,16 +464,6 @@ impl SqliteStore {
         {
             return Err(LedgerError::ReadOnly {
                 path: self.path.clone(),
-            });
-        }
-        let check: String = self
-            .conn
-            .pragma_query_value(None, "quick_check", |r| r.get(0))
-            .map_err(err("checking integrity"))?;
-        if check != "ok" {
-            return Err(LedgerError::Corrupt {
-                path: self.path.clone(),
-                detail: format!("quick_check: {check}"),
             });
         }
         self.conn
@@ -1114,6 +1125,9 @@ pub(crate) fn classify(path: &Path, during: &str, e: rusqlite::Error) -> LedgerE
 }
 
 impl FeedStore for SqliteStore {
+    fn verify(&mut self) -> Result<(), StoreError> {
+        self.quick_check().map_err(Into::into)
+    }
     fn record_intent(&mut self, intent: &FeedIntent) -> Result<(), StoreError> {
         self.write_intent(intent).map_err(Into::into)
     }

@@ -287,10 +287,36 @@ fn a_corrupt_file_is_a_clear_error_and_the_writer_acks_failed() {
     }
     // Checkpointed on close; the WAL is gone. Damage pages 2.. (page 1 holds the header).
     write_garbage(&p, 4096, 4096 * 4);
-    let e = SqliteStore::open(&p).unwrap_err();
+    // The maintenance tools' open checks every page.
+    let e = SqliteStore::open_exclusive(&p).unwrap_err();
     assert!(matches!(e, LedgerError::Corrupt { .. }), "{e:?}");
+    // The daemon's open does not (it runs while a baffle a crash left open still stands
+    // open, and the check reads every page: seconds for a ledger of a year, session 49's
+    // review); its writer thread checks before its first record, and every record fails.
+    let store = SqliteStore::open(&p).unwrap();
+    let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
+    port.submit(LedgerRequest::Intent(intent(201, 236, 300.0, 0)));
+    match next_ack(&port) {
+        LedgerAck::Failed {
+            feed_id: Some(201),
+            reason,
+        } => assert!(
+            reason.contains("damaged.db") && reason.contains("corrupt"),
+            "{reason}"
+        ),
+        a => panic!("{a:?}"),
+    }
+    port.submit(LedgerRequest::Event(ev(0, EventKind::Homed)));
+    assert!(
+        matches!(next_ack(&port), LedgerAck::Failed { feed_id: None, .. }),
+        "the event after the intent"
+    );
+    drop(port);
+    writer.join();
 
-    // What the daemon does with it: an unavailable store, whose writes fail with the reason.
+    // A ledger that cannot be opened at all: the daemon gives the writer an unavailable
+    // store, whose writes fail with the reason.
+    let e = SqliteStore::open(&dir.path().join("garbage.db")).unwrap_err();
     let (mut port, writer) = LedgerWriter::spawn(
         Box::new(UnavailableStore {
             reason: e.to_string(),

@@ -149,6 +149,46 @@ pub trait FeedStore: Send + std::fmt::Debug {
     fn unavailable(&self) -> bool {
         false
     }
+    /// A check of the whole store that may take long (SQLite's integrity check reads every
+    /// page of the file): the writer thread runs it once, before its first record, so that
+    /// it does not delay the start of the scan (whose first act closes and homes a baffle a
+    /// crash may have left open). A store that fails it fails every record with the reason.
+    fn verify(&mut self) -> Result<(), StoreError> {
+        Ok(())
+    }
+}
+
+/// A store that failed its [`FeedStore::verify`]: every record fails with the reason.
+#[derive(Debug)]
+struct FailedStore {
+    reason: String,
+}
+
+impl FailedStore {
+    fn fail<T>(&self) -> Result<T, StoreError> {
+        Err(StoreError(self.reason.clone()))
+    }
+}
+
+impl FeedStore for FailedStore {
+    fn record_intent(&mut self, _: &FeedIntent) -> Result<(), StoreError> {
+        self.fail()
+    }
+    fn record_result(&mut self, _: &FeedResult) -> Result<(), StoreError> {
+        self.fail()
+    }
+    fn record_event(&mut self, _: &Event) -> Result<(), StoreError> {
+        self.fail()
+    }
+    fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
+        self.fail()
+    }
+    fn max_feed_id(&mut self) -> Result<u64, StoreError> {
+        self.fail()
+    }
+    fn unavailable(&self) -> bool {
+        true
+    }
 }
 
 /// Append-only JSON-lines store: one [`LedgerRequest`] per line, fsynced after each intent.
@@ -495,6 +535,11 @@ impl LedgerWriter {
         let handle = std::thread::Builder::new()
             .name("ledger-writer".into())
             .spawn(move || {
+                if !store.unavailable()
+                    && let Err(e) = store.verify()
+                {
+                    store = Box::new(FailedStore { reason: e.0 });
+                }
                 let mut state = WriterState {
                     retry,
                     store_down: store.unavailable(),
