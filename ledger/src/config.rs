@@ -182,7 +182,9 @@ pub struct AnimalConfig {
 /// Parses "HH:MM" (24 h) into hours and minutes.
 pub fn parse_hhmm(s: &str) -> Option<(i8, i8)> {
     let (h, m) = s.split_once(':')?;
-    if h.len() != 2 || m.len() != 2 {
+    // Two digits each: `i8` parsing alone takes a sign, so "+1:05" read as 01:05.
+    let digits = |p: &str| p.len() == 2 && p.bytes().all(|b| b.is_ascii_digit());
+    if !digits(h) || !digits(m) {
         return None;
     }
     let h: i8 = h.parse().ok()?;

@@ -60,6 +60,14 @@ fn validation_names_each_bad_field() {
         "ledger.day_reset_local",
         "HH:MM",
     );
+    // A sign is not a digit (it read as 01:05 before).
+    for signed in ["+1:05", "-0:30", "04:+5"] {
+        has(
+            &errors(|c| c.day_reset_local = signed.into()),
+            "ledger.day_reset_local",
+            "HH:MM",
+        );
+    }
     has(
         &errors(|c| c.feed_dry_matter_pct = 0.0),
         "ledger.feed_dry_matter_pct",
