@@ -269,8 +269,17 @@ fn servo_link_lost_with_the_baffle_open_faults_closes_and_records_interrupted() 
     assert_eq!(f.len(), 1, "no further feeds until reset: {f:?}");
     assert_eq!(f[0]["outcome"], "interrupted");
     // The closing attempt reached the drive once it was back: the baffle closed, and the
-    // ledger has the mass measured after it.
-    assert!(f[0]["measured_g"].as_f64().is_some(), "{f:?}");
+    // feed was recorded then, charged its estimate over the whole time it stood open (more
+    // than planned: the outage kept it open). It was not measured: only a feed that went
+    // through settling is (session 49; before, the reading at the fault's close was taken,
+    // with pellets still in the air, or minutes later after an e-stop, from a trough the
+    // animal had eaten from).
+    assert!(f[0]["measured_g"].is_null(), "{f:?}");
+    let (estimated, predicted) = (
+        f[0]["estimated_g"].as_f64().unwrap(),
+        f[0]["predicted_g"].as_f64().unwrap(),
+    );
+    assert!(estimated > predicted, "{f:?}");
 }
 
 #[test]

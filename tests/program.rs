@@ -638,3 +638,63 @@ fn an_image_nobody_filled_is_not_taken_for_a_pressed_estop_or_a_healthy_station(
         !matches!(out.servo.kind, ServoCommandKind::MoveAbs { target_pulses, .. } if target_pulses > 0)
     );
 }
+
+/// After a power cut with the baffle left open, the drive's counter reads 0 wherever the
+/// baffle is. Before, a fault during the power-up reference run (here the I/O module's link
+/// lost for longer than `comm_loss_ms`) commanded its absolute "close" to 0 pulses: for an
+/// unreferenced drive that is the power-up position, so the baffle went back *up* and stayed
+/// open over the live hopper. Now a fault closes by an absolute move only on a drive
+/// referenced since the start; here it stops the reference run, and the reset's run closes.
+#[test]
+fn a_lost_io_module_during_the_power_up_reference_run_lifts_nothing() {
+    let mut s = station(|l| l.config.plant.start_position_mm = 20.0);
+    // The reference run starts and drives down at 10 mm/s.
+    run_to_state(&mut s, "homing", 5.0);
+    s.run_for(0.8);
+    let gap_at_fault = s.plant.gap_mm();
+    assert!(gap_at_fault < 15.0 && gap_at_fault > 5.0, "{gap_at_fault}");
+    // The I/O module stops answering (the drive's link is fine).
+    s.down.dio = true;
+    s.run_for(0.4);
+    assert_eq!(s.state(), "fault");
+    s.run_for(3.0);
+    let gap = s.plant.gap_mm();
+    assert!(
+        gap <= gap_at_fault + 0.1,
+        "the fault lifted the baffle from {gap_at_fault:.2} to {gap:.2} mm"
+    );
+    assert!(
+        !s.commands
+            .iter()
+            .any(|c| matches!(c.command.kind, ServoCommandKind::MoveAbs { .. })),
+        "an absolute move went to the unreferenced drive"
+    );
+    // The link back and a reset: the reference run closes the baffle.
+    s.down.dio = false;
+    s.run_for(0.5);
+    s.command(Command::Reset);
+    run_to_state(&mut s, "idle", 5.0);
+    assert!(s.plant.gap_mm().abs() < 0.2, "{}", s.plant.gap_mm());
+}
+
+/// The same with the drive's own link lost for 300 ms during the power-up reference run.
+/// Before, the fault queued the absolute close, and when the link was back it reached a
+/// drive still searching for its home switch, which went back up to its power-up position.
+/// Now the fault queues a stop of the run instead.
+#[test]
+fn a_lost_servo_link_during_the_power_up_reference_run_lifts_nothing() {
+    let mut s = station(|l| l.config.plant.start_position_mm = 20.0);
+    run_to_state(&mut s, "homing", 5.0);
+    s.run_for(0.5);
+    s.down.servo = true;
+    s.run_for(0.3);
+    assert_eq!(s.state(), "fault");
+    let gap_at_fault = s.plant.gap_mm();
+    s.down.servo = false;
+    s.run_for(3.0);
+    let gap = s.plant.gap_mm();
+    assert!(
+        gap <= gap_at_fault + 0.1,
+        "the fault lifted the baffle from {gap_at_fault:.2} to {gap:.2} mm"
+    );
+}

@@ -72,7 +72,9 @@ pub struct ServoConfig {
     /// Acceleration of feed moves, mm/s².
     pub accel_mm_per_s2: f64,
     /// Lowest commandable position (closed), mm. A profile's `baffle_mm` is the opening
-    /// above it: `travel_min_mm + baffle_mm` must not exceed `travel_max_mm`.
+    /// above it: `travel_min_mm + baffle_mm` must not exceed `travel_max_mm`. It must be 0,
+    /// the home switch where the reference run ends and the closed baffle is confirmed
+    /// (`ProgramConfig::validate` refuses another value).
     #[serde(default)]
     pub travel_min_mm: f64,
     /// Highest commandable position, mm (the baffle's mechanical travel is 0 to 40 mm).
@@ -412,6 +414,20 @@ impl ProgramConfig {
                     "travel must satisfy 0 <= travel_min_mm < travel_max_mm <= 40 (the baffle's \
                      travel), got {} to {}",
                     s.travel_min_mm, s.travel_max_mm
+                ),
+            ));
+        }
+        // The reference run ends at the home switch, which the drive takes as 0 pulses, and
+        // the closed position is checked there (`travel_min_mm` within the closed tolerance,
+        // and the home switch made): a closed position above it could never be confirmed,
+        // and the station would never finish homing. Every shipped station closes at 0.
+        if s.travel_min_mm > 0.0 {
+            out.push(ConfigIssue::at(
+                "servo.travel_min_mm",
+                format!(
+                    "the closed position must be 0 mm, the home switch where the reference \
+                     run ends (the baffle is confirmed closed there, on the switch), got {} mm",
+                    s.travel_min_mm
                 ),
             ));
         }
@@ -984,7 +1000,8 @@ ration_g = 300.0
     /// The opening is commanded above the closed position, so it is checked there:
     /// `travel_min_mm = 2`, `travel_max_mm = 29` and a 28 mm profile is refused at the
     /// profile's `baffle_mm` (the old check, `baffle_mm <= travel_max_mm`, passed it, and the
-    /// move to 30 mm was clamped to 29: a 27 mm gap).
+    /// move to 30 mm was clamped to 29: a 27 mm gap). A closed position above 0 is refused
+    /// itself, too (see `a_closed_position_above_the_home_switch_is_refused`).
     #[test]
     fn an_opening_is_checked_above_the_closed_position() {
         let paper = rates::RateTable::paper();
@@ -997,12 +1014,34 @@ ration_g = 300.0
         let issues = with(2.0, 29.0);
         assert_eq!(
             issues.iter().map(ConfigIssue::dotted).collect::<Vec<_>>(),
-            ["profile[0].baffle_mm"],
+            ["servo.travel_min_mm", "profile[0].baffle_mm"],
             "{issues:?}"
         );
-        assert!(issues[0].message.contains("30 mm"), "{}", issues[0].message);
-        assert!(with(2.0, 30.0).is_empty());
+        assert!(issues[1].message.contains("30 mm"), "{}", issues[1].message);
+        let dotted = |i: Vec<ConfigIssue>| i.iter().map(ConfigIssue::dotted).collect::<Vec<_>>();
+        assert_eq!(dotted(with(2.0, 30.0)), ["servo.travel_min_mm"]);
         assert!(with(0.0, 28.0).is_empty());
+        assert_eq!(dotted(with(0.0, 27.0)), ["profile[0].baffle_mm"]);
+    }
+
+    /// `servo.travel_min_mm` above 0 passed the check (0 <= min < max), but the reference run
+    /// ends at the home switch, 0 pulses, and the closed baffle is confirmed within the
+    /// closed tolerance of `travel_min_mm` with the home switch made: such a station never
+    /// finished homing. It is refused now, saying why.
+    #[test]
+    fn a_closed_position_above_the_home_switch_is_refused() {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.servo.travel_min_mm = 2.0;
+        let issues = cfg.validate(None);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "servo.travel_min_mm");
+        assert!(
+            issues[0].message.contains("must be 0 mm, the home switch"),
+            "{}",
+            issues[0].message
+        );
+        cfg.servo.travel_min_mm = 0.0;
+        assert!(cfg.validate(None).is_empty());
     }
 
     /// The closed tolerance must be below half the smallest opening (the watchdog counts the

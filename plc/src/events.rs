@@ -31,7 +31,8 @@ pub enum Alarm {
     ReaderLost,
     /// Servo drive not answering (latched if it happens while open).
     ServoLinkLost,
-    /// Digital I/O module not answering.
+    /// Digital I/O module not answering (latched: it always faults the station, and the
+    /// fault keeps its cause until the reset).
     DioLost,
     /// Load cell not answering.
     ScaleLost,
@@ -44,6 +45,10 @@ pub enum Alarm {
     /// The wall clock is behind the newest feed the ration policy knows of (not set after a
     /// reboot, or stepped back): no feed starts until it passes it.
     ClockBehindLedger,
+    /// The drive dropped its reference outside a reference run (a drive that restarted): its
+    /// position is unknown, nothing moves by an absolute move and no feed starts until the
+    /// reset's reference run (latched).
+    ReferenceLost,
 }
 
 impl Alarm {
@@ -51,11 +56,7 @@ impl Alarm {
     pub fn latched(self) -> bool {
         !matches!(
             self,
-            Alarm::ReaderLost
-                | Alarm::DioLost
-                | Alarm::ScaleLost
-                | Alarm::BinEmpty
-                | Alarm::ClockBehindLedger
+            Alarm::ReaderLost | Alarm::ScaleLost | Alarm::BinEmpty | Alarm::ClockBehindLedger
         )
     }
 }
@@ -90,6 +91,18 @@ pub enum EventKind {
     NoProfile { tag: u64, profile: String },
     /// The ration cannot be dispensed with this profile (below the stroke mass, no flow).
     RationNotFeasible { tag: u64, reason: String },
+    /// Mode `learning`: the ration needs a hold beyond the maximum open time on the learned
+    /// curve only (the configured curve plans it): the feed is planned with the longest hold
+    /// the open time allows, `predicted_g` of `target_g` (under-fed, measured, and the factor
+    /// learned from it follows the hopper back). `reason` is why the full ration was refused.
+    RationCapped {
+        tag: u64,
+        target_g: f64,
+        predicted_g: f64,
+        hold_ms: f64,
+        rate_factor: f64,
+        reason: String,
+    },
     /// The allowance policy refused the visit (no allowance left, outside a meal window).
     NotFed { tag: u64, reason: String },
     /// A feed was planned and its intent sent to the ledger.

@@ -102,7 +102,9 @@ pub struct Feed {
     /// Gravimetric: the feed closes on its planned hold, as a timed one, because the load
     /// cell cannot decide it: the hold is no longer than the pellets' flight and the cell's
     /// lag (`in_flight_s + scale_lag_s`), or the target is within the preact, so the close
-    /// condition would hold before the flow shows on the cell. It teaches no preact.
+    /// condition would hold before the flow shows on the cell; or the hold reached its plan
+    /// with no reading to decide on (the cell's link dropped, the animal left). It teaches
+    /// no preact.
     pub planned_close: bool,
     /// Gravimetric: the largest preact this feed may teach its key, g: twice the model's
     /// (the closing stroke and the flow during flight and lag at the planned rate).
@@ -138,6 +140,10 @@ pub struct Feed {
     pub animal_left: bool,
     /// The load cell readings of the last 100 ms of settling (averaged for the measurement).
     pub settle_samples: std::collections::VecDeque<f64>,
+    /// The feed went through settling to its end (a stable reading, its longest wait, or a
+    /// shutdown during it): only such a feed is measured. One recorded after a fault or an
+    /// emergency stop is charged its estimate.
+    pub settled: bool,
     /// When the drive first reported the closing move done.
     pub close_done_ms: Option<f64>,
     /// Gravimetric: (time, net reading) during the steady part of the hold, the model's rate
@@ -393,6 +399,10 @@ const OPEN_MARGIN_MS: f64 = 100.0;
 /// not cleared its alarm in a second has not cleared it. The drive is in alarm meanwhile,
 /// so it does not move, and the program waits in power-up for the alarm to clear.
 const ALARM_RESET_MS: f64 = 1000.0;
+/// How far up a drive may move with the upper limit switch made while a reference run that
+/// began on it leaves it, mm (backlash and the counter's last pulse; a run going up is
+/// stopped past it, within 50 ms at the seed's homing speed of 10 mm/s).
+const LIMIT_UP_WINDOW_MM: f64 = 0.5;
 
 /// The opening and the closing stroke to `baffle_mm` together under `cfg`'s limits, ms.
 fn strokes_ms(cfg: &ProgramConfig, baffle_mm: f64) -> f64 {
@@ -509,6 +519,18 @@ pub struct Program {
     /// Each learning key's reference rate at its opening, g/s: see
     /// [`Program::key_reference_g_per_s`].
     key_ref: BTreeMap<String, f64>,
+    /// The drive has reported itself referenced since the start, and has not dropped its
+    /// flag since other than in a reference run (which clears the drive's flag, not its
+    /// counter): only then is its counter the baffle's position, and an absolute move to
+    /// `travel_min_mm` a close. After power-up the counter reads 0 wherever the baffle is,
+    /// so a "close" before the first reference run is a move back to where it started.
+    referenced: bool,
+    /// The upper limit switch was made when the current reference run was commanded (the
+    /// station powered up, or left maintenance, on the switch).
+    home_on_limit: bool,
+    /// The drive's counter when the upper limit switch was first seen made in this power-up
+    /// or reference run: the run may leave the switch, never move up from it.
+    limit_from: Option<i32>,
 }
 
 impl Program {
@@ -573,6 +595,9 @@ impl Program {
             last_period_ms: 1.0,
             wall_offset_ms: None,
             key_ref,
+            referenced: false,
+            home_on_limit: false,
+            limit_from: None,
         })
     }
 
@@ -701,6 +726,7 @@ impl Program {
         }
         self.handle_acks(tick, io);
         self.integrate_feed_mass(inp, dt_s);
+        self.track_reference(tick, inp, out, io);
         self.safety(tick, inp, out, io);
         self.track_entrance(inp);
         if inp.tag.seq != self.acq.seen_seq {
@@ -897,6 +923,58 @@ impl Program {
         now - since >= allowed
     }
 
+    /// Follows the drive's reference ([`Program::referenced`]) over a live servo link. A
+    /// drive that drops its `homed` flag other than in a reference run has lost its
+    /// reference (a drive that restarted within the link's loss window: its counter and its
+    /// flag are gone, with no alarm code), and its position is unknown. Where the program
+    /// relies on it (idle, a feed, maintenance's absolute jogs) that is a latched fault,
+    /// `ReferenceLost`, moving nothing (no absolute move means anything now), and the
+    /// reset's reference run recovers; before, every feed was silently refused and the
+    /// station sat idle with its ready lamp lit. A reference run started by itself would
+    /// move the baffle next to the animal with no one told why.
+    fn track_reference(
+        &mut self,
+        tick: Tick,
+        inp: &InputImage,
+        out: &mut OutputImage,
+        io: &mut ScanIo,
+    ) {
+        if !inp.links.servo {
+            return;
+        }
+        if inp.servo.homed {
+            self.referenced = true;
+            return;
+        }
+        // A reference run clears the drive's flag, not its counter.
+        if !self.referenced || matches!(self.state, State::Homing { .. }) {
+            return;
+        }
+        self.referenced = false;
+        let relied_on = matches!(
+            self.state,
+            State::Idle
+                | State::Manual
+                | State::AwaitIntent { .. }
+                | State::Opening { .. }
+                | State::Holding { .. }
+                | State::Closing { .. }
+                | State::Settling { .. }
+        );
+        if relied_on {
+            self.raise(
+                io,
+                tick,
+                Alarm::ReferenceLost,
+                "servo drive lost its reference (position unknown)".into(),
+            );
+            // A feed whose baffle opened has lost track of it: it ends as interrupted (one
+            // still waiting for its intent, as aborted: nothing was dispensed).
+            let lost_track = self.state.feed().is_some_and(|f| f.opened);
+            self.fault(out, false, lost_track);
+        }
+    }
+
     /// Moves the program into the fault state, closing the baffle if the drive can move; in
     /// maintenance, halting it instead.
     fn fault(&mut self, out: &mut OutputImage, can_move: bool, interrupted: bool) {
@@ -923,17 +1001,31 @@ impl Program {
         // A close is outstanding only in a fault that commanded one: the move remembered
         // otherwise may be the opening (a fault that could not move left it in place).
         let already_closing = matches!(self.state, State::Fault { closing: true, .. });
+        // The close is an absolute move to `travel_min_mm`: a close only for a drive that has
+        // been referenced (see `referenced`). After power-up the counter reads 0 wherever the
+        // baffle is, so a fault during the first reference run "closed" by driving the baffle
+        // back up to where it started. Such a fault stops the reference run instead and the
+        // reset's reference run closes the baffle. Not a reference run of its own (`Home`):
+        // in a fault nothing supervises one (its completion and time-out are `homing`'s),
+        // the I/O module with the home switch, the limit and the e-stop may be what was
+        // lost, and a command queued over a lost servo link would reach the drive later,
+        // unsupervised; a stopped baffle over the hopper is the state every fault that
+        // cannot move (a drive alarm) already leaves.
+        let can_close = can_move && self.referenced;
+        if !self.referenced && matches!(self.state, State::Homing { .. }) {
+            self.command(out, ServoCommandKind::Stop);
+        }
         let mut feed = self.state.take_feed();
         if let Some(f) = feed.as_deref_mut() {
             f.aborted = true;
             f.interrupted |= interrupted;
         }
         self.fault_close_ms = None;
-        let closing = if can_move && !already_closing {
+        let closing = if can_close && !already_closing {
             self.close(out);
             true
         } else {
-            can_move
+            already_closing && can_move
         };
         self.state = State::Fault {
             closing,
@@ -975,6 +1067,8 @@ impl Program {
         } else if inp.links.scale {
             self.clear(io, tick, Alarm::ScaleLost);
         }
+        // Latched: a lost I/O module always faults (the e-stop unreadable), and the fault
+        // needs a reset; cleared with the link back, the fault stood with no alarm at all.
         if dio_lost {
             self.raise(
                 io,
@@ -982,8 +1076,6 @@ impl Program {
                 Alarm::DioLost,
                 "digital I/O module not answering".into(),
             );
-        } else if inp.links.dio {
-            self.clear(io, tick, Alarm::DioLost);
         }
 
         // Emergency stop: halts the drive at once and latches. Digital inputs count only while
@@ -1033,6 +1125,11 @@ impl Program {
             }
             return;
         }
+        if !inp.get(DI::UpperLimit)
+            || !matches!(self.state, State::PowerUp { .. } | State::Homing { .. })
+        {
+            self.limit_from = None;
+        }
         if inp.get(DI::UpperLimit) {
             let first = !self.alarms.contains(&Alarm::UpperLimitHit);
             self.raise(
@@ -1051,6 +1148,12 @@ impl Program {
                     self.command(out, ServoCommandKind::Halt);
                     self.jogging = 0;
                 }
+            } else if self.leaving_upper_limit(inp) {
+                // Powered up (or left maintenance) on the switch: the reference run, which
+                // drives down, is the way off it. The alarm latches (a reset once the station
+                // is home), but the run goes on: stopped, an unreferenced drive cannot close
+                // (see `fault`), a reset is refused while the switch is made and a fault
+                // allows no jog, so the baffle stayed fully open over the hopper for good.
             } else if !matches!(self.state, State::Fault { .. }) {
                 self.command(out, ServoCommandKind::Stop);
                 self.fault(out, true, false);
@@ -1098,6 +1201,28 @@ impl Program {
         }
     }
 
+    /// The upper limit switch is made in power-up or in a reference run that began on it, and
+    /// the drive has not moved up since the switch was first seen made (by more than
+    /// `LIMIT_UP_WINDOW_MM`): the run is leaving the switch, or has not started yet. A switch
+    /// made by a run that began off it, or a counter moving up on it (a reference run going
+    /// the wrong way), stops the drive and faults as in every automatic state; so does a
+    /// switch still made once the run has reached home (stuck), in `idle`, with the baffle
+    /// closed.
+    fn leaving_upper_limit(&mut self, inp: &InputImage) -> bool {
+        let on_limit_from_start = match self.state {
+            State::PowerUp { .. } => true,
+            State::Homing { .. } => self.home_on_limit,
+            _ => false,
+        };
+        if !on_limit_from_start {
+            return false;
+        }
+        let pos = inp.servo.position_pulses;
+        let from = *self.limit_from.get_or_insert(pos);
+        let window = (self.cfg.servo.pulses_per_mm * LIMIT_UP_WINDOW_MM).max(1.0);
+        (f64::from(pos) - f64::from(from)) <= window
+    }
+
     /// The I/O module's link has been up (its inputs read) since the start: until then the
     /// drive is not enabled and no reference run starts (the e-stop is unknown).
     fn dio_seen(&self) -> bool {
@@ -1126,9 +1251,15 @@ impl Program {
     }
 
     fn reset(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
-        // A reset is refused while any cause is still present.
-        let cause_present =
-            !inp.get(DI::EstopOk) || inp.get(DI::UpperLimit) || !inp.links.servo || !inp.links.dio;
+        // A reset is refused while any cause is still present, except the upper limit switch
+        // out of a fault or an emergency stop: what follows is a reference run, which drives
+        // down off the switch (see `leaving_upper_limit`); refused, a baffle stopped on the
+        // switch with an unreferenced drive could never be closed.
+        let reference_run_follows = matches!(self.state, State::EStop { .. } | State::Fault { .. });
+        let cause_present = !inp.get(DI::EstopOk)
+            || (inp.get(DI::UpperLimit) && !reference_run_follows)
+            || !inp.links.servo
+            || !inp.links.dio;
         if cause_present {
             self.emit(io, tick, EventKind::Reset { accepted: false });
             return;
@@ -1171,9 +1302,17 @@ impl Program {
         };
         let settled = (!feed.settle_samples.is_empty())
             .then(|| feed.settle_samples.iter().sum::<f64>() / feed.settle_samples.len() as f64);
+        // Only a feed that went through settling is measured: one recorded after a fault or
+        // an emergency stop (at the fault's close, or after the reset's reference run, maybe
+        // minutes later with the animal at the trough) is charged its estimate, as one whose
+        // animal left: the reading then is no measurement of the feed.
         let measured = match (feed.scale_before_g, inp.scale) {
             (Some(b), Some(s))
-                if feed.opened && inp.links.scale && !feed.unsettled && !feed.animal_left =>
+                if feed.opened
+                    && feed.settled
+                    && inp.links.scale
+                    && !feed.unsettled
+                    && !feed.animal_left =>
             {
                 Some(settled.unwrap_or(s.grams) - b)
             }
@@ -1290,6 +1429,7 @@ impl Program {
                     }
                     State::Off
                 } else if self.dio_seen() && inp.servo.servo_on && inp.servo.alarm_code == 0 {
+                    self.home_on_limit = inp.get(DI::UpperLimit);
                     self.home(out);
                     State::Homing {
                         since_ms: now,
@@ -1492,7 +1632,16 @@ impl Program {
                         feed.limit_closed = limit && !reached;
                         reached || limit
                     }
-                    None => now - start >= feed.intent.hold_ms,
+                    None => {
+                        let done = now - start >= feed.intent.hold_ms;
+                        // Gravimetric with no reading at its end (the cell's link dropped, the
+                        // animal left): the plan closed it, not the cell, so it teaches no
+                        // preact (a dropout's feed was learned as if the cell had closed it).
+                        if done && self.cfg.feed.mode == DosingMode::Gravimetric {
+                            feed.planned_close = true;
+                        }
+                        done
+                    }
                 };
                 if done || self.shutdown {
                     if !done {
@@ -1575,6 +1724,7 @@ impl Program {
                     || self.shutdown
                 {
                     feed.unsettled = !stable;
+                    feed.settled = true;
                     self.end_feed(tick, inp, &feed, io);
                     if self.shutdown {
                         State::Off
@@ -1626,8 +1776,11 @@ impl Program {
                     closing = true;
                     self.fault_close_ms = Some(now);
                 }
-                // The feed is recorded once the closing attempt is confirmed.
-                if closing && self.move_done(inp) && self.is_closed(inp) && feed.is_some() {
+                // The feed is recorded once the baffle is confirmed closed: by the close the
+                // fault commanded, or already (a fault while the feed settled, its close
+                // done: before, it never commanded one, so the feed stayed unrecorded until a
+                // reset, and a stop recorded it as interrupted).
+                if (!closing || self.move_done(inp)) && self.is_closed(inp) && feed.is_some() {
                     if let Some(f) = feed {
                         self.end_feed(tick, inp, &f, io);
                     }
@@ -1825,6 +1978,7 @@ impl Program {
         };
         let rate_factor = factors.0 * factors.1;
         let dispensed_before_g = self.learned.hopper.dispensed_g;
+        let configured = curve.clone();
         let curve = curve.scaled_to(profile.baffle_mm, own_rate * rate_factor);
         let model_preact = self.initial_preact(&curve, profile.baffle_mm);
         let preact_g = match self.learned.preact_g.get(&key) {
@@ -1836,10 +1990,27 @@ impl Program {
             .unwrap_or(0.0);
         let (hold_ms, predicted) = match plan_hold(&self.cfg, &curve, profile.baffle_mm, grams) {
             Ok(p) => p,
-            Err(reason) => {
-                self.emit(io, tick, EventKind::RationNotFeasible { tag, reason });
-                return None;
-            }
+            Err(reason) => match self.capped_plan(&configured, &curve, profile.baffle_mm, grams) {
+                Some((hold_ms, predicted_g)) => {
+                    self.emit(
+                        io,
+                        tick,
+                        EventKind::RationCapped {
+                            tag,
+                            target_g: grams,
+                            predicted_g,
+                            hold_ms,
+                            rate_factor,
+                            reason,
+                        },
+                    );
+                    (hold_ms, predicted_g)
+                }
+                None => {
+                    self.emit(io, tick, EventKind::RationNotFeasible { tag, reason });
+                    return None;
+                }
+            },
         };
         // Gravimetric: a hold no longer than the flight and the cell's lag ends before the
         // cell shows the flow it would close on, and a target within the preact meets the
@@ -1900,6 +2071,7 @@ impl Program {
                 cell_last: None,
                 unsettled: false,
                 settle_samples: Default::default(),
+                settled: false,
                 animal_left: false,
                 close_done_ms: None,
                 flow_samples: Vec::new(),
@@ -1913,6 +2085,39 @@ impl Program {
                 matched: MatchSums::default(),
             }),
         })
+    }
+
+    /// Mode `learning`: the plan of a ration that only what was learned makes infeasible (the
+    /// profile's curve as configured plans it, the learned curve needs a hold beyond the
+    /// maximum open time): the longest hold the open time allows and the mass it predicts on
+    /// the learned curve, less than the ration. Refused, such a visit taught nothing, so a
+    /// lasting slow hopper (a bridge) that drove the factor down far enough locked the animal
+    /// out for good, even once the hopper flowed again (and across restarts: the factor is
+    /// saved). Fed short, the feed is measured and teaches the factor, which follows the
+    /// hopper back; under-feeding is the safe side, and the allowance keeps what was not
+    /// given. None (the visit refused as before) for a ration the configuration itself
+    /// cannot plan, or one the longest hold would not fall short of (a learned fast curve
+    /// that puts a ration below the stroke mass is not fed more than it asked).
+    fn capped_plan(
+        &self,
+        configured: &RateCurve,
+        learned: &RateCurve,
+        baffle_mm: f64,
+        grams: f64,
+    ) -> Option<(f64, f64)> {
+        if self.cfg.feed.mode != DosingMode::Learning
+            || plan_hold(&self.cfg, configured, baffle_mm, grams).is_err()
+        {
+            return None;
+        }
+        let hold_ms = self.cfg.safety.max_open_ms - OPEN_MARGIN_MS - self.strokes_ms(baffle_mm);
+        if !(hold_ms.is_finite() && hold_ms > 0.0) {
+            return None;
+        }
+        let limits = self.cfg.servo.limits();
+        let predicted = predicted_mass_g(learned, limits, 0.0, baffle_mm, hold_ms / 1000.0);
+        (predicted.is_finite() && predicted > 0.0 && predicted < grams)
+            .then_some((hold_ms, predicted))
     }
 
     /// The gravimetric preact before anything is learned: the mass of the closing stroke plus
@@ -2296,7 +2501,14 @@ impl Program {
         let servo = self.cfg.servo.clone();
         let want: i8 = match (up, down) {
             _ if !self.jog_released => 0,
-            (true, false) if !inp.get(DI::UpperLimit) => 1,
+            // Not while the limit's alarm is latched either: a switch that chatters, or a cam
+            // the baffle overtravels so the switch opens again, let a held jog drive on up
+            // past it. A reset (in maintenance, once off the switch) allows it again.
+            (true, false)
+                if !inp.get(DI::UpperLimit) && !self.alarms.contains(&Alarm::UpperLimitHit) =>
+            {
+                1
+            }
             (false, true) => -1,
             _ => 0,
         };
@@ -2327,6 +2539,7 @@ impl Program {
                     state: "leaving_manual".into(),
                 },
             );
+            self.home_on_limit = inp.get(DI::UpperLimit);
             self.home(out);
             return State::Homing {
                 since_ms: tick.mono_ms,

@@ -2152,3 +2152,481 @@ fn no_load_cell_configured_raises_no_scale_alarm() {
     assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
     assert_eq!(s.planned.len(), 1);
 }
+
+/// Maintenance: the upper limit switch halts a jog up and latches `UpperLimitHit`. Before, a
+/// switch that chattered (or a cam the baffle overtravels, so the switch opens again) let the
+/// still-held jog drive on up past it: the jog up was refused only while the switch read
+/// made. Now a jog up stays refused while the alarm is latched; a reset, once off the switch,
+/// allows it again.
+#[test]
+fn a_latched_upper_limit_refuses_a_held_jog_up_when_the_switch_chatters() {
+    let mut s = St::new(|_| {});
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.inp.set(DI::AutoMode, false);
+    s.run(10);
+    assert_eq!(s.p.state().name(), "manual");
+    // Jog up, held on the hard-wired input.
+    s.inp.set(DI::JogUp, true);
+    s.run(500);
+    assert!(s.inp.servo.position_pulses > 0);
+    // The limit switch makes: halted, alarm latched.
+    s.inp.set(DI::UpperLimit, true);
+    s.step();
+    assert!(matches!(s.out.servo.kind, ServoCommandKind::Halt));
+    assert!(s.has_alarm(Alarm::UpperLimitHit));
+    s.run(50);
+    let at_switch = s.inp.servo.position_pulses;
+    // The contact bounces open for 5 ms (the jog is still held), then is made again.
+    let mut ups = 0;
+    for i in 0..50 {
+        s.inp.set(DI::UpperLimit, !(0..5).contains(&i));
+        let seq = s.out.servo.seq;
+        s.step();
+        if s.out.servo.seq != seq
+            && matches!(s.out.servo.kind, ServoCommandKind::MoveAbs { target_pulses, .. } if target_pulses > at_switch)
+        {
+            ups += 1;
+        }
+    }
+    let now = s.inp.servo.position_pulses;
+    assert!(
+        ups == 0 && now <= at_switch,
+        "{ups} jog-up move(s) commanded with UpperLimitHit latched: {at_switch} -> {now} pulses"
+    );
+    // Off the switch and reset (in maintenance): jogging up works again.
+    s.inp.set(DI::JogUp, false);
+    s.inp.set(DI::JogDown, true);
+    s.run(200);
+    s.inp.set(DI::UpperLimit, false);
+    s.inp.set(DI::JogDown, false);
+    s.run(10);
+    s.step_cmds(vec![Command::Reset]);
+    assert!(!s.has_alarm(Alarm::UpperLimitHit), "{:?}", s.p.alarms());
+    let before = s.inp.servo.position_pulses;
+    s.inp.set(DI::JogUp, true);
+    s.run(100);
+    assert!(s.inp.servo.position_pulses > before);
+}
+
+/// Gravimetric: a feed whose load cell link drops at the end of its hold closes on its
+/// planned hold (the right fail-safe). Before, it then taught the preact as if the cell had
+/// closed it (only a feed closed at its hold limit was excluded); now it is marked closed on
+/// its plan (`planned_close`) and, like a feed that closed at its hold limit, teaches none.
+#[test]
+fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.step();
+    s.frame(477, true);
+    s.run(50);
+    s.frame(477, true);
+    s.run_to("holding", 3000);
+    let p0 = s.p.current_feed().unwrap().preact_g;
+    let planned = s.planned[0];
+    let t0 = s.t;
+    // The flow is 20 % below the plan: the cell would hold the gate open longer than the plan.
+    while s.t - t0 < planned - 50.0 {
+        s.inp.scale = Some(ScaleInput {
+            grams: 0.48 * (s.t - t0),
+            stable: false,
+        });
+        s.step();
+    }
+    // The cell's link drops for 60 ms (less than comm_loss_ms): the hold ends on its plan.
+    s.inp.links.scale = false;
+    s.run(60);
+    assert_eq!(s.p.state().name(), "closing");
+    assert!(s.p.current_feed().unwrap().planned_close);
+    s.inp.links.scale = true;
+    let g = 0.48 * planned;
+    s.inp.scale = Some(ScaleInput {
+        grams: g,
+        stable: true,
+    });
+    for _ in 0..5000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    let r = s.results[0].clone();
+    assert_eq!(r.outcome, FeedOutcome::Completed);
+    assert!(r.measured_g.is_some());
+    let p1 = s.p.learned().preact_g.get("C@30.0mm").copied();
+    assert!(
+        p1.is_none_or(|p| (p - p0).abs() < 1e-9),
+        "a feed closed on its time plan (cell link lost) taught the preact: {p0:.1} -> {p1:?} g"
+    );
+    assert_eq!(count(&s, |e| matches!(e, EventKind::Learned { .. })), 0);
+}
+
+/// A feed cut short by an e-stop in its hold is recorded once the reset's reference run has
+/// closed the baffle, maybe minutes later. By then the animal, still at the trough, has eaten
+/// from it. Before, the cell's reading then was recorded as the feed's measured mass (5 g of
+/// about 150) and charged to the animal, whose allowance got back what it ate. Now a feed that
+/// did not go through settling has no measured mass and is charged its estimate, as one whose
+/// animal left.
+#[test]
+fn a_feed_recorded_after_an_estop_is_charged_its_estimate_not_the_eaten_trough() {
+    let charges = Charges::default();
+    let mut s = St::with_policy(|_| {}, Box::new(charges.clone())).with_scale(0.0);
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    // 250 ms of flow at about 600 g/s lands in the trough.
+    s.run(250);
+    s.inp.scale = Some(ScaleInput {
+        grams: 150.0,
+        stable: true,
+    });
+    s.inp.set(DI::EstopOk, false);
+    s.run(100);
+    // The baffle stands halted open through a 60 s stop; what flows, the animal eats,
+    // and it is still at the trough when the stop is released.
+    s.inp.scale = Some(ScaleInput {
+        grams: 5.0,
+        stable: true,
+    });
+    s.run(60_000);
+    s.inp.set(DI::EstopOk, true);
+    s.run(100);
+    s.step_cmds(vec![Command::Reset]);
+    for _ in 0..20_000 {
+        if !s.results.is_empty() {
+            break;
+        }
+        s.step();
+    }
+    let r = s.results[0].clone();
+    assert_eq!(r.outcome, FeedOutcome::Aborted);
+    assert_eq!(
+        r.measured_g, None,
+        "measured from the trough after the animal ate"
+    );
+    let charged = charges.0.lock().unwrap().clone();
+    assert_eq!(charged.len(), 1, "{charged:?}");
+    assert!(
+        (charged[0].1 - r.estimated_g).abs() < 1e-9 && r.estimated_g > 100.0,
+        "charged {charged:?}, estimated {:.0} g",
+        r.estimated_g
+    );
+}
+
+/// `servo.travel_min_mm` above 0 passed the configuration check (0 <= min < max), but the
+/// reference run ends at the home switch, 0 pulses, and is done only when the position is
+/// within `closed_tolerance_mm` of `travel_min_mm` with the home switch made: such a station
+/// never left homing. Now the program refuses to be built with it, saying why.
+#[test]
+fn a_closed_position_above_the_home_switch_is_refused() {
+    let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+    cfg.servo.travel_min_mm = 2.0;
+    let err = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1)
+        .expect_err("a closed position of 2 mm was accepted");
+    let msg = err.to_string();
+    assert!(
+        msg.contains("servo.travel_min_mm") && msg.contains("home switch"),
+        "{msg}"
+    );
+}
+
+/// The I/O module's link lost is a latched fault (a reset is needed). Before, its alarm was
+/// not latched: once the link was back, the program sat in `fault` with no alarm at all,
+/// the fault lamp and the ready lamp off, so nothing told the technician why the station did
+/// not feed or that it needed a reset. Now `DioLost` latches like `ServoLinkLost`, and the
+/// reset clears it.
+#[test]
+fn a_fault_from_a_lost_io_module_keeps_its_alarm_until_reset() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.inp.links.dio = false;
+    s.run(300);
+    assert_eq!(s.p.state().name(), "fault");
+    s.inp.links.dio = true;
+    s.run(10);
+    assert_eq!(s.p.state().name(), "fault");
+    assert!(
+        s.has_alarm(Alarm::DioLost) && s.out.get(DQ::FaultLamp),
+        "in fault with alarms {:?}, fault lamp {}",
+        s.p.alarms(),
+        s.out.get(DQ::FaultLamp)
+    );
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 1000);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+}
+
+/// The drive reports it has lost its reference while the station is idle (a drive that
+/// restarted within the link's loss window: its counter and `homed` gone, no alarm code).
+/// Before, `ready_for_feed` refused every feed and nothing said why: the station sat in
+/// `idle` with its ready lamp lit, read tags and fed nobody. Now it faults with
+/// `ReferenceLost` (nothing moves: an absolute move means nothing to it), the ready lamp
+/// goes off, and the reset's reference run recovers.
+#[test]
+fn a_drive_that_loses_its_reference_in_idle_faults_with_an_alarm() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    let seq = s.out.servo.seq;
+    s.inp.servo.homed = false;
+    s.run(100);
+    assert_eq!(s.p.state().name(), "fault");
+    assert!(s.has_alarm(Alarm::ReferenceLost), "{:?}", s.p.alarms());
+    assert_eq!(s.closing_flag(), Some(false));
+    assert_eq!(
+        s.out.servo.seq, seq,
+        "a command went to an unreferenced drive"
+    );
+    assert!(!s.out.get(DQ::ReadyLamp) && s.out.get(DQ::FaultLamp));
+    s.arrive(300);
+    s.run(1000);
+    assert_eq!(count(&s, |e| matches!(e, EventKind::FeedPlanned { .. })), 0);
+    s.leave();
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 1000);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    s.arrive(300);
+    s.run(100);
+    assert_eq!(count(&s, |e| matches!(e, EventKind::FeedPlanned { .. })), 1);
+}
+
+/// Power comes back with the baffle on its upper limit switch (maintenance jogged it up to
+/// the switch, then the controller restarted or the power was cut). Before, the power-up
+/// reference run was stopped at its first scan and the fault's "close" was an absolute move
+/// to 0 pulses, where the unreferenced drive already was: nothing moved; the reset was
+/// refused while the switch was made, and a fault allows no jog, so the baffle stayed fully
+/// open over the hopper for good. Now the alarm latches but the reference run, which drives
+/// down, goes on; a reset out of a fault is accepted on the switch, since a reference run
+/// follows. Here the drive never finds home and never leaves the switch: the run times out,
+/// and each reset starts another one instead of being refused.
+#[test]
+fn powering_up_on_the_upper_limit_switch_homes_off_it() {
+    let mut s = St::new(|_| {});
+    s.home_never_done = true; // the drive searches (slowly) for the home switch
+    let pin = |s: &mut St| {
+        // The gate is physically at the top until something really drives it down.
+        s.inp.set(DI::UpperLimit, true);
+        s.inp.set(DI::HomeSwitch, false);
+    };
+    pin(&mut s);
+    let mut homes = 0;
+    for i in 0..20_000 {
+        let seq = s.out.servo.seq;
+        let cmds = if i % 2000 == 1999 {
+            vec![Command::Reset]
+        } else {
+            vec![]
+        };
+        s.step_cmds(cmds);
+        if s.out.servo.seq != seq && matches!(s.out.servo.kind, ServoCommandKind::Home { .. }) {
+            homes += 1;
+        }
+        pin(&mut s);
+        if i == 100 {
+            assert_eq!(s.p.state().name(), "homing", "alarms {:?}", s.p.alarms());
+            assert!(s.has_alarm(Alarm::UpperLimitHit));
+        }
+    }
+    // The first run timed out (10 s) into a fault; the next reset was accepted on the switch
+    // and started another run (resets during a run are refused, as before).
+    let accepted = count(&s, |e| matches!(e, EventKind::Reset { accepted: true }));
+    assert!(
+        homes >= 2 && accepted >= 1,
+        "{homes} reference runs, {accepted} resets accepted"
+    );
+    assert_eq!(s.p.state().name(), "homing", "alarms {:?}", s.p.alarms());
+}
+
+/// The same power-up on the upper limit switch with a drive that finds home: the reference
+/// run leaves the switch and closes the baffle; the latched alarm says what happened and one
+/// reset (the switch released) lets the station feed.
+#[test]
+fn powering_up_on_the_upper_limit_switch_closes_and_feeds_after_a_reset() {
+    let mut s = St::new(|_| {});
+    s.inp.set(DI::UpperLimit, true);
+    s.inp.set(DI::HomeSwitch, false);
+    // The reference run is commanded; the (instant) drive is home, off the switch.
+    s.step();
+    assert_eq!(s.p.state().name(), "homing");
+    s.inp.set(DI::UpperLimit, false);
+    s.run_to("idle", 1000);
+    assert!(s.has_alarm(Alarm::UpperLimitHit), "{:?}", s.p.alarms());
+    assert_eq!(s.inp.servo.position_pulses, 0);
+    s.step_cmds(vec![Command::Reset]);
+    s.run(10);
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    s.arrive(300);
+    s.run(100);
+    assert_eq!(count(&s, |e| matches!(e, EventKind::FeedPlanned { .. })), 1);
+}
+
+/// The upper limit's protection of upward motion is kept in a reference run that began on
+/// the switch: a drive whose counter climbs on the switch (a reference run going the wrong
+/// way) is stopped and the program faults.
+#[test]
+fn a_reference_run_that_climbs_on_the_upper_limit_switch_is_stopped() {
+    let mut s = St::new(|_| {});
+    s.home_never_done = true;
+    s.inp.set(DI::UpperLimit, true);
+    s.run(50);
+    assert_eq!(s.p.state().name(), "homing");
+    // The drive moves up, 10 pulses per ms, with the switch made.
+    let mut stopped = false;
+    for _ in 0..20 {
+        s.inp.servo.position_pulses += 10;
+        s.step();
+        if matches!(s.out.servo.kind, ServoCommandKind::Stop) {
+            stopped = true;
+            break;
+        }
+    }
+    assert!(
+        stopped,
+        "a climbing reference run on the switch was not stopped"
+    );
+    assert!(
+        s.inp.servo.position_pulses <= 70,
+        "{}",
+        s.inp.servo.position_pulses
+    );
+    s.step();
+    assert_eq!(s.p.state().name(), "fault");
+}
+
+/// A drive alarm while the feed settles (its hold done, the baffle verified closed): the
+/// fault takes the feed with `closing: false`. Before, since the baffle was already closed it
+/// never commanded a close, so the "close confirmed" that records a fault's feed never came:
+/// the feed, fully dispensed, stayed unrecorded while the station waited in `fault`, and a
+/// stop then recorded it as interrupted, measured from the trough much later. Now a fault's
+/// feed is recorded as soon as the baffle is confirmed closed, with or without a close of
+/// its own.
+#[test]
+fn a_drive_alarm_while_settling_records_the_feed_at_once() {
+    let mut s = St::new(|_| {}).with_scale(0.0);
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("closing", 3000);
+    s.inp.scale = Some(ScaleInput {
+        grams: 300.0,
+        stable: false,
+    });
+    s.run_to("settling", 3000);
+    s.inp.servo.alarm_code = 21;
+    s.run(10);
+    assert_eq!(s.p.state().name(), "fault");
+    assert_eq!(s.results.len(), 1, "the settling feed was not recorded");
+    s.run(10_000);
+    s.inp.scale = Some(ScaleInput {
+        grams: 40.0,
+        stable: true,
+    }); // eaten meanwhile
+    s.step_cmds(vec![Command::Shutdown]);
+    s.run(100);
+    assert_eq!(s.results.len(), 1);
+    let r = &s.results[0];
+    assert_eq!(r.outcome, FeedOutcome::Aborted);
+    // Not settled: charged its estimate, not measured.
+    assert_eq!(r.measured_g, None);
+}
+
+/// Mode learning follows a slow hopper (a partial bridge: half the flow) by bounded steps.
+/// Before, once the learned factor made the ram's hold longer than the maximum open time
+/// allows, every visit was refused (`RationNotFeasible`), and a refused visit teaches
+/// nothing, so after the bridge was cleared the factor could never come back: the ram was
+/// never fed again, across restarts too (the factor is saved). Now such a ration, which only
+/// the learned factor makes infeasible, is fed with the longest hold the open time allows
+/// (`RationCapped`: under-fed, measured, and learned from), and the factor follows the
+/// hopper back.
+#[test]
+fn a_learned_slow_hopper_is_fed_short_not_locked_out() {
+    let mut s = St::new(|c| {
+        c.feed.mode = DosingMode::Learning;
+        c.roster.iter_mut().find(|a| a.tag == 477).unwrap().ration_g = 2000.0;
+    })
+    .with_scale(0.0);
+    s.run_to("idle", 100);
+    let visit = |s: &mut St, truth: f64| -> bool {
+        let planned0 = count(s, |e| matches!(e, EventKind::FeedPlanned { .. }));
+        s.arrive(477);
+        if count(s, |e| matches!(e, EventKind::FeedPlanned { .. })) == planned0 {
+            s.leave();
+            return false;
+        }
+        learning_feed_rest(s, truth);
+        true
+    };
+    let mut fed_slow = 0;
+    for _ in 0..40 {
+        if visit(&mut s, 0.5 * 598.0) {
+            fed_slow += 1;
+        }
+    }
+    let factor = s.p.learned().rate_factor.get("C@30.0mm").copied();
+    let capped = count(&s, |e| matches!(e, EventKind::RationCapped { .. }));
+    assert_eq!(fed_slow, 40, "factor {factor:?}");
+    assert!(
+        capped > 0,
+        "the slow hopper never made the ration infeasible"
+    );
+    assert!(
+        factor.is_some_and(|f| f < 0.6),
+        "the capped feeds taught nothing: {factor:?}"
+    );
+    // Every capped feed fits the maximum open time and is short of the ration.
+    for e in &s.events {
+        if let EventKind::RationCapped {
+            target_g,
+            predicted_g,
+            hold_ms,
+            ..
+        } = e
+        {
+            assert!(*predicted_g < *target_g && *hold_ms < 5000.0, "{e:?}");
+        }
+    }
+    // The bridge is cleared: the hopper flows as the profile says again.
+    let mut fed_after = 0;
+    for _ in 0..20 {
+        if visit(&mut s, 598.0) {
+            fed_after += 1;
+        }
+    }
+    let refused = count(&s, |e| matches!(e, EventKind::RationNotFeasible { .. }));
+    let back = s.p.learned().rate_factor.get("C@30.0mm").copied();
+    assert_eq!(fed_after, 20, "{refused} visits refused, factor {back:?}");
+    assert_eq!(refused, 0);
+    assert!(
+        back.zip(factor).is_some_and(|(b, f)| b > 1.5 * f),
+        "the factor did not follow the hopper back: {factor:?} -> {back:?}"
+    );
+    // Back to full feeds: the last visit was not capped.
+    assert!(!matches!(
+        s.events.iter().rev().find(|e| matches!(
+            e,
+            EventKind::RationCapped { .. } | EventKind::FeedPlanned { .. }
+        )),
+        Some(EventKind::RationCapped { .. })
+    ));
+}
+
+/// The rest of a learning feed once it is planned: the cell reads what a hopper flowing at
+/// `truth_g_per_s` gave for the planned feed, and the feed runs to its result.
+fn learning_feed_rest(s: &mut St, truth_g_per_s: f64) {
+    let n0 = s.results.len();
+    s.run_to("settling", 8000);
+    let f = s.p.current_feed().unwrap().clone();
+    let planned =
+        s.p.curve(&f.intent.profile)
+            .unwrap()
+            .rate_g_per_s(f.intent.baffle_mm)
+            * f.rate_factor;
+    let m = f.intent.predicted_g * truth_g_per_s / planned;
+    s.inp.scale = Some(ScaleInput {
+        grams: f.scale_before_g.unwrap() + m,
+        stable: true,
+    });
+    s.run_to("idle", 5000);
+    s.leave();
+    assert_eq!(s.results.len(), n0 + 1);
+}
