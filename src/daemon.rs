@@ -159,6 +159,19 @@ fn log_event(ev: &Event) {
             "feed end"
         ),
         EventKind::AlarmRaised { alarm, detail } => tracing::warn!(?alarm, detail, "alarm"),
+        EventKind::RationCapped {
+            tag,
+            target_g,
+            predicted_g,
+            rate_factor,
+            ..
+        } => tracing::warn!(
+            tag,
+            target_g,
+            predicted_g = format!("{predicted_g:.1}"),
+            rate_factor,
+            "ration fed short: the learned rate keeps the whole of it past the maximum open time"
+        ),
         EventKind::AlarmCleared { alarm } => tracing::info!(?alarm, "alarm cleared"),
         EventKind::State { state } => tracing::debug!(state, "state"),
         // Without the learned state they carry (the whole screen, for the save).
