@@ -1145,40 +1145,8 @@ impl FeedStore for SqliteStore {
     }
 }
 
-/// A ledger that could not be opened: every call fails with the reason, so the writer acks
-/// `Failed` (once per record: it is [`FeedStore::unavailable`], so nothing is retried) and
-/// the program raises `LedgerFailed` instead of feeding unrecorded.
-#[derive(Debug, Clone)]
-pub struct UnavailableStore {
-    pub reason: String,
-}
-
-impl UnavailableStore {
-    fn fail<T>(&self) -> Result<T, StoreError> {
-        Err(StoreError(format!("ledger unavailable: {}", self.reason)))
-    }
-}
-
-impl FeedStore for UnavailableStore {
-    fn record_intent(&mut self, _: &FeedIntent) -> Result<(), StoreError> {
-        self.fail()
-    }
-    fn record_result(&mut self, _: &FeedResult) -> Result<(), StoreError> {
-        self.fail()
-    }
-    fn record_event(&mut self, _: &Event) -> Result<(), StoreError> {
-        self.fail()
-    }
-    fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
-        self.fail()
-    }
-    fn max_feed_id(&mut self) -> Result<u64, StoreError> {
-        self.fail()
-    }
-    fn unavailable(&self) -> bool {
-        true
-    }
-}
+/// A ledger that could not be opened stands in as [`plc::ledger::UnavailableStore`].
+pub use plc::ledger::UnavailableStore;
 
 /// The columns [`feed_row`] reads, in its order.
 const FEED_COLUMNS: &str = "feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,

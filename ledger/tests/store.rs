@@ -294,50 +294,36 @@ fn a_corrupt_file_is_a_clear_error_and_the_writer_acks_failed() {
     // open, and the check reads every page: seconds for a ledger of a year, session 49's
     // review); its writer thread checks before its first record, and every record fails.
     let store = SqliteStore::open(&p).unwrap();
-    let (mut port, writer) = LedgerWriter::spawn(Box::new(store), 4);
-    port.submit(LedgerRequest::Intent(intent(201, 236, 300.0, 0)));
-    match next_ack(&port) {
-        LedgerAck::Failed {
-            feed_id: Some(201),
-            reason,
-        } => assert!(
-            reason.contains("damaged.db") && reason.contains("corrupt"),
-            "{reason}"
-        ),
-        a => panic!("{a:?}"),
-    }
-    port.submit(LedgerRequest::Event(ev(0, EventKind::Homed)));
-    assert!(
-        matches!(next_ack(&port), LedgerAck::Failed { feed_id: None, .. }),
-        "the event after the intent"
+    every_record_fails(
+        Box::new(store),
+        &["ledger unavailable", "damaged.db", "corrupt"],
     );
-    drop(port);
-    writer.join();
 
     // A ledger that cannot be opened at all: the daemon gives the writer an unavailable
     // store, whose writes fail with the reason.
     let e = SqliteStore::open(&dir.path().join("garbage.db")).unwrap_err();
-    let (mut port, writer) = LedgerWriter::spawn(
-        Box::new(UnavailableStore {
-            reason: e.to_string(),
-        }),
-        4,
+    let unavailable = UnavailableStore {
+        reason: e.to_string(),
+    };
+    every_record_fails(
+        Box::new(unavailable),
+        &["ledger unavailable", "garbage.db", "corrupt"],
     );
+}
+
+/// A writer over `store` fails an intent with a reason that has every one of `words`, and,
+/// the store known down from then on, the event after it at once too (nothing retried:
+/// `next_ack` waits 20 s; a retried intent would hold the event for 60 s).
+fn every_record_fails(store: Box<dyn FeedStore>, words: &[&str]) {
+    let (mut port, writer) = LedgerWriter::spawn(store, 4);
     port.submit(LedgerRequest::Intent(intent(1, 236, 300.0, 0)));
     match next_ack(&port) {
         LedgerAck::Failed {
             feed_id: Some(1),
             reason,
-        } => {
-            assert!(
-                reason.contains("ledger unavailable") && reason.contains("corrupt"),
-                "{reason}"
-            )
-        }
+        } => assert!(words.iter().all(|w| reason.contains(w)), "{reason}"),
         a => panic!("{a:?}"),
     }
-    // Known down from the start: nothing is retried, so what follows is refused at once
-    // too (next_ack waits 20 s; a retried intent would hold the event for 60 s).
     port.submit(LedgerRequest::Event(ev(0, EventKind::Homed)));
     assert!(
         matches!(next_ack(&port), LedgerAck::Failed { feed_id: None, .. }),

@@ -158,19 +158,22 @@ pub trait FeedStore: Send + std::fmt::Debug {
     }
 }
 
-/// A store that failed its [`FeedStore::verify`]: every record fails with the reason.
-#[derive(Debug)]
-struct FailedStore {
-    reason: String,
+/// A store that cannot record (a ledger that could not be opened, or one that failed its
+/// [`FeedStore::verify`]): every call fails with the reason, so the writer acks `Failed`
+/// (once per record: it is [`FeedStore::unavailable`], so nothing is retried) and the
+/// program raises `LedgerFailed` instead of feeding unrecorded.
+#[derive(Debug, Clone)]
+pub struct UnavailableStore {
+    pub reason: String,
 }
 
-impl FailedStore {
+impl UnavailableStore {
     fn fail<T>(&self) -> Result<T, StoreError> {
-        Err(StoreError(self.reason.clone()))
+        Err(StoreError(format!("ledger unavailable: {}", self.reason)))
     }
 }
 
-impl FeedStore for FailedStore {
+impl FeedStore for UnavailableStore {
     fn record_intent(&mut self, _: &FeedIntent) -> Result<(), StoreError> {
         self.fail()
     }
@@ -538,7 +541,7 @@ impl LedgerWriter {
                 if !store.unavailable()
                     && let Err(e) = store.verify()
                 {
-                    store = Box::new(FailedStore { reason: e.0 });
+                    store = Box::new(UnavailableStore { reason: e.0 });
                 }
                 let mut state = WriterState {
                     retry,

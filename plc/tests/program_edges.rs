@@ -299,6 +299,16 @@ fn count(s: &St, f: impl Fn(&EventKind) -> bool) -> usize {
     s.events.iter().filter(|e| f(e)).count()
 }
 
+/// No alarm is left, and an animal that arrives gets a feed planned.
+fn alarm_free_and_feeds(s: &mut St) {
+    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
+    let planned = |s: &St| count(s, |e| matches!(e, EventKind::FeedPlanned { .. }));
+    let before = planned(s);
+    s.arrive(300);
+    s.run(100);
+    assert_eq!(planned(s), before + 1);
+}
+
 /// A drive that does not power up in time is a fault with an alarm, not the end of the
 /// program (an `Off` program stops the scan thread and the daemon exits as if shut down).
 #[test]
@@ -2385,10 +2395,7 @@ fn a_drive_that_loses_its_reference_in_idle_faults_with_an_alarm() {
     s.leave();
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 1000);
-    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
-    s.arrive(300);
-    s.run(100);
-    assert_eq!(count(&s, |e| matches!(e, EventKind::FeedPlanned { .. })), 1);
+    alarm_free_and_feeds(&mut s);
 }
 
 /// Power comes back with the baffle on its upper limit switch (maintenance jogged it up to
@@ -2455,10 +2462,7 @@ fn powering_up_on_the_upper_limit_switch_closes_and_feeds_after_a_reset() {
     assert_eq!(s.inp.servo.position_pulses, 0);
     s.step_cmds(vec![Command::Reset]);
     s.run(10);
-    assert!(s.p.alarms().is_empty(), "{:?}", s.p.alarms());
-    s.arrive(300);
-    s.run(100);
-    assert_eq!(count(&s, |e| matches!(e, EventKind::FeedPlanned { .. })), 1);
+    alarm_free_and_feeds(&mut s);
 }
 
 /// The upper limit's protection of upward motion is kept in a reference run that began on
