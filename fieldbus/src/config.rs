@@ -888,112 +888,9 @@ fn located_parse_error(text: &str, e: &toml::de::Error) -> ConfigParseError {
     }
 }
 
-/// Where a byte offset of a TOML text is: its 1-based line and column (in characters) and
-/// the dotted path of the field there ([`toml_location`]).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct TomlLocation {
-    pub line: usize,
-    pub column: usize,
-    pub field: String,
-}
-
-/// The line, column and field of the byte offset `at` of `text`, for parse errors of this
-/// section and of the station file around it (`src/config.rs`). The field is best effort:
-/// the enclosing table's header and the line's key; an array of tables with its index
-/// (`bus.line[1].baud`); a header line names its table. An error the parser could not place
-/// inside an array of tables (a line's table is buffered whole, for its `transport` tag) is
-/// reported at the array's first header, so at an array's header the array is named, not
-/// an element. Comments after a header are not part of its name.
-pub fn toml_location(text: &str, at: usize) -> TomlLocation {
-    let (line, column, line_start) = position(text, at);
-    // At an array of tables' header the parser may stand for any of its elements: the
-    // array is named, without an index.
-    let first_line = text[line_start..].lines().next().unwrap_or("");
-    let field = match header_name(first_line) {
-        Some((name, true)) => name,
-        _ => field_at(text, line_start),
-    };
-    TomlLocation {
-        line,
-        column,
-        field,
-    }
-}
-
-/// The 1-based line and column (in characters) of the byte offset `at` of `text`, for a
-/// place whose field is known otherwise (a checked value's span, `src/config.rs`).
-pub fn toml_line_column(text: &str, at: usize) -> (usize, usize) {
-    let (line, column, _) = position(text, at);
-    (line, column)
-}
-
-/// Line, column and the byte offset of the line's start, of `at` (moved back to a character
-/// boundary).
-fn position(text: &str, at: usize) -> (usize, usize, usize) {
-    let start = at.min(text.len());
-    let start = (0..=start)
-        .rev()
-        .find(|&i| text.is_char_boundary(i))
-        .unwrap_or(0);
-    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
-    (
-        text[..start].matches('\n').count() + 1,
-        text[line_start..start].chars().count() + 1,
-        line_start,
-    )
-}
-
-/// A table header's name and whether it is an array of tables (`[[...]]`); `None` for a
-/// line that is not a header. A comment after the header is not part of the name.
-fn header_name(l: &str) -> Option<(String, bool)> {
-    let l = l.trim();
-    let (inner, array) = if let Some(r) = l.strip_prefix("[[") {
-        (r.split("]]").next()?, true)
-    } else {
-        (l.strip_prefix('[')?.split(']').next()?, false)
-    };
-    Some((inner.trim().to_string(), array))
-}
-
-/// The dotted path of the key on the line starting at `line_start` (see [`toml_location`]).
-fn field_at(text: &str, line_start: usize) -> String {
-    // The table a line is in, with the index of an array of tables' element.
-    let table_of = |lines: &[&str]| -> String {
-        let Some((k, (name, array))) = lines
-            .iter()
-            .enumerate()
-            .rev()
-            .find_map(|(k, l)| header_name(l).map(|h| (k, h)))
-        else {
-            return String::new();
-        };
-        if !array {
-            return name;
-        }
-        let index = lines[..k]
-            .iter()
-            .filter(|l| header_name(l) == Some((name.clone(), true)))
-            .count();
-        format!("{name}[{index}]")
-    };
-    let before: Vec<&str> = text[..line_start].lines().collect();
-    let line = text[line_start..].lines().next().unwrap_or("");
-    if header_name(line).is_some() {
-        let mut with_header = before;
-        with_header.push(line);
-        return table_of(&with_header);
-    }
-    let table = table_of(&before);
-    let key = match line.split_once('=') {
-        Some((k, _)) => k.trim(),
-        None => "",
-    };
-    match (table.is_empty(), key.is_empty()) {
-        (_, true) => table,
-        (true, false) => key.to_string(),
-        (false, false) => format!("{table}.{key}"),
-    }
-}
+// Where a byte offset of a TOML text is: shared with the rate table's reader, in the
+// lowest crate both link.
+pub use rates::toml_place::{TomlLocation, toml_line_column, toml_location};
 
 /// Checks a Modbus TCP address: an IP socket address, or `host:port` with a host name and
 /// a port in 1..=65535 (IPv6 literals in brackets, `[::1]:502`).
@@ -1566,7 +1463,7 @@ mod tests {
                     [bus.servo]\nunit = 1\n";
         let at = |needle: &str| {
             let i = text.find(needle).unwrap();
-            field_at(text, text[..i].rfind('\n').map_or(0, |j| j + 1))
+            rates::toml_place::field_at(text, text[..i].rfind('\n').map_or(0, |j| j + 1))
         };
         assert_eq!(at("baud"), "bus.line[1].baud");
         assert_eq!(at("name = \"a\""), "bus.line[0].name");

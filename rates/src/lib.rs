@@ -44,6 +44,7 @@
 //! curve cannot hold (it keeps only the openings above the highest clog), and is refused.
 
 pub mod stroke;
+pub mod toml_place;
 
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -131,19 +132,15 @@ fn mm_list(openings: &[f64]) -> String {
 }
 
 /// The parse error of `text` as one line: its line and column (in characters), the field
-/// at that place and the parser's message without its excerpt.
+/// at that place ([`toml_place::toml_location`]) and the parser's message without its
+/// excerpt.
 fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> RateError {
-    let at = e.span().map_or(0, |s| s.start).min(text.len());
-    let at = (0..=at)
-        .rev()
-        .find(|&i| text.is_char_boundary(i))
-        .unwrap_or(0);
-    let line_start = text[..at].rfind('\n').map_or(0, |i| i + 1);
+    let at = toml_place::toml_location(text, e.span().map_or(0, |s| s.start));
     RateError::Parse {
         path: origin.to_string(),
-        line: text[..at].matches('\n').count() + 1,
-        column: text[line_start..at].chars().count() + 1,
-        field: field_at(text, line_start),
+        line: at.line,
+        column: at.column,
+        field: at.field,
         message: e
             .message()
             .lines()
@@ -151,57 +148,6 @@ fn parse_error(text: &str, origin: &str, e: &toml::de::Error) -> RateError {
             .unwrap_or("invalid TOML")
             .to_string(),
     }
-}
-
-/// The dotted field of the line starting at byte `line_start`: the table the line is in
-/// (an array of tables with its 0-based index) and the key the line assigns, if any.
-fn field_at(text: &str, line_start: usize) -> String {
-    let mut table = String::new();
-    let mut counts: BTreeMap<String, usize> = BTreeMap::new();
-    let line = text[line_start..].lines().next().unwrap_or("");
-    for l in text[..line_start].lines().chain(std::iter::once(line)) {
-        if let Some((name, array)) = header(l) {
-            table = if array {
-                let n = counts.entry(name.clone()).or_default();
-                *n += 1;
-                format!("{name}[{}]", *n - 1)
-            } else {
-                name
-            };
-        }
-    }
-    if header(line).is_some() {
-        return table;
-    }
-    let key = line
-        .split_once('=')
-        .map(|(k, _)| k.trim().trim_matches(['"', '\'']).to_string())
-        .filter(|k| {
-            !k.is_empty()
-                && k.chars()
-                    .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.')
-        });
-    match (table.is_empty(), key) {
-        (_, None) => table,
-        (true, Some(k)) => k,
-        (false, Some(k)) => format!("{table}.{k}"),
-    }
-}
-
-/// A table header's name and whether it is an array of tables, in any of TOML's spellings
-/// (`[[ entry ]]`, `[["entry"]]`), a comment after it ignored; `None` for another line.
-fn header(line: &str) -> Option<(String, bool)> {
-    let t = line.trim_start();
-    let (rest, close, array) = match t.strip_prefix("[[") {
-        Some(r) => (r, "]]", true),
-        None => (t.strip_prefix('[')?, "]", false),
-    };
-    let end = rest.find(close)?;
-    let name: String = rest[..end]
-        .chars()
-        .filter(|c| !c.is_whitespace() && *c != '"' && *c != '\'')
-        .collect();
-    (!name.is_empty()).then_some((name, array))
 }
 
 fn location(origin: &Option<String>, line: &Option<usize>) -> String {
@@ -256,7 +202,7 @@ fn entry_lines(text: &str) -> Vec<usize> {
 
 /// Whether `line` is an `[[entry]]` header, in any of TOML's spellings of it.
 fn is_entry_header(line: &str) -> bool {
-    header(line).is_some_and(|(name, array)| array && name == "entry")
+    toml_place::header_name(line).is_some_and(|(name, array)| array && name == "entry")
 }
 
 /// Where a table came from.
