@@ -207,6 +207,11 @@ impl Link {
     fn ready_at(&self) -> Option<Instant> {
         self.lost.then_some(self.retry_at)
     }
+    /// A lost device's next try: the back-off doubled (up to `max`) from `now`.
+    fn back_off(&mut self, now: Instant, max: Duration) {
+        self.backoff = (self.backoff * 2).min(max);
+        self.retry_at = now + self.backoff;
+    }
     /// When this device next wants the line for a poll.
     fn wake(&self) -> Instant {
         if self.lost {
@@ -273,6 +278,17 @@ impl<T: PartialEq> WriteRetry<T> {
 /// drive that refuses that read: a drive that never answers it is then still commanded
 /// instead of being synced (and lost) again and again.
 const SYNC_READ_TRIES: u32 = 3;
+
+/// When an output write is due that may go at `t`: then, if what it writes differs from what
+/// the device holds (`unchanged` false); else at its refresh, `refresh_ms` after the last
+/// write that got through (`written_at`), or `t` if that is later.
+fn refreshed(t: Instant, unchanged: bool, written_at: Instant, refresh_ms: u64) -> Instant {
+    if unchanged {
+        t.max(written_at + Duration::from_millis(refresh_ms))
+    } else {
+        t
+    }
+}
 
 /// `t`, or `u` if that is later.
 fn later(t: Instant, u: Option<Instant>) -> Instant {
@@ -493,17 +509,15 @@ impl LineTask {
                 if !self.cfg.servo.enable_from_output {
                     return None;
                 }
-                let t = if self.enable_written == Some(v) {
-                    // Unchanged: written again every enable_refresh_ms (a drive that dropped
-                    // its enable by itself, a restart of its logic that the loss rule did not
-                    // see, gets it back).
-                    t.max(
-                        self.enable_written_at
-                            + Duration::from_millis(self.cfg.servo.enable_refresh_ms),
-                    )
-                } else {
-                    t
-                };
+                // Unchanged, written again every enable_refresh_ms (a drive that dropped its
+                // enable by itself, a restart of its logic that the loss rule did not see,
+                // gets it back).
+                let t = refreshed(
+                    t,
+                    self.is_refresh(Job::ServoEnable, out),
+                    self.enable_written_at,
+                    self.cfg.servo.enable_refresh_ms,
+                );
                 Some(later(t, WriteRetry::hold(&self.enable_retry, &v)))
             }
             Job::ServoCommand => {
@@ -524,14 +538,13 @@ impl LineTask {
                     return None;
                 }
                 let coils = self.desired_coils(out);
-                let t = if self.coils_written.as_ref() == Some(&coils) {
-                    // Unchanged: rewritten every coil_refresh_ms.
-                    t.max(
-                        self.coils_written_at + Duration::from_millis(self.cfg.dio.coil_refresh_ms),
-                    )
-                } else {
-                    t
-                };
+                // Unchanged, rewritten every coil_refresh_ms.
+                let t = refreshed(
+                    t,
+                    self.is_refresh(Job::DioWrite, out),
+                    self.coils_written_at,
+                    self.cfg.dio.coil_refresh_ms,
+                );
                 Some(later(t, WriteRetry::hold(&self.coils_retry, &coils)))
             }
             Job::DioRead => {
@@ -557,6 +570,31 @@ impl LineTask {
         }
     }
 
+    /// A write of what the device already holds (the drive's enable, the coils): a refresh,
+    /// which carries nothing new.
+    fn is_refresh(&self, job: Job, out: &OutputImage) -> bool {
+        match job {
+            Job::ServoEnable => self.enable_written == Some(out.get(DigitalOutput::ServoEnable)),
+            Job::DioWrite => self.coils_written.as_ref() == Some(&self.desired_coils(out)),
+            _ => false,
+        }
+    }
+
+    /// A refresh ([`LineTask::is_refresh`]) of a device whose last transaction failed: it
+    /// goes after the other devices' due jobs, as its failing reads do. Ahead of the I/O
+    /// module's poll by its priority, the enable's refresh to a silent drive held a serial
+    /// line for its retries and late guards (600 ms), and a silent line's module read up for
+    /// 1.72 s, past its 1.3 s loss rule (`lost_answers.rs`). A write of a new value keeps its
+    /// place.
+    fn is_failing_refresh(&self, job: Job, out: &OutputImage) -> bool {
+        let dev = match job {
+            Job::ServoEnable => Dev::Servo,
+            Job::DioWrite => Dev::Dio,
+            _ => return false,
+        };
+        self.is_refresh(job, out) && self.link(dev).is_some_and(|l| l.failures > 0)
+    }
+
     /// A read of a device whose last transaction failed: it goes after the other devices'
     /// due jobs, so a device that stopped answering (each failed read holding the line for
     /// its retries) does not keep the line for its own loss rule while the I/O module's
@@ -575,13 +613,18 @@ impl LineTask {
     /// The job to run now: the first due in priority order, except that a write being
     /// retried after a failure goes after every due poll, so a device that keeps refusing a
     /// write cannot keep the I/O module's inputs (the emergency stop) from being read, and
-    /// a read of a device that just failed goes after the others' (see
-    /// [`LineTask::is_failing_read`]).
+    /// a read or a refresh of a device that just failed goes after the others' (see
+    /// [`LineTask::is_failing_read`], [`LineTask::is_failing_refresh`]).
     fn pick(&self, now: Instant, out: &OutputImage) -> Option<Job> {
         Job::ALL
             .into_iter()
             .filter(|&j| self.due(j, out).is_some_and(|t| t <= now))
-            .min_by_key(|&j| (self.is_retry(j, out) || self.is_failing_read(j), j))
+            .min_by_key(|&j| {
+                let deferred = self.is_retry(j, out)
+                    || self.is_failing_read(j)
+                    || self.is_failing_refresh(j, out);
+                (deferred, j)
+            })
     }
 
     /// When to look again: the earliest due time (in the future whenever `pick(now, out)`
@@ -790,8 +833,7 @@ impl LineTask {
         if l.lost && l.unanswered_writes() >= limit {
             // Lost because its writes go unanswered: a read does not bring it back (its
             // outputs would still not reach it); the next write is tried after the back-off.
-            l.backoff = (l.backoff * 2).min(backoff_max);
-            l.retry_at = l.last_read + l.backoff;
+            l.back_off(l.last_read, backoff_max);
             return;
         }
         // The image reports the link up only together with the fresh data (see `execute`).
@@ -825,8 +867,7 @@ impl LineTask {
         if !l.lost && l.failures >= lc.lost_after_failures {
             self.lose(dev, now, why);
         } else if l.lost {
-            l.backoff = (l.backoff * 2).min(Duration::from_millis(lc.backoff_max_ms));
-            l.retry_at = now + l.backoff;
+            l.back_off(now, Duration::from_millis(lc.backoff_max_ms));
         }
     }
 
