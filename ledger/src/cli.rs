@@ -778,6 +778,16 @@ fn write_plan(
     if let Some(a) = &plan.after {
         writeln!(out, "  {}  (the feed after; not moved)", feed_line(a, tz)).map_err(io)?;
     }
+    for r in &plan.roster {
+        writeln!(
+            out,
+            "  tag {} on the roster since {} -> {}",
+            r.tag,
+            retime::fmt_time(r.since_ms, tz),
+            retime::fmt_time(r.to_ms, tz)
+        )
+        .map_err(io)?;
+    }
     if let Some(n) = plan.newest_after_ms {
         writeln!(
             out,

@@ -27,6 +27,11 @@
 //!   shift, the window, the feeds, a reason), and `feed_retimes` every feed it moved from
 //!   where to where; `undo` applies the inverse of one correction as a new correction, if
 //!   its feeds are still where it put them and no feed recorded since would be reordered;
+//! - the roster's dates (`animals.since_wall_ms`, when an animal was put on the roster: no
+//!   carry-over for a day before it) that lie after the clock now were written by the clock
+//!   that was ahead (a station first started with its clock ahead): the correction moves
+//!   them by its shift too, to the clock at the latest ([`plan_roster`]), and records each in
+//!   `roster_retimes`; `undo` puts them back if they are still where it put them;
 //! - only events and alarms keep the clock's times: they are a log of what the station saw.
 //!
 //! Planning is pure ([`plan`], [`plan_undo_moves`], [`ahead`]); the store applies a plan in
@@ -97,6 +102,18 @@ pub struct Plan {
     pub after: Option<FeedTimes>,
     /// The ledger's newest feed time once applied (what the clock guard will read).
     pub newest_after_ms: Option<i64>,
+    /// The roster dates moved with the feeds, by tag ([`plan_roster`], [`plan_undo_roster`]).
+    pub roster: Vec<RosterMove>,
+}
+
+/// An animal's roster date (`animals.since_wall_ms`) moved by a correction.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+pub struct RosterMove {
+    pub tag: u64,
+    /// The date now (ms since the epoch).
+    pub since_ms: i64,
+    /// Where the correction puts it.
+    pub to_ms: i64,
 }
 
 /// Why a correction was refused. Times are shown in the ledger's time zone.
@@ -235,6 +252,15 @@ pub enum RetimeError {
     MovedSince {
         feed_id: u64,
         what: String,
+        expected: String,
+        found: String,
+    },
+    #[error(
+        "tag {tag} is on the roster since {found}, not since {expected} where correction {id} put it; correction {id} cannot be undone"
+    )]
+    RosterMovedSince {
+        id: i64,
+        tag: u64,
         expected: String,
         found: String,
     },
@@ -861,6 +887,7 @@ pub fn plan(
         moves,
         before,
         after,
+        roster: Vec::new(),
     })
 }
 
@@ -940,7 +967,52 @@ pub fn plan_undo_moves(
         moves,
         before,
         after,
+        roster: Vec::new(),
     })
+}
+
+/// The roster dates (`since`: tag and date, by tag) a correction by `shift_ms` moves with
+/// its feeds: every date after the clock (`now_ms`), which only a clock that was ahead can
+/// have written, by the shift and to the clock at the latest (a date the shift leaves ahead
+/// would still deny the animal its carry-over until the clock reaches it), and not before
+/// 1970. A date at or before the clock stays: it may be late too, but costs at most the
+/// carry-over of the day it was written, and nothing says by how much.
+pub fn plan_roster(since: &[(u64, i64)], shift_ms: i64, now_ms: i64) -> Vec<RosterMove> {
+    since
+        .iter()
+        .filter(|&&(_, t)| t > now_ms)
+        .map(|&(tag, t)| RosterMove {
+            tag,
+            since_ms: t,
+            to_ms: t.saturating_add(shift_ms).min(now_ms).max(0),
+        })
+        .collect()
+}
+
+/// The undo of correction `id`'s roster moves (`rows`, as recorded) over the roster now
+/// (`since`): every date must still be where the correction put it.
+pub fn plan_undo_roster(
+    id: i64,
+    rows: &[RosterMove],
+    since: &[(u64, i64)],
+    tz: &TimeZone,
+) -> Result<Vec<RosterMove>, RetimeError> {
+    let now: HashMap<u64, i64> = since.iter().copied().collect();
+    rows.iter()
+        .map(|r| match now.get(&r.tag) {
+            Some(&t) if t == r.to_ms => Ok(RosterMove {
+                tag: r.tag,
+                since_ms: t,
+                to_ms: r.since_ms,
+            }),
+            other => Err(RetimeError::RosterMovedSince {
+                id,
+                tag: r.tag,
+                expected: fmt_time(r.to_ms, tz),
+                found: other.map_or("not on the roster".into(), |&t| fmt_time(t, tz)),
+            }),
+        })
+        .collect()
 }
 
 /// A recorded correction.
@@ -1106,7 +1178,48 @@ impl SqliteStore {
         rows.collect::<Result<_, _>>().map_err(e)
     }
 
-    /// Plans a correction over the ledger's feeds ([`plan`]).
+    /// Every animal's roster date (`since_wall_ms`), by tag.
+    pub fn roster_since(&self) -> Result<Vec<(u64, i64)>, LedgerError> {
+        let during = "reading the roster's dates";
+        let e = |e| classify(self.path(), during, e);
+        let mut st = self
+            .conn
+            .prepare("SELECT tag, since_wall_ms FROM animals ORDER BY tag")
+            .map_err(e)?;
+        let rows = st
+            .query_map([], |r| Ok((r.get::<_, i64>(0)? as u64, r.get(1)?)))
+            .map_err(e)?;
+        rows.collect::<Result<_, _>>().map_err(e)
+    }
+
+    /// The roster dates correction `id` moved, by tag (none in a file older than version 3,
+    /// whose corrections moved none).
+    pub fn roster_retimed_by(&self, id: i64) -> Result<Vec<RosterMove>, LedgerError> {
+        if self.schema_version()? < 3 {
+            return Ok(Vec::new());
+        }
+        let during = "reading a correction's roster dates";
+        let e = |e| classify(self.path(), during, e);
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT tag, old_since_wall_ms, new_since_wall_ms
+                 FROM roster_retimes WHERE correction_id = ?1 ORDER BY tag",
+            )
+            .map_err(e)?;
+        let rows = st
+            .query_map(params![id], |r| {
+                Ok(RosterMove {
+                    tag: r.get::<_, i64>(0)? as u64,
+                    since_ms: r.get(1)?,
+                    to_ms: r.get(2)?,
+                })
+            })
+            .map_err(e)?;
+        rows.collect::<Result<_, _>>().map_err(e)
+    }
+
+    /// Plans a correction over the ledger's feeds ([`plan`]) and roster ([`plan_roster`]).
     pub fn plan_retime(
         &self,
         sel: Selection,
@@ -1115,7 +1228,9 @@ impl SqliteStore {
         tz: &TimeZone,
     ) -> Result<Plan, LedgerError> {
         let all = self.feed_times()?;
-        plan(&all, sel, shift, now_ms, tz).map_err(|e| self.retime_err(e))
+        let mut p = plan(&all, sel, shift, now_ms, tz).map_err(|e| self.retime_err(e))?;
+        p.roster = plan_roster(&self.roster_since()?, p.shift_ms, now_ms);
+        Ok(p)
     }
 
     /// Plans the undo of correction `id` ([`plan_undo_moves`]).
@@ -1133,15 +1248,17 @@ impl SqliteStore {
         }
         let rows = self.retimed_by(id)?;
         let all = self.feed_times()?;
-        let p =
+        let mut p =
             plan_undo_moves(id, corr.shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?;
+        p.roster = plan_undo_roster(id, &self.roster_retimed_by(id)?, &self.roster_since()?, tz)
+            .map_err(|e| self.retime_err(e))?;
         Ok((corr, p))
     }
 
     /// Applies `plan` as a new correction in one transaction and returns its id: moves the
     /// feeds (keeping the recorded times in `recorded_*` on a feed's first move, and clearing
-    /// them once it is back where it was recorded), records the correction and every feed it
-    /// moved, and for an undo marks the undone correction; a file of an older schema is
+    /// them once it is back where it was recorded) and the roster dates, records the
+    /// correction and every feed and roster date it moved, and for an undo marks the undone correction; a file of an older schema is
     /// migrated in the same transaction. A feed that is not where the plan found it rolls
     /// everything back. Use on a store from [`SqliteStore::open_exclusive`].
     pub fn apply_correction(
@@ -1234,6 +1351,32 @@ impl SqliteStore {
                     f.closed_ms,
                     m.closed_ms
                 ],
+            )
+            .map_err(e)?;
+        }
+        for r in &plan.roster {
+            let n = tx
+                .execute(
+                    "UPDATE animals SET since_wall_ms = ?2 WHERE tag = ?1 AND since_wall_ms = ?3",
+                    params![r.tag as i64, r.to_ms, r.since_ms],
+                )
+                .map_err(e)?;
+            if n != 1 {
+                return Err(LedgerError::retime(
+                    &path,
+                    RetimeError::RosterMovedSince {
+                        id,
+                        tag: r.tag,
+                        expected: fmt_time(r.since_ms, &TimeZone::UTC),
+                        found: "another date".into(),
+                    },
+                ));
+            }
+            tx.execute(
+                "INSERT INTO roster_retimes (correction_id, tag, old_since_wall_ms,
+                        new_since_wall_ms)
+                 VALUES (?1, ?2, ?3, ?4)",
+                params![id, r.tag as i64, r.since_ms, r.to_ms],
             )
             .map_err(e)?;
         }
@@ -1502,5 +1645,43 @@ mod tests {
         assert_eq!(a.least_shift_ms, Some(36 * DAY - 400 * DAY - 500));
         assert_eq!(a.most_shift_ms, Some(10 * DAY + 500 - 400 * DAY));
         assert!(ahead(&all, 401 * DAY).feeds.is_empty());
+    }
+
+    /// Only roster dates after the clock move; one the shift leaves ahead goes to the clock,
+    /// none before 1970; the undo needs each date where the correction put it.
+    #[test]
+    fn roster_dates_after_the_clock_move_by_the_shift_to_the_clock_at_most() {
+        let now = 400 * DAY;
+        let since = [
+            (1, now - DAY),
+            (2, now),
+            (3, now + 5 * DAY),
+            (4, now + 30 * DAY),
+            (5, now + DAY),
+        ];
+        let moved = plan_roster(&since, -10 * DAY, now);
+        let to: Vec<(u64, i64)> = moved.iter().map(|m| (m.tag, m.to_ms)).collect();
+        assert_eq!(to, [(3, now - 5 * DAY), (4, now), (5, now - 9 * DAY)]);
+        assert_eq!(plan_roster(&[(7, now + 1)], -1000 * DAY, now)[0].to_ms, 0);
+        let after: Vec<(u64, i64)> = since
+            .iter()
+            .map(|&(t, s)| (t, moved.iter().find(|m| m.tag == t).map_or(s, |m| m.to_ms)))
+            .collect();
+        let back = plan_undo_roster(1, &moved, &after, &TimeZone::UTC).unwrap();
+        assert_eq!(
+            back.iter().map(|m| m.to_ms).collect::<Vec<_>>(),
+            [now + 5 * DAY, now + 30 * DAY, now + DAY]
+        );
+        let mut changed = after.clone();
+        changed[3].1 -= 1;
+        let e = plan_undo_roster(1, &moved, &changed, &TimeZone::UTC).unwrap_err();
+        assert!(
+            matches!(e, RetimeError::RosterMovedSince { id: 1, tag: 4, .. }),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("correction 1 cannot be undone"),
+            "{e}"
+        );
     }
 }

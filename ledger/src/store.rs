@@ -110,6 +110,15 @@ pub const MIGRATIONS: &[&str] = &[
         new_closed_wall_ms INTEGER,
         PRIMARY KEY (correction_id, feed_id)
      );",
+    // 3: a correction also moves the roster dates written by the clock that was ahead
+    // (`animals.since_wall_ms` after the clock); `roster_retimes` records each, for `undo`.
+    "CREATE TABLE roster_retimes (
+        correction_id     INTEGER NOT NULL REFERENCES clock_corrections (id),
+        tag               INTEGER NOT NULL,
+        old_since_wall_ms INTEGER NOT NULL,
+        new_since_wall_ms INTEGER NOT NULL,
+        PRIMARY KEY (correction_id, tag)
+     );",
 ];
 
 /// How long [`SqliteStore::open_exclusive`] waits for other connections to close (a report

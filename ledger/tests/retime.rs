@@ -399,7 +399,7 @@ fn a_file_of_the_old_schema_migrates_and_can_be_corrected() {
         } else {
             let s = SqliteStore::open(&p).unwrap();
             assert_eq!(s.schema_version().unwrap(), ledger::store::SCHEMA_VERSION);
-            assert_eq!(ledger::store::SCHEMA_VERSION, 2);
+            assert_eq!(ledger::store::SCHEMA_VERSION, 3);
         }
         let r = rows(&p);
         assert_eq!(r.len(), 2);
@@ -865,7 +865,7 @@ fn a_version_1_ledger_is_read_as_is_and_a_refused_apply_does_not_migrate_it() {
     assert!(e.to_string().contains("nothing was changed"), "{e}");
     assert_eq!(version(&p), 1, "a refused --apply migrated the file");
     retime_apply(&p, now, "2027-12-24", "-365d").unwrap();
-    assert_eq!(version(&p), 2);
+    assert_eq!(version(&p), ledger::store::SCHEMA_VERSION);
     assert_eq!(rows(&p)[1].intent_wall_ms, at("2026-12-24T17:30"));
 }
 
@@ -1117,5 +1117,68 @@ fn the_suggested_commands_repeat_the_given_config() {
         undone.contains(&format!("`feedstation ledger corrections {quoted}`"))
             && !undone.contains("ledger undo 2"),
         "{undone}"
+    );
+}
+
+/// A station first started while its clock was a year ahead put its animals on the roster
+/// a year ahead too. The correction that moves the feeds back moves those roster dates by
+/// the same shift: the day after a short day carries over as it should (before, the animal
+/// counted as not yet on the roster until the clock reached the recorded date, and lost
+/// every carry-over until then). The plan shows the dates; `undo` puts them back.
+#[test]
+fn a_roster_put_on_by_a_clock_ahead_moves_back_with_the_feeds_and_carries_over() {
+    let mut cfg = common::config_with("carry_over_pct = 50.0");
+    let (_d, p, mut s) = new_ledger(at("2027-12-22T08:00"));
+    s.save_config(&cfg).unwrap();
+    // Ewe 236 ate 400 g of her 1000 g on 2027-12-23 (really 2026-12-23).
+    for (id, t, g) in [
+        (1, "2027-12-22T17:30", 350.0),
+        (2, "2027-12-23T06:30", 400.0),
+    ] {
+        s.record_intent(&intent(id, 236, g, at(t))).unwrap();
+        s.record_result(&result(id, g, Some(g), at(t) + 1500))
+            .unwrap();
+    }
+    drop(s);
+    cfg.path = p.clone();
+    let now = at("2026-12-24T06:00");
+    let dry = tool(
+        &p,
+        now,
+        &["retime", "--from", "2027-12-22T00:00", "--shift", "-365d"],
+    )
+    .unwrap();
+    assert!(
+        dry.contains(
+            "tag 236 on the roster since 2027-12-22 08:00:00 +08:00 -> 2026-12-22 08:00:00 +08:00"
+        ),
+        "{dry}"
+    );
+    retime_apply(&p, now, "2027-12-22T00:00", "-365d").unwrap();
+    let roster = SqliteStore::open_read_only(&p).unwrap().roster().unwrap();
+    assert!(
+        roster
+            .iter()
+            .all(|a| a.since_wall_ms == at("2026-12-22T08:00")),
+        "{roster:?}"
+    );
+    let st = ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap();
+    let day = st.policy.status(236, at("2026-12-24T06:30")).unwrap();
+    // 600 g left yesterday, half of it carried over.
+    assert!((day.carry_g - 300.0).abs() < 1e-9, "{day:?}");
+    drop(st);
+    let undone = tool(&p, now, &["undo", "1", "--apply"]).unwrap();
+    assert!(
+        undone.contains(
+            "tag 300 on the roster since 2026-12-22 08:00:00 +08:00 -> 2027-12-22 08:00:00 +08:00"
+        ),
+        "{undone}"
+    );
+    let roster = SqliteStore::open_read_only(&p).unwrap().roster().unwrap();
+    assert!(
+        roster
+            .iter()
+            .all(|a| a.since_wall_ms == at("2027-12-22T08:00")),
+        "{roster:?}"
     );
 }
