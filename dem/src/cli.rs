@@ -822,10 +822,9 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                     source,
                 })?;
             }
-            std::fs::write(&out, table.to_toml_string()).map_err(|source| DemError::Write {
-                path: out.display().to_string(),
-                source,
-            })?;
+            // Whole or not at all: a write that fails part-way (a full disk) or is
+            // interrupted leaves the previous table at `out` as it was.
+            rate_run::write_atomic(&out, table.to_toml_string().as_bytes())?;
             let wall: f64 = cases.iter().map(|c| c.wall_seconds).sum();
             let from = if used.table {
                 ", from the table cache".to_string()

@@ -279,13 +279,11 @@ impl CaseCache {
             move |source| DemError::Write { path, source }
         };
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let tmp = path.with_extension(format!("json.tmp{}", std::process::id()));
         let js = serde_json::to_string(result).map_err(|e| DemError::Snapshot {
             path: path.display().to_string(),
             problem: e.to_string(),
         })?;
-        std::fs::write(&tmp, js).map_err(io(&tmp))?;
-        std::fs::rename(&tmp, path).map_err(io(path))
+        write_atomic(path, js.as_bytes())
     }
 
     /// The stored result of `case`, or a fresh run on `threads` stored for next time; the
@@ -327,6 +325,33 @@ impl CaseCache {
         self.store_entry(path, &d)?;
         Ok((d, false))
     }
+}
+
+/// Writes `bytes` to `path` whole or not at all: into a temporary file beside it (named by
+/// the process and a counter, so concurrent writers sharing a directory do not meet), then
+/// renamed over `path`. A write that fails (a full disk) removes the temporary file and leaves
+/// an existing `path` as it was; a process killed mid-write leaves at most a stray
+/// `.tmp` file, never a half-written `path`. The error names the file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DemError> {
+    static TMPS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let io = |p: &Path| {
+        let path = p.display().to_string();
+        move |source| DemError::Write { path, source }
+    };
+    let mut name = path.file_name().unwrap_or_default().to_os_string();
+    name.push(format!(
+        ".tmp{}-{}",
+        std::process::id(),
+        TMPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let tmp = path.with_file_name(name);
+    let written = std::fs::write(&tmp, bytes)
+        .map_err(io(&tmp))
+        .and_then(|()| std::fs::rename(&tmp, path).map_err(io(path)));
+    if written.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    written
 }
 
 /// Makes sure files can be created in `dir`, before anything is computed that would be
@@ -724,6 +749,38 @@ fn case_line(done: usize, total: usize, c: &HopperCase, r: &Result<Discharge, De
     }
 }
 
+/// The table cache entry of `req` (its table `f` and its cases `dj`), if it reads back whole:
+/// the table parses and validates, the cases parse, and both hold as many entries and cases
+/// as the request makes.
+fn load_table_entry(
+    req: &RatesRequest,
+    f: &Path,
+    dj: &Path,
+) -> Result<(RateTable, Vec<Discharge>), DemError> {
+    let t = RateTable::load(f)?;
+    let text = std::fs::read_to_string(dj).map_err(|source| DemError::Io {
+        path: dj.display().to_string(),
+        source,
+    })?;
+    let cases: Vec<Discharge> = serde_json::from_str(&text).map_err(|e| DemError::Snapshot {
+        path: dj.display().to_string(),
+        problem: e.to_string(),
+    })?;
+    let entries = req.classes.len() * req.baffles_mm.len();
+    if t.entries.len() != entries || cases.len() != req.cases().len() {
+        return Err(DemError::Snapshot {
+            path: f.display().to_string(),
+            problem: format!(
+                "{} entries and {} cases where the request makes {entries} and {}",
+                t.entries.len(),
+                cases.len(),
+                req.cases().len()
+            ),
+        });
+    }
+    Ok((t, cases))
+}
+
 /// Runs (or loads from the caches) the table. `cache` = None disables caching. Before any
 /// case runs, the request is checked ([`RatesRequest::check`]) and, unless the table is
 /// served whole, both cache directories must take files ([`probe_writable_dir`]). Every
@@ -797,26 +854,24 @@ fn compute_with_bar(
         && f.exists()
         && dj.exists()
     {
-        let mut t = RateTable::load(f)?;
-        t.provenance.command = req.command.clone();
-        let text = std::fs::read_to_string(dj).map_err(|source| DemError::Io {
-            path: dj.display().to_string(),
-            source,
-        })?;
-        let cases: Vec<Discharge> =
-            serde_json::from_str(&text).map_err(|e| DemError::Snapshot {
-                path: dj.display().to_string(),
-                problem: e.to_string(),
-            })?;
-        let n = cases.len();
-        return Ok((
-            t,
-            cases,
-            CacheUse {
-                table: true,
-                cases: n,
-            },
-        ));
+        // A table cache entry that does not read back whole (a write cut short before the
+        // writes were atomic, a damaged file) is not served and does not stop the table: it
+        // is a miss, rebuilt below from the case cache, which holds its every case.
+        match load_table_entry(req, f, dj) {
+            Ok((mut t, cases)) => {
+                t.provenance.command = req.command.clone();
+                let n = cases.len();
+                return Ok((
+                    t,
+                    cases,
+                    CacheUse {
+                        table: true,
+                        cases: n,
+                    },
+                ));
+            }
+            Err(e) => eprintln!("ignoring the table cache entry ({e}): rebuilding it"),
+        }
     }
     let cases = req.cases();
     let case_cache = cache.map(CaseCache::new);
@@ -887,18 +942,12 @@ fn compute_with_bar(
                 source,
             })?;
         }
-        std::fs::write(f, table.to_toml_string()).map_err(|source| DemError::Write {
-            path: f.display().to_string(),
-            source,
-        })?;
+        write_atomic(f, table.to_toml_string().as_bytes())?;
         let js = serde_json::to_string(&results).map_err(|e| DemError::Snapshot {
             path: dj.display().to_string(),
             problem: e.to_string(),
         })?;
-        std::fs::write(dj, js).map_err(|source| DemError::Write {
-            path: dj.display().to_string(),
-            source,
-        })?;
+        write_atomic(dj, js.as_bytes())?;
     }
     Ok((
         table,

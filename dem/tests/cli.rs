@@ -1710,3 +1710,97 @@ fn repose_refuses_an_empty_heap_and_an_angle_outside_0_to_90() {
     }
     assert!(parse(&["--pellets", "400", "--target-deg", "32.5"]).is_ok());
 }
+
+#[test]
+fn a_table_cache_entry_cut_short_is_rebuilt_from_the_case_cache_not_an_error() {
+    // The table cache's two files were written in place: a run killed (or out of disk)
+    // while it wrote the cases' JSON left the TOML whole and the JSON half, and every later
+    // run of the same table failed on it ("EOF while parsing"), though the case cache held
+    // every case.
+    use dem::rate_run::{CacheUse, CaseCache, compute};
+    let dir = tempfile::tempdir().unwrap();
+    let r = req(1);
+    let cc = CaseCache::new(dir.path());
+    let fakes: Vec<Discharge> = (0..8).map(|k| d(0.4 + 0.01 * k as f64, false)).collect();
+    for (c, f) in r.cases().iter().zip(&fakes) {
+        cc.store(c, f).unwrap();
+    }
+    let (t, _, _) = compute(&r, Some(dir.path()), false).unwrap();
+    let h = r.inputs_hash();
+    let toml = dir.path().join(format!("rates-{h}.toml"));
+    let json = dir.path().join(format!("rates-{h}.cases.json"));
+    for f in [&json, &toml] {
+        let whole = std::fs::read(f).unwrap();
+        std::fs::write(f, &whole[..whole.len() / 2]).unwrap();
+        let (again, cases, used) = compute(&r, Some(dir.path()), false)
+            .unwrap_or_else(|e| panic!("{} cut short: {e}", f.display()));
+        assert_eq!(
+            used,
+            CacheUse {
+                table: false,
+                cases: 8
+            }
+        );
+        assert_eq!((again.entries, cases), (t.entries.clone(), fakes.clone()));
+        // ... and the entry is whole again, served as a table next time.
+        assert_eq!(std::fs::read(f).unwrap(), whole);
+        assert!(compute(&r, Some(dir.path()), false).unwrap().2.table);
+    }
+    // A table that reads but holds fewer entries than the request (a TOML cut at an entry's
+    // end) is not served either.
+    let text = std::fs::read_to_string(&toml).unwrap();
+    let last = text.rfind("[[entry]]").unwrap();
+    std::fs::write(&toml, &text[..last]).unwrap();
+    let (again, _, used) = compute(&r, Some(dir.path()), false).unwrap();
+    assert!(!used.table && again.entries.len() == 4, "{used:?}");
+}
+
+#[test]
+fn rates_leaves_the_previous_table_whole_when_it_cannot_write_the_new_one() {
+    // `--out` was written in place: a write that failed part-way (here the file-size limit,
+    // as a full disk does) left the researcher's previous table cut off at the limit.
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("t.toml");
+    let flags = [
+        std::ffi::OsStr::new("--cache-dir"),
+        cache.as_os_str(),
+        std::ffi::OsStr::new("--out"),
+        out.as_os_str(),
+    ];
+    let (ok, err) = dozen_rates(&flags);
+    assert!(ok, "{err}");
+    let before = std::fs::read(&out).unwrap();
+    assert!(before.len() > 1024, "{} bytes", before.len());
+    // The same table again (served from the table cache, which writes nothing), with files
+    // limited to 512 bytes and SIGXFSZ ignored, so that the write fails with EFBIG.
+    let run = std::process::Command::new("sh")
+        .arg("-c")
+        .arg("trap '' XFSZ; ulimit -f 1; exec \"$0\" \"$@\"")
+        .arg(env!("CARGO_BIN_EXE_dem"))
+        .arg("rates")
+        .args(&DOZEN_PELLETS[1..])
+        .args(["--threads", "1"])
+        .args(flags)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(!run.status.success(), "{err}");
+    assert!(
+        err.contains("t.toml") && err.contains("cannot write"),
+        "{err}"
+    );
+    let after = std::fs::read(&out).unwrap();
+    assert!(
+        after == before,
+        "{} of the table's {} bytes left: {err}",
+        after.len(),
+        before.len()
+    );
+    let left: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name())
+        .collect();
+    assert_eq!(left.len(), 2, "a temporary file left behind: {left:?}");
+}
