@@ -1804,3 +1804,33 @@ fn rates_leaves_the_previous_table_whole_when_it_cannot_write_the_new_one() {
         .collect();
     assert_eq!(left.len(), 2, "a temporary file left behind: {left:?}");
 }
+
+#[test]
+fn a_non_finite_cohesion_exponent_is_refused_by_rates_and_discharge() {
+    // `repose` and `drum` refuse it (PelletModel::check); the hopper took it: with the
+    // softened pellets' stiffness 0.001, `inf` made γ · 0.001^inf = 0 (no cohesion) and
+    // NaN a NaN surface energy, run for the whole window and written into the provenance.
+    for bad in ["inf", "NaN", "-inf"] {
+        let flag = format!("--cohesion-exponent={bad}");
+        let args: Vec<&str> = DOZEN_PELLETS[..15]
+            .iter()
+            .copied()
+            .chain([flag.as_str(), "--no-cache", "--progress-s", "0"])
+            .collect();
+        let cli = Cli::try_parse_from(std::iter::once("x").chain(args.iter().copied())).unwrap();
+        let t0 = std::time::Instant::now();
+        let e = dem::cli::run(cli.args)
+            .map(|()| "ran".to_string())
+            .unwrap_or_else(|e| e.to_string());
+        assert!(e.contains("--cohesion-exponent"), "{bad}: {e}");
+        assert!(t0.elapsed().as_secs() < 5, "{bad}: {:?}", t0.elapsed());
+        let mut template = HopperCase::dozen_pellets(1);
+        template.cohesion_exponent = bad.parse().unwrap();
+        let req = RatesRequest {
+            replicates: 1,
+            ..RatesRequest::new(&["C"], &[34.0], template)
+        };
+        let e = req.check().unwrap_err().to_string();
+        assert!(e.contains("--cohesion-exponent"), "{bad}: {e}");
+    }
+}

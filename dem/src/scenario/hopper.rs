@@ -962,6 +962,15 @@ pub fn check(case: &HopperCase) -> Result<(), DemError> {
                 .into(),
         ));
     }
+    // γ × stiffness_scale^exponent: an infinite exponent makes the softened pellets'
+    // cohesion 0 or infinite, NaN a NaN surface energy (`repose` and `drum` refuse it too,
+    // `PelletModel::check`).
+    if !case.cohesion_exponent.is_finite() {
+        return Err(DemError::Config(format!(
+            "the cohesion exponent (--cohesion-exponent) must be a finite number, got {}",
+            case.cohesion_exponent
+        )));
+    }
     let positive = |x: f64| x > 0.0 && x.is_finite();
     if !(positive(case.baffle_mm)
         && positive(case.slice)
