@@ -128,10 +128,8 @@ impl Snapshot {
                 source,
             })?;
         }
-        std::fs::write(path, text).map_err(|source| DemError::Write {
-            path: path.display().to_string(),
-            source,
-        })
+        // Whole or not at all: a killed or failed write leaves no half snapshot.
+        crate::rate_run::write_atomic(path, text.as_bytes())
     }
 
     pub fn load(path: &std::path::Path) -> Result<Snapshot, DemError> {

@@ -1834,3 +1834,31 @@ fn a_non_finite_cohesion_exponent_is_refused_by_rates_and_discharge() {
         assert!(e.contains("--cohesion-exponent"), "{bad}: {e}");
     }
 }
+
+#[test]
+fn a_wedge_settle_cache_cut_short_is_settled_again_not_an_error() {
+    // The settled wedge's snapshot was written in place: a `dem bench` killed (or out of
+    // disk) while it wrote the snapshot left half a JSON file, and every later bench of
+    // that case failed on it ("EOF while parsing").
+    use dem::scenario::wedge::WedgeCase;
+    let wc = WedgeCase {
+        spheres: 400,
+        height: 0.08,
+        settle_steps: 200,
+        ..Default::default()
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (fresh, _) = wc.bench(1, 20, Some(dir.path())).unwrap();
+    let snap = dir.path().join(format!("wedge-{}.json", wc.key()));
+    let whole = std::fs::read(&snap).unwrap();
+    std::fs::write(&snap, &whole[..whole.len() / 2]).unwrap();
+    let (again, _) = wc
+        .bench(1, 20, Some(dir.path()))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(again.state_digest, fresh.state_digest);
+    assert_eq!(
+        std::fs::read(&snap).unwrap(),
+        whole,
+        "the snapshot not rewritten"
+    );
+}

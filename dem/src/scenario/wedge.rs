@@ -212,8 +212,20 @@ impl WedgeCase {
         let db = MaterialDb::paper();
         let (mut w, gate) = self.build(&db)?;
         let file: Option<PathBuf> = cache.map(|d| d.join(format!("wedge-{}.json", self.key())));
-        match file.as_ref().filter(|f| f.exists()) {
-            Some(f) => Snapshot::load(f)?.apply(&mut w, &f.display().to_string())?,
+        // A settled state that does not read back (a write cut short before the writes were
+        // atomic, a damaged file) is settled again and rewritten, not an error: it is a cache.
+        let snapshot = match file.as_ref().filter(|f| f.exists()) {
+            Some(f) => match Snapshot::load(f) {
+                Ok(s) => Some((s, f)),
+                Err(e) => {
+                    eprintln!("ignoring the settled-state cache ({e}): settling again");
+                    None
+                }
+            },
+            None => None,
+        };
+        match snapshot {
+            Some((s, f)) => s.apply(&mut w, &f.display().to_string())?,
             None => {
                 w.set_threads(threads)?;
                 // Settle in blocks, reporting the state so that "at rest" can be judged.
