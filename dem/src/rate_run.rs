@@ -331,9 +331,12 @@ impl CaseCache {
 /// the process and a counter, so concurrent writers sharing a directory do not meet), then
 /// renamed over `path`. A write that fails (a full disk) removes the temporary file and leaves
 /// an existing `path` as it was; a process killed mid-write leaves at most a stray
-/// `.tmp` file, never a half-written `path`. The error names the file.
+/// `.tmp` file, never a half-written `path`. A `path` that is a symbolic link is written
+/// through (its target replaced, the link kept). The error names the file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DemError> {
     static TMPS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let resolved = std::fs::canonicalize(path).ok();
+    let path = resolved.as_deref().unwrap_or(path);
     let io = |p: &Path| {
         let path = p.display().to_string();
         move |source| DemError::Write { path, source }

@@ -1862,3 +1862,27 @@ fn a_wedge_settle_cache_cut_short_is_settled_again_not_an_error() {
         "the snapshot not rewritten"
     );
 }
+
+#[test]
+fn a_table_written_through_a_symbolic_link_keeps_the_link() {
+    // Written whole by renaming a temporary file into place: renamed over a link, the new
+    // table would have replaced the link and left its target (the table the station reads)
+    // as it was.
+    let dir = tempfile::tempdir().unwrap();
+    let target = dir.path().join("rates-v1.toml");
+    let link = dir.path().join("rates.toml");
+    std::fs::write(&target, "old").unwrap();
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    dem::rate_run::write_atomic(&link, b"new").unwrap();
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink()
+    );
+    assert_eq!(std::fs::read(&target).unwrap(), b"new");
+    // A path that does not exist yet is created as it is.
+    let fresh = dir.path().join("fresh.toml");
+    dem::rate_run::write_atomic(&fresh, b"x").unwrap();
+    assert_eq!(std::fs::read(&fresh).unwrap(), b"x");
+}
