@@ -273,7 +273,13 @@ impl Mesh {
 /// error naming its line. Binary: the file must be exactly the 84-byte header and count plus
 /// 50 bytes per declared facet.
 pub fn parse_stl(bytes: &[u8], scale: f64) -> Result<Vec<Triangle>, String> {
-    let is_ascii = bytes.starts_with(b"solid")
+    // Some CAD programs start a binary file's header with "solid" too: a file whose size is
+    // exactly what its binary facet count declares is binary.
+    let binary_size = bytes.len() >= 84
+        && u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize * 50 + 84
+            == bytes.len();
+    let is_ascii = !binary_size
+        && bytes.starts_with(b"solid")
         && std::str::from_utf8(bytes)
             .map(|s| s.contains("facet"))
             .unwrap_or(false);
@@ -351,6 +357,11 @@ fn parse_ascii_stl(text: &str, scale: f64) -> Result<Vec<Triangle>, String> {
                     *x = s
                         .parse::<f64>()
                         .map_err(|e| format!("line {ln}: coordinate {}: {e}", k + 1))?;
+                }
+                if let Some(x) = w.next() {
+                    return Err(format!(
+                        "line {ln}: vertex has more than 3 coordinates ({x:?} after the third)"
+                    ));
                 }
                 verts.push(V3::new(v[0], v[1], v[2]) * scale);
             }
@@ -789,6 +800,35 @@ mod tests {
                 .unwrap_err()
                 .contains("declares 1 facets")
         );
+    }
+
+    #[test]
+    fn a_binary_file_whose_header_starts_with_solid_is_read_as_binary() {
+        // A header "solid facet ..." and one facet whose every byte is ASCII, so that the
+        // whole file is valid UTF-8 holding "facet", as an ASCII file would.
+        let a = f32::from_bits(0x3f20_2020); // 0.6255
+        let b = f32::from_bits(0x3e20_2020); // 0.1564
+        let mut bin = b"solid facet by a CAD export".to_vec();
+        bin.resize(80, b' ');
+        bin.extend_from_slice(&1u32.to_le_bytes());
+        for x in [0.0f32, 0.0, 0.0, 0.0, 0.0, 0.0, a, 0.0, 0.0, 0.0, b, 0.0] {
+            bin.extend_from_slice(&x.to_le_bytes());
+        }
+        bin.extend_from_slice(&[0, 0]);
+        assert!(std::str::from_utf8(&bin).is_ok());
+        let t = parse_stl(&bin, 1.0).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(t.len(), 1);
+        assert!((t[0].b.x - a as f64).abs() < 1e-7, "{:?}", t[0]);
+    }
+
+    #[test]
+    fn a_vertex_with_a_fourth_coordinate_is_refused_with_its_line() {
+        let e = parse_stl(
+            b"solid x\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0 7\n",
+            1.0,
+        )
+        .unwrap_err();
+        assert!(e.contains("line 5") && e.contains("more than 3"), "{e}");
     }
 
     /// An ASCII STL of the facets, each given as its vertex lines; `extra` goes between the
