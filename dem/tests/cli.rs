@@ -202,6 +202,10 @@ fn drum_options_parse_and_refuse_bad_values_before_simulating() {
         (vec!["--fill", "0.7"], "fill must be in (0, 0.5)"),
         (vec!["--slice-mm", "20"], "shorter than two pellet lengths"),
         (vec!["--lifter-mm", "60"], "ribs lower than half the radius"),
+        (
+            vec!["--lifters", "4000000000"],
+            "at most one lifter per wall facet",
+        ),
         (vec!["--radius-mm", "30"], "the lattice holds"),
         (vec!["--sliding-scale", "1,2,3"], "got 3 numbers"),
         // The pellet-model flags are the heap's (`cli::ModelArgs`), checked alike.

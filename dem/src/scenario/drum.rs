@@ -215,6 +215,14 @@ fn check(case: &DrumCase) -> Result<(), DemError> {
             case.lifter_height, case.facets
         )));
     }
+    // A rib per wall facet at most: more would stand closer together than the wall is
+    // resolved (and a mistyped count of millions would allocate its triangles first).
+    if case.lifters > case.facets {
+        return Err(DemError::Config(format!(
+            "drum case: at most one lifter per wall facet ({}), got {} lifters",
+            case.facets, case.lifters
+        )));
+    }
     Ok(())
 }
 
