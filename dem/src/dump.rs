@@ -130,10 +130,9 @@ impl Frames {
             "{NAME_PREFIX}{:05}{NAME_SUFFIX}",
             (t * 1e3).round() as u64
         ));
-        std::fs::write(&path, frame(w, t)).map_err(|source| DemError::Write {
-            path: path.display().to_string(),
-            source,
-        })?;
+        // Whole or not at all: a run stopped mid-frame (Ctrl-C) leaves no cut frame that a
+        // viewer reads as the bed.
+        crate::rate_run::write_atomic(&path, frame(w, t).as_bytes())?;
         self.written.push(path);
         while self.next_t <= t + slack {
             self.next_t += self.every_s;
