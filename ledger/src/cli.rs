@@ -508,6 +508,12 @@ pub fn run_ledger_to(
     match args.command {
         LedgerCommand::Future { json } => {
             let a = retime::ahead(&store.feed_times()?, now_ms).with_steps(&store.clock_steps()?);
+            let roster: Vec<RosterDate> = store
+                .roster_since()?
+                .into_iter()
+                .filter(|&(_, since_ms)| since_ms > now_ms)
+                .map(|(tag, since_ms)| RosterDate { tag, since_ms })
+                .collect();
             if json {
                 /// `future --json`: the clock it compared with and the ledger's zone, with
                 /// what it found.
@@ -517,16 +523,20 @@ pub fn run_ledger_to(
                     time_zone: &'a str,
                     #[serde(flatten)]
                     ahead: &'a retime::Ahead,
+                    /// The animals on the roster since a time after the clock.
+                    roster_after_clock: &'a [RosterDate],
                 }
                 let v = FutureJson {
                     now_ms,
                     time_zone: &zone,
                     ahead: &a,
+                    roster_after_clock: &roster,
                 };
                 serde_json::to_writer_pretty(&mut *out, &v).map_err(io)?;
                 return writeln!(out).map_err(io);
             }
-            write_ahead(&a, &tz, now_ms, &cmd, out)
+            write_ahead(&a, &tz, now_ms, &cmd, out)?;
+            write_roster_ahead(&roster, !a.feeds.is_empty(), &tz, &cmd, out)
         }
         LedgerCommand::Corrections { json } => {
             let cs = store.corrections()?;
@@ -540,13 +550,14 @@ pub fn run_ledger_to(
             for c in &cs {
                 writeln!(
                     out,
-                    "correction {} at {} by {}: feeds {} to {} ({}) moved by {}{}{}{}",
+                    "correction {} at {} by {}: {} moved by {}{}{}{}",
                     c.id,
                     retime::fmt_time(c.applied_wall_ms, &tz),
                     c.operator,
-                    c.first_feed_id,
-                    c.last_feed_id,
-                    c.feeds,
+                    match c.feeds {
+                        0 => "roster dates alone".to_string(),
+                        n => format!("feeds {} to {} ({n})", c.first_feed_id, c.last_feed_id),
+                    },
                     retime::fmt_shift(c.shift_ms),
                     c.undoes
                         .map(|u| format!(", undoing correction {u}"))
@@ -702,9 +713,11 @@ fn finish(
         out,
         "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`{}`{undo}); now restart the station (systemctl restart feedstation: a daemon started while the ledger was held runs without it and does not retry)",
         info.operator,
-        match plan.moves.len() {
-            1 => "1 feed".to_string(),
-            n => format!("{n} feeds"),
+        match (plan.moves.len(), plan.roster.len()) {
+            (1, 0) => "1 feed".to_string(),
+            (n, 0) => format!("{n} feeds"),
+            (0, r) => format!("{r} roster dates"),
+            (n, r) => format!("{n} feeds and {r} roster dates"),
         },
         retime::fmt_shift(plan.shift_ms),
         cmd.ledger("corrections")
@@ -734,17 +747,22 @@ fn write_plan(
     undo: bool,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
-    let (Some(first), Some(last)) = (plan.moves.first(), plan.moves.last()) else {
-        return Ok(());
-    };
-    writeln!(
-        out,
-        "{what}: feeds {} to {} ({}), moved by {}",
-        first.feed.feed_id,
-        last.feed.feed_id,
-        plan.moves.len(),
-        retime::fmt_shift(plan.shift_ms)
-    )
+    match (plan.moves.first(), plan.moves.last()) {
+        (Some(first), Some(last)) => writeln!(
+            out,
+            "{what}: feeds {} to {} ({}), moved by {}",
+            first.feed.feed_id,
+            last.feed.feed_id,
+            plan.moves.len(),
+            retime::fmt_shift(plan.shift_ms)
+        ),
+        _ if !plan.roster.is_empty() => writeln!(
+            out,
+            "{what}: no feed; the roster dates after the clock, moved by {}",
+            retime::fmt_shift(plan.shift_ms)
+        ),
+        _ => return Ok(()),
+    }
     .map_err(io)?;
     if let Some(b) = &plan.before {
         writeln!(out, "  {}  (the feed before; not moved)", feed_line(b, tz)).map_err(io)?;
@@ -886,6 +904,62 @@ fn write_ahead(
         out,
         "Without --apply, retime shows what it would do and changes nothing."
     )
+    .map_err(io)
+}
+
+/// An animal's roster date (`animals.since_wall_ms`), for `ledger future`.
+#[derive(Debug, Clone, Copy, serde::Serialize)]
+struct RosterDate {
+    tag: u64,
+    since_ms: i64,
+}
+
+/// `ledger future`'s part on the roster dates after the clock: they deny their animals
+/// carry-over until the clock passes them; a correction moves them with the feeds ahead, or
+/// alone when no feed is ahead.
+fn write_roster_ahead(
+    roster: &[RosterDate],
+    feeds_ahead: bool,
+    tz: &jiff::tz::TimeZone,
+    cmd: &Suggest<'_>,
+    out: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    let Some(first) = roster.iter().map(|r| r.since_ms).min() else {
+        return Ok(());
+    };
+    writeln!(
+        out,
+        "{} on the roster since a time after the clock (put on while it was ahead, or the clock is behind now): no carry-over is given before it.",
+        match roster.len() {
+            1 => "1 animal is".to_string(),
+            n => format!("{n} animals are"),
+        }
+    )
+    .map_err(io)?;
+    for r in roster {
+        writeln!(
+            out,
+            "  tag {} on the roster since {}",
+            r.tag,
+            retime::fmt_time(r.since_ms, tz)
+        )
+        .map_err(io)?;
+    }
+    if feeds_ahead {
+        writeln!(
+            out,
+            "A correction of the feeds above moves these dates by its shift too (to the clock at the latest)."
+        )
+    } else {
+        writeln!(
+            out,
+            "If the clock was ahead when they were put on, stop the station and move them back by the clock's error (to the clock at the latest):\n  {} --apply",
+            cmd.ledger(&format!(
+                "retime --from \"{}\" --shift <DURATION>",
+                retime::fmt_time(first, tz)
+            ))
+        )
+    }
     .map_err(io)
 }
 

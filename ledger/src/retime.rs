@@ -1228,9 +1228,45 @@ impl SqliteStore {
         tz: &TimeZone,
     ) -> Result<Plan, LedgerError> {
         let all = self.feed_times()?;
-        let mut p = plan(&all, sel, shift, now_ms, tz).map_err(|e| self.retime_err(e))?;
-        p.roster = plan_roster(&self.roster_since()?, p.shift_ms, now_ms);
-        Ok(p)
+        let since = self.roster_since()?;
+        match plan(&all, sel, shift, now_ms, tz) {
+            Ok(mut p) => {
+                p.roster = plan_roster(&since, p.shift_ms, now_ms);
+                Ok(p)
+            }
+            // No feed is dated after the clock but roster dates are (a station first started
+            // with its clock ahead, corrected before it fed): they are corrected alone.
+            Err(RetimeError::NothingSelected { .. })
+                if ahead(&all, now_ms).feeds.is_empty() && since.iter().any(|s| s.1 > now_ms) =>
+            {
+                let shift_ms = match shift {
+                    ShiftSpec::By(ms) => ms,
+                    ShiftSpec::FirstAt(t) => {
+                        return Err(self.retime_err(RetimeError::BadArgument {
+                            flag: "--first-at".into(),
+                            text: fmt_time(t, tz),
+                            why: "no feed is dated after the clock, only roster dates: give the \
+                              clock's error with --shift"
+                                .into(),
+                        }));
+                    }
+                };
+                if shift_ms >= 0 {
+                    return Err(self.retime_err(RetimeError::NotBack {
+                        shift: fmt_shift(shift_ms),
+                    }));
+                }
+                Ok(Plan {
+                    shift_ms,
+                    moves: Vec::new(),
+                    before: None,
+                    after: None,
+                    newest_after_ms: all.iter().map(FeedTimes::last_ms).max(),
+                    roster: plan_roster(&since, shift_ms, now_ms),
+                })
+            }
+            Err(e) => Err(self.retime_err(e)),
+        }
     }
 
     /// Plans the undo of correction `id` ([`plan_undo_moves`]).
@@ -1248,10 +1284,22 @@ impl SqliteStore {
         }
         let rows = self.retimed_by(id)?;
         let all = self.feed_times()?;
-        let mut p =
-            plan_undo_moves(id, corr.shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?;
-        p.roster = plan_undo_roster(id, &self.roster_retimed_by(id)?, &self.roster_since()?, tz)
+        let roster = plan_undo_roster(id, &self.roster_retimed_by(id)?, &self.roster_since()?, tz)
             .map_err(|e| self.retime_err(e))?;
+        let mut p = if rows.is_empty() && !roster.is_empty() {
+            // A correction of roster dates alone.
+            Plan {
+                shift_ms: corr.shift_ms.saturating_neg(),
+                moves: Vec::new(),
+                before: None,
+                after: None,
+                newest_after_ms: all.iter().map(FeedTimes::last_ms).max(),
+                roster: Vec::new(),
+            }
+        } else {
+            plan_undo_moves(id, corr.shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?
+        };
+        p.roster = roster;
         Ok((corr, p))
     }
 
@@ -1269,7 +1317,7 @@ impl SqliteStore {
         let path = self.path().to_path_buf();
         let during = "recording the clock correction";
         let e = |e| classify(&path, during, e);
-        let (Some(first), Some(last)) = (plan.moves.first(), plan.moves.last()) else {
+        if plan.moves.is_empty() && plan.roster.is_empty() {
             return Err(LedgerError::retime(
                 &path,
                 RetimeError::NothingSelected {
@@ -1278,7 +1326,10 @@ impl SqliteStore {
                     newest: None,
                 },
             ));
-        };
+        }
+        // A correction of roster dates alone records feeds 0 to 0.
+        let first_id = plan.moves.first().map_or(0, |m| m.feed.feed_id as i64);
+        let last_id = plan.moves.last().map_or(0, |m| m.feed.feed_id as i64);
         let tx = self.conn.transaction().map_err(e)?;
         // An older file is migrated here, with the correction: a refused correction never
         // reaches this, and a failed one rolls the migration back with it.
@@ -1294,8 +1345,8 @@ impl SqliteStore {
                 plan.shift_ms,
                 info.from_ms,
                 info.to_ms,
-                first.feed.feed_id as i64,
-                last.feed.feed_id as i64,
+                first_id,
+                last_id,
                 plan.moves.len() as i64,
                 info.undoes
             ],

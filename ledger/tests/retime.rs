@@ -1182,3 +1182,91 @@ fn a_roster_put_on_by_a_clock_ahead_moves_back_with_the_feeds_and_carries_over()
         "{roster:?}"
     );
 }
+
+/// The same station corrected by its time service minutes after the first start, before it
+/// fed: no feed is dated after the clock, only the roster's dates. `future` names them and
+/// the command; `retime` corrects them alone (with `--shift`: there is no feed to put at a
+/// `--first-at`), `corrections` lists it, and `undo` puts them back.
+#[test]
+fn roster_dates_after_the_clock_with_no_feed_ahead_are_corrected_alone() {
+    let mut cfg = common::config_with("carry_over_pct = 50.0");
+    let (_d, p, mut s) = new_ledger(at("2027-12-22T08:00"));
+    s.save_config(&cfg).unwrap();
+    for (id, t, g) in [
+        (1, "2026-12-22T17:30", 350.0),
+        (2, "2026-12-23T06:30", 400.0),
+    ] {
+        s.record_intent(&intent(id, 236, g, at(t))).unwrap();
+        s.record_result(&result(id, g, Some(g), at(t) + 1500))
+            .unwrap();
+    }
+    drop(s);
+    cfg.path = p.clone();
+    let now = at("2026-12-24T06:00");
+    let future = tool(&p, now, &["future"]).unwrap();
+    assert!(
+        future.contains("no feed is dated after the clock"),
+        "{future}"
+    );
+    assert!(
+        future.contains("2 animals are on the roster since a time after the clock")
+            && future.contains("tag 300 on the roster since 2027-12-22 08:00:00 +08:00")
+            && future.contains(
+                "feedstation ledger retime --from \"2027-12-22 08:00:00 +08:00\" --shift <DURATION> --apply"
+            ),
+        "{future}"
+    );
+    let js: serde_json::Value =
+        serde_json::from_str(&tool(&p, now, &["future", "--json"]).unwrap()).unwrap();
+    assert_eq!(js["roster_after_clock"][0]["tag"], 236, "{js}");
+    let from = "2027-12-22 08:00:00 +08:00";
+    let e = retime_error(
+        tool(
+            &p,
+            now,
+            &["retime", "--from", from, "--first-at", "2026-12-22T08:00"],
+        )
+        .unwrap_err(),
+    );
+    assert!(
+        e.to_string()
+            .contains("give the clock's error with --shift"),
+        "{e}"
+    );
+    let applied = retime_apply(&p, now, from, "-365d").unwrap();
+    assert!(
+        applied.contains("correction: no feed; the roster dates after the clock, moved by -365d")
+            && applied.contains("recorded as correction 1")
+            && applied.contains("2 roster dates moved by -365d"),
+        "{applied}"
+    );
+    let st = ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap();
+    let day = st.policy.status(236, at("2026-12-24T06:30")).unwrap();
+    assert!((day.carry_g - 300.0).abs() < 1e-9, "{day:?}");
+    drop(st);
+    // The feeds were not touched.
+    assert_eq!(rows(&p)[1].intent_wall_ms, at("2026-12-23T06:30"));
+    let listed = tool(&p, now, &["corrections"]).unwrap();
+    assert!(
+        listed.contains("correction 1 at 2026-12-24 06:00:00 +08:00 by")
+            && listed.contains(": roster dates alone moved by -365d"),
+        "{listed}"
+    );
+    assert!(
+        tool(&p, now, &["future"])
+            .unwrap()
+            .ends_with("no feed is dated after the clock\n")
+    );
+    tool(&p, now, &["undo", "1", "--apply"]).unwrap();
+    let roster = SqliteStore::open_read_only(&p).unwrap().roster().unwrap();
+    assert!(
+        roster
+            .iter()
+            .all(|a| a.since_wall_ms == at("2027-12-22T08:00")),
+        "{roster:?}"
+    );
+    // With neither feeds nor roster dates ahead, nothing is selected, as before.
+    tool(&p, now, &["undo", "1", "--apply"]).unwrap_err();
+    let e = retime_error(retime_apply(&p, at("2028-01-01T00:00"), from, "-365d").unwrap_err());
+    assert!(matches!(e, RetimeError::NothingSelected { .. }), "{e}");
+}
