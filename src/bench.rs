@@ -58,6 +58,9 @@ async fn station_run(
     }
     // The panel only where asked, never the file's own.
     loaded.config.hmi = None;
+    // The simulated plant, whatever the file's devices: a bus station's file ran the daemon
+    // on its `[bus]`, opening the station's own lines and commanding the real drive.
+    loaded.config.station.io = crate::config::IoKind::Sim;
     let opts = crate::daemon::RunOptions {
         duration: Some(d),
         hmi,

@@ -1,0 +1,57 @@
+//! `feedstation bench scan` measures the scan on the simulated plant, whatever the station
+//! file's `station.io` says: given a field-bus station's file it must not open the file's
+//! lines and command the real reader, drive and I/O module.
+
+use std::process::Command;
+
+/// The simulated station with its devices on the example field bus, its one line a Modbus
+/// TCP line to `address`.
+fn bus_station_on_tcp(address: &str) -> String {
+    let bus = include_str!("../fieldbus/bus-example.toml");
+    let t = include_str!("../config/sim.toml").replace("io = \"sim\"", "io = \"bus\"")
+        + &bus[bus.find("\n[bus]\n").unwrap()..].replace("# seq_register = 6", "seq_register = 6");
+    let line = t.find("[[bus.line]]").unwrap();
+    let start = line + t[line..].find("transport = \"rtu\"").unwrap();
+    let end = line + t[line..].find("\ntimeout_ms = 50").unwrap() + 1;
+    format!(
+        "{}transport = \"tcp\"\naddress = \"{address}\"\n{}",
+        &t[..start],
+        &t[end..]
+    )
+}
+
+/// A bus station's file: the benchmark runs the simulated plant and nothing connects to the
+/// file's Modbus line. Before, it ran the daemon on the file's bus: on a station PC it would
+/// have enabled the real drive and homed and fed over the station's own RS-485 line.
+#[test]
+fn bench_scan_on_a_bus_station_file_runs_the_simulated_plant_not_the_bus() {
+    let dir = tempfile::tempdir().unwrap();
+    let devices = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    devices.set_nonblocking(true).unwrap();
+    let addr = devices.local_addr().unwrap().to_string();
+    let path = dir.path().join("station.toml");
+    std::fs::write(&path, bus_station_on_tcp(&addr)).unwrap();
+    let check = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["check", "--config", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        check.status.success(),
+        "{}",
+        String::from_utf8_lossy(&check.stderr)
+    );
+    let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["bench", "scan", "--seconds", "1", "--json"])
+        .args(["--config", path.to_str().unwrap()])
+        .env("TMPDIR", dir.path())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    match devices.accept() {
+        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {}
+        Ok((_, peer)) => panic!("the benchmark connected to the station's bus ({peer}): {stderr}"),
+        Err(e) => panic!("{e}"),
+    }
+    assert!(!stderr.contains("fieldbus"), "{stderr}");
+}
