@@ -122,6 +122,12 @@ pub async fn scan(
     panel: Option<PanelPolling>,
 ) -> Result<ScanBench, Error> {
     let d = Duration::from_secs_f64(seconds);
+    // A run the clock cannot reach the end of (`--seconds 1e19`) panicked in the baseline.
+    if std::time::Instant::now().checked_add(d).is_none() {
+        return Err(Error::Other(format!(
+            "--seconds {seconds}: longer than the monotonic clock can count"
+        )));
+    }
     let baseline = tokio::task::spawn_blocking(move || {
         let end = std::time::Instant::now() + d;
         run_periodic(Duration::from_millis(1), || std::time::Instant::now() < end).summary()

@@ -55,3 +55,18 @@ fn bench_scan_on_a_bus_station_file_runs_the_simulated_plant_not_the_bus() {
     }
     assert!(!stderr.contains("fieldbus"), "{stderr}");
 }
+
+/// A run longer than the monotonic clock can count is refused with a message, not a panic
+/// ("baseline loop: task 3 panicked with message \"overflow when adding duration to
+/// instant\"" and a backtrace before).
+#[test]
+fn bench_scan_refuses_a_run_the_clock_cannot_count() {
+    let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["bench", "scan", "--seconds", "1e19"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert!(stderr.contains("--seconds"), "{stderr}");
+}
