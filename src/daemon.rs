@@ -295,6 +295,60 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
     }
 }
 
+/// The lock file in the state directory that a running station holds (`flock`, released by
+/// the kernel when the process ends, however it ends).
+pub const LOCK_FILE: &str = "feedstation.lock";
+
+/// Takes the state directory for this run: creates it and locks [`LOCK_FILE`] in it, with
+/// this process's id written in the file. A second station started on the same directory
+/// (by hand beside the service) is refused here, before its start-up recovery closes the
+/// running station's open feed as interrupted and it feeds from the same ledger and drives
+/// the same devices. The lock is held as long as the returned file is.
+fn lock_state_dir(loaded: &Loaded) -> Result<std::fs::File, Error> {
+    use std::io::{Read as _, Seek as _, Write as _};
+    let dir = &loaded.state_dir;
+    std::fs::create_dir_all(dir).map_err(|source| Error::Io {
+        context: format!("creating state directory {}", dir.display()),
+        source,
+    })?;
+    let path = dir.join(LOCK_FILE);
+    let io = |what: &str| {
+        let what = format!("{what} {}", path.display());
+        move |source| Error::Io {
+            context: what,
+            source,
+        }
+    };
+    let mut file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io("opening lock file"))?;
+    match file.try_lock() {
+        Ok(()) => {}
+        Err(std::fs::TryLockError::WouldBlock) => {
+            let mut pid = String::new();
+            let _ = file.read_to_string(&mut pid);
+            let by = match pid.trim() {
+                "" => String::new(),
+                p => format!(" (pid {p})"),
+            };
+            return Err(Error::Other(format!(
+                "another feedstation{by} is running on state directory {} (it holds {}):                  stop it first (systemctl stop feedstation), or give this run a state                  directory of its own (FEEDSTATION_STATE_DIR)",
+                dir.display(),
+                path.display()
+            )));
+        }
+        Err(std::fs::TryLockError::Error(e)) => return Err(io("locking")(e)),
+    }
+    file.set_len(0).map_err(io("writing"))?;
+    file.rewind().map_err(io("writing"))?;
+    writeln!(file, "{}", std::process::id()).map_err(io("writing"))?;
+    Ok(file)
+}
+
 /// The panel's ledger reports: read from the SQLite file with a read-only connection of
 /// their own (WAL lets it read beside the writer thread).
 #[derive(Debug)]
@@ -490,7 +544,10 @@ pub(crate) async fn run_with_hooks(
     bus: BusStarter,
     wrap: ExchangeWrap,
 ) -> Result<(Summary, Option<String>), Error> {
-    // The panel's socket first: an address that cannot be served stops the start-up before
+    // The state directory first: a second station on it is refused before it opens
+    // anything (held until the end of the run).
+    let _state_lock = lock_state_dir(&loaded)?;
+    // The panel's socket next: an address that cannot be served stops the start-up before
     // anything moves.
     let hmi_listener = match opts.hmi.or(loaded.config.hmi.as_ref().map(|h| h.listen)) {
         Some(addr) => Some(

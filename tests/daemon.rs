@@ -476,3 +476,60 @@ fn a_reader_that_goes_away_ends_a_command_quietly() {
         assert_eq!(code, Some(141), "{args:?}: {err}");
     }
 }
+
+/// A second `feedstation run` on the state directory of a running station (a technician
+/// starting it by hand beside the service) is refused before it touches anything. Before,
+/// its start-up recovery closed the running station's open feed as interrupted (its result
+/// then refused, "the feed already has a result", with LedgerFailed on the running
+/// station), and it went on to feed from the same ledger and drive the same devices.
+#[test]
+fn a_second_run_on_the_state_directory_of_a_running_station_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = bin()
+        .args(["run"])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(first.stderr.take().unwrap()).lines();
+    wait_for(&mut lines, "FeedHoldStarted");
+    let second = bin()
+        .args(["run", "--duration", "2"])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(first.wait().unwrap().success(), "{rest:#?}");
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("another feedstation")
+            && err.contains(&format!("pid {}", first.id()))
+            && err.contains(&dir.path().display().to_string()),
+        "{err}"
+    );
+    assert!(!err.contains("recorded as interrupted"), "{err}");
+    assert!(
+        !rest.iter().any(|l| l.contains("LedgerFailed")),
+        "{rest:#?}"
+    );
+    let f = feeds(None, dir.path());
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_ne!(f[0]["outcome"], "interrupted", "{f:?}");
+    // Once the first has stopped, the directory is free again.
+    let third = bin()
+        .args(["run", "--duration", "0.5"])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        third.status.success(),
+        "{}",
+        String::from_utf8_lossy(&third.stderr)
+    );
+}
