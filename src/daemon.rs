@@ -303,8 +303,10 @@ pub const LOCK_FILE: &str = "feedstation.lock";
 /// this process's id written in the file. A second station started on the same directory
 /// (by hand beside the service) is refused here, before its start-up recovery closes the
 /// running station's open feed as interrupted and it feeds from the same ledger and drives
-/// the same devices. The lock is held as long as the returned file is.
-fn lock_state_dir(loaded: &Loaded) -> Result<std::fs::File, Error> {
+/// the same devices. The lock is held as long as the returned file is. A lock file that
+/// cannot be made (a read-only directory) is logged and the run goes on without it: the
+/// ledger's own failure then blocks feeding with its alarm, as before.
+fn lock_state_dir(loaded: &Loaded) -> Result<Option<std::fs::File>, Error> {
     use std::io::{Read as _, Seek as _, Write as _};
     let dir = &loaded.state_dir;
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
@@ -312,20 +314,24 @@ fn lock_state_dir(loaded: &Loaded) -> Result<std::fs::File, Error> {
         source,
     })?;
     let path = dir.join(LOCK_FILE);
-    let io = |what: &str| {
-        let what = format!("{what} {}", path.display());
-        move |source| Error::Io {
-            context: what,
-            source,
-        }
+    let unlocked = |what: &str, e: std::io::Error| {
+        tracing::warn!(
+            file = %path.display(),
+            "{what} the state directory's lock file: {e}; running without it (a second \
+             station on this directory would not be refused)"
+        );
+        Ok(None)
     };
-    let mut file = std::fs::OpenOptions::new()
+    let mut file = match std::fs::OpenOptions::new()
         .read(true)
         .write(true)
         .create(true)
         .truncate(false)
         .open(&path)
-        .map_err(io("opening lock file"))?;
+    {
+        Ok(f) => f,
+        Err(e) => return unlocked("cannot open", e),
+    };
     match file.try_lock() {
         Ok(()) => {}
         Err(std::fs::TryLockError::WouldBlock) => {
@@ -336,17 +342,21 @@ fn lock_state_dir(loaded: &Loaded) -> Result<std::fs::File, Error> {
                 p => format!(" (pid {p})"),
             };
             return Err(Error::Other(format!(
-                "another feedstation{by} is running on state directory {} (it holds {}):                  stop it first (systemctl stop feedstation), or give this run a state                  directory of its own (FEEDSTATION_STATE_DIR)",
+                "another feedstation{by} is running on state directory {} (it holds {}): \
+                 stop it first (systemctl stop feedstation), or give this run a state \
+                 directory of its own (FEEDSTATION_STATE_DIR)",
                 dir.display(),
                 path.display()
             )));
         }
-        Err(std::fs::TryLockError::Error(e)) => return Err(io("locking")(e)),
+        Err(std::fs::TryLockError::Error(e)) => return unlocked("cannot lock", e),
     }
-    file.set_len(0).map_err(io("writing"))?;
-    file.rewind().map_err(io("writing"))?;
-    writeln!(file, "{}", std::process::id()).map_err(io("writing"))?;
-    Ok(file)
+    // The process id, for the refusal's message; the lock is what counts.
+    let _ = file
+        .set_len(0)
+        .and_then(|()| file.rewind())
+        .and_then(|()| writeln!(file, "{}", std::process::id()));
+    Ok(Some(file))
 }
 
 /// The panel's ledger reports: read from the SQLite file with a read-only connection of

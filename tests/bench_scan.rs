@@ -1,6 +1,7 @@
 //! `feedstation bench scan` measures the scan on the simulated plant, whatever the station
 //! file's `station.io` says: given a field-bus station's file it must not open the file's
-//! lines and command the real reader, drive and I/O module.
+//! lines and command the real reader, drive and I/O module; and a run longer than the
+//! monotonic clock can count is refused, not a panic.
 
 use std::process::Command;
 
