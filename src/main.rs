@@ -158,9 +158,12 @@ fn load(path: Option<&PathBuf>) -> anyhow::Result<(config::Loaded, String)> {
 /// session it was started from went away) and SIGQUIT (Ctrl-\). Left at their default
 /// action, the last two killed the process mid-feed with the drive enabled and the baffle
 /// open. The handlers are installed here, before the station starts, not when the returned
-/// future is first polled.
+/// future is first polled. With `keep_running_on_tstp` (the station, not the simulator)
+/// SIGTSTP (Ctrl-Z) is caught and ignored: its default action suspended the process
+/// mid-feed, the drive holding the baffle open.
 fn shutdown_signal(
     rt: &tokio::runtime::Runtime,
+    keep_running_on_tstp: bool,
 ) -> anyhow::Result<impl Future<Output = ()> + use<>> {
     let _in_runtime = rt.enter();
     #[cfg(unix)]
@@ -173,6 +176,19 @@ fn shutdown_signal(
         let mut int = install(SignalKind::interrupt(), "SIGINT")?;
         let mut hup = install(SignalKind::hangup(), "SIGHUP")?;
         let mut quit = install(SignalKind::quit(), "SIGQUIT")?;
+        // Ctrl-Z: a stopped controller leaves the drive where its last command put it (the
+        // baffle open, the pellets flowing) until `fg`. Not taken: the station runs on.
+        if keep_running_on_tstp {
+            let mut tstp = install(SignalKind::from_raw(libc::SIGTSTP), "SIGTSTP")?;
+            rt.spawn(async move {
+                while tstp.recv().await.is_some() {
+                    tracing::warn!(
+                        "SIGTSTP (Ctrl-Z) ignored: a suspended station could leave the baffle \
+                         open; Ctrl-C stops it in order"
+                    );
+                }
+            });
+        }
         Ok(async move {
             let name = tokio::select! {
                 _ = term.recv() => "SIGTERM",
@@ -185,6 +201,7 @@ fn shutdown_signal(
     }
     #[cfg(not(unix))]
     {
+        let _ = keep_running_on_tstp;
         let ctrl_c = tokio::signal::ctrl_c();
         Ok(async move {
             let _ = ctrl_c.await;
@@ -296,7 +313,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 config_text: text,
                 hmi,
             };
-            let stop = shutdown_signal(&rt)?;
+            let stop = shutdown_signal(&rt, true)?;
             let summary = rt.block_on(feedstation::daemon::run(loaded, opts, stop))?;
             // The station has stopped in order (scan, ledger and logger joined): a summary
             // nobody reads any more is no failure of the run (systemd would count one).
@@ -328,7 +345,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 std::sync::Arc::new(std::sync::Mutex::new(plant));
             let token = tokio_util::sync::CancellationToken::new();
             let stop = token.clone();
-            let signalled = shutdown_signal(&rt)?;
+            let signalled = shutdown_signal(&rt, false)?;
             rt.block_on(async move {
                 tokio::spawn(async move {
                     signalled.await;

@@ -533,3 +533,53 @@ fn a_second_run_on_the_state_directory_of_a_running_station_is_refused() {
         String::from_utf8_lossy(&third.stderr)
     );
 }
+
+/// The state letter of a process in /proc (`T`: stopped).
+fn proc_state(pid: u32) -> char {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();
+    // "pid (comm) S ...": the state follows the command's closing parenthesis.
+    stat[stat.rfind(')').unwrap() + 1..]
+        .trim_start()
+        .chars()
+        .next()
+        .unwrap()
+}
+
+/// Ctrl-Z (SIGTSTP) in the terminal a station was started from does not suspend it: a
+/// stopped controller leaves the drive where its last command put it, the baffle open and
+/// the pellets flowing, until someone types `fg`. Before, the process stopped mid-feed.
+#[test]
+fn sigtstp_during_a_feed_does_not_suspend_the_station() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut child = bin()
+        .args(["run"])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    wait_for(&mut lines, "FeedHoldStarted");
+    let kill = |sig: &str| {
+        assert!(
+            Command::new("kill")
+                .args([sig, &pid.to_string()])
+                .status()
+                .unwrap()
+                .success()
+        )
+    };
+    kill("-TSTP");
+    std::thread::sleep(Duration::from_millis(1000));
+    let state = proc_state(pid);
+    kill("-CONT");
+    kill("-TERM");
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(child.wait().unwrap().success(), "{rest:#?}");
+    assert_ne!(state, 'T', "the station was suspended mid-feed");
+    assert!(rest.iter().any(|l| l.contains("SIGTSTP")), "{rest:#?}");
+    let f = feeds(None, dir.path());
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_eq!(f[0]["outcome"], "completed", "{f:?}");
+}
