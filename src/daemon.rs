@@ -679,6 +679,7 @@ pub(crate) async fn run_with_hooks(
         }
         None => None,
     };
+    let mut trace_failed: Option<(PathBuf, Arc<AtomicBool>)> = None;
     let trace: Option<Box<dyn scan::TraceSink>> = match &opts.record {
         Some(p) => {
             let w = crate::trace::TraceWriter::create(
@@ -688,6 +689,7 @@ pub(crate) async fn run_with_hooks(
                 first_id,
                 &learned,
             )?;
+            trace_failed = Some((p.clone(), w.failed_flag()));
             Some(Box::new(match &decisions {
                 Some(log) => w.with_decisions(log.clone()),
                 None => w,
@@ -879,6 +881,19 @@ pub(crate) async fn run_with_hooks(
         final_state: report.program.state().name().into(),
         ledger: ledger_path,
     };
+    // A trace cut short by a failed write reads like one whose station was killed and
+    // replays up to there without complaint: the run said so only in a log line and ended
+    // with success.
+    if let Some((path, failed)) = trace_failed
+        && failed.load(Ordering::SeqCst)
+    {
+        tracing::error!("stopped in order, but the trace is incomplete: {summary}");
+        return Err(Error::Other(format!(
+            "trace {}: writing it failed during the run (see the log), so it ends early and \
+             replays only up to there",
+            path.display()
+        )));
+    }
     Ok((summary, bus_failure))
 }
 

@@ -480,6 +480,13 @@ impl TraceWriter {
         self
     }
 
+    /// Set once writing the file failed (the trace then ends early, where it failed): the
+    /// run reports it at its end, since a trace cut short so reads like one whose station
+    /// was killed, and replays without complaint up to there.
+    pub fn failed_flag(&self) -> Arc<AtomicBool> {
+        self.failed.clone()
+    }
+
     /// Scans dropped so far (the queue to the writer thread was full).
     pub fn dropped(&self) -> u64 {
         self.dropped

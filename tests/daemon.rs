@@ -583,3 +583,41 @@ fn sigtstp_during_a_feed_does_not_suspend_the_station() {
     assert_eq!(f.len(), 1, "{f:?}");
     assert_eq!(f[0]["outcome"], "completed", "{f:?}");
 }
+
+/// A `--record` trace whose writing fails during the run (here its reader goes away; a
+/// full disk does the same) ends the run with an error naming the trace. Before, the run
+/// ended with success and the trace, cut short like a killed station's, replayed without
+/// complaint up to where it failed: a researcher took a third of the run for all of it.
+#[test]
+fn a_trace_that_could_not_be_written_to_its_end_fails_the_run() {
+    use std::io::Read;
+    let dir = tempfile::tempdir().unwrap();
+    let fifo = dir.path().join("trace.fifo");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let at = fifo.clone();
+    let reader = std::thread::spawn(move || {
+        // The header, then the reader goes away: the writer's next write fails.
+        let mut f = std::fs::File::open(&at).unwrap();
+        let mut first = [0u8; 256];
+        f.read_exact(&mut first).unwrap();
+    });
+    let out = bin()
+        .args(["run", "--duration", "3", "--record", fifo.to_str().unwrap()])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .output()
+        .unwrap();
+    reader.join().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("trace write failed"), "{err}");
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("error: trace {}", fifo.display())),
+        "{err}"
+    );
+}
