@@ -407,8 +407,46 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     std::fs::write(path, r.records_csv())
                         .with_context(|| format!("writing {}", path.display()))?;
                 }
+                // Each mode's figure after the first ten feeds on each of the given seeds
+                // (NaN: a seed without figures after the first ten).
+                let mut per_mode: Vec<(String, Vec<f64>)> = Vec::new();
+                for &seed in seeds.iter().flatten() {
+                    let mut b = base.clone();
+                    b.config.plant.seed = seed;
+                    let r = feedstation::bench::accuracy(&b, &modes, feeds)?;
+                    for m in &r.modes {
+                        let v = m
+                            .after_first_ten
+                            .as_ref()
+                            .map_or(f64::NAN, |a| a.mean_abs_error_pct);
+                        match per_mode.iter_mut().find(|(n, _)| *n == m.mode) {
+                            Some((_, vs)) => vs.push(v),
+                            None => per_mode.push((m.mode.clone(), vec![v])),
+                        }
+                    }
+                }
                 if json {
-                    println!("{}", serde_json::to_string_pretty(&r)?);
+                    // One document: the seeds' figures in it (they followed it as text).
+                    let mut doc = serde_json::to_value(&r)?;
+                    if let Some(seeds) = &seeds {
+                        let figure = |v: f64| (!v.is_nan()).then_some(v);
+                        let modes: Vec<serde_json::Value> = per_mode
+                            .iter()
+                            .map(|(mode, vs)| {
+                                serde_json::json!({
+                                    "mode": mode,
+                                    "after_first_ten_pct":
+                                        vs.iter().map(|v| figure(*v)).collect::<Vec<_>>(),
+                                    "median_pct": feedstation::bench::median(vs),
+                                })
+                            })
+                            .collect();
+                        doc["seeds"] = serde_json::json!({
+                            "plant_seeds": seeds,
+                            "modes": modes,
+                        });
+                    }
+                    println!("{}", serde_json::to_string_pretty(&doc)?);
                 } else {
                     let plant = config.as_ref().map_or_else(
                         || "config/bench-accuracy.toml".to_string(),
@@ -469,36 +507,22 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                             ),
                         }
                     }
-                }
-                if let Some(seeds) = &seeds {
-                    let mut per_mode: Vec<(String, Vec<f64>)> = Vec::new();
-                    for &seed in seeds {
-                        let mut b = base.clone();
-                        b.config.plant.seed = seed;
-                        let r = feedstation::bench::accuracy(&b, &modes, feeds)?;
-                        for m in &r.modes {
-                            let v = m
-                                .after_first_ten
-                                .as_ref()
-                                .map_or(f64::NAN, |a| a.mean_abs_error_pct);
-                            match per_mode.iter_mut().find(|(n, _)| *n == m.mode) {
-                                Some((_, vs)) => vs.push(v),
-                                None => per_mode.push((m.mode.clone(), vec![v])),
-                            }
+                    if let Some(seeds) = &seeds {
+                        println!(
+                            "mean |err| % after each target's first ten feeds, plant seeds \
+                             {seeds:?}:"
+                        );
+                        // NaN: a seed without figures after the first ten (n/a).
+                        let fmt =
+                            |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
+                        for (mode, vs) in &per_mode {
+                            let shown: Vec<String> = vs
+                                .iter()
+                                .map(|v| fmt((!v.is_nan()).then_some(*v)))
+                                .collect();
+                            let median = fmt(feedstation::bench::median(vs));
+                            println!("{mode:15} median {median}  per seed [{}]", shown.join(", "));
                         }
-                    }
-                    println!(
-                        "mean |err| % after each target's first ten feeds, plant seeds {seeds:?}:"
-                    );
-                    // NaN: a seed without figures after the first ten (n/a).
-                    let fmt = |v: Option<f64>| v.map_or("n/a".to_string(), |v| format!("{v:.3}"));
-                    for (mode, vs) in per_mode {
-                        let shown: Vec<String> = vs
-                            .iter()
-                            .map(|v| fmt((!v.is_nan()).then_some(*v)))
-                            .collect();
-                        let median = fmt(feedstation::bench::median(&vs));
-                        println!("{mode:15} median {median}  per seed [{}]", shown.join(", "));
                     }
                 }
             }

@@ -1,7 +1,8 @@
 //! `feedstation bench scan` measures the scan on the simulated plant, whatever the station
 //! file's `station.io` says: given a field-bus station's file it must not open the file's
 //! lines and command the real reader, drive and I/O module; and a run longer than the
-//! monotonic clock can count is refused, not a panic.
+//! monotonic clock can count is refused, not a panic. Also `bench accuracy --json --seeds`,
+//! which must print one JSON document.
 
 use std::process::Command;
 
@@ -70,4 +71,28 @@ fn bench_scan_refuses_a_run_the_clock_cannot_count() {
     assert_eq!(out.status.code(), Some(2), "{stderr}");
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert!(stderr.contains("--seconds"), "{stderr}");
+}
+
+/// `bench accuracy --json --seeds` prints one JSON document, the seeds' figures in it.
+/// Before, the seeds' table followed the JSON as text, so the output did not parse.
+#[test]
+fn bench_accuracy_json_with_seeds_is_one_json_document() {
+    let out = Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .args(["bench", "accuracy", "--mode", "timed", "--feeds", "11"])
+        .args(["--json", "--seeds", "1,2"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
+    assert_eq!(v["modes"][0]["mode"], "timed", "{v}");
+    let seeds = &v["seeds"];
+    assert_eq!(seeds["plant_seeds"], serde_json::json!([1, 2]), "{v}");
+    let timed = &seeds["modes"][0];
+    assert_eq!(timed["mode"], "timed", "{v}");
+    let per_seed = timed["after_first_ten_pct"].as_array().unwrap();
+    assert_eq!(per_seed.len(), 2, "{v}");
+    assert!(per_seed.iter().all(|p| p.as_f64().is_some()), "{v}");
+    assert!(timed["median_pct"].as_f64().is_some(), "{v}");
 }
