@@ -881,6 +881,18 @@ pub(crate) async fn run_with_hooks(
         final_state: report.program.state().name().into(),
         ledger: ledger_path,
     };
+    // A station that stops with its baffle not confirmed closed must not end as a clean stop
+    // (systemd would record success): somebody has to look at the hopper before leaving it.
+    if let Some(why) = report.program.left_open() {
+        tracing::error!("stopped with the baffle not confirmed closed: {summary}");
+        return Err(Error::Other(format!(
+            "the baffle was not confirmed closed when the station stopped ({why}){}: check the \
+             baffle and the trough before leaving the station",
+            bus_failure
+                .map(|b| format!("; before that: {b}"))
+                .unwrap_or_default()
+        )));
+    }
     // A trace cut short by a failed write reads like one whose station was killed and
     // replays up to there without complaint: the run said so only in a log line and ended
     // with success.

@@ -621,3 +621,45 @@ fn a_trace_that_could_not_be_written_to_its_end_fails_the_run() {
         "{err}"
     );
 }
+
+/// A pellet jams under the baffle during the first feed (the plant's script): the station
+/// stops on SIGTERM with the baffle held open above its seat. The run ended with success
+/// ("final state off"), which systemd records as a clean stop; it now fails (exit 2) and
+/// says what it last read of the baffle, after the summary.
+#[test]
+fn a_stop_with_the_baffle_not_confirmed_closed_fails_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml"))
+        .unwrap()
+        + "\n[[plant.script]]\nat_s = 0.5\naction = \"jam_baffle\"\nat_mm = 10.0\n";
+    let cfg = dir.path().join("station.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let mut child = bin()
+        .args(["run", "--config", cfg.to_str().unwrap()])
+        .env("FEEDSTATION_STATE_DIR", dir.path().join("state"))
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    wait_for(&mut lines, "CloseNotVerified");
+    let st = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    let out = child.wait_with_output().unwrap();
+    assert_eq!(out.status.code(), Some(2), "{}", rest.join("\n"));
+    let last = rest.last().map(String::as_str).unwrap_or_default();
+    assert!(
+        last.contains("the baffle was not confirmed closed when the station stopped")
+            && last.contains("with the home switch open"),
+        "{rest:#?}"
+    );
+    assert!(
+        rest.iter().any(|l| l.contains("feeds completed")),
+        "the summary is logged: {rest:#?}"
+    );
+}

@@ -380,6 +380,17 @@ struct Acquisition {
     visits: BTreeMap<u64, f64>,
 }
 
+/// What the scans saw of the baffle ([`Program::left_open`]).
+#[derive(Debug, Clone, Copy, Default)]
+struct BaffleSeen {
+    /// Seen open (above the closed tolerance) at least once in this run.
+    ever_open: bool,
+    /// Read closed (position and home switch) at the last scan with both links up.
+    closed: bool,
+    /// The opening (mm above the closed position) and home switch of that scan.
+    last: Option<(f64, bool)>,
+}
+
 /// Ledger acknowledgement time-out: an intent not durable after this is a ledger failure.
 const INTENT_TIMEOUT_MS: f64 = 2000.0;
 /// Shortest time a closing move gets before it can count as timed out.
@@ -497,6 +508,8 @@ pub struct Program {
     /// Each link has been up since the start (see [`FIRST_CONTACT_MS`]).
     link_seen: [bool; 4],
     opened_since_ms: Option<f64>,
+    /// What the last scans saw of the baffle, for [`Program::left_open`].
+    baffle_seen: BaffleSeen,
     inhibit: bool,
     /// Since when the entrance sensor has read clear over a live I/O link (none: occupied).
     entrance_clear_since: Option<f64>,
@@ -578,6 +591,7 @@ impl Program {
             link_down_since: [None; 4],
             link_seen: [false; 4],
             opened_since_ms: None,
+            baffle_seen: BaffleSeen::default(),
             inhibit: false,
             entrance_clear_since: None,
             jog_until: (None, None),
@@ -647,6 +661,23 @@ impl Program {
     /// emergency stop) and no feed left to record.
     pub fn is_off(&self) -> bool {
         matches!(self.state, State::Off)
+    }
+
+    /// Why the baffle cannot be taken for closed at the end of a run in which it was seen
+    /// open (over a live servo link with the drive referenced): the last position and home
+    /// switch read while both links were up were not a closed baffle (a jam, an emergency
+    /// stop held, a drive that stopped answering with the baffle open), or it was never
+    /// read closed since. None if it was read closed last, or never seen open in this run
+    /// (a station stopped before it moved says nothing of a baffle it did not open).
+    pub fn left_open(&self) -> Option<String> {
+        let b = &self.baffle_seen;
+        (b.ever_open && !b.closed).then(|| match b.last {
+            Some((mm, home)) => format!(
+                "last read at {mm:.2} mm with the home switch {}",
+                if home { "made" } else { "open" }
+            ),
+            None => "not read since it opened".into(),
+        })
     }
 
     /// New feeds are blocked by [`Command::Inhibit`] (the panel's pause).
@@ -1078,6 +1109,15 @@ impl Program {
             );
         }
 
+        // What the baffle is seen doing, whatever follows (an e-stop returns early).
+        if inp.links.servo && inp.servo.homed {
+            let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
+            self.baffle_seen.ever_open |= gap > self.cfg.servo.closed_tolerance_mm;
+            if inp.links.dio {
+                self.baffle_seen.closed = self.is_closed(inp);
+                self.baffle_seen.last = Some((gap, inp.get(DI::HomeSwitch)));
+            }
+        }
         // Emergency stop: halts the drive at once and latches. Digital inputs count only while
         // the I/O module's link is up (a lost link is handled below).
         if inp.links.dio && !inp.get(DI::EstopOk) {
