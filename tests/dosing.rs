@@ -152,9 +152,10 @@ fn in_flight_mass_does_not_change_a_timed_feed_and_the_preact_absorbs_it() {
 /// Gravimetric feeds of the lamb with a noisy lagging load cell (0.3 g noise, 0.1 g steps,
 /// 80 ms), a 0.15 s fall and `flow_sd` feed-to-feed scatter: the mean absolute error % of the
 /// feeds after the first ten, and those feeds.
-fn gravimetric_after_ten(flow_sd: f64, n: usize) -> (f64, Vec<f64>) {
+fn gravimetric_after_ten(flow_sd: f64, n: usize, seed: u64) -> (f64, Vec<f64>) {
     let mut g = station(DosingMode::Gravimetric, |l| {
         let p = &mut l.config.plant;
+        p.seed = seed;
         p.load_cell_noise_g = 0.3;
         p.load_cell_resolution_g = 0.1;
         p.load_cell_tau_s = 0.08;
@@ -168,7 +169,7 @@ fn gravimetric_after_ten(flow_sd: f64, n: usize) -> (f64, Vec<f64>) {
 
 #[test]
 fn gravimetric_mode_beats_flow_scatter_with_a_noisy_lagging_load_cell() {
-    let (mae, late) = gravimetric_after_ten(0.003, 25);
+    let (mae, late) = gravimetric_after_ten(0.003, 25, 7);
     // 0.3 % flow scatter would give 0.24 % mean absolute error on a timed feed; the closed
     // loop must do better.
     assert!(mae < 0.2, "mean abs error {mae} %: {late:?}");
@@ -297,9 +298,17 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
     // 2 % flow scatter: a 300 g feed closes with about 180 g still to come (in the air, in the
     // cell's lag, in the closing stroke), so a preact that ignored this feed's flow would
     // scatter by about 2 % x 180 g = 3.6 g (1.2 %, mean abs ~1 %). The slope of the last
-    // ~100 ms alone brings that to 0.40 % (measured with the matched filter disabled); the
-    // matched filter, which uses the whole hold so far, to 0.27 %. The bound sits between.
-    let (mae, late) = gravimetric_after_ten(0.02, 30);
-    eprintln!("matched filter: mean abs error {mae:.3} % after ten feeds");
-    assert!(mae < 0.33, "mean abs error {mae} %: {late:?}");
+    // ~100 ms alone brings that to 0.40 % (measured with the matched filter disabled, on one
+    // draw); the matched filter, which uses the whole hold so far, to 0.27 %. The bound sits
+    // between. One draw of 20 feeds is not a figure: over plant seeds 1-12 the matched filter
+    // spans 0.14-0.38 % (median 0.27 %) with the plant's random streams of session 49 and
+    // 0.20-0.41 % (median 0.27 %) with its separate streams (session 50), whose seed 7 (the
+    // simulated default's, the old test's only draw) gives 0.41 %. So the median of five seeds.
+    let mut maes: Vec<(f64, Vec<f64>)> = (1..=5)
+        .map(|seed| gravimetric_after_ten(0.02, 30, seed))
+        .collect();
+    maes.sort_by(|a, b| a.0.total_cmp(&b.0));
+    let (mae, late) = &maes[2];
+    eprintln!("matched filter: median of five seeds' mean abs error {mae:.3} % after ten feeds");
+    assert!(*mae < 0.33, "median mean abs error {mae} %: {late:?}");
 }

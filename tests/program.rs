@@ -344,7 +344,13 @@ fn servo_link_lost_while_open_faults_attempts_to_close_and_records_interrupted()
 
 #[test]
 fn reader_lost_raises_an_alarm_and_a_stale_tag_never_feeds() {
-    let mut s = ready(|l| l.config.plant.dwell_s = 3.0);
+    let mut s = ready(|l| {
+        l.config.plant.dwell_s = 3.0;
+        // Only the animals this test calls: after the lamb leaves, the plant draws the next
+        // arrival (5 s mean), and a draw under 4 s brought the ewe, read and fed, before the
+        // reader went down (the old test passed on its draw's luck).
+        l.config.plant.mean_interarrival_s = 1e9;
+    });
     arrive(&mut s);
     s.run_until(5.0, |s| s.results.len() == 1);
     s.run_for(4.0); // the lamb leaves

@@ -31,7 +31,7 @@ use plc::image::{
     TagInput,
 };
 use rates::RateCurve;
-use rng::Rng;
+use rng::{Rng, Stream};
 use std::collections::BTreeMap;
 
 /// Errors building a plant.
@@ -79,7 +79,12 @@ pub struct PlantStats {
 pub struct Plant {
     cfg: PlantConfig,
     curves: BTreeMap<String, RateCurve>,
+    /// Arrivals and the order of the animals.
     rng: Rng,
+    /// Each feed's flow variation.
+    flow_rng: Rng,
+    /// The load cell's noise (a draw per step).
+    cell_rng: Rng,
     t_s: f64,
     servo: ServoModel,
     hopper_g: f64,
@@ -127,7 +132,7 @@ impl Plant {
         }
         // The table `PlantConfig::load_rates` kept, if the station's configuration read it.
         let curves = cfg.curves(&cfg.rate_table()?)?;
-        let mut rng = Rng::new(cfg.seed);
+        let mut rng = Rng::new(cfg.seed, Stream::Animals);
         let first = cfg
             .first_arrival_s
             .unwrap_or_else(|| rng.exp(cfg.mean_interarrival_s));
@@ -135,6 +140,8 @@ impl Plant {
         Ok(Plant {
             curves,
             rng,
+            flow_rng: Rng::new(cfg.seed, Stream::Flow),
+            cell_rng: Rng::new(cfg.seed, Stream::LoadCell),
             t_s: 0.0,
             servo,
             hopper_g: cfg.hopper_fill_g,
@@ -227,7 +234,7 @@ impl Plant {
         self.cell_filtered_g += a * (self.trough_g - self.cell_filtered_g);
         let mut r = self.cell_filtered_g;
         if self.cfg.load_cell_noise_g > 0.0 {
-            r += self.cfg.load_cell_noise_g * self.rng.normal();
+            r += self.cfg.load_cell_noise_g * self.cell_rng.normal();
         }
         let q = self.cfg.load_cell_resolution_g;
         if q > 0.0 {
@@ -360,7 +367,7 @@ impl Plant {
             // the animal at the station (an animal that leaves mid-feed does not change
             // what is in the hopper: before, the flow went over to class A's curve, 37 %
             // more than C's at the ram's 30 mm).
-            self.flow_factor = 1.0 + self.cfg.flow_sd_rel * self.rng.normal();
+            self.flow_factor = 1.0 + self.cfg.flow_sd_rel * self.flow_rng.normal();
             self.feed_g = 0.0;
             if let Some(a) = self.animal_present() {
                 self.flow_class = Some(a.pellet_class.clone());

@@ -1,4 +1,8 @@
-//! The plant's seeded random stream: one ChaCha8 generator, so a seed reproduces a run.
+//! The plant's seeded random streams: ChaCha8 generators, so a seed reproduces a run.
+//!
+//! Each effect draws from its own stream of the seed ([`Stream`]): the load cell draws its
+//! noise every step, so on a shared stream the step size, or switching the noise on, changed
+//! every later arrival and every feed's flow variation.
 
 use rand::{Rng as _, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -7,9 +11,22 @@ use rand_distr::{Distribution, Exp, StandardNormal};
 #[derive(Debug, Clone)]
 pub(crate) struct Rng(ChaCha8Rng);
 
+/// The plant's independent random streams of one seed.
+#[derive(Debug, Clone, Copy)]
+pub(crate) enum Stream {
+    /// When the animals arrive and which one comes.
+    Animals = 0,
+    /// Each feed's flow variation.
+    Flow = 1,
+    /// The load cell's noise.
+    LoadCell = 2,
+}
+
 impl Rng {
-    pub(crate) fn new(seed: u64) -> Self {
-        Rng(ChaCha8Rng::seed_from_u64(seed))
+    pub(crate) fn new(seed: u64, stream: Stream) -> Self {
+        let mut r = ChaCha8Rng::seed_from_u64(seed);
+        r.set_stream(stream as u64);
+        Rng(r)
     }
     /// Exponential with the given mean (0 or less gives 0).
     pub(crate) fn exp(&mut self, mean: f64) -> f64 {

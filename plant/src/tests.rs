@@ -307,3 +307,107 @@ fn an_animal_that_leaves_mid_feed_does_not_change_the_class_flowing() {
         "{gone} g/s after the ram left, C {c}, A {a}"
     );
 }
+
+/// When the animals arrive (`first_arrival_s` drawn, exponential gaps, random order) is the
+/// world's, not the instruments': the same seed gives the same arrivals whether the load
+/// cell is noisy or not and whether the gate opens. Before, one stream served the cell's
+/// noise (a draw per step), the feeds' flow variation and the arrivals, so switching the
+/// noise on, or one more opening, moved every later arrival.
+#[test]
+fn arrivals_do_not_depend_on_cell_noise_or_on_the_feeds() {
+    let arrivals = |noise_g: f64, open: bool| {
+        let mut cfg = quiet();
+        cfg.animals.push(Animal {
+            tag: 236,
+            pellet_class: "B".into(),
+            bad_check: false,
+        });
+        cfg.first_arrival_s = None;
+        cfg.random_order = true;
+        cfg.mean_interarrival_s = 3.0;
+        cfg.dwell_s = 1.0;
+        cfg.load_cell_noise_g = noise_g;
+        cfg.flow_sd_rel = 0.01;
+        let mut p = enabled_plant(&cfg);
+        let mut seen = Vec::new();
+        let mut was = false;
+        for ms in 0..60_000u32 {
+            if open && ms % 5000 == 0 {
+                let target_pulses = if ms % 10_000 == 0 { 2800 } else { 0 };
+                p.servo_command(&cmd(
+                    ms + 1,
+                    ServoCommandKind::MoveAbs {
+                        target_pulses,
+                        speed_pps: 20_000,
+                        accel_pps2: 400_000,
+                    },
+                ));
+            }
+            p.step(1e-3);
+            let now = p.animal_present().map(|a| a.tag);
+            if now.is_some() && !was {
+                seen.push((ms, now));
+            }
+            was = now.is_some();
+        }
+        seen
+    };
+    let quiet_world = arrivals(0.0, false);
+    assert!(quiet_world.len() > 5, "{quiet_world:?}");
+    assert_eq!(
+        arrivals(0.3, false),
+        quiet_world,
+        "load cell noise moved the arrivals"
+    );
+    assert_eq!(
+        arrivals(0.0, true),
+        quiet_world,
+        "the feeds moved the arrivals"
+    );
+}
+
+/// A feed's flow variation is drawn per feed, not per step: with a noisy load cell the same
+/// seed gives the same feed stepped at 1 ms or at 0.5 ms. Before, the cell's per-step noise
+/// draws came from the same stream, so the feed's flow factor depended on the step count
+/// (here 5 % flow SD: the two feeds differed by several percent).
+#[test]
+fn the_flow_variation_of_a_feed_does_not_depend_on_the_step_size() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    cfg.flow_sd_rel = 0.05;
+    cfg.load_cell_noise_g = 0.3;
+    let feed = |dt: f64| {
+        let mut p = enabled_plant(&cfg);
+        let steps = |s: f64| (s / dt).round() as usize;
+        for _ in 0..steps(1.0) {
+            p.step(dt);
+        }
+        p.servo_command(&cmd(
+            1,
+            ServoCommandKind::MoveAbs {
+                target_pulses: 2800,
+                speed_pps: 20_000,
+                accel_pps2: 400_000,
+            },
+        ));
+        for _ in 0..steps(0.7) {
+            p.step(dt);
+        }
+        p.servo_command(&cmd(
+            2,
+            ServoCommandKind::MoveAbs {
+                target_pulses: 0,
+                speed_pps: 20_000,
+                accel_pps2: 400_000,
+            },
+        ));
+        for _ in 0..steps(1.0) {
+            p.step(dt);
+        }
+        assert_eq!(p.feeds_g().len(), 1);
+        p.feeds_g()[0]
+    };
+    let (a, b) = (feed(1e-3), feed(5e-4));
+    // The stepping itself moves a 400 g feed by well under a gram.
+    assert!((a - b).abs() < 1.0, "{a} g at 1 ms, {b} g at 0.5 ms");
+}
