@@ -269,6 +269,35 @@ impl PlantConfig {
         if self.start_position_mm >= self.upper_limit_mm {
             p.push("plant.start_position_mm: must be below upper_limit_mm".into());
         }
+        if self.home_switch_mm >= self.upper_limit_mm {
+            p.push(format!(
+                "plant.home_switch_mm: must be below upper_limit_mm ({}), got {}",
+                self.upper_limit_mm, self.home_switch_mm
+            ));
+        }
+        if self.bin_empty_below_g > self.hopper_fill_g {
+            p.push(format!(
+                "plant.bin_empty_below_g: must be at most hopper_fill_g ({}): a full hopper \
+                 would read empty, got {}",
+                self.hopper_fill_g, self.bin_empty_below_g
+            ));
+        }
+        if self.refill_after_s.is_nan() {
+            p.push("plant.refill_after_s: must be a number (negative: never), got NaN".into());
+        }
+        if let Some(t) = self.first_arrival_s
+            && !(t.is_finite() && t >= 0.0)
+        {
+            p.push(format!("plant.first_arrival_s: must be >= 0, got {t}"));
+        }
+        for (i, s) in self.script.iter().enumerate() {
+            if !s.at_s.is_finite() {
+                p.push(format!(
+                    "plant.script[{i}].at_s: must be a number of seconds, got {}",
+                    s.at_s
+                ));
+            }
+        }
         for w in self.script.windows(2) {
             if w[1].at_s < w[0].at_s {
                 p.push(format!(

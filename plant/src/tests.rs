@@ -411,3 +411,42 @@ fn the_flow_variation_of_a_feed_does_not_depend_on_the_step_size() {
     // The stepping itself moves a 400 g feed by well under a gram.
     assert!((a - b).abs() < 1.0, "{a} g at 1 ms, {b} g at 0.5 ms");
 }
+
+/// Values that describe no station are refused, each naming its field: a home switch at or
+/// above the upper limit (both switches made at once), a bin sensor that reads empty when
+/// the hopper is full (the station never feeds and a refill is called every
+/// `refill_after_s`), a refill delay, first arrival or script time that is not a number
+/// (no refill, no animal, a step run at once: all silently). Before, all were accepted.
+#[test]
+fn values_that_describe_no_station_are_refused_naming_their_field() {
+    let refused = |field: &str, change: &dyn Fn(&mut PlantConfig)| {
+        let mut cfg = quiet();
+        change(&mut cfg);
+        let problems = cfg.validate();
+        assert!(
+            problems
+                .iter()
+                .any(|p| p.starts_with(&format!("{field}: "))),
+            "{field} accepted: {problems:?}"
+        );
+    };
+    refused("plant.home_switch_mm", &|c| c.home_switch_mm = 40.0);
+    refused("plant.bin_empty_below_g", &|c| {
+        c.bin_empty_below_g = 30_000.0
+    });
+    refused("plant.refill_after_s", &|c| c.refill_after_s = f64::NAN);
+    refused("plant.first_arrival_s", &|c| {
+        c.first_arrival_s = Some(f64::NAN)
+    });
+    refused("plant.first_arrival_s", &|c| c.first_arrival_s = Some(-1.0));
+    refused("plant.script[0].at_s", &|c| {
+        c.script = vec![ScriptStep {
+            at_s: f64::NAN,
+            action: ScriptAction::PressEstop,
+        }]
+    });
+    // The shipped defaults and "never refill" still check out.
+    let mut cfg = quiet();
+    cfg.refill_after_s = -1.0;
+    assert_eq!(cfg.validate(), Vec::<String>::new());
+}
