@@ -107,7 +107,9 @@ impl ServoModel {
             } => {
                 if self.alarm == 0 && self.enabled {
                     self.target_mm = self.origin_mm + target_pulses as f64 / ppmm;
-                    self.speed_mm_s = speed_pps as f64 / ppmm;
+                    // A zero speed crawls, as a zero acceleration does: the exact
+                    // trapezoid makes a move without limits an instantaneous one.
+                    self.speed_mm_s = (speed_pps as f64 / ppmm).max(1e-6);
                     self.accel_mm_s2 = (accel_pps2 as f64 / ppmm).max(1e-6);
                     self.mode = Mode::Move;
                     self.profile = (self.v_mm_s == 0.0).then(|| {

@@ -450,3 +450,26 @@ fn values_that_describe_no_station_are_refused_naming_their_field() {
     cfg.refill_after_s = -1.0;
     assert_eq!(cfg.validate(), Vec::<String>::new());
 }
+
+/// A move commanded at zero speed does not jump: the drive crawls at no speed, as it does at
+/// zero acceleration, and the move's time-out is the controller's. Before, a zero speed made
+/// the exact trapezoid an instantaneous move: the gate stood 28 mm open after one 1 ms step
+/// and the drive reported in position.
+#[test]
+fn a_move_at_zero_speed_does_not_jump() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    let mut p = enabled_plant(&cfg);
+    p.servo_command(&cmd(
+        1,
+        ServoCommandKind::MoveAbs {
+            target_pulses: 2800,
+            speed_pps: 0,
+            accel_pps2: 400_000,
+        },
+    ));
+    run(&mut p, 0.1);
+    assert!(p.gap_mm() < 1e-3, "the gate jumped to {} mm", p.gap_mm());
+    assert!(!p.servo_feedback().in_position);
+    assert_eq!(p.stats().dispensed_g, 0.0);
+}
