@@ -41,8 +41,8 @@ pub struct ServoModel {
     enabled: bool,
     alarm: u16,
     last_seq: u32,
-    /// A jam holds the baffle at or above this height (compliant coupling: the motor
-    /// still reaches its target).
+    /// A jam holds the baffle at or above this height once it has been there (compliant
+    /// coupling: the motor still reaches its target).
     jam_mm: Option<f64>,
 }
 
@@ -236,13 +236,16 @@ impl ServoModel {
     /// closed gate sits on its seat.
     fn follow_baffle(&mut self) {
         let b = self.backlash_mm;
+        let was = self.baffle_mm;
         if self.motor_mm > self.baffle_mm + b {
             self.baffle_mm = self.motor_mm - b;
         } else if self.motor_mm < self.baffle_mm {
             self.baffle_mm = self.motor_mm;
         }
-        // The gate cannot sit below its seat, nor below a jam.
-        self.baffle_mm = self.baffle_mm.max(self.jam_mm.unwrap_or(0.0)).max(0.0);
+        // The gate cannot sit below its seat, nor close below a jam; a jam does not lift a
+        // gate that was already below it (the pellet lodges when the gate closes onto it).
+        let jam = self.jam_mm.filter(|&j| was >= j).unwrap_or(0.0);
+        self.baffle_mm = self.baffle_mm.max(jam).max(0.0);
     }
 
     pub(crate) fn feedback(&self) -> ServoFeedback {

@@ -473,3 +473,36 @@ fn a_move_at_zero_speed_does_not_jump() {
     assert!(!p.servo_feedback().in_position);
     assert_eq!(p.stats().dispensed_g, 0.0);
 }
+
+/// A jam holds a closing gate up; it does not lift a closed one. A jam scripted while the
+/// gate is shut takes effect the next time the gate closes onto it. Before, the gate jumped
+/// from its seat to the jam's height with the motor standing still, and the hopper flowed
+/// through a gate the drive and the controller had closed (about 70 g in a second at 10 mm).
+#[test]
+fn a_jam_does_not_lift_a_closed_gate() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    let mut p = enabled_plant(&cfg);
+    p.apply(ScriptAction::JamBaffle { at_mm: 10.0 });
+    run(&mut p, 1.0);
+    assert_eq!(p.gap_mm(), 0.0, "the jam lifted the closed gate");
+    assert_eq!(p.stats().dispensed_g, 0.0);
+    let mv = |seq, target_pulses| {
+        cmd(
+            seq,
+            ServoCommandKind::MoveAbs {
+                target_pulses,
+                speed_pps: 20_000,
+                accel_pps2: 400_000,
+            },
+        )
+    };
+    p.servo_command(&mv(1, 2800));
+    run(&mut p, 0.5);
+    p.servo_command(&mv(2, 0));
+    run(&mut p, 0.5);
+    assert!((p.gap_mm() - 10.0).abs() < 1e-9, "{} mm", p.gap_mm());
+    assert!(!p.digital_input(DigitalInput::HomeSwitch));
+    p.apply(ScriptAction::ClearJam);
+    assert_eq!(p.gap_mm(), 0.0);
+}
