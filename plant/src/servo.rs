@@ -210,8 +210,11 @@ impl ServoModel {
                     self.follow_baffle();
                     return;
                 }
-                let v_cap = (2.0 * self.accel_mm_s2 * err.abs())
-                    .sqrt()
+                // The braking curve of the stepped motion: braking by `a dt` a step from `v`
+                // covers v^2 / 2a + v dt / 2, so that is what must fit in `err` (the
+                // continuous curve sqrt(2 a err), followed a step late, overshot the target).
+                let half = 0.5 * self.accel_mm_s2 * dt;
+                let v_cap = ((half * half + 2.0 * self.accel_mm_s2 * err.abs()).sqrt() - half)
                     .min(self.speed_mm_s);
                 self.approach_velocity(err.signum() * v_cap, dt);
                 self.advance(dt);

@@ -506,3 +506,44 @@ fn a_jam_does_not_lift_a_closed_gate() {
     p.apply(ScriptAction::ClearJam);
     assert_eq!(p.gap_mm(), 0.0);
 }
+
+/// A move re-targeted while the drive is moving (the drive re-plans from its speed) stops at
+/// its target, at any step size: a position-mode drive brakes onto its target, it does not
+/// overshoot and come back. Before, the braking curve `sqrt(2 a d)` was followed one step
+/// late: the gate overshot 28 mm by 0.1 mm at 1 ms steps (twice the in-position window)
+/// and by 0.6 mm at 10 ms.
+#[test]
+fn a_re_targeted_move_does_not_overshoot_its_target() {
+    for dt in [1e-3, 5e-3, 1e-2] {
+        let mut cfg = quiet();
+        cfg.start_position_mm = 0.0;
+        let mut p = enabled_plant(&cfg);
+        let mv = |seq, target_pulses| {
+            cmd(
+                seq,
+                ServoCommandKind::MoveAbs {
+                    target_pulses,
+                    speed_pps: 20_000,
+                    accel_pps2: 400_000,
+                },
+            )
+        };
+        let steps = |s: f64| (s / dt).round() as usize;
+        p.servo_command(&mv(1, 1000));
+        for _ in 0..steps(0.05) {
+            p.step(dt);
+        }
+        assert!(p.servo.velocity_mm_s() > 50.0, "still moving");
+        p.servo_command(&mv(2, 2800));
+        let mut highest: f64 = 0.0;
+        for _ in 0..steps(0.5) {
+            p.step(dt);
+            highest = highest.max(p.gap_mm());
+        }
+        assert!(
+            highest <= 28.0 + 1e-9,
+            "overshot to {highest} mm at {dt} s steps"
+        );
+        assert!(p.servo_feedback().in_position && (p.gap_mm() - 28.0).abs() < 1e-9);
+    }
+}
