@@ -312,3 +312,46 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
     eprintln!("matched filter: median of five seeds' mean abs error {mae:.3} % after ten feeds");
     assert!(*mae < 0.33, "median mean abs error {mae} %: {late:?}");
 }
+
+/// A gravimetric feed whose animal walks off just after the hold began closes on its plan:
+/// the cell decides nothing once the trough is no longer the animal's. The hopper runs 10 %
+/// slower than the profile's table; after twelve feeds the cell has shown that (the learned
+/// flow ratio), and the planned close runs at that flow. Before, it closed on the table's
+/// flow and came out 10 % short (270 g of 300). The bound: 3 % leaves the learned ratio's
+/// few-percent error (the cell's slope over 0.2 s of a lagging, noisy reading) and the
+/// stroke's share; the table's flow misses it by 10 %.
+#[test]
+fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() {
+    let mut g = station(DosingMode::Gravimetric, |l| {
+        l.config
+            .plant
+            .rate_scale
+            .insert("A".into(), 0.9 * 604.0 / 625.3);
+    });
+    let learned = feeds(&mut g, 12);
+    assert!(
+        learned[2..].iter().all(|m| err_pct(*m).abs() < 1.0),
+        "the closed loop itself: {learned:?}"
+    );
+    let holds = |g: &feedstation::sim::Lockstep| {
+        g.events
+            .iter()
+            .filter(|e| matches!(e.kind, EventKind::FeedHoldStarted { .. }))
+            .count()
+    };
+    let before = holds(&g);
+    let t0 = g.t_ms;
+    while holds(&g) == before {
+        assert!(g.t_ms - t0 < 30_000.0, "no feed began");
+        g.step();
+    }
+    g.plant.apply(ScriptAction::LeaveNow);
+    let m = feeds(&mut g, 1)[0];
+    assert!(
+        g.events
+            .iter()
+            .any(|e| matches!(e.kind, EventKind::AnimalLeft { .. })),
+        "the animal did not leave mid-feed"
+    );
+    assert!(err_pct(m).abs() < 3.0, "{m} g of 300");
+}

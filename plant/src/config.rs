@@ -44,6 +44,8 @@ pub enum ScriptAction {
     },
     /// The next animal arrives now.
     ArriveNow,
+    /// The animal at the station leaves now (one that walks off mid-feed).
+    LeaveNow,
     /// The hopper runs empty.
     EmptyHopper,
     /// A pellet jams under the baffle: it cannot close below `at_mm`.

@@ -281,6 +281,11 @@ impl Plant {
                 self.reader_offline_until_s = self.t_s + for_s;
             }
             ScriptAction::ArriveNow => self.next_arrival_s = self.t_s,
+            ScriptAction::LeaveNow => {
+                if let Some(v) = self.visit.as_mut() {
+                    v.leaves_at_s = v.leaves_at_s.min(self.t_s);
+                }
+            }
             ScriptAction::EmptyHopper => self.hopper_g = 0.0,
             ScriptAction::JamBaffle { at_mm } => self.servo.jam(Some(at_mm)),
             ScriptAction::ClearJam => self.servo.jam(None),

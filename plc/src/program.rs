@@ -155,6 +155,11 @@ pub struct Feed {
     pub preact_scale: f64,
     /// Gravimetric: the latest slope of the load cell over the model's rate.
     pub flow_ratio: Option<f64>,
+    /// Gravimetric, a feed the plan closes (no reading to decide on: the animal left, the
+    /// cell's link dropped, a hold too short for the cell): the flow it is taken to run at
+    /// over the profile's curve ([`Program::fallback_ratio`]), set at the first scan of the
+    /// hold without a reading. The hold and the feed's estimate follow it.
+    pub fallback_ratio: Option<f64>,
     /// Gravimetric: (ms since the hold began, net reading) of every scan of the hold.
     pub curve: Vec<(f64, f64)>,
     /// Gravimetric: the matched filter's running sums over this hold.
@@ -895,11 +900,12 @@ impl Program {
     fn integrate_feed_mass(&mut self, inp: &InputImage, dt_s: f64) {
         let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
         let homed = inp.servo.homed;
-        let Some((profile, factor)) = self
-            .state
-            .feed()
-            .map(|f| (f.intent.profile.clone(), f.rate_factor))
-        else {
+        let Some((profile, factor)) = self.state.feed().map(|f| {
+            (
+                f.intent.profile.clone(),
+                f.rate_factor * f.fallback_ratio.unwrap_or(1.0),
+            )
+        }) else {
             return;
         };
         // The curve the feed was planned on: the profile's, scaled by the learned rate
@@ -1673,11 +1679,27 @@ impl Program {
                         reached || limit
                     }
                     None => {
-                        let done = now - start >= feed.intent.hold_ms;
-                        // Gravimetric with no reading at its end (the cell's link dropped, the
-                        // animal left): the plan closed it, not the cell, so it teaches no
-                        // preact (a dropout's feed was learned as if the cell had closed it).
-                        if done && self.cfg.feed.mode == DosingMode::Gravimetric {
+                        let gravimetric = self.cfg.feed.mode == DosingMode::Gravimetric;
+                        // Gravimetric with no reading to decide on: the plan closes the feed,
+                        // at the flow the cell has shown for the key rather than the table's
+                        // (on the table's, a ram feed whose animal left early came out 11 %
+                        // short where the hopper ran 11 % slower than its table), within the
+                        // hold limit (which the maximum open time bounds). What was
+                        // integrated at the table's flow so far is taken at that flow too.
+                        if gravimetric && feed.fallback_ratio.is_none() {
+                            let r = self.fallback_ratio(&feed);
+                            feed.estimated_g *= r;
+                            feed.fallback_ratio = Some(r);
+                        }
+                        let hold = match feed.fallback_ratio {
+                            Some(r) => (feed.intent.hold_ms / r)
+                                .min(self.gravimetric_hold_limit_ms(&feed.intent)),
+                            None => feed.intent.hold_ms,
+                        };
+                        let done = now - start >= hold;
+                        // The plan closed it, not the cell, so it teaches no preact (a
+                        // dropout's feed was learned as if the cell had closed it).
+                        if done && gravimetric {
                             feed.planned_close = true;
                         }
                         done
@@ -2121,6 +2143,7 @@ impl Program {
                 model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm) / profile_over_key,
                 preact_scale: 1.0,
                 flow_ratio: None,
+                fallback_ratio: None,
                 curve: Vec::new(),
                 matched: MatchSums::default(),
             }),
@@ -2298,6 +2321,20 @@ impl Program {
                 template[i] = template[i - 1];
             }
         }
+    }
+
+    /// Gravimetric, a feed the plan closes: the flow over the profile's curve that the load
+    /// cell has shown for the feed's key (the learned flow ratio, else this feed's own slope
+    /// so far; both are over the key's reference curve), within [0.8, 1.25]; 1 with neither.
+    fn fallback_ratio(&self, feed: &Feed) -> f64 {
+        self.learned
+            .flow_ratio
+            .get(&feed.key)
+            .copied()
+            .or(feed.flow_ratio)
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .map_or(1.0, |r| r / feed.profile_over_key.max(1e-9))
+            .clamp(0.8, 1.25)
     }
 
     /// A reading that does not move while the gate is open, after the first feed should have

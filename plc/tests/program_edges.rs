@@ -2220,7 +2220,7 @@ fn a_latched_upper_limit_refuses_a_held_jog_up_when_the_switch_chatters() {
 }
 
 /// Gravimetric: a feed whose load cell link drops at the end of its hold closes on its
-/// planned hold (the right fail-safe). Before, it then taught the preact as if the cell had
+/// planned hold (the right fail-safe), at the flow the cell had shown. Before, it then taught the preact as if the cell had
 /// closed it (only a feed closed at its hold limit was excluded); now it is marked closed on
 /// its plan (`planned_close`) and, like a feed that closed at its hold limit, teaches none.
 #[test]
@@ -2245,10 +2245,18 @@ fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact(
         });
         s.step();
     }
-    // The cell's link drops for 60 ms (less than comm_loss_ms): the hold ends on its plan.
+    // The cell's link drops (for less than comm_loss_ms): the hold ends on its plan, at the
+    // flow the cell showed (20 % below the table: the plan's hold / 0.8), not the table's
+    // (which would have closed 20 % short; session 50).
     s.inp.links.scale = false;
-    s.run(60);
-    assert_eq!(s.p.state().name(), "closing");
+    let t_drop = s.t;
+    s.run_to("closing", (0.3 * planned) as u32 + 50);
+    let hold = s.t - t0;
+    assert!(
+        (hold - planned / 0.8).abs() < 0.03 * planned,
+        "closed after {hold:.0} ms of hold; planned {planned:.0} ms at the table's flow"
+    );
+    assert!(s.t - t_drop < 400.0, "the dropout ran {} ms", s.t - t_drop);
     assert!(s.p.current_feed().unwrap().planned_close);
     s.inp.links.scale = true;
     let g = 0.48 * planned;
