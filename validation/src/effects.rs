@@ -167,6 +167,9 @@ pub struct Inputs {
     pub prev: Option<Vec<f64>>,
     pub class_idx: Vec<usize>,
     pub classes: Vec<String>,
+    /// Session index of each row (the `session` column's values in sorted order), for the
+    /// cluster-robust intervals of [`fit`]; `None` without the column.
+    pub session: Option<Vec<usize>>,
 }
 
 impl Inputs {
@@ -209,6 +212,16 @@ impl Inputs {
                 .map(|r| classes.iter().position(|c| *c == r.class).unwrap_or(0))
                 .collect(),
             classes,
+            session: ds.col("session").map(|c| {
+                let labels: Vec<String> = ds.rows.iter().map(|r| ds.text(r, c)).collect();
+                let mut lv = labels.clone();
+                lv.sort();
+                lv.dedup();
+                labels
+                    .iter()
+                    .map(|l| lv.binary_search(l).unwrap_or(0))
+                    .collect()
+            }),
         }
     }
 
@@ -699,13 +712,21 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
     let j = prob.jac_theta(&theta);
     let s2 = rss / (n - k) as f64;
     let tq = stats::t_quantile(0.95, (n - k) as f64);
+    let resid = prob.resid_at(&theta);
+    let robust = session_robust(&j, &resid, rows, inp.session.as_deref(), n, k);
     let wald: Vec<(f64, f64)> = match (j.transpose() * &j).try_inverse() {
         Some(cov) => theta
             .iter()
             .enumerate()
             .map(|(i, &t)| {
                 let se = (s2 * cov[(i, i)]).max(0.0).sqrt();
-                (t - tq * se, t + tq * se)
+                let mut half = tq * se;
+                // Feeds of one session are not independent: the wider of the two.
+                if let Some((v, tg)) = &robust {
+                    let se_g = v[(i, i)].max(0.0).sqrt();
+                    half = half.max(tg * se_g);
+                }
+                (t - half, t + half)
             })
             .collect(),
         None => theta.iter().map(|_| (f64::NAN, f64::NAN)).collect(),
@@ -729,6 +750,46 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
         rss,
         n,
     })
+}
+
+/// Fewest sessions among the fitted rows for a cluster-robust interval.
+const MIN_ROBUST_SESSIONS: usize = 4;
+
+/// The cluster-robust (CR1 sandwich) covariance of the estimates over the sessions of the
+/// fitted rows, with the t quantile on G − 1 degrees of freedom for G sessions; `None`
+/// without sessions, with fewer than [`MIN_ROBUST_SESSIONS`], or a singular fit. Feeds of
+/// one session share its hopper, pellets and set-up: a session's own offset moves every
+/// residual of it together, which the independent-feed Wald interval does not see (review,
+/// session 50: under 1 % session noise the `rate_level` interval covered the hidden level
+/// in about a third of the logs).
+fn session_robust(
+    j: &DMatrix<f64>,
+    resid: &DVector<f64>,
+    rows: &[usize],
+    session: Option<&[usize]>,
+    n: usize,
+    k: usize,
+) -> Option<(DMatrix<f64>, f64)> {
+    let session = session?;
+    let mut ids: Vec<usize> = rows.iter().map(|&i| session[i]).collect();
+    ids.sort_unstable();
+    ids.dedup();
+    let g = ids.len();
+    if g < MIN_ROBUST_SESSIONS || n <= k {
+        return None;
+    }
+    let bread = (j.transpose() * j).try_inverse()?;
+    let mut scores = DMatrix::zeros(g, j.ncols());
+    for (r, &i) in rows.iter().enumerate() {
+        let at = ids.binary_search(&session[i]).ok()?;
+        for c in 0..j.ncols() {
+            scores[(at, c)] += j[(r, c)] * resid[r];
+        }
+    }
+    let meat = scores.transpose() * &scores;
+    let correction = g as f64 / (g - 1) as f64 * (n - 1) as f64 / (n - k) as f64;
+    let v = &bread * meat * &bread * correction;
+    Some((v, stats::t_quantile(0.95, (g - 1) as f64)))
 }
 
 /// How close to a bound (as a fraction of the bounds' width) an estimate counts as on it.
