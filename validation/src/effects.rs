@@ -109,7 +109,10 @@ impl Effect {
     /// Whether the effect's parameters include an overall level (a scale common to every
     /// row): then its F-test is against the one-factor fit ([`Effect::RateLevel`]).
     pub fn carries_level(self) -> bool {
-        matches!(self, Effect::ClassScale | Effect::Unexplained)
+        matches!(
+            self,
+            Effect::ClassScale | Effect::Unexplained | Effect::Moisture | Effect::Drift
+        )
     }
 
     /// One-line physical meaning, for reports.
@@ -325,11 +328,11 @@ impl Candidate {
             }
             Effect::Moisture => {
                 let (h, m) = inp.humidity.as_ref().expect("moisture needs humidity");
-                base * th[0] * (h[i] - m)
+                base * (th[1] + th[0] * (h[i] - m))
             }
             Effect::Drift => {
                 let (t, mid, span) = inp.trial.as_ref().expect("drift needs trial");
-                base * th[0] * (t[i] - mid) / span
+                base * (th[1] + th[0] * (t[i] - mid) / span)
             }
             Effect::Step => {
                 let (t, _, _) = inp.trial.as_ref().expect("step needs trial");
@@ -405,15 +408,21 @@ pub fn named_candidates(inp: &Inputs) -> Vec<Candidate> {
     if inp.humidity.is_some() {
         v.push(mk(
             Effect::Moisture,
-            vec![p("rate_change_per_pct_rh", -0.05, 0.05)],
-            vec![vec![0.0]],
+            vec![
+                p("rate_change_per_pct_rh", -0.05, 0.05),
+                p("level_at_mean_rh", -0.5, 0.5),
+            ],
+            vec![vec![0.0, 0.0]],
         ));
     }
     if let Some((t, _, _)) = &inp.trial {
         v.push(mk(
             Effect::Drift,
-            vec![p("total_change", -0.5, 0.5)],
-            vec![vec![0.0]],
+            vec![
+                p("total_change", -0.5, 0.5),
+                p("level_at_mid_trial", -0.5, 0.5),
+            ],
+            vec![vec![0.0, 0.0]],
         ));
         let mut tv = t.clone();
         tv.sort_by(f64::total_cmp);
@@ -842,8 +851,8 @@ mod tests {
             (Effect::InFlight, vec![12.0], 0.0),
             (Effect::FillHead, vec![0.3, 900.0], 0.0),
             (Effect::Backlash, vec![0.8], 0.0),
-            (Effect::Moisture, vec![0.004], 0.0),
-            (Effect::Drift, vec![0.04], 0.0),
+            (Effect::Moisture, vec![0.004, 0.01], 0.0),
+            (Effect::Drift, vec![0.04, -0.02], 0.0),
             (Effect::Step, vec![0.03], 61.0),
             (Effect::ClassScale, vec![0.02, -0.03, 0.01], 0.0),
             (Effect::RateLevel, vec![-0.3], 0.0),
