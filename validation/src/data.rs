@@ -268,6 +268,9 @@ pub fn read_csv_str(
     }
 
     warnings.extend(repeated_trials(&header, &raw));
+    if !header.iter().any(|h| h == "trial") {
+        warnings.extend(repeated_rows(&raw));
+    }
 
     // Column kinds: known numeric columns are numeric; other extras are numeric when most of
     // their non-empty cells parse, text otherwise. A cell that does not fit its column's kind
@@ -449,6 +452,46 @@ fn repeated_trials(header: &[String], raw: &[(u64, Vec<String>)]) -> Vec<Warning
             Warning {
                 problem: format!(
                     "trial {id} repeats: lines {list} (trial ids are expected to be unique)"
+                ),
+                lines,
+            }
+        })
+        .collect()
+}
+
+/// A warning per row that repeats an earlier one cell for cell (cells trimmed), for a log
+/// without `trial` (with it, [`repeated_trials`] names the lines). A log pasted twice read
+/// without a word (review, session 50): its copies counted as replicates with no deviation
+/// (a null log's noise floor 0.55 % became 0.11 %) and as independent feeds in the
+/// screening (`fill_g` flagged at Holm p = 0.02).
+fn repeated_rows(raw: &[(u64, Vec<String>)]) -> Vec<Warning> {
+    let mut groups: Vec<Vec<u64>> = Vec::new();
+    let mut at: std::collections::HashMap<Vec<&str>, usize> = Default::default();
+    for (line, f) in raw {
+        let key: Vec<&str> = f.iter().map(|c| c.trim()).collect();
+        if key.iter().all(|c| c.is_empty()) {
+            continue;
+        }
+        match at.get(&key) {
+            Some(&k) => groups[k].push(*line),
+            None => {
+                at.insert(key, groups.len());
+                groups.push(vec![*line]);
+            }
+        }
+    }
+    groups
+        .into_iter()
+        .filter(|lines| lines.len() > 1)
+        .map(|lines| {
+            let list = lines
+                .iter()
+                .map(u64::to_string)
+                .collect::<Vec<_>>()
+                .join(", ");
+            Warning {
+                problem: format!(
+                    "lines {list} are the same row, cell for cell (a feed copied twice?);                      each copy is read as a feed of its own"
                 ),
                 lines,
             }

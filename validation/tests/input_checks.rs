@@ -202,3 +202,47 @@ fn a_plots_directory_that_cannot_be_written_is_refused_before_the_analysis() {
         assert!(!new.exists(), "{log}: {new:?} left behind");
     }
 }
+
+/// A log without `trial` pasted twice (review, session 50): before, no word; each copy
+/// counted as a replicate with no deviation (noise floor 0.55 % of the mass from 3 groups of
+/// the null log, 0.11 % from 116 groups doubled) and as a feed of its own in the screening
+/// (`fill_g` flagged, Holm p = 0.02). Now each repeated row is a warning with its lines.
+#[test]
+fn a_row_repeated_cell_for_cell_is_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = generate(6, Hidden::None).csv;
+    let header: Vec<&str> = csv.lines().next().unwrap().split(',').collect();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| header[i] != "trial" && header[i] != "session")
+        .collect();
+    let rows: Vec<String> = csv
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| f[i]).collect::<Vec<_>>().join(",")
+        })
+        .collect();
+    let doubled = format!(
+        "{}\n{}\n{}\n",
+        rows[0],
+        rows[1..].join("\n"),
+        rows[1..].join("\n")
+    );
+    let path = write(dir.path(), "doubled.csv", &doubled);
+    let (ok, out, err) = analyze(&[&path]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains("lines 2, 122 are the same row, cell for cell"),
+        "{out}"
+    );
+    let (ok, json, err) = analyze(&[&path, "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let w = v["warnings"].as_array().unwrap();
+    assert_eq!(w.len(), 120, "{w:?}");
+    assert_eq!(w[0]["lines"], serde_json::json!([2, 122]));
+    // The log once: no such warning.
+    let single = write(dir.path(), "single.csv", &(rows.join("\n") + "\n"));
+    let (ok, out, _) = analyze(&[&single]);
+    assert!(ok && !out.contains("same row"), "{out}");
+}
