@@ -113,3 +113,34 @@ fn named_intervals_cover_at_their_level_under_session_noise() {
         );
     }
 }
+
+/// Not fixed (review, session 50): under 1 % session noise a humidity effect of the
+/// library's exact form is often named an `unexplained` dependence on `humidity_pct`
+/// instead. Humidity changes mostly between sessions, so the generic dependence's five
+/// hinge coefficients run through the six session means, session noise included; AICc
+/// counts 120 independent feeds and credits it more than the 10 of `generic_margin`, and
+/// its grouped cross-validated error is lower too. The column is right, the effect's name
+/// is lost. Measured: 11 of the 40 logs of `hide` (moisture; 29 named `moisture`), with
+/// the interval and the level fixes of this session; a first harness with other draws had 13
+/// of 40 before them. A fix needs a criterion counted on sessions, not feeds. Fails now.
+/// `cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps`
+#[test]
+#[ignore]
+fn moisture_keeps_its_name_under_session_noise() {
+    let mut generic = 0;
+    let mut named = 0;
+    for seed in 0..40 {
+        let (csv, _) = hide(seed, Effect::Moisture, 0.01);
+        let a = analyse(&csv);
+        match a.cause().map(|s| s.cand.effect) {
+            Some(Effect::Moisture) => named += 1,
+            Some(Effect::Unexplained) => generic += 1,
+            _ => {}
+        }
+    }
+    eprintln!("moisture {named}, unexplained {generic} of 40");
+    assert!(
+        generic <= 4,
+        "moisture {named}, unexplained {generic} of 40"
+    );
+}
