@@ -1,0 +1,328 @@
+//! Review harness (session 50): Monte Carlo explorations of the analysis' error rates and
+//! interval coverage on synthetic logs, all ignored; they print what they measure, the tests
+//! that assert it are in `session_intervals.rs`, `referenced_effects.rs` and
+//! `input_checks.rs`. `MC_N` seeds, `MC_MODE` the variant, `MC_SESS` the session-noise SD:
+//! `MC_MODE=nosession MC_N=200 cargo test --release -p validation --test review_mc
+//! explore_null -- --ignored --nocapture` (1/200 named a cause; `small`, 40 rows: 1/200).
+
+use validation::analysis::{AnalysisOptions, analyze};
+use validation::baseline::Model;
+use validation::effects::Effect;
+use validation::synth::{Hidden, generate};
+
+/// Rewrites a synthetic log: `f(fields, header)` gives each row's factor on `measured_g`;
+/// `drop` removes columns.
+fn transform(csv: &str, drop: &[&str], f: &mut dyn FnMut(&[&str], &[&str]) -> f64) -> String {
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let m = header.iter().position(|h| *h == "measured_g").unwrap();
+    let keep: Vec<usize> = (0..header.len())
+        .filter(|&i| !drop.contains(&header[i]))
+        .collect();
+    let mut out = keep
+        .iter()
+        .map(|&i| header[i])
+        .collect::<Vec<_>>()
+        .join(",")
+        + "\n";
+    for line in lines {
+        let fields: Vec<&str> = line.split(',').collect();
+        let k = f(&fields, &header);
+        let v: f64 = fields[m].parse().unwrap();
+        let nv = format!("{:.1}", v * k);
+        let row: Vec<&str> = keep
+            .iter()
+            .map(|&i| if i == m { nv.as_str() } else { fields[i] })
+            .collect();
+        out.push_str(&(row.join(",") + "\n"));
+    }
+    out
+}
+
+fn analyse(csv: &str) -> validation::Analysis {
+    let model = Model::paper();
+    let ds = validation::read_csv_str(csv, "mc", &model.classes()).unwrap();
+    let opts = AnalysisOptions {
+        nested: false,
+        ..AnalysisOptions::default()
+    };
+    analyze(ds, &opts).unwrap()
+}
+
+fn describe(a: &validation::Analysis) -> String {
+    match a.cause() {
+        None => "nothing".into(),
+        Some(s) => format!(
+            "{} on {} p={:.2e} {:?}",
+            s.cand.effect.name(),
+            s.cand.column,
+            a.cause_p,
+            s.fit.theta
+        ),
+    }
+}
+
+fn session_offsets(seed: u64, sd: f64) -> Vec<f64> {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5e55_1011);
+    let normal = Normal::new(0.0, sd).unwrap();
+    (0..validation::synth::SESSIONS)
+        .map(|_| normal.sample(&mut rng))
+        .collect()
+}
+
+#[test]
+#[ignore]
+fn explore_null() {
+    let n: u64 = std::env::var("MC_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(40);
+    let mode = std::env::var("MC_MODE").unwrap_or_default();
+    let mut named = 0;
+    for seed in 0..n {
+        let log = generate(2_000_000 + seed, Hidden::None);
+        let drop: Vec<&str> = if mode == "nosession" {
+            vec!["session"]
+        } else {
+            vec![]
+        };
+        let csv = transform(&log.csv, &drop, &mut |_, _| 1.0);
+        let csv = if mode == "small" {
+            csv.lines().take(41).collect::<Vec<_>>().join("\n") + "\n"
+        } else {
+            csv
+        };
+        let a = analyse(&csv);
+        if a.cause().is_some() {
+            named += 1;
+            eprintln!("seed {seed}: {}", describe(&a));
+        }
+    }
+    eprintln!("null mode '{mode}': {named}/{n} named a cause");
+}
+
+/// Hides an exact-form effect on a null log: returns (csv, truth).
+fn hide(seed: u64, e: Effect, sess_sd: f64) -> (String, f64) {
+    use rand::{Rng, SeedableRng};
+    let log = generate(3_000_000 + seed, Hidden::None);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xc0ffee);
+    let sign = if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    let off = session_offsets(seed, sess_sd);
+    let header: Vec<&str> = log.csv.lines().next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (ch, ct, cs, cm) = (
+        col("humidity_pct"),
+        col("trial"),
+        col("session"),
+        col("measured_g"),
+    );
+    let rows: Vec<Vec<f64>> = log
+        .csv
+        .lines()
+        .skip(1)
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            vec![f[ch].parse().unwrap(), f[ct].parse().unwrap()]
+        })
+        .collect();
+    let hm = rows.iter().map(|r| r[0]).sum::<f64>() / rows.len() as f64;
+    let (tlo, thi) = (1.0, rows.len() as f64);
+    let truth = sign
+        * match e {
+            Effect::Moisture => rng.random_range(0.002..0.006),
+            Effect::Drift => rng.random_range(0.02..0.06),
+            Effect::RateLevel => rng.random_range(0.02..0.06),
+            Effect::InFlight => rng.random_range(6.0..25.0),
+            _ => unreachable!(),
+        };
+    let csv = transform(&log.csv, &[], &mut |f, _| {
+        let h: f64 = f[ch].parse().unwrap();
+        let t: f64 = f[ct].parse().unwrap();
+        let k: usize = f[cs].parse().unwrap();
+        let v: f64 = f[cm].parse().unwrap();
+        let eff = match e {
+            Effect::Moisture => 1.0 + truth * (h - hm),
+            Effect::Drift => 1.0 + truth * (t - 0.5 * (tlo + thi)) / (thi - tlo),
+            Effect::RateLevel => 1.0 + truth,
+            Effect::InFlight => 1.0 + truth / v,
+            _ => unreachable!(),
+        };
+        eff * (1.0 + off[k - 1])
+    });
+    (csv, truth)
+}
+
+#[test]
+#[ignore]
+fn explore_coverage_exact() {
+    let n: u64 = std::env::var("MC_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(40);
+    let sess_sd: f64 = std::env::var("MC_SESS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.0);
+    let only = std::env::var("MC_E").unwrap_or_default();
+    for e in [
+        Effect::Moisture,
+        Effect::Drift,
+        Effect::RateLevel,
+        Effect::InFlight,
+    ]
+    .into_iter()
+    .filter(|e| only.is_empty() || e.name() == only)
+    {
+        let (mut named, mut cover, mut other) = (0, 0, 0);
+        for seed in 0..n {
+            let (csv, truth) = hide(seed, e, sess_sd);
+            let a = analyse(&csv);
+            match a.cause() {
+                Some(s) if s.cand.effect == e => {
+                    named += 1;
+                    let (lo, hi) = s.fit.ci[0];
+                    if lo <= truth && truth <= hi {
+                        cover += 1;
+                    } else if n <= 40 {
+                        eprintln!("  miss {seed}: truth {truth:.5} ci [{lo:.5}, {hi:.5}]");
+                    }
+                }
+                Some(_) => {
+                    other += 1;
+                    eprintln!("  other {seed}: {}", describe(&a));
+                }
+                None => {}
+            }
+        }
+        eprintln!(
+            "{}: sess {sess_sd}: named {named}/{n} (other {other}), CI covers {cover}/{named}",
+            e.name()
+        );
+    }
+}
+
+#[test]
+#[ignore]
+fn explore_step() {
+    let n: u64 = std::env::var("MC_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(40);
+    let (mut named, mut cov_s, mut cov_t) = (0, 0, 0);
+    for seed in 0..n {
+        let log = generate(4_000_000 + seed, Hidden::Named(Effect::Step));
+        // "step = s, at_trial = t"
+        let parts: Vec<f64> = log
+            .truth
+            .split(',')
+            .map(|p| p.split('=').nth(1).unwrap().trim().parse().unwrap())
+            .collect();
+        let a = analyse(&log.csv);
+        if let Some(s) = a.cause().filter(|s| s.cand.effect == Effect::Step) {
+            named += 1;
+            let (lo, hi) = s.fit.ci[0];
+            cov_s += usize::from(lo <= parts[0] && parts[0] <= hi);
+            let (tlo, thi) = s.fit.grid_ci.unwrap();
+            // The step acts from trial t0 on: any grid value in (prev trial, t0] is the same.
+            if tlo <= parts[1] && parts[1] <= thi {
+                cov_t += 1;
+            } else {
+                eprintln!(
+                    "  t0 miss {seed}: {} grid {:?} ci [{tlo}, {thi}]",
+                    log.truth, s.fit.grid
+                );
+            }
+        }
+    }
+    eprintln!("step: named {named}/{n}, s CI covers {cov_s}, t0 profile CI covers {cov_t}");
+}
+
+#[test]
+#[ignore]
+fn explore_misc() {
+    let n: u64 = std::env::var("MC_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
+    let mode = std::env::var("MC_MODE").unwrap_or_default();
+    let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
+    for seed in 0..n {
+        let base = match mode.as_str() {
+            "dead+moist" | "dead+drift" => {
+                generate(5_000_000 + seed, Hidden::Named(Effect::DeadTime))
+            }
+            _ => generate(5_000_000 + seed, Hidden::None),
+        };
+        let csv = transform(&base.csv, &[], &mut |f, h| {
+            let c = |n: &str| h.iter().position(|x| *x == n).unwrap();
+            let num = |n: &str| f[c(n)].parse::<f64>().unwrap();
+            match mode.as_str() {
+                "dead+moist" => 1.0 + 0.004 * (num("humidity_pct") - 62.0),
+                "dead+drift" => 1.0 + 0.04 * (num("trial") - 60.5) / 119.0,
+                "baffle26" => 1.0 + 0.04 * f64::from(u8::from(num("baffle_mm") == 26.0)),
+                "temp" => 1.0 + 0.003 * (num("temp_c") - 15.0),
+                "quad_target" => 1.0 + 0.04 * ((num("target_g") - 625.0) / 375.0).powi(2),
+                "moist_ref50" => 1.0 + 0.004 * (num("humidity_pct") - 50.0),
+                "moist_ref_mean" => 1.0 + 0.004 * (num("humidity_pct") - 62.5),
+                "drift_from_start" => 1.0 + 0.04 * (num("trial") - 1.0) / 119.0,
+                "small_moist" => 1.0 + 0.0008 * (num("humidity_pct") - 62.0),
+                _ => 1.0,
+            }
+        });
+        let a = analyse(&csv);
+        let d = match a.cause() {
+            None => "nothing".to_string(),
+            Some(s) => format!("{} on {}", s.cand.effect.name(), s.cand.column),
+        };
+        if seed < 3 {
+            eprintln!("  seed {seed}: {} | {}", describe(&a), base.truth);
+        }
+        *tally.entry(d).or_default() += 1;
+    }
+    eprintln!("mode {mode}: {tally:?}");
+}
+
+#[test]
+#[ignore]
+fn explore_debug() {
+    let seed: u64 = std::env::var("MC_SEED")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let k: f64 = std::env::var("MC_K")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0.0008);
+    let base = generate(5_000_000 + seed, Hidden::None);
+    let csv = transform(&base.csv, &[], &mut |f, h| {
+        let c = |n: &str| h.iter().position(|x| *x == n).unwrap();
+        1.0 + k * (f[c("humidity_pct")].parse::<f64>().unwrap() - 62.0)
+    });
+    let a = analyse(&csv);
+    eprintln!("{}", describe(&a));
+    for s in &a.candidates {
+        eprintln!(
+            "  {} on {}: dAICc {:.2} p_f {:.2e} p_f_adj {:.2e} gate {:.2e} cv {:?} elig {} theta {:?}",
+            s.cand.effect.name(),
+            s.cand.column,
+            s.delta_aicc,
+            s.p_f,
+            s.p_f_adj,
+            s.gate_p,
+            s.cv_rmse_g,
+            s.eligible,
+            s.fit.theta
+        );
+    }
+    for t in &a.tests {
+        if t.p_adjusted < 0.5 {
+            eprintln!(
+                "  test {} {} p {:.2e} holm {:.2e}",
+                t.column, t.test, t.p_value, t.p_adjusted
+            );
+        }
+    }
+    eprintln!("  baseline rmse {}", a.base.rmse_g);
+}
