@@ -63,7 +63,8 @@ fn default_hundred() -> f64 {
     100.0
 }
 
-/// One meal window. A window whose end is earlier than its start crosses midnight.
+/// One meal window. A window whose end is earlier than its start crosses midnight; one whose
+/// start and end are both `day_reset_local` is the whole feeding day.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MealWindowConfig {
@@ -298,11 +299,20 @@ impl LedgerConfig {
             if let (Some(s), Some(e)) = (s, e) {
                 let (s, e) = (minutes(s), minutes(e));
                 if s == e {
-                    bad(
-                        &f("end_local"),
-                        "a window must not be empty (start = end)".into(),
-                    );
-                    continue;
+                    // The whole feeding day, from the reset to the next: only from the reset
+                    // (elsewhere it would contain it) and only as the one window.
+                    let whole_day = reset.is_some_and(|r| minutes(r) == s) && self.meals.len() == 1;
+                    if !whole_day {
+                        bad(
+                            &f("end_local"),
+                            format!(
+                                "a window must not be empty (start = end); start and end both at \
+                                 the daily reset {} make the one window of the whole day",
+                                self.day_reset_local
+                            ),
+                        );
+                        continue;
+                    }
                 }
                 if let Some(r) = reset {
                     let r = minutes(r);

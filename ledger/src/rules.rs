@@ -5,7 +5,8 @@
 //!   which it starts.
 //! - A *meal window* `[start, end)` in local time; `end < start` crosses midnight. A window
 //!   never contains the reset time (checked by the configuration), so a meal belongs to one
-//!   feeding day.
+//!   feeding day. A window whose start and end are both the reset time is the whole feeding
+//!   day (the only window then).
 //! - The day's allowance = the animal's daily allowance + carry-over; each window offers its
 //!   share of it. A visit gets `min(roster ration, left in window, left in day)`, or is
 //!   refused when that is below the minimum meal.
@@ -132,7 +133,8 @@ impl Rules {
         let date = to_ts(wall_ms).to_zoned_datetime(self.tz.clone()).date();
         let dates = [date.yesterday().unwrap_or(date), date];
         self.windows.iter().enumerate().find_map(|(index, w)| {
-            let crosses = minute_of_day(w.end) < minute_of_day(w.start);
+            // End at or before the start: it ends the next day (equal: the whole day).
+            let crosses = minute_of_day(w.end) <= minute_of_day(w.start);
             dates.iter().find_map(|&start_date| {
                 let end_date = if crosses {
                     start_date.tomorrow().unwrap_or(start_date)

@@ -168,3 +168,34 @@ fn queue_capacity_is_bounded_above_and_the_error_names_the_field() {
         toml::from_str(&format!("queue_capacity = 1000000000000\n{CONFIG}")).unwrap();
     has(&c.validate(), "ledger.queue_capacity", "1..=65536");
 }
+
+/// One window from the daily reset to the next is the whole feeding day (the simulated
+/// default's round-the-clock window): start = end = the reset, and only as the one window.
+/// Elsewhere start = end is still an empty window, refused with the way to the whole day.
+#[test]
+fn a_single_window_from_the_reset_to_the_reset_is_the_whole_day() {
+    let whole = |c: &mut LedgerConfig| {
+        c.meals.truncate(1);
+        c.meals[0].start_local = "04:00".into();
+        c.meals[0].end_local = "04:00".into();
+        c.meals[0].share_pct = 100.0;
+    };
+    assert!(errors(whole).is_empty(), "{:?}", errors(whole));
+    has(
+        &errors(|c| {
+            whole(c);
+            c.meals[0].start_local = "05:00".into();
+            c.meals[0].end_local = "05:00".into();
+        }),
+        "ledger.meal[0].end_local",
+        "start and end both at the daily reset 04:00 make the one window of the whole day",
+    );
+    has(
+        &errors(|c| {
+            c.meals[0].start_local = "04:00".into();
+            c.meals[0].end_local = "04:00".into();
+        }),
+        "ledger.meal[0].end_local",
+        "must not be empty",
+    );
+}

@@ -485,3 +485,36 @@ mod prop {
         }
     }
 }
+
+/// The whole-day window (start = end = the reset) runs from one reset to the next, 24 h, or
+/// 23 h on the day the clocks go forward: a visit a minute before the reset is in the day's
+/// window, one at the reset in the next day's (before, the simulated default ran 04:00 to
+/// 03:59 and refused every visit in the last minute).
+#[test]
+fn the_whole_day_window_runs_from_reset_to_reset() {
+    let mut cfg = config();
+    cfg.meals.truncate(1);
+    cfg.meals[0].start_local = "04:00".into();
+    cfg.meals[0].end_local = "04:00".into();
+    cfg.meals[0].share_pct = 100.0;
+    let r = cfg.rules().unwrap();
+    let before = r.window_at(at("2026-03-11T03:59") + 30_000).unwrap();
+    assert_eq!(
+        (before.start_ms, before.end_ms),
+        (at("2026-03-10T04:00"), at("2026-03-11T04:00"))
+    );
+    let at_reset = r.window_at(at("2026-03-11T04:00")).unwrap();
+    assert_eq!(
+        (at_reset.start_ms, at_reset.end_ms),
+        (at("2026-03-11T04:00"), at("2026-03-12T04:00"))
+    );
+    let a = ewe(&cfg);
+    assert!((grams(&decide_meal(&r, &a, &[], 300.0, at("2026-03-11T03:59"))) - 300.0).abs() < 1e-9);
+    cfg.time_zone = "Europe/Berlin".into();
+    let r = cfg.rules().unwrap();
+    // Clocks go forward on 2026-03-29 at 02:00 local: in the feeding day of the 28th.
+    let s = r
+        .window_at(at_tz("Europe/Berlin", "2026-03-29T01:00"))
+        .unwrap();
+    assert_eq!(s.end_ms - s.start_ms, 23 * 3_600_000);
+}
