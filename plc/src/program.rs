@@ -158,7 +158,9 @@ pub struct Feed {
     /// Gravimetric, a feed the plan closes (no reading to decide on: the animal left, the
     /// cell's link dropped, a hold too short for the cell): the flow it is taken to run at
     /// over the profile's curve ([`Program::fallback_ratio`]), set at the first scan of the
-    /// hold without a reading. The hold and the feed's estimate follow it.
+    /// hold without a reading, cleared (the estimate back at the table's flow) when a
+    /// reading returns before the plan closed the feed. The hold and the feed's estimate
+    /// follow it.
     pub fallback_ratio: Option<f64>,
     /// Gravimetric: (ms since the hold began, net reading) of every scan of the hold.
     pub curve: Vec<(f64, f64)>,
@@ -1637,6 +1639,13 @@ impl Program {
                     // Closed loop: close when the trough has the target less the preact, or
                     // at the hold limit whatever the scale says.
                     Some(net) => {
+                        // A dropout that ended before the plan closed the feed: the cell
+                        // decides again, so this is no fallback feed, and its estimate is at
+                        // the table's flow as the same feed's without the dropout (the
+                        // ratio is at least 0.8).
+                        if let Some(r) = feed.fallback_ratio.take() {
+                            feed.estimated_g /= r;
+                        }
                         if self.load_cell_stuck(now, start, net, &mut feed) {
                             self.raise(
                                 io,

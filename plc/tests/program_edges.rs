@@ -2642,3 +2642,44 @@ fn learning_feed_rest(s: &mut St, truth_g_per_s: f64) {
     s.leave();
     assert_eq!(s.results.len(), n0 + 1);
 }
+
+/// A gravimetric feed the load cell closes, at a flow 20 % below the table; with `blip`, the
+/// cell's link drops for one scan in the middle of the hold. Its estimate when it closes.
+fn cell_closed_estimate(blip: bool) -> f64 {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.inp.set(DI::AnimalAtEntrance, true);
+    s.step();
+    s.frame(477, true);
+    s.run(50);
+    s.frame(477, true);
+    s.run_to("holding", 3000);
+    let planned = s.planned[0];
+    let t0 = s.t;
+    while s.p.state().name() == "holding" {
+        assert!(s.t - t0 < 3.0 * planned, "never closed");
+        s.inp.scale = Some(ScaleInput {
+            grams: 0.48 * (s.t - t0),
+            stable: false,
+        });
+        s.inp.links.scale = !(blip && (s.t - t0 - 0.5 * planned).abs() < 0.5);
+        s.step();
+    }
+    assert!(!s.p.current_feed().unwrap().planned_close);
+    s.p.current_feed().unwrap().estimated_g
+}
+
+/// The cell's link lost for one scan (well inside comm_loss_ms) in the middle of a feed the
+/// cell then closes as usual: the feed is no fallback feed, and its estimate is the one the
+/// same feed gets without the dropout. Before, the first scan without a reading set the
+/// feed's fallback ratio for good: its estimate so far was scaled by it and the rest
+/// integrated at it, 20 % under the same feed's without the dropout.
+#[test]
+fn a_one_scan_cell_dropout_in_a_feed_the_cell_closes_leaves_its_estimate_alone() {
+    let (plain, blipped) = (cell_closed_estimate(false), cell_closed_estimate(true));
+    assert!(
+        (blipped - plain).abs() < 0.01 * plain,
+        "estimate {blipped:.1} g with a one-scan dropout, {plain:.1} g without"
+    );
+}
