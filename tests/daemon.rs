@@ -663,3 +663,44 @@ fn a_stop_with_the_baffle_not_confirmed_closed_fails_the_run() {
         "the summary is logged: {rest:#?}"
     );
 }
+
+/// A station stopped during its start-up reference run, with the baffle left well open (a
+/// crash mid-feed, the drive's reference lost with it): the reference run drives it down
+/// at the home speed for longer than the stop may take, so the stop times out with the
+/// baffle still above its seat. Before, the run ended with success (the baffle was never
+/// read while the drive was referenced, so it counted as "not opened in this run") although
+/// the daemon had logged "baffle not confirmed closed before the shutdown timeout".
+#[test]
+fn a_stop_that_times_out_in_the_reference_run_fails_the_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim.toml"))
+        .unwrap()
+        .replace(
+            "shutdown_timeout_ms = 5000.0",
+            "shutdown_timeout_ms = 500.0",
+        )
+        .replace("\n[plant]\n", "\n[plant]\nstart_position_mm = 35.0\n");
+    let cfg = dir.path().join("station.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let out = bin()
+        .args([
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--duration",
+            "0.3",
+        ])
+        .env("FEEDSTATION_STATE_DIR", dir.path().join("state"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("baffle not confirmed closed before the shutdown timeout"),
+        "{err}"
+    );
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("the baffle was not confirmed closed when the station stopped"),
+        "{err}"
+    );
+}

@@ -675,8 +675,13 @@ impl Program {
     /// switch read while both links were up were not a closed baffle (a jam, an emergency
     /// stop held, a drive that stopped answering with the baffle open), or it was never
     /// read closed since. None if it was read closed last, or never seen open in this run
-    /// (a station stopped before it moved says nothing of a baffle it did not open).
+    /// (a station stopped before it moved says nothing of a baffle it did not open). A stop
+    /// cut short in a reference run (the daemon's shutdown time-out) left the baffle where
+    /// the run had driven it, its position unknown: not confirmed closed either.
     pub fn left_open(&self) -> Option<String> {
+        if matches!(self.state, State::Homing { .. }) {
+            return Some("the reference run had not ended: its position is unknown".into());
+        }
         let b = &self.baffle_seen;
         (b.ever_open && !b.closed).then(|| match b.last {
             Some((mm, home)) => format!(

@@ -2683,3 +2683,27 @@ fn a_one_scan_cell_dropout_in_a_feed_the_cell_closes_leaves_its_estimate_alone()
         "estimate {blipped:.1} g with a one-scan dropout, {plain:.1} g without"
     );
 }
+
+/// A stop during the start-up reference run waits for it; cut short there (the daemon's
+/// shutdown time-out), the baffle is where the run had driven it, not confirmed closed.
+/// Before, `left_open` said nothing (the baffle was never read with the drive referenced)
+/// and the run ended with success. A stop in a run that then ends is no alarm.
+#[test]
+fn a_stop_cut_short_in_the_reference_run_is_not_a_closed_baffle() {
+    let mut s = St::new(|c| c.servo.homing_timeout_ms = 10_000.0);
+    s.home_never_done = true;
+    s.run(10);
+    s.step_cmds(vec![Command::Shutdown]);
+    s.run(500);
+    assert_eq!(s.p.state().name(), "homing");
+    let why =
+        s.p.left_open()
+            .expect("a reference run cut short counted as closed");
+    assert!(why.contains("reference run"), "{why}");
+    let mut s = St::new(|_| {});
+    s.run(10);
+    s.step_cmds(vec![Command::Shutdown]);
+    s.run(50);
+    assert_eq!(s.p.state().name(), "off");
+    assert_eq!(s.p.left_open(), None);
+}
