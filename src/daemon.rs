@@ -330,7 +330,13 @@ fn lock_state_dir(loaded: &Loaded) -> Result<Option<std::fs::File>, Error> {
         .open(&path)
     {
         Ok(f) => f,
-        Err(e) => return unlocked("cannot open", e),
+        // Not this user's to write (a run by hand, under another user, beside the service
+        // that owns the directory): the lock is taken through a read-only descriptor, so a
+        // running station still refuses this one (before, it went on and drove the devices).
+        Err(e) => match std::fs::File::open(&path) {
+            Ok(f) => f,
+            Err(_) => return unlocked("cannot open", e),
+        },
     };
     match file.try_lock() {
         Ok(()) => {}

@@ -704,3 +704,58 @@ fn a_stop_that_times_out_in_the_reference_run_fails_the_run() {
         "{err}"
     );
 }
+
+/// The same second run by a user who may read the state directory but not write it (a
+/// technician beside the service, whose user owns the directory and its lock file) is
+/// refused too. Before, the lock file could not be opened for writing, so the run went on
+/// without the lock ("running without it"), homed and ran beside the station (on a bus
+/// station, driving the same devices). As root the second run is made another user's with
+/// `setpriv`; otherwise the lock file is made read-only.
+#[test]
+fn a_second_run_by_a_user_who_cannot_write_the_lock_file_is_refused() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let dir = tempfile::tempdir().unwrap();
+    // Made by this process: root's if it runs as root.
+    let root = dir.path().metadata().unwrap().uid() == 0;
+    if root && Command::new("setpriv").arg("--help").output().is_err() {
+        eprintln!("skipped: running as root without setpriv");
+        return;
+    }
+    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let mut first = bin()
+        .args(["run"])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(first.stderr.take().unwrap()).lines();
+    wait_for(&mut lines, "station running");
+    let lock = dir.path().join("feedstation.lock");
+    std::fs::set_permissions(&lock, std::fs::Permissions::from_mode(0o444)).unwrap();
+    let mut second = if root {
+        let mut c = Command::new("setpriv");
+        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg(env!("CARGO_BIN_EXE_feedstation"));
+        c
+    } else {
+        bin()
+    };
+    let second = second
+        .args(["run", "--duration", "1"])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(first.wait().unwrap().success(), "{rest:#?}");
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("another feedstation") && err.contains(&format!("pid {}", first.id())),
+        "{err}"
+    );
+}
