@@ -332,11 +332,23 @@ impl CaseCache {
 /// renamed over `path`. A write that fails (a full disk) removes the temporary file and leaves
 /// an existing `path` as it was; a process killed mid-write leaves at most a stray
 /// `.tmp` file, never a half-written `path`. A `path` that is a symbolic link is written
-/// through (its target replaced, the link kept). The error names the file.
+/// through (its target replaced or, for a dangling link, created; the link kept). A file
+/// replaced keeps its permissions. The error names the file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DemError> {
     static TMPS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
-    let resolved = std::fs::canonicalize(path).ok();
-    let path = resolved.as_deref().unwrap_or(path);
+    // The file a chain of links ends at, whether it exists or not (`canonicalize` fails on
+    // a dangling link, which the rename then replaced by a file).
+    let mut resolved = path.to_path_buf();
+    for _ in 0..40 {
+        let Ok(to) = std::fs::read_link(&resolved) else {
+            break;
+        };
+        resolved = match resolved.parent() {
+            Some(dir) if to.is_relative() => dir.join(to),
+            _ => to,
+        };
+    }
+    let path = resolved.as_path();
     let io = |p: &Path| {
         let path = p.display().to_string();
         move |source| DemError::Write { path, source }
@@ -348,7 +360,9 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DemError> {
         TMPS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
     ));
     let tmp = path.with_file_name(name);
+    let kept = std::fs::metadata(path).ok().map(|m| m.permissions());
     let written = std::fs::write(&tmp, bytes)
+        .and_then(|()| kept.map_or(Ok(()), |p| std::fs::set_permissions(&tmp, p)))
         .map_err(io(&tmp))
         .and_then(|()| std::fs::rename(&tmp, path).map_err(io(path)));
     if written.is_err() {

@@ -1890,3 +1890,34 @@ fn a_table_written_through_a_symbolic_link_keeps_the_link() {
     dem::rate_run::write_atomic(&fresh, b"x").unwrap();
     assert_eq!(std::fs::read(&fresh).unwrap(), b"x");
 }
+
+/// A table rewritten in place keeps its permissions (written whole by renaming a new file
+/// into place, it took the new file's: a table made readable to the station's group only,
+/// or kept from others, came out with the writer's umask), and a link to a table not
+/// written yet (a dangling link, made ahead) is written through as a link to one that is.
+#[test]
+fn a_rewritten_table_keeps_its_mode_and_a_dangling_link_is_written_through() {
+    use std::os::unix::fs::PermissionsExt;
+    let dir = tempfile::tempdir().unwrap();
+    let table = dir.path().join("rates.toml");
+    std::fs::write(&table, "old").unwrap();
+    std::fs::set_permissions(&table, std::fs::Permissions::from_mode(0o640)).unwrap();
+    dem::rate_run::write_atomic(&table, b"new").unwrap();
+    assert_eq!(std::fs::read(&table).unwrap(), b"new");
+    let mode = std::fs::metadata(&table).unwrap().permissions().mode() & 0o777;
+    assert_eq!(mode, 0o640, "mode {mode:o}");
+    let link = dir.path().join("current.toml");
+    std::os::unix::fs::symlink("rates-v2.toml", &link).unwrap();
+    dem::rate_run::write_atomic(&link, b"v2").unwrap();
+    assert!(
+        std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink(),
+        "the link was replaced by a file"
+    );
+    assert_eq!(
+        std::fs::read(dir.path().join("rates-v2.toml")).unwrap(),
+        b"v2"
+    );
+}
