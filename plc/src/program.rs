@@ -677,10 +677,16 @@ impl Program {
     /// read closed since. None if it was read closed last, or never seen open in this run
     /// (a station stopped before it moved says nothing of a baffle it did not open). A stop
     /// cut short in a reference run (the daemon's shutdown time-out) left the baffle where
-    /// the run had driven it, its position unknown: not confirmed closed either.
+    /// the run had driven it, its position unknown: not confirmed closed either; so did a
+    /// reference run that failed with none done since.
     pub fn left_open(&self) -> Option<String> {
         if matches!(self.state, State::Homing { .. }) {
             return Some("the reference run had not ended: its position is unknown".into());
+        }
+        // A reference run that failed (timed out, the drive never came on) and none since:
+        // where the baffle stands is not known, whatever this run saw of it.
+        if !self.referenced && self.alarms.contains(&Alarm::HomingFailed) {
+            return Some("the reference run failed: its position is unknown".into());
         }
         let b = &self.baffle_seen;
         (b.ever_open && !b.closed).then(|| match b.last {

@@ -2706,4 +2706,17 @@ fn a_stop_cut_short_in_the_reference_run_is_not_a_closed_baffle() {
     s.run(50);
     assert_eq!(s.p.state().name(), "off");
     assert_eq!(s.p.left_open(), None);
+    // A reference run that timed out (HomingFailed) leaves the position unknown too, and
+    // the stop that follows says so.
+    let mut s = St::new(|c| c.servo.homing_timeout_ms = 300.0);
+    s.home_never_done = true;
+    s.run(1000);
+    assert!(s.has_alarm(Alarm::HomingFailed), "{:?}", s.p.alarms());
+    s.step_cmds(vec![Command::Shutdown]);
+    s.run(500);
+    assert_eq!(s.p.state().name(), "off");
+    let why =
+        s.p.left_open()
+            .expect("a failed reference run counted as closed");
+    assert!(why.contains("reference run failed"), "{why}");
 }
