@@ -444,11 +444,7 @@ fn repeated_trials(header: &[String], raw: &[(u64, Vec<String>)]) -> Vec<Warning
     ids.into_iter()
         .filter(|(_, lines)| lines.len() > 1)
         .map(|(id, lines)| {
-            let list = lines
-                .iter()
-                .map(u64::to_string)
-                .collect::<Vec<_>>()
-                .join(", ");
+            let list = line_list(&lines);
             Warning {
                 problem: format!(
                     "trial {id} repeats: lines {list} (trial ids are expected to be unique)"
@@ -457,6 +453,15 @@ fn repeated_trials(header: &[String], raw: &[(u64, Vec<String>)]) -> Vec<Warning
             }
         })
         .collect()
+}
+
+/// `lines` as "2, 122".
+fn line_list(lines: &[u64]) -> String {
+    lines
+        .iter()
+        .map(u64::to_string)
+        .collect::<Vec<_>>()
+        .join(", ")
 }
 
 /// A warning per row that repeats an earlier one cell for cell (cells trimmed), for a log
@@ -484,14 +489,11 @@ fn repeated_rows(raw: &[(u64, Vec<String>)]) -> Vec<Warning> {
         .into_iter()
         .filter(|lines| lines.len() > 1)
         .map(|lines| {
-            let list = lines
-                .iter()
-                .map(u64::to_string)
-                .collect::<Vec<_>>()
-                .join(", ");
+            let list = line_list(&lines);
             Warning {
                 problem: format!(
-                    "lines {list} are the same row, cell for cell (a feed copied twice?);                      each copy is read as a feed of its own"
+                    "lines {list} are the same row, cell for cell (a feed copied twice?); \
+                     each copy is read as a feed of its own"
                 ),
                 lines,
             }

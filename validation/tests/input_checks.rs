@@ -232,7 +232,10 @@ fn a_row_repeated_cell_for_cell_is_a_warning() {
     let (ok, out, err) = analyze(&[&path]);
     assert!(ok, "{err}");
     assert!(
-        out.contains("lines 2, 122 are the same row, cell for cell"),
+        out.contains(
+            "lines 2, 122 are the same row, cell for cell (a feed copied twice?); each copy is \
+             read as a feed of its own"
+        ),
         "{out}"
     );
     let (ok, json, err) = analyze(&[&path, "--json"]);
