@@ -1120,6 +1120,22 @@ fn the_suggested_commands_repeat_the_given_config() {
     );
 }
 
+/// A station first started at 2027-12-22 08:00 by a clock a year ahead (its roster dated
+/// then), with 50 % carry-over, and ewe 236's two feeds of 350 and 400 g at `times`: the
+/// directory (keep it alive), the file, the configuration pointing at it.
+fn started_ahead(times: [&str; 2]) -> (tempfile::TempDir, PathBuf, ledger::LedgerConfig) {
+    let mut cfg = common::config_with("carry_over_pct = 50.0");
+    let (d, p, mut s) = new_ledger(at("2027-12-22T08:00"));
+    s.save_config(&cfg).unwrap();
+    for ((id, t), g) in (1..).zip(times).zip([350.0, 400.0]) {
+        s.record_intent(&intent(id, 236, g, at(t))).unwrap();
+        s.record_result(&result(id, g, Some(g), at(t) + 1500))
+            .unwrap();
+    }
+    cfg.path = p.clone();
+    (d, p, cfg)
+}
+
 /// A station first started while its clock was a year ahead put its animals on the roster
 /// a year ahead too. The correction that moves the feeds back moves those roster dates by
 /// the same shift: the day after a short day carries over as it should (before, the animal
@@ -1127,20 +1143,8 @@ fn the_suggested_commands_repeat_the_given_config() {
 /// every carry-over until then). The plan shows the dates; `undo` puts them back.
 #[test]
 fn a_roster_put_on_by_a_clock_ahead_moves_back_with_the_feeds_and_carries_over() {
-    let mut cfg = common::config_with("carry_over_pct = 50.0");
-    let (_d, p, mut s) = new_ledger(at("2027-12-22T08:00"));
-    s.save_config(&cfg).unwrap();
     // Ewe 236 ate 400 g of her 1000 g on 2027-12-23 (really 2026-12-23).
-    for (id, t, g) in [
-        (1, "2027-12-22T17:30", 350.0),
-        (2, "2027-12-23T06:30", 400.0),
-    ] {
-        s.record_intent(&intent(id, 236, g, at(t))).unwrap();
-        s.record_result(&result(id, g, Some(g), at(t) + 1500))
-            .unwrap();
-    }
-    drop(s);
-    cfg.path = p.clone();
+    let (_d, p, cfg) = started_ahead(["2027-12-22T17:30", "2027-12-23T06:30"]);
     let now = at("2026-12-24T06:00");
     let dry = tool(
         &p,
@@ -1189,19 +1193,7 @@ fn a_roster_put_on_by_a_clock_ahead_moves_back_with_the_feeds_and_carries_over()
 /// `--first-at`), `corrections` lists it, and `undo` puts them back.
 #[test]
 fn roster_dates_after_the_clock_with_no_feed_ahead_are_corrected_alone() {
-    let mut cfg = common::config_with("carry_over_pct = 50.0");
-    let (_d, p, mut s) = new_ledger(at("2027-12-22T08:00"));
-    s.save_config(&cfg).unwrap();
-    for (id, t, g) in [
-        (1, "2026-12-22T17:30", 350.0),
-        (2, "2026-12-23T06:30", 400.0),
-    ] {
-        s.record_intent(&intent(id, 236, g, at(t))).unwrap();
-        s.record_result(&result(id, g, Some(g), at(t) + 1500))
-            .unwrap();
-    }
-    drop(s);
-    cfg.path = p.clone();
+    let (_d, p, cfg) = started_ahead(["2026-12-22T17:30", "2026-12-23T06:30"]);
     let now = at("2026-12-24T06:00");
     let future = tool(&p, now, &["future"]).unwrap();
     assert!(
