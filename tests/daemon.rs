@@ -25,6 +25,27 @@ fn feeds(config: Option<&std::path::Path>, state: &std::path::Path) -> Vec<serde
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// Starts `feedstation ARGS` on state directory `state` with info logs: the child and its
+/// log lines.
+fn start(
+    args: &[&str],
+    state: impl AsRef<std::path::Path>,
+) -> (
+    std::process::Child,
+    std::io::Lines<BufReader<std::process::ChildStderr>>,
+) {
+    let mut child = bin()
+        .args(args)
+        .env("FEEDSTATION_STATE_DIR", state.as_ref())
+        .env("RUST_LOG", "info")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    (child, lines)
+}
+
 /// Reads log lines until one contains `what`.
 fn wait_for(lines: &mut impl Iterator<Item = std::io::Result<String>>, what: &str) -> Vec<String> {
     let t0 = Instant::now();
@@ -86,16 +107,7 @@ fn sighup_sigquit_and_sigint_during_a_feed_stop_it_in_order_too() {
 
 fn stop_during_a_feed(sig: &str) {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = bin()
-        .args(["run"])
-        .env("FEEDSTATION_STATE_DIR", dir.path())
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stderr = child.stderr.take().unwrap();
-    let mut lines = BufReader::new(stderr).lines();
+    let (child, mut lines) = start(&["run"], dir.path());
     wait_for(&mut lines, "FeedHoldStarted");
     let st = Command::new("kill")
         .args([&format!("-{sig}"), &child.id().to_string()])
@@ -485,14 +497,7 @@ fn a_reader_that_goes_away_ends_a_command_quietly() {
 #[test]
 fn a_second_run_on_the_state_directory_of_a_running_station_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let mut first = bin()
-        .args(["run"])
-        .env("FEEDSTATION_STATE_DIR", dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(first.stderr.take().unwrap()).lines();
+    let (mut first, mut lines) = start(&["run"], dir.path());
     wait_for(&mut lines, "FeedHoldStarted");
     let second = bin()
         .args(["run", "--duration", "2"])
@@ -551,15 +556,8 @@ fn proc_state(pid: u32) -> char {
 #[test]
 fn sigtstp_during_a_feed_does_not_suspend_the_station() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = bin()
-        .args(["run"])
-        .env("FEEDSTATION_STATE_DIR", dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let (mut child, mut lines) = start(&["run"], dir.path());
     let pid = child.id();
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
     wait_for(&mut lines, "FeedHoldStarted");
     let kill = |sig: &str| {
         assert!(
@@ -634,15 +632,10 @@ fn a_stop_with_the_baffle_not_confirmed_closed_fails_the_run() {
         + "\n[[plant.script]]\nat_s = 0.5\naction = \"jam_baffle\"\nat_mm = 10.0\n";
     let cfg = dir.path().join("station.toml");
     std::fs::write(&cfg, text).unwrap();
-    let mut child = bin()
-        .args(["run", "--config", cfg.to_str().unwrap()])
-        .env("FEEDSTATION_STATE_DIR", dir.path().join("state"))
-        .env("RUST_LOG", "info")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
+    let (child, mut lines) = start(
+        &["run", "--config", cfg.to_str().unwrap()],
+        dir.path().join("state"),
+    );
     wait_for(&mut lines, "CloseNotVerified");
     let st = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
@@ -722,14 +715,7 @@ fn a_second_run_by_a_user_who_cannot_write_the_lock_file_is_refused() {
         return;
     }
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
-    let mut first = bin()
-        .args(["run"])
-        .env("FEEDSTATION_STATE_DIR", dir.path())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut lines = BufReader::new(first.stderr.take().unwrap()).lines();
+    let (mut first, mut lines) = start(&["run"], dir.path());
     wait_for(&mut lines, "station running");
     let lock = dir.path().join("feedstation.lock");
     std::fs::set_permissions(&lock, std::fs::Permissions::from_mode(0o444)).unwrap();
