@@ -733,7 +733,11 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
                 // Feeds of one session are not independent: the wider of the two.
                 if let Some((v, tg)) = &robust {
                     let se_g = v[(i, i)].max(0.0).sqrt();
-                    half = half.max(tg * se_g);
+                    half = half.max(if tg[i].is_finite() {
+                        tg[i] * se_g
+                    } else {
+                        f64::INFINITY
+                    });
                 }
                 (t - half, t + half)
             })
@@ -761,11 +765,24 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
     })
 }
 
-/// Fewest sessions among the fitted rows for a cluster-robust interval.
-const MIN_ROBUST_SESSIONS: usize = 4;
+/// Fewest sessions among the fitted rows for a cluster-robust interval. Two: with G equal
+/// sessions the CR1 interval of one level on t(G − 1) is the t interval of the session
+/// means, exact under normal session offsets (t(1) = 12.7 for two). Until the second review
+/// of session 50 it was four, and a log of two or three sessions kept the independent-feed
+/// interval without a word (`rate_level` on three sessions under 1 % session noise covered
+/// the hidden level in 13 of 40 logs).
+const MIN_ROBUST_SESSIONS: usize = 2;
 
 /// The cluster-robust (CR1 sandwich) covariance of the estimates over the sessions of the
-/// fitted rows, with the t quantile on G − 1 degrees of freedom for G sessions; `None`
+/// fitted rows, with a t quantile per parameter on G_p − 1 degrees of freedom, G_p the
+/// sessions whose rows the parameter acts on (its Jacobian column is not zero there; G for
+/// most parameters, fewer for a class or a text level fed in some sessions only). A
+/// parameter acting on one session's rows only has a session score of exactly zero at the
+/// optimum (its scores sum to zero over its rows), so its sandwich variance is zero: it
+/// cannot be told from that session's offset, and its quantile is infinite (the interval
+/// is the whole range, clipped; second review, session 50: class C fed in one session of
+/// six kept the independent-feed interval, which covered the truth in 26 of 40 logs under
+/// 1 % session noise, `validation/tests/robust_review.rs`). `None`
 /// without sessions, with fewer than [`MIN_ROBUST_SESSIONS`], or a singular fit. Feeds of
 /// one session share its hopper, pellets and set-up: a session's own offset moves every
 /// residual of it together, which the independent-feed Wald interval does not see (review,
@@ -778,7 +795,7 @@ fn session_robust(
     session: Option<&[usize]>,
     n: usize,
     k: usize,
-) -> Option<(DMatrix<f64>, f64)> {
+) -> Option<(DMatrix<f64>, Vec<f64>)> {
     let session = session?;
     let mut ids: Vec<usize> = rows.iter().map(|&i| session[i]).collect();
     ids.sort_unstable();
@@ -798,7 +815,25 @@ fn session_robust(
     let meat = scores.transpose() * &scores;
     let correction = g as f64 / (g - 1) as f64 * (n - 1) as f64 / (n - k) as f64;
     let v = &bread * meat * &bread * correction;
-    Some((v, stats::t_quantile(0.95, (g - 1) as f64)))
+    let tq = (0..j.ncols())
+        .map(|c| {
+            let col = j.column(c);
+            let tiny = 1e-12 * col.amax();
+            let mut touched: Vec<usize> = rows
+                .iter()
+                .zip(col.iter())
+                .filter(|(_, x)| x.abs() > tiny)
+                .map(|(&i, _)| session[i])
+                .collect();
+            touched.sort_unstable();
+            touched.dedup();
+            match touched.len() {
+                0 | 1 => f64::INFINITY,
+                gp => stats::t_quantile(0.95, (gp - 1) as f64),
+            }
+        })
+        .collect();
+    Some((v, tq))
 }
 
 /// How close to a bound (as a fraction of the bounds' width) an estimate counts as on it.

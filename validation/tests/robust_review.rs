@@ -1,0 +1,127 @@
+//! Second review of session 50's cluster-robust intervals (`effects::fit`). The sandwich's
+//! meat is the sum over sessions of each session's score Jᵀr; at an interior optimum the
+//! scores of a parameter sum to zero over the rows it acts on, so a parameter that acts on
+//! the rows of one session only (a class fed in one session) has a session score of exactly
+//! zero and a cluster-robust variance of zero. The wider-of-two rule then kept the
+//! independent-feed Wald interval, which does not see the session's own offset at all.
+
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use validation::baseline::{Baseline, Model};
+use validation::effects::{Effect, Inputs, fit, named_candidates};
+use validation::synth::{Hidden, SESSIONS, generate};
+
+/// A null log (seed 7 000 000 + `seed`) whose class C is fed in session 6 only, each
+/// session's masses × (1 + N(0, 1 %)). The model is right for every class: the hidden
+/// class scale is 0 for each.
+fn one_session_class(seed: u64) -> String {
+    let log = generate(7_000_000 + seed, Hidden::None);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xbad5eed);
+    let normal = Normal::new(0.0, 0.01).unwrap();
+    let offsets: Vec<f64> = (0..SESSIONS).map(|_| normal.sample(&mut rng)).collect();
+    let mut lines = log.csv.lines();
+    let header = lines.next().unwrap();
+    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+    let (cm, cs, cc) = (col("measured_g"), col("session"), col("class"));
+    let mut csv = format!("{header}\n");
+    for line in lines {
+        let mut r: Vec<String> = line.split(',').map(String::from).collect();
+        let s: usize = r[cs].parse().unwrap();
+        if r[cc] == "C" && s != SESSIONS {
+            continue;
+        }
+        let v: f64 = r[cm].parse().unwrap();
+        r[cm] = format!("{:.1}", v * (1.0 + offsets[s - 1]));
+        csv.push_str(&(r.join(",") + "\n"));
+    }
+    csv
+}
+
+/// Coverage of class C's `class_scale` interval (hidden value 0) on 40 such logs, the
+/// candidate fitted directly on every row. The estimate is about session 6's offset
+/// (sd 1 %) plus the mean of C's few feeds' 0.5 % noise, while the Wald half-width is about
+/// t · 1.1 % / √(C's feeds), the pooled noise with the session offsets: it covered 0 in 26 of 40 logs (measured on the code before
+/// this review's fix). The honest interval cannot be narrower than the session's own
+/// noise, which one session cannot measure: it must be the whole range. A 95 % interval
+/// covers at least 32 of 40 with probability 0.9998 (binomial), so the bound has room for
+/// chance and none for the old 65 %. Debug build: about 2 s.
+#[test]
+fn a_class_fed_in_one_session_gets_no_interval_narrower_than_the_session_noise() {
+    let model = Model::paper();
+    let mut covered = 0;
+    for seed in 0..40 {
+        let csv = one_session_class(seed);
+        let mut ds = validation::read_csv_str(&csv, "one-session", &model.classes()).unwrap();
+        let base = Baseline::compute(&mut ds, &model).unwrap();
+        let inp = Inputs::new(&ds, &base);
+        let c = named_candidates(&inp)
+            .into_iter()
+            .find(|c| c.effect == Effect::ClassScale)
+            .unwrap();
+        let ic = inp.classes.iter().position(|c| c == "C").unwrap();
+        let rows: Vec<usize> = (0..inp.n()).collect();
+        let f = fit(&c, &inp, &rows).unwrap();
+        let (lo, hi) = f.ci[ic];
+        covered += usize::from(lo <= 0.0 && 0.0 <= hi);
+    }
+    assert!(covered >= 32, "class C's interval covered 0 in {covered} of 40");
+}
+
+/// A null log (seed 7 100 000 + `seed`) cut to its first `sessions` sessions, with a
+/// level `truth` hidden and each session's masses × (1 + N(0, 1 %)).
+fn few_sessions(seed: u64, sessions: usize, truth: f64) -> String {
+    let log = generate(7_100_000 + seed, Hidden::None);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xfee5);
+    let normal = Normal::new(0.0, 0.01).unwrap();
+    let offsets: Vec<f64> = (0..SESSIONS).map(|_| normal.sample(&mut rng)).collect();
+    let mut lines = log.csv.lines();
+    let header = lines.next().unwrap();
+    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+    let (cm, cs) = (col("measured_g"), col("session"));
+    let mut csv = format!("{header}\n");
+    for line in lines {
+        let mut r: Vec<String> = line.split(',').map(String::from).collect();
+        let s: usize = r[cs].parse().unwrap();
+        if s > sessions {
+            continue;
+        }
+        let v: f64 = r[cm].parse().unwrap();
+        r[cm] = format!("{:.1}", v * (1.0 + truth) * (1.0 + offsets[s - 1]));
+        csv.push_str(&(r.join(",") + "\n"));
+    }
+    csv
+}
+
+/// With two or three sessions the interval was the independent-feed Wald one without a
+/// word (the cluster-robust one needed four): `rate_level` fitted on three sessions of 20
+/// feeds under 1 % session noise covered the hidden level in 13 of 40 logs (two sessions:
+/// 13 of 40; measured before this review's fix). With G sessions of equal size the CR1
+/// interval of one overall level on t(G − 1) is the t interval of the session means,
+/// exact under normal session offsets, so a 95 % interval covers at least 32 of 40
+/// (probability 0.9998). Debug build: about 2 s.
+#[test]
+fn a_level_on_two_or_three_sessions_gets_the_sessions_interval() {
+    let model = Model::paper();
+    for sessions in [2, 3] {
+        let mut covered = 0;
+        for seed in 0..40 {
+            let truth = 0.03;
+            let csv = few_sessions(seed, sessions, truth);
+            let mut ds = validation::read_csv_str(&csv, "few", &model.classes()).unwrap();
+            let base = Baseline::compute(&mut ds, &model).unwrap();
+            let inp = Inputs::new(&ds, &base);
+            let c = named_candidates(&inp)
+                .into_iter()
+                .find(|c| c.effect == Effect::RateLevel)
+                .unwrap();
+            let rows: Vec<usize> = (0..inp.n()).collect();
+            let f = fit(&c, &inp, &rows).unwrap();
+            let (lo, hi) = f.ci[0];
+            covered += usize::from(lo <= truth && truth <= hi);
+        }
+        assert!(
+            covered >= 32,
+            "{sessions} sessions: covered {covered} of 40"
+        );
+    }
+}
