@@ -774,9 +774,13 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
 const MIN_ROBUST_SESSIONS: usize = 2;
 
 /// The cluster-robust (CR1 sandwich) covariance of the estimates over the sessions of the
-/// fitted rows, with a t quantile per parameter on G_p − 1 degrees of freedom, G_p the
-/// sessions whose rows the parameter acts on (its Jacobian column is not zero there; G for
-/// most parameters, fewer for a class or a text level fed in some sessions only). A
+/// fitted rows, with a t quantile per parameter on G_p − 1 degrees of freedom (at least 1,
+/// `stats::t_quantile`), G_p the parameter's effective number of sessions (Σw)² / Σw², w a
+/// session's sum of the parameter's Jacobian magnitudes (its feeds, for a level): G for
+/// equal sessions, fewer for a class fed in some sessions only or for sessions of very
+/// unequal size (Carter, Schnepel & Steigerwald 2017's G* for a session-wide offset; with
+/// G − 1 for six sessions of 95, 5, 5, 5, 5 and 5 feeds `rate_level` covered in 13 of 40
+/// logs under 1 % session noise, the one large session's offset unseen). A
 /// parameter acting on one session's rows only has a session score of exactly zero at the
 /// optimum (its scores sum to zero over its rows), so its sandwich variance is zero: it
 /// cannot be told from that session's offset, and its quantile is infinite (the interval
@@ -817,19 +821,19 @@ fn session_robust(
     let v = &bread * meat * &bread * correction;
     let tq = (0..j.ncols())
         .map(|c| {
-            let col = j.column(c);
-            let tiny = 1e-12 * col.amax();
-            let mut touched: Vec<usize> = rows
-                .iter()
-                .zip(col.iter())
-                .filter(|(_, x)| x.abs() > tiny)
-                .map(|(&i, _)| session[i])
-                .collect();
-            touched.sort_unstable();
-            touched.dedup();
-            match touched.len() {
-                0 | 1 => f64::INFINITY,
-                gp => stats::t_quantile(0.95, (gp - 1) as f64),
+            // The parameter's weight in each session: the sum of its Jacobian's magnitude
+            // over the session's rows (its feeds, for a level).
+            let mut w = vec![0.0; g];
+            for (r, &i) in rows.iter().enumerate() {
+                let at = ids.binary_search(&session[i]).unwrap_or(0);
+                w[at] += j[(r, c)].abs();
+            }
+            let (sum, sq) = w.iter().fold((0.0, 0.0), |(a, b), x| (a + x, b + x * x));
+            let effective = if sq > 0.0 { sum * sum / sq } else { 0.0 };
+            if effective < 1.0 + 1e-9 {
+                f64::INFINITY
+            } else {
+                stats::t_quantile(0.95, (effective - 1.0).min((g - 1) as f64))
             }
         })
         .collect();

@@ -64,7 +64,10 @@ fn a_class_fed_in_one_session_gets_no_interval_narrower_than_the_session_noise()
         let (lo, hi) = f.ci[ic];
         covered += usize::from(lo <= 0.0 && 0.0 <= hi);
     }
-    assert!(covered >= 32, "class C's interval covered 0 in {covered} of 40");
+    assert!(
+        covered >= 32,
+        "class C's interval covered 0 in {covered} of 40"
+    );
 }
 
 /// A null log (seed 7 100 000 + `seed`) cut to its first `sessions` sessions, with a
@@ -124,4 +127,58 @@ fn a_level_on_two_or_three_sessions_gets_the_sessions_interval() {
             "{sessions} sessions: covered {covered} of 40"
         );
     }
+}
+
+/// A null log (seed 7 200 000 + `seed`) relabelled into sessions of `sizes` feeds in trial
+/// order, a level `truth` hidden and each session's masses × (1 + N(0, 1 %)).
+fn unequal_sessions(seed: u64, sizes: &[usize], truth: f64) -> String {
+    let log = generate(7_200_000 + seed, Hidden::None);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5123);
+    let normal = Normal::new(0.0, 0.01).unwrap();
+    let offsets: Vec<f64> = sizes.iter().map(|_| normal.sample(&mut rng)).collect();
+    let label: Vec<usize> = sizes
+        .iter()
+        .enumerate()
+        .flat_map(|(s, &n)| std::iter::repeat_n(s, n))
+        .collect();
+    let mut lines = log.csv.lines();
+    let header = lines.next().unwrap();
+    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+    let (cm, cs) = (col("measured_g"), col("session"));
+    let mut csv = format!("{header}\n");
+    for (i, line) in lines.enumerate() {
+        let mut r: Vec<String> = line.split(',').map(String::from).collect();
+        let s = label[i];
+        let v: f64 = r[cm].parse().unwrap();
+        r[cm] = format!("{:.1}", v * (1.0 + truth) * (1.0 + offsets[s]));
+        r[cs] = (s + 1).to_string();
+        csv.push_str(&(r.join(",") + "\n"));
+    }
+    csv
+}
+
+/// Coverage of `rate_level` fitted on six sessions of very unequal size (95, 5, 5, 5, 5, 5
+/// feeds) under 1 % session noise, 40 logs: 13 of 40 covered with t on G − 1 = 5 degrees
+/// of freedom (measured before this review's fix); the estimate is about the large
+/// session's mean, whose offset the sandwich hardly sees. 32 of 40 as above. Debug: 3 s.
+#[test]
+fn a_level_on_very_unequal_sessions_covers_at_its_level() {
+    let model = Model::paper();
+    let mut covered = 0;
+    for seed in 0..40 {
+        let truth = 0.03;
+        let csv = unequal_sessions(seed, &[95, 5, 5, 5, 5, 5], truth);
+        let mut ds = validation::read_csv_str(&csv, "unequal", &model.classes()).unwrap();
+        let base = Baseline::compute(&mut ds, &model).unwrap();
+        let inp = Inputs::new(&ds, &base);
+        let c = named_candidates(&inp)
+            .into_iter()
+            .find(|c| c.effect == Effect::RateLevel)
+            .unwrap();
+        let rows: Vec<usize> = (0..inp.n()).collect();
+        let f = fit(&c, &inp, &rows).unwrap();
+        let (lo, hi) = f.ci[0];
+        covered += usize::from(lo <= truth && truth <= hi);
+    }
+    assert!(covered >= 32, "covered {covered} of 40");
 }

@@ -85,7 +85,9 @@ fn a_level_under_session_noise_gets_an_interval_as_wide_as_the_sessions_say() {
 
 /// Coverage of the named cause's 95 % interval under 1 % session noise, for a level and for
 /// the moisture effect (humidity changes mostly between sessions), 40 logs each. Measured
-/// before the fix: `rate_level` 12/34; after it 31/34 and `moisture` 27/29. A 95 % interval covers at least
+/// before the fix: `rate_level` 12/34; after it 31/34 and `moisture` 24/29 (27/29 was
+/// quoted; 24/29 is what this test gives on that code), 26/29 with the effective number of
+/// sessions of the second review. A 95 % interval covers at least
 /// 80 % of n ≈ 30 named logs with probability above 0.998 (binomial), and the
 /// cluster-robust interval on six sessions is a little conservative by its wider-of-two
 /// rule, so the bound is loose against chance and tight against the old 25–46 %.
