@@ -244,6 +244,10 @@ fn a_row_repeated_cell_for_cell_is_a_warning() {
     let w = v["warnings"].as_array().unwrap();
     assert_eq!(w.len(), 120, "{w:?}");
     assert_eq!(w[0]["lines"], serde_json::json!([2, 122]));
+    // One space between words (second review, session 50: the message held a run of 22
+    // spaces from a string literal broken over two lines without its `\`).
+    let problem = w[0]["problem"].as_str().unwrap();
+    assert!(!problem.contains("  "), "{problem:?}");
     // The log once: no such warning.
     let single = write(dir.path(), "single.csv", &(rows.join("\n") + "\n"));
     let (ok, out, _) = analyze(&[&single]);
