@@ -437,9 +437,14 @@ fn select(
     }
     scored.sort_by(|a, b| b.delta_aicc.total_cmp(&a.delta_aicc));
 
-    let best_named = scored
+    let mut best_named = scored
         .iter()
         .position(|s| s.eligible && s.cand.effect != Effect::Unexplained);
+    // `drift` and `moisture` carry a level of their own, so they nest `rate_level` and beat
+    // its AICc whenever their slope passes the F-test, which counts feeds, not sessions.
+    let level = scored
+        .iter()
+        .position(|s| s.eligible && s.cand.effect == Effect::RateLevel);
     let best_generic = scored
         .iter()
         .position(|s| s.eligible && s.cand.effect == Effect::Unexplained);
@@ -450,7 +455,9 @@ fn select(
     for (rank, s) in scored.iter_mut().enumerate() {
         let wanted = match pass {
             Pass::Whole => rank < 5 || s.eligible,
-            Pass::Fold => Some(rank) == best_named || Some(rank) == best_generic,
+            Pass::Fold => {
+                Some(rank) == best_named || Some(rank) == best_generic || Some(rank) == level
+            }
         };
         if wanted {
             s.cv_rmse_g = Some(cv_rmse(&s.cand, inputs, &fold, k));
@@ -461,6 +468,17 @@ fn select(
     // the AICc margin it must also predict held-out sessions better, or the named effect
     // stays (a drift fitted by hinges gains in-sample what it loses held-out).
     let held_out = |i: usize| scored[i].cv_rmse_g.unwrap_or(f64::INFINITY);
+    // Like the generic dependence against a named effect, a drift or moisture effect must
+    // also predict held-out sessions better than the one factor it nests, or the factor
+    // stays (second review, session 50: under 1 % session noise a hidden level of 2–6 % was
+    // named a dependence on `humidity_pct` or `trial` in 2 of 100 logs, 0 before their
+    // level, through a moisture or drift fit that lost held-out to `rate_level`).
+    if let (Some(a), Some(r)) = (best_named, level)
+        && matches!(scored[a].cand.effect, Effect::Drift | Effect::Moisture)
+        && held_out(r) <= held_out(a)
+    {
+        best_named = Some(r);
+    }
     let choice = match (best_named, best_generic) {
         (Some(a), Some(g))
             if scored[g].aicc < scored[a].aicc - opts.generic_margin

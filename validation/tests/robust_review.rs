@@ -64,6 +64,7 @@ fn a_class_fed_in_one_session_gets_no_interval_narrower_than_the_session_noise()
         let (lo, hi) = f.ci[ic];
         covered += usize::from(lo <= 0.0 && 0.0 <= hi);
     }
+    eprintln!("class C's interval covered 0 in {covered} of 40");
     assert!(
         covered >= 32,
         "class C's interval covered 0 in {covered} of 40"
@@ -122,6 +123,7 @@ fn a_level_on_two_or_three_sessions_gets_the_sessions_interval() {
             let (lo, hi) = f.ci[0];
             covered += usize::from(lo <= truth && truth <= hi);
         }
+        eprintln!("{sessions} sessions: covered {covered} of 40");
         assert!(
             covered >= 32,
             "{sessions} sessions: covered {covered} of 40"
@@ -180,5 +182,59 @@ fn a_level_on_very_unequal_sessions_covers_at_its_level() {
         let (lo, hi) = f.ci[0];
         covered += usize::from(lo <= truth && truth <= hi);
     }
+    eprintln!("unequal sessions: covered {covered} of 40");
     assert!(covered >= 32, "covered {covered} of 40");
+}
+
+/// A hidden level with session noise must stay `rate_level` when a drift or moisture fit,
+/// which now nests it, wins in-sample by a chance slope but loses held out. The log: a
+/// null log (`synth 3000018 none`) × (1 + level) × (1 + session offset), level and offsets
+/// drawn by Python's `random.Random(3000018)` in the review's harness (written out below
+/// as numbers). Before the fix: moisture (CV RMSE 8.80 g) beat `rate_level` (7.79 g) by
+/// AICc, and an `unexplained` dependence on `humidity_pct` (8.32 g) then replaced it;
+/// with the code before drift and moisture had a level, `rate_level`. Release build of the
+/// harness: 2 of 100 such logs flipped (3000018 and 3000099), 0 of 100 before.
+#[test]
+fn a_level_with_session_noise_is_not_named_a_humidity_dependence() {
+    use validation::analysis::{AnalysisOptions, analyze};
+    let log = generate(3_000_018, Hidden::None);
+    let (level, offsets) = level_and_offsets_3000018();
+    let mut lines = log.csv.lines();
+    let header = lines.next().unwrap();
+    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+    let (cm, cs) = (col("measured_g"), col("session"));
+    let mut csv = format!("{header}\n");
+    for line in lines {
+        let mut r: Vec<String> = line.split(',').map(String::from).collect();
+        let s: usize = r[cs].parse().unwrap();
+        let v: f64 = r[cm].parse().unwrap();
+        r[cm] = format!("{:.1}", v * (1.0 + level) * (1.0 + offsets[s - 1]));
+        csv.push_str(&(r.join(",") + "\n"));
+    }
+    let model = Model::paper();
+    let ds = validation::read_csv_str(&csv, "level", &model.classes()).unwrap();
+    let opts = AnalysisOptions {
+        nested: false,
+        ..AnalysisOptions::default()
+    };
+    let a = analyze(ds, &opts).unwrap();
+    let named = a.cause().map(|s| (s.cand.effect, s.cand.column.clone()));
+    assert_eq!(
+        named.as_ref().map(|n| n.0),
+        Some(Effect::RateLevel),
+        "{named:?}"
+    );
+}
+fn level_and_offsets_3000018() -> (f64, [f64; 6]) {
+    (
+        -0.04974348098548066,
+        [
+            -0.0027017887430969174,
+            -0.010236124597420872,
+            0.007232251783291315,
+            0.014309014343582376,
+            0.0008597178949069618,
+            0.005956264411217743,
+        ],
+    )
 }
