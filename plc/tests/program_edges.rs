@@ -2219,12 +2219,9 @@ fn a_latched_upper_limit_refuses_a_held_jog_up_when_the_switch_chatters() {
     assert!(s.inp.servo.position_pulses > before);
 }
 
-/// Gravimetric: a feed whose load cell link drops at the end of its hold closes on its
-/// planned hold (the right fail-safe), at the flow the cell had shown. Before, it then taught the preact as if the cell had
-/// closed it (only a feed closed at its hold limit was excluded); now it is marked closed on
-/// its plan (`planned_close`) and, like a feed that closed at its hold limit, teaches none.
-#[test]
-fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact() {
+/// A gravimetric station on a scripted drive that runs at its speed, holding the first feed
+/// of tag 477 (the scale tared at 0 g).
+fn gravimetric_holding() -> St {
     let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
     s.slow = true;
     s.run_to("idle", 100);
@@ -2234,6 +2231,16 @@ fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact(
     s.run(50);
     s.frame(477, true);
     s.run_to("holding", 3000);
+    s
+}
+
+/// Gravimetric: a feed whose load cell link drops at the end of its hold closes on its
+/// planned hold (the right fail-safe), at the flow the cell had shown. Before, it then taught the preact as if the cell had
+/// closed it (only a feed closed at its hold limit was excluded); now it is marked closed on
+/// its plan (`planned_close`) and, like a feed that closed at its hold limit, teaches none.
+#[test]
+fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact() {
+    let mut s = gravimetric_holding();
     let p0 = s.p.current_feed().unwrap().preact_g;
     let planned = s.planned[0];
     let t0 = s.t;
@@ -2646,15 +2653,7 @@ fn learning_feed_rest(s: &mut St, truth_g_per_s: f64) {
 /// A gravimetric feed the load cell closes, at a flow 20 % below the table; with `blip`, the
 /// cell's link drops for one scan in the middle of the hold. Its estimate when it closes.
 fn cell_closed_estimate(blip: bool) -> f64 {
-    let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
-    s.slow = true;
-    s.run_to("idle", 100);
-    s.inp.set(DI::AnimalAtEntrance, true);
-    s.step();
-    s.frame(477, true);
-    s.run(50);
-    s.frame(477, true);
-    s.run_to("holding", 3000);
+    let mut s = gravimetric_holding();
     let planned = s.planned[0];
     let t0 = s.t;
     while s.p.state().name() == "holding" {
