@@ -11,38 +11,28 @@
 //! own (`level_at_mid_trial`, `level_at_mean_rh`), as `class_scale` does: 40/40, 40/40 and
 //! 40/40 named right.
 
-use validation::analysis::{AnalysisOptions, analyze};
-use validation::baseline::Model;
+mod common;
+
+use common::{analyse_csv, rewrite_rows, scale_measured};
 use validation::effects::Effect;
 use validation::synth::{Hidden, generate};
 
 /// A null log with its measured masses × `factor(trial, humidity)`.
 fn with_effect(seed: u64, factor: impl Fn(f64, f64) -> f64) -> String {
     let log = generate(5_000_000 + seed, Hidden::None);
-    let mut lines = log.csv.lines();
-    let header = lines.next().unwrap();
-    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
-    let (cm, ct, ch) = (col("measured_g"), col("trial"), col("humidity_pct"));
-    let mut csv = format!("{header}\n");
-    for line in lines {
-        let mut f: Vec<String> = line.split(',').map(String::from).collect();
-        let v: f64 = f[cm].parse().unwrap();
-        let k = factor(f[ct].parse().unwrap(), f[ch].parse().unwrap());
-        f[cm] = format!("{:.1}", v * k);
-        csv.push_str(&(f.join(",") + "\n"));
-    }
-    csv
+    rewrite_rows(&log.csv, |_, r, col| {
+        let k = factor(
+            r[col("trial")].parse().unwrap(),
+            r[col("humidity_pct")].parse().unwrap(),
+        );
+        scale_measured(r, col("measured_g"), &[k]);
+        true
+    })
 }
 
 fn cause(csv: &str) -> Option<(Effect, String, Vec<f64>)> {
-    let model = Model::paper();
-    let ds = validation::read_csv_str(csv, "referenced", &model.classes()).unwrap();
-    let opts = AnalysisOptions {
-        nested: false,
-        ..AnalysisOptions::default()
-    };
-    let a = analyze(ds, &opts).unwrap();
-    a.cause()
+    analyse_csv(csv, "referenced")
+        .cause()
         .map(|s| (s.cand.effect, s.cand.column.clone(), s.fit.theta.clone()))
 }
 

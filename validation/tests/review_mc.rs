@@ -5,8 +5,8 @@
 //! `MC_MODE=nosession MC_N=200 cargo test --release -p validation --test review_mc
 //! explore_null -- --ignored --nocapture` (1/200 named a cause; `small`, 40 rows: 1/200).
 
-use validation::analysis::{AnalysisOptions, analyze};
-use validation::baseline::Model;
+mod common;
+
 use validation::effects::Effect;
 use validation::synth::{Hidden, generate};
 
@@ -40,13 +40,15 @@ fn transform(csv: &str, drop: &[&str], f: &mut dyn FnMut(&[&str], &[&str]) -> f6
 }
 
 fn analyse(csv: &str) -> validation::Analysis {
-    let model = Model::paper();
-    let ds = validation::read_csv_str(csv, "mc", &model.classes()).unwrap();
-    let opts = AnalysisOptions {
-        nested: false,
-        ..AnalysisOptions::default()
-    };
-    analyze(ds, &opts).unwrap()
+    common::analyse_csv(csv, "mc")
+}
+
+/// The environment variable `name` as a number, else `default`.
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name)
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default)
 }
 
 fn describe(a: &validation::Analysis) -> String {
@@ -64,21 +66,14 @@ fn describe(a: &validation::Analysis) -> String {
 
 fn session_offsets(seed: u64, sd: f64) -> Vec<f64> {
     use rand::SeedableRng;
-    use rand_distr::{Distribution, Normal};
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5e55_1011);
-    let normal = Normal::new(0.0, sd).unwrap();
-    (0..validation::synth::SESSIONS)
-        .map(|_| normal.sample(&mut rng))
-        .collect()
+    common::session_offsets(&mut rng, validation::synth::SESSIONS, sd)
 }
 
 #[test]
-#[ignore]
+#[ignore = "exploration, prints what it measures: null logs' false-cause rate (MC_N, MC_MODE); the asserted figures are in session_intervals.rs and docs/validation.md"]
 fn explore_null() {
-    let n: u64 = std::env::var("MC_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(40);
+    let n: u64 = env_or("MC_N", 40);
     let mode = std::env::var("MC_MODE").unwrap_or_default();
     let mut named = 0;
     for seed in 0..n {
@@ -118,17 +113,9 @@ fn hide(seed: u64, e: Effect, sess_sd: f64) -> (String, f64) {
         col("session"),
         col("measured_g"),
     );
-    let rows: Vec<Vec<f64>> = log
-        .csv
-        .lines()
-        .skip(1)
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            vec![f[ch].parse().unwrap(), f[ct].parse().unwrap()]
-        })
-        .collect();
-    let hm = rows.iter().map(|r| r[0]).sum::<f64>() / rows.len() as f64;
-    let (tlo, thi) = (1.0, rows.len() as f64);
+    let hum = common::column(&log.csv, "humidity_pct");
+    let hm = hum.iter().sum::<f64>() / hum.len() as f64;
+    let (tlo, thi) = (1.0, hum.len() as f64);
     let truth = sign
         * match e {
             Effect::Moisture => rng.random_range(0.002..0.006),
@@ -155,16 +142,10 @@ fn hide(seed: u64, e: Effect, sess_sd: f64) -> (String, f64) {
 }
 
 #[test]
-#[ignore]
+#[ignore = "exploration, prints what it measures: interval coverage of exact-form effects (MC_N, MC_SESS, MC_E); asserted in session_intervals.rs and robust_review.rs"]
 fn explore_coverage_exact() {
-    let n: u64 = std::env::var("MC_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(40);
-    let sess_sd: f64 = std::env::var("MC_SESS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0.0);
+    let n: u64 = env_or("MC_N", 40);
+    let sess_sd: f64 = env_or("MC_SESS", 0.0);
     let only = std::env::var("MC_E").unwrap_or_default();
     for e in [
         Effect::Moisture,
@@ -204,12 +185,9 @@ fn explore_coverage_exact() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "exploration, prints what it measures: the step's size and change-point interval coverage (MC_N)"]
 fn explore_step() {
-    let n: u64 = std::env::var("MC_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(40);
+    let n: u64 = env_or("MC_N", 40);
     let (mut named, mut cov_s, mut cov_t) = (0, 0, 0);
     for seed in 0..n {
         let log = generate(4_000_000 + seed, Hidden::Named(Effect::Step));
@@ -240,12 +218,9 @@ fn explore_step() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "exploration, prints what it measures: what effects outside the library are named (MC_N, MC_MODE); asserted ones in referenced_effects.rs"]
 fn explore_misc() {
-    let n: u64 = std::env::var("MC_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(20);
+    let n: u64 = env_or("MC_N", 20);
     let mode = std::env::var("MC_MODE").unwrap_or_default();
     let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
     for seed in 0..n {
@@ -285,16 +260,10 @@ fn explore_misc() {
 }
 
 #[test]
-#[ignore]
+#[ignore = "exploration: one log's analysis printed (MC_SEED, MC_K)"]
 fn explore_debug() {
-    let seed: u64 = std::env::var("MC_SEED")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    let k: f64 = std::env::var("MC_K")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0.0008);
+    let seed: u64 = env_or("MC_SEED", 0);
+    let k: f64 = env_or("MC_K", 0.0008);
     let base = generate(5_000_000 + seed, Hidden::None);
     let csv = transform(&base.csv, &[], &mut |f, h| {
         let c = |n: &str| h.iter().position(|x| *x == n).unwrap();

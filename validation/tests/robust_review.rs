@@ -5,8 +5,10 @@
 //! zero and a cluster-robust variance of zero. The wider-of-two rule then kept the
 //! independent-feed Wald interval, which does not see the session's own offset at all.
 
+mod common;
+
+use common::{analyse_csv, rewrite_rows, scale_measured, session_offsets};
 use rand::SeedableRng;
-use rand_distr::{Distribution, Normal};
 use validation::baseline::{Baseline, Model};
 use validation::effects::{Effect, Inputs, fit, named_candidates};
 use validation::synth::{Hidden, SESSIONS, generate};
@@ -17,24 +19,15 @@ use validation::synth::{Hidden, SESSIONS, generate};
 fn one_session_class(seed: u64) -> String {
     let log = generate(7_000_000 + seed, Hidden::None);
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xbad5eed);
-    let normal = Normal::new(0.0, 0.01).unwrap();
-    let offsets: Vec<f64> = (0..SESSIONS).map(|_| normal.sample(&mut rng)).collect();
-    let mut lines = log.csv.lines();
-    let header = lines.next().unwrap();
-    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
-    let (cm, cs, cc) = (col("measured_g"), col("session"), col("class"));
-    let mut csv = format!("{header}\n");
-    for line in lines {
-        let mut r: Vec<String> = line.split(',').map(String::from).collect();
-        let s: usize = r[cs].parse().unwrap();
-        if r[cc] == "C" && s != SESSIONS {
-            continue;
+    let offsets = session_offsets(&mut rng, SESSIONS, 0.01);
+    rewrite_rows(&log.csv, |_, r, col| {
+        let s: usize = r[col("session")].parse().unwrap();
+        if r[col("class")] == "C" && s != SESSIONS {
+            return false;
         }
-        let v: f64 = r[cm].parse().unwrap();
-        r[cm] = format!("{:.1}", v * (1.0 + offsets[s - 1]));
-        csv.push_str(&(r.join(",") + "\n"));
-    }
-    csv
+        scale_measured(r, col("measured_g"), &[1.0 + offsets[s - 1]]);
+        true
+    })
 }
 
 /// Coverage of class C's `class_scale` interval (hidden value 0) on 40 such logs, the
@@ -76,24 +69,15 @@ fn a_class_fed_in_one_session_gets_no_interval_narrower_than_the_session_noise()
 fn few_sessions(seed: u64, sessions: usize, truth: f64) -> String {
     let log = generate(7_100_000 + seed, Hidden::None);
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xfee5);
-    let normal = Normal::new(0.0, 0.01).unwrap();
-    let offsets: Vec<f64> = (0..SESSIONS).map(|_| normal.sample(&mut rng)).collect();
-    let mut lines = log.csv.lines();
-    let header = lines.next().unwrap();
-    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
-    let (cm, cs) = (col("measured_g"), col("session"));
-    let mut csv = format!("{header}\n");
-    for line in lines {
-        let mut r: Vec<String> = line.split(',').map(String::from).collect();
-        let s: usize = r[cs].parse().unwrap();
+    let offsets = session_offsets(&mut rng, SESSIONS, 0.01);
+    rewrite_rows(&log.csv, |_, r, col| {
+        let s: usize = r[col("session")].parse().unwrap();
         if s > sessions {
-            continue;
+            return false;
         }
-        let v: f64 = r[cm].parse().unwrap();
-        r[cm] = format!("{:.1}", v * (1.0 + truth) * (1.0 + offsets[s - 1]));
-        csv.push_str(&(r.join(",") + "\n"));
-    }
-    csv
+        scale_measured(r, col("measured_g"), &[1.0 + truth, 1.0 + offsets[s - 1]]);
+        true
+    })
 }
 
 /// With two or three sessions the interval was the independent-feed Wald one without a
@@ -136,27 +120,18 @@ fn a_level_on_two_or_three_sessions_gets_the_sessions_interval() {
 fn unequal_sessions(seed: u64, sizes: &[usize], truth: f64) -> String {
     let log = generate(7_200_000 + seed, Hidden::None);
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0x5123);
-    let normal = Normal::new(0.0, 0.01).unwrap();
-    let offsets: Vec<f64> = sizes.iter().map(|_| normal.sample(&mut rng)).collect();
+    let offsets = session_offsets(&mut rng, sizes.len(), 0.01);
     let label: Vec<usize> = sizes
         .iter()
         .enumerate()
         .flat_map(|(s, &n)| std::iter::repeat_n(s, n))
         .collect();
-    let mut lines = log.csv.lines();
-    let header = lines.next().unwrap();
-    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
-    let (cm, cs) = (col("measured_g"), col("session"));
-    let mut csv = format!("{header}\n");
-    for (i, line) in lines.enumerate() {
-        let mut r: Vec<String> = line.split(',').map(String::from).collect();
+    rewrite_rows(&log.csv, |i, r, col| {
         let s = label[i];
-        let v: f64 = r[cm].parse().unwrap();
-        r[cm] = format!("{:.1}", v * (1.0 + truth) * (1.0 + offsets[s]));
-        r[cs] = (s + 1).to_string();
-        csv.push_str(&(r.join(",") + "\n"));
-    }
-    csv
+        scale_measured(r, col("measured_g"), &[1.0 + truth, 1.0 + offsets[s]]);
+        r[col("session")] = (s + 1).to_string();
+        true
+    })
 }
 
 /// Coverage of `rate_level` fitted on six sessions of very unequal size (95, 5, 5, 5, 5, 5
@@ -196,28 +171,14 @@ fn a_level_on_very_unequal_sessions_covers_at_its_level() {
 /// harness: 2 of 100 such logs flipped (3000018 and 3000099), 0 of 100 before.
 #[test]
 fn a_level_with_session_noise_is_not_named_a_humidity_dependence() {
-    use validation::analysis::{AnalysisOptions, analyze};
     let log = generate(3_000_018, Hidden::None);
     let (level, offsets) = level_and_offsets_3000018();
-    let mut lines = log.csv.lines();
-    let header = lines.next().unwrap();
-    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
-    let (cm, cs) = (col("measured_g"), col("session"));
-    let mut csv = format!("{header}\n");
-    for line in lines {
-        let mut r: Vec<String> = line.split(',').map(String::from).collect();
-        let s: usize = r[cs].parse().unwrap();
-        let v: f64 = r[cm].parse().unwrap();
-        r[cm] = format!("{:.1}", v * (1.0 + level) * (1.0 + offsets[s - 1]));
-        csv.push_str(&(r.join(",") + "\n"));
-    }
-    let model = Model::paper();
-    let ds = validation::read_csv_str(&csv, "level", &model.classes()).unwrap();
-    let opts = AnalysisOptions {
-        nested: false,
-        ..AnalysisOptions::default()
-    };
-    let a = analyze(ds, &opts).unwrap();
+    let csv = rewrite_rows(&log.csv, |_, r, col| {
+        let s: usize = r[col("session")].parse().unwrap();
+        scale_measured(r, col("measured_g"), &[1.0 + level, 1.0 + offsets[s - 1]]);
+        true
+    });
+    let a = analyse_csv(&csv, "level");
     let named = a.cause().map(|s| (s.cand.effect, s.cand.column.clone()));
     assert_eq!(
         named.as_ref().map(|n| n.0),

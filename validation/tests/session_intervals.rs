@@ -6,10 +6,10 @@
 //! harness with other noise draws: `rate_level` 8/32, `moisture` 13/28, `drift` 7/18). The interval now takes
 //! the wider of the independent-feed one and a cluster-robust one over the sessions.
 
+mod common;
+
+use common::{analyse_csv, column, rewrite_rows, scale_measured, session_offsets};
 use rand::{Rng, SeedableRng};
-use rand_distr::{Distribution, Normal};
-use validation::analysis::{AnalysisOptions, analyze};
-use validation::baseline::Model;
 use validation::effects::Effect;
 use validation::synth::{Hidden, SESSIONS, generate};
 
@@ -26,39 +26,19 @@ fn hide(seed: u64, e: Effect, session_sd: f64) -> (String, f64) {
             Effect::RateLevel => rng.random_range(0.02..0.06),
             _ => unreachable!("not used here"),
         };
-    let normal = Normal::new(0.0, session_sd).unwrap();
-    let offsets: Vec<f64> = (0..SESSIONS).map(|_| normal.sample(&mut rng)).collect();
-    let mut lines = log.csv.lines();
-    let header = lines.next().unwrap();
-    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
-    let (cm, cs, ch) = (col("measured_g"), col("session"), col("humidity_pct"));
-    let rows: Vec<Vec<String>> = lines
-        .map(|l| l.split(',').map(String::from).collect())
-        .collect();
-    let hum = |r: &Vec<String>| r[ch].parse::<f64>().unwrap();
-    let hm = rows.iter().map(hum).sum::<f64>() / rows.len() as f64;
-    let mut csv = format!("{header}\n");
-    for mut r in rows {
-        let v: f64 = r[cm].parse().unwrap();
-        let s: usize = r[cs].parse().unwrap();
+    let offsets = session_offsets(&mut rng, SESSIONS, session_sd);
+    let hum = column(&log.csv, "humidity_pct");
+    let hm = hum.iter().sum::<f64>() / hum.len() as f64;
+    let csv = rewrite_rows(&log.csv, |i, r, col| {
+        let s: usize = r[col("session")].parse().unwrap();
         let effect = match e {
-            Effect::Moisture => 1.0 + truth * (hum(&r) - hm),
+            Effect::Moisture => 1.0 + truth * (hum[i] - hm),
             _ => 1.0 + truth,
         };
-        r[cm] = format!("{:.1}", v * effect * (1.0 + offsets[s - 1]));
-        csv.push_str(&(r.join(",") + "\n"));
-    }
+        scale_measured(r, col("measured_g"), &[effect, 1.0 + offsets[s - 1]]);
+        true
+    });
     (csv, truth)
-}
-
-fn analyse(csv: &str) -> validation::Analysis {
-    let model = Model::paper();
-    let ds = validation::read_csv_str(csv, "hidden", &model.classes()).unwrap();
-    let opts = AnalysisOptions {
-        nested: false,
-        ..AnalysisOptions::default()
-    };
-    analyze(ds, &opts).unwrap()
 }
 
 /// Under 1 % session noise a level's estimate is about as uncertain as the mean of six
@@ -70,7 +50,7 @@ fn analyse(csv: &str) -> validation::Analysis {
 fn a_level_under_session_noise_gets_an_interval_as_wide_as_the_sessions_say() {
     for seed in 0..8 {
         let (csv, truth) = hide(seed, Effect::RateLevel, 0.01);
-        let a = analyse(&csv);
+        let a = analyse_csv(&csv, "hidden");
         let Some(s) = a.cause() else { continue };
         assert_eq!(s.cand.effect, Effect::RateLevel, "seed {seed}");
         let (lo, hi) = s.fit.ci[0];
@@ -93,13 +73,13 @@ fn a_level_under_session_noise_gets_an_interval_as_wide_as_the_sessions_say() {
 /// rule, so the bound is loose against chance and tight against the old 25–46 %.
 /// `cargo test --release -p validation --test session_intervals -- --ignored`: about 15 s.
 #[test]
-#[ignore]
+#[ignore = "Monte Carlo, about 15 s in release: cargo test --release -p validation --test session_intervals -- --ignored"]
 fn named_intervals_cover_at_their_level_under_session_noise() {
     for e in [Effect::RateLevel, Effect::Moisture] {
         let (mut named, mut covered) = (0, 0);
         for seed in 0..40 {
             let (csv, truth) = hide(seed, e, 0.01);
-            let a = analyse(&csv);
+            let a = analyse_csv(&csv, "hidden");
             if let Some(s) = a.cause().filter(|s| s.cand.effect == e) {
                 named += 1;
                 let (lo, hi) = s.fit.ci[0];
@@ -127,13 +107,13 @@ fn named_intervals_cover_at_their_level_under_session_noise() {
 /// of 40 before them. A fix needs a criterion counted on sessions, not feeds. Fails now.
 /// `cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps`
 #[test]
-#[ignore]
+#[ignore = "fails on purpose: a known limitation, described in docs/validation.md with the intervals (AICc counts feeds, not sessions); Monte Carlo, run in release"]
 fn moisture_keeps_its_name_under_session_noise() {
     let mut generic = 0;
     let mut named = 0;
     for seed in 0..40 {
         let (csv, _) = hide(seed, Effect::Moisture, 0.01);
-        let a = analyse(&csv);
+        let a = analyse_csv(&csv, "hidden");
         match a.cause().map(|s| s.cand.effect) {
             Some(Effect::Moisture) => named += 1,
             Some(Effect::Unexplained) => generic += 1,

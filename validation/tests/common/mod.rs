@@ -1,5 +1,6 @@
-//! What the `analyze` binary's test files share: running it, where the fixtures are, and
-//! writing a log for it.
+//! What the validation crate's test files share: running the `analyze` binary, where the
+//! fixtures are, writing a log for it, and rewriting a synthetic log's rows and analysing
+//! it in-process (the Monte Carlo checks).
 // Not every test file uses every helper.
 #![allow(dead_code)]
 
@@ -29,4 +30,65 @@ pub fn write(dir: &Path, name: &str, text: &str) -> String {
     let p = dir.join(name);
     std::fs::write(&p, text).unwrap();
     p.to_str().unwrap().to_string()
+}
+
+/// `csv` (a header line, then rows) with each row rewritten by `f(index, cells, col)`:
+/// `col(name)` is a column's index; `f` edits the row's cells and returns whether it is
+/// kept. The header stays as it is.
+pub fn rewrite_rows(
+    csv: &str,
+    mut f: impl FnMut(usize, &mut Vec<String>, &dyn Fn(&str) -> usize) -> bool,
+) -> String {
+    let mut lines = csv.lines();
+    let header = lines.next().unwrap();
+    let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+    let mut out = format!("{header}\n");
+    for (i, line) in lines.enumerate() {
+        let mut r: Vec<String> = line.split(',').map(String::from).collect();
+        if f(i, &mut r, &col) {
+            out.push_str(&(r.join(",") + "\n"));
+        }
+    }
+    out
+}
+
+/// The row's `measured_g` (column `cm`) times each of `factors` in turn, to one decimal as
+/// the generator writes it.
+pub fn scale_measured(r: &mut [String], cm: usize, factors: &[f64]) {
+    let v: f64 = r[cm].parse().unwrap();
+    r[cm] = format!("{:.1}", factors.iter().fold(v, |m, k| m * k));
+}
+
+/// The numbers of column `name` of `csv`, row by row.
+pub fn column(csv: &str, name: &str) -> Vec<f64> {
+    let mut lines = csv.lines();
+    let c = lines
+        .next()
+        .unwrap()
+        .split(',')
+        .position(|h| h == name)
+        .unwrap();
+    lines
+        .map(|l| l.split(',').nth(c).unwrap().parse().unwrap())
+        .collect()
+}
+
+/// `n` session offsets drawn from N(0, `sd`) with `rng`.
+pub fn session_offsets(rng: &mut impl rand::Rng, n: usize, sd: f64) -> Vec<f64> {
+    use rand_distr::{Distribution, Normal};
+    let normal = Normal::new(0.0, sd).unwrap();
+    (0..n).map(|_| normal.sample(rng)).collect()
+}
+
+/// `analyze` in-process on `csv` (named `name` in messages), without the nested
+/// cross-validation: the Monte Carlo checks run it hundreds of times.
+pub fn analyse_csv(csv: &str, name: &str) -> validation::Analysis {
+    use validation::analysis::{AnalysisOptions, analyze};
+    let model = validation::baseline::Model::paper();
+    let ds = validation::read_csv_str(csv, name, &model.classes()).unwrap();
+    let opts = AnalysisOptions {
+        nested: false,
+        ..AnalysisOptions::default()
+    };
+    analyze(ds, &opts).unwrap()
 }
