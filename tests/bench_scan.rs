@@ -4,23 +4,9 @@
 //! monotonic clock can count is refused, not a panic. Also `bench accuracy --json --seeds`,
 //! which must print one JSON document.
 
-use std::process::Command;
+mod common;
 
-/// The simulated station with its devices on the example field bus, its one line a Modbus
-/// TCP line to `address`.
-fn bus_station_on_tcp(address: &str) -> String {
-    let bus = include_str!("../fieldbus/bus-example.toml");
-    let t = include_str!("../config/sim.toml").replace("io = \"sim\"", "io = \"bus\"")
-        + &bus[bus.find("\n[bus]\n").unwrap()..].replace("# seq_register = 6", "seq_register = 6");
-    let line = t.find("[[bus.line]]").unwrap();
-    let start = line + t[line..].find("transport = \"rtu\"").unwrap();
-    let end = line + t[line..].find("\ntimeout_ms = 50").unwrap() + 1;
-    format!(
-        "{}transport = \"tcp\"\naddress = \"{address}\"\n{}",
-        &t[..start],
-        &t[end..]
-    )
-}
+use std::process::Command;
 
 /// A bus station's file: the benchmark runs the simulated plant and nothing connects to the
 /// file's Modbus line. Before, it ran the daemon on the file's bus: on a station PC it would
@@ -32,7 +18,7 @@ fn bench_scan_on_a_bus_station_file_runs_the_simulated_plant_not_the_bus() {
     devices.set_nonblocking(true).unwrap();
     let addr = devices.local_addr().unwrap().to_string();
     let path = dir.path().join("station.toml");
-    std::fs::write(&path, bus_station_on_tcp(&addr)).unwrap();
+    std::fs::write(&path, common::tcp_line(common::bus_station_text(), &addr)).unwrap();
     let check = Command::new(env!("CARGO_BIN_EXE_feedstation"))
         .args(["check", "--config", path.to_str().unwrap()])
         .output()

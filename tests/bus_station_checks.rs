@@ -6,6 +6,9 @@
 //! that is missing or has no rows at `plant.slope_deg` (also for `run` and `simulate`), a
 //! roster ration below the ledger's minimum meal.
 
+mod common;
+
+use common::tcp_line;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -16,12 +19,7 @@ fn bin() -> Command {
 /// The simulated station with its devices on the example field bus (an RTU line), with
 /// `edit` applied to the text.
 fn station(dir: &Path, edit: impl FnOnce(String) -> String) -> (PathBuf, String) {
-    let bus = include_str!("../fieldbus/bus-example.toml");
-    // The simulator serves the reader's read counter; sim.toml debounces two reads, which
-    // needs it (`acquisition.debounce_reads` is refused without it).
-    let text = include_str!("../config/sim.toml").replace("io = \"sim\"", "io = \"bus\"")
-        + &bus[bus.find("\n[bus]\n").unwrap()..].replace("# seq_register = 6", "seq_register = 6");
-    let text = edit(text);
+    let text = edit(common::bus_station_text());
     let path = dir.join("station.toml");
     std::fs::write(&path, &text).unwrap();
     (path, text)
@@ -138,18 +136,6 @@ fn an_unbounded_late_guard_is_refused() {
         "{file}:{line}:{col}: bus.line[0].late_guard_ms: 9000000000000000 is outside 0..=60000"
     );
     assert!(err.contains(&want), "{err}");
-}
-
-/// The example's RTU line as a TCP line to `address`.
-fn tcp_line(t: String, address: &str) -> String {
-    let line = t.find("[[bus.line]]").unwrap();
-    let start = line + t[line..].find("transport = \"rtu\"").unwrap();
-    let end = line + t[line..].find("\ntimeout_ms = 50").unwrap() + 1;
-    format!(
-        "{}transport = \"tcp\"\naddress = \"{address}\"\n{}",
-        &t[..start],
-        &t[end..]
-    )
 }
 
 #[test]

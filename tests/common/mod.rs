@@ -1,5 +1,7 @@
-//! What the root package's trace tests share: the simulated station recording its trace,
-//! and a loaded trace's scan times.
+//! What the root package's tests share: the simulated station recording its trace, a
+//! loaded trace's scan times, and the simulated station's file on the example field bus.
+// Not every test file uses every helper.
+#![allow(dead_code)]
 
 use feedstation::config;
 use feedstation::sim::Lockstep;
@@ -41,4 +43,25 @@ pub fn scan_times(t: &Trace) -> Vec<u64> {
     }
     out.extend(t.trailing_quiet_ms.iter().map(|q| q.to_bits()));
     out
+}
+
+/// config/sim.toml with its devices on the example field bus of fieldbus/bus-example.toml
+/// (an RTU line), the reader's read counter served (sim.toml debounces two reads, which
+/// needs it: `acquisition.debounce_reads` is refused without it).
+pub fn bus_station_text() -> String {
+    let bus = include_str!("../../fieldbus/bus-example.toml");
+    config::SIM_TOML.replace("io = \"sim\"", "io = \"bus\"")
+        + &bus[bus.find("\n[bus]\n").unwrap()..].replace("# seq_register = 6", "seq_register = 6")
+}
+
+/// A station file's first `[[bus.line]]`, the example's RTU line, as a TCP line to `address`.
+pub fn tcp_line(t: String, address: &str) -> String {
+    let line = t.find("[[bus.line]]").unwrap();
+    let start = line + t[line..].find("transport = \"rtu\"").unwrap();
+    let end = line + t[line..].find("\ntimeout_ms = 50").unwrap() + 1;
+    format!(
+        "{}transport = \"tcp\"\naddress = \"{address}\"\n{}",
+        &t[..start],
+        &t[end..]
+    )
 }
