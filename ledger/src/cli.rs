@@ -656,6 +656,14 @@ impl Suggest<'_> {
             None => format!("feedstation ledger {args}"),
         }
     }
+
+    /// `feedstation ledger retime --from "FROM" HOW [--config FILE]`, FROM in `tz`.
+    fn retime(&self, from_ms: i64, tz: &jiff::tz::TimeZone, how: &str) -> String {
+        self.ledger(&format!(
+            "retime --from \"{}\" {how}",
+            retime::fmt_time(from_ms, tz)
+        ))
+    }
 }
 
 /// `path` as one word for a POSIX shell: as it is when it holds only characters no shell
@@ -852,14 +860,8 @@ fn write_ahead(
     writeln!(
         out,
         "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  {} --apply\n  {} --apply",
-        cmd.ledger(&format!(
-            "retime --from \"{}\" --shift <DURATION>",
-            retime::fmt_time(from, tz)
-        )),
-        cmd.ledger(&format!(
-            "retime --from \"{}\" --first-at <TIME>",
-            retime::fmt_time(from, tz)
-        )),
+        cmd.retime(from, tz, "--shift <DURATION>"),
+        cmd.retime(from, tz, "--first-at <TIME>"),
     )
     .map_err(io)?;
     for step in &a.clock_steps {
@@ -869,11 +871,11 @@ fn write_ahead(
             retime::fmt_shift(step.by_ms),
             retime::fmt_time(step.wall_ms, tz),
             retime::fmt_time(step.from_wall_ms, tz),
-            cmd.ledger(&format!(
-                "retime --from \"{}\" --shift \"{}\"",
-                retime::fmt_time(from, tz),
-                retime::fmt_shift(-step.by_ms)
-            )),
+            cmd.retime(
+                from,
+                tz,
+                &format!("--shift \"{}\"", retime::fmt_shift(-step.by_ms))
+            ),
         )
         .map_err(io)?;
     }
@@ -954,10 +956,7 @@ fn write_roster_ahead(
         writeln!(
             out,
             "If the clock was ahead when they were put on, stop the station and move them back by the clock's error (to the clock at the latest):\n  {} --apply",
-            cmd.ledger(&format!(
-                "retime --from \"{}\" --shift <DURATION>",
-                retime::fmt_time(first, tz)
-            ))
+            cmd.retime(first, tz, "--shift <DURATION>")
         )
     }
     .map_err(io)
