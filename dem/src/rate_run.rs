@@ -279,11 +279,7 @@ impl CaseCache {
             move |source| DemError::Write { path, source }
         };
         std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
-        let js = serde_json::to_string(result).map_err(|e| DemError::Snapshot {
-            path: path.display().to_string(),
-            problem: e.to_string(),
-        })?;
-        write_atomic(path, js.as_bytes())
+        write_json(path, result)
     }
 
     /// The stored result of `case`, or a fresh run on `threads` stored for next time; the
@@ -369,6 +365,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), DemError> {
         let _ = std::fs::remove_file(&tmp);
     }
     written
+}
+
+/// `value` as JSON at `path`, whole or not at all ([`write_atomic`]).
+pub fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), DemError> {
+    let js = serde_json::to_string(value).map_err(|e| DemError::Snapshot {
+        path: path.display().to_string(),
+        problem: e.to_string(),
+    })?;
+    write_atomic(path, js.as_bytes())
+}
+
+/// The JSON file at `path`; a file that cannot be read or parsed is an error naming it.
+pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, DemError> {
+    let text = std::fs::read_to_string(path).map_err(|source| DemError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    serde_json::from_str(&text).map_err(|e| DemError::Snapshot {
+        path: path.display().to_string(),
+        problem: e.to_string(),
+    })
 }
 
 /// Makes sure files can be created in `dir`, before anything is computed that would be
@@ -775,14 +792,7 @@ fn load_table_entry(
     dj: &Path,
 ) -> Result<(RateTable, Vec<Discharge>), DemError> {
     let t = RateTable::load(f)?;
-    let text = std::fs::read_to_string(dj).map_err(|source| DemError::Io {
-        path: dj.display().to_string(),
-        source,
-    })?;
-    let cases: Vec<Discharge> = serde_json::from_str(&text).map_err(|e| DemError::Snapshot {
-        path: dj.display().to_string(),
-        problem: e.to_string(),
-    })?;
+    let cases: Vec<Discharge> = read_json(dj)?;
     let entries = req.classes.len() * req.baffles_mm.len();
     if t.entries.len() != entries || cases.len() != req.cases().len() {
         return Err(DemError::Snapshot {
@@ -960,11 +970,7 @@ fn compute_with_bar(
             })?;
         }
         write_atomic(f, table.to_toml_string().as_bytes())?;
-        let js = serde_json::to_string(&results).map_err(|e| DemError::Snapshot {
-            path: dj.display().to_string(),
-            problem: e.to_string(),
-        })?;
-        write_atomic(dj, js.as_bytes())?;
+        write_json(dj, &results)?;
     }
     Ok((
         table,

@@ -118,10 +118,6 @@ impl Snapshot {
     }
 
     pub fn save(&self, path: &std::path::Path) -> Result<(), DemError> {
-        let text = serde_json::to_string(self).map_err(|e| DemError::Snapshot {
-            path: path.display().to_string(),
-            problem: e.to_string(),
-        })?;
         if let Some(d) = path.parent() {
             std::fs::create_dir_all(d).map_err(|source| DemError::Write {
                 path: d.display().to_string(),
@@ -129,17 +125,10 @@ impl Snapshot {
             })?;
         }
         // Whole or not at all: a killed or failed write leaves no half snapshot.
-        crate::rate_run::write_atomic(path, text.as_bytes())
+        crate::rate_run::write_json(path, self)
     }
 
     pub fn load(path: &std::path::Path) -> Result<Snapshot, DemError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DemError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        serde_json::from_str(&text).map_err(|e| DemError::Snapshot {
-            path: path.display().to_string(),
-            problem: e.to_string(),
-        })
+        crate::rate_run::read_json(path)
     }
 }
