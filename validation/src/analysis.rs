@@ -223,21 +223,11 @@ fn aicc(n: usize, rss: f64, k: usize) -> f64 {
 fn folds(ds: &Dataset, order: &[usize]) -> (Vec<usize>, usize, String) {
     let n = ds.rows.len();
     if let Some(c) = ds.col("session") {
-        let labels: Vec<String> = ds.rows.iter().map(|r| ds.text(r, c)).collect();
-        let mut lv = labels.clone();
-        lv.sort();
-        lv.dedup();
-        if lv.len() >= 3 {
-            let k = lv.len().min(10);
-            let fold = labels
-                .iter()
-                .map(|l| lv.iter().position(|x| x == l).unwrap_or(0) % k)
-                .collect();
-            return (
-                fold,
-                k,
-                format!("session ({} sessions, {k} folds)", lv.len()),
-            );
+        let (idx, levels) = ds.level_index(c);
+        if levels >= 3 {
+            let k = levels.min(10);
+            let fold = idx.iter().map(|s| s % k).collect();
+            return (fold, k, format!("session ({levels} sessions, {k} folds)"));
         }
     }
     let k = 5.min(n);

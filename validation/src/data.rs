@@ -103,6 +103,20 @@ impl Dataset {
         }
     }
 
+    /// Column `col` as levels: each row's index into the column's distinct values (as
+    /// text, sorted), and how many there are (the session column's sessions).
+    pub fn level_index(&self, col: usize) -> (Vec<usize>, usize) {
+        let labels: Vec<String> = self.rows.iter().map(|r| self.text(r, col)).collect();
+        let mut lv = labels.clone();
+        lv.sort();
+        lv.dedup();
+        let idx = labels
+            .iter()
+            .map(|l| lv.binary_search(l).expect("a level of the column"))
+            .collect();
+        (idx, lv.len())
+    }
+
     /// Human summary of the bad rows, one per line.
     pub fn bad_summary(&self) -> String {
         self.bad

@@ -215,16 +215,7 @@ impl Inputs {
                 .map(|r| classes.iter().position(|c| *c == r.class).unwrap_or(0))
                 .collect(),
             classes,
-            session: ds.col("session").map(|c| {
-                let labels: Vec<String> = ds.rows.iter().map(|r| ds.text(r, c)).collect();
-                let mut lv = labels.clone();
-                lv.sort();
-                lv.dedup();
-                labels
-                    .iter()
-                    .map(|l| lv.binary_search(l).unwrap_or(0))
-                    .collect()
-            }),
+            session: ds.col("session").map(|c| ds.level_index(c).0),
         }
     }
 
@@ -722,8 +713,11 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
     let s2 = rss / (n - k) as f64;
     let tq = stats::t_quantile(0.95, (n - k) as f64);
     let resid = prob.resid_at(&theta);
-    let robust = session_robust(&j, &resid, rows, inp.session.as_deref(), n, k);
-    let wald: Vec<(f64, f64)> = match (j.transpose() * &j).try_inverse() {
+    let cov = (j.transpose() * &j).try_inverse();
+    let robust = cov
+        .as_ref()
+        .and_then(|bread| session_robust(&j, bread, &resid, rows, inp.session.as_deref(), n, k));
+    let wald: Vec<(f64, f64)> = match cov {
         Some(cov) => theta
             .iter()
             .enumerate()
@@ -786,14 +780,15 @@ const MIN_ROBUST_SESSIONS: usize = 2;
 /// cannot be told from that session's offset, and its quantile is infinite (the interval
 /// is the whole range, clipped; second review, session 50: class C fed in one session of
 /// six kept the independent-feed interval, which covered the truth in 26 of 40 logs under
-/// 1 % session noise, `validation/tests/robust_review.rs`). `None`
-/// without sessions, with fewer than [`MIN_ROBUST_SESSIONS`], or a singular fit. Feeds of
+/// 1 % session noise, `validation/tests/robust_review.rs`). `bread` is (JᵀJ)⁻¹. `None`
+/// without sessions or with fewer than [`MIN_ROBUST_SESSIONS`]. Feeds of
 /// one session share its hopper, pellets and set-up: a session's own offset moves every
 /// residual of it together, which the independent-feed Wald interval does not see (review,
 /// session 50: under 1 % session noise the `rate_level` interval covered the hidden level
 /// in about a third of the logs).
 fn session_robust(
     j: &DMatrix<f64>,
+    bread: &DMatrix<f64>,
     resid: &DVector<f64>,
     rows: &[usize],
     session: Option<&[usize]>,
@@ -808,25 +803,30 @@ fn session_robust(
     if g < MIN_ROBUST_SESSIONS || n <= k {
         return None;
     }
-    let bread = (j.transpose() * j).try_inverse()?;
+    // Each fitted row's session among `ids`.
+    let at: Vec<usize> = rows
+        .iter()
+        .map(|&i| {
+            ids.binary_search(&session[i])
+                .expect("one of the rows' sessions")
+        })
+        .collect();
     let mut scores = DMatrix::zeros(g, j.ncols());
-    for (r, &i) in rows.iter().enumerate() {
-        let at = ids.binary_search(&session[i]).ok()?;
+    for (r, &s) in at.iter().enumerate() {
         for c in 0..j.ncols() {
-            scores[(at, c)] += j[(r, c)] * resid[r];
+            scores[(s, c)] += j[(r, c)] * resid[r];
         }
     }
     let meat = scores.transpose() * &scores;
     let correction = g as f64 / (g - 1) as f64 * (n - 1) as f64 / (n - k) as f64;
-    let v = &bread * meat * &bread * correction;
+    let v = bread * meat * bread * correction;
     let tq = (0..j.ncols())
         .map(|c| {
             // The parameter's weight in each session: the sum of its Jacobian's magnitude
             // over the session's rows (its feeds, for a level).
             let mut w = vec![0.0; g];
-            for (r, &i) in rows.iter().enumerate() {
-                let at = ids.binary_search(&session[i]).unwrap_or(0);
-                w[at] += j[(r, c)].abs();
+            for (r, &s) in at.iter().enumerate() {
+                w[s] += j[(r, c)].abs();
             }
             let (sum, sq) = w.iter().fold((0.0, 0.0), |(a, b), x| (a + x, b + x * x));
             let effective = if sq > 0.0 { sum * sum / sq } else { 0.0 };

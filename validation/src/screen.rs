@@ -203,39 +203,31 @@ impl Sessions {
     /// The sessions of `ds` from its `session` column, with `order` the trial order; `None`
     /// without the column or with fewer than two sessions.
     pub fn of_dataset(ds: &Dataset, order: &[usize]) -> Option<Sessions> {
-        let c = ds.col("session")?;
-        let labels: Vec<String> = ds.rows.iter().map(|r| ds.text(r, c)).collect();
-        let mut lv = labels.clone();
-        lv.sort();
-        lv.dedup();
-        if lv.len() < 2 {
+        let (idx, levels) = ds.level_index(ds.col("session")?);
+        if levels < 2 {
             return None;
         }
-        let mut rank = vec![0usize; labels.len()];
+        let mut rank = vec![0usize; idx.len()];
         for (k, &i) in order.iter().enumerate() {
             rank[i] = k;
         }
-        let mut mean_rank = vec![(0.0, 0usize); lv.len()];
-        let idx: Vec<usize> = labels
-            .iter()
-            .map(|l| lv.binary_search(l).expect("a level of the column"))
-            .collect();
+        let mut mean_rank = vec![(0.0, 0usize); levels];
         for (i, &s) in idx.iter().enumerate() {
             mean_rank[s].0 += rank[i] as f64;
             mean_rank[s].1 += 1;
         }
-        let mut by_order: Vec<usize> = (0..lv.len()).collect();
+        let mut by_order: Vec<usize> = (0..levels).collect();
         by_order.sort_by(|&a, &b| {
             let ma = mean_rank[a].0 / mean_rank[a].1 as f64;
             let mb = mean_rank[b].0 / mean_rank[b].1 as f64;
             ma.total_cmp(&mb)
         });
-        let mut new_of_old = vec![0; lv.len()];
+        let mut new_of_old = vec![0; levels];
         for (new, &old) in by_order.iter().enumerate() {
             new_of_old[old] = new;
         }
         let of_row: Vec<usize> = idx.iter().map(|&s| new_of_old[s]).collect();
-        let mut rows = vec![Vec::new(); lv.len()];
+        let mut rows = vec![Vec::new(); levels];
         for (i, &s) in of_row.iter().enumerate() {
             rows[s].push(i);
         }
