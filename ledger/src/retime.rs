@@ -106,6 +106,21 @@ pub struct Plan {
     pub roster: Vec<RosterMove>,
 }
 
+impl Plan {
+    /// A correction of roster dates alone (no feed is dated after the clock): `roster` moved
+    /// by `shift_ms`, every feed (`all`) where it is.
+    fn roster_only(shift_ms: i64, all: &[FeedTimes], roster: Vec<RosterMove>) -> Plan {
+        Plan {
+            shift_ms,
+            moves: Vec::new(),
+            before: None,
+            after: None,
+            newest_after_ms: all.iter().map(FeedTimes::last_ms).max(),
+            roster,
+        }
+    }
+}
+
 /// An animal's roster date (`animals.since_wall_ms`) moved by a correction.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 pub struct RosterMove {
@@ -1256,14 +1271,11 @@ impl SqliteStore {
                         shift: fmt_shift(shift_ms),
                     }));
                 }
-                Ok(Plan {
+                Ok(Plan::roster_only(
                     shift_ms,
-                    moves: Vec::new(),
-                    before: None,
-                    after: None,
-                    newest_after_ms: all.iter().map(FeedTimes::last_ms).max(),
-                    roster: plan_roster(&since, shift_ms, now_ms),
-                })
+                    &all,
+                    plan_roster(&since, shift_ms, now_ms),
+                ))
             }
             Err(e) => Err(self.retime_err(e)),
         }
@@ -1286,19 +1298,12 @@ impl SqliteStore {
         let all = self.feed_times()?;
         let roster = plan_undo_roster(id, &self.roster_retimed_by(id)?, &self.roster_since()?, tz)
             .map_err(|e| self.retime_err(e))?;
-        let mut p = if rows.is_empty() && !roster.is_empty() {
-            // A correction of roster dates alone.
-            Plan {
-                shift_ms: corr.shift_ms.saturating_neg(),
-                moves: Vec::new(),
-                before: None,
-                after: None,
-                newest_after_ms: all.iter().map(FeedTimes::last_ms).max(),
-                roster: Vec::new(),
-            }
-        } else {
-            plan_undo_moves(id, corr.shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?
-        };
+        if rows.is_empty() && !roster.is_empty() {
+            let p = Plan::roster_only(corr.shift_ms.saturating_neg(), &all, roster);
+            return Ok((corr, p));
+        }
+        let mut p =
+            plan_undo_moves(id, corr.shift_ms, &rows, &all, tz).map_err(|e| self.retime_err(e))?;
         p.roster = roster;
         Ok((corr, p))
     }
