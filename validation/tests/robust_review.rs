@@ -13,6 +13,20 @@ use validation::baseline::{Baseline, Model};
 use validation::effects::{Effect, Inputs, fit, named_candidates};
 use validation::synth::{Hidden, SESSIONS, generate};
 
+/// The 95 % intervals of the library's `effect` fitted directly on every row of `csv`, with
+/// the log's classes (the candidate's parameter order for `class_scale`).
+fn fitted_ci(model: &Model, csv: &str, effect: Effect) -> (Vec<String>, Vec<(f64, f64)>) {
+    let mut ds = validation::read_csv_str(csv, "robust", &model.classes()).unwrap();
+    let base = Baseline::compute(&mut ds, model).unwrap();
+    let inp = Inputs::new(&ds, &base);
+    let c = named_candidates(&inp)
+        .into_iter()
+        .find(|c| c.effect == effect)
+        .unwrap();
+    let rows: Vec<usize> = (0..inp.n()).collect();
+    (inp.classes.clone(), fit(&c, &inp, &rows).unwrap().ci)
+}
+
 /// A null log (seed 7 000 000 + `seed`) whose class C is fed in session 6 only, each
 /// session's masses × (1 + N(0, 1 %)). The model is right for every class: the hidden
 /// class scale is 0 for each.
@@ -43,18 +57,9 @@ fn a_class_fed_in_one_session_gets_no_interval_narrower_than_the_session_noise()
     let model = Model::paper();
     let mut covered = 0;
     for seed in 0..40 {
-        let csv = one_session_class(seed);
-        let mut ds = validation::read_csv_str(&csv, "one-session", &model.classes()).unwrap();
-        let base = Baseline::compute(&mut ds, &model).unwrap();
-        let inp = Inputs::new(&ds, &base);
-        let c = named_candidates(&inp)
-            .into_iter()
-            .find(|c| c.effect == Effect::ClassScale)
-            .unwrap();
-        let ic = inp.classes.iter().position(|c| c == "C").unwrap();
-        let rows: Vec<usize> = (0..inp.n()).collect();
-        let f = fit(&c, &inp, &rows).unwrap();
-        let (lo, hi) = f.ci[ic];
+        let (classes, ci) = fitted_ci(&model, &one_session_class(seed), Effect::ClassScale);
+        let ic = classes.iter().position(|c| c == "C").unwrap();
+        let (lo, hi) = ci[ic];
         covered += usize::from(lo <= 0.0 && 0.0 <= hi);
     }
     eprintln!("class C's interval covered 0 in {covered} of 40");
@@ -95,16 +100,7 @@ fn a_level_on_two_or_three_sessions_gets_the_sessions_interval() {
         for seed in 0..40 {
             let truth = 0.03;
             let csv = few_sessions(seed, sessions, truth);
-            let mut ds = validation::read_csv_str(&csv, "few", &model.classes()).unwrap();
-            let base = Baseline::compute(&mut ds, &model).unwrap();
-            let inp = Inputs::new(&ds, &base);
-            let c = named_candidates(&inp)
-                .into_iter()
-                .find(|c| c.effect == Effect::RateLevel)
-                .unwrap();
-            let rows: Vec<usize> = (0..inp.n()).collect();
-            let f = fit(&c, &inp, &rows).unwrap();
-            let (lo, hi) = f.ci[0];
+            let (lo, hi) = fitted_ci(&model, &csv, Effect::RateLevel).1[0];
             covered += usize::from(lo <= truth && truth <= hi);
         }
         eprintln!("{sessions} sessions: covered {covered} of 40");
@@ -145,16 +141,7 @@ fn a_level_on_very_unequal_sessions_covers_at_its_level() {
     for seed in 0..40 {
         let truth = 0.03;
         let csv = unequal_sessions(seed, &[95, 5, 5, 5, 5, 5], truth);
-        let mut ds = validation::read_csv_str(&csv, "unequal", &model.classes()).unwrap();
-        let base = Baseline::compute(&mut ds, &model).unwrap();
-        let inp = Inputs::new(&ds, &base);
-        let c = named_candidates(&inp)
-            .into_iter()
-            .find(|c| c.effect == Effect::RateLevel)
-            .unwrap();
-        let rows: Vec<usize> = (0..inp.n()).collect();
-        let f = fit(&c, &inp, &rows).unwrap();
-        let (lo, hi) = f.ci[0];
+        let (lo, hi) = fitted_ci(&model, &csv, Effect::RateLevel).1[0];
         covered += usize::from(lo <= truth && truth <= hi);
     }
     eprintln!("unequal sessions: covered {covered} of 40");
