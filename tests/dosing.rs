@@ -313,20 +313,16 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
     assert!(*mae < 0.33, "median mean abs error {mae} %: {late:?}");
 }
 
-/// A gravimetric feed whose animal walks off just after the hold began closes on its plan:
-/// the cell decides nothing once the trough is no longer the animal's. The hopper runs 10 %
-/// slower than the profile's table; after twelve feeds the cell has shown that (the learned
-/// flow ratio), and the planned close runs at that flow. Before, it closed on the table's
-/// flow and came out 10 % short (270 g of 300). The bound: 3 % leaves the learned ratio's
-/// few-percent error (the cell's slope over 0.2 s of a lagging, noisy reading) and the
-/// stroke's share; the table's flow misses it by 10 %.
-#[test]
-fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() {
+/// Gravimetric lamb feeds on a hopper 10 % slower than the profile's table, with `cell` set
+/// up: twelve feeds for the station to learn the hopper, then one whose animal walks off just
+/// after the hold began. Its true mass.
+fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig)) -> f64 {
     let mut g = station(DosingMode::Gravimetric, |l| {
         l.config
             .plant
             .rate_scale
             .insert("A".into(), 0.9 * 604.0 / 625.3);
+        cell(&mut l.config.plant);
     });
     let learned = feeds(&mut g, 12);
     assert!(
@@ -353,5 +349,71 @@ fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() 
             .any(|e| matches!(e.kind, EventKind::AnimalLeft { .. })),
         "the animal did not leave mid-feed"
     );
-    assert!(err_pct(m).abs() < 3.0, "{m} g of 300");
+    eprintln!("left mid-feed: {m} g of 300");
+    m
+}
+
+/// A gravimetric feed whose animal walks off just after the hold began closes on its plan:
+/// the cell decides nothing once the trough is no longer the animal's. After twelve feeds
+/// the station has measured the hopper's flow, and the planned close runs at it. Before
+/// session 50, it closed on the table's flow and came out 10 % short (270 g of 300); in
+/// session 50, on the load cell's slope, 294.0 g (the slope reads the flow 1 % low, and
+/// its hold was the table's over that ratio, the strokes' share included). Now it is
+/// planned on the flow the settled feeds delivered: 300.0 g. The bound, 0.5 %: a scan of
+/// hold is 0.54 g (0.18 %) and the plant's flow does not scatter here.
+#[test]
+fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() {
+    let m = animal_leaves_after_twelve(|_| {});
+    assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
+}
+
+/// The same with a load cell that lags more than the configuration says (80 ms against the
+/// configured 50 ms), with 0.3 g noise. The cell's slope over the hold then reads the flow
+/// 5 % low (0.853 for a hopper at 0.9 of its table; its fit starts before the lag has
+/// caught up), and session 50's planned close on that slope gave 303.8 g. Planned on the
+/// flow the measured feeds delivered (their settled mass over the table's for their hold;
+/// it learned 0.8997), which no lag biases: 300.5 g. Bound as above.
+#[test]
+fn a_planned_close_is_not_misled_by_a_cell_that_lags_more_than_configured() {
+    let m = animal_leaves_after_twelve(|p| {
+        p.load_cell_tau_s = 0.08;
+        p.load_cell_noise_g = 0.3;
+        p.load_cell_resolution_g = 0.1;
+    });
+    assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
+}
+
+/// A hopper slower than its table by more than the hold limit allows (flowing at 75 % of it,
+/// with the hold limit at 1.25 times the plan): the first gravimetric feed closes at its
+/// limit, short, and its settled mass teaches the key the flow; every later feed is
+/// planned at that flow, so its hold limit leaves the cell room to close it on target.
+/// Before, the plan stayed on the table's flow and the limit closed every feed short, for
+/// good, since a feed closed at its limit taught nothing: 266 g of 300 from the second feed
+/// on (11 % under; the stroke, the flight and the cell's lag run at the slow flow too). The
+/// bound: 1 % is the closed loop's (see the tests above) with room for the first preact's
+/// convergence; the limit's shortfall misses it by ten.
+#[test]
+fn a_gravimetric_hopper_slower_than_its_hold_limit_allows_is_planned_at_its_own_flow() {
+    let mut g = station(DosingMode::Gravimetric, |l| {
+        l.config.feed.gravimetric.max_hold_factor = 1.25;
+        l.config
+            .plant
+            .rate_scale
+            .insert("A".into(), 0.75 * 604.0 / 625.3);
+    });
+    let m = feeds(&mut g, 8);
+    eprintln!("slow hopper, gravimetric feeds: {m:?}");
+    assert!(err_pct(m[0]) < -2.0, "the first feed is not short: {m:?}");
+    assert!(
+        m[2..].iter().all(|x| err_pct(*x).abs() < 1.0),
+        "later feeds off target: {m:?}"
+    );
+    let limited = g
+        .events
+        .iter()
+        .filter(|e| matches!(e.kind, EventKind::LearnRejected { .. }))
+        .count();
+    assert!(limited <= 2, "{limited} feeds closed at their limit: {m:?}");
+    let flow = g.program.learned().delivered_flow["A@28.0mm"];
+    assert!((flow - 0.75).abs() < 0.05, "learned delivered flow {flow}");
 }

@@ -158,7 +158,9 @@ pub enum EventKind {
     },
     /// A feed's measurement was rejected as an outlier and taught nothing. `state` is there
     /// when the outlier screen kept the rejection (see [`LearnedState`]); a measurement that
-    /// never reached the screen (no reading of the rate) changed nothing and has none.
+    /// never reached the screen (no reading of the rate) changed nothing and has none, but
+    /// for a gravimetric feed closed at its hold limit, which taught its key the flow it
+    /// delivered (not the preact).
     LearnRejected {
         key: String,
         ratio: f64,

@@ -126,6 +126,13 @@ pub struct Learned {
     /// Gravimetric: the load cell's usual slope at the close over the table's rate.
     #[serde(default)]
     pub flow_ratio: BTreeMap<String, f64>,
+    /// Gravimetric: the flow each key's measured feeds delivered over the table's, on the
+    /// key's reference curve: a feed's settled mass over what the table gives for its
+    /// strokes and its actual hold, smoothed. The load cell's slope (`flow_ratio`) reads low
+    /// when the cell lags more than its configured lag; the settled mass has every grain,
+    /// landed. Feeds are planned on it.
+    #[serde(default)]
+    pub delivered_flow: BTreeMap<String, f64>,
     /// Gravimetric: each profile's mean net reading at each ms of the hold (the matched
     /// filter's template; rebuilt by the first feed after a start, not persisted).
     #[serde(skip)]
@@ -515,6 +522,7 @@ impl Learned {
         taken |= copy(&mut self.preact_g, legacy, exact);
         copy(&mut self.uncertainty, legacy, exact);
         copy(&mut self.flow_ratio, legacy, exact);
+        copy(&mut self.delivered_flow, legacy, exact);
         copy(&mut self.preact_feeds, legacy, exact);
         copy(&mut self.observed, legacy, exact);
         taken
@@ -524,14 +532,15 @@ impl Learned {
     /// key's opening that its class factor multiplies in the configuration now in force) and
     /// records it. With a saved reference r₀ ≠ r the values relative to the reference are
     /// multiplied by s = r₀ / r, so each keeps the flow in g/s it stood for: the class factor,
-    /// the flow ratio (the load cell's slope over the reference rate), the fill detector's
-    /// recent feeds of the key (their ln(measured / predicted) and factor before) and, if
-    /// `observed_are_factors` (mode `learning`; in mode `gravimetric` they are preacts in g),
-    /// the screen's accepted and rejected observations. Preacts, the uncertainty of ln(factor)
-    /// and the fill term's hinge (residuals against the factor) do not depend on it. Without
-    /// a saved reference (a file of an earlier version) or with one that is not a positive
-    /// rate, the values are taken as relative to `current_g_per_s`, as before. A current rate
-    /// that is not positive changes nothing. Returns the scale applied (1: none).
+    /// the flow ratio (the load cell's slope over the reference rate), the delivered flow, the
+    /// fill detector's recent feeds of the key (their ln(measured / predicted) and factor
+    /// before) and, if `observed_are_factors` (mode `learning`; in mode `gravimetric` they
+    /// are preacts in g), the screen's accepted and rejected observations. Preacts, the
+    /// uncertainty of ln(factor) and the fill term's hinge (residuals against the factor) do
+    /// not depend on it. Without a saved reference (a file of an earlier version) or with one
+    /// that is not a positive rate, the values are taken as relative to `current_g_per_s`, as
+    /// before. A current rate that is not positive changes nothing. Returns the scale applied
+    /// (1: none).
     pub fn anchor(&mut self, key: &str, current_g_per_s: f64, observed_are_factors: bool) -> f64 {
         if !(current_g_per_s.is_finite() && current_g_per_s > 0.0) {
             return 1.0;
@@ -548,6 +557,7 @@ impl Learned {
             };
             scale(self.rate_factor.get_mut(key));
             scale(self.flow_ratio.get_mut(key));
+            scale(self.delivered_flow.get_mut(key));
             if observed_are_factors {
                 for v in self.observed.get_mut(key).into_iter().flatten() {
                     *v *= s;
@@ -576,6 +586,7 @@ impl Learned {
             rate_factor,
             preact_g,
             flow_ratio,
+            delivered_flow,
             templates: _,
             preact_feeds,
             observed,
@@ -589,6 +600,7 @@ impl Learned {
             rate_factor: rate_factor.clone(),
             preact_g: preact_g.clone(),
             flow_ratio: flow_ratio.clone(),
+            delivered_flow: delivered_flow.clone(),
             templates: BTreeMap::new(),
             preact_feeds: preact_feeds.clone(),
             observed: observed.clone(),
@@ -980,6 +992,7 @@ mod tests {
         let mut l = Learned::default();
         l.rate_factor.insert(key.into(), 1.02);
         l.flow_ratio.insert(key.into(), 0.95);
+        l.delivered_flow.insert(key.into(), 0.97);
         l.preact_g.insert(key.into(), 130.0);
         l.observed.insert(key.into(), vec![1.0, 1.02, 1.04]);
         l.rejected.insert(key.into(), vec![1.3]);
@@ -1007,6 +1020,7 @@ mod tests {
         let flow = |x: &Learned, v: f64| v * x.reference_g_per_s[key];
         assert!((flow(&m, m.rate_factor[key]) - 1.02 * 604.0).abs() < 1e-9);
         assert!((flow(&m, m.flow_ratio[key]) - 0.95 * 604.0).abs() < 1e-9);
+        assert!((flow(&m, m.delivered_flow[key]) - 0.97 * 604.0).abs() < 1e-9);
         assert!((flow(&m, m.observed[key][2]) - 1.04 * 604.0).abs() < 1e-9);
         assert!((flow(&m, m.rejected[key][0]) - 1.3 * 604.0).abs() < 1e-9);
         let f = &m.hopper.recent[0];

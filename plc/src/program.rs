@@ -107,7 +107,7 @@ pub struct Feed {
     /// no preact.
     pub planned_close: bool,
     /// Gravimetric: the largest preact this feed may teach its key, g: twice the model's
-    /// (the closing stroke and the flow during flight and lag at the planned rate).
+    /// (the closing stroke and the flow during flight and lag at the table's rate).
     pub preact_max_g: f64,
     /// Mass estimated from the measured servo position, integrated over scans.
     pub estimated_g: f64,
@@ -199,6 +199,12 @@ const FLOW_RATIO_GAIN: f64 = 0.2;
 
 /// The largest flow scale a gravimetric preact is taken at (the estimators' bound).
 const FLOW_SCALE_MAX: f64 = 1.1;
+
+/// Bounds of the learned flow a gravimetric feed is planned at, over its profile's table: a
+/// hopper a quarter or four times its table's flow has not that table (the configuration
+/// check's business); within, the load cell closes the feed whatever the plan.
+const PLANNED_FLOW_MIN: f64 = 0.25;
+const PLANNED_FLOW_MAX: f64 = 4.0;
 
 /// A gravimetric preact is at most this multiple of the model's (closing stroke, flight and
 /// lag at the planned rate): room for a flight and lag twice the configured guesses.
@@ -2056,13 +2062,23 @@ impl Program {
                 };
                 (class, fill)
             }
+            // Gravimetric: planned on the flow the load cell has shown for the key, so the
+            // hold, its limit, a plan-closed feed and the predicted mass follow the hopper,
+            // not the table (on the table's, a hopper slower than its table by more than the
+            // hold limit's factor was closed short by the limit on every feed, for good: a
+            // limit-closed feed taught nothing). The preact's model stays on the table.
+            DosingMode::Gravimetric => (self.planned_flow_factor(&key, profile_over_key), 1.0),
             _ => (1.0, 1.0),
         };
         let rate_factor = factors.0 * factors.1;
         let dispensed_before_g = self.learned.hopper.dispensed_g;
         let configured = curve.clone();
         let curve = curve.scaled_to(profile.baffle_mm, own_rate * rate_factor);
-        let model_preact = self.initial_preact(&curve, profile.baffle_mm);
+        // On the profile's curve as configured, not the learned flow: the load cell's slope
+        // that the flow is learned from reads low when the flight is longer than its guess
+        // (the fit starts before the flow lands), and a preact bound scaled down with it
+        // capped the preact such a flight needs (feeds drifted to 5 % over).
+        let model_preact = self.initial_preact(&configured, profile.baffle_mm);
         let preact_g = match self.learned.preact_g.get(&key) {
             Some(&p) => p,
             None => model_preact,
@@ -2158,9 +2174,10 @@ impl Program {
                 close_done_ms: None,
                 flow_samples: Vec::new(),
                 cell_window: Default::default(),
-                // On the key's reference curve: the load cell's typical slope over it (the
-                // flow ratio) is one per key, whichever profile's feed it came from.
-                model_rate_g_per_s: curve.rate_g_per_s(profile.baffle_mm) / profile_over_key,
+                // On the key's reference curve, unscaled: the load cell's typical slope over
+                // it (the flow ratio) is one per key, whichever profile's feed it came from,
+                // and stays relative to the table when the plan is on the learned flow.
+                model_rate_g_per_s: own_rate / profile_over_key,
                 preact_scale: 1.0,
                 flow_ratio: None,
                 fallback_ratio: None,
@@ -2170,17 +2187,19 @@ impl Program {
         })
     }
 
-    /// Mode `learning`: the plan of a ration that only what was learned makes infeasible (the
-    /// profile's curve as configured plans it, the learned curve needs a hold beyond the
-    /// maximum open time): the longest hold the open time allows and the mass it predicts on
-    /// the learned curve, less than the ration. Refused, such a visit taught nothing, so a
-    /// lasting slow hopper (a bridge) that drove the factor down far enough locked the animal
-    /// out for good, even once the hopper flowed again (and across restarts: the factor is
-    /// saved). Fed short, the feed is measured and teaches the factor, which follows the
-    /// hopper back; under-feeding is the safe side, and the allowance keeps what was not
-    /// given. None (the visit refused as before) for a ration the configuration itself
-    /// cannot plan, or one the longest hold would not fall short of (a learned fast curve
-    /// that puts a ration below the stroke mass is not fed more than it asked).
+    /// Modes `learning` and `gravimetric`: the plan of a ration that only what was learned
+    /// makes infeasible (the profile's curve as configured plans it, the learned curve, or
+    /// the learned flow, needs a hold beyond the maximum open time): the longest hold the
+    /// open time allows and the mass it predicts on the learned curve, less than the ration.
+    /// Refused, such a visit taught nothing, so a lasting slow hopper (a bridge) that drove
+    /// the factor down far enough locked the animal out for good, even once the hopper
+    /// flowed again (and across restarts: the factor is saved). Fed short, the feed is
+    /// measured and teaches the factor, which follows the hopper back; under-feeding is the
+    /// safe side, and the allowance keeps what was not given (gravimetric: the cell still
+    /// closes it if the hopper delivers the ration within the hold). None (the visit refused
+    /// as before) for a ration the configuration itself cannot plan, or one the longest hold
+    /// would not fall short of (a learned fast curve that puts a ration below the stroke
+    /// mass is not fed more than it asked).
     fn capped_plan(
         &self,
         configured: &RateCurve,
@@ -2188,8 +2207,10 @@ impl Program {
         baffle_mm: f64,
         grams: f64,
     ) -> Option<(f64, f64)> {
-        if self.cfg.feed.mode != DosingMode::Learning
-            || plan_hold(&self.cfg, configured, baffle_mm, grams).is_err()
+        if !matches!(
+            self.cfg.feed.mode,
+            DosingMode::Learning | DosingMode::Gravimetric
+        ) || plan_hold(&self.cfg, configured, baffle_mm, grams).is_err()
         {
             return None;
         }
@@ -2343,18 +2364,41 @@ impl Program {
         }
     }
 
-    /// Gravimetric, a feed the plan closes: the flow over the profile's curve that the load
-    /// cell has shown for the feed's key (the learned flow ratio, else this feed's own slope
-    /// so far; both are over the key's reference curve), within [0.8, 1.25]; 1 with neither.
-    fn fallback_ratio(&self, feed: &Feed) -> f64 {
+    /// Gravimetric: the flow a key's feeds are planned at, over its profile's curve: the
+    /// flow its measured feeds delivered ([`Learned::delivered_flow`], over the key's
+    /// reference curve), within [`PLANNED_FLOW_MIN`, `PLANNED_FLOW_MAX`]; 1 (the table)
+    /// before one was measured.
+    fn planned_flow_factor(&self, key: &str, profile_over_key: f64) -> f64 {
         self.learned
+            .delivered_flow
+            .get(key)
+            .copied()
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .map_or(1.0, |r| r / profile_over_key.max(1e-9))
+            .clamp(PLANNED_FLOW_MIN, PLANNED_FLOW_MAX)
+    }
+
+    /// Gravimetric, a feed the plan closes: 1 if it was planned on the flow its key's feeds
+    /// delivered ([`Program::planned_flow_factor`]); before one was measured, the flow that
+    /// the load cell has shown for the feed's key (the learned flow ratio, else this feed's
+    /// own slope so far; both are over the key's reference curve, and read low on a cell
+    /// that lags more than configured) over the table's, within [0.8, 1.25]; 1 with neither.
+    fn fallback_ratio(&self, feed: &Feed) -> f64 {
+        if self.learned.delivered_flow.contains_key(&feed.key) {
+            return 1.0;
+        }
+        let shown = self
+            .learned
             .flow_ratio
             .get(&feed.key)
             .copied()
             .or(feed.flow_ratio)
-            .filter(|r| r.is_finite() && *r > 0.0)
-            .map_or(1.0, |r| r / feed.profile_over_key.max(1e-9))
-            .clamp(0.8, 1.25)
+            .filter(|r| r.is_finite() && *r > 0.0);
+        let planned = feed.rate_factor * feed.profile_over_key;
+        match shown {
+            Some(r) if planned.is_finite() && planned > 0.0 => (r / planned).clamp(0.8, 1.25),
+            _ => 1.0,
+        }
     }
 
     /// A reading that does not move while the gate is open, after the first feed should have
@@ -2388,9 +2432,16 @@ impl Program {
             DosingMode::Gravimetric => measured_g / feed.intent.target_g.max(1e-9),
             DosingMode::Naive | DosingMode::Timed => return,
         };
+        // Gravimetric: whatever closed the feed (the cell, its limit, its plan), its settled
+        // mass over its hold is a reading of the flow the plan should assume.
+        let delivered =
+            mode == DosingMode::Gravimetric && self.learn_delivered_flow(feed, measured_g);
         if mode == DosingMode::Gravimetric && feed.planned_close {
             // Closed on the planned hold: the load cell decided nothing, so the feed says
             // nothing of the preact (nor is its short curve a template).
+            if delivered {
+                self.emit_learned(io, tick, key, feed.preact_g);
+            }
             return;
         }
         // Closed at the hold limit, not on the preact: its overshoot (or shortfall) is no
@@ -2400,15 +2451,10 @@ impl Program {
         // screen, so neither changes the learned state.
         let at_limit = mode == DosingMode::Gravimetric && feed.limit_closed;
         if at_limit || !ratio.is_finite() || ratio <= 0.0 {
-            self.emit(
-                io,
-                tick,
-                EventKind::LearnRejected {
-                    key,
-                    ratio,
-                    state: None,
-                },
-            );
+            // A feed closed at its limit still delivered its flow: the state that learned it
+            // is saved with the rejection.
+            let state = delivered.then(|| Arc::new(self.learned.persisted()));
+            self.emit(io, tick, EventKind::LearnRejected { key, ratio, state });
             return;
         }
         let lc = self.cfg.feed.learning.clone();
@@ -2518,13 +2564,15 @@ impl Program {
                 }
             }
         }
+        let preact_g = feed.preact_g;
+        self.emit_learned(io, tick, key, preact_g);
+    }
+
+    /// Reports `key`'s learned values (`preact_g` if it has learned none), with the state for
+    /// the daemon's crash-time save.
+    fn emit_learned(&mut self, io: &mut ScanIo, tick: Tick, key: String, preact_g: f64) {
         let rate_factor = self.learned.rate_factor.get(&key).copied().unwrap_or(1.0);
-        let preact_g = self
-            .learned
-            .preact_g
-            .get(&key)
-            .copied()
-            .unwrap_or(feed.preact_g);
+        let preact_g = self.learned.preact_g.get(&key).copied().unwrap_or(preact_g);
         self.emit(
             io,
             tick,
@@ -2535,6 +2583,39 @@ impl Program {
                 state: Some(Arc::new(self.learned.persisted())),
             },
         );
+    }
+
+    /// Gravimetric: folds a measured feed's delivered flow into its key's
+    /// ([`Learned::delivered_flow`]): its settled mass over what the profile's table gives
+    /// for its strokes and its actual hold, on the key's reference curve. False (nothing
+    /// learned) without a hold that began and ended, or a table mass or reading that is no
+    /// positive number.
+    fn learn_delivered_flow(&mut self, feed: &Feed, measured_g: f64) -> bool {
+        let (Some(start), Some(end)) = (feed.hold_started_ms, feed.hold_ended_ms) else {
+            return false;
+        };
+        let Some(curve) = self.curves.get(&feed.intent.profile) else {
+            return false;
+        };
+        let limits = self.cfg.servo.limits();
+        let table_g = predicted_mass_g(
+            curve,
+            limits,
+            0.0,
+            feed.intent.baffle_mm,
+            (end - start) / 1000.0,
+        );
+        let obs = measured_g / table_g * feed.profile_over_key;
+        if !(obs.is_finite() && obs > 0.0 && table_g > 0.0) {
+            return false;
+        }
+        let typical = self
+            .learned
+            .delivered_flow
+            .entry(feed.key.clone())
+            .or_insert(obs);
+        *typical += FLOW_RATIO_GAIN * (obs - *typical);
+        true
     }
 
     /// What has been learned so far.

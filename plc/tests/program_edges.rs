@@ -2235,9 +2235,11 @@ fn gravimetric_holding() -> St {
 }
 
 /// Gravimetric: a feed whose load cell link drops at the end of its hold closes on its
-/// planned hold (the right fail-safe), at the flow the cell had shown. Before, it then taught the preact as if the cell had
-/// closed it (only a feed closed at its hold limit was excluded); now it is marked closed on
-/// its plan (`planned_close`) and, like a feed that closed at its hold limit, teaches none.
+/// planned hold (the right fail-safe), at the flow the cell had shown. Before, it then taught
+/// the preact as if the cell had closed it (only a feed closed at its hold limit was
+/// excluded); now it is marked closed on its plan (`planned_close`) and, like a feed that
+/// closed at its hold limit, teaches none. Its settled mass over its hold is still the flow
+/// it delivered, which its key learns for the next plan (session 51).
 #[test]
 fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact() {
     let mut s = gravimetric_holding();
@@ -2285,7 +2287,22 @@ fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact(
         p1.is_none_or(|p| (p - p0).abs() < 1e-9),
         "a feed closed on its time plan (cell link lost) taught the preact: {p0:.1} -> {p1:?} g"
     );
-    assert_eq!(count(&s, |e| matches!(e, EventKind::Learned { .. })), 0);
+    // It still delivered its flow, which its key learns (and the one event reports, with
+    // the preact as it was).
+    assert_eq!(
+        count(&s, |e| matches!(e, EventKind::Learned { preact_g, .. }
+            if (preact_g - p0).abs() < 1e-9)),
+        1
+    );
+    assert_eq!(count(&s, |e| matches!(e, EventKind::Learned { .. })), 1);
+    // The settled reading here is the cell's at the planned hold (0.48 g/ms, 0.8 of the
+    // table's flow), after a hold of the planned / 0.8: 0.64 of the table, less with the
+    // strokes the table adds (0.628 measured).
+    let delivered = s.p.learned().delivered_flow["C@30.0mm"];
+    assert!(
+        (0.6..0.64).contains(&delivered),
+        "delivered flow {delivered}"
+    );
 }
 
 /// A feed cut short by an e-stop in its hold is recorded once the reset's reference run has
