@@ -417,3 +417,32 @@ fn a_gravimetric_hopper_slower_than_its_hold_limit_allows_is_planned_at_its_own_
     let flow = g.program.learned().delivered_flow["A@28.0mm"];
     assert!((flow - 0.75).abs() < 0.05, "learned delivered flow {flow}");
 }
+
+/// A hopper so slow (30 % of its table) that the ration needs a hold past the maximum open
+/// time at the flow it delivers: the gravimetric plan is then the longest hold that fits
+/// (`RationCapped`), fed and measured, as in mode `learning`. Refused (`RationNotFeasible`,
+/// which planning on the delivered flow alone would give), the animal would be locked out
+/// for good: a refused visit measures nothing, so the delivered flow could not follow the
+/// hopper back.
+#[test]
+fn a_gravimetric_ration_the_delivered_flow_puts_past_the_open_time_is_capped_not_refused() {
+    let mut g = station(DosingMode::Gravimetric, |l| {
+        l.config.safety.max_open_ms = 1500.0;
+        l.config
+            .plant
+            .rate_scale
+            .insert("A".into(), 0.3 * 604.0 / 625.3);
+    });
+    let m = feeds(&mut g, 4);
+    let count = |f: fn(&EventKind) -> bool| g.events.iter().filter(|e| f(&e.kind)).count();
+    assert_eq!(
+        count(|k| matches!(k, EventKind::RationNotFeasible { .. })),
+        0
+    );
+    assert!(
+        count(|k| matches!(k, EventKind::RationCapped { .. })) >= 3,
+        "{m:?}"
+    );
+    // Short of the ration (the open time does not allow it), but fed.
+    assert!(m.iter().all(|x| *x > 100.0 && *x < 300.0), "{m:?}");
+}
