@@ -314,9 +314,10 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
 }
 
 /// Gravimetric lamb feeds on a hopper 10 % slower than the profile's table, with `cell` set
-/// up: twelve feeds for the station to learn the hopper, then one whose animal walks off just
-/// after the hold began. Its true mass.
-fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig)) -> f64 {
+/// up: twelve feeds for the station to learn the hopper, `stones` more with a stone (75 g)
+/// landing in the trough as each settles, then one whose animal walks off just after the
+/// hold began. Its true mass.
+fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig), stones: usize) -> f64 {
     let mut g = station(DosingMode::Gravimetric, |l| {
         l.config
             .plant
@@ -329,26 +330,34 @@ fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig)) -> f64
         learned[2..].iter().all(|m| err_pct(*m).abs() < 1.0),
         "the closed loop itself: {learned:?}"
     );
-    let holds = |g: &feedstation::sim::Lockstep| {
-        g.events
-            .iter()
-            .filter(|e| matches!(e.kind, EventKind::FeedHoldStarted { .. }))
-            .count()
-    };
-    let before = holds(&g);
-    let t0 = g.t_ms;
-    while holds(&g) == before {
-        assert!(g.t_ms - t0 < 30_000.0, "no feed began");
-        g.step();
+    for _ in 0..stones {
+        g.run_until(10.0, |s| s.state() == "settling");
+        g.plant.apply(ScriptAction::AddToTrough { grams: 75.0 });
+        feeds(&mut g, 1);
     }
-    g.plant.apply(ScriptAction::LeaveNow);
-    let m = feeds(&mut g, 1)[0];
-    assert!(
-        g.events
-            .iter()
-            .any(|e| matches!(e.kind, EventKind::AnimalLeft { .. })),
-        "the animal did not leave mid-feed"
-    );
+    let count = |g: &feedstation::sim::Lockstep, f: fn(&EventKind) -> bool| {
+        g.events.iter().filter(|e| f(&e.kind)).count()
+    };
+    let holds = |k: &EventKind| matches!(k, EventKind::FeedHoldStarted { .. });
+    let left = |k: &EventKind| matches!(k, EventKind::AnimalLeft { .. });
+    // The next animal may come back before the station sees the trough clear for 300 ms
+    // (arrivals 0.5 s apart on average): that feed ends as any, and the next one is tried.
+    let mut tries = 0;
+    let m = loop {
+        tries += 1;
+        assert!(tries <= 6, "the animal never left mid-feed");
+        let (before, gone) = (count(&g, holds), count(&g, left));
+        let t0 = g.t_ms;
+        while count(&g, holds) == before {
+            assert!(g.t_ms - t0 < 30_000.0, "no feed began");
+            g.step();
+        }
+        g.plant.apply(ScriptAction::LeaveNow);
+        let m = feeds(&mut g, 1)[0];
+        if count(&g, left) > gone {
+            break m;
+        }
+    };
     eprintln!("left mid-feed: {m} g of 300");
     m
 }
@@ -363,7 +372,7 @@ fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig)) -> f64
 /// hold is 0.54 g (0.18 %) and the plant's flow does not scatter here.
 #[test]
 fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() {
-    let m = animal_leaves_after_twelve(|_| {});
+    let m = animal_leaves_after_twelve(|_| {}, 0);
     assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
 }
 
@@ -375,11 +384,25 @@ fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() 
 /// it learned 0.8997), which no lag biases: 300.5 g. Bound as above.
 #[test]
 fn a_planned_close_is_not_misled_by_a_cell_that_lags_more_than_configured() {
-    let m = animal_leaves_after_twelve(|p| {
-        p.load_cell_tau_s = 0.08;
-        p.load_cell_noise_g = 0.3;
-        p.load_cell_resolution_g = 0.1;
-    });
+    let m = animal_leaves_after_twelve(
+        |p| {
+            p.load_cell_tau_s = 0.08;
+            p.load_cell_noise_g = 0.3;
+            p.load_cell_resolution_g = 0.1;
+        },
+        0,
+    );
+    assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
+}
+
+/// Two feeds in a row disturbed by a stone in the trough (+75 g on 300, each a delivered
+/// flow 25 % high) before the animal leaves mid-feed: the plan's flow is the median of the
+/// key's last five measured feeds, which the two do not move past the undisturbed three.
+/// Smoothed instead (a gain of 0.2 per feed, this session's first version), they moved it
+/// 7 % up and the planned close came out that much short: 279.9 g. Bound as above.
+#[test]
+fn two_stones_in_the_trough_do_not_move_the_flow_a_planned_close_runs_at() {
+    let m = animal_leaves_after_twelve(|_| {}, 2);
     assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
 }
 
@@ -414,7 +437,7 @@ fn a_gravimetric_hopper_slower_than_its_hold_limit_allows_is_planned_at_its_own_
         .filter(|e| matches!(e.kind, EventKind::LearnRejected { .. }))
         .count();
     assert!(limited <= 2, "{limited} feeds closed at their limit: {m:?}");
-    let flow = g.program.learned().delivered_flow["A@28.0mm"];
+    let flow = g.program.learned().delivered_flow("A@28.0mm").unwrap();
     assert!((flow - 0.75).abs() < 0.05, "learned delivered flow {flow}");
 }
 

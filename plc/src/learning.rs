@@ -66,6 +66,11 @@ pub const LEARN_HISTORY: usize = 9;
 /// feeds in a row (stones in the trough) still teach nothing.
 pub const RESEED_AFTER: usize = 4;
 
+/// Gravimetric: the measured feeds whose delivered flow a key keeps (its plan's flow is their
+/// median). Five: two disturbed feeds in a row do not move it past the undisturbed ones, and
+/// a lasting change is the median after three.
+pub const DELIVERED_WINDOW: usize = 5;
+
 /// The learning key of a pellet class and opening, exact: the opening as written with one
 /// decimal when that is the opening itself (the form of every earlier version, so a stored
 /// `A@28.0mm` is still found), else in full (`A@28.04mm`: openings within 0.1 mm shared one
@@ -126,13 +131,14 @@ pub struct Learned {
     /// Gravimetric: the load cell's usual slope at the close over the table's rate.
     #[serde(default)]
     pub flow_ratio: BTreeMap<String, f64>,
-    /// Gravimetric: the flow each key's measured feeds delivered over the table's, on the
-    /// key's reference curve: a feed's settled mass over what the table gives for its
-    /// strokes and its actual hold, smoothed. The load cell's slope (`flow_ratio`) reads low
-    /// when the cell lags more than its configured lag; the settled mass has every grain,
-    /// landed. Feeds are planned on it.
+    /// Gravimetric: the flow each key's latest measured feeds delivered over the table's,
+    /// on the key's reference curve, at most [`DELIVERED_WINDOW`], oldest first: a feed's
+    /// settled mass over what the table gives for its strokes and its actual hold. The load
+    /// cell's slope (`flow_ratio`) reads low when the cell lags more than its configured
+    /// lag; the settled mass has every grain, landed. Feeds are planned on their median
+    /// ([`Learned::delivered_flow`]).
     #[serde(default)]
-    pub delivered_flow: BTreeMap<String, f64>,
+    pub delivered: BTreeMap<String, Vec<f64>>,
     /// Gravimetric: each profile's mean net reading at each ms of the hold (the matched
     /// filter's template; rebuilt by the first feed after a start, not persisted).
     #[serde(skip)]
@@ -522,7 +528,7 @@ impl Learned {
         taken |= copy(&mut self.preact_g, legacy, exact);
         copy(&mut self.uncertainty, legacy, exact);
         copy(&mut self.flow_ratio, legacy, exact);
-        copy(&mut self.delivered_flow, legacy, exact);
+        copy(&mut self.delivered, legacy, exact);
         copy(&mut self.preact_feeds, legacy, exact);
         copy(&mut self.observed, legacy, exact);
         taken
@@ -557,7 +563,9 @@ impl Learned {
             };
             scale(self.rate_factor.get_mut(key));
             scale(self.flow_ratio.get_mut(key));
-            scale(self.delivered_flow.get_mut(key));
+            for v in self.delivered.get_mut(key).into_iter().flatten() {
+                *v *= s;
+            }
             if observed_are_factors {
                 for v in self.observed.get_mut(key).into_iter().flatten() {
                     *v *= s;
@@ -586,7 +594,7 @@ impl Learned {
             rate_factor,
             preact_g,
             flow_ratio,
-            delivered_flow,
+            delivered,
             templates: _,
             preact_feeds,
             observed,
@@ -600,7 +608,7 @@ impl Learned {
             rate_factor: rate_factor.clone(),
             preact_g: preact_g.clone(),
             flow_ratio: flow_ratio.clone(),
-            delivered_flow: delivered_flow.clone(),
+            delivered: delivered.clone(),
             templates: BTreeMap::new(),
             preact_feeds: preact_feeds.clone(),
             observed: observed.clone(),
@@ -627,6 +635,36 @@ impl Learned {
         let last = self.hopper.last_fill_ln;
         let fill = hinge.map_or(0.0, |h| h.ln_factor(mid));
         (class, fill.clamp(last - bound, last + bound).exp())
+    }
+
+    /// Gravimetric: the flow `key`'s latest measured feeds delivered, over the key's
+    /// reference curve: the median of [`Learned::delivered`] (one feed that a stone in the
+    /// trough or an animal's nose disturbed moves it little, a lasting change takes over in
+    /// three feeds); None before one was measured.
+    pub fn delivered_flow(&self, key: &str) -> Option<f64> {
+        let mut v: Vec<f64> = self
+            .delivered
+            .get(key)?
+            .iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        match n {
+            0 => None,
+            _ if n % 2 == 1 => Some(v[n / 2]),
+            _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
+        }
+    }
+
+    /// Gravimetric: one measured feed's delivered flow for `key` (see [`Learned::delivered`]).
+    pub fn deliver(&mut self, key: &str, flow: f64) {
+        let w = self.delivered.entry(key.to_owned()).or_default();
+        w.push(flow);
+        if w.len() > DELIVERED_WINDOW {
+            w.drain(..w.len() - DELIVERED_WINDOW);
+        }
     }
 
     /// Mass left the hopper (every completed feed, whatever the mode).
@@ -982,6 +1020,35 @@ mod tests {
         assert!(!l.adopt_legacy_key("A@28.0mm", "A@28.0mm"));
     }
 
+    /// The delivered flow a gravimetric plan runs at is the median of the key's last
+    /// [`DELIVERED_WINDOW`] measured feeds: two disturbed feeds do not move it past the
+    /// others, a lasting change takes over at the third feed, and the window keeps five.
+    #[test]
+    fn the_delivered_flow_is_the_median_of_the_last_five_feeds() {
+        let key = "A@28.0mm";
+        let mut l = Learned::default();
+        assert_eq!(l.delivered_flow(key), None);
+        l.deliver(key, 0.9);
+        assert_eq!(l.delivered_flow(key), Some(0.9));
+        l.deliver(key, 0.92);
+        assert!((l.delivered_flow(key).unwrap() - 0.91).abs() < 1e-12);
+        for f in [0.9, 1.125, 1.125] {
+            l.deliver(key, f);
+        }
+        // 0.9, 0.92, 0.9, 1.125, 1.125: two stones in the trough.
+        assert_eq!(l.delivered_flow(key), Some(0.92));
+        // A hopper that now runs at 0.8: the median after the third such feed.
+        l.deliver(key, 0.8);
+        l.deliver(key, 0.8);
+        assert_eq!(l.delivered_flow(key), Some(0.9));
+        l.deliver(key, 0.8);
+        assert_eq!(l.delivered_flow(key), Some(0.8));
+        assert_eq!(l.delivered[key].len(), DELIVERED_WINDOW);
+        // Restored from a file with a value that is not a number: the others decide.
+        l.delivered.get_mut(key).unwrap()[0] = f64::NAN;
+        assert_eq!(l.delivered_flow(key), Some(0.8));
+    }
+
     /// A key's values relative to its reference are re-anchored to a new reference so that
     /// each keeps its flow; a state without a saved reference (an earlier version's file) is
     /// taken as relative to the current one. (New: the old state had no reference, and a
@@ -992,7 +1059,7 @@ mod tests {
         let mut l = Learned::default();
         l.rate_factor.insert(key.into(), 1.02);
         l.flow_ratio.insert(key.into(), 0.95);
-        l.delivered_flow.insert(key.into(), 0.97);
+        l.delivered.insert(key.into(), vec![0.96, 0.97, 0.99]);
         l.preact_g.insert(key.into(), 130.0);
         l.observed.insert(key.into(), vec![1.0, 1.02, 1.04]);
         l.rejected.insert(key.into(), vec![1.3]);
@@ -1020,7 +1087,7 @@ mod tests {
         let flow = |x: &Learned, v: f64| v * x.reference_g_per_s[key];
         assert!((flow(&m, m.rate_factor[key]) - 1.02 * 604.0).abs() < 1e-9);
         assert!((flow(&m, m.flow_ratio[key]) - 0.95 * 604.0).abs() < 1e-9);
-        assert!((flow(&m, m.delivered_flow[key]) - 0.97 * 604.0).abs() < 1e-9);
+        assert!((flow(&m, m.delivered_flow(key).unwrap()) - 0.97 * 604.0).abs() < 1e-9);
         assert!((flow(&m, m.observed[key][2]) - 1.04 * 604.0).abs() < 1e-9);
         assert!((flow(&m, m.rejected[key][0]) - 1.3 * 604.0).abs() < 1e-9);
         let f = &m.hopper.recent[0];

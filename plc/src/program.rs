@@ -2370,9 +2370,7 @@ impl Program {
     /// before one was measured.
     fn planned_flow_factor(&self, key: &str, profile_over_key: f64) -> f64 {
         self.learned
-            .delivered_flow
-            .get(key)
-            .copied()
+            .delivered_flow(key)
             .filter(|r| r.is_finite() && *r > 0.0)
             .map_or(1.0, |r| r / profile_over_key.max(1e-9))
             .clamp(PLANNED_FLOW_MIN, PLANNED_FLOW_MAX)
@@ -2384,7 +2382,7 @@ impl Program {
     /// own slope so far; both are over the key's reference curve, and read low on a cell
     /// that lags more than configured) over the table's, within [0.8, 1.25]; 1 with neither.
     fn fallback_ratio(&self, feed: &Feed) -> f64 {
-        if self.learned.delivered_flow.contains_key(&feed.key) {
+        if self.learned.delivered_flow(&feed.key).is_some() {
             return 1.0;
         }
         let shown = self
@@ -2585,8 +2583,8 @@ impl Program {
         );
     }
 
-    /// Gravimetric: folds a measured feed's delivered flow into its key's
-    /// ([`Learned::delivered_flow`]): its settled mass over what the profile's table gives
+    /// Gravimetric: adds a measured feed's delivered flow to its key's window
+    /// ([`Learned::delivered`]): its settled mass over what the profile's table gives
     /// for its strokes and its actual hold, on the key's reference curve. False (nothing
     /// learned) without a hold that began and ended, or a table mass or reading that is no
     /// positive number.
@@ -2609,12 +2607,7 @@ impl Program {
         if !(obs.is_finite() && obs > 0.0 && table_g > 0.0) {
             return false;
         }
-        let typical = self
-            .learned
-            .delivered_flow
-            .entry(feed.key.clone())
-            .or_insert(obs);
-        *typical += FLOW_RATIO_GAIN * (obs - *typical);
+        self.learned.deliver(&feed.key, obs);
         true
     }
 

@@ -2298,7 +2298,7 @@ fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact(
     // The settled reading here is the cell's at the planned hold (0.48 g/ms, 0.8 of the
     // table's flow), after a hold of the planned / 0.8: 0.64 of the table, less with the
     // strokes the table adds (0.628 measured).
-    let delivered = s.p.learned().delivered_flow["C@30.0mm"];
+    let delivered = s.p.learned().delivered_flow("C@30.0mm").unwrap();
     assert!(
         (0.6..0.64).contains(&delivered),
         "delivered flow {delivered}"
