@@ -636,7 +636,8 @@ fn a_stop_with_the_baffle_not_confirmed_closed_fails_the_run() {
         &["run", "--config", cfg.to_str().unwrap()],
         dir.path().join("state"),
     );
-    wait_for(&mut lines, "CloseNotVerified");
+    // The close stalls on the jam: the closing move times out.
+    wait_for(&mut lines, "MoveTimeout");
     let st = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()
@@ -648,7 +649,7 @@ fn a_stop_with_the_baffle_not_confirmed_closed_fails_the_run() {
     let last = rest.last().map(String::as_str).unwrap_or_default();
     assert!(
         last.contains("the baffle was not confirmed closed when the station stopped")
-            && last.contains("with the home switch open"),
+            && last.contains("last read at 10.00 mm with the home switch open"),
         "{rest:#?}"
     );
     assert!(

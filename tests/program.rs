@@ -413,15 +413,49 @@ fn homing_that_does_not_finish_in_time_faults() {
     assert_eq!(s.state(), "fault");
 }
 
+/// A pellet jams under the baffle while it holds open: the close stalls the motor on the
+/// jam, the drive reports the baffle 2 mm up and never in position, so the closing move
+/// times out into a fault, and the baffle is not taken for closed at the stop. Before, the
+/// motor went on to the seat through a compliant coupling and the drive reported 0 mm in
+/// position: only the home switch told of the jam ("closing move done but position 0.00
+/// mm"), and the stop said it was last read at 0.00 mm.
 #[test]
 fn a_jammed_baffle_is_not_taken_for_closed() {
     let mut s = ready(|_| {});
     arrive(&mut s);
     run_to_state(&mut s, "holding", 5.0);
     s.plant.apply(ScriptAction::JamBaffle { at_mm: 2.0 });
-    s.run_for(1.5);
-    assert!(alarm_raised(&s, Alarm::CloseNotVerified));
+    run_to_state(&mut s, "closing", 5.0);
+    let closing_at = s.t_ms;
+    run_to_state(&mut s, "fault", 2.0);
+    // The closing move's time-out (`servo.move_timeout_ms`), not before.
+    let timeout = s.program.config().servo.move_timeout_ms;
+    assert!(s.t_ms - closing_at >= timeout, "{} ms", s.t_ms - closing_at);
+    assert!(alarm_raised(&s, Alarm::MoveTimeout));
+    assert!(!alarm_raised(&s, Alarm::CloseNotVerified));
+    assert!((s.plant.gap_mm() - 2.0).abs() < 1e-9);
+    assert!(
+        (s.program.position_mm(&s.inputs) - 2.0).abs() < 0.02,
+        "the drive reads {} mm",
+        s.program.position_mm(&s.inputs)
+    );
+    // The fault's close retries stall on the jam too; the stop finds the baffle open.
+    s.run_for(3.0);
     assert_eq!(s.state(), "fault");
+    assert!((s.plant.gap_mm() - 2.0).abs() < 1e-9);
+    let why = s
+        .program
+        .left_open()
+        .expect("the jammed baffle taken for closed");
+    assert!(
+        why.contains("2.00 mm") && why.contains("home switch open"),
+        "{why}"
+    );
+    // The jam clears: the stalled close goes through, the baffle is read closed.
+    s.plant.apply(ScriptAction::ClearJam);
+    s.run_for(1.5);
+    assert!(s.plant.gap_mm() < 1e-9);
+    assert_eq!(s.program.left_open(), None);
 }
 
 #[test]

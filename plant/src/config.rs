@@ -141,6 +141,10 @@ pub struct PlantConfig {
     pub in_position_window_pulses: u32,
     /// Height at which the upper limit switch trips, mm.
     pub upper_limit_mm: f64,
+    /// The mechanical end stop, a little above the upper limit switch, mm: the baffle stops
+    /// there whatever the drive is commanded (the motor stalls, the drive's command runs on
+    /// and it does not come into position). Must be above `upper_limit_mm`.
+    pub end_stop_mm: f64,
     /// The home switch is made below this height, mm.
     pub home_switch_mm: f64,
     /// Where the baffle is at power-up, mm.
@@ -200,6 +204,7 @@ impl Default for PlantConfig {
             pulses_per_mm: 100.0,
             in_position_window_pulses: 5,
             upper_limit_mm: 40.0,
+            end_stop_mm: 42.0,
             home_switch_mm: 0.3,
             start_position_mm: 2.0,
             hopper_fill_g: 26000.0,
@@ -235,6 +240,7 @@ impl PlantConfig {
         };
         pos("pulses_per_mm", self.pulses_per_mm);
         pos("upper_limit_mm", self.upper_limit_mm);
+        pos("end_stop_mm", self.end_stop_mm);
         pos("home_switch_mm", self.home_switch_mm);
         pos("dwell_s", self.dwell_s);
         pos("read_interval_s", self.read_interval_s);
@@ -270,6 +276,13 @@ impl PlantConfig {
         }
         if self.start_position_mm >= self.upper_limit_mm {
             p.push("plant.start_position_mm: must be below upper_limit_mm".into());
+        }
+        if self.end_stop_mm.is_finite() && self.end_stop_mm <= self.upper_limit_mm {
+            p.push(format!(
+                "plant.end_stop_mm: must be above upper_limit_mm ({}): the mechanical end stop \
+                 is beyond the upper limit switch, got {}",
+                self.upper_limit_mm, self.end_stop_mm
+            ));
         }
         if self.home_switch_mm >= self.upper_limit_mm {
             p.push(format!(

@@ -11,6 +11,9 @@
 //! - the servo drive follows a velocity-limited, acceleration-limited trajectory to each
 //!   commanded target, re-planning from its current speed; its position counter is zero at
 //!   power-up wherever the baffle is, until a home run finds the home switch;
+//! - the baffle stops on its seat, on a jammed pellet and at the mechanical end stop above
+//!   the upper limit switch: the motor stalls there while the drive's command runs on, and
+//!   the drive reports the motor's position, not in position (a following error);
 //! - the hopper flows at its own rate curve (the rate table, optionally scaled per class) at
 //!   the momentary gap, so feed flows during the stroke; fill level drops and the bin sensor
 //!   reports empty below a threshold;

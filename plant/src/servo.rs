@@ -4,6 +4,16 @@
 //! profile (a trapezoid from rest, re-planned from the current speed when a command arrives
 //! mid-move). Its position counter reads zero at power-up wherever the baffle really is; a
 //! home run drives down to the home switch, adopts the true origin and settles at zero.
+//!
+//! The profile is the drive's position *command*; the motor follows it exactly unless the
+//! baffle is blocked: by its seat (0 mm), by a pellet jammed under it, or by the mechanical
+//! end stop above the upper limit switch (`end_stop_mm`). A blocked baffle stalls the motor
+//! (the coupling is rigid apart from the gear's backlash) while the command runs on to its
+//! target: the difference is the drive's following error. The position counter is the
+//! motor's encoder, so the drive reports where the motor really stands, and it is not in
+//! position while the following error exceeds the in-position window. The model raises no
+//! following-error alarm of its own (the drive's register map has only its alarm code for
+//! that, and the controller's move time-out is what catches a move that never arrives).
 
 use crate::PlantConfig;
 use plc::image::{ServoCommand, ServoCommandKind, ServoFeedback};
@@ -24,7 +34,11 @@ pub struct ServoModel {
     home_switch_mm: f64,
     window_pulses: f64,
     backlash_mm: f64,
-    /// Motor-side position in true millimetres (0 = closed).
+    /// Highest the baffle can rise: the mechanical end stop, true mm.
+    end_stop_mm: f64,
+    /// The drive's position command (the profile's position), true mm (0 = closed).
+    command_mm: f64,
+    /// Where the motor really is, true mm: the command, unless the baffle is blocked.
     motor_mm: f64,
     /// Baffle position: lags the motor by up to the backlash on reversal.
     baffle_mm: f64,
@@ -41,8 +55,8 @@ pub struct ServoModel {
     enabled: bool,
     alarm: u16,
     last_seq: u32,
-    /// A jam holds the baffle at or above this height once it has been there (compliant
-    /// coupling: the motor still reaches its target).
+    /// A jam holds the baffle, and so the motor, at or above this height once the baffle
+    /// has been there.
     jam_mm: Option<f64>,
 }
 
@@ -53,6 +67,8 @@ impl ServoModel {
             home_switch_mm: cfg.home_switch_mm,
             window_pulses: cfg.in_position_window_pulses as f64,
             backlash_mm: cfg.backlash_mm,
+            end_stop_mm: cfg.end_stop_mm,
+            command_mm: cfg.start_position_mm,
             motor_mm: cfg.start_position_mm,
             baffle_mm: cfg.start_position_mm,
             origin_mm: cfg.start_position_mm,
@@ -75,20 +91,35 @@ impl ServoModel {
         self.baffle_mm
     }
 
-    /// Current speed, mm/s.
+    /// Current speed of the drive's position command, mm/s.
     pub fn velocity_mm_s(&self) -> f64 {
         self.v_mm_s
     }
 
+    /// The drive's following error: its position command less the motor's position, mm
+    /// (non-zero only while the baffle is blocked).
+    pub fn following_error_mm(&self) -> f64 {
+        self.command_mm - self.motor_mm
+    }
+
     pub(crate) fn jam(&mut self, at_mm: Option<f64>) {
         self.jam_mm = at_mm;
-        self.follow_baffle();
+        self.follow();
     }
 
     pub(crate) fn raise_alarm(&mut self, code: u16) {
         self.alarm = code;
         self.v_mm_s = 0.0;
         self.mode = Mode::Idle;
+        self.profile = None;
+        self.hold_where_the_motor_is();
+    }
+
+    /// The command is set to where the motor is (the power stage off or faulted: a drive's
+    /// position command follows the encoder then, so no following error is kept or released
+    /// when it comes back on).
+    fn hold_where_the_motor_is(&mut self) {
+        self.command_mm = self.motor_mm;
         self.target_mm = self.motor_mm;
     }
 
@@ -118,7 +149,7 @@ impl ServoModel {
                             accel_mm_per_s2: self.accel_mm_s2,
                         };
                         (
-                            TrapezoidMove::new(self.motor_mm, self.target_mm, limits),
+                            TrapezoidMove::new(self.command_mm, self.target_mm, limits),
                             0.0,
                         )
                     });
@@ -127,7 +158,7 @@ impl ServoModel {
             ServoCommandKind::Stop => {
                 self.profile = None;
                 let stop = self.v_mm_s * self.v_mm_s / (2.0 * self.accel_mm_s2);
-                self.target_mm = self.motor_mm + stop * self.v_mm_s.signum();
+                self.target_mm = self.command_mm + stop * self.v_mm_s.signum();
                 if self.mode != Mode::Idle {
                     self.mode = Mode::Move;
                 }
@@ -135,7 +166,7 @@ impl ServoModel {
             ServoCommandKind::Halt => {
                 self.profile = None;
                 self.v_mm_s = 0.0;
-                self.target_mm = self.motor_mm;
+                self.target_mm = self.command_mm;
                 self.mode = Mode::Idle;
             }
             ServoCommandKind::Home { speed_pps } => {
@@ -161,11 +192,9 @@ impl ServoModel {
         if !enabled || self.alarm != 0 {
             // Power stage off or faulted: the brake holds the baffle where it is.
             self.v_mm_s = 0.0;
-            if self.mode != Mode::Idle {
-                self.mode = Mode::Idle;
-                self.profile = None;
-                self.target_mm = self.motor_mm;
-            }
+            self.mode = Mode::Idle;
+            self.profile = None;
+            self.hold_where_the_motor_is();
             return;
         }
         match self.mode {
@@ -187,27 +216,27 @@ impl ServoModel {
                 let (m, t) = self.profile.as_mut().expect("checked");
                 *t += dt;
                 let (pos, done) = (m.position_mm(*t), *t >= m.duration_s());
-                let prev = self.motor_mm;
-                self.motor_mm = pos;
+                let prev = self.command_mm;
+                self.command_mm = pos;
                 self.v_mm_s = (pos - prev) / dt;
                 if done {
-                    self.motor_mm = self.target_mm;
+                    self.command_mm = self.target_mm;
                     self.v_mm_s = 0.0;
                     self.mode = Mode::Idle;
                     self.profile = None;
                 }
-                self.follow_baffle();
+                self.follow();
             }
             Mode::Move => {
-                let err = self.target_mm - self.motor_mm;
+                let err = self.target_mm - self.command_mm;
                 if err.abs() <= self.v_mm_s.abs() * dt
                     && self.v_mm_s.abs() <= self.accel_mm_s2 * dt * 2.0
                     || err.abs() < 1e-9
                 {
-                    self.motor_mm = self.target_mm;
+                    self.command_mm = self.target_mm;
                     self.v_mm_s = 0.0;
                     self.mode = Mode::Idle;
-                    self.follow_baffle();
+                    self.follow();
                     return;
                 }
                 // The braking curve of the stepped motion: braking by `a dt` a step from `v`
@@ -228,30 +257,39 @@ impl ServoModel {
     }
 
     fn advance(&mut self, dt: f64) {
-        self.motor_mm += self.v_mm_s * dt;
-        self.follow_baffle();
+        self.command_mm += self.v_mm_s * dt;
+        self.follow();
     }
 
-    /// The baffle follows the motor. Lifting, the motor first takes up the gear's slack, so
-    /// the gate lags by the backlash; lowering, gravity keeps the gate on the pinion and it
-    /// follows at once. After an upward move the gate therefore stands `backlash_mm` lower
-    /// than the drive's position (the hysteresis the seed blames for small strokes), and a
-    /// closed gate sits on its seat.
-    fn follow_baffle(&mut self) {
+    /// The motor follows the command and the baffle follows the motor. Lifting, the motor
+    /// first takes up the gear's slack, so the gate lags by the backlash; lowering, gravity
+    /// keeps the gate on the pinion and it follows at once. After an upward move the gate
+    /// therefore stands `backlash_mm` lower than the drive's position (the hysteresis the
+    /// seed blames for small strokes), and a closed gate sits on its seat.
+    ///
+    /// The gate cannot go below its seat, nor close below a jam (a jam does not lift a gate
+    /// that was already below it: the pellet lodges when the gate closes onto it), nor rise
+    /// past the end stop; a blocked gate blocks the motor, lowering where the gate rests on
+    /// the pinion and lifting once the slack is taken up, so the motor stands between the
+    /// floor and the end stop plus the backlash whatever the command. When the block goes
+    /// (the jam clears) the motor catches up with the command at once.
+    fn follow(&mut self) {
         let b = self.backlash_mm;
-        let was = self.baffle_mm;
+        let jam = self.jam_mm.filter(|&j| self.baffle_mm >= j).unwrap_or(0.0);
+        let floor = jam.max(0.0);
+        // Not `clamp`, which panics on bounds that cross (they cannot here: a jam lodges only
+        // at or below the gate, which is at or below the end stop).
+        self.motor_mm = self.command_mm.min(self.end_stop_mm + b).max(floor);
         if self.motor_mm > self.baffle_mm + b {
             self.baffle_mm = self.motor_mm - b;
         } else if self.motor_mm < self.baffle_mm {
             self.baffle_mm = self.motor_mm;
         }
-        // The gate cannot sit below its seat, nor close below a jam; a jam does not lift a
-        // gate that was already below it (the pellet lodges when the gate closes onto it).
-        let jam = self.jam_mm.filter(|&j| was >= j).unwrap_or(0.0);
-        self.baffle_mm = self.baffle_mm.max(jam).max(0.0);
+        self.baffle_mm = self.baffle_mm.min(self.end_stop_mm).max(floor);
     }
 
     pub(crate) fn feedback(&self) -> ServoFeedback {
+        // The counter is the motor's encoder: a stalled motor reads where it stands.
         let counter = ((self.motor_mm - self.origin_mm) * self.pulses_per_mm).round() as i32;
         let target = ((self.target_mm - self.origin_mm) * self.pulses_per_mm).round() as i32;
         ServoFeedback {

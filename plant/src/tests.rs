@@ -413,10 +413,11 @@ fn the_flow_variation_of_a_feed_does_not_depend_on_the_step_size() {
 }
 
 /// Values that describe no station are refused, each naming its field: a home switch at or
-/// above the upper limit (both switches made at once), a bin sensor that reads empty when
-/// the hopper is full (the station never feeds and a refill is called every
-/// `refill_after_s`), a refill delay, first arrival or script time that is not a number
-/// (no refill, no animal, a step run at once: all silently). Before, all were accepted.
+/// above the upper limit (both switches made at once), an end stop at or below it, a bin
+/// sensor that reads empty when the hopper is full (the station never feeds and a refill is
+/// called every `refill_after_s`), a refill delay, first arrival or script time that is not
+/// a number (no refill, no animal, a step run at once: all silently). Before, all were
+/// accepted.
 #[test]
 fn values_that_describe_no_station_are_refused_naming_their_field() {
     let refused = |field: &str, change: &dyn Fn(&mut PlantConfig)| {
@@ -431,6 +432,9 @@ fn values_that_describe_no_station_are_refused_naming_their_field() {
         );
     };
     refused("plant.home_switch_mm", &|c| c.home_switch_mm = 40.0);
+    // The end stop at or below the upper limit switch: the switch could never trip.
+    refused("plant.end_stop_mm", &|c| c.end_stop_mm = 40.0);
+    refused("plant.end_stop_mm", &|c| c.end_stop_mm = f64::NAN);
     refused("plant.bin_empty_below_g", &|c| {
         c.bin_empty_below_g = 30_000.0
     });
@@ -546,4 +550,125 @@ fn a_re_targeted_move_does_not_overshoot_its_target() {
         );
         assert!(p.servo_feedback().in_position && (p.gap_mm() - 28.0).abs() < 1e-9);
     }
+}
+
+/// A move commanded past the mechanical end stop (a drive told 1000 mm) stops the baffle at
+/// the stop: the motor stalls there, the drive's command runs on, and the drive reports the
+/// motor's position, not in position, so the move never completes. Before, the baffle
+/// travelled to 1000 mm (the model had no end above the upper limit switch).
+#[test]
+fn a_move_past_the_end_stop_stops_at_the_stop_and_never_comes_into_position() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    cfg.backlash_mm = 0.1;
+    let mut p = enabled_plant(&cfg);
+    p.servo_command(&cmd(
+        1,
+        ServoCommandKind::MoveAbs {
+            target_pulses: 100_000,
+            speed_pps: 20_000,
+            accel_pps2: 400_000,
+        },
+    ));
+    run(&mut p, 1.0);
+    let stop = cfg.end_stop_mm;
+    assert!(stop > cfg.upper_limit_mm);
+    assert!(
+        (p.gap_mm() - stop).abs() < 1e-9,
+        "the baffle went to {} mm, the end stop is at {stop} mm",
+        p.gap_mm()
+    );
+    assert!(p.digital_input(DigitalInput::UpperLimit));
+    let fb = p.servo_feedback();
+    // The encoder is the motor's: at the stop plus the gear's slack taken up lifting.
+    let at = ((stop + cfg.backlash_mm) * cfg.pulses_per_mm).round() as i32;
+    assert_eq!(fb.position_pulses, at, "{fb:?}");
+    assert!(!fb.in_position && fb.moving, "{fb:?}");
+    assert!(p.servo.following_error_mm() > 100.0);
+    // The profile ends (10 s at 200 mm/s) and the drive still is not in position.
+    run(&mut p, 5.0);
+    let fb = p.servo_feedback();
+    assert!(!fb.in_position && !fb.moving, "{fb:?}");
+    assert_eq!(fb.position_pulses, at);
+    // Back down: the baffle leaves the stop and the drive comes into position.
+    p.servo_command(&cmd(
+        2,
+        ServoCommandKind::MoveAbs {
+            target_pulses: 1000,
+            speed_pps: 20_000,
+            accel_pps2: 400_000,
+        },
+    ));
+    run(&mut p, 5.5);
+    let fb = p.servo_feedback();
+    assert!(fb.in_position && fb.position_pulses == 1000, "{fb:?}");
+    assert!((p.gap_mm() - 10.0).abs() < 1e-9);
+}
+
+/// A close commanded below the seat stalls the motor on it: the drive reads 0 (the seat),
+/// not the command, and is not in position. Before, the motor went on below the seat
+/// (compliant coupling) and the drive reported the command's position, in position.
+#[test]
+fn a_close_below_the_seat_stalls_the_motor_on_the_seat() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    let mut p = enabled_plant(&cfg);
+    p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
+    run(&mut p, 1.0);
+    assert!(p.servo_feedback().homed && p.servo_feedback().in_position);
+    p.servo_command(&cmd(
+        2,
+        ServoCommandKind::MoveAbs {
+            target_pulses: -500,
+            speed_pps: 20_000,
+            accel_pps2: 400_000,
+        },
+    ));
+    run(&mut p, 0.5);
+    let fb = p.servo_feedback();
+    assert_eq!(fb.position_pulses, 0, "{fb:?}");
+    assert!(!fb.in_position && !fb.moving, "{fb:?}");
+    assert!((p.servo.following_error_mm() + 5.0).abs() < 1e-9);
+    assert_eq!(p.gap_mm(), 0.0);
+    assert!(p.digital_input(DigitalInput::HomeSwitch));
+}
+
+/// A pellet jammed under a closing baffle stalls the motor at the jam: the drive reports
+/// the jam's height and is not in position, so the controller sees the baffle open and
+/// the close not done. Before, the motor reached the seat through a compliant coupling and
+/// the drive reported 0, in position (only the home switch told of the jam).
+#[test]
+fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    let mut p = enabled_plant(&cfg);
+    p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
+    run(&mut p, 1.0);
+    let mv = |seq, target_pulses| {
+        cmd(
+            seq,
+            ServoCommandKind::MoveAbs {
+                target_pulses,
+                speed_pps: 20_000,
+                accel_pps2: 400_000,
+            },
+        )
+    };
+    p.servo_command(&mv(2, 2800));
+    run(&mut p, 0.5);
+    p.apply(ScriptAction::JamBaffle { at_mm: 10.0 });
+    p.servo_command(&mv(3, 0));
+    run(&mut p, 0.5);
+    let fb = p.servo_feedback();
+    assert_eq!(fb.position_pulses, 1000, "{fb:?}");
+    assert!(!fb.in_position, "{fb:?}");
+    assert!((p.servo.following_error_mm() + 10.0).abs() < 1e-9);
+    assert!((p.gap_mm() - 10.0).abs() < 1e-9);
+    assert!(!p.digital_input(DigitalInput::HomeSwitch));
+    // The jam clears: the motor catches up with the command and the drive is in position.
+    p.apply(ScriptAction::ClearJam);
+    p.step(1e-3);
+    let fb = p.servo_feedback();
+    assert!(fb.in_position && fb.position_pulses == 0, "{fb:?}");
+    assert_eq!(p.gap_mm(), 0.0);
 }
