@@ -163,8 +163,12 @@ pub struct PlantConfig {
     pub load_cell_resolution_g: f64,
     /// Load cell settling: first-order time constant, s; 0 = instant.
     pub load_cell_tau_s: f64,
-    /// The reading counts as stable once its 50 ms means move less than this, g.
+    /// The reading counts as stable once the means over the two halves of
+    /// `load_cell_stable_window_s` differ by less than this, g.
     pub load_cell_stable_band_g: f64,
+    /// The load cell's stability window, s: its two halves' means (over time, whatever the
+    /// step) are compared against `load_cell_stable_band_g`.
+    pub load_cell_stable_window_s: f64,
     /// No flow below this gap, mm, whatever the rate curve says (0 = the curve's own).
     pub min_gap_mm: f64,
     /// The animals that visit (the daemon fills it from the roster when empty).
@@ -215,6 +219,7 @@ impl Default for PlantConfig {
             load_cell_resolution_g: 0.0,
             load_cell_tau_s: 0.0,
             load_cell_stable_band_g: 0.5,
+            load_cell_stable_window_s: 0.1,
             min_gap_mm: 0.0,
             animals: Vec::new(),
             random_order: false,
@@ -245,6 +250,7 @@ impl PlantConfig {
         pos("dwell_s", self.dwell_s);
         pos("read_interval_s", self.read_interval_s);
         pos("mean_interarrival_s", self.mean_interarrival_s);
+        pos("load_cell_stable_window_s", self.load_cell_stable_window_s);
         let mut nonneg = |name: &str, v: f64| {
             if !(v.is_finite() && v >= 0.0) {
                 p.push(format!("plant.{name}: must be >= 0, got {v}"));

@@ -18,6 +18,8 @@
 //!   the momentary gap, so feed flows during the stroke; fill level drops and the bin sensor
 //!   reports empty below a threshold;
 //! - the load cell reads the trough's mass; each animal eats its trough empty before it leaves.
+//!   Its stable flag compares the time-weighted means of the two halves of a window given in
+//!   seconds, so a signal reads stable at the same time whatever the step.
 //!
 //! Feed-to-feed variation, in-flight mass, backlash and load-cell noise are configured in
 //! [`PlantConfig`] and default to off, so tests can switch one effect on at a time.
@@ -115,10 +117,12 @@ pub struct Plant {
     outputs: [bool; DigitalOutput::COUNT],
     script_pos: usize,
     stats: PlantStats,
-    /// The load cell's filtered signal, its last reading and stability tracking.
+    /// The load cell's filtered signal, its last reading and stability tracking: the
+    /// readings of the last `load_cell_stable_window_s`, each as (end of its step, the
+    /// step's length, reading), since a reading holds for its step.
     cell_filtered_g: f64,
     cell_reading_g: f64,
-    cell_window: std::collections::VecDeque<(f64, f64)>,
+    cell_window: std::collections::VecDeque<(f64, f64, f64)>,
     cell_stuck: bool,
     /// Feed dispensed by the current opening (true mass, for accuracy benchmarks).
     feed_g: f64,
@@ -244,9 +248,10 @@ impl Plant {
             r = (r / q).round() * q;
         }
         self.cell_reading_g = r;
-        self.cell_window.push_back((self.t_s, r));
-        while let Some(&(t, _)) = self.cell_window.front() {
-            if self.t_s - t <= 0.1 {
+        self.cell_window.push_back((self.t_s, dt_s, r));
+        let start = self.t_s - self.cfg.load_cell_stable_window_s;
+        while let Some(&(end, _, _)) = self.cell_window.front() {
+            if end > start {
                 break;
             }
             self.cell_window.pop_front();
@@ -481,22 +486,29 @@ impl Plant {
 
     /// The trough's load cell, if the station has one.
     pub fn scale(&self) -> Option<ScaleInput> {
-        // Stable when the mean of the last 50 ms and of the 50 ms before agree within the
-        // band (means, so that white noise alone does not read as movement).
-        let half = self.t_s - 0.05;
-        let (mut a, mut na, mut b, mut nb) = (0.0, 0, 0.0, 0);
-        for &(t, r) in &self.cell_window {
-            if t > half {
-                a += r;
-                na += 1;
-            } else {
-                b += r;
-                nb += 1;
-            }
+        // Stable when the means over the last half of `load_cell_stable_window_s` and over
+        // the half before agree within the band: means, so that white noise alone does not
+        // read as movement, and over time, each reading weighted by how long it held (the
+        // part of its step within the half), so that the same signal gives the same flag at
+        // any step size. Before, the means were over the readings, one a step, with the
+        // window's ends counted in whole steps: the halves' centres stood 50.1 ms apart at
+        // 0.25 ms steps, 50.5 ms at 1 ms and 52.5 ms at 5 ms, so a settling reading turned
+        // stable later the coarser the step (20 ms at a 0.5 s lag).
+        let now = self.t_s;
+        let mid = now - 0.5 * self.cfg.load_cell_stable_window_s;
+        let start = now - self.cfg.load_cell_stable_window_s;
+        let (mut a, mut wa, mut b, mut wb) = (0.0, 0.0, 0.0, 0.0);
+        for &(end, dt, r) in &self.cell_window {
+            let begin = end - dt;
+            let newer = (end.min(now) - begin.max(mid)).max(0.0);
+            let older = (end.min(mid) - begin.max(start)).max(0.0);
+            a += newer * r;
+            wa += newer;
+            b += older * r;
+            wb += older;
         }
-        let stable = na == 0
-            || nb == 0
-            || (a / na as f64 - b / nb as f64).abs() <= self.cfg.load_cell_stable_band_g;
+        let stable =
+            wa <= 0.0 || wb <= 0.0 || (a / wa - b / wb).abs() <= self.cfg.load_cell_stable_band_g;
         self.cfg.load_cell.then_some(ScaleInput {
             grams: self.cell_reading_g,
             stable,

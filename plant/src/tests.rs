@@ -672,3 +672,45 @@ fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
     assert!(fb.in_position && fb.position_pulses == 0, "{fb:?}");
     assert_eq!(p.gap_mm(), 0.0);
 }
+
+/// The load cell's stable flag is a property of the signal, not of the step: 300 g landing
+/// on a cell with a 0.5 s lag reads unstable and stable again at the same times stepped at
+/// 0.25 ms, 1 ms and 5 ms (to the 5 ms the flags are sampled at). Before, the stability
+/// means were over readings counted in whole steps, their halves' centres 50.1, 50.5 and
+/// 52.5 ms apart, and the coarse step turned stable about 20 ms later.
+#[test]
+fn the_load_cell_stable_flag_does_not_depend_on_the_step_size() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    cfg.load_cell_tau_s = 0.5;
+    cfg.load_cell_stable_band_g = 0.3;
+    // When the flag is unstable: the first and the last 5 ms sample, s.
+    let unstable = |dt: f64| {
+        let mut p = Plant::new(&cfg).unwrap();
+        let per = (5e-3 / dt).round() as usize;
+        let land = (0.5 / dt).round() as usize;
+        let (mut first, mut last) = (None, None);
+        for k in 0..(4.0 / dt).round() as usize {
+            if k == land {
+                p.apply(ScriptAction::AddToTrough { grams: 300.0 });
+            }
+            p.step(dt);
+            if (k + 1) % per == 0 && !p.scale().unwrap().stable {
+                let t = (k + 1) as f64 * dt;
+                first.get_or_insert(t);
+                last = Some(t);
+            }
+        }
+        (first.unwrap(), last.unwrap())
+    };
+    let at_1ms = unstable(1e-3);
+    // Settling to 0.3 g of difference over 50 ms at a 0.5 s lag takes about 2.3 s.
+    assert!(at_1ms.0 < 0.55 && at_1ms.1 > 2.0, "{at_1ms:?}");
+    for dt in [2.5e-4, 5e-3] {
+        let at = unstable(dt);
+        assert!(
+            (at.0 - at_1ms.0).abs() <= 5e-3 + 1e-9 && (at.1 - at_1ms.1).abs() <= 5e-3 + 1e-9,
+            "unstable {at:?} at {dt} s steps, {at_1ms:?} at 1 ms"
+        );
+    }
+}
