@@ -458,6 +458,39 @@ fn a_jammed_baffle_is_not_taken_for_closed() {
     assert_eq!(s.program.left_open(), None);
 }
 
+/// A station whose baffle has less travel than its controller's configuration allows (the
+/// plant's upper limit switch at 25 mm, its end stop at 26 mm, the lamb's profile at 28 mm):
+/// the opening move trips the limit switch, the program stops the drive and faults, and the
+/// baffle stops at the mechanical stop, it does not overrun it while the drive brakes (it
+/// passes the switch at about 155 mm/s, which takes 3 mm to brake at 4000 mm/s²). Without
+/// an end stop (the plant had none) the baffle went on to about 28 mm.
+#[test]
+fn an_opening_past_the_baffle_travel_stops_at_the_end_stop_and_faults() {
+    let mut s = ready(|l| {
+        l.config.plant.upper_limit_mm = 25.0;
+        l.config.plant.end_stop_mm = 26.0;
+    });
+    arrive(&mut s);
+    run_to_state(&mut s, "opening", 5.0);
+    // The highest the baffle goes, through the fault and its close.
+    let mut highest: f64 = 0.0;
+    s.run_until(3.0, |s| {
+        highest = highest.max(s.plant.gap_mm());
+        false
+    });
+    assert!(
+        alarm_raised(&s, Alarm::UpperLimitHit),
+        "{:?}",
+        s.program.alarms()
+    );
+    assert_eq!(s.state(), "fault");
+    assert!(highest > 25.0 && highest <= 26.0 + 1e-9, "{highest} mm");
+    // The fault's close brought it down and recorded the feed as aborted.
+    assert!(s.plant.gap_mm() < 1e-9, "{} mm", s.plant.gap_mm());
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
+}
+
 #[test]
 fn unknown_and_invalid_tags_do_not_feed() {
     let mut s = ready(|l| {
