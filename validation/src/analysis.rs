@@ -16,7 +16,10 @@
 //! Among eligible candidates the named effect with the lowest AICc wins; a generic
 //! (`unexplained`) dependence wins only when no named effect is eligible, or when its AICc is
 //! lower by more than `generic_margin` (strong evidence that the named effect does not fit)
-//! and its grouped cross-validated RMSE is lower too.
+//! and its grouped cross-validated RMSE is lower too; with sessions also counted on them:
+//! the sessions' held-out RMSE under the named effect over the generic one's must be above
+//! 1 by a one-sided t-test on their logs (`generic_session_alpha`, 0.05; AICc counts feeds,
+//! and a session's feeds share its offset: [`SessionComparison`]).
 //! The reported p-value is the larger of (1) and (2): an intersection–union test at level α.
 //!
 //! A choice is still not named when its fit is not evidence: an estimate on its parameter's
@@ -31,7 +34,7 @@ use crate::data::Dataset;
 use crate::effects::{self, Candidate, Effect, Fit, Inputs};
 use crate::sanity;
 use crate::screen::{self, Derived, Sessions, Skipped, Test, Variable};
-use statrs::distribution::{ContinuousCDF, FisherSnedecor};
+use statrs::distribution::{ContinuousCDF, FisherSnedecor, StudentsT};
 
 /// Tunables of the analysis.
 #[derive(Debug, Clone)]
@@ -41,6 +44,10 @@ pub struct AnalysisOptions {
     pub gate_alpha: f64,
     pub min_rows: usize,
     pub generic_margin: f64,
+    /// With sessions, the level of the one-sided test across sessions that the generic
+    /// dependence's held-out error is lower than the named effect's ([`SessionComparison`]);
+    /// without sessions it is not used.
+    pub generic_session_alpha: f64,
     /// Whether to estimate the held-out gain by nested cross-validation (the analysis rerun
     /// on each outer fold's training part, [`Nested`]). Off, the held-out figures are the
     /// refit-only ones (optimistic: the screening and the choice saw every row); only for
@@ -56,6 +63,7 @@ impl Default for AnalysisOptions {
             gate_alpha: 0.05,
             min_rows: 10,
             generic_margin: 10.0,
+            generic_session_alpha: 0.05,
             nested: true,
         }
     }
@@ -183,6 +191,10 @@ pub struct Analysis {
     /// The nested cross-validation, fold by fold (`None` when [`AnalysisOptions::nested`]
     /// is off).
     pub nested: Option<Nested>,
+    /// With sessions, the held-out comparison of the best eligible generic dependence with
+    /// the best eligible named effect counted on sessions, which the generic one must pass
+    /// to be chosen (`None`: no session column, or not both eligible).
+    pub generic_vs_named: Option<SessionComparison>,
 }
 
 impl Analysis {
@@ -247,9 +259,11 @@ fn folds(ds: &Dataset, order: &[usize]) -> (Vec<usize>, usize, String) {
     )
 }
 
-fn cv_rmse(c: &Candidate, inp: &Inputs, fold: &[usize], k: usize) -> f64 {
+/// Each row's squared held-out error under candidate `c` in the grouped cross-validation
+/// (`fold`, `k` folds): every row is held out exactly once.
+fn cv_sq_errors(c: &Candidate, inp: &Inputs, fold: &[usize], k: usize) -> Vec<f64> {
     let n = inp.n();
-    let mut sse = 0.0;
+    let mut sq = vec![0.0; n];
     for f in 0..k {
         let train: Vec<usize> = (0..n).filter(|&i| fold[i] != f).collect();
         let test: Vec<usize> = (0..n).filter(|&i| fold[i] == f).collect();
@@ -259,10 +273,87 @@ fn cv_rmse(c: &Candidate, inp: &Inputs, fold: &[usize], k: usize) -> f64 {
                 Some(ft) => effects::predict(c, inp, ft, i),
                 None => inp.base[i],
             };
-            sse += (inp.measured[i] - pred).powi(2);
+            sq[i] = (inp.measured[i] - pred).powi(2);
         }
     }
-    (sse / n as f64).sqrt()
+    sq
+}
+
+/// The grouped cross-validated RMSE of the squared held-out errors `sq`, g.
+fn rmse_of(sq: &[f64]) -> f64 {
+    (sq.iter().sum::<f64>() / sq.len() as f64).sqrt()
+}
+
+/// The generic dependence against the best named effect on a log with sessions, counted on
+/// sessions (see [`select`]): each session's held-out RMSE under either, and the one-sided
+/// t-test, on G − 1 degrees of freedom, that the mean over sessions of the log of their
+/// ratio (named over generic) is above zero.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SessionComparison {
+    /// Index into the candidates of the named effect and of the generic dependence.
+    pub named: usize,
+    pub generic: usize,
+    /// Each session's held-out RMSE under the named effect and under the generic
+    /// dependence, g (sessions in trial order, [`Sessions`]).
+    pub named_rmse_g: Vec<f64>,
+    pub generic_rmse_g: Vec<f64>,
+    /// Sessions whose held-out error is lower under the generic dependence.
+    pub generic_better: usize,
+    /// The geometric mean over sessions of the named effect's held-out RMSE over the
+    /// generic one's (above 1: the generic dependence predicts held-out sessions better).
+    pub ratio: f64,
+    /// One-sided p-value (1 when there is no test: fewer than two sessions, or log ratios
+    /// without spread or not finite).
+    pub p: f64,
+    /// The level `p` must be below for the generic dependence to replace the named effect
+    /// ([`AnalysisOptions::generic_session_alpha`]).
+    pub alpha: f64,
+}
+
+impl SessionComparison {
+    /// Compares the held-out squared errors `named` and `generic` (row by row) over
+    /// `sessions`; `a` and `g` are the candidates' indices.
+    fn new(
+        sessions: &Sessions,
+        (a, g): (usize, usize),
+        (named, generic): (&[f64], &[f64]),
+        alpha: f64,
+    ) -> Self {
+        let rmse = |sq: &[f64]| -> Vec<f64> {
+            sessions
+                .rows
+                .iter()
+                .map(|r| (r.iter().map(|&i| sq[i]).sum::<f64>() / r.len() as f64).sqrt())
+                .collect()
+        };
+        let (rn, rg) = (rmse(named), rmse(generic));
+        // The log of the ratio of mean squares: scale-free, so a session of large rations
+        // (or a large offset) does not outweigh the others as a difference of sums of
+        // squares would.
+        let log_ratio: Vec<f64> = rn
+            .iter()
+            .zip(&rg)
+            .map(|(n, g)| 2.0 * (n / g).ln())
+            .collect();
+        let (t, _) = crate::stats::t_test_zero(&log_ratio);
+        let p = if t.is_finite() {
+            StudentsT::new(0.0, 1.0, (log_ratio.len() - 1) as f64)
+                .map(|dist| dist.sf(t))
+                .unwrap_or(1.0)
+        } else {
+            1.0
+        };
+        SessionComparison {
+            named: a,
+            generic: g,
+            generic_better: rn.iter().zip(&rg).filter(|(n, g)| g < n).count(),
+            ratio: (0.5 * crate::stats::mean(&log_ratio)).exp(),
+            named_rmse_g: rn,
+            generic_rmse_g: rg,
+            p,
+            alpha,
+        }
+    }
 }
 
 /// Which run of the selection this is: on the whole log (the reported analysis) or on the
@@ -289,6 +380,7 @@ struct Selection {
     fold: Vec<usize>,
     k: usize,
     fold_by: String,
+    session_check: Option<SessionComparison>,
 }
 
 /// Screening, fit of every applicable extension, gates and choice on one log (the whole log,
@@ -442,6 +534,7 @@ fn select(
     // best few candidates and of every eligible one, for the report; inside a fold only of
     // the two the choice compares (the best eligible named and generic candidates), which is
     // all the choice reads.
+    let mut held_out_sq: Vec<Option<Vec<f64>>> = vec![None; scored.len()];
     for (rank, s) in scored.iter_mut().enumerate() {
         let wanted = match pass {
             Pass::Whole => rank < 5 || s.eligible,
@@ -450,7 +543,9 @@ fn select(
             }
         };
         if wanted {
-            s.cv_rmse_g = Some(cv_rmse(&s.cand, inputs, &fold, k));
+            let sq = cv_sq_errors(&s.cand, inputs, &fold, k);
+            s.cv_rmse_g = Some(rmse_of(&sq));
+            held_out_sq[rank] = Some(sq);
         }
     }
     let base_cv = base.rmse_g;
@@ -469,10 +564,46 @@ fn select(
     {
         best_named = Some(r);
     }
+    // With sessions, the AICc margin and the pooled held-out error above count feeds as
+    // independent, and feeds of one session are not (they share its offset). A generic
+    // dependence on a column that changes mostly between sessions (humidity) runs its
+    // hinges through the six session means, offsets included, and both credit it once per
+    // feed for what is one draw per session (session 51: under 1 % session noise a
+    // humidity effect of the library's form was named an `unexplained` dependence on
+    // `humidity_pct` in 11 of 40 logs, AICc 16–80 lower and the pooled held-out RMSE lower
+    // too). So the held-out comparison is also counted on sessions, the independent units:
+    // the grouped cross-validation predicts each session without its rows (its offset
+    // included), each session gives one held-out RMSE under either candidate, and the
+    // generic dependence replaces the named effect only when the mean over sessions of the
+    // log of the named one's over the generic one's is above zero by a one-sided t-test on
+    // G − 1 degrees of freedom, at `generic_session_alpha` ([`SessionComparison`]). The
+    // log ratio is scale-free: a difference of sums of squares let one session of large
+    // rations or a large offset decide: a dependence on `temp_c`, which changes mostly
+    // between sessions, was named in 39 of 40 logs before (`review_mc.rs`, `explore_misc`,
+    // `MC_MODE=temp`), 26 of 40 with a t-test on the differences (some lower held-out in
+    // six sessions of six), 39 of 40 on the log ratios. Not an AICc with an effective
+    // sample size: the design effect depends on how much of the column varies within
+    // sessions and on the intra-session correlation of the right model's residuals, which
+    // the baseline's residuals (holding the effect itself) overstate and the generic fit's
+    // (through the session means) understate; the held-out errors carry the session noise
+    // as it is. Without sessions nothing changes.
+    let session_check = match (best_named, best_generic, sessions.as_ref()) {
+        (Some(a), Some(g), Some(ss)) => match (&held_out_sq[a], &held_out_sq[g]) {
+            (Some(ea), Some(eg)) => Some(SessionComparison::new(
+                ss,
+                (a, g),
+                (ea, eg),
+                opts.generic_session_alpha,
+            )),
+            _ => None,
+        },
+        _ => None,
+    };
     let choice = match (best_named, best_generic) {
         (Some(a), Some(g))
             if scored[g].aicc < scored[a].aicc - opts.generic_margin
-                && held_out(g) < held_out(a) =>
+                && held_out(g) < held_out(a)
+                && session_check.as_ref().is_none_or(|c| c.p < c.alpha) =>
         {
             Some(g)
         }
@@ -527,6 +658,7 @@ fn select(
         fold,
         k,
         fold_by,
+        session_check,
     }
 }
 
@@ -770,6 +902,7 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         refit_only_extended_rmse_g: refit_cv,
         refit_only_gain_pct: gain(base_cv, refit_cv),
         nested,
+        generic_vs_named: whole.session_check,
     })
 }
 

@@ -387,6 +387,25 @@ pub fn text_report(a: &Analysis) -> String {
                 .unwrap_or_default()
         );
     }
+    if let Some(c) = &a.generic_vs_named {
+        let (n, g) = (&a.candidates[c.named], &a.candidates[c.generic]);
+        let _ = writeln!(
+            o,
+            "  Counted on sessions: the held-out RMSE of {} on `{}` over that of the \
+             unexplained dependence on `{}` is {:.3} (geometric mean over {} sessions, the \
+             dependence lower in {}), one-sided p = {} (t on {} df); the dependence replaces \
+             the named effect only with p < {} beside its AICc margin.",
+            n.cand.effect.name(),
+            n.cand.column,
+            g.cand.column,
+            c.ratio,
+            c.named_rmse_g.len(),
+            c.generic_better,
+            pfmt(c.p),
+            c.named_rmse_g.len().saturating_sub(1),
+            c.alpha
+        );
+    }
     let _ = writeln!(o, "\nVerdict");
     match a.cause() {
         Some(s) => {
