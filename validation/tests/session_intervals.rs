@@ -5,6 +5,11 @@
 //! covered the hidden scale in 12 of the 34 logs of 40 that named it (`hide` below; a first
 //! harness with other noise draws: `rate_level` 8/32, `moisture` 13/28, `drift` 7/18). The interval now takes
 //! the wider of the independent-feed one and a cluster-robust one over the sessions.
+//!
+//! The choice between a named effect and the generic dependence on such a log (session
+//! 51): counted on feeds the generic dependence through the session means won over
+//! `moisture` in 11 of 40 logs; it must now predict held-out sessions better counted on
+//! sessions.
 
 mod common;
 
@@ -67,11 +72,13 @@ fn a_level_under_session_noise_gets_an_interval_as_wide_as_the_sessions_say() {
 /// the moisture effect (humidity changes mostly between sessions), 40 logs each. Measured
 /// before the fix: `rate_level` 12/34; after it 31/34 and `moisture` 24/29 (27/29 was
 /// quoted; 24/29 is what this test gives on that code), 26/29 with the effective number of
-/// sessions of the second review. A 95 % interval covers at least
+/// sessions of the second review, 36/40 since session 51 names `moisture` in all 40 logs
+/// (the 11 more were an `unexplained` dependence before, `moisture_keeps_its_name_...`). A 95 % interval covers at least
 /// 80 % of n ≈ 30 named logs with probability above 0.998 (binomial), and the
 /// cluster-robust interval on six sessions is a little conservative by its wider-of-two
 /// rule, so the bound is loose against chance and tight against the old 25–46 %.
-/// `cargo test --release -p validation --test session_intervals -- --ignored`: about 15 s.
+/// `cargo test --release -p validation --test session_intervals -- --ignored`: about 15 s
+/// (both ignored tests about 35 s).
 #[test]
 #[ignore = "Monte Carlo, about 15 s in release: cargo test --release -p validation --test session_intervals -- --ignored"]
 fn named_intervals_cover_at_their_level_under_session_noise() {
@@ -96,18 +103,18 @@ fn named_intervals_cover_at_their_level_under_session_noise() {
     }
 }
 
-/// Not fixed (review, session 50): under 1 % session noise a humidity effect of the
-/// library's exact form is often named an `unexplained` dependence on `humidity_pct`
-/// instead. Humidity changes mostly between sessions, so the generic dependence's five
-/// hinge coefficients run through the six session means, session noise included; AICc
-/// counts 120 independent feeds and credits it more than the 10 of `generic_margin`, and
-/// its grouped cross-validated error is lower too. The column is right, the effect's name
-/// is lost. Measured: 11 of the 40 logs of `hide` (moisture; 29 named `moisture`), with
-/// the interval and the level fixes of this session; a first harness with other draws had 13
-/// of 40 before them. A fix needs a criterion counted on sessions, not feeds. Fails now.
-/// `cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps`
+/// Under 1 % session noise a humidity effect of the library's exact form was often named an
+/// `unexplained` dependence on `humidity_pct` instead (review, session 50). Humidity changes
+/// mostly between sessions, so the generic dependence's five hinge coefficients run through
+/// the six session means, session noise included; AICc counts 120 independent feeds and
+/// credited it more than the 10 of `generic_margin`, and its pooled grouped
+/// cross-validated error was lower too. The column was right, the effect's name lost:
+/// 11 of the 40 logs of `hide` (29 named `moisture`). Since session 51 the generic
+/// dependence must also predict held-out sessions better counted on sessions (a one-sided
+/// t-test over the sessions' log ratios of held-out RMSE, `SessionComparison`): 40 named
+/// `moisture`, 0 `unexplained`. About 20 s in release (40 analyses), too slow for debug.
 #[test]
-#[ignore = "fails on purpose: a known limitation, described in docs/validation.md with the intervals (AICc counts feeds, not sessions); Monte Carlo, run in release"]
+#[ignore = "Monte Carlo, about 20 s in release: cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps"]
 fn moisture_keeps_its_name_under_session_noise() {
     let mut generic = 0;
     let mut named = 0;
@@ -125,4 +132,83 @@ fn moisture_keeps_its_name_under_session_noise() {
         generic <= 4,
         "moisture {named}, unexplained {generic} of 40"
     );
+}
+
+/// `analyze` on `csv` without the nested cross-validation, with the session comparison's
+/// level `alpha` (`AnalysisOptions::generic_session_alpha`).
+fn analyse_at(csv: &str, alpha: f64) -> validation::Analysis {
+    use validation::analysis::{AnalysisOptions, analyze};
+    let model = validation::baseline::Model::paper();
+    let ds = validation::read_csv_str(csv, "hidden", &model.classes()).unwrap();
+    let opts = AnalysisOptions {
+        nested: false,
+        generic_session_alpha: alpha,
+        ..AnalysisOptions::default()
+    };
+    analyze(ds, &opts).unwrap()
+}
+
+/// One of the 11 logs of `moisture_keeps_its_name_under_session_noise` that the rule before
+/// session 51 named an `unexplained` dependence on `humidity_pct` (seed 25: its AICc 50 lower
+/// than moisture's, its pooled held-out RMSE 9.90 g against 10.14 g). Counted on sessions
+/// the dependence is no better: lower held-out in two sessions of six, p = 0.83. With the
+/// session comparison's level at 1 (any p passes: the rule before) the same log is named the
+/// dependence, so this fails without the comparison.
+#[test]
+fn a_humidity_effect_is_not_renamed_for_a_fit_through_the_session_means() {
+    let (csv, truth) = hide(25, Effect::Moisture, 0.01);
+    let before = analyse_at(&csv, 1.0);
+    assert_eq!(
+        before.cause().map(|s| s.cand.effect),
+        Some(Effect::Unexplained),
+        "the rule without the session comparison"
+    );
+    let a = analyse_at(&csv, 0.05);
+    let s = a.cause().expect("a cause");
+    assert_eq!(
+        (s.cand.effect, s.cand.column.as_str()),
+        (Effect::Moisture, "humidity_pct")
+    );
+    let (lo, hi) = s.fit.ci[0];
+    assert!(lo <= truth && truth <= hi, "{truth} not in [{lo}, {hi}]");
+    let c = a.generic_vs_named.as_ref().expect("both eligible");
+    let (named, generic) = (&a.candidates[c.named], &a.candidates[c.generic]);
+    assert_eq!(generic.cand.effect, Effect::Unexplained);
+    assert_eq!(generic.cand.column, "humidity_pct");
+    // Counted on feeds the generic dependence wins both comparisons...
+    assert!(generic.aicc < named.aicc - 10.0);
+    assert!(generic.cv_rmse_g < named.cv_rmse_g);
+    // ... counted on the six sessions it does not.
+    assert_eq!(c.named_rmse_g.len(), SESSIONS);
+    assert!(c.p >= 0.05, "{c:?}");
+}
+
+/// The comparison on sessions does not hold back a dependence the named effect misses
+/// within sessions: a dead time hidden with a smooth dependence on `vibration_mm_s` (a new
+/// value every feed), measured × (1 + 0.03 tanh((v − 5) / 1.5)). Seed 0 names the dependence
+/// against an eligible `dead_time`, its held-out RMSE lower in all six sessions (p = 0.001);
+/// of 40 such logs 11 named the dependence against an eligible named effect before session
+/// 51, and the same 11 after.
+#[test]
+fn a_dependence_within_sessions_still_replaces_a_named_effect() {
+    let log = generate(6_000_000, Hidden::Named(Effect::DeadTime));
+    let csv = rewrite_rows(&log.csv, |_, r, col| {
+        let v: f64 = r[col("vibration_mm_s")].parse().unwrap();
+        scale_measured(
+            r,
+            col("measured_g"),
+            &[1.0 + 0.03 * ((v - 5.0) / 1.5).tanh()],
+        );
+        true
+    });
+    let a = analyse_at(&csv, 0.05);
+    let s = a.cause().expect("a cause");
+    assert_eq!(
+        (s.cand.effect, s.cand.column.as_str()),
+        (Effect::Unexplained, "vibration_mm_s")
+    );
+    let c = a.generic_vs_named.as_ref().expect("both eligible");
+    assert_eq!(a.candidates[c.named].cand.effect, Effect::DeadTime);
+    assert_eq!(c.generic_better, SESSIONS);
+    assert!(c.p < 0.01, "{c:?}");
 }
