@@ -4,6 +4,8 @@
 //! `input_checks.rs`. `MC_N` seeds, `MC_MODE` the variant, `MC_SESS` the session-noise SD:
 //! `MC_MODE=nosession MC_N=200 cargo test --release -p validation --test review_mc
 //! explore_null -- --ignored --nocapture` (1/200 named a cause; `small`, 40 rows: 1/200).
+//! `explore_generic_vs_named` (session 51) checks the choice between a named effect and the
+//! generic dependence counted on sessions.
 
 mod common;
 
@@ -294,4 +296,78 @@ fn explore_debug() {
         }
     }
     eprintln!("  baseline rmse {}", a.base.rmse_g);
+}
+
+/// A log hiding `hidden` (seed 6 000 000 + `seed`) with a smooth dependence on
+/// `vibration_mm_s` added, measured × (1 + `amp` tanh((v − 5) / 1.5)), and each session's
+/// masses × (1 + N(0, `sess_sd`)).
+fn with_vibration(seed: u64, hidden: Hidden, amp: f64, sess_sd: f64) -> String {
+    use rand::SeedableRng;
+    let log = generate(6_000_000 + seed, hidden);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xabc);
+    let off = common::session_offsets(&mut rng, validation::synth::SESSIONS, sess_sd);
+    common::rewrite_rows(&log.csv, |_, r, col| {
+        let v: f64 = r[col("vibration_mm_s")].parse().unwrap();
+        let s: usize = r[col("session")].parse().unwrap();
+        common::scale_measured(
+            r,
+            col("measured_g"),
+            &[1.0 + amp * ((v - 5.0) / 1.5).tanh(), 1.0 + off[s - 1]],
+        );
+        true
+    })
+}
+
+/// The choice between a named effect and the generic dependence counted on sessions
+/// (session 51): logs hiding a named effect and a dependence on `vibration_mm_s` (`MC_MODE`
+/// `dead+vib`, `moist+vib`, `moist+vib+sess`, `drift+vib+sess`, or `vib+sess` for the
+/// dependence alone; `+sess`: 1 % session noise). Prints each log where both were eligible
+/// (the comparison on sessions, and whether the feed-counted rule alone would have chosen
+/// the dependence) and the tally of verdicts.
+#[test]
+#[ignore = "exploration, prints what it measures: named effect against generic dependence with two hidden effects (MC_N, MC_MODE); asserted cases in session_intervals.rs"]
+fn explore_generic_vs_named() {
+    let n: u64 = env_or("MC_N", 40);
+    let mode = std::env::var("MC_MODE").unwrap_or_else(|_| "dead+vib".into());
+    let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
+    let (mut feeds_rule, mut chosen) = (0, 0);
+    for seed in 0..n {
+        let csv = match mode.as_str() {
+            "dead+vib" => with_vibration(seed, Hidden::Named(Effect::DeadTime), 0.03, 0.0),
+            "moist+vib" => with_vibration(seed, Hidden::Named(Effect::Moisture), 0.03, 0.0),
+            "moist+vib+sess" => with_vibration(seed, Hidden::Named(Effect::Moisture), 0.03, 0.01),
+            "drift+vib+sess" => with_vibration(seed, Hidden::Named(Effect::Drift), 0.03, 0.01),
+            "vib+sess" => with_vibration(seed, Hidden::None, 0.03, 0.01),
+            m => panic!("unknown MC_MODE {m}"),
+        };
+        let a = analyse(&csv);
+        let verdict = a.cause().map_or("nothing".to_string(), |s| {
+            format!("{} on {}", s.cand.effect.name(), s.cand.column)
+        });
+        if let Some(c) = &a.generic_vs_named {
+            let (nm, g) = (&a.candidates[c.named], &a.candidates[c.generic]);
+            let by_feeds = g.aicc < nm.aicc - 10.0 && g.cv_rmse_g < nm.cv_rmse_g;
+            feeds_rule += usize::from(by_feeds);
+            chosen += usize::from(a.cause == Some(c.generic));
+            eprintln!(
+                "  seed {seed}: {verdict} | {} vs unexplained on {}: AICc {:.1} lower, CV {:.2} \
+                 vs {:.2} g, feeds alone choose the dependence: {by_feeds}; sessions {} of {} \
+                 better, ratio {:.3}, p = {:.4}",
+                nm.cand.effect.name(),
+                g.cand.column,
+                nm.aicc - g.aicc,
+                nm.cv_rmse_g.unwrap_or(f64::NAN),
+                g.cv_rmse_g.unwrap_or(f64::NAN),
+                c.generic_better,
+                c.named_rmse_g.len(),
+                c.ratio,
+                c.p
+            );
+        }
+        *tally.entry(verdict).or_default() += 1;
+    }
+    eprintln!(
+        "mode {mode}: {tally:?}; both eligible and the feed-counted rule alone choosing the \
+         dependence: {feeds_rule}, the dependence chosen: {chosen}"
+    );
 }

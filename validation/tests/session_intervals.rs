@@ -9,7 +9,7 @@
 //! The choice between a named effect and the generic dependence on such a log (session
 //! 51): counted on feeds the generic dependence through the session means won over
 //! `moisture` in 11 of 40 logs; it must now predict held-out sessions better counted on
-//! sessions.
+//! sessions (1 of 40).
 
 mod common;
 
@@ -72,8 +72,8 @@ fn a_level_under_session_noise_gets_an_interval_as_wide_as_the_sessions_say() {
 /// the moisture effect (humidity changes mostly between sessions), 40 logs each. Measured
 /// before the fix: `rate_level` 12/34; after it 31/34 and `moisture` 24/29 (27/29 was
 /// quoted; 24/29 is what this test gives on that code), 26/29 with the effective number of
-/// sessions of the second review, 36/40 since session 51 names `moisture` in all 40 logs
-/// (the 11 more were an `unexplained` dependence before, `moisture_keeps_its_name_...`). A 95 % interval covers at least
+/// sessions of the second review, 35/39 since session 51 names `moisture` in 39 logs (10
+/// of them an `unexplained` dependence before, `moisture_keeps_its_name_...`). A 95 % interval covers at least
 /// 80 % of n ≈ 30 named logs with probability above 0.998 (binomial), and the
 /// cluster-robust interval on six sessions is a little conservative by its wider-of-two
 /// rule, so the bound is loose against chance and tight against the old 25–46 %.
@@ -111,10 +111,11 @@ fn named_intervals_cover_at_their_level_under_session_noise() {
 /// cross-validated error was lower too. The column was right, the effect's name lost:
 /// 11 of the 40 logs of `hide` (29 named `moisture`). Since session 51 the generic
 /// dependence must also predict held-out sessions better counted on sessions (a one-sided
-/// t-test over the sessions' log ratios of held-out RMSE, `SessionComparison`): 40 named
-/// `moisture`, 0 `unexplained`. About 20 s in release (40 analyses), too slow for debug.
+/// t-test over the sessions' log ratios of held-out RMSE, `SessionComparison`): 39 named
+/// `moisture`, 1 `unexplained` (seed 30: lower held-out in five sessions of six, p = 0.03).
+/// About 15 s in release (40 analyses), about 40 s in debug: ignored.
 #[test]
-#[ignore = "Monte Carlo, about 20 s in release: cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps"]
+#[ignore = "Monte Carlo, about 15 s in release: cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps"]
 fn moisture_keeps_its_name_under_session_noise() {
     let mut generic = 0;
     let mut named = 0;
