@@ -113,7 +113,7 @@ fn named_intervals_cover_at_their_level_under_session_noise() {
 /// dependence must also predict held-out sessions better counted on sessions (a one-sided
 /// t-test over the sessions' log ratios of held-out RMSE, `SessionComparison`): 39 named
 /// `moisture`, 1 `unexplained` (seed 30: lower held-out in five sessions of six, p = 0.03).
-/// About 15 s in release (40 analyses), about 40 s in debug: ignored.
+/// About 15 s in release (40 analyses), about 50 s in debug: ignored.
 #[test]
 #[ignore = "Monte Carlo, about 15 s in release: cargo test --release -p validation --test session_intervals -- --ignored moisture_keeps"]
 fn moisture_keeps_its_name_under_session_noise() {
