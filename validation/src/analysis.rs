@@ -302,8 +302,9 @@ pub struct SessionComparison {
     /// The geometric mean over sessions of the named effect's held-out RMSE over the
     /// generic one's (above 1: the generic dependence predicts held-out sessions better).
     pub ratio: f64,
-    /// One-sided p-value (1 when there is no test: fewer than two sessions, or log ratios
-    /// without spread or not finite).
+    /// One-sided p-value (1 when there is no test: fewer than two sessions, log ratios not
+    /// finite, or without spread and not all above zero; with the same ratio above 1 in every
+    /// session the sign test's 2^−G).
     pub p: f64,
     /// The level `p` must be below for the generic dependence to replace the named effect
     /// ([`AnalysisOptions::generic_session_alpha`]).
@@ -336,10 +337,15 @@ impl SessionComparison {
             .map(|(n, g)| 2.0 * (n / g).ln())
             .collect();
         let (t, _) = crate::stats::t_test_zero(&log_ratio);
+        let g_count = log_ratio.len();
         let p = if t.is_finite() {
-            StudentsT::new(0.0, 1.0, (log_ratio.len() - 1) as f64)
+            StudentsT::new(0.0, 1.0, (g_count - 1) as f64)
                 .map(|dist| dist.sf(t))
                 .unwrap_or(1.0)
+        } else if g_count >= 2 && log_ratio.iter().all(|&l| l.is_finite() && l > 0.0) {
+            // The same ratio in every session (no spread for a t-test): the sign test's p,
+            // every session better.
+            0.5f64.powi(g_count as i32)
         } else {
             1.0
         };
@@ -928,5 +934,48 @@ mod tests {
         assert!((pen(5) - (12.0 + 84.0 / 8.0 - 2.0 - 4.0 / 13.0)).abs() < 1e-12);
         // Too few rows for the correction: infinite, never chosen.
         assert!(aicc(6, rss, 4).is_infinite());
+    }
+
+    /// Six sessions of five feeds; `named` and `generic` give each session's squared
+    /// held-out error per feed.
+    fn compare(named: [f64; 6], generic: [f64; 6]) -> SessionComparison {
+        let rows: Vec<Vec<usize>> = (0..6).map(|s| (5 * s..5 * s + 5).collect()).collect();
+        let of_row = (0..30).map(|i| i / 5).collect();
+        let sessions = Sessions { of_row, rows };
+        let per_row = |v: [f64; 6]| -> Vec<f64> { (0..30).map(|i| v[i / 5]).collect() };
+        SessionComparison::new(
+            &sessions,
+            (0, 1),
+            (&per_row(named), &per_row(generic)),
+            0.05,
+        )
+    }
+
+    /// The comparison counted on sessions (session 51) reads each session once, on the log
+    /// of the ratio of its held-out errors: a dependence lower in every session by about the
+    /// same factor passes; one that wins a single session of large errors and loses the other
+    /// five by 10 % does not (p = 0.28), though its pooled held-out error (what the
+    /// feed-counted rule reads) is less than 40 % of the named effect's.
+    #[test]
+    fn the_session_comparison_counts_sessions_not_feeds() {
+        let c = compare(
+            [4.0, 9.0, 100.0, 16.0, 2.0, 25.0],
+            [2.0, 4.0, 55.0, 9.0, 1.2, 12.0],
+        );
+        assert_eq!(c.generic_better, 6);
+        assert!(c.ratio > 1.3 && c.p < 0.001, "{c:?}");
+        let (named, generic) = (
+            [4.0, 9.0, 400.0, 16.0, 2.0, 25.0],
+            [4.4, 9.9, 100.0, 17.6, 2.2, 27.5],
+        );
+        assert!(generic.iter().sum::<f64>() < 0.4 * named.iter().sum::<f64>());
+        let c = compare(named, generic);
+        assert_eq!(c.generic_better, 1);
+        assert!(c.p >= c.alpha, "{c:?}");
+        // The same ratio in every session: no spread for the t-test, the sign test's 2^-6.
+        let c = compare([2.0; 6], [1.0; 6]);
+        assert_eq!(c.p, 0.5f64.powi(6));
+        let c = compare([1.0; 6], [2.0; 6]);
+        assert_eq!(c.p, 1.0);
     }
 }
