@@ -299,70 +299,116 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
 /// the kernel when the process ends, however it ends).
 pub const LOCK_FILE: &str = "feedstation.lock";
 
-/// Takes the state directory for this run: creates it and locks [`LOCK_FILE`] in it, with
-/// this process's id written in the file. A second station started on the same directory
-/// (by hand beside the service) is refused here, before its start-up recovery closes the
-/// running station's open feed as interrupted and it feeds from the same ledger and drives
-/// the same devices. The lock is held as long as the returned file is. A lock file that
-/// cannot be made (a read-only directory) is logged and the run goes on without it: the
-/// ledger's own failure then blocks feeding with its alarm, as before.
-fn lock_state_dir(loaded: &Loaded) -> Result<Option<std::fs::File>, Error> {
-    use std::io::{Read as _, Seek as _, Write as _};
+/// The locks a running station holds, released when dropped: [`LOCK_FILE`] in its state
+/// directory and its SQLite ledger's ([`ledger::lock::ledger_lock_path`]), either absent if
+/// it could not be made (logged), the ledger's also when it is the state directory's one.
+#[derive(Debug)]
+struct StationLocks {
+    _state: Option<ledger::lock::LockFile>,
+    _ledger: Option<ledger::lock::LockFile>,
+}
+
+/// Takes the state directory and the ledger for this run: creates the directory and locks
+/// [`LOCK_FILE`] in it, then the SQLite ledger's lock file beside the ledger (its path made
+/// canonical, so a symbolic link or a relative path to it takes the same lock), each with
+/// this process's id written in it. A second station started on the same directory (by hand
+/// beside the service), or on another directory with the same ledger (a second station file
+/// copied from the first), is refused here, before its start-up recovery closes the running
+/// station's open feed as interrupted and it feeds from the same ledger (and drives the same
+/// devices); so is a station started while `feedstation ledger retime --apply` writes the
+/// ledger. The locks are held as long as the returned value is. A lock file that cannot be
+/// made (a read-only directory) is logged and the run goes on without it: the ledger's own
+/// failure then blocks feeding with its alarm, as before. A file this user may not write
+/// (the service's) is locked through a read-only descriptor ([`ledger::lock::LockFile`]).
+fn lock_station(loaded: &Loaded) -> Result<StationLocks, Error> {
+    use ledger::lock::{LockError, LockFile};
     let dir = &loaded.state_dir;
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
         context: format!("creating state directory {}", dir.display()),
         source,
     })?;
-    let path = dir.join(LOCK_FILE);
-    let unlocked = |what: &str, e: std::io::Error| {
+    let what = format!("run on state directory {}", dir.display());
+    let state_lock = dir.join(LOCK_FILE);
+    let unlocked = |which: &str, e: &dyn std::fmt::Display, without: &str| {
         tracing::warn!(
-            file = %path.display(),
-            "{what} the state directory's lock file: {e}; running without it (a second \
-             station on this directory would not be refused)"
+            "{which}: {e}; running without it (a second station on this {without} would not \
+             be refused)"
         );
-        Ok(None)
     };
-    let mut file = match std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-    {
-        Ok(f) => f,
-        // Not this user's to write (a run by hand, under another user, beside the service
-        // that owns the directory): the lock is taken through a read-only descriptor, so a
-        // running station still refuses this one (before, it went on and drove the devices).
-        Err(e) => match std::fs::File::open(&path) {
-            Ok(f) => f,
-            Err(_) => return unlocked("cannot open", e),
-        },
-    };
-    match file.try_lock() {
-        Ok(()) => {}
-        Err(std::fs::TryLockError::WouldBlock) => {
-            let mut pid = String::new();
-            let _ = file.read_to_string(&mut pid);
-            let by = match pid.trim() {
-                "" => String::new(),
-                p => format!(" (pid {p})"),
-            };
+    let state = match LockFile::acquire(&state_lock, &what) {
+        Ok(l) => Some(l),
+        Err(LockError::Held { lock, holder }) => {
             return Err(Error::Other(format!(
-                "another feedstation{by} is running on state directory {} (it holds {}): \
+                "another feedstation{} is running on state directory {} (it holds {}): \
                  stop it first (systemctl stop feedstation), or give this run a state \
                  directory of its own (FEEDSTATION_STATE_DIR)",
+                holder.describe(),
                 dir.display(),
-                path.display()
+                lock.display()
             )));
         }
-        Err(std::fs::TryLockError::Error(e)) => return unlocked("cannot lock", e),
+        Err(e) => {
+            unlocked("the state directory's lock file", &e, "directory");
+            None
+        }
+    };
+    let db = match (loaded.config.station.ledger, &loaded.config.ledger) {
+        (LedgerKind::Sqlite, Some(cfg)) => &cfg.path,
+        // The JSON-lines journal is in the state directory, under its lock.
+        _ => {
+            return Ok(StationLocks {
+                _state: state,
+                _ledger: None,
+            });
+        }
+    };
+    // The ledger's directory as its store would make it, for its path to be canonical.
+    if let Some(parent) = db.parent().filter(|p| !p.as_os_str().is_empty()) {
+        let _ = std::fs::create_dir_all(parent);
     }
-    // The process id, for the refusal's message; the lock is what counts.
-    let _ = file
-        .set_len(0)
-        .and_then(|()| file.rewind())
-        .and_then(|()| writeln!(file, "{}", std::process::id()));
-    Ok(Some(file))
+    let ledger_lock = match ledger::lock::ledger_lock_path(db) {
+        Ok(p) => p,
+        Err(e) => {
+            let e = format!("{}: finding its lock file: {e}", db.display());
+            unlocked("the ledger's lock file", &e, "ledger");
+            return Ok(StationLocks {
+                _state: state,
+                _ledger: None,
+            });
+        }
+    };
+    // A ledger named so that its lock is the state directory's (`<state>/feedstation`) is
+    // under that lock already: a second flock on it from this process would refuse itself.
+    let canonical_state_lock = dir.canonicalize().map(|d| d.join(LOCK_FILE)).ok();
+    if state.is_some() && canonical_state_lock.as_ref() == Some(&ledger_lock) {
+        return Ok(StationLocks {
+            _state: state,
+            _ledger: None,
+        });
+    }
+    let ledger = match LockFile::acquire(&ledger_lock, &what) {
+        Ok(l) => Some(l),
+        Err(LockError::Held { lock, holder }) => {
+            return Err(Error::Other(format!(
+                "another feedstation{} is using ledger {} (it holds {}): this run's state \
+                 directory is {}, but two stations must not share a ledger (the second's \
+                 start-up would close the first's open feed as interrupted); stop the other \
+                 first, or give this station a ledger of its own ([ledger] path)",
+                holder.describe(),
+                db.display(),
+                lock.display(),
+                dir.display()
+            )));
+        }
+        Err(e) => {
+            unlocked("the ledger's lock file", &e, "ledger");
+            None
+        }
+    };
+    Ok(StationLocks {
+        _state: state,
+        _ledger: ledger,
+    })
 }
 
 /// The panel's ledger reports: read from the SQLite file with a read-only connection of
@@ -560,9 +606,9 @@ pub(crate) async fn run_with_hooks(
     bus: BusStarter,
     wrap: ExchangeWrap,
 ) -> Result<(Summary, Option<String>), Error> {
-    // The state directory first: a second station on it is refused before it opens
-    // anything (held until the end of the run).
-    let _state_lock = lock_state_dir(&loaded)?;
+    // The state directory and the ledger first: a second station on either is refused
+    // before it opens anything (held until the end of the run).
+    let _locks = lock_station(&loaded)?;
     // The panel's socket next: an address that cannot be served stops the start-up before
     // anything moves.
     let hmi_listener = match opts.hmi.or(loaded.config.hmi.as_ref().map(|h| h.listen)) {
@@ -933,6 +979,99 @@ mod tests {
             ledger.path = dir.join("ledger.db");
         }
         l
+    }
+
+    /// `bus_station` with its state in `state` and its SQLite ledger at `ledger`.
+    fn station_on(state: &std::path::Path, ledger: &std::path::Path) -> Loaded {
+        let mut l = bus_station(state);
+        l.config.ledger.as_mut().unwrap().path = ledger.to_path_buf();
+        l
+    }
+
+    /// Two stations with state directories of their own and one ledger, named by the same
+    /// path, through a symbolic link to its directory or with `..` in it: the second is
+    /// refused, naming the ledger, the lock file, this run's state directory and the
+    /// holder's pid and state directory; once the first is gone it runs. Before, only the
+    /// state directory was locked and both ran (the second's start-up recovery closed the
+    /// first's open feed as interrupted).
+    #[test]
+    fn a_second_station_with_the_same_ledger_is_refused_whatever_names_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let root = dir.path().canonicalize().unwrap();
+        let shared = root.join("shared");
+        std::fs::create_dir_all(&shared).unwrap();
+        std::os::unix::fs::symlink(&shared, root.join("link")).unwrap();
+        let db = shared.join("ledger.db");
+        let first = lock_station(&station_on(&root.join("a"), &db)).unwrap();
+        for (state, name) in [
+            (root.join("b"), db.clone()),
+            (root.join("c"), root.join("link/ledger.db")),
+            (root.join("d"), root.join("d/../shared/ledger.db")),
+        ] {
+            let err = lock_station(&station_on(&state, &name))
+                .expect_err("a second station on the ledger ran")
+                .to_string();
+            for part in [
+                format!("pid {}", std::process::id()),
+                format!("run on state directory {}", root.join("a").display()),
+                format!("ledger {}", name.display()),
+                shared.join("ledger.db.lock").display().to_string(),
+                format!("state directory is {}", state.display()),
+            ] {
+                assert!(err.contains(&part), "no {part:?} in {err}");
+            }
+        }
+        drop(first);
+        let _free = lock_station(&station_on(&root.join("b"), &root.join("link/ledger.db")))
+            .expect("the ledger stayed locked after its station stopped");
+    }
+
+    /// A ledger in the state directory (the default) takes both locks, and a second station
+    /// on the directory is refused by the first; a ledger whose lock file is the state
+    /// directory's own (`<state>/feedstation`) is under that one lock, with no second flock
+    /// that would refuse the station itself; a station on another directory is refused that
+    /// ledger all the same.
+    #[test]
+    fn a_ledger_in_the_state_directory_is_locked_without_locking_out_the_station() {
+        let dir = tempfile::tempdir().unwrap();
+        let state = dir.path().join("s");
+        let held = lock_station(&station_on(&state, &state.join("ledger.db"))).unwrap();
+        assert!(held._state.is_some() && held._ledger.is_some(), "{held:?}");
+        assert!(state.join("ledger.db.lock").is_file());
+        let err = lock_station(&station_on(&state, &state.join("ledger.db")))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("is running on state directory"), "{err}");
+        drop(held);
+
+        let odd = state.join("feedstation");
+        let held = lock_station(&station_on(&state, &odd)).expect("the station refused itself");
+        assert!(held._state.is_some() && held._ledger.is_none(), "{held:?}");
+        let err = lock_station(&station_on(&dir.path().join("t"), &odd))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("is using ledger"), "{err}");
+    }
+
+    /// While `feedstation ledger retime --apply` holds the ledger's lock, a station starting
+    /// on it is refused, naming the tool (before, it started and ran with `LedgerFailed`,
+    /// feeding nothing until restarted by hand).
+    #[test]
+    fn a_station_is_refused_while_a_ledger_tool_writes_its_ledger() {
+        let dir = tempfile::tempdir().unwrap();
+        let db = dir.path().join("ledger.db");
+        std::fs::write(&db, b"").unwrap();
+        let _tool = ledger::cli::lock_for_writing(&db, "ledger retime --apply")
+            .unwrap()
+            .unwrap();
+        let err = lock_station(&station_on(&dir.path().join("s"), &db))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("ledger retime --apply")
+                && err.contains(&format!("pid {}", std::process::id())),
+            "{err}"
+        );
     }
 
     /// A bus that delivers a healthy image, then panics (as a bug in a bus task would):

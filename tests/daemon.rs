@@ -539,6 +539,81 @@ fn a_second_run_on_the_state_directory_of_a_running_station_is_refused() {
     );
 }
 
+/// A second station on a state directory of its own but with the running station's ledger
+/// (a station file copied from the first, naming its ledger through a symbolic link to the
+/// directory) is refused before it touches the ledger, naming the ledger, its lock file and
+/// the running one's pid. Before, only the state directory was locked: the second ran, its
+/// start-up recovery closed the first's open feed as interrupted (the first's result was then
+/// refused, with `LedgerFailed`), and both fed into one ledger.
+#[test]
+fn a_second_run_on_another_state_directory_with_the_same_ledger_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().canonicalize().unwrap();
+    let var = root.join("var");
+    std::fs::create_dir_all(&var).unwrap();
+    std::os::unix::fs::symlink(&var, root.join("link")).unwrap();
+    let line = "path = \"ledger.db\"          # relative: in the state directory";
+    let text = include_str!("../config/sim.toml");
+    assert!(
+        text.contains(line),
+        "config/sim.toml's [ledger] path changed"
+    );
+    let station = |name: &str, db: &std::path::Path| {
+        let cfg = root.join(name);
+        let t = text.replace(line, &format!("path = {:?}", db.to_str().unwrap()));
+        std::fs::write(&cfg, t).unwrap();
+        cfg
+    };
+    let first_cfg = station("first.toml", &var.join("ledger.db"));
+    let second_cfg = station("second.toml", &root.join("link/ledger.db"));
+    let (mut first, mut lines) = start(
+        &["run", "--config", first_cfg.to_str().unwrap()],
+        root.join("a"),
+    );
+    wait_for(&mut lines, "FeedHoldStarted");
+    let second = bin()
+        .args(["run", "--duration", "2", "--config"])
+        .arg(&second_cfg)
+        .env("FEEDSTATION_STATE_DIR", root.join("b"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(first.wait().unwrap().success(), "{rest:#?}");
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    for part in [
+        format!("pid {}", first.id()),
+        root.join("link/ledger.db").display().to_string(),
+        var.join("ledger.db.lock").display().to_string(),
+    ] {
+        assert!(err.contains(&part), "no {part:?} in {err}");
+    }
+    assert!(!err.contains("recorded as interrupted"), "{err}");
+    assert!(
+        !rest.iter().any(|l| l.contains("LedgerFailed")),
+        "{rest:#?}"
+    );
+    let f = feeds(Some(&first_cfg), &root.join("a"));
+    assert_eq!(f.len(), 1, "{f:?}");
+    assert_ne!(f[0]["outcome"], "interrupted", "{f:?}");
+    // Once the first has stopped, the ledger is free again.
+    let third = bin()
+        .args(["run", "--duration", "0.5", "--config"])
+        .arg(&second_cfg)
+        .env("FEEDSTATION_STATE_DIR", root.join("b"))
+        .output()
+        .unwrap();
+    assert!(
+        third.status.success(),
+        "{}",
+        String::from_utf8_lossy(&third.stderr)
+    );
+}
+
 /// The state letter of a process in /proc (`T`: stopped).
 fn proc_state(pid: u32) -> char {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap();

@@ -203,6 +203,7 @@ fn feeds_recorded_a_year_ahead_are_listed_moved_back_and_the_correction_listed()
         assert!(
             !beside.status.success()
                 && err.contains("in use by another process")
+                && err.contains(&format!("pid {}", daemon.0.id()))
                 && err.contains("nothing was changed"),
             "{}: {err}",
             beside.status

@@ -453,6 +453,40 @@ pub fn run_ledger(args: LedgerArgs, db_path: &Path) -> Result<(), LedgerError> {
     )
 }
 
+/// Takes the lock file of the ledger at `db_path` ([`crate::lock::ledger_lock_path`]) for a
+/// tool that writes it, `what` saying which (for the refusal of a station started
+/// meanwhile): [`LedgerError::Locked`] while a station runs on the ledger, whatever path its
+/// station file names it by, or another tool writes it. A ledger that does not exist gets no
+/// lock file (the tool refuses it next); a lock that cannot be made (a directory this user
+/// may not write, where SQLite cannot write the ledger either) is logged, and SQLite's
+/// exclusive lock is what refuses a writer beside the tool.
+pub fn lock_for_writing(
+    db_path: &Path,
+    what: &str,
+) -> Result<Option<crate::lock::LockFile>, LedgerError> {
+    use crate::lock::{LockError, LockFile, ledger_lock_path};
+    if !db_path.is_file() {
+        return Ok(None);
+    }
+    let lock = ledger_lock_path(db_path).map_err(|error| LedgerError::Io {
+        path: db_path.to_path_buf(),
+        during: "finding the ledger's lock file".into(),
+        error,
+    })?;
+    match LockFile::acquire(&lock, what) {
+        Ok(held) => Ok(Some(held)),
+        Err(LockError::Held { lock, holder }) => Err(LedgerError::Locked {
+            path: db_path.to_path_buf(),
+            lock,
+            holder,
+        }),
+        Err(e @ LockError::Io { .. }) => {
+            tracing::warn!("{e}; going on without the ledger's lock file");
+            Ok(None)
+        }
+    }
+}
+
 /// The login name a correction is recorded under when `--by` is not given.
 fn operator(who: &Who) -> String {
     who.by
@@ -467,21 +501,28 @@ fn operator(who: &Who) -> String {
 
 /// Runs a `ledger` tool with the clock at `now_ms`, writing to `out` (for tests and other
 /// front ends). `future`, `corrections` and the dry runs open the ledger read-only; an
-/// `--apply` holds it exclusively ([`SqliteStore::open_exclusive`]: refused while the
-/// daemon has it open) and migrates an older schema with the correction, in its
-/// transaction (a refused one leaves the file as it was).
+/// `--apply` first takes the ledger's lock file ([`lock_for_writing`]: refused at once,
+/// naming the holder's pid, while a station runs on the ledger or another tool writes it),
+/// then holds the file exclusively ([`SqliteStore::open_exclusive`]: refused while any
+/// process has it open, a report too) and migrates an older schema with the correction, in
+/// its transaction (a refused one leaves the file as it was).
 pub fn run_ledger_to(
     args: LedgerArgs,
     db_path: &Path,
     now_ms: i64,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
-    let apply = match &args.command {
-        LedgerCommand::Retime(r) => r.apply,
-        LedgerCommand::Undo { apply, .. } => *apply,
-        _ => false,
+    let writes = match &args.command {
+        LedgerCommand::Retime(r) if r.apply => Some("retime"),
+        LedgerCommand::Undo { apply: true, .. } => Some("undo"),
+        _ => None,
     };
-    let mut store = if apply {
+    // Held until the tool is done.
+    let _lock = match writes {
+        Some(tool) => lock_for_writing(db_path, &format!("ledger {tool} --apply"))?,
+        None => None,
+    };
+    let mut store = if writes.is_some() {
         SqliteStore::open_exclusive(db_path)?
     } else {
         SqliteStore::open_read_only(db_path)?
@@ -612,7 +653,7 @@ pub fn run_ledger_to(
                 to_ms: to,
                 undoes: None,
             };
-            finish(&mut store, &plan, &info, apply, &cmd, out)
+            finish(&mut store, &plan, &info, writes.is_some(), &cmd, out)
         }
         LedgerCommand::Undo { id, who, .. } => {
             let (c, plan) = store.plan_undo(id, &tz)?;
@@ -632,7 +673,7 @@ pub fn run_ledger_to(
                 to_ms: None,
                 undoes: Some(id),
             };
-            finish(&mut store, &plan, &info, apply, &cmd, out)
+            finish(&mut store, &plan, &info, writes.is_some(), &cmd, out)
         }
     }
 }

@@ -14,6 +14,8 @@
 //! - [`retime`]: corrections of feeds recorded by a clock that was ahead (`feedstation
 //!   ledger future / retime / undo / corrections`): the recorded times kept, every
 //!   correction recorded, feeds never reordered, refused while the daemon has the ledger.
+//! - [`lock`]: the ledger's lock file (`<ledger>.lock`, a kernel `flock`): one station, or
+//!   one writing tool, per ledger file, whatever path names it.
 //!
 //! See `docs/ledger.md` for the schema, the allowance rules and where the accuracy report
 //! differs from the seed paper.
@@ -21,6 +23,7 @@
 pub mod cli;
 pub mod config;
 pub mod drymatter;
+pub mod lock;
 pub mod policy;
 pub mod report;
 pub mod retime;
@@ -81,6 +84,14 @@ pub enum LedgerError {
     /// tool that writes refuses to run beside it.
     #[error("ledger {}: in use by another process (the station daemon, or a report still running); stop the station first (`systemctl stop feedstation`) and run the command again; nothing was changed", path.display())]
     InUse { path: PathBuf },
+    /// Another process holds the ledger's lock file ([`lock::ledger_lock_path`]): a station
+    /// running on it, or another tool writing it.
+    #[error("ledger {}: in use by another process, feedstation{} holding {}; stop the station first (`systemctl stop feedstation`) and run the command again; nothing was changed", path.display(), holder.describe(), lock.display())]
+    Locked {
+        path: PathBuf,
+        lock: PathBuf,
+        holder: lock::Holder,
+    },
     /// A clock correction was refused (`feedstation ledger retime` / `undo`); nothing was
     /// changed.
     /// `refused` is boxed (the error would be large), and the message carries it whole, so

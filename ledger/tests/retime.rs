@@ -461,6 +461,56 @@ fn apply_is_refused_while_the_daemon_holds_the_ledger() {
     tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
 }
 
+/// A station that holds the ledger's lock file (`<ledger>.lock`, taken by `feedstation run`
+/// before it opens the ledger) refuses `--apply` at once, naming its pid and the lock, even
+/// where it has no SQLite connection open (between its lock and its open, or by another name
+/// of the file: a symbolic link), and nothing is written; the dry run still reads. Before, the
+/// tool saw only SQLite's locks: with no connection open it wrote the correction under the
+/// station's feet. While a tool holds the lock, a second tool is refused the same way.
+#[test]
+fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
+    use ledger::lock::{LockFile, ledger_lock_path};
+    let (d, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    let args = ["retime", "--from", "2027-12-24T00:00", "--shift", "-365d"];
+    let link = d.path().join("link.db");
+    std::os::unix::fs::symlink(&p, &link).unwrap();
+    let station = LockFile::acquire(
+        &ledger_lock_path(&link).unwrap(),
+        "run on state directory /var/lib/feedstation",
+    )
+    .unwrap();
+    let t0 = std::time::Instant::now();
+    let e = tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
+    assert!(
+        t0.elapsed() < ledger::store::EXCLUSIVE_WAIT,
+        "{:?}",
+        t0.elapsed()
+    );
+    let msg = e.to_string();
+    assert!(matches!(e, LedgerError::Locked { .. }), "{msg}");
+    assert!(
+        msg.contains("in use by another process")
+            && msg.contains(&format!("pid {}", std::process::id()))
+            && msg.contains("run on state directory /var/lib/feedstation")
+            && msg.contains(&station.path().display().to_string())
+            && msg.contains("nothing was changed"),
+        "{msg}"
+    );
+    assert!(tool(&p, now, &args).unwrap().contains("dry run"));
+    assert_eq!(rows(&p)[1].recorded_intent_wall_ms, None, "written");
+    drop(station);
+    // The tool's own lock refuses a second tool (and a station: src/daemon.rs's tests).
+    let tool_lock = ledger::cli::lock_for_writing(&p, "ledger retime --apply")
+        .unwrap()
+        .expect("no lock taken");
+    let e = tool(&link, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
+    assert!(e.to_string().contains("ledger retime --apply"), "{e}");
+    drop(tool_lock);
+    tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
+    assert!(rows(&p)[1].recorded_intent_wall_ms.is_some());
+}
+
 /// The same against a live writer in another process (the crash test's writer, which keeps
 /// recording feeds): refused while it runs; once it is killed (the operating system drops
 /// its lock, no stale lock file) the ledger can be held.
