@@ -821,3 +821,61 @@ fn a_second_run_by_a_user_who_cannot_write_the_lock_file_is_refused() {
         "{err}"
     );
 }
+
+/// A second station by a user who may not write the ledger's lock file (a technician's
+/// station file naming the service's ledger, run with a state directory of the
+/// technician's own) is refused too: the ledger's lock is taken through a read-only
+/// descriptor, as the state directory's is. As root the second run is made another user's
+/// with `setpriv`; otherwise the lock file is made read-only.
+#[test]
+fn a_second_station_by_a_user_who_cannot_write_the_ledgers_lock_file_is_refused() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().metadata().unwrap().uid() == 0;
+    if root && Command::new("setpriv").arg("--help").output().is_err() {
+        eprintln!("skipped: running as root without setpriv");
+        return;
+    }
+    std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let service = dir.path().join("service");
+    let own = dir.path().join("own");
+    std::fs::create_dir_all(&own).unwrap();
+    std::fs::set_permissions(&own, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let line = "path = \"ledger.db\"          # relative: in the state directory";
+    let db = service.join("ledger.db");
+    let text = include_str!("../config/sim.toml")
+        .replace(line, &format!("path = {:?}", db.to_str().unwrap()));
+    let cfg = dir.path().join("station.toml");
+    std::fs::write(&cfg, text).unwrap();
+    std::fs::set_permissions(&cfg, std::fs::Permissions::from_mode(0o644)).unwrap();
+    let (mut first, mut lines) = start(&["run", "--config", cfg.to_str().unwrap()], &service);
+    wait_for(&mut lines, "station running");
+    let lock = service.join("ledger.db.lock");
+    std::fs::set_permissions(&lock, std::fs::Permissions::from_mode(0o444)).unwrap();
+    let mut second = if root {
+        let mut c = Command::new("setpriv");
+        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+            .arg(env!("CARGO_BIN_EXE_feedstation"));
+        c
+    } else {
+        bin()
+    };
+    let second = second
+        .args(["run", "--duration", "1", "--config"])
+        .arg(&cfg)
+        .env("FEEDSTATION_STATE_DIR", &own)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(first.wait().unwrap().success(), "{rest:#?}");
+    assert_eq!(second.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("is using ledger") && err.contains(&format!("pid {}", first.id())),
+        "{err}"
+    );
+}
