@@ -1,8 +1,10 @@
 //! The real-time station: the scan thread, the simulated plant (or field bus) on its own
 //! thread, the ledger writer, the event log, the touch panel's HTTP endpoint, and an orderly
-//! shutdown that finishes or aborts the feed and closes the baffle before exiting. A field
-//! bus task that ends before it is told to takes every link down in the image the program
-//! reads, and the station stops with an error (for the service manager to restart it).
+//! shutdown that finishes or aborts the feed and closes the baffle before exiting. An I/O
+//! side that ends before it is told to (a field bus task, or the simulated plant's thread,
+//! by a panic or otherwise) takes every link down in the image the program reads, so its
+//! fail-safe trips as on a lost bus, and the station stops with an error (for the service
+//! manager to restart it).
 
 use crate::Error;
 use crate::config::{IoKind, LedgerKind, Loaded};
@@ -20,8 +22,71 @@ use std::time::{Duration, Instant};
 
 /// The I/O side of a running station.
 enum Io {
-    Plant(std::thread::JoinHandle<f64>),
+    /// The simulated plant's thread (its dispensed mass at the end); `None` once joined.
+    Plant(Option<std::thread::JoinHandle<f64>>),
     Bus(tokio::task::JoinHandle<Result<(), fieldbus::error::BusError>>),
+}
+
+/// How the I/O side ended.
+enum IoEnd {
+    Bus(BusResult),
+    Plant(std::thread::Result<f64>),
+}
+
+/// Waits until the I/O side has ended (never, for a plant already joined).
+async fn io_end(io: &mut Io) -> IoEnd {
+    match io {
+        Io::Bus(task) => IoEnd::Bus(task.await),
+        Io::Plant(slot) => loop {
+            if let Some(t) = slot.take_if(|t| t.is_finished()) {
+                return IoEnd::Plant(t.join());
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        },
+    }
+}
+
+/// The simulated station as the plant thread drives it each millisecond: [`plant::Plant`]
+/// (tests put a failing one in its place).
+pub(crate) trait SimDevices: Send {
+    fn apply_outputs(&mut self, out: &plc::image::OutputImage);
+    fn step(&mut self, dt_s: f64);
+    fn read_inputs(&self, img: &mut plc::image::InputImage);
+    /// The mass the plant dispensed, g.
+    fn dispensed_g(&self) -> f64;
+}
+
+impl SimDevices for plant::Plant {
+    fn apply_outputs(&mut self, out: &plc::image::OutputImage) {
+        plant::Plant::apply_outputs(self, out);
+    }
+    fn step(&mut self, dt_s: f64) {
+        plant::Plant::step(self, dt_s);
+    }
+    fn read_inputs(&self, img: &mut plc::image::InputImage) {
+        plant::Plant::read_inputs(self, img);
+    }
+    fn dispensed_g(&self) -> f64 {
+        self.stats().dispensed_g
+    }
+}
+
+/// What the plant thread drives, made from the station's plant (tests wrap it).
+pub(crate) type PlantWrap = Box<dyn FnOnce(plant::Plant) -> Box<dyn SimDevices> + Send>;
+
+/// Why the plant thread ended before it was told to.
+fn plant_end_reason(r: &std::thread::Result<f64>) -> String {
+    match r {
+        Ok(_) => "the simulated plant thread ended on its own".into(),
+        Err(panic) => {
+            let msg = panic
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "no message".into());
+            format!("the simulated plant thread panicked: {msg}")
+        }
+    }
 }
 
 /// What the bus masters run as: `fieldbus::run_io_with_stats` (tests put a failing bus in
@@ -571,11 +636,16 @@ pub async fn run(
     opts: RunOptions,
     shutdown: impl std::future::Future<Output = ()>,
 ) -> Result<Summary, Error> {
-    let (summary, bus_failure) = run_with_bus(loaded, opts, shutdown, real_bus()).await?;
-    match bus_failure {
+    finish(run_with_bus(loaded, opts, shutdown, real_bus()).await)
+}
+
+/// A run that ended after its I/O side failed is an error, once stopped in order.
+fn finish(run: Result<(Summary, Option<String>), Error>) -> Result<Summary, Error> {
+    let (summary, io_failure) = run?;
+    match io_failure {
         None => Ok(summary),
         Some(reason) => {
-            tracing::error!("stopped after a field bus failure: {summary}");
+            tracing::error!("stopped after an I/O failure: {summary}");
             Err(Error::Other(format!(
                 "{reason}; the station was stopped with every link reported down"
             )))
@@ -583,29 +653,61 @@ pub async fn run(
     }
 }
 
-/// [`run`] with the bus masters given by `bus`; also returns why the bus ended early, if
-/// it did.
+/// [`run`] with the bus masters given by `bus`; also returns why the I/O side (the bus,
+/// or the plant thread) ended early, if it did.
 pub(crate) async fn run_with_bus(
     loaded: Loaded,
     opts: RunOptions,
     shutdown: impl std::future::Future<Output = ()>,
     bus: BusStarter,
 ) -> Result<(Summary, Option<String>), Error> {
-    run_with_hooks(loaded, opts, shutdown, bus, Box::new(|e| Box::new(e))).await
+    let hooks = Hooks {
+        bus,
+        ..Hooks::default()
+    };
+    run_with_hooks(loaded, opts, shutdown, hooks).await
 }
 
 /// What the scan thread exchanges the image through, made from the watch pair (tests wrap
 /// it, e.g. to make the scan thread fail).
 pub(crate) type ExchangeWrap = Box<dyn FnOnce(WatchExchange) -> Box<dyn scan::Exchange> + Send>;
 
-/// [`run_with_bus`] with the scan's exchange given by `wrap`.
+/// What tests put in place of the station's parts.
+pub(crate) struct Hooks {
+    /// The bus masters.
+    pub bus: BusStarter,
+    /// The scan's exchange.
+    pub exchange: ExchangeWrap,
+    /// The simulated plant.
+    pub plant: PlantWrap,
+    /// The panel's event ring (which the event-log thread and the daemon fill).
+    pub events: hmi_api::EventLog,
+}
+
+impl Default for Hooks {
+    fn default() -> Self {
+        Hooks {
+            bus: real_bus(),
+            exchange: Box::new(|e| Box::new(e)),
+            plant: Box::new(|p| Box::new(p)),
+            events: hmi_api::EventLog::default(),
+        }
+    }
+}
+
+/// [`run_with_bus`] with every part [`Hooks`] names given.
 pub(crate) async fn run_with_hooks(
     loaded: Loaded,
     opts: RunOptions,
     shutdown: impl std::future::Future<Output = ()>,
-    bus: BusStarter,
-    wrap: ExchangeWrap,
+    hooks: Hooks,
 ) -> Result<(Summary, Option<String>), Error> {
+    let Hooks {
+        bus,
+        exchange: wrap,
+        plant: plant_wrap,
+        events: panel_events,
+    } = hooks;
     // The state directory and the ledger first: a second station on either is refused
     // before it opens anything (held until the end of the run).
     let _locks = lock_station(&loaded)?;
@@ -651,15 +753,16 @@ pub(crate) async fn run_with_hooks(
     let plant_stop = Arc::new(AtomicBool::new(false));
     let bus_token = tokio_util::sync::CancellationToken::new();
     let bus_stats = fieldbus::stats::BusStats::new();
-    // The daemon's own handle on the inputs: if the bus task ends, it reports the links
-    // down itself (the last image would otherwise stay, links up, for the scan to read).
+    // The daemon's own handle on the inputs: if the bus task or the plant thread ends, it
+    // reports the links down itself (the last image would otherwise stay, links up, for the
+    // scan to read).
     let bus_inputs = inputs_tx.clone();
     // And on the scan's outputs: once the scan has let go of them (its last scan is done),
     // the bus masters write them a last time and end, as they should.
     let scan_outputs = outputs_rx.clone();
     let mut io = match (loaded.config.station.io, loaded.config.bus.clone()) {
         (IoKind::Sim, _) => {
-            let mut plant = loaded.build_plant()?;
+            let mut plant = plant_wrap(loaded.build_plant()?);
             let stop = plant_stop.clone();
             let t = std::thread::Builder::new()
                 .name("sim-plant".into())
@@ -675,13 +778,13 @@ pub(crate) async fn run_with_hooks(
                         inputs_tx.send_replace(img.clone());
                         !stop.load(Ordering::SeqCst)
                     });
-                    plant.stats().dispensed_g
+                    plant.dispensed_g()
                 })
                 .map_err(|source| Error::Io {
                     context: "starting the plant thread".into(),
                     source,
                 })?;
-            Io::Plant(t)
+            Io::Plant(Some(t))
         }
         (IoKind::Bus, Some(cfg)) => {
             let (token, stats) = (bus_token.clone(), bus_stats.clone());
@@ -697,7 +800,8 @@ pub(crate) async fn run_with_hooks(
     let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
     let (ev_tx, ev_rx) = mpsc::channel::<Event>();
     let (status_tx, status_rx) = tokio::sync::watch::channel(Status::default());
-    let panel_events = hmi_api::EventLog::default();
+    // The daemon's own handle on the panel's events: an I/O side that ends is shown there.
+    let daemon_events = panel_events.clone();
     let hmi_token = tokio_util::sync::CancellationToken::new();
     let hmi_task = match hmi_listener {
         Some(listener) => {
@@ -757,6 +861,8 @@ pub(crate) async fn run_with_hooks(
         trace,
     };
     let period = Duration::from_secs_f64(loaded.config.station.scan_period_ms / 1000.0);
+    // About when the program's monotonic clock starts, for the daemon's own events.
+    let scan_started = Instant::now();
     let handle = scan::spawn(
         program,
         wrap(exchange),
@@ -791,17 +897,33 @@ pub(crate) async fn run_with_hooks(
         })?;
 
     let duration = opts.duration;
-    // How the bus task ended, once it has; and why, if it ended before it was told to.
-    let mut bus_result: Option<BusResult> = None;
-    let mut bus_failure: Option<String> = None;
-    let bus_ended = |r: &BusResult| {
-        // Ending after the scan dropped its outputs is the masters' normal end.
-        if matches!(r, Ok(Ok(()))) && scan_outputs.has_changed().is_err() {
-            return None;
-        }
-        let reason = bus_end_reason(r);
+    // How the I/O side ended, once it has; and why, if it ended before it was told to.
+    let mut io_result: Option<IoEnd> = None;
+    let mut io_failure: Option<String> = None;
+    let io_ended = |r: &IoEnd| {
+        let reason = match r {
+            // Ending after the scan dropped its outputs is the masters' normal end.
+            IoEnd::Bus(Ok(Ok(()))) if scan_outputs.has_changed().is_err() => return None,
+            IoEnd::Bus(r) => bus_end_reason(r),
+            // The plant thread ends only when told to, or by a panic (a bug in the plant).
+            IoEnd::Plant(Ok(_)) if plant_stop.load(Ordering::SeqCst) => return None,
+            IoEnd::Plant(r) => plant_end_reason(r),
+        };
+        // As a bus whose every link is lost: the program's link alarms come after its
+        // comm_loss_ms, and it fails safe (its feed interrupted, the drive halted, no new
+        // feed); the panel shows why.
         tracing::error!("{reason}: every link reported down; stopping");
         links_down(&bus_inputs);
+        // No link comes back: the stop records the feed a fault left unconfirmed as
+        // interrupted, rather than waiting for a close until the shutdown time-out.
+        let _ = cmd_tx.send(Command::IoEnded);
+        daemon_events.push(Event {
+            t_ms: scan_started.elapsed().as_secs_f64() * 1e3,
+            wall_ms: scan::wall_ms_now(),
+            kind: EventKind::IoEnded {
+                reason: reason.clone(),
+            },
+        });
         Some(reason)
     };
     tokio::select! {
@@ -817,14 +939,9 @@ pub(crate) async fn run_with_hooks(
                 tokio::time::sleep(Duration::from_millis(50)).await;
             }
         } => tracing::warn!("scan thread ended on its own"),
-        r = async {
-            match &mut io {
-                Io::Bus(task) => task.await,
-                Io::Plant(_) => std::future::pending().await,
-            }
-        } => {
-            bus_failure = bus_ended(&r);
-            bus_result = Some(r);
+        r = io_end(&mut io) => {
+            io_failure = io_ended(&r);
+            io_result = Some(r);
             // The program sees the links down for its comm_loss_ms first: it raises its
             // link alarms and fails safe (a feed in progress is recorded as interrupted)
             // before the orderly stop.
@@ -832,7 +949,7 @@ pub(crate) async fn run_with_hooks(
                 (loaded.config.safety.comm_loss_ms.max(0.0) + 100.0).min(10_000.0) / 1e3,
             );
             let until = Instant::now() + grace;
-            while bus_failure.is_some() && !handle.is_finished() && Instant::now() < until {
+            while io_failure.is_some() && !handle.is_finished() && Instant::now() < until {
                 tokio::time::sleep(Duration::from_millis(5)).await;
             }
         }
@@ -844,13 +961,14 @@ pub(crate) async fn run_with_hooks(
         .unwrap_or(Duration::from_secs(5));
     let deadline = Instant::now() + timeout;
     while !handle.is_finished() && Instant::now() < deadline {
-        if bus_result.is_none()
-            && let Io::Bus(task) = &mut io
-            && task.is_finished()
-        {
-            let r = task.await;
-            bus_failure = bus_ended(&r);
-            bus_result = Some(r);
+        let ended = match &io {
+            Io::Bus(task) => task.is_finished(),
+            Io::Plant(t) => t.as_ref().is_some_and(|t| t.is_finished()),
+        };
+        if io_result.is_none() && ended {
+            let r = io_end(&mut io).await;
+            io_failure = io_ended(&r);
+            io_result = Some(r);
         }
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
@@ -882,21 +1000,27 @@ pub(crate) async fn run_with_hooks(
     plant_stop.store(true, Ordering::SeqCst);
     bus_token.cancel();
     let plant_dispensed = match io {
-        Io::Plant(t) => t.join().ok(),
+        Io::Plant(t) => match (io_result, t) {
+            (Some(IoEnd::Plant(r)), _) => r.ok(),
+            (_, Some(t)) => t.join().ok(),
+            (_, None) => None,
+        },
         Io::Bus(mut task) => {
-            let r = match bus_result {
-                Some(r) => Some(r),
-                None => match tokio::time::timeout(Duration::from_secs(10), &mut task).await {
-                    Ok(r) => Some(r),
-                    Err(_) => {
-                        tracing::error!("field bus still running 10 s after the stop; aborted");
-                        task.abort();
-                        None
+            let r = match io_result {
+                Some(IoEnd::Bus(r)) => Some(r),
+                Some(IoEnd::Plant(_)) | None => {
+                    match tokio::time::timeout(Duration::from_secs(10), &mut task).await {
+                        Ok(r) => Some(r),
+                        Err(_) => {
+                            tracing::error!("field bus still running 10 s after the stop; aborted");
+                            task.abort();
+                            None
+                        }
                     }
-                },
+                }
             };
             // A failure before the stop was logged when it happened.
-            if bus_failure.is_none() {
+            if io_failure.is_none() {
                 match r {
                     Some(Ok(Err(e))) => tracing::error!("field bus: {e}"),
                     Some(Err(e)) => tracing::error!("field bus task: {e}"),
@@ -940,7 +1064,7 @@ pub(crate) async fn run_with_hooks(
         return Err(Error::Other(format!(
             "the baffle was not confirmed closed when the station stopped ({why}){}: check the \
              baffle and the trough before leaving the station",
-            bus_failure
+            io_failure
                 .map(|b| format!("; before that: {b}"))
                 .unwrap_or_default()
         )));
@@ -958,7 +1082,7 @@ pub(crate) async fn run_with_hooks(
             path.display()
         )));
     }
-    Ok((summary, bus_failure))
+    Ok((summary, io_failure))
 }
 
 #[cfg(test)]
@@ -1187,7 +1311,12 @@ mod tests {
             ..RunOptions::default()
         };
         let t0 = Instant::now();
-        let r = run_with_hooks(loaded, opts, std::future::pending(), bus, wrap).await;
+        let hooks = Hooks {
+            bus,
+            exchange: wrap,
+            ..Hooks::default()
+        };
+        let r = run_with_hooks(loaded, opts, std::future::pending(), hooks).await;
         let err = r.expect_err("a panicked scan is an error").to_string();
         assert!(err.contains("panicked"), "{err}");
         assert!(t0.elapsed() < Duration::from_secs(4), "{:?}", t0.elapsed());
@@ -1196,6 +1325,137 @@ mod tests {
             .expect("the bus was not stopped and awaited before the run returned");
         assert!(enabled, "the drive was never enabled before the failure");
         assert!(!last.get(DQ::ServoEnable), "drive left enabled: {last:?}");
+    }
+
+    /// The simulated plant, panicking (a bug in the plant) at its first step with the baffle
+    /// open in the `fail_in`-th feed (counted by the feeding lamp it is given).
+    struct FailingPlant {
+        inner: plant::Plant,
+        feeds: u32,
+        feeding: bool,
+        fail_in: u32,
+    }
+
+    impl SimDevices for FailingPlant {
+        fn apply_outputs(&mut self, out: &plc::image::OutputImage) {
+            let feeding = out.get(plc::image::DigitalOutput::FeedingLamp);
+            self.feeds += u32::from(feeding && !self.feeding);
+            self.feeding = feeding;
+            self.inner.apply_outputs(out);
+        }
+        fn step(&mut self, dt_s: f64) {
+            let open = self.inner.gap_mm() > 5.0;
+            assert!(
+                !(self.feeds >= self.fail_in && open),
+                "injected plant failure"
+            );
+            self.inner.step(dt_s);
+        }
+        fn read_inputs(&self, img: &mut plc::image::InputImage) {
+            self.inner.read_inputs(img);
+        }
+        fn dispensed_g(&self) -> f64 {
+            self.inner.dispensed_g()
+        }
+    }
+
+    /// The simulated plant's thread panics with the baffle open in the second feed: treated
+    /// as every link lost. The program's fail-safe trips (its link alarms, the feed
+    /// interrupted), the outputs end off (drive disabled, feeding lamp off), the panel's
+    /// events say the plant thread ended and why, and after the orderly stop the run ends
+    /// with an error that says so; the ledger holds the first feed as completed and the
+    /// second as interrupted, nothing left open. Before, nothing watched the plant thread:
+    /// the scan went on reading its last image, links up and the baffle open, until the
+    /// duration ended, and the run ended with success.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_plant_thread_that_dies_fails_safe_and_fails_the_run() {
+        use plc::image::DigitalOutput as DQ;
+        let dir = tempfile::tempdir().unwrap();
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        let db = dir.path().join("ledger.db");
+        loaded.config.ledger.as_mut().unwrap().path = db.clone();
+        loaded.config.acquisition.repeat_window_ms = 0.0;
+        let p = &mut loaded.config.plant;
+        p.first_arrival_s = Some(0.5);
+        p.mean_interarrival_s = 0.5;
+        p.dwell_s = 2.0;
+        let trace = dir.path().join("trace.jsonl");
+        let events = hmi_api::EventLog::default();
+        let hooks = Hooks {
+            plant: Box::new(|inner| {
+                Box::new(FailingPlant {
+                    inner,
+                    feeds: 0,
+                    feeding: false,
+                    fail_in: 2,
+                })
+            }),
+            events: events.clone(),
+            ..Hooks::default()
+        };
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(40)),
+            record: Some(trace.clone()),
+            ..RunOptions::default()
+        };
+        let t0 = Instant::now();
+        let r = finish(run_with_hooks(loaded, opts, std::future::pending(), hooks).await);
+        let took = t0.elapsed();
+        let err = r
+            .expect_err("a dead plant thread ended the run with success")
+            .to_string();
+        assert!(
+            err.contains("the simulated plant thread panicked: injected plant failure"),
+            "{err}"
+        );
+        assert!(took < Duration::from_secs(30), "ran for {took:?}: {err}");
+
+        // The panel's events say why the devices were lost, then the program's link alarms.
+        let (seen, _) = events.since(0);
+        let kinds: Vec<&EventKind> = seen.iter().map(|n| &n.event.kind).collect();
+        let ended = kinds
+            .iter()
+            .position(|k| matches!(k, EventKind::IoEnded { reason } if reason.contains("injected plant failure")))
+            .unwrap_or_else(|| panic!("no io_ended event: {kinds:#?}"));
+        assert!(
+            kinds[ended..].iter().any(|k| matches!(
+                k,
+                EventKind::AlarmRaised {
+                    alarm: plc::events::Alarm::ServoLinkLost,
+                    ..
+                }
+            )),
+            "{kinds:#?}"
+        );
+
+        // The outputs end off: the last scan's, as the trace recorded them.
+        let t = crate::trace::Trace::load_incomplete(&trace).unwrap();
+        let last = &t.records.last().unwrap().outputs;
+        assert!(
+            !last.get(DQ::ServoEnable) && !last.get(DQ::FeedingLamp),
+            "{last:?}"
+        );
+
+        // The ledger: the first feed as it was recorded, the one the plant died in closed
+        // as interrupted, none left open; the link alarms recorded.
+        let store = ledger::SqliteStore::open_read_only(&db).unwrap();
+        let rows = store.feeds(&ledger::store::FeedFilter::default()).unwrap();
+        let outcomes: Vec<Option<&str>> = rows.iter().map(|r| r.outcome.as_deref()).collect();
+        assert_eq!(
+            outcomes,
+            [Some("completed"), Some("interrupted")],
+            "{rows:#?}"
+        );
+        assert!(rows[0].measured_g.is_some(), "{rows:#?}");
+        let alarms = store.alarms().unwrap();
+        assert!(
+            alarms
+                .iter()
+                .any(|a| a.alarm == "servo_link_lost" && a.action == "raised"),
+            "{alarms:#?}"
+        );
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

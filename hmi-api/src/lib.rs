@@ -19,7 +19,8 @@
 //!   "on": true}`, `{"command": "jog_up", "on": true}` or `jog_down`; answers 202 once it
 //!   is queued. A commanded jog is a lease that the PLC ends
 //!   ([`plc::program::COMMAND_JOG_LEASE_MS`]); the page renews it while a jog button is
-//!   held. `shutdown` is refused (403): the service manager stops the controller. A
+//!   held. `shutdown` is refused (403): the service manager stops the controller; so is
+//!   `io_ended`, the daemon's word that its devices ended. A
 //!   command's body must arrive within [`COMMAND_BODY_TIMEOUT`] of its headers (408
 //!   otherwise: a jog held up on the way must not start the baffle late) and fit
 //!   [`COMMAND_BODY_LIMIT`] (413); a field the command does not have is refused (400).
@@ -703,6 +704,12 @@ async fn command(
         return Err(ApiError(
             StatusCode::FORBIDDEN,
             "the panel cannot stop the controller; stop the service instead".into(),
+        ));
+    }
+    if c == Command::IoEnded {
+        return Err(ApiError(
+            StatusCode::FORBIDDEN,
+            "io_ended is the daemon's own command (its devices ended), not the panel's".into(),
         ));
     }
     // A jog `on` that arrives after the release of its press (a renewal or a first `on`

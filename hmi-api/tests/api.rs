@@ -244,6 +244,11 @@ fn bad_commands_are_refused_with_what_and_where_and_nothing_is_queued() {
     let (code, v) = s.post(r#"{"command":"shutdown"}"#);
     assert_eq!(code, 403);
     assert!(v["error"].as_str().unwrap().contains("stop the service"));
+    // Nor can it tell the program that the devices ended (a stop would then not wait for a
+    // close to be confirmed).
+    let (code, v) = s.post(r#"{"command":"io_ended"}"#);
+    assert_eq!(code, 403, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("daemon"), "{v}");
     let mut r = agent()
         .post(&s.url("/api/command"))
         .header("Content-Type", "text/plain")

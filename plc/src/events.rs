@@ -179,6 +179,10 @@ pub enum EventKind {
     LearnReseeded { key: String, median: f64 },
     /// The program entered a new state.
     State { state: String },
+    /// The I/O side (the field bus task, or the simulated plant's thread) ended before it
+    /// was told to, `reason` saying how (with a panic's message); every link now reads
+    /// down. Not the program's: the daemon puts it among the events it shows and logs.
+    IoEnded { reason: String },
 }
 
 /// The program's whole persisted learned state after the change an event reports

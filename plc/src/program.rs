@@ -56,6 +56,14 @@ pub enum Command {
     Inhibit { on: bool },
     /// Finish or abort the feed safely, close the baffle and stop.
     Shutdown,
+    /// From the daemon: the I/O side has ended for good (the field bus task, or the
+    /// simulated plant's thread), so no link that is down will come back. A stop then does
+    /// not wait for a close no link can confirm: a feed a fault left unconfirmed is recorded
+    /// as interrupted at once and the program goes off. (Without it a lost servo link with a
+    /// feed open held the stop until the daemon's shutdown time-out, and the scan ended with
+    /// the feed unrecorded and the drive still enabled in its outputs.) Refused from the
+    /// panel, as `Shutdown` is.
+    IoEnded,
 }
 
 /// The least change of the wall clock against the monotonic clock between two scans that is
@@ -535,6 +543,8 @@ pub struct Program {
     /// Both jogs have been seen released since maintenance began: only then does a jog move.
     jog_released: bool,
     shutdown: bool,
+    /// [`Command::IoEnded`] was given: links that are down stay down.
+    io_ended: bool,
     counters: Counters,
     learned: Learned,
     /// The latest scan interval, ms (sizes time windows kept as samples).
@@ -612,6 +622,7 @@ impl Program {
             alarm_reset: None,
             jog_released: false,
             shutdown: false,
+            io_ended: false,
             counters: Counters::default(),
             // The references are kept with what is learned, so that a saved state says what
             // its factors are relative to (see `Learned::anchor`).
@@ -777,6 +788,7 @@ impl Program {
                 }
                 Command::Inhibit { on } => self.inhibit = on,
                 Command::Shutdown => self.shutdown = true,
+                Command::IoEnded => self.io_ended = true,
             }
         }
         self.handle_acks(tick, io);
@@ -1878,13 +1890,16 @@ impl Program {
                         manual,
                     }
                 } else if self.shutdown
-                    && (!closing || self.move_done(inp) || (feed.is_none() && !inp.links.servo))
+                    && (!closing
+                        || self.move_done(inp)
+                        || ((feed.is_none() || self.io_ended) && !inp.links.servo))
                 {
                     // Stopping waits for a close under way, feed or no feed (`off` is a
                     // closed baffle; the daemon's shutdown time-out bounds the wait), but
                     // without a feed to record not over a lost servo link, where no close
-                    // can be confirmed. A feed the fault left unconfirmed is recorded as
-                    // interrupted now rather than left open.
+                    // can be confirmed, nor over one that cannot come back (the I/O side
+                    // ended: `Command::IoEnded`). A feed the fault left unconfirmed is
+                    // recorded as interrupted now rather than left open.
                     if let Some(mut f) = feed {
                         f.interrupted = true;
                         self.end_feed(tick, inp, &f, io);

@@ -2736,3 +2736,46 @@ fn a_stop_cut_short_in_the_reference_run_is_not_a_closed_baffle() {
             .expect("a failed reference run counted as closed");
     assert!(why.contains("reference run failed"), "{why}");
 }
+
+/// A feed in its hold when the I/O side ends for good (every link down, and the daemon's
+/// `Command::IoEnded`): the stop records the feed as interrupted and goes off at once, the
+/// drive disabled and the feeding lamp off. Without the command the stop keeps waiting for a
+/// close that no link can confirm (a link that may come back), as before; on a dead plant
+/// thread or bus task the daemon's shutdown time-out then ended the scan with the feed
+/// unrecorded and the drive enabled in its last outputs.
+#[test]
+fn a_stop_after_the_io_side_ended_records_the_feed_as_interrupted_at_once() {
+    for io_ended in [false, true] {
+        let mut s = St::new(|_| {});
+        s.run_to("idle", 100);
+        s.arrive(300);
+        s.run_to("holding", 3000);
+        s.run(20);
+        // Nothing reaches the drive any more, and nothing new is read of it.
+        s.inp.links = Default::default();
+        s.drive_dead = true;
+        s.run(300);
+        assert_eq!(s.p.state().name(), "fault");
+        assert!(s.has_alarm(Alarm::ServoLinkLost), "{:?}", s.p.alarms());
+        assert!(s.results.is_empty(), "{:?}", s.results);
+        let mut cmds = vec![Command::Shutdown];
+        if io_ended {
+            cmds.insert(0, Command::IoEnded);
+        }
+        s.step_cmds(cmds);
+        s.run(2000);
+        if io_ended {
+            assert!(s.p.is_off(), "{}", s.p.state().name());
+            assert!(
+                !s.out.get(DQ::ServoEnable) && !s.out.get(DQ::FeedingLamp),
+                "{:?}",
+                s.out
+            );
+            assert_eq!(s.results.len(), 1, "{:?}", s.results);
+            assert_eq!(s.results[0].outcome, FeedOutcome::Interrupted);
+        } else {
+            assert!(!s.p.is_off(), "stopped without the close confirmed");
+            assert!(s.results.is_empty(), "{:?}", s.results);
+        }
+    }
+}
