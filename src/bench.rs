@@ -268,18 +268,8 @@ impl AccuracyBench {
     }
 }
 
-/// The median of the values that are numbers (NaN stands for a seed without the figure):
-/// the mean of the two middle ones for an even count; none without any.
-pub fn median(values: &[f64]) -> Option<f64> {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    match n {
-        0 => None,
-        _ if n % 2 == 1 => Some(v[n / 2]),
-        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
-    }
-}
+/// The median of the values that are numbers (NaN stands for a seed without the figure).
+pub use plc::learning::median;
 
 /// Mean and sample SD (0 for fewer than two values).
 fn mean_sd(v: &[f64]) -> (f64, f64) {

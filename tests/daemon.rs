@@ -499,19 +499,13 @@ fn a_second_run_on_the_state_directory_of_a_running_station_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let (mut first, mut lines) = start(&["run"], dir.path());
     wait_for(&mut lines, "FeedHoldStarted");
-    let second = bin()
-        .args(["run", "--duration", "2"])
-        .env("FEEDSTATION_STATE_DIR", dir.path())
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&second.stderr);
-    Command::new("kill")
-        .args(["-TERM", &first.id().to_string()])
-        .status()
-        .unwrap();
-    let rest: Vec<String> = lines.map_while(Result::ok).collect();
-    assert!(first.wait().unwrap().success(), "{rest:#?}");
-    assert_eq!(second.status.code(), Some(2), "{err}");
+    let (err, rest) = refused_beside(
+        &mut first,
+        lines,
+        bin()
+            .args(["run", "--duration", "2"])
+            .env("FEEDSTATION_STATE_DIR", dir.path()),
+    );
     assert!(
         err.contains("another feedstation")
             && err.contains(&format!("pid {}", first.id()))
@@ -571,20 +565,14 @@ fn a_second_run_on_another_state_directory_with_the_same_ledger_is_refused() {
         root.join("a"),
     );
     wait_for(&mut lines, "FeedHoldStarted");
-    let second = bin()
-        .args(["run", "--duration", "2", "--config"])
-        .arg(&second_cfg)
-        .env("FEEDSTATION_STATE_DIR", root.join("b"))
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&second.stderr);
-    Command::new("kill")
-        .args(["-TERM", &first.id().to_string()])
-        .status()
-        .unwrap();
-    let rest: Vec<String> = lines.map_while(Result::ok).collect();
-    assert!(first.wait().unwrap().success(), "{rest:#?}");
-    assert_eq!(second.status.code(), Some(2), "{err}");
+    let (err, rest) = refused_beside(
+        &mut first,
+        lines,
+        bin()
+            .args(["run", "--duration", "2", "--config"])
+            .arg(&second_cfg)
+            .env("FEEDSTATION_STATE_DIR", root.join("b")),
+    );
     for part in [
         format!("pid {}", first.id()),
         root.join("link/ledger.db").display().to_string(),
@@ -774,6 +762,44 @@ fn a_stop_that_times_out_in_the_reference_run_fails_the_run() {
     );
 }
 
+/// Runs `second` beside the running station `first` (its log `lines`), then stops `first`,
+/// which must end well, and checks that `second` was refused (exit 2). `second`'s standard
+/// error and what `first` logged after it.
+fn refused_beside(
+    first: &mut std::process::Child,
+    lines: std::io::Lines<BufReader<std::process::ChildStderr>>,
+    second: &mut Command,
+) -> (String, Vec<String>) {
+    let out = second.output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    Command::new("kill")
+        .args(["-TERM", &first.id().to_string()])
+        .status()
+        .unwrap();
+    let rest: Vec<String> = lines.map_while(Result::ok).collect();
+    assert!(first.wait().unwrap().success(), "{rest:#?}");
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    (err, rest)
+}
+
+/// The binary, run as another user (nobody, with `setpriv` from util-linux, which Debian
+/// always has) if this process is root; else as this user. Root would write any file, so
+/// the "may not write the lock file" tests need another user; missing `setpriv` as root is
+/// a failure, not a skip.
+fn as_another_user(root: bool) -> Command {
+    if !root {
+        return bin();
+    }
+    assert!(
+        Command::new("setpriv").arg("--help").output().is_ok(),
+        "running as root: these tests need setpriv (util-linux) to run as another user"
+    );
+    let mut c = Command::new("setpriv");
+    c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
+        .arg(env!("CARGO_BIN_EXE_feedstation"));
+    c
+}
+
 /// The same second run by a user who may read the state directory but not write it (a
 /// technician beside the service, whose user owns the directory and its lock file) is
 /// refused too. Before, the lock file could not be opened for writing, so the run went on
@@ -786,36 +812,19 @@ fn a_second_run_by_a_user_who_cannot_write_the_lock_file_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     // Made by this process: root's if it runs as root.
     let root = dir.path().metadata().unwrap().uid() == 0;
-    if root && Command::new("setpriv").arg("--help").output().is_err() {
-        eprintln!("skipped: running as root without setpriv");
-        return;
-    }
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
     let (mut first, mut lines) = start(&["run"], dir.path());
     wait_for(&mut lines, "station running");
     let lock = dir.path().join("feedstation.lock");
     std::fs::set_permissions(&lock, std::fs::Permissions::from_mode(0o444)).unwrap();
-    let mut second = if root {
-        let mut c = Command::new("setpriv");
-        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
-            .arg(env!("CARGO_BIN_EXE_feedstation"));
-        c
-    } else {
-        bin()
-    };
-    let second = second
-        .args(["run", "--duration", "1"])
-        .env("FEEDSTATION_STATE_DIR", dir.path())
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&second.stderr);
-    Command::new("kill")
-        .args(["-TERM", &first.id().to_string()])
-        .status()
-        .unwrap();
-    let rest: Vec<String> = lines.map_while(Result::ok).collect();
-    assert!(first.wait().unwrap().success(), "{rest:#?}");
-    assert_eq!(second.status.code(), Some(2), "{err}");
+    let mut second = as_another_user(root);
+    let (err, _) = refused_beside(
+        &mut first,
+        lines,
+        second
+            .args(["run", "--duration", "1"])
+            .env("FEEDSTATION_STATE_DIR", dir.path()),
+    );
     assert!(
         err.contains("another feedstation") && err.contains(&format!("pid {}", first.id())),
         "{err}"
@@ -832,10 +841,6 @@ fn a_second_station_by_a_user_who_cannot_write_the_ledgers_lock_file_is_refused(
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let dir = tempfile::tempdir().unwrap();
     let root = dir.path().metadata().unwrap().uid() == 0;
-    if root && Command::new("setpriv").arg("--help").output().is_err() {
-        eprintln!("skipped: running as root without setpriv");
-        return;
-    }
     std::fs::set_permissions(dir.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
     let service = dir.path().join("service");
     let own = dir.path().join("own");
@@ -852,28 +857,15 @@ fn a_second_station_by_a_user_who_cannot_write_the_ledgers_lock_file_is_refused(
     wait_for(&mut lines, "station running");
     let lock = service.join("ledger.db.lock");
     std::fs::set_permissions(&lock, std::fs::Permissions::from_mode(0o444)).unwrap();
-    let mut second = if root {
-        let mut c = Command::new("setpriv");
-        c.args(["--reuid=65534", "--regid=65534", "--clear-groups"])
-            .arg(env!("CARGO_BIN_EXE_feedstation"));
-        c
-    } else {
-        bin()
-    };
-    let second = second
-        .args(["run", "--duration", "1", "--config"])
-        .arg(&cfg)
-        .env("FEEDSTATION_STATE_DIR", &own)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&second.stderr);
-    Command::new("kill")
-        .args(["-TERM", &first.id().to_string()])
-        .status()
-        .unwrap();
-    let rest: Vec<String> = lines.map_while(Result::ok).collect();
-    assert!(first.wait().unwrap().success(), "{rest:#?}");
-    assert_eq!(second.status.code(), Some(2), "{err}");
+    let mut second = as_another_user(root);
+    let (err, _) = refused_beside(
+        &mut first,
+        lines,
+        second
+            .args(["run", "--duration", "1", "--config"])
+            .arg(&cfg)
+            .env("FEEDSTATION_STATE_DIR", &own),
+    );
     assert!(
         err.contains("is using ledger") && err.contains(&format!("pid {}", first.id())),
         "{err}"

@@ -26,6 +26,18 @@ fn cmd(seq: u32, kind: ServoCommandKind) -> ServoCommand {
     ServoCommand { seq, kind }
 }
 
+/// An absolute move at 20,000 pulses/s and 400,000 pulses/s².
+fn mv(seq: u32, target_pulses: i32) -> ServoCommand {
+    cmd(
+        seq,
+        ServoCommandKind::MoveAbs {
+            target_pulses,
+            speed_pps: 20_000,
+            accel_pps2: 400_000,
+        },
+    )
+}
+
 fn enabled_plant(cfg: &PlantConfig) -> Plant {
     let mut p = Plant::new(cfg).unwrap();
     p.set_digital_output(DigitalOutput::ServoEnable, true);
@@ -491,16 +503,6 @@ fn a_jam_does_not_lift_a_closed_gate() {
     run(&mut p, 1.0);
     assert_eq!(p.gap_mm(), 0.0, "the jam lifted the closed gate");
     assert_eq!(p.stats().dispensed_g, 0.0);
-    let mv = |seq, target_pulses| {
-        cmd(
-            seq,
-            ServoCommandKind::MoveAbs {
-                target_pulses,
-                speed_pps: 20_000,
-                accel_pps2: 400_000,
-            },
-        )
-    };
     p.servo_command(&mv(1, 2800));
     run(&mut p, 0.5);
     p.servo_command(&mv(2, 0));
@@ -522,16 +524,6 @@ fn a_re_targeted_move_does_not_overshoot_its_target() {
         let mut cfg = quiet();
         cfg.start_position_mm = 0.0;
         let mut p = enabled_plant(&cfg);
-        let mv = |seq, target_pulses| {
-            cmd(
-                seq,
-                ServoCommandKind::MoveAbs {
-                    target_pulses,
-                    speed_pps: 20_000,
-                    accel_pps2: 400_000,
-                },
-            )
-        };
         let steps = |s: f64| (s / dt).round() as usize;
         p.servo_command(&mv(1, 1000));
         for _ in 0..steps(0.05) {
@@ -644,16 +636,6 @@ fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
     let mut p = enabled_plant(&cfg);
     p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
     run(&mut p, 1.0);
-    let mv = |seq, target_pulses| {
-        cmd(
-            seq,
-            ServoCommandKind::MoveAbs {
-                target_pulses,
-                speed_pps: 20_000,
-                accel_pps2: 400_000,
-            },
-        )
-    };
     p.servo_command(&mv(2, 2800));
     run(&mut p, 0.5);
     p.apply(ScriptAction::JamBaffle { at_mm: 10.0 });

@@ -66,6 +66,19 @@ pub const LEARN_HISTORY: usize = 9;
 /// feeds in a row (stones in the trough) still teach nothing.
 pub const RESEED_AFTER: usize = 4;
 
+/// The median of the values that are numbers (NaN stands for none): the mean of the two
+/// middle ones for an even count; None without any.
+pub fn median(values: &[f64]) -> Option<f64> {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    match n {
+        0 => None,
+        _ if n % 2 == 1 => Some(v[n / 2]),
+        _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
+    }
+}
+
 /// Gravimetric: the measured feeds whose delivered flow a key keeps (its plan's flow is their
 /// median). Five: two disturbed feeds in a row do not move it past the undisturbed ones, and
 /// a lasting change is the median after three.
@@ -642,20 +655,7 @@ impl Learned {
     /// trough or an animal's nose disturbed moves it little, a lasting change takes over in
     /// three feeds); None before one was measured.
     pub fn delivered_flow(&self, key: &str) -> Option<f64> {
-        let mut v: Vec<f64> = self
-            .delivered
-            .get(key)?
-            .iter()
-            .copied()
-            .filter(|x| x.is_finite())
-            .collect();
-        v.sort_by(f64::total_cmp);
-        let n = v.len();
-        match n {
-            0 => None,
-            _ if n % 2 == 1 => Some(v[n / 2]),
-            _ => Some((v[n / 2 - 1] + v[n / 2]) / 2.0),
-        }
+        median(self.delivered.get(key)?)
     }
 
     /// Gravimetric: one measured feed's delivered flow for `key` (see [`Learned::delivered`]).
