@@ -379,6 +379,8 @@ pub struct TraceWriter {
     /// Of `dropped`, those already sent to the writer thread as [`Msg::Dropped`].
     dropped_sent: u64,
     decisions: Option<DecisionLog>,
+    /// Waits for room in the queue instead of dropping ([`TraceWriter::lossless`]).
+    wait: bool,
 }
 
 /// What the trace's header records of the program it traces.
@@ -471,7 +473,17 @@ impl TraceWriter {
             dropped: 0,
             dropped_sent: 0,
             decisions: None,
+            wait: false,
         })
+    }
+
+    /// Waits for the writer thread when its queue is full instead of dropping the scan: for
+    /// a run in virtual time (the lockstep simulation), which has no scan period to keep and
+    /// outruns the writer (a debug build's lockstep on a loaded machine lost thousands of
+    /// scans, and a trace that lost scans does not replay). Not for the real-time scan.
+    pub fn lossless(mut self) -> Self {
+        self.wait = true;
+        self
     }
 
     /// Also records the decisions of a [`RecordingPolicy`] sharing `log`.
@@ -507,9 +519,17 @@ impl TraceWriter {
         }
     }
 
-    /// Queues a message without waiting: false when the queue is full.
+    /// Queues a message without waiting (unless [`TraceWriter::lossless`]): false when the
+    /// queue is full.
     fn try_send(&mut self, m: Msg) -> bool {
         let Some(tx) = &self.tx else { return true };
+        if self.wait {
+            // An error is a writer thread that has stopped (it reported why).
+            if tx.send(m).is_err() {
+                self.tx = None;
+            }
+            return true;
+        }
         match tx.try_send(m) {
             Ok(()) => true,
             Err(TrySendError::Full(_)) => false,

@@ -53,25 +53,21 @@ fn record_and_replay(step_back_ms: i64) -> usize {
         log: log.clone(),
     };
     let mut ls = Lockstep::with_policy(&loaded, Box::new(policy), Box::new(NullStore), 1).unwrap();
+    // Lossless: the lockstep outruns the trace writer's queue (paced by sleeps, it still
+    // lost scans on a loaded machine), and a trace that lost scans does not replay.
     let w = TraceWriter::create(&path, &loaded, &text, 1, &Learned::default())
         .unwrap()
-        .with_decisions(log);
+        .with_decisions(log)
+        .lossless();
     ls.record_to(Box::new(w));
-    // Paced: a debug build's lockstep outruns the trace writer's queue, and a trace that
-    // lost scans does not replay.
-    let pace = || std::thread::sleep(std::time::Duration::from_millis(5));
     let mut n = 0;
     while ls.results.is_empty() {
         ls.run_for(0.1);
-        pace();
         n += 1;
         assert!(n < 600, "no feed in 60 s");
     }
     ls.wall0_ms -= step_back_ms;
-    for _ in 0..900 {
-        ls.run_for(0.1);
-        pace();
-    }
+    ls.run_for(90.0);
     drop(ls.stop_recording());
     let raised = ls
         .events

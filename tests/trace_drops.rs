@@ -27,6 +27,11 @@ struct Stalled {
 
 impl Stalled {
     fn start(dir: &Path) -> Stalled {
+        Self::start_with(dir, false)
+    }
+
+    /// As [`Stalled::start`], the writer [`TraceWriter::lossless`] if `lossless`.
+    fn start_with(dir: &Path, lossless: bool) -> Stalled {
         let fifo = dir.join("trace.fifo");
         let made = std::process::Command::new("mkfifo")
             .arg(&fifo)
@@ -47,6 +52,7 @@ impl Stalled {
         let loaded = config::parse(config::SIM_TOML, "<drops>", None).unwrap();
         let writer =
             TraceWriter::create(&fifo, &loaded, config::SIM_TOML, 1, &Learned::default()).unwrap();
+        let writer = if lossless { writer.lossless() } else { writer };
         Stalled {
             writer,
             release,
@@ -138,6 +144,38 @@ fn assert_refused(path: &Path, n: u64) -> Trace {
         "{e}"
     );
     t
+}
+
+/// A lossless writer (the lockstep simulation's) waits for a stalled writer thread instead
+/// of dropping: three queues' worth of scans while the reader is held back for half a
+/// second, none lost, and the trace loads and holds every one. The same flood on the
+/// default writer drops (the tests above).
+#[test]
+fn a_lossless_writer_waits_for_a_stalled_reader_and_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut w = Stalled::start_with(dir.path(), true);
+    let release = w.release.clone();
+    let t0 = Instant::now();
+    let timer = std::thread::spawn(move || {
+        std::thread::sleep(Duration::from_millis(500));
+        let _ = release.send(());
+    });
+    for _ in 0..3 * QUEUE_CAPACITY {
+        w.scan();
+    }
+    // It waited for the reader: the queue and the pipe hold less than three queues.
+    assert!(
+        t0.elapsed() >= Duration::from_millis(400),
+        "{:?}",
+        t0.elapsed()
+    );
+    timer.join().unwrap();
+    assert_eq!(w.writer.dropped(), 0);
+    let path = dir.path().join("whole.jsonl");
+    let (dropped, sent) = w.finish(&path);
+    assert_eq!(dropped, 0);
+    let t = Trace::load(&path).unwrap();
+    assert_eq!(scans(&t), sent);
 }
 
 #[test]

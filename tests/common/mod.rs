@@ -28,7 +28,8 @@ pub fn recording_station(path: &Path, first_arrival_s: f64, origin: &str) -> Loc
     let mut ls = Lockstep::with_policy(&loaded, Box::new(policy), Box::new(NullStore), 1).unwrap();
     let w = TraceWriter::create(path, &loaded, &text, 1, &Learned::default())
         .unwrap()
-        .with_decisions(log);
+        .with_decisions(log)
+        .lossless();
     ls.record_to(Box::new(w));
     ls
 }
