@@ -277,8 +277,17 @@ impl Plant {
     /// Applies an operator or fault action now (also used by the script).
     pub fn apply(&mut self, action: ScriptAction) {
         match action {
-            ScriptAction::PressEstop => self.estop_pressed = true,
-            ScriptAction::ReleaseEstop => self.estop_pressed = false,
+            // The e-stop cuts the power stage at once, not at the next step (a jam cleared
+            // in the same instant must find the drive off).
+            ScriptAction::PressEstop => {
+                self.estop_pressed = true;
+                self.servo.set_enabled(false);
+            }
+            ScriptAction::ReleaseEstop => {
+                self.estop_pressed = false;
+                let on = self.outputs[DigitalOutput::ServoEnable.index()];
+                self.servo.set_enabled(on);
+            }
             ScriptAction::PressReset => self.reset_pressed_until_s = self.t_s + 0.2,
             ScriptAction::AutoMode { on } => self.auto_mode = on,
             ScriptAction::JogUp { on } => self.jog_up = on,

@@ -104,6 +104,11 @@ impl ServoModel {
 
     pub(crate) fn jam(&mut self, at_mm: Option<f64>) {
         self.jam_mm = at_mm;
+        if !self.enabled || self.alarm != 0 {
+            // Power stage off or faulted: the brake holds the motor, and a jam that clears
+            // releases no following error (the command follows the encoder, as in `step`).
+            self.hold_where_the_motor_is();
+        }
         self.follow();
     }
 

@@ -696,3 +696,39 @@ fn the_load_cell_stable_flag_does_not_depend_on_the_step_size() {
         );
     }
 }
+
+/// A closing baffle stalled on a jam (the drive's command at the seat, the motor at the
+/// jam), then the power stage switched off: the brake holds the motor, so a jam that clears
+/// before the next step does not drop the baffle onto its seat. Before, the following error
+/// was released at once when the jam cleared, whatever the drive's state: the baffle fell
+/// 10 mm with the drive off (and likewise with the emergency stop just pressed).
+#[test]
+fn a_jam_cleared_while_the_drive_is_off_does_not_move_the_baffle() {
+    for estop in [false, true] {
+        let mut cfg = quiet();
+        cfg.start_position_mm = 0.0;
+        let mut p = enabled_plant(&cfg);
+        p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
+        run(&mut p, 1.0);
+        p.servo_command(&mv(2, 2800));
+        run(&mut p, 0.5);
+        p.apply(ScriptAction::JamBaffle { at_mm: 10.0 });
+        p.servo_command(&mv(3, 0));
+        run(&mut p, 0.5);
+        assert!((p.servo.following_error_mm() + 10.0).abs() < 1e-9);
+        if estop {
+            p.apply(ScriptAction::PressEstop);
+        } else {
+            p.set_digital_output(DigitalOutput::ServoEnable, false);
+        }
+        p.apply(ScriptAction::ClearJam);
+        assert!(
+            (p.gap_mm() - 10.0).abs() < 1e-9,
+            "estop {estop}: the baffle fell to {} mm with the drive off",
+            p.gap_mm()
+        );
+        run(&mut p, 0.5);
+        assert!((p.gap_mm() - 10.0).abs() < 1e-9, "{} mm", p.gap_mm());
+        assert_eq!(p.servo_feedback().position_pulses, 1000);
+    }
+}
