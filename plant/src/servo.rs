@@ -209,8 +209,12 @@ impl ServoModel {
                 self.approach_velocity(v_des, dt);
                 self.advance(dt);
                 if self.baffle_mm <= self.home_switch_mm {
-                    // Switch found: adopt the true origin and settle at zero.
+                    // Switch found: adopt the true origin and settle at zero. The drive
+                    // re-references its command to the encoder, so a search that a block
+                    // held up (its command running on below the stalled motor) keeps no
+                    // following error to drive back through.
                     self.origin_mm = 0.0;
+                    self.command_mm = self.motor_mm;
                     self.homed = true;
                     self.target_mm = 0.0;
                     self.mode = Mode::Move;

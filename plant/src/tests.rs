@@ -732,3 +732,25 @@ fn a_jam_cleared_while_the_drive_is_off_does_not_move_the_baffle() {
         assert_eq!(p.servo_feedback().position_pulses, 1000);
     }
 }
+
+/// A reference run that a jam above the home switch holds up for 30 s, the jam then cleared:
+/// the baffle drops onto the switch, and the drive is homed and settled at zero within a
+/// moment, as after an unhindered run. Before, the drive's command had run on 300 mm below
+/// the stalled motor during the search, and settling at zero drove it back up at the homing
+/// speed: the drive reported moving, not in position, for 30 s more (a controller's homing
+/// time-out long past).
+#[test]
+fn a_reference_run_held_up_by_a_jam_settles_at_once_when_it_clears() {
+    let mut p = enabled_plant(&quiet());
+    p.apply(ScriptAction::JamBaffle { at_mm: 1.0 });
+    p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
+    run(&mut p, 30.0);
+    assert!(!p.servo_feedback().homed);
+    assert!((p.gap_mm() - 1.0).abs() < 1e-9);
+    p.apply(ScriptAction::ClearJam);
+    run(&mut p, 1.0);
+    let fb = p.servo_feedback();
+    assert!(fb.homed && fb.in_position && !fb.moving, "{fb:?}");
+    assert_eq!(fb.position_pulses, 0);
+    assert!(p.gap_mm().abs() < 1e-9);
+}
