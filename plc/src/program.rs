@@ -2446,9 +2446,13 @@ impl Program {
             DosingMode::Naive | DosingMode::Timed => return,
         };
         // Gravimetric: whatever closed the feed (the cell, its limit, its plan), its settled
-        // mass over its hold is a reading of the flow the plan should assume.
-        let delivered =
-            mode == DosingMode::Gravimetric && self.learn_delivered_flow(feed, measured_g);
+        // mass over its hold is a reading of the flow the plan should assume; but not of a
+        // feed the cell closed whose measurement the screen below rejects (a stone in the
+        // trough): it is learned there, once the screen has taken it.
+        let cell_closed = !(feed.planned_close || feed.limit_closed);
+        let delivered = mode == DosingMode::Gravimetric
+            && !cell_closed
+            && self.learn_delivered_flow(feed, measured_g);
         if mode == DosingMode::Gravimetric && feed.planned_close {
             // Closed on the planned hold: the load cell decided nothing, so the feed says
             // nothing of the preact (nor is its short curve a template).
@@ -2559,6 +2563,7 @@ impl Program {
                 }
             }
             _ => {
+                self.learn_delivered_flow(feed, measured_g);
                 let g = &self.cfg.feed.gravimetric;
                 // The first overshoots are averaged (gain 1/(n+1)): the initial preact is a
                 // model estimate and may be far off; then the gain settles at preact_gain.

@@ -2779,3 +2779,60 @@ fn a_stop_after_the_io_side_ended_records_the_feed_as_interrupted_at_once() {
         }
     }
 }
+
+/// One gravimetric feed of the ram (700 g): the cell reads 0.6 g/ms through the hold and
+/// closes it, and it settles at its target plus `extra_g` (a stone landing in the trough).
+fn ram_feed_the_cell_closes(s: &mut St, extra_g: f64) {
+    let n0 = s.results.len();
+    s.arrive(477);
+    s.run_to("holding", 3000);
+    let base = s.inp.scale.unwrap().grams;
+    let t0 = s.t;
+    while s.p.state().name() == "holding" {
+        assert!(s.t - t0 < 5000.0, "never closed");
+        s.inp.scale = Some(ScaleInput {
+            grams: base + 0.6 * (s.t - t0),
+            stable: false,
+        });
+        s.step();
+    }
+    assert!(!s.p.current_feed().unwrap().limit_closed);
+    s.run_to("settling", 3000);
+    s.inp.scale = Some(ScaleInput {
+        grams: base + 700.0 + extra_g,
+        stable: true,
+    });
+    s.run_to("idle", 5000);
+    s.leave();
+    assert_eq!(s.results.len(), n0 + 1);
+    assert_eq!(s.results[n0].outcome, FeedOutcome::Completed);
+}
+
+/// A gravimetric feed whose measured mass the preact's outlier screen rejects (a stone in
+/// the trough: 75 g over a 700 g ration, far outside its band) teaches its key no delivered
+/// flow either: the program has itself judged the measurement disturbed. Before, its flow
+/// (11 % above the first feed's) went into the key's window all the same, and with one
+/// undisturbed feed before it the median, the mean of the two, moved 5.4 % up (1.186 to
+/// 1.249 here): the next feed the plan closes (an animal that leaves) came out about that
+/// much short.
+#[test]
+fn a_gravimetric_feed_the_screen_rejects_teaches_no_delivered_flow() {
+    let mut s = St::new(|c| c.feed.mode = DosingMode::Gravimetric).with_scale(0.0);
+    s.slow = true;
+    s.run_to("idle", 100);
+    ram_feed_the_cell_closes(&mut s, 0.0);
+    let key = "C@30.0mm";
+    let before = s.p.learned().delivered_flow(key).unwrap();
+    let rejected = count(&s, |e| matches!(e, EventKind::LearnRejected { .. }));
+    ram_feed_the_cell_closes(&mut s, 75.0);
+    assert_eq!(
+        count(&s, |e| matches!(e, EventKind::LearnRejected { .. })),
+        rejected + 1,
+        "the stone's feed was not rejected by the screen"
+    );
+    let after = s.p.learned().delivered_flow(key).unwrap();
+    assert!(
+        (after - before).abs() < 1e-9,
+        "delivered flow {before:.4} -> {after:.4} from a rejected feed"
+    );
+}
