@@ -577,7 +577,7 @@ fn a_move_past_the_end_stop_stops_at_the_stop_and_never_comes_into_position() {
     assert_eq!(fb.position_pulses, at, "{fb:?}");
     assert!(!fb.in_position && fb.moving, "{fb:?}");
     assert!(p.servo.following_error_mm() > 100.0);
-    // The profile ends (10 s at 200 mm/s) and the drive still is not in position.
+    // The profile ends (1000 mm at 200 mm/s: 5 s) and the drive still is not in position.
     run(&mut p, 5.0);
     let fb = p.servo_feedback();
     assert!(!fb.in_position && !fb.moving, "{fb:?}");
