@@ -456,7 +456,9 @@ fn a_gravimetric_ration_the_delivered_flow_puts_past_the_open_time_is_capped_not
             .rate_scale
             .insert("A".into(), 0.3 * 604.0 / 625.3);
     });
-    let m = feeds(&mut g, 4);
+    // The first three feeds are planned within 0.8 of the table (a median of fewer feeds
+    // may not take the plan further), and feasible; from the fourth, at the delivered flow.
+    let m = feeds(&mut g, 6);
     let count = |f: fn(&EventKind) -> bool| g.events.iter().filter(|e| f(&e.kind)).count();
     assert_eq!(
         count(|k| matches!(k, EventKind::RationNotFeasible { .. })),
@@ -468,4 +470,35 @@ fn a_gravimetric_ration_the_delivered_flow_puts_past_the_open_time_is_capped_not
     );
     // Short of the ration (the open time does not allow it), but fed.
     assert!(m.iter().all(|x| *x > 100.0 && *x < 300.0), "{m:?}");
+}
+
+/// One or two measured feeds are their own median: until a key has three, its plan stays
+/// within [0.8, 1.25] of the table, so that one disturbed feed (or the first after an
+/// upgrade) cannot set it alone; from the third on the plan follows the delivered flow. A
+/// hopper at half its table: the second and third feeds' holds are the table's at 0.8 of
+/// its flow, the fourth's at a half. (Without the narrow bound the second feed was already
+/// planned at the half; review, session 51.)
+#[test]
+fn a_key_plans_within_a_fifth_of_its_table_until_three_feeds_are_measured() {
+    let mut g = station(DosingMode::Gravimetric, |l| {
+        l.config
+            .plant
+            .rate_scale
+            .insert("A".into(), 0.5 * 604.0 / 625.3);
+    });
+    feeds(&mut g, 4);
+    let holds: Vec<f64> = g
+        .events
+        .iter()
+        .filter_map(|e| match e.kind {
+            EventKind::FeedPlanned { hold_ms, .. } => Some(hold_ms),
+            _ => None,
+        })
+        .collect();
+    // The stroke's share makes a hold at flow f longer than the table's by more than 1 / f
+    // (measured: 1.346 at 0.8, 2.384 at a half).
+    let ratio: Vec<f64> = holds.iter().map(|h| h / holds[0]).collect();
+    assert!((ratio[1] - ratio[2]).abs() < 1e-9, "{ratio:?}");
+    assert!(ratio[1] > 1.25 && ratio[1] < 1.45, "{ratio:?}");
+    assert!(ratio[3] > 2.0 && ratio[3] < 2.6, "{ratio:?}");
 }

@@ -213,6 +213,9 @@ const FLOW_SCALE_MAX: f64 = 1.1;
 /// check's business); within, the load cell closes the feed whatever the plan.
 const PLANNED_FLOW_MIN: f64 = 0.25;
 const PLANNED_FLOW_MAX: f64 = 4.0;
+/// Delivered flows a key's median needs before its plan may leave [0.8, 1.25] of the table:
+/// three, so that one disturbed feed is outvoted.
+const PLANNED_FLOW_WIDE_AFTER: usize = 3;
 
 /// A gravimetric preact is at most this multiple of the model's (closing stroke, flight and
 /// lag at the planned rate): room for a flight and lag twice the configured guesses.
@@ -2381,14 +2384,22 @@ impl Program {
 
     /// Gravimetric: the flow a key's feeds are planned at, over its profile's curve: the
     /// flow its measured feeds delivered ([`Learned::delivered_flow`], over the key's
-    /// reference curve), within [`PLANNED_FLOW_MIN`, `PLANNED_FLOW_MAX`]; 1 (the table)
-    /// before one was measured.
+    /// reference curve), within [`PLANNED_FLOW_MIN`, `PLANNED_FLOW_MAX`] once the median
+    /// is of [`PLANNED_FLOW_WIDE_AFTER`] feeds, within [0.8, 1.25] before (one or two feeds
+    /// are their own median: a disturbed first feed of a key, or the first after an
+    /// upgrade, would set the plan alone); 1 (the table) before one was measured.
     fn planned_flow_factor(&self, key: &str, profile_over_key: f64) -> f64 {
+        let feeds = self.learned.delivered.get(key).map_or(0, Vec::len);
+        let (lo, hi) = if feeds >= PLANNED_FLOW_WIDE_AFTER {
+            (PLANNED_FLOW_MIN, PLANNED_FLOW_MAX)
+        } else {
+            (0.8, 1.25)
+        };
         self.learned
             .delivered_flow(key)
             .filter(|r| r.is_finite() && *r > 0.0)
             .map_or(1.0, |r| r / profile_over_key.max(1e-9))
-            .clamp(PLANNED_FLOW_MIN, PLANNED_FLOW_MAX)
+            .clamp(lo, hi)
     }
 
     /// Gravimetric, a feed the plan closes: 1 if it was planned on the flow its key's feeds
