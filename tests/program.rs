@@ -468,7 +468,7 @@ fn a_jammed_baffle_is_not_taken_for_closed() {
 fn an_opening_past_the_baffle_travel_stops_at_the_end_stop_and_faults() {
     let mut s = ready(|l| {
         l.config.plant.upper_limit_mm = 25.0;
-        l.config.plant.end_stop_mm = 26.0;
+        l.config.plant.end_stop_mm = Some(26.0);
     });
     arrive(&mut s);
     run_to_state(&mut s, "opening", 5.0);

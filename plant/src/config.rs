@@ -143,8 +143,10 @@ pub struct PlantConfig {
     pub upper_limit_mm: f64,
     /// The mechanical end stop, a little above the upper limit switch, mm: the baffle stops
     /// there whatever the drive is commanded (the motor stalls, the drive's command runs on
-    /// and it does not come into position). Must be above `upper_limit_mm`.
-    pub end_stop_mm: f64,
+    /// and it does not come into position). Must be above `upper_limit_mm`; unset,
+    /// [`END_STOP_ABOVE_LIMIT_MM`] above it ([`PlantConfig::end_stop_mm`]), so a plant file
+    /// written before the end stop existed loads whatever its limit.
+    pub end_stop_mm: Option<f64>,
     /// The home switch is made below this height, mm.
     pub home_switch_mm: f64,
     /// Where the baffle is at power-up, mm.
@@ -208,7 +210,7 @@ impl Default for PlantConfig {
             pulses_per_mm: 100.0,
             in_position_window_pulses: 5,
             upper_limit_mm: 40.0,
-            end_stop_mm: 42.0,
+            end_stop_mm: None,
             home_switch_mm: 0.3,
             start_position_mm: 2.0,
             hopper_fill_g: 26000.0,
@@ -234,7 +236,18 @@ impl Default for PlantConfig {
     }
 }
 
+/// How far above the upper limit switch the mechanical end stop is when a plant file does
+/// not say, mm.
+pub const END_STOP_ABOVE_LIMIT_MM: f64 = 2.0;
+
 impl PlantConfig {
+    /// The mechanical end stop, mm: `end_stop_mm`, else [`END_STOP_ABOVE_LIMIT_MM`] above the
+    /// upper limit switch.
+    pub fn end_stop_mm(&self) -> f64 {
+        self.end_stop_mm
+            .unwrap_or(self.upper_limit_mm + END_STOP_ABOVE_LIMIT_MM)
+    }
+
     /// Problems with the values, each naming its field.
     pub fn validate(&self) -> Vec<String> {
         let mut p = Vec::new();
@@ -245,7 +258,9 @@ impl PlantConfig {
         };
         pos("pulses_per_mm", self.pulses_per_mm);
         pos("upper_limit_mm", self.upper_limit_mm);
-        pos("end_stop_mm", self.end_stop_mm);
+        if let Some(e) = self.end_stop_mm {
+            pos("end_stop_mm", e);
+        }
         pos("home_switch_mm", self.home_switch_mm);
         pos("dwell_s", self.dwell_s);
         pos("read_interval_s", self.read_interval_s);
@@ -283,11 +298,13 @@ impl PlantConfig {
         if self.start_position_mm >= self.upper_limit_mm {
             p.push("plant.start_position_mm: must be below upper_limit_mm".into());
         }
-        if self.end_stop_mm.is_finite() && self.end_stop_mm <= self.upper_limit_mm {
+        if let Some(e) = self.end_stop_mm.filter(|e| e.is_finite())
+            && e <= self.upper_limit_mm
+        {
             p.push(format!(
                 "plant.end_stop_mm: must be above upper_limit_mm ({}): the mechanical end stop \
-                 is beyond the upper limit switch, got {}",
-                self.upper_limit_mm, self.end_stop_mm
+                 is beyond the upper limit switch, got {e}",
+                self.upper_limit_mm
             ));
         }
         if self.home_switch_mm >= self.upper_limit_mm {

@@ -67,7 +67,7 @@ impl ServoModel {
             home_switch_mm: cfg.home_switch_mm,
             window_pulses: cfg.in_position_window_pulses as f64,
             backlash_mm: cfg.backlash_mm,
-            end_stop_mm: cfg.end_stop_mm,
+            end_stop_mm: cfg.end_stop_mm(),
             command_mm: cfg.start_position_mm,
             motor_mm: cfg.start_position_mm,
             baffle_mm: cfg.start_position_mm,

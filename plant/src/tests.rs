@@ -445,8 +445,17 @@ fn values_that_describe_no_station_are_refused_naming_their_field() {
     };
     refused("plant.home_switch_mm", &|c| c.home_switch_mm = 40.0);
     // The end stop at or below the upper limit switch: the switch could never trip.
-    refused("plant.end_stop_mm", &|c| c.end_stop_mm = 40.0);
-    refused("plant.end_stop_mm", &|c| c.end_stop_mm = f64::NAN);
+    refused("plant.end_stop_mm", &|c| c.end_stop_mm = Some(40.0));
+    refused("plant.end_stop_mm", &|c| c.end_stop_mm = Some(f64::NAN));
+    // Unset, it follows the limit switch: a file written before the end stop loads.
+    let mut high = PlantConfig {
+        upper_limit_mm: 60.0,
+        ..PlantConfig::default()
+    };
+    assert!(high.validate().is_empty(), "{:?}", high.validate());
+    assert_eq!(high.end_stop_mm(), 62.0);
+    high.end_stop_mm = Some(61.0);
+    assert_eq!(high.end_stop_mm(), 61.0);
     refused("plant.bin_empty_below_g", &|c| {
         c.bin_empty_below_g = 30_000.0
     });
@@ -563,7 +572,7 @@ fn a_move_past_the_end_stop_stops_at_the_stop_and_never_comes_into_position() {
         },
     ));
     run(&mut p, 1.0);
-    let stop = cfg.end_stop_mm;
+    let stop = cfg.end_stop_mm();
     assert!(stop > cfg.upper_limit_mm);
     assert!(
         (p.gap_mm() - stop).abs() < 1e-9,
