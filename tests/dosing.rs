@@ -502,3 +502,24 @@ fn a_key_plans_within_a_fifth_of_its_table_until_three_feeds_are_measured() {
     assert!(ratio[1] > 1.25 && ratio[1] < 1.45, "{ratio:?}");
     assert!(ratio[3] > 2.0 && ratio[3] < 2.6, "{ratio:?}");
 }
+
+/// Mode `learning` keeps the delivered flow of its accepted feeds too: a station switched to
+/// mode gravimetric plans on what the hopper does now, not on the window of an earlier
+/// gravimetric spell, which nothing else would have renewed. A hopper at 80 % of its table,
+/// six feeds in mode learning: the screen rejects the first three (20 % off the plan), the
+/// fourth re-seeds it, and the three taken are in the window, whose median is 0.8 within
+/// 0.5 % (measured 0.799997).
+#[test]
+fn mode_learning_keeps_the_delivered_flow_for_a_later_gravimetric_plan() {
+    let mut l = station(DosingMode::Learning, |l| {
+        l.config
+            .plant
+            .rate_scale
+            .insert("A".into(), 0.8 * 604.0 / 625.3);
+    });
+    feeds(&mut l, 6);
+    let learned = l.program.learned();
+    assert_eq!(learned.delivered["A@28.0mm"].len(), 3, "{learned:?}");
+    let flow = learned.delivered_flow("A@28.0mm").unwrap();
+    assert!((flow - 0.8).abs() < 0.004, "delivered flow {flow}");
+}

@@ -2544,6 +2544,10 @@ impl Program {
         }
         match mode {
             DosingMode::Learning => {
+                // Its delivered flow too, so that a station switched to mode gravimetric
+                // plans on what the hopper does now, not on a window of an earlier
+                // gravimetric spell (review, session 51).
+                self.learn_delivered_flow(feed, measured_g);
                 let update = self.learned.observe_rate(
                     &lc,
                     &key,
