@@ -33,11 +33,22 @@ pub struct Holder {
     /// What it is (the second line: `run on state directory /var/lib/feedstation`),
     /// empty if it wrote none (a lock file of an older build holds the pid alone).
     pub what: String,
+    /// The process the file names no longer runs: the holder took the lock through a
+    /// read-only descriptor and could not write its own line, so the line is an earlier
+    /// holder's and the holder is unknown.
+    pub gone: bool,
 }
 
 impl Holder {
     /// ` (pid 1234, run on state directory ...)`, ` (pid 1234)` or nothing.
     pub fn describe(&self) -> String {
+        if let (Some(p), true) = (self.pid, self.gone) {
+            return format!(
+                " (unknown: the file names pid {p}, which no longer runs, so the holder could \
+                 not write its own line; `fuser -v` on the file names it; the lock is not \
+                 stale, do not delete the file)"
+            );
+        }
         match (self.pid, self.what.is_empty()) {
             (Some(p), true) => format!(" (pid {p})"),
             (Some(p), false) => format!(" (pid {p}, {})", self.what),
@@ -51,7 +62,19 @@ impl Holder {
         Holder {
             pid: lines.next().and_then(|l| l.trim().parse().ok()),
             what: lines.next().unwrap_or("").trim().to_string(),
+            gone: false,
         }
+    }
+
+    /// [`Holder::parse`] of the file of a lock that is held: `gone` if the pid it names no
+    /// longer runs (told by `/proc`, where there is one).
+    fn of_held(text: &str) -> Holder {
+        let mut h = Holder::parse(text);
+        let proc = Path::new("/proc");
+        h.gone = h
+            .pid
+            .is_some_and(|p| proc.join("self").exists() && !proc.join(p.to_string()).exists());
+        h
     }
 }
 
@@ -102,7 +125,7 @@ impl LockFile {
                 let _ = file.read_to_string(&mut text);
                 return Err(LockError::Held {
                     lock: path.to_path_buf(),
-                    holder: Holder::parse(&text),
+                    holder: Holder::of_held(&text),
                 });
             }
             Err(std::fs::TryLockError::Error(e)) => return Err(io("locking the lock file", e)),
@@ -229,5 +252,37 @@ mod tests {
         // The pid alone (an older build's file) and nothing at all still describe.
         assert_eq!(Holder::parse("42\n").describe(), " (pid 42)");
         assert_eq!(Holder::parse("").describe(), "");
+    }
+
+    /// A holder that took the lock through a read-only descriptor (a user who may not write
+    /// the file) leaves the previous holder's line in it. The refusal must not name that
+    /// process as the holder when it no longer runs: an operator looking for it finds
+    /// nothing, takes the lock for stale and deletes the file, and the next station then
+    /// locks a new file beside the running one.
+    #[test]
+    fn a_holder_line_of_a_process_that_no_longer_runs_is_not_named_as_the_holder() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.lock");
+        // pid_max itself is never a process's id (and no child is spawned here: a fork
+        // would share the other tests' locks until its exec).
+        let dead: u32 = std::fs::read_to_string("/proc/sys/kernel/pid_max")
+            .unwrap()
+            .trim()
+            .parse()
+            .unwrap();
+        std::fs::write(&path, format!("{dead}\nrun on state directory /old\n")).unwrap();
+        // The holder that could not write its line: a read-only descriptor's lock.
+        let reader = std::fs::File::open(&path).unwrap();
+        reader.try_lock().unwrap();
+        match LockFile::acquire(&path, "second") {
+            Err(LockError::Held { holder, .. }) => {
+                let said = holder.describe();
+                assert!(
+                    !said.starts_with(&format!(" (pid {dead}")) && said.contains("no longer runs"),
+                    "{said}"
+                );
+            }
+            other => panic!("not refused: {other:?}"),
+        }
     }
 }
