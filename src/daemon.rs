@@ -1437,6 +1437,15 @@ mod tests {
             !last.get(DQ::ServoEnable) && !last.get(DQ::FeedingLamp),
             "{last:?}"
         );
+        // The trace holds the daemon's io_ended command and replays exactly.
+        assert!(
+            t.records
+                .iter()
+                .any(|r| r.commands.contains(&Command::IoEnded)),
+            "no io_ended command recorded"
+        );
+        let verdict = crate::trace::verify(&t).unwrap();
+        assert_eq!(verdict.first_difference, None, "{verdict:?}");
 
         // The ledger: the first feed as it was recorded, the one the plant died in closed
         // as interrupted, none left open; the link alarms recorded.
