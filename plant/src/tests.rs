@@ -634,12 +634,9 @@ fn a_close_below_the_seat_stalls_the_motor_on_the_seat() {
     assert!(p.digital_input(DigitalInput::HomeSwitch));
 }
 
-/// A pellet jammed under a closing baffle stalls the motor at the jam: the drive reports
-/// the jam's height and is not in position, so the controller sees the baffle open and
-/// the close not done. Before, the motor reached the seat through a compliant coupling and
-/// the drive reported 0, in position (only the home switch told of the jam).
-#[test]
-fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
+/// A homed plant whose baffle, lifted to 28 mm, was closed onto a pellet jammed at 10 mm
+/// (the drive still commanding the seat).
+fn closed_onto_a_jam() -> Plant {
     let mut cfg = quiet();
     cfg.start_position_mm = 0.0;
     let mut p = enabled_plant(&cfg);
@@ -650,6 +647,16 @@ fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
     p.apply(ScriptAction::JamBaffle { at_mm: 10.0 });
     p.servo_command(&mv(3, 0));
     run(&mut p, 0.5);
+    p
+}
+
+/// A pellet jammed under a closing baffle stalls the motor at the jam: the drive reports
+/// the jam's height and is not in position, so the controller sees the baffle open and
+/// the close not done. Before, the motor reached the seat through a compliant coupling and
+/// the drive reported 0, in position (only the home switch told of the jam).
+#[test]
+fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
+    let mut p = closed_onto_a_jam();
     let fb = p.servo_feedback();
     assert_eq!(fb.position_pulses, 1000, "{fb:?}");
     assert!(!fb.in_position, "{fb:?}");
@@ -714,16 +721,7 @@ fn the_load_cell_stable_flag_does_not_depend_on_the_step_size() {
 #[test]
 fn a_jam_cleared_while_the_drive_is_off_does_not_move_the_baffle() {
     for estop in [false, true] {
-        let mut cfg = quiet();
-        cfg.start_position_mm = 0.0;
-        let mut p = enabled_plant(&cfg);
-        p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
-        run(&mut p, 1.0);
-        p.servo_command(&mv(2, 2800));
-        run(&mut p, 0.5);
-        p.apply(ScriptAction::JamBaffle { at_mm: 10.0 });
-        p.servo_command(&mv(3, 0));
-        run(&mut p, 0.5);
+        let mut p = closed_onto_a_jam();
         assert!((p.servo.following_error_mm() + 10.0).abs() < 1e-9);
         if estop {
             p.apply(ScriptAction::PressEstop);
