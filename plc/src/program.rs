@@ -2080,7 +2080,7 @@ impl Program {
                 };
                 (class, fill)
             }
-            // Gravimetric: planned on the flow the load cell has shown for the key, so the
+            // Gravimetric: planned on the flow the key's measured feeds delivered, so the
             // hold, its limit, a plan-closed feed and the predicted mass follow the hopper,
             // not the table (on the table's, a hopper slower than its table by more than the
             // hold limit's factor was closed short by the limit on every feed, for good: a
@@ -2092,10 +2092,11 @@ impl Program {
         let dispensed_before_g = self.learned.hopper.dispensed_g;
         let configured = curve.clone();
         let curve = curve.scaled_to(profile.baffle_mm, own_rate * rate_factor);
-        // On the profile's curve as configured, not the learned flow: the load cell's slope
-        // that the flow is learned from reads low when the flight is longer than its guess
-        // (the fit starts before the flow lands), and a preact bound scaled down with it
-        // capped the preact such a flight needs (feeds drifted to 5 % over).
+        // On the profile's curve as configured, not the learned flow: scaled by the load
+        // cell's slope (this session's first version), which reads low when the flight is
+        // longer than its guess (the fit starts before the flow lands), the preact's bound
+        // came down with it and capped the preact such a flight needs (feeds drifted to 5 %
+        // over). Not tried again with the delivered flow.
         let model_preact = self.initial_preact(&configured, profile.baffle_mm);
         let preact_g = match self.learned.preact_g.get(&key) {
             Some(&p) => p,
@@ -2408,21 +2409,18 @@ impl Program {
     /// own slope so far; both are over the key's reference curve, and read low on a cell
     /// that lags more than configured) over the table's, within [0.8, 1.25]; 1 with neither.
     fn fallback_ratio(&self, feed: &Feed) -> f64 {
+        // Without a delivered flow the plan was on the table (`rate_factor` 1).
         if self.learned.delivered_flow(&feed.key).is_some() {
             return 1.0;
         }
-        let shown = self
-            .learned
+        self.learned
             .flow_ratio
             .get(&feed.key)
             .copied()
             .or(feed.flow_ratio)
-            .filter(|r| r.is_finite() && *r > 0.0);
-        let planned = feed.rate_factor * feed.profile_over_key;
-        match shown {
-            Some(r) if planned.is_finite() && planned > 0.0 => (r / planned).clamp(0.8, 1.25),
-            _ => 1.0,
-        }
+            .filter(|r| r.is_finite() && *r > 0.0)
+            .map_or(1.0, |r| r / feed.profile_over_key.max(1e-9))
+            .clamp(0.8, 1.25)
     }
 
     /// A reading that does not move while the gate is open, after the first feed should have
@@ -2460,9 +2458,9 @@ impl Program {
         // mass over its hold is a reading of the flow the plan should assume; but not of a
         // feed the cell closed whose measurement the screen below rejects (a stone in the
         // trough): it is learned there, once the screen has taken it.
-        let cell_closed = !(feed.planned_close || feed.limit_closed);
+        let unscreened = feed.planned_close || feed.limit_closed;
         let delivered = mode == DosingMode::Gravimetric
-            && !cell_closed
+            && unscreened
             && self.learn_delivered_flow(feed, measured_g);
         if mode == DosingMode::Gravimetric && feed.planned_close {
             // Closed on the planned hold: the load cell decided nothing, so the feed says
@@ -2597,8 +2595,7 @@ impl Program {
                 }
             }
         }
-        let preact_g = feed.preact_g;
-        self.emit_learned(io, tick, key, preact_g);
+        self.emit_learned(io, tick, key, feed.preact_g);
     }
 
     /// Reports `key`'s learned values (`preact_g` if it has learned none), with the state for
