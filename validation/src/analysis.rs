@@ -34,7 +34,7 @@ use crate::data::Dataset;
 use crate::effects::{self, Candidate, Effect, Fit, Inputs};
 use crate::sanity;
 use crate::screen::{self, Derived, Sessions, Skipped, Test, Variable};
-use statrs::distribution::{ContinuousCDF, FisherSnedecor, StudentsT};
+use statrs::distribution::{ContinuousCDF, FisherSnedecor};
 
 /// Tunables of the analysis.
 #[derive(Debug, Clone)]
@@ -336,12 +336,15 @@ impl SessionComparison {
             .zip(&rg)
             .map(|(n, g)| 2.0 * (n / g).ln())
             .collect();
-        let (t, _) = crate::stats::t_test_zero(&log_ratio);
+        let (t, p_two) = crate::stats::t_test_zero(&log_ratio);
         let g_count = log_ratio.len();
+        // One-sided, that the mean log ratio is above zero, from the two-sided p.
         let p = if t.is_finite() {
-            StudentsT::new(0.0, 1.0, (g_count - 1) as f64)
-                .map(|dist| dist.sf(t))
-                .unwrap_or(1.0)
+            if t > 0.0 {
+                p_two / 2.0
+            } else {
+                1.0 - p_two / 2.0
+            }
         } else if g_count >= 2 && log_ratio.iter().all(|&l| l.is_finite() && l > 0.0) {
             // The same ratio in every session (no spread for a t-test): the sign test's p,
             // every session better.
