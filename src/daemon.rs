@@ -394,12 +394,6 @@ fn lock_station(loaded: &Loaded) -> Result<StationLocks, Error> {
     })?;
     let what = format!("run on state directory {}", dir.display());
     let state_lock = dir.join(LOCK_FILE);
-    let unlocked = |which: &str, e: &dyn std::fmt::Display, without: &str| {
-        tracing::warn!(
-            "{which}: {e}; running without it (a second station on this {without} would not \
-             be refused)"
-        );
-    };
     let state = match LockFile::acquire(&state_lock, &what) {
         Ok(l) => Some(l),
         Err(LockError::Held { lock, holder }) => {
@@ -417,15 +411,36 @@ fn lock_station(loaded: &Loaded) -> Result<StationLocks, Error> {
             None
         }
     };
+    let ledger = lock_ledger(loaded, state.is_some(), &what)?;
+    Ok(StationLocks {
+        _state: state,
+        _ledger: ledger,
+    })
+}
+
+/// Logs that the lock file `which` could not be taken (`e`) and the run goes on without it.
+fn unlocked(which: &str, e: &dyn std::fmt::Display, without: &str) {
+    tracing::warn!(
+        "{which}: {e}; running without it (a second station on this {without} would not be \
+         refused)"
+    );
+}
+
+/// [`lock_station`]'s second lock: the SQLite ledger's lock file, `what` this run; None for a
+/// ledger that has none (the JSON-lines journal, under the state directory's lock), one
+/// whose lock is the state directory's, held (`state_held`), or a lock that cannot be made
+/// (logged).
+fn lock_ledger(
+    loaded: &Loaded,
+    state_held: bool,
+    what: &str,
+) -> Result<Option<ledger::lock::LockFile>, Error> {
+    use ledger::lock::{LockError, LockFile};
+    let dir = &loaded.state_dir;
     let db = match (loaded.config.station.ledger, &loaded.config.ledger) {
         (LedgerKind::Sqlite, Some(cfg)) => &cfg.path,
         // The JSON-lines journal is in the state directory, under its lock.
-        _ => {
-            return Ok(StationLocks {
-                _state: state,
-                _ledger: None,
-            });
-        }
+        _ => return Ok(None),
     };
     // The ledger's directory as its store would make it, for its path to be canonical.
     if let Some(parent) = db.parent().filter(|p| !p.as_os_str().is_empty()) {
@@ -436,44 +451,32 @@ fn lock_station(loaded: &Loaded) -> Result<StationLocks, Error> {
         Err(e) => {
             let e = format!("{}: finding its lock file: {e}", db.display());
             unlocked("the ledger's lock file", &e, "ledger");
-            return Ok(StationLocks {
-                _state: state,
-                _ledger: None,
-            });
+            return Ok(None);
         }
     };
     // A ledger named so that its lock is the state directory's (`<state>/feedstation`) is
     // under that lock already: a second flock on it from this process would refuse itself.
     let canonical_state_lock = dir.canonicalize().map(|d| d.join(LOCK_FILE)).ok();
-    if state.is_some() && canonical_state_lock.as_ref() == Some(&ledger_lock) {
-        return Ok(StationLocks {
-            _state: state,
-            _ledger: None,
-        });
+    if state_held && canonical_state_lock.as_ref() == Some(&ledger_lock) {
+        return Ok(None);
     }
-    let ledger = match LockFile::acquire(&ledger_lock, &what) {
-        Ok(l) => Some(l),
-        Err(LockError::Held { lock, holder }) => {
-            return Err(Error::Other(format!(
-                "another feedstation{} is using ledger {} (it holds {}): this run's state \
+    match LockFile::acquire(&ledger_lock, what) {
+        Ok(l) => Ok(Some(l)),
+        Err(LockError::Held { lock, holder }) => Err(Error::Other(format!(
+            "another feedstation{} is using ledger {} (it holds {}): this run's state \
                  directory is {}, but two stations must not share a ledger (the second's \
                  start-up would close the first's open feed as interrupted); stop the other \
                  first, or give this station a ledger of its own ([ledger] path)",
-                holder.describe(),
-                db.display(),
-                lock.display(),
-                dir.display()
-            )));
-        }
+            holder.describe(),
+            db.display(),
+            lock.display(),
+            dir.display()
+        ))),
         Err(e) => {
             unlocked("the ledger's lock file", &e, "ledger");
-            None
+            Ok(None)
         }
-    };
-    Ok(StationLocks {
-        _state: state,
-        _ledger: ledger,
-    })
+    }
 }
 
 /// The panel's ledger reports: read from the SQLite file with a read-only connection of
