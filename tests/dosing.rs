@@ -13,9 +13,9 @@ use plc::events::{Alarm, EventKind};
 fn station(mode: DosingMode, edit: impl FnOnce(&mut Loaded)) -> Lockstep {
     let mut l = config::embedded_sim().unwrap();
     l.config.feed.mode = mode;
-    let p = &mut l.config.plant;
     // The plant flows exactly at the profile's rate (604 g/s at 28 mm) unless a test says.
-    p.rate_scale.insert("A".into(), 604.0 / 625.3);
+    lamb_flows_at(&mut l, 1.0);
+    let p = &mut l.config.plant;
     p.animals = vec![Animal {
         tag: 300,
         pellet_class: "A".into(),
@@ -27,6 +27,15 @@ fn station(mode: DosingMode, edit: impl FnOnce(&mut Loaded)) -> Lockstep {
     l.config.acquisition.repeat_window_ms = 0.0;
     edit(&mut l);
     Lockstep::new(&l).unwrap()
+}
+
+/// The plant's class A (the lamb's) flows at `k` times the lamb profile's 604 g/s at 28 mm
+/// (the rate table gives 625.3 g/s there).
+fn lamb_flows_at(l: &mut Loaded, k: f64) {
+    l.config
+        .plant
+        .rate_scale
+        .insert("A".into(), k * 604.0 / 625.3);
 }
 
 /// Runs until `n` feeds have ended; returns the plant's true mass of each.
@@ -71,10 +80,7 @@ fn timed_mode_excludes_the_stroke_exactly_when_the_plant_matches_the_model() {
 #[test]
 fn a_rate_error_biases_timed_mode_and_learning_removes_it() {
     let faster = |l: &mut Loaded| {
-        l.config
-            .plant
-            .rate_scale
-            .insert("A".into(), 1.05 * 604.0 / 625.3);
+        lamb_flows_at(l, 1.05);
     };
     let mut t = station(DosingMode::Timed, faster);
     let timed = feeds(&mut t, 3);
@@ -319,10 +325,7 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
 /// hold began. Its true mass.
 fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig), stones: usize) -> f64 {
     let mut g = station(DosingMode::Gravimetric, |l| {
-        l.config
-            .plant
-            .rate_scale
-            .insert("A".into(), 0.9 * 604.0 / 625.3);
+        lamb_flows_at(l, 0.9);
         cell(&mut l.config.plant);
     });
     let learned = feeds(&mut g, 12);
@@ -419,10 +422,7 @@ fn two_stones_in_the_trough_do_not_move_the_flow_a_planned_close_runs_at() {
 fn a_gravimetric_hopper_slower_than_its_hold_limit_allows_is_planned_at_its_own_flow() {
     let mut g = station(DosingMode::Gravimetric, |l| {
         l.config.feed.gravimetric.max_hold_factor = 1.25;
-        l.config
-            .plant
-            .rate_scale
-            .insert("A".into(), 0.75 * 604.0 / 625.3);
+        lamb_flows_at(l, 0.75);
     });
     let m = feeds(&mut g, 8);
     eprintln!("slow hopper, gravimetric feeds: {m:?}");
@@ -451,10 +451,7 @@ fn a_gravimetric_hopper_slower_than_its_hold_limit_allows_is_planned_at_its_own_
 fn a_gravimetric_ration_the_delivered_flow_puts_past_the_open_time_is_capped_not_refused() {
     let mut g = station(DosingMode::Gravimetric, |l| {
         l.config.safety.max_open_ms = 1500.0;
-        l.config
-            .plant
-            .rate_scale
-            .insert("A".into(), 0.3 * 604.0 / 625.3);
+        lamb_flows_at(l, 0.3);
     });
     // The first three feeds are planned within 0.8 of the table (a median of fewer feeds
     // may not take the plan further), and feasible; from the fourth, at the delivered flow.
@@ -481,10 +478,7 @@ fn a_gravimetric_ration_the_delivered_flow_puts_past_the_open_time_is_capped_not
 #[test]
 fn a_key_plans_within_a_fifth_of_its_table_until_three_feeds_are_measured() {
     let mut g = station(DosingMode::Gravimetric, |l| {
-        l.config
-            .plant
-            .rate_scale
-            .insert("A".into(), 0.5 * 604.0 / 625.3);
+        lamb_flows_at(l, 0.5);
     });
     feeds(&mut g, 4);
     let holds: Vec<f64> = g
@@ -512,10 +506,7 @@ fn a_key_plans_within_a_fifth_of_its_table_until_three_feeds_are_measured() {
 #[test]
 fn mode_learning_keeps_the_delivered_flow_for_a_later_gravimetric_plan() {
     let mut l = station(DosingMode::Learning, |l| {
-        l.config
-            .plant
-            .rate_scale
-            .insert("A".into(), 0.8 * 604.0 / 625.3);
+        lamb_flows_at(l, 0.8);
     });
     feeds(&mut l, 6);
     let learned = l.program.learned();

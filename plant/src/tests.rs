@@ -65,14 +65,7 @@ fn trapezoid_move_matches_the_analytic_duration() {
     p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 2000 }));
     run(&mut p, 1.0);
     // 28 mm at 200 mm/s and 4000 mm/s^2: 0.19 s (see rates::stroke tests).
-    p.servo_command(&cmd(
-        2,
-        ServoCommandKind::MoveAbs {
-            target_pulses: 2800,
-            speed_pps: 20_000,
-            accel_pps2: 400_000,
-        },
-    ));
+    p.servo_command(&mv(2, 2800));
     let mut t: f64 = 0.0;
     while !p.servo_feedback().in_position || t < 0.01 {
         p.step(1e-4);
@@ -159,14 +152,7 @@ fn same_seed_same_run() {
     cfg.random_order = true;
     let go = || {
         let mut p = enabled_plant(&cfg);
-        p.servo_command(&cmd(
-            1,
-            ServoCommandKind::MoveAbs {
-                target_pulses: 2800,
-                speed_pps: 20_000,
-                accel_pps2: 400_000,
-            },
-        ));
+        p.servo_command(&mv(1, 2800));
         run(&mut p, 30.0);
         (p.trough_g(), p.stats().clone())
     };
@@ -290,14 +276,7 @@ fn an_animal_that_leaves_mid_feed_does_not_change_the_class_flowing() {
     p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 2000 }));
     run(&mut p, 1.2);
     assert!(p.animal_present().is_some());
-    p.servo_command(&cmd(
-        2,
-        ServoCommandKind::MoveAbs {
-            target_pulses: 3000,
-            speed_pps: 20_000,
-            accel_pps2: 400_000,
-        },
-    ));
+    p.servo_command(&mv(2, 3000));
     run(&mut p, 0.5);
     let rate_over = |p: &mut Plant, s: f64| {
         let before = p.hopper_g();
@@ -394,25 +373,11 @@ fn the_flow_variation_of_a_feed_does_not_depend_on_the_step_size() {
         for _ in 0..steps(1.0) {
             p.step(dt);
         }
-        p.servo_command(&cmd(
-            1,
-            ServoCommandKind::MoveAbs {
-                target_pulses: 2800,
-                speed_pps: 20_000,
-                accel_pps2: 400_000,
-            },
-        ));
+        p.servo_command(&mv(1, 2800));
         for _ in 0..steps(0.7) {
             p.step(dt);
         }
-        p.servo_command(&cmd(
-            2,
-            ServoCommandKind::MoveAbs {
-                target_pulses: 0,
-                speed_pps: 20_000,
-                accel_pps2: 400_000,
-            },
-        ));
+        p.servo_command(&mv(2, 0));
         for _ in 0..steps(1.0) {
             p.step(dt);
         }
@@ -563,14 +528,7 @@ fn a_move_past_the_end_stop_stops_at_the_stop_and_never_comes_into_position() {
     cfg.start_position_mm = 0.0;
     cfg.backlash_mm = 0.1;
     let mut p = enabled_plant(&cfg);
-    p.servo_command(&cmd(
-        1,
-        ServoCommandKind::MoveAbs {
-            target_pulses: 100_000,
-            speed_pps: 20_000,
-            accel_pps2: 400_000,
-        },
-    ));
+    p.servo_command(&mv(1, 100_000));
     run(&mut p, 1.0);
     let stop = cfg.end_stop_mm();
     assert!(stop > cfg.upper_limit_mm);
@@ -592,14 +550,7 @@ fn a_move_past_the_end_stop_stops_at_the_stop_and_never_comes_into_position() {
     assert!(!fb.in_position && !fb.moving, "{fb:?}");
     assert_eq!(fb.position_pulses, at);
     // Back down: the baffle leaves the stop and the drive comes into position.
-    p.servo_command(&cmd(
-        2,
-        ServoCommandKind::MoveAbs {
-            target_pulses: 1000,
-            speed_pps: 20_000,
-            accel_pps2: 400_000,
-        },
-    ));
+    p.servo_command(&mv(2, 1000));
     run(&mut p, 5.5);
     let fb = p.servo_feedback();
     assert!(fb.in_position && fb.position_pulses == 1000, "{fb:?}");
@@ -617,14 +568,7 @@ fn a_close_below_the_seat_stalls_the_motor_on_the_seat() {
     p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
     run(&mut p, 1.0);
     assert!(p.servo_feedback().homed && p.servo_feedback().in_position);
-    p.servo_command(&cmd(
-        2,
-        ServoCommandKind::MoveAbs {
-            target_pulses: -500,
-            speed_pps: 20_000,
-            accel_pps2: 400_000,
-        },
-    ));
+    p.servo_command(&mv(2, -500));
     run(&mut p, 0.5);
     let fb = p.servo_feedback();
     assert_eq!(fb.position_pulses, 0, "{fb:?}");
