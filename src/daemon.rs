@@ -260,6 +260,10 @@ fn log_event(ev: &Event) {
             from_wall_ms,
             "the wall clock stepped; if it was wrong since, `feedstation ledger future` lists the feeds dated by it"
         ),
+        // The daemon logged the end as an error when it saw it.
+        EventKind::IoEnded { reason } => {
+            tracing::info!(reason, "the program failed safe on the I/O side's end")
+        }
         other => tracing::info!(event = ?other, "event"),
     }
 }
@@ -803,8 +807,6 @@ pub(crate) async fn run_with_hooks(
     let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
     let (ev_tx, ev_rx) = mpsc::channel::<Event>();
     let (status_tx, status_rx) = tokio::sync::watch::channel(Status::default());
-    // The daemon's own handle on the panel's events: an I/O side that ends is shown there.
-    let daemon_events = panel_events.clone();
     let hmi_token = tokio_util::sync::CancellationToken::new();
     let hmi_task = match hmi_listener {
         Some(listener) => {
@@ -864,8 +866,6 @@ pub(crate) async fn run_with_hooks(
         trace,
     };
     let period = Duration::from_secs_f64(loaded.config.station.scan_period_ms / 1000.0);
-    // About when the program's monotonic clock starts, for the daemon's own events.
-    let scan_started = Instant::now();
     let handle = scan::spawn(
         program,
         wrap(exchange),
@@ -918,14 +918,10 @@ pub(crate) async fn run_with_hooks(
         tracing::error!("{reason}: every link reported down; stopping");
         links_down(&bus_inputs);
         // No link comes back: the stop records the feed a fault left unconfirmed as
-        // interrupted, rather than waiting for a close until the shutdown time-out.
-        let _ = cmd_tx.send(Command::IoEnded);
-        daemon_events.push(Event {
-            t_ms: scan_started.elapsed().as_secs_f64() * 1e3,
-            wall_ms: scan::wall_ms_now(),
-            kind: EventKind::IoEnded {
-                reason: reason.clone(),
-            },
+        // interrupted, rather than waiting for a close until the shutdown time-out. The
+        // program reports the end as an event: the ledger, the log and the panel get it.
+        let _ = cmd_tx.send(Command::IoEnded {
+            reason: reason.clone(),
         });
         Some(reason)
     };
@@ -1005,7 +1001,17 @@ pub(crate) async fn run_with_hooks(
     let plant_dispensed = match io {
         Io::Plant(t) => match (io_result, t) {
             (Some(IoEnd::Plant(r)), _) => r.ok(),
-            (_, Some(t)) => t.join().ok(),
+            // A panic after the scan ended (its final outputs written): nothing is left to
+            // fail safe, but the run must not end as a clean stop.
+            (_, Some(t)) => match t.join() {
+                Ok(g) => Some(g),
+                r @ Err(_) => {
+                    let reason = format!("{} after the scan ended", plant_end_reason(&r));
+                    tracing::error!("{reason}");
+                    io_failure.get_or_insert(reason);
+                    None
+                }
+            },
             (_, None) => None,
         },
         Io::Bus(mut task) => {
@@ -1362,6 +1368,55 @@ mod tests {
         }
     }
 
+    /// The simulated plant, panicking as its thread ends, after the scan has ended.
+    struct PanicsAtEnd(plant::Plant);
+
+    impl SimDevices for PanicsAtEnd {
+        fn apply_outputs(&mut self, out: &plc::image::OutputImage) {
+            self.0.apply_outputs(out);
+        }
+        fn step(&mut self, dt_s: f64) {
+            self.0.step(dt_s);
+        }
+        fn read_inputs(&self, img: &mut plc::image::InputImage) {
+            self.0.read_inputs(img);
+        }
+        fn dispensed_g(&self) -> f64 {
+            panic!("injected failure at the end")
+        }
+    }
+
+    /// A plant thread that panics after the scan has ended (its final outputs written) fails
+    /// the run with the panic's message. Before, the final join dropped it: the run ended
+    /// with success and no line in the log.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_plant_thread_that_panics_after_the_scan_fails_the_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        loaded.config.ledger.as_mut().unwrap().path = dir.path().join("ledger.db");
+        let hooks = Hooks {
+            plant: Box::new(|inner| Box::new(PanicsAtEnd(inner))),
+            ..Hooks::default()
+        };
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(2)),
+            ..RunOptions::default()
+        };
+        let r = finish(run_with_hooks(loaded, opts, std::future::pending(), hooks).await);
+        let err = r
+            .expect_err("a plant panic after the scan ended as a clean stop")
+            .to_string();
+        assert!(
+            err.contains(
+                "the simulated plant thread panicked: injected failure at the end after the \
+                 scan ended"
+            ),
+            "{err}"
+        );
+    }
+
     /// The simulated plant's thread panics with the baffle open in the second feed: treated
     /// as every link lost. The program's fail-safe trips (its link alarms, the feed
     /// interrupted), the outputs end off (drive disabled, feeding lamp off), the panel's
@@ -1444,7 +1499,7 @@ mod tests {
         assert!(
             t.records
                 .iter()
-                .any(|r| r.commands.contains(&Command::IoEnded)),
+                .any(|r| r.commands.iter().any(|c| matches!(c, Command::IoEnded { reason } if reason.contains("injected plant failure")))),
             "no io_ended command recorded"
         );
         let verdict = crate::trace::verify(&t).unwrap();
@@ -1468,6 +1523,11 @@ mod tests {
                 .any(|a| a.alarm == "servo_link_lost" && a.action == "raised"),
             "{alarms:#?}"
         );
+        // And why the links were lost, once (before session 52 the panel alone had it).
+        let ended = store.events_of("io_ended").unwrap();
+        assert_eq!(ended.len(), 1, "{ended:#?}");
+        let reason = ended[0].body["reason"].as_str().unwrap_or_default();
+        assert!(reason.contains("injected plant failure"), "{ended:#?}");
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -59,8 +59,10 @@ pub const QUEUE_CAPACITY: usize = 16_384;
 /// The current header version (2: `program`, `rates` and `learned` in the header; 3: quiet
 /// scan times in `quiet_ns` lines; 4: the clock guard's answers in `clock`, so a build that
 /// would replay without them refuses the trace; 5: `program.load_cell`, which a build
-/// before it would refuse as an unknown field instead of saying the trace is newer).
-pub const VERSION: u32 = 5;
+/// before it would refuse as an unknown field instead of saying the trace is newer; 6: the
+/// daemon's `io_ended` command with its `reason`, which a build before it would refuse as an
+/// unknown variant at its line).
+pub const VERSION: u32 = 6;
 /// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
 /// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
 /// within a few ε of it, ε = 2.2·10⁻¹⁶).

@@ -2,13 +2,14 @@
 //! (`quiet_ns` lines) and replays exactly; version 2 traces (quiet times as `quiet_ms`
 //! lists of milliseconds, in the next record or in lines of their own), written here by the
 //! version 2 encoder and by hand, still load and replay; a newer version or a bad
-//! `quiet_ns` line is refused with its file and line.
+//! `quiet_ns` line is refused with its file and line; version 5's `io_ended` command without
+//! its reason still loads.
 
 mod common;
 
 use feedstation::config;
 use feedstation::trace::{Header, QUIET_CHUNK, Trace, VERSION, replay};
-use plc::program::Learned;
+use plc::program::{Command, Learned};
 use std::path::Path;
 
 /// Records the simulated station (first animal at 3 s) for `seconds` of virtual time into
@@ -62,7 +63,7 @@ fn a_version_3_trace_keeps_quiet_scans_as_nanosecond_lines_and_replays_exactly()
     assert!(quiet_lines >= 8, "{quiet_lines} quiet lines");
 
     let trace = Trace::load(&path).unwrap();
-    assert_eq!(VERSION, 5); // versions 4 and 5 keep version 3's quiet lines
+    assert_eq!(VERSION, 6); // versions 4 to 6 keep version 3's quiet lines
     assert_eq!(trace.header.version, VERSION);
     assert_eq!(common::scan_times(&trace).len(), 8000);
     assert_eq!(trace.recorded_commands(), live);
@@ -139,6 +140,40 @@ fn a_hand_written_version_2_trace_loads_and_replays() {
     assert_eq!(t.dropped, 0);
     // Seven scans, nothing commanded yet (the drive is off).
     assert_eq!(replay(&t).unwrap(), []);
+}
+
+/// Version 5 recorded the daemon's `io_ended` command without its reason: such a trace
+/// loads, with the reason empty, and replays (version 6 added `reason`, so that the program
+/// reports it and the ledger records it).
+#[test]
+fn a_version_5_io_ended_command_without_a_reason_loads_and_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("v5.jsonl");
+    let with_commands = |t_ms: f64, commands: &str| {
+        let r = v2_record(t_ms, "");
+        format!("{},\"commands\":{commands}}}", &r[..r.len() - 1])
+    };
+    let lines = [
+        header(5),
+        v2_record(0.5, ""),
+        with_commands(1.5, r#"[{"command":"io_ended"},{"command":"shutdown"}]"#),
+        v2_record(2.5, ""),
+    ];
+    std::fs::write(&path, lines.join("\n") + "\n").unwrap();
+    let t = Trace::load(&path).unwrap();
+    assert_eq!(t.header.version, 5);
+    assert_eq!(
+        t.records[1].commands,
+        [
+            Command::IoEnded {
+                reason: String::new()
+            },
+            Command::Shutdown
+        ]
+    );
+    assert_eq!(t.recorded_commands(), replay(&t).unwrap());
+    let verdict = feedstation::trace::verify(&t).unwrap();
+    assert_eq!(verdict.first_difference, None, "{verdict:?}");
 }
 
 /// The error loading `path` (a panic if it loads).

@@ -706,7 +706,7 @@ async fn command(
             "the panel cannot stop the controller; stop the service instead".into(),
         ));
     }
-    if c == Command::IoEnded {
+    if matches!(c, Command::IoEnded { .. }) {
         return Err(ApiError(
             StatusCode::FORBIDDEN,
             "io_ended is the daemon's own command (its devices ended), not the panel's".into(),

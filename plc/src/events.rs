@@ -181,7 +181,7 @@ pub enum EventKind {
     State { state: String },
     /// The I/O side (the field bus task, or the simulated plant's thread) ended before it
     /// was told to, `reason` saying how (with a panic's message); every link now reads
-    /// down. Not the program's: the daemon puts it among the events it shows and logs.
+    /// down. The program reports it as it takes the daemon's [`crate::program::Command::IoEnded`].
     IoEnded { reason: String },
 }
 

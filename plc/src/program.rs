@@ -62,8 +62,14 @@ pub enum Command {
     /// as interrupted at once and the program goes off. (Without it a lost servo link with a
     /// feed open held the stop until the daemon's shutdown time-out, and the scan ended with
     /// the feed unrecorded and the drive still enabled in its outputs.) Refused from the
-    /// panel, as `Shutdown` is.
-    IoEnded,
+    /// panel, as `Shutdown` is. `reason` says how the I/O side ended (with a panic's
+    /// message); the program reports it once as [`EventKind::IoEnded`], so it reaches the
+    /// ledger's events, the log and the panel like the program's own events, and a replayed
+    /// trace gives it again. Empty in a version-5 trace, which recorded no reason.
+    IoEnded {
+        #[serde(default)]
+        reason: String,
+    },
 }
 
 /// The least change of the wall clock against the monotonic clock between two scans that is
@@ -791,7 +797,12 @@ impl Program {
                 }
                 Command::Inhibit { on } => self.inhibit = on,
                 Command::Shutdown => self.shutdown = true,
-                Command::IoEnded => self.io_ended = true,
+                Command::IoEnded { reason } => {
+                    if !self.io_ended {
+                        self.io_ended = true;
+                        self.emit(io, tick, EventKind::IoEnded { reason });
+                    }
+                }
             }
         }
         self.handle_acks(tick, io);

@@ -2738,7 +2738,7 @@ fn a_stop_cut_short_in_the_reference_run_is_not_a_closed_baffle() {
 }
 
 /// A feed in its hold when the I/O side ends for good (every link down, and the daemon's
-/// `Command::IoEnded`): the stop records the feed as interrupted and goes off at once, the
+/// `Command::IoEnded`, reported once as an event): the stop records the feed as interrupted and goes off at once, the
 /// drive disabled and the feeding lamp off. Without the command the stop keeps waiting for a
 /// close that no link can confirm (a link that may come back), as before; on a dead plant
 /// thread or bus task the daemon's shutdown time-out then ended the scan with the feed
@@ -2759,12 +2759,28 @@ fn a_stop_after_the_io_side_ended_records_the_feed_as_interrupted_at_once() {
         assert!(s.has_alarm(Alarm::ServoLinkLost), "{:?}", s.p.alarms());
         assert!(s.results.is_empty(), "{:?}", s.results);
         let mut cmds = vec![Command::Shutdown];
+        let ended = || Command::IoEnded {
+            reason: "the field bus task ended".into(),
+        };
         if io_ended {
-            cmds.insert(0, Command::IoEnded);
+            // Given twice (a daemon that saw the end twice): reported once.
+            cmds.splice(0..0, [ended(), ended()]);
         }
         s.step_cmds(cmds);
         s.run(2000);
+        // The program reports the end with the daemon's reason, so the ledger records it.
+        let reported: Vec<&EventKind> = s
+            .events
+            .iter()
+            .filter(|k| matches!(k, EventKind::IoEnded { .. }))
+            .collect();
         if io_ended {
+            assert_eq!(
+                reported,
+                [&EventKind::IoEnded {
+                    reason: "the field bus task ended".into()
+                }]
+            );
             assert!(s.p.is_off(), "{}", s.p.state().name());
             assert!(
                 !s.out.get(DQ::ServoEnable) && !s.out.get(DQ::FeedingLamp),
@@ -2774,6 +2790,7 @@ fn a_stop_after_the_io_side_ended_records_the_feed_as_interrupted_at_once() {
             assert_eq!(s.results.len(), 1, "{:?}", s.results);
             assert_eq!(s.results[0].outcome, FeedOutcome::Interrupted);
         } else {
+            assert!(reported.is_empty(), "{reported:?}");
             assert!(!s.p.is_off(), "stopped without the close confirmed");
             assert!(s.results.is_empty(), "{:?}", s.results);
         }
