@@ -377,6 +377,9 @@ struct StationLocks {
     _ledger: Option<ledger::lock::LockFile>,
 }
 
+/// How often a station that waits for a ledger tool's lock tries it again.
+const TOOL_LOCK_POLL: Duration = Duration::from_millis(250);
+
 /// Takes the state directory and the ledger for this run: creates the directory and locks
 /// [`LOCK_FILE`] in it, then the SQLite ledger's lock file beside the ledger (its path made
 /// canonical, so a symbolic link or a relative path to it takes the same lock), each with
@@ -384,42 +387,89 @@ struct StationLocks {
 /// beside the service), or on another directory with the same ledger (a second station file
 /// copied from the first), is refused here, before its start-up recovery closes the running
 /// station's open feed as interrupted and it feeds from the same ledger (and drives the same
-/// devices); so is a station started while `feedstation ledger retime --apply` writes the
-/// ledger. The locks are held as long as the returned value is. A lock file that cannot be
-/// made (a read-only directory) is logged and the run goes on without it: the ledger's own
-/// failure then blocks feeding with its alarm, as before. A file this user may not write
-/// (the service's) is locked through a read-only descriptor ([`ledger::lock::LockFile`]).
+/// devices). A ledger tool writing the ledger (`feedstation ledger retime --apply`) ends by
+/// itself: the station waits for it, holding the state directory's lock, and logs once that
+/// it waits (refused, a service started meanwhile would fail its starts until systemd's start
+/// limit gave up on it). `stop` resolving ends the wait: `None`, nothing started.
+///
+/// The locks are held as long as the returned value is. A lock file that cannot be made (a
+/// read-only directory) is logged and the run goes on without it: the ledger's own failure
+/// then blocks feeding with its alarm, as before. A file this user may not write (the
+/// service's) is locked through a read-only descriptor ([`ledger::lock::LockFile`]).
+async fn lock_station_waiting(
+    loaded: &Loaded,
+    mut stop: std::pin::Pin<&mut impl std::future::Future<Output = ()>>,
+) -> Result<Option<StationLocks>, Error> {
+    let state = lock_state(loaded)?;
+    let mut waited = false;
+    loop {
+        match lock_ledger(loaded, state.is_some()) {
+            Ok(ledger) => {
+                if waited {
+                    tracing::info!("the ledger tool has ended; starting");
+                }
+                return Ok(Some(StationLocks {
+                    _state: state,
+                    _ledger: ledger,
+                }));
+            }
+            Err(LedgerLock::Refused(e)) => return Err(e),
+            Err(LedgerLock::Tool(why)) => {
+                if !waited {
+                    tracing::warn!("{why}; waiting for it to end before the station starts");
+                    waited = true;
+                }
+                tokio::select! {
+                    _ = stop.as_mut() => {
+                        tracing::info!("stop requested while waiting for the ledger tool");
+                        return Ok(None);
+                    }
+                    _ = tokio::time::sleep(TOOL_LOCK_POLL) => {}
+                }
+            }
+        }
+    }
+}
+
+/// [`lock_station_waiting`] without the wait: a ledger tool's lock refuses the run.
+#[cfg(test)]
 fn lock_station(loaded: &Loaded) -> Result<StationLocks, Error> {
+    let state = lock_state(loaded)?;
+    match lock_ledger(loaded, state.is_some()) {
+        Ok(ledger) => Ok(StationLocks {
+            _state: state,
+            _ledger: ledger,
+        }),
+        Err(LedgerLock::Refused(e)) => Err(e),
+        Err(LedgerLock::Tool(why)) => Err(Error::Other(why)),
+    }
+}
+
+/// [`lock_station_waiting`]'s first lock: [`LOCK_FILE`] in the state directory (made if
+/// missing); None if it cannot be made (logged).
+fn lock_state(loaded: &Loaded) -> Result<Option<ledger::lock::LockFile>, Error> {
     use ledger::lock::{LockError, LockFile};
     let dir = &loaded.state_dir;
     std::fs::create_dir_all(dir).map_err(|source| Error::Io {
         context: format!("creating state directory {}", dir.display()),
         source,
     })?;
-    let what = format!("run on state directory {}", dir.display());
     let state_lock = dir.join(LOCK_FILE);
-    let state = match LockFile::acquire(&state_lock, &what) {
-        Ok(l) => Some(l),
-        Err(LockError::Held { lock, holder }) => {
-            return Err(Error::Other(format!(
-                "another feedstation{} is running on state directory {} (it holds {}): \
+    match LockFile::acquire(&state_lock, &ledger::lock::station_holder(dir)) {
+        Ok(l) => Ok(Some(l)),
+        Err(LockError::Held { lock, holder }) => Err(Error::Other(format!(
+            "another feedstation{} is running on state directory {} (it holds {}): \
                  stop it first (systemctl stop feedstation), or give this run a state \
                  directory of its own (FEEDSTATION_STATE_DIR)",
-                holder.describe(),
-                dir.display(),
-                lock.display()
-            )));
-        }
+            holder.describe(),
+            dir.display(),
+            lock.display()
+        ))),
         Err(e) => {
             unlocked("the state directory's lock file", &e, "directory");
-            None
+            Ok(None)
         }
-    };
-    let ledger = lock_ledger(loaded, state.is_some(), &what)?;
-    Ok(StationLocks {
-        _state: state,
-        _ledger: ledger,
-    })
+    }
 }
 
 /// Logs that the lock file `which` could not be taken (`e`) and the run goes on without it.
@@ -430,16 +480,22 @@ fn unlocked(which: &str, e: &dyn std::fmt::Display, without: &str) {
     );
 }
 
-/// [`lock_station`]'s second lock: the SQLite ledger's lock file, `what` this run; None for a
-/// ledger that has none (the JSON-lines journal, under the state directory's lock), one
-/// whose lock is the state directory's, held (`state_held`), or a lock that cannot be made
-/// (logged).
+/// Why [`lock_ledger`] did not take the ledger's lock.
+enum LedgerLock {
+    /// Another station, or a holder that cannot be told apart from one: the run is refused.
+    Refused(Error),
+    /// A ledger tool writes the ledger (what it is, for the log): it ends by itself.
+    Tool(String),
+}
+
+/// [`lock_station_waiting`]'s second lock: the SQLite ledger's lock file; None for a ledger
+/// that has none (the JSON-lines journal, under the state directory's lock), one whose lock
+/// is the state directory's, held (`state_held`), or a lock that cannot be made (logged).
 fn lock_ledger(
     loaded: &Loaded,
     state_held: bool,
-    what: &str,
-) -> Result<Option<ledger::lock::LockFile>, Error> {
-    use ledger::lock::{LockError, LockFile};
+) -> Result<Option<ledger::lock::LockFile>, LedgerLock> {
+    use ledger::lock::{HolderKind, LockError, LockFile};
     let dir = &loaded.state_dir;
     let db = match (loaded.config.station.ledger, &loaded.config.ledger) {
         (LedgerKind::Sqlite, Some(cfg)) => &cfg.path,
@@ -464,9 +520,17 @@ fn lock_ledger(
     if state_held && canonical_state_lock.as_ref() == Some(&ledger_lock) {
         return Ok(None);
     }
-    match LockFile::acquire(&ledger_lock, what) {
+    match LockFile::acquire(&ledger_lock, &ledger::lock::station_holder(dir)) {
         Ok(l) => Ok(Some(l)),
-        Err(LockError::Held { lock, holder }) => Err(Error::Other(format!(
+        Err(LockError::Held { lock, holder }) if holder.kind() == HolderKind::Tool => {
+            Err(LedgerLock::Tool(format!(
+                "ledger {}: a ledger tool{} is writing it (it holds {})",
+                db.display(),
+                holder.describe(),
+                lock.display()
+            )))
+        }
+        Err(LockError::Held { lock, holder }) => Err(LedgerLock::Refused(Error::Other(format!(
             "another feedstation{} is using ledger {} (it holds {}): this run's state \
                  directory is {}, but two stations must not share a ledger (the second's \
                  start-up would close the first's open feed as interrupted); stop the other \
@@ -475,7 +539,7 @@ fn lock_ledger(
             db.display(),
             lock.display(),
             dir.display()
-        ))),
+        )))),
         Err(e) => {
             unlocked("the ledger's lock file", &e, "ledger");
             Ok(None)
@@ -715,9 +779,19 @@ pub(crate) async fn run_with_hooks(
         plant: plant_wrap,
         events: panel_events,
     } = hooks;
+    let mut shutdown = std::pin::pin!(shutdown);
     // The state directory and the ledger first: a second station on either is refused
-    // before it opens anything (held until the end of the run).
-    let _locks = lock_station(&loaded)?;
+    // before it opens anything (held until the end of the run); a ledger tool writing the
+    // ledger is waited for.
+    let Some(_locks) = lock_station_waiting(&loaded, shutdown.as_mut()).await? else {
+        return Ok((
+            Summary {
+                final_state: "not started".into(),
+                ..Summary::default()
+            },
+            None,
+        ));
+    };
     // The panel's socket next: an address that cannot be served stops the start-up before
     // anything moves.
     let hmi_listener = match opts.hmi.or(loaded.config.hmi.as_ref().map(|h| h.listen)) {
@@ -926,7 +1000,7 @@ pub(crate) async fn run_with_hooks(
         Some(reason)
     };
     tokio::select! {
-        _ = shutdown => tracing::info!("shutdown requested"),
+        _ = &mut shutdown => tracing::info!("shutdown requested"),
         _ = async {
             match duration {
                 Some(d) => tokio::time::sleep(d).await,
@@ -1187,24 +1261,77 @@ mod tests {
     }
 
     /// While `feedstation ledger retime --apply` holds the ledger's lock, a station starting
-    /// on it is refused, naming the tool (before, it started and ran with `LedgerFailed`,
-    /// feeding nothing until restarted by hand).
-    #[test]
-    fn a_station_is_refused_while_a_ledger_tool_writes_its_ledger() {
+    /// on it waits, holding its state directory (a second station there is refused
+    /// meanwhile), and takes the ledger once the tool ends; a stop while it waits ends the
+    /// wait with nothing started. Before session 52 it was refused: under systemd,
+    /// `Restart=on-failure` with `RestartSec=2` reached the start limit during a long
+    /// correction and left the service failed.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_station_waits_while_a_ledger_tool_writes_its_ledger() {
         let dir = tempfile::tempdir().unwrap();
         let db = dir.path().join("ledger.db");
         std::fs::write(&db, b"").unwrap();
-        let _tool = ledger::cli::lock_for_writing(&db, "ledger retime --apply")
+        let state = dir.path().join("s");
+        let station = station_on(&state, &db);
+        let tool = ledger::cli::lock_for_writing(&db, &ledger::lock::tool_holder("retime"))
             .unwrap()
             .unwrap();
-        let err = lock_station(&station_on(&dir.path().join("s"), &db))
-            .unwrap_err()
-            .to_string();
+        // Without the wait: refused, naming the tool.
+        let err = lock_station(&station).unwrap_err().to_string();
         assert!(
             err.contains("ledger retime --apply")
                 && err.contains(&format!("pid {}", std::process::id())),
             "{err}"
         );
+
+        // Waiting: the tool ends after a second.
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let waiting = tokio::spawn(async move {
+            let stop = std::pin::pin!(async {
+                let _ = stop_rx.await;
+            });
+            lock_station_waiting(&station, stop)
+                .await
+                .map(|l| l.is_some())
+        });
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        assert!(!waiting.is_finished(), "did not wait for the tool");
+        let err = lock_station(&station_on(&state, &dir.path().join("other.db")))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("is running on state directory"), "{err}");
+        drop(tool);
+        let started = tokio::time::timeout(Duration::from_secs(5), waiting)
+            .await
+            .expect("still waiting after the tool ended")
+            .unwrap()
+            .unwrap();
+        assert!(started);
+        drop(stop_tx);
+
+        // A stop while it waits: nothing started, the state directory free again.
+        let _tool = ledger::cli::lock_for_writing(&db, &ledger::lock::tool_holder("undo"))
+            .unwrap()
+            .unwrap();
+        let station = station_on(&state, &db);
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let waiting = tokio::spawn(async move {
+            let stop = std::pin::pin!(async {
+                let _ = stop_rx.await;
+            });
+            lock_station_waiting(&station, stop)
+                .await
+                .map(|l| l.is_some())
+        });
+        tokio::time::sleep(Duration::from_millis(600)).await;
+        stop_tx.send(()).unwrap();
+        let started = tokio::time::timeout(Duration::from_secs(5), waiting)
+            .await
+            .expect("a stop did not end the wait")
+            .unwrap()
+            .unwrap();
+        assert!(!started);
+        drop(lock_state(&station_on(&state, &db)).unwrap());
     }
 
     /// A bus that delivers a healthy image, then panics (as a bug in a bus task would):

@@ -519,7 +519,7 @@ pub fn run_ledger_to(
     };
     // Held until the tool is done.
     let _lock = match writes {
-        Some(tool) => lock_for_writing(db_path, &format!("ledger {tool} --apply"))?,
+        Some(tool) => lock_for_writing(db_path, &crate::lock::tool_holder(tool))?,
         None => None,
     };
     let mut store = if writes.is_some() {

@@ -86,7 +86,7 @@ pub enum LedgerError {
     InUse { path: PathBuf },
     /// Another process holds the ledger's lock file ([`lock::ledger_lock_path`]): a station
     /// running on it, or another tool writing it.
-    #[error("ledger {}: in use by another process, feedstation{} holding {}; stop the station first (`systemctl stop feedstation`) and run the command again; nothing was changed", path.display(), holder.describe(), lock.display())]
+    #[error("ledger {}: in use by another process, feedstation{} holding {}; {}; nothing was changed", path.display(), holder.describe(), lock.display(), holder.advice())]
     Locked {
         path: PathBuf,
         lock: PathBuf,

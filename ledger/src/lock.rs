@@ -17,6 +17,31 @@
 use std::io::{Read as _, Seek as _, Write as _};
 use std::path::{Path, PathBuf};
 
+/// What a station daemon writes into its locks: `run on state directory <dir>`.
+pub fn station_holder(state_dir: &Path) -> String {
+    format!("{STATION_PREFIX}{}", state_dir.display())
+}
+
+/// What a ledger tool that writes writes into the ledger's lock: `ledger <tool> --apply`.
+pub fn tool_holder(tool: &str) -> String {
+    format!("{TOOL_PREFIX}{tool} --apply")
+}
+
+const STATION_PREFIX: &str = "run on state directory ";
+const TOOL_PREFIX: &str = "ledger ";
+
+/// Who holds a lock, as far as its line tells.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HolderKind {
+    /// A station daemon ([`station_holder`]).
+    Station,
+    /// A ledger tool writing the ledger ([`tool_holder`]): it ends by itself.
+    Tool,
+    /// The line says neither (an older build's pid alone, no line, a holder that could not
+    /// write its own).
+    Unknown,
+}
+
 /// A held lock: released when dropped (or when the process ends).
 #[derive(Debug)]
 pub struct LockFile {
@@ -54,6 +79,36 @@ impl Holder {
             (Some(p), false) => format!(" (pid {p}, {})", self.what),
             (None, false) => format!(" ({})", self.what),
             (None, true) => String::new(),
+        }
+    }
+
+    /// Who it is, from its line.
+    pub fn kind(&self) -> HolderKind {
+        if self.gone {
+            HolderKind::Unknown
+        } else if self.what.starts_with(STATION_PREFIX) {
+            HolderKind::Station
+        } else if self.what.starts_with(TOOL_PREFIX) {
+            HolderKind::Tool
+        } else {
+            HolderKind::Unknown
+        }
+    }
+
+    /// What a ledger tool refused by this holder should do: stop the station, or wait for
+    /// the other tool to end.
+    pub fn advice(&self) -> &'static str {
+        match self.kind() {
+            HolderKind::Station => {
+                "stop the station first (`systemctl stop feedstation`) and run the command again"
+            }
+            HolderKind::Tool => {
+                "another ledger tool is writing it: wait for it to end and run the command again"
+            }
+            HolderKind::Unknown => {
+                "stop the station (`systemctl stop feedstation`) or wait for the ledger tool \
+                 that writes it to end, and run the command again"
+            }
         }
     }
 
@@ -252,6 +307,34 @@ mod tests {
         // The pid alone (an older build's file) and nothing at all still describe.
         assert_eq!(Holder::parse("42\n").describe(), " (pid 42)");
         assert_eq!(Holder::parse("").describe(), "");
+    }
+
+    #[test]
+    fn a_holder_is_told_apart_by_its_line() {
+        let kind = |what: &str| Holder::parse(&format!("42\n{what}\n")).kind();
+        assert_eq!(
+            kind(&station_holder(Path::new("/var/lib/feedstation"))),
+            HolderKind::Station
+        );
+        assert_eq!(kind(&tool_holder("retime")), HolderKind::Tool);
+        assert_eq!(kind(""), HolderKind::Unknown);
+        assert_eq!(kind("something else"), HolderKind::Unknown);
+        assert!(
+            Holder::parse("42\nledger undo --apply\n")
+                .advice()
+                .contains("wait")
+        );
+        assert!(
+            !Holder::parse("42\nrun on state directory /s\n")
+                .advice()
+                .contains("wait")
+        );
+        // A line left by an earlier holder says nothing of the one that holds the lock.
+        let gone = Holder {
+            gone: true,
+            ..Holder::parse("42\nledger undo --apply\n")
+        };
+        assert_eq!(gone.kind(), HolderKind::Unknown);
     }
 
     /// A holder that took the lock through a read-only descriptor (a user who may not write

@@ -494,6 +494,7 @@ fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
             && msg.contains(&format!("pid {}", std::process::id()))
             && msg.contains("run on state directory /var/lib/feedstation")
             && msg.contains(&station.path().display().to_string())
+            && msg.contains("stop the station first")
             && msg.contains("nothing was changed"),
         "{msg}"
     );
@@ -506,6 +507,11 @@ fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
         .expect("no lock taken");
     let e = tool(&link, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
     assert!(e.to_string().contains("ledger retime --apply"), "{e}");
+    // A tool is told to wait for the other tool, not to stop a station that is not running.
+    assert!(
+        e.to_string().contains("wait for it to end") && !e.to_string().contains("systemctl stop"),
+        "{e}"
+    );
     drop(tool_lock);
     tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
     assert!(rows(&p)[1].recorded_intent_wall_ms.is_some());
