@@ -1260,6 +1260,26 @@ mod tests {
         assert!(err.contains("is using ledger"), "{err}");
     }
 
+    /// [`lock_station_waiting`] for `station` on a task of its own: the sender stops its wait,
+    /// the task says whether it took the locks.
+    fn wait_for_locks(
+        station: Loaded,
+    ) -> (
+        tokio::sync::oneshot::Sender<()>,
+        tokio::task::JoinHandle<Result<bool, Error>>,
+    ) {
+        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+        let waiting = tokio::spawn(async move {
+            let stop = std::pin::pin!(async {
+                let _ = stop_rx.await;
+            });
+            lock_station_waiting(&station, stop)
+                .await
+                .map(|l| l.is_some())
+        });
+        (stop_tx, waiting)
+    }
+
     /// While `feedstation ledger retime --apply` holds the ledger's lock, a station starting
     /// on it waits, holding its state directory (a second station there is refused
     /// meanwhile), and takes the ledger once the tool ends; a stop while it waits ends the
@@ -1285,15 +1305,7 @@ mod tests {
         );
 
         // Waiting: the tool ends after a second.
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let waiting = tokio::spawn(async move {
-            let stop = std::pin::pin!(async {
-                let _ = stop_rx.await;
-            });
-            lock_station_waiting(&station, stop)
-                .await
-                .map(|l| l.is_some())
-        });
+        let (stop_tx, waiting) = wait_for_locks(station);
         tokio::time::sleep(Duration::from_secs(1)).await;
         assert!(!waiting.is_finished(), "did not wait for the tool");
         let err = lock_station(&station_on(&state, &dir.path().join("other.db")))
@@ -1314,15 +1326,7 @@ mod tests {
             .unwrap()
             .unwrap();
         let station = station_on(&state, &db);
-        let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-        let waiting = tokio::spawn(async move {
-            let stop = std::pin::pin!(async {
-                let _ = stop_rx.await;
-            });
-            lock_station_waiting(&station, stop)
-                .await
-                .map(|l| l.is_some())
-        });
+        let (stop_tx, waiting) = wait_for_locks(station);
         tokio::time::sleep(Duration::from_millis(600)).await;
         stop_tx.send(()).unwrap();
         let started = tokio::time::timeout(Duration::from_secs(5), waiting)
