@@ -365,6 +365,15 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 file.display(),
                 trace.records.len()
             );
+            // Said, not only skipped: the replay covers the trace up to there.
+            if let Some(line) = trace.truncated {
+                println!(
+                    "{}:{line}: the last line was cut short (the station was stopped while \
+                     it wrote, a kill or a power cut) and was left out: the replay covers \
+                     the lines before it",
+                    file.display()
+                );
+            }
         }
         Cmd::Check { config } => {
             let (loaded, _) = load(config.as_ref())?;

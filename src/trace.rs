@@ -60,8 +60,8 @@ pub const QUEUE_CAPACITY: usize = 16_384;
 /// scan times in `quiet_ns` lines; 4: the clock guard's answers in `clock`, so a build that
 /// would replay without them refuses the trace; 5: `program.load_cell`, which a build
 /// before it would refuse as an unknown field instead of saying the trace is newer; 6: the
-/// daemon's `io_ended` command with its `reason`, which a build before it would refuse as an
-/// unknown variant at its line).
+/// daemon's `io_ended` command with its `reason` and its `stop_now` command, which a build
+/// before it would refuse as an unknown variant at its line).
 pub const VERSION: u32 = 6;
 /// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
 /// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
@@ -683,8 +683,9 @@ pub struct Trace {
     pub dropped: u64,
     /// The lines (numbered from 1) that say so.
     pub dropped_lines: Vec<usize>,
-    /// The last line was cut short (the station was killed) and left out.
-    pub truncated: bool,
+    /// The last line, numbered from 1, if it was cut short (the station was killed) and
+    /// left out.
+    pub truncated: Option<usize>,
 }
 
 impl Trace {
@@ -725,7 +726,7 @@ impl Trace {
         let mut quiet: Vec<f64> = Vec::new();
         let mut dropped = 0;
         let mut dropped_lines = Vec::new();
-        let mut truncated = false;
+        let mut truncated = None;
         for (i, line) in lines.enumerate() {
             if line.trim().is_empty() {
                 continue;
@@ -750,7 +751,7 @@ impl Trace {
                             dropped_lines.push(i + 2);
                         }
                     }
-                    Err(_) if cut_short && i + 2 == last => truncated = true,
+                    Err(_) if cut_short && i + 2 == last => truncated = Some(i + 2),
                     Err(_) => return Err(bad(i + 2, e.to_string())),
                 },
             }

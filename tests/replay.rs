@@ -104,7 +104,30 @@ fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
         stdout.contains("the replay issued the") && stdout.contains("recorded servo commands"),
         "{stdout}"
     );
+    assert!(!stdout.contains("cut short"), "{stdout}");
     let dir = tempfile::tempdir().unwrap();
+    // Cut in the middle of its last line (a kill between flushes): it replays, and says that
+    // the line was left out (before session 52 it said nothing).
+    let text = std::fs::read_to_string(&p).unwrap();
+    let cut = text.trim_end().rfind('\n').unwrap() + 20;
+    let cut_path = dir.path().join("cut.jsonl");
+    std::fs::write(&cut_path, &text[..cut]).unwrap();
+    let out = std::process::Command::new(bin)
+        .arg("replay")
+        .arg(&cut_path)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let last = text[..cut].lines().count();
+    assert!(
+        stdout.contains(&format!("cut.jsonl:{last}: the last line was cut short")),
+        "{stdout}"
+    );
     let tampered = dir.path().join("tampered.jsonl");
     let text = std::fs::read_to_string(&p).unwrap();
     std::fs::write(

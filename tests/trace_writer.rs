@@ -90,13 +90,13 @@ fn a_trace_cut_short_by_a_kill_loads_without_its_last_line() {
     ls.run_for(6.0);
     drop(ls.stop_recording());
     let full = Trace::load(&path).unwrap();
-    assert!(!full.truncated);
+    assert_eq!(full.truncated, None);
     let text = std::fs::read_to_string(&path).unwrap();
     // Cut the file in the middle of its last line, as a SIGKILL between flushes does.
     let cut = text.trim_end().rfind('\n').unwrap() + 20;
     std::fs::write(&path, &text[..cut]).unwrap();
     let trace = Trace::load(&path).unwrap();
-    assert!(trace.truncated);
+    assert_eq!(trace.truncated, Some(text[..cut].lines().count()));
     let n = |t: &Trace| t.records.len() + t.trailing_quiet_ms.len();
     assert!(n(&trace) < n(&full));
     assert_eq!(replay(&trace).unwrap(), trace.recorded_commands());
