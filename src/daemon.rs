@@ -179,6 +179,13 @@ impl std::fmt::Display for Summary {
             ", {} alarms, final state {}",
             self.alarms, self.final_state
         )?;
+        if self.recovered_interrupted > 0 {
+            write!(
+                f,
+                ", {} feed(s) a previous run left open recorded as interrupted at the start",
+                self.recovered_interrupted
+            )?;
+        }
         if let Some(s) = &self.scan {
             write!(
                 f,
@@ -337,13 +344,15 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
             let mut store = JsonlStore::open(&path)?;
             let open = store.open_feeds()?;
             for i in &open {
+                // As the SQLite ledger records it: the hold not known, the end at the
+                // planned hold's (before session 52: a hold of 0 ms, ended at the restart).
                 store.record_result(&FeedResult {
                     feed_id: i.feed_id,
                     outcome: FeedOutcome::Interrupted,
-                    actual_hold_ms: 0.0,
+                    actual_hold_ms: f64::NAN,
                     estimated_g: i.predicted_g,
                     measured_g: None,
-                    closed_wall_ms: now,
+                    closed_wall_ms: plc::ledger::recovered_closed_wall_ms(i, now),
                 })?;
                 tracing::warn!(
                     feed_id = i.feed_id,
@@ -824,6 +833,11 @@ pub(crate) async fn run_with_hooks(
         None => opened.policy,
     };
     let mut program = Program::new(loaded.program(), &loaded.rates, policy, first_id)?;
+    // A feed left open means the baffle may stand open: this run must read it closed to end
+    // as a clean stop, even if it never reaches the drive.
+    program.set_left_open_before((recovered > 0).then(|| {
+        format!("a previous run left {recovered} feed(s) open, so the baffle may stand open")
+    }));
     let learned = load_learned(&loaded);
     program.set_learned(learned.clone());
     let learned_file = learned_path(&loaded);
@@ -1047,6 +1061,13 @@ pub(crate) async fn run_with_hooks(
     }
     if !handle.is_finished() {
         tracing::error!("baffle not confirmed closed before the shutdown timeout; stopping");
+        // The program records a feed still open as interrupted and goes off in its next
+        // scan; the scan thread is stopped regardless after a few scans' grace.
+        let _ = cmd_tx.send(Command::StopNow);
+        let until = Instant::now() + Duration::from_millis(500);
+        while !handle.is_finished() && Instant::now() < until {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
         handle.stop_now();
     }
     // A scan thread that panicked (a bug) left the outputs off (`WatchExchange`'s drop);
@@ -1497,6 +1518,174 @@ mod tests {
         fn dispensed_g(&self) -> f64 {
             self.inner.dispensed_g()
         }
+    }
+
+    /// A feed a crash left open in the JSON-lines journal is closed by the next start as the
+    /// SQLite ledger closes it: interrupted, its hold not known (`null`, before session 52
+    /// `0.0`, which read as never opened beside its 300 g), ended when its planned hold did
+    /// (before, at the restart, a day later here).
+    #[test]
+    fn the_journal_records_a_recovered_feed_as_the_sqlite_ledger_does() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        loaded.config.station.ledger = LedgerKind::Jsonl;
+        let path = dir.path().join("feeds.jsonl");
+        let intent = plc::ledger::FeedIntent {
+            feed_id: 7,
+            tag: 300,
+            animal: "lamb".into(),
+            profile: "lamb".into(),
+            pellet_class: "A".into(),
+            baffle_mm: 28.0,
+            target_g: 300.0,
+            predicted_g: 300.0,
+            hold_ms: 500.0,
+            wall_ms: scan::wall_ms_now() - 86_400_000,
+        };
+        JsonlStore::open(&path)
+            .unwrap()
+            .record_intent(&intent)
+            .unwrap();
+        let opened = open_store(&loaded).unwrap();
+        assert_eq!((opened.recovered, opened.next_feed_id), (1, 8));
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.contains("\"actual_hold_ms\":null"), "{text}");
+        let results: Vec<FeedResult> = JsonlStore::read_all(&path)
+            .unwrap()
+            .into_iter()
+            .filter_map(|r| match r {
+                plc::ledger::LedgerRequest::Result(r) => Some(r),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(results.len(), 1, "{results:?}");
+        let r = &results[0];
+        assert_eq!(r.outcome, FeedOutcome::Interrupted);
+        assert!(r.actual_hold_ms.is_nan(), "{r:?}");
+        assert_eq!(r.closed_wall_ms, intent.wall_ms + 500);
+        assert_eq!(r.estimated_g, 300.0);
+    }
+
+    /// The simulated plant with the servo drive unreachable: from the start, or once the
+    /// baffle has opened (`after_open`).
+    struct ServoUnreachable {
+        inner: plant::Plant,
+        after_open: bool,
+        gone: bool,
+    }
+
+    impl SimDevices for ServoUnreachable {
+        fn apply_outputs(&mut self, out: &plc::image::OutputImage) {
+            if !self.gone {
+                self.inner.apply_outputs(out);
+            }
+        }
+        fn step(&mut self, dt_s: f64) {
+            self.inner.step(dt_s);
+            self.gone |= !self.after_open || self.inner.gap_mm() > 5.0;
+        }
+        fn read_inputs(&self, img: &mut plc::image::InputImage) {
+            self.inner.read_inputs(img);
+            img.links.servo &= !self.gone;
+        }
+        fn dispensed_g(&self) -> f64 {
+            self.inner.dispensed_g()
+        }
+    }
+
+    /// The simulated station in `dir` with the servo drive unreachable (see
+    /// [`ServoUnreachable`]), its first animal at 0.5 s, run for `secs`.
+    async fn run_without_the_drive(
+        dir: &std::path::Path,
+        after_open: bool,
+        secs: u64,
+    ) -> Result<Summary, Error> {
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir)).unwrap();
+        loaded.state_dir = dir.to_path_buf();
+        loaded.config.ledger.as_mut().unwrap().path = dir.join("ledger.db");
+        loaded.config.station.shutdown_timeout_ms = 1000.0;
+        loaded.config.plant.first_arrival_s = Some(0.5);
+        let hooks = Hooks {
+            plant: Box::new(move |inner| {
+                Box::new(ServoUnreachable {
+                    inner,
+                    after_open,
+                    gone: false,
+                })
+            }),
+            ..Hooks::default()
+        };
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(secs)),
+            ..RunOptions::default()
+        };
+        finish(run_with_hooks(loaded, opts, std::future::pending(), hooks).await)
+    }
+
+    /// A restart after a crash that left a feed open, with the drive unreachable: the run
+    /// never homes the baffle, which may stand open, so it does not end as a clean stop
+    /// (review, session 52: it ended with success, and systemd took it for one). Without a
+    /// feed left open, a run that never reached the drive still ends cleanly: it moved
+    /// nothing.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_restart_after_a_feed_left_open_must_read_the_baffle_closed() {
+        let dir = tempfile::tempdir().unwrap();
+        let summary = run_without_the_drive(dir.path(), false, 2)
+            .await
+            .expect("a run that moved nothing failed");
+        assert_eq!(summary.recovered_interrupted, 0);
+        // What a crash in a feed leaves: its intent, no result.
+        let mut store = ledger::SqliteStore::open(&dir.path().join("ledger.db")).unwrap();
+        let id = FeedStore::max_feed_id(&mut store).unwrap() + 1;
+        FeedStore::record_intent(
+            &mut store,
+            &plc::ledger::FeedIntent {
+                feed_id: id,
+                tag: 300,
+                animal: "lamb-300".into(),
+                profile: "lamb".into(),
+                pellet_class: "A".into(),
+                baffle_mm: 28.0,
+                target_g: 300.0,
+                predicted_g: 300.0,
+                hold_ms: 500.0,
+                wall_ms: scan::wall_ms_now() - 60_000,
+            },
+        )
+        .unwrap();
+        drop(store);
+        let err = run_without_the_drive(dir.path(), false, 2)
+            .await
+            .expect_err("never homed after a feed left open, and ended as a clean stop")
+            .to_string();
+        assert!(
+            err.contains("a previous run left 1 feed(s) open")
+                && err.contains("never read the baffle closed"),
+            "{err}"
+        );
+    }
+
+    /// The drive lost with the baffle open in a feed: the stop waits for a close no link
+    /// confirms until the shutdown time-out, then the daemon's `stop_now` records the feed as
+    /// interrupted before the scan ends, and the run fails naming the baffle. Before (review,
+    /// session 52), the scan was stopped with the feed unrecorded: the ledger had it open,
+    /// and the summary said 0 interrupted.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_feed_open_at_the_shutdown_time_out_is_recorded_as_interrupted() {
+        let dir = tempfile::tempdir().unwrap();
+        let err = run_without_the_drive(dir.path(), true, 6)
+            .await
+            .expect_err("the baffle was left open, and the run ended as a clean stop")
+            .to_string();
+        assert!(err.contains("not confirmed closed"), "{err}");
+        let store = ledger::SqliteStore::open_read_only(&dir.path().join("ledger.db")).unwrap();
+        let rows = store.feeds(&ledger::store::FeedFilter::default()).unwrap();
+        let outcomes: Vec<Option<&str>> = rows.iter().map(|r| r.outcome.as_deref()).collect();
+        assert_eq!(outcomes, [Some("interrupted")], "{rows:#?}");
+        assert!(rows[0].estimated_g.is_some_and(|g| g > 0.0), "{rows:#?}");
     }
 
     /// The simulated plant, panicking as its thread ends, after the scan has ended.

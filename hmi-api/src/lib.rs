@@ -712,6 +712,12 @@ async fn command(
             "io_ended is the daemon's own command (its devices ended), not the panel's".into(),
         ));
     }
+    if c == Command::StopNow {
+        return Err(ApiError(
+            StatusCode::FORBIDDEN,
+            "stop_now is the daemon's own command (its shutdown time-out), not the panel's".into(),
+        ));
+    }
     // A jog `on` that arrives after the release of its press (a renewal or a first `on`
     // held up in the network) would restart the jog after the operator let go. Checked,
     // queued and recorded under one lock, so requests running side by side keep the order.

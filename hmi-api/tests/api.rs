@@ -249,6 +249,10 @@ fn bad_commands_are_refused_with_what_and_where_and_nothing_is_queued() {
     let (code, v) = s.post(r#"{"command":"io_ended"}"#);
     assert_eq!(code, 403, "{v}");
     assert!(v["error"].as_str().unwrap().contains("daemon"), "{v}");
+    // Nor stop the program at once (the daemon's shutdown time-out).
+    let (code, v) = s.post(r#"{"command":"stop_now"}"#);
+    assert_eq!(code, 403, "{v}");
+    assert!(v["error"].as_str().unwrap().contains("daemon"), "{v}");
     let mut r = agent()
         .post(&s.url("/api/command"))
         .header("Content-Type", "text/plain")

@@ -760,7 +760,7 @@ fn finish(
     };
     writeln!(
         out,
-        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`{}`{undo}); now restart the station (systemctl restart feedstation: a daemon started while the ledger was held runs without it and does not retry)",
+        "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`{}`{undo}); now start the station again (systemctl start feedstation; one started while the tool wrote has waited for it and starts by itself)",
         info.operator,
         match (plan.moves.len(), plan.roster.len()) {
             (1, 0) => "1 feed".to_string(),

@@ -881,16 +881,8 @@ impl SqliteStore {
             } else {
                 intent.predicted_g
             };
-            // The meal counts on the day it was given: it ended at the latest when its
-            // planned hold did (the restart may be days later; the event keeps that time),
-            // and at the latest now: a restart within the hold (a crash, `RestartSec=2`)
-            // dated the end in the future, and the clock guard, which reads the ledger's
-            // newest time, raised `ClockBehindLedger` until the clock passed it. Never
-            // before the intent (with the clock behind it, the end is the intent).
-            let planned = intent
-                .wall_ms
-                .saturating_add(intent.hold_ms.max(0.0) as i64);
-            let closed = planned.min(wall_ms.max(intent.wall_ms));
+            // The meal counts on the day it was given (the event keeps the restart's time).
+            let closed = plc::ledger::recovered_closed_wall_ms(&intent, wall_ms);
             tx.execute(
                 "UPDATE feeds SET outcome = 'interrupted', estimated_g = ?2,
                         closed_wall_ms = ?3, recovered = 1

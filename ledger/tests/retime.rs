@@ -925,11 +925,12 @@ fn a_version_1_ledger_is_read_as_is_and_a_refused_apply_does_not_migrate_it() {
     assert_eq!(rows(&p)[1].intent_wall_ms, at("2026-12-24T17:30"));
 }
 
-/// After `--apply` the operator is told to restart the station (a daemon started while the
-/// tool held the ledger runs without it and never retries; `start` does nothing to a
-/// running unit); a shift too small says plainly how far back it must go.
+/// After `--apply` the operator is told to start the station again (the tool runs with the
+/// station stopped; since session 52 a daemon started while the tool held the ledger waits
+/// for it and starts by itself, so `restart` would home it a second time); a shift too
+/// small says plainly how far back it must go.
 #[test]
-fn the_messages_say_restart_and_how_far_back() {
+fn the_messages_say_start_again_and_how_far_back() {
     let (_d, p) = jumped_ledger();
     let now = at("2026-12-24T18:05");
     let e = tool(
@@ -946,7 +947,9 @@ fn the_messages_say_restart_and_how_far_back() {
     );
     let out = retime_apply(&p, now, "2027-12-24", "-365d").unwrap();
     assert!(
-        out.contains("systemctl restart feedstation") && !out.contains("systemctl start"),
+        out.contains("systemctl start feedstation")
+            && out.contains("waited for it")
+            && !out.contains("systemctl restart"),
         "{out}"
     );
 }

@@ -40,7 +40,10 @@ pub struct FeedIntent {
 pub struct FeedResult {
     pub feed_id: u64,
     pub outcome: FeedOutcome,
-    /// Time the baffle was actually held at the opening, ms.
+    /// Time the baffle was actually held at the opening, ms. NaN, written as `null`, if not
+    /// known: a feed a crash left open, recorded by the next start in the JSON-lines journal
+    /// (the SQLite ledger leaves its column empty).
+    #[serde(deserialize_with = "nan_if_null")]
     pub actual_hold_ms: f64,
     /// Best estimate of the dispensed mass from the feed model, g.
     pub estimated_g: f64,
@@ -48,6 +51,24 @@ pub struct FeedResult {
     pub measured_g: Option<f64>,
     /// Wall-clock time the baffle was confirmed closed (or the feed given up), ms.
     pub closed_wall_ms: i64,
+}
+
+/// A number that may be `null` (NaN: not known), as serde_json writes a NaN.
+fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
+/// When a feed a crash left open is taken to have ended, recovered at `now_ms`: at the latest
+/// when its planned hold did, so the meal counts on the day it was given (the restart may
+/// be days later); at the latest now (a restart within the hold, `RestartSec=2`, dated the
+/// end in the future, and the clock guard, which reads the ledger's newest time, raised
+/// `ClockBehindLedger` until the clock passed it); never before the intent (with the clock
+/// behind it, the end is the intent).
+pub fn recovered_closed_wall_ms(intent: &FeedIntent, now_ms: i64) -> i64 {
+    let planned = intent
+        .wall_ms
+        .saturating_add(intent.hold_ms.max(0.0) as i64);
+    planned.min(now_ms.max(intent.wall_ms))
 }
 
 /// A request to the ledger writer.

@@ -70,6 +70,12 @@ pub enum Command {
         #[serde(default)]
         reason: String,
     },
+    /// From the daemon: its shutdown time-out has passed and the scan stops now. A feed still
+    /// open (waiting for a close no link confirms, a close that does not arrive) is recorded
+    /// as interrupted, with its estimate, and the program goes off in this scan (drive
+    /// disabled). Without it the scan was stopped with the feed unrecorded, left for the
+    /// next start to recover. Refused from the panel.
+    StopNow,
 }
 
 /// The least change of the wall clock against the monotonic clock between two scans that is
@@ -554,6 +560,11 @@ pub struct Program {
     shutdown: bool,
     /// [`Command::IoEnded`] was given: links that are down stay down.
     io_ended: bool,
+    /// Why the baffle was not confirmed closed when [`Command::StopNow`] ended the run.
+    stopped_left_open: Option<String>,
+    /// A previous run left feeds open (a crash, a power cut): the baffle may stand open
+    /// until this run reads it closed ([`Program::set_left_open_before`]).
+    open_before: Option<String>,
     counters: Counters,
     learned: Learned,
     /// The latest scan interval, ms (sizes time windows kept as samples).
@@ -632,6 +643,8 @@ impl Program {
             jog_released: false,
             shutdown: false,
             io_ended: false,
+            stopped_left_open: None,
+            open_before: None,
             counters: Counters::default(),
             // The references are kept with what is learned, so that a saved state says what
             // its factors are relative to (see `Learned::anchor`).
@@ -704,8 +717,23 @@ impl Program {
     /// (a station stopped before it moved says nothing of a baffle it did not open). A stop
     /// cut short in a reference run (the daemon's shutdown time-out) left the baffle where
     /// the run had driven it, its position unknown: not confirmed closed either; so did a
-    /// reference run that failed with none done since.
+    /// reference run that failed with none done since. After a previous run that left a feed
+    /// open ([`Program::set_left_open_before`]), a run that never read the baffle closed has
+    /// not confirmed it closed either, whether or not it saw it open: it never reached the
+    /// drive, or stopped before its reference run ended. [`Command::StopNow`] keeps the
+    /// reason the state gave when it stopped the program.
     pub fn left_open(&self) -> Option<String> {
+        if let Some(why) = &self.stopped_left_open {
+            return Some(why.clone());
+        }
+        if let Some(before) = &self.open_before
+            && !self.baffle_seen.closed
+            && !self.baffle_seen.ever_open
+        {
+            return Some(format!(
+                "{before}, and this run never read the baffle closed"
+            ));
+        }
         if matches!(self.state, State::Homing { .. }) {
             return Some("the reference run had not ended: its position is unknown".into());
         }
@@ -722,6 +750,13 @@ impl Program {
             ),
             None => "not read since it opened".into(),
         })
+    }
+
+    /// Tells the program, before its first scan, that a previous run left feeds open (`why`
+    /// says which): its baffle may stand open, so a run that never reads it closed does not
+    /// end as one that closed it ([`Program::left_open`]).
+    pub fn set_left_open_before(&mut self, why: Option<String>) {
+        self.open_before = why;
     }
 
     /// New feeds are blocked by [`Command::Inhibit`] (the panel's pause).
@@ -786,6 +821,7 @@ impl Program {
             self.emit(io, tick, EventKind::AnimalLeft { feed_id, tag });
         }
         let mut reset = inp.get(DI::ResetButton) && !self.prev.get(DI::ResetButton);
+        let mut stop_now = false;
         for c in std::mem::take(&mut io.commands) {
             match c {
                 Command::Reset => reset = true,
@@ -803,6 +839,7 @@ impl Program {
                         self.emit(io, tick, EventKind::IoEnded { reason });
                     }
                 }
+                Command::StopNow => stop_now = true,
             }
         }
         self.handle_acks(tick, io);
@@ -819,6 +856,10 @@ impl Program {
             self.reset(tick, inp, out, io);
         }
         self.sequence(tick, inp, out, io);
+        // Last, so that nothing in this scan leaves `off` again (an e-stop, a fault).
+        if stop_now {
+            self.stop_now(tick, inp, io);
+        }
         // Every ack has been seen by now, whichever way `sequence` returned.
         io.acks.clear();
         self.lamps(out);
@@ -1381,6 +1422,22 @@ impl Program {
                 feed,
             };
         }
+    }
+
+    /// [`Command::StopNow`]: a feed still open is recorded as interrupted, and the program is
+    /// off (its outputs: drive disabled, lamps off), keeping why the baffle is not confirmed
+    /// closed for [`Program::left_open`].
+    fn stop_now(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) {
+        if self.is_off() {
+            return;
+        }
+        self.shutdown = true;
+        self.stopped_left_open = self.left_open();
+        if let Some(mut f) = self.state.take_feed() {
+            f.interrupted = true;
+            self.end_feed(tick, inp, &f, io);
+        }
+        self.state = State::Off;
     }
 
     fn end_feed(&mut self, tick: Tick, inp: &InputImage, feed: &Feed, io: &mut ScanIo) {

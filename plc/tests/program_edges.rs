@@ -2797,6 +2797,78 @@ fn a_stop_after_the_io_side_ended_records_the_feed_as_interrupted_at_once() {
     }
 }
 
+/// The daemon's `Command::StopNow` at its shutdown time-out, with a feed whose close no
+/// link confirms (the drive lost in the hold, links that may come back): the feed is
+/// recorded as interrupted with its estimate and the program is off in that scan, drive
+/// disabled; the baffle counts as left open, for the reason the fault gave. Before session
+/// 52 the daemon stopped the scan with the feed unrecorded. In a reference run cut short,
+/// the reason stays the reference run's; before the first scan's end nothing is recorded.
+#[test]
+fn stop_now_records_the_open_feed_and_keeps_why_the_baffle_is_not_closed() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.run(20);
+    s.inp.links.servo = false;
+    s.drive_dead = true;
+    s.run(300);
+    assert_eq!(s.p.state().name(), "fault");
+    s.step_cmds(vec![Command::Shutdown]);
+    s.run(2000);
+    assert!(!s.p.is_off() && s.results.is_empty(), "{:?}", s.results);
+    s.step_cmds(vec![Command::StopNow]);
+    assert!(s.p.is_off(), "{}", s.p.state().name());
+    assert!(!s.out.get(DQ::ServoEnable) && !s.out.get(DQ::FeedingLamp));
+    assert_eq!(s.results.len(), 1, "{:?}", s.results);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Interrupted);
+    assert!(s.results[0].estimated_g > 0.0, "{:?}", s.results);
+    let why =
+        s.p.left_open()
+            .expect("a baffle last read open counted as closed");
+    assert!(why.contains("mm"), "{why}");
+    // Once off, another StopNow changes nothing.
+    s.step_cmds(vec![Command::StopNow]);
+    assert_eq!(s.results.len(), 1);
+
+    // Stopped in its reference run: its position unknown, as before.
+    let mut s = St::new(|_| {});
+    s.home_never_done = true;
+    s.run(200);
+    assert_eq!(s.p.state().name(), "homing");
+    s.step_cmds(vec![Command::StopNow]);
+    assert!(s.p.is_off());
+    let why =
+        s.p.left_open()
+            .expect("a reference run cut short counted as closed");
+    assert!(why.contains("reference run"), "{why}");
+    assert!(s.results.is_empty());
+}
+
+/// A previous run left a feed open (`Program::set_left_open_before`): a run that never reads
+/// the baffle closed (the drive never answers) has not confirmed it closed; one whose
+/// reference run closed it has.
+#[test]
+fn a_feed_left_open_before_needs_the_baffle_read_closed() {
+    for drive in [false, true] {
+        let mut s = St::new(|_| {});
+        s.p.set_left_open_before(Some("a previous run left 1 feed(s) open".into()));
+        if !drive {
+            s.inp.links.servo = false;
+            s.drive_dead = true;
+        }
+        s.run(3000);
+        s.step_cmds(vec![Command::Shutdown]);
+        s.run(500);
+        assert!(s.p.is_off(), "{}", s.p.state().name());
+        match (drive, s.p.left_open()) {
+            (true, None) => {}
+            (false, Some(why)) => assert!(why.contains("never read the baffle closed"), "{why}"),
+            (_, other) => panic!("drive {drive}: {other:?}"),
+        }
+    }
+}
+
 /// One gravimetric feed of the ram (700 g): the cell reads 0.6 g/ms through the hold and
 /// closes it, and it settles at its target plus `extra_g` (a stone landing in the trough).
 fn ram_feed_the_cell_closes(s: &mut St, extra_g: f64) {
