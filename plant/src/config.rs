@@ -159,8 +159,11 @@ pub struct PlantConfig {
     pub refill_after_s: f64,
     /// The trough has a load cell.
     pub load_cell: bool,
-    /// Load cell noise, SD in g (white, per reading).
+    /// Load cell noise, SD in g (white, one draw per conversion).
     pub load_cell_noise_g: f64,
+    /// The load cell's conversion rate, Hz: the amplifier converts at this rate and holds
+    /// its reading in between, whatever the plant's step. Default [`LOAD_CELL_RATE_HZ`].
+    pub load_cell_rate_hz: f64,
     /// Load cell resolution (display step), g; 0 = continuous.
     pub load_cell_resolution_g: f64,
     /// Load cell settling: first-order time constant, s; 0 = instant.
@@ -218,6 +221,7 @@ impl Default for PlantConfig {
             refill_after_s: 30.0,
             load_cell: true,
             load_cell_noise_g: 0.0,
+            load_cell_rate_hz: LOAD_CELL_RATE_HZ,
             load_cell_resolution_g: 0.0,
             load_cell_tau_s: 0.0,
             load_cell_stable_band_g: 0.5,
@@ -235,6 +239,14 @@ impl Default for PlantConfig {
         }
     }
 }
+
+/// The load cell's conversion rate when a plant file does not say, Hz. 80 Hz is the fast
+/// rate of the common sigma-delta weighing amplifiers (10 or 80 Hz); it is faster than the
+/// station's load-cell poll over the bus (`[bus.scale] poll_period_ms`, 20 ms), and a conversion (12.5 ms) is short against the
+/// settling the program waits for (`feed.settle_min_ms`) and the 100 ms it averages, so
+/// the program sees the same trough it saw with a reading every step, only with the
+/// noise of 8 conversions in its 100 ms instead of one draw per plant step.
+pub const LOAD_CELL_RATE_HZ: f64 = 80.0;
 
 /// How far above the upper limit switch the mechanical end stop is when a plant file does
 /// not say, mm.
@@ -266,6 +278,7 @@ impl PlantConfig {
         pos("read_interval_s", self.read_interval_s);
         pos("mean_interarrival_s", self.mean_interarrival_s);
         pos("load_cell_stable_window_s", self.load_cell_stable_window_s);
+        pos("load_cell_rate_hz", self.load_cell_rate_hz);
         let mut nonneg = |name: &str, v: f64| {
             if !(v.is_finite() && v >= 0.0) {
                 p.push(format!("plant.{name}: must be >= 0, got {v}"));

@@ -18,8 +18,11 @@
 //!   the momentary gap, so feed flows during the stroke; fill level drops and the bin sensor
 //!   reports empty below a threshold;
 //! - the load cell reads the trough's mass; each animal eats its trough empty before it leaves.
-//!   Its stable flag compares the time-weighted means of the two halves of a window given in
-//!   seconds, so a signal reads stable at the same time whatever the step.
+//!   Its amplifier converts at a fixed rate (`load_cell_rate_hz`), each conversion the lagged
+//!   signal averaged over its period plus one noise draw, and holds the reading between
+//!   conversions, so the noise the program sees does not depend on the step. Its stable flag
+//!   compares the time-weighted means of the two halves of a window given in seconds, so a
+//!   signal reads stable at the same time whatever the step.
 //!
 //! Feed-to-feed variation, in-flight mass, backlash and load-cell noise are configured in
 //! [`PlantConfig`] and default to off, so tests can switch one effect on at a time.
@@ -88,7 +91,7 @@ pub struct Plant {
     rng: Rng,
     /// Each feed's flow variation.
     flow_rng: Rng,
-    /// The load cell's noise (a draw per step).
+    /// The load cell's noise (a draw per conversion).
     cell_rng: Rng,
     t_s: f64,
     servo: ServoModel,
@@ -118,11 +121,15 @@ pub struct Plant {
     script_pos: usize,
     stats: PlantStats,
     /// The load cell's filtered signal, its last reading and stability tracking: the
-    /// readings of the last `load_cell_stable_window_s`, each as (end of its step, the
-    /// step's length, reading), since a reading holds for its step.
+    /// conversions covering the last `load_cell_stable_window_s`, each as (its time, its
+    /// reading), since a reading holds until the next conversion.
     cell_filtered_g: f64,
     cell_reading_g: f64,
-    cell_window: std::collections::VecDeque<(f64, f64, f64)>,
+    cell_window: std::collections::VecDeque<(f64, f64)>,
+    /// Conversions done (the next is at `(cell_conversions + 1) / load_cell_rate_hz`), and
+    /// the integral of the filtered signal since the last one, g·s.
+    cell_conversions: u64,
+    cell_integral_gs: f64,
     cell_stuck: bool,
     /// Feed dispensed by the current opening (true mass, for accuracy benchmarks).
     feed_g: f64,
@@ -175,6 +182,8 @@ impl Plant {
             cell_filtered_g: 0.0,
             cell_reading_g: 0.0,
             cell_window: Default::default(),
+            cell_conversions: 0,
+            cell_integral_gs: 0.0,
             cell_stuck: false,
             feed_g: 0.0,
             feeds_g: Vec::new(),
@@ -228,33 +237,68 @@ impl Plant {
         self.step_hopper_refill();
     }
 
+    /// The load cell's amplifier converts at `load_cell_rate_hz`, at fixed times whatever the
+    /// plant's step, and holds each reading until the next. A conversion reads the filtered
+    /// signal (the cell's first-order lag) averaged over its conversion period, as a
+    /// sigma-delta weighing converter's filter integrates over its conversion, plus one
+    /// noise draw, rounded to the resolution. The average rather than the value at the
+    /// conversion's instant: the trough changes within a step in the plant only at the
+    /// step's end, so the average over a period of several steps (12.5 ms at 80 Hz) depends
+    /// less on where the steps fall. The lag is integrated exactly over each part of a step
+    /// (the trough's mass is constant within a step), so a conversion inside a step sees the
+    /// signal at its own time. Before, the reading was redrawn every step: the noise in the
+    /// program's 100 ms average was the configured SD over the root of 400, 100 or 20
+    /// draws at 0.25, 1 and 5 ms steps.
     fn step_load_cell(&mut self, dt_s: f64) {
         if !self.cfg.load_cell || self.cell_stuck {
             return;
         }
-        let tau = self.cfg.load_cell_tau_s;
-        let a = if tau > 0.0 {
-            1.0 - (-dt_s / tau).exp()
-        } else {
-            1.0
-        };
-        self.cell_filtered_g += a * (self.trough_g - self.cell_filtered_g);
-        let mut r = self.cell_filtered_g;
-        if self.cfg.load_cell_noise_g > 0.0 {
-            r += self.cfg.load_cell_noise_g * self.cell_rng.normal();
-        }
-        let q = self.cfg.load_cell_resolution_g;
-        if q > 0.0 {
-            r = (r / q).round() * q;
-        }
-        self.cell_reading_g = r;
-        self.cell_window.push_back((self.t_s, dt_s, r));
-        let start = self.t_s - self.cfg.load_cell_stable_window_s;
-        while let Some(&(end, _, _)) = self.cell_window.front() {
-            if end > start {
+        let rate = self.cfg.load_cell_rate_hz;
+        let start = self.t_s - dt_s;
+        let mut from = start;
+        loop {
+            let next = (self.cell_conversions + 1) as f64 / rate;
+            let to = next.min(self.t_s);
+            self.filter_over((to - from).max(0.0));
+            from = to;
+            if next > self.t_s {
                 break;
             }
+            self.cell_conversions += 1;
+            let mut r = self.cell_integral_gs * rate;
+            self.cell_integral_gs = 0.0;
+            if self.cfg.load_cell_noise_g > 0.0 {
+                r += self.cfg.load_cell_noise_g * self.cell_rng.normal();
+            }
+            let q = self.cfg.load_cell_resolution_g;
+            if q > 0.0 {
+                r = (r / q).round() * q;
+            }
+            self.cell_reading_g = r;
+            self.cell_window.push_back((next, r));
+        }
+        // Keep the conversion whose reading held at the window's start.
+        let start = self.t_s - self.cfg.load_cell_stable_window_s;
+        while self.cell_window.len() > 1 && self.cell_window[1].0 <= start {
             self.cell_window.pop_front();
+        }
+    }
+
+    /// Advances the cell's first-order lag by `h_s` towards the trough's mass, adding the
+    /// filtered signal's integral over it (exact for a constant mass).
+    fn filter_over(&mut self, h_s: f64) {
+        let (m, f0, tau) = (
+            self.trough_g,
+            self.cell_filtered_g,
+            self.cfg.load_cell_tau_s,
+        );
+        if tau > 0.0 {
+            let decay = (-h_s / tau).exp();
+            self.cell_integral_gs += m * h_s + (f0 - m) * tau * (1.0 - decay);
+            self.cell_filtered_g = m + (f0 - m) * decay;
+        } else {
+            self.cell_integral_gs += m * h_s;
+            self.cell_filtered_g = m;
         }
     }
 
@@ -497,18 +541,19 @@ impl Plant {
     pub fn scale(&self) -> Option<ScaleInput> {
         // Stable when the means over the last half of `load_cell_stable_window_s` and over
         // the half before agree within the band: means, so that white noise alone does not
-        // read as movement, and over time, each reading weighted by how long it held (the
-        // part of its step within the half), so that the same signal gives the same flag at
-        // any step size. Before, the means were over the readings, one a step, with the
-        // window's ends counted in whole steps: the halves' centres stood 50.1 ms apart at
-        // 0.25 ms steps, 50.5 ms at 1 ms and 52.5 ms at 5 ms, so a settling reading turned
+        // read as movement, and over time, each reading weighted by how long it held (from
+        // its conversion to the next, or to now), so that the same signal gives the same
+        // flag at any step size. Before, the means were over the readings, one a step, with
+        // the window's ends counted in whole steps: the halves' centres stood 50.1 ms apart
+        // at 0.25 ms steps, 50.5 ms at 1 ms and 52.5 ms at 5 ms, so a settling reading turned
         // stable later the coarser the step (20 ms at a 0.5 s lag).
         let now = self.t_s;
         let mid = now - 0.5 * self.cfg.load_cell_stable_window_s;
         let start = now - self.cfg.load_cell_stable_window_s;
         let (mut a, mut wa, mut b, mut wb) = (0.0, 0.0, 0.0, 0.0);
-        for &(end, dt, r) in &self.cell_window {
-            let begin = end - dt;
+        let mut held = self.cell_window.iter().peekable();
+        while let Some(&(begin, r)) = held.next() {
+            let end = held.peek().map_or(now, |&&(t, _)| t);
             let newer = (end.min(now) - begin.max(mid)).max(0.0);
             let older = (end.min(mid) - begin.max(start)).max(0.0);
             a += newer * r;

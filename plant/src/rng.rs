@@ -1,8 +1,8 @@
 //! The plant's seeded random streams: ChaCha8 generators, so a seed reproduces a run.
 //!
 //! Each effect draws from its own stream of the seed ([`Stream`]): the load cell draws its
-//! noise every step, so on a shared stream the step size, or switching the noise on, changed
-//! every later arrival and every feed's flow variation.
+//! noise at every conversion, so on a shared stream switching the noise on (or, when it drew
+//! every step, the step size) changed every later arrival and every feed's flow variation.
 
 use rand::{Rng as _, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -18,7 +18,8 @@ pub(crate) enum Stream {
     Animals = 0,
     /// Each feed's flow variation.
     Flow = 1,
-    /// The load cell's noise.
+    /// The load cell's noise: one draw per conversion (`load_cell_rate_hz`), so the same
+    /// seed gives the same noise at any plant step.
     LoadCell = 2,
 }
 

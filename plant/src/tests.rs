@@ -409,6 +409,11 @@ fn values_that_describe_no_station_are_refused_naming_their_field() {
         );
     };
     refused("plant.home_switch_mm", &|c| c.home_switch_mm = 40.0);
+    // A cell that never converts, or converts at no number of times a second.
+    refused("plant.load_cell_rate_hz", &|c| c.load_cell_rate_hz = 0.0);
+    refused("plant.load_cell_rate_hz", &|c| {
+        c.load_cell_rate_hz = f64::NAN
+    });
     // The end stop at or below the upper limit switch: the switch could never trip.
     refused("plant.end_stop_mm", &|c| c.end_stop_mm = Some(40.0));
     refused("plant.end_stop_mm", &|c| c.end_stop_mm = Some(f64::NAN));
@@ -653,6 +658,72 @@ fn the_load_cell_stable_flag_does_not_depend_on_the_step_size() {
         assert!(
             (at.0 - at_1ms.0).abs() <= 5e-3 + 1e-9 && (at.1 - at_1ms.1).abs() <= 5e-3 + 1e-9,
             "unstable {at:?} at {dt} s steps, {at_1ms:?} at 1 ms"
+        );
+    }
+}
+
+/// The load cell's noise is the cell's, not the plant step's: over 10 s of a quiet trough
+/// (300 g, the bench's 0.3 g noise, no resolution step so every draw is its own value), the
+/// same seed stepped at 0.25, 1 and 5 ms shows the same number of distinct readings a second
+/// (one per conversion: 80) and the same SD of the 100 ms means the program's settling
+/// averages. Both are computed from the readings at every step, each weighted by its step.
+///
+/// The tolerance: the conversions are the same draws at every step, so only when a
+/// conversion is seen differs (at the end of the step it falls in: up to 2.5 ms late at 5 ms
+/// steps, against its 12.5 ms hold), which moves at most a fifth of a reading's weight
+/// into the next reading within a 100 ms mean; 5 % on the SD covers that with room to
+/// spare. The old draw per step fails both by far: it showed 4000, 1000 and 200 distinct
+/// readings a second, and the SD of the 100 ms means was 0.3 g over the root of 400, 100
+/// or 20 (0.015, 0.030, 0.067 g).
+#[test]
+fn the_load_cell_noise_does_not_depend_on_the_step_size() {
+    let mut cfg = quiet();
+    cfg.start_position_mm = 0.0;
+    cfg.load_cell_noise_g = 0.3;
+    let stats = |dt: f64| {
+        let mut p = Plant::new(&cfg).unwrap();
+        p.apply(ScriptAction::AddToTrough { grams: 300.0 });
+        // Settle into the first conversions, then 10 s of 100 ms means.
+        for _ in 0..(0.1 / dt).round() as usize {
+            p.step(dt);
+        }
+        let per_window = (0.1 / dt).round() as usize;
+        let mut distinct = std::collections::BTreeSet::new();
+        let mut means = Vec::new();
+        for _ in 0..100 {
+            let mut sum = 0.0;
+            for _ in 0..per_window {
+                p.step(dt);
+                let g = p.scale().unwrap().grams;
+                distinct.insert(g.to_bits());
+                sum += g * dt;
+            }
+            means.push(sum / 0.1);
+        }
+        let n = means.len() as f64;
+        let mean = means.iter().sum::<f64>() / n;
+        let sd = (means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0)).sqrt();
+        ((distinct.len() as f64 / 10.0), sd, mean)
+    };
+    let (per_s, sd, mean) = stats(1e-3);
+    // Eight conversions in 100 ms: 0.3 / sqrt(8) = 0.106 g, known to about 7 % from 100
+    // means (1 / sqrt(2 * 99)); 25 % either way is far from the per-step 0.030 g.
+    assert!(
+        (sd - 0.3 / 8f64.sqrt()).abs() < 0.25 * 0.3 / 8f64.sqrt(),
+        "SD of the 100 ms means {sd} g at 1 ms steps"
+    );
+    assert!((mean - 300.0).abs() < 0.1, "{mean} g");
+    for dt in [2.5e-4, 5e-3] {
+        let (per_s_at, sd_at, _) = stats(dt);
+        // One distinct value a conversion; the count may differ by the one reading the
+        // last step sees or not.
+        assert!(
+            (per_s_at - per_s).abs() <= 0.1 + 1e-9,
+            "{per_s_at} distinct readings a second at {dt} s steps, {per_s} at 1 ms"
+        );
+        assert!(
+            (sd_at - sd).abs() <= 0.05 * sd,
+            "SD of the 100 ms means {sd_at} g at {dt} s steps, {sd} g at 1 ms"
         );
     }
 }
