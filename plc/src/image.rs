@@ -111,6 +111,35 @@ pub struct ServoFeedback {
     pub acked_seq: u32,
 }
 
+/// The simulated drive's alarm code for a following error over its limit: the Mitsubishi
+/// MR-J drives' AL.52 "error excessive", its number's digits as hex (0x52), so a hex view of
+/// the register reads 52.
+pub const DRIVE_ALARM_ERROR_EXCESSIVE: u16 = 0x52;
+
+/// The drive alarm codes the program names in its alarm (the simulated drive's). A real
+/// drive's other codes are shown by number.
+pub const DRIVE_ALARM_CODES: &[(u16, &str)] = &[(
+    DRIVE_ALARM_ERROR_EXCESSIVE,
+    "AL.52 error excessive: the following error (command less motor position) passed the \
+     drive's limit, servo off",
+)];
+
+/// What a drive alarm code means, if it is one of [`DRIVE_ALARM_CODES`].
+pub fn drive_alarm_meaning(code: u16) -> Option<&'static str> {
+    DRIVE_ALARM_CODES
+        .iter()
+        .find(|(c, _)| *c == code)
+        .map(|(_, m)| *m)
+}
+
+/// The alarm's text for a drive alarm code: the number, and its meaning when known.
+pub fn drive_alarm_detail(code: u16) -> String {
+    match drive_alarm_meaning(code) {
+        Some(m) => format!("servo drive alarm code {code} (0x{code:04X}): {m}"),
+        None => format!("servo drive alarm code {code}"),
+    }
+}
+
 /// The trough's load cell.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct ScaleInput {
@@ -199,6 +228,24 @@ impl OutputImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A known drive alarm code is named with its meaning; an unknown one by its number.
+    #[test]
+    fn a_drive_alarm_is_named_when_its_code_is_known() {
+        let d = drive_alarm_detail(DRIVE_ALARM_ERROR_EXCESSIVE);
+        assert!(
+            d.starts_with("servo drive alarm code 82 (0x0052): AL.52 error excessive")
+                && d.contains("following error"),
+            "{d}"
+        );
+        assert_eq!(drive_alarm_detail(21), "servo drive alarm code 21");
+        // Every code of the table is one code, none is 0 (no alarm).
+        let mut codes: Vec<u16> = DRIVE_ALARM_CODES.iter().map(|(c, _)| *c).collect();
+        codes.sort();
+        codes.dedup();
+        assert_eq!(codes.len(), DRIVE_ALARM_CODES.len());
+        assert!(!codes.contains(&0));
+    }
 
     #[test]
     fn names_and_aliases_resolve() {

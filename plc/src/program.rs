@@ -1299,7 +1299,7 @@ impl Program {
                 io,
                 tick,
                 Alarm::ServoAlarm,
-                format!("servo drive alarm code {}", inp.servo.alarm_code),
+                crate::image::drive_alarm_detail(inp.servo.alarm_code),
             );
             if !matches!(self.state, State::Fault { .. }) {
                 self.fault(out, false, false);
