@@ -139,6 +139,12 @@ pub struct PlantConfig {
     pub pulses_per_mm: f64,
     /// In-position window of the drive, pulses.
     pub in_position_window_pulses: u32,
+    /// The drive's following-error limit, pulses: when its position command and the motor
+    /// differ by more (the baffle blocked by a jam, the seat or the end stop), the drive
+    /// raises [`plc::image::DRIVE_ALARM_ERROR_EXCESSIVE`] (MR-J's AL.52) and turns the
+    /// servo off. Must be above `in_position_window_pulses`. Default
+    /// [`FOLLOWING_ERROR_LIMIT_PULSES`].
+    pub following_error_limit_pulses: u32,
     /// Height at which the upper limit switch trips, mm.
     pub upper_limit_mm: f64,
     /// The mechanical end stop, a little above the upper limit switch, mm: the baffle stops
@@ -212,6 +218,7 @@ impl Default for PlantConfig {
             backlash_mm: 0.0,
             pulses_per_mm: 100.0,
             in_position_window_pulses: 5,
+            following_error_limit_pulses: FOLLOWING_ERROR_LIMIT_PULSES,
             upper_limit_mm: 40.0,
             end_stop_mm: None,
             home_switch_mm: 0.3,
@@ -247,6 +254,17 @@ impl Default for PlantConfig {
 /// the program sees the same trough it saw with a reading every step, only with the
 /// noise of 8 conversions in its 100 ms instead of one draw per plant step.
 pub const LOAD_CELL_RATE_HZ: f64 = 80.0;
+
+/// The drive's following-error limit when a plant file does not say, pulses (1 mm at the
+/// default 100 pulses/mm). The model's motor follows its command exactly unless the baffle
+/// is blocked, so a move that nothing blocks has no following error at all, whatever its
+/// speed (a real drive lags by its speed over its position loop gain, which its limit must
+/// clear; this one has no lag to clear). The limit is 20 times the in-position window (5
+/// pulses), so a drive standing in position is far from it, and below a pellet's diameter
+/// (several mm), so a pellet jammed under the closing gate trips it: at the 200 mm/s close
+/// the error grows past 1 mm within 5 ms of the stall, long before the program's move
+/// time-out (1 s). A jam lower than 1 mm (a pellet crushed flat) still ends in the time-out.
+pub const FOLLOWING_ERROR_LIMIT_PULSES: u32 = 100;
 
 /// How far above the upper limit switch the mechanical end stop is when a plant file does
 /// not say, mm.
@@ -307,6 +325,13 @@ impl PlantConfig {
             if !(v.is_finite() && *v > 0.0) {
                 p.push(format!("plant.rate_scale.{k}: must be positive, got {v}"));
             }
+        }
+        if self.following_error_limit_pulses <= self.in_position_window_pulses {
+            p.push(format!(
+                "plant.following_error_limit_pulses: must be above in_position_window_pulses \
+                 ({}): a drive in position would be in alarm, got {}",
+                self.in_position_window_pulses, self.following_error_limit_pulses
+            ));
         }
         if self.start_position_mm >= self.upper_limit_mm {
             p.push("plant.start_position_mm: must be below upper_limit_mm".into());

@@ -201,6 +201,12 @@ impl Plant {
         &self.stats
     }
 
+    /// The servo drive's following error: its position command less the motor's position,
+    /// mm (non-zero only while the baffle is blocked).
+    pub fn following_error_mm(&self) -> f64 {
+        self.servo.following_error_mm()
+    }
+
     /// The true baffle gap, mm (0 = closed).
     pub fn gap_mm(&self) -> f64 {
         self.servo.true_position_mm().max(0.0)

@@ -11,12 +11,21 @@
 //! (the coupling is rigid apart from the gear's backlash) while the command runs on to its
 //! target: the difference is the drive's following error. The position counter is the
 //! motor's encoder, so the drive reports where the motor really stands, and it is not in
-//! position while the following error exceeds the in-position window. The model raises no
-//! following-error alarm of its own (the drive's register map has only its alarm code for
-//! that, and the controller's move time-out is what catches a move that never arrives).
+//! position while the following error exceeds the in-position window.
+//!
+//! When the following error passes `following_error_limit_pulses` the drive trips, as a
+//! Mitsubishi MR-J trips AL.52 "error excessive": it reports
+//! [`DRIVE_ALARM_ERROR_EXCESSIVE`] in its alarm code, turns the servo off (reports it off,
+//! the brake holds the motor where it stands) and drops its move. With the servo off the
+//! command follows the encoder, as a real drive's does, so the error is gone at once and
+//! `reset_alarm` clears the alarm as a real drive's reset does; a baffle still blocked trips
+//! again as soon as the next move's error passes the limit. So a close onto a jam ends in
+//! the drive's alarm (the program's `ServoAlarm`), not in the program's move time-out, and
+//! so does a move past the end stop; a block within the limit (a close commanded less than
+//! the limit below the seat, a jam lower than it) still leaves the drive short of position.
 
 use crate::PlantConfig;
-use plc::image::{ServoCommand, ServoCommandKind, ServoFeedback};
+use plc::image::{DRIVE_ALARM_ERROR_EXCESSIVE, ServoCommand, ServoCommandKind, ServoFeedback};
 use rates::stroke::{MotionLimits, TrapezoidMove};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,6 +42,8 @@ pub struct ServoModel {
     pulses_per_mm: f64,
     home_switch_mm: f64,
     window_pulses: f64,
+    /// The following error that trips the drive's alarm, pulses.
+    following_error_limit_pulses: f64,
     backlash_mm: f64,
     /// Highest the baffle can rise: the mechanical end stop, true mm.
     end_stop_mm: f64,
@@ -66,6 +77,7 @@ impl ServoModel {
             pulses_per_mm: cfg.pulses_per_mm,
             home_switch_mm: cfg.home_switch_mm,
             window_pulses: cfg.in_position_window_pulses as f64,
+            following_error_limit_pulses: f64::from(cfg.following_error_limit_pulses),
             backlash_mm: cfg.backlash_mm,
             end_stop_mm: cfg.end_stop_mm(),
             command_mm: cfg.start_position_mm,
@@ -192,7 +204,24 @@ impl ServoModel {
         self.enabled = on;
     }
 
+    /// The drive's alarm code (0 = none).
+    pub fn alarm_code(&self) -> u16 {
+        self.alarm
+    }
+
     pub(crate) fn step(&mut self, dt: f64, enabled: bool) {
+        self.motion(dt, enabled);
+        // Checked on the step's end, as a drive checks its error counter every cycle.
+        if self.enabled
+            && self.alarm == 0
+            && self.following_error_mm().abs() * self.pulses_per_mm
+                > self.following_error_limit_pulses
+        {
+            self.raise_alarm(DRIVE_ALARM_ERROR_EXCESSIVE);
+        }
+    }
+
+    fn motion(&mut self, dt: f64, enabled: bool) {
         self.enabled = enabled;
         if !enabled || self.alarm != 0 {
             // Power stage off or faulted: the brake holds the baffle where it is.
@@ -303,7 +332,8 @@ impl ServoModel {
         let target = ((self.target_mm - self.origin_mm) * self.pulses_per_mm).round() as i32;
         ServoFeedback {
             position_pulses: counter,
-            servo_on: self.enabled,
+            // A drive in alarm has its power stage off.
+            servo_on: self.enabled && self.alarm == 0,
             in_position: self.mode == Mode::Idle
                 && ((counter - target).abs() as f64) <= self.window_pulses,
             homed: self.homed,

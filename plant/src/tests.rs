@@ -488,7 +488,17 @@ fn a_jam_does_not_lift_a_closed_gate() {
     run(&mut p, 0.5);
     assert!((p.gap_mm() - 10.0).abs() < 1e-9, "{} mm", p.gap_mm());
     assert!(!p.digital_input(DigitalInput::HomeSwitch));
+    // The close onto it tripped the drive's following-error alarm: the brake holds the gate
+    // on the jam after it clears, until the reset and a new close.
+    assert_eq!(
+        p.servo_feedback().alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE
+    );
     p.apply(ScriptAction::ClearJam);
+    assert!((p.gap_mm() - 10.0).abs() < 1e-9, "{} mm", p.gap_mm());
+    p.servo_command(&cmd(3, ServoCommandKind::ResetAlarm));
+    p.servo_command(&mv(4, 0));
+    run(&mut p, 0.5);
     assert_eq!(p.gap_mm(), 0.0);
 }
 
@@ -524,70 +534,122 @@ fn a_re_targeted_move_does_not_overshoot_its_target() {
 }
 
 /// A move commanded past the mechanical end stop (a drive told 1000 mm) stops the baffle at
-/// the stop: the motor stalls there, the drive's command runs on, and the drive reports the
-/// motor's position, not in position, so the move never completes. Before, the baffle
-/// travelled to 1000 mm (the model had no end above the upper limit switch).
+/// the stop: the motor stalls there while the drive's command runs on, and as soon as the
+/// following error passes the drive's limit the drive trips AL.52 (error excessive): servo
+/// off, the move dropped, the encoder at the motor. A move is refused until the reset; after
+/// it the drive moves the baffle down into position. Before the alarm, the drive reported
+/// the stalled motor, not in position, for as long as its command ran on (5 s here); before
+/// the end stop, the baffle travelled to 1000 mm.
 #[test]
-fn a_move_past_the_end_stop_stops_at_the_stop_and_never_comes_into_position() {
+fn a_move_past_the_end_stop_stops_at_the_stop_and_trips_the_following_error_alarm() {
     let mut cfg = quiet();
     cfg.start_position_mm = 0.0;
     cfg.backlash_mm = 0.1;
     let mut p = enabled_plant(&cfg);
     p.servo_command(&mv(1, 100_000));
-    run(&mut p, 1.0);
+    let limit_mm = f64::from(cfg.following_error_limit_pulses) / cfg.pulses_per_mm;
+    let dt = 1e-4;
+    // The largest following error the drive had without tripping, mm.
+    let mut before = 0.0_f64;
+    for _ in 0..10_000 {
+        p.step(dt);
+        if p.servo_feedback().alarm_code != 0 {
+            break;
+        }
+        before = before.max(p.following_error_mm().abs());
+    }
     let stop = cfg.end_stop_mm();
     assert!(stop > cfg.upper_limit_mm);
+    let fb = p.servo_feedback();
+    assert_eq!(
+        fb.alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE,
+        "{fb:?}"
+    );
+    // At the limit, not before: the last step before the trip was within a step's travel
+    // (200 mm/s for 0.1 ms: 0.02 mm) of it.
+    assert!(
+        before <= limit_mm && before > limit_mm - 0.02 - 1e-9,
+        "the largest error before the trip was {before} mm, the limit {limit_mm} mm"
+    );
     assert!(
         (p.gap_mm() - stop).abs() < 1e-9,
         "the baffle went to {} mm, the end stop is at {stop} mm",
         p.gap_mm()
     );
     assert!(p.digital_input(DigitalInput::UpperLimit));
-    let fb = p.servo_feedback();
     // The encoder is the motor's: at the stop plus the gear's slack taken up lifting.
     let at = ((stop + cfg.backlash_mm) * cfg.pulses_per_mm).round() as i32;
     assert_eq!(fb.position_pulses, at, "{fb:?}");
-    assert!(!fb.in_position && fb.moving, "{fb:?}");
-    assert!(p.servo.following_error_mm() > 100.0);
-    // The profile ends (1000 mm at 200 mm/s: 5 s) and the drive still is not in position.
-    run(&mut p, 5.0);
-    let fb = p.servo_feedback();
-    assert!(!fb.in_position && !fb.moving, "{fb:?}");
-    assert_eq!(fb.position_pulses, at);
-    // Back down: the baffle leaves the stop and the drive comes into position.
+    assert!(!fb.servo_on && !fb.moving, "{fb:?}");
+    assert_eq!(p.following_error_mm(), 0.0);
+    // In alarm a move is refused: the baffle stays at the stop.
     p.servo_command(&mv(2, 1000));
-    run(&mut p, 5.5);
+    run(&mut p, 1.0);
+    assert!((p.gap_mm() - stop).abs() < 1e-9);
+    assert_eq!(
+        p.servo_feedback().alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE
+    );
+    // The reset clears it (the servo off, the command followed the encoder: no error is
+    // left); back down, the baffle leaves the stop and the drive comes into position.
+    p.servo_command(&cmd(3, ServoCommandKind::ResetAlarm));
+    let fb = p.servo_feedback();
+    assert!(fb.alarm_code == 0 && fb.servo_on, "{fb:?}");
+    p.servo_command(&mv(4, 1000));
+    run(&mut p, 1.0);
     let fb = p.servo_feedback();
     assert!(fb.in_position && fb.position_pulses == 1000, "{fb:?}");
+    assert_eq!(fb.alarm_code, 0);
     assert!((p.gap_mm() - 10.0).abs() < 1e-9);
 }
 
 /// A close commanded below the seat stalls the motor on it: the drive reads 0 (the seat),
 /// not the command, and is not in position. Before, the motor went on below the seat
-/// (compliant coupling) and the drive reported the command's position, in position.
+/// (compliant coupling) and the drive reported the command's position, in position. Within
+/// the following-error limit (0.5 mm below the seat, the limit 1 mm) the drive stays on;
+/// commanded 5 mm below, the seat stalls the motor past the limit and the drive trips.
 #[test]
 fn a_close_below_the_seat_stalls_the_motor_on_the_seat() {
-    let mut cfg = quiet();
-    cfg.start_position_mm = 0.0;
-    let mut p = enabled_plant(&cfg);
-    p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
-    run(&mut p, 1.0);
-    assert!(p.servo_feedback().homed && p.servo_feedback().in_position);
-    p.servo_command(&mv(2, -500));
-    run(&mut p, 0.5);
-    let fb = p.servo_feedback();
-    assert_eq!(fb.position_pulses, 0, "{fb:?}");
-    assert!(!fb.in_position && !fb.moving, "{fb:?}");
-    assert!((p.servo.following_error_mm() + 5.0).abs() < 1e-9);
-    assert_eq!(p.gap_mm(), 0.0);
-    assert!(p.digital_input(DigitalInput::HomeSwitch));
+    for (below, trips) in [(50, false), (500, true)] {
+        let mut cfg = quiet();
+        cfg.start_position_mm = 0.0;
+        let mut p = enabled_plant(&cfg);
+        p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
+        run(&mut p, 1.0);
+        assert!(p.servo_feedback().homed && p.servo_feedback().in_position);
+        p.servo_command(&mv(2, -below));
+        run(&mut p, 0.5);
+        let fb = p.servo_feedback();
+        assert_eq!(fb.position_pulses, 0, "{fb:?}");
+        assert!(!fb.moving, "{fb:?}");
+        assert_eq!(p.gap_mm(), 0.0);
+        assert!(p.digital_input(DigitalInput::HomeSwitch));
+        if trips {
+            assert_eq!(
+                fb.alarm_code,
+                plc::image::DRIVE_ALARM_ERROR_EXCESSIVE,
+                "{fb:?}"
+            );
+            assert!(!fb.servo_on);
+        } else {
+            assert!(
+                fb.alarm_code == 0 && fb.servo_on && !fb.in_position,
+                "{fb:?}"
+            );
+            let want = -f64::from(below) / cfg.pulses_per_mm;
+            assert!((p.following_error_mm() - want).abs() < 1e-9);
+        }
+    }
 }
 
 /// A homed plant whose baffle, lifted to 28 mm, was closed onto a pellet jammed at 10 mm
-/// (the drive still commanding the seat).
-fn closed_onto_a_jam() -> Plant {
+/// (the drive still commanding the seat), its drive's following-error limit
+/// `limit_pulses`.
+fn closed_onto_a_jam(limit_pulses: u32) -> Plant {
     let mut cfg = quiet();
     cfg.start_position_mm = 0.0;
+    cfg.following_error_limit_pulses = limit_pulses;
     let mut p = enabled_plant(&cfg);
     p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
     run(&mut p, 1.0);
@@ -599,16 +661,22 @@ fn closed_onto_a_jam() -> Plant {
     p
 }
 
+/// A following-error limit above the 10 mm jam of [`closed_onto_a_jam`] (20 mm), so the
+/// stall itself is what a test sees, not the alarm it trips at the default limit.
+const ABOVE_THE_JAM: u32 = 2000;
+
 /// A pellet jammed under a closing baffle stalls the motor at the jam: the drive reports
 /// the jam's height and is not in position, so the controller sees the baffle open and
 /// the close not done. Before, the motor reached the seat through a compliant coupling and
-/// the drive reported 0, in position (only the home switch told of the jam).
+/// the drive reported 0, in position (only the home switch told of the jam). The drive's
+/// limit is above the jam here; at the default limit the stall trips the alarm (the next
+/// test).
 #[test]
 fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
-    let mut p = closed_onto_a_jam();
+    let mut p = closed_onto_a_jam(ABOVE_THE_JAM);
     let fb = p.servo_feedback();
     assert_eq!(fb.position_pulses, 1000, "{fb:?}");
-    assert!(!fb.in_position, "{fb:?}");
+    assert!(!fb.in_position && fb.alarm_code == 0, "{fb:?}");
     assert!((p.servo.following_error_mm() + 10.0).abs() < 1e-9);
     assert!((p.gap_mm() - 10.0).abs() < 1e-9);
     assert!(!p.digital_input(DigitalInput::HomeSwitch));
@@ -617,6 +685,68 @@ fn a_jam_stalls_the_closing_motor_and_the_drive_reports_where_it_stands() {
     p.step(1e-3);
     let fb = p.servo_feedback();
     assert!(fb.in_position && fb.position_pulses == 0, "{fb:?}");
+    assert_eq!(p.gap_mm(), 0.0);
+}
+
+/// At the default limit (1 mm) a close onto a pellet jammed at 10 mm trips the drive's
+/// AL.52 as its command passes 1 mm below the jam, not before: servo off, the baffle held
+/// at the jam by the brake, the encoder there. The reset clears the alarm (a real drive's
+/// error counter was cleared at the servo off); the jam still there, the next close trips
+/// it again; the jam cleared, the reset and the close go through.
+#[test]
+fn a_close_onto_a_jam_trips_the_following_error_alarm_at_the_limit_and_reset_clears_it() {
+    let cfg = quiet();
+    let limit_mm = f64::from(cfg.following_error_limit_pulses) / cfg.pulses_per_mm;
+    let mut p = closed_onto_a_jam(cfg.following_error_limit_pulses);
+    let fb = p.servo_feedback();
+    assert_eq!(
+        fb.alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE,
+        "{fb:?}"
+    );
+    assert!(!fb.servo_on && !fb.moving, "{fb:?}");
+    assert_eq!(fb.position_pulses, 1000, "{fb:?}");
+    assert!((p.gap_mm() - 10.0).abs() < 1e-9);
+    // The reset: cleared, the servo back on, the baffle still on the jam.
+    p.servo_command(&cmd(4, ServoCommandKind::ResetAlarm));
+    p.step(1e-3);
+    let fb = p.servo_feedback();
+    assert!(fb.alarm_code == 0 && fb.servo_on, "{fb:?}");
+    assert!((p.gap_mm() - 10.0).abs() < 1e-9);
+    // Close again onto the jam: trips at the limit, as the first close did.
+    p.servo_command(&mv(5, 0));
+    let dt = 1e-4;
+    let mut before = 0.0_f64;
+    for _ in 0..5000 {
+        p.step(dt);
+        if p.servo_feedback().alarm_code != 0 {
+            break;
+        }
+        before = before.max(p.following_error_mm().abs());
+    }
+    assert_eq!(
+        p.servo_feedback().alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE
+    );
+    // The close from rest moves at most 0.2 mm/step at 200 mm/s, 0.02 mm a 0.1 ms step.
+    assert!(
+        before <= limit_mm && before > limit_mm - 0.02 - 1e-9,
+        "the largest error before the trip was {before} mm, the limit {limit_mm} mm"
+    );
+    // Cleared jam, reset, close: on the seat, in position, no alarm.
+    p.apply(ScriptAction::ClearJam);
+    assert!(
+        (p.gap_mm() - 10.0).abs() < 1e-9,
+        "the brake holds the baffle"
+    );
+    p.servo_command(&cmd(6, ServoCommandKind::ResetAlarm));
+    p.servo_command(&mv(7, 0));
+    run(&mut p, 0.5);
+    let fb = p.servo_feedback();
+    assert!(
+        fb.in_position && fb.position_pulses == 0 && fb.alarm_code == 0,
+        "{fb:?}"
+    );
     assert_eq!(p.gap_mm(), 0.0);
 }
 
@@ -736,7 +866,7 @@ fn the_load_cell_noise_does_not_depend_on_the_step_size() {
 #[test]
 fn a_jam_cleared_while_the_drive_is_off_does_not_move_the_baffle() {
     for estop in [false, true] {
-        let mut p = closed_onto_a_jam();
+        let mut p = closed_onto_a_jam(ABOVE_THE_JAM);
         assert!((p.servo.following_error_mm() + 10.0).abs() < 1e-9);
         if estop {
             p.apply(ScriptAction::PressEstop);
@@ -760,10 +890,13 @@ fn a_jam_cleared_while_the_drive_is_off_does_not_move_the_baffle() {
 /// moment, as after an unhindered run. Before, the drive's command had run on 300 mm below
 /// the stalled motor during the search, and settling at zero drove it back up at the homing
 /// speed: the drive reported moving, not in position, for 30 s more (a controller's homing
-/// time-out long past).
+/// time-out long past). The drive's limit is above the search's 300 mm here; at the default
+/// limit the blocked search trips the alarm (the next test).
 #[test]
 fn a_reference_run_held_up_by_a_jam_settles_at_once_when_it_clears() {
-    let mut p = enabled_plant(&quiet());
+    let mut cfg = quiet();
+    cfg.following_error_limit_pulses = 100_000;
+    let mut p = enabled_plant(&cfg);
     p.apply(ScriptAction::JamBaffle { at_mm: 1.0 });
     p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
     run(&mut p, 30.0);
@@ -774,5 +907,33 @@ fn a_reference_run_held_up_by_a_jam_settles_at_once_when_it_clears() {
     let fb = p.servo_feedback();
     assert!(fb.homed && fb.in_position && !fb.moving, "{fb:?}");
     assert_eq!(fb.position_pulses, 0);
+    assert!(p.gap_mm().abs() < 1e-9);
+}
+
+/// At the default limit a reference run held up by a jam trips AL.52 once the search's
+/// command is 1 mm below the stalled motor (0.1 s at 10 mm/s), as a real drive's homing
+/// against an obstacle does; the baffle stays on the jam after it clears (servo off, brake
+/// on), and after the reset a new reference run homes.
+#[test]
+fn a_reference_run_held_up_by_a_jam_trips_the_alarm_and_homes_after_the_reset() {
+    let mut p = enabled_plant(&quiet());
+    p.apply(ScriptAction::JamBaffle { at_mm: 1.0 });
+    p.servo_command(&cmd(1, ServoCommandKind::Home { speed_pps: 1000 }));
+    run(&mut p, 30.0);
+    let fb = p.servo_feedback();
+    assert_eq!(
+        fb.alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE,
+        "{fb:?}"
+    );
+    assert!(!fb.homed && !fb.servo_on && !fb.moving, "{fb:?}");
+    p.apply(ScriptAction::ClearJam);
+    run(&mut p, 1.0);
+    assert!((p.gap_mm() - 1.0).abs() < 1e-9, "{} mm", p.gap_mm());
+    p.servo_command(&cmd(2, ServoCommandKind::ResetAlarm));
+    p.servo_command(&cmd(3, ServoCommandKind::Home { speed_pps: 1000 }));
+    run(&mut p, 1.0);
+    let fb = p.servo_feedback();
+    assert!(fb.homed && fb.in_position && fb.alarm_code == 0, "{fb:?}");
     assert!(p.gap_mm().abs() < 1e-9);
 }
