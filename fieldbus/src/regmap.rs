@@ -354,7 +354,7 @@ pub const SERVO_FEEDBACK_FIELDS: &[Field] = &[
     Field {
         offset: 3,
         name: "alarm_code",
-        meaning: "drive alarm code, 0 = none",
+        meaning: "drive alarm code, 0 = none (codes below)",
     },
     Field {
         offset: 4,
@@ -385,6 +385,12 @@ pub const SERVO_STATUS_BITS: &[(u16, &str)] = &[
     (3, "moving"),
     (4, "alarm (alarm_code != 0)"),
 ];
+
+/// Servo alarm codes (register `alarm_code`, 0 = none): the simulated drive's, which the
+/// program names in its `servo_alarm` (its table is `plc::image::DRIVE_ALARM_CODES`). 0x52 is
+/// MR-J's AL.52 "error excessive": the following error past the plant's
+/// `following_error_limit_pulses`.
+pub const SERVO_ALARM_CODES: &[(u16, &str)] = plc::image::DRIVE_ALARM_CODES;
 
 /// Encodes a servo command as the command block, its 32-bit values in `order`.
 pub fn encode_servo_command(cmd: &ServoCommand, order: WordOrder) -> [u16; 8] {
@@ -794,6 +800,22 @@ pub fn registers_markdown(cfg: &crate::BusConfig) -> String {
     for (b, n) in SERVO_STATUS_BITS {
         let _ = writeln!(s, "| {b} | {n} |");
     }
+    let _ = writeln!(
+        s,
+        "\nAlarm codes of the simulated drive (`alarm_code`; `plc::image::DRIVE_ALARM_CODES`, which\n\
+         the program's `servo_alarm` names; a real drive's other codes are shown by number):\n\n\
+         | alarm_code | meaning |\n| --- | --- |"
+    );
+    for (c, m) in SERVO_ALARM_CODES {
+        let _ = writeln!(s, "| {c} (0x{c:04X}) | {m} |");
+    }
+    let _ = writeln!(
+        s,
+        "\nThe simulated drive trips 0x52 when its following error passes the plant's\n\
+         `following_error_limit_pulses`: it turns the servo off and drops its move; `reset_alarm`\n\
+         clears it (the error was cleared with the servo off), and a baffle still blocked trips it\n\
+         again on the next move."
+    );
     let _ = writeln!(
         s,
         "\nThe master numbers the commands it writes in the drive's own sequence: at first\n\
