@@ -19,7 +19,7 @@
 //!   reports empty below a threshold;
 //! - the load cell reads the trough's mass; each animal eats its trough empty before it leaves.
 //!   Its amplifier converts at a fixed rate (`load_cell_rate_hz`), each conversion the lagged
-//!   signal averaged over its period plus one noise draw, and holds the reading between
+//!   signal at its instant plus one noise draw, and holds the reading between
 //!   conversions, so the noise the program sees does not depend on the step. Its stable flag
 //!   compares the time-weighted means of the two halves of a window given in seconds, so a
 //!   signal reads stable at the same time whatever the step.
@@ -126,10 +126,10 @@ pub struct Plant {
     cell_filtered_g: f64,
     cell_reading_g: f64,
     cell_window: std::collections::VecDeque<(f64, f64)>,
-    /// Conversions done (the next is at `(cell_conversions + 1) / load_cell_rate_hz`), and
-    /// the integral of the filtered signal since the last one, g·s.
+    /// Conversions done (the next is at `(cell_conversions + 1) / load_cell_rate_hz`) and
+    /// the cell's clock, the plant's time in whole nanoseconds.
     cell_conversions: u64,
-    cell_integral_gs: f64,
+    cell_clock_ns: u64,
     cell_stuck: bool,
     /// Feed dispensed by the current opening (true mass, for accuracy benchmarks).
     feed_g: f64,
@@ -183,7 +183,7 @@ impl Plant {
             cell_reading_g: 0.0,
             cell_window: Default::default(),
             cell_conversions: 0,
-            cell_integral_gs: 0.0,
+            cell_clock_ns: 0,
             cell_stuck: false,
             feed_g: 0.0,
             feeds_g: Vec::new(),
@@ -245,34 +245,34 @@ impl Plant {
 
     /// The load cell's amplifier converts at `load_cell_rate_hz`, at fixed times whatever the
     /// plant's step, and holds each reading until the next. A conversion reads the filtered
-    /// signal (the cell's first-order lag) averaged over its conversion period, as a
-    /// sigma-delta weighing converter's filter integrates over its conversion, plus one
-    /// noise draw, rounded to the resolution. The average rather than the value at the
-    /// conversion's instant: the trough changes within a step in the plant only at the
-    /// step's end, so the average over a period of several steps (12.5 ms at 80 Hz) depends
-    /// less on where the steps fall. The lag is integrated exactly over each part of a step
-    /// (the trough's mass is constant within a step), so a conversion inside a step sees the
-    /// signal at its own time. Before, the reading was redrawn every step: the noise in the
-    /// program's 100 ms average was the configured SD over the root of 400, 100 or 20
-    /// draws at 0.25, 1 and 5 ms steps.
+    /// signal at its own instant, plus one noise draw, rounded to the resolution. The instant,
+    /// not an average over the conversion: the first-order lag (`load_cell_tau_s`) already
+    /// stands for the cell's and its amplifier's filter, and averaging on top would filter
+    /// twice. The lag is advanced exactly to each conversion inside a step (the trough's mass
+    /// is constant within a step), so the reading does not depend on where the steps fall.
+    /// The cell keeps its own clock in whole nanoseconds: on the plant's clock, a sum of
+    /// steps in floating point, a conversion due at a step's end (1 kHz at 1 ms steps) fell
+    /// a rounding error after it and was seen a step late. Before, the reading was redrawn
+    /// every step: the noise in the program's 100 ms average was the configured SD over the
+    /// root of 400, 100 or 20 draws at 0.25, 1 and 5 ms steps.
     fn step_load_cell(&mut self, dt_s: f64) {
         if !self.cfg.load_cell || self.cell_stuck {
             return;
         }
-        let rate = self.cfg.load_cell_rate_hz;
-        let start = self.t_s - dt_s;
-        let mut from = start;
+        let ns_per_conversion = 1e9 / self.cfg.load_cell_rate_hz;
+        let mut from_ns = self.cell_clock_ns as f64;
+        self.cell_clock_ns += (dt_s * 1e9).round() as u64;
+        let now_ns = self.cell_clock_ns as f64;
         loop {
-            let next = (self.cell_conversions + 1) as f64 / rate;
-            let to = next.min(self.t_s);
-            self.filter_over((to - from).max(0.0));
-            from = to;
-            if next > self.t_s {
+            let due_ns = (self.cell_conversions + 1) as f64 * ns_per_conversion;
+            if due_ns > now_ns {
+                self.filter_over((now_ns - from_ns) * 1e-9);
                 break;
             }
+            self.filter_over((due_ns - from_ns) * 1e-9);
+            from_ns = due_ns;
             self.cell_conversions += 1;
-            let mut r = self.cell_integral_gs * rate;
-            self.cell_integral_gs = 0.0;
+            let mut r = self.cell_filtered_g;
             if self.cfg.load_cell_noise_g > 0.0 {
                 r += self.cfg.load_cell_noise_g * self.cell_rng.normal();
             }
@@ -281,7 +281,9 @@ impl Plant {
                 r = (r / q).round() * q;
             }
             self.cell_reading_g = r;
-            self.cell_window.push_back((next, r));
+            // On the plant's clock, for the stability window.
+            let at_s = self.t_s - (now_ns - due_ns) * 1e-9;
+            self.cell_window.push_back((at_s, r));
         }
         // Keep the conversion whose reading held at the window's start.
         let start = self.t_s - self.cfg.load_cell_stable_window_s;
@@ -290,22 +292,16 @@ impl Plant {
         }
     }
 
-    /// Advances the cell's first-order lag by `h_s` towards the trough's mass, adding the
-    /// filtered signal's integral over it (exact for a constant mass).
+    /// Advances the cell's first-order lag by `h_s` towards the trough's mass (exact for a
+    /// constant mass).
     fn filter_over(&mut self, h_s: f64) {
-        let (m, f0, tau) = (
-            self.trough_g,
-            self.cell_filtered_g,
-            self.cfg.load_cell_tau_s,
-        );
-        if tau > 0.0 {
-            let decay = (-h_s / tau).exp();
-            self.cell_integral_gs += m * h_s + (f0 - m) * tau * (1.0 - decay);
-            self.cell_filtered_g = m + (f0 - m) * decay;
+        let tau = self.cfg.load_cell_tau_s;
+        let a = if tau > 0.0 {
+            1.0 - (-h_s / tau).exp()
         } else {
-            self.cell_integral_gs += m * h_s;
-            self.cell_filtered_g = m;
-        }
+            1.0
+        };
+        self.cell_filtered_g += a * (self.trough_g - self.cell_filtered_g);
     }
 
     /// True masses of the openings so far (each from opening to the last grain landing).

@@ -793,8 +793,8 @@ fn the_load_cell_stable_flag_does_not_depend_on_the_step_size() {
 }
 
 /// The load cell's noise is the cell's, not the plant step's: over 10 s of a quiet trough
-/// (300 g, the bench's 0.3 g noise, no resolution step so every draw is its own value), the
-/// same seed stepped at 0.25, 1 and 5 ms shows the same number of distinct readings a second
+/// (300 g, the bench's 0.3 g noise, no resolution step so every draw is its own value), an
+/// 80 Hz cell of the same seed stepped at 0.25, 1 and 5 ms shows the same number of distinct readings a second
 /// (one per conversion: 80) and the same SD of the 100 ms means the program's settling
 /// averages. Both are computed from the readings at every step, each weighted by its step.
 ///
@@ -810,6 +810,9 @@ fn the_load_cell_noise_does_not_depend_on_the_step_size() {
     let mut cfg = quiet();
     cfg.start_position_mm = 0.0;
     cfg.load_cell_noise_g = 0.3;
+    // An 80 Hz amplifier: a conversion (12.5 ms) longer than the coarsest step, so every
+    // conversion is seen at every step size.
+    cfg.load_cell_rate_hz = 80.0;
     let stats = |dt: f64| {
         let mut p = Plant::new(&cfg).unwrap();
         p.apply(ScriptAction::AddToTrough { grams: 300.0 });
