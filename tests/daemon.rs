@@ -699,8 +699,10 @@ fn a_stop_with_the_baffle_not_confirmed_closed_fails_the_run() {
         &["run", "--config", cfg.to_str().unwrap()],
         dir.path().join("state"),
     );
-    // The close stalls on the jam: the closing move times out.
-    wait_for(&mut lines, "MoveTimeout");
+    // The close stalls on the jam and the drive trips its following-error alarm (AL.52)
+    // once its command is 1 mm below the jam, before the program's move time-out (before
+    // the drive had the alarm, the closing move timed out: `MoveTimeout`).
+    wait_for(&mut lines, "AL.52 error excessive");
     let st = Command::new("kill")
         .args(["-TERM", &child.id().to_string()])
         .status()

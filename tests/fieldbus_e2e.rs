@@ -436,3 +436,59 @@ fn a_clean_stop_over_rtu_at_9600_baud_leaves_the_coils_and_the_drive_off() {
         "drive enable after a clean stop\n{err}"
     );
 }
+
+/// A pellet jams under the baffle during the first feed (the simulator's plant script): the
+/// close stalls on it and the simulated drive trips its following-error alarm, which the
+/// station reads over the bus in the drive's `alarm_code` register (0x52) and faults on,
+/// the alarm's detail naming the drive's AL.52 and the following error. The station then
+/// stops with the baffle held open on the jam (exit 2, as `tests/daemon.rs` checks without
+/// the bus).
+#[test]
+fn a_jam_over_the_bus_faults_the_station_on_the_drives_following_error_alarm() {
+    let _one = serial();
+    let dir = tempfile::tempdir().unwrap();
+    let jam = "\n[[plant.script]]\nat_s = 0.5\naction = \"jam_baffle\"\nat_mm = 10.0\n";
+    let with_jam = |line: &str| {
+        let cfg = station(dir.path(), line, 300.0);
+        let text = std::fs::read_to_string(&cfg).unwrap() + jam;
+        std::fs::write(&cfg, text).unwrap();
+        cfg
+    };
+    let cfg = with_jam(&rtu_line("/dev/null"));
+    let sim = simulate(&cfg, &["--rtu", "pty"], &[]);
+    let cfg = with_jam(&rtu_line(&sim.endpoint));
+    let mut child = daemon(&cfg, dir.path(), 30.0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut err = String::new();
+    let mut alarm = None;
+    for line in BufReader::new(child.stderr.take().unwrap()).lines() {
+        let line = line.unwrap();
+        if alarm.is_none() && line.contains("alarm=ServoAlarm") {
+            alarm = Some(line.clone());
+            let st = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status()
+                .unwrap();
+            assert!(st.success(), "kill -TERM failed");
+        }
+        err.push_str(&line);
+        err.push('\n');
+    }
+    let out = child.wait_with_output().unwrap();
+    let alarm = alarm.unwrap_or_else(|| panic!("no ServoAlarm:\n{err}"));
+    assert!(
+        alarm.contains("servo drive alarm code 82 (0x0052): AL.52 error excessive")
+            && alarm.contains("following error"),
+        "{alarm}"
+    );
+    // Before the drive had its alarm the close ran into the program's move time-out.
+    assert!(!err.contains("alarm=MoveTimeout"), "{err}");
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("last read at 10.00 mm with the home switch open"),
+        "{err}"
+    );
+}

@@ -413,12 +413,27 @@ fn homing_that_does_not_finish_in_time_faults() {
     assert_eq!(s.state(), "fault");
 }
 
+/// The detail of the first `ServoAlarm` raised.
+fn servo_alarm_detail(s: &Lockstep) -> Option<String> {
+    s.events.iter().find_map(|e| match &e.kind {
+        EventKind::AlarmRaised {
+            alarm: Alarm::ServoAlarm,
+            detail,
+        } => Some(detail.clone()),
+        _ => None,
+    })
+}
+
 /// A pellet jams under the baffle while it holds open: the close stalls the motor on the
-/// jam, the drive reports the baffle 2 mm up and never in position, so the closing move
-/// times out into a fault, and the baffle is not taken for closed at the stop. Before, the
-/// motor went on to the seat through a compliant coupling and the drive reported 0 mm in
-/// position: only the home switch told of the jam ("closing move done but position 0.00
-/// mm"), and the stop said it was last read at 0.00 mm.
+/// jam, and as the drive's command passes 1 mm below it (`plant.following_error_limit_pulses`)
+/// the drive trips its following-error alarm (AL.52): servo off, the brake holding the
+/// baffle 2 mm up. The program faults on the drive's alarm, naming it, well before its own
+/// move time-out, and does not take the baffle for closed. Cleared, the jam releases
+/// nothing (the brake holds); the reset clears the drive's alarm and the reference run closes
+/// the baffle. Before the drive had its alarm, the stalled close ran into the program's
+/// `MoveTimeout` (1 s), and the fault's close retries stalled on the jam too; before the
+/// stall, the motor went on to the seat through a compliant coupling and the drive reported
+/// 0 mm in position: only the home switch told of the jam.
 #[test]
 fn a_jammed_baffle_is_not_taken_for_closed() {
     let mut s = ready(|_| {});
@@ -428,19 +443,33 @@ fn a_jammed_baffle_is_not_taken_for_closed() {
     run_to_state(&mut s, "closing", 5.0);
     let closing_at = s.t_ms;
     run_to_state(&mut s, "fault", 2.0);
-    // The closing move's time-out (`servo.move_timeout_ms`), not before.
+    // The drive's alarm, before the closing move's time-out (`servo.move_timeout_ms`).
     let timeout = s.program.config().servo.move_timeout_ms;
-    assert!(s.t_ms - closing_at >= timeout, "{} ms", s.t_ms - closing_at);
-    assert!(alarm_raised(&s, Alarm::MoveTimeout));
-    assert!(!alarm_raised(&s, Alarm::CloseNotVerified));
+    assert!(s.t_ms - closing_at < timeout, "{} ms", s.t_ms - closing_at);
+    assert!(
+        alarm_raised(&s, Alarm::ServoAlarm),
+        "{:?}",
+        s.program.alarms()
+    );
+    let detail = servo_alarm_detail(&s).unwrap();
+    assert!(
+        detail.contains("AL.52 error excessive") && detail.contains("following error"),
+        "{detail}"
+    );
+    assert_eq!(
+        s.plant.servo_feedback().alarm_code,
+        plc::image::DRIVE_ALARM_ERROR_EXCESSIVE
+    );
     assert!((s.plant.gap_mm() - 2.0).abs() < 1e-9);
     assert!(
         (s.program.position_mm(&s.inputs) - 2.0).abs() < 0.02,
         "the drive reads {} mm",
         s.program.position_mm(&s.inputs)
     );
-    // The fault's close retries stall on the jam too; the stop finds the baffle open.
+    // Past the time-out: no MoveTimeout (the drive's alarm ended the move), no close verified.
     s.run_for(3.0);
+    assert!(!alarm_raised(&s, Alarm::MoveTimeout));
+    assert!(!alarm_raised(&s, Alarm::CloseNotVerified));
     assert_eq!(s.state(), "fault");
     assert!((s.plant.gap_mm() - 2.0).abs() < 1e-9);
     let why = s
@@ -451,11 +480,59 @@ fn a_jammed_baffle_is_not_taken_for_closed() {
         why.contains("2.00 mm") && why.contains("home switch open"),
         "{why}"
     );
-    // The jam clears: the stalled close goes through, the baffle is read closed.
+    // The jam clears: the brake holds the baffle; the reset and its reference run close it.
     s.plant.apply(ScriptAction::ClearJam);
-    s.run_for(1.5);
+    s.run_for(1.0);
+    assert!((s.plant.gap_mm() - 2.0).abs() < 1e-9);
+    s.plant.apply(ScriptAction::PressReset);
+    run_to_state(&mut s, "idle", 10.0);
+    assert_eq!(s.plant.servo_feedback().alarm_code, 0);
     assert!(s.plant.gap_mm() < 1e-9);
     assert_eq!(s.program.left_open(), None);
+}
+
+/// A pellet jammed lower than the drive's following-error limit (0.5 mm, the limit 1 mm: a
+/// pellet crushed flat) stalls the close within the limit: no drive alarm, and the close
+/// runs into the program's move time-out, as every jam did before the drive had its alarm.
+#[test]
+fn a_jam_within_the_following_error_limit_times_the_close_out() {
+    let mut s = ready(|_| {});
+    arrive(&mut s);
+    run_to_state(&mut s, "holding", 5.0);
+    s.plant.apply(ScriptAction::JamBaffle { at_mm: 0.5 });
+    run_to_state(&mut s, "closing", 5.0);
+    let closing_at = s.t_ms;
+    run_to_state(&mut s, "fault", 2.0);
+    let timeout = s.program.config().servo.move_timeout_ms;
+    assert!(s.t_ms - closing_at >= timeout, "{} ms", s.t_ms - closing_at);
+    assert!(alarm_raised(&s, Alarm::MoveTimeout));
+    assert!(!alarm_raised(&s, Alarm::ServoAlarm));
+    assert!((s.plant.gap_mm() - 0.5).abs() < 1e-9);
+}
+
+/// A normal feed never trips the drive's following-error alarm at the default limit: over
+/// a whole feed cycle (reference run, opening, hold, close, settling) with the benchmark's
+/// gear backlash, the following error stays at 0 (the model's motor follows its command
+/// unless the baffle is blocked) and the drive raises nothing.
+#[test]
+fn a_full_feed_cycle_never_nears_the_following_error_limit() {
+    let mut s = station(|l| l.config.plant.backlash_mm = 0.1);
+    let limit_mm = f64::from(plant::PlantConfig::default().following_error_limit_pulses)
+        / plant::PlantConfig::default().pulses_per_mm;
+    let mut worst: f64 = 0.0;
+    let mut track = |s: &mut Lockstep, secs: f64, until: &dyn Fn(&Lockstep) -> bool| {
+        s.run_until(secs, |s| {
+            worst = worst.max(s.plant.following_error_mm().abs());
+            until(s)
+        })
+    };
+    assert!(track(&mut s, 5.0, &|s| s.state() == "idle"));
+    arrive(&mut s);
+    assert!(track(&mut s, 10.0, &|s| !s.results.is_empty()));
+    assert_eq!(s.results[0].outcome, FeedOutcome::Completed);
+    assert!(!alarm_raised(&s, Alarm::ServoAlarm));
+    assert_eq!(s.plant.servo_feedback().alarm_code, 0);
+    assert!(worst < 0.01 * limit_mm, "following error up to {worst} mm");
 }
 
 /// A station whose baffle has less travel than its controller's configuration allows (the
@@ -463,7 +540,11 @@ fn a_jammed_baffle_is_not_taken_for_closed() {
 /// the opening move trips the limit switch, the program stops the drive and faults, and the
 /// baffle stops at the mechanical stop, it does not overrun it while the drive brakes (it
 /// passes the switch at about 155 mm/s, which takes 3 mm to brake at 4000 mm/s²). Without
-/// an end stop (the plant had none) the baffle went on to about 28 mm.
+/// an end stop (the plant had none) the baffle went on to about 28 mm. The drive's command
+/// brakes on past the stop, so its following error passes the limit (1 mm) and the drive
+/// trips AL.52: servo off, the baffle held at the stop. Before the drive had its alarm, the
+/// fault's close brought the baffle down at once; now the reset does, by its reference run
+/// (a reset out of a fault is allowed on the limit switch for that run).
 #[test]
 fn an_opening_past_the_baffle_travel_stops_at_the_end_stop_and_faults() {
     let mut s = ready(|l| {
@@ -472,7 +553,7 @@ fn an_opening_past_the_baffle_travel_stops_at_the_end_stop_and_faults() {
     });
     arrive(&mut s);
     run_to_state(&mut s, "opening", 5.0);
-    // The highest the baffle goes, through the fault and its close.
+    // The highest the baffle goes, through the fault.
     let mut highest: f64 = 0.0;
     s.run_until(3.0, |s| {
         highest = highest.max(s.plant.gap_mm());
@@ -483,10 +564,26 @@ fn an_opening_past_the_baffle_travel_stops_at_the_end_stop_and_faults() {
         "{:?}",
         s.program.alarms()
     );
+    assert!(
+        alarm_raised(&s, Alarm::ServoAlarm),
+        "{:?}",
+        s.program.alarms()
+    );
+    let detail = servo_alarm_detail(&s).unwrap();
+    assert!(detail.contains("AL.52"), "{detail}");
     assert_eq!(s.state(), "fault");
     assert!(highest > 25.0 && highest <= 26.0 + 1e-9, "{highest} mm");
-    // The fault's close brought it down and recorded the feed as aborted.
+    assert!(
+        (s.plant.gap_mm() - 26.0).abs() < 1e-9,
+        "{} mm",
+        s.plant.gap_mm()
+    );
+    // The reset: the drive's alarm cleared, the reference run brings the baffle down; the
+    // feed was recorded as aborted.
+    s.plant.apply(ScriptAction::PressReset);
+    run_to_state(&mut s, "idle", 10.0);
     assert!(s.plant.gap_mm() < 1e-9, "{} mm", s.plant.gap_mm());
+    assert_eq!(s.plant.servo_feedback().alarm_code, 0);
     assert_eq!(s.results.len(), 1);
     assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
 }
