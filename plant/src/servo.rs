@@ -23,6 +23,7 @@
 //! the drive's alarm (the program's `ServoAlarm`), not in the program's move time-out, and
 //! so does a move past the end stop; a block within the limit (a close commanded less than
 //! the limit below the seat, a jam lower than it) still leaves the drive short of position.
+//! A drive in alarm (this one or a scripted code) reports its servo off.
 
 use crate::PlantConfig;
 use plc::image::{DRIVE_ALARM_ERROR_EXCESSIVE, ServoCommand, ServoCommandKind, ServoFeedback};
@@ -204,11 +205,6 @@ impl ServoModel {
         self.enabled = on;
     }
 
-    /// The drive's alarm code (0 = none).
-    pub fn alarm_code(&self) -> u16 {
-        self.alarm
-    }
-
     pub(crate) fn step(&mut self, dt: f64, enabled: bool) {
         self.motion(dt, enabled);
         // Checked on the step's end, as a drive checks its error counter every cycle.
@@ -221,6 +217,7 @@ impl ServoModel {
         }
     }
 
+    /// One step of the drive's motion: its command, the motor and the baffle.
     fn motion(&mut self, dt: f64, enabled: bool) {
         self.enabled = enabled;
         if !enabled || self.alarm != 0 {
