@@ -73,11 +73,12 @@ fn session_offsets(seed: u64, sd: f64) -> Vec<f64> {
 }
 
 #[test]
-#[ignore = "exploration, prints what it measures: null logs' false-cause rate (MC_N, MC_MODE); the asserted figures are in session_intervals.rs and docs/validation.md"]
+#[ignore = "exploration, prints what it measures: null logs' false-cause rate (MC_N, MC_MODE, MC_SESS; MC_SEED prints one log's candidates); the asserted figures are in session_intervals.rs and docs/validation.md"]
 fn explore_null() {
     let n: u64 = env_or("MC_N", 40);
     let mode = std::env::var("MC_MODE").unwrap_or_default();
-    let mut named = 0;
+    let sess_sd: f64 = env_or("MC_SESS", 0.0);
+    let (mut named, mut flagged_between) = (0, 0);
     for seed in 0..n {
         let log = generate(2_000_000 + seed, Hidden::None);
         let drop: Vec<&str> = if mode == "nosession" {
@@ -85,19 +86,38 @@ fn explore_null() {
         } else {
             vec![]
         };
-        let csv = transform(&log.csv, &drop, &mut |_, _| 1.0);
+        // Each session's masses × (1 + N(0, MC_SESS)), none by default.
+        let off = session_offsets(seed, sess_sd);
+        let csv = transform(&log.csv, &drop, &mut |f, h| {
+            let cs = h.iter().position(|x| *x == "session").unwrap();
+            let k: usize = f[cs].parse().unwrap();
+            1.0 + off[k - 1]
+        });
         let csv = if mode == "small" {
             csv.lines().take(41).collect::<Vec<_>>().join("\n") + "\n"
         } else {
             csv
         };
         let a = analyse(&csv);
+        if std::env::var("MC_SEED").is_ok_and(|s| s == seed.to_string()) {
+            print_candidates(&a);
+        }
+        // A test on the six session means (or the level test on them) below the gate:
+        // what session noise alone can flag, at the screening's level.
+        let between = a.tests.iter().any(|t| {
+            matches!(
+                t.test,
+                "t_sessions" | "f_sessions" | "step_sessions" | "t_clusters"
+            ) && t.p_adjusted < a.gate_alpha
+        });
+        flagged_between += usize::from(between);
         if a.cause().is_some() {
             named += 1;
             eprintln!("seed {seed}: {}", describe(&a));
         }
     }
-    eprintln!("null mode '{mode}': {named}/{n} named a cause");
+    eprintln!("a test on session means below the gate: {flagged_between}/{n}");
+    eprintln!("null mode '{mode}', session SD {sess_sd}: {named}/{n} named a cause");
 }
 
 /// Hides an exact-form effect on a null log: returns (csv, truth).
@@ -272,7 +292,13 @@ fn explore_debug() {
         1.0 + k * (f[c("humidity_pct")].parse::<f64>().unwrap() - 62.0)
     });
     let a = analyse(&csv);
-    eprintln!("{}", describe(&a));
+    print_candidates(&a);
+}
+
+/// Prints an analysis' verdict, candidates, screening tests below Holm p = 0.5 and the
+/// comparison on sessions.
+fn print_candidates(a: &validation::Analysis) {
+    eprintln!("{}", describe(a));
     for s in &a.candidates {
         eprintln!(
             "  {} on {}: dAICc {:.2} p_f {:.2e} p_f_adj {:.2e} gate {:.2e} cv {:?} elig {} theta {:?}",
@@ -296,6 +322,9 @@ fn explore_debug() {
         }
     }
     eprintln!("  baseline rmse {}", a.base.rmse_g);
+    if let Some(c) = &a.generic_vs_named {
+        eprintln!("  {c:?}");
+    }
 }
 
 /// A log hiding `hidden` (seed 6 000 000 + `seed`) with a smooth dependence on
@@ -370,4 +399,56 @@ fn explore_generic_vs_named() {
         "mode {mode}: {tally:?}; both eligible and the feed-counted rule alone choosing the \
          dependence: {feeds_rule}, the dependence chosen: {chosen}"
     );
+}
+
+/// Every named effect under session noise (session 52): `generate` hiding the effect (seed
+/// 7 000 000 + `seed`), each session's masses × (1 + N(0, `MC_SESS`), default 1 %), `MC_N`
+/// seeds (40) per effect, `MC_E` one effect only, `MC_SEED` one seed's candidates. Prints per effect how often the right
+/// cause was named, an `unexplained` dependence on the right column, another named effect
+/// on it, a wrong column (which), or nothing, and each log naming a wrong column.
+/// `cargo test --release -p validation --test review_mc explore_session_noise -- --ignored
+/// --nocapture`.
+#[test]
+#[ignore = "exploration, prints what it measures: every named effect's verdicts under session noise (MC_N, MC_SESS, MC_E)"]
+fn explore_session_noise() {
+    let n: u64 = env_or("MC_N", 40);
+    let sess_sd: f64 = env_or("MC_SESS", 0.01);
+    let only = std::env::var("MC_E").unwrap_or_default();
+    let show: Option<u64> = std::env::var("MC_SEED").ok().and_then(|s| s.parse().ok());
+    for (k, e) in Effect::NAMED
+        .into_iter()
+        .enumerate()
+        .filter(|(_, e)| only.is_empty() || e.name() == only)
+    {
+        let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
+        for seed in 0..n {
+            let log = generate(7_000_000 + seed, Hidden::Named(e));
+            let off = session_offsets(16 * seed + k as u64, sess_sd);
+            let csv = common::rewrite_rows(&log.csv, |_, r, col| {
+                let s: usize = r[col("session")].parse().unwrap();
+                common::scale_measured(r, col("measured_g"), &[1.0 + off[s - 1]]);
+                true
+            });
+            let a = analyse(&csv);
+            if show == Some(seed) {
+                print_candidates(&a);
+            }
+            let class = common::verdict_class(&a, e);
+            if class != "right" && class != "nothing" {
+                let cmp = a.generic_vs_named.as_ref().map_or(String::new(), |c| {
+                    format!(
+                        " | against {} on {}: sessions {} of {} better, p = {:.3}",
+                        a.candidates[c.named].cand.effect.name(),
+                        a.candidates[c.named].cand.column,
+                        c.generic_better,
+                        c.named_rmse_g.len(),
+                        c.p
+                    )
+                });
+                eprintln!("  {} seed {seed}: {}{cmp} | {}", e.name(), describe(&a), log.truth);
+            }
+            *tally.entry(class).or_default() += 1;
+        }
+        eprintln!("{} (session SD {sess_sd}, {n} logs): {tally:?}", e.name());
+    }
 }

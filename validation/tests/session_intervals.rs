@@ -135,6 +135,24 @@ fn moisture_keeps_its_name_under_session_noise() {
     );
 }
 
+/// The verdicts of `hide`'s logs under 1 % session noise, 40 each for `rate_level` and
+/// `moisture`, in the classes of `review_mc.rs`'s `explore_session_noise` (session 52;
+/// measured: `rate_level` right 34, nothing 5, `drift` on `trial` 1; `moisture` right 39,
+/// `unexplained` on `humidity_pct` 1). Prints only. About 5 s in release.
+#[test]
+#[ignore = "exploration, prints what it measures: cargo test --release -p validation --test session_intervals explore_verdicts -- --ignored --nocapture"]
+fn explore_verdicts_under_session_noise() {
+    for e in [Effect::RateLevel, Effect::Moisture] {
+        let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
+        for seed in 0..40 {
+            let (csv, _) = hide(seed, e, 0.01);
+            let class = common::verdict_class(&analyse_csv(&csv, "hidden"), e);
+            *tally.entry(class).or_default() += 1;
+        }
+        eprintln!("{}: {tally:?}", e.name());
+    }
+}
+
 /// `analyze` on `csv` without the nested cross-validation, with the session comparison's
 /// level `alpha` (`AnalysisOptions::generic_session_alpha`).
 fn analyse_at(csv: &str, alpha: f64) -> validation::Analysis {

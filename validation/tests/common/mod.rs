@@ -92,3 +92,21 @@ pub fn analyse_csv(csv: &str, name: &str) -> validation::Analysis {
     };
     analyze(ds, &opts).unwrap()
 }
+
+/// What a log hiding `e` was named: `right` (the effect on its column), `unexplained on
+/// the right column`, `right column, <effect> named`, `wrong column: <effect> on
+/// <column>`, or `nothing` (the session-noise tallies of session 52).
+pub fn verdict_class(a: &validation::Analysis, e: validation::effects::Effect) -> String {
+    use validation::effects::Effect;
+    match a.cause() {
+        None => "nothing".into(),
+        Some(s) if s.cand.effect == e && s.cand.column == e.column() => "right".into(),
+        Some(s) if s.cand.effect == Effect::Unexplained && s.cand.column == e.column() => {
+            "unexplained on the right column".into()
+        }
+        Some(s) if s.cand.column == e.column() => {
+            format!("right column, {} named", s.cand.effect.name())
+        }
+        Some(s) => format!("wrong column: {} on {}", s.cand.effect.name(), s.cand.column),
+    }
+}
