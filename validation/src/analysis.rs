@@ -27,6 +27,8 @@
 //! are a constrained fit's) or a fit that leaves no spread at all (rows identical within the
 //! effect's groups). The report then says so and names no cause. Before any of this the log
 //! passes [`sanity::check`]: a column in the wrong unit or rows without spread are refused.
+//! A cause named on a log with sessions whose screening evidence is on the session means
+//! alone is kept, with a note of what else changes between sessions ([`BetweenSessions`]).
 
 use crate::ValidationError;
 use crate::baseline::{Baseline, Model, trial_order};
@@ -195,6 +197,9 @@ pub struct Analysis {
     /// the best eligible named effect counted on sessions, which the generic one must pass
     /// to be chosen (`None`: no session column, or not both eligible).
     pub generic_vs_named: Option<SessionComparison>,
+    /// With sessions, when the named cause's screening evidence is only on the session
+    /// means: those tests and the other columns tested there ([`BetweenSessions`]).
+    pub between_sessions: Option<BetweenSessions>,
 }
 
 impl Analysis {
@@ -363,6 +368,85 @@ impl SessionComparison {
             alpha,
         }
     }
+}
+
+/// The screening tests on session means ([`Test::test`]): a pattern across the sessions.
+/// The level test (`t_clusters`) is not one: a level is common to every session.
+pub const SESSION_MEAN_TESTS: [&str; 3] = ["t_sessions", "f_sessions", "step_sessions"];
+
+/// A named cause whose screening evidence is on the session means alone (session 52): each
+/// screening test of a column it acts through that passes the gate is a test on the session
+/// means, none within sessions. Its evidence is then one point per session, and anything
+/// else that changes from session to session fits the same points, the sessions' own
+/// offsets included. Under 1 % session noise a hidden drift was named `moisture` where the
+/// humidity's session means ran with the trial order (r = 0.96), and a null log named an
+/// `unexplained` dependence on `temp_c` (`review_mc.rs`, `explore_session_noise`,
+/// `explore_null`). The choice stays; the report says what it rests on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BetweenSessions {
+    /// Sessions.
+    pub sessions: usize,
+    /// The cause's gate tests below the gate level, lowest Holm p first: column, test,
+    /// Holm-adjusted p.
+    pub tests: Vec<(String, &'static str, f64)>,
+    /// The other columns tested on the session means, with the correlation over sessions
+    /// of their session means with those of the first test's column (`None`: either is
+    /// text); highest |r| first, text columns last.
+    pub others: Vec<(String, Option<f64>)>,
+}
+
+/// The [`BetweenSessions`] of a cause acting through `columns` (the names as the screening
+/// lists them), from the screening's `tests` read at `gate_alpha`; `None` when no test of
+/// those columns passes, or one within sessions does.
+pub fn between_sessions(
+    columns: &[&str],
+    tests: &[Test],
+    gate_alpha: f64,
+    vars: &[Variable],
+    sessions: &Sessions,
+) -> Option<BetweenSessions> {
+    let mut gate: Vec<&Test> = tests
+        .iter()
+        .filter(|t| columns.contains(&t.column.as_str()) && t.p_adjusted < gate_alpha)
+        .collect();
+    if gate.is_empty() || !gate.iter().all(|t| SESSION_MEAN_TESTS.contains(&t.test)) {
+        return None;
+    }
+    gate.sort_by(|a, b| a.p_adjusted.total_cmp(&b.p_adjusted));
+    let means = |name: &str| -> Option<Vec<f64>> {
+        match &vars.iter().find(|v| v.name == name)?.values {
+            screen::Values::Num(x) => Some(sessions.means(x)),
+            screen::Values::Text(_) => None,
+        }
+    };
+    let reference = means(&gate[0].column);
+    let mut others: Vec<(String, Option<f64>)> = Vec::new();
+    for t in tests {
+        if SESSION_MEAN_TESTS.contains(&t.test)
+            && !columns.contains(&t.column.as_str())
+            && !others.iter().any(|(c, _)| *c == t.column)
+        {
+            let r = match (&reference, means(&t.column)) {
+                (Some(a), Some(b)) => crate::stats::pearson(a, &b),
+                _ => None,
+            };
+            others.push((t.column.clone(), r));
+        }
+    }
+    others.sort_by(|a, b| match (a.1, b.1) {
+        (Some(x), Some(y)) => y.abs().total_cmp(&x.abs()),
+        (Some(_), None) => std::cmp::Ordering::Less,
+        (None, Some(_)) => std::cmp::Ordering::Greater,
+        (None, None) => std::cmp::Ordering::Equal,
+    });
+    Some(BetweenSessions {
+        sessions: sessions.len(),
+        tests: gate
+            .iter()
+            .map(|t| (t.column.clone(), t.test, t.p_adjusted))
+            .collect(),
+        others,
+    })
 }
 
 /// Which run of the selection this is: on the whole log (the reported analysis) or on the
@@ -882,6 +966,22 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         .cause
         .and_then(|i| whole.candidates[i].cv_rmse_g)
         .unwrap_or(base_cv);
+    let between = match (whole.cause, Sessions::of_dataset(&ds, &trial_order(&ds))) {
+        (Some(i), Some(ss)) => {
+            let c = &whole.candidates[i].cand;
+            let columns: Vec<&str> = if c.effect == Effect::Unexplained {
+                vec![c.column.as_str()]
+            } else {
+                c.effect
+                    .gate_columns()
+                    .iter()
+                    .map(|g| whole.derived.resolve(g))
+                    .collect()
+            };
+            between_sessions(&columns, &tests, opts.gate_alpha, &whole.vars, &ss)
+        }
+        _ => None,
+    };
     Ok(Analysis {
         ds,
         base,
@@ -912,6 +1012,7 @@ pub fn analyze(mut ds: Dataset, opts: &AnalysisOptions) -> Result<Analysis, Vali
         refit_only_gain_pct: gain(base_cv, refit_cv),
         nested,
         generic_vs_named: whole.session_check,
+        between_sessions: between,
     })
 }
 
@@ -937,6 +1038,81 @@ mod tests {
         assert!((pen(5) - (12.0 + 84.0 / 8.0 - 2.0 - 4.0 / 13.0)).abs() < 1e-12);
         // Too few rows for the correction: infinite, never chosen.
         assert!(aicc(6, rss, 4).is_infinite());
+    }
+
+    fn screening_test(column: &str, test: &'static str, p_adjusted: f64) -> Test {
+        Test {
+            column: column.into(),
+            test,
+            statistic: 0.0,
+            p_value: p_adjusted,
+            p_adjusted,
+            change_after: None,
+        }
+    }
+
+    /// A cause is noted as found between sessions only when every gate test of its columns
+    /// that passes is on the session means (session 52): the humidity's slope on them alone
+    /// is; with its within-session test passing too, or with only the level test (common to
+    /// every session), it is not. The other columns tested on the session means come with
+    /// the correlation of their session means with the humidity's, text columns last.
+    #[test]
+    fn a_cause_gated_on_session_means_alone_is_noted_with_what_else_changes_between_them() {
+        let rows: Vec<Vec<usize>> = (0..6).map(|s| (5 * s..5 * s + 5).collect()).collect();
+        let sessions = Sessions {
+            of_row: (0..30).map(|i| i / 5).collect(),
+            rows,
+        };
+        let hum = [50.0, 52.0, 55.0, 60.0, 70.0, 80.0];
+        let temp = [20.0, 10.0, 20.0, 10.0, 20.0, 10.0];
+        let vars = vec![
+            Variable {
+                name: "humidity_pct".into(),
+                values: screen::Values::Num((0..30).map(|i| hum[i / 5]).collect()),
+            },
+            Variable {
+                name: "trial".into(),
+                values: screen::Values::Num((1..=30).map(f64::from).collect()),
+            },
+            Variable {
+                name: "temp_c".into(),
+                values: screen::Values::Num((0..30).map(|i| temp[i / 5]).collect()),
+            },
+            Variable {
+                name: "lot".into(),
+                values: screen::Values::Text((0..30).map(|i| format!("L{}", i / 10)).collect()),
+            },
+        ];
+        let mut tests = vec![
+            screening_test("lot", "f_sessions", 0.5),
+            screening_test("temp_c", "t_sessions", 0.9),
+            screening_test("trial", "dcor_within", 0.3),
+            screening_test("trial", "t_sessions", 0.4),
+            screening_test("trial", "step_sessions", 0.4),
+            screening_test("humidity_pct", "t_sessions", 0.02),
+            screening_test("level", "t_clusters", 0.001),
+        ];
+        let b = between_sessions(&["humidity_pct"], &tests, 0.05, &vars, &sessions)
+            .expect("gated on the session means alone");
+        assert_eq!(b.sessions, 6);
+        assert_eq!(
+            b.tests,
+            vec![("humidity_pct".to_string(), "t_sessions", 0.02)]
+        );
+        let names: Vec<&str> = b.others.iter().map(|(c, _)| c.as_str()).collect();
+        assert_eq!(names, ["trial", "temp_c", "lot"]);
+        // The trial's session means 3, 8, ..., 28 against the humidity's.
+        let r = crate::stats::pearson(&hum, &[3.0, 8.0, 13.0, 18.0, 23.0, 28.0]).unwrap();
+        assert!(r > 0.9 && (b.others[0].1.unwrap() - r).abs() < 1e-12);
+        assert!(b.others[1].1.unwrap().abs() < b.others[0].1.unwrap().abs());
+        assert_eq!(b.others[2].1, None);
+        // A column the cause acts through that passes nothing: no note.
+        assert!(between_sessions(&["temp_c"], &tests, 0.05, &vars, &sessions).is_none());
+        // The level test is not a pattern across sessions: no note for `rate_level`.
+        assert!(between_sessions(&["level"], &tests, 0.05, &vars, &sessions).is_none());
+        // Found within sessions as well: no note.
+        tests.push(screening_test("humidity_pct", "dcor_within", 0.01));
+        assert!(between_sessions(&["humidity_pct"], &tests, 0.05, &vars, &sessions).is_none());
     }
 
     /// Six sessions of five feeds; `named` and `generic` give each session's squared

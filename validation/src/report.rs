@@ -111,6 +111,42 @@ pub struct JsonReport {
     pub candidates: Vec<CandidateOut>,
 }
 
+/// The verdict's note on a cause the screening finds only on the session means
+/// ([`crate::analysis::BetweenSessions`]).
+fn between_sessions_text(b: &crate::analysis::BetweenSessions) -> String {
+    let tests: Vec<String> = b
+        .tests
+        .iter()
+        .map(|(c, t, p)| format!("{t} on `{c}`, Holm p = {}", pfmt(*p)))
+        .collect();
+    let mut text = format!(
+        "  Between sessions only: the screening finds this cause in the {} session means \
+         alone ({}), not within sessions. Anything else that changes from session to session \
+         fits the same {} points, and so do the sessions' own offsets.",
+        b.sessions,
+        tests.join("; "),
+        b.sessions
+    );
+    if !b.others.is_empty() {
+        let others: Vec<String> = b
+            .others
+            .iter()
+            .map(|(c, r)| match r {
+                Some(r) => format!("`{c}` (r = {r:.2})"),
+                None => format!("`{c}`"),
+            })
+            .collect();
+        let _ = write!(
+            text,
+            " Other columns tested on the session means (r: their session means against \
+             `{}`'s): {}.",
+            b.tests[0].0,
+            others.join(", ")
+        );
+    }
+    text
+}
+
 /// Finite or null: JSON has no NaN. (Before session 43 this wrote 0.0, which read as a
 /// candidate exactly as good as the baseline.)
 fn fin(x: f64) -> Option<f64> {
@@ -429,6 +465,9 @@ pub fn text_report(a: &Analysis) -> String {
                         ""
                     }
                 );
+            }
+            if let Some(b) = &a.between_sessions {
+                let _ = writeln!(o, "{}", between_sessions_text(b));
             }
         }
         None if a.refused.is_some() => {

@@ -568,6 +568,22 @@ pub fn split_test(y: &[f64]) -> Option<(ParamTest, usize)> {
     ))
 }
 
+/// Pearson's correlation of `x` and `y` (same length); `None` with fewer than two values or
+/// without spread in either.
+pub fn pearson(x: &[f64], y: &[f64]) -> Option<f64> {
+    if x.len() != y.len() || x.len() < 2 {
+        return None;
+    }
+    let (mx, my) = (mean(x), mean(y));
+    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
+    for (a, b) in x.iter().zip(y) {
+        sxy += (a - mx) * (b - my);
+        sxx += (a - mx).powi(2);
+        syy += (b - my).powi(2);
+    }
+    (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
+}
+
 /// Holm's step-down adjustment of a family of p-values (same order as given).
 pub fn holm(p: &[f64]) -> Vec<f64> {
     let m = p.len();
@@ -586,6 +602,19 @@ pub fn holm(p: &[f64]) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Pearson's r: ±1 on a line, 0 for a pattern with no linear part, `None` without
+    /// spread or with fewer than two values.
+    #[test]
+    fn pearson_on_lines_and_on_no_spread() {
+        let x = [1.0, 2.0, 3.0, 4.0];
+        assert!((pearson(&x, &[3.0, 5.0, 7.0, 9.0]).unwrap() - 1.0).abs() < 1e-12);
+        assert!((pearson(&x, &[9.0, 7.0, 5.0, 3.0]).unwrap() + 1.0).abs() < 1e-12);
+        assert!(pearson(&x, &[1.0, -1.0, -1.0, 1.0]).unwrap().abs() < 1e-12);
+        assert_eq!(pearson(&x, &[2.0; 4]), None);
+        assert_eq!(pearson(&[1.0], &[2.0]), None);
+        assert_eq!(pearson(&x, &[1.0, 2.0]), None);
+    }
 
     #[test]
     fn holm_matches_hand_computation() {

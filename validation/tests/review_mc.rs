@@ -5,7 +5,9 @@
 //! `MC_MODE=nosession MC_N=200 cargo test --release -p validation --test review_mc
 //! explore_null -- --ignored --nocapture` (1/200 named a cause; `small`, 40 rows: 1/200).
 //! `explore_generic_vs_named` (session 51) checks the choice between a named effect and the
-//! generic dependence counted on sessions.
+//! generic dependence counted on sessions; `explore_session_noise` (session 52) tallies every
+//! named effect's verdicts under session noise, and `MC_SESS=0.01 explore_null` the null
+//! logs' (2/200, both `unexplained` on `temp_c`, flagged "between sessions only").
 
 mod common;
 
@@ -113,7 +115,12 @@ fn explore_null() {
         flagged_between += usize::from(between);
         if a.cause().is_some() {
             named += 1;
-            eprintln!("seed {seed}: {}", describe(&a));
+            let note = if a.between_sessions.is_some() {
+                " [between sessions only]"
+            } else {
+                ""
+            };
+            eprintln!("seed {seed}: {}{note}", describe(&a));
         }
     }
     eprintln!("a test on session means below the gate: {flagged_between}/{n}");
@@ -402,12 +409,14 @@ fn explore_generic_vs_named() {
 }
 
 /// Every named effect under session noise (session 52): `generate` hiding the effect (seed
-/// 7 000 000 + `seed`), each session's masses × (1 + N(0, `MC_SESS`), default 1 %), `MC_N`
-/// seeds (40) per effect, `MC_E` one effect only, `MC_SEED` one seed's candidates. Prints per effect how often the right
-/// cause was named, an `unexplained` dependence on the right column, another named effect
-/// on it, a wrong column (which), or nothing, and each log naming a wrong column.
+/// 7 000 000 + `seed`), each session's masses × (1 + N(0, `MC_SESS`), default 1 %); `MC_N`
+/// seeds (40) per effect, `MC_E` one effect only, `MC_SEED` one seed's candidates. Prints
+/// per effect how often the right cause was named, an `unexplained` dependence on the right
+/// column, another named effect on it, a wrong column (which), or nothing, each marked
+/// `[between sessions only]` when the report says the cause rests on the session means
+/// alone (`BetweenSessions`), and each log naming something else than the right cause.
 /// `cargo test --release -p validation --test review_mc explore_session_noise -- --ignored
-/// --nocapture`.
+/// --nocapture`: about 50 s.
 #[test]
 #[ignore = "exploration, prints what it measures: every named effect's verdicts under session noise (MC_N, MC_SESS, MC_E)"]
 fn explore_session_noise() {
@@ -433,8 +442,12 @@ fn explore_session_noise() {
             if show == Some(seed) {
                 print_candidates(&a);
             }
-            let class = common::verdict_class(&a, e);
-            if class != "right" && class != "nothing" {
+            let mut class = common::verdict_class(&a, e);
+            if a.between_sessions.is_some() {
+                class += " [between sessions only]";
+            }
+            let plain = class.trim_end_matches(" [between sessions only]");
+            if plain != "right" && plain != "nothing" {
                 let cmp = a.generic_vs_named.as_ref().map_or(String::new(), |c| {
                     format!(
                         " | against {} on {}: sessions {} of {} better, p = {:.3}",
@@ -445,7 +458,12 @@ fn explore_session_noise() {
                         c.p
                     )
                 });
-                eprintln!("  {} seed {seed}: {}{cmp} | {}", e.name(), describe(&a), log.truth);
+                eprintln!(
+                    "  {} seed {seed}: {}{cmp} | {}",
+                    e.name(),
+                    describe(&a),
+                    log.truth
+                );
             }
             *tally.entry(class).or_default() += 1;
         }

@@ -10,6 +10,10 @@
 //! 51): counted on feeds the generic dependence through the session means won over
 //! `moisture` in 11 of 40 logs; it must now predict held-out sessions better counted on
 //! sessions (1 of 40).
+//!
+//! A cause the screening finds on the session means alone (session 52): under session noise
+//! it is often a column that changes between sessions standing in for the hidden effect, and
+//! the report says what it rests on (`BetweenSessions`).
 
 mod common;
 
@@ -136,9 +140,11 @@ fn moisture_keeps_its_name_under_session_noise() {
 }
 
 /// The verdicts of `hide`'s logs under 1 % session noise, 40 each for `rate_level` and
-/// `moisture`, in the classes of `review_mc.rs`'s `explore_session_noise` (session 52;
-/// measured: `rate_level` right 34, nothing 5, `drift` on `trial` 1; `moisture` right 39,
-/// `unexplained` on `humidity_pct` 1). Prints only. About 5 s in release.
+/// `moisture`, in the classes of `review_mc.rs`'s `explore_session_noise` (marked when the
+/// report notes the cause as found between sessions only); prints the tally and each log
+/// that names something other than the right cause (session 52: `rate_level` right 34,
+/// nothing 5, `drift` on `trial` 1, seed 26, marked; `moisture` right 39, `unexplained` on
+/// `humidity_pct` 1, seed 30). About 5 s in release.
 #[test]
 #[ignore = "exploration, prints what it measures: cargo test --release -p validation --test session_intervals explore_verdicts -- --ignored --nocapture"]
 fn explore_verdicts_under_session_noise() {
@@ -146,7 +152,15 @@ fn explore_verdicts_under_session_noise() {
         let mut tally: std::collections::BTreeMap<String, usize> = Default::default();
         for seed in 0..40 {
             let (csv, _) = hide(seed, e, 0.01);
-            let class = common::verdict_class(&analyse_csv(&csv, "hidden"), e);
+            let a = analyse_csv(&csv, "hidden");
+            let mut class = common::verdict_class(&a, e);
+            if a.between_sessions.is_some() {
+                class += " [between sessions only]";
+            }
+            let plain = class.trim_end_matches(" [between sessions only]");
+            if plain != "right" && plain != "nothing" {
+                eprintln!("  {} seed {seed}: {class}", e.name());
+            }
             *tally.entry(class).or_default() += 1;
         }
         eprintln!("{}: {tally:?}", e.name());
@@ -230,4 +244,72 @@ fn a_dependence_within_sessions_still_replaces_a_named_effect() {
     assert_eq!(a.candidates[c.named].cand.effect, Effect::DeadTime);
     assert_eq!(c.generic_better, SESSIONS);
     assert!(c.p < 0.01, "{c:?}");
+}
+
+/// Seed `seed` of `review_mc.rs`'s `explore_session_noise` for `e` (the `k`-th named
+/// effect): `generate` hiding `e`, each session's masses × (1 + N(0, 1 %)).
+fn noisy_session_log(seed: u64, e: Effect) -> String {
+    let k = Effect::NAMED.iter().position(|&x| x == e).unwrap() as u64;
+    let log = generate(7_000_000 + seed, Hidden::Named(e));
+    let mut rng = rand::rngs::StdRng::seed_from_u64((16 * seed + k) ^ 0x5e55_1011);
+    let off = session_offsets(&mut rng, SESSIONS, 0.01);
+    rewrite_rows(&log.csv, |_, r, col| {
+        let s: usize = r[col("session")].parse().unwrap();
+        scale_measured(r, col("measured_g"), &[1.0 + off[s - 1]]);
+        true
+    })
+}
+
+/// The worst class under 1 % session noise (session 52): a wrong column that changes
+/// between sessions. Seed 6 hides a drift of −4.4 % over the log; the humidity's session
+/// means happen to rise with the trial order (r = 0.96), and `moisture` on `humidity_pct`
+/// (gated by its slope on the six session means, Holm p = 0.026) beats `drift` (gated
+/// within sessions too) on AICc. The choice stays (the six points cannot tell them apart),
+/// but the report now says the cause rests on the session means alone and lists `trial`
+/// first among the columns whose session means run with the humidity's. Before, the report
+/// named `moisture` with nothing of this.
+#[test]
+fn a_cause_found_only_on_session_means_says_so_and_lists_what_runs_with_it() {
+    let csv = noisy_session_log(6, Effect::Drift);
+    let a = analyse_csv(&csv, "hidden");
+    let s = a.cause().expect("a cause");
+    assert_eq!(
+        (s.cand.effect, s.cand.column.as_str()),
+        (Effect::Moisture, "humidity_pct")
+    );
+    let b = a
+        .between_sessions
+        .as_ref()
+        .expect("gated on session means only");
+    assert_eq!(b.sessions, SESSIONS);
+    assert_eq!(b.tests.len(), 1);
+    assert_eq!(
+        (b.tests[0].0.as_str(), b.tests[0].1),
+        ("humidity_pct", "t_sessions")
+    );
+    // `trial` and `session` run with the humidity over the six sessions (the same session
+    // means: the trial order's rise by 20 feeds a session).
+    let (first, r) = &b.others[0];
+    assert!(first == "trial" || first == "session", "{:?}", b.others);
+    assert!(r.unwrap() > 0.9, "{:?}", b.others);
+    let text = validation::report::text_report(&a);
+    assert!(text.contains("Between sessions only"), "{text}");
+    assert!(text.contains("`trial` (r = 0.96)"), "{text}");
+}
+
+/// A cause found within sessions gets no such note: a dead time on the same kind of log
+/// (its gate, `open_ms`, passes within sessions), and the drift of seed 6 without the
+/// session noise (the drift named, its trial gate passing within sessions).
+#[test]
+fn a_cause_found_within_sessions_has_no_between_sessions_note() {
+    let a = analyse_csv(&noisy_session_log(0, Effect::DeadTime), "hidden");
+    assert_eq!(a.cause().map(|s| s.cand.effect), Some(Effect::DeadTime));
+    assert!(a.between_sessions.is_none(), "{:?}", a.between_sessions);
+    let a = analyse_csv(
+        &generate(7_000_006, Hidden::Named(Effect::Drift)).csv,
+        "hidden",
+    );
+    assert_eq!(a.cause().map(|s| s.cand.effect), Some(Effect::Drift));
+    assert!(a.between_sessions.is_none(), "{:?}", a.between_sessions);
+    assert!(!validation::report::text_report(&a).contains("Between sessions only"));
 }

@@ -107,6 +107,10 @@ pub fn verdict_class(a: &validation::Analysis, e: validation::effects::Effect) -
         Some(s) if s.cand.column == e.column() => {
             format!("right column, {} named", s.cand.effect.name())
         }
-        Some(s) => format!("wrong column: {} on {}", s.cand.effect.name(), s.cand.column),
+        Some(s) => format!(
+            "wrong column: {} on {}",
+            s.cand.effect.name(),
+            s.cand.column
+        ),
     }
 }
