@@ -21,7 +21,7 @@ RESTART="$CACHE/liggghts-wedge-$KEY.restart"
 EVERY=$(( STEPS / 20 > 0 ? STEPS / 20 : 1 ))
 ratios=()
 for k in $(seq "$PAIRS"); do
-  d=$("$DEM" bench --case wedge --threads 1 --steps "$STEPS" --settle-steps "$SETTLE" --json \
+  d=$("$DEM" bench --case wedge --threads 1 --steps "$STEPS" --settle-steps "$SETTLE" --cache-dir "$CACHE" --json \
       | python3 -c 'import json,sys; print(json.load(sys.stdin)["sphere_steps_per_s"])')
   ( cd "$WORK" && liggghts -in in.wedge -var cached 1 -var rfile "$RESTART" -var settle "$SETTLE" \
       -var steps "$STEPS" -var every "$EVERY" -log log.alt -screen screen.alt )

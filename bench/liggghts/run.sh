@@ -6,8 +6,9 @@
 # THREADS > 1 runs LIGGGHTS under mpirun with that many ranks.
 #
 # Fill and settle are set-up and are cached by both codes: dem in
-# $CARGO_TARGET_DIR/dem-cache/wedge-<hash>.json (bodies and contact histories), LIGGGHTS as a
-# restart file in $CACHE (default the same directory) keyed by the SHA-256 of its inputs.
+# $CACHE/wedge-<hash>.json (bodies and contact histories; `--cache-dir "$CACHE"`), LIGGGHTS as
+# a restart file in $CACHE keyed by the SHA-256 of its inputs; CACHE defaults to
+# $CARGO_TARGET_DIR/dem-cache.
 # SETTLE_ONLY=1 stops after both settled beds exist (nothing timed). PART=dem or
 # PART=liggghts runs only that code's timed discharge (a later PART=liggghts run in the same
 # WORK prints the comparison with the dem.json left there). The load average is printed
@@ -34,7 +35,7 @@ fi
 EVERY=$(( STEPS / 20 > 0 ? STEPS / 20 : 1 ))
 
 # Settled beds (untimed). dem: a run of 0 steps settles and caches if needed.
-"$DEM" bench --case wedge --steps 0 --settle-steps "$SETTLE" --json --export-liggghts "$WORK" \
+"$DEM" bench --case wedge --steps 0 --settle-steps "$SETTLE" --cache-dir "$CACHE" --json --export-liggghts "$WORK" \
   > /dev/null 2> "$WORK/dem-settle.txt"
 cp "$HERE/in.wedge" "$WORK/"
 KEY=$( (cat "$WORK/wedge.data" "$WORK/walls.stl" "$WORK/gate.stl" "$WORK/in.wedge"; echo "$SETTLE $THREADS") \
@@ -53,7 +54,7 @@ fi
 if [ "$PART" != liggghts ]; then
   echo "load before dem:      $(uptime)"
   /usr/bin/time -f "%U %S %e" -o "$WORK/dem.time" \
-    "$DEM" bench --case wedge --threads "$THREADS" --steps "$STEPS" --settle-steps "$SETTLE" --json \
+    "$DEM" bench --case wedge --threads "$THREADS" --steps "$STEPS" --settle-steps "$SETTLE" --cache-dir "$CACHE" --json \
     > "$WORK/dem.json"
   echo "load after dem:       $(uptime)"
 fi

@@ -79,7 +79,8 @@ pub enum DemCommand {
         /// Case choices of every case (default: the representative case's).
         #[command(flatten)]
         case: CaseArgs,
-        /// Result cache (default $XDG_CACHE_HOME/feedstation-dem or `<target>/dem-cache`).
+        /// Result cache (default $XDG_CACHE_HOME/feedstation-dem, else
+        /// $HOME/.cache/feedstation-dem; with neither set, give this).
         /// Keyed by the case, the material tables and the crate's version, not the build: after
         /// an engine change within one version, use a fresh directory or --no-cache.
         #[arg(long = "cache-dir")]
@@ -102,6 +103,7 @@ pub enum DemCommand {
         /// Settling steps before the slot opens (set-up, cached).
         #[arg(long = "settle-steps", default_value_t = 5000)]
         settle_steps: u64,
+        /// Settled-bed cache (default as for `rates`).
         #[arg(long = "cache-dir")]
         cache_dir: Option<PathBuf>,
         /// Also write the LIGGGHTS data file and STL walls of the case into this directory.
@@ -814,7 +816,11 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             // world), the output file, and (in `compute_checked`) the cache directories.
             req.check()?;
             rate_run::check_output(&out)?;
-            let cache = (!no_cache).then(|| cache_dir.unwrap_or_else(rate_run::default_cache_dir));
+            let cache = if no_cache {
+                None
+            } else {
+                Some(rate_run::cache_dir_or_default(cache_dir)?)
+            };
             let (table, cases, used) = rate_run::compute_checked(&req, cache.as_deref(), true)?;
             if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
                 std::fs::create_dir_all(d).map_err(|source| DemError::Write {
@@ -867,7 +873,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             if let Some(d) = &export_liggghts {
                 wc.export_liggghts(d)?;
             }
-            let cache = cache_dir.unwrap_or_else(rate_run::default_cache_dir);
+            let cache = rate_run::cache_dir_or_default(cache_dir)?;
             let (r, w) = wc.bench(threads, steps, Some(&cache))?;
             if json {
                 println!(
@@ -962,9 +968,7 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             } else if no_cache {
                 hopper::run_observed(&c, threads, progress_s, &mut report)?
             } else {
-                let cc = rate_run::CaseCache::new(
-                    &cache_dir.unwrap_or_else(rate_run::default_cache_dir),
-                );
+                let cc = rate_run::CaseCache::new(&rate_run::cache_dir_or_default(cache_dir)?);
                 let (d, cached) = cc.load_or_run_observed(&c, threads, progress_s, &mut report)?;
                 if cached {
                     eprintln!("served from the case cache");
@@ -1084,9 +1088,13 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
             if case.lifters == 0 {
                 case.lifter_height = 0.0;
             }
-            let cache = (!no_cache).then(|| {
-                rate_run::CaseCache::new(&cache_dir.unwrap_or_else(rate_run::default_cache_dir))
-            });
+            let cache = if no_cache {
+                None
+            } else {
+                Some(rate_run::CaseCache::new(&rate_run::cache_dir_or_default(
+                    cache_dir,
+                )?))
+            };
             match target_deg {
                 None => {
                     let (d, cached) = drum::run_cached(&case, threads, cache.as_ref())?;

@@ -392,13 +392,21 @@ pub fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, DemEr
 /// written there: the directory is created if missing, and a probe file is written to it and
 /// removed. The error names the directory.
 pub fn probe_writable_dir(dir: &Path) -> Result<(), DemError> {
+    std::fs::create_dir_all(dir).map_err(|source| DemError::Write {
+        path: dir.display().to_string(),
+        source,
+    })?;
+    probe_existing_dir(dir)
+}
+
+/// A probe file written to the existing directory `dir` and removed; the error names `dir`.
+fn probe_existing_dir(dir: &Path) -> Result<(), DemError> {
     use std::io::Write;
     static PROBES: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
     let err = |source| DemError::Write {
         path: dir.display().to_string(),
         source,
     };
-    std::fs::create_dir_all(dir).map_err(err)?;
     let probe = dir.join(format!(
         ".write-probe-{}-{}",
         std::process::id(),
@@ -417,17 +425,43 @@ pub fn probe_writable_dir(dir: &Path) -> Result<(), DemError> {
         .map_err(err)
 }
 
-/// Makes sure the table can be written to `out` before anything is computed: its directory is
-/// created if missing, an existing `out` must be a file that opens for writing (opened to
-/// append, which leaves it as it is), and a missing one is created and removed again. The
-/// error names the path at fault.
+/// Makes sure the table can be written to `out` before anything is computed, without
+/// leaving anything behind: an existing `out` must be a file that opens for writing (opened
+/// to append, which leaves it as it is); a missing one is created and removed again in its
+/// directory. A missing directory is not made here (the write makes it, as `mkdir -p`
+/// would): its nearest existing ancestor must be a directory that takes a file (a probe,
+/// created and removed). So a refused or interrupted run leaves no new directory. The error
+/// names the path at fault.
 pub fn check_output(out: &Path) -> Result<(), DemError> {
     let err = |p: &Path| {
         let path = p.display().to_string();
         move |source| DemError::Write { path, source }
     };
-    if let Some(d) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(d).map_err(err(d))?;
+    let parent = out
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    // The nearest ancestor of `out` that exists (`out`'s own directory when it exists).
+    let mut existing = parent;
+    while std::fs::symlink_metadata(existing).is_err() {
+        match existing.parent() {
+            Some(up) if !up.as_os_str().is_empty() => existing = up,
+            _ => {
+                existing = Path::new(".");
+                break;
+            }
+        }
+    }
+    if existing != parent {
+        // `out`'s directory is missing: nothing to check but that it can be made.
+        return match std::fs::metadata(existing) {
+            Ok(m) if m.is_dir() => probe_existing_dir(existing),
+            Ok(_) => Err(DemError::Write {
+                path: existing.display().to_string(),
+                source: std::io::Error::new(std::io::ErrorKind::NotADirectory, "not a directory"),
+            }),
+            Err(e) => Err(err(existing)(e)),
+        };
     }
     match std::fs::metadata(out) {
         Ok(m) if m.is_dir() => Err(DemError::Write {
@@ -447,7 +481,14 @@ pub fn check_output(out: &Path) -> Result<(), DemError> {
                 drop(f);
                 std::fs::remove_file(out)
             })
-            .map_err(err(out)),
+            .map_err(|e| {
+                // Under a plain file the directory is at fault, not `out`.
+                if std::fs::metadata(parent).is_ok_and(|m| !m.is_dir()) {
+                    err(parent)(e)
+                } else {
+                    err(out)(e)
+                }
+            }),
     }
 }
 
@@ -460,16 +501,38 @@ pub struct CacheUse {
     pub cases: usize,
 }
 
-/// Default cache directory: `$XDG_CACHE_HOME/feedstation-dem`, else
-/// `$CARGO_TARGET_DIR/dem-cache`, else `target/dem-cache`.
-pub fn default_cache_dir() -> PathBuf {
-    if let Some(x) = std::env::var_os("XDG_CACHE_HOME").filter(|x| !x.is_empty()) {
-        return PathBuf::from(x).join("feedstation-dem");
+/// Default cache directory, after the XDG base-directory spec:
+/// `$XDG_CACHE_HOME/feedstation-dem`, else `$HOME/.cache/feedstation-dem`
+/// ([`cache_dir_from`] on the process's environment). With neither set (a service without
+/// `HOME`) it is an error asking for `--cache-dir`: a path relative to the working directory
+/// would put a cache wherever the command happens to run (it used to be `./target/dem-cache`).
+pub fn default_cache_dir() -> Result<PathBuf, DemError> {
+    cache_dir_from(std::env::var_os("XDG_CACHE_HOME"), std::env::var_os("HOME"))
+}
+
+/// The default cache directory for these values of `XDG_CACHE_HOME` and `HOME`. An empty or
+/// relative value counts as unset (the XDG spec: such a path is invalid and is ignored).
+pub fn cache_dir_from(
+    xdg_cache_home: Option<std::ffi::OsString>,
+    home: Option<std::ffi::OsString>,
+) -> Result<PathBuf, DemError> {
+    let absolute = |v: Option<std::ffi::OsString>| v.map(PathBuf::from).filter(|p| p.is_absolute());
+    if let Some(x) = absolute(xdg_cache_home) {
+        return Ok(x.join("feedstation-dem"));
     }
-    if let Some(t) = std::env::var_os("CARGO_TARGET_DIR").filter(|x| !x.is_empty()) {
-        return PathBuf::from(t).join("dem-cache");
+    if let Some(h) = absolute(home) {
+        return Ok(h.join(".cache").join("feedstation-dem"));
     }
-    PathBuf::from("target").join("dem-cache")
+    Err(DemError::Config(
+        "no cache directory: neither XDG_CACHE_HOME nor HOME is set to an absolute path; \
+         give --cache-dir DIR"
+            .into(),
+    ))
+}
+
+/// `given`, else [`default_cache_dir`].
+pub fn cache_dir_or_default(given: Option<PathBuf>) -> Result<PathBuf, DemError> {
+    given.map_or_else(default_cache_dir, Ok)
 }
 
 fn mean_sd(v: &[f64]) -> (f64, f64) {
@@ -1541,13 +1604,56 @@ mod tests {
         assert!(e.contains("afile: cannot write"), "{e}");
         let e = check_output(dir.path()).unwrap_err().to_string();
         assert!(e.contains("cannot write") && e.contains("directory"), "{e}");
-        // A new file in a new directory: the directory is made, the file is not left.
+        // A new file in a new directory: checked on the nearest existing ancestor, and
+        // nothing is left (the directory is made only when the table is written).
         let new = dir.path().join("sub/dir/t.toml");
         check_output(&new).unwrap();
-        assert!(new.parent().unwrap().is_dir() && !new.exists());
+        assert!(!dir.path().join("sub").exists());
+        assert_eq!(files_under(dir.path()), std::slice::from_ref(&file));
+        // ... but not under a plain file further up.
+        let e = check_output(&file.join("sub/t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("afile: cannot write: not a directory"), "{e}");
+        // Nor in an ancestor that takes no files (/proc), and nothing is made there.
+        let e = check_output(Path::new("/proc/nonexistent-dem-out/t.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("/proc: cannot write"), "{e}");
+        // A new file in an existing directory is not left either.
+        check_output(&dir.path().join("t.toml")).unwrap();
+        assert_eq!(files_under(dir.path()), std::slice::from_ref(&file));
         // An existing file is left as it is.
         check_output(&file).unwrap();
         assert_eq!(std::fs::read_to_string(&file).unwrap(), "kept");
+    }
+
+    #[test]
+    fn the_default_cache_follows_the_xdg_base_directories() {
+        let os = |s: &str| Some(std::ffi::OsString::from(s));
+        assert_eq!(
+            cache_dir_from(os("/x/cache"), os("/home/u")).unwrap(),
+            Path::new("/x/cache/feedstation-dem")
+        );
+        assert_eq!(
+            cache_dir_from(None, os("/home/u")).unwrap(),
+            Path::new("/home/u/.cache/feedstation-dem")
+        );
+        // Empty or relative values are ignored, as the spec says.
+        for xdg in [os(""), os("rel/cache")] {
+            assert_eq!(
+                cache_dir_from(xdg, os("/home/u")).unwrap(),
+                Path::new("/home/u/.cache/feedstation-dem")
+            );
+        }
+        // Neither: an error that says what to give, never a path under the working directory.
+        for (xdg, home) in [(None, None), (os(""), os("")), (os("c"), os("h"))] {
+            let e = cache_dir_from(xdg, home).unwrap_err().to_string();
+            assert!(
+                e.contains("XDG_CACHE_HOME") && e.contains("--cache-dir"),
+                "{e}"
+            );
+        }
     }
 
     /// A terminal that keeps what is written to it.

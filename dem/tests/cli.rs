@@ -885,6 +885,54 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
     }
 }
 
+/// The default case cache follows the XDG base directories: `$XDG_CACHE_HOME/feedstation-dem`,
+/// else `$HOME/.cache/feedstation-dem`, and with neither it is an error asking for
+/// `--cache-dir`. It used to be `./target/dem-cache` of whatever directory the binary ran in
+/// (with `CARGO_TARGET_DIR` unset, as for an installed binary): `/etc/feedstation/target/`.
+#[test]
+fn the_default_case_cache_is_the_users_cache_directory_never_the_working_directory() {
+    let cwd = tempfile::tempdir().unwrap();
+    let home = tempfile::tempdir().unwrap();
+    let xdg = tempfile::tempdir().unwrap();
+    let tiny: Vec<&str> = DOZEN_PELLETS
+        .into_iter()
+        .chain(["--max-flow-s", "0.05", "--progress-s", "0"])
+        .collect();
+    let run = |vars: &[(&str, &std::path::Path)]| {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_dem"));
+        cmd.args(&tiny)
+            .current_dir(cwd.path())
+            .env_remove("XDG_CACHE_HOME")
+            .env_remove("HOME")
+            .env_remove("CARGO_TARGET_DIR");
+        for (k, v) in vars {
+            cmd.env(k, v);
+        }
+        let out = cmd.output().unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let cases = |dir: &std::path::Path| files_under(&dir.join("feedstation-dem/cases")).len();
+    // HOME only: computed and stored under ~/.cache, then served from there.
+    let (ok, err) = run(&[("HOME", home.path())]);
+    assert!(ok && !err.contains("served from the case cache"), "{err}");
+    assert_eq!(cases(&home.path().join(".cache")), 1);
+    let (ok, err) = run(&[("HOME", home.path())]);
+    assert!(ok && err.contains("served from the case cache"), "{err}");
+    // XDG_CACHE_HOME comes first: a cache of its own, computed there.
+    let (ok, err) = run(&[("HOME", home.path()), ("XDG_CACHE_HOME", xdg.path())]);
+    assert!(ok && !err.contains("served from the case cache"), "{err}");
+    assert_eq!(cases(xdg.path()), 1);
+    // Neither: refused, naming what to give.
+    let (ok, err) = run(&[]);
+    assert!(!ok && err.contains("--cache-dir"), "{err}");
+    // Nothing at all in the working directory.
+    let left: Vec<_> = std::fs::read_dir(cwd.path()).unwrap().flatten().collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
 #[test]
 fn discharge_writes_particle_frames_and_the_same_json() {
     // With and without frames: the frames only read.
@@ -1134,7 +1182,8 @@ fn rates_without_a_terminal_log_a_line_per_case() {
     // Under nohup, a service or a pipe the bar cannot be drawn; the table must still say
     // on stderr which case finished and what came of it (stderr here is a pipe).
     let dir = tempfile::tempdir().unwrap();
-    let out_file = dir.path().join("t.toml");
+    // In a directory that does not exist yet: made when the table is written.
+    let out_file = dir.path().join("new/sub/t.toml");
     // The dozen pellets' flags after `discharge` (class C, 34 mm, seed 3): a table of two
     // replicates, seeds 3 and 4.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
@@ -1158,6 +1207,7 @@ fn rates_without_a_terminal_log_a_line_per_case() {
             "{line}"
         );
     }
+    assert!(out_file.is_file());
 }
 
 /// Runs `dem rates` on the dozen pellets' case (class C, 34 mm, seed 3) with `extra` flags
@@ -1252,6 +1302,17 @@ fn rates_refuses_a_bad_request_cache_or_output_before_any_case_runs() {
             == 0,
         "a refused table stored a case"
     );
+    // An --out in a directory that does not exist yet: a run refused after the output's
+    // check (here for its cache) leaves no directory behind (the check used to make it).
+    let new_out = dir.path().join("new/sub/t.toml");
+    let (ok, err) = dozen_rates(&[
+        os("--cache-dir"),
+        bad_cache.as_os_str(),
+        os("--out"),
+        new_out.as_os_str(),
+    ]);
+    assert!(!ok && err.contains("cannot write"), "{err}");
+    assert!(!dir.path().join("new").exists());
 }
 
 #[test]

@@ -3,7 +3,8 @@
 //! Figures and outcomes are recorded in docs/validation.md (section "DEM engine").
 //!
 //! Hopper cases go through the per-case cache that `dem rates` and `dem discharge` fill
-//! (`dem::rate_run::default_cache_dir()`: `$XDG_CACHE_HOME/feedstation-dem`, ...): a case a
+//! (`dem::rate_run::default_cache_dir()`: `$XDG_CACHE_HOME/feedstation-dem`, else
+//! `$HOME/.cache/feedstation-dem`; before session 52 `$CARGO_TARGET_DIR/dem-cache`): a case a
 //! rate table has computed is not computed again (results are bit-identical for any thread
 //! count, so a cached case is the case). The drum test's drums go through the same cache,
 //! which `dem drum` fills. Set `XDG_CACHE_HOME` to an empty directory to recompute
@@ -27,10 +28,15 @@ const PAPER: [(&str, f64, f64, bool); 9] = [
     ("C", 32.0, 0.7219, false),
 ];
 
+/// The default case cache directory (the tests need `XDG_CACHE_HOME` or `HOME`).
+fn cache_dir() -> std::path::PathBuf {
+    dem::rate_run::default_cache_dir().expect("the slow tests' case cache")
+}
+
 /// One hopper case on 2 threads, from the case cache when a table or an earlier run has
 /// computed it (stored there otherwise).
 fn run(case: &HopperCase) -> hopper::Discharge {
-    dem::rate_run::CaseCache::new(&dem::rate_run::default_cache_dir())
+    dem::rate_run::CaseCache::new(&cache_dir())
         .load_or_run(case, 2)
         .unwrap()
         .0
@@ -404,7 +410,7 @@ fn drum_calibration_recovers_a_known_surface_energy() {
         if let Some(r) = memo.lock().unwrap().get(&key) {
             return r.clone();
         }
-        let cache = dem::rate_run::CaseCache::new(&dem::rate_run::default_cache_dir());
+        let cache = dem::rate_run::CaseCache::new(&cache_dir());
         let r = DrumCase::standard("C", g, seed)
             .and_then(|c| drum::run_cached(&c, 1, Some(&cache)))
             .map(|(d, cached)| {
