@@ -62,14 +62,21 @@ pub struct NamedPair {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AccuracyReport {
     pub groups: Vec<AccuracyGroup>,
-    /// ANOVA of G across groups (None with fewer than 2 usable groups).
+    /// ANOVA of G across groups (None when it cannot be computed: see `anova_unavailable`).
     pub anova: Option<Anova>,
+    /// Why the ANOVA cannot be computed (`stats::AnovaUnavailable`'s text); absent in JSON
+    /// when it was.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub anova_unavailable: Option<String>,
     pub tukey: Vec<NamedPair>,
 }
 
 fn finish(groups: Vec<AccuracyGroup>) -> AccuracyReport {
     let g: Vec<Summary> = groups.iter().map(|g| g.error_pct).collect();
-    let anova = stats::anova(&g);
+    let (anova, anova_unavailable) = match stats::anova(&g) {
+        Ok(a) => (Some(a), None),
+        Err(why) => (None, Some(why.to_string())),
+    };
     let tukey = stats::tukey_hsd(&g)
         .unwrap_or_default()
         .into_iter()
@@ -82,6 +89,7 @@ fn finish(groups: Vec<AccuracyGroup>) -> AccuracyReport {
     AccuracyReport {
         groups,
         anova,
+        anova_unavailable,
         tukey,
     }
 }
@@ -254,9 +262,12 @@ pub fn accuracy_text(r: &AccuracyReport) -> String {
             "one-way ANOVA on G: F({:.0}, {:.0}) = {:.3}, p = {:.4}, eta² = {:.3}\n",
             a.df_between, a.df_within, a.f, a.p, a.eta_sq
         )),
-        None => {
-            s.push_str("one-way ANOVA on G: not computable (fewer than 2 groups or no spread)\n")
-        }
+        None => s.push_str(&format!(
+            "one-way ANOVA on G: not computable: {}\n",
+            r.anova_unavailable
+                .as_deref()
+                .unwrap_or("no reason recorded")
+        )),
     }
     for t in &r.tukey {
         s.push_str(&format!(

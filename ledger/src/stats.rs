@@ -79,32 +79,67 @@ pub struct Anova {
     pub eta_sq: f64,
 }
 
-/// One-way ANOVA from group summaries. None with fewer than 2 groups, no within-group
-/// degrees of freedom, or zero within-group variance.
-pub fn anova(groups: &[Summary]) -> Option<Anova> {
+/// Why a one-way ANOVA cannot be computed from the groups given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum AnovaUnavailable {
+    /// Fewer than two groups: nothing to compare.
+    #[error("fewer than 2 groups ({groups})")]
+    TooFewGroups { groups: usize },
+    /// N − k = 0: there is no variance within groups to compare against.
+    #[error(
+        "no within-group degrees of freedom: every group has one feed \
+         ({feeds} feeds in {groups} groups, N - k = 0)"
+    )]
+    NoWithinDf { groups: usize, feeds: usize },
+    /// The feeds of every group are alike (SD 0 in each), so F is not defined.
+    #[error("no spread within the groups (every group's feeds are alike)")]
+    NoSpread,
+    /// A group's mean or SD is not a finite number.
+    #[error("a group's mean or SD is not a finite number")]
+    NotFinite,
+}
+
+/// One-way ANOVA from group summaries, or the reason it cannot be computed: fewer than 2
+/// groups, no within-group degrees of freedom (every group of one feed), or zero
+/// within-group variance.
+pub fn anova(groups: &[Summary]) -> Result<Anova, AnovaUnavailable> {
     let k = groups.len();
     let n: usize = groups.iter().map(|g| g.n).sum();
-    if k < 2 || n <= k {
-        return None;
+    if k < 2 {
+        return Err(AnovaUnavailable::TooFewGroups { groups: k });
+    }
+    if n <= k {
+        return Err(AnovaUnavailable::NoWithinDf {
+            groups: k,
+            feeds: n,
+        });
     }
     let grand = groups.iter().map(|g| g.n as f64 * g.mean).sum::<f64>() / n as f64;
     let ss_between: f64 = groups
         .iter()
         .map(|g| g.n as f64 * (g.mean - grand).powi(2))
         .sum();
+    // A group of one feed adds no within-group square (its SD is not defined).
     let ss_within: f64 = groups
         .iter()
-        .map(|g| (g.n as f64 - 1.0).max(0.0) * g.sd * g.sd)
+        .filter(|g| g.n > 1)
+        .map(|g| (g.n as f64 - 1.0) * g.sd * g.sd)
         .sum();
     let df_between = (k - 1) as f64;
     let df_within = (n - k) as f64;
-    if ss_within.is_nan() || ss_within <= 0.0 {
-        return None;
+    if !ss_between.is_finite() || !ss_within.is_finite() {
+        return Err(AnovaUnavailable::NotFinite);
+    }
+    if ss_within <= 0.0 {
+        return Err(AnovaUnavailable::NoSpread);
     }
     let ms_within = ss_within / df_within;
     let f = (ss_between / df_between) / ms_within;
-    let p = FisherSnedecor::new(df_between, df_within).ok()?.sf(f);
-    Some(Anova {
+    // Both degrees of freedom are at least 1 here, so the distribution exists.
+    let p = FisherSnedecor::new(df_between, df_within)
+        .map_err(|_| AnovaUnavailable::NotFinite)?
+        .sf(f);
+    Ok(Anova {
         f,
         df_between,
         df_within,
@@ -131,7 +166,7 @@ pub struct TukeyPair {
 
 /// Tukey's HSD (Tukey-Kramer) for all pairs, with the ANOVA's pooled variance.
 pub fn tukey_hsd(groups: &[Summary]) -> Option<Vec<TukeyPair>> {
-    let a = anova(groups)?;
+    let a = anova(groups).ok()?;
     let k = groups.len() as f64;
     let mut out = Vec::new();
     for i in 0..groups.len() {
@@ -209,6 +244,63 @@ mod tests {
         let a = anova(&[g, g, g]).unwrap();
         assert_eq!(a.f, 0.0);
         assert!((a.p - 1.0).abs() < 1e-12);
-        assert!(anova(&[g]).is_none());
+        assert_eq!(
+            anova(&[g]).unwrap_err(),
+            AnovaUnavailable::TooFewGroups { groups: 1 }
+        );
+    }
+
+    #[test]
+    fn anova_names_why_it_cannot_be_computed() {
+        let one = |mean: f64| Summary {
+            n: 1,
+            mean,
+            sd: 0.0,
+            min: mean,
+            max: mean,
+        };
+        // The reviewer's ledger: three groups of one feed each, spread between them.
+        let e = anova(&[one(0.5), one(-1.2), one(2.0)]).unwrap_err();
+        assert_eq!(
+            e,
+            AnovaUnavailable::NoWithinDf {
+                groups: 3,
+                feeds: 3
+            }
+        );
+        assert!(e.to_string().contains("every group has one feed"), "{e}");
+        assert_eq!(
+            anova(&[]).unwrap_err(),
+            AnovaUnavailable::TooFewGroups { groups: 0 }
+        );
+        // Two feeds alike in each group: degrees of freedom, but no spread within.
+        let flat = |mean: f64| Summary {
+            n: 2,
+            sd: 0.0,
+            ..one(mean)
+        };
+        assert_eq!(
+            anova(&[flat(1.0), flat(2.0)]).unwrap_err(),
+            AnovaUnavailable::NoSpread
+        );
+        // A group of one next to a group with spread: computable, the one adds no SS within.
+        let spread = Summary {
+            n: 3,
+            mean: 1.0,
+            sd: 0.5,
+            min: 0.5,
+            max: 1.5,
+        };
+        let a = anova(&[one(2.0), spread]).unwrap();
+        assert_eq!((a.df_between, a.df_within), (1.0, 2.0));
+        assert!((a.ss_within - 0.5).abs() < 1e-12, "{}", a.ss_within);
+        let nan = Summary {
+            mean: f64::NAN,
+            ..spread
+        };
+        assert_eq!(
+            anova(&[nan, spread]).unwrap_err(),
+            AnovaUnavailable::NotFinite
+        );
     }
 }

@@ -138,10 +138,50 @@ fn accuracy_report_uses_completed_measured_feeds() {
     assert_eq!(g["mass_g"]["n"], 3);
     // One group: no ANOVA.
     assert!(v["anova"].is_null());
+    assert_eq!(v["anova_unavailable"], "fewer than 2 groups (1)", "{v}");
+    let text = run(&p, &["accuracy"]).unwrap();
+    assert!(
+        text.contains("one-way ANOVA on G: not computable: fewer than 2 groups (1)"),
+        "{text}"
+    );
+    // By target: three groups of one feed each.
     let text = run(&p, &["accuracy", "--by", "target"]).unwrap();
     assert!(
-        text.contains("300 g") && text.contains("not computable"),
+        text.contains("300 g") && text.contains("not computable: no within-group degrees"),
         "{text}"
+    );
+}
+
+#[test]
+fn accuracy_names_why_three_groups_of_one_feed_have_no_anova() {
+    // The reviewer's ledger: one feed each for tags 236, 300 and 477. The message said
+    // "fewer than 2 groups or no spread", neither of which was the case.
+    let (_dir, p, mut s) = new_ledger(0);
+    let t = at("2026-03-10T07:00");
+    for (id, tag, m) in [(1, 236, 301.0), (2, 300, 296.5), (3, 477, 305.0)] {
+        let w = t + id as i64 * 60_000;
+        s.record_intent(&intent(id, tag, 300.0, w)).unwrap();
+        s.record_result(&result(id, 300.0, Some(m), w + 1500))
+            .unwrap();
+    }
+    drop(s);
+    let text = run(&p, &["accuracy"]).unwrap();
+    assert!(
+        text.contains(
+            "one-way ANOVA on G: not computable: no within-group degrees of freedom: \
+             every group has one feed (3 feeds in 3 groups, N - k = 0)"
+        ),
+        "{text}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&run(&p, &["accuracy", "--json"]).unwrap()).unwrap();
+    assert!(v["anova"].is_null(), "{v}");
+    assert!(
+        v["anova_unavailable"]
+            .as_str()
+            .unwrap()
+            .contains("every group has one feed"),
+        "{v}"
     );
 }
 
@@ -178,6 +218,7 @@ fn accuracy_by_target_groups_fractional_targets_by_the_rounded_target_it_shows()
     assert_eq!(v["groups"][0]["mass_g"]["n"], 4);
     assert_eq!(v["anova"]["df_between"], 1.0, "{}", v["anova"]);
     assert_eq!(v["anova"]["df_within"], 4.0, "{}", v["anova"]);
+    assert!(v.get("anova_unavailable").is_none(), "{v}");
     let text = run(&p, &["accuracy", "--by", "target"]).unwrap();
     assert!(
         text.contains("F(1, 4)") && !text.contains("300.0004"),
