@@ -117,8 +117,12 @@ impl Dataset {
         (idx, lv.len())
     }
 
-    /// Human summary of the bad rows, one per line.
+    /// Human summary of the bad rows, one per line; `  none` (and why) when there are none, so
+    /// a message that lists them after "bad rows:" does not end on nothing.
     pub fn bad_summary(&self) -> String {
+        if self.bad.is_empty() {
+            return "  none: every row of the log is good; it has too few rows".into();
+        }
         self.bad
             .iter()
             .map(|b| format!("  line {}: {}", b.line, b.problem))
@@ -177,6 +181,16 @@ pub fn read_csv_str(
     origin: &str,
     classes: &[String],
 ) -> Result<Dataset, ValidationError> {
+    // An empty file (or only blank lines) has no header to miss a column of: say so.
+    if text.trim_start_matches('\u{feff}').trim().is_empty() {
+        return Err(ValidationError::Csv {
+            origin: origin.into(),
+            line: 1,
+            problem: "the file is empty: a bench log starts with a header line naming at \
+                      least class, baffle_mm, open_ms and measured_g, then one row per feed"
+                .into(),
+        });
+    }
     let mut rdr = csv::ReaderBuilder::new()
         .flexible(true)
         .trim(csv::Trim::All)
@@ -690,6 +704,27 @@ mod tests {
         assert_eq!(
             read_csv_str(half, "h", &abc()).unwrap().columns[0].kind,
             Kind::Text
+        );
+    }
+
+    /// Before session 52 an empty file said "missing required column `class`".
+    #[test]
+    fn an_empty_file_says_it_is_empty() {
+        for text in ["", "\n", "  \n\r\n", "\u{feff}"] {
+            let e = read_csv_str(text, "e.csv", &abc()).unwrap_err().to_string();
+            assert!(
+                e.starts_with("e.csv: line 1: the file is empty"),
+                "{text:?}: {e}"
+            );
+            assert!(!e.contains("missing required column"), "{e}");
+        }
+        // A header with no rows is read (and refused later for its number of rows).
+        let ds = read_csv_str("class,baffle_mm,open_ms,measured_g\n", "h.csv", &abc()).unwrap();
+        assert!(ds.rows.is_empty() && ds.bad.is_empty());
+        assert!(
+            ds.bad_summary().starts_with("  none"),
+            "{}",
+            ds.bad_summary()
         );
     }
 

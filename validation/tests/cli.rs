@@ -115,6 +115,36 @@ fn too_few_good_rows_is_a_clear_refusal() {
     assert!(!ok && err.contains("/nonexistent/log.csv"), "{err}");
 }
 
+/// Before session 52 a log of a few good rows and no bad ones ended its refusal on a
+/// dangling "bad rows:" and an empty line, and an empty file said "missing required column
+/// `class`".
+#[test]
+fn too_few_rows_without_bad_ones_and_an_empty_file_say_what_is_wrong() {
+    let dir = tempfile::tempdir().unwrap();
+    let few = dir.path().join("fewrows.csv");
+    let mut text = "class,baffle_mm,open_ms,measured_g\n".to_string();
+    for k in 0..5 {
+        text.push_str(&format!("A,28,800,{}\n", 600 + k));
+    }
+    std::fs::write(&few, text).unwrap();
+    let (ok, _, err) = analyze(&[few.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(
+        err.contains("only 5 good rows of 5 (at least 10 are needed); bad rows:\n  none"),
+        "{err}"
+    );
+    assert!(!err.trim_end().ends_with("bad rows:"), "{err}");
+    let empty = dir.path().join("empty.csv");
+    std::fs::write(&empty, "").unwrap();
+    let (ok, _, err) = analyze(&[empty.to_str().unwrap()]);
+    assert!(!ok);
+    assert!(
+        err.contains("empty.csv: line 1: the file is empty"),
+        "{err}"
+    );
+    assert!(!err.contains("missing required column"), "{err}");
+}
+
 #[test]
 fn plots_are_written_as_svg() {
     let dir = tempfile::tempdir().unwrap();
