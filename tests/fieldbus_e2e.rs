@@ -221,6 +221,31 @@ fn a_full_feed_cycle_over_tcp() {
     let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
     assert!(out.contains("1 feeds completed"), "{out}\n{err}");
     assert_one_good_feed(&feeds(&cfg, dir.path()));
+    // The first connection is no reconnect (before session 52 a clean run printed
+    // `reconnects 1`). A TCP connection is dropped and made again only after a failed
+    // attempt, which a loaded machine can cause: at most one reconnect per failure.
+    let line = err
+        .lines()
+        .find(|l| l.trim_start().starts_with("line ") && l.contains("stale bytes discarded"))
+        .unwrap_or_else(|| panic!("no line statistics in {err}"));
+    let after = |key: &str| -> u64 {
+        let mut w = line.split_whitespace();
+        w.find(|&x| x == key);
+        w.next()
+            .unwrap_or_else(|| panic!("no {key} in {line}"))
+            .parse()
+            .unwrap()
+    };
+    let (connects, reconnects) = (after("connects"), after("reconnects"));
+    let failures: u64 = ["reader", "servo", "dio", "scale"]
+        .iter()
+        .filter(|d| err.contains(&format!("{d}: requests")))
+        .map(|d| {
+            stat(&err, d, "timeouts") + stat(&err, d, "mismatches") + stat(&err, d, "transport")
+        })
+        .sum();
+    assert_eq!(connects, reconnects + 1, "{line}");
+    assert!(reconnects <= failures, "{line}\n{err}");
 }
 
 #[test]

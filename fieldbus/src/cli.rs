@@ -21,19 +21,22 @@ pub enum FaultTarget {
     All,
 }
 
-/// Arguments of `feedstation simulate`.
+/// Arguments of `feedstation simulate`: exactly one of `--tcp` and `--rtu`.
 #[derive(Debug, Clone, clap::Args)]
+#[command(group(
+    clap::ArgGroup::new("listen")
+        .args(["tcp", "rtu"])
+        .required(true)
+        .multiple(false)
+))]
 pub struct SimulateArgs {
-    /// Serve Modbus TCP on ADDR (e.g. 127.0.0.1:1502; port 0 picks a free port).
-    #[arg(
-        long,
-        value_name = "ADDR",
-        conflicts_with = "rtu",
-        required_unless_present = "rtu"
-    )]
+    /// Serve Modbus TCP on ADDR (e.g. 127.0.0.1:1502; port 0 picks a free port) and print
+    /// the address it listens on. The file's `[[bus.line]] address` is not used: the
+    /// station's file must name the printed address (port) for the station to reach it.
+    #[arg(long, value_name = "ADDR")]
     pub tcp: Option<String>,
     /// Serve Modbus RTU on the serial port PATH; `pty` creates a pseudo-terminal and prints
-    /// the path the daemon must open.
+    /// its path (/dev/pts/N): the station's `[[bus.line]] path` must name that path.
     #[arg(long, value_name = "PATH")]
     pub rtu: Option<String>,
     /// Station configuration file whose `[bus]` section gives the register maps and faults.
@@ -51,8 +54,9 @@ pub struct SimulateArgs {
     /// Delay of a late answer, ms.
     #[arg(long)]
     pub delay_ms: Option<u64>,
-    /// Share of answers with a corrupted CRC (RTU only, 0..1).
-    #[arg(long)]
+    /// Share of answers with a corrupted CRC (RTU only, 0..1: Modbus TCP frames have no
+    /// CRC, so it is refused with --tcp).
+    #[arg(long, conflicts_with = "tcp")]
     pub corrupt_crc_share: Option<f64>,
     /// Share of requests answered with an exception (0..1).
     #[arg(long)]

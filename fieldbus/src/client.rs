@@ -8,7 +8,7 @@
 use crate::config::{LineConfig, Parity, Transport};
 use crate::error::{BusError, TransactionError};
 use crate::frame::{has_valid_rtu_frame, rtu_response_len};
-use crate::stats::BusStats;
+use crate::stats::{BusStats, LineStats};
 use std::borrow::Cow;
 use std::io;
 use std::pin::Pin;
@@ -376,7 +376,7 @@ impl LineClient {
                 };
                 self.ctx = Some(tokio_modbus::client::rtu::attach(tap.clone()));
                 self.conn = Some(Conn::Rtu(tap));
-                self.stats.line(&self.cfg.name, |l| l.reconnects += 1);
+                self.stats.line(&self.cfg.name, LineStats::opened);
                 Ok(())
             }
             Transport::Tcp { address } => {
@@ -401,7 +401,7 @@ impl LineClient {
                 };
                 self.ctx = Some(tokio_modbus::client::tcp::attach(tap));
                 self.conn = Some(Conn::Tcp);
-                self.stats.line(&self.cfg.name, |l| l.reconnects += 1);
+                self.stats.line(&self.cfg.name, LineStats::opened);
                 Ok(())
             }
         }

@@ -74,7 +74,20 @@ pub struct LineStats {
     pub stale_bytes_discarded: u64,
     /// Times the transport was opened: the serial port, or a TCP connection made (not the
     /// fresh client context attached to an open port after a failed attempt).
+    pub connects: u64,
+    /// Openings after the first: a connection made again after one was lost or dropped
+    /// (a clean run has 0). Before session 52 the first connection counted as one.
     pub reconnects: u64,
+}
+
+impl LineStats {
+    /// Counts one opening of the transport: a reconnect when it was opened before.
+    pub fn opened(&mut self) {
+        if self.connects > 0 {
+            self.reconnects += 1;
+        }
+        self.connects += 1;
+    }
 }
 
 /// Shared statistics of all bus masters, keyed by device (`reader`, `servo`, `dio`) and line.
@@ -125,10 +138,34 @@ impl BusStats {
         }
         for (n, l) in &g.lines {
             s.push_str(&format!(
-                "line {n}: stale bytes discarded {} reconnects {}\n",
-                l.stale_bytes_discarded, l.reconnects
+                "line {n}: stale bytes discarded {} connects {} reconnects {}\n",
+                l.stale_bytes_discarded, l.connects, l.reconnects
             ));
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_openings_after_the_first_are_reconnects() {
+        let stats = BusStats::new();
+        stats.line("rs485", LineStats::opened);
+        let l = stats.line_snapshot("rs485");
+        assert_eq!((l.connects, l.reconnects), (1, 0));
+        stats.line("rs485", LineStats::opened);
+        stats.line("rs485", LineStats::opened);
+        let l = stats.line_snapshot("rs485");
+        assert_eq!((l.connects, l.reconnects), (3, 2));
+        assert!(
+            stats
+                .report()
+                .contains("line rs485: stale bytes discarded 0 connects 3 reconnects 2"),
+            "{}",
+            stats.report()
+        );
     }
 }

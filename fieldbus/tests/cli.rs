@@ -7,7 +7,7 @@ use fieldbus::bench_plant::BenchPlant;
 use fieldbus::cli::{SimulateArgs, apply_fault_flags, simulate};
 use std::sync::{Arc, Mutex};
 
-#[derive(Parser)]
+#[derive(Debug, Parser)]
 struct W {
     #[command(flatten)]
     a: SimulateArgs,
@@ -47,11 +47,34 @@ fn fault_flags_apply_to_the_chosen_device() {
     assert!(c.faults.dio.offline.is_empty() && c.faults.reader.offline.is_empty());
     let bad = W::parse_from(["x", "--tcp", "127.0.0.1:0", "--drop-share", "1.5"]);
     assert!(apply_fault_flags(&bad.a, &mut BusConfig::default()).is_err());
-    assert!(
-        W::try_parse_from(["x"]).is_err(),
-        "--tcp or --rtu is required"
-    );
     assert!(W::try_parse_from(["x", "--tcp", "a:1", "--rtu", "pty"]).is_err());
+}
+
+/// Before session 52, with neither --tcp nor --rtu clap said only "--tcp <ADDR>" was
+/// required, and --corrupt-crc-share was taken with --tcp without a word (TCP has no CRC).
+#[test]
+fn simulate_needs_one_of_tcp_and_rtu_and_refuses_a_crc_fault_on_tcp() {
+    let e = W::try_parse_from(["x", "--config", "s.toml"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("--tcp <ADDR>|--rtu <PATH>"), "{e}");
+    let e = W::try_parse_from(["x", "--tcp", "a:1", "--rtu", "pty"])
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cannot be used with"), "{e}");
+    let e = W::try_parse_from(["x", "--tcp", "127.0.0.1:0", "--corrupt-crc-share", "0.5"])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("--corrupt-crc-share")
+            && e.contains("cannot be used with")
+            && e.contains("--tcp"),
+        "{e}"
+    );
+    let w = W::try_parse_from(["x", "--rtu", "pty", "--corrupt-crc-share", "0.5"]).unwrap();
+    assert_eq!(w.a.corrupt_crc_share, Some(0.5));
+    assert!(W::try_parse_from(["x", "--rtu", "pty"]).is_ok());
+    assert!(W::try_parse_from(["x", "--tcp", "127.0.0.1:0"]).is_ok());
 }
 
 #[tokio::test]

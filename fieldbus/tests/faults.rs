@@ -225,8 +225,10 @@ async fn late_answer_not_misattributed_rtu() {
         let mut client = LineClient::new(&line, stats.clone());
         let got = late_answer_scenario(&mut client, &plant, &sim).await;
         // The port was opened once: after the time-out a fresh context is attached to it,
-        // which is no reconnect (each one was counted as one before).
-        assert_eq!(stats.line_snapshot("rs485").reconnects, 1);
+        // which is no reconnect (each one was counted as one before), and neither is the
+        // first opening (counted as one before session 52).
+        let l = stats.line_snapshot("rs485");
+        assert_eq!((l.connects, l.reconnects), (1, 0));
         if expect_fresh {
             assert_eq!(got, t2, "the late answer was taken for the next request's");
             assert!(
@@ -256,7 +258,38 @@ async fn late_answer_not_misattributed_tcp() {
     let mut client = LineClient::new(&line, stats.clone());
     let got = late_answer_scenario(&mut client, &plant, &sim).await;
     assert_eq!(got, vec![0x2222, 0x2222, 0x2222, 0x2222 ^ 0x55]);
-    // The timed-out connection was replaced.
-    assert!(stats.line_snapshot("rs485").reconnects >= 2);
+    // The timed-out connection was replaced: connected again at least once after the first.
+    let l = stats.line_snapshot("rs485");
+    assert!(
+        l.reconnects >= 1 && l.connects == l.reconnects + 1,
+        "{}",
+        stats.report()
+    );
+    sd.cancel();
+}
+
+/// A clean TCP run connects once and reconnects never. Before session 52 the bus statistics
+/// printed `reconnects 1` for it: the first connection counted as a reconnect.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_clean_tcp_run_connects_once_and_reconnects_never() {
+    let sd = tokio_util::sync::CancellationToken::new();
+    let cfg = test_config(tcp_line("x:1"));
+    let (_plant, _sim, addr) = sim_tcp(&cfg, &sd).await;
+    let line = tcp_line(&addr);
+    let stats = BusStats::new();
+    let mut client = LineClient::new(&line, stats.clone());
+    for _ in 0..5 {
+        let r = client.transact("reader", 14, &Op::ReadHolding(2, 5)).await;
+        assert!(matches!(r, Ok(Reply::Words(_))), "{r:?}");
+    }
+    let l = stats.line_snapshot("rs485");
+    assert_eq!((l.connects, l.reconnects), (1, 0), "{}", stats.report());
+    assert!(
+        stats
+            .report()
+            .contains("line rs485: stale bytes discarded 0 connects 1 reconnects 0"),
+        "{}",
+        stats.report()
+    );
     sd.cancel();
 }
