@@ -382,6 +382,25 @@ pub const DRIFT_SD_MAX_PCT: f64 = 10.0;
 /// and is twenty-five times the shipped 200 ms, above the bus's own loss rule (about 2.5 s
 /// on a silent serial line, fieldbus).
 pub const COMM_LOSS_MAX_MS: f64 = 5000.0;
+/// The longest `safety.max_open_ms`: one minute. The watchdog closes a baffle that a fault
+/// holds open. It must lie above the longest hold a station plans: the shipped rations take
+/// about 1.2 s (700 g at 598 g/s), and a whole day's 3 kg at the slowest flowing rate of the
+/// shipped tables (74 g/s, config/rates-dem.toml) takes 41 s. A minute is twelve times the
+/// shipped 5 s. Unbounded, a value in the wrong unit (5e6, meant as 5000 s or in µs) turned
+/// the watchdog off, and a baffle stuck open for one minute at the paper's 600 g/s already
+/// pours out 36 kg.
+pub const MAX_OPEN_MAX_MS: f64 = 60_000.0;
+/// The longest `acquisition.repeat_window_ms`: one day. The window keeps the last animal fed
+/// from a second decision while it stays at the station (shipped: 60 s). The ledger's
+/// allowance starts again every day: a longer window kept the last animal fed from the next
+/// day's meals until another animal was fed (1e300 was accepted).
+pub const REPEAT_WINDOW_MAX_MS: f64 = 86_400_000.0;
+/// The largest `feed.learning.max_step_pct`: 100 %, the rate factor doubled or halved by one
+/// feed (the step is bounded by ln(1 + max_step_pct / 100) either way). Nothing overflows
+/// above it, but a bound that large bounds nothing: the prior itself is at most
+/// [`LEARNING_SD_MAX_PCT`] (a factor e), and one disturbed feed (a stone in the trough)
+/// could halve the next plan. 500 was accepted; the shipped value is 3 %.
+pub const MAX_STEP_MAX_PCT: f64 = 100.0;
 /// A motion's time-out must be at least this multiple of the motion's nominal duration ...
 pub const TIMEOUT_MOTION_FACTOR: f64 = 1.5;
 /// ... plus this, ms: the command's way to the drive and the in-position report's way back
@@ -438,14 +457,27 @@ impl ProgramConfig {
                 "must be at least 1",
             ));
         }
-        if !(a.repeat_window_ms.is_finite() && a.repeat_window_ms >= 0.0) {
+        if !(a.repeat_window_ms >= 0.0 && a.repeat_window_ms <= REPEAT_WINDOW_MAX_MS) {
             out.push(ConfigIssue::at(
                 "acquisition.repeat_window_ms",
-                "must be >= 0",
+                format!(
+                    "must be within 0..={REPEAT_WINDOW_MAX_MS} ms (a day: the allowance starts \
+                     again daily), got {}",
+                    a.repeat_window_ms
+                ),
             ));
         }
         positive(&mut out, "acquisition.tag_max_age_ms", a.tag_max_age_ms);
-        positive(&mut out, "safety.max_open_ms", self.safety.max_open_ms);
+        if !(self.safety.max_open_ms > 0.0 && self.safety.max_open_ms <= MAX_OPEN_MAX_MS) {
+            out.push(ConfigIssue::at(
+                "safety.max_open_ms",
+                format!(
+                    "must be positive and at most {MAX_OPEN_MAX_MS} ms (the open-time watchdog; \
+                     a value in seconds or µs?), got {}",
+                    self.safety.max_open_ms
+                ),
+            ));
+        }
         if !(self.safety.comm_loss_ms > 0.0 && self.safety.comm_loss_ms <= COMM_LOSS_MAX_MS) {
             out.push(ConfigIssue::at(
                 "safety.comm_loss_ms",
@@ -491,7 +523,16 @@ impl ProgramConfig {
                 ),
             ));
         }
-        positive(&mut out, "feed.learning.max_step_pct", l.max_step_pct);
+        if !(l.max_step_pct > 0.0 && l.max_step_pct <= MAX_STEP_MAX_PCT) {
+            out.push(ConfigIssue::at(
+                "feed.learning.max_step_pct",
+                format!(
+                    "must be positive and at most {MAX_STEP_MAX_PCT} % per feed (the rate \
+                     doubled), got {}",
+                    l.max_step_pct
+                ),
+            ));
+        }
         positive(&mut out, "feed.learning.outlier_pct", l.outlier_pct);
         let g = &f.gravimetric;
         // Seconds between the baffle and the scale: an infinite one made the preact infinite
@@ -584,6 +625,17 @@ impl ProgramConfig {
                 out.push(ConfigIssue::at(
                     &format!("{base}.tag"),
                     "tag 0 is not a tag",
+                ));
+            }
+            // The feeds are filed and reported by name: two animals of one name could not be
+            // told apart in `report feeds`.
+            if let Some(j) = self.roster[..i].iter().position(|q| q.name == r.name) {
+                out.push(ConfigIssue::at(
+                    &format!("{base}.name"),
+                    format!(
+                        "duplicate name {:?}: animal[{j}] (tag {}) has it too (tag {})",
+                        r.name, self.roster[j].tag, r.tag
+                    ),
                 ));
             }
             if !self.profiles.iter().any(|p| p.name == r.profile) {
@@ -971,6 +1023,68 @@ ration_g = 300.0
                 "{v}"
             );
         }
+    }
+
+    /// The open-time watchdog, the repeat window and the learning step have upper bounds:
+    /// 1e300 (a value in the wrong unit) was accepted for each and turned the watchdog off.
+    /// The error names the field and the limit; the limit itself is accepted.
+    #[test]
+    fn watchdog_repeat_window_and_learning_step_are_bounded() {
+        let check = |edit: &dyn Fn(&mut ProgramConfig)| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            edit(&mut cfg);
+            cfg.validate(None)
+        };
+        assert!(check(&|c| c.safety.max_open_ms = MAX_OPEN_MAX_MS).is_empty());
+        assert!(check(&|c| c.acquisition.repeat_window_ms = REPEAT_WINDOW_MAX_MS).is_empty());
+        assert!(check(&|c| c.feed.learning.max_step_pct = MAX_STEP_MAX_PCT).is_empty());
+        let cases: [(&str, &dyn Fn(&mut ProgramConfig, f64), f64, &str); 3] = [
+            (
+                "safety.max_open_ms",
+                &|c, v| c.safety.max_open_ms = v,
+                MAX_OPEN_MAX_MS,
+                "at most 60000 ms",
+            ),
+            (
+                "acquisition.repeat_window_ms",
+                &|c, v| c.acquisition.repeat_window_ms = v,
+                REPEAT_WINDOW_MAX_MS,
+                "0..=86400000 ms",
+            ),
+            (
+                "feed.learning.max_step_pct",
+                &|c, v| c.feed.learning.max_step_pct = v,
+                MAX_STEP_MAX_PCT,
+                "at most 100 %",
+            ),
+        ];
+        for (field, set, limit, says) in cases {
+            for v in [limit * 1.01, 1e300, f64::INFINITY, f64::NAN] {
+                let issues = check(&|c| set(c, v));
+                assert_eq!(issues.len(), 1, "{field} = {v}: {issues:?}");
+                assert_eq!(issues[0].dotted(), field, "{v}");
+                assert!(issues[0].message.contains(says), "{}", issues[0].message);
+            }
+        }
+    }
+
+    /// Two animals of one name are refused, naming both entries.
+    #[test]
+    fn a_duplicate_animal_name_is_refused_naming_both() {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        let mut second = cfg.roster[0].clone();
+        second.tag = 236;
+        cfg.roster.push(second.clone());
+        let issues = cfg.validate(None);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "animal[1].name");
+        let m = &issues[0].message;
+        assert!(
+            m.contains("\"lamb-300\"") && m.contains("animal[0] (tag 300)") && m.contains("236"),
+            "{m}"
+        );
+        cfg.roster[1].name = "ewe-236".into();
+        assert!(cfg.validate(None).is_empty());
     }
 
     #[test]
