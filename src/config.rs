@@ -624,7 +624,10 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             for p in l.validate() {
                 issues.push(located(&p, "ledger"));
             }
-            let program = config.roster.iter().map(|r| (r.tag, r.profile.as_str()));
+            let program = config
+                .roster
+                .iter()
+                .map(|r| (r.tag, r.name.as_str(), r.profile.as_str()));
             for p in l.roster_mismatches(program) {
                 issues.push(located(&p, "ledger"));
             }
@@ -632,6 +635,10 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             // visit (ledger::rules::decide_meal); the "jsonl" ledger feeds fixed rations and
             // has no minimum. A ration that is not positive is the program's problem above.
             if *kind == LedgerKind::Sqlite {
+                // An allowance (or a window's share of it) below the minimum likewise.
+                for p in l.allowance_problems() {
+                    issues.push(located(&p, "ledger"));
+                }
                 for (i, r) in config.roster.iter().enumerate() {
                     if r.ration_g > 0.0 && r.ration_g < l.min_meal_g {
                         issues.push(ConfigIssue::at(
@@ -715,7 +722,9 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     for w in &warnings {
         tracing::warn!("{w}");
     }
-    let state_dir = match std::env::var_os("FEEDSTATION_STATE_DIR") {
+    // An empty value (`Environment=FEEDSTATION_STATE_DIR=`) is unset, not the path "" (the
+    // ledger and the locks in the working directory).
+    let state_dir = match std::env::var_os("FEEDSTATION_STATE_DIR").filter(|d| !d.is_empty()) {
         Some(d) => PathBuf::from(d),
         None => {
             let d = PathBuf::from(&config.station.state_dir);

@@ -357,6 +357,14 @@ impl LedgerConfig {
             }
             if a.name.trim().is_empty() {
                 bad(&f("name"), "must not be empty".into());
+            } else if let Some(j) = self.animals[..i].iter().position(|b| b.name == a.name) {
+                bad(
+                    &f("name"),
+                    format!(
+                        "duplicate name {:?}: animal[{j}] (tag {}) has it too (tag {})",
+                        a.name, self.animals[j].tag, a.tag
+                    ),
+                );
             }
             if a.profile.trim().is_empty() {
                 bad(&f("profile"), "must not be empty".into());
@@ -378,31 +386,105 @@ impl LedgerConfig {
     }
 
     /// Differences between the ledger's roster seed and the program's roster, given as
-    /// (tag, profile) pairs: tags on one and not the other, and profiles that disagree.
+    /// (tag, name, profile) in the program's order (`animal[j]`): tags on one and not the
+    /// other, and names or profiles that disagree. A feed is recorded under the program's
+    /// name and reported under the ledger's, so the two must agree.
     pub fn roster_mismatches<'a>(
         &self,
-        program: impl IntoIterator<Item = (u64, &'a str)>,
+        program: impl IntoIterator<Item = (u64, &'a str, &'a str)>,
     ) -> Vec<String> {
-        let program: Vec<(u64, &str)> = program.into_iter().collect();
+        let program: Vec<(u64, &str, &str)> = program.into_iter().collect();
         let mut out = Vec::new();
         for (i, a) in self.animals.iter().enumerate() {
-            match program.iter().find(|(t, _)| *t == a.tag) {
-                None => out.push(format!(
+            let Some((j, &(_, name, profile))) =
+                program.iter().enumerate().find(|(_, p)| p.0 == a.tag)
+            else {
+                out.push(format!(
                     "ledger.animal[{i}].tag: {} is not on the program's roster",
                     a.tag
-                )),
-                Some((_, p)) if *p != a.profile => out.push(format!(
-                    "ledger.animal[{i}].profile: {:?}, but the program's roster says {p:?}",
+                ));
+                continue;
+            };
+            if name != a.name {
+                out.push(format!(
+                    "ledger.animal[{i}].name: {:?} for tag {}, but animal[{j}] of the program's \
+                     roster names it {name:?} (its feeds would be recorded under one name and \
+                     reported under the other)",
+                    a.name, a.tag
+                ));
+            }
+            if profile != a.profile {
+                out.push(format!(
+                    "ledger.animal[{i}].profile: {:?}, but the program's roster says {profile:?}",
                     a.profile
-                )),
-                Some(_) => {}
+                ));
             }
         }
-        for (t, _) in &program {
+        for (t, _, _) in &program {
             if !self.animals.iter().any(|a| a.tag == *t) {
                 out.push(format!(
                     "ledger.animal: tag {t} of the program's roster has no ledger entry (its visits will be refused)"
                 ));
+            }
+        }
+        out
+    }
+
+    /// Animals whose allowance, or its share in a meal window, is below `min_meal_g` even
+    /// with the most carry-over it can get: the ledger would refuse them at every visit
+    /// (or in that window), as it refuses a roster ration below the minimum. An allowance
+    /// of 0 (an animal not to be fed) is not a problem. Empty when the configuration has
+    /// problems of its own ([`LedgerConfig::validate`]).
+    pub fn allowance_problems(&self) -> Vec<String> {
+        let Ok(rules) = self.rules() else {
+            return Vec::new();
+        };
+        let min = self.min_meal_g;
+        let mut out = Vec::new();
+        for (i, a) in self.animals.iter().enumerate() {
+            let base = match a.daily_allowance_g {
+                Some(g) => g,
+                None => crate::drymatter::as_fed_g_per_day(
+                    a.stage,
+                    a.body_weight_kg,
+                    rules.pellet_share,
+                    rules.dry_matter_frac,
+                ),
+            };
+            if base <= 0.0 {
+                continue;
+            }
+            // A day it was not fed carries over at most this much into the next.
+            let most = base + rules.carry_over_g(base, 0.0);
+            let (field, what) = match a.daily_allowance_g {
+                Some(_) => ("daily_allowance_g", format!("{base} g")),
+                None => (
+                    "body_weight_kg",
+                    format!(
+                        "the allowance from the dry-matter table ({base:.0} g for {} at {} kg)",
+                        a.stage.as_str(),
+                        a.body_weight_kg
+                    ),
+                ),
+            };
+            if most < min {
+                out.push(format!(
+                    "ledger.animal[{i}].{field}: {what} is below ledger.min_meal_g ({min} g): \
+                     {:?} (tag {}) would be refused at every visit",
+                    a.name, a.tag
+                ));
+                continue;
+            }
+            for (j, m) in self.meals.iter().enumerate() {
+                let share = most * m.share_pct / 100.0;
+                if share < min {
+                    out.push(format!(
+                        "ledger.meal[{j}].share_pct: {}% of {what} of {:?} (tag {}) is {share:.0} \
+                         g, below ledger.min_meal_g ({min} g): the animal would be refused in \
+                         meal {:?} at every visit",
+                        m.share_pct, a.name, a.tag, m.name
+                    ));
+                }
             }
         }
         out

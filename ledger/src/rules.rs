@@ -279,6 +279,28 @@ pub fn decide_meal(
     let left_window = (window_budget - fed_window).max(0.0);
     let left_day = st.left_g();
     let min = rules.min_meal_g;
+    // An allowance (or its share in this window) below the minimum meal is refused for
+    // that, not as "used": nothing may have been fed (the check refuses such a setting).
+    if st.allowance_g() > 0.0 && st.allowance_g() < min {
+        return refuse(format!(
+            "tag {}: the daily allowance {:.0} g (incl. {:.0} g carried over) is below the minimum meal {:.0} g",
+            animal.tag,
+            st.allowance_g(),
+            st.carry_g,
+            min
+        ));
+    }
+    if window_budget > 0.0 && window_budget < min {
+        return refuse(format!(
+            "tag {}: meal '{}' gets {:.0} % of the daily allowance {:.0} g, {:.0} g, below the minimum meal {:.0} g",
+            animal.tag,
+            w.name,
+            w.share * 100.0,
+            st.allowance_g(),
+            window_budget,
+            min
+        ));
+    }
     if left_day < min || left_day <= 0.0 {
         return refuse(format!(
             "tag {}: daily allowance used: fed {:.0} g of {:.0} g (incl. {:.0} g carried over) since the {} reset; {:.0} g left, minimum meal {:.0} g",

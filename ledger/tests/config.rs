@@ -199,3 +199,61 @@ fn a_single_window_from_the_reset_to_the_reset_is_the_whole_day() {
         "must not be empty",
     );
 }
+
+/// Two roster entries of one name are refused, naming both (the intake report could not tell
+/// them apart).
+#[test]
+fn a_duplicate_animal_name_is_refused_naming_both() {
+    let errs = errors(|c| c.animals[1].name = "ewe-236".into());
+    has(&errs, "ledger.animal[1].name", "animal[0] (tag 236)");
+    assert_eq!(errs.len(), 1, "{errs:?}");
+}
+
+/// An allowance below the minimum meal, or a window's share of it, is refused as a ration
+/// below it is: the animal would be refused at every visit. The most carry-over it can get
+/// counts; an allowance of 0 (not to be fed) is not a problem.
+#[test]
+fn an_allowance_or_its_share_below_the_minimum_meal_is_refused() {
+    let base = common::config();
+    assert!(base.allowance_problems().is_empty());
+    let with = |edit: &dyn Fn(&mut LedgerConfig)| {
+        let mut c = common::config();
+        edit(&mut c);
+        assert!(c.validate().is_empty(), "{:?}", c.validate());
+        c.allowance_problems()
+    };
+    // 40 g a day, minimum meal 50 g.
+    let p = with(&|c| c.animals[0].daily_allowance_g = Some(40.0));
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert!(
+        p[0].starts_with("ledger.animal[0].daily_allowance_g: 40 g is below ledger.min_meal_g (50 g)")
+            && p[0].contains("\"ewe-236\" (tag 236) would be refused at every visit"),
+        "{p:?}"
+    );
+    // 150 g a day: the night window's 25 % is 37.5 g, the evening's 35 % 52.5 g.
+    let p = with(&|c| c.animals[0].daily_allowance_g = Some(150.0));
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert!(
+        p[0].starts_with("ledger.meal[2].share_pct: 25% of 150 g of \"ewe-236\"")
+            && p[0].contains("is 38 g, below ledger.min_meal_g (50 g)")
+            && p[0].contains("meal \"night\""),
+        "{p:?}"
+    );
+    // A carry-over of 50 % (no cap) lifts 40 g to 60 g on a day after an unfed one.
+    let p = with(&|c| {
+        c.animals[0].daily_allowance_g = Some(40.0);
+        c.carry_over_pct = 50.0;
+        c.meals.truncate(1);
+        c.meals[0].share_pct = 100.0;
+    });
+    assert!(p.is_empty(), "{p:?}");
+    // A computed allowance: a minimum meal above the lamb's computed day names its weight.
+    let p = with(&|c| c.min_meal_g = 5000.0);
+    assert!(
+        p.iter()
+            .any(|m| m.starts_with("ledger.animal[1].body_weight_kg: the allowance from the dry-matter table")),
+        "{p:?}"
+    );
+    // 0 g: an animal not to be fed.
+    assert!(with(&|c| c.animals[0].daily_allowance_g = Some(0.0)).is_empty());
+}

@@ -637,14 +637,22 @@ fn startup_runs_the_sequence_and_unavailable_gives_failing_stand_ins() {
 fn roster_mismatches_name_both_sides() {
     let cfg = config();
     assert!(
-        cfg.roster_mismatches([(236, "Ewe"), (300, "Lamb")])
+        cfg.roster_mismatches([(236, "ewe-236", "Ewe"), (300, "lamb-300", "Lamb")])
             .is_empty()
     );
-    let m = cfg.roster_mismatches([(236, "Ram"), (477, "Ram")]);
+    let m = cfg.roster_mismatches([(236, "ewe-236", "Ram"), (477, "ram-477", "Ram")]);
     assert_eq!(m.len(), 3, "{m:?}");
     assert!(m[0].contains("ledger.animal[0].profile"));
     assert!(m[1].contains("300 is not on the program's roster"));
     assert!(m[2].contains("tag 477"));
+    // The same tag under another name: both entries named.
+    let m = cfg.roster_mismatches([(236, "lamb-300", "Ewe"), (300, "lamb-300", "Lamb")]);
+    assert_eq!(m.len(), 1, "{m:?}");
+    assert!(
+        m[0].starts_with("ledger.animal[0].name: \"ewe-236\" for tag 236, but animal[0]")
+            && m[0].contains("names it \"lamb-300\""),
+        "{m:?}"
+    );
 }
 
 /// The running policy and one loaded from the ledger agree on the clock guard when a feed
