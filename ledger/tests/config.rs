@@ -226,8 +226,9 @@ fn an_allowance_or_its_share_below_the_minimum_meal_is_refused() {
     let p = with(&|c| c.animals[0].daily_allowance_g = Some(40.0));
     assert_eq!(p.len(), 1, "{p:?}");
     assert!(
-        p[0].starts_with("ledger.animal[0].daily_allowance_g: 40 g is below ledger.min_meal_g (50 g)")
-            && p[0].contains("\"ewe-236\" (tag 236) would be refused at every visit"),
+        p[0].starts_with(
+            "ledger.animal[0].daily_allowance_g: 40 g is below ledger.min_meal_g (50 g)"
+        ) && p[0].contains("\"ewe-236\" (tag 236) would be refused at every visit"),
         "{p:?}"
     );
     // 150 g a day: the night window's 25 % is 37.5 g, the evening's 35 % 52.5 g.
@@ -250,8 +251,9 @@ fn an_allowance_or_its_share_below_the_minimum_meal_is_refused() {
     // A computed allowance: a minimum meal above the lamb's computed day names its weight.
     let p = with(&|c| c.min_meal_g = 5000.0);
     assert!(
-        p.iter()
-            .any(|m| m.starts_with("ledger.animal[1].body_weight_kg: the allowance from the dry-matter table")),
+        p.iter().any(|m| m.starts_with(
+            "ledger.animal[1].body_weight_kg: the allowance from the dry-matter table"
+        )),
         "{p:?}"
     );
     // 0 g: an animal not to be fed.

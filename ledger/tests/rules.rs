@@ -176,18 +176,24 @@ fn minimum_meal_refuses_small_remainders_and_small_rations() {
     small.daily_allowance_g = Some(40.0);
     let why = reason(&decide_meal(&r, &small, &[], 300.0, at("2026-03-10T07:00"))).to_string();
     assert!(
-        why.contains("the daily allowance 40 g (incl. 0 g carried over) is below the minimum meal 50 g"),
+        why.contains(
+            "the daily allowance 40 g (incl. 0 g carried over) is below the minimum meal 50 g"
+        ),
         "{why}"
     );
     // So does a window whose share of it is: 25 % of 150 g at night.
     small.daily_allowance_g = Some(150.0);
     let why = reason(&decide_meal(&r, &small, &[], 300.0, at("2026-03-10T23:00"))).to_string();
     assert!(
-        why.contains("meal 'night' gets 25 % of the daily allowance 150 g, 38 g, below the minimum meal 50 g"),
+        why.contains(
+            "meal 'night' gets 25 % of the daily allowance 150 g, 38 g, below the minimum meal 50 g"
+        ),
         "{why}"
     );
     // The morning's 40 % (60 g) is fed.
-    assert!((grams(&decide_meal(&r, &small, &[], 300.0, at("2026-03-10T07:00"))) - 60.0).abs() < 1e-9);
+    assert!(
+        (grams(&decide_meal(&r, &small, &[], 300.0, at("2026-03-10T07:00"))) - 60.0).abs() < 1e-9
+    );
 }
 
 #[test]

@@ -1038,22 +1038,23 @@ ration_g = 300.0
         assert!(check(&|c| c.safety.max_open_ms = MAX_OPEN_MAX_MS).is_empty());
         assert!(check(&|c| c.acquisition.repeat_window_ms = REPEAT_WINDOW_MAX_MS).is_empty());
         assert!(check(&|c| c.feed.learning.max_step_pct = MAX_STEP_MAX_PCT).is_empty());
-        let cases: [(&str, &dyn Fn(&mut ProgramConfig, f64), f64, &str); 3] = [
+        type Set = fn(&mut ProgramConfig, f64);
+        let cases: [(&str, Set, f64, &str); 3] = [
             (
                 "safety.max_open_ms",
-                &|c, v| c.safety.max_open_ms = v,
+                |c, v| c.safety.max_open_ms = v,
                 MAX_OPEN_MAX_MS,
                 "at most 60000 ms",
             ),
             (
                 "acquisition.repeat_window_ms",
-                &|c, v| c.acquisition.repeat_window_ms = v,
+                |c, v| c.acquisition.repeat_window_ms = v,
                 REPEAT_WINDOW_MAX_MS,
                 "0..=86400000 ms",
             ),
             (
                 "feed.learning.max_step_pct",
-                &|c, v| c.feed.learning.max_step_pct = v,
+                |c, v| c.feed.learning.max_step_pct = v,
                 MAX_STEP_MAX_PCT,
                 "at most 100 %",
             ),
