@@ -37,9 +37,12 @@ pub struct BusConfig {
 }
 
 /// One serial line or TCP connection. In TOML it is one flat table whose `transport` key
-/// (`"rtu"` or `"tcp"`) selects the transport's fields.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(from = "LineSpec", into = "LineSpec")]
+/// (`"rtu"` or `"tcp"`) selects the transport's fields. It is read key by key
+/// ([`LineVisitor`]), so that every error keeps its place in the text: serde's internally
+/// tagged enums buffer the table and lose toml's spans, and every error inside any line was
+/// put at the first `[[bus.line]]` header.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(into = "LineSpec")]
 pub struct LineConfig {
     /// Name the devices refer to.
     pub name: String,
@@ -67,10 +70,9 @@ pub enum Parity {
     Odd,
 }
 
-/// The flat TOML form of a line (serde cannot combine a flattened enum with
-/// `deny_unknown_fields`, so each transport lists the common fields itself).
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(tag = "transport", rename_all = "snake_case", deny_unknown_fields)]
+/// The flat TOML form of a line, as written (read by [`LineVisitor`]).
+#[derive(Debug, Clone, Serialize)]
+#[serde(tag = "transport", rename_all = "snake_case")]
 enum LineSpec {
     Rtu {
         name: String,
@@ -78,13 +80,10 @@ enum LineSpec {
         baud: u32,
         parity: Parity,
         stop_bits: u8,
-        #[serde(default = "default_data_bits")]
         data_bits: u8,
-        #[serde(default)]
         inter_frame_silence_us: u64,
         timeout_ms: u64,
         retries: u32,
-        #[serde(default)]
         late_guard_ms: u64,
     },
     Tcp {
@@ -92,53 +91,237 @@ enum LineSpec {
         address: String,
         timeout_ms: u64,
         retries: u32,
-        #[serde(default)]
         late_guard_ms: u64,
     },
 }
 
-impl From<LineSpec> for LineConfig {
-    fn from(s: LineSpec) -> Self {
-        match s {
-            LineSpec::Rtu {
-                name,
-                path,
-                baud,
-                parity,
-                stop_bits,
-                data_bits,
-                inter_frame_silence_us,
-                timeout_ms,
-                retries,
-                late_guard_ms,
-            } => LineConfig {
-                name,
-                transport: Transport::Rtu {
-                    path,
-                    baud,
-                    parity,
-                    stop_bits,
-                    data_bits,
-                    inter_frame_silence_us,
-                },
-                timeout_ms,
-                retries,
-                late_guard_ms,
-            },
-            LineSpec::Tcp {
-                name,
-                address,
-                timeout_ms,
-                retries,
-                late_guard_ms,
-            } => LineConfig {
-                name,
-                transport: Transport::Tcp { address },
-                timeout_ms,
-                retries,
-                late_guard_ms,
-            },
+/// The `transport` of a line, read as a plain value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum TransportKind {
+    Rtu,
+    Tcp,
+}
+
+impl TransportKind {
+    fn name(self) -> &'static str {
+        match self {
+            TransportKind::Rtu => "rtu",
+            TransportKind::Tcp => "tcp",
         }
+    }
+
+    /// "an rtu", "a tcp".
+    fn article(self) -> &'static str {
+        match self {
+            TransportKind::Rtu => "an rtu",
+            TransportKind::Tcp => "a tcp",
+        }
+    }
+
+    /// The keys only this transport has.
+    fn keys(self) -> &'static [&'static str] {
+        match self {
+            TransportKind::Rtu => RTU_KEYS,
+            TransportKind::Tcp => TCP_KEYS,
+        }
+    }
+
+    /// The transport whose key `key` is, if it is one's own.
+    fn of_key(key: &str) -> Option<TransportKind> {
+        if RTU_KEYS.contains(&key) {
+            Some(TransportKind::Rtu)
+        } else if TCP_KEYS.contains(&key) {
+            Some(TransportKind::Tcp)
+        } else {
+            None
+        }
+    }
+}
+
+/// The keys every line has.
+const LINE_KEYS: &[&str] = &[
+    "name",
+    "transport",
+    "timeout_ms",
+    "retries",
+    "late_guard_ms",
+];
+const RTU_KEYS: &[&str] = &[
+    "path",
+    "baud",
+    "parity",
+    "stop_bits",
+    "data_bits",
+    "inter_frame_silence_us",
+];
+const TCP_KEYS: &[&str] = &["address"];
+
+/// A seed that refuses the value it is given with `message`: toml puts the error at that
+/// value (its line, column and key), as it does a value of the wrong type.
+struct Refuse(String);
+
+impl<'de> serde::de::DeserializeSeed<'de> for Refuse {
+    type Value = ();
+    fn deserialize<D: serde::Deserializer<'de>>(self, _: D) -> Result<(), D::Error> {
+        Err(serde::de::Error::custom(self.0))
+    }
+}
+
+/// Reads `transport`, refusing it at its value when the line had a key of the other
+/// transport before it.
+struct TransportSeed {
+    first_of: [Option<String>; 2],
+}
+
+impl<'de> serde::de::DeserializeSeed<'de> for TransportSeed {
+    type Value = TransportKind;
+    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<TransportKind, D::Error> {
+        let t = TransportKind::deserialize(d)?;
+        let other = match t {
+            TransportKind::Rtu => TransportKind::Tcp,
+            TransportKind::Tcp => TransportKind::Rtu,
+        };
+        match &self.first_of[other as usize] {
+            Some(k) => Err(serde::de::Error::custom(format!(
+                "{:?}, but the line has `{k}`, a field of {} line; {} line has {}",
+                t.name(),
+                other.article(),
+                t.article(),
+                fields_of(t)
+            ))),
+            None => Ok(t),
+        }
+    }
+}
+
+/// Reads a line's table key by key: each value with its own type (an error is placed at the
+/// value), a key of the other transport refused at `transport`'s value, naming the key (toml
+/// hands the keys over sorted, so `transport` comes after every transport's own key; one
+/// after it would be refused at its own value), a missing key at the line's header.
+struct LineVisitor;
+
+impl<'de> serde::de::Visitor<'de> for LineVisitor {
+    type Value = LineConfig;
+
+    fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+        f.write_str("a [[bus.line]] table")
+    }
+
+    fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<LineConfig, A::Error> {
+        use serde::de::Error;
+        let mut transport: Option<TransportKind> = None;
+        // The first key seen of each transport, for a `transport` given after it.
+        let mut first_of: [Option<String>; 2] = [None, None];
+        let (mut name, mut timeout_ms, mut retries, mut late_guard_ms) = (None, None, None, None);
+        let (mut path, mut baud, mut parity, mut stop_bits) = (None, None, None, None);
+        let (mut data_bits, mut silence, mut address) = (None, None, None);
+        while let Some(key) = map.next_key::<String>()? {
+            let own = TransportKind::of_key(&key);
+            if let (Some(k), Some(t)) = (own, transport)
+                && k != t
+            {
+                map.next_value_seed(Refuse(format!(
+                    "`{key}` is a field of {} line; {} line has {}",
+                    k.article(),
+                    t.article(),
+                    fields_of(t)
+                )))?;
+                continue;
+            }
+            if let Some(k) = own {
+                first_of[k as usize].get_or_insert_with(|| key.clone());
+            }
+            match key.as_str() {
+                "transport" => {
+                    transport = Some(map.next_value_seed(TransportSeed {
+                        first_of: first_of.clone(),
+                    })?);
+                }
+                "name" => name = Some(map.next_value::<String>()?),
+                "timeout_ms" => timeout_ms = Some(map.next_value::<u64>()?),
+                "retries" => retries = Some(map.next_value::<u32>()?),
+                "late_guard_ms" => late_guard_ms = Some(map.next_value::<u64>()?),
+                "path" => path = Some(map.next_value::<String>()?),
+                "baud" => baud = Some(map.next_value::<u32>()?),
+                "parity" => parity = Some(map.next_value::<Parity>()?),
+                "stop_bits" => stop_bits = Some(map.next_value::<u8>()?),
+                "data_bits" => data_bits = Some(map.next_value::<u8>()?),
+                "inter_frame_silence_us" => silence = Some(map.next_value::<u64>()?),
+                "address" => address = Some(map.next_value::<String>()?),
+                _ => {
+                    let expected = match transport {
+                        Some(t) => fields_of(t),
+                        None => format!(
+                            "{}, and for an rtu line {}, for a tcp line {}",
+                            quoted(LINE_KEYS),
+                            quoted(RTU_KEYS),
+                            quoted(TCP_KEYS)
+                        ),
+                    };
+                    map.next_value_seed(Refuse(format!(
+                        "unknown field `{key}`, expected {expected}"
+                    )))?;
+                }
+            }
+        }
+        // Errors from here on are put at the line's header: the key is missing.
+        let Some(t) = transport else {
+            return Err(A::Error::custom(
+                "missing field `transport` (\"rtu\" for a serial line, \"tcp\" for Modbus TCP)",
+            ));
+        };
+        let missing = |key: &str| {
+            A::Error::custom(format!(
+                "missing field `{key}` ({} line has {})",
+                t.article(),
+                fields_of(t)
+            ))
+        };
+        let name = name.ok_or_else(|| missing("name"))?;
+        let timeout_ms = timeout_ms.ok_or_else(|| missing("timeout_ms"))?;
+        let retries = retries.ok_or_else(|| missing("retries"))?;
+        let transport = match t {
+            TransportKind::Rtu => Transport::Rtu {
+                path: path.ok_or_else(|| missing("path"))?,
+                baud: baud.ok_or_else(|| missing("baud"))?,
+                parity: parity.ok_or_else(|| missing("parity"))?,
+                stop_bits: stop_bits.ok_or_else(|| missing("stop_bits"))?,
+                data_bits: data_bits.unwrap_or_else(default_data_bits),
+                inter_frame_silence_us: silence.unwrap_or(0),
+            },
+            TransportKind::Tcp => Transport::Tcp {
+                address: address.ok_or_else(|| missing("address"))?,
+            },
+        };
+        Ok(LineConfig {
+            name,
+            transport,
+            timeout_ms,
+            retries,
+            late_guard_ms: late_guard_ms.unwrap_or(0),
+        })
+    }
+}
+
+/// `a`, `b` and `c`.
+fn quoted(keys: &[&str]) -> String {
+    let q: Vec<String> = keys.iter().map(|k| format!("`{k}`")).collect();
+    match q.split_last() {
+        Some((last, rest)) if !rest.is_empty() => format!("{} and {last}", rest.join(", ")),
+        _ => q.concat(),
+    }
+}
+
+/// The keys of a line of transport `t`, for a message.
+fn fields_of(t: TransportKind) -> String {
+    let all: Vec<&str> = LINE_KEYS.iter().chain(t.keys()).copied().collect();
+    quoted(&all)
+}
+
+impl<'de> Deserialize<'de> for LineConfig {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        d.deserialize_map(LineVisitor)
     }
 }
 
@@ -879,7 +1062,7 @@ fn located_parse_error(text: &str, e: &toml::de::Error) -> ConfigParseError {
     let Some(span) = e.span() else {
         return ConfigParseError::Unlocated { message };
     };
-    let at = toml_location(text, span.start);
+    let at = toml_error_location(text, span.start);
     ConfigParseError::Invalid {
         line: at.line,
         column: at.column,
@@ -891,6 +1074,29 @@ fn located_parse_error(text: &str, e: &toml::de::Error) -> ConfigParseError {
 // Where a byte offset of a TOML text is: shared with the rate table's reader, in the
 // lowest crate both link.
 pub use rates::toml_place::{TomlLocation, toml_line_column, toml_location};
+
+/// Where a TOML error at byte `at` is: as [`toml_location`], but at the header of an array
+/// of tables' element the element is named (`bus.line[1]`), not the array. toml spans each
+/// element at its own header, and the array at its first: an error there may be the
+/// array's (a buffered table, e.g. an internally tagged `[[plant.script]]`, is reported at
+/// the array), so the first header keeps the array's name, except for `[[bus.line]]`,
+/// which is read key by key ([`LineVisitor`]) and puts only a key it lacks there.
+pub fn toml_error_location(text: &str, at: usize) -> TomlLocation {
+    let mut loc = toml_location(text, at);
+    let at = at.min(text.len());
+    let line_start = text.as_bytes()[..at]
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |i| i + 1);
+    if text[line_start..].trim_start().starts_with("[[") {
+        let element = rates::toml_place::field_at(text, line_start);
+        let line = matches!(loc.field.as_str(), "bus.line" | "line");
+        if line || !element.ends_with("[0]") {
+            loc.field = element;
+        }
+    }
+    loc
+}
 
 /// Checks a Modbus TCP address: an IP socket address, or `host:port` with a host name and
 /// a port in 1..=65535 (IPv6 literals in brackets, `[::1]:502`).
@@ -1433,12 +1639,13 @@ mod tests {
         );
     }
 
-    /// Where a parse error cannot be placed inside an array of tables (a line's table is
-    /// buffered whole, for its `transport` tag), the array is named at its first element,
-    /// not that element; in a `[bus]`-only text (no `bus` table around it) the field is
-    /// named as written.
+    /// A parse error inside a `[[bus.line]]` names its line, column and field, in the line
+    /// it is in: before, every one was put at the first `[[bus.line]]` header as field
+    /// `bus.line` (the internally tagged `transport` buffered the table; review 52,
+    /// finding 3). In a `[bus]`-only text (no `bus` table around it) the field is named as
+    /// written.
     #[test]
-    fn parse_errors_in_the_lines_name_the_array() {
+    fn parse_errors_in_the_lines_name_the_line_and_field() {
         let mut c = BusConfig::default();
         let mut second = c.lines[0].clone();
         second.name = "other".into();
@@ -1446,15 +1653,19 @@ mod tests {
         let text = toml::to_string(&c).unwrap();
         let at = text.rfind("parity = \"none\"").unwrap();
         let bad = format!("{}parity = \"nine\"{}", &text[..at], &text[at + 15..]);
+        let line = bad[..at].matches('\n').count() + 1;
         match BusConfig::from_toml_str(&bad).unwrap_err() {
             ConfigParseError::Invalid {
                 field,
                 message,
-                line,
-                ..
+                line: l,
+                column,
             } => {
-                assert_eq!((line, field.as_str()), (1, "line"));
-                assert!(message.contains("nine"), "{message}");
+                assert_eq!((l, column, field.as_str()), (line, 10, "line[1].parity"));
+                assert!(
+                    message.contains("nine") && message.contains("none"),
+                    "{message}"
+                );
             }
             other => panic!("{other:?}"),
         }
@@ -1471,22 +1682,120 @@ mod tests {
         assert_eq!(at("unit"), "bus.servo.unit");
     }
 
-    /// A comment after an array's header is not part of its name: an error in the second
-    /// `[[bus.line]]` of a file whose first header has a comment names the array. Before,
-    /// the header was compared as written, comment and all, and the error was put on
-    /// `bus.line[0]`.
+    /// Each kind of error in the second of two lines, at its place: (line, column, field,
+    /// what the message says). A missing key is put at its line's header.
     #[test]
-    fn a_commented_array_header_still_names_the_array() {
-        let text = "[[bus.line]]   # the RS-485 line\nname = \"a\"\ntransport = \"rtu\"\n\
-                    \n[[bus.line]]\nname = \"b\"\ntransport = \"rtu\"\nparity = \"nine\"\n";
-        match BusConfig::from_toml_str(text).unwrap_err() {
-            ConfigParseError::Invalid { field, .. } => assert_eq!(field, "bus.line"),
-            other => panic!("{other:?}"),
+    fn every_kind_of_line_error_is_placed_in_its_line() {
+        let two = "[[bus.line]]   # the RS-485 line\nname = \"a\"\ntransport = \"rtu\"\n\
+                   path = \"/dev/ttyUSB0\"\nbaud = 9600\nparity = \"none\"\nstop_bits = 1\n\
+                   timeout_ms = 50\nretries = 2\n\n[[bus.line]]\nname = \"b\"\n\
+                   transport = \"tcp\"\naddress = \"127.0.0.1:502\"\ntimeout_ms = 50\n\
+                   retries = 2\n";
+        // The second line starts at line 11.
+        /// (line, column, field) of an error.
+        type Place = (usize, usize, &'static str);
+        let cases: [(&str, &str, Place, &str); 8] = [
+            (
+                "retries = 2\n",
+                "retires = 2\n",
+                (16, 11, "bus.line[1].retires"),
+                "unknown field `retires`, expected `name`, `transport`",
+            ),
+            (
+                "timeout_ms = 50\nretries = 2\n",
+                "timeout_ms = \"fast\"\nretries = 2\n",
+                (15, 14, "bus.line[1].timeout_ms"),
+                "invalid type: string \"fast\", expected u64",
+            ),
+            (
+                "transport = \"tcp\"",
+                "transport = \"udp\"",
+                (13, 13, "bus.line[1].transport"),
+                "unknown variant `udp`, expected `rtu` or `tcp`",
+            ),
+            (
+                "address = \"127.0.0.1:502\"\n",
+                "",
+                (11, 1, "bus.line[1]"),
+                "missing field `address` (a tcp line has",
+            ),
+            (
+                "transport = \"tcp\"\n",
+                "",
+                (11, 1, "bus.line[1]"),
+                "missing field `transport`",
+            ),
+            (
+                "retries = 2\n",
+                "retries = 2\nbaud = 9600\n",
+                (13, 13, "bus.line[1].transport"),
+                "\"tcp\", but the line has `baud`, a field of an rtu line; a tcp line has",
+            ),
+            (
+                "name = \"b\"\n",
+                "name = \"b\"\nbaud = 9600\n",
+                (14, 13, "bus.line[1].transport"),
+                "\"tcp\", but the line has `baud`, a field of an rtu line",
+            ),
+            (
+                "name = \"b\"\n",
+                "name = 5\n",
+                (12, 8, "bus.line[1].name"),
+                "invalid type: integer `5`, expected a string",
+            ),
+        ];
+        for (from, to, (line, column, field), says) in cases {
+            // In the second line only.
+            let at = two.rfind(from).unwrap();
+            let text = format!("{}{to}{}", &two[..at], &two[at + from.len()..]);
+            match BusConfig::from_toml_str(&text).unwrap_err() {
+                ConfigParseError::Invalid {
+                    line: l,
+                    column: c,
+                    field: f,
+                    message,
+                } => {
+                    assert_eq!(
+                        (l, c, f.as_str()),
+                        (line, column, field),
+                        "{to:?}: {message}"
+                    );
+                    assert!(message.contains(says), "{to:?}: {message}");
+                }
+                other => panic!("{to:?}: {other:?}"),
+            }
         }
-        let at = toml_location(text, text.find("name = \"b\"").unwrap());
+        // The first line's own errors: a bad parity, a missing path.
+        let text = two.replacen("parity = \"none\"", "parity = \"mark\"", 1);
+        let e = BusConfig::from_toml_str(&text).unwrap_err().to_string();
+        assert!(
+            e.starts_with("line 6, column 10: bus.line[0].parity: unknown variant `mark`"),
+            "{e}"
+        );
+        let text = two.replacen("path = \"/dev/ttyUSB0\"\n", "", 1);
+        let e = BusConfig::from_toml_str(&text).unwrap_err().to_string();
+        assert!(
+            e.starts_with("line 1, column 1: bus.line[0]: missing field `path` (an rtu line has"),
+            "{e}"
+        );
+        // And the two lines as written are read, defaults and all.
+        #[derive(Deserialize)]
+        struct Lines {
+            bus: LinesOnly,
+        }
+        #[derive(Deserialize)]
+        struct LinesOnly {
+            line: Vec<LineConfig>,
+        }
+        let lines = toml::from_str::<Lines>(two).unwrap().bus.line;
+        assert_eq!(lines.len(), 2);
+        assert_eq!(lines[0].transport.char_bits(), 10);
+        assert_eq!(lines[0].transport.silence_us(), 3646);
         assert_eq!(
-            (at.line, at.column, at.field.as_str()),
-            (6, 1, "bus.line[1].name")
+            lines[1].transport,
+            Transport::Tcp {
+                address: "127.0.0.1:502".into()
+            }
         );
     }
 
