@@ -53,6 +53,42 @@ pub struct StationSection {
     pub shutdown_timeout_ms: f64,
 }
 
+/// The panel's address, `[hmi] listen` or `--hmi`: an IP address and a port, with a message
+/// that says so (std's own says only "invalid socket address syntax" for `localhost:8080`
+/// or a port above 65535).
+pub fn parse_listen(text: &str) -> Result<std::net::SocketAddr, String> {
+    if let Ok(a) = text.parse() {
+        return Ok(a);
+    }
+    let examples = "e.g. 127.0.0.1:8080 (this machine only), 0.0.0.0:8080 (every IPv4 \
+                    interface) or [::]:8080; port 0: any free port";
+    if let Some((host, port)) = text.rsplit_once(':')
+        && !port.is_empty()
+        && port.bytes().all(|b| b.is_ascii_digit())
+        && port.parse::<u16>().is_err()
+    {
+        let host_ok = host.parse::<std::net::IpAddr>().is_ok()
+            || host
+                .strip_prefix('[')
+                .and_then(|h| h.strip_suffix(']'))
+                .is_some_and(|h| h.parse::<std::net::Ipv6Addr>().is_ok());
+        if host_ok {
+            return Err(format!(
+                "{text:?}: port {port} is out of range (0 to 65535)"
+            ));
+        }
+    }
+    Err(format!(
+        "{text:?} is not an IP address and port: an IP:PORT is needed ({examples}); a host \
+         name such as localhost is not looked up"
+    ))
+}
+
+fn listen_addr<'de, D: serde::Deserializer<'de>>(d: D) -> Result<std::net::SocketAddr, D::Error> {
+    let text = String::deserialize(d)?;
+    parse_listen(&text).map_err(serde::de::Error::custom)
+}
+
 fn default_shutdown_ms() -> f64 {
     5000.0
 }
@@ -65,7 +101,8 @@ pub const SHUTDOWN_TIMEOUT_MS: std::ops::RangeInclusive<f64> = 500.0..=30_000.0;
 #[serde(deny_unknown_fields)]
 pub struct HmiSection {
     /// Address and port to serve the panel on, e.g. "0.0.0.0:8080" (port 0: any free port,
-    /// printed at start).
+    /// printed at start). An IP address, not a host name ([`parse_listen`]).
+    #[serde(deserialize_with = "listen_addr")]
     pub listen: std::net::SocketAddr,
     /// A file holding the access token that the panel's commands must carry (relative to
     /// the station file; at least 16 characters, surrounding whitespace ignored). Without
@@ -389,7 +426,7 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
         Err(e) => {
             let at = e
                 .span()
-                .map(|s| fieldbus::config::toml_location(text, s.start));
+                .map(|s| fieldbus::config::toml_error_location(text, s.start));
             // toml's message repeats the location and a source excerpt; keep its first line.
             let message = e
                 .message()

@@ -32,7 +32,7 @@ enum Cmd {
         record: Option<PathBuf>,
         /// Serve the touch panel (web page and JSON endpoint) on this address, e.g.
         /// 127.0.0.1:8080 (overrides the file's `[hmi] listen`; port 0: any free port).
-        #[arg(long, value_name = "ADDR")]
+        #[arg(long, value_name = "IP:PORT", value_parser = config::parse_listen)]
         hmi: Option<std::net::SocketAddr>,
     },
     /// Check a configuration file and print every problem.
@@ -131,6 +131,11 @@ fn millis(text: &str) -> Result<f64, String> {
         .map_err(|_| format!("{text:?} is not a number of milliseconds"))?;
     match Duration::try_from_secs_f64(v / 1000.0) {
         Ok(_) => Ok(v),
+        Err(_) if v.is_finite() && v > 0.0 => Err(format!(
+            "{text:?} milliseconds is too long: at most {:e} milliseconds (what a duration \
+             holds)",
+            u64::MAX as f64 * 1000.0
+        )),
         Err(_) => Err(format!(
             "{text:?} milliseconds: need a finite number of milliseconds, 0 or more"
         )),

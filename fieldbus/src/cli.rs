@@ -80,15 +80,26 @@ pub struct SimulateArgs {
     pub run_for_s: Option<Duration>,
 }
 
-/// A number of seconds on the command line: finite and not negative (a `Duration` cannot
-/// hold anything else; `inf`, -1 or 1e300 panicked where the duration was made).
+/// A number of seconds on the command line: finite, not negative and at most what a
+/// `Duration` holds (`u64::MAX` s, about 1.8e19; `inf`, -1 or 1e300 panicked where the
+/// duration was made). Each refusal says which.
 pub fn seconds(text: &str) -> Result<Duration, String> {
     let v: f64 = text
         .trim()
         .parse()
         .map_err(|_| format!("{text:?} is not a number of seconds"))?;
-    Duration::try_from_secs_f64(v)
-        .map_err(|_| format!("{text:?} seconds: need a finite number of seconds, 0 or more"))
+    Duration::try_from_secs_f64(v).map_err(|_| {
+        if !v.is_finite() {
+            format!("{text:?} seconds: need a finite number of seconds, 0 or more")
+        } else if v < 0.0 {
+            format!("{text:?} seconds: need 0 or more seconds")
+        } else {
+            format!(
+                "{text:?} seconds is too long: at most {:e} seconds (what a duration holds)",
+                u64::MAX as f64
+            )
+        }
+    })
 }
 
 /// Reads the `[bus]` section of a station file (or a file holding only the section).
