@@ -814,6 +814,15 @@ pub(crate) async fn run_with_hooks(
         ),
         None => None,
     };
+    // And the trace file: a path that cannot be created stops the start before the ledger.
+    // Only a file not there yet is made here: an existing one (a FIFO a reader waits on) is
+    // opened once, by the trace writer.
+    if let Some(p) = opts.record.as_ref().filter(|p| !p.exists()) {
+        std::fs::File::create(p).map_err(|source| Error::Io {
+            context: format!("creating trace {}", p.display()),
+            source,
+        })?;
+    }
     let opened = open_store(&loaded)?;
     let (first_id, recovered, ledger_path) =
         (opened.next_feed_id, opened.recovered, opened.path.clone());
