@@ -155,6 +155,7 @@ fn feeds_recorded_a_year_ahead_are_listed_moved_back_and_the_correction_listed()
         &state,
         &[
             "ledger", "retime", "--config", cfg, "--from", &from, "--shift", "-365y", "--apply",
+            "--reason", "test",
         ],
     );
     let err = String::from_utf8_lossy(&bad.stderr);
@@ -196,7 +197,8 @@ fn feeds_recorded_a_year_ahead_are_listed_moved_back_and_the_correction_listed()
         let beside = feedstation(
             &state,
             &[
-                "ledger", "retime", "--config", cfg, "--from", &from, "--shift", "-365d", "--apply",
+                "ledger", "retime", "--config", cfg, "--from", &from, "--shift", "-365d",
+                "--apply", "--reason", "test",
             ],
         );
         let err = String::from_utf8_lossy(&beside.stderr);

@@ -391,8 +391,8 @@ pub enum LedgerCommand {
         id: i64,
         #[command(flatten)]
         who: Who,
-        /// Write it (default: show what would be done and change nothing).
-        #[arg(long)]
+        /// Write it (default: show what would be done and change nothing). Needs --reason.
+        #[arg(long, requires = "reason")]
         apply: bool,
     },
     /// The clock corrections recorded in the ledger.
@@ -409,9 +409,40 @@ pub struct Who {
     /// Who makes it (default: $SUDO_USER, else $USER, else $LOGNAME).
     #[arg(long, value_name = "NAME")]
     pub by: Option<String>,
-    /// Why, in a few words (e.g. "RTC fault, NTP stepped the clock back 365 days").
-    #[arg(long, default_value = "")]
-    pub reason: String,
+    /// Why, in a few words (e.g. "RTC fault, NTP stepped the clock back 365 days"). Needed
+    /// with --apply: the audit record must say why.
+    #[arg(long, value_name = "TEXT", value_parser = reason_text)]
+    pub reason: Option<String>,
+}
+
+/// A `--reason`: not blank.
+fn reason_text(text: &str) -> Result<String, String> {
+    if text.trim().is_empty() {
+        Err("the reason must say why, in a few words (it is recorded with the correction)".into())
+    } else {
+        Ok(text.to_string())
+    }
+}
+
+impl Who {
+    /// The reason, refused before anything is locked or written when an `--apply` has none
+    /// (it was recorded as "").
+    fn reason_for(&self, db_path: &Path, apply: bool) -> Result<String, LedgerError> {
+        match &self.reason {
+            Some(r) if !r.trim().is_empty() => Ok(r.clone()),
+            _ if !apply => Ok(String::new()),
+            r => Err(LedgerError::retime(
+                db_path,
+                crate::retime::RetimeError::BadArgument {
+                    flag: "--reason".into(),
+                    text: r.clone().unwrap_or_default(),
+                    why: "--apply needs --reason TEXT: why the correction is made, recorded \
+                          with it (e.g. --reason \"RTC fault, NTP stepped the clock back\")"
+                        .into(),
+                },
+            )),
+        }
+    }
 }
 
 /// `ledger retime` arguments. Times are local times in the ledger's time zone
@@ -436,8 +467,8 @@ pub struct RetimeArgs {
     pub first_at: Option<String>,
     #[command(flatten)]
     pub who: Who,
-    /// Write it (default: show what would be done and change nothing).
-    #[arg(long)]
+    /// Write it (default: show what would be done and change nothing). Needs --reason.
+    #[arg(long, requires = "reason")]
     pub apply: bool,
 }
 
@@ -516,6 +547,12 @@ pub fn run_ledger_to(
         LedgerCommand::Retime(r) if r.apply => Some("retime"),
         LedgerCommand::Undo { apply: true, .. } => Some("undo"),
         _ => None,
+    };
+    // The reason first: an --apply without one is refused before the lock is taken.
+    let reason = match &args.command {
+        LedgerCommand::Retime(r) => r.who.reason_for(db_path, r.apply)?,
+        LedgerCommand::Undo { who, apply, .. } => who.reason_for(db_path, *apply)?,
+        _ => String::new(),
     };
     // Held until the tool is done.
     let _lock = match writes {
@@ -648,7 +685,7 @@ pub fn run_ledger_to(
             let info = retime::CorrectionInfo {
                 applied_wall_ms: now_ms,
                 operator: operator(&r.who),
-                reason: r.who.reason.clone(),
+                reason: reason.clone(),
                 from_ms: Some(from),
                 to_ms: to,
                 undoes: None,
@@ -668,7 +705,7 @@ pub fn run_ledger_to(
             let info = retime::CorrectionInfo {
                 applied_wall_ms: now_ms,
                 operator: operator(&who),
-                reason: who.reason.clone(),
+                reason,
                 from_ms: None,
                 to_ms: None,
                 undoes: Some(id),
@@ -756,7 +793,10 @@ fn finish(
     // An undo cannot itself be undone (`RetimeError::UndoOfUndo`): no command for it.
     let undo = match info.undoes {
         Some(_) => String::new(),
-        None => format!("; undo: `{} --apply`", cmd.ledger(&format!("undo {id}"))),
+        None => format!(
+            "; undo: `{} --apply --reason <WHY>`",
+            cmd.ledger(&format!("undo {id}"))
+        ),
     };
     writeln!(
         out,
@@ -900,7 +940,7 @@ fn write_ahead(
     }
     writeln!(
         out,
-        "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  {} --apply\n  {} --apply",
+        "If the clock was ahead when they were recorded, stop the station and move them back by the clock's error (the step in the time service's log: journalctl -u systemd-timesyncd, or chronyd's), or to when the first of them really happened:\n  {} --apply --reason <WHY>\n  {} --apply --reason <WHY>",
         cmd.retime(from, tz, "--shift <DURATION>"),
         cmd.retime(from, tz, "--first-at <TIME>"),
     )
@@ -908,7 +948,7 @@ fn write_ahead(
     for step in &a.clock_steps {
         writeln!(
             out,
-            "The station saw its clock step forward by {} at {} (it read {} before): if that step was wrong, undoing it is\n  {} --apply",
+            "The station saw its clock step forward by {} at {} (it read {} before): if that step was wrong, undoing it is\n  {} --apply --reason <WHY>",
             retime::fmt_shift(step.by_ms),
             retime::fmt_time(step.wall_ms, tz),
             retime::fmt_time(step.from_wall_ms, tz),
@@ -996,7 +1036,7 @@ fn write_roster_ahead(
     } else {
         writeln!(
             out,
-            "If the clock was ahead when they were put on, stop the station and move them back by the clock's error (to the clock at the latest):\n  {} --apply",
+            "If the clock was ahead when they were put on, stop the station and move them back by the clock's error (to the clock at the latest):\n  {} --apply --reason <WHY>",
             cmd.retime(first, tz, "--shift <DURATION>")
         )
     }

@@ -44,7 +44,9 @@ fn retime_apply(db: &Path, now: i64, from: &str, shift: &str) -> Result<String, 
     tool(
         db,
         now,
-        &["retime", "--from", from, "--shift", shift, "--apply"],
+        &[
+            "retime", "--from", from, "--shift", shift, "--apply", "--reason", "test",
+        ],
     )
 }
 
@@ -221,11 +223,13 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
             "--by",
             "tech-anna",
             "--apply",
+            "--reason",
+            "test",
         ],
     )
     .unwrap();
     assert!(
-        applied.contains("undo: `feedstation ledger undo 1 --apply`"),
+        applied.contains("undo: `feedstation ledger undo 1 --apply --reason <WHY>`"),
         "{applied}"
     );
     let r = rows(&p);
@@ -271,7 +275,14 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
         listed.contains("correction 1 at 2026-12-24 18:05:00 +08:00 by tech-anna: feeds 2 to 3 (2) moved by -365d"),
         "{listed}"
     );
-    let undone = tool(&p, now, &["undo", "1", "--by", "tech-ben", "--apply"]).unwrap();
+    let undone = tool(
+        &p,
+        now,
+        &[
+            "undo", "1", "--by", "tech-ben", "--apply", "--reason", "test",
+        ],
+    )
+    .unwrap();
     assert!(undone.contains("recorded as correction 2"), "{undone}");
     // An undo cannot be undone: no command to undo it is offered.
     assert!(!undone.contains("ledger undo 2"), "{undone}");
@@ -283,7 +294,7 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
         .corrections()
         .unwrap();
     assert_eq!((cs[0].undone_by, cs[1].undoes), (Some(2), Some(1)));
-    let e = retime_error(tool(&p, now, &["undo", "1", "--apply"]).unwrap_err());
+    let e = retime_error(tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap_err());
     assert_eq!(e, RetimeError::AlreadyUndone { id: 1, by: 2 });
     // With --json, standard output is the JSON alone.
     let v: serde_json::Value =
@@ -329,7 +340,7 @@ fn a_shift_that_would_reorder_feeds_is_refused_with_the_feeds_and_times() {
         s.record_intent(&intent(4, 236, 250.0, at("2026-12-24T22:10")))
             .unwrap();
     }
-    let e = retime_error(tool(&p, now, &["undo", "1", "--apply"]).unwrap_err());
+    let e = retime_error(tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap_err());
     assert!(
         matches!(
             e,
@@ -431,7 +442,12 @@ fn apply_is_refused_while_the_daemon_holds_the_ledger() {
     let now = at("2026-12-24T18:05");
     let args = ["retime", "--from", "2027-12-24T00:00", "--shift", "-365d"];
     let daemon = SqliteStore::open(&p).unwrap();
-    let e = tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
+    let e = tool(
+        &p,
+        now,
+        &[&args[..], &["--apply", "--reason", "test"]].concat(),
+    )
+    .unwrap_err();
     assert!(matches!(e, LedgerError::InUse { .. }), "{e}");
     assert!(
         e.to_string().contains("in use by another process")
@@ -458,7 +474,12 @@ fn apply_is_refused_while_the_daemon_holds_the_ledger() {
             .is_err()
     );
     drop(held);
-    tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
+    tool(
+        &p,
+        now,
+        &[&args[..], &["--apply", "--reason", "test"]].concat(),
+    )
+    .unwrap();
 }
 
 /// A station that holds the ledger's lock file (`<ledger>.lock`, taken by `feedstation run`
@@ -481,7 +502,12 @@ fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
     )
     .unwrap();
     let t0 = std::time::Instant::now();
-    let e = tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
+    let e = tool(
+        &p,
+        now,
+        &[&args[..], &["--apply", "--reason", "test"]].concat(),
+    )
+    .unwrap_err();
     assert!(
         t0.elapsed() < ledger::store::EXCLUSIVE_WAIT,
         "{:?}",
@@ -505,7 +531,12 @@ fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
     let tool_lock = ledger::cli::lock_for_writing(&p, "ledger retime --apply")
         .unwrap()
         .expect("no lock taken");
-    let e = tool(&link, now, &[&args[..], &["--apply"]].concat()).unwrap_err();
+    let e = tool(
+        &link,
+        now,
+        &[&args[..], &["--apply", "--reason", "test"]].concat(),
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("ledger retime --apply"), "{e}");
     // A tool is told to wait for the other tool, not to stop a station that is not running.
     assert!(
@@ -513,7 +544,12 @@ fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
         "{e}"
     );
     drop(tool_lock);
-    tool(&p, now, &[&args[..], &["--apply"]].concat()).unwrap();
+    tool(
+        &p,
+        now,
+        &[&args[..], &["--apply", "--reason", "test"]].concat(),
+    )
+    .unwrap();
     assert!(rows(&p)[1].recorded_intent_wall_ms.is_some());
 }
 
@@ -555,6 +591,8 @@ fn apply_is_refused_while_another_process_writes_the_ledger() {
             "--shift",
             "-1ms",
             "--apply",
+            "--reason",
+            "test",
         ],
     )
     .unwrap_err();
@@ -616,7 +654,8 @@ fn future_names_the_recorded_step_and_its_undoing_command() {
         &p,
         now,
         &[
-            "retime", "--from", from, "--shift", shift, "--apply", "--by", "test",
+            "retime", "--from", from, "--shift", shift, "--apply", "--reason", "test", "--by",
+            "test",
         ],
     )
     .unwrap();
@@ -856,7 +895,7 @@ fn a_feed_that_straddles_the_clock_step_moves_only_its_stamps_ahead() {
             .unwrap()
             .contains("no feed is dated after the clock")
     );
-    tool(&p, now, &["undo", "1", "--apply"]).unwrap();
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
     let r = rows(&p);
     assert_eq!(
         (
@@ -970,7 +1009,7 @@ fn an_undo_of_a_feed_closed_since_by_recovery_says_why_it_is_refused() {
     cfg.path = p.clone();
     drop(ledger::startup::start(&cfg, now, |i| i.predicted_g).unwrap());
     let closed = rows(&p)[2].closed_wall_ms.expect("recovery closed feed 3");
-    let e = tool(&p, now, &["undo", "1", "--apply"]).unwrap_err();
+    let e = tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap_err();
     let text = e.to_string();
     assert!(
         matches!(
@@ -1025,7 +1064,8 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
             && !dry.contains("not after the clock"),
         "{dry}"
     );
-    tool(&p, now, &["undo", "1", "--apply"]).unwrap_or_else(|e| panic!("undo refused: {e}"));
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"])
+        .unwrap_or_else(|e| panic!("undo refused: {e}"));
     let r = rows(&p);
     assert_eq!(r[1].intent_wall_ms, at("2027-12-24T17:59"));
     assert_eq!(r[1].closed_wall_ms, Some(at("2026-12-24T18:00")));
@@ -1048,6 +1088,8 @@ fn a_feed_during_which_the_clock_stepped_back_is_corrected_in_order_and_undone()
             "--first-at",
             "2026-12-24T06:45",
             "--apply",
+            "--reason",
+            "test",
         ],
     )
     .unwrap_err()
@@ -1132,7 +1174,7 @@ fn the_suggested_commands_repeat_the_given_config() {
     for c in &commands {
         assert!(
             c.starts_with("feedstation ledger retime --from \"")
-                && c.ends_with(&format!(" {quoted} --apply")),
+                && c.ends_with(&format!(" {quoted} --apply --reason <WHY>")),
             "{c}"
         );
     }
@@ -1144,13 +1186,18 @@ fn the_suggested_commands_repeat_the_given_config() {
     )
     .unwrap();
     assert!(
-        out.contains(" --shift <DURATION> --config=/etc/feedstation/station.toml --apply"),
+        out.contains(
+            " --shift <DURATION> --config=/etc/feedstation/station.toml --apply --reason <WHY>"
+        ),
         "{out}"
     );
     // A path starting with `-` is given as `--config=PATH`, and so suggested: as `--config
     // -st.toml` the parser took it for an option.
     let out = tool(&p, now, &["future", "--config=-st.toml"]).unwrap();
-    assert!(out.contains(" --config=-st.toml --apply"), "{out}");
+    assert!(
+        out.contains(" --config=-st.toml --apply --reason <WHY>"),
+        "{out}"
+    );
     assert!(Tool::try_parse_from(["ledger", "corrections", "--config=-st.toml"]).is_ok());
     // Without --config, none.
     let out = tool(&p, now, &["future"]).unwrap();
@@ -1162,16 +1209,26 @@ fn the_suggested_commands_repeat_the_given_config() {
     ];
     let dry = tool(&p, now, &retime).unwrap();
     assert!(dry.contains("dry run: nothing was changed"), "{dry}");
-    let applied = tool(&p, now, &[&retime[..], &["--apply"]].concat()).unwrap();
+    let applied = tool(
+        &p,
+        now,
+        &[&retime[..], &["--apply", "--reason", "test"]].concat(),
+    )
+    .unwrap();
     assert!(
         applied.contains(&format!("`feedstation ledger corrections {quoted}`"))
             && applied.contains(&format!(
-                "undo: `feedstation ledger undo 1 {quoted} --apply`"
+                "undo: `feedstation ledger undo 1 {quoted} --apply --reason <WHY>`"
             )),
         "{applied}"
     );
     // The undo, with the config given: its own message offers no undo of it.
-    let undone = tool(&p, now, &["undo", "1", "--config", cfg, "--apply"]).unwrap();
+    let undone = tool(
+        &p,
+        now,
+        &["undo", "1", "--config", cfg, "--apply", "--reason", "test"],
+    )
+    .unwrap();
     assert!(
         undone.contains(&format!("`feedstation ledger corrections {quoted}`"))
             && !undone.contains("ledger undo 2"),
@@ -1230,7 +1287,7 @@ fn a_roster_put_on_by_a_clock_ahead_moves_back_with_the_feeds_and_carries_over()
     // 600 g left yesterday, half of it carried over.
     assert!((day.carry_g - 300.0).abs() < 1e-9, "{day:?}");
     drop(st);
-    let undone = tool(&p, now, &["undo", "1", "--apply"]).unwrap();
+    let undone = tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
     assert!(
         undone.contains(
             "tag 300 on the roster since 2026-12-22 08:00:00 +08:00 -> 2027-12-22 08:00:00 +08:00"
@@ -1308,7 +1365,7 @@ fn roster_dates_after_the_clock_with_no_feed_ahead_are_corrected_alone() {
             .unwrap()
             .ends_with("no feed is dated after the clock\n")
     );
-    tool(&p, now, &["undo", "1", "--apply"]).unwrap();
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
     let roster = SqliteStore::open_read_only(&p).unwrap().roster().unwrap();
     assert!(
         roster
@@ -1317,7 +1374,79 @@ fn roster_dates_after_the_clock_with_no_feed_ahead_are_corrected_alone() {
         "{roster:?}"
     );
     // With neither feeds nor roster dates ahead, nothing is selected, as before.
-    tool(&p, now, &["undo", "1", "--apply"]).unwrap_err();
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap_err();
     let e = retime_error(retime_apply(&p, at("2028-01-01T00:00"), from, "-365d").unwrap_err());
     assert!(matches!(e, RetimeError::NothingSelected { .. }), "{e}");
+}
+
+/// `--apply` needs a `--reason`: without one (or with a blank one) the correction was
+/// recorded with an empty reason. Refused by the command line, and by the tool before the
+/// ledger's lock is taken or anything is written; `--by` stays optional.
+#[test]
+fn apply_without_a_reason_is_refused_before_anything_is_written() {
+    let (_dir, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    let from = "2027-12-24 17:30:00 +08:00";
+    let before = rows(&p);
+    for args in [
+        vec!["retime", "--from", from, "--shift", "-365d", "--apply"],
+        vec![
+            "retime", "--from", from, "--shift", "-365d", "--apply", "--by", "ben",
+        ],
+        vec!["undo", "1", "--apply"],
+    ] {
+        let e = tool(&p, now, &args).unwrap_err().to_string();
+        assert!(e.contains("--reason"), "{args:?}: {e}");
+    }
+    for blank in ["", "  "] {
+        let e = tool(
+            &p,
+            now,
+            &[
+                "retime", "--from", from, "--shift", "-365d", "--apply", "--reason", blank,
+            ],
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(e.contains("the reason must say why"), "{blank:?}: {e}");
+    }
+    // Built without the command line (another front end): refused before the lock.
+    let Tool { ledger: mut args } =
+        Tool::try_parse_from(["ledger", "retime", "--from", from, "--shift", "-365d"]).unwrap();
+    if let ledger::cli::LedgerCommand::Retime(r) = &mut args.command {
+        r.apply = true;
+    }
+    let e = run_ledger_to(args, &p, now, &mut Vec::new()).unwrap_err();
+    assert!(
+        e.to_string().contains("--apply needs --reason TEXT")
+            && e.to_string().contains("nothing was changed"),
+        "{e}"
+    );
+    assert!(
+        !ledger::lock::ledger_lock_path(&p).unwrap().exists(),
+        "the lock was taken"
+    );
+    assert_eq!(rows(&p), before, "written without a reason");
+    // With a reason and no --by: applied, the reason recorded.
+    tool(
+        &p,
+        now,
+        &[
+            "retime",
+            "--from",
+            from,
+            "--shift",
+            "-365d",
+            "--apply",
+            "--reason",
+            "RTC fault",
+        ],
+    )
+    .unwrap();
+    let c = SqliteStore::open_read_only(&p)
+        .unwrap()
+        .corrections()
+        .unwrap();
+    assert_eq!(c.len(), 1);
+    assert_eq!(c[0].reason, "RTC fault");
 }
