@@ -117,6 +117,58 @@ fn a_negative_nan_or_endless_duration_is_refused_by_the_command_line() {
     }
 }
 
+/// A duration too large for the program says so, with the limit: 1e20 is finite, and "need
+/// a finite number" sent the user looking for an infinity (review 52, finding 14).
+#[test]
+fn a_duration_too_large_says_it_is_too_long() {
+    for v in ["1e20", "1e300"] {
+        for args in [
+            vec!["run".to_string(), format!("--duration={v}")],
+            vec!["simulate".to_string(), format!("--run-for-s={v}")],
+        ] {
+            let out = bin().args(&args).output().unwrap();
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+            assert!(
+                err.contains(&format!(
+                    "\"{v}\" seconds is too long: at most 1.8446744073709552e19 seconds"
+                )),
+                "{args:?}: {err}"
+            );
+        }
+    }
+    let out = bin().args(["run", "--duration=-1"]).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("need 0 or more seconds"), "{err}");
+}
+
+/// A panel address that is not an IP:PORT says that one is needed, with examples, and a
+/// port out of range says that (std's message was only "invalid socket address syntax").
+#[test]
+fn a_panel_address_that_is_not_an_ip_and_port_says_what_is_needed() {
+    for (addr, says) in [
+        (
+            "localhost:8080",
+            "is not an IP address and port: an IP:PORT is needed (e.g. 127.0.0.1:8080",
+        ),
+        ("127.0.0.1", "an IP:PORT is needed"),
+        ("127.0.0.1:99999", "port 99999 is out of range (0 to 65535)"),
+        ("[::1]:70000", "port 70000 is out of range (0 to 65535)"),
+    ] {
+        // In the file: at the value, naming the field.
+        let (err, text, file) = refused(|t| t + &format!("\n[hmi]\nlisten = \"{addr}\"\n"));
+        let (line, col) = at(&text, &format!("listen = \"{addr}\""), "\"");
+        let want = format!("{file}:{line}:{col}: hmi.listen: \"{addr}\"");
+        assert!(err.contains(&want) && err.contains(says), "{addr}: {err}");
+        assert!(!err.contains("invalid socket address syntax"), "{err}");
+        // On the command line.
+        let out = bin().args(["run", "--hmi", addr]).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{addr}: {err}");
+        assert!(err.contains(says) && err.contains("--hmi"), "{addr}: {err}");
+    }
+}
+
 #[test]
 fn two_signals_on_one_discrete_input_are_refused() {
     let (err, text, file) = refused(|t| t.replacen("auto_mode = 1", "auto_mode = 0", 1));
@@ -330,6 +382,94 @@ fn a_roster_ration_below_the_minimum_meal_is_refused() {
     let want = format!(
         "{file}:{line}:{col}: animal[1].ration_g: 100 g is below ledger.min_meal_g (150 g): \
          the animal would be refused at every visit"
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
+/// An error inside a `[[bus.line]]` is named at its place and field, in the line it is in:
+/// every one was put at the first `[[bus.line]]` header as `bus.line` (review 52, finding
+/// 3): a typo in the second line, a wrong type, an unknown parity, a missing path.
+#[test]
+fn an_error_in_a_bus_line_names_that_line_and_field() {
+    let second = "\n[[bus.line]]\nname = \"tcp2\"\ntransport = \"tcp\"\n\
+                  address = \"127.0.0.1:1502\"\ntimeout_ms = 50\nretires = 2\n";
+    let (err, text, file) = refused(|t| t + second);
+    let (line, col) = at(&text, "retires = 2", "2");
+    let want = format!(
+        "{file}:{line}:{col}: bus.line[1].retires: unknown field `retires`, expected `name`"
+    );
+    assert!(err.contains(&want), "{err}");
+    for (from, to, value, field, says) in [
+        (
+            "baud = 115200",
+            "baud = \"fast\"",
+            "\"fast\"",
+            "bus.line[0].baud",
+            "invalid type: string \"fast\", expected u32",
+        ),
+        (
+            "parity = \"none\"",
+            "parity = \"mark\"",
+            "\"mark\"",
+            "bus.line[0].parity",
+            "unknown variant `mark`, expected one of `none`, `even`, `odd`",
+        ),
+        (
+            "transport = \"rtu\"",
+            "transport = \"udp\"",
+            "\"udp\"",
+            "bus.line[0].transport",
+            "unknown variant `udp`, expected `rtu` or `tcp`",
+        ),
+    ] {
+        let (err, text, file) = refused(|t| t.replacen(from, to, 1));
+        let (line, col) = at(&text, to, value);
+        let want = format!("{file}:{line}:{col}: {field}: {says}");
+        assert!(err.contains(&want), "{to}: {err}");
+    }
+    let (err, text, file) = refused(|t| t.replacen("path = \"/dev/ttyUSB0\"\n", "", 1));
+    let (line, _) = at(&text, "[[bus.line]]", "[");
+    let want = format!("{file}:{line}:1: bus.line[0]: missing field `path` (an rtu line has");
+    assert!(err.contains(&want), "{err}");
+}
+
+/// Two animals of one name, and a program roster that names a tag otherwise than the
+/// ledger's roster, are refused, naming both entries. The old code accepted both: ewe 236's
+/// feed was then recorded as "lamb-300" and reported as "ewe-236" (review 52, finding 6).
+#[test]
+fn duplicate_names_and_names_that_differ_from_the_ledger_are_refused() {
+    // The program's animal[1] (tag 236) named as the lamb; the ledger still says ewe-236.
+    let (err, text, file) = refused(|t| t.replacen("name = \"ewe-236\"", "name = \"lamb-300\"", 1));
+    let (line, col) = at(&text, "tag = 236\nname = \"lamb-300\"", "\"lamb");
+    let want = format!(
+        "{file}:{line}:{col}: animal[1].name: duplicate name \"lamb-300\": animal[0] (tag 300) \
+         has it too (tag 236)"
+    );
+    assert!(err.contains(&want), "{err}");
+    let (line, col) = at(&text, "tag = 236\nname = \"ewe-236\"", "\"ewe");
+    let want = format!(
+        "{file}:{line}:{col}: ledger.animal[1].name: \"ewe-236\" for tag 236, but animal[1] of \
+         the program's roster names it \"lamb-300\""
+    );
+    assert!(err.contains(&want), "{err}");
+}
+
+/// An explicit daily allowance below `ledger.min_meal_g` is refused at it, as a ration below
+/// the minimum is: the old code accepted 100 g (minimum 150 g) and the lamb was refused at
+/// every visit, as "daily allowance used: fed 0 g of 100 g" (review 52, finding 7).
+#[test]
+fn a_daily_allowance_below_the_minimum_meal_is_refused() {
+    let (err, text, file) = refused(|t| {
+        t.replacen(
+            "body_weight_kg = 15.2\n",
+            "body_weight_kg = 15.2\ndaily_allowance_g = 100.0\n",
+            1,
+        )
+    });
+    let (line, col) = at(&text, "daily_allowance_g = 100.0", "100");
+    let want = format!(
+        "{file}:{line}:{col}: ledger.animal[0].daily_allowance_g: 100 g is below \
+         ledger.min_meal_g (150 g): \"lamb-300\" (tag 300) would be refused at every visit"
     );
     assert!(err.contains(&want), "{err}");
 }

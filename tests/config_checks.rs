@@ -519,6 +519,49 @@ fn an_unbounded_comm_loss_time_is_refused() {
     .unwrap();
 }
 
+/// The open-time watchdog had no upper bound: 1e300 ms (a value in the wrong unit) was
+/// accepted and turned it off (review 52, finding 2). The repeat window and the learning
+/// step likewise. Each is refused at its value, naming the limit; the limit is accepted.
+#[test]
+fn an_unbounded_open_time_repeat_window_or_learning_step_is_refused() {
+    for (from, to, field, says, limit) in [
+        (
+            "max_open_ms = 5000.0",
+            "max_open_ms = 1e300",
+            "safety.max_open_ms",
+            "at most 60000 ms",
+            "max_open_ms = 60000.0",
+        ),
+        (
+            "repeat_window_ms = 60000.0",
+            "repeat_window_ms = 1e300",
+            "acquisition.repeat_window_ms",
+            "within 0..=86400000 ms",
+            "repeat_window_ms = 86400000.0",
+        ),
+    ] {
+        let text = edit(SIM_TOML, from, to);
+        let e = refused(&text, "b.toml", None);
+        assert_eq!(fields(&e), [field], "{e}");
+        let m = problem_at(&e, field, at(&text, to, "1e300"));
+        assert!(m.contains(says) && m.contains("got 1000000"), "{m}");
+        config::parse(&edit(SIM_TOML, from, limit), "ok.toml", None).unwrap();
+    }
+    let text = edit(
+        &station_toml(),
+        "max_step_pct = 3.0 ",
+        "max_step_pct = 500.0",
+    );
+    let e = refused(&text, "s.toml", Some(&shipped()));
+    assert_eq!(fields(&e), ["feed.learning.max_step_pct"], "{e}");
+    let m = problem_at(
+        &e,
+        "feed.learning.max_step_pct",
+        at(&text, "max_step_pct = 500.0", "500"),
+    );
+    assert!(m.contains("at most 100 %"), "{m}");
+}
+
 /// The shipped station files still check out, with no plant problem kept.
 #[test]
 fn the_shipped_station_files_check_out() {

@@ -416,6 +416,59 @@ fn an_io_error_names_what_failed_and_its_cause_once() {
     }
 }
 
+/// A trace file that cannot be created stops the start before the ledger is opened, as a
+/// panel address that cannot be served does: before, the ledger was opened and its roster
+/// written first (review 52).
+#[test]
+fn a_trace_file_that_cannot_be_created_stops_the_start_before_the_ledger() {
+    let state = tempfile::tempdir().unwrap();
+    let out = bin()
+        .args([
+            "run",
+            "--duration",
+            "5",
+            "--record",
+            "/nonexistent-dir-for-the-test/t.jsonl",
+        ])
+        .env("FEEDSTATION_STATE_DIR", state.path())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("creating trace /nonexistent-dir-for-the-test/t.jsonl"),
+        "{err}"
+    );
+    assert!(!state.path().join("ledger.db").exists(), "{err}");
+}
+
+/// An empty `FEEDSTATION_STATE_DIR` is unset: the file's `state_dir` is used, not the
+/// working directory (the path "").
+#[test]
+fn an_empty_state_dir_variable_is_unset() {
+    let state = tempfile::tempdir().unwrap();
+    let cwd = tempfile::tempdir().unwrap();
+    let cfg = cwd.path().join("station.toml");
+    let text = feedstation::config::SIM_TOML.replacen(
+        "state_dir = \"feedstation-sim\"",
+        &format!("state_dir = {:?}", state.path().display().to_string()),
+        1,
+    );
+    assert!(text.contains(&state.path().display().to_string()));
+    std::fs::write(&cfg, text).unwrap();
+    let out = bin()
+        .args(["run", "--duration", "0", "--config", cfg.to_str().unwrap()])
+        .current_dir(cwd.path())
+        .env("FEEDSTATION_STATE_DIR", "")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(state.path().join("ledger.db").exists(), "{err}");
+    assert!(!cwd.path().join("ledger.db").exists(), "{err}");
+    assert!(!cwd.path().join("feedstation.lock").exists(), "{err}");
+}
+
 /// A station that keeps its feeds as JSON lines has no SQLite ledger: `report` says so, as
 /// `ledger` does, rather than "no [ledger] section" or a missing database file.
 #[test]
