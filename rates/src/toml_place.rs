@@ -15,7 +15,8 @@ pub struct TomlLocation {
 /// station file, its `[bus]` section and a rate table. The field is best effort:
 /// the enclosing table's header and the line's key; an array of tables with its index
 /// (`bus.line[1].baud`); a header line names its table. An error the parser could not place
-/// inside an array of tables (a line's table is buffered whole, for its `transport` tag) is
+/// inside an array of tables (a table a deserializer buffers whole; since session 52 the
+/// `[[bus.line]]` tables are read key by key and their errors placed at their values) is
 /// reported at the array's first header, so at an array's header the array is named, not
 /// an element. Comments after a header are not part of its name.
 pub fn toml_location(text: &str, at: usize) -> TomlLocation {
