@@ -1529,6 +1529,23 @@ mod tests {
         }
     }
 
+    /// The intent of a 300 g feed of the simulated station's lamb, `id`, made at `wall_ms`,
+    /// as a crash in its hold leaves it (no result).
+    fn lamb_intent(id: u64, wall_ms: i64) -> plc::ledger::FeedIntent {
+        plc::ledger::FeedIntent {
+            feed_id: id,
+            tag: 300,
+            animal: "lamb-300".into(),
+            profile: "lamb".into(),
+            pellet_class: "A".into(),
+            baffle_mm: 28.0,
+            target_g: 300.0,
+            predicted_g: 300.0,
+            hold_ms: 500.0,
+            wall_ms,
+        }
+    }
+
     /// A feed a crash left open in the JSON-lines journal is closed by the next start as the
     /// SQLite ledger closes it: interrupted, its hold not known (`null`, before session 52
     /// `0.0`, which read as never opened beside its 300 g), ended when its planned hold did
@@ -1541,18 +1558,7 @@ mod tests {
         loaded.state_dir = dir.path().to_path_buf();
         loaded.config.station.ledger = LedgerKind::Jsonl;
         let path = dir.path().join("feeds.jsonl");
-        let intent = plc::ledger::FeedIntent {
-            feed_id: 7,
-            tag: 300,
-            animal: "lamb".into(),
-            profile: "lamb".into(),
-            pellet_class: "A".into(),
-            baffle_mm: 28.0,
-            target_g: 300.0,
-            predicted_g: 300.0,
-            hold_ms: 500.0,
-            wall_ms: scan::wall_ms_now() - 86_400_000,
-        };
+        let intent = lamb_intent(7, scan::wall_ms_now() - 86_400_000);
         JsonlStore::open(&path)
             .unwrap()
             .record_intent(&intent)
@@ -1649,22 +1655,8 @@ mod tests {
         // What a crash in a feed leaves: its intent, no result.
         let mut store = ledger::SqliteStore::open(&dir.path().join("ledger.db")).unwrap();
         let id = FeedStore::max_feed_id(&mut store).unwrap() + 1;
-        FeedStore::record_intent(
-            &mut store,
-            &plc::ledger::FeedIntent {
-                feed_id: id,
-                tag: 300,
-                animal: "lamb-300".into(),
-                profile: "lamb".into(),
-                pellet_class: "A".into(),
-                baffle_mm: 28.0,
-                target_g: 300.0,
-                predicted_g: 300.0,
-                hold_ms: 500.0,
-                wall_ms: scan::wall_ms_now() - 60_000,
-            },
-        )
-        .unwrap();
+        FeedStore::record_intent(&mut store, &lamb_intent(id, scan::wall_ms_now() - 60_000))
+            .unwrap();
         drop(store);
         let err = run_without_the_drive(dir.path(), false, 2)
             .await

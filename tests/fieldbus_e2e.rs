@@ -110,31 +110,44 @@ fn run(cfg: &Path, state: &Path, seconds: f64) -> (String, String) {
 /// a fixed time, so a loaded machine that is slow to home and feed does not fail it by
 /// slowness alone; the bus timing and the faults it checks are the same.
 fn run_until_fed(cfg: &Path, state: &Path, n: usize, max_s: f64) -> (String, String) {
+    let mut ended = 0;
+    let (out, err) = run_until(cfg, state, max_s, |line| {
+        ended += usize::from(line.contains("feed end"));
+        ended == n && line.contains("feed end")
+    });
+    assert!(out.status.success(), "{err}");
+    (String::from_utf8_lossy(&out.stdout).to_string(), err)
+}
+
+/// Runs the daemon (`--duration max_s`) until a line of its log makes `stop` true, then
+/// stops it with SIGTERM as systemd does (once); returns its output and its whole log.
+fn run_until(
+    cfg: &Path,
+    state: &Path,
+    max_s: f64,
+    mut stop: impl FnMut(&str) -> bool,
+) -> (std::process::Output, String) {
     let mut child = daemon(cfg, state, max_s)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
     let mut err = String::new();
-    let mut ended = 0;
+    let mut stopped = false;
     for line in BufReader::new(child.stderr.take().unwrap()).lines() {
         let line = line.unwrap();
-        if line.contains("feed end") {
-            ended += 1;
-            if ended == n {
-                let st = Command::new("kill")
-                    .args(["-TERM", &child.id().to_string()])
-                    .status()
-                    .unwrap();
-                assert!(st.success(), "kill -TERM failed");
-            }
+        if !stopped && stop(&line) {
+            stopped = true;
+            let st = Command::new("kill")
+                .args(["-TERM", &child.id().to_string()])
+                .status()
+                .unwrap();
+            assert!(st.success(), "kill -TERM failed");
         }
         err.push_str(&line);
         err.push('\n');
     }
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success(), "{err}");
-    (String::from_utf8_lossy(&out.stdout).to_string(), err)
+    (child.wait_with_output().unwrap(), err)
 }
 
 fn feeds(cfg: &Path, state: &Path) -> Vec<serde_json::Value> {
@@ -482,27 +495,10 @@ fn a_jam_over_the_bus_faults_the_station_on_the_drives_following_error_alarm() {
     let cfg = with_jam(&rtu_line("/dev/null"));
     let sim = simulate(&cfg, &["--rtu", "pty"], &[]);
     let cfg = with_jam(&rtu_line(&sim.endpoint));
-    let mut child = daemon(&cfg, dir.path(), 30.0)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut err = String::new();
-    let mut alarm = None;
-    for line in BufReader::new(child.stderr.take().unwrap()).lines() {
-        let line = line.unwrap();
-        if alarm.is_none() && line.contains("alarm=ServoAlarm") {
-            alarm = Some(line.clone());
-            let st = Command::new("kill")
-                .args(["-TERM", &child.id().to_string()])
-                .status()
-                .unwrap();
-            assert!(st.success(), "kill -TERM failed");
-        }
-        err.push_str(&line);
-        err.push('\n');
-    }
-    let out = child.wait_with_output().unwrap();
+    let (out, err) = run_until(&cfg, dir.path(), 30.0, |line| {
+        line.contains("alarm=ServoAlarm")
+    });
+    let alarm = err.lines().find(|l| l.contains("alarm=ServoAlarm"));
     let alarm = alarm.unwrap_or_else(|| panic!("no ServoAlarm:\n{err}"));
     assert!(
         alarm.contains("servo drive alarm code 82 (0x0052): AL.52 error excessive")

@@ -81,6 +81,15 @@ fn a_tampered_trace_is_detected() {
     assert_ne!(replayed, trace.recorded_commands());
 }
 
+/// `feedstation replay FILE`'s output.
+fn replay_of(file: &Path) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_feedstation"))
+        .arg("replay")
+        .arg(file)
+        .output()
+        .unwrap()
+}
+
 /// `feedstation replay FILE` (the README calls a recorded trace replayable; before, only
 /// the library and these tests could replay one): the shipped trace replays, and a copy in
 /// which the drive never reports in position is refused, naming the first difference (exit
@@ -88,12 +97,7 @@ fn a_tampered_trace_is_detected() {
 #[test]
 fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/traces/sim-two-feeds.jsonl");
-    let bin = env!("CARGO_BIN_EXE_feedstation");
-    let out = std::process::Command::new(bin)
-        .arg("replay")
-        .arg(&p)
-        .output()
-        .unwrap();
+    let out = replay_of(&p);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -112,11 +116,7 @@ fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
     let cut = text.trim_end().rfind('\n').unwrap() + 20;
     let cut_path = dir.path().join("cut.jsonl");
     std::fs::write(&cut_path, &text[..cut]).unwrap();
-    let out = std::process::Command::new(bin)
-        .arg("replay")
-        .arg(&cut_path)
-        .output()
-        .unwrap();
+    let out = replay_of(&cut_path);
     let stdout = String::from_utf8_lossy(&out.stdout);
     assert!(
         out.status.success(),
@@ -135,11 +135,7 @@ fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
         text.replace("\"in_position\":true", "\"in_position\":false"),
     )
     .unwrap();
-    let out = std::process::Command::new(bin)
-        .arg("replay")
-        .arg(&tampered)
-        .output()
-        .unwrap();
+    let out = replay_of(&tampered);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(1), "{stderr}");
     assert!(
@@ -147,11 +143,7 @@ fn the_replay_command_checks_a_trace_and_names_the_first_difference() {
         "{stderr}"
     );
     // A file that is no trace: 2, not 1.
-    let out = std::process::Command::new(bin)
-        .arg("replay")
-        .arg(dir.path().join("missing.jsonl"))
-        .output()
-        .unwrap();
+    let out = replay_of(&dir.path().join("missing.jsonl"));
     assert_eq!(out.status.code(), Some(2));
 }
 
