@@ -265,15 +265,28 @@ fn a_full_feed_cycle_over_tcp() {
 fn reader_unplugged_and_back_raises_an_alarm_then_feeds_on_a_fresh_tag() {
     let _one = serial();
     let dir = tempfile::tempdir().unwrap();
-    let cfg = station(dir.path(), &rtu_line("/dev/null"), 300.0);
+    // The lamb stays 12 s, not the station's 6: its tag is read only after the reader is
+    // back, at 4.5 s, and on a loaded machine the feed's settling outlasted a lamb that left
+    // at 8 s (a feed whose animal left is charged its estimate, not measured).
+    let staying = |line: &str| {
+        let cfg = station(dir.path(), line, 300.0);
+        let text = std::fs::read_to_string(&cfg).unwrap();
+        assert!(text.contains("dwell_s = 6.0"));
+        std::fs::write(&cfg, text.replace("dwell_s = 6.0", "dwell_s = 12.0")).unwrap();
+        cfg
+    };
+    let cfg = staying(&rtu_line("/dev/null"));
     // The reader is off line from 1 s to 4.5 s; the lamb arrives at 2 s.
     let sim = simulate(
         &cfg,
         &["--rtu", "pty"],
         &["--fault-device", "reader", "--offline", "1:3.5"],
     );
-    let cfg = station(dir.path(), &rtu_line(&sim.endpoint), 300.0);
-    let (out, err) = run(&cfg, dir.path(), 8.0);
+    let cfg = staying(&rtu_line(&sim.endpoint));
+    // Until the feed has ended, not for a fixed 8 s: on a loaded machine the run ended
+    // before the feed had settled, and the feed had no measured mass (seen in sessions 51
+    // and 52).
+    let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
     assert!(err.contains("alarm=ReaderLost"), "{err}");
     assert!(err.contains("alarm cleared alarm=ReaderLost"), "{err}");
     let lost = err.find("alarm=ReaderLost").unwrap();
@@ -300,7 +313,9 @@ fn servo_link_lost_with_the_baffle_open_faults_closes_and_records_interrupted() 
         &["--fault-device", "servo", "--offline", "3.8:1.5"],
     );
     let cfg = station(dir.path(), &rtu_line(&sim.endpoint), 1500.0);
-    let (out, err) = run(&cfg, dir.path(), 10.0);
+    // Until the interrupted feed is recorded (once the drive is back and the baffle closed),
+    // not for a fixed 10 s, which a loaded machine's slow start could use up.
+    let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
     assert!(err.contains("alarm=ServoLinkLost"), "{err}");
     assert!(out.contains("1 interrupted"), "{out}");
     let f = feeds(&cfg, dir.path());
