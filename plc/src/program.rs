@@ -225,9 +225,23 @@ const FLOW_SCALE_MAX: f64 = 1.1;
 /// check's business); within, the load cell closes the feed whatever the plan.
 const PLANNED_FLOW_MIN: f64 = 0.25;
 const PLANNED_FLOW_MAX: f64 = 4.0;
-/// Delivered flows a key's median needs before its plan may leave [0.8, 1.25] of the table:
-/// three, so that one disturbed feed is outvoted.
+/// Delivered flows a key's median needs before its plan may leave [`FLOW_UNCONFIRMED`] of
+/// the table: three, so that one disturbed feed is outvoted.
 const PLANNED_FLOW_WIDE_AFTER: usize = 3;
+/// The band, over the table, that a flow of too few feeds may move a plan within: the
+/// delivered flow's median before [`PLANNED_FLOW_WIDE_AFTER`] feeds, and the load cell's
+/// slope a plan-closed feed falls back on.
+const FLOW_UNCONFIRMED: (f64, f64) = (0.8, 1.25);
+
+/// A flow `ratio` over the key's reference curve as a factor on the profile's curve (the
+/// profile is `profile_over_key` of the key's reference), within `band`; 1 without a
+/// positive ratio.
+fn profile_factor(ratio: Option<f64>, profile_over_key: f64, (lo, hi): (f64, f64)) -> f64 {
+    ratio
+        .filter(|r| r.is_finite() && *r > 0.0)
+        .map_or(1.0, |r| r / profile_over_key.max(1e-9))
+        .clamp(lo, hi)
+}
 
 /// A gravimetric preact is at most this multiple of the model's (closing stroke, flight and
 /// lag at the planned rate): room for a flight and lag twice the configured guesses.
@@ -2454,41 +2468,36 @@ impl Program {
     /// Gravimetric: the flow a key's feeds are planned at, over its profile's curve: the
     /// flow its measured feeds delivered ([`Learned::delivered_flow`], over the key's
     /// reference curve), within [`PLANNED_FLOW_MIN`, `PLANNED_FLOW_MAX`] once the median
-    /// is of [`PLANNED_FLOW_WIDE_AFTER`] feeds, within [0.8, 1.25] before (one or two feeds
-    /// are their own median: a disturbed first feed of a key, or the first after an
-    /// upgrade, would set the plan alone); 1 (the table) before one was measured.
+    /// is of [`PLANNED_FLOW_WIDE_AFTER`] feeds, within [`FLOW_UNCONFIRMED`] before (one or
+    /// two feeds are their own median: a disturbed first feed of a key, or the first after
+    /// an upgrade, would set the plan alone); 1 (the table) before one was measured.
     fn planned_flow_factor(&self, key: &str, profile_over_key: f64) -> f64 {
         let feeds = self.learned.delivered.get(key).map_or(0, Vec::len);
-        let (lo, hi) = if feeds >= PLANNED_FLOW_WIDE_AFTER {
+        let band = if feeds >= PLANNED_FLOW_WIDE_AFTER {
             (PLANNED_FLOW_MIN, PLANNED_FLOW_MAX)
         } else {
-            (0.8, 1.25)
+            FLOW_UNCONFIRMED
         };
-        self.learned
-            .delivered_flow(key)
-            .filter(|r| r.is_finite() && *r > 0.0)
-            .map_or(1.0, |r| r / profile_over_key.max(1e-9))
-            .clamp(lo, hi)
+        profile_factor(self.learned.delivered_flow(key), profile_over_key, band)
     }
 
     /// Gravimetric, a feed the plan closes: 1 if it was planned on the flow its key's feeds
     /// delivered ([`Program::planned_flow_factor`]); before one was measured, the flow that
     /// the load cell has shown for the feed's key (the learned flow ratio, else this feed's
     /// own slope so far; both are over the key's reference curve, and read low on a cell
-    /// that lags more than configured) over the table's, within [0.8, 1.25]; 1 with neither.
+    /// that lags more than configured) over the table's, within [`FLOW_UNCONFIRMED`]; 1
+    /// with neither.
     fn fallback_ratio(&self, feed: &Feed) -> f64 {
         // Without a delivered flow the plan was on the table (`rate_factor` 1).
         if self.learned.delivered_flow(&feed.key).is_some() {
             return 1.0;
         }
-        self.learned
-            .flow_ratio
-            .get(&feed.key)
-            .copied()
-            .or(feed.flow_ratio)
-            .filter(|r| r.is_finite() && *r > 0.0)
-            .map_or(1.0, |r| r / feed.profile_over_key.max(1e-9))
-            .clamp(0.8, 1.25)
+        let shown = self.learned.flow_ratio.get(&feed.key).copied();
+        profile_factor(
+            shown.or(feed.flow_ratio),
+            feed.profile_over_key,
+            FLOW_UNCONFIRMED,
+        )
     }
 
     /// A reading that does not move while the gate is open, after the first feed should have
@@ -2608,12 +2617,12 @@ impl Program {
                 }
             }
         }
+        // Accepted: its delivered flow is learned, also in mode learning, so that a station
+        // switched to mode gravimetric plans on what the hopper does now, not on a window of
+        // an earlier gravimetric spell (review, session 51).
+        self.learn_delivered_flow(feed, measured_g);
         match mode {
             DosingMode::Learning => {
-                // Its delivered flow too, so that a station switched to mode gravimetric
-                // plans on what the hopper does now, not on a window of an earlier
-                // gravimetric spell (review, session 51).
-                self.learn_delivered_flow(feed, measured_g);
                 let update = self.learned.observe_rate(
                     &lc,
                     &key,
@@ -2644,7 +2653,6 @@ impl Program {
                 }
             }
             _ => {
-                self.learn_delivered_flow(feed, measured_g);
                 let g = &self.cfg.feed.gravimetric;
                 // The first overshoots are averaged (gain 1/(n+1)): the initial preact is a
                 // model estimate and may be far off; then the gain settles at preact_gain.
