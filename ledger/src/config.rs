@@ -442,15 +442,8 @@ impl LedgerConfig {
         let min = self.min_meal_g;
         let mut out = Vec::new();
         for (i, a) in self.animals.iter().enumerate() {
-            let base = match a.daily_allowance_g {
-                Some(g) => g,
-                None => crate::drymatter::as_fed_g_per_day(
-                    a.stage,
-                    a.body_weight_kg,
-                    rules.pellet_share,
-                    rules.dry_matter_frac,
-                ),
-            };
+            // As the policy computes it: explicit, or from the dry-matter table.
+            let base = rules.daily_allowance_g(&crate::store::RosterEntry::from_config(a, 0));
             if base <= 0.0 {
                 continue;
             }
