@@ -123,23 +123,9 @@ enum BenchCmd {
 use fieldbus::cli::seconds;
 
 /// A number of milliseconds on the command line: finite and not negative (`inf` panicked
-/// where the poll interval was made).
+/// where the poll interval was made), at most what a `Duration` holds.
 fn millis(text: &str) -> Result<f64, String> {
-    let v: f64 = text
-        .trim()
-        .parse()
-        .map_err(|_| format!("{text:?} is not a number of milliseconds"))?;
-    match Duration::try_from_secs_f64(v / 1000.0) {
-        Ok(_) => Ok(v),
-        Err(_) if v.is_finite() && v > 0.0 => Err(format!(
-            "{text:?} milliseconds is too long: at most {:e} milliseconds (what a duration \
-             holds)",
-            u64::MAX as f64 * 1000.0
-        )),
-        Err(_) => Err(format!(
-            "{text:?} milliseconds: need a finite number of milliseconds, 0 or more"
-        )),
-    }
+    fieldbus::cli::duration_in(text, "milliseconds", 1000.0).map(|(v, _)| v)
 }
 
 fn load(path: Option<&PathBuf>) -> anyhow::Result<(config::Loaded, String)> {

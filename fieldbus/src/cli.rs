@@ -84,25 +84,32 @@ pub struct SimulateArgs {
 /// `Duration` holds (`u64::MAX` s, about 1.8e19; `inf`, -1 or 1e300 panicked where the
 /// duration was made). Each refusal says which.
 pub fn seconds(text: &str) -> Result<Duration, String> {
+    duration_in(text, "seconds", 1.0).map(|(_, d)| d)
+}
+
+/// A number of `unit`s (`per_second` of them in a second) on the command line, as the
+/// number and as a `Duration`: finite, not negative and at most what a `Duration` holds;
+/// each refusal says which.
+pub fn duration_in(text: &str, unit: &str, per_second: f64) -> Result<(f64, Duration), String> {
     let v: f64 = text
         .trim()
         .parse()
-        .map_err(|_| format!("{text:?} is not a number of seconds"))?;
-    Duration::try_from_secs_f64(v).map_err(|_| {
+        .map_err(|_| format!("{text:?} is not a number of {unit}"))?;
+    let d = Duration::try_from_secs_f64(v / per_second).map_err(|_| {
         if !v.is_finite() {
-            format!("{text:?} seconds: need a finite number of seconds, 0 or more")
+            format!("{text:?} {unit}: need a finite number of {unit}, 0 or more")
         } else if v < 0.0 {
-            format!("{text:?} seconds: need 0 or more seconds")
+            format!("{text:?} {unit}: need 0 or more {unit}")
         } else {
             format!(
-                "{text:?} seconds is too long: at most {:e} seconds (what a duration holds)",
-                u64::MAX as f64
+                "{text:?} {unit} is too long: at most {:e} {unit} (what a duration holds)",
+                u64::MAX as f64 * per_second
             )
         }
-    })
+    })?;
+    Ok((v, d))
 }
 
-/// Reads the `[bus]` section of a station file (or a file holding only the section).
 pub fn load_bus_config(path: &std::path::Path) -> Result<BusConfig, BusError> {
     let text = std::fs::read_to_string(path).map_err(|e| BusError::ConfigFile {
         path: path.display().to_string(),
