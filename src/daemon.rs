@@ -89,6 +89,14 @@ fn plant_end_reason(r: &std::thread::Result<f64>) -> String {
     }
 }
 
+/// Waits until the scan thread has finished, for at most `d`.
+async fn scan_ends_within(handle: &scan::ScanHandle, d: Duration) {
+    let until = Instant::now() + d;
+    while !handle.is_finished() && Instant::now() < until {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+}
+
 /// What the bus masters run as: `fieldbus::run_io_with_stats` (tests put a failing bus in
 /// its place).
 pub(crate) type BusFuture =
@@ -1044,9 +1052,8 @@ pub(crate) async fn run_with_hooks(
             let grace = Duration::from_secs_f64(
                 (loaded.config.safety.comm_loss_ms.max(0.0) + 100.0).min(10_000.0) / 1e3,
             );
-            let until = Instant::now() + grace;
-            while io_failure.is_some() && !handle.is_finished() && Instant::now() < until {
-                tokio::time::sleep(Duration::from_millis(5)).await;
+            if io_failure.is_some() {
+                scan_ends_within(&handle, grace).await;
             }
         }
     }
@@ -1073,10 +1080,7 @@ pub(crate) async fn run_with_hooks(
         // The program records a feed still open as interrupted and goes off in its next
         // scan; the scan thread is stopped regardless after a few scans' grace.
         let _ = cmd_tx.send(Command::StopNow);
-        let until = Instant::now() + Duration::from_millis(500);
-        while !handle.is_finished() && Instant::now() < until {
-            tokio::time::sleep(Duration::from_millis(5)).await;
-        }
+        scan_ends_within(&handle, Duration::from_millis(500)).await;
         handle.stop_now();
     }
     // A scan thread that panicked (a bug) left the outputs off (`WatchExchange`'s drop);
