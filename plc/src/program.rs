@@ -439,6 +439,24 @@ struct BaffleSeen {
     closed: bool,
     /// The opening (mm above the closed position) and home switch of that scan.
     last: Option<(f64, bool)>,
+    /// What moved the baffle since it was last read closed and at rest (a move commanded,
+    /// whether or not the drive has been read moving yet): [`Program::baffle_unconfirmed`].
+    moved: Option<&'static str>,
+    /// The drive command ([`Program::command`]'s sequence number) the scans have looked at.
+    seq: u32,
+}
+
+/// Why the baffle is not confirmed closed ([`Program::left_open`]).
+#[derive(Debug, Clone, Copy)]
+enum NotClosed<'a> {
+    /// [`Command::StopNow`] ended the run with this reason.
+    Stopped(&'a str),
+    /// A previous run left it maybe open, and this run never read it closed.
+    Before(&'a str),
+    Homing,
+    HomingFailed,
+    /// Seen open and not read closed since: the last opening and home switch read.
+    Seen(Option<(f64, bool)>),
 }
 
 /// Ledger acknowledgement time-out: an intent not durable after this is a ledger failure.
@@ -737,33 +755,74 @@ impl Program {
     /// drive, or stopped before its reference run ended. [`Command::StopNow`] keeps the
     /// reason the state gave when it stopped the program.
     pub fn left_open(&self) -> Option<String> {
+        self.not_closed().map(|n| match n {
+            NotClosed::Stopped(why) => why.to_string(),
+            NotClosed::Before(before) => {
+                format!("{before}, and this run never read the baffle closed")
+            }
+            NotClosed::Homing => "the reference run had not ended: its position is unknown".into(),
+            NotClosed::HomingFailed => "the reference run failed: its position is unknown".into(),
+            NotClosed::Seen(Some((mm, home))) => format!(
+                "last read at {mm:.2} mm with the home switch {}",
+                if home { "made" } else { "open" }
+            ),
+            NotClosed::Seen(None) => "not read since it opened".into(),
+        })
+    }
+
+    /// [`Program::left_open`]'s cases, before they are put in words.
+    fn not_closed(&self) -> Option<NotClosed<'_>> {
         if let Some(why) = &self.stopped_left_open {
-            return Some(why.clone());
+            return Some(NotClosed::Stopped(why));
         }
         if let Some(before) = &self.open_before
             && !self.baffle_seen.closed
             && !self.baffle_seen.ever_open
         {
-            return Some(format!(
-                "{before}, and this run never read the baffle closed"
-            ));
+            return Some(NotClosed::Before(before));
         }
         if matches!(self.state, State::Homing { .. }) {
-            return Some("the reference run had not ended: its position is unknown".into());
+            return Some(NotClosed::Homing);
         }
         // A reference run that failed (timed out, the drive never came on) and none since:
         // where the baffle stands is not known, whatever this run saw of it.
         if !self.referenced && self.alarms.contains(&Alarm::HomingFailed) {
-            return Some("the reference run failed: its position is unknown".into());
+            return Some(NotClosed::HomingFailed);
         }
         let b = &self.baffle_seen;
-        (b.ever_open && !b.closed).then(|| match b.last {
-            Some((mm, home)) => format!(
-                "last read at {mm:.2} mm with the home switch {}",
-                if home { "made" } else { "open" }
-            ),
-            None => "not read since it opened".into(),
+        (b.ever_open && !b.closed).then_some(NotClosed::Seen(b.last))
+    }
+
+    /// Whether the baffle may stand open now, and what moved it: a move commanded since it
+    /// was last read closed and at rest (in this very scan too, before the drive has
+    /// answered), or any of [`Program::left_open`]'s cases. The daemon keeps this in the
+    /// state directory, so that the next start knows the baffle may stand open if this run
+    /// dies before it is read closed again (a crash in a jog, in a reference run).
+    /// Stricter than [`Program::left_open`]: a move under way counts before it is seen.
+    pub fn baffle_unconfirmed(&self) -> Option<&'static str> {
+        if let Some(what) = self.baffle_seen.moved {
+            return Some(what);
+        }
+        if self.servo_seq != self.baffle_seen.seq && self.move_target.is_some() {
+            return Some(self.move_cause());
+        }
+        self.not_closed().map(|n| match n {
+            NotClosed::Stopped(_) => "a stop before the baffle was read closed",
+            NotClosed::Before(_) => "a previous run",
+            NotClosed::Homing => "a reference run",
+            NotClosed::HomingFailed => "a failed reference run",
+            NotClosed::Seen(_) => "the baffle read open",
         })
+    }
+
+    /// What the state the program is in moves the baffle for.
+    fn move_cause(&self) -> &'static str {
+        match &self.state {
+            State::PowerUp { .. } | State::Homing { .. } => "a reference run",
+            State::Manual => "a jog in maintenance",
+            s if s.feed().is_some() => "a feed",
+            _ => "a move of the baffle",
+        }
     }
 
     /// Tells the program, before its first scan, that a previous run left feeds open (`why`
@@ -1223,6 +1282,23 @@ impl Program {
                 self.baffle_seen.closed = self.is_closed(inp);
                 self.baffle_seen.last = Some((gap, inp.get(DI::HomeSwitch)));
             }
+        }
+        // A move commanded in the last scan: what moved the baffle, until it is read closed
+        // with the drive at rest and done with its last command.
+        if self.baffle_seen.seq != self.servo_seq {
+            self.baffle_seen.seq = self.servo_seq;
+            if self.move_target.is_some() && self.baffle_seen.moved.is_none() {
+                self.baffle_seen.moved = Some(self.move_cause());
+            }
+        }
+        if inp.links.servo
+            && inp.servo.homed
+            && inp.links.dio
+            && self.is_closed(inp)
+            && !inp.servo.moving
+            && (self.move_target.is_none() || self.move_done(inp))
+        {
+            self.baffle_seen.moved = None;
         }
         // Emergency stop: halts the drive at once and latches. Digital inputs count only while
         // the I/O module's link is up (a lost link is handled below).

@@ -283,6 +283,10 @@ pub struct Status {
     pub baffle_mm: f64,
     pub counters: Counters,
     pub feed_id: Option<u64>,
+    /// The baffle may stand open, and what moved it ([`Program::baffle_unconfirmed`]):
+    /// a move commanded since it was last read closed and at rest, or a reason the program
+    /// has not confirmed it closed. None once it is read closed.
+    pub baffle_unconfirmed: Option<&'static str>,
 }
 
 /// What the engine talks to besides the image.
@@ -354,6 +358,7 @@ impl Cycle {
                 baffle_mm: program.position_mm(&self.inputs),
                 counters: program.counters().clone(),
                 feed_id: program.current_feed().map(|f| f.intent.feed_id),
+                baffle_unconfirmed: program.baffle_unconfirmed(),
             };
             tx.send_if_modified(|s| {
                 // Scan counts change every cycle; publish on anything else.
@@ -361,6 +366,7 @@ impl Cycle {
                     || s.alarms != snapshot.alarms
                     || s.inhibited != snapshot.inhibited
                     || s.feed_id != snapshot.feed_id
+                    || s.baffle_unconfirmed != snapshot.baffle_unconfirmed
                     || s.counters.feeds_started != snapshot.counters.feeds_started
                     || s.counters.feeds_completed != snapshot.counters.feeds_completed;
                 *s = snapshot;

@@ -51,6 +51,10 @@ struct St {
     pos: f64,
     /// Added to the wall clock's reading, ms (a step or a slew of the wall clock).
     wall_extra_ms: f64,
+    /// A command moved the drive off its closed position (the home switch, pulse 0) and it
+    /// has not been back there since: the program must not take the baffle for closed
+    /// (`Program::baffle_unconfirmed`). A poked position ends what the truth can say.
+    cmd_open: bool,
 }
 
 impl St {
@@ -96,6 +100,7 @@ impl St {
             speed_p_per_ms: 0.0,
             pos: 0.0,
             wall_extra_ms: 0.0,
+            cmd_open: false,
         }
     }
     fn with_scale(mut self, g: f64) -> St {
@@ -177,6 +182,7 @@ impl St {
             self.alarm_clear_at = None;
         }
         let c = self.out.servo;
+        let mut commanded_move = false;
         if c.seq != self.last_seq && s.servo_on {
             self.last_seq = c.seq;
             s.acked_seq = c.seq;
@@ -186,6 +192,7 @@ impl St {
                     speed_pps,
                     ..
                 } if s.alarm_code == 0 => {
+                    commanded_move = true;
                     if self.slow {
                         self.pos = f64::from(s.position_pulses);
                         self.target = Some(target_pulses);
@@ -229,6 +236,7 @@ impl St {
             }
         }
         if let Some(tg) = self.target {
+            commanded_move = true;
             let d = f64::from(tg) - self.pos;
             self.pos += d.clamp(-self.speed_p_per_ms, self.speed_p_per_ms);
             s.position_pulses = self.pos.round() as i32;
@@ -241,6 +249,11 @@ impl St {
         }
         let pos = s.position_pulses;
         self.inp.set(DI::HomeSwitch, pos == 0);
+        if pos == 0 {
+            self.cmd_open = false;
+        } else if commanded_move {
+            self.cmd_open = true;
+        }
         if pos > 20 {
             let since = *self.open_since.get_or_insert(self.t);
             self.max_open_seen_ms = self.max_open_seen_ms.max(self.t - since);
@@ -739,7 +752,10 @@ impl St {
             Poke::Link(_) => self.inp.links.scale ^= true,
             Poke::AlarmCode(c) => self.inp.servo.alarm_code = c,
             Poke::DriveDead(d) => self.drive_dead = d,
-            Poke::Position(p) => self.inp.servo.position_pulses = p,
+            Poke::Position(p) => {
+                self.inp.servo.position_pulses = p;
+                self.cmd_open = false;
+            }
             Poke::Homed(h) => self.inp.servo.homed = h,
             Poke::Tag(t, ok) => {
                 self.inp.tag.seq = self.inp.tag.seq.wrapping_add(1);
@@ -807,6 +823,12 @@ impl St {
         }
         if let Some(h) = self.planned.iter().find(|h| !(h.is_finite() && **h >= 0.0)) {
             return Err(format!("planned hold {h}"));
+        }
+        if self.cmd_open && self.p.baffle_unconfirmed().is_none() {
+            return Err(format!(
+                "baffle moved off closed by a command (at {} pulses), taken for closed in {state}",
+                self.inp.servo.position_pulses
+            ));
         }
         Ok(())
     }
@@ -2867,6 +2889,73 @@ fn a_feed_left_open_before_needs_the_baffle_read_closed() {
             (_, other) => panic!("drive {drive}: {other:?}"),
         }
     }
+}
+
+/// What the daemon keeps as the baffle marker (`Program::baffle_unconfirmed`): from the scan
+/// that commands a move (before the drive has answered) until the baffle is read closed and
+/// at rest, naming what moved it; a previous run's marker until this run reads it closed.
+#[test]
+fn the_baffle_is_unconfirmed_from_the_move_s_command_until_it_is_read_closed() {
+    // The reference run at the start.
+    let mut s = St::new(|_| {});
+    s.step();
+    assert_eq!(s.p.state().name(), "homing");
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a reference run"));
+    s.run_to("idle", 100);
+    s.step();
+    assert_eq!(s.p.baffle_unconfirmed(), None);
+
+    // A jog in maintenance: unconfirmed in the scan of the command, while up, and after
+    // the jog stops with the baffle up; confirmed once jogged back down onto the switch.
+    let mut s = St::new(|_| {});
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.run(5);
+    s.inp.set(DI::AutoMode, false);
+    s.run(10);
+    assert_eq!(s.p.state().name(), "manual");
+    assert_eq!(s.p.baffle_unconfirmed(), None);
+    s.inp.set(DI::JogUp, true);
+    // The scan that commands the jog says so already (the drive moves after it).
+    s.step();
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a jog in maintenance"));
+    s.run(500);
+    s.inp.set(DI::JogUp, false);
+    s.run(20);
+    assert!(s.inp.servo.position_pulses > 100);
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a jog in maintenance"));
+    s.inp.set(DI::JogDown, true);
+    s.run(1000);
+    s.inp.set(DI::JogDown, false);
+    s.run(20);
+    assert_eq!(s.inp.servo.position_pulses, 0);
+    assert_eq!(s.p.baffle_unconfirmed(), None);
+
+    // A feed: from its opening move's scan until its close is read.
+    let mut s = St::new(|_| {});
+    s.slow = true;
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("opening", 3000);
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a feed"));
+    s.run_to("closing", 30_000);
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a feed"));
+    s.run_to("idle", 30_000);
+    assert_eq!(s.p.baffle_unconfirmed(), None);
+
+    // A previous run's marker: until this run reads the baffle closed.
+    let mut s = St::new(|_| {});
+    s.inp.links.servo = false;
+    s.drive_dead = true;
+    s.inp.servo.servo_on = false;
+    s.p.set_left_open_before(Some("a previous run ended with it lifted".into()));
+    s.run(50);
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a previous run"));
+    s.inp.links.servo = true;
+    s.drive_dead = false;
+    s.run_to("idle", 3000);
+    s.step();
+    assert_eq!(s.p.baffle_unconfirmed(), None);
 }
 
 /// One gravimetric feed of the ram (700 g): the cell reads 0.6 g/ms through the hold and
