@@ -655,7 +655,6 @@ fn set_aside(path: &std::path::Path, unix_s: u64) -> std::io::Result<PathBuf> {
 /// cannot parse (it would set the whole file aside and start fresh). The error names the
 /// line of the refused state, e.g. `"A@28.0mm": null`.
 fn save_learned(path: &std::path::Path, learned: &Learned) {
-    let tmp = path.with_extension("json.tmp");
     let saved = serde_json::to_vec_pretty(learned)
         .map_err(|e| format!("cannot serialize it: {e}"))
         .and_then(|b| match serde_json::from_slice::<Learned>(&b) {
@@ -680,21 +679,26 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
             }
         })
         .and_then(|b| {
-            let write = || -> std::io::Result<()> {
-                use std::io::Write;
-                let mut f = std::fs::File::create(&tmp)?;
-                f.write_all(&b)?;
-                f.sync_all()
-            };
-            write().map_err(|e| format!("cannot write {}: {e}", tmp.display()))
-        })
-        .and_then(|()| {
-            std::fs::rename(&tmp, path)
-                .map_err(|e| format!("cannot rename {} to it: {e}", tmp.display()))
+            crate::durable::replace(path, &b).map_err(|e| format!("cannot replace it: {e}"))
         });
     if let Err(e) = saved {
         tracing::error!(file = %path.display(), "could not save the learned state: {e}");
     }
+}
+
+/// Why the baffle may stand open at the start ([`Program::set_left_open_before`]): feeds a
+/// previous run left open (`recovered`), its baffle marker ([`crate::baffle_marker`]), both
+/// or neither.
+fn left_open_before(recovered: usize, marker: Option<&str>) -> Option<String> {
+    let feeds = (recovered > 0).then(|| format!("a previous run left {recovered} feed(s) open"));
+    let marker =
+        marker.map(|m| format!("a previous run ended with the baffle not confirmed closed ({m})"));
+    let why = match (feeds, marker) {
+        (Some(f), Some(m)) => format!("{f}; {m}"),
+        (Some(w), None) | (None, Some(w)) => w,
+        (None, None) => return None,
+    };
+    Some(format!("{why}, so the baffle may stand open"))
 }
 
 /// What the event-log thread does with each event: logs it, hands it to the panel and, if it
@@ -850,11 +854,18 @@ pub(crate) async fn run_with_hooks(
         None => opened.policy,
     };
     let mut program = Program::new(loaded.program(), &loaded.rates, policy, first_id)?;
-    // A feed left open means the baffle may stand open: this run must read it closed to end
-    // as a clean stop, even if it never reaches the drive.
-    program.set_left_open_before((recovered > 0).then(|| {
-        format!("a previous run left {recovered} feed(s) open, so the baffle may stand open")
-    }));
+    // A feed left open, or the baffle marker a run that died with its baffle lifted left,
+    // means the baffle may stand open: this run must read it closed to end as a clean stop,
+    // even if it never reaches the drive.
+    let marker = crate::baffle_marker::read(&loaded.state_dir);
+    if let Some(m) = &marker {
+        tracing::warn!(
+            file = %crate::baffle_marker::path(&loaded.state_dir).display(),
+            "a previous run ended with the baffle not confirmed closed ({m}); it must be read \
+             closed in this run"
+        );
+    }
+    program.set_left_open_before(left_open_before(recovered, marker.as_deref()));
     let learned = load_learned(&loaded);
     program.set_learned(learned.clone());
     let learned_file = learned_path(&loaded);
@@ -921,7 +932,7 @@ pub(crate) async fn run_with_hooks(
                 .unwrap_or_default();
             let hmi = hmi_api::Hmi {
                 station: loaded.config.station.name.clone(),
-                status: status_rx,
+                status: status_rx.clone(),
                 commands: cmd_tx.clone(),
                 events: panel_events.clone(),
                 reports: matches!(loaded.config.station.ledger, LedgerKind::Sqlite).then(|| {
@@ -963,6 +974,12 @@ pub(crate) async fn run_with_hooks(
         }
         None => None,
     };
+    // The baffle marker follows the scan's status from its first scan to its last.
+    let marker_task = tokio::spawn(crate::baffle_marker::follow(
+        loaded.state_dir.clone(),
+        status_rx,
+        marker.is_some(),
+    ));
     let ports = Ports {
         commands: cmd_rx,
         ledger: Some(ledger),
@@ -1087,6 +1104,12 @@ pub(crate) async fn run_with_hooks(
     // the rest stops as after an orderly end, so that the bus masters write those outputs
     // and what the ledger writer holds (the dying scan's backlog among it) is written.
     let joined = handle.join();
+    // The scan's status sender is gone with its thread: the marker's follower ends.
+    let marker_present = tokio::time::timeout(Duration::from_secs(2), marker_task)
+        .await
+        .ok()
+        .and_then(Result::ok)
+        .unwrap_or(true);
     // The panel finishes the requests in flight, for at most a second: a client that holds
     // its connection open must not keep the process alive.
     hmi_token.cancel();
@@ -1155,6 +1178,13 @@ pub(crate) async fn run_with_hooks(
             "scan thread panicked; outputs set off, devices and ledger stopped".into(),
         ));
     };
+    // The marker as the last scan left the baffle: there if it may stand open.
+    crate::baffle_marker::set(
+        &loaded.state_dir,
+        marker_present,
+        report.program.baffle_unconfirmed(),
+    )
+    .await;
     if matches!(
         loaded.config.feed.mode,
         plc::config::DosingMode::Learning | plc::config::DosingMode::Gravimetric
@@ -1670,6 +1700,54 @@ mod tests {
             err.contains("a previous run left 1 feed(s) open")
                 && err.contains("never read the baffle closed"),
             "{err}"
+        );
+    }
+
+    /// The baffle marker a run that died with its baffle lifted left behind (a kill in a jog,
+    /// `tests/daemon.rs`), with the drive unreachable at the restart: the run never reads
+    /// the baffle closed, so it does not end as a clean stop, and the marker stays for the
+    /// next one; a run that homes it takes the marker away.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_marker_left_by_a_previous_run_needs_the_baffle_read_closed() {
+        let dir = tempfile::tempdir().unwrap();
+        crate::baffle_marker::write(dir.path(), "a jog in maintenance").unwrap();
+        let err = run_without_the_drive(dir.path(), false, 2)
+            .await
+            .expect_err("never homed after a run left the baffle lifted, and ended clean")
+            .to_string();
+        assert!(
+            err.contains("a previous run ended with the baffle not confirmed closed (since ")
+                && err.contains("a jog in maintenance")
+                && err.contains("never read the baffle closed"),
+            "{err}"
+        );
+        let kept = crate::baffle_marker::read(dir.path()).expect("the marker was taken away");
+        assert!(kept.contains("a jog in maintenance"), "{kept}");
+
+        // The drive back: the reference run reads the baffle closed, and the marker goes.
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        loaded.config.ledger.as_mut().unwrap().path = dir.path().join("ledger.db");
+        loaded.config.plant.first_arrival_s = Some(1e9);
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(2)),
+            ..RunOptions::default()
+        };
+        finish(run_with_hooks(loaded, opts, std::future::pending(), Hooks::default()).await)
+            .expect("a run that homed the baffle failed");
+        assert_eq!(crate::baffle_marker::read(dir.path()), None);
+    }
+
+    /// `left_open_before`'s words for feeds left open, a marker, both.
+    #[test]
+    fn left_open_before_names_feeds_and_the_marker() {
+        assert_eq!(left_open_before(0, None), None);
+        let both = left_open_before(2, Some("since T: a feed (feedstation pid 7)")).unwrap();
+        assert_eq!(
+            both,
+            "a previous run left 2 feed(s) open; a previous run ended with the baffle not \
+             confirmed closed (since T: a feed (feedstation pid 7)), so the baffle may stand open"
         );
     }
 

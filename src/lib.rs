@@ -5,10 +5,14 @@
 //! - [`daemon`]: the real-time station: scan thread, plant or field bus, ledger, logs, signals.
 //! - [`trace`]: `--record` traces of the I/O image and their replay.
 //! - [`bench`]: `feedstation bench ...`.
+//! - [`baffle_marker`]: the state directory's note that the baffle may stand open.
+//! - [`durable`]: small state files replaced whole.
 
+pub mod baffle_marker;
 pub mod bench;
 pub mod config;
 pub mod daemon;
+pub mod durable;
 pub mod sim;
 pub mod trace;
 

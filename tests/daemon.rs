@@ -926,3 +926,78 @@ fn a_second_station_by_a_user_who_cannot_write_the_ledgers_lock_file_is_refused(
         "{err}"
     );
 }
+
+/// A kill in maintenance with the baffle jogged up (no feed open, so the ledger has nothing
+/// to recover): the run leaves its baffle marker in the state directory, naming the jog, and
+/// the next start says so, homes, and takes the marker away. Before session 53 nothing told
+/// the next run the baffle might stand open: with the drive unreachable it ended as a clean
+/// stop (`daemon::tests::a_marker_left_by_a_previous_run_needs_the_baffle_read_closed`).
+#[test]
+fn sigkill_in_a_jog_leaves_the_baffle_marker_for_the_next_start() {
+    let dir = tempfile::tempdir().unwrap();
+    let state = dir.path().join("state");
+    let no_animals = include_str!("../config/sim.toml")
+        .replace("first_arrival_s = 2.0", "first_arrival_s = 1e9");
+    let jog = dir.path().join("jog.toml");
+    std::fs::write(
+        &jog,
+        no_animals.clone()
+            + "\n[[plant.script]]\nat_s = 1.0\naction = \"auto_mode\"\non = false\n\
+               \n[[plant.script]]\nat_s = 1.5\naction = \"jog_up\"\non = true\n",
+    )
+    .unwrap();
+    let plain = dir.path().join("plain.toml");
+    std::fs::write(&plain, &no_animals).unwrap();
+    let marker = state.join("baffle-unconfirmed");
+
+    let (mut child, _lines) = start(&["run", "--config", jog.to_str().unwrap()], &state);
+    let t0 = Instant::now();
+    let text = loop {
+        let text = std::fs::read_to_string(&marker).unwrap_or_default();
+        if text.contains("a jog in maintenance") {
+            break text;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "no jog in the marker: {text:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(
+        text.starts_with("since ") && text.contains(&format!("pid {}", child.id())),
+        "{text}"
+    );
+    // Let the jog lift the baffle a little, then kill the station.
+    std::thread::sleep(Duration::from_millis(300));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    assert!(marker.exists(), "the kill took the marker away");
+    assert!(
+        feeds(Some(&plain), &state).is_empty(),
+        "a feed in a run without animals"
+    );
+
+    let (mut child, mut lines) = start(&["run", "--config", plain.to_str().unwrap()], &state);
+    let seen = wait_for(&mut lines, "Homed");
+    assert!(
+        seen.iter().any(|l| l
+            .contains("a previous run ended with the baffle not confirmed closed (since ")
+            && l.contains("a jog in maintenance")),
+        "{seen:#?}"
+    );
+    // Read closed by the reference run: the marker goes within a few scans.
+    let t0 = Instant::now();
+    while marker.exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(5),
+            "marker still there after the reference run"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(child.wait().unwrap().success());
+    assert!(!marker.exists());
+}
