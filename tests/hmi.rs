@@ -507,6 +507,8 @@ async fn panel_in_chromium() {
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     let start = settled_baffle(&st, 0.3, 10.0).await;
+    // Read closed and at rest before the jog; not confirmed closed after it, naming the jog.
+    wait_text(&c, "baffle-closed", 5.0, |t| t == "yes").await;
     let hold = MouseActions::new("finger".into())
         .then(PointerAction::MoveToElement {
             element: jog.clone(),
@@ -531,6 +533,10 @@ async fn panel_in_chromium() {
     );
     let shown = format!("{after:.1} mm");
     wait_text(&c, "baffle", 2.0, |t| t == shown).await;
+    wait_text(&c, "baffle-closed", 2.0, |t| {
+        t == "not confirmed (a jog in maintenance)"
+    })
+    .await;
 
     // The panel goes away with the button held: the PLC ends the jog by itself.
     let down = c.find(Locator::Id("btn-jog-down")).await.unwrap();

@@ -319,6 +319,8 @@ struct StatusView {
     baffle_mm: f64,
     counters: plc::program::Counters,
     feed_id: Option<u64>,
+    /// The baffle may stand open, and what moved it; null once it is read closed.
+    baffle_unconfirmed: Option<&'static str>,
 }
 
 #[derive(Debug, Serialize)]
@@ -510,6 +512,7 @@ async fn status(State(hmi): State<Arc<Hmi>>) -> Result<Json<StatusView>, ApiErro
         baffle_mm: s.baffle_mm,
         counters: s.counters,
         feed_id: s.feed_id,
+        baffle_unconfirmed: s.baffle_unconfirmed,
     }))
 }
 
