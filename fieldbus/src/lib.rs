@@ -12,6 +12,7 @@ pub mod client;
 pub mod config;
 pub mod error;
 pub mod frame;
+pub mod heartbeat;
 pub mod master;
 pub mod plant_backend;
 pub mod regmap;

@@ -94,6 +94,7 @@ impl LineStats {
 #[derive(Debug, Clone, Default)]
 pub struct BusStats {
     inner: Arc<Mutex<StatsInner>>,
+    beats: Arc<crate::heartbeat::Heartbeats>,
 }
 
 #[derive(Debug, Default)]
@@ -105,6 +106,11 @@ struct StatsInner {
 impl BusStats {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// When each device's inputs were last brought in (shared by every clone).
+    pub fn heartbeats(&self) -> Arc<crate::heartbeat::Heartbeats> {
+        self.beats.clone()
     }
 
     /// Applies `f` to a device's counters.
