@@ -615,16 +615,48 @@ impl LineTask {
     /// write cannot keep the I/O module's inputs (the emergency stop) from being read, and
     /// a read or a refresh of a device that just failed goes after the others' (see
     /// [`LineTask::is_failing_read`], [`LineTask::is_failing_refresh`]).
+    ///
+    /// On a line too slow for its polls (each transaction longer than the poll periods: a
+    /// drive polled every 10 ms at 9600 baud), the first due in priority order would be the
+    /// drive's feedback every time, and the I/O module (the emergency stop) and the reader
+    /// would never be read: a poll a whole period late is starved, and the starved polls go
+    /// in the order they fell due (taking turns), after the drive's commands and before
+    /// everything else.
     fn pick(&self, now: Instant, out: &OutputImage) -> Option<Job> {
         Job::ALL
             .into_iter()
-            .filter(|&j| self.due(j, out).is_some_and(|t| t <= now))
-            .min_by_key(|&j| {
+            .filter_map(|j| Some((j, self.due(j, out).filter(|&t| t <= now)?)))
+            .min_by_key(|&(j, due)| {
                 let deferred = self.is_retry(j, out)
                     || self.is_failing_read(j)
                     || self.is_failing_refresh(j, out);
-                (deferred, j)
+                let starved = self
+                    .poll_device(j)
+                    .is_some_and(|d| now.saturating_duration_since(due) >= self.period(d));
+                let class = match j {
+                    Job::ServoSync | Job::ServoEnable | Job::ServoCommand => 0,
+                    _ if starved => 1,
+                    _ => 2,
+                };
+                (
+                    deferred,
+                    class,
+                    if class == 1 { Some(due) } else { None },
+                    j,
+                )
             })
+            .map(|(j, _)| j)
+    }
+
+    /// The device a poll job reads; None for the writes and the drive's sync.
+    fn poll_device(&self, job: Job) -> Option<Dev> {
+        match job {
+            Job::ServoFeedback => Some(Dev::Servo),
+            Job::DioRead => Some(Dev::Dio),
+            Job::ScalePoll => Some(Dev::Scale),
+            Job::ReaderPoll => Some(Dev::Reader),
+            Job::ServoSync | Job::ServoEnable | Job::ServoCommand | Job::DioWrite => None,
+        }
     }
 
     /// When to look again: the earliest due time (in the future whenever `pick(now, out)`
@@ -825,6 +857,7 @@ impl LineTask {
             self.write_loss_attempts,
             Duration::from_millis(self.cfg.link.backoff_max_ms),
         );
+        self.stats.heartbeats().beat(dev.name());
         let Some(l) = self.link_mut(dev) else {
             return;
         };
@@ -1333,6 +1366,49 @@ mod tests {
         assert_eq!(t.pick(later, &out), Some(Job::ReaderPoll));
     }
 
+    /// A line too slow for its polls: the drive's feedback, a whole period late at every
+    /// pick, no longer keeps the I/O module and the reader from being read; the starved
+    /// polls take turns in the order they fell due. Before, the drive's feedback (first in
+    /// priority) was picked every time: over RTU at 9600 baud the I/O module was read twice
+    /// in 2.5 s, its emergency stop stale all the while.
+    #[test]
+    fn on_a_saturated_line_the_polls_take_turns() {
+        let mut t = task(BusConfig::default());
+        let out = OutputImage::default();
+        let t0 = Instant::now() + Duration::from_secs(5);
+        t.servo_synced = true;
+        t.enable_written = Some(false);
+        t.coils_written = Some(t.desired_coils(&out));
+        t.coils_written_at = t0 + Duration::from_secs(100);
+        for l in [&mut t.reader, &mut t.servo, &mut t.dio]
+            .into_iter()
+            .flatten()
+        {
+            l.next_poll = t0;
+        }
+        // Each transaction takes 45 ms; each poll is due again one period after it ran.
+        let mut now = t0;
+        let mut order = Vec::new();
+        for _ in 0..9 {
+            let j = t.pick(now, &out).expect("nothing due on a saturated line");
+            order.push(j);
+            let dev = t.poll_device(j).unwrap();
+            now += Duration::from_millis(45);
+            let next = now + t.period(dev);
+            t.poll_at(dev, next);
+        }
+        for j in [Job::ServoFeedback, Job::DioRead, Job::ReaderPoll] {
+            let n = order.iter().filter(|&&o| o == j).count();
+            assert!(n >= 2, "{j:?} polled {n} times in {order:?}");
+        }
+        // The drive's commands keep their place ahead of the starved polls.
+        let moving = OutputImage {
+            servo: move_cmd(1),
+            ..OutputImage::default()
+        };
+        assert_eq!(t.pick(now, &moving), Some(Job::ServoCommand));
+    }
+
     /// Whenever `pick` finds nothing, the loop sleeps until `next_wake`: it must lie in the
     /// future, or the loop spins. Before the fix the coil refresh time counted even when no
     /// coil write could be picked (module lost and backing off, or no outputs mapped).
@@ -1456,6 +1532,22 @@ mod tests {
         assert!(t.dio.as_ref().unwrap().lost);
         assert!(!t.reader.as_ref().unwrap().lost);
         assert!(!t.servo.as_ref().unwrap().lost);
+    }
+
+    /// A read that brings a device's data in beats its heartbeat (what the daemon's check
+    /// for a stuck master reads); a failed one does not.
+    #[test]
+    fn a_read_beats_the_device_s_heartbeat() {
+        let mut t = task(BusConfig::default());
+        let beats = t.stats.heartbeats();
+        t.on_failure(Dev::Servo, Instant::now(), "timed out");
+        assert_eq!(beats.age("servo", std::time::Instant::now()), None);
+        t.on_read_ok(Dev::Servo);
+        let age = beats
+            .age("servo", std::time::Instant::now())
+            .expect("no beat");
+        assert!(age < Duration::from_secs(1), "{age:?}");
+        assert_eq!(beats.age("dio", std::time::Instant::now()), None);
     }
 
     /// A write refused again and again is retried with a growing back-off and goes after
@@ -1602,6 +1694,8 @@ mod tests {
         let p = t.period(Dev::Servo);
         t.servo.as_mut().unwrap().next_poll = now + p;
         t.dio.as_mut().unwrap().next_poll = now;
+        // The reader not due yet either (5 s overdue, it would be starved and go first).
+        t.reader.as_mut().unwrap().next_poll = now + p;
         assert_eq!(t.pick(now, &out), Some(Job::DioWrite));
         t.coils_written = Some(t.desired_coils(&out));
         t.coils_written_at = now;
