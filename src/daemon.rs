@@ -89,6 +89,137 @@ fn plant_end_reason(r: &std::thread::Result<f64>) -> String {
     }
 }
 
+/// How old the simulated plant thread's inputs may be before it counts as stuck: it brings
+/// them in every millisecond, so a second is a thousand missed steps (a machine starved
+/// for CPU that long is not running the scan either).
+const PLANT_STUCK_AFTER: Duration = Duration::from_secs(1);
+
+/// Which devices' inputs are older than their limit (`fieldbus::heartbeat`): a bus master
+/// or the plant's thread that is stuck, not ended, would otherwise leave them reading up
+/// with stale data, the I/O module's emergency stop among them.
+#[derive(Debug, Clone)]
+struct StuckCheck {
+    beats: Arc<fieldbus::heartbeat::Heartbeats>,
+    /// By `fieldbus::heartbeat::DEVICES`; None: not checked (not on this bus).
+    limits: [Option<Duration>; 4],
+}
+
+/// `device`'s link in `links`.
+fn link_of<'a>(links: &'a mut plc::image::LinkStatus, device: &str) -> Option<&'a mut bool> {
+    match device {
+        "reader" => Some(&mut links.reader),
+        "servo" => Some(&mut links.servo),
+        "dio" => Some(&mut links.dio),
+        "scale" => Some(&mut links.scale),
+        _ => None,
+    }
+}
+
+impl StuckCheck {
+    /// Every device checked against `limit`.
+    fn all(beats: Arc<fieldbus::heartbeat::Heartbeats>, limit: Duration) -> StuckCheck {
+        StuckCheck {
+            beats,
+            limits: [Some(limit); 4],
+        }
+    }
+
+    /// Each device against its line's limit ([`fieldbus::heartbeat::stuck_after`]).
+    fn bus(beats: Arc<fieldbus::heartbeat::Heartbeats>, cfg: &fieldbus::BusConfig) -> StuckCheck {
+        StuckCheck {
+            beats,
+            limits: fieldbus::heartbeat::DEVICES.map(|d| fieldbus::heartbeat::stuck_after(cfg, d)),
+        }
+    }
+
+    /// The devices whose link reads up in `img` with inputs older than their limit, and
+    /// how old.
+    fn stuck(
+        &self,
+        img: &mut plc::image::InputImage,
+        now: Instant,
+    ) -> Vec<(&'static str, Duration)> {
+        let mut out = Vec::new();
+        for (i, dev) in fieldbus::heartbeat::DEVICES.into_iter().enumerate() {
+            let (Some(limit), Some(age)) = (self.limits[i], self.beats.age(dev, now)) else {
+                continue;
+            };
+            if age > limit && link_of(&mut img.links, dev).is_some_and(|up| *up) {
+                out.push((dev, age));
+            }
+        }
+        out
+    }
+}
+
+/// The scan's exchange, reading a device's link down while [`StuckCheck`] finds its inputs
+/// stale. The program then raises the link's alarm after `safety.comm_loss_ms` and fails
+/// safe, as for any lost device; fresh data brings the link back. Only atomics are read
+/// here: the scan does not wait.
+struct StuckGuard {
+    inner: Box<dyn scan::Exchange>,
+    check: StuckCheck,
+}
+
+impl scan::Exchange for StuckGuard {
+    fn read_inputs(&mut self, img: &mut plc::image::InputImage) {
+        self.inner.read_inputs(img);
+        for (dev, _) in self.check.stuck(img, Instant::now()) {
+            if let Some(up) = link_of(&mut img.links, dev) {
+                *up = false;
+            }
+        }
+    }
+    fn write_outputs(&mut self, out: &plc::image::OutputImage) {
+        self.inner.write_outputs(out);
+    }
+}
+
+/// Logs each device the scan reads down because its inputs stopped coming while its link
+/// read up ([`StuckGuard`]), once when it starts and once when data comes again; `what`
+/// names the I/O side. Ends with the I/O side's image.
+async fn log_stuck_devices(
+    mut inputs: tokio::sync::watch::Receiver<plc::image::InputImage>,
+    check: StuckCheck,
+    what: &'static str,
+) {
+    let mut reported = std::collections::BTreeSet::new();
+    loop {
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        if inputs.has_changed().is_err() {
+            return;
+        }
+        let mut img = inputs.borrow_and_update().clone();
+        let stuck = check.stuck(&mut img, Instant::now());
+        for (dev, age) in &stuck {
+            if reported.insert(*dev) {
+                tracing::error!(
+                    device = dev,
+                    "no data from the {dev} for {:.1} s while its link read up: {what} is \
+                     stuck (not ended); the scan reads the link down until data comes again",
+                    age.as_secs_f64()
+                );
+            }
+        }
+        reported.retain(|d| {
+            let again = !stuck.iter().any(|(s, _)| s == d);
+            if again {
+                tracing::info!(device = d, "data from the {d} again");
+            }
+            !again
+        });
+    }
+}
+
+/// Waits until thread `t` has finished, for at most `d`; whether it has.
+async fn thread_ends_within<T>(t: &std::thread::JoinHandle<T>, d: Duration) -> bool {
+    let end = Instant::now() + d;
+    while !t.is_finished() && Instant::now() < end {
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    t.is_finished()
+}
+
 /// Waits until the scan thread has finished, for at most `d`.
 async fn scan_ends_within(handle: &scan::ScanHandle, d: Duration) {
     let until = Instant::now() + d;
@@ -887,6 +1018,7 @@ pub(crate) async fn run_with_hooks(
         (IoKind::Sim, _) => {
             let mut plant = plant_wrap(loaded.build_plant()?);
             let stop = plant_stop.clone();
+            let beats = bus_stats.heartbeats();
             let t = std::thread::Builder::new()
                 .name("sim-plant".into())
                 .spawn(move || {
@@ -899,6 +1031,7 @@ pub(crate) async fn run_with_hooks(
                         last = now;
                         plant.read_inputs(&mut img);
                         inputs_tx.send_replace(img.clone());
+                        beats.beat_all();
                         !stop.load(Ordering::SeqCst)
                     });
                     plant.dispensed_g()
@@ -919,6 +1052,24 @@ pub(crate) async fn run_with_hooks(
             ));
         }
     };
+
+    // A stuck (not ended) I/O side: its devices' links read down in the scan, and the log
+    // says why.
+    let (stuck_check, stuck_what) = match (&io, &loaded.config.bus) {
+        (Io::Bus(_), Some(cfg)) => (
+            StuckCheck::bus(bus_stats.heartbeats(), cfg),
+            "its field bus master",
+        ),
+        _ => (
+            StuckCheck::all(bus_stats.heartbeats(), PLANT_STUCK_AFTER),
+            "the simulated plant's thread",
+        ),
+    };
+    let stuck_log = tokio::spawn(log_stuck_devices(
+        bus_inputs.subscribe(),
+        stuck_check.clone(),
+        stuck_what,
+    ));
 
     let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
     let (ev_tx, ev_rx) = mpsc::channel::<Event>();
@@ -990,7 +1141,10 @@ pub(crate) async fn run_with_hooks(
     let period = Duration::from_secs_f64(loaded.config.station.scan_period_ms / 1000.0);
     let handle = scan::spawn(
         program,
-        wrap(exchange),
+        Box::new(StuckGuard {
+            inner: wrap(exchange),
+            check: stuck_check,
+        }),
         ports,
         Box::new(SystemClock::new()),
         period,
@@ -1129,9 +1283,21 @@ pub(crate) async fn run_with_hooks(
     // a budget of their own (at most a few seconds); the bound here is a backstop.
     plant_stop.store(true, Ordering::SeqCst);
     bus_token.cancel();
+    stuck_log.abort();
     let plant_dispensed = match io {
         Io::Plant(t) => match (io_result, t) {
             (Some(IoEnd::Plant(r)), _) => r.ok(),
+            // A stuck thread is not waited for (it may never end): the run fails naming it.
+            (_, Some(t)) if !thread_ends_within(&t, PLANT_STUCK_AFTER).await => {
+                let reason = format!(
+                    "the simulated plant thread did not end within {} s of the stop: it is \
+                     stuck",
+                    PLANT_STUCK_AFTER.as_secs_f64()
+                );
+                tracing::error!("{reason}");
+                io_failure.get_or_insert(reason);
+                None
+            }
             // A panic after the scan ended (its final outputs written): nothing is left to
             // fail safe, but the run must not end as a clean stop.
             (_, Some(t)) => match t.join() {
@@ -1769,6 +1935,93 @@ mod tests {
         let outcomes: Vec<Option<&str>> = rows.iter().map(|r| r.outcome.as_deref()).collect();
         assert_eq!(outcomes, [Some("interrupted")], "{rows:#?}");
         assert!(rows[0].estimated_g.is_some_and(|g| g > 0.0), "{rows:#?}");
+    }
+
+    /// The simulated plant, stuck (not ended) in a step once the baffle stands 5 mm open,
+    /// until `release` is set.
+    struct StuckOpen {
+        inner: plant::Plant,
+        release: Arc<AtomicBool>,
+    }
+
+    impl SimDevices for StuckOpen {
+        fn apply_outputs(&mut self, out: &plc::image::OutputImage) {
+            self.inner.apply_outputs(out);
+        }
+        fn step(&mut self, dt_s: f64) {
+            while self.inner.gap_mm() > 5.0 && !self.release.load(Ordering::SeqCst) {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            self.inner.step(dt_s);
+        }
+        fn read_inputs(&self, img: &mut plc::image::InputImage) {
+            self.inner.read_inputs(img);
+        }
+        fn dispensed_g(&self) -> f64 {
+            self.inner.dispensed_g()
+        }
+    }
+
+    /// A plant thread stuck (not ended) in the lamb's feed, with its last image reading
+    /// every link up: the scan reads the links down once the inputs are a second old, the
+    /// program raises its link alarms and records the feed as interrupted, and the run,
+    /// which cannot wait for the thread to end, fails naming the baffle (last read open)
+    /// and the thread. Before, the scan went on
+    /// reading the stuck image as live (the e-stop included) and the stop waited for the
+    /// thread for ever.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_stuck_plant_thread_reads_as_lost_links_and_fails_the_run() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        loaded.config.ledger.as_mut().unwrap().path = dir.path().join("ledger.db");
+        loaded.config.plant.first_arrival_s = Some(0.5);
+        loaded.config.station.shutdown_timeout_ms = 1000.0;
+        let release = Arc::new(AtomicBool::new(false));
+        let held = release.clone();
+        let hooks = Hooks {
+            plant: Box::new(move |inner| {
+                Box::new(StuckOpen {
+                    inner,
+                    release: held,
+                })
+            }),
+            ..Hooks::default()
+        };
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(4)),
+            ..RunOptions::default()
+        };
+        let run = run_with_hooks(loaded, opts, std::future::pending(), hooks);
+        let r = tokio::time::timeout(Duration::from_secs(30), run)
+            .await
+            .expect("the stop waited for the stuck plant thread");
+        release.store(true, Ordering::SeqCst);
+        // Stuck with the baffle open: not confirmed closed, and the thread named.
+        let err = r
+            .expect_err("a stuck plant thread ended as a clean stop")
+            .to_string();
+        assert!(
+            err.contains("not confirmed closed")
+                && err.contains("the simulated plant thread did not end within 1 s of the stop"),
+            "{err}"
+        );
+        let store = ledger::SqliteStore::open_read_only(&dir.path().join("ledger.db")).unwrap();
+        let rows = store.feeds(&ledger::store::FeedFilter::default()).unwrap();
+        let outcomes: Vec<Option<&str>> = rows.iter().map(|r| r.outcome.as_deref()).collect();
+        assert_eq!(outcomes, [Some("interrupted")], "{rows:#?}");
+        // The link alarms came while the station ran, not from the stop.
+        let raised: Vec<String> = store
+            .alarms()
+            .unwrap()
+            .into_iter()
+            .filter(|a| a.action == "raised")
+            .map(|a| a.alarm)
+            .collect();
+        for a in ["servo_link_lost", "dio_lost", "reader_lost"] {
+            assert!(raised.iter().any(|r| r == a), "{a} not raised: {raised:?}");
+        }
     }
 
     /// The simulated plant, panicking as its thread ends, after the scan has ended.
