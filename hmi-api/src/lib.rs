@@ -316,7 +316,8 @@ struct StatusView {
     state: String,
     alarms: Vec<AlarmView>,
     inhibited: bool,
-    baffle_mm: f64,
+    /// None (null) while the drive is not answering or not referenced.
+    baffle_mm: Option<f64>,
     counters: plc::program::Counters,
     feed_id: Option<u64>,
     /// The baffle may stand open, and what moved it; null once it is read closed.

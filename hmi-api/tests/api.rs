@@ -606,7 +606,7 @@ fn status_after_the_scan_ended_is_not_served_as_current() {
     let tx = s.status.take().unwrap();
     tx.send_replace(Status {
         state: "manual".into(),
-        baffle_mm: 42.0,
+        baffle_mm: Some(42.0),
         ..Status::default()
     });
     drop(tx);

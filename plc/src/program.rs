@@ -439,11 +439,12 @@ struct BaffleSeen {
     closed: bool,
     /// The opening (mm above the closed position) and home switch of that scan.
     last: Option<(f64, bool)>,
-    /// What moved the baffle since it was last read closed and at rest (a move commanded,
-    /// whether or not the drive has been read moving yet): [`Program::baffle_unconfirmed`].
+    /// What lifted the baffle since it was last read closed and at rest (a move above the
+    /// closed position or a reference run commanded, whether or not the drive has been read
+    /// moving yet): [`Program::baffle_unconfirmed`], [`Program::left_open`].
     moved: Option<&'static str>,
-    /// The drive command ([`Program::command`]'s sequence number) the scans have looked at.
-    seq: u32,
+    /// Such a command went out in the last scan; `moved` takes its cause in the next.
+    lift_pending: bool,
 }
 
 /// Why the baffle is not confirmed closed ([`Program::left_open`]).
@@ -457,6 +458,10 @@ enum NotClosed<'a> {
     HomingFailed,
     /// Seen open and not read closed since: the last opening and home switch read.
     Seen(Option<(f64, bool)>),
+    /// Lifted by a command (its cause) and not read closed and at rest since, though never
+    /// seen open: the drive stopped answering, or was not referenced (a reference run cut
+    /// short by a lost link, a drive restarted).
+    Moved(&'static str),
 }
 
 /// Ledger acknowledgement time-out: an intent not durable after this is a ledger failure.
@@ -767,6 +772,10 @@ impl Program {
                 if home { "made" } else { "open" }
             ),
             NotClosed::Seen(None) => "not read since it opened".into(),
+            NotClosed::Moved(cause) => format!(
+                "{cause} moved it, and it was not read closed since (the drive not \
+                 answering, or not referenced)"
+            ),
         })
     }
 
@@ -790,7 +799,10 @@ impl Program {
             return Some(NotClosed::HomingFailed);
         }
         let b = &self.baffle_seen;
-        (b.ever_open && !b.closed).then_some(NotClosed::Seen(b.last))
+        if b.ever_open && !b.closed {
+            return Some(NotClosed::Seen(b.last));
+        }
+        b.moved.map(NotClosed::Moved)
     }
 
     /// Whether the baffle may stand open now, and what moved it: a move commanded since it
@@ -803,7 +815,7 @@ impl Program {
         if let Some(what) = self.baffle_seen.moved {
             return Some(what);
         }
-        if self.servo_seq != self.baffle_seen.seq && self.move_target.is_some() {
+        if self.baffle_seen.lift_pending {
             return Some(self.move_cause());
         }
         self.not_closed().map(|n| match n {
@@ -812,6 +824,7 @@ impl Program {
             NotClosed::Homing => "a reference run",
             NotClosed::HomingFailed => "a failed reference run",
             NotClosed::Seen(_) => "the baffle read open",
+            NotClosed::Moved(cause) => cause,
         })
     }
 
@@ -1006,6 +1019,16 @@ impl Program {
             }
             ServoCommandKind::Home { .. } => Some((self.servo_seq, 0)),
             _ => None,
+        };
+        // A move above the closed position, or a reference run (which starts wherever the
+        // baffle stands), may leave the baffle open; a close cannot open a closed one.
+        let s = &self.cfg.servo;
+        self.baffle_seen.lift_pending |= match kind {
+            ServoCommandKind::MoveAbs { target_pulses, .. } => {
+                target_pulses > s.pulses(s.travel_min_mm + s.closed_tolerance_mm)
+            }
+            ServoCommandKind::Home { .. } => true,
+            _ => false,
         };
         self.servo_seq
     }
@@ -1283,13 +1306,10 @@ impl Program {
                 self.baffle_seen.last = Some((gap, inp.get(DI::HomeSwitch)));
             }
         }
-        // A move commanded in the last scan: what moved the baffle, until it is read closed
+        // A lift commanded in the last scan: what moved the baffle, until it is read closed
         // with the drive at rest and done with its last command.
-        if self.baffle_seen.seq != self.servo_seq {
-            self.baffle_seen.seq = self.servo_seq;
-            if self.move_target.is_some() && self.baffle_seen.moved.is_none() {
-                self.baffle_seen.moved = Some(self.move_cause());
-            }
+        if std::mem::take(&mut self.baffle_seen.lift_pending) && self.baffle_seen.moved.is_none() {
+            self.baffle_seen.moved = Some(self.move_cause());
         }
         if inp.links.servo
             && inp.servo.homed

@@ -278,9 +278,11 @@ pub struct Status {
     pub alarms: Vec<crate::events::Alarm>,
     /// New feeds are blocked ([`Command::Inhibit`], the panel's pause).
     pub inhibited: bool,
-    /// Baffle position the drive reports, mm above closed. Kept current every scan but not
-    /// a reason to notify watchers on its own (it changes on every scan of a move).
-    pub baffle_mm: f64,
+    /// Baffle position the drive reports, mm above closed; None while the drive is not
+    /// answering or not referenced (before and during a reference run, after a restart of
+    /// the drive: its counter is then no height of the baffle). Kept current every scan but
+    /// not a reason to notify watchers on its own (it changes on every scan of a move).
+    pub baffle_mm: Option<f64>,
     pub counters: Counters,
     pub feed_id: Option<u64>,
     /// The baffle may stand open, and what moved it ([`Program::baffle_unconfirmed`]):
@@ -355,7 +357,8 @@ impl Cycle {
                 state: program.state().name().to_string(),
                 alarms: program.alarms().iter().copied().collect(),
                 inhibited: program.inhibited(),
-                baffle_mm: program.position_mm(&self.inputs),
+                baffle_mm: (self.inputs.links.servo && self.inputs.servo.homed)
+                    .then(|| program.position_mm(&self.inputs)),
                 counters: program.counters().clone(),
                 feed_id: program.current_feed().map(|f| f.intent.feed_id),
                 baffle_unconfirmed: program.baffle_unconfirmed(),

@@ -2958,6 +2958,40 @@ fn the_baffle_is_unconfirmed_from_the_move_s_command_until_it_is_read_closed() {
     assert_eq!(s.p.baffle_unconfirmed(), None);
 }
 
+/// A reference run cut short by a lost link, the drive back unreferenced (restarted: its
+/// counter and its flag gone): the baffle was never read closed after the run began, so a
+/// stop does not take it for closed (review, session 53: the run ended with exit 0, no
+/// word of the baffle). Before, only a program still in `homing` at the stop, or a failed
+/// reference run, counted.
+#[test]
+fn a_reference_run_cut_short_by_a_lost_link_leaves_the_baffle_unconfirmed() {
+    let mut s = St::new(|_| {});
+    s.home_never_done = true;
+    s.run(100);
+    assert_eq!(s.p.state().name(), "homing");
+    s.inp.links.servo = false;
+    s.inp.links.dio = false;
+    s.run(500);
+    assert_eq!(s.p.state().name(), "fault");
+    // Back, restarted: not referenced, at rest, its counter 0 wherever the baffle stands
+    // (the scripted drive reads the home switch made at 0; unreferenced, that is no close).
+    s.inp.links.servo = true;
+    s.inp.links.dio = true;
+    s.drive_dead = false;
+    s.inp.servo.homed = false;
+    s.inp.servo.moving = false;
+    s.inp.servo.in_position = true;
+    s.run(200);
+    s.step_cmds(vec![Command::Shutdown]);
+    s.run(500);
+    assert!(s.p.is_off(), "{}", s.p.state().name());
+    let why =
+        s.p.left_open()
+            .expect("a reference run cut short counted as a closed baffle");
+    assert!(why.starts_with("a reference run moved it"), "{why}");
+    assert_eq!(s.p.baffle_unconfirmed(), Some("a reference run"));
+}
+
 /// One gravimetric feed of the ram (700 g): the cell reads 0.6 g/ms through the hold and
 /// closes it, and it settles at its target plus `extra_g` (a stone landing in the trough).
 fn ram_feed_the_cell_closes(s: &mut St, extra_g: f64) {
