@@ -208,6 +208,54 @@ fn a_tcp_address_without_a_valid_port_is_refused() {
     }
 }
 
+/// A CRC-corruption share for a simulated device on a Modbus TCP line is refused at the
+/// share's value, naming the device and the line: as the only line, and on the second of
+/// two lines (the devices on the first, rtu, line keep theirs). The old check accepted it
+/// (TCP frames have no CRC; `simulate --corrupt-crc-share` is refused with --tcp).
+#[test]
+fn a_crc_corruption_share_on_a_tcp_line_is_refused_at_the_share() {
+    // The example's reader already has a share, 0 (accepted on TCP too).
+    let faults = |t: String| {
+        t.replacen("corrupt_crc_share = 0.0", "corrupt_crc_share = 0.1", 1)
+            + "\n[bus.faults.servo]\ncorrupt_crc_share = 0.25\n"
+    };
+    // On the example's rtu line it is accepted.
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = station(dir.path(), faults);
+    let out = check(&path);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    // The only line a TCP one: both refused.
+    let (err, text, file) = refused(|t| faults(tcp_line(t, "10.0.0.5:502")));
+    for (dev, v) in [("reader", "0.1"), ("servo", "0.25")] {
+        let table = text.find(&format!("[bus.faults.{dev}]")).unwrap();
+        let (line, col) = at(&text[table..], &format!("corrupt_crc_share = {v}"), v);
+        let line = line + text[..table].matches('\n').count();
+        let want = format!(
+            "{file}:{line}:{col}: bus.faults.{dev}.corrupt_crc_share: {v}, but the {dev} is \
+             on line \"rs485\", a Modbus TCP line: TCP frames carry no CRC"
+        );
+        assert!(err.contains(&want), "{want}\n{err}");
+    }
+    // A second, TCP, line carrying the servo: only the servo's share is refused.
+    let (err, _, _) = refused(|t| {
+        let second = "\n[[bus.line]]\nname = \"gateway\"\ntransport = \"tcp\"\n\
+                      address = \"10.0.0.5:502\"\ntimeout_ms = 50\nretries = 2\n";
+        let t = t.replacen("[bus.reader]", &format!("{}\n[bus.reader]", &second[1..]), 1);
+        let servo = t.find("[bus.servo]").unwrap();
+        let at_line = servo + t[servo..].find("line = \"rs485\"").unwrap();
+        faults(format!(
+            "{}line = \"gateway\"{}",
+            &t[..at_line],
+            &t[at_line + "line = \"rs485\"".len()..]
+        ))
+    });
+    assert!(
+        err.contains("bus.faults.servo.corrupt_crc_share: 0.25, but the servo is on line \"gateway\""),
+        "{err}"
+    );
+    assert!(!err.contains("faults.reader"), "{err}");
+}
+
 /// A second line named `second` with the first line's transport settings.
 fn second_line(t: String) -> String {
     let start = t.find("[[bus.line]]").unwrap();

@@ -556,7 +556,8 @@ pub struct FaultSpec {
     pub delay_share: f64,
     /// Delay of a late answer, ms.
     pub delay_ms: u64,
-    /// Share of answers sent with a corrupted CRC (RTU only), 0..1.
+    /// Share of answers sent with a corrupted CRC (RTU only: `validate()` refuses it for a
+    /// device on a TCP line), 0..1.
     pub corrupt_crc_share: f64,
     /// Share of requests answered with a Modbus exception, 0..1.
     pub exception_share: f64,
@@ -874,12 +875,43 @@ impl BusConfig {
                 ),
             });
         }
-        for (dev, fs) in [
+        // The line each simulated device's faults apply to: a TCP line's frames have no CRC
+        // to corrupt (the simulator answered such a fault intact and counted it corrupted),
+        // as `simulate --corrupt-crc-share` with `--tcp` is refused. The scale's faults are
+        // ignored without a scale.
+        let tcp_line = |line: &str| {
+            self.line(line)
+                .filter(|l| matches!(l.transport, Transport::Tcp { .. }))
+                .map(|l| l.name.clone())
+        };
+        let on_tcp = [
+            tcp_line(&self.reader.line),
+            tcp_line(&self.servo.line),
+            tcp_line(&self.dio.line),
+            self.scale.as_ref().and_then(|s| tcp_line(&s.line)),
+        ];
+        for ((dev, fs), tcp) in [
             ("reader", &self.faults.reader),
             ("servo", &self.faults.servo),
             ("dio", &self.faults.dio),
             ("scale", &self.faults.scale),
-        ] {
+        ]
+        .into_iter()
+        .zip(on_tcp)
+        {
+            if let Some(line) = tcp
+                && fs.corrupt_crc_share != 0.0
+            {
+                p.push(ConfigProblem {
+                    field: format!("faults.{dev}.corrupt_crc_share"),
+                    message: format!(
+                        "{}, but the {dev} is on line {line:?}, a Modbus TCP line: TCP frames \
+                         carry no CRC to corrupt (an rtu line's only, as `simulate \
+                         --corrupt-crc-share` is refused with --tcp); remove it or set it to 0",
+                        fs.corrupt_crc_share
+                    ),
+                });
+            }
             for (name, v) in [
                 ("drop_share", fs.drop_share),
                 ("delay_share", fs.delay_share),
@@ -1330,6 +1362,58 @@ mod tests {
         let mut c = BusConfig::default();
         c.io_map.outputs.remove(&DigitalOutput::FaultLamp);
         assert_eq!(problems(&c), vec![]);
+    }
+
+    /// A CRC-corruption share for a device on a Modbus TCP line is refused at that device's
+    /// share, naming the line; on an rtu line, and for the scale's faults without a scale, it
+    /// is accepted. With two lines only the devices on the TCP one are refused. The old
+    /// check accepted it on TCP, where the simulator answered intact.
+    #[test]
+    fn a_crc_corruption_share_on_a_tcp_line_is_refused() {
+        let crc = |c: &BusConfig| -> Vec<(String, String)> {
+            c.validate()
+                .into_iter()
+                .filter(|p| p.field.ends_with("corrupt_crc_share"))
+                .map(|p| (p.field, p.message))
+                .collect()
+        };
+        let mut c = BusConfig::default();
+        c.faults.servo.corrupt_crc_share = 0.2;
+        c.faults.scale.corrupt_crc_share = 0.5;
+        assert_eq!(crc(&c), vec![]);
+        c.lines[0].transport = Transport::Tcp {
+            address: "10.0.0.5:502".into(),
+        };
+        let got = crc(&c);
+        assert_eq!(got.len(), 1, "{got:?}");
+        assert_eq!(got[0].0, "faults.servo.corrupt_crc_share");
+        assert!(
+            got[0].1.starts_with("0.2, but the servo is on line \"rs485\", a Modbus TCP line")
+                && got[0].1.contains("no CRC"),
+            "{}",
+            got[0].1
+        );
+        // The reader and the dio on an rtu line of their own, the servo and scale on TCP.
+        let mut rtu = BusConfig::default().lines[0].clone();
+        rtu.name = "serial".into();
+        c.lines.push(rtu);
+        c.reader.line = "serial".into();
+        c.dio.line = "serial".into();
+        c.faults.reader.corrupt_crc_share = 0.1;
+        c.faults.dio.corrupt_crc_share = 0.1;
+        c.scale = Some(crate::regmap::ScaleMap::default());
+        c.scale.as_mut().unwrap().line = "rs485".into();
+        let fields: Vec<String> = crc(&c).into_iter().map(|(f, _)| f).collect();
+        assert_eq!(
+            fields,
+            [
+                "faults.servo.corrupt_crc_share",
+                "faults.scale.corrupt_crc_share"
+            ]
+        );
+        c.faults.servo.corrupt_crc_share = 0.0;
+        c.faults.scale.corrupt_crc_share = 0.0;
+        assert_eq!(crc(&c), vec![]);
     }
 
     /// The old check refused unit 0 and 248..=255 on every line, though a Modbus TCP device
