@@ -481,6 +481,30 @@ fn an_error_in_a_bus_line_names_that_line_and_field() {
     assert!(err.contains(&want), "{err}");
 }
 
+/// A key of the other transport in a `[[bus.line]]` (a `baud` on a tcp line) is refused at
+/// that key's value, wherever it stands in the line. Before, it was refused at the line's
+/// `transport` value (toml hands the keys over sorted, `transport` after `baud`), a line or
+/// more from the key it named.
+#[test]
+fn a_key_of_the_other_transport_is_refused_at_the_key() {
+    let second = "\n[[bus.line]]\nname = \"tcp2\"\nbaud = 9600\ntransport = \"tcp\"\n\
+                  address = \"127.0.0.1:1502\"\ntimeout_ms = 50\nretries = 2\n\
+                  stop_bits = 1\n";
+    let (err, text, file) = refused(|t| t + second);
+    let tail = text.rfind("[[bus.line]]").unwrap();
+    let before = text[..tail].matches('\n').count();
+    for (key, value) in [("baud", "9600"), ("stop_bits", "1")] {
+        let (line, col) = at(&text[tail..], &format!("{key} = {value}"), value);
+        let want = format!(
+            "{file}:{}:{col}: bus.line[1].{key}: `{key}` is a field of an rtu line; this is a \
+             tcp line, which has `name`, `transport`",
+            line + before
+        );
+        assert!(err.contains(&want), "{want}\n{err}");
+    }
+    assert!(!err.contains("bus.line[1].transport"), "{err}");
+}
+
 /// Two animals of one name, and a program roster that names a tag otherwise than the
 /// ledger's roster, are refused, naming both entries. The old code accepted both: ewe 236's
 /// feed was then recorded as "lamb-300" and reported as "ewe-236" (review 52, finding 6).

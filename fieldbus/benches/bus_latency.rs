@@ -35,6 +35,7 @@ fn line(transport: Transport) -> LineConfig {
         timeout_ms: 500,
         retries: 0,
         late_guard_ms: 0,
+        other_transport_keys: Vec::new(),
     }
 }
 

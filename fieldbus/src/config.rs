@@ -40,7 +40,9 @@ pub struct BusConfig {
 /// (`"rtu"` or `"tcp"`) selects the transport's fields. It is read key by key
 /// ([`LineVisitor`]), so that every error keeps its place in the text: serde's internally
 /// tagged enums buffer the table and lose toml's spans, and every error inside any line was
-/// put at the first `[[bus.line]]` header.
+/// put at the first `[[bus.line]]` header. A key of the other transport (a `baud` on a tcp
+/// line) is kept by name in `other_transport_keys` and refused by [`BusConfig::validate`],
+/// which names the key's path, so the station file's check places it at the key.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(into = "LineSpec")]
 pub struct LineConfig {
@@ -59,6 +61,10 @@ pub struct LineConfig {
     /// timeout.
     #[serde(default)]
     pub late_guard_ms: u64,
+    /// Keys of the other transport the line was written with (`baud` on a tcp line, in the
+    /// order read), their values unused: [`BusConfig::validate`] refuses each. Not written
+    /// back (a line's TOML form has its own transport's keys only).
+    pub other_transport_keys: Vec<String>,
 }
 
 /// Parity of a serial line.
@@ -104,13 +110,6 @@ enum TransportKind {
 }
 
 impl TransportKind {
-    fn name(self) -> &'static str {
-        match self {
-            TransportKind::Rtu => "rtu",
-            TransportKind::Tcp => "tcp",
-        }
-    }
-
     /// "an rtu", "a tcp".
     fn article(self) -> &'static str {
         match self {
@@ -168,37 +167,12 @@ impl<'de> serde::de::DeserializeSeed<'de> for Refuse {
     }
 }
 
-/// Reads `transport`, refusing it at its value when the line had a key of the other
-/// transport before it.
-struct TransportSeed {
-    first_of: [Option<String>; 2],
-}
-
-impl<'de> serde::de::DeserializeSeed<'de> for TransportSeed {
-    type Value = TransportKind;
-    fn deserialize<D: serde::Deserializer<'de>>(self, d: D) -> Result<TransportKind, D::Error> {
-        let t = TransportKind::deserialize(d)?;
-        let other = match t {
-            TransportKind::Rtu => TransportKind::Tcp,
-            TransportKind::Tcp => TransportKind::Rtu,
-        };
-        match &self.first_of[other as usize] {
-            Some(k) => Err(serde::de::Error::custom(format!(
-                "{:?}, but the line has `{k}`, a field of {} line; {} line has {}",
-                t.name(),
-                other.article(),
-                t.article(),
-                fields_of(t)
-            ))),
-            None => Ok(t),
-        }
-    }
-}
-
 /// Reads a line's table key by key: each value with its own type (an error is placed at the
-/// value), a key of the other transport refused at `transport`'s value, naming the key (toml
-/// hands the keys over sorted, so `transport` comes after every transport's own key; one
-/// after it would be refused at its own value), a missing key at the line's header.
+/// value), a missing key at the line's header. A key of the other transport is kept by name
+/// for [`BusConfig::validate`], which refuses it at the key: toml hands the keys over
+/// sorted, so `transport` comes after every transport's own key, and an error raised here
+/// once the transport is known could only be placed at `transport`'s value (a visitor
+/// cannot give an error a span of its own).
 struct LineVisitor;
 
 impl<'de> serde::de::Visitor<'de> for LineVisitor {
@@ -211,33 +185,17 @@ impl<'de> serde::de::Visitor<'de> for LineVisitor {
     fn visit_map<A: serde::de::MapAccess<'de>>(self, mut map: A) -> Result<LineConfig, A::Error> {
         use serde::de::Error;
         let mut transport: Option<TransportKind> = None;
-        // The first key seen of each transport, for a `transport` given after it.
-        let mut first_of: [Option<String>; 2] = [None, None];
+        // Every transport's own keys, with their transport, as read.
+        let mut own_keys: Vec<(TransportKind, String)> = Vec::new();
         let (mut name, mut timeout_ms, mut retries, mut late_guard_ms) = (None, None, None, None);
         let (mut path, mut baud, mut parity, mut stop_bits) = (None, None, None, None);
         let (mut data_bits, mut silence, mut address) = (None, None, None);
         while let Some(key) = map.next_key::<String>()? {
-            let own = TransportKind::of_key(&key);
-            if let (Some(k), Some(t)) = (own, transport)
-                && k != t
-            {
-                map.next_value_seed(Refuse(format!(
-                    "`{key}` is a field of {} line; {} line has {}",
-                    k.article(),
-                    t.article(),
-                    fields_of(t)
-                )))?;
-                continue;
-            }
-            if let Some(k) = own {
-                first_of[k as usize].get_or_insert_with(|| key.clone());
+            if let Some(k) = TransportKind::of_key(&key) {
+                own_keys.push((k, key.clone()));
             }
             match key.as_str() {
-                "transport" => {
-                    transport = Some(map.next_value_seed(TransportSeed {
-                        first_of: first_of.clone(),
-                    })?);
-                }
+                "transport" => transport = Some(map.next_value::<TransportKind>()?),
                 "name" => name = Some(map.next_value::<String>()?),
                 "timeout_ms" => timeout_ms = Some(map.next_value::<u64>()?),
                 "retries" => retries = Some(map.next_value::<u32>()?),
@@ -300,6 +258,11 @@ impl<'de> serde::de::Visitor<'de> for LineVisitor {
             timeout_ms,
             retries,
             late_guard_ms: late_guard_ms.unwrap_or(0),
+            other_transport_keys: own_keys
+                .into_iter()
+                .filter(|(k, _)| *k != t)
+                .map(|(_, key)| key)
+                .collect(),
         })
     }
 }
@@ -333,6 +296,7 @@ impl From<LineConfig> for LineSpec {
             timeout_ms,
             retries,
             late_guard_ms,
+            other_transport_keys: _,
         } = l;
         match transport {
             Transport::Rtu {
@@ -639,6 +603,7 @@ impl Default for BusConfig {
                 timeout_ms: 50,
                 retries: 2,
                 late_guard_ms: 0,
+                other_transport_keys: Vec::new(),
             }],
             reader: ReaderMap::default(),
             servo: ServoMap::default(),
@@ -711,6 +676,22 @@ impl BusConfig {
                 bad(
                     f("late_guard_ms"),
                     format!("{} is outside 0..=60000 (0 = timeout_ms)", l.late_guard_ms),
+                );
+            }
+            // A key of the other transport (a `baud` on a tcp line) configures nothing.
+            let t = match l.transport {
+                Transport::Rtu { .. } => TransportKind::Rtu,
+                Transport::Tcp { .. } => TransportKind::Tcp,
+            };
+            for key in &l.other_transport_keys {
+                let of = TransportKind::of_key(key).map_or("another", TransportKind::article);
+                bad(
+                    f(key),
+                    format!(
+                        "`{key}` is a field of {of} line; this is {} line, which has {}",
+                        t.article(),
+                        fields_of(t)
+                    ),
                 );
             }
             match &l.transport {
@@ -1589,6 +1570,7 @@ mod tests {
             timeout_ms: 50,
             retries: 1,
             late_guard_ms: 0,
+            other_transport_keys: Vec::new(),
         };
         c.lines.push(tcp("gw1", "10.0.0.5:502"));
         c.lines.push(tcp("gw2", "10.0.0.5:502"));
@@ -1778,7 +1760,7 @@ mod tests {
         // The second line starts at line 11.
         /// (line, column, field) of an error.
         type Place = (usize, usize, &'static str);
-        let cases: [(&str, &str, Place, &str); 8] = [
+        let cases: [(&str, &str, Place, &str); 6] = [
             (
                 "retries = 2\n",
                 "retires = 2\n",
@@ -1810,18 +1792,6 @@ mod tests {
                 "missing field `transport`",
             ),
             (
-                "retries = 2\n",
-                "retries = 2\nbaud = 9600\n",
-                (13, 13, "bus.line[1].transport"),
-                "\"tcp\", but the line has `baud`, a field of an rtu line; a tcp line has",
-            ),
-            (
-                "name = \"b\"\n",
-                "name = \"b\"\nbaud = 9600\n",
-                (14, 13, "bus.line[1].transport"),
-                "\"tcp\", but the line has `baud`, a field of an rtu line",
-            ),
-            (
                 "name = \"b\"\n",
                 "name = 5\n",
                 (12, 8, "bus.line[1].name"),
@@ -1848,6 +1818,52 @@ mod tests {
                 }
                 other => panic!("{to:?}: {other:?}"),
             }
+        }
+        // A key of the other transport, before or after `transport` in the text (toml hands
+        // them over sorted, `baud` first): read, and refused by `validate` at the key's own
+        // path, which the station file's check places at the key (before, the parse refused
+        // it at `transport`'s value, wherever the key was).
+        #[derive(Serialize)]
+        struct Station<'a> {
+            bus: &'a BusConfig,
+        }
+        let mut c = BusConfig::default();
+        c.lines.push(LineConfig {
+            name: "b".into(),
+            transport: Transport::Tcp {
+                address: "127.0.0.1:502".into(),
+            },
+            ..c.lines[0].clone()
+        });
+        let station = toml::to_string(&Station { bus: &c }).unwrap();
+        let b = station.find("name = \"b\"\n").unwrap();
+        let stray = "baud = 9600\npath = \"/dev/x\"\n";
+        let end = b + station[b..].find("late_guard_ms = 0\n").unwrap() + 18;
+        for at in [b, end] {
+            let text = format!("{}{stray}{}", &station[..at], &station[at..]);
+            let c = BusConfig::from_toml_str(&text).unwrap_or_else(|e| panic!("{text}: {e}"));
+            assert_eq!(c.lines[1].other_transport_keys, ["baud", "path"]);
+            assert!(c.lines[0].other_transport_keys.is_empty());
+            let got: Vec<(String, String)> = c
+                .validate()
+                .into_iter()
+                .map(|p| (p.field, p.message))
+                .collect();
+            assert_eq!(got.len(), 2, "{got:?}");
+            assert_eq!(got[0].0, "line[1].baud");
+            assert_eq!(got[1].0, "line[1].path");
+            assert!(
+                got[0].1.starts_with(
+                    "`baud` is a field of an rtu line; this is a tcp line, which has `name`, \
+                     `transport`, `timeout_ms`, `retries`, `late_guard_ms` and `address`"
+                ),
+                "{}",
+                got[0].1
+            );
+            // Written back, the line has its own transport's keys only.
+            let back = BusConfig::from_toml_str(&toml::to_string(&c).unwrap()).unwrap();
+            assert!(back.lines[1].other_transport_keys.is_empty());
+            assert!(back.validate().is_empty(), "{:?}", back.validate());
         }
         // The first line's own errors: a bad parity, a missing path.
         let text = two.replacen("parity = \"none\"", "parity = \"mark\"", 1);

@@ -25,6 +25,7 @@ fn line(path: &str, baud: u32, timeout_ms: u64, silence_us: u64) -> LineConfig {
         timeout_ms,
         retries: 0,
         late_guard_ms: 0,
+        other_transport_keys: Vec::new(),
     }
 }
 

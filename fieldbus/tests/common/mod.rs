@@ -43,6 +43,7 @@ pub fn rtu_line(path: &str) -> LineConfig {
         timeout_ms: 100,
         retries: 2,
         late_guard_ms: 0,
+        other_transport_keys: Vec::new(),
     }
 }
 
@@ -55,6 +56,7 @@ pub fn tcp_line(addr: &str) -> LineConfig {
         timeout_ms: 100,
         retries: 2,
         late_guard_ms: 0,
+        other_transport_keys: Vec::new(),
     }
 }
 
