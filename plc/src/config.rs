@@ -186,7 +186,9 @@ pub struct LearningConfig {
     /// A feed whose measured/predicted ratio differs from the median of the recent ones by
     /// more than this is an outlier and does not teach, %. Also used by gravimetric mode. A
     /// key's first feeds in mode learning are compared with the plan instead, within up to
-    /// `PRIOR_SCREEN_SD` × `prior_sd_pct` (`Learned::screen_rate`).
+    /// `PRIOR_SCREEN_SD` × `prior_sd_pct` (`Learned::screen_rate`). At most
+    /// [`OUTLIER_MAX_PCT`] (50 %): the band is |a − b| / b, so from 100 % on no feed that
+    /// delivered anything is low enough to be refused.
     pub outlier_pct: f64,
 }
 
@@ -215,7 +217,10 @@ pub struct GravimetricConfig {
     /// feeds of a profile average their overshoots: gain 1/(n+1) while that is larger).
     pub preact_gain: f64,
     /// With the gate open, a reading that moves less than `stuck_band_g` for this long is a
-    /// stuck load cell: alarm and close, ms.
+    /// stuck load cell: alarm and close, ms. Counted from the hold's start after the first
+    /// pellets' way to the cell (`in_flight_s` + `scale_lag_s`), so that sum must end before
+    /// the open-time watchdog (`safety.max_open_ms`) closes the baffle, or the check never
+    /// fires (`ProgramConfig::validate` refuses it).
     pub stuck_ms: f64,
     pub stuck_band_g: f64,
     /// The baffle closes at this multiple of the model's hold whatever the scale says.
@@ -401,6 +406,12 @@ pub const REPEAT_WINDOW_MAX_MS: f64 = 86_400_000.0;
 /// [`LEARNING_SD_MAX_PCT`] (a factor e), and one disturbed feed (a stone in the trough)
 /// could halve the next plan. 500 was accepted; the shipped value is 3 %.
 pub const MAX_STEP_MAX_PCT: f64 = 100.0;
+/// The largest `feed.learning.outlier_pct`: 50 %. The screen is two-sided, |a − b| / b over
+/// the reference b, and a measured factor is never below 0: from 100 % on its lower side is
+/// gone, and a feed of a hundredth of the plan (a bridged hopper, an animal eating from the
+/// trough) taught. At 50 % a feed of half or one and a half times the reference still does
+/// not teach; that is five times the shipped 10 %. 1e6 was accepted and screened nothing.
+pub const OUTLIER_MAX_PCT: f64 = 50.0;
 /// A motion's time-out must be at least this multiple of the motion's nominal duration ...
 pub const TIMEOUT_MOTION_FACTOR: f64 = 1.5;
 /// ... plus this, ms: the command's way to the drive and the in-position report's way back
@@ -533,7 +544,16 @@ impl ProgramConfig {
                 ),
             ));
         }
-        positive(&mut out, "feed.learning.outlier_pct", l.outlier_pct);
+        if !(l.outlier_pct > 0.0 && l.outlier_pct <= OUTLIER_MAX_PCT) {
+            out.push(ConfigIssue::at(
+                "feed.learning.outlier_pct",
+                format!(
+                    "must be positive and at most {OUTLIER_MAX_PCT} % (from 100 % on no low \
+                     feed is an outlier), got {}",
+                    l.outlier_pct
+                ),
+            ));
+        }
         let g = &f.gravimetric;
         // Seconds between the baffle and the scale: an infinite one made the preact infinite
         // (every gravimetric feed closed at once) and the stuck-cell check never begin.
@@ -554,7 +574,33 @@ impl ProgramConfig {
                 "must be within (0, 1]",
             ));
         }
-        positive(&mut out, "feed.gravimetric.stuck_ms", g.stuck_ms);
+        // The stuck-cell check counts from the hold's start plus the first pellets' way to
+        // the cell; the watchdog counts from the opening, which is earlier. A stuck time that
+        // does not end before the watchdog closes the baffle never fires: a stuck cell then
+        // ended in the open-time alarm, not the one naming the cell. (Only against a flight,
+        // lag and watchdog that are themselves accepted: those are said above.)
+        let grace_ms = (g.in_flight_s + g.scale_lag_s) * 1000.0;
+        let max_open = self.safety.max_open_ms;
+        if !(g.stuck_ms > 0.0 && g.stuck_ms.is_finite()) {
+            positive(&mut out, "feed.gravimetric.stuck_ms", g.stuck_ms);
+        } else if [g.in_flight_s, g.scale_lag_s]
+            .iter()
+            .all(|v| (0.0..=FLIGHT_MAX_S).contains(v))
+            && max_open > 0.0
+            && max_open <= MAX_OPEN_MAX_MS
+            && g.stuck_ms + grace_ms >= max_open
+        {
+            out.push(ConfigIssue::at(
+                "feed.gravimetric.stuck_ms",
+                format!(
+                    "{} ms and the {grace_ms:.0} ms before it (in_flight_s + scale_lag_s) must end \
+                     before safety.max_open_ms ({max_open} ms), or the open-time watchdog \
+                     closes first and the stuck-cell check never fires: it must be below {:.0} ms",
+                    g.stuck_ms,
+                    max_open - grace_ms
+                ),
+            ));
+        }
         positive(&mut out, "feed.gravimetric.stuck_band_g", g.stuck_band_g);
         if !(1.0..=HOLD_FACTOR_MAX).contains(&g.max_hold_factor) {
             out.push(ConfigIssue::at(
@@ -1066,6 +1112,54 @@ ration_g = 300.0
                 assert_eq!(issues[0].dotted(), field, "{v}");
                 assert!(issues[0].message.contains(says), "{}", issues[0].message);
             }
+        }
+    }
+
+    /// The outlier screen has an upper bound: from 100 % on no low feed is refused (1e6 was
+    /// accepted and screened nothing). The limit itself is accepted.
+    #[test]
+    fn the_outlier_band_is_bounded() {
+        let check = |v: f64| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            cfg.feed.learning.outlier_pct = v;
+            cfg.validate(None)
+        };
+        assert!(check(OUTLIER_MAX_PCT).is_empty());
+        for v in [OUTLIER_MAX_PCT * 1.01, 100.0, 1e6, f64::INFINITY, f64::NAN, 0.0] {
+            let issues = check(v);
+            assert_eq!(issues.len(), 1, "{v}: {issues:?}");
+            assert_eq!(issues[0].dotted(), "feed.learning.outlier_pct", "{v}");
+            assert!(issues[0].message.contains("at most 50 %"), "{}", issues[0].message);
+        }
+    }
+
+    /// A stuck-cell time that ends after the open-time watchdog never fires: refused, with
+    /// the largest that works; one just below it is accepted. The grace before it (flight and
+    /// lag) counts. Before, only a positive value was asked for (1e6 ms was accepted).
+    #[test]
+    fn the_stuck_cell_time_must_end_before_the_watchdog() {
+        let check = |stuck_ms: f64, max_open_ms: f64| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            cfg.feed.gravimetric.stuck_ms = stuck_ms;
+            cfg.feed.gravimetric.in_flight_s = 0.15;
+            cfg.feed.gravimetric.scale_lag_s = 0.05;
+            cfg.safety.max_open_ms = max_open_ms;
+            cfg.validate(None)
+        };
+        // 200 ms of grace: at a 5 s watchdog the stuck time must be below 4800 ms.
+        assert!(check(4799.0, 5000.0).is_empty());
+        for (stuck, max_open) in [(4800.0, 5000.0), (1e6, 5000.0), (250.0, 400.0)] {
+            let issues = check(stuck, max_open);
+            assert_eq!(issues.len(), 1, "{stuck} {max_open}: {issues:?}");
+            assert_eq!(issues[0].dotted(), "feed.gravimetric.stuck_ms");
+            let m = &issues[0].message;
+            let below = format!("below {} ms", max_open - 200.0);
+            assert!(m.contains("safety.max_open_ms") && m.contains(&below), "{m}");
+        }
+        for bad in [0.0, -1.0, f64::INFINITY, f64::NAN] {
+            let issues = check(bad, 5000.0);
+            assert_eq!(issues.len(), 1, "{bad}: {issues:?}");
+            assert!(issues[0].message.contains("must be positive"), "{issues:?}");
         }
     }
 
