@@ -62,6 +62,17 @@ pub enum DemError {
     },
     #[error("invalid configuration: {0}")]
     Config(String),
+    /// No directory for the result caches: neither `XDG_CACHE_HOME` nor `HOME` is an
+    /// absolute path (a service without a user's home) and no `--cache-dir` was given
+    /// (`rate_run::cache_dir_from`). Not a fault of the configuration, which it used to be
+    /// reported as.
+    #[error(
+        "no cache directory for the DEM's results: neither XDG_CACHE_HOME nor HOME is set to \
+         an absolute path; set one of them (the cache is then $XDG_CACHE_HOME/feedstation-dem \
+         or $HOME/.cache/feedstation-dem), or give --cache-dir DIR (rates, discharge and drum \
+         also run without a cache with --no-cache)"
+    )]
+    NoCacheDir,
     /// A heap test whose column still stands after its walls were lifted (too cohesive for
     /// the test to measure an angle).
     #[error("heap did not form: {0}")]

@@ -523,11 +523,7 @@ pub fn cache_dir_from(
     if let Some(h) = absolute(home) {
         return Ok(h.join(".cache").join("feedstation-dem"));
     }
-    Err(DemError::Config(
-        "no cache directory: neither XDG_CACHE_HOME nor HOME is set to an absolute path; \
-         give --cache-dir DIR"
-            .into(),
-    ))
+    Err(DemError::NoCacheDir)
 }
 
 /// `given`, else [`default_cache_dir`].
@@ -1646,13 +1642,16 @@ mod tests {
                 Path::new("/home/u/.cache/feedstation-dem")
             );
         }
-        // Neither: an error that says what to give, never a path under the working directory.
+        // Neither: an error of its own that says what to set or give, never a path under the
+        // working directory, and not a configuration's fault ("invalid configuration: ...").
         for (xdg, home) in [(None, None), (os(""), os("")), (os("c"), os("h"))] {
-            let e = cache_dir_from(xdg, home).unwrap_err().to_string();
-            assert!(
-                e.contains("XDG_CACHE_HOME") && e.contains("--cache-dir"),
-                "{e}"
-            );
+            let e = cache_dir_from(xdg, home).unwrap_err();
+            assert!(matches!(e, DemError::NoCacheDir), "{e:?}");
+            let e = e.to_string();
+            for want in ["set one of them", "XDG_CACHE_HOME", "HOME", "--cache-dir DIR"] {
+                assert!(e.contains(want), "{want}: {e}");
+            }
+            assert!(!e.contains("invalid configuration"), "{e}");
         }
     }
 

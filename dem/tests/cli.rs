@@ -933,6 +933,38 @@ fn the_default_case_cache_is_the_users_cache_directory_never_the_working_directo
     assert!(left.is_empty(), "{left:?}");
 }
 
+/// Without `XDG_CACHE_HOME`, `HOME` and `--cache-dir`, `rates` stops before any case runs
+/// with an error of its own naming both variables and what to do. It used to be a
+/// `DemError::Config` and read "invalid configuration: no cache directory: ...", though
+/// nothing was wrong with the request.
+#[test]
+fn rates_without_a_cache_directory_says_what_to_set_before_any_case_runs() {
+    let cwd = tempfile::tempdir().unwrap();
+    let table = cwd.path().join("t.toml");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
+        .arg("rates")
+        .args(&DOZEN_PELLETS[1..])
+        .args(["--threads", "1", "--out"])
+        .arg(&table)
+        .current_dir(cwd.path())
+        .env_remove("XDG_CACHE_HOME")
+        .env_remove("HOME")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert_eq!(
+        err.trim_end(),
+        "error: no cache directory for the DEM's results: neither XDG_CACHE_HOME nor HOME is \
+         set to an absolute path; set one of them (the cache is then \
+         $XDG_CACHE_HOME/feedstation-dem or $HOME/.cache/feedstation-dem), or give \
+         --cache-dir DIR (rates, discharge and drum also run without a cache with --no-cache)"
+    );
+    // Refused before a case ran: nothing was written, in the working directory or at --out.
+    let left: Vec<_> = std::fs::read_dir(cwd.path()).unwrap().flatten().collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
 #[test]
 fn discharge_writes_particle_frames_and_the_same_json() {
     // With and without frames: the frames only read.
