@@ -14,7 +14,7 @@ use plc::program::{Command, Learned, Program};
 use plc::rations::{FixedRation, RationPolicy};
 use plc::scan::{self, LoopSummary, Ports, Status, SystemClock, WatchExchange};
 use serde::Serialize;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc;
@@ -918,6 +918,38 @@ impl Default for Hooks {
     }
 }
 
+/// Whether `--record PATH` can be written, checked before the ledger is opened (the trace
+/// writer opens it for good later, after the ledger and the feeds it recovers). A missing
+/// file is created. An existing regular file (or a directory, which fails) is opened for
+/// writing, not truncated: what fails then is what would fail later. Anything else (a FIFO
+/// a reader waits on, which must be opened once, by the trace writer: its reader takes the
+/// first writer's end for the whole trace) is only asked for write permission with
+/// access(2), without opening it.
+fn check_trace_path(p: &Path) -> Result<(), Error> {
+    let cannot = |source| Error::Io {
+        context: format!("trace {} cannot be written", p.display()),
+        source,
+    };
+    match std::fs::metadata(p) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            std::fs::File::create(p).map_err(|source| Error::Io {
+                context: format!("creating trace {}", p.display()),
+                source,
+            })?;
+        }
+        Err(e) => return Err(cannot(e)),
+        Ok(m) if m.is_file() || m.is_dir() => {
+            std::fs::OpenOptions::new()
+                .write(true)
+                .open(p)
+                .map_err(cannot)?;
+        }
+        Ok(_) => nix::unistd::access(p, nix::unistd::AccessFlags::W_OK)
+            .map_err(|e| cannot(std::io::Error::from(e)))?,
+    }
+    Ok(())
+}
+
 /// [`run_with_bus`] with every part [`Hooks`] names given.
 pub(crate) async fn run_with_hooks(
     loaded: Loaded,
@@ -957,14 +989,9 @@ pub(crate) async fn run_with_hooks(
         ),
         None => None,
     };
-    // And the trace file: a path that cannot be created stops the start before the ledger.
-    // Only a file not there yet is made here: an existing one (a FIFO a reader waits on) is
-    // opened once, by the trace writer.
-    if let Some(p) = opts.record.as_ref().filter(|p| !p.exists()) {
-        std::fs::File::create(p).map_err(|source| Error::Io {
-            context: format!("creating trace {}", p.display()),
-            source,
-        })?;
+    // And the trace file: a path that cannot be written stops the start before the ledger.
+    if let Some(p) = &opts.record {
+        check_trace_path(p)?;
     }
     let opened = open_store(&loaded)?;
     let (first_id, recovered, ledger_path) =

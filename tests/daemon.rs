@@ -442,6 +442,53 @@ fn a_trace_file_that_cannot_be_created_stops_the_start_before_the_ledger() {
     assert!(!state.path().join("ledger.db").exists(), "{err}");
 }
 
+/// An existing `--record` path that cannot be written stops the start before the ledger is
+/// opened, as a missing one that cannot be created does: before, only a missing path was
+/// tried early, and an existing one failed in the trace writer, after the ledger was opened
+/// (and feeds left open recovered). A directory fails for every user; a read-only file
+/// (0444) only for one without the power to override permissions: as root (the tests'
+/// container) that case is skipped, saying so. An existing FIFO is not opened early (its
+/// reader would see the early writer's end); the test of a trace whose reader goes away
+/// reads the header through one:
+/// `a_trace_that_could_not_be_written_to_its_end_fails_the_run`.
+#[test]
+fn an_existing_trace_path_that_cannot_be_written_stops_the_start_before_the_ledger() {
+    use std::os::unix::fs::PermissionsExt;
+    let refused = |path: &std::path::Path| {
+        let state = tempfile::tempdir().unwrap();
+        let out = bin()
+            .args(["run", "--duration", "5", "--record", path.to_str().unwrap()])
+            .env("FEEDSTATION_STATE_DIR", state.path())
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr).into_owned();
+        assert!(!out.status.success(), "{err}");
+        let want = format!("trace {} cannot be written: ", path.display());
+        assert!(err.contains(&want), "{want}\n{err}");
+        assert!(!state.path().join("ledger.db").exists(), "{err}");
+        err
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let sub = dir.path().join("a-directory");
+    std::fs::create_dir(&sub).unwrap();
+    let err = refused(&sub);
+    assert!(err.contains("Is a directory"), "{err}");
+    let file = dir.path().join("read-only.jsonl");
+    std::fs::write(&file, "kept\n").unwrap();
+    std::fs::set_permissions(&file, std::fs::Permissions::from_mode(0o444)).unwrap();
+    if nix::unistd::access(&file, nix::unistd::AccessFlags::W_OK).is_ok() {
+        eprintln!(
+            "skipped the read-only file: this user may write a 0444 file (root), so the \
+             station could write the trace too"
+        );
+    } else {
+        let err = refused(&file);
+        assert!(err.contains("Permission denied"), "{err}");
+        // Refused, not truncated.
+        assert_eq!(std::fs::read_to_string(&file).unwrap(), "kept\n");
+    }
+}
+
 /// An empty `FEEDSTATION_STATE_DIR` is unset: the file's `state_dir` is used, not the
 /// working directory (the path "").
 #[test]
