@@ -223,7 +223,11 @@ fn a_crc_corruption_share_on_a_tcp_line_is_refused_at_the_share() {
     let dir = tempfile::tempdir().unwrap();
     let (path, _) = station(dir.path(), faults);
     let out = check(&path);
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // The only line a TCP one: both refused.
     let (err, text, file) = refused(|t| faults(tcp_line(t, "10.0.0.5:502")));
     for (dev, v) in [("reader", "0.1"), ("servo", "0.25")] {
@@ -240,7 +244,11 @@ fn a_crc_corruption_share_on_a_tcp_line_is_refused_at_the_share() {
     let (err, _, _) = refused(|t| {
         let second = "\n[[bus.line]]\nname = \"gateway\"\ntransport = \"tcp\"\n\
                       address = \"10.0.0.5:502\"\ntimeout_ms = 50\nretries = 2\n";
-        let t = t.replacen("[bus.reader]", &format!("{}\n[bus.reader]", &second[1..]), 1);
+        let t = t.replacen(
+            "[bus.reader]",
+            &format!("{}\n[bus.reader]", &second[1..]),
+            1,
+        );
         let servo = t.find("[bus.servo]").unwrap();
         let at_line = servo + t[servo..].find("line = \"rs485\"").unwrap();
         faults(format!(
@@ -250,7 +258,9 @@ fn a_crc_corruption_share_on_a_tcp_line_is_refused_at_the_share() {
         ))
     });
     assert!(
-        err.contains("bus.faults.servo.corrupt_crc_share: 0.25, but the servo is on line \"gateway\""),
+        err.contains(
+            "bus.faults.servo.corrupt_crc_share: 0.25, but the servo is on line \"gateway\""
+        ),
         "{err}"
     );
     assert!(!err.contains("faults.reader"), "{err}");

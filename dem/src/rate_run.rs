@@ -1648,7 +1648,12 @@ mod tests {
             let e = cache_dir_from(xdg, home).unwrap_err();
             assert!(matches!(e, DemError::NoCacheDir), "{e:?}");
             let e = e.to_string();
-            for want in ["set one of them", "XDG_CACHE_HOME", "HOME", "--cache-dir DIR"] {
+            for want in [
+                "set one of them",
+                "XDG_CACHE_HOME",
+                "HOME",
+                "--cache-dir DIR",
+            ] {
                 assert!(e.contains(want), "{want}: {e}");
             }
             assert!(!e.contains("invalid configuration"), "{e}");

@@ -52,9 +52,7 @@ impl Default for BenchPlant {
             position: 0.0,
             command: 0.0,
             block: None,
-            following_error_limit_pulses: f64::from(
-                plant::config::FOLLOWING_ERROR_LIMIT_PULSES,
-            ),
+            following_error_limit_pulses: f64::from(plant::config::FOLLOWING_ERROR_LIMIT_PULSES),
             target: 0.0,
             speed_pps: 0.0,
             moving: false,
@@ -294,7 +292,10 @@ mod tests {
         run(&mut p);
         let f = p.servo_feedback();
         assert_eq!(f.alarm_code, 0, "{f:?}");
-        assert!(!f.in_position && f.servo_on && f.position_pulses == 500, "{f:?}");
+        assert!(
+            !f.in_position && f.servo_on && f.position_pulses == 500,
+            "{f:?}"
+        );
         assert_eq!(p.following_error_pulses(), 80.0);
         // Freed, the motor catches up with its command.
         p.block_at(None);

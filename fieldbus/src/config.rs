@@ -1369,7 +1369,9 @@ mod tests {
         assert_eq!(got.len(), 1, "{got:?}");
         assert_eq!(got[0].0, "faults.servo.corrupt_crc_share");
         assert!(
-            got[0].1.starts_with("0.2, but the servo is on line \"rs485\", a Modbus TCP line")
+            got[0]
+                .1
+                .starts_with("0.2, but the servo is on line \"rs485\", a Modbus TCP line")
                 && got[0].1.contains("no CRC"),
             "{}",
             got[0].1

@@ -1125,11 +1125,22 @@ ration_g = 300.0
             cfg.validate(None)
         };
         assert!(check(OUTLIER_MAX_PCT).is_empty());
-        for v in [OUTLIER_MAX_PCT * 1.01, 100.0, 1e6, f64::INFINITY, f64::NAN, 0.0] {
+        for v in [
+            OUTLIER_MAX_PCT * 1.01,
+            100.0,
+            1e6,
+            f64::INFINITY,
+            f64::NAN,
+            0.0,
+        ] {
             let issues = check(v);
             assert_eq!(issues.len(), 1, "{v}: {issues:?}");
             assert_eq!(issues[0].dotted(), "feed.learning.outlier_pct", "{v}");
-            assert!(issues[0].message.contains("at most 50 %"), "{}", issues[0].message);
+            assert!(
+                issues[0].message.contains("at most 50 %"),
+                "{}",
+                issues[0].message
+            );
         }
     }
 
@@ -1154,7 +1165,10 @@ ration_g = 300.0
             assert_eq!(issues[0].dotted(), "feed.gravimetric.stuck_ms");
             let m = &issues[0].message;
             let below = format!("below {} ms", max_open - 200.0);
-            assert!(m.contains("safety.max_open_ms") && m.contains(&below), "{m}");
+            assert!(
+                m.contains("safety.max_open_ms") && m.contains(&below),
+                "{m}"
+            );
         }
         for bad in [0.0, -1.0, f64::INFINITY, f64::NAN] {
             let issues = check(bad, 5000.0);
