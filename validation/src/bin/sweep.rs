@@ -5,6 +5,10 @@
 //! as right if it names the hidden cause with a positive nested gain; the medians are over
 //! those seeds, and the nested median over every seed naming the right cause, whatever its
 //! gain, is printed beside them. Use a release build.
+//!
+//! `sweep FIRST_SEED COUNT EFFECT` (an effect's name, e.g. `step`) runs only the seeds of
+//! that range hiding EFFECT, without the null and unnamed-column logs: `sweep 0 450 step`
+//! is the 50 step seeds of the 450-seed sweep, each seed's verdict printed.
 
 use validation::analysis::{AnalysisOptions, analyze};
 use validation::baseline::Model;
@@ -62,10 +66,22 @@ fn median(mut v: Vec<f64>) -> f64 {
 }
 
 fn main() {
-    let args: Vec<u64> = std::env::args()
-        .skip(1)
-        .filter_map(|s| s.parse().ok())
-        .collect();
+    let raw: Vec<String> = std::env::args().skip(1).collect();
+    let args: Vec<u64> = raw.iter().filter_map(|s| s.parse().ok()).collect();
+    let mut only = None;
+    for s in raw.iter().filter(|s| s.parse::<u64>().is_err()) {
+        match Effect::NAMED.iter().find(|e| e.name() == s.as_str()) {
+            Some(&e) => only = Some(e),
+            None => {
+                let names: Vec<&str> = Effect::NAMED.iter().map(|e| e.name()).collect();
+                eprintln!(
+                    "sweep: `{s}` is neither a seed count nor an effect ({})",
+                    names.join(", ")
+                );
+                std::process::exit(2);
+            }
+        }
+    }
     let (first, count) = (
         args.first().copied().unwrap_or(0),
         args.get(1).copied().unwrap_or(80),
@@ -90,9 +106,15 @@ fn main() {
     let mut null_gains = Vec::new();
     for seed in first..first + count {
         let e = effect_for_seed(seed);
+        if only.is_some_and(|o| o != e) {
+            continue;
+        }
         let slot = per.iter_mut().find(|p| p.0 == e).expect("named effect");
         slot.1 += 1;
         let named = run(seed, Hidden::Named(e));
+        if only.is_some() {
+            println!("seed {seed}: hidden {} -> {}", e.name(), describe(&named));
+        }
         if let Some(n) = &named
             && n.effect == e
             && n.column == e.column()
@@ -107,7 +129,13 @@ fn main() {
                 slot.5 += n.same;
                 slot.6 += n.folds;
             }
-            other => println!("seed {seed}: hidden {} -> {}", e.name(), describe(&other)),
+            other if only.is_none() => {
+                println!("seed {seed}: hidden {} -> {}", e.name(), describe(&other))
+            }
+            _ => {}
+        }
+        if only.is_some() {
+            continue;
         }
         let null = run(seed + 1_000_000, Hidden::None);
         if let Some(n) = &null {
@@ -127,6 +155,9 @@ fn main() {
         }
     }
     for (e, n, right, gains, refit, same, folds, all) in per {
+        if only.is_some_and(|o| o != e) {
+            continue;
+        }
         println!(
             "{:<12} {right}/{n} right, median held-out gain {:.1} % nested ({:.1} % refit-only), \
              {same} of {folds} folds chose it again; {} named it, median nested gain {:.1} %",
@@ -136,6 +167,9 @@ fn main() {
             all.len(),
             median(all)
         );
+    }
+    if only.is_some() {
+        return;
     }
     println!("null logs naming a cause: {null_named}/{count}");
     for (g, r) in null_gains {
