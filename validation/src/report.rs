@@ -29,6 +29,39 @@ pub struct CauseOut {
     pub column: String,
     pub params: BTreeMap<String, ParamOut>,
     pub p_value: f64,
+    /// The text report's "Between sessions only" note: `null` unless every screening test
+    /// that lets this cause be named, and passes, is on the session means.
+    pub between_sessions_only: Option<BetweenSessionsOut>,
+}
+
+/// A cause whose screening evidence is on the session means alone
+/// ([`crate::analysis::BetweenSessions`]), as the text report's note says it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct BetweenSessionsOut {
+    /// The column of the cause's strongest such test.
+    pub column: String,
+    /// The number of sessions: the points the evidence rests on.
+    pub sessions: usize,
+    /// Each passing test of the cause's columns, lowest Holm p first.
+    pub tests: Vec<SessionTestOut>,
+    /// The other columns tested on the session means, with the correlation of their
+    /// session means with those of `column` (`null`: either is text).
+    pub others: Vec<SessionColumnOut>,
+    /// Why it matters, in the text report's words.
+    pub reason: String,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SessionTestOut {
+    pub column: String,
+    pub test: &'static str,
+    pub p_holm: f64,
+}
+
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct SessionColumnOut {
+    pub column: String,
+    pub r: Option<f64>,
 }
 
 /// The held-out error. `extended_rmse_g` and `gain_pct` are the headline: the nested
@@ -121,11 +154,10 @@ fn between_sessions_text(b: &crate::analysis::BetweenSessions) -> String {
         .collect();
     let mut text = format!(
         "  Between sessions only: the screening finds this cause in the {} session means \
-         alone ({}), not within sessions. Anything else that changes from session to session \
-         fits the same {} points, and so do the sessions' own offsets.",
+         alone ({}), not within sessions. {}",
         b.sessions,
         tests.join("; "),
-        b.sessions
+        between_sessions_reason(b.sessions)
     );
     if !b.others.is_empty() {
         let others: Vec<String> = b
@@ -145,6 +177,46 @@ fn between_sessions_text(b: &crate::analysis::BetweenSessions) -> String {
         );
     }
     text
+}
+
+/// Why a cause found on the session means alone is weak evidence (the text report's note
+/// and the JSON's `reason`).
+fn between_sessions_reason(sessions: usize) -> String {
+    format!(
+        "Anything else that changes from session to session fits the same {sessions} points, \
+         and so do the sessions' own offsets."
+    )
+}
+
+/// The JSON form of [`crate::analysis::BetweenSessions`].
+fn between_sessions_out(b: &crate::analysis::BetweenSessions) -> BetweenSessionsOut {
+    BetweenSessionsOut {
+        column: b.tests.first().map(|t| t.0.clone()).unwrap_or_default(),
+        sessions: b.sessions,
+        tests: b
+            .tests
+            .iter()
+            .map(|(c, t, p)| SessionTestOut {
+                column: c.clone(),
+                test: t,
+                p_holm: *p,
+            })
+            .collect(),
+        others: b
+            .others
+            .iter()
+            .map(|(c, r)| SessionColumnOut {
+                column: c.clone(),
+                r: r.and_then(fin),
+            })
+            .collect(),
+        reason: format!(
+            "The screening finds this cause in the {} session means alone, not within \
+             sessions. {}",
+            b.sessions,
+            between_sessions_reason(b.sessions)
+        ),
+    }
 }
 
 /// Finite or null: JSON has no NaN. (Before session 43 this wrote 0.0, which read as a
@@ -200,6 +272,7 @@ pub fn json_report(a: &Analysis) -> JsonReport {
             column: s.cand.column.clone(),
             params: params_of(s),
             p_value: a.cause_p,
+            between_sessions_only: a.between_sessions.as_ref().map(between_sessions_out),
         }),
         heldout: HeldoutOut {
             baseline_rmse_g: a.heldout_baseline_rmse_g,

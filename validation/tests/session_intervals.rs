@@ -295,6 +295,23 @@ fn a_cause_found_only_on_session_means_says_so_and_lists_what_runs_with_it() {
     let text = validation::report::text_report(&a);
     assert!(text.contains("Between sessions only"), "{text}");
     assert!(text.contains("`trial` (r = 0.96)"), "{text}");
+    // The JSON carries the same note as a field of the cause (session 53; before, only the
+    // text report had it, and a script reading the JSON saw a plain `moisture`).
+    let v = serde_json::to_value(validation::report::json_report(&a)).unwrap();
+    let j = &v["cause"]["between_sessions_only"];
+    assert!(j.is_object(), "{v}");
+    assert_eq!(j["column"], "humidity_pct", "{v}");
+    assert_eq!(j["sessions"], SESSIONS, "{v}");
+    assert_eq!(j["tests"][0]["test"], "t_sessions", "{v}");
+    assert_eq!(j["tests"][0]["column"], "humidity_pct", "{v}");
+    assert_eq!(j["tests"][0]["p_holm"], b.tests[0].2, "{v}");
+    assert_eq!(j["others"][0]["column"], first.as_str(), "{v}");
+    assert_eq!(j["others"][0]["r"], r.unwrap(), "{v}");
+    let reason = j["reason"].as_str().unwrap_or_default();
+    assert!(
+        reason.contains(&format!("the same {SESSIONS} points")),
+        "{v}"
+    );
 }
 
 /// A cause found within sessions gets no such note: a dead time on the same kind of log
@@ -312,4 +329,11 @@ fn a_cause_found_within_sessions_has_no_between_sessions_note() {
     assert_eq!(a.cause().map(|s| s.cand.effect), Some(Effect::Drift));
     assert!(a.between_sessions.is_none(), "{:?}", a.between_sessions);
     assert!(!validation::report::text_report(&a).contains("Between sessions only"));
+    // In the JSON the cause's field is there and null.
+    let v = serde_json::to_value(validation::report::json_report(&a)).unwrap();
+    let cause = v["cause"].as_object().expect("a cause");
+    assert!(
+        cause.get("between_sessions_only") == Some(&serde_json::Value::Null),
+        "{v}"
+    );
 }
