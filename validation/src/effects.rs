@@ -355,6 +355,9 @@ fn p(name: &str, lo: f64, hi: f64) -> Param {
     }
 }
 
+/// Fewest feeds a step leaves on each side of it.
+const MIN_STEP_SIDE: usize = 3;
+
 /// The named extensions applicable to these inputs (their columns exist).
 pub fn named_candidates(inp: &Inputs) -> Vec<Candidate> {
     let mk = |effect: Effect, params: Vec<Param>, starts: Vec<Vec<f64>>| Candidate {
@@ -421,7 +424,7 @@ pub fn named_candidates(inp: &Inputs) -> Vec<Candidate> {
         let mut grid: Vec<f64> = tv
             .iter()
             .enumerate()
-            .filter(|(i, _)| *i >= 3 && *i + 3 <= tv.len())
+            .filter(|(i, _)| *i >= MIN_STEP_SIDE && *i + MIN_STEP_SIDE <= tv.len())
             .map(|(_, x)| *x)
             .collect();
         grid.dedup();
@@ -670,6 +673,74 @@ fn fit_at(c: &Candidate, inp: &Inputs, rows: &[usize], grid: f64) -> Option<(Vec
     best
 }
 
+/// The grid values in runs that put the same fitted `rows` on each side (for the step: the
+/// same rows at or after the trial), in grid order, each with the position a fit of the run
+/// takes. On the whole log each value is a run of its own and its own position. On a part
+/// of it with a gap in the trials (the held-out session of a grouped cross-validation)
+/// every value from just after the last trial before the gap to the first trial after it
+/// fits the rows alike: the rows cannot tell where in the gap the step is, and the fit puts
+/// it in the middle of the gap, halfway between those two trials (the position that
+/// minimises the expected squared error of the gap's rows when the step is equally likely
+/// anywhere in it). Until session 53 each value was fitted and the first of the equal
+/// minima taken, the gap's start, so the whole held-out session got the step: holding out
+/// the session that ended at the step cost the nested gain up to 27 %, and through the
+/// inner cross-validation a fold without the step's session kept the baseline (`sweep 0
+/// 450 step`: 10 of 50 seeds without a nested gain). A run is left out when it leaves
+/// fewer than three fitted rows on a side.
+fn grid_runs<'v>(
+    effect: Effect,
+    inp: &Inputs,
+    rows: &[usize],
+    values: &'v [f64],
+) -> Vec<(f64, &'v [f64])> {
+    let (Effect::Step, Some((t, _, _))) = (effect, &inp.trial) else {
+        // No other effect searches a grid: each value is its own run.
+        return values.chunks(1).map(|r| (r[0], r)).collect();
+    };
+    // The grid is sorted, so the rows at or after a value only shrink along it: an equal
+    // count is the same rows.
+    let after: Vec<usize> = values
+        .iter()
+        .map(|&g| rows.iter().filter(|&&i| t[i] >= g).count())
+        .collect();
+    let mut runs = Vec::new();
+    let mut start = 0;
+    for i in 1..=values.len() {
+        if i < values.len() && after[i] == after[start] {
+            continue;
+        }
+        let run = &values[start..i];
+        let n_after = after[start];
+        start = i;
+        // At least three fitted rows on each side, as the grid leaves on the rows it was
+        // built from ([`named_candidates`]): on a part of the log a grid value can leave one
+        // or two, and a step on them fits their noise (session 53: a fold's inner
+        // cross-validation without the step's session put −0.8 % on the two feeds before the
+        // held-out ones, and lost on every held-out feed).
+        if n_after < MIN_STEP_SIDE || rows.len() - n_after < MIN_STEP_SIDE {
+            continue;
+        }
+        let at = if run.len() == 1 {
+            run[0]
+        } else {
+            // Halfway between the fitted trials either side of the split.
+            let below = rows
+                .iter()
+                .map(|&r| t[r])
+                .filter(|&x| x < run[0])
+                .fold(f64::NEG_INFINITY, f64::max);
+            let above = rows
+                .iter()
+                .map(|&r| t[r])
+                .filter(|&x| x >= run[0])
+                .fold(f64::INFINITY, f64::min);
+            0.5 * (below + above)
+        };
+        runs.push((at, run));
+    }
+    runs
+}
+
 /// Fits a candidate on the given rows; `None` when nothing finite could be fitted.
 pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
     let n = rows.len();
@@ -683,13 +754,19 @@ pub fn fit(c: &Candidate, inp: &Inputs, rows: &[usize]) -> Option<Fit> {
             (th, rss, None, None)
         }
         Some((_, values)) => {
+            // One fit per position the rows can tell apart ([`grid_runs`]); every value of
+            // its run shares its RSS.
             let mut all: Vec<(f64, Vec<f64>, f64)> = Vec::new();
-            for &g in values {
+            let mut best: Option<(f64, Vec<f64>, f64)> = None;
+            for (g, run) in grid_runs(c.effect, inp, rows, values) {
                 if let Some((th, rss)) = fit_at(c, inp, rows, g) {
-                    all.push((g, th, rss));
+                    if best.as_ref().is_none_or(|b| rss < b.2) {
+                        best = Some((g, th.clone(), rss));
+                    }
+                    all.extend(run.iter().map(|&v| (v, th.clone(), rss)));
                 }
             }
-            let best = all.iter().min_by(|a, b| a.2.total_cmp(&b.2))?.clone();
+            let best = best?;
             // Profile interval: grid values whose RSS is within the F(1, n-k) 95 % bound.
             let f = FisherSnedecor::new(1.0, (n - k) as f64)
                 .map(|d| d.inverse_cdf(0.95))
@@ -917,6 +994,70 @@ mod tests {
             }
             assert!(f.rss < 1e-12, "{e:?}: rss {}", f.rss);
         }
+    }
+
+    /// A step fitted on a part of the log with a gap in its trials (the held-out session of
+    /// a grouped cross-validation) goes halfway across the gap, where the fitted rows
+    /// cannot tell where it is (session 53). Before, the first of the equally good grid
+    /// values won, the gap's start: here trial 61, the whole held-out session 61-80 given
+    /// the step of the session after it.
+    #[test]
+    fn a_step_across_a_gap_of_the_fitted_trials_goes_halfway_across_it() {
+        let inp0 = inputs();
+        let c = named_candidates(&inp0)
+            .into_iter()
+            .find(|c| c.effect == Effect::Step)
+            .unwrap();
+        let t = inp0.trial.as_ref().unwrap().0.clone();
+        // A 3 % step at trial 81, the first feed of session 5, without noise.
+        let mut inp = inp0.clone();
+        for i in 0..inp.n() {
+            inp.measured[i] = inp.base[i] + c.delta(&inp0, i, &[0.03], 81.0);
+        }
+        // Session 4 (trials 61-80) held out.
+        let train: Vec<usize> = (0..inp.n())
+            .filter(|&i| !(61.0..=80.0).contains(&t[i]))
+            .collect();
+        let f = fit(&c, &inp, &train).unwrap();
+        assert!((f.theta[0] - 0.03).abs() < 1e-4, "{:?}", f.theta);
+        // Halfway between the fitted trials 60 and 81.
+        assert_eq!(f.grid, Some(70.5));
+        // Every position in the gap fits the training rows alike: the profile interval
+        // spans it.
+        assert_eq!(f.grid_ci, Some((61.0, 81.0)));
+        // Half the held-out session gets the step.
+        let stepped = (0..inp.n())
+            .filter(|&i| (61.0..=80.0).contains(&t[i]))
+            .filter(|&i| predict(&c, &inp, &f, i) != inp.base[i])
+            .count();
+        assert_eq!(stepped, 10);
+        // On every row the step is where it is.
+        let all: Vec<usize> = (0..inp.n()).collect();
+        assert_eq!(fit(&c, &inp, &all).unwrap().grid, Some(81.0));
+    }
+
+    /// A fit leaves at least three fitted rows on each side of the step, as the grid does on
+    /// the rows it was built from (session 53): on the trials 1-80 of a 120-feed log, a
+    /// change on the last two feeds is not fitted as a step there. Before, the grid's 79
+    /// (three feeds after it in the whole log, two among the fitted) fitted it exactly.
+    #[test]
+    fn a_fitted_step_leaves_three_fitted_rows_on_each_side() {
+        let inp0 = inputs();
+        let c = named_candidates(&inp0)
+            .into_iter()
+            .find(|c| c.effect == Effect::Step)
+            .unwrap();
+        let t = inp0.trial.as_ref().unwrap().0.clone();
+        let mut inp = inp0.clone();
+        for i in 0..inp.n() {
+            inp.measured[i] = inp.base[i] + c.delta(&inp0, i, &[0.03], 79.0);
+        }
+        let train: Vec<usize> = (0..inp.n()).filter(|&i| t[i] <= 80.0).collect();
+        let f = fit(&c, &inp, &train).unwrap();
+        let g = f.grid.unwrap();
+        let after = train.iter().filter(|&&i| t[i] >= g).count();
+        assert!(after >= 3 && train.len() - after >= 3, "step at {g}");
+        assert!(f.rss > 0.0, "an exact fit on two feeds");
     }
 
     #[test]

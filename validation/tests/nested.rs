@@ -89,6 +89,36 @@ fn a_real_effect_is_chosen_in_every_fold_and_keeps_its_held_out_gain() {
     }
 }
 
+/// Steps next to a session's end, where a fold's training part has a gap of one session's
+/// trials around the step (session 53). Seed 87 hides +3.4 % at trial 80, the last feed of
+/// session 4; seed 375 hides −4.1 % at trial 95, in session 5. Before, a step fitted across
+/// such a gap went to its first trial: the fold holding out session 4 of seed 87 gave all
+/// of it the step (24.9 g against the baseline's 6.1 g), and inside the training parts
+/// without session 5 or 6 the inner cross-validation did the same, or fitted a step on the
+/// last two feeds before its held-out session, so those folds kept the baseline: nested
+/// gains −27.2 % and 0 %, four folds of six choosing the step. Now the step goes halfway
+/// across a gap and leaves three fitted feeds on each side: every fold chooses it.
+#[test]
+fn a_step_next_to_a_session_end_is_chosen_in_every_fold_and_gains_held_out() {
+    for seed in [87u64, 375] {
+        let a = run(seed, Hidden::Named(Effect::Step));
+        assert_eq!(
+            a.cause().map(|s| s.cand.effect),
+            Some(Effect::Step),
+            "seed {seed}"
+        );
+        let n = a.nested.as_ref().unwrap();
+        assert_eq!(n.same, n.folds.len(), "seed {seed}: {:?}", n.folds);
+        // The refit-only figures of these seeds are 44.0 % and 46.5 %; a fold that missed
+        // the step, or stepped a whole session, takes 20 points or more off the nested one.
+        assert!(
+            a.gain_pct > 30.0,
+            "seed {seed}: nested gain {} %",
+            a.gain_pct
+        );
+    }
+}
+
 /// The synthetic null log of `seed`, its rows kept by `keep(trial, session)`, with a text
 /// column `name` appended whose level is `level(trial, session)` and which moves each row's
 /// measured mass by the relative `offset(level)`.
