@@ -15,6 +15,12 @@ use validation::baseline::Model;
 use validation::effects::Effect;
 use validation::synth::{Hidden, UNNAMED_COLUMN, effect_for_seed, generate};
 
+/// The least nested gain, %, that counts as one. The nested and the baseline's held-out
+/// errors sum the same squares in different orders: a log whose every fold scores the
+/// baseline's error comes out within about 1e-13 % of zero, either side (until session 53
+/// two step seeds counted as right on such a gain, printed as 0.0 %).
+const MIN_GAIN_PCT: f64 = 1e-9;
+
 /// The named cause, with the nested and refit-only held-out gains and the folds that chose
 /// it again out of all folds.
 struct Named {
@@ -122,7 +128,7 @@ fn main() {
             slot.7.push(n.gain);
         }
         match named {
-            Some(n) if n.effect == e && n.column == e.column() && n.gain > 0.0 => {
+            Some(n) if n.effect == e && n.column == e.column() && n.gain > MIN_GAIN_PCT => {
                 slot.2 += 1;
                 slot.3.push(n.gain);
                 slot.4.push(n.refit);
@@ -147,7 +153,7 @@ fn main() {
             Some(n)
                 if n.effect == Effect::Unexplained
                     && n.column == UNNAMED_COLUMN
-                    && n.gain > 0.0 =>
+                    && n.gain > MIN_GAIN_PCT =>
             {
                 unnamed_right += 1
             }
