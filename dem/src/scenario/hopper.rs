@@ -1728,21 +1728,64 @@ pub fn run_with_frames(
     })
 }
 
+/// How long after the baffle's stroke the steady-rate window starts, s: the spill of the
+/// pile standing in front of the gate is over by then.
+pub const STEADY_DELAY_S: f64 = 0.1;
+/// The fewest samples the steady rate's slope is fitted to. A line through two points fits
+/// them exactly whatever the flow did between them (two samples are one 0.02 s difference,
+/// a single burst or pause); three are the fewest whose least-squares line has a residual,
+/// so a slope over them is a fit and not one difference.
+pub const STEADY_MIN_SAMPLES: usize = 3;
+/// The share of the bed's mass after which samples leave the steady window: the emptying
+/// bed's tail flows slower.
+pub const STEADY_MASS_SHARE: f64 = 0.8;
+
+/// The samples the steady rate is fitted to: from [`STEADY_DELAY_S`] after the baffle's
+/// stroke (`lift_time`) until [`STEADY_MASS_SHARE`] of the bed's mass has passed.
+pub fn steady_window(samples: &[(f64, f64)], lift_time: f64, mass_total: f64) -> Vec<(f64, f64)> {
+    let t0 = lift_time + STEADY_DELAY_S;
+    samples
+        .iter()
+        .cloned()
+        .filter(|s| s.0 >= t0 && s.1 <= STEADY_MASS_SHARE * mass_total)
+        .collect()
+}
+
+/// Whether [`steady_rate`] of these samples is the fitted steady rate: the window held
+/// [`STEADY_MIN_SAMPLES`]. Otherwise it is the mean rate over the whole flow, the opening
+/// stroke included, which is no steady rate (`rate_run::aggregate` refuses such an entry).
+pub fn rate_is_steady(samples: &[(f64, f64)], lift_time: f64, mass_total: f64) -> bool {
+    steady_window(samples, lift_time, mass_total).len() >= STEADY_MIN_SAMPLES
+}
+
+/// The shortest flow window (`max_flow_time`, `--max-flow-s`) whose steady window can hold
+/// [`STEADY_MIN_SAMPLES`] samples for a baffle stroke of `lift_time`, s: the window's start
+/// ([`STEADY_DELAY_S`] after the stroke) plus [`STEADY_MIN_SAMPLES`] sample intervals. A run
+/// records samples until the first at or past its flow window, so `STEADY_MIN_SAMPLES − 1`
+/// intervals would hold them when the start falls on a sample; the one interval more holds
+/// them wherever the 0.02 s sample grid falls against the start, and however the run's
+/// interval (a whole number of steps, within half a step of [`SAMPLE_DT`]) and the clock's
+/// rounding move the samples. (A bed that passes [`STEADY_MASS_SHARE`] of its mass before
+/// then still has no steady rate: that depends on the fill, not on the window.)
+pub fn min_flow_time(lift_time: f64) -> f64 {
+    lift_time + STEADY_DELAY_S + STEADY_MIN_SAMPLES as f64 * SAMPLE_DT
+}
+
 /// Steady rate: least-squares slope of the cumulative mass through the zone over the whole
-/// flow after the baffle has finished lifting plus 0.1 s (the spill of the pile standing in
-/// front of the gate), up to 80 % of the bed's mass.
+/// flow after the baffle has finished lifting plus [`STEADY_DELAY_S`] (the spill of the pile
+/// standing in front of the gate), up to [`STEADY_MASS_SHARE`] of the bed's mass
+/// ([`steady_window`]), when that window holds [`STEADY_MIN_SAMPLES`].
+///
+/// A bed that drained before the window has the mean rate over the whole flow instead, the
+/// opening stroke included ([`rate_is_steady`] tells the two apart): a figure for a single
+/// `discharge`, not a steady rate (a rate table refuses it).
 ///
 /// (An earlier estimator fitted only the samples between 15 % and 65 % of the passed mass;
 /// on these short, intermittent flows it picked single bursts and gave replicate SDs of
 /// 30–100 %; docs/dem.md keeps its table for the record.)
 pub fn steady_rate(samples: &[(f64, f64)], lift_time: f64, mass_total: f64) -> f64 {
-    let t0 = lift_time + 0.1;
-    let win: Vec<(f64, f64)> = samples
-        .iter()
-        .cloned()
-        .filter(|s| s.0 >= t0 && s.1 <= 0.8 * mass_total)
-        .collect();
-    if win.len() >= 3 {
+    let win = steady_window(samples, lift_time, mass_total);
+    if win.len() >= STEADY_MIN_SAMPLES {
         super::wedge::slope(&win).max(0.0)
     } else {
         // Drained before the window: mean rate over the whole flow.
@@ -2641,5 +2684,83 @@ mod tests {
             assert_eq!((a.pos, a.q), (b.pos, b.q), "the lattice places the same");
         }
         assert!(same.radius.iter().all(|&r| r == mean.radii[0]));
+    }
+
+    /// The samples of a run whose flow window is `max_flow` and whose samples come every
+    /// `interval` (the run's whole number of steps, near [`SAMPLE_DT`]), recorded as `run`
+    /// records them: until the first at or past the window's end; a bed of `total` kg flowing
+    /// at `rate` kg/s from the start.
+    fn run_samples(max_flow: f64, interval: f64, rate: f64, total: f64) -> Vec<(f64, f64)> {
+        let mut v = vec![(0.0, 0.0)];
+        for k in 1.. {
+            let t = k as f64 * interval;
+            v.push((t, (rate * t).min(total)));
+            if t >= max_flow {
+                break;
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn the_shortest_flow_window_holds_the_fits_samples_wherever_the_sample_grid_falls() {
+        // `min_flow_time`: the window's start (STEADY_DELAY_S after the stroke) plus
+        // STEADY_MIN_SAMPLES intervals. Over strokes every 10 µs from 0 to 0.1 s (every phase
+        // of the 0.02 s grid against the window's start) and run intervals half a step of
+        // 1e-4 s either side of 0.02 s (a soft case's step; the dozen pellets' interval is
+        // 0.01988 s), a run stopped there holds its samples in the steady window. A bed
+        // that never passes 80 % of its mass: only the window's length counts here.
+        let (mut short, mut tried) = (0usize, 0usize);
+        for interval in [SAMPLE_DT - 5e-5, SAMPLE_DT, SAMPLE_DT + 5e-5] {
+            for k in 0..=10_000u32 {
+                let lift = f64::from(k) * 1e-5;
+                let s = run_samples(min_flow_time(lift), interval, 0.1, 1.0);
+                assert!(
+                    rate_is_steady(&s, lift, 1.0),
+                    "stroke {lift} s, interval {interval} s: {:?}",
+                    steady_window(&s, lift, 1.0)
+                );
+                assert!((steady_rate(&s, lift, 1.0) - 0.1).abs() < 1e-9);
+                // One interval less (the fewest when the start falls on a sample) is not
+                // always enough: where the run's interval is longer than 0.02 s, a start just
+                // before a sample leaves two.
+                let fewer = lift + STEADY_DELAY_S + (STEADY_MIN_SAMPLES - 1) as f64 * SAMPLE_DT;
+                let s = run_samples(fewer, interval, 0.1, 1.0);
+                tried += 1;
+                short += usize::from(!rate_is_steady(&s, lift, 1.0));
+            }
+        }
+        assert!(short > 0 && short < tried / 10, "{short} of {tried}");
+        // A flow window that ends where the steady window starts (the reviewer's ended
+        // before it) leaves the steady window one sample or two: no fit.
+        for k in (0..=10_000u32).step_by(97) {
+            let lift = f64::from(k) * 1e-5;
+            let s = run_samples(lift + STEADY_DELAY_S, SAMPLE_DT, 0.1, 1.0);
+            assert!(!rate_is_steady(&s, lift, 1.0), "stroke {lift} s");
+        }
+    }
+
+    #[test]
+    fn a_bed_that_drains_before_the_steady_window_has_the_mean_rate_and_is_told_apart() {
+        // 10 g at 0.5 kg/s from the opening: 80 % (8 g) has passed by 0.016 s, long before
+        // the window's start at 0.15 s (stroke 0.05 s): the rate is the mean over the whole
+        // flow (every sample to the window's end), and it says so.
+        let lift = 0.05;
+        let drained = run_samples(0.3, SAMPLE_DT, 0.5, 0.01);
+        assert!(!rate_is_steady(&drained, lift, 0.01));
+        assert!(steady_window(&drained, lift, 0.01).is_empty());
+        let mean = 0.01 / drained.last().unwrap().0;
+        assert!((steady_rate(&drained, lift, 0.01) - mean).abs() < 1e-12);
+        // 1 kg at the same rate lasts: the window's slope, which is the rate.
+        let lasting = run_samples(0.3, SAMPLE_DT, 0.5, 1.0);
+        assert!(rate_is_steady(&lasting, lift, 1.0));
+        assert!((steady_rate(&lasting, lift, 1.0) - 0.5).abs() < 1e-9);
+        // The window's samples are at 0.16, 0.18, 0.20 s, ...: a bed whose 80 % has passed by
+        // 0.21 s keeps its fit (three samples), one whose 80 % has passed by 0.17 s not (one).
+        for (t80, steady) in [(0.21, true), (0.17, false)] {
+            let total = 0.5 * t80 / STEADY_MASS_SHARE;
+            let s = run_samples(0.4, SAMPLE_DT, 0.5, total);
+            assert_eq!(rate_is_steady(&s, lift, total), steady, "{total} kg: {s:?}");
+        }
     }
 }
