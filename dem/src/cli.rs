@@ -361,7 +361,9 @@ pub struct CaseArgs {
     /// Normal force of the rolling torque of cohesive contacts.
     #[arg(long = "rolling-load", value_enum)]
     pub rolling_load: Option<crate::contact::RollingLoad>,
-    /// Longest simulated flow after opening, s.
+    /// Longest simulated flow after opening, s. `rates` needs at least 0.21 s: the steady
+    /// rate is fitted to 3 or more samples 0.02 s apart from 0.1 s after the 0.05 s stroke
+    /// (`hopper::min_flow_time`).
     #[arg(long = "max-flow-s")]
     pub max_flow_s: Option<f64>,
     /// Pellet orientations of the lattice fill.
@@ -708,7 +710,20 @@ fn to_json<T: serde::Serialize>(v: &T) -> String {
 struct DischargeReport<'a> {
     #[serde(flatten)]
     result: &'a hopper::Discharge,
+    /// What `rate_kg_s` is: `"steady"`, the steady window's slope, or `"mean_over_flow"`, the
+    /// mean over the whole flow, opening stroke included, of a bed that drained before the
+    /// window ([`hopper::rate_is_steady`]; a rate table refuses such a case).
+    rate_basis: &'static str,
     case: &'a HopperCase,
+}
+
+/// The `rate_basis` of a discharge of `case`: see [`DischargeReport`].
+fn rate_basis(case: &HopperCase, d: &hopper::Discharge) -> &'static str {
+    if d.clogged || hopper::rate_is_steady(&d.samples, case.lift_time, d.mass_total_kg) {
+        "steady"
+    } else {
+        "mean_over_flow"
+    }
 }
 
 /// Refuses a `--baffle-mm` opening outside the range the case's bin can have
@@ -975,10 +990,23 @@ pub fn run(args: DemArgs) -> Result<(), DemError> {
                 }
                 d
             };
+            let basis = rate_basis(&c, &d);
+            if basis != "steady" {
+                eprintln!(
+                    "note: rate_kg_s is the mean over the whole flow, opening stroke included, \
+                     not a steady rate: the bed drained (or the window ended) before the steady \
+                     window from {} s held {} samples (`dem rates` refuses such a case; a larger \
+                     --fill-g, or a --max-flow-s of at least {} s, gives one)",
+                    rate_run::secs(c.lift_time + hopper::STEADY_DELAY_S),
+                    hopper::STEADY_MIN_SAMPLES,
+                    rate_run::secs(hopper::min_flow_time(c.lift_time))
+                );
+            }
             println!(
                 "{}",
                 to_json(&DischargeReport {
                     result: &d,
+                    rate_basis: basis,
                     case: &c
                 })
             );

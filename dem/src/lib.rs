@@ -89,6 +89,10 @@ pub enum DemError {
         baffle_mm: f64,
         problem: String,
     },
+    /// Entries of a rate table whose flowing replicates drained before the steady-rate window
+    /// (`rate_run::aggregate`): each entry's cases, and what to change.
+    #[error("no steady rate for {entries}: {problem}")]
+    NoSteadyRate { entries: String, problem: String },
     #[error("snapshot {path}: {problem}")]
     Snapshot { path: String, problem: String },
     #[error(transparent)]

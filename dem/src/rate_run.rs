@@ -142,6 +142,7 @@ impl RatesRequest {
         for c in self.cases() {
             hopper::check(&c)?;
         }
+        self.check_flow_window()?;
         // Every case reads the same user's bin: a file that is no STL fails them all.
         if let Some(stl) = &self.template.bin_stl {
             stl.triangles()?;
@@ -153,6 +154,38 @@ impl RatesRequest {
         // nothing of a lattice fill's or a settled bed's; a random fill does depend on the
         // seed and is built for the first seed alone (`hopper::preflight`).
         hopper::preflight(&self.cases())
+    }
+
+    /// Refuses a flow window (`--max-flow-s`) too short for the steady rate: the steady window
+    /// starts [`hopper::STEADY_DELAY_S`] after the baffle's stroke, and the flow window must
+    /// leave room in it for the [`hopper::STEADY_MIN_SAMPLES`] samples the slope is fitted to
+    /// ([`hopper::min_flow_time`]). In a shorter one every case's rate would be the mean over
+    /// the whole flow, opening stroke included, written as if it were steady. Every case has
+    /// the template's stroke and window.
+    pub fn check_flow_window(&self) -> Result<(), DemError> {
+        let t = &self.template;
+        let min = hopper::min_flow_time(t.lift_time);
+        // (1e-9: 0.05 + 0.1 + 3 × 0.02 is 0.21000000000000002 in floating point, and the
+        // 0.21 the message asks for must pass.)
+        if t.max_flow_time >= min - 1e-9 {
+            return Ok(());
+        }
+        Err(DemError::Config(format!(
+            "the flow window --max-flow-s {} s is too short for a steady rate: the rate is the \
+             slope fitted to at least {} samples {} s apart from {} s after the {} s baffle \
+             stroke (from {} s) until 80 % of the bed has passed, and a window that ends at {} s \
+             leaves no room for them (every entry would be the mean rate over the whole flow, \
+             the opening stroke included); give --max-flow-s {} or more for the {} s stroke",
+            t.max_flow_time,
+            hopper::STEADY_MIN_SAMPLES,
+            hopper::SAMPLE_DT,
+            hopper::STEADY_DELAY_S,
+            secs(t.lift_time),
+            secs(t.lift_time + hopper::STEADY_DELAY_S),
+            t.max_flow_time,
+            secs(min),
+            secs(t.lift_time),
+        )))
     }
 
     /// SHA-256 over every input that determines the result: the cases, the material tables
@@ -531,6 +564,14 @@ pub fn cache_dir_or_default(given: Option<PathBuf>) -> Result<PathBuf, DemError>
     given.map_or_else(default_cache_dir, Ok)
 }
 
+/// Seconds for a message, to the microsecond, without trailing zeros (0.15, not
+/// 0.15000000000000002).
+pub(crate) fn secs(t: f64) -> String {
+    let s = format!("{t:.6}");
+    let s = s.trim_end_matches('0');
+    s.strip_suffix('.').unwrap_or(s).to_string()
+}
+
 fn mean_sd(v: &[f64]) -> (f64, f64) {
     let n = v.len() as f64;
     if v.is_empty() {
@@ -556,8 +597,19 @@ fn mean_sd(v: &[f64]) -> (f64, f64) {
 /// be a zero rate not marked clogged, which a rate table refuses: it is a
 /// [`DemError::NoRate`] naming the entry and its cases instead (the computed cases stay in
 /// the case cache). Results that are not one per case are an error too.
+///
+/// A flowing replicate whose bed drained before the steady window could hold its samples
+/// ([`hopper::rate_is_steady`]: a fill too small for the opening) has the mean rate over the
+/// whole flow, opening stroke included, not a steady rate. An entry that is not clogged and
+/// has such a replicate is not written as if it were measured: every such entry of the table
+/// is named in one [`DemError::NoSteadyRate`] (its cases stay in the case cache), which asks
+/// for a larger `--fill-g`. (Marking such an entry in the table instead would leave a
+/// number that every reader of a table, the PLC's curve, the plant, `analyze`, learning's
+/// prior, takes for a steady rate unless each learns the mark; a bed too small for its
+/// opening is fixed by the fill, at the cost of a rerun.)
 pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Result<Vec<RateEntry>, DemError> {
     let mut out = Vec::new();
+    let mut unsteady = Vec::new();
     let n = req.replicates as usize;
     let want = req.classes.len() * req.baffles_mm.len() * n;
     if results.len() != want {
@@ -586,6 +638,9 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Result<Vec<RateEn
             if !clogged && m == 0.0 {
                 return Err(no_rate(req, c, b, rs, clogged_n));
             }
+            if !clogged {
+                unsteady.extend(not_steady(req, c, b, rs));
+            }
             out.push(RateEntry {
                 class: c.clone(),
                 slope_deg: req.slope_deg,
@@ -601,7 +656,63 @@ pub fn aggregate(req: &RatesRequest, results: &[Discharge]) -> Result<Vec<RateEn
             });
         }
     }
+    if !unsteady.is_empty() {
+        return Err(DemError::NoSteadyRate {
+            entries: unsteady.join("; "),
+            problem: format!(
+                "a rate table holds steady rates only: the slope of at least {} samples from \
+                 {} s after the {} s baffle stroke until 80 % of the bed has passed. These beds \
+                 drained before that (the fill is too small for the opening); raise --fill-g, \
+                 now {} g, so that the bed lasts past the window's start. The computed cases \
+                 stay in the case cache.",
+                hopper::STEADY_MIN_SAMPLES,
+                hopper::STEADY_DELAY_S,
+                secs(req.template.lift_time),
+                secs(req.template.fill_kg * 1e3)
+            ),
+        });
+    }
     Ok(out)
+}
+
+/// What each flowing replicate of an entry (class `c`, opening `b`, replicates `rs`) whose rate
+/// is no steady rate ([`hopper::rate_is_steady`]) did: its seed, the samples its steady window
+/// held, and when 80 % of its bed had passed (or its samples ended).
+fn not_steady(req: &RatesRequest, c: &str, b: f64, rs: &[Discharge]) -> Vec<String> {
+    let lift = req.template.lift_time;
+    rs.iter()
+        .enumerate()
+        .filter(|(_, d)| !d.clogged && !hopper::rate_is_steady(&d.samples, lift, d.mass_total_kg))
+        .map(|(r, d)| {
+            let held = hopper::steady_window(&d.samples, lift, d.mass_total_kg).len();
+            let drained = d
+                .samples
+                .iter()
+                .find(|s| s.1 > hopper::STEADY_MASS_SHARE * d.mass_total_kg)
+                .map(|s| {
+                    format!(
+                        "80 % of its {:.1} g had passed by {} s",
+                        d.mass_total_kg * 1e3,
+                        secs(s.0)
+                    )
+                })
+                .unwrap_or_else(|| {
+                    format!(
+                        "its samples end at {} s",
+                        secs(d.samples.last().map_or(0.0, |s| s.0))
+                    )
+                });
+            format!(
+                "class {c} at {} mm, seed {}: {drained}, and its steady window from {} s held \
+                 {held} of the {} samples (its {:.3} kg/s is the mean over the whole flow)",
+                mm_text(b / 1000.0),
+                req.seed + r as u64,
+                secs(lift + hopper::STEADY_DELAY_S),
+                hopper::STEADY_MIN_SAMPLES,
+                d.rate_kg_s
+            )
+        })
+        .collect()
 }
 
 /// The error of an entry (class `c`, opening `b`, replicates `rs`) that is neither clogged
@@ -646,7 +757,7 @@ fn no_rate(req: &RatesRequest, c: &str, b: f64, rs: &[Discharge], clogged_n: usi
 pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
     let t = &req.template;
     format!(
-        "{} {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the 0.02 s samples from 0.1 s after the baffle stroke until 80 % of the bed has passed or the {:.1} s flow window ends; clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
+        "{} {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the {} s samples from {} s after the baffle stroke until 80 % of the bed has passed or the {} s flow window ends, at least {} samples (a bed drained before them has no steady rate, and is refused); clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
         if t.end_walls {
             "walled section (steel end walls)"
         } else {
@@ -673,7 +784,10 @@ pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
         model_text(t),
         t.dt_fraction,
         t.lift_time,
+        hopper::SAMPLE_DT,
+        hopper::STEADY_DELAY_S,
         t.max_flow_time,
+        hopper::STEADY_MIN_SAMPLES,
         req.replicates,
         req.seed,
         req.seed + req.replicates as u64 - 1
@@ -822,7 +936,8 @@ impl DoneCounter {
 }
 
 /// The progress line of one finished case when no bar can be drawn: how many of the table's
-/// cases are done, the case, and its outcome (rate, clog, wall time) or its error.
+/// cases are done, the case, and its outcome (rate, clog, a bed drained before the steady
+/// window, wall time) or its error.
 fn case_line(done: usize, total: usize, c: &HopperCase, r: &Result<Discharge, DemError>) -> String {
     let case = format!(
         "[{done}/{total}] {} {} mm seed {}",
@@ -836,6 +951,11 @@ fn case_line(done: usize, total: usize, c: &HopperCase, r: &Result<Discharge, De
             d.mass_left_kg * 1000.0,
             d.mass_total_kg * 1000.0,
             d.wall_seconds
+        ),
+        Ok(d) if !hopper::rate_is_steady(&d.samples, c.lift_time, d.mass_total_kg) => format!(
+            "{case}: no steady rate, drained before the window (mean over the flow {:.3} \
+             kg/s) ({:.0} s)",
+            d.rate_kg_s, d.wall_seconds
         ),
         Ok(d) => format!("{case}: {:.3} kg/s ({:.0} s)", d.rate_kg_s, d.wall_seconds),
         Err(e) => format!("{case}: failed: {e}"),
@@ -945,6 +1065,9 @@ fn compute_with_bar(
         // is a miss, rebuilt below from the case cache, which holds its every case.
         match load_table_entry(req, f, dj) {
             Ok((mut t, cases)) => {
+                // A table an earlier version cached may hold an entry that is no steady
+                // rate: refused here as when it is computed.
+                aggregate(req, &cases)?;
                 t.provenance.command = req.command.clone();
                 let n = cases.len();
                 return Ok((
@@ -1054,6 +1177,17 @@ mod tests {
         RatesRequest::new(&["B"], &[28.0], template)
     }
 
+    /// The dozen pellets ([`HopperCase::dozen_pellets`]) with the shortest flow window a
+    /// table takes ([`hopper::min_flow_time`]; the dozen's own 0.12 s is shorter than its
+    /// steady window's start): for the checks of a request that is otherwise valid.
+    fn table_dozen(seed: u64) -> HopperCase {
+        let d = HopperCase::dozen_pellets(seed);
+        HopperCase {
+            max_flow_time: hopper::min_flow_time(d.lift_time),
+            ..d
+        }
+    }
+
     #[test]
     fn the_provenance_names_every_non_default_choice_of_the_case() {
         // A table's free text must say what was computed: a walled trough is not a
@@ -1123,7 +1257,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let tiny = |classes: &[&str], baffles: &[f64]| RatesRequest {
             replicates: 1,
-            ..RatesRequest::new(classes, baffles, HopperCase::dozen_pellets(1))
+            ..RatesRequest::new(classes, baffles, table_dozen(1))
         };
         let with_slope = |slope_deg: f64| RatesRequest {
             slope_deg,
@@ -1141,14 +1275,14 @@ mod tests {
         let stl = RatesRequest {
             template: HopperCase {
                 bin_stl: Some(hopper::BinStl::from_file(&f, 1e-3).unwrap()),
-                ..HopperCase::dozen_pellets(1)
+                ..table_dozen(1)
             },
             ..tiny(&["C"], &[34.0])
         };
         let arm = RatesRequest {
             template: HopperCase {
                 rolling_arm: crate::contact::RollingArm::Body,
-                ..HopperCase::dozen_pellets(1)
+                ..table_dozen(1)
             },
             ..tiny(&["C"], &[34.0])
         };
@@ -1275,7 +1409,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let files = tempfile::tempdir().unwrap();
         let fd = files.path();
-        let dozen = HopperCase::dozen_pellets(1);
+        let dozen = table_dozen(1);
         let with = |classes: &[&str], template: HopperCase| RatesRequest {
             replicates: 2,
             seed: 3,
@@ -1506,7 +1640,7 @@ mod tests {
         // costs (the lattice fill is counted, not drawn: hopper::preflight).
         let db = material::MaterialDb::paper();
         let files = tempfile::tempdir().unwrap();
-        let dozen = HopperCase::dozen_pellets(1);
+        let dozen = table_dozen(1);
         let (w, _, _) = hopper::build(&dozen, &db).unwrap();
         let table = RatesRequest::new(
             &["A", "B", "C"],
@@ -1564,7 +1698,7 @@ mod tests {
         std::fs::write(&file, "").unwrap();
         let req = RatesRequest {
             replicates: 1,
-            ..RatesRequest::new(&["C"], &[34.0], HopperCase::dozen_pellets(1))
+            ..RatesRequest::new(&["C"], &[34.0], table_dozen(1))
         };
         // A cache under a plain file cannot be created: refused at once, naming it (the
         // case would otherwise run for seconds and fail when stored).
@@ -1717,7 +1851,7 @@ mod tests {
                 &[34.0],
                 HopperCase {
                     fill_kg: 20.0,
-                    ..HopperCase::dozen_pellets(1)
+                    ..table_dozen(1)
                 },
             )
         };
@@ -1768,7 +1902,10 @@ mod tests {
             clogged: false,
             mass_left_kg: 0.2,
             mass_total_kg: 0.54,
-            samples: vec![],
+            // 0.114 kg/s in the slice over 1.2 s: 0.137 kg of 0.54 through.
+            samples: (0..=60)
+                .map(|k| (k as f64 * 0.02, k as f64 * 0.02 * 0.114))
+                .collect(),
             spheres: 10,
             steps: 1,
             dt: 1e-5,
@@ -1779,6 +1916,14 @@ mod tests {
         };
         let flowing = case_line(3, 9, &c, &Ok(d.clone()));
         assert_eq!(flowing, "[3/9] C 28.5 mm seed 2: 0.474 kg/s (212 s)");
+        // A bed drained before the steady window (from 0.15 s): no steady rate.
+        let mut drained = d.clone();
+        drained.samples = vec![(0.0, 0.0), (0.05, 0.3), (0.1, 0.5), (0.12, 0.52)];
+        assert_eq!(
+            case_line(3, 9, &c, &Ok(drained)),
+            "[3/9] C 28.5 mm seed 2: no steady rate, drained before the window (mean over the \
+             flow 0.474 kg/s) (212 s)"
+        );
         d.clogged = true;
         d.rate_kg_s = 0.0;
         let clogged = case_line(4, 9, &c, &Ok(d));
@@ -1792,5 +1937,70 @@ mod tests {
             "{failed}"
         );
         assert!(failed.contains('Z'), "{failed}");
+    }
+
+    #[test]
+    fn a_flow_window_too_short_for_the_steady_rate_is_refused_before_any_case_runs() {
+        // The reviewer's table (`--class B --baffle-mm 30 --fill-g 10 --width-mm 50
+        // --max-flow-s 0.1`): its steady window would start at 0.15 s, after the 0.1 s flow
+        // window had ended, and its one entry was the mean over the whole flow, written as a
+        // steady rate. Refused now by the request's check, naming the option and the
+        // shortest window for the 0.05 s stroke, with nothing computed or written.
+        let dir = tempfile::tempdir().unwrap();
+        let review = |max_flow_time: f64| RatesRequest {
+            replicates: 1,
+            ..RatesRequest::new(
+                &["B"],
+                &[30.0],
+                HopperCase {
+                    fill_kg: 0.01,
+                    trunc_width: 0.05,
+                    max_flow_time,
+                    ..HopperCase::representative("B", 63.0, 30.0, 1)
+                },
+            )
+        };
+        // 0.05 + 0.1 + 3 x 0.02 s; 0.2 s would hold three samples only where the 0.02 s grid
+        // falls on the window's start (`hopper::min_flow_time`).
+        assert!((hopper::min_flow_time(0.05) - 0.21).abs() < 1e-12);
+        for short in [0.1, 0.15, 0.2, 0.2099] {
+            let t0 = std::time::Instant::now();
+            let e = compute(&review(short), Some(dir.path()), false)
+                .unwrap_err()
+                .to_string();
+            for want in [
+                format!("--max-flow-s {short} s is too short"),
+                "0.05 s baffle stroke (from 0.15 s)".into(),
+                "at least 3 samples".into(),
+                "give --max-flow-s 0.21 or more".into(),
+            ] {
+                assert!(e.contains(&want), "{short}: {want:?} in {e}");
+            }
+            assert!(
+                files_under(dir.path()).is_empty(),
+                "{:?}",
+                files_under(dir.path())
+            );
+            // (A check without a build: no case's world is made for it.)
+            assert!(t0.elapsed().as_secs_f64() < 1.0, "{:?}", t0.elapsed());
+        }
+        // The shortest window the message asks for passes (0.21 is not below
+        // 0.21000000000000002), and so does the representative case's 1.5 s.
+        review(0.21).check().unwrap();
+        review(1.5).check().unwrap();
+        // Another stroke, another shortest window: the dozen pellets' 0.02 s stroke and 0.12 s
+        // window (a case for single discharges, whose steady window never opens).
+        let e = RatesRequest::new(&["C"], &[34.0], HopperCase::dozen_pellets(1))
+            .check()
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--max-flow-s 0.12 s is too short")
+                && e.contains("0.02 s baffle stroke (from 0.12 s)")
+                && e.contains("give --max-flow-s 0.18 or more"),
+            "{e}"
+        );
+        // NaN is no window (refused by the case's own check first).
+        assert!(review(f64::NAN).check().is_err());
     }
 }

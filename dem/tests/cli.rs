@@ -321,7 +321,14 @@ fn req(seed: u64) -> RatesRequest {
     }
 }
 
+/// A case's result as `rate_run::aggregate` reads it: `rate`, `clogged`, and samples every
+/// 0.02 s over 0.3 s of a 1 kg bed that passes a tenth of itself, so that its steady window
+/// (from 0.15 s, the representative case's 0.05 s stroke and 0.1 s) holds samples and the
+/// rate counts as steady.
 fn d(rate: f64, clogged: bool) -> Discharge {
+    let samples = (0..=15)
+        .map(|k| (k as f64 * 0.02, k as f64 * 0.02 / 3.0))
+        .collect();
     Discharge {
         rate_kg_s: rate,
         slice_rate_kg_s: rate,
@@ -330,7 +337,7 @@ fn d(rate: f64, clogged: bool) -> Discharge {
         clogged,
         mass_left_kg: 0.0,
         mass_total_kg: 1.0,
-        samples: vec![],
+        samples,
         spheres: 1,
         steps: 1,
         dt: 1.0,
@@ -848,6 +855,14 @@ fn discharge_reports_progress_on_stderr_and_refuses_a_bad_interval() {
         (0.0, false, 0.16)
     );
     assert_eq!(case.dt_fraction, want.dt_fraction);
+    // A 0.16 s window ends before the steady window (0.15 s on) can hold its three samples:
+    // the rate is the mean over the whole flow, and the JSON and a note on stderr say so.
+    assert_eq!(js["rate_basis"], "mean_over_flow", "{js}");
+    assert!(
+        err.contains("note: rate_kg_s is the mean over the whole flow")
+            && err.contains("--max-flow-s of at least 0.21 s"),
+        "{err}"
+    );
     let mut lines: Vec<&str> = err.lines().filter(|l| l.starts_with("t ")).collect();
     // The opening first, with the bed's mass, then one report at the first sample at or
     // past each 0.05 s mark of the 0.16 s run.
@@ -1216,12 +1231,11 @@ fn rates_without_a_terminal_log_a_line_per_case() {
     let dir = tempfile::tempdir().unwrap();
     // In a directory that does not exist yet: made when the table is written.
     let out_file = dir.path().join("new/sub/t.toml");
-    // The dozen pellets' flags after `discharge` (class C, 34 mm, seed 3): a table of two
-    // replicates, seeds 3 and 4.
+    // The steady pellets (class C, 28 mm, seed 3): a table of two replicates, seeds 3 and 4.
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
         .arg("rates")
-        .args(&DOZEN_PELLETS[1..])
-        .args(["--replicates", "2", "--max-flow-s", "0.16"])
+        .args(steady_pellets())
+        .args(["--replicates", "2", "--max-flow-s", "0.3"])
         .args(["--threads", "1", "--no-cache", "--out"])
         .arg(&out_file)
         .output()
@@ -1229,7 +1243,7 @@ fn rates_without_a_terminal_log_a_line_per_case() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{err}");
     for (k, seed) in [(1, 3), (2, 4)] {
-        let head = format!("[{k}/2] C 34 mm seed {seed}: ");
+        let head = format!("[{k}/2] C 28 mm seed {seed}: ");
         let line = err
             .lines()
             .find(|l| l.starts_with(&head))
@@ -1243,11 +1257,37 @@ fn rates_without_a_terminal_log_a_line_per_case() {
 }
 
 /// Runs `dem rates` on the dozen pellets' case (class C, 34 mm, seed 3) with `extra` flags
-/// and no terminal; (success, stderr).
+/// and no terminal; (success, stderr). Its 7 g bed drains before the steady window at any
+/// flow window (80 % of it has passed by 0.18 s, the window starts at 0.15 s): a table of it
+/// that runs is refused (`rates_refuses_an_entry_whose_bed_drained_before_the_steady_window`).
 fn dozen_rates(extra: &[&std::ffi::OsStr]) -> (bool, String) {
+    rates_on(&DOZEN_PELLETS[1..], extra)
+}
+
+/// The dozen pellets' flags after `discharge` with the values of the flags in `set`
+/// replaced.
+fn dozen_with(set: &[(&str, &'static str)]) -> Vec<&'static str> {
+    let mut v = DOZEN_PELLETS[1..].to_vec();
+    for (flag, value) in set {
+        let at = v.iter().position(|f| f == flag).unwrap();
+        v[at + 1] = value;
+    }
+    v
+}
+
+/// The dozen pellets' case with 12 g at 28 mm: a bed that lasts past the steady window
+/// (seeds 3 and 4: four samples in it, 80 % passed by 0.24 s; about 5 s each, debug), so a
+/// table of it is written.
+fn steady_pellets() -> Vec<&'static str> {
+    dozen_with(&[("--fill-g", "12"), ("--baffle-mm", "28")])
+}
+
+/// Runs `dem rates` with the case flags `case` and `extra` flags, one thread and no
+/// terminal; (success, stderr).
+fn rates_on(case: &[&str], extra: &[&std::ffi::OsStr]) -> (bool, String) {
     let out = std::process::Command::new(env!("CARGO_BIN_EXE_dem"))
         .arg("rates")
-        .args(&DOZEN_PELLETS[1..])
+        .args(case)
         .args(["--threads", "1"])
         .args(extra)
         .output()
@@ -1296,6 +1336,15 @@ fn rates_refuses_a_bad_request_cache_or_output_before_any_case_runs() {
         (vec![os("--slope-deg=-5")], "got -5".into()),
         (vec![os("--slope-deg"), os("95")], "got 95".into()),
         (vec![os("--replicates"), os("0")], "--replicates".into()),
+        // The reviewer's window, and one just short of the 0.21 s the 0.05 s stroke needs.
+        (
+            vec![os("--max-flow-s"), os("0.1")],
+            "--max-flow-s 0.1 s is too short for a steady rate".into(),
+        ),
+        (
+            vec![os("--max-flow-s"), os("0.2")],
+            "give --max-flow-s 0.21 or more for the 0.05 s stroke".into(),
+        ),
         (
             vec![os("--cache-dir"), bad_cache.as_os_str()],
             format!("{}: cannot write", bad_cache.display()),
@@ -1537,13 +1586,14 @@ fn a_bed_that_passes_nothing_has_a_rate_of_plus_zero() {
 #[test]
 fn aggregation_refuses_an_entry_that_neither_flowed_nor_clogged() {
     // A case that passed nothing in its window without meeting the clog rule (here a
-    // 0.06 s window: no 0.3 s stall fits in it) used to make a zero rate not marked clogged,
-    // which the table's validation refused with no word of which case.
+    // 0.3 s window: no 0.3 s stall after the 0.05 s stroke fits in it) used to make a zero
+    // rate not marked clogged, which the table's validation refused with no word of which
+    // case.
     let r = req(5);
     let mut none = d(0.0, false);
     none.mass_left_kg = 0.4;
     none.mass_total_kg = 0.4;
-    none.samples = vec![(0.0, 0.0), (0.02, 0.0), (0.04, 0.0), (0.06, 0.0)];
+    none.samples = (0..=15).map(|k| (k as f64 * 0.02, 0.0)).collect();
     // A 28 (seeds 5, 6), A 30, C 28, C 30: C 30 passes nothing in both seeds.
     let mut res = vec![d(0.5, false); 6];
     res.extend([none.clone(), none.clone()]);
@@ -1555,7 +1605,7 @@ fn aggregation_refuses_an_entry_that_neither_flowed_nor_clogged() {
     let e = e.to_string();
     for want in [
         "class C at 30 mm",
-        "seed 5 passed 0.0 of 400.0 g in its 0.06 s flow window",
+        "seed 5 passed 0.0 of 400.0 g in its 0.30 s flow window",
         "seed 6 passed",
         "0 of 2 replicate(s) clogged",
         "--max-flow-s",
@@ -1581,18 +1631,125 @@ fn aggregation_refuses_an_entry_that_neither_flowed_nor_clogged() {
     assert!(aggregate(&r, &res[..7]).is_err());
 }
 
+/// A flowing case whose 1 kg bed has drained by 0.12 s (80 % passed by 0.10 s), before the
+/// steady window from 0.15 s opens: its rate is the mean over the whole flow.
+fn drained() -> Discharge {
+    use dem::scenario::hopper;
+    let samples = vec![
+        (0.0, 0.0),
+        (0.02, 0.1),
+        (0.04, 0.3),
+        (0.06, 0.5),
+        (0.08, 0.7),
+        (0.10, 0.85),
+        (0.12, 0.97),
+    ];
+    let rate = hopper::steady_rate(&samples, 0.05, 1.0);
+    assert!(!hopper::rate_is_steady(&samples, 0.05, 1.0));
+    Discharge {
+        samples,
+        mass_left_kg: 0.03,
+        ..d(rate, false)
+    }
+}
+
 #[test]
-fn a_table_whose_entry_neither_flowed_nor_clogged_names_it_and_keeps_its_cases() {
-    // The dozen pellets with a 0.01 s window: nothing reaches the zone, and no stall fits.
-    // The table is refused with the case named, and the computed case stays in the case
-    // cache (the table is not written, nor its table-cache entry).
+fn aggregation_refuses_an_entry_whose_replicates_drained_before_the_steady_window() {
+    // A bed too small for its opening drained before the steady window: its rate (the mean
+    // over the whole flow, opening stroke included) used to be written as the entry's steady
+    // rate, unmarked. Every such entry is named, each with its seed and when its bed had
+    // drained, and the error says what to change.
+    let r = req(5);
+    // A 28 (seeds 5, 6), A 30, C 28, C 30.
+    let mut res = vec![d(0.5, false); 8];
+    res[1] = drained();
+    res[6] = drained();
+    res[7] = drained();
+    let e = aggregate(&r, &res).unwrap_err();
+    assert!(matches!(e, dem::DemError::NoSteadyRate { .. }), "{e:?}");
+    let e = e.to_string();
+    for want in [
+        "class A at 28 mm, seed 6: 80 % of its 1000.0 g had passed by 0.1 s",
+        "steady window from 0.15 s held 0 of the 3 samples",
+        "class C at 30 mm, seed 5",
+        "class C at 30 mm, seed 6",
+        "raise --fill-g, now 540 g",
+        "stay in the case cache",
+    ] {
+        assert!(e.contains(want), "{want:?} in {e}");
+    }
+    // The steady entries are not named.
+    assert!(!e.contains("A at 30") && !e.contains("C at 28"), "{e}");
+    // A clogged entry (most replicates clogged) keeps no rate of its flowing replicate: a
+    // clog, written as before; with all its cases steady the table is made.
+    res[1] = d(0.5, false);
+    res[6] = d(0.0, true);
+    let t = aggregate(&r, &res).unwrap_err().to_string();
+    assert!(
+        t.contains("class C at 30 mm, seed 6") && !t.contains("seed 5"),
+        "{t}"
+    );
+    res[7] = d(0.0, true);
+    let t = aggregate(&r, &res).unwrap();
+    assert!(t[3].clogged);
+    // A drained replicate beside a steady one is refused too: the mean of the two would be
+    // half a steady rate.
+    res[7] = drained();
+    res[6] = d(0.5, false);
+    assert!(aggregate(&r, &res).is_err());
+}
+
+#[test]
+fn a_cached_table_whose_entry_is_no_steady_rate_is_not_served() {
+    // A table an earlier version computed and cached with a drained case is refused when
+    // served from the table cache, as when computed.
+    let dir = tempfile::tempdir().unwrap();
+    let r = req(1);
+    let mut res = vec![d(0.5, false); 8];
+    res[2] = drained();
+    // The table as the earlier version wrote it: the drained case's rate as A 30's.
+    let mut entries = aggregate(&r, &vec![d(0.5, false); 8]).unwrap();
+    entries[1].rate_g_per_s = (0.5 + res[2].rate_kg_s) / 2.0 * 1e3;
+    let table = rates::RateTable {
+        provenance: rates::Provenance {
+            source: "dem".into(),
+            inputs_sha256: r.inputs_hash(),
+            ..Default::default()
+        },
+        entries,
+    };
+    let h = r.inputs_hash();
+    std::fs::write(
+        dir.path().join(format!("rates-{h}.toml")),
+        table.to_toml_string(),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.path().join(format!("rates-{h}.cases.json")),
+        serde_json::to_string(&res).unwrap(),
+    )
+    .unwrap();
+    let e = dem::rate_run::compute(&r, Some(dir.path()), false)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("no steady rate for class A at 30 mm, seed 1"),
+        "{e}"
+    );
+}
+
+#[test]
+fn rates_refuses_an_entry_whose_bed_drained_before_the_steady_window() {
+    // The dozen pellets' 7 g at 34 mm with the default 1.5 s window (options the request's
+    // check takes): the bed has drained by about 0.2 s, before the steady window (from
+    // 0.15 s) holds three samples. The table used to be written with the mean over the
+    // whole flow as the entry's rate; now it is refused naming the case, and the case
+    // stays in the case cache.
     let dir = tempfile::tempdir().unwrap();
     let cache = dir.path().join("cache");
     let out = dir.path().join("t.toml");
     let os = std::ffi::OsStr::new;
     let (ok, err) = dozen_rates(&[
-        os("--max-flow-s"),
-        os("0.01"),
         os("--cache-dir"),
         cache.as_os_str(),
         os("--out"),
@@ -1600,7 +1757,58 @@ fn a_table_whose_entry_neither_flowed_nor_clogged_names_it_and_keeps_its_cases()
     ]);
     assert!(!ok, "{err}");
     assert!(
-        err.contains("class C at 34 mm") && err.contains("seed 3 passed 0.0 of"),
+        err.contains("[1/1] C 34 mm seed 3: "),
+        "it ran its case: {err}"
+    );
+    for want in [
+        "no steady rate for class C at 34 mm, seed 3: 80 % of its 7.0 g had passed by",
+        "steady window from 0.15 s held",
+        "raise --fill-g, now 7.2 g",
+    ] {
+        assert!(err.contains(want), "{want:?} in {err}");
+    }
+    assert!(!out.exists());
+    assert_eq!(files_under(&cache.join("cases")).len(), 1);
+    // ... and the same again, its case served from the case cache, is refused the same.
+    let (ok, again) = dozen_rates(&[
+        os("--cache-dir"),
+        cache.as_os_str(),
+        os("--out"),
+        out.as_os_str(),
+    ]);
+    assert!(
+        !ok && again.contains("no steady rate for class C at 34 mm"),
+        "{again}"
+    );
+    assert!(!again.contains("[1/1]"), "it ran its case again: {again}");
+    assert!(!out.exists());
+}
+
+#[test]
+fn a_table_whose_entry_neither_flowed_nor_clogged_names_it_and_keeps_its_cases() {
+    // The dozen pellets at a 2 mm opening (a third of a pellet's diameter) in the shortest
+    // window a table takes, 0.21 s: nothing reaches the zone, and no stall fits (it needs
+    // 0.3 s after the 0.05 s stroke). The table is refused with the case named, and the
+    // computed case stays in the case cache (the table is not written, nor its table-cache
+    // entry). (Until session 53 a 0.01 s window, which the request's check now refuses.)
+    let dir = tempfile::tempdir().unwrap();
+    let cache = dir.path().join("cache");
+    let out = dir.path().join("t.toml");
+    let os = std::ffi::OsStr::new;
+    let (ok, err) = rates_on(
+        &dozen_with(&[("--baffle-mm", "2")]),
+        &[
+            os("--max-flow-s"),
+            os("0.21"),
+            os("--cache-dir"),
+            cache.as_os_str(),
+            os("--out"),
+            out.as_os_str(),
+        ],
+    );
+    assert!(!ok, "{err}");
+    assert!(
+        err.contains("class C at 2 mm") && err.contains("seed 3 passed 0.0 of"),
         "{err}"
     );
     assert!(
@@ -1865,7 +2073,7 @@ fn rates_leaves_the_previous_table_whole_when_it_cannot_write_the_new_one() {
         std::ffi::OsStr::new("--out"),
         out.as_os_str(),
     ];
-    let (ok, err) = dozen_rates(&flags);
+    let (ok, err) = rates_on(&steady_pellets(), &flags);
     assert!(ok, "{err}");
     let before = std::fs::read(&out).unwrap();
     assert!(before.len() > 1024, "{} bytes", before.len());
@@ -1876,7 +2084,7 @@ fn rates_leaves_the_previous_table_whole_when_it_cannot_write_the_new_one() {
         .arg("trap '' XFSZ; ulimit -f 1; exec \"$0\" \"$@\"")
         .arg(env!("CARGO_BIN_EXE_dem"))
         .arg("rates")
-        .args(&DOZEN_PELLETS[1..])
+        .args(steady_pellets())
         .args(["--threads", "1"])
         .args(flags)
         .output()
