@@ -186,6 +186,16 @@ pub async fn scan(
     })
 }
 
+/// `bench accuracy --load-cell-hz`: the plant's load cell conversion rate, a positive finite
+/// number of Hz (the plant's own check refuses the rest too, but only once a run starts).
+pub fn load_cell_hz(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("must be a positive number of Hz, got {v}")),
+        Err(e) => Err(format!("not a number of Hz ({e}): {text:?}")),
+    }
+}
+
 /// The accuracy benchmark's station: config/bench-accuracy.toml, embedded.
 pub const ACCURACY_TOML: &str = include_str!("../config/bench-accuracy.toml");
 
@@ -555,6 +565,18 @@ mod tests {
         assert!(m.after_first_ten.is_none(), "{:?}", m.after_first_ten);
         let json = serde_json::to_value(&r).unwrap();
         assert!(json["modes"][0]["after_first_ten"].is_null(), "{json}");
+    }
+
+    #[test]
+    fn a_load_cell_rate_is_a_positive_number_of_hz() {
+        assert_eq!(load_cell_hz("80"), Ok(80.0));
+        assert_eq!(load_cell_hz(" 1e3 "), Ok(1000.0));
+        for bad in ["0", "-80", "inf", "NaN"] {
+            let e = load_cell_hz(bad).unwrap_err();
+            assert!(e.contains("must be a positive number of Hz"), "{bad}: {e}");
+        }
+        let e = load_cell_hz("fast").unwrap_err();
+        assert!(e.contains("not a number of Hz") && e.contains("\"fast\""), "{e}");
     }
 
     #[test]

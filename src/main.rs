@@ -101,6 +101,10 @@ enum BenchCmd {
         /// first ten feeds per seed and its median (how much of a result is the seed's luck).
         #[arg(long, value_delimiter = ',')]
         seeds: Option<Vec<u64>>,
+        /// Run the plant's load cell at this conversion rate, Hz (default: the plant file's
+        /// `load_cell_rate_hz`; 80 is a common weighing amplifier's).
+        #[arg(long, value_parser = load_cell_hz)]
+        load_cell_hz: Option<f64>,
     },
     /// Scan lateness of the station program on the simulated plant vs a bare sleep loop.
     Scan {
@@ -121,6 +125,11 @@ enum BenchCmd {
 }
 
 use fieldbus::cli::seconds;
+
+/// A conversion rate on the command line: a positive finite number of Hz.
+fn load_cell_hz(text: &str) -> Result<f64, String> {
+    feedstation::bench::load_cell_hz(text)
+}
 
 /// A number of milliseconds on the command line: finite and not negative (`inf` panicked
 /// where the poll interval was made), at most what a `Duration` holds.
@@ -383,6 +392,7 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                 config,
                 feeds_csv,
                 seeds,
+                load_cell_hz,
             } => {
                 use plc::config::DosingMode as M;
                 let feeds = usize::try_from(feeds).context("--feeds")?;
@@ -402,6 +412,10 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                     )
                     .map_err(|e| anyhow::anyhow!("{e}"))?,
                 };
+                let mut base = base;
+                if let Some(hz) = load_cell_hz {
+                    base.config.plant.load_cell_rate_hz = hz;
+                }
                 let r = feedstation::bench::accuracy(&base, &modes, feeds)?;
                 if let Some(path) = &feeds_csv {
                     std::fs::write(path, r.records_csv())
@@ -453,9 +467,9 @@ fn real_main(cli: Cli) -> anyhow::Result<()> {
                         |p| p.display().to_string(),
                     );
                     println!(
-                        "plant {plant} (seed {}), {} feeds per target; \
+                        "plant {plant} (seed {}, load cell {} Hz), {} feeds per target; \
                          mass = the plant's true dispensed mass",
-                        r.plant_seed, r.feeds_per_target
+                        r.plant_seed, base.config.plant.load_cell_rate_hz, r.feeds_per_target
                     );
                     println!(
                         "{:15} {:>8} {:>6} {:>10} {:>8} {:>9} {:>8}",
