@@ -20,6 +20,7 @@
 //!    in maintenance mode that respects the upper limit switch.
 
 use crate::config::{DosingMode, ProgramConfig, TagCheck};
+use crate::conversions::ConversionClock;
 use crate::events::{Alarm, Event, EventKind, FeedOutcome};
 use crate::image::{
     DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ServoCommandKind, TagInput,
@@ -166,10 +167,12 @@ pub struct Feed {
     pub settled: bool,
     /// When the drive first reported the closing move done.
     pub close_done_ms: Option<f64>,
-    /// Gravimetric: (time, net reading) during the steady part of the hold, the model's rate
-    /// at the opening, and the flow scale applied to the preact at the close.
+    /// Gravimetric: (time, net reading) of each conversion during the steady part of the
+    /// hold, the model's rate at the opening, and the flow scale applied to the preact at
+    /// the close.
     pub flow_samples: Vec<(f64, f64)>,
-    /// Gravimetric: the last `CELL_WINDOW` (time, net reading) samples of the hold.
+    /// Gravimetric: the hold's latest conversions as (time, net reading): those of the last
+    /// [`CELL_WINDOW_MS`], at least [`CELL_MIN_CONVERSIONS`].
     pub cell_window: std::collections::VecDeque<(f64, f64)>,
     pub model_rate_g_per_s: f64,
     pub preact_scale: f64,
@@ -182,7 +185,10 @@ pub struct Feed {
     /// reading returns before the plan closed the feed. The hold and the feed's estimate
     /// follow it.
     pub fallback_ratio: Option<f64>,
-    /// Gravimetric: (ms since the hold began, net reading) of every scan of the hold.
+    /// Gravimetric: (ms since the hold began, net reading) of the hold's first reading and
+    /// of every new conversion after it (a reading that differs from the one before: a
+    /// reading held between two conversions says nothing new, and its time is not the
+    /// time it was taken).
     pub curve: Vec<(f64, f64)>,
     /// Gravimetric: the matched filter's running sums over this hold.
     pub matched: MatchSums,
@@ -247,10 +253,23 @@ fn profile_factor(ratio: Option<f64>, profile_over_key: f64, (lo, hi): (f64, f64
 /// lag at the planned rate): room for a flight and lag twice the configured guesses.
 const PREACT_BOUND_FACTOR: f64 = 2.0;
 
-/// Samples of the short straight-line fit of a gravimetric reading (20 ms at a 1 ms scan:
-/// the end value of the fit has about half the noise of one sample, and the flow's curvature
-/// over 20 ms is negligible).
-const CELL_WINDOW: usize = 20;
+/// The short straight-line fit of a gravimetric reading is over the conversions of the
+/// last 20 ms (20 at a 1 ms scan and a 1 kHz cell: the end value of the fit has about half
+/// the noise of one sample, and the flow's curvature over 20 ms is negligible) ...
+const CELL_WINDOW_MS: f64 = 20.0;
+/// ... and at least three conversions, however slow the cell (an 80 Hz cell has one or two
+/// in 20 ms; three span 25 ms, over which the curvature is still small). The fit is used
+/// once its conversions span [`CELL_SPAN_MS`] (as the twenty samples of a 1 ms scan did).
+const CELL_MIN_CONVERSIONS: usize = 3;
+const CELL_SPAN_MS: f64 = 19.0;
+
+/// A gravimetric reading is the trough's predicted at the scan from the latest conversions
+/// (a slow cell's reading is up to a conversion interval old: at 80 Hz and 600 g/s up to
+/// 7.5 g behind, and by how much depends on where the close falls between conversions),
+/// but never further than this many learned conversion intervals past the last
+/// conversion: a reading that has stopped changing is not taken forward (the stuck-cell
+/// check sees it as it is).
+const EXTRAPOLATE_INTERVALS: f64 = 2.0;
 
 /// The least-squares line through `samples` (time ms, value): (mean time, mean value,
 /// slope per ms); the slope is None when all samples share one time.
@@ -267,9 +286,13 @@ fn fit_line(samples: &[(f64, f64)]) -> (f64, f64, Option<f64>) {
 }
 
 /// The least-squares line through `samples` evaluated at `t`; None with fewer than
-/// `CELL_WINDOW` samples.
+/// [`CELL_MIN_CONVERSIONS`] samples or spanning less than [`CELL_SPAN_MS`].
 fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
-    if samples.len() < CELL_WINDOW {
+    let span = match (samples.first(), samples.last()) {
+        (Some(a), Some(b)) => b.0 - a.0,
+        _ => 0.0,
+    };
+    if samples.len() < CELL_MIN_CONVERSIONS || span < CELL_SPAN_MS {
         return None;
     }
     let (mt, mm, slope) = fit_line(samples);
@@ -612,6 +635,8 @@ pub struct Program {
     /// Each learning key's reference rate at its opening, g/s: see
     /// [`Program::key_reference_g_per_s`].
     key_ref: BTreeMap<String, f64>,
+    /// The load cell's conversion interval as the gravimetric holds' readings show it.
+    conversions: ConversionClock,
     /// The drive has reported itself referenced since the start, and has not dropped its
     /// flag since other than in a reference run (which clears the drive's flag, not its
     /// counter): only then is its counter the baffle's position, and an absolute move to
@@ -692,6 +717,7 @@ impl Program {
             last_period_ms: 1.0,
             wall_offset_ms: None,
             key_ref,
+            conversions: ConversionClock::default(),
             referenced: false,
             home_on_limit: false,
             limit_from: None,
@@ -1809,6 +1835,7 @@ impl Program {
             State::Opening { since_ms, mut feed } => {
                 if self.move_done(inp) {
                     feed.hold_started_ms = Some(now);
+                    self.conversions.restart();
                     self.emit(
                         io,
                         tick,
@@ -1870,12 +1897,36 @@ impl Program {
                             self.fault(out, true, false);
                             return;
                         }
+                        // Only a new conversion is a sample of the trough, taken now (a
+                        // reading held since an earlier scan is that scan's sample); a cell
+                        // that converts every scan gives one every scan, repeats included.
+                        let changed = self.conversions.observe(now, net);
+                        let fresh = changed || self.conversions.every_scan(self.last_period_ms);
+                        let sample = fresh.then_some((now, net));
+                        if let Some(c) = sample {
+                            feed.cell_window.push_back(c);
+                        }
+                        while feed.cell_window.len() > CELL_MIN_CONVERSIONS
+                            && feed
+                                .cell_window
+                                .front()
+                                .is_some_and(|f| f.0 <= now - CELL_WINDOW_MS)
+                        {
+                            feed.cell_window.pop_front();
+                        }
+                        // Where the fits are read: now, or as far past the last conversion
+                        // as the learned interval allows.
+                        let at = self.reading_time(now, &feed);
                         // The preact scales with the flow the load cell sees in this feed
                         // (it is mostly mass in the air and in the closing stroke).
-                        let (slope_scale, fitted) = self.flow_scale(now, start, net, &mut feed);
-                        feed.curve.push((now - start, net));
+                        let (slope_scale, fitted) =
+                            self.flow_scale(start, sample, at, &mut feed);
+                        let since_start = sample.map(|(t, y)| (t - start, y));
+                        if let Some(c) = since_start {
+                            feed.curve.push(c);
+                        }
                         let scale = self
-                            .matched_scale(&mut feed, now - start, net)
+                            .matched_scale(&mut feed, since_start)
                             .unwrap_or(slope_scale);
                         // Whatever the estimators made of this feed, the close condition
                         // only ever compares numbers.
@@ -1883,13 +1934,9 @@ impl Program {
                         feed.preact_scale = scale;
                         // A straight-line fit is a less noisy reading of the trough than one
                         // sample: over the steady flow once there is one, else over the last
-                        // few samples (short feeds close before the flow is steady).
-                        feed.cell_window.push_back((now, net));
-                        if feed.cell_window.len() > CELL_WINDOW {
-                            feed.cell_window.pop_front();
-                        }
+                        // few conversions (short feeds close before the flow is steady).
                         let reading = fitted
-                            .or_else(|| line_at(feed.cell_window.make_contiguous(), now))
+                            .or_else(|| line_at(feed.cell_window.make_contiguous(), at))
                             .filter(|r| r.is_finite())
                             .unwrap_or(net);
                         let reached = reading >= feed.intent.target_g - feed.preact_g * scale;
@@ -2437,25 +2484,43 @@ impl Program {
         Some(inp.scale?.grams - feed.scale_before_g?)
     }
 
+    /// Where a gravimetric hold's fits are read at scan time `now`: now, but no further
+    /// than [`EXTRAPOLATE_INTERVALS`] learned conversion intervals past the hold's last
+    /// conversion, and at that conversion while no interval is learned yet.
+    fn reading_time(&self, now: f64, feed: &Feed) -> f64 {
+        let Some(&(last, _)) = feed.cell_window.back() else {
+            return now;
+        };
+        let reach = self
+            .conversions
+            .interval_ms()
+            .map_or(0.0, |t| EXTRAPOLATE_INTERVALS * t);
+        now.min(last + reach)
+    }
+
     /// This feed's flow relative to the usual one of its profile, from a least-squares slope
-    /// of the load cell over the hold once the flow reaching the scale is steady (1 until
-    /// there are 50 ms of samples; bounded to ±10 % so a disturbed reading cannot swing the
-    /// preact).
+    /// of the load cell's conversions over the hold once the flow reaching the scale is
+    /// steady (1 until they span 50 ms; bounded to ±10 % so a disturbed reading cannot swing
+    /// the preact), and the fitted line's reading at `at` (see [`Program::reading_time`]).
+    /// `sample` is this scan's new conversion, if any.
     fn flow_scale(
         &self,
-        now: f64,
         hold_start: f64,
-        net: f64,
+        sample: Option<(f64, f64)>,
+        at: f64,
         feed: &mut Feed,
     ) -> (f64, Option<f64>) {
         let g = &self.cfg.feed.gravimetric;
         let steady_from = hold_start + (g.in_flight_s + 2.0 * g.scale_lag_s) * 1000.0;
-        if now < steady_from {
-            return (1.0, None);
+        if let Some(c) = sample.filter(|c| c.0 >= steady_from) {
+            feed.flow_samples.push(c);
         }
-        feed.flow_samples.push((now, net));
-        let n = feed.flow_samples.len() as f64;
-        if n < 2.0 || now - feed.flow_samples[0].0 < 50.0 || feed.model_rate_g_per_s <= 0.0 {
+        let (Some(first), Some(last)) = (feed.flow_samples.first(), feed.flow_samples.last())
+        else {
+            return (1.0, None);
+        };
+        let window_ms = last.0 - first.0;
+        if feed.flow_samples.len() < 2 || window_ms < 50.0 || feed.model_rate_g_per_s <= 0.0 {
             return (1.0, None);
         }
         let (mt, mm, slope) = fit_line(&feed.flow_samples);
@@ -2464,10 +2529,9 @@ impl Program {
         };
         // A short window gives a noisy slope: shrink towards the model in proportion
         // (50 ms of samples count half).
-        let window_ms = now - feed.flow_samples[0].0;
         let w = window_ms / (window_ms + 50.0);
         let raw = slope * 1000.0 / feed.model_rate_g_per_s;
-        let fitted = Some(mm + slope * (now - mt));
+        let fitted = Some(mm + slope * (at - mt));
         feed.flow_ratio = Some(raw);
         // Relative to what the load cell usually shows for this profile at this point of a
         // feed (the table's rate may be off, and the lagging cell shows less than the flow
@@ -2486,19 +2550,26 @@ impl Program {
     /// the same time since the hold began). The flow scatters as a factor on the whole curve,
     /// so the least-squares factor uses every sample, the early curved ones included, not a
     /// short slope. The estimate is shrunk towards 1 by its standard error against the
-    /// feed-to-feed scatter and bounded to ±10 %. None without a template yet.
-    fn matched_scale(&self, feed: &mut Feed, t: f64, y: f64) -> Option<f64> {
+    /// feed-to-feed scatter and bounded to ±10 %. None without a template yet. `sample` is
+    /// this scan's new conversion (ms since the hold began, net reading), if any: only
+    /// conversions are samples (a held reading repeated over the scans until the next
+    /// conversion would weigh each conversion by how long it held, and its residuals, all of
+    /// one sign within a hold, would pass for independent noise).
+    fn matched_scale(&self, feed: &mut Feed, sample: Option<(f64, f64)>) -> Option<f64> {
         let template = self.learned.templates.get(&feed.key)?;
         // Regressors: the template and its time derivative (a shift of the curve by a scan
         // or two, from where the hold's start fell within a scan, is not a flow change).
         // The template does not change during a feed, so the normal equations are kept as
-        // running sums: one lookup per scan, not a pass over the whole hold.
-        let i = t.round() as usize;
-        let slope = i.checked_sub(MATCH_DIFF).and_then(|a| {
-            Some((template.get(i + MATCH_DIFF)? - template.get(a)?) / (2 * MATCH_DIFF) as f64)
+        // running sums: one lookup per conversion, not a pass over the whole hold.
+        let point = sample.and_then(|(t, y)| {
+            let i = t.round() as usize;
+            let d = i.checked_sub(MATCH_DIFF).and_then(|a| {
+                Some((template.get(i + MATCH_DIFF)? - template.get(a)?) / (2 * MATCH_DIFF) as f64)
+            })?;
+            Some((*template.get(i)?, d, y))
         });
         let q = &mut feed.matched;
-        if let (Some(&m), Some(d)) = (template.get(i), slope)
+        if let Some((m, d, y)) = point
             && m > MATCH_MIN_G
         {
             q.n += 1;
@@ -2530,34 +2601,36 @@ impl Program {
         Some((1.0 + (f - 1.0) * w).clamp(0.9, 1.1)).filter(|s| s.is_finite())
     }
 
-    /// Folds a completed gravimetric feed's readings into its profile's template.
+    /// Folds a completed gravimetric feed's readings into its profile's template: its
+    /// conversions taken onto the template's 1 ms steps, linearly between two conversions
+    /// (the trough's mass went on between them; the reading held there did not), the first
+    /// reading's value before it, up to the hold's last conversion.
     fn learn_template(&mut self, feed: &Feed) {
         let template = self.learned.templates.entry(feed.key.clone()).or_default();
         let first = template.is_empty();
-        for &(t, y) in &feed.curve {
-            let i = t.round() as usize;
-            if i >= MATCH_MAX_SAMPLES {
-                break;
+        let Some(&(end, _)) = feed.curve.last() else {
+            return;
+        };
+        let end = (end.round().max(0.0) as usize).min(MATCH_MAX_SAMPLES - 1);
+        if template.len() <= end {
+            template.resize(end + 1, f64::NAN);
+        }
+        let mut k = 0;
+        for (i, m) in template.iter_mut().enumerate().take(end + 1) {
+            let t = i as f64;
+            while k + 1 < feed.curve.len() && feed.curve[k + 1].0 <= t {
+                k += 1;
             }
-            if template.len() <= i {
-                template.resize(i + 1, f64::NAN);
-            }
-            let m = &mut template[i];
+            let (t0, y0) = feed.curve[k];
+            let y = match feed.curve.get(k + 1) {
+                Some(&(t1, y1)) if t >= t0 && t1 > t0 => y0 + (y1 - y0) * (t - t0) / (t1 - t0),
+                _ => y0,
+            };
             *m = if first || m.is_nan() {
                 y
             } else {
                 *m + TEMPLATE_GAIN * (y - *m)
             };
-        }
-        // The hold starts at zero; indices a scan skipped take their left neighbour's value
-        // (so the start first: a late first scan leaves the indices before it unset).
-        if template.first().is_some_and(|m| m.is_nan()) {
-            template[0] = 0.0;
-        }
-        for i in 1..template.len() {
-            if template[i].is_nan() {
-                template[i] = template[i - 1];
-            }
         }
     }
 
