@@ -1868,10 +1868,18 @@ impl Program {
             State::Holding { mut feed } => {
                 let start = feed.hold_started_ms.unwrap_or(now);
                 // The cell decides nothing once the animal has left (it may have eaten from
-                // the trough): the planned hold closes the feed, as a timed one.
+                // the trough): the planned hold closes the feed, as a timed one. Nor while
+                // the entrance is clear before it counts as gone: a leaving animal takes
+                // from the trough as it goes (the simulated one empties it), and in the
+                // ANIMAL_LEFT_MS until it counted as gone the cell read a trough that had
+                // lost what the hold had put in it and held the gate open to make it up (a
+                // 450 g feed of the accuracy bench came out 568 g). A beam cleared for a
+                // moment only suspends the cell, as a dropout of its link does.
+                let entrance_clear = self.cfg.acquisition.require_presence
+                    && self.entrance_clear_since.is_some();
                 let reading = self
                     .gravimetric_reading(inp, &feed)
-                    .filter(|_| !feed.planned_close && !feed.animal_left);
+                    .filter(|_| !feed.planned_close && !feed.animal_left && !entrance_clear);
                 let done = match reading {
                     // Closed loop: close when the trough has the target less the preact, or
                     // at the hold limit whatever the scale says.
