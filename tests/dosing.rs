@@ -173,6 +173,44 @@ fn gravimetric_after_ten(flow_sd: f64, n: usize, seed: u64) -> (f64, Vec<f64>) {
     (mae, late)
 }
 
+/// Gravimetric lamb feeds as [`gravimetric_after_ten`]'s (80 ms lag, 0.15 s fall, 0.1 g
+/// steps) with a load cell converting at `hz`, without noise and without flow scatter: the
+/// mean absolute error % of the feeds after the first ten, and those feeds.
+fn slow_cell_after_ten(hz: f64, n: usize, seed: u64) -> (f64, Vec<f64>) {
+    let mut g = station(DosingMode::Gravimetric, |l| {
+        let p = &mut l.config.plant;
+        p.seed = seed;
+        p.load_cell_rate_hz = hz;
+        p.load_cell_resolution_g = 0.1;
+        p.load_cell_tau_s = 0.08;
+        p.in_flight_delay_s = 0.15;
+    });
+    let late = feeds(&mut g, n)[10..].to_vec();
+    let mae = late.iter().map(|m| err_pct(*m).abs()).sum::<f64>() / late.len() as f64;
+    (mae, late)
+}
+
+/// A load cell converting at 80 Hz (a common weighing amplifier's rate) holds each reading
+/// for 12.5 ms: at the lamb's 600 g/s the trough is up to 7.5 g ahead of it, by how much
+/// depending on where the close falls between two conversions. The program takes only the
+/// conversions as samples and reads its fits at the scan; before, it fitted every scan's held
+/// reading, and the same feeds came out 0.15-0.26 % off (median of seeds 1-5: 0.19 %),
+/// where a 1 kHz cell gives 0.056 % (the 1 ms scan: 0.54 g per scan of hold). Now
+/// 0.064-0.104 % (median 0.078 %). The cell has no noise and the flow no scatter here, so
+/// what is left is the timing alone; the bound, 0.12 %, lies between the old median and
+/// the new one with room on both sides.
+/// A median of five seeds: the seed moves the arrivals, and with them where the closes fall
+/// between conversions.
+#[test]
+fn a_load_cell_converting_at_80_hz_closes_near_where_a_1_khz_one_does() {
+    let mut maes: Vec<f64> = (1..=5)
+        .map(|seed| slow_cell_after_ten(80.0, 25, seed).0)
+        .collect();
+    maes.sort_by(f64::total_cmp);
+    eprintln!("80 Hz cell: mean abs error after ten feeds, seeds 1-5: {maes:.3?}");
+    assert!(maes[2] < 0.12, "median {:.3} % of {maes:.3?}", maes[2]);
+}
+
 #[test]
 fn gravimetric_mode_beats_flow_scatter_with_a_noisy_lagging_load_cell() {
     let (mae, late) = gravimetric_after_ten(0.003, 25, 7);
@@ -324,6 +362,16 @@ fn gravimetric_matched_filter_sees_this_feeds_flow_before_a_short_feed_closes() 
 /// landing in the trough as each settles, then one whose animal walks off just after the
 /// hold began. Its true mass.
 fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig), stones: usize) -> f64 {
+    animal_leaves_after_twelve_at(cell, stones, 0.0)
+}
+
+/// As [`animal_leaves_after_twelve`], the animal leaving once the trough holds `leave_at_g`
+/// of the feed (the plant's animal eats the trough empty as it leaves).
+fn animal_leaves_after_twelve_at(
+    cell: impl FnOnce(&mut plant::PlantConfig),
+    stones: usize,
+    leave_at_g: f64,
+) -> f64 {
     let mut g = station(DosingMode::Gravimetric, |l| {
         lamb_flows_at(l, 0.9);
         cell(&mut l.config.plant);
@@ -351,7 +399,7 @@ fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig), stones
         assert!(tries <= 6, "the animal never left mid-feed");
         let (before, gone) = (count(&g, holds), count(&g, left));
         let t0 = g.t_ms;
-        while count(&g, holds) == before {
+        while count(&g, holds) == before || g.plant.trough_g() < leave_at_g {
             assert!(g.t_ms - t0 < 30_000.0, "no feed began");
             g.step();
         }
@@ -376,6 +424,19 @@ fn animal_leaves_after_twelve(cell: impl FnOnce(&mut plant::PlantConfig), stones
 #[test]
 fn a_gravimetric_feed_whose_animal_left_closes_at_the_flow_the_cell_has_shown() {
     let m = animal_leaves_after_twelve(|_| {}, 0);
+    assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
+}
+
+/// The animal leaves in the middle of the hold, with 80 g of the feed in the trough, and
+/// eats it as it goes. Before, the cell went on deciding until the entrance had been clear
+/// for `ANIMAL_LEFT_MS` (300 ms), on a trough 80 g short of what the hold had put in, and
+/// held the gate open to make that up: 363.1 g of 300 (in the accuracy bench at 80 Hz, one
+/// 450 g feed came out 568 g so). Now the cell decides nothing while the entrance is clear
+/// and the plan closes the feed at the flow the key has delivered: as the feed whose animal
+/// left at once above, bound as above.
+#[test]
+fn an_animal_leaving_mid_hold_with_the_trough_does_not_hold_the_gate_open() {
+    let m = animal_leaves_after_twelve_at(|_| {}, 0, 80.0);
     assert!(err_pct(m).abs() < 0.5, "{m} g of 300");
 }
 
