@@ -576,7 +576,10 @@ mod tests {
             assert!(e.contains("must be a positive number of Hz"), "{bad}: {e}");
         }
         let e = load_cell_hz("fast").unwrap_err();
-        assert!(e.contains("not a number of Hz") && e.contains("\"fast\""), "{e}");
+        assert!(
+            e.contains("not a number of Hz") && e.contains("\"fast\""),
+            "{e}"
+        );
     }
 
     #[test]

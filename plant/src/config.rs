@@ -256,7 +256,8 @@ impl Default for PlantConfig {
 /// shows the trough up to a conversion late: with `load_cell_rate_hz = 80` the gravimetric
 /// benchmark's error after ten feeds goes from 0.096 % to 0.600 % on its seed and from
 /// 0.077 % to 0.164 % on the median of seeds 1-3, at 200 Hz to 0.105 % and 0.098 %
-/// (session 52). A plant stepped coarser than a conversion shows only each step's last
+/// (session 52; since session 53 the program samples only new conversions: 0.126 % and
+/// 0.117 % at 80 Hz, 0.092 % and 0.096 % at 200 Hz, README.md). A plant stepped coarser than a conversion shows only each step's last
 /// conversion, so at this default the noise the program sees is the cell's for steps up
 /// to 1 ms; a plant file that steps coarser sets a slower cell.
 pub const LOAD_CELL_RATE_HZ: f64 = 1000.0;

@@ -1875,8 +1875,8 @@ impl Program {
                 // lost what the hold had put in it and held the gate open to make it up (a
                 // 450 g feed of the accuracy bench came out 568 g). A beam cleared for a
                 // moment only suspends the cell, as a dropout of its link does.
-                let entrance_clear = self.cfg.acquisition.require_presence
-                    && self.entrance_clear_since.is_some();
+                let entrance_clear =
+                    self.cfg.acquisition.require_presence && self.entrance_clear_since.is_some();
                 let reading = self
                     .gravimetric_reading(inp, &feed)
                     .filter(|_| !feed.planned_close && !feed.animal_left && !entrance_clear);
@@ -1927,8 +1927,7 @@ impl Program {
                         let at = self.reading_time(now, &feed);
                         // The preact scales with the flow the load cell sees in this feed
                         // (it is mostly mass in the air and in the closing stroke).
-                        let (slope_scale, fitted) =
-                            self.flow_scale(start, sample, at, &mut feed);
+                        let (slope_scale, fitted) = self.flow_scale(start, sample, at, &mut feed);
                         let since_start = sample.map(|(t, y)| (t - start, y));
                         if let Some(c) = since_start {
                             feed.curve.push(c);
