@@ -328,8 +328,10 @@ impl std::fmt::Display for Summary {
         if let Some(s) = &self.scan {
             write!(
                 f,
-                ", scan lateness p99 {} us, {} overruns in {} cycles",
-                s.p99_us, s.overruns, s.cycles
+                // `overruns` counts the periods skipped (a scan late by three periods skips
+                // two or three), not the scans that ran late: it can exceed the scans.
+                ", scan lateness p99 {} us, {} scans with {} periods missed",
+                s.p99_us, s.cycles, s.overruns
             )?;
         }
         Ok(())

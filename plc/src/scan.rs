@@ -214,7 +214,10 @@ pub struct LoopSummary {
     pub p99_us: u64,
     pub p999_us: u64,
     pub max_us: u64,
+    /// Scans run.
     pub cycles: u64,
+    /// Periods missed and skipped (not replayed): a scan late by several periods counts
+    /// each, so this can exceed `cycles` on a starved machine.
     pub overruns: u64,
 }
 
