@@ -130,7 +130,8 @@ pub struct AcquisitionConfig {
     pub tag_check: TagCheck,
     /// A tag is accepted once the same id has been read this many times in a row.
     pub debounce_reads: u32,
-    /// A repeat of the last fed tag within this window is ignored, ms.
+    /// A repeat of the last fed tag within this window from the end of its feed is
+    /// ignored, ms; also across a restart (the ledger's last feed, read at the start).
     pub repeat_window_ms: f64,
     /// Only accept a tag while the entrance sensor sees an animal: one decision (fed,
     /// refused, unknown) per arrival. Without the sensor (`false`) one decision per visit,

@@ -53,6 +53,31 @@ pub struct FeedResult {
     pub closed_wall_ms: i64,
 }
 
+impl FeedResult {
+    /// The feed dispensed: it was measured, or its estimate is above 0 g. A feed that ended
+    /// before its opening was commanded records neither (estimate 0 g, no measurement), and
+    /// only a feed whose baffle opened starts the program's repeat window; [`LastFed`] reads
+    /// the ledger by this rule. An opened feed cut short before the baffle moved (an
+    /// emergency stop in the scan that commanded the opening) also records 0 g: it
+    /// dispensed nothing and is not counted.
+    pub fn dispensed(&self) -> bool {
+        self.measured_g.is_some() || self.estimated_g > 0.0
+    }
+}
+
+/// The latest feed in a ledger that dispensed ([`FeedResult::dispensed`]; the latest by
+/// feed id): its tag and when it ended, on the wall clock. The daemon hands it to the
+/// program at start-up (`Program::set_last_fed_before`), so that the repeat window
+/// (`acquisition.repeat_window_ms`) runs on across a restart; it is in the trace's header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct LastFed {
+    pub tag: u64,
+    /// The feed's `closed_wall_ms`, ms since the Unix epoch: when its baffle was confirmed
+    /// closed, or, for a feed a crash left open, the end of its planned hold
+    /// ([`recovered_closed_wall_ms`]).
+    pub closed_wall_ms: i64,
+}
+
 /// A number that may be `null` (NaN: not known), as serde_json writes a NaN.
 fn nan_if_null<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
     Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
@@ -281,6 +306,37 @@ impl JsonlStore {
             }
         }
         Ok(out)
+    }
+}
+
+impl JsonlStore {
+    /// The latest feed in the file that dispensed ([`LastFed`]), None if there is none.
+    /// Read after the start-up's results for the feeds left open are written, so that a
+    /// feed a crash cut short counts too.
+    pub fn last_fed(&self) -> Result<Option<LastFed>, StoreError> {
+        let mut tags = std::collections::HashMap::new();
+        let mut last: Option<(u64, LastFed)> = None;
+        for r in Self::read_all(&self.path)? {
+            match r {
+                LedgerRequest::Intent(i) => {
+                    tags.insert(i.feed_id, i.tag);
+                }
+                LedgerRequest::Result(r) if r.dispensed() => {
+                    // A result without its intent names no tag: left out.
+                    if let Some(&tag) = tags.get(&r.feed_id)
+                        && last.is_none_or(|(id, _)| r.feed_id > id)
+                    {
+                        let fed = LastFed {
+                            tag,
+                            closed_wall_ms: r.closed_wall_ms,
+                        };
+                        last = Some((r.feed_id, fed));
+                    }
+                }
+                _ => {}
+            }
+        }
+        Ok(last.map(|(_, f)| f))
     }
 }
 
@@ -659,6 +715,46 @@ mod tests {
         assert_eq!(open.len(), 1);
         assert_eq!(open[0].feed_id, 2);
         assert_eq!(s.max_feed_id().unwrap(), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The journal's last fed tag is the latest feed that dispensed: a later feed that
+    /// never opened (0 g, unmeasured) and one still open do not count; a measured feed
+    /// does, whatever its estimate.
+    #[test]
+    fn jsonl_last_fed_is_the_latest_feed_that_dispensed() {
+        let dir = std::env::temp_dir().join(format!("plc-last-fed-{}", std::process::id()));
+        let path = dir.join("feeds.jsonl");
+        let _ = std::fs::remove_file(&path);
+        let mut s = JsonlStore::open(&path).unwrap();
+        assert_eq!(s.last_fed().unwrap(), None);
+        let fed = |s: &mut JsonlStore, id: u64, tag: u64, est: f64, measured: Option<f64>| {
+            s.record_intent(&FeedIntent { tag, ..intent(id) }).unwrap();
+            s.record_result(&FeedResult {
+                feed_id: id,
+                outcome: FeedOutcome::Completed,
+                actual_hold_ms: 350.0,
+                estimated_g: est,
+                measured_g: measured,
+                closed_wall_ms: 1000 * id as i64,
+            })
+            .unwrap();
+        };
+        fed(&mut s, 1, 300, 300.0, None);
+        fed(&mut s, 2, 477, 0.0, Some(-0.5));
+        fed(&mut s, 3, 236, 0.0, None);
+        s.record_intent(&FeedIntent {
+            tag: 300,
+            ..intent(4)
+        })
+        .unwrap();
+        assert_eq!(
+            s.last_fed().unwrap(),
+            Some(LastFed {
+                tag: 477,
+                closed_wall_ms: 2000
+            })
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 

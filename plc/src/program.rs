@@ -10,8 +10,9 @@
 //!    time, lost links, move and homing time-outs; latching alarms and the manual reset, which
 //!    forces a reference run before automatic feeding resumes;
 //! 2. **acquisition**: new tag frames while no feed runs, validated (seed XOR rule or plain),
-//!    debounced, a repeat of the last fed tag inside the window ignored, fresh tags only, one
-//!    feed per arrival at the entrance;
+//!    debounced, a repeat of the last fed tag inside the window ignored (the window runs
+//!    from the end of its feed, one of a previous run's too: [`Program::set_last_fed_before`]),
+//!    fresh tags only, one feed per arrival at the entrance;
 //! 3. **parameters**: roster and profile lookup, ration from the [`RationPolicy`], hold time
 //!    from the feed model with the stroke mass excluded ([`plan_hold`], which the
 //!    configuration check also runs on every roster ration);
@@ -25,7 +26,7 @@ use crate::events::{Alarm, Event, EventKind, FeedOutcome};
 use crate::image::{
     DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ServoCommandKind, TagInput,
 };
-use crate::ledger::{FeedIntent, FeedResult, LedgerAck, LedgerRequest};
+use crate::ledger::{FeedIntent, FeedResult, LastFed, LedgerAck, LedgerRequest};
 use crate::rations::{MealDecision, RationPolicy};
 use rates::stroke::{TrapezoidMove, plan_feed, predicted_mass_g};
 use rates::{RateCurve, RateTable};
@@ -442,7 +443,11 @@ struct Acquisition {
     count: u32,
     /// Armed by the rising edge of the entrance sensor: one feed per arrival.
     armed: bool,
+    /// The last tag fed and when its feed ended (monotonic ms): the repeat window's start.
     last_fed: Option<(u64, f64)>,
+    /// The latest feed of a previous run ([`Program::set_last_fed_before`]), on the wall
+    /// clock until the next scan puts it on the monotonic one.
+    fed_before: Option<LastFed>,
     /// Tags already reported as ignored or refused in this visit (no event flood).
     reported: BTreeSet<u64>,
     /// Without the entrance sensor: the tags decided (fed, refused, unknown, ignored as a
@@ -871,6 +876,30 @@ impl Program {
         self.open_before = why;
     }
 
+    /// Tells the program, before its first scan, the latest feed a previous run dispensed
+    /// (the ledger's [`LastFed`]: its tag and end, on the wall clock), so that the repeat
+    /// window runs on across a restart: the next scan puts that end on the monotonic clock
+    /// by the wall time it reads, and a tag fed 27 s before a 60 s window's restart is
+    /// ignored for the first 33 s. A feed this run ends first counts instead.
+    pub fn set_last_fed_before(&mut self, last: Option<LastFed>) {
+        self.acq.fed_before = last;
+    }
+
+    /// The previous run's last feed ([`Program::set_last_fed_before`]) as the repeat
+    /// window's start, at the first scan after it was given.
+    fn carry_repeat_window(&mut self, tick: Tick) {
+        let Some(f) = self.acq.fed_before.take() else {
+            return;
+        };
+        // An end after the wall clock now (the clock stepped back since, or the ledger's
+        // clock was ahead) counts as now: the window then holds the tag for one window at
+        // most, not for the clock's error on top of it.
+        let age_ms = tick.wall_ms.saturating_sub(f.closed_wall_ms).max(0) as f64;
+        if self.acq.last_fed.is_none() && age_ms < self.cfg.acquisition.repeat_window_ms {
+            self.acq.last_fed = Some((f.tag, tick.mono_ms - age_ms));
+        }
+    }
+
     /// New feeds are blocked by [`Command::Inhibit`] (the panel's pause).
     pub fn inhibited(&self) -> bool {
         self.inhibit
@@ -901,6 +930,7 @@ impl Program {
             );
         }
         self.watch_wall_clock(tick, io);
+        self.carry_repeat_window(tick);
         let dt_s = ((now - self.last_ms) / 1000.0).max(0.0);
         if dt_s > 0.0 {
             self.last_period_ms = dt_s * 1000.0;

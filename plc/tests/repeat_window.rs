@@ -1,0 +1,198 @@
+//! The repeat window across a restart (review s53, finding 4): the previous run's last feed
+//! (`Program::set_last_fed_before`, from the ledger) holds its tag for what is left of
+//! `acquisition.repeat_window_ms`, on the program's monotonic clock, through an ideal drive
+//! that finishes every move at once.
+use plc::events::EventKind;
+use plc::image::{DigitalInput as DI, InputImage, OutputImage, ServoCommandKind};
+use plc::ledger::{LastFed, LedgerAck, LedgerRequest};
+use plc::program::{Program, ScanIo, Tick};
+use plc::rations::FixedRation;
+use rates::RateTable;
+
+mod common;
+use common::CFG;
+
+/// The wall clock at the program's monotonic 0, ms since the epoch.
+const WALL0: i64 = 1_700_000_000_000;
+/// The scan period, ms.
+const DT: f64 = 1.0;
+const LAMB: u64 = 300;
+const RAM: u64 = 477;
+
+struct Station {
+    p: Program,
+    inp: InputImage,
+    out: OutputImage,
+    t: f64,
+    last_seq: u32,
+    events: Vec<EventKind>,
+    acks: Vec<LedgerAck>,
+}
+
+impl Station {
+    /// A station with a window of `window_ms`, told that the previous run fed `before`.
+    fn new(window_ms: f64, before: Option<LastFed>) -> Station {
+        let mut cfg: plc::config::ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.acquisition.repeat_window_ms = window_ms;
+        let mut p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
+        p.set_last_fed_before(before);
+        let mut inp = InputImage::default();
+        inp.links.dio = true;
+        inp.links.servo = true;
+        inp.links.reader = true;
+        inp.set(DI::EstopOk, true);
+        inp.set(DI::AutoMode, true);
+        inp.set(DI::BinHasFeed, true);
+        let mut s = Station {
+            p,
+            inp,
+            out: OutputImage::default(),
+            t: 0.0,
+            last_seq: 0,
+            events: vec![],
+            acks: vec![],
+        };
+        s.run_until(500.0);
+        assert_eq!(s.p.state().name(), "idle");
+        s
+    }
+
+    fn step(&mut self) {
+        self.t += DT;
+        let mut io = ScanIo {
+            acks: std::mem::take(&mut self.acks),
+            ..Default::default()
+        };
+        self.p.scan(
+            Tick {
+                mono_ms: self.t,
+                wall_ms: WALL0 + self.t as i64,
+            },
+            &self.inp,
+            &mut self.out,
+            &mut io,
+        );
+        for r in io.requests {
+            if let LedgerRequest::Intent(i) = r {
+                self.acks
+                    .push(LedgerAck::IntentDurable { feed_id: i.feed_id });
+            }
+        }
+        self.events.extend(io.events.into_iter().map(|e| e.kind));
+        // An ideal drive: every command done by the next scan.
+        let s = &mut self.inp.servo;
+        s.servo_on = self.out.get(plc::image::DigitalOutput::ServoEnable);
+        let c = self.out.servo;
+        if c.seq != self.last_seq && s.servo_on {
+            self.last_seq = c.seq;
+            s.acked_seq = c.seq;
+            match c.kind {
+                ServoCommandKind::MoveAbs { target_pulses, .. } => {
+                    s.position_pulses = target_pulses;
+                    s.in_position = true;
+                    s.moving = false;
+                }
+                ServoCommandKind::Home { .. } => {
+                    s.position_pulses = 0;
+                    s.homed = true;
+                    s.in_position = true;
+                    s.moving = false;
+                }
+                _ => {}
+            }
+        }
+        let closed = s.position_pulses == 0;
+        self.inp.set(DI::HomeSwitch, closed);
+    }
+
+    fn run_until(&mut self, t_ms: f64) {
+        while self.t < t_ms {
+            self.step();
+        }
+    }
+
+    /// An animal comes to the entrance at `t_ms`, is read twice (the debounce) and, after
+    /// 2 s, leaves: what the program decided of it.
+    fn visit(&mut self, tag: u64, t_ms: f64) -> Decided {
+        self.run_until(t_ms);
+        let from = self.events.len();
+        self.inp.set(DI::AnimalAtEntrance, true);
+        self.step();
+        for _ in 0..2 {
+            self.inp.tag.seq += 1;
+            self.inp.tag.id = tag;
+            self.inp.tag.words = plc::tag::seed_words(tag);
+            self.inp.tag.check_ok = true;
+            self.run_until(self.t + 50.0);
+        }
+        self.run_until(t_ms + 2000.0);
+        self.inp.set(DI::AnimalAtEntrance, false);
+        self.run_until(self.t + 100.0);
+        let seen = &self.events[from..];
+        let fed = seen
+            .iter()
+            .any(|e| matches!(e, EventKind::FeedPlanned { tag: t, .. } if *t == tag));
+        let ignored = seen
+            .iter()
+            .any(|e| matches!(e, EventKind::TagRepeatIgnored { tag: t } if *t == tag));
+        match (fed, ignored) {
+            (true, false) => Decided::Fed,
+            (false, true) => Decided::Ignored,
+            _ => panic!("tag {tag} at {t_ms} ms: neither fed nor ignored, or both: {seen:?}"),
+        }
+    }
+}
+
+#[derive(Debug, PartialEq)]
+enum Decided {
+    Fed,
+    Ignored,
+}
+
+/// The last feed of a previous run, ended `ago_ms` before the program's first scan (at
+/// monotonic 1 ms; negative: after it, on a wall clock stepped back since).
+fn fed_before(tag: u64, ago_ms: i64) -> Option<LastFed> {
+    Some(LastFed {
+        tag,
+        closed_wall_ms: WALL0 + 1 - ago_ms,
+    })
+}
+
+/// The review's case: the lamb fed 27 s before the restart, a 60 s window. It is ignored
+/// for the 33 s left of the window (the window ends at 33.0 s of this run, a visit
+/// decides about 50 ms after it begins) and fed after. Before, it was fed at once.
+#[test]
+fn a_tag_fed_before_the_restart_is_ignored_for_the_rest_of_its_window() {
+    let mut s = Station::new(60_000.0, fed_before(LAMB, 27_000));
+    assert_eq!(s.visit(LAMB, 1_000.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 32_800.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 33_100.0), Decided::Fed);
+}
+
+/// A feed that ended "after" the start by the wall clock (the clock stepped back an hour
+/// since it was recorded) holds its tag for one window from the start, not for the hour on
+/// top of it.
+#[test]
+fn a_feed_dated_after_the_start_holds_its_tag_for_one_window_at_most() {
+    let mut s = Station::new(60_000.0, fed_before(LAMB, -3_600_000));
+    assert_eq!(s.visit(LAMB, 1_000.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 59_900.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 60_100.0), Decided::Fed);
+}
+
+/// What the window does not hold: a feed older than the window, another tag, a window of
+/// 0; and, as within one run, only the last tag fed is held: a ram fed after the start ends
+/// the lamb's window.
+#[test]
+fn the_window_holds_only_the_last_tag_fed_and_only_within_it() {
+    let mut s = Station::new(60_000.0, fed_before(LAMB, 60_001));
+    assert_eq!(s.visit(LAMB, 1_000.0), Decided::Fed);
+
+    let mut s = Station::new(0.0, fed_before(LAMB, 0));
+    assert_eq!(s.visit(LAMB, 1_000.0), Decided::Fed);
+
+    let mut s = Station::new(60_000.0, fed_before(LAMB, 10_000));
+    assert_eq!(s.visit(RAM, 1_000.0), Decided::Fed);
+    assert_eq!(s.visit(RAM, 4_000.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 7_000.0), Decided::Fed);
+}
