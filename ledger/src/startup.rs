@@ -21,11 +21,14 @@ pub struct Startup {
     pub recovered: Vec<RecoveredFeed>,
     /// The id the next feed must use.
     pub next_feed_id: u64,
+    /// The latest feed that dispensed, recovered ones included: give it to
+    /// `Program::set_last_fed_before`, so the repeat window runs on across the restart.
+    pub last_fed: Option<plc::ledger::LastFed>,
 }
 
 /// Opens the ledger at `cfg.path` and runs the start-up steps in order:
 /// validate → open (WAL, migrations) → save the configuration → seed the roster →
-/// recover open feeds with `estimate` → next feed id → load the policy.
+/// recover open feeds with `estimate` → next feed id → last feed → load the policy.
 pub fn start(
     cfg: &LedgerConfig,
     now_ms: i64,
@@ -37,12 +40,14 @@ pub fn start(
     store.seed_roster(&cfg.animals, now_ms)?;
     let recovered = store.recover_open_feeds(estimate, now_ms)?;
     let next_feed_id = store.max_id()? + 1;
+    let last_fed = store.last_fed()?;
     let policy = DailyAllowancePolicy::load(&mut store, rules, now_ms)?;
     Ok(Startup {
         store,
         policy,
         recovered,
         next_feed_id,
+        last_fed,
     })
 }
 

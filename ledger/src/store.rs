@@ -730,6 +730,31 @@ impl SqliteStore {
         Ok(intent.max(closed))
     }
 
+    /// The latest feed that dispensed (by feed id), None if there is none: measured, or
+    /// estimated above 0 g, as [`plc::ledger::FeedResult::dispensed`] says; its tag and
+    /// `closed_wall_ms` (a clock correction's, where one moved it). Read at start-up, after
+    /// [`SqliteStore::recover_open_feeds`], so a feed a crash cut short counts; the program's
+    /// repeat window runs on from it. Walks the feeds from the newest, which is one row
+    /// unless the latest feeds never opened.
+    pub fn last_fed(&self) -> Result<Option<plc::ledger::LastFed>, LedgerError> {
+        self.conn
+            .query_row(
+                "SELECT tag, closed_wall_ms FROM feeds
+                 WHERE closed_wall_ms IS NOT NULL
+                   AND (measured_g IS NOT NULL OR estimated_g > 0)
+                 ORDER BY feed_id DESC LIMIT 1",
+                [],
+                |r| {
+                    Ok(plc::ledger::LastFed {
+                        tag: r.get::<_, i64>(0)? as u64,
+                        closed_wall_ms: r.get(1)?,
+                    })
+                },
+            )
+            .optional()
+            .map_err(self.err("reading the last feed"))
+    }
+
     /// Feeds matching `filter`, by feed id.
     pub fn feeds(&self, filter: &FeedFilter) -> Result<Vec<FeedRow>, LedgerError> {
         let during = "reading feeds";
