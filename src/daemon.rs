@@ -423,6 +423,9 @@ struct OpenedLedger {
     policy: Box<dyn RationPolicy>,
     next_feed_id: u64,
     recovered: usize,
+    /// The latest feed that dispensed, recovered ones included (none without a ledger):
+    /// the program's repeat window runs on from it ([`Program::set_last_fed_before`]).
+    last_fed: Option<plc::ledger::LastFed>,
     path: PathBuf,
     /// The ledger could not be opened: why (the program raises `LedgerFailed`).
     unavailable: Option<String>,
@@ -453,6 +456,7 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
                     }
                     Ok(OpenedLedger {
                         recovered: st.recovered.len(),
+                        last_fed: st.last_fed,
                         store: Box::new(st.store),
                         policy: Box::new(st.policy),
                         next_feed_id: st.next_feed_id,
@@ -470,6 +474,7 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
                         policy: Box::new(policy),
                         next_feed_id: 1,
                         recovered: 0,
+                        last_fed: None,
                         path,
                         unavailable: Some(e.to_string()),
                         queue_capacity: cfg.queue_capacity,
@@ -504,6 +509,7 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
             Ok(OpenedLedger {
                 next_feed_id: store.max_feed_id()? + 1,
                 recovered: open.len(),
+                last_fed: store.last_fed()?,
                 store: Box::new(store),
                 policy: Box::new(FixedRation),
                 path,
@@ -819,6 +825,22 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
     }
 }
 
+/// Logs a previous run's last feed that the repeat window still holds (by the wall clock
+/// now; the program puts it on its own clock at its first scan, [`Program::set_last_fed_before`]).
+fn log_repeat_window(last: Option<plc::ledger::LastFed>, window_ms: f64) {
+    let Some(f) = last else { return };
+    let age_s = scan::wall_ms_now().saturating_sub(f.closed_wall_ms).max(0) as f64 / 1000.0;
+    let left_s = window_ms / 1000.0 - age_s;
+    if left_s > 0.0 {
+        tracing::info!(
+            tag = f.tag,
+            fed_s_ago = format!("{age_s:.1}"),
+            "the last feed of a previous run is within the repeat window: the tag is \
+             ignored for another {left_s:.1} s"
+        );
+    }
+}
+
 /// Why the baffle may stand open at the start ([`Program::set_left_open_before`]): feeds a
 /// previous run left open (`recovered`), its baffle marker ([`crate::baffle_marker`]), both
 /// or neither.
@@ -996,8 +1018,12 @@ pub(crate) async fn run_with_hooks(
         check_trace_path(p)?;
     }
     let opened = open_store(&loaded)?;
-    let (first_id, recovered, ledger_path) =
-        (opened.next_feed_id, opened.recovered, opened.path.clone());
+    let (first_id, recovered, last_fed, ledger_path) = (
+        opened.next_feed_id,
+        opened.recovered,
+        opened.last_fed,
+        opened.path.clone(),
+    );
     let (ledger, writer) = LedgerWriter::spawn(opened.store, opened.queue_capacity);
     if let Some(reason) = opened.unavailable {
         ledger.report_failure(format!("ledger unavailable: {reason}"));
@@ -1026,6 +1052,10 @@ pub(crate) async fn run_with_hooks(
         );
     }
     program.set_left_open_before(left_open_before(recovered, marker.as_deref()));
+    // The repeat window runs on across the restart (a crash, `Restart=on-failure`): the
+    // animal fed last may still be at the trough.
+    log_repeat_window(last_fed, loaded.config.acquisition.repeat_window_ms);
+    program.set_last_fed_before(last_fed);
     let learned = load_learned(&loaded);
     program.set_learned(learned.clone());
     let learned_file = learned_path(&loaded);
@@ -1139,12 +1169,17 @@ pub(crate) async fn run_with_hooks(
     let mut trace_failed: Option<(PathBuf, Arc<AtomicBool>)> = None;
     let trace: Option<Box<dyn scan::TraceSink>> = match &opts.record {
         Some(p) => {
-            let w = crate::trace::TraceWriter::create(
+            let w = crate::trace::TraceWriter::create_with(
                 p,
-                &loaded,
-                &opts.config_text,
-                first_id,
-                &learned,
+                crate::trace::TraceStart {
+                    origin: &loaded.origin,
+                    config_toml: &opts.config_text,
+                    first_feed_id: first_id,
+                    program: &loaded.program(),
+                    rates: &loaded.rates,
+                    learned: &learned,
+                    last_fed,
+                },
             )?;
             trace_failed = Some((p.clone(), w.failed_flag()));
             Some(Box::new(match &decisions {
@@ -1810,6 +1845,119 @@ mod tests {
         assert!(r.actual_hold_ms.is_nan(), "{r:?}");
         assert_eq!(r.closed_wall_ms, intent.wall_ms + 500);
         assert_eq!(r.estimated_g, 300.0);
+    }
+
+    /// The review's finding 4 (session 53): a restart fed the lamb again 27 s after its feed
+    /// with a 60 s repeat window. Here the ledger's last feed, the lamb's, ended 2 s before
+    /// the start, with a 5 s window: the lamb, back about every second, is ignored until the
+    /// window ends and fed after, with either ledger. The trace's header carries that feed:
+    /// the run replays exactly, and a replay without it feeds the lamb earlier.
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_restart_keeps_the_repeat_window_of_the_last_feed() {
+        for kind in [LedgerKind::Sqlite, LedgerKind::Jsonl] {
+            restart_in_the_repeat_window(kind).await;
+        }
+    }
+
+    async fn restart_in_the_repeat_window(kind: LedgerKind) {
+        const WINDOW_MS: i64 = 5000;
+        const AGO_MS: i64 = 2000;
+        // The window's end as the events' wall times show it: the program puts it on its
+        // monotonic clock at the first scan, and the wall clock read with each scan keeps
+        // to it within a few ms over the run (both read in whole ms; a slewing time service
+        // moves the wall clock 0.5 ms/s at most against it, 3 ms over 6 s).
+        const SLACK_MS: i64 = 20;
+        let dir = tempfile::tempdir().unwrap();
+        let mut loaded =
+            crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
+        loaded.state_dir = dir.path().to_path_buf();
+        loaded.config.ledger.as_mut().unwrap().path = dir.path().join("ledger.db");
+        loaded.config.station.ledger = kind;
+        loaded.config.acquisition.repeat_window_ms = WINDOW_MS as f64;
+        // Only the lamb visits (another animal fed would end the lamb's window), often.
+        let p = &mut loaded.config.plant;
+        p.animals = vec![plant::config::Animal {
+            tag: 300,
+            pellet_class: "A".into(),
+            bad_check: false,
+        }];
+        // Visits of 1.5 s, read every 0.2 s (two reads decide), about 0.3 s apart.
+        p.first_arrival_s = Some(0.3);
+        p.dwell_s = 1.5;
+        p.read_interval_s = 0.2;
+        p.mean_interarrival_s = 0.3;
+        // The previous run's feed of the lamb, ended AGO_MS before this start.
+        let closed = scan::wall_ms_now() - AGO_MS;
+        let mut store: Box<dyn FeedStore> = match kind {
+            LedgerKind::Sqlite => {
+                Box::new(ledger::SqliteStore::open(&dir.path().join("ledger.db")).unwrap())
+            }
+            LedgerKind::Jsonl => {
+                Box::new(JsonlStore::open(&dir.path().join("feeds.jsonl")).unwrap())
+            }
+        };
+        store.record_intent(&lamb_intent(1, closed - 600)).unwrap();
+        store
+            .record_result(&FeedResult {
+                feed_id: 1,
+                outcome: FeedOutcome::Completed,
+                actual_hold_ms: 500.0,
+                estimated_g: 300.0,
+                measured_g: Some(301.0),
+                closed_wall_ms: closed,
+            })
+            .unwrap();
+        drop(store);
+        let events = hmi_api::EventLog::default();
+        let trace = dir.path().join("trace.jsonl");
+        let opts = RunOptions {
+            duration: Some(Duration::from_secs(6)),
+            record: Some(trace.clone()),
+            ..RunOptions::default()
+        };
+        let hooks = Hooks {
+            events: events.clone(),
+            ..Hooks::default()
+        };
+        finish(run_with_hooks(loaded, opts, std::future::pending(), hooks).await)
+            .unwrap_or_else(|e| panic!("{kind:?}: {e}"));
+        let (seen, _) = events.since(0);
+        let walls = |f: &dyn Fn(&EventKind) -> bool| -> Vec<i64> {
+            seen.iter()
+                .filter(|n| f(&n.event.kind))
+                .map(|n| n.event.wall_ms - closed)
+                .collect()
+        };
+        // In ms after the previous feed's end; this run's own feed starts a window of its
+        // own, which may ignore the lamb again.
+        let ignored = walls(&|k| matches!(k, EventKind::TagRepeatIgnored { tag: 300 }));
+        let fed = walls(&|k| matches!(k, EventKind::FeedPlanned { tag: 300, .. }));
+        let first_fed = fed.first().copied().unwrap_or(i64::MAX);
+        let before: Vec<i64> = ignored.iter().copied().filter(|&t| t < first_fed).collect();
+        let what =
+            format!("{kind:?}: ignored at {ignored:?}, fed at {fed:?} ms after the last feed");
+        assert!(
+            !before.is_empty() && before.iter().all(|&t| t < WINDOW_MS + SLACK_MS),
+            "{what}"
+        );
+        assert!(
+            first_fed >= WINDOW_MS - SLACK_MS && first_fed < 6000 + AGO_MS,
+            "{what}"
+        );
+
+        let t = crate::trace::Trace::load(&trace).unwrap();
+        assert_eq!(
+            t.header.last_fed,
+            Some(plc::ledger::LastFed {
+                tag: 300,
+                closed_wall_ms: closed
+            })
+        );
+        let live = t.recorded_commands();
+        assert_eq!(crate::trace::replay(&t).unwrap(), live, "{kind:?}");
+        let mut without = t.clone();
+        without.header.last_fed = None;
+        assert_ne!(crate::trace::replay(&without).unwrap(), live, "{kind:?}");
     }
 
     /// The simulated plant with the servo drive unreachable: from the start, or once the

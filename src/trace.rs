@@ -2,7 +2,7 @@
 //!
 //! A trace is JSON lines: a header with the configuration text and everything the program was
 //! built from (its configuration, the rate table's contents, the learned state it started
-//! with), then one record per scan in which the image changed, the program received ledger
+//! with, the previous run's last feed that its repeat window starts from), then one record per scan in which the image changed, the program received ledger
 //! acknowledgements or commands, or the ration policy answered (a decision, or a change of
 //! its clock guard's answer: the policy reads the ledger, which a replay has not). The times of the scans in between (same inputs, nothing
 //! received) are written before the record that ends their run, or, for a long quiet run, as
@@ -35,7 +35,7 @@
 use crate::Error;
 use plc::config::ProgramConfig;
 use plc::image::{InputImage, OutputImage, ServoCommand};
-use plc::ledger::LedgerAck;
+use plc::ledger::{LastFed, LedgerAck};
 use plc::program::{Command, Learned, Program, ScanIo, Tick};
 use plc::rations::{MealDecision, RationPolicy};
 use plc::scan::{TraceEntry, TraceSink};
@@ -61,8 +61,10 @@ pub const QUEUE_CAPACITY: usize = 16_384;
 /// would replay without them refuses the trace; 5: `program.load_cell`, which a build
 /// before it would refuse as an unknown field instead of saying the trace is newer; 6: the
 /// daemon's `io_ended` command with its `reason` and its `stop_now` command, which a build
-/// before it would refuse as an unknown variant at its line).
-pub const VERSION: u32 = 6;
+/// before it would refuse as an unknown variant at its line; 7: `last_fed`, the previous
+/// run's last feed the repeat window starts from, which a build before it would ignore and
+/// replay a feed the station did not make).
+pub const VERSION: u32 = 7;
 /// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
 /// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
 /// within a few ε of it, ε = 2.2·10⁻¹⁶).
@@ -89,6 +91,12 @@ pub struct Header {
     /// The learned state the program started with (`state_dir/learned.json`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learned: Option<Learned>,
+    /// The ledger's last feed before the run, given to the program at its start
+    /// (`Program::set_last_fed_before`; version 7, none before). The program puts it on its
+    /// monotonic clock at its first scan, which is always a record, so by the wall time the
+    /// trace has.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub last_fed: Option<LastFed>,
 }
 
 /// One recorded scan.
@@ -400,11 +408,14 @@ pub struct TraceStart<'a> {
     pub rates: &'a RateTable,
     /// The learned state the program starts with.
     pub learned: &'a Learned,
+    /// The previous run's last feed the program's repeat window starts from.
+    pub last_fed: Option<LastFed>,
 }
 
 impl TraceWriter {
     /// Creates the file, writes the header (everything the program is built from, so the
-    /// trace replays on its own) and starts the writer thread.
+    /// trace replays on its own) and starts the writer thread. For a program given no
+    /// previous run's feed; [`TraceWriter::create_with`] takes one.
     pub fn create(
         path: &Path,
         loaded: &crate::config::Loaded,
@@ -421,6 +432,7 @@ impl TraceWriter {
                 program: &loaded.program(),
                 rates: &loaded.rates,
                 learned,
+                last_fed: None,
             },
         )
     }
@@ -441,6 +453,7 @@ impl TraceWriter {
             program: Some(start.program.clone()),
             rates: Some(start.rates.clone()),
             learned: Some(start.learned.clone()),
+            last_fed: start.last_fed,
         };
         let line = serde_json::to_string(&header).map_err(|e| Error::Other(e.to_string()))?;
         // A value JSON cannot hold (an infinity becomes null) would make a trace that does
@@ -861,7 +874,8 @@ pub fn verify(trace: &Trace) -> Result<Verdict, Error> {
 }
 
 /// Replays a trace against a fresh program built from the header alone (its configuration,
-/// rate table and learned state; a version 1 trace from its configuration text); returns the
+/// rate table, learned state and the previous run's last feed; a version 1 trace from its
+/// configuration text); returns the
 /// servo commands it issued. A trace that lost scans is refused.
 pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
     trace.complete()?;
@@ -887,6 +901,7 @@ pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
     if let Some(l) = &h.learned {
         program.set_learned(l.clone());
     }
+    program.set_last_fed_before(h.last_fed);
     let mut io = ScanIo::default();
     let mut out = OutputImage::default();
     let mut commands = Vec::new();

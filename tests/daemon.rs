@@ -227,20 +227,30 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
     // order: on a loaded machine the restart's reference run can outlast the lamb's first
     // visit, and the ram, with a day's allowance left, may be fed in between; the test
     // required the lamb first and no feed at all until both were refused, and failed so
-    // once in about a dozen runs beside a long computation.)
-    let mut refused = std::collections::BTreeSet::new();
+    // once in about a dozen runs beside a long computation.) The ewe's feed, the last one,
+    // holds her tag in the 60 s repeat window from the end of its planned hold: she is
+    // ignored as a repeat before her allowance is asked (session 53; before, the window
+    // started empty at every start).
+    let mut refused = std::collections::BTreeMap::new();
     let mut seen_all = Vec::new();
+    let t0 = Instant::now();
     while refused.len() < 2 {
-        let seen = wait_for(&mut lines, "NotFed { tag: ");
-        let last = seen.last().unwrap().clone();
-        seen_all.extend(seen);
+        let l = lines.next().expect("log ended").unwrap();
         for tag in [300, 236] {
-            if last.contains(&format!("NotFed {{ tag: {tag},")) {
-                refused.insert(tag);
+            for how in ["NotFed", "TagRepeatIgnored"] {
+                if l.contains(&format!("{how} {{ tag: {tag}")) {
+                    refused.entry(tag).or_insert(how);
+                }
             }
         }
-        assert!(seen_all.len() < 100_000, "{seen_all:#?}");
+        seen_all.push(l);
+        assert!(
+            seen_all.len() < 100_000 && t0.elapsed() < Duration::from_secs(50),
+            "{seen_all:#?}"
+        );
     }
+    assert_eq!(refused[&236], "TagRepeatIgnored", "{seen_all:#?}");
+    assert_eq!(refused[&300], "NotFed", "{seen_all:#?}");
     for tag in [300, 236] {
         assert!(
             !seen_all

@@ -63,7 +63,7 @@ fn a_version_3_trace_keeps_quiet_scans_as_nanosecond_lines_and_replays_exactly()
     assert!(quiet_lines >= 8, "{quiet_lines} quiet lines");
 
     let trace = Trace::load(&path).unwrap();
-    assert_eq!(VERSION, 6); // versions 4 to 6 keep version 3's quiet lines
+    assert_eq!(VERSION, 7); // versions 4 to 7 keep version 3's quiet lines
     assert_eq!(trace.header.version, VERSION);
     assert_eq!(common::scan_times(&trace).len(), 8000);
     assert_eq!(trace.recorded_commands(), live);
@@ -114,6 +114,7 @@ fn header(version: u32) -> String {
         program: Some(loaded.program()),
         rates: Some(loaded.rates.clone()),
         learned: Some(Learned::default()),
+        last_fed: None,
     })
     .unwrap()
 }
