@@ -1940,8 +1940,9 @@ mod tests {
             !before.is_empty() && before.iter().all(|&t| t < WINDOW_MS + SLACK_MS),
             "{what}"
         );
+        // Fed once the window ended, within the 6 s run (a lamb back about every 1.8 s).
         assert!(
-            first_fed >= WINDOW_MS - SLACK_MS && first_fed < 6000 + AGO_MS,
+            (WINDOW_MS - SLACK_MS..6000 + AGO_MS).contains(&first_fed),
             "{what}"
         );
 
