@@ -754,10 +754,13 @@ fn no_rate(req: &RatesRequest, c: &str, b: f64, rs: &[Discharge], clogged_n: usi
 
 /// The provenance's free-text case description: case sizes, stiffness and time-step
 /// choices, the estimator, replicates, and the user's bin STL (path, SHA-256, unit) if any.
+/// Its words stay those of the shipped tables (a test compares them with
+/// `config/rates-dem.toml`'s): the rule that refuses a bed drained before the window
+/// (`hopper::STEADY_MIN_SAMPLES`) is the tool's, written in no table.
 pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
     let t = &req.template;
     format!(
-        "{} {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the {} s samples from {} s after the baffle stroke until 80 % of the bed has passed or the {} s flow window ends, at least {} samples (a bed drained before them has no steady rate, and is refused); clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
+        "{} {:.0} mm of the 500 mm trough (rate scaled by 500/{:.0}); {}; {:.0} g of pellets ({}, up to {} spheres) per case; shear moduli x{}, surface energy x{}^{}{}; dt = {} of the Rayleigh step; baffle stroke {} s; steady rate = least-squares slope of the {} s samples from {} s after the baffle stroke until 80 % of the bed has passed or the {} s flow window ends; clogged = nothing through the zone for 0.3 s with more than 10 % of the mass above the gate and all of it slower than 5 cm/s; {} replicate(s) per entry, seeds {}..{}",
         if t.end_walls {
             "walled section (steel end walls)"
         } else {
@@ -787,7 +790,6 @@ pub fn provenance_case(req: &RatesRequest, spheres: usize) -> String {
         hopper::SAMPLE_DT,
         hopper::STEADY_DELAY_S,
         t.max_flow_time,
-        hopper::STEADY_MIN_SAMPLES,
         req.replicates,
         req.seed,
         req.seed + req.replicates as u64 - 1

@@ -378,34 +378,42 @@ fn aggregation_gives_mean_sd_and_marks_clogging() {
     assert!(!e[3].clogged && (e[3].rate_g_per_s - 400.0).abs() < 1e-9 && e[3].replicates == 1);
 }
 
-#[test]
-fn cache_serves_a_table_by_inputs_hash() {
-    let dir = tempfile::tempdir().unwrap();
-    let r = req(1);
-    let res = vec![d(0.5, false); 8];
+/// Puts a table of `entries` and its cases `res` in the table cache `dir` under the
+/// inputs hash of `r`, as `rate_run::compute` leaves them.
+fn cache_table(
+    dir: &std::path::Path,
+    r: &RatesRequest,
+    entries: Vec<rates::RateEntry>,
+    res: &[Discharge],
+) {
     let table = rates::RateTable {
         provenance: rates::Provenance {
             source: "dem".into(),
             inputs_sha256: r.inputs_hash(),
             ..Default::default()
         },
-        entries: aggregate(&r, &res).unwrap(),
+        entries,
     };
     let h = r.inputs_hash();
+    std::fs::write(dir.join(format!("rates-{h}.toml")), table.to_toml_string()).unwrap();
     std::fs::write(
-        dir.path().join(format!("rates-{h}.toml")),
-        table.to_toml_string(),
+        dir.join(format!("rates-{h}.cases.json")),
+        serde_json::to_string(res).unwrap(),
     )
     .unwrap();
-    std::fs::write(
-        dir.path().join(format!("rates-{h}.cases.json")),
-        serde_json::to_string(&res).unwrap(),
-    )
-    .unwrap();
+}
+
+#[test]
+fn cache_serves_a_table_by_inputs_hash() {
+    let dir = tempfile::tempdir().unwrap();
+    let r = req(1);
+    let res = vec![d(0.5, false); 8];
+    let entries = aggregate(&r, &res).unwrap();
+    cache_table(dir.path(), &r, entries.clone(), &res);
     let (t, cases, cached) = dem::rate_run::compute(&r, Some(dir.path()), false).unwrap();
     assert!(cached.table && cached.cases == 8);
     assert_eq!(cases.len(), 8);
-    assert_eq!(t.entries, table.entries);
+    assert_eq!(t.entries, entries);
     assert_eq!(t.provenance.command, "test");
     // A request with another seed has another hash: not served from this cache entry.
     let other = dir
@@ -1710,25 +1718,7 @@ fn a_cached_table_whose_entry_is_no_steady_rate_is_not_served() {
     // The table as the earlier version wrote it: the drained case's rate as A 30's.
     let mut entries = aggregate(&r, &vec![d(0.5, false); 8]).unwrap();
     entries[1].rate_g_per_s = (0.5 + res[2].rate_kg_s) / 2.0 * 1e3;
-    let table = rates::RateTable {
-        provenance: rates::Provenance {
-            source: "dem".into(),
-            inputs_sha256: r.inputs_hash(),
-            ..Default::default()
-        },
-        entries,
-    };
-    let h = r.inputs_hash();
-    std::fs::write(
-        dir.path().join(format!("rates-{h}.toml")),
-        table.to_toml_string(),
-    )
-    .unwrap();
-    std::fs::write(
-        dir.path().join(format!("rates-{h}.cases.json")),
-        serde_json::to_string(&res).unwrap(),
-    )
-    .unwrap();
+    cache_table(dir.path(), &r, entries, &res);
     let e = dem::rate_run::compute(&r, Some(dir.path()), false)
         .unwrap_err()
         .to_string();
