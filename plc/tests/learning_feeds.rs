@@ -3,7 +3,7 @@
 //! first feeds screened against the plan, and a feed whose animal left before the reading.
 use plc::config::{DosingMode, ProgramConfig};
 use plc::events::EventKind;
-use plc::image::{DigitalInput as DI, InputImage, OutputImage, ScaleInput, ServoCommandKind};
+use plc::image::{DigitalInput as DI, InputImage, OutputImage, ScaleInput};
 use plc::ledger::{LedgerAck, LedgerRequest};
 use plc::program::{Program, ScanIo, Tick};
 use plc::rations::FixedRation;
@@ -106,29 +106,8 @@ impl Station {
         }
         self.events.extend(io.events.into_iter().map(|e| e.kind));
         // An ideal drive: every command done by the next scan.
-        let s = &mut self.inp.servo;
-        s.servo_on = self.out.get(plc::image::DigitalOutput::ServoEnable);
-        let c = self.out.servo;
-        if c.seq != self.last_seq && s.servo_on {
-            self.last_seq = c.seq;
-            s.acked_seq = c.seq;
-            match c.kind {
-                ServoCommandKind::MoveAbs { target_pulses, .. } => {
-                    s.position_pulses = target_pulses;
-                    s.in_position = true;
-                    s.moving = false;
-                }
-                ServoCommandKind::Home { .. } => {
-                    s.position_pulses = 0;
-                    s.homed = true;
-                    s.in_position = true;
-                    s.moving = false;
-                }
-                _ => {}
-            }
-        }
-        let closed = s.position_pulses == 0;
-        self.inp.set(DI::HomeSwitch, closed);
+        common::ideal_drive(&mut self.inp, &self.out, &mut self.last_seq);
+        let closed = self.inp.servo.position_pulses == 0;
         if !closed
             && self.flow_g_per_s > 0.0
             && let Some(c) = self.inp.scale.as_mut()

@@ -3,7 +3,7 @@
 //! `acquisition.repeat_window_ms`, on the program's monotonic clock, through an ideal drive
 //! that finishes every move at once.
 use plc::events::EventKind;
-use plc::image::{DigitalInput as DI, InputImage, OutputImage, ServoCommandKind};
+use plc::image::{DigitalInput as DI, InputImage, OutputImage};
 use plc::ledger::{LastFed, LedgerAck, LedgerRequest};
 use plc::program::{Program, ScanIo, Tick};
 use plc::rations::FixedRation;
@@ -80,29 +80,7 @@ impl Station {
         }
         self.events.extend(io.events.into_iter().map(|e| e.kind));
         // An ideal drive: every command done by the next scan.
-        let s = &mut self.inp.servo;
-        s.servo_on = self.out.get(plc::image::DigitalOutput::ServoEnable);
-        let c = self.out.servo;
-        if c.seq != self.last_seq && s.servo_on {
-            self.last_seq = c.seq;
-            s.acked_seq = c.seq;
-            match c.kind {
-                ServoCommandKind::MoveAbs { target_pulses, .. } => {
-                    s.position_pulses = target_pulses;
-                    s.in_position = true;
-                    s.moving = false;
-                }
-                ServoCommandKind::Home { .. } => {
-                    s.position_pulses = 0;
-                    s.homed = true;
-                    s.in_position = true;
-                    s.moving = false;
-                }
-                _ => {}
-            }
-        }
-        let closed = s.position_pulses == 0;
-        self.inp.set(DI::HomeSwitch, closed);
+        common::ideal_drive(&mut self.inp, &self.out, &mut self.last_seq);
     }
 
     fn run_until(&mut self, t_ms: f64) {

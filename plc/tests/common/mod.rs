@@ -1,5 +1,37 @@
 //! The station configuration the program-level tests share: the seed's drive, a lamb
-//! (class A, 28 mm) and a ram (class C, 30 mm), each test setting the mode it needs.
+//! (class A, 28 mm) and a ram (class C, 30 mm), each test setting the mode it needs; and an
+//! ideal drive for the tests that need no drive of their own.
+
+use plc::image::{DigitalInput as DI, InputImage, OutputImage, ServoCommandKind};
+
+/// An ideal drive, after a scan: it is on when enabled, and a new command (`last_seq` the
+/// one seen last) is done by the next scan; the home switch reads made at pulse 0.
+#[allow(dead_code)] // not every test file that shares `CFG` drives the baffle this way
+pub fn ideal_drive(inp: &mut InputImage, out: &OutputImage, last_seq: &mut u32) {
+    let s = &mut inp.servo;
+    s.servo_on = out.get(plc::image::DigitalOutput::ServoEnable);
+    let c = out.servo;
+    if c.seq != *last_seq && s.servo_on {
+        *last_seq = c.seq;
+        s.acked_seq = c.seq;
+        match c.kind {
+            ServoCommandKind::MoveAbs { target_pulses, .. } => {
+                s.position_pulses = target_pulses;
+                s.in_position = true;
+                s.moving = false;
+            }
+            ServoCommandKind::Home { .. } => {
+                s.position_pulses = 0;
+                s.homed = true;
+                s.in_position = true;
+                s.moving = false;
+            }
+            _ => {}
+        }
+    }
+    let closed = inp.servo.position_pulses == 0;
+    inp.set(DI::HomeSwitch, closed);
+}
 
 /// A station of two animals in mode `timed`.
 pub const CFG: &str = r#"
