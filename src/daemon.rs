@@ -132,11 +132,11 @@ impl StuckCheck {
         }
     }
 
-    /// The devices whose link reads up in `img` with inputs older than their limit, and
+    /// The devices whose link reads up in `links` with inputs older than their limit, and
     /// how old.
     fn stuck(
         &self,
-        img: &mut plc::image::InputImage,
+        mut links: plc::image::LinkStatus,
         now: Instant,
     ) -> Vec<(&'static str, Duration)> {
         let mut out = Vec::new();
@@ -144,7 +144,7 @@ impl StuckCheck {
             let (Some(limit), Some(age)) = (self.limits[i], self.beats.age(dev, now)) else {
                 continue;
             };
-            if age > limit && link_of(&mut img.links, dev).is_some_and(|up| *up) {
+            if age > limit && link_of(&mut links, dev).is_some_and(|up| *up) {
                 out.push((dev, age));
             }
         }
@@ -164,7 +164,7 @@ struct StuckGuard {
 impl scan::Exchange for StuckGuard {
     fn read_inputs(&mut self, img: &mut plc::image::InputImage) {
         self.inner.read_inputs(img);
-        for (dev, _) in self.check.stuck(img, Instant::now()) {
+        for (dev, _) in self.check.stuck(img.links, Instant::now()) {
             if let Some(up) = link_of(&mut img.links, dev) {
                 *up = false;
             }
@@ -189,8 +189,8 @@ async fn log_stuck_devices(
         if inputs.has_changed().is_err() {
             return;
         }
-        let mut img = inputs.borrow_and_update().clone();
-        let stuck = check.stuck(&mut img, Instant::now());
+        let links = inputs.borrow_and_update().links;
+        let stuck = check.stuck(links, Instant::now());
         for (dev, age) in &stuck {
             if reported.insert(*dev) {
                 tracing::error!(
@@ -211,21 +211,14 @@ async fn log_stuck_devices(
     }
 }
 
-/// Waits until thread `t` has finished, for at most `d`; whether it has.
-async fn thread_ends_within<T>(t: &std::thread::JoinHandle<T>, d: Duration) -> bool {
-    let end = Instant::now() + d;
-    while !t.is_finished() && Instant::now() < end {
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    t.is_finished()
-}
-
-/// Waits until the scan thread has finished, for at most `d`.
-async fn scan_ends_within(handle: &scan::ScanHandle, d: Duration) {
+/// Waits until `finished` says so (a thread's `is_finished`), for at most `d`; whether it
+/// has.
+async fn finished_within(finished: impl Fn() -> bool, d: Duration) -> bool {
     let until = Instant::now() + d;
-    while !handle.is_finished() && Instant::now() < until {
+    while !finished() && Instant::now() < until {
         tokio::time::sleep(Duration::from_millis(5)).await;
     }
+    finished()
 }
 
 /// What the bus masters run as: `fieldbus::run_io_with_stats` (tests put a failing bus in
@@ -1288,7 +1281,7 @@ pub(crate) async fn run_with_hooks(
                 (loaded.config.safety.comm_loss_ms.max(0.0) + 100.0).min(10_000.0) / 1e3,
             );
             if io_failure.is_some() {
-                scan_ends_within(&handle, grace).await;
+                finished_within(|| handle.is_finished(), grace).await;
             }
         }
     }
@@ -1315,7 +1308,7 @@ pub(crate) async fn run_with_hooks(
         // The program records a feed still open as interrupted and goes off in its next
         // scan; the scan thread is stopped regardless after a few scans' grace.
         let _ = cmd_tx.send(Command::StopNow);
-        scan_ends_within(&handle, Duration::from_millis(500)).await;
+        finished_within(|| handle.is_finished(), Duration::from_millis(500)).await;
         handle.stop_now();
     }
     // A scan thread that panicked (a bug) left the outputs off (`WatchExchange`'s drop);
@@ -1352,7 +1345,7 @@ pub(crate) async fn run_with_hooks(
         Io::Plant(t) => match (io_result, t) {
             (Some(IoEnd::Plant(r)), _) => r.ok(),
             // A stuck thread is not waited for (it may never end): the run fails naming it.
-            (_, Some(t)) if !thread_ends_within(&t, PLANT_STUCK_AFTER).await => {
+            (_, Some(t)) if !finished_within(|| t.is_finished(), PLANT_STUCK_AFTER).await => {
                 let reason = format!(
                     "the simulated plant thread did not end within {} s of the stop: it is \
                      stuck",

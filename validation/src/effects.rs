@@ -996,6 +996,22 @@ mod tests {
         }
     }
 
+    /// The step candidate, the test log with a noiseless 3 % step at trial `at`, and its
+    /// trial numbers.
+    fn stepped_log(at: f64) -> (Candidate, Inputs, Vec<f64>) {
+        let inp0 = inputs();
+        let c = named_candidates(&inp0)
+            .into_iter()
+            .find(|c| c.effect == Effect::Step)
+            .unwrap();
+        let t = inp0.trial.as_ref().unwrap().0.clone();
+        let mut inp = inp0.clone();
+        for i in 0..inp.n() {
+            inp.measured[i] = inp.base[i] + c.delta(&inp0, i, &[0.03], at);
+        }
+        (c, inp, t)
+    }
+
     /// A step fitted on a part of the log with a gap in its trials (the held-out session of
     /// a grouped cross-validation) goes halfway across the gap, where the fitted rows
     /// cannot tell where it is (session 53). Before, the first of the equally good grid
@@ -1003,17 +1019,8 @@ mod tests {
     /// the step of the session after it.
     #[test]
     fn a_step_across_a_gap_of_the_fitted_trials_goes_halfway_across_it() {
-        let inp0 = inputs();
-        let c = named_candidates(&inp0)
-            .into_iter()
-            .find(|c| c.effect == Effect::Step)
-            .unwrap();
-        let t = inp0.trial.as_ref().unwrap().0.clone();
         // A 3 % step at trial 81, the first feed of session 5, without noise.
-        let mut inp = inp0.clone();
-        for i in 0..inp.n() {
-            inp.measured[i] = inp.base[i] + c.delta(&inp0, i, &[0.03], 81.0);
-        }
+        let (c, inp, t) = stepped_log(81.0);
         // Session 4 (trials 61-80) held out.
         let train: Vec<usize> = (0..inp.n())
             .filter(|&i| !(61.0..=80.0).contains(&t[i]))
@@ -1042,16 +1049,7 @@ mod tests {
     /// (three feeds after it in the whole log, two among the fitted) fitted it exactly.
     #[test]
     fn a_fitted_step_leaves_three_fitted_rows_on_each_side() {
-        let inp0 = inputs();
-        let c = named_candidates(&inp0)
-            .into_iter()
-            .find(|c| c.effect == Effect::Step)
-            .unwrap();
-        let t = inp0.trial.as_ref().unwrap().0.clone();
-        let mut inp = inp0.clone();
-        for i in 0..inp.n() {
-            inp.measured[i] = inp.base[i] + c.delta(&inp0, i, &[0.03], 79.0);
-        }
+        let (c, inp, t) = stepped_log(79.0);
         let train: Vec<usize> = (0..inp.n()).filter(|&i| t[i] <= 80.0).collect();
         let f = fit(&c, &inp, &train).unwrap();
         let g = f.grid.unwrap();
