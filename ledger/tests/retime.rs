@@ -17,6 +17,20 @@ use plc::ledger::FeedStore;
 use plc::rations::{MealDecision, RationPolicy};
 use std::path::{Path, PathBuf};
 
+/// Held while this binary spawns a process, and by a test that drops a lock and takes it
+/// again: a `flock` belongs to the open file, and a child shares every descriptor from its
+/// fork until its exec closes them (`O_CLOEXEC`), so a lock dropped in that window stays
+/// held by the child for a moment and the next take is refused (CI, stop 53: the retime
+/// test's tool refused by its own dropped lock while the writer test was spawning).
+/// `Command::spawn` returns after the exec, so outside this lock no child shares a lock.
+static FORKS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn no_forks() -> std::sync::MutexGuard<'static, ()> {
+    FORKS
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 #[derive(Debug, Parser)]
 struct Tool {
     #[command(flatten)]
@@ -491,6 +505,7 @@ fn apply_is_refused_while_the_daemon_holds_the_ledger() {
 #[test]
 fn apply_is_refused_while_a_station_holds_the_ledgers_lock_file() {
     use ledger::lock::{LockFile, ledger_lock_path};
+    let _no_forks = no_forks();
     let (d, p) = jumped_ledger();
     let now = at("2026-12-24T18:05");
     let args = ["retime", "--from", "2027-12-24T00:00", "--shift", "-365d"];
@@ -570,13 +585,15 @@ fn apply_is_refused_while_another_process_writes_the_ledger() {
             let _ = self.0.wait();
         }
     }
-    let mut child = Writer(
+    let spawned = {
+        let _no_forks = no_forks();
         std::process::Command::new(env!("CARGO_BIN_EXE_ledger-crash-writer"))
             .arg(&p)
             .stdout(std::process::Stdio::piped())
             .spawn()
-            .unwrap(),
-    );
+            .unwrap()
+    };
+    let mut child = Writer(spawned);
     let mut lines = std::io::BufReader::new(child.0.stdout.take().unwrap()).lines();
     assert_eq!(lines.next().unwrap().unwrap(), "intent 1");
     // Still writing: the tool is refused beside a live writer, not one that stopped.
