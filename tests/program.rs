@@ -194,6 +194,62 @@ fn estop_in_each_state_halts_latches_and_needs_release_and_reset() {
     }
 }
 
+/// An emergency stop in the hold halts the baffle open (28 mm for the lamb), and feed flows
+/// until the reset. The reset's reference run closed it at the homing speed (10 mm/s: 2.8 s
+/// from 28 mm). The drive keeps its reference through the stop (its power stage off, its
+/// encoder still read), so the reset now closes the baffle by an absolute move at the feed
+/// speed first, then runs the reference run from closed. Before, the reference run was the
+/// first command after the reset.
+#[test]
+fn a_reset_after_an_estop_in_the_hold_closes_at_the_feed_speed_then_homes() {
+    let mut s = ready(|_| {});
+    arrive(&mut s);
+    run_to_state(&mut s, "holding", 5.0);
+    s.plant.apply(ScriptAction::PressEstop);
+    s.run_for(0.5);
+    let open_mm = s.plant.gap_mm();
+    assert!(open_mm > 20.0, "halted at {open_mm} mm");
+    s.plant.apply(ScriptAction::ReleaseEstop);
+    s.run_for(0.2);
+    let t_reset = s.t_ms;
+    s.plant.apply(ScriptAction::PressReset);
+    assert!(
+        s.run_until(5.0, |s| s.plant.gap_mm() < 1e-6),
+        "never closed"
+    );
+    let took_ms = s.t_ms - t_reset;
+    // The stroke at 200 mm/s and 4000 mm/s² over 28 mm is 0.19 s; the rest is the reset's
+    // press and the drive's power stage coming back on. The reference run alone takes
+    // 28 / 10 = 2.8 s, so 1 s tells the two apart with room for both.
+    assert!(took_ms < 1000.0, "closed {took_ms} ms after the reset");
+    let after: Vec<ServoCommandKind> = s
+        .commands
+        .iter()
+        .filter(|c| c.t_ms >= t_reset)
+        .map(|c| c.command.kind)
+        .collect();
+    let feed_speed = (200.0 * s.program.config().servo.pulses_per_mm).round() as u32;
+    assert!(
+        matches!(
+            after.first(),
+            Some(ServoCommandKind::MoveAbs { target_pulses: 0, speed_pps, .. })
+                if *speed_pps == feed_speed
+        ),
+        "{after:?}"
+    );
+    run_to_state(&mut s, "idle", 5.0);
+    assert!(
+        s.commands
+            .iter()
+            .filter(|c| c.t_ms >= t_reset)
+            .any(|c| matches!(c.command.kind, ServoCommandKind::Home { .. })),
+        "no reference run after the close"
+    );
+    assert!(s.program.alarms().is_empty(), "{:?}", s.program.alarms());
+    assert_eq!(s.results.len(), 1);
+    assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
+}
+
 #[test]
 fn upper_limit_while_jogging_stops_the_jog_and_latches() {
     let mut s = ready(|l| l.config.plant.upper_limit_mm = 20.0);

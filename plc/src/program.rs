@@ -304,10 +304,15 @@ fn line_at(samples: &[(f64, f64)], t: f64) -> Option<f64> {
 #[derive(Debug, Clone, PartialEq)]
 pub enum State {
     /// Enabling the drive before the reference run; after a reset, with the feed the fault or
-    /// emergency stop cut short (recorded once the baffle is home).
+    /// emergency stop cut short (recorded once the baffle is home). A drive that kept its
+    /// reference (an emergency stop, a drive alarm, a controller restarted beside a running
+    /// drive) is first closed by an absolute move at the feed speed, then referenced: the
+    /// reference run at the homing speed took 2.8 s from 28 mm, with feed flowing.
     PowerUp {
         since_ms: f64,
         feed: Option<Box<Feed>>,
+        /// When that close was commanded (`None`: not commanded, or not possible).
+        closing_since_ms: Option<f64>,
     },
     /// Reference run (the seed's ZRN); a feed cut short is finished when the baffle is home.
     Homing {
@@ -494,6 +499,9 @@ enum NotClosed<'a> {
 
 /// Ledger acknowledgement time-out: an intent not durable after this is a ledger failure.
 const INTENT_TIMEOUT_MS: f64 = 2000.0;
+/// Beyond twice the stroke's time, what the close before a reference run gets to be read
+/// closed (the drive's acknowledgement over a slow line, the home switch's confirmation).
+const FAST_CLOSE_MARGIN_MS: f64 = 1000.0;
 /// Shortest time a closing move gets before it can count as timed out.
 const MIN_CLOSE_MS: f64 = 100.0;
 /// After the drive reports the closed position, the home switch has this long to confirm.
@@ -688,6 +696,7 @@ impl Program {
             state: State::PowerUp {
                 since_ms: 0.0,
                 feed: None,
+                closing_since_ms: None,
             },
             alarms: BTreeSet::new(),
             prev: InputImage::default(),
@@ -920,6 +929,7 @@ impl Program {
             self.state = State::PowerUp {
                 since_ms: now,
                 feed: None,
+                closing_since_ms: None,
             };
             self.emit(
                 io,
@@ -1103,6 +1113,46 @@ impl Program {
     fn close(&mut self, out: &mut OutputImage) {
         let (min, speed) = (self.cfg.servo.travel_min_mm, self.cfg.servo.speed_mm_per_s);
         self.move_to(out, min, speed);
+    }
+
+    /// In power-up, with the drive on and free of alarms: the fast close that comes before
+    /// the reference run, while it runs (the time it was commanded), or `None` once the
+    /// reference run is next. The close is an absolute move to `travel_min_mm` at the feed
+    /// speed, commanded only to a drive that has kept its reference (`referenced`, and its
+    /// `homed` flag still set over a live link), in automatic, with the baffle off closed;
+    /// given twice the
+    /// full travel's stroke time plus [`FAST_CLOSE_MARGIN_MS`] to be read closed. Whatever stops it (a
+    /// jam, the reference dropped, the time used up) leaves the reference run, at the homing
+    /// speed, to close the baffle as before; the run follows in every case, so the station
+    /// is referenced again after every reset.
+    fn close_before_homing(
+        &mut self,
+        tick: Tick,
+        inp: &InputImage,
+        out: &mut OutputImage,
+        commanded: Option<f64>,
+    ) -> Option<f64> {
+        // Only with the selector in automatic, where feeds move the baffle at this speed
+        // anyway: in maintenance a technician may be at the hopper, and the reference run's
+        // crawl is the only move a reset makes there (a fault in maintenance, a stop pressed
+        // while jogging).
+        let may = self.referenced && inp.links.servo && inp.servo.homed && inp.get(DI::AutoMode);
+        match commanded {
+            None => {
+                let off_closed = self.position_mm(inp) - self.cfg.servo.travel_min_mm
+                    > self.cfg.servo.closed_tolerance_mm;
+                if !(may && off_closed) {
+                    return None;
+                }
+                self.close(out);
+                Some(tick.mono_ms)
+            }
+            Some(since) => {
+                let closed = self.move_done(inp) && self.is_closed(inp);
+                let limit = self.strokes_ms(self.cfg.servo.travel_max_mm) + FAST_CLOSE_MARGIN_MS;
+                (may && !closed && tick.mono_ms - since <= limit).then_some(since)
+            }
+        }
     }
 
     fn home(&mut self, out: &mut OutputImage) {
@@ -1586,6 +1636,7 @@ impl Program {
             self.state = State::PowerUp {
                 since_ms: tick.mono_ms,
                 feed,
+                closing_since_ms: None,
             };
         }
     }
@@ -1733,7 +1784,11 @@ impl Program {
         let servo = self.cfg.servo.clone();
         let state = std::mem::replace(&mut self.state, State::Off);
         self.state = match state {
-            State::PowerUp { since_ms, feed } => {
+            State::PowerUp {
+                since_ms,
+                feed,
+                closing_since_ms,
+            } => {
                 if self.shutdown {
                     // Stopping before the drive came on: a feed cut short ends here, its
                     // baffle's position unconfirmed.
@@ -1743,11 +1798,20 @@ impl Program {
                     }
                     State::Off
                 } else if self.dio_seen() && inp.servo.servo_on && inp.servo.alarm_code == 0 {
-                    self.home_on_limit = inp.get(DI::UpperLimit);
-                    self.home(out);
-                    State::Homing {
-                        since_ms: now,
-                        feed,
+                    match self.close_before_homing(tick, inp, out, closing_since_ms) {
+                        Some(closing) => State::PowerUp {
+                            since_ms,
+                            feed,
+                            closing_since_ms: Some(closing),
+                        },
+                        None => {
+                            self.home_on_limit = inp.get(DI::UpperLimit);
+                            self.home(out);
+                            State::Homing {
+                                since_ms: now,
+                                feed,
+                            }
+                        }
                     }
                 } else {
                     if now - since_ms > servo.homing_timeout_ms {
@@ -1762,11 +1826,19 @@ impl Program {
                         );
                         // Back into the state first: `fault` takes the feed from it (and
                         // ignores a program that is off).
-                        self.state = State::PowerUp { since_ms, feed };
+                        self.state = State::PowerUp {
+                            since_ms,
+                            feed,
+                            closing_since_ms,
+                        };
                         self.fault(out, false, false);
                         return;
                     }
-                    State::PowerUp { since_ms, feed }
+                    State::PowerUp {
+                        since_ms,
+                        feed,
+                        closing_since_ms,
+                    }
                 }
             }
             State::Homing { since_ms, feed } => {

@@ -366,6 +366,121 @@ fn a_drive_that_stays_off_after_a_reset_times_out_and_keeps_the_feed() {
     assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
 }
 
+/// The commands the program sent from `seq` on (the drive acknowledges each one scan later,
+/// so every command of a scan is seen by its sequence number).
+fn kinds_since(seen: &[(u32, ServoCommandKind)], seq: u32) -> Vec<ServoCommandKind> {
+    seen.iter()
+        .filter(|(q, _)| *q > seq)
+        .map(|(_, k)| *k)
+        .collect()
+}
+
+/// Runs `ms` scans, collecting each new servo command.
+fn run_collecting(s: &mut St, ms: u32, seen: &mut Vec<(u32, ServoCommandKind)>) {
+    for _ in 0..ms {
+        s.step();
+        if seen.last().map(|(q, _)| *q) != Some(s.out.servo.seq) {
+            seen.push((s.out.servo.seq, s.out.servo.kind));
+        }
+    }
+}
+
+/// A drive that lost its reference while the emergency stop was pressed (it restarted: no
+/// `homed` flag) gets no absolute close at the reset, whose target would mean nothing to
+/// it; nor does a reset with the selector in maintenance, where a technician may be at the
+/// hopper. The reset's first command is then the reference run, as before the fast close.
+#[test]
+fn a_reset_with_the_drive_s_reference_lost_or_in_maintenance_homes_first() {
+    for case in ["reference lost", "maintenance"] {
+        reset_homes_first(case);
+    }
+}
+
+fn reset_homes_first(case: &str) {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.inp.set(DI::EstopOk, false);
+    s.run(10);
+    if case == "maintenance" {
+        s.inp.set(DI::AutoMode, false);
+    } else {
+        s.inp.servo.homed = false;
+    }
+    s.run(10);
+    s.inp.set(DI::EstopOk, true);
+    let seq = s.out.servo.seq;
+    let mut seen = vec![];
+    s.step_cmds(vec![Command::Reset]);
+    run_collecting(&mut s, 500, &mut seen);
+    let after = kinds_since(&seen, seq);
+    assert!(
+        matches!(after.first(), Some(ServoCommandKind::Home { .. })),
+        "{case}: {after:?}"
+    );
+    assert!(
+        !after
+            .iter()
+            .any(|k| matches!(k, ServoCommandKind::MoveAbs { .. })),
+        "{case}: {after:?}"
+    );
+    let end = if case == "maintenance" {
+        "manual"
+    } else {
+        "idle"
+    };
+    s.run_to(end, 1000);
+}
+
+/// With the reference kept, the reset's first command is the close (an absolute move to the
+/// closed position at the feed speed). A close that is not read closed (a jammed baffle: the
+/// drive's counter stays at the opening) does not hold up the recovery: once twice the full
+/// travel's stroke time and a second have passed, the reference run follows, as before.
+#[test]
+fn a_fast_close_not_read_closed_in_time_gives_way_to_the_reference_run() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    let open = s.inp.servo.position_pulses;
+    assert!(open > 2000, "{open}");
+    s.inp.set(DI::EstopOk, false);
+    s.run(10);
+    s.inp.set(DI::EstopOk, true);
+    let seq = s.out.servo.seq;
+    let t_reset = s.t;
+    s.step_cmds(vec![Command::Reset]);
+    let mut seen = vec![];
+    let mut homed_at = None;
+    for _ in 0..5000 {
+        run_collecting(&mut s, 1, &mut seen);
+        if matches!(s.out.servo.kind, ServoCommandKind::Home { .. }) {
+            homed_at = Some(s.t);
+            break;
+        }
+        // Jammed: the baffle stays where the stop left it, the move never done.
+        s.inp.servo.position_pulses = open;
+        s.inp.servo.moving = true;
+        s.inp.servo.in_position = false;
+        s.inp.set(DI::HomeSwitch, false);
+    }
+    let after = kinds_since(&seen, seq);
+    let speed = (s.p.config().servo.speed_mm_per_s * 100.0).round() as u32;
+    assert!(
+        matches!(
+            after.first(),
+            Some(ServoCommandKind::MoveAbs { target_pulses: 0, speed_pps, .. }) if *speed_pps == speed
+        ),
+        "{after:?}"
+    );
+    let waited = homed_at.expect("no reference run after the jammed close") - t_reset;
+    // 38 mm at 200 mm/s and 4000 mm/s²: 0.24 s a stroke, twice that plus the 1 s margin.
+    assert!((1400.0..1700.0).contains(&waited), "{waited} ms");
+    s.run_to("idle", 1000);
+    assert_eq!(s.results.len(), 1);
+}
+
 /// Learning mode: a feed that leaves the load cell at or below its reading before (an animal
 /// eating from the trough, a hopper that let nothing through) teaches nothing; the next feed
 /// is planned as the first was.
