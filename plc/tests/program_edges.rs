@@ -433,6 +433,35 @@ fn reset_homes_first(case: &str) {
     s.run_to(end, 1000);
 }
 
+/// A controller restarted beside a drive that kept running (a crash, the drive on its own
+/// supply) finds the baffle where the crash left it, the drive still referenced: the start
+/// closes it at the feed speed first, then runs the reference run from closed. Before, the
+/// reference run at the homing speed was the first command (2.8 s from 28 mm).
+#[test]
+fn a_start_beside_a_referenced_drive_with_the_baffle_open_closes_it_fast_first() {
+    let mut s = St::new(|_| {});
+    s.inp.servo.homed = true;
+    s.inp.servo.position_pulses = 2800;
+    s.inp.servo.in_position = true;
+    s.inp.set(DI::HomeSwitch, false);
+    let mut seen = vec![];
+    run_collecting(&mut s, 1000, &mut seen);
+    let after = kinds_since(&seen, 0);
+    let speed = (s.p.config().servo.speed_mm_per_s * 100.0).round() as u32;
+    assert!(
+        matches!(
+            after.first(),
+            Some(ServoCommandKind::MoveAbs { target_pulses: 0, speed_pps, .. }) if *speed_pps == speed
+        ),
+        "{after:?}"
+    );
+    assert!(
+        matches!(after.get(1), Some(ServoCommandKind::Home { .. })),
+        "{after:?}"
+    );
+    assert_eq!(s.p.state().name(), "idle");
+}
+
 /// With the reference kept, the reset's first command is the close (an absolute move to the
 /// closed position at the feed speed). A close that is not read closed (a jammed baffle: the
 /// drive's counter stays at the opening) does not hold up the recovery: once twice the full
