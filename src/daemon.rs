@@ -287,6 +287,8 @@ pub struct Summary {
     pub feeds_interrupted: u64,
     /// Mass dispensed by ended feeds, as the program estimates it, g.
     pub dispensed_g: f64,
+    /// Mass the program estimates left the hopper outside feeds (jogs, halts), g.
+    pub outside_feeds_g: f64,
     /// The same as the simulated plant measured it, g (sim only).
     pub plant_dispensed_g: Option<f64>,
     pub alarms: u64,
@@ -303,6 +305,13 @@ impl std::fmt::Display for Summary {
             "feedstation: {} feeds completed ({} aborted, {} interrupted), {:.1} g dispensed",
             self.feeds_completed, self.feeds_aborted, self.feeds_interrupted, self.dispensed_g
         )?;
+        if self.outside_feeds_g > 0.0 {
+            write!(
+                f,
+                ", {:.1} g outside feeds (jogs, a baffle halted open)",
+                self.outside_feeds_g
+            )?;
+        }
         if let Some(p) = self.plant_dispensed_g {
             write!(f, " (plant measured {p:.1} g)")?;
         }
@@ -393,6 +402,13 @@ fn log_event(ev: &Event) {
         EventKind::RefillSeen { dispensed_g, .. } => {
             tracing::info!(dispensed_g, "refill seen")
         }
+        EventKind::DischargedOutsideFeed {
+            estimated_g, cause, ..
+        } => tracing::info!(
+            estimated_g = format!("{estimated_g:.1}"),
+            cause,
+            "feed left the hopper outside a feed (added to the fill term, no ledger row)"
+        ),
         EventKind::WallClockStepped {
             by_ms,
             from_wall_ms,
@@ -858,7 +874,8 @@ fn keep_event(mut ev: Event, panel: &hmi_api::EventLog, learned_file: &std::path
     let state = match &mut ev.kind {
         EventKind::Learned { state, .. }
         | EventKind::LearnRejected { state, .. }
-        | EventKind::RefillSeen { state, .. } => state.take(),
+        | EventKind::RefillSeen { state, .. }
+        | EventKind::DischargedOutsideFeed { state, .. } => state.take(),
         _ => None,
     };
     log_event(&ev);
@@ -1420,6 +1437,7 @@ pub(crate) async fn run_with_hooks(
         feeds_aborted: c.feeds_aborted,
         feeds_interrupted: c.feeds_interrupted,
         dispensed_g: c.estimated_g,
+        outside_feeds_g: c.outside_feeds_g,
         plant_dispensed_g: plant_dispensed,
         alarms: c.alarms_raised,
         recovered_interrupted: recovered,

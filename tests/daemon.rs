@@ -989,6 +989,56 @@ fn a_second_station_by_a_user_who_cannot_write_the_ledgers_lock_file_is_refused(
 /// the next start says so, homes, and takes the marker away. Before session 53 nothing told
 /// the next run the baffle might stand open: with the drive unreachable it ended as a clean
 /// stop (`daemon::tests::a_marker_left_by_a_previous_run_needs_the_baffle_read_closed`).
+/// A jog up and back down in maintenance: the station logs the feed the jog let out of the
+/// hopper, the summary counts it apart from the feeds, and the learned state saved at once
+/// (a crash keeps it) has it in the fill term's mass dispensed. No ledger row.
+#[test]
+fn a_jog_s_discharge_is_logged_summed_and_saved_in_the_fill_term() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("jog.toml");
+    std::fs::write(
+        &cfg,
+        include_str!("../config/sim.toml")
+            .replace("first_arrival_s = 2.0", "first_arrival_s = 1e9")
+            + "\n[[plant.script]]\nat_s = 1.0\naction = \"auto_mode\"\non = false\n\
+               \n[[plant.script]]\nat_s = 1.5\naction = \"jog_up\"\non = true\n\
+               \n[[plant.script]]\nat_s = 2.7\naction = \"jog_up\"\non = false\n\
+               \n[[plant.script]]\nat_s = 3.0\naction = \"jog_down\"\non = true\n",
+    )
+    .unwrap();
+    let out = bin()
+        .args(["run", "--duration", "7", "--config", cfg.to_str().unwrap()])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    let line = stderr
+        .lines()
+        .find(|l| l.contains("outside a feed"))
+        .unwrap_or_else(|| panic!("no discharge logged: {stderr}"));
+    assert!(line.contains("cause=\"a jog in maintenance\""), "{line}");
+    let logged: f64 = line
+        .split("estimated_g=\"")
+        .nth(1)
+        .and_then(|r| r.split('"').next())
+        .and_then(|g| g.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!(logged > 10.0, "{line}");
+    assert!(
+        stdout.contains(&format!("{logged:.1} g outside feeds"))
+            && stdout.contains("0 feeds completed"),
+        "{stdout}"
+    );
+    let learned: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("learned.json")).unwrap())
+            .unwrap();
+    let fill = learned["hopper"]["dispensed_g"].as_f64().unwrap();
+    assert!((fill - logged).abs() < 0.1, "{fill} vs {logged}: {learned}");
+    assert!(feeds(Some(&cfg), dir.path()).is_empty());
+}
+
 #[test]
 fn sigkill_in_a_jog_leaves_the_baffle_marker_for_the_next_start() {
     let dir = tempfile::tempdir().unwrap();

@@ -250,6 +250,65 @@ fn a_reset_after_an_estop_in_the_hold_closes_at_the_feed_speed_then_homes() {
     assert_eq!(s.results[0].outcome, FeedOutcome::Aborted);
 }
 
+/// A jog in maintenance lifts the baffle over the hopper and feed flows (at 10 mm/s to 15 mm
+/// and back, about 180 g). Before, that mass was told nowhere and the fill term's mass
+/// dispensed since the refill missed it. Now the program sums what the bin's curve gives for
+/// the openings it reads and, once the baffle is read closed, tells it and adds it to the
+/// fill term.
+#[test]
+fn feed_a_jog_lets_out_is_estimated_told_and_added_to_the_fill_term() {
+    // The plant flows exactly at the first profile's curve (class A, 604 g/s at 28 mm), the
+    // bin's pellets before any feed: what is left is the program's integration.
+    let mut s = ready(|l| {
+        l.config.plant.rate_scale.insert("A".into(), 604.0 / 625.3);
+    });
+    s.plant.apply(ScriptAction::AutoMode { on: false });
+    run_to_state(&mut s, "manual", 1.0);
+    let hopper0 = s.plant.hopper_g();
+    let fill0 = s.program.learned().hopper.dispensed_g;
+    s.plant.apply(ScriptAction::JogUp { on: true });
+    s.run_until(3.0, |s| s.plant.gap_mm() >= 15.0);
+    s.plant.apply(ScriptAction::JogUp { on: false });
+    s.run_for(0.3);
+    assert!(
+        count(&s, |k| matches!(k, EventKind::DischargedOutsideFeed { .. })) == 0,
+        "told while the baffle is open"
+    );
+    s.plant.apply(ScriptAction::JogDown { on: true });
+    assert!(
+        s.run_until(5.0, |s| s.plant.gap_mm() < 1e-6),
+        "never closed"
+    );
+    s.run_for(0.2);
+    let told: Vec<(f64, String)> = s
+        .events
+        .iter()
+        .filter_map(|e| match &e.kind {
+            EventKind::DischargedOutsideFeed {
+                estimated_g, cause, ..
+            } => Some((*estimated_g, cause.clone())),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(told.len(), 1, "{told:?}");
+    let (grams, cause) = &told[0];
+    assert_eq!(cause, "a jog in maintenance");
+    let out_g = hopper0 - s.plant.hopper_g();
+    assert!(out_g > 100.0, "the jog let out only {out_g} g");
+    // Both integrate the same curve per 1 ms step; the program reads the position one scan
+    // late, which the rise and the fall at the same speed cancel (measured: under 1e-5).
+    // 1 % is the bound for a curve read at a position one scan old over a 3 s jog.
+    assert!(
+        (grams - out_g).abs() / out_g < 0.01,
+        "told {grams} g, the hopper lost {out_g} g"
+    );
+    let fill = s.program.learned().hopper.dispensed_g - fill0;
+    assert!((fill - grams).abs() < 1e-9, "fill term moved by {fill} g");
+    assert!((s.program.counters().outside_feeds_g - grams).abs() < 1e-9);
+    // No animal's feed: nothing for the ledger.
+    assert!(s.results.is_empty());
+}
+
 #[test]
 fn upper_limit_while_jogging_stops_the_jog_and_latches() {
     let mut s = ready(|l| l.config.plant.upper_limit_mm = 20.0);

@@ -156,6 +156,18 @@ pub enum EventKind {
         #[serde(skip)]
         state: LearnedState,
     },
+    /// The baffle stood open outside a feed (a jog in maintenance, a reference run from an
+    /// opening, a fault's halt) and was read closed again: `estimated_g` is what the rate
+    /// curve gives for the openings read while it stood open, on the curve of the latest
+    /// feed's profile (the bin's pellets). It is added to the fill term's mass dispensed
+    /// since the refill; `state` is the learned state with it (see [`LearnedState`]). An
+    /// estimate of what left the hopper, not an animal's feed: no ledger row.
+    DischargedOutsideFeed {
+        estimated_g: f64,
+        cause: String,
+        #[serde(skip)]
+        state: LearnedState,
+    },
     /// A feed's measurement was rejected as an outlier and taught nothing. `state` is there
     /// when the outlier screen kept the rejection (see [`LearnedState`]); a measurement that
     /// never reached the screen (no reading of the rate) changed nothing and has none, but

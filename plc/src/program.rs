@@ -424,6 +424,9 @@ pub struct Counters {
     pub feeds_interrupted: u64,
     /// Sum of the estimated mass of all ended feeds, g.
     pub estimated_g: f64,
+    /// Sum of the mass estimated to have left the hopper outside feeds (jogs, reference
+    /// runs and halts from an opening; [`EventKind::DischargedOutsideFeed`]), g.
+    pub outside_feeds_g: f64,
     pub alarms_raised: u64,
 }
 
@@ -619,6 +622,12 @@ pub struct Program {
     opened_since_ms: Option<f64>,
     /// What the last scans saw of the baffle, for [`Program::left_open`].
     baffle_seen: BaffleSeen,
+    /// Mass estimated to have left the hopper outside a feed since the baffle was last read
+    /// closed, g, and what opened it ([`EventKind::DischargedOutsideFeed`]).
+    outside_feed: (f64, Option<&'static str>),
+    /// The profile of the latest feed planned: its curve stands for the bin's pellets in
+    /// [`Program::integrate_outside_feed`] (the first profile before any feed).
+    bin_profile: Option<String>,
     inhibit: bool,
     /// Since when the entrance sensor has read clear over a live I/O link (none: occupied).
     entrance_clear_since: Option<f64>,
@@ -711,6 +720,8 @@ impl Program {
             link_seen: [false; 4],
             opened_since_ms: None,
             baffle_seen: BaffleSeen::default(),
+            outside_feed: (0.0, None),
+            bin_profile: None,
             inhibit: false,
             entrance_clear_since: None,
             jog_until: (None, None),
@@ -996,6 +1007,7 @@ impl Program {
         }
         self.handle_acks(tick, io);
         self.integrate_feed_mass(inp, dt_s);
+        self.integrate_outside_feed(tick, inp, dt_s, io);
         self.track_reference(tick, inp, out, io);
         self.safety(tick, inp, out, io);
         self.track_entrance(inp);
@@ -1205,6 +1217,66 @@ impl Program {
         if let Some(f) = self.state.feed_mut() {
             f.estimated_g += rate * dt_s;
         }
+    }
+
+    /// The baffle open with no feed in the state (a jog, a reference run or a fault's halt
+    /// from an opening, a start after a crash): the mass the bin's curve gives for the
+    /// openings read (a live servo link, the drive referenced) is summed, and when the
+    /// baffle is read closed again it is added to the fill term's mass dispensed and told
+    /// ([`EventKind::DischargedOutsideFeed`]). Openings not read (a lost link, a drive not
+    /// referenced) add nothing: the sum is what was seen, a lower bound. The curve is the
+    /// profile's as configured, not learned: a technician's jog is not planned on anything.
+    fn integrate_outside_feed(&mut self, tick: Tick, inp: &InputImage, dt_s: f64, io: &mut ScanIo) {
+        if self.state.feed().is_some() || !(inp.links.servo && inp.servo.homed) {
+            return;
+        }
+        let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
+        if gap > self.cfg.servo.closed_tolerance_mm {
+            let profile =
+                self.bin_profile
+                    .as_deref()
+                    .or(self.cfg.profiles.first().map(|p| p.name.as_str()));
+            if let Some(c) = profile.and_then(|p| self.curves.get(p)) {
+                let rate = c.rate_g_per_s(gap);
+                if rate.is_finite() && rate > 0.0 {
+                    self.outside_feed.0 += rate * dt_s;
+                }
+            }
+            if self.outside_feed.1.is_none() {
+                // Opened by a command of this run, or found open (a crash's, a halt's).
+                let cause = self.baffle_seen.moved.unwrap_or(match self.state {
+                    State::PowerUp { .. } | State::Homing { .. } => {
+                        "the baffle found open before a reference run"
+                    }
+                    _ => self.move_cause(),
+                });
+                self.outside_feed.1 = Some(cause);
+            }
+        } else if self.outside_feed.0 > 0.0 {
+            self.tell_outside_feed(tick, io);
+        } else {
+            self.outside_feed.1 = None;
+        }
+    }
+
+    /// Ends the sum of [`Program::integrate_outside_feed`]: into the fill term, and told.
+    fn tell_outside_feed(&mut self, tick: Tick, io: &mut ScanIo) {
+        let (grams, cause) = std::mem::replace(&mut self.outside_feed, (0.0, None));
+        if grams <= 0.0 {
+            return;
+        }
+        self.learned.dispensed(grams);
+        self.counters.outside_feeds_g += grams;
+        let state = Some(Arc::new(self.learned.persisted()));
+        self.emit(
+            io,
+            tick,
+            EventKind::DischargedOutsideFeed {
+                estimated_g: grams,
+                cause: cause.unwrap_or("a move of the baffle").into(),
+                state,
+            },
+        );
     }
 
     /// Raises `LedgerFailed` for every failure ack; the acks stay in `io.acks` for
@@ -1650,6 +1722,8 @@ impl Program {
         }
         self.shutdown = true;
         self.stopped_left_open = self.left_open();
+        // What was seen flow outside a feed until now is told, the baffle still open.
+        self.tell_outside_feed(tick, io);
         if let Some(mut f) = self.state.take_feed() {
             f.interrupted = true;
             self.end_feed(tick, inp, &f, io);
@@ -2486,6 +2560,7 @@ impl Program {
             wall_ms: tick.wall_ms,
         };
         self.counters.feeds_started += 1;
+        self.bin_profile = Some(profile.name.clone());
         self.rations.saw_feed_time(tick.wall_ms);
         io.requests.push(LedgerRequest::Intent(intent.clone()));
         self.emit(
