@@ -385,6 +385,18 @@ fn run_collecting(s: &mut St, ms: u32, seen: &mut Vec<(u32, ServoCommandKind)>) 
     }
 }
 
+/// The first of `after` is the fast close: an absolute move to closed at the feed speed.
+fn assert_fast_close_first(s: &St, after: &[ServoCommandKind]) {
+    let speed = (s.p.config().servo.speed_mm_per_s * 100.0).round() as u32;
+    assert!(
+        matches!(
+            after.first(),
+            Some(ServoCommandKind::MoveAbs { target_pulses: 0, speed_pps, .. }) if *speed_pps == speed
+        ),
+        "{after:?}"
+    );
+}
+
 /// A drive that lost its reference while the emergency stop was pressed (it restarted: no
 /// `homed` flag) gets no absolute close at the reset, whose target would mean nothing to
 /// it; nor does a reset with the selector in maintenance, where a technician may be at the
@@ -447,14 +459,7 @@ fn a_start_beside_a_referenced_drive_with_the_baffle_open_closes_it_fast_first()
     let mut seen = vec![];
     run_collecting(&mut s, 1000, &mut seen);
     let after = kinds_since(&seen, 0);
-    let speed = (s.p.config().servo.speed_mm_per_s * 100.0).round() as u32;
-    assert!(
-        matches!(
-            after.first(),
-            Some(ServoCommandKind::MoveAbs { target_pulses: 0, speed_pps, .. }) if *speed_pps == speed
-        ),
-        "{after:?}"
-    );
+    assert_fast_close_first(&s, &after);
     assert!(
         matches!(after.get(1), Some(ServoCommandKind::Home { .. })),
         "{after:?}"
@@ -495,14 +500,7 @@ fn a_fast_close_not_read_closed_in_time_gives_way_to_the_reference_run() {
         s.inp.set(DI::HomeSwitch, false);
     }
     let after = kinds_since(&seen, seq);
-    let speed = (s.p.config().servo.speed_mm_per_s * 100.0).round() as u32;
-    assert!(
-        matches!(
-            after.first(),
-            Some(ServoCommandKind::MoveAbs { target_pulses: 0, speed_pps, .. }) if *speed_pps == speed
-        ),
-        "{after:?}"
-    );
+    assert_fast_close_first(&s, &after);
     let waited = homed_at.expect("no reference run after the jammed close") - t_reset;
     // 38 mm at 200 mm/s and 4000 mm/s²: 0.24 s a stroke, twice that plus the 1 s margin.
     assert!((1400.0..1700.0).contains(&waited), "{waited} ms");
