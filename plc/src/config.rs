@@ -130,8 +130,9 @@ pub struct AcquisitionConfig {
     pub tag_check: TagCheck,
     /// A tag is accepted once the same id has been read this many times in a row.
     pub debounce_reads: u32,
-    /// A repeat of the last fed tag within this window from the end of its feed is
-    /// ignored, ms; also across a restart (the ledger's last feed, read at the start).
+    /// A tag fed is ignored within this window from the end of its own latest feed, ms,
+    /// whatever other tags were fed since; also across a restart (the ledger's feeds,
+    /// read at the start).
     pub repeat_window_ms: f64,
     /// Only accept a tag while the entrance sensor sees an animal: one decision (fed,
     /// refused, unknown) per arrival. Without the sensor (`false`) one decision per visit,
@@ -396,10 +397,10 @@ pub const COMM_LOSS_MAX_MS: f64 = 5000.0;
 /// the watchdog off, and a baffle stuck open for one minute at the paper's 600 g/s already
 /// pours out 36 kg.
 pub const MAX_OPEN_MAX_MS: f64 = 60_000.0;
-/// The longest `acquisition.repeat_window_ms`: one day. The window keeps the last animal fed
-/// from a second decision while it stays at the station (shipped: 60 s). The ledger's
-/// allowance starts again every day: a longer window kept the last animal fed from the next
-/// day's meals until another animal was fed (1e300 was accepted).
+/// The longest `acquisition.repeat_window_ms`: one day. The window keeps an animal fed from
+/// a second decision while it stays at or comes straight back to the station (shipped:
+/// 60 s). The ledger's allowance starts again every day: a longer window would keep an
+/// animal from the next day's meals (1e300 was accepted).
 pub const REPEAT_WINDOW_MAX_MS: f64 = 86_400_000.0;
 /// The largest `feed.learning.max_step_pct`: 100 %, the rate factor doubled or halved by one
 /// feed (the step is bounded by ln(1 + max_step_pct / 100) either way). Nothing overflows

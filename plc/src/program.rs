@@ -10,8 +10,8 @@
 //!    time, lost links, move and homing time-outs; latching alarms and the manual reset, which
 //!    forces a reference run before automatic feeding resumes;
 //! 2. **acquisition**: new tag frames while no feed runs, validated (seed XOR rule or plain),
-//!    debounced, a repeat of the last fed tag inside the window ignored (the window runs
-//!    from the end of its feed, one of a previous run's too: [`Program::set_last_fed_before`]),
+//!    debounced, a repeat of a tag fed inside the window ignored (each tag's window runs
+//!    from the end of its own latest feed, a previous run's too: [`Program::set_fed_before`]),
 //!    fresh tags only, one feed per arrival at the entrance;
 //! 3. **parameters**: roster and profile lookup, ration from the [`RationPolicy`], hold time
 //!    from the feed model with the stroke mass excluded ([`plan_hold`], which the
@@ -451,11 +451,12 @@ struct Acquisition {
     count: u32,
     /// Armed by the rising edge of the entrance sensor: one feed per arrival.
     armed: bool,
-    /// The last tag fed and when its feed ended (monotonic ms): the repeat window's start.
-    last_fed: Option<(u64, f64)>,
-    /// The latest feed of a previous run ([`Program::set_last_fed_before`]), on the wall
-    /// clock until the next scan puts it on the monotonic one.
-    fed_before: Option<LastFed>,
+    /// Each tag fed and when its latest feed ended (monotonic ms): its repeat window's
+    /// start. Pruned of windows that have run out whenever a feed ends.
+    fed: BTreeMap<u64, f64>,
+    /// The latest feed of each tag in a previous run ([`Program::set_fed_before`]), on the
+    /// wall clock until the next scan puts them on the monotonic one.
+    fed_before: Vec<LastFed>,
     /// Tags already reported as ignored or refused in this visit (no event flood).
     reported: BTreeSet<u64>,
     /// Without the entrance sensor: the tags decided (fed, refused, unknown, ignored as a
@@ -896,27 +897,34 @@ impl Program {
         self.open_before = why;
     }
 
-    /// Tells the program, before its first scan, the latest feed a previous run dispensed
-    /// (the ledger's [`LastFed`]: its tag and end, on the wall clock), so that the repeat
-    /// window runs on across a restart: the next scan puts that end on the monotonic clock
-    /// by the wall time it reads, and a tag fed 27 s before a 60 s window's restart is
-    /// ignored for the first 33 s. A feed this run ends first counts instead.
-    pub fn set_last_fed_before(&mut self, last: Option<LastFed>) {
-        self.acq.fed_before = last;
+    /// Tells the program, before its first scan, the latest feed of each tag a previous run
+    /// dispensed (the ledger's [`LastFed`]s: tag and end, on the wall clock), so that the
+    /// repeat window runs on across a restart: the next scan puts each end on the monotonic
+    /// clock by the wall time it reads, and a tag fed 27 s before a 60 s window's restart is
+    /// ignored for the first 33 s. A feed of the tag this run ends first counts instead.
+    pub fn set_fed_before(&mut self, fed: Vec<LastFed>) {
+        self.acq.fed_before = fed;
     }
 
-    /// The previous run's last feed ([`Program::set_last_fed_before`]) as the repeat
-    /// window's start, at the first scan after it was given.
+    /// [`Program::set_fed_before`] for a previous run's latest feed alone (a trace of
+    /// version 7 carries only that one).
+    pub fn set_last_fed_before(&mut self, last: Option<LastFed>) {
+        self.set_fed_before(last.into_iter().collect());
+    }
+
+    /// The previous run's feeds ([`Program::set_fed_before`]) as their tags' repeat
+    /// windows' starts, at the first scan after they were given.
     fn carry_repeat_window(&mut self, tick: Tick) {
-        let Some(f) = self.acq.fed_before.take() else {
-            return;
-        };
-        // An end after the wall clock now (the clock stepped back since, or the ledger's
-        // clock was ahead) counts as now: the window then holds the tag for one window at
-        // most, not for the clock's error on top of it.
-        let age_ms = tick.wall_ms.saturating_sub(f.closed_wall_ms).max(0) as f64;
-        if self.acq.last_fed.is_none() && age_ms < self.cfg.acquisition.repeat_window_ms {
-            self.acq.last_fed = Some((f.tag, tick.mono_ms - age_ms));
+        for f in std::mem::take(&mut self.acq.fed_before) {
+            // An end after the wall clock now (the clock stepped back since, or the ledger's
+            // clock was ahead) counts as now: the window then holds the tag for one window
+            // at most, not for the clock's error on top of it.
+            let age_ms = tick.wall_ms.saturating_sub(f.closed_wall_ms).max(0) as f64;
+            if age_ms < self.cfg.acquisition.repeat_window_ms {
+                let end = tick.mono_ms - age_ms;
+                let at = self.acq.fed.entry(f.tag).or_insert(end);
+                *at = at.max(end);
+            }
         }
     }
 
@@ -1794,7 +1802,9 @@ impl Program {
             // reset was charged to the window of the reset, whose own meal it then used up.
             self.rations
                 .record_fed(feed.intent.tag, grams, feed.intent.wall_ms);
-            self.acq.last_fed = Some((feed.intent.tag, tick.mono_ms));
+            let window = self.cfg.acquisition.repeat_window_ms;
+            self.acq.fed.retain(|_, at| tick.mono_ms - *at < window);
+            self.acq.fed.insert(feed.intent.tag, tick.mono_ms);
         }
         io.requests.push(LedgerRequest::Result(result));
         self.emit(
@@ -2410,8 +2420,7 @@ impl Program {
             return None;
         }
         let tag = t.id;
-        if let Some((last, at)) = self.acq.last_fed
-            && last == tag
+        if let Some(&at) = self.acq.fed.get(&tag)
             && now - at < self.cfg.acquisition.repeat_window_ms
         {
             if !self.cfg.acquisition.require_presence {

@@ -1,7 +1,7 @@
-//! The repeat window across a restart (review s53, finding 4): the previous run's last feed
-//! (`Program::set_last_fed_before`, from the ledger) holds its tag for what is left of
-//! `acquisition.repeat_window_ms`, on the program's monotonic clock, through an ideal drive
-//! that finishes every move at once.
+//! The repeat window, per tag and across a restart (review s53, finding 4): each tag fed,
+//! in this run or the previous one (`Program::set_fed_before`, from the ledger), is held for
+//! what is left of `acquisition.repeat_window_ms` from its own latest feed, on the program's
+//! monotonic clock, through an ideal drive that finishes every move at once.
 use plc::events::EventKind;
 use plc::image::{DigitalInput as DI, InputImage, OutputImage};
 use plc::ledger::{LastFed, LedgerAck, LedgerRequest};
@@ -159,10 +159,9 @@ fn a_feed_dated_after_the_start_holds_its_tag_for_one_window_at_most() {
 }
 
 /// What the window does not hold: a feed older than the window, another tag, a window of
-/// 0; and, as within one run, only the last tag fed is held: a ram fed after the start ends
-/// the lamb's window.
+/// 0.
 #[test]
-fn the_window_holds_only_the_last_tag_fed_and_only_within_it() {
+fn the_window_holds_only_the_tags_fed_and_only_within_it() {
     let mut s = Station::new(60_000.0, fed_before(LAMB, 60_001));
     assert_eq!(s.visit(LAMB, 1_000.0), Decided::Fed);
 
@@ -172,5 +171,33 @@ fn the_window_holds_only_the_last_tag_fed_and_only_within_it() {
     let mut s = Station::new(60_000.0, fed_before(LAMB, 10_000));
     assert_eq!(s.visit(RAM, 1_000.0), Decided::Fed);
     assert_eq!(s.visit(RAM, 4_000.0), Decided::Ignored);
-    assert_eq!(s.visit(LAMB, 7_000.0), Decided::Fed);
+}
+
+/// Each tag has its own window (review s53: "the repeat window holds only the last tag").
+/// Two animals that push each other off the station in turn: the lamb fed, the ram fed,
+/// the lamb back 6 s after its feed. Before, the ram's feed ended the lamb's window and
+/// the lamb was fed again at once; now it is ignored until its own window ends, in one
+/// run and across a restart (a previous run's lamb and ram both held).
+#[test]
+fn each_tag_fed_keeps_its_own_window_when_another_is_fed_between() {
+    let mut s = Station::new(60_000.0, None);
+    assert_eq!(s.visit(LAMB, 1_000.0), Decided::Fed);
+    assert_eq!(s.visit(RAM, 4_000.0), Decided::Fed);
+    assert_eq!(s.visit(LAMB, 7_000.0), Decided::Ignored);
+    assert_eq!(s.visit(RAM, 10_000.0), Decided::Ignored);
+    // The lamb's feed ended after its tag was read (1.1 s in) and before its visit ended
+    // (3.1 s): its window ends between 61.1 and 63.1 s.
+    assert_eq!(s.visit(LAMB, 60_900.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 65_000.0), Decided::Fed);
+
+    let mut s = Station::new(60_000.0, fed_before(LAMB, 10_000));
+    s.p.set_fed_before(vec![
+        fed_before(LAMB, 10_000).unwrap(),
+        fed_before(RAM, 30_000).unwrap(),
+    ]);
+    // Given before the next scan: carried at it.
+    assert_eq!(s.visit(RAM, 1_000.0), Decided::Ignored);
+    assert_eq!(s.visit(LAMB, 4_000.0), Decided::Ignored);
+    assert_eq!(s.visit(RAM, 31_000.0), Decided::Fed);
+    assert_eq!(s.visit(LAMB, 34_000.0), Decided::Ignored);
 }
