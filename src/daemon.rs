@@ -433,8 +433,9 @@ struct OpenedLedger {
     next_feed_id: u64,
     recovered: usize,
     /// The latest feed that dispensed, recovered ones included (none without a ledger):
-    /// the program's repeat window runs on from it ([`Program::set_last_fed_before`]).
-    last_fed: Option<plc::ledger::LastFed>,
+    /// the program's repeat windows run on from them ([`Program::set_fed_before`]): each
+    /// tag's latest feed within the longest window.
+    fed: Vec<plc::ledger::LastFed>,
     path: PathBuf,
     /// The ledger could not be opened: why (the program raises `LedgerFailed`).
     unavailable: Option<String>,
@@ -465,7 +466,7 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
                     }
                     Ok(OpenedLedger {
                         recovered: st.recovered.len(),
-                        last_fed: st.last_fed,
+                        fed: st.fed,
                         store: Box::new(st.store),
                         policy: Box::new(st.policy),
                         next_feed_id: st.next_feed_id,
@@ -483,7 +484,7 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
                         policy: Box::new(policy),
                         next_feed_id: 1,
                         recovered: 0,
-                        last_fed: None,
+                        fed: Vec::new(),
                         path,
                         unavailable: Some(e.to_string()),
                         queue_capacity: cfg.queue_capacity,
@@ -518,7 +519,7 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
             Ok(OpenedLedger {
                 next_feed_id: store.max_feed_id()? + 1,
                 recovered: open.len(),
-                last_fed: store.last_fed()?,
+                fed: store.fed_since(ledger::startup::fed_since(now))?,
                 store: Box::new(store),
                 policy: Box::new(FixedRation),
                 path,
@@ -834,19 +835,20 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
     }
 }
 
-/// Logs a previous run's last feed that the repeat window still holds (by the wall clock
-/// now; the program puts it on its own clock at its first scan, [`Program::set_last_fed_before`]).
-fn log_repeat_window(last: Option<plc::ledger::LastFed>, window_ms: f64) {
-    let Some(f) = last else { return };
-    let age_s = scan::wall_ms_now().saturating_sub(f.closed_wall_ms).max(0) as f64 / 1000.0;
-    let left_s = window_ms / 1000.0 - age_s;
-    if left_s > 0.0 {
-        tracing::info!(
-            tag = f.tag,
-            fed_s_ago = format!("{age_s:.1}"),
-            "the last feed of a previous run is within the repeat window: the tag is \
-             ignored for another {left_s:.1} s"
-        );
+/// Logs each previous run's feed that the repeat window still holds (by the wall clock now;
+/// the program puts them on its own clock at its first scan, [`Program::set_fed_before`]).
+fn log_repeat_window(fed: &[plc::ledger::LastFed], window_ms: f64) {
+    for f in fed {
+        let age_s = scan::wall_ms_now().saturating_sub(f.closed_wall_ms).max(0) as f64 / 1000.0;
+        let left_s = window_ms / 1000.0 - age_s;
+        if left_s > 0.0 {
+            tracing::info!(
+                tag = f.tag,
+                fed_s_ago = format!("{age_s:.1}"),
+                "a feed of a previous run is within the repeat window: the tag is ignored \
+                 for another {left_s:.1} s"
+            );
+        }
     }
 }
 
@@ -1028,10 +1030,10 @@ pub(crate) async fn run_with_hooks(
         check_trace_path(p)?;
     }
     let opened = open_store(&loaded)?;
-    let (first_id, recovered, last_fed, ledger_path) = (
+    let (first_id, recovered, fed_before, ledger_path) = (
         opened.next_feed_id,
         opened.recovered,
-        opened.last_fed,
+        opened.fed,
         opened.path.clone(),
     );
     let (ledger, writer) = LedgerWriter::spawn(opened.store, opened.queue_capacity);
@@ -1062,10 +1064,10 @@ pub(crate) async fn run_with_hooks(
         );
     }
     program.set_left_open_before(left_open_before(recovered, marker.as_deref()));
-    // The repeat window runs on across the restart (a crash, `Restart=on-failure`): the
-    // animal fed last may still be at the trough.
-    log_repeat_window(last_fed, loaded.config.acquisition.repeat_window_ms);
-    program.set_last_fed_before(last_fed);
+    // The repeat windows run on across the restart (a crash, `Restart=on-failure`): the
+    // animals fed last may still be at the trough.
+    log_repeat_window(&fed_before, loaded.config.acquisition.repeat_window_ms);
+    program.set_fed_before(fed_before.clone());
     let learned = load_learned(&loaded);
     program.set_learned(learned.clone());
     let learned_file = learned_path(&loaded);
@@ -1188,7 +1190,7 @@ pub(crate) async fn run_with_hooks(
                     program: &loaded.program(),
                     rates: &loaded.rates,
                     learned: &learned,
-                    last_fed,
+                    fed_before: fed_before.clone(),
                 },
             )?;
             trace_failed = Some((p.clone(), w.failed_flag()));
@@ -1861,10 +1863,12 @@ mod tests {
     /// The review's finding 4 (session 53): a restart fed the lamb again 27 s after its feed
     /// with a 60 s repeat window. Here the ledger's last feed, the lamb's, ended 2 s before
     /// the start, with a 5 s window: the lamb, back about every second, is ignored until the
-    /// window ends and fed after, with either ledger. The trace's header carries that feed:
-    /// the run replays exactly, and a replay without it feeds the lamb earlier.
+    /// window ends and fed after, with either ledger, though the ewe was fed after it (the
+    /// windows are per tag: before session 54 only the last feed's tag was held). The
+    /// trace's header carries both feeds: the run replays exactly, also as a version 7
+    /// trace with the lamb's feed alone, and a replay without them feeds the lamb earlier.
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-    async fn a_restart_keeps_the_repeat_window_of_the_last_feed() {
+    async fn a_restart_keeps_the_repeat_window_of_each_tag_fed() {
         for kind in [LedgerKind::Sqlite, LedgerKind::Jsonl] {
             restart_in_the_repeat_window(kind).await;
         }
@@ -1885,7 +1889,7 @@ mod tests {
         loaded.config.ledger.as_mut().unwrap().path = dir.path().join("ledger.db");
         loaded.config.station.ledger = kind;
         loaded.config.acquisition.repeat_window_ms = WINDOW_MS as f64;
-        // Only the lamb visits (another animal fed would end the lamb's window), often.
+        // Only the lamb visits, often.
         let p = &mut loaded.config.plant;
         p.animals = vec![plant::config::Animal {
             tag: 300,
@@ -1916,6 +1920,24 @@ mod tests {
                 estimated_g: 300.0,
                 measured_g: Some(301.0),
                 closed_wall_ms: closed,
+            })
+            .unwrap();
+        // The ewe fed after it, a second before the start.
+        store
+            .record_intent(&plc::ledger::FeedIntent {
+                tag: 236,
+                animal: "ewe-236".into(),
+                ..lamb_intent(2, closed + 400)
+            })
+            .unwrap();
+        store
+            .record_result(&FeedResult {
+                feed_id: 2,
+                outcome: FeedOutcome::Completed,
+                actual_hold_ms: 500.0,
+                estimated_g: 300.0,
+                measured_g: None,
+                closed_wall_ms: closed + 1000,
             })
             .unwrap();
         drop(store);
@@ -1958,17 +1980,25 @@ mod tests {
         );
 
         let t = crate::trace::Trace::load(&trace).unwrap();
-        assert_eq!(
-            t.header.last_fed,
-            Some(plc::ledger::LastFed {
-                tag: 300,
-                closed_wall_ms: closed
-            })
-        );
+        let lamb = plc::ledger::LastFed {
+            tag: 300,
+            closed_wall_ms: closed,
+        };
+        let ewe = plc::ledger::LastFed {
+            tag: 236,
+            closed_wall_ms: closed + 1000,
+        };
+        assert_eq!(t.header.fed_before, vec![lamb, ewe]);
+        assert_eq!(t.header.last_fed, None);
         let live = t.recorded_commands();
         assert_eq!(crate::trace::replay(&t).unwrap(), live, "{kind:?}");
+        let mut v7 = t.clone();
+        v7.header.version = 7;
+        v7.header.fed_before.clear();
+        v7.header.last_fed = Some(lamb);
+        assert_eq!(crate::trace::replay(&v7).unwrap(), live, "{kind:?}");
         let mut without = t.clone();
-        without.header.last_fed = None;
+        without.header.fed_before.clear();
         assert_ne!(crate::trace::replay(&without).unwrap(), live, "{kind:?}");
     }
 

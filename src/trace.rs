@@ -63,8 +63,9 @@ pub const QUEUE_CAPACITY: usize = 16_384;
 /// daemon's `io_ended` command with its `reason` and its `stop_now` command, which a build
 /// before it would refuse as an unknown variant at its line; 7: `last_fed`, the previous
 /// run's last feed the repeat window starts from, which a build before it would ignore and
-/// replay a feed the station did not make).
-pub const VERSION: u32 = 7;
+/// replay a feed the station did not make; 8: `fed_before`, each tag's latest feed of the
+/// previous run, the repeat windows being per tag, which a build before it would ignore).
+pub const VERSION: u32 = 8;
 /// How far from `t × 10⁶` [`ns_of_ms`] looks for the nanosecond count behind a time `t`:
 /// this many ns plus `10⁻¹⁵` of it (the two roundings of [`ms_of_ns`] and the product's are
 /// within a few ε of it, ε = 2.2·10⁻¹⁶).
@@ -92,11 +93,16 @@ pub struct Header {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learned: Option<Learned>,
     /// The ledger's last feed before the run, given to the program at its start
-    /// (`Program::set_last_fed_before`; version 7, none before). The program puts it on its
+    /// (`Program::set_last_fed_before`; version 7 only, none before). The program puts it on its
     /// monotonic clock at its first scan, which is always a record, so by the wall time the
     /// trace has.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub last_fed: Option<LastFed>,
+    /// Each tag's latest feed of the previous run, given to the program at its start
+    /// (`Program::set_fed_before`; version 8, which writes no `last_fed`), on the wall clock
+    /// as `last_fed`.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub fed_before: Vec<LastFed>,
 }
 
 /// One recorded scan.
@@ -408,8 +414,8 @@ pub struct TraceStart<'a> {
     pub rates: &'a RateTable,
     /// The learned state the program starts with.
     pub learned: &'a Learned,
-    /// The previous run's last feed the program's repeat window starts from.
-    pub last_fed: Option<LastFed>,
+    /// Each tag's latest feed of the previous run, the program's repeat windows' starts.
+    pub fed_before: Vec<LastFed>,
 }
 
 impl TraceWriter {
@@ -432,7 +438,7 @@ impl TraceWriter {
                 program: &loaded.program(),
                 rates: &loaded.rates,
                 learned,
-                last_fed: None,
+                fed_before: Vec::new(),
             },
         )
     }
@@ -453,7 +459,8 @@ impl TraceWriter {
             program: Some(start.program.clone()),
             rates: Some(start.rates.clone()),
             learned: Some(start.learned.clone()),
-            last_fed: start.last_fed,
+            last_fed: None,
+            fed_before: start.fed_before,
         };
         let line = serde_json::to_string(&header).map_err(|e| Error::Other(e.to_string()))?;
         // A value JSON cannot hold (an infinity becomes null) would make a trace that does
@@ -901,7 +908,13 @@ pub fn replay(trace: &Trace) -> Result<Vec<(f64, ServoCommand)>, Error> {
     if let Some(l) = &h.learned {
         program.set_learned(l.clone());
     }
-    program.set_last_fed_before(h.last_fed);
+    // A version 7 trace has the last feed alone, a version 8 one every tag's.
+    program.set_fed_before(
+        h.last_fed
+            .into_iter()
+            .chain(h.fed_before.iter().copied())
+            .collect(),
+    );
     let mut io = ScanIo::default();
     let mut out = OutputImage::default();
     let mut commands = Vec::new();

@@ -63,7 +63,7 @@ fn a_version_3_trace_keeps_quiet_scans_as_nanosecond_lines_and_replays_exactly()
     assert!(quiet_lines >= 8, "{quiet_lines} quiet lines");
 
     let trace = Trace::load(&path).unwrap();
-    assert_eq!(VERSION, 7); // versions 4 to 7 keep version 3's quiet lines
+    assert_eq!(VERSION, 8); // versions 4 to 8 keep version 3's quiet lines
     assert_eq!(trace.header.version, VERSION);
     assert_eq!(common::scan_times(&trace).len(), 8000);
     assert_eq!(trace.recorded_commands(), live);
@@ -115,6 +115,7 @@ fn header(version: u32) -> String {
         rates: Some(loaded.rates.clone()),
         learned: Some(Learned::default()),
         last_fed: None,
+        fed_before: Vec::new(),
     })
     .unwrap()
 }

@@ -21,14 +21,16 @@ pub struct Startup {
     pub recovered: Vec<RecoveredFeed>,
     /// The id the next feed must use.
     pub next_feed_id: u64,
-    /// The latest feed that dispensed, recovered ones included: give it to
-    /// `Program::set_last_fed_before`, so the repeat window runs on across the restart.
-    pub last_fed: Option<plc::ledger::LastFed>,
+    /// Each tag's latest feed that dispensed within the longest repeat window before now
+    /// (a day; recovered ones included): give them to `Program::set_fed_before`, so the
+    /// repeat windows run on across the restart.
+    pub fed: Vec<plc::ledger::LastFed>,
 }
 
 /// Opens the ledger at `cfg.path` and runs the start-up steps in order:
 /// validate → open (WAL, migrations) → save the configuration → seed the roster →
-/// recover open feeds with `estimate` → next feed id → last feed → load the policy.
+/// recover open feeds with `estimate` → next feed id → each tag's last feed → load the
+/// policy.
 pub fn start(
     cfg: &LedgerConfig,
     now_ms: i64,
@@ -40,15 +42,21 @@ pub fn start(
     store.seed_roster(&cfg.animals, now_ms)?;
     let recovered = store.recover_open_feeds(estimate, now_ms)?;
     let next_feed_id = store.max_id()? + 1;
-    let last_fed = store.last_fed()?;
+    let fed = store.fed_since(fed_since(now_ms))?;
     let policy = DailyAllowancePolicy::load(&mut store, rules, now_ms)?;
     Ok(Startup {
         store,
         policy,
         recovered,
         next_feed_id,
-        last_fed,
+        fed,
     })
+}
+
+/// Where a restart's repeat windows look back to: the longest window before `now_ms`, so
+/// the program, which knows its own window, is given every tag one could still hold.
+pub fn fed_since(now_ms: i64) -> i64 {
+    now_ms.saturating_sub(plc::config::REPEAT_WINDOW_MAX_MS as i64)
 }
 
 /// Stand-ins when [`start`] failed with `err`: a store whose every write fails with the

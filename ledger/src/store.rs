@@ -730,29 +730,36 @@ impl SqliteStore {
         Ok(intent.max(closed))
     }
 
-    /// The latest feed that dispensed (by feed id), None if there is none: measured, or
-    /// estimated above 0 g, as [`plc::ledger::FeedResult::dispensed`] says; its tag and
-    /// `closed_wall_ms` (a clock correction's, where one moved it). Read at start-up, after
-    /// [`SqliteStore::recover_open_feeds`], so a feed a crash cut short counts; the program's
-    /// repeat window runs on from it. Walks the feeds from the newest, which is one row
-    /// unless the latest feeds never opened.
-    pub fn last_fed(&self) -> Result<Option<plc::ledger::LastFed>, LedgerError> {
-        self.conn
-            .query_row(
-                "SELECT tag, closed_wall_ms FROM feeds
-                 WHERE closed_wall_ms IS NOT NULL
-                   AND (measured_g IS NOT NULL OR estimated_g > 0)
-                 ORDER BY feed_id DESC LIMIT 1",
-                [],
-                |r| {
-                    Ok(plc::ledger::LastFed {
-                        tag: r.get::<_, i64>(0)? as u64,
-                        closed_wall_ms: r.get(1)?,
-                    })
-                },
+    /// For each tag, its latest feed that dispensed (by feed id): measured, or estimated
+    /// above 0 g, as [`plc::ledger::FeedResult::dispensed`] says; its tag and
+    /// `closed_wall_ms` (a clock correction's, where one moved it), where that is at
+    /// `since_wall_ms` or later (a feed dated ahead of the clock counts). Read at start-up,
+    /// after [`SqliteStore::recover_open_feeds`], so a feed a crash cut short counts; the
+    /// program's repeat windows run on from them. By feed id.
+    pub fn fed_since(&self, since_wall_ms: i64) -> Result<Vec<plc::ledger::LastFed>, LedgerError> {
+        let during = "reading each tag's last feed";
+        let mut st = self
+            .conn
+            .prepare(
+                "SELECT f.tag, f.closed_wall_ms FROM feeds f
+                 JOIN (SELECT MAX(feed_id) AS id FROM feeds
+                       WHERE closed_wall_ms IS NOT NULL
+                         AND (measured_g IS NOT NULL OR estimated_g > 0)
+                       GROUP BY tag) latest ON f.feed_id = latest.id
+                 WHERE f.closed_wall_ms >= ?1
+                 ORDER BY f.feed_id",
             )
-            .optional()
-            .map_err(self.err("reading the last feed"))
+            .map_err(self.err(during))?;
+        let rows = st
+            .query_map([since_wall_ms], |r| {
+                Ok(plc::ledger::LastFed {
+                    tag: r.get::<_, i64>(0)? as u64,
+                    closed_wall_ms: r.get(1)?,
+                })
+            })
+            .map_err(self.err(during))?;
+        rows.collect::<Result<Vec<_>, _>>()
+            .map_err(self.err(during))
     }
 
     /// Feeds matching `filter`, by feed id.

@@ -233,15 +233,16 @@ fn recovery_closes_open_feeds_and_the_policy_does_not_feed_the_meal_twice() {
     assert_eq!(pol2.status(300, now + 1).unwrap().fed_g, 200.0);
 }
 
-/// The last feed that dispensed, which the program's repeat window runs on from after a
-/// restart: a later feed that never opened (aborted, 0 g, unmeasured) does not count, nor
-/// does one still open; once recovery closes that one (interrupted, at its planned mass) it
-/// is the last, ended at its planned hold's end.
+/// Each tag's last feed that dispensed, which the program's repeat windows run on from
+/// after a restart: a later feed that never opened (aborted, 0 g, unmeasured) does not
+/// count, nor does one still open; once recovery closes that one (interrupted, at its
+/// planned mass) it counts, ended at its planned hold's end. A tag whose last such feed
+/// ended before `since` is left out; one fed twice counts by its later feed.
 #[test]
-fn the_last_fed_is_the_latest_feed_that_dispensed_recovered_ones_included() {
+fn fed_since_is_each_tag_s_latest_feed_that_dispensed_recovered_ones_included() {
     let dir = tempfile::tempdir().unwrap();
     let mut s = SqliteStore::open(&db(&dir)).unwrap();
-    assert_eq!(s.last_fed().unwrap(), None);
+    assert_eq!(s.fed_since(0).unwrap(), vec![]);
     let t = at("2026-03-10T07:00");
     s.record_intent(&intent(1, 236, 150.0, t)).unwrap();
     s.record_result(&result(1, 150.0, None, t + 1000)).unwrap();
@@ -253,16 +254,25 @@ fn the_last_fed_is_the_latest_feed_that_dispensed_recovered_ones_included() {
     })
     .unwrap();
     s.record_intent(&intent(3, 477, 700.0, t + 9000)).unwrap();
-    let fed = |tag, closed_wall_ms| {
-        Some(plc::ledger::LastFed {
-            tag,
-            closed_wall_ms,
-        })
+    let fed = |tag, closed_wall_ms| plc::ledger::LastFed {
+        tag,
+        closed_wall_ms,
     };
-    assert_eq!(s.last_fed().unwrap(), fed(236, t + 1000));
+    assert_eq!(s.fed_since(0).unwrap(), vec![fed(236, t + 1000)]);
     s.recover_open_feeds(|i| i.predicted_g, t + 60_000).unwrap();
     let planned_end = t + 9000 + intent(3, 477, 700.0, t).hold_ms as i64;
-    assert_eq!(s.last_fed().unwrap(), fed(477, planned_end));
+    assert_eq!(
+        s.fed_since(0).unwrap(),
+        vec![fed(236, t + 1000), fed(477, planned_end)]
+    );
+    assert_eq!(s.fed_since(t + 1001).unwrap(), vec![fed(477, planned_end)]);
+    s.record_intent(&intent(4, 236, 150.0, t + 70_000)).unwrap();
+    s.record_result(&result(4, 150.0, None, t + 71_000))
+        .unwrap();
+    assert_eq!(
+        s.fed_since(t + 1001).unwrap(),
+        vec![fed(477, planned_end), fed(236, t + 71_000)]
+    );
 }
 
 #[test]

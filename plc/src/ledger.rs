@@ -65,10 +65,10 @@ impl FeedResult {
     }
 }
 
-/// The latest feed in a ledger that dispensed ([`FeedResult::dispensed`]; the latest by
-/// feed id): its tag and when it ended, on the wall clock. The daemon hands it to the
-/// program at start-up (`Program::set_last_fed_before`), so that the repeat window
-/// (`acquisition.repeat_window_ms`) runs on across a restart; it is in the trace's header.
+/// A tag's latest feed in a ledger that dispensed ([`FeedResult::dispensed`]; the latest
+/// by feed id): the tag and when the feed ended, on the wall clock. The daemon hands each
+/// tag's to the program at start-up (`Program::set_fed_before`), so that the repeat windows
+/// (`acquisition.repeat_window_ms`) run on across a restart; they are in the trace's header.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct LastFed {
     pub tag: u64,
@@ -310,12 +310,13 @@ impl JsonlStore {
 }
 
 impl JsonlStore {
-    /// The latest feed in the file that dispensed ([`LastFed`]), None if there is none.
-    /// Read after the start-up's results for the feeds left open are written, so that a
-    /// feed a crash cut short counts too.
-    pub fn last_fed(&self) -> Result<Option<LastFed>, StoreError> {
+    /// For each tag, its latest feed in the file that dispensed ([`LastFed`]; the latest by
+    /// feed id), where that feed ended at `since_wall_ms` or later (one dated ahead of the
+    /// clock counts). Read after the start-up's results for the feeds left open are
+    /// written, so that a feed a crash cut short counts too. By feed id.
+    pub fn fed_since(&self, since_wall_ms: i64) -> Result<Vec<LastFed>, StoreError> {
         let mut tags = std::collections::HashMap::new();
-        let mut last: Option<(u64, LastFed)> = None;
+        let mut latest: std::collections::BTreeMap<u64, (u64, i64)> = Default::default();
         for r in Self::read_all(&self.path)? {
             match r {
                 LedgerRequest::Intent(i) => {
@@ -323,20 +324,31 @@ impl JsonlStore {
                 }
                 LedgerRequest::Result(r) if r.dispensed() => {
                     // A result without its intent names no tag: left out.
-                    if let Some(&tag) = tags.get(&r.feed_id)
-                        && last.is_none_or(|(id, _)| r.feed_id > id)
-                    {
-                        let fed = LastFed {
-                            tag,
-                            closed_wall_ms: r.closed_wall_ms,
-                        };
-                        last = Some((r.feed_id, fed));
+                    if let Some(&tag) = tags.get(&r.feed_id) {
+                        let e = latest.entry(tag).or_insert((r.feed_id, r.closed_wall_ms));
+                        if r.feed_id >= e.0 {
+                            *e = (r.feed_id, r.closed_wall_ms);
+                        }
                     }
                 }
                 _ => {}
             }
         }
-        Ok(last.map(|(_, f)| f))
+        let mut fed: Vec<(u64, LastFed)> = latest
+            .into_iter()
+            .filter(|(_, (_, closed))| *closed >= since_wall_ms)
+            .map(|(tag, (id, closed_wall_ms))| {
+                (
+                    id,
+                    LastFed {
+                        tag,
+                        closed_wall_ms,
+                    },
+                )
+            })
+            .collect();
+        fed.sort_by_key(|(id, _)| *id);
+        Ok(fed.into_iter().map(|(_, f)| f).collect())
     }
 }
 
@@ -718,16 +730,16 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
-    /// The journal's last fed tag is the latest feed that dispensed: a later feed that
-    /// never opened (0 g, unmeasured) and one still open do not count; a measured feed
-    /// does, whatever its estimate.
+    /// Each tag's latest feed in the journal that dispensed: a later feed that never opened
+    /// (0 g, unmeasured) and one still open do not count; a measured feed does, whatever its
+    /// estimate; a tag whose latest such feed ended before `since` is left out.
     #[test]
-    fn jsonl_last_fed_is_the_latest_feed_that_dispensed() {
+    fn jsonl_fed_since_is_each_tag_s_latest_feed_that_dispensed() {
         let dir = std::env::temp_dir().join(format!("plc-last-fed-{}", std::process::id()));
         let path = dir.join("feeds.jsonl");
         let _ = std::fs::remove_file(&path);
         let mut s = JsonlStore::open(&path).unwrap();
-        assert_eq!(s.last_fed().unwrap(), None);
+        assert_eq!(s.fed_since(0).unwrap(), vec![]);
         let fed = |s: &mut JsonlStore, id: u64, tag: u64, est: f64, measured: Option<f64>| {
             s.record_intent(&FeedIntent { tag, ..intent(id) }).unwrap();
             s.record_result(&FeedResult {
@@ -743,18 +755,20 @@ mod tests {
         fed(&mut s, 1, 300, 300.0, None);
         fed(&mut s, 2, 477, 0.0, Some(-0.5));
         fed(&mut s, 3, 236, 0.0, None);
+        fed(&mut s, 4, 300, 300.0, None);
+        fed(&mut s, 5, 300, 0.0, None);
         s.record_intent(&FeedIntent {
-            tag: 300,
-            ..intent(4)
+            tag: 236,
+            ..intent(6)
         })
         .unwrap();
-        assert_eq!(
-            s.last_fed().unwrap(),
-            Some(LastFed {
-                tag: 477,
-                closed_wall_ms: 2000
-            })
-        );
+        let at = |tag, ms| LastFed {
+            tag,
+            closed_wall_ms: ms,
+        };
+        assert_eq!(s.fed_since(0).unwrap(), vec![at(477, 2000), at(300, 4000)]);
+        assert_eq!(s.fed_since(2001).unwrap(), vec![at(300, 4000)]);
+        assert_eq!(s.fed_since(4001).unwrap(), vec![]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
