@@ -402,6 +402,22 @@ fn log_event(ev: &Event) {
         EventKind::RefillSeen { dispensed_g, .. } => {
             tracing::info!(dispensed_g, "refill seen")
         }
+        EventKind::PowerUpClose { fast, from_mm, why } => {
+            let from_mm = from_mm.map(|mm| format!("{mm:.1}"));
+            if *fast {
+                tracing::info!(
+                    from_mm,
+                    why,
+                    "closing the baffle at the feed speed before the reference run"
+                )
+            } else {
+                tracing::info!(
+                    from_mm,
+                    why,
+                    "the reference run closes the baffle at the homing speed"
+                )
+            }
+        }
         EventKind::DischargedOutsideFeed {
             estimated_g, cause, ..
         } => tracing::info!(

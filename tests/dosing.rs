@@ -575,3 +575,38 @@ fn mode_learning_keeps_the_delivered_flow_for_a_later_gravimetric_plan() {
     let flow = learned.delivered_flow("A@28.0mm").unwrap();
     assert!((flow - 0.8).abs() < 0.004, "delivered flow {flow}");
 }
+
+/// The animal walks off near the end of settling, taking the trough with it, and the settle
+/// reading is taken before the entrance has been clear for `ANIMAL_LEFT_MS`: before, that
+/// reading (about 0 g) was kept as the feed's measured mass, charged to the animal's meal
+/// window as 0.5 g of a 600 g feed (so it was fed again at once), and put into the accuracy
+/// report (review s54, finding 4). Now a feed whose entrance read clear after its close
+/// began has no measured mass: it is charged its estimate.
+#[test]
+fn a_settle_reading_taken_as_the_animal_leaves_is_no_measurement() {
+    let mut s = station(DosingMode::Timed, |_| {});
+    // A first feed settles with the animal there: measured.
+    feeds(&mut s, 1);
+    let first = s.results[0].measured_g.expect("the first feed is measured");
+    assert!((first - 300.0).abs() < 15.0, "{first}");
+    s.run_until(10.0, |s| s.state() == "settling");
+    // 450 ms into the 600 ms settle: the reading is taken within 300 ms of the leave.
+    s.run_for(0.45);
+    assert_eq!(s.state(), "settling");
+    s.plant.apply(ScriptAction::LeaveNow);
+    let n = s.results.len();
+    assert!(
+        s.run_until(5.0, |s| s.results.len() > n),
+        "the feed never ended"
+    );
+    let r = s.results.last().unwrap();
+    assert!(
+        !s.events.iter().any(|e| matches!(
+            e.kind,
+            EventKind::AnimalLeft { feed_id, .. } if feed_id == r.feed_id
+        )),
+        "the leave was counted as such: this test needs one under 300 ms"
+    );
+    assert_eq!(r.measured_g, None, "{r:?}");
+    assert!((r.estimated_g - 300.0).abs() < 15.0, "{r:?}");
+}

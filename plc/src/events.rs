@@ -135,6 +135,15 @@ pub enum EventKind {
     Reset { accepted: bool },
     /// The reference run finished.
     Homed,
+    /// Power-up (a start, a reset) with the baffle off closed or where it is not known: it
+    /// is closed at the feed speed before the reference run (`fast`, the drive kept its
+    /// reference), or by the reference run at the homing speed; `why` says which and why,
+    /// `from_mm` is the opening read, where the drive is referenced.
+    PowerUpClose {
+        fast: bool,
+        from_mm: Option<f64>,
+        why: String,
+    },
     /// The learned correction of a pellet class and opening changed.
     Learned {
         key: String,

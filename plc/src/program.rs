@@ -160,6 +160,12 @@ pub struct Feed {
     /// before the cell's reading was taken: it may have eaten from the trough, so the reading
     /// is no measurement of the feed.
     pub animal_left: bool,
+    /// The entrance read clear (with `require_presence`) after the close began, for however
+    /// short a time: an animal on its way out takes from the trough as it goes, and within
+    /// the [`ANIMAL_LEFT_MS`] before it counts as gone the settle reading was taken of an
+    /// emptied trough (0.5 g of a 600 g feed, kept as its mass, and the animal fed again in
+    /// its meal window: review s54). The reading is then no measurement of the feed.
+    pub trough_disturbed: bool,
     /// The load cell readings of the last 100 ms of settling (averaged for the measurement).
     pub settle_samples: std::collections::VecDeque<f64>,
     /// The feed went through settling to its end (a stable reading, its longest wait, or a
@@ -991,6 +997,14 @@ impl Program {
             let (feed_id, tag) = (f.intent.feed_id, f.intent.tag);
             self.emit(io, tick, EventKind::AnimalLeft { feed_id, tag });
         }
+        if self.cfg.acquisition.require_presence
+            && self.entrance_clear_since.is_some()
+            && matches!(self.state, State::Closing { .. } | State::Settling { .. })
+            && let Some(f) = self.state.feed_mut()
+            && f.opened
+        {
+            f.trough_disturbed = true;
+        }
         let mut reset = inp.get(DI::ResetButton) && !self.prev.get(DI::ResetButton);
         let mut stop_now = false;
         for c in std::mem::take(&mut io.commands) {
@@ -1150,27 +1164,58 @@ impl Program {
         tick: Tick,
         inp: &InputImage,
         out: &mut OutputImage,
+        io: &mut ScanIo,
         commanded: Option<f64>,
     ) -> Option<f64> {
+        let known = self.referenced && inp.links.servo && inp.servo.homed;
         // Only with the selector in automatic, where feeds move the baffle at this speed
         // anyway: in maintenance a technician may be at the hopper, and the reference run's
         // crawl is the only move a reset makes there (a fault in maintenance, a stop pressed
         // while jogging).
-        let may = self.referenced && inp.links.servo && inp.servo.homed && inp.get(DI::AutoMode);
+        let automatic = inp.get(DI::AutoMode);
+        let opening = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
+        let mut tell = |p: &mut Program, fast: bool, why: &str| {
+            let from_mm = known.then_some(opening);
+            let why = why.to_owned();
+            p.emit(io, tick, EventKind::PowerUpClose { fast, from_mm, why });
+        };
         match commanded {
             None => {
-                let off_closed = self.position_mm(inp) - self.cfg.servo.travel_min_mm
-                    > self.cfg.servo.closed_tolerance_mm;
-                if !(may && off_closed) {
+                if known && opening <= self.cfg.servo.closed_tolerance_mm {
                     return None;
                 }
+                if !known {
+                    tell(
+                        self,
+                        false,
+                        "the drive has no reference: the baffle's position is unknown",
+                    );
+                    return None;
+                }
+                if !automatic {
+                    tell(self, false, "the selector is in maintenance");
+                    return None;
+                }
+                tell(self, true, "the drive kept its reference");
                 self.close(out);
                 Some(tick.mono_ms)
             }
             Some(since) => {
                 let closed = self.move_done(inp) && self.is_closed(inp);
                 let limit = self.strokes_ms(self.cfg.servo.travel_max_mm) + FAST_CLOSE_MARGIN_MS;
-                (may && !closed && tick.mono_ms - since <= limit).then_some(since)
+                let gave_way = if closed {
+                    return None;
+                } else if !known {
+                    "the drive lost its reference during the close"
+                } else if !automatic {
+                    "the selector went to maintenance during the close"
+                } else if tick.mono_ms - since > limit {
+                    "the close was not read closed in time (a jam?)"
+                } else {
+                    return Some(since);
+                };
+                tell(self, false, gave_way);
+                None
             }
         }
     }
@@ -1759,7 +1804,8 @@ impl Program {
                     && feed.settled
                     && inp.links.scale
                     && !feed.unsettled
-                    && !feed.animal_left =>
+                    && !feed.animal_left
+                    && !feed.trough_disturbed =>
             {
                 Some(settled.unwrap_or(s.grams) - b)
             }
@@ -1882,7 +1928,7 @@ impl Program {
                     }
                     State::Off
                 } else if self.dio_seen() && inp.servo.servo_on && inp.servo.alarm_code == 0 {
-                    match self.close_before_homing(tick, inp, out, closing_since_ms) {
+                    match self.close_before_homing(tick, inp, out, io, closing_since_ms) {
                         Some(closing) => State::PowerUp {
                             since_ms,
                             feed,
@@ -2608,6 +2654,7 @@ impl Program {
                 settle_samples: Default::default(),
                 settled: false,
                 animal_left: false,
+                trough_disturbed: false,
                 close_done_ms: None,
                 flow_samples: Vec::new(),
                 cell_window: Default::default(),

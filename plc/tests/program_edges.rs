@@ -443,6 +443,18 @@ fn reset_homes_first(case: &str) {
         "idle"
     };
     s.run_to(end, 1000);
+    let said = if case == "maintenance" {
+        "the selector is in maintenance"
+    } else {
+        "the drive has no reference"
+    };
+    assert!(
+        s.events.iter().any(|e| matches!(
+            e,
+            EventKind::PowerUpClose { fast: false, why, .. } if why.contains(said)
+        )),
+        "{case}: not told why the close is slow"
+    );
 }
 
 /// A controller restarted beside a drive that kept running (a crash, the drive on its own
@@ -501,6 +513,15 @@ fn a_fast_close_not_read_closed_in_time_gives_way_to_the_reference_run() {
     }
     let after = kinds_since(&seen, seq);
     assert_fast_close_first(&s, &after);
+    assert!(s.events.iter().any(|e| matches!(
+        e,
+        EventKind::PowerUpClose { fast: true, from_mm: Some(mm), .. }
+            if (*mm - f64::from(open) / 100.0).abs() < 0.01
+    )));
+    assert!(s.events.iter().any(|e| matches!(
+        e,
+        EventKind::PowerUpClose { fast: false, why, .. } if why.contains("a jam?")
+    )));
     let waited = homed_at.expect("no reference run after the jammed close") - t_reset;
     // 38 mm at 200 mm/s and 4000 mm/s²: 0.24 s a stroke, twice that plus the 1 s margin.
     assert!((1400.0..1700.0).contains(&waited), "{waited} ms");
