@@ -223,7 +223,9 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
         "a tag before homing: {seen:#?}"
     );
     // The lamb was fed before the crash; the ewe's meal was interrupted and counts at its
-    // planned mass: both are refused when they come back, and neither is fed. (In whatever
+    // planned mass: both are refused when they come back, and neither is fed. Both feeds
+    // hold their tags in the repeat window (per tag since session 54: before, only the
+    // ewe's, the last, did, and the lamb was refused by its allowance). (In whatever
     // order: on a loaded machine the restart's reference run can outlast the lamb's first
     // visit, and the ram, with a day's allowance left, may be fed in between; the test
     // required the lamb first and no feed at all until both were refused, and failed so
@@ -250,7 +252,7 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
         );
     }
     assert_eq!(refused[&236], "TagRepeatIgnored", "{seen_all:#?}");
-    assert_eq!(refused[&300], "NotFed", "{seen_all:#?}");
+    assert_eq!(refused[&300], "TagRepeatIgnored", "{seen_all:#?}");
     for tag in [300, 236] {
         assert!(
             !seen_all
