@@ -289,6 +289,10 @@ pub struct Summary {
     pub dispensed_g: f64,
     /// Mass the program estimates left the hopper outside feeds (jogs, halts), g.
     pub outside_feeds_g: f64,
+    /// Ended feeds whose estimate assumed an opening over time their position went unread
+    /// (basis `upper_bound` or `left_open`), and their share of `dispensed_g`, g.
+    pub feeds_unread: u64,
+    pub unread_dispensed_g: f64,
     /// The same as the simulated plant measured it, g (sim only).
     pub plant_dispensed_g: Option<f64>,
     pub alarms: u64,
@@ -305,6 +309,14 @@ impl std::fmt::Display for Summary {
             "feedstation: {} feeds completed ({} aborted, {} interrupted), {:.1} g dispensed",
             self.feeds_completed, self.feeds_aborted, self.feeds_interrupted, self.dispensed_g
         )?;
+        if self.feeds_unread > 0 {
+            write!(
+                f,
+                " ({:.1} g of it estimated for {} feed(s) over time their baffle's position \
+                 went unread: no better than an upper bound, `report feeds` says which)",
+                self.unread_dispensed_g, self.feeds_unread
+            )?;
+        }
         if self.outside_feeds_g > 0.0 {
             write!(
                 f,
@@ -365,12 +377,14 @@ fn log_event(ev: &Event) {
             outcome,
             target_g,
             estimated_g,
+            basis,
         } => tracing::info!(
             feed_id,
             tag,
             ?outcome,
             target_g,
             estimated_g = format!("{estimated_g:.1}"),
+            basis = basis.map_or("unknown", |b| b.as_str()),
             "feed end"
         ),
         EventKind::AlarmRaised { alarm, detail } => tracing::warn!(?alarm, detail, "alarm"),
@@ -525,6 +539,8 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
                     estimated_g: i.predicted_g,
                     measured_g: None,
                     closed_wall_ms: plc::ledger::recovered_closed_wall_ms(i, now),
+                    basis: Some(plc::ledger::EstimateBasis::Planned),
+                    unread_ms: None,
                 })?;
                 tracing::warn!(
                     feed_id = i.feed_id,
@@ -1456,6 +1472,8 @@ pub(crate) async fn run_with_hooks(
         feeds_interrupted: c.feeds_interrupted,
         dispensed_g: c.estimated_g,
         outside_feeds_g: c.outside_feeds_g,
+        feeds_unread: c.feeds_unread,
+        unread_dispensed_g: c.unread_estimated_g,
         plant_dispensed_g: plant_dispensed,
         alarms: c.alarms_raised,
         recovered_interrupted: recovered,
@@ -1842,7 +1860,8 @@ mod tests {
     /// A feed a crash left open in the JSON-lines journal is closed by the next start as the
     /// SQLite ledger closes it: interrupted, its hold not known (`null`, before session 52
     /// `0.0`, which read as never opened beside its 300 g), ended when its planned hold did
-    /// (before, at the restart, a day later here).
+    /// (before, at the restart, a day later here), estimated from the plan (basis
+    /// `planned`, no unread time).
     #[test]
     fn the_journal_records_a_recovered_feed_as_the_sqlite_ledger_does() {
         let dir = tempfile::tempdir().unwrap();
@@ -1874,6 +1893,9 @@ mod tests {
         assert!(r.actual_hold_ms.is_nan(), "{r:?}");
         assert_eq!(r.closed_wall_ms, intent.wall_ms + 500);
         assert_eq!(r.estimated_g, 300.0);
+        // The plan's mass, the time open not known.
+        assert_eq!(r.basis, Some(plc::ledger::EstimateBasis::Planned));
+        assert_eq!(r.unread_ms, None);
     }
 
     /// The review's finding 4 (session 53): a restart fed the lamb again 27 s after its feed
@@ -1936,6 +1958,8 @@ mod tests {
                 estimated_g: 300.0,
                 measured_g: Some(301.0),
                 closed_wall_ms: closed,
+                basis: Some(plc::ledger::EstimateBasis::Positions),
+                unread_ms: Some(0.0),
             })
             .unwrap();
         // The ewe fed after it, a second before the start.
@@ -1954,6 +1978,8 @@ mod tests {
                 estimated_g: 300.0,
                 measured_g: None,
                 closed_wall_ms: closed + 1000,
+                basis: Some(plc::ledger::EstimateBasis::Positions),
+                unread_ms: Some(0.0),
             })
             .unwrap();
         drop(store);

@@ -275,6 +275,12 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
     assert_eq!(after[1]["tag"], 236);
     assert_eq!(after[1]["recovered"], true);
     assert_eq!(after[1]["estimated_g"], after[1]["predicted_g"]);
+    // The ledger says what kind of number each estimate is: the lamb's from positions read
+    // throughout, the ewe's the plan's mass (how long her baffle stood open is not known).
+    assert_eq!(after[0]["estimate_basis"], "positions", "{after:?}");
+    assert_eq!(after[0]["unread_ms"], 0.0, "{after:?}");
+    assert_eq!(after[1]["estimate_basis"], "planned", "{after:?}");
+    assert!(after[1]["unread_ms"].is_null(), "{after:?}");
 }
 
 #[test]

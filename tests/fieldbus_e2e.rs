@@ -333,6 +333,13 @@ fn servo_link_lost_with_the_baffle_open_faults_closes_and_records_interrupted() 
         f[0]["predicted_g"].as_f64().unwrap(),
     );
     assert!(estimated > predicted, "{f:?}");
+    // And the ledger says what kind of number that is: an upper bound, the baffle's position
+    // unread from the scan the link read down (its loss window after the outage began, the
+    // image holding the last position meanwhile) until it read up again, within the 1.5 s
+    // outage and the master's reconnection.
+    assert_eq!(f[0]["estimate_basis"], "upper_bound", "{f:?}");
+    let unread = f[0]["unread_ms"].as_f64().unwrap();
+    assert!(unread > 0.0 && unread < 5000.0, "unread {unread} ms: {f:?}");
 }
 
 #[test]

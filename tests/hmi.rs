@@ -488,6 +488,25 @@ async fn panel_in_chromium() {
             .unwrap();
         assert_eq!(got, json!(shown));
     }
+    // A feed's end shows what kind of number its estimate is: "≤" for an upper bound (its
+    // position went unread), "~" for the plan's mass; a basis not known shows the mass alone.
+    for (basis, shown) in [
+        (json!("upper_bound"), "feed #6 interrupted: ≤ 3260 g (upper bound) of 300 g"),
+        (json!("planned"), "feed #6 interrupted: ~ 3260 g (plan) of 300 g"),
+        (json!("positions"), "feed #6 interrupted: 3260 g of 300 g"),
+        (Value::Null, "feed #6 interrupted: 3260 g of 300 g"),
+    ] {
+        let got = c
+            .execute(
+                "return describe({kind: 'feed_ended', feed_id: 6, tag: 300, \
+                 outcome: 'interrupted', target_g: 300, estimated_g: 3259.5, \
+                 basis: arguments[0]});",
+                vec![basis],
+            )
+            .await
+            .unwrap();
+        assert_eq!(got, json!(shown));
+    }
 
     // Jog buttons only in maintenance; there, holding one moves the baffle and letting go
     // stops it.

@@ -119,6 +119,8 @@ fn feeds_recorded_a_year_ahead_are_listed_moved_back_and_the_correction_listed()
                 estimated_g: 300.0,
                 measured_g: Some(301.0),
                 closed_wall_ms: t + 300,
+                basis: Some(plc::ledger::EstimateBasis::Positions),
+                unread_ms: Some(0.0),
             })
             .unwrap();
         }

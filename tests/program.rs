@@ -983,3 +983,83 @@ fn a_lost_servo_link_during_the_power_up_reference_run_lifts_nothing() {
         "the fault lifted the baffle from {gap_at_fault:.2} to {gap:.2} mm"
     );
 }
+
+/// The plant flows exactly at the program's rate curve (the lamb's class A at its profile's
+/// 604 g/s), so that any difference between the estimate and the plant's mass is the
+/// integration's, not the rate model's.
+fn exact_flow(l: &mut Loaded) {
+    l.config.plant.rate_scale.insert("A".into(), 604.0 / 625.3);
+}
+
+/// A servo link lost while the opening move runs: the drive carries the move out to the
+/// lamb's 28 mm, while the image keeps the position it last read, part of the way up. The
+/// position is unread until the link is back and the fault's close is read; over that time
+/// the estimate takes the feed's opening, since the move may have been carried out: an
+/// upper bound of what flowed (`upper_bound`). Before, it took the last position read
+/// (7 mm) for the whole outage, and the record said far less than the plant gave.
+#[test]
+fn a_servo_link_lost_in_the_opening_move_is_estimated_as_an_upper_bound() {
+    let mut s = ready(exact_flow);
+    let before = s.plant.stats().dispensed_g;
+    arrive(&mut s);
+    run_to_state(&mut s, "opening", 5.0);
+    s.run_for(0.06);
+    let read_mm = s.program.position_mm(&s.inputs);
+    s.down.servo = true;
+    s.run_for(1.0);
+    assert!(alarm_raised(&s, Alarm::ServoLinkLost));
+    assert!(s.plant.gap_mm() > 27.9, "the drive stopped at {}", s.plant.gap_mm());
+    s.down.servo = false;
+    assert!(s.run_until(3.0, |s| s.results.len() == 1), "{}", s.state());
+    s.run_for(1.0); // the last grains land
+    let r = &s.results[0];
+    let truth = s.plant.stats().dispensed_g - before;
+    assert_eq!(r.outcome, FeedOutcome::Interrupted);
+    assert_eq!(r.basis, Some(plc::ledger::EstimateBasis::UpperBound), "{r:?}");
+    // Unread from the scan the link read down to the scan before it read up again.
+    assert_eq!(r.unread_ms, Some(1000.0), "{r:?}");
+    // Not below what flowed; above it by at most the rest of the opening stroke taken at
+    // 28 mm (under 0.2 s at 604 g/s: 121 g). Measured: 646.0 g against 609.4 g, the last
+    // read 7.0 mm; the old code's 7 mm held gave about a third of it.
+    assert!(
+        r.estimated_g >= truth && r.estimated_g <= truth + 121.0,
+        "estimate {:.1} g of {truth:.1} g, last read at {read_mm:.1} mm",
+        r.estimated_g
+    );
+}
+
+/// An emergency stop in the hold with the selector then turned to maintenance: the reset's
+/// reference run, at the homing speed, is what closes the baffle (2.8 s from 28 mm). The
+/// drive kept its reference through the stop, so its counter is still a height of the
+/// baffle in that run (it clears its `homed` flag, not its counter, until the switch): the
+/// position is read throughout, the estimate is the model's best figure (`positions`) and
+/// matches the plant's mass. Before, the integration took no flow while the flag was clear,
+/// and the record left out the reference run's flow.
+#[test]
+fn an_estop_closed_by_the_reference_run_is_estimated_from_positions() {
+    let mut s = ready(exact_flow);
+    let before = s.plant.stats().dispensed_g;
+    arrive(&mut s);
+    run_to_state(&mut s, "holding", 5.0);
+    s.plant.apply(ScriptAction::PressEstop);
+    s.run_for(0.5);
+    s.plant.apply(ScriptAction::AutoMode { on: false });
+    s.plant.apply(ScriptAction::ReleaseEstop);
+    s.run_for(0.2);
+    s.plant.apply(ScriptAction::PressReset);
+    assert!(s.run_until(10.0, |s| s.results.len() == 1), "{}", s.state());
+    s.run_for(1.0); // the last grains land
+    let r = &s.results[0];
+    let truth = s.plant.stats().dispensed_g - before;
+    assert_eq!(r.outcome, FeedOutcome::Aborted);
+    assert_eq!(r.basis, Some(plc::ledger::EstimateBasis::Positions), "{r:?}");
+    assert_eq!(r.unread_ms, Some(0.0));
+    // The plant flows on the program's curve; what is left is the integration's rectangle
+    // per 1 ms scan over the strokes' ramps (a scan of a 0.2 s stroke is 0.5 % of it, and
+    // the ramps are a small part of the 1 g feed): 1 %. Measured: 1013.3 g against 1013.2 g.
+    assert!(
+        (r.estimated_g - truth).abs() < 0.01 * truth,
+        "estimate {:.1} g of {truth:.1} g",
+        r.estimated_g
+    );
+}

@@ -13,6 +13,7 @@ use crate::report::{self, GroupBy};
 use crate::retime;
 use crate::rules::Rules;
 use crate::store::{FeedFilter, FeedRow, SqliteStore};
+use plc::ledger::EstimateBasis;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -161,7 +162,7 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
             let rows = intake_rows(&store, &rules, &filter, from, to)?;
             write_rows(&rows, select, out, |r| {
                 format!(
-                    "{:<8} {:<14} {}  {:>3} feeds  {:>8.1} g of {:>8.1} g (carry {:>6.1} g)  {:>5.1} %",
+                    "{:<8} {:<14} {}  {:>3} feeds  {:>8.1} g of {:>8.1} g (carry {:>6.1} g)  {:>5.1} %{}",
                     r.tag,
                     r.name,
                     r.day,
@@ -169,7 +170,8 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
                     r.fed_g,
                     r.allowance_g,
                     r.carry_over_g,
-                    r.pct_of_allowance
+                    r.pct_of_allowance,
+                    r.includes().map(|w| format!("  ({w})")).unwrap_or_default()
                 )
             })
         }
@@ -313,6 +315,31 @@ fn write_rows<T: serde::Serialize>(
     }
 }
 
+/// The text report's estimate, with what kind of number it is: `est   300.0 g` from
+/// positions read throughout, `est ≤ 3259.5 g` for an upper bound, `est ~  450.0 g` with
+/// `(plan)` or `(left open)` for the plan's mass and a feed recorded with its baffle left
+/// open, `est ? 300.0 g` for a basis not recorded (a feed of a ledger before schema version
+/// 4), and the time the position went unread where it did.
+fn estimate_text(r: &FeedRow) -> String {
+    let Some(est) = r.estimated_g else {
+        return format!("est   {:>7} g", "-");
+    };
+    let unread = r
+        .unread_ms
+        .filter(|ms| *ms > 0.0)
+        .map(|ms| format!(", position unread {ms:.0} ms"))
+        .unwrap_or_default();
+    match r.estimate_basis {
+        Some(EstimateBasis::Positions) => format!("est   {est:>7.1} g"),
+        Some(EstimateBasis::UpperBound) => {
+            format!("est ≤ {est:>7.1} g  (upper bound{unread})")
+        }
+        Some(EstimateBasis::LeftOpen) => format!("est ~ {est:>7.1} g  (left open{unread})"),
+        Some(EstimateBasis::Planned) => format!("est ~ {est:>7.1} g  (plan)"),
+        None => format!("est ? {est:>7.1} g"),
+    }
+}
+
 /// Feeds as text (local times in the station's zone), JSON or CSV (epoch ms).
 fn write_feeds(
     rows: &[FeedRow],
@@ -323,7 +350,7 @@ fn write_feeds(
     write_rows(rows, select, out, |r| {
         let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         format!(
-            "#{:<6} {} tag {:<6} {:<10} target {:>7.1} g  predicted {:>7.1} g  {:<12} hold {:>7} ms  est {:>7} g  measured {:>7} g{}{}",
+            "#{:<6} {} tag {:<6} {:<10} target {:>7.1} g  predicted {:>7.1} g  {:<12} hold {:>7} ms  measured {:>7} g  {}{}{}",
             r.feed_id,
             jiff::Timestamp::from_millisecond(r.intent_wall_ms)
                 // Milliseconds always, three digits: jiff's own display drops trailing
@@ -339,8 +366,8 @@ fn write_feeds(
             r.predicted_g,
             r.outcome.as_deref().unwrap_or("OPEN"),
             opt(r.actual_hold_ms),
-            opt(r.estimated_g),
             opt(r.measured_g),
+            estimate_text(r),
             if r.recovered {
                 "  (recovered at start-up)"
             } else {

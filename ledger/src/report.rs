@@ -12,6 +12,7 @@ use crate::LedgerError;
 use crate::rules::{self, Intake, Rules};
 use crate::stats::{self, Anova, Summary, TTest, TukeyPair};
 use crate::store::{FeedRow, RosterEntry};
+use plc::ledger::EstimateBasis;
 use serde::Serialize;
 use std::collections::BTreeMap;
 
@@ -290,6 +291,31 @@ pub struct IntakeRow {
     pub allowance_g: f64,
     pub carry_over_g: f64,
     pub pct_of_allowance: f64,
+    /// Feeds of the day counted at an estimate that is not the model's best figure
+    /// ([`FeedRow::counted_basis`]): an upper bound (the position went unread), one recorded
+    /// with the baffle left open (bounds nothing), the plan's mass (a feed a crash left
+    /// open). `fed_g` includes them: a day far over its allowance may be one such feed.
+    pub upper_bound_feeds: usize,
+    pub left_open_feeds: usize,
+    pub planned_feeds: usize,
+}
+
+impl IntakeRow {
+    /// What `fed_g` includes besides measured masses and estimates from positions read
+    /// throughout, in words (`includes estimates: 1 upper bound, 1 planned`); None if
+    /// nothing.
+    pub fn includes(&self) -> Option<String> {
+        let parts: Vec<String> = [
+            (self.upper_bound_feeds, "upper bound"),
+            (self.left_open_feeds, "left open"),
+            (self.planned_feeds, "planned"),
+        ]
+        .into_iter()
+        .filter(|(n, _)| *n > 0)
+        .map(|(n, what)| format!("{n} {what}"))
+        .collect();
+        (!parts.is_empty()).then(|| format!("includes estimates: {}", parts.join(", ")))
+    }
 }
 
 /// Intake per animal per feeding day against the allowance, for days in `[from, to]`.
@@ -304,9 +330,9 @@ pub fn intake(
 ) -> Vec<IntakeRow> {
     let mut out = Vec::new();
     for a in roster.iter().filter(|a| tag.is_none_or(|t| t == a.tag)) {
-        let intakes: Vec<Intake> = rows
+        let mine: Vec<&FeedRow> = rows.iter().filter(|r| r.tag == a.tag).collect();
+        let intakes: Vec<Intake> = mine
             .iter()
-            .filter(|r| r.tag == a.tag)
             .map(|r| Intake {
                 // At the decision, as the policy counts it.
                 wall_ms: r.intent_wall_ms,
@@ -323,6 +349,12 @@ pub fn intake(
                 .filter(|i| (start..end).contains(&i.wall_ms))
                 .count();
             let allowance = st.allowance_g();
+            let of_basis = |b: EstimateBasis| {
+                mine.iter()
+                    .filter(|r| (start..end).contains(&r.intent_wall_ms))
+                    .filter(|r| r.counted_basis() == Some(b))
+                    .count()
+            };
             out.push(IntakeRow {
                 tag: a.tag,
                 name: a.name.clone(),
@@ -336,6 +368,9 @@ pub fn intake(
                 } else {
                     0.0
                 },
+                upper_bound_feeds: of_basis(EstimateBasis::UpperBound),
+                left_open_feeds: of_basis(EstimateBasis::LeftOpen),
+                planned_feeds: of_basis(EstimateBasis::Planned),
             });
             match day.tomorrow() {
                 Ok(d) => day = d,

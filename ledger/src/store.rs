@@ -22,7 +22,7 @@ use crate::LedgerError;
 use crate::config::{AnimalClass, AnimalConfig, LedgerConfig, Stage};
 use crate::rules::{self, Intake};
 use plc::events::{Event, EventKind, FeedOutcome};
-use plc::ledger::{FeedIntent, FeedResult, FeedStore, StoreError};
+use plc::ledger::{EstimateBasis, FeedIntent, FeedResult, FeedStore, StoreError};
 use rusqlite::{Connection, ErrorCode, OpenFlags, OptionalExtension, params};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -119,7 +119,15 @@ pub const MIGRATIONS: &[&str] = &[
         new_since_wall_ms INTEGER NOT NULL,
         PRIMARY KEY (correction_id, tag)
      );",
+    // 4: how a feed's estimate was made (`plc::ledger::EstimateBasis`) and how long its
+    // position went unread, ms. Rows written before stay NULL: not known, not guessed.
+    "ALTER TABLE feeds ADD COLUMN estimate_basis TEXT
+        CHECK (estimate_basis IN ('positions', 'upper_bound', 'left_open', 'planned'));
+     ALTER TABLE feeds ADD COLUMN unread_ms REAL;",
 ];
+
+/// The schema version that added `feeds.estimate_basis` and `feeds.unread_ms`.
+const BASIS_VERSION: i64 = 4;
 
 /// How long [`SqliteStore::open_exclusive`] waits for other connections to close (a report
 /// in progress) before it gives up with [`LedgerError::InUse`].
@@ -184,6 +192,12 @@ pub struct FeedRow {
     pub recorded_intent_wall_ms: Option<i64>,
     /// The end time the station recorded, if a clock correction moved `closed_wall_ms`.
     pub recorded_closed_wall_ms: Option<i64>,
+    /// How `estimated_g` was made ([`EstimateBasis`]); None: not known (a feed recorded
+    /// before the ledger kept it, schema version 3 and earlier) or still open.
+    pub estimate_basis: Option<EstimateBasis>,
+    /// How long the feed's position went unread, ms (`FeedResult::unread_ms`); None where
+    /// not known.
+    pub unread_ms: Option<f64>,
 }
 
 impl FeedRow {
@@ -219,7 +233,18 @@ impl FeedRow {
             estimated_g: self.estimated_g?,
             measured_g: self.measured_g,
             closed_wall_ms: self.closed_wall_ms?,
+            basis: self.estimate_basis,
+            unread_ms: self.unread_ms,
         })
+    }
+
+    /// The basis of the mass this feed counts at ([`FeedRow::counted_g`]) when that is its
+    /// estimate: None when it was measured, still open, or the basis is not known.
+    pub fn counted_basis(&self) -> Option<EstimateBasis> {
+        match (self.measured_g, self.estimated_g) {
+            (None, Some(_)) => self.estimate_basis,
+            _ => None,
+        }
     }
 
     /// The mass counted against the allowance: measured, else estimated, else predicted,
@@ -765,15 +790,7 @@ impl SqliteStore {
     /// Feeds matching `filter`, by feed id.
     pub fn feeds(&self, filter: &FeedFilter) -> Result<Vec<FeedRow>, LedgerError> {
         let during = "reading feeds";
-        // A version-1 file (read-only) has no `recorded_*` columns: never moved.
-        let columns = if self.has_corrections()? {
-            FEED_COLUMNS.to_string()
-        } else {
-            FEED_COLUMNS.replace(
-                "recorded_intent_wall_ms, recorded_closed_wall_ms",
-                "NULL AS recorded_intent_wall_ms, NULL AS recorded_closed_wall_ms",
-            )
-        };
+        let columns = self.feed_columns()?;
         let mut st = self
             .conn
             .prepare(&format!(
@@ -791,6 +808,27 @@ impl SqliteStore {
             )
             .map_err(self.err(during))?;
         rows.collect::<Result<_, _>>().map_err(self.err(during))
+    }
+
+    /// [`FEED_COLUMNS`] for this file's schema: a file opened read-only keeps its version,
+    /// and a column it lacks reads NULL. A version-1 file has no `recorded_*` columns (never
+    /// moved); one before version 4 no `estimate_basis` or `unread_ms` (not known).
+    fn feed_columns(&self) -> Result<String, LedgerError> {
+        let v = self.schema_version()?;
+        let mut columns = FEED_COLUMNS.to_string();
+        if v < 2 {
+            columns = columns.replace(
+                "recorded_intent_wall_ms, recorded_closed_wall_ms",
+                "NULL AS recorded_intent_wall_ms, NULL AS recorded_closed_wall_ms",
+            );
+        }
+        if v < BASIS_VERSION {
+            columns = columns.replace(
+                "estimate_basis, unread_ms",
+                "NULL AS estimate_basis, NULL AS unread_ms",
+            );
+        }
+        Ok(columns)
     }
 
     /// Stored events, oldest first.
@@ -915,11 +953,18 @@ impl SqliteStore {
             };
             // The meal counts on the day it was given (the event keeps the restart's time).
             let closed = plc::ledger::recovered_closed_wall_ms(&intent, wall_ms);
+            // The basis is the plan's whatever the closure estimated from (it is given the
+            // intent alone): how long the baffle stood open is not known.
             tx.execute(
                 "UPDATE feeds SET outcome = 'interrupted', estimated_g = ?2,
-                        closed_wall_ms = ?3, recovered = 1
+                        closed_wall_ms = ?3, recovered = 1, estimate_basis = ?4
                  WHERE feed_id = ?1 AND outcome IS NULL",
-                params![intent.feed_id as i64, est, closed],
+                params![
+                    intent.feed_id as i64,
+                    est,
+                    closed,
+                    EstimateBasis::Planned.as_str()
+                ],
             )
             .map_err(e)?;
             let ev = Event {
@@ -931,6 +976,7 @@ impl SqliteStore {
                     outcome: FeedOutcome::Interrupted,
                     target_g: intent.target_g,
                     estimated_g: est,
+                    basis: Some(EstimateBasis::Planned),
                 },
             };
             Self::insert_event(&tx, &ev).map_err(e)?;
@@ -1028,6 +1074,7 @@ impl SqliteStore {
             ("actual_hold_ms", Some(r.actual_hold_ms)),
             ("estimated_g", Some(r.estimated_g)),
             ("measured_g", r.measured_g),
+            ("unread_ms", r.unread_ms),
         ] {
             // A negative mass is kept as the scale read it (leftovers eaten while it
             // settled): it is a record, and counts 0 as intake (`rules::intake_g`).
@@ -1044,7 +1091,8 @@ impl SqliteStore {
             .conn
             .execute(
                 "UPDATE feeds SET outcome = ?2, actual_hold_ms = ?3, estimated_g = ?4,
-                        measured_g = ?5, closed_wall_ms = ?6
+                        measured_g = ?5, closed_wall_ms = ?6, estimate_basis = ?7,
+                        unread_ms = ?8
                  WHERE feed_id = ?1 AND outcome IS NULL",
                 params![
                     r.feed_id as i64,
@@ -1052,7 +1100,9 @@ impl SqliteStore {
                     r.actual_hold_ms,
                     r.estimated_g,
                     r.measured_g,
-                    r.closed_wall_ms
+                    r.closed_wall_ms,
+                    r.basis.map(EstimateBasis::as_str),
+                    r.unread_ms
                 ],
             )
             .map_err(|e| classify(&self.path, &during, e))?;
@@ -1184,7 +1234,8 @@ pub use plc::ledger::UnavailableStore;
 /// The columns [`feed_row`] reads, in its order.
 const FEED_COLUMNS: &str = "feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
     predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms, estimated_g, measured_g,
-    closed_wall_ms, recovered, recorded_intent_wall_ms, recorded_closed_wall_ms";
+    closed_wall_ms, recovered, recorded_intent_wall_ms, recorded_closed_wall_ms,
+    estimate_basis, unread_ms";
 
 /// A `feeds` row selected as [`FEED_COLUMNS`].
 fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
@@ -1207,5 +1258,18 @@ fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
         recovered: r.get::<_, i64>(15)? != 0,
         recorded_intent_wall_ms: r.get(16)?,
         recorded_closed_wall_ms: r.get(17)?,
+        estimate_basis: match r.get::<_, Option<String>>(18)? {
+            None => None,
+            // The column's CHECK admits only the names; another (a newer program's) is an
+            // error naming the column, not a basis guessed.
+            Some(b) => Some(EstimateBasis::parse(&b).ok_or_else(|| {
+                rusqlite::Error::FromSqlConversionFailure(
+                    18,
+                    rusqlite::types::Type::Text,
+                    format!("feeds.estimate_basis: unknown basis {b:?}").into(),
+                )
+            })?),
+        },
+        unread_ms: r.get(19)?,
     })
 }

@@ -383,3 +383,77 @@ fn only_the_reports_that_read_the_ledger_say_they_read_it() {
         assert!(parse(args).reads_ledger(), "{args:?}");
     }
 }
+
+/// `report feeds` says what kind of number each estimate is: `≤` and the unread time for an
+/// upper bound (a feed whose servo link was lost), `~` with `(plan)` for a feed a crash left
+/// open, `~` with `(left open)` for one recorded with its baffle left open, `?` for one whose
+/// basis was not recorded, none for one estimated from positions read throughout. The
+/// intake report says which of a day's feeds counted at such an estimate, so a day at
+/// 436 % of its allowance can be read. Before, every line read `est 3259.5 g`.
+#[test]
+fn the_reports_mark_what_kind_of_number_an_estimate_is() {
+    use plc::events::FeedOutcome;
+    use plc::ledger::{EstimateBasis, FeedResult};
+    let (_dir, p, mut s) = new_ledger(0);
+    let t = at("2026-03-10T07:00");
+    let feeds = [
+        (1, Some(EstimateBasis::Positions), Some(0.0), 300.0),
+        (2, Some(EstimateBasis::UpperBound), Some(18_415.0), 3259.5),
+        (3, Some(EstimateBasis::LeftOpen), Some(320.0), 410.0),
+        (4, None, None, 280.0),
+    ];
+    for (id, basis, unread_ms, g) in feeds {
+        let at_ms = t + id as i64 * 60_000;
+        s.record_intent(&intent(id, 236, 300.0, at_ms)).unwrap();
+        s.record_result(&FeedResult {
+            outcome: FeedOutcome::Interrupted,
+            basis,
+            unread_ms,
+            ..result(id, g, None, at_ms + 1500)
+        })
+        .unwrap();
+    }
+    s.record_intent(&intent(5, 236, 450.0, t + 600_000))
+        .unwrap();
+    s.recover_open_feeds(|i| i.predicted_g, t + 900_000).unwrap();
+    drop(s);
+
+    let text = run(&p, &["feeds"]).unwrap();
+    let line = |id: u64| {
+        text.lines()
+            .find(|l| l.starts_with(&format!("#{id} ")))
+            .unwrap_or_else(|| panic!("no feed #{id} in {text}"))
+    };
+    assert!(line(1).contains("est     300.0 g"), "{text}");
+    assert!(!line(1).contains("upper bound"), "{text}");
+    assert!(
+        line(2).contains("est ≤  3259.5 g  (upper bound, position unread 18415 ms)"),
+        "{text}"
+    );
+    assert!(
+        line(3).contains("est ~   410.0 g  (left open, position unread 320 ms)"),
+        "{text}"
+    );
+    assert!(line(4).contains("est ?   280.0 g"), "{text}");
+    assert!(line(5).contains("est ~   450.0 g  (plan)"), "{text}");
+    let rows: serde_json::Value =
+        serde_json::from_str(&run(&p, &["feeds", "--json"]).unwrap()).unwrap();
+    assert_eq!(rows[1]["estimate_basis"], "upper_bound");
+    assert_eq!(rows[1]["unread_ms"], 18_415.0);
+    assert!(rows[3]["estimate_basis"].is_null(), "{rows}");
+    assert_eq!(rows[4]["estimate_basis"], "planned");
+    let csv = run(&p, &["feeds", "--csv"]).unwrap();
+    assert!(csv.lines().next().unwrap().contains("estimate_basis"), "{csv}");
+    assert!(csv.contains("upper_bound"), "{csv}");
+
+    let day = ["intake", "--from", "2026-03-10", "--to", "2026-03-10"];
+    let text = run(&p, &[&day[..], &["--tag", "236"]].concat()).unwrap();
+    assert!(
+        text.contains("(includes estimates: 1 upper bound, 1 left open, 1 planned)"),
+        "{text}"
+    );
+    let json = run(&p, &[&day[..], &["--tag", "236", "--json"]].concat()).unwrap();
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v[0]["upper_bound_feeds"], 1, "{json}");
+    assert_eq!(v[0]["planned_feeds"], 1, "{json}");
+}

@@ -424,7 +424,7 @@ fn a_file_of_the_old_schema_migrates_and_can_be_corrected() {
         } else {
             let s = SqliteStore::open(&p).unwrap();
             assert_eq!(s.schema_version().unwrap(), ledger::store::SCHEMA_VERSION);
-            assert_eq!(ledger::store::SCHEMA_VERSION, 3);
+            assert_eq!(ledger::store::SCHEMA_VERSION, 4);
         }
         let r = rows(&p);
         assert_eq!(r.len(), 2);

@@ -55,6 +55,8 @@ fn raw_rows() -> Vec<FeedRow> {
                 recovered: false,
                 recorded_intent_wall_ms: None,
                 recorded_closed_wall_ms: None,
+                estimate_basis: None,
+                unread_ms: None,
             }
         })
         .collect()

@@ -765,3 +765,95 @@ fn a_feed_recovered_within_its_hold_ends_at_the_restart() {
     let rows = s.feeds(&FeedFilter::default()).unwrap();
     assert_eq!(rows[1].closed_wall_ms, Some(t + 60_000));
 }
+
+/// A ledger of schema version 3 (before the estimate's basis was kept) with one closed
+/// feed: 300 g estimated, written as that version's program wrote it.
+fn version_3_ledger(p: &Path) {
+    std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+    let c = rusqlite::Connection::open(p).unwrap();
+    c.pragma_update(None, "journal_mode", "WAL").unwrap();
+    for (i, sql) in ledger::store::MIGRATIONS[..3].iter().enumerate() {
+        c.execute_batch(sql).unwrap();
+        c.pragma_update(None, "user_version", i as i64 + 1).unwrap();
+    }
+    c.execute(
+        "INSERT INTO feeds (feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
+            predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms, estimated_g,
+            measured_g, closed_wall_ms)
+         VALUES (1, 236, 'ewe-236', 'Ewe', 'B', 28, 300, 300, 498, 1000, 'interrupted',
+            18570.9, 3259.5, NULL, 20000)",
+        [],
+    )
+    .unwrap();
+}
+
+/// Schema version 4 adds each feed's estimate basis and unread time. A version-3 file is
+/// read as it is by a report (no migration: the columns read NULL) and migrated by the
+/// daemon's `open`; either way its old rows have no basis, not one guessed from their
+/// outcome, and a feed recorded after the migration keeps its own.
+#[test]
+fn a_version_3_ledger_migrates_and_its_old_feeds_have_no_basis() {
+    use plc::ledger::EstimateBasis;
+    let dir = tempfile::tempdir().unwrap();
+    let p = db(&dir);
+    version_3_ledger(&p);
+    let ro = SqliteStore::open_read_only(&p).unwrap();
+    assert_eq!(ro.schema_version().unwrap(), 3);
+    let rows = ro.feeds(&FeedFilter::default()).unwrap();
+    assert_eq!(rows.len(), 1);
+    assert_eq!((rows[0].estimate_basis, rows[0].unread_ms), (None, None));
+    drop(ro);
+
+    let mut s = SqliteStore::open(&p).unwrap();
+    assert_eq!(s.schema_version().unwrap(), SCHEMA_VERSION);
+    assert_eq!(SCHEMA_VERSION, 4);
+    let t = 100_000;
+    s.record_intent(&intent(2, 236, 300.0, t)).unwrap();
+    s.record_result(&plc::ledger::FeedResult {
+        outcome: FeedOutcome::Interrupted,
+        basis: Some(EstimateBasis::UpperBound),
+        unread_ms: Some(18_415.0),
+        ..result(2, 3259.5, None, t + 20_000)
+    })
+    .unwrap();
+    let rows = s.feeds(&FeedFilter::default()).unwrap();
+    assert_eq!((rows[0].estimate_basis, rows[0].unread_ms), (None, None));
+    assert_eq!(rows[0].estimated_g, Some(3259.5));
+    assert_eq!(rows[1].estimate_basis, Some(EstimateBasis::UpperBound));
+    assert_eq!(rows[1].unread_ms, Some(18_415.0));
+    // Its result reads back whole: a retry of the same record is done, another refused.
+    let back = rows[1].result().unwrap();
+    s.record_result(&back).unwrap();
+    let e = s
+        .record_result(&plc::ledger::FeedResult {
+            basis: Some(EstimateBasis::Positions),
+            ..back
+        })
+        .unwrap_err();
+    assert!(e.0.contains("already has a result"), "{}", e.0);
+    // The column takes only the basis names.
+    let c = rusqlite::Connection::open(&p).unwrap();
+    let bad = c.execute(
+        "UPDATE feeds SET estimate_basis = 'guessed' WHERE feed_id = 1",
+        [],
+    );
+    assert!(bad.is_err(), "{bad:?}");
+}
+
+/// A feed a crash left open is recorded by the next start at the plan's mass: its basis is
+/// `planned`, its unread time not known, and its `feed_ended` event says so too.
+#[test]
+fn a_recovered_feed_is_estimated_from_the_plan() {
+    use plc::ledger::EstimateBasis;
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = SqliteStore::open(&db(&dir)).unwrap();
+    let t = at("2026-03-10T07:00");
+    s.record_intent(&intent(1, 236, 450.0, t)).unwrap();
+    s.recover_open_feeds(|i| i.predicted_g, t + 60_000).unwrap();
+    let rows = s.feeds(&FeedFilter::default()).unwrap();
+    assert_eq!(rows[0].estimate_basis, Some(EstimateBasis::Planned));
+    assert_eq!(rows[0].unread_ms, None);
+    assert_eq!(rows[0].counted_basis(), Some(EstimateBasis::Planned));
+    let evs = s.events().unwrap();
+    assert_eq!(evs[0].body["basis"], "planned", "{:?}", evs[0].body);
+}

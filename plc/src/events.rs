@@ -126,6 +126,10 @@ pub enum EventKind {
         outcome: FeedOutcome,
         target_g: f64,
         estimated_g: f64,
+        /// What kind of number `estimated_g` is ([`crate::ledger::FeedResult::basis`]; None
+        /// in an event recorded before it was kept).
+        #[serde(default)]
+        basis: Option<crate::ledger::EstimateBasis>,
     },
     /// An alarm was raised.
     AlarmRaised { alarm: Alarm, detail: String },

@@ -35,6 +35,58 @@ pub struct FeedIntent {
     pub wall_ms: i64,
 }
 
+/// How a feed's estimate (`FeedResult::estimated_g`) was made: what kind of number it is.
+/// The program integrates the rate curve the feed was planned on over the baffle's opening
+/// at every scan (`Program`'s `integrate_feed_mass`); what it knew of that opening decides
+/// the basis. A measured mass, where there is one, is what counts, whatever the basis.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EstimateBasis {
+    /// The baffle's position was read at every scan of the feed, over a live servo link from
+    /// a referenced drive (through an emergency stop or a fault too, and through the reset's
+    /// reference run of a drive that kept its reference): the estimate is the model's best
+    /// figure.
+    Positions,
+    /// For part of the feed (`FeedResult::unread_ms`) the position was not read: the servo
+    /// link was lost, or the drive was not referenced (it lost its reference, and the reset's
+    /// reference run until it found the home switch). Over that time the estimate assumed
+    /// the last opening read held (or the feed's opening, while the opening move may still
+    /// have been under way). The baffle cannot open further by itself, so the estimate is not
+    /// below what flowed, up to the rate model's own error.
+    UpperBound,
+    /// The feed was recorded with its baffle not read closed (a stop over a lost servo link,
+    /// or after the I/O side ended): the estimate runs to the record with the last opening
+    /// read held; what flowed after it is not in it. It bounds nothing.
+    LeftOpen,
+    /// A feed a crash left open, recorded by the next start: the plan's mass
+    /// (`FeedIntent::predicted_g`). How long the baffle stood open is not known.
+    Planned,
+}
+
+impl EstimateBasis {
+    /// The name stored in the ledger and the journal (`upper_bound`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EstimateBasis::Positions => "positions",
+            EstimateBasis::UpperBound => "upper_bound",
+            EstimateBasis::LeftOpen => "left_open",
+            EstimateBasis::Planned => "planned",
+        }
+    }
+
+    /// The basis named `s` ([`EstimateBasis::as_str`]), None for any other text.
+    pub fn parse(s: &str) -> Option<Self> {
+        [
+            EstimateBasis::Positions,
+            EstimateBasis::UpperBound,
+            EstimateBasis::LeftOpen,
+            EstimateBasis::Planned,
+        ]
+        .into_iter()
+        .find(|b| b.as_str() == s)
+    }
+}
+
 /// How a feed ended; recorded after the baffle is closed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FeedResult {
@@ -45,12 +97,26 @@ pub struct FeedResult {
     /// (the SQLite ledger leaves its column empty).
     #[serde(deserialize_with = "nan_if_null")]
     pub actual_hold_ms: f64,
-    /// Best estimate of the dispensed mass from the feed model, g.
+    /// Estimate of the dispensed mass from the feed model, g; what kind of number it is,
+    /// `basis` says. Without a measurement it is what is charged to the day's allowance,
+    /// whatever the basis (an upper bound is the cautious figure to charge a ruminant).
     pub estimated_g: f64,
     /// Mass measured by the trough's load cell, where there is one.
     pub measured_g: Option<f64>,
     /// Wall-clock time the baffle was confirmed closed (or the feed given up), ms.
     pub closed_wall_ms: i64,
+    /// How `estimated_g` was made. None: not recorded (a journal line written before it
+    /// was), read as not known, never guessed from the outcome.
+    #[serde(default)]
+    pub basis: Option<EstimateBasis>,
+    /// How long, from the opening command to the record, the baffle's position was not read,
+    /// ms: the time over which the estimate assumed an opening (0 for basis `positions`).
+    /// This, not the time the baffle may have stood open, since it is the figure the program
+    /// measured and the one the estimate's doubt comes from: where the position was read, the
+    /// time open is in the estimate already. None where it is not known: a feed a crash left
+    /// open (the plan's mass), a record written before it was kept.
+    #[serde(default)]
+    pub unread_ms: Option<f64>,
 }
 
 impl FeedResult {
@@ -705,6 +771,8 @@ mod tests {
             estimated_g: 300.0,
             measured_g: None,
             closed_wall_ms: 1,
+            basis: Some(EstimateBasis::Positions),
+            unread_ms: Some(0.0),
         })
         .unwrap();
         s.record_intent(&intent(2)).unwrap();
@@ -730,6 +798,29 @@ mod tests {
         let _ = std::fs::remove_dir_all(&dir);
     }
 
+    /// A journal line written before the estimate's basis was kept reads with no basis and
+    /// no unread time: not known, not guessed from its outcome.
+    #[test]
+    fn an_old_journal_result_has_no_basis() {
+        let line = r#"{"type":"result","feed_id":6,"outcome":"interrupted","actual_hold_ms":18570.9,"estimated_g":3259.5,"measured_g":null,"closed_wall_ms":1}"#;
+        let LedgerRequest::Result(r) = serde_json::from_str(line).unwrap() else {
+            panic!("not a result");
+        };
+        assert_eq!((r.basis, r.unread_ms), (None, None));
+        assert_eq!(r.estimated_g, 3259.5);
+        // A new one writes both, by name.
+        let new = serde_json::to_string(&LedgerRequest::Result(FeedResult {
+            basis: Some(EstimateBasis::UpperBound),
+            unread_ms: Some(18_415.0),
+            ..r
+        }))
+        .unwrap();
+        assert!(
+            new.contains(r#""basis":"upper_bound","unread_ms":18415.0"#),
+            "{new}"
+        );
+    }
+
     /// Each tag's latest feed in the journal that dispensed: a later feed that never opened
     /// (0 g, unmeasured) and one still open do not count; a measured feed does, whatever its
     /// estimate; a tag whose latest such feed ended before `since` is left out.
@@ -749,6 +840,8 @@ mod tests {
                 estimated_g: est,
                 measured_g: measured,
                 closed_wall_ms: 1000 * id as i64,
+                basis: Some(EstimateBasis::Positions),
+                unread_ms: Some(0.0),
             })
             .unwrap();
         };
@@ -868,6 +961,8 @@ mod tests {
             estimated_g: 300.0,
             measured_g: Some(311.0),
             closed_wall_ms: 1,
+            basis: Some(EstimateBasis::Positions),
+            unread_ms: Some(0.0),
         }
     }
 
@@ -1113,6 +1208,8 @@ mod tests {
                 estimated_g: 300.0,
                 measured_g: None,
                 closed_wall_ms: 1,
+                basis: Some(EstimateBasis::Positions),
+                unread_ms: Some(0.0),
             }));
             want.extend([Some(id), None, Some(id + 1000)]);
         }

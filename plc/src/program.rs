@@ -26,7 +26,7 @@ use crate::events::{Alarm, Event, EventKind, FeedOutcome};
 use crate::image::{
     DigitalInput as DI, DigitalOutput as DQ, InputImage, OutputImage, ServoCommandKind, TagInput,
 };
-use crate::ledger::{FeedIntent, FeedResult, LastFed, LedgerAck, LedgerRequest};
+use crate::ledger::{EstimateBasis, FeedIntent, FeedResult, LastFed, LedgerAck, LedgerRequest};
 use crate::rations::{MealDecision, RationPolicy};
 use rates::stroke::{TrapezoidMove, plan_feed, predicted_mass_g};
 use rates::{RateCurve, RateTable};
@@ -131,8 +131,12 @@ pub struct Feed {
     /// Gravimetric: the largest preact this feed may teach its key, g: twice the model's
     /// (the closing stroke and the flow during flight and lag at the table's rate).
     pub preact_max_g: f64,
-    /// Mass estimated from the measured servo position, integrated over scans.
+    /// Mass estimated from the measured servo position, integrated over scans
+    /// ([`Program`]'s `integrate_feed_mass`).
     pub estimated_g: f64,
+    /// What the integration knew of the baffle's position: the time it went unread and the
+    /// last opening read. They decide the result's [`EstimateBasis`].
+    pub track: PositionTrack,
     /// Load cell reading when the feed was planned.
     pub scale_before_g: Option<f64>,
     /// The feed lost track (link lost while open): it ends as interrupted.
@@ -199,6 +203,18 @@ pub struct Feed {
     pub curve: Vec<(f64, f64)>,
     /// Gravimetric: the matched filter's running sums over this hold.
     pub matched: MatchSums,
+}
+
+/// What a feed's mass integration knew of the baffle's position ([`Feed::track`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PositionTrack {
+    /// Time from the opening command on during which the position was not read, ms (summed
+    /// over the scans that did not read it, each for the time since the scan before).
+    pub unread_ms: f64,
+    /// The last opening read in this feed, mm above closed (0 before the opening).
+    pub last_read_gap_mm: f64,
+    /// The opening the latest scan integrated over, read or assumed, mm above closed.
+    pub gap_mm: f64,
 }
 
 /// Running sums of the matched filter's normal equations (y reading, m template, d its time
@@ -433,6 +449,10 @@ pub struct Counters {
     /// Sum of the mass estimated to have left the hopper outside feeds (jogs, reference
     /// runs and halts from an opening; [`EventKind::DischargedOutsideFeed`]), g.
     pub outside_feeds_g: f64,
+    /// Ended feeds whose estimate assumed an opening over time the position went unread
+    /// (basis `upper_bound` or `left_open`), and their share of `estimated_g`, g.
+    pub feeds_unread: u64,
+    pub unread_estimated_g: f64,
     pub alarms_raised: u64,
 }
 
@@ -1250,26 +1270,59 @@ impl Program {
             && inp.get(DI::HomeSwitch)
     }
 
+    /// Adds this scan's flow to the feed's estimate: the rate curve the feed was planned on
+    /// (the profile's, scaled by the learned rate factor, 1 outside mode `learning`, and a
+    /// gravimetric feed's fallback flow) at the baffle's opening, over the time since the last
+    /// scan. The opening is the position read when the drive's counter is a height of the
+    /// baffle: over a live servo link from a drive that is referenced, and in a reference run
+    /// of a drive that was (the run clears the drive's flag, not its counter, until the home
+    /// switch; the reset's run after an emergency stop or a fault closes a baffle that may
+    /// stand open, 2.8 s at the homing speed from 28 mm, and that flow was left out before).
+    /// So an emergency stop in the hold, the baffle held open by the brake, and a fault that
+    /// cannot move are read throughout.
+    ///
+    /// Otherwise the position is not read, and the time is counted in
+    /// [`PositionTrack::unread_ms`] once the opening was commanded:
+    /// - a lost servo link: the image keeps the last feedback, and the integration went on
+    ///   at the last position read (an outage of 18 s in a hold was charged 3259.5 g);
+    /// - a drive not referenced (it dropped its reference, `ReferenceLost`, and the reset's
+    ///   reference run until it finds the switch): its counter then reads from wherever it
+    ///   restarted, and the integration took no flow at all (`homed` false).
+    ///
+    /// Over unread time the opening is taken as the last one read, or the feed's opening
+    /// while the opening move may still be under way (no hold started: the drive may carry
+    /// out the move it was given). The baffle cannot open further by itself, so the estimate
+    /// is then an upper bound ([`EstimateBasis::UpperBound`]).
     fn integrate_feed_mass(&mut self, inp: &InputImage, dt_s: f64) {
-        let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
-        let homed = inp.servo.homed;
-        let Some((profile, factor)) = self.state.feed().map(|f| {
-            (
-                f.intent.profile.clone(),
-                f.rate_factor * f.fallback_ratio.unwrap_or(1.0),
-            )
-        }) else {
+        let homing = matches!(self.state, State::Homing { .. });
+        let read = inp.links.servo && (inp.servo.homed || (homing && self.referenced));
+        let read_gap = (self.position_mm(inp) - self.cfg.servo.travel_min_mm).max(0.0);
+        let curves = &self.curves;
+        let Some(f) = self.state.feed_mut() else {
             return;
         };
-        // The curve the feed was planned on: the profile's, scaled by the learned rate
-        // factor (1 outside mode `learning`), so a planned hold estimates its target.
-        let rate = match self.curves.get(&profile) {
-            Some(c) if homed && gap > 0.0 => c.rate_g_per_s(gap) * factor,
+        let gap = if read {
+            f.track.last_read_gap_mm = read_gap;
+            read_gap
+        } else if f.opened {
+            f.track.unread_ms += dt_s * 1000.0;
+            let opening = if f.hold_started_ms.is_none() {
+                f.intent.baffle_mm
+            } else {
+                0.0
+            };
+            f.track.last_read_gap_mm.max(opening)
+        } else {
+            0.0
+        };
+        f.track.gap_mm = gap;
+        let factor = f.rate_factor * f.fallback_ratio.unwrap_or(1.0);
+        // The curve the feed was planned on, so a planned hold estimates its target.
+        let rate = match curves.get(&f.intent.profile) {
+            Some(c) if gap > 0.0 => c.rate_g_per_s(gap) * factor,
             _ => 0.0,
         };
-        if let Some(f) = self.state.feed_mut() {
-            f.estimated_g += rate * dt_s;
-        }
+        f.estimated_g += rate * dt_s;
     }
 
     /// The baffle open with no feed in the state (a jog, a reference run or a fault's halt
@@ -1826,6 +1879,18 @@ impl Program {
             (Some(a), None) => tick.mono_ms - a,
             _ => 0.0,
         };
+        // What kind of number the estimate is (see `integrate_feed_mass`). A feed recorded
+        // with its baffle read open or, unread, taken to be open (a stop over a lost link, a
+        // stop before the drive came on after a reset) leaves out what flows after the
+        // record: it bounds nothing.
+        let t = &feed.track;
+        let basis = if feed.opened && t.gap_mm > self.cfg.servo.closed_tolerance_mm {
+            EstimateBasis::LeftOpen
+        } else if t.unread_ms > 0.0 {
+            EstimateBasis::UpperBound
+        } else {
+            EstimateBasis::Positions
+        };
         let result = FeedResult {
             feed_id: feed.intent.feed_id,
             outcome,
@@ -1833,6 +1898,8 @@ impl Program {
             estimated_g: feed.estimated_g,
             measured_g: measured,
             closed_wall_ms: tick.wall_ms,
+            basis: Some(basis),
+            unread_ms: Some(t.unread_ms),
         };
         self.rations.saw_feed_time(tick.wall_ms);
         match outcome {
@@ -1841,7 +1908,14 @@ impl Program {
             FeedOutcome::Interrupted => self.counters.feeds_interrupted += 1,
         }
         self.counters.estimated_g += feed.estimated_g;
+        if basis != EstimateBasis::Positions {
+            self.counters.feeds_unread += 1;
+            self.counters.unread_estimated_g += feed.estimated_g;
+        }
         if feed.opened {
+            // Unmeasured, the estimate is charged whatever its basis: an upper bound is the
+            // cautious figure for a ruminant (an animal over-charged misses part of a meal;
+            // one under-charged may be fed into acidosis).
             let grams = measured.unwrap_or(feed.estimated_g);
             // Charged at the decision (the intent's wall time), in the meal window and on
             // the day that granted it: a feed held through an e-stop and closed after the
@@ -1862,6 +1936,7 @@ impl Program {
                 outcome,
                 target_g: feed.intent.target_g,
                 estimated_g: feed.estimated_g,
+                basis: Some(basis),
             },
         );
     }
@@ -2640,6 +2715,7 @@ impl Program {
                 planned_close,
                 preact_max_g,
                 estimated_g: 0.0,
+                track: PositionTrack::default(),
                 scale_before_g: inp.scale.filter(|_| inp.links.scale).map(|s| s.grams),
                 interrupted: false,
                 aborted: false,

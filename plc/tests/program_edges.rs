@@ -55,6 +55,9 @@ struct St {
     /// has not been back there since: the program must not take the baffle for closed
     /// (`Program::baffle_unconfirmed`). A poked position ends what the truth can say.
     cmd_open: bool,
+    /// The servo link is down (with `inp.links.servo` false: [`St::servo_link`]): the image
+    /// keeps the drive's last feedback and no command reaches the drive.
+    servo_link_down: bool,
 }
 
 impl St {
@@ -101,6 +104,7 @@ impl St {
             pos: 0.0,
             wall_extra_ms: 0.0,
             cmd_open: false,
+            servo_link_down: false,
         }
     }
     fn with_scale(mut self, g: f64) -> St {
@@ -172,6 +176,9 @@ impl St {
     /// or with `slow` a move runs at its commanded speed; a drive in alarm takes a command
     /// (acknowledges it) and does not move.
     fn drive(&mut self) {
+        if self.servo_link_down {
+            return;
+        }
         let s = &mut self.inp.servo;
         let enable = self.out.get(plc::image::DigitalOutput::ServoEnable);
         s.servo_on = enable && !self.drive_dead;
@@ -278,6 +285,11 @@ impl St {
     fn leave(&mut self) {
         self.inp.set(DI::AnimalAtEntrance, false);
         self.run(10);
+    }
+    /// Takes the servo link down or brings it back.
+    fn servo_link(&mut self, up: bool) {
+        self.servo_link_down = !up;
+        self.inp.links.servo = up;
     }
     fn has_alarm(&self, a: Alarm) -> bool {
         self.p.alarms().contains(&a)
@@ -3210,4 +3222,153 @@ fn a_gravimetric_feed_the_screen_rejects_teaches_no_delivered_flow() {
         (after - before).abs() < 1e-9,
         "delivered flow {before:.4} -> {after:.4} from a rejected feed"
     );
+}
+
+/// Runs until `n` feeds have their result (at most `max_ms`), and returns the last.
+fn result_after(s: &mut St, n: usize, max_ms: u32) -> plc::ledger::FeedResult {
+    for _ in 0..max_ms {
+        if s.results.len() >= n {
+            break;
+        }
+        s.step();
+    }
+    assert_eq!(s.results.len(), n, "in {}", s.p.state().name());
+    s.results[n - 1].clone()
+}
+
+/// Every result says what kind of number its estimate is (a user read `est 3259.5 g` of a
+/// feed cut short by a lost link as if it were known). A feed read throughout is
+/// `positions`, with no unread time; one whose servo link was lost in the hold and came
+/// back is `upper_bound`, with the outage as its unread time: the link's 400 ms, to a scan
+/// (1 ms: the integration counts each scan that did not read the position for the time since
+/// the one before). The estimate went on at the opening last read meanwhile (the drive got
+/// no close), and stopped once the close was read.
+#[test]
+fn a_feed_over_a_lost_servo_link_is_an_upper_bound_with_its_unread_time() {
+    use plc::ledger::EstimateBasis;
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    let done = result_after(&mut s, 1, 5000);
+    assert_eq!(done.outcome, FeedOutcome::Completed);
+    assert_eq!(done.basis, Some(EstimateBasis::Positions));
+    assert_eq!(done.unread_ms, Some(0.0));
+    s.leave();
+    s.run(100);
+
+    s.arrive(477);
+    s.run_to("holding", 3000);
+    let hold_start = s.p.current_feed().unwrap().hold_started_ms.unwrap();
+    s.run(100);
+    s.servo_link(false);
+    s.run(400);
+    s.servo_link(true);
+    let r = result_after(&mut s, 2, 5000);
+    assert!(s.has_alarm(Alarm::ServoLinkLost), "{:?}", s.p.alarms());
+    assert_eq!(r.outcome, FeedOutcome::Interrupted);
+    assert_eq!(r.basis, Some(EstimateBasis::UpperBound), "{r:?}");
+    let unread = r.unread_ms.unwrap();
+    assert!((unread - 400.0).abs() <= 1.0, "unread {unread} ms");
+    // Open from the hold's start until the close was read, a scan or two after the link
+    // came back: at the ram's 30 mm the whole time (this drive moves at once), give or take
+    // two 1 ms scans (the opening's and the close's, each integrated at the scan's position).
+    let rate = s.p.curve("Ram").unwrap().rate_g_per_s(30.0);
+    let open_s = (s.t - hold_start) / 1000.0;
+    assert!(
+        (r.estimated_g - rate * open_s).abs() <= rate * 0.002,
+        "estimate {:.1} g, {rate:.0} g/s over {open_s:.3} s",
+        r.estimated_g
+    );
+    let ended = s.events.iter().rev().find_map(|e| match e {
+        EventKind::FeedEnded { basis, .. } => Some(*basis),
+        _ => None,
+    });
+    assert_eq!(ended, Some(Some(EstimateBasis::UpperBound)));
+    let c = s.p.counters();
+    assert_eq!(c.feeds_unread, 1);
+    assert!((c.unread_estimated_g - r.estimated_g).abs() < 1e-9);
+}
+
+/// An emergency stop in the hold: the drive is disabled, the brake holds the baffle open,
+/// and the position is still read over the live link; the reset closes the baffle and runs
+/// the reference run of a drive that kept its reference. Read throughout: `positions`, no
+/// unread time, though the feed is aborted and recorded seconds later.
+#[test]
+fn an_estop_in_the_hold_read_throughout_is_estimated_from_positions() {
+    use plc::ledger::EstimateBasis;
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.run(100);
+    estop_then_reset(&mut s, 2000);
+    let r = s.results[0].clone();
+    assert_eq!(r.outcome, FeedOutcome::Aborted);
+    assert_eq!(r.basis, Some(EstimateBasis::Positions), "{r:?}");
+    assert_eq!(r.unread_ms, Some(0.0));
+    assert_eq!(s.p.counters().feeds_unread, 0);
+    // Open through the 2 s stop and the 100 ms before its release and the reset.
+    let rate = s.p.curve("Lamb").unwrap().rate_g_per_s(28.0);
+    assert!(r.estimated_g > rate * 2.1, "{r:?}");
+}
+
+/// A drive that loses its reference in the hold (it restarted: its `homed` flag gone, its
+/// counter no height of the baffle) faults with `ReferenceLost` and moves nothing; the
+/// reset's reference run closes the baffle. The position is not read from the loss until
+/// the run finds the switch: the estimate goes on at the opening last read, an upper bound.
+/// Before, it took no flow at all from the loss on (the integration wanted `homed`), so the
+/// 1.5 s the baffle stood open before the reset were missing from the record.
+#[test]
+fn a_drive_that_loses_its_reference_in_the_hold_is_an_upper_bound() {
+    use plc::ledger::EstimateBasis;
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    let hold_start = s.p.current_feed().unwrap().hold_started_ms.unwrap();
+    s.run(100);
+    s.inp.servo.homed = false;
+    s.run(1500);
+    assert!(s.has_alarm(Alarm::ReferenceLost), "{:?}", s.p.alarms());
+    assert_eq!(s.p.state().name(), "fault");
+    s.step_cmds(vec![Command::Reset]);
+    let r = result_after(&mut s, 1, 5000);
+    assert_eq!(r.outcome, FeedOutcome::Interrupted);
+    assert_eq!(r.basis, Some(EstimateBasis::UpperBound), "{r:?}");
+    let unread = r.unread_ms.unwrap();
+    let open_s = (s.t - hold_start) / 1000.0;
+    assert!(
+        (1500.0..=open_s * 1000.0).contains(&unread),
+        "unread {unread} ms of {open_s} s"
+    );
+    // Open at 28 mm from the hold's start until the reference run's close was read, give
+    // or take two 1 ms scans as above; the old code stopped 100 ms into the hold (60 g).
+    let rate = s.p.curve("Lamb").unwrap().rate_g_per_s(28.0);
+    assert!(
+        (r.estimated_g - rate * open_s).abs() <= rate * 0.002,
+        "estimate {:.1} g, {rate:.0} g/s over {open_s:.3} s",
+        r.estimated_g
+    );
+}
+
+/// A stop that cannot wait any longer (`Command::StopNow`, the daemon's shutdown time-out)
+/// with the servo link lost in the hold records the feed with its baffle taken to stand
+/// open: the estimate runs to the record and leaves out what flows after it, so it is no
+/// upper bound (`left_open`).
+#[test]
+fn a_feed_recorded_with_its_baffle_unread_and_open_is_left_open() {
+    use plc::ledger::EstimateBasis;
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.run(50);
+    s.servo_link(false);
+    s.run(300);
+    s.step_cmds(vec![Command::StopNow]);
+    let r = result_after(&mut s, 1, 10);
+    assert_eq!(r.outcome, FeedOutcome::Interrupted);
+    assert_eq!(r.basis, Some(EstimateBasis::LeftOpen), "{r:?}");
+    assert!((r.unread_ms.unwrap() - 301.0).abs() <= 1.0, "{r:?}");
+    assert_eq!(s.p.counters().feeds_unread, 1);
 }

@@ -6,7 +6,7 @@
 
 use ledger::SqliteStore;
 use plc::events::FeedOutcome;
-use plc::ledger::{FeedIntent, FeedResult, FeedStore};
+use plc::ledger::{EstimateBasis, FeedIntent, FeedResult, FeedStore};
 use std::io::Write;
 
 fn main() {
@@ -49,6 +49,8 @@ fn main() {
             estimated_g: 300.0,
             measured_g: None,
             closed_wall_ms: id as i64 + 1,
+            basis: Some(EstimateBasis::Positions),
+            unread_ms: Some(0.0),
         };
         if let Err(e) = store.record_result(&result) {
             eprintln!("{e}");

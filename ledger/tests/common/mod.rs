@@ -4,7 +4,7 @@
 
 use ledger::{LedgerConfig, SqliteStore};
 use plc::events::FeedOutcome;
-use plc::ledger::{FeedIntent, FeedResult};
+use plc::ledger::{EstimateBasis, FeedIntent, FeedResult};
 
 /// A station in Asia/Shanghai (UTC+8, no DST): reset 04:00, three windows, the night one
 /// crossing midnight, a 50 g minimum meal, one ewe with an explicit 1000 g allowance and one
@@ -108,5 +108,7 @@ pub fn result(id: u64, grams: f64, measured: Option<f64>, wall_ms: i64) -> FeedR
         estimated_g: grams,
         measured_g: measured,
         closed_wall_ms: wall_ms,
+        basis: Some(EstimateBasis::Positions),
+        unread_ms: Some(0.0),
     }
 }
