@@ -1857,6 +1857,36 @@ mod tests {
         }
     }
 
+    /// The run's summary says how much of the mass it reports dispensed was estimated over
+    /// time a feed's position went unread (a lost servo link): no better than an upper
+    /// bound. Before, a 3259.5 g interrupted feed read as dispensed like any other.
+    #[test]
+    fn the_summary_names_the_mass_estimated_over_an_unread_position() {
+        let s = Summary {
+            feeds_completed: 1,
+            feeds_interrupted: 1,
+            dispensed_g: 3559.5,
+            feeds_unread: 1,
+            unread_dispensed_g: 3259.5,
+            final_state: "off".into(),
+            ..Summary::default()
+        };
+        let text = s.to_string();
+        assert!(
+            text.contains(
+                "3559.5 g dispensed (3259.5 g of it estimated for 1 feed(s) over time their \
+                 baffle's position went unread: no better than an upper bound"
+            ),
+            "{text}"
+        );
+        let read = Summary {
+            feeds_unread: 0,
+            unread_dispensed_g: 0.0,
+            ..s
+        };
+        assert!(!read.to_string().contains("unread"), "{read}");
+    }
+
     /// A feed a crash left open in the JSON-lines journal is closed by the next start as the
     /// SQLite ledger closes it: interrupted, its hold not known (`null`, before session 52
     /// `0.0`, which read as never opened beside its 300 g), ended when its planned hold did

@@ -491,8 +491,14 @@ async fn panel_in_chromium() {
     // A feed's end shows what kind of number its estimate is: "≤" for an upper bound (its
     // position went unread), "~" for the plan's mass; a basis not known shows the mass alone.
     for (basis, shown) in [
-        (json!("upper_bound"), "feed #6 interrupted: ≤ 3260 g (upper bound) of 300 g"),
-        (json!("planned"), "feed #6 interrupted: ~ 3260 g (plan) of 300 g"),
+        (
+            json!("upper_bound"),
+            "feed #6 interrupted: ≤ 3260 g (upper bound) of 300 g",
+        ),
+        (
+            json!("planned"),
+            "feed #6 interrupted: ~ 3260 g (plan) of 300 g",
+        ),
         (json!("positions"), "feed #6 interrupted: 3260 g of 300 g"),
         (Value::Null, "feed #6 interrupted: 3260 g of 300 g"),
     ] {

@@ -1008,14 +1008,22 @@ fn a_servo_link_lost_in_the_opening_move_is_estimated_as_an_upper_bound() {
     s.down.servo = true;
     s.run_for(1.0);
     assert!(alarm_raised(&s, Alarm::ServoLinkLost));
-    assert!(s.plant.gap_mm() > 27.9, "the drive stopped at {}", s.plant.gap_mm());
+    assert!(
+        s.plant.gap_mm() > 27.9,
+        "the drive stopped at {}",
+        s.plant.gap_mm()
+    );
     s.down.servo = false;
     assert!(s.run_until(3.0, |s| s.results.len() == 1), "{}", s.state());
     s.run_for(1.0); // the last grains land
     let r = &s.results[0];
     let truth = s.plant.stats().dispensed_g - before;
     assert_eq!(r.outcome, FeedOutcome::Interrupted);
-    assert_eq!(r.basis, Some(plc::ledger::EstimateBasis::UpperBound), "{r:?}");
+    assert_eq!(
+        r.basis,
+        Some(plc::ledger::EstimateBasis::UpperBound),
+        "{r:?}"
+    );
     // Unread from the scan the link read down to the scan before it read up again.
     assert_eq!(r.unread_ms, Some(1000.0), "{r:?}");
     // Not below what flowed; above it by at most the rest of the opening stroke taken at
@@ -1052,7 +1060,11 @@ fn an_estop_closed_by_the_reference_run_is_estimated_from_positions() {
     let r = &s.results[0];
     let truth = s.plant.stats().dispensed_g - before;
     assert_eq!(r.outcome, FeedOutcome::Aborted);
-    assert_eq!(r.basis, Some(plc::ledger::EstimateBasis::Positions), "{r:?}");
+    assert_eq!(
+        r.basis,
+        Some(plc::ledger::EstimateBasis::Positions),
+        "{r:?}"
+    );
     assert_eq!(r.unread_ms, Some(0.0));
     // The plant flows on the program's curve; what is left is the integration's rectangle
     // per 1 ms scan over the strokes' ramps (a scan of a 0.2 s stroke is 0.5 % of it, and

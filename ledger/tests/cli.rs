@@ -415,7 +415,8 @@ fn the_reports_mark_what_kind_of_number_an_estimate_is() {
     }
     s.record_intent(&intent(5, 236, 450.0, t + 600_000))
         .unwrap();
-    s.recover_open_feeds(|i| i.predicted_g, t + 900_000).unwrap();
+    s.recover_open_feeds(|i| i.predicted_g, t + 900_000)
+        .unwrap();
     drop(s);
 
     let text = run(&p, &["feeds"]).unwrap();
@@ -443,7 +444,10 @@ fn the_reports_mark_what_kind_of_number_an_estimate_is() {
     assert!(rows[3]["estimate_basis"].is_null(), "{rows}");
     assert_eq!(rows[4]["estimate_basis"], "planned");
     let csv = run(&p, &["feeds", "--csv"]).unwrap();
-    assert!(csv.lines().next().unwrap().contains("estimate_basis"), "{csv}");
+    assert!(
+        csv.lines().next().unwrap().contains("estimate_basis"),
+        "{csv}"
+    );
     assert!(csv.contains("upper_bound"), "{csv}");
 
     let day = ["intake", "--from", "2026-03-10", "--to", "2026-03-10"];
