@@ -289,10 +289,10 @@ pub struct Summary {
     pub dispensed_g: f64,
     /// Mass the program estimates left the hopper outside feeds (jogs, halts), g.
     pub outside_feeds_g: f64,
-    /// Ended feeds whose estimate assumed an opening over time their position went unread
-    /// (basis `upper_bound` or `left_open`), and their share of `dispensed_g`, g.
-    pub feeds_unread: u64,
-    pub unread_dispensed_g: f64,
+    /// Ended feeds whose estimate is not the model's best figure (basis `upper_bound` or
+    /// `left_open`: `Counters::feeds_uncertain`), and their share of `dispensed_g`, g.
+    pub feeds_uncertain: u64,
+    pub uncertain_dispensed_g: f64,
     /// The same as the simulated plant measured it, g (sim only).
     pub plant_dispensed_g: Option<f64>,
     pub alarms: u64,
@@ -309,12 +309,13 @@ impl std::fmt::Display for Summary {
             "feedstation: {} feeds completed ({} aborted, {} interrupted), {:.1} g dispensed",
             self.feeds_completed, self.feeds_aborted, self.feeds_interrupted, self.dispensed_g
         )?;
-        if self.feeds_unread > 0 {
+        if self.feeds_uncertain > 0 {
             write!(
                 f,
-                " ({:.1} g of it estimated for {} feed(s) over time their baffle's position \
-                 went unread: no better than an upper bound, `report feeds` says which)",
-                self.unread_dispensed_g, self.feeds_unread
+                " ({:.1} g of it estimated for {} feed(s) whose baffle's position went unread \
+                 or that were recorded with it open: no best figures, `report feeds` says \
+                 which)",
+                self.uncertain_dispensed_g, self.feeds_uncertain
             )?;
         }
         if self.outside_feeds_g > 0.0 {
@@ -1472,8 +1473,8 @@ pub(crate) async fn run_with_hooks(
         feeds_interrupted: c.feeds_interrupted,
         dispensed_g: c.estimated_g,
         outside_feeds_g: c.outside_feeds_g,
-        feeds_unread: c.feeds_unread,
-        unread_dispensed_g: c.unread_estimated_g,
+        feeds_uncertain: c.feeds_uncertain,
+        uncertain_dispensed_g: c.uncertain_estimated_g,
         plant_dispensed_g: plant_dispensed,
         alarms: c.alarms_raised,
         recovered_interrupted: recovered,
@@ -1857,34 +1858,35 @@ mod tests {
         }
     }
 
-    /// The run's summary says how much of the mass it reports dispensed was estimated over
-    /// time a feed's position went unread (a lost servo link): no better than an upper
-    /// bound. Before, a 3259.5 g interrupted feed read as dispensed like any other.
+    /// The run's summary says how much of the mass it reports dispensed was estimated for
+    /// feeds whose position went unread (a lost servo link) or that were recorded with the
+    /// baffle open: no best figures. Before, a 3259.5 g interrupted feed read as dispensed
+    /// like any other.
     #[test]
-    fn the_summary_names_the_mass_estimated_over_an_unread_position() {
+    fn the_summary_names_the_mass_that_is_no_best_figure() {
         let s = Summary {
             feeds_completed: 1,
             feeds_interrupted: 1,
             dispensed_g: 3559.5,
-            feeds_unread: 1,
-            unread_dispensed_g: 3259.5,
+            feeds_uncertain: 1,
+            uncertain_dispensed_g: 3259.5,
             final_state: "off".into(),
             ..Summary::default()
         };
         let text = s.to_string();
         assert!(
             text.contains(
-                "3559.5 g dispensed (3259.5 g of it estimated for 1 feed(s) over time their \
-                 baffle's position went unread: no better than an upper bound"
+                "3559.5 g dispensed (3259.5 g of it estimated for 1 feed(s) whose baffle's \
+                 position went unread or that were recorded with it open: no best figures"
             ),
             "{text}"
         );
         let read = Summary {
-            feeds_unread: 0,
-            unread_dispensed_g: 0.0,
+            feeds_uncertain: 0,
+            uncertain_dispensed_g: 0.0,
             ..s
         };
-        assert!(!read.to_string().contains("unread"), "{read}");
+        assert!(!read.to_string().contains("best figures"), "{read}");
     }
 
     /// A feed a crash left open in the JSON-lines journal is closed by the next start as the

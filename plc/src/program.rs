@@ -449,10 +449,11 @@ pub struct Counters {
     /// Sum of the mass estimated to have left the hopper outside feeds (jogs, reference
     /// runs and halts from an opening; [`EventKind::DischargedOutsideFeed`]), g.
     pub outside_feeds_g: f64,
-    /// Ended feeds whose estimate assumed an opening over time the position went unread
-    /// (basis `upper_bound` or `left_open`), and their share of `estimated_g`, g.
-    pub feeds_unread: u64,
-    pub unread_estimated_g: f64,
+    /// Ended feeds whose estimate is not the model's best figure: the position went unread
+    /// for part of the feed (basis `upper_bound`), or the feed was recorded with its baffle
+    /// open (`left_open`); and their share of `estimated_g`, g.
+    pub feeds_uncertain: u64,
+    pub uncertain_estimated_g: f64,
     pub alarms_raised: u64,
 }
 
@@ -1909,8 +1910,8 @@ impl Program {
         }
         self.counters.estimated_g += feed.estimated_g;
         if basis != EstimateBasis::Positions {
-            self.counters.feeds_unread += 1;
-            self.counters.unread_estimated_g += feed.estimated_g;
+            self.counters.feeds_uncertain += 1;
+            self.counters.uncertain_estimated_g += feed.estimated_g;
         }
         if feed.opened {
             // Unmeasured, the estimate is charged whatever its basis: an upper bound is the

@@ -3285,8 +3285,8 @@ fn a_feed_over_a_lost_servo_link_is_an_upper_bound_with_its_unread_time() {
     });
     assert_eq!(ended, Some(Some(EstimateBasis::UpperBound)));
     let c = s.p.counters();
-    assert_eq!(c.feeds_unread, 1);
-    assert!((c.unread_estimated_g - r.estimated_g).abs() < 1e-9);
+    assert_eq!(c.feeds_uncertain, 1);
+    assert!((c.uncertain_estimated_g - r.estimated_g).abs() < 1e-9);
 }
 
 /// An emergency stop in the hold: the drive is disabled, the brake holds the baffle open,
@@ -3306,7 +3306,7 @@ fn an_estop_in_the_hold_read_throughout_is_estimated_from_positions() {
     assert_eq!(r.outcome, FeedOutcome::Aborted);
     assert_eq!(r.basis, Some(EstimateBasis::Positions), "{r:?}");
     assert_eq!(r.unread_ms, Some(0.0));
-    assert_eq!(s.p.counters().feeds_unread, 0);
+    assert_eq!(s.p.counters().feeds_uncertain, 0);
     // Open through the 2 s stop and the 100 ms before its release and the reset.
     let rate = s.p.curve("Lamb").unwrap().rate_g_per_s(28.0);
     assert!(r.estimated_g > rate * 2.1, "{r:?}");
@@ -3370,5 +3370,5 @@ fn a_feed_recorded_with_its_baffle_unread_and_open_is_left_open() {
     assert_eq!(r.outcome, FeedOutcome::Interrupted);
     assert_eq!(r.basis, Some(EstimateBasis::LeftOpen), "{r:?}");
     assert!((r.unread_ms.unwrap() - 301.0).abs() <= 1.0, "{r:?}");
-    assert_eq!(s.p.counters().feeds_unread, 1);
+    assert_eq!(s.p.counters().feeds_uncertain, 1);
 }
