@@ -222,6 +222,14 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
         !seen.iter().any(|l| l.contains("tag read")),
         "a tag before homing: {seen:#?}"
     );
+    // The ledger, read beside the running station, says what kind of number each estimate
+    // is: the lamb's from positions read throughout, the ewe's the plan's mass, recorded by
+    // the recovery (how long her baffle stood open is not known).
+    let recovered = feeds(Some(&cfg), &state);
+    assert_eq!(recovered[0]["estimate_basis"], "positions", "{recovered:?}");
+    assert_eq!(recovered[0]["unread_ms"], 0.0, "{recovered:?}");
+    assert_eq!(recovered[1]["estimate_basis"], "planned", "{recovered:?}");
+    assert!(recovered[1]["unread_ms"].is_null(), "{recovered:?}");
     // The lamb was fed before the crash; the ewe's meal was interrupted and counts at its
     // planned mass: both are refused when they come back, and neither is fed. Both feeds
     // hold their tags in the repeat window (per tag since session 54: before, only the
@@ -275,12 +283,6 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
     assert_eq!(after[1]["tag"], 236);
     assert_eq!(after[1]["recovered"], true);
     assert_eq!(after[1]["estimated_g"], after[1]["predicted_g"]);
-    // The ledger says what kind of number each estimate is: the lamb's from positions read
-    // throughout, the ewe's the plan's mass (how long her baffle stood open is not known).
-    assert_eq!(after[0]["estimate_basis"], "positions", "{after:?}");
-    assert_eq!(after[0]["unread_ms"], 0.0, "{after:?}");
-    assert_eq!(after[1]["estimate_basis"], "planned", "{after:?}");
-    assert!(after[1]["unread_ms"].is_null(), "{after:?}");
 }
 
 #[test]
