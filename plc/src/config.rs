@@ -79,9 +79,11 @@ pub struct ServoConfig {
     pub travel_min_mm: f64,
     /// Highest commandable position, mm (the baffle's mechanical travel is 0 to 40 mm).
     pub travel_max_mm: f64,
-    /// Speed of the reference run (the seed's ZRN at 1000 pulses/s), mm/s.
+    /// Speed of the reference run, mm/s (the seed's ZRN ran at 1000 pulses/s, 10 mm/s at
+    /// 100 pulses/mm). At most the feed speed and [`CRAWL_MAX_MM_PER_S`]
+    /// ([`ProgramConfig::check_units`]).
     pub home_speed_mm_per_s: f64,
-    /// Speed of manual jogging, mm/s.
+    /// Speed of manual jogging, mm/s. At most the feed speed and [`CRAWL_MAX_MM_PER_S`].
     pub jog_speed_mm_per_s: f64,
     /// A move that has not reached its target after this long is a fault, ms.
     pub move_timeout_ms: f64,
@@ -148,7 +150,11 @@ pub struct AcquisitionConfig {
 pub struct SafetyConfig {
     /// The baffle may never stay open longer than this, ms.
     pub max_open_ms: f64,
-    /// How long a device link may be down before it counts as lost, ms.
+    /// How long a device's link may stay down before the program raises its link alarm,
+    /// ms. It counts from the bus layer's own verdict, not from the last answer: a link goes
+    /// down after `bus.link.lost_after_failures` failed requests of `timeout_ms × (retries
+    /// + 1)` each (about 300 ms at the shipped values), and a device not reached since the
+    /// start gets at least 2 s.
     pub comm_loss_ms: f64,
 }
 
@@ -419,6 +425,37 @@ pub const TIMEOUT_MOTION_FACTOR: f64 = 1.5;
 /// ... plus this, ms: the command's way to the drive and the in-position report's way back
 /// (a few bus cycles, 10-30 ms each on RTU at 9600 baud) and the drive's settling.
 pub const TIMEOUT_LATENCY_MS: f64 = 200.0;
+/// The fastest `servo.jog_speed_mm_per_s` and `home_speed_mm_per_s`, besides the feed
+/// speed itself. Both moves run in maintenance, where a technician's hand may be at the
+/// hopper: the hold-to-run jog, and the reference run after a reset. 250 mm/s is the
+/// "reduced speed" that ISO 10218-1 (industrial robots, clause "reduced speed control")
+/// allows while a person teaches at the machine; it is an upper bound, not a choice: the
+/// shipped 10 mm/s takes 4 s for the 40 mm travel, 250 mm/s takes 0.16 s.
+pub const CRAWL_MAX_MM_PER_S: f64 = 250.0;
+/// A jog or homing speed above this (and refused) that would be a crawl if read as drive
+/// pulses per second gets the hint "a value in pulses/s?": station.toml quoted the seed's
+/// ZRN as 1000 pulses/s (10 mm/s at 100 pulses/mm), and 1000 mm/s was accepted.
+pub const PULSES_HINT_ABOVE_MM_PER_S: f64 = 100.0;
+/// The shortest `feed.gravimetric.stuck_ms`, `feed.settle_min_ms` and
+/// `safety.comm_loss_ms`, in scans of `station.scan_period_ms` ...
+pub const TIME_FLOOR_SCANS: f64 = 10.0;
+/// ... and at least this, ms. Each of them waits for a reading to change: the load cell's
+/// or a device's over the bus, polled every 10 to 50 ms on the shipped bus, and refreshed
+/// once a scan at best. A time shorter than ten scans or 10 ms sees at most one reading, so
+/// no real value is below it; 0.25 or 0.2 written for 250 or 200 ms (seconds for ms) was
+/// accepted.
+pub const TIME_FLOOR_MS: f64 = 10.0;
+/// The shortest `acquisition.tag_max_age_ms`. A frame is stale when the scan that would
+/// start the feed sees it later than this after the bus master read it: the frame's way from
+/// the reader to the scan is a bus exchange (10-30 ms on RTU at 9600 baud, see
+/// [`TIMEOUT_LATENCY_MS`]) and a scan. Below 50 ms frames were stale on arrival: 2 (meant as
+/// 2 s) fed nothing in 20 s, with no word in the log. On a field bus the station file also
+/// asks for at least the reader's poll period (a debounce needs two frames within it).
+pub const TAG_AGE_MIN_MS: f64 = 50.0;
+/// The shortest `acquisition.repeat_window_ms` other than 0 (off). The window keeps an
+/// animal that stays at the reader from being fed twice: a visit lasts seconds, so a window
+/// under a second protects nothing and is a value meant in seconds (60 for 60 s).
+pub const REPEAT_WINDOW_MIN_MS: f64 = 1000.0;
 
 impl ProgramConfig {
     /// Every problem in the values, each with the path of its field. `table` is the rate table
@@ -583,15 +620,32 @@ impl ProgramConfig {
         // lag and watchdog that are themselves accepted: those are said above.)
         let grace_ms = (g.in_flight_s + g.scale_lag_s) * 1000.0;
         let max_open = self.safety.max_open_ms;
-        if !(g.stuck_ms > 0.0 && g.stuck_ms.is_finite()) {
-            positive(&mut out, "feed.gravimetric.stuck_ms", g.stuck_ms);
-        } else if [g.in_flight_s, g.scale_lag_s]
+        let comparable = [g.in_flight_s, g.scale_lag_s]
             .iter()
             .all(|v| (0.0..=FLIGHT_MAX_S).contains(v))
             && max_open > 0.0
-            && max_open <= MAX_OPEN_MAX_MS
-            && g.stuck_ms + grace_ms >= max_open
-        {
+            && max_open <= MAX_OPEN_MAX_MS;
+        if !(g.stuck_ms > 0.0 && g.stuck_ms.is_finite()) {
+            positive(&mut out, "feed.gravimetric.stuck_ms", g.stuck_ms);
+        } else if comparable && max_open <= grace_ms {
+            // No stuck time could fit ("below -195 ms" was asked of stuck_ms): the watchdog
+            // is the key to change, and it is said at its own line.
+            let hint = if max_open < 100.0 {
+                " (a value in seconds? the value is in ms)"
+            } else {
+                ""
+            };
+            out.push(ConfigIssue::at(
+                "safety.max_open_ms",
+                format!(
+                    "{max_open} ms leaves no time for the stuck-cell check: it begins after \
+                     feed.gravimetric.in_flight_s + scale_lag_s ({grace_ms:.0} ms) and needs \
+                     stuck_ms ({} ms) more, so max_open_ms must be above {:.0} ms{hint}",
+                    g.stuck_ms,
+                    grace_ms + g.stuck_ms
+                ),
+            ));
+        } else if comparable && g.stuck_ms + grace_ms >= max_open {
             out.push(ConfigIssue::at(
                 "feed.gravimetric.stuck_ms",
                 format!(
@@ -649,10 +703,20 @@ impl ProgramConfig {
             }
             if let Some(t) = table {
                 match t.curve(&p.pellet_class, self.feed.slope_deg) {
-                    Err(e) => out.push(ConfigIssue::at(
-                        &format!("{base}.pellet_class"),
-                        e.to_string(),
-                    )),
+                    Err(e) => {
+                        // Classes are case-sensitive: "c" for the table's "C" read as a class
+                        // of its own, with no word of the likely slip.
+                        let like = t.classes().into_iter().find(|c| {
+                            *c != p.pellet_class && c.eq_ignore_ascii_case(&p.pellet_class)
+                        });
+                        let hint = like.map_or(String::new(), |c| {
+                            format!(" (classes are case-sensitive: {c:?}?)")
+                        });
+                        out.push(ConfigIssue::at(
+                            &format!("{base}.pellet_class"),
+                            format!("{e}{hint}"),
+                        ))
+                    }
                     Ok(c) => {
                         if let Some(m) = opening_problem(p, &c, self.feed.slope_deg) {
                             out.push(ConfigIssue::at(&format!("{base}.baffle_mm"), m));
@@ -820,6 +884,112 @@ impl ProgramConfig {
                 ));
             }
         }
+    }
+
+    /// Values in the wrong unit, which the station file's check adds to
+    /// [`ProgramConfig::validate`] and [`ProgramConfig::check_operation`]: a jog or homing
+    /// speed that is no crawl (above the feed speed or [`CRAWL_MAX_MM_PER_S`]), and times in
+    /// ms that no real setting is short enough for (seconds written for ms), each with a
+    /// hint. `scan_period_ms` is the station's scan period.
+    ///
+    /// Not part of `validate`, which the program (and every replay of a trace) applies: the
+    /// program's own tests run on short windows and ages on purpose.
+    pub fn check_units(&self, scan_period_ms: f64) -> Vec<ConfigIssue> {
+        let mut out = Vec::new();
+        let s = &self.servo;
+        let speed = s.speed_mm_per_s;
+        let feed_ok = speed.is_finite() && speed > 0.0;
+        let crawl_max = if feed_ok {
+            speed.min(CRAWL_MAX_MM_PER_S)
+        } else {
+            CRAWL_MAX_MM_PER_S
+        };
+        for (field, v, what) in [
+            (
+                "servo.jog_speed_mm_per_s",
+                s.jog_speed_mm_per_s,
+                "the maintenance jog",
+            ),
+            (
+                "servo.home_speed_mm_per_s",
+                s.home_speed_mm_per_s,
+                "the reference run after a reset",
+            ),
+        ] {
+            if !(v.is_finite() && v > 0.0) || v <= crawl_max {
+                continue; // a bad number is said by validate
+            }
+            let bound = if feed_ok && speed < CRAWL_MAX_MM_PER_S {
+                format!("the feed speed servo.speed_mm_per_s ({speed} mm/s)")
+            } else {
+                format!("{CRAWL_MAX_MM_PER_S} mm/s (the reduced speed of ISO 10218-1)")
+            };
+            let ppm = s.pulses_per_mm;
+            let hint = if v > PULSES_HINT_ABOVE_MM_PER_S
+                && ppm.is_finite()
+                && ppm > 0.0
+                && v / ppm <= crawl_max
+            {
+                format!(
+                    " (a value in pulses/s? {v} pulses/s is {} mm/s at {ppm} pulses/mm)",
+                    v / ppm
+                )
+            } else {
+                String::new()
+            };
+            out.push(ConfigIssue::at(
+                field,
+                format!(
+                    "{v} mm/s is above {bound}: {what} runs with a technician at the hopper \
+                     and must be a crawl a hand can leave (shipped: 10 mm/s){hint}"
+                ),
+            ));
+        }
+        let scan = if scan_period_ms.is_finite() && scan_period_ms > 0.0 {
+            scan_period_ms
+        } else {
+            0.0 // said by the station file's check
+        };
+        let floor = (TIME_FLOOR_SCANS * scan).max(TIME_FLOOR_MS);
+        for (field, v) in [
+            ("feed.gravimetric.stuck_ms", self.feed.gravimetric.stuck_ms),
+            ("feed.settle_min_ms", self.feed.settle_min_ms),
+            ("safety.comm_loss_ms", self.safety.comm_loss_ms),
+        ] {
+            if v > 0.0 && v < floor {
+                out.push(ConfigIssue::at(
+                    field,
+                    format!(
+                        "{v} ms is shorter than any reading takes to change: at least {floor} ms \
+                         ({TIME_FLOOR_SCANS} scans of {scan} ms, and at least {TIME_FLOOR_MS} \
+                         ms) (seconds? the value is in ms)"
+                    ),
+                ));
+            }
+        }
+        let a = &self.acquisition;
+        if a.tag_max_age_ms > 0.0 && a.tag_max_age_ms < TAG_AGE_MIN_MS {
+            out.push(ConfigIssue::at(
+                "acquisition.tag_max_age_ms",
+                format!(
+                    "{} ms is shorter than a frame's way from the reader to the scan: at least \
+                     {TAG_AGE_MIN_MS} ms, or every frame is stale and no tag is ever taken \
+                     (seconds? the value is in ms)",
+                    a.tag_max_age_ms
+                ),
+            ));
+        }
+        if a.repeat_window_ms > 0.0 && a.repeat_window_ms < REPEAT_WINDOW_MIN_MS {
+            out.push(ConfigIssue::at(
+                "acquisition.repeat_window_ms",
+                format!(
+                    "{} ms ends before an animal leaves the reader: 0 (off) or at least \
+                     {REPEAT_WINDOW_MIN_MS} ms (seconds? the value is in ms)",
+                    a.repeat_window_ms
+                ),
+            ));
+        }
+        out
     }
 
     /// What the station file's check adds to [`ProgramConfig::validate`]: settings the
@@ -1317,6 +1487,159 @@ ration_g = 300.0
             // Without a table nothing is planned; the time-outs are still checked.
             assert!(cfg.check_operation(None).is_empty());
         }
+    }
+
+    /// A jog or homing speed above the feed speed (or above 250 mm/s) is refused at its
+    /// field; 1000, the seed's ZRN in pulses/s, gets the pulses hint. The old check took any
+    /// positive speed (review s54, 1).
+    #[test]
+    fn a_jog_or_homing_speed_above_the_feed_speed_is_refused() {
+        let check = |edit: &dyn Fn(&mut ProgramConfig)| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            edit(&mut cfg);
+            cfg.check_units(1.0)
+        };
+        assert!(check(&|_| {}).is_empty());
+        // At the feed speed is accepted.
+        assert!(check(&|c| c.servo.jog_speed_mm_per_s = 200.0).is_empty());
+        type Set = fn(&mut ProgramConfig, f64);
+        let cases: [(&str, Set); 2] = [
+            ("servo.jog_speed_mm_per_s", |c, v| {
+                c.servo.jog_speed_mm_per_s = v
+            }),
+            ("servo.home_speed_mm_per_s", |c, v| {
+                c.servo.home_speed_mm_per_s = v
+            }),
+        ];
+        for (field, set) in cases {
+            let issues = check(&|c| set(c, 1000.0));
+            assert_eq!(issues.len(), 1, "{field}: {issues:?}");
+            assert_eq!(issues[0].dotted(), field);
+            let m = &issues[0].message;
+            assert!(
+                m.contains("servo.speed_mm_per_s (200 mm/s)")
+                    && m.contains("(a value in pulses/s? 1000 pulses/s is 10 mm/s"),
+                "{m}"
+            );
+            // Above a slower feed speed but not above 100 mm/s: refused, with no pulses hint.
+            let m = &check(&|c| {
+                c.servo.speed_mm_per_s = 80.0;
+                set(c, 90.0)
+            })[0]
+                .message;
+            assert!(
+                m.contains("above the feed speed") && !m.contains("pulses/s?"),
+                "{m}"
+            );
+            // A fast feed speed does not lift the crawl's bound above 250 mm/s.
+            let issues = check(&|c| {
+                c.servo.speed_mm_per_s = 400.0;
+                set(c, 300.0)
+            });
+            assert_eq!(issues.len(), 1, "{issues:?}");
+            assert!(issues[0].message.contains("250 mm/s"), "{issues:?}");
+        }
+    }
+
+    /// Times in ms written in seconds are refused, each at its field with "(seconds?": the
+    /// stuck-cell time, the settling minimum and the link-loss time below ten scans (and
+    /// 10 ms), the tag age below 50 ms, the repeat window between 0 (off) and 1 s. The old
+    /// check took every positive value (review s54, 5).
+    #[test]
+    fn times_in_seconds_are_refused_with_a_hint() {
+        let check = |edit: &dyn Fn(&mut ProgramConfig), scan: f64| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            edit(&mut cfg);
+            cfg.check_units(scan)
+        };
+        type Set = fn(&mut ProgramConfig, f64);
+        let cases: [(&str, Set, f64, f64); 5] = [
+            (
+                "feed.gravimetric.stuck_ms",
+                |c, v| c.feed.gravimetric.stuck_ms = v,
+                0.25,
+                10.0,
+            ),
+            (
+                "feed.settle_min_ms",
+                |c, v| c.feed.settle_min_ms = v,
+                0.3,
+                10.0,
+            ),
+            (
+                "safety.comm_loss_ms",
+                |c, v| c.safety.comm_loss_ms = v,
+                0.2,
+                10.0,
+            ),
+            (
+                "acquisition.tag_max_age_ms",
+                |c, v| c.acquisition.tag_max_age_ms = v,
+                2.0,
+                50.0,
+            ),
+            (
+                "acquisition.repeat_window_ms",
+                |c, v| c.acquisition.repeat_window_ms = v,
+                60.0,
+                1000.0,
+            ),
+        ];
+        for (field, set, slip, least) in cases {
+            let issues = check(&|c| set(c, slip), 1.0);
+            assert_eq!(issues.len(), 1, "{field}: {issues:?}");
+            assert_eq!(issues[0].dotted(), field);
+            assert!(issues[0].message.contains("(seconds?"), "{issues:?}");
+            assert!(
+                check(&|c| set(c, least), 1.0).is_empty(),
+                "{field} = {least}"
+            );
+        }
+        // The floor follows the scan: ten scans of 5 ms are 50 ms.
+        let issues = check(&|c| c.safety.comm_loss_ms = 40.0, 5.0);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert!(issues[0].message.contains("at least 50 ms"), "{issues:?}");
+        // A repeat window of 0 is off, and allowed.
+        assert!(check(&|c| c.acquisition.repeat_window_ms = 0.0, 1.0).is_empty());
+    }
+
+    /// A watchdog shorter than the stuck-cell check's grace is said at safety.max_open_ms,
+    /// the key to change: it was said only at feed.gravimetric.stuck_ms as "must be below
+    /// -195 ms" (review s54, 11).
+    #[test]
+    fn an_unmeetable_stuck_time_names_the_watchdog() {
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.safety.max_open_ms = 5.0;
+        let issues = cfg.validate(None);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "safety.max_open_ms");
+        let m = &issues[0].message;
+        assert!(
+            m.contains("must be above 450 ms") && m.contains("(a value in seconds?"),
+            "{m}"
+        );
+        assert!(!m.contains("below -"), "{m}");
+    }
+
+    /// A pellet class that differs from the table's only in case gets a hint: "c" read as
+    /// "no flowing entry for class c" with no word that the table has "C".
+    #[test]
+    fn a_pellet_class_in_the_wrong_case_gets_a_hint() {
+        let paper = rates::RateTable::paper();
+        let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+        cfg.profiles[0].pellet_class = "a".into();
+        let issues = cfg.validate(Some(&paper));
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "profile[0].pellet_class");
+        assert!(
+            issues[0]
+                .message
+                .contains("(classes are case-sensitive: \"A\"?)"),
+            "{issues:?}"
+        );
+        cfg.profiles[0].pellet_class = "D".into();
+        let issues = cfg.validate(Some(&paper));
+        assert!(!issues[0].message.contains("case-sensitive"), "{issues:?}");
     }
 
     #[test]
