@@ -419,6 +419,318 @@ fn tag_issues(config: &StationConfig) -> Vec<ConfigIssue> {
     out
 }
 
+/// The lowest `ledger.feed_dry_matter_pct` taken for a pellet: pelleted feed is dried to
+/// about 88-92 % dry matter to keep (the shipped 92.7 %), and below 50 % a feed is wet
+/// (silage range), not a pellet. 0.927, a fraction for the percentage, made every
+/// allowance a hundred times too large.
+pub const PELLET_DRY_MATTER_MIN_PCT: f64 = 50.0;
+/// The smallest `ledger.min_meal_g` other than 0 (no minimum): no feeder doses below a
+/// gram, so 0.15 is kilograms written for grams.
+pub const MIN_MEAL_MIN_G: f64 = 1.0;
+/// The longest `bus.line[].timeout_ms`. A device reads lost after
+/// `bus.link.lost_after_failures` failed requests of `timeout_ms × (retries + 1)` each: at
+/// the shipped 2 and 2, six time-outs, a minute at 10 s, with the e-stop's input module
+/// unread all that time. Modbus devices answer within tens of ms (shipped: 50 ms), so a
+/// longer time-out is a value in another unit (50000 for 50 ms in µs).
+pub const LINE_TIMEOUT_MAX_MS: u64 = 10_000;
+/// The longest `poll_period_ms` of a bus device: 5 s, the longest `safety.comm_loss_ms`. A
+/// device polled more rarely is not watched: its inputs (the e-stop chain, the drive's
+/// alarm) would be seconds old when the program acts on them.
+pub const POLL_PERIOD_MAX_MS: u64 = 5_000;
+
+/// The ledger's values in the wrong unit (the ledger's own check takes any percentage in
+/// (0, 100] and any minimum meal from 0).
+fn ledger_unit_issues(l: &ledger::LedgerConfig) -> Vec<ConfigIssue> {
+    let mut out = Vec::new();
+    let dm = l.feed_dry_matter_pct;
+    if dm > 0.0 && dm < PELLET_DRY_MATTER_MIN_PCT {
+        let hint = if dm <= 1.0 {
+            format!(" (a fraction? write {})", dm * 100.0)
+        } else {
+            String::new()
+        };
+        out.push(ConfigIssue::at(
+            "ledger.feed_dry_matter_pct",
+            format!(
+                "{dm} % is no pellet's dry matter (at least {PELLET_DRY_MATTER_MIN_PCT} %; pellets \
+                 are about 88 to 92 %): the allowances as fed would be {:.0} times too large{hint}",
+                92.7 / dm
+            ),
+        ));
+    }
+    let m = l.min_meal_g;
+    if m > 0.0 && m < MIN_MEAL_MIN_G {
+        out.push(ConfigIssue::at(
+            "ledger.min_meal_g",
+            format!(
+                "{m} g is below a gram, less than any feed doses: 0 (no minimum) or at least \
+                 {MIN_MEAL_MIN_G} g (kilograms? write {})",
+                m * 1000.0
+            ),
+        ));
+    }
+    out
+}
+
+/// The bus's values in the wrong unit, and the tag age against the reader's poll period
+/// (the fieldbus check takes time-outs up to a minute and any poll period).
+fn bus_unit_issues(b: &fieldbus::config::BusConfig, a: &AcquisitionConfig) -> Vec<ConfigIssue> {
+    let mut out = Vec::new();
+    for (i, l) in b.lines.iter().enumerate() {
+        if l.timeout_ms > LINE_TIMEOUT_MAX_MS && l.timeout_ms <= 60_000 {
+            out.push(ConfigIssue::at(
+                &format!("bus.line[{i}].timeout_ms"),
+                format!(
+                    "{} ms is more than {LINE_TIMEOUT_MAX_MS} ms: a device would read lost only \
+                     after lost_after_failures x (retries + 1) such time-outs; Modbus devices \
+                     answer within tens of ms (µs? the value is in ms)",
+                    l.timeout_ms
+                ),
+            ));
+        }
+    }
+    let mut polls = vec![
+        ("bus.reader.poll_period_ms", b.reader.poll_period_ms),
+        ("bus.servo.poll_period_ms", b.servo.poll_period_ms),
+        ("bus.dio.poll_period_ms", b.dio.poll_period_ms),
+    ];
+    if let Some(s) = &b.scale {
+        polls.push(("bus.scale.poll_period_ms", s.poll_period_ms));
+    }
+    for (field, v) in polls {
+        if v > POLL_PERIOD_MAX_MS {
+            out.push(ConfigIssue::at(
+                field,
+                format!(
+                    "{v} ms is more than {POLL_PERIOD_MAX_MS} ms (the longest \
+                     safety.comm_loss_ms): a device read this rarely is not watched (µs? the \
+                     value is in ms)"
+                ),
+            ));
+        }
+    }
+    // Reader frames come a poll period apart: a tag age below it restarts every debounce
+    // and can take a frame for stale on arrival.
+    let poll = b.reader.poll_period_ms as f64;
+    if a.tag_max_age_ms >= plc::config::TAG_AGE_MIN_MS && a.tag_max_age_ms < poll {
+        out.push(ConfigIssue::at(
+            "acquisition.tag_max_age_ms",
+            format!(
+                "{} ms is shorter than the reader's poll period (bus.reader.poll_period_ms, \
+                 {poll} ms): consecutive frames would never count as fresh (seconds? the value \
+                 is in ms)",
+                a.tag_max_age_ms
+            ),
+        ));
+    }
+    out
+}
+
+/// The keys a station file must have, by table: `""` is the file itself, `[]` each table of
+/// an array of tables. A table not listed, and a key not listed in a table that is, has a
+/// default (`[plant]`, `[bus.link]` and `[bus.faults]` entirely). A bus line needs its
+/// transport's keys as well ([`RTU_KEYS`], [`TCP_KEYS`]). The typed sections decide; a test
+/// checks this list against them key by key.
+const REQUIRED: &[(&str, &[&str])] = &[
+    (
+        "",
+        &[
+            "station",
+            "servo",
+            "acquisition",
+            "safety",
+            "feed",
+            "profile",
+            "animal",
+        ],
+    ),
+    (
+        "station",
+        &["name", "io", "scan_period_ms", "state_dir", "ledger"],
+    ),
+    (
+        "servo",
+        &[
+            "pulses_per_mm",
+            "speed_mm_per_s",
+            "accel_mm_per_s2",
+            "travel_max_mm",
+            "home_speed_mm_per_s",
+            "jog_speed_mm_per_s",
+            "move_timeout_ms",
+            "homing_timeout_ms",
+            "closed_tolerance_mm",
+        ],
+    ),
+    (
+        "acquisition",
+        &[
+            "tag_check",
+            "debounce_reads",
+            "repeat_window_ms",
+            "require_presence",
+            "tag_max_age_ms",
+        ],
+    ),
+    ("safety", &["max_open_ms", "comm_loss_ms"]),
+    ("feed", &["mode", "slope_deg"]),
+    ("profile[]", &["name", "pellet_class", "baffle_mm"]),
+    ("animal[]", &["tag", "name", "profile", "ration_g"]),
+    ("hmi", &["listen"]),
+    (
+        "ledger",
+        &["path", "time_zone", "day_reset_local", "min_meal_g"],
+    ),
+    (
+        "ledger.meal[]",
+        &["name", "start_local", "end_local", "share_pct"],
+    ),
+    (
+        "ledger.animal[]",
+        &["tag", "name", "class", "stage", "body_weight_kg", "profile"],
+    ),
+    ("bus", &["line", "reader", "servo", "dio"]),
+    (
+        "bus.line[]",
+        &["name", "transport", "timeout_ms", "retries"],
+    ),
+    (
+        "bus.reader",
+        &[
+            "line",
+            "unit",
+            "registers",
+            "start",
+            "count",
+            "profile",
+            "poll_period_ms",
+        ],
+    ),
+    (
+        "bus.servo",
+        &[
+            "line",
+            "unit",
+            "command_block",
+            "enable_register",
+            "feedback_block",
+            "enable_from_output",
+            "poll_period_ms",
+        ],
+    ),
+    (
+        "bus.dio",
+        &[
+            "line",
+            "unit",
+            "discrete_inputs_start",
+            "discrete_input_count",
+            "coils_start",
+            "coil_count",
+            "poll_period_ms",
+            "coil_refresh_ms",
+        ],
+    ),
+    ("bus.scale", &["line", "unit", "block", "poll_period_ms"]),
+    ("bus.io_map", &["inputs", "outputs"]),
+];
+/// The keys a `transport = "rtu"` line needs besides the common ones.
+const RTU_KEYS: &[&str] = &["path", "baud", "parity", "stop_bits"];
+/// The keys a `transport = "tcp"` line needs besides the common ones.
+const TCP_KEYS: &[&str] = &["address"];
+
+/// The tables at a [`REQUIRED`] path in `root`, each with its dotted path.
+fn tables_at<'a>(root: &'a toml::Table, section: &str) -> Vec<(String, &'a toml::Table)> {
+    let mut at = vec![(String::new(), root)];
+    if section.is_empty() {
+        return at;
+    }
+    for seg in section.split('.') {
+        let (name, array) = match seg.strip_suffix("[]") {
+            Some(n) => (n, true),
+            None => (seg, false),
+        };
+        let mut next = Vec::new();
+        for (path, t) in at {
+            let p = if path.is_empty() {
+                name.to_string()
+            } else {
+                format!("{path}.{name}")
+            };
+            match (t.get(name), array) {
+                (Some(toml::Value::Table(c)), false) => next.push((p, c)),
+                (Some(toml::Value::Array(a)), true) => {
+                    for (i, v) in a.iter().enumerate() {
+                        if let toml::Value::Table(c) = v {
+                            next.push((format!("{p}[{i}]"), c));
+                        }
+                    }
+                }
+                _ => {} // absent (said by its parent if required) or of another type
+            }
+        }
+        at = next;
+    }
+    at
+}
+
+/// Every required key the file lacks, each at its table: serde names only the first one
+/// it meets, so a file written from scratch took one `check` round per missing key. A
+/// section that a choice needs (`io = "bus"`: `[bus]`; `ledger = "sqlite"`: `[ledger]`) is
+/// named too. Empty when the text is not TOML (the parser's error says that).
+fn missing_keys(text: &str) -> Vec<ConfigIssue> {
+    let Ok(root) = toml::from_str::<toml::Table>(text) else {
+        return Vec::new();
+    };
+    let mut out = Vec::new();
+    let mut lacks = |section: &str, path: &str, table: &toml::Table, key: &str, why: &str| {
+        if !table.contains_key(key) {
+            // A table the file lacks is a problem of the whole file: no field to name.
+            let within = match section.strip_suffix("[]") {
+                _ if section.is_empty() => "the file".to_string(),
+                Some(array) => format!("each [[{array}]]"),
+                None => format!("[{section}]"),
+            };
+            let field = if path.is_empty() {
+                String::new()
+            } else {
+                format!("{path}.{key}")
+            };
+            out.push(ConfigIssue::at(
+                &field,
+                format!("missing field `{key}` (required in {within}{why})"),
+            ));
+        }
+    };
+    for (section, keys) in REQUIRED {
+        for (path, table) in tables_at(&root, section) {
+            for key in *keys {
+                lacks(section, &path, table, key, "");
+            }
+            if *section == "bus.line[]" {
+                let own = match table.get("transport").and_then(toml::Value::as_str) {
+                    Some("rtu") => RTU_KEYS,
+                    Some("tcp") => TCP_KEYS,
+                    _ => &[],
+                };
+                for key in own {
+                    lacks(section, &path, table, key, " for its transport");
+                }
+            }
+        }
+    }
+    if let Some(toml::Value::Table(st)) = root.get("station") {
+        let is = |k: &str, v: &str| st.get(k).and_then(toml::Value::as_str) == Some(v);
+        if is("io", "bus") {
+            lacks("", "", &root, "bus", " with station.io = \"bus\"");
+        }
+        if is("ledger", "sqlite") {
+            lacks("", "", &root, "ledger", " with station.ledger = \"sqlite\"");
+        }
+    }
+    out
+}
+
 /// Parses and checks a configuration. `base` resolves relative paths (the file's directory).
 pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, ConfigError> {
     let mut config: StationConfig = match toml::from_str(text) {
@@ -436,15 +748,20 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
                 .to_string();
             let (line, column, field) =
                 at.map_or((1, 1, String::new()), |a| (a.line, a.column, a.field));
-            return Err(ConfigError {
-                problems: vec![Problem {
+            // Every missing key at once, and the parser's own error when it is another one
+            // (serde stops at the first problem of either kind).
+            let mut problems = issues_to_problems(text, origin, &missing_keys(text));
+            problems.sort_by_key(|p| (p.line, p.column));
+            if problems.is_empty() || !message.starts_with("missing field") {
+                problems.push(Problem {
                     file: origin.to_string(),
                     line,
                     column,
                     field,
                     message,
-                }],
-            });
+                });
+            }
+            return Err(ConfigError { problems });
         }
     };
     let mut issues = Vec::new();
@@ -542,6 +859,8 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     // Time-outs shorter than the motions and rations the program's own plan refuses: the
     // station would start and fault or refuse every feed.
     issues.extend(program.check_operation(rates.as_ref()));
+    // Values in the wrong unit: a jog that is no crawl, times in seconds for ms.
+    issues.extend(program.check_units(config.station.scan_period_ms));
     issues.extend(tag_issues(&config));
     // The modes that read the load cell, on a station without one. Gravimetric closes on the
     // cell: without it every feed closed on its plan, as in mode "timed", and the run said
@@ -661,6 +980,7 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             for p in l.validate() {
                 issues.push(located(&p, "ledger"));
             }
+            issues.extend(ledger_unit_issues(l));
             let program = config
                 .roster
                 .iter()
@@ -701,6 +1021,7 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             for p in b.validate() {
                 issues.push(ConfigIssue::at(&format!("bus.{}", p.field), p.message));
             }
+            issues.extend(bus_unit_issues(b, &config.acquisition));
             // Without the reader's read counter a new read is a change of its words, so a
             // tag the reader holds is one read however long it stays: a debounce of more
             // than one read never completes and nothing is ever fed (the example station
@@ -837,6 +1158,137 @@ mod tests {
             assert!(e.contains("printable ASCII characters"), "{bad:?}: {e}");
         }
         assert!(read("short").unwrap_err().contains("at least 16"));
+    }
+
+    /// A key of an rtu line only.
+    fn fieldbus_rtu_key(k: &str) -> bool {
+        [
+            "path",
+            "baud",
+            "parity",
+            "stop_bits",
+            "data_bits",
+            "inter_frame_silence_us",
+        ]
+        .contains(&k)
+    }
+
+    /// [`REQUIRED`] is what the typed sections require: in the shipped station files (the
+    /// bus station with an rtu line and as a tcp line, the simulated one), every key of a
+    /// listed table that the list names is refused as missing by the typed parse when it
+    /// is taken out, and every key it does not name is not.
+    #[test]
+    fn the_required_keys_are_those_the_sections_require() {
+        let station = shipped_station();
+        let mut tcp: toml::Table = toml::from_str(&station).unwrap();
+        let line = tcp["bus"]["line"][0].as_table().unwrap().clone();
+        let mut line: toml::Table = line
+            .into_iter()
+            .filter(|(k, _)| !fieldbus_rtu_key(k))
+            .collect();
+        line.insert("transport".into(), "tcp".into());
+        line.insert("address".into(), "127.0.0.1:502".into());
+        tcp["bus"].as_table_mut().unwrap()["line"] = vec![toml::Value::Table(line)].into();
+        let tcp = toml::to_string(&tcp).unwrap();
+        let mut checked = 0;
+        for text in [station, tcp, SIM_TOML.to_string()] {
+            let root: toml::Table = toml::from_str(&text).unwrap();
+            let _: StationConfig = toml::Value::Table(root.clone()).try_into().unwrap();
+            for (section, keys) in REQUIRED {
+                for (path, table) in tables_at(&root, section) {
+                    let transport = match table.get("transport").and_then(|t| t.as_str()) {
+                        Some("rtu") if *section == "bus.line[]" => RTU_KEYS,
+                        Some("tcp") if *section == "bus.line[]" => TCP_KEYS,
+                        _ => &[],
+                    };
+                    for key in table.keys() {
+                        let listed =
+                            keys.contains(&key.as_str()) || transport.contains(&key.as_str());
+                        let mut doc = toml::Value::Table(root.clone());
+                        let mut t = &mut doc;
+                        for seg in path.split('.').filter(|s| !s.is_empty()) {
+                            let (name, idx) = match seg.split_once('[') {
+                                Some((n, i)) => (n, i.trim_end_matches(']').parse::<usize>().ok()),
+                                None => (seg, None),
+                            };
+                            t = t.get_mut(name).unwrap();
+                            if let Some(i) = idx {
+                                t = t.get_mut(i).unwrap();
+                            }
+                        }
+                        t.as_table_mut().unwrap().remove(key);
+                        let typed = doc.try_into::<StationConfig>();
+                        let missing = typed.as_ref().err().is_some_and(|e| {
+                            e.to_string().contains(&format!("missing field `{key}`"))
+                        });
+                        assert_eq!(missing, listed, "{path}.{key}: {:?}", typed.err());
+                        checked += 1;
+                    }
+                }
+            }
+        }
+        assert!(checked > 150, "{checked}");
+    }
+
+    /// A file missing keys in several tables has every one named in one run, each at its
+    /// table's line with the table and the key; a wrong type elsewhere is said as well.
+    #[test]
+    fn every_missing_key_is_named_at_once() {
+        let text = shipped_station()
+            .replacen("scan_period_ms = 1.0", "", 1)
+            .replacen("jog_speed_mm_per_s = 10.0", "", 1)
+            .replacen("comm_loss_ms = 200.0", "", 1)
+            .replacen("min_meal_g = 150.0", "", 1)
+            .replacen("poll_period_ms = 50", "", 1)
+            .replacen("baffle_mm = 30.0", "", 1);
+        let e = parse(&text, "scratch.toml", Some(&shipped())).unwrap_err();
+        let got: Vec<_> = e.problems.iter().map(|p| p.field.as_str()).collect();
+        assert_eq!(
+            got,
+            [
+                "station.scan_period_ms",
+                "servo.jog_speed_mm_per_s",
+                "safety.comm_loss_ms",
+                "profile[2].baffle_mm",
+                "ledger.min_meal_g",
+                "bus.reader.poll_period_ms",
+            ],
+            "{e}"
+        );
+        let header = |h: &str| text.lines().position(|l| l.starts_with(h)).unwrap() + 1;
+        assert_eq!(e.problems[0].line, header("[station]"), "{e}");
+        let third_profile = text
+            .lines()
+            .enumerate()
+            .filter(|(_, l)| *l == "[[profile]]")
+            .nth(2)
+            .unwrap()
+            .0;
+        assert_eq!(e.problems[3].line, third_profile + 1, "{e}");
+        assert_eq!(e.problems[5].line, header("[bus.reader]"), "{e}");
+        assert!(
+            e.problems[1]
+                .message
+                .contains("missing field `jog_speed_mm_per_s` (required in [servo])"),
+            "{e}"
+        );
+        assert!(
+            e.problems[3]
+                .message
+                .contains("missing field `baffle_mm` (required in each [[profile]])"),
+            "{e}"
+        );
+        // A wrong type is said too when the parser meets it first.
+        let typed = shipped_station()
+            .replacen("jog_speed_mm_per_s = 10.0", "", 1)
+            .replacen("debounce_reads = 1", "debounce_reads = \"one\"", 1);
+        let e = parse(&typed, "t.toml", Some(&shipped())).unwrap_err();
+        let got: Vec<_> = e.problems.iter().map(|p| p.field.as_str()).collect();
+        assert_eq!(
+            got,
+            ["servo.jog_speed_mm_per_s", "acquisition.debounce_reads"],
+            "{e}"
+        );
     }
 
     #[test]
