@@ -512,13 +512,20 @@ fn bus_unit_issues(b: &fieldbus::config::BusConfig, a: &AcquisitionConfig) -> Ve
     // Reader frames come a poll period apart: a tag age below it restarts every debounce
     // and can take a frame for stale on arrival.
     let poll = b.reader.poll_period_ms as f64;
-    if a.tag_max_age_ms >= plc::config::TAG_AGE_MIN_MS && a.tag_max_age_ms < poll {
+    if a.tag_max_age_ms >= plc::config::TAG_AGE_MIN_MS
+        && a.tag_max_age_ms < poll
+        && b.reader.poll_period_ms <= POLL_PERIOD_MAX_MS
+    {
+        let hint = if a.tag_max_age_ms * 1000.0 >= poll {
+            " (seconds? the value is in ms)"
+        } else {
+            ""
+        };
         out.push(ConfigIssue::at(
             "acquisition.tag_max_age_ms",
             format!(
                 "{} ms is shorter than the reader's poll period (bus.reader.poll_period_ms, \
-                 {poll} ms): consecutive frames would never count as fresh (seconds? the value \
-                 is in ms)",
+                 {poll} ms): consecutive frames would never count as fresh{hint}",
                 a.tag_max_age_ms
             ),
         ));
@@ -731,6 +738,11 @@ fn missing_keys(text: &str) -> Vec<ConfigIssue> {
     out
 }
 
+/// The last key of a dotted field (`bus.line[0].path`: `path`).
+fn last_key(field: &str) -> &str {
+    field.rsplit('.').next().unwrap_or(field)
+}
+
 /// Parses and checks a configuration. `base` resolves relative paths (the file's directory).
 pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, ConfigError> {
     let mut config: StationConfig = match toml::from_str(text) {
@@ -752,7 +764,19 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             // (serde stops at the first problem of either kind).
             let mut problems = issues_to_problems(text, origin, &missing_keys(text));
             problems.sort_by_key(|p| (p.line, p.column));
-            if problems.is_empty() || !message.starts_with("missing field") {
+            // The parser's own word for a key it names too is kept (a bus line's says which
+            // keys its transport has).
+            let same = problems.iter_mut().find(|p| {
+                p.line == line
+                    && message.starts_with(&format!("missing field `{}`", last_key(&p.field)))
+            });
+            let said = same.is_some();
+            if let Some(p) = same
+                && message.len() > p.message.find(" (").unwrap_or(p.message.len())
+            {
+                p.message = message.clone();
+            }
+            if !said {
                 problems.push(Problem {
                     file: origin.to_string(),
                     line,

@@ -487,7 +487,8 @@ fn an_error_in_a_bus_line_names_that_line_and_field() {
     }
     let (err, text, file) = refused(|t| t.replacen("path = \"/dev/ttyUSB0\"\n", "", 1));
     let (line, _) = at(&text, "[[bus.line]]", "[");
-    let want = format!("{file}:{line}:1: bus.line[0]: missing field `path` (an rtu line has");
+    let want =
+        format!("{file}:{line}:1: bus.line[0].path: missing field `path` (an rtu line has");
     assert!(err.contains(&want), "{err}");
 }
 
@@ -649,4 +650,31 @@ fn the_lockstep_plant_decides_whether_there_is_a_load_cell() {
     });
     assert!(!lost, "ScaleLost with no load cell on the plant");
     assert!(!ls.results.is_empty(), "nothing fed in 30 s");
+}
+
+/// Review s54 (5): a tag age shorter than the reader's poll period never sees two frames
+/// as consecutive (nothing is fed, silently); `check` refuses it at the tag age, naming the
+/// poll period. At the poll period it is accepted. Before, any positive age passed.
+#[test]
+fn a_tag_age_below_the_reader_s_poll_period_is_refused() {
+    let slow_reader = |t: String, age: &str| {
+        t.replacen("poll_period_ms = 50", "poll_period_ms = 400", 1)
+            .replacen("tag_max_age_ms = 2000.0", &format!("tag_max_age_ms = {age}"), 1)
+    };
+    let (err, text, file) = refused(|t| slow_reader(t, "300.0"));
+    let (line, col) = at(&text, "tag_max_age_ms = 300.0", "3");
+    let want = format!(
+        "{file}:{line}:{col}: acquisition.tag_max_age_ms: 300 ms is shorter than the reader's \
+         poll period (bus.reader.poll_period_ms, 400 ms)"
+    );
+    assert!(err.contains(&want), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    let dir = tempfile::tempdir().unwrap();
+    let (path, _) = station(dir.path(), |t| slow_reader(t, "400.0"));
+    let out = check(&path);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 }

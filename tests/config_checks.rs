@@ -570,3 +570,211 @@ fn the_shipped_station_files_check_out() {
         l.check_plant().unwrap_or_else(|e| panic!("{f}: {e}"));
     }
 }
+
+/// Review s54 (1, 5, 11): slips a technician writing a station file makes, each refused at
+/// its value with the field and a hint: jog and homing speeds in pulses/s (1000 was taken
+/// as mm/s), a dry matter as a fraction, times in seconds for ms, a minimum meal in kg, bus
+/// times in µs, a pellet class in the wrong case, a watchdog too short for the stuck-cell
+/// check (said at safety.max_open_ms, not as "below -195 ms" at stuck_ms). Each one was
+/// accepted (or said elsewhere) before.
+#[test]
+fn unit_slips_are_refused_at_their_value_with_a_hint() {
+    let cases: [(&str, &str, &str, &str, &str); 15] = [
+        (
+            "jog_speed_mm_per_s = 10.0",
+            "jog_speed_mm_per_s = 1000.0",
+            "servo.jog_speed_mm_per_s",
+            "1000.0",
+            "(a value in pulses/s? 1000 pulses/s is 10 mm/s at 100 pulses/mm)",
+        ),
+        (
+            "home_speed_mm_per_s = 10.0",
+            "home_speed_mm_per_s = 1000.0",
+            "servo.home_speed_mm_per_s",
+            "1000.0",
+            "above the feed speed servo.speed_mm_per_s (200 mm/s)",
+        ),
+        (
+            "feed_dry_matter_pct = 92.7",
+            "feed_dry_matter_pct = 0.927",
+            "ledger.feed_dry_matter_pct",
+            "0.927",
+            "(a fraction? write 92.7)",
+        ),
+        (
+            "tag_max_age_ms = 2000.0",
+            "tag_max_age_ms = 2.0",
+            "acquisition.tag_max_age_ms",
+            "2.0",
+            "(seconds? the value is in ms)",
+        ),
+        (
+            "repeat_window_ms = 60000.0",
+            "repeat_window_ms = 60.0",
+            "acquisition.repeat_window_ms",
+            "60.0",
+            "0 (off) or at least 1000 ms (seconds?",
+        ),
+        (
+            "stuck_ms = 250.0",
+            "stuck_ms = 0.25",
+            "feed.gravimetric.stuck_ms",
+            "0.25",
+            "at least 10 ms (10 scans of 1 ms, and at least 10 ms) (seconds?",
+        ),
+        (
+            "settle_min_ms = 300.0",
+            "settle_min_ms = 0.3",
+            "feed.settle_min_ms",
+            "0.3",
+            "(seconds?",
+        ),
+        (
+            "comm_loss_ms = 200.0",
+            "comm_loss_ms = 0.2",
+            "safety.comm_loss_ms",
+            "0.2",
+            "(seconds?",
+        ),
+        (
+            "min_meal_g = 150.0",
+            "min_meal_g = 0.15",
+            "ledger.min_meal_g",
+            "0.15",
+            "(kilograms? write 150)",
+        ),
+        (
+            "timeout_ms = 50\n",
+            "timeout_ms = 50000\n",
+            "bus.line[0].timeout_ms",
+            "50000",
+            "more than 10000 ms",
+        ),
+        (
+            "poll_period_ms = 10\n",
+            "poll_period_ms = 10000\n",
+            "bus.servo.poll_period_ms",
+            "10000",
+            "not watched (µs? the value is in ms)",
+        ),
+        (
+            "poll_period_ms = 50\n",
+            "poll_period_ms = 50000\n",
+            "bus.reader.poll_period_ms",
+            "50000",
+            "more than 5000 ms",
+        ),
+        (
+            "pellet_class = \"C\"",
+            "pellet_class = \"c\"",
+            "profile[2].pellet_class",
+            "\"c\"",
+            "(classes are case-sensitive: \"C\"?)",
+        ),
+        (
+            "max_open_ms = 5000.0",
+            "max_open_ms = 5.0",
+            "safety.max_open_ms",
+            "5.0",
+            "must be above 450 ms (a value in seconds?",
+        ),
+        (
+            "backoff_max_ms = 2000",
+            "backoff_max_ms = 2000",
+            "",
+            "",
+            "",
+        ),
+    ];
+    let station = station_toml();
+    // The shipped file itself checks (the last case changes nothing).
+    config::parse(&station, "station.toml", Some(&shipped())).unwrap();
+    for (from, to, field, value, hint) in cases {
+        let text = edit(&station, from, to);
+        if field.is_empty() {
+            config::parse(&text, "s.toml", Some(&shipped())).unwrap();
+            continue;
+        }
+        let e = refused(&text, "s.toml", Some(&shipped()));
+        let m = problem_at(&e, field, at(&text, to.trim_end(), value));
+        assert!(m.contains(hint), "{field}: {m}");
+        // Only the watchdog's slip refuses more (every ration then exceeds it).
+        if field != "safety.max_open_ms" {
+            assert_eq!(fields(&e), [field], "{e}");
+        } else {
+            assert!(!fields(&e).contains(&"feed.gravimetric.stuck_ms"), "{e}");
+        }
+    }
+}
+
+/// Review s54 (11): a station file written from scratch (the reviewer's chk/scratch.toml:
+/// station name, io, state dir, ledger; a feed mode; one profile, one animal; a ledger zone
+/// and one ledger animal) has every missing key of every table named in one `check` run,
+/// each with its table and key. It took nine rounds, one key each.
+#[test]
+fn a_station_file_from_scratch_names_every_missing_key_at_once() {
+    let text = r#"
+[station]
+name = "scratch"
+io = "sim"
+state_dir = "state"
+ledger = "sqlite"
+
+[feed]
+mode = "timed"
+
+[[profile]]
+name = "Lamb"
+pellet_class = "A"
+baffle_mm = 28.0
+
+[[animal]]
+tag = 300
+name = "lamb-300"
+profile = "Lamb"
+ration_g = 300.0
+
+[ledger]
+time_zone = "UTC"
+
+[[ledger.animal]]
+tag = 300
+name = "lamb-300"
+class = "lamb"
+stage = "early_weaned_lamb"
+body_weight_kg = 15.2
+profile = "Lamb"
+"#;
+    let e = refused(text, "scratch.toml", None);
+    let got = e.to_string();
+    let want = [
+        ("", "missing field `servo` (required in the file)"),
+        ("", "missing field `acquisition` (required in the file)"),
+        ("", "missing field `safety` (required in the file)"),
+        ("station.scan_period_ms", "(required in [station])"),
+        ("feed.slope_deg", "(required in [feed])"),
+        ("ledger.path", "(required in [ledger])"),
+        ("ledger.day_reset_local", "(required in [ledger])"),
+        ("ledger.min_meal_g", "(required in [ledger])"),
+    ];
+    assert_eq!(e.problems.len(), want.len(), "{got}");
+    for (field, says) in want {
+        assert!(
+            e.problems
+                .iter()
+                .any(|p| p.field == field && p.message.contains(says)),
+            "{field} {says}: {got}"
+        );
+    }
+    // Each at its table's header (the whole file's at 1:1).
+    let line = |l: &str| text.lines().position(|x| x == l).unwrap() + 1;
+    for p in &e.problems {
+        let want = match p.field.split('.').next().unwrap() {
+            "" => 1,
+            "station" => line("[station]"),
+            "feed" => line("[feed]"),
+            _ => line("[ledger]"),
+        };
+        assert_eq!(p.line, want, "{p}");
+    }
+}
