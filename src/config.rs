@@ -883,8 +883,15 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
     // Time-outs shorter than the motions and rations the program's own plan refuses: the
     // station would start and fault or refuse every feed.
     issues.extend(program.check_operation(rates.as_ref()));
-    // Values in the wrong unit: a jog that is no crawl, times in seconds for ms.
-    issues.extend(program.check_units(config.station.scan_period_ms));
+    // Values in the wrong unit: a jog that is no crawl, times in seconds for ms (against a
+    // scan period that is itself accepted; a refused one is said above).
+    let scan = config.station.scan_period_ms;
+    let scan = if (0.1..=100.0).contains(&scan) {
+        scan
+    } else {
+        0.0
+    };
+    issues.extend(program.check_units(scan));
     issues.extend(tag_issues(&config));
     // The modes that read the load cell, on a station without one. Gravimetric closes on the
     // cell: without it every feed closed on its plan, as in mode "timed", and the run said

@@ -487,8 +487,7 @@ fn an_error_in_a_bus_line_names_that_line_and_field() {
     }
     let (err, text, file) = refused(|t| t.replacen("path = \"/dev/ttyUSB0\"\n", "", 1));
     let (line, _) = at(&text, "[[bus.line]]", "[");
-    let want =
-        format!("{file}:{line}:1: bus.line[0].path: missing field `path` (an rtu line has");
+    let want = format!("{file}:{line}:1: bus.line[0].path: missing field `path` (an rtu line has");
     assert!(err.contains(&want), "{err}");
 }
 
@@ -659,7 +658,11 @@ fn the_lockstep_plant_decides_whether_there_is_a_load_cell() {
 fn a_tag_age_below_the_reader_s_poll_period_is_refused() {
     let slow_reader = |t: String, age: &str| {
         t.replacen("poll_period_ms = 50", "poll_period_ms = 400", 1)
-            .replacen("tag_max_age_ms = 2000.0", &format!("tag_max_age_ms = {age}"), 1)
+            .replacen(
+                "tag_max_age_ms = 2000.0",
+                &format!("tag_max_age_ms = {age}"),
+                1,
+            )
     };
     let (err, text, file) = refused(|t| slow_reader(t, "300.0"));
     let (line, col) = at(&text, "tag_max_age_ms = 300.0", "3");

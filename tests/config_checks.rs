@@ -644,22 +644,22 @@ fn unit_slips_are_refused_at_their_value_with_a_hint() {
             "(kilograms? write 150)",
         ),
         (
-            "timeout_ms = 50\n",
-            "timeout_ms = 50000\n",
+            "timeout_ms = 50 ",
+            "timeout_ms = 50000 ",
             "bus.line[0].timeout_ms",
             "50000",
             "more than 10000 ms",
         ),
         (
-            "poll_period_ms = 10\n",
-            "poll_period_ms = 10000\n",
+            "poll_period_ms = 10 ",
+            "poll_period_ms = 10000 ",
             "bus.servo.poll_period_ms",
             "10000",
             "not watched (µs? the value is in ms)",
         ),
         (
-            "poll_period_ms = 50\n",
-            "poll_period_ms = 50000\n",
+            "poll_period_ms = 50 ",
+            "poll_period_ms = 50000 ",
             "bus.reader.poll_period_ms",
             "50000",
             "more than 5000 ms",
@@ -678,13 +678,7 @@ fn unit_slips_are_refused_at_their_value_with_a_hint() {
             "5.0",
             "must be above 450 ms (a value in seconds?",
         ),
-        (
-            "backoff_max_ms = 2000",
-            "backoff_max_ms = 2000",
-            "",
-            "",
-            "",
-        ),
+        ("backoff_max_ms = 2000", "backoff_max_ms = 2000", "", "", ""),
     ];
     let station = station_toml();
     // The shipped file itself checks (the last case changes nothing).
@@ -705,6 +699,11 @@ fn unit_slips_are_refused_at_their_value_with_a_hint() {
             assert!(!fields(&e).contains(&"feed.gravimetric.stuck_ms"), "{e}");
         }
     }
+    // A refused scan period is said once, not again as a floor of ten scans under every
+    // time in ms.
+    let text = edit(&station, "scan_period_ms = 1.0", "scan_period_ms = 1000.0");
+    let e = refused(&text, "s.toml", Some(&shipped()));
+    assert_eq!(fields(&e), ["station.scan_period_ms"], "{e}");
 }
 
 /// Review s54 (11): a station file written from scratch (the reviewer's chk/scratch.toml:
