@@ -152,9 +152,9 @@ pub struct SafetyConfig {
     pub max_open_ms: f64,
     /// How long a device's link may stay down before the program raises its link alarm,
     /// ms. It counts from the bus layer's own verdict, not from the last answer: a link goes
-    /// down after `bus.link.lost_after_failures` failed requests of `timeout_ms × (retries
-    /// + 1)` each (about 300 ms at the shipped values), and a device not reached since the
-    /// start gets at least 2 s.
+    /// down after `bus.link.lost_after_failures` failed requests of
+    /// `timeout_ms × (retries + 1)` each (about 300 ms at the shipped values), and a device
+    /// not reached since the start gets at least 2 s.
     pub comm_loss_ms: f64,
 }
 
