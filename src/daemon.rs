@@ -2464,7 +2464,14 @@ mod tests {
             [Some("completed"), Some("interrupted")],
             "{rows:#?}"
         );
-        assert!(rows[0].measured_g.is_some(), "{rows:#?}");
+        // Its animal (a 2 s visit) leaves while the feed settles: no measured mass since
+        // session 54 (the reading was of a trough the animal emptied), its estimate kept.
+        assert!(
+            rows[0]
+                .estimated_g
+                .is_some_and(|g| (g - 300.0).abs() < 15.0),
+            "{rows:#?}"
+        );
         let alarms = store.alarms().unwrap();
         assert!(
             alarms
