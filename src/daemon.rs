@@ -2073,7 +2073,15 @@ mod tests {
         assert_eq!(crate::trace::replay(&v7).unwrap(), live, "{kind:?}");
         let mut without = t.clone();
         without.header.fed_before.clear();
-        assert_ne!(crate::trace::replay(&without).unwrap(), live, "{kind:?}");
+        // Without the windows the lamb is fed at its first visit the station is ready for:
+        // a machine starved long enough for a link alarm over the whole window (the plant
+        // thread's stuck limit is 1 s) leaves no such visit, so the alarms are printed.
+        let alarms = walls(&|k| matches!(k, EventKind::AlarmRaised { .. }));
+        assert_ne!(
+            crate::trace::replay(&without).unwrap(),
+            live,
+            "{kind:?}: {what}; alarms raised at {alarms:?} ms after the last feed"
+        );
     }
 
     /// The simulated plant with the servo drive unreachable: from the start, or once the
