@@ -1193,15 +1193,7 @@ mod tests {
 
     /// A key of an rtu line only.
     fn fieldbus_rtu_key(k: &str) -> bool {
-        [
-            "path",
-            "baud",
-            "parity",
-            "stop_bits",
-            "data_bits",
-            "inter_frame_silence_us",
-        ]
-        .contains(&k)
+        fieldbus::config::RTU_KEYS.contains(&k)
     }
 
     /// [`REQUIRED`] is what the typed sections require: in the shipped station files (the

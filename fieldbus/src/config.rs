@@ -146,7 +146,8 @@ const LINE_KEYS: &[&str] = &[
     "retries",
     "late_guard_ms",
 ];
-const RTU_KEYS: &[&str] = &[
+/// The keys of a `transport = "rtu"` line only (the station file's check uses them too).
+pub const RTU_KEYS: &[&str] = &[
     "path",
     "baud",
     "parity",
