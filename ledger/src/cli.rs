@@ -144,22 +144,14 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     {
         return Err(LedgerError::Report(format!("--from {f} is after --to {t}")));
     }
-    let filter = FeedFilter {
-        from_ms: from.map(|d| rules.day_start_ms(d)),
-        to_ms: to.map(|d| rules.day_end_ms(d)),
-        tag: select.tag,
-    };
+    let rows = feeds_of_days(&store, &rules, from, to, select.tag)?;
     match &args.command {
-        ReportCommand::Feeds(select) => {
-            let rows = store.feeds(&filter)?;
-            write_feeds(&rows, &rules, select, out)
-        }
+        ReportCommand::Feeds(select) => write_feeds(&rows, &rules, select, out),
         ReportCommand::Accuracy { select, by, .. } => {
-            let rows = store.feeds(&filter)?;
             write_accuracy(&report::accuracy(&rows, *by), select, out)
         }
         ReportCommand::Intake(select) => {
-            let rows = intake_rows(&store, &rules, &filter, from, to)?;
+            let rows = intake_rows(&store, &rules, from, to, select.tag)?;
             write_rows(&rows, select, out, |r| {
                 format!(
                     "{:<8} {:<14} {}  {:>3} feeds  {:>8.1} g of {:>8.1} g (carry {:>6.1} g)  {:>5.1} %{}",
@@ -178,25 +170,53 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     }
 }
 
+/// How far a feed's recorded feeding day can lie from the day its intent time falls on
+/// under today's rule: a zone change moves a day by at most 26 h (UTC-12 to UTC+14) and a
+/// reset change by under 24 h, so two days each side hold every feed of `[from, to]`.
+const RECORDED_DAY_SLACK_DAYS: i16 = 2;
+
+/// The feeds whose feeding day ([`FeedRow::day`]: the recorded one, else computed under
+/// `rules`) is in `[from, to]` (either end open), optionally of one tag, by feed id.
+fn feeds_of_days(
+    store: &SqliteStore,
+    rules: &Rules,
+    from: Option<jiff::civil::Date>,
+    to: Option<jiff::civil::Date>,
+    tag: Option<u64>,
+) -> Result<Vec<FeedRow>, LedgerError> {
+    let slack = jiff::Span::new().days(RECORDED_DAY_SLACK_DAYS);
+    let filter = FeedFilter {
+        from_ms: from.map(|d| rules.day_start_ms(d.checked_sub(slack).unwrap_or(d))),
+        to_ms: to.map(|d| rules.day_end_ms(d.checked_add(slack).unwrap_or(d))),
+        tag,
+    };
+    let mut rows = store.feeds(&filter)?;
+    rows.retain(|r| {
+        let d = r.day(rules);
+        from.is_none_or(|f| d >= f) && to.is_none_or(|t| d <= t)
+    });
+    Ok(rows)
+}
+
 /// The intake rows of `[from, to]` (default: the first feeding day in the ledger, today).
 fn intake_rows(
     store: &SqliteStore,
     rules: &Rules,
-    filter: &FeedFilter,
     from: Option<jiff::civil::Date>,
     to: Option<jiff::civil::Date>,
+    tag: Option<u64>,
 ) -> Result<Vec<report::IntakeRow>, LedgerError> {
     let roster = store.roster()?;
     // Yesterday's intake is needed for carry-over into the first day.
-    let mut wide = filter.clone();
-    wide.from_ms = from.map(|d| rules.day_start_ms(d.yesterday().unwrap_or(d)));
-    let rows = store.feeds(&wide)?;
+    let rows = feeds_of_days(
+        store,
+        rules,
+        from.map(|d| d.yesterday().unwrap_or(d)),
+        to,
+        tag,
+    )?;
     let now_day = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
-    let first = rows
-        .iter()
-        .map(|r| rules.feeding_day(r.intent_wall_ms))
-        .min()
-        .unwrap_or(now_day);
+    let first = rows.iter().map(|r| r.day(rules)).min().unwrap_or(now_day);
     let from = from.unwrap_or(first);
     let to = to.unwrap_or(now_day.max(from));
     let days = to.since(from).map(|s| s.get_days()).unwrap_or(0);
@@ -205,21 +225,18 @@ fn intake_rows(
             "--from {from} --to {to}: more than 10 years of days"
         )));
     }
-    Ok(report::intake(rules, &roster, &rows, from, to, filter.tag))
+    Ok(report::intake(rules, &roster, &rows, from, to, tag))
 }
 
 /// Today's intake per animal against its allowance (the feeding day now, in the ledger's
 /// time zone and reset time), read from the ledger at `db_path` without writing to it.
+/// Animals not on the roster today (removed, or not yet added) are not listed unless
+/// they have feeds today.
 pub fn intake_today(db_path: &Path) -> Result<Vec<report::IntakeRow>, LedgerError> {
     let store = SqliteStore::open_read_only(db_path)?;
     let rules = report_rules(&store)?;
     let today = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
-    let filter = FeedFilter {
-        from_ms: Some(rules.day_start_ms(today)),
-        to_ms: Some(rules.day_end_ms(today)),
-        tag: None,
-    };
-    intake_rows(&store, &rules, &filter, Some(today), Some(today))
+    intake_rows(&store, &rules, Some(today), Some(today), None)
 }
 
 fn write_accuracy(
@@ -340,13 +357,102 @@ fn estimate_text(r: &FeedRow) -> String {
     }
 }
 
-/// Feeds as text (local times in the station's zone), JSON or CSV (epoch ms).
+/// `ms` in `tz` as RFC 3339 with its UTC offset and milliseconds
+/// (`2026-12-25T17:43:38.456+08:00`); the number itself if it is out of range.
+fn rfc3339_local(ms: i64, tz: &jiff::tz::TimeZone) -> String {
+    jiff::Timestamp::from_millisecond(ms)
+        .map(|t| {
+            t.to_zoned_datetime(tz.clone())
+                .strftime("%Y-%m-%dT%H:%M:%S%.3f%:z")
+                .to_string()
+        })
+        .unwrap_or_else(|_| ms.to_string())
+}
+
+/// A feed as `report feeds --json / --csv` write it: the stored row's columns, with the
+/// local times (RFC 3339, with the offset) and the feeding day beside the epoch ms.
+#[derive(Debug, serde::Serialize)]
+struct FeedExport<'a> {
+    feed_id: u64,
+    tag: u64,
+    animal: &'a str,
+    profile: &'a str,
+    pellet_class: &'a str,
+    baffle_mm: f64,
+    target_g: f64,
+    predicted_g: f64,
+    hold_ms: f64,
+    intent_wall_ms: i64,
+    /// `intent_wall_ms` in the ledger's zone.
+    intent_local: String,
+    /// The feeding day it counts on: recorded with the feed, or computed for an older row.
+    feeding_day: String,
+    /// Whether `feeding_day` was recorded with the feed (false: computed now).
+    feeding_day_recorded: bool,
+    outcome: Option<&'a str>,
+    actual_hold_ms: Option<f64>,
+    estimated_g: Option<f64>,
+    measured_g: Option<f64>,
+    closed_wall_ms: Option<i64>,
+    closed_local: Option<String>,
+    recovered: bool,
+    recorded_intent_wall_ms: Option<i64>,
+    recorded_closed_wall_ms: Option<i64>,
+    estimate_basis: Option<EstimateBasis>,
+    unread_ms: Option<f64>,
+}
+
+impl<'a> FeedExport<'a> {
+    fn new(r: &'a FeedRow, rules: &Rules) -> Self {
+        FeedExport {
+            feed_id: r.feed_id,
+            tag: r.tag,
+            animal: &r.animal,
+            profile: &r.profile,
+            pellet_class: &r.pellet_class,
+            baffle_mm: r.baffle_mm,
+            target_g: r.target_g,
+            predicted_g: r.predicted_g,
+            hold_ms: r.hold_ms,
+            intent_wall_ms: r.intent_wall_ms,
+            intent_local: rfc3339_local(r.intent_wall_ms, &rules.tz),
+            feeding_day: r.day(rules).to_string(),
+            feeding_day_recorded: r.feeding_day.is_some(),
+            outcome: r.outcome.as_deref(),
+            actual_hold_ms: r.actual_hold_ms,
+            estimated_g: r.estimated_g,
+            measured_g: r.measured_g,
+            closed_wall_ms: r.closed_wall_ms,
+            closed_local: r.closed_wall_ms.map(|ms| rfc3339_local(ms, &rules.tz)),
+            recovered: r.recovered,
+            recorded_intent_wall_ms: r.recorded_intent_wall_ms,
+            recorded_closed_wall_ms: r.recorded_closed_wall_ms,
+            estimate_basis: r.estimate_basis,
+            unread_ms: r.unread_ms,
+        }
+    }
+}
+
+/// Feeds as text (local times in the station's zone, named in a heading line), JSON or
+/// CSV (epoch ms, and the local times with their offset and the feeding day).
 fn write_feeds(
     rows: &[FeedRow],
     rules: &Rules,
     select: &Select,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
+    if select.json || select.csv {
+        let export: Vec<FeedExport<'_>> = rows.iter().map(|r| FeedExport::new(r, rules)).collect();
+        return write_rows(&export, select, out, |_| String::new());
+    }
+    writeln!(
+        out,
+        "times in {}; feeding days from the {:02}:{:02} reset",
+        rules.tz.iana_name().unwrap_or("UTC"),
+        rules.reset.hour(),
+        rules.reset.minute()
+    )
+    .map_err(io)?;
     write_rows(rows, select, out, |r| {
         let opt = |v: Option<f64>| v.map(|x| format!("{x:.1}")).unwrap_or_else(|| "-".into());
         format!(

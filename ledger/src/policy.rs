@@ -29,7 +29,10 @@ const KEEP_MS: i64 = 3 * 24 * 3600 * 1000;
 #[derive(Debug)]
 pub struct DailyAllowancePolicy {
     rules: Rules,
+    /// The animals on the roster (removed ones are not).
     roster: HashMap<u64, RosterEntry>,
+    /// Removed animals: tag → when, for the refusal's reason.
+    removed: HashMap<u64, i64>,
     intakes: HashMap<u64, Vec<Intake>>,
     /// The newest feed time known (ms): the ledger's at load, and every feed recorded since.
     newest_ms: Option<i64>,
@@ -45,11 +48,19 @@ fn utc(ms: i64) -> String {
 
 impl DailyAllowancePolicy {
     /// A policy over an explicit roster and intakes (for tests and tools). The newest of the
-    /// intakes is the newest feed it knows of.
+    /// intakes is the newest feed it knows of. Entries marked removed get nothing: their
+    /// tags are refused as not on the roster.
     pub fn new(rules: Rules, roster: Vec<RosterEntry>, intakes: Vec<(u64, Intake)>) -> Self {
+        let (on, off): (Vec<_>, Vec<_>) = roster
+            .into_iter()
+            .partition(|a| a.removed_wall_ms.is_none());
         let mut p = DailyAllowancePolicy {
             rules,
-            roster: roster.into_iter().map(|a| (a.tag, a)).collect(),
+            roster: on.into_iter().map(|a| (a.tag, a)).collect(),
+            removed: off
+                .into_iter()
+                .filter_map(|a| Some((a.tag, a.removed_wall_ms?)))
+                .collect(),
             intakes: HashMap::new(),
             newest_ms: intakes.iter().map(|(_, i)| i.wall_ms).max(),
         };
@@ -102,8 +113,12 @@ impl DailyAllowancePolicy {
 impl RationPolicy for DailyAllowancePolicy {
     fn decide(&mut self, tag: u64, roster_ration_g: f64, wall_ms: i64) -> MealDecision {
         let Some(a) = self.roster.get(&tag) else {
+            let why = match self.removed.get(&tag) {
+                Some(ms) => format!(" (removed from it {})", utc(*ms)),
+                None => String::new(),
+            };
             return MealDecision::Refuse {
-                reason: format!("tag {tag} is not on the ledger roster"),
+                reason: format!("tag {tag} is not on the ledger roster{why}"),
             };
         };
         if let Some(why) = self.wall_clock_problem(wall_ms) {

@@ -9,7 +9,7 @@
 //! grams.
 
 use crate::LedgerError;
-use crate::rules::{self, Intake, Rules};
+use crate::rules::Rules;
 use crate::stats::{self, Anova, Summary, TTest, TukeyPair};
 use crate::store::{FeedRow, RosterEntry};
 use plc::ledger::EstimateBasis;
@@ -319,7 +319,13 @@ impl IntakeRow {
 }
 
 /// Intake per animal per feeding day against the allowance, for days in `[from, to]`.
-/// Allowances are computed with today's roster (the ledger keeps no roster history).
+///
+/// Each feed counts on its recorded feeding day ([`FeedRow::day`]: a later change of the
+/// zone or reset does not move it), or, for a row from before the ledger kept it, on the
+/// day of its intent under `rules`. An animal is listed on every day it has feeds, and on
+/// the days without feeds from the one it came on (`since_wall_ms`: on the roster for part
+/// of it) to the one before it was removed (`removed_wall_ms`): the day of its removal
+/// and later ones are not listed unless it was fed on them, nor days before it came. The allowance is the roster's now (the ledger keeps no history of allowances).
 pub fn intake(
     rules: &Rules,
     roster: &[RosterEntry],
@@ -330,48 +336,52 @@ pub fn intake(
 ) -> Vec<IntakeRow> {
     let mut out = Vec::new();
     for a in roster.iter().filter(|a| tag.is_none_or(|t| t == a.tag)) {
-        let mine: Vec<&FeedRow> = rows.iter().filter(|r| r.tag == a.tag).collect();
-        let intakes: Vec<Intake> = mine
+        let mine: Vec<(jiff::civil::Date, &FeedRow)> = rows
             .iter()
-            .map(|r| Intake {
-                // At the decision, as the policy counts it.
-                wall_ms: r.intent_wall_ms,
-                grams: r.counted_g(),
-            })
+            .filter(|r| r.tag == a.tag)
+            .map(|r| (r.day(rules), r))
             .collect();
+        let of_day =
+            |d: jiff::civil::Date| mine.iter().filter(move |(x, _)| *x == d).map(|(_, r)| *r);
+        // 0.0 for no feeds, not the -0.0 of an f64 sum of nothing.
+        let fed_on = |d| of_day(d).fold(0.0, |s, r| s + r.counted_g());
+        let base_g = rules.daily_allowance_g(a);
         let mut day = from;
         while day <= to {
-            let start = rules.day_start_ms(day);
             let end = rules.day_end_ms(day);
-            let st = rules::day_status(rules, a, &intakes, start);
-            let feeds = intakes
-                .iter()
-                .filter(|i| (start..end).contains(&i.wall_ms))
-                .count();
-            let allowance = st.allowance_g();
-            let of_basis = |b: EstimateBasis| {
-                mine.iter()
-                    .filter(|r| (start..end).contains(&r.intent_wall_ms))
-                    .filter(|r| r.counted_basis() == Some(b))
-                    .count()
-            };
-            out.push(IntakeRow {
-                tag: a.tag,
-                name: a.name.clone(),
-                day: day.to_string(),
-                feeds,
-                fed_g: st.fed_g,
-                allowance_g: allowance,
-                carry_over_g: st.carry_g,
-                pct_of_allowance: if allowance > 0.0 {
-                    st.fed_g / allowance * 100.0
-                } else {
-                    0.0
-                },
-                upper_bound_feeds: of_basis(EstimateBasis::UpperBound),
-                left_open_feeds: of_basis(EstimateBasis::LeftOpen),
-                planned_feeds: of_basis(EstimateBasis::Planned),
-            });
+            let feeds = of_day(day).count();
+            if feeds > 0 || a.on_roster_for_day(end) {
+                let yday = day.yesterday().unwrap_or(day);
+                // As `rules::day_status`: no carry-over into a day the animal was not on
+                // the roster for all of yesterday.
+                let carry_g =
+                    if rules.carry_over_frac > 0.0 && a.since_wall_ms <= rules.day_start_ms(yday) {
+                        rules.carry_over_g(base_g, fed_on(yday))
+                    } else {
+                        0.0
+                    };
+                let fed_g = fed_on(day);
+                let allowance = base_g + carry_g;
+                let of_basis =
+                    |b: EstimateBasis| of_day(day).filter(|r| r.counted_basis() == Some(b)).count();
+                out.push(IntakeRow {
+                    tag: a.tag,
+                    name: a.name.clone(),
+                    day: day.to_string(),
+                    feeds,
+                    fed_g,
+                    allowance_g: allowance,
+                    carry_over_g: carry_g,
+                    pct_of_allowance: if allowance > 0.0 {
+                        fed_g / allowance * 100.0
+                    } else {
+                        0.0
+                    },
+                    upper_bound_feeds: of_basis(EstimateBasis::UpperBound),
+                    left_open_feeds: of_basis(EstimateBasis::LeftOpen),
+                    planned_feeds: of_basis(EstimateBasis::Planned),
+                });
+            }
             match day.tomorrow() {
                 Ok(d) => day = d,
                 Err(_) => break,

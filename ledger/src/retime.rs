@@ -1335,6 +1335,10 @@ impl SqliteStore {
         // A correction of roster dates alone records feeds 0 to 0.
         let first_id = plan.moves.first().map_or(0, |m| m.feed.feed_id as i64);
         let last_id = plan.moves.last().map_or(0, |m| m.feed.feed_id as i64);
+        // A moved feed's recorded feeding day follows its corrected intent: the day was
+        // wrong because the clock was. Dated by the rule the ledger saved last (none saved:
+        // left to be computed when read).
+        let day_rules = self.saved_config()?.map(|c| c.rules()).transpose()?;
         let tx = self.conn.transaction().map_err(e)?;
         // An older file is migrated here, with the correction: a refused correction never
         // reaches this, and a failed one rolls the migration back with it.
@@ -1387,6 +1391,16 @@ impl SqliteStore {
                     },
                 ));
             }
+            tx.execute(
+                "UPDATE feeds SET feeding_day = ?2 WHERE feed_id = ?1",
+                params![
+                    f.feed_id as i64,
+                    day_rules
+                        .as_ref()
+                        .map(|r| r.feeding_day(m.intent_ms).to_string())
+                ],
+            )
+            .map_err(e)?;
             // Back where it was recorded (an undo): nothing to keep.
             tx.execute(
                 "UPDATE feeds SET recorded_intent_wall_ms = NULL, recorded_closed_wall_ms = NULL

@@ -124,7 +124,16 @@ pub const MIGRATIONS: &[&str] = &[
     "ALTER TABLE feeds ADD COLUMN estimate_basis TEXT
         CHECK (estimate_basis IN ('positions', 'upper_bound', 'left_open', 'planned'));
      ALTER TABLE feeds ADD COLUMN unread_ms REAL;",
+    // 5: roster history and each feed's feeding day. `animals.removed_wall_ms`: when the
+    // animal left the configured roster (NULL: on it). `feeds.feeding_day`: the feeding day
+    // (`YYYY-MM-DD`, the local date it started on) the feed was charged to, under the zone
+    // and reset in force when it was fed. Older rows stay NULL: their day is computed.
+    "ALTER TABLE animals ADD COLUMN removed_wall_ms INTEGER;
+     ALTER TABLE feeds ADD COLUMN feeding_day TEXT;",
 ];
+
+/// The schema version that added `animals.removed_wall_ms` and `feeds.feeding_day`.
+const ROSTER_VERSION: i64 = 5;
 
 /// The schema version that added `feeds.estimate_basis` and `feeds.unread_ms`.
 const BASIS_VERSION: i64 = 4;
@@ -146,8 +155,11 @@ pub struct RosterEntry {
     pub body_weight_kg: f64,
     pub profile: String,
     pub daily_allowance_g: Option<f64>,
-    /// When the animal was first put on the roster (no carry-over from before).
+    /// When the animal was put on the roster (no carry-over from before); for an animal
+    /// that came back, when it came back.
     pub since_wall_ms: i64,
+    /// When it left the configured roster (None: on it). Its feeds stay in the ledger.
+    pub removed_wall_ms: Option<i64>,
 }
 
 impl RosterEntry {
@@ -162,6 +174,80 @@ impl RosterEntry {
             profile: a.profile.clone(),
             daily_allowance_g: a.daily_allowance_g,
             since_wall_ms,
+            removed_wall_ms: None,
+        }
+    }
+
+    /// Whether the animal counts as on the roster for the feeding day ending at `end_ms`:
+    /// it came before the day ended (the day it came on counts: it could be fed from then)
+    /// and was not removed before the day ended (the day it was removed on does not: from
+    /// the removal it gets nothing, and a day it was fed on is listed anyway by its feeds).
+    pub fn on_roster_for_day(&self, end_ms: i64) -> bool {
+        self.since_wall_ms < end_ms && self.removed_wall_ms.is_none_or(|r| r >= end_ms)
+    }
+}
+
+/// A difference between the configured roster and the ledger's, found and recorded at
+/// start-up ([`SqliteStore::seed_roster`]).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum RosterChange {
+    /// New to the ledger.
+    Added { tag: u64, name: String },
+    /// No longer in the configuration: marked removed, its feeds kept.
+    Removed { tag: u64, name: String },
+    /// Back in the configuration after it was removed (at `removed_wall_ms`).
+    Back {
+        tag: u64,
+        name: String,
+        removed_wall_ms: i64,
+    },
+    /// Still on the roster with other values: each `what` is `field old -> new`.
+    Changed {
+        tag: u64,
+        name: String,
+        what: Vec<String>,
+    },
+}
+
+impl RosterChange {
+    /// The animal's tag.
+    pub fn tag(&self) -> u64 {
+        match self {
+            RosterChange::Added { tag, .. }
+            | RosterChange::Removed { tag, .. }
+            | RosterChange::Back { tag, .. }
+            | RosterChange::Changed { tag, .. } => *tag,
+        }
+    }
+}
+
+impl std::fmt::Display for RosterChange {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            RosterChange::Added { tag, name } => {
+                write!(
+                    f,
+                    "roster: tag {tag} ({name}) added to the station's roster"
+                )
+            }
+            RosterChange::Removed { tag, name } => write!(
+                f,
+                "roster: tag {tag} ({name}) is no longer in the station file: removed from the roster (no feeds from now on; its past feeds are kept)"
+            ),
+            RosterChange::Back {
+                tag,
+                name,
+                removed_wall_ms,
+            } => write!(
+                f,
+                "roster: tag {tag} ({name}) is back on the roster (removed since {})",
+                jiff::Timestamp::from_millisecond(*removed_wall_ms)
+                    .map(|t| t.strftime("%Y-%m-%d %H:%M:%S UTC").to_string())
+                    .unwrap_or_else(|_| format!("{removed_wall_ms} ms"))
+            ),
+            RosterChange::Changed { tag, name, what } => {
+                write!(f, "roster: tag {tag} ({name}) changed: {}", what.join(", "))
+            }
         }
     }
 }
@@ -187,6 +273,10 @@ pub struct FeedRow {
     pub closed_wall_ms: Option<i64>,
     /// Closed by start-up recovery (the mass is an estimate).
     pub recovered: bool,
+    /// The feeding day (`YYYY-MM-DD`) the feed was charged to when it was recorded, under
+    /// the zone and reset then in force; None for a feed recorded before schema version 5
+    /// (its day is computed: [`FeedRow::day`]).
+    pub feeding_day: Option<String>,
     /// The intent time the station recorded, if a clock correction (`ledger retime`) has
     /// moved `intent_wall_ms` since; None if never moved.
     pub recorded_intent_wall_ms: Option<i64>,
@@ -236,6 +326,15 @@ impl FeedRow {
             basis: self.estimate_basis,
             unread_ms: self.unread_ms,
         })
+    }
+
+    /// The feeding day the feed counts on: the recorded one, else (a row from before the
+    /// ledger kept it) the day of its intent time under `rules`.
+    pub fn day(&self, rules: &rules::Rules) -> jiff::civil::Date {
+        self.feeding_day
+            .as_deref()
+            .and_then(|d| d.parse().ok())
+            .unwrap_or_else(|| rules.feeding_day(self.intent_wall_ms))
     }
 
     /// The basis of the mass this feed counts at ([`FeedRow::counted_g`]) when that is its
@@ -299,6 +398,33 @@ fn outcome_str(o: FeedOutcome) -> &'static str {
     }
 }
 
+/// What differs between the stored animal `o` and its configuration `a`, as
+/// `field old -> new` (the fields the allowance and the reports use).
+fn roster_differences(o: &RosterEntry, a: &AnimalConfig) -> Vec<String> {
+    let mut what = Vec::new();
+    let mut diff = |field: &str, old: String, new: String| {
+        if old != new {
+            what.push(format!("{field} {old} -> {new}"));
+        }
+    };
+    diff("name", o.name.clone(), a.name.clone());
+    diff("class", o.class.as_str().into(), a.class.as_str().into());
+    diff("stage", o.stage.as_str().into(), a.stage.as_str().into());
+    diff(
+        "body_weight_kg",
+        format!("{}", o.body_weight_kg),
+        format!("{}", a.body_weight_kg),
+    );
+    diff("profile", o.profile.clone(), a.profile.clone());
+    let g = |v: Option<f64>| v.map_or("computed".to_string(), |g| format!("{g} g"));
+    diff(
+        "daily_allowance_g",
+        g(o.daily_allowance_g),
+        g(a.daily_allowance_g),
+    );
+    what
+}
+
 fn tag_sql(tag: u64) -> i64 {
     // Tags are RFID numbers far below 2^63; larger ones saturate rather than wrap.
     i64::try_from(tag).unwrap_or(i64::MAX)
@@ -309,6 +435,9 @@ fn tag_sql(tag: u64) -> i64 {
 pub struct SqliteStore {
     path: PathBuf,
     pub(crate) conn: Connection,
+    /// The rules that date each new feed's `feeding_day` (None: not recorded, computed
+    /// when read). Set by [`crate::startup::start`].
+    day_rules: Option<rules::Rules>,
 }
 
 fn hint(e: &rusqlite::Error) -> &'static str {
@@ -349,7 +478,11 @@ impl SqliteStore {
             | OpenFlags::SQLITE_OPEN_NO_MUTEX;
         let conn =
             Connection::open_with_flags(path, flags).map_err(|e| classify(&p, "opening", e))?;
-        let mut store = SqliteStore { path: p, conn };
+        let mut store = SqliteStore {
+            path: p,
+            conn,
+            day_rules: None,
+        };
         match store.init() {
             Ok(()) => Ok(store),
             Err(e) => Err(diagnose_read_only(path).unwrap_or(e)),
@@ -409,7 +542,11 @@ impl SqliteStore {
                 _ => diagnose_read_only(path).unwrap_or_else(|| classify(&p, locking, e)),
             });
         }
-        let mut store = SqliteStore { path: p, conn };
+        let mut store = SqliteStore {
+            path: p,
+            conn,
+            day_rules: None,
+        };
         match store.init_checks().and_then(|()| store.quick_check()) {
             Ok(()) => Ok(store),
             Err(e) => Err(diagnose_read_only(path).unwrap_or(e)),
@@ -454,7 +591,11 @@ impl SqliteStore {
             OpenFlags::SQLITE_OPEN_READ_ONLY | OpenFlags::SQLITE_OPEN_NO_MUTEX,
         )
         .map_err(|e| classify(&p, "opening read-only", e))?;
-        let store = SqliteStore { path: p, conn };
+        let store = SqliteStore {
+            path: p,
+            conn,
+            day_rules: None,
+        };
         let v = store.schema_version()?;
         if v > SCHEMA_VERSION {
             return Err(LedgerError::SchemaTooNew {
@@ -624,13 +765,53 @@ impl SqliteStore {
         .transpose()
     }
 
-    /// Upserts the roster seed from the configuration (keeps `since_wall_ms` of animals
-    /// already known). Animals in the database but not in the seed are kept.
+    /// The rules that date each feed recorded from now on (`feeds.feeding_day`).
+    pub fn set_day_rules(&mut self, rules: rules::Rules) {
+        self.day_rules = Some(rules);
+    }
+
+    /// Records the feeding day under `rules` of every feed that has none (rows from before
+    /// schema version 5). Run at start-up with the rules last saved, before a changed zone
+    /// or reset is saved, so those feeds keep the days they were fed on. Returns how many.
+    pub fn fill_feeding_days(&mut self, rules: &rules::Rules) -> Result<usize, LedgerError> {
+        let path = self.path.clone();
+        let during = "recording the feeding days of older feeds";
+        let e = |e| classify(&path, during, e);
+        let tx = self.conn.transaction().map_err(e)?;
+        let rows: Vec<(i64, i64)> = {
+            let mut st = tx
+                .prepare("SELECT feed_id, intent_wall_ms FROM feeds WHERE feeding_day IS NULL")
+                .map_err(e)?;
+            st.query_map([], |r| Ok((r.get(0)?, r.get(1)?)))
+                .map_err(e)?
+                .collect::<Result<_, _>>()
+                .map_err(e)?
+        };
+        {
+            let mut up = tx
+                .prepare("UPDATE feeds SET feeding_day = ?2 WHERE feed_id = ?1")
+                .map_err(e)?;
+            for (id, intent) in &rows {
+                up.execute(params![id, rules.feeding_day(*intent).to_string()])
+                    .map_err(e)?;
+            }
+        }
+        tx.commit().map_err(e)?;
+        Ok(rows.len())
+    }
+
+    /// Upserts the roster seed from the configuration and returns what changed. An animal
+    /// in the ledger but not in the seed is marked removed at `wall_ms` (kept, with its
+    /// feeds); one that comes back is on the roster again from `wall_ms` (its
+    /// `since_wall_ms`). A new animal is on the roster from `wall_ms`.
     pub fn seed_roster(
         &mut self,
         animals: &[AnimalConfig],
         wall_ms: i64,
-    ) -> Result<(), LedgerError> {
+    ) -> Result<Vec<RosterChange>, LedgerError> {
+        let before: std::collections::HashMap<u64, RosterEntry> =
+            self.roster()?.into_iter().map(|a| (a.tag, a)).collect();
+        let mut changes = Vec::new();
         let path = self.path.clone();
         let during = "seeding the roster";
         let tx = self
@@ -638,6 +819,8 @@ impl SqliteStore {
             .transaction()
             .map_err(|e| classify(&path, during, e))?;
         for a in animals {
+            let old = before.get(&a.tag);
+            let back = old.and_then(|o| o.removed_wall_ms);
             tx.execute(
                 "INSERT INTO animals (tag, name, class, stage, body_weight_kg, profile,
                                       daily_allowance_g, since_wall_ms, updated_wall_ms)
@@ -646,7 +829,10 @@ impl SqliteStore {
                     name = excluded.name, class = excluded.class, stage = excluded.stage,
                     body_weight_kg = excluded.body_weight_kg, profile = excluded.profile,
                     daily_allowance_g = excluded.daily_allowance_g,
-                    updated_wall_ms = excluded.updated_wall_ms",
+                    updated_wall_ms = excluded.updated_wall_ms,
+                    since_wall_ms = CASE WHEN removed_wall_ms IS NULL THEN since_wall_ms
+                                         ELSE excluded.since_wall_ms END,
+                    removed_wall_ms = NULL",
                 params![
                     tag_sql(a.tag),
                     a.name,
@@ -659,37 +845,81 @@ impl SqliteStore {
                 ],
             )
             .map_err(|e| classify(&path, during, e))?;
+            let name = a.name.clone();
+            match (old, back) {
+                (None, _) => changes.push(RosterChange::Added { tag: a.tag, name }),
+                (Some(_), Some(removed_wall_ms)) => changes.push(RosterChange::Back {
+                    tag: a.tag,
+                    name,
+                    removed_wall_ms,
+                }),
+                (Some(o), None) => {
+                    let what = roster_differences(o, a);
+                    if !what.is_empty() {
+                        changes.push(RosterChange::Changed {
+                            tag: a.tag,
+                            name,
+                            what,
+                        });
+                    }
+                }
+            }
         }
-        tx.commit().map_err(|e| classify(&path, during, e))
+        let mut gone: Vec<&RosterEntry> = before
+            .values()
+            .filter(|o| o.removed_wall_ms.is_none() && !animals.iter().any(|a| a.tag == o.tag))
+            .collect();
+        gone.sort_by_key(|o| o.tag);
+        for o in gone {
+            tx.execute(
+                "UPDATE animals SET removed_wall_ms = ?2, updated_wall_ms = ?2 WHERE tag = ?1",
+                params![tag_sql(o.tag), wall_ms],
+            )
+            .map_err(|e| classify(&path, during, e))?;
+            changes.push(RosterChange::Removed {
+                tag: o.tag,
+                name: o.name.clone(),
+            });
+        }
+        tx.commit().map_err(|e| classify(&path, during, e))?;
+        Ok(changes)
     }
 
-    /// The roster, by tag.
+    /// The roster, by tag, removed animals included (`removed_wall_ms` set).
     pub fn roster(&self) -> Result<Vec<RosterEntry>, LedgerError> {
         let during = "reading the roster";
+        let removed = if self.schema_version()? < ROSTER_VERSION {
+            "NULL"
+        } else {
+            "removed_wall_ms"
+        };
         let mut st = self
             .conn
-            .prepare(
+            .prepare(&format!(
                 "SELECT tag, name, class, stage, body_weight_kg, profile, daily_allowance_g,
-                        since_wall_ms FROM animals ORDER BY tag",
-            )
+                        since_wall_ms, {removed} FROM animals ORDER BY tag"
+            ))
             .map_err(self.err(during))?;
         let rows = st
             .query_map([], |r| {
                 Ok((
-                    r.get::<_, i64>(0)?,
-                    r.get::<_, String>(1)?,
-                    r.get::<_, String>(2)?,
-                    r.get::<_, String>(3)?,
+                    (
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, String>(1)?,
+                        r.get::<_, String>(2)?,
+                        r.get::<_, String>(3)?,
+                    ),
                     r.get::<_, f64>(4)?,
                     r.get::<_, String>(5)?,
                     r.get::<_, Option<f64>>(6)?,
                     r.get::<_, i64>(7)?,
+                    r.get::<_, Option<i64>>(8)?,
                 ))
             })
             .map_err(self.err(during))?;
         let mut out = Vec::new();
         for row in rows {
-            let (tag, name, class, stage, bw, profile, allowance, since) =
+            let ((tag, name, class, stage), bw, profile, allowance, since, removed) =
                 row.map_err(self.err(during))?;
             let bad = |what: &str, v: &str| LedgerError::BadRecord {
                 path: self.path.clone(),
@@ -704,6 +934,7 @@ impl SqliteStore {
                 profile,
                 daily_allowance_g: allowance,
                 since_wall_ms: since,
+                removed_wall_ms: removed,
             });
         }
         Ok(out)
@@ -827,6 +1058,9 @@ impl SqliteStore {
                 "estimate_basis, unread_ms",
                 "NULL AS estimate_basis, NULL AS unread_ms",
             );
+        }
+        if v < ROSTER_VERSION {
+            columns = columns.replace("feeding_day", "NULL AS feeding_day");
         }
         Ok(columns)
     }
@@ -1030,12 +1264,17 @@ impl SqliteStore {
                 });
             }
         }
+        // The day it is charged to, under the rules in force now (the policy's).
+        let day = self
+            .day_rules
+            .as_ref()
+            .map(|r| r.feeding_day(i.wall_ms).to_string());
         let n = self
             .conn
             .execute(
                 "INSERT INTO feeds (feed_id, tag, animal, profile, pellet_class, baffle_mm,
-                                    target_g, predicted_g, hold_ms, intent_wall_ms)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10)
+                                    target_g, predicted_g, hold_ms, intent_wall_ms, feeding_day)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11)
                  ON CONFLICT (feed_id) DO NOTHING",
                 params![
                     i.feed_id as i64,
@@ -1047,7 +1286,8 @@ impl SqliteStore {
                     i.target_g,
                     i.predicted_g,
                     i.hold_ms,
-                    i.wall_ms
+                    i.wall_ms,
+                    day
                 ],
             )
             .map_err(|e| classify(&self.path, &during, e))?;
@@ -1235,7 +1475,7 @@ pub use plc::ledger::UnavailableStore;
 const FEED_COLUMNS: &str = "feed_id, tag, animal, profile, pellet_class, baffle_mm, target_g,
     predicted_g, hold_ms, intent_wall_ms, outcome, actual_hold_ms, estimated_g, measured_g,
     closed_wall_ms, recovered, recorded_intent_wall_ms, recorded_closed_wall_ms,
-    estimate_basis, unread_ms";
+    estimate_basis, unread_ms, feeding_day";
 
 /// A `feeds` row selected as [`FEED_COLUMNS`].
 fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
@@ -1271,5 +1511,6 @@ fn feed_row(r: &rusqlite::Row<'_>) -> rusqlite::Result<FeedRow> {
             })?),
         },
         unread_ms: r.get(19)?,
+        feeding_day: r.get(20)?,
     })
 }

@@ -85,7 +85,16 @@ fn feeds_report_filters_by_feeding_day_and_tag() {
     // width whatever the time (a whole second printed without its fraction shifted the
     // rest of its line).
     assert!(text.contains("2026-03-10T07:00:00.000 tag 236"), "{text}");
-    let widths: Vec<usize> = text.lines().map(|l| l.find("target").unwrap()).collect();
+    // The first line names the zone and the reset the times and days are in.
+    assert!(
+        text.starts_with("times in Asia/Shanghai; feeding days from the 04:00 reset\n"),
+        "{text}"
+    );
+    let widths: Vec<usize> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.find("target").unwrap())
+        .collect();
     assert!(widths.windows(2).all(|w| w[0] == w[1]), "{text}");
 }
 

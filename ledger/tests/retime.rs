@@ -424,7 +424,7 @@ fn a_file_of_the_old_schema_migrates_and_can_be_corrected() {
         } else {
             let s = SqliteStore::open(&p).unwrap();
             assert_eq!(s.schema_version().unwrap(), ledger::store::SCHEMA_VERSION);
-            assert_eq!(ledger::store::SCHEMA_VERSION, 4);
+            assert_eq!(ledger::store::SCHEMA_VERSION, 5);
         }
         let r = rows(&p);
         assert_eq!(r.len(), 2);
@@ -1466,4 +1466,27 @@ fn apply_without_a_reason_is_refused_before_anything_is_written() {
         .unwrap();
     assert_eq!(c.len(), 1);
     assert_eq!(c[0].reason, "RTC fault");
+}
+
+#[test]
+fn a_correction_moves_the_recorded_feeding_day_with_the_feed_and_undo_moves_it_back() {
+    // The jumped ledger, its feeds dated by the rule as the daemon records them.
+    let (_d, p, mut s) = new_ledger(at("2026-12-01T00:00"));
+    s.set_day_rules(config().rules().unwrap());
+    for (id, t) in [(1, at("2026-12-24T06:30")), (2, at("2027-12-24T17:30"))] {
+        s.record_intent(&intent(id, 236, 300.0, t)).unwrap();
+        s.record_result(&result(id, 300.0, Some(300.0), t + 1500))
+            .unwrap();
+    }
+    drop(s);
+    let days =
+        |p: &Path| -> Vec<Option<String>> { rows(p).into_iter().map(|r| r.feeding_day).collect() };
+    let day = |d: &str| Some(d.to_string());
+    assert_eq!(days(&p), [day("2026-12-24"), day("2027-12-24")]);
+    let now = at("2026-12-24T18:05");
+    retime_apply(&p, now, "2027-12-24T00:00", "-365d").unwrap();
+    // The day was wrong because the clock was: it follows the corrected time.
+    assert_eq!(days(&p), [day("2026-12-24"), day("2026-12-24")]);
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
+    assert_eq!(days(&p), [day("2026-12-24"), day("2027-12-24")]);
 }

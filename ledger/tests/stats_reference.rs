@@ -57,6 +57,7 @@ fn raw_rows() -> Vec<FeedRow> {
                 recorded_closed_wall_ms: None,
                 estimate_basis: None,
                 unread_ms: None,
+                feeding_day: None,
             }
         })
         .collect()

@@ -806,7 +806,7 @@ fn a_version_3_ledger_migrates_and_its_old_feeds_have_no_basis() {
 
     let mut s = SqliteStore::open(&p).unwrap();
     assert_eq!(s.schema_version().unwrap(), SCHEMA_VERSION);
-    assert_eq!(SCHEMA_VERSION, 4);
+    assert_eq!(SCHEMA_VERSION, 5);
     let t = 100_000;
     s.record_intent(&intent(2, 236, 300.0, t)).unwrap();
     s.record_result(&plc::ledger::FeedResult {
