@@ -487,6 +487,12 @@ fn open_store(loaded: &Loaded) -> Result<OpenedLedger, Error> {
             let path = cfg.path.clone();
             match ledger::startup::start(cfg, now, |i| i.predicted_g) {
                 Ok(st) => {
+                    for c in &st.roster_changes {
+                        tracing::info!(tag = c.tag(), "{c}");
+                    }
+                    if let Some(w) = &st.day_rule_change {
+                        tracing::warn!(ledger = %path.display(), "{w}");
+                    }
                     for r in &st.recovered {
                         tracing::warn!(
                             feed_id = r.intent.feed_id,

@@ -1118,3 +1118,29 @@ fn sigkill_in_a_jog_leaves_the_baffle_marker_for_the_next_start() {
     assert!(child.wait().unwrap().success());
     assert!(!marker.exists());
 }
+
+/// The start logs each roster change once: the first run on a new ledger adds every animal
+/// of the station file's `[[ledger.animal]]`; a second run on the same ledger has none.
+#[test]
+fn the_start_logs_the_roster_changes_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = || {
+        let out = bin()
+            .args(["run", "--duration", "1"])
+            .env("FEEDSTATION_STATE_DIR", dir.path())
+            .env("RUST_LOG", "info")
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{stderr}");
+        stderr
+    };
+    let first = run();
+    assert!(
+        first.contains("roster: tag 300 (") && first.contains("added to the station's roster"),
+        "{first}"
+    );
+    let second = run();
+    assert!(!second.contains("roster: tag"), "{second}");
+}
