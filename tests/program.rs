@@ -172,9 +172,15 @@ fn estop_in_each_state_halts_latches_and_needs_release_and_reset() {
         s.run_for(0.5);
         assert_eq!(s.state(), "estop");
         assert_eq!(
-            count(&s, |k| matches!(k, EventKind::Reset { accepted: false })),
+            count(&s, |k| matches!(
+                k,
+                EventKind::Reset {
+                    accepted: false,
+                    refused: Some(plc::events::ResetRefused::EstopPressed)
+                }
+            )),
             1,
-            "from {target}"
+            "from {target}: a refused reset names the pressed e-stop"
         );
         // Released but not reset: still latched.
         s.plant.apply(ScriptAction::ReleaseEstop);
@@ -344,8 +350,15 @@ fn upper_limit_while_jogging_stops_the_jog_and_latches() {
     s.plant.apply(ScriptAction::PressReset);
     s.run_for(0.2);
     assert_eq!(
-        count(&s, |k| matches!(k, EventKind::Reset { accepted: false })),
-        1
+        count(&s, |k| matches!(
+            k,
+            EventKind::Reset {
+                accepted: false,
+                refused: Some(plc::events::ResetRefused::UpperLimit)
+            }
+        )),
+        1,
+        "a refused reset names the upper limit switch"
     );
     // Jogging down leaves the switch; the alarm stays latched until a reset.
     s.plant.apply(ScriptAction::JogDown { on: true });

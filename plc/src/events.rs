@@ -59,6 +59,79 @@ impl Alarm {
             Alarm::ReaderLost | Alarm::ScaleLost | Alarm::BinEmpty | Alarm::ClockBehindLedger
         )
     }
+
+    /// What the technician does about the alarm, in a short sentence: the one table the
+    /// panel's status and the log's `alarm` line both use. A latched alarm's remedy ends
+    /// with the reset it needs.
+    pub fn remedy(self) -> &'static str {
+        match self {
+            Alarm::EstopPressed => "release the emergency stop, then press reset",
+            Alarm::UpperLimitHit => {
+                "check why the baffle went past its top (drive, coupling), then press reset"
+            }
+            Alarm::ServoAlarm => {
+                "look the drive's alarm code up in its manual, clear the cause, then press reset"
+            }
+            Alarm::MaxOpenTime => "check the baffle and the drive for a jam, then press reset",
+            Alarm::MoveTimeout => {
+                "check the baffle for a jam and the drive's power, then press reset"
+            }
+            Alarm::HomingFailed => {
+                "check the home switch and its cable and the baffle for a jam, then press reset"
+            }
+            Alarm::CloseNotVerified => {
+                "check that the baffle is closed and the home switch works, then press reset"
+            }
+            Alarm::ReaderLost => "check the RFID reader's cable and power; it clears by itself",
+            Alarm::ServoLinkLost => "check the drive's bus cable and power, then press reset",
+            Alarm::DioLost => "check the I/O module's bus cable and power, then press reset",
+            Alarm::ScaleLost => "check the load cell's cable and power; it clears by itself",
+            Alarm::LedgerFailed => {
+                "check the ledger's disk (space, permissions) in the log, then press reset"
+            }
+            Alarm::BinEmpty => "refill the hopper; feeding waits until the level sensor sees feed",
+            Alarm::StuckLoadCell => {
+                "check the load cell and the trough for a jam or a loose cable, then press reset"
+            }
+            Alarm::ClockBehindLedger => "set the station's clock; it clears once the time is right",
+            Alarm::ReferenceLost => "press reset: the reference run homes the drive",
+        }
+    }
+}
+
+/// Why a reset was refused: a cause that is still present. The first one found, in the
+/// order the program checks them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ResetRefused {
+    /// The emergency stop is still pressed.
+    EstopPressed,
+    /// The upper limit switch is on (outside a fault or an e-stop).
+    UpperLimit,
+    /// The servo drive is not answering.
+    ServoLink,
+    /// The digital I/O module is not answering.
+    DioLink,
+}
+
+impl ResetRefused {
+    /// The cause in words, with what to do.
+    pub fn text(self) -> &'static str {
+        match self {
+            ResetRefused::EstopPressed => {
+                "the emergency stop is still pressed: release it, then reset"
+            }
+            ResetRefused::UpperLimit => {
+                "the upper limit switch is on: move the baffle off it, then reset"
+            }
+            ResetRefused::ServoLink => {
+                "the drive is not answering: check its bus cable and power, then reset"
+            }
+            ResetRefused::DioLink => {
+                "the I/O module is not answering: check its bus cable and power, then reset"
+            }
+        }
+    }
 }
 
 /// How a feed ended.
@@ -135,8 +208,13 @@ pub enum EventKind {
     AlarmRaised { alarm: Alarm, detail: String },
     /// An alarm cleared (its cause is gone and, if latched, a reset was given).
     AlarmCleared { alarm: Alarm },
-    /// A reset was given; `accepted` is false if a cause was still present.
-    Reset { accepted: bool },
+    /// A reset was given; `accepted` is false if a cause was still present, `refused`
+    /// saying which (None when accepted, and in a trace recorded before it was kept).
+    Reset {
+        accepted: bool,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        refused: Option<ResetRefused>,
+    },
     /// The reference run finished.
     Homed,
     /// Power-up (a start, a reset) with the baffle off closed or where it is not known: it
@@ -226,4 +304,66 @@ pub struct Event {
     pub wall_ms: i64,
     #[serde(flatten)]
     pub kind: EventKind,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A reset event recorded before the cause was kept still reads (no cause), and one
+    /// with a cause keeps it through JSON.
+    #[test]
+    fn a_reset_event_reads_with_and_without_its_cause() {
+        let old: EventKind = serde_json::from_str(r#"{"kind":"reset","accepted":false}"#).unwrap();
+        assert_eq!(
+            old,
+            EventKind::Reset {
+                accepted: false,
+                refused: None
+            }
+        );
+        let new = EventKind::Reset {
+            accepted: false,
+            refused: Some(ResetRefused::EstopPressed),
+        };
+        let json = serde_json::to_string(&new).unwrap();
+        assert!(json.contains(r#""refused":"estop_pressed""#), "{json}");
+        assert_eq!(serde_json::from_str::<EventKind>(&json).unwrap(), new);
+        assert!(
+            ResetRefused::EstopPressed
+                .text()
+                .starts_with("the emergency stop is still pressed")
+        );
+    }
+
+    /// Every latched alarm's remedy ends with the reset it needs; the others say they
+    /// clear by themselves or what clears them.
+    #[test]
+    fn remedies_say_whether_a_reset_is_needed() {
+        use Alarm::*;
+        let all = [
+            EstopPressed,
+            UpperLimitHit,
+            ServoAlarm,
+            MaxOpenTime,
+            MoveTimeout,
+            HomingFailed,
+            CloseNotVerified,
+            ReaderLost,
+            ServoLinkLost,
+            DioLost,
+            ScaleLost,
+            LedgerFailed,
+            BinEmpty,
+            StuckLoadCell,
+            ClockBehindLedger,
+            ReferenceLost,
+        ];
+        for a in all {
+            let r = a.remedy();
+            assert!(!r.is_empty(), "{a:?}");
+            assert_eq!(a.latched(), r.contains("reset"), "{a:?}: {r}");
+        }
+        assert!(BinEmpty.remedy().starts_with("refill the hopper"));
+    }
 }

@@ -1783,15 +1783,25 @@ impl Program {
         // down off the switch (see `leaving_upper_limit`); refused, a baffle stopped on the
         // switch with an unreferenced drive could never be closed.
         let reference_run_follows = matches!(self.state, State::EStop { .. } | State::Fault { .. });
-        let cause_present = !inp.get(DI::EstopOk)
-            || (inp.get(DI::UpperLimit) && !reference_run_follows)
-            || !inp.links.servo
-            || !inp.links.dio;
-        if cause_present {
-            self.emit(io, tick, EventKind::Reset { accepted: false });
+        use crate::events::ResetRefused;
+        let refused = if !inp.get(DI::EstopOk) {
+            Some(ResetRefused::EstopPressed)
+        } else if inp.get(DI::UpperLimit) && !reference_run_follows {
+            Some(ResetRefused::UpperLimit)
+        } else if !inp.links.servo {
+            Some(ResetRefused::ServoLink)
+        } else if !inp.links.dio {
+            Some(ResetRefused::DioLink)
+        } else {
+            None
+        };
+        if refused.is_some() {
+            let accepted = false;
+            self.emit(io, tick, EventKind::Reset { accepted, refused });
             return;
         }
-        self.emit(io, tick, EventKind::Reset { accepted: true });
+        let accepted = true;
+        self.emit(io, tick, EventKind::Reset { accepted, refused });
         if inp.servo.alarm_code != 0 {
             self.command(out, ServoCommandKind::ResetAlarm);
             self.alarm_reset = Some(tick.mono_ms);

@@ -2666,7 +2666,7 @@ fn powering_up_on_the_upper_limit_switch_homes_off_it() {
     }
     // The first run timed out (10 s) into a fault; the next reset was accepted on the switch
     // and started another run (resets during a run are refused, as before).
-    let accepted = count(&s, |e| matches!(e, EventKind::Reset { accepted: true }));
+    let accepted = count(&s, |e| matches!(e, EventKind::Reset { accepted: true, .. }));
     assert!(
         homes >= 2 && accepted >= 1,
         "{homes} reference runs, {accepted} resets accepted"
