@@ -447,7 +447,7 @@ async fn panel_in_chromium() {
     assert_eq!(status_in(&st).await["inhibited"], false);
 
     // The e-stop: shown as a state and a latched alarm.
-    wait_text(&c, "state", 30.0, |t| t.starts_with("estop")).await;
+    wait_text(&c, "state", 30.0, |t| t.starts_with("emergency stop")).await;
     let shown = alarms_shown(&c).await;
     assert!(shown.contains(&"estop_pressed".to_string()), "{shown:?}");
     let alarm_text = text(&c, "alarms").await;
@@ -524,7 +524,7 @@ async fn panel_in_chromium() {
             .await
             .unwrap()
     );
-    wait_text(&c, "state", 40.0, |t| t.starts_with("manual")).await;
+    wait_text(&c, "state", 40.0, |t| t.starts_with("maintenance")).await;
     let jog = c.find(Locator::Id("btn-jog-up")).await.unwrap();
     let end = Instant::now() + Duration::from_secs(5);
     while !jog.is_enabled().await.unwrap() {
@@ -631,11 +631,19 @@ async fn panel_with_a_token() {
     assert_eq!(post(Some(format!("Bearer {TOKEN}"))).await, 202);
 
     let (_b, c) = browser().await;
-    // Opened without the token: the page reads, but Pause is refused and says why.
+    // Opened without the token: the page reads, its buttons are disabled and one line says
+    // why, in the technician's words (before, the buttons stayed enabled and a press
+    // answered in HTTP terms).
     c.goto(&format!("{}/", st.url)).await.unwrap();
     wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let why = wait_text(&c, "access", 5.0, |t| !t.is_empty()).await;
+    assert!(
+        why.starts_with("this panel has no access token: open it with the link"),
+        "{why}"
+    );
+    assert_eq!(buttons_disabled(&c).await, [true; 4]);
     click(&c, "btn-pause").await;
-    wait_text(&c, "msg", 5.0, |t| t.contains("access token")).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
     assert_eq!(status_in(&st).await["inhibited"], false);
     assert_eq!(text(&c, "btn-pause").await, "Pause feeding");
     // The token added to the open page's address: it acts, and the token leaves the
@@ -664,6 +672,13 @@ async fn open_with_token_and_pause(c: &Client, st: &Station, token: &str) {
         !shown.as_str().contains(token),
         "the address still shows the token: {shown}"
     );
+    // The buttons come back with the next status the page reads.
+    let end = Instant::now() + Duration::from_secs(5);
+    while buttons_disabled(c).await[1] {
+        assert!(Instant::now() < end, "pause stays disabled with the token");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert_eq!(text(c, "access").await, "");
     click(c, "btn-pause").await;
     wait_text(c, "btn-pause", 5.0, |t| t == "Resume feeding").await;
     assert_eq!(status_in(st).await["inhibited"], true);
@@ -921,7 +936,7 @@ async fn finger_slides_off() {
     let st = Station::start(&["--config", cfg.to_str().unwrap()], state);
     let (_b, c) = browser().await;
     c.goto(&format!("{}/", st.url)).await.unwrap();
-    wait_text(&c, "state", 20.0, |t| t.starts_with("manual")).await;
+    wait_text(&c, "state", 20.0, |t| t.starts_with("maintenance")).await;
     let jog = c.find(Locator::Id("btn-jog-up")).await.unwrap();
     let end = Instant::now() + Duration::from_secs(5);
     while !jog.is_enabled().await.unwrap() {
@@ -968,14 +983,27 @@ async fn finger_slides_off() {
     );
     let msg = text(&c, "msg").await;
     assert!(msg.contains("left the button"), "{msg:?}");
-    // The press's commands carry one id, the page's.
+    // The press's commands carry one id, the page's. The press and the release are logged
+    // once each at INFO (with where the baffle was); the renewals, every 150 ms while
+    // held, only at DEBUG (before, every renewal was an INFO `hmi command queued`).
     let log = st.log.lock().unwrap().clone();
-    let ids: Vec<&str> = log
+    let jog_lines: Vec<&String> = log.iter().filter(|l| l.contains("JogUp")).collect();
+    let ids: Vec<&str> = jog_lines
         .iter()
-        .filter(|l| l.contains("hmi command queued") && l.contains("JogUp"))
+        .filter(|l| l.contains("hmi jog pressed") || l.contains("hmi jog released"))
         .map(|l| l.split("press=").nth(1).unwrap_or("-").trim())
         .collect();
-    assert!(ids.len() >= 2, "{log:?}");
+    assert_eq!(ids.len(), 2, "one press, one release: {jog_lines:#?}");
+    assert!(
+        !jog_lines.iter().any(|l| l.contains("hmi command queued")),
+        "renewals at INFO: {jog_lines:#?}"
+    );
+    assert!(
+        jog_lines
+            .iter()
+            .any(|l| l.contains("hmi jog released") && l.contains("from_mm=")),
+        "{jog_lines:#?}"
+    );
     assert!(
         ids.iter().all(|i| *i == ids[0] && i.parse::<u64>().is_ok()),
         "{ids:?}"
@@ -1151,7 +1179,7 @@ async fn readable_page() {
         .as_ref()
         .unwrap()
         .send_modify(|s| s.state = "manual".into());
-    wait_text(&c, "state", 5.0, |t| t.starts_with("manual")).await;
+    wait_text(&c, "state", 5.0, |t| t.starts_with("maintenance")).await;
     let gone = c
         .execute(
             "return document.getElementById('jog-note').offsetHeight === 0;",
@@ -1178,6 +1206,8 @@ fn idle_status() -> plc::scan::Status {
 /// that fails with `intake_error` (or lists nobody).
 struct Panel {
     url: String,
+    /// The events the panel serves (a test pushes them).
+    events: hmi_api::EventLog,
     status: Option<tokio::sync::watch::Sender<plc::scan::Status>>,
     _commands: std::sync::mpsc::Receiver<plc::program::Command>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
@@ -1194,6 +1224,17 @@ impl hmi_api::Reports for FixedReport {
 
 impl Panel {
     fn start(status: Option<plc::scan::Status>, intake_error: Option<&str>) -> Panel {
+        Panel::start_with(status, intake_error, None, None)
+    }
+
+    /// The same with an access token and the station's time zone.
+    fn start_with(
+        status: Option<plc::scan::Status>,
+        intake_error: Option<&str>,
+        token: Option<&str>,
+        time_zone: Option<&str>,
+    ) -> Panel {
+        let events = hmi_api::EventLog::default();
         let (cmd_tx, commands) = std::sync::mpsc::channel();
         let (tx, rx) = tokio::sync::watch::channel(status.clone().unwrap_or_default());
         let report = match intake_error {
@@ -1204,10 +1245,11 @@ impl Panel {
             station: "panel-only".into(),
             status: rx,
             commands: cmd_tx,
-            events: hmi_api::EventLog::default(),
+            events: events.clone(),
             reports: Some(Arc::new(FixedReport(report))),
-            token: None,
+            token: token.map(str::to_string),
             hosts: vec![],
+            time_zone: time_zone.map(str::to_string),
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let (addr_tx, addr_rx) = std::sync::mpsc::channel();
@@ -1229,6 +1271,7 @@ impl Panel {
         let addr = addr_rx.recv_timeout(Duration::from_secs(10)).unwrap();
         Panel {
             url: format!("http://{addr}"),
+            events,
             status: status.map(|_| tx),
             _commands: commands,
             stop: Some(stop),
@@ -1286,4 +1329,179 @@ fn a_command_under_a_foreign_host_name_is_refused_unless_listed() {
         assert!(a.starts_with("HTTP/1.1 202"), "{host}: {a}");
     }
     st.wait_status(5.0, "paused", |s| s["inhibited"] == true);
+}
+
+/// An event for the panel's ring, at wall time `wall_ms`.
+fn event(wall_ms: i64, kind: plc::events::EventKind) -> plc::events::Event {
+    plc::events::Event {
+        t_ms: 0.0,
+        wall_ms,
+        kind,
+    }
+}
+
+/// The bottom of element `id` in the page (document coordinates, px): at 800 px wide it is
+/// above the fold of a 800×480 panel when at most 480. The page has no height-dependent
+/// layout (no `vh`), so a taller window lays it out as the panel does.
+async fn bottom_of(c: &Client, id: &str) -> f64 {
+    let v = c
+        .execute(
+            "const e = document.getElementById(arguments[0]); \
+             return e.getBoundingClientRect().bottom + window.scrollY;",
+            vec![json!(id)],
+        )
+        .await
+        .unwrap();
+    v.as_f64().unwrap()
+}
+
+/// At 800×480, in an e-stop and in maintenance: the baffle's position and the message line
+/// are above the fold (before, the baffle sat at 484-508 px); a refused reset says why in
+/// the message line, which clears at the next state change; alarms show their detail (the
+/// drive's code) and what to do; states are words; the jog line names the e-stop; times
+/// are the station's zone, 24 h; a repeat names its tag.
+#[test]
+fn the_page_at_800x480_shows_the_baffle_and_why_a_reset_was_refused() {
+    one_at_a_time(page_at_800x480());
+}
+
+async fn page_at_800x480() {
+    use plc::events::{Alarm, EventKind, ResetRefused};
+    let mut status = idle_status();
+    status.state = "estop".into();
+    status.alarms = vec![Alarm::EstopPressed, Alarm::ServoAlarm];
+    status.baffle_mm = Some(12.34);
+    let panel = Panel::start_with(Some(status), None, None, Some("Asia/Shanghai"));
+    // 2026-12-25 09:45:32 UTC: 17:45:32 in Shanghai.
+    let wall = 1_798_191_932_000;
+    for (alarm, detail) in [
+        (Alarm::EstopPressed, "emergency stop pressed"),
+        (Alarm::ServoAlarm, "servo drive alarm code 33"),
+    ] {
+        panel.events.push(event(
+            wall,
+            EventKind::AlarmRaised {
+                alarm,
+                detail: detail.into(),
+            },
+        ));
+    }
+    panel
+        .events
+        .push(event(wall, EventKind::TagRepeatIgnored { tag: 300 }));
+    let (_b, c) = browser().await;
+    c.set_window_size(800, 1000).await.unwrap();
+    c.goto(&format!("{}/", panel.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let width = c
+        .execute("return window.innerWidth;", vec![])
+        .await
+        .unwrap();
+    assert_eq!(width, json!(800));
+
+    let state = text(&c, "state").await;
+    assert!(state.starts_with("emergency stop"), "{state:?}");
+    assert_eq!(text(&c, "baffle").await, "12.3 mm");
+    let alarms = text(&c, "alarms").await;
+    assert!(alarms.contains("servo drive alarm code 33"), "{alarms}");
+    assert!(
+        alarms.contains("what to do: release the emergency stop, then press reset"),
+        "{alarms}"
+    );
+    assert!(
+        !alarms.contains("Emergency stop pressed (reset needed): emergency stop pressed"),
+        "the detail repeats the name: {alarms}"
+    );
+    let note = text(&c, "jog-note").await;
+    assert!(
+        note.contains("emergency stop") && !note.contains("selector"),
+        "{note:?}"
+    );
+    let events = wait_text(&c, "events", 5.0, |t| t.contains("tag 300")).await;
+    assert!(
+        events.contains("17:45:32"),
+        "not the station's zone, 24 h: {events}"
+    );
+    assert!(
+        events.contains("tag 300 again within its repeat window"),
+        "{events}"
+    );
+
+    // A reset pressed while the e-stop is held: the program refuses it and says why.
+    // Pressed again if a poll that timed out on a busy machine had disabled it.
+    let end = Instant::now() + Duration::from_secs(10);
+    while text(&c, "msg").await != "reset sent" {
+        assert!(Instant::now() < end, "the reset was never sent");
+        if !buttons_disabled(&c).await[0] {
+            click(&c, "btn-reset").await;
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    panel.events.push(event(
+        wall + 1000,
+        EventKind::Reset {
+            accepted: false,
+            refused: Some(ResetRefused::EstopPressed),
+        },
+    ));
+    let msg = wait_text(&c, "msg", 5.0, |t| t != "reset sent").await;
+    assert_eq!(
+        msg,
+        "reset refused: the emergency stop is still pressed: release it, then reset"
+    );
+    for id in ["baffle", "msg", "btn-reset"] {
+        let b = bottom_of(&c, id).await;
+        assert!(b <= 480.0, "#{id} ends at {b} px, below the fold of 480");
+    }
+    // Stale once the state changes.
+    panel.status.as_ref().unwrap().send_modify(|s| {
+        s.state = "manual".into();
+        s.alarms.clear();
+    });
+    wait_text(&c, "state", 5.0, |t| t.starts_with("maintenance")).await;
+    wait_text(&c, "msg", 5.0, |t| t.is_empty()).await;
+    // In maintenance, while a jog could be held: the baffle above the fold, beside the
+    // buttons' top.
+    for id in ["baffle", "btn-jog-up"] {
+        let b = bottom_of(&c, id).await;
+        assert!(b <= 480.0, "#{id} ends at {b} px in maintenance");
+    }
+    c.close().await.unwrap();
+}
+
+/// The page's words for the program's states (the API keeps its ids).
+#[test]
+fn the_page_names_states_in_words() {
+    one_at_a_time(state_words());
+}
+
+async fn state_words() {
+    let panel = Panel::start(Some(idle_status()), None);
+    let (_b, c) = browser().await;
+    c.goto(&format!("{}/", panel.url)).await.unwrap();
+    wait_text(&c, "link", 10.0, |t| t == "connected").await;
+    let v = c
+        .execute(
+            "return ['manual', 'power_up', 'await_intent', 'estop', 'idle'].map(stateText);",
+            vec![],
+        )
+        .await
+        .unwrap();
+    assert_eq!(
+        v,
+        json!([
+            "maintenance",
+            "power-up",
+            "waiting for the ledger",
+            "emergency stop",
+            "idle"
+        ])
+    );
+    panel
+        .status
+        .as_ref()
+        .unwrap()
+        .send_modify(|s| s.inhibited = true);
+    wait_text(&c, "state", 5.0, |t| t.starts_with("idle (feeding paused)")).await;
+    c.close().await.unwrap();
 }

@@ -8,7 +8,9 @@
 //! Endpoints (JSON unless said otherwise):
 //! - `GET /`: the panel page (HTML, no external assets);
 //! - `GET /api/status`: station name, program state, raised alarms (with whether each
-//!   latches), the pause flag, the baffle's position, counters and the feed in progress;
+//!   latches, the detail it was raised with and what to do, [`Alarm::remedy`]), the pause
+//!   flag, the baffle's position, counters, the feed in progress, whether commands need the
+//!   access token and the station's time zone (the page shows times in it);
 //! - `GET /api/events?since=N&run=R`: the events after sequence number `N` from a ring of
 //!   the latest [`EVENT_RING`], with the `next` number to ask from and the `run` they are
 //!   numbered in; a client that names another run (the station restarted since its last
@@ -63,7 +65,7 @@ use axum::extract::{DefaultBodyLimit, Extension, FromRequest, Query, Request, St
 use axum::http::{HeaderMap, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
-use plc::events::{Alarm, Event};
+use plc::events::{Alarm, Event, EventKind};
 use plc::program::Command;
 use plc::scan::Status;
 use serde::{Deserialize, Serialize};
@@ -93,6 +95,8 @@ struct JogPresses {
     /// Presses by first sight, oldest first, and whether each was released; at most
     /// [`PRESS_MEMORY`].
     presses: VecDeque<(u64, bool)>,
+    /// The baffle's position at the latest press's first `on`, for the release's log line.
+    pressed_at_mm: Option<f64>,
 }
 
 impl JogPresses {
@@ -108,22 +112,23 @@ impl JogPresses {
     }
 
     /// Whether an `on` of `press` (or an id-less one, whose request began at `began`) may
-    /// be queued; a press seen for the first time is remembered.
-    fn on(&mut self, press: Option<u64>, began: Instant) -> Result<(), String> {
+    /// be queued, and whether it is the press's first (a press seen for the first time is
+    /// remembered; an id-less `on` counts as a first).
+    fn on(&mut self, press: Option<u64>, began: Instant) -> Result<bool, String> {
         match press {
             None if self.last_off.is_some_and(|off| began < off) => {
                 Err("jog renewal sent before a release that was queued first: not queued".into())
             }
-            None => Ok(()),
+            None => Ok(true),
             Some(p) => match self.find(p) {
                 Some((_, true)) => Err(format!(
                     "jog press {p} was already released: this `on` arrived after its `off` \
                      (held up on the way): not queued"
                 )),
-                Some(_) => Ok(()),
+                Some(_) => Ok(false),
                 None => {
                     self.remember(p, false);
-                    Ok(())
+                    Ok(true)
                 }
             },
         }
@@ -223,6 +228,9 @@ pub struct Numbered {
 struct Ring {
     next: u64,
     items: VecDeque<Numbered>,
+    /// The detail of each alarm raised and not yet cleared, as its latest `alarm_raised`
+    /// gave it (the drive's alarm code): the status shows it beside the alarm.
+    details: std::collections::HashMap<Alarm, String>,
 }
 
 /// The latest events, numbered from 1, shared between the daemon's event logger (which
@@ -257,12 +265,27 @@ impl EventLog {
     /// Appends one event, dropping the oldest beyond [`EVENT_RING`].
     pub fn push(&self, event: Event) {
         let mut r = self.ring.lock().unwrap_or_else(|p| p.into_inner());
+        match &event.kind {
+            EventKind::AlarmRaised { alarm, detail } => {
+                r.details.insert(*alarm, detail.clone());
+            }
+            EventKind::AlarmCleared { alarm } => {
+                r.details.remove(alarm);
+            }
+            _ => {}
+        }
         r.next += 1;
         let seq = r.next;
         r.items.push_back(Numbered { seq, event });
         if r.items.len() > EVENT_RING {
             r.items.pop_front();
         }
+    }
+
+    /// The detail `alarm` was last raised with, while it is not cleared.
+    pub fn detail(&self, alarm: Alarm) -> Option<String> {
+        let r = self.ring.lock().unwrap_or_else(|p| p.into_inner());
+        r.details.get(&alarm).cloned()
     }
 
     /// The events numbered above `since`, oldest first, and the number of the newest.
@@ -300,6 +323,9 @@ pub struct Hmi {
     /// this machine's name: a DNS alias of the station, or the name a proxy in front of it
     /// passes on (the station file's `[hmi] hosts`).
     pub hosts: Vec<String>,
+    /// The station's time zone (IANA name, the ledger's `time_zone`): the page shows times
+    /// in it, 24 h, whatever zone the panel PC is set to (`None`: the browser's own).
+    pub time_zone: Option<String>,
 }
 
 /// One raised alarm as the panel shows it.
@@ -308,6 +334,10 @@ struct AlarmView {
     alarm: Alarm,
     /// Stays raised after its cause clears until a reset.
     latched: bool,
+    /// What it was raised with ("servo drive alarm code 33"); null if its event is gone.
+    detail: Option<String>,
+    /// What to do about it ([`Alarm::remedy`]).
+    remedy: &'static str,
 }
 
 #[derive(Debug, Serialize)]
@@ -322,6 +352,10 @@ struct StatusView {
     feed_id: Option<u64>,
     /// The baffle may stand open, and what moved it; null once it is read closed.
     baffle_unconfirmed: Option<&'static str>,
+    /// Commands need the access token ([`Hmi::token`] is set).
+    token_required: bool,
+    /// The station's time zone ([`Hmi::time_zone`]).
+    time_zone: Option<String>,
 }
 
 #[derive(Debug, Serialize)]
@@ -507,6 +541,8 @@ async fn status(State(hmi): State<Arc<Hmi>>) -> Result<Json<StatusView>, ApiErro
             .map(|alarm| AlarmView {
                 alarm,
                 latched: alarm.latched(),
+                detail: hmi.events.detail(alarm),
+                remedy: alarm.remedy(),
             })
             .collect(),
         inhibited: s.inhibited,
@@ -514,6 +550,8 @@ async fn status(State(hmi): State<Arc<Hmi>>) -> Result<Json<StatusView>, ApiErro
         counters: s.counters,
         feed_id: s.feed_id,
         baffle_unconfirmed: s.baffle_unconfirmed,
+        token_required: hmi.token.is_some(),
+        time_zone: hmi.time_zone.clone(),
     }))
 }
 
@@ -631,8 +669,8 @@ fn authorise(hmi: &Hmi, headers: &HeaderMap) -> Result<(), ApiError> {
     Err(ApiError(
         StatusCode::UNAUTHORIZED,
         match given {
-            None => "this panel's commands need its access token (header \
-                     `Authorization: Bearer TOKEN`; open the page as /#token=TOKEN)"
+            None => "this panel has no access token: open it with the link from the station's \
+                     setup (…/#token=…); for a script, the header `Authorization: Bearer TOKEN`"
                 .into(),
             Some(_) => "wrong access token: command not queued".into(),
         },
@@ -731,13 +769,27 @@ async fn command(
         _ => None,
     };
     let mut presses = jogs.0.lock().unwrap_or_else(|e| e.into_inner());
-    match jog {
-        Some((dir, true)) => presses[dir]
-            .on(press, began)
-            .map_err(|e| ApiError(StatusCode::CONFLICT, e))?,
-        Some((dir, false)) => presses[dir].off(press),
-        None => {}
-    }
+    // A jog's renewals (every 150 ms while held) go to DEBUG; its press and its release
+    // are logged once each at INFO.
+    let baffle_mm = hmi.status.borrow().baffle_mm;
+    let mut pressed_at_mm = None;
+    let renewal = match jog {
+        Some((dir, true)) => {
+            let first = presses[dir]
+                .on(press, began)
+                .map_err(|e| ApiError(StatusCode::CONFLICT, e))?;
+            if first {
+                presses[dir].pressed_at_mm = baffle_mm;
+            }
+            !first
+        }
+        Some((dir, false)) => {
+            presses[dir].off(press);
+            pressed_at_mm = presses[dir].pressed_at_mm.take();
+            false
+        }
+        None => false,
+    };
     hmi.commands.send(c.clone()).map_err(|_| {
         ApiError(
             StatusCode::SERVICE_UNAVAILABLE,
@@ -745,6 +797,21 @@ async fn command(
         )
     })?;
     drop(presses);
-    tracing::info!(command = ?c, press, "hmi command queued");
+    let mm = |v: Option<f64>| v.map(|mm| format!("{mm:.1}"));
+    match jog {
+        Some(_) if renewal => tracing::debug!(command = ?c, press, "hmi jog renewed"),
+        Some((_, true)) => {
+            tracing::info!(command = ?c, baffle_mm = mm(baffle_mm), press, "hmi jog pressed")
+        }
+        // Where the baffle was at the press and is now (it may still be stopping).
+        Some((_, false)) => tracing::info!(
+            command = ?c,
+            from_mm = mm(pressed_at_mm),
+            baffle_mm = mm(baffle_mm),
+            press,
+            "hmi jog released"
+        ),
+        None => tracing::info!(command = ?c, press, "hmi command queued"),
+    }
     Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c, press })))
 }

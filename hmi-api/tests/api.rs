@@ -42,6 +42,7 @@ impl Server {
             reports,
             token: token.map(str::to_string),
             hosts: vec![],
+            time_zone: Some("Asia/Shanghai".into()),
         };
         let (stop, stopped) = tokio::sync::oneshot::channel::<()>();
         let (addr_tx, addr_rx) = mpsc::channel();
@@ -179,6 +180,15 @@ fn status_shows_what_the_scan_published() {
     };
     st.counters.feeds_completed = 3;
     st.counters.estimated_g = 1234.5;
+    // The e-stop's raising event gives its detail; the reader's left the ring (none).
+    s.events.push(Event {
+        t_ms: 0.0,
+        wall_ms: 0,
+        kind: EventKind::AlarmRaised {
+            alarm: Alarm::EstopPressed,
+            detail: "emergency stop pressed".into(),
+        },
+    });
     s.status.as_ref().unwrap().send_replace(st);
     let v: Value = serde_json::from_str(&s.get("/api/status").1).unwrap();
     assert_eq!(v["state"], "estop");
@@ -189,10 +199,23 @@ fn status_shows_what_the_scan_published() {
     assert_eq!(
         v["alarms"],
         serde_json::json!([
-            {"alarm": "estop_pressed", "latched": true},
-            {"alarm": "reader_lost", "latched": false},
+            {"alarm": "estop_pressed", "latched": true, "detail": "emergency stop pressed",
+             "remedy": Alarm::EstopPressed.remedy()},
+            {"alarm": "reader_lost", "latched": false, "detail": null,
+             "remedy": Alarm::ReaderLost.remedy()},
         ])
     );
+    assert_eq!(v["time_zone"], "Asia/Shanghai");
+    assert_eq!(v["token_required"], false);
+    // Cleared: its detail goes with it.
+    s.events.push(Event {
+        t_ms: 0.0,
+        wall_ms: 0,
+        kind: EventKind::AlarmCleared {
+            alarm: Alarm::EstopPressed,
+        },
+    });
+    assert_eq!(s.events.detail(Alarm::EstopPressed), None);
 }
 
 #[test]
