@@ -178,6 +178,55 @@ impl scan::Exchange for StuckGuard {
 /// Logs each device the scan reads down because its inputs stopped coming while its link
 /// read up ([`StuckGuard`]), once when it starts and once when data comes again; `what`
 /// names the I/O side. Ends with the I/O side's image.
+/// How often the scan's lateness is looked at while it runs, and the share of missed
+/// periods in that time above which it is logged as a warning. At 1 ms, 1 % is 600
+/// periods a minute: a machine that busy shifts every hold by a period now and then.
+pub const LATENESS_WINDOW: Duration = Duration::from_secs(60);
+/// See [`LATENESS_WINDOW`].
+pub const LATENESS_WARN_SHARE: f64 = 0.01;
+
+/// The warning for a window of `elapsed` in which the scan ran `scans` times at `period`:
+/// the missed periods and their share, if above [`LATENESS_WARN_SHARE`].
+fn lateness_warning(scans: u64, elapsed: Duration, period: Duration) -> Option<(u64, f64)> {
+    let due = (elapsed.as_secs_f64() / period.as_secs_f64()).floor();
+    if due < 1.0 {
+        return None;
+    }
+    let missed = (due - scans as f64).max(0.0);
+    let share = missed / due;
+    (share > LATENESS_WARN_SHARE).then_some((missed as u64, share))
+}
+
+/// Warns while the scan runs late: every [`LATENESS_WINDOW`], the periods the scan's count
+/// fell behind the clock in that time (the scan skips missed periods, it does not replay
+/// them), when above [`LATENESS_WARN_SHARE`]. At most one line a window; the exit summary
+/// still gives the whole run's figures.
+async fn log_scan_lateness(status: tokio::sync::watch::Receiver<Status>, period: Duration) {
+    let mut since = Instant::now();
+    let mut from = status.borrow().counters.scans;
+    loop {
+        tokio::time::sleep(LATENESS_WINDOW).await;
+        if status.has_changed().is_err() {
+            return;
+        }
+        let now = Instant::now();
+        let scans = status.borrow().counters.scans;
+        let elapsed = now - since;
+        if let Some((missed, share)) = lateness_warning(scans - from.min(scans), elapsed, period) {
+            tracing::warn!(
+                missed,
+                share_pct = format!("{:.1}", share * 100.0),
+                period_ms = format!("{:.1}", period.as_secs_f64() * 1000.0),
+                window_s = format!("{:.1}", elapsed.as_secs_f64()),
+                "the scan ran late: periods missed in the last window (the machine is too \
+                 busy for the scan period; holds are timed to the period)"
+            );
+        }
+        since = now;
+        from = scans;
+    }
+}
+
 async fn log_stuck_devices(
     mut inputs: tokio::sync::watch::Receiver<plc::image::InputImage>,
     check: StuckCheck,
@@ -353,7 +402,7 @@ impl std::fmt::Display for Summary {
     }
 }
 
-fn log_event(ev: &Event) {
+fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
     match &ev.kind {
         EventKind::TagRead { tag } => tracing::info!(tag, "tag read"),
         EventKind::UnknownTag { tag } => tracing::warn!(tag, "unknown tag: no feed"),
@@ -364,14 +413,29 @@ fn log_event(ev: &Event) {
             target_g,
             predicted_g,
             hold_ms,
-        } => tracing::info!(
-            feed_id,
-            tag,
-            target_g,
-            predicted_g = format!("{predicted_g:.1}"),
-            hold_ms = format!("{hold_ms:.1}"),
-            "feed start"
-        ),
+        } => match rations.get(tag).filter(|r| **r - *target_g > 0.05) {
+            // Less than the roster's ration: the ration policy (the ledger's allowance)
+            // granted only what is left of the meal window's share or of the day's
+            // allowance, whichever is less.
+            Some(ration_g) => tracing::info!(
+                feed_id,
+                tag,
+                target_g = format!("{target_g:.1}"),
+                ration_g = format!("{ration_g:.1}"),
+                predicted_g = format!("{predicted_g:.1}"),
+                hold_ms = format!("{hold_ms:.1}"),
+                "feed start, trimmed below the ration by the allowance: what is left of the \
+                 meal window's share or of the day's allowance, whichever is less"
+            ),
+            None => tracing::info!(
+                feed_id,
+                tag,
+                target_g = format!("{target_g:.1}"),
+                predicted_g = format!("{predicted_g:.1}"),
+                hold_ms = format!("{hold_ms:.1}"),
+                "feed start"
+            ),
+        },
         EventKind::FeedEnded {
             feed_id,
             tag,
@@ -383,12 +447,22 @@ fn log_event(ev: &Event) {
             feed_id,
             tag,
             ?outcome,
-            target_g,
+            target_g = format!("{target_g:.1}"),
             estimated_g = format!("{estimated_g:.1}"),
             basis = basis.map_or("unknown", |b| b.as_str()),
             "feed end"
         ),
-        EventKind::AlarmRaised { alarm, detail } => tracing::warn!(?alarm, detail, "alarm"),
+        EventKind::AlarmRaised { alarm, detail } => {
+            tracing::warn!(?alarm, detail, remedy = alarm.remedy(), "alarm")
+        }
+        EventKind::Reset {
+            accepted: false,
+            refused,
+        } => tracing::warn!(
+            cause = refused.map_or("a cause is still present", |r| r.text()),
+            "reset refused"
+        ),
+        EventKind::Reset { accepted: true, .. } => tracing::info!("reset accepted"),
         EventKind::RationCapped {
             tag,
             target_g,
@@ -397,9 +471,9 @@ fn log_event(ev: &Event) {
             ..
         } => tracing::warn!(
             tag,
-            target_g,
+            target_g = format!("{target_g:.1}"),
             predicted_g = format!("{predicted_g:.1}"),
-            rate_factor,
+            rate_factor = format!("{rate_factor:.3}"),
             "ration fed short: the learned rate keeps the whole of it past the maximum open time"
         ),
         EventKind::AlarmCleared { alarm } => tracing::info!(?alarm, "alarm cleared"),
@@ -410,12 +484,17 @@ fn log_event(ev: &Event) {
             rate_factor,
             preact_g,
             ..
-        } => tracing::info!(key, rate_factor, preact_g, "learned"),
+        } => tracing::info!(
+            key,
+            rate_factor = format!("{rate_factor:.3}"),
+            preact_g = format!("{preact_g:.1}"),
+            "learned"
+        ),
         EventKind::LearnRejected { key, ratio, .. } => {
             tracing::info!(key, ratio, "learning rejected a feed's measurement")
         }
         EventKind::RefillSeen { dispensed_g, .. } => {
-            tracing::info!(dispensed_g, "refill seen")
+            tracing::info!(dispensed_g = format!("{dispensed_g:.1}"), "refill seen")
         }
         EventKind::PowerUpClose { fast, from_mm, why } => {
             let from_mm = from_mm.map(|mm| format!("{mm:.1}"));
@@ -911,7 +990,12 @@ fn left_open_before(recovered: usize, marker: Option<&str>) -> Option<String> {
 /// [`plc::events::LearnedState`]), saves that to `learned_file`, so that a crash keeps the
 /// whole state an orderly stop would have saved, the screen's windows included. The state is
 /// taken out of the event first: the panel's ring keeps the event, not a copy of the state.
-fn keep_event(mut ev: Event, panel: &hmi_api::EventLog, learned_file: &std::path::Path) {
+fn keep_event(
+    mut ev: Event,
+    panel: &hmi_api::EventLog,
+    learned_file: &std::path::Path,
+    rations: &std::collections::HashMap<u64, f64>,
+) {
     let state = match &mut ev.kind {
         EventKind::Learned { state, .. }
         | EventKind::LearnRejected { state, .. }
@@ -919,7 +1003,7 @@ fn keep_event(mut ev: Event, panel: &hmi_api::EventLog, learned_file: &std::path
         | EventKind::DischargedOutsideFeed { state, .. } => state.take(),
         _ => None,
     };
-    log_event(&ev);
+    log_event(&ev, rations);
     panel.push(ev);
     if let Some(state) = state {
         save_learned(learned_file, &state);
@@ -1184,6 +1268,10 @@ pub(crate) async fn run_with_hooks(
     let (cmd_tx, cmd_rx) = mpsc::channel::<Command>();
     let (ev_tx, ev_rx) = mpsc::channel::<Event>();
     let (status_tx, status_rx) = tokio::sync::watch::channel(Status::default());
+    let lateness_log = tokio::spawn(log_scan_lateness(
+        status_rx.clone(),
+        Duration::from_secs_f64(loaded.config.station.scan_period_ms / 1000.0),
+    ));
     let hmi_token = tokio_util::sync::CancellationToken::new();
     let hmi_task = match hmi_listener {
         Some(listener) => {
@@ -1208,6 +1296,7 @@ pub(crate) async fn run_with_hooks(
                     .as_ref()
                     .map(|h| h.hosts.clone())
                     .unwrap_or_default(),
+                time_zone: loaded.config.ledger.as_ref().map(|l| l.time_zone.clone()),
             };
             let token = hmi_token.clone();
             tracing::info!(url = %url, "hmi listening");
@@ -1275,14 +1364,21 @@ pub(crate) async fn run_with_hooks(
         "station running"
     );
 
-    // Log events as they come, until the scan ends.
+    // Log events as they come, until the scan ends. The roster's rations, for the feed
+    // start's line to say when the allowance trimmed one.
+    let rations: std::collections::HashMap<u64, f64> = loaded
+        .config
+        .roster
+        .iter()
+        .map(|r| (r.tag, r.ration_g))
+        .collect();
     let logger = std::thread::Builder::new()
         .name("event-log".into())
         .spawn(move || {
             // The learned state is saved as each feed changes it (with the outlier screen's
             // windows), so a crash keeps it; the orderly stop saves it once more.
             for ev in ev_rx {
-                keep_event(ev, &panel_events, &log_learned_file);
+                keep_event(ev, &panel_events, &log_learned_file, &rations);
             }
         })
         .map_err(|source| Error::Io {
@@ -1399,6 +1495,7 @@ pub(crate) async fn run_with_hooks(
     plant_stop.store(true, Ordering::SeqCst);
     bus_token.cancel();
     stuck_log.abort();
+    lateness_log.abort();
     let plant_dispensed = match io {
         Io::Plant(t) => match (io_result, t) {
             (Some(IoEnd::Plant(r)), _) => r.ok(),
@@ -1519,6 +1616,20 @@ pub(crate) async fn run_with_hooks(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A minute of 1 ms scans with 3 % of its periods missed is warned about with the
+    /// figure; one with 0.5 % missed, or a full one, is not.
+    #[test]
+    fn scan_lateness_is_warned_above_its_share() {
+        let ms = Duration::from_millis(1);
+        let minute = Duration::from_secs(60);
+        assert_eq!(lateness_warning(58_200, minute, ms), Some((1800, 0.03)));
+        assert_eq!(lateness_warning(59_700, minute, ms), None);
+        assert_eq!(lateness_warning(60_000, minute, ms), None);
+        // More scans than periods (the window's ends fall between scans): nothing missed.
+        assert_eq!(lateness_warning(60_001, minute, ms), None);
+        assert_eq!(lateness_warning(0, Duration::ZERO, ms), None);
+    }
 
     /// The simulated station's file with its devices on the example field bus, loaded with
     /// its state in `dir`.
@@ -2694,7 +2805,7 @@ mod tests {
                 }
                 if log {
                     for ev in &s.events[seen..] {
-                        keep_event(ev.clone(), &panel, &file);
+                        keep_event(ev.clone(), &panel, &file, &Default::default());
                     }
                 }
                 seen = s.events.len();

@@ -1144,3 +1144,112 @@ fn the_start_logs_the_roster_changes_once() {
     let second = run();
     assert!(!second.contains("roster: tag"), "{second}");
 }
+
+/// The log as a technician reads it: the e-stop's alarm line says what to do, a reset
+/// pressed while it is held is a warning that says why it was refused, a feed that the
+/// meal window's share trims below the roster's ration says so, with its figures at
+/// 0.1 g. Before, the alarm had no remedy, the refusal was `event=Reset { accepted: false
+/// }` and the trimmed feed logged `target_g=` with every digit and no word of the trim.
+#[test]
+fn the_log_says_what_to_do_why_a_reset_was_refused_and_that_a_feed_was_trimmed() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("station.toml");
+    // The lamb with a roster ration above her daily allowance: the allowance trims it.
+    let file = include_str!("../config/sim.toml")
+        .replace("ration_g = 300.0", &format!("ration_g = {BIG_RATION_G:.1}"))
+        + "\n[[plant.script]]\nat_s = 4.0\naction = \"press_estop\"\n\
+           \n[[plant.script]]\nat_s = 5.0\naction = \"press_reset\"\n\
+           \n[[plant.script]]\nat_s = 6.0\naction = \"release_estop\"\n";
+    std::fs::write(&cfg, file).unwrap();
+    let out = bin()
+        .args(["run", "--duration", "8", "--config", cfg.to_str().unwrap()])
+        .env("FEEDSTATION_STATE_DIR", dir.path())
+        .env("RUST_LOG", "info")
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let line = |what: &str| {
+        stderr
+            .lines()
+            .find(|l| l.contains(what))
+            .unwrap_or_else(|| panic!("no {what:?} in {stderr}"))
+            .to_string()
+    };
+    let alarm = line("EstopPressed");
+    assert!(
+        alarm.contains("remedy=\"release the emergency stop, then press reset\""),
+        "{alarm}"
+    );
+    let refused = line("reset refused");
+    assert!(
+        refused.contains("WARN")
+            && refused.contains("cause=\"the emergency stop is still pressed: release it"),
+        "{refused}"
+    );
+    let start = line("feed start");
+    assert!(
+        start.contains("trimmed below the ration") && start.contains("ration_g=\"2000.0\""),
+        "{start}"
+    );
+    let target = start
+        .split("target_g=")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .unwrap()
+        .trim_matches('"');
+    assert!(
+        target.split_once('.').is_some_and(|(_, d)| d.len() == 1),
+        "target_g not at 0.1 g: {start}"
+    );
+    assert!(target.parse::<f64>().unwrap() < BIG_RATION_G, "{start}");
+}
+
+/// A lamb's ration above her daily allowance (about 820 g in sim.toml).
+const BIG_RATION_G: f64 = 2000.0;
+
+/// A scan starved for 10 s of a 60 s window (the process stopped) is warned about at the
+/// window's end, with the periods missed; before, lateness showed only in the exit summary.
+#[test]
+fn a_scan_that_runs_late_is_warned_about_while_it_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let (mut child, mut lines) = start(&["run", "--duration", "75"], dir.path());
+    wait_for(&mut lines, "station running");
+    std::thread::sleep(Duration::from_secs(3));
+    let pid = child.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-STOP", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    std::thread::sleep(Duration::from_secs(10));
+    assert!(
+        Command::new("kill")
+            .args(["-CONT", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let t0 = Instant::now();
+    let mut seen = Vec::new();
+    let warned = loop {
+        let l = lines.next().expect("log ended").unwrap();
+        if l.contains("the scan ran late") {
+            break l;
+        }
+        seen.push(l);
+        assert!(t0.elapsed() < Duration::from_secs(70), "{seen:#?}");
+    };
+    assert!(warned.contains("WARN"), "{warned}");
+    // About 10 000 of 60 000 periods: at least 8 000 (the stop's own ends are not exact).
+    let missed: u64 = warned
+        .split("missed=")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{warned}"));
+    assert!(missed >= 8_000, "{warned}");
+    let _ = child.kill();
+    let _ = child.wait();
+}
