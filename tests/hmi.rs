@@ -747,7 +747,7 @@ async fn lost_and_restarted_station() {
     let intake = wait_text(&c, "intake", 10.0, |t| t.contains("ram-477 (477)")).await;
     assert!(intake.contains("ewe-236 (236)"), "{intake}");
     // Only the second run's events: one power-up, and no shutdown of the first run.
-    assert_eq!(events.matches("state: power up").count(), 1, "{events}");
+    assert_eq!(events.matches("state: power-up").count(), 1, "{events}");
     assert!(!events.contains("state: off"), "{events}");
     c.close().await.unwrap();
     drop(second);
@@ -1412,11 +1412,9 @@ async fn page_at_800x480() {
         !alarms.contains("Emergency stop pressed (reset needed): emergency stop pressed"),
         "the detail repeats the name: {alarms}"
     );
-    let note = text(&c, "jog-note").await;
-    assert!(
-        note.contains("emergency stop") && !note.contains("selector"),
-        "{note:?}"
-    );
+    // Waited for: a poll that timed out on a busy machine says "not connected" meanwhile.
+    let note = wait_text(&c, "jog-note", 5.0, |t| t.contains("emergency stop")).await;
+    assert!(!note.contains("selector"), "{note:?}");
     let events = wait_text(&c, "events", 5.0, |t| t.contains("tag 300")).await;
     assert!(
         events.contains("17:45:32"),
