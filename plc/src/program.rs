@@ -1295,8 +1295,7 @@ impl Program {
     /// out the move it was given). The baffle cannot open further by itself, so the estimate
     /// is then an upper bound ([`EstimateBasis::UpperBound`]).
     fn integrate_feed_mass(&mut self, inp: &InputImage, dt_s: f64) {
-        let homing = matches!(self.state, State::Homing { .. });
-        let read = inp.links.servo && (inp.servo.homed || (homing && self.referenced));
+        let read = self.position_is_height(inp);
         let read_gap = (self.position_mm(inp) - self.cfg.servo.travel_min_mm).max(0.0);
         let curves = &self.curves;
         let Some(f) = self.state.feed_mut() else {
@@ -1333,8 +1332,17 @@ impl Program {
     /// ([`EventKind::DischargedOutsideFeed`]). Openings not read (a lost link, a drive not
     /// referenced) add nothing: the sum is what was seen, a lower bound. The curve is the
     /// profile's as configured, not learned: a technician's jog is not planned on anything.
+    /// The drive's counter is a height of the baffle: over a live servo link, from a drive
+    /// that is referenced, or in a reference run of a drive that was (the run clears the
+    /// drive's flag, not its counter, until the home switch). The one rule of both mass
+    /// integrations, a feed's and [`Program::integrate_outside_feed`].
+    fn position_is_height(&self, inp: &InputImage) -> bool {
+        let homing = matches!(self.state, State::Homing { .. });
+        inp.links.servo && (inp.servo.homed || (homing && self.referenced))
+    }
+
     fn integrate_outside_feed(&mut self, tick: Tick, inp: &InputImage, dt_s: f64, io: &mut ScanIo) {
-        if self.state.feed().is_some() || !(inp.links.servo && inp.servo.homed) {
+        if self.state.feed().is_some() || !self.position_is_height(inp) {
             return;
         }
         let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
