@@ -45,18 +45,12 @@ impl Station {
         let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
         cfg.feed.mode = mode;
         let p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
-        let mut inp = InputImage::default();
-        inp.links.dio = true;
-        inp.links.servo = true;
-        inp.links.reader = true;
+        let mut inp = common::healthy_inputs();
         inp.links.scale = true;
         inp.scale = Some(ScaleInput {
             grams: 100.0,
             stable: true,
         });
-        inp.set(DI::EstopOk, true);
-        inp.set(DI::AutoMode, true);
-        inp.set(DI::BinHasFeed, true);
         inp.servo.servo_on = true;
         Station {
             p,

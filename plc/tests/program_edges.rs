@@ -68,13 +68,7 @@ impl St {
         let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
         edit(&mut cfg);
         let p = Program::new(cfg, &RateTable::paper(), policy, 1).unwrap();
-        let mut inp = InputImage::default();
-        inp.links.dio = true;
-        inp.links.servo = true;
-        inp.links.reader = true;
-        inp.set(DI::EstopOk, true);
-        inp.set(DI::AutoMode, true);
-        inp.set(DI::BinHasFeed, true);
+        let mut inp = common::healthy_inputs();
         inp.servo.servo_on = true;
         St {
             p,

@@ -36,13 +36,7 @@ impl Station {
         cfg.acquisition.repeat_window_ms = window_ms;
         let mut p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
         p.set_last_fed_before(before);
-        let mut inp = InputImage::default();
-        inp.links.dio = true;
-        inp.links.servo = true;
-        inp.links.reader = true;
-        inp.set(DI::EstopOk, true);
-        inp.set(DI::AutoMode, true);
-        inp.set(DI::BinHasFeed, true);
+        let inp = common::healthy_inputs();
         let mut s = Station {
             p,
             inp,

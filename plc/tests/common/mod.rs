@@ -4,6 +4,19 @@
 
 use plc::image::{DigitalInput as DI, InputImage, OutputImage, ServoCommandKind};
 
+/// The inputs of a healthy station at rest: the reader, the drive and the I/O module
+/// answering, the emergency stop released, the selector in automatic, feed in the bin.
+pub fn healthy_inputs() -> InputImage {
+    let mut inp = InputImage::default();
+    inp.links.dio = true;
+    inp.links.servo = true;
+    inp.links.reader = true;
+    inp.set(DI::EstopOk, true);
+    inp.set(DI::AutoMode, true);
+    inp.set(DI::BinHasFeed, true);
+    inp
+}
+
 /// An ideal drive, after a scan: it is on when enabled, and a new command (`last_seq` the
 /// one seen last) is done by the next scan; the home switch reads made at pulse 0.
 #[allow(dead_code)] // not every test file that shares `CFG` drives the baffle this way
