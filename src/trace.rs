@@ -93,7 +93,7 @@ pub struct Header {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub learned: Option<Learned>,
     /// The ledger's last feed before the run, given to the program at its start
-    /// (`Program::set_last_fed_before`; version 7 only, none before). The program puts it on its
+    /// (`Program::set_fed_before`; version 7 only, none before). The program puts it on its
     /// monotonic clock at its first scan, which is always a record, so by the wall time the
     /// trace has.
     #[serde(default, skip_serializing_if = "Option::is_none")]

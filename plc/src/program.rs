@@ -933,12 +933,6 @@ impl Program {
         self.acq.fed_before = fed;
     }
 
-    /// [`Program::set_fed_before`] for a previous run's latest feed alone (a trace of
-    /// version 7 carries only that one).
-    pub fn set_last_fed_before(&mut self, last: Option<LastFed>) {
-        self.set_fed_before(last.into_iter().collect());
-    }
-
     /// The previous run's feeds ([`Program::set_fed_before`]) as their tags' repeat
     /// windows' starts, at the first scan after they were given.
     fn carry_repeat_window(&mut self, tick: Tick) {

@@ -35,7 +35,7 @@ impl Station {
         let mut cfg: plc::config::ProgramConfig = toml::from_str(CFG).unwrap();
         cfg.acquisition.repeat_window_ms = window_ms;
         let mut p = Program::new(cfg, &RateTable::paper(), Box::new(FixedRation), 1).unwrap();
-        p.set_last_fed_before(before);
+        p.set_fed_before(before.into_iter().collect());
         let inp = common::healthy_inputs();
         let mut s = Station {
             p,
