@@ -413,19 +413,18 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             target_g,
             predicted_g,
             hold_ms,
-        } => match rations.get(tag).filter(|r| **r - *target_g > 0.05) {
+            trimmed,
+        } => match trimmed {
             // Less than the roster's ration: the ration policy (the ledger's allowance)
-            // granted only what is left of the meal window's share or of the day's
-            // allowance, whichever is less.
-            Some(ration_g) => tracing::info!(
+            // granted only what one of its limits leaves, and says which.
+            Some(why) => tracing::info!(
                 feed_id,
                 tag,
                 target_g = format!("{target_g:.1}"),
-                ration_g = format!("{ration_g:.1}"),
+                ration_g = rations.get(tag).map(|r| format!("{r:.1}")),
                 predicted_g = format!("{predicted_g:.1}"),
                 hold_ms = format!("{hold_ms:.1}"),
-                "feed start, trimmed below the ration by the allowance: what is left of the \
-                 meal window's share or of the day's allowance, whichever is less"
+                "feed start, trimmed below the ration by the allowance: {why}"
             ),
             None => tracing::info!(
                 feed_id,

@@ -1147,8 +1147,8 @@ fn the_start_logs_the_roster_changes_once() {
 
 /// The log as a technician reads it: the e-stop's alarm line says what to do, a reset
 /// pressed while it is held is a warning that says why it was refused, a feed that the
-/// meal window's share trims below the roster's ration says so, with its figures at
-/// 0.1 g. Before, the alarm had no remedy, the refusal was `event=Reset { accepted: false
+/// meal window's share trims below the roster's ration says so and names the window, with
+/// its figures at 0.1 g. Before, the alarm had no remedy, the refusal was `event=Reset { accepted: false
 /// }` and the trimmed feed logged `target_g=` with every digit and no word of the trim.
 #[test]
 fn the_log_says_what_to_do_why_a_reset_was_refused_and_that_a_feed_was_trimmed() {
@@ -1189,6 +1189,12 @@ fn the_log_says_what_to_do_why_a_reset_was_refused_and_that_a_feed_was_trimmed()
     let start = line("feed start");
     assert!(
         start.contains("trimmed below the ration") && start.contains("ration_g=\"2000.0\""),
+        "{start}"
+    );
+    // Which of the allowance's limits trimmed it, with its figures (before session 55 the
+    // line said "the window's share or the day's allowance, whichever is less").
+    assert!(
+        start.contains("by the allowance: meal '") && start.contains("g left of its"),
         "{start}"
     );
     let target = start

@@ -514,6 +514,27 @@ async fn panel_in_chromium() {
         assert_eq!(got, json!(shown));
     }
 
+    // A feed's start says when the allowance trimmed it, and which limit did.
+    for (trimmed, shown) in [
+        (
+            json!("meal 'morning' (06:00-09:00) has 180 g left of its 400 g share"),
+            "feed #7: tag 300, 180 g (trimmed: meal 'morning' (06:00-09:00) has 180 g left \
+             of its 400 g share)",
+        ),
+        (Value::Null, "feed #7: tag 300, 300 g"),
+    ] {
+        let got = c
+            .execute(
+                "return describe({kind: 'feed_planned', feed_id: 7, tag: 300, \
+                 target_g: arguments[0] ? 180 : 300, predicted_g: 300, hold_ms: 500, \
+                 trimmed: arguments[0]});",
+                vec![trimmed],
+            )
+            .await
+            .unwrap();
+        assert_eq!(got, json!(shown));
+    }
+
     // Jog buttons only in maintenance; there, holding one moves the baffle and letting go
     // stops it.
     assert!(

@@ -26,6 +26,7 @@ impl RationPolicy for Guarded {
             Some(reason) => MealDecision::Refuse { reason },
             None => MealDecision::Feed {
                 grams: roster_ration_g,
+                trimmed: None,
             },
         }
     }

@@ -326,17 +326,52 @@ pub fn decide_meal(
             min
         ));
     }
-    let mut grams = left_window.min(left_day);
-    if roster_ration_g.is_finite() && roster_ration_g > 0.0 {
-        if roster_ration_g < min {
-            return refuse(format!(
-                "tag {}: roster ration {:.0} g is below the minimum meal {:.0} g",
-                animal.tag, roster_ration_g, min
-            ));
-        }
-        grams = grams.min(roster_ration_g);
+    let grams = left_window.min(left_day);
+    if !(roster_ration_g.is_finite() && roster_ration_g > 0.0) {
+        // No ration per feed: the meal is what is left, nothing was trimmed.
+        return MealDecision::Feed {
+            grams,
+            trimmed: None,
+        };
     }
-    MealDecision::Feed { grams }
+    if roster_ration_g < min {
+        return refuse(format!(
+            "tag {}: roster ration {:.0} g is below the minimum meal {:.0} g",
+            animal.tag, roster_ration_g, min
+        ));
+    }
+    if roster_ration_g <= grams {
+        return MealDecision::Feed {
+            grams: roster_ration_g,
+            trimmed: None,
+        };
+    }
+    // Trimmed: name the limit that left less than the ration (the window's share when both
+    // leave the same), with its figures, so a farmer can tell a meal's share from the day.
+    let trimmed = if left_window <= left_day {
+        format!(
+            "meal '{}' ({}-{}) has {:.0} g left of its {:.0} g share ({:.0} % of the day's {:.0} g)",
+            w.name,
+            hhmm(w.start),
+            hhmm(w.end),
+            left_window,
+            window_budget,
+            w.share * 100.0,
+            st.allowance_g()
+        )
+    } else {
+        format!(
+            "the day's allowance has {:.0} g left of {:.0} g (incl. {:.0} g carried over) since the {} reset",
+            left_day,
+            st.allowance_g(),
+            st.carry_g,
+            st.day
+        )
+    };
+    MealDecision::Feed {
+        grams,
+        trimmed: Some(trimmed),
+    }
 }
 
 fn hhmm(t: Time) -> String {

@@ -63,10 +63,10 @@ fn a_feed_counts_in_the_window_that_granted_it_however_late_it_closes() {
     }
     let restart = at("2026-03-10T22:10");
     let mut st = ledger::startup::start(&cfg, restart, |i| i.predicted_g).unwrap();
-    assert_eq!(
-        st.policy.decide(236, 300.0, restart),
-        MealDecision::Feed { grams: 250.0 },
-        "the night meal after an evening feed that closed at 22:05"
+    let night = st.policy.decide(236, 300.0, restart);
+    assert!(
+        matches!(night, MealDecision::Feed { grams, .. } if grams == 250.0),
+        "the night meal after an evening feed that closed at 22:05: {night:?}"
     );
 }
 
@@ -102,7 +102,7 @@ fn a_restart_with_a_clock_behind_the_ledger_feeds_nothing_until_it_passes_it() {
         let at_wrong_clock = st.policy.decide(236, 300.0, clock);
         let why = match &at_wrong_clock {
             MealDecision::Refuse { reason } => reason.clone(),
-            MealDecision::Feed { grams } => {
+            MealDecision::Feed { grams, .. } => {
                 panic!("restarted with the clock at {shown}: fed {grams} g")
             }
         };
@@ -124,7 +124,10 @@ fn a_restart_with_a_clock_behind_the_ledger_feeds_nothing_until_it_passes_it() {
         }
         assert_eq!(
             st.policy.decide(236, 300.0, at("2026-03-10T17:00")),
-            MealDecision::Feed { grams: 300.0 }
+            MealDecision::Feed {
+                grams: 300.0,
+                trimmed: None
+            }
         );
     }
 }
@@ -176,15 +179,15 @@ fn a_negative_measured_mass_is_kept_as_read_but_counts_zero_everywhere() {
         (300.0, 300.0, vec![300.0, 0.0], 0.0, 300.0),
         "(live fed, restarted fed, store intakes, counted, report fed)"
     );
-    assert_eq!(
-        (
-            live.decide(236, 300.0, now),
-            restarted.decide(236, 300.0, now)
-        ),
-        (
-            MealDecision::Feed { grams: 100.0 },
-            MealDecision::Feed { grams: 100.0 }
-        )
+    // The same meal, trimmed for the same reason.
+    let (l, r) = (
+        live.decide(236, 300.0, now),
+        restarted.decide(236, 300.0, now),
+    );
+    assert_eq!(l, r);
+    assert!(
+        matches!(l, MealDecision::Feed { grams, .. } if grams == 100.0),
+        "{l:?}"
     );
 }
 

@@ -193,9 +193,10 @@ fn a_forward_jump_moved_back_feeds_again_and_still_counts_the_moved_feeds() {
         }
         d => panic!("the evening meal was fed twice: {d:?}"),
     }
-    assert_eq!(
-        st.policy.decide(236, 300.0, at("2026-12-24T22:10")),
-        MealDecision::Feed { grams: 250.0 }
+    let night = st.policy.decide(236, 300.0, at("2026-12-24T22:10"));
+    assert!(
+        matches!(night, MealDecision::Feed { grams, .. } if grams == 250.0),
+        "{night:?}"
     );
     drop(st);
 

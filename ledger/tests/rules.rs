@@ -22,7 +22,15 @@ fn fed(local: &str, g: f64) -> Intake {
 
 fn grams(d: &MealDecision) -> f64 {
     match d {
-        MealDecision::Feed { grams } => *grams,
+        MealDecision::Feed { grams, .. } => *grams,
+        MealDecision::Refuse { reason } => panic!("refused: {reason}"),
+    }
+}
+
+/// Why a meal is less than the ration, if the policy trimmed it.
+fn trimmed(d: &MealDecision) -> Option<&str> {
+    match d {
+        MealDecision::Feed { trimmed, .. } => trimmed.as_deref(),
         MealDecision::Refuse { reason } => panic!("refused: {reason}"),
     }
 }
@@ -30,7 +38,7 @@ fn grams(d: &MealDecision) -> f64 {
 fn reason(d: &MealDecision) -> &str {
     match d {
         MealDecision::Refuse { reason } => reason,
-        MealDecision::Feed { grams } => panic!("fed {grams} g"),
+        MealDecision::Feed { grams, .. } => panic!("fed {grams} g"),
     }
 }
 
@@ -63,6 +71,45 @@ fn meal_is_the_smallest_of_ration_window_and_day() {
     );
     // No roster ration (0): the window's remainder.
     assert!((grams(&decide_meal(&r, &a, &i, 0.0, at("2026-03-10T17:00"))) - 350.0).abs() < 1e-9);
+}
+
+/// A meal less than the ration says which limit left only that much, with its figures: the
+/// window's share, or the day's allowance when less of it is left (before session 55 the
+/// log could only say "the window's share or the day's, whichever is less"). The full
+/// ration, and a meal with no roster ration to trim, say nothing.
+#[test]
+fn a_trimmed_meal_names_the_limit_that_trimmed_it() {
+    let cfg = config();
+    let r = cfg.rules().unwrap();
+    let a = ewe(&cfg);
+    assert_eq!(
+        trimmed(&decide_meal(&r, &a, &[], 300.0, at("2026-03-10T07:00"))),
+        None
+    );
+    // 300 g fed this morning: its 400 g share has 100 g left.
+    let i = [fed("2026-03-10T07:01", 300.0)];
+    let d = decide_meal(&r, &a, &i, 300.0, at("2026-03-10T07:05"));
+    let why = trimmed(&d).expect("a 100 g meal of a 300 g ration is trimmed");
+    assert!(
+        why.contains("meal 'morning' (06:00-09:00) has 100 g left of its 400 g share")
+            && why.contains("40 % of the day's 1000 g"),
+        "{why}"
+    );
+    // 700 g fed this morning (a measured feed over its plan): the evening's 350 g share is
+    // untouched but the day has 300 g left, below a 320 g ration.
+    let i = [fed("2026-03-10T07:01", 700.0)];
+    let d = decide_meal(&r, &a, &i, 320.0, at("2026-03-10T17:00"));
+    assert!((grams(&d) - 300.0).abs() < 1e-9, "{d:?}");
+    let why = trimmed(&d).expect("trimmed by the day");
+    assert!(
+        why.contains("the day's allowance has 300 g left of 1000 g"),
+        "{why}"
+    );
+    // No roster ration: the meal is what is left, not a trim.
+    assert_eq!(
+        trimmed(&decide_meal(&r, &a, &i, 0.0, at("2026-03-10T17:00"))),
+        None
+    );
 }
 
 #[test]
@@ -401,7 +448,7 @@ fn a_clock_behind_the_newest_feed_refuses_and_names_both_times() {
     ] {
         let why = match p.decide(236, 300.0, clock) {
             MealDecision::Refuse { reason } => reason,
-            MealDecision::Feed { grams } => panic!("clock {shown}: fed {grams} g"),
+            MealDecision::Feed { grams, .. } => panic!("clock {shown}: fed {grams} g"),
         };
         assert!(
             why.contains(&format!("the wall clock {shown} is earlier than the ledger's newest feed (2026-03-09 23:30:00 UTC)"))
@@ -444,7 +491,7 @@ fn a_forward_clock_jump_then_its_correction_does_not_feed_the_real_day_again() {
     let corrected = at("2026-03-10T08:00");
     let why = match p.decide(236, 300.0, corrected) {
         MealDecision::Refuse { reason } => reason,
-        MealDecision::Feed { grams } => panic!("fed the real morning again: {grams} g"),
+        MealDecision::Feed { grams, .. } => panic!("fed the real morning again: {grams} g"),
     };
     assert!(
         why.contains("earlier than the ledger's newest feed (2026-03-13 23:05:01 UTC)"),
@@ -489,7 +536,7 @@ mod prop {
             let mut fed: Vec<Intake> = Vec::new();
             for (m, ration) in mins {
                 let t = t0 + m * 60_000;
-                if let MealDecision::Feed { grams } = p.decide(236, ration, t) {
+                if let MealDecision::Feed { grams, .. } = p.decide(236, ration, t) {
                     prop_assert!(grams >= 50.0 - 1e-9);
                     p.record_fed(236, grams, t);
                     fed.push(Intake { wall_ms: t, grams });

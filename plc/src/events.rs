@@ -185,6 +185,10 @@ pub enum EventKind {
         target_g: f64,
         predicted_g: f64,
         hold_ms: f64,
+        /// Why the target is less than the roster's ration (the ration policy's limit:
+        /// [`crate::rations::MealDecision::Feed`]'s `trimmed`); none for the full ration.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        trimmed: Option<String>,
     },
     /// The baffle reached the opening; the timed hold started.
     FeedHoldStarted { feed_id: u64 },

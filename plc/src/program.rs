@@ -2593,9 +2593,11 @@ impl Program {
             );
             return None;
         };
-        let grams = match self.rations.decide(tag, animal.ration_g, tick.wall_ms) {
-            MealDecision::Feed { grams } if grams > 0.0 && grams.is_finite() => grams,
-            MealDecision::Feed { grams } => {
+        let (grams, trimmed) = match self.rations.decide(tag, animal.ration_g, tick.wall_ms) {
+            MealDecision::Feed { grams, trimmed } if grams > 0.0 && grams.is_finite() => {
+                (grams, trimmed)
+            }
+            MealDecision::Feed { grams, .. } => {
                 self.emit(
                     io,
                     tick,
@@ -2715,6 +2717,7 @@ impl Program {
                 target_g: grams,
                 predicted_g: predicted,
                 hold_ms,
+                trimmed,
             },
         );
         Some(State::AwaitIntent {

@@ -10,7 +10,14 @@
 #[serde(tag = "decision", rename_all = "snake_case")]
 pub enum MealDecision {
     /// Feed this many grams now.
-    Feed { grams: f64 },
+    Feed {
+        grams: f64,
+        /// Why `grams` is less than the roster's ration, when the policy trimmed it: which
+        /// of its limits left only that much (a meal window's share, the day's allowance).
+        /// The feed's start names it in the log and on the panel.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        trimmed: Option<String>,
+    },
     /// Do not feed; the reason goes to the event log.
     Refuse { reason: String },
 }
@@ -44,6 +51,7 @@ impl RationPolicy for FixedRation {
     fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
         MealDecision::Feed {
             grams: roster_ration_g,
+            trimmed: None,
         }
     }
     fn record_fed(&mut self, _tag: u64, _grams: f64, _wall_ms: i64) {}

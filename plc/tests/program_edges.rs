@@ -1512,6 +1512,7 @@ impl RationPolicy for Charges {
     fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
         MealDecision::Feed {
             grams: roster_ration_g,
+            trimmed: None,
         }
     }
     fn record_fed(&mut self, tag: u64, grams: f64, wall_ms: i64) {
@@ -1845,6 +1846,7 @@ impl RationPolicy for ClockCheck {
     fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
         MealDecision::Feed {
             grams: roster_ration_g,
+            trimmed: None,
         }
     }
     fn record_fed(&mut self, _tag: u64, _grams: f64, _wall_ms: i64) {}
@@ -2181,6 +2183,7 @@ impl RationPolicy for NewestGuard {
     fn decide(&mut self, _tag: u64, roster_ration_g: f64, _wall_ms: i64) -> MealDecision {
         MealDecision::Feed {
             grams: roster_ration_g,
+            trimmed: None,
         }
     }
     fn record_fed(&mut self, _tag: u64, _grams: f64, wall_ms: i64) {
