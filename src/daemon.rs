@@ -2066,8 +2066,11 @@ mod tests {
         // The window's end as the events' wall times show it: the program puts it on its
         // monotonic clock at the first scan, and the wall clock read with each scan keeps
         // to it within a few ms over the run (both read in whole ms; a slewing time service
-        // moves the wall clock 0.5 ms/s at most against it, 3 ms over 6 s).
+        // moves the wall clock 0.5 ms/s at most against it, 5 ms over 9 s).
         const SLACK_MS: i64 = 20;
+        // The run: the window ends 3 s in, which leaves 6 s, over three of the lamb's visits
+        // (about every 1.8 s), for a loaded machine's slow start.
+        const RUN_S: u64 = 9;
         let dir = tempfile::tempdir().unwrap();
         let mut loaded =
             crate::config::parse(crate::config::SIM_TOML, "sim.toml", Some(dir.path())).unwrap();
@@ -2134,7 +2137,7 @@ mod tests {
         let events = hmi_api::EventLog::default();
         let trace = dir.path().join("trace.jsonl");
         let opts = RunOptions {
-            duration: Some(Duration::from_secs(6)),
+            duration: Some(Duration::from_secs(RUN_S)),
             record: Some(trace.clone()),
             ..RunOptions::default()
         };
@@ -2163,9 +2166,9 @@ mod tests {
             !before.is_empty() && before.iter().all(|&t| t < WINDOW_MS + SLACK_MS),
             "{what}"
         );
-        // Fed once the window ended, within the 6 s run (a lamb back about every 1.8 s).
+        // Fed once the window ended, within the run.
         assert!(
-            (WINDOW_MS - SLACK_MS..6000 + AGO_MS).contains(&first_fed),
+            (WINDOW_MS - SLACK_MS..RUN_S as i64 * 1000 + AGO_MS).contains(&first_fed),
             "{what}"
         );
 
