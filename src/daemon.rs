@@ -530,7 +530,45 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
         EventKind::IoEnded { reason } => {
             tracing::info!(reason, "the program failed safe on the I/O side's end")
         }
-        other => tracing::info!(event = ?other, "event"),
+        EventKind::TagRepeatIgnored { tag } => {
+            tracing::debug!(tag, "tag read again within the repeat window: ignored")
+        }
+        EventKind::NoProfile { tag, profile } => tracing::warn!(
+            tag,
+            profile,
+            "no feed: the animal's profile is not in the station file (or named twice)"
+        ),
+        EventKind::RationNotFeasible { tag, reason } => {
+            tracing::warn!(tag, "no feed, the ration cannot be dispensed: {reason}")
+        }
+        EventKind::NotFed { tag, reason } => tracing::info!(tag, "not fed: {reason}"),
+        EventKind::FeedHoldStarted { feed_id } => {
+            tracing::debug!(feed_id, "baffle at the opening: the timed hold starts")
+        }
+        EventKind::AnimalLeft { feed_id, tag } => tracing::info!(
+            feed_id,
+            tag,
+            "the animal left during its feed: the trough's reading is not its feed (no measurement, nothing learned)"
+        ),
+        EventKind::Homed => tracing::info!("reference run done: the baffle is closed at home"),
+        EventKind::FillFall {
+            knee_g,
+            slope_pct_per_kg,
+        } => tracing::info!(
+            knee_g = format!("{knee_g:.0}"),
+            slope_pct_per_kg = format!("{slope_pct_per_kg:.2}"),
+            "learned: the rate falls as the bin empties (from knee_g dispensed since the refill)"
+        ),
+        EventKind::FillFallDropped => {
+            tracing::info!(
+                "learned: the rate no longer falls as the bin empties; fill term dropped"
+            )
+        }
+        EventKind::LearnReseeded { key, median } => tracing::info!(
+            key,
+            median = format!("{median:.3}"),
+            "learned: consecutive outliers agree, a lasting change; the key's history starts again from them"
+        ),
     }
 }
 

@@ -82,6 +82,10 @@ fn the_simulated_default_feeds_and_prints_a_summary() {
         stderr.contains("tag read") && stderr.contains("feed start"),
         "{stderr}"
     );
+    // Every event has a line of its own in words: the start's reference run too, which
+    // was once a Rust debug dump (`event=Homed`).
+    assert!(stderr.contains("reference run done"), "{stderr}");
+    assert!(!stderr.contains(" event="), "{stderr}");
     let f = feeds(None, dir.path());
     assert_eq!(f.len(), 1, "{f:?}");
     assert_eq!(f[0]["outcome"], "completed");
