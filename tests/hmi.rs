@@ -7,6 +7,7 @@ use fantoccini::actions::{
     InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction, TouchActions,
 };
 use fantoccini::{Client, Locator};
+use plc::events::EventKind;
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -533,6 +534,72 @@ async fn panel_in_chromium() {
             .await
             .unwrap();
         assert_eq!(got, json!(shown));
+    }
+
+    // Every event that carries a reason or a figure shows it on the panel, not only its
+    // kind's name (the events as the program serializes them).
+    for (kind, shown) in [
+        (
+            EventKind::NoProfile {
+                tag: 300,
+                profile: "Lamb".into(),
+            },
+            "tag 300 not fed: its profile \"Lamb\" is not in the station file (or named twice)",
+        ),
+        (
+            EventKind::RationNotFeasible {
+                tag: 477,
+                reason: "below the stroke mass".into(),
+            },
+            "tag 477 not fed: below the stroke mass",
+        ),
+        (
+            EventKind::PowerUpClose {
+                fast: true,
+                from_mm: Some(28.04),
+                why: "the drive kept its reference".into(),
+            },
+            "closing the baffle at the feed speed from 28.0 mm: the drive kept its reference",
+        ),
+        (
+            EventKind::PowerUpClose {
+                fast: false,
+                from_mm: None,
+                why: "the drive has no reference".into(),
+            },
+            "reference run closes the baffle: the drive has no reference",
+        ),
+        (
+            EventKind::DischargedOutsideFeed {
+                estimated_g: 41.6,
+                cause: "a jog in maintenance".into(),
+                state: None,
+            },
+            "42 g left the hopper outside a feed: a jog in maintenance",
+        ),
+        (
+            EventKind::AnimalLeft {
+                feed_id: 4,
+                tag: 236,
+            },
+            "feed #4: tag 236 left during its feed (not measured)",
+        ),
+        (
+            EventKind::FillFall {
+                knee_g: 3000.0,
+                slope_pct_per_kg: 1.24,
+            },
+            "the rate falls as the bin empties (1.2 %/kg from 3000 g)",
+        ),
+    ] {
+        let got = c
+            .execute(
+                "return describe(arguments[0]);",
+                vec![serde_json::to_value(&kind).unwrap()],
+            )
+            .await
+            .unwrap();
+        assert_eq!(got, json!(shown), "{kind:?}");
     }
 
     // Jog buttons only in maintenance; there, holding one moves the baffle and letting go
