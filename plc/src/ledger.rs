@@ -307,10 +307,62 @@ impl FeedStore for UnavailableStore {
 }
 
 /// Append-only JSON-lines store: one [`LedgerRequest`] per line, fsynced after each intent.
+///
+/// The start-up's questions (feeds left open, the largest feed id, each tag's latest feed)
+/// are answered from an [`Index`] read from the file once, at the first of them, and kept
+/// up to date by every append after it: a long journal is read once, not once a question.
+/// The store must be the file's only writer (the station's lock sees to that).
 #[derive(Debug)]
 pub struct JsonlStore {
     path: PathBuf,
     file: std::fs::File,
+    index: Option<Index>,
+}
+
+/// What [`JsonlStore`]'s queries need of the journal, record by record.
+#[derive(Debug, Default)]
+struct Index {
+    /// The tag of each feed id, from its intent.
+    tags: std::collections::HashMap<u64, u64>,
+    /// Feed ids with a result.
+    done: std::collections::HashSet<u64>,
+    /// Intents without a result (as yet), in journal order.
+    open: Vec<FeedIntent>,
+    max_feed_id: u64,
+    /// For each tag, its latest (by feed id) feed that dispensed: (feed id, end).
+    latest: std::collections::BTreeMap<u64, (u64, i64)>,
+}
+
+impl Index {
+    fn add(&mut self, r: &LedgerRequest) {
+        if let Some(id) = r.feed_id() {
+            self.max_feed_id = self.max_feed_id.max(id);
+        }
+        match r {
+            LedgerRequest::Intent(i) => {
+                self.tags.insert(i.feed_id, i.tag);
+                if !self.done.contains(&i.feed_id) {
+                    self.open.push(i.clone());
+                }
+            }
+            LedgerRequest::Result(r) => {
+                if self.done.insert(r.feed_id) {
+                    self.open.retain(|i| i.feed_id != r.feed_id);
+                }
+                // A result without its intent (before it) names no tag: left out.
+                if let Some(&tag) = self.tags.get(&r.feed_id).filter(|_| r.dispensed()) {
+                    let e = self
+                        .latest
+                        .entry(tag)
+                        .or_insert((r.feed_id, r.closed_wall_ms));
+                    if r.feed_id >= e.0 {
+                        *e = (r.feed_id, r.closed_wall_ms);
+                    }
+                }
+            }
+            LedgerRequest::Event(_) => {}
+        }
+    }
 }
 
 impl JsonlStore {
@@ -328,7 +380,20 @@ impl JsonlStore {
         Ok(JsonlStore {
             path: path.to_path_buf(),
             file,
+            index: None,
         })
+    }
+
+    /// The index, read from the file at the first call.
+    fn index(&mut self) -> Result<&Index, StoreError> {
+        if self.index.is_none() {
+            let mut ix = Index::default();
+            for r in Self::read_all(&self.path)? {
+                ix.add(&r);
+            }
+            self.index = Some(ix);
+        }
+        Ok(self.index.get_or_insert_with(Index::default))
     }
 
     fn append(&mut self, req: &LedgerRequest, sync: bool) -> Result<(), StoreError> {
@@ -336,6 +401,10 @@ impl JsonlStore {
         line.push('\n');
         let err = |e: std::io::Error| StoreError(format!("{}: {e}", self.path.display()));
         self.file.write_all(line.as_bytes()).map_err(err)?;
+        // In the file from here (synced or not: a later read sees it), so in the index.
+        if let Some(ix) = &mut self.index {
+            ix.add(req);
+        }
         if sync {
             self.file.sync_data().map_err(err)?;
         }
@@ -380,30 +449,13 @@ impl JsonlStore {
     /// feed id), where that feed ended at `since_wall_ms` or later (one dated ahead of the
     /// clock counts). Read after the start-up's results for the feeds left open are
     /// written, so that a feed a crash cut short counts too. By feed id.
-    pub fn fed_since(&self, since_wall_ms: i64) -> Result<Vec<LastFed>, StoreError> {
-        let mut tags = std::collections::HashMap::new();
-        let mut latest: std::collections::BTreeMap<u64, (u64, i64)> = Default::default();
-        for r in Self::read_all(&self.path)? {
-            match r {
-                LedgerRequest::Intent(i) => {
-                    tags.insert(i.feed_id, i.tag);
-                }
-                LedgerRequest::Result(r) if r.dispensed() => {
-                    // A result without its intent names no tag: left out.
-                    if let Some(&tag) = tags.get(&r.feed_id) {
-                        let e = latest.entry(tag).or_insert((r.feed_id, r.closed_wall_ms));
-                        if r.feed_id >= e.0 {
-                            *e = (r.feed_id, r.closed_wall_ms);
-                        }
-                    }
-                }
-                _ => {}
-            }
-        }
-        let mut fed: Vec<(u64, LastFed)> = latest
-            .into_iter()
+    pub fn fed_since(&mut self, since_wall_ms: i64) -> Result<Vec<LastFed>, StoreError> {
+        let mut fed: Vec<(u64, LastFed)> = self
+            .index()?
+            .latest
+            .iter()
             .filter(|(_, (_, closed))| *closed >= since_wall_ms)
-            .map(|(tag, (id, closed_wall_ms))| {
+            .map(|(&tag, &(id, closed_wall_ms))| {
                 (
                     id,
                     LastFed {
@@ -429,28 +481,10 @@ impl FeedStore for JsonlStore {
         self.append(&LedgerRequest::Event(event.clone()), false)
     }
     fn open_feeds(&mut self) -> Result<Vec<FeedIntent>, StoreError> {
-        let all = Self::read_all(&self.path)?;
-        let done: std::collections::HashSet<u64> = all
-            .iter()
-            .filter_map(|r| match r {
-                LedgerRequest::Result(r) => Some(r.feed_id),
-                _ => None,
-            })
-            .collect();
-        Ok(all
-            .into_iter()
-            .filter_map(|r| match r {
-                LedgerRequest::Intent(i) if !done.contains(&i.feed_id) => Some(i),
-                _ => None,
-            })
-            .collect())
+        Ok(self.index()?.open.clone())
     }
     fn max_feed_id(&mut self) -> Result<u64, StoreError> {
-        Ok(Self::read_all(&self.path)?
-            .iter()
-            .filter_map(LedgerRequest::feed_id)
-            .max()
-            .unwrap_or(0))
+        Ok(self.index()?.max_feed_id)
     }
 }
 
@@ -862,6 +896,81 @@ mod tests {
         assert_eq!(s.fed_since(0).unwrap(), vec![at(477, 2000), at(300, 4000)]);
         assert_eq!(s.fed_since(2001).unwrap(), vec![at(300, 4000)]);
         assert_eq!(s.fed_since(4001).unwrap(), vec![]);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// The index a store answers from once it has read the file, kept by its appends, gives
+    /// what a fresh read of the file gives, after every record: intents, results that
+    /// dispensed or not, a result for a feed without an intent, events.
+    #[test]
+    fn jsonl_index_kept_by_appends_answers_as_a_fresh_read() {
+        let dir = std::env::temp_dir().join(format!("plc-index-{}", std::process::id()));
+        let path = dir.join("feeds.jsonl");
+        let _ = std::fs::remove_file(&path);
+        let mut live = JsonlStore::open(&path).unwrap();
+        let answers = |s: &mut JsonlStore| {
+            (
+                s.open_feeds().unwrap(),
+                s.max_feed_id().unwrap(),
+                s.fed_since(0).unwrap(),
+                s.fed_since(3500).unwrap(),
+            )
+        };
+        // Read (and indexed) before the first record.
+        assert_eq!(answers(&mut live), (vec![], 0, vec![], vec![]));
+        let result = |id: u64, est: f64| FeedResult {
+            feed_id: id,
+            outcome: FeedOutcome::Completed,
+            actual_hold_ms: 350.0,
+            estimated_g: est,
+            measured_g: None,
+            closed_wall_ms: 1000 * id as i64,
+            basis: Some(EstimateBasis::Positions),
+            unread_ms: Some(0.0),
+        };
+        let tagged = |id: u64, tag: u64| FeedIntent { tag, ..intent(id) };
+        let homed = Event {
+            t_ms: 0.0,
+            wall_ms: 0,
+            kind: EventKind::Homed,
+        };
+        let steps: Vec<LedgerRequest> = vec![
+            LedgerRequest::Intent(tagged(1, 300)),
+            LedgerRequest::Intent(tagged(2, 236)),
+            LedgerRequest::Result(result(2, 450.0)),
+            LedgerRequest::Event(homed.clone()),
+            LedgerRequest::Result(result(9, 100.0)),
+            LedgerRequest::Result(result(1, 0.0)),
+            LedgerRequest::Intent(tagged(4, 300)),
+            LedgerRequest::Result(result(4, 300.0)),
+            LedgerRequest::Intent(tagged(5, 477)),
+            LedgerRequest::Intent(tagged(6, 236)),
+            LedgerRequest::Result(result(6, 450.0)),
+        ];
+        let mut seen = Vec::new();
+        for r in steps {
+            match &r {
+                LedgerRequest::Intent(i) => live.record_intent(i),
+                LedgerRequest::Result(x) => live.record_result(x),
+                LedgerRequest::Event(e) => live.record_event(e),
+            }
+            .unwrap();
+            let got = answers(&mut live);
+            let fresh = answers(&mut JsonlStore::open(&path).unwrap());
+            assert_eq!(got, fresh, "after {r:?}");
+            seen.push(got);
+        }
+        // The sequence reached the cases it is for: feed 5 open, 9 the largest id, the
+        // ewe's latest feed the 6th, the lamb's the 4th (its 1st dispensed nothing).
+        let at = |tag, ms| LastFed {
+            tag,
+            closed_wall_ms: ms,
+        };
+        let last = seen.last().unwrap();
+        assert_eq!(last.0.iter().map(|i| i.feed_id).collect::<Vec<_>>(), [5]);
+        assert_eq!(last.1, 9);
+        assert_eq!(last.2, vec![at(300, 4000), at(236, 6000)]);
+        assert_eq!(last.3, vec![at(300, 4000), at(236, 6000)]);
         let _ = std::fs::remove_dir_all(&dir);
     }
 
