@@ -1,6 +1,10 @@
 //! `[ledger]` configuration: database path, allowance settings, meal windows, carry-over,
 //! daily reset, time zone, feed dry matter and the roster seed.
 //!
+//! The roster seed is `[[ledger.animal]]`, or, in a station file without it, the program's
+//! own `[[animal]]` tables carrying the ledger's keys (the binary's loader gives them with
+//! [`LedgerConfig::seed_from_program_roster`]); [`SeedSource`] names the fields either way.
+//!
 //! Units are in the field names. [`LedgerConfig::validate`] lists every problem, naming the
 //! field (`ledger.meal[1].start_local: ...`); [`LedgerConfig::rules`] turns a valid
 //! configuration into the resolved [`crate::rules::Rules`].
@@ -40,9 +44,37 @@ pub struct LedgerConfig {
     /// Meal windows (`[[ledger.meal]]`).
     #[serde(default, rename = "meal")]
     pub meals: Vec<MealWindowConfig>,
-    /// Roster seed (`[[ledger.animal]]`): upserted into the database at start-up.
+    /// Roster seed (`[[ledger.animal]]`, or the station's `[[animal]]` tables:
+    /// [`LedgerConfig::seed_from_program_roster`]): upserted into the database at start-up.
     #[serde(default, rename = "animal")]
     pub animals: Vec<AnimalConfig>,
+    /// Where the station file wrote [`LedgerConfig::animals`] (not a key of the file).
+    #[serde(skip)]
+    seed_source: SeedSource,
+}
+
+/// Where a station file writes the ledger's roster seed, which decides the field names of
+/// its problems.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum SeedSource {
+    /// `[[ledger.animal]]`, a roster of its own beside the program's `[[animal]]`, which
+    /// must agree with it ([`LedgerConfig::roster_mismatches`]).
+    #[default]
+    LedgerAnimal,
+    /// The program's `[[animal]]` tables, which carry the ledger's keys (class, stage,
+    /// body_weight_kg, daily_allowance_g): one roster. Seed entry `i` is `animal[i]`, whose
+    /// tag, name and profile the program's own roster check covers.
+    ProgramRoster,
+}
+
+impl SeedSource {
+    /// The dotted field of `key` of seed entry `i`: `ledger.animal[i].key` or `animal[i].key`.
+    pub fn field(self, i: usize, key: &str) -> String {
+        match self {
+            SeedSource::LedgerAnimal => format!("ledger.animal[{i}].{key}"),
+            SeedSource::ProgramRoster => format!("animal[{i}].{key}"),
+        }
+    }
 }
 
 /// Largest `queue_capacity`. The queue is a `std::sync::mpsc::sync_channel`, which allocates
@@ -343,43 +375,69 @@ impl LedgerConfig {
                 format!("share_pct of the windows adds up to {share_sum}, not 100"),
             );
         }
+        errs.extend(self.seed_problems());
+        errs
+    }
+
+    /// The roster seed as the station file wrote it: `[[ledger.animal]]` unless
+    /// [`LedgerConfig::seed_from_program_roster`] gave it the program's `[[animal]]`.
+    pub fn seed_source(&self) -> SeedSource {
+        self.seed_source
+    }
+
+    /// Takes the program's roster as the roster seed: entry `i` is the station file's
+    /// `animal[i]`, and every problem of it is named so (`animal[1].body_weight_kg`).
+    pub fn seed_from_program_roster(&mut self, animals: Vec<AnimalConfig>) {
+        self.animals = animals;
+        self.seed_source = SeedSource::ProgramRoster;
+    }
+
+    /// Every problem of the roster seed, each at its field ([`SeedSource::field`]). Of a
+    /// seed taken from the program's roster, the tag, name and profile are the program's
+    /// and checked with its roster (duplicates, an unknown profile), not again here.
+    fn seed_problems(&self) -> Vec<String> {
+        let mut errs = Vec::new();
+        let own = self.seed_source == SeedSource::LedgerAnimal;
         let mut seen = std::collections::HashSet::new();
         for (i, a) in self.animals.iter().enumerate() {
-            let f = |x: &str| format!("animal[{i}].{x}");
-            if !seen.insert(a.tag) {
-                bad(&f("tag"), format!("tag {} appears twice", a.tag));
+            let field = |x: &str| self.seed_source.field(i, x);
+            let mut bad = |field: String, msg: String| errs.push(format!("{field}: {msg}"));
+            if own && !seen.insert(a.tag) {
+                bad(field("tag"), format!("tag {} appears twice", a.tag));
             }
             if a.tag > i64::MAX as u64 {
                 bad(
-                    &f("tag"),
+                    field("tag"),
                     format!("{} does not fit the ledger (max 2^63-1)", a.tag),
                 );
             }
-            if a.name.trim().is_empty() {
-                bad(&f("name"), "must not be empty".into());
-            } else if let Some(j) = self.animals[..i].iter().position(|b| b.name == a.name) {
-                bad(
-                    &f("name"),
-                    format!(
-                        "duplicate name {:?}: animal[{j}] (tag {}) has it too (tag {})",
-                        a.name, self.animals[j].tag, a.tag
-                    ),
-                );
-            }
-            if a.profile.trim().is_empty() {
-                bad(&f("profile"), "must not be empty".into());
+            if own {
+                if a.name.trim().is_empty() {
+                    bad(field("name"), "must not be empty".into());
+                } else if let Some(j) = self.animals[..i].iter().position(|b| b.name == a.name) {
+                    bad(
+                        field("name"),
+                        format!(
+                            "duplicate name {:?}: animal[{j}] (tag {}) has it too (tag {})",
+                            a.name, self.animals[j].tag, a.tag
+                        ),
+                    );
+                }
+                if a.profile.trim().is_empty() {
+                    bad(field("profile"), "must not be empty".into());
+                }
             }
             if !(a.body_weight_kg.is_finite() && a.body_weight_kg > 0.0 && a.body_weight_kg < 300.0)
             {
                 bad(
-                    &f("body_weight_kg"),
+                    field("body_weight_kg"),
                     format!("{} must be in (0, 300)", a.body_weight_kg),
                 );
             }
             if let Some(g) = a.daily_allowance_g
                 && !(g.is_finite() && g >= 0.0)
             {
-                bad(&f("daily_allowance_g"), format!("{g} must be >= 0"));
+                bad(field("daily_allowance_g"), format!("{g} must be >= 0"));
             }
         }
         errs
@@ -388,7 +446,8 @@ impl LedgerConfig {
     /// Differences between the ledger's roster seed and the program's roster, given as
     /// (tag, name, profile) in the program's order (`animal[j]`): tags on one and not the
     /// other, and names or profiles that disagree. A feed is recorded under the program's
-    /// name and reported under the ledger's, so the two must agree.
+    /// name and reported under the ledger's, so the two must agree. A seed taken from the
+    /// program's roster ([`SeedSource::ProgramRoster`]) agrees with it by construction.
     pub fn roster_mismatches<'a>(
         &self,
         program: impl IntoIterator<Item = (u64, &'a str, &'a str)>,
@@ -462,9 +521,11 @@ impl LedgerConfig {
             };
             if most < min {
                 out.push(format!(
-                    "ledger.animal[{i}].{field}: {what} is below ledger.min_meal_g ({min} g): \
-                     {:?} (tag {}) would be refused at every visit",
-                    a.name, a.tag
+                    "{}: {what} is below ledger.min_meal_g ({min} g): {:?} (tag {}) would be \
+                     refused at every visit",
+                    self.seed_source.field(i, field),
+                    a.name,
+                    a.tag
                 ));
                 continue;
             }

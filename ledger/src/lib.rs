@@ -32,7 +32,7 @@ pub mod startup;
 pub mod stats;
 pub mod store;
 
-pub use config::{AnimalClass, AnimalConfig, LedgerConfig, MealWindowConfig, Stage};
+pub use config::{AnimalClass, AnimalConfig, LedgerConfig, MealWindowConfig, SeedSource, Stage};
 pub use policy::DailyAllowancePolicy;
 pub use store::{FeedRow, RecoveredFeed, RosterEntry, SqliteStore, UnavailableStore};
 

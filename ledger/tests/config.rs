@@ -259,3 +259,34 @@ fn an_allowance_or_its_share_below_the_minimum_meal_is_refused() {
     // 0 g: an animal not to be fed.
     assert!(with(&|c| c.animals[0].daily_allowance_g = Some(0.0)).is_empty());
 }
+
+/// A roster seed taken from the station's `[[animal]]` tables is checked as
+/// `[[ledger.animal]]` is, its problems named at `animal[i]`; the tag, name and profile
+/// are the program's roster's, whose own check covers them (not said twice).
+#[test]
+fn a_seed_from_the_program_roster_names_its_problems_at_the_animal_tables() {
+    let mut c = common::config();
+    assert_eq!(c.seed_source(), ledger::SeedSource::LedgerAnimal);
+    let mut seed = c.animals.clone();
+    seed[1].body_weight_kg = -2.0;
+    seed[1].name = seed[0].name.clone();
+    seed[0].daily_allowance_g = Some(40.0);
+    c.seed_from_program_roster(seed.clone());
+    assert_eq!(c.seed_source(), ledger::SeedSource::ProgramRoster);
+    assert_eq!(c.animals, seed);
+    assert_eq!(
+        c.validate(),
+        ["animal[1].body_weight_kg: -2 must be in (0, 300)"]
+    );
+    c.animals[1].body_weight_kg = 15.2;
+    let p = c.allowance_problems();
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert!(
+        p[0].starts_with("animal[0].daily_allowance_g: 40 g is below ledger.min_meal_g (50 g)"),
+        "{p:?}"
+    );
+    // The same seed as [[ledger.animal]]: the duplicate name is the ledger's to say.
+    let mut own = common::config();
+    own.animals = c.animals.clone();
+    has(&own.validate(), "ledger.animal[1].name", "duplicate name");
+}
