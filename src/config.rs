@@ -158,7 +158,7 @@ pub struct StationConfig {
     #[serde(rename = "profile")]
     pub profiles: Vec<Profile>,
     #[serde(rename = "animal")]
-    pub roster: Vec<RosterEntry>,
+    pub roster: Vec<AnimalSection>,
     #[serde(default)]
     pub plant: plant::PlantConfig,
     /// The SQLite ledger, allowances and meal windows (with `station.ledger = "sqlite"`).
@@ -171,6 +171,77 @@ pub struct StationConfig {
     #[serde(default)]
     pub hmi: Option<HmiSection>,
 }
+
+/// One `[[animal]]`: the program's roster entry and, for the SQLite ledger, the ledger's keys
+/// of the animal. With `station.ledger = "sqlite"` and no `[[ledger.animal]]` the tables are
+/// the ledger's roster seed as well ([`SEED_KEYS`] then required in each, [`roster_seed`]);
+/// beside `[[ledger.animal]]`, or with the "jsonl" ledger, the ledger's keys are refused.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnimalSection {
+    /// Ear tag number as the reader reports it.
+    pub tag: u64,
+    pub name: String,
+    /// The feeding profile (a `[[profile]]` name).
+    pub profile: String,
+    /// Ration per feed, g as fed (the daily allowance can make a meal smaller or refuse it).
+    pub ration_g: f64,
+    /// The ledger's animal class.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub class: Option<ledger::AnimalClass>,
+    /// Physiological stage: the row of the dry-matter table.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub stage: Option<ledger::Stage>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub body_weight_kg: Option<f64>,
+    /// Explicit daily allowance, g as fed; from the dry-matter table if absent.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub daily_allowance_g: Option<f64>,
+}
+
+impl AnimalSection {
+    /// The program's roster entry.
+    pub fn roster_entry(&self) -> RosterEntry {
+        RosterEntry {
+            tag: self.tag,
+            name: self.name.clone(),
+            profile: self.profile.clone(),
+            ration_g: self.ration_g,
+        }
+    }
+
+    /// The ledger's keys this table has, in the order of [`LEDGER_KEYS`].
+    pub fn ledger_keys(&self) -> Vec<&'static str> {
+        let has = [
+            self.class.is_some(),
+            self.stage.is_some(),
+            self.body_weight_kg.is_some(),
+            self.daily_allowance_g.is_some(),
+        ];
+        LEDGER_KEYS
+            .iter()
+            .zip(has)
+            .filter_map(|(k, has)| has.then_some(*k))
+            .collect()
+    }
+
+    /// The ledger's roster seed entry of this animal, if the table has every [`SEED_KEYS`].
+    pub fn seed_entry(&self) -> Option<ledger::AnimalConfig> {
+        Some(ledger::AnimalConfig {
+            tag: self.tag,
+            name: self.name.clone(),
+            class: self.class?,
+            stage: self.stage?,
+            body_weight_kg: self.body_weight_kg?,
+            profile: self.profile.clone(),
+            daily_allowance_g: self.daily_allowance_g,
+        })
+    }
+}
+
+/// The keys of the ledger's roster seed that an `[[animal]]` may carry (and the order
+/// [`AnimalSection::ledger_keys`] names them in).
+pub const LEDGER_KEYS: &[&str] = &["class", "stage", "body_weight_kg", "daily_allowance_g"];
 
 impl StationConfig {
     /// The station has a load cell: `[bus.scale]` on a field bus (`station.io = "bus"`), the
@@ -258,7 +329,7 @@ impl Loaded {
             safety: c.safety.clone(),
             feed: c.feed.clone(),
             profiles: c.profiles.clone(),
-            roster: c.roster.clone(),
+            roster: c.roster.iter().map(AnimalSection::roster_entry).collect(),
             load_cell: c.load_cell(),
         }
     }
@@ -536,7 +607,8 @@ fn bus_unit_issues(b: &fieldbus::config::BusConfig, a: &AcquisitionConfig) -> Ve
 /// The keys a station file must have, by table: `""` is the file itself, `[]` each table of
 /// an array of tables. A table not listed, and a key not listed in a table that is, has a
 /// default (`[plant]`, `[bus.link]` and `[bus.faults]` entirely). A bus line needs its
-/// transport's keys as well ([`RTU_KEYS`], [`TCP_KEYS`]). The typed sections decide; a test
+/// transport's keys as well ([`RTU_KEYS`], [`TCP_KEYS`]), and an `[[animal]]` that is the
+/// ledger's roster seed the seed's ([`SEED_KEYS`]). The typed sections decide; a test
 /// checks this list against them key by key.
 const REQUIRED: &[(&str, &[&str])] = &[
     (
@@ -645,6 +717,11 @@ const REQUIRED: &[(&str, &[&str])] = &[
 const RTU_KEYS: &[&str] = &["path", "baud", "parity", "stop_bits"];
 /// The keys a `transport = "tcp"` line needs besides the common ones.
 const TCP_KEYS: &[&str] = &["address"];
+/// The keys each `[[animal]]` needs besides the common ones when the tables are the ledger's
+/// roster seed: `station.ledger = "sqlite"` and no `[[ledger.animal]]` ([`roster_seed`]).
+/// Optional for the typed parse, which cannot see the other tables: [`missing_keys`] names
+/// them.
+const SEED_KEYS: &[&str] = &["class", "stage", "body_weight_kg"];
 
 /// The tables at a [`REQUIRED`] path in `root`, each with its dotted path.
 fn tables_at<'a>(root: &'a toml::Table, section: &str) -> Vec<(String, &'a toml::Table)> {
@@ -681,10 +758,31 @@ fn tables_at<'a>(root: &'a toml::Table, section: &str) -> Vec<(String, &'a toml:
     at
 }
 
+/// The problem of a required `key` missing in the table at `path` (of [`REQUIRED`]'s
+/// `section`), `why` saying what requires it beyond the table (`""` for the table itself).
+fn missing(section: &str, path: &str, key: &str, why: &str) -> ConfigIssue {
+    // A table the file lacks is a problem of the whole file: no field to name.
+    let within = match section.strip_suffix("[]") {
+        _ if section.is_empty() => "the file".to_string(),
+        Some(array) => format!("each [[{array}]]"),
+        None => format!("[{section}]"),
+    };
+    let field = if path.is_empty() {
+        String::new()
+    } else {
+        format!("{path}.{key}")
+    };
+    ConfigIssue::at(
+        &field,
+        format!("missing field `{key}` (required in {within}{why})"),
+    )
+}
+
 /// Every required key the file lacks, each at its table: serde names only the first one
 /// it meets, so a file written from scratch took one `check` round per missing key. A
 /// section that a choice needs (`io = "bus"`: `[bus]`; `ledger = "sqlite"`: `[ledger]`) is
-/// named too. Empty when the text is not TOML (the parser's error says that).
+/// named too, and so are the [`SEED_KEYS`] of a roster that is the ledger's seed
+/// ([`seed_keys_missing`]). Empty when the text is not TOML (the parser's error says that).
 fn missing_keys(text: &str) -> Vec<ConfigIssue> {
     let Ok(root) = toml::from_str::<toml::Table>(text) else {
         return Vec::new();
@@ -692,21 +790,7 @@ fn missing_keys(text: &str) -> Vec<ConfigIssue> {
     let mut out = Vec::new();
     let mut lacks = |section: &str, path: &str, table: &toml::Table, key: &str, why: &str| {
         if !table.contains_key(key) {
-            // A table the file lacks is a problem of the whole file: no field to name.
-            let within = match section.strip_suffix("[]") {
-                _ if section.is_empty() => "the file".to_string(),
-                Some(array) => format!("each [[{array}]]"),
-                None => format!("[{section}]"),
-            };
-            let field = if path.is_empty() {
-                String::new()
-            } else {
-                format!("{path}.{key}")
-            };
-            out.push(ConfigIssue::at(
-                &field,
-                format!("missing field `{key}` (required in {within}{why})"),
-            ));
+            out.push(missing(section, path, key, why));
         }
     };
     for (section, keys) in REQUIRED {
@@ -733,6 +817,85 @@ fn missing_keys(text: &str) -> Vec<ConfigIssue> {
         }
         if is("ledger", "sqlite") {
             lacks("", "", &root, "ledger", " with station.ledger = \"sqlite\"");
+        }
+    }
+    out.extend(seed_keys_missing(&root));
+    out
+}
+
+/// The [`SEED_KEYS`] each `[[animal]]` lacks when the tables are the ledger's roster seed:
+/// `station.ledger = "sqlite"` and no `[[ledger.animal]]` (the rule [`roster_seed`] follows
+/// on the typed file). Called by [`missing_keys`] when the typed parse fails and by
+/// [`parse`] when it does not (the keys are optional to it).
+fn seed_keys_missing(root: &toml::Table) -> Vec<ConfigIssue> {
+    let sqlite = root
+        .get("station")
+        .and_then(|s| s.get("ledger"))
+        .and_then(toml::Value::as_str)
+        == Some("sqlite");
+    let ledger_roster = root
+        .get("ledger")
+        .and_then(|l| l.get("animal"))
+        .and_then(toml::Value::as_array)
+        .is_some_and(|a| !a.is_empty());
+    if !sqlite || ledger_roster {
+        return Vec::new();
+    }
+    let why = " with station.ledger = \"sqlite\" and no [[ledger.animal]]";
+    let mut out = Vec::new();
+    for (path, table) in tables_at(root, "animal[]") {
+        for key in SEED_KEYS {
+            if !table.contains_key(*key) {
+                out.push(missing("animal[]", &path, key, why));
+            }
+        }
+    }
+    out
+}
+
+/// The ledger's roster seed from the program's roster, and what is wrong with the ledger's
+/// keys on `[[animal]]`. With `station.ledger = "sqlite"`, a `[ledger]` section and no
+/// `[[ledger.animal]]`, the `[[animal]]` tables are the seed (entry `i` is `animal[i]`),
+/// given to the ledger when each has the [`SEED_KEYS`] (a missing one is named by
+/// [`seed_keys_missing`]); then the ledger's checks of the seed name `animal[i].KEY`. Beside
+/// `[[ledger.animal]]` (the two-roster form, checked against `[[animal]]` by
+/// [`ledger::LedgerConfig::roster_mismatches`]) or with the "jsonl" ledger, which reads none
+/// of them, each of the ledger's keys on an `[[animal]]` is refused.
+fn roster_seed(config: &mut StationConfig) -> Vec<ConfigIssue> {
+    let sqlite = config.station.ledger == LedgerKind::Sqlite;
+    let ledger_roster = config
+        .ledger
+        .as_ref()
+        .is_some_and(|l| !l.animals.is_empty());
+    if sqlite && !ledger_roster {
+        if let Some(l) = config.ledger.as_mut()
+            && let Some(seed) = config
+                .roster
+                .iter()
+                .map(AnimalSection::seed_entry)
+                .collect()
+        {
+            l.seed_from_program_roster(seed);
+        }
+        return Vec::new();
+    }
+    let mut out = Vec::new();
+    for (i, a) in config.roster.iter().enumerate() {
+        for key in a.ledger_keys() {
+            let message = if sqlite {
+                format!(
+                    "this file lists the ledger's roster as [[ledger.animal]] too: use one of \
+                     the two, the ledger's keys ({}) on every [[animal]] and no \
+                     [[ledger.animal]], or [[ledger.animal]] alone and none of these keys on \
+                     [[animal]]",
+                    LEDGER_KEYS.join(", ")
+                )
+            } else {
+                "only the sqlite ledger (station.ledger = \"sqlite\") reads this key; this \
+                 station's ledger is \"jsonl\" (fixed rations, no allowances): remove it"
+                    .to_string()
+            };
+            out.push(ConfigIssue::at(&format!("animal[{i}].{key}"), message));
         }
     }
     out
@@ -788,7 +951,12 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             return Err(ConfigError { problems });
         }
     };
-    let mut issues = Vec::new();
+    // The roster seed's keys, which the typed parse takes as optional (whether they are
+    // required depends on other tables), then the seed itself.
+    let mut issues = toml::from_str::<toml::Table>(text)
+        .map(|root| seed_keys_missing(&root))
+        .unwrap_or_default();
+    issues.extend(roster_seed(&mut config));
     let rates = match &config.feed.rates_file {
         Some(f) => {
             let path = base.map(|b| b.join(f)).unwrap_or_else(|| PathBuf::from(f));
@@ -1012,12 +1180,17 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
                 issues.push(located(&p, "ledger"));
             }
             issues.extend(ledger_unit_issues(l));
-            let program = config
-                .roster
-                .iter()
-                .map(|r| (r.tag, r.name.as_str(), r.profile.as_str()));
-            for p in l.roster_mismatches(program) {
-                issues.push(located(&p, "ledger"));
+            // Two rosters must agree. Without `[[ledger.animal]]` there is one: the program's
+            // is the seed ([`roster_seed`]), or its missing keys are said, or with "jsonl"
+            // nothing reads a seed.
+            if !l.animals.is_empty() {
+                let program = config
+                    .roster
+                    .iter()
+                    .map(|r| (r.tag, r.name.as_str(), r.profile.as_str()));
+                for p in l.roster_mismatches(program) {
+                    issues.push(located(&p, "ledger"));
+                }
             }
             // The allowance policy refuses a roster ration below the minimum meal at every
             // visit (ledger::rules::decide_meal); the "jsonl" ledger feeds fixed rations and
@@ -1214,7 +1387,8 @@ mod tests {
         tcp["bus"].as_table_mut().unwrap()["line"] = vec![toml::Value::Table(line)].into();
         let tcp = toml::to_string(&tcp).unwrap();
         let mut checked = 0;
-        for text in [station, tcp, SIM_TOML.to_string()] {
+        // The two-roster form for the keys of `[[ledger.animal]]`.
+        for text in [station, tcp, SIM_TOML.to_string(), TWO_ROSTERS.to_string()] {
             let root: toml::Table = toml::from_str(&text).unwrap();
             let _: StationConfig = toml::Value::Table(root.clone()).try_into().unwrap();
             for (section, keys) in REQUIRED {
@@ -1333,28 +1507,275 @@ mod tests {
         );
     }
 
+    /// config/sim.toml as shipped before session 56, with the ledger's roster apart in
+    /// `[[ledger.animal]]` (the two-roster form, which still loads).
+    const TWO_ROSTERS: &str = include_str!("../tests/configs/sim-two-rosters.toml");
+
     #[test]
     fn every_semantic_problem_is_reported_with_line_and_field() {
-        let text = SIM_TOML
-            .replace("speed_mm_per_s = 200.0", "speed_mm_per_s = -1.0")
-            .replacen("profile = \"Lamb\"", "profile = \"Lam\"", 1);
-        let e = parse(&text, "bad.toml", None).unwrap_err();
-        // The speed, the roster's profile, and the ledger roster that now disagrees with it.
-        assert_eq!(e.problems.len(), 3, "{e}");
-        assert!(e.problems[2].field.starts_with("ledger.animal["), "{e}");
-        let speed = &e.problems[0];
-        assert_eq!(speed.field, "servo.speed_mm_per_s");
-        let want = text
-            .lines()
-            .position(|l| l.starts_with("speed_mm_per_s"))
+        // One roster: the speed and the roster's profile. Two rosters: and the ledger's
+        // roster, which now disagrees with the program's.
+        for (file, problems) in [(SIM_TOML, 2), (TWO_ROSTERS, 3)] {
+            let text = file
+                .replace("speed_mm_per_s = 200.0", "speed_mm_per_s = -1.0")
+                .replacen("profile = \"Lamb\"", "profile = \"Lam\"", 1);
+            let e = parse(&text, "bad.toml", None).unwrap_err();
+            assert_eq!(e.problems.len(), problems, "{e}");
+            if problems == 3 {
+                assert!(e.problems[2].field.starts_with("ledger.animal["), "{e}");
+            }
+            let speed = &e.problems[0];
+            assert_eq!(speed.field, "servo.speed_mm_per_s");
+            let want = text
+                .lines()
+                .position(|l| l.starts_with("speed_mm_per_s"))
+                .unwrap()
+                + 1;
+            assert_eq!(speed.line, want);
+            assert_eq!(speed.column, 18);
+            let prof = &e.problems[1];
+            assert!(prof.field.starts_with("animal[") && prof.field.ends_with("].profile"));
+            assert!(prof.message.contains("Lam"));
+            assert!(e.to_string().starts_with("bad.toml:"));
+        }
+    }
+
+    /// `text` with the line that starts with `start` (the first one) taken out.
+    fn without_line(text: &str, start: &str) -> String {
+        let at = text.find(&format!("\n{start}")).unwrap() + 1;
+        let end = at + text[at..].find('\n').unwrap() + 1;
+        format!("{}{}", &text[..at], &text[end..])
+    }
+
+    /// The line (1-based) of the `n`th (0-based) `[[animal]]` header of `text`.
+    fn animal_header(text: &str, n: usize) -> usize {
+        text.lines()
+            .enumerate()
+            .filter(|(_, l)| *l == "[[animal]]")
+            .nth(n)
             .unwrap()
-            + 1;
-        assert_eq!(speed.line, want);
-        assert_eq!(speed.column, 18);
-        let prof = &e.problems[1];
-        assert!(prof.field.starts_with("animal[") && prof.field.ends_with("].profile"));
-        assert!(prof.message.contains("Lam"));
-        assert!(e.to_string().starts_with("bad.toml:"));
+            .0
+            + 1
+    }
+
+    /// One roster: with the sqlite ledger and no `[[ledger.animal]]`, the `[[animal]]`
+    /// tables are the ledger's roster seed (class, stage and weight from them), the seed
+    /// the two-roster form gives; the SQLite ledger's roster has them after the start.
+    #[test]
+    fn the_animal_tables_seed_the_ledger_without_ledger_animal() {
+        let one = parse(SIM_TOML, "sim.toml", None).unwrap();
+        let two = parse(TWO_ROSTERS, "old.toml", None).unwrap();
+        let (lo, lt) = (
+            one.config.ledger.as_ref().unwrap(),
+            two.config.ledger.as_ref().unwrap(),
+        );
+        assert_eq!(lo.seed_source(), ledger::SeedSource::ProgramRoster);
+        assert_eq!(lt.seed_source(), ledger::SeedSource::LedgerAnimal);
+        assert_eq!(lo.animals.len(), 3);
+        assert_eq!(lo.animals, lt.animals);
+        let ram = &lo.animals[2];
+        assert_eq!(
+            (ram.tag, ram.class, ram.stage, ram.body_weight_kg),
+            (
+                477,
+                ledger::AnimalClass::Ram,
+                ledger::Stage::Maintenance,
+                65.7
+            )
+        );
+        // The program's roster is the same either way.
+        assert_eq!(one.program().roster, two.program().roster);
+
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = lo.clone();
+        cfg.path = dir.path().join("ledger.db");
+        let now = 1_780_000_000_000;
+        let st = ledger::startup::start(&cfg, now, |_| 0.0).unwrap();
+        assert_eq!(st.roster_changes.len(), 3, "{:?}", st.roster_changes);
+        let roster = st.store.roster().unwrap();
+        let lamb = roster.iter().find(|a| a.tag == 300).unwrap();
+        assert_eq!(
+            (
+                lamb.name.as_str(),
+                lamb.class,
+                lamb.stage,
+                lamb.body_weight_kg,
+                lamb.profile.as_str()
+            ),
+            (
+                "lamb-300",
+                ledger::AnimalClass::Lamb,
+                ledger::Stage::EarlyWeanedLamb,
+                15.2,
+                "Lamb"
+            )
+        );
+        assert_eq!(roster.len(), 3);
+    }
+
+    /// One roster: every `[[animal]]` lacking class, stage or body_weight_kg is named at
+    /// once, each key at its table, as a missing required key is; with other keys missing
+    /// (the typed parse fails) too.
+    #[test]
+    fn the_seed_keys_missing_from_the_animal_tables_are_named_at_once() {
+        let text = without_line(SIM_TOML, "class = \"lamb\"");
+        let text = without_line(&text, "stage = \"maintenance\"");
+        let text = without_line(&text, "body_weight_kg = 65.7");
+        let why = "(required in each [[animal]] with station.ledger = \"sqlite\" and no \
+                   [[ledger.animal]])";
+        let e = parse(&text, "one.toml", None).unwrap_err();
+        let got: Vec<_> = e
+            .problems
+            .iter()
+            .map(|p| (p.field.as_str(), p.line, p.column))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("animal[0].class", animal_header(&text, 0), 1),
+                ("animal[1].stage", animal_header(&text, 1), 1),
+                ("animal[2].body_weight_kg", animal_header(&text, 2), 1),
+            ],
+            "{e}"
+        );
+        assert_eq!(
+            e.problems[0].to_string(),
+            format!(
+                "one.toml:{}:1: animal[0].class: missing field `class` {why}",
+                animal_header(&text, 0)
+            )
+        );
+        // Beside a key the typed sections require: all of them in the one run.
+        let scratch = without_line(&text, "jog_speed_mm_per_s");
+        let e = parse(&scratch, "one.toml", None).unwrap_err();
+        let got: Vec<_> = e.problems.iter().map(|p| p.field.as_str()).collect();
+        assert_eq!(
+            got,
+            [
+                "servo.jog_speed_mm_per_s",
+                "animal[0].class",
+                "animal[1].stage",
+                "animal[2].body_weight_kg"
+            ],
+            "{e}"
+        );
+        assert!(e.problems[3].message.ends_with(why), "{e}");
+        // With [[ledger.animal]] the program's roster needs none of them.
+        let old = without_line(TWO_ROSTERS, "jog_speed_mm_per_s");
+        let e = parse(&old, "old.toml", None).unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+    }
+
+    /// One roster: a bad value of the ledger's is refused as `[[ledger.animal]]`'s is, at
+    /// the `[[animal]]` key; the program's tag, name and profile once, by the program.
+    #[test]
+    fn the_ledger_checks_the_animal_tables_at_their_keys() {
+        let text = SIM_TOML.replacen("body_weight_kg = 51.3", "body_weight_kg = -1.0", 1);
+        let e = parse(&text, "one.toml", None).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "one.toml:{}:18: animal[1].body_weight_kg: -1 must be in (0, 300)",
+                line_of(&text, "body_weight_kg = -1.0")
+            )
+        );
+        let text = SIM_TOML.replacen(
+            "body_weight_kg = 15.2",
+            "body_weight_kg = 15.2\ndaily_allowance_g = 100.0",
+            1,
+        );
+        let e = parse(&text, "one.toml", None).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            format!(
+                "one.toml:{}:21: animal[0].daily_allowance_g: 100 g is below \
+                 ledger.min_meal_g (150 g): \"lamb-300\" (tag 300) would be refused at every \
+                 visit",
+                line_of(&text, "daily_allowance_g = 100.0")
+            )
+        );
+        // An unknown class: the parser's word, at the key.
+        let text = SIM_TOML.replacen("class = \"ewe\"", "class = \"ewes\"", 1);
+        let e = parse(&text, "one.toml", None).unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        let p = &e.problems[0];
+        assert_eq!(
+            (p.field.as_str(), p.line),
+            ("animal[1].class", line_of(&text, "class = \"ewes\"")),
+            "{e}"
+        );
+        assert!(p.message.contains("unknown variant `ewes`"), "{e}");
+        // A duplicate name, said by the program's check alone.
+        let text = SIM_TOML.replacen("name = \"ewe-236\"", "name = \"lamb-300\"", 1);
+        let e = parse(&text, "one.toml", None).unwrap_err();
+        assert_eq!(e.problems.len(), 1, "{e}");
+        assert_eq!(e.problems[0].field, "animal[1].name", "{e}");
+    }
+
+    /// The ledger's keys on `[[animal]]` beside `[[ledger.animal]]` are refused at each
+    /// key, saying to use one of the two forms.
+    #[test]
+    fn one_roster_and_two_at_once_are_refused() {
+        let text = TWO_ROSTERS.replacen(
+            "ration_g = 450.0",
+            "ration_g = 450.0\nclass = \"ewe\"\ndaily_allowance_g = 800.0",
+            1,
+        );
+        let e = parse(&text, "mixed.toml", None).unwrap_err();
+        let got: Vec<_> = e
+            .problems
+            .iter()
+            .map(|p| (p.field.as_str(), p.line))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                ("animal[1].class", line_of(&text, "ration_g = 450.0") + 1),
+                (
+                    "animal[1].daily_allowance_g",
+                    line_of(&text, "daily_allowance_g")
+                ),
+            ],
+            "{e}"
+        );
+        for p in &e.problems {
+            assert!(
+                p.message
+                    .contains("[[ledger.animal]] too: use one of the two"),
+                "{e}"
+            );
+        }
+    }
+
+    /// Without the sqlite ledger the ledger's keys on `[[animal]]` are refused at each key:
+    /// the "jsonl" ledger feeds fixed rations and reads none of them.
+    #[test]
+    fn the_ledger_keys_are_refused_without_the_sqlite_ledger() {
+        let text = SIM_TOML.replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1);
+        let e = parse(&text, "j.toml", None).unwrap_err();
+        assert_eq!(e.problems.len(), 9, "{e}");
+        let p = &e.problems[6];
+        assert_eq!(
+            p.to_string(),
+            format!(
+                "j.toml:{}:9: animal[2].class: only the sqlite ledger (station.ledger = \
+                 \"sqlite\") reads this key; this station's ledger is \"jsonl\" (fixed \
+                 rations, no allowances): remove it",
+                line_of(&text, "class = \"ram\"")
+            )
+        );
+        // Without them it loads, [ledger] and all.
+        parse(&jsonl(SIM_TOML), "j.toml", None).unwrap();
+    }
+
+    /// `text` (a one-roster file) on the "jsonl" ledger, without the ledger's keys on its
+    /// `[[animal]]` tables, which that ledger refuses.
+    fn jsonl(text: &str) -> String {
+        text.replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1)
+            .lines()
+            .filter(|l| !LEDGER_KEYS.iter().any(|k| l.starts_with(&format!("{k} ="))))
+            .map(|l| format!("{l}\n"))
+            .collect()
     }
 
     #[test]
@@ -1624,7 +2045,6 @@ mod tests {
             None,
         )
         .unwrap();
-        let jsonl = text.replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1);
-        parse(&jsonl, "m.toml", None).unwrap();
+        parse(&jsonl(&text), "m.toml", None).unwrap();
     }
 }

@@ -518,27 +518,47 @@ fn a_key_of_the_other_transport_is_refused_at_the_key() {
 /// Two animals of one name, and a program roster that names a tag otherwise than the
 /// ledger's roster, are refused, naming both entries. The old code accepted both: ewe 236's
 /// feed was then recorded as "lamb-300" and reported as "ewe-236" (review 52, finding 6).
+/// With one roster (the `[[animal]]` tables the ledger's too) the duplicate is said once;
+/// with the ledger's roster apart (`[[ledger.animal]]`), the disagreement as well.
 #[test]
 fn duplicate_names_and_names_that_differ_from_the_ledger_are_refused() {
-    // The program's animal[1] (tag 236) named as the lamb; the ledger still says ewe-236.
-    let (err, text, file) = refused(|t| t.replacen("name = \"ewe-236\"", "name = \"lamb-300\"", 1));
-    let (line, col) = at(&text, "tag = 236\nname = \"lamb-300\"", "\"lamb");
-    let want = format!(
-        "{file}:{line}:{col}: animal[1].name: duplicate name \"lamb-300\": animal[0] (tag 300) \
-         has it too (tag 236)"
-    );
-    assert!(err.contains(&want), "{err}");
-    let (line, col) = at(&text, "tag = 236\nname = \"ewe-236\"", "\"ewe");
-    let want = format!(
-        "{file}:{line}:{col}: ledger.animal[1].name: \"ewe-236\" for tag 236, but animal[1] of \
-         the program's roster names it \"lamb-300\""
-    );
-    assert!(err.contains(&want), "{err}");
+    for two_rosters in [false, true] {
+        let (err, text, file) = refused(|t| {
+            let t = if two_rosters {
+                common::on_the_example_bus(common::TWO_ROSTERS)
+            } else {
+                t
+            };
+            // The program's animal[1] (tag 236) named as the lamb.
+            t.replacen("name = \"ewe-236\"", "name = \"lamb-300\"", 1)
+        });
+        let (line, col) = at(&text, "tag = 236\nname = \"lamb-300\"", "\"lamb");
+        let want = format!(
+            "{file}:{line}:{col}: animal[1].name: duplicate name \"lamb-300\": animal[0] (tag \
+             300) has it too (tag 236)"
+        );
+        assert!(err.contains(&want), "{err}");
+        assert_eq!(
+            err.matches("animal[1].name").count(),
+            1 + usize::from(two_rosters),
+            "{err}"
+        );
+        if two_rosters {
+            // The ledger still says ewe-236.
+            let (line, col) = at(&text, "tag = 236\nname = \"ewe-236\"", "\"ewe");
+            let want = format!(
+                "{file}:{line}:{col}: ledger.animal[1].name: \"ewe-236\" for tag 236, but \
+                 animal[1] of the program's roster names it \"lamb-300\""
+            );
+            assert!(err.contains(&want), "{err}");
+        }
+    }
 }
 
 /// An explicit daily allowance below `ledger.min_meal_g` is refused at it, as a ration below
 /// the minimum is: the old code accepted 100 g (minimum 150 g) and the lamb was refused at
-/// every visit, as "daily allowance used: fed 0 g of 100 g" (review 52, finding 7).
+/// every visit, as "daily allowance used: fed 0 g of 100 g" (review 52, finding 7). In the
+/// one-roster form the allowance is a key of the lamb's `[[animal]]`.
 #[test]
 fn a_daily_allowance_below_the_minimum_meal_is_refused() {
     let (err, text, file) = refused(|t| {
@@ -550,7 +570,7 @@ fn a_daily_allowance_below_the_minimum_meal_is_refused() {
     });
     let (line, col) = at(&text, "daily_allowance_g = 100.0", "100");
     let want = format!(
-        "{file}:{line}:{col}: ledger.animal[0].daily_allowance_g: 100 g is below \
+        "{file}:{line}:{col}: animal[0].daily_allowance_g: 100 g is below \
          ledger.min_meal_g (150 g): \"lamb-300\" (tag 300) would be refused at every visit"
     );
     assert!(err.contains(&want), "{err}");

@@ -6,6 +6,8 @@
 //! settings, rate-table errors on one line each; and it does not refuse a real station for
 //! the simulated plant it does not run.
 
+mod common;
+
 use feedstation::config::{self, ConfigError, Loaded, SIM_TOML};
 use feedstation::sim::Lockstep;
 use plant::ScriptAction;
@@ -161,7 +163,7 @@ fn an_opening_the_pulse_resolution_cannot_command_is_refused() {
 /// `max_open_ms`, a profile rate in kg/s, a servo speed in m/s.
 #[test]
 fn a_ration_the_program_can_never_feed_is_refused_at_the_animal() {
-    let jsonl = edit(SIM_TOML, "ledger = \"sqlite\"", "ledger = \"jsonl\"");
+    let jsonl = common::on_jsonl(SIM_TOML);
     let cases = [
         (
             edit(&jsonl, "ration_g = 300.0", "ration_g = 60.0"),
@@ -201,7 +203,7 @@ fn a_ration_the_program_can_never_feed_is_refused_at_the_animal() {
 /// check gives.
 #[test]
 fn the_ration_check_gives_the_reason_the_program_gives_at_the_visit() {
-    let jsonl = edit(SIM_TOML, "ledger = \"sqlite\"", "ledger = \"jsonl\"");
+    let jsonl = common::on_jsonl(SIM_TOML);
     let bad = edit(&jsonl, "ration_g = 300.0", "ration_g = 60.0");
     let e = refused(&bad, "r.toml", None);
     let checked = e.problems[0].message.clone();
@@ -775,5 +777,22 @@ profile = "Lamb"
             _ => line("[ledger]"),
         };
         assert_eq!(p.line, want, "{p}");
+    }
+    // The same file with one roster (no [[ledger.animal]], the [[animal]] the ledger's
+    // roster too): the animal's class, stage and weight are named with the rest, at its
+    // table.
+    let one = &text[..text.find("\n[[ledger.animal]]").unwrap()];
+    let e = refused(one, "scratch.toml", None);
+    let got = e.to_string();
+    assert_eq!(e.problems.len(), want.len() + 3, "{got}");
+    for key in ["class", "stage", "body_weight_kg"] {
+        let field = format!("animal[0].{key}");
+        let p = e.problems.iter().find(|p| p.field == field);
+        assert!(
+            p.is_some_and(|p| p.line == line("[[animal]]")
+                && p.message
+                    .contains("(required in each [[animal]] with station.ledger")),
+            "{field}: {got}"
+        );
     }
 }

@@ -1,6 +1,8 @@
 //! The `feedstation` binary as a user runs it: the simulated default for a while, a SIGTERM
 //! in the middle of a feed, a bad configuration file.
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -546,8 +548,7 @@ fn an_empty_state_dir_variable_is_unset() {
 fn a_report_on_a_json_lines_station_says_it_keeps_no_ledger() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("jsonl.toml");
-    let text =
-        include_str!("../config/sim.toml").replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1);
+    let text = common::on_jsonl(include_str!("../config/sim.toml"));
     std::fs::write(&path, &text).unwrap();
     for args in [["report", "feeds"], ["ledger", "future"]] {
         let out = bin()
@@ -1124,7 +1125,8 @@ fn sigkill_in_a_jog_leaves_the_baffle_marker_for_the_next_start() {
 }
 
 /// The start logs each roster change once: the first run on a new ledger adds every animal
-/// of the station file's `[[ledger.animal]]`; a second run on the same ledger has none.
+/// of the station file's roster (config/sim.toml's `[[animal]]`, the ledger's roster seed as
+/// well); a second run on the same ledger has none.
 #[test]
 fn the_start_logs_the_roster_changes_once() {
     let dir = tempfile::tempdir().unwrap();

@@ -50,9 +50,34 @@ pub fn scan_times(t: &Trace) -> Vec<u64> {
 /// (an RTU line), the reader's read counter served (sim.toml debounces two reads, which
 /// needs it: `acquisition.debounce_reads` is refused without it).
 pub fn bus_station_text() -> String {
+    on_the_example_bus(config::SIM_TOML)
+}
+
+/// config/sim.toml as shipped before session 56: the ledger's roster apart in
+/// `[[ledger.animal]]` (the two-roster form, which still loads).
+pub const TWO_ROSTERS: &str = include_str!("../configs/sim-two-rosters.toml");
+
+/// A simulated station file (config/sim.toml, [`TWO_ROSTERS`]) on the example field bus, as
+/// [`bus_station_text`].
+pub fn on_the_example_bus(sim: &str) -> String {
     let bus = include_str!("../../fieldbus/bus-example.toml");
-    config::SIM_TOML.replace("io = \"sim\"", "io = \"bus\"")
+    sim.replace("io = \"sim\"", "io = \"bus\"")
         + &bus[bus.find("\n[bus]\n").unwrap()..].replace("# seq_register = 6", "seq_register = 6")
+}
+
+/// A one-roster station file (config/sim.toml) on the "jsonl" ledger: without the ledger's
+/// keys on its `[[animal]]` tables (`config::LEDGER_KEYS`), which that ledger refuses.
+pub fn on_jsonl(text: &str) -> String {
+    assert!(text.contains("ledger = \"sqlite\""));
+    text.replacen("ledger = \"sqlite\"", "ledger = \"jsonl\"", 1)
+        .lines()
+        .filter(|l| {
+            !config::LEDGER_KEYS
+                .iter()
+                .any(|k| l.starts_with(&format!("{k} =")))
+        })
+        .map(|l| format!("{l}\n"))
+        .collect()
 }
 
 /// A station file's first `[[bus.line]]`, the example's RTU line, as a TCP line to `address`.
