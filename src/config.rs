@@ -235,6 +235,7 @@ impl AnimalSection {
             body_weight_kg: self.body_weight_kg?,
             profile: self.profile.clone(),
             daily_allowance_g: self.daily_allowance_g,
+            ration_g: Some(self.ration_g),
         })
     }
 }
@@ -878,6 +879,16 @@ fn roster_seed(config: &mut StationConfig) -> Vec<ConfigIssue> {
             l.seed_from_program_roster(seed);
         }
         return Vec::new();
+    }
+    // The two-roster form: the ledger keeps the program's ration of each tag too.
+    if let Some(l) = config.ledger.as_mut() {
+        for a in &mut l.animals {
+            a.ration_g = config
+                .roster
+                .iter()
+                .find(|r| r.tag == a.tag)
+                .map(|r| r.ration_g);
+        }
     }
     let mut out = Vec::new();
     for (i, a) in config.roster.iter().enumerate() {

@@ -1126,13 +1126,16 @@ fn sigkill_in_a_jog_leaves_the_baffle_marker_for_the_next_start() {
 
 /// The start logs each roster change once: the first run on a new ledger adds every animal
 /// of the station file's roster (config/sim.toml's `[[animal]]`, the ledger's roster seed as
-/// well); a second run on the same ledger has none.
+/// well); a second run on the same ledger has none; a ration changed in the file is named
+/// with the old and the new, once.
 #[test]
 fn the_start_logs_the_roster_changes_once() {
     let dir = tempfile::tempdir().unwrap();
+    let cfg = dir.path().join("station.toml");
+    std::fs::write(&cfg, include_str!("../config/sim.toml")).unwrap();
     let run = || {
         let out = bin()
-            .args(["run", "--duration", "1"])
+            .args(["run", "--duration", "1", "--config", cfg.to_str().unwrap()])
             .env("FEEDSTATION_STATE_DIR", dir.path())
             .env("RUST_LOG", "info")
             .current_dir(dir.path())
@@ -1149,6 +1152,20 @@ fn the_start_logs_the_roster_changes_once() {
     );
     let second = run();
     assert!(!second.contains("roster: tag"), "{second}");
+    let file = include_str!("../config/sim.toml");
+    assert_eq!(
+        file.matches("ration_g = 300.0").count(),
+        1,
+        "the lamb's ration"
+    );
+    std::fs::write(&cfg, file.replace("ration_g = 300.0", "ration_g = 350.0")).unwrap();
+    let third = run();
+    assert!(
+        third.contains("roster: tag 300 (lamb-300) changed: ration_g 300 g -> 350 g"),
+        "{third}"
+    );
+    assert_eq!(third.matches("roster: tag").count(), 1, "{third}");
+    assert!(!run().contains("roster: tag"));
 }
 
 /// The log as a technician reads it: the e-stop's alarm line says what to do, a reset

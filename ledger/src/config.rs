@@ -210,6 +210,11 @@ pub struct AnimalConfig {
     /// Explicit daily allowance, g as fed; computed from the dry-matter table if absent.
     #[serde(default)]
     pub daily_allowance_g: Option<f64>,
+    /// The program's ration per feed (`[[animal]] ration_g`), g as fed. Not a key of
+    /// `[[ledger.animal]]`: the station file's parse takes it from the program's roster, so
+    /// that the ledger keeps each animal's ration and the start names a changed one.
+    #[serde(skip)]
+    pub ration_g: Option<f64>,
 }
 
 /// Parses "HH:MM" (24 h) into hours and minutes.

@@ -130,6 +130,10 @@ pub const MIGRATIONS: &[&str] = &[
     // and reset in force when it was fed. Older rows stay NULL: their day is computed.
     "ALTER TABLE animals ADD COLUMN removed_wall_ms INTEGER;
      ALTER TABLE feeds ADD COLUMN feeding_day TEXT;",
+    // 6: each animal's ration per feed as the station file gave it at the latest start
+    // (`animals.ration_g`, g as fed), so a changed ration is named and kept. Rows written
+    // before stay NULL until the next start seeds them: not known, not guessed.
+    "ALTER TABLE animals ADD COLUMN ration_g REAL;",
 ];
 
 /// The schema version that added `animals.removed_wall_ms` and `feeds.feeding_day`.
@@ -137,6 +141,9 @@ const ROSTER_VERSION: i64 = 5;
 
 /// The schema version that added `feeds.estimate_basis` and `feeds.unread_ms`.
 const BASIS_VERSION: i64 = 4;
+
+/// The schema version that added `animals.ration_g`.
+const RATION_VERSION: i64 = 6;
 
 /// How long [`SqliteStore::open_exclusive`] waits for other connections to close (a report
 /// in progress) before it gives up with [`LedgerError::InUse`].
@@ -155,6 +162,9 @@ pub struct RosterEntry {
     pub body_weight_kg: f64,
     pub profile: String,
     pub daily_allowance_g: Option<f64>,
+    /// The ration per feed the station file gave at the latest start, g as fed (None: not
+    /// known, a ledger written before schema version 6, or a seed without it).
+    pub ration_g: Option<f64>,
     /// When the animal was put on the roster (no carry-over from before); for an animal
     /// that came back, when it came back.
     pub since_wall_ms: i64,
@@ -173,6 +183,7 @@ impl RosterEntry {
             body_weight_kg: a.body_weight_kg,
             profile: a.profile.clone(),
             daily_allowance_g: a.daily_allowance_g,
+            ration_g: a.ration_g,
             since_wall_ms,
             removed_wall_ms: None,
         }
@@ -422,6 +433,11 @@ fn roster_differences(o: &RosterEntry, a: &AnimalConfig) -> Vec<String> {
         g(o.daily_allowance_g),
         g(a.daily_allowance_g),
     );
+    // A ration the ledger did not know (written before it kept one) is recorded, not named
+    // as a change.
+    if let (Some(old), Some(new)) = (o.ration_g, a.ration_g) {
+        diff("ration_g", format!("{old} g"), format!("{new} g"));
+    }
     what
 }
 
@@ -823,12 +839,14 @@ impl SqliteStore {
             let back = old.and_then(|o| o.removed_wall_ms);
             tx.execute(
                 "INSERT INTO animals (tag, name, class, stage, body_weight_kg, profile,
-                                      daily_allowance_g, since_wall_ms, updated_wall_ms)
-                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?8)
+                                      daily_allowance_g, since_wall_ms, updated_wall_ms,
+                                      ration_g)
+                 VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?8, ?9)
                  ON CONFLICT (tag) DO UPDATE SET
                     name = excluded.name, class = excluded.class, stage = excluded.stage,
                     body_weight_kg = excluded.body_weight_kg, profile = excluded.profile,
                     daily_allowance_g = excluded.daily_allowance_g,
+                    ration_g = excluded.ration_g,
                     updated_wall_ms = excluded.updated_wall_ms,
                     since_wall_ms = CASE WHEN removed_wall_ms IS NULL THEN since_wall_ms
                                          ELSE excluded.since_wall_ms END,
@@ -841,7 +859,8 @@ impl SqliteStore {
                     a.body_weight_kg,
                     a.profile,
                     a.daily_allowance_g,
-                    wall_ms
+                    wall_ms,
+                    a.ration_g
                 ],
             )
             .map_err(|e| classify(&path, during, e))?;
@@ -888,16 +907,22 @@ impl SqliteStore {
     /// The roster, by tag, removed animals included (`removed_wall_ms` set).
     pub fn roster(&self) -> Result<Vec<RosterEntry>, LedgerError> {
         let during = "reading the roster";
-        let removed = if self.schema_version()? < ROSTER_VERSION {
+        let version = self.schema_version()?;
+        let removed = if version < ROSTER_VERSION {
             "NULL"
         } else {
             "removed_wall_ms"
+        };
+        let ration = if version < RATION_VERSION {
+            "NULL"
+        } else {
+            "ration_g"
         };
         let mut st = self
             .conn
             .prepare(&format!(
                 "SELECT tag, name, class, stage, body_weight_kg, profile, daily_allowance_g,
-                        since_wall_ms, {removed} FROM animals ORDER BY tag"
+                        since_wall_ms, {removed}, {ration} FROM animals ORDER BY tag"
             ))
             .map_err(self.err(during))?;
         let rows = st
@@ -914,12 +939,13 @@ impl SqliteStore {
                     r.get::<_, Option<f64>>(6)?,
                     r.get::<_, i64>(7)?,
                     r.get::<_, Option<i64>>(8)?,
+                    r.get::<_, Option<f64>>(9)?,
                 ))
             })
             .map_err(self.err(during))?;
         let mut out = Vec::new();
         for row in rows {
-            let ((tag, name, class, stage), bw, profile, allowance, since, removed) =
+            let ((tag, name, class, stage), bw, profile, allowance, since, removed, ration) =
                 row.map_err(self.err(during))?;
             let bad = |what: &str, v: &str| LedgerError::BadRecord {
                 path: self.path.clone(),
@@ -933,6 +959,7 @@ impl SqliteStore {
                 body_weight_kg: bw,
                 profile,
                 daily_allowance_g: allowance,
+                ration_g: ration,
                 since_wall_ms: since,
                 removed_wall_ms: removed,
             });

@@ -425,7 +425,7 @@ fn a_file_of_the_old_schema_migrates_and_can_be_corrected() {
         } else {
             let s = SqliteStore::open(&p).unwrap();
             assert_eq!(s.schema_version().unwrap(), ledger::store::SCHEMA_VERSION);
-            assert_eq!(ledger::store::SCHEMA_VERSION, 5);
+            assert_eq!(ledger::store::SCHEMA_VERSION, 6);
         }
         let r = rows(&p);
         assert_eq!(r.len(), 2);

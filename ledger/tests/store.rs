@@ -171,6 +171,40 @@ fn roster_is_seeded_from_config_and_upserted() {
     assert_eq!(s.saved_config().unwrap().unwrap(), cfg);
 }
 
+/// The ledger keeps each animal's ration per feed as the station file gives it: a changed
+/// ration is named at the start with the old and the new; a ration the ledger did not know
+/// (an animal written before it kept them, or a seed without one) is recorded, not named.
+#[test]
+fn a_changed_ration_is_kept_and_named() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut s = SqliteStore::open(&db(&dir)).unwrap();
+    let mut cfg = config();
+    assert_eq!(
+        cfg.animals[0].ration_g, None,
+        "not a key of [[ledger.animal]]"
+    );
+    s.seed_roster(&cfg.animals, 1000).unwrap();
+    assert_eq!(s.roster().unwrap()[0].ration_g, None);
+    cfg.animals[0].ration_g = Some(450.0);
+    let first = s.seed_roster(&cfg.animals, 2000).unwrap();
+    assert_eq!(first, vec![], "a ration not known before is no change");
+    assert_eq!(s.roster().unwrap()[0].ration_g, Some(450.0));
+    cfg.animals[0].ration_g = Some(500.0);
+    let changed = s.seed_roster(&cfg.animals, 3000).unwrap();
+    assert_eq!(changed.len(), 1, "{changed:?}");
+    assert_eq!(
+        changed[0].to_string(),
+        format!(
+            "roster: tag {} ({}) changed: ration_g 450 g -> 500 g",
+            cfg.animals[0].tag, cfg.animals[0].name
+        )
+    );
+    let r = s.roster().unwrap();
+    assert_eq!((r[0].ration_g, r[0].since_wall_ms), (Some(500.0), 1000));
+    // The same again: nothing to say.
+    assert_eq!(s.seed_roster(&cfg.animals, 4000).unwrap(), vec![]);
+}
+
 /// A crash leaves feeds open; recovery marks them interrupted with an estimate, records an
 /// event each, and the policy rebuilt afterwards counts them, so the meal is not fed twice.
 #[test]
@@ -806,7 +840,7 @@ fn a_version_3_ledger_migrates_and_its_old_feeds_have_no_basis() {
 
     let mut s = SqliteStore::open(&p).unwrap();
     assert_eq!(s.schema_version().unwrap(), SCHEMA_VERSION);
-    assert_eq!(SCHEMA_VERSION, 5);
+    assert_eq!(SCHEMA_VERSION, 6);
     let t = 100_000;
     s.record_intent(&intent(2, 236, 300.0, t)).unwrap();
     s.record_result(&plc::ledger::FeedResult {
