@@ -531,7 +531,7 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             tracing::info!(reason, "the program failed safe on the I/O side's end")
         }
         EventKind::TagRepeatIgnored { tag } => {
-            tracing::debug!(tag, "tag read again within the repeat window: ignored")
+            tracing::info!(tag, "tag read again within its repeat window: ignored")
         }
         EventKind::NoProfile { tag, profile } => tracing::warn!(
             tag,
@@ -543,7 +543,7 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
         }
         EventKind::NotFed { tag, reason } => tracing::info!(tag, "not fed: {reason}"),
         EventKind::FeedHoldStarted { feed_id } => {
-            tracing::debug!(feed_id, "baffle at the opening: the timed hold starts")
+            tracing::info!(feed_id, "feed hold started: the baffle is at the opening")
         }
         EventKind::AnimalLeft { feed_id, tag } => tracing::info!(
             feed_id,

@@ -114,7 +114,7 @@ fn sighup_sigquit_and_sigint_during_a_feed_stop_it_in_order_too() {
 fn stop_during_a_feed(sig: &str) {
     let dir = tempfile::tempdir().unwrap();
     let (child, mut lines) = start(&["run"], dir.path());
-    wait_for(&mut lines, "FeedHoldStarted");
+    wait_for(&mut lines, "feed hold started");
     let st = Command::new("kill")
         .args([&format!("-{sig}"), &child.id().to_string()])
         .status()
@@ -206,7 +206,7 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
     let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
     wait_for(&mut lines, "feed end");
     // The ewe's feed: kill the daemon with the baffle open.
-    wait_for(&mut lines, "FeedHoldStarted");
+    wait_for(&mut lines, "feed hold started");
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();
     let before = feeds(Some(&cfg), &state);
@@ -219,7 +219,7 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
     // Restart: recovery, then homing before anything else; the lamb comes back first.
     let mut child = start();
     let mut lines = BufReader::new(child.stderr.take().unwrap()).lines();
-    let seen = wait_for(&mut lines, "Homed");
+    let seen = wait_for(&mut lines, "reference run done");
     assert!(
         seen.iter().any(|l| l.contains("recorded as interrupted")),
         "{seen:#?}"
@@ -253,8 +253,11 @@ fn sigkill_mid_feed_then_restart_closes_first_records_interrupted_and_feeds_no_m
     while refused.len() < 2 {
         let l = lines.next().expect("log ended").unwrap();
         for tag in [300, 236] {
-            for how in ["NotFed", "TagRepeatIgnored"] {
-                if l.contains(&format!("{how} {{ tag: {tag}")) {
+            for (how, says) in [
+                ("NotFed", "not fed: "),
+                ("TagRepeatIgnored", "within its repeat window: ignored"),
+            ] {
+                if l.contains(says) && l.ends_with(&format!(" tag={tag}")) {
                     refused.entry(tag).or_insert(how);
                 }
             }
@@ -623,7 +626,7 @@ fn a_reader_that_goes_away_ends_a_command_quietly() {
 fn a_second_run_on_the_state_directory_of_a_running_station_is_refused() {
     let dir = tempfile::tempdir().unwrap();
     let (mut first, mut lines) = start(&["run"], dir.path());
-    wait_for(&mut lines, "FeedHoldStarted");
+    wait_for(&mut lines, "feed hold started");
     let (err, rest) = refused_beside(
         &mut first,
         lines,
@@ -689,7 +692,7 @@ fn a_second_run_on_another_state_directory_with_the_same_ledger_is_refused() {
         &["run", "--config", first_cfg.to_str().unwrap()],
         root.join("a"),
     );
-    wait_for(&mut lines, "FeedHoldStarted");
+    wait_for(&mut lines, "feed hold started");
     let (err, rest) = refused_beside(
         &mut first,
         lines,
@@ -746,7 +749,7 @@ fn sigtstp_during_a_feed_does_not_suspend_the_station() {
     let dir = tempfile::tempdir().unwrap();
     let (mut child, mut lines) = start(&["run"], dir.path());
     let pid = child.id();
-    wait_for(&mut lines, "FeedHoldStarted");
+    wait_for(&mut lines, "feed hold started");
     let kill = |sig: &str| {
         assert!(
             Command::new("kill")
@@ -1100,7 +1103,7 @@ fn sigkill_in_a_jog_leaves_the_baffle_marker_for_the_next_start() {
     );
 
     let (mut child, mut lines) = start(&["run", "--config", plain.to_str().unwrap()], &state);
-    let seen = wait_for(&mut lines, "Homed");
+    let seen = wait_for(&mut lines, "reference run done");
     assert!(
         seen.iter().any(|l| l
             .contains("a previous run ended with the baffle not confirmed closed (since ")

@@ -460,7 +460,7 @@ fn a_clean_stop_over_rtu_at_9600_baud_leaves_the_coils_and_the_drive_off() {
     let cfg = station(dir.path(), &slow(&sim.endpoint), 300.0);
     // Homed and idle (ready lamp and drive enable on) when the duration ends.
     let (out, err) = run(&cfg, dir.path(), 2.5);
-    assert!(err.contains("Homed"), "{err}");
+    assert!(err.contains("reference run done"), "{err}");
     assert!(out.contains("final state off"), "{out}");
     // Read the I/O module's coils and the drive's enable register back over the line.
     let bus = fieldbus::BusConfig::from_toml_str(&std::fs::read_to_string(&cfg).unwrap()).unwrap();
