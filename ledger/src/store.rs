@@ -492,8 +492,10 @@ impl SqliteStore {
         let flags = OpenFlags::SQLITE_OPEN_READ_WRITE
             | OpenFlags::SQLITE_OPEN_CREATE
             | OpenFlags::SQLITE_OPEN_NO_MUTEX;
-        let conn =
-            Connection::open_with_flags(path, flags).map_err(|e| classify(&p, "opening", e))?;
+        // A directory the station cannot write (a new ledger in it) is "unable to open" to
+        // SQLite, with no cause: probed as after a failed init.
+        let conn = Connection::open_with_flags(path, flags)
+            .map_err(|e| diagnose_read_only(path).unwrap_or_else(|| classify(&p, "opening", e)))?;
         let mut store = SqliteStore {
             path: p,
             conn,

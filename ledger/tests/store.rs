@@ -630,6 +630,50 @@ fn a_read_only_ledger_is_refused_at_open_with_a_clear_error() {
     }
 }
 
+/// A new ledger in a directory the station cannot write is refused as read-only, naming
+/// the ledger, not as SQLite's bare "unable to open database file" with a guess at a
+/// missing directory (what a state directory owned by another user gave before).
+#[test]
+fn a_new_ledger_in_a_directory_it_cannot_write_is_refused_as_read_only() {
+    let dir = tempfile::tempdir().unwrap();
+    let sub = dir.path().join("state");
+    std::fs::create_dir(&sub).unwrap();
+    let check = |p: &Path| {
+        let e = SqliteStore::open(p).unwrap_err();
+        assert!(matches!(e, LedgerError::ReadOnly { .. }), "{e:?}");
+        assert!(e.to_string().contains("state/ledger.db"), "{e}");
+        assert!(!p.exists(), "nothing was made");
+    };
+    if !running_as_root() {
+        let mut perm = std::fs::metadata(&sub).unwrap().permissions();
+        perm.set_readonly(true);
+        std::fs::set_permissions(&sub, perm).unwrap();
+        eprintln!("read-only by permission bits");
+        check(&sub.join("ledger.db"));
+        return;
+    }
+    // Permission bits do not bind root: a read-only tmpfs, else an immutable directory.
+    match Tmpfs::mount(&sub, "4m") {
+        Ok(fs) => {
+            fs.remount_ro().expect("remount read-only");
+            eprintln!("read-only by a read-only tmpfs mount");
+            check(&sub.join("ledger.db"));
+        }
+        Err(e) => {
+            assert!(
+                chattr("+i", &sub),
+                "root, but neither mount ({e}) nor chattr +i works"
+            );
+            eprintln!("read-only by chattr +i (cannot mount: {e})");
+            let r = std::panic::catch_unwind(|| check(&sub.join("ledger.db")));
+            chattr("-i", &sub);
+            if let Err(panic) = r {
+                std::panic::resume_unwind(panic);
+            }
+        }
+    }
+}
+
 #[test]
 fn a_missing_directory_is_created_and_an_unusable_path_is_a_clear_error() {
     let dir = tempfile::tempdir().unwrap();
