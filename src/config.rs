@@ -713,6 +713,27 @@ const REQUIRED: &[(&str, &[&str])] = &[
     ),
     ("bus.scale", &["line", "unit", "block", "poll_period_ms"]),
     ("bus.io_map", &["inputs", "outputs"]),
+    // The simulation's own tables (a step of the script needs its action's keys too,
+    // [`SCRIPT_ACTION_KEYS`]).
+    ("plant.animals[]", &["tag", "pellet_class"]),
+    ("plant.script[]", &["at_s", "action"]),
+    ("bus.faults.reader.offline[]", OFFLINE_KEYS),
+    ("bus.faults.servo.offline[]", OFFLINE_KEYS),
+    ("bus.faults.dio.offline[]", OFFLINE_KEYS),
+    ("bus.faults.scale.offline[]", OFFLINE_KEYS),
+];
+/// The keys of a simulated device's off-line period (`[[bus.faults.DEVICE.offline]]`).
+const OFFLINE_KEYS: &[&str] = &["start_s", "duration_s"];
+/// The keys a `[[plant.script]]` step needs besides `at_s` and `action`, by action (the
+/// actions not listed have none; `plant::config::ScriptAction`).
+const SCRIPT_ACTION_KEYS: &[(&str, &[&str])] = &[
+    ("auto_mode", &["on"]),
+    ("jog_up", &["on"]),
+    ("jog_down", &["on"]),
+    ("servo_alarm", &["code"]),
+    ("reader_offline", &["for_s"]),
+    ("jam_baffle", &["at_mm"]),
+    ("add_to_trough", &["grams"]),
 ];
 /// The keys a `transport = "rtu"` line needs besides the common ones.
 const RTU_KEYS: &[&str] = &["path", "baud", "parity", "stop_bits"];
@@ -723,6 +744,24 @@ const TCP_KEYS: &[&str] = &["address"];
 /// Optional for the typed parse, which cannot see the other tables: [`missing_keys`] names
 /// them.
 const SEED_KEYS: &[&str] = &["class", "stage", "body_weight_kg"];
+
+/// The keys a `[[bus.line]]` table needs for its `transport` ([`RTU_KEYS`], [`TCP_KEYS`]).
+fn transport_keys(line: &toml::Table) -> &'static [&'static str] {
+    match line.get("transport").and_then(toml::Value::as_str) {
+        Some("rtu") => RTU_KEYS,
+        Some("tcp") => TCP_KEYS,
+        _ => &[],
+    }
+}
+
+/// The keys a `[[plant.script]]` step needs for its `action` ([`SCRIPT_ACTION_KEYS`]).
+fn action_keys(step: &toml::Table) -> &'static [&'static str] {
+    let action = step.get("action").and_then(toml::Value::as_str);
+    SCRIPT_ACTION_KEYS
+        .iter()
+        .find(|(a, _)| Some(*a) == action)
+        .map_or(&[], |(_, keys)| *keys)
+}
 
 /// The tables at a [`REQUIRED`] path in `root`, each with its dotted path.
 fn tables_at<'a>(root: &'a toml::Table, section: &str) -> Vec<(String, &'a toml::Table)> {
@@ -799,15 +838,13 @@ fn missing_keys(text: &str) -> Vec<ConfigIssue> {
             for key in *keys {
                 lacks(section, &path, table, key, "");
             }
-            if *section == "bus.line[]" {
-                let own = match table.get("transport").and_then(toml::Value::as_str) {
-                    Some("rtu") => RTU_KEYS,
-                    Some("tcp") => TCP_KEYS,
-                    _ => &[],
-                };
-                for key in own {
-                    lacks(section, &path, table, key, " for its transport");
-                }
+            let (own, why): (&[&str], _) = match *section {
+                "bus.line[]" => (transport_keys(table), " for its transport"),
+                "plant.script[]" => (action_keys(table), " for its action"),
+                _ => (&[], ""),
+            };
+            for key in own {
+                lacks(section, &path, table, key, why);
             }
         }
     }
@@ -1398,20 +1435,58 @@ mod tests {
         tcp["bus"].as_table_mut().unwrap()["line"] = vec![toml::Value::Table(line)].into();
         let tcp = toml::to_string(&tcp).unwrap();
         let mut checked = 0;
-        // The two-roster form for the keys of `[[ledger.animal]]`.
-        for text in [station, tcp, SIM_TOML.to_string(), TWO_ROSTERS.to_string()] {
+        // The two-roster form for the keys of `[[ledger.animal]]`; the simulation's own
+        // tables, none of which the shipped files have, on the simulated station: the
+        // plant's animals, a step of every action, an off-line period of every device.
+        let mut sim =
+            SIM_TOML.to_string() + "\n[[plant.animals]]\ntag = 300\npellet_class = \"A\"\n";
+        for (i, step) in [
+            "action = \"press_estop\"",
+            "action = \"release_estop\"",
+            "action = \"press_reset\"",
+            "action = \"auto_mode\"\non = true",
+            "action = \"jog_up\"\non = true",
+            "action = \"jog_down\"\non = false",
+            "action = \"servo_alarm\"\ncode = 52",
+            "action = \"reader_offline\"\nfor_s = 1.0",
+            "action = \"arrive_now\"",
+            "action = \"leave_now\"",
+            "action = \"empty_hopper\"",
+            "action = \"jam_baffle\"\nat_mm = 5.0",
+            "action = \"clear_jam\"",
+            "action = \"stick_load_cell\"",
+            "action = \"add_to_trough\"\ngrams = 20.0",
+        ]
+        .iter()
+        .enumerate()
+        {
+            sim += &format!("\n[[plant.script]]\nat_s = {i}.0\n{step}\n");
+        }
+        let mut bus: toml::Table = toml::from_str(&tcp).unwrap();
+        let mut faults = toml::Table::new();
+        for device in ["reader", "servo", "dio", "scale"] {
+            let period: toml::Table = toml::from_str("start_s = 1.0\nduration_s = 2.0").unwrap();
+            let mut spec = toml::Table::new();
+            spec.insert("offline".into(), vec![toml::Value::Table(period)].into());
+            faults.insert(device.into(), spec.into());
+        }
+        bus["bus"]
+            .as_table_mut()
+            .unwrap()
+            .insert("faults".into(), faults.into());
+        let bus = toml::to_string(&bus).unwrap();
+        for text in [station, tcp, bus, sim, TWO_ROSTERS.to_string()] {
             let root: toml::Table = toml::from_str(&text).unwrap();
             let _: StationConfig = toml::Value::Table(root.clone()).try_into().unwrap();
             for (section, keys) in REQUIRED {
                 for (path, table) in tables_at(&root, section) {
-                    let transport = match table.get("transport").and_then(|t| t.as_str()) {
-                        Some("rtu") if *section == "bus.line[]" => RTU_KEYS,
-                        Some("tcp") if *section == "bus.line[]" => TCP_KEYS,
+                    let own = match *section {
+                        "bus.line[]" => transport_keys(table),
+                        "plant.script[]" => action_keys(table),
                         _ => &[],
                     };
                     for key in table.keys() {
-                        let listed =
-                            keys.contains(&key.as_str()) || transport.contains(&key.as_str());
+                        let listed = keys.contains(&key.as_str()) || own.contains(&key.as_str());
                         let mut doc = toml::Value::Table(root.clone());
                         let mut t = &mut doc;
                         for seg in path.split('.').filter(|s| !s.is_empty()) {
@@ -1436,6 +1511,33 @@ mod tests {
             }
         }
         assert!(checked > 150, "{checked}");
+    }
+
+    /// The simulation's own tables have their missing keys named at once too: a script
+    /// step without its time and its action's key, an off-line period without its length,
+    /// a plant animal without its pellet class.
+    #[test]
+    fn the_simulation_s_missing_keys_are_named_at_once() {
+        let text = SIM_TOML.to_string()
+            + "\n[[plant.animals]]\ntag = 300\n\n[[plant.script]]\naction = \"jog_up\"\n";
+        let e = parse(&text, "sim.toml", None).unwrap_err();
+        let got: Vec<_> = e.problems.iter().map(|p| p.field.as_str()).collect();
+        assert_eq!(
+            got,
+            [
+                "plant.animals[0].pellet_class",
+                "plant.script[0].at_s",
+                "plant.script[0].on"
+            ],
+            "{e}"
+        );
+        assert!(
+            e.problems[2].message.contains("for its action"),
+            "{}",
+            e.problems[2].message
+        );
+        let script = text.lines().count() - 1;
+        assert_eq!(e.problems[2].line, script, "{e}");
     }
 
     /// A file missing keys in several tables has every one named in one run, each at its
