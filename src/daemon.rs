@@ -402,6 +402,13 @@ impl std::fmt::Display for Summary {
     }
 }
 
+/// A refusal's reason without the "tag N: " it starts with (the line has the tag field).
+fn own_reason(tag: u64, reason: &str) -> &str {
+    reason
+        .strip_prefix(&format!("tag {tag}: "))
+        .unwrap_or(reason)
+}
+
 fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
     match &ev.kind {
         EventKind::TagRead { tag } => tracing::info!(tag, "tag read"),
@@ -538,10 +545,14 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             profile,
             "no feed: the animal's profile is not in the station file (or named twice)"
         ),
-        EventKind::RationNotFeasible { tag, reason } => {
-            tracing::warn!(tag, "no feed, the ration cannot be dispensed: {reason}")
+        EventKind::RationNotFeasible { tag, reason } => tracing::warn!(
+            tag,
+            "no feed, the ration cannot be dispensed: {}",
+            own_reason(*tag, reason)
+        ),
+        EventKind::NotFed { tag, reason } => {
+            tracing::info!(tag, "not fed: {}", own_reason(*tag, reason))
         }
-        EventKind::NotFed { tag, reason } => tracing::info!(tag, "not fed: {reason}"),
         EventKind::FeedHoldStarted { feed_id } => {
             tracing::info!(feed_id, "feed hold started: the baffle is at the opening")
         }
@@ -1653,6 +1664,15 @@ pub(crate) async fn run_with_hooks(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A refusal's line names the tag once: the reason's own "tag N: " goes, another
+    /// tag's number at its start (a prefix of the digits) stays.
+    #[test]
+    fn a_refusal_s_reason_loses_the_tag_it_starts_with() {
+        assert_eq!(own_reason(236, "tag 236: outside"), "outside");
+        assert_eq!(own_reason(236, "tag 2360: outside"), "tag 2360: outside");
+        assert_eq!(own_reason(236, "no tag"), "no tag");
+    }
 
     /// A minute of 1 ms scans with 3 % of its periods missed is warned about with the
     /// figure; one with 0.5 % missed, or a full one, is not.

@@ -553,6 +553,21 @@ async fn panel_in_chromium() {
             },
             "tag 477 not fed: below the stroke mass",
         ),
+        // The tag once, where the reason starts with it too.
+        (
+            EventKind::NotFed {
+                tag: 236,
+                reason: "tag 236: outside the meal windows (morning 06:00-09:00)".into(),
+            },
+            "tag 236 not fed: outside the meal windows (morning 06:00-09:00)",
+        ),
+        (
+            EventKind::NotFed {
+                tag: 236,
+                reason: "tag 2360: not this one's".into(),
+            },
+            "tag 236 not fed: tag 2360: not this one's",
+        ),
         (
             EventKind::PowerUpClose {
                 fast: true,
