@@ -561,6 +561,10 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             tag,
             "the animal left during its feed: the trough's reading is not its feed (no measurement, nothing learned)"
         ),
+        EventKind::ResetReady { alarms } => tracing::warn!(
+            ?alarms,
+            "the cause is gone: press reset to clear the latched alarms and resume"
+        ),
         EventKind::Homed => tracing::info!("reference run done: the baffle is closed at home"),
         EventKind::FillFall {
             knee_g,

@@ -1212,6 +1212,9 @@ fn the_log_says_what_to_do_why_a_reset_was_refused_and_that_a_feed_was_trimmed()
             && refused.contains("cause=\"the emergency stop is still pressed: release it"),
         "{refused}"
     );
+    // Released at 6 s: the log says a reset now clears it (before, nothing did).
+    let ready = line("the cause is gone: press reset");
+    assert!(ready.contains("EstopPressed"), "{ready}");
     let start = line("feed start");
     assert!(
         start.contains("trimmed below the ration") && start.contains("ration_g=\"2000.0\""),

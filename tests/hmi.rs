@@ -7,7 +7,7 @@ use fantoccini::actions::{
     InputSource, MOUSE_BUTTON_LEFT, MouseActions, PointerAction, TouchActions,
 };
 use fantoccini::{Client, Locator};
-use plc::events::EventKind;
+use plc::events::{Alarm, EventKind};
 use serde_json::{Value, json};
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
@@ -552,6 +552,13 @@ async fn panel_in_chromium() {
                 reason: "below the stroke mass".into(),
             },
             "tag 477 not fed: below the stroke mass",
+        ),
+        (
+            EventKind::ResetReady {
+                alarms: vec![Alarm::EstopPressed, Alarm::ServoLinkLost],
+            },
+            "the cause is gone: press reset to clear Emergency stop pressed, Servo drive not \
+             answering",
         ),
         // The tag once, where the reason starts with it too.
         (

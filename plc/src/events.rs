@@ -219,6 +219,9 @@ pub enum EventKind {
         #[serde(default, skip_serializing_if = "Option::is_none")]
         refused: Option<ResetRefused>,
     },
+    /// The cause that kept a reset from being accepted went (a link answering again, the
+    /// e-stop released), and these latched alarms wait for one: a reset now clears them.
+    ResetReady { alarms: Vec<Alarm> },
     /// The reference run finished.
     Homed,
     /// Power-up (a start, a reset) with the baffle off closed or where it is not known: it

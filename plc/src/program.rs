@@ -634,6 +634,9 @@ pub struct Program {
     alarms: BTreeSet<Alarm>,
     prev: InputImage,
     first_scan: bool,
+    /// A reset was refused-worthy (a cause still present, [`Program::reset_refusal`]) while
+    /// latched alarms waited for one: when the cause goes, [`EventKind::ResetReady`] says so.
+    reset_blocked: bool,
     last_ms: f64,
     acq: Acquisition,
     next_feed_id: u64,
@@ -738,6 +741,7 @@ impl Program {
             alarms: BTreeSet::new(),
             prev: InputImage::default(),
             first_scan: true,
+            reset_blocked: false,
             last_ms: 0.0,
             acq: Acquisition::default(),
             next_feed_id: first_feed_id.max(1),
@@ -1063,6 +1067,7 @@ impl Program {
         }
         // Every ack has been seen by now, whichever way `sequence` returned.
         io.acks.clear();
+        self.watch_reset_ready(tick, inp, io);
         self.lamps(out);
         if self.state.name() != before {
             self.emit(
@@ -1779,14 +1784,15 @@ impl Program {
             .is_some_and(|since| now - since <= ALARM_RESET_MS)
     }
 
-    fn reset(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
-        // A reset is refused while any cause is still present, except the upper limit switch
-        // out of a fault or an emergency stop: what follows is a reference run, which drives
-        // down off the switch (see `leaving_upper_limit`); refused, a baffle stopped on the
-        // switch with an unreferenced drive could never be closed.
+    /// Why a reset now would be refused: a cause still present. None: it would be accepted.
+    /// Refused while any cause is present, except the upper limit switch out of a fault or
+    /// an emergency stop: what follows is a reference run, which drives down off the switch
+    /// (see `leaving_upper_limit`); refused, a baffle stopped on the switch with an
+    /// unreferenced drive could never be closed.
+    fn reset_refusal(&self, inp: &InputImage) -> Option<crate::events::ResetRefused> {
         let reference_run_follows = matches!(self.state, State::EStop { .. } | State::Fault { .. });
         use crate::events::ResetRefused;
-        let refused = if !inp.get(DI::EstopOk) {
+        if !inp.get(DI::EstopOk) {
             Some(ResetRefused::EstopPressed)
         } else if inp.get(DI::UpperLimit) && !reference_run_follows {
             Some(ResetRefused::UpperLimit)
@@ -1796,7 +1802,30 @@ impl Program {
             Some(ResetRefused::DioLink)
         } else {
             None
-        };
+        }
+    }
+
+    /// Says once ([`EventKind::ResetReady`]) when latched alarms that waited for a reset
+    /// can now be cleared by one, because the cause that would have refused it went (a link
+    /// answering again, the e-stop released). Before, a station whose devices all answered
+    /// again stayed in its fault with nothing in the log after "device link recovered" and
+    /// the self-clearing alarms' "alarm cleared" (review s56): it looked stuck.
+    fn watch_reset_ready(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) {
+        let latched: Vec<Alarm> = self
+            .alarms
+            .iter()
+            .copied()
+            .filter(|a| a.latched())
+            .collect();
+        let blocked = !latched.is_empty() && self.reset_refusal(inp).is_some();
+        if self.reset_blocked && !blocked && !latched.is_empty() {
+            self.emit(io, tick, EventKind::ResetReady { alarms: latched });
+        }
+        self.reset_blocked = blocked;
+    }
+
+    fn reset(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
+        let refused = self.reset_refusal(inp);
         if refused.is_some() {
             let accepted = false;
             self.emit(io, tick, EventKind::Reset { accepted, refused });

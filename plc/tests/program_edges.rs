@@ -3164,6 +3164,50 @@ fn a_reference_run_cut_short_by_a_lost_link_leaves_the_baffle_unconfirmed() {
     assert_eq!(s.p.baffle_unconfirmed(), Some("a reference run"));
 }
 
+/// Latched alarms that wait for a reset are announced as clearable once the cause that
+/// would refuse it is gone: the e-stop released, the drive's link back. Once per such
+/// change, not every scan, and not for a fault a reset could clear all along.
+#[test]
+fn a_reset_that_would_now_be_accepted_is_announced_once() {
+    let ready = |s: &St| -> Vec<Vec<Alarm>> {
+        s.events
+            .iter()
+            .filter_map(|e| match e {
+                EventKind::ResetReady { alarms } => Some(alarms.clone()),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 3000);
+    s.inp.set(DI::EstopOk, false);
+    s.run(200);
+    assert_eq!(s.p.state().name(), "estop");
+    assert!(ready(&s).is_empty(), "said while the e-stop is pressed");
+    s.inp.set(DI::EstopOk, true);
+    s.run(200);
+    assert_eq!(ready(&s), vec![vec![Alarm::EstopPressed]]);
+    assert_eq!(s.p.state().name(), "estop", "announced, not acted on");
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 5000);
+
+    // The drive's link lost in idle: a latched fault, refused while the link is down.
+    s.inp.links.servo = false;
+    s.drive_dead = true;
+    s.run(1000);
+    assert!(s.has_alarm(Alarm::ServoLinkLost), "{:?}", s.p.alarms());
+    assert_eq!(ready(&s).len(), 1);
+    s.inp.links.servo = true;
+    s.drive_dead = false;
+    s.run(500);
+    let said = ready(&s);
+    assert_eq!(said.len(), 2, "{said:?}");
+    assert!(said[1].contains(&Alarm::ServoLinkLost), "{said:?}");
+    s.step_cmds(vec![Command::Reset]);
+    s.run_to("idle", 5000);
+    assert_eq!(ready(&s).len(), 2, "nothing more to say after the reset");
+}
+
 /// One gravimetric feed of the ram (700 g): the cell reads 0.6 g/ms through the hold and
 /// closes it, and it settles at its target plus `extra_g` (a stone landing in the trough).
 fn ram_feed_the_cell_closes(s: &mut St, extra_g: f64) {
