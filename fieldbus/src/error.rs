@@ -53,6 +53,27 @@ fn field_prefix(field: &str) -> String {
     }
 }
 
+/// What to check when a serial port does not open, for the causes a technician meets:
+/// the adapter not plugged in (or another name), the station's user outside the port's
+/// group, another program holding the port.
+fn serial_hint(e: &tokio_serial::Error) -> &'static str {
+    use std::io::ErrorKind as Io;
+    use tokio_serial::ErrorKind;
+    match e.kind {
+        ErrorKind::Io(Io::NotFound) => {
+            " (no such port: is the RS-485 adapter plugged in? `ls /dev/serial/by-id/` names \
+             the ports there are)"
+        }
+        ErrorKind::Io(Io::PermissionDenied) => {
+            " (no permission: the station's user needs the port's group, usually `dialout`)"
+        }
+        ErrorKind::NoDevice => {
+            " (the port is busy: another program holds it; `fuser PATH` names it)"
+        }
+        _ => "",
+    }
+}
+
 /// Errors of the bus masters and the simulators.
 #[derive(Debug, Error)]
 pub enum BusError {
@@ -62,8 +83,8 @@ pub enum BusError {
     /// A configuration file could not be read or parsed.
     #[error("bus configuration {path}: {message}")]
     ConfigFile { path: String, message: String },
-    /// A serial port could not be opened.
-    #[error("serial line {line} ({path}): {source}")]
+    /// A serial port could not be opened (with what to check, for the common causes).
+    #[error("serial line {line} ({path}): {source}{}", serial_hint(source))]
     Serial {
         line: String,
         path: String,
@@ -110,4 +131,30 @@ pub enum TransactionError {
     /// The transport failed (port gone, connection refused or reset).
     #[error("transport: {0}")]
     Transport(String),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A port that is not there says to check the adapter, one without permission names
+    /// the group, a busy one the holder; other causes get no guess.
+    #[tokio::test]
+    async fn a_serial_port_that_does_not_open_says_what_to_check() {
+        let mut line = crate::config::BusConfig::default().lines.remove(0);
+        if let crate::config::Transport::Rtu { path, .. } = &mut line.transport {
+            *path = "/dev/feedstation-no-such-port".into();
+        }
+        let e = crate::client::open_serial(&line).unwrap_err().to_string();
+        assert!(
+            e.starts_with("serial line rs485 (/dev/feedstation-no-such-port): ")
+                && e.contains("is the RS-485 adapter plugged in?"),
+            "{e}"
+        );
+        let hint = |kind| serial_hint(&tokio_serial::Error::new(kind, "x"));
+        let io = tokio_serial::ErrorKind::Io;
+        assert!(hint(io(std::io::ErrorKind::PermissionDenied)).contains("dialout"));
+        assert!(hint(tokio_serial::ErrorKind::NoDevice).contains("busy"));
+        assert_eq!(hint(tokio_serial::ErrorKind::InvalidInput), "");
+    }
 }
