@@ -1416,6 +1416,17 @@ impl Program {
         }
     }
 
+    /// A lost link's alarm detail: `device` not answering, "since the start" for one never
+    /// reached in this run (a wrong address, a cable never plugged), as against one that
+    /// went silent.
+    fn not_answering(&self, i: usize, device: &str) -> String {
+        if self.link_seen[i] {
+            format!("{device} not answering")
+        } else {
+            format!("{device} not answering since the start")
+        }
+    }
+
     fn link_lost(&mut self, i: usize, up: bool, now: f64) -> bool {
         if up {
             self.link_down_since[i] = None;
@@ -1559,34 +1570,22 @@ impl Program {
         let scale_expected = self.cfg.load_cell || inp.scale.is_some();
         let scale_lost = scale_expected && self.link_lost(3, inp.links.scale, now);
         if reader_lost {
-            self.raise(
-                io,
-                tick,
-                Alarm::ReaderLost,
-                "RFID reader not answering".into(),
-            );
+            let detail = self.not_answering(0, "RFID reader");
+            self.raise(io, tick, Alarm::ReaderLost, detail);
         } else if inp.links.reader {
             self.clear(io, tick, Alarm::ReaderLost);
         }
         if scale_lost {
-            let detail = if self.link_seen[3] {
-                "load cell not answering"
-            } else {
-                "load cell not answering since the start"
-            };
-            self.raise(io, tick, Alarm::ScaleLost, detail.into());
+            let detail = self.not_answering(3, "load cell");
+            self.raise(io, tick, Alarm::ScaleLost, detail);
         } else if inp.links.scale {
             self.clear(io, tick, Alarm::ScaleLost);
         }
         // Latched: a lost I/O module always faults (the e-stop unreadable), and the fault
         // needs a reset; cleared with the link back, the fault stood with no alarm at all.
         if dio_lost {
-            self.raise(
-                io,
-                tick,
-                Alarm::DioLost,
-                "digital I/O module not answering".into(),
-            );
+            let detail = self.not_answering(2, "digital I/O module");
+            self.raise(io, tick, Alarm::DioLost, detail);
         }
 
         // What the baffle is seen doing, whatever follows (an e-stop returns early).
@@ -1636,16 +1635,11 @@ impl Program {
         }
         if servo_lost {
             let open = self.opened_since_ms.is_some() || self.state.feed().is_some();
-            self.raise(
-                io,
-                tick,
-                Alarm::ServoLinkLost,
-                if open {
-                    "servo drive not answering with the baffle open".into()
-                } else {
-                    "servo drive not answering".into()
-                },
-            );
+            let mut detail = self.not_answering(1, "servo drive");
+            if open {
+                detail += " with the baffle open";
+            }
+            self.raise(io, tick, Alarm::ServoLinkLost, detail);
             let feeding = self.state.feed().is_some();
             if !matches!(self.state, State::Fault { .. }) || feeding {
                 // A closing attempt: the command goes out if the link comes back.

@@ -3164,6 +3164,54 @@ fn a_reference_run_cut_short_by_a_lost_link_leaves_the_baffle_unconfirmed() {
     assert_eq!(s.p.baffle_unconfirmed(), Some("a reference run"));
 }
 
+/// A device never reached in this run is said to be so in its alarm (a wrong address, a
+/// cable never plugged), as the load cell's was already; one that went silent is not.
+#[test]
+fn a_device_never_reached_since_the_start_is_said_so() {
+    let details = |s: &St| -> Vec<(Alarm, String)> {
+        s.events
+            .iter()
+            .filter_map(|e| match e {
+                EventKind::AlarmRaised { alarm, detail } => Some((*alarm, detail.clone())),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut s = St::new(|_| {});
+    s.inp.links.reader = false;
+    s.inp.links.servo = false;
+    s.inp.links.dio = false;
+    s.drive_dead = true;
+    s.run(5000);
+    let mut got = details(&s);
+    got.sort_by_key(|(a, _)| format!("{a:?}"));
+    assert_eq!(
+        got,
+        [
+            (
+                Alarm::DioLost,
+                "digital I/O module not answering since the start".to_string()
+            ),
+            (
+                Alarm::ReaderLost,
+                "RFID reader not answering since the start".to_string()
+            ),
+            (
+                Alarm::ServoLinkLost,
+                "servo drive not answering since the start".to_string()
+            ),
+        ]
+    );
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 3000);
+    s.inp.links.reader = false;
+    s.run(1000);
+    assert_eq!(
+        details(&s),
+        [(Alarm::ReaderLost, "RFID reader not answering".to_string())]
+    );
+}
+
 /// Latched alarms that wait for a reset are announced as clearable once the cause that
 /// would refuse it is gone: the e-stop released, the drive's link back. Once per such
 /// change, not every scan, and not for a fault a reset could clear all along.
