@@ -78,6 +78,24 @@ pub enum ReportCommand {
         #[arg(long, value_name = "CSV")]
         summary_csv: Option<PathBuf>,
     },
+    /// The roster the ledger holds: each animal's class, stage, weight, profile, ration per
+    /// feed, daily allowance (explicit, or from the dry-matter table) and since when it is
+    /// on the roster; animals removed from the station file too, with when.
+    Roster(RosterSelect),
+}
+
+/// `report roster`'s choices: one tag, and the output format.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RosterSelect {
+    /// Only this ear tag.
+    #[arg(long)]
+    pub tag: Option<u64>,
+    /// JSON output.
+    #[arg(long, conflicts_with = "csv")]
+    pub json: bool,
+    /// CSV output.
+    #[arg(long)]
+    pub csv: bool,
 }
 
 /// Runs a report on the ledger at `db_path`, writing to stdout.
@@ -126,9 +144,12 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     }
     let store = SqliteStore::open_read_only(db_path)?;
     let rules = report_rules(&store)?;
-    let (ReportCommand::Feeds(select)
-    | ReportCommand::Intake(select)
-    | ReportCommand::Accuracy { select, .. }) = &args.command;
+    let select = match &args.command {
+        ReportCommand::Feeds(select)
+        | ReportCommand::Intake(select)
+        | ReportCommand::Accuracy { select, .. } => select,
+        ReportCommand::Roster(r) => return write_roster(&store, &rules, r, out),
+    };
     let from = select
         .from
         .as_deref()
@@ -150,6 +171,8 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
         ReportCommand::Accuracy { select, by, .. } => {
             write_accuracy(&report::accuracy(&rows, *by), select, out)
         }
+        // Answered above, before the days it does not take.
+        ReportCommand::Roster(r) => write_roster(&store, &rules, r, out),
         ReportCommand::Intake(select) => {
             let rows = intake_rows(&store, &rules, from, to, select.tag)?;
             write_rows(&rows, select, out, |r| {
@@ -367,6 +390,87 @@ fn rfc3339_local(ms: i64, tz: &jiff::tz::TimeZone) -> String {
                 .to_string()
         })
         .unwrap_or_else(|_| ms.to_string())
+}
+
+/// An animal as `report roster` writes it: the ledger's roster row, with its daily
+/// allowance worked out and the local times of its roster dates.
+#[derive(Debug, serde::Serialize)]
+struct RosterRow {
+    tag: u64,
+    name: String,
+    class: &'static str,
+    stage: &'static str,
+    body_weight_kg: f64,
+    profile: String,
+    /// Ration per feed as the latest start's station file gave it (None: not known, a
+    /// ledger before schema version 6 not started since).
+    ration_g: Option<f64>,
+    daily_allowance_g: f64,
+    /// `explicit` (the file's `daily_allowance_g`) or `dry_matter_table`.
+    allowance_from: &'static str,
+    since_local: String,
+    removed_local: Option<String>,
+}
+
+fn write_roster(
+    store: &SqliteStore,
+    rules: &Rules,
+    r: &RosterSelect,
+    out: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    let rows: Vec<RosterRow> = store
+        .roster()?
+        .into_iter()
+        .filter(|a| r.tag.is_none_or(|t| t == a.tag))
+        .map(|a| RosterRow {
+            daily_allowance_g: rules.daily_allowance_g(&a),
+            allowance_from: if a.daily_allowance_g.is_some() {
+                "explicit"
+            } else {
+                "dry_matter_table"
+            },
+            since_local: rfc3339_local(a.since_wall_ms, &rules.tz),
+            removed_local: a.removed_wall_ms.map(|ms| rfc3339_local(ms, &rules.tz)),
+            tag: a.tag,
+            name: a.name,
+            class: a.class.as_str(),
+            stage: a.stage.as_str(),
+            body_weight_kg: a.body_weight_kg,
+            profile: a.profile,
+            ration_g: a.ration_g,
+        })
+        .collect();
+    let select = Select {
+        from: None,
+        to: None,
+        tag: r.tag,
+        json: r.json,
+        csv: r.csv,
+    };
+    write_rows(&rows, &select, out, |a| {
+        let ration = a
+            .ration_g
+            .map_or("ration ?".to_string(), |g| format!("ration {g:>6.1} g"));
+        let left = a
+            .removed_local
+            .as_deref()
+            .map(|t| format!("  removed {t}"))
+            .unwrap_or_default();
+        format!(
+            "{:<8} {:<14} {:<5} {:<20} {:>6.1} kg  {:<8} {}  allowance {:>7.1} g/day ({})  since {}{}",
+            a.tag,
+            a.name,
+            a.class,
+            a.stage,
+            a.body_weight_kg,
+            a.profile,
+            ration,
+            a.daily_allowance_g,
+            a.allowance_from.replace('_', " "),
+            a.since_local,
+            left
+        )
+    })
 }
 
 /// A feed as `report feeds --json / --csv` write it: the stored row's columns, with the

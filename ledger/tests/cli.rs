@@ -470,3 +470,65 @@ fn the_reports_mark_what_kind_of_number_an_estimate_is() {
     assert_eq!(v[0]["upper_bound_feeds"], 1, "{json}");
     assert_eq!(v[0]["planned_feeds"], 1, "{json}");
 }
+
+/// `report roster`: every animal the ledger holds, with its ration (as the latest start
+/// gave it), its daily allowance (explicit, or from the dry-matter table, as the policy
+/// works it out) and its roster dates in the station's zone; one removed from the file
+/// too, with when; a tag alone; text, JSON and CSV.
+#[test]
+fn roster_report_lists_each_animal_with_its_ration_allowance_and_dates() {
+    let since = at("2026-03-01T08:00");
+    let (_d, p, mut s) = new_ledger(since);
+    let mut cfg = common::config();
+    cfg.animals[0].ration_g = Some(450.0);
+    s.seed_roster(&cfg.animals[..1], at("2026-03-02T09:30"))
+        .unwrap();
+    drop(s);
+    let rows: serde_json::Value =
+        serde_json::from_str(&run(&p, &["roster", "--json"]).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2, "{rows:?}");
+    let (ewe, lamb) = (&rows[0], &rows[1]);
+    assert_eq!(
+        (ewe["tag"].as_u64(), ewe["ration_g"].as_f64()),
+        (Some(236), Some(450.0))
+    );
+    assert_eq!(ewe["daily_allowance_g"], 1000.0);
+    assert_eq!(ewe["allowance_from"], "explicit");
+    assert_eq!(ewe["since_local"], "2026-03-01T08:00:00.000+08:00");
+    assert!(ewe["removed_local"].is_null());
+    // The lamb: no longer in the file since the second start; its allowance as the policy
+    // computes it from the table (15.2 kg early weaned lamb).
+    let rules = cfg.rules().unwrap();
+    let lamb_entry = SqliteStore::open_read_only(&p).unwrap().roster().unwrap()[1].clone();
+    let want = rules.daily_allowance_g(&lamb_entry);
+    assert!(want > 0.0);
+    assert_eq!(lamb["daily_allowance_g"].as_f64(), Some(want));
+    assert_eq!(lamb["allowance_from"], "dry_matter_table");
+    assert!(lamb["ration_g"].is_null(), "not known: never given one");
+    assert_eq!(lamb["removed_local"], "2026-03-02T09:30:00.000+08:00");
+
+    let text = run(&p, &["roster"]).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 2, "{text}");
+    assert!(
+        lines[0].starts_with("236 ")
+            && lines[0].contains("ration  450.0 g")
+            && lines[0].contains("allowance  1000.0 g/day (explicit)"),
+        "{text}"
+    );
+    assert!(
+        lines[1].contains("ration ?") && lines[1].contains("removed 2026-03-02T09:30"),
+        "{text}"
+    );
+    let csv = run(&p, &["roster", "--csv", "--tag", "300"]).unwrap();
+    let mut csv_lines = csv.lines();
+    assert!(
+        csv_lines
+            .next()
+            .unwrap()
+            .starts_with("tag,name,class,stage")
+    );
+    assert!(csv_lines.next().unwrap().starts_with("300,lamb-300,lamb,"));
+    assert_eq!(csv_lines.next(), None);
+}
