@@ -38,7 +38,7 @@ impl ReportArgs {
     }
 }
 
-/// Date range, tag and output format shared by the reports.
+/// Date range, tag and output format of the reports on feeds.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Select {
     /// First feeding day, YYYY-MM-DD (default: the first feed).
@@ -47,6 +47,13 @@ pub struct Select {
     /// Last feeding day, YYYY-MM-DD, inclusive (default: today).
     #[arg(long)]
     pub to: Option<String>,
+    #[command(flatten)]
+    pub shown: TagFormat,
+}
+
+/// One tag, and the output format: shared by every report.
+#[derive(Debug, Clone, clap::Args)]
+pub struct TagFormat {
     /// Only this ear tag.
     #[arg(long)]
     pub tag: Option<u64>,
@@ -81,21 +88,7 @@ pub enum ReportCommand {
     /// The roster the ledger holds: each animal's class, stage, weight, profile, ration per
     /// feed, daily allowance (explicit, or from the dry-matter table) and since when it is
     /// on the roster; animals removed from the station file too, with when.
-    Roster(RosterSelect),
-}
-
-/// `report roster`'s choices: one tag, and the output format.
-#[derive(Debug, Clone, clap::Args)]
-pub struct RosterSelect {
-    /// Only this ear tag.
-    #[arg(long)]
-    pub tag: Option<u64>,
-    /// JSON output.
-    #[arg(long, conflicts_with = "csv")]
-    pub json: bool,
-    /// CSV output.
-    #[arg(long)]
-    pub csv: bool,
+    Roster(TagFormat),
 }
 
 /// Runs a report on the ledger at `db_path`, writing to stdout.
@@ -140,7 +133,7 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     } = &args.command
     {
         let r = report::accuracy_from_summary_csv(csv_path)?;
-        return write_accuracy(&r, select, out);
+        return write_accuracy(&r, &select.shown, out);
     }
     let store = SqliteStore::open_read_only(db_path)?;
     let rules = report_rules(&store)?;
@@ -165,17 +158,17 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     {
         return Err(LedgerError::Report(format!("--from {f} is after --to {t}")));
     }
-    let rows = feeds_of_days(&store, &rules, from, to, select.tag)?;
+    let rows = feeds_of_days(&store, &rules, from, to, select.shown.tag)?;
     match &args.command {
-        ReportCommand::Feeds(select) => write_feeds(&rows, &rules, select, out),
+        ReportCommand::Feeds(select) => write_feeds(&rows, &rules, &select.shown, out),
         ReportCommand::Accuracy { select, by, .. } => {
-            write_accuracy(&report::accuracy(&rows, *by), select, out)
+            write_accuracy(&report::accuracy(&rows, *by), &select.shown, out)
         }
         // Answered above, before the days it does not take.
         ReportCommand::Roster(r) => write_roster(&store, &rules, r, out),
         ReportCommand::Intake(select) => {
-            let rows = intake_rows(&store, &rules, from, to, select.tag)?;
-            write_rows(&rows, select, out, |r| {
+            let rows = intake_rows(&store, &rules, from, to, select.shown.tag)?;
+            write_rows(&rows, &select.shown, out, |r| {
                 format!(
                     "{:<8} {:<14} {}  {:>3} feeds  {:>8.1} g of {:>8.1} g (carry {:>6.1} g)  {:>5.1} %{}",
                     r.tag,
@@ -264,7 +257,7 @@ pub fn intake_today(db_path: &Path) -> Result<Vec<report::IntakeRow>, LedgerErro
 
 fn write_accuracy(
     r: &report::AccuracyReport,
-    select: &Select,
+    select: &TagFormat,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     if select.json {
@@ -334,7 +327,7 @@ fn write_accuracy(
 
 fn write_rows<T: serde::Serialize>(
     rows: &[T],
-    select: &Select,
+    select: &TagFormat,
     out: &mut dyn Write,
     text: impl Fn(&T) -> String,
 ) -> Result<(), LedgerError> {
@@ -415,7 +408,7 @@ struct RosterRow {
 fn write_roster(
     store: &SqliteStore,
     rules: &Rules,
-    r: &RosterSelect,
+    r: &TagFormat,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     let rows: Vec<RosterRow> = store
@@ -440,14 +433,7 @@ fn write_roster(
             ration_g: a.ration_g,
         })
         .collect();
-    let select = Select {
-        from: None,
-        to: None,
-        tag: r.tag,
-        json: r.json,
-        csv: r.csv,
-    };
-    write_rows(&rows, &select, out, |a| {
+    write_rows(&rows, r, out, |a| {
         let ration = a
             .ration_g
             .map_or("ration ?".to_string(), |g| format!("ration {g:>6.1} g"));
@@ -542,7 +528,7 @@ impl<'a> FeedExport<'a> {
 fn write_feeds(
     rows: &[FeedRow],
     rules: &Rules,
-    select: &Select,
+    select: &TagFormat,
     out: &mut dyn Write,
 ) -> Result<(), LedgerError> {
     if select.json || select.csv {

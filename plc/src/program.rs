@@ -1804,13 +1804,17 @@ impl Program {
     /// answering again, the e-stop released). Before, a station whose devices all answered
     /// again stayed in its fault with nothing in the log after "device link recovered" and
     /// the self-clearing alarms' "alarm cleared" (review s56): it looked stuck.
-    fn watch_reset_ready(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) {
-        let latched: Vec<Alarm> = self
-            .alarms
+    /// The raised alarms that wait for a reset ([`Alarm::latched`]).
+    fn latched_alarms(&self) -> Vec<Alarm> {
+        self.alarms
             .iter()
             .copied()
             .filter(|a| a.latched())
-            .collect();
+            .collect()
+    }
+
+    fn watch_reset_ready(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) {
+        let latched = self.latched_alarms();
         let blocked = !latched.is_empty() && self.reset_refusal(inp).is_some();
         if self.reset_blocked && !blocked && !latched.is_empty() {
             self.emit(io, tick, EventKind::ResetReady { alarms: latched });
@@ -1831,12 +1835,7 @@ impl Program {
             self.command(out, ServoCommandKind::ResetAlarm);
             self.alarm_reset = Some(tick.mono_ms);
         }
-        let latched: Vec<Alarm> = self
-            .alarms
-            .iter()
-            .copied()
-            .filter(|a| a.latched())
-            .collect();
+        let latched = self.latched_alarms();
         for a in latched {
             self.clear(io, tick, a);
         }
