@@ -767,6 +767,25 @@ async fn lock_station_waiting(
     }
 }
 
+/// The ledger's lock file is found by the ledger's canonical path, which follows symbolic
+/// links but not hard links: a station (or a tool) naming the file by another hard link
+/// takes another lock file and is not refused. Said at the start, for the technician to
+/// give each station a ledger file of its own.
+fn warn_if_hard_linked(db: &std::path::Path) {
+    use std::os::unix::fs::MetadataExt;
+    if let Ok(m) = std::fs::metadata(db)
+        && m.nlink() > 1
+    {
+        tracing::warn!(
+            ledger = %db.display(),
+            links = m.nlink(),
+            "the ledger file has other hard links: a station or a ledger tool that names it \
+             by another of them takes another lock file and is not refused; give each station \
+             a ledger file of its own"
+        );
+    }
+}
+
 /// [`lock_station_waiting`] without the wait: a ledger tool's lock refuses the run.
 #[cfg(test)]
 fn lock_station(loaded: &Loaded) -> Result<StationLocks, Error> {
@@ -857,7 +876,10 @@ fn lock_ledger(
         return Ok(None);
     }
     match LockFile::acquire(&ledger_lock, &ledger::lock::station_holder(dir)) {
-        Ok(l) => Ok(Some(l)),
+        Ok(l) => {
+            warn_if_hard_linked(db);
+            Ok(Some(l))
+        }
         Err(LockError::Held { lock, holder }) if holder.kind() == HolderKind::Tool => {
             Err(LedgerLock::Tool(format!(
                 "ledger {}: a ledger tool{} is writing it (it holds {})",

@@ -1171,6 +1171,33 @@ fn the_start_logs_the_roster_changes_once() {
     assert!(!run().contains("roster: tag"));
 }
 
+/// A ledger file with another hard link is said at the start: the lock beside its
+/// canonical path does not see a station that names it by the other link.
+#[test]
+fn a_hard_linked_ledger_is_warned_about() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = || {
+        let out = bin()
+            .args(["run", "--duration", "1"])
+            .env("FEEDSTATION_STATE_DIR", dir.path())
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+        assert!(out.status.success(), "{stderr}");
+        stderr
+    };
+    assert!(!run().contains("hard links"));
+    let db = dir.path().join("ledger.db");
+    assert!(db.exists(), "the simulated default's ledger");
+    std::fs::hard_link(&db, dir.path().join("other.db")).unwrap();
+    let second = run();
+    assert!(
+        second.contains("the ledger file has other hard links") && second.contains("links=2"),
+        "{second}"
+    );
+}
+
 /// The log as a technician reads it: the e-stop's alarm line says what to do, a reset
 /// pressed while it is held is a warning that says why it was refused, a feed that the
 /// meal window's share trims below the roster's ration says so and names the window, with
