@@ -137,36 +137,18 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     }
     let store = SqliteStore::open_read_only(db_path)?;
     let rules = report_rules(&store)?;
-    let select = match &args.command {
-        ReportCommand::Feeds(select)
-        | ReportCommand::Intake(select)
-        | ReportCommand::Accuracy { select, .. } => select,
-        ReportCommand::Roster(r) => return write_roster(&store, &rules, r, out),
-    };
-    let from = select
-        .from
-        .as_deref()
-        .map(|s| parse_day(s, "--from"))
-        .transpose()?;
-    let to = select
-        .to
-        .as_deref()
-        .map(|s| parse_day(s, "--to"))
-        .transpose()?;
-    if let (Some(f), Some(t)) = (from, to)
-        && f > t
-    {
-        return Err(LedgerError::Report(format!("--from {f} is after --to {t}")));
-    }
-    let rows = feeds_of_days(&store, &rules, from, to, select.shown.tag)?;
     match &args.command {
-        ReportCommand::Feeds(select) => write_feeds(&rows, &rules, &select.shown, out),
+        ReportCommand::Roster(shown) => write_roster(&store, &rules, shown, out),
+        ReportCommand::Feeds(select) => {
+            let rows = selected_feeds(&store, &rules, select)?;
+            write_feeds(&rows, &rules, &select.shown, out)
+        }
         ReportCommand::Accuracy { select, by, .. } => {
+            let rows = selected_feeds(&store, &rules, select)?;
             write_accuracy(&report::accuracy(&rows, *by), &select.shown, out)
         }
-        // Answered above, before the days it does not take.
-        ReportCommand::Roster(r) => write_roster(&store, &rules, r, out),
         ReportCommand::Intake(select) => {
+            let (from, to) = selected_days(select)?;
             let rows = intake_rows(&store, &rules, from, to, select.shown.tag)?;
             write_rows(&rows, &select.shown, out, |r| {
                 format!(
@@ -184,6 +166,38 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
             })
         }
     }
+}
+
+/// The feeding days `--from` and `--to` select (either end open), checked in order.
+fn selected_days(
+    select: &Select,
+) -> Result<(Option<jiff::civil::Date>, Option<jiff::civil::Date>), LedgerError> {
+    let from = select
+        .from
+        .as_deref()
+        .map(|s| parse_day(s, "--from"))
+        .transpose()?;
+    let to = select
+        .to
+        .as_deref()
+        .map(|s| parse_day(s, "--to"))
+        .transpose()?;
+    if let (Some(f), Some(t)) = (from, to)
+        && f > t
+    {
+        return Err(LedgerError::Report(format!("--from {f} is after --to {t}")));
+    }
+    Ok((from, to))
+}
+
+/// The feeds of the selected days and tag ([`feeds_of_days`]).
+fn selected_feeds(
+    store: &SqliteStore,
+    rules: &Rules,
+    select: &Select,
+) -> Result<Vec<FeedRow>, LedgerError> {
+    let (from, to) = selected_days(select)?;
+    feeds_of_days(store, rules, from, to, select.shown.tag)
 }
 
 /// How far a feed's recorded feeding day can lie from the day its intent time falls on
