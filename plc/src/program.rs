@@ -1814,10 +1814,12 @@ impl Program {
     }
 
     fn watch_reset_ready(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) {
-        let latched = self.latched_alarms();
-        let blocked = !latched.is_empty() && self.reset_refusal(inp).is_some();
-        if self.reset_blocked && !blocked && !latched.is_empty() {
-            self.emit(io, tick, EventKind::ResetReady { alarms: latched });
+        // Every scan: the list is made only for the announcement.
+        let latched = self.alarms.iter().any(|a| a.latched());
+        let blocked = latched && self.reset_refusal(inp).is_some();
+        if self.reset_blocked && !blocked && latched {
+            let alarms = self.latched_alarms();
+            self.emit(io, tick, EventKind::ResetReady { alarms });
         }
         self.reset_blocked = blocked;
     }
