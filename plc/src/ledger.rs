@@ -386,14 +386,16 @@ impl JsonlStore {
 
     /// The index, read from the file at the first call.
     fn index(&mut self) -> Result<&Index, StoreError> {
-        if self.index.is_none() {
-            let mut ix = Index::default();
-            for r in Self::read_all(&self.path)? {
-                ix.add(&r);
+        Ok(match &mut self.index {
+            Some(ix) => ix,
+            unread => {
+                let mut ix = Index::default();
+                for r in Self::read_all(&self.path)? {
+                    ix.add(&r);
+                }
+                unread.insert(ix)
             }
-            self.index = Some(ix);
-        }
-        Ok(self.index.get_or_insert_with(Index::default))
+        })
     }
 
     fn append(&mut self, req: &LedgerRequest, sync: bool) -> Result<(), StoreError> {
