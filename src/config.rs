@@ -225,6 +225,12 @@ impl AnimalSection {
             .collect()
     }
 
+    /// The [`SEED_KEYS`] this table lacks.
+    fn missing_seed_keys(&self) -> impl Iterator<Item = &'static str> {
+        let has = self.ledger_keys();
+        SEED_KEYS.iter().copied().filter(move |k| !has.contains(k))
+    }
+
     /// The ledger's roster seed entry of this animal, if the table has every [`SEED_KEYS`].
     pub fn seed_entry(&self) -> Option<ledger::AnimalConfig> {
         Some(ledger::AnimalConfig {
@@ -741,9 +747,11 @@ const RTU_KEYS: &[&str] = &["path", "baud", "parity", "stop_bits"];
 const TCP_KEYS: &[&str] = &["address"];
 /// The keys each `[[animal]]` needs besides the common ones when the tables are the ledger's
 /// roster seed: `station.ledger = "sqlite"` and no `[[ledger.animal]]` ([`roster_seed`]).
-/// Optional for the typed parse, which cannot see the other tables: [`missing_keys`] names
-/// them.
+/// Optional for the typed parse, which cannot see the other tables: [`roster_seed`] names
+/// them on the typed file, [`missing_keys`] when the typed parse fails.
 const SEED_KEYS: &[&str] = &["class", "stage", "body_weight_kg"];
+/// What requires the [`SEED_KEYS`], in their missing key's message.
+const SEED_KEYS_WHY: &str = " with station.ledger = \"sqlite\" and no [[ledger.animal]]";
 
 /// The keys a `[[bus.line]]` table needs for its `transport` ([`RTU_KEYS`], [`TCP_KEYS`]).
 fn transport_keys(line: &toml::Table) -> &'static [&'static str] {
@@ -863,8 +871,8 @@ fn missing_keys(text: &str) -> Vec<ConfigIssue> {
 
 /// The [`SEED_KEYS`] each `[[animal]]` lacks when the tables are the ledger's roster seed:
 /// `station.ledger = "sqlite"` and no `[[ledger.animal]]` (the rule [`roster_seed`] follows
-/// on the typed file). Called by [`missing_keys`] when the typed parse fails and by
-/// [`parse`] when it does not (the keys are optional to it).
+/// on the typed file). Called by [`missing_keys`] when the typed parse fails, so that these
+/// are named with the parser's problems.
 fn seed_keys_missing(root: &toml::Table) -> Vec<ConfigIssue> {
     let sqlite = root
         .get("station")
@@ -879,12 +887,11 @@ fn seed_keys_missing(root: &toml::Table) -> Vec<ConfigIssue> {
     if !sqlite || ledger_roster {
         return Vec::new();
     }
-    let why = " with station.ledger = \"sqlite\" and no [[ledger.animal]]";
     let mut out = Vec::new();
     for (path, table) in tables_at(root, "animal[]") {
         for key in SEED_KEYS {
             if !table.contains_key(*key) {
-                out.push(missing("animal[]", &path, key, why));
+                out.push(missing("animal[]", &path, key, SEED_KEYS_WHY));
             }
         }
     }
@@ -894,8 +901,9 @@ fn seed_keys_missing(root: &toml::Table) -> Vec<ConfigIssue> {
 /// The ledger's roster seed from the program's roster, and what is wrong with the ledger's
 /// keys on `[[animal]]`. With `station.ledger = "sqlite"`, a `[ledger]` section and no
 /// `[[ledger.animal]]`, the `[[animal]]` tables are the seed (entry `i` is `animal[i]`),
-/// given to the ledger when each has the [`SEED_KEYS`] (a missing one is named by
-/// [`seed_keys_missing`]); then the ledger's checks of the seed name `animal[i].KEY`. Beside
+/// given to the ledger when each has the [`SEED_KEYS`] (else each missing one is the
+/// problem, as [`seed_keys_missing`] names it on the raw file); then the ledger's checks of
+/// the seed name `animal[i].KEY`. Beside
 /// `[[ledger.animal]]` (the two-roster form, checked against `[[animal]]` by
 /// [`ledger::LedgerConfig::roster_mismatches`]) or with the "jsonl" ledger, which reads none
 /// of them, each of the ledger's keys on an `[[animal]]` is refused.
@@ -906,6 +914,16 @@ fn roster_seed(config: &mut StationConfig) -> Vec<ConfigIssue> {
         .as_ref()
         .is_some_and(|l| !l.animals.is_empty());
     if sqlite && !ledger_roster {
+        let lacking: Vec<ConfigIssue> = config
+            .roster
+            .iter()
+            .enumerate()
+            .flat_map(|(i, a)| {
+                let path = format!("animal[{i}]");
+                a.missing_seed_keys()
+                    .map(move |key| missing("animal[]", &path, key, SEED_KEYS_WHY))
+            })
+            .collect();
         if let Some(l) = config.ledger.as_mut()
             && let Some(seed) = config
                 .roster
@@ -915,7 +933,7 @@ fn roster_seed(config: &mut StationConfig) -> Vec<ConfigIssue> {
         {
             l.seed_from_program_roster(seed);
         }
-        return Vec::new();
+        return lacking;
     }
     // The two-roster form: the ledger keeps the program's ration of each tag too.
     if let Some(l) = config.ledger.as_mut() {
@@ -999,12 +1017,9 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             return Err(ConfigError { problems });
         }
     };
-    // The roster seed's keys, which the typed parse takes as optional (whether they are
-    // required depends on other tables), then the seed itself.
-    let mut issues = toml::from_str::<toml::Table>(text)
-        .map(|root| seed_keys_missing(&root))
-        .unwrap_or_default();
-    issues.extend(roster_seed(&mut config));
+    // The roster seed, with its keys the typed parse takes as optional (whether they are
+    // required depends on other tables).
+    let mut issues = roster_seed(&mut config);
     let rates = match &config.feed.rates_file {
         Some(f) => {
             let path = base.map(|b| b.join(f)).unwrap_or_else(|| PathBuf::from(f));
