@@ -27,6 +27,21 @@ fn feeds(config: Option<&std::path::Path>, state: &std::path::Path) -> Vec<serde
     serde_json::from_slice(&out.stdout).unwrap()
 }
 
+/// Runs `feedstation ARGS` to its end on state directory `state` (its working directory
+/// too) with info logs; it must succeed. Its log (standard error).
+fn run_ok(args: &[&str], state: &std::path::Path) -> String {
+    let out = bin()
+        .args(args)
+        .env("FEEDSTATION_STATE_DIR", state)
+        .env("RUST_LOG", "info")
+        .current_dir(state)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    assert!(out.status.success(), "{stderr}");
+    stderr
+}
+
 /// Starts `feedstation ARGS` on state directory `state` with info logs: the child and its
 /// log lines.
 fn start(
@@ -1137,16 +1152,10 @@ fn the_start_logs_the_roster_changes_once() {
     let cfg = dir.path().join("station.toml");
     std::fs::write(&cfg, include_str!("../config/sim.toml")).unwrap();
     let run = || {
-        let out = bin()
-            .args(["run", "--duration", "1", "--config", cfg.to_str().unwrap()])
-            .env("FEEDSTATION_STATE_DIR", dir.path())
-            .env("RUST_LOG", "info")
-            .current_dir(dir.path())
-            .output()
-            .unwrap();
-        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-        assert!(out.status.success(), "{stderr}");
-        stderr
+        run_ok(
+            &["run", "--duration", "1", "--config", cfg.to_str().unwrap()],
+            dir.path(),
+        )
     };
     let first = run();
     assert!(
@@ -1176,17 +1185,7 @@ fn the_start_logs_the_roster_changes_once() {
 #[test]
 fn a_hard_linked_ledger_is_warned_about() {
     let dir = tempfile::tempdir().unwrap();
-    let run = || {
-        let out = bin()
-            .args(["run", "--duration", "1"])
-            .env("FEEDSTATION_STATE_DIR", dir.path())
-            .current_dir(dir.path())
-            .output()
-            .unwrap();
-        let stderr = String::from_utf8_lossy(&out.stderr).to_string();
-        assert!(out.status.success(), "{stderr}");
-        stderr
-    };
+    let run = || run_ok(&["run", "--duration", "1"], dir.path());
     assert!(!run().contains("hard links"));
     let db = dir.path().join("ledger.db");
     assert!(db.exists(), "the simulated default's ledger");

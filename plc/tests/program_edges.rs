@@ -2258,16 +2258,22 @@ fn with_cell(c: &mut ProgramConfig) {
     c.load_cell = true;
 }
 
-fn scale_lost_raised(s: &St) -> Vec<String> {
+/// Every alarm raised, with its detail, in order.
+fn raised_alarms(s: &St) -> Vec<(Alarm, String)> {
     s.events
         .iter()
         .filter_map(|e| match e {
-            EventKind::AlarmRaised {
-                alarm: Alarm::ScaleLost,
-                detail,
-            } => Some(detail.clone()),
+            EventKind::AlarmRaised { alarm, detail } => Some((*alarm, detail.clone())),
             _ => None,
         })
+        .collect()
+}
+
+fn scale_lost_raised(s: &St) -> Vec<String> {
+    raised_alarms(s)
+        .into_iter()
+        .filter(|(a, _)| *a == Alarm::ScaleLost)
+        .map(|(_, detail)| detail)
         .collect()
 }
 
@@ -3168,22 +3174,13 @@ fn a_reference_run_cut_short_by_a_lost_link_leaves_the_baffle_unconfirmed() {
 /// cable never plugged), as the load cell's was already; one that went silent is not.
 #[test]
 fn a_device_never_reached_since_the_start_is_said_so() {
-    let details = |s: &St| -> Vec<(Alarm, String)> {
-        s.events
-            .iter()
-            .filter_map(|e| match e {
-                EventKind::AlarmRaised { alarm, detail } => Some((*alarm, detail.clone())),
-                _ => None,
-            })
-            .collect()
-    };
     let mut s = St::new(|_| {});
     s.inp.links.reader = false;
     s.inp.links.servo = false;
     s.inp.links.dio = false;
     s.drive_dead = true;
     s.run(5000);
-    let mut got = details(&s);
+    let mut got = raised_alarms(&s);
     got.sort_by_key(|(a, _)| format!("{a:?}"));
     assert_eq!(
         got,
@@ -3207,7 +3204,7 @@ fn a_device_never_reached_since_the_start_is_said_so() {
     s.inp.links.reader = false;
     s.run(1000);
     assert_eq!(
-        details(&s),
+        raised_alarms(&s),
         [(Alarm::ReaderLost, "RFID reader not answering".to_string())]
     );
 }
