@@ -115,6 +115,17 @@ fn link_of<'a>(links: &'a mut plc::image::LinkStatus, device: &str) -> Option<&'
     }
 }
 
+/// `device`'s entry in `held` ([`plc::image::HeldAges`]).
+fn held_of<'a>(held: &'a mut plc::image::HeldAges, device: &str) -> Option<&'a mut Option<u32>> {
+    match device {
+        "reader" => Some(&mut held.reader),
+        "servo" => Some(&mut held.servo),
+        "dio" => Some(&mut held.dio),
+        "scale" => Some(&mut held.scale),
+        _ => None,
+    }
+}
+
 impl StuckCheck {
     /// Every device checked against `limit`.
     fn all(beats: Arc<fieldbus::heartbeat::Heartbeats>, limit: Duration) -> StuckCheck {
@@ -156,17 +167,44 @@ impl StuckCheck {
 /// stale. The program then raises the link's alarm after `safety.comm_loss_ms` and fails
 /// safe, as for any lost device; fresh data brings the link back. Only atomics are read
 /// here: the scan does not wait.
+///
+/// A device it reads down has its data's age published as held
+/// ([`plc::image::HeldAges`]), unless the I/O side published one: the age when it was
+/// first found stuck, the same on every scan it stays stuck, so the program dates the
+/// data's last reading and the image does not change from scan to scan.
 struct StuckGuard {
     inner: Box<dyn scan::Exchange>,
     check: StuckCheck,
+    /// By `fieldbus::heartbeat::DEVICES`: the age published for a device while stuck, ms.
+    held: [Option<u32>; 4],
+}
+
+impl StuckGuard {
+    fn new(inner: Box<dyn scan::Exchange>, check: StuckCheck) -> StuckGuard {
+        StuckGuard {
+            inner,
+            check,
+            held: [None; 4],
+        }
+    }
 }
 
 impl scan::Exchange for StuckGuard {
     fn read_inputs(&mut self, img: &mut plc::image::InputImage) {
         self.inner.read_inputs(img);
-        for (dev, _) in self.check.stuck(img.links, Instant::now()) {
+        let stuck = self.check.stuck(img.links, Instant::now());
+        for (i, dev) in fieldbus::heartbeat::DEVICES.into_iter().enumerate() {
+            let Some(&(_, age)) = stuck.iter().find(|(d, _)| *d == dev) else {
+                self.held[i] = None;
+                continue;
+            };
             if let Some(up) = link_of(&mut img.links, dev) {
                 *up = false;
+            }
+            let ms =
+                *self.held[i].get_or_insert(u32::try_from(age.as_millis()).unwrap_or(u32::MAX));
+            if let Some(h) = held_of(&mut img.held, dev) {
+                h.get_or_insert(ms);
             }
         }
     }
@@ -1419,10 +1457,7 @@ pub(crate) async fn run_with_hooks(
     let period = Duration::from_secs_f64(loaded.config.station.scan_period_ms / 1000.0);
     let handle = scan::spawn(
         program,
-        Box::new(StuckGuard {
-            inner: wrap(exchange),
-            check: stuck_check,
-        }),
+        Box::new(StuckGuard::new(wrap(exchange), stuck_check)),
         ports,
         Box::new(SystemClock::new()),
         period,
@@ -2526,6 +2561,54 @@ mod tests {
         for a in ["servo_link_lost", "dio_lost", "reader_lost"] {
             assert!(raised.iter().any(|r| r == a), "{a} not raised: {raised:?}");
         }
+    }
+
+    /// An I/O side whose image reads every link up (its data as it last came).
+    struct AllUp;
+
+    impl scan::Exchange for AllUp {
+        fn read_inputs(&mut self, img: &mut plc::image::InputImage) {
+            *img = plc::image::InputImage::default();
+            img.links = plc::image::LinkStatus {
+                reader: true,
+                servo: true,
+                dio: true,
+                scale: true,
+            };
+        }
+        fn write_outputs(&mut self, _: &plc::image::OutputImage) {}
+    }
+
+    /// A device the stuck check reads down has its data's age as held in the image (the
+    /// program dates the last reading by it), the age when it was first found stuck on
+    /// every scan it stays stuck (so the image does not change from scan to scan), and
+    /// neither once its data comes again; a device still beating is untouched.
+    #[test]
+    fn a_stuck_device_s_data_is_held_with_its_age_when_first_found_stuck() {
+        let beats = Arc::new(fieldbus::heartbeat::Heartbeats::default());
+        beats.beat_all();
+        let mut guard = StuckGuard::new(
+            Box::new(AllUp),
+            StuckCheck::all(beats.clone(), Duration::from_millis(50)),
+        );
+        let mut img = plc::image::InputImage::default();
+        std::thread::sleep(Duration::from_millis(80));
+        beats.beat("dio");
+        scan::Exchange::read_inputs(&mut guard, &mut img);
+        assert!(
+            !img.links.servo && !img.links.reader && img.links.dio,
+            "{:?}",
+            img.links
+        );
+        let age = img.held.servo.expect("no age held");
+        assert!(age >= 80, "{age} ms");
+        assert_eq!(img.held.dio, None);
+        std::thread::sleep(Duration::from_millis(20));
+        scan::Exchange::read_inputs(&mut guard, &mut img);
+        assert_eq!(img.held.servo, Some(age));
+        beats.beat_all();
+        scan::Exchange::read_inputs(&mut guard, &mut img);
+        assert!(img.links.servo && img.held.is_none(), "{img:?}");
     }
 
     /// The simulated plant, panicking as its thread ends, after the scan has ended.

@@ -110,8 +110,19 @@ fn run(cfg: &Path, state: &Path, seconds: f64) -> (String, String) {
 /// a fixed time, so a loaded machine that is slow to home and feed does not fail it by
 /// slowness alone; the bus timing and the faults it checks are the same.
 fn run_until_fed(cfg: &Path, state: &Path, n: usize, max_s: f64) -> (String, String) {
+    run_until_fed_with(cfg, state, n, max_s, &[])
+}
+
+/// [`run_until_fed`] with more arguments to `run`.
+fn run_until_fed_with(
+    cfg: &Path,
+    state: &Path,
+    n: usize,
+    max_s: f64,
+    args: &[&str],
+) -> (String, String) {
     let mut ended = 0;
-    let (out, err) = run_until(cfg, state, max_s, |line| {
+    let (out, err) = run_until(cfg, state, max_s, args, |line| {
         ended += usize::from(line.contains("feed end"));
         ended == n && line.contains("feed end")
     });
@@ -125,9 +136,11 @@ fn run_until(
     cfg: &Path,
     state: &Path,
     max_s: f64,
+    args: &[&str],
     mut stop: impl FnMut(&str) -> bool,
 ) -> (std::process::Output, String) {
     let mut child = daemon(cfg, state, max_s)
+        .args(args)
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
@@ -315,7 +328,9 @@ fn servo_link_lost_with_the_baffle_open_faults_closes_and_records_interrupted() 
     let cfg = station(dir.path(), &rtu_line(&sim.endpoint), 1500.0);
     // Until the interrupted feed is recorded (once the drive is back and the baffle closed),
     // not for a fixed 10 s, which a loaded machine's slow start could use up.
-    let (out, err) = run_until_fed(&cfg, dir.path(), 1, 30.0);
+    let trace = dir.path().join("trace.jsonl");
+    let record = ["--record", trace.to_str().unwrap()];
+    let (out, err) = run_until_fed_with(&cfg, dir.path(), 1, 30.0, &record);
     assert!(err.contains("alarm=ServoLinkLost"), "{err}");
     assert!(out.contains("1 interrupted"), "{out}");
     let f = feeds(&cfg, dir.path());
@@ -334,12 +349,73 @@ fn servo_link_lost_with_the_baffle_open_faults_closes_and_records_interrupted() 
     );
     assert!(estimated > predicted, "{f:?}");
     // And the ledger says what kind of number that is: an upper bound, the baffle's position
-    // unread from the scan the link read down (its loss window after the outage began, the
-    // image holding the last position meanwhile) until it read up again, within the 1.5 s
-    // outage and the master's reconnection.
+    // unread from the servo's last reading until it read up again. The image held that
+    // reading over the bus's loss window (2 failed requests of 3 × 50 ms attempts) before
+    // the link read down: the master published its age at the first failure
+    // (`inputs.held.servo`), and the unread time reaches back over the window (before
+    // session 57 it counted from the scan the link read down).
     assert_eq!(f[0]["estimate_basis"], "upper_bound", "{f:?}");
     let unread = f[0]["unread_ms"].as_f64().unwrap();
-    assert!(unread > 0.0 && unread < 5000.0, "unread {unread} ms: {f:?}");
+    let servo = servo_outage(&trace);
+    // The unread scans run from the last reading to the scan before the first one that read
+    // the position again: 1 ms of scan, and 1 ms for the scan that dated the held data.
+    let expected = servo.read_again_ms - servo.last_read_ms;
+    assert!(
+        (unread - expected).abs() <= 3.0,
+        "unread {unread} ms, the trace's last reading to the next {expected} ms: {servo:?}"
+    );
+    // Two requests of 150 ms each failed before the loss: 300 ms at least, less the scan's
+    // and the poll's few ms. The time from the scan the link read down is that much less.
+    let window = servo.down_ms - servo.last_read_ms;
+    assert!(window >= 250.0, "loss window {window} ms: {servo:?}");
+    assert!(
+        unread >= servo.read_again_ms - servo.down_ms + 250.0,
+        "{servo:?}"
+    );
+}
+
+/// The servo's first outage in a `--record` trace, program clock ms.
+#[derive(Debug)]
+struct ServoOutage {
+    /// When its data was last read: the first scan whose image held it (over a live link),
+    /// less the age the master published.
+    last_read_ms: f64,
+    /// The first scan that read its link down.
+    down_ms: f64,
+    /// The first scan after that which read the position (link up, drive referenced).
+    read_again_ms: f64,
+}
+
+fn servo_outage(trace: &Path) -> ServoOutage {
+    let text = std::fs::read_to_string(trace).unwrap();
+    let records = text
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|r| r.get("inputs").is_some());
+    let (mut last_read, mut down) = (None::<f64>, None);
+    for r in records {
+        let (t, i) = (r["t_ms"].as_f64().unwrap(), &r["inputs"]);
+        let up = i["links"]["servo"].as_bool().unwrap();
+        match down {
+            // Over a live link: dated on the first scan that shows the data held, cleared
+            // when a read brings fresh data (a failure the next request made good).
+            None if up => {
+                last_read = i["held"]["servo"]
+                    .as_f64()
+                    .map(|age| last_read.unwrap_or(t - age))
+            }
+            None => down = last_read.map(|_| t),
+            Some(d) if up && i["servo"]["homed"].as_bool().unwrap() => {
+                return ServoOutage {
+                    last_read_ms: last_read.unwrap(),
+                    down_ms: d,
+                    read_again_ms: t,
+                };
+            }
+            Some(_) => {}
+        }
+    }
+    panic!("no servo outage with held data in {}", trace.display());
 }
 
 #[test]
@@ -517,7 +593,7 @@ fn a_jam_over_the_bus_faults_the_station_on_the_drives_following_error_alarm() {
     let cfg = with_jam(&rtu_line("/dev/null"));
     let sim = simulate(&cfg, &["--rtu", "pty"], &[]);
     let cfg = with_jam(&rtu_line(&sim.endpoint));
-    let (out, err) = run_until(&cfg, dir.path(), 30.0, |line| {
+    let (out, err) = run_until(&cfg, dir.path(), 30.0, &[], |line| {
         line.contains("alarm=ServoAlarm")
     });
     let alarm = err.lines().find(|l| l.contains("alarm=ServoAlarm"));

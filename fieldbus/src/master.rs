@@ -852,6 +852,21 @@ impl LineTask {
         });
     }
 
+    /// Publishes how old `dev`'s data in the image was when a transaction after it failed,
+    /// or (`None`) that a read brought fresh data ([`plc::image::HeldAges`]).
+    fn set_held(&self, dev: Dev, age: Option<Duration>) {
+        let ms = age.map(|a| u32::try_from(a.as_millis()).unwrap_or(u32::MAX));
+        self.inputs.send_modify(|img| {
+            let h = &mut img.held;
+            *match dev {
+                Dev::Reader => &mut h.reader,
+                Dev::Servo => &mut h.servo,
+                Dev::Dio => &mut h.dio,
+                Dev::Scale => &mut h.scale,
+            } = ms;
+        });
+    }
+
     fn on_read_ok(&mut self, dev: Dev) {
         let (limit, backoff_max) = (
             self.write_loss_attempts,
@@ -861,8 +876,15 @@ impl LineTask {
         let Some(l) = self.link_mut(dev) else {
             return;
         };
-        l.failures = 0;
+        let was_failing = std::mem::replace(&mut l.failures, 0) > 0;
         l.last_read = Instant::now();
+        if was_failing {
+            // The data the read brings is published next (see `execute`).
+            self.set_held(dev, None);
+        }
+        let Some(l) = self.link_mut(dev) else {
+            return;
+        };
         if l.lost && l.unanswered_writes() >= limit {
             // Lost because its writes go unanswered: a read does not bring it back (its
             // outputs would still not reach it); the next write is tried after the back-off.
@@ -897,6 +919,14 @@ impl LineTask {
             return;
         };
         l.failures = l.failures.saturating_add(1);
+        if !l.lost && l.failures == 1 {
+            // The image holds the device's data from here on: its age, for the program.
+            let age = now.saturating_duration_since(l.last_read);
+            self.set_held(dev, Some(age));
+        }
+        let Some(l) = self.link_mut(dev) else {
+            return;
+        };
         if !l.lost && l.failures >= lc.lost_after_failures {
             self.lose(dev, now, why);
         } else if l.lost {
@@ -1532,6 +1562,29 @@ mod tests {
         assert!(t.dio.as_ref().unwrap().lost);
         assert!(!t.reader.as_ref().unwrap().lost);
         assert!(!t.servo.as_ref().unwrap().lost);
+    }
+
+    /// The image says from a device's first failed transaction on that it holds the
+    /// device's data, and how old the data was then; the second failure (the loss) does not
+    /// change it, and the read that brings fresh data clears it. Another device's entry is
+    /// untouched.
+    #[test]
+    fn a_failure_publishes_the_held_data_s_age_and_a_read_clears_it() {
+        let mut cfg = BusConfig::default();
+        cfg.link.lost_after_failures = 2;
+        let mut t = task(cfg);
+        let t0 = Instant::now();
+        t.servo.as_mut().unwrap().last_read = t0;
+        let held = |t: &LineTask| t.inputs.borrow().held;
+        t.on_failure(Dev::Servo, t0 + Duration::from_millis(170), "timed out");
+        assert_eq!(held(&t).servo, Some(170));
+        t.on_failure(Dev::Servo, t0 + Duration::from_millis(340), "timed out");
+        assert!(t.servo.as_ref().unwrap().lost);
+        assert_eq!(held(&t).servo, Some(170));
+        assert!(!t.inputs.borrow().links.servo);
+        assert_eq!(held(&t).dio, None);
+        t.on_read_ok(Dev::Servo);
+        assert!(held(&t).is_none(), "{:?}", held(&t));
     }
 
     /// A read that brings a device's data in beats its heartbeat (what the daemon's check

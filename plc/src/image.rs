@@ -159,6 +159,34 @@ pub struct LinkStatus {
     pub scale: bool,
 }
 
+/// Per device: the image holds the device's last data because a transaction after it failed
+/// (a request timed out or was answered with an error), and this is how old that data was
+/// when the failure came, ms; `None` while the device's transactions succeed.
+///
+/// The bus reports a device lost only after a loss window of such failures (the bus's
+/// `link.lost_after_failures` in a row, or a request's time without data after one), and
+/// its link reads up over that window with data that is no longer read; the daemon's stuck
+/// check reads down a link whose I/O task stopped delivering, after its own window. The I/O side sets the age at
+/// the first failure and clears it with the next data read, so the program can date the
+/// data's last reading back over the window when the loss comes: a feed's unread time then
+/// starts at the servo's last reading, not at the scan the link read down
+/// ([`crate::program::PositionTrack::unread_ms`]). It changes only when a transaction
+/// fails or recovers, not with every read, so a trace records no more scans for it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct HeldAges {
+    pub reader: Option<u32>,
+    pub servo: Option<u32>,
+    pub dio: Option<u32>,
+    pub scale: Option<u32>,
+}
+
+impl HeldAges {
+    /// No device's data is held.
+    pub fn is_none(&self) -> bool {
+        *self == HeldAges::default()
+    }
+}
+
 /// Everything the program reads.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 pub struct InputImage {
@@ -168,6 +196,10 @@ pub struct InputImage {
     /// `None` when the station has no load cell.
     pub scale: Option<ScaleInput>,
     pub links: LinkStatus,
+    /// Left out of a trace record while no device's data is held; absent in a trace recorded
+    /// before session 57, so read as none held (nothing to date).
+    #[serde(default, skip_serializing_if = "HeldAges::is_none")]
+    pub held: HeldAges,
 }
 
 impl InputImage {

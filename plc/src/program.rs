@@ -115,9 +115,10 @@ pub struct Feed {
     pub hold_started_ms: Option<f64>,
     /// Hold end time.
     pub hold_ended_ms: Option<f64>,
-    /// The opening move was commanded. A feed that ends before (waiting for its intent)
-    /// dispensed nothing: it has no measured mass and starts no repeat window.
-    pub opened: bool,
+    /// When the opening move was commanded (program clock, ms); `None` before. A feed that
+    /// ends before (waiting for its intent) dispensed nothing: it has no measured mass and
+    /// starts no repeat window.
+    pub opened_ms: Option<f64>,
     /// Gravimetric: the hold limit closed the gate, not the load cell's reading (a partial
     /// clog, a cell that lags): the feed never closed on its preact and teaches it nothing.
     pub limit_closed: bool,
@@ -209,8 +210,12 @@ pub struct Feed {
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct PositionTrack {
     /// Time from the opening command on during which the position was not read, ms (summed
-    /// over the scans that did not read it, each for the time since the scan before).
+    /// over the scans that did not read it, each for the time since the scan before, and,
+    /// when the servo's link read down, the time before it since the servo's data was last
+    /// read: [`crate::image::HeldAges`]).
     pub unread_ms: f64,
+    /// The latest scan read the position (a live link, the drive referenced).
+    pub read: bool,
     /// The last opening read in this feed, mm above closed (0 before the opening).
     pub last_read_gap_mm: f64,
     /// The opening the latest scan integrated over, read or assumed, mm above closed.
@@ -634,6 +639,10 @@ pub struct Program {
     alarms: BTreeSet<Alarm>,
     prev: InputImage,
     first_scan: bool,
+    /// When the servo's data in the image was last read by the I/O side, while the image
+    /// holds it after a failed transaction (`InputImage::held`, dated on the scan it came):
+    /// `None` while its transactions succeed.
+    servo_held_since_ms: Option<f64>,
     /// A reset was refused-worthy (a cause still present, [`Program::reset_refusal`]) while
     /// latched alarms waited for one: when the cause goes, [`EventKind::ResetReady`] says so.
     reset_blocked: bool,
@@ -741,6 +750,7 @@ impl Program {
             alarms: BTreeSet::new(),
             prev: InputImage::default(),
             first_scan: true,
+            servo_held_since_ms: None,
             reset_blocked: false,
             last_ms: 0.0,
             acq: Acquisition::default(),
@@ -1009,7 +1019,7 @@ impl Program {
                 .entrance_clear_since
                 .is_some_and(|t| now - t >= ANIMAL_LEFT_MS)
             && let Some(f) = self.state.feed_mut()
-            && f.opened
+            && f.opened_ms.is_some()
             && !f.animal_left
         {
             f.animal_left = true;
@@ -1020,7 +1030,7 @@ impl Program {
             && self.entrance_clear_since.is_some()
             && matches!(self.state, State::Closing { .. } | State::Settling { .. })
             && let Some(f) = self.state.feed_mut()
-            && f.opened
+            && f.opened_ms.is_some()
         {
             f.trough_disturbed = true;
         }
@@ -1047,7 +1057,17 @@ impl Program {
             }
         }
         self.handle_acks(tick, io);
-        self.integrate_feed_mass(inp, dt_s);
+        // Dates the servo's held data on the scan its age first shows (or changes).
+        match inp.held.servo {
+            None => self.servo_held_since_ms = None,
+            Some(age)
+                if self.servo_held_since_ms.is_none() || self.prev.held.servo != Some(age) =>
+            {
+                self.servo_held_since_ms = Some(now - f64::from(age));
+            }
+            Some(_) => {}
+        }
+        self.integrate_feed_mass(inp, now, dt_s);
         self.integrate_outside_feed(tick, inp, dt_s, io);
         self.track_reference(tick, inp, out, io);
         self.safety(tick, inp, out, io);
@@ -1116,9 +1136,19 @@ impl Program {
         });
     }
 
-    fn raise(&mut self, io: &mut ScanIo, tick: Tick, alarm: Alarm, detail: String) {
+    /// Raises `alarm` unless it stands; `detail` is called only then, so a condition that
+    /// persists (an e-stop held, an empty bin, a link down) formats nothing on the scans
+    /// after the first.
+    fn raise(
+        &mut self,
+        io: &mut ScanIo,
+        tick: Tick,
+        alarm: Alarm,
+        detail: impl FnOnce() -> String,
+    ) {
         if self.alarms.insert(alarm) {
             self.counters.alarms_raised += 1;
+            let detail = detail();
             self.emit(io, tick, EventKind::AlarmRaised { alarm, detail });
         }
     }
@@ -1282,7 +1312,9 @@ impl Program {
     /// cannot move are read throughout.
     ///
     /// Otherwise the position is not read, and the time is counted in
-    /// [`PositionTrack::unread_ms`] once the opening was commanded:
+    /// [`PositionTrack::unread_ms`] once the opening was commanded (and, on the scan the
+    /// servo's link reads down, the scans before it since its data was last read, which
+    /// integrated the reading the image held: [`crate::image::HeldAges`]):
     /// - a lost servo link: the image keeps the last feedback, and the integration went on
     ///   at the last position read (an outage of 18 s in a hold was charged 3259.5 g);
     /// - a drive not referenced (it dropped its reference, `ReferenceLost`, and the reset's
@@ -1293,17 +1325,25 @@ impl Program {
     /// while the opening move may still be under way (no hold started: the drive may carry
     /// out the move it was given). The baffle cannot open further by itself, so the estimate
     /// is then an upper bound ([`EstimateBasis::UpperBound`]).
-    fn integrate_feed_mass(&mut self, inp: &InputImage, dt_s: f64) {
+    fn integrate_feed_mass(&mut self, inp: &InputImage, now: f64, dt_s: f64) {
         let read = self.position_is_height(inp);
         let read_gap = (self.position_mm(inp) - self.cfg.servo.travel_min_mm).max(0.0);
+        let held_since = self.servo_held_since_ms;
         let curves = &self.curves;
         let Some(f) = self.state.feed_mut() else {
             return;
         };
+        let was_read = std::mem::replace(&mut f.track.read, read);
         let gap = if read {
             f.track.last_read_gap_mm = read_gap;
             read_gap
-        } else if f.opened {
+        } else if let Some(opened) = f.opened_ms {
+            if was_read && let Some(since) = held_since {
+                // From the servo's last reading (or the opening command, if later) to the
+                // scan before this one: those scans took the reading the image held.
+                let before = now - dt_s * 1000.0;
+                f.track.unread_ms += (before - since.max(opened)).max(0.0);
+            }
             f.track.unread_ms += dt_s * 1000.0;
             let opening = if f.hold_started_ms.is_none() {
                 f.intent.baffle_mm
@@ -1412,18 +1452,21 @@ impl Program {
             })
             .collect();
         for detail in failures {
-            self.raise(io, tick, Alarm::LedgerFailed, detail);
+            self.raise(io, tick, Alarm::LedgerFailed, || detail);
         }
     }
 
-    /// A lost link's alarm detail: `device` not answering, "since the start" for one never
-    /// reached in this run (a wrong address, a cable never plugged), as against one that
-    /// went silent.
-    fn not_answering(&self, i: usize, device: &str) -> String {
-        if self.link_seen[i] {
-            format!("{device} not answering")
-        } else {
-            format!("{device} not answering since the start")
+    /// A lost link's alarm detail, for [`Program::raise`]: `device` (link `i`) not
+    /// answering, "since the start" for one never reached in this run (a wrong address, a
+    /// cable never plugged), as against one that went silent.
+    fn not_answering(&self, i: usize, device: &'static str) -> impl FnOnce() -> String + use<> {
+        let seen = self.link_seen[i];
+        move || {
+            if seen {
+                format!("{device} not answering")
+            } else {
+                format!("{device} not answering since the start")
+            }
         }
     }
 
@@ -1484,15 +1527,12 @@ impl Program {
                 | State::Settling { .. }
         );
         if relied_on {
-            self.raise(
-                io,
-                tick,
-                Alarm::ReferenceLost,
-                "servo drive lost its reference (position unknown)".into(),
-            );
+            self.raise(io, tick, Alarm::ReferenceLost, || {
+                "servo drive lost its reference (position unknown)".into()
+            });
             // A feed whose baffle opened has lost track of it: it ends as interrupted (one
             // still waiting for its intent, as aborted: nothing was dispensed).
-            let lost_track = self.state.feed().is_some_and(|f| f.opened);
+            let lost_track = self.state.feed().is_some_and(|f| f.opened_ms.is_some());
             self.fault(out, false, lost_track);
         }
     }
@@ -1614,12 +1654,9 @@ impl Program {
         // Emergency stop: halts the drive at once and latches. Digital inputs count only while
         // the I/O module's link is up (a lost link is handled below).
         if inp.links.dio && !inp.get(DI::EstopOk) {
-            self.raise(
-                io,
-                tick,
-                Alarm::EstopPressed,
-                "emergency stop pressed".into(),
-            );
+            self.raise(io, tick, Alarm::EstopPressed, || {
+                "emergency stop pressed".into()
+            });
             if !matches!(self.state, State::EStop { .. }) {
                 self.command(out, ServoCommandKind::Halt);
                 let mut feed = self.state.take_feed();
@@ -1635,10 +1672,11 @@ impl Program {
         }
         if servo_lost {
             let open = self.opened_since_ms.is_some() || self.state.feed().is_some();
-            let mut detail = self.not_answering(1, "servo drive");
-            if open {
-                detail += " with the baffle open";
-            }
+            let detail = self.not_answering(1, "servo drive");
+            let detail = move || match open {
+                true => detail() + " with the baffle open",
+                false => detail(),
+            };
             self.raise(io, tick, Alarm::ServoLinkLost, detail);
             let feeding = self.state.feed().is_some();
             if !matches!(self.state, State::Fault { .. }) || feeding {
@@ -1660,12 +1698,9 @@ impl Program {
         }
         if inp.get(DI::UpperLimit) {
             let first = !self.alarms.contains(&Alarm::UpperLimitHit);
-            self.raise(
-                io,
-                tick,
-                Alarm::UpperLimitHit,
-                "upper limit switch reached".into(),
-            );
+            self.raise(io, tick, Alarm::UpperLimitHit, || {
+                "upper limit switch reached".into()
+            });
             if matches!(self.state, State::Manual) {
                 // Maintenance: stop where it is, no automatic move next to a technician. The
                 // alarm latches (no automatic feed until a reset), but the program stays in
@@ -1691,12 +1726,9 @@ impl Program {
             self.alarm_reset = None;
         } else if !self.alarm_resetting(now) {
             self.alarm_reset = None;
-            self.raise(
-                io,
-                tick,
-                Alarm::ServoAlarm,
-                crate::image::drive_alarm_detail(inp.servo.alarm_code),
-            );
+            self.raise(io, tick, Alarm::ServoAlarm, || {
+                crate::image::drive_alarm_detail(inp.servo.alarm_code)
+            });
             if !matches!(self.state, State::Fault { .. }) {
                 self.fault(out, false, false);
             }
@@ -1714,15 +1746,10 @@ impl Program {
             && now - since > self.cfg.safety.max_open_ms
             && !matches!(self.state, State::Manual | State::Homing { .. })
         {
-            self.raise(
-                io,
-                tick,
-                Alarm::MaxOpenTime,
-                format!(
-                    "baffle open for more than {} ms",
-                    self.cfg.safety.max_open_ms
-                ),
-            );
+            let max_ms = self.cfg.safety.max_open_ms;
+            self.raise(io, tick, Alarm::MaxOpenTime, || {
+                format!("baffle open for more than {max_ms} ms")
+            });
             if !matches!(self.state, State::Fault { .. }) {
                 self.fault(out, inp.servo.alarm_code == 0, false);
             }
@@ -1890,7 +1917,7 @@ impl Program {
         // animal left: the reading then is no measurement of the feed.
         let measured = match (feed.scale_before_g, inp.scale) {
             (Some(b), Some(s))
-                if feed.opened
+                if feed.opened_ms.is_some()
                     && feed.settled
                     && inp.links.scale
                     && !feed.unsettled
@@ -1903,7 +1930,7 @@ impl Program {
         };
         // Counted before learning, so that the state a learning event carries (the daemon's
         // crash-time save) includes this feed's mass.
-        if feed.opened {
+        if feed.opened_ms.is_some() {
             self.learned.dispensed(measured.unwrap_or(feed.estimated_g));
         }
         if outcome == FeedOutcome::Completed
@@ -1921,7 +1948,7 @@ impl Program {
         // stop before the drive came on after a reset) leaves out what flows after the
         // record: it bounds nothing.
         let t = &feed.track;
-        let basis = if feed.opened && t.gap_mm > self.cfg.servo.closed_tolerance_mm {
+        let basis = if feed.opened_ms.is_some() && t.gap_mm > self.cfg.servo.closed_tolerance_mm {
             EstimateBasis::LeftOpen
         } else if t.unread_ms > 0.0 {
             EstimateBasis::UpperBound
@@ -1949,7 +1976,7 @@ impl Program {
             self.counters.feeds_uncertain += 1;
             self.counters.uncertain_estimated_g += feed.estimated_g;
         }
-        if feed.opened {
+        if feed.opened_ms.is_some() {
             // Unmeasured, the estimate is charged whatever its basis: an upper bound is the
             // cautious figure for a ruminant (an animal over-charged misses part of a meal;
             // one under-charged may be fed into acidosis).
@@ -1999,17 +2026,14 @@ impl Program {
         // refuses every meal until it passes the newest feed; the alarm says why on the
         // panel, and clears by itself once the clock is right.
         match self.rations.wall_clock_problem(tick.wall_ms) {
-            Some(why) => self.raise(io, tick, Alarm::ClockBehindLedger, why),
+            Some(why) => self.raise(io, tick, Alarm::ClockBehindLedger, || why),
             None => self.clear(io, tick, Alarm::ClockBehindLedger),
         }
         // Bin level: a plain (non-latched) condition.
         if !inp.get(DI::BinHasFeed) && inp.links.dio {
-            self.raise(
-                io,
-                tick,
-                Alarm::BinEmpty,
-                "bin level sensor reports no feed".into(),
-            );
+            self.raise(io, tick, Alarm::BinEmpty, || {
+                "bin level sensor reports no feed".into()
+            });
         } else if inp.get(DI::BinHasFeed) {
             // Fed again after the sensor reported empty: a refill (the fill term restarts).
             if self.alarms.contains(&Alarm::BinEmpty) {
@@ -2057,15 +2081,12 @@ impl Program {
                     }
                 } else {
                     if now - since_ms > servo.homing_timeout_ms {
-                        self.raise(
-                            io,
-                            tick,
-                            Alarm::HomingFailed,
+                        self.raise(io, tick, Alarm::HomingFailed, || {
                             format!(
                                 "drive not on and free of alarms after {} ms",
                                 servo.homing_timeout_ms
-                            ),
-                        );
+                            )
+                        });
                         // Back into the state first: `fault` takes the feed from it (and
                         // ignores a program that is off).
                         self.state = State::PowerUp {
@@ -2096,15 +2117,12 @@ impl Program {
                         State::Idle
                     }
                 } else if now - since_ms > servo.homing_timeout_ms {
-                    self.raise(
-                        io,
-                        tick,
-                        Alarm::HomingFailed,
+                    self.raise(io, tick, Alarm::HomingFailed, || {
                         format!(
                             "reference run not done after {} ms",
                             servo.homing_timeout_ms
-                        ),
-                    );
+                        )
+                    });
                     // The drive is told to stop searching: a reference run left in force
                     // would go on moving (into the end stop, with a broken home switch).
                     self.command(out, ServoCommandKind::Stop);
@@ -2151,22 +2169,19 @@ impl Program {
                         let mm = servo.travel_min_mm + feed.intent.baffle_mm;
                         self.move_to(out, mm, servo.speed_mm_per_s);
                         let mut feed = feed;
-                        feed.opened = true;
+                        feed.opened_ms = Some(now);
                         State::Opening {
                             since_ms: now,
                             feed,
                         }
                     }
                 } else if now - since_ms > INTENT_TIMEOUT_MS {
-                    self.raise(
-                        io,
-                        tick,
-                        Alarm::LedgerFailed,
+                    self.raise(io, tick, Alarm::LedgerFailed, || {
                         format!(
                             "feed {}: intent not durable after {INTENT_TIMEOUT_MS} ms",
                             feed.intent.feed_id
-                        ),
-                    );
+                        )
+                    });
                     // As above: the ledger gets the feed closed, whenever it writes.
                     let mut f = feed;
                     f.aborted = true;
@@ -2189,12 +2204,9 @@ impl Program {
                     );
                     State::Holding { feed }
                 } else if now - since_ms > servo.move_timeout_ms {
-                    self.raise(
-                        io,
-                        tick,
-                        Alarm::MoveTimeout,
-                        "opening move timed out".into(),
-                    );
+                    self.raise(io, tick, Alarm::MoveTimeout, || {
+                        "opening move timed out".into()
+                    });
                     self.state = State::Opening { since_ms, feed };
                     self.fault(out, true, false);
                     return;
@@ -2236,15 +2248,13 @@ impl Program {
                             feed.estimated_g /= r;
                         }
                         if self.load_cell_stuck(now, start, net, &mut feed) {
-                            self.raise(
-                                io,
-                                tick,
-                                Alarm::StuckLoadCell,
+                            let stuck_ms = self.cfg.feed.gravimetric.stuck_ms;
+                            self.raise(io, tick, Alarm::StuckLoadCell, || {
                                 format!(
-                                    "load cell reading unchanged for {} ms with the gate open",
-                                    self.cfg.feed.gravimetric.stuck_ms
-                                ),
-                            );
+                                    "load cell reading unchanged for {stuck_ms} ms with the gate \
+                                     open"
+                                )
+                            });
                             self.state = State::Holding { feed };
                             self.fault(out, true, false);
                             return;
@@ -2360,27 +2370,18 @@ impl Program {
                         // device and may arrive a few polls later.
                         State::Closing { since_ms, feed }
                     } else {
-                        self.raise(
-                            io,
-                            tick,
-                            Alarm::CloseNotVerified,
-                            format!(
-                                "closing move done but position {:.2} mm, home switch {}",
-                                self.position_mm(inp),
-                                inp.get(DI::HomeSwitch)
-                            ),
-                        );
+                        let (mm, home) = (self.position_mm(inp), inp.get(DI::HomeSwitch));
+                        self.raise(io, tick, Alarm::CloseNotVerified, || {
+                            format!("closing move done but position {mm:.2} mm, home switch {home}")
+                        });
                         self.state = State::Closing { since_ms, feed };
                         self.fault(out, false, false);
                         return;
                     }
                 } else if now - since_ms > servo.move_timeout_ms.max(MIN_CLOSE_MS) {
-                    self.raise(
-                        io,
-                        tick,
-                        Alarm::MoveTimeout,
-                        "closing move timed out".into(),
-                    );
+                    self.raise(io, tick, Alarm::MoveTimeout, || {
+                        "closing move timed out".into()
+                    });
                     self.state = State::Closing { since_ms, feed };
                     self.fault(out, true, false);
                     return;
@@ -2750,7 +2751,7 @@ impl Program {
                 intent,
                 hold_started_ms: None,
                 hold_ended_ms: None,
-                opened: false,
+                opened_ms: None,
                 limit_closed: false,
                 planned_close,
                 preact_max_g,

@@ -280,10 +280,20 @@ impl St {
         self.inp.set(DI::AnimalAtEntrance, false);
         self.run(10);
     }
-    /// Takes the servo link down or brings it back.
+    /// Takes the servo link down or brings it back (with fresh data: nothing held).
     fn servo_link(&mut self, up: bool) {
         self.servo_link_down = !up;
         self.inp.links.servo = up;
+        if up {
+            self.inp.held.servo = None;
+        }
+    }
+    /// A request to the drive failed, its link still up: the image holds the drive's last
+    /// feedback, read `age_ms` before, as the bus does over its loss window
+    /// (`InputImage::held`). [`St::servo_link`] takes it down or brings it back.
+    fn servo_held(&mut self, age_ms: u32) {
+        self.servo_link_down = true;
+        self.inp.held.servo = Some(age_ms);
     }
     fn has_alarm(&self, a: Alarm) -> bool {
         self.p.alarms().contains(&a)
@@ -3373,6 +3383,44 @@ fn a_feed_over_a_lost_servo_link_is_an_upper_bound_with_its_unread_time() {
     let c = s.p.counters();
     assert_eq!(c.feeds_uncertain, 1);
     assert!((c.uncertain_estimated_g - r.estimated_g).abs() < 1e-9);
+}
+
+/// The bus reports a link lost only after its loss window, the image holding the drive's
+/// last feedback meanwhile (session 56 left that window out of a feed's unread time). Here
+/// the data was read 40 ms before the first failure and held 260 ms more before the link
+/// read down for 400 ms: the position went unread for 700 ms, to a scan. A failure the next
+/// request made good (data held 120 ms, then fresh) loses no reading: that feed is read
+/// throughout, `positions`.
+#[test]
+fn a_feed_s_unread_time_reaches_back_over_the_bus_s_loss_window() {
+    use plc::ledger::EstimateBasis;
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(300);
+    s.run_to("holding", 3000);
+    s.servo_held(40);
+    s.run(120);
+    s.servo_link(true);
+    let done = result_after(&mut s, 1, 5000);
+    assert_eq!(done.outcome, FeedOutcome::Completed);
+    assert_eq!(done.basis, Some(EstimateBasis::Positions), "{done:?}");
+    assert_eq!(done.unread_ms, Some(0.0));
+    s.leave();
+    s.run(100);
+
+    s.arrive(477);
+    s.run_to("holding", 3000);
+    s.run(100);
+    s.servo_held(40);
+    s.run(260);
+    s.servo_link(false);
+    s.run(400);
+    s.servo_link(true);
+    let r = result_after(&mut s, 2, 5000);
+    assert_eq!(r.outcome, FeedOutcome::Interrupted);
+    assert_eq!(r.basis, Some(EstimateBasis::UpperBound), "{r:?}");
+    let unread = r.unread_ms.unwrap();
+    assert!((unread - 700.0).abs() <= 1.0, "unread {unread} ms");
 }
 
 /// An emergency stop in the hold: the drive is disabled, the brake holds the baffle open,
