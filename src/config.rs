@@ -1343,23 +1343,43 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             problems: issues_to_problems(text, origin, &issues),
         });
     }
+    // An empty value (`Environment=FEEDSTATION_STATE_DIR=`) is unset, not the path "" (the
+    // ledger and the locks in the working directory).
+    let from_file = {
+        let d = PathBuf::from(&config.station.state_dir);
+        match base {
+            Some(b) if d.is_relative() => b.join(d),
+            None if d.is_relative() => std::env::temp_dir().join(d),
+            _ => d,
+        }
+    };
+    let state_dir = match std::env::var_os("FEEDSTATION_STATE_DIR").filter(|d| !d.is_empty()) {
+        Some(d) => {
+            let d = PathBuf::from(d);
+            // A station file's own directory set aside is said, where its line is: a
+            // technician who tried the simulation with the variable set and then reported
+            // on (or corrected) the installed station's ledger got the other one, unsaid.
+            // The embedded default (no file) is what the variable is documented for.
+            if base.is_some() && d != from_file {
+                warnings.push(ConfigIssue::at(
+                    "station.state_dir",
+                    format!(
+                        "set aside: the environment's FEEDSTATION_STATE_DIR={} is the state \
+                         directory (ledger, learned state, locks), not {}; unset it to use \
+                         this file's",
+                        d.display(),
+                        from_file.display()
+                    ),
+                ));
+            }
+            d
+        }
+        None => from_file,
+    };
     let warnings = issues_to_problems(text, origin, &warnings);
     for w in &warnings {
         tracing::warn!("{w}");
     }
-    // An empty value (`Environment=FEEDSTATION_STATE_DIR=`) is unset, not the path "" (the
-    // ledger and the locks in the working directory).
-    let state_dir = match std::env::var_os("FEEDSTATION_STATE_DIR").filter(|d| !d.is_empty()) {
-        Some(d) => PathBuf::from(d),
-        None => {
-            let d = PathBuf::from(&config.station.state_dir);
-            match base {
-                Some(b) if d.is_relative() => b.join(d),
-                None if d.is_relative() => std::env::temp_dir().join(d),
-                _ => d,
-            }
-        }
-    };
     if let Some(l) = config.ledger.as_mut()
         && l.path.is_relative()
     {

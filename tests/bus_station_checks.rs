@@ -701,3 +701,48 @@ fn a_tag_age_below_the_reader_s_poll_period_is_refused() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// `FEEDSTATION_STATE_DIR` sets a station file's `state_dir` aside, and every command that
+/// loads the file says so at the field's line, naming both directories: `check`, `report`
+/// and `ledger` (review s57: `report feeds --config tcp.toml` printed the simulated
+/// station's feeds, and `ledger retime --apply` would have corrected that ledger, with no
+/// word). The variable naming the file's own directory, or unset, says nothing.
+#[test]
+fn a_state_dir_set_aside_by_the_environment_is_said_at_the_field() {
+    let dir = tempfile::tempdir().unwrap();
+    let (path, text) = station(dir.path(), |t| t);
+    let line = text
+        .lines()
+        .position(|l| l.starts_with("state_dir"))
+        .expect("no state_dir line")
+        + 1;
+    let other = dir.path().join("elsewhere");
+    let located = format!("{}:{line}:", path.display());
+    for args in [
+        vec!["check"],
+        vec!["report", "feeds"],
+        vec!["ledger", "future"],
+    ] {
+        let run = |env: Option<&Path>| {
+            let mut c = bin();
+            c.args(&args).args(["--config", path.to_str().unwrap()]);
+            c.env_remove("FEEDSTATION_STATE_DIR");
+            if let Some(d) = env {
+                c.env("FEEDSTATION_STATE_DIR", d);
+            }
+            let out = c.output().unwrap();
+            String::from_utf8_lossy(&out.stderr).to_string()
+        };
+        let err = run(Some(&other));
+        let warning = err
+            .lines()
+            .find(|l| l.contains("station.state_dir: set aside"))
+            .unwrap_or_else(|| panic!("{args:?}: no warning: {err}"));
+        assert!(warning.contains(&located), "{args:?}: {warning}");
+        assert!(warning.contains(other.to_str().unwrap()), "{args:?}: {warning}");
+        let own = run(None);
+        assert!(!own.contains("set aside"), "{args:?}: {own}");
+        let same = run(Some(&dir.path().join("feedstation-sim")));
+        assert!(!same.contains("set aside"), "{args:?}: {same}");
+    }
+}
