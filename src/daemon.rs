@@ -383,6 +383,10 @@ pub struct Summary {
     /// The same as the simulated plant measured it, g (sim only).
     pub plant_dispensed_g: Option<f64>,
     pub alarms: u64,
+    /// Visits not fed because the station could not start a feed (`Counters::visits_not_ready`).
+    pub visits_not_ready: u64,
+    /// Feeding was paused from the panel when the station stopped.
+    pub paused: bool,
     pub recovered_interrupted: usize,
     pub scan: Option<LoopSummary>,
     pub final_state: String,
@@ -420,6 +424,17 @@ impl std::fmt::Display for Summary {
             ", {} alarms, final state {}",
             self.alarms, self.final_state
         )?;
+        if self.visits_not_ready > 0 {
+            write!(
+                f,
+                ", {} visit(s) not fed while the station could not feed (the log's `not fed` \
+                 lines say why)",
+                self.visits_not_ready
+            )?;
+        }
+        if self.paused {
+            write!(f, ", feeding left paused from the panel")?;
+        }
         if self.recovered_interrupted > 0 {
             write!(
                 f,
@@ -603,6 +618,12 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             ?alarms,
             "the cause is gone: press reset to clear the latched alarms and resume"
         ),
+        EventKind::FeedingPaused { paused: true } => tracing::warn!(
+            "feeding paused from the panel: animals that come are not fed until it is resumed"
+        ),
+        EventKind::FeedingPaused { paused: false } => {
+            tracing::info!("feeding resumed from the panel")
+        }
         EventKind::Homed => tracing::info!("reference run done: the baffle is closed at home"),
         EventKind::FillFall {
             knee_g,
@@ -1689,6 +1710,8 @@ pub(crate) async fn run_with_hooks(
         uncertain_dispensed_g: c.uncertain_estimated_g,
         plant_dispensed_g: plant_dispensed,
         alarms: c.alarms_raised,
+        visits_not_ready: c.visits_not_ready,
+        paused: report.program.inhibited(),
         recovered_interrupted: recovered,
         scan: Some(report.stats.summary()),
         final_state: report.program.state().name().into(),
@@ -2091,6 +2114,33 @@ mod tests {
             hold_ms: 500.0,
             wall_ms,
         }
+    }
+
+    /// The summary says how many visits were not fed because the station could not feed,
+    /// and that feeding was left paused (review s57: a station left paused by mistake ended
+    /// with "0 feeds completed" and nothing more).
+    #[test]
+    fn the_summary_says_visits_not_fed_and_a_pause_left_on() {
+        let s = Summary {
+            visits_not_ready: 3,
+            paused: true,
+            final_state: "off".into(),
+            ..Summary::default()
+        };
+        let text = s.to_string();
+        assert!(
+            text.contains(", 3 visit(s) not fed while the station could not feed"),
+            "{text}"
+        );
+        assert!(
+            text.contains(", feeding left paused from the panel"),
+            "{text}"
+        );
+        let quiet = Summary::default().to_string();
+        assert!(
+            !quiet.contains("not fed") && !quiet.contains("paused"),
+            "{quiet}"
+        );
     }
 
     /// The run's summary says how much of the mass it reports dispensed was estimated for

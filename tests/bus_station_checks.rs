@@ -739,7 +739,10 @@ fn a_state_dir_set_aside_by_the_environment_is_said_at_the_field() {
             .find(|l| l.contains("station.state_dir: set aside"))
             .unwrap_or_else(|| panic!("{args:?}: no warning: {err}"));
         assert!(warning.contains(&located), "{args:?}: {warning}");
-        assert!(warning.contains(other.to_str().unwrap()), "{args:?}: {warning}");
+        assert!(
+            warning.contains(other.to_str().unwrap()),
+            "{args:?}: {warning}"
+        );
         let own = run(None);
         assert!(!own.contains("set aside"), "{args:?}: {own}");
         let same = run(Some(&dir.path().join("feedstation-sim")));

@@ -613,6 +613,14 @@ async fn panel_in_chromium() {
             },
             "the rate falls as the bin empties (1.2 %/kg from 3000 g)",
         ),
+        (
+            EventKind::FeedingPaused { paused: true },
+            "feeding paused: animals are not fed until it is resumed",
+        ),
+        (
+            EventKind::FeedingPaused { paused: false },
+            "feeding resumed",
+        ),
     ] {
         let got = c
             .execute(

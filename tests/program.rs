@@ -857,6 +857,8 @@ fn shutdown_during_hold_closes_and_records_aborted() {
     assert!(s.program.is_off());
 }
 
+/// Paused, the simulated station feeds no animal that comes, and says so for its visit
+/// (review s57: the visit left no event).
 #[test]
 fn inhibit_blocks_new_feeds() {
     let mut s = ready(|_| {});
@@ -864,6 +866,20 @@ fn inhibit_blocks_new_feeds() {
     arrive(&mut s);
     s.run_for(5.0);
     assert!(s.results.is_empty());
+    assert_eq!(
+        count(&s, |k| matches!(
+            k,
+            EventKind::FeedingPaused { paused: true }
+        )),
+        1
+    );
+    assert_eq!(
+        count(&s, |k| matches!(
+            k,
+            EventKind::NotFed { tag: 300, reason } if reason.contains("paused")
+        )),
+        1
+    );
 }
 
 #[test]

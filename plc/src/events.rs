@@ -222,6 +222,9 @@ pub enum EventKind {
     /// The cause that kept a reset from being accepted went (a link answering again, the
     /// e-stop released), and these latched alarms wait for one: a reset now clears them.
     ResetReady { alarms: Vec<Alarm> },
+    /// Feeding was paused (`paused`) or resumed from the panel ([`crate::program::Command::Inhibit`]):
+    /// said when it changes, so a station left paused is seen to be.
+    FeedingPaused { paused: bool },
     /// The reference run finished.
     Homed,
     /// Power-up (a start, a reset) with the baffle off closed or where it is not known: it

@@ -460,6 +460,9 @@ pub struct Counters {
     pub feeds_uncertain: u64,
     pub uncertain_estimated_g: f64,
     pub alarms_raised: u64,
+    /// Visits not fed because the station could not start a feed (paused from the panel, an
+    /// alarm standing, ...), each said once in a `NotFed` event with the cause.
+    pub visits_not_ready: u64,
 }
 
 /// Errors building the program.
@@ -469,6 +472,20 @@ pub enum ProgramError {
     Config(String),
     #[error(transparent)]
     Rates(#[from] rates::RateError),
+}
+
+/// Why the station cannot start a feed ([`Program::not_ready`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum NotReady {
+    Stopping,
+    DioLink,
+    ServoLink,
+    ScaleNotSeen,
+    Alarms,
+    Paused,
+    NotAutomatic,
+    BinEmpty,
+    NotReferenced,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -491,6 +508,10 @@ struct Acquisition {
     fed_before: Vec<LastFed>,
     /// Tags already reported as ignored or refused in this visit (no event flood).
     reported: BTreeSet<u64>,
+    /// The last visit said not fed because the station was not ready: its tag, the cause
+    /// and the time of its latest frame. Said again for another tag or cause, or once the
+    /// tag went unread for the tag age (a new visit).
+    not_ready_said: Option<(u64, NotReady, f64)>,
     /// Without the entrance sensor: the tags decided (fed, refused, unknown, ignored as a
     /// repeat) in their current visit, each with its last frame's time. A visit is a run of
     /// a tag's frames none more than the tag age apart; a tag is neither decided nor
@@ -1045,7 +1066,11 @@ impl Program {
                 Command::JogDown { on } => {
                     self.jog_until.1 = on.then_some(now + COMMAND_JOG_LEASE_MS)
                 }
-                Command::Inhibit { on } => self.inhibit = on,
+                Command::Inhibit { on } => {
+                    if std::mem::replace(&mut self.inhibit, on) != on {
+                        self.emit(io, tick, EventKind::FeedingPaused { paused: on });
+                    }
+                }
                 Command::Shutdown => self.shutdown = true,
                 Command::IoEnded { reason } => {
                     if !self.io_ended {
@@ -2006,18 +2031,59 @@ impl Program {
     }
 
     fn ready_for_feed(&self, inp: &InputImage) -> bool {
-        inp.links.dio
-            && inp.links.servo
+        self.not_ready(inp).is_none()
+    }
+
+    /// Why the station cannot start a feed now (None: it can), the first cause in the order
+    /// a technician would look.
+    fn not_ready(&self, inp: &InputImage) -> Option<NotReady> {
+        Some(if self.shutdown {
+            NotReady::Stopping
+        } else if !inp.links.dio {
+            NotReady::DioLink
+        } else if !inp.links.servo {
+            NotReady::ServoLink
+        } else if self.cfg.load_cell && !self.link_seen[3] {
             // A configured load cell not yet reached since the start: no feed before it
-            // answers (a gravimetric one would close on its plan unseen) or, after the first
-            // contact's grace, its alarm stops them.
-            && (!self.cfg.load_cell || self.link_seen[3])
-            && self.alarms.is_empty()
-            && !self.inhibit
-            && !self.shutdown
-            && inp.get(DI::AutoMode)
-            && inp.get(DI::BinHasFeed)
-            && inp.servo.homed
+            // answers (a gravimetric one would close on its plan unseen) or, after the
+            // first contact's grace, its alarm stops them.
+            NotReady::ScaleNotSeen
+        } else if !self.alarms.is_empty() {
+            NotReady::Alarms
+        } else if self.inhibit {
+            NotReady::Paused
+        } else if !inp.get(DI::AutoMode) {
+            NotReady::NotAutomatic
+        } else if !inp.get(DI::BinHasFeed) {
+            NotReady::BinEmpty
+        } else if !inp.servo.homed {
+            NotReady::NotReferenced
+        } else {
+            return None;
+        })
+    }
+
+    /// A [`NotReady`] cause as a visit's reason not to feed.
+    fn not_ready_text(&self, why: NotReady) -> String {
+        match why {
+            NotReady::Stopping => "the station is stopping".into(),
+            NotReady::DioLink => "the digital I/O module is not answering".into(),
+            NotReady::ServoLink => "the servo drive is not answering".into(),
+            NotReady::ScaleNotSeen => "the load cell has not answered since the start".into(),
+            NotReady::Alarms => {
+                let names: Vec<String> = self.alarms.iter().map(|a| format!("{a:?}")).collect();
+                match self.alarms.iter().next() {
+                    Some(a) if names.len() == 1 => {
+                        format!("alarm {} stands: {}", names[0], a.remedy())
+                    }
+                    _ => format!("alarms stand: {}", names.join(", ")),
+                }
+            }
+            NotReady::Paused => "feeding is paused from the panel (resume it there)".into(),
+            NotReady::NotAutomatic => "the selector is not in automatic".into(),
+            NotReady::BinEmpty => "the bin level sensor reports no feed".into(),
+            NotReady::NotReferenced => "the drive has no reference (a reference run is due)".into(),
+        }
     }
 
     fn sequence(&mut self, tick: Tick, inp: &InputImage, out: &mut OutputImage, io: &mut ScanIo) {
@@ -2590,9 +2656,22 @@ impl Program {
             }
             return None;
         }
-        if !self.ready_for_feed(inp) {
+        if let Some(why) = self.not_ready(inp) {
+            // Said once a visit and cause: an animal that came while the station could not
+            // feed it leaves a line (review s57: paused from the panel, a visit left none).
+            // The visit is not decided: once the cause goes, its next read may feed it.
+            let same_visit = self.acq.not_ready_said.is_some_and(|(t, w, last)| {
+                t == tag && w == why && frame_ms - last <= self.cfg.acquisition.tag_max_age_ms
+            });
+            self.acq.not_ready_said = Some((tag, why, frame_ms));
+            if !same_visit {
+                self.counters.visits_not_ready += 1;
+                let reason = self.not_ready_text(why);
+                self.emit(io, tick, EventKind::NotFed { tag, reason });
+            }
             return None;
         }
+        self.acq.not_ready_said = None;
         self.counters.tags_accepted += 1;
         self.emit(io, tick, EventKind::TagRead { tag });
         // One decision per arrival (per visit, without the entrance sensor) from here on.

@@ -1513,6 +1513,69 @@ fn without_the_entrance_sensor_a_tag_is_decided_once_per_visit() {
     assert_eq!(s.planned.len(), 2, "not fed on its next visit");
 }
 
+/// Paused from the panel, the station says so (`FeedingPaused`, once per change), and an
+/// animal that comes while it is paused is said not fed, and why, once in its visit, however
+/// often its tag is read; the visit is not decided: resumed while the animal stands there,
+/// its next read feeds it. Without the entrance sensor, a visit after a gap longer than the
+/// tag age is said again. Before (review s57), a paused station left no line for a visit.
+#[test]
+fn a_visit_while_feeding_is_paused_is_said_not_fed_and_fed_once_resumed() {
+    let not_fed = |s: &St| -> Vec<String> {
+        s.events
+            .iter()
+            .filter_map(|e| match e {
+                EventKind::NotFed { tag: 300, reason } => Some(reason.clone()),
+                _ => None,
+            })
+            .collect()
+    };
+    let paused = |s: &St| -> Vec<bool> {
+        s.events
+            .iter()
+            .filter_map(|e| match e {
+                EventKind::FeedingPaused { paused } => Some(*paused),
+                _ => None,
+            })
+            .collect()
+    };
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.step_cmds(vec![Command::Inhibit { on: true }]);
+    s.step_cmds(vec![Command::Inhibit { on: true }]);
+    s.arrive(300);
+    for _ in 0..10 {
+        s.frame(300, true);
+        s.run(100);
+    }
+    assert_eq!(paused(&s), [true]);
+    let said = not_fed(&s);
+    assert_eq!(said.len(), 1, "{said:?}");
+    assert!(said[0].contains("paused from the panel"), "{said:?}");
+    assert!(s.planned.is_empty());
+    assert_eq!(s.p.counters().visits_not_ready, 1);
+    s.step_cmds(vec![Command::Inhibit { on: false }]);
+    s.frame(300, true);
+    s.run(100);
+    assert_eq!(paused(&s), [true, false]);
+    assert_eq!(s.planned.len(), 1, "not fed once resumed");
+
+    let mut s = St::new(|c| c.acquisition.require_presence = false);
+    s.run_to("idle", 100);
+    s.step_cmds(vec![Command::Inhibit { on: true }]);
+    let read_for = |s: &mut St, ms: u32| {
+        for _ in 0..ms / 100 {
+            s.frame(300, true);
+            s.run(100);
+        }
+    };
+    read_for(&mut s, 5000);
+    assert_eq!(not_fed(&s).len(), 1, "{:?}", not_fed(&s));
+    s.run(3000);
+    read_for(&mut s, 1000);
+    assert_eq!(not_fed(&s).len(), 2, "{:?}", not_fed(&s));
+    assert!(s.planned.is_empty());
+}
+
 /// The roster's ration at every visit, and a log of what the program charged: (tag, grams,
 /// wall time).
 #[derive(Debug, Clone, Default)]
