@@ -1245,8 +1245,12 @@ pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Loaded, Co
             issues.extend(ledger_unit_issues(l));
             // Two rosters must agree. Without `[[ledger.animal]]` there is one: the program's
             // is the seed ([`roster_seed`]), or its missing keys are said, or with "jsonl"
-            // nothing reads a seed.
-            if !l.animals.is_empty() {
+            // nothing reads a seed. A seed taken from the program's roster agrees with it by
+            // construction, and is not compared: with a tag written twice, the comparison
+            // found the first animal of that tag for the second's seed entry and named a
+            // `ledger.animal` table the file does not have (review s57), beside the
+            // duplicate the program's check names.
+            if !l.animals.is_empty() && l.seed_source() == ledger::SeedSource::LedgerAnimal {
                 let program = config
                     .roster
                     .iter()

@@ -796,3 +796,15 @@ profile = "Lamb"
         );
     }
 }
+
+/// A tag written twice in the one roster is one problem, at the second animal's tag. Before
+/// (review s57), the ledger's seed, taken from that roster, was compared with it as if it
+/// were a second one, and two more problems named a `ledger.animal[1]` table the file does
+/// not have.
+#[test]
+fn a_tag_written_twice_in_the_one_roster_is_one_problem() {
+    let text = edit(&station_toml(), "tag = 236", "tag = 300");
+    let e = refused(&text, "station.toml", Some(&shipped()));
+    assert_eq!(fields(&e), ["animal[1].tag"], "{e}");
+    assert!(e.to_string().contains("duplicate tag 300"), "{e}");
+}
