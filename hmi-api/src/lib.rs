@@ -97,6 +97,9 @@ struct JogPresses {
     presses: VecDeque<(u64, bool)>,
     /// The baffle's position at the latest press's first `on`, for the release's log line.
     pressed_at_mm: Option<f64>,
+    /// When the latest id-less `on` began, until an `off`: another within a lease of it is
+    /// its renewal (a curl loop holding the jog), not a new press.
+    idless_on: Option<Instant>,
 }
 
 impl JogPresses {
@@ -113,13 +116,22 @@ impl JogPresses {
 
     /// Whether an `on` of `press` (or an id-less one, whose request began at `began`) may
     /// be queued, and whether it is the press's first (a press seen for the first time is
-    /// remembered; an id-less `on` counts as a first).
+    /// remembered; an id-less `on` is a first unless another began within a lease before
+    /// it, with no `off` between: before, every renewal of a curl loop was logged as a new
+    /// press, and the release named the last renewal's position as the press's).
     fn on(&mut self, press: Option<u64>, began: Instant) -> Result<bool, String> {
         match press {
             None if self.last_off.is_some_and(|off| began < off) => {
                 Err("jog renewal sent before a release that was queued first: not queued".into())
             }
-            None => Ok(true),
+            None => {
+                let lease = Duration::from_secs_f64(plc::program::COMMAND_JOG_LEASE_MS / 1000.0);
+                let renewal = self
+                    .idless_on
+                    .is_some_and(|t| began.saturating_duration_since(t) <= lease);
+                self.idless_on = Some(began);
+                Ok(!renewal)
+            }
             Some(p) => match self.find(p) {
                 Some((_, true)) => Err(format!(
                     "jog press {p} was already released: this `on` arrived after its `off` \
@@ -138,6 +150,7 @@ impl JogPresses {
     /// still be on the way), or without an id every press seen so far.
     fn off(&mut self, press: Option<u64>) {
         self.last_off = Some(Instant::now());
+        self.idless_on = None;
         match press {
             None => self.presses.iter_mut().for_each(|(_, r)| *r = true),
             Some(p) => match self.find(p) {
@@ -771,7 +784,10 @@ async fn command(
     let mut presses = jogs.0.lock().unwrap_or_else(|e| e.into_inner());
     // A jog's renewals (every 150 ms while held) go to DEBUG; its press and its release
     // are logged once each at INFO.
-    let baffle_mm = hmi.status.borrow().baffle_mm;
+    let (baffle_mm, maintenance) = {
+        let st = hmi.status.borrow();
+        (st.baffle_mm, st.state == "manual")
+    };
     let mut pressed_at_mm = None;
     let renewal = match jog {
         Some((dir, true)) => {
@@ -800,9 +816,19 @@ async fn command(
     let mm = |v: Option<f64>| v.map(|mm| format!("{mm:.1}"));
     match jog {
         Some(_) if renewal => tracing::debug!(command = ?c, press, "hmi jog renewed"),
-        Some((_, true)) => {
+        Some((_, true)) if maintenance => {
             tracing::info!(command = ?c, baffle_mm = mm(baffle_mm), press, "hmi jog pressed")
         }
+        // Queued all the same (the state read here may be a scan old), but the program
+        // jogs only in maintenance, and the log says so rather than a press that moves
+        // nothing.
+        Some((_, true)) => tracing::info!(
+            command = ?c,
+            baffle_mm = mm(baffle_mm),
+            press,
+            "hmi jog pressed outside maintenance: the baffle does not move until the selector \
+             is out of automatic"
+        ),
         // Where the baffle was at the press and is now (it may still be stopping).
         Some((_, false)) => tracing::info!(
             command = ?c,
@@ -814,4 +840,35 @@ async fn command(
         None => tracing::info!(command = ?c, press, "hmi command queued"),
     }
     Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c, press })))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An id-less `on` within a lease of the one before is its renewal; after an `off`, or
+    /// after a lease without one (the jog ended by itself), it is a new press. An `on` that
+    /// began before a queued `off` is refused.
+    #[test]
+    fn an_id_less_jog_is_one_press_while_renewed_within_its_lease() {
+        let mut j = JogPresses::default();
+        let t0 = Instant::now();
+        let ms = Duration::from_millis;
+        assert_eq!(j.on(None, t0), Ok(true));
+        assert_eq!(j.on(None, t0 + ms(150)), Ok(false));
+        assert_eq!(j.on(None, t0 + ms(300)), Ok(false));
+        assert_eq!(
+            j.on(None, t0 + ms(1000)),
+            Ok(true),
+            "a lease after the last"
+        );
+        j.off(None);
+        let after = Instant::now();
+        assert!(j.on(None, after - ms(1)).is_err(), "begun before the off");
+        assert_eq!(
+            j.on(None, after + ms(10)),
+            Ok(true),
+            "a new press after the off"
+        );
+    }
 }
