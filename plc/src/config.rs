@@ -436,6 +436,18 @@ pub const CRAWL_MAX_MM_PER_S: f64 = 250.0;
 /// pulses per second gets the hint "a value in pulses/s?": station.toml quoted the seed's
 /// ZRN as 1000 pulses/s (10 mm/s at 100 pulses/mm), and 1000 mm/s was accepted.
 pub const PULSES_HINT_ABOVE_MM_PER_S: f64 = 100.0;
+/// The fastest `servo.accel_mm_per_s2`: about 10 g, the top of what fast linear servo axes
+/// carrying light loads reach; a steel baffle plate with its linkage, lifted against the
+/// feed on it, is no lighter. The shipped 4000 mm/s² is 0.4 g. Written in drive pulses
+/// (4000 mm/s² is 400 000 pulses/s² at 100 pulses/mm) it is 40 g, and was accepted.
+pub const ACCEL_MAX_MM_PER_S2: f64 = 100_000.0;
+/// A feed speed more than this many times the fastest any move of the travel reaches at
+/// the configured acceleration (a triangular profile over the whole travel peaks at
+/// `sqrt(accel × travel)`) is refused: no move ever runs at it, and a value off by an order
+/// of magnitude is a unit mistake (20 000, the shipped 200 mm/s in pulses/s, was accepted),
+/// not a cruise speed. A speed above the reachable one but within this factor (an "as fast
+/// as it goes") is taken: the stroke model follows the profile the drive runs.
+pub const SPEED_REACH_FACTOR: f64 = 10.0;
 /// The shortest `feed.gravimetric.stuck_ms`, `feed.settle_min_ms` and
 /// `safety.comm_loss_ms`, in scans of `station.scan_period_ms` ...
 pub const TIME_FLOOR_SCANS: f64 = 10.0;
@@ -944,6 +956,47 @@ impl ProgramConfig {
                      and must be a crawl a hand can leave (shipped: 10 mm/s){hint}"
                 ),
             ));
+        }
+        // The feed moves' speed and acceleration against what the travel allows, with the
+        // pulses hint where the value read as drive pulses is a plausible one.
+        let ppm = s.pulses_per_mm;
+        let in_pulses = |v: f64, ok: &dyn Fn(f64) -> bool, unit: &str, per: &str| {
+            if ppm.is_finite() && ppm > 1.0 && ok(v / ppm) {
+                format!(
+                    " (a value in pulses/{per}? {v} pulses/{per} is {} {unit} at {ppm} pulses/mm)",
+                    v / ppm
+                )
+            } else {
+                String::new()
+            }
+        };
+        let accel = s.accel_mm_per_s2;
+        let accel_ok = accel.is_finite() && accel > 0.0;
+        if accel_ok && accel > ACCEL_MAX_MM_PER_S2 {
+            let hint = in_pulses(accel, &|a| a <= ACCEL_MAX_MM_PER_S2, "mm/s²", "s²");
+            out.push(ConfigIssue::at(
+                "servo.accel_mm_per_s2",
+                format!(
+                    "{accel} mm/s² is above {ACCEL_MAX_MM_PER_S2} mm/s² (about 10 g, the top of \
+                     fast servo axes; shipped: 4000 mm/s²){hint}"
+                ),
+            ));
+        }
+        let travel = s.travel_max_mm - s.travel_min_mm;
+        if feed_ok && accel_ok && accel <= ACCEL_MAX_MM_PER_S2 && travel.is_finite() && travel > 0.0
+        {
+            let reach = (accel * travel).sqrt();
+            if speed > SPEED_REACH_FACTOR * reach {
+                let hint = in_pulses(speed, &|v| v <= reach, "mm/s", "s");
+                out.push(ConfigIssue::at(
+                    "servo.speed_mm_per_s",
+                    format!(
+                        "{speed} mm/s is more than {SPEED_REACH_FACTOR} times the fastest a move \
+                         reaches: at {accel} mm/s² over the {travel} mm travel a move peaks at \
+                         {reach:.0} mm/s (shipped: 200 mm/s){hint}"
+                    ),
+                ));
+            }
         }
         let scan = if scan_period_ms.is_finite() && scan_period_ms > 0.0 {
             scan_period_ms
@@ -1539,6 +1592,43 @@ ration_g = 300.0
             assert_eq!(issues.len(), 1, "{issues:?}");
             assert!(issues[0].message.contains("250 mm/s"), "{issues:?}");
         }
+    }
+
+    /// A feed speed or acceleration written in drive pulses is refused at its field with the
+    /// pulses hint (review s57: 20 000 and 400 000, the shipped values at 100 pulses/mm, were
+    /// accepted); a speed above what the travel lets a move reach, but within ten times
+    /// it, is taken.
+    #[test]
+    fn a_feed_speed_or_acceleration_in_pulses_is_refused() {
+        let check = |edit: &dyn Fn(&mut ProgramConfig)| {
+            let mut cfg: ProgramConfig = toml::from_str(CFG).unwrap();
+            edit(&mut cfg);
+            cfg.check_units(1.0)
+        };
+        let issues = check(&|c| c.servo.speed_mm_per_s = 20_000.0);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "servo.speed_mm_per_s");
+        let m = &issues[0].message;
+        assert!(
+            m.contains("peaks at")
+                && m.contains("(a value in pulses/s? 20000 pulses/s is 200 mm/s at 100 pulses/mm)"),
+            "{m}"
+        );
+        let issues = check(&|c| c.servo.accel_mm_per_s2 = 400_000.0);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert_eq!(issues[0].dotted(), "servo.accel_mm_per_s2");
+        assert!(
+            issues[0]
+                .message
+                .contains("(a value in pulses/s²? 400000 pulses/s² is 4000 mm/s² at 100"),
+            "{issues:?}"
+        );
+        // Faster than the travel lets a move reach (about 390 mm/s), within ten times it.
+        assert!(check(&|c| c.servo.speed_mm_per_s = 1000.0).is_empty());
+        // Far above it but no plausible speed in pulses: refused without the hint.
+        let issues = check(&|c| c.servo.speed_mm_per_s = 90_000.0);
+        assert_eq!(issues.len(), 1, "{issues:?}");
+        assert!(!issues[0].message.contains("pulses/s?"), "{issues:?}");
     }
 
     /// Times in ms written in seconds are refused, each at its field with "(seconds?": the
