@@ -46,20 +46,20 @@ pub struct SimulateArgs {
     #[arg(long, value_enum, default_value = "all")]
     pub fault_device: FaultTarget,
     /// Share of requests left unanswered (0..1).
-    #[arg(long)]
+    #[arg(long, value_parser = share)]
     pub drop_share: Option<f64>,
     /// Share of answers sent late (0..1).
-    #[arg(long)]
+    #[arg(long, value_parser = share)]
     pub delay_share: Option<f64>,
     /// Delay of a late answer, ms.
     #[arg(long)]
     pub delay_ms: Option<u64>,
     /// Share of answers with a corrupted CRC (RTU only, 0..1: Modbus TCP frames have no
     /// CRC, so it is refused with --tcp).
-    #[arg(long, conflicts_with = "tcp")]
+    #[arg(long, conflicts_with = "tcp", value_parser = share)]
     pub corrupt_crc_share: Option<f64>,
     /// Share of requests answered with an exception (0..1).
-    #[arg(long)]
+    #[arg(long, value_parser = share)]
     pub exception_share: Option<f64>,
     /// Exception code to answer with.
     #[arg(long)]
@@ -119,6 +119,16 @@ pub fn load_bus_config(path: &std::path::Path) -> Result<BusConfig, BusError> {
         path: path.display().to_string(),
         message: e.to_string(),
     })
+}
+
+/// A `--*-share` flag's value: a share from 0 to 1, refused at the flag (the configuration's
+/// check named `bus.faults.DEVICE.*` keys the command line never wrote, once per device).
+fn share(text: &str) -> Result<f64, String> {
+    match text.trim().parse::<f64>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("{v} is outside 0..=1 (a share: 0.05 is 5 %)")),
+        Err(e) => Err(format!("{text:?} is no number: {e}")),
+    }
 }
 
 /// Applies the fault flags to a configuration.

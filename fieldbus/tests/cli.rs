@@ -45,8 +45,19 @@ fn fault_flags_apply_to_the_chosen_device() {
     apply_fault_flags(&w.a, &mut c).unwrap();
     assert_eq!(c.faults.scale.offline.len(), 1);
     assert!(c.faults.dio.offline.is_empty() && c.faults.reader.offline.is_empty());
-    let bad = W::parse_from(["x", "--tcp", "127.0.0.1:0", "--drop-share", "1.5"]);
-    assert!(apply_fault_flags(&bad.a, &mut BusConfig::default()).is_err());
+    // A share outside 0..=1 is refused at its flag, once (it was refused by the
+    // configuration's check, naming `bus.faults.DEVICE.drop_share` for each of the four
+    // devices, keys the command line never wrote: review s57).
+    for (flag, v) in [
+        ("--drop-share", "1.5"),
+        ("--delay-share", "-0.1"),
+        ("--exception-share", "x"),
+    ] {
+        let e = W::try_parse_from(["x", "--tcp", "127.0.0.1:0", &format!("{flag}={v}")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(flag) && !e.contains("bus.faults"), "{e}");
+    }
     assert!(W::try_parse_from(["x", "--tcp", "a:1", "--rtu", "pty"]).is_err());
 }
 
