@@ -541,7 +541,7 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
         EventKind::Learned {
             key,
             rate_factor,
-            preact_g,
+            preact_g: Some(preact_g),
             ..
         } => tracing::info!(
             key,
@@ -549,6 +549,12 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             preact_g = format!("{preact_g:.1}"),
             "learned"
         ),
+        EventKind::Learned {
+            key,
+            rate_factor,
+            preact_g: None,
+            ..
+        } => tracing::info!(key, rate_factor = format!("{rate_factor:.3}"), "learned"),
         EventKind::LearnRejected { key, ratio, .. } => {
             tracing::info!(key, ratio, "learning rejected a feed's measurement")
         }

@@ -240,7 +240,11 @@ pub enum EventKind {
     Learned {
         key: String,
         rate_factor: f64,
-        preact_g: f64,
+        /// The key's learned preact, g (gravimetric mode); None where it has learned none
+        /// (mode `learning` learns no preact: the figure shown before was the model's seed,
+        /// not a learned one; review s57). An event recorded before it could be None holds
+        /// the figure it had.
+        preact_g: Option<f64>,
         /// What the daemon saves (see [`LearnedState`]).
         #[serde(skip)]
         state: LearnedState,

@@ -3148,7 +3148,7 @@ impl Program {
             // Closed on the planned hold: the load cell decided nothing, so the feed says
             // nothing of the preact (nor is its short curve a template).
             if delivered {
-                self.emit_learned(io, tick, key, feed.preact_g);
+                self.emit_learned(io, tick, key);
             }
             return;
         }
@@ -3276,14 +3276,14 @@ impl Program {
                 }
             }
         }
-        self.emit_learned(io, tick, key, feed.preact_g);
+        self.emit_learned(io, tick, key);
     }
 
-    /// Reports `key`'s learned values (`preact_g` if it has learned none), with the state for
-    /// the daemon's crash-time save.
-    fn emit_learned(&mut self, io: &mut ScanIo, tick: Tick, key: String, preact_g: f64) {
+    /// Reports `key`'s learned values (no preact where it has learned none), with the state
+    /// for the daemon's crash-time save.
+    fn emit_learned(&mut self, io: &mut ScanIo, tick: Tick, key: String) {
         let rate_factor = self.learned.rate_factor.get(&key).copied().unwrap_or(1.0);
-        let preact_g = self.learned.preact_g.get(&key).copied().unwrap_or(preact_g);
+        let preact_g = self.learned.preact_g.get(&key).copied();
         self.emit(
             io,
             tick,

@@ -200,6 +200,18 @@ fn a_first_feed_eleven_percent_under_the_plan_teaches_the_class_factor() {
         f.is_some_and(|f| (f - bounded).abs() < 1e-3),
         "rate factor {f:?} after a first feed at 0.887 of the plan"
     );
+    // What it reports is the factor; mode `learning` learns no preact, so the event names
+    // none (it showed the model's seed as if learned: review s57).
+    let learned: Vec<_> = s
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            EventKind::Learned { preact_g, .. } => Some(*preact_g),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(learned, [None], "events {:?}", s.events);
+    assert!(s.p.learned().preact_g.is_empty());
     // The next feed holds longer by the step.
     s.feed(0.887 * 1.03);
     assert_eq!(s.rejections(), 0);

@@ -2561,10 +2561,12 @@ fn a_gravimetric_feed_closed_on_its_plan_after_a_cell_dropout_teaches_no_preact(
         "a feed closed on its time plan (cell link lost) taught the preact: {p0:.1} -> {p1:?} g"
     );
     // It still delivered its flow, which its key learns (and the one event reports, with
-    // the preact as it was).
+    // the learned preact as it was: none, if the key has learned none).
     assert_eq!(
-        count(&s, |e| matches!(e, EventKind::Learned { preact_g, .. }
-            if (preact_g - p0).abs() < 1e-9)),
+        count(
+            &s,
+            |e| matches!(e, EventKind::Learned { preact_g, .. } if *preact_g == p1)
+        ),
         1
     );
     assert_eq!(count(&s, |e| matches!(e, EventKind::Learned { .. })), 1);
