@@ -621,6 +621,25 @@ async fn panel_in_chromium() {
             EventKind::FeedingPaused { paused: false },
             "feeding resumed",
         ),
+        // Mode `learning` learns no preact: none shown (review s57).
+        (
+            EventKind::Learned {
+                key: "A@28.0mm".into(),
+                rate_factor: 1.03,
+                preact_g: None,
+                state: None,
+            },
+            "learned A@28.0mm: rate factor 1.030",
+        ),
+        (
+            EventKind::Learned {
+                key: "C@30.0mm".into(),
+                rate_factor: 0.95,
+                preact_g: Some(41.26),
+                state: None,
+            },
+            "learned C@30.0mm: rate factor 0.950, preact 41.3 g",
+        ),
     ] {
         let got = c
             .execute(
@@ -1105,7 +1124,10 @@ async fn finger_slides_off() {
     // once each at INFO (with where the baffle was); the renewals, every 150 ms while
     // held, only at DEBUG (before, every renewal was an INFO `hmi command queued`).
     let log = st.log.lock().unwrap().clone();
-    let jog_lines: Vec<&String> = log.iter().filter(|l| l.contains("JogUp")).collect();
+    let jog_lines: Vec<&String> = log
+        .iter()
+        .filter(|l| l.contains("command=\"jog up\""))
+        .collect();
     let ids: Vec<&str> = jog_lines
         .iter()
         .filter(|l| l.contains("hmi jog pressed") || l.contains("hmi jog released"))

@@ -484,8 +484,35 @@ impl<'de> Deserialize<'de> for UniqueKeys {
 /// `deny_unknown_fields` does not reach the unit variants of an internally tagged enum:
 /// `{"command":"reset","on":false}` would be taken for a reset). The command's own fields
 /// are those it serializes back to, so the rule follows `Command` as it grows.
+/// The commands the panel takes, for the error of one it does not know (serde's list
+/// named the daemon's own commands too, which the panel refuses).
+const PANEL_COMMANDS: &str = "`reset`, `inhibit` (with `on`), and `jog_up` and `jog_down` \
+                              (with `on`, and the page's `press`)";
+
+/// A command in the log's words (its Debug form, `Inhibit { on: true }`, was logged).
+fn words(c: &Command) -> &'static str {
+    match c {
+        Command::Reset => "reset",
+        Command::Inhibit { on: true } => "pause feeding",
+        Command::Inhibit { on: false } => "resume feeding",
+        Command::JogUp { .. } => "jog up",
+        Command::JogDown { .. } => "jog down",
+        Command::Shutdown => "shutdown",
+        Command::IoEnded { .. } => "io ended",
+        Command::StopNow => "stop now",
+    }
+}
+
 fn parse_command(v: serde_json::Value) -> Result<Command, String> {
-    let c: Command = serde_json::from_value(v.clone()).map_err(|e| e.to_string())?;
+    let c: Command = serde_json::from_value(v.clone()).map_err(|e| {
+        let e = e.to_string();
+        match v.get("command") {
+            Some(name) if e.starts_with("unknown variant") => {
+                format!("unknown command {name}: the panel's commands are {PANEL_COMMANDS}")
+            }
+            _ => e,
+        }
+    })?;
     let own = serde_json::to_value(&c).map_err(|e| e.to_string())?;
     let own: Vec<&str> = own
         .as_object()
@@ -495,9 +522,18 @@ fn parse_command(v: serde_json::Value) -> Result<Command, String> {
         .as_object()
         .and_then(|o| o.keys().find(|k| !own.contains(&k.as_str())))
     {
+        let name = v.get("command").and_then(|n| n.as_str()).unwrap_or("?");
+        let fields: Vec<String> = own
+            .iter()
+            .filter(|k| **k != "command")
+            .map(|k| format!("`{k}`"))
+            .collect();
+        let takes = match fields.is_empty() {
+            true => "no field besides `command`".to_string(),
+            false => format!("only {} besides `command`", fields.join(", ")),
+        };
         return Err(format!(
-            "field `{extra}` is not one of this command's ({})",
-            own.join(", ")
+            "field `{extra}` is not one of `{name}`'s: it takes {takes}"
         ));
     }
     Ok(c)
@@ -815,15 +851,20 @@ async fn command(
     drop(presses);
     let mm = |v: Option<f64>| v.map(|mm| format!("{mm:.1}"));
     match jog {
-        Some(_) if renewal => tracing::debug!(command = ?c, press, "hmi jog renewed"),
+        Some(_) if renewal => tracing::debug!(command = words(&c), press, "hmi jog renewed"),
         Some((_, true)) if maintenance => {
-            tracing::info!(command = ?c, baffle_mm = mm(baffle_mm), press, "hmi jog pressed")
+            tracing::info!(
+                command = words(&c),
+                baffle_mm = mm(baffle_mm),
+                press,
+                "hmi jog pressed"
+            )
         }
         // Queued all the same (the state read here may be a scan old), but the program
         // jogs only in maintenance, and the log says so rather than a press that moves
         // nothing.
         Some((_, true)) => tracing::info!(
-            command = ?c,
+            command = words(&c),
             baffle_mm = mm(baffle_mm),
             press,
             "hmi jog pressed outside maintenance: the baffle does not move until the selector \
@@ -831,13 +872,13 @@ async fn command(
         ),
         // Where the baffle was at the press and is now (it may still be stopping).
         Some((_, false)) => tracing::info!(
-            command = ?c,
+            command = words(&c),
             from_mm = mm(pressed_at_mm),
             baffle_mm = mm(baffle_mm),
             press,
             "hmi jog released"
         ),
-        None => tracing::info!(command = ?c, press, "hmi command queued"),
+        None => tracing::info!(command = words(&c), press, "hmi command queued"),
     }
     Ok((StatusCode::ACCEPTED, Json(Accepted { accepted: c, press })))
 }

@@ -619,6 +619,27 @@ fn a_command_with_fields_it_does_not_have_is_refused() {
             "{body}: answered {code} {answer}, queued {queued:?}"
         );
     }
+    // The refusal says what the command takes, and an unknown command lists the panel's
+    // own commands, not the daemon's it would refuse (review s57).
+    let text = |v: serde_json::Value| v["error"].as_str().unwrap().to_string();
+    let answer = text(s.post(r#"{"command":"reset","on":false}"#).1);
+    assert!(
+        answer.contains("field `on` is not one of `reset`'s: it takes no field besides `command`"),
+        "{answer}"
+    );
+    let answer = text(s.post(r#"{"command":"jog_up","on":true,"ms":60000}"#).1);
+    assert!(
+        answer.contains("field `ms` is not one of `jog_up`'s: it takes only `on` besides"),
+        "{answer}"
+    );
+    let (code, answer) = s.post(r#"{"command":"jog"}"#);
+    assert_eq!(code, 400, "{answer}");
+    let answer = text(answer);
+    assert!(
+        answer.contains("unknown command \"jog\": the panel's commands are `reset`")
+            && !answer.contains("stop_now"),
+        "{answer}"
+    );
 }
 
 /// Once the scan has stopped publishing (its status sender dropped: the scan thread ended),
