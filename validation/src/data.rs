@@ -149,14 +149,11 @@ pub fn read_csv(path: &Path, classes: &[String]) -> Result<Dataset, ValidationEr
 fn utf8<'a>(bytes: &'a [u8], origin: &str) -> Result<&'a str, ValidationError> {
     std::str::from_utf8(bytes).map_err(|e| {
         let at = e.valid_up_to();
-        let before = &bytes[..at];
-        let line = 1 + before.iter().filter(|&&b| b == b'\n').count() as u64;
-        let line_start = before
-            .iter()
-            .rposition(|&b| b == b'\n')
-            .map_or(0, |p| p + 1);
+        let lines = Lines::new(bytes);
+        let line = lines.line_at(at);
+        let line_start = lines.start_of(line);
         // Characters (not bytes) before it on its line: what an editor's column shows.
-        let column = 1 + String::from_utf8_lossy(&before[line_start..])
+        let column = 1 + String::from_utf8_lossy(&bytes[line_start..at])
             .chars()
             .count();
         ValidationError::Csv {
@@ -169,6 +166,60 @@ fn utf8<'a>(bytes: &'a [u8], origin: &str) -> Result<&'a str, ValidationError> {
             ),
         }
     })
+}
+
+/// Where each line of a text starts, a line ending where the csv reader ends a record: at
+/// `\r\n` (Excel's default), a lone `\n` or a lone `\r` (an old Mac export); the line
+/// numbers an editor shows.
+///
+/// The csv crate's own `Position::line` is not used for a row's line: it counts the `\n`
+/// bytes read so far, and a record's position is taken where the reader stopped after the
+/// record before. A CRLF record ends at its `\r`, so the next one's position is taken before
+/// that line's `\n` is counted: every row of a CRLF file was one line too low (the first
+/// row "line 1", the header's), and in a lone-CR file every row was line 1.
+struct Lines {
+    /// Byte offset of each line's first byte; line 1 starts at 0.
+    starts: Vec<usize>,
+}
+
+impl Lines {
+    fn new(text: &[u8]) -> Self {
+        let mut starts = vec![0];
+        for (i, &b) in text.iter().enumerate() {
+            let ends_line = match b {
+                b'\n' => true,
+                // A `\r` ends a line unless the `\n` after it does.
+                b'\r' => text.get(i + 1) != Some(&b'\n'),
+                _ => false,
+            };
+            if ends_line {
+                starts.push(i + 1);
+            }
+        }
+        Lines { starts }
+    }
+
+    /// The line (1-based) that byte `at` is on.
+    fn line_at(&self, at: usize) -> u64 {
+        self.starts.partition_point(|&s| s <= at) as u64
+    }
+
+    /// Byte offset of the first byte of `line` (1-based, at most the last line).
+    fn start_of(&self, line: u64) -> usize {
+        self.starts[(line as usize).saturating_sub(1)]
+    }
+
+    /// The line of a record the csv reader began reading at byte `at`: the line of its first
+    /// byte that is not a line break, since the reader's start lies before the line breaks it
+    /// skips (the `\n` of the previous record's CRLF, blank lines).
+    fn of_record(&self, text: &[u8], at: u64) -> u64 {
+        let at = (at as usize).min(text.len());
+        let first = text[at..]
+            .iter()
+            .position(|&b| b != b'\r' && b != b'\n')
+            .map_or(text.len(), |k| at + k);
+        self.line_at(first)
+    }
 }
 
 fn parse_num(s: &str) -> Option<f64> {
@@ -267,12 +318,16 @@ pub fn read_csv_str(
     }
 
     // First pass: raw records with their line numbers.
+    let lines = Lines::new(text.as_bytes());
+    let line_of = |p: Option<&csv::Position>| {
+        p.map_or(0, |p| lines.of_record(text.as_bytes(), p.byte()))
+    };
     let mut raw: Vec<(u64, Vec<String>)> = Vec::new();
     let mut bad = Vec::new();
     for rec in rdr.records() {
         match rec {
             Ok(r) => {
-                let line = r.position().map(|p| p.line()).unwrap_or(0);
+                let line = line_of(r.position());
                 if r.iter().all(|f| f.is_empty()) {
                     continue;
                 }
@@ -286,7 +341,7 @@ pub fn read_csv_str(
                 raw.push((line, r.iter().map(|s| s.to_string()).collect()));
             }
             Err(e) => {
-                let line = e.position().map(|p| p.line()).unwrap_or(0);
+                let line = line_of(e.position());
                 bad.push(BadRow {
                     line,
                     problem: e.to_string(),
@@ -594,6 +649,62 @@ mod tests {
         assert!(d.bad[4].problem.contains("fields"));
         assert_eq!(d.columns[0].kind, Kind::Text);
         assert_eq!(d.columns[1].kind, Kind::Numeric);
+    }
+
+    /// Excel's CRLF and an old Mac's lone CR number the lines as LF does, the header line 1:
+    /// before, every bad row, good row and duplicate-row warning of a CRLF file was one line
+    /// too low (a repeated first row was "the same row" as the header, line 1), and every
+    /// line of a lone-CR file was line 1.
+    #[test]
+    fn crlf_and_cr_files_number_their_lines_as_lf_does() {
+        let lf = "class,baffle_mm,open_ms,measured_g\n\
+                  A,28,abc,300\n\
+                  A,28,800,600\n\
+                  \n\
+                  Z,28,800,300\n\
+                  B,28,900,700\n\
+                  A,28,800\n\
+                  A,28,800,600\n";
+        for (ending, text) in [
+            ("LF", lf.to_string()),
+            ("CRLF", lf.replace('\n', "\r\n")),
+            ("CR", lf.replace('\n', "\r")),
+        ] {
+            let d = read_csv_str(&text, "x.csv", &abc()).unwrap();
+            let bad: Vec<u64> = d.bad.iter().map(|b| b.line).collect();
+            assert_eq!(bad, vec![2, 5, 7], "{ending}: {}", d.bad_summary());
+            assert!(d.bad[0].problem.contains("open_ms"), "{ending}");
+            assert!(d.bad[1].problem.contains("unknown class \"Z\""), "{ending}");
+            assert!(d.bad[2].problem.contains("3 fields"), "{ending}");
+            let good: Vec<u64> = d.rows.iter().map(|r| r.line).collect();
+            assert_eq!(good, vec![3, 6, 8], "{ending}");
+            let warned: Vec<(&[u64], &str)> = d
+                .warnings
+                .iter()
+                .map(|w| (&w.lines[..], w.problem.as_str()))
+                .collect();
+            assert_eq!(warned.len(), 1, "{ending}: {warned:?}");
+            assert_eq!(warned[0].0, &[3, 8], "{ending}");
+            assert!(warned[0].1.starts_with("lines 3, 8 are the same row"), "{ending}");
+        }
+    }
+
+    /// A byte that is not UTF-8 is placed on its line and column in a CRLF or lone-CR file
+    /// as in an LF one (before, a lone-CR file put every such byte on line 1).
+    #[test]
+    fn a_bad_byte_has_the_same_line_with_any_line_ending() {
+        let lf = b"class,baffle_mm,open_ms,measured_g,lot\nA,28,800,600,L1\nA,28,800,600,L\xb5\n";
+        for ending in ["\n", "\r\n", "\r"] {
+            let bytes: Vec<u8> = lf
+                .split(|&b| b == b'\n')
+                .collect::<Vec<_>>()
+                .join(ending.as_bytes());
+            let e = utf8(&bytes, "l.csv").unwrap_err().to_string();
+            assert!(
+                e.contains("line 3") && e.contains("0xB5 at column 15"),
+                "{ending:?}: {e}"
+            );
+        }
     }
 
     #[test]
