@@ -41,7 +41,8 @@ impl ReportArgs {
 /// Date range, tag and output format of the reports on feeds.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Select {
-    /// First feeding day, YYYY-MM-DD (default: the first feed).
+    /// First feeding day, YYYY-MM-DD (default: the first feed). Without --to, a day after
+    /// today is refused, as it is with --to today written out.
     #[arg(long)]
     pub from: Option<String>,
     /// Last feeding day, YYYY-MM-DD, inclusive (default: today).
@@ -54,7 +55,8 @@ pub struct Select {
 /// One tag, and the output format: shared by every report.
 #[derive(Debug, Clone, clap::Args)]
 pub struct TagFormat {
-    /// Only this ear tag.
+    /// Only this ear tag (refused if no animal of that tag is on the roster, removed ones
+    /// included, or has a feed in the ledger).
     #[arg(long)]
     pub tag: Option<u64>,
     /// JSON output.
@@ -89,6 +91,18 @@ pub enum ReportCommand {
     /// feed, daily allowance (explicit, or from the dry-matter table) and since when it is
     /// on the roster; animals removed from the station file too, with when.
     Roster(TagFormat),
+}
+
+impl ReportCommand {
+    /// The tag and output format the report was given.
+    fn shown(&self) -> &TagFormat {
+        match self {
+            ReportCommand::Feeds(select)
+            | ReportCommand::Intake(select)
+            | ReportCommand::Accuracy { select, .. } => &select.shown,
+            ReportCommand::Roster(shown) => shown,
+        }
+    }
 }
 
 /// Runs a report on the ledger at `db_path`, writing to stdout.
@@ -137,18 +151,22 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     }
     let store = SqliteStore::open_read_only(db_path)?;
     let rules = report_rules(&store)?;
+    if let Some(tag) = args.command.shown().tag {
+        known_tag(&store, tag)?;
+    }
+    let today = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
     match &args.command {
         ReportCommand::Roster(shown) => write_roster(&store, &rules, shown, out),
         ReportCommand::Feeds(select) => {
-            let rows = selected_feeds(&store, &rules, select)?;
+            let rows = selected_feeds(&store, &rules, select, today)?;
             write_feeds(&rows, &rules, &select.shown, out)
         }
         ReportCommand::Accuracy { select, by, .. } => {
-            let rows = selected_feeds(&store, &rules, select)?;
+            let rows = selected_feeds(&store, &rules, select, today)?;
             write_accuracy(&report::accuracy(&rows, *by), &select.shown, out)
         }
         ReportCommand::Intake(select) => {
-            let (from, to) = selected_days(select)?;
+            let (from, to) = selected_days(select, today)?;
             let rows = intake_rows(&store, &rules, from, to, select.shown.tag)?;
             write_rows(&rows, &select.shown, out, |r| {
                 format!(
@@ -168,9 +186,37 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
     }
 }
 
+/// Refuses `--tag TAG` for a tag that no animal on the roster (removed ones included) has
+/// and no feed in the ledger has: a mistyped tag printed an empty report, as if the animal
+/// had not been fed. An animal removed from the station file stays on the ledger's roster,
+/// so it still reports; a tag with feeds but not on the roster (a ledger from before the
+/// roster was kept) too.
+fn known_tag(store: &SqliteStore, tag: u64) -> Result<(), LedgerError> {
+    if store.roster()?.iter().any(|a| a.tag == tag) {
+        return Ok(());
+    }
+    let fed = store.feeds(&FeedFilter {
+        from_ms: None,
+        to_ms: None,
+        tag: Some(tag),
+    })?;
+    if fed.is_empty() {
+        return Err(LedgerError::Report(format!(
+            "no animal with tag {tag} on the roster or in the ledger"
+        )));
+    }
+    Ok(())
+}
+
 /// The feeding days `--from` and `--to` select (either end open), checked in order.
+///
+/// `--to` defaults to `today` (the feeding day now): a `--from` after it without `--to` is
+/// refused as `--from X --to today` is, naming both days. Before, the intake report then
+/// printed allowance rows for days that had not come while the request written out was
+/// refused. An explicit `--to` after today is taken as given.
 fn selected_days(
     select: &Select,
+    today: jiff::civil::Date,
 ) -> Result<(Option<jiff::civil::Date>, Option<jiff::civil::Date>), LedgerError> {
     let from = select
         .from
@@ -187,6 +233,14 @@ fn selected_days(
     {
         return Err(LedgerError::Report(format!("--from {f} is after --to {t}")));
     }
+    if let (Some(f), None) = (from, to)
+        && f > today
+    {
+        return Err(LedgerError::Report(format!(
+            "--from {f} is after --to {today}: --to defaults to today, the feeding day now \
+             (give --to to select days after it)"
+        )));
+    }
     Ok((from, to))
 }
 
@@ -195,8 +249,9 @@ fn selected_feeds(
     store: &SqliteStore,
     rules: &Rules,
     select: &Select,
+    today: jiff::civil::Date,
 ) -> Result<Vec<FeedRow>, LedgerError> {
-    let (from, to) = selected_days(select)?;
+    let (from, to) = selected_days(select, today)?;
     feeds_of_days(store, rules, from, to, select.shown.tag)
 }
 

@@ -532,3 +532,91 @@ fn roster_report_lists_each_animal_with_its_ration_allowance_and_dates() {
     assert!(csv_lines.next().unwrap().starts_with("300,lamb-300,lamb,"));
     assert_eq!(csv_lines.next(), None);
 }
+
+/// The feeding day now under the test ledger's rules (Asia/Shanghai, 04:00 reset).
+fn today() -> jiff::civil::Date {
+    common::config()
+        .rules()
+        .unwrap()
+        .feeding_day(jiff::Timestamp::now().as_millisecond())
+}
+
+/// `--to` defaults to today, so a `--from` after today without `--to` is refused as the
+/// request written out (`--to` today) is, naming both days, by every report with a range.
+/// Before, `intake` printed a row per animal for days that had not come (0 feeds, 0 g of
+/// the allowance) and `feeds` and `accuracy` an empty report. `--from` today still reports.
+#[test]
+fn a_from_after_today_without_to_is_refused_as_with_to_today() {
+    let (_d, p) = ledger();
+    let before = today();
+    let ahead = before.checked_add(jiff::Span::new().days(10)).unwrap();
+    let ahead = ahead.to_string();
+    for report in ["feeds", "intake", "accuracy"] {
+        let e = run(&p, &[report, "--from", &ahead]).unwrap_err().to_string();
+        let after = today();
+        assert!(
+            [before, after].iter().any(|t| e
+                .contains(&format!("--from {ahead} is after --to {t}: --to defaults to today"))),
+            "{report}: {e}"
+        );
+        let written_out = [report, "--from", &ahead, "--to", &after.to_string()];
+        let e = run(&p, &written_out).unwrap_err().to_string();
+        assert!(e.contains(&format!("--from {ahead} is after --to")), "{e}");
+    }
+    let now = today();
+    let t = now.to_string();
+    let rows: serde_json::Value =
+        serde_json::from_str(&run(&p, &["intake", "--from", &t, "--json"]).unwrap()).unwrap();
+    let rows = rows.as_array().unwrap();
+    assert_eq!(rows.len(), 2, "both animals today: {rows:?}");
+    assert!(rows.iter().all(|r| r["day"] == t.as_str()), "{rows:?}");
+    // An explicit --to after today is taken as given.
+    let to = now.tomorrow().unwrap().to_string();
+    assert!(run(&p, &["feeds", "--from", &t, "--to", &to]).is_ok());
+}
+
+/// `--tag` for a tag no animal on the roster has and no feed in the ledger has is refused,
+/// by every report; before, each printed an empty report (text: nothing at all) as if the
+/// animal had not been fed. An animal removed from the roster with feeds in the ledger still
+/// reports, and so does a tag with feeds that was never on the roster.
+#[test]
+fn a_tag_unknown_to_the_roster_and_the_ledger_is_refused() {
+    let (_d, p, mut s) = new_ledger(at("2026-03-01T08:00"));
+    s.record_intent(&intent(1, 300, 200.0, at("2026-03-10T07:00")))
+        .unwrap();
+    s.record_result(&result(1, 200.0, Some(201.0), at("2026-03-10T07:01")))
+        .unwrap();
+    s.record_intent(&intent(2, 555, 100.0, at("2026-03-10T07:10")))
+        .unwrap();
+    s.record_result(&result(2, 100.0, Some(99.0), at("2026-03-10T07:11")))
+        .unwrap();
+    // The lamb (300) leaves the station file: removed from the roster, its feed kept.
+    let cfg = common::config();
+    s.seed_roster(&cfg.animals[..1], at("2026-03-11T09:00"))
+        .unwrap();
+    drop(s);
+    let day = ["--from", "2026-03-10", "--to", "2026-03-10"];
+    for report in ["feeds", "intake", "accuracy", "roster"] {
+        let mut args = vec![report, "--tag", "999"];
+        if report != "roster" {
+            args.extend_from_slice(&day);
+        }
+        let e = run(&p, &args).unwrap_err().to_string();
+        assert!(
+            e.contains("no animal with tag 999 on the roster or in the ledger"),
+            "{report}: {e}"
+        );
+    }
+    let feeds = run(&p, &["feeds", "--tag", "300", "--json"]).unwrap();
+    let feeds: serde_json::Value = serde_json::from_str(&feeds).unwrap();
+    assert_eq!(feeds.as_array().unwrap().len(), 1, "{feeds}");
+    let intake = run(&p, &[&["intake", "--tag", "300", "--json"][..], &day].concat()).unwrap();
+    let intake: serde_json::Value = serde_json::from_str(&intake).unwrap();
+    assert_eq!(intake.as_array().unwrap().len(), 1, "{intake}");
+    assert!((intake[0]["fed_g"].as_f64().unwrap() - 201.0).abs() < 1e-9);
+    let roster = run(&p, &["roster", "--tag", "300"]).unwrap();
+    assert!(roster.contains("removed"), "{roster}");
+    let never_on_roster = run(&p, &["feeds", "--tag", "555", "--json"]).unwrap();
+    let never_on_roster: serde_json::Value = serde_json::from_str(&never_on_roster).unwrap();
+    assert_eq!(never_on_roster.as_array().unwrap().len(), 1);
+}
