@@ -708,6 +708,37 @@ fn unit_slips_are_refused_at_their_value_with_a_hint() {
     assert_eq!(fields(&e), ["station.scan_period_ms"], "{e}");
 }
 
+/// Review s57 (7): an explicit `daily_allowance_g` far above what the animal can eat (80 kg
+/// a day for the 15.2 kg lamb) is refused at its value, naming the figure it was compared
+/// with; before, the file checked out and the allowance limited nothing. The lamb's table
+/// figure written out passes.
+#[test]
+fn an_allowance_the_animal_cannot_eat_is_refused_at_its_value() {
+    let station = station_toml();
+    let typo = edit(
+        &station,
+        "# daily_allowance_g = 800.0",
+        "daily_allowance_g = 80000.0",
+    );
+    let e = refused(&typo, "s.toml", Some(&shipped()));
+    assert_eq!(fields(&e), ["animal[0].daily_allowance_g"], "{e}");
+    let m = problem_at(
+        &e,
+        "animal[0].daily_allowance_g",
+        at(&typo, "daily_allowance_g = 80000.0", "80000.0"),
+    );
+    assert!(
+        m.starts_with("80000 g is more than 1640 g, the most a sheep of 15.2 kg"),
+        "{m}"
+    );
+    let normal = edit(
+        &station,
+        "# daily_allowance_g = 800.0",
+        "daily_allowance_g = 800.0",
+    );
+    config::parse(&normal, "s.toml", Some(&shipped())).unwrap();
+}
+
 /// Review s54 (11): a station file written from scratch (the reviewer's chk/scratch.toml:
 /// station name, io, state dir, ledger; a feed mode; one profile, one animal; a ledger zone
 /// and one ledger animal) has every missing key of every table named in one `check` run,

@@ -10,6 +10,7 @@
 //! configuration into the resolved [`crate::rules::Rules`].
 
 use crate::LedgerError;
+use crate::drymatter;
 use crate::rules::{Rules, Window};
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
@@ -497,8 +498,15 @@ impl LedgerConfig {
     /// Animals whose allowance, or its share in a meal window, is below `min_meal_g` even
     /// with the most carry-over it can get: the ledger would refuse them at every visit
     /// (or in that window), as it refuses a roster ration below the minimum. An allowance
-    /// of 0 (an animal not to be fed) is not a problem. Empty when the configuration has
-    /// problems of its own ([`LedgerConfig::validate`]).
+    /// of 0 (an animal not to be fed) is not a problem. And explicit allowances above what
+    /// the animal can eat ([`drymatter::most_eaten_g_per_day`]: twice the dry-matter
+    /// table's highest intake for its body weight): a typo (80000 g for a 15.2 kg lamb
+    /// passed before session 57), with which the allowance limits nothing. Empty when the
+    /// configuration has problems of its own ([`LedgerConfig::validate`]).
+    ///
+    /// The station file's check only: [`LedgerConfig::validate`] also runs on the
+    /// configuration an existing ledger saved (the reports read their rules from it), which
+    /// a bound added later must not make unreadable.
     pub fn allowance_problems(&self) -> Vec<String> {
         let Ok(rules) = self.rules() else {
             return Vec::new();
@@ -506,6 +514,30 @@ impl LedgerConfig {
         let min = self.min_meal_g;
         let mut out = Vec::new();
         for (i, a) in self.animals.iter().enumerate() {
+            if let Some(g) = a.daily_allowance_g {
+                let most = drymatter::most_eaten_g_per_day(a.body_weight_kg, rules.dry_matter_frac);
+                if g > most {
+                    let table = drymatter::as_fed_g_per_day(
+                        a.stage,
+                        a.body_weight_kg,
+                        rules.pellet_share,
+                        rules.dry_matter_frac,
+                    );
+                    out.push(format!(
+                        "{}: {g} g is more than {most:.0} g, the most a sheep of {} kg is taken \
+                         to eat in a day ({} times the dry-matter table's highest intake, {} % \
+                         of body weight, as fed at {} % dry matter; the table gives {table:.0} g \
+                         for {}): a value in the wrong unit, or a digit too many?",
+                        self.seed_source.field(i, "daily_allowance_g"),
+                        a.body_weight_kg,
+                        drymatter::MOST_EATEN_FACTOR,
+                        drymatter::highest_dm_pct(),
+                        self.feed_dry_matter_pct,
+                        a.stage.as_str(),
+                    ));
+                    continue;
+                }
+            }
             // As the policy computes it: explicit, or from the dry-matter table.
             let base = rules.daily_allowance_g(&crate::store::RosterEntry::from_config(a, 0));
             if base <= 0.0 {

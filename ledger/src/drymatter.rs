@@ -100,6 +100,37 @@ pub fn as_fed_g_per_day(
     dm_kg_per_day(stage, body_weight_kg) * 1000.0 * pellet_share / dry_matter_frac
 }
 
+/// How many times the table's highest intake ([`highest_dm_pct`]) an explicit daily
+/// allowance may come to before the station file's check refuses it
+/// ([`most_eaten_g_per_day`]).
+///
+/// Sheep eat about 1 to 6 % of their body weight as dry matter a day; the table's rows run
+/// from 1.5 % to 5.0 %. Twice the table's highest figure, whatever the animal's stage, is
+/// more than any sheep eats, with room for an allowance set above the table on purpose (a
+/// ewe left at `maintenance`, 2.0 %, while she nurses twins, 4.8 %, still passes), and well
+/// below the slips the bound is there to catch: kilograms written as grams (× 1000) or a
+/// digit too many (× 10: the 15.2 kg early-weaned lamb's 820 g written 8200 g is refused
+/// against its 1640 g).
+pub const MOST_EATEN_FACTOR: f64 = 2.0;
+
+/// The table's highest dry-matter intake, % of body weight, over every stage and weight
+/// (5.0: early-weaned lambs).
+pub fn highest_dm_pct() -> f64 {
+    Stage::ALL
+        .iter()
+        .flat_map(|&st| table(st))
+        .map(|r| r.1)
+        .fold(0.0, f64::max)
+}
+
+/// The most a sheep of `body_weight_kg` is taken to eat in a day, g as fed:
+/// [`MOST_EATEN_FACTOR`] times the table's highest intake ([`highest_dm_pct`] of its body
+/// weight, whatever its stage), all of it feed of `dry_matter_frac`. An explicit allowance
+/// above it is a typo, not a ration: the allowance then limits nothing.
+pub fn most_eaten_g_per_day(body_weight_kg: f64, dry_matter_frac: f64) -> f64 {
+    MOST_EATEN_FACTOR * body_weight_kg * highest_dm_pct() / 100.0 * 1000.0 / dry_matter_frac
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -139,6 +170,23 @@ mod tests {
                 (dm_kg_per_day(Stage::Flushing, bw) - kg).abs() < 0.05,
                 "{bw}"
             );
+        }
+    }
+
+    #[test]
+    fn the_most_eaten_is_twice_the_tables_highest_intake() {
+        assert_eq!(highest_dm_pct(), 5.0);
+        // 15.2 kg: 2 × 5 % = 1.52 kg dry matter, 1639.7 g as fed at 92.7 %; the table's own
+        // figure for an early-weaned lamb of that weight is half of it.
+        let most = most_eaten_g_per_day(15.2, 0.927);
+        assert!((most - 1639.7).abs() < 0.1, "{most}");
+        let table = as_fed_g_per_day(Stage::EarlyWeanedLamb, 15.2, 1.0, 0.927);
+        assert!((most - 2.0 * table).abs() < 1e-9, "{table}");
+        // Every stage's table figure at every weight is below it.
+        for st in Stage::ALL {
+            for bw in [5.0, 15.2, 51.3, 120.0] {
+                assert!(as_fed_g_per_day(st, bw, 1.0, 0.9) < most_eaten_g_per_day(bw, 0.9));
+            }
         }
     }
 

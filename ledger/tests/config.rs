@@ -260,6 +260,37 @@ fn an_allowance_or_its_share_below_the_minimum_meal_is_refused() {
     assert!(with(&|c| c.animals[0].daily_allowance_g = Some(0.0)).is_empty());
 }
 
+/// An explicit allowance above what the animal can eat (twice the dry-matter table's highest
+/// intake, 5 % of body weight, as fed) is refused at its field, naming the figure it was
+/// compared with and the table's own; before, 80000 g a day for the 15.2 kg lamb passed, and
+/// the allowance then limited nothing. An allowance above the table's figure but below the
+/// bound passes, and so does the table's figure itself (no explicit allowance).
+#[test]
+fn an_allowance_above_what_the_animal_can_eat_is_refused() {
+    let with = |g: f64| {
+        let mut c = common::config();
+        c.animals[1].daily_allowance_g = Some(g);
+        assert!(c.validate().is_empty(), "{:?}", c.validate());
+        c.allowance_problems()
+    };
+    let p = with(80000.0);
+    assert_eq!(p.len(), 1, "{p:?}");
+    assert!(
+        p[0].starts_with(
+            "ledger.animal[1].daily_allowance_g: 80000 g is more than 1640 g, the most a \
+             sheep of 15.2 kg is taken to eat in a day (2 times the dry-matter table's highest \
+             intake, 5 % of body weight, as fed at 92.7 % dry matter; the table gives 820 g \
+             for early_weaned_lamb)"
+        ),
+        "{p:?}"
+    );
+    // The lamb's table figure written with a digit too many.
+    assert_eq!(with(8200.0).len(), 1);
+    // Above the table's 820 g, on purpose: accepted.
+    assert!(with(1500.0).is_empty(), "{:?}", with(1500.0));
+    assert!(common::config().allowance_problems().is_empty());
+}
+
 /// A roster seed taken from the station's `[[animal]]` tables is checked as
 /// `[[ledger.animal]]` is, its problems named at `animal[i]`; the tag, name and profile
 /// are the program's roster's, whose own check covers them (not said twice).
