@@ -552,11 +552,14 @@ fn a_from_after_today_without_to_is_refused_as_with_to_today() {
     let ahead = before.checked_add(jiff::Span::new().days(10)).unwrap();
     let ahead = ahead.to_string();
     for report in ["feeds", "intake", "accuracy"] {
-        let e = run(&p, &[report, "--from", &ahead]).unwrap_err().to_string();
+        let e = run(&p, &[report, "--from", &ahead])
+            .unwrap_err()
+            .to_string();
         let after = today();
         assert!(
-            [before, after].iter().any(|t| e
-                .contains(&format!("--from {ahead} is after --to {t}: --to defaults to today"))),
+            [before, after].iter().any(|t| e.contains(&format!(
+                "--from {ahead} is after --to {t}: --to defaults to today"
+            ))),
             "{report}: {e}"
         );
         let written_out = [report, "--from", &ahead, "--to", &after.to_string()];
@@ -610,7 +613,11 @@ fn a_tag_unknown_to_the_roster_and_the_ledger_is_refused() {
     let feeds = run(&p, &["feeds", "--tag", "300", "--json"]).unwrap();
     let feeds: serde_json::Value = serde_json::from_str(&feeds).unwrap();
     assert_eq!(feeds.as_array().unwrap().len(), 1, "{feeds}");
-    let intake = run(&p, &[&["intake", "--tag", "300", "--json"][..], &day].concat()).unwrap();
+    let intake = run(
+        &p,
+        &[&["intake", "--tag", "300", "--json"][..], &day].concat(),
+    )
+    .unwrap();
     let intake: serde_json::Value = serde_json::from_str(&intake).unwrap();
     assert_eq!(intake.as_array().unwrap().len(), 1, "{intake}");
     assert!((intake[0]["fed_g"].as_f64().unwrap() - 201.0).abs() < 1e-9);

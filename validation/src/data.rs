@@ -319,9 +319,8 @@ pub fn read_csv_str(
 
     // First pass: raw records with their line numbers.
     let lines = Lines::new(text.as_bytes());
-    let line_of = |p: Option<&csv::Position>| {
-        p.map_or(0, |p| lines.of_record(text.as_bytes(), p.byte()))
-    };
+    let line_of =
+        |p: Option<&csv::Position>| p.map_or(0, |p| lines.of_record(text.as_bytes(), p.byte()));
     let mut raw: Vec<(u64, Vec<String>)> = Vec::new();
     let mut bad = Vec::new();
     for rec in rdr.records() {
@@ -685,7 +684,10 @@ mod tests {
                 .collect();
             assert_eq!(warned.len(), 1, "{ending}: {warned:?}");
             assert_eq!(warned[0].0, &[3, 8], "{ending}");
-            assert!(warned[0].1.starts_with("lines 3, 8 are the same row"), "{ending}");
+            assert!(
+                warned[0].1.starts_with("lines 3, 8 are the same row"),
+                "{ending}"
+            );
         }
     }
 
