@@ -536,6 +536,25 @@ async fn panel_in_chromium() {
         assert_eq!(got, json!(shown));
     }
 
+    // The page names each alarm as the program does (`Alarm::title`, which the program's
+    // own texts use: a visit not fed for a standing alarm named it by its Rust name,
+    // `ClockBehindLedger`, review s57), every alarm and no other.
+    let shown = c.execute("return ALARM_TEXT;", vec![]).await.unwrap();
+    let expected: serde_json::Map<String, Value> = plc::events::Alarm::ALL
+        .iter()
+        .map(|a| {
+            (
+                serde_json::to_value(a)
+                    .unwrap()
+                    .as_str()
+                    .unwrap()
+                    .to_string(),
+                json!(a.title()),
+            )
+        })
+        .collect();
+    assert_eq!(shown, Value::Object(expected));
+
     // Every event that carries a reason or a figure shows it on the panel, not only its
     // kind's name (the events as the program serializes them).
     for (kind, shown) in [
@@ -695,10 +714,10 @@ async fn panel_in_chromium() {
     );
     let shown = format!("{after:.1} mm");
     wait_text(&c, "baffle", 2.0, |t| t == shown).await;
-    wait_text(&c, "baffle-closed", 2.0, |t| {
-        t == "not confirmed (a jog in maintenance)"
-    })
-    .await;
+    // Read open: said as open, with what opened it (before session 57 "not confirmed", as
+    // for a baffle merely not read closed, while 600 g/s could pour out after a stop).
+    let open = format!("no: open {after:.1} mm (a jog in maintenance)");
+    wait_text(&c, "baffle-closed", 2.0, |t| t == open).await;
 
     // The panel goes away with the button held: the PLC ends the jog by itself.
     let down = c.find(Locator::Id("btn-jog-down")).await.unwrap();
@@ -1591,6 +1610,24 @@ async fn page_at_800x480() {
         let b = bottom_of(&c, id).await;
         assert!(b <= 480.0, "#{id} ends at {b} px, below the fold of 480");
     }
+    // The e-stop released (the station still in its stop, the alarms latched): the message
+    // line and the remedies say the reset is all that is left (before, both went on saying
+    // "release it" to someone who just had; review s57).
+    panel
+        .status
+        .as_ref()
+        .unwrap()
+        .send_modify(|s| s.reset_ready = true);
+    wait_text(&c, "msg", 5.0, |t| t == "the cause is gone: press reset").await;
+    let alarms = wait_text(&c, "alarms", 5.0, |t| t.contains("the cause is gone")).await;
+    assert!(!alarms.contains("release the emergency stop"), "{alarms}");
+    // The drive not answering: the baffle is unknown for that reason, not for a reference.
+    panel.status.as_ref().unwrap().send_modify(|s| {
+        s.reset_ready = false;
+        s.baffle_mm = None;
+        s.alarms = vec![Alarm::EstopPressed, Alarm::ServoLinkLost];
+    });
+    wait_text(&c, "baffle", 5.0, |t| t == "unknown (drive not answering)").await;
     // Stale once the state changes.
     panel.status.as_ref().unwrap().send_modify(|s| {
         s.state = "manual".into();

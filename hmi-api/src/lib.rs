@@ -365,6 +365,8 @@ struct StatusView {
     feed_id: Option<u64>,
     /// The baffle may stand open, and what moved it; null once it is read closed.
     baffle_unconfirmed: Option<&'static str>,
+    /// Latched alarms stand and their causes are gone: a reset clears them.
+    reset_ready: bool,
     /// Commands need the access token ([`Hmi::token`] is set).
     token_required: bool,
     /// The station's time zone ([`Hmi::time_zone`]).
@@ -599,6 +601,7 @@ async fn status(State(hmi): State<Arc<Hmi>>) -> Result<Json<StatusView>, ApiErro
         counters: s.counters,
         feed_id: s.feed_id,
         baffle_unconfirmed: s.baffle_unconfirmed,
+        reset_ready: s.reset_ready,
         token_required: hmi.token.is_some(),
         time_zone: hmi.time_zone.clone(),
     }))

@@ -93,7 +93,12 @@ impl Alarm {
             Alarm::StuckLoadCell => {
                 "check the load cell and the trough for a jam or a loose cable, then press reset"
             }
-            Alarm::ClockBehindLedger => "set the station's clock; it clears once the time is right",
+            Alarm::ClockBehindLedger => {
+                "check the station's clock (timedatectl): if it is wrong, set it and this clears \
+                 by itself; if it is right, the ledger's newest feeds are dated ahead: \
+                 `feedstation ledger future` lists them and `feedstation ledger retime` moves them \
+                 back"
+            }
             Alarm::ReferenceLost => "press reset: the reference run homes the drive",
         }
     }
@@ -112,6 +117,51 @@ pub enum ResetRefused {
     ServoLink,
     /// The digital I/O module is not answering.
     DioLink,
+}
+
+impl Alarm {
+    /// Every alarm, in declaration order.
+    pub const ALL: [Alarm; 16] = [
+        Alarm::EstopPressed,
+        Alarm::UpperLimitHit,
+        Alarm::ServoAlarm,
+        Alarm::MaxOpenTime,
+        Alarm::MoveTimeout,
+        Alarm::HomingFailed,
+        Alarm::CloseNotVerified,
+        Alarm::ReaderLost,
+        Alarm::ServoLinkLost,
+        Alarm::DioLost,
+        Alarm::ScaleLost,
+        Alarm::LedgerFailed,
+        Alarm::BinEmpty,
+        Alarm::StuckLoadCell,
+        Alarm::ClockBehindLedger,
+        Alarm::ReferenceLost,
+    ];
+
+    /// The alarm's name in words: the panel's (its page's `ALARM_TEXT`, which
+    /// tests/hmi.rs holds to this table) and the program's own texts.
+    pub fn title(self) -> &'static str {
+        match self {
+            Alarm::EstopPressed => "Emergency stop pressed",
+            Alarm::UpperLimitHit => "Upper limit switch reached",
+            Alarm::ServoAlarm => "Servo drive alarm",
+            Alarm::MaxOpenTime => "Baffle open too long",
+            Alarm::MoveTimeout => "Servo did not reach its target",
+            Alarm::HomingFailed => "Homing failed",
+            Alarm::CloseNotVerified => "Baffle not confirmed closed",
+            Alarm::ReaderLost => "RFID reader not answering",
+            Alarm::ServoLinkLost => "Servo drive not answering",
+            Alarm::DioLost => "I/O module not answering",
+            Alarm::ScaleLost => "Load cell not answering",
+            Alarm::LedgerFailed => "Ledger cannot record",
+            Alarm::BinEmpty => "Bin empty",
+            Alarm::StuckLoadCell => "Load cell did not change",
+            Alarm::ClockBehindLedger => "Clock behind the ledger",
+            Alarm::ReferenceLost => "Servo drive lost its reference: reset to home it",
+        }
+    }
 }
 
 impl ResetRefused {

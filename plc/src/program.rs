@@ -1703,6 +1703,11 @@ impl Program {
                 false => detail(),
             };
             self.raise(io, tick, Alarm::ServoLinkLost, detail);
+            // The open-time watchdog starts again from the baffle read open once the link is
+            // back: the outage is this alarm's ("with the baffle open"), and the fault closes.
+            // Counted on, it raised MaxOpenTime ("check for a jam") on the scan the link came
+            // back, for a time nobody could see the baffle (review s57).
+            self.opened_since_ms = None;
             let feeding = self.state.feed().is_some();
             if !matches!(self.state, State::Fault { .. }) || feeding {
                 // A closing attempt: the command goes out if the link comes back.
@@ -1863,6 +1868,12 @@ impl Program {
             .copied()
             .filter(|a| a.latched())
             .collect()
+    }
+
+    /// Latched alarms stand and, as of the last scan, nothing blocks a reset: the state
+    /// [`EventKind::ResetReady`] announces, for the panel's status.
+    pub fn reset_ready(&self) -> bool {
+        !self.reset_blocked && self.alarms.iter().any(|a| a.latched())
     }
 
     fn watch_reset_ready(&mut self, tick: Tick, inp: &InputImage, io: &mut ScanIo) {
@@ -2070,15 +2081,14 @@ impl Program {
             NotReady::DioLink => "the digital I/O module is not answering".into(),
             NotReady::ServoLink => "the servo drive is not answering".into(),
             NotReady::ScaleNotSeen => "the load cell has not answered since the start".into(),
-            NotReady::Alarms => {
-                let names: Vec<String> = self.alarms.iter().map(|a| format!("{a:?}")).collect();
-                match self.alarms.iter().next() {
-                    Some(a) if names.len() == 1 => {
-                        format!("alarm {} stands: {}", names[0], a.remedy())
-                    }
-                    _ => format!("alarms stand: {}", names.join(", ")),
+            // In the panel's words, as its alarm list shows them.
+            NotReady::Alarms => match self.alarms.iter().collect::<Vec<_>>()[..] {
+                [a] => format!("alarm standing: {} ({})", a.title(), a.remedy()),
+                ref all => {
+                    let titles: Vec<&str> = all.iter().map(|a| a.title()).collect();
+                    format!("alarms standing: {}", titles.join(", "))
                 }
-            }
+            },
             NotReady::Paused => "feeding is paused from the panel (resume it there)".into(),
             NotReady::NotAutomatic => "the selector is not in automatic".into(),
             NotReady::BinEmpty => "the bin level sensor reports no feed".into(),

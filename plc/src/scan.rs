@@ -292,6 +292,9 @@ pub struct Status {
     /// a move commanded since it was last read closed and at rest, or a reason the program
     /// has not confirmed it closed. None once it is read closed.
     pub baffle_unconfirmed: Option<&'static str>,
+    /// Latched alarms stand and nothing blocks a reset any more (the e-stop released, the
+    /// device answering): a reset now clears them ([`Program::reset_ready`]).
+    pub reset_ready: bool,
 }
 
 /// What the engine talks to besides the image.
@@ -365,6 +368,7 @@ impl Cycle {
                 counters: program.counters().clone(),
                 feed_id: program.current_feed().map(|f| f.intent.feed_id),
                 baffle_unconfirmed: program.baffle_unconfirmed(),
+                reset_ready: program.reset_ready(),
             };
             tx.send_if_modified(|s| {
                 // Scan counts change every cycle; publish on anything else.
@@ -373,6 +377,7 @@ impl Cycle {
                     || s.inhibited != snapshot.inhibited
                     || s.feed_id != snapshot.feed_id
                     || s.baffle_unconfirmed != snapshot.baffle_unconfirmed
+                    || s.reset_ready != snapshot.reset_ready
                     || s.counters.feeds_started != snapshot.counters.feeds_started
                     || s.counters.feeds_completed != snapshot.counters.feeds_completed;
                 *s = snapshot;

@@ -3304,12 +3304,15 @@ fn a_reset_that_would_now_be_accepted_is_announced_once() {
     s.run(200);
     assert_eq!(s.p.state().name(), "estop");
     assert!(ready(&s).is_empty(), "said while the e-stop is pressed");
+    assert!(!s.p.reset_ready(), "the panel's status says a reset is refused");
     s.inp.set(DI::EstopOk, true);
     s.run(200);
     assert_eq!(ready(&s), vec![vec![Alarm::EstopPressed]]);
     assert_eq!(s.p.state().name(), "estop", "announced, not acted on");
+    assert!(s.p.reset_ready(), "the panel's status holds it until the reset");
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 5000);
+    assert!(!s.p.reset_ready(), "no latched alarm left");
 
     // The drive's link lost in idle: a latched fault, refused while the link is down.
     s.inp.links.servo = false;
@@ -3486,6 +3489,30 @@ fn a_feed_s_unread_time_reaches_back_over_the_bus_s_loss_window() {
     assert_eq!(r.basis, Some(EstimateBasis::UpperBound), "{r:?}");
     let unread = r.unread_ms.unwrap();
     assert!((unread - 700.0).abs() <= 1.0, "unread {unread} ms");
+}
+
+/// A servo link down in the hold for longer than the open-time limit: the outage is the
+/// link's alarm (with the baffle open), and the watchdog, which cannot see the baffle
+/// meanwhile, raises nothing when the link comes back and the fault closes it. Before
+/// (review s57), MaxOpenTime ("check for a jam") came on the scan the link came back.
+#[test]
+fn a_lost_servo_link_longer_than_the_open_limit_is_no_open_time_alarm() {
+    let mut s = St::new(|_| {});
+    s.run_to("idle", 100);
+    s.arrive(477);
+    s.run_to("holding", 3000);
+    s.run(100);
+    s.servo_link(false);
+    s.run(6000);
+    assert!(s.has_alarm(Alarm::ServoLinkLost), "{:?}", s.p.alarms());
+    s.servo_link(true);
+    s.run(1000);
+    assert!(!s.has_alarm(Alarm::MaxOpenTime), "{:?}", s.p.alarms());
+    assert_eq!(s.results.len(), 1, "{:?}", s.p.state().name());
+    assert!(
+        s.open_since.is_none(),
+        "the baffle stays open after the link came back"
+    );
 }
 
 /// An emergency stop in the hold: the drive is disabled, the brake holds the baffle open,
