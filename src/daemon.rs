@@ -380,6 +380,10 @@ pub struct Summary {
     /// `left_open`: `Counters::feeds_uncertain`), and their share of `dispensed_g`, g.
     pub feeds_uncertain: u64,
     pub uncertain_dispensed_g: f64,
+    /// Ended feeds the load cell measured and their measured mass, g (what the ledger
+    /// counts for them; `Counters::feeds_measured`, `measured_g`).
+    pub feeds_measured: u64,
+    pub measured_g: f64,
     /// The same as the simulated plant measured it, g (sim only).
     pub plant_dispensed_g: Option<f64>,
     pub alarms: u64,
@@ -407,6 +411,14 @@ impl std::fmt::Display for Summary {
                  or that were recorded with it open: no best figures, `report feeds` says \
                  which)",
                 self.uncertain_dispensed_g, self.feeds_uncertain
+            )?;
+        }
+        if self.feeds_measured > 0 {
+            write!(
+                f,
+                "; {} feed(s) measured by the load cell at {:.1} g (what the ledger counts for \
+                 them)",
+                self.feeds_measured, self.measured_g
             )?;
         }
         if self.outside_feeds_g > 0.0 {
@@ -495,6 +507,7 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
                 "feed start"
             ),
         },
+        // The measured mass where the cell gave one: the ledger counts it, not the estimate.
         EventKind::FeedEnded {
             feed_id,
             tag,
@@ -502,6 +515,25 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             target_g,
             estimated_g,
             basis,
+            measured_g: Some(measured_g),
+        } => tracing::info!(
+            feed_id,
+            tag,
+            ?outcome,
+            target_g = format!("{target_g:.1}"),
+            measured_g = format!("{measured_g:.1}"),
+            estimated_g = format!("{estimated_g:.1}"),
+            basis = basis.map_or("unknown", |b| b.as_str()),
+            "feed end"
+        ),
+        EventKind::FeedEnded {
+            feed_id,
+            tag,
+            outcome,
+            target_g,
+            estimated_g,
+            basis,
+            measured_g: None,
         } => tracing::info!(
             feed_id,
             tag,
@@ -1714,6 +1746,8 @@ pub(crate) async fn run_with_hooks(
         outside_feeds_g: c.outside_feeds_g,
         feeds_uncertain: c.feeds_uncertain,
         uncertain_dispensed_g: c.uncertain_estimated_g,
+        feeds_measured: c.feeds_measured,
+        measured_g: c.measured_g,
         plant_dispensed_g: plant_dispensed,
         alarms: c.alarms_raised,
         visits_not_ready: c.visits_not_ready,
@@ -2146,6 +2180,23 @@ mod tests {
         assert!(
             !quiet.contains("not fed") && !quiet.contains("paused"),
             "{quiet}"
+        );
+        assert!(!quiet.contains("measured by the load cell"), "{quiet}");
+        // The measured feeds' mass, beside the estimates' total (review s57).
+        let measured = Summary {
+            feeds_completed: 2,
+            dispensed_g: 1028.1,
+            feeds_measured: 2,
+            measured_g: 996.3,
+            ..Summary::default()
+        }
+        .to_string();
+        assert!(
+            measured.contains(
+                "1028.1 g dispensed; 2 feed(s) measured by the load cell at 996.3 g (what the \
+                 ledger counts for them)"
+            ),
+            "{measured}"
         );
     }
 

@@ -640,6 +640,19 @@ async fn panel_in_chromium() {
             EventKind::FeedingPaused { paused: false },
             "feeding resumed",
         ),
+        // The measured mass where the cell gave one (the ledger counts it; review s57).
+        (
+            EventKind::FeedEnded {
+                feed_id: 3,
+                tag: 477,
+                outcome: plc::events::FeedOutcome::Completed,
+                target_g: 700.0,
+                estimated_g: 728.1,
+                basis: Some(plc::ledger::EstimateBasis::Positions),
+                measured_g: Some(696.3),
+            },
+            "feed #3 completed: 696 g measured (est 728 g) of 700 g",
+        ),
         // Mode `learning` learns no preact: none shown (review s57).
         (
             EventKind::Learned {

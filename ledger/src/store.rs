@@ -1240,6 +1240,7 @@ impl SqliteStore {
                     target_g: intent.target_g,
                     estimated_g: est,
                     basis: Some(EstimateBasis::Planned),
+                    measured_g: None,
                 },
             };
             Self::insert_event(&tx, &ev).map_err(e)?;

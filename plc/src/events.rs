@@ -257,6 +257,12 @@ pub enum EventKind {
         /// in an event recorded before it was kept).
         #[serde(default)]
         basis: Option<crate::ledger::EstimateBasis>,
+        /// The load cell's settled reading of the feed, g: the mass the ledger counts for it
+        /// (the result's `measured_g`); None for a feed not measured (no cell, no settled
+        /// reading, the animal left), which is charged its estimate. Absent in an event from
+        /// before session 57.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        measured_g: Option<f64>,
     },
     /// An alarm was raised.
     AlarmRaised { alarm: Alarm, detail: String },

@@ -463,6 +463,10 @@ pub struct Counters {
     /// Visits not fed because the station could not start a feed (paused from the panel, an
     /// alarm standing, ...), each said once in a `NotFed` event with the cause.
     pub visits_not_ready: u64,
+    /// Ended feeds the load cell measured, and the sum of their measured masses, g (what
+    /// the ledger counts for them, where `estimated_g` has the model's figure).
+    pub feeds_measured: u64,
+    pub measured_g: f64,
 }
 
 /// Errors building the program.
@@ -1969,6 +1973,10 @@ impl Program {
         if feed.opened_ms.is_some() {
             self.learned.dispensed(measured.unwrap_or(feed.estimated_g));
         }
+        if let Some(m) = measured {
+            self.counters.feeds_measured += 1;
+            self.counters.measured_g += m;
+        }
         if outcome == FeedOutcome::Completed
             && let Some(m) = measured
         {
@@ -2037,6 +2045,7 @@ impl Program {
                 target_g: feed.intent.target_g,
                 estimated_g: feed.estimated_g,
                 basis: Some(basis),
+                measured_g: measured,
             },
         );
     }

@@ -212,6 +212,21 @@ fn a_first_feed_eleven_percent_under_the_plan_teaches_the_class_factor() {
         .collect();
     assert_eq!(learned, [None], "events {:?}", s.events);
     assert!(s.p.learned().preact_g.is_empty());
+    // The feed's end says the mass the cell measured, the one its result gives the ledger
+    // (the log and the panel showed the estimate alone: review s57).
+    let ended: Vec<Option<f64>> = s
+        .events
+        .iter()
+        .filter_map(|e| match e {
+            EventKind::FeedEnded { measured_g, .. } => Some(*measured_g),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(ended, s.measured, "events {:?}", s.events);
+    assert!(ended[0].is_some());
+    let c = s.p.counters();
+    assert_eq!(c.feeds_measured, 1);
+    assert_eq!(Some(c.measured_g), ended[0]);
     // The next feed holds longer by the step.
     s.feed(0.887 * 1.03);
     assert_eq!(s.rejections(), 0);

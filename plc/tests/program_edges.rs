@@ -3304,12 +3304,18 @@ fn a_reset_that_would_now_be_accepted_is_announced_once() {
     s.run(200);
     assert_eq!(s.p.state().name(), "estop");
     assert!(ready(&s).is_empty(), "said while the e-stop is pressed");
-    assert!(!s.p.reset_ready(), "the panel's status says a reset is refused");
+    assert!(
+        !s.p.reset_ready(),
+        "the panel's status says a reset is refused"
+    );
     s.inp.set(DI::EstopOk, true);
     s.run(200);
     assert_eq!(ready(&s), vec![vec![Alarm::EstopPressed]]);
     assert_eq!(s.p.state().name(), "estop", "announced, not acted on");
-    assert!(s.p.reset_ready(), "the panel's status holds it until the reset");
+    assert!(
+        s.p.reset_ready(),
+        "the panel's status holds it until the reset"
+    );
     s.step_cmds(vec![Command::Reset]);
     s.run_to("idle", 5000);
     assert!(!s.p.reset_ready(), "no latched alarm left");
