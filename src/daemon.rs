@@ -1124,19 +1124,64 @@ fn save_learned(path: &std::path::Path, learned: &Learned) {
     }
 }
 
+/// What the start says of a previous run's feed the repeat window holds
+/// ([`repeat_window_notes`]).
+#[derive(Debug, Clone, PartialEq)]
+enum RepeatNote {
+    /// Dated `ahead_s` after the clock (the clock behind the ledger, or feeds dated ahead):
+    /// the program holds the tag for one window from the start (`Program::set_fed_before`).
+    Ahead { tag: u64, ahead_s: f64 },
+    /// Fed `age_s` ago: the tag is ignored for `left_s` more.
+    Within { tag: u64, age_s: f64, left_s: f64 },
+}
+
+/// The notes for `fed` by the wall clock `now_ms`: the feeds the repeat window still holds.
+/// One dated after the clock is said as such: "fed 0.0 s ago" blamed the repeat window for
+/// what the clock did (review s57).
+fn repeat_window_notes(
+    fed: &[plc::ledger::LastFed],
+    window_ms: f64,
+    now_ms: i64,
+) -> Vec<RepeatNote> {
+    fed.iter()
+        .filter_map(|f| {
+            if f.closed_wall_ms > now_ms {
+                let ahead_s = (f.closed_wall_ms - now_ms) as f64 / 1000.0;
+                return Some(RepeatNote::Ahead {
+                    tag: f.tag,
+                    ahead_s,
+                });
+            }
+            let age_s = (now_ms - f.closed_wall_ms) as f64 / 1000.0;
+            let left_s = window_ms / 1000.0 - age_s;
+            (left_s > 0.0).then_some(RepeatNote::Within {
+                tag: f.tag,
+                age_s,
+                left_s,
+            })
+        })
+        .collect()
+}
+
 /// Logs each previous run's feed that the repeat window still holds (by the wall clock now;
 /// the program puts them on its own clock at its first scan, [`Program::set_fed_before`]).
 fn log_repeat_window(fed: &[plc::ledger::LastFed], window_ms: f64) {
-    for f in fed {
-        let age_s = scan::wall_ms_now().saturating_sub(f.closed_wall_ms).max(0) as f64 / 1000.0;
-        let left_s = window_ms / 1000.0 - age_s;
-        if left_s > 0.0 {
-            tracing::info!(
-                tag = f.tag,
+    for note in repeat_window_notes(fed, window_ms, scan::wall_ms_now()) {
+        match note {
+            RepeatNote::Ahead { tag, ahead_s } => tracing::warn!(
+                tag,
+                ahead_s = format!("{ahead_s:.1}"),
+                "a feed of a previous run is dated after the clock (is the clock behind, or \
+                 were feeds dated ahead? `feedstation ledger future` says): the tag is ignored \
+                 for one repeat window, {:.1} s, from the start",
+                window_ms / 1000.0
+            ),
+            RepeatNote::Within { tag, age_s, left_s } => tracing::info!(
+                tag,
                 fed_s_ago = format!("{age_s:.1}"),
                 "a feed of a previous run is within the repeat window: the tag is ignored \
                  for another {left_s:.1} s"
-            );
+            ),
         }
     }
 }
@@ -2154,6 +2199,40 @@ mod tests {
             hold_ms: 500.0,
             wall_ms,
         }
+    }
+
+    /// A previous run's feed dated after the clock is said to be so, not "fed 0.0 s ago";
+    /// one within the window says its age and what is left; one past it nothing.
+    #[test]
+    fn a_feed_dated_after_the_clock_is_said_so_at_the_start() {
+        let fed = |tag, closed_wall_ms| plc::ledger::LastFed {
+            tag,
+            closed_wall_ms,
+        };
+        let now = 1_798_000_000_000;
+        let notes = repeat_window_notes(
+            &[
+                fed(300, now + 365 * 86_400_000),
+                fed(236, now - 20_000),
+                fed(477, now - 90_000),
+            ],
+            60_000.0,
+            now,
+        );
+        assert_eq!(
+            notes,
+            [
+                RepeatNote::Ahead {
+                    tag: 300,
+                    ahead_s: 365.0 * 86_400.0
+                },
+                RepeatNote::Within {
+                    tag: 236,
+                    age_s: 20.0,
+                    left_s: 40.0
+                },
+            ]
+        );
     }
 
     /// The summary says how many visits were not fed because the station could not feed,
