@@ -45,7 +45,8 @@ pub struct Select {
     /// today is refused, as it is with --to today written out.
     #[arg(long)]
     pub from: Option<String>,
-    /// Last feeding day, YYYY-MM-DD, inclusive (default: today).
+    /// Last feeding day, YYYY-MM-DD, inclusive (default: today; feeds dated after it are
+    /// then left out, and counted in a note on stderr).
     #[arg(long)]
     pub to: Option<String>,
     #[command(flatten)]
@@ -105,11 +106,12 @@ impl ReportCommand {
     }
 }
 
-/// Runs a report on the ledger at `db_path`, writing to stdout.
+/// Runs a report on the ledger at `db_path`, writing it to stdout and its notes (feeds the
+/// default `--to` left out) to stderr, so a `--json` or `--csv` report stays clean.
 pub fn run(args: ReportArgs, db_path: &Path) -> Result<(), LedgerError> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    run_to(args, db_path, &mut out)
+    run_to(args, db_path, &mut out, &mut std::io::stderr())
 }
 
 fn parse_day(s: &str, flag: &str) -> Result<jiff::civil::Date, LedgerError> {
@@ -138,8 +140,15 @@ fn io(e: impl Into<std::io::Error>) -> LedgerError {
     LedgerError::Output(e.into())
 }
 
-/// Runs a report, writing to `out` (for tests and other front ends).
-pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(), LedgerError> {
+/// Runs a report, writing it to `out` and its notes to `notes` (for tests and other front
+/// ends): a report on feeding days whose `--to` was not given says there which feeds it
+/// left out for being dated after today ([`write_left_out`]).
+pub fn run_to(
+    args: ReportArgs,
+    db_path: &Path,
+    out: &mut dyn Write,
+    notes: &mut dyn Write,
+) -> Result<(), LedgerError> {
     if let ReportCommand::Accuracy {
         summary_csv: Some(csv_path),
         select,
@@ -155,19 +164,26 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
         known_tag(&store, tag)?;
     }
     let today = rules.feeding_day(jiff::Timestamp::now().as_millisecond());
+    let select = match &args.command {
+        ReportCommand::Roster(shown) => return write_roster(&store, &rules, shown, out),
+        ReportCommand::Feeds(select)
+        | ReportCommand::Intake(select)
+        | ReportCommand::Accuracy { select, .. } => select,
+    };
+    let days = selected_days(select, today)?;
+    let tag = select.shown.tag;
     match &args.command {
-        ReportCommand::Roster(shown) => write_roster(&store, &rules, shown, out),
-        ReportCommand::Feeds(select) => {
-            let rows = selected_feeds(&store, &rules, select, today)?;
-            write_feeds(&rows, &rules, &select.shown, out)
+        ReportCommand::Roster(_) => unreachable!("answered above"),
+        ReportCommand::Feeds(_) => {
+            let rows = feeds_of_days(&store, &rules, days.from, Some(days.to), tag)?;
+            write_feeds(&rows, &rules, &select.shown, out)?;
         }
-        ReportCommand::Accuracy { select, by, .. } => {
-            let rows = selected_feeds(&store, &rules, select, today)?;
-            write_accuracy(&report::accuracy(&rows, *by), &select.shown, out)
+        ReportCommand::Accuracy { by, .. } => {
+            let rows = feeds_of_days(&store, &rules, days.from, Some(days.to), tag)?;
+            write_accuracy(&report::accuracy(&rows, *by), &select.shown, out)?;
         }
-        ReportCommand::Intake(select) => {
-            let (from, to) = selected_days(select, today)?;
-            let rows = intake_rows(&store, &rules, from, to, select.shown.tag)?;
+        ReportCommand::Intake(_) => {
+            let rows = intake_rows(&store, &rules, days.from, Some(days.to), tag)?;
             write_rows(&rows, &select.shown, out, |r| {
                 format!(
                     "{:<8} {:<14} {}  {:>3} feeds  {:>8.1} g of {:>8.1} g (carry {:>6.1} g)  {:>5.1} %{}",
@@ -181,8 +197,56 @@ pub fn run_to(args: ReportArgs, db_path: &Path, out: &mut dyn Write) -> Result<(
                     r.pct_of_allowance,
                     r.includes().map(|w| format!("  ({w})")).unwrap_or_default()
                 )
-            })
+            })?;
         }
+    }
+    if !days.to_given {
+        write_left_out(&store, &rules, days.to, tag, notes)?;
+    }
+    Ok(())
+}
+
+/// The note a report whose `--to` was not given writes when that default, today, left out
+/// feeds dated after it: how many (of the `--tag` given), their feeding days, the `--to`
+/// that shows them, and `feedstation ledger future`, since a feed dated after today was
+/// recorded by a clock that was ahead (or the clock is behind now). Before, they were left
+/// out without a word: the intake report of a station whose clock had run a year ahead
+/// showed none of the feeds it recorded then, while the ledger held them. Nothing when
+/// there are none, or when `--to` was given (the user chose the days).
+fn write_left_out(
+    store: &SqliteStore,
+    rules: &Rules,
+    today: jiff::civil::Date,
+    tag: Option<u64>,
+    notes: &mut dyn Write,
+) -> Result<(), LedgerError> {
+    let Ok(tomorrow) = today.tomorrow() else {
+        return Ok(());
+    };
+    let ahead = feeds_of_days(store, rules, Some(tomorrow), None, tag)?;
+    let days = ahead.iter().map(|r| r.day(rules));
+    let (Some(first), Some(last)) = (days.clone().min(), days.max()) else {
+        return Ok(());
+    };
+    writeln!(
+        notes,
+        "note: {}{} dated after today, {today} ({first} .. {last}), {} not in this report: \
+         --to defaults to today (--to {last} includes {}); a feed dated after today was \
+         recorded by a clock that was ahead, or the clock is behind now: see `feedstation \
+         ledger future`",
+        count(ahead.len(), "feed"),
+        tag.map(|t| format!(" of tag {t}")).unwrap_or_default(),
+        if ahead.len() == 1 { "is" } else { "are" },
+        if ahead.len() == 1 { "it" } else { "them" },
+    )
+    .map_err(io)
+}
+
+/// `n` and `what`, plural but for one: `1 feed`, `3 roster dates`.
+fn count(n: usize, what: &str) -> String {
+    match n {
+        1 => format!("1 {what}"),
+        n => format!("{n} {what}s"),
     }
 }
 
@@ -208,16 +272,27 @@ fn known_tag(store: &SqliteStore, tag: u64) -> Result<(), LedgerError> {
     Ok(())
 }
 
-/// The feeding days `--from` and `--to` select (either end open), checked in order.
+/// The feeding days a report selects: `--from` (None: from the first feed) to `to`, both
+/// inclusive.
+#[derive(Debug, Clone, Copy)]
+struct Days {
+    from: Option<jiff::civil::Date>,
+    /// `--to`, or today when it was not given.
+    to: jiff::civil::Date,
+    /// Whether `--to` was given (else `to` is today's default, and the report says which
+    /// feeds dated after it it left out).
+    to_given: bool,
+}
+
+/// The feeding days `--from` and `--to` select, checked in order.
 ///
-/// `--to` defaults to `today` (the feeding day now): a `--from` after it without `--to` is
-/// refused as `--from X --to today` is, naming both days. Before, the intake report then
+/// `--to` defaults to `today` (the feeding day now), for every report on feeding days:
+/// before, `feeds` and `accuracy` without `--to` read to the last feed while their help
+/// said today, and only `intake` stopped at today. A `--from` after today without `--to`
+/// is refused as `--from X --to today` is, naming both days. Before, the intake report then
 /// printed allowance rows for days that had not come while the request written out was
 /// refused. An explicit `--to` after today is taken as given.
-fn selected_days(
-    select: &Select,
-    today: jiff::civil::Date,
-) -> Result<(Option<jiff::civil::Date>, Option<jiff::civil::Date>), LedgerError> {
+fn selected_days(select: &Select, today: jiff::civil::Date) -> Result<Days, LedgerError> {
     let from = select
         .from
         .as_deref()
@@ -241,18 +316,11 @@ fn selected_days(
              (give --to to select days after it)"
         )));
     }
-    Ok((from, to))
-}
-
-/// The feeds of the selected days and tag ([`feeds_of_days`]).
-fn selected_feeds(
-    store: &SqliteStore,
-    rules: &Rules,
-    select: &Select,
-    today: jiff::civil::Date,
-) -> Result<Vec<FeedRow>, LedgerError> {
-    let (from, to) = selected_days(select, today)?;
-    feeds_of_days(store, rules, from, to, select.shown.tag)
+    Ok(Days {
+        from,
+        to: to.unwrap_or(today),
+        to_given: to.is_some(),
+    })
 }
 
 /// How far a feed's recorded feeding day can lie from the day its intent time falls on

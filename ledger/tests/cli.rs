@@ -17,12 +17,20 @@ struct Cli {
 }
 
 fn run(db: &Path, args: &[&str]) -> Result<String, LedgerError> {
+    run_with_notes(db, args).map(|(out, _)| out)
+}
+
+/// `feedstation report ARGS`: what it writes to stdout and what to stderr (its notes).
+fn run_with_notes(db: &Path, args: &[&str]) -> Result<(String, String), LedgerError> {
     let mut argv = vec!["report"];
     argv.extend_from_slice(args);
     let cli = Cli::try_parse_from(argv).map_err(|e| LedgerError::Report(e.to_string()))?;
-    let mut out = Vec::new();
-    run_to(cli.report, db, &mut out)?;
-    Ok(String::from_utf8(out).unwrap())
+    let (mut out, mut notes) = (Vec::new(), Vec::new());
+    run_to(cli.report, db, &mut out, &mut notes)?;
+    Ok((
+        String::from_utf8(out).unwrap(),
+        String::from_utf8(notes).unwrap(),
+    ))
 }
 
 /// Two feeding days for ewe 236: the 10th (300 g + 100 g measured, one interrupted 200 g)
@@ -626,4 +634,81 @@ fn a_tag_unknown_to_the_roster_and_the_ledger_is_refused() {
     let never_on_roster = run(&p, &["feeds", "--tag", "555", "--json"]).unwrap();
     let never_on_roster: serde_json::Value = serde_json::from_str(&never_on_roster).unwrap();
     assert_eq!(never_on_roster.as_array().unwrap().len(), 1);
+}
+
+/// Feeds dated after today (a clock that ran a year ahead) that the default `--to`, today,
+/// leaves out are named on the notes' stream (stderr), by every report on feeding days:
+/// how many, their days, the `--to` that includes them and `ledger future`. Before, the
+/// intake report left them out without a word (1.45 kg of the review's feeds), and the
+/// feeds and accuracy reports read past today though their `--to` defaulted to it. No note
+/// when `--to` is given; `--tag` counts that tag's only.
+#[test]
+fn feeds_the_default_to_leaves_out_are_named_on_stderr() {
+    let (_d, p, mut s) = new_ledger(0);
+    let year_ahead = jiff::Timestamp::now().as_millisecond() + 365 * 86_400_000;
+    let feeds = [
+        (1, 236, at("2026-03-10T07:00")),
+        (2, 236, year_ahead),
+        (3, 300, year_ahead + 60_000),
+        (4, 236, year_ahead + 120_000),
+    ];
+    for (id, tag, t) in feeds {
+        s.record_intent(&intent(id, tag, 300.0, t)).unwrap();
+        s.record_result(&result(id, 300.0, Some(301.0), t + 1500))
+            .unwrap();
+    }
+    drop(s);
+    let before = today();
+    let all: serde_json::Value =
+        serde_json::from_str(&run(&p, &["feeds", "--to", "2099-01-01", "--json"]).unwrap())
+            .unwrap();
+    let days: Vec<&str> = all.as_array().unwrap()[1..]
+        .iter()
+        .map(|f| f["feeding_day"].as_str().unwrap())
+        .collect();
+    let (first, last) = (days[0], days[2]);
+    for report in ["feeds", "intake", "accuracy"] {
+        let (out, notes) = run_with_notes(&p, &[report, "--json"]).unwrap();
+        let after = today();
+        assert!(
+            [before, after].iter().any(|t| notes.contains(&format!(
+                "note: 3 feeds dated after today, {t} ({first} .. {last}), are not in this \
+                 report: --to defaults to today (--to {last} includes them)"
+            ))) && notes.contains("see `feedstation ledger future`"),
+            "{report}: {notes:?}"
+        );
+        assert_eq!(notes.lines().count(), 1, "{report}: {notes:?}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        match report {
+            "feeds" => assert_eq!(v.as_array().unwrap().len(), 1, "{v}"),
+            "intake" => assert!(
+                v.as_array().unwrap().iter().all(|r| r["day"] != first),
+                "{v}"
+            ),
+            _ => assert_eq!(v["groups"][0]["mass_g"]["n"], 1, "{v}"),
+        }
+        // The user chose the days: no note.
+        let (_, notes) = run_with_notes(&p, &[report, "--to", &after.to_string()]).unwrap();
+        assert_eq!(notes, "", "{report} with --to");
+        let (_, notes) = run_with_notes(&p, &[report, "--to", last]).unwrap();
+        assert_eq!(notes, "", "{report} with --to {last}");
+    }
+    let (_, notes) = run_with_notes(&p, &["feeds", "--tag", "300"]).unwrap();
+    assert!(
+        notes.starts_with("note: 1 feed of tag 300 dated after today")
+            && notes.contains("), is not in this report")
+            && notes.contains("includes it)"),
+        "{notes:?}"
+    );
+    // With no feed after today, nothing.
+    let (_, notes) = run_with_notes(
+        &p,
+        &["feeds", "--from", "2026-03-10", "--tag", "236", "--json"],
+    )
+    .unwrap();
+    assert!(notes.contains("2 feeds of tag 236"), "{notes:?}");
+    let (_d2, q) = ledger();
+    for report in ["feeds", "intake", "accuracy"] {
+        assert_eq!(run_with_notes(&q, &[report]).unwrap().1, "", "{report}");
+    }
 }

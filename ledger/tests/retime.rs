@@ -214,7 +214,7 @@ fn a_forward_jump_moved_back_feeds_again_and_still_counts_the_moved_feeds() {
     ])
     .unwrap();
     let mut out = Vec::new();
-    run_to(cli.report, &p, &mut out).unwrap();
+    run_to(cli.report, &p, &mut out, &mut Vec::new()).unwrap();
     let v: serde_json::Value = serde_json::from_slice(&out).unwrap();
     assert_eq!(v[0]["fed_g"], 650.0, "{v}");
 }
@@ -278,7 +278,7 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
     drop(store);
     let cli = Report::try_parse_from(["report", "feeds"]).unwrap();
     let mut out = Vec::new();
-    run_to(cli.report, &p, &mut out).unwrap();
+    run_to(cli.report, &p, &mut out, &mut Vec::new()).unwrap();
     let text = String::from_utf8(out).unwrap();
     assert!(
         text.contains("(moved by a clock correction; recorded at 2027-12-24 17:30:00 +08:00)"),
@@ -972,7 +972,7 @@ fn a_version_1_ledger_is_read_as_is_and_a_refused_apply_does_not_migrate_it() {
     let listed = tool(&p, now, &["corrections"]).unwrap();
     assert!(listed.contains("no clock correction recorded"), "{listed}");
     let cli = Report::try_parse_from(["report", "feeds"]).unwrap();
-    run_to(cli.report, &p, &mut Vec::new()).unwrap();
+    run_to(cli.report, &p, &mut Vec::new(), &mut Vec::new()).unwrap();
     assert_eq!(rows(&p)[1].recorded_intent_wall_ms, None);
     let e = retime_apply(&p, now, "2027-12-24", "-1d").unwrap_err();
     assert!(e.to_string().contains("nothing was changed"), "{e}");

@@ -27,7 +27,7 @@ fn report(db: &Path, args: &[&str]) -> String {
     argv.extend_from_slice(args);
     let cli = Cli::try_parse_from(argv).unwrap();
     let mut out = Vec::new();
-    run_to(cli.report, db, &mut out).unwrap();
+    run_to(cli.report, db, &mut out, &mut Vec::new()).unwrap();
     String::from_utf8(out).unwrap()
 }
 
