@@ -706,14 +706,40 @@ fn write_feeds(
             } else {
                 ""
             },
-            r.recorded_intent_wall_ms
-                .map(|t| format!(
-                    "  (moved by a clock correction; recorded at {})",
-                    retime::fmt_time(t, &rules.tz)
-                ))
-                .unwrap_or_default()
+            moved_text_of_feed(r, &rules.tz)
         )
     })
+}
+
+/// `report feeds`' note on a feed a clock correction moved: the stamps that moved, each
+/// with the time the station recorded (`start recorded at ...`, `end recorded at ...`, or
+/// both); empty for a feed never moved. A feed during which the clock stepped has only the
+/// stamp ahead moved (its end for a step forward, its start for one back), so the note
+/// names that one: before, it named the recorded start whatever had moved, and for a feed
+/// whose end alone moved gave the time shown beside it.
+fn moved_text_of_feed(r: &FeedRow, tz: &jiff::tz::TimeZone) -> String {
+    // A correction copies both recorded stamps when it first moves the feed.
+    let Some(recorded_intent) = r.recorded_intent_wall_ms else {
+        return String::new();
+    };
+    let mut moved = Vec::new();
+    if recorded_intent != r.intent_wall_ms {
+        moved.push(format!(
+            "start recorded at {}",
+            retime::fmt_time(recorded_intent, tz)
+        ));
+    }
+    if let Some(end) = r.recorded_closed_wall_ms
+        && Some(end) != r.closed_wall_ms
+    {
+        moved.push(format!("end recorded at {}", retime::fmt_time(end, tz)));
+    }
+    if moved.is_empty() {
+        // Not left by the tools (an undo that puts both back clears the copy), but say
+        // nothing false if a file holds it.
+        return String::new();
+    }
+    format!("  (moved by a clock correction; {})", moved.join(", "))
 }
 
 /// `ledger` arguments: the ledger's maintenance tools.

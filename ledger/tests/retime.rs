@@ -281,7 +281,10 @@ fn the_recorded_times_and_the_correction_are_kept_and_can_be_undone() {
     run_to(cli.report, &p, &mut out, &mut Vec::new()).unwrap();
     let text = String::from_utf8(out).unwrap();
     assert!(
-        text.contains("(moved by a clock correction; recorded at 2027-12-24 17:30:00 +08:00)"),
+        text.contains(
+            "(moved by a clock correction; start recorded at 2027-12-24 17:30:00 +08:00, \
+             end recorded at 2027-12-24 17:30:01.500 +08:00)"
+        ),
         "{text}"
     );
 
@@ -1490,4 +1493,74 @@ fn a_correction_moves_the_recorded_feeding_day_with_the_feed_and_undo_moves_it_b
     assert_eq!(days(&p), [day("2026-12-24"), day("2026-12-24")]);
     tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
     assert_eq!(days(&p), [day("2026-12-24"), day("2027-12-24")]);
+}
+
+/// `report feeds` as text, with every feed (`--to` far ahead).
+fn feeds_text(p: &Path) -> String {
+    let cli = Report::try_parse_from(["report", "feeds", "--to", "2099-01-01"]).unwrap();
+    let mut out = Vec::new();
+    run_to(cli.report, p, &mut out, &mut Vec::new()).unwrap();
+    String::from_utf8(out).unwrap()
+}
+
+/// The line of feed `id` in [`feeds_text`].
+fn feed_line_of(text: &str, id: u64) -> String {
+    text.lines()
+        .find(|l| l.starts_with(&format!("#{id} ")))
+        .unwrap_or_else(|| panic!("no feed {id} in {text}"))
+        .to_string()
+}
+
+/// `report feeds` names the stamps a correction moved, with the times recorded: the end
+/// alone for a feed during which the clock stepped forward, the start alone for one during
+/// which it stepped back, both for a feed recorded ahead throughout. Before, it named the
+/// recorded start whatever had moved: for a feed whose end alone moved, the very time shown
+/// beside it (the review's t4).
+#[test]
+fn report_feeds_names_the_stamps_a_correction_moved() {
+    let now = at("2026-12-24T18:05");
+    // Forward during feed 2: its end alone is ahead; feed 3 is ahead throughout.
+    let (_d, p) = ledger_of(&[
+        done(1, "2026-12-24T06:30"),
+        (
+            2,
+            at("2026-12-24T07:00"),
+            Some(at("2026-12-24T07:00") + 1500 + YEAR_MS),
+        ),
+        done(3, "2027-12-24T17:30"),
+    ]);
+    retime_apply(&p, now, "2027-12-24 07:00:01.500 +08:00", "-365d").unwrap();
+    let text = feeds_text(&p);
+    let two = feed_line_of(&text, 2);
+    assert!(
+        two.ends_with(
+            "(moved by a clock correction; end recorded at 2027-12-24 07:00:01.500 +08:00)"
+        ),
+        "{text}"
+    );
+    assert!(
+        feed_line_of(&text, 3).ends_with(
+            "(moved by a clock correction; start recorded at 2027-12-24 17:30:00 +08:00, \
+             end recorded at 2027-12-24 17:30:01.500 +08:00)"
+        ),
+        "{text}"
+    );
+    assert!(!feed_line_of(&text, 1).contains("moved"), "{text}");
+    // Undone: nothing moved, nothing said.
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
+    assert!(!feeds_text(&p).contains("moved by a clock correction"));
+
+    // Back during feed 2: its start alone is ahead.
+    let (_d, p) = ledger_of(&[
+        done(1, "2026-12-24T06:30"),
+        (2, at("2027-12-24T17:59"), Some(at("2026-12-24T18:00"))),
+    ]);
+    retime_apply(&p, now, "2027-12-24T17:59", "-365d").unwrap();
+    let text = feeds_text(&p);
+    assert!(
+        feed_line_of(&text, 2).ends_with(
+            "(moved by a clock correction; start recorded at 2027-12-24 17:59:00 +08:00)"
+        ),
+        "{text}"
+    );
 }
