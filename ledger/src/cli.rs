@@ -399,12 +399,16 @@ fn write_accuracy(
 ) -> Result<(), LedgerError> {
     if select.json {
         let mut v = serde_json::to_value(r).map_err(io)?;
-        // No SD with fewer than two feeds (n − 1 = 0): null, not the 0 it is computed as.
+        // No SD with fewer than two feeds (n − 1 = 0): null, not the 0 it is computed as;
+        // none of the mass for mixed targets (the spread between them).
         if let Some(groups) = v["groups"].as_array_mut() {
             for (g, src) in groups.iter_mut().zip(&r.groups) {
                 if !src.sd_defined() {
-                    g["mass_g"]["sd"] = serde_json::Value::Null;
+                    g["error_g"]["sd"] = serde_json::Value::Null;
                     g["error_pct"]["sd"] = serde_json::Value::Null;
+                }
+                if !src.mass_sd_defined() {
+                    g["mass_g"]["sd"] = serde_json::Value::Null;
                 }
             }
         }
@@ -425,6 +429,13 @@ fn write_accuracy(
             "t",
             "df",
             "p",
+            // Added in session 57, after the older columns: mixed targets, error in grams.
+            "target_min_g",
+            "target_max_g",
+            "error_g_mean",
+            "error_g_sd",
+            "error_g_min",
+            "error_g_max",
         ])
         .map_err(io)?;
         for g in &r.groups {
@@ -432,8 +443,8 @@ fn write_accuracy(
                 .t_test
                 .map(|t| (t.t.to_string(), t.df.to_string(), t.p.to_string()))
                 .unwrap_or_default();
-            let sd = |x: f64| {
-                if !g.sd_defined() {
+            let sd = |x: f64, defined: bool| {
+                if !defined {
                     String::new()
                 } else {
                     x.to_string()
@@ -441,17 +452,23 @@ fn write_accuracy(
             };
             w.write_record([
                 g.label.clone(),
-                g.target_g.to_string(),
+                g.target_g.map(|t| t.to_string()).unwrap_or_default(),
                 g.mass_g.n.to_string(),
                 g.mass_g.mean.to_string(),
-                sd(g.mass_g.sd),
+                sd(g.mass_g.sd, g.mass_sd_defined()),
                 g.mass_g.min.to_string(),
                 g.mass_g.max.to_string(),
                 g.error_pct.mean.to_string(),
-                sd(g.error_pct.sd),
+                sd(g.error_pct.sd, g.sd_defined()),
                 t,
                 df,
                 p,
+                g.target_min_g.to_string(),
+                g.target_max_g.to_string(),
+                g.error_g.mean.to_string(),
+                sd(g.error_g.sd, g.sd_defined()),
+                g.error_g.min.to_string(),
+                g.error_g.max.to_string(),
             ])
             .map_err(io)?;
         }

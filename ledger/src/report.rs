@@ -2,11 +2,14 @@
 //! form), computed from ledger rows and rendered as text, JSON or CSV.
 //!
 //! The accuracy report uses completed feeds with a measured mass. Per group (animal or
-//! target): n, mean ± SD and range of the measured mass, the accuracy
-//! G = (M − M0) / M0 × 100 % (mean ± SD), and a one-sample t-test of M − M0 against 0 (the
-//! t-test of M against the target when the group has one target). Across groups: one-way
-//! ANOVA and Tukey's HSD on G, since groups with different targets cannot be compared in
-//! grams.
+//! target): n, mean ± SD and range of the measured mass, the error M − M0 in grams (mean ±
+//! SD), the accuracy G = (M − M0) / M0 × 100 % (mean ± SD), each feed against its own
+//! target M0, and a one-sample t-test of M − M0 against 0 (the t-test of M against the
+//! target when the group has one target). An animal's feeds may have different targets (the
+//! allowance trims a feed to what is left of the meal or the day): such a group has no one
+//! target and no SD of the mass, which would be the spread between its targets, not the
+//! station's scatter. Across groups: one-way ANOVA and Tukey's HSD on G, since groups with
+//! different targets cannot be compared in grams.
 
 use crate::LedgerError;
 use crate::rules::Rules;
@@ -29,9 +32,19 @@ pub enum GroupBy {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct AccuracyGroup {
     pub label: String,
-    /// Target mass, g (mean of the group's targets when they differ).
-    pub target_g: f64,
+    /// The group's target mass, g; None when its feeds had different targets (to the
+    /// milligram, as `--by target` groups them): a tag whose feeds the allowance trimmed.
+    /// Before, the mean of the targets, a target no feed had.
+    pub target_g: Option<f64>,
+    /// The lowest and highest of the feeds' targets, g (the target, when there is one).
+    pub target_min_g: f64,
+    pub target_max_g: f64,
+    /// The measured masses. Their SD is not shown for a group of mixed targets
+    /// ([`Self::mass_sd_defined`]).
     pub mass_g: Summary,
+    /// M − M0, g, each feed against its own target: the station's error in grams, whose SD
+    /// is the scatter of the dosing whatever the targets (for one target, the mass's SD).
+    pub error_g: Summary,
     /// Accuracy G, %.
     pub error_pct: Summary,
     /// One-sample t-test of M − M0 against 0; None if n < 2 or SD = 0.
@@ -47,6 +60,23 @@ impl AccuracyGroup {
     /// shows `-`, JSON `null` and CSV an empty field where they are not.
     pub fn sd_defined(&self) -> bool {
         self.mass_g.n >= 2
+    }
+
+    /// Whether the SD of the measured masses says how the station scattered: two feeds or
+    /// more with one target. With mixed targets it would be mostly the spread between the
+    /// targets (the review's ram: ± 111.4 g over feeds of 700 and 539 g, each within 4 g of
+    /// its target); [`Self::error_g`] is the spread then. Not shown where false, as
+    /// [`Self::sd_defined`].
+    pub fn mass_sd_defined(&self) -> bool {
+        self.sd_defined() && self.target_g.is_some()
+    }
+
+    /// The target as the text shows it: `450.0`, or `539.0-700.0` for mixed targets.
+    pub fn target_text(&self) -> String {
+        match self.target_g {
+            Some(t) => format!("{t:.1}"),
+            None => format!("{:.1}-{:.1}", self.target_min_g, self.target_max_g),
+        }
     }
 }
 
@@ -95,6 +125,12 @@ fn finish(groups: Vec<AccuracyGroup>) -> AccuracyReport {
     }
 }
 
+/// A target to the milligram: 300.0 and 300.0004 g are one target (the policy hands out
+/// fractional ones).
+fn target_mg(target_g: f64) -> u64 {
+    (target_g * 1000.0).round() as u64
+}
+
 /// Accuracy report from ledger rows (completed feeds with a measured mass only).
 pub fn accuracy(rows: &[FeedRow], by: GroupBy) -> AccuracyReport {
     let mut buckets: BTreeMap<(u64, String), Vec<&FeedRow>> = BTreeMap::new();
@@ -111,7 +147,7 @@ pub fn accuracy(rows: &[FeedRow], by: GroupBy) -> AccuracyReport {
             // Targets to the milligram, so 300.0 and 300.0004 group together; the label is
             // that rounded target (the key and what is shown must agree).
             GroupBy::Target => {
-                let mg = (r.target_g * 1000.0).round() as u64;
+                let mg = target_mg(r.target_g);
                 (mg, format!("{} g", mg as f64 / 1000.0))
             }
         };
@@ -135,11 +171,19 @@ pub fn accuracy(rows: &[FeedRow], by: GroupBy) -> AccuracyReport {
         ) else {
             continue;
         };
-        let target_g = rs.iter().map(|r| r.target_g).sum::<f64>() / rs.len() as f64;
+        let targets = rs.iter().map(|r| r.target_g);
+        let target_min_g = targets.clone().fold(f64::INFINITY, f64::min);
+        let target_max_g = targets.clone().fold(f64::NEG_INFINITY, f64::max);
+        // One target when they agree to the milligram, the `--by target` grouping's rule.
+        let target_g = (target_mg(target_min_g) == target_mg(target_max_g))
+            .then(|| targets.sum::<f64>() / rs.len() as f64);
         groups.push(AccuracyGroup {
             label,
             target_g,
+            target_min_g,
+            target_max_g,
             mass_g,
+            error_g: d,
             error_pct,
             t_test: stats::one_sample_t(&d, 0.0),
             printed_t: None,
@@ -206,6 +250,13 @@ pub fn accuracy_from_summary_csv(path: &std::path::Path) -> Result<AccuracyRepor
             max: num(c_max, "actual_g_max")?,
         };
         let g = |x: f64| (x - target) / target * 100.0;
+        let error_g = Summary {
+            n: mass.n,
+            mean: mass.mean - target,
+            sd: mass.sd,
+            min: mass.min - target,
+            max: mass.max - target,
+        };
         let error_pct = Summary {
             n: mass.n,
             mean: g(mass.mean),
@@ -219,9 +270,12 @@ pub fn accuracy_from_summary_csv(path: &std::path::Path) -> Result<AccuracyRepor
         };
         groups.push(AccuracyGroup {
             label: format!("tag {}", rec.get(c_tag).unwrap_or("?").trim()),
-            target_g: target,
+            target_g: Some(target),
+            target_min_g: target,
+            target_max_g: target,
             t_test: stats::one_sample_t(&mass, target),
             mass_g: mass,
+            error_g,
             error_pct,
             printed_t: opt(c_t),
             printed_p: opt(c_p),
@@ -233,7 +287,7 @@ pub fn accuracy_from_summary_csv(path: &std::path::Path) -> Result<AccuracyRepor
 /// Text rendering of the accuracy report.
 pub fn accuracy_text(r: &AccuracyReport) -> String {
     let mut s = String::new();
-    s.push_str("group        target_g   n   mean ± SD (g)        range (g)          accuracy G % (mean ± SD)   t        df   p\n");
+    s.push_str("group        target_g        n   mean ± SD (g)        range (g)          M − M0 (g, mean ± SD)  accuracy G % (mean ± SD)   t        df   p\n");
     for g in &r.groups {
         let (t, df, p) = match g.t_test {
             Some(t) => (
@@ -244,19 +298,30 @@ pub fn accuracy_text(r: &AccuracyReport) -> String {
             None => ("-".into(), "-".into(), "-".into()),
         };
         // `-` for an SD that is not defined (one feed), not the 0 it is computed as.
-        let sd = |x: f64| match g.sd_defined() {
+        let sd = |x: f64, defined: bool| match defined {
             true => format!("{x:.3}"),
             false => "-".into(),
         };
         s.push_str(&format!(
-            "{:<12} {:>8.1} {:>3}   {:>8.2} ± {:<8}  {:>8.2}-{:<8.2}  {:>+8.3} ± {:<8}           {:<8} {:<4} {}",
-            g.label, g.target_g, g.mass_g.n, g.mass_g.mean, sd(g.mass_g.sd), g.mass_g.min, g.mass_g.max,
-            g.error_pct.mean, sd(g.error_pct.sd), t, df, p
+            "{:<12} {:>13} {:>3}   {:>8.2} ± {:<8}  {:>8.2}-{:<8.2}  {:>+8.2} ± {:<8}       {:>+8.3} ± {:<8}           {:<8} {:<4} {}",
+            g.label, g.target_text(), g.mass_g.n, g.mass_g.mean, sd(g.mass_g.sd, g.mass_sd_defined()),
+            g.mass_g.min, g.mass_g.max,
+            g.error_g.mean, sd(g.error_g.sd, g.sd_defined()),
+            g.error_pct.mean, sd(g.error_pct.sd, g.sd_defined()), t, df, p
         ));
         if let (Some(pt), Some(pp)) = (g.printed_t, g.printed_p) {
             s.push_str(&format!("   (printed: t = {pt}, p = {pp})"));
         }
         s.push('\n');
+    }
+    for g in r.groups.iter().filter(|g| g.target_g.is_none()) {
+        s.push_str(&format!(
+            "{}: targets from {:.1} to {:.1} g (feeds the allowance trimmed to what was left \
+             of the meal or the day, or a changed ration): no one target, and no SD of the \
+             mass (it would be the spread between the targets); M − M0 and G are each feed's \
+             against its own target\n",
+            g.label, g.target_min_g, g.target_max_g
+        ));
     }
     match &r.anova {
         Some(a) => s.push_str(&format!(

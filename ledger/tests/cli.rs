@@ -345,12 +345,13 @@ fn the_sd_of_a_group_of_one_is_not_shown_as_zero() {
     assert_eq!(rows.len(), 3, "{text}");
     for r in &rows {
         assert!(!r.contains("0.000"), "{r}");
-        assert_eq!(r.matches(" ± - ").count(), 2, "{r}");
+        assert_eq!(r.matches(" ± - ").count(), 3, "{r}");
     }
-    // The columns stay where a group with an SD has them (by tag: one group of 3).
+    // The columns stay where a group with an SD has them (by tag: one group of 3, with
+    // mixed targets, so only its mass has none).
     let by_tag = run(&p, &["accuracy"]).unwrap();
     let with_sd = by_tag.lines().find(|l| l.starts_with("tag 236")).unwrap();
-    assert!(!with_sd.contains("± -"), "{by_tag}");
+    assert_eq!(with_sd.matches("± -").count(), 1, "{by_tag}");
     let at = |l: &str| l.match_indices('±').map(|(i, _)| i).collect::<Vec<_>>();
     for r in &rows {
         assert_eq!(at(r), at(with_sd), "{text}{by_tag}");
@@ -377,13 +378,14 @@ fn the_sd_of_a_group_of_one_is_not_shown_as_zero() {
         );
         assert!(!rec[col("mean_g")].is_empty(), "{csv}");
     }
-    // By tag: one group of 3, whose SD is shown.
+    // By tag: one group of 3, whose SDs of the error are shown (its targets differ: no SD
+    // of the mass).
     let v: serde_json::Value =
         serde_json::from_str(&run(&p, &["accuracy", "--json"]).unwrap()).unwrap();
-    assert!(
-        v["groups"][0]["mass_g"]["sd"].as_f64().unwrap() > 0.0,
-        "{v}"
-    );
+    for sd in ["error_g", "error_pct"] {
+        assert!(v["groups"][0][sd]["sd"].as_f64().unwrap() > 0.0, "{v}");
+    }
+    assert!(v["groups"][0]["mass_g"]["sd"].is_null(), "{v}");
 }
 
 /// `--summary-csv` reads a published table, not the ledger: the binary must not resolve a
@@ -711,4 +713,106 @@ fn feeds_the_default_to_leaves_out_are_named_on_stderr() {
     for report in ["feeds", "intake", "accuracy"] {
         assert_eq!(run_with_notes(&q, &[report]).unwrap().1, "", "{report}");
     }
+}
+
+/// `report accuracy --by tag` for an animal whose feeds had different targets (the
+/// review's ram: 700 g, then 539 g when the allowance trimmed the second feed) prints the
+/// range of its targets, not their mean (619.5 g, a target no feed had), and no SD of the
+/// mass (± 111.4 g, the spread between the targets); the error in grams, each feed against
+/// its own target, is shown for every group, in text, JSON and CSV alike. A group of one
+/// target keeps its target and its mass SD, which equals that error's SD.
+#[test]
+fn accuracy_by_tag_with_mixed_targets_shows_their_range_and_the_error_in_grams() {
+    let (_dir, p, mut s) = new_ledger(0);
+    let feeds = [
+        (1, 477, 700.0, 696.3),
+        (2, 477, 539.0, 538.7),
+        (3, 236, 450.0, 451.0),
+        (4, 236, 450.0, 448.0),
+    ];
+    let t = at("2026-03-10T07:00");
+    for (id, tag, target, m) in feeds {
+        let w = t + id as i64 * 60_000;
+        s.record_intent(&intent(id, tag, target, w)).unwrap();
+        s.record_result(&result(id, target, Some(m), w + 1500))
+            .unwrap();
+    }
+    drop(s);
+    let to = ["--to", "2026-03-10"];
+    let text = run(&p, &[&["accuracy"][..], &to].concat()).unwrap();
+    let ram = text.lines().find(|l| l.starts_with("tag 477")).unwrap();
+    let ewe = text.lines().find(|l| l.starts_with("tag 236")).unwrap();
+    assert!(
+        ram.contains("539.0-700.0") && !ram.contains("619.5") && !ram.contains("111.4"),
+        "{text}"
+    );
+    // M − M0: -3.7 and -0.3 g, mean -2.00, SD 2.404; the mass's SD is not shown.
+    assert!(
+        ram.contains("617.50 ± -") && ram.contains("-2.00 ± 2.404"),
+        "{text}"
+    );
+    assert!(
+        ewe.contains("450.0") && ewe.contains("449.50 ± 2.121"),
+        "{text}"
+    );
+    assert!(ewe.contains("-0.50 ± 2.121"), "{text}");
+    assert!(
+        text.contains("tag 477: targets from 539.0 to 700.0 g")
+            && text.contains("no SD of the mass"),
+        "{text}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&run(&p, &[&["accuracy", "--json"][..], &to].concat()).unwrap())
+            .unwrap();
+    let g = |label: &str| {
+        v["groups"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|g| g["label"] == label)
+            .unwrap()
+            .clone()
+    };
+    let (ram, ewe) = (g("tag 477"), g("tag 236"));
+    assert!(ram["target_g"].is_null(), "{ram}");
+    assert_eq!(
+        (ram["target_min_g"].as_f64(), ram["target_max_g"].as_f64()),
+        (Some(539.0), Some(700.0))
+    );
+    assert!(ram["mass_g"]["sd"].is_null(), "{ram}");
+    assert!((ram["mass_g"]["mean"].as_f64().unwrap() - 617.5).abs() < 1e-9);
+    assert!(
+        (ram["error_g"]["mean"].as_f64().unwrap() + 2.0).abs() < 1e-9,
+        "{ram}"
+    );
+    assert!(
+        (ram["error_g"]["sd"].as_f64().unwrap() - 2.4042).abs() < 1e-4,
+        "{ram}"
+    );
+    assert_eq!(ewe["target_g"], 450.0, "{ewe}");
+    assert_eq!(ewe["mass_g"]["sd"], ewe["error_g"]["sd"], "{ewe}");
+    let csv = run(&p, &[&["accuracy", "--csv"][..], &to].concat()).unwrap();
+    let mut r = csv::Reader::from_reader(csv.as_bytes());
+    let h = r.headers().unwrap().clone();
+    let col = |name: &str| {
+        h.iter()
+            .position(|c| c == name)
+            .unwrap_or_else(|| panic!("no {name} in {csv}"))
+    };
+    let recs: Vec<csv::StringRecord> = r.records().map(Result::unwrap).collect();
+    let ram = recs.iter().find(|r| &r[0] == "tag 477").unwrap();
+    assert_eq!(
+        (&ram[col("target_g")], &ram[col("sd_g")]),
+        ("", ""),
+        "{csv}"
+    );
+    assert_eq!(
+        (&ram[col("target_min_g")], &ram[col("target_max_g")]),
+        ("539", "700"),
+        "{csv}"
+    );
+    assert!(ram[col("error_g_sd")].starts_with("2.404"), "{csv}");
+    let ewe = recs.iter().find(|r| &r[0] == "tag 236").unwrap();
+    assert_eq!(&ewe[col("target_g")], "450", "{csv}");
+    assert_eq!(ewe[col("sd_g")], ewe[col("error_g_sd")], "{csv}");
 }
