@@ -809,7 +809,7 @@ pub enum LedgerCommand {
 /// Who makes a correction, and why: recorded with it.
 #[derive(Debug, Clone, clap::Args)]
 pub struct Who {
-    /// Who makes it (default: $SUDO_USER, else $USER, else $LOGNAME).
+    /// Who makes it (default: $SUDO_USER, else $USER, else $LOGNAME, else "unknown").
     #[arg(long, value_name = "NAME")]
     pub by: Option<String>,
     /// Why, in a few words (e.g. "RTC fault, NTP stepped the clock back 365 days"). Needed
@@ -921,7 +921,9 @@ pub fn lock_for_writing(
     }
 }
 
-/// The login name a correction is recorded under when `--by` is not given.
+/// The login name a correction is recorded under when `--by` is not given: the first of
+/// `$SUDO_USER`, `$USER` and `$LOGNAME` that is set and not empty, else `unknown` (a
+/// service or container environment may set none; the correction is still recorded).
 fn operator(who: &Who) -> String {
     who.by
         .clone()
@@ -1035,10 +1037,7 @@ pub fn run_ledger_to(
                     c.id,
                     retime::fmt_time(c.applied_wall_ms, &tz),
                     c.operator,
-                    match c.feeds {
-                        0 => "roster dates alone".to_string(),
-                        n => format!("feeds {} to {} ({n})", c.first_feed_id, c.last_feed_id),
-                    },
+                    moved_text(c),
                     retime::fmt_shift(c.shift_ms),
                     c.undoes
                         .map(|u| format!(", undoing correction {u}"))
@@ -1176,6 +1175,23 @@ fn shell_word(path: &Path) -> String {
     }
 }
 
+/// What a recorded correction moved, for `ledger corrections`: `feeds 1 to 2 (2)`, with
+/// `and 3 roster dates` when it moved roster dates too (a correction of feeds moves the
+/// roster dates after the clock with them; before, only its feeds were listed), or
+/// `roster dates alone (2)`.
+fn moved_text(c: &retime::Correction) -> String {
+    match (c.feeds, c.roster_dates) {
+        (0, r) => format!("roster dates alone ({r})"),
+        (n, 0) => format!("feeds {} to {} ({n})", c.first_feed_id, c.last_feed_id),
+        (n, r) => format!(
+            "feeds {} to {} ({n}) and {}",
+            c.first_feed_id,
+            c.last_feed_id,
+            count(r as usize, "roster date")
+        ),
+    }
+}
+
 /// Applies a shown plan, or says that nothing was changed.
 fn finish(
     store: &mut SqliteStore,
@@ -1188,7 +1204,7 @@ fn finish(
     if !apply {
         return writeln!(
             out,
-            "dry run: nothing was changed; add --apply to write it (stop the station first: systemctl stop feedstation)"
+            "dry run: nothing was changed; add --apply --reason TEXT to write it (TEXT: why, recorded with it; stop the station first: systemctl stop feedstation)"
         )
         .map_err(io);
     }
@@ -1206,10 +1222,9 @@ fn finish(
         "recorded as correction {id} by {}: {} moved by {}, their recorded times kept (`{}`{undo}); now start the station again (systemctl start feedstation; one started while the tool wrote has waited for it and starts by itself)",
         info.operator,
         match (plan.moves.len(), plan.roster.len()) {
-            (1, 0) => "1 feed".to_string(),
-            (n, 0) => format!("{n} feeds"),
-            (0, r) => format!("{r} roster dates"),
-            (n, r) => format!("{n} feeds and {r} roster dates"),
+            (n, 0) => count(n, "feed"),
+            (0, r) => count(r, "roster date"),
+            (n, r) => format!("{} and {}", count(n, "feed"), count(r, "roster date")),
         },
         retime::fmt_shift(plan.shift_ms),
         cmd.ledger("corrections")

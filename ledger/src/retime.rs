@@ -1046,6 +1046,11 @@ pub struct Correction {
     pub first_feed_id: u64,
     pub last_feed_id: u64,
     pub feeds: u64,
+    /// How many roster dates (`animals.since_wall_ms`) it moved: its rows in
+    /// `roster_retimes` (0 in a file older than version 3, whose corrections moved none).
+    /// A correction of feeds moves the roster dates after the clock with them, so `feeds`
+    /// alone does not say all it did.
+    pub roster_dates: u64,
     /// The correction this one undoes.
     pub undoes: Option<i64>,
     /// The correction that undid this one.
@@ -1135,13 +1140,19 @@ impl SqliteStore {
         }
         let during = "reading the clock corrections";
         let e = |e| classify(self.path(), during, e);
+        // `roster_retimes` came with version 3: an older file's corrections moved no date.
+        let roster_dates = if self.schema_version()? >= 3 {
+            "(SELECT COUNT(*) FROM roster_retimes r WHERE r.correction_id = c.id)"
+        } else {
+            "0"
+        };
         let mut st = self
             .conn
-            .prepare(
+            .prepare(&format!(
                 "SELECT id, applied_wall_ms, operator, reason, shift_ms, from_ms, to_ms,
-                        first_feed_id, last_feed_id, feeds, undoes, undone_by
-                 FROM clock_corrections ORDER BY id",
-            )
+                        first_feed_id, last_feed_id, feeds, undoes, undone_by, {roster_dates}
+                 FROM clock_corrections c ORDER BY id"
+            ))
             .map_err(e)?;
         let rows = st
             .query_map([], |r| {
@@ -1158,6 +1169,7 @@ impl SqliteStore {
                     feeds: r.get::<_, i64>(9)? as u64,
                     undoes: r.get(10)?,
                     undone_by: r.get(11)?,
+                    roster_dates: r.get::<_, i64>(12)? as u64,
                 })
             })
             .map_err(e)?;

@@ -1378,7 +1378,7 @@ fn roster_dates_after_the_clock_with_no_feed_ahead_are_corrected_alone() {
     let listed = tool(&p, now, &["corrections"]).unwrap();
     assert!(
         listed.contains("correction 1 at 2026-12-24 06:00:00 +08:00 by")
-            && listed.contains(": roster dates alone moved by -365d"),
+            && listed.contains(": roster dates alone (2) moved by -365d"),
         "{listed}"
     );
     assert!(
@@ -1563,4 +1563,95 @@ fn report_feeds_names_the_stamps_a_correction_moved() {
         ),
         "{text}"
     );
+}
+
+/// `ledger corrections` counts the roster dates a correction moved with its feeds (text:
+/// `feeds 1 to 2 (2) and 2 roster dates`; JSON: `roster_dates`), and so for its undo; a
+/// correction of roster dates alone says how many. Before, a mixed correction listed its
+/// feeds alone (the review's t7: `feeds 1 to 2 (2)` for 2 feeds and 3 roster dates).
+#[test]
+fn corrections_count_the_roster_dates_a_correction_moved() {
+    let (_d, p, _cfg) = started_ahead(["2027-12-22T17:30", "2027-12-23T06:30"]);
+    let now = at("2026-12-24T06:00");
+    let applied = retime_apply(&p, now, "2027-12-22T00:00", "-365d").unwrap();
+    assert!(
+        applied.contains("2 feeds and 2 roster dates moved by -365d"),
+        "{applied}"
+    );
+    tool(&p, now, &["undo", "1", "--apply", "--reason", "test"]).unwrap();
+    let listed = tool(&p, now, &["corrections"]).unwrap();
+    let line = |id: u64| {
+        listed
+            .lines()
+            .find(|l| l.starts_with(&format!("correction {id} ")))
+            .unwrap_or_else(|| panic!("no correction {id} in {listed}"))
+    };
+    assert!(
+        line(1).contains(": feeds 1 to 2 (2) and 2 roster dates moved by -365d"),
+        "{listed}"
+    );
+    assert!(
+        line(2).contains(": feeds 1 to 2 (2) and 2 roster dates moved by")
+            && line(2).contains("undoing correction 1"),
+        "{listed}"
+    );
+    let js: serde_json::Value =
+        serde_json::from_str(&tool(&p, now, &["corrections", "--json"]).unwrap()).unwrap();
+    for c in js.as_array().unwrap() {
+        assert_eq!(
+            (&c["feeds"], &c["roster_dates"]),
+            (&2.into(), &2.into()),
+            "{js}"
+        );
+    }
+    // No roster date moved: none counted.
+    let (_d, p) = jumped_ledger();
+    retime_apply(&p, at("2026-12-24T18:05"), "2027-12-24T17:30", "-365d").unwrap();
+    let js: serde_json::Value = serde_json::from_str(
+        &tool(&p, at("2026-12-24T18:05"), &["corrections", "--json"]).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(js[0]["roster_dates"], 0, "{js}");
+    let listed = tool(&p, at("2026-12-24T18:05"), &["corrections"]).unwrap();
+    assert!(
+        listed.contains(": feeds 2 to 3 (2) moved by -365d"),
+        "{listed}"
+    );
+}
+
+/// A dry run's last line says every argument its `--apply` needs: `add --apply --reason
+/// TEXT`; the dry run's arguments with those added (TEXT filled in) apply, for `retime`
+/// and `undo` alike. Before, it said `add --apply`, which the command line refuses
+/// without `--reason`.
+#[test]
+fn a_dry_run_says_every_argument_its_apply_needs() {
+    let (_d, p) = jumped_ledger();
+    let now = at("2026-12-24T18:05");
+    let hinted = |out: &str| -> Vec<String> {
+        let hint = out
+            .split("add ")
+            .nth(1)
+            .and_then(|h| h.split(" to write it").next())
+            .unwrap_or_else(|| panic!("no hint in {out}"));
+        hint.split(' ')
+            .map(|w| if w == "TEXT" { "test" } else { w }.to_string())
+            .collect()
+    };
+    let dry = ["retime", "--from", "2027-12-24T17:30", "--shift", "-365d"];
+    let out = tool(&p, now, &dry).unwrap();
+    assert!(
+        out.contains("dry run: nothing was changed; add --apply --reason TEXT to write it"),
+        "{out}"
+    );
+    let extra = hinted(&out);
+    let mut args: Vec<&str> = dry.to_vec();
+    args.extend(extra.iter().map(String::as_str));
+    let applied = tool(&p, now, &args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
+    assert!(applied.contains("recorded as correction 1"), "{applied}");
+    let out = tool(&p, now, &["undo", "1"]).unwrap();
+    let mut args = vec!["undo", "1"];
+    let extra = hinted(&out);
+    args.extend(extra.iter().map(String::as_str));
+    let undone = tool(&p, now, &args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
+    assert!(undone.contains("recorded as correction 2"), "{undone}");
 }
