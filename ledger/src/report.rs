@@ -314,14 +314,20 @@ pub fn accuracy_text(r: &AccuracyReport) -> String {
         }
         s.push('\n');
     }
-    for g in r.groups.iter().filter(|g| g.target_g.is_none()) {
+    let mixed: Vec<&AccuracyGroup> = r.groups.iter().filter(|g| g.target_g.is_none()).collect();
+    for g in &mixed {
         s.push_str(&format!(
-            "{}: targets from {:.1} to {:.1} g (feeds the allowance trimmed to what was left \
-             of the meal or the day, or a changed ration): no one target, and no SD of the \
-             mass (it would be the spread between the targets); M − M0 and G are each feed's \
-             against its own target\n",
+            "{}: targets from {:.1} to {:.1} g\n",
             g.label, g.target_min_g, g.target_max_g
         ));
+    }
+    if !mixed.is_empty() {
+        s.push_str(
+            "a group with a range of targets (feeds the allowance trimmed to what was left of \
+             the meal or the day, or a changed ration) has no one target, and no SD of the \
+             mass (it would be the spread between the targets); M − M0 and G are each feed's \
+             against its own target\n",
+        );
     }
     match &r.anova {
         Some(a) => s.push_str(&format!(
