@@ -507,7 +507,8 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
                 "feed start"
             ),
         },
-        // The measured mass where the cell gave one: the ledger counts it, not the estimate.
+        // The measured mass where the cell gave one (none in the line otherwise): the ledger
+        // counts it, not the estimate.
         EventKind::FeedEnded {
             feed_id,
             tag,
@@ -515,30 +516,13 @@ fn log_event(ev: &Event, rations: &std::collections::HashMap<u64, f64>) {
             target_g,
             estimated_g,
             basis,
-            measured_g: Some(measured_g),
+            measured_g,
         } => tracing::info!(
             feed_id,
             tag,
             ?outcome,
             target_g = format!("{target_g:.1}"),
-            measured_g = format!("{measured_g:.1}"),
-            estimated_g = format!("{estimated_g:.1}"),
-            basis = basis.map_or("unknown", |b| b.as_str()),
-            "feed end"
-        ),
-        EventKind::FeedEnded {
-            feed_id,
-            tag,
-            outcome,
-            target_g,
-            estimated_g,
-            basis,
-            measured_g: None,
-        } => tracing::info!(
-            feed_id,
-            tag,
-            ?outcome,
-            target_g = format!("{target_g:.1}"),
+            measured_g = measured_g.map(|m| tracing::field::debug(format!("{m:.1}"))),
             estimated_g = format!("{estimated_g:.1}"),
             basis = basis.map_or("unknown", |b| b.as_str()),
             "feed end"

@@ -1543,6 +1543,8 @@ async fn page_at_800x480() {
     status.state = "estop".into();
     status.alarms = vec![Alarm::EstopPressed, Alarm::ServoAlarm];
     status.baffle_mm = Some(12.34);
+    status.feed_id = Some(2);
+    status.feed_estimated_g = Some(8742.3);
     let panel = Panel::start_with(Some(status), None, None, Some("Asia/Shanghai"));
     // 2026-12-25 09:45:32 UTC: 17:45:32 in Shanghai.
     let wall = 1_798_191_932_000;
@@ -1574,6 +1576,8 @@ async fn page_at_800x480() {
     let state = text(&c, "state").await;
     assert!(state.starts_with("emergency stop"), "{state:?}");
     assert_eq!(text(&c, "baffle").await, "12.3 mm");
+    // What the feed held open by the stop has dispensed so far (review s57).
+    assert_eq!(text(&c, "feed").await, "#2 (8742 g so far, estimated)");
     let alarms = text(&c, "alarms").await;
     assert!(alarms.contains("servo drive alarm code 33"), "{alarms}");
     assert!(

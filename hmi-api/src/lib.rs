@@ -363,6 +363,8 @@ struct StatusView {
     baffle_mm: Option<f64>,
     counters: plc::program::Counters,
     feed_id: Option<u64>,
+    /// The feed in progress's estimate so far, g; null without one.
+    feed_estimated_g: Option<f64>,
     /// The baffle may stand open, and what moved it; null once it is read closed.
     baffle_unconfirmed: Option<&'static str>,
     /// Latched alarms stand and their causes are gone: a reset clears them.
@@ -600,6 +602,7 @@ async fn status(State(hmi): State<Arc<Hmi>>) -> Result<Json<StatusView>, ApiErro
         baffle_mm: s.baffle_mm,
         counters: s.counters,
         feed_id: s.feed_id,
+        feed_estimated_g: s.feed_estimated_g,
         baffle_unconfirmed: s.baffle_unconfirmed,
         reset_ready: s.reset_ready,
         token_required: hmi.token.is_some(),

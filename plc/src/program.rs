@@ -1683,8 +1683,19 @@ impl Program {
         // Emergency stop: halts the drive at once and latches. Digital inputs count only while
         // the I/O module's link is up (a lost link is handled below).
         if inp.links.dio && !inp.get(DI::EstopOk) {
-            self.raise(io, tick, Alarm::EstopPressed, || {
-                "emergency stop pressed".into()
+            // The halt stops the baffle where it is, and an open one lets the hopper flow
+            // until the reset closes it (review s57: 8.7 kg of a 450 g ration, the panel
+            // saying nothing of it): said in the alarm where the baffle is read open.
+            let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
+            let open =
+                (inp.links.servo && inp.servo.homed && gap > self.cfg.servo.closed_tolerance_mm)
+                    .then_some(gap);
+            self.raise(io, tick, Alarm::EstopPressed, || match open {
+                Some(mm) => format!(
+                    "emergency stop pressed with the baffle open {mm:.1} mm: the hopper flows \
+                     until the reset closes it"
+                ),
+                None => "emergency stop pressed".into(),
             });
             if !matches!(self.state, State::EStop { .. }) {
                 self.command(out, ServoCommandKind::Halt);

@@ -288,6 +288,9 @@ pub struct Status {
     pub baffle_mm: Option<f64>,
     pub counters: Counters,
     pub feed_id: Option<u64>,
+    /// The feed in progress's estimate so far, g (with `feed_id`): what flowed while, say,
+    /// an e-stop holds it open. Kept current but no reason to notify watchers on its own.
+    pub feed_estimated_g: Option<f64>,
     /// The baffle may stand open, and what moved it ([`Program::baffle_unconfirmed`]):
     /// a move commanded since it was last read closed and at rest, or a reason the program
     /// has not confirmed it closed. None once it is read closed.
@@ -367,6 +370,7 @@ impl Cycle {
                     .then(|| program.position_mm(&self.inputs)),
                 counters: program.counters().clone(),
                 feed_id: program.current_feed().map(|f| f.intent.feed_id),
+                feed_estimated_g: program.current_feed().map(|f| f.estimated_g),
                 baffle_unconfirmed: program.baffle_unconfirmed(),
                 reset_ready: program.reset_ready(),
             };

@@ -3304,6 +3304,10 @@ fn a_reset_that_would_now_be_accepted_is_announced_once() {
     s.run(200);
     assert_eq!(s.p.state().name(), "estop");
     assert!(ready(&s).is_empty(), "said while the e-stop is pressed");
+    // Pressed with the baffle closed: no word of a flow.
+    assert!(s.events.iter().any(|e| matches!(e,
+        EventKind::AlarmRaised { alarm: Alarm::EstopPressed, detail }
+            if detail == "emergency stop pressed")));
     assert!(
         !s.p.reset_ready(),
         "the panel's status says a reset is refused"
@@ -3534,6 +3538,21 @@ fn an_estop_in_the_hold_read_throughout_is_estimated_from_positions() {
     s.run_to("holding", 3000);
     s.run(100);
     estop_then_reset(&mut s, 2000);
+    // The alarm says the baffle stands open and the hopper flows (review s57).
+    let said = s.events.iter().find_map(|e| match e {
+        EventKind::AlarmRaised {
+            alarm: Alarm::EstopPressed,
+            detail,
+        } => Some(detail.clone()),
+        _ => None,
+    });
+    assert_eq!(
+        said.as_deref(),
+        Some(
+            "emergency stop pressed with the baffle open 28.0 mm: the hopper flows until the \
+             reset closes it"
+        )
+    );
     let r = s.results[0].clone();
     assert_eq!(r.outcome, FeedOutcome::Aborted);
     assert_eq!(r.basis, Some(EstimateBasis::Positions), "{r:?}");
