@@ -916,6 +916,19 @@ impl ProgramConfig {
         } else {
             CRAWL_MAX_MM_PER_S
         };
+        // The hint for a value `v` that, read as drive pulses (per s, or per s²), gives a
+        // plausible one in mm (`ok`): every speed and acceleration check says it alike.
+        let ppm = s.pulses_per_mm;
+        let in_pulses = |v: f64, ok: &dyn Fn(f64) -> bool, unit: &str, per: &str| {
+            if ppm.is_finite() && ppm > 0.0 && ok(v / ppm) {
+                format!(
+                    " (a value in pulses/{per}? {v} pulses/{per} is {} {unit} at {ppm} pulses/mm)",
+                    v / ppm
+                )
+            } else {
+                String::new()
+            }
+        };
         for (field, v, what) in [
             (
                 "servo.jog_speed_mm_per_s",
@@ -936,16 +949,8 @@ impl ProgramConfig {
             } else {
                 format!("{CRAWL_MAX_MM_PER_S} mm/s (the reduced speed of ISO 10218-1)")
             };
-            let ppm = s.pulses_per_mm;
-            let hint = if v > PULSES_HINT_ABOVE_MM_PER_S
-                && ppm.is_finite()
-                && ppm > 0.0
-                && v / ppm <= crawl_max
-            {
-                format!(
-                    " (a value in pulses/s? {v} pulses/s is {} mm/s at {ppm} pulses/mm)",
-                    v / ppm
-                )
+            let hint = if v > PULSES_HINT_ABOVE_MM_PER_S {
+                in_pulses(v, &|mm| mm <= crawl_max, "mm/s", "s")
             } else {
                 String::new()
             };
@@ -959,17 +964,6 @@ impl ProgramConfig {
         }
         // The feed moves' speed and acceleration against what the travel allows, with the
         // pulses hint where the value read as drive pulses is a plausible one.
-        let ppm = s.pulses_per_mm;
-        let in_pulses = |v: f64, ok: &dyn Fn(f64) -> bool, unit: &str, per: &str| {
-            if ppm.is_finite() && ppm > 1.0 && ok(v / ppm) {
-                format!(
-                    " (a value in pulses/{per}? {v} pulses/{per} is {} {unit} at {ppm} pulses/mm)",
-                    v / ppm
-                )
-            } else {
-                String::new()
-            }
-        };
         let accel = s.accel_mm_per_s2;
         let accel_ok = accel.is_finite() && accel > 0.0;
         if accel_ok && accel > ACCEL_MAX_MM_PER_S2 {
