@@ -1657,9 +1657,11 @@ impl Program {
             self.raise(io, tick, Alarm::DioLost, detail);
         }
 
-        // What the baffle is seen doing, whatever follows (an e-stop returns early).
-        if inp.links.servo && inp.servo.homed {
-            let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
+        // What the baffle is seen doing, whatever follows (an e-stop returns early): its
+        // opening over a live link from a referenced drive.
+        let seen_gap = (inp.links.servo && inp.servo.homed)
+            .then(|| self.position_mm(inp) - self.cfg.servo.travel_min_mm);
+        if let Some(gap) = seen_gap {
             self.baffle_seen.ever_open |= gap > self.cfg.servo.closed_tolerance_mm;
             if inp.links.dio {
                 self.baffle_seen.closed = self.is_closed(inp);
@@ -1686,10 +1688,7 @@ impl Program {
             // The halt stops the baffle where it is, and an open one lets the hopper flow
             // until the reset closes it (review s57: 8.7 kg of a 450 g ration, the panel
             // saying nothing of it): said in the alarm where the baffle is read open.
-            let gap = self.position_mm(inp) - self.cfg.servo.travel_min_mm;
-            let open =
-                (inp.links.servo && inp.servo.homed && gap > self.cfg.servo.closed_tolerance_mm)
-                    .then_some(gap);
+            let open = seen_gap.filter(|&gap| gap > self.cfg.servo.closed_tolerance_mm);
             self.raise(io, tick, Alarm::EstopPressed, || match open {
                 Some(mm) => format!(
                     "emergency stop pressed with the baffle open {mm:.1} mm: the hopper flows \
