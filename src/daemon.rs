@@ -104,28 +104,6 @@ struct StuckCheck {
     limits: [Option<Duration>; 4],
 }
 
-/// `device`'s link in `links`.
-fn link_of<'a>(links: &'a mut plc::image::LinkStatus, device: &str) -> Option<&'a mut bool> {
-    match device {
-        "reader" => Some(&mut links.reader),
-        "servo" => Some(&mut links.servo),
-        "dio" => Some(&mut links.dio),
-        "scale" => Some(&mut links.scale),
-        _ => None,
-    }
-}
-
-/// `device`'s entry in `held` ([`plc::image::HeldAges`]).
-fn held_of<'a>(held: &'a mut plc::image::HeldAges, device: &str) -> Option<&'a mut Option<u32>> {
-    match device {
-        "reader" => Some(&mut held.reader),
-        "servo" => Some(&mut held.servo),
-        "dio" => Some(&mut held.dio),
-        "scale" => Some(&mut held.scale),
-        _ => None,
-    }
-}
-
 impl StuckCheck {
     /// Every device checked against `limit`.
     fn all(beats: Arc<fieldbus::heartbeat::Heartbeats>, limit: Duration) -> StuckCheck {
@@ -155,7 +133,7 @@ impl StuckCheck {
             let (Some(limit), Some(age)) = (self.limits[i], self.beats.age(dev, now)) else {
                 continue;
             };
-            if age > limit && link_of(&mut links, dev).is_some_and(|up| *up) {
+            if age > limit && links.get_mut(dev).is_some_and(|up| *up) {
                 out.push((dev, age));
             }
         }
@@ -175,8 +153,8 @@ impl StuckCheck {
 struct StuckGuard {
     inner: Box<dyn scan::Exchange>,
     check: StuckCheck,
-    /// By `fieldbus::heartbeat::DEVICES`: the age published for a device while stuck, ms.
-    held: [Option<u32>; 4],
+    /// The age published for each device while stuck, ms.
+    held: plc::image::HeldAges,
 }
 
 impl StuckGuard {
@@ -184,7 +162,7 @@ impl StuckGuard {
         StuckGuard {
             inner,
             check,
-            held: [None; 4],
+            held: plc::image::HeldAges::default(),
         }
     }
 }
@@ -193,17 +171,19 @@ impl scan::Exchange for StuckGuard {
     fn read_inputs(&mut self, img: &mut plc::image::InputImage) {
         self.inner.read_inputs(img);
         let stuck = self.check.stuck(img.links, Instant::now());
-        for (i, dev) in fieldbus::heartbeat::DEVICES.into_iter().enumerate() {
-            let Some(&(_, age)) = stuck.iter().find(|(d, _)| *d == dev) else {
-                self.held[i] = None;
+        for dev in fieldbus::heartbeat::DEVICES {
+            let Some(held) = self.held.get_mut(dev) else {
                 continue;
             };
-            if let Some(up) = link_of(&mut img.links, dev) {
+            let Some(&(_, age)) = stuck.iter().find(|(d, _)| *d == dev) else {
+                *held = None;
+                continue;
+            };
+            if let Some(up) = img.links.get_mut(dev) {
                 *up = false;
             }
-            let ms =
-                *self.held[i].get_or_insert(u32::try_from(age.as_millis()).unwrap_or(u32::MAX));
-            if let Some(h) = held_of(&mut img.held, dev) {
+            let ms = *held.get_or_insert(u32::try_from(age.as_millis()).unwrap_or(u32::MAX));
+            if let Some(h) = img.held.get_mut(dev) {
                 h.get_or_insert(ms);
             }
         }

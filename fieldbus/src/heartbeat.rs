@@ -11,8 +11,8 @@ use crate::config::BusConfig;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
-/// The devices, in the order of [`Heartbeats`]' slots.
-pub const DEVICES: [&str; 4] = ["reader", "servo", "dio", "scale"];
+/// The devices, in the order of [`Heartbeats`]' slots: the process image's.
+pub const DEVICES: [&str; 4] = plc::image::DEVICES;
 
 /// The last time each device's inputs were brought in.
 #[derive(Debug)]

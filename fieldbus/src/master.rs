@@ -104,6 +104,16 @@ impl Dev {
             Dev::Scale => "scale",
         }
     }
+
+    /// This device's value in a per-device part of the image (its link, its held age).
+    fn of<T>(self, d: &mut plc::image::PerDevice<T>) -> &mut T {
+        match self {
+            Dev::Reader => &mut d.reader,
+            Dev::Servo => &mut d.servo,
+            Dev::Dio => &mut d.dio,
+            Dev::Scale => &mut d.scale,
+        }
+    }
 }
 
 /// Jobs in priority order (the derive order is the priority; a write being retried after
@@ -844,27 +854,14 @@ impl LineTask {
     }
 
     fn set_link(&self, dev: Dev, up: bool) {
-        self.inputs.send_modify(|img| match dev {
-            Dev::Reader => img.links.reader = up,
-            Dev::Servo => img.links.servo = up,
-            Dev::Dio => img.links.dio = up,
-            Dev::Scale => img.links.scale = up,
-        });
+        self.inputs.send_modify(|img| *dev.of(&mut img.links) = up);
     }
 
     /// Publishes how old `dev`'s data in the image was when a transaction after it failed,
     /// or (`None`) that a read brought fresh data ([`plc::image::HeldAges`]).
     fn set_held(&self, dev: Dev, age: Option<Duration>) {
         let ms = age.map(|a| u32::try_from(a.as_millis()).unwrap_or(u32::MAX));
-        self.inputs.send_modify(|img| {
-            let h = &mut img.held;
-            *match dev {
-                Dev::Reader => &mut h.reader,
-                Dev::Servo => &mut h.servo,
-                Dev::Dio => &mut h.dio,
-                Dev::Scale => &mut h.scale,
-            } = ms;
-        });
+        self.inputs.send_modify(|img| *dev.of(&mut img.held) = ms);
     }
 
     fn on_read_ok(&mut self, dev: Dev) {

@@ -149,15 +149,35 @@ pub struct ScaleInput {
     pub stable: bool,
 }
 
+/// The field devices by name, in [`PerDevice`]'s field order.
+pub const DEVICES: [&str; 4] = ["reader", "servo", "dio", "scale"];
+
+/// One value for each field device ([`DEVICES`]): the links' health ([`LinkStatus`]) and
+/// the age of data held ([`HeldAges`]) are kept alike, and looked up by name alike.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+pub struct PerDevice<T> {
+    pub reader: T,
+    pub servo: T,
+    pub dio: T,
+    pub scale: T,
+}
+
+impl<T> PerDevice<T> {
+    /// `device`'s value (a name of [`DEVICES`]; None for any other).
+    pub fn get_mut(&mut self, device: &str) -> Option<&mut T> {
+        match device {
+            "reader" => Some(&mut self.reader),
+            "servo" => Some(&mut self.servo),
+            "dio" => Some(&mut self.dio),
+            "scale" => Some(&mut self.scale),
+            _ => None,
+        }
+    }
+}
+
 /// Health of each device link, as judged by the I/O task. All false until the I/O side has
 /// delivered data: an image nobody has filled is never taken for a healthy station.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct LinkStatus {
-    pub reader: bool,
-    pub servo: bool,
-    pub dio: bool,
-    pub scale: bool,
-}
+pub type LinkStatus = PerDevice<bool>;
 
 /// Per device: the image holds the device's last data because a transaction after it failed
 /// (a request timed out or was answered with an error), and this is how old that data was
@@ -172,13 +192,7 @@ pub struct LinkStatus {
 /// starts at the servo's last reading, not at the scan the link read down
 /// ([`crate::program::PositionTrack::unread_ms`]). It changes only when a transaction
 /// fails or recovers, not with every read, so a trace records no more scans for it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-pub struct HeldAges {
-    pub reader: Option<u32>,
-    pub servo: Option<u32>,
-    pub dio: Option<u32>,
-    pub scale: Option<u32>,
-}
+pub type HeldAges = PerDevice<Option<u32>>;
 
 impl HeldAges {
     /// No device's data is held.
