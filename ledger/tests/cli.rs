@@ -202,11 +202,23 @@ fn accuracy_names_why_three_groups_of_one_feed_have_no_anova() {
     );
 }
 
+/// Records completed feeds `(id, tag, target, measured)` a minute apart from 2026-03-10
+/// 07:00, each closed 1.5 s after its intent, and closes the store.
+fn record_measured(mut s: SqliteStore, feeds: &[(u64, u64, f64, f64)]) {
+    let t = at("2026-03-10T07:00");
+    for &(id, tag, target, m) in feeds {
+        let w = t + id as i64 * 60_000;
+        s.record_intent(&intent(id, tag, target, w)).unwrap();
+        s.record_result(&result(id, target, Some(m), w + 1500))
+            .unwrap();
+    }
+}
+
 #[test]
 fn accuracy_by_target_groups_fractional_targets_by_the_rounded_target_it_shows() {
     // The policy hands out fractional targets: 300.0004 g is the 300 g group, not a third
     // one (the reviewer's ledger e7/d: F(2, 3) with the unrounded target as the label).
-    let (_dir, p, mut s) = new_ledger(0);
+    let (_dir, p, s) = new_ledger(0);
     let feeds = [
         (1, 300, 300.0, 301.0),
         (2, 300, 300.0, 302.5),
@@ -215,14 +227,7 @@ fn accuracy_by_target_groups_fractional_targets_by_the_rounded_target_it_shows()
         (5, 236, 450.0, 451.0),
         (6, 236, 450.0, 455.0),
     ];
-    let t = at("2026-03-10T07:00");
-    for (id, tag, target, m) in feeds {
-        let w = t + id as i64 * 60_000;
-        s.record_intent(&intent(id, tag, target, w)).unwrap();
-        s.record_result(&result(id, target, Some(m), w + 1500))
-            .unwrap();
-    }
-    drop(s);
+    record_measured(s, &feeds);
     let v: serde_json::Value =
         serde_json::from_str(&run(&p, &["accuracy", "--by", "target", "--json"]).unwrap()).unwrap();
     let labels: Vec<&str> = v["groups"]
@@ -723,21 +728,14 @@ fn feeds_the_default_to_leaves_out_are_named_on_stderr() {
 /// target keeps its target and its mass SD, which equals that error's SD.
 #[test]
 fn accuracy_by_tag_with_mixed_targets_shows_their_range_and_the_error_in_grams() {
-    let (_dir, p, mut s) = new_ledger(0);
+    let (_dir, p, s) = new_ledger(0);
     let feeds = [
         (1, 477, 700.0, 696.3),
         (2, 477, 539.0, 538.7),
         (3, 236, 450.0, 451.0),
         (4, 236, 450.0, 448.0),
     ];
-    let t = at("2026-03-10T07:00");
-    for (id, tag, target, m) in feeds {
-        let w = t + id as i64 * 60_000;
-        s.record_intent(&intent(id, tag, target, w)).unwrap();
-        s.record_result(&result(id, target, Some(m), w + 1500))
-            .unwrap();
-    }
-    drop(s);
+    record_measured(s, &feeds);
     let to = ["--to", "2026-03-10"];
     let text = run(&p, &[&["accuracy"][..], &to].concat()).unwrap();
     let ram = text.lines().find(|l| l.starts_with("tag 477")).unwrap();
